@@ -1,0 +1,3 @@
+from cdmtool.cli.main import main
+
+main()

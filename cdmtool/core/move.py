@@ -1,0 +1,195 @@
+"""Planning a move of many cables: synchronization, vibration suppression, sampling.
+
+``plan_profile`` is the convolution planner behind ``cdmtool plan``: continuous plans
+(:mod:`cdmtool.core.planning`), synchronized across cables, optionally shaped to cancel a
+vibration frequency, then sampled (:mod:`cdmtool.core.sampling`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from cdmtool.core.planning import Boxes, ContinuousPlan, MoveLimits, as_displacements, \
+    plan_for_duration, plan_moves, plan_with_boxes
+from cdmtool.core.profile import Profile
+from cdmtool.core.sampling import BoxCounts, SampledPlan, check_rate, derive, min_rectangle, \
+    realize, velocity_samples
+from cdmtool.errors import InputError
+
+#: phase: same phase times, scaled heights (a straight line in cable space);
+#: time: same end time, each cable its own shape; none: each cable time-optimal on its own.
+SYNC_MODES = ("phase", "time", "none")
+
+
+def check_rate_hz(rate_hz: float) -> float:
+    """The sampling period of a rate, or :class:`InputError`."""
+    if isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float)) \
+            or not math.isfinite(rate_hz) or rate_hz <= 0:
+        raise InputError(f"rate must be a finite number > 0 Hz (got {rate_hz})")
+    return 1.0 / float(rate_hz)
+
+
+def synchronized_plan(displacement: np.ndarray, limits: MoveLimits, sync: str) -> ContinuousPlan:
+    """Continuous plans of all cables under a synchronization mode."""
+    if sync not in SYNC_MODES:
+        raise InputError(f"sync must be one of {', '.join(SYNC_MODES)} (got {sync!r})")
+    fastest = plan_moves(displacement, limits)
+    if sync == "none" or displacement.size == 1 or not displacement.any():
+        return fastest
+    if sync == "time":
+        return plan_for_duration(displacement, float(fastest.duration.max()), limits)
+    # phase: every cable takes the phase times of the longest move; heights scale with D
+    ref = int(np.argmax(np.abs(displacement)))
+    shared = fastest.boxes.select(np.full(displacement.size, ref))
+    scale = np.abs(displacement) / abs(displacement[ref])
+    rect = np.full(displacement.size, fastest.rectangle[ref])
+    return ContinuousPlan(displacement, fastest.velocity[ref] * scale, rect, shared, fastest.case)
+
+
+def _sample(plan: ContinuousPlan, counts: BoxCounts, limits: MoveLimits, period: float,
+            sync: str) -> SampledPlan:
+    d = plan.displacement
+    if sync == "phase" or d.size == 1:
+        m0 = min_rectangle(d, counts, limits, period).max()
+        return realize(d, counts, limits, period, rectangle=np.full(d.size, m0))
+    if sync == "time":
+        first = realize(d, counts, limits, period)
+        return realize(d, counts, limits, period, n_samples=int(first.cable_samples.max()))
+    return realize(d, counts, limits, period)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Candidate:
+    box: str
+    boxes: Boxes
+    nearest: tuple[str, ...]
+
+
+def _suppression_candidates(boxes: Boxes, frequency: float) -> list[_Candidate]:
+    """Box choices whose spectrum has a zero at ``frequency`` (a box of length T cancels k/T).
+
+    Both edges must cancel it (the two edges differ when the limits are asymmetric), so each
+    edge lengthens its jerk or its acceleration box to the next multiple of 1/f; or one box of
+    1/f is added to the whole profile.
+    """
+    def up(t: np.ndarray) -> np.ndarray:
+        return np.maximum(np.ceil(t * frequency - 1e-9), 1.0) / frequency
+
+    out = []
+    for rise in ("jerk", "accel"):
+        for fall in ("jerk", "accel"):
+            name = rise if rise == fall else f"{rise}+{fall}"
+            kw = {f"{rise}_I": up(getattr(boxes, f"{rise}_I")),
+                  f"{fall}_II": up(getattr(boxes, f"{fall}_II"))}
+            out.append(_Candidate(name, boxes.replace(**kw), tuple(kw)))
+    out.append(_Candidate("extra", boxes.replace(extra=np.full(boxes.extra.shape, 1 / frequency)),
+                          ("extra",)))
+    return out
+
+
+def _counts(boxes: Boxes, period: float, nearest: tuple[str, ...] = ()) -> BoxCounts:
+    up = BoxCounts.from_boxes(boxes, period)
+    if not nearest:
+        return up
+    exact = {name: np.maximum(np.rint(getattr(boxes, name) / period), 1).astype(np.int64)
+             for name in nearest}
+    return dataclasses.replace(up, **exact)
+
+
+def _response_at(acceleration: np.ndarray, frequency: float, period: float) -> np.ndarray:
+    """|DFT| of each cable's acceleration at ``frequency`` (mm/s)."""
+    k = np.arange(acceleration.shape[0])
+    phasor = np.exp(-2j * np.pi * frequency * period * k)
+    return np.abs(phasor @ acceleration) * period
+
+
+def _notches(counts: BoxCounts, names: tuple[str, ...], frequency: float, rate: float) -> float:
+    """The sampled notch (k·rate/m) closest to ``frequency``, worst cable."""
+    worst = frequency
+    for name in names:
+        m = getattr(counts, name).astype(float)
+        k = np.maximum(np.rint(frequency * m / rate), 1.0)
+        notch = k * rate / m
+        i = int(np.argmax(np.abs(notch - frequency)))
+        if abs(notch[i] - frequency) >= abs(worst - frequency):
+            worst = float(notch[i])
+    return worst
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannedMove:
+    """A planned move: the continuous plan, its sampled realization and what was chosen."""
+
+    continuous: ContinuousPlan
+    sampled: SampledPlan
+    details: dict
+
+
+def _suppress(plan: ContinuousPlan, base: SampledPlan, limits: MoveLimits, period: float,
+              sync: str, frequency: float) -> tuple[ContinuousPlan, SampledPlan, dict]:
+    """The candidate with the fewest samples whose spectrum is zero at ``frequency``."""
+    rate = 1.0 / period
+    if not (math.isfinite(frequency) and frequency > 0):
+        raise InputError(f"--suppress-hz must be a finite frequency > 0 (got {frequency})")
+    if frequency >= 0.5 * rate:
+        raise InputError(f"--suppress-hz {frequency:g} must be below half the rate "
+                         f"({0.5 * rate:g} Hz)")
+    tried = []
+    for cand in _suppression_candidates(plan.boxes, frequency):
+        cplan = plan_with_boxes(plan.displacement, cand.boxes, limits)
+        sampled = _sample(cplan, _counts(cand.boxes, period, cand.nearest), limits, period, sync)
+        tried.append((sampled.n_samples, float(cplan.duration.max()), cand.box, cand, cplan,
+                      sampled))
+    _, continuous_duration, _, cand, cplan, sampled = min(tried, key=lambda t: t[:3])
+    before = _response_at(derive(velocity_samples(base), period)[1], frequency, period)
+    after = _response_at(derive(velocity_samples(sampled), period)[1], frequency, period)
+    info = {
+        "frequency_hz": frequency,
+        "box": cand.box,
+        "notch_hz": _notches(sampled.counts, cand.nearest, frequency, rate),
+        "duration_cost_s": sampled.duration - base.duration,
+        "continuous_duration_cost_s": continuous_duration - float(plan.duration.max()),
+        "attenuation_db": float(20 * np.log10(max(after.max(), 1e-300)
+                                              / max(before.max(), 1e-300))),
+    }
+    return cplan, sampled, info
+
+
+def plan_move(displacement: object, limits: MoveLimits, rate_hz: float = 1000.0,
+              sync: str = "phase", suppress_hz: float | None = None) -> PlannedMove:
+    """Plan a move of n cables (Section 3): synchronized, optionally suppressing a vibration
+    frequency, sampled at ``rate_hz`` with integer box counts (Eq. 19)."""
+    d = as_displacements(displacement)
+    period = check_rate_hz(rate_hz)
+    check_rate(limits, period)
+    plan = synchronized_plan(d, limits, sync)
+    sampled = _sample(plan, _counts(plan.boxes, period), limits, period, sync)
+    details: dict = {"planner": "convolution", "sync": sync}
+    if suppress_hz is not None:
+        plan, sampled, details["suppression"] = _suppress(plan, sampled, limits, period, sync,
+                                                          suppress_hz)
+    return PlannedMove(plan, sampled, details)
+
+
+def plan_profile(displacement: object, limits: MoveLimits, rate_hz: float = 1000.0,
+                 sync: str = "phase", suppress_hz: float | None = None) -> Profile:
+    """The sampled convolution profile of a move (offline generator)."""
+    move = plan_move(displacement, limits, rate_hz, sync, suppress_hz)
+    period = move.sampled.period
+    velocity = velocity_samples(move.sampled)
+    position, acceleration, jerk = derive(velocity, period)
+    return Profile(
+        method="convolution",
+        period=period,
+        position=position,
+        velocity=velocity,
+        acceleration=acceleration,
+        jerk=jerk,
+        displacement=move.sampled.displacement,
+        cases=move.continuous.case_names,
+        continuous_duration=float(move.continuous.duration.max()),
+        details=move.details,
+    )

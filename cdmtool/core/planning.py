@@ -1,0 +1,328 @@
+"""Continuous-time convolutional dynamic-jerk planning (Section 3, Eqs. 3–27).
+
+A rest-to-rest move of displacement D is a rectangular velocity pulse convolved with two
+unit-area boxes (Eqs. 3–9). With asymmetric limits (Eqs. 11–14) the rising edge is smoothed by
+the acceleration-side boxes (t_aI, t_jI) and the falling edge by the deceleration-side boxes
+(t_aII, t_jII): the velocity is ``v·(F_I(t) − F_II(t − t0))``, where F is the cumulative of the
+two-box kernel. This is exactly the paper's joining of y_I and y_II at their midpoints (Eq. 18).
+
+The limits hold only when the rectangle is at least as long as the acceleration side's boxes
+together (``t0 ≥ t_aI + t_jI``, otherwise two jerk pulses overlap and the jerk doubles), so the
+shorter cases lower the velocity and then the acceleration until that holds. The result is
+time-optimal: for K_a = K_j = 1 (and for K_j = 1 with the deceleration limit given to ruckig) the
+duration equals ruckig's.
+
+Everything here is vectorized over moves: arrays of shape (n,) in, arrays of shape (n,) out.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from cdmtool.core.params import check_params, positive
+from cdmtool.errors import InputError
+
+#: The paper's four displacement cases (Section 3.2), plus "rest" for D = 0.
+CASES = ("ultra-long", "long", "medium", "short", "rest")
+ULTRA_LONG, LONG, MEDIUM, SHORT, REST = range(5)
+
+
+@dataclasses.dataclass(frozen=True)
+class MoveLimits:
+    """Kinematic limits of one cable move (Eqs. 11–14); units at the cable (slider)."""
+
+    v_max: float = positive(6.0, "mm/s", "maximum cable velocity (v_max, Eq. 11); the RM2006 "
+                            "with a 1 mm lead reaches about 6.9 mm/s at rated speed")
+    a_max: float = positive(20.0, "mm/s²", "maximum acceleration on the acceleration side (a_max)")
+    j_max: float = positive(200.0, "mm/s³", "maximum jerk on the acceleration side (j_max)")
+    k_a: float = positive(1.0, "", "deceleration coefficient K_a (Eq. 13): the deceleration "
+                          "side is limited to a_max/K_a")
+    k_j: float = positive(1.0, "", "jerk coefficient K_j (Eq. 14): the deceleration side's jerk "
+                          "is limited to j_max/K_j")
+
+    def __post_init__(self) -> None:
+        check_params(self)
+
+    @property
+    def a_dec(self) -> float:
+        """Deceleration limit a_max/K_a (Eq. 13)."""
+        return self.a_max / self.k_a
+
+    @property
+    def j_dec(self) -> float:
+        """Deceleration-side jerk limit j_max/K_j (Eq. 14)."""
+        return self.j_max / self.k_j
+
+    @property
+    def symmetric(self) -> bool:
+        return self.k_a == 1.0 and self.k_j == 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Boxes:
+    """Box lengths of a move in seconds, per move (arrays of shape (n,)).
+
+    ``accel_*`` is the first convolution (t_a, Eq. 6), ``jerk_*`` the second (t_j, Eq. 9);
+    ``I`` smooths the start (acceleration side), ``II`` the end (deceleration side).
+    ``extra`` is an optional third box applied to the whole profile (0 = none), used to cancel
+    a vibration frequency.
+    """
+
+    accel_I: np.ndarray
+    jerk_I: np.ndarray
+    accel_II: np.ndarray
+    jerk_II: np.ndarray
+    extra: np.ndarray
+
+    @property
+    def rise(self) -> np.ndarray:
+        """Length of the acceleration phase, T_I = t_aI + t_jI."""
+        return self.accel_I + self.jerk_I
+
+    @property
+    def fall(self) -> np.ndarray:
+        """Length of the deceleration phase, T_II = t_aII + t_jII."""
+        return self.accel_II + self.jerk_II
+
+    def select(self, index: np.ndarray) -> Boxes:
+        return Boxes(*(getattr(self, f.name)[index] for f in dataclasses.fields(self)))
+
+    def replace(self, **kw: np.ndarray) -> Boxes:
+        return dataclasses.replace(self, **kw)
+
+
+@dataclasses.dataclass(frozen=True)
+class ContinuousPlan:
+    """A continuous-time plan per move (arrays of shape (n,)).
+
+    The velocity is ``sign(D)·v·(F_I(t) − F_II(t − t0))`` smoothed by ``boxes.extra``;
+    the move lasts ``t0 + T_II + extra``.
+    """
+
+    displacement: np.ndarray
+    velocity: np.ndarray
+    rectangle: np.ndarray
+    boxes: Boxes
+    case: np.ndarray
+
+    @property
+    def duration(self) -> np.ndarray:
+        moving = self.displacement != 0
+        return np.where(moving, self.rectangle + self.boxes.fall + self.boxes.extra, 0.0)
+
+    @property
+    def cruise(self) -> np.ndarray:
+        """Time at constant velocity."""
+        return np.maximum(self.rectangle - self.boxes.rise, 0.0)
+
+    @property
+    def case_names(self) -> tuple[str, ...]:
+        return tuple(CASES[c] for c in self.case)
+
+    def peak_acceleration(self) -> tuple[np.ndarray, np.ndarray]:
+        """Peak |acceleration| of the acceleration and deceleration sides."""
+        b = self.boxes
+        return (self.velocity / np.maximum(b.accel_I, b.jerk_I),
+                self.velocity / np.maximum(b.accel_II, b.jerk_II))
+
+    def peak_jerk(self) -> tuple[np.ndarray, np.ndarray]:
+        b = self.boxes
+        return self.velocity / (b.accel_I * b.jerk_I), self.velocity / (b.accel_II * b.jerk_II)
+
+
+def as_displacements(displacement: object) -> np.ndarray:
+    """Displacements as a finite float array of shape (n,), or :class:`InputError`."""
+    d = np.atleast_1d(np.asarray(displacement, dtype=float))
+    if d.ndim != 1 or d.size == 0:
+        raise InputError("give at least one displacement")
+    bad = ~np.isfinite(d)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InputError(f"displacement of cable {i + 1:02d} must be finite (got {d[i]})")
+    return d
+
+
+def ramp_boxes(v: np.ndarray, a: float, j: float) -> tuple[np.ndarray, np.ndarray]:
+    """Time-optimal box lengths (t_a, t_j) of a ramp from rest to velocity v (Eqs. 6, 9, 25).
+
+    If v ≥ a²/j the ramp reaches a: t_a = v/a, t_j = a/j. Otherwise the acceleration is lowered
+    to √(v·j) and both boxes are √(v/j) long (no constant-acceleration phase).
+    """
+    v = np.asarray(v, dtype=float)
+    reaches = v >= a * a / j
+    t_tri = np.sqrt(v / j)
+    return np.where(reaches, v / a, t_tri), np.where(reaches, a / j, t_tri)
+
+
+def _ramp_time(v: np.ndarray, a: float, j: float) -> tuple[np.ndarray, np.ndarray]:
+    """Ramp length T(v) = t_a + t_j and its derivative dT/dv (continuous at v = a²/j)."""
+    reaches = v >= a * a / j
+    safe = np.maximum(v, 1e-300)
+    time = np.where(reaches, v / a + a / j, 2.0 * np.sqrt(safe / j))
+    slope = np.where(reaches, 1.0 / a, 1.0 / np.sqrt(safe * j))
+    return time, slope
+
+
+def _ramps(v: np.ndarray, limits: MoveLimits) -> tuple[np.ndarray, np.ndarray]:
+    """T_I(v) + T_II(v) and its derivative."""
+    t1, s1 = _ramp_time(v, limits.a_max, limits.j_max)
+    t2, s2 = _ramp_time(v, limits.a_dec, limits.j_dec)
+    return t1 + t2, s1 + s2
+
+
+def ramp_displacement(v: np.ndarray, limits: MoveLimits) -> np.ndarray:
+    """Displacement of accelerating to v and decelerating back with no cruise, v·(T_I+T_II)/2.
+
+    At v = v_max this is D_I + D_II (Eqs. 15–16); at v = a_max²/j_max it is D_a (Eq. 21).
+    """
+    return 0.5 * v * _ramps(v, limits)[0]
+
+
+def _newton(fun, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int = 60) -> np.ndarray:
+    """Vectorized safeguarded Newton iteration for a monotone ``fun(x) -> (f, f')`` in [lo, hi].
+
+    Falls back to bisection when a step leaves the bracket; stops when every step is below
+    1e-15 relative.
+    """
+    x, lo, hi = (np.array(z, dtype=float) for z in (x, lo, hi))
+    for _ in range(iterations):
+        f, df = fun(x)
+        increasing = df > 0
+        too_high = np.where(increasing, f > 0, f < 0)
+        hi = np.where(too_high, x, hi)
+        lo = np.where(too_high, lo, x)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = np.where(df != 0, f / df, 0.0)
+        nxt = x - step
+        outside = ~((nxt > lo) & (nxt < hi)) | ~np.isfinite(nxt)
+        nxt = np.where(outside, 0.5 * (lo + hi), nxt)
+        done = np.abs(nxt - x) <= 1e-15 * np.maximum(np.abs(x), 1e-300)
+        x = nxt
+        if done.all():
+            break
+    return x
+
+
+def peak_velocity(distance: np.ndarray, limits: MoveLimits) -> np.ndarray:
+    """The largest velocity v ≤ v_max whose ramps fit in ``distance`` (Eqs. 21–26).
+
+    Solves v·(T_I(v) + T_II(v))/2 = D. The left side is convex and increasing, and lies
+    between its both-triangular and both-trapezoidal forms, whose closed-form roots bracket v.
+    """
+    d = np.asarray(distance, dtype=float)
+    a1, j1, a2, j2 = limits.a_max, limits.j_max, limits.a_dec, limits.j_dec
+    # both ramps without constant acceleration: v^(3/2)·(1/√j1 + 1/√j2) = D (Eq. 26's form)
+    v_tri = (d / (1.0 / np.sqrt(j1) + 1.0 / np.sqrt(j2))) ** (2.0 / 3.0)
+    # both ramps reaching their acceleration: c2·v² + c1·v = D
+    c2 = 0.5 * (1.0 / a1 + 1.0 / a2)
+    c1 = 0.5 * (a1 / j1 + a2 / j2)
+    v_trap = 2.0 * d / (c1 + np.sqrt(c1 * c1 + 4.0 * c2 * d))
+    v_lo, v_hi = sorted((a1 * a1 / j1, a2 * a2 / j2))
+    v = np.where(v_tri <= v_lo, v_tri, np.where(v_trap >= v_hi, v_trap, np.nan))
+    mixed = np.isnan(v)
+    if mixed.any():
+        dm = d[mixed]
+
+        def excess(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            total, slope = _ramps(x, limits)
+            return 0.5 * x * total - dm, 0.5 * (total + x * slope)
+
+        v[mixed] = _newton(excess, v_tri[mixed], v_trap[mixed], v_tri[mixed])
+    return np.minimum(v, limits.v_max)
+
+
+def classify(displacement: np.ndarray, limits: MoveLimits) -> np.ndarray:
+    """The paper's case of each move (Section 3.2) as indices into :data:`CASES`.
+
+    ultra-long: D > 2·max(D_I, D_II); long: D_I + D_II < D ≤ 2·max(D_I, D_II);
+    medium: D_a < D ≤ D_I + D_II; short: 0 < D ≤ D_a, where D_I and D_II are the ramp
+    displacements to and from v_max and D_a the displacement at which the acceleration side's
+    constant-acceleration phase vanishes (v_a = a_max²/j_max, Eqs. 21–22).
+    """
+    d = np.abs(displacement)
+    v_m = limits.v_max
+    d_I = 0.5 * v_m * _ramp_time(np.array(v_m), limits.a_max, limits.j_max)[0]
+    d_II = 0.5 * v_m * _ramp_time(np.array(v_m), limits.a_dec, limits.j_dec)[0]
+    v_a = min(limits.a_max ** 2 / limits.j_max, v_m)
+    d_a = ramp_displacement(np.array(v_a), limits)
+    case = np.full(d.shape, SHORT)
+    case[d > d_a] = MEDIUM
+    case[d > d_I + d_II] = LONG
+    case[d > 2.0 * max(d_I, d_II)] = ULTRA_LONG
+    case[d == 0] = REST
+    return case
+
+
+def case_names(displacement: np.ndarray, limits: MoveLimits) -> tuple[str, ...]:
+    """The paper's case of each move by name (see :func:`classify`)."""
+    return tuple(CASES[c] for c in classify(displacement, limits))
+
+
+def _boxes_for_velocity(v: np.ndarray, limits: MoveLimits) -> Boxes:
+    ta1, tj1 = ramp_boxes(v, limits.a_max, limits.j_max)
+    ta2, tj2 = ramp_boxes(v, limits.a_dec, limits.j_dec)
+    return Boxes(ta1, tj1, ta2, tj2, np.zeros_like(v))
+
+
+def _plan(d: np.ndarray, v: np.ndarray, boxes: Boxes, limits: MoveLimits) -> ContinuousPlan:
+    # D = v·(t0 + (T_II − T_I)/2): the kernel means are half the ramp lengths
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rect = np.where(v > 0, np.abs(d) / v - 0.5 * (boxes.fall - boxes.rise), 0.0)
+    rect = np.maximum(rect, boxes.rise)  # only rounding can push it below
+    return ContinuousPlan(d, v, rect, boxes, classify(d, limits))
+
+
+def plan_moves(displacement: object, limits: MoveLimits) -> ContinuousPlan:
+    """Time-optimal convolution plans of rest-to-rest moves (Eqs. 11–27), vectorized."""
+    d = as_displacements(displacement)
+    v = peak_velocity(np.abs(d), limits)
+    return _plan(d, v, _boxes_for_velocity(v, limits), limits)
+
+
+def plan_for_duration(displacement: object, duration: float, limits: MoveLimits) -> ContinuousPlan:
+    """Plans that last exactly ``duration`` (≥ each move's optimum), each with its own shape.
+
+    Lowers each move's velocity v until D/v + (T_I(v) + T_II(v))/2 = duration; this is the
+    ``time`` synchronization of many cables.
+    """
+    d = as_displacements(displacement)
+    fastest = plan_moves(d, limits)
+    if np.any(fastest.duration > duration * (1 + 1e-12) + 1e-15):
+        raise InputError(f"a duration of {duration:g} s is shorter than the fastest move "
+                         f"({fastest.duration.max():g} s)")
+    dist = np.abs(d)
+    moving = dist > 0
+
+    def lateness(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        total, slope = _ramps(x, limits)
+        dm = dist[moving]
+        return dm / x + 0.5 * total - duration, -dm / (x * x) + 0.5 * slope
+
+    v = fastest.velocity.copy()
+    if moving.any():
+        vm = v[moving]
+        v[moving] = _newton(lateness, vm, np.zeros_like(vm), vm)
+    v[~moving] = 0.0
+    return _plan(d, v, _boxes_for_velocity(v, limits), limits)
+
+
+def plan_with_boxes(displacement: object, boxes: Boxes, limits: MoveLimits) -> ContinuousPlan:
+    """The fastest plan with the given box lengths: v as high as the limits allow.
+
+    With fixed boxes the peak acceleration is v/max(t_a, t_j) and the peak jerk v/(t_a·t_j),
+    so v ≤ min(v_max, a·max(t_a, t_j), j·t_a·t_j) on each side, and v ≤ 2D/(T_I + T_II) so
+    that the rectangle is at least T_I long. A third box only averages, so it needs no check.
+    """
+    d = as_displacements(displacement)
+    b = boxes
+    v_cap = np.minimum.reduce([
+        np.full(d.shape, limits.v_max),
+        limits.a_max * np.maximum(b.accel_I, b.jerk_I),
+        limits.j_max * b.accel_I * b.jerk_I,
+        limits.a_dec * np.maximum(b.accel_II, b.jerk_II),
+        limits.j_dec * b.accel_II * b.jerk_II,
+    ])
+    v = np.minimum(v_cap, 2.0 * np.abs(d) / (b.rise + b.fall))
+    return _plan(d, v, b, limits)

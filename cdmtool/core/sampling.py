@@ -1,0 +1,282 @@
+"""Sampled convolution profiles: integer box lengths (Eq. 19) and the two generators.
+
+In discrete time each box is a moving average of m samples, computed recursively (Eq. 10):
+``y_n[k] = y_n[k−1] + (y_{n−1}[k] − y_{n−1}[k − m_n]) / m_n``. The moving average keeps the sum
+of the samples, so the velocity samples sum to D exactly. Each m must be an integer: counts are
+rounded up and the height is lowered until every limit holds, checked on the samples themselves
+(acceleration and jerk as first and second differences of the velocity samples).
+
+Sample 0 is the state at rest at t = 0; sample i holds the velocity over ((i−1)·t_s, i·t_s], so
+position[i] = t_s·Σ_{k≤i} velocity[k], acceleration and jerk are backward differences, and the
+last sample is again at rest with zero acceleration.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from cdmtool.core.planning import Boxes, MoveLimits
+from cdmtool.errors import InputError
+
+#: Largest profile the planner will build (samples × cables); beyond it a typo in --rate or
+#: a displacement in metres is far more likely than a real need.
+MAX_PROFILE_VALUES = 200_000_000
+
+
+@dataclasses.dataclass(frozen=True)
+class BoxCounts:
+    """Box lengths in samples (integers ≥ 1), per cable (arrays of shape (n,))."""
+
+    accel_I: np.ndarray
+    jerk_I: np.ndarray
+    accel_II: np.ndarray
+    jerk_II: np.ndarray
+    extra: np.ndarray
+
+    @classmethod
+    def from_boxes(cls, boxes: Boxes, period: float) -> BoxCounts:
+        """Round each box up to whole samples (rounding down would raise a limit).
+
+        The extra (vibration) box is rounded to the nearest sample, to keep its notch close to
+        the frequency it cancels; it only averages, so it cannot raise a limit.
+        """
+        def up(t: np.ndarray) -> np.ndarray:
+            return np.maximum(np.ceil(np.asarray(t) / period - 1e-9), 1).astype(np.int64)
+
+        extra = np.maximum(np.rint(np.asarray(boxes.extra) / period), 1).astype(np.int64)
+        return cls(up(boxes.accel_I), up(boxes.jerk_I), up(boxes.accel_II), up(boxes.jerk_II), extra)
+
+    def select(self, index: np.ndarray) -> BoxCounts:
+        return BoxCounts(*(getattr(self, f.name)[index] for f in dataclasses.fields(self)))
+
+    @property
+    def rise(self) -> np.ndarray:
+        return self.accel_I + self.jerk_I
+
+    @property
+    def fall(self) -> np.ndarray:
+        return self.accel_II + self.jerk_II
+
+    @property
+    def tail(self) -> np.ndarray:
+        """Samples from the start of the falling edge to the end of the profile."""
+        return self.accel_II + self.jerk_II + self.extra
+
+    def rising_edge(self, i: int) -> tuple[int, ...]:
+        return tuple(int(m) for m in (self.accel_I[i], self.jerk_I[i], self.extra[i]))
+
+    def falling_edge(self, i: int) -> tuple[int, ...]:
+        return tuple(int(m) for m in (self.accel_II[i], self.jerk_II[i], self.extra[i]))
+
+
+@dataclasses.dataclass(frozen=True)
+class SampledPlan:
+    """A sampled move of n cables: the counts of Eq. 19 and each cable's height.
+
+    Cable c's velocity is ``height[c]·(C_I[k] − C_II[k − rectangle[c]])`` where C is the
+    cumulative of the moving-average kernel of the edge's boxes, k = sample − 1.
+    """
+
+    displacement: np.ndarray
+    height: np.ndarray
+    rectangle: np.ndarray
+    counts: BoxCounts
+    period: float
+    n_samples: int
+
+    @property
+    def n_cables(self) -> int:
+        return int(self.displacement.size)
+
+    @property
+    def cable_samples(self) -> np.ndarray:
+        """Samples each cable needs (the rest of the profile holds it at rest)."""
+        moving = self.displacement != 0
+        return np.where(moving, self.rectangle + self.counts.tail, 1)
+
+    @property
+    def duration(self) -> float:
+        return (self.n_samples - 1) * self.period
+
+
+def _height_cap(counts: BoxCounts, limits: MoveLimits, period: float) -> np.ndarray:
+    """The largest height whose samples respect every limit with these counts.
+
+    A two-box kernel peaks at 1/max(m_a, m_j) and changes by at most 1/(m_a·m_j) per sample,
+    so the acceleration is ≤ h/(t_s·max(m_a, m_j)) and the jerk ≤ h/(t_s²·m_a·m_j) — provided
+    the edges do not overlap, which :func:`realize` ensures. The extra box only averages.
+    """
+    c = counts
+    return np.minimum.reduce([
+        np.full(c.accel_I.shape, limits.v_max),
+        limits.a_max * period * np.maximum(c.accel_I, c.jerk_I),
+        limits.j_max * period ** 2 * c.accel_I * c.jerk_I,
+        limits.a_dec * period * np.maximum(c.accel_II, c.jerk_II),
+        limits.j_dec * period ** 2 * c.accel_II * c.jerk_II,
+    ])
+
+
+def min_rectangle(displacement: np.ndarray, counts: BoxCounts, limits: MoveLimits,
+                  period: float) -> np.ndarray:
+    """The shortest rectangle (in samples) for each cable with these counts.
+
+    The rectangle must cover the rising edge's two boxes (m0 ≥ m_aI + m_jI, so that no two jerk
+    pulses overlap) and be long enough that the height stays under the cap:
+    Σ v·t_s = h·t_s·(m0 + (m_aII + m_jII − m_aI − m_jI)/2) = D.
+    """
+    cap = _height_cap(counts, limits, period)
+    offset = 0.5 * (counts.fall - counts.rise)
+    needed = np.ceil(np.abs(displacement) / (period * cap) - offset - 1e-9)
+    return np.maximum(counts.rise, needed).astype(np.int64)
+
+
+def realize(displacement: np.ndarray, counts: BoxCounts, limits: MoveLimits, period: float,
+            rectangle: np.ndarray | None = None, n_samples: int | None = None) -> SampledPlan:
+    """A sampled plan with these counts: each rectangle as short as allowed unless given.
+
+    ``n_samples`` forces the profile length (time synchronization): each cable's rectangle is
+    stretched so that it ends on the last sample. The height follows from the sum (Eq. 10).
+    """
+    d = np.asarray(displacement, dtype=float)
+    shortest = min_rectangle(d, counts, limits, period)
+    m0 = shortest if rectangle is None else np.asarray(rectangle, dtype=np.int64)
+    if np.any(m0 < shortest):
+        raise ValueError("rectangle shorter than the limits allow")
+    moving = d != 0
+    if n_samples is not None:
+        m0 = np.where(moving, n_samples - counts.tail, m0)
+        if np.any((m0 < shortest) & moving):
+            raise ValueError("n_samples too short for these counts")
+    total = int(np.max(np.where(moving, m0 + counts.tail, 1)))
+    if n_samples is not None:
+        total = max(total, n_samples)
+    if total * d.size > MAX_PROFILE_VALUES:
+        raise InputError(f"the profile would have {total:,} samples for {d.size} cables; "
+                         "lower --rate or check the displacements (they are in mm)")
+    s = m0 + 0.5 * (counts.fall - counts.rise)
+    height = np.where(moving, d / (period * s), 0.0)
+    return SampledPlan(d, height, m0, counts, period, total)
+
+
+def _edge_cdf(boxes: tuple[int, ...]) -> np.ndarray:
+    """Cumulative of the moving-average kernel of these boxes, ending at exactly 1."""
+    kernel = np.ones(1, dtype=np.int64)
+    for m in boxes:
+        kernel = np.convolve(kernel, np.ones(m, dtype=np.int64))
+    cdf = np.cumsum(kernel)
+    return np.concatenate(([0.0], cdf / cdf[-1]))
+
+
+def velocity_samples(plan: SampledPlan) -> np.ndarray:
+    """Offline generator: all velocity samples at once, shape (n_samples, n_cables).
+
+    Cables that share counts and rectangle (every cable under phase synchronization) share
+    one unit-height shape.
+    """
+    n, c = plan.n_samples, plan.n_cables
+    v = np.zeros((n, c))
+    k = np.arange(n) - 1
+    shapes: dict[tuple, np.ndarray] = {}
+    for i in range(c):
+        if plan.displacement[i] == 0:
+            continue
+        m0 = int(plan.rectangle[i])
+        key = (plan.counts.rising_edge(i), plan.counts.falling_edge(i), m0)
+        shape = shapes.get(key)
+        if shape is None:
+            rise, fall = _edge_cdf(key[0]), _edge_cdf(key[1])
+            shape = (rise[np.clip(k + 1, 0, rise.size - 1)]
+                     - fall[np.clip(k - m0 + 1, 0, fall.size - 1)])
+            shapes[key] = shape
+        v[:, i] = plan.height[i] * shape
+    return v
+
+
+def derive(velocity: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Position, acceleration and jerk of velocity samples (sample 0 at rest)."""
+    position = np.cumsum(velocity, axis=0) * period
+    acceleration = np.diff(velocity, axis=0, prepend=0.0) / period
+    jerk = np.diff(acceleration, axis=0, prepend=0.0) / period
+    return position, acceleration, jerk
+
+
+class OnlineProfileGenerator:
+    """Online generator: one sample per call, O(1) work per cable (Eqs. 10 and 19).
+
+    Every edge of every cable is a lane: a unit step (at sample 0 for the rising edge, at the
+    rectangle's end for the falling edge) passed through its cascade of recursive moving
+    averages; a cable's velocity is its height times (rising lane − falling lane). A stage
+    reads its input m samples back from a ring buffer. This is what the 1 kHz loop calls.
+    """
+
+    def __init__(self, plan: SampledPlan):
+        n = plan.n_cables
+        c = plan.counts
+        self.plan = plan
+        self.period = plan.period
+        self._height = np.where(plan.displacement != 0, plan.height, 0.0)
+        self._start = np.concatenate([np.zeros(n, dtype=np.int64), plan.rectangle])
+        stages = [np.concatenate([c.accel_I, c.accel_II]),
+                  np.concatenate([c.jerk_I, c.jerk_II]),
+                  np.concatenate([c.extra, c.extra])]
+        # a one-sample moving average is the identity: leave such stages out
+        stages = [stages[0]] + [m for m in stages[1:] if np.any(m > 1)]
+        self._end = self._start + stages[0]
+        self._inv = [1.0 / m for m in stages]
+        self._delay = stages[1:]
+        self._rings = [np.zeros((2 * n, int(m.max()))) for m in stages[1:]]
+        self._lanes = np.arange(2 * n)
+        self._n = n
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to sample 0 (at rest)."""
+        n = self._n
+        self.index = 0
+        self._y = [np.zeros(2 * n) for _ in self._inv]
+        for ring in self._rings:
+            ring[:] = 0.0
+        self.position = np.zeros(n)
+        self.velocity = np.zeros(n)
+        self.acceleration = np.zeros(n)
+        self.jerk = np.zeros(n)
+
+    @property
+    def done(self) -> bool:
+        return self.index >= self.plan.n_samples - 1
+
+    def step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Advance one sample; returns (position, velocity, acceleration, jerk) per cable."""
+        self.index += 1
+        k = self.index - 1  # the recursion's sample index
+        y = self._y
+        # Eq. 10, first stage: the input is a unit step, so its delayed value needs no memory
+        y[0] = y[0] + ((k >= self._start) & (k < self._end)) * self._inv[0]
+        for s, ring in enumerate(self._rings):
+            size = ring.shape[1]
+            old = ring[self._lanes, (k - self._delay[s]) % size]
+            ring[:, k % size] = y[s]
+            y[s + 1] = y[s + 1] + (y[s] - old) * self._inv[s + 1]
+        out = y[-1]
+        v = self._height * (out[: self._n] - out[self._n:])
+        rate = 1.0 / self.period
+        a = (v - self.velocity) * rate
+        self.jerk = (a - self.acceleration) * rate
+        self.acceleration = a
+        self.velocity = v
+        self.position = self.position + v * self.period
+        return self.position, self.velocity, self.acceleration, self.jerk
+
+
+def check_rate(limits: MoveLimits, period: float) -> None:
+    """A rate must resolve the jerk phase: a_max/j_max (each side) must span ≥ one sample."""
+    shortest = min(limits.a_max / limits.j_max, limits.a_dec / limits.j_dec)
+    if shortest < period * (1 - 1e-9):
+        need = math.ceil(1.0 / shortest)
+        raise InputError(
+            f"a rate of {1 / period:g} Hz is too low for the limits: the jerk phase "
+            f"a_max/j_max = {shortest:g} s is shorter than one sample ({period:g} s); "
+            f"use a rate of at least {need} Hz or a lower j_max")

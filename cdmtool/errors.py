@@ -1,0 +1,50 @@
+"""The project's exceptions and their exit codes, in one place.
+
+Every error a user can cause is a :class:`CdmError`; the CLI prints ``error: <message>`` and
+exits with the class's ``exit_code``. Anything else is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+
+class CdmError(Exception):
+    """Root of every error a user can cause."""
+
+    exit_code = 1
+
+
+class InputError(CdmError, ValueError):
+    """A value given on the command line or in a job file is invalid (NaN, ≤ 0, unknown key…)."""
+
+    exit_code = 3
+
+
+class ConfigError(CdmError):
+    """The configuration file cannot be read, is not TOML, or holds an unknown or bad key."""
+
+    exit_code = 4
+
+
+class FileError(CdmError, OSError):
+    """A file cannot be read or written."""
+
+    exit_code = 5
+
+
+class ModelError(CdmError):
+    """The arm model cannot do what was asked (target out of reach, no equilibrium)."""
+
+    exit_code = 6
+
+
+#: Exit codes as documented in the README (kept here so the docs test can compare).
+EXIT_CODES: dict[int, str] = {
+    0: "success",
+    1: "internal error (a bug: please report it with the output of --debug)",
+    2: "usage error: unknown option, missing argument, wrong type on the command line",
+    InputError.exit_code: "invalid input: a value or a job file is out of range, not finite or malformed",
+    ConfigError.exit_code: "configuration error: the --config file is unreadable, not TOML, or has an unknown or bad key",
+    FileError.exit_code: "file error: an input cannot be read or an output cannot be written",
+    ModelError.exit_code: "model error: the arm cannot reach the target or has no equilibrium",
+    130: "interrupted (Ctrl-C)",
+}
