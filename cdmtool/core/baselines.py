@@ -14,7 +14,7 @@ import dataclasses
 import numpy as np
 import ruckig
 
-from cdmtool.core.move import SYNC_MODES, check_rate_hz
+from cdmtool.core.move import check_rate_hz, check_sync
 from cdmtool.core.params import check_params, positive
 from cdmtool.core.planning import MoveLimits, as_displacements, case_names
 from cdmtool.core.profile import Profile
@@ -35,8 +35,7 @@ def ruckig_input(displacement: np.ndarray, limits: MoveLimits, sync: str = "phas
     ruckig has one jerk limit per DoF; the deceleration limit a_max/K_a goes to
     min_acceleration or max_acceleration depending on the move's direction.
     """
-    if sync not in SYNC_MODES:
-        raise InputError(f"sync must be one of {', '.join(SYNC_MODES)} (got {sync!r})")
+    check_sync(sync)
     n = displacement.size
     inp = ruckig.InputParameter(n)
     inp.current_position = [0.0] * n
@@ -81,7 +80,7 @@ def ruckig_profile(displacement: object, limits: MoveLimits, rate_hz: float = 10
         p, v, a = trajectory.at_time(min(i * period, trajectory.duration))
         position[i], velocity[i], acceleration[i] = p, v, a
     jerk = np.diff(acceleration, axis=0, prepend=0.0) / period
-    details = {"planner": "ruckig", "sync": sync, "discrete_duration_s": trajectory.duration}
+    details = {"sync": sync, "discrete_duration_s": trajectory.duration}
     if limits.k_j != 1.0:
         details["notes"] = ["ruckig has one jerk limit per DoF: K_j is ignored, both sides use j_max"]
     return Profile("ruckig", period, position, velocity, acceleration, jerk, d,
@@ -97,7 +96,7 @@ class JacobianSettings:
     max_duration: float = positive(600.0, "s", "give up if the cables have not converged by then")
 
     def __post_init__(self) -> None:
-        check_params(self, "jacobian.")
+        check_params(self)
 
 
 def jacobian_profile(displacement: object, limits: MoveLimits, rate_hz: float = 1000.0,
@@ -127,11 +126,11 @@ def jacobian_profile(displacement: object, limits: MoveLimits, rate_hz: float = 
         x = x + v * period
         position.append(x)
         velocity.append(v)
-    # at rest: one sample with zero velocity, one with zero acceleration
-    position += [x, x]
-    velocity += [np.zeros(d.size)] * 2
+    # to rest: zero velocity, then zero acceleration, then zero jerk
+    position += [x, x, x]
+    velocity += [np.zeros(d.size)] * 3
     vel = np.array(velocity)
     _, acceleration, jerk = derive(vel, period)
     return Profile("jacobian", period, np.array(position), vel, acceleration, jerk, d,
-                   case_names(d, limits), details={"planner": "jacobian", "gain_per_s": settings.gain,
+                   case_names(d, limits), details={"gain_per_s": settings.gain,
                             "tolerance_mm": settings.tolerance})

@@ -32,10 +32,24 @@ def check_rate_hz(rate_hz: float) -> float:
     return 1.0 / float(rate_hz)
 
 
-def synchronized_plan(displacement: np.ndarray, limits: MoveLimits, sync: str) -> ContinuousPlan:
-    """Continuous plans of all cables under a synchronization mode."""
+def check_sync(sync: str) -> None:
     if sync not in SYNC_MODES:
         raise InputError(f"sync must be one of {', '.join(SYNC_MODES)} (got {sync!r})")
+
+
+def check_suppress_hz(frequency: float, rate_hz: float) -> None:
+    """A vibration frequency must be finite, > 0 and below half the sample rate."""
+    if isinstance(frequency, bool) or not isinstance(frequency, (int, float)) \
+            or not (math.isfinite(frequency) and frequency > 0):
+        raise InputError(f"suppress_hz must be a finite frequency > 0 Hz (got {frequency})")
+    if frequency >= 0.5 * rate_hz:
+        raise InputError(f"suppress_hz {frequency:g} must be below half the rate "
+                         f"({0.5 * rate_hz:g} Hz)")
+
+
+def synchronized_plan(displacement: np.ndarray, limits: MoveLimits, sync: str) -> ContinuousPlan:
+    """Continuous plans of all cables under a synchronization mode."""
+    check_sync(sync)
     fastest = plan_moves(displacement, limits)
     if sync == "none" or displacement.size == 1 or not displacement.any():
         return fastest
@@ -132,11 +146,7 @@ def _suppress(plan: ContinuousPlan, base: SampledPlan, limits: MoveLimits, perio
               sync: str, frequency: float) -> tuple[ContinuousPlan, SampledPlan, dict]:
     """The candidate with the fewest samples whose spectrum is zero at ``frequency``."""
     rate = 1.0 / period
-    if not (math.isfinite(frequency) and frequency > 0):
-        raise InputError(f"--suppress-hz must be a finite frequency > 0 (got {frequency})")
-    if frequency >= 0.5 * rate:
-        raise InputError(f"--suppress-hz {frequency:g} must be below half the rate "
-                         f"({0.5 * rate:g} Hz)")
+    check_suppress_hz(frequency, rate)
     tried = []
     for cand in _suppression_candidates(plan.boxes, frequency):
         cplan = plan_with_boxes(plan.displacement, cand.boxes, limits)
@@ -167,7 +177,7 @@ def plan_move(displacement: object, limits: MoveLimits, rate_hz: float = 1000.0,
     check_rate(limits, period)
     plan = synchronized_plan(d, limits, sync)
     sampled = _sample(plan, _counts(plan.boxes, period), limits, period, sync)
-    details: dict = {"planner": "convolution", "sync": sync}
+    details: dict = {"sync": sync}
     if suppress_hz is not None:
         plan, sampled, details["suppression"] = _suppress(plan, sampled, limits, period, sync,
                                                           suppress_hz)

@@ -79,9 +79,9 @@ def _check_number(name: str, x: Any, spec: ParamSpec) -> None:
     lo, hi = spec.minimum, spec.maximum
     if lo is not None and (x <= lo if spec.exclusive else x < lo):
         op = ">" if spec.exclusive else "≥"
-        raise InputError(f"{name} must be {op} {_fmt(lo, spec.unit)} (got {_fmt(x, spec.unit)})")
+        raise InputError(f"{name} must be {op} {_fmt(lo, spec.unit)} (got {x:g})")
     if hi is not None and x > hi:
-        raise InputError(f"{name} must be ≤ {_fmt(hi, spec.unit)} (got {_fmt(x, spec.unit)})")
+        raise InputError(f"{name} must be ≤ {_fmt(hi, spec.unit)} (got {x:g})")
 
 
 def check_value(name: str, value: Any, spec: ParamSpec | None) -> None:

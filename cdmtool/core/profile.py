@@ -12,7 +12,8 @@ import numpy as np
 class Profile:
     """Sampled cable motion: arrays of shape (n_samples, n_cables), cables in mm.
 
-    Sample 0 is at t = 0 and at rest; the samples are spaced by ``period``.
+    Sample 0 is at t = 0 and at rest; the samples are spaced by ``period``; the last sample is
+    at rest too (zero velocity, acceleration and jerk).
     """
 
     method: str
@@ -47,7 +48,8 @@ class Profile:
 
     @property
     def duration(self) -> float:
-        return (self.n_samples - 1) * self.period
+        """Time of the last sample in motion, over all cables."""
+        return float(self.cable_durations().max())
 
     def cable_durations(self) -> np.ndarray:
         """Time of each cable's last sample in motion (velocity, acceleration or jerk ≠ 0)."""

@@ -7,8 +7,9 @@ rounded up and the height is lowered until every limit holds, checked on the sam
 (acceleration and jerk as first and second differences of the velocity samples).
 
 Sample 0 is the state at rest at t = 0; sample i holds the velocity over ((i−1)·t_s, i·t_s], so
-position[i] = t_s·Σ_{k≤i} velocity[k], acceleration and jerk are backward differences, and the
-last sample is again at rest with zero acceleration.
+position[i] = t_s·Σ_{k≤i} velocity[k] and acceleration and jerk are backward differences. The
+motion ends at the sample where the acceleration returns to zero; one more sample, entirely at
+rest, closes the profile.
 """
 
 from __future__ import annotations
@@ -93,13 +94,14 @@ class SampledPlan:
 
     @property
     def cable_samples(self) -> np.ndarray:
-        """Samples each cable needs (the rest of the profile holds it at rest)."""
+        """Samples each cable is in motion, counting sample 0 (afterwards it is at rest)."""
         moving = self.displacement != 0
         return np.where(moving, self.rectangle + self.counts.tail, 1)
 
     @property
     def duration(self) -> float:
-        return (self.n_samples - 1) * self.period
+        """Time of the last sample in motion (the profile has one more sample, at rest)."""
+        return (self.n_samples - 2) * self.period
 
 
 def _height_cap(counts: BoxCounts, limits: MoveLimits, period: float) -> np.ndarray:
@@ -138,7 +140,7 @@ def realize(displacement: np.ndarray, counts: BoxCounts, limits: MoveLimits, per
     """A sampled plan with these counts: each rectangle as short as allowed unless given.
 
     ``n_samples`` forces the profile length (time synchronization): each cable's rectangle is
-    stretched so that it ends on the last sample. The height follows from the sum (Eq. 10).
+    stretched so that all end together. The height follows from the sum (Eq. 10).
     """
     d = np.asarray(displacement, dtype=float)
     shortest = min_rectangle(d, counts, limits, period)
@@ -147,14 +149,15 @@ def realize(displacement: np.ndarray, counts: BoxCounts, limits: MoveLimits, per
         raise ValueError("rectangle shorter than the limits allow")
     moving = d != 0
     if n_samples is not None:
-        m0 = np.where(moving, n_samples - counts.tail, m0)
+        m0 = np.where(moving, n_samples - 1 - counts.tail, m0)
         if np.any((m0 < shortest) & moving):
             raise ValueError("n_samples too short for these counts")
-    total = int(np.max(np.where(moving, m0 + counts.tail, 1)))
+    total = int(np.max(np.where(moving, m0 + counts.tail, 1))) + 1
     if n_samples is not None:
         total = max(total, n_samples)
     if total * d.size > MAX_PROFILE_VALUES:
-        raise InputError(f"the profile would have {total:,} samples for {d.size} cables; "
+        cables = f"{d.size} cable" + ("s" if d.size != 1 else "")
+        raise InputError(f"the profile would have {total:,} samples for {cables}; "
                          "lower --rate or check the displacements (they are in mm)")
     s = m0 + 0.5 * (counts.fall - counts.rise)
     height = np.where(moving, d / (period * s), 0.0)

@@ -1,0 +1,120 @@
+"""What every subcommand shares: the application object, option bundles, output helpers."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+import click
+
+from cdmtool.errors import InputError
+
+
+@dataclasses.dataclass
+class App:
+    """State shared by the subcommands: the --config file, loaded on first use, and --debug."""
+
+    config_path: str | None = None
+    debug: bool = False
+    _config: Any = None
+
+    @property
+    def config(self):
+        if self._config is None:
+            from cdmtool.io.config import load_config
+
+            self._config = load_config(self.config_path)
+        return self._config
+
+
+pass_app = click.make_pass_decorator(App, ensure=True)
+
+
+class FloatList(click.ParamType):
+    """A comma-separated list of numbers, e.g. ``10,-5,2.5``."""
+
+    name = "X[,X…]"
+
+    def convert(self, value: Any, param: Any, ctx: Any) -> tuple[float, ...]:
+        if isinstance(value, tuple):
+            return value
+        try:
+            return tuple(float(x) for x in str(value).replace(" ", "").split(",") if x != "")
+        except ValueError:
+            self.fail(f"{value!r} is not a comma-separated list of numbers", param, ctx)
+
+
+class NameList(click.ParamType):
+    """A comma-separated list of names out of ``choices``."""
+
+    name = "NAME[,NAME…]"
+
+    def __init__(self, choices: Sequence[str]):
+        self.choices = tuple(choices)
+
+    def convert(self, value: Any, param: Any, ctx: Any) -> tuple[str, ...]:
+        if isinstance(value, tuple):
+            return value
+        names = tuple(x for x in str(value).replace(" ", "").split(",") if x)
+        for n in names:
+            if n not in self.choices:
+                self.fail(f"{n!r} is not one of {', '.join(self.choices)}", param, ctx)
+        return names
+
+    def shell_complete(self, ctx: Any, param: Any, incomplete: str) -> list:
+        from click.shell_completion import CompletionItem
+
+        head, _, last = incomplete.rpartition(",")
+        prefix = head + "," if head else ""
+        return [CompletionItem(prefix + c) for c in self.choices if c.startswith(last)]
+
+
+def json_option(f: Callable) -> Callable:
+    return click.option("--json", "as_json", is_flag=True,
+                        help="Print one JSON object on stdout instead of a table "
+                             "(fields in the README).")(f)
+
+
+@contextlib.contextmanager
+def named_as_options(names: dict[str, str]) -> Iterator[None]:
+    """Re-raise InputErrors whose message starts with a parameter name under its option name."""
+    try:
+        yield
+    except InputError as e:
+        message = str(e)
+        for name, option in names.items():
+            if message.startswith((name + " ", name + "[")):
+                raise InputError(option + message[len(name):]) from None
+        raise
+
+
+def emit_json(obj: Any) -> None:
+    from cdmtool.io.profiles import jsonable
+
+    click.echo(json.dumps(jsonable(obj), indent=2, ensure_ascii=False))
+
+
+def _cell(value: Any, fmt: str) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and fmt:
+        return format(value, fmt)
+    return str(value)
+
+
+def format_table(rows: Sequence[dict[str, Any]], columns: Sequence[tuple[str, str, str]]) -> str:
+    """Rows as an aligned text table; columns are (key, header, number format)."""
+    cells = [[header for _, header, _ in columns]]
+    cells += [[_cell(row.get(key), fmt) for key, _, fmt in columns] for row in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(columns))]
+    lines = ["  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in
+                       enumerate(zip(r, widths))).rstrip() for r in cells]
+    return "\n".join(lines)
+
+
+def note(message: str) -> None:
+    """A progress or result message for the person at the shell (stderr, not the data)."""
+    click.echo(message, err=True)

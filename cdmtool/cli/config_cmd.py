@@ -1,0 +1,36 @@
+"""``cdmtool config``: the effective configuration."""
+
+from __future__ import annotations
+
+import click
+
+from cdmtool.cli.common import App, emit_json, json_option, pass_app
+
+
+@click.group("config")
+def config_group() -> None:
+    """Show the configuration (built-in defaults, updated by --config FILE)."""
+
+
+@config_group.command("show")
+@json_option
+@pass_app
+def show(app: App, as_json: bool) -> None:
+    """Print the effective configuration as documented TOML (or JSON).
+
+    Every key has a comment with its meaning and unit. Save the output, keep the keys you
+    change, and pass the file with `cdmtool --config FILE`.
+
+    \b
+    Examples:
+      cdmtool config show > lab.toml
+      cdmtool --config lab.toml config show --json
+    """
+    from cdmtool.io.config import to_dict, to_toml
+
+    if as_json:
+        emit_json(to_dict(app.config))
+    else:
+        source = app.config_path or "built-in defaults"
+        click.echo(f"# cdmtool configuration ({source})\n")
+        click.echo(to_toml(app.config))

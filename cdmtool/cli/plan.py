@@ -1,0 +1,254 @@
+"""``cdmtool plan``: cable velocity profiles by convolutional dynamic-jerk planning."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import click
+
+from cdmtool.cli.common import App, FloatList, NameList, emit_json, format_table, json_option, \
+    named_as_options, note, pass_app
+from cdmtool.core.move import SYNC_MODES
+from cdmtool.core.planners import METHODS
+
+#: parameter name → the option that sets it (so errors name what the user typed)
+OPTION_NAMES = {
+    "v_max": "--vmax", "a_max": "--amax", "j_max": "--jmax", "k_a": "--ka", "k_j": "--kj",
+    "rate": "--rate", "suppress_hz": "--suppress-hz", "sync": "--sync",
+}
+
+CABLE_COLUMNS = (
+    ("cable", "cable", "02d"),
+    ("displacement_mm", "D [mm]", ".4f"),
+    ("case", "case", ""),
+    ("duration_s", "duration [s]", ".3f"),
+    ("peak_velocity_mm_s", "peak v [mm/s]", ".4f"),
+    ("peak_acceleration_mm_s2", "peak a [mm/s²]", ".4g"),
+    ("peak_jerk_mm_s3", "peak j [mm/s³]", ".4g"),
+    ("final_position_error_mm", "end error [mm]", ".2e"),
+)
+
+
+def limit_options(f: Callable) -> Callable:
+    """--vmax --amax --jmax --ka --kj --rate --sync --suppress-hz; defaults from the config."""
+    options = [
+        click.option("--vmax", type=float, metavar="MM_S", help="Maximum cable velocity [mm/s]."),
+        click.option("--amax", type=float, metavar="MM_S2", help="Maximum acceleration [mm/s²]."),
+        click.option("--jmax", type=float, metavar="MM_S3", help="Maximum jerk [mm/s³]."),
+        click.option("--ka", type=float, metavar="K",
+                     help="Deceleration coefficient K_a: deceleration ≤ amax/K_a (Eq. 13)."),
+        click.option("--kj", type=float, metavar="K",
+                     help="Jerk coefficient K_j: deceleration-side jerk ≤ jmax/K_j (Eq. 14)."),
+        click.option("--rate", type=float, metavar="HZ", help="Sample rate [Hz] (default 1000)."),
+        click.option("--sync", type=click.Choice(SYNC_MODES),
+                     help="phase: same phase times (straight line in cable space; default); "
+                          "time: same end time; none: each cable time-optimal."),
+        click.option("--suppress-hz", type=float, metavar="HZ",
+                     help="Shape the boxes so the profile's spectrum is zero at this "
+                          "frequency (a vibration mode of the arm)."),
+    ]
+    for option in reversed(options):
+        f = option(f)
+    return f
+
+
+def build_request(app: App, displacements: list[float], vmax: float | None, amax: float | None,
+                  jmax: float | None, ka: float | None, kj: float | None, rate: float | None,
+                  sync: str | None, suppress_hz: float | None):
+    """The move request from the options, the config filling what they leave out."""
+    import dataclasses
+
+    from cdmtool.core.planners import MoveRequest
+
+    settings = app.config.planner
+    given = {"v_max": vmax, "a_max": amax, "j_max": jmax, "k_a": ka, "k_j": kj}
+    with named_as_options(OPTION_NAMES):
+        limits = dataclasses.replace(settings.limits,
+                                     **{k: v for k, v in given.items() if v is not None})
+        return MoveRequest(displacements, limits, settings.rate_hz if rate is None else rate,
+                           sync or settings.sync, suppress_hz, settings.jacobian)
+
+
+def move_summary(main, others: dict) -> dict[str, Any]:
+    summary = main.summary()
+    if others:
+        summary["comparison"] = {name: p.summary() for name, p in others.items()}
+    return summary
+
+
+def _headline(summary: dict[str, Any]) -> str:
+    text = f"{summary['method']}: {summary['duration_s']:.3f} s at {summary['rate_hz']:g} Hz"
+    if summary.get("continuous_duration_s") is not None:
+        text += f" (continuous {summary['continuous_duration_s']:.6f} s)"
+    if "sync" in summary:
+        text += f", {summary['sync']} sync"
+    sup = summary.get("suppression")
+    if sup:
+        text += (f"\nsuppressing {sup['frequency_hz']:g} Hz with the {sup['box']} box "
+                 f"(notch {sup['notch_hz']:.4g} Hz, {sup['attenuation_db']:.1f} dB, "
+                 f"costs {sup['duration_cost_s']:.3f} s)")
+    for text_note in summary.get("notes", []):
+        text += f"\nnote: {text_note}"
+    return text
+
+
+def print_summary(summary: dict[str, Any]) -> None:
+    click.echo(_headline(summary))
+    click.echo(format_table(summary["cables"], CABLE_COLUMNS))
+    for name, other in summary.get("comparison", {}).items():
+        click.echo("")
+        click.echo(_headline(other))
+        click.echo(format_table(other["cables"], CABLE_COLUMNS))
+
+
+def _write_outputs(main, others: dict, limits, output: Path | None, plot: Path | None,
+                   title: str) -> list[Path]:
+    from cdmtool.io.figures import plot_profiles
+    from cdmtool.io.profiles import profile_metadata, write_profile
+
+    written: list[Path] = []
+    if output is not None:
+        written += write_profile(main, output, profile_metadata(main, limits))
+    if plot is not None:
+        written.append(plot_profiles([main, *others.values()], plot, title))
+    return written
+
+
+def _check_outputs(output: Path | None, plot: Path | None) -> None:
+    """Refuse bad output names before planning, so that nothing is half written."""
+    from cdmtool.io.figures import check_figure_path
+    from cdmtool.io.profiles import check_profile_path
+
+    if output is not None:
+        check_profile_path(output)
+    if plot is not None:
+        check_figure_path(plot)
+
+
+@click.group("plan")
+def plan_group() -> None:
+    """Plan jerk-limited cable velocity profiles (convolutional dynamic-jerk planning)."""
+
+
+@plan_group.command("move")
+@click.option("-d", "--displacement", "displacements", type=FloatList(), multiple=True,
+              metavar="D[,D…]",
+              help="Cable displacements in mm, one per cable, either sign; comma-separated, "
+                   "and the option may be repeated (cables 01, 02, … in order).")
+@limit_options
+@click.option("--method", type=click.Choice(METHODS), default="convolution", show_default=True,
+              help="Planner of the profile written with -o.")
+@click.option("--compare", type=NameList(METHODS), default="", metavar="METHOD[,METHOD…]",
+              help="Also plan with these methods (ruckig, jacobian) and report them beside it.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path),
+              metavar="PROFILE.csv", help="Write the profile (CSV) and its JSON sidecar.")
+@click.option("--plot", type=click.Path(dir_okay=False, path_type=Path), metavar="FIG.png",
+              help="Draw velocity, acceleration and jerk of every cable (the paper's Fig. 5).")
+@json_option
+@pass_app
+def move(app: App, displacements: tuple[tuple[float, ...], ...], vmax, amax, jmax, ka, kj,
+         rate, sync, suppress_hz, method: str, compare: tuple[str, ...], output: Path | None,
+         plot: Path | None, as_json: bool) -> None:
+    """Plan one move of one or more cables.
+
+    The four displacement cases of the paper (ultra-long, long, medium, short) follow from the
+    displacement and the limits; limits left out come from the config (`cdmtool config show`).
+
+    \b
+    Examples:
+      cdmtool plan move -d 10
+      cdmtool plan move -d 10,-5,2.5 --ka 2 --compare ruckig,jacobian --plot fig5.png
+      cdmtool plan move -d 3,-1.5,-1.5 -d 0,0,0 --sync time -o move.csv --json
+    """
+    from cdmtool.core.planners import plan_and_compare
+    from cdmtool.errors import InputError
+
+    cables = [x for group in displacements for x in group]
+    if not cables:
+        raise InputError("give the cable displacements with -d/--displacement D[,D…] (mm)")
+    _check_outputs(output, plot)
+    request = build_request(app, cables, vmax, amax, jmax, ka, kj, rate, sync, suppress_hz)
+    with named_as_options(OPTION_NAMES):
+        main, others = plan_and_compare(method, compare, request)
+    written = _write_outputs(main, others, request.limits, output, plot,
+                             f"{len(cables)}-cable move")
+    summary = move_summary(main, others)
+    if as_json:
+        emit_json(summary)
+    else:
+        print_summary(summary)
+    for path in written:
+        note(f"wrote {path}")
+
+
+SUMMARY_FIELDS = ("move", "method", "cable", "displacement_mm", "case", "duration_s",
+                  "peak_velocity_mm_s", "peak_acceleration_mm_s2", "peak_jerk_mm_s3",
+                  "final_position_error_mm")
+
+
+def _summary_rows(name: str, summary: dict[str, Any]) -> list[dict[str, Any]]:
+    rows = []
+    for s in [summary, *summary.get("comparison", {}).values()]:
+        rows += [{"move": name, "method": s["method"], **c} for c in s["cables"]]
+    return rows
+
+
+@plan_group.command("batch")
+@click.argument("job", type=click.Path(dir_okay=False, path_type=Path), metavar="JOB.toml")
+@click.option("-o", "--output-dir", type=click.Path(file_okay=False, path_type=Path),
+              metavar="DIR", help="Where the profiles go (default: out/<job name>).")
+@click.option("--plot", is_flag=True, help="Also draw a figure per move (DIR/<move>.png).")
+@json_option
+@pass_app
+def batch(app: App, job: Path, output_dir: Path | None, plot: bool, as_json: bool) -> None:
+    """Plan every move of a job file: one profile per move and a summary CSV.
+
+    The job file is TOML: optional [defaults], then one [[move]] table per move with a name,
+    its displacements (mm) and optional limits and options (see profiles/*.toml and the
+    README). Everything is checked before the first profile is written.
+
+    \b
+    Examples:
+      cdmtool plan batch profiles/cases.toml -o out/cases --plot
+      cdmtool plan batch jobs.toml --json > report.json
+    """
+    from cdmtool.core.planners import plan_and_compare
+    from cdmtool.io.files import write_text
+    from cdmtool.io.jobs import load_job
+
+    jobs = load_job(job, app.config.planner)
+    out = output_dir if output_dir is not None else Path("out") / job.stem
+    rows: list[dict[str, Any]] = []
+    reports = []
+    many = len(jobs) >= 10
+    progress = click.progressbar(jobs, label=f"planning {len(jobs)} moves",
+                                 file=click.get_text_stream("stderr")) if many \
+        else contextlib.nullcontext(jobs)
+    with progress as items:
+        for entry in items:
+            main, others = plan_and_compare(entry.method, entry.compare, entry.request)
+            written = _write_outputs(main, others, entry.request.limits,
+                                     out / f"{entry.name}.csv",
+                                     out / f"{entry.name}.png" if plot else None, entry.name)
+            summary = move_summary(main, others)
+            rows += _summary_rows(entry.name, summary)
+            reports.append({"name": entry.name, "files": [str(p) for p in written], **summary})
+            if not as_json and not many:
+                click.echo(f"[{entry.name}] " + _headline(summary))
+                click.echo(format_table(summary["cables"], CABLE_COLUMNS) + "\n")
+    table = io.StringIO()
+    writer = csv.DictWriter(table, fieldnames=SUMMARY_FIELDS, extrasaction="ignore",
+                            lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    summary_path = out / "summary.csv"
+    write_text(summary_path, table.getvalue())
+    if as_json:
+        emit_json({"job": str(job), "output_dir": str(out), "summary_csv": str(summary_path),
+                   "moves": reports})
+    note(f"wrote {len(jobs)} profiles and {summary_path}")

@@ -1,0 +1,174 @@
+"""The configuration: TOML in, validated parameter dataclasses out, and back to TOML.
+
+The built-in defaults are the lab's prototype (the dataclasses' defaults). A config file only
+needs the keys it changes; an unknown key is an error that names it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import json
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from cdmtool.core.baselines import JacobianSettings
+from cdmtool.core.move import SYNC_MODES
+from cdmtool.core.params import check_params, param, positive, spec_of
+from cdmtool.core.planning import MoveLimits
+from cdmtool.errors import ConfigError, FileError, InputError
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerSettings:
+    """Defaults of ``cdmtool plan`` (each can be overridden per command or per job)."""
+
+    rate_hz: float = positive(1000.0, "Hz", "sample rate of planned profiles (the C610 loop runs at 1 kHz)")
+    sync: str = param("phase", "", "how the cables of one move are synchronized: phase (same phase "
+                      "times, scaled heights), time (same end time) or none", choices=SYNC_MODES)
+    limits: MoveLimits = MoveLimits()
+    jacobian: JacobianSettings = JacobianSettings()
+
+    def __post_init__(self) -> None:
+        check_params(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Everything cdmtool can be configured with; ``cdmtool config show`` prints it."""
+
+    planner: PlannerSettings = PlannerSettings()
+
+
+def _suggest(key: str, known: list[str]) -> str:
+    close = difflib.get_close_matches(key, known, n=1)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def _coerce(name: str, value: Any, default: Any, error: type[Exception]) -> Any:
+    """A TOML value converted to the type of the parameter's default."""
+    if isinstance(default, bool):
+        if isinstance(value, bool):
+            return value
+    elif isinstance(default, float):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+    elif isinstance(default, int):
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif isinstance(default, str):
+        if isinstance(value, str):
+            return value
+    elif isinstance(default, tuple):
+        if isinstance(value, list):
+            item = default[0] if default else 0.0
+            return tuple(_coerce(f"{name}[{i}]", x, item, error) for i, x in enumerate(value))
+    kind = type(default).__name__ if not isinstance(default, tuple) else "list"
+    kind = {"float": "number", "int": "integer", "str": "string", "bool": "boolean"}.get(kind, kind)
+    raise error(f"{name} must be a {kind} (got {value!r})")
+
+
+def build(cls: type, data: dict[str, Any], prefix: str = "", error: type[Exception] = ConfigError,
+          base: Any = None) -> Any:
+    """An instance of the parameter dataclass ``cls`` from a (nested) mapping.
+
+    Keys missing from ``data`` keep the value in ``base`` (the defaults if not given); an
+    unknown key, a value of the wrong type or a value out of range raises ``error`` naming
+    the dotted key.
+    """
+    base = cls() if base is None else base
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    changes = {}
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if key not in fields:
+            raise error(f"unknown key '{name}'{_suggest(key, list(fields))}")
+        current = getattr(base, key)
+        if dataclasses.is_dataclass(current):
+            if not isinstance(value, dict):
+                raise error(f"{name} must be a table of keys (got {value!r})")
+            changes[key] = build(type(current), value, name + ".", error, current)
+        else:
+            changes[key] = _coerce(name, value, current, error)
+    try:
+        return dataclasses.replace(base, **changes)
+    except InputError as e:
+        message = str(e)
+        raise error(message if message.startswith(prefix) else prefix + message) from None
+
+
+def load_config(path: str | Path | None) -> Config:
+    """The built-in defaults, updated by the TOML file at ``path`` (if any)."""
+    if path is None:
+        return Config()
+    data = read_toml(path, "config", unreadable=ConfigError, malformed=ConfigError)
+    try:
+        return build(Config, data)
+    except ConfigError as e:
+        raise ConfigError(f"config {path}: {e}") from None
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else ("nan" if math.isnan(value) else
+                                                           ("inf" if value > 0 else "-inf"))
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)
+    if isinstance(value, tuple):
+        return "[" + ", ".join(_toml_value(x) for x in value) + "]"
+    raise TypeError(f"cannot write {value!r} as TOML")
+
+
+def to_toml(obj: Any, table: str = "") -> str:
+    """A parameter dataclass as documented TOML (a comment with unit and meaning per key)."""
+    lines: list[str] = []
+    nested = []
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            nested.append((f.name, value))
+            continue
+        spec = spec_of(f)
+        if spec is not None:
+            unit = f" [{spec.unit}]" if spec.unit else ""
+            lines.append(f"# {spec.doc}{unit}")
+        lines.append(f"{f.name} = {_toml_value(value)}")
+    text = (f"[{table}]\n" if table and lines else "") + "\n".join(lines)
+    parts = [text] if lines else []
+    for name, value in nested:
+        parts.append(to_toml(value, f"{table}.{name}" if table else name))
+    return "\n\n".join(parts)
+
+
+def to_dict(obj: Any) -> dict[str, Any]:
+    """A parameter dataclass as plain JSON-ready values (tuples become lists)."""
+    def plain(x: Any) -> Any:
+        if dataclasses.is_dataclass(x):
+            return {f.name: plain(getattr(x, f.name)) for f in dataclasses.fields(x)}
+        if isinstance(x, tuple):
+            return [plain(v) for v in x]
+        return x
+
+    return plain(obj)
+
+
+def read_toml(path: str | Path, what: str, unreadable: type[Exception] = FileError,
+              malformed: type[Exception] = InputError) -> dict[str, Any]:
+    """A TOML file as a mapping, or one of the given errors naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise unreadable(f"cannot read {what} {path}: {e.strerror or e}") from None
+    except UnicodeDecodeError:
+        raise malformed(f"{what} {path} is not a TOML text file") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise malformed(f"{what} {path} is not valid TOML: {e}") from None

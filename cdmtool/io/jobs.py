@@ -1,0 +1,111 @@
+"""Job files for ``cdmtool plan batch``: a TOML list of moves.
+
+    [defaults]                # optional: any key below except name, for every move
+    rate_hz = 1000.0
+
+    [[move]]
+    name = "ultra-long"       # letters, digits, '.', '_' and '-'; names the output files
+    displacements = [30.0]    # mm, one per cable, either sign
+    v_max = 6.0               # optional: v_max, a_max, j_max, k_a, k_j (planner.limits)
+    sync = "phase"            # optional: rate_hz, sync, suppress_hz, method, compare
+
+Limits and options a move does not give come from ``[defaults]``, then from the config.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+from cdmtool.core.planners import METHODS, MoveRequest, check_methods
+from cdmtool.core.planning import MoveLimits
+from cdmtool.errors import InputError
+from cdmtool.io.config import PlannerSettings, build, read_toml
+
+_LIMIT_KEYS = tuple(f.name for f in dataclasses.fields(MoveLimits))
+_OPTION_KEYS = ("rate_hz", "sync", "suppress_hz", "method", "compare")
+_MOVE_KEYS = ("name", "displacements") + _LIMIT_KEYS + _OPTION_KEYS
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+
+
+@dataclasses.dataclass(frozen=True)
+class MoveJob:
+    """One move of a job file, fully resolved."""
+
+    name: str
+    request: MoveRequest
+    method: str = "convolution"
+    compare: tuple[str, ...] = ()
+
+
+def _number(where: str, key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise InputError(f"{where}: {key} must be a finite number (got {value!r})")
+    return float(value)
+
+
+def _move(where: str, entry: dict[str, Any], settings: PlannerSettings) -> MoveJob:
+    unknown = [k for k in entry if k not in _MOVE_KEYS]
+    if unknown:
+        raise InputError(f"{where}: unknown key '{unknown[0]}' (known: {', '.join(_MOVE_KEYS)})")
+    name = entry.get("name")
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise InputError(f"{where}: name must be a word of letters, digits, '.', '_' or '-' "
+                         f"(got {name!r})")
+    disp = entry.get("displacements")
+    if isinstance(disp, (int, float)) and not isinstance(disp, bool):
+        disp = [disp]
+    if not isinstance(disp, list) or not disp:
+        raise InputError(f"{where}: displacements must be a list of numbers in mm (got {disp!r})")
+    displacements = [_number(where, "displacements", x) for x in disp]
+    limits = build(MoveLimits, {k: entry[k] for k in _LIMIT_KEYS if k in entry},
+                   error=InputError, base=settings.limits)
+    rate = _number(where, "rate_hz", entry.get("rate_hz", settings.rate_hz))
+    sync = entry.get("sync", settings.sync)
+    suppress = entry.get("suppress_hz")
+    if suppress is not None:
+        suppress = _number(where, "suppress_hz", suppress)
+    method = entry.get("method", "convolution")
+    compare = entry.get("compare", [])
+    if isinstance(compare, str):
+        compare = [compare]
+    if not isinstance(method, str) or not isinstance(compare, list) \
+            or not all(isinstance(c, str) for c in compare):
+        raise InputError(f"{where}: method must be one of {', '.join(METHODS)} and compare a "
+                         "list of them")
+    check_methods(method, tuple(compare))
+    request = MoveRequest(displacements, limits, rate, sync, suppress, settings.jacobian)
+    return MoveJob(name, request, method, tuple(compare))
+
+
+def load_job(path: str | Path, settings: PlannerSettings) -> list[MoveJob]:
+    """Every move of a job file, validated before anything is planned."""
+    data = read_toml(path, "job file")
+    unknown = [k for k in data if k not in ("defaults", "move")]
+    if unknown:
+        raise InputError(f"job file {path}: unknown key '{unknown[0]}' (known: defaults, move)")
+    defaults = data.get("defaults", {})
+    moves = data.get("move", [])
+    if not isinstance(defaults, dict):
+        raise InputError(f"job file {path}: [defaults] must be a table")
+    if not isinstance(moves, list) or not moves or not all(isinstance(m, dict) for m in moves):
+        raise InputError(f"job file {path}: give at least one [[move]] table")
+    bad = [k for k in defaults if k not in _MOVE_KEYS or k == "name"]
+    if bad:
+        raise InputError(f"job file {path}: [defaults]: unknown key '{bad[0]}'")
+    jobs = []
+    for i, entry in enumerate(moves, start=1):
+        where = f"job file {path}: move {i}" + (f" ({entry['name']!r})" if "name" in entry else "")
+        try:
+            jobs.append(_move(where, {**defaults, **entry}, settings))
+        except InputError as e:
+            message = str(e)
+            raise InputError(message if message.startswith(where) else f"{where}: {message}") from None
+    names = [j.name for j in jobs]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise InputError(f"job file {path}: move name {dupes[0]!r} is used twice")
+    return jobs
