@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -227,7 +228,7 @@ def batch(app: App, job: Path, output_dir: Path | None, plot: bool, as_json: boo
     reports = []
     many = len(jobs) >= 10
     progress = click.progressbar(jobs, label=f"planning {len(jobs)} moves",
-                                 file=click.get_text_stream("stderr")) if many \
+                                 file=sys.stderr) if many \
         else contextlib.nullcontext(jobs)
     with progress as items:
         for entry in items:

@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import ruckig
@@ -70,15 +71,17 @@ def ruckig_profile(displacement: object, limits: MoveLimits, rate_hz: float = 10
     period = check_rate_hz(rate_hz)
     continuous = ruckig_trajectory(d, limits, sync).duration
     trajectory = ruckig_trajectory(d, limits, sync, period)
-    n = int(round(trajectory.duration / period)) + 2
+    n = math.ceil(trajectory.duration / period - 1e-9) + 2
     if n * d.size > MAX_PROFILE_VALUES:
         raise InputError(f"the profile would have {n:,} samples; lower --rate")
-    position = np.empty((n, d.size))
-    velocity = np.empty((n, d.size))
-    acceleration = np.empty((n, d.size))
+    # at and after its end the trajectory is at rest on the target
+    position = np.tile(d, (n, 1))
+    velocity = np.zeros((n, d.size))
+    acceleration = np.zeros((n, d.size))
     for i in range(n):
-        p, v, a = trajectory.at_time(min(i * period, trajectory.duration))
-        position[i], velocity[i], acceleration[i] = p, v, a
+        if i * period >= trajectory.duration:
+            break
+        position[i], velocity[i], acceleration[i] = trajectory.at_time(i * period)
     jerk = np.diff(acceleration, axis=0, prepend=0.0) / period
     details = {"sync": sync, "discrete_duration_s": trajectory.duration}
     if limits.k_j != 1.0:

@@ -71,7 +71,7 @@ def _sample(plan: ContinuousPlan, counts: BoxCounts, limits: MoveLimits, period:
         return realize(d, counts, limits, period, rectangle=np.full(d.size, m0))
     if sync == "time":
         first = realize(d, counts, limits, period)
-        return realize(d, counts, limits, period, n_samples=int(first.cable_samples.max()))
+        return realize(d, counts, limits, period, n_samples=first.n_samples)
     return realize(d, counts, limits, period)
 
 

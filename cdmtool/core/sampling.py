@@ -159,6 +159,9 @@ def realize(displacement: np.ndarray, counts: BoxCounts, limits: MoveLimits, per
         cables = f"{d.size} cable" + ("s" if d.size != 1 else "")
         raise InputError(f"the profile would have {total:,} samples for {cables}; "
                          "lower --rate or check the displacements (they are in mm)")
+    if np.any(counts.accel_I * counts.jerk_I * counts.extra > 2 ** 53) \
+            or np.any(counts.accel_II * counts.jerk_II * counts.extra > 2 ** 53):
+        raise InputError("the profile's boxes are too long at this rate; lower --rate")
     s = m0 + 0.5 * (counts.fall - counts.rise)
     height = np.where(moving, d / (period * s), 0.0)
     return SampledPlan(d, height, m0, counts, period, total)
@@ -212,7 +215,11 @@ class OnlineProfileGenerator:
     Every edge of every cable is a lane: a unit step (at sample 0 for the rising edge, at the
     rectangle's end for the falling edge) passed through its cascade of recursive moving
     averages; a cable's velocity is its height times (rising lane − falling lane). A stage
-    reads its input m samples back from a ring buffer. This is what the 1 kHz loop calls.
+    reads its input m samples back from a ring buffer. Each stage runs Eq. 10 multiplied
+    through by its m, ``Y_n[k] = Y_n[k−1] + Y_{n−1}[k] − Y_{n−1}[k − m_n]``, on integers, and
+    the division by the product of the m's comes last: the recursion is exact, so the samples
+    are the offline generator's to the last bit however long the move. This is what the 1 kHz
+    loop calls.
     """
 
     def __init__(self, plan: SampledPlan):
@@ -225,12 +232,12 @@ class OnlineProfileGenerator:
         stages = [np.concatenate([c.accel_I, c.accel_II]),
                   np.concatenate([c.jerk_I, c.jerk_II]),
                   np.concatenate([c.extra, c.extra])]
+        self._scale = np.prod(stages, axis=0)
         # a one-sample moving average is the identity: leave such stages out
         stages = [stages[0]] + [m for m in stages[1:] if np.any(m > 1)]
         self._end = self._start + stages[0]
-        self._inv = [1.0 / m for m in stages]
         self._delay = stages[1:]
-        self._rings = [np.zeros((2 * n, int(m.max()))) for m in stages[1:]]
+        self._rings = [np.zeros((2 * n, int(m.max())), dtype=np.int64) for m in stages[1:]]
         self._lanes = np.arange(2 * n)
         self._n = n
         self.reset()
@@ -239,9 +246,10 @@ class OnlineProfileGenerator:
         """Back to sample 0 (at rest)."""
         n = self._n
         self.index = 0
-        self._y = [np.zeros(2 * n) for _ in self._inv]
+        self._y = [np.zeros(2 * n, dtype=np.int64) for _ in range(len(self._rings) + 1)]
         for ring in self._rings:
-            ring[:] = 0.0
+            ring[:] = 0
+        self._travel = np.zeros(n)
         self.position = np.zeros(n)
         self.velocity = np.zeros(n)
         self.acceleration = np.zeros(n)
@@ -256,21 +264,21 @@ class OnlineProfileGenerator:
         self.index += 1
         k = self.index - 1  # the recursion's sample index
         y = self._y
-        # Eq. 10, first stage: the input is a unit step, so its delayed value needs no memory
-        y[0] = y[0] + ((k >= self._start) & (k < self._end)) * self._inv[0]
+        # first stage: the input is a unit step, so its delayed value needs no memory
+        y[0] = y[0] + ((k >= self._start) & (k < self._end))
         for s, ring in enumerate(self._rings):
             size = ring.shape[1]
             old = ring[self._lanes, (k - self._delay[s]) % size]
             ring[:, k % size] = y[s]
-            y[s + 1] = y[s + 1] + (y[s] - old) * self._inv[s + 1]
-        out = y[-1]
-        v = self._height * (out[: self._n] - out[self._n:])
-        rate = 1.0 / self.period
-        a = (v - self.velocity) * rate
-        self.jerk = (a - self.acceleration) * rate
+            y[s + 1] = y[s + 1] + (y[s] - old)
+        edge = y[-1] / self._scale
+        v = self._height * (edge[: self._n] - edge[self._n:])
+        a = (v - self.velocity) / self.period
+        self.jerk = (a - self.acceleration) / self.period
         self.acceleration = a
         self.velocity = v
-        self.position = self.position + v * self.period
+        self._travel = self._travel + v
+        self.position = self._travel * self.period
         return self.position, self.velocity, self.acceleration, self.jerk
 
 

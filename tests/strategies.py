@@ -1,0 +1,34 @@
+"""Hypothesis strategies shared by the planner tests."""
+
+from hypothesis import assume
+from hypothesis import strategies as st
+
+from cdmtool.core.planning import MoveLimits
+
+RATES = (250.0, 500.0, 1000.0, 2000.0)
+
+
+@st.composite
+def limits(draw, symmetric: bool = False, jerk_symmetric: bool = False) -> MoveLimits:
+    k_a = 1.0 if symmetric else draw(st.floats(0.25, 4.0))
+    k_j = 1.0 if (symmetric or jerk_symmetric) else draw(st.floats(0.25, 4.0))
+    return MoveLimits(
+        v_max=draw(st.floats(0.5, 20.0)),
+        a_max=draw(st.floats(2.0, 100.0)),
+        j_max=draw(st.floats(20.0, 2000.0)),
+        k_a=k_a,
+        k_j=k_j,
+    )
+
+
+def displacement(max_mm: float = 60.0):
+    magnitude = st.one_of(st.floats(1e-3, 1.0), st.floats(1.0, max_mm))
+    return st.tuples(magnitude, st.booleans()).map(lambda t: -t[0] if t[1] else t[0])
+
+
+@st.composite
+def limits_and_rate(draw, **kw):
+    lim = draw(limits(**kw))
+    rate = draw(st.sampled_from(RATES))
+    assume(min(lim.a_max / lim.j_max, lim.a_dec / lim.j_dec) >= 1.0 / rate)
+    return lim, rate

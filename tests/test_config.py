@@ -1,0 +1,61 @@
+"""The configuration: defaults, TOML overrides, unknown keys, and `config show` round trips."""
+
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from cdmtool.core.planning import MoveLimits
+from cdmtool.errors import ConfigError
+from cdmtool.io.config import Config, build, load_config, to_dict, to_toml
+
+FILES = Path(__file__).parent / "files" / "config"
+
+
+def test_defaults_are_the_prototype():
+    c = load_config(None)
+    assert c.planner.limits == MoveLimits(v_max=6.0, a_max=20.0, j_max=200.0, k_a=1.0, k_j=1.0)
+    assert c.planner.rate_hz == 1000.0 and c.planner.sync == "phase"
+
+
+def test_a_file_changes_only_its_keys():
+    c = load_config(FILES / "lab.toml")
+    assert c.planner.rate_hz == 500.0
+    assert c.planner.limits.v_max == 4.0
+    assert c.planner.limits.a_max == Config().planner.limits.a_max
+
+
+@pytest.mark.parametrize("name,message", [
+    ("unknown_key.toml", "unknown key 'planner.limits.v_maxx' (did you mean 'v_max'?)"),
+    ("bad_value.toml", "planner.limits.a_max must be > 0 mm/s²"),
+    ("not_toml.toml", "is not valid TOML"),
+    ("missing.toml", "cannot read config"),
+])
+def test_bad_files_name_the_problem(name, message):
+    with pytest.raises(ConfigError, match=None) as err:
+        load_config(FILES / name)
+    assert message in str(err.value)
+
+
+def test_wrong_types_are_refused():
+    with pytest.raises(ConfigError, match="planner.rate_hz must be a number"):
+        build(Config, {"planner": {"rate_hz": "fast"}})
+    with pytest.raises(ConfigError, match="planner.limits must be a table"):
+        build(Config, {"planner": {"limits": 3}})
+    with pytest.raises(ConfigError, match="planner.sync must be one of"):
+        build(Config, {"planner": {"sync": "sometimes"}})
+
+
+def test_show_round_trips_and_documents_every_key():
+    text = to_toml(Config())
+    assert build(Config, tomllib.loads(text)) == Config()
+    lines = text.splitlines()
+    for i, line in enumerate(lines):
+        if " = " in line:
+            assert lines[i - 1].startswith("# "), f"{line!r} has no comment"
+    assert "[mm/s]" in text and "[planner.limits]" in text
+
+
+def test_json_form_is_plain_values():
+    d = to_dict(Config())
+    assert d["planner"]["limits"]["v_max"] == 6.0

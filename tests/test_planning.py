@@ -1,0 +1,269 @@
+"""Properties of the convolution planner (Section 3): limits, displacement, optimality, cases."""
+
+import numpy as np
+import pytest
+import ruckig
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cdmtool.core.baselines import ruckig_trajectory
+from cdmtool.core.move import plan_move, plan_profile, synchronized_plan
+from cdmtool.core.planning import CASES, MoveLimits, plan_moves, ramp_displacement
+from cdmtool.core.sampling import OnlineProfileGenerator, derive, velocity_samples
+from cdmtool.errors import InputError
+
+from strategies import displacement, limits, limits_and_rate
+
+TOL = 1e-9
+
+
+def random_moves(rng, n, symmetric):
+    lim = []
+    for _ in range(n):
+        lim.append(MoveLimits(
+            v_max=rng.uniform(0.5, 20), a_max=rng.uniform(2, 100), j_max=rng.uniform(20, 2000),
+            k_a=1.0 if symmetric else rng.uniform(0.25, 4), k_j=1.0))
+    # displacements spread over decades so that every case occurs
+    d = 10 ** rng.uniform(-3, 2, n) * rng.choice([-1, 1], n)
+    return lim, d
+
+
+def ruckig_duration(d, lim):
+    return ruckig_trajectory(np.array([d]), lim).duration
+
+
+@pytest.mark.parametrize("symmetric", [True, False], ids=["symmetric", "ka-asymmetric"])
+def test_continuous_duration_equals_ruckig(symmetric):
+    """K_a = K_j = 1: ruckig's time-optimal duration; K_j = 1, K_a ≠ 1: the same with the
+    deceleration limit given to ruckig by the move's direction."""
+    rng = np.random.default_rng(2022)
+    lims, ds = random_moves(rng, 3000, symmetric)
+    worst = 0.0
+    seen = set()
+    for lim, d in zip(lims, ds):
+        plan = plan_moves([d], lim)
+        seen.add(plan.case_names[0])
+        worst = max(worst, abs(plan.duration[0] - ruckig_duration(d, lim)))
+    assert worst <= 1e-8
+    assert seen >= ({"ultra-long", "medium", "short"} | (set() if symmetric else {"long"}))
+
+
+def test_vectorized_plans_match_one_by_one():
+    lim = MoveLimits(k_a=1.7, k_j=0.6)
+    d = np.concatenate([-np.logspace(-3, 2, 400), np.logspace(-3, 2, 400)])
+    batch = plan_moves(d, lim)
+    single = np.array([plan_moves([x], lim).duration[0] for x in d[::37]])
+    assert np.allclose(batch.duration[::37], single, rtol=0, atol=1e-12)
+
+
+def _symmetric_cruises(distance, a, j, v_max):
+    lim = MoveLimits(v_max=v_max, a_max=a, j_max=j)
+    return plan_moves([distance], lim).cruise[0] > 1e-12
+
+
+@given(limits(), displacement(40.0))
+@settings(max_examples=1500)
+def test_cases_are_labelled_as_the_paper_defines_them(lim, d):
+    """ultra-long: both symmetric curves y_I, y_II cruise; long: only the joined curve does;
+    medium: no cruise but the acceleration side reaches a_max; short: it does not."""
+    plan = plan_moves([d], lim)
+    case = plan.case_names[0]
+    dist = abs(d)
+    cruise_I = _symmetric_cruises(dist, lim.a_max, lim.j_max, lim.v_max)
+    cruise_II = _symmetric_cruises(dist, lim.a_dec, lim.j_dec, lim.v_max)
+    cruises = plan.cruise[0] > 1e-9 * max(1.0, plan.duration[0])
+    peak_accel = plan.peak_acceleration()[0][0]
+    if case == "ultra-long":
+        assert cruise_I and cruise_II and np.isclose(plan.velocity[0], lim.v_max)
+    elif case == "long":
+        assert cruises and not (cruise_I and cruise_II)
+    elif case == "medium":
+        assert plan.velocity[0] <= lim.v_max * (1 + 1e-12)
+        assert np.isclose(peak_accel, lim.a_max, rtol=1e-9)
+    else:
+        assert case == "short"
+        assert peak_accel <= lim.a_max * (1 + 1e-12)
+        assert plan.velocity[0] <= lim.a_max ** 2 / lim.j_max * (1 + 1e-9)
+
+
+def test_all_four_cases_occur_with_the_default_limits_and_asymmetry():
+    lim = MoveLimits(k_a=2.0)  # D_I = 1.2, D_II = 1.95, D_a ≈ 0.4 mm
+    names = plan_moves([20.0, 3.5, 1.5, 0.3, 0.0], lim).case_names
+    assert names == ("ultra-long", "long", "medium", "short", "rest")
+
+
+def test_short_case_matches_eq_26_when_the_paper_is_time_optimal():
+    """Eq. 26, a = ∛(2·D·j²/(2 + K_a + K_j/K_a)), holds when K_j = K_a² (both sides triangular)."""
+    for k_a in (0.5, 1.0, 1.5, 3.0):
+        lim = MoveLimits(k_a=k_a, k_j=k_a ** 2)
+        d = 0.05
+        plan = plan_moves([d], lim)
+        assert plan.case_names == ("short",)
+        eq26 = (2 * d * lim.j_max ** 2 / (2 + k_a + lim.k_j / k_a)) ** (1 / 3)
+        assert plan.peak_acceleration()[0][0] == pytest.approx(eq26, rel=1e-12)
+
+
+def test_thresholds_follow_eqs_15_to_22():
+    lim = MoveLimits()  # v 6, a 20, j 200
+    # D_I = v_max·(t_aI + t_jI)/2 with t_aI = v/a = 0.3 s, t_jI = a/j = 0.1 s (Eqs. 11-12)
+    assert ramp_displacement(np.array(6.0), lim) == pytest.approx(2 * 6.0 * 0.4 / 2)
+    # D_a at v_a = a²/j = 2 mm/s (Eqs. 21-22)
+    assert ramp_displacement(np.array(2.0), lim) == pytest.approx(2.0 * 0.2)
+
+
+def _split(sampled, i):
+    """Sample ranges of the rising and falling edges of cable i."""
+    m0 = int(sampled.rectangle[i])
+    return slice(0, m0 + 1), slice(m0 + 1, None)
+
+
+@given(limits_and_rate(), displacement(60.0))
+@settings(max_examples=1500)
+def test_sampled_profile_respects_every_limit_and_reaches_d(lim_rate, d):
+    lim, rate = lim_rate
+    move = plan_move([d], lim, rate)
+    s = move.sampled
+    assert all(np.issubdtype(getattr(s.counts, f).dtype, np.integer)
+               for f in ("accel_I", "jerk_I", "accel_II", "jerk_II", "extra"))
+    v = velocity_samples(s)[:, 0] * np.sign(d)
+    _, a, j = derive(v, s.period)
+    rise, fall = _split(s, 0)
+    assert v.min() >= 0.0  # never backwards
+    assert v.max() <= lim.v_max * (1 + TOL)
+    assert a[rise].max() <= lim.a_max * (1 + TOL) and a[rise].min() >= -TOL * lim.a_max
+    assert -a[fall].min() <= lim.a_dec * (1 + TOL) and a[fall].max() <= TOL * lim.a_dec
+    assert np.abs(j[rise]).max() <= lim.j_max * (1 + TOL)
+    assert np.abs(j[fall]).max() <= lim.j_dec * (1 + TOL)
+    assert abs(v.sum() * s.period - abs(d)) <= TOL * max(1.0, abs(d))
+    assert v[0] == 0 and v[-2:].tolist() == [0.0, 0.0] and a[-1] == 0 and j[-1] == 0
+    # rounding to whole samples costs a few samples at most
+    assert move.continuous.duration[0] <= s.duration + 1e-9
+    assert s.duration <= move.continuous.duration[0] + 8 * s.period
+
+
+@given(limits_and_rate(), st.lists(displacement(30.0), min_size=1, max_size=12),
+       st.sampled_from(["phase", "time", "none"]),
+       st.one_of(st.none(), st.floats(0.5, 20.0)))
+@settings(max_examples=150)
+def test_online_generator_gives_the_offline_samples(lim_rate, ds, sync, suppress):
+    lim, rate = lim_rate
+    move = plan_move(ds, lim, rate, sync, suppress if suppress and suppress < rate / 2 else None)
+    s = move.sampled
+    v = velocity_samples(s)
+    p, a, j = derive(v, s.period)
+    gen = OnlineProfileGenerator(s)
+    rows = [(gen.position, gen.velocity, gen.acceleration, gen.jerk)]
+    while not gen.done:
+        rows.append(gen.step())
+    assert len(rows) == s.n_samples
+    for k, offline in enumerate((p, v, a, j)):
+        online = np.array([r[k] for r in rows])
+        scale = max(1.0, float(np.abs(offline).max()))
+        assert np.abs(online - offline).max() <= TOL * scale
+    gen.reset()
+    assert gen.index == 0 and not gen.velocity.any()
+
+
+@given(limits_and_rate(), st.lists(displacement(30.0), min_size=2, max_size=12))
+@settings(max_examples=300)
+def test_synchronization_modes(lim_rate, ds):
+    lim, rate = lim_rate
+    d = np.array(ds)
+    single = [plan_profile([x], lim, rate).duration for x in d]
+    phase = plan_profile(d, lim, rate, "phase")
+    time = plan_profile(d, lim, rate, "time")
+    none = plan_profile(d, lim, rate, "none")
+    moving = d != 0
+    # phase: one shape, scaled by each cable's displacement (a straight line in cable space)
+    ref = int(np.argmax(np.abs(d)))
+    shape = phase.velocity[:, ref] / d[ref]
+    assert np.allclose(phase.velocity, np.outer(shape, d), rtol=0, atol=1e-12 * np.abs(d).max())
+    # time: every moving cable ends on the same sample
+    ends = time.cable_durations()[moving]
+    assert np.allclose(ends, ends.max())
+    # none: every cable as fast as on its own
+    assert np.allclose(none.cable_durations(), np.where(moving, single, 0.0))
+    for p in (phase, time, none):
+        assert p.duration == pytest.approx(max(single), abs=3 * p.period)
+        assert np.allclose(p.position[-1], d, atol=TOL * max(1.0, np.abs(d).max()))
+        assert np.abs(p.velocity).max() <= lim.v_max * (1 + TOL)
+
+
+@pytest.mark.parametrize("sync", ["phase", "time", "none"])
+def test_many_cable_continuous_duration_equals_ruckig(sync):
+    rng = np.random.default_rng(7)
+    for _ in range(40):
+        lim = MoveLimits(v_max=rng.uniform(1, 10), a_max=rng.uniform(5, 50),
+                         j_max=rng.uniform(50, 500), k_a=rng.uniform(0.5, 2))
+        d = rng.uniform(-20, 20, 12)
+        ours = synchronized_plan(d, lim, sync).duration.max()
+        assert ours == pytest.approx(ruckig_trajectory(d, lim, sync).duration, abs=1e-8)
+
+
+def test_time_synchronized_cables_keep_their_own_shape():
+    lim = MoveLimits()
+    plan = synchronized_plan(np.array([10.0, 1.0]), lim, "time")
+    assert plan.duration[0] == pytest.approx(plan.duration[1])
+    # the short cable cruises slower but still accelerates with its own ramps
+    assert plan.velocity[1] < plan.velocity[0]
+    assert plan.boxes.accel_I[1] != plan.boxes.accel_I[0]
+
+
+def _acceleration_response(profile, f):
+    k = np.arange(profile.n_samples)
+    return np.abs(np.exp(-2j * np.pi * f * profile.period * k) @ profile.acceleration).max()
+
+
+@pytest.mark.parametrize("k_a,k_j", [(1.0, 1.0), (2.0, 1.5), (0.6, 0.8)])
+@pytest.mark.parametrize("freq", [2.0, 4.0, 3.7, 12.5])
+def test_vibration_suppression_zeroes_the_spectrum(k_a, k_j, freq):
+    lim = MoveLimits(k_a=k_a, k_j=k_j)
+    d = [8.0, -3.0, 1.0]
+    plain = plan_profile(d, lim)
+    shaped = plan_profile(d, lim, suppress_hz=freq)
+    info = shaped.details["suppression"]
+    notch = info["notch_hz"]
+    assert abs(notch - freq) <= 0.01 * freq
+    # exactly zero at the sampled notch, strongly attenuated at the asked frequency
+    assert _acceleration_response(shaped, notch) <= 1e-9 * _acceleration_response(plain, notch)
+    assert info["attenuation_db"] <= (-100 if notch == freq else -25)
+    assert info["attenuation_db"] == pytest.approx(
+        20 * np.log10(_acceleration_response(shaped, freq) / _acceleration_response(plain, freq)),
+        abs=1e-6)
+    # it costs time, but never more than adding one box of 1/f would
+    assert 0 <= info["duration_cost_s"] <= 1 / freq + 3 * shaped.period
+    assert info["duration_cost_s"] == pytest.approx(shaped.duration - plain.duration)
+    assert np.allclose(shaped.position[-1], d, atol=1e-9)
+    assert np.abs(shaped.acceleration).max() <= max(lim.a_max, lim.a_dec) * (1 + TOL)
+    assert np.abs(shaped.jerk).max() <= max(lim.j_max, lim.j_dec) * (1 + TOL)
+
+
+@pytest.mark.parametrize("bad", [
+    dict(v_max=0), dict(v_max=-1), dict(a_max=float("nan")), dict(j_max=float("inf")),
+    dict(k_a=0), dict(k_j=-2),
+])
+def test_bad_limits_are_refused(bad):
+    with pytest.raises(InputError):
+        MoveLimits(**bad)
+
+
+@pytest.mark.parametrize("d", [[float("nan")], [1.0, float("inf")], []])
+def test_bad_displacements_are_refused(d):
+    with pytest.raises(InputError):
+        plan_moves(d, MoveLimits())
+
+
+@pytest.mark.parametrize("rate", [0.0, -1.0, float("nan"), 5.0])
+def test_bad_or_too_low_rates_are_refused(rate):
+    with pytest.raises(InputError):
+        plan_profile([1.0], MoveLimits(), rate)
+
+
+def test_zero_displacements_plan_a_rest_profile():
+    p = plan_profile([0.0, 0.0], MoveLimits())
+    assert p.duration == 0.0 and p.cases == ("rest", "rest")
+    assert not p.velocity.any()
+
+
+def test_case_names_are_the_papers():
+    assert CASES[:4] == ("ultra-long", "long", "medium", "short")
