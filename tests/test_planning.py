@@ -2,14 +2,13 @@
 
 import numpy as np
 import pytest
-import ruckig
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cdmtool.core.baselines import ruckig_trajectory
 from cdmtool.core.move import plan_move, plan_profile, synchronized_plan
 from cdmtool.core.planning import CASES, MoveLimits, plan_moves, ramp_displacement
-from cdmtool.core.sampling import OnlineProfileGenerator, derive, velocity_samples
+from cdmtool.core.sampling import OnlineProfileGenerator, offline_samples
 from cdmtool.errors import InputError
 
 from strategies import displacement, limits, limits_and_rate
@@ -125,8 +124,7 @@ def test_sampled_profile_respects_every_limit_and_reaches_d(lim_rate, d):
     s = move.sampled
     assert all(np.issubdtype(getattr(s.counts, f).dtype, np.integer)
                for f in ("accel_I", "jerk_I", "accel_II", "jerk_II", "extra"))
-    v = velocity_samples(s)[:, 0] * np.sign(d)
-    _, a, j = derive(v, s.period)
+    _, v, a, j = (x[:, 0] * np.sign(d) for x in offline_samples(s))
     rise, fall = _split(s, 0)
     assert v.min() >= 0.0  # never backwards
     assert v.max() <= lim.v_max * (1 + TOL)
@@ -149,8 +147,7 @@ def test_online_generator_gives_the_offline_samples(lim_rate, ds, sync, suppress
     lim, rate = lim_rate
     move = plan_move(ds, lim, rate, sync, suppress if suppress and suppress < rate / 2 else None)
     s = move.sampled
-    v = velocity_samples(s)
-    p, a, j = derive(v, s.period)
+    p, v, a, j = offline_samples(s)
     gen = OnlineProfileGenerator(s)
     rows = [(gen.position, gen.velocity, gen.acceleration, gen.jerk)]
     while not gen.done:

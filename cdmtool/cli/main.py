@@ -96,4 +96,7 @@ def cli(ctx: click.Context, config_path: str | None, debug: bool) -> None:
 
 
 def main() -> None:
+    from cdmtool.runtime.memory import keep_freed_memory
+
+    keep_freed_memory()
     cli.main(prog_name="cdmtool")

@@ -15,8 +15,8 @@ import numpy as np
 from cdmtool.core.planning import Boxes, ContinuousPlan, MoveLimits, as_displacements, \
     plan_for_duration, plan_moves, plan_with_boxes
 from cdmtool.core.profile import Profile
-from cdmtool.core.sampling import BoxCounts, SampledPlan, check_rate, derive, min_rectangle, \
-    realize, velocity_samples
+from cdmtool.core.sampling import BoxCounts, SampledPlan, check_rate, min_rectangle, \
+    offline_samples, realize
 from cdmtool.errors import InputError
 
 #: phase: same phase times, scaled heights (a straight line in cable space);
@@ -154,8 +154,8 @@ def _suppress(plan: ContinuousPlan, base: SampledPlan, limits: MoveLimits, perio
         tried.append((sampled.n_samples, float(cplan.duration.max()), cand.box, cand, cplan,
                       sampled))
     _, continuous_duration, _, cand, cplan, sampled = min(tried, key=lambda t: t[:3])
-    before = _response_at(derive(velocity_samples(base), period)[1], frequency, period)
-    after = _response_at(derive(velocity_samples(sampled), period)[1], frequency, period)
+    before = _response_at(offline_samples(base)[2], frequency, period)
+    after = _response_at(offline_samples(sampled)[2], frequency, period)
     info = {
         "frequency_hz": frequency,
         "box": cand.box,
@@ -189,8 +189,7 @@ def plan_profile(displacement: object, limits: MoveLimits, rate_hz: float = 1000
     """The sampled convolution profile of a move (offline generator)."""
     move = plan_move(displacement, limits, rate_hz, sync, suppress_hz)
     period = move.sampled.period
-    velocity = velocity_samples(move.sampled)
-    position, acceleration, jerk = derive(velocity, period)
+    position, velocity, acceleration, jerk = offline_samples(move.sampled)
     return Profile(
         method="convolution",
         period=period,

@@ -151,10 +151,12 @@ def ramp_boxes(v: np.ndarray, a: float, j: float) -> tuple[np.ndarray, np.ndarra
     to √(v·j) and both boxes are √(v/j) long (no constant-acceleration phase).
     """
     v = np.asarray(v, dtype=float)
-    reaches = v >= a * a / j
-    t_tri = np.sqrt(v / j)
-    return np.where(reaches, v / a, t_tri), np.where(reaches, a / j, t_tri)
-
+    t_tri = np.multiply(v, 1.0 / j)
+    np.sqrt(t_tri, out=t_tri)
+    # v/a < √(v/j) exactly when v < a²/j, so max and min pick the right branch
+    t_a = np.multiply(v, 1.0 / a)
+    np.maximum(t_a, t_tri, out=t_a)
+    return t_a, np.minimum(t_tri, a / j, out=t_tri)
 
 def _ramp_time(v: np.ndarray, a: float, j: float) -> tuple[np.ndarray, np.ndarray]:
     """Ramp length T(v) = t_a + t_j and its derivative dT/dv (continuous at v = a²/j)."""
@@ -213,24 +215,39 @@ def peak_velocity(distance: np.ndarray, limits: MoveLimits) -> np.ndarray:
     """
     d = np.asarray(distance, dtype=float)
     a1, j1, a2, j2 = limits.a_max, limits.j_max, limits.a_dec, limits.j_dec
+    # (in place where it can: a fresh large array costs page faults on every call)
     # both ramps without constant acceleration: v^(3/2)·(1/√j1 + 1/√j2) = D (Eq. 26's form)
-    v_tri = (d / (1.0 / np.sqrt(j1) + 1.0 / np.sqrt(j2))) ** (2.0 / 3.0)
-    # both ramps reaching their acceleration: c2·v² + c1·v = D
+    v_tri = np.multiply(d, 1.0 / (1.0 / np.sqrt(j1) + 1.0 / np.sqrt(j2)))
+    np.cbrt(v_tri, out=v_tri)
+    v_tri *= v_tri
+    # both ramps reaching their acceleration: c2·v² + c1·v = D, v = 2D/(c1 + √(c1² + 4·c2·D))
     c2 = 0.5 * (1.0 / a1 + 1.0 / a2)
     c1 = 0.5 * (a1 / j1 + a2 / j2)
-    v_trap = 2.0 * d / (c1 + np.sqrt(c1 * c1 + 4.0 * c2 * d))
+    v_trap = np.multiply(d, 4.0 * c2)
+    v_trap += c1 * c1
+    np.sqrt(v_trap, out=v_trap)
+    v_trap += c1
+    np.divide(d, v_trap, out=v_trap)
+    v_trap *= 2.0
     v_lo, v_hi = sorted((a1 * a1 / j1, a2 * a2 / j2))
-    v = np.where(v_tri <= v_lo, v_tri, np.where(v_trap >= v_hi, v_trap, np.nan))
-    mixed = np.isnan(v)
-    if mixed.any():
-        dm = d[mixed]
+    # between the breakpoints (asymmetric sides) one ramp reaches its acceleration, one not
+    mixed = (v_tri > v_lo) & (v_trap < v_hi) if v_lo < v_hi else None
+    if mixed is not None and mixed.any():
+        dm, lo, hi = d[mixed], v_trap[mixed], v_tri[mixed]
 
         def excess(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             total, slope = _ramps(x, limits)
             return 0.5 * x * total - dm, 0.5 * (total + x * slope)
 
-        v[mixed] = _newton(excess, v_tri[mixed], v_trap[mixed], v_tri[mixed])
-    return np.minimum(v, limits.v_max)
+        v_mixed = _newton(excess, hi, lo, hi)
+    else:
+        mixed = None
+    # v_trap ≤ v ≤ v_tri: v_tri is exact below v_lo, v_trap above v_hi
+    np.maximum(v_trap, v_lo, out=v_trap)
+    v = np.minimum(v_tri, v_trap, out=v_tri)
+    if mixed is not None:
+        v[mixed] = v_mixed
+    return np.minimum(v, limits.v_max, out=v)
 
 
 def classify(displacement: np.ndarray, limits: MoveLimits) -> np.ndarray:
@@ -247,11 +264,10 @@ def classify(displacement: np.ndarray, limits: MoveLimits) -> np.ndarray:
     d_II = 0.5 * v_m * _ramp_time(np.array(v_m), limits.a_dec, limits.j_dec)[0]
     v_a = min(limits.a_max ** 2 / limits.j_max, v_m)
     d_a = ramp_displacement(np.array(v_a), limits)
-    case = np.full(d.shape, SHORT)
-    case[d > d_a] = MEDIUM
-    case[d > d_I + d_II] = LONG
-    case[d > 2.0 * max(d_I, d_II)] = ULTRA_LONG
-    case[d == 0] = REST
+    # ULTRA_LONG … REST are 0 … 4: count the thresholds at or above D
+    case = (d <= 2.0 * max(d_I, d_II)).view(np.int8) + (d <= d_I + d_II).view(np.int8)
+    case += (d <= d_a).view(np.int8)
+    case += (d == 0).view(np.int8)
     return case
 
 
@@ -262,23 +278,33 @@ def case_names(displacement: np.ndarray, limits: MoveLimits) -> tuple[str, ...]:
 
 def _boxes_for_velocity(v: np.ndarray, limits: MoveLimits) -> Boxes:
     ta1, tj1 = ramp_boxes(v, limits.a_max, limits.j_max)
+    if limits.symmetric:
+        return Boxes(ta1, tj1, ta1, tj1, np.zeros(v.shape))
     ta2, tj2 = ramp_boxes(v, limits.a_dec, limits.j_dec)
-    return Boxes(ta1, tj1, ta2, tj2, np.zeros_like(v))
+    return Boxes(ta1, tj1, ta2, tj2, np.zeros(v.shape))
 
 
-def _plan(d: np.ndarray, v: np.ndarray, boxes: Boxes, limits: MoveLimits) -> ContinuousPlan:
+def _plan(d: np.ndarray, v: np.ndarray, boxes: Boxes, limits: MoveLimits,
+          dist: np.ndarray | None = None) -> ContinuousPlan:
     # D = v·(t0 + (T_II − T_I)/2): the kernel means are half the ramp lengths
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rect = np.where(v > 0, np.abs(d) / v - 0.5 * (boxes.fall - boxes.rise), 0.0)
-    rect = np.maximum(rect, boxes.rise)  # only rounding can push it below
-    return ContinuousPlan(d, v, rect, boxes, classify(d, limits))
+    dist = np.abs(d) if dist is None else dist
+    rect = np.maximum(v, 1e-300)  # D = 0 plans v = 0 and no rectangle
+    np.divide(dist, rect, out=rect)
+    if not (boxes.accel_II is boxes.accel_I and boxes.jerk_II is boxes.jerk_I):
+        rect -= 0.5 * (boxes.fall - boxes.rise)
+    # rect = max(rect, t_aI + t_jI), in place: only rounding can push it below
+    rect -= boxes.accel_I
+    np.maximum(rect, boxes.jerk_I, out=rect)
+    rect += boxes.accel_I
+    return ContinuousPlan(d, v, rect, boxes, classify(dist, limits))
 
 
 def plan_moves(displacement: object, limits: MoveLimits) -> ContinuousPlan:
     """Time-optimal convolution plans of rest-to-rest moves (Eqs. 11–27), vectorized."""
     d = as_displacements(displacement)
-    v = peak_velocity(np.abs(d), limits)
-    return _plan(d, v, _boxes_for_velocity(v, limits), limits)
+    dist = np.abs(d)
+    v = peak_velocity(dist, limits)
+    return _plan(d, v, _boxes_for_velocity(v, limits), limits, dist)
 
 
 def plan_for_duration(displacement: object, duration: float, limits: MoveLimits) -> ContinuousPlan:

@@ -176,29 +176,34 @@ def _edge_cdf(boxes: tuple[int, ...]) -> np.ndarray:
     return np.concatenate(([0.0], cdf / cdf[-1]))
 
 
-def velocity_samples(plan: SampledPlan) -> np.ndarray:
-    """Offline generator: all velocity samples at once, shape (n_samples, n_cables).
+def offline_samples(plan: SampledPlan) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Offline generator: position, velocity, acceleration and jerk, each (n_samples, n_cables).
 
     Cables that share counts and rectangle (every cable under phase synchronization) share
-    one unit-height shape.
+    one unit-height shape, derived once and scaled by each cable's height.
     """
     n, c = plan.n_samples, plan.n_cables
-    v = np.zeros((n, c))
-    k = np.arange(n) - 1
-    shapes: dict[tuple, np.ndarray] = {}
+    groups: dict[tuple, list[int]] = {}
     for i in range(c):
-        if plan.displacement[i] == 0:
+        key = (plan.counts.rising_edge(i), plan.counts.falling_edge(i), int(plan.rectangle[i]))
+        groups.setdefault(key, []).append(i)
+    k = np.arange(n)
+    out = None
+    for (rising, falling, m0), cables in groups.items():
+        height = plan.height[cables]
+        if not height.any():
             continue
-        m0 = int(plan.rectangle[i])
-        key = (plan.counts.rising_edge(i), plan.counts.falling_edge(i), m0)
-        shape = shapes.get(key)
-        if shape is None:
-            rise, fall = _edge_cdf(key[0]), _edge_cdf(key[1])
-            shape = (rise[np.clip(k + 1, 0, rise.size - 1)]
-                     - fall[np.clip(k - m0 + 1, 0, fall.size - 1)])
-            shapes[key] = shape
-        v[:, i] = plan.height[i] * shape
-    return v
+        rise, fall = _edge_cdf(rising), _edge_cdf(falling)
+        velocity = rise[np.minimum(k, rise.size - 1)] - fall[np.clip(k - m0, 0, fall.size - 1)]
+        position, acceleration, jerk = derive(velocity, plan.period)
+        scaled = [np.multiply.outer(unit, height) for unit in (position, velocity, acceleration, jerk)]
+        if len(cables) == c:
+            return tuple(scaled)
+        if out is None:
+            out = tuple(np.zeros((n, c)) for _ in range(4))
+        for array, part in zip(out, scaled):
+            array[:, cables] = part
+    return out if out is not None else tuple(np.zeros((n, c)) for _ in range(4))
 
 
 def derive(velocity: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,0 +1,36 @@
+"""Keep freed memory in the process instead of handing it back to the OS.
+
+glibc returns large freed blocks to the kernel at once (mmap above 128 KiB, heap trimming),
+so the next array of that size is fresh memory and every page of it faults on first touch.
+On virtual machines a fault costs microseconds: planning 100,000 moves spent two thirds of its
+time faulting. Real-time loops avoid page faults for the same reason (raise the mmap and trim
+thresholds, as the PREEMPT_RT guides advise). The CLI calls :func:`keep_freed_memory` once at
+start; library users may call it too. Elsewhere than glibc it does nothing.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import functools
+
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+#: blocks up to this size come from the heap and stay there when freed
+_KEEP_BYTES = 256 * 1024 * 1024
+
+
+@functools.cache
+def keep_freed_memory() -> bool:
+    """Raise glibc's mmap and trim thresholds; True if the allocator took the settings."""
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False
+    try:
+        libc = ctypes.CDLL(name)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    mallopt.restype = ctypes.c_int
+    return bool(mallopt(_M_MMAP_THRESHOLD, _KEEP_BYTES) and mallopt(_M_TRIM_THRESHOLD, _KEEP_BYTES))
