@@ -19,8 +19,21 @@ $(VENV)/.installed-test: pyproject.toml | $(VENV)/bin/python
 	$(PY) -m pip install --quiet -e '.[test]'
 	touch $@ $(VENV)/.installed
 
+CDM    := $(VENV)/bin/cdmtool
+JOBS   := cases asymmetric twelve_cables
+
+# Plans every example job of profiles/ on the built-in defaults: profiles, figures and a
+# summary under out/ (out/summary.txt is what the commands printed).
 demo: $(VENV)/.installed
-	$(PY) -m cdmtool demo --out $(OUT)
+	rm -rf $(OUT) && mkdir -p $(OUT)/fig5
+	$(CDM) config show > $(OUT)/config.toml
+	for job in $(JOBS); do \
+		$(CDM) plan batch profiles/$$job.toml -o $(OUT)/$$job --plot | tee -a $(OUT)/summary.txt || exit 1; \
+	done
+	$(CDM) plan move -d 2.618,-1.309,-1.309,4.534,-4.534,0,3.927,-7.854,3.927,0,-9.069,9.069 \
+		--compare ruckig,jacobian -o $(OUT)/fig5/profile.csv --plot $(OUT)/fig5/fig5.png \
+		--json > $(OUT)/fig5/summary.json
+	@echo "demo: results and figures in $(OUT)/ (summary: $(OUT)/summary.txt, Fig. 5: $(OUT)/fig5/fig5.png)"
 
 test: $(VENV)/.installed-test
 	$(PY) -m pytest -q

@@ -1,0 +1,48 @@
+"""The README documents the CLI as it is: every command and option, and the exit codes."""
+
+import re
+from pathlib import Path
+
+import click
+import pytest
+
+from cdmtool.cli.main import SUBCOMMANDS, cli
+from cdmtool.errors import EXIT_CODES
+
+README = (Path(__file__).parent.parent / "README.md").read_text(encoding="utf-8")
+
+
+def _commands(group: click.Group, ctx: click.Context, path: str = "cdmtool"):
+    for name in group.list_commands(ctx):
+        command = group.get_command(ctx, name)
+        yield f"{path} {name}", command
+        if isinstance(command, click.Group):
+            yield from _commands(command, ctx, f"{path} {name}")
+
+
+CTX = click.Context(cli)
+COMMANDS = [(p, c) for p, c in _commands(cli, CTX) if not isinstance(c, click.Group)]
+
+
+def test_the_quick_start_is_make_demo_and_make_test():
+    quick = README.split("## Quick start", 1)[1].split("\n## ", 1)[0]
+    assert re.findall(r"^make \w+$", quick, flags=re.M) == ["make demo", "make test"]
+
+
+@pytest.mark.parametrize("path,command", COMMANDS, ids=[p for p, _ in COMMANDS])
+def test_every_command_and_option_is_documented(path, command):
+    assert f"`{path}" in README, f"{path} is not in the README"
+    for param in command.params:
+        if isinstance(param, click.Option):
+            for opt in param.opts:
+                if opt.startswith("--") and opt != "--help":
+                    assert opt in README, f"{path} {opt} is not in the README"
+
+
+def test_the_exit_codes_table_matches_the_code():
+    rows = dict(re.findall(r"^\| (\d+) \| (.+?) \|$", README, flags=re.M))
+    assert {int(k) for k in rows} == set(EXIT_CODES)
+
+
+def test_every_subcommand_group_is_registered():
+    assert set(SUBCOMMANDS) <= set(cli.list_commands(CTX))
