@@ -79,6 +79,7 @@ def _sample(plan: ContinuousPlan, counts: BoxCounts, limits: MoveLimits, period:
 class _Candidate:
     box: str
     boxes: Boxes
+    #: the boxes that cancel the frequency (rounded to the nearest sample)
     nearest: tuple[str, ...]
 
 
@@ -102,15 +103,6 @@ def _suppression_candidates(boxes: Boxes, frequency: float) -> list[_Candidate]:
     out.append(_Candidate("extra", boxes.replace(extra=np.full(boxes.extra.shape, 1 / frequency)),
                           ("extra",)))
     return out
-
-
-def _counts(boxes: Boxes, period: float, nearest: tuple[str, ...] = ()) -> BoxCounts:
-    up = BoxCounts.from_boxes(boxes, period)
-    if not nearest:
-        return up
-    exact = {name: np.maximum(np.rint(getattr(boxes, name) / period), 1).astype(np.int64)
-             for name in nearest}
-    return dataclasses.replace(up, **exact)
 
 
 def _response_at(acceleration: np.ndarray, frequency: float, period: float) -> np.ndarray:
@@ -150,7 +142,8 @@ def _suppress(plan: ContinuousPlan, base: SampledPlan, limits: MoveLimits, perio
     tried = []
     for cand in _suppression_candidates(plan.boxes, frequency):
         cplan = plan_with_boxes(plan.displacement, cand.boxes, limits)
-        sampled = _sample(cplan, _counts(cand.boxes, period, cand.nearest), limits, period, sync)
+        counts = BoxCounts.from_boxes(cand.boxes, period, cand.nearest)
+        sampled = _sample(cplan, counts, limits, period, sync)
         tried.append((sampled.n_samples, float(cplan.duration.max()), cand.box, cand, cplan,
                       sampled))
     _, continuous_duration, _, cand, cplan, sampled = min(tried, key=lambda t: t[:3])
@@ -176,7 +169,7 @@ def plan_move(displacement: object, limits: MoveLimits, rate_hz: float = 1000.0,
     period = check_rate_hz(rate_hz)
     check_rate(limits, period)
     plan = synchronized_plan(d, limits, sync)
-    sampled = _sample(plan, _counts(plan.boxes, period), limits, period, sync)
+    sampled = _sample(plan, BoxCounts.from_boxes(plan.boxes, period), limits, period, sync)
     details: dict = {"sync": sync}
     if suppress_hz is not None:
         plan, sampled, details["suppression"] = _suppress(plan, sampled, limits, period, sync,

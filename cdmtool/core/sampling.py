@@ -38,17 +38,20 @@ class BoxCounts:
     extra: np.ndarray
 
     @classmethod
-    def from_boxes(cls, boxes: Boxes, period: float) -> BoxCounts:
-        """Round each box up to whole samples (rounding down would raise a limit).
+    def from_boxes(cls, boxes: Boxes, period: float, nearest: tuple[str, ...] = ()) -> BoxCounts:
+        """Each box in whole samples: rounded up (rounding down would raise a limit), except
+        the extra box and those named in ``nearest``, rounded to the nearest sample.
 
-        The extra (vibration) box is rounded to the nearest sample, to keep its notch close to
-        the frequency it cancels; it only averages, so it cannot raise a limit.
+        A box chosen to cancel a vibration frequency is rounded to the nearest sample, to keep
+        its notch close to that frequency; the limits still hold, because the height is capped
+        from the counts (:func:`realize`). The extra box only averages.
         """
-        def up(t: np.ndarray) -> np.ndarray:
-            return np.maximum(np.ceil(np.asarray(t) / period - 1e-9), 1).astype(np.int64)
+        def whole(name: str) -> np.ndarray:
+            t = np.asarray(getattr(boxes, name)) / period
+            m = np.rint(t) if name in nearest or name == "extra" else np.ceil(t - 1e-9)
+            return np.maximum(m, 1).astype(np.int64)
 
-        extra = np.maximum(np.rint(np.asarray(boxes.extra) / period), 1).astype(np.int64)
-        return cls(up(boxes.accel_I), up(boxes.jerk_I), up(boxes.accel_II), up(boxes.jerk_II), extra)
+        return cls(*(whole(f.name) for f in dataclasses.fields(cls)))
 
     def select(self, index: np.ndarray) -> BoxCounts:
         return BoxCounts(*(getattr(self, f.name)[index] for f in dataclasses.fields(self)))
