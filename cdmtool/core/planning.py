@@ -62,7 +62,8 @@ class MoveLimits:
 
 @dataclasses.dataclass(frozen=True)
 class Boxes:
-    """Box lengths of a move in seconds, per move (arrays of shape (n,)).
+    """Box lengths of a move in seconds, per move (arrays of shape (n,)); see BoxCounts for
+    the same in samples.
 
     ``accel_*`` is the first convolution (t_a, Eq. 6), ``jerk_*`` the second (t_j, Eq. 9);
     ``I`` smooths the start (acceleration side), ``II`` the end (deceleration side).
@@ -87,7 +88,7 @@ class Boxes:
         return self.accel_II + self.jerk_II
 
     def select(self, index: np.ndarray) -> Boxes:
-        return Boxes(*(getattr(self, f.name)[index] for f in dataclasses.fields(self)))
+        return type(self)(*(getattr(self, f.name)[index] for f in dataclasses.fields(self)))
 
     def replace(self, **kw: np.ndarray) -> Boxes:
         return dataclasses.replace(self, **kw)

@@ -28,14 +28,8 @@ MAX_PROFILE_VALUES = 200_000_000
 
 
 @dataclasses.dataclass(frozen=True)
-class BoxCounts:
+class BoxCounts(Boxes):
     """Box lengths in samples (integers ≥ 1), per cable (arrays of shape (n,))."""
-
-    accel_I: np.ndarray
-    jerk_I: np.ndarray
-    accel_II: np.ndarray
-    jerk_II: np.ndarray
-    extra: np.ndarray
 
     @classmethod
     def from_boxes(cls, boxes: Boxes, period: float, nearest: tuple[str, ...] = ()) -> BoxCounts:
@@ -53,21 +47,10 @@ class BoxCounts:
 
         return cls(*(whole(f.name) for f in dataclasses.fields(cls)))
 
-    def select(self, index: np.ndarray) -> BoxCounts:
-        return BoxCounts(*(getattr(self, f.name)[index] for f in dataclasses.fields(self)))
-
-    @property
-    def rise(self) -> np.ndarray:
-        return self.accel_I + self.jerk_I
-
-    @property
-    def fall(self) -> np.ndarray:
-        return self.accel_II + self.jerk_II
-
     @property
     def tail(self) -> np.ndarray:
         """Samples from the start of the falling edge to the end of the profile."""
-        return self.accel_II + self.jerk_II + self.extra
+        return self.fall + self.extra
 
     def rising_edge(self, i: int) -> tuple[int, ...]:
         return tuple(int(m) for m in (self.accel_I[i], self.jerk_I[i], self.extra[i]))
