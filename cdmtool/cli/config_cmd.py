@@ -28,9 +28,10 @@ def show(app: App, as_json: bool) -> None:
     """
     from cdmtool.io.config import to_dict, to_toml
 
+    config = app.config
     if as_json:
-        emit_json(to_dict(app.config))
+        emit_json(to_dict(config))
     else:
         source = app.config_path or "built-in defaults"
         click.echo(f"# cdmtool configuration ({source})\n")
-        click.echo(to_toml(app.config))
+        click.echo(to_toml(config))

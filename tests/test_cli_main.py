@@ -1,0 +1,77 @@
+"""The `cdmtool` group: version, help, config, error formatting, `python -m cdmtool`."""
+
+import json
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+from click.testing import CliRunner
+
+import cdmtool
+from cdmtool.cli.main import cli
+from cdmtool.io.config import Config, build
+
+FILES = Path(__file__).parent / "files" / "config"
+
+
+def run(*args, **kw):
+    return CliRunner().invoke(cli, [str(a) for a in args], **kw)
+
+
+def test_version_and_help():
+    r = run("--version")
+    assert r.exit_code == 0 and cdmtool.__version__ in r.stdout
+    r = run("--help")
+    assert r.exit_code == 0
+    assert "plan" in r.stdout and "config" in r.stdout and "Exit codes" in r.stdout
+
+
+def test_python_dash_m_runs_the_same_cli():
+    out = subprocess.run([sys.executable, "-m", "cdmtool", "--version"], capture_output=True,
+                         text=True, check=True)
+    assert cdmtool.__version__ in out.stdout
+
+
+def test_config_show_prints_documented_toml_that_loads_back():
+    r = run("config", "show")
+    assert r.exit_code == 0
+    assert build(Config, tomllib.loads(r.stdout)) == Config()
+    assert "# maximum cable velocity" in r.stdout
+
+
+def test_config_show_json_reflects_the_config_file():
+    r = run("--config", FILES / "lab.toml", "config", "show", "--json")
+    data = json.loads(r.stdout)
+    assert data["planner"]["limits"]["v_max"] == 4.0 and data["planner"]["rate_hz"] == 500.0
+
+
+def test_config_from_the_environment():
+    r = run("config", "show", "--json", env={"CDMTOOL_CONFIG": str(FILES / "lab.toml")})
+    assert json.loads(r.stdout)["planner"]["rate_hz"] == 500.0
+
+
+def test_a_bad_config_is_one_line_and_exit_4():
+    for name in ("unknown_key.toml", "bad_value.toml", "not_toml.toml", "missing.toml"):
+        r = run("--config", FILES / name, "config", "show")
+        assert r.exit_code == 4, name
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: ") and "config" in lines[0]
+        assert r.stdout == ""
+
+
+def test_an_unknown_command_is_a_usage_error():
+    r = run("plna")
+    assert r.exit_code == 2
+    assert r.stderr.strip().splitlines()[-1].startswith("error: No such command 'plna'")
+
+
+def test_ctrl_c_is_exit_130(monkeypatch):
+    import cdmtool.core.planners as planners
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(planners, "plan_and_compare", interrupted)
+    r = run("plan", "move", "-d", "1")
+    assert r.exit_code == 130 and r.stderr.strip() == "error: interrupted"
