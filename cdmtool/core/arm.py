@@ -1,0 +1,342 @@
+"""The tendon arm's parameters and its forward kinematics (Section 2, Table 1, Eqs. 1–2).
+
+Frames (see docs/arm-model.md): the base frame's origin is the centre of universal joint 1,
++x runs along the straight arm (horizontal), +z is up (gravity is −z), +y = z × x. The D-H
+frames follow Table 1 with the standard convention T_i = Rz(θ_i)·Tz(d_i)·Tx(a_i)·Rx(α_i):
+joint 1 is a yaw (about z), joint 2 a pitch (positive θ2 lifts the arm), and the modules are
+yaw-pitch / pitch-yaw / yaw-pitch / pitch-yaw. At θ = 0 the arm is straight and its end point
+is at (4L, 0, 0).
+
+Link u (1..4, of length L) follows universal joint u; its *link frame* is the D-H frame 2u
+turned by Rx(−Σα) so that at θ = 0 every link frame is parallel to the base frame (frame 0 is
+the base's link frame). Cable holes are placed in link frames, at an angle φ in the y–z plane
+measured from +y toward +z (φ = 90° is the top of the straight arm).
+
+Units inside: mm, N, kg, s, radians (the motor's torques are in N·m, as on its datasheet).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from cdmtool.core.params import check_params, param, positive
+from cdmtool.errors import InputError
+
+N_MODULES = 4
+N_JOINTS = 2 * N_MODULES
+CABLES_PER_MODULE = 3
+N_CABLES = CABLES_PER_MODULE * N_MODULES
+
+#: D-H twist angles α_i of Table 1 (rad); a = [0, L, 0, L, …], d = 0.
+DH_ALPHA = tuple(math.radians(x) for x in (90.0, 0.0, -90.0, 0.0, 90.0, 0.0, -90.0, 0.0))
+
+#: the paper's "yaw-pitch / pitch-yaw / yaw-pitch / pitch-yaw" order (what each joint does at θ = 0)
+JOINT_KINDS = ("yaw", "pitch", "pitch", "yaw", "yaw", "pitch", "pitch", "yaw")
+
+
+def _default_hole_angles() -> tuple[float, ...]:
+    """90° + 30°·(m − 1) + {0, 120, 240}° for modules m = 1..4, in [0°, 360°)."""
+    return tuple(float((90 + 30 * m + k) % 360) for m in range(N_MODULES) for k in (0, 120, 240))
+
+
+@dataclasses.dataclass(frozen=True)
+class MotorParameters:
+    """One cable's drive: RM2006 motor (36:1) + C610 + lead screw + slider (Eq. 35).
+
+    The slider position X of a cable (mm) is positive when the slider pulls the cable in;
+    X = direction·θ_M/(2π)·lead, θ_M the gearbox output angle.
+    """
+
+    gear_ratio: float = positive(36.0, "", "gearbox reduction rotor:output of the M2006 P36 "
+                                 "(design notes §2)")
+    encoder_counts: int = positive(8192, "counts/rev", "rotor encoder counts per rotor revolution "
+                                   "(C610 feedback bytes 0–1, design notes §2)")
+    lead: float = positive(1.0, "mm/rev", "lead screw lead l_s: slider travel per output "
+                           "revolution (paper, Eq. 35)")
+    direction: tuple[float, ...] = param(
+        (1.0,) * N_CABLES, "", "per-cable sign (+1 or −1) of slider motion X per positive motor "
+        "rotation, cables 1–12 (assumed +1 until the wiring is known)",
+        minimum=-1.0, maximum=1.0, length=N_CABLES)
+    torque_constant: float = positive(0.18, "N·m/A", "torque per ampere of C610 current at the "
+                                      "gearbox output (design notes §2)")
+    rotor_inertia: float = positive(1.0e-6, "kg·m²", "moment of inertia of the motor rotor, on the "
+                                    "rotor side (reflected ×gear_ratio² at the output; assumed)")
+    viscous_friction: float = param(0.034, "N·m·s/rad", "viscous friction at the gearbox output, "
+                                    "lumping back-EMF and damping; 10 A then gives the 500 rpm "
+                                    "no-load output speed (assumed)", minimum=0.0)
+    coulomb_friction: float = param(0.03, "N·m", "Coulomb friction of gearbox + lead screw at the "
+                                    "output; larger than a cable's reflected load "
+                                    "(T·lead/2π = 3.2 mN·m at 20 N), so the self-locking screw "
+                                    "holds a cable at zero current (assumed)", minimum=0.0)
+    max_current: float = positive(10.0, "A", "largest current the C610 accepts (±10 A = ±10000, "
+                                  "design notes §2); commands are clamped to it")
+
+    def __post_init__(self) -> None:
+        check_params(self, "arm.motor.")
+        for i, s in enumerate(self.direction):
+            if s not in (-1.0, 1.0):
+                raise InputError(f"arm.motor.direction[{i}] (cable {i + 1:02d}) must be +1 or −1 "
+                                 f"(got {s:g})")
+
+    @property
+    def counts_per_mm(self) -> float:
+        """Rotor encoder counts per mm of slider travel (294,912 with the defaults)."""
+        return self.encoder_counts * self.gear_ratio / self.lead
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmParameters:
+    """The whole ``[arm]`` section: geometry, masses, joint limits, cables and motors.
+
+    The defaults are the paper's prototype where the paper gives a value (Table 1, Eq. 35,
+    Section 5.3); the rest is assumed, and the cables' axial rigidity is calibrated so that
+    100 g at the end of the straight arm deflects it by 16.81 mm (Section 5.3).
+    """
+
+    link_length: float = positive(100.0, "mm", "L of Table 1: distance between the centres of "
+                                  "consecutive universal joints, and from joint 4 to the end "
+                                  "point (assumed: the paper gives no value)")
+    disc_offset: float = positive(6.0, "mm", "distance along the link axis from a universal "
+                                  "joint's centre to the cable disc on either side of it (assumed)")
+    hole_radius: float = positive(12.0, "mm", "distance of the cable holes from the link axis "
+                                  "(assumed)")
+    hole_angles_deg: tuple[float, ...] = param(
+        _default_hole_angles(), "°", "angle of each cable's hole, cables 1–12, in the link frame's "
+        "y–z plane from +y toward +z (90° = top of the straight arm); each module's 3 cables are "
+        "120° apart and each module is turned 30° from the previous (assumed)",
+        minimum=-360.0, maximum=360.0, length=N_CABLES)
+    routing_length: float = param(800.0, "mm", "free length of each cable from its slider to the "
+                                  "base disc (assumed); it softens the cable (stiffness EA/length)",
+                                  minimum=0.0)
+    link_masses: tuple[float, ...] = param(
+        (0.05,) * N_MODULES, "kg", "mass of links 1–4, each with its discs and joint parts "
+        "(assumed)", minimum=0.0, exclusive=True, length=N_MODULES)
+    link_com: tuple[float, ...] = param(
+        (50.0,) * N_MODULES, "mm", "distance of each link's centre of mass from its proximal "
+        "universal joint centre along the link axis, links 1–4 (assumed L/2)",
+        minimum=0.0, length=N_MODULES)
+    link_inertia: tuple[float, ...] = param(
+        (41.7,) * N_MODULES, "kg·mm²", "moment of inertia of each link about a transverse axis "
+        "through its centre of mass, links 1–4 (assumed: a 100 mm, 50 g rod, m·L²/12); only the "
+        "dynamics use it", minimum=0.0, length=N_MODULES)
+    joint_limits_deg: tuple[float, ...] = param(
+        (35.0,) * N_JOINTS, "°", "symmetric limit ±value of joints 1–8 (assumed; both angles of "
+        "a universal joint at 35° bend it by 48°, short of the 53° where the cable holes on the "
+        "inside of the bend meet)",
+        minimum=0.0, exclusive=True, maximum=90.0, length=N_JOINTS)
+    joint_damping: tuple[float, ...] = param(
+        (50.0,) * N_JOINTS, "N·mm·s/rad", "viscous damping of joints 1–8 (assumed; only the "
+        "dynamics use it)", minimum=0.0, length=N_JOINTS)
+    cable_rigidity: float = positive(
+        11060.4, "N", "axial rigidity EA of a cable, lumping the cable, tension sensor and slider "
+        "compliance; a cable of free length ℓ (routing + its straight path through the arm) has "
+        "stiffness EA/ℓ. Calibrated with the other defaults so that 100 g at the end of the "
+        "straight arm (sliders at 0, g = 9.81 m/s²) deflects it 16.81 mm (Section 5.3); "
+        "recalibrate after changing the arm (cdmtool.core.statics.calibrate_cable_rigidity)")
+    pretension: float = param(20.0, "N", "tension of every cable with the sliders at X = 0 and the "
+                              "arm straight (assumed)", minimum=0.0)
+    max_tension: float = positive(495.0, "N", "largest tension a drive can hold (the motor's "
+                                  "maximum radial load, paper Section 2.1): holding sliders keep "
+                                  "the cables below it, an equilibrium above it is warned about")
+    motor: MotorParameters = MotorParameters()
+
+    def __post_init__(self) -> None:
+        check_params(self, "arm.")
+        if 2.0 * self.disc_offset >= self.link_length:
+            raise InputError(f"arm.disc_offset {self.disc_offset:g} mm must be less than half of "
+                             f"arm.link_length {self.link_length:g} mm (two discs per link)")
+        for u, c in enumerate(self.link_com):
+            if c > self.link_length:
+                raise InputError(f"arm.link_com[{u}] {c:g} mm lies beyond the link "
+                                 f"(arm.link_length {self.link_length:g} mm)")
+        if self.max_tension <= self.pretension:
+            raise InputError(f"arm.max_tension {self.max_tension:g} N must exceed arm.pretension "
+                             f"{self.pretension:g} N")
+        meet = self.holes_meet_bend
+        for u, bend in enumerate(universal_joint_bends(self.joint_limits)):
+            if bend >= meet:
+                raise InputError(
+                    f"arm.joint_limits_deg: universal joint {u + 1} (joints {2 * u + 1}, "
+                    f"{2 * u + 2}) bends up to {math.degrees(bend):.3g}° within its limits, but "
+                    f"the cable holes on the inside of the bend meet at "
+                    f"2·atan(disc_offset/hole_radius) = {math.degrees(meet):.3g}°")
+        seen: dict[float, int] = {}
+        for c, phi in enumerate(self.hole_angles_deg):
+            key = round(phi % 360.0, 9) % 360.0
+            if key in seen:
+                raise InputError(f"arm.hole_angles_deg: cables {seen[key] + 1:02d} and {c + 1:02d} "
+                                 f"share the hole at {phi:g}°")
+            seen[key] = c
+
+    @property
+    def joint_limits(self) -> np.ndarray:
+        """Symmetric joint limits ±value (rad), shape (8,)."""
+        return np.radians(np.asarray(self.joint_limits_deg, dtype=float))
+
+    @property
+    def holes_meet_bend(self) -> float:
+        """Bend of a universal joint (rad) at which the two holes of a cable on the inside of
+        the bend meet, 2·atan(disc_offset/hole_radius): the cable model ends there."""
+        return 2.0 * math.atan(self.disc_offset / self.hole_radius)
+
+    @property
+    def reach(self) -> float:
+        """Distance of the end point from the base origin when straight, 4L (mm)."""
+        return N_MODULES * self.link_length
+
+    @functools.cached_property
+    def arrays(self) -> ArmArrays:
+        """The parameters as flat arrays (mm, N, kg, s, rad), by name."""
+        return _pack(self)
+
+    @functools.cached_property
+    def kernel_arrays(self) -> tuple:
+        """:attr:`arrays` as the plain tuple the compiled kernels take (numba reads a plain
+        tuple's type faster than a named one's: ~2 µs less per call)."""
+        return tuple(self.arrays)
+
+
+def cable_module(cable: int) -> int:
+    """Module m = ⌈c/3⌉ that cable c (1..12) belongs to and is anchored on."""
+    return (cable - 1) // CABLES_PER_MODULE + 1
+
+
+def universal_joint_bends(q: object) -> np.ndarray:
+    """Angle (rad) between link u − 1 and link u of each universal joint u = 1..4, (4,):
+    acos(cos θ_a·cos θ_b) for its two joint angles."""
+    pairs = np.asarray(q, dtype=float).reshape(N_MODULES, 2)
+    return np.arccos(np.clip(np.cos(pairs[:, 0]) * np.cos(pairs[:, 1]), -1.0, 1.0))
+
+
+def _rot_x(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+#: rotation from link frame u (0 = base .. 4) to D-H frame 2u: Rx(−Σα_i, i ≤ 2u)
+LINK_TO_DH = np.array([_rot_x(-a) for a in np.concatenate([[0.0], np.cumsum(DH_ALPHA)[1::2]])])
+
+
+class ArmArrays(NamedTuple):
+    """ArmParameters as plain arrays for :mod:`cdmtool.core.kernels` (mm, N, kg, s, rad)."""
+
+    dh_a: np.ndarray            # (8,) D-H a_i (mm)
+    dh_alpha: np.ndarray        # (8,) D-H α_i (rad)
+    dh_d: np.ndarray            # (8,) D-H d_i (mm)
+    hole_proximal: np.ndarray   # (4, 12, 3) hole on the disc before joint u, in D-H frame 2(u−1)
+    hole_distal: np.ndarray     # (4, 12, 3) hole on the disc after joint u, in D-H frame 2u
+    cable_module: np.ndarray    # (12,) int: module m of each cable (1..4)
+    cable_fixed: np.ndarray     # (12,) mm: routing + segments inside links (independent of q)
+    cable_straight: np.ndarray  # (12,) mm: l_c(0)
+    cable_stiffness: np.ndarray  # (12,) N/mm: EA / l_c(0)
+    pretension: float           # N
+    com: np.ndarray             # (4, 3) centre of mass of link u in D-H frame 2u (mm)
+    link_mass: np.ndarray       # (4,) kg
+    link_inertia: np.ndarray    # (4,) kg·mm²
+    joint_damping: np.ndarray   # (8,) N·mm·s/rad
+    direction: np.ndarray       # (12,) ±1
+    lead: float                 # mm per output revolution
+    torque_constant: float      # N·m/A at the output
+    output_inertia: float       # kg·m², rotor inertia reflected to the output
+    viscous_friction: float     # N·m·s/rad at the output
+    coulomb_friction: float     # N·m at the output
+    max_current: float          # A
+
+
+def _pack(arm: ArmParameters) -> ArmArrays:
+    L, e, r = arm.link_length, arm.disc_offset, arm.hole_radius
+    phi = np.radians(np.asarray(arm.hole_angles_deg, dtype=float))
+    ring = np.stack([np.zeros_like(phi), r * np.cos(phi), r * np.sin(phi)], axis=1)  # (12, 3)
+    before = ring + np.array([-e, 0.0, 0.0])                           # in link frame u − 1
+    after = ring + np.array([-L + e, 0.0, 0.0])                        # in link frame u
+    hole_proximal = np.einsum("uij,cj->uci", LINK_TO_DH[:-1], before)
+    hole_distal = np.einsum("uij,cj->uci", LINK_TO_DH[1:], after)
+    module = np.array([cable_module(c) for c in range(1, N_CABLES + 1)], dtype=np.int64)
+    fixed = arm.routing_length + (module - 1) * (L - 2.0 * e)
+    straight = fixed + module * 2.0 * e
+    com = np.array([[c - L, 0.0, 0.0] for c in arm.link_com])
+    m = arm.motor
+    return ArmArrays(
+        dh_a=np.array([0.0, L] * N_MODULES), dh_alpha=np.asarray(DH_ALPHA), dh_d=np.zeros(N_JOINTS),
+        hole_proximal=np.ascontiguousarray(hole_proximal),
+        hole_distal=np.ascontiguousarray(hole_distal),
+        cable_module=module, cable_fixed=fixed, cable_straight=straight,
+        cable_stiffness=arm.cable_rigidity / straight, pretension=float(arm.pretension),
+        com=com, link_mass=np.asarray(arm.link_masses, dtype=float),
+        link_inertia=np.asarray(arm.link_inertia, dtype=float),
+        joint_damping=np.asarray(arm.joint_damping, dtype=float),
+        direction=np.asarray(m.direction, dtype=float), lead=float(m.lead),
+        torque_constant=float(m.torque_constant),
+        output_inertia=float(m.rotor_inertia * m.gear_ratio ** 2),
+        viscous_friction=float(m.viscous_friction), coulomb_friction=float(m.coulomb_friction),
+        max_current=float(m.max_current),
+    )
+
+
+def as_joints(q: object, arm: ArmParameters | None = None, *, batch: bool = False) -> np.ndarray:
+    """Joint angles as a float array of shape (8,) (or (n, 8) with ``batch``), finite.
+
+    With ``arm``, also checks the joint limits. Raises :class:`InputError` naming the joint.
+    """
+    a = np.asarray(q, dtype=float)
+    ok_shape = a.shape == (N_JOINTS,) or (batch and a.ndim == 2 and a.shape[1] == N_JOINTS)
+    if not ok_shape:
+        if a.ndim <= 1:
+            raise InputError(f"give {N_JOINTS} joint angles (got {a.size})")
+        wanted = f"(n, {N_JOINTS})" if batch else f"({N_JOINTS},)"
+        raise InputError(f"joint angles must have shape {wanted} (got {a.shape})")
+    rows = a.reshape(-1, N_JOINTS)
+    if not np.isfinite(rows).all():
+        k, j = np.argwhere(~np.isfinite(rows))[0]
+        raise InputError(f"joint {j + 1} angle must be finite (got {rows[k, j]})")
+    if arm is not None:
+        limit = arm.joint_limits
+        out = np.abs(rows) > limit * (1.0 + 1e-12)
+        if out.any():
+            k, j = np.argwhere(out)[0]
+            raise InputError(f"joint {j + 1} angle {math.degrees(rows[k, j]):.4g}° is outside its "
+                             f"limits ±{arm.joint_limits_deg[j]:g}°")
+    return a
+
+
+def check_joints(q: object, arm: ArmParameters) -> np.ndarray:
+    """Joint angles (rad) of a commanded pose: 8 finite values within the joint limits.
+
+    Returns them as a float array of shape (8,); raises :class:`InputError` naming the joint
+    and its value in degrees.
+    """
+    return as_joints(q, arm)
+
+
+def forward_kinematics(q: object, arm: ArmParameters) -> np.ndarray:
+    """D-H frames 0..8 in the base frame (Eqs. 1–2), shape (9, 4, 4) (or (n, 9, 4, 4)), mm.
+
+    Frame 2u's origin is the end of link u (the centre of universal joint u + 1, frame 8's
+    is the end point). Accepts any finite angles (equilibria may lie outside the limits).
+    """
+    from cdmtool.core import kernels  # numba loads only when the model is used
+
+    qs = as_joints(q, batch=True)
+    rows = qs.reshape(-1, N_JOINTS)
+    out = np.empty((rows.shape[0], N_JOINTS + 1, 4, 4))
+    kernels.dh_frames_batch(np.ascontiguousarray(rows), arm.kernel_arrays, out)
+    return out.reshape(qs.shape[:-1] + (N_JOINTS + 1, 4, 4))
+
+
+def end_point(q: object, arm: ArmParameters) -> np.ndarray:
+    """Position of the arm's end (origin of D-H frame 8) in the base frame, mm: (3,) or (n, 3)."""
+    return forward_kinematics(q, arm)[..., -1, :3, 3]
+
+
+def link_frames(q: object, arm: ArmParameters) -> np.ndarray:
+    """Link frames 0 (base) .. 4 in the base frame, (5, 4, 4) mm; parallel to the base at θ = 0."""
+    frames = forward_kinematics(q, arm)[..., ::2, :, :]
+    fix = np.zeros((N_MODULES + 1, 4, 4))
+    fix[:, :3, :3] = LINK_TO_DH
+    fix[:, 3, 3] = 1.0
+    return frames @ fix

@@ -1,0 +1,155 @@
+"""Dynamics of the arm and its 12 drives: holding, settling onto the statics, motor model."""
+
+import math
+
+import numpy as np
+import pytest
+
+from cdmtool.core import cables, statics
+from cdmtool.core.arm import end_point
+from cdmtool.core.dynamics import ArmDynamics
+from cdmtool.errors import InputError
+
+from test_model_arm import ARM
+
+ZERO = np.zeros(12)
+BENT = np.radians([8, 12, -8, 4, 6, -10, 8, 4])
+
+
+def test_zero_current_holds_the_sliders_and_settles_on_the_static_equilibrium():
+    """Released from a pose off equilibrium, the self-locking drives hold the cables and the
+    links settle where the statics say (same slider positions)."""
+    x = statics.holding_slider_positions(ARM, BENT)
+    sim = ArmDynamics(ARM)
+    sim.reset(q=np.zeros(8), slider_positions=x)
+    record = sim.run(np.zeros((6000, 12)))
+    np.testing.assert_allclose(record.slider_positions, np.tile(x, (6000, 1)), rtol=0, atol=1e-12)
+    state = sim.state
+    expected = statics.static_equilibrium(ARM, x, q_start=BENT)
+    np.testing.assert_allclose(state.joints, expected.joints, atol=1e-6)
+    np.testing.assert_allclose(state.joints, BENT, atol=1e-6)
+    np.testing.assert_allclose(state.tensions, expected.tensions, atol=1e-4)
+    np.testing.assert_allclose(state.end_point, end_point(state.joints, ARM), atol=1e-9)
+    assert np.max(np.abs(state.joint_velocities)) < 1e-5
+    assert not np.any(state.motor_speeds)
+    # it moved on the way: the start was not the equilibrium
+    assert np.max(np.abs(record.joints[0] - BENT)) > 1e-3
+
+
+def test_hanging_100g_deflects_the_simulated_arm_as_the_statics_do():
+    sim = ArmDynamics(ARM)
+    before = sim.state
+    sim.set_load(100.0)
+    sim.run(np.zeros((10000, 12)))  # the soft, overdamped S-shaped modes creep for seconds
+    after = sim.state
+    stiff = statics.end_stiffness(ARM, ZERO, load_g=100.0)
+    np.testing.assert_allclose(after.end_point - before.end_point, stiff.deflection_mm, atol=1e-4)
+    assert not after.slider_positions.any()
+
+
+def test_pd_on_the_sliders_reaches_the_planned_cable_positions():
+    """Position loop in the host: i = s·(kp·(X_d − X) − kd·Ẋ); the links follow the statics."""
+    target = statics.holding_slider_positions(ARM, BENT)
+    sim = ArmDynamics(ARM)
+    state = sim.state
+    signs = np.asarray(ARM.motor.direction)
+    for _ in range(4000):
+        current = signs * (20.0 * (target - state.slider_positions) - 2.0 * state.slider_velocities)
+        state = sim.step(current)
+    np.testing.assert_allclose(state.slider_positions, target, atol=0.02)
+    expected = statics.static_equilibrium(ARM, state.slider_positions, q_start=state.joints)
+    np.testing.assert_allclose(state.joints, expected.joints, atol=1e-4)
+    np.testing.assert_allclose(state.joints, BENT, atol=0.01)
+    assert np.all(np.abs(state.currents) <= ARM.motor.max_current)
+
+
+def test_step_and_run_agree():
+    currents = np.random.default_rng(3).uniform(-0.5, 0.5, (50, 12))
+    a, b = ArmDynamics(ARM), ArmDynamics(ARM)
+    for row in currents:
+        last = a.step(row)
+    record = b.run(currents)
+    np.testing.assert_array_equal(record.joints[-1], last.joints)
+    np.testing.assert_array_equal(record.slider_positions[-1], last.slider_positions)
+    np.testing.assert_array_equal(record.tensions[-1], last.tensions)
+    assert record.time[-1] == pytest.approx(last.time) == pytest.approx(0.05)
+
+
+def test_full_current_reaches_the_no_load_speed_and_is_clamped():
+    """10 A against viscous + Coulomb friction: ω = (K_t·i − τ_c)/b ≈ 500 rpm at the output."""
+    sim = ArmDynamics(ARM)
+    current = np.zeros(12)
+    current[11] = -100.0  # pays cable 12 out
+    for _ in range(600):
+        state = sim.step(current)
+    m = ARM.motor
+    assert state.currents[11] == -m.max_current
+    cable_load = state.tensions[11] * m.lead * 1e-3 / (2 * math.pi)  # N·m at the output
+    omega = -(m.torque_constant * m.max_current - m.coulomb_friction + cable_load) \
+        / m.viscous_friction
+    assert state.motor_speeds[11] == pytest.approx(omega, rel=1e-3)
+    assert state.rotor_speed_rpm[11] == pytest.approx(omega * 36 * 60 / (2 * math.pi), rel=1e-3)
+    assert abs(omega) * 60 / (2 * math.pi) == pytest.approx(500, rel=0.02)
+    assert state.slider_velocities[11] == pytest.approx(omega / (2 * math.pi) * m.lead, rel=1e-3)
+    assert state.slider_positions[11] < -4.0
+    assert not state.slider_positions[:11].any()  # the others hold at zero current
+
+
+def test_rotor_readings_match_the_unwrapped_counts():
+    sim = ArmDynamics(ARM)
+    state = sim.step(np.linspace(-2.0, 2.0, 12))
+    for _ in range(200):
+        state = sim.step(np.linspace(-2.0, 2.0, 12))
+    counts = cables.slider_to_counts(state.slider_positions, ARM)
+    assert np.all((state.rotor_angle_counts >= 0) & (state.rotor_angle_counts <= 8191))
+    wrapped = np.mod(counts, 8192)
+    close = np.minimum(np.abs(state.rotor_angle_counts - np.floor(wrapped)),
+                       8192 - np.abs(state.rotor_angle_counts - np.floor(wrapped)))
+    assert np.all(close <= 1)
+
+
+def test_automatic_substeps_follow_the_cable_stiffness():
+    import dataclasses
+    assert ArmDynamics(ARM).substeps == 1
+    stiff = dataclasses.replace(ARM, cable_rigidity=100 * ARM.cable_rigidity)
+    sim = ArmDynamics(stiff)
+    assert sim.substeps > 1
+    sim.reset(q=np.zeros(8))
+    record = sim.run(np.zeros((300, 12)))
+    assert np.all(np.isfinite(record.joints)) and np.max(np.abs(record.joints)) < 0.5
+
+
+@pytest.mark.parametrize("call, message", [
+    (lambda sim: sim.step(np.zeros(11)), "give 12 motor current values"),
+    (lambda sim: sim.step([math.nan] + [0.0] * 11), "motor current of cable 01 must be finite"),
+    (lambda sim: sim.step(np.zeros((2, 12))), "one motor current per cable"),
+    (lambda sim: sim.reset(q=np.zeros(3)), "give 8 joint angles"),
+    (lambda sim: sim.reset(slider_positions=np.zeros(13)), "give 12 slider position values"),
+    (lambda sim: sim.set_load(-5.0), "load must be a finite number ≥ 0 g"),
+])
+def test_bad_dynamics_input_raises_input_error(call, message):
+    with pytest.raises(InputError, match=message):
+        call(ArmDynamics(ARM))
+
+
+def test_a_bad_current_leaves_the_state_alone():
+    sim = ArmDynamics(ARM)
+    sim.step(np.full(12, 0.5))
+    before = sim.state
+    with pytest.raises(InputError, match="motor current of cable 07 must be finite"):
+        sim.step([0.5] * 6 + [math.inf] + [0.5] * 5)
+    after = sim.state
+    assert after.time == before.time
+    np.testing.assert_array_equal(after.joints, before.joints)
+    np.testing.assert_array_equal(after.motor_angles, before.motor_angles)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"dt": 0.0}, "dt must be a finite time > 0 s"),
+    ({"dt": math.inf}, "dt must be a finite time"),
+    ({"substeps": 0}, "substeps must be an integer ≥ 1"),
+    ({"gravity": -9.81}, "gravity must be a finite number ≥ 0"),
+])
+def test_bad_dynamics_settings_raise_input_error(kwargs, message):
+    with pytest.raises(InputError, match=message):
+        ArmDynamics(ARM, **kwargs)

@@ -1,0 +1,62 @@
+"""Inverse kinematics of the redundant arm."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+
+from cdmtool.core.arm import end_point
+from cdmtool.core.ik import inverse_kinematics
+from cdmtool.errors import InputError, ModelError
+
+from test_model_arm import ARM, joint_poses
+
+
+@settings(max_examples=40)
+@given(joint_poses())
+def test_ik_round_trips_forward_kinematics(q):
+    target = end_point(q, ARM)
+    result = inverse_kinematics(target, ARM)
+    assert np.all(np.abs(result.joints) <= ARM.joint_limits)
+    np.testing.assert_allclose(end_point(result.joints, ARM), target, atol=1e-3)
+    np.testing.assert_allclose(result.end_point, end_point(result.joints, ARM), atol=1e-9)
+    assert result.residual <= 1e-3
+    assert result.iterations >= 0
+
+
+@settings(max_examples=15)
+@given(joint_poses(0.8), joint_poses(0.3))
+def test_ik_from_a_start_stays_near_it(q, dq):
+    """The null-space pull keeps a nearby start's shape: a small end move needs small joints."""
+    start = q
+    target = end_point(np.clip(q + 0.05 * dq, -ARM.joint_limits, ARM.joint_limits), ARM)
+    result = inverse_kinematics(target, ARM, q_start=start)
+    np.testing.assert_allclose(result.end_point, target, atol=1e-3)
+    assert np.max(np.abs(result.joints - start)) < 0.2
+
+
+def test_straight_target_is_the_straight_arm():
+    result = inverse_kinematics([4 * ARM.link_length - 1e-9, 0.0, 0.0], ARM)
+    np.testing.assert_allclose(result.joints, 0.0, atol=1e-3)
+
+
+@pytest.mark.parametrize("target, message", [
+    ([401.0, 0.0, 0.0], r"is 401.0 mm from the base, beyond the arm's reach of 400 mm"),
+    ([0.0, 300.0, 300.0], r"424.3 mm from the base"),
+    ([-100.0, 0.0, 0.0], r"not reachable within the joint limits: the closest end point found "
+                         r"is .* mm away"),
+    ([50.0, 0.0, 0.0], r"not reachable within the joint limits"),
+])
+def test_unreachable_targets_raise_model_error(target, message):
+    with pytest.raises(ModelError, match=message):
+        inverse_kinematics(target, ARM)
+
+
+@pytest.mark.parametrize("target, q_start, message", [
+    ([1.0, 2.0], None, "target must have 3 coordinates"),
+    ([1.0, float("nan"), 2.0], None, "target coordinates must be finite"),
+    ([300.0, 0.0, 0.0], np.zeros(7), "give 8 joint angles"),
+    ([300.0, 0.0, 0.0], np.radians([0, 0, 0, 80, 0, 0, 0, 0]), "joint 4 angle 80°"),
+])
+def test_bad_ik_input_raises_input_error(target, q_start, message):
+    with pytest.raises(InputError, match=message):
+        inverse_kinematics(target, ARM, q_start)
