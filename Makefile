@@ -33,6 +33,13 @@ demo: $(VENV)/.installed
 	$(CDM) plan move -d 2.618,-1.309,-1.309,4.534,-4.534,0,3.927,-7.854,3.927,0,-9.069,9.069 \
 		--compare ruckig,jacobian -o $(OUT)/fig5/profile.csv --plot $(OUT)/fig5/fig5.png \
 		--json > $(OUT)/fig5/summary.json
+	mkdir -p $(OUT)/sim
+	$(CDM) sim statics --load-g 100 --gravity 10 --sliders 0 0 0 0 0 0 0 0 0 0 0 0 \
+		| tee -a $(OUT)/summary.txt
+	$(CDM) sim statics --load-g 100 --gravity 10 --sliders 0 0 0 0 0 0 0 0 0 0 0 0 --json \
+		> $(OUT)/sim/statics_100g.json
+	$(CDM) plan move --to-joints 0 12 0 0 0 10 8 0 -o $(OUT)/sim/bend.csv \
+		--plot $(OUT)/sim/bend.png | tee -a $(OUT)/summary.txt
 	@echo "demo: results and figures in $(OUT)/ (summary: $(OUT)/summary.txt, Fig. 5: $(OUT)/fig5/fig5.png)"
 
 test: $(VENV)/.installed-test
@@ -40,6 +47,7 @@ test: $(VENV)/.installed-test
 
 bench: $(VENV)/.installed
 	$(PY) bench/bench_planner.py
+	$(PY) bench/bench_model.py
 
 completions: $(VENV)/.installed
 	$(PY) -m cdmtool.cli.completions completions

@@ -46,3 +46,11 @@ def test_the_exit_codes_table_matches_the_code():
 
 def test_every_subcommand_group_is_registered():
     assert set(SUBCOMMANDS) <= set(cli.list_commands(CTX))
+
+
+def test_every_config_key_is_in_the_readme():
+    from cdmtool.core.params import iter_params
+    from cdmtool.io.config import Config
+
+    for name, _, _ in iter_params(Config()):
+        assert f"`{name}`" in README, f"config key {name} is not in the README"

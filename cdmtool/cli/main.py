@@ -20,6 +20,7 @@ from cdmtool.errors import CdmError
 SUBCOMMANDS = {
     "config": "cdmtool.cli.config_cmd:config_group",
     "plan": "cdmtool.cli.plan:plan_group",
+    "sim": "cdmtool.cli.sim:sim_group",
 }
 
 EPILOG = """\b

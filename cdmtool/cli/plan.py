@@ -12,8 +12,11 @@ from typing import Any
 
 import click
 
+import numpy as np
+
 from cdmtool.cli.common import App, FloatList, NameList, emit_json, format_table, json_option, \
     named_as_options, note, pass_app
+from cdmtool.cli.sim import gravity_option, joints_option, map_option, radians
 from cdmtool.core.move import SYNC_MODES
 from cdmtool.core.planners import METHODS
 
@@ -120,6 +123,43 @@ def _write_outputs(main, others: dict, limits, output: Path | None, plot: Path |
     return written
 
 
+def _pose_move(app: App, cables: list[float], to_joints, from_joints, to_point, mapping: str,
+               gravity: float) -> dict[str, Any] | None:
+    """The cable displacements of a move between poses, from the arm model (or None for -d)."""
+    from cdmtool.errors import InputError
+
+    given = [name for name, v in (("-d/--displacement", cables), ("--to-joints", to_joints),
+                                  ("--to-point", to_point)) if v]
+    if len(given) > 1:
+        raise InputError(f"give one of -d/--displacement, --to-joints, --to-point "
+                         f"(got {' and '.join(given)})")
+    if not given:
+        raise InputError("give the cable displacements with -d/--displacement D[,D…] (mm), or "
+                         "a pose with --to-joints or --to-point")
+    if cables:
+        if from_joints is not None:
+            raise InputError("--from-joints goes with --to-joints or --to-point, not with -d")
+        return None
+    from cdmtool.core.arm import check_joints
+    from cdmtool.core.ik import inverse_kinematics
+    from cdmtool.core.statics import slider_travel
+
+    arm = app.config.arm
+    start = None if from_joints is None else check_joints(radians(from_joints), arm)
+    if to_point:
+        goal = inverse_kinematics(to_point, arm, start).joints
+    else:
+        goal = check_joints(radians(to_joints), arm)
+    travel = slider_travel(arm, goal, start, mapping, gravity)
+    return {
+        "from_joints_deg": [float(x) for x in (from_joints or (0.0,) * 8)],
+        "to_joints_deg": [float(x) for x in np.degrees(goal)],
+        "target_mm": list(to_point) if to_point else None,
+        "slider_map": mapping,
+        "cable_displacements_mm": [float(x) for x in travel],
+    }
+
+
 def _check_outputs(output: Path | None, plot: Path | None) -> None:
     """Refuse bad output names before planning, so that nothing is half written."""
     from cdmtool.io.figures import check_figure_path
@@ -150,28 +190,41 @@ def plan_group() -> None:
               metavar="PROFILE.csv", help="Write the profile (CSV) and its JSON sidecar.")
 @click.option("--plot", type=click.Path(dir_okay=False, path_type=Path), metavar="FIG.png",
               help="Draw velocity, acceleration and jerk of every cable (the paper's Fig. 5).")
+@joints_option("--to-joints", help="Plan the 12 cables from the arm model: the pose to reach, "
+               "joint angles in degrees.")
+@joints_option("--from-joints", help="The pose the arm starts from (degrees; default straight).")
+@click.option("--to-point", nargs=3, type=float, metavar="X Y Z",
+              help="Plan the 12 cables to put the end point here (mm, base frame; by IK).")
+@map_option
+@gravity_option
 @json_option
 @pass_app
 def move(app: App, displacements: tuple[tuple[float, ...], ...], vmax, amax, jmax, ka, kj,
          rate, sync, suppress_hz, method: str, compare: tuple[str, ...], output: Path | None,
-         plot: Path | None, as_json: bool) -> None:
+         plot: Path | None, to_joints, from_joints, to_point, mapping: str, gravity: float,
+         as_json: bool) -> None:
     """Plan one move of one or more cables.
 
-    The four displacement cases of the paper (ultra-long, long, medium, short) follow from the
-    displacement and the limits; limits left out come from the config (`cdmtool config show`).
+    Give the cable displacements (-d), or a pose (--to-joints) or an end point (--to-point):
+    then the arm model gives the 12 displacements from the start pose (--from-joints, default
+    straight). The four displacement cases of the paper (ultra-long, long, medium, short)
+    follow from the displacement and the limits; limits left out come from the config
+    (`cdmtool config show`).
 
     \b
     Examples:
       cdmtool plan move -d 10
       cdmtool plan move -d 10,-5,2.5 --ka 2 --compare ruckig,jacobian --plot fig5.png
       cdmtool plan move -d 3,-1.5,-1.5 -d 0,0,0 --sync time -o move.csv --json
+      cdmtool plan move --to-joints 0 20 0 0 0 15 0 0 --plot bend.png
+      cdmtool plan move --to-point 380 0 60 --from-joints 0 -5 0 0 0 0 0 0 --json
     """
     from cdmtool.core.planners import plan_and_compare
-    from cdmtool.errors import InputError
 
     cables = [x for group in displacements for x in group]
-    if not cables:
-        raise InputError("give the cable displacements with -d/--displacement D[,D…] (mm)")
+    pose = _pose_move(app, cables, to_joints, from_joints, to_point, mapping, gravity)
+    if pose is not None:
+        cables = pose.pop("cable_displacements_mm")
     _check_outputs(output, plot)
     request = build_request(app, cables, vmax, amax, jmax, ka, kj, rate, sync, suppress_hz)
     with named_as_options(OPTION_NAMES):
@@ -179,6 +232,8 @@ def move(app: App, displacements: tuple[tuple[float, ...], ...], vmax, amax, jma
     written = _write_outputs(main, others, request.limits, output, plot,
                              f"{len(cables)}-cable move")
     summary = move_summary(main, others)
+    if pose is not None:
+        summary["pose"] = pose
     if as_json:
         emit_json(summary)
     else:

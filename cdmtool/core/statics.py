@@ -35,7 +35,7 @@ from scipy.optimize import brentq, minimize
 from cdmtool.core import kernels
 from cdmtool.core.arm import N_CABLES, N_JOINTS, ArmParameters, as_joints, \
     universal_joint_bends
-from cdmtool.core.cables import as_cable_values, cable_lengths_and_jacobian
+from cdmtool.core.cables import as_cable_values, cable_lengths_and_jacobian, slider_positions
 from cdmtool.core.ik import as_point
 from cdmtool.errors import InputError, ModelError
 
@@ -417,3 +417,24 @@ def calibrate_cable_rigidity(arm: ArmParameters, deflection_mm: float = 16.81,
                              f"{target:g} mm")
     return dataclasses.replace(arm, cable_rigidity=round(math.exp(
         brentq(miss, lo, hi, xtol=1e-10, rtol=1e-12)), 1))
+
+
+#: how a pose maps to slider positions: ``static`` holds it in equilibrium under the arm's
+#: weight (:func:`holding_slider_positions`); ``kinematic`` keeps every cable at the
+#: pretension, X(q) = l(0) − l(q) (:func:`~cdmtool.core.cables.slider_positions`), and lets
+#: the pretension bend the arm further than q.
+SLIDER_MAPS = ("static", "kinematic")
+
+
+def slider_travel(arm: ArmParameters, q_to: object, q_from: object = None,
+                  mapping: str = "static", gravity: float = 9.81) -> np.ndarray:
+    """Slider displacements (mm, (12,)) that take the arm from pose q_from (default straight)
+    to q_to (rad), by one of :data:`SLIDER_MAPS`; positive pulls a cable in."""
+    if mapping not in SLIDER_MAPS:
+        raise InputError(f"the slider map must be one of {', '.join(SLIDER_MAPS)} "
+                         f"(got {mapping!r})")
+    start = np.zeros(N_JOINTS) if q_from is None else q_from
+    if mapping == "kinematic":
+        return slider_positions(q_to, arm) - slider_positions(start, arm)
+    return (holding_slider_positions(arm, q_to, gravity=gravity)
+            - holding_slider_positions(arm, start, gravity=gravity))

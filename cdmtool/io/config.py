@@ -14,6 +14,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from cdmtool.core.arm import ArmParameters
 from cdmtool.core.baselines import JacobianSettings
 from cdmtool.core.move import SYNC_MODES
 from cdmtool.core.params import check_params, param, positive, spec_of
@@ -40,6 +41,7 @@ class Config:
     """Everything cdmtool can be configured with; ``cdmtool config show`` prints it."""
 
     planner: PlannerSettings = PlannerSettings()
+    arm: ArmParameters = ArmParameters()
 
 
 def _suggest(key: str, known: list[str]) -> str:
