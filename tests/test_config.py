@@ -51,9 +51,9 @@ def test_show_round_trips_and_documents_every_key():
     assert build(Config, tomllib.loads(text)) == Config()
     lines = text.splitlines()
     for i, line in enumerate(lines):
-        if " = " in line:
+        if " = " in line and not line.startswith("#"):
             assert lines[i - 1].startswith("# "), f"{line!r} has no comment"
-    assert "[mm/s]" in text and "[planner.limits]" in text
+    assert "[mm/s]" in text and "[planner.limits]" in text and "[arm.motor]" in text
 
 
 def test_json_form_is_plain_values():
