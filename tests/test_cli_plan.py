@@ -48,6 +48,24 @@ def test_move_json_has_the_documented_fields():
     assert out["duration_s"] == pytest.approx(out["comparison"]["ruckig"]["duration_s"], abs=2e-3)
 
 
+def test_move_json_reports_the_phase_times_of_each_cable():
+    out = json.loads(run("plan", "move", "-d", "10,0.3", "--ka", "2", "--sync", "none",
+                         "--json").stdout)
+    for cable in out["cables"]:
+        t, m = cable["phase_times_s"], cable["box_samples"]
+        assert t["t0"] >= t["t_aI"] + t["t_jI"] - 1e-12  # the rectangle covers both boxes
+        assert t["cruise"] == pytest.approx(t["t0"] - t["t_aI"] - t["t_jI"], abs=1e-12)
+        assert m["m0"] >= m["m_aI"] + m["m_jI"]
+        assert all(isinstance(v, int) for v in m.values())
+        # the sampled move ends when its last box does
+        assert cable["duration_s"] == pytest.approx(
+            (m["m0"] + m["m_aII"] + m["m_jII"] + m["m_extra"] - 1) * 1e-3)
+    ultra, short = out["cables"]
+    assert ultra["phase_times_s"]["t_aII"] == pytest.approx(2 * ultra["phase_times_s"]["t_aI"])
+    assert short["case"] == "short"
+    assert short["phase_times_s"]["t_aI"] == pytest.approx(short["phase_times_s"]["t_jI"])
+
+
 def test_options_override_the_config_which_overrides_the_defaults():
     r = run("--config", FILES / "config" / "lab.toml", "plan", "move", "-d", "20", "--json")
     out = json.loads(r.stdout)

@@ -194,4 +194,32 @@ def plan_profile(displacement: object, limits: MoveLimits, rate_hz: float = 1000
         cases=move.continuous.case_names,
         continuous_duration=float(move.continuous.duration.max()),
         details=move.details,
+        cable_details=phase_times(move),
     )
+
+
+def phase_times(move: PlannedMove) -> tuple[dict, ...]:
+    """Per cable: the continuous phase times (s) and the sampled box lengths (samples, Eq. 19).
+
+    t_aI, t_jI: the acceleration side's boxes (Eqs. 6, 9, 11–12); t_aII, t_jII: the
+    deceleration side's (Eqs. 13–14); t0: the rectangle; cruise: t0 − t_aI − t_jI; extra: the
+    vibration-suppression box, if any.
+    """
+    c, s = move.continuous, move.sampled
+    b, m = c.boxes, s.counts
+    cruise = c.cruise
+    out = []
+    for i in range(c.displacement.size):
+        if c.displacement[i] == 0:
+            out.append({"phase_times_s": None, "box_samples": None})
+            continue
+        out.append({
+            "phase_times_s": {"t_aI": float(b.accel_I[i]), "t_jI": float(b.jerk_I[i]),
+                              "t_aII": float(b.accel_II[i]), "t_jII": float(b.jerk_II[i]),
+                              "t0": float(c.rectangle[i]), "cruise": float(cruise[i]),
+                              "extra": float(b.extra[i])},
+            "box_samples": {"m_aI": int(m.accel_I[i]), "m_jI": int(m.jerk_I[i]),
+                            "m_aII": int(m.accel_II[i]), "m_jII": int(m.jerk_II[i]),
+                            "m0": int(s.rectangle[i]), "m_extra": int(m.extra[i])},
+        })
+    return tuple(out)

@@ -29,6 +29,8 @@ class Profile:
     continuous_duration: float | None = None
     #: method-specific facts (synchronization, suppression, discrete durations, notes)
     details: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: method-specific facts per cable (the convolution planner's phase times)
+    cable_details: tuple[dict[str, Any], ...] = ()
 
     @property
     def n_samples(self) -> int:
@@ -75,6 +77,7 @@ class Profile:
                 "peak_acceleration_mm_s2": float(peak_a[i]),
                 "peak_jerk_mm_s3": float(peak_j[i]),
                 "final_position_error_mm": float(error[i]),
+                **(self.cable_details[i] if self.cable_details else {}),
             }
             for i in range(self.n_cables)
         ]
