@@ -1,9 +1,21 @@
-"""Hypothesis strategies shared by the planner tests."""
+"""Hypothesis strategies and fixtures shared by the planner and arm-model tests."""
 
+import numpy as np
 from hypothesis import assume
 from hypothesis import strategies as st
 
+from cdmtool.core.arm import ArmParameters
 from cdmtool.core.planning import MoveLimits
+
+#: the prototype's arm (the config's defaults)
+ARM = ArmParameters()
+
+
+def joint_poses(scale: float = 1.0):
+    """Poses within (scale ×) the default joint limits."""
+    limit = ARM.joint_limits * scale
+    return st.lists(st.floats(-1.0, 1.0), min_size=8, max_size=8).map(
+        lambda u: np.asarray(u) * limit)
 
 RATES = (250.0, 500.0, 1000.0, 2000.0)
 

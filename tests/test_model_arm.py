@@ -6,22 +6,15 @@ import math
 import numpy as np
 import pytest
 from hypothesis import given, settings
-from hypothesis import strategies as st
 
-from cdmtool.core.arm import DH_ALPHA, JOINT_KINDS, ArmParameters, MotorParameters, \
+from cdmtool.core.arm import DH_ALPHA, JOINT_KINDS, MotorParameters, \
     check_joints, end_point, forward_kinematics, link_frames
 from cdmtool.core.params import iter_params
 from cdmtool.errors import InputError
 
-ARM = ArmParameters()
+from strategies import ARM, joint_poses
+
 L = ARM.link_length
-
-
-def joint_poses(scale: float = 1.0):
-    """Poses within (scale ×) the default joint limits."""
-    limit = ARM.joint_limits * scale
-    return st.lists(st.floats(-1.0, 1.0), min_size=8, max_size=8).map(
-        lambda u: np.asarray(u) * limit)
 
 
 def eq1(theta: float, a: float, alpha: float, d: float) -> np.ndarray:

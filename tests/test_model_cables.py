@@ -12,7 +12,7 @@ from cdmtool.core import cables
 from cdmtool.core.arm import ArmParameters, MotorParameters
 from cdmtool.errors import InputError, ModelError
 
-from test_model_arm import ARM, joint_poses
+from strategies import ARM, joint_poses
 
 E, R, L = ARM.disc_offset, ARM.hole_radius, ARM.link_length
 

@@ -10,7 +10,7 @@ from cdmtool.core.arm import end_point
 from cdmtool.core.dynamics import ArmDynamics
 from cdmtool.errors import InputError
 
-from test_model_arm import ARM
+from strategies import ARM
 
 ZERO = np.zeros(12)
 BENT = np.radians([8, 12, -8, 4, 6, -10, 8, 4])

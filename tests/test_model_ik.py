@@ -8,7 +8,7 @@ from cdmtool.core.arm import end_point
 from cdmtool.core.ik import inverse_kinematics
 from cdmtool.errors import InputError, ModelError
 
-from test_model_arm import ARM, joint_poses
+from strategies import ARM, joint_poses
 
 
 @settings(max_examples=40)

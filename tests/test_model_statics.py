@@ -12,7 +12,7 @@ from cdmtool.core import cables, statics
 from cdmtool.core.arm import end_point, link_frames
 from cdmtool.errors import InputError, ModelError
 
-from test_model_arm import ARM, joint_poses
+from strategies import ARM, joint_poses
 
 ZERO = np.zeros(12)
 sliders = st.lists(st.floats(-1.0, 1.0), min_size=12, max_size=12).map(np.asarray)
