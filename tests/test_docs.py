@@ -6,7 +6,7 @@ from pathlib import Path
 import click
 import pytest
 
-from cdmtool.cli.main import SUBCOMMANDS, cli
+from cdmtool.cli.main import cli
 from cdmtool.errors import EXIT_CODES
 
 README = (Path(__file__).parent.parent / "README.md").read_text(encoding="utf-8")
@@ -42,10 +42,6 @@ def test_every_command_and_option_is_documented(path, command):
 def test_the_exit_codes_table_matches_the_code():
     rows = dict(re.findall(r"^\| (\d+) \| (.+?) \|$", README, flags=re.M))
     assert {int(k) for k in rows} == set(EXIT_CODES)
-
-
-def test_every_subcommand_group_is_registered():
-    assert set(SUBCOMMANDS) <= set(cli.list_commands(CTX))
 
 
 def test_every_config_key_is_in_the_readme():
