@@ -75,3 +75,13 @@ def test_ctrl_c_is_exit_130(monkeypatch):
     monkeypatch.setattr(planners, "plan_and_compare", interrupted)
     r = run("plan", "move", "-d", "1")
     assert r.exit_code == 130 and r.stderr.strip() == "error: interrupted"
+
+
+def test_planning_without_outputs_loads_no_heavy_module():
+    """`plan move` and `config show` start fast: no numba, matplotlib or pandas unless needed."""
+    code = ("import sys; from click.testing import CliRunner; from cdmtool.cli.main import cli; "
+            "r = CliRunner().invoke(cli, ['plan', 'move', '-d', '1', '--json']); "
+            "r2 = CliRunner().invoke(cli, ['config', 'show']); assert r.exit_code == r2.exit_code == 0; "
+            "print(sorted({'numba', 'matplotlib', 'pandas', 'scipy.optimize'} & set(sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

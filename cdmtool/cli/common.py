@@ -92,7 +92,7 @@ def named_as_options(names: dict[str, str]) -> Iterator[None]:
 
 
 def emit_json(obj: Any) -> None:
-    from cdmtool.io.profiles import jsonable
+    from cdmtool.io.files import jsonable
 
     click.echo(json.dumps(jsonable(obj), indent=2, ensure_ascii=False))
 

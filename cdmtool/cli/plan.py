@@ -112,13 +112,14 @@ def print_summary(summary: dict[str, Any]) -> None:
 
 def _write_outputs(main, others: dict, limits, output: Path | None, plot: Path | None,
                    title: str) -> list[Path]:
-    from cdmtool.io.figures import plot_profiles
-    from cdmtool.io.profiles import profile_metadata, write_profile
-
     written: list[Path] = []
     if output is not None:
+        from cdmtool.io.profiles import profile_metadata, write_profile
+
         written += write_profile(main, output, profile_metadata(main, limits))
     if plot is not None:
+        from cdmtool.io.figures import plot_profiles
+
         written.append(plot_profiles([main, *others.values()], plot, title))
     return written
 
@@ -162,12 +163,13 @@ def _pose_move(app: App, cables: list[float], to_joints, from_joints, to_point, 
 
 def _check_outputs(output: Path | None, plot: Path | None) -> None:
     """Refuse bad output names before planning, so that nothing is half written."""
-    from cdmtool.io.figures import check_figure_path
-    from cdmtool.io.profiles import check_profile_path
-
     if output is not None:
+        from cdmtool.io.profiles import check_profile_path
+
         check_profile_path(output)
     if plot is not None:
+        from cdmtool.io.figures import check_figure_path
+
         check_figure_path(plot)
 
 

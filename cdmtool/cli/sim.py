@@ -34,7 +34,7 @@ def gravity_option(f: Callable) -> Callable:
 
 
 def map_option(f: Callable) -> Callable:
-    from cdmtool.core.statics import SLIDER_MAPS
+    from cdmtool.core.arm import SLIDER_MAPS
 
     return click.option("--map", "mapping", type=click.Choice(SLIDER_MAPS), default="static",
                         show_default=True,

@@ -35,6 +35,9 @@ N_CABLES = CABLES_PER_MODULE * N_MODULES
 #: D-H twist angles α_i of Table 1 (rad); a = [0, L, 0, L, …], d = 0.
 DH_ALPHA = tuple(math.radians(x) for x in (90.0, 0.0, -90.0, 0.0, 90.0, 0.0, -90.0, 0.0))
 
+#: how a pose becomes slider positions (:func:`cdmtool.core.statics.slider_travel`)
+SLIDER_MAPS = ("static", "kinematic")
+
 #: the paper's "yaw-pitch / pitch-yaw / yaw-pitch / pitch-yaw" order (what each joint does at θ = 0)
 JOINT_KINDS = ("yaw", "pitch", "pitch", "yaw", "yaw", "pitch", "pitch", "yaw")
 

@@ -30,10 +30,9 @@ import math
 import numbers
 
 import numpy as np
-from scipy.optimize import brentq, minimize
 
 from cdmtool.core import kernels
-from cdmtool.core.arm import N_CABLES, N_JOINTS, ArmParameters, as_joints, \
+from cdmtool.core.arm import N_CABLES, N_JOINTS, SLIDER_MAPS, ArmParameters, as_joints, \
     universal_joint_bends
 from cdmtool.core.cables import as_cable_values, cable_lengths_and_jacobian, slider_positions
 from cdmtool.core.ik import as_point
@@ -273,6 +272,8 @@ def holding_slider_positions(arm: ArmParameters, q: object, load_g: float = 0.0,
         # floor ≤ T + N·z ≤ ceiling
         null = np.linalg.svd(jac)[0][:, N_JOINTS:]
         bounds = np.concatenate([null, -null])
+        from scipy.optimize import minimize  # rarely needed, and slow to import
+
         fit = minimize(lambda z: float(z @ z), np.zeros(null.shape[1]), jac=lambda z: 2.0 * z,
                        method="SLSQP", constraints=[{
                            "type": "ineq", "jac": lambda z: bounds,
@@ -415,21 +416,18 @@ def calibrate_cable_rigidity(arm: ArmParameters, deflection_mm: float = 16.81,
         if hi - lo < 1e-9:
             raise ModelError(f"the arm buckles before its deflection under {load_g:g} g falls to "
                              f"{target:g} mm")
+    from scipy.optimize import brentq  # only calibration needs it, and it is slow to import
+
     return dataclasses.replace(arm, cable_rigidity=round(math.exp(
         brentq(miss, lo, hi, xtol=1e-10, rtol=1e-12)), 1))
-
-
-#: how a pose maps to slider positions: ``static`` holds it in equilibrium under the arm's
-#: weight (:func:`holding_slider_positions`); ``kinematic`` keeps every cable at the
-#: pretension, X(q) = l(0) − l(q) (:func:`~cdmtool.core.cables.slider_positions`), and lets
-#: the pretension bend the arm further than q.
-SLIDER_MAPS = ("static", "kinematic")
 
 
 def slider_travel(arm: ArmParameters, q_to: object, q_from: object = None,
                   mapping: str = "static", gravity: float = 9.81) -> np.ndarray:
     """Slider displacements (mm, (12,)) that take the arm from pose q_from (default straight)
-    to q_to (rad), by one of :data:`SLIDER_MAPS`; positive pulls a cable in."""
+    to q_to (rad), positive pulls a cable in. ``static`` holds each pose in equilibrium under
+    the arm's weight (:func:`holding_slider_positions`); ``kinematic`` keeps every cable at the
+    pretension, X(q) = l(0) − l(q), and lets the pretension bend the arm further than q."""
     if mapping not in SLIDER_MAPS:
         raise InputError(f"the slider map must be one of {', '.join(SLIDER_MAPS)} "
                          f"(got {mapping!r})")

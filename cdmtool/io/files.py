@@ -1,13 +1,18 @@
-"""Writing output files safely: parents created, atomic replace, one clear error."""
+"""Writing output files safely (parents created, atomic replace, one clear error), and the
+plain JSON values every output uses."""
 
 from __future__ import annotations
 
 import contextlib
+import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
+
+import numpy as np
 
 from cdmtool.errors import FileError
 
@@ -51,3 +56,22 @@ def _discard(tmp: str) -> None:
 def write_text(path: str | Path, text: str) -> None:
     with atomic_output(path) as f:
         f.write(text)
+
+
+def jsonable(value: Any) -> Any:
+    """Plain JSON values: numpy scalars and arrays converted, NaN and ±inf as null."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def write_json(path: str | Path, value: Any) -> None:
+    write_text(path, json.dumps(jsonable(value), indent=2, ensure_ascii=False) + "\n")

@@ -3,17 +3,14 @@ sidecar with the same stem holding the planner, limits, rate, case per cable and
 
 from __future__ import annotations
 
-import json
-import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 
 from cdmtool.core.profile import Profile
 from cdmtool.errors import InputError
-from cdmtool.io.files import atomic_output, write_text
+from cdmtool.io.files import atomic_output, write_json
 
 QUANTITIES = (
     ("position", "mm"),
@@ -42,21 +39,6 @@ def sidecar_path(path: str | Path) -> Path:
     return Path(path).with_suffix(".json")
 
 
-def jsonable(value: Any) -> Any:
-    """Plain JSON values: numpy scalars and arrays converted, NaN and ±inf as null."""
-    if isinstance(value, dict):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def check_profile_path(path: str | Path) -> Path:
     path = Path(path)
     if path.suffix.lower() != ".csv":
@@ -70,7 +52,7 @@ def write_profile(profile: Profile, path: str | Path, metadata: dict[str, Any]) 
     sidecar = sidecar_path(path)
     with atomic_output(path) as f:
         profile_frame(profile).to_csv(f, index=False, float_format="%.15g", lineterminator="\n")
-    write_text(sidecar, json.dumps(jsonable(metadata), indent=2) + "\n")
+    write_json(sidecar, metadata)
     return path, sidecar
 
 
