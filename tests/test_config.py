@@ -54,6 +54,8 @@ def test_show_round_trips_and_documents_every_key():
         if " = " in line and not line.startswith("#"):
             assert lines[i - 1].startswith("# "), f"{line!r} has no comment"
     assert "[mm/s]" in text and "[planner.limits]" in text and "[arm.motor]" in text
+    # the frame conventions come with the arm's section
+    assert "# Frames: the base frame's origin is the centre of universal joint 1" in text
 
 
 def test_json_form_is_plain_values():

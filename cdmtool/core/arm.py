@@ -94,7 +94,16 @@ class MotorParameters:
 
 @dataclasses.dataclass(frozen=True)
 class ArmParameters:
-    """The whole ``[arm]`` section: geometry, masses, joint limits, cables and motors.
+    """The arm: geometry, masses, joint limits, cables and motors (docs/arm-model.md).
+
+    Frames: the base frame's origin is the centre of universal joint 1, +x runs along the
+    straight arm (horizontal), +z is up (gravity −z), +y = z × x; D-H table of Table 1
+    (a = 0, L, 0, L, …; α = 90°, 0, −90°, 0, …); at θ = 0 the arm is straight with its end at
+    (4L, 0, 0). Joints: yaw-pitch / pitch-yaw / yaw-pitch / pitch-yaw; a positive pitch lifts
+    the arm. Cable c belongs to module ⌈c/3⌉, crosses universal joints 1 … ⌈c/3⌉ and is
+    anchored on that module. Hole angles are measured in each link's frame (parallel to the
+    base frame when straight) in its y–z plane from +y toward +z. Slider position X > 0 pulls
+    a cable in.
 
     The defaults are the paper's prototype where the paper gives a value (Table 1, Eq. 35,
     Section 5.3); the rest is assumed, and the cables' axial rigidity is calibrated so that

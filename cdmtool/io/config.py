@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import inspect
 import json
 import math
 import tomllib
@@ -141,7 +142,12 @@ def to_toml(obj: Any, table: str = "") -> str:
             unit = f" [{spec.unit}]" if spec.unit else ""
             lines.append(f"# {spec.doc}{unit}")
         lines.append(f"{f.name} = {_toml_value(value)}")
-    text = (f"[{table}]\n" if table and lines else "") + "\n".join(lines)
+    header = ""
+    if table and lines:
+        doc = (inspect.getdoc(type(obj)) or "").replace("``", "`")
+        header = "".join(f"# {line}".rstrip() + "\n" for line in doc.splitlines())
+        header += f"[{table}]\n"
+    text = header + "\n".join(lines)
     parts = [text] if lines else []
     for name, value in nested:
         parts.append(to_toml(value, f"{table}.{name}" if table else name))
