@@ -232,8 +232,9 @@ def statics(app: App, joints, sliders, load_g: float, gravity: float, as_json: b
 
     The deflection is the loaded minus the unloaded equilibrium at the same slider positions;
     the links weigh in both. Cables are elastic and pretensioned and carry no compression: a
-    slack cable is reported. The paper's figures take F = 1 N for 100 g (--gravity 10):
-    16.81 mm and 59.49 N/m without impedance control.
+    slack cable is reported. The paper measured 16.81 mm under 100 g without impedance
+    control and quotes 59.49 N/m, taking F = 1 N for 100 g (use --gravity 10 for that force);
+    the model is calibrated to 16.81 mm at g = 9.81.
 
     \b
     Examples:
