@@ -20,7 +20,7 @@ $(VENV)/.installed-test: pyproject.toml | $(VENV)/bin/python
 	touch $@ $(VENV)/.installed
 
 CDM    := $(VENV)/bin/cdmtool
-JOBS   := cases asymmetric twelve_cables
+JOBS   := cases asymmetric twelve_cables poses
 
 # Plans every example job of profiles/ on the built-in defaults: profiles, figures and a
 # summary under out/ (out/summary.txt is what the commands printed).

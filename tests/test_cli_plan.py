@@ -226,3 +226,12 @@ def test_the_example_job_files_plan(tmp_path):
     assert {"ultra-long", "long", "medium", "short"} <= cases
     assert any(len(pd.read_csv(p).columns) == 1 + 12 * 4
                for p in (tmp_path / "twelve_cables").glob("*.csv"))
+
+
+def test_batch_of_poses_reports_them(tmp_path):
+    r = run("plan", "batch", FILES / "jobs" / "poses.toml", "-o", tmp_path, "--json")
+    assert r.exit_code == 0, r.output
+    moves = json.loads(r.stdout)["moves"]
+    assert moves[0]["pose"]["to_joints_deg"] == pytest.approx([0, 20, 0, 0, 0, 15, 0, 0])
+    assert moves[1]["pose"]["target_mm"] == [380.0, 0.0, 60.0]
+    assert all(len(m["cables"]) == 12 for m in moves)

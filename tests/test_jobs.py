@@ -10,11 +10,12 @@ from cdmtool.io.config import Config
 from cdmtool.io.jobs import load_job
 
 FILES = Path(__file__).parent / "files" / "jobs"
-SETTINGS = Config().planner
+CONFIG = Config()
+SETTINGS = CONFIG.planner
 
 
 def test_moves_take_defaults_then_the_config():
-    jobs = load_job(FILES / "good.toml", SETTINGS)
+    jobs = load_job(FILES / "good.toml", CONFIG)
     assert [j.name for j in jobs] == ["one-cable", "three-cables"]
     one, three = jobs
     assert one.request.limits.v_max == 5.0
@@ -34,7 +35,7 @@ def test_moves_take_defaults_then_the_config():
 ])
 def test_bad_jobs_are_refused_with_the_move_named(name, error, message):
     with pytest.raises(error) as err:
-        load_job(FILES / name, SETTINGS)
+        load_job(FILES / name, CONFIG)
     assert message in str(err.value)
 
 
@@ -54,7 +55,7 @@ def test_bad_move_entries(tmp_path, entry, message):
     path = tmp_path / "job.toml"
     path.write_text("\n".join(lines) + "\n")
     with pytest.raises(InputError, match=None) as err:
-        load_job(path, SETTINGS)
+        load_job(path, CONFIG)
     assert message in str(err.value)
 
 
@@ -62,4 +63,43 @@ def test_a_job_without_moves_is_refused(tmp_path):
     path = tmp_path / "empty.toml"
     path.write_text("[defaults]\nrate_hz = 100.0\n")
     with pytest.raises(InputError, match="at least one"):
-        load_job(path, SETTINGS)
+        load_job(path, CONFIG)
+
+
+def test_moves_can_be_poses_of_the_arm():
+    from cdmtool.core.statics import slider_travel
+
+    jobs = load_job(FILES / "poses.toml", CONFIG)
+    bend, reach = jobs
+    q = np.radians([0, 20, 0, 0, 0, 15, 0, 0])
+    assert np.allclose(bend.request.displacements, slider_travel(CONFIG.arm, q, None, "kinematic"))
+    assert bend.pose.mapping == "kinematic"
+    assert reach.pose.target.tolist() == [380.0, 0.0, 60.0]
+    assert reach.request.displacements.size == 12
+
+
+@pytest.mark.parametrize("entry,message", [
+    ({"name": "x", "displacements": [1.0], "to_joints_deg": [0] * 8}, "not both"),
+    ({"name": "x", "to_joints_deg": [0] * 8, "to_point_mm": [1, 2, 3]}, "one of to_joints_deg"),
+    ({"name": "x", "to_joints_deg": [0] * 7}, "to_joints_deg must be a list of 8 numbers"),
+    ({"name": "x", "to_joints_deg": [0, 0, 0, 90, 0, 0, 0, 0]}, "joint 4 angle 90° is outside"),
+    ({"name": "x", "to_joints_deg": [0] * 8, "slider_map": "magic"}, "slider map must be one of"),
+])
+def test_bad_pose_moves(tmp_path, entry, message):
+    import json
+
+    lines = ["[[move]]"] + [f"{k} = {json.dumps(v)}" for k, v in entry.items()]
+    path = tmp_path / "job.toml"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError) as err:
+        load_job(path, CONFIG)
+    assert message in str(err.value) and "move 1 ('x')" in str(err.value)
+
+
+def test_an_unreachable_point_is_a_model_error(tmp_path):
+    from cdmtool.errors import ModelError
+
+    path = tmp_path / "job.toml"
+    path.write_text('[[move]]\nname = "far"\nto_point_mm = [900, 0, 0]\n')
+    with pytest.raises(ModelError, match="move 1 \\('far'\\): target"):
+        load_job(path, CONFIG)

@@ -12,7 +12,6 @@ from typing import Any
 
 import click
 
-import numpy as np
 
 from cdmtool.cli.common import App, FloatList, NameList, emit_json, format_table, json_option, \
     named_as_options, note, pass_app
@@ -125,8 +124,8 @@ def _write_outputs(main, others: dict, limits, output: Path | None, plot: Path |
 
 
 def _pose_move(app: App, cables: list[float], to_joints, from_joints, to_point, mapping: str,
-               gravity: float) -> dict[str, Any] | None:
-    """The cable displacements of a move between poses, from the arm model (or None for -d)."""
+               gravity: float):
+    """The move between poses from the arm model (PoseMove), or None when -d gives the cables."""
     from cdmtool.errors import InputError
 
     given = [name for name, v in (("-d/--displacement", cables), ("--to-joints", to_joints),
@@ -141,24 +140,10 @@ def _pose_move(app: App, cables: list[float], to_joints, from_joints, to_point, 
         if from_joints is not None:
             raise InputError("--from-joints goes with --to-joints or --to-point, not with -d")
         return None
-    from cdmtool.core.arm import check_joints
-    from cdmtool.core.ik import inverse_kinematics
-    from cdmtool.core.statics import slider_travel
+    from cdmtool.core.statics import pose_move
 
-    arm = app.config.arm
-    start = None if from_joints is None else check_joints(radians(from_joints), arm)
-    if to_point:
-        goal = inverse_kinematics(to_point, arm, start).joints
-    else:
-        goal = check_joints(radians(to_joints), arm)
-    travel = slider_travel(arm, goal, start, mapping, gravity)
-    return {
-        "from_joints_deg": [float(x) for x in (from_joints or (0.0,) * 8)],
-        "to_joints_deg": [float(x) for x in np.degrees(goal)],
-        "target_mm": list(to_point) if to_point else None,
-        "slider_map": mapping,
-        "cable_displacements_mm": [float(x) for x in travel],
-    }
+    return pose_move(app.config.arm, radians(to_joints or None), to_point or None,
+                     radians(from_joints), mapping, gravity)
 
 
 def _check_outputs(output: Path | None, plot: Path | None) -> None:
@@ -226,7 +211,7 @@ def move(app: App, displacements: tuple[tuple[float, ...], ...], vmax, amax, jma
     cables = [x for group in displacements for x in group]
     pose = _pose_move(app, cables, to_joints, from_joints, to_point, mapping, gravity)
     if pose is not None:
-        cables = pose.pop("cable_displacements_mm")
+        cables = pose.displacements.tolist()
     _check_outputs(output, plot)
     request = build_request(app, cables, vmax, amax, jmax, ka, kj, rate, sync, suppress_hz)
     with named_as_options(OPTION_NAMES):
@@ -235,7 +220,7 @@ def move(app: App, displacements: tuple[tuple[float, ...], ...], vmax, amax, jma
                              f"{len(cables)}-cable move")
     summary = move_summary(main, others)
     if pose is not None:
-        summary["pose"] = pose
+        summary["pose"] = pose.summary()
     if as_json:
         emit_json(summary)
     else:
@@ -279,7 +264,7 @@ def batch(app: App, job: Path, output_dir: Path | None, plot: bool, as_json: boo
     from cdmtool.io.files import write_text
     from cdmtool.io.jobs import load_job
 
-    jobs = load_job(job, app.config.planner)
+    jobs = load_job(job, app.config)
     out = output_dir if output_dir is not None else Path("out") / job.stem
     rows: list[dict[str, Any]] = []
     reports = []
@@ -294,6 +279,8 @@ def batch(app: App, job: Path, output_dir: Path | None, plot: bool, as_json: boo
                                      out / f"{entry.name}.csv",
                                      out / f"{entry.name}.png" if plot else None, entry.name)
             summary = move_summary(main, others)
+            if entry.pose is not None:
+                summary["pose"] = entry.pose.summary()
             rows += _summary_rows(entry.name, summary)
             reports.append({"name": entry.name, "files": [str(p) for p in written], **summary})
             if not as_json and not many:

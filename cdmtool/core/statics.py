@@ -35,7 +35,7 @@ from cdmtool.core import kernels
 from cdmtool.core.arm import N_CABLES, N_JOINTS, SLIDER_MAPS, ArmParameters, as_joints, \
     universal_joint_bends
 from cdmtool.core.cables import as_cable_values, cable_lengths_and_jacobian, slider_positions
-from cdmtool.core.ik import as_point
+from cdmtool.core.ik import as_point, inverse_kinematics
 from cdmtool.errors import InputError, ModelError
 
 #: central-difference step of the Hessian (rad)
@@ -436,3 +436,42 @@ def slider_travel(arm: ArmParameters, q_to: object, q_from: object = None,
         return slider_positions(q_to, arm) - slider_positions(start, arm)
     return (holding_slider_positions(arm, q_to, gravity=gravity)
             - holding_slider_positions(arm, start, gravity=gravity))
+
+
+@dataclasses.dataclass(frozen=True)
+class PoseMove:
+    """A move of the arm between two poses, as slider displacements (rad, mm)."""
+
+    from_joints: np.ndarray
+    to_joints: np.ndarray
+    #: the end point asked for, when the pose came from inverse kinematics (mm)
+    target: np.ndarray | None
+    mapping: str
+    #: slider displacements (mm, (12,)) from the first pose to the second
+    displacements: np.ndarray
+
+    def summary(self) -> dict:
+        return {
+            "from_joints_deg": np.degrees(self.from_joints).tolist(),
+            "to_joints_deg": np.degrees(self.to_joints).tolist(),
+            "target_mm": None if self.target is None else self.target.tolist(),
+            "slider_map": self.mapping,
+        }
+
+
+def pose_move(arm: ArmParameters, to_joints: object = None, to_point: object = None,
+              from_joints: object = None, mapping: str = "static",
+              gravity: float = 9.81) -> PoseMove:
+    """The slider displacements that take the arm from ``from_joints`` (rad, default straight)
+    to ``to_joints``, or to the pose that puts the end point on ``to_point`` (mm, by inverse
+    kinematics from the start pose); see :func:`slider_travel` for ``mapping``."""
+    if (to_joints is None) == (to_point is None):
+        raise InputError("give the pose to reach as joint angles or as an end point (one of them)")
+    start = np.zeros(N_JOINTS) if from_joints is None else as_joints(from_joints, arm)
+    target = None if to_point is None else as_point(to_point)
+    if target is not None:
+        goal = inverse_kinematics(target, arm, start).joints
+    else:
+        goal = as_joints(to_joints, arm)
+    return PoseMove(start, goal, target, mapping,
+                    slider_travel(arm, goal, start, mapping, gravity))
