@@ -163,14 +163,11 @@ def ik(app: App, target: tuple[float, float, float], from_joints, mapping: str, 
       cdmtool sim ik --target 380 0 60
       cdmtool sim ik --target 350 80 40 --from-joints 5 5 0 0 0 0 0 0 --json
     """
-    from cdmtool.core.arm import check_joints
-    from cdmtool.core.ik import inverse_kinematics
-    from cdmtool.core.statics import slider_travel
+    from cdmtool.core.statics import pose_move
 
-    arm = app.config.arm
-    start = None if from_joints is None else check_joints(radians(from_joints), arm)
-    result = inverse_kinematics(target, arm, start)
-    travel = slider_travel(arm, result.joints, start, mapping, gravity)
+    move = pose_move(app.config.arm, to_point=target, from_joints=radians(from_joints),
+                     mapping=mapping, gravity=gravity)
+    result = move.ik
     out = {
         "target_mm": list(target),
         "joints_deg": _vector(np.degrees(result.joints)),
@@ -178,7 +175,7 @@ def ik(app: App, target: tuple[float, float, float], from_joints, mapping: str, 
         "residual_mm": result.residual,
         "iterations": result.iterations,
         "slider_map": mapping,
-        "cable_displacements_mm": _vector(travel),
+        "cable_displacements_mm": _vector(move.displacements),
     }
     if as_json:
         emit_json(out)
@@ -187,7 +184,7 @@ def ik(app: App, target: tuple[float, float, float], from_joints, mapping: str, 
     click.echo(f"end point: {_point(result.end_point)} mm (residual {result.residual:.2e} mm, "
                f"{result.iterations} iterations)")
     click.echo(f"cable displacements [mm] ({mapping} map): "
-               + " ".join(f"{x:.4f}" for x in travel))
+               + " ".join(f"{x:.4f}" for x in move.displacements))
 
 
 def _statics_summary(result, arm) -> dict[str, Any]:

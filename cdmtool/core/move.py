@@ -54,7 +54,7 @@ def synchronized_plan(displacement: np.ndarray, limits: MoveLimits, sync: str) -
     if sync == "none" or displacement.size == 1 or not displacement.any():
         return fastest
     if sync == "time":
-        return plan_for_duration(displacement, float(fastest.duration.max()), limits)
+        return plan_for_duration(displacement, float(fastest.duration.max()), limits, fastest)
     # phase: every cable takes the phase times of the longest move; heights scale with D
     ref = int(np.argmax(np.abs(displacement)))
     shared = fastest.boxes.select(np.full(displacement.size, ref))

@@ -152,20 +152,21 @@ def ramp_boxes(v: np.ndarray, a: float, j: float) -> tuple[np.ndarray, np.ndarra
     to √(v·j) and both boxes are √(v/j) long (no constant-acceleration phase).
     """
     v = np.asarray(v, dtype=float)
-    t_tri = np.multiply(v, 1.0 / j)
+    t_tri = np.multiply(v, 1.0 / j, out=np.empty_like(v))
     np.sqrt(t_tri, out=t_tri)
     # v/a < √(v/j) exactly when v < a²/j, so max and min pick the right branch
-    t_a = np.multiply(v, 1.0 / a)
+    t_a = np.multiply(v, 1.0 / a, out=np.empty_like(v))
     np.maximum(t_a, t_tri, out=t_a)
     return t_a, np.minimum(t_tri, a / j, out=t_tri)
 
 def _ramp_time(v: np.ndarray, a: float, j: float) -> tuple[np.ndarray, np.ndarray]:
-    """Ramp length T(v) = t_a + t_j and its derivative dT/dv (continuous at v = a²/j)."""
-    reaches = v >= a * a / j
-    safe = np.maximum(v, 1e-300)
-    time = np.where(reaches, v / a + a / j, 2.0 * np.sqrt(safe / j))
-    slope = np.where(reaches, 1.0 / a, 1.0 / np.sqrt(safe * j))
-    return time, slope
+    """Ramp length T(v) = t_a + t_j and its derivative dT/dv = 1/min(a, √(v·j)).
+
+    The slope is 1/a while the ramp reaches a and 1/√(v·j) below, continuous at v = a²/j.
+    """
+    t_a, t_j = ramp_boxes(v, a, j)
+    slope = 1.0 / np.minimum(a, np.sqrt(np.maximum(v, 1e-300) * j))
+    return t_a + t_j, slope
 
 
 def _ramps(v: np.ndarray, limits: MoveLimits) -> tuple[np.ndarray, np.ndarray]:
@@ -308,14 +309,16 @@ def plan_moves(displacement: object, limits: MoveLimits) -> ContinuousPlan:
     return _plan(d, v, _boxes_for_velocity(v, limits), limits, dist)
 
 
-def plan_for_duration(displacement: object, duration: float, limits: MoveLimits) -> ContinuousPlan:
+def plan_for_duration(displacement: object, duration: float, limits: MoveLimits,
+                      fastest: ContinuousPlan | None = None) -> ContinuousPlan:
     """Plans that last exactly ``duration`` (≥ each move's optimum), each with its own shape.
 
     Lowers each move's velocity v until D/v + (T_I(v) + T_II(v))/2 = duration; this is the
-    ``time`` synchronization of many cables.
+    ``time`` synchronization of many cables. ``fastest``: the moves' time-optimal plans, if
+    already made.
     """
     d = as_displacements(displacement)
-    fastest = plan_moves(d, limits)
+    fastest = plan_moves(d, limits) if fastest is None else fastest
     if np.any(fastest.duration > duration * (1 + 1e-12) + 1e-15):
         raise InputError(f"a duration of {duration:g} s is shorter than the fastest move "
                          f"({fastest.duration.max():g} s)")

@@ -35,7 +35,7 @@ from cdmtool.core import kernels
 from cdmtool.core.arm import N_CABLES, N_JOINTS, SLIDER_MAPS, ArmParameters, as_joints, \
     universal_joint_bends
 from cdmtool.core.cables import as_cable_values, cable_lengths_and_jacobian, slider_positions
-from cdmtool.core.ik import as_point, inverse_kinematics
+from cdmtool.core.ik import IKResult, as_point, inverse_kinematics
 from cdmtool.errors import InputError, ModelError
 
 #: central-difference step of the Hessian (rad)
@@ -449,6 +449,8 @@ class PoseMove:
     mapping: str
     #: slider displacements (mm, (12,)) from the first pose to the second
     displacements: np.ndarray
+    #: how inverse kinematics reached the target, when there was one
+    ik: IKResult | None = None
 
     def summary(self) -> dict:
         return {
@@ -469,9 +471,7 @@ def pose_move(arm: ArmParameters, to_joints: object = None, to_point: object = N
         raise InputError("give the pose to reach as joint angles or as an end point (one of them)")
     start = np.zeros(N_JOINTS) if from_joints is None else as_joints(from_joints, arm)
     target = None if to_point is None else as_point(to_point)
-    if target is not None:
-        goal = inverse_kinematics(target, arm, start).joints
-    else:
-        goal = as_joints(to_joints, arm)
+    ik = None if target is None else inverse_kinematics(target, arm, start)
+    goal = as_joints(to_joints, arm) if ik is None else ik.joints
     return PoseMove(start, goal, target, mapping,
-                    slider_travel(arm, goal, start, mapping, gravity))
+                    slider_travel(arm, goal, start, mapping, gravity), ik)

@@ -109,11 +109,9 @@ def _move(where: str, entry: dict[str, Any], config: Config) -> MoveJob:
         displacements = [_number(where, "displacements", x) for x in disp]
     limits = build(MoveLimits, {k: entry[k] for k in _LIMIT_KEYS if k in entry},
                    error=InputError, base=settings.limits)
-    rate = _number(where, "rate_hz", entry.get("rate_hz", settings.rate_hz))
+    rate = entry.get("rate_hz", settings.rate_hz)  # MoveRequest checks it, and suppress_hz
     sync = entry.get("sync", settings.sync)
     suppress = entry.get("suppress_hz")
-    if suppress is not None:
-        suppress = _number(where, "suppress_hz", suppress)
     method = entry.get("method", "convolution")
     compare = entry.get("compare", [])
     if isinstance(compare, str):
