@@ -22,10 +22,11 @@ import time
 
 import numpy as np
 
-from cdmtool.core.arm import ArmParameters
-from cdmtool.core.cables import cable_lengths_and_jacobian
-from cdmtool.core.dynamics import ArmDynamics
-from cdmtool.core.statics import holding_slider_positions, static_equilibrium
+from cdmtool.model.cables import cable_lengths_and_jacobian
+from cdmtool.model.dynamics import ArmDynamics
+from cdmtool.model.parameters import ArmParameters
+from cdmtool.model.poses import holding_slider_positions
+from cdmtool.model.statics import static_equilibrium
 
 ARM = ArmParameters()
 

@@ -24,9 +24,10 @@ import time
 import numpy as np
 import ruckig
 
-from cdmtool.core.move import plan_move, plan_profile
-from cdmtool.core.planning import MoveLimits, plan_moves
-from cdmtool.core.sampling import OnlineProfileGenerator
+from cdmtool.planning.continuous import time_optimal_plans
+from cdmtool.planning.convolution import convolution_profile, plan_convolution
+from cdmtool.planning.limits import MoveLimits
+from cdmtool.planning.online import OnlineProfileGenerator
 from cdmtool.runtime.memory import keep_freed_memory
 
 LIMITS = MoveLimits()  # the prototype's: 6 mm/s, 20 mm/s², 200 mm/s³
@@ -91,11 +92,11 @@ def main() -> None:
     # 1. batch planning
     n = 100_000
     d = 10 ** rng.uniform(-2, 2, n) * rng.choice([-1.0, 1.0], n)
-    default = median_time(lambda: plan_moves(d, LIMITS), 10 * repeat)
+    default = median_time(lambda: time_optimal_plans(d, LIMITS), 10 * repeat)
     kept = keep_freed_memory()
-    ours = median_time(lambda: plan_moves(d, LIMITS), 10 * repeat)
+    ours = median_time(lambda: time_optimal_plans(d, LIMITS), 10 * repeat)
     theirs = median_time(lambda: ruckig_calculate_each(d), max(1, repeat // 2))
-    agree = np.abs(plan_moves(d, LIMITS).duration - ruckig_calculate_each(d)).max()
+    agree = np.abs(time_optimal_plans(d, LIMITS).duration - ruckig_calculate_each(d)).max()
     print(f"1. plan {n:,} single-cable moves (durations agree to {agree:.1e} s)")
     print(f"   convolution batch      {ours * 1e3:9.2f} ms  {ours / n * 1e9:8.1f} ns/move"
           + ("" if kept else "  (allocator settings not available)"))
@@ -106,8 +107,8 @@ def main() -> None:
     # 2. a 12-cable, 60 s profile at 1 kHz
     d12 = np.linspace(-357.0, 357.0, 12)
     d12[5] = 0.0
-    profile = plan_profile(d12, LIMITS, 1000.0)
-    ours = median_time(lambda: plan_profile(d12, LIMITS, 1000.0), repeat)
+    profile = convolution_profile(d12, LIMITS, 1000.0)
+    ours = median_time(lambda: convolution_profile(d12, LIMITS, 1000.0), repeat)
     kept = median_time(lambda: ruckig_step_update(d12, 1e-3, keep=True), max(1, repeat // 2))
     bare = median_time(lambda: ruckig_step_update(d12, 1e-3, keep=False), max(1, repeat // 2))
     print(f"2. 12-cable profile of {profile.duration:.1f} s at 1 kHz ({profile.n_samples:,} "
@@ -118,7 +119,7 @@ def main() -> None:
           "(stepping only, samples thrown away)")
 
     # 3. online generator per tick
-    move = plan_move(d12, LIMITS, 1000.0, "none")
+    move = plan_convolution(d12, LIMITS, 1000.0, "none")
     gen = OnlineProfileGenerator(move.sampled)
     ticks = min(20_000, move.sampled.n_samples - 1)
 

@@ -4,8 +4,8 @@ import numpy as np
 from hypothesis import assume
 from hypothesis import strategies as st
 
-from cdmtool.core.arm import ArmParameters
-from cdmtool.core.planning import MoveLimits
+from cdmtool.model.parameters import ArmParameters
+from cdmtool.planning.limits import MoveLimits
 
 #: the prototype's arm (the config's defaults)
 ARM = ArmParameters()

@@ -3,11 +3,15 @@
 import numpy as np
 import pytest
 
-from cdmtool.core.baselines import JacobianSettings, jacobian_profile, ruckig_profile, \
-    ruckig_trajectory
-from cdmtool.core.planners import MoveRequest, plan_and_compare
-from cdmtool.core.planning import MoveLimits
 from cdmtool.errors import InputError
+from cdmtool.planning.baselines import (
+    JacobianSettings,
+    jacobian_profile,
+    ruckig_profile,
+    ruckig_trajectory,
+)
+from cdmtool.planning.limits import MoveLimits
+from cdmtool.planning.methods import MoveRequest, plan_with_comparison
 
 
 def test_jacobian_velocity_follows_the_remaining_error_clipped_to_vmax():
@@ -29,7 +33,7 @@ def test_jacobian_jumps_at_the_start_where_the_convolution_is_smooth():
     jac = jacobian_profile(d, lim, 1000.0)
     assert jac.velocity[1, 0] == lim.v_max  # full speed on the first sample
     assert jac.acceleration[1, 0] == pytest.approx(lim.v_max * 1000.0)  # a spike
-    main, _ = plan_and_compare("convolution", (), MoveRequest(d, lim))
+    main, _ = plan_with_comparison("convolution", (), MoveRequest(d, lim))
     assert np.abs(main.acceleration).max() <= lim.a_max * (1 + 1e-9)
 
 
@@ -66,9 +70,9 @@ def test_ruckig_cannot_take_a_deceleration_jerk_and_says_so():
 
 def test_compared_methods_do_not_get_vibration_suppression():
     req = MoveRequest([5.0, 1.0], MoveLimits(), suppress_hz=4.0)
-    main, others = plan_and_compare("convolution", ("ruckig", "jacobian"), req)
+    main, others = plan_with_comparison("convolution", ("ruckig", "jacobian"), req)
     assert "suppression" in main.details
     assert set(others) == {"ruckig", "jacobian"}
     assert all("suppression" not in p.details for p in others.values())
     with pytest.raises(InputError, match="convolution planner only"):
-        plan_and_compare("ruckig", (), req)
+        plan_with_comparison("ruckig", (), req)

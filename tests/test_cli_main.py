@@ -67,12 +67,12 @@ def test_an_unknown_command_is_a_usage_error():
 
 
 def test_ctrl_c_is_exit_130(monkeypatch):
-    import cdmtool.core.planners as planners
+    import cdmtool.planning.methods as planners
 
     def interrupted(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(planners, "plan_and_compare", interrupted)
+    monkeypatch.setattr(planners, "plan_with_comparison", interrupted)
     r = run("plan", "move", "-d", "1")
     assert r.exit_code == 130 and r.stderr.strip() == "error: interrupted"
 

@@ -8,8 +8,9 @@ import pytest
 from click.testing import CliRunner
 
 from cdmtool.cli.main import cli
-from cdmtool.core.arm import ArmParameters, end_point
-from cdmtool.core.cables import cable_jacobian
+from cdmtool.model.cables import cable_jacobian
+from cdmtool.model.kinematics import end_point
+from cdmtool.model.parameters import ArmParameters
 
 ARM = ArmParameters()
 STRAIGHT = ["0"] * 8

@@ -67,7 +67,7 @@ def test_a_job_without_moves_is_refused(tmp_path):
 
 
 def test_moves_can_be_poses_of_the_arm():
-    from cdmtool.core.statics import slider_travel
+    from cdmtool.model.poses import slider_travel
 
     jobs = load_job(FILES / "poses.toml", CONFIG)
     bend, reach = jobs

@@ -6,13 +6,17 @@ import math
 import numpy as np
 import pytest
 from hypothesis import given, settings
-
-from cdmtool.core.arm import DH_ALPHA, JOINT_KINDS, MotorParameters, \
-    check_joints, end_point, forward_kinematics, link_frames
-from cdmtool.core.params import iter_params
-from cdmtool.errors import InputError
-
 from strategies import ARM, joint_poses
+
+from cdmtool.errors import InputError
+from cdmtool.model.kinematics import (
+    check_joints,
+    end_point,
+    forward_kinematics,
+    link_frames,
+)
+from cdmtool.model.parameters import DH_ALPHA, JOINT_KINDS, MotorParameters
+from cdmtool.params import iter_params
 
 L = ARM.link_length
 

@@ -7,12 +7,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from cdmtool.core import cables
-from cdmtool.core.arm import ArmParameters, MotorParameters
-from cdmtool.errors import InputError, ModelError
-
 from strategies import ARM, joint_poses
+
+from cdmtool.errors import InputError, ModelError
+from cdmtool.model import cables, drive
+from cdmtool.model.parameters import ArmParameters, MotorParameters
 
 E, R, L = ARM.disc_offset, ARM.hole_radius, ARM.link_length
 
@@ -164,29 +163,29 @@ def test_motor_maps_eq35_and_counts():
     signs = (1.0, -1.0) * 6
     arm = dataclasses.replace(ARM, motor=MotorParameters(direction=signs))
     x = np.linspace(-5, 6, 12)
-    theta = cables.slider_to_motor_angle(x, arm)
+    theta = drive.slider_to_motor_angle(x, arm)
     np.testing.assert_allclose(theta, np.asarray(signs) * 2 * math.pi * x / 1.0)
-    np.testing.assert_allclose(cables.motor_angle_to_slider(theta, arm), x, atol=1e-12)
-    counts = cables.slider_to_counts(x, arm)
+    np.testing.assert_allclose(drive.motor_angle_to_slider(theta, arm), x, atol=1e-12)
+    counts = drive.slider_to_counts(x, arm)
     np.testing.assert_allclose(counts, np.asarray(signs) * 294_912 * x)
-    np.testing.assert_allclose(cables.counts_to_slider(counts, arm), x, atol=1e-12)
+    np.testing.assert_allclose(drive.counts_to_slider(counts, arm), x, atol=1e-12)
     # one output revolution is 36 rotor revolutions of 8192 counts: 1 mm with a 1 mm lead
     one = np.zeros(12)
     one[0] = 1.0
-    assert cables.slider_to_counts(one, arm)[0] == 8192 * 36
-    rpm = cables.slider_velocity_to_rotor_rpm(np.full(12, 6.9), arm)
+    assert drive.slider_to_counts(one, arm)[0] == 8192 * 36
+    rpm = drive.slider_velocity_to_rotor_rpm(np.full(12, 6.9), arm)
     np.testing.assert_allclose(np.abs(rpm), 6.9 * 60 * 36)
-    np.testing.assert_allclose(cables.rotor_rpm_to_slider_velocity(rpm, arm), 6.9)
-    rotor = cables.motor_angle_to_rotor_counts(np.full(12, 2 * math.pi / 36 * 0.25), arm)
+    np.testing.assert_allclose(drive.rotor_rpm_to_slider_velocity(rpm, arm), 6.9)
+    rotor = drive.motor_angle_to_rotor_counts(np.full(12, 2 * math.pi / 36 * 0.25), arm)
     assert (rotor == 2048).all()
-    assert (cables.motor_angle_to_rotor_counts(np.full(12, -1e-9), arm) == 8191).all()
+    assert (drive.motor_angle_to_rotor_counts(np.full(12, -1e-9), arm) == 8191).all()
 
 
 @settings(max_examples=15)
 @given(joint_poses())
 def test_joint_to_cable_to_motor_and_back(q):
-    theta = cables.joints_to_motor_angles(q, ARM)
-    np.testing.assert_allclose(cables.motor_angles_to_joints(theta, ARM), q, atol=1e-7)
+    theta = drive.joints_to_motor_angles(q, ARM)
+    np.testing.assert_allclose(drive.motor_angles_to_joints(theta, ARM), q, atol=1e-7)
     lengths = cables.cable_lengths(q, ARM)
     np.testing.assert_allclose(cables.joints_from_cable_lengths(lengths, ARM), q, atol=1e-7)
     x = cables.slider_positions(q, ARM)
@@ -207,8 +206,8 @@ def test_inconsistent_cable_lengths_raise_model_error():
      "joint 2 angle 50° is outside its limits ±35°"),
     (lambda: cables.cable_displacements(np.zeros(8), ARM, np.radians([0] * 5 + [-60, 0, 0])),
      "joint 6 angle -60°"),
-    (lambda: cables.slider_to_motor_angle(np.zeros(11), ARM), "give 12 slider position values"),
-    (lambda: cables.slider_to_counts([0.0] * 4 + [math.inf] + [0.0] * 7, ARM),
+    (lambda: drive.slider_to_motor_angle(np.zeros(11), ARM), "give 12 slider position values"),
+    (lambda: drive.slider_to_counts([0.0] * 4 + [math.inf] + [0.0] * 7, ARM),
      "slider position of cable 05 must be finite"),
     (lambda: cables.cable_tensions(np.zeros(8), np.zeros((2, 12)), ARM), "one set of 12"),
 ])

@@ -4,13 +4,12 @@ import math
 
 import numpy as np
 import pytest
-
-from cdmtool.core import cables, statics
-from cdmtool.core.arm import end_point
-from cdmtool.core.dynamics import ArmDynamics
-from cdmtool.errors import InputError
-
 from strategies import ARM
+
+from cdmtool.errors import InputError
+from cdmtool.model import drive, poses, statics
+from cdmtool.model.dynamics import ArmDynamics
+from cdmtool.model.kinematics import end_point
 
 ZERO = np.zeros(12)
 BENT = np.radians([8, 12, -8, 4, 6, -10, 8, 4])
@@ -19,7 +18,7 @@ BENT = np.radians([8, 12, -8, 4, 6, -10, 8, 4])
 def test_zero_current_holds_the_sliders_and_settles_on_the_static_equilibrium():
     """Released from a pose off equilibrium, the self-locking drives hold the cables and the
     links settle where the statics say (same slider positions)."""
-    x = statics.holding_slider_positions(ARM, BENT)
+    x = poses.holding_slider_positions(ARM, BENT)
     sim = ArmDynamics(ARM)
     sim.reset(q=np.zeros(8), slider_positions=x)
     record = sim.run(np.zeros((6000, 12)))
@@ -49,7 +48,7 @@ def test_hanging_100g_deflects_the_simulated_arm_as_the_statics_do():
 
 def test_pd_on_the_sliders_reaches_the_planned_cable_positions():
     """Position loop in the host: i = s·(kp·(X_d − X) − kd·Ẋ); the links follow the statics."""
-    target = statics.holding_slider_positions(ARM, BENT)
+    target = poses.holding_slider_positions(ARM, BENT)
     sim = ArmDynamics(ARM)
     state = sim.state
     signs = np.asarray(ARM.motor.direction)
@@ -100,7 +99,7 @@ def test_rotor_readings_match_the_unwrapped_counts():
     state = sim.step(np.linspace(-2.0, 2.0, 12))
     for _ in range(200):
         state = sim.step(np.linspace(-2.0, 2.0, 12))
-    counts = cables.slider_to_counts(state.slider_positions, ARM)
+    counts = drive.slider_to_counts(state.slider_positions, ARM)
     assert np.all((state.rotor_angle_counts >= 0) & (state.rotor_angle_counts <= 8191))
     wrapped = np.mod(counts, 8192)
     close = np.minimum(np.abs(state.rotor_angle_counts - np.floor(wrapped)),

@@ -3,12 +3,11 @@
 import numpy as np
 import pytest
 from hypothesis import given, settings
-
-from cdmtool.core.arm import end_point
-from cdmtool.core.ik import inverse_kinematics
-from cdmtool.errors import InputError, ModelError
-
 from strategies import ARM, joint_poses
+
+from cdmtool.errors import InputError, ModelError
+from cdmtool.model.ik import inverse_kinematics
+from cdmtool.model.kinematics import end_point
 
 
 @settings(max_examples=40)

@@ -7,12 +7,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from cdmtool.core import cables, statics
-from cdmtool.core.arm import end_point, link_frames
-from cdmtool.errors import InputError, ModelError
-
 from strategies import ARM, joint_poses
+
+from cdmtool.errors import InputError, ModelError
+from cdmtool.model import cables, poses, statics
+from cdmtool.model.kinematics import end_point, link_frames
 
 ZERO = np.zeros(12)
 sliders = st.lists(st.floats(-1.0, 1.0), min_size=12, max_size=12).map(np.asarray)
@@ -88,7 +87,7 @@ BENT = np.radians([10, 15, -10, 5, 8, -12, 10, 5])
 @settings(max_examples=15)
 @given(joint_poses(0.5), st.floats(0.0, 100.0))
 def test_holding_sliders_put_the_equilibrium_on_the_pose(q, load):
-    x = statics.holding_slider_positions(ARM, q, load_g=load)
+    x = poses.holding_slider_positions(ARM, q, load_g=load)
     result = statics.static_equilibrium(ARM, x, load_g=load, q_start=q)
     np.testing.assert_allclose(result.joints, q, atol=1e-9)
     assert result.iterations == 0 and not result.slack.any()
@@ -101,9 +100,9 @@ def test_holding_sliders_put_the_equilibrium_on_the_pose(q, load):
 def test_holding_needs_tensions_the_drives_can_give():
     with pytest.raises(ModelError, match=r"cannot hold this pose with every tension within "
                                          r"2–495 N \(cable \d\d would need"):
-        statics.holding_slider_positions(ARM, np.zeros(8), load_g=20000.0)
+        poses.holding_slider_positions(ARM, np.zeros(8), load_g=20000.0)
     # a heavy load is held by raising the internal tension, never above the drives' limit
-    x = statics.holding_slider_positions(ARM, np.zeros(8), load_g=500.0)
+    x = poses.holding_slider_positions(ARM, np.zeros(8), load_g=500.0)
     tensions = cables.cable_tensions(np.zeros(8), x, ARM)
     assert tensions.min() >= 2.0 - 1e-9 and tensions.max() <= ARM.max_tension
 
@@ -111,7 +110,7 @@ def test_holding_needs_tensions_the_drives_can_give():
 @pytest.mark.parametrize("q", [np.zeros(8), BENT])
 def test_small_load_deflection_matches_the_linear_compliance(q):
     """Held exactly straight (gravity balanced by the tensions) or bent."""
-    x = statics.holding_slider_positions(ARM, q)
+    x = poses.holding_slider_positions(ARM, q)
     result = statics.end_stiffness(ARM, x, load_g=5.0, q_start=q)
     np.testing.assert_allclose(result.unloaded.joints, q, atol=1e-9)
     predicted = result.linear_deflection_mm

@@ -4,14 +4,16 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from cdmtool.core.baselines import ruckig_trajectory
-from cdmtool.core.move import plan_move, plan_profile, synchronized_plan
-from cdmtool.core.planning import CASES, MoveLimits, plan_moves, ramp_displacement
-from cdmtool.core.sampling import OnlineProfileGenerator, offline_samples
-from cdmtool.errors import InputError
-
 from strategies import displacement, limits, limits_and_rate
+
+from cdmtool.errors import InputError
+from cdmtool.planning.baselines import ruckig_trajectory
+from cdmtool.planning.continuous import CASES, ramp_displacement, time_optimal_plans
+from cdmtool.planning.convolution import convolution_profile, plan_convolution
+from cdmtool.planning.discrete import offline_samples
+from cdmtool.planning.limits import MoveLimits
+from cdmtool.planning.online import OnlineProfileGenerator
+from cdmtool.planning.sync import synchronized_plans
 
 TOL = 1e-9
 
@@ -40,7 +42,7 @@ def test_continuous_duration_equals_ruckig(symmetric):
     worst = 0.0
     seen = set()
     for lim, d in zip(lims, ds):
-        plan = plan_moves([d], lim)
+        plan = time_optimal_plans([d], lim)
         seen.add(plan.case_names[0])
         worst = max(worst, abs(plan.duration[0] - ruckig_duration(d, lim)))
     assert worst <= 1e-8
@@ -50,14 +52,14 @@ def test_continuous_duration_equals_ruckig(symmetric):
 def test_vectorized_plans_match_one_by_one():
     lim = MoveLimits(k_a=1.7, k_j=0.6)
     d = np.concatenate([-np.logspace(-3, 2, 400), np.logspace(-3, 2, 400)])
-    batch = plan_moves(d, lim)
-    single = np.array([plan_moves([x], lim).duration[0] for x in d[::37]])
+    batch = time_optimal_plans(d, lim)
+    single = np.array([time_optimal_plans([x], lim).duration[0] for x in d[::37]])
     assert np.allclose(batch.duration[::37], single, rtol=0, atol=1e-12)
 
 
 def _symmetric_cruises(distance, a, j, v_max):
     lim = MoveLimits(v_max=v_max, a_max=a, j_max=j)
-    return plan_moves([distance], lim).cruise[0] > 1e-12
+    return time_optimal_plans([distance], lim).cruise[0] > 1e-12
 
 
 @given(limits(), displacement(40.0))
@@ -65,7 +67,7 @@ def _symmetric_cruises(distance, a, j, v_max):
 def test_cases_are_labelled_as_the_paper_defines_them(lim, d):
     """ultra-long: both symmetric curves y_I, y_II cruise; long: only the joined curve does;
     medium: no cruise but the acceleration side reaches a_max; short: it does not."""
-    plan = plan_moves([d], lim)
+    plan = time_optimal_plans([d], lim)
     case = plan.case_names[0]
     dist = abs(d)
     cruise_I = _symmetric_cruises(dist, lim.a_max, lim.j_max, lim.v_max)
@@ -87,7 +89,7 @@ def test_cases_are_labelled_as_the_paper_defines_them(lim, d):
 
 def test_all_four_cases_occur_with_the_default_limits_and_asymmetry():
     lim = MoveLimits(k_a=2.0)  # D_I = 1.2, D_II = 1.95, D_a ≈ 0.4 mm
-    names = plan_moves([20.0, 3.5, 1.5, 0.3, 0.0], lim).case_names
+    names = time_optimal_plans([20.0, 3.5, 1.5, 0.3, 0.0], lim).case_names
     assert names == ("ultra-long", "long", "medium", "short", "rest")
 
 
@@ -96,7 +98,7 @@ def test_short_case_matches_eq_26_when_the_paper_is_time_optimal():
     for k_a in (0.5, 1.0, 1.5, 3.0):
         lim = MoveLimits(k_a=k_a, k_j=k_a ** 2)
         d = 0.05
-        plan = plan_moves([d], lim)
+        plan = time_optimal_plans([d], lim)
         assert plan.case_names == ("short",)
         eq26 = (2 * d * lim.j_max ** 2 / (2 + k_a + lim.k_j / k_a)) ** (1 / 3)
         assert plan.peak_acceleration()[0][0] == pytest.approx(eq26, rel=1e-12)
@@ -120,7 +122,7 @@ def _split(sampled, i):
 @settings(max_examples=1500)
 def test_sampled_profile_respects_every_limit_and_reaches_d(lim_rate, d):
     lim, rate = lim_rate
-    move = plan_move([d], lim, rate)
+    move = plan_convolution([d], lim, rate)
     s = move.sampled
     assert all(np.issubdtype(getattr(s.counts, f).dtype, np.integer)
                for f in ("accel_I", "jerk_I", "accel_II", "jerk_II", "extra"))
@@ -145,7 +147,7 @@ def test_sampled_profile_respects_every_limit_and_reaches_d(lim_rate, d):
 @settings(max_examples=150)
 def test_online_generator_gives_the_offline_samples(lim_rate, ds, sync, suppress):
     lim, rate = lim_rate
-    move = plan_move(ds, lim, rate, sync, suppress if suppress and suppress < rate / 2 else None)
+    move = plan_convolution(ds, lim, rate, sync, suppress if suppress and suppress < rate / 2 else None)
     s = move.sampled
     p, v, a, j = offline_samples(s)
     gen = OnlineProfileGenerator(s)
@@ -166,10 +168,10 @@ def test_online_generator_gives_the_offline_samples(lim_rate, ds, sync, suppress
 def test_synchronization_modes(lim_rate, ds):
     lim, rate = lim_rate
     d = np.array(ds)
-    single = [plan_profile([x], lim, rate).duration for x in d]
-    phase = plan_profile(d, lim, rate, "phase")
-    time = plan_profile(d, lim, rate, "time")
-    none = plan_profile(d, lim, rate, "none")
+    single = [convolution_profile([x], lim, rate).duration for x in d]
+    phase = convolution_profile(d, lim, rate, "phase")
+    time = convolution_profile(d, lim, rate, "time")
+    none = convolution_profile(d, lim, rate, "none")
     moving = d != 0
     # phase: one shape, scaled by each cable's displacement (a straight line in cable space)
     ref = int(np.argmax(np.abs(d)))
@@ -193,13 +195,13 @@ def test_many_cable_continuous_duration_equals_ruckig(sync):
         lim = MoveLimits(v_max=rng.uniform(1, 10), a_max=rng.uniform(5, 50),
                          j_max=rng.uniform(50, 500), k_a=rng.uniform(0.5, 2))
         d = rng.uniform(-20, 20, 12)
-        ours = synchronized_plan(d, lim, sync).duration.max()
+        ours = synchronized_plans(d, lim, sync).duration.max()
         assert ours == pytest.approx(ruckig_trajectory(d, lim, sync).duration, abs=1e-8)
 
 
 def test_time_synchronized_cables_keep_their_own_shape():
     lim = MoveLimits()
-    plan = synchronized_plan(np.array([10.0, 1.0]), lim, "time")
+    plan = synchronized_plans(np.array([10.0, 1.0]), lim, "time")
     assert plan.duration[0] == pytest.approx(plan.duration[1])
     # the short cable cruises slower but still accelerates with its own ramps
     assert plan.velocity[1] < plan.velocity[0]
@@ -216,8 +218,8 @@ def _acceleration_response(profile, f):
 def test_vibration_suppression_zeroes_the_spectrum(k_a, k_j, freq):
     lim = MoveLimits(k_a=k_a, k_j=k_j)
     d = [8.0, -3.0, 1.0]
-    plain = plan_profile(d, lim)
-    shaped = plan_profile(d, lim, suppress_hz=freq)
+    plain = convolution_profile(d, lim)
+    shaped = convolution_profile(d, lim, suppress_hz=freq)
     info = shaped.details["suppression"]
     notch = info["notch_hz"]
     assert abs(notch - freq) <= 0.01 * freq
@@ -247,17 +249,17 @@ def test_bad_limits_are_refused(bad):
 @pytest.mark.parametrize("d", [[float("nan")], [1.0, float("inf")], []])
 def test_bad_displacements_are_refused(d):
     with pytest.raises(InputError):
-        plan_moves(d, MoveLimits())
+        time_optimal_plans(d, MoveLimits())
 
 
 @pytest.mark.parametrize("rate", [0.0, -1.0, float("nan"), 5.0])
 def test_bad_or_too_low_rates_are_refused(rate):
     with pytest.raises(InputError):
-        plan_profile([1.0], MoveLimits(), rate)
+        convolution_profile([1.0], MoveLimits(), rate)
 
 
 def test_zero_displacements_plan_a_rest_profile():
-    p = plan_profile([0.0, 0.0], MoveLimits())
+    p = convolution_profile([0.0, 0.0], MoveLimits())
     assert p.duration == 0.0 and p.cases == ("rest", "rest")
     assert not p.velocity.any()
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import click
@@ -33,49 +33,10 @@ class App:
 pass_app = click.make_pass_decorator(App, ensure=True)
 
 
-class FloatList(click.ParamType):
-    """A comma-separated list of numbers, e.g. ``10,-5,2.5``."""
-
-    name = "X[,X…]"
-
-    def convert(self, value: Any, param: Any, ctx: Any) -> tuple[float, ...]:
-        if isinstance(value, tuple):
-            return value
-        try:
-            return tuple(float(x) for x in str(value).replace(" ", "").split(",") if x != "")
-        except ValueError:
-            self.fail(f"{value!r} is not a comma-separated list of numbers", param, ctx)
 
 
-class NameList(click.ParamType):
-    """A comma-separated list of names out of ``choices``."""
-
-    name = "NAME[,NAME…]"
-
-    def __init__(self, choices: Sequence[str]):
-        self.choices = tuple(choices)
-
-    def convert(self, value: Any, param: Any, ctx: Any) -> tuple[str, ...]:
-        if isinstance(value, tuple):
-            return value
-        names = tuple(x for x in str(value).replace(" ", "").split(",") if x)
-        for n in names:
-            if n not in self.choices:
-                self.fail(f"{n!r} is not one of {', '.join(self.choices)}", param, ctx)
-        return names
-
-    def shell_complete(self, ctx: Any, param: Any, incomplete: str) -> list:
-        from click.shell_completion import CompletionItem
-
-        head, _, last = incomplete.rpartition(",")
-        prefix = head + "," if head else ""
-        return [CompletionItem(prefix + c) for c in self.choices if c.startswith(last)]
 
 
-def json_option(f: Callable) -> Callable:
-    return click.option("--json", "as_json", is_flag=True,
-                        help="Print one JSON object on stdout instead of a table "
-                             "(fields in the README).")(f)
 
 
 @contextlib.contextmanager

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import click
 
-from cdmtool.cli.common import App, emit_json, json_option, pass_app
+from cdmtool.cli.common import App, emit_json, pass_app
+from cdmtool.cli.options import json_option
 
 
 @click.group("config")

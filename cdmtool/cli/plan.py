@@ -6,18 +6,30 @@ import contextlib
 import csv
 import io
 import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import click
 
-
-from cdmtool.cli.common import App, FloatList, NameList, emit_json, format_table, json_option, \
-    named_as_options, note, pass_app
-from cdmtool.cli.sim import gravity_option, joints_option, map_option, radians
-from cdmtool.core.move import SYNC_MODES
-from cdmtool.core.planners import METHODS
+from cdmtool.cli.common import (
+    App,
+    emit_json,
+    format_table,
+    named_as_options,
+    note,
+    pass_app,
+)
+from cdmtool.cli.options import (
+    FloatList,
+    NameList,
+    gravity_option,
+    joints_option,
+    json_option,
+    limit_options,
+    map_option,
+    radians,
+)
+from cdmtool.planning.methods import METHODS
 
 #: parameter name → the option that sets it (so errors name what the user typed)
 OPTION_NAMES = {
@@ -37,27 +49,6 @@ CABLE_COLUMNS = (
 )
 
 
-def limit_options(f: Callable) -> Callable:
-    """--vmax --amax --jmax --ka --kj --rate --sync --suppress-hz; defaults from the config."""
-    options = [
-        click.option("--vmax", type=float, metavar="MM_S", help="Maximum cable velocity [mm/s]."),
-        click.option("--amax", type=float, metavar="MM_S2", help="Maximum acceleration [mm/s²]."),
-        click.option("--jmax", type=float, metavar="MM_S3", help="Maximum jerk [mm/s³]."),
-        click.option("--ka", type=float, metavar="K",
-                     help="Deceleration coefficient K_a: deceleration ≤ amax/K_a (Eq. 13)."),
-        click.option("--kj", type=float, metavar="K",
-                     help="Jerk coefficient K_j: deceleration-side jerk ≤ jmax/K_j (Eq. 14)."),
-        click.option("--rate", type=float, metavar="HZ", help="Sample rate [Hz] (default 1000)."),
-        click.option("--sync", type=click.Choice(SYNC_MODES),
-                     help="phase: same phase times (straight line in cable space; default); "
-                          "time: same end time; none: each cable time-optimal."),
-        click.option("--suppress-hz", type=float, metavar="HZ",
-                     help="Shape the boxes so the profile's spectrum is zero at this "
-                          "frequency (a vibration mode of the arm)."),
-    ]
-    for option in reversed(options):
-        f = option(f)
-    return f
 
 
 def build_request(app: App, displacements: list[float], vmax: float | None, amax: float | None,
@@ -66,7 +57,7 @@ def build_request(app: App, displacements: list[float], vmax: float | None, amax
     """The move request from the options, the config filling what they leave out."""
     import dataclasses
 
-    from cdmtool.core.planners import MoveRequest
+    from cdmtool.planning.methods import MoveRequest
 
     settings = app.config.planner
     given = {"v_max": vmax, "a_max": amax, "j_max": jmax, "k_a": ka, "k_j": kj}
@@ -140,7 +131,7 @@ def _pose_move(app: App, cables: list[float], to_joints, from_joints, to_point, 
         if from_joints is not None:
             raise InputError("--from-joints goes with --to-joints or --to-point, not with -d")
         return None
-    from cdmtool.core.statics import pose_move
+    from cdmtool.model.poses import pose_move
 
     return pose_move(app.config.arm, radians(to_joints or None), to_point or None,
                      radians(from_joints), mapping, gravity)
@@ -206,7 +197,7 @@ def move(app: App, displacements: tuple[tuple[float, ...], ...], vmax, amax, jma
       cdmtool plan move --to-joints 0 20 0 0 0 15 0 0 --plot bend.png
       cdmtool plan move --to-point 380 0 60 --from-joints 0 -5 0 0 0 0 0 0 --json
     """
-    from cdmtool.core.planners import plan_and_compare
+    from cdmtool.planning.methods import plan_with_comparison
 
     cables = [x for group in displacements for x in group]
     pose = _pose_move(app, cables, to_joints, from_joints, to_point, mapping, gravity)
@@ -215,7 +206,7 @@ def move(app: App, displacements: tuple[tuple[float, ...], ...], vmax, amax, jma
     _check_outputs(output, plot)
     request = build_request(app, cables, vmax, amax, jmax, ka, kj, rate, sync, suppress_hz)
     with named_as_options(OPTION_NAMES):
-        main, others = plan_and_compare(method, compare, request)
+        main, others = plan_with_comparison(method, compare, request)
     written = _write_outputs(main, others, request.limits, output, plot,
                              f"{len(cables)}-cable move")
     summary = move_summary(main, others)
@@ -260,9 +251,9 @@ def batch(app: App, job: Path, output_dir: Path | None, plot: bool, as_json: boo
       cdmtool plan batch profiles/cases.toml -o out/cases --plot
       cdmtool plan batch jobs.toml --json > report.json
     """
-    from cdmtool.core.planners import plan_and_compare
     from cdmtool.io.files import write_text
     from cdmtool.io.jobs import load_job
+    from cdmtool.planning.methods import plan_with_comparison
 
     jobs = load_job(job, app.config)
     out = output_dir if output_dir is not None else Path("out") / job.stem
@@ -274,7 +265,7 @@ def batch(app: App, job: Path, output_dir: Path | None, plot: bool, as_json: boo
         else contextlib.nullcontext(jobs)
     with progress as items:
         for entry in items:
-            main, others = plan_and_compare(entry.method, entry.compare, entry.request)
+            main, others = plan_with_comparison(entry.method, entry.compare, entry.request)
             written = _write_outputs(main, others, entry.request.limits,
                                      out / f"{entry.name}.csv",
                                      out / f"{entry.name}.png" if plot else None, entry.name)

@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from typing import Any
 
 import click
 import numpy as np
 
-from cdmtool.cli.common import App, emit_json, format_table, json_option, pass_app
-
-JOINTS = "Q1 … Q8"
+from cdmtool.cli.common import App, emit_json, format_table, pass_app
+from cdmtool.cli.options import (
+    gravity_option,
+    joints_option,
+    json_option,
+    map_option,
+    radians,
+)
 
 CABLE_COLUMNS = (
     ("cable", "cable", "02d"),
@@ -21,31 +25,12 @@ CABLE_COLUMNS = (
 )
 
 
-def joints_option(name: str = "--joints", help: str = "The 8 joint angles in degrees.",
-                  required: bool = False) -> Callable:
-    return click.option(name, nargs=8, type=float, metavar=JOINTS, required=required, help=help)
 
 
-def gravity_option(f: Callable) -> Callable:
-    return click.option("--gravity", type=float, default=9.81, show_default=True,
-                        metavar="M_S2",
-                        help="Gravitational acceleration [m/s²] along −z. The paper's stiffness "
-                             "figures take F = 1 N for 100 g, i.e. --gravity 10.")(f)
 
 
-def map_option(f: Callable) -> Callable:
-    from cdmtool.core.arm import SLIDER_MAPS
-
-    return click.option("--map", "mapping", type=click.Choice(SLIDER_MAPS), default="static",
-                        show_default=True,
-                        help="How poses become slider positions: static holds each pose in "
-                             "equilibrium under the arm's weight; kinematic keeps every cable "
-                             "at its pretension, l(0) − l(q), and lets the pretension bend the "
-                             "arm further.")(f)
 
 
-def radians(degrees: tuple[float, ...] | None) -> np.ndarray | None:
-    return None if degrees is None else np.radians(np.asarray(degrees, dtype=float))
 
 
 def _vector(x: np.ndarray) -> list[float]:
@@ -81,7 +66,7 @@ def fk(app: App, joints: tuple[float, ...], as_json: bool) -> None:
       cdmtool sim fk --joints 0 0 0 0 0 0 0 0
       cdmtool sim fk --joints 10 20 0 -15 0 5 0 0 --json
     """
-    from cdmtool.core.arm import check_joints, forward_kinematics
+    from cdmtool.model.kinematics import check_joints, forward_kinematics
 
     arm = app.config.arm
     q = check_joints(radians(joints), arm)
@@ -117,8 +102,9 @@ def cables(app: App, joints: tuple[float, ...], as_json: bool) -> None:
       cdmtool sim cables --joints 10 0 0 0 0 0 0 0
       cdmtool sim cables --joints 10 20 0 -15 0 5 0 0 --json
     """
-    from cdmtool.core.arm import cable_module, check_joints
-    from cdmtool.core.cables import cable_lengths_and_jacobian, straight_cable_lengths
+    from cdmtool.model.cables import cable_lengths_and_jacobian, straight_cable_lengths
+    from cdmtool.model.kinematics import check_joints
+    from cdmtool.model.parameters import cable_module
 
     arm = app.config.arm
     q = check_joints(radians(joints), arm)
@@ -163,7 +149,7 @@ def ik(app: App, target: tuple[float, float, float], from_joints, mapping: str, 
       cdmtool sim ik --target 380 0 60
       cdmtool sim ik --target 350 80 40 --from-joints 5 5 0 0 0 0 0 0 --json
     """
-    from cdmtool.core.statics import pose_move
+    from cdmtool.model.poses import pose_move
 
     move = pose_move(app.config.arm, to_point=target, from_joints=radians(from_joints),
                      mapping=mapping, gravity=gravity)
@@ -188,8 +174,8 @@ def ik(app: App, target: tuple[float, float, float], from_joints, mapping: str, 
 
 
 def _statics_summary(result, arm) -> dict[str, Any]:
-    from cdmtool.core.statics import cartesian_stiffness
     from cdmtool.errors import ModelError
+    from cdmtool.model.statics import cartesian_stiffness
 
     try:
         k_xyz = [_vector(row * 1000.0) for row in cartesian_stiffness(result.unloaded, arm)]
@@ -239,9 +225,10 @@ def statics(app: App, joints, sliders, load_g: float, gravity: float, as_json: b
       cdmtool sim statics --joints 0 15 0 0 0 10 0 0 --load-g 200 --json
       cdmtool sim statics --sliders 0 0 0 0 0 0 0 0 0 0 0 0 --load-g 100 --gravity 10
     """
-    from cdmtool.core.arm import check_joints
-    from cdmtool.core.statics import end_stiffness, holding_slider_positions
     from cdmtool.errors import InputError
+    from cdmtool.model.kinematics import check_joints
+    from cdmtool.model.poses import holding_slider_positions
+    from cdmtool.model.statics import end_stiffness
 
     arm = app.config.arm
     if joints is not None and sliders is not None:

@@ -15,12 +15,12 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from cdmtool.core.arm import ArmParameters
-from cdmtool.core.baselines import JacobianSettings
-from cdmtool.core.move import SYNC_MODES
-from cdmtool.core.params import check_params, param, positive, spec_of
-from cdmtool.core.planning import MoveLimits
 from cdmtool.errors import ConfigError, FileError, InputError
+from cdmtool.model.parameters import ArmParameters
+from cdmtool.params import check_params, param, positive, spec_of
+from cdmtool.planning.baselines import JacobianSettings
+from cdmtool.planning.limits import MoveLimits
+from cdmtool.planning.sync import SYNC_MODES
 
 
 @dataclasses.dataclass(frozen=True)

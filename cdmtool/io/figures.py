@@ -11,9 +11,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from cdmtool.core.profile import Profile  # noqa: E402
 from cdmtool.errors import InputError  # noqa: E402
 from cdmtool.io.files import atomic_output  # noqa: E402
+from cdmtool.planning.profile import Profile  # noqa: E402
 
 _ROWS = (
     ("velocity", "velocity [mm/s]"),

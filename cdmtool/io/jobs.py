@@ -28,13 +28,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cdmtool.core.planners import METHODS, MoveRequest, check_methods
-from cdmtool.core.planning import MoveLimits
 from cdmtool.errors import CdmError, InputError
 from cdmtool.io.config import Config, build, read_toml
+from cdmtool.planning.limits import MoveLimits
+from cdmtool.planning.methods import METHODS, MoveRequest, check_methods
 
 if TYPE_CHECKING:
-    from cdmtool.core.statics import PoseMove
+    from cdmtool.model.poses import PoseMove
 
 _LIMIT_KEYS = tuple(f.name for f in dataclasses.fields(MoveLimits))
 _OPTION_KEYS = ("rate_hz", "sync", "suppress_hz", "method", "compare")
@@ -69,7 +69,9 @@ def _numbers(where: str, key: str, value: Any, count: int) -> list[float]:
 
 def _pose(where: str, entry: dict[str, Any], config: Config) -> PoseMove:
     """The move between the poses a job entry gives (the arm model's displacements)."""
-    from cdmtool.core.statics import pose_move  # the model loads only for jobs that need it
+    from cdmtool.model.poses import (
+        pose_move,  # the model loads only for jobs that need it
+    )
     if "displacements" in entry:
         raise InputError(f"{where}: give displacements or a pose (to_joints_deg, to_point_mm), "
                          "not both")

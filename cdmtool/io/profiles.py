@@ -8,9 +8,9 @@ from typing import Any
 
 import pandas as pd
 
-from cdmtool.core.profile import Profile
 from cdmtool.errors import InputError
 from cdmtool.io.files import atomic_output, write_json
+from cdmtool.planning.profile import Profile
 
 QUANTITIES = (
     ("position", "mm"),

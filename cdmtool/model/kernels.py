@@ -1,11 +1,11 @@
 """Compiled inner loops of the arm model (numba): the single implementation of its geometry.
 
-Every public function of :mod:`cdmtool.core.arm`, :mod:`~cdmtool.core.cables`,
-:mod:`~cdmtool.core.ik`, :mod:`~cdmtool.core.statics` and :mod:`~cdmtool.core.dynamics`
+Every public function of :mod:`cdmtool.model.parameters`, :mod:`~cdmtool.model.cables`,
+:mod:`~cdmtool.model.ik`, :mod:`~cdmtool.model.statics` and :mod:`~cdmtool.model.dynamics`
 computes through these kernels, so the kinematics, the cable model, the potential energy and
 the dynamics cannot disagree. The entry points take the parameters as the plain tuple
 ``arm.kernel_arrays`` (numba types a plain tuple faster than a named one) and rebuild the
-:class:`~cdmtool.core.arm.ArmArrays` inside; they write into arrays the caller allocates and do
+:class:`~cdmtool.model.parameters.ArmArrays` inside; they write into arrays the caller allocates and do
 not validate input.
 
 Frames are kept as rotations ``rot`` (n+1, 3, 3) and origins ``pos`` (n+1, 3) of D-H frames
@@ -23,9 +23,10 @@ import math
 import numba
 import numpy as np
 
-from cdmtool.core.arm import ArmArrays
+from cdmtool.model.parameters import ArmArrays
 
 _jit = numba.njit(cache=True, nogil=True)
+
 
 #: N·mm → kg·mm²/s²
 _TORQUE_SCALE = 1000.0
@@ -195,8 +196,6 @@ def _solve_spd(a, b, x):
             s -= a[k, i] * x[k]
         x[i] = s / a[i, i]
 
-
-# ---- entry points (called from Python) ------------------------------------------------------
 
 @_jit
 def dh_frames_batch(qs, params, out):

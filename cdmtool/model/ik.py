@@ -14,9 +14,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from cdmtool.core import kernels
-from cdmtool.core.arm import N_JOINTS, ArmParameters, as_joints
 from cdmtool.errors import InputError, ModelError
+from cdmtool.model import kernels
+from cdmtool.model.kinematics import as_joints
+from cdmtool.model.parameters import N_JOINTS, ArmParameters
 
 Residual = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 

@@ -1,4 +1,4 @@
-"""The tendon arm's parameters and its forward kinematics (Section 2, Table 1, Eqs. 1–2).
+"""The tendon arm's parameters (Section 2, Table 1, Eq. 35) and their flat arrays.
 
 Frames (see docs/arm-model.md): the base frame's origin is the centre of universal joint 1,
 +x runs along the straight arm (horizontal), +z is up (gravity is −z), +y = z × x. The D-H
@@ -24,18 +24,26 @@ from typing import NamedTuple
 
 import numpy as np
 
-from cdmtool.core.params import check_params, param, positive
 from cdmtool.errors import InputError
+from cdmtool.params import check_params, param, positive
 
 N_MODULES = 4
+
+
 N_JOINTS = 2 * N_MODULES
+
+
 CABLES_PER_MODULE = 3
+
+
 N_CABLES = CABLES_PER_MODULE * N_MODULES
+
 
 #: D-H twist angles α_i of Table 1 (rad); a = [0, L, 0, L, …], d = 0.
 DH_ALPHA = tuple(math.radians(x) for x in (90.0, 0.0, -90.0, 0.0, 90.0, 0.0, -90.0, 0.0))
 
-#: how a pose becomes slider positions (:func:`cdmtool.core.statics.slider_travel`)
+
+#: how a pose becomes slider positions (:func:`cdmtool.model.poses.slider_travel`)
 SLIDER_MAPS = ("static", "kinematic")
 
 #: the paper's "yaw-pitch / pitch-yaw / yaw-pitch / pitch-yaw" order (what each joint does at θ = 0)
@@ -149,7 +157,7 @@ class ArmParameters:
         "compliance; a cable of free length ℓ (routing + its straight path through the arm) has "
         "stiffness EA/ℓ. Calibrated with the other defaults so that 100 g at the end of the "
         "straight arm (sliders at 0, g = 9.81 m/s²) deflects it 16.81 mm (Section 5.3); "
-        "recalibrate after changing the arm (cdmtool.core.statics.calibrate_cable_rigidity)")
+        "recalibrate after changing the arm (cdmtool.model.statics.calibrate_cable_rigidity)")
     pretension: float = param(20.0, "N", "tension of every cable with the sliders at X = 0 and the "
                               "arm straight (assumed)", minimum=0.0)
     max_tension: float = positive(495.0, "N", "largest tension a drive can hold (the motor's "
@@ -235,7 +243,7 @@ LINK_TO_DH = np.array([_rot_x(-a) for a in np.concatenate([[0.0], np.cumsum(DH_A
 
 
 class ArmArrays(NamedTuple):
-    """ArmParameters as plain arrays for :mod:`cdmtool.core.kernels` (mm, N, kg, s, rad)."""
+    """ArmParameters as plain arrays for :mod:`cdmtool.model.kernels` (mm, N, kg, s, rad)."""
 
     dh_a: np.ndarray            # (8,) D-H a_i (mm)
     dh_alpha: np.ndarray        # (8,) D-H α_i (rad)
@@ -288,67 +296,3 @@ def _pack(arm: ArmParameters) -> ArmArrays:
         viscous_friction=float(m.viscous_friction), coulomb_friction=float(m.coulomb_friction),
         max_current=float(m.max_current),
     )
-
-
-def as_joints(q: object, arm: ArmParameters | None = None, *, batch: bool = False) -> np.ndarray:
-    """Joint angles as a float array of shape (8,) (or (n, 8) with ``batch``), finite.
-
-    With ``arm``, also checks the joint limits. Raises :class:`InputError` naming the joint.
-    """
-    a = np.asarray(q, dtype=float)
-    ok_shape = a.shape == (N_JOINTS,) or (batch and a.ndim == 2 and a.shape[1] == N_JOINTS)
-    if not ok_shape:
-        if a.ndim <= 1:
-            raise InputError(f"give {N_JOINTS} joint angles (got {a.size})")
-        wanted = f"(n, {N_JOINTS})" if batch else f"({N_JOINTS},)"
-        raise InputError(f"joint angles must have shape {wanted} (got {a.shape})")
-    rows = a.reshape(-1, N_JOINTS)
-    if not np.isfinite(rows).all():
-        k, j = np.argwhere(~np.isfinite(rows))[0]
-        raise InputError(f"joint {j + 1} angle must be finite (got {rows[k, j]})")
-    if arm is not None:
-        limit = arm.joint_limits
-        out = np.abs(rows) > limit * (1.0 + 1e-12)
-        if out.any():
-            k, j = np.argwhere(out)[0]
-            raise InputError(f"joint {j + 1} angle {math.degrees(rows[k, j]):.4g}° is outside its "
-                             f"limits ±{arm.joint_limits_deg[j]:g}°")
-    return a
-
-
-def check_joints(q: object, arm: ArmParameters) -> np.ndarray:
-    """Joint angles (rad) of a commanded pose: 8 finite values within the joint limits.
-
-    Returns them as a float array of shape (8,); raises :class:`InputError` naming the joint
-    and its value in degrees.
-    """
-    return as_joints(q, arm)
-
-
-def forward_kinematics(q: object, arm: ArmParameters) -> np.ndarray:
-    """D-H frames 0..8 in the base frame (Eqs. 1–2), shape (9, 4, 4) (or (n, 9, 4, 4)), mm.
-
-    Frame 2u's origin is the end of link u (the centre of universal joint u + 1, frame 8's
-    is the end point). Accepts any finite angles (equilibria may lie outside the limits).
-    """
-    from cdmtool.core import kernels  # numba loads only when the model is used
-
-    qs = as_joints(q, batch=True)
-    rows = qs.reshape(-1, N_JOINTS)
-    out = np.empty((rows.shape[0], N_JOINTS + 1, 4, 4))
-    kernels.dh_frames_batch(np.ascontiguousarray(rows), arm.kernel_arrays, out)
-    return out.reshape(qs.shape[:-1] + (N_JOINTS + 1, 4, 4))
-
-
-def end_point(q: object, arm: ArmParameters) -> np.ndarray:
-    """Position of the arm's end (origin of D-H frame 8) in the base frame, mm: (3,) or (n, 3)."""
-    return forward_kinematics(q, arm)[..., -1, :3, 3]
-
-
-def link_frames(q: object, arm: ArmParameters) -> np.ndarray:
-    """Link frames 0 (base) .. 4 in the base frame, (5, 4, 4) mm; parallel to the base at θ = 0."""
-    frames = forward_kinematics(q, arm)[..., ::2, :, :]
-    fix = np.zeros((N_MODULES + 1, 4, 4))
-    fix[:, :3, :3] = LINK_TO_DH
-    fix[:, 3, 3] = 1.0
-    return frames @ fix

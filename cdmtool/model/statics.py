@@ -31,17 +31,26 @@ import numbers
 
 import numpy as np
 
-from cdmtool.core import kernels
-from cdmtool.core.arm import N_CABLES, N_JOINTS, SLIDER_MAPS, ArmParameters, as_joints, \
-    universal_joint_bends
-from cdmtool.core.cables import as_cable_values, cable_lengths_and_jacobian, slider_positions
-from cdmtool.core.ik import IKResult, as_point, inverse_kinematics
 from cdmtool.errors import InputError, ModelError
+from cdmtool.model import kernels
+from cdmtool.model.cables import as_cable_values
+from cdmtool.model.ik import as_point
+from cdmtool.model.kinematics import as_joints
+from cdmtool.model.parameters import (
+    N_CABLES,
+    N_JOINTS,
+    ArmParameters,
+    universal_joint_bends,
+)
 
 #: central-difference step of the Hessian (rad)
 _HESSIAN_STEP = 1e-6
+
+
 #: largest Newton step (rad, max norm): keeps the first steps of a far start in the basin
 _MAX_STEP = 0.3
+
+
 #: step off a saddle along its direction of negative curvature (rad)
 _SADDLE_STEP = 1e-3
 
@@ -98,7 +107,7 @@ def end_force(load_g: float = 0.0, gravity: float = 9.81, end_force_n: object = 
     return force
 
 
-class _Potential:
+class Potential:
     """V, ∂V/∂q and ∂²V/∂q² of one loading, through the compiled kernels."""
 
     def __init__(self, arm: ArmParameters, slider: np.ndarray, force: np.ndarray, gravity: float):
@@ -130,7 +139,7 @@ def potential_energy(arm: ArmParameters, q: object, slider_positions: object,
     slider = as_cable_values(slider_positions, "slider position")
     if slider.ndim != 1:
         raise InputError("give one set of 12 slider positions")
-    v = _Potential(arm, slider, end_force(load_g, gravity, end_force_n), float(gravity))
+    v = Potential(arm, slider, end_force(load_g, gravity, end_force_n), float(gravity))
     return v.value(np.ascontiguousarray(as_joints(q)))
 
 
@@ -142,7 +151,7 @@ def _descent_step(grad: np.ndarray, lam: np.ndarray, vec: np.ndarray) -> np.ndar
     return step * (_MAX_STEP / biggest) if biggest > _MAX_STEP else step
 
 
-def _line_search(v: _Potential, q: np.ndarray, energy: float, grad: np.ndarray,
+def _line_search(v: Potential, q: np.ndarray, energy: float, grad: np.ndarray,
                  step: np.ndarray) -> np.ndarray | None:
     """q + α·step for the largest α = 2⁻ᵏ that lowers V enough (Armijo), or None."""
     slope = float(grad @ step)
@@ -159,7 +168,7 @@ def _line_search(v: _Potential, q: np.ndarray, energy: float, grad: np.ndarray,
     return None
 
 
-def _leave_saddle(v: _Potential, q: np.ndarray, energy: float,
+def _leave_saddle(v: Potential, q: np.ndarray, energy: float,
                   direction: np.ndarray) -> np.ndarray | None:
     """A step along a direction of negative curvature that lowers V, or None (neutral)."""
     best, best_energy = None, energy - 1e-12 * (1.0 + abs(energy))
@@ -187,7 +196,7 @@ def static_equilibrium(arm: ArmParameters, slider_positions: object, load_g: flo
     if slider.ndim != 1:
         raise InputError("give one set of 12 slider positions")
     force = end_force(load_g, gravity, end_force_n)
-    v = _Potential(arm, slider, force, float(gravity))
+    v = Potential(arm, slider, force, float(gravity))
     q = np.zeros(N_JOINTS) if q_start is None else as_joints(q_start).copy()
     energy, grad, hess = v.with_hessian(q)
     iterations = 0
@@ -213,7 +222,7 @@ def static_equilibrium(arm: ArmParameters, slider_positions: object, load_g: flo
     return _result(arm, q, v, energy, hess, residual, converged, iterations)
 
 
-def _result(arm: ArmParameters, q: np.ndarray, v: _Potential, energy: float, hess: np.ndarray,
+def _result(arm: ArmParameters, q: np.ndarray, v: Potential, energy: float, hess: np.ndarray,
             residual: float, converged: bool, iterations: int) -> StaticResult:
     v.value(q)  # leaves the tensions at q itself
     tensions = v.tension.copy()
@@ -237,57 +246,6 @@ def _result(arm: ArmParameters, q: np.ndarray, v: _Potential, energy: float, hes
                         f"{lowest:.3g} N·mm/rad²")
     return StaticResult(q.copy(), point, tensions, tensions <= 0.0, converged, residual,
                         iterations, hess, float(energy), outside, tuple(warnings))
-
-
-def holding_slider_positions(arm: ArmParameters, q: object, load_g: float = 0.0,
-                             gravity: float = 9.81, end_force_n: object = None, *,
-                             min_tension: float = 2.0) -> np.ndarray:
-    """Slider positions X (mm, (12,)) whose equilibrium is pose q (rad) under the given loads.
-
-    The kinematic map X(q) = l(0) − l(q) keeps every cable at the pretension, but then the
-    pretension's torque Jᵀ·T_pre (zero only for the straight arm) bends a bent arm further and
-    gravity sags it. Here the tensions balance every joint, Jᵀ·T = −(gravity and end-force
-    torques), staying as close to the pretension as they can (least squares) with every cable
-    between ``min_tension`` N and ``arm.max_tension`` (the 4 tension distributions 12 cables
-    leave free over 8 joints are used for that); X then gives those tensions at q. Whether q is
-    a *stable* equilibrium is up to the arm (high tensions buckle it):
-    :func:`static_equilibrium` from q tells. Raises :class:`ModelError` if no such tensions
-    exist.
-    """
-    joints = np.ascontiguousarray(as_joints(q, arm))
-    floor = nonnegative_number("min_tension", min_tension, "N")
-    force = end_force(load_g, gravity, end_force_n)
-    lengths, jac = cable_lengths_and_jacobian(joints, arm)
-    a = arm.arrays
-    # the weights' and end force's joint torques: V's gradient less the cables' part
-    loaded = _Potential(arm, np.zeros(N_CABLES), force, float(gravity)).value(joints)[1]
-    bare = _Potential(arm, np.zeros(N_CABLES), np.zeros(3), 0.0).value(joints)[1]
-    external = loaded - bare
-    pre = np.full(N_CABLES, a.pretension)
-    tension = pre - jac @ np.linalg.solve(jac.T @ jac, jac.T @ pre + external)
-    ceiling = arm.max_tension
-    if tension.min() < floor or tension.max() > ceiling:
-        # add the least internal tension (a null-space combination N·z, orthogonal to the
-        # least-squares change) that brings every cable within bounds: min |z|² s.t.
-        # floor ≤ T + N·z ≤ ceiling
-        null = np.linalg.svd(jac)[0][:, N_JOINTS:]
-        bounds = np.concatenate([null, -null])
-        from scipy.optimize import minimize  # rarely needed, and slow to import
-
-        fit = minimize(lambda z: float(z @ z), np.zeros(null.shape[1]), jac=lambda z: 2.0 * z,
-                       method="SLSQP", constraints=[{
-                           "type": "ineq", "jac": lambda z: bounds,
-                           "fun": lambda z: np.concatenate([tension + null @ z - floor,
-                                                            ceiling - tension - null @ z])}])
-        lifted = tension + null @ fit.x
-        slack = 1e-6 * ceiling
-        if not (lifted.min() >= floor - slack and lifted.max() <= ceiling + slack):
-            worst = int(np.argmax(np.maximum(floor - tension, tension - ceiling)))
-            raise ModelError(f"the cables cannot hold this pose with every tension within "
-                             f"{floor:g}–{ceiling:g} N (cable {worst + 1:02d} would need "
-                             f"{tension[worst]:.3g} N)")
-        tension = np.clip(lifted, floor, ceiling)
-    return (tension - a.pretension) / a.cable_stiffness - (lengths - a.cable_straight)
 
 
 def end_jacobian(q: object, arm: ArmParameters) -> np.ndarray:
@@ -416,62 +374,9 @@ def calibrate_cable_rigidity(arm: ArmParameters, deflection_mm: float = 16.81,
         if hi - lo < 1e-9:
             raise ModelError(f"the arm buckles before its deflection under {load_g:g} g falls to "
                              f"{target:g} mm")
-    from scipy.optimize import brentq  # only calibration needs it, and it is slow to import
+    from scipy.optimize import (
+        brentq,  # only calibration needs it, and it is slow to import
+    )
 
     return dataclasses.replace(arm, cable_rigidity=round(math.exp(
         brentq(miss, lo, hi, xtol=1e-10, rtol=1e-12)), 1))
-
-
-def slider_travel(arm: ArmParameters, q_to: object, q_from: object = None,
-                  mapping: str = "static", gravity: float = 9.81) -> np.ndarray:
-    """Slider displacements (mm, (12,)) that take the arm from pose q_from (default straight)
-    to q_to (rad), positive pulls a cable in. ``static`` holds each pose in equilibrium under
-    the arm's weight (:func:`holding_slider_positions`); ``kinematic`` keeps every cable at the
-    pretension, X(q) = l(0) − l(q), and lets the pretension bend the arm further than q."""
-    if mapping not in SLIDER_MAPS:
-        raise InputError(f"the slider map must be one of {', '.join(SLIDER_MAPS)} "
-                         f"(got {mapping!r})")
-    start = np.zeros(N_JOINTS) if q_from is None else q_from
-    if mapping == "kinematic":
-        return slider_positions(q_to, arm) - slider_positions(start, arm)
-    return (holding_slider_positions(arm, q_to, gravity=gravity)
-            - holding_slider_positions(arm, start, gravity=gravity))
-
-
-@dataclasses.dataclass(frozen=True)
-class PoseMove:
-    """A move of the arm between two poses, as slider displacements (rad, mm)."""
-
-    from_joints: np.ndarray
-    to_joints: np.ndarray
-    #: the end point asked for, when the pose came from inverse kinematics (mm)
-    target: np.ndarray | None
-    mapping: str
-    #: slider displacements (mm, (12,)) from the first pose to the second
-    displacements: np.ndarray
-    #: how inverse kinematics reached the target, when there was one
-    ik: IKResult | None = None
-
-    def summary(self) -> dict:
-        return {
-            "from_joints_deg": np.degrees(self.from_joints).tolist(),
-            "to_joints_deg": np.degrees(self.to_joints).tolist(),
-            "target_mm": None if self.target is None else self.target.tolist(),
-            "slider_map": self.mapping,
-        }
-
-
-def pose_move(arm: ArmParameters, to_joints: object = None, to_point: object = None,
-              from_joints: object = None, mapping: str = "static",
-              gravity: float = 9.81) -> PoseMove:
-    """The slider displacements that take the arm from ``from_joints`` (rad, default straight)
-    to ``to_joints``, or to the pose that puts the end point on ``to_point`` (mm, by inverse
-    kinematics from the start pose); see :func:`slider_travel` for ``mapping``."""
-    if (to_joints is None) == (to_point is None):
-        raise InputError("give the pose to reach as joint angles or as an end point (one of them)")
-    start = np.zeros(N_JOINTS) if from_joints is None else as_joints(from_joints, arm)
-    target = None if to_point is None else as_point(to_point)
-    ik = None if target is None else inverse_kinematics(target, arm, start)
-    goal = as_joints(to_joints, arm) if ik is None else ik.joints
-    return PoseMove(start, goal, target, mapping,
-                    slider_travel(arm, goal, start, mapping, gravity), ik)

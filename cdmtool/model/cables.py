@@ -11,7 +11,7 @@ hole on the disc before the joint to the same-angle hole on the disc after it, s
 The slider position X_c (mm) is positive when the slider pulls the cable in, and the tension is
 T_c = max(0, T_pre + k_c·(l_c(q) − l_c(0) + X_c)), k_c = EA/l_c(0). The sliders that keep the
 pretension at pose q are therefore X(q) = l(0) − l(q) (the kinematic map; the sliders that make
-q the arm's *equilibrium* under gravity are :func:`cdmtool.core.statics.holding_slider_positions`).
+q the arm's *equilibrium* under gravity are :func:`cdmtool.model.poses.holding_slider_positions`).
 A motor turns X = s_c·θ_M/(2π)·l_s (Eq. 35, θ_M the gearbox output angle, s_c the cable's
 direction sign).
 
@@ -21,14 +21,18 @@ and answer in kind; the motor maps accept (12,) or (n, 12).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from cdmtool.core import kernels
-from cdmtool.core.arm import CABLES_PER_MODULE, N_CABLES, N_JOINTS, ArmParameters, as_joints
-from cdmtool.core.ik import damped_least_squares
 from cdmtool.errors import InputError, ModelError
+from cdmtool.model import kernels
+from cdmtool.model.ik import damped_least_squares
+from cdmtool.model.kinematics import as_joints
+from cdmtool.model.parameters import (
+    CABLES_PER_MODULE,
+    N_CABLES,
+    N_JOINTS,
+    ArmParameters,
+)
 
 
 def as_cable_values(x: object, what: str) -> np.ndarray:
@@ -114,68 +118,6 @@ def cable_displacements(q: object, arm: ArmParameters, q_from: object = None) ->
     return x if q_from is None else x - slider_positions(q_from, arm)
 
 
-def slider_to_motor_angle(slider_mm: object, arm: ArmParameters) -> np.ndarray:
-    """Gearbox output angle θ_M (rad) of each cable's motor for slider positions X (Eq. 35)."""
-    x = as_cable_values(slider_mm, "slider position")
-    m = arm.motor
-    return np.asarray(m.direction) * (2.0 * math.pi / m.lead) * x
-
-
-def motor_angle_to_slider(angle_rad: object, arm: ArmParameters) -> np.ndarray:
-    """Slider positions X = s_c·θ_M/(2π)·l_s (mm) of motor output angles θ_M (rad) (Eq. 35)."""
-    theta = as_cable_values(angle_rad, "motor angle")
-    m = arm.motor
-    return np.asarray(m.direction) * (m.lead / (2.0 * math.pi)) * theta
-
-
-def slider_to_counts(slider_mm: object, arm: ArmParameters) -> np.ndarray:
-    """Unwrapped rotor encoder counts of slider positions X (8192 per rotor revolution × 36 per
-    output revolution = 294,912 per mm with the defaults), signed, not rounded."""
-    x = as_cable_values(slider_mm, "slider position")
-    return np.asarray(arm.motor.direction) * arm.motor.counts_per_mm * x
-
-
-def counts_to_slider(counts: object, arm: ArmParameters) -> np.ndarray:
-    """Slider positions (mm) of unwrapped rotor encoder counts."""
-    n = as_cable_values(counts, "encoder count")
-    return np.asarray(arm.motor.direction) * n / arm.motor.counts_per_mm
-
-
-def rotor_rpm_to_slider_velocity(rpm: object, arm: ArmParameters) -> np.ndarray:
-    """Slider velocity (mm/s) of rotor speeds in rpm as the C610 reports them (Eq. 36 on the
-    rotor side: v = s_c·rpm/(60·gear)·l_s)."""
-    w = as_cable_values(rpm, "rotor speed")
-    m = arm.motor
-    return np.asarray(m.direction) * w * m.lead / (60.0 * m.gear_ratio)
-
-
-def slider_velocity_to_rotor_rpm(velocity_mm_s: object, arm: ArmParameters) -> np.ndarray:
-    """Rotor speed (rpm) that moves each slider at the given velocity (mm/s)."""
-    v = as_cable_values(velocity_mm_s, "slider velocity")
-    m = arm.motor
-    return np.asarray(m.direction) * v * 60.0 * m.gear_ratio / m.lead
-
-
-def motor_angle_to_rotor_counts(angle_rad: object, arm: ArmParameters) -> np.ndarray:
-    """Rotor angle within one rotor revolution, 0..8191, as the C610 reports it (bytes 0–1),
-    of gearbox output angles θ_M (rad); the rotor turns gear_ratio times the output."""
-    theta = as_cable_values(angle_rad, "motor angle")
-    m = arm.motor
-    turns = np.mod(m.gear_ratio * theta / (2.0 * math.pi), 1.0)
-    return np.minimum(np.floor(turns * m.encoder_counts), m.encoder_counts - 1).astype(np.int64)
-
-
-def motor_speed_to_rotor_rpm(speed_rad_s: object, arm: ArmParameters) -> np.ndarray:
-    """Rotor speed (rpm) of gearbox output speeds (rad/s)."""
-    w = as_cable_values(speed_rad_s, "motor speed")
-    return w * (arm.motor.gear_ratio * 60.0 / (2.0 * math.pi))
-
-
-def joints_to_motor_angles(q: object, arm: ArmParameters) -> np.ndarray:
-    """Motor output angles (rad) of the kinematic map X(q) (see :func:`slider_positions`)."""
-    return slider_to_motor_angle(slider_positions(q, arm), arm)
-
-
 def joints_from_cable_lengths(lengths_mm: object, arm: ArmParameters, q_start: object = None,
                               tolerance_mm: float = 1e-3) -> np.ndarray:
     """The pose within the joint limits whose cable lengths are closest (least squares) to the
@@ -183,7 +125,7 @@ def joints_from_cable_lengths(lengths_mm: object, arm: ArmParameters, q_start: o
 
     Module by module, universal joint m's two angles are fitted to module m's three cables
     (their lengths depend on no joint beyond m), then all 8 joints to all 12 lengths; each fit
-    is Levenberg–Marquardt on the exact lengths (:func:`~cdmtool.core.ik.damped_least_squares`),
+    is Levenberg–Marquardt on the exact lengths (:func:`~cdmtool.model.ik.damped_least_squares`),
     from q_start (default straight). 12 lengths over-determine 8 joints: lengths that no pose
     has (RMS misfit above ``tolerance_mm``) raise :class:`ModelError` naming the worst cable.
     """
@@ -224,11 +166,3 @@ def joints_from_slider_positions(slider_mm: object, arm: ArmParameters, q_start:
     :func:`slider_positions`): l(q) = l(0) − X; see :func:`joints_from_cable_lengths`."""
     x = as_cable_values(slider_mm, "slider position")
     return joints_from_cable_lengths(arm.arrays.cable_straight - x, arm, q_start, tolerance_mm)
-
-
-def motor_angles_to_joints(angle_rad: object, arm: ArmParameters, q_start: object = None,
-                           tolerance_mm: float = 1e-3) -> np.ndarray:
-    """The pose that motor output angles θ_M (rad) hold with rigid cables (inverse of
-    :func:`joints_to_motor_angles`)."""
-    return joints_from_slider_positions(motor_angle_to_slider(angle_rad, arm), arm, q_start,
-                                        tolerance_mm)

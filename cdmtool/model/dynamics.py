@@ -8,15 +8,15 @@
 * Cables: elastic, pretensioned, no compression: T_c = max(0, T_pre + k_c·(l_c(q) − l_c(0) + X_c)).
 * Links: rigid, with their masses, centres of mass and transverse inertias (and a point load at
   the end), joint viscous damping, gravity along −z and an optional end force;
-  M(q)·q̈ = −∂V/∂q − D·q̇ with V the potential energy of :mod:`cdmtool.core.statics` (the
+  M(q)·q̈ = −∂V/∂q − D·q̇ with V the potential energy of :mod:`cdmtool.model.statics` (the
   velocity-product terms of M are neglected: the arm moves slowly). At rest the dynamics
-  therefore settle exactly where :func:`~cdmtool.core.statics.static_equilibrium` says.
+  therefore settle exactly where :func:`~cdmtool.model.statics.static_equilibrium` says.
 
 Integration: semi-implicit (symplectic) Euler in ``substeps`` steps per control period, with
 the damping and the viscous friction implicit. The default arm's link modes on its cables lie
 below 30 Hz near the straight pose (ω·h ≈ 0.2 at 1 kHz, stable up to 2), so one step per
 period does; ``substeps`` is chosen from the fastest mode at reset. The hot loop is compiled
-(:mod:`cdmtool.core.kernels`).
+(:mod:`cdmtool.model.kernels`).
 """
 
 from __future__ import annotations
@@ -28,12 +28,18 @@ import numbers
 import numpy as np
 from scipy.linalg import eigh
 
-from cdmtool.core import kernels
-from cdmtool.core.arm import N_CABLES, N_JOINTS, ArmParameters, as_joints
-from cdmtool.core.cables import as_cable_values, motor_angle_to_rotor_counts, \
-    motor_angle_to_slider, motor_speed_to_rotor_rpm, slider_to_motor_angle
-from cdmtool.core.statics import end_force, nonnegative_number, static_equilibrium
 from cdmtool.errors import InputError
+from cdmtool.model import kernels
+from cdmtool.model.cables import as_cable_values
+from cdmtool.model.drive import (
+    motor_angle_to_rotor_counts,
+    motor_angle_to_slider,
+    motor_speed_to_rotor_rpm,
+    slider_to_motor_angle,
+)
+from cdmtool.model.kinematics import as_joints
+from cdmtool.model.parameters import N_CABLES, N_JOINTS, ArmParameters
+from cdmtool.model.statics import end_force, nonnegative_number, static_equilibrium
 
 
 @dataclasses.dataclass(frozen=True)

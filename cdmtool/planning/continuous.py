@@ -21,43 +21,14 @@ import dataclasses
 
 import numpy as np
 
-from cdmtool.core.params import check_params, positive
 from cdmtool.errors import InputError
+from cdmtool.planning.limits import MoveLimits, as_displacements
 
 #: The paper's four displacement cases (Section 3.2), plus "rest" for D = 0.
 CASES = ("ultra-long", "long", "medium", "short", "rest")
+
+
 ULTRA_LONG, LONG, MEDIUM, SHORT, REST = range(5)
-
-
-@dataclasses.dataclass(frozen=True)
-class MoveLimits:
-    """Kinematic limits of one cable move (Eqs. 11–14); units at the cable (slider)."""
-
-    v_max: float = positive(6.0, "mm/s", "maximum cable velocity (v_max, Eq. 11); the RM2006 "
-                            "with a 1 mm lead reaches about 6.9 mm/s at rated speed")
-    a_max: float = positive(20.0, "mm/s²", "maximum acceleration on the acceleration side (a_max)")
-    j_max: float = positive(200.0, "mm/s³", "maximum jerk on the acceleration side (j_max)")
-    k_a: float = positive(1.0, "", "deceleration coefficient K_a (Eq. 13): the deceleration "
-                          "side is limited to a_max/K_a")
-    k_j: float = positive(1.0, "", "jerk coefficient K_j (Eq. 14): the deceleration side's jerk "
-                          "is limited to j_max/K_j")
-
-    def __post_init__(self) -> None:
-        check_params(self)
-
-    @property
-    def a_dec(self) -> float:
-        """Deceleration limit a_max/K_a (Eq. 13)."""
-        return self.a_max / self.k_a
-
-    @property
-    def j_dec(self) -> float:
-        """Deceleration-side jerk limit j_max/K_j (Eq. 14)."""
-        return self.j_max / self.k_j
-
-    @property
-    def symmetric(self) -> bool:
-        return self.k_a == 1.0 and self.k_j == 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,18 +104,6 @@ class ContinuousPlan:
         return self.velocity / (b.accel_I * b.jerk_I), self.velocity / (b.accel_II * b.jerk_II)
 
 
-def as_displacements(displacement: object) -> np.ndarray:
-    """Displacements as a finite float array of shape (n,), or :class:`InputError`."""
-    d = np.atleast_1d(np.asarray(displacement, dtype=float))
-    if d.ndim != 1 or d.size == 0:
-        raise InputError("give at least one displacement")
-    bad = ~np.isfinite(d)
-    if bad.any():
-        i = int(np.argmax(bad))
-        raise InputError(f"displacement of cable {i + 1:02d} must be finite (got {d[i]})")
-    return d
-
-
 def ramp_boxes(v: np.ndarray, a: float, j: float) -> tuple[np.ndarray, np.ndarray]:
     """Time-optimal box lengths (t_a, t_j) of a ramp from rest to velocity v (Eqs. 6, 9, 25).
 
@@ -158,6 +117,7 @@ def ramp_boxes(v: np.ndarray, a: float, j: float) -> tuple[np.ndarray, np.ndarra
     t_a = np.multiply(v, 1.0 / a, out=np.empty_like(v))
     np.maximum(t_a, t_tri, out=t_a)
     return t_a, np.minimum(t_tri, a / j, out=t_tri)
+
 
 def _ramp_time(v: np.ndarray, a: float, j: float) -> tuple[np.ndarray, np.ndarray]:
     """Ramp length T(v) = t_a + t_j and its derivative dT/dv = 1/min(a, √(v·j)).
@@ -301,7 +261,7 @@ def _plan(d: np.ndarray, v: np.ndarray, boxes: Boxes, limits: MoveLimits,
     return ContinuousPlan(d, v, rect, boxes, classify(dist, limits))
 
 
-def plan_moves(displacement: object, limits: MoveLimits) -> ContinuousPlan:
+def time_optimal_plans(displacement: object, limits: MoveLimits) -> ContinuousPlan:
     """Time-optimal convolution plans of rest-to-rest moves (Eqs. 11–27), vectorized."""
     d = as_displacements(displacement)
     dist = np.abs(d)
@@ -309,7 +269,7 @@ def plan_moves(displacement: object, limits: MoveLimits) -> ContinuousPlan:
     return _plan(d, v, _boxes_for_velocity(v, limits), limits, dist)
 
 
-def plan_for_duration(displacement: object, duration: float, limits: MoveLimits,
+def plans_lasting(displacement: object, duration: float, limits: MoveLimits,
                       fastest: ContinuousPlan | None = None) -> ContinuousPlan:
     """Plans that last exactly ``duration`` (≥ each move's optimum), each with its own shape.
 
@@ -318,7 +278,7 @@ def plan_for_duration(displacement: object, duration: float, limits: MoveLimits,
     already made.
     """
     d = as_displacements(displacement)
-    fastest = plan_moves(d, limits) if fastest is None else fastest
+    fastest = time_optimal_plans(d, limits) if fastest is None else fastest
     if np.any(fastest.duration > duration * (1 + 1e-12) + 1e-15):
         raise InputError(f"a duration of {duration:g} s is shorter than the fastest move "
                          f"({fastest.duration.max():g} s)")
@@ -338,7 +298,7 @@ def plan_for_duration(displacement: object, duration: float, limits: MoveLimits,
     return _plan(d, v, _boxes_for_velocity(v, limits), limits)
 
 
-def plan_with_boxes(displacement: object, boxes: Boxes, limits: MoveLimits) -> ContinuousPlan:
+def plans_with_boxes(displacement: object, boxes: Boxes, limits: MoveLimits) -> ContinuousPlan:
     """The fastest plan with the given box lengths: v as high as the limits allow.
 
     With fixed boxes the peak acceleration is v/max(t_a, t_j) and the peak jerk v/(t_a·t_j),

@@ -1,4 +1,5 @@
-"""The sampled profile every planner returns, and its summary."""
+"""The sampled profile every planner returns, and its summary.
+"""
 
 from __future__ import annotations
 

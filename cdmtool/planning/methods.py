@@ -1,4 +1,5 @@
-"""The planners by name, behind one request type (used by ``plan move`` and ``plan batch``)."""
+"""The planners by name, behind one request type (used by ``plan move`` and ``plan batch``).
+"""
 
 from __future__ import annotations
 
@@ -6,12 +7,18 @@ import dataclasses
 
 import numpy as np
 
-from cdmtool.core.baselines import JacobianSettings, jacobian_profile, ruckig_profile
-from cdmtool.core.move import check_rate_hz, check_suppress_hz, check_sync, plan_profile
-from cdmtool.core.planning import MoveLimits, as_displacements
-from cdmtool.core.profile import Profile
-from cdmtool.core.sampling import check_rate
 from cdmtool.errors import InputError
+from cdmtool.planning.baselines import (
+    JacobianSettings,
+    jacobian_profile,
+    ruckig_profile,
+)
+from cdmtool.planning.convolution import convolution_profile
+from cdmtool.planning.discrete import check_rate, check_rate_hz
+from cdmtool.planning.limits import MoveLimits, as_displacements
+from cdmtool.planning.profile import Profile
+from cdmtool.planning.shaping import check_suppress_hz
+from cdmtool.planning.sync import check_sync
 
 METHODS = ("convolution", "ruckig", "jacobian")
 
@@ -41,11 +48,11 @@ def check_methods(method: str, compare: tuple[str, ...] = ()) -> None:
             raise InputError(f"unknown method {name!r} (choose from {', '.join(METHODS)})")
 
 
-def plan(method: str, request: MoveRequest) -> Profile:
+def profile_by_method(method: str, request: MoveRequest) -> Profile:
     """The profile of ``request`` by ``method`` (convolution, ruckig or jacobian)."""
     check_methods(method)
     if method == "convolution":
-        return plan_profile(request.displacements, request.limits, request.rate_hz,
+        return convolution_profile(request.displacements, request.limits, request.rate_hz,
                             request.sync, request.suppress_hz)
     if request.suppress_hz is not None and method != "convolution":
         raise InputError("vibration suppression (--suppress-hz) applies to the convolution "
@@ -57,12 +64,12 @@ def plan(method: str, request: MoveRequest) -> Profile:
                             request.jacobian)
 
 
-def plan_and_compare(method: str, compare: tuple[str, ...], request: MoveRequest
+def plan_with_comparison(method: str, compare: tuple[str, ...], request: MoveRequest
                      ) -> tuple[Profile, dict[str, Profile]]:
     """The main profile and one per compared method (vibration suppression only on ours)."""
     check_methods(method, compare)
-    main = plan(method, request)
+    main = profile_by_method(method, request)
     plain = dataclasses.replace(request, suppress_hz=None)
-    others = {name: plan(name, request if name == "convolution" else plain)
+    others = {name: profile_by_method(name, request if name == "convolution" else plain)
               for name in compare if name != method}
     return main, others

@@ -15,12 +15,13 @@ import math
 import numpy as np
 import ruckig
 
-from cdmtool.core.move import check_rate_hz, check_sync
-from cdmtool.core.params import check_params, positive
-from cdmtool.core.planning import MoveLimits, as_displacements, case_names
-from cdmtool.core.profile import Profile
-from cdmtool.core.sampling import MAX_PROFILE_VALUES, derive
 from cdmtool.errors import InputError
+from cdmtool.params import check_params, positive
+from cdmtool.planning.continuous import case_names
+from cdmtool.planning.discrete import MAX_PROFILE_VALUES, check_rate_hz, derive
+from cdmtool.planning.limits import MoveLimits, as_displacements
+from cdmtool.planning.profile import Profile
+from cdmtool.planning.sync import check_sync
 
 _RUCKIG_SYNC = {
     "phase": ruckig.Synchronization.Phase,

@@ -1,0 +1,108 @@
+"""The click options and parameter types that several subcommands share."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import click
+import numpy as np
+
+from cdmtool.planning.sync import SYNC_MODES
+
+JOINTS = "Q1 … Q8"
+
+
+def joints_option(name: str = "--joints", help: str = "The 8 joint angles in degrees.",
+                  required: bool = False) -> Callable:
+    return click.option(name, nargs=8, type=float, metavar=JOINTS, required=required, help=help)
+
+
+def gravity_option(f: Callable) -> Callable:
+    return click.option("--gravity", type=float, default=9.81, show_default=True,
+                        metavar="M_S2",
+                        help="Gravitational acceleration [m/s²] along −z. The paper's stiffness "
+                             "figures take F = 1 N for 100 g, i.e. --gravity 10.")(f)
+
+
+def map_option(f: Callable) -> Callable:
+    from cdmtool.model.parameters import SLIDER_MAPS
+
+    return click.option("--map", "mapping", type=click.Choice(SLIDER_MAPS), default="static",
+                        show_default=True,
+                        help="How poses become slider positions: static holds each pose in "
+                             "equilibrium under the arm's weight; kinematic keeps every cable "
+                             "at its pretension, l(0) − l(q), and lets the pretension bend the "
+                             "arm further.")(f)
+
+
+def radians(degrees: tuple[float, ...] | None) -> np.ndarray | None:
+    return None if degrees is None else np.radians(np.asarray(degrees, dtype=float))
+
+
+def limit_options(f: Callable) -> Callable:
+    """--vmax --amax --jmax --ka --kj --rate --sync --suppress-hz; defaults from the config."""
+    options = [
+        click.option("--vmax", type=float, metavar="MM_S", help="Maximum cable velocity [mm/s]."),
+        click.option("--amax", type=float, metavar="MM_S2", help="Maximum acceleration [mm/s²]."),
+        click.option("--jmax", type=float, metavar="MM_S3", help="Maximum jerk [mm/s³]."),
+        click.option("--ka", type=float, metavar="K",
+                     help="Deceleration coefficient K_a: deceleration ≤ amax/K_a (Eq. 13)."),
+        click.option("--kj", type=float, metavar="K",
+                     help="Jerk coefficient K_j: deceleration-side jerk ≤ jmax/K_j (Eq. 14)."),
+        click.option("--rate", type=float, metavar="HZ", help="Sample rate [Hz] (default 1000)."),
+        click.option("--sync", type=click.Choice(SYNC_MODES),
+                     help="phase: same phase times (straight line in cable space; default); "
+                          "time: same end time; none: each cable time-optimal."),
+        click.option("--suppress-hz", type=float, metavar="HZ",
+                     help="Shape the boxes so the profile's spectrum is zero at this "
+                          "frequency (a vibration mode of the arm)."),
+    ]
+    for option in reversed(options):
+        f = option(f)
+    return f
+
+
+class FloatList(click.ParamType):
+    """A comma-separated list of numbers, e.g. ``10,-5,2.5``."""
+
+    name = "X[,X…]"
+
+    def convert(self, value: Any, param: Any, ctx: Any) -> tuple[float, ...]:
+        if isinstance(value, tuple):
+            return value
+        try:
+            return tuple(float(x) for x in str(value).replace(" ", "").split(",") if x != "")
+        except ValueError:
+            self.fail(f"{value!r} is not a comma-separated list of numbers", param, ctx)
+
+
+class NameList(click.ParamType):
+    """A comma-separated list of names out of ``choices``."""
+
+    name = "NAME[,NAME…]"
+
+    def __init__(self, choices: Sequence[str]):
+        self.choices = tuple(choices)
+
+    def convert(self, value: Any, param: Any, ctx: Any) -> tuple[str, ...]:
+        if isinstance(value, tuple):
+            return value
+        names = tuple(x for x in str(value).replace(" ", "").split(",") if x)
+        for n in names:
+            if n not in self.choices:
+                self.fail(f"{n!r} is not one of {', '.join(self.choices)}", param, ctx)
+        return names
+
+    def shell_complete(self, ctx: Any, param: Any, incomplete: str) -> list:
+        from click.shell_completion import CompletionItem
+
+        head, _, last = incomplete.rpartition(",")
+        prefix = head + "," if head else ""
+        return [CompletionItem(prefix + c) for c in self.choices if c.startswith(last)]
+
+
+def json_option(f: Callable) -> Callable:
+    return click.option("--json", "as_json", is_flag=True,
+                        help="Print one JSON object on stdout instead of a table "
+                             "(fields in the README).")(f)
