@@ -1,15 +1,20 @@
-"""Documented, validated parameter fields for the plain dataclasses of the core.
+"""The one validator: documented parameter fields, and the checks of every number.
 
 Every parameter the user can set carries its unit, its meaning and its valid range, so that the
-config loader, ``cdmtool config show`` and the error messages all read from one place.
+config loader, ``cdmtool config show`` and the error messages all read from one place. Values
+that are not dataclass fields (a rate, a load, an array of displacements) go through
+:func:`check_number` and :func:`check_finite`, so that every message has the same form.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Iterator
+import numbers
+from collections.abc import Callable, Iterator
 from typing import Any
+
+import numpy as np
 
 from cdmtool.errors import InputError
 
@@ -72,7 +77,7 @@ def _fmt(x: float, unit: str) -> str:
 
 
 def _check_number(name: str, x: Any, spec: ParamSpec) -> None:
-    if isinstance(x, bool) or not isinstance(x, (int, float)):
+    if isinstance(x, bool) or not isinstance(x, numbers.Real):
         raise InputError(f"{name} must be a number (got {x!r})")
     if not math.isfinite(x):
         raise InputError(f"{name} must be finite (got {x})")
@@ -109,3 +114,41 @@ def check_params(obj: Any, prefix: str = "") -> None:
     """Validate every parameter of a (nested) parameter dataclass."""
     for name, value, spec in iter_params(obj, prefix):
         check_value(name, value, spec)
+
+
+def check_number(name: str, value: Any, unit: str = "", *, minimum: float | None = None,
+                 exclusive: bool = False, maximum: float | None = None) -> float:
+    """``value`` as a float if it is a finite real number within the bounds, else
+    :class:`InputError` naming ``name`` (``exclusive``: the minimum itself is refused)."""
+    _check_number(name, value, ParamSpec(unit, "", minimum, exclusive, maximum))
+    return float(value)
+
+
+def check_positive(name: str, value: Any, unit: str = "") -> float:
+    """A finite number > 0 (see :func:`check_number`)."""
+    return check_number(name, value, unit, minimum=0.0, exclusive=True)
+
+
+def check_nonnegative(name: str, value: Any, unit: str = "") -> float:
+    """A finite number ≥ 0 (see :func:`check_number`)."""
+    return check_number(name, value, unit, minimum=0.0)
+
+
+def check_integer(name: str, value: Any, *, minimum: int | None = None) -> int:
+    """An integer (not a bool) ≥ ``minimum``, else :class:`InputError` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise InputError(f"{name} must be an integer (got {value!r})")
+    if minimum is not None and value < minimum:
+        raise InputError(f"{name} must be an integer ≥ {minimum} (got {value})")
+    return int(value)
+
+
+def check_finite(values: Any, describe: Callable[[tuple[int, ...]], str]) -> np.ndarray:
+    """``values`` as a float array whose every element is finite, else :class:`InputError`
+    naming the first bad element with ``describe(index)`` (e.g. "displacement of cable 03")."""
+    a = np.asarray(values, dtype=float)
+    bad = ~np.isfinite(a)
+    if bad.any():
+        index = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise InputError(f"{describe(index)} must be finite (got {a[index]})")
+    return a

@@ -1,8 +1,7 @@
 """Hypothesis strategies and fixtures shared by the planner and arm-model tests."""
 
 import numpy as np
-from hypothesis import assume
-from hypothesis import strategies as st
+from hypothesis import assume, strategies as st
 
 from cdmtool.model.parameters import ArmParameters
 from cdmtool.planning.limits import MoveLimits

@@ -123,7 +123,7 @@ def test_vibration_suppression_reports_its_cost():
     (["-d", "10", "--kj", "-1"], 3, "error: --kj must be > 0"),
     (["-d", "nan"], 3, "error: displacement of cable 01 must be finite"),
     (["-d", "1,inf"], 3, "error: displacement of cable 02 must be finite"),
-    (["-d", "10", "--rate", "0"], 3, "error: --rate must be a finite number > 0 Hz"),
+    (["-d", "10", "--rate", "0"], 3, "error: --rate must be > 0 Hz"),
     (["-d", "10", "--rate", "4"], 3, "too low for the limits"),
     (["-d", "10", "--suppress-hz", "-1"], 3, "error: --suppress-hz must be"),
     (["-d", "1,x"], 2, "is not a comma-separated list of numbers"),

@@ -43,7 +43,7 @@ def test_bad_jobs_are_refused_with_the_move_named(name, error, message):
     ({"displacements": [1.0]}, "name must be a word"),
     ({"name": "a b", "displacements": [1.0]}, "name must be a word"),
     ({"name": "x"}, "displacements must be a list"),
-    ({"name": "x", "displacements": ["1"]}, "displacements must be a finite number"),
+    ({"name": "x", "displacements": ["1"]}, "displacements must be a number"),
     ({"name": "x", "displacements": [1.0], "method": "magic"}, "unknown method"),
     ({"name": "x", "displacements": [1.0], "sync": "sometimes"}, "sync must be one of"),
     ({"name": "x", "displacements": [1.0], "suppress_hz": 0}, "suppress_hz must be"),

@@ -124,7 +124,7 @@ def test_automatic_substeps_follow_the_cable_stiffness():
     (lambda sim: sim.step(np.zeros((2, 12))), "one motor current per cable"),
     (lambda sim: sim.reset(q=np.zeros(3)), "give 8 joint angles"),
     (lambda sim: sim.reset(slider_positions=np.zeros(13)), "give 12 slider position values"),
-    (lambda sim: sim.set_load(-5.0), "load must be a finite number ≥ 0 g"),
+    (lambda sim: sim.set_load(-5.0), "load must be ≥ 0 g"),
 ])
 def test_bad_dynamics_input_raises_input_error(call, message):
     with pytest.raises(InputError, match=message):
@@ -144,10 +144,10 @@ def test_a_bad_current_leaves_the_state_alone():
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    ({"dt": 0.0}, "dt must be a finite time > 0 s"),
-    ({"dt": math.inf}, "dt must be a finite time"),
+    ({"dt": 0.0}, "dt must be > 0 s"),
+    ({"dt": math.inf}, "dt must be finite"),
     ({"substeps": 0}, "substeps must be an integer ≥ 1"),
-    ({"gravity": -9.81}, "gravity must be a finite number ≥ 0"),
+    ({"gravity": -9.81}, "gravity must be ≥ 0"),
 ])
 def test_bad_dynamics_settings_raise_input_error(kwargs, message):
     with pytest.raises(InputError, match=message):

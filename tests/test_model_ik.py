@@ -52,7 +52,7 @@ def test_unreachable_targets_raise_model_error(target, message):
 
 @pytest.mark.parametrize("target, q_start, message", [
     ([1.0, 2.0], None, "target must have 3 coordinates"),
-    ([1.0, float("nan"), 2.0], None, "target coordinates must be finite"),
+    ([1.0, float("nan"), 2.0], None, "target coordinate y must be finite"),
     ([300.0, 0.0, 0.0], np.zeros(7), "give 8 joint angles"),
     ([300.0, 0.0, 0.0], np.radians([0, 0, 0, 80, 0, 0, 0, 0]), "joint 4 angle 80°"),
 ])

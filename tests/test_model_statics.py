@@ -5,8 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import given, settings, strategies as st
 from strategies import ARM, joint_poses
 
 from cdmtool.errors import InputError, ModelError
@@ -161,9 +160,9 @@ def test_no_equilibrium_within_the_iterations_raises_or_reports():
 @pytest.mark.parametrize("kwargs, message", [
     ({"slider_positions": np.zeros(11)}, "give 12 slider position values"),
     ({"slider_positions": [math.nan] + [0.0] * 11}, "slider position of cable 01 must be finite"),
-    ({"load_g": -1.0}, "load must be a finite number ≥ 0 g"),
-    ({"load_g": math.inf}, "load must be a finite number"),
-    ({"gravity": math.nan}, "gravity must be a finite number"),
+    ({"load_g": -1.0}, "load must be ≥ 0 g"),
+    ({"load_g": math.inf}, "load must be finite"),
+    ({"gravity": math.nan}, "gravity must be finite"),
     ({"end_force_n": [0.0, 1.0]}, "end force must have 3 coordinates"),
     ({"q_start": np.zeros(5)}, "give 8 joint angles"),
 ])

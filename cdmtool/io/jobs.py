@@ -21,7 +21,6 @@ Limits and options a move does not give come from ``[defaults]``, then from the 
 from __future__ import annotations
 
 import dataclasses
-import math
 import re
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -30,6 +29,7 @@ import numpy as np
 
 from cdmtool.errors import CdmError, InputError
 from cdmtool.io.config import Config, build, read_toml
+from cdmtool.params import check_number
 from cdmtool.planning.limits import MoveLimits
 from cdmtool.planning.methods import METHODS, MoveRequest, check_methods
 
@@ -56,9 +56,7 @@ class MoveJob:
 
 
 def _number(where: str, key: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise InputError(f"{where}: {key} must be a finite number (got {value!r})")
-    return float(value)
+    return check_number(f"{where}: {key}", value)
 
 
 def _numbers(where: str, key: str, value: Any, count: int) -> list[float]:

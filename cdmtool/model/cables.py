@@ -33,6 +33,7 @@ from cdmtool.model.parameters import (
     N_JOINTS,
     ArmParameters,
 )
+from cdmtool.params import check_finite
 
 
 def as_cable_values(x: object, what: str) -> np.ndarray:
@@ -40,10 +41,7 @@ def as_cable_values(x: object, what: str) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     if a.ndim == 0 or a.ndim > 2 or a.shape[-1] != N_CABLES:
         raise InputError(f"give {N_CABLES} {what} values, one per cable (got shape {a.shape})")
-    if not np.isfinite(a).all():
-        k, c = np.argwhere(~np.isfinite(a.reshape(-1, N_CABLES)))[0]
-        raise InputError(f"{what} of cable {c + 1:02d} must be finite "
-                         f"(got {a.reshape(-1, N_CABLES)[k, c]})")
+    check_finite(a.reshape(-1, N_CABLES), lambda i: f"{what} of cable {i[1] + 1:02d}")
     return a
 
 

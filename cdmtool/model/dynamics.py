@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 
 import numpy as np
 from scipy.linalg import eigh
@@ -39,7 +38,8 @@ from cdmtool.model.drive import (
 )
 from cdmtool.model.kinematics import as_joints
 from cdmtool.model.parameters import N_CABLES, N_JOINTS, ArmParameters
-from cdmtool.model.statics import end_force, nonnegative_number, static_equilibrium
+from cdmtool.model.statics import end_force, static_equilibrium
+from cdmtool.params import check_integer, check_nonnegative, check_positive
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,18 +108,15 @@ class ArmDynamics:
 
     def __init__(self, arm: ArmParameters, dt: float = 0.001, substeps: int | None = None,
                  load_g: float = 0.0, gravity: float = 9.81, end_force_n: object = None):
-        if isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not math.isfinite(dt) \
-                or dt <= 0:
-            raise InputError(f"dt must be a finite time > 0 s (got {dt!r})")
-        if substeps is not None and (isinstance(substeps, bool) or not isinstance(substeps, int)
-                                     or substeps < 1):
-            raise InputError(f"substeps must be an integer ≥ 1 (got {substeps!r})")
+        check_positive("dt", dt, "s")
+        if substeps is not None:
+            check_integer("substeps", substeps, minimum=1)
         self.arm = arm
         self.dt = float(dt)
         self._fixed_substeps = substeps
         self.substeps = substeps or 1
         self._arrays = arm.kernel_arrays
-        self._gravity = nonnegative_number("gravity", gravity, "m/s²")
+        self._gravity = check_nonnegative("gravity", gravity, "m/s²")
         # the kernel's state [q | q̇ | θ | ω], loads [weights | end force | end mass] and
         # outputs [T | end point | applied currents], each one array (fewer arguments to pass)
         self._state = np.zeros(2 * N_JOINTS + 2 * N_CABLES)

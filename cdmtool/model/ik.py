@@ -18,6 +18,7 @@ from cdmtool.errors import InputError, ModelError
 from cdmtool.model import kernels
 from cdmtool.model.kinematics import as_joints
 from cdmtool.model.parameters import N_JOINTS, ArmParameters
+from cdmtool.params import check_finite
 
 Residual = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
@@ -111,8 +112,7 @@ def as_point(target_mm: object, what: str = "target") -> np.ndarray:
     p = np.asarray(target_mm, dtype=float)
     if p.shape != (3,):
         raise InputError(f"{what} must have 3 coordinates x, y, z in mm (got shape {p.shape})")
-    if not np.isfinite(p).all():
-        raise InputError(f"{what} coordinates must be finite (got {p.tolist()})")
+    check_finite(p, lambda i: f"{what} coordinate {'xyz'[i[0]]}")
     return p
 
 

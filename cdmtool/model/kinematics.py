@@ -10,6 +10,7 @@ import numpy as np
 
 from cdmtool.errors import InputError
 from cdmtool.model.parameters import LINK_TO_DH, N_JOINTS, N_MODULES, ArmParameters
+from cdmtool.params import check_finite
 
 
 def as_joints(q: object, arm: ArmParameters | None = None, *, batch: bool = False) -> np.ndarray:
@@ -25,9 +26,7 @@ def as_joints(q: object, arm: ArmParameters | None = None, *, batch: bool = Fals
         wanted = f"(n, {N_JOINTS})" if batch else f"({N_JOINTS},)"
         raise InputError(f"joint angles must have shape {wanted} (got {a.shape})")
     rows = a.reshape(-1, N_JOINTS)
-    if not np.isfinite(rows).all():
-        k, j = np.argwhere(~np.isfinite(rows))[0]
-        raise InputError(f"joint {j + 1} angle must be finite (got {rows[k, j]})")
+    check_finite(rows, lambda i: f"joint {i[1] + 1} angle")
     if arm is not None:
         limit = arm.joint_limits
         out = np.abs(rows) > limit * (1.0 + 1e-12)

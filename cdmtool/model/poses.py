@@ -15,7 +15,8 @@ from cdmtool.model.cables import cable_lengths_and_jacobian, slider_positions
 from cdmtool.model.ik import IKResult, as_point, inverse_kinematics
 from cdmtool.model.kinematics import as_joints
 from cdmtool.model.parameters import N_CABLES, N_JOINTS, SLIDER_MAPS, ArmParameters
-from cdmtool.model.statics import Potential, end_force, nonnegative_number
+from cdmtool.model.statics import Potential, end_force
+from cdmtool.params import check_nonnegative
 
 
 def holding_slider_positions(arm: ArmParameters, q: object, load_g: float = 0.0,
@@ -34,7 +35,7 @@ def holding_slider_positions(arm: ArmParameters, q: object, load_g: float = 0.0,
     exist.
     """
     joints = np.ascontiguousarray(as_joints(q, arm))
-    floor = nonnegative_number("min_tension", min_tension, "N")
+    floor = check_nonnegative("min_tension", min_tension, "N")
     force = end_force(load_g, gravity, end_force_n)
     lengths, jac = cable_lengths_and_jacobian(joints, arm)
     a = arm.arrays

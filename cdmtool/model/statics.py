@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 
 import numpy as np
 
@@ -42,6 +41,7 @@ from cdmtool.model.parameters import (
     ArmParameters,
     universal_joint_bends,
 )
+from cdmtool.params import check_nonnegative
 
 #: central-difference step of the Hessian (rad)
 _HESSIAN_STEP = 1e-6
@@ -89,18 +89,10 @@ class StaticResult:
         return not self.outside_limits
 
 
-def nonnegative_number(name: str, value: float, unit: str) -> float:
-    """value as a float if it is a finite number ≥ 0, else InputError naming it."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) \
-            or not math.isfinite(value) or value < 0:
-        raise InputError(f"{name} must be a finite number ≥ 0 {unit} (got {value!r})")
-    return float(value)
-
-
 def end_force(load_g: float = 0.0, gravity: float = 9.81, end_force_n: object = None) -> np.ndarray:
     """Force on the end point (N), (3,): the weight of ``load_g`` grams plus ``end_force_n``."""
-    load = nonnegative_number("load", load_g, "g")
-    g = nonnegative_number("gravity", gravity, "m/s²")
+    load = check_nonnegative("load", load_g, "g")
+    g = check_nonnegative("gravity", gravity, "m/s²")
     force = np.array([0.0, 0.0, -load * 1e-3 * g])
     if end_force_n is not None:
         force = force + as_point(end_force_n, "end force")
@@ -336,7 +328,7 @@ def calibrate_cable_rigidity(arm: ArmParameters, deflection_mm: float = 16.81,
     straight arm is then no stable equilibrium within the limits); such EA count as too soft.
     The root is found on log EA, bracketed by factors of 2 from the arm's value.
     """
-    target = nonnegative_number("deflection", deflection_mm, "mm")
+    target = check_nonnegative("deflection", deflection_mm, "mm")
     zero = np.zeros(N_CABLES)
 
     def miss(log_ea: float) -> float:

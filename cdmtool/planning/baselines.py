@@ -18,7 +18,7 @@ import ruckig
 from cdmtool.errors import InputError
 from cdmtool.params import check_params, positive
 from cdmtool.planning.continuous import case_names
-from cdmtool.planning.discrete import MAX_PROFILE_VALUES, check_rate_hz, derive
+from cdmtool.planning.discrete import MAX_PROFILE_VALUES, derive, sampling_period
 from cdmtool.planning.limits import MoveLimits, as_displacements
 from cdmtool.planning.profile import Profile
 from cdmtool.planning.sync import check_sync
@@ -69,7 +69,7 @@ def ruckig_profile(displacement: object, limits: MoveLimits, rate_hz: float = 10
                    sync: str = "phase") -> Profile:
     """ruckig's time-optimal profile (Discrete duration) sampled at ``rate_hz``."""
     d = as_displacements(displacement)
-    period = check_rate_hz(rate_hz)
+    period = sampling_period(rate_hz)
     continuous = ruckig_trajectory(d, limits, sync).duration
     trajectory = ruckig_trajectory(d, limits, sync, period)
     n = math.ceil(trajectory.duration / period - 1e-9) + 2
@@ -110,7 +110,7 @@ def jacobian_profile(displacement: object, limits: MoveLimits, rate_hz: float = 
     Only v_max of the limits applies: the method knows no acceleration or jerk.
     """
     d = as_displacements(displacement)
-    period = check_rate_hz(rate_hz)
+    period = sampling_period(rate_hz)
     if settings.gain * period > 1.0:
         raise InputError(f"jacobian gain {settings.gain:g}/s is too high for {rate_hz:g} Hz: "
                          f"gain × period must be ≤ 1")

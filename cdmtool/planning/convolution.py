@@ -13,9 +13,8 @@ from cdmtool.planning.continuous import ContinuousPlan
 from cdmtool.planning.discrete import (
     BoxCounts,
     SampledPlan,
-    check_rate,
-    check_rate_hz,
     offline_samples,
+    sampling_period,
 )
 from cdmtool.planning.limits import MoveLimits, as_displacements
 from cdmtool.planning.profile import Profile
@@ -37,8 +36,7 @@ def plan_convolution(displacement: object, limits: MoveLimits, rate_hz: float = 
     """Plan a move of n cables (Section 3): synchronized, optionally suppressing a vibration
     frequency, sampled at ``rate_hz`` with integer box counts (Eq. 19)."""
     d = as_displacements(displacement)
-    period = check_rate_hz(rate_hz)
-    check_rate(limits, period)
+    period = sampling_period(rate_hz, limits)
     plan = synchronized_plans(d, limits, sync)
     sampled = sample_plans(plan, BoxCounts.from_boxes(plan.boxes, period), limits, period, sync)
     details: dict = {"sync": sync}

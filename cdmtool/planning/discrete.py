@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from cdmtool.errors import InputError
+from cdmtool.params import check_positive
 from cdmtool.planning.continuous import Boxes
 from cdmtool.planning.limits import MoveLimits
 
@@ -201,8 +202,12 @@ def derive(velocity: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray,
     return position, acceleration, jerk
 
 
-def check_rate(limits: MoveLimits, period: float) -> None:
-    """A rate must resolve the jerk phase: a_max/j_max (each side) must span ≥ one sample."""
+def sampling_period(rate_hz: float, limits: MoveLimits | None = None) -> float:
+    """The sampling period of a rate (finite, > 0 Hz) that resolves the jerk phase of the
+    limits, if given: a_max/j_max (each side) must span ≥ one sample."""
+    period = 1.0 / check_positive("rate", rate_hz, "Hz")
+    if limits is None:
+        return period
     shortest = min(limits.a_max / limits.j_max, limits.a_dec / limits.j_dec)
     if shortest < period * (1 - 1e-9):
         need = math.ceil(1.0 / shortest)
@@ -210,11 +215,5 @@ def check_rate(limits: MoveLimits, period: float) -> None:
             f"a rate of {1 / period:g} Hz is too low for the limits: the jerk phase "
             f"a_max/j_max = {shortest:g} s is shorter than one sample ({period:g} s); "
             f"use a rate of at least {need} Hz or a lower j_max")
+    return period
 
-
-def check_rate_hz(rate_hz: float) -> float:
-    """The sampling period of a rate, or :class:`InputError`."""
-    if isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float)) \
-            or not math.isfinite(rate_hz) or rate_hz <= 0:
-        raise InputError(f"rate must be a finite number > 0 Hz (got {rate_hz})")
-    return 1.0 / float(rate_hz)

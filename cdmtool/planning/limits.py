@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 
 from cdmtool.errors import InputError
-from cdmtool.params import check_params, positive
+from cdmtool.params import check_finite, check_params, positive
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,8 +47,5 @@ def as_displacements(displacement: object) -> np.ndarray:
     d = np.atleast_1d(np.asarray(displacement, dtype=float))
     if d.ndim != 1 or d.size == 0:
         raise InputError("give at least one displacement")
-    bad = ~np.isfinite(d)
-    if bad.any():
-        i = int(np.argmax(bad))
-        raise InputError(f"displacement of cable {i + 1:02d} must be finite (got {d[i]})")
+    check_finite(d, lambda i: f"displacement of cable {i[0] + 1:02d}")
     return d

@@ -14,7 +14,7 @@ from cdmtool.planning.baselines import (
     ruckig_profile,
 )
 from cdmtool.planning.convolution import convolution_profile
-from cdmtool.planning.discrete import check_rate, check_rate_hz
+from cdmtool.planning.discrete import sampling_period
 from cdmtool.planning.limits import MoveLimits, as_displacements
 from cdmtool.planning.profile import Profile
 from cdmtool.planning.shaping import check_suppress_hz
@@ -36,7 +36,7 @@ class MoveRequest:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "displacements", as_displacements(self.displacements))
-        check_rate(self.limits, check_rate_hz(self.rate_hz))
+        sampling_period(self.rate_hz, self.limits)
         check_sync(self.sync)
         if self.suppress_hz is not None:
             check_suppress_hz(self.suppress_hz, self.rate_hz)

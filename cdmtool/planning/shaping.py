@@ -6,11 +6,11 @@ A box of length T is a sinc in frequency with zeros at k/T (Section 3).
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 
 from cdmtool.errors import InputError
+from cdmtool.params import check_positive
 from cdmtool.planning.continuous import Boxes, ContinuousPlan, plans_with_boxes
 from cdmtool.planning.discrete import BoxCounts, SampledPlan, offline_samples
 from cdmtool.planning.limits import MoveLimits
@@ -19,9 +19,7 @@ from cdmtool.planning.sync import sample_plans
 
 def check_suppress_hz(frequency: float, rate_hz: float) -> None:
     """A vibration frequency must be finite, > 0 and below half the sample rate."""
-    if isinstance(frequency, bool) or not isinstance(frequency, (int, float)) \
-            or not (math.isfinite(frequency) and frequency > 0):
-        raise InputError(f"suppress_hz must be a finite frequency > 0 Hz (got {frequency})")
+    check_positive("suppress_hz", frequency, "Hz")
     if frequency >= 0.5 * rate_hz:
         raise InputError(f"suppress_hz {frequency:g} must be below half the rate "
                          f"({0.5 * rate_hz:g} Hz)")
