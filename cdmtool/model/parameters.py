@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 
 from cdmtool.errors import InputError
-from cdmtool.params import check_params, param, positive
+from cdmtool.params import check_finite, check_params, param, positive
 
 N_MODULES = 4
 
@@ -160,6 +160,11 @@ class ArmParameters:
         "recalibrate after changing the arm (cdmtool.model.statics.calibrate_cable_rigidity)")
     pretension: float = param(20.0, "N", "tension of every cable with the sliders at X = 0 and the "
                               "arm straight (assumed)", minimum=0.0)
+    slider_travel: float = positive(25.0, "mm", "each slider moves within ±slider_travel of "
+                                    "X = 0, its position with the arm straight and the cables at "
+                                    "the pretension; moves and slider positions beyond it are "
+                                    "refused (ASSUMED until the lead screws' travel is measured; "
+                                    "the example jobs stay within 20 mm)")
     max_tension: float = positive(495.0, "N", "largest tension a drive can hold (the motor's "
                                   "maximum radial load, paper Section 2.1): holding sliders keep "
                                   "the cables below it, an equilibrium above it is warned about")
@@ -219,6 +224,28 @@ class ArmParameters:
         """:attr:`arrays` as the plain tuple the compiled kernels take (numba reads a plain
         tuple's type faster than a named one's: ~2 µs less per call)."""
         return tuple(self.arrays)
+
+
+def check_slider_travel(x: object, arm: ArmParameters, what: str = "slider position") -> np.ndarray:
+    """``x`` (mm) as a float array if every slider stays within ±``arm.slider_travel`` of X = 0,
+    else :class:`InputError` naming the first cable beyond it, its value and the travel.
+
+    ``x``: slider positions or displacements from X = 0, one per cable along the last axis
+    (cables 01, 02, … in order; fewer than 12 is allowed), any number of leading axes (samples).
+    """
+    a = np.asarray(x, dtype=float)
+    if a.ndim == 0:
+        a = a.reshape(1)
+    if a.shape[-1] > N_CABLES:
+        raise InputError(f"{what}s: {a.shape[-1]} values given, the arm has {N_CABLES} cables")
+    check_finite(a, lambda i: f"{what} of cable {i[-1] + 1:02d}")
+    travel = arm.slider_travel
+    beyond = np.abs(a) > travel
+    if beyond.any():
+        index = tuple(int(i) for i in np.argwhere(beyond)[0])
+        raise InputError(f"{what} of cable {index[-1] + 1:02d} is {a[index]:g} mm, beyond the "
+                         f"slider travel ±{travel:g} mm (arm.slider_travel)")
+    return a
 
 
 def cable_module(cable: int) -> int:
