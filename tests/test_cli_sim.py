@@ -120,6 +120,10 @@ def test_bad_input_is_one_line_and_an_exit_code(args, code, message):
     ("link_masses", "[0.05, -1, 0.05, 0.05]", "arm.link_masses[1] must be > 0"),
     ("cable_rigidity", "-3", "arm.cable_rigidity must be > 0"),
     ("hole_radius", "nan", "arm.hole_radius must be finite"),
+    # zeros that left the mass matrix singular (a LinAlgError, exit 1, or a NaN)
+    ("link_inertia", "[0, 0, 0, 0]", "arm.link_inertia[0] must be > 0"),
+    ("link_com", "[50, 0, 50, 50]", "arm.link_com[1] must be > 0"),
+    ("joint_damping", "[50, 50, 50, 50, 50, 50, 50, 0]", "arm.joint_damping[7] must be > 0"),
 ])
 def test_bad_arm_config_is_a_config_error(tmp_path, key, value, message):
     path = tmp_path / "arm.toml"

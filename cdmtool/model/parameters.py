@@ -64,9 +64,10 @@ class MotorParameters:
     """
 
     gear_ratio: float = positive(36.0, "", "gearbox reduction rotor:output of the M2006 P36 "
-                                 "(design notes §2)")
+                                 "(DJI M2006 P36 datasheet: 36:1 planetary gearbox)")
     encoder_counts: int = positive(8192, "counts/rev", "rotor encoder counts per rotor revolution "
-                                   "(C610 feedback bytes 0–1, design notes §2)")
+                                   "(DJI C610 user guide: rotor angle 0–8191 in feedback "
+                                   "bytes 0–1)")
     lead: float = positive(1.0, "mm/rev", "lead screw lead l_s: slider travel per output "
                            "revolution (paper, Eq. 35)")
     direction: tuple[float, ...] = param(
@@ -74,7 +75,8 @@ class MotorParameters:
         "rotation, cables 1–12 (assumed +1 until the wiring is known)",
         minimum=-1.0, maximum=1.0, length=N_CABLES)
     torque_constant: float = positive(0.18, "N·m/A", "torque per ampere of C610 current at the "
-                                      "gearbox output (design notes §2)")
+                                      "gearbox output (DJI M2006 P36 datasheet; the value public "
+                                      "RoboMaster drivers use)")
     rotor_inertia: float = positive(1.0e-6, "kg·m²", "moment of inertia of the motor rotor, on the "
                                     "rotor side (reflected ×gear_ratio² at the output; assumed)")
     viscous_friction: float = param(0.034, "N·m·s/rad", "viscous friction at the gearbox output, "
@@ -84,8 +86,8 @@ class MotorParameters:
                                     "output; larger than a cable's reflected load "
                                     "(T·lead/2π = 3.2 mN·m at 20 N), so the self-locking screw "
                                     "holds a cable at zero current (assumed)", minimum=0.0)
-    max_current: float = positive(10.0, "A", "largest current the C610 accepts (±10 A = ±10000, "
-                                  "design notes §2); commands are clamped to it")
+    max_current: float = positive(10.0, "A", "largest current the C610 accepts (DJI C610 user "
+                                  "guide: −10000…10000 = −10…10 A); commands are clamped to it")
 
     def __post_init__(self) -> None:
         check_params(self, "arm.motor.")
@@ -138,12 +140,14 @@ class ArmParameters:
         "(assumed)", minimum=0.0, exclusive=True, length=N_MODULES)
     link_com: tuple[float, ...] = param(
         (50.0,) * N_MODULES, "mm", "distance of each link's centre of mass from its proximal "
-        "universal joint centre along the link axis, links 1–4 (assumed L/2)",
-        minimum=0.0, length=N_MODULES)
+        "universal joint centre along the link axis, links 1–4 (assumed L/2); > 0, as a link "
+        "whose mass sits on its joint centre leaves the mass matrix singular",
+        minimum=0.0, exclusive=True, length=N_MODULES)
     link_inertia: tuple[float, ...] = param(
         (41.7,) * N_MODULES, "kg·mm²", "moment of inertia of each link about a transverse axis "
         "through its centre of mass, links 1–4 (assumed: a 100 mm, 50 g rod, m·L²/12); only the "
-        "dynamics use it", minimum=0.0, length=N_MODULES)
+        "dynamics use it; > 0, as a link without inertia leaves the mass matrix singular",
+        minimum=0.0, exclusive=True, length=N_MODULES)
     joint_limits_deg: tuple[float, ...] = param(
         (35.0,) * N_JOINTS, "°", "symmetric limit ±value of joints 1–8 (assumed; both angles of "
         "a universal joint at 35° bend it by 48°, short of the 53° where the cable holes on the "
@@ -151,7 +155,8 @@ class ArmParameters:
         minimum=0.0, exclusive=True, maximum=90.0, length=N_JOINTS)
     joint_damping: tuple[float, ...] = param(
         (50.0,) * N_JOINTS, "N·mm·s/rad", "viscous damping of joints 1–8 (assumed; only the "
-        "dynamics use it)", minimum=0.0, length=N_JOINTS)
+        "dynamics use it); > 0: the dynamics solve (M + h·D)·q̇ = …, which an undamped joint "
+        "without inertia makes singular", minimum=0.0, exclusive=True, length=N_JOINTS)
     cable_rigidity: float = positive(
         11060.4, "N", "axial rigidity EA of a cable, lumping the cable, tension sensor and slider "
         "compliance; a cable of free length ℓ (routing + its straight path through the arm) has "
