@@ -1,0 +1,82 @@
+"""The run log's channels: one MCAP file per run, JSON messages with a jsonschema per channel.
+
+Every run — simulated or on the arm — writes the same channels, so that every later command
+(analysis, export) reads one format, and Foxglove plots every field as it is:
+
+- ``/cdmtool/tick``: one message per control tick, ``time_s`` and per cable (arrays of 12) the
+  desired, commanded and measured slider position and velocity, the tension, the desired tension,
+  the tension error ΔF after the filter, the compensation e (Eq. 34) and the current; and the
+  tick's ``compute_us`` and ``late_us``;
+- ``/cdmtool/end_point``: the end point (``x_mm``, ``y_mm``, ``z_mm``) where it is known;
+- ``/cdmtool/events``: start, tare, fault, warning, stop — each with a reason;
+- the metadata record ``cdmtool`` (version, config, profile and its SHA-256, …) and attachments
+  (the profile and the config).
+"""
+
+from __future__ import annotations
+
+import json
+
+TICK_TOPIC = "/cdmtool/tick"
+END_POINT_TOPIC = "/cdmtool/end_point"
+EVENTS_TOPIC = "/cdmtool/events"
+METADATA_NAME = "cdmtool"
+#: the MCAP profile field of our files (no ROS profile: plain JSON channels)
+PROFILE = ""
+
+#: per-cable fields of a tick (arrays of 12) → (unit, meaning)
+TICK_CABLE_FIELDS: dict[str, tuple[str, str]] = {
+    "x_desired_mm": ("mm", "planned slider position X_d"),
+    "v_desired_mm_s": ("mm/s", "planned slider velocity v_d"),
+    "x_command_mm": ("mm", "commanded position X_c = X_d + e (Eq. 34)"),
+    "v_command_mm_s": ("mm/s", "commanded velocity v_c = v_d + ė (Eq. 37)"),
+    "x_mm": ("mm", "measured slider position (rotor angle, Eq. 35)"),
+    "v_mm_s": ("mm/s", "measured slider velocity (rotor speed, Eq. 36)"),
+    "tension_n": ("N", "measured cable tension F_e"),
+    "tension_desired_n": ("N", "desired tension F_d"),
+    "tension_error_n": ("N", "ΔF = F_e − F_d after the tension filter"),
+    "compensation_mm": ("mm", "impedance compensation e (Eqs. 31–33)"),
+    "current_a": ("A", "current sent to the C610"),
+}
+#: scalar fields of a tick → (unit, meaning)
+TICK_SCALAR_FIELDS: dict[str, tuple[str, str]] = {
+    "time_s": ("s", "time since the start of the run"),
+    "compute_us": ("µs", "time the controller took for this tick"),
+    "late_us": ("µs", "how late the tick started against its deadline"),
+}
+END_POINT_FIELDS = ("x_mm", "y_mm", "z_mm")
+EVENT_KINDS = ("start", "tare", "fault", "warning", "stop")
+
+
+def _number(unit: str, doc: str) -> dict:
+    return {"type": "number", "description": f"{doc} [{unit}]"}
+
+
+def tick_schema(n_cables: int) -> dict:
+    """The jsonschema of ``/cdmtool/tick`` for ``n_cables`` cables."""
+    props = {name: _number(*spec) for name, spec in TICK_SCALAR_FIELDS.items()}
+    for name, (unit, doc) in TICK_CABLE_FIELDS.items():
+        props[name] = {"type": "array", "items": {"type": "number"}, "minItems": n_cables,
+                       "maxItems": n_cables, "description": f"{doc}, cables 1–{n_cables} [{unit}]"}
+    return {"title": "cdmtool tick", "type": "object", "properties": props,
+            "required": list(props)}
+
+
+END_POINT_SCHEMA = {
+    "title": "cdmtool end point", "type": "object",
+    "properties": {"time_s": _number("s", "time since the start of the run"),
+                   **{k: _number("mm", f"end point {k[0]}, base frame") for k in END_POINT_FIELDS}},
+    "required": ["time_s", *END_POINT_FIELDS],
+}
+
+EVENT_SCHEMA = {
+    "title": "cdmtool event", "type": "object",
+    "properties": {"time_s": _number("s", "time since the start of the run"),
+                   "kind": {"type": "string", "enum": list(EVENT_KINDS)},
+                   "reason": {"type": "string"}},
+    "required": ["time_s", "kind", "reason"],
+}
+
+
+def schema_bytes(schema: dict) -> bytes:
+    return json.dumps(schema, ensure_ascii=False).encode()
