@@ -105,7 +105,7 @@ def check_value(name: str, value: Any, spec: ParamSpec | None) -> None:
         for i, x in enumerate(value):
             _check_number(f"{name}[{i}]", x, spec)
         return
-    if isinstance(value, str):
+    if isinstance(value, (str, bool)):
         return
     _check_number(name, value, spec)
 

@@ -157,3 +157,69 @@ def test_feed_forward_is_the_drive_model():
     # b·ω/K_t + T·l_s/(2π)/K_t with ω = v·2π/l_s
     expected = 0.034 * 6.0 * 2 * np.pi / 0.18 + 20.0 * 1e-3 / (2 * np.pi) / 0.18
     np.testing.assert_allclose(out, [expected, -expected], rtol=1e-12)
+
+
+# -- the controller of the 12 cables ------------------------------------------------------------
+
+from cdmtool.control.controller import ImpedanceController  # noqa: E402
+from cdmtool.control.settings import (
+    _DEFAULT_CABLE_STIFFNESS,
+    PAPER_STIFFENING,
+    ControlSettings,  # noqa: E402
+)
+from cdmtool.model.parameters import ArmParameters  # noqa: E402
+
+ARM = ArmParameters()
+
+
+def test_default_k_d_stiffens_each_default_cable_by_the_papers_factor():
+    k = ARM.arrays.cable_stiffness
+    np.testing.assert_allclose(np.repeat(_DEFAULT_CABLE_STIFFNESS, 3), k, rtol=1e-5)
+    k_d = np.array(ControlSettings().stiffness)
+    # quasi-static stiffening of a position-controlled cable: 1/(1 − k/K_d)
+    np.testing.assert_allclose(1.0 / (1.0 - k / k_d), PAPER_STIFFENING, rtol=1e-3)
+
+
+def test_controller_offsets_the_command_by_the_settled_compensation():
+    ctl = ImpedanceController(ControlSettings(tension_filter_s=0.0), ARM)
+    zeros = np.zeros(12)
+    desired = np.full(12, 20.0)
+    tension = desired + np.linspace(-1.0, 1.0, 12)
+    for _ in range(5000):
+        out = ctl.tick(zeros, zeros, zeros, zeros, tension, desired)
+    np.testing.assert_allclose(out.x_command, (tension - desired) / ctl.settings.stiffness,
+                               rtol=1e-6)
+    np.testing.assert_allclose(out.tension_error, tension - desired)
+    assert out.current_counts.dtype == np.int16
+    np.testing.assert_array_equal(out.current_counts, np.rint(out.current * 1000))
+
+
+def test_impedance_off_tracks_the_profile_only():
+    ctl = ImpedanceController(ControlSettings(impedance=False, stiffness=(1.0,) * 12), ARM)
+    x_d, v_d = np.full(12, 0.5), np.full(12, 2.0)
+    out = ctl.tick(x_d, v_d, np.zeros(12), np.zeros(12), np.full(12, 25.0), np.full(12, 20.0))
+    np.testing.assert_array_equal(out.x_command, x_d)
+    np.testing.assert_array_equal(out.v_command, v_d)
+    assert not out.compensation.any()
+    assert (np.abs(out.current) <= 10.0).all()
+
+
+def test_an_unstable_k_d_is_refused_when_impedance_is_on():
+    with pytest.raises(InputError, match=r"cable 01: K_d = 10 N/mm must exceed .* 13\.62"):
+        ImpedanceController(ControlSettings(stiffness=(10.0,) * 12), ARM)
+
+
+def test_a_controller_tick_allocates_nothing():
+    ctl = ImpedanceController(ControlSettings(), ARM)
+    a, t = np.ones(12), np.full(12, 20.0)
+    for _ in range(10):
+        ctl.tick(a, a, a, a, t, t)
+    tracemalloc.start()
+    before = tracemalloc.take_snapshot()
+    for _ in range(2000):
+        ctl.tick(a, a, a, a, t + 0.5, t)
+    after = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    # t + 0.5 above allocates one array per tick in the test itself, freed again
+    grown = sum(s.size_diff for s in after.compare_to(before, "filename") if s.size_diff > 0)
+    assert grown < 4096

@@ -53,10 +53,12 @@ class DriveFeedForward:
         return out
 
 
-def quantize_current(current_a: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+def quantize_current(current_a: np.ndarray, out: np.ndarray | None = None,
+                     scratch: np.ndarray | None = None) -> np.ndarray:
     """Currents [A] as the C610 takes them: int16 counts, 1000 per A, rounded to the nearest
-    count and clamped to ±10000 (into ``out``, an int16 array, if given)."""
-    counts = np.multiply(current_a, C610_COUNTS_PER_A)
+    count and clamped to ±10000 (into ``out``, an int16 array, if given; ``scratch``, a float
+    array of the same shape, avoids allocating)."""
+    counts = np.multiply(current_a, C610_COUNTS_PER_A, out=scratch)
     np.rint(counts, out=counts)
     np.clip(counts, -C610_MAX_COUNTS, C610_MAX_COUNTS, out=counts)
     if out is None:

@@ -1,0 +1,60 @@
+"""The controller's parameters (the ``[control]`` section of the config).
+
+The paper gives no values for M_d, B_d, K_d. K_d is set per cable a little above the cable's
+stiffness k = EA/ℓ (the tension loop M_d s² + B_d s + (K_d − k) needs K_d > k): quasi-statically
+the compensation turns a cable of stiffness k into one of k/(1 − k/K_d), so K_d = k/(1 − 1/β)
+stiffens every cable β times. The defaults take β from the paper's result, 16.81 mm → 1.96 mm
+(β = 8.58), for the default arm's k = 13.62, 12.13, 10.93, 9.95 N/mm (modules 1–4).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from cdmtool.model.parameters import CABLES_PER_MODULE, N_CABLES, N_MODULES
+from cdmtool.params import check_params, param, positive
+
+#: the stiffening the paper measured: 16.81 mm without impedance control, 1.96 mm with it
+PAPER_STIFFENING = 16.81 / 1.96
+#: the default arm's cable stiffness EA/ℓ per module (N/mm), ℓ = 812, 912, 1012, 1112 mm
+_DEFAULT_CABLE_STIFFNESS = (13.6212, 12.1276, 10.9292, 9.9464)
+
+
+def _per_cable(values_per_module: tuple[float, ...]) -> tuple[float, ...]:
+    return tuple(v for v in values_per_module[:N_MODULES] for _ in range(CABLES_PER_MODULE))
+
+
+def _stiffening_k_d(beta: float) -> tuple[float, ...]:
+    return _per_cable(tuple(round(k / (1.0 - 1.0 / beta), 4) for k in _DEFAULT_CABLE_STIFFNESS))
+
+
+@dataclasses.dataclass(frozen=True)
+class ControlSettings:
+    """Position-based impedance control (Section 4, Eqs. 28–37) and the velocity loop."""
+
+    impedance: bool = param(True, "", "impedance compensation on (X_c = X_d + e, Eq. 34) or off "
+                            "(plain profile tracking)")
+    inertia: tuple[float, ...] = param(
+        (2.0e-3,) * N_CABLES, "N·s²/mm", "M_d of Eq. 29 per cable, cables 1–12 (not given by the "
+        "paper)", minimum=0.0, exclusive=True, length=N_CABLES)
+    damping: tuple[float, ...] = param(
+        (0.2,) * N_CABLES, "N·s/mm", "B_d of Eq. 29 per cable (not given by the paper)",
+        minimum=0.0, exclusive=True, length=N_CABLES)
+    stiffness: tuple[float, ...] = param(
+        _stiffening_k_d(PAPER_STIFFENING), "N/mm", "K_d of Eq. 29 per cable; must exceed the "
+        "cable's stiffness EA/ℓ. Default k/(1 − 1/8.58): stiffens each cable 8.58×, the paper's "
+        "16.81 → 1.96 mm", minimum=0.0, exclusive=True, length=N_CABLES)
+    tension_filter_s: float = param(0.005, "s", "time constant of the first-order filter of the "
+                                    "measured tensions before ΔF (0 = none)", minimum=0.0)
+    position_gain: float = param(20.0, "1/s", "velocity loop: commanded velocity per mm of "
+                                 "position error X_c − X", minimum=0.0)
+    velocity_gain: float = param(2.0, "A·s/mm", "velocity loop: proportional gain, current per "
+                                 "mm/s of velocity error", minimum=0.0)
+    velocity_integral_gain: float = param(20.0, "A/mm", "velocity loop: integral gain (the "
+                                          "integral stops while the current saturates)",
+                                          minimum=0.0)
+    max_current: float = positive(10.0, "A", "largest current the loop commands (≤ the C610's "
+                                  "10 A)", maximum=10.0)
+
+    def __post_init__(self) -> None:
+        check_params(self, "control.")
