@@ -1,0 +1,87 @@
+"""The DJI C610 protocol on CAN 2.0A: the hot-path codec of ``dbc/c610.dbc``.
+
+- Commands: ID 0x200 carries ESC IDs 1–4, ID 0x1FF ESC IDs 5–8, each a signed 16-bit
+  big-endian current in byte pairs [0:1] … [6:7], −10000…10000 = −10…10 A.
+- Feedback: ID 0x200 + ESC ID (0x201…0x208): [0:1] rotor angle 0…8191 (unsigned), [2:3] rotor
+  speed in rpm (signed), [4:5] torque current on the command's scale (signed; public drivers
+  disagree on whether the C610 reports it reliably: it is decoded and logged, never controlled
+  on), [6:7] unused.
+
+The DBC file (``C610_DBC``) is the documentation and what cantools, SavvyCAN or a logger read;
+this module encodes and decodes the same bits with :mod:`struct` for the 1 kHz loop (a test
+checks the two agree on random frames, both ways).
+"""
+
+from __future__ import annotations
+
+import struct
+from importlib import resources
+from pathlib import Path
+from typing import NamedTuple
+
+#: command frame IDs: ESC IDs 1–4 and 5–8
+COMMAND_ID_LOW = 0x200
+COMMAND_ID_HIGH = 0x1FF
+#: feedback frame of ESC ID k is FEEDBACK_BASE + k
+FEEDBACK_BASE = 0x200
+ESC_IDS = range(1, 9)
+MAX_COMMAND = 10000
+COUNTS_PER_AMPERE = 1000
+
+_COMMAND = struct.Struct(">4h")
+_FEEDBACK = struct.Struct(">Hhh2x")
+
+
+def dbc_path(name: str = "c610.dbc") -> Path:
+    """Path of a DBC file shipped with cdmtool (``c610.dbc``, ``tension.dbc``)."""
+    return Path(str(resources.files("cdmtool.drives") / "dbc" / name))
+
+
+C610_DBC = dbc_path()
+
+
+class Feedback(NamedTuple):
+    """One decoded feedback frame."""
+
+    esc_id: int
+    #: rotor angle within one rotor turn, 0…8191
+    angle: int
+    #: rotor speed, rpm
+    rpm: int
+    #: torque current in command counts (1000 per A)
+    current: int
+
+
+def command_id(esc_id: int) -> int:
+    """The command frame that carries ESC ID 1–8."""
+    if esc_id not in ESC_IDS:
+        raise ValueError(f"C610 ESC IDs are 1–8 (got {esc_id})")
+    return COMMAND_ID_LOW if esc_id <= 4 else COMMAND_ID_HIGH
+
+
+def encode_command(counts: tuple[int, int, int, int] | list[int]) -> bytes:
+    """8 data bytes of a command frame: four currents in counts, each clamped to ±10000."""
+    return _COMMAND.pack(*(max(-MAX_COMMAND, min(MAX_COMMAND, int(c))) for c in counts))
+
+
+def decode_command(data: bytes) -> tuple[int, int, int, int]:
+    return _COMMAND.unpack(bytes(data[:8]))
+
+
+def is_feedback(arbitration_id: int) -> bool:
+    return FEEDBACK_BASE + 1 <= arbitration_id <= FEEDBACK_BASE + 8
+
+
+def decode_feedback(arbitration_id: int, data: bytes) -> Feedback:
+    """A feedback frame (ID 0x201…0x208, 8 bytes)."""
+    angle, rpm, current = _FEEDBACK.unpack(bytes(data[:8]))
+    return Feedback(arbitration_id - FEEDBACK_BASE, angle, rpm, current)
+
+
+def encode_feedback(angle: int, rpm: int, current: int) -> bytes:
+    """8 data bytes of a feedback frame (what the emulated C610 sends); bytes 6–7 are zero."""
+    return _FEEDBACK.pack(int(angle) % 8192, _int16(rpm), _int16(current))
+
+
+def _int16(x: int) -> int:
+    return max(-32768, min(32767, int(x)))

@@ -1,0 +1,56 @@
+"""The C610 codec agrees bit for bit with cantools on the shipped DBC (DESIGN §2)."""
+
+from __future__ import annotations
+
+import cantools
+import pytest
+from hypothesis import given, strategies as st
+
+from cdmtool.drives import c610
+
+DB = cantools.database.load_file(str(c610.C610_DBC))
+currents = st.integers(-10000, 10000)
+
+
+def test_the_protocol_example_encodes_as_documented():
+    assert c610.encode_command([1000, -1000, 10000, -10000]).hex().upper() == "03E8FC182710D8F0"
+
+
+@given(st.lists(currents, min_size=4, max_size=4), st.sampled_from([0x200, 0x1FF]))
+def test_commands_agree_with_cantools_both_ways(counts, frame_id):
+    message = DB.get_message_by_frame_id(frame_id)
+    first = 1 if frame_id == 0x200 else 5
+    ours = c610.encode_command(counts)
+    theirs = message.encode({f"ESC{first + k}_Current": counts[k] / 1000 for k in range(4)})
+    assert ours == theirs
+    decoded = message.decode(ours)
+    assert [round(decoded[f"ESC{first + k}_Current"] * 1000) for k in range(4)] == counts
+    assert list(c610.decode_command(theirs)) == counts
+
+
+@given(st.integers(1, 8), st.integers(0, 8191), st.integers(-32768, 32767),
+       st.integers(-32768, 32767), st.binary(min_size=2, max_size=2))
+def test_feedback_agrees_with_cantools_both_ways(esc, angle, rpm, current, tail):
+    message = DB.get_message_by_frame_id(0x200 + esc)
+    data = c610.encode_feedback(angle, rpm, current)
+    assert data == message.encode({"Rotor_Angle": angle, "Rotor_Speed": rpm,
+                                   "Torque_Current": current / 1000})
+    # whatever bytes 6–7 hold, both read the same values
+    frame = data[:6] + tail
+    theirs = message.decode(frame)
+    ours = c610.decode_feedback(0x200 + esc, frame)
+    assert ours == (esc, theirs["Rotor_Angle"], theirs["Rotor_Speed"],
+                    round(theirs["Torque_Current"] * 1000))
+
+
+def test_command_ids_cover_esc_1_to_8_and_nothing_else():
+    assert [c610.command_id(k) for k in range(1, 9)] == [0x200] * 4 + [0x1FF] * 4
+    for bad in (0, 9):
+        with pytest.raises(ValueError):
+            c610.command_id(bad)
+    assert [c610.is_feedback(i) for i in (0x200, 0x201, 0x208, 0x209)] == [False, True, True,
+                                                                           False]
+
+
+def test_commands_are_clamped_to_10_amperes():
+    assert c610.decode_command(c610.encode_command([12000, -16384, 5, 0])) == (10000, -10000, 5, 0)
