@@ -104,6 +104,9 @@ def test_a_heavy_load_reports_slack_cables():
     (["sim", "statics", "--load-g", "-5"], 3, "load must be ≥ 0 g"),
     (["sim", "statics", "--gravity", "nan"], 3, "gravity must be finite"),
     (["sim", "statics", "--load-g", "0"], 3, "the load must exert a force"),
+    (["sim", "statics", "--load-g", "1e-9"], 3, "the load is too small to measure"),
+    (["sim", "statics", "--sliders", *(["0"] * 11), "26"], 3,
+     "slider position of cable 12 is 26 mm, beyond the slider travel ±25 mm"),
     (["sim", "statics", "--joints", *STRAIGHT, "--sliders", *(["0"] * 12)], 3, "not both"),
     (["plan", "move", "-d", "1", "--to-joints", *STRAIGHT], 3, "give one of"),
     (["plan", "move", "--to-point", "0", "0", "500"], 6, "beyond the arm's reach"),
@@ -131,6 +134,15 @@ def test_bad_arm_config_is_a_config_error(tmp_path, key, value, message):
     r = run("--config", path, "sim", "fk", "--joints", *STRAIGHT)
     assert r.exit_code == 4, r.output
     assert message in r.stderr
+
+
+def test_a_non_finite_model_result_is_exit_6_not_a_nan(tmp_path):
+    path = tmp_path / "arm.toml"
+    path.write_text("[arm]\nlink_masses = [1e306, 1e306, 1e306, 1e306]\n")
+    r = run("--config", path, "sim", "statics", "--json")
+    assert r.exit_code == 6, r.output
+    assert r.stdout == "" and r.stderr.startswith("error: the arm model gave a non-finite")
+    assert len(r.stderr.strip().splitlines()) == 1
 
 
 def test_plan_to_joints_uses_the_model_for_the_12_cables(tmp_path):

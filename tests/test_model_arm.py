@@ -154,8 +154,8 @@ def test_every_parameter_documents_unit_and_meaning():
     for name, value, spec in iter_params(ARM, "arm."):
         assert spec is not None, name
         assert len(spec.doc) > 20, name
-        if isinstance(value, (int, float, tuple)) and name not in ("arm.motor.gear_ratio",
-                                                                   "arm.motor.direction"):
+        dimensionless = ("arm.motor.gear_ratio", "arm.motor.direction", "arm.motor.screw_friction")
+        if isinstance(value, (int, float, tuple)) and name not in dimensionless:
             assert spec.unit, name
     assert ARM.motor.counts_per_mm == 294_912
     assert ARM.hole_angles_deg == (90, 210, 330, 120, 240, 0, 150, 270, 30, 180, 300, 60)

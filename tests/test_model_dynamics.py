@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from strategies import ARM
 
-from cdmtool.errors import InputError
-from cdmtool.model import drive, poses, statics
+from cdmtool.errors import InputError, ModelError
+from cdmtool.model import drive, kernels, poses, statics
 from cdmtool.model.dynamics import ArmDynamics
 from cdmtool.model.kinematics import end_point
 
@@ -62,9 +62,12 @@ def test_pd_on_the_sliders_reaches_the_planned_cable_positions():
     assert np.all(np.abs(state.currents) <= ARM.motor.max_current)
 
 
-def test_step_and_run_agree():
-    currents = np.random.default_rng(3).uniform(-0.5, 0.5, (50, 12))
+def test_step_run_and_the_interpreted_kernel_agree():
+    """step() per period, run() in one call (compiled), and the same kernel source run by the
+    interpreter (engine's other back-end) give the same trajectory."""
+    currents = np.random.default_rng(3).uniform(-3.0, 3.0, (50, 12))
     a, b = ArmDynamics(ARM), ArmDynamics(ARM)
+    start = b._state.copy()
     for row in currents:
         last = a.step(row)
     record = b.run(currents)
@@ -72,6 +75,53 @@ def test_step_and_run_agree():
     np.testing.assert_array_equal(record.slider_positions[-1], last.slider_positions)
     np.testing.assert_array_equal(record.tensions[-1], last.tensions)
     assert record.time[-1] == pytest.approx(last.time) == pytest.approx(0.05)
+    # the interpreter runs the kernel's Python source
+    state, out = start.copy(), np.zeros(2 * 12 + 3)
+    interpreted = np.empty((50, 8 + 24))
+    assert kernels.simulate(state, currents, ARM.kernel_arrays, b._loads, 0.001, b.substeps,
+                            interpreted, out) == -1
+    np.testing.assert_allclose(interpreted[:, :8], record.joints, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(interpreted[:, 8:20], record.slider_positions, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(interpreted[:, 20:], record.tensions, rtol=1e-12, atol=1e-9)
+    assert np.ptp(record.slider_positions, axis=0).min() > 1e-4  # every motor moved
+
+
+#: sliders 1–3 pulled in 20 mm: cable 01 carries over 400 N (457 N)
+PULLED = np.array([20.0] * 3 + [0.0] * 9)
+
+
+def test_zero_current_holds_a_400N_cable_for_10_s():
+    """The self-locking screw's friction grows with the load (μ·r_s·T): at zero current a
+    cable at 400 N does not back-drive its screw (a constant 0.03 N·m let it creep 0.25 mm
+    in 3 s from 303 N)."""
+    sim = ArmDynamics(ARM)
+    start = sim.reset(slider_positions=PULLED)
+    assert start.tensions[0] > 400.0
+    record = sim.run(np.zeros((10000, 12)))
+    assert np.max(np.abs(record.slider_positions - PULLED)) < 1e-3  # mm: less than 1 µm
+    assert record.tensions[:, 0].min() > 400.0
+    assert not sim.state.motor_speeds.any()
+
+
+@pytest.mark.parametrize("amps", [10.0, -10.0])
+def test_10A_still_drives_a_400N_cable_either_way(amps):
+    """Driving needs K_t·i > τ_c + T·(μ·r_s ± l_s/2π): 10 A (1.8 N·m) move a 400 N cable at the
+    speed the friction leaves, ω = (K_t·i ∓ τ_c ∓ μ·r_s·T − T·l_s/2π)/b."""
+    m = ARM.motor
+    sim = ArmDynamics(ARM)
+    sim.reset(slider_positions=PULLED)
+    current = np.zeros(12)
+    current[0] = amps
+    for _ in range(300):
+        state = sim.step(current)
+    tension = state.tensions[0]
+    assert tension > 400.0
+    sign = math.copysign(1.0, amps)
+    drive_torque = m.torque_constant * amps - tension * m.lead * 1e-3 / (2 * math.pi)
+    friction = m.coulomb_friction + m.screw_friction * m.screw_radius * 1e-3 * tension
+    omega = (drive_torque - sign * friction) / m.viscous_friction
+    assert state.motor_speeds[0] == pytest.approx(omega, rel=2e-3)
+    assert sign * (state.slider_positions[0] - PULLED[0]) > 1.0
 
 
 def test_full_current_reaches_the_no_load_speed_and_is_clamped():
@@ -84,7 +134,8 @@ def test_full_current_reaches_the_no_load_speed_and_is_clamped():
     m = ARM.motor
     assert state.currents[11] == -m.max_current
     cable_load = state.tensions[11] * m.lead * 1e-3 / (2 * math.pi)  # N·m at the output
-    omega = -(m.torque_constant * m.max_current - m.coulomb_friction + cable_load) \
+    screw = m.screw_friction * m.screw_radius * 1e-3 * state.tensions[11]
+    omega = -(m.torque_constant * m.max_current - m.coulomb_friction - screw + cable_load) \
         / m.viscous_friction
     assert state.motor_speeds[11] == pytest.approx(omega, rel=1e-3)
     assert state.rotor_speed_rpm[11] == pytest.approx(omega * 36 * 60 / (2 * math.pi), rel=1e-3)
@@ -125,6 +176,8 @@ def test_automatic_substeps_follow_the_cable_stiffness():
     (lambda sim: sim.reset(q=np.zeros(3)), "give 8 joint angles"),
     (lambda sim: sim.reset(slider_positions=np.zeros(13)), "give 12 slider position values"),
     (lambda sim: sim.set_load(-5.0), "load must be ≥ 0 g"),
+    (lambda sim: sim.reset(slider_positions=[0.0] * 4 + [30.0] + [0.0] * 7),
+     "cable 05 is 30 mm, beyond the slider travel ±25 mm"),
 ])
 def test_bad_dynamics_input_raises_input_error(call, message):
     with pytest.raises(InputError, match=message):
@@ -152,3 +205,25 @@ def test_a_bad_current_leaves_the_state_alone():
 def test_bad_dynamics_settings_raise_input_error(kwargs, message):
     with pytest.raises(InputError, match=message):
         ArmDynamics(ARM, **kwargs)
+
+
+def test_a_state_that_stops_being_finite_is_a_model_error_and_is_restored():
+    """A load of 1e300 g overflows the integration: ModelError, never a NaN in the state."""
+    sim = ArmDynamics(ARM)
+    sim.run(np.full((10, 12), 0.5))
+    before = sim.state
+    sim.set_load(1e300)
+    with pytest.raises(ModelError, match="stopped being finite in period 1 of 50"):
+        sim.run(np.zeros((50, 12)))
+    after = sim.state
+    assert after.time == before.time
+    np.testing.assert_array_equal(after.joints, before.joints)
+    np.testing.assert_array_equal(after.motor_angles, before.motor_angles)
+    sim.set_load(0.0)
+    assert np.all(np.isfinite(sim.run(np.zeros((5, 12))).joints))
+
+
+def test_parameters_beyond_what_the_model_computes_are_a_model_error():
+    import dataclasses
+    with pytest.raises(ModelError, match="non-finite"):
+        ArmDynamics(dataclasses.replace(ARM, link_inertia=(1e308,) * 4))

@@ -175,3 +175,12 @@ def test_bad_statics_input_raises_input_error(kwargs, message):
 def test_end_stiffness_needs_a_force():
     with pytest.raises(InputError, match="the load must exert a force"):
         statics.end_stiffness(ARM, ZERO, load_g=0.0)
+
+
+def test_a_load_too_small_to_measure_is_refused_not_infinitely_stiff():
+    """1e-9 g deflected the end by rounding noise and reported K = inf."""
+    with pytest.raises(InputError, match="too small to measure"):
+        statics.end_stiffness(ARM, ZERO, load_g=1e-9)
+    tiny = statics.end_stiffness(ARM, ZERO, load_g=0.01)  # 0.1 mN: still measured, and linear
+    assert tiny.stiffness_n_per_m == pytest.approx(
+        1000 * 0.01e-3 * 9.81 / tiny.linear_deflection_mm[2] * -1, rel=0.05)

@@ -227,6 +227,7 @@ def statics(app: App, joints, sliders, load_g: float, gravity: float, as_json: b
     """
     from cdmtool.errors import InputError
     from cdmtool.model.kinematics import check_joints
+    from cdmtool.model.parameters import check_slider_travel
     from cdmtool.model.poses import holding_slider_positions
     from cdmtool.model.statics import end_stiffness
 
@@ -234,7 +235,7 @@ def statics(app: App, joints, sliders, load_g: float, gravity: float, as_json: b
     if joints is not None and sliders is not None:
         raise InputError("give either --joints or --sliders, not both")
     if sliders is not None:
-        x, start = np.asarray(sliders, dtype=float), None
+        x, start = check_slider_travel(sliders, arm), None
     else:
         start = check_joints(radians(joints) if joints else np.zeros(8), arm)
         x = holding_slider_positions(arm, start, gravity=gravity)
@@ -249,7 +250,9 @@ def statics(app: App, joints, sliders, load_g: float, gravity: float, as_json: b
                f"{_point(result.loaded.end_point)} mm")
     click.echo(f"deflection {_point(result.deflection_mm)} mm, "
                f"{result.deflection_along_load_mm:.3f} mm along the load")
-    click.echo(f"stiffness K = F/ΔD = {result.stiffness_n_per_m:.2f} N/m (Eq. 38)")
+    k = result.stiffness_n_per_m
+    click.echo(f"stiffness K = F/ΔD = {k:.2f} N/m (Eq. 38)" if k is not None else
+               "stiffness K = F/ΔD undefined: the end did not give way along the load")
     rows = [{"cable": c + 1, "unloaded": result.unloaded.tensions[c],
              "loaded": result.loaded.tensions[c],
              "state": "slack" if result.loaded.slack[c] else ""}

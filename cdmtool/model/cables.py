@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from cdmtool.errors import InputError, ModelError
-from cdmtool.model import kernels
+from cdmtool.model import engine
 from cdmtool.model.ik import damped_least_squares
 from cdmtool.model.kinematics import as_joints
 from cdmtool.model.parameters import (
@@ -55,7 +55,8 @@ def cable_lengths_and_jacobian(q: object, arm: ArmParameters) -> tuple[np.ndarra
     rows = np.ascontiguousarray(qs.reshape(-1, N_JOINTS))
     lengths = np.empty((rows.shape[0], N_CABLES))
     jac = np.empty((rows.shape[0], N_CABLES, N_JOINTS))
-    kernels.cables_batch(rows, arm.kernel_arrays, lengths, jac)
+    engine.kernels().cables_batch(rows, arm.kernel_arrays, lengths, jac)
+    engine.check_finite_result("cable length or Jacobian", lengths, jac)
     if qs.ndim == 1:
         return lengths[0], jac[0]
     return lengths, jac
@@ -89,8 +90,9 @@ def cable_tensions(q: object, slider_mm: object, arm: ArmParameters) -> np.ndarr
     if x.ndim != 1:
         raise InputError("give one set of 12 slider positions")
     tension, grad = np.empty(N_CABLES), np.empty(N_JOINTS)
-    kernels.potential(joints, x, arm.kernel_arrays, np.zeros(len(arm.link_masses)), np.zeros(3),
-                      tension, grad)
+    engine.kernels().potential(joints, x, arm.kernel_arrays, np.zeros(len(arm.link_masses)),
+                               np.zeros(3), tension, grad)
+    engine.check_finite_result("cable tension", tension)
     return tension
 
 

@@ -3,8 +3,10 @@
 * Motors: the C610 current command i (A, clamped to ±max_current) gives the gearbox output a
   torque K_t·i; the output (rotor inertia × gear², viscous and Coulomb friction) turns the lead
   screw, which moves the slider by X = s_c·θ_M/(2π)·l_s (Eq. 35). The cable's tension pulls
-  back with s_c·T·l_s/(2π). The self-locking screw is modelled by the Coulomb friction: a
-  motor with zero current holds its cable.
+  back with s_c·T·l_s/(2π). The screw self-locks: its thread's friction μ·r_s·T grows with the
+  tension and exceeds that pull (μ > tan λ), so a motor at zero current holds its cable at any
+  tension; the gearbox adds a constant Coulomb friction τ_c. Driving needs
+  K_t·i > τ_c + T·(μ·r_s + l_s/2π): 10 A pull in up to ≈ 3100 N with the defaults.
 * Cables: elastic, pretensioned, no compression: T_c = max(0, T_pre + k_c·(l_c(q) − l_c(0) + X_c)).
 * Links: rigid, with their masses, centres of mass and transverse inertias (and a point load at
   the end), joint viscous damping, gravity along −z and an optional end force;
@@ -16,7 +18,7 @@ Integration: semi-implicit (symplectic) Euler in ``substeps`` steps per control 
 the damping and the viscous friction implicit. The default arm's link modes on its cables lie
 below 30 Hz near the straight pose (ω·h ≈ 0.2 at 1 kHz, stable up to 2), so one step per
 period does; ``substeps`` is chosen from the fastest mode at reset. The hot loop is compiled
-(:mod:`cdmtool.model.kernels`).
+(:mod:`cdmtool.model.kernels` through :func:`cdmtool.model.engine.compiled`).
 """
 
 from __future__ import annotations
@@ -27,8 +29,8 @@ import math
 import numpy as np
 from scipy.linalg import eigh
 
-from cdmtool.errors import InputError
-from cdmtool.model import kernels
+from cdmtool.errors import InputError, ModelError
+from cdmtool.model import engine
 from cdmtool.model.cables import as_cable_values
 from cdmtool.model.drive import (
     motor_angle_to_rotor_counts,
@@ -37,7 +39,7 @@ from cdmtool.model.drive import (
     slider_to_motor_angle,
 )
 from cdmtool.model.kinematics import as_joints
-from cdmtool.model.parameters import N_CABLES, N_JOINTS, ArmParameters
+from cdmtool.model.parameters import N_CABLES, N_JOINTS, ArmParameters, check_slider_travel
 from cdmtool.model.statics import end_force, static_equilibrium
 from cdmtool.params import check_integer, check_nonnegative, check_positive
 
@@ -116,10 +118,12 @@ class ArmDynamics:
         self._fixed_substeps = substeps
         self.substeps = substeps or 1
         self._arrays = arm.kernel_arrays
+        self._kernels = engine.compiled()
         self._gravity = check_nonnegative("gravity", gravity, "m/s²")
         # the kernel's state [q | q̇ | θ | ω], loads [weights | end force | end mass] and
         # outputs [T | end point | applied currents], each one array (fewer arguments to pass)
         self._state = np.zeros(2 * N_JOINTS + 2 * N_CABLES)
+        self._saved = self._state.copy()  # the state before an advance that failed
         self._loads = np.zeros(len(arm.link_masses) + 4)
         self._out = np.zeros(2 * N_CABLES + 3)
         self._one = (np.zeros((1, N_CABLES)), np.empty((1, N_JOINTS + 2 * N_CABLES)))
@@ -145,6 +149,7 @@ class ArmDynamics:
             as_cable_values(slider_positions, "slider position")
         if x.ndim != 1:
             raise InputError("give one set of 12 slider positions")
+        check_slider_travel(x, self.arm)
         if q is None:
             q = static_equilibrium(self.arm, x, self._load[0], self._gravity, self._load[1]).joints
         joints = as_joints(q)
@@ -163,20 +168,28 @@ class ArmDynamics:
         q = np.ascontiguousarray(joints)
         tension, grad, hess = np.empty(N_CABLES), np.empty(N_JOINTS), np.empty((N_JOINTS, N_JOINTS))
         n_links = len(self.arm.link_masses)
-        kernels.potential_hessian(q, slider, self._arrays, self._loads[:n_links],
-                                  self._loads[n_links:-1], 1e-6, tension, grad, hess)
+        self._kernels.potential_hessian(q, slider, self._arrays, self._loads[:n_links],
+                                        self._loads[n_links:-1], 1e-6, tension, grad, hess)
         mass = np.empty((N_JOINTS, N_JOINTS))
-        kernels.mass_matrix(q, self._arrays, self._loads[-1], mass)
+        self._kernels.mass_matrix(q, self._arrays, self._loads[-1], mass)
+        engine.check_finite_result("joint stiffness or mass matrix", hess, mass)
         # ω² = eigenvalues of M⁻¹·K, with M in kg·mm² and K in N·mm/rad = 1000 kg·mm²/s²
         omega_sq = eigh(1000.0 * hess, mass, eigvals_only=True)
         omega_max = math.sqrt(max(float(omega_sq[-1]), 0.0))
         return max(1, math.ceil(omega_max * self.dt / 0.5))
 
     def _advance(self, currents: np.ndarray, record: np.ndarray) -> None:
-        bad = kernels.simulate(self._state, currents, self._arrays, self._loads, self.dt,
-                               self.substeps, record, self._out)
+        self._saved[:] = self._state
+        bad = self._kernels.simulate(self._state, currents, self._arrays, self._loads, self.dt,
+                                     self.substeps, record, self._out)
         if bad >= 0:  # nothing was advanced
             as_cable_values(currents[bad // N_CABLES], "motor current")  # raises, naming it
+        if bad < -1:
+            self._state[:] = self._saved
+            raise ModelError(f"the simulated arm's state stopped being finite in period "
+                             f"{-2 - bad + 1} of {currents.shape[0]}: the [arm] parameters are "
+                             f"beyond what the model can integrate (the state before the call is "
+                             f"kept)")
         self._time += currents.shape[0] * self.dt
 
     def step(self, currents_a: object) -> DynamicsState:

@@ -15,7 +15,7 @@ from collections.abc import Callable
 import numpy as np
 
 from cdmtool.errors import InputError, ModelError
-from cdmtool.model import kernels
+from cdmtool.model import engine
 from cdmtool.model.kinematics import as_joints
 from cdmtool.model.parameters import N_JOINTS, ArmParameters
 from cdmtool.params import check_finite
@@ -98,10 +98,12 @@ class IKResult:
 
 def _end_residual(arm: ArmParameters, target: np.ndarray) -> Residual:
     arrays = arm.kernel_arrays
+    kernel = engine.kernels().end_point_jacobian
 
     def residual(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         point, jac = np.empty(3), np.empty((3, N_JOINTS))
-        kernels.end_point_jacobian(q, arrays, point, jac)
+        kernel(q, arrays, point, jac)
+        engine.check_finite_result("end point or Jacobian", point, jac)
         return point - target, jac
 
     return residual

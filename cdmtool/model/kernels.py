@@ -1,9 +1,11 @@
-"""Compiled inner loops of the arm model (numba): the single implementation of its geometry.
+"""Inner loops of the arm model: the single implementation of its geometry.
 
 Every public function of :mod:`cdmtool.model.parameters`, :mod:`~cdmtool.model.cables`,
 :mod:`~cdmtool.model.ik`, :mod:`~cdmtool.model.statics` and :mod:`~cdmtool.model.dynamics`
 computes through these kernels, so the kinematics, the cable model, the potential energy and
-the dynamics cannot disagree. The entry points take the parameters as the plain tuple
+the dynamics cannot disagree. They are plain Python in the subset numba compiles (scalar loops,
+no objects): :mod:`cdmtool.model.engine` runs them interpreted (no start-up cost, for
+single-shot work) or compiled (for the 1 kHz dynamics and long batches). The entry points take the parameters as the plain tuple
 ``arm.kernel_arrays`` (numba types a plain tuple faster than a named one) and rebuild the
 :class:`~cdmtool.model.parameters.ArmArrays` inside; they write into arrays the caller allocates and do
 not validate input.
@@ -20,19 +22,14 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
 from cdmtool.model.parameters import ArmArrays
-
-_jit = numba.njit(cache=True, nogil=True)
-
 
 #: N·mm → kg·mm²/s²
 _TORQUE_SCALE = 1000.0
 
 
-@_jit
 def _chain(q, arr, rot, pos):
     """D-H frames 0..n (Eqs. 1–2): T_i = Rz(θ_i)·Tz(d_i)·Tx(a_i)·Rx(α_i), chained from the base."""
     for i in range(3):
@@ -51,7 +48,6 @@ def _chain(q, arr, rot, pos):
             pos[k + 1, i] = pos[k, i] + a * (r0 * ct + r1 * st) + r2 * d
 
 
-@_jit
 def _to_base(rot, pos, f, p):
     """Point p given in frame f, in base coordinates."""
     x = pos[f, 0] + rot[f, 0, 0] * p[0] + rot[f, 0, 1] * p[1] + rot[f, 0, 2] * p[2]
@@ -60,7 +56,6 @@ def _to_base(rot, pos, f, p):
     return x, y, z
 
 
-@_jit
 def _velocity(rot, pos, i, x, y, z):
     """Velocity of point (x, y, z) per radian of joint i: z_i × (p − o_i)."""
     zx, zy, zz = rot[i, 0, 2], rot[i, 1, 2], rot[i, 2, 2]
@@ -68,7 +63,6 @@ def _velocity(rot, pos, i, x, y, z):
     return zy * vz - zz * vy, zz * vx - zx * vz, zx * vy - zy * vx
 
 
-@_jit
 def _cables(rot, pos, arr, lengths, jac):
     """Cable lengths (mm) and their Jacobian ∂l/∂q (mm/rad), exact.
 
@@ -93,7 +87,6 @@ def _cables(rot, pos, arr, lengths, jac):
         lengths[c] = total
 
 
-@_jit
 def _point_jacobian(rot, pos, n, x, y, z, jac):
     """∂p/∂q (3, joints) of a point carried by frame n (joints ≥ n do not move it)."""
     jac[:, :] = 0.0
@@ -102,7 +95,6 @@ def _point_jacobian(rot, pos, n, x, y, z, jac):
         jac[0, i], jac[1, i], jac[2, i] = vx, vy, vz
 
 
-@_jit
 def _potential(q, slider, arr, weight, force, rot, pos, lengths, jac, tension, grad):
     """Total potential energy V (N·mm) and its gradient ∂V/∂q (N·mm/rad); fills tensions (N).
 
@@ -139,7 +131,6 @@ def _potential(q, slider, arr, weight, force, rot, pos, lengths, jac, tension, g
     return energy
 
 
-@_jit
 def _mass_matrix(rot, pos, arr, end_mass, mass):
     """Joint-space mass matrix (kg·mm²) of the links (mass at the centre of mass, transverse
     inertia about it, none about the link axis) and of a point mass at the end point."""
@@ -171,7 +162,6 @@ def _mass_matrix(rot, pos, arr, end_mass, mass):
                     mass[j, i] += value
 
 
-@_jit
 def _solve_spd(a, b, x):
     """x = a⁻¹ b for a symmetric positive definite a (Cholesky; a is overwritten)."""
     n = b.shape[0]
@@ -197,7 +187,6 @@ def _solve_spd(a, b, x):
         x[i] = s / a[i, i]
 
 
-@_jit
 def dh_frames_batch(qs, params, out):
     """Homogeneous D-H frames (n, 9, 4, 4) of poses qs (n, 8)."""
     arr = ArmArrays(*params)
@@ -214,7 +203,6 @@ def dh_frames_batch(qs, params, out):
             out[p, f, 3, 3] = 1.0
 
 
-@_jit
 def cables_batch(qs, params, lengths, jac):
     """Cable lengths (n, 12) and Jacobians (n, 12, 8) of poses qs (n, 8)."""
     arr = ArmArrays(*params)
@@ -225,7 +213,6 @@ def cables_batch(qs, params, lengths, jac):
         _cables(rot, pos, arr, lengths[p], jac[p])
 
 
-@_jit
 def end_point_jacobian(q, params, point, jac):
     """End point (3,) mm and its Jacobian (3, 8) mm/rad."""
     arr = ArmArrays(*params)
@@ -236,7 +223,6 @@ def end_point_jacobian(q, params, point, jac):
     _point_jacobian(rot, pos, nq, pos[nq, 0], pos[nq, 1], pos[nq, 2], jac)
 
 
-@_jit
 def potential(q, slider, params, weight, force, tension, grad):
     """Potential energy (N·mm), its gradient (8,) and the tensions (12,) at pose q."""
     arr = ArmArrays(*params)
@@ -246,7 +232,6 @@ def potential(q, slider, params, weight, force, tension, grad):
     return _potential(q, slider, arr, weight, force, rot, pos, lengths, jac, tension, grad)
 
 
-@_jit
 def potential_hessian(q, slider, params, weight, force, step, tension, grad, hess):
     """Like :func:`potential`, plus the Hessian (8, 8) in N·mm/rad² by central differences of
     the analytic gradient with a step of ``step`` rad (symmetrized)."""
@@ -270,7 +255,6 @@ def potential_hessian(q, slider, params, weight, force, step, tension, grad, hes
     return _potential(q, slider, arr, weight, force, rot, pos, lengths, jac, tension, grad)
 
 
-@_jit
 def mass_matrix(q, params, end_mass, mass):
     """Joint-space mass matrix (8, 8) in kg·mm² at pose q, with ``end_mass`` kg at the end."""
     arr = ArmArrays(*params)
@@ -280,7 +264,6 @@ def mass_matrix(q, params, end_mass, mass):
     _mass_matrix(rot, pos, arr, end_mass, mass)
 
 
-@_jit
 def simulate(state, currents, params, load, dt, substeps, record, out):
     """Advance the arm and its motors by len(currents) control periods of dt seconds.
 
@@ -291,14 +274,16 @@ def simulate(state, currents, params, load, dt, substeps, record, out):
 
     * links: (M + h·D) q̇⁺ = M q̇ − h·∂V/∂q (damping implicit), q⁺ = q + h·q̇⁺ (velocity-product
       terms neglected);
-    * motors: J ω̇ = K_t·i − b·ω − τ_c·sign(ω) − s_c·T·l_s/(2π), viscous friction implicit and
-      Coulomb friction as a bounded impulse (a motor sticks while it cannot overcome it);
+    * motors: J ω̇ = K_t·i − b·ω − (τ_c + μ·r_s·T)·sign(ω) − s_c·T·l_s/(2π), viscous friction
+      implicit, Coulomb friction (the gearbox's τ_c plus the screw thread's μ·r_s·T, in
+      proportion to the tension) as a bounded impulse: a motor sticks while the drive and the
+      cable's pull together cannot overcome it, so the self-locking screw holds at zero current;
     * sliders X = s_c·θ·l_s/(2π) (Eq. 35), tensions from the cables' stretch.
 
     Writes [q | X | T] after each period into the rows of ``record`` (n, 8 + 12 + 12) and
     [T (12) | end point (3) | last clamped currents (12)] of the final state into ``out``.
-    Returns −1, or, without touching anything, the flat index of the first current that is
-    not finite.
+    Returns −1; or, without touching anything, the flat index of the first current that is
+    not finite; or −2 − n if the state stopped being finite in period n (the caller restores it).
     """
     arr = ArmArrays(*params)
     nq, nc = arr.dh_a.shape[0], arr.cable_module.shape[0]
@@ -338,7 +323,8 @@ def simulate(state, currents, params, load, dt, substeps, record, out):
                 applied[c] = current
                 torque = arr.torque_constant * current - arr.direction[c] * tension[c] * to_nm
                 free = (inertia * omega[c] + h * torque) / (inertia + h * viscous)
-                stick = h * arr.coulomb_friction / (inertia + h * viscous)
+                holding = arr.coulomb_friction + arr.screw_friction_per_n * tension[c]
+                stick = h * holding / (inertia + h * viscous)
                 if abs(free) <= stick:
                     omega[c] = 0.0
                 else:
@@ -346,7 +332,13 @@ def simulate(state, currents, params, load, dt, substeps, record, out):
                 theta[c] += h * omega[c]
         for c in range(nc):
             slider[c] = arr.direction[c] * theta[c] * to_mm
-        _potential(q, slider, arr, weight, force, rot, pos, lengths, jac, tension, grad)
+        check = _potential(q, slider, arr, weight, force, rot, pos, lengths, jac, tension, grad)
+        for i in range(nq):
+            check += qd[i]
+        for c in range(nc):
+            check += omega[c]
+        if not math.isfinite(check):
+            return -2 - n
         for i in range(nq):
             record[n, i] = q[i]
         for c in range(nc):

@@ -9,6 +9,7 @@ import math
 import numpy as np
 
 from cdmtool.errors import InputError
+from cdmtool.model import engine
 from cdmtool.model.parameters import LINK_TO_DH, N_JOINTS, N_MODULES, ArmParameters
 from cdmtool.params import check_finite
 
@@ -52,12 +53,11 @@ def forward_kinematics(q: object, arm: ArmParameters) -> np.ndarray:
     Frame 2u's origin is the end of link u (the centre of universal joint u + 1, frame 8's
     is the end point). Accepts any finite angles (equilibria may lie outside the limits).
     """
-    from cdmtool.model import kernels  # numba loads only when the model is used
-
     qs = as_joints(q, batch=True)
     rows = qs.reshape(-1, N_JOINTS)
     out = np.empty((rows.shape[0], N_JOINTS + 1, 4, 4))
-    kernels.dh_frames_batch(np.ascontiguousarray(rows), arm.kernel_arrays, out)
+    engine.kernels().dh_frames_batch(np.ascontiguousarray(rows), arm.kernel_arrays, out)
+    engine.check_finite_result("D-H frame", out)
     return out.reshape(qs.shape[:-1] + (N_JOINTS + 1, 4, 4))
 
 

@@ -82,15 +82,29 @@ class MotorParameters:
     viscous_friction: float = param(0.034, "N·m·s/rad", "viscous friction at the gearbox output, "
                                     "lumping back-EMF and damping; 10 A then gives the 500 rpm "
                                     "no-load output speed (assumed)", minimum=0.0)
-    coulomb_friction: float = param(0.03, "N·m", "Coulomb friction of gearbox + lead screw at the "
-                                    "output; larger than a cable's reflected load "
-                                    "(T·lead/2π = 3.2 mN·m at 20 N), so the self-locking screw "
-                                    "holds a cable at zero current (assumed)", minimum=0.0)
+    coulomb_friction: float = param(0.03, "N·m", "load-independent Coulomb friction at the "
+                                    "output: the gearbox and the screw's bearings (assumed); the "
+                                    "screw's thread adds screw_friction·screw_radius·T",
+                                    minimum=0.0)
+    screw_friction: float = positive(0.15, "", "friction coefficient μ of the lead screw's thread "
+                                     "(assumed: steel screw in a lubricated bronze nut, μ = "
+                                     "0.1–0.2). The thread's friction torque μ·r_s·T grows with the "
+                                     "cable's tension T, and exceeds the tension's back-driving "
+                                     "torque T·l_s/2π when μ > tan λ = l_s/(2π·r_s): the screw "
+                                     "self-locks, so zero current holds any tension (required)")
+    screw_radius: float = positive(2.7, "mm", "mean (pitch) radius r_s of the lead screw's thread "
+                                   "(assumed: an M6×1 single-start screw, pitch diameter 5.35 mm, "
+                                   "which gives the 1 mm lead)")
     max_current: float = positive(10.0, "A", "largest current the C610 accepts (DJI C610 user "
                                   "guide: −10000…10000 = −10…10 A); commands are clamped to it")
 
     def __post_init__(self) -> None:
         check_params(self, "arm.motor.")
+        lead_angle = self.lead / (2.0 * math.pi * self.screw_radius)
+        if self.screw_friction <= lead_angle:
+            raise InputError(f"arm.motor.screw_friction {self.screw_friction:g} does not lock the "
+                             f"screw: a self-locking screw needs μ > tan λ = lead/(2π·screw_radius)"
+                             f" = {lead_angle:.3g}")
         for i, s in enumerate(self.direction):
             if s not in (-1.0, 1.0):
                 raise InputError(f"arm.motor.direction[{i}] (cable {i + 1:02d}) must be +1 or −1 "
@@ -296,7 +310,8 @@ class ArmArrays(NamedTuple):
     torque_constant: float      # N·m/A at the output
     output_inertia: float       # kg·m², rotor inertia reflected to the output
     viscous_friction: float     # N·m·s/rad at the output
-    coulomb_friction: float     # N·m at the output
+    coulomb_friction: float     # N·m at the output, load-independent
+    screw_friction_per_n: float  # N·m at the output per N of tension: μ·r_s (m)
     max_current: float          # A
 
 
@@ -326,5 +341,6 @@ def _pack(arm: ArmParameters) -> ArmArrays:
         torque_constant=float(m.torque_constant),
         output_inertia=float(m.rotor_inertia * m.gear_ratio ** 2),
         viscous_friction=float(m.viscous_friction), coulomb_friction=float(m.coulomb_friction),
+        screw_friction_per_n=float(m.screw_friction * m.screw_radius * 1e-3),
         max_current=float(m.max_current),
     )

@@ -31,7 +31,7 @@ import math
 import numpy as np
 
 from cdmtool.errors import InputError, ModelError
-from cdmtool.model import kernels
+from cdmtool.model import engine
 from cdmtool.model.cables import as_cable_values
 from cdmtool.model.ik import as_point
 from cdmtool.model.kinematics import as_joints
@@ -100,9 +100,10 @@ def end_force(load_g: float = 0.0, gravity: float = 9.81, end_force_n: object = 
 
 
 class Potential:
-    """V, ∂V/∂q and ∂²V/∂q² of one loading, through the compiled kernels."""
+    """V, ∂V/∂q and ∂²V/∂q² of one loading, through the kernels (:mod:`~cdmtool.model.engine`)."""
 
     def __init__(self, arm: ArmParameters, slider: np.ndarray, force: np.ndarray, gravity: float):
+        self.kernels = engine.kernels()
         self.arrays = arm.kernel_arrays
         self.slider = np.ascontiguousarray(slider, dtype=float)
         self.weight = np.asarray(arm.link_masses, dtype=float) * gravity
@@ -112,14 +113,17 @@ class Potential:
     def value(self, q: np.ndarray) -> tuple[float, np.ndarray]:
         """V (N·mm) and ∂V/∂q (N·mm/rad); leaves the tensions at q in ``tension``."""
         grad = np.empty(N_JOINTS)
-        energy = kernels.potential(q, self.slider, self.arrays, self.weight, self.force,
-                                   self.tension, grad)
+        energy = self.kernels.potential(q, self.slider, self.arrays, self.weight, self.force,
+                                        self.tension, grad)
+        engine.check_finite_result("potential energy or joint torque", energy, grad)
         return energy, grad
 
     def with_hessian(self, q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         grad, hess = np.empty(N_JOINTS), np.empty((N_JOINTS, N_JOINTS))
-        energy = kernels.potential_hessian(q, self.slider, self.arrays, self.weight, self.force,
-                                           _HESSIAN_STEP, self.tension, grad, hess)
+        energy = self.kernels.potential_hessian(q, self.slider, self.arrays, self.weight,
+                                                self.force, _HESSIAN_STEP, self.tension, grad,
+                                                hess)
+        engine.check_finite_result("potential energy or joint stiffness", energy, grad, hess)
         return energy, grad, hess
 
 
@@ -218,8 +222,7 @@ def _result(arm: ArmParameters, q: np.ndarray, v: Potential, energy: float, hess
             residual: float, converged: bool, iterations: int) -> StaticResult:
     v.value(q)  # leaves the tensions at q itself
     tensions = v.tension.copy()
-    point, jac = np.empty(3), np.empty((3, N_JOINTS))
-    kernels.end_point_jacobian(q, arm.kernel_arrays, point, jac)
+    point, jac = _end_point_and_jacobian(q, arm)
     outside = tuple(int(j) + 1 for j in np.flatnonzero(np.abs(q) > arm.joint_limits))
     warnings = [f"joint {j} rests at {math.degrees(q[j - 1]):.4g}°, outside its limits "
                 f"±{arm.joint_limits_deg[j - 1]:g}°" for j in outside]
@@ -240,12 +243,16 @@ def _result(arm: ArmParameters, q: np.ndarray, v: Potential, energy: float, hess
                         iterations, hess, float(energy), outside, tuple(warnings))
 
 
+def _end_point_and_jacobian(q: np.ndarray, arm: ArmParameters) -> tuple[np.ndarray, np.ndarray]:
+    point, jac = np.empty(3), np.empty((3, N_JOINTS))
+    engine.kernels().end_point_jacobian(np.ascontiguousarray(q), arm.kernel_arrays, point, jac)
+    engine.check_finite_result("end point or Jacobian", point, jac)
+    return point, jac
+
+
 def end_jacobian(q: object, arm: ArmParameters) -> np.ndarray:
     """∂p/∂q of the end point (mm/rad), (3, 8)."""
-    point, jac = np.empty(3), np.empty((3, N_JOINTS))
-    kernels.end_point_jacobian(np.ascontiguousarray(as_joints(q)), arm.kernel_arrays, point,
-                               jac)
-    return jac
+    return _end_point_and_jacobian(as_joints(q), arm)[1]
 
 
 def cartesian_compliance(result: StaticResult, arm: ArmParameters) -> np.ndarray:
@@ -280,15 +287,18 @@ class EndStiffness:
     deflection_mm: np.ndarray
     #: ΔD along the force (mm; positive: the end gives way)
     deflection_along_load_mm: float
-    #: |F| / ΔD along the force (N/mm) (Eq. 38)
-    stiffness_n_per_mm: float
+    #: |F| / ΔD along the force (N/mm) (Eq. 38); None if the end did not give way along the
+    #: force (ΔD·F ≤ 0: K is undefined there)
+    stiffness_n_per_mm: float | None
     #: C at the unloaded equilibrium (mm/N), (3, 3): predicts ΔD ≈ C·F for small loads
     compliance_mm_per_n: np.ndarray
 
     @property
-    def stiffness_n_per_m(self) -> float:
-        """Eq. 38 in the paper's unit (N/m). The paper took F = 1 N for 100 g."""
-        return 1000.0 * self.stiffness_n_per_mm
+    def stiffness_n_per_m(self) -> float | None:
+        """Eq. 38 in the paper's unit (N/m), or None (see ``stiffness_n_per_mm``). The paper
+        took F = 1 N for 100 g."""
+        k = self.stiffness_n_per_mm
+        return None if k is None else 1000.0 * k
 
     @property
     def linear_deflection_mm(self) -> np.ndarray:
@@ -303,6 +313,10 @@ def end_stiffness(arm: ArmParameters, slider_positions: object, load_g: float = 
 
     The load is ``load_g`` grams under ``gravity`` plus ``end_force_n`` (N); the links weigh
     in both equilibria. ΔD = loaded − unloaded end point, K = |F| / (ΔD·F/|F|).
+
+    A load too small to measure — its linear deflection |C·F| below 100× the resolution of
+    the equilibria (``_RESOLUTION_MARGIN``) — raises :class:`InputError`: ΔD would be rounding
+    noise, and K anything up to infinity.
     """
     force = end_force(load_g, gravity, end_force_n)
     magnitude = float(np.linalg.norm(force))
@@ -310,13 +324,34 @@ def end_stiffness(arm: ArmParameters, slider_positions: object, load_g: float = 
         raise InputError("the load must exert a force: give load_g > 0 (with gravity > 0) or an "
                          "end force")
     unloaded = static_equilibrium(arm, slider_positions, 0.0, gravity, None, q_start)
+    compliance = cartesian_compliance(unloaded, arm)
+    predicted = float(np.linalg.norm(compliance @ force))
+    resolution = _deflection_resolution(unloaded, arm)
+    if predicted < _RESOLUTION_MARGIN * resolution:
+        raise InputError(f"the load is too small to measure: its force {magnitude:.3g} N "
+                         f"deflects the end by about {predicted:.2g} mm, below "
+                         f"{_RESOLUTION_MARGIN:g}× the {resolution:.1g} mm to which the "
+                         f"equilibria are solved; give a larger load (≥ "
+                         f"{_RESOLUTION_MARGIN * resolution / predicted * magnitude:.2g} N)")
     loaded = static_equilibrium(arm, slider_positions, load_g, gravity, end_force_n,
                                 unloaded.joints)
     deflection = loaded.end_point - unloaded.end_point
     along = float(deflection @ force) / magnitude
-    stiffness = magnitude / along if along > 0 else math.inf
-    return EndStiffness(unloaded, loaded, force, deflection, along, stiffness,
-                        cartesian_compliance(unloaded, arm))
+    stiffness = magnitude / along if along > 0 else None
+    return EndStiffness(unloaded, loaded, force, deflection, along, stiffness, compliance)
+
+
+#: a deflection is measured only if it is this many times the equilibria's resolution
+_RESOLUTION_MARGIN = 100.0
+
+
+def _deflection_resolution(result: StaticResult, arm: ArmParameters,
+                           tolerance: float = 1e-6) -> float:
+    """How far (mm) the end point of an equilibrium solved to ``tolerance`` N·mm of joint
+    torque may be from the exact one: |J_p·K_q⁻¹|₂·tolerance·√8."""
+    jac = end_jacobian(result.joints, arm)
+    return float(np.linalg.norm(jac @ np.linalg.pinv(result.joint_stiffness), 2)
+                 * tolerance * math.sqrt(N_JOINTS))
 
 
 def calibrate_cable_rigidity(arm: ArmParameters, deflection_mm: float = 16.81,

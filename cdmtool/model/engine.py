@@ -1,0 +1,108 @@
+"""Which implementation of :mod:`cdmtool.model.kernels` runs: interpreted or compiled.
+
+The kernels are written once, as plain Python over scalars and arrays. Run by the interpreter
+they cost no start-up at all and are fast enough for single-shot work (a pose's frames in
+~0.1 ms, a static equilibrium in ~0.1 s); compiled by numba the same code runs ~100× faster,
+which the 1 kHz dynamics (≤ 20 µs a step) and long batches need, but loading numba and its
+cache costs ~0.7 s a process (and compiling, on a fresh checkout, several seconds: ``make``
+warms the cache after installing, see :func:`warm_up`).
+
+:func:`kernels` answers the compiled kernels once this process has them, else the interpreted
+ones; :func:`compiled` compiles (or loads from the on-disk cache) on first use. Both give the
+same numbers to rounding (tests/test_model_engine.py). :func:`check_finite_result` turns a
+non-finite kernel result (e.g. from extreme parameters) into a :class:`ModelError`.
+"""
+
+from __future__ import annotations
+
+import functools
+import types
+from typing import Any
+
+import numpy as np
+
+from cdmtool.errors import ModelError
+from cdmtool.model import kernels as _source
+
+_compiled: types.SimpleNamespace | None = None
+_interpreted: types.SimpleNamespace | None = None
+
+
+def _kernel_names() -> list[str]:
+    return [name for name, f in vars(_source).items()
+            if isinstance(f, types.FunctionType) and f.__module__ == _source.__name__]
+
+
+def compiled() -> types.SimpleNamespace:
+    """The kernels compiled by numba (cached next to kernels.py); loads numba on first use."""
+    global _compiled
+    if _compiled is None:
+        import numba
+
+        # each kernel re-bound to a namespace in which its callees are the compiled ones, so
+        # that nopython code calls nopython code; the code objects (and so numba's cache
+        # entries, keyed on kernels.py) are the source's own
+        namespace: dict[str, Any] = dict(vars(_source))
+        names = _kernel_names()
+        for name in names:
+            f = getattr(_source, name)
+            clone = types.FunctionType(f.__code__, namespace, name, f.__defaults__, f.__closure__)
+            clone.__qualname__, clone.__doc__ = f.__qualname__, f.__doc__
+            namespace[name] = numba.njit(cache=True, nogil=True)(clone)
+        _compiled = types.SimpleNamespace(**{name: namespace[name] for name in names})
+    return _compiled
+
+
+def _quiet(f: Any) -> Any:
+    """``f`` with numpy's floating-point warnings off: an overflow in the interpreted kernels
+    shows as a non-finite result (:func:`check_finite_result`), as in the compiled ones."""
+    @functools.wraps(f)
+    def call(*args: Any) -> Any:
+        with np.errstate(all="ignore"):
+            return f(*args)
+    return call
+
+
+def interpreted() -> types.SimpleNamespace:
+    """The kernels run by the interpreter (no numba)."""
+    global _interpreted
+    if _interpreted is None:
+        _interpreted = types.SimpleNamespace(**{name: _quiet(getattr(_source, name))
+                                                for name in _kernel_names()})
+    return _interpreted
+
+
+def kernels() -> Any:
+    """The compiled kernels if this process has loaded them, else the interpreted ones."""
+    return interpreted() if _compiled is None else _compiled
+
+
+def check_finite_result(what: str, *arrays: Any) -> None:
+    """Raise :class:`ModelError` if any value of ``arrays`` (a kernel's result) is not finite."""
+    for a in arrays:
+        if not np.all(np.isfinite(a)):
+            raise ModelError(f"the arm model gave a non-finite {what}: the [arm] parameters "
+                             f"(or the values given) are beyond what it can compute")
+
+
+def warm_up() -> None:
+    """Compile every entry point of the kernels with the types the model calls them with, so
+    that numba's on-disk cache is complete (``make`` runs this after installing)."""
+    from cdmtool.model.dynamics import ArmDynamics
+    from cdmtool.model.parameters import N_CABLES, N_JOINTS, ArmParameters
+
+    k = compiled()
+    arm = ArmParameters()
+    p = arm.kernel_arrays
+    q = np.zeros(N_JOINTS)
+    k.dh_frames_batch(np.zeros((1, N_JOINTS)), p, np.empty((1, N_JOINTS + 1, 4, 4)))
+    k.cables_batch(np.zeros((1, N_JOINTS)), p, np.empty((1, N_CABLES)),
+                   np.empty((1, N_CABLES, N_JOINTS)))
+    k.end_point_jacobian(q, p, np.empty(3), np.empty((3, N_JOINTS)))
+    weight, force = np.zeros(len(arm.link_masses)), np.zeros(3)
+    k.potential(q, np.zeros(N_CABLES), p, weight, force, np.empty(N_CABLES), np.empty(N_JOINTS))
+    ArmDynamics(arm).run(np.zeros((2, N_CABLES)))  # potential_hessian, mass_matrix, simulate
+
+
+if __name__ == "__main__":
+    warm_up()

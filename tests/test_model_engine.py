@@ -1,0 +1,52 @@
+"""The kernels' two back-ends: the interpreter and numba run the same source to the same numbers."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from strategies import ARM, joint_poses
+
+from cdmtool.errors import ModelError
+from cdmtool.model import engine
+
+PY, JIT = engine.interpreted(), engine.compiled()
+P = ARM.kernel_arrays
+
+
+@settings(max_examples=25)
+@given(joint_poses(1.2), st.lists(st.floats(-20.0, 20.0), min_size=12, max_size=12))
+def test_interpreted_and_compiled_kernels_agree(q, sliders):
+    x = np.asarray(sliders)
+    weight, force = np.asarray(ARM.link_masses) * 9.81, np.array([0.3, -0.2, -0.981])
+    results = []
+    for k in (PY, JIT):
+        frames = np.empty((1, 9, 4, 4))
+        k.dh_frames_batch(q[None], P, frames)
+        lengths, jac = np.empty((1, 12)), np.empty((1, 12, 8))
+        k.cables_batch(q[None], P, lengths, jac)
+        tension, grad, hess = np.empty(12), np.empty(8), np.empty((8, 8))
+        energy = k.potential_hessian(q, x, P, weight, force, 1e-6, tension, grad, hess)
+        mass = np.empty((8, 8))
+        k.mass_matrix(q, P, 0.1, mass)
+        results.append((frames, lengths, jac, energy, tension, grad, hess, mass))
+    for a, b in zip(*results):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
+
+
+def test_the_single_shot_commands_load_no_numba():
+    code = ("import sys; from cdmtool.cli.main import cli\n"
+            "for args in (['sim', 'fk', '--joints'] + ['0'] * 8, ['sim', 'statics', '--json'],\n"
+            "             ['sim', 'ik', '--target', '380', '0', '60']):\n"
+            "    try: cli.main(args, standalone_mode=False)\n"
+            "    except SystemExit: pass\n"
+            "assert 'numba' not in sys.modules, 'numba was loaded'\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+
+
+def test_a_non_finite_kernel_result_is_a_model_error():
+    with pytest.raises(ModelError, match="non-finite cable tension"):
+        engine.check_finite_result("cable tension", np.array([1.0, np.nan]))
+    engine.check_finite_result("cable tension", np.ones(3), 2.0)
