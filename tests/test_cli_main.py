@@ -6,6 +6,7 @@ import sys
 import tomllib
 from pathlib import Path
 
+import pytest
 from click.testing import CliRunner
 
 import cdmtool
@@ -85,3 +86,55 @@ def test_planning_without_outputs_loads_no_heavy_module():
             "print(sorted({'numba', 'matplotlib', 'pandas', 'scipy.optimize'} & set(sys.modules)))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_a_group_alone_prints_its_help_not_an_error():
+    for args in ([], ["plan"], ["config"], ["sim"]):
+        r = run(*args)
+        assert r.exit_code == 2, args
+        assert "error:" not in r.stderr and r.stderr.startswith("Usage: ")
+        assert "Commands:" in r.stderr
+
+
+def test_a_config_path_that_is_a_directory_or_empty_is_a_config_error(tmp_path):
+    for path, message in ((tmp_path, "Is a directory"), ("", "the config path is empty")):
+        r = run("--config", path, "config", "show")
+        assert r.exit_code == 4, r.output
+        assert r.stderr.startswith("error: ") and message in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_wrong_type_in_the_config_reads_as_english(tmp_path):
+    config = tmp_path / "c.toml"
+    config.write_text("[arm.motor]\nencoder_counts = 8192.5\n")
+    r = run("--config", config, "config", "show")
+    assert r.exit_code == 4 and "arm.motor.encoder_counts must be an integer (got 8192.5)" in r.stderr
+
+
+CLOSED_PIPE = """
+import os, sys
+from cdmtool.cli.main import cli
+r, w = os.pipe()
+os.close(r)                      # the reader is gone before anything is written
+os.dup2(w, 1)
+sys.stdout = os.fdopen(1, "w")
+cli.main(sys.argv[1:], prog_name="cdmtool")
+"""
+
+
+@pytest.mark.parametrize("args", [["config", "show"], ["plan", "move", "-d", "1,2,3", "--json"],
+                                  ["--help"]])
+def test_a_closed_pipe_is_not_an_error(args):
+    """`cdmtool … | head -1`: exit 0 and nothing on stderr, however early the reader leaves."""
+    out = subprocess.run([sys.executable, "-c", CLOSED_PIPE, *args], capture_output=True,
+                         text=True)
+    assert (out.returncode, out.stderr) == (0, "")
+
+
+def test_head_of_config_show_exits_0():
+    for _ in range(5):
+        out = subprocess.run(f"{sys.executable} -m cdmtool config show | head -1; "
+                             "exit ${PIPESTATUS[0]}", shell=True, executable="/bin/bash",
+                             capture_output=True, text=True)
+        assert out.returncode == 0 and out.stderr == ""
+        assert out.stdout.startswith("# cdmtool configuration")

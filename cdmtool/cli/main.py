@@ -6,8 +6,13 @@ its class (cdmtool.errors.EXIT_CODES, listed in the README); ``--debug`` shows t
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import importlib
+import os
 import sys
+import traceback
+from collections.abc import Iterator
 from typing import Any
 
 import click
@@ -32,8 +37,30 @@ Examples:
 Exit codes: 0 ok, 2 usage, 3 invalid input, 4 config, 5 file, 6 model, 130 interrupted."""
 
 
+#: the group's own options, which go before the subcommand
+GLOBAL_OPTIONS = ("--config", "--debug", "--version")
+
+
+class _ClosedPipe(Exception):
+    """stdout was closed by its reader (``| head``); carried past click's own EPIPE handling,
+    which would exit 1."""
+
+
+@contextlib.contextmanager
+def _closed_pipe_carried() -> Iterator[None]:
+    try:
+        yield
+    except OSError as e:
+        if isinstance(e, BrokenPipeError) or e.errno == errno.EPIPE:
+            raise _ClosedPipe from e
+        raise
+
+
 class CdmGroup(click.Group):
     """A group that loads its subcommands lazily and turns user errors into one line."""
+
+    #: whether --debug was given (set while parsing the group's options)
+    debug = False
 
     def list_commands(self, ctx: click.Context) -> list[str]:
         return sorted(set(super().list_commands(ctx)) | set(SUBCOMMANDS))
@@ -44,51 +71,83 @@ class CdmGroup(click.Group):
             return getattr(importlib.import_module(module), attr)
         return super().get_command(ctx, name)
 
+    def make_context(self, *args: Any, **kwargs: Any) -> click.Context:
+        with _closed_pipe_carried():  # --help and --version print while parsing
+            return super().make_context(*args, **kwargs)
+
+    def invoke(self, ctx: click.Context) -> Any:
+        with _closed_pipe_carried():
+            rv = super().invoke(ctx)
+            sys.stdout.flush()  # a closed pipe shows here, not at the interpreter's exit
+            return rv
+
     def main(self, args: Any = None, prog_name: str | None = None, complete_var: str | None = None,
              standalone_mode: bool = True, **extra: Any) -> Any:
         args = list(sys.argv[1:] if args is None else args)
-        debug = "--debug" in args[: args.index("--")] if "--" in args else "--debug" in args
+        CdmGroup.debug = False
         try:
             rv = super().main(args=args, prog_name=prog_name or "cdmtool",
                               complete_var=complete_var, standalone_mode=False, **extra)
         except CdmError as e:
-            if debug:
-                raise
-            _fail(str(e), e.exit_code)
+            from cdmtool.io.config import full_config_keys
+
+            _fail(full_config_keys(str(e)), e.exit_code)
+        except click.exceptions.NoArgsIsHelpError as e:
+            # `cdmtool plan` alone: its help, as click prints it, not as an error message
+            click.echo(e.ctx.get_help(), err=True)
+            sys.exit(e.exit_code)
         except click.UsageError as e:
-            if debug:
-                raise
             if e.ctx is not None:
                 click.echo(e.ctx.get_usage(), err=True)
                 click.echo(f"Try '{e.ctx.command_path} --help' for help.", err=True)
-            _fail(e.format_message(), e.exit_code)
+            hint = _global_option_hint(e)
+            _fail(e.format_message().rstrip(".") + hint if hint else e.format_message(),
+                  e.exit_code)
         except click.ClickException as e:
-            if debug:
-                raise
             _fail(e.format_message(), e.exit_code)
         except (KeyboardInterrupt, click.exceptions.Abort):
             _fail("interrupted", 130)
-        except BrokenPipeError:
-            # stdout closed early (e.g. `| head`): not an error of ours
-            sys.stderr.close()
+        except _ClosedPipe:
+            # stdout closed early (e.g. `| head`): not an error; later writes go nowhere
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
             sys.exit(0)
         if not standalone_mode:
             return rv
         sys.exit(rv if isinstance(rv, int) else 0)
 
 
+def _global_option_hint(error: click.UsageError) -> str:
+    """Where a global option given after the subcommand belongs."""
+    name = getattr(error, "option_name", None)
+    if not isinstance(error, click.NoSuchOption) or name not in GLOBAL_OPTIONS:
+        return ""
+    where = error.ctx.command_path.split(" ", 1)[1:] if error.ctx is not None else []
+    return f" ({name} goes before the command: cdmtool {' '.join([name, *where])} …)"
+
+
 def _fail(message: str, code: int) -> None:
+    """One line ``error: …`` and the exit code of its class; with --debug the traceback of the
+    error first (the exit code is the same with or without it)."""
+    if CdmGroup.debug:
+        traceback.print_exc()
     click.echo(f"error: {message}", err=True)
     sys.exit(code)
 
 
+def _set_debug(ctx: click.Context, param: click.Parameter, value: bool) -> bool:
+    CdmGroup.debug = bool(value)
+    return value
+
+
 @click.group(cls=CdmGroup, epilog=EPILOG, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "--version", prog_name="cdmtool")
-@click.option("--config", "config_path", type=click.Path(dir_okay=False), metavar="FILE",
+@click.option("--config", "config_path", type=click.Path(), metavar="FILE",
               envvar="CDMTOOL_CONFIG",
               help="TOML file overriding the built-in defaults (the lab's prototype); "
                    "see `cdmtool config show`. Also $CDMTOOL_CONFIG.")
-@click.option("--debug", is_flag=True, help="Show the full traceback of an error.")
+@click.option("--debug", is_flag=True, is_eager=True, callback=_set_debug,
+              help="Show the full traceback of an error (the exit code stays the same).")
 @click.pass_context
 def cli(ctx: click.Context, config_path: str | None, debug: bool) -> None:
     """Plan, stream, simulate and analyze the drive-cable motions of a variable-stiffness

@@ -11,13 +11,14 @@ import difflib
 import inspect
 import json
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Any
 
 from cdmtool.errors import ConfigError, FileError, InputError
 from cdmtool.model.parameters import ArmParameters
-from cdmtool.params import check_params, param, positive, spec_of
+from cdmtool.params import check_params, iter_params, param, positive, spec_of
 from cdmtool.planning.baselines import JacobianSettings
 from cdmtool.planning.limits import MoveLimits
 from cdmtool.planning.sync import SYNC_MODES
@@ -69,8 +70,9 @@ def _coerce(name: str, value: Any, default: Any, error: type[Exception]) -> Any:
             item = default[0] if default else 0.0
             return tuple(_coerce(f"{name}[{i}]", x, item, error) for i, x in enumerate(value))
     kind = type(default).__name__ if not isinstance(default, tuple) else "list"
-    kind = {"float": "number", "int": "integer", "str": "string", "bool": "boolean"}.get(kind, kind)
-    raise error(f"{name} must be a {kind} (got {value!r})")
+    kind = {"float": "a number", "int": "an integer", "str": "a string", "bool": "a boolean",
+            "list": "a list"}.get(kind, f"a {kind}")
+    raise error(f"{name} must be {kind} (got {value!r})")
 
 
 def build(cls: type, data: dict[str, Any], prefix: str = "", error: type[Exception] = ConfigError,
@@ -106,11 +108,28 @@ def load_config(path: str | Path | None) -> Config:
     """The built-in defaults, updated by the TOML file at ``path`` (if any)."""
     if path is None:
         return Config()
+    if not str(path).strip():
+        raise ConfigError("the config path is empty (give a TOML file, or leave out --config)")
     data = read_toml(path, "config", unreadable=ConfigError, malformed=ConfigError)
     try:
         return build(Config, data)
     except ConfigError as e:
         raise ConfigError(f"config {path}: {e}") from None
+
+
+def full_config_keys(message: str) -> str:
+    """``message`` with each partial dotted key of the config (``jacobian.max_duration``, as the
+    planner names its settings) spelt as a config file needs it
+    (``planner.jacobian.max_duration``)."""
+    full = {}
+    for key, _, _ in iter_params(Config()):
+        parts = key.split(".")
+        for i in range(1, len(parts) - 1):
+            full.setdefault(".".join(parts[i:]), key)
+    pattern = re.compile(r"(?<![\w.])(" + "|".join(map(re.escape, sorted(full, key=len,
+                                                                          reverse=True)))
+                         + r")(?!\w|\.\w)")
+    return pattern.sub(lambda m: full[m.group(1)], message)
 
 
 def _toml_value(value: Any) -> str:
