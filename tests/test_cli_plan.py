@@ -4,12 +4,17 @@ import csv
 import json
 from pathlib import Path
 
+import click
 import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cdmtool.cli.main import cli
+from cdmtool.cli.options import FloatList, NameList
+from cdmtool.planning.methods import METHODS
 
 FILES = Path(__file__).parent / "files"
 PROFILES = Path(__file__).parent.parent / "profiles"
@@ -126,12 +131,12 @@ def test_vibration_suppression_reports_its_cost():
     (["-d", "10", "--rate", "0"], 3, "error: --rate must be > 0 Hz"),
     (["-d", "10", "--rate", "4"], 3, "too low for the limits"),
     (["-d", "10", "--suppress-hz", "-1"], 3, "error: --suppress-hz must be"),
-    (["-d", "1,x"], 2, "is not a comma-separated list of numbers"),
+    (["-d", "1,x"], 2, "field 2 of '1,x', 'x', is not a number"),
     (["-d", "1", "--compare", "magic"], 2, "'magic' is not one of"),
     (["-d", "1", "--vmx", "1"], 2, "No such option"),
     ([], 3, "give the cable displacements"),
     (["-d", "1", "-o", "profile.txt"], 3, "must end in .csv"),
-    (["-d", "1", "--plot", "figure.xyz"], 3, "cannot draw figure.xyz"),
+    (["-d", "1", "--plot", "figure.xyz"], 3, "figure.xyz"),
 ])
 def test_bad_input_is_one_line_and_an_exit_code(args, code, message):
     r = run("plan", "move", *args)
@@ -159,12 +164,25 @@ def test_a_failed_run_loses_nothing_already_written(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["move.csv", "move.json"]
 
 
-def test_debug_shows_the_traceback():
-    r = run("--debug", "plan", "move", "-d", "10", "--vmax", "0")
-    assert r.exit_code != 0
-    from cdmtool.errors import InputError
+@pytest.mark.parametrize("args,code", [
+    (["plan", "move", "-d", "10", "--vmax", "0"], 3),
+    (["plan", "move", "-d", "x"], 2),
+    (["--config", FILES / "config" / "bad_value.toml", "plan", "move", "-d", "1"], 4),
+    (["plan", "move", "-d", "1", "--compare", "magic"], 2),
+])
+def test_debug_shows_the_traceback_and_keeps_the_exit_code(args, code):
+    plain, debug = run(*args), run("--debug", *args)
+    assert plain.exit_code == debug.exit_code == code
+    assert "Traceback" not in plain.stderr and "Traceback" in debug.stderr
+    assert debug.stderr.strip().splitlines()[-1] == plain.stderr.strip().splitlines()[-1]
 
-    assert isinstance(r.exception, InputError) and "--vmax" in str(r.exception)
+
+def test_debug_after_the_command_is_a_usage_error_saying_where_it_goes():
+    r = run("plan", "move", "--debug", "-d", "1")
+    assert r.exit_code == 2 and "Traceback" not in r.output
+    assert r.stderr.strip().splitlines()[-1] == (
+        "error: No such option '--debug' (--debug goes before the command: "
+        "cdmtool --debug plan move …)")
 
 
 def test_batch_writes_one_profile_per_move_and_a_summary(tmp_path):
@@ -235,3 +253,202 @@ def test_batch_of_poses_reports_them(tmp_path):
     assert moves[0]["pose"]["to_joints_deg"] == pytest.approx([0, 20, 0, 0, 0, 15, 0, 0])
     assert moves[1]["pose"]["target_mm"] == [380.0, 0.0, 60.0]
     assert all(len(m["cables"]) == 12 for m in moves)
+
+
+# --- lists on the command line: numbers (or names) separated by commas, nothing else ---------
+
+@pytest.mark.parametrize("text,message", [
+    ("1 2", "'1 2' is not a number"),
+    ("1 0,-3 .5", "field 1 of '1 0,-3 .5', '1 0', is not a number"),
+    ("1,,2", "field 2 of '1,,2' is empty"),
+    (",5", "field 1 of ',5' is empty"),
+    ("5,", "field 2 of '5,' is empty"),
+    ("", "field 1 of '' is empty"),
+    ("1_0", "'1_0' is not a number"),
+    ("0x10", "'0x10' is not a number"),
+])
+def test_displacements_are_parsed_strictly(text, message):
+    r = run("plan", "move", "-d", text)
+    assert r.exit_code == 2, r.output
+    assert message in r.stderr.strip().splitlines()[-1]
+
+
+def test_spaces_around_the_numbers_are_allowed():
+    out = json.loads(run("plan", "move", "-d", " 1 , -3.5 ", "-d", "2e0", "--json").stdout)
+    assert [c["displacement_mm"] for c in out["cables"]] == [1.0, -3.5, 2.0]
+
+
+FIELD_TEXT = st.text(alphabet="0123456789.,-+eE _\tx", max_size=16)
+
+
+@settings(max_examples=300, deadline=None)
+@given(FIELD_TEXT)
+def test_a_number_list_fails_or_gives_exactly_the_numbers_typed(text):
+    try:
+        numbers = FloatList().convert(text, None, None)
+    except click.BadParameter:
+        return
+    fields = [f.strip() for f in text.split(",")]
+    assert len(numbers) == len(fields)
+    for x, field in zip(numbers, fields):
+        assert field and not any(c in field for c in " \t_") and x == float(field)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=1, max_size=12),
+       st.lists(st.sampled_from(["", " ", "  ", "\t"]), min_size=2, max_size=2))
+def test_typed_numbers_come_back_exactly(values, pad):
+    text = ",".join(f"{pad[0]}{x!r}{pad[1]}" for x in values)
+    assert FloatList().convert(text, None, None) == tuple(values)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.text(alphabet="rugkijacobnv ,_-", max_size=24))
+def test_a_name_list_fails_or_gives_exactly_the_names_typed(text):
+    try:
+        names = NameList(METHODS).convert(text, None, None)
+    except click.BadParameter:
+        return
+    assert list(names) == [f.strip() for f in text.split(",")]
+    assert all(n in METHODS for n in names)
+
+
+@pytest.mark.parametrize("text,message", [
+    ("ruckig jacobian", "'ruckig jacobian' is not a name"),
+    ("ruckig,,jacobian", "field 2 of 'ruckig,,jacobian' is empty"),
+    ("", "field 1 of '' is empty"),
+])
+def test_method_lists_are_parsed_strictly(text, message):
+    r = run("plan", "move", "-d", "1", "--compare", text)
+    assert r.exit_code == 2 and message in r.stderr
+
+
+def test_repeated_compare_options_are_merged():
+    r = run("plan", "move", "-d", "1", "--compare", "ruckig", "--compare", " jacobian,ruckig ",
+            "--json")
+    assert r.exit_code == 0, r.output
+    assert list(json.loads(r.stdout)["comparison"]) == ["ruckig", "jacobian"]
+
+
+# --- the arm: 12 cables, each slider within its travel -------------------------------------------
+
+@pytest.mark.parametrize("args,message", [
+    (["-d", ",".join(["1"] * 13)], "13 values given, the arm has 12 cables"),
+    (["-d", ",".join(["1"] * 12), "-d", "1"], "13 values given, the arm has 12 cables"),
+    (["-d", ",".join(["1"] * 100)], "100 values given, the arm has 12 cables"),
+    (["-d", "0,0,26"], "displacement of cable 03 is 26 mm, beyond the slider travel ±25 mm"),
+    (["-d", "-100"], "displacement of cable 01 is -100 mm, beyond the slider travel"),
+    (["-d", "1e300"], "displacement of cable 01 is 1e+300 mm, beyond the slider travel"),
+    (["--to-joints", 0, 35, 35, 0, 0, 35, 35, 0], "displacement of cable 12 is"),
+])
+def test_moves_the_arm_cannot_make_are_refused(args, message):
+    r = run("plan", "move", *args)
+    assert r.exit_code == 3, r.output
+    assert r.stderr.strip() == r.stderr.strip().splitlines()[0]
+    assert message in r.stderr and "Traceback" not in r.output
+
+
+def test_the_travel_comes_from_the_config(tmp_path):
+    config = tmp_path / "arm.toml"
+    config.write_text("[arm]\nslider_travel = 40.0\n")
+    assert run("--config", config, "plan", "move", "-d", "30").exit_code == 0
+    assert "±25 mm" in run("plan", "move", "-d", "30").stderr
+
+
+# --- options that do not apply are refused, never ignored ----------------------------------------
+
+STRAIGHT = ["0"] * 8
+
+
+@pytest.mark.parametrize("args,message", [
+    (["-d", "10", "--map", "kinematic"], "--map applies to a move given as a pose"),
+    (["-d", "10", "--map", "static"], "--map applies to a move given as a pose"),
+    (["-d", "10", "--gravity", "3"], "--gravity applies to a move given as a pose"),
+    (["-d", "10", "--from-joints", *STRAIGHT], "--from-joints applies to a move given as a pose"),
+    (["--to-joints", 0, 10, 0, 0, 0, 0, 0, 0, "--map", "kinematic", "--gravity", "3"],
+     "--gravity applies to the static slider map only, not to --map kinematic"),
+    (["-d", "1", "--method", "ruckig", "--compare", "ruckig"],
+     "--compare lists ruckig, which is already the --method"),
+    (["-d", "1", "--compare", "convolution"],
+     "--compare lists convolution, which is already the --method"),
+    (["-d", "1", "--method", "jacobian", "--amax", "3"], "--amax does not apply to the jacobian"),
+    (["-d", "1", "--method", "jacobian", "--kj", "2"], "--kj does not apply to the jacobian"),
+    (["-d", "1,2", "--method", "jacobian", "--sync", "time"], "--sync does not apply"),
+    (["-d", "1", "--to-joints", *STRAIGHT], "give one of -d/--displacement, --to-joints"),
+    (["--from-joints", *STRAIGHT], "give the cable displacements"),
+])
+def test_options_that_do_not_apply_are_refused(args, message):
+    r = run("plan", "move", *args)
+    assert r.exit_code == 3, r.output
+    assert r.stderr.strip().startswith("error: ") and message in r.stderr
+
+
+def test_options_that_apply_to_a_compared_method_are_taken():
+    r = run("plan", "move", "-d", "1,2", "--method", "jacobian", "--compare", "ruckig",
+            "--sync", "time", "--amax", "10", "--json")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["comparison"]["ruckig"]["sync"] == "time"
+    r = run("plan", "move", "--to-joints", 0, 10, 0, 0, 0, 0, 0, 0, "--gravity", "10", "--json")
+    assert r.exit_code == 0, r.output
+
+
+def test_gravity_is_named_as_its_option():
+    r = run("plan", "move", "--to-joints", *STRAIGHT, "--gravity", "nan")
+    assert r.exit_code == 3 and r.stderr.startswith("error: --gravity must be finite")
+
+
+# --- job files can say everything the command line can -------------------------------------------
+
+def test_every_move_option_has_a_job_file_key():
+    from cdmtool.cli.plan import JOB_KEYS, OUTPUT_PARAMS, move
+    from cdmtool.io.jobs import MOVE_KEYS
+
+    params = {p.name for p in move.params}
+    assert params == set(JOB_KEYS) | set(OUTPUT_PARAMS), "a plan move option without a job key"
+    assert set(JOB_KEYS.values()) == set(MOVE_KEYS) - {"name"}
+
+
+def test_a_job_move_plans_what_the_same_options_plan(tmp_path):
+    """One move given both ways, with every job key that describes it, gives the same profile."""
+    job = tmp_path / "job.toml"
+    job.write_text('[[move]]\nname = "bend"\nto_joints_deg = [0, 10, 0, 0, 0, 5, 0, 0]\n'
+                   'from_joints_deg = [0, 2, 0, 0, 0, 0, 0, 0]\nslider_map = "static"\n'
+                   'gravity = 3.0\nv_max = 5.0\na_max = 18.0\nj_max = 150.0\nk_a = 1.5\n'
+                   'k_j = 1.2\nrate_hz = 500.0\nsync = "time"\nsuppress_hz = 4.0\n'
+                   'method = "convolution"\ncompare = ["ruckig"]\n')
+    r = run("plan", "batch", job, "-o", tmp_path / "out", "--json")
+    assert r.exit_code == 0, r.output
+    from_job = json.loads(r.stdout)["moves"][0]
+    r = run("plan", "move", "--to-joints", 0, 10, 0, 0, 0, 5, 0, 0, "--from-joints",
+            0, 2, 0, 0, 0, 0, 0, 0, "--map", "static", "--gravity", 3, "--vmax", 5, "--amax", 18,
+            "--jmax", 150, "--ka", 1.5, "--kj", 1.2, "--rate", 500, "--sync", "time",
+            "--suppress-hz", 4, "--method", "convolution", "--compare", "ruckig", "--json")
+    assert r.exit_code == 0, r.output
+    from_cli = json.loads(r.stdout)
+    for key in ("cables", "duration_s", "rate_hz", "sync", "suppression", "pose", "comparison"):
+        assert from_job[key] == from_cli[key], key
+    plain = json.loads(run("plan", "move", "--to-joints", 0, 10, 0, 0, 0, 5, 0, 0,
+                           "--from-joints", 0, 2, 0, 0, 0, 0, 0, 0, "--json").stdout)
+    assert plain["cables"][0]["displacement_mm"] != from_cli["cables"][0]["displacement_mm"]
+
+
+@pytest.mark.parametrize("names,message", [
+    (["summary"], "move 'summary' would write summary.csv, as the batch does"),
+    (["Summary"], "move 'Summary' would write Summary.csv, as the batch does"),
+    (["a", "A"], "move 'A' would write A.csv, as move 'a' does"),
+    (["same", "same"], "move name 'same' is used twice"),
+])
+def test_batch_move_names_that_collide_write_nothing(tmp_path, names, message):
+    job = tmp_path / "job.toml"
+    job.write_text("".join(f'[[move]]\nname = "{n}"\ndisplacements = [1.0]\n' for n in names))
+    r = run("plan", "batch", job, "-o", tmp_path / "out")
+    assert r.exit_code == 3 and message in r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_non_converging_baseline_names_the_config_key(tmp_path):
+    config = tmp_path / "c.toml"
+    config.write_text("[planner.jacobian]\nmax_duration = 0.5\n")
+    r = run("--config", config, "plan", "move", "-d", "3", "--method", "jacobian")
+    assert r.exit_code == 3
+    assert "raise planner.jacobian.max_duration" in r.stderr

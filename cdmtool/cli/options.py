@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -63,8 +64,28 @@ def limit_options(f: Callable) -> Callable:
     return f
 
 
+#: a decimal number as typed (ASCII digits, optional exponent), or inf/nan for the range checks
+_NUMBER = re.compile(r"[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|inf|infinity|nan)",
+                     re.IGNORECASE | re.ASCII)
+#: a name as typed: letters, digits, '_' and '-'
+_NAME = re.compile(r"[A-Za-z0-9_-]+", re.ASCII)
+
+
+def split_fields(text: str, pattern: re.Pattern, what: str) -> list[str]:
+    """The comma-separated fields of ``text``, spaces around each allowed; ValueError naming the
+    first field that is empty or does not match ``pattern`` entirely."""
+    fields = [f.strip() for f in text.split(",")]
+    for i, field in enumerate(fields, start=1):
+        if not field:
+            raise ValueError(f"field {i} of {text!r} is empty")
+        if not pattern.fullmatch(field):
+            which = f"field {i} of {text!r}, {field!r}," if len(fields) > 1 else repr(field)
+            raise ValueError(f"{which} is not {what}")
+    return fields
+
+
 class FloatList(click.ParamType):
-    """A comma-separated list of numbers, e.g. ``10,-5,2.5``."""
+    """A comma-separated list of numbers, e.g. ``10,-5,2.5`` (spaces allowed around each)."""
 
     name = "X[,X…]"
 
@@ -72,13 +93,13 @@ class FloatList(click.ParamType):
         if isinstance(value, tuple):
             return value
         try:
-            return tuple(float(x) for x in str(value).replace(" ", "").split(",") if x != "")
-        except ValueError:
-            self.fail(f"{value!r} is not a comma-separated list of numbers", param, ctx)
+            return tuple(float(x) for x in split_fields(str(value), _NUMBER, "a number"))
+        except ValueError as e:
+            self.fail(f"{e} (give numbers separated by commas, e.g. 10,-5,2.5)", param, ctx)
 
 
 class NameList(click.ParamType):
-    """A comma-separated list of names out of ``choices``."""
+    """A comma-separated list of names out of ``choices`` (spaces allowed around each)."""
 
     name = "NAME[,NAME…]"
 
@@ -88,7 +109,11 @@ class NameList(click.ParamType):
     def convert(self, value: Any, param: Any, ctx: Any) -> tuple[str, ...]:
         if isinstance(value, tuple):
             return value
-        names = tuple(x for x in str(value).replace(" ", "").split(",") if x)
+        try:
+            names = tuple(split_fields(str(value), _NAME, "a name"))
+        except ValueError as e:
+            self.fail(f"{e} (give names separated by commas, e.g. "
+                      f"{','.join(self.choices[:2])})", param, ctx)
         for n in names:
             if n not in self.choices:
                 self.fail(f"{n!r} is not one of {', '.join(self.choices)}", param, ctx)

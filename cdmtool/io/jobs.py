@@ -1,11 +1,11 @@
 """Job files for ``cdmtool plan batch``: a TOML list of moves.
 
-    [defaults]                # optional: any key below except name, for every move
+    [defaults]                # optional: any key below except name, for every move it applies to
     rate_hz = 1000.0
 
     [[move]]
     name = "ultra-long"       # letters, digits, '.', '_' and '-'; names the output files
-    displacements = [30.0]    # mm, one per cable, either sign
+    displacements = [20.0]    # mm, one per cable (at most 12), either sign, within the travel
     v_max = 6.0               # optional: v_max, a_max, j_max, k_a, k_j (planner.limits)
     sync = "phase"            # optional: rate_hz, sync, suppress_hz, method, compare
 
@@ -14,8 +14,13 @@
     to_joints_deg = [0, 20, 0, 0, 0, 15, 0, 0]   # or to_point_mm = [380, 0, 60]
     from_joints_deg = [0, 0, 0, 0, 0, 0, 0, 0]   # optional (default straight)
     slider_map = "static"     # optional: static or kinematic
+    gravity = 9.81            # optional (m/s², the static map only)
 
-Limits and options a move does not give come from ``[defaults]``, then from the config.
+Limits and options a move does not give come from ``[defaults]``, then from the config. Every
+``plan move`` option that describes the move has a key here (:data:`MOVE_KEYS`). A key that
+does not apply to its move (a pose key with displacements, gravity with the kinematic map, the
+limits the Jacobian baseline does not use) is an error when the move gives it; ``[defaults]``
+keys apply to the moves they concern.
 """
 
 from __future__ import annotations
@@ -23,12 +28,14 @@ from __future__ import annotations
 import dataclasses
 import re
 from pathlib import Path
+from collections.abc import Callable, Collection, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from cdmtool.errors import CdmError, InputError
 from cdmtool.io.config import Config, build, read_toml
+from cdmtool.model.parameters import check_slider_travel
 from cdmtool.params import check_number
 from cdmtool.planning.limits import MoveLimits
 from cdmtool.planning.methods import METHODS, MoveRequest, check_methods
@@ -36,10 +43,16 @@ from cdmtool.planning.methods import METHODS, MoveRequest, check_methods
 if TYPE_CHECKING:
     from cdmtool.model.poses import PoseMove
 
-_LIMIT_KEYS = tuple(f.name for f in dataclasses.fields(MoveLimits))
-_OPTION_KEYS = ("rate_hz", "sync", "suppress_hz", "method", "compare")
-_POSE_KEYS = ("to_joints_deg", "to_point_mm", "from_joints_deg", "slider_map")
-_MOVE_KEYS = ("name", "displacements") + _POSE_KEYS + _LIMIT_KEYS + _OPTION_KEYS
+LIMIT_KEYS = tuple(f.name for f in dataclasses.fields(MoveLimits))
+OPTION_KEYS = ("rate_hz", "sync", "suppress_hz", "method", "compare")
+#: the keys of a move given as poses (the target, then how the poses become sliders)
+POSE_KEYS = ("to_joints_deg", "to_point_mm", "from_joints_deg", "slider_map", "gravity")
+MOVE_KEYS = ("name", "displacements") + POSE_KEYS + LIMIT_KEYS + OPTION_KEYS
+#: what the Jacobian baseline does not use (it knows v_max only and plans each cable alone)
+_NOT_JACOBIAN = ("a_max", "j_max", "k_a", "k_j", "sync")
+#: the files ``plan batch`` writes per move (``<name><suffix>``) and once per batch
+MOVE_FILE_SUFFIXES = (".csv", ".json", ".png")
+BATCH_FILES = ("summary.csv",)
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
@@ -65,53 +78,82 @@ def _numbers(where: str, key: str, value: Any, count: int) -> list[float]:
     return [_number(where, key, x) for x in value]
 
 
+def check_applicable(given: Collection[str], *, pose: bool, mapping: str, method: str,
+                     compare: Sequence[str], name: Callable[[str], str] = str) -> None:
+    """Refuse a move key (or the ``plan move`` option of it) given for a move it does not apply
+    to: pose keys with displacements, gravity with the kinematic map, a compared method that is
+    already the method, limits the Jacobian baseline does not use. ``given``: the keys the user
+    set for this move; ``name``: what the user typed for a key (the CLI's option names)."""
+    def refuse(key: str, why: str) -> None:
+        raise InputError(f"{name(key)} {why}")
+
+    if not pose:
+        for key in ("from_joints_deg", "slider_map", "gravity"):
+            if key in given:
+                refuse(key, f"applies to a move given as a pose ({name('to_joints_deg')} or "
+                            f"{name('to_point_mm')}), not to {name('displacements')}")
+    elif "gravity" in given and mapping != "static":
+        refuse("gravity", f"applies to the static slider map only, not to {name('slider_map')} "
+                          f"{mapping}")
+    if "compare" in given and method in compare:
+        refuse("compare", f"lists {method}, which is already the {name('method')}")
+    if set(compare) | {method} == {"jacobian"}:
+        for key in _NOT_JACOBIAN:
+            if key in given:
+                refuse(key, "does not apply to the jacobian method (it uses v_max only and "
+                            "plans each cable alone)")
+
+
+def move_request(config: Config, displacements: Any, limits: dict[str, Any],
+                 rate_hz: Any = None, sync: Any = None, suppress_hz: Any = None) -> MoveRequest:
+    """The request of one move (``plan move`` and every job-file move): the limits and options
+    it does not give from the config; at most the arm's 12 cables, each within the slider
+    travel of X = 0 (``arm.slider_travel``), where the move is taken to start."""
+    settings = config.planner
+    check_slider_travel(displacements, config.arm, "displacement")
+    return MoveRequest(displacements, build(MoveLimits, limits, error=InputError,
+                                            base=settings.limits),
+                       settings.rate_hz if rate_hz is None else rate_hz,
+                       settings.sync if sync is None else sync, suppress_hz, settings.jacobian)
+
+
 def _pose(where: str, entry: dict[str, Any], config: Config) -> PoseMove:
     """The move between the poses a job entry gives (the arm model's displacements)."""
     from cdmtool.model.poses import (
         pose_move,  # the model loads only for jobs that need it
     )
-    if "displacements" in entry:
-        raise InputError(f"{where}: give displacements or a pose (to_joints_deg, to_point_mm), "
-                         "not both")
-    if ("to_joints_deg" in entry) == ("to_point_mm" in entry):
-        raise InputError(f"{where}: give one of to_joints_deg and to_point_mm")
     to_joints = entry.get("to_joints_deg")
     to_point = entry.get("to_point_mm")
     start = entry.get("from_joints_deg")
-    mapping = entry.get("slider_map", "static")
+    gravity = entry.get("gravity", 9.81)
     return pose_move(
         config.arm,
         None if to_joints is None else np.radians(_numbers(where, "to_joints_deg", to_joints, 8)),
         None if to_point is None else _numbers(where, "to_point_mm", to_point, 3),
         None if start is None else np.radians(_numbers(where, "from_joints_deg", start, 8)),
-        mapping)
+        entry.get("slider_map", "static"), _number(where, "gravity", gravity))
 
 
-def _move(where: str, entry: dict[str, Any], config: Config) -> MoveJob:
-    settings = config.planner
-    unknown = [k for k in entry if k not in _MOVE_KEYS]
+_TARGET_KEYS = ("displacements", "to_joints_deg", "to_point_mm")
+
+
+def _move(where: str, own: dict[str, Any], defaults: dict[str, Any], config: Config) -> MoveJob:
+    """One move: its own keys (``own``) over ``[defaults]`` (whose target keys, displacements
+    or a pose, apply only to a move that gives none)."""
+    unknown = [k for k in own if k not in MOVE_KEYS]
     if unknown:
-        raise InputError(f"{where}: unknown key '{unknown[0]}' (known: {', '.join(_MOVE_KEYS)})")
+        raise InputError(f"{where}: unknown key '{unknown[0]}' (known: {', '.join(MOVE_KEYS)})")
+    if any(k in own for k in _TARGET_KEYS):
+        defaults = {k: v for k, v in defaults.items() if k not in _TARGET_KEYS}
+    entry = {**defaults, **own}
     name = entry.get("name")
     if not isinstance(name, str) or not _NAME.match(name):
         raise InputError(f"{where}: name must be a word of letters, digits, '.', '_' or '-' "
                          f"(got {name!r})")
-    pose = _pose(where, entry, config) if any(k in entry for k in _POSE_KEYS) else None
-    if pose is not None:
-        displacements = pose.displacements.tolist()
-    else:
-        disp = entry.get("displacements")
-        if isinstance(disp, (int, float)) and not isinstance(disp, bool):
-            disp = [disp]
-        if not isinstance(disp, list) or not disp:
-            raise InputError(f"{where}: displacements must be a list of numbers in mm "
-                             f"(got {disp!r}), or give to_joints_deg or to_point_mm")
-        displacements = [_number(where, "displacements", x) for x in disp]
-    limits = build(MoveLimits, {k: entry[k] for k in _LIMIT_KEYS if k in entry},
-                   error=InputError, base=settings.limits)
-    rate = entry.get("rate_hz", settings.rate_hz)  # MoveRequest checks it, and suppress_hz
-    sync = entry.get("sync", settings.sync)
-    suppress = entry.get("suppress_hz")
+    targets = [k for k in _TARGET_KEYS if k in entry]
+    if len(targets) != 1:
+        got = f" (got {' and '.join(targets)})" if targets else ""
+        raise InputError(f"{where}: give one of displacements, to_joints_deg and to_point_mm{got}")
     method = entry.get("method", "convolution")
     compare = entry.get("compare", [])
     if isinstance(compare, str):
@@ -121,8 +163,40 @@ def _move(where: str, entry: dict[str, Any], config: Config) -> MoveJob:
         raise InputError(f"{where}: method must be one of {', '.join(METHODS)} and compare a "
                          "list of them")
     check_methods(method, tuple(compare))
-    request = MoveRequest(displacements, limits, rate, sync, suppress, settings.jacobian)
-    return MoveJob(name, request, method, tuple(compare), pose)
+    is_pose = targets[0] != "displacements"
+    check_applicable(set(own), pose=is_pose, mapping=entry.get("slider_map", "static"),
+                     method=method, compare=compare)
+    compare = tuple(dict.fromkeys(c for c in compare if c != method))  # defaults' merged
+    pose = _pose(where, entry, config) if is_pose else None
+    if pose is not None:
+        displacements = pose.displacements.tolist()
+    else:
+        disp = entry["displacements"]
+        if isinstance(disp, (int, float)) and not isinstance(disp, bool):
+            disp = [disp]
+        if not isinstance(disp, list) or not disp:
+            raise InputError(f"{where}: displacements must be a list of numbers in mm "
+                             f"(got {disp!r}), or give to_joints_deg or to_point_mm")
+        displacements = [_number(where, "displacements", x) for x in disp]
+    request = move_request(config, displacements, {k: entry[k] for k in LIMIT_KEYS if k in entry},
+                           entry.get("rate_hz"), entry.get("sync"), entry.get("suppress_hz"))
+    return MoveJob(name, request, method, compare, pose)
+
+
+def check_file_names(names: Sequence[str], where: str) -> None:
+    """Refuse move names whose files (``<name>.csv``, ``.json``, ``.png``) would overwrite each
+    other or the batch's own (``summary.csv``), also where case is not told apart."""
+    owners = {f.casefold(): "the batch" for f in BATCH_FILES}
+    for i, name in enumerate(names):
+        if name in names[:i]:
+            raise InputError(f"{where}: move name {name!r} is used twice")
+        for suffix in MOVE_FILE_SUFFIXES:
+            file = name + suffix
+            owner = owners.setdefault(file.casefold(), f"move {name!r}")
+            if owner != f"move {name!r}":
+                raise InputError(f"{where}: move {name!r} would write {file}, as {owner} does "
+                                 "(move names must differ from each other and from summary, "
+                                 "also in case)")
 
 
 def load_job(path: str | Path, config: Config) -> list[MoveJob]:
@@ -137,19 +211,16 @@ def load_job(path: str | Path, config: Config) -> list[MoveJob]:
         raise InputError(f"job file {path}: [defaults] must be a table")
     if not isinstance(moves, list) or not moves or not all(isinstance(m, dict) for m in moves):
         raise InputError(f"job file {path}: give at least one [[move]] table")
-    bad = [k for k in defaults if k not in _MOVE_KEYS or k == "name"]
+    bad = [k for k in defaults if k not in MOVE_KEYS or k == "name"]
     if bad:
         raise InputError(f"job file {path}: [defaults]: unknown key '{bad[0]}'")
     jobs = []
     for i, entry in enumerate(moves, start=1):
         where = f"job file {path}: move {i}" + (f" ({entry['name']!r})" if "name" in entry else "")
         try:
-            jobs.append(_move(where, {**defaults, **entry}, config))
+            jobs.append(_move(where, entry, defaults, config))
         except CdmError as e:
             message = str(e)
             raise type(e)(message if message.startswith(where) else f"{where}: {message}") from None
-    names = [j.name for j in jobs]
-    dupes = sorted({n for n in names if names.count(n) > 1})
-    if dupes:
-        raise InputError(f"job file {path}: move name {dupes[0]!r} is used twice")
+    check_file_names([j.name for j in jobs], f"job file {path}")
     return jobs
