@@ -452,3 +452,15 @@ def test_a_non_converging_baseline_names_the_config_key(tmp_path):
     r = run("--config", config, "plan", "move", "-d", "3", "--method", "jacobian")
     assert r.exit_code == 3
     assert "raise planner.jacobian.max_duration" in r.stderr
+
+
+@pytest.mark.parametrize("args,option", [
+    (["-d", "1", "--vmax", "3", "--vmax=4"], "--vmax"),
+    (["-d", "1", "--method", "ruckig", "--method", "jacobian"], "--method"),
+    (["--to-point", 380, 0, 60, "--to-point", 370, 0, 60], "--to-point"),
+    (["-d", "1", "-o", "a.csv", "--output", "b.csv"], "-o/--output"),
+])
+def test_an_option_given_twice_is_refused_not_the_last_kept(args, option):
+    r = run("plan", "move", *args)
+    assert r.exit_code == 2
+    assert r.stderr.strip().splitlines()[-1] == f"error: {option} is given more than once (give it once)"

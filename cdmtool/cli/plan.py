@@ -22,6 +22,7 @@ from cdmtool.cli.common import (
 from cdmtool.cli.options import (
     FloatList,
     NameList,
+    OnceOnlyCommand,
     gravity_option,
     joints_option,
     json_option,
@@ -175,7 +176,7 @@ def plan_group() -> None:
     """Plan jerk-limited cable velocity profiles (convolutional dynamic-jerk planning)."""
 
 
-@plan_group.command("move")
+@plan_group.command("move", cls=OnceOnlyCommand)
 @click.option("-d", "--displacement", "displacements", type=FloatList(), multiple=True,
               metavar="D[,D…]",
               help="Cable displacements in mm, one per cable, either sign; comma-separated, "
