@@ -78,14 +78,21 @@ def build_request(app: App, displacements: list[float], vmax: float | None, amax
                             suppress_hz)
 
 
-def move_summary(main, others: dict) -> dict[str, Any]:
+def move_summary(main, others) -> dict[str, Any]:
+    """The main profile's summary; with a comparison (planning.methods.Comparison), one entry
+    per compared method in the order asked: its summary, or ``{method, error}`` if it failed."""
     summary = main.summary()
-    if others:
-        summary["comparison"] = {name: p.summary() for name, p in others.items()}
+    outcomes = getattr(others, "outcomes", others)
+    if outcomes:
+        summary["comparison"] = {
+            name: {"method": name, "error": o} if isinstance(o, str) else o.summary()
+            for name, o in outcomes.items()}
     return summary
 
 
 def _headline(summary: dict[str, Any]) -> str:
+    if "error" in summary:
+        return f"{summary['method']}: failed: {summary['error']}"
     text = f"{summary['method']}: {summary['duration_s']:.3f} s at {summary['rate_hz']:g} Hz"
     if summary.get("continuous_duration_s") is not None:
         text += f" (continuous {summary['continuous_duration_s']:.6f} s)"
@@ -107,7 +114,8 @@ def print_summary(summary: dict[str, Any]) -> None:
     for name, other in summary.get("comparison", {}).items():
         click.echo("")
         click.echo(_headline(other))
-        click.echo(format_table(other["cables"], CABLE_COLUMNS))
+        if "cables" in other:
+            click.echo(format_table(other["cables"], CABLE_COLUMNS))
 
 
 def _write_outputs(main, others: dict, limits, output: Path | None, plot: Path | None,
@@ -255,7 +263,8 @@ SUMMARY_FIELDS = ("move", "method", "cable", "displacement_mm", "case", "duratio
 def _summary_rows(name: str, summary: dict[str, Any]) -> list[dict[str, Any]]:
     rows = []
     for s in [summary, *summary.get("comparison", {}).values()]:
-        rows += [{"move": name, "method": s["method"], **c} for c in s["cables"]]
+        # a compared method that failed has no cables (its error is in the JSON)
+        rows += [{"move": name, "method": s["method"], **c} for c in s.get("cables", ())]
     return rows
 
 

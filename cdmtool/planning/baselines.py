@@ -65,25 +65,51 @@ def ruckig_trajectory(displacement: np.ndarray, limits: MoveLimits, sync: str = 
     return trajectory
 
 
+def ruckig_samples(trajectory: ruckig.Trajectory, target: np.ndarray, period: float,
+                   n_samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """Positions at t = i·period and mean velocities over ((i−1)·period, i·period] of a
+    rest-to-rest trajectory, every sample at once, from its phases of constant jerk.
+
+    This evaluates what ``Trajectory.at_time`` does: in phase k of a DoF (from its start t_k),
+    p = p_k + τ·(v_k + τ·(a_k/2 + τ·j_k/6)) with τ = t − t_k; after its last phase the DoF rests
+    on its target. (A move from rest has no brake pre-trajectory.) The mean velocity is the
+    position difference over the sample, taken phase start and polynomial apart so that a
+    long move's position does not cancel the digits of a short phase.
+    """
+    times = np.arange(n_samples) * period
+    position = np.empty((n_samples, target.size))
+    velocity = np.empty((n_samples, target.size))
+    for dof, phases in enumerate(trajectory.profiles[0]):
+        ends = np.cumsum(phases.t)  # ruckig's t_sum
+        phase = np.searchsorted(ends, times, side="right")  # its upper_bound
+        # at rest from its end on (a Discrete duration ends on a sample, to rounding)
+        moving = times < ends[-1] - 1e-9 * period
+        k = np.minimum(phase, ends.size - 1)
+        tau = np.where(moving, times - np.concatenate(([0.0], ends))[k], 0.0)
+        p, v, a, j = (np.asarray(getattr(phases, name))[k] for name in "pvaj")
+        start = np.where(moving, p, target[dof])
+        offset = tau * (v + tau * (a / 2 + tau * j / 6))
+        position[:, dof] = start + offset
+        velocity[:, dof] = np.diff(start, prepend=0.0) + np.diff(offset, prepend=0.0)
+    return position, velocity / period
+
+
 def ruckig_profile(displacement: object, limits: MoveLimits, rate_hz: float = 1000.0,
                    sync: str = "phase") -> Profile:
-    """ruckig's time-optimal profile (Discrete duration) sampled at ``rate_hz``."""
+    """ruckig's time-optimal profile (Discrete duration) sampled at ``rate_hz`` with the
+    convolution planner's column semantics (README, "Sampled profiles"): its exact position at
+    each sample instant, the mean velocity over each sample, and backward differences."""
     d = as_displacements(displacement)
     period = sampling_period(rate_hz)
     continuous = ruckig_trajectory(d, limits, sync).duration
     trajectory = ruckig_trajectory(d, limits, sync, period)
-    n = math.ceil(trajectory.duration / period - 1e-9) + 2
+    # the last sample in motion ends the trajectory; 3 more bring velocity, acceleration
+    # and jerk (backward differences) to rest
+    n = math.ceil(trajectory.duration / period - 1e-9) + 4
     if n * d.size > MAX_PROFILE_VALUES:
         raise InputError(f"the profile would have {n:,} samples; lower --rate")
-    # at and after its end the trajectory is at rest on the target
-    position = np.tile(d, (n, 1))
-    velocity = np.zeros((n, d.size))
-    acceleration = np.zeros((n, d.size))
-    for i in range(n):
-        if i * period >= trajectory.duration:
-            break
-        position[i], velocity[i], acceleration[i] = trajectory.at_time(i * period)
-    jerk = np.diff(acceleration, axis=0, prepend=0.0) / period
+    position, velocity = ruckig_samples(trajectory, d, period, n)
+    _, acceleration, jerk = derive(velocity, period)
     details = {"sync": sync, "discrete_duration_s": trajectory.duration}
     if limits.k_j != 1.0:
         details["notes"] = ["ruckig has one jerk limit per DoF: K_j is ignored, both sides use j_max"]
@@ -103,9 +129,43 @@ class JacobianSettings:
         check_params(self)
 
 
+def _jacobian_steps(error: float, v_max: float, settings: JacobianSettings, period: float,
+                    limit: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """One cable's commanded velocities and the positions after them, for an initial error
+    ``error`` ≥ 0; None if it needs more than ``limit`` steps.
+
+    The recursion x_{k+1} = x_k + clip(g·(D − x_k), ±v_max)·t_s in closed form: while
+    g·(D − x_k) ≥ v_max the cable runs at v_max (x_k summed step by step, as the recursion
+    does, so that it leaves the phase on the same sample), then the error decays
+    geometrically, e_{k+j} = e_k·(1 − g·t_s)^j, until it is below the tolerance.
+    """
+    g, tol = settings.gain, settings.tolerance
+    step = v_max * period
+    # estimates first, so that a move it cannot finish allocates nothing
+    clipped_estimate = max(0, math.floor((error - v_max / g) / step) + 1)
+    ratio = 1.0 - g * period
+    knee = min(error, v_max / g)
+    decay_estimate = (0 if knee < tol else 1 if ratio <= 0.0
+                      else math.floor(math.log(tol / knee) / math.log(ratio)) + 1)
+    if clipped_estimate + decay_estimate > limit + 4:
+        return None
+    x = np.concatenate(([0.0], np.cumsum(np.full(clipped_estimate + 2, step))))
+    e = error - x
+    clipped = int(np.argmin((e >= tol) & (g * e >= v_max)))  # the first unclipped step
+    # errors before each decaying step, and after the last (e ≥ tol is monotone)
+    decay = e[clipped] * ratio ** np.arange(decay_estimate + 3)
+    decaying = int(np.count_nonzero(decay >= tol))
+    if clipped + decaying > limit:
+        return None
+    velocity = np.concatenate((np.full(clipped, v_max), g * decay[:decaying]))
+    position = np.concatenate((x[1:clipped + 1], error - decay[1:decaying + 1]))
+    return velocity, position
+
+
 def jacobian_profile(displacement: object, limits: MoveLimits, rate_hz: float = 1000.0,
                      settings: JacobianSettings = JacobianSettings()) -> Profile:
-    """The iterative Jacobian method: v = clip(gain·(D − X), ±v_max) every sample.
+    """The iterative Jacobian method: v = clip(gain·(D − X), ±v_max) every sample, until the
+    error is below the tolerance; computed in closed form per cable (:func:`_jacobian_steps`).
 
     Only v_max of the limits applies: the method knows no acceleration or jerk.
     """
@@ -114,27 +174,27 @@ def jacobian_profile(displacement: object, limits: MoveLimits, rate_hz: float = 
     if settings.gain * period > 1.0:
         raise InputError(f"jacobian gain {settings.gain:g}/s is too high for {rate_hz:g} Hz: "
                          f"gain × period must be ≤ 1")
-    limit = int(settings.max_duration / period)
-    position = [np.zeros(d.size)]
-    velocity = [np.zeros(d.size)]
-    x = np.zeros(d.size)
-    while True:
-        error = d - x
-        active = np.abs(error) >= settings.tolerance
-        if not active.any():
-            break
-        if len(velocity) > limit:
+    in_time = int(settings.max_duration / period)
+    in_memory = MAX_PROFILE_VALUES // d.size - 4
+    limit = min(in_time, in_memory)
+    steps = [_jacobian_steps(abs(x), limits.v_max, settings, period, limit) for x in d]
+    if any(s is None for s in steps):
+        if in_time <= in_memory:
             raise InputError(f"the jacobian baseline did not converge within "
-                             f"{settings.max_duration:g} s (raise jacobian.max_duration or the gain)")
-        v = np.where(active, np.clip(settings.gain * error, -limits.v_max, limits.v_max), 0.0)
-        x = x + v * period
-        position.append(x)
-        velocity.append(v)
-    # to rest: zero velocity, then zero acceleration, then zero jerk
-    position += [x, x, x]
-    velocity += [np.zeros(d.size)] * 3
-    vel = np.array(velocity)
-    _, acceleration, jerk = derive(vel, period)
-    return Profile("jacobian", period, np.array(position), vel, acceleration, jerk, d,
+                             f"{settings.max_duration:g} s (raise jacobian.max_duration or "
+                             "the gain)")
+        raise InputError(f"the jacobian profile would have more than {in_memory + 4:,} samples; "
+                         "lower --rate")
+    # sample 0 at rest, the moving samples, then 3 to rest: zero velocity, acceleration, jerk
+    n = max(v.size for v, _ in steps) + 4
+    velocity = np.zeros((n, d.size))
+    position = np.zeros((n, d.size))
+    for i, (v, x) in enumerate(steps):
+        sign = math.copysign(1.0, d[i])
+        velocity[1:v.size + 1, i] = sign * v
+        position[1:v.size + 1, i] = sign * x
+        position[v.size + 1:, i] = position[v.size, i]
+    _, acceleration, jerk = derive(velocity, period)
+    return Profile("jacobian", period, position, velocity, acceleration, jerk, d,
                    case_names(d, limits), details={"gain_per_s": settings.gain,
                             "tolerance_mm": settings.tolerance})

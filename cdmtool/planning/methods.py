@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator, Mapping
 
 import numpy as np
 
@@ -64,12 +65,48 @@ def profile_by_method(method: str, request: MoveRequest) -> Profile:
                             request.jacobian)
 
 
+@dataclasses.dataclass(frozen=True)
+class Comparison(Mapping[str, Profile]):
+    """The compared methods' outcomes in the order asked: a profile, or why the method could not
+    plan the move (the Jacobian baseline not converging in time, say). As a mapping it holds
+    the planned profiles only."""
+
+    outcomes: dict[str, Profile | str] = dataclasses.field(default_factory=dict)
+
+    @property
+    def failures(self) -> dict[str, str]:
+        """Method → the error message of each compared method that failed."""
+        return {name: o for name, o in self.outcomes.items() if isinstance(o, str)}
+
+    def _profiles(self) -> dict[str, Profile]:
+        return {name: o for name, o in self.outcomes.items() if isinstance(o, Profile)}
+
+    def __getitem__(self, name: str) -> Profile:
+        return self._profiles()[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._profiles())
+
+    def __len__(self) -> int:
+        return len(self._profiles())
+
+
 def plan_with_comparison(method: str, compare: tuple[str, ...], request: MoveRequest
-                     ) -> tuple[Profile, dict[str, Profile]]:
-    """The main profile and one per compared method (vibration suppression only on ours)."""
+                         ) -> tuple[Profile, Comparison]:
+    """The main profile and the compared methods' (vibration suppression only on ours).
+
+    A compared method that cannot plan the move is reported in the comparison and does not
+    stop the others; the main method failing is an error.
+    """
     check_methods(method, compare)
     main = profile_by_method(method, request)
     plain = dataclasses.replace(request, suppress_hz=None)
-    others = {name: profile_by_method(name, request if name == "convolution" else plain)
-              for name in compare if name != method}
-    return main, others
+    outcomes: dict[str, Profile | str] = {}
+    for name in compare:
+        if name == method or name in outcomes:
+            continue
+        try:
+            outcomes[name] = profile_by_method(name, request if name == "convolution" else plain)
+        except InputError as e:
+            outcomes[name] = str(e)
+    return main, Comparison(outcomes)
