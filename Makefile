@@ -19,6 +19,13 @@ $(VENV)/.installed-test: pyproject.toml | $(VENV)/bin/python
 	$(PY) -m pip install --quiet -e '.[test]'
 	touch $@ $(VENV)/.installed
 
+# numba compiles the arm model's kernels for the dynamics (~6 s) into cdmtool/model/__pycache__,
+# keyed on kernels.py's time and size: compile them once here, after installing, not in the
+# first test or simulation of a fresh clone.
+$(VENV)/.kernels: cdmtool/model/kernels.py cdmtool/model/engine.py | $(VENV)/.installed
+	$(PY) -m cdmtool.model.engine
+	touch $@
+
 CDM    := $(VENV)/bin/cdmtool
 JOBS   := cases asymmetric twelve_cables poses
 
@@ -42,12 +49,13 @@ demo: $(VENV)/.installed
 		--plot $(OUT)/sim/bend.png | tee -a $(OUT)/summary.txt
 	@echo "demo: results and figures in $(OUT)/ (summary: $(OUT)/summary.txt, Fig. 5: $(OUT)/fig5/fig5.png)"
 
-test: $(VENV)/.installed-test
+test: $(VENV)/.installed-test $(VENV)/.kernels
 	$(PY) -m pytest -q
 
-bench: $(VENV)/.installed
+bench: $(VENV)/.installed $(VENV)/.kernels
 	$(PY) bench/bench_planner.py
 	$(PY) bench/bench_model.py
+	$(PY) bench/bench_startup.py
 
 completions: $(VENV)/.installed
 	$(PY) -m cdmtool.cli.completions completions
