@@ -127,7 +127,7 @@ cli.main(sys.argv[1:], prog_name="cdmtool")
 def test_a_closed_pipe_is_not_an_error(args):
     """`cdmtool … | head -1`: exit 0 and nothing on stderr, however early the reader leaves."""
     out = subprocess.run([sys.executable, "-c", CLOSED_PIPE, *args], capture_output=True,
-                         text=True)
+                         text=True, check=False)
     assert (out.returncode, out.stderr) == (0, "")
 
 
@@ -135,6 +135,6 @@ def test_head_of_config_show_exits_0():
     for _ in range(5):
         out = subprocess.run(f"{sys.executable} -m cdmtool config show | head -1; "
                              "exit ${PIPESTATUS[0]}", shell=True, executable="/bin/bash",
-                             capture_output=True, text=True)
+                             capture_output=True, text=True, check=False)
         assert out.returncode == 0 and out.stderr == ""
         assert out.stdout.startswith("# cdmtool configuration")

@@ -48,6 +48,8 @@ def test_bad_jobs_are_refused_with_the_move_named(name, error, message):
     ({"name": "x", "displacements": [1.0], "method": "magic"}, "unknown method"),
     ({"name": "x", "displacements": [1.0], "sync": "sometimes"}, "sync must be one of"),
     ({"name": "x", "displacements": [1.0], "suppress_hz": 0}, "suppress_hz must be"),
+    ({"name": "x", "displacements": [1.0], "rate_hz": "fast"}, "('x'): rate_hz must be a number"),
+    ({"name": "x", "displacements": [1.0], "rate_hz": 0}, "('x'): rate_hz must be > 0 Hz"),
 ])
 def test_bad_move_entries(tmp_path, entry, message):
     import json
@@ -81,8 +83,8 @@ def test_moves_can_be_poses_of_the_arm():
 
 @pytest.mark.parametrize("entry,message", [
     ({"name": "x", "displacements": [1.0], "to_joints_deg": [0] * 8},
-     "give one of displacements, to_joints_deg and to_point_mm (got displacements and "
-     "to_joints_deg)"),
+     ("give one of displacements, to_joints_deg and to_point_mm (got displacements and "
+      "to_joints_deg)")),
     ({"name": "x", "to_joints_deg": [0] * 8, "to_point_mm": [1, 2, 3]},
      "(got to_joints_deg and to_point_mm)"),
     ({"name": "x", "to_joints_deg": [0] * 7}, "to_joints_deg must be a list of 8 numbers"),
@@ -117,8 +119,8 @@ def _job(tmp_path, text):
 
 @pytest.mark.parametrize("entry,message", [
     ({"displacements": [1.0] * 13}, "displacements: 13 values given, the arm has 12 cables"),
-    ({"displacements": [0.0, 30.0]}, "displacement of cable 02 is 30 mm, beyond the slider "
-                                     "travel ±25 mm (arm.slider_travel)"),
+    ({"displacements": [0.0, 30.0]}, ("displacement of cable 02 is 30 mm, beyond the slider "
+                                      "travel ±25 mm (arm.slider_travel)")),
     ({"to_joints_deg": [0, 35, 35, 0, 0, 35, 35, 0]}, "displacement of cable 12 is"),
     ({"displacements": [1.0], "gravity": 3.0}, "gravity applies to a move given as a pose"),
     ({"displacements": [1.0], "slider_map": "static"}, "slider_map applies to a move given as"),

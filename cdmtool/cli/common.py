@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import click
-
-from cdmtool.errors import InputError
 
 
 @dataclasses.dataclass
@@ -33,23 +30,11 @@ class App:
 pass_app = click.make_pass_decorator(App, ensure=True)
 
 
-
-
-
-
-
-
-@contextlib.contextmanager
-def named_as_options(names: dict[str, str]) -> Iterator[None]:
+def named_as_options(names: dict[str, str]):
     """Re-raise InputErrors whose message starts with a parameter name under its option name."""
-    try:
-        yield
-    except InputError as e:
-        message = str(e)
-        for name, option in names.items():
-            if message.startswith((name + " ", name + "[")):
-                raise InputError(option + message[len(name):]) from None
-        raise
+    from cdmtool.io.config import renamed
+
+    return renamed(names)
 
 
 def emit_json(obj: Any) -> None:

@@ -6,6 +6,7 @@ needs the keys it changes; an unknown key is an error that names it.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import difflib
 import inspect
@@ -13,6 +14,7 @@ import json
 import math
 import re
 import tomllib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -115,6 +117,20 @@ def load_config(path: str | Path | None) -> Config:
         return build(Config, data)
     except ConfigError as e:
         raise ConfigError(f"config {path}: {e}") from None
+
+
+@contextlib.contextmanager
+def renamed(names: dict[str, str]) -> Iterator[None]:
+    """Re-raise an InputError whose message starts with a parameter's name (as the planner
+    calls it, e.g. ``rate``) under the name the user wrote (``--rate``, ``rate_hz``)."""
+    try:
+        yield
+    except InputError as e:
+        message = str(e)
+        for name, written in names.items():
+            if message.startswith((name + " ", name + "[")):
+                raise InputError(written + message[len(name):]) from None
+        raise
 
 
 def full_config_keys(message: str) -> str:

@@ -27,14 +27,14 @@ from __future__ import annotations
 
 import dataclasses
 import re
-from pathlib import Path
 from collections.abc import Callable, Collection, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from cdmtool.errors import CdmError, InputError
-from cdmtool.io.config import Config, build, read_toml
+from cdmtool.io.config import Config, build, read_toml, renamed
 from cdmtool.model.parameters import check_slider_travel
 from cdmtool.params import check_number
 from cdmtool.planning.limits import MoveLimits
@@ -178,8 +178,10 @@ def _move(where: str, own: dict[str, Any], defaults: dict[str, Any], config: Con
             raise InputError(f"{where}: displacements must be a list of numbers in mm "
                              f"(got {disp!r}), or give to_joints_deg or to_point_mm")
         displacements = [_number(where, "displacements", x) for x in disp]
-    request = move_request(config, displacements, {k: entry[k] for k in LIMIT_KEYS if k in entry},
-                           entry.get("rate_hz"), entry.get("sync"), entry.get("suppress_hz"))
+    with renamed({"rate": "rate_hz"}):
+        request = move_request(config, displacements,
+                               {k: entry[k] for k in LIMIT_KEYS if k in entry},
+                               entry.get("rate_hz"), entry.get("sync"), entry.get("suppress_hz"))
     return MoveJob(name, request, method, compare, pose)
 
 
