@@ -10,8 +10,9 @@
    batched ``run`` is shown too.
 
 Each figure is the median over repetitions of many calls (the machine is shared and noisy).
-The compiled kernels are loaded (or compiled, on a first run) before timing; that time is
-printed first.
+1 and 2 are timed twice, side by side: with the kernels interpreted (what single-shot commands
+run) and compiled by numba (loaded, or compiled on a first run, before timing; that time is
+printed).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import time
 
 import numpy as np
 
+from cdmtool.model import engine
 from cdmtool.model.cables import cable_lengths_and_jacobian
 from cdmtool.model.dynamics import ArmDynamics
 from cdmtool.model.parameters import ArmParameters
@@ -50,25 +52,29 @@ def main() -> None:
     rng = np.random.default_rng(0)
     poses = [rng.uniform(-0.5, 0.5, 8) * ARM.joint_limits for _ in range(200)]
 
-    t = time.perf_counter()
-    cable_lengths_and_jacobian(poses[0], ARM)
-    static_equilibrium(ARM, holding_slider_positions(ARM, poses[0]), load_g=100.0)
-    sim = ArmDynamics(ARM, dt=0.001)
-    sim.step(np.zeros(12))
-    print(f"kernels loaded or compiled in {time.perf_counter() - t:.2f} s")
-
-    lj = per_call(lambda q: cable_lengths_and_jacobian(q, ARM), [(q,) for q in poses] * 10,
-                  repeat)
-    print(f"lengths + Jacobian of 12 cables: {lj * 1e6:7.1f} µs per call   "
-          f"(goal ≤ 50 µs: {50e-6 / lj:5.1f}× margin)")
-
     holding = [(holding_slider_positions(ARM, q),) for q in poses[: 20 if quick else 60]]
     iterations = [static_equilibrium(ARM, x, load_g=100.0).iterations for (x,) in holding]
-    solve = per_call(lambda x: static_equilibrium(ARM, x, load_g=100.0), holding,
-                     max(3, repeat // 3))
-    print(f"static equilibrium, 100 g load:  {solve * 1e3:7.2f} ms per solve  "
-          f"(goal ≤ 20 ms: {20e-3 / solve:5.1f}× margin; median {statistics.median(iterations):g} "
-          f"Newton iterations)")
+    figures = {}
+    for backend in ("interpreted", "compiled"):
+        if backend == "compiled":
+            t = time.perf_counter()
+            engine.compiled()
+            sim = ArmDynamics(ARM, dt=0.001)
+            sim.step(np.zeros(12))
+            print(f"numba kernels loaded or compiled in {time.perf_counter() - t:.2f} s")
+        few = 1 if backend == "interpreted" else 10
+        lj = per_call(lambda q: cable_lengths_and_jacobian(q, ARM), [(q,) for q in poses] * few,
+                      repeat if backend == "compiled" else 3)
+        solve = per_call(lambda x: static_equilibrium(ARM, x, load_g=100.0),
+                         holding[: 5 if backend == "interpreted" else None], max(3, repeat // 3))
+        figures[backend] = lj, solve
+    (lj_py, solve_py), (lj, solve) = figures["interpreted"], figures["compiled"]
+    print(f"lengths + Jacobian of 12 cables: {lj * 1e6:7.1f} µs per call compiled, "
+          f"{lj_py * 1e6:7.1f} µs interpreted   (goal ≤ 50 µs compiled: {50e-6 / lj:5.1f}× margin)")
+    print(f"static equilibrium, 100 g load:  {solve * 1e3:7.2f} ms per solve compiled, "
+          f"{solve_py * 1e3:7.1f} ms interpreted   (goal ≤ 20 ms compiled: "
+          f"{20e-3 / solve:5.1f}× margin; median {statistics.median(iterations):g} Newton "
+          f"iterations)")
 
     currents = np.zeros(12)
     step = per_call(sim.step, [(currents,)] * 2000, repeat)
