@@ -120,15 +120,21 @@ def print_summary(summary: dict[str, Any]) -> None:
 
 def _write_outputs(main, others: dict, limits, output: Path | None, plot: Path | None,
                    title: str) -> list[Path]:
+    """The profile, its sidecar and the figure, written as one group: all or none of them."""
+    from cdmtool.io.files import atomic_group
+
     written: list[Path] = []
-    if output is not None:
-        from cdmtool.io.profiles import profile_metadata, write_profile
+    with atomic_group() as group:
+        if output is not None:
+            from cdmtool.io.profiles import profile_metadata, write_profile
 
-        written += write_profile(main, output, profile_metadata(main, limits))
-    if plot is not None:
-        from cdmtool.io.figures import plot_profiles
+            written += write_profile(main, output, profile_metadata(main, limits), group)
+        if plot is not None:
+            from cdmtool.io.figures import plot_profiles
 
-        written.append(plot_profiles([main, *others.values()], plot, title))
+            suppression = main.details.get("suppression") or {}
+            written.append(plot_profiles([main, *others.values()], plot, limits, title,
+                                         suppression.get("frequency_hz"), group))
     return written
 
 
@@ -168,11 +174,16 @@ def _check_move_options(ctx: click.Context, cables: list[float], to_joints, to_p
 
 
 def _check_outputs(output: Path | None, plot: Path | None) -> None:
-    """Refuse bad output names before planning, so that nothing is half written."""
+    """Refuse bad output names and places before planning (cdmtool.io.files.
+    check_output_path), so that no work is done for files that cannot be written."""
     if output is not None:
-        from cdmtool.io.profiles import check_profile_path
+        from cdmtool.io.profiles import check_profile_path, sidecar_path
 
         check_profile_path(output)
+        if plot is not None and Path(plot) in (Path(output), sidecar_path(output)):
+            from cdmtool.errors import InputError
+
+            raise InputError(f"--plot {plot} would overwrite the profile or its sidecar")
     if plot is not None:
         from cdmtool.io.figures import check_figure_path
 
@@ -268,59 +279,188 @@ def _summary_rows(name: str, summary: dict[str, Any]) -> list[dict[str, Any]]:
     return rows
 
 
-@plan_group.command("batch")
-@click.argument("job", type=click.Path(dir_okay=False, path_type=Path), metavar="JOB.toml")
-@click.option("-o", "--output-dir", type=click.Path(file_okay=False, path_type=Path),
-              metavar="DIR", help="Where the profiles go (default: out/<job name>).")
-@click.option("--plot", is_flag=True, help="Also draw a figure per move (DIR/<move>.png).")
-@json_option
-@pass_app
-def batch(app: App, job: Path, output_dir: Path | None, plot: bool, as_json: bool) -> None:
-    """Plan every move of a job file: one profile per move and a summary CSV.
+#: the profile formats of `plan batch --format`
+BATCH_FORMATS = ("csv", "parquet")
 
-    The job file is TOML: optional [defaults], then one [[move]] table per move with a name,
-    its displacements (mm) and optional limits and options (see profiles/*.toml and the
-    README). Everything is checked before the first profile is written.
 
-    \b
-    Examples:
-      cdmtool plan batch profiles/cases.toml -o out/cases --plot
-      cdmtool plan batch jobs.toml --json > report.json
-    """
-    from cdmtool.io.files import write_text
-    from cdmtool.io.jobs import load_job
+def _plan_and_write(entry, folder: Path, fmt: str, plot: bool) -> tuple[dict[str, Any], list[str]]:
+    """Plan one move of a job and write its files into ``folder``; its summary and file names.
+
+    Errors name the move."""
+    from cdmtool.errors import CdmError
     from cdmtool.planning.methods import plan_with_comparison
 
-    jobs = load_job(job, app.config)
-    out = output_dir if output_dir is not None else Path("out") / job.stem
-    rows: list[dict[str, Any]] = []
-    reports = []
-    many = len(jobs) >= 10
-    progress = click.progressbar(jobs, label=f"planning {len(jobs)} moves",
-                                 file=sys.stderr) if many \
-        else contextlib.nullcontext(jobs)
-    with progress as items:
-        for entry in items:
-            main, others = plan_with_comparison(entry.method, entry.compare, entry.request)
-            written = _write_outputs(main, others, entry.request.limits,
-                                     out / f"{entry.name}.csv",
-                                     out / f"{entry.name}.png" if plot else None, entry.name)
-            summary = move_summary(main, others)
-            if entry.pose is not None:
-                summary["pose"] = entry.pose.summary()
-            rows += _summary_rows(entry.name, summary)
-            reports.append({"name": entry.name, "files": [str(p) for p in written], **summary})
-            if not as_json and not many:
-                click.echo(f"[{entry.name}] " + _headline(summary))
-                click.echo(format_table(summary["cables"], CABLE_COLUMNS) + "\n")
+    try:
+        main, others = plan_with_comparison(entry.method, entry.compare, entry.request)
+        written = _write_outputs(main, others, entry.request.limits,
+                                 folder / f"{entry.name}.{fmt}",
+                                 folder / f"{entry.name}.png" if plot else None, entry.name)
+    except CdmError as e:
+        raise type(e)(f"move {entry.name!r}: {e}") from None
+    summary = move_summary(main, others)
+    if entry.pose is not None:
+        summary["pose"] = entry.pose.summary()
+    return summary, [p.name for p in written]
+
+
+def _plan_chunk(chunk: list[tuple[int, Any]], folder: str, fmt: str, plot: bool) -> list:
+    """A worker's task: (index, summary, file names) of each move of ``chunk``."""
+    return [(index, *_plan_and_write(entry, Path(folder), fmt, plot)) for index, entry in chunk]
+
+
+def _init_worker() -> None:
+    """Workers leave Ctrl-C to the main process, which stops them; they keep freed memory."""
+    import signal
+
+    from cdmtool.runtime.memory import keep_freed_memory
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    keep_freed_memory()
+
+
+def _stop_workers(executor) -> None:
+    """Stop the worker processes now (SIGTERM: a worker writing removes its temporaries)."""
+    stop = getattr(executor, "terminate_workers", None)  # Python ≥ 3.14
+    if stop is not None:
+        stop()
+        return
+    for process in list((getattr(executor, "_processes", None) or {}).values()):
+        with contextlib.suppress(Exception):
+            process.terminate()
+
+
+def _plan_moves(moves: list, folder: Path, fmt: str, plot: bool, workers: int):
+    """Plan and write every move into ``folder``, yielding (index, summary, files) as each is
+    done (in any order): in this process, or in ``workers`` processes (forked) that get
+    the moves in chunks. Closing the generator early stops the workers."""
+    indexed = list(enumerate(moves))
+    if workers <= 1:
+        for index, entry in indexed:
+            yield (index, *_plan_and_write(entry, folder, fmt, plot))
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    # fork: the workers start at once with everything loaded (forkserver costs 1.3 s here);
+    # safe because this process has started no threads of its own: pyarrow and matplotlib
+    # are loaded by the workers only
+    context = multiprocessing.get_context("fork" if sys.platform == "linux" else None)
+    size = max(1, min(64, len(indexed) // (workers * 16)))
+    chunks = [indexed[i:i + size] for i in range(0, len(indexed), size)]
+    executor = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker)
+    finished = False
+    try:
+        futures = [executor.submit(_plan_chunk, chunk, str(folder), fmt, plot)
+                   for chunk in chunks]
+        for future in as_completed(futures):
+            try:
+                results = future.result()
+            except BrokenProcessPool:
+                raise KeyboardInterrupt from None  # a worker was killed: as if interrupted
+            yield from results
+        finished = True
+    finally:
+        if not finished:
+            _stop_workers(executor)
+        executor.shutdown(wait=True, cancel_futures=True)
+
+
+def _summary_table(rows: list[dict[str, Any]]) -> str:
     table = io.StringIO()
     writer = csv.DictWriter(table, fieldnames=SUMMARY_FIELDS, extrasaction="ignore",
                             lineterminator="\n")
     writer.writeheader()
     writer.writerows(rows)
+    return table.getvalue()
+
+
+@plan_group.command("batch")
+@click.argument("job", type=click.Path(dir_okay=False, path_type=Path), metavar="JOB.toml")
+@click.option("-o", "--output-dir", type=click.Path(file_okay=False), metavar="DIR",
+              help="Where the profiles go (default: out/<job name>).")
+@click.option("--format", "fmt", type=click.Choice(BATCH_FORMATS), default="csv",
+              show_default=True, help="Profile format: plain CSV, or Parquet with the same "
+              "columns (smaller and faster for large batches).")
+@click.option("-j", "--jobs", "workers", type=click.IntRange(min=1), metavar="N",
+              help="Plan and write in N processes (default: one per core).")
+@click.option("--plot", is_flag=True, help="Also draw a figure per move (DIR/<move>.png).")
+@json_option
+@pass_app
+def batch(app: App, job: Path, output_dir: str | None, fmt: str, workers: int | None,
+          plot: bool, as_json: bool) -> None:
+    """Plan every move of a job file: one profile per move and a summary CSV.
+
+    The job file is TOML: optional [defaults], then one [[move]] table per move with a name,
+    its displacements (mm) and optional limits and options (see profiles/*.toml and the
+    README). The whole job is checked, then planned and written into a hidden folder of DIR;
+    the files appear in DIR only when every move is done, summary.csv last. Ctrl-C (or
+    SIGTERM) keeps the moves already done, with a summary of them.
+
+    \b
+    Examples:
+      cdmtool plan batch profiles/cases.toml -o out/cases --plot
+      cdmtool plan batch many.toml --format parquet -j 4
+      cdmtool plan batch jobs.toml --json > report.json
+    """
+    import os
+
+    from cdmtool.io.files import (
+        StagingDir,
+        check_output_dir,
+        refuse_folders,
+        sigterm_as_interrupt,
+        signals_held,
+        write_text,
+    )
+    from cdmtool.io.jobs import load_job
+
+    moves = load_job(job, app.config)
+    out = check_output_dir(Path("out") / job.stem if output_dir is None else output_dir,
+                           "output folder (-o/--output-dir)")
+    suffixes = (f".{fmt}", ".json") + ((".png",) if plot else ())
     summary_path = out / "summary.csv"
-    write_text(summary_path, table.getvalue())
+    refuse_folders([out / f"{m.name}{s}" for m in moves for s in suffixes] + [summary_path])
+    workers = min(workers or os.cpu_count() or 1, len(moves))
+    done: dict[int, tuple[dict[str, Any], list[str]]] = {}
+    interrupted = False
+    many = len(moves) >= 10
+    with sigterm_as_interrupt():
+        staging = StagingDir(out)
+        try:
+            bar = click.progressbar(length=len(moves), label=f"planning {len(moves)} moves",
+                                    file=sys.stderr) if many else None
+            with bar if bar is not None else contextlib.nullcontext(), \
+                    contextlib.closing(_plan_moves(moves, staging.path, fmt, plot,
+                                                   workers)) as results:
+                try:
+                    for index, summary, files in results:
+                        done[index] = (summary, files)
+                        if bar is not None:
+                            bar.update(1)
+                except KeyboardInterrupt:
+                    interrupted = True
+            order = sorted(done)
+            if order:
+                with signals_held():
+                    staging.publish([name for i in order for name in done[i][1]])
+                    rows = [row for i in order
+                            for row in _summary_rows(moves[i].name, done[i][0])]
+                    write_text(summary_path, _summary_table(rows))
+        finally:
+            staging.discard()
+    reports = [{"name": moves[i].name, "files": [str(out / f) for f in done[i][1]],
+                **done[i][0]} for i in order]
     if as_json:
-        emit_json({"job": str(job), "output_dir": str(out), "summary_csv": str(summary_path),
-                   "moves": reports})
-    note(f"wrote {len(jobs)} profiles and {summary_path}")
+        emit_json({"job": str(job), "output_dir": str(out),
+                   "summary_csv": str(summary_path) if order else None,
+                   "interrupted": interrupted, "moves": reports})
+    else:
+        for report in reports:
+            click.echo(f"[{report['name']}] " + _headline(report))
+            click.echo(format_table(report["cables"], CABLE_COLUMNS) + "\n")
+    if interrupted:
+        note(f"interrupted after {len(order)} of {len(moves)} moves: "
+             + (f"wrote those and {summary_path}" if order else "wrote nothing"))
+        raise KeyboardInterrupt
+    note(f"wrote {len(moves)} profiles and {summary_path}")

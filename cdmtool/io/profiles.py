@@ -1,16 +1,27 @@
-"""Profile files: plain CSV (readable by ``pandas.read_csv`` with no options) and a JSON
-sidecar with the same stem holding the planner, limits, rate, case per cable and duration."""
+"""Profile files: plain CSV (readable by ``pandas.read_csv`` with no options) or Parquet with
+the same columns, and a JSON sidecar with the same stem holding the planner, limits, rate,
+case per cable and duration.
+
+The CSV is written by pyarrow's CSV writer: every value is the shortest decimal that reads
+back as the same double (at most 17 significant digits, exponent form for very small and
+large values), so a profile round-trips exactly; the header is plain, without quotes.
+"""
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import pandas as pd
+import numpy as np
 
-from cdmtool.errors import InputError
-from cdmtool.io.files import atomic_output, write_json
+from cdmtool.errors import FileError
+from cdmtool.io.files import AtomicGroup, atomic_group, check_file_target, check_output_path, \
+    write_json
 from cdmtool.planning.profile import Profile
+
+if TYPE_CHECKING:
+    import pyarrow as pa
 
 QUANTITIES = (
     ("position", "mm"),
@@ -19,6 +30,13 @@ QUANTITIES = (
     ("jerk", "mm_s3"),
 )
 
+#: the profile formats, by suffix (compared case-insensitively)
+PROFILE_SUFFIXES = (".csv", ".parquet")
+
+#: rows per batch given to the CSV writer: bounds the memory of the text, and lets Ctrl-C and
+#: SIGTERM through between batches
+_ROWS_PER_BATCH = 1 << 16
+
 
 def column(cable: int, quantity: str) -> str:
     """The CSV column of a cable's quantity, e.g. ``cable03_velocity_mm_s`` (cables from 1)."""
@@ -26,13 +44,28 @@ def column(cable: int, quantity: str) -> str:
     return f"cable{cable:02d}_{quantity}_{unit}"
 
 
-def profile_frame(profile: Profile) -> pd.DataFrame:
-    """The profile as a table: ``time_s`` then, per cable, position, velocity, acceleration, jerk."""
+def profile_columns(profile: Profile) -> dict[str, np.ndarray]:
+    """``time_s`` then, per cable, position, velocity, acceleration, jerk (column → values)."""
     data = {"time_s": profile.time}
     for i in range(profile.n_cables):
         for quantity, _ in QUANTITIES:
             data[column(i + 1, quantity)] = getattr(profile, quantity)[:, i]
-    return pd.DataFrame(data)
+    return data
+
+
+def profile_table(profile: Profile) -> pa.Table:
+    """The profile as an Arrow table with the file's columns."""
+    import pyarrow as pa
+
+    return pa.table({name: np.ascontiguousarray(values)
+                     for name, values in profile_columns(profile).items()})
+
+
+def profile_frame(profile: Profile):
+    """The profile as a pandas DataFrame with the file's columns."""
+    import pandas as pd
+
+    return pd.DataFrame(profile_columns(profile))
 
 
 def sidecar_path(path: str | Path) -> Path:
@@ -40,19 +73,47 @@ def sidecar_path(path: str | Path) -> Path:
 
 
 def check_profile_path(path: str | Path) -> Path:
-    path = Path(path)
-    if path.suffix.lower() != ".csv":
-        raise InputError(f"profile output {path} must end in .csv")
+    """``path`` if a profile and its sidecar can be written there (before planning)."""
+    path = check_output_path(path, PROFILE_SUFFIXES, "profile output")
+    check_file_target(sidecar_path(path))
     return path
 
 
-def write_profile(profile: Profile, path: str | Path, metadata: dict[str, Any]) -> tuple[Path, Path]:
-    """Write the CSV and its JSON sidecar; returns both paths."""
+def write_csv(table: pa.Table, path: str) -> None:
+    """Plain CSV: a header without quotes, then the rows in batches (shortest round-trip
+    decimals, see the module's docstring)."""
+    import pyarrow as pa
+    import pyarrow.csv as pcsv
+
+    options = pcsv.WriteOptions(include_header=False, quoting_style="none")
+    with pa.OSFile(path, "wb") as sink:
+        sink.write((",".join(table.column_names) + "\n").encode())
+        with pcsv.CSVWriter(sink, table.schema, write_options=options) as writer:
+            for batch in table.to_batches(max_chunksize=_ROWS_PER_BATCH):
+                writer.write_batch(batch)
+
+
+def write_parquet(table: pa.Table, path: str) -> None:
+    import pyarrow.parquet as pq
+
+    pq.write_table(table, path)
+
+
+def write_profile(profile: Profile, path: str | Path, metadata: dict[str, Any],
+                  group: AtomicGroup | None = None) -> tuple[Path, Path]:
+    """Write the profile (CSV or Parquet, by suffix) and its JSON sidecar as one group (or
+    within ``group``, with other files); returns both paths."""
     path = check_profile_path(path)
     sidecar = sidecar_path(path)
-    with atomic_output(path) as f:
-        profile_frame(profile).to_csv(f, index=False, float_format="%.15g", lineterminator="\n")
-    write_json(sidecar, metadata)
+    writer = write_parquet if path.suffix.lower() == ".parquet" else write_csv
+    with atomic_group() if group is None else contextlib.nullcontext(group) as g:
+        try:
+            writer(profile_table(profile), g.temporary(path))
+        except OSError as e:
+            if isinstance(e, FileError):
+                raise
+            raise FileError(f"cannot write {path}: {e.strerror or e}") from None
+        write_json(sidecar, metadata, g)
     return path, sidecar
 
 
