@@ -138,3 +138,9 @@ def test_head_of_config_show_exits_0():
                              capture_output=True, text=True, check=False)
         assert out.returncode == 0 and out.stderr == ""
         assert out.stdout.startswith("# cdmtool configuration")
+
+
+def test_a_global_option_given_twice_is_refused():
+    r = run("--config", FILES / "lab.toml", "--config", FILES / "missing.toml", "config", "show")
+    assert r.exit_code == 2
+    assert r.stderr.strip().splitlines()[-1] == "error: --config is given more than once (give it once)"

@@ -30,6 +30,25 @@ class App:
 pass_app = click.make_pass_decorator(App, ensure=True)
 
 
+class OnceOnly:
+    """A click command mixin: an option that takes a value may be given once. click would keep
+    the last of ``--vmax 3 --vmax 4`` silently; here it is a usage error. Options declared
+    ``multiple`` (``-d``, ``--compare``) are merged instead, and repeated flags are harmless."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        _, _, order = self.make_parser(ctx).parse_args(args=list(args))
+        seen: set[str | None] = set()
+        for param in order:
+            if not isinstance(param, click.Option) or param.multiple or param.count \
+                    or param.is_flag:
+                continue
+            if param.name in seen:
+                raise click.UsageError(f"{'/'.join(param.opts)} is given more than once "
+                                       "(give it once)", ctx=ctx)
+            seen.add(param.name)
+        return super().parse_args(ctx, args)
+
+
 def named_as_options(names: dict[str, str]):
     """Re-raise InputErrors whose message starts with a parameter name under its option name."""
     from cdmtool.io.config import renamed

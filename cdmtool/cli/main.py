@@ -18,7 +18,7 @@ from typing import Any
 import click
 
 from cdmtool import __version__
-from cdmtool.cli.common import App
+from cdmtool.cli.common import App, OnceOnly
 from cdmtool.errors import CdmError
 
 #: subcommand name → "module:attribute"; imported only when used, so --help stays fast
@@ -56,7 +56,7 @@ def _closed_pipe_carried() -> Iterator[None]:
         raise
 
 
-class CdmGroup(click.Group):
+class CdmGroup(OnceOnly, click.Group):
     """A group that loads its subcommands lazily and turns user errors into one line."""
 
     #: whether --debug was given (set while parsing the group's options)

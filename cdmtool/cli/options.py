@@ -9,6 +9,7 @@ from typing import Any
 import click
 import numpy as np
 
+from cdmtool.cli.common import OnceOnly
 from cdmtool.planning.sync import SYNC_MODES
 
 JOINTS = "Q1 … Q8"
@@ -133,20 +134,5 @@ def json_option(f: Callable) -> Callable:
                              "(fields in the README).")(f)
 
 
-class OnceOnlyCommand(click.Command):
-    """A command whose options that take a value may be given once: click would keep the
-    last of ``--vmax 3 --vmax 4`` silently; here it is a usage error. Options declared
-    ``multiple`` (``-d``, ``--compare``) are merged instead."""
-
-    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
-        _, _, order = self.make_parser(ctx).parse_args(args=list(args))
-        seen: set[str | None] = set()
-        for param in order:
-            if not isinstance(param, click.Option) or param.multiple or param.count \
-                    or param.is_flag:
-                continue
-            if param.name in seen:
-                raise click.UsageError(f"{'/'.join(param.opts)} is given more than once "
-                                       "(give it once)", ctx=ctx)
-            seen.add(param.name)
-        return super().parse_args(ctx, args)
+class OnceOnlyCommand(OnceOnly, click.Command):
+    """A command whose options that take a value may be given once (:class:`OnceOnly`)."""
