@@ -463,3 +463,13 @@ def test_an_option_given_twice_is_refused_not_the_last_kept(args, option):
     r = run("plan", "move", *args)
     assert r.exit_code == 2
     assert r.stderr.strip().splitlines()[-1] == f"error: {option} is given more than once (give it once)"
+
+
+@pytest.mark.parametrize("args,message", [
+    (["-o", ""], "needs a file name"),
+    (["-o", "folder/"], "cannot write folder/:"),
+    (["--plot", ""], "needs a file name"),
+])
+def test_output_paths_reach_the_checks_as_typed(tmp_path, args, message):
+    r = run("plan", "move", "-d", "1", *args)
+    assert r.exit_code == 3 and message in r.stderr

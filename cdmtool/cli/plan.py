@@ -206,9 +206,9 @@ def plan_group() -> None:
 @click.option("--compare", type=NameList(METHODS), multiple=True, metavar="METHOD[,METHOD…]",
               help="Also plan with these methods (ruckig, jacobian) and report them beside it; "
                    "comma-separated, and the option may be repeated.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path),
+@click.option("-o", "--output", type=click.Path(dir_okay=False),
               metavar="PROFILE.csv", help="Write the profile (CSV) and its JSON sidecar.")
-@click.option("--plot", type=click.Path(dir_okay=False, path_type=Path), metavar="FIG.png",
+@click.option("--plot", type=click.Path(dir_okay=False), metavar="FIG.png",
               help="Draw velocity, acceleration and jerk of every cable (the paper's Fig. 5).")
 @joints_option("--to-joints", help="Plan the 12 cables from the arm model: the pose to reach, "
                "joint angles in degrees.")
@@ -221,9 +221,8 @@ def plan_group() -> None:
 @pass_app
 def move(app: App, displacements: tuple[tuple[float, ...], ...], vmax, amax, jmax, ka, kj,
          rate, sync, suppress_hz, method: str, compare: tuple[tuple[str, ...], ...],
-         output: Path | None,
-         plot: Path | None, to_joints, from_joints, to_point, mapping: str, gravity: float,
-         as_json: bool) -> None:
+         output: str | None, plot: str | None, to_joints, from_joints, to_point, mapping: str,
+         gravity: float, as_json: bool) -> None:
     """Plan one move of one or more cables.
 
     Give the cable displacements (-d), or a pose (--to-joints) or an end point (--to-point):
@@ -249,7 +248,8 @@ def move(app: App, displacements: tuple[tuple[float, ...], ...], vmax, amax, jma
     pose = _pose_move(app, cables, to_joints, from_joints, to_point, mapping, gravity)
     if pose is not None:
         cables = pose.displacements.tolist()
-    _check_outputs(output, plot)
+    _check_outputs(output, plot)  # on the paths as typed: '' and 'dir/' are not Path('.'), 'dir'
+    output, plot = (None if p is None else Path(p) for p in (output, plot))
     request = build_request(app, cables, vmax, amax, jmax, ka, kj, rate, sync, suppress_hz)
     with named_as_options(OPTION_NAMES):
         main, others = plan_with_comparison(method, methods, request)
