@@ -192,6 +192,7 @@ method = "jacobian"
     (["SUMMARY"], "move 'SUMMARY' would write SUMMARY.csv, as the batch does"),
     (["Bend", "bend"], "move 'bend' would write bend.csv, as move 'Bend' does"),
     (["x", "y", "x"], "move name 'x' is used twice"),
+    (["run", "RUN"], "move 'RUN' would write RUN.csv, as move 'run' does"),
 ])
 def test_move_names_must_not_collide_with_each_other_or_the_batch(tmp_path, names, message):
     text = "".join(f'[[move]]\nname = "{n}"\ndisplacements = [1.0]\n' for n in names)

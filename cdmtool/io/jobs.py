@@ -35,6 +35,7 @@ import numpy as np
 
 from cdmtool.errors import CdmError, InputError
 from cdmtool.io.config import Config, build, read_toml, renamed
+from cdmtool.io.profiles import PROFILE_SUFFIXES
 from cdmtool.model.parameters import check_slider_travel
 from cdmtool.params import check_number
 from cdmtool.planning.limits import MoveLimits
@@ -50,8 +51,9 @@ POSE_KEYS = ("to_joints_deg", "to_point_mm", "from_joints_deg", "slider_map", "g
 MOVE_KEYS = ("name", "displacements") + POSE_KEYS + LIMIT_KEYS + OPTION_KEYS
 #: what the Jacobian baseline does not use (it knows v_max only and plans each cable alone)
 _NOT_JACOBIAN = ("a_max", "j_max", "k_a", "k_j", "sync")
-#: the files ``plan batch`` writes per move (``<name><suffix>``) and once per batch
-MOVE_FILE_SUFFIXES = (".csv", ".json", ".png")
+#: the files ``plan batch`` writes per move (``<name><suffix>``: the profile in either format,
+#: its sidecar, its figure) and once per batch
+MOVE_FILE_SUFFIXES = (*PROFILE_SUFFIXES, ".json", ".png")
 BATCH_FILES = ("summary.csv",)
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
