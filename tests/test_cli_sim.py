@@ -62,12 +62,14 @@ def test_ik_reaches_the_target_and_gives_cable_displacements():
 
 
 def test_statics_of_the_paper_experiment():
-    """100 g at the end of the straight arm: about 16.81 mm and 59.49 N/m at F = 1 N."""
+    """100 g at the end of the straight arm at F = 1 N: 17.13 mm and 58.38 N/m, 1.9 % below the
+    paper's 59.49 N/m (the links weigh 2 % more at g = 10 too; EA is calibrated at 9.81)."""
     out = run_json("sim", "statics", "--sliders", *(["0"] * 12), "--load-g", "100",
                    "--gravity", "10")
     assert out["force_n"] == pytest.approx([0, 0, -1.0])
-    assert out["deflection_along_load_mm"] == pytest.approx(16.81, rel=0.10)
-    assert out["stiffness_n_m"] == pytest.approx(59.49, rel=0.10)
+    assert out["deflection_along_load_mm"] == pytest.approx(17.130, abs=5e-4)
+    assert out["stiffness_n_m"] == pytest.approx(58.38, abs=5e-3)
+    assert out["stiffness_n_m"] == pytest.approx(59.49 * (1 - 0.019), rel=1e-3)
     assert out["stiffness_n_m"] == pytest.approx(1000 / out["deflection_along_load_mm"])
     assert np.array(out["deflection_mm"])[2] < 0  # the end goes down
     assert len(out["tensions_n"]) == 12 and min(out["tensions_n"]) > 0

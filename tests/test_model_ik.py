@@ -7,7 +7,7 @@ from strategies import ARM, joint_poses
 
 from cdmtool.errors import InputError, ModelError
 from cdmtool.model.ik import inverse_kinematics
-from cdmtool.model.kinematics import end_point
+from cdmtool.model.kinematics import end_point, forward_kinematics
 
 
 @settings(max_examples=40)
@@ -33,9 +33,33 @@ def test_ik_from_a_start_stays_near_it(q, dq):
     assert np.max(np.abs(result.joints - start)) < 0.2
 
 
+@pytest.mark.parametrize("x", [399.0, 390.0, 380.0, 350.0])
+def test_targets_on_the_straight_line_escape_the_singular_start(x):
+    """From the straight arm the end cannot move along x to first order (the Jacobian's x row
+    is zero there): the solver must still bend the arm to pull the end in."""
+    result = inverse_kinematics([x, 0.0, 0.0], ARM)
+    assert result.iterations >= 1
+    assert result.residual <= 1e-6
+    np.testing.assert_allclose(end_point(result.joints, ARM), [x, 0.0, 0.0], atol=1e-6)
+    assert np.all(np.abs(result.joints) <= ARM.joint_limits)
+    assert np.max(np.abs(result.joints)) > np.radians(1.0)
+
+
+def test_an_axis_target_short_of_the_reach_needs_an_s_shaped_arm():
+    """An end pulled in on the arm's own axis: the arm leaves the axis and comes back to it, so
+    it must bend one way and then the other (the turns of consecutive links change sign)."""
+    result = inverse_kinematics([380.0, 0.0, 0.0], ARM)
+    centres = forward_kinematics(result.joints, ARM)[[0, 2, 4, 6, 8], :3, 3]
+    assert np.max(np.linalg.norm(centres[1:4, 1:], axis=1)) > 10.0  # mm off the axis
+    links = np.diff(centres, axis=0)
+    turns = np.cross(links[:-1], links[1:])
+    assert min(float(turns[u] @ turns[u + 1]) for u in range(2)) < 0.0
+
+
 def test_straight_target_is_the_straight_arm():
-    result = inverse_kinematics([4 * ARM.link_length - 1e-9, 0.0, 0.0], ARM)
-    np.testing.assert_allclose(result.joints, 0.0, atol=1e-3)
+    result = inverse_kinematics([4 * ARM.link_length, 0.0, 0.0], ARM)
+    np.testing.assert_allclose(result.joints, 0.0, atol=1e-12)
+    assert result.iterations == 0
 
 
 @pytest.mark.parametrize("target, message", [

@@ -19,10 +19,11 @@ sliders = st.lists(st.floats(-1.0, 1.0), min_size=12, max_size=12).map(np.asarra
 def test_calibration_100g_deflects_the_straight_arm_16_81_mm():
     """Section 5.3: 100 g at the end of the horizontal arm, error 16.81 mm."""
     result = statics.end_stiffness(ARM, ZERO, load_g=100.0, gravity=9.81)
-    assert result.deflection_along_load_mm == pytest.approx(16.81, rel=0.10)
+    # EA is calibrated (to 0.1 N) so that the model gives the paper's figure
+    assert result.deflection_along_load_mm == pytest.approx(16.81, abs=5e-4)
     # the deflection is (almost) straight down, and Eq. 38 with F = 0.981 N
-    assert result.deflection_mm[2] < -0.95 * result.deflection_along_load_mm
-    assert result.stiffness_n_per_m == pytest.approx(0.981 / 0.01681, rel=0.10)
+    assert result.deflection_mm[2] == pytest.approx(-16.81, abs=5e-3)
+    assert result.stiffness_n_per_m == pytest.approx(0.981 / 0.01681, rel=1e-4)
     assert result.unloaded.within_limits and not result.unloaded.slack.any()
     assert not result.loaded.slack.any() and not result.loaded.warnings
 

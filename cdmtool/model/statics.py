@@ -365,6 +365,7 @@ def calibrate_cable_rigidity(arm: ArmParameters, deflection_mm: float = 16.81,
     """
     target = check_nonnegative("deflection", deflection_mm, "mm")
     zero = np.zeros(N_CABLES)
+    engine.compiled()  # dozens of equilibria: worth loading numba for
 
     def miss(log_ea: float) -> float:
         trial = dataclasses.replace(arm, cable_rigidity=math.exp(log_ea))
