@@ -10,6 +10,7 @@ large values), so a profile round-trips exactly; the header is plain, without qu
 from __future__ import annotations
 
 import contextlib
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -79,24 +80,48 @@ def check_profile_path(path: str | Path) -> Path:
     return path
 
 
-def write_csv(table: pa.Table, path: str) -> None:
-    """Plain CSV: a header without quotes, then the rows in batches (shortest round-trip
-    decimals, see the module's docstring)."""
+def _csv_text(batch, options) -> bytes:
     import pyarrow as pa
     import pyarrow.csv as pcsv
 
+    sink = pa.BufferOutputStream()
+    pcsv.write_csv(batch, sink, write_options=options)
+    return sink.getvalue().to_pybytes()
+
+
+def write_csv(table: pa.Table, path: str, threads: int | None = None) -> None:
+    """Plain CSV: a header without quotes, then the rows in batches (shortest round-trip
+    decimals, see the module's docstring). Formatting the numbers is the cost: a profile of
+    many batches is formatted by ``threads`` threads (default: one per core; pyarrow releases
+    the GIL), the batches written in order."""
+    import pyarrow.csv as pcsv
+
     options = pcsv.WriteOptions(include_header=False, quoting_style="none")
-    with pa.OSFile(path, "wb") as sink:
-        sink.write((",".join(table.column_names) + "\n").encode())
-        with pcsv.CSVWriter(sink, table.schema, write_options=options) as writer:
-            for batch in table.to_batches(max_chunksize=_ROWS_PER_BATCH):
-                writer.write_batch(batch)
+    batches = table.to_batches(max_chunksize=_ROWS_PER_BATCH)
+    threads = min(threads or os.cpu_count() or 1, len(batches))
+    with open(path, "wb") as f:
+        f.write((",".join(table.column_names) + "\n").encode())
+        if threads <= 1:
+            for batch in batches:
+                f.write(_csv_text(batch, options))
+            return
+        from concurrent.futures import ThreadPoolExecutor
+
+        pool = ThreadPoolExecutor(threads)
+        try:
+            for text in pool.map(_csv_text, batches, [options] * len(batches)):
+                f.write(text)
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)  # Ctrl-C: no batch more
 
 
 def write_parquet(table: pa.Table, path: str) -> None:
+    """Parquet, each double column split by bytes and zstd-compressed (for smooth profiles a
+    fifth of the plain size, and faster to write than snappy with dictionaries)."""
     import pyarrow.parquet as pq
 
-    pq.write_table(table, path)
+    pq.write_table(table, path, use_dictionary=False, compression="zstd",
+                   use_byte_stream_split=True)
 
 
 def write_profile(profile: Profile, path: str | Path, metadata: dict[str, Any],
