@@ -473,3 +473,11 @@ def test_an_option_given_twice_is_refused_not_the_last_kept(args, option):
 def test_output_paths_reach_the_checks_as_typed(tmp_path, args, message):
     r = run("plan", "move", "-d", "1", *args)
     assert r.exit_code == 3 and message in r.stderr
+
+
+def test_a_job_path_that_is_a_folder_or_empty(tmp_path):
+    r = run("plan", "batch", tmp_path, "-o", tmp_path / "out")
+    assert r.exit_code == 5 and "cannot read job file" in r.stderr and "directory" in r.stderr
+    r = run("plan", "batch", "", "-o", tmp_path / "out")
+    assert r.exit_code == 2 and "the path is empty" in r.stderr
+    assert not (tmp_path / "out").exists()

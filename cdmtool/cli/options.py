@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import click
@@ -126,6 +127,25 @@ class NameList(click.ParamType):
         head, _, last = incomplete.rpartition(",")
         prefix = head + "," if head else ""
         return [CompletionItem(prefix + c) for c in self.choices if c.startswith(last)]
+
+
+class InputPath(click.ParamType):
+    """A file to read, as a Path; an empty argument is a usage error, not the folder '.'
+    (reading a folder or a missing file is left to the reader: a file error naming it)."""
+
+    name = "FILE"
+
+    def convert(self, value: Any, param: Any, ctx: Any) -> Path:
+        if isinstance(value, Path):
+            return value
+        if not str(value).strip():
+            self.fail("the path is empty", param, ctx)
+        return Path(value)
+
+    def shell_complete(self, ctx: Any, param: Any, incomplete: str) -> list:
+        from click.shell_completion import CompletionItem
+
+        return [CompletionItem(incomplete, type="file")]
 
 
 def json_option(f: Callable) -> Callable:

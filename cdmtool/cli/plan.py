@@ -21,6 +21,7 @@ from cdmtool.cli.common import (
 )
 from cdmtool.cli.options import (
     FloatList,
+    InputPath,
     NameList,
     OnceOnlyCommand,
     gravity_option,
@@ -376,7 +377,7 @@ def _summary_table(rows: list[dict[str, Any]]) -> str:
 
 
 @plan_group.command("batch")
-@click.argument("job", type=click.Path(dir_okay=False, path_type=Path), metavar="JOB.toml")
+@click.argument("job", type=InputPath(), metavar="JOB.toml")
 @click.option("-o", "--output-dir", type=click.Path(file_okay=False), metavar="DIR",
               help="Where the profiles go (default: out/<job name>).")
 @click.option("--format", "fmt", type=click.Choice(BATCH_FORMATS), default="csv",

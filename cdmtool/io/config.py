@@ -33,8 +33,8 @@ class PlannerSettings:
     rate_hz: float = positive(1000.0, "Hz", "sample rate of planned profiles (the C610 loop runs at 1 kHz)")
     sync: str = param("phase", "", "how the cables of one move are synchronized: phase (same phase "
                       "times, scaled heights), time (same end time) or none", choices=SYNC_MODES)
-    limits: MoveLimits = MoveLimits()
-    jacobian: JacobianSettings = JacobianSettings()
+    limits: MoveLimits = dataclasses.field(default_factory=MoveLimits)
+    jacobian: JacobianSettings = dataclasses.field(default_factory=JacobianSettings)
 
     def __post_init__(self) -> None:
         check_params(self)
@@ -44,8 +44,8 @@ class PlannerSettings:
 class Config:
     """Everything cdmtool can be configured with; ``cdmtool config show`` prints it."""
 
-    planner: PlannerSettings = PlannerSettings()
-    arm: ArmParameters = ArmParameters()
+    planner: PlannerSettings = dataclasses.field(default_factory=PlannerSettings)
+    arm: ArmParameters = dataclasses.field(default_factory=ArmParameters)
 
 
 def _suggest(key: str, known: list[str]) -> str:
@@ -67,10 +67,9 @@ def _coerce(name: str, value: Any, default: Any, error: type[Exception]) -> Any:
     elif isinstance(default, str):
         if isinstance(value, str):
             return value
-    elif isinstance(default, tuple):
-        if isinstance(value, list):
-            item = default[0] if default else 0.0
-            return tuple(_coerce(f"{name}[{i}]", x, item, error) for i, x in enumerate(value))
+    elif isinstance(default, tuple) and isinstance(value, list):
+        item = default[0] if default else 0.0
+        return tuple(_coerce(f"{name}[{i}]", x, item, error) for i, x in enumerate(value))
     kind = type(default).__name__ if not isinstance(default, tuple) else "list"
     kind = {"float": "a number", "int": "an integer", "str": "a string", "bool": "a boolean",
             "list": "a list"}.get(kind, f"a {kind}")
@@ -110,8 +109,6 @@ def load_config(path: str | Path | None) -> Config:
     """The built-in defaults, updated by the TOML file at ``path`` (if any)."""
     if path is None:
         return Config()
-    if not str(path).strip():
-        raise ConfigError("the config path is empty (give a TOML file, or leave out --config)")
     data = read_toml(path, "config", unreadable=ConfigError, malformed=ConfigError)
     try:
         return build(Config, data)
@@ -204,6 +201,8 @@ def to_dict(obj: Any) -> dict[str, Any]:
 def read_toml(path: str | Path, what: str, unreadable: type[Exception] = FileError,
               malformed: type[Exception] = InputError) -> dict[str, Any]:
     """A TOML file as a mapping, or one of the given errors naming the file."""
+    if not str(path).strip():
+        raise unreadable(f"the {what} path is empty")
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
