@@ -103,6 +103,11 @@ def test_a_heavy_load_reports_slack_cables():
     (["sim", "cables", "--joints", *STRAIGHT[:7], "inf"], 3, "joint 8 angle must be finite"),
     (["sim", "ik", "--target", "900", "0", "0"], 6, "beyond the arm's reach of 400 mm"),
     (["sim", "ik", "--target", "nan", "0", "0"], 3, "coordinate x must be finite"),
+    (["sim", "ik", "--target", "1e308", "0", "0"], 6,
+     "target (1e+308, 0.0, 0.0) mm is 1e+308 mm from the base, beyond the arm's reach"),
+    (["sim", "ik", "--target", "380", "0", "60", "--map", "kinematic", "--gravity", "5"], 3,
+     "--gravity applies only to --map static"),
+    (["sim", "statics", "--load-g", "1e300"], 6, "no static equilibrium found"),
     (["sim", "statics", "--load-g", "-5"], 3, "load must be ≥ 0 g"),
     (["sim", "statics", "--gravity", "nan"], 3, "gravity must be finite"),
     (["sim", "statics", "--load-g", "0"], 3, "the load must exert a force"),
@@ -113,11 +118,14 @@ def test_a_heavy_load_reports_slack_cables():
     (["plan", "move", "-d", "1", "--to-joints", *STRAIGHT], 3, "give one of"),
     (["plan", "move", "--to-point", "0", "0", "500"], 6, "beyond the arm's reach"),
 ])
+@pytest.mark.filterwarnings("error::RuntimeWarning")
 def test_bad_input_is_one_line_and_an_exit_code(args, code, message):
     r = run(*args)
     assert r.exit_code == code, r.output
     last = r.stderr.strip().splitlines()[-1]
     assert last.startswith("error: ") and message in last
+    if code != 2:  # nothing but the error: no usage, no numpy warnings
+        assert r.stderr.strip() == last
 
 
 @pytest.mark.parametrize("key,value,message", [

@@ -149,8 +149,13 @@ def ik(app: App, target: tuple[float, float, float], from_joints, mapping: str, 
       cdmtool sim ik --target 380 0 60
       cdmtool sim ik --target 350 80 40 --from-joints 5 5 0 0 0 0 0 0 --json
     """
+    from cdmtool.errors import InputError
     from cdmtool.model.poses import pose_move
 
+    given = click.get_current_context().get_parameter_source("gravity")
+    if mapping == "kinematic" and given == click.core.ParameterSource.COMMANDLINE:
+        raise InputError("--gravity applies only to --map static (the kinematic map ignores "
+                         "the arm's weight)")
     move = pose_move(app.config.arm, to_point=target, from_joints=radians(from_joints),
                      mapping=mapping, gravity=gravity)
     result = move.ik

@@ -10,6 +10,7 @@ null space of the end point's Jacobian.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -109,6 +110,14 @@ def _end_residual(arm: ArmParameters, target: np.ndarray) -> Residual:
     return residual
 
 
+def _num(x: float) -> str:
+    return f"{x:.1f}" if abs(x) < 1e6 else f"{x:.4g}"
+
+
+def _mm(point: np.ndarray) -> str:
+    return "(" + ", ".join(_num(x) for x in point) + ")"
+
+
 def as_point(target_mm: object, what: str = "target") -> np.ndarray:
     """A finite 3-D point (mm) or InputError."""
     p = np.asarray(target_mm, dtype=float)
@@ -128,10 +137,10 @@ def inverse_kinematics(target_mm: object, arm: ArmParameters, q_start: object = 
     Raises :class:`ModelError` if the target is beyond the reach 4L or is not reached.
     """
     target = as_point(target_mm)
-    distance = float(np.linalg.norm(target))
+    distance = math.hypot(*target)  # no overflow for huge coordinates
     if distance > arm.reach * (1.0 + 1e-9):
-        raise ModelError(f"target ({', '.join(f'{x:.1f}' for x in target)}) mm is "
-                         f"{distance:.1f} mm from the base, beyond the arm's reach of "
+        raise ModelError(f"target {_mm(target)} mm is {_num(distance)} mm from the base, beyond "
+                         f"the arm's reach of "
                          f"{arm.reach:g} mm")
     limit = arm.joint_limits
     rest = np.zeros(N_JOINTS) if q_start is None else as_joints(q_start, arm)
@@ -149,7 +158,7 @@ def inverse_kinematics(target_mm: object, arm: ArmParameters, q_start: object = 
     assert best is not None
     miss = float(np.linalg.norm(best.residual))
     if not best.converged:
-        raise ModelError(f"target ({', '.join(f'{x:.1f}' for x in target)}) mm is not reachable "
+        raise ModelError(f"target {_mm(target)} mm is not reachable "
                          f"within the joint limits: the closest end point found is {miss:.3g} mm "
                          f"away")
     return IKResult(best.joints, best.residual + target, miss, best.iterations)

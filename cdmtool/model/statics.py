@@ -194,6 +194,13 @@ def static_equilibrium(arm: ArmParameters, slider_positions: object, load_g: flo
     force = end_force(load_g, gravity, end_force_n)
     v = Potential(arm, slider, force, float(gravity))
     q = np.zeros(N_JOINTS) if q_start is None else as_joints(q_start).copy()
+    with np.errstate(all="ignore"):  # an overflow shows as no convergence or a ModelError
+        return _minimize(arm, v, q, strict, tolerance, max_iterations)
+
+
+def _minimize(arm: ArmParameters, v: Potential, q: np.ndarray, strict: bool, tolerance: float,
+              max_iterations: int) -> StaticResult:
+    """Newton's method on V from q (see :func:`static_equilibrium`)."""
     energy, grad, hess = v.with_hessian(q)
     iterations = 0
     while iterations < max_iterations:
@@ -319,13 +326,13 @@ def end_stiffness(arm: ArmParameters, slider_positions: object, load_g: float = 
     noise, and K anything up to infinity.
     """
     force = end_force(load_g, gravity, end_force_n)
-    magnitude = float(np.linalg.norm(force))
+    magnitude = math.hypot(*force)  # no overflow for huge loads
     if magnitude == 0.0:
         raise InputError("the load must exert a force: give load_g > 0 (with gravity > 0) or an "
                          "end force")
     unloaded = static_equilibrium(arm, slider_positions, 0.0, gravity, None, q_start)
     compliance = cartesian_compliance(unloaded, arm)
-    predicted = float(np.linalg.norm(compliance @ force))
+    predicted = math.hypot(*(compliance @ force))
     resolution = _deflection_resolution(unloaded, arm)
     if predicted < _RESOLUTION_MARGIN * resolution:
         raise InputError(f"the load is too small to measure: its force {magnitude:.3g} N "
