@@ -481,3 +481,10 @@ def test_a_job_path_that_is_a_folder_or_empty(tmp_path):
     r = run("plan", "batch", "", "-o", tmp_path / "out")
     assert r.exit_code == 2 and "the path is empty" in r.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_a_batch_option_given_twice_is_refused(tmp_path):
+    r = run("plan", "batch", FILES / "jobs" / "good.toml", "-o", tmp_path / "a", "-o",
+            tmp_path / "b")
+    assert r.exit_code == 2 and "-o/--output-dir is given more than once" in r.stderr
+    assert list(tmp_path.iterdir()) == []

@@ -49,6 +49,17 @@ class OnceOnly:
         return super().parse_args(ctx, args)
 
 
+class OnceOnlyCommand(OnceOnly, click.Command):
+    """A command whose options that take a value may be given once (:class:`OnceOnly`)."""
+
+
+class OnceOnlyGroup(OnceOnly, click.Group):
+    """A command group whose own options and whose commands' options (declared with
+    ``@group.command``) may be given once (:class:`OnceOnly`)."""
+
+    command_class = OnceOnlyCommand
+
+
 def named_as_options(names: dict[str, str]):
     """Re-raise InputErrors whose message starts with a parameter name under its option name."""
     from cdmtool.io.config import renamed

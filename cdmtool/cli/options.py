@@ -10,7 +10,7 @@ from typing import Any
 import click
 import numpy as np
 
-from cdmtool.cli.common import OnceOnly
+from cdmtool.cli.common import OnceOnlyCommand  # noqa: F401  (re-exported for the commands)
 from cdmtool.planning.sync import SYNC_MODES
 
 JOINTS = "Q1 … Q8"
@@ -152,7 +152,3 @@ def json_option(f: Callable) -> Callable:
     return click.option("--json", "as_json", is_flag=True,
                         help="Print one JSON object on stdout instead of a table "
                              "(fields in the README).")(f)
-
-
-class OnceOnlyCommand(OnceOnly, click.Command):
-    """A command whose options that take a value may be given once (:class:`OnceOnly`)."""

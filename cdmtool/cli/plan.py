@@ -13,6 +13,7 @@ import click
 
 from cdmtool.cli.common import (
     App,
+    OnceOnlyGroup,
     emit_json,
     format_table,
     named_as_options,
@@ -191,7 +192,7 @@ def _check_outputs(output: Path | None, plot: Path | None) -> None:
         check_figure_path(plot)
 
 
-@click.group("plan")
+@click.group("plan", cls=OnceOnlyGroup)
 def plan_group() -> None:
     """Plan jerk-limited cable velocity profiles (convolutional dynamic-jerk planning)."""
 
