@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import click
 
-from cdmtool.cli.common import App, emit_json, pass_app
+from cdmtool.cli.common import App, OnceOnlyGroup, emit_json, pass_app
 from cdmtool.cli.options import json_option
 
 
-@click.group("config")
+@click.group("config", cls=OnceOnlyGroup)
 def config_group() -> None:
     """Show the configuration (built-in defaults, updated by --config FILE)."""
 
