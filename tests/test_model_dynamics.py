@@ -200,6 +200,8 @@ def test_a_bad_current_leaves_the_state_alone():
     ({"dt": 0.0}, "dt must be > 0 s"),
     ({"dt": math.inf}, "dt must be finite"),
     ({"substeps": 0}, "substeps must be an integer ≥ 1"),
+    ({"substeps": 10**9}, "substeps must be ≤ 10000"),
+    ({"dt": 1e6}, "dt must be ≤ 1 s"),
     ({"gravity": -9.81}, "gravity must be ≥ 0"),
 ])
 def test_bad_dynamics_settings_raise_input_error(kwargs, message):
@@ -227,3 +229,9 @@ def test_parameters_beyond_what_the_model_computes_are_a_model_error():
     import dataclasses
     with pytest.raises(ModelError, match="non-finite"):
         ArmDynamics(dataclasses.replace(ARM, link_inertia=(1e308,) * 4))
+
+
+def test_cables_too_stiff_to_integrate_are_a_model_error_not_a_hang():
+    import dataclasses
+    with pytest.raises(ModelError, match="needs 12626 sub-steps per period of 1 s"):
+        ArmDynamics(dataclasses.replace(ARM, cable_rigidity=800 * ARM.cable_rigidity), dt=1.0)

@@ -185,3 +185,13 @@ def test_a_load_too_small_to_measure_is_refused_not_infinitely_stiff():
     tiny = statics.end_stiffness(ARM, ZERO, load_g=0.01)  # 0.1 mN: still measured, and linear
     assert tiny.stiffness_n_per_m == pytest.approx(
         1000 * 0.01e-3 * 9.81 / tiny.linear_deflection_mm[2] * -1, rel=0.05)
+
+
+@pytest.mark.parametrize("factor", [500.0, 1000.0, 1e4])
+def test_very_stiff_cables_still_find_their_equilibrium(factor):
+    """An absolute 1e-6 N·mm was below the rounding noise of the torques of stiff cables
+    ("no static equilibrium found ... 1.32e-06 N·mm left" at 1000× EA)."""
+    stiff = dataclasses.replace(ARM, cable_rigidity=factor * ARM.cable_rigidity)
+    result = statics.static_equilibrium(stiff, ZERO)
+    assert result.converged and result.residual <= statics.torque_noise(stiff)
+    assert -16.79 / factor < result.end_point[2] < 0.0  # the links sag about 1/EA as much

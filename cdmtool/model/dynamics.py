@@ -41,7 +41,10 @@ from cdmtool.model.drive import (
 from cdmtool.model.kinematics import as_joints
 from cdmtool.model.parameters import N_CABLES, N_JOINTS, ArmParameters, check_slider_travel
 from cdmtool.model.statics import end_force, static_equilibrium
-from cdmtool.params import check_integer, check_nonnegative, check_positive
+from cdmtool.params import check_integer, check_nonnegative, check_number
+
+#: the longest control period (s) and the most sub-steps per period the dynamics accept
+MAX_PERIOD, MAX_SUBSTEPS = 1.0, 10_000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,9 +113,10 @@ class ArmDynamics:
 
     def __init__(self, arm: ArmParameters, dt: float = 0.001, substeps: int | None = None,
                  load_g: float = 0.0, gravity: float = 9.81, end_force_n: object = None):
-        check_positive("dt", dt, "s")
+        check_number("dt", dt, "s", minimum=0.0, exclusive=True, maximum=MAX_PERIOD)
         if substeps is not None:
-            check_integer("substeps", substeps, minimum=1)
+            check_number("substeps", check_integer("substeps", substeps, minimum=1),
+                         maximum=MAX_SUBSTEPS)
         self.arm = arm
         self.dt = float(dt)
         self._fixed_substeps = substeps
@@ -176,7 +180,12 @@ class ArmDynamics:
         # ω² = eigenvalues of M⁻¹·K, with M in kg·mm² and K in N·mm/rad = 1000 kg·mm²/s²
         omega_sq = eigh(1000.0 * hess, mass, eigvals_only=True)
         omega_max = math.sqrt(max(float(omega_sq[-1]), 0.0))
-        return max(1, math.ceil(omega_max * self.dt / 0.5))
+        needed = max(1, math.ceil(omega_max * self.dt / 0.5))
+        if needed > MAX_SUBSTEPS:
+            raise ModelError(f"the arm's fastest mode ({omega_max / (2 * math.pi):.3g} Hz) needs "
+                             f"{needed} sub-steps per period of {self.dt:g} s to integrate, more "
+                             f"than {MAX_SUBSTEPS}: the cables are too stiff for this model")
+        return needed
 
     def _advance(self, currents: np.ndarray, record: np.ndarray) -> None:
         self._saved[:] = self._state

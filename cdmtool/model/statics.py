@@ -184,7 +184,9 @@ def static_equilibrium(arm: ArmParameters, slider_positions: object, load_g: flo
     with ``load_g`` grams hung at the end point and an extra end force (N, base frame).
 
     Minimizes the potential energy from q_start (default straight) until the unbalanced joint
-    torque is below ``tolerance`` N·mm. A result outside the joint limits or unstable is
+    torque is below ``tolerance`` N·mm (or below the rounding noise of the torques,
+    :func:`torque_noise`, if that is larger: very stiff cables). A result outside the joint
+    limits or unstable is
     returned with ``warnings``; with ``strict`` (default) failing to converge raises
     :class:`ModelError`, otherwise the result says ``converged=False``.
     """
@@ -195,7 +197,14 @@ def static_equilibrium(arm: ArmParameters, slider_positions: object, load_g: flo
     v = Potential(arm, slider, force, float(gravity))
     q = np.zeros(N_JOINTS) if q_start is None else as_joints(q_start).copy()
     with np.errstate(all="ignore"):  # an overflow shows as no convergence or a ModelError
-        return _minimize(arm, v, q, strict, tolerance, max_iterations)
+        return _minimize(arm, v, q, strict, max(tolerance, torque_noise(arm)), max_iterations)
+
+
+def torque_noise(arm: ArmParameters) -> float:
+    """Rounding noise (N·mm) of the joint torques: each tension T = T_pre + k·(l(q) − l(0) + X)
+    loses k·l(0)·ε = EA·ε to the difference of lengths, and acts on a lever of about the hole
+    radius; 100·ε·12·EA·r (3.5e-8 N·mm with the defaults, more for very stiff cables)."""
+    return 100.0 * np.finfo(float).eps * N_CABLES * arm.cable_rigidity * arm.hole_radius
 
 
 def _minimize(arm: ArmParameters, v: Potential, q: np.ndarray, strict: bool, tolerance: float,
@@ -355,7 +364,8 @@ _RESOLUTION_MARGIN = 100.0
 def _deflection_resolution(result: StaticResult, arm: ArmParameters,
                            tolerance: float = 1e-6) -> float:
     """How far (mm) the end point of an equilibrium solved to ``tolerance`` N·mm of joint
-    torque may be from the exact one: |J_p·K_q⁻¹|₂·tolerance·√8."""
+    torque (or the torques' noise) may be from the exact one: |J_p·K_q⁻¹|₂·tolerance·√8."""
+    tolerance = max(tolerance, torque_noise(arm))
     jac = end_jacobian(result.joints, arm)
     return float(np.linalg.norm(jac @ np.linalg.pinv(result.joint_stiffness), 2)
                  * tolerance * math.sqrt(N_JOINTS))
