@@ -1,13 +1,16 @@
 """Planner benchmarks, ours and ruckig's measured side by side in one run.
 
-    .venv/bin/python bench/bench_planner.py [--quick]
+    .venv/bin/python bench/bench_planner.py [--quick] [--only N]
 
 1. planning 100,000 single-cable moves: one vectorized batch vs ruckig's calculate per move
    (goal: ≥ 20× faster per move);
 2. a 12-cable, 60 s profile at 1 kHz: the offline generator vs stepping ruckig's update and
    keeping its samples, the same output (goal: ≥ 10× faster); the bare stepping loop, which
    keeps nothing, is shown too;
-3. the online generator's cost per tick for 12 cables (goal: ≤ 20 µs).
+3. the online generator's cost per tick for 12 cables (goal: ≤ 20 µs);
+4. the baselines on a 12-cable, 167 s profile (167 k samples): ruckig sampled from its phases
+   all at once vs its at_time per sample and its own update stepping, and the Jacobian
+   method in closed form vs its sample-by-sample recursion, beside the convolution planner.
 
 Each figure is the median of several repetitions (the machine is shared and noisy). The
 figures are taken as the CLI runs, with freed memory kept in the process
@@ -24,6 +27,12 @@ import time
 import numpy as np
 import ruckig
 
+from cdmtool.planning.baselines import (
+    JacobianSettings,
+    jacobian_profile,
+    ruckig_profile,
+    ruckig_trajectory,
+)
 from cdmtool.planning.continuous import time_optimal_plans
 from cdmtool.planning.convolution import convolution_profile, plan_convolution
 from cdmtool.planning.limits import MoveLimits
@@ -82,14 +91,39 @@ def ruckig_step_update(displacements: np.ndarray, period: float, keep: bool) -> 
     return len(rows)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer repetitions")
-    args = parser.parse_args()
-    repeat = 3 if args.quick else 7
-    rng = np.random.default_rng(2022)
+def ruckig_at_time_each(displacements: np.ndarray, period: float) -> np.ndarray:
+    """Before: ruckig's position, velocity and acceleration by ``at_time``, one call per
+    sample, as ruckig_profile did."""
+    trajectory = ruckig_trajectory(displacements, LIMITS, "phase", period)
+    n = int(np.ceil(trajectory.duration / period - 1e-9)) + 4
+    position = np.tile(displacements, (n, 1))
+    velocity = np.zeros((n, displacements.size))
+    acceleration = np.zeros((n, displacements.size))
+    for i in range(n):
+        if i * period >= trajectory.duration:
+            break
+        position[i], velocity[i], acceleration[i] = trajectory.at_time(i * period)
+    return position
 
-    # 1. batch planning
+
+def jacobian_recursion(displacements: np.ndarray, period: float) -> np.ndarray:
+    """Before: the Jacobian method one sample at a time, x += clip(g·(D − x), ±v)·t_s."""
+    settings = JacobianSettings()
+    x = np.zeros(displacements.size)
+    velocity = [x]
+    while True:
+        error = displacements - x
+        active = np.abs(error) >= settings.tolerance
+        if not active.any():
+            return np.array(velocity)
+        v = np.where(active, np.clip(settings.gain * error, -LIMITS.v_max, LIMITS.v_max), 0.0)
+        x = x + v * period
+        velocity.append(v)
+
+
+def bench_batch(repeat: int) -> None:
+    """1. batch planning"""
+    rng = np.random.default_rng(2022)
     n = 100_000
     d = 10 ** rng.uniform(-2, 2, n) * rng.choice([-1.0, 1.0], n)
     default = median_time(lambda: time_optimal_plans(d, LIMITS), 10 * repeat)
@@ -104,9 +138,16 @@ def main() -> None:
     print(f"   ratio                  {theirs / ours:9.1f}x   (goal >= 20x)")
     print(f"   default allocator      {default * 1e3:9.2f} ms  ratio {theirs / default:.1f}x")
 
-    # 2. a 12-cable, 60 s profile at 1 kHz
-    d12 = np.linspace(-357.0, 357.0, 12)
-    d12[5] = 0.0
+
+def twelve_cables(reach: float) -> np.ndarray:
+    d = np.linspace(-reach, reach, 12)
+    d[5] = 0.0
+    return d
+
+
+def bench_profile(repeat: int) -> None:
+    """2. a 12-cable, 60 s profile at 1 kHz"""
+    d12 = twelve_cables(357.0)
     profile = convolution_profile(d12, LIMITS, 1000.0)
     ours = median_time(lambda: convolution_profile(d12, LIMITS, 1000.0), repeat)
     kept = median_time(lambda: ruckig_step_update(d12, 1e-3, keep=True), max(1, repeat // 2))
@@ -118,7 +159,10 @@ def main() -> None:
     print(f"   ruckig update, bare    {bare * 1e3:9.2f} ms   ratio {bare / ours:6.1f}x "
           "(stepping only, samples thrown away)")
 
-    # 3. online generator per tick
+
+def bench_online(repeat: int) -> None:
+    """3. online generator per tick"""
+    d12 = twelve_cables(357.0)
     move = plan_convolution(d12, LIMITS, 1000.0, "none")
     gen = OnlineProfileGenerator(move.sampled)
     ticks = min(20_000, move.sampled.n_samples - 1)
@@ -131,6 +175,46 @@ def main() -> None:
     per_tick = median_time(run_ticks, repeat) / ticks
     print(f"3. online generator, 12 cables (each its own boxes), {ticks:,} ticks")
     print(f"   per tick               {per_tick * 1e6:9.2f} us   (goal <= 20 us)")
+
+
+def bench_baselines(repeat: int) -> None:
+    """4. the baselines on 12 cables × 167 k samples"""
+    d_long = twelve_cables(1000.0)
+    few = max(1, repeat // 2)
+    ours = median_time(lambda: convolution_profile(d_long, LIMITS, 1000.0), repeat)
+    ruckig_after = median_time(lambda: ruckig_profile(d_long, LIMITS, 1000.0), repeat)
+    ruckig_before = median_time(lambda: ruckig_at_time_each(d_long, 1e-3), few)
+    ruckig_update = median_time(lambda: ruckig_step_update(d_long, 1e-3, keep=True), few)
+    jacobian_after = median_time(lambda: jacobian_profile(d_long, LIMITS, 1000.0), repeat)
+    jacobian_before = median_time(lambda: jacobian_recursion(d_long, 1e-3), few)
+    samples = {name: f(d_long, LIMITS, 1000.0).n_samples for name, f in (
+        ("convolution", convolution_profile), ("ruckig", ruckig_profile),
+        ("jacobian", jacobian_profile))}
+    print("4. baselines, 12 cables up to 1000 mm at 1 kHz ("
+          + ", ".join(f"{name} {n:,}" for name, n in samples.items()) + " samples)")
+    print(f"   convolution (ours)     {ours * 1e3:9.1f} ms")
+    print(f"   ruckig, from phases    {ruckig_after * 1e3:9.1f} ms   before (at_time per sample) "
+          f"{ruckig_before * 1e3:7.1f} ms  {ruckig_before / ruckig_after:5.1f}x faster")
+    print(f"   ruckig update, kept    {ruckig_update * 1e3:9.1f} ms   (its own stepping)")
+    print(f"   jacobian, closed form  {jacobian_after * 1e3:9.1f} ms   before (recursion)        "
+          f"{jacobian_before * 1e3:7.1f} ms  {jacobian_before / jacobian_after:5.1f}x faster")
+
+
+SECTIONS = (bench_batch, bench_profile, bench_online, bench_baselines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repetitions")
+    parser.add_argument("--only", type=int, choices=range(1, len(SECTIONS) + 1),
+                        action="append", metavar="N", help="run only section N (repeatable)")
+    args = parser.parse_args()
+    repeat = 3 if args.quick else 7
+    if args.only and 1 not in args.only:
+        keep_freed_memory()  # as the CLI runs (section 1 times it both ways)
+    for number, section in enumerate(SECTIONS, 1):
+        if not args.only or number in args.only:
+            section(repeat)
 
 
 if __name__ == "__main__":

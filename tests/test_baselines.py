@@ -203,6 +203,11 @@ def test_ruckig_cannot_take_a_deceleration_jerk_and_says_so():
     assert "notes" not in ruckig_profile([5.0], MoveLimits(k_a=2.0)).details
 
 
+def test_ruckig_failing_on_a_move_is_an_input_error_not_a_traceback():
+    with pytest.raises(InputError, match=r"^ruckig could not plan this move \(error in step 1"):
+        ruckig_profile([1e9], MoveLimits())
+
+
 # --- comparisons ---
 
 def test_compared_methods_do_not_get_vibration_suppression():

@@ -58,11 +58,27 @@ def ruckig_trajectory(displacement: np.ndarray, limits: MoveLimits, sync: str = 
     n = displacement.size
     otg = ruckig.Ruckig(n) if period is None else ruckig.Ruckig(n, period)
     trajectory = ruckig.Trajectory(n)
-    result = otg.calculate(ruckig_input(displacement, limits, sync, period is not None),
-                           trajectory)
+    try:
+        result = otg.calculate(ruckig_input(displacement, limits, sync, period is not None),
+                               trajectory)
+    except ruckig.RuckigError as e:  # its message: "[ruckig] error in step 1, dof: 0 input: …"
+        why = str(e).strip().splitlines()[0].removeprefix("[ruckig] ").split(" input:")[0]
+        raise InputError(f"ruckig could not plan this move ({why})") from None
     if result not in (ruckig.Result.Working, ruckig.Result.Finished):
         raise InputError(f"ruckig could not plan this move ({result.name})")
     return trajectory
+
+
+def _displacement_basis(tau: np.ndarray) -> np.ndarray:
+    """Rows [τ, τ²/2, τ³/6]: times (v, a, j) of a phase, the displacement after τ in it."""
+    return np.column_stack((tau, tau ** 2 / 2, tau ** 3 / 6))
+
+
+def _mean_velocity_basis(tau: np.ndarray, period: float) -> np.ndarray:
+    """Rows [1, τ − h/2, τ²/2 − τ·h/2 + h²/6]: times (v, a, j), the mean velocity over
+    (τ − h, τ] within one phase of constant jerk (h = period), with nothing to cancel."""
+    return np.column_stack((np.ones(tau.size), tau - period / 2,
+                            tau ** 2 / 2 - tau * period / 2 + period ** 2 / 6))
 
 
 def ruckig_samples(trajectory: ruckig.Trajectory, target: np.ndarray, period: float,
@@ -71,27 +87,59 @@ def ruckig_samples(trajectory: ruckig.Trajectory, target: np.ndarray, period: fl
     rest-to-rest trajectory, every sample at once, from its phases of constant jerk.
 
     This evaluates what ``Trajectory.at_time`` does: in phase k of a DoF (from its start t_k),
-    p = p_k + τ·(v_k + τ·(a_k/2 + τ·j_k/6)) with τ = t − t_k; after its last phase the DoF rests
-    on its target. (A move from rest has no brake pre-trajectory.) The mean velocity is the
-    position difference over the sample, taken phase start and polynomial apart so that a
-    long move's position does not cancel the digits of a short phase.
+    p = p_k + v_k·τ + a_k·τ²/2 + j_k·τ³/6 with τ = t − t_k; after its last phase the DoF rests on
+    its target. (A move from rest has no brake pre-trajectory.) The samples of a phase are a
+    contiguous block, computed as one product of matrices; a sample whose interval is in one phase
+    gets its mean velocity in closed form, one that straddles phases the difference of its
+    positions, phase state and polynomial apart, so that a long move's position does not cancel
+    digits. DoFs with the same phase times (all under phase synchronization) go together.
     """
     times = np.arange(n_samples) * period
     position = np.empty((n_samples, target.size))
     velocity = np.empty((n_samples, target.size))
+    groups: dict[tuple[float, ...], list[int]] = {}
     for dof, phases in enumerate(trajectory.profiles[0]):
-        ends = np.cumsum(phases.t)  # ruckig's t_sum
-        phase = np.searchsorted(ends, times, side="right")  # its upper_bound
-        # at rest from its end on (a Discrete duration ends on a sample, to rounding)
-        moving = times < ends[-1] - 1e-9 * period
-        k = np.minimum(phase, ends.size - 1)
-        tau = np.where(moving, times - np.concatenate(([0.0], ends))[k], 0.0)
-        p, v, a, j = (np.asarray(getattr(phases, name))[k] for name in "pvaj")
-        start = np.where(moving, p, target[dof])
-        offset = tau * (v + tau * (a / 2 + tau * j / 6))
-        position[:, dof] = start + offset
-        velocity[:, dof] = np.diff(start, prepend=0.0) + np.diff(offset, prepend=0.0)
-    return position, velocity / period
+        groups.setdefault(tuple(phases.t), []).append(dof)
+    for durations, dofs in groups.items():
+        phases = [trajectory.profiles[0][dof] for dof in dofs]
+        ends = np.cumsum(durations)  # ruckig's t_sum
+        starts = np.concatenate(([0.0], ends))  # the last: at rest on the target
+        # the first sample of each phase; at rest from the end on (a Discrete duration ends on
+        # a sample, to rounding)
+        rest = int(np.searchsorted(times, ends[-1] - 1e-9 * period))
+        first = np.minimum(np.searchsorted(times, starts), rest)
+        first[-1] = rest
+        state = np.zeros((starts.size, 4, len(dofs)))  # (phase, p v a j, dof)
+        for name, row in zip("pvaj", state.transpose(1, 0, 2)):
+            row[:-1] = np.array([getattr(ph, name)[:len(durations)] for ph in phases]).T
+        state[-1, 0] = target[dofs]
+        together = len(dofs) == target.size  # write in place, else into a block of columns
+        pos = position if together else np.empty((n_samples, len(dofs)))
+        vel = velocity if together else np.empty((n_samples, len(dofs)))
+        previous = None  # (phase, τ) of the sample before the current block
+        for k in range(starts.size):
+            lo = int(first[k])
+            hi = int(first[k + 1]) if k + 1 < starts.size else n_samples
+            if lo >= hi:
+                continue
+            tau = np.arange(hi - lo) * period + (times[lo] - starts[k])
+            p, coefficients = state[k, 0], state[k, 1:]
+            # einsum, not matmul: BLAS threads only wait on a shared machine
+            np.einsum("ij,jk->ik", _displacement_basis(tau), coefficients, out=pos[lo:hi])
+            pos[lo:hi] += p
+            np.einsum("ij,jk->ik", _mean_velocity_basis(tau[1:], period), coefficients,
+                      out=vel[lo + 1:hi])
+            if previous is None:
+                vel[lo] = 0.0
+            else:
+                k0, tau0 = previous
+                moved = (_displacement_basis(tau[:1]) @ coefficients
+                         - _displacement_basis(np.array([tau0])) @ state[k0, 1:])[0]
+                vel[lo] = ((p - state[k0, 0]) + moved) / period
+            previous = (k, tau[-1])
+        if not together:
+            position[:, dofs], velocity[:, dofs] = pos, vel
+    return position, velocity
 
 
 def ruckig_profile(displacement: object, limits: MoveLimits, rate_hz: float = 1000.0,
