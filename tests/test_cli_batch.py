@@ -183,24 +183,29 @@ def test_an_interrupted_batch_keeps_the_finished_moves_with_their_summary(tmp_pa
         [f"m{i:02d}.{s}" for i in range(4) for s in ("csv", "json")] + ["summary.csv"])
 
 
-def test_sigterm_to_a_parallel_batch_keeps_a_consistent_folder(tmp_path):
-    """A real process: SIGTERM half way through 400 moves in 2 workers."""
+@pytest.mark.parametrize("whole_group", [False, True], ids=["main process", "process group"])
+def test_sigterm_to_a_parallel_batch_keeps_a_consistent_folder(whole_group, tmp_path):
+    """A real process: SIGTERM half way through 400 moves in 2 workers, to the main process
+    or to all of them (as a service manager does)."""
     job = write_job(tmp_path / "job.toml", [1.0 + (i % 20) for i in range(400)])
     out = tmp_path / "out"
     process = subprocess.Popen([sys.executable, "-m", "cdmtool", "plan", "batch", str(job),
                                 "-o", str(out), "-j", "2"], stdout=subprocess.DEVNULL,
-                               stderr=subprocess.PIPE, text=True)
+                               stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and process.poll() is None:
         staged = [p for p in out.glob(".cdmtool-batch.*/*.csv")] if out.exists() else []
-        if len(staged) >= 20:
+        if len(staged) >= 40:
             break
         time.sleep(0.01)
     assert process.poll() is None, "the batch ended before the signal"
-    os.kill(process.pid, signal.SIGTERM)
+    if whole_group:
+        os.killpg(process.pid, signal.SIGTERM)
+    else:
+        os.kill(process.pid, signal.SIGTERM)
     stderr = process.communicate(timeout=60)[1]
     assert process.returncode == 130, stderr
-    assert "interrupted after" in stderr
+    assert "interrupted after" in stderr and "Traceback" not in stderr
     names = sorted(p.name for p in out.iterdir())
     moves = [row["move"] for row in csv.DictReader((out / "summary.csv").open())]
     assert 0 < len(moves) < 400  # the chunks finished before the signal

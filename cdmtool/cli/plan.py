@@ -377,6 +377,112 @@ def _summary_table(rows: list[dict[str, Any]]) -> str:
     return table.getvalue()
 
 
+#: the profile formats of `plan batch --format`
+BATCH_FORMATS = ("csv", "parquet")
+
+
+def _plan_and_write(entry, folder: Path, fmt: str, plot: bool) -> tuple[dict[str, Any], list[str]]:
+    """Plan one move of a job and write its files into ``folder``; its summary and file names.
+
+    Errors name the move."""
+    from cdmtool.errors import CdmError
+    from cdmtool.planning.methods import plan_with_comparison
+
+    try:
+        main, others = plan_with_comparison(entry.method, entry.compare, entry.request)
+        written = _write_outputs(main, others, entry.request.limits,
+                                 folder / f"{entry.name}.{fmt}",
+                                 folder / f"{entry.name}.png" if plot else None, entry.name)
+    except CdmError as e:
+        raise type(e)(f"move {entry.name!r}: {e}") from None
+    summary = move_summary(main, others)
+    if entry.pose is not None:
+        summary["pose"] = entry.pose.summary()
+    return summary, [p.name for p in written]
+
+
+def _plan_chunk(chunk: list[tuple[int, Any]], folder: str, fmt: str, plot: bool) -> list:
+    """A worker's task: (index, summary, file names) of each move of ``chunk``."""
+    return [(index, *_plan_and_write(entry, Path(folder), fmt, plot)) for index, entry in chunk]
+
+
+def _end_worker(signum, frame) -> None:
+    import os
+
+    os._exit(128 + signum)  # the main process removes what the worker was writing
+
+
+def _init_worker() -> None:
+    """Workers leave Ctrl-C to the main process, end at once on its SIGTERM (not through the
+    KeyboardInterrupt the main process turned SIGTERM into before forking them), and keep
+    freed memory."""
+    import signal
+
+    from cdmtool.runtime.memory import keep_freed_memory
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _end_worker)
+    keep_freed_memory()
+
+
+def _stop_workers(executor) -> None:
+    """Stop the worker processes now (SIGTERM: they end at once, see _init_worker)."""
+    stop = getattr(executor, "terminate_workers", None)  # Python ≥ 3.14
+    if stop is not None:
+        stop()
+        return
+    for process in list((getattr(executor, "_processes", None) or {}).values()):
+        with contextlib.suppress(Exception):
+            process.terminate()
+
+
+def _plan_moves(moves: list, folder: Path, fmt: str, plot: bool, workers: int):
+    """Plan and write every move into ``folder``, yielding (index, summary, files) as each is
+    done (in any order): in this process, or in ``workers`` processes (forked) that get
+    the moves in chunks. Closing the generator early stops the workers."""
+    indexed = list(enumerate(moves))
+    if workers <= 1:
+        for index, entry in indexed:
+            yield (index, *_plan_and_write(entry, folder, fmt, plot))
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    # fork: the workers start at once with everything loaded (forkserver costs 1.3 s here);
+    # safe because this process has started no threads of its own: pyarrow and matplotlib
+    # are loaded by the workers only
+    context = multiprocessing.get_context("fork" if sys.platform == "linux" else None)
+    size = max(1, min(64, len(indexed) // (workers * 16)))
+    chunks = [indexed[i:i + size] for i in range(0, len(indexed), size)]
+    executor = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker)
+    finished = False
+    try:
+        futures = [executor.submit(_plan_chunk, chunk, str(folder), fmt, plot)
+                   for chunk in chunks]
+        for future in as_completed(futures):
+            try:
+                results = future.result()
+            except BrokenProcessPool:  # a worker was killed: as if interrupted
+                note("a worker process was killed")
+                raise KeyboardInterrupt from None
+            yield from results
+        finished = True
+    finally:
+        if not finished:
+            _stop_workers(executor)
+        executor.shutdown(wait=True, cancel_futures=True)
+
+
+def _summary_table(rows: list[dict[str, Any]]) -> str:
+    table = io.StringIO()
+    writer = csv.DictWriter(table, fieldnames=SUMMARY_FIELDS, extrasaction="ignore",
+                            lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return table.getvalue()
+
+
 @plan_group.command("batch")
 @click.argument("job", type=InputPath(), metavar="JOB.toml")
 @click.option("-o", "--output-dir", type=click.Path(file_okay=False), metavar="DIR",

@@ -117,10 +117,10 @@ def _raise_interrupt(signum, frame) -> None:
 @contextlib.contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
     """Within the block, SIGTERM raises KeyboardInterrupt like Ctrl-C does, so the same
-    cleanup runs (temporaries removed) and the CLI exits with 130. Main thread only; elsewhere
-    (and where SIGTERM is ignored) nothing changes."""
+    cleanup runs (temporaries removed) and the CLI exits with 130. Main thread only, and only
+    where SIGTERM has its default action: a handler the program set stays."""
     if threading.current_thread() is not threading.main_thread() \
-            or signal.getsignal(signal.SIGTERM) in (signal.SIG_IGN, _raise_interrupt):
+            or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
         yield
         return
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
