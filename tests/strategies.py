@@ -32,8 +32,11 @@ def limits(draw, symmetric: bool = False, jerk_symmetric: bool = False) -> MoveL
     )
 
 
-def displacement(max_mm: float = 60.0):
-    magnitude = st.one_of(st.floats(1e-3, 1.0), st.floats(1.0, max_mm))
+def displacement(max_mm: float = 60.0, rest: bool = True):
+    """Signed cable displacements (mm) over every decade up to ``max_mm``: exactly 0 (a resting
+    cable, unless ``rest`` is false), below 1e-3 mm, up to 1 mm, and up to ``max_mm``."""
+    parts = [st.floats(1e-9, 1e-3), st.floats(1e-3, 1.0), st.floats(1.0, max_mm)]
+    magnitude = st.one_of(*([st.just(0.0)] if rest else []), *parts)
     return st.tuples(magnitude, st.booleans()).map(lambda t: -t[0] if t[1] else t[0])
 
 

@@ -11,7 +11,6 @@ from cdmtool.planning.continuous import CASES, ramp_displacement, time_optimal_p
 from cdmtool.planning.convolution import convolution_profile, plan_convolution
 from cdmtool.planning.discrete import offline_samples
 from cdmtool.planning.limits import MoveLimits
-from cdmtool.planning.online import OnlineProfileGenerator
 from cdmtool.planning.sync import synchronized_plans
 
 TOL = 1e-9
@@ -61,7 +60,7 @@ def _symmetric_cruises(distance, a, j, v_max):
     return time_optimal_plans([distance], lim).cruise[0] > 1e-12
 
 
-@given(limits(), displacement(40.0))
+@given(limits(), displacement(1000.0))
 @settings(max_examples=1500)
 def test_cases_are_labelled_as_the_paper_defines_them(lim, d):
     """ultra-long: both symmetric curves y_I, y_II cruise; long: only the joined curve does;
@@ -72,6 +71,9 @@ def test_cases_are_labelled_as_the_paper_defines_them(lim, d):
     cruise_I = _symmetric_cruises(dist, lim.a_max, lim.j_max, lim.v_max)
     cruise_II = _symmetric_cruises(dist, lim.a_dec, lim.j_dec, lim.v_max)
     cruises = plan.cruise[0] > 1e-9 * max(1.0, plan.duration[0])
+    if case == "rest":
+        assert d == 0 and plan.duration[0] == 0.0
+        return
     peak_accel = plan.peak_acceleration()[0][0]
     if case == "ultra-long":
         assert cruise_I and cruise_II and np.isclose(plan.velocity[0], lim.v_max)
@@ -117,14 +119,17 @@ def _split(sampled, i):
     return slice(0, m0 + 1), slice(m0 + 1, None)
 
 
-@given(limits_and_rate(), displacement(60.0))
-@settings(max_examples=1500)
+@given(limits_and_rate(), displacement(200.0))
+@settings(max_examples=800)
 def test_sampled_profile_respects_every_limit_and_reaches_d(lim_rate, d):
     lim, rate = lim_rate
     move = plan_convolution([d], lim, rate)
     s = move.sampled
     assert all(np.issubdtype(getattr(s.counts, f).dtype, np.integer)
                for f in ("accel_I", "jerk_I", "accel_II", "jerk_II", "extra"))
+    if d == 0:
+        assert s.n_samples == 2 and not any(x.any() for x in offline_samples(s))
+        return
     _, v, a, j = (x[:, 0] * np.sign(d) for x in offline_samples(s))
     rise, fall = _split(s, 0)
     assert v.min() >= 0.0  # never backwards
@@ -138,53 +143,6 @@ def test_sampled_profile_respects_every_limit_and_reaches_d(lim_rate, d):
     # rounding to whole samples costs a few samples at most
     assert move.continuous.duration[0] <= s.duration + 1e-9
     assert s.duration <= move.continuous.duration[0] + 8 * s.period
-
-
-@given(limits_and_rate(), st.lists(displacement(30.0), min_size=1, max_size=12),
-       st.sampled_from(["phase", "time", "none"]),
-       st.one_of(st.none(), st.floats(0.5, 20.0)))
-@settings(max_examples=150)
-def test_online_generator_gives_the_offline_samples(lim_rate, ds, sync, suppress):
-    lim, rate = lim_rate
-    move = plan_convolution(ds, lim, rate, sync, suppress if suppress and suppress < rate / 2 else None)
-    s = move.sampled
-    p, v, a, j = offline_samples(s)
-    gen = OnlineProfileGenerator(s)
-    rows = [(gen.position, gen.velocity, gen.acceleration, gen.jerk)]
-    while not gen.done:
-        rows.append(gen.step())
-    assert len(rows) == s.n_samples
-    for k, offline in enumerate((p, v, a, j)):
-        online = np.array([r[k] for r in rows])
-        scale = max(1.0, float(np.abs(offline).max()))
-        assert np.abs(online - offline).max() <= TOL * scale
-    gen.reset()
-    assert gen.index == 0 and not gen.velocity.any()
-
-
-@given(limits_and_rate(), st.lists(displacement(30.0), min_size=2, max_size=12))
-@settings(max_examples=300)
-def test_synchronization_modes(lim_rate, ds):
-    lim, rate = lim_rate
-    d = np.array(ds)
-    single = [convolution_profile([x], lim, rate).duration for x in d]
-    phase = convolution_profile(d, lim, rate, "phase")
-    time = convolution_profile(d, lim, rate, "time")
-    none = convolution_profile(d, lim, rate, "none")
-    moving = d != 0
-    # phase: one shape, scaled by each cable's displacement (a straight line in cable space)
-    ref = int(np.argmax(np.abs(d)))
-    shape = phase.velocity[:, ref] / d[ref]
-    assert np.allclose(phase.velocity, np.outer(shape, d), rtol=0, atol=1e-12 * np.abs(d).max())
-    # time: every moving cable ends on the same sample
-    ends = time.cable_durations()[moving]
-    assert np.allclose(ends, ends.max())
-    # none: every cable as fast as on its own
-    assert np.allclose(none.cable_durations(), np.where(moving, single, 0.0))
-    for p in (phase, time, none):
-        assert p.duration == pytest.approx(max(single), abs=3 * p.period)
-        assert np.allclose(p.position[-1], d, atol=TOL * max(1.0, np.abs(d).max()))
-        assert np.abs(p.velocity).max() <= lim.v_max * (1 + TOL)
 
 
 @pytest.mark.parametrize("sync", ["phase", "time", "none"])

@@ -314,5 +314,23 @@ def plans_with_boxes(displacement: object, boxes: Boxes, limits: MoveLimits) -> 
         limits.a_dec * np.maximum(b.accel_II, b.jerk_II),
         limits.j_dec * b.accel_II * b.jerk_II,
     ])
-    v = np.minimum(v_cap, 2.0 * np.abs(d) / (b.rise + b.fall))
+    # a resting cable plans v = 0 (its boxes may be empty: 0/0)
+    ramps = np.where(d != 0, b.rise + b.fall, 1.0)
+    v = np.minimum(v_cap, np.where(d != 0, 2.0 * np.abs(d) / ramps, 0.0))
     return _plan(d, v, b, limits)
+
+
+def stretched(plan: ContinuousPlan, duration: float) -> ContinuousPlan:
+    """The same boxes, each moving cable's rectangle stretched so that it lasts ``duration``
+    (≥ its own): t0 = duration − T_II − extra, and v = D/(t0 + (T_II − T_I)/2) (Eq. 10's area).
+
+    A lower v with the same boxes lowers every peak (v/max(t_a, t_j), v/(t_a·t_j)), so the
+    limits still hold; used to time-synchronize plans whose boxes are fixed.
+    """
+    d, b = plan.displacement, plan.boxes
+    moving = d != 0
+    rect = np.where(moving, np.maximum(duration - b.fall - b.extra, plan.rectangle),
+                    plan.rectangle)
+    area = np.where(moving, rect + 0.5 * (b.fall - b.rise), 1.0)
+    v = np.where(moving, np.abs(d) / area, 0.0)
+    return ContinuousPlan(d, v, rect, b, plan.case)

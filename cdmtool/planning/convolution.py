@@ -36,13 +36,14 @@ def plan_convolution(displacement: object, limits: MoveLimits, rate_hz: float = 
     """Plan a move of n cables (Section 3): synchronized, optionally suppressing a vibration
     frequency, sampled at ``rate_hz`` with integer box counts (Eq. 19)."""
     d = as_displacements(displacement)
-    period = sampling_period(rate_hz, limits)
+    sampling_period(rate_hz, limits)
     plan = synchronized_plans(d, limits, sync)
-    sampled = sample_plans(plan, BoxCounts.from_boxes(plan.boxes, period), limits, period, sync)
+    sampled = sample_plans(plan, BoxCounts.from_boxes(plan.boxes, rate_hz), limits, rate_hz,
+                           sync)
     details: dict = {"sync": sync}
     if suppress_hz is not None:
-        plan, sampled, details["suppression"] = suppress_vibration(plan, sampled, limits, period, sync,
-                                                          suppress_hz)
+        plan, sampled, details["suppression"] = suppress_vibration(
+            plan, sampled, limits, rate_hz, sync, suppress_hz)
     return PlannedMove(plan, sampled, details)
 
 
@@ -64,6 +65,7 @@ def convolution_profile(displacement: object, limits: MoveLimits, rate_hz: float
         continuous_duration=float(move.continuous.duration.max()),
         details=move.details,
         cable_details=phase_times(move),
+        sample_rate_hz=move.sampled.rate_hz,
     )
 
 

@@ -24,9 +24,30 @@ from cdmtool.params import check_positive
 from cdmtool.planning.continuous import Boxes
 from cdmtool.planning.limits import MoveLimits
 
-#: Largest profile the planner will build (samples × cables); beyond it a typo in --rate or
-#: a displacement in metres is far more likely than a real need.
-MAX_PROFILE_VALUES = 200_000_000
+#: Largest profile the planner builds, in bytes of its arrays (the time column and four float64
+#: columns per cable): 2 GiB. Beyond it a typo in --rate or a displacement in metres is far more
+#: likely than a real need, and the profile, its temporaries and its file would not fit in memory.
+MAX_PROFILE_BYTES = 2 * 1024 ** 3
+
+#: The same limit in samples × cables (four float64 columns each).
+MAX_PROFILE_VALUES = MAX_PROFILE_BYTES // 32
+
+
+def profile_bytes(n_samples: int, n_cables: int) -> int:
+    """Bytes of a profile's arrays: the time column and four float64 columns per cable."""
+    return 8 * int(n_samples) * (4 * int(n_cables) + 1)
+
+
+def check_profile_size(n_samples: int, n_cables: int) -> None:
+    """:class:`InputError` (exit 3) for a profile over :data:`MAX_PROFILE_BYTES`, with its
+    estimated size; called before any array of the profile is allocated."""
+    size = profile_bytes(n_samples, n_cables)
+    if size > MAX_PROFILE_BYTES:
+        cables = f"{n_cables} cable" + ("s" if n_cables != 1 else "")
+        raise InputError(
+            f"the profile would have {int(n_samples):,} samples for {cables}, about "
+            f"{size / 1e9:.3g} GB of arrays (the limit is {MAX_PROFILE_BYTES / 1e9:.3g} GB); "
+            "lower --rate or check the displacements (they are in mm)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,16 +55,18 @@ class BoxCounts(Boxes):
     """Box lengths in samples (integers ≥ 1), per cable (arrays of shape (n,))."""
 
     @classmethod
-    def from_boxes(cls, boxes: Boxes, period: float, nearest: tuple[str, ...] = ()) -> BoxCounts:
-        """Each box in whole samples: rounded up (rounding down would raise a limit), except
-        the extra box and those named in ``nearest``, rounded to the nearest sample.
+    def from_boxes(cls, boxes: Boxes, rate_hz: float, nearest: tuple[str, ...] = ()) -> BoxCounts:
+        """Each box in whole samples (Eq. 19): rounded up (rounding down would raise a limit),
+        except the extra box and those named in ``nearest``, rounded to the nearest sample.
 
         A box chosen to cancel a vibration frequency is rounded to the nearest sample, to keep
         its notch close to that frequency; the limits still hold, because the height is capped
-        from the counts (:func:`realize`). The extra box only averages.
+        from the counts (:func:`realize`). The extra box only averages. A box longer than the
+        largest profile is refused before it is counted (:func:`check_profile_size`).
         """
         def whole(name: str) -> np.ndarray:
-            t = np.asarray(getattr(boxes, name)) / period
+            t = np.asarray(getattr(boxes, name), dtype=float) * rate_hz
+            check_profile_size(float(np.max(t, initial=0.0)) + 2, t.size)
             m = np.rint(t) if name in nearest or name == "extra" else np.ceil(t - 1e-9)
             return np.maximum(m, 1).astype(np.int64)
 
@@ -66,15 +89,21 @@ class SampledPlan:
     """A sampled move of n cables: the counts of Eq. 19 and each cable's height.
 
     Cable c's velocity is ``height[c]·(C_I[k] − C_II[k − rectangle[c]])`` where C is the
-    cumulative of the moving-average kernel of the edge's boxes, k = sample − 1.
+    cumulative of the moving-average kernel of the edge's boxes (:func:`edge_cdf`), k the
+    sample. Times are sample counts over ``rate_hz`` (so that 1884 samples at 1 kHz are 1.884 s).
     """
 
     displacement: np.ndarray
     height: np.ndarray
     rectangle: np.ndarray
     counts: BoxCounts
-    period: float
+    rate_hz: float
     n_samples: int
+    limits: MoveLimits
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
 
     @property
     def n_cables(self) -> int:
@@ -89,7 +118,7 @@ class SampledPlan:
     @property
     def duration(self) -> float:
         """Time of the last sample in motion (the profile has one more sample, at rest)."""
-        return (self.n_samples - 2) * self.period
+        return max(self.n_samples - 2, 0) / self.rate_hz
 
 
 def _height_cap(counts: BoxCounts, limits: MoveLimits, period: float) -> np.ndarray:
@@ -110,28 +139,33 @@ def _height_cap(counts: BoxCounts, limits: MoveLimits, period: float) -> np.ndar
 
 
 def min_rectangle(displacement: np.ndarray, counts: BoxCounts, limits: MoveLimits,
-                  period: float) -> np.ndarray:
+                  rate_hz: float) -> np.ndarray:
     """The shortest rectangle (in samples) for each cable with these counts.
 
     The rectangle must cover the rising edge's two boxes (m0 ≥ m_aI + m_jI, so that no two jerk
     pulses overlap) and be long enough that the height stays under the cap:
     Σ v·t_s = h·t_s·(m0 + (m_aII + m_jII − m_aI − m_jI)/2) = D.
     """
+    period = 1.0 / rate_hz
     cap = _height_cap(counts, limits, period)
     offset = 0.5 * (counts.fall - counts.rise)
-    needed = np.ceil(np.abs(displacement) / (period * cap) - offset - 1e-9)
+    with np.errstate(divide="ignore"):  # a resting cable has no cap, and needs no rectangle
+        needed = np.where(displacement != 0, np.abs(displacement) / (period * cap), 0.0)
+    needed = np.ceil(needed - offset - 1e-9)
+    check_profile_size(float(np.max(needed, initial=0.0)) + 2, displacement.size)
     return np.maximum(counts.rise, needed).astype(np.int64)
 
 
-def realize(displacement: np.ndarray, counts: BoxCounts, limits: MoveLimits, period: float,
+def realize(displacement: np.ndarray, counts: BoxCounts, limits: MoveLimits, rate_hz: float,
             rectangle: np.ndarray | None = None, n_samples: int | None = None) -> SampledPlan:
     """A sampled plan with these counts: each rectangle as short as allowed unless given.
 
     ``n_samples`` forces the profile length (time synchronization): each cable's rectangle is
-    stretched so that all end together. The height follows from the sum (Eq. 10).
+    stretched so that all end together. The height follows from the sum (Eq. 10). A profile
+    over :data:`MAX_PROFILE_BYTES` is refused here, before any of its arrays exists.
     """
     d = np.asarray(displacement, dtype=float)
-    shortest = min_rectangle(d, counts, limits, period)
+    shortest = min_rectangle(d, counts, limits, rate_hz)
     m0 = shortest if rectangle is None else np.asarray(rectangle, dtype=np.int64)
     if np.any(m0 < shortest):
         raise ValueError("rectangle shorter than the limits allow")
@@ -143,25 +177,41 @@ def realize(displacement: np.ndarray, counts: BoxCounts, limits: MoveLimits, per
     total = int(np.max(np.where(moving, m0 + counts.tail, 1))) + 1
     if n_samples is not None:
         total = max(total, n_samples)
-    if total * d.size > MAX_PROFILE_VALUES:
-        cables = f"{d.size} cable" + ("s" if d.size != 1 else "")
-        raise InputError(f"the profile would have {total:,} samples for {cables}; "
-                         "lower --rate or check the displacements (they are in mm)")
+    check_profile_size(total, d.size)
     if np.any(counts.accel_I * counts.jerk_I * counts.extra > 2 ** 53) \
             or np.any(counts.accel_II * counts.jerk_II * counts.extra > 2 ** 53):
         raise InputError("the profile's boxes are too long at this rate; lower --rate")
     s = m0 + 0.5 * (counts.fall - counts.rise)
-    height = np.where(moving, d / (period * s), 0.0)
-    return SampledPlan(d, height, m0, counts, period, total)
+    height = np.where(moving, d * rate_hz / s, 0.0)
+    return SampledPlan(d, height, m0, counts, rate_hz, total, limits)
 
 
-def _edge_cdf(boxes: tuple[int, ...]) -> np.ndarray:
-    """Cumulative of the moving-average kernel of these boxes, ending at exactly 1."""
-    kernel = np.ones(1, dtype=np.int64)
+def edge_cdf(boxes: tuple[int, ...]) -> np.ndarray:
+    """Cumulative of the moving-average kernel of these boxes, from 0 to exactly 1 (Eq. 10).
+
+    Element k is the fraction of the edge done after k samples. Each box is a running sum of m
+    samples, y[k] = S[k] − S[k − m] with S the cumulative sum (Eq. 10 multiplied through by m):
+    O(Σm) integer work, exact because every sum stays below Πm ≤ 2⁵³ (:func:`realize`).
+    """
+    boxes = tuple(int(m) for m in boxes if m > 1)
+    kernel = np.zeros(sum(boxes) - len(boxes) + 1, dtype=np.int64)
+    kernel[0] = 1
     for m in boxes:
-        kernel = np.convolve(kernel, np.ones(m, dtype=np.int64))
-    cdf = np.cumsum(kernel)
-    return np.concatenate(([0.0], cdf / cdf[-1]))
+        np.cumsum(kernel, out=kernel)
+        kernel[m:] -= kernel[:-m].copy()
+    cdf = np.empty(kernel.size + 1)
+    cdf[0] = 0.0
+    np.cumsum(kernel, out=kernel)
+    np.divide(kernel, kernel[-1], out=cdf[1:])
+    return cdf
+
+
+def unit_velocity(rise: np.ndarray, fall: np.ndarray, rectangle: int,
+                  samples: np.ndarray) -> np.ndarray:
+    """Velocity of unit height at these samples: C_I[k] − C_II[k − m0], each cdf held at its
+    ends (Eqs. 10, 19). The one formula both generators evaluate, so their samples agree."""
+    return rise[np.minimum(samples, rise.size - 1)] \
+        - fall[np.clip(samples - rectangle, 0, fall.size - 1)]
 
 
 def offline_samples(plan: SampledPlan) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -171,18 +221,14 @@ def offline_samples(plan: SampledPlan) -> tuple[np.ndarray, np.ndarray, np.ndarr
     one unit-height shape, derived once and scaled by each cable's height.
     """
     n, c = plan.n_samples, plan.n_cables
-    groups: dict[tuple, list[int]] = {}
-    for i in range(c):
-        key = (plan.counts.rising_edge(i), plan.counts.falling_edge(i), int(plan.rectangle[i]))
-        groups.setdefault(key, []).append(i)
+    check_profile_size(n, c)
     k = np.arange(n)
     out = None
-    for (rising, falling, m0), cables in groups.items():
+    for (rising, falling, m0), cables in edge_groups(plan).items():
         height = plan.height[cables]
         if not height.any():
             continue
-        rise, fall = _edge_cdf(rising), _edge_cdf(falling)
-        velocity = rise[np.minimum(k, rise.size - 1)] - fall[np.clip(k - m0, 0, fall.size - 1)]
+        velocity = unit_velocity(edge_cdf(rising), edge_cdf(falling), m0, k)
         position, acceleration, jerk = derive(velocity, plan.period)
         scaled = [np.multiply.outer(unit, height) for unit in (position, velocity, acceleration, jerk)]
         if len(cables) == c:
@@ -192,6 +238,16 @@ def offline_samples(plan: SampledPlan) -> tuple[np.ndarray, np.ndarray, np.ndarr
         for array, part in zip(out, scaled):
             array[:, cables] = part
     return out if out is not None else tuple(np.zeros((n, c)) for _ in range(4))
+
+
+def edge_groups(plan: SampledPlan) -> dict[tuple, list[int]]:
+    """Cables by (rising edge's boxes, falling edge's boxes, rectangle): cables in one group
+    share their unit-height shape."""
+    groups: dict[tuple, list[int]] = {}
+    for i in range(plan.n_cables):
+        key = (plan.counts.rising_edge(i), plan.counts.falling_edge(i), int(plan.rectangle[i]))
+        groups.setdefault(key, []).append(i)
+    return groups
 
 
 def derive(velocity: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -32,6 +32,9 @@ class Profile:
     details: dict[str, Any] = dataclasses.field(default_factory=dict)
     #: method-specific facts per cable (the convolution planner's phase times)
     cable_details: tuple[dict[str, Any], ...] = ()
+    #: the sample rate as asked (Hz); times are sample counts over it, so that they print as
+    #: given (1884 samples at 1 kHz: 1.884 s). Default: 1/period.
+    sample_rate_hz: float | None = None
 
     @property
     def n_samples(self) -> int:
@@ -43,11 +46,12 @@ class Profile:
 
     @property
     def rate_hz(self) -> float:
-        return 1.0 / self.period
+        return self.sample_rate_hz if self.sample_rate_hz is not None else 1.0 / self.period
 
     @property
     def time(self) -> np.ndarray:
-        return np.arange(self.n_samples) * self.period
+        """Time of each sample, i/rate (s)."""
+        return np.arange(self.n_samples) / self.rate_hz
 
     @property
     def duration(self) -> float:
@@ -59,7 +63,7 @@ class Profile:
         moving = (self.velocity != 0) | (self.acceleration != 0) | (self.jerk != 0)
         last = np.where(moving.any(axis=0),
                         self.n_samples - 1 - np.argmax(moving[::-1], axis=0), 0)
-        return last * self.period
+        return last / self.rate_hz
 
     def summary(self) -> dict[str, Any]:
         """The machine-readable summary printed by ``--json`` (README, "JSON output")."""
