@@ -1,81 +1,222 @@
 """The online profile generator of the 1 kHz loop: one sample per call (Eqs. 10, 19).
+
+It follows a sampled plan from any start position, holds once at rest, and on ``abort()``
+switches to a jerk-limited stop from whatever state the cables are in. Every tick fills the
+same preallocated arrays in place: nothing is allocated per tick.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from cdmtool.planning.discrete import SampledPlan
+from cdmtool.planning.discrete import SampledPlan, edge_cdf, edge_groups
+
+#: what the generator is doing
+FOLLOWING, STOPPING, HOLDING = "following", "stopping", "holding"
+
+
+def _stop_phases(v0: np.ndarray, a0: np.ndarray, a_stop: float, j_stop: float):
+    """Direction, normalized state, peak deceleration and phase ends of each cable's stop."""
+    flip = np.where(v0 + a0 * np.abs(a0) / (2 * j_stop) < 0, -1.0, 1.0)
+    v, a = v0 * flip, a0 * flip
+    peak = np.sqrt(np.maximum(j_stop * v + 0.5 * a * a, 0.0))
+    peak = np.minimum(peak, np.maximum(a_stop, -a))
+    t1 = (a + peak) / j_stop
+    v1 = v + (a * a - peak * peak) / (2 * j_stop)
+    t3 = peak / j_stop
+    safe = np.where(peak > 0, peak, 1.0)
+    t2 = np.where(peak > 0, np.maximum(v1 - 0.5 * peak * t3, 0.0) / safe, 0.0)
+    return flip, v, a, peak, t1, t1 + t2, t1 + t2 + t3, v1
+
+
+def stop_velocity(v0: np.ndarray, a0: np.ndarray, a_stop: float, j_stop: float,
+                  times: np.ndarray) -> np.ndarray:
+    """Velocity of the fastest jerk-limited stop from (v0, a0) to rest, at ``times`` after it
+    starts; arrays (n,) in, (len(times), n) out.
+
+    With the jerk at ±j and the acceleration brought to a peak p against the motion: a ramp
+    from a0 to −p, a hold at −p, a ramp back to 0 (a third-order profile, as Eqs. 3–9 but from a
+    moving state). Without a hold, v0 + (a0² − p²)/(2j) − p²/(2j) = 0 gives p = √(j·v0 + a0²/2);
+    p is capped at a_stop, or at |a0| if the cable already decelerates harder. The direction is
+    that of the velocity left once the acceleration is ramped to zero, v0 + a0·|a0|/(2j): a cable
+    decelerating too hard to stop in time reverses, and comes back to rest.
+    """
+    flip, v, a, peak, t1, t2, end, v1 = _stop_phases(v0, a0, a_stop, j_stop)
+    t = times[:, None]
+    left = np.maximum(end - t, 0.0)
+    out = np.where(t < t1, v + a * t - 0.5 * j_stop * t * t,
+                   np.where(t < t2, v1 - peak * (t - t1), 0.5 * j_stop * left * left))
+    out[t >= end] = 0.0
+    return out * flip
+
+
+def stop_duration(v0: np.ndarray, a0: np.ndarray, a_stop: float, j_stop: float) -> float:
+    """Time of the longest cable's stop (see :func:`stop_velocity`)."""
+    return float(np.max(_stop_phases(v0, a0, a_stop, j_stop)[6], initial=0.0))
 
 
 class OnlineProfileGenerator:
     """Online generator: one sample per call, O(1) work per cable (Eqs. 10 and 19).
 
-    Every edge of every cable is a lane: a unit step (at sample 0 for the rising edge, at the
-    rectangle's end for the falling edge) passed through its cascade of recursive moving
-    averages; a cable's velocity is its height times (rising lane − falling lane). A stage
-    reads its input m samples back from a ring buffer. Each stage runs Eq. 10 multiplied
-    through by its m, ``Y_n[k] = Y_n[k−1] + Y_{n−1}[k] − Y_{n−1}[k − m_n]``, on integers, and
-    the division by the product of the m's comes last: the recursion is exact, so the samples
-    are the offline generator's to the last bit however long the move. This is what the 1 kHz
-    loop calls.
+    Each cable's velocity is its height times its unit shape C_I[k] − C_II[k − m0]: each edge's
+    cumulative kernel (:func:`~cdmtool.planning.discrete.edge_cdf`, exact integer running sums
+    of Eq. 10) is built once per distinct edge, and a tick reads one element of each. Position,
+    acceleration and jerk are derived from the unit shape and scaled by the height in the same
+    operations, in the same order, as the offline generator: the four columns are the offline
+    samples bit for bit (plus ``start``).
+
+    ``step()`` returns the same four arrays every tick, filled in place.
     """
 
-    def __init__(self, plan: SampledPlan):
+    def __init__(self, plan: SampledPlan, start: object = None):
         n = plan.n_cables
-        c = plan.counts
         self.plan = plan
         self.period = plan.period
-        self._height = np.where(plan.displacement != 0, plan.height, 0.0)
-        self._start = np.concatenate([np.zeros(n, dtype=np.int64), plan.rectangle])
-        stages = [np.concatenate([c.accel_I, c.accel_II]),
-                  np.concatenate([c.jerk_I, c.jerk_II]),
-                  np.concatenate([c.extra, c.extra])]
-        self._scale = np.prod(stages, axis=0)
-        # a one-sample moving average is the identity: leave such stages out
-        stages = [stages[0]] + [m for m in stages[1:] if np.any(m > 1)]
-        self._end = self._start + stages[0]
-        self._delay = stages[1:]
-        self._rings = [np.zeros((2 * n, int(m.max())), dtype=np.int64) for m in stages[1:]]
-        self._lanes = np.arange(2 * n)
         self._n = n
-        self.reset()
-
-    def reset(self) -> None:
-        """Back to sample 0 (at rest)."""
-        n = self._n
-        self.index = 0
-        self._y = [np.zeros(2 * n, dtype=np.int64) for _ in range(len(self._rings) + 1)]
-        for ring in self._rings:
-            ring[:] = 0
-        self._travel = np.zeros(n)
+        self._height = np.where(plan.displacement != 0, plan.height, 0.0)
+        limits = plan.limits
+        self._a_stop = min(limits.a_max, limits.a_dec)
+        self._j_stop = min(limits.j_max, limits.j_dec)
+        # one table per distinct edge, all in one flat array; per cable: offset and last index
+        tables, offsets, first = [], {}, 0
+        rise_at, rise_last = np.zeros(n, np.int64), np.zeros(n, np.int64)
+        fall_at, fall_last = np.zeros(n, np.int64), np.zeros(n, np.int64)
+        m0 = np.zeros(n, np.int64)
+        for (rising, falling, rect), cables in edge_groups(plan).items():
+            for edge, at, last in ((rising, rise_at, rise_last), (falling, fall_at, fall_last)):
+                if edge not in offsets:
+                    cdf = edge_cdf(edge)
+                    offsets[edge] = (first, cdf.size - 1)
+                    tables.append(cdf)
+                    first += cdf.size
+                at[cables], last[cables] = offsets[edge]
+            m0[cables] = rect
+        self._table = np.concatenate(tables)
+        self._rise_at, self._rise_last = rise_at, rise_last
+        self._fall_at, self._fall_last = fall_at, fall_last
+        self._m0 = m0
+        # preallocated state and outputs
+        self._i_rise, self._i_fall = np.zeros(n, np.int64), np.zeros(n, np.int64)
+        self._fall_part = np.zeros(n)
+        self._unit_v = [np.zeros(n), np.zeros(n)]   # current, previous
+        self._unit_a = [np.zeros(n), np.zeros(n)]
+        self._unit_j = np.zeros(n)
+        self._unit_travel = np.zeros(n)
+        self._start = np.zeros(n)
         self.position = np.zeros(n)
         self.velocity = np.zeros(n)
         self.acceleration = np.zeros(n)
         self.jerk = np.zeros(n)
+        self._stop: np.ndarray | None = None
+        self.reset(start)
+
+    def reset(self, start: object = None) -> None:
+        """Back to sample 0 (at rest) at ``start`` (mm per cable, default 0)."""
+        self.index = 0
+        self.mode = FOLLOWING
+        self._start[:] = 0.0 if start is None else np.broadcast_to(
+            np.asarray(start, dtype=float), (self._n,))
+        for buf in (*self._unit_v, *self._unit_a, self._unit_j, self._unit_travel,
+                    self.velocity, self.acceleration, self.jerk):
+            buf[:] = 0.0
+        self.position[:] = self._start
+        self._stop = None
 
     @property
     def done(self) -> bool:
-        return self.index >= self.plan.n_samples - 1
+        """At rest for good: the plan's last sample, or a finished stop, or holding."""
+        if self.mode == FOLLOWING:
+            return self.index >= self.plan.n_samples - 1
+        if self.mode == STOPPING:
+            return self._stop_index >= self._stop.shape[1] - 1
+        return True
+
+    @property
+    def at_rest(self) -> bool:
+        return not (self.velocity.any() or self.acceleration.any() or self.jerk.any())
+
+    def hold(self) -> None:
+        """Keep the current position with zero velocity from now on; the cables must be at
+        rest (``abort()`` stops them first)."""
+        if not self.at_rest:
+            raise ValueError("hold() needs the cables at rest; abort() stops them")
+        self.mode = HOLDING
+
+    def abort(self) -> None:
+        """Switch to a jerk-limited stop from the current state, then hold.
+
+        The stop's acceleration stays within min(a_max, a_max/K_a) (or the current |a|, if
+        higher) and its jerk within min(j_max, j_max/K_j) (:func:`stop_velocity`); the samples
+        are its velocity at each tick, so their differences respect the same limits. Allocates
+        the stop's samples once, here.
+        """
+        if self.mode == HOLDING:
+            return
+        v0, a0 = self.velocity.copy(), self.acceleration.copy()
+        if not (v0.any() or a0.any()):
+            self._hold_after_rest()
+            return
+        ticks = math.ceil(stop_duration(v0, a0, self._a_stop, self._j_stop) / self.period) + 3
+        times = np.arange(1, ticks + 1) * self.period
+        v = stop_velocity(v0, a0, self._a_stop, self._j_stop, times)
+        a = np.diff(v, axis=0, prepend=v0[None, :]) / self.period
+        j = np.diff(a, axis=0, prepend=a0[None, :]) / self.period
+        p = self.position + np.cumsum(v, axis=0) * self.period
+        # (4, ticks, n): the state at each tick after the abort
+        self._stop = np.stack([p, v, a, j])
+        self._stop_index = -1
+        self.mode = STOPPING
+
+    def _hold_after_rest(self) -> None:
+        self.jerk[:] = 0.0
+        self.mode = HOLDING
 
     def step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Advance one sample; returns (position, velocity, acceleration, jerk) per cable."""
-        self.index += 1
-        k = self.index - 1  # the recursion's sample index
-        y = self._y
-        # first stage: the input is a unit step, so its delayed value needs no memory
-        y[0] = y[0] + ((k >= self._start) & (k < self._end))
-        for s, ring in enumerate(self._rings):
-            size = ring.shape[1]
-            old = ring[self._lanes, (k - self._delay[s]) % size]
-            ring[:, k % size] = y[s]
-            y[s + 1] = y[s + 1] + (y[s] - old)
-        edge = y[-1] / self._scale
-        v = self._height * (edge[: self._n] - edge[self._n:])
-        a = (v - self.velocity) / self.period
-        self.jerk = (a - self.acceleration) / self.period
-        self.acceleration = a
-        self.velocity = v
-        self._travel = self._travel + v
-        self.position = self._travel * self.period
+        """Advance one sample; returns (position, velocity, acceleration, jerk) per cable, the
+        same arrays every tick."""
+        if self.mode == FOLLOWING:
+            self.index += 1
+            self._follow(self.index)
+        elif self.mode == STOPPING:
+            self._stop_index = min(self._stop_index + 1, self._stop.shape[1] - 1)
+            row = self._stop[:, self._stop_index]
+            for out, value in zip((self.position, self.velocity, self.acceleration, self.jerk),
+                                  row):
+                np.copyto(out, value)
+            if self.done:
+                self.mode = HOLDING
+        else:  # holding: the position stays, the rest is zero
+            self.velocity[:] = 0.0
+            self.acceleration[:] = 0.0
+            self.jerk[:] = 0.0
         return self.position, self.velocity, self.acceleration, self.jerk
+
+    def _follow(self, k: int) -> None:
+        """Sample k of the plan, in place: the offline generator's operations on the unit
+        shape (:func:`~cdmtool.planning.discrete.unit_velocity`, then ``derive``), then ×height."""
+        period = self.period
+        np.minimum(k, self._rise_last, out=self._i_rise)
+        self._i_rise += self._rise_at
+        np.subtract(k, self._m0, out=self._i_fall)
+        np.clip(self._i_fall, 0, self._fall_last, out=self._i_fall)
+        self._i_fall += self._fall_at
+        self._unit_v.reverse()
+        self._unit_a.reverse()
+        u, u_prev = self._unit_v
+        ua, ua_prev = self._unit_a
+        np.take(self._table, self._i_rise, out=u)
+        np.take(self._table, self._i_fall, out=self._fall_part)
+        u -= self._fall_part
+        np.subtract(u, u_prev, out=ua)
+        ua /= period
+        np.subtract(ua, ua_prev, out=self._unit_j)
+        self._unit_j /= period
+        self._unit_travel += u
+        np.multiply(self._unit_travel, period, out=self.position)
+        self.position *= self._height
+        self.position += self._start
+        np.multiply(u, self._height, out=self.velocity)
+        np.multiply(ua, self._height, out=self.acceleration)
+        np.multiply(self._unit_j, self._height, out=self.jerk)
