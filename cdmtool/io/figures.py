@@ -10,6 +10,7 @@ dashed lines; each panel states its peak, with units, above the plot.
 from __future__ import annotations
 
 import contextlib
+import functools
 from pathlib import Path
 from typing import Any
 
@@ -86,6 +87,7 @@ def describe_limits(limits: MoveLimits, suppress_hz: float | None = None) -> str
     return text
 
 
+@functools.cache
 def figure_suffixes() -> tuple[str, ...]:
     """The figure formats matplotlib can write, as suffixes."""
     supported = Figure().canvas.get_supported_filetypes()
