@@ -31,6 +31,7 @@ def leftovers(folder: Path) -> list[str]:
     ("sub/.CSV", "has no name before its suffix"),
     ("p.txt", "must end in .csv or .parquet"),
     ("p", "must end in .csv or .parquet"),
+    ("p.csv/", "names a folder"),
 ])
 def test_bad_names_are_input_errors(name, message, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)

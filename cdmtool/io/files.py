@@ -77,6 +77,9 @@ def check_output_path(path: str | Path, suffixes: Sequence[str], what: str = "ou
     if raw.strip() == "" or path.name in ("", ".", ".."):
         got = "no name" if raw.strip() in ("", ".") else repr(raw)  # click turns '' into '.'
         raise InputError(f"the {what} needs a file name ending in {wanted} (got {got})")
+    if raw.endswith(("/", os.sep)):
+        raise InputError(f"cannot {verb} {raw}: the {what} names a folder; give a file name "
+                         f"ending in {wanted}")
     if path.name.lower() in suffixes:  # ".csv": a hidden file with no suffix
         raise InputError(f"cannot {verb} {raw}: the {what} has no name before its suffix "
                          f"(e.g. name{path.name})")
