@@ -177,37 +177,48 @@ class JacobianSettings:
         check_params(self)
 
 
-def _jacobian_steps(error: float, v_max: float, settings: JacobianSettings, period: float,
-                    limit: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """One cable's commanded velocities and the positions after them, for an initial error
-    ``error`` ≥ 0; None if it needs more than ``limit`` steps.
+def _decay_steps(start: float, tolerance: float, ratio: float) -> float:
+    """Steps of e ← ratio·e from ``start`` until e < ``tolerance`` (inf if it never gets there),
+    to a step (the caller counts exactly)."""
+    if start < tolerance:
+        return 0.0
+    if ratio <= 0.0:
+        return 1.0
+    if ratio >= 1.0:
+        return math.inf
+    return math.floor(math.log(tolerance / start) / math.log(ratio)) + 1.0
 
-    The recursion x_{k+1} = x_k + clip(g·(D − x_k), ±v_max)·t_s in closed form: while
-    g·(D − x_k) ≥ v_max the cable runs at v_max (x_k summed step by step, as the recursion
-    does, so that it leaves the phase on the same sample), then the error decays
-    geometrically, e_{k+j} = e_k·(1 − g·t_s)^j, until it is below the tolerance.
+
+def _jacobian_steps(error: float, v_max: float, settings: JacobianSettings, period: float,
+                    ramp: np.ndarray) -> tuple[int, np.ndarray] | None:
+    """One cable of the recursion x_{k+1} = x_k + clip(g·(D − x_k), ±v_max)·t_s in closed form,
+    for an initial error ``error`` ≥ 0: how many steps it runs at v_max, then the errors before
+    each step of the geometric decay e_{k+j} = e_k·(1 − g·t_s)^j and the error after the last.
+
+    ``ramp`` holds x_k while at v_max, summed step by step as the recursion does (k·v·t_s would
+    round differently), so that the decisions fall on the same samples. None if the error
+    never decays below the tolerance.
     """
     g, tol = settings.gain, settings.tolerance
-    step = v_max * period
-    # estimates first, so that a move it cannot finish allocates nothing
-    clipped_estimate = max(0, math.floor((error - v_max / g) / step) + 1)
+
+    def at_vmax(k: int) -> bool:
+        e = error - ramp[k]
+        return bool(e >= tol and g * e >= v_max)
+
+    # ramp is increasing: the last step at v_max is found by bisection, then checked exactly
+    clipped = int(np.searchsorted(ramp, error - max(tol, v_max / g), side="right"))
+    clipped = min(clipped, ramp.size - 1)
+    while clipped > 0 and not at_vmax(clipped - 1):
+        clipped -= 1
+    while at_vmax(clipped):
+        clipped += 1
+    start = error - ramp[clipped]
     ratio = 1.0 - g * period
-    knee = min(error, v_max / g)
-    decay_estimate = (0 if knee < tol else 1 if ratio <= 0.0
-                      else math.floor(math.log(tol / knee) / math.log(ratio)) + 1)
-    if clipped_estimate + decay_estimate > limit + 4:
+    steps = _decay_steps(start, tol, ratio)
+    if steps == math.inf:
         return None
-    x = np.concatenate(([0.0], np.cumsum(np.full(clipped_estimate + 2, step))))
-    e = error - x
-    clipped = int(np.argmin((e >= tol) & (g * e >= v_max)))  # the first unclipped step
-    # errors before each decaying step, and after the last (e ≥ tol is monotone)
-    decay = e[clipped] * ratio ** np.arange(decay_estimate + 3)
-    decaying = int(np.count_nonzero(decay >= tol))
-    if clipped + decaying > limit:
-        return None
-    velocity = np.concatenate((np.full(clipped, v_max), g * decay[:decaying]))
-    position = np.concatenate((x[1:clipped + 1], error - decay[1:decaying + 1]))
-    return velocity, position
+    decay = start * ratio ** np.arange(int(steps) + 3)
+    return clipped, decay[:int(np.count_nonzero(decay >= tol)) + 1]
 
 
 def jacobian_profile(displacement: object, limits: MoveLimits, rate_hz: float = 1000.0,
@@ -219,14 +230,24 @@ def jacobian_profile(displacement: object, limits: MoveLimits, rate_hz: float = 
     """
     d = as_displacements(displacement)
     period = sampling_period(rate_hz)
-    if settings.gain * period > 1.0:
-        raise InputError(f"jacobian gain {settings.gain:g}/s is too high for {rate_hz:g} Hz: "
+    g, v_max = settings.gain, limits.v_max
+    if g * period > 1.0:
+        raise InputError(f"jacobian gain {g:g}/s is too high for {rate_hz:g} Hz: "
                          f"gain × period must be ≤ 1")
     in_time = int(settings.max_duration / period)
     in_memory = MAX_PROFILE_VALUES // d.size - 4
-    limit = min(in_time, in_memory)
-    steps = [_jacobian_steps(abs(x), limits.v_max, settings, period, limit) for x in d]
-    if any(s is None for s in steps):
+    # an estimate first (v_max while the error is above v_max/g, then the decay from there),
+    # so that a move it cannot finish allocates nothing
+    largest = float(np.abs(d).max())
+    running = max(0.0, (largest - v_max / g) / (v_max * period))
+    estimate = running + _decay_steps(min(largest, v_max / g), settings.tolerance, 1.0 - g * period)
+    steps, total = None, math.inf
+    if estimate <= min(in_time, in_memory) + 4:
+        ramp = np.concatenate(([0.0], np.cumsum(np.full(math.ceil(running) + 3, v_max * period))))
+        steps = [_jacobian_steps(abs(x), v_max, settings, period, ramp) for x in d]
+        if all(s is not None for s in steps):
+            total = max(clipped + decay.size - 1 for clipped, decay in steps)
+    if total > min(in_time, in_memory):
         if in_time <= in_memory:
             raise InputError(f"the jacobian baseline did not converge within "
                              f"{settings.max_duration:g} s (raise jacobian.max_duration or "
@@ -234,15 +255,20 @@ def jacobian_profile(displacement: object, limits: MoveLimits, rate_hz: float = 
         raise InputError(f"the jacobian profile would have more than {in_memory + 4:,} samples; "
                          "lower --rate")
     # sample 0 at rest, the moving samples, then 3 to rest: zero velocity, acceleration, jerk
-    n = max(v.size for v, _ in steps) + 4
-    velocity = np.zeros((n, d.size))
-    position = np.zeros((n, d.size))
-    for i, (v, x) in enumerate(steps):
+    n = total + 4
+    velocity = np.zeros((d.size, n))  # a row per cable while filling, contiguous
+    position = np.zeros((d.size, n))
+    for i, (clipped, decay) in enumerate(steps):
         sign = math.copysign(1.0, d[i])
-        velocity[1:v.size + 1, i] = sign * v
-        position[1:v.size + 1, i] = sign * x
-        position[v.size + 1:, i] = position[v.size, i]
+        end = clipped + decay.size  # the first sample after the move
+        velocity[i, 1:clipped + 1] = sign * v_max
+        position[i, 1:clipped + 1] = sign * ramp[1:clipped + 1]
+        np.multiply(decay[:-1], sign * g, out=velocity[i, clipped + 1:end])
+        np.subtract(abs(d[i]), decay[1:], out=position[i, clipped + 1:end])
+        position[i, clipped + 1:end] *= sign
+        position[i, end:] = position[i, end - 1]
+    velocity, position = np.ascontiguousarray(velocity.T), np.ascontiguousarray(position.T)
     _, acceleration, jerk = derive(velocity, period)
     return Profile("jacobian", period, position, velocity, acceleration, jerk, d,
-                   case_names(d, limits), details={"gain_per_s": settings.gain,
+                   case_names(d, limits), details={"gain_per_s": g,
                             "tolerance_mm": settings.tolerance})
