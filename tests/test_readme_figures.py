@@ -80,3 +80,87 @@ def test_docs_cable_lengths_and_stiffness_by_module():
     a = ArmParameters().arrays
     assert a.cable_straight[::3].tolist() == [812, 912, 1012, 1112]
     assert np.round(a.cable_stiffness[::3], 1).tolist() == [13.6, 12.1, 10.9, 9.9]
+
+
+# figures of the model that docs/arm-model.md (and README.md) quote from its functions
+
+def _docs_has(*phrases):
+    text = flat(DOCS)
+    for phrase in phrases:
+        assert phrase in text, phrase
+
+
+def test_docs_geometry_figures_at_the_calibration_point():
+    from cdmtool.model import statics
+
+    _docs_has("softest joint-space stiffness eigenvalue is 317 N·mm/rad²",
+              "the tensions stay within 8.5–42 N with 100 g",
+              "cables first go slack between 200 g and 300 g",
+              "the linear prediction C·F = (−0.72, 0, −16.87) mm")
+    arm, zero = ArmParameters(), np.zeros(12)
+    unloaded = statics.static_equilibrium(arm, zero)
+    assert round(float(np.linalg.eigvalsh(unloaded.joint_stiffness)[0])) == 317
+    loaded = statics.end_stiffness(arm, zero, 100.0)
+    assert round(loaded.loaded.tensions.min(), 1) == 8.5
+    assert round(loaded.loaded.tensions.max()) == 42
+    assert np.round(loaded.linear_deflection_mm, 2) + 0.0 == pytest.approx([-0.72, 0, -16.87])
+    assert not statics.static_equilibrium(arm, zero, 200.0).slack.any()
+    assert statics.static_equilibrium(arm, zero, 300.0).slack.any()
+
+
+def test_kinematic_sliders_let_a_bent_arm_bend_further():
+    """README and docs §4: 18–103 % (median 50 %) for 40 random poses within half the limits."""
+    from cdmtool.model import statics
+    from cdmtool.model.cables import slider_positions
+
+    assert "settles further bent, by 18–103 % of its bend" in flat(README)
+    _docs_has("|q_rest − q|/|q| is 18–103 % (median 50 %) for 40 random poses within half the "
+              "limits (seed 0), without gravity")
+    arm = ArmParameters()
+    rng = np.random.default_rng(0)
+    ratios = []
+    for _ in range(40):
+        q = rng.uniform(-0.5, 0.5, 8) * arm.joint_limits
+        rest = statics.static_equilibrium(arm, slider_positions(q, arm), gravity=0.0,
+                                          q_start=q).joints
+        ratios.append(np.linalg.norm(rest - q) / np.linalg.norm(q))
+    assert [round(100 * f(ratios)) for f in (np.min, np.max, np.median)] == [18, 103, 50]
+
+
+def test_docs_dynamics_figures():
+    import math
+
+    from scipy.linalg import eigh
+
+    from cdmtool.model import engine, statics
+    from cdmtool.model.dynamics import ArmDynamics
+
+    _docs_has("the default arm's modes are 4.3–29 Hz unloaded (2.9–23 Hz with 100 g)",
+              "after hanging 100 g the end is within 0.1 mm of its new equilibrium after 5 s and "
+              "within 1 µm after 8 s",
+              "10 A (1.8 N·m) pull a cable in up to ≈ 3100 N")
+    arm, zero = ArmParameters(), np.zeros(12)
+    kernels = engine.compiled()
+    for load, (low, high) in ((0.0, (4.3, 29)), (100.0, (2.9, 23))):
+        sim = ArmDynamics(arm, load_g=load)
+        q = sim.state.joints
+        hess, mass = np.empty((8, 8)), np.empty((8, 8))
+        kernels.potential_hessian(q, zero, arm.kernel_arrays, sim._loads[:4], sim._loads[4:-1],
+                                  1e-6, np.empty(12), np.empty(8), hess)
+        kernels.mass_matrix(q, arm.kernel_arrays, sim._loads[-1], mass)
+        hz = np.sqrt(eigh(1000.0 * hess, mass, eigvals_only=True)) / (2 * math.pi)
+        assert (round(hz.min(), 1), round(hz.max())) == (low, high)
+        assert sim.substeps == 1
+    sim = ArmDynamics(arm)
+    sim.set_load(100.0)
+    final = statics.end_stiffness(arm, zero, 100.0).loaded.end_point
+    sim.run(np.zeros((5000, 12)))
+    assert np.linalg.norm(sim.state.end_point - final) < 0.1
+    sim.run(np.zeros((3000, 12)))
+    assert np.linalg.norm(sim.state.end_point - final) < 1e-3
+    assert "a 400 N cable moves less than 1 µm in 10 s, while 10 A still pull one in up to " \
+        "≈ 3100 N" in flat(README)  # the 400 N: test_zero_current_holds_a_400N_cable_for_10_s
+    m = arm.motor
+    pull = (m.torque_constant * m.max_current - m.coulomb_friction) / (
+        m.screw_friction * m.screw_radius * 1e-3 + m.lead * 1e-3 / (2 * math.pi))
+    assert round(pull, -2) == 3100 and m.torque_constant * m.max_current == pytest.approx(1.8)
