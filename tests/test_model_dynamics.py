@@ -221,6 +221,8 @@ def test_a_state_that_stops_being_finite_is_a_model_error_and_is_restored():
     assert after.time == before.time
     np.testing.assert_array_equal(after.joints, before.joints)
     np.testing.assert_array_equal(after.motor_angles, before.motor_angles)
+    np.testing.assert_array_equal(after.tensions, before.tensions)
+    np.testing.assert_array_equal(after.end_point, before.end_point)
     sim.set_load(0.0)
     assert np.all(np.isfinite(sim.run(np.zeros((5, 12))).joints))
 

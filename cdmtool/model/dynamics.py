@@ -127,9 +127,10 @@ class ArmDynamics:
         # the kernel's state [q | q̇ | θ | ω], loads [weights | end force | end mass] and
         # outputs [T | end point | applied currents], each one array (fewer arguments to pass)
         self._state = np.zeros(2 * N_JOINTS + 2 * N_CABLES)
-        self._saved = self._state.copy()  # the state before an advance that failed
         self._loads = np.zeros(len(arm.link_masses) + 4)
         self._out = np.zeros(2 * N_CABLES + 3)
+        # the state and readings before an advance, restored if it fails
+        self._saved = (self._state.copy(), self._out.copy())
         self._one = (np.zeros((1, N_CABLES)), np.empty((1, N_JOINTS + 2 * N_CABLES)))
         self._time = 0.0
         self.set_load(load_g, end_force_n)
@@ -188,13 +189,13 @@ class ArmDynamics:
         return needed
 
     def _advance(self, currents: np.ndarray, record: np.ndarray) -> None:
-        self._saved[:] = self._state
+        self._saved[0][:], self._saved[1][:] = self._state, self._out
         bad = self._kernels.simulate(self._state, currents, self._arrays, self._loads, self.dt,
                                      self.substeps, record, self._out)
         if bad >= 0:  # nothing was advanced
             as_cable_values(currents[bad // N_CABLES], "motor current")  # raises, naming it
         if bad < -1:
-            self._state[:] = self._saved
+            self._state[:], self._out[:] = self._saved
             raise ModelError(f"the simulated arm's state stopped being finite in period "
                              f"{-2 - bad + 1} of {currents.shape[0]}: the [arm] parameters are "
                              f"beyond what the model can integrate (the state before the call is "
