@@ -234,9 +234,9 @@ def test_a_compared_method_that_fails_is_reported_and_the_main_result_kept():
 
 #: the Jacobian baseline given 1 s: a 20 mm move needs 2.8 s at 6 mm/s and 4 s of decay
 SHORT_JACOBIAN = "[planner.jacobian]\nmax_duration = 1.0\n"
-#: its message (the CLI may spell the setting as the config file does)
+#: its message, the setting spelt as the config file does
 NOT_CONVERGED = (r"the jacobian baseline did not converge within 1 s "
-                 r"\(raise (planner\.)?jacobian\.max_duration or the gain\)")
+                 r"\(raise planner\.jacobian\.max_duration or the gain\)")
 
 
 @pytest.fixture

@@ -82,12 +82,16 @@ def build_request(app: App, displacements: list[float], vmax: float | None, amax
 
 def move_summary(main, others) -> dict[str, Any]:
     """The main profile's summary; with a comparison (planning.methods.Comparison), one entry
-    per compared method in the order asked: its summary, or ``{method, error}`` if it failed."""
+    per compared method in the order asked: its summary, or ``{method, error}`` if it failed
+    (the message as the CLI prints errors, config keys in full)."""
+    from cdmtool.io.config import full_config_keys
+
     summary = main.summary()
     outcomes = getattr(others, "outcomes", others)
     if outcomes:
         summary["comparison"] = {
-            name: {"method": name, "error": o} if isinstance(o, str) else o.summary()
+            name: {"method": name, "error": full_config_keys(o)} if isinstance(o, str)
+            else o.summary()
             for name, o in outcomes.items()}
     return summary
 
