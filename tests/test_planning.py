@@ -1,5 +1,7 @@
 """Properties of the convolution planner (Section 3): limits, displacement, optimality, cases."""
 
+import tracemalloc
+
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -9,7 +11,12 @@ from cdmtool.errors import InputError
 from cdmtool.planning.baselines import ruckig_trajectory
 from cdmtool.planning.continuous import CASES, ramp_displacement, time_optimal_plans
 from cdmtool.planning.convolution import convolution_profile, plan_convolution
-from cdmtool.planning.discrete import offline_samples
+from cdmtool.planning.discrete import (
+    MAX_PROFILE_BYTES,
+    check_profile_size,
+    edge_cdf,
+    offline_samples,
+)
 from cdmtool.planning.limits import MoveLimits
 from cdmtool.planning.sync import synchronized_plans
 
@@ -223,3 +230,57 @@ def test_zero_displacements_plan_a_rest_profile():
 
 def test_case_names_are_the_papers():
     assert CASES[:4] == ("ultra-long", "long", "medium", "short")
+
+
+@given(st.lists(st.integers(1, 40), min_size=1, max_size=3))
+def test_edge_cdf_is_the_cumulative_of_the_convolved_boxes(boxes):
+    kernel = np.ones(1, dtype=np.int64)
+    for m in boxes:
+        kernel = np.convolve(kernel, np.ones(m, dtype=np.int64))
+    cdf = np.cumsum(kernel)
+    assert np.array_equal(edge_cdf(tuple(boxes)), np.concatenate(([0.0], cdf / cdf[-1])))
+
+
+def test_edge_cdf_of_long_boxes_is_the_closed_form():
+    """-d 10 --rate 1e6 has boxes of 300,000 and 100,000 samples: np.convolve's O(m_a·m_j) did
+    not finish in minutes. The cumulative of two boxes a ≥ b is piecewise quadratic."""
+    a, b = 300_000, 100_000
+    cdf = edge_cdf((a, b, 1))
+    assert cdf.size == a + b
+    n = np.array([0, 1, b // 2, b - 1, b, a // 2, a - 1, a, a + b // 2, a + b - 2])
+    # samples done after n + 1 kernel elements: ramp, plateau of height b, ramp down
+    k = n + 1
+    done = np.where(k <= b, k * (k + 1) // 2,
+                    np.where(k <= a, b * (b + 1) // 2 + b * (k - b),
+                             a * b - (a + b - 1 - k) * (a + b - k) // 2))
+    assert np.array_equal(cdf[k], done / (a * b))
+    assert cdf[0] == 0.0 and cdf[-1] == 1.0
+
+
+def test_a_profile_too_big_for_memory_is_refused_before_any_work():
+    """-d 1e6 took 14 s and 11.7 GB; now refused at once, with the estimated size."""
+    tracemalloc.start()
+    try:
+        with pytest.raises(InputError, match=r"166,666,669 samples for 1 cable, about 6\.2\d GiB"):
+            convolution_profile([1e6], MoveLimits())
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 10 * 2 ** 20
+    with pytest.raises(InputError, match="GiB"):  # a box longer than any profile, too
+        convolution_profile([1.0], MoveLimits(k_j=1e30), 1000.0)
+    assert check_profile_size(MAX_PROFILE_BYTES // 40, 1) is None
+
+
+@pytest.mark.parametrize("rate", [1000.0, 1e5, 49.0, 3000.0])
+def test_times_are_sample_counts_over_the_rate(rate):
+    """1884 samples at 1 kHz last 1.884 s, not 1.8840000000000001 (i/rate, not i·period)."""
+    lim = MoveLimits(j_max=min(200.0, 20.0 * rate))
+    p = convolution_profile([8.0, -3.0], lim, rate, suppress_hz=4.0 if rate > 49 else 3.5)
+    n = p.n_samples
+    assert np.array_equal(p.time, np.arange(n) / rate)
+    assert p.duration == (n - 2) / rate
+    assert p.cable_durations().tolist() == [(n - 2) / rate] * 2
+    move = plan_convolution([8.0], lim, rate)
+    assert move.sampled.duration == (move.sampled.n_samples - 2) / rate
+    assert p.summary()["duration_s"] == (n - 2) / rate

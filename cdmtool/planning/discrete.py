@@ -46,7 +46,8 @@ def check_profile_size(n_samples: int, n_cables: int) -> None:
         cables = f"{n_cables} cable" + ("s" if n_cables != 1 else "")
         raise InputError(
             f"the profile would have {int(n_samples):,} samples for {cables}, about "
-            f"{size / 1e9:.3g} GB of arrays (the limit is {MAX_PROFILE_BYTES / 1e9:.3g} GB); "
+            f"{size / 2 ** 30:.3g} GiB of arrays (the limit is {MAX_PROFILE_BYTES / 2 ** 30:g} "
+            "GiB); "
             "lower --rate or check the displacements (they are in mm)")
 
 
