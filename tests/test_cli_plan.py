@@ -265,6 +265,7 @@ def test_batch_of_poses_reports_them(tmp_path):
     ("", "field 1 of '' is empty"),
     ("1_0", "'1_0' is not a number"),
     ("0x10", "'0x10' is not a number"),
+    ("\u22125", "'\u22125' is not a number (type the minus sign as '-')"),
 ])
 def test_displacements_are_parsed_strictly(text, message):
     r = run("plan", "move", "-d", text)

@@ -82,7 +82,8 @@ def split_fields(text: str, pattern: re.Pattern, what: str) -> list[str]:
             raise ValueError(f"field {i} of {text!r} is empty")
         if not pattern.fullmatch(field):
             which = f"field {i} of {text!r}, {field!r}," if len(fields) > 1 else repr(field)
-            raise ValueError(f"{which} is not {what}")
+            minus = " (type the minus sign as '-')" if "\u2212" in field else ""
+            raise ValueError(f"{which} is not {what}{minus}")
     return fields
 
 
