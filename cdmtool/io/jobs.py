@@ -127,13 +127,14 @@ def _pose(where: str, entry: dict[str, Any], config: Config) -> PoseMove:
     to_joints = entry.get("to_joints_deg")
     to_point = entry.get("to_point_mm")
     start = entry.get("from_joints_deg")
-    gravity = entry.get("gravity", 9.81)
+    gravity = {} if "gravity" not in entry else {  # else the model's default
+        "gravity": _number(where, "gravity", entry["gravity"])}
     return pose_move(
         config.arm,
         None if to_joints is None else np.radians(_numbers(where, "to_joints_deg", to_joints, 8)),
         None if to_point is None else _numbers(where, "to_point_mm", to_point, 3),
         None if start is None else np.radians(_numbers(where, "from_joints_deg", start, 8)),
-        entry.get("slider_map", "static"), _number(where, "gravity", gravity))
+        entry.get("slider_map", "static"), **gravity)
 
 
 _TARGET_KEYS = ("displacements", "to_joints_deg", "to_point_mm")
