@@ -49,12 +49,13 @@ def jacobian_recursion(d, limits, rate_hz, settings):
 @given(method=st.sampled_from(METHODS),
        d=st.lists(displacement(40.0), min_size=1, max_size=4),
        k_a=st.sampled_from([1.0, 0.5, 2.0]),
-       rate=st.sampled_from([500.0, 1000.0]))
-def test_every_method_samples_mean_velocities_with_the_same_columns(method, d, k_a, rate):
+       rate=st.sampled_from([500.0, 1000.0]),
+       sync=st.sampled_from(["phase", "time", "none"]))
+def test_every_method_samples_mean_velocities_with_the_same_columns(method, d, k_a, rate, sync):
     """Sample i holds the mean velocity over ((i−1)·t_s, i·t_s]: the position is its running
     sum, acceleration and jerk are backward differences, the profile starts and ends at rest
     and reaches D."""
-    p = profile_by_method(method, MoveRequest(d, MoveLimits(k_a=k_a), rate))
+    p = profile_by_method(method, MoveRequest(d, MoveLimits(k_a=k_a), rate, sync))
     t_s = 1.0 / rate
     scale = max(1.0, np.abs(d).max())
     np.testing.assert_allclose(p.position, np.cumsum(p.velocity, axis=0) * t_s,
@@ -154,9 +155,19 @@ def test_jacobian_gives_up_when_it_cannot_converge_in_time(max_duration, converg
 
 
 def test_jacobian_gives_up_at_once_on_a_move_far_beyond_its_time():
-    """No sample arrays are built for a move it cannot finish (10¹² mm)."""
+    """No sample arrays are built for a move it cannot finish (10¹² mm), nor for a gain too
+    small for the error ever to decay."""
     with pytest.raises(InputError, match="converge"):
         jacobian_profile([1e12], MoveLimits(), 1000.0)
+    with pytest.raises(InputError, match="converge"):
+        jacobian_profile([1.0], MoveLimits(), 1000.0, JacobianSettings(gain=1e-300))
+
+
+def test_jacobian_refuses_a_profile_too_large_to_hold_before_building_it():
+    """Given all the time in the world, a 10⁹ mm move would need 1.7·10⁸ samples."""
+    jac = JacobianSettings(max_duration=1e12)
+    with pytest.raises(InputError, match="would have more than .* samples; lower --rate"):
+        jacobian_profile([1e9, 1.0], MoveLimits(), 1000.0, jac)
 
 
 # --- ruckig ---
@@ -258,6 +269,14 @@ def test_plan_move_reports_a_jacobian_that_does_not_converge_and_keeps_the_resul
     assert re.fullmatch(f"jacobian: failed: {NOT_CONVERGED}", failed)
     assert any(line.startswith("ruckig: 3.7") for line in lines)
     assert out.exists() and out.with_suffix(".json").exists()
+
+
+def test_plan_move_plots_the_methods_that_planned(tmp_path, short_jacobian):
+    figure = tmp_path / "fig.png"
+    r = run("--config", short_jacobian, "plan", "move", "-d", "20,-5", "--compare",
+            "ruckig,jacobian", "--plot", figure)
+    assert r.exit_code == 0, r.output
+    assert figure.stat().st_size > 0
 
 
 def test_plan_move_json_gives_the_failed_comparison_an_error_and_no_samples(short_jacobian):
