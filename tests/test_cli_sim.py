@@ -117,6 +117,11 @@ def test_a_heavy_load_reports_slack_cables():
     (["sim", "statics", "--joints", *STRAIGHT, "--sliders", *(["0"] * 12)], 3, "not both"),
     (["plan", "move", "-d", "1", "--to-joints", *STRAIGHT], 3, "give one of"),
     (["plan", "move", "--to-point", "0", "0", "500"], 6, "beyond the arm's reach"),
+    (["plan", "move", "--to-joints", "0", "35", "35", "0", "0", "35", "35", "0"], 3,
+     "at the target pose, the slider displacement of cable 12 is 26.4962 mm, beyond the slider "
+     "travel ±25 mm (arm.slider_travel)"),
+    (["plan", "move", "--from-joints", "0", "35", "35", "0", "0", "35", "35", "0",
+      "--to-joints", *STRAIGHT], 3, "at the start pose, the slider displacement of cable 12"),
 ])
 @pytest.mark.filterwarnings("error::RuntimeWarning")
 def test_bad_input_is_one_line_and_an_exit_code(args, code, message):

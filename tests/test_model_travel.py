@@ -10,6 +10,7 @@ from strategies import ARM
 
 from cdmtool.errors import InputError
 from cdmtool.model.parameters import ArmParameters, check_slider_travel
+from cdmtool.model.poses import pose_move
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -53,3 +54,17 @@ def test_example_jobs_and_demo_stay_within_the_default_travel():
     demo = re.findall(r"plan move -d ([-\d.,]+)", (ROOT / "Makefile").read_text())
     numbers += [float(v) for d in demo for v in d.split(",")]
     assert numbers and max(abs(v) for v in numbers) <= ARM.slider_travel
+
+
+@pytest.mark.parametrize("mapping", ["static", "kinematic"])
+def test_a_pose_the_sliders_cannot_reach_is_refused(mapping):
+    """Both ends of a pose move are slider positions: each must be within the travel, not only
+    their difference (joints at ±35° need 26–37 mm)."""
+    far = np.radians([0, 35, 35, 0, 0, 35, 35, 0])
+    with pytest.raises(InputError, match=r"at the target pose, the slider displacement of cable "
+                                         r"\d\d is .* beyond the slider travel ±25 mm"):
+        pose_move(ARM, to_joints=far, mapping=mapping)
+    with pytest.raises(InputError, match="at the start pose"):
+        pose_move(ARM, to_joints=far * 0.9, from_joints=far, mapping=mapping)
+    near = pose_move(ARM, to_joints=far * 0.5, mapping=mapping)
+    assert np.abs(near.displacements).max() < ARM.slider_travel

@@ -14,7 +14,13 @@ from cdmtool.errors import InputError, ModelError
 from cdmtool.model.cables import cable_lengths_and_jacobian, slider_positions
 from cdmtool.model.ik import IKResult, as_point, inverse_kinematics
 from cdmtool.model.kinematics import as_joints
-from cdmtool.model.parameters import N_CABLES, N_JOINTS, SLIDER_MAPS, ArmParameters
+from cdmtool.model.parameters import (
+    N_CABLES,
+    N_JOINTS,
+    SLIDER_MAPS,
+    ArmParameters,
+    check_slider_travel,
+)
 from cdmtool.model.statics import Potential, end_force
 from cdmtool.params import check_nonnegative
 
@@ -76,14 +82,20 @@ def slider_travel(arm: ArmParameters, q_to: object, q_from: object = None,
     to q_to (rad), positive pulls a cable in. ``static`` holds each pose in equilibrium under
     the arm's weight (:func:`holding_slider_positions`); ``kinematic`` keeps every cable at the
     pretension, X(q) = l(0) − l(q), and lets the pretension bend the arm further than q."""
+    start = np.zeros(N_JOINTS) if q_from is None else q_from
+    return (pose_slider_positions(arm, q_to, mapping, gravity)
+            - pose_slider_positions(arm, start, mapping, gravity))
+
+
+def pose_slider_positions(arm: ArmParameters, q: object, mapping: str = "static",
+                          gravity: float = 9.81) -> np.ndarray:
+    """Slider positions X (mm, (12,)) of pose q (rad) by ``mapping`` (see :func:`slider_travel`)."""
     if mapping not in SLIDER_MAPS:
         raise InputError(f"the slider map must be one of {', '.join(SLIDER_MAPS)} "
                          f"(got {mapping!r})")
-    start = np.zeros(N_JOINTS) if q_from is None else q_from
     if mapping == "kinematic":
-        return slider_positions(q_to, arm) - slider_positions(start, arm)
-    return (holding_slider_positions(arm, q_to, gravity=gravity)
-            - holding_slider_positions(arm, start, gravity=gravity))
+        return slider_positions(q, arm)
+    return holding_slider_positions(arm, q, gravity=gravity)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,5 +133,9 @@ def pose_move(arm: ArmParameters, to_joints: object = None, to_point: object = N
     target = None if to_point is None else as_point(to_point)
     ik = None if target is None else inverse_kinematics(target, arm, start)
     goal = as_joints(to_joints, arm) if ik is None else ik.joints
-    return PoseMove(start, goal, target, mapping,
-                    slider_travel(arm, goal, start, mapping, gravity), ik)
+    ends = []
+    for name, q in (("start", start), ("target", goal)):
+        # both ends must be within the travel of X = 0, not only their difference
+        ends.append(check_slider_travel(pose_slider_positions(arm, q, mapping, gravity), arm,
+                                        f"at the {name} pose, the slider displacement"))
+    return PoseMove(start, goal, target, mapping, ends[1] - ends[0], ik)
