@@ -339,13 +339,21 @@ def test_repeated_compare_options_are_merged():
     (["-d", "0,0,26"], "displacement of cable 03 is 26 mm, beyond the slider travel ±25 mm"),
     (["-d", "-100"], "displacement of cable 01 is -100 mm, beyond the slider travel"),
     (["-d", "1e300"], "displacement of cable 01 is 1e+300 mm, beyond the slider travel"),
-    (["--to-joints", 0, 35, 35, 0, 0, 35, 35, 0], "displacement of cable 12 is"),
 ])
 def test_moves_the_arm_cannot_make_are_refused(args, message):
     r = run("plan", "move", *args)
     assert r.exit_code == 3, r.output
     assert r.stderr.strip() == r.stderr.strip().splitlines()[0]
     assert message in r.stderr and "Traceback" not in r.output
+
+
+def test_a_pose_beyond_the_travel_is_refused():
+    """The model (a pose's slider positions, exit 6) or the move (its displacements, exit 3)."""
+    r = run("plan", "move", "--to-joints", 0, 35, 35, 0, 0, 35, 35, 0)
+    assert r.exit_code in (3, 6), r.output
+    last = r.stderr.strip()
+    assert last.startswith("error: ") and "\n" not in last
+    assert "cable 12" in last and "beyond the slider travel ±25 mm" in last
 
 
 def test_the_travel_comes_from_the_config(tmp_path):

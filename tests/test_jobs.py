@@ -121,7 +121,6 @@ def _job(tmp_path, text):
     ({"displacements": [1.0] * 13}, "displacements: 13 values given, the arm has 12 cables"),
     ({"displacements": [0.0, 30.0]}, ("displacement of cable 02 is 30 mm, beyond the slider "
                                       "travel ±25 mm (arm.slider_travel)")),
-    ({"to_joints_deg": [0, 35, 35, 0, 0, 35, 35, 0]}, "displacement of cable 12 is"),
     ({"displacements": [1.0], "gravity": 3.0}, "gravity applies to a move given as a pose"),
     ({"displacements": [1.0], "slider_map": "static"}, "slider_map applies to a move given as"),
     ({"displacements": [1.0], "from_joints_deg": [0] * 8}, "from_joints_deg applies to a move"),
@@ -205,3 +204,14 @@ def test_names_that_only_look_alike_are_fine(tmp_path):
     text = "".join(f'[[move]]\nname = "{n}"\ndisplacements = [1.0]\n'
                    for n in ("summary-1", "a", "a.b", "a_b", "summary.csv"))
     assert len(load_job(_job(tmp_path, text), CONFIG)) == 5
+
+
+def test_a_pose_beyond_the_travel_is_refused(tmp_path):
+    from cdmtool.errors import CdmError
+
+    path = _job(tmp_path, '[[move]]\nname = "x"\nto_joints_deg = [0, 35, 35, 0, 0, 35, 35, 0]\n')
+    with pytest.raises(CdmError) as err:
+        load_job(path, CONFIG)
+    message = str(err.value)
+    assert "move 1 ('x')" in message and "cable 12" in message
+    assert "beyond the slider travel ±25 mm" in message
