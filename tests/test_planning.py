@@ -261,7 +261,7 @@ def test_a_profile_too_big_for_memory_is_refused_before_any_work():
     """-d 1e6 took 14 s and 11.7 GB; now refused at once, with the estimated size."""
     tracemalloc.start()
     try:
-        with pytest.raises(InputError, match=r"166,666,669 samples for 1 cable, about 6\.2\d GiB"):
+        with pytest.raises(InputError, match=r"166,666,669 samples for 1 cable, about 6\.21 GiB"):
             convolution_profile([1e6], MoveLimits())
         peak = tracemalloc.get_traced_memory()[1]
     finally:
@@ -269,6 +269,7 @@ def test_a_profile_too_big_for_memory_is_refused_before_any_work():
     assert peak < 10 * 2 ** 20
     with pytest.raises(InputError, match="GiB"):  # a box longer than any profile, too
         convolution_profile([1.0], MoveLimits(k_j=1e30), 1000.0)
+    assert MAX_PROFILE_BYTES == 2 * 2 ** 30  # README: 2 GiB
     assert check_profile_size(MAX_PROFILE_BYTES // 40, 1) is None
 
 

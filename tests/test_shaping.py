@@ -46,7 +46,7 @@ def test_resting_cables_through_the_cli():
 def test_a_notch_that_cannot_be_placed_is_refused_with_the_nearest_that_can():
     """499 Hz at 1 kHz: every box's zeros miss it (or sit at Nyquist); it said 'notch 500 Hz,
     0.0 dB' and exited 0."""
-    with pytest.raises(InputError, match=r"499 Hz cannot be placed.*nearest that can: 498\.\d+ Hz"):
+    with pytest.raises(InputError, match=r"499 Hz cannot be placed.*nearest that can: 498\.37 Hz$"):
         plan_convolution([8.0], MoveLimits(), 1000.0, suppress_hz=499.0)
     r = run("plan", "move", "-d", "8", "--suppress-hz", "499")
     assert r.exit_code == 3
