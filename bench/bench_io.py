@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -67,12 +68,27 @@ def bench_write_vs_plan(folder: Path, repeats: int, rows_wanted: int) -> None:
     limits = MoveLimits(v_max=25.0 / (rows_wanted / 1000.0), a_max=20.0, j_max=200.0)
     plan = timed(lambda: convolution_profile([25.0], limits, 1000.0), repeats)
     profile = convolution_profile([25.0], limits, 1000.0)
-    csv, old = folder / "long.csv", folder / "long_old.csv"
+    csv, parquet, old = folder / "long.csv", folder / "long.parquet", folder / "long_old.csv"
     write = timed(lambda: write_profile(profile, csv, {}), repeats)
+    write_pq = timed(lambda: write_profile(profile, parquet, {}), repeats)
     t_pandas = timed(lambda: pandas_csv(profile, old), 1)
-    print(f"\none cable, {profile.n_samples:,} samples: plan {plan:.2f} s, write CSV "
-          f"{write:.2f} s = {write / plan:.1f}× planning (goal ≤ 3×); pandas to_csv "
-          f"{t_pandas:.1f} s = {t_pandas / plan:.0f}×")
+    print(f"\none cable, {profile.n_samples:,} samples (the planner alone {plan:.3f} s):")
+    for name, seconds in (("ours, CSV", write), ("ours, Parquet", write_pq),
+                          ("pandas to_csv %.15g", t_pandas)):
+        print(f"  write {name:<20} {seconds:6.2f} s = {seconds / plan:5.1f}× planning")
+    print("whole process, `cdmtool plan move -d 25 --vmax …` (goal: writing ≤ 3× planning):")
+    base = [sys.executable, "-m", "cdmtool", "plan", "move", "-d", "25", "--vmax",
+            f"{limits.v_max!r}", "--json"]
+    times = {}
+    for name, extra in (("no output", []), ("-o p.csv", ["-o", str(csv)]),
+                        ("-o p.parquet", ["-o", str(parquet)])):
+        times[name] = timed(lambda: subprocess.run(base + extra, check=True,
+                                                   stdout=subprocess.DEVNULL), repeats)
+    for name, seconds in times.items():
+        cost = seconds - times["no output"]
+        text = "" if name == "no output" else \
+            f"  writing {cost:.2f} s = {cost / times['no output']:.1f}× planning"
+        print(f"  {name:<14} {seconds:6.2f} s{text}")
 
 
 def bench_batch(folder: Path, moves: int) -> None:
@@ -84,14 +100,15 @@ def bench_batch(folder: Path, moves: int) -> None:
                   "displacements = [" + ", ".join(f"{x:.3f}" for x in d) + "]"]
     job.write_text("\n".join(lines) + "\n")
     print(f"\nbatch of {moves:,} 3-cable moves, whole process (`cdmtool plan batch`):")
-    for args in (["-j", "1"], [], ["--format", "parquet"]):
-        out = folder / f"out{len(args)}"
+    for run, args in enumerate((["-j", "1"], [], ["--format", "parquet"])):
+        out = folder / f"out{run}"
         command = [sys.executable, "-m", "cdmtool", "plan", "batch", str(job), "-o", str(out),
                    *args]
         start = time.perf_counter()
         subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         seconds = time.perf_counter() - start
         size = sum(p.stat().st_size for p in out.iterdir()) / 1e6
+        shutil.rmtree(out)
         label = " ".join(args) or f"-j {os.cpu_count()} (default)"
         print(f"  {label:<22} {seconds:7.1f} s  {moves / seconds:7.0f} moves/s  ({size:.0f} MB)")
 
@@ -99,14 +116,18 @@ def bench_batch(folder: Path, moves: int) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller data, fewer repeats")
+    parser.add_argument("--only", choices=("writers", "long", "batch"), help="one part only")
     args = parser.parse_args()
     keep_freed_memory()
     repeats = 2 if args.quick else 5
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        bench_writers(folder, repeats, 20_000 if args.quick else 100_000)
-        bench_write_vs_plan(folder, repeats, 300_000 if args.quick else 3_333_000)
-        bench_batch(folder, 500 if args.quick else 10_000)
+        if args.only in (None, "writers"):
+            bench_writers(folder, repeats, 20_000 if args.quick else 100_000)
+        if args.only in (None, "long"):
+            bench_write_vs_plan(folder, repeats, 300_000 if args.quick else 3_333_000)
+        if args.only in (None, "batch"):
+            bench_batch(folder, 500 if args.quick else 10_000)
 
 
 if __name__ == "__main__":

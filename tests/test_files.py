@@ -93,6 +93,15 @@ def test_a_group_is_written_all_or_none(tmp_path):
     assert leftovers(tmp_path) == []
 
 
+def test_a_failed_group_removes_the_folders_it_made(tmp_path):
+    (tmp_path / "kept").mkdir()
+    with pytest.raises(KeyboardInterrupt), atomic_group() as group:
+        write_text(tmp_path / "kept" / "new" / "deeper" / "p.csv", "half", group)
+        write_text(tmp_path / "other" / "p.json", "half", group)
+        raise KeyboardInterrupt
+    assert [p.name for p in tmp_path.rglob("*")] == ["kept"]
+
+
 def test_a_folder_in_the_way_of_one_file_keeps_the_others_old(tmp_path):
     """The defect: `-o dir/p.csv` with dir/p.json a folder replaced p.csv, then failed."""
     a = tmp_path / "p.csv"

@@ -147,6 +147,25 @@ def signals_held() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
+def make_folders(folder: Path) -> list[Path]:
+    """Create ``folder`` and its missing parents; the folders created, deepest first."""
+    created = []
+    missing = Path(os.path.abspath(folder))
+    while not missing.exists() and missing != missing.parent:
+        created.append(missing)
+        missing = missing.parent
+    folder.mkdir(parents=True, exist_ok=True)
+    return created
+
+
+def remove_if_empty(folders: Sequence[Path]) -> None:
+    """Remove these folders (deepest first) where they are empty: the ones a failed write
+    created."""
+    for folder in folders:
+        with contextlib.suppress(OSError):
+            folder.rmdir()
+
+
 def refuse_folders(targets: Sequence[Path]) -> None:
     """FileError if one of the files to be written is a folder."""
     for target in targets:
@@ -171,6 +190,7 @@ class AtomicGroup:
 
     def __init__(self) -> None:
         self._pending: list[tuple[str, Path]] = []
+        self._created: list[Path] = []
 
     def temporary(self, path: str | Path) -> str:
         """A new empty temporary file beside ``path`` (parents created) to write it to."""
@@ -178,7 +198,7 @@ class AtomicGroup:
         if any(target == path for _, target in self._pending):
             raise InputError(f"{path} is written twice")
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
+            self._created += make_folders(path.parent)
             if path.is_dir():
                 raise IsADirectoryError(21, "it is a folder")
             fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
@@ -199,18 +219,16 @@ class AtomicGroup:
         except OSError as e:
             raise FileError(f"cannot write {path}: {_reason(e)}") from None
 
-    @property
-    def paths(self) -> list[Path]:
-        return [target for _, target in self._pending]
-
     def commit(self) -> None:
         replace_all(self._pending)
         self._pending.clear()
 
     def discard(self) -> None:
+        """Remove the temporaries, and the folders made for them if they stayed empty."""
         for tmp, _ in self._pending:
             _discard(tmp)
         self._pending.clear()
+        remove_if_empty(sorted(self._created, key=lambda p: len(p.parts), reverse=True))
 
 
 @contextlib.contextmanager
@@ -255,18 +273,13 @@ class StagingDir:
 
     def __init__(self, folder: str | Path) -> None:
         self.folder = Path(folder)
-        missing = []
-        parent = Path(os.path.abspath(self.folder))
-        while not parent.exists():
-            missing.append(parent)
-            parent = parent.parent
-        self._created = missing  # deepest first
+        self._created: list[Path] = []
         try:
-            self.folder.mkdir(parents=True, exist_ok=True)
+            self._created = make_folders(self.folder)
             self.path = Path(tempfile.mkdtemp(prefix=".cdmtool-batch.", suffix=".part",
                                               dir=self.folder))
         except OSError as e:
-            self._remove_created()
+            remove_if_empty(self._created)
             raise FileError(f"cannot write into {self.folder}: {_reason(e)}") from None
 
     def publish(self, names: Sequence[str]) -> list[Path]:
@@ -278,12 +291,7 @@ class StagingDir:
 
     def discard(self) -> None:
         shutil.rmtree(self.path, ignore_errors=True)
-        self._remove_created()
-
-    def _remove_created(self) -> None:
-        for folder in self._created:
-            with contextlib.suppress(OSError):
-                folder.rmdir()  # only if empty
+        remove_if_empty(self._created)
 
 
 def jsonable(value: Any) -> Any:
