@@ -164,3 +164,18 @@ def test_docs_dynamics_figures():
     pull = (m.torque_constant * m.max_current - m.coulomb_friction) / (
         m.screw_friction * m.screw_radius * 1e-3 + m.lead * 1e-3 / (2 * math.pi))
     assert round(pull, -2) == 3100 and m.torque_constant * m.max_current == pytest.approx(1.8)
+
+
+def test_readme_travel_and_smallest_load():
+    from cdmtool.model.poses import holding_slider_positions
+
+    text = flat(README)
+    assert "all eight joints at 35° would need 37 mm" in text
+    assert "about 1 µN (0.1 mg) on the straight arm" in text
+    arm = ArmParameters()
+    x = holding_slider_positions(arm, np.radians([35.0] * 8))
+    assert round(float(np.abs(x).max())) == 37
+    r = CliRunner().invoke(cli, ["sim", "statics", "--load-g", "1e-9"])
+    assert r.exit_code == 3
+    smallest = float(re.search(r"give a larger load \(≥ ([0-9.e+-]+) N\)", r.stderr).group(1))
+    assert round(smallest * 1e6) == 1 and round(smallest / 9.81e-3 * 1e3, 1) == 0.1  # µN, mg
