@@ -138,6 +138,9 @@ def test_bad_input_is_one_line_and_an_exit_code(args, code, message):
     ("link_masses", "[0.05, -1, 0.05, 0.05]", "arm.link_masses[1] must be > 0"),
     ("cable_rigidity", "-3", "arm.cable_rigidity must be > 0"),
     ("hole_radius", "nan", "arm.hole_radius must be finite"),
+    # 1e305 mm links gave cable lengths that had lost their digits (a wrong number, exit 0)
+    ("link_length", "1e305", "arm.link_length must be ≤ 10000 mm"),
+    ("routing_length", "1e300", "arm.routing_length must be ≤ 100000 mm"),
     # zeros that left the mass matrix singular (a LinAlgError, exit 1, or a NaN)
     ("link_inertia", "[0, 0, 0, 0]", "arm.link_inertia[0] must be > 0"),
     ("link_com", "[50, 0, 50, 50]", "arm.link_com[1] must be > 0"),

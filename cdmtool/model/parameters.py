@@ -136,19 +136,21 @@ class ArmParameters:
 
     link_length: float = positive(100.0, "mm", "L of Table 1: distance between the centres of "
                                   "consecutive universal joints, and from joint 4 to the end "
-                                  "point (assumed: the paper gives no value)")
+                                  "point (assumed: the paper gives no value); at most 10 m, as "
+                                  "the cable lengths lose their digits for absurd sizes",
+                                  maximum=10_000.0)
     disc_offset: float = positive(6.0, "mm", "distance along the link axis from a universal "
                                   "joint's centre to the cable disc on either side of it (assumed)")
     hole_radius: float = positive(12.0, "mm", "distance of the cable holes from the link axis "
-                                  "(assumed)")
+                                  "(assumed); at most 1 m", maximum=1000.0)
     hole_angles_deg: tuple[float, ...] = param(
         _default_hole_angles(), "°", "angle of each cable's hole, cables 1–12, in the link frame's "
         "y–z plane from +y toward +z (90° = top of the straight arm); each module's 3 cables are "
         "120° apart and each module is turned 30° from the previous (assumed)",
         minimum=-360.0, maximum=360.0, length=N_CABLES)
     routing_length: float = param(800.0, "mm", "free length of each cable from its slider to the "
-                                  "base disc (assumed); it softens the cable (stiffness EA/length)",
-                                  minimum=0.0)
+                                  "base disc (assumed); it softens the cable (stiffness EA/length);"
+                                  " at most 100 m", minimum=0.0, maximum=100_000.0)
     link_masses: tuple[float, ...] = param(
         (0.05,) * N_MODULES, "kg", "mass of links 1–4, each with its discs and joint parts "
         "(assumed)", minimum=0.0, exclusive=True, length=N_MODULES)
