@@ -8,6 +8,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from strategies import displacement, limits_and_rate
 
+from cdmtool.errors import InputError
 from cdmtool.planning.convolution import plan_convolution
 from cdmtool.planning.discrete import offline_samples
 from cdmtool.planning.limits import MoveLimits
@@ -144,3 +145,10 @@ def test_abort_during_a_planned_move(lim_rate, ds, sync, when):
     for _ in range(3):
         gen.step()
     assert np.array_equal(gen.position, end) and gen.done
+
+
+@pytest.mark.parametrize("start", [[float("nan"), 0.0], [1.0, 2.0, 3.0], float("inf")])
+def test_a_bad_start_position_is_an_input_error(start):
+    move = plan_convolution([1.0, 2.0], MoveLimits(), 1000.0)
+    with pytest.raises(InputError, match="start position"):
+        OnlineProfileGenerator(move.sampled, start=start)

@@ -1,6 +1,7 @@
 """Properties of the convolution planner (Section 3): limits, displacement, optimality, cases."""
 
 import tracemalloc
+import warnings
 
 import numpy as np
 import pytest
@@ -285,3 +286,12 @@ def test_times_are_sample_counts_over_the_rate(rate):
     move = plan_convolution([8.0], lim, rate)
     assert move.sampled.duration == (move.sampled.n_samples - 2) / rate
     assert p.summary()["duration_s"] == (n - 2) / rate
+
+
+def test_peaks_of_a_resting_cable_are_zero_not_nan():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        plan = time_optimal_plans([0.0, 1.0], MoveLimits())
+        (acc_I, acc_II), (jerk_I, jerk_II) = plan.peak_acceleration(), plan.peak_jerk()
+    assert [acc_I[0], acc_II[0], jerk_I[0], jerk_II[0]] == [0.0] * 4
+    assert acc_I[1] == pytest.approx(20.0, rel=1e-12)  # medium case: it reaches a_max

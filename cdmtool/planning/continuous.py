@@ -93,15 +93,21 @@ class ContinuousPlan:
     def case_names(self) -> tuple[str, ...]:
         return tuple(CASES[c] for c in self.case)
 
+    def _over(self, time: np.ndarray) -> np.ndarray:
+        """v / time, 0 for a resting cable (whose boxes may be empty)."""
+        return np.divide(self.velocity, time, out=np.zeros(self.velocity.shape),
+                         where=self.velocity != 0)
+
     def peak_acceleration(self) -> tuple[np.ndarray, np.ndarray]:
-        """Peak |acceleration| of the acceleration and deceleration sides."""
+        """Peak |acceleration| of the acceleration and deceleration sides, v/max(t_a, t_j)."""
         b = self.boxes
-        return (self.velocity / np.maximum(b.accel_I, b.jerk_I),
-                self.velocity / np.maximum(b.accel_II, b.jerk_II))
+        return (self._over(np.maximum(b.accel_I, b.jerk_I)),
+                self._over(np.maximum(b.accel_II, b.jerk_II)))
 
     def peak_jerk(self) -> tuple[np.ndarray, np.ndarray]:
+        """Peak |jerk| of the acceleration and deceleration sides, v/(t_a·t_j)."""
         b = self.boxes
-        return self.velocity / (b.accel_I * b.jerk_I), self.velocity / (b.accel_II * b.jerk_II)
+        return self._over(b.accel_I * b.jerk_I), self._over(b.accel_II * b.jerk_II)
 
 
 def ramp_boxes(v: np.ndarray, a: float, j: float) -> tuple[np.ndarray, np.ndarray]:

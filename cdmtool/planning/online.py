@@ -11,6 +11,8 @@ import math
 
 import numpy as np
 
+from cdmtool.errors import InputError
+from cdmtool.params import check_finite
 from cdmtool.planning.discrete import SampledPlan, edge_cdf, edge_groups
 
 #: what the generator is doing
@@ -113,11 +115,17 @@ class OnlineProfileGenerator:
         self.reset(start)
 
     def reset(self, start: object = None) -> None:
-        """Back to sample 0 (at rest) at ``start`` (mm per cable, default 0)."""
+        """Back to sample 0 (at rest) at ``start`` (mm per cable, default 0; finite, one per
+        cable or one for all, else :class:`InputError`)."""
+        if start is not None:
+            start = check_finite(start, lambda i: f"start position of cable {i[0] + 1:02d}"
+                                 if i else "start position")
+            if start.shape not in ((), (self._n,)):
+                raise InputError(f"give one start position per cable ({self._n}), "
+                                 f"not {start.size}")
         self.index = 0
         self.mode = FOLLOWING
-        self._start[:] = 0.0 if start is None else np.broadcast_to(
-            np.asarray(start, dtype=float), (self._n,))
+        self._start[:] = 0.0 if start is None else start
         for buf in (*self._unit_v, *self._unit_a, self._unit_j, self._unit_travel,
                     self.velocity, self.acceleration, self.jerk):
             buf[:] = 0.0
