@@ -50,3 +50,11 @@ def test_a_non_finite_kernel_result_is_a_model_error():
     with pytest.raises(ModelError, match="non-finite cable tension"):
         engine.check_finite_result("cable tension", np.array([1.0, np.nan]))
     engine.check_finite_result("cable tension", np.ones(3), 2.0)
+
+
+def test_warm_up_compiles_every_kernel_the_model_calls():
+    """What ``make`` runs after installing (``python -m cdmtool.model.engine``)."""
+    engine.warm_up()
+    for name in ("dh_frames_batch", "cables_batch", "end_point_jacobian", "potential",
+                 "potential_hessian", "mass_matrix", "simulate"):
+        assert getattr(JIT, name).signatures, name
