@@ -5,6 +5,11 @@
 - the iterative Jacobian method the paper compares against (Fig. 5a): each cable's velocity is
   proportional to its remaining length error, clipped to v_max, so the velocity jumps at the
   start and the acceleration spikes.
+
+Their samples mean what the convolution planner's do (:mod:`cdmtool.planning.discrete`):
+sample 0 at rest at t = 0, sample i the mean velocity over ((i−1)·t_s, i·t_s] and the position
+at i·t_s (the running sum of the velocities), acceleration and jerk backward differences, and
+samples at rest at the end until all three are zero.
 """
 
 from __future__ import annotations
