@@ -164,9 +164,10 @@ def test_jacobian_gives_up_at_once_on_a_move_far_beyond_its_time():
 
 
 def test_jacobian_refuses_a_profile_too_large_to_hold_before_building_it():
-    """Given all the time in the world, a 10⁹ mm move would need 1.7·10⁸ samples."""
+    """Given all the time in the world, a 10⁹ mm move would need 1.7·10¹¹ samples."""
     jac = JacobianSettings(max_duration=1e12)
-    with pytest.raises(InputError, match="would have more than .* samples; lower --rate"):
+    with pytest.raises(InputError, match=r"^the profile would have 166,666,6\d\d,\d\d\d samples "
+                                         r"for 2 cables, about .* of arrays"):
         jacobian_profile([1e9, 1.0], MoveLimits(), 1000.0, jac)
 
 

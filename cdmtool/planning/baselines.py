@@ -23,7 +23,7 @@ import ruckig
 from cdmtool.errors import InputError
 from cdmtool.params import check_params, positive
 from cdmtool.planning.continuous import case_names
-from cdmtool.planning.discrete import MAX_PROFILE_VALUES, derive, sampling_period
+from cdmtool.planning.discrete import check_profile_size, derive, sampling_period
 from cdmtool.planning.limits import MoveLimits, as_displacements
 from cdmtool.planning.profile import Profile
 from cdmtool.planning.sync import check_sync
@@ -159,8 +159,7 @@ def ruckig_profile(displacement: object, limits: MoveLimits, rate_hz: float = 10
     # the last sample in motion ends the trajectory; 3 more bring velocity, acceleration
     # and jerk (backward differences) to rest
     n = math.ceil(trajectory.duration / period - 1e-9) + 4
-    if n * d.size > MAX_PROFILE_VALUES:
-        raise InputError(f"the profile would have {n:,} samples; lower --rate")
+    check_profile_size(n, d.size)
     position, velocity = ruckig_samples(trajectory, d, period, n)
     _, acceleration, jerk = derive(velocity, period)
     details = {"sync": sync, "discrete_duration_s": trajectory.duration}
@@ -240,27 +239,27 @@ def jacobian_profile(displacement: object, limits: MoveLimits, rate_hz: float = 
         raise InputError(f"jacobian gain {g:g}/s is too high for {rate_hz:g} Hz: "
                          f"gain × period must be ≤ 1")
     in_time = int(settings.max_duration / period)
-    in_memory = MAX_PROFILE_VALUES // d.size - 4
+    not_converged = InputError(f"the jacobian baseline did not converge within "
+                               f"{settings.max_duration:g} s (raise jacobian.max_duration or "
+                               "the gain)")
     # an estimate first (v_max while the error is above v_max/g, then the decay from there),
-    # so that a move it cannot finish allocates nothing
+    # so that a move it cannot finish or hold allocates nothing
     largest = float(np.abs(d).max())
     running = max(0.0, (largest - v_max / g) / (v_max * period))
     estimate = running + _decay_steps(min(largest, v_max / g), settings.tolerance, 1.0 - g * period)
-    steps, total = None, math.inf
-    if estimate <= min(in_time, in_memory) + 4:
-        ramp = np.concatenate(([0.0], np.cumsum(np.full(math.ceil(running) + 3, v_max * period))))
-        steps = [_jacobian_steps(abs(x), v_max, settings, period, ramp) for x in d]
-        if all(s is not None for s in steps):
-            total = max(clipped + decay.size - 1 for clipped, decay in steps)
-    if total > min(in_time, in_memory):
-        if in_time <= in_memory:
-            raise InputError(f"the jacobian baseline did not converge within "
-                             f"{settings.max_duration:g} s (raise jacobian.max_duration or "
-                             "the gain)")
-        raise InputError(f"the jacobian profile would have more than {in_memory + 4:,} samples; "
-                         "lower --rate")
+    if estimate > in_time + 4:
+        raise not_converged
+    check_profile_size(math.floor(estimate), d.size)
+    ramp = np.concatenate(([0.0], np.cumsum(np.full(math.ceil(running) + 3, v_max * period))))
+    steps = [_jacobian_steps(abs(x), v_max, settings, period, ramp) for x in d]
+    if any(s is None for s in steps):
+        raise not_converged
+    total = max(clipped + decay.size - 1 for clipped, decay in steps)
+    if total > in_time:
+        raise not_converged
     # sample 0 at rest, the moving samples, then 3 to rest: zero velocity, acceleration, jerk
     n = total + 4
+    check_profile_size(n, d.size)
     velocity = np.zeros((d.size, n))  # a row per cable while filling, contiguous
     position = np.zeros((d.size, n))
     for i, (clipped, decay) in enumerate(steps):
