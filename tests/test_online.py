@@ -42,7 +42,8 @@ def test_online_generator_gives_the_offline_samples_to_the_last_bit(lim_rate, ds
     gen = OnlineProfileGenerator(move.sampled)
     online = run(gen)
     for ours, offline in zip(online, offline_samples(move.sampled)):
-        assert np.array_equal(ours, offline)
+        assert np.array_equal(ours.view(np.int64), offline.view(np.int64))  # every bit
+        assert not np.signbit(ours[ours == 0]).any()  # no −0.0 ("-0" in a CSV)
     gen.reset()
     assert gen.index == 0 and not gen.velocity.any() and not gen.position.any()
 

@@ -231,7 +231,8 @@ def offline_samples(plan: SampledPlan) -> tuple[np.ndarray, np.ndarray, np.ndarr
             continue
         velocity = unit_velocity(edge_cdf(rising), edge_cdf(falling), m0, k)
         position, acceleration, jerk = derive(velocity, plan.period)
-        scaled = [np.multiply.outer(unit, height) for unit in (position, velocity, acceleration, jerk)]
+        scaled = [scale_unit(unit[:, None], height)
+                  for unit in (position, velocity, acceleration, jerk)]
         if len(cables) == c:
             return tuple(scaled)
         if out is None:
@@ -239,6 +240,15 @@ def offline_samples(plan: SampledPlan) -> tuple[np.ndarray, np.ndarray, np.ndarr
         for array, part in zip(out, scaled):
             array[:, cables] = part
     return out if out is not None else tuple(np.zeros((n, c)) for _ in range(4))
+
+
+def scale_unit(unit: np.ndarray, height: np.ndarray, out: np.ndarray | None = None
+               ) -> np.ndarray:
+    """unit × height (broadcast), with +0.0 for zero: a negative height would give −0.0,
+    printed "-0". The one scaling both generators apply, so that their samples agree."""
+    out = np.multiply(unit, height, out=out)
+    out += 0.0
+    return out
 
 
 def edge_groups(plan: SampledPlan) -> dict[tuple, list[int]]:

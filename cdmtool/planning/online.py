@@ -13,7 +13,7 @@ import numpy as np
 
 from cdmtool.errors import InputError
 from cdmtool.params import check_finite
-from cdmtool.planning.discrete import SampledPlan, edge_cdf, edge_groups
+from cdmtool.planning.discrete import SampledPlan, edge_cdf, edge_groups, scale_unit
 
 #: what the generator is doing
 FOLLOWING, STOPPING, HOLDING = "following", "stopping", "holding"
@@ -208,23 +208,25 @@ class OnlineProfileGenerator:
         np.minimum(k, self._rise_last, out=self._i_rise)
         self._i_rise += self._rise_at
         np.subtract(k, self._m0, out=self._i_fall)
-        np.clip(self._i_fall, 0, self._fall_last, out=self._i_fall)
+        np.maximum(self._i_fall, 0, out=self._i_fall)
+        np.minimum(self._i_fall, self._fall_last, out=self._i_fall)
         self._i_fall += self._fall_at
         self._unit_v.reverse()
         self._unit_a.reverse()
         u, u_prev = self._unit_v
         ua, ua_prev = self._unit_a
-        np.take(self._table, self._i_rise, out=u)
-        np.take(self._table, self._i_fall, out=self._fall_part)
+        self._table.take(self._i_rise, out=u)
+        self._table.take(self._i_fall, out=self._fall_part)
         u -= self._fall_part
         np.subtract(u, u_prev, out=ua)
         ua /= period
         np.subtract(ua, ua_prev, out=self._unit_j)
         self._unit_j /= period
         self._unit_travel += u
+        # position: the offline (Σu·t_s)·h + 0.0, with the start in place of the 0.0
         np.multiply(self._unit_travel, period, out=self.position)
         self.position *= self._height
         self.position += self._start
-        np.multiply(u, self._height, out=self.velocity)
-        np.multiply(ua, self._height, out=self.acceleration)
-        np.multiply(self._unit_j, self._height, out=self.jerk)
+        scale_unit(u, self._height, out=self.velocity)
+        scale_unit(ua, self._height, out=self.acceleration)
+        scale_unit(self._unit_j, self._height, out=self.jerk)
