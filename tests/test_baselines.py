@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from hypothesis import given, settings, strategies as st
+from strategies import displacement
 
 from cdmtool.cli.main import cli
 from cdmtool.errors import InputError
@@ -19,7 +20,6 @@ from cdmtool.planning.baselines import (
 )
 from cdmtool.planning.limits import MoveLimits
 from cdmtool.planning.methods import METHODS, MoveRequest, plan_with_comparison, profile_by_method
-from strategies import displacement
 
 
 def run(*args, **kw):

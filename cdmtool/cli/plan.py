@@ -117,7 +117,7 @@ def _headline(summary: dict[str, Any]) -> str:
 def print_summary(summary: dict[str, Any]) -> None:
     click.echo(_headline(summary))
     click.echo(format_table(summary["cables"], CABLE_COLUMNS))
-    for name, other in summary.get("comparison", {}).items():
+    for other in summary.get("comparison", {}).values():
         click.echo("")
         click.echo(_headline(other))
         if "cables" in other:

@@ -33,7 +33,7 @@ class MoveRequest:
     rate_hz: float = 1000.0
     sync: str = "phase"
     suppress_hz: float | None = None
-    jacobian: JacobianSettings = JacobianSettings()
+    jacobian: JacobianSettings = dataclasses.field(default_factory=JacobianSettings)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "displacements", as_displacements(self.displacements))
