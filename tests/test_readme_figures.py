@@ -138,7 +138,9 @@ def test_docs_dynamics_figures():
     _docs_has("the default arm's modes are 4.3–29 Hz unloaded (2.9–23 Hz with 100 g)",
               "after hanging 100 g the end is within 0.1 mm of its new equilibrium after 5 s and "
               "within 1 µm after 8 s",
-              "10 A (1.8 N·m) pull a cable in up to ≈ 3100 N")
+              "10 A (1.8 N·m) pull a cable in up to ≈ 3100 N",
+              "the lowest pair of link modes is lightly damped (ζ ≈ 0.10), the next pair nearly "
+              "critically (ζ ≈ 0.86), the higher ones are overdamped (ζ > 4)")
     arm, zero = ArmParameters(), np.zeros(12)
     kernels = engine.compiled()
     for load, (low, high) in ((0.0, (4.3, 29)), (100.0, (2.9, 23))):
@@ -148,9 +150,18 @@ def test_docs_dynamics_figures():
         kernels.potential_hessian(q, zero, arm.kernel_arrays, sim._loads[:4], sim._loads[4:-1],
                                   1e-6, np.empty(12), np.empty(8), hess)
         kernels.mass_matrix(q, arm.kernel_arrays, sim._loads[-1], mass)
-        hz = np.sqrt(eigh(1000.0 * hess, mass, eigvals_only=True)) / (2 * math.pi)
+        omega_sq, modes = eigh(1000.0 * hess, mass)
+        hz = np.sqrt(omega_sq) / (2 * math.pi)
         assert (round(hz.min(), 1), round(hz.max())) == (low, high)
         assert sim.substeps == 1
+        if load:  # damping ratios ζ = φᵀDφ / (2ω·φᵀMφ) of the modes
+            damping = 1000.0 * np.diag(arm.joint_damping)
+            zeta = [modes[:, i] @ damping @ modes[:, i]
+                    / (2 * math.sqrt(omega_sq[i]) * (modes[:, i] @ mass @ modes[:, i]))
+                    for i in range(8)]
+            assert [round(z, 2) for z in zeta[:2]] == [0.10, 0.10]
+            assert all(abs(z - 0.86) < 0.01 for z in zeta[2:4])
+            assert min(zeta[4:]) > 4
     sim = ArmDynamics(arm)
     sim.set_load(100.0)
     final = statics.end_stiffness(arm, zero, 100.0).loaded.end_point
