@@ -195,3 +195,10 @@ def test_very_stiff_cables_still_find_their_equilibrium(factor):
     result = statics.static_equilibrium(stiff, ZERO)
     assert result.converged and result.residual <= statics.torque_noise(stiff)
     assert -16.79 / factor < result.end_point[2] < 0.0  # the links sag about 1/EA as much
+
+
+def test_a_singular_joint_stiffness_is_a_model_error_not_a_linalg_error():
+    import types
+    free = types.SimpleNamespace(joints=np.zeros(8), joint_stiffness=np.zeros((8, 8)))
+    with pytest.raises(ModelError, match="the joint stiffness is singular"):
+        statics.cartesian_compliance(free, ARM)

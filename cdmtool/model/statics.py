@@ -275,7 +275,11 @@ def cartesian_compliance(result: StaticResult, arm: ArmParameters) -> np.ndarray
     """C = J_p·K_q⁻¹·J_pᵀ (mm/N), (3, 3): end point motion per newton of extra end force,
     linearized at an equilibrium. Its inverse is the Cartesian stiffness K_x (N/mm)."""
     jac = end_jacobian(result.joints, arm)
-    return jac @ np.linalg.solve(result.joint_stiffness, jac.T)
+    try:
+        return jac @ np.linalg.solve(result.joint_stiffness, jac.T)
+    except np.linalg.LinAlgError:
+        raise ModelError("the joint stiffness is singular at this equilibrium (the arm is free "
+                         "to move along some direction): its compliance is infinite") from None
 
 
 def cartesian_stiffness(result: StaticResult, arm: ArmParameters) -> np.ndarray:
