@@ -38,17 +38,18 @@ def profile_bytes(n_samples: int, n_cables: int) -> int:
     return 8 * int(n_samples) * (4 * int(n_cables) + 1)
 
 
-def check_profile_size(n_samples: int, n_cables: int) -> None:
+def check_profile_size(n_samples: float, n_cables: int,
+                       hint: str = "lower --rate or check the displacements (they are in mm)"
+                       ) -> None:
     """:class:`InputError` (exit 3) for a profile over :data:`MAX_PROFILE_BYTES`, with its
-    estimated size; called before any array of the profile is allocated."""
+    estimated size and ``hint``; called before any array of the profile is allocated."""
     size = profile_bytes(n_samples, n_cables)
     if size > MAX_PROFILE_BYTES:
         cables = f"{n_cables} cable" + ("s" if n_cables != 1 else "")
         raise InputError(
             f"the profile would have {int(n_samples):,} samples for {cables}, about "
             f"{size / 2 ** 30:.3g} GiB of arrays (the limit is {MAX_PROFILE_BYTES / 2 ** 30:g} "
-            "GiB); "
-            "lower --rate or check the displacements (they are in mm)")
+            f"GiB); {hint}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,7 +68,9 @@ class BoxCounts(Boxes):
         """
         def whole(name: str) -> np.ndarray:
             t = np.asarray(getattr(boxes, name), dtype=float) * rate_hz
-            check_profile_size(float(np.max(t, initial=0.0)) + 2, t.size)
+            longest = float(np.max(t, initial=0.0))
+            check_profile_size(longest + 2, t.size, f"a box would be {longest / rate_hz:.4g} s "
+                               "long; check --suppress-hz, --kj, --ka and --rate")
             m = np.rint(t) if name in nearest or name == "extra" else np.ceil(t - 1e-9)
             return np.maximum(m, 1).astype(np.int64)
 
