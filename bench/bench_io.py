@@ -83,7 +83,8 @@ def bench_write_vs_plan(folder: Path, repeats: int, rows_wanted: int) -> None:
     for name, extra in (("no output", []), ("-o p.csv", ["-o", str(csv)]),
                         ("-o p.parquet", ["-o", str(parquet)])):
         times[name] = timed(lambda: subprocess.run(base + extra, check=True,
-                                                   stdout=subprocess.DEVNULL), repeats)
+                                                   stdout=subprocess.DEVNULL,
+                                                   stderr=subprocess.DEVNULL), repeats)
     for name, seconds in times.items():
         cost = seconds - times["no output"]
         text = "" if name == "no output" else \
