@@ -71,9 +71,9 @@ def test_sigterm_during_a_big_write_leaves_no_part_file(tmp_path):
     """A real process killed mid-write: exit 130, no .part file, no half profile (the defect
     left a 360 MB .part file)."""
     out = tmp_path / "p.csv"
-    # 12 cables at 0.05 mm/s over 25 mm: 500 s, 500,000 rows of 49 columns (~280 MB)
+    # 12 cables at 0.02 mm/s over 25 mm: 1250 s, 1.25 million rows of 49 columns (~700 MB)
     command = [sys.executable, "-m", "cdmtool", "plan", "move", "-d", ",".join(["25"] * 12),
-               "--vmax", "0.05", "-o", str(out)]
+               "--vmax", "0.02", "-o", str(out)]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                text=True)
     deadline = time.monotonic() + 120

@@ -55,11 +55,17 @@ def profile_columns(profile: Profile) -> dict[str, np.ndarray]:
 
 
 def profile_table(profile: Profile) -> pa.Table:
-    """The profile as an Arrow table with the file's columns."""
+    """The profile as an Arrow table with the file's columns (the arrays shared, not copied,
+    where they are contiguous; built from buffers, which keeps pyarrow from loading pandas:
+    a quarter of a second)."""
     import pyarrow as pa
 
-    return pa.table({name: np.ascontiguousarray(values)
-                     for name, values in profile_columns(profile).items()})
+    def column_of(values: np.ndarray) -> pa.Array:
+        values = np.ascontiguousarray(values, dtype=np.float64)
+        return pa.Array.from_buffers(pa.float64(), len(values), [None, pa.py_buffer(values)])
+
+    columns = profile_columns(profile)
+    return pa.Table.from_arrays([column_of(v) for v in columns.values()], names=list(columns))
 
 
 def profile_frame(profile: Profile):
