@@ -119,12 +119,12 @@ def test_vibration_suppression_reports_its_cost():
 
 
 @pytest.mark.parametrize("args,code,message", [
-    (["-d", "10", "--vmax", "0"], 3, "error: --vmax must be > 0 mm/s (got 0)"),
-    (["-d", "10", "--amax", "-2"], 3, "error: --amax must be > 0"),
+    (["-d", "10", "--vmax", "0"], 3, "error: --vmax must be ≥ 1e-09 mm/s (got 0)"),
+    (["-d", "10", "--amax", "-2"], 3, "error: --amax must be ≥ 1e-09"),
     (["-d", "10", "--jmax", "nan"], 3, "error: --jmax must be finite"),
     (["-d", "10", "--vmax", "inf"], 3, "error: --vmax must be finite"),
-    (["-d", "10", "--ka", "0"], 3, "error: --ka must be > 0"),
-    (["-d", "10", "--kj", "-1"], 3, "error: --kj must be > 0"),
+    (["-d", "10", "--ka", "0"], 3, "error: --ka must be ≥ 1e-09"),
+    (["-d", "10", "--kj", "-1"], 3, "error: --kj must be ≥ 1e-09"),
     (["-d", "nan"], 3, "error: displacement of cable 01 must be finite"),
     (["-d", "1,inf"], 3, "error: displacement of cable 02 must be finite"),
     (["-d", "10", "--rate", "0"], 3, "error: --rate must be > 0 Hz"),
@@ -209,7 +209,7 @@ def test_batch_json_lists_every_move(tmp_path):
 def test_a_bad_job_writes_nothing(tmp_path):
     r = run("plan", "batch", FILES / "jobs" / "bad_value.toml", "-o", tmp_path / "out")
     assert r.exit_code == 3
-    assert "move 2 ('negative-jerk'): j_max must be > 0" in r.stderr
+    assert "move 2 ('negative-jerk'): j_max must be ≥ 1e-09" in r.stderr
     assert not (tmp_path / "out").exists()
 
 
@@ -497,3 +497,17 @@ def test_a_batch_option_given_twice_is_refused(tmp_path):
             tmp_path / "b")
     assert r.exit_code == 2 and "-o/--output-dir is given more than once" in r.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--amax", "1e300"], "error: --amax must be ≤ 1e+09 mm/s² (got 1e+300)"),
+    (["--vmax", "1e-300"], "error: --vmax must be ≥ 1e-09 mm/s (got 1e-300)"),
+    (["--ka", "1e300"], "error: --ka must be ≤ 1e+09 (got 1e+300)"),
+    (["--ka", "1e9"], "use a rate of at least 1e+10 Hz"),
+    (["--vmax", "1e-9", "--sync", "time"], "would have 1e+13 samples for 2 cables, about"),
+])
+def test_extreme_limits_are_one_readable_line_not_an_overflow(args, message):
+    r = run("plan", "move", "-d", "10,5", *args)
+    assert r.exit_code == 3, r.output
+    last = r.stderr.strip().splitlines()[-1]
+    assert message in last and len(last) < 300 and "Warning" not in r.stderr

@@ -191,3 +191,13 @@ def test_plan_to_point_solves_ik_first():
     assert end_point(q, ARM) == pytest.approx([390, 0, 50], abs=1e-4)
     assert out["pose"]["target_mm"] == [390.0, 0.0, 50.0]
     assert not math.isnan(out["duration_s"])
+
+
+@pytest.mark.parametrize("args", [
+    ["fk", "--joints", *"12345678", "--joints", *"00000000"],
+    ["statics", "--load-g", "100", "--load-g", "200"],
+])
+def test_a_sim_option_given_twice_is_refused_not_the_last_kept(args):
+    r = run("sim", *args)
+    assert r.exit_code == 2
+    assert "is given more than once" in r.stderr.strip().splitlines()[-1]

@@ -28,7 +28,7 @@ def test_moves_take_defaults_then_the_config():
 @pytest.mark.parametrize("name,error,message", [
     ("unknown_key.toml", InputError, "unknown key 'vmax'"),
     ("not_toml.toml", InputError, "is not valid TOML"),
-    ("bad_value.toml", InputError, "move 2 ('negative-jerk'): j_max must be > 0"),
+    ("bad_value.toml", InputError, "move 2 ('negative-jerk'): j_max must be ≥ 1e-09"),
     ("duplicate_names.toml", InputError, "'same' is used twice"),
     ("low_rate.toml", InputError, "too low for the limits"),
     ("missing.toml", FileError, "cannot read job file"),

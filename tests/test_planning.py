@@ -269,7 +269,7 @@ def test_a_profile_too_big_for_memory_is_refused_before_any_work():
         tracemalloc.stop()
     assert peak < 10 * 2 ** 20
     with pytest.raises(InputError, match="GiB.*a box would be"):  # a box beyond any profile
-        convolution_profile([1.0], MoveLimits(k_j=1e30), 1000.0)
+        convolution_profile([1.0], MoveLimits(j_max=1e-9, k_j=1e9), 1000.0)
     with pytest.raises(InputError, match="GiB.*a box would be 1e\\+09 s long; check --suppress-hz"):
         convolution_profile([1.0], MoveLimits(), 1000.0, suppress_hz=1e-9)
     assert MAX_PROFILE_BYTES == 2 * 2 ** 30  # README: 2 GiB

@@ -8,7 +8,7 @@ from typing import Any
 import click
 import numpy as np
 
-from cdmtool.cli.common import App, emit_json, format_table, pass_app
+from cdmtool.cli.common import App, OnceOnlyGroup, emit_json, format_table, pass_app
 from cdmtool.cli.options import (
     gravity_option,
     joints_option,
@@ -45,7 +45,7 @@ def _joints_line(q: np.ndarray) -> str:
     return " ".join(f"{math.degrees(v):.3f}" for v in q)
 
 
-@click.group("sim")
+@click.group("sim", cls=OnceOnlyGroup)
 def sim_group() -> None:
     """The tendon-arm model: kinematics, cable lengths, inverse kinematics, statics.
 

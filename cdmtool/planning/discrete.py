@@ -47,7 +47,7 @@ def check_profile_size(n_samples: float, n_cables: int,
     if size > MAX_PROFILE_BYTES:
         cables = f"{n_cables} cable" + ("s" if n_cables != 1 else "")
         raise InputError(
-            f"the profile would have {int(n_samples):,} samples for {cables}, about "
+            f"the profile would have {_count(n_samples)} samples for {cables}, about "
             f"{size / 2 ** 30:.3g} GiB of arrays (the limit is {MAX_PROFILE_BYTES / 2 ** 30:g} "
             f"GiB); {hint}")
 
@@ -272,6 +272,11 @@ def derive(velocity: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray,
     return position, acceleration, jerk
 
 
+def _count(n: float) -> str:
+    """A sample count for a message: with thousands separators, or in powers of ten when huge."""
+    return f"{int(n):,}" if n < 1e12 else f"{n:.3g}"
+
+
 def sampling_period(rate_hz: float, limits: MoveLimits | None = None) -> float:
     """The sampling period of a rate (finite, > 0 Hz) that resolves the jerk phase of the
     limits, if given: a_max/j_max (each side) must span ≥ one sample."""
@@ -284,6 +289,6 @@ def sampling_period(rate_hz: float, limits: MoveLimits | None = None) -> float:
         raise InputError(
             f"a rate of {1 / period:g} Hz is too low for the limits: the jerk phase "
             f"a_max/j_max = {shortest:g} s is shorter than one sample ({period:g} s); "
-            f"use a rate of at least {need} Hz or a lower j_max")
+            f"use a rate of at least {need:g} Hz or a lower j_max")
     return period
 

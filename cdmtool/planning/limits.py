@@ -8,20 +8,29 @@ import dataclasses
 import numpy as np
 
 from cdmtool.errors import InputError
-from cdmtool.params import check_finite, check_params, positive
+from cdmtool.params import check_finite, check_params, param
+
+
+#: every limit and coefficient lies within [1e-9, 1e9] of its unit: beyond, the planner's
+#: squares and products leave floating point (and no drive comes near)
+LIMIT_RANGE = (1e-9, 1e9)
+
+
+def _limit(default: float, unit: str, doc: str) -> float:
+    return param(default, unit, doc, minimum=LIMIT_RANGE[0], maximum=LIMIT_RANGE[1])
 
 
 @dataclasses.dataclass(frozen=True)
 class MoveLimits:
     """Kinematic limits of one cable move (Eqs. 11–14); units at the cable (slider)."""
 
-    v_max: float = positive(6.0, "mm/s", "maximum cable velocity (v_max, Eq. 11); the RM2006 "
+    v_max: float = _limit(6.0, "mm/s", "maximum cable velocity (v_max, Eq. 11); the RM2006 "
                             "with a 1 mm lead reaches about 6.9 mm/s at rated speed")
-    a_max: float = positive(20.0, "mm/s²", "maximum acceleration on the acceleration side (a_max)")
-    j_max: float = positive(200.0, "mm/s³", "maximum jerk on the acceleration side (j_max)")
-    k_a: float = positive(1.0, "", "deceleration coefficient K_a (Eq. 13): the deceleration "
+    a_max: float = _limit(20.0, "mm/s²", "maximum acceleration on the acceleration side (a_max)")
+    j_max: float = _limit(200.0, "mm/s³", "maximum jerk on the acceleration side (j_max)")
+    k_a: float = _limit(1.0, "", "deceleration coefficient K_a (Eq. 13): the deceleration "
                           "side is limited to a_max/K_a")
-    k_j: float = positive(1.0, "", "jerk coefficient K_j (Eq. 14): the deceleration side's jerk "
+    k_j: float = _limit(1.0, "", "jerk coefficient K_j (Eq. 14): the deceleration side's jerk "
                           "is limited to j_max/K_j")
 
     def __post_init__(self) -> None:
