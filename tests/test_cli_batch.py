@@ -211,3 +211,17 @@ def test_sigterm_to_a_parallel_batch_keeps_a_consistent_folder(whole_group, tmp_
     assert 0 < len(moves) < 400  # the chunks finished before the signal
     assert names == sorted([f"{m}.{s}" for m in moves for s in ("csv", "json")]
                            + ["summary.csv"])  # no staging folder, no .part
+
+
+def test_a_batch_interrupted_before_any_move_writes_nothing(tmp_path, monkeypatch):
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(planners, "plan_with_comparison", interrupted)
+    job = write_job(tmp_path / "job.toml", [1.0, 2.0])
+    r = run("plan", "batch", job, "-o", tmp_path / "new" / "out", "-j", "1", "--json")
+    assert r.exit_code == 130
+    assert json.loads(r.stdout) == {"job": str(job), "output_dir": str(tmp_path / "new" / "out"),
+                                    "summary_csv": None, "interrupted": True, "moves": []}
+    assert "interrupted after 0 of 2 moves: wrote nothing" in r.stderr
+    assert not (tmp_path / "new").exists()
