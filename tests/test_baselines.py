@@ -314,3 +314,12 @@ def test_batch_summary_skips_a_failed_comparison(tmp_path, short_jacobian):
     move = json.loads(r.stdout)["moves"][0]
     assert set(move["comparison"]["jacobian"]) == {"method", "error"}
     assert re.fullmatch(NOT_CONVERGED, move["comparison"]["jacobian"]["error"])
+
+
+def test_baseline_times_are_sample_counts_over_the_rate():
+    request = MoveRequest([3.0, -1.0], MoveLimits(), rate_hz=1e5)
+    for method in ("ruckig", "jacobian"):
+        p = profile_by_method(method, request)
+        assert p.rate_hz == 1e5
+        assert p.time[7] == 7 / 1e5  # not 7 · (1/1e5), which prints 7.000000000000001e-05
+        assert p.duration == round(p.duration * 1e5) / 1e5

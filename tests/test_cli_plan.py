@@ -49,7 +49,10 @@ def test_move_json_has_the_documented_fields():
     # the baseline the paper improves on: acceleration spikes
     jac = out["comparison"]["jacobian"]["cables"][0]["peak_acceleration_mm_s2"]
     assert jac > 100 * out["cables"][0]["peak_acceleration_mm_s2"]
-    assert out["duration_s"] == pytest.approx(out["comparison"]["ruckig"]["duration_s"], abs=2e-3)
+    # time-optimal both: ours is never slower than ruckig on the same samples, and at most a
+    # few samples faster (ruckig's duration is its continuous one rounded up to whole samples)
+    ruckig = out["comparison"]["ruckig"]
+    assert ruckig["duration_s"] - 3e-3 <= out["duration_s"] <= ruckig["duration_s"]
 
 
 def test_move_json_reports_the_phase_times_of_each_cable():

@@ -166,7 +166,8 @@ def ruckig_profile(displacement: object, limits: MoveLimits, rate_hz: float = 10
     if limits.k_j != 1.0:
         details["notes"] = ["ruckig has one jerk limit per DoF: K_j is ignored, both sides use j_max"]
     return Profile("ruckig", period, position, velocity, acceleration, jerk, d,
-                   case_names(d, limits), continuous_duration=continuous, details=details)
+                   case_names(d, limits), continuous_duration=continuous, details=details,
+                   sample_rate_hz=rate_hz)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -275,4 +276,5 @@ def jacobian_profile(displacement: object, limits: MoveLimits, rate_hz: float = 
     _, acceleration, jerk = derive(velocity, period)
     return Profile("jacobian", period, position, velocity, acceleration, jerk, d,
                    case_names(d, limits), details={"gain_per_s": g,
-                            "tolerance_mm": settings.tolerance})
+                                                   "tolerance_mm": settings.tolerance},
+                   sample_rate_hz=rate_hz)
