@@ -183,10 +183,13 @@ def test_an_interrupted_batch_keeps_the_finished_moves_with_their_summary(tmp_pa
         [f"m{i:02d}.{s}" for i in range(4) for s in ("csv", "json")] + ["summary.csv"])
 
 
-@pytest.mark.parametrize("whole_group", [False, True], ids=["main process", "process group"])
-def test_sigterm_to_a_parallel_batch_keeps_a_consistent_folder(whole_group, tmp_path):
-    """A real process: SIGTERM half way through 400 moves in 2 workers, to the main process
-    or to all of them (as a service manager does)."""
+@pytest.mark.parametrize("stop,whole_group", [
+    (signal.SIGTERM, False), (signal.SIGTERM, True), (signal.SIGINT, True)],
+    ids=["SIGTERM to the main process", "SIGTERM to the group", "Ctrl-C"])
+def test_sigterm_to_a_parallel_batch_keeps_a_consistent_folder(stop, whole_group, tmp_path):
+    """A real process: stopped half way through 400 moves in 2 workers, by SIGTERM to the main
+    process or to all of them (as a service manager does), or by Ctrl-C at a terminal (SIGINT
+    to the whole group)."""
     job = write_job(tmp_path / "job.toml", [1.0 + (i % 20) for i in range(400)])
     out = tmp_path / "out"
     process = subprocess.Popen([sys.executable, "-m", "cdmtool", "plan", "batch", str(job),
@@ -200,9 +203,9 @@ def test_sigterm_to_a_parallel_batch_keeps_a_consistent_folder(whole_group, tmp_
         time.sleep(0.01)
     assert process.poll() is None, "the batch ended before the signal"
     if whole_group:
-        os.killpg(process.pid, signal.SIGTERM)
+        os.killpg(process.pid, stop)
     else:
-        os.kill(process.pid, signal.SIGTERM)
+        os.kill(process.pid, stop)
     stderr = process.communicate(timeout=60)[1]
     assert process.returncode == 130, stderr
     assert "interrupted after" in stderr and "Traceback" not in stderr
