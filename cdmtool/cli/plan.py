@@ -391,6 +391,42 @@ def _summary_table(rows: list[dict[str, Any]]) -> str:
     return table.getvalue()
 
 
+def _plan_batch(moves: list, out: Path, fmt: str, plot: bool, workers: int,
+                summary_path: Path) -> tuple[dict[int, tuple[dict[str, Any], list[str]]], bool]:
+    """Plan and write every move into a staging folder of ``out``, then move the finished ones
+    into ``out`` and write their summary (all of it, or on Ctrl-C / SIGTERM what is done);
+    the moves done by index (summary, file names) and whether the batch was interrupted."""
+    from cdmtool.io.files import StagingDir, sigterm_as_interrupt, signals_held, write_text
+
+    done: dict[int, tuple[dict[str, Any], list[str]]] = {}
+    interrupted = False
+    with sigterm_as_interrupt():
+        staging = StagingDir(out)
+        try:
+            bar = click.progressbar(length=len(moves), label=f"planning {len(moves)} moves",
+                                    file=sys.stderr) if len(moves) >= 10 else None
+            with bar if bar is not None else contextlib.nullcontext(), \
+                    contextlib.closing(_plan_moves(moves, staging.path, fmt, plot,
+                                                   workers)) as results:
+                try:
+                    for index, summary, files in results:
+                        done[index] = (summary, files)
+                        if bar is not None:
+                            bar.update(1)
+                except KeyboardInterrupt:
+                    interrupted = True
+            order = sorted(done)
+            if order:
+                with signals_held():
+                    staging.publish([name for i in order for name in done[i][1]])
+                    rows = [row for i in order
+                            for row in _summary_rows(moves[i].name, done[i][0])]
+                    write_text(summary_path, _summary_table(rows))
+        finally:
+            staging.discard()
+    return done, interrupted
+
+
 @plan_group.command("batch")
 @click.argument("job", type=InputPath(), metavar="JOB.toml")
 @click.option("-o", "--output-dir", type=click.Path(file_okay=False), metavar="DIR",
@@ -421,14 +457,7 @@ def batch(app: App, job: Path, output_dir: str | None, fmt: str, workers: int | 
     """
     import os
 
-    from cdmtool.io.files import (
-        StagingDir,
-        check_output_dir,
-        refuse_folders,
-        sigterm_as_interrupt,
-        signals_held,
-        write_text,
-    )
+    from cdmtool.io.files import check_output_dir, refuse_folders
     from cdmtool.io.jobs import load_job
 
     moves = load_job(job, app.config)
@@ -438,33 +467,8 @@ def batch(app: App, job: Path, output_dir: str | None, fmt: str, workers: int | 
     summary_path = out / "summary.csv"
     refuse_folders([out / f"{m.name}{s}" for m in moves for s in suffixes] + [summary_path])
     workers = min(workers or os.cpu_count() or 1, len(moves))
-    done: dict[int, tuple[dict[str, Any], list[str]]] = {}
-    interrupted = False
-    many = len(moves) >= 10
-    with sigterm_as_interrupt():
-        staging = StagingDir(out)
-        try:
-            bar = click.progressbar(length=len(moves), label=f"planning {len(moves)} moves",
-                                    file=sys.stderr) if many else None
-            with bar if bar is not None else contextlib.nullcontext(), \
-                    contextlib.closing(_plan_moves(moves, staging.path, fmt, plot,
-                                                   workers)) as results:
-                try:
-                    for index, summary, files in results:
-                        done[index] = (summary, files)
-                        if bar is not None:
-                            bar.update(1)
-                except KeyboardInterrupt:
-                    interrupted = True
-            order = sorted(done)
-            if order:
-                with signals_held():
-                    staging.publish([name for i in order for name in done[i][1]])
-                    rows = [row for i in order
-                            for row in _summary_rows(moves[i].name, done[i][0])]
-                    write_text(summary_path, _summary_table(rows))
-        finally:
-            staging.discard()
+    done, interrupted = _plan_batch(moves, out, fmt, plot, workers, summary_path)
+    order = sorted(done)
     reports = [{"name": moves[i].name, "files": [str(out / f) for f in done[i][1]],
                 **done[i][0]} for i in order]
     if as_json:
