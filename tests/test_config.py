@@ -27,7 +27,7 @@ def test_a_file_changes_only_its_keys():
 
 @pytest.mark.parametrize("name,message", [
     ("unknown_key.toml", "unknown key 'planner.limits.v_maxx' (did you mean 'v_max'?)"),
-    ("bad_value.toml", "planner.limits.a_max must be > 0 mm/s²"),
+    ("bad_value.toml", "planner.limits.a_max must be ≥ 1e-09 mm/s²"),
     ("not_toml.toml", "is not valid TOML"),
     ("missing.toml", "cannot read config"),
 ])
