@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -19,20 +18,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+from timing import median_time
 
 from cdmtool.io.profiles import profile_frame, write_profile
 from cdmtool.planning.convolution import convolution_profile
 from cdmtool.planning.limits import MoveLimits
 from cdmtool.runtime.memory import keep_freed_memory
-
-
-def timed(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def pandas_csv(profile, path: Path) -> None:
@@ -54,9 +45,9 @@ def bench_writers(folder: Path, repeats: int, rows_wanted: int) -> None:
     rows = profile.n_samples
     print(f"write a 12-cable profile: {rows:,} rows × {1 + 4 * 12} columns")
     csv, parquet, old = folder / "p.csv", folder / "p.parquet", folder / "old.csv"
-    t_csv = timed(lambda: write_profile(profile, csv, {}), repeats)
-    t_parquet = timed(lambda: write_profile(profile, parquet, {}), repeats)
-    t_pandas = timed(lambda: pandas_csv(profile, old), max(1, repeats // 3))
+    t_csv = median_time(lambda: write_profile(profile, csv, {}), repeats)
+    t_parquet = median_time(lambda: write_profile(profile, parquet, {}), repeats)
+    t_pandas = median_time(lambda: pandas_csv(profile, old), max(1, repeats // 3))
     print(throughput("ours, CSV (pyarrow)", t_csv, csv, rows))
     print(throughput("ours, Parquet", t_parquet, parquet, rows))
     print(throughput("pandas to_csv %.15g", t_pandas, old, rows))
@@ -66,12 +57,12 @@ def bench_writers(folder: Path, repeats: int, rows_wanted: int) -> None:
 def bench_write_vs_plan(folder: Path, repeats: int, rows_wanted: int) -> None:
     """The brief's case: one cable, 3.3 million samples (plan, then write)."""
     limits = MoveLimits(v_max=25.0 / (rows_wanted / 1000.0), a_max=20.0, j_max=200.0)
-    plan = timed(lambda: convolution_profile([25.0], limits, 1000.0), repeats)
+    plan = median_time(lambda: convolution_profile([25.0], limits, 1000.0), repeats)
     profile = convolution_profile([25.0], limits, 1000.0)
     csv, parquet, old = folder / "long.csv", folder / "long.parquet", folder / "long_old.csv"
-    write = timed(lambda: write_profile(profile, csv, {}), repeats)
-    write_pq = timed(lambda: write_profile(profile, parquet, {}), repeats)
-    t_pandas = timed(lambda: pandas_csv(profile, old), 1)
+    write = median_time(lambda: write_profile(profile, csv, {}), repeats)
+    write_pq = median_time(lambda: write_profile(profile, parquet, {}), repeats)
+    t_pandas = median_time(lambda: pandas_csv(profile, old), 1)
     print(f"\none cable, {profile.n_samples:,} samples (the planner alone {plan:.3f} s):")
     for name, seconds in (("ours, CSV", write), ("ours, Parquet", write_pq),
                           ("pandas to_csv %.15g", t_pandas)):
@@ -82,7 +73,7 @@ def bench_write_vs_plan(folder: Path, repeats: int, rows_wanted: int) -> None:
     times = {}
     for name, extra in (("no output", []), ("-o p.csv", ["-o", str(csv)]),
                         ("-o p.parquet", ["-o", str(parquet)])):
-        times[name] = timed(lambda: subprocess.run(base + extra, check=True,
+        times[name] = median_time(lambda: subprocess.run(base + extra, check=True,
                                                    stdout=subprocess.DEVNULL,
                                                    stderr=subprocess.DEVNULL), repeats)
     for name, seconds in times.items():

@@ -7,7 +7,6 @@
    the per-sample cost must stay flat (goal: O(samples));
 2. the edge cumulative (edge_cdf, running sums) against the np.convolve of the boxes it
    replaced (O(m_a·m_j)), on boxes the old way can still do in seconds;
-3. the online generator's cost per tick for 12 cables (goal: ≤ 20 µs).
 
 Each figure is the median of several repetitions (the machine is shared and noisy).
 """
@@ -15,24 +14,13 @@ Each figure is the median of several repetitions (the machine is shared and nois
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import numpy as np
+from timing import median_time
 
-from cdmtool.planning.convolution import convolution_profile, plan_convolution
+from cdmtool.planning.convolution import convolution_profile
 from cdmtool.planning.discrete import edge_cdf
 from cdmtool.planning.limits import MoveLimits
-from cdmtool.planning.online import OnlineProfileGenerator
-
-
-def median_time(fn, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
 
 
 def convolved_cdf(boxes: tuple[int, ...]) -> np.ndarray:
@@ -71,21 +59,6 @@ def main() -> None:
         old = median_time(lambda: convolved_cdf(boxes), 1 if boxes[0] > 30_000 else repeat)
         assert np.array_equal(edge_cdf(boxes), convolved_cdf(boxes))
         print(f"   {str(boxes):<26}{ours * 1e3:>14.2f}{old * 1e3:>15.1f}{old / ours:>8.0f}x")
-
-    rng = np.random.default_rng(12)
-    d12 = rng.uniform(-60, 60, 12)
-    print("3. online generator, 12 cables")
-    for sync in ("none", "phase"):
-        gen = OnlineProfileGenerator(plan_convolution(d12, MoveLimits(), 1000.0, sync).sampled)
-        ticks = min(20_000, gen.plan.n_samples - 1)
-
-        def run_ticks() -> None:
-            gen.reset()
-            for _ in range(ticks):
-                gen.step()
-
-        per_tick = median_time(run_ticks, repeat) / ticks
-        print(f"   sync {sync:<6} per tick    {per_tick * 1e6:9.2f} us   (goal <= 20 us)")
 
 
 if __name__ == "__main__":

@@ -21,11 +21,10 @@ page faults dominate on a virtual machine.
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import numpy as np
 import ruckig
+from timing import median_time
 
 from cdmtool.planning.baselines import (
     JacobianSettings,
@@ -41,14 +40,6 @@ from cdmtool.runtime.memory import keep_freed_memory
 
 LIMITS = MoveLimits()  # the prototype's: 6 mm/s, 20 mm/s², 200 mm/s³
 
-
-def median_time(fn, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
 
 
 def ruckig_calculate_each(displacements: np.ndarray) -> np.ndarray:
