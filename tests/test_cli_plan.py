@@ -514,3 +514,14 @@ def test_extreme_limits_are_one_readable_line_not_an_overflow(args, message):
     assert r.exit_code == 3, r.output
     last = r.stderr.strip().splitlines()[-1]
     assert message in last and len(last) < 300 and "Warning" not in r.stderr
+
+
+def test_the_sidecar_holds_the_main_summary_and_the_pose_not_the_comparison(tmp_path):
+    r = run("plan", "move", "--to-joints", 0, 8, 0, 0, 0, 6, 0, 0, "--compare", "ruckig",
+            "-o", tmp_path / "bend.csv", "--json")
+    assert r.exit_code == 0, r.output
+    printed = json.loads(r.stdout)
+    sidecar = json.loads((tmp_path / "bend.json").read_text())
+    assert "comparison" not in sidecar and "comparison" in printed
+    assert sidecar["pose"] == printed["pose"]
+    assert sidecar["planner"] == "convolution" and sidecar["cables"] == printed["cables"]

@@ -125,8 +125,9 @@ def print_summary(summary: dict[str, Any]) -> None:
 
 
 def _write_outputs(main, others: dict, limits, output: Path | None, plot: Path | None,
-                   title: str) -> list[Path]:
-    """The profile, its sidecar and the figure, written as one group: all or none of them."""
+                   title: str, summary: dict[str, Any]) -> list[Path]:
+    """The profile, its sidecar (``summary``: the move's, see :func:`move_summary`) and the
+    figure, written as one group: all or none of them."""
     from cdmtool.io.files import atomic_group
 
     written: list[Path] = []
@@ -134,7 +135,8 @@ def _write_outputs(main, others: dict, limits, output: Path | None, plot: Path |
         if output is not None:
             from cdmtool.io.profiles import profile_metadata, write_profile
 
-            written += write_profile(main, output, profile_metadata(main, limits), group)
+            written += write_profile(main, output, profile_metadata(main, limits, summary),
+                                     group)
         if plot is not None:
             from cdmtool.io.figures import plot_profiles
 
@@ -259,11 +261,11 @@ def move(app: App, displacements: tuple[tuple[float, ...], ...], vmax, amax, jma
     request = build_request(app, cables, vmax, amax, jmax, ka, kj, rate, sync, suppress_hz)
     with named_as_options(OPTION_NAMES):
         main, others = plan_with_comparison(method, methods, request)
-    written = _write_outputs(main, others, request.limits, output, plot,
-                             f"{len(cables)}-cable move")
     summary = move_summary(main, others)
     if pose is not None:
         summary["pose"] = pose.summary()
+    written = _write_outputs(main, others, request.limits, output, plot,
+                             f"{len(cables)}-cable move", summary)
     if as_json:
         emit_json(summary)
     else:
@@ -298,14 +300,15 @@ def _plan_and_write(entry, folder: Path, fmt: str, plot: bool) -> tuple[dict[str
 
     try:
         main, others = plan_with_comparison(entry.method, entry.compare, entry.request)
+        summary = move_summary(main, others)
+        if entry.pose is not None:
+            summary["pose"] = entry.pose.summary()
         written = _write_outputs(main, others, entry.request.limits,
                                  folder / f"{entry.name}.{fmt}",
-                                 folder / f"{entry.name}.png" if plot else None, entry.name)
+                                 folder / f"{entry.name}.png" if plot else None, entry.name,
+                                 summary)
     except CdmError as e:
         raise type(e)(f"move {entry.name!r}: {e}") from None
-    summary = move_summary(main, others)
-    if entry.pose is not None:
-        summary["pose"] = entry.pose.summary()
     return summary, [p.name for p in written]
 
 

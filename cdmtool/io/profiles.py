@@ -148,13 +148,16 @@ def write_profile(profile: Profile, path: str | Path, metadata: dict[str, Any],
     return path, sidecar
 
 
-def profile_metadata(profile: Profile, limits: Any) -> dict[str, Any]:
-    """The sidecar's content: the planner, its limits, the rate and the profile's summary."""
+def profile_metadata(profile: Profile, limits: Any, summary: dict[str, Any] | None = None
+                     ) -> dict[str, Any]:
+    """The sidecar's content: the planner, its limits, the rate and the profile's summary
+    (``summary``: already made, with the move's ``pose`` when it came from one; a comparison
+    is not part of it)."""
     from cdmtool import __version__
     from cdmtool.io.config import to_dict
 
-    summary = profile.summary()
-    summary.pop("method")
+    summary = {k: v for k, v in (profile.summary() if summary is None else summary).items()
+               if k not in ("method", "comparison")}
     return {
         "cdmtool_version": __version__,
         "planner": profile.method,
