@@ -3,8 +3,11 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 OUT    := out
+# a failing command inside a pipeline (`cdmtool … | tee …`) fails the recipe
+SHELL  := /bin/bash
+.SHELLFLAGS := -o pipefail -ec
 
-.PHONY: demo test bench completions clean
+.PHONY: demo test bench bench-io completions clean
 
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
@@ -54,8 +57,14 @@ test: $(VENV)/.installed-test $(VENV)/.kernels
 
 bench: $(VENV)/.installed $(VENV)/.kernels
 	$(PY) bench/bench_planner.py
+	$(PY) bench/bench_long_boxes.py
 	$(PY) bench/bench_model.py
+	$(PY) bench/bench_control.py
 	$(PY) bench/bench_startup.py
+
+# profile writing beside pandas, and a 10,000-move batch (~4 min, 5 GB in a temporary folder)
+bench-io: $(VENV)/.installed
+	$(PY) bench/bench_io.py
 
 completions: $(VENV)/.installed
 	$(PY) -m cdmtool.cli.completions completions

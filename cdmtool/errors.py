@@ -46,5 +46,5 @@ EXIT_CODES: dict[int, str] = {
     ConfigError.exit_code: "configuration error: the --config file is unreadable, not TOML, or has an unknown or bad key",
     FileError.exit_code: "file error: an input cannot be read or an output cannot be written",
     ModelError.exit_code: "model error: the arm cannot reach the target or has no equilibrium",
-    130: "interrupted (Ctrl-C)",
+    130: "interrupted (Ctrl-C or SIGTERM); files already written are kept, none is half written",
 }
