@@ -525,3 +525,11 @@ def test_the_sidecar_holds_the_main_summary_and_the_pose_not_the_comparison(tmp_
     assert "comparison" not in sidecar and "comparison" in printed
     assert sidecar["pose"] == printed["pose"]
     assert sidecar["planner"] == "convolution" and sidecar["cables"] == printed["cables"]
+
+
+def test_the_jacobian_baseline_spikes_as_the_readme_says():
+    """README: its velocity jumps at the start and its acceleration spikes (6000 mm/s² at
+    1 kHz with the defaults): v_max reached in one sample."""
+    out = json.loads(run("plan", "move", "-d", "10", "--method", "jacobian", "--json").stdout)
+    assert out["cables"][0]["peak_acceleration_mm_s2"] == pytest.approx(6000.0, rel=1e-9)
+    assert out["cables"][0]["peak_velocity_mm_s"] == pytest.approx(6.0, rel=1e-12)
