@@ -533,3 +533,16 @@ def test_the_jacobian_baseline_spikes_as_the_readme_says():
     out = json.loads(run("plan", "move", "-d", "10", "--method", "jacobian", "--json").stdout)
     assert out["cables"][0]["peak_acceleration_mm_s2"] == pytest.approx(6000.0, rel=1e-9)
     assert out["cables"][0]["peak_velocity_mm_s"] == pytest.approx(6.0, rel=1e-12)
+
+
+@pytest.mark.parametrize("args,code,message", [
+    (["-o", "."], 3, "needs a file name"),
+    (["--plot", "."], 3, "needs a file name"),
+    (["-o", "{tmp}"], 3, "must end in .csv or .parquet"),
+    (["-o", "{tmp}/d.csv"], 5, "cannot write"),
+])
+def test_an_output_that_is_a_folder_is_our_error_not_clicks(tmp_path, args, code, message):
+    (tmp_path / "d.csv").mkdir()
+    r = run("plan", "move", "-d", "1", *[a.format(tmp=tmp_path) for a in args])
+    assert r.exit_code == code, r.output
+    assert message in r.stderr.strip().splitlines()[-1]

@@ -214,10 +214,10 @@ def plan_group() -> None:
 @click.option("--compare", type=NameList(METHODS), multiple=True, metavar="METHOD[,METHOD…]",
               help="Also plan with these methods (ruckig, jacobian) and report them beside it; "
                    "comma-separated, and the option may be repeated.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False),
+@click.option("-o", "--output", type=click.Path(),
               metavar="PROFILE.csv", help="Write the profile (CSV, or Parquet for .parquet) and its JSON "
                    "sidecar PROFILE.json.")
-@click.option("--plot", type=click.Path(dir_okay=False), metavar="FIG.png",
+@click.option("--plot", type=click.Path(), metavar="FIG.png",
               help="Draw velocity, acceleration and jerk of every cable (the paper's Fig. 5).")
 @joints_option("--to-joints", help="Plan the 12 cables from the arm model: the pose to reach, "
                "joint angles in degrees.")
