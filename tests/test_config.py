@@ -61,3 +61,30 @@ def test_show_round_trips_and_documents_every_key():
 def test_json_form_is_plain_values():
     d = to_dict(Config())
     assert d["planner"]["limits"]["v_max"] == 6.0
+
+
+def test_control_and_sim_sections_are_shown_documented_and_read_back():
+    text = to_toml(Config())
+    assert "[control]" in text and "[sim]" in text
+    assert "# standard deviation of the tension sensors' noise (Gaussian, seeded) [N]" in text
+    c = build(Config, {"control": {"impedance": False, "damping": [0.3] * 12},
+                       "sim": {"tension_noise": 0.0, "on_command_loss": "zero"}})
+    assert c.control.impedance is False and c.control.damping == (0.3,) * 12
+    assert c.sim.on_command_loss == "zero" and c.sim.delay_ticks == 1
+    assert build(Config, tomllib.loads(to_toml(c))) == c
+
+
+@pytest.mark.parametrize("data,message", [
+    ({"control": {"stifness": [1.0] * 12}}, "unknown key 'control.stifness' (did you mean "
+                                             "'stiffness'?)"),
+    ({"control": {"inertia": [0.0] * 12}}, "control.inertia[0] must be > 0"),
+    ({"control": {"damping": [0.2] * 11}}, "control.damping must have 12 values"),
+    ({"sim": {"delay_ticks": 1.5}}, "sim.delay_ticks must be an integer"),
+    ({"sim": {"tension_noise": -1.0}}, "sim.tension_noise must be ≥ 0 N"),
+    ({"sim": {"on_command_loss": "hold"}}, "sim.on_command_loss must be one of keep, zero"),
+    ({"sim": {"noise": 1.0}}, "unknown key 'sim.noise'"),
+])
+def test_bad_control_and_sim_keys_name_the_key(data, message):
+    with pytest.raises(ConfigError) as err:
+        build(Config, data)
+    assert message in str(err.value)

@@ -18,9 +18,10 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from cdmtool.control.settings import ControlSettings
 from cdmtool.errors import ConfigError, FileError, InputError
 from cdmtool.model.parameters import ArmParameters
-from cdmtool.params import check_params, iter_params, param, positive, spec_of
+from cdmtool.params import check_integer, check_params, iter_params, param, positive, spec_of
 from cdmtool.planning.baselines import JacobianSettings
 from cdmtool.planning.limits import MoveLimits
 from cdmtool.planning.sync import SYNC_MODES
@@ -40,12 +41,37 @@ class PlannerSettings:
         check_params(self)
 
 
+#: what an emulated C610 does when the host's commands stop
+COMMAND_LOSS_MODES = ("keep", "zero")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimSettings:
+    """The simulated arm as the controller sees it: the hardware's readings (``cdmtool sim run``)."""
+
+    tension_noise: float = param(0.05, "N", "standard deviation of the tension sensors' noise "
+                                 "(Gaussian, seeded)", minimum=0.0)
+    tension_resolution: float = param(0.01, "N", "resolution the tension sensors report in "
+                                      "(0 = exact)", minimum=0.0)
+    delay_ticks: int = param(1, "", "control ticks from a measurement to the command computed "
+                             "from it reaching the motors", minimum=0, maximum=100)
+    on_command_loss: str = param("keep", "", "what an emulated C610 does when commands stop: "
+                                 "keep the last current (what the hardware may do: the unsafe "
+                                 "case) or zero it", choices=COMMAND_LOSS_MODES)
+
+    def __post_init__(self) -> None:
+        check_integer("sim.delay_ticks", self.delay_ticks, minimum=0)
+        check_params(self, "sim.")
+
+
 @dataclasses.dataclass(frozen=True)
 class Config:
     """Everything cdmtool can be configured with; ``cdmtool config show`` prints it."""
 
     planner: PlannerSettings = dataclasses.field(default_factory=PlannerSettings)
     arm: ArmParameters = dataclasses.field(default_factory=ArmParameters)
+    control: ControlSettings = dataclasses.field(default_factory=ControlSettings)
+    sim: SimSettings = dataclasses.field(default_factory=SimSettings)
 
 
 def _suggest(key: str, known: list[str]) -> str:
