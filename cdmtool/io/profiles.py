@@ -10,13 +10,15 @@ large values), so a profile round-trips exactly; the header is plain, without qu
 from __future__ import annotations
 
 import contextlib
+import math
 import os
+import re
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cdmtool.errors import FileError
+from cdmtool.errors import FileError, InputError
 from cdmtool.io.files import AtomicGroup, atomic_group, check_file_target, check_output_path, \
     write_json
 from cdmtool.planning.profile import Profile
@@ -164,3 +166,187 @@ def profile_metadata(profile: Profile, limits: Any, summary: dict[str, Any] | No
         "limits": to_dict(limits),
         **summary,
     }
+
+
+# --- reading (the profiles that `sim run` plays) -----------------------------------------------
+
+_CABLE_COLUMN = re.compile(r"cable(\d{2})_(\w+)")
+#: what follows ``cableNN_`` in a column's name
+_SUFFIXES = tuple(f"{quantity}_{unit}" for quantity, unit in QUANTITIES)
+
+
+def motor_speed_limit(motor: Any) -> float:
+    """The fastest the slider can move (mm/s): the motor's no-load output speed at the C610's
+    largest current, where the torque k_t·I_max is all spent on friction,
+    ω = (k_t·I_max − τ_Coulomb)/b (rad/s at the output), X' = ω/2π·l_s (Eq. 36).
+    With the M2006 defaults: 497 rpm, 8.29 mm/s (its datasheet: 500 rpm no-load)."""
+    omega = (motor.torque_constant * motor.max_current - motor.coulomb_friction) \
+        / motor.viscous_friction if motor.viscous_friction > 0 else math.inf
+    return omega / (2.0 * math.pi) * motor.lead
+
+
+def _read_table(path: Path) -> dict[str, np.ndarray]:
+    """The file's columns as float arrays (null → NaN); FileError if it cannot be read,
+    InputError if it is not a table of numbers."""
+    import pyarrow as pa
+
+    shown = str(path)
+    if path.suffix.lower() not in PROFILE_SUFFIXES:
+        raise InputError(f"cannot read {shown}: a profile must end in .csv or .parquet")
+    if path.is_dir():
+        raise FileError(f"cannot read {shown}: it is a folder")
+    try:
+        if path.suffix.lower() == ".parquet":
+            import pyarrow.parquet as pq
+
+            table = pq.read_table(path)
+        else:
+            import pyarrow.csv as pcsv
+
+            table = pcsv.read_csv(path)
+    except OSError as e:
+        if not path.exists() or isinstance(e, (PermissionError, IsADirectoryError)):
+            raise FileError(f"cannot read {shown}: {e.strerror or e}") from None
+        raise InputError(f"cannot read {shown}: not a profile ({_first_line(e)})") from None
+    except (pa.ArrowInvalid, pa.ArrowException) as e:
+        raise InputError(f"cannot read {shown}: not a profile ({_first_line(e)})") from None
+    columns = {}
+    for name, values in zip(table.column_names, table.columns):
+        if not (pa.types.is_floating(values.type) or pa.types.is_integer(values.type)
+                or pa.types.is_null(values.type)):
+            raise InputError(f"{shown}: column {name} holds {values.type}, not numbers")
+        columns[name] = values.to_numpy(zero_copy_only=False).astype(np.float64, copy=False) \
+            if not pa.types.is_null(values.type) else np.full(len(values), np.nan)
+    return columns
+
+
+def _first_line(e: Exception) -> str:
+    return str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+
+
+def _profile_cables(shown: str, names: list[str], max_cables: int) -> int:
+    """The number of cables whose columns the file has: cables 01 … n, each with its four
+    quantities, and nothing else beside ``time_s``."""
+    if "time_s" not in names:
+        raise InputError(f"{shown}: missing column time_s")
+    cables = set()
+    for name in names:
+        match = _CABLE_COLUMN.fullmatch(name)
+        known = match is not None and int(match[1]) > 0 and match[2] in _SUFFIXES
+        if name != "time_s" and not known:
+            raise InputError(f"{shown}: unknown column {name} (the columns are time_s and "
+                             f"cableNN_position_mm, _velocity_mm_s, _acceleration_mm_s2, "
+                             f"_jerk_mm_s3)")
+        if known:
+            cables.add(int(match[1]))
+    if not cables:
+        raise InputError(f"{shown}: no cable columns (cable01_position_mm, …)")
+    n = max(cables)
+    if n > max_cables:
+        raise InputError(f"{shown}: has columns of cable {n:02d}; the arm has {max_cables} "
+                         f"cables")
+    for cable in range(1, n + 1):
+        for quantity, _ in QUANTITIES:
+            if column(cable, quantity) not in names:
+                raise InputError(f"{shown}: missing column {column(cable, quantity)}")
+    return n
+
+
+def _read_sidecar(path: Path) -> dict[str, Any]:
+    import json
+
+    sidecar = sidecar_path(path)
+    if not sidecar.exists():
+        return {}
+    try:
+        value = json.loads(sidecar.read_text(encoding="utf-8"))
+    except OSError as e:
+        raise FileError(f"cannot read {sidecar}: {e.strerror or e}") from None
+    except (ValueError, UnicodeDecodeError) as e:
+        raise InputError(f"{sidecar}: not JSON ({_first_line(e)})") from None
+    if not isinstance(value, dict):
+        raise InputError(f"{sidecar}: must hold a JSON object")
+    return value
+
+
+#: how far a time may be from i/rate, in periods (the writer's times are exact)
+TIME_TOLERANCE = 1e-6
+#: how far at rest a profile must start and end: mm/s, mm/s², mm/s³
+REST_TOLERANCE = 1e-9
+
+
+def read_profile(path: str | Path, arm: Any, rate_hz: float = 1000.0
+                 ) -> tuple[Profile, dict[str, Any]]:
+    """A profile file (CSV or Parquet, the columns README "## Files" lists) and its sidecar
+    (``{}`` when there is none), checked for the controller before any run.
+
+    Refused with an :class:`InputError` naming the column, cable or row (rows count from 1
+    after the header): a missing or unknown column, more cables than the arm has, a value that
+    is not finite, times that do not start at 0 or are not spaced 1/``rate_hz`` (a file
+    sampled at another rate says its rate), a speed above the motor's
+    (:func:`motor_speed_limit`), a position that is not the running sum of the velocity
+    X(n) = T·Σ_{k≤n} v(k) (Eq. 19) to within one encoder count, a start or an end not at rest.
+    A missing or unreadable file is a :class:`FileError`.
+    """
+    path = Path(path)
+    shown = str(path)
+    columns = _read_table(path)
+    n_cables = _profile_cables(shown, list(columns), len(arm.motor.direction))
+    time = columns["time_s"]
+    if time.size < 2:
+        raise InputError(f"{shown}: needs at least 2 rows (got {time.size})")
+    names = ["time_s"] + [column(c, q) for c in range(1, n_cables + 1) for q, _ in QUANTITIES]
+    for name in names:
+        bad = np.flatnonzero(~np.isfinite(columns[name]))
+        if bad.size:
+            raise InputError(f"{shown}: {name} at row {bad[0] + 1} must be a finite number "
+                             f"(got {columns[name][bad[0]]})")
+    period = 1.0 / rate_hz
+    tolerance = TIME_TOLERANCE * period
+    if abs(time[0]) > tolerance:
+        raise InputError(f"{shown}: time_s must start at 0 (got {time[0]:g} s at row 1)")
+    step = time[1] - time[0]
+    if abs(step - period) > tolerance:
+        raise InputError(f"{shown}: sampled at {1 / step:g} Hz (time_s steps by {step:g} s); "
+                         f"the controller runs at {rate_hz:g} Hz")
+    off = np.flatnonzero(np.abs(time - np.arange(time.size) * period) > tolerance)
+    if off.size:
+        i = off[0]
+        raise InputError(f"{shown}: time_s is not uniform at row {i + 1} (got {time[i]:.9g} s, "
+                         f"expected {i * period:.9g} s)")
+
+    def quantity(q: str) -> np.ndarray:
+        return np.column_stack([columns[column(c, q)] for c in range(1, n_cables + 1)])
+
+    position, velocity = quantity("position"), quantity("velocity")
+    acceleration, jerk = quantity("acceleration"), quantity("jerk")
+    v_limit = motor_speed_limit(arm.motor)
+    fast = np.abs(velocity) > v_limit
+    if fast.any():
+        i, c = (int(k) for k in np.argwhere(fast)[0])
+        raise InputError(f"{shown}: cable {c + 1:02d} at row {i + 1} moves at "
+                         f"{velocity[i, c]:g} mm/s; the motor reaches {v_limit:.3f} mm/s "
+                         f"(its no-load speed)")
+    for row, where in ((0, "start"), (time.size - 1, "end")):
+        for name, values in (("velocity", velocity), ("acceleration", acceleration),
+                             ("jerk", jerk)):
+            moving = np.flatnonzero(np.abs(values[row]) > REST_TOLERANCE)
+            if moving.size:
+                c = moving[0]
+                raise InputError(f"{shown}: cable {c + 1:02d} does not {where} at rest: "
+                                 f"{column(c + 1, name)} is {values[row, c]:g} at row {row + 1}")
+    one_count = 1.0 / arm.motor.counts_per_mm
+    drift = np.abs(position - np.cumsum(velocity, axis=0) * period)
+    if (drift > one_count).any():
+        i, c = (int(k) for k in np.argwhere(drift > one_count)[0])
+        raise InputError(f"{shown}: {column(c + 1, 'position')} at row {i + 1} is not the "
+                         f"running sum of the velocity (off by {drift[i, c]:.3g} mm; "
+                         f"X(n) = T·Σ v(k), Eq. 19)")
+    sidecar = _read_sidecar(path)
+    cases = tuple(str(c.get("case", "file")) for c in sidecar.get("cables", ())
+                  if isinstance(c, dict))
+    if len(cases) != n_cables:
+        cases = ("file",) * n_cables
+    profile = Profile(str(sidecar.get("planner", "file")), period, position, velocity,
+                      acceleration, jerk, position[-1].copy(), cases, sample_rate_hz=rate_hz)
+    return profile, sidecar

@@ -1,0 +1,147 @@
+"""Reading the profiles that `sim run` plays (cdmtool.io.profiles.read_profile): what the
+writer writes reads back as the same profile, and every bad file is refused with one message
+that names the column, cable or row."""
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from cdmtool.errors import FileError, InputError
+from cdmtool.io.config import Config
+from cdmtool.io.profiles import motor_speed_limit, read_profile, write_profile
+from cdmtool.planning.discrete import derive
+from cdmtool.planning.profile import Profile
+
+PROFILES = Path(__file__).parent / "files" / "profiles"
+ARM = Config().arm
+
+
+def test_a_planned_profile_and_its_sidecar_read_back():
+    profile, sidecar = read_profile(PROFILES / "small.csv", ARM)
+    assert (profile.n_samples, profile.n_cables) == (202, 3)
+    assert profile.method == "convolution" and profile.cases == ("short",) * 3
+    assert profile.rate_hz == 1000.0 and sidecar["planner"] == "convolution"
+    np.testing.assert_allclose(profile.displacement, [0.05, -0.03, 0.02], atol=1e-12)
+
+
+def test_a_file_without_a_sidecar_reads_with_an_empty_one(tmp_path):
+    path = tmp_path / "tiny.csv"
+    path.write_bytes((PROFILES / "tiny.csv").read_bytes())
+    profile, sidecar = read_profile(path, ARM)
+    assert sidecar == {} and profile.method == "file" and profile.cases == ("file",)
+    assert profile.velocity[:, 0].tolist() == [0, 1, 1, 0, 0, 0]
+
+
+velocities = st.lists(st.floats(-8.0, 8.0, allow_nan=False), min_size=1, max_size=40)
+
+
+@settings(max_examples=30)
+@given(st.lists(velocities, min_size=1, max_size=12).map(
+    lambda vs: [v + [0.0] * (max(map(len, vs)) - len(v)) for v in vs]), st.booleans())
+def test_what_the_writer_writes_reads_back_exactly(tmp_path_factory, columns, parquet):
+    """Any profile at rest at both ends, up to 12 cables, CSV or Parquet: the same doubles."""
+    v = np.vstack([np.zeros(len(columns)), np.array(columns).T, np.zeros(len(columns))])
+    position, acceleration, jerk = derive(v, 1e-3)
+    acceleration[-1] = jerk[-1] = 0.0  # rest at the end (the planners' last sample)
+    profile = Profile("convolution", 1e-3, position, v, acceleration, jerk, position[-1],
+                      ("short",) * v.shape[1], sample_rate_hz=1000.0)
+    path = tmp_path_factory.mktemp("p") / ("p.parquet" if parquet else "p.csv")
+    write_profile(profile, path, {"planner": "convolution"})
+    back, sidecar = read_profile(path, ARM)
+    for q in ("position", "velocity", "acceleration", "jerk"):
+        assert np.array_equal(getattr(back, q), getattr(profile, q)), q
+    assert sidecar == {"planner": "convolution"}
+
+
+@pytest.mark.parametrize("name, words", [
+    ("missing_column.csv", "missing column cable01_jerk_mm_s3"),
+    ("unknown_column.csv", "unknown column cable01_torque_nm"),
+    ("thirteen_cables.csv", "cable 13; the arm has 12 cables"),
+    ("nan.csv", "cable01_velocity_mm_s at row 3 must be a finite number (got nan)"),
+    ("empty_value.csv", "cable01_acceleration_mm_s2 at row 3 must be a finite number"),
+    ("text.csv", "column cable01_velocity_mm_s holds string, not numbers"),
+    ("not_at_zero.csv", "time_s must start at 0 (got 0.001 s at row 1)"),
+    ("rate_500hz.csv", "sampled at 500 Hz (time_s steps by 0.002 s); the controller runs at "
+                       "1000 Hz"),
+    ("not_uniform.csv", "time_s is not uniform at row 4 (got 0.0031 s, expected 0.003 s)"),
+    ("too_fast.csv", "cable 01 at row 2 moves at 9 mm/s; the motor reaches 8.285 mm/s"),
+    ("not_at_rest.csv", "cable 01 does not start at rest: cable01_velocity_mm_s is 1 at row 1"),
+    ("not_running_sum.csv", "cable01_position_mm at row 5 is not the running sum of the "
+                            "velocity (off by 0.0005 mm"),
+])
+def test_a_bad_profile_is_refused_naming_what_is_wrong(name, words):
+    with pytest.raises(InputError) as e:
+        read_profile(PROFILES / name, ARM)
+    assert words in str(e.value) and str(e.value).startswith(str(PROFILES / name))
+    assert "\n" not in str(e.value)
+
+
+def test_the_speed_limit_is_the_motors_no_load_speed():
+    """500 rpm no-load at the output with a 1 mm lead is 8.33 mm/s; the modelled M2006
+    (10 A against its friction) reaches 497 rpm: 8.29 mm/s. A faster motor allows more."""
+    assert motor_speed_limit(ARM.motor) == pytest.approx(8.2854, abs=1e-4)
+    assert motor_speed_limit(ARM.motor) * 60 == pytest.approx(500, rel=0.01)
+    faster = dataclasses.replace(ARM, motor=dataclasses.replace(ARM.motor, lead=2.0))
+    profile, _ = read_profile(PROFILES / "too_fast.csv", faster)
+    assert profile.velocity.max() == 9
+
+
+def test_a_profile_that_does_not_end_at_rest_is_refused(tmp_path):
+    lines = (PROFILES / "tiny.csv").read_text().splitlines()[:-2]
+    (tmp_path / "p.csv").write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError, match="does not end at rest: cable01_acceleration_mm_s2 "
+                                         "is -1000 at row 4"):
+        read_profile(tmp_path / "p.csv", ARM)
+
+
+def test_a_single_row_is_not_a_profile(tmp_path):
+    lines = (PROFILES / "tiny.csv").read_text().splitlines()[:2]
+    (tmp_path / "p.csv").write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError, match="needs at least 2 rows"):
+        read_profile(tmp_path / "p.csv", ARM)
+
+
+def test_a_missing_or_unreadable_file_is_a_file_error(tmp_path):
+    with pytest.raises(FileError, match="cannot read .*nothing.csv"):
+        read_profile(tmp_path / "nothing.csv", ARM)
+    (tmp_path / "dir.csv").mkdir()
+    with pytest.raises(FileError, match="it is a folder"):
+        read_profile(tmp_path / "dir.csv", ARM)
+    if os.geteuid() != 0:
+        locked = tmp_path / "locked.csv"
+        locked.write_bytes((PROFILES / "tiny.csv").read_bytes())
+        locked.chmod(0)
+        with pytest.raises(FileError):
+            read_profile(locked, ARM)
+
+
+def test_a_file_that_is_not_a_table_is_an_input_error(tmp_path):
+    (tmp_path / "p.parquet").write_text("not parquet")
+    with pytest.raises(InputError, match="p.parquet: not a profile|cannot read .*not a profile"):
+        read_profile(tmp_path / "p.parquet", ARM)
+    (tmp_path / "p.txt").write_text("x")
+    with pytest.raises(InputError, match="must end in .csv or .parquet"):
+        read_profile(tmp_path / "p.txt", ARM)
+
+
+def test_a_bad_sidecar_is_refused(tmp_path):
+    (tmp_path / "p.csv").write_bytes((PROFILES / "tiny.csv").read_bytes())
+    (tmp_path / "p.json").write_text("{not json")
+    with pytest.raises(InputError, match=r"p.json: not JSON"):
+        read_profile(tmp_path / "p.csv", ARM)
+    (tmp_path / "p.json").write_text("[1]")
+    with pytest.raises(InputError, match="must hold a JSON object"):
+        read_profile(tmp_path / "p.csv", ARM)
+
+
+def test_another_controller_rate_reads_its_own_files():
+    with pytest.raises(InputError, match="sampled at 1000 Hz.*runs at 500 Hz"):
+        read_profile(PROFILES / "tiny.csv", ARM, rate_hz=500.0)
+    with pytest.raises(InputError, match="sampled at 500 Hz") as e:
+        read_profile(PROFILES / "rate_500hz.csv", ARM)
+    assert "running sum" not in str(e.value)  # the rate is named first, not its symptoms
