@@ -1,0 +1,1 @@
+"""Analysis of runs on arrays (no I/O): velocity-error bands, stiffness (Eq. 38), reports."""
