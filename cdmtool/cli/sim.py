@@ -266,3 +266,8 @@ def statics(app: App, joints, sliders, load_g: float, gravity: float, as_json: b
                                    ("loaded", "T loaded [N]", ".3f"), ("state", "", "")]))
     for warning in out["warnings"]:
         click.echo(f"warning: {warning}", err=True)
+
+
+from cdmtool.cli.sim_experiments import load_command  # noqa: E402
+
+sim_group.add_command(load_command)
