@@ -52,9 +52,10 @@ def test_the_stationary_state_starts_where_the_motion_ends(n_move, n_rest, lift,
     t = np.arange(n_move + n_rest) * DT
     p = _move(n_move, n_rest, lift, sag)
     start = stationary_from(t, p)
-    assert start <= n_move  # at rest from the end of the move on at the latest
-    assert np.all(end_point_speed(t, p)[start + 1:] <= 0.1)
-    assert end_point_speed(t, p)[start] > 0.1 or start == 0  # and not a sample later
+    speed = end_point_speed(t, p)
+    assert start <= n_move + 20  # at rest a speed span after the end of the move at the latest
+    assert np.all(speed[start:] <= 0.1)
+    assert start == 0 or speed[start - 1] > 0.1  # and not a sample later
     # the same path moved by a constant offset rests from the same sample
     assert stationary_from(t, p + np.array([5.0, -3.0, 2.0])) == start
 
@@ -68,7 +69,17 @@ def test_the_final_error_is_the_sag_and_k_is_f_over_it(sag, lift):
     assert result.final_error_mm == pytest.approx(sag, rel=1e-9)
     assert np.allclose(result.error_mm, sag)
     assert result.stiffness_n_m == pytest.approx(981.0 / sag, rel=1e-9)
-    assert result.stationary_from_s <= 0.4
+    assert result.stationary_from_s <= 0.4 + 0.02  # the move ends at 0.4 s; one speed span
+
+
+def test_the_speed_spans_20_ms_so_one_sample_of_jitter_is_not_motion():
+    t = np.arange(400) * DT
+    p = _move(100, 300, 5.0)
+    p[250, 2] += 1e-3  # 1 µm for one sample: 1 mm/s sample to sample, 0.05 mm/s over 20 ms
+    assert stationary_from(t, p) <= 121
+    ramp = np.zeros((t.size, 3))
+    ramp[:, 0] = 3.0 * t  # 3 mm/s throughout
+    assert np.allclose(end_point_speed(t, ramp)[1:], 3.0)
 
 
 def test_deflection_is_reference_minus_loaded_and_antisymmetric():

@@ -6,8 +6,9 @@ vertical component (the load hangs along −z, so a sagging end gives a positive
 time and at the final stationary state, where the stiffness is K = F/ΔD (Eq. 38).
 
 The final stationary state of a trajectory begins at the first sample from which the end
-point's speed (finite differences of consecutive samples) stays below a threshold until the
-end; it must last at least ``min_duration_s``. The error there is the mean over the samples
+point's speed stays below a threshold until the end; it must last at least ``min_duration_s``.
+The speed is the distance moved over a span of ``span_s`` (default 20 ms) divided by it, so
+that sensor-level jitter of a sample or two does not count as motion. The error there is the mean over the samples
 where both trajectories are stationary.
 
 Pure: arrays in, numbers out; no I/O.
@@ -26,6 +27,8 @@ from cdmtool.params import check_finite, check_number
 STATIONARY_SPEED_MM_S = 0.1
 #: default shortest final stationary state (s)
 STATIONARY_DURATION_S = 0.1
+#: default span of the speed's finite difference (s)
+SPEED_SPAN_S = 0.02
 #: the vertical axis of the base frame (+z up)
 VERTICAL = 2
 
@@ -49,31 +52,37 @@ def _times(time: object) -> np.ndarray:
     return t
 
 
-def end_point_speed(time: object, points: object) -> np.ndarray:
-    """Speed of the end point (mm/s), (n,): |p(i) − p(i−1)|/(t(i) − t(i−1)), 0 at sample 0."""
+def end_point_speed(time: object, points: object, span_s: float = SPEED_SPAN_S) -> np.ndarray:
+    """Speed of the end point (mm/s), (n,): |p(i) − p(j)|/(t(i) − t(j)), j the latest sample at
+    least ``span_s`` before i (the first sample where there is none, j = 0; 0 at sample 0)."""
     t = _times(time)
     p = _trajectory(t, points, "end point")
+    span = check_number("speed span", span_s, "s", minimum=0.0)
+    j = np.searchsorted(t, t - span, side="right") - 1
+    j = np.clip(np.minimum(j, np.arange(t.size) - 1), 0, None)
     speed = np.zeros(t.size)
-    speed[1:] = np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(t)
+    speed[1:] = np.linalg.norm(p[1:] - p[j[1:]], axis=1) / (t[1:] - t[j[1:]])
     return speed
 
 
 def stationary_from(time: object, points: object,
                     speed_mm_s: float = STATIONARY_SPEED_MM_S,
-                    min_duration_s: float = STATIONARY_DURATION_S) -> int:
+                    min_duration_s: float = STATIONARY_DURATION_S,
+                    span_s: float = SPEED_SPAN_S) -> int:
     """Index of the first sample of the final stationary state: from it to the end the end
-    point's speed stays ≤ ``speed_mm_s``. :class:`InputError` if that state lasts less than
-    ``min_duration_s`` (the arm had not come to rest)."""
+    point's speed (:func:`end_point_speed`) stays ≤ ``speed_mm_s``. :class:`InputError` if
+    that state lasts less than ``min_duration_s`` (the arm had not come to rest)."""
     threshold = check_number("stationary speed", speed_mm_s, "mm/s", minimum=0.0,
                              exclusive=True)
     duration = check_number("stationary duration", min_duration_s, "s", minimum=0.0)
     t = _times(time)
-    moving = np.flatnonzero(end_point_speed(t, points) > threshold)
-    start = int(moving[-1]) if moving.size else 0  # the sample that ends the last motion
-    if t[-1] - t[start] < duration:
+    moving = np.flatnonzero(end_point_speed(t, points, span_s) > threshold)
+    start = int(moving[-1]) + 1 if moving.size else 0  # the first sample after the motion
+    if start >= t.size or t[-1] - t[start] < duration:
+        rest = 0.0 if start >= t.size else t[-1] - t[start]
         raise InputError(f"the end point is not at rest at the end: its speed stays below "
-                         f"{threshold:g} mm/s only for the last {t[-1] - t[start]:.3g} s, less "
-                         f"than {duration:g} s")
+                         f"{threshold:g} mm/s only for the last {rest:.3g} s, less than "
+                         f"{duration:g} s")
     return start
 
 
@@ -117,14 +126,15 @@ class StiffnessResult:
 
 def stiffness_experiment(time: object, reference: object, loaded: object, force_n: float,
                          speed_mm_s: float = STATIONARY_SPEED_MM_S,
-                         min_duration_s: float = STATIONARY_DURATION_S) -> StiffnessResult:
+                         min_duration_s: float = STATIONARY_DURATION_S,
+                         span_s: float = SPEED_SPAN_S) -> StiffnessResult:
     """Error and stiffness of a loaded trajectory against the unloaded ``reference``
     (end points in mm, (n, 3), at the same ``time``), the load's force ``force_n`` (N)."""
     t = _times(time)
     ref = _trajectory(t, reference, "reference trajectory")
     load = _trajectory(t, loaded, "loaded trajectory")
-    start = max(stationary_from(t, ref, speed_mm_s, min_duration_s),
-                stationary_from(t, load, speed_mm_s, min_duration_s))
+    start = max(stationary_from(t, ref, speed_mm_s, min_duration_s, span_s),
+                stationary_from(t, load, speed_mm_s, min_duration_s, span_s))
     error = deflection(ref, load)
     final = float(np.mean(error[start:, VERTICAL]))
     return StiffnessResult(error[:, VERTICAL].copy(), error, start, float(t[start]), final,
