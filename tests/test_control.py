@@ -185,7 +185,7 @@ def test_controller_offsets_the_command_by_the_settled_compensation():
     zeros = np.zeros(12)
     desired = np.full(12, 20.0)
     tension = desired + np.linspace(-1.0, 1.0, 12)
-    for _ in range(5000):
+    for _ in range(20000):  # B_d/K_d ≈ 0.5 s: 20 s settles to 1e-6
         out = ctl.tick(zeros, zeros, zeros, zeros, tension, desired)
     np.testing.assert_allclose(out.x_command, (tension - desired) / ctl.settings.stiffness,
                                rtol=1e-6)

@@ -40,11 +40,14 @@ class ControlOutput:
 class ImpedanceController:
     """Impedance control (or, with ``settings.impedance`` off, plain profile tracking)."""
 
-    def __init__(self, settings: ControlSettings, arm: ArmParameters, period: float = 1e-3):
+    def __init__(self, settings: ControlSettings, arm: ArmParameters, period: float = 1e-3, *,
+                 check: bool = True):
+        """``check=False`` bypasses :func:`check_stability` (only to show that the check is
+        real: the loop then diverges)."""
         self.settings = settings
         self.period = check_positive("control period", period, "s")
         n = len(arm.motor.direction)
-        if settings.impedance:
+        if settings.impedance and check:
             check_stability(settings.inertia, settings.damping, settings.stiffness,
                             arm.arrays.cable_stiffness)
         self.admittance = AdmittanceFilter(admittance_coefficients(
@@ -55,7 +58,10 @@ class ImpedanceController:
             n, self.period, settings.position_gain, settings.velocity_gain,
             settings.velocity_integral_gain, min(settings.max_current, motor.max_current),
             DriveFeedForward(np.asarray(motor.direction, dtype=float), motor.lead,
-                             motor.torque_constant, motor.viscous_friction))
+                             motor.torque_constant, motor.viscous_friction,
+                             motor.rotor_inertia * motor.gear_ratio ** 2,
+                             motor.coulomb_friction,
+                             motor.screw_friction * motor.screw_radius * 1e-3))
         zeros = [np.zeros(n) for _ in range(5)]
         self.output = ControlOutput(*zeros, np.zeros(n, dtype=np.int16))
         self._scratch = np.zeros(n)
@@ -66,8 +72,10 @@ class ImpedanceController:
         self.velocity_loop.reset()
 
     def tick(self, x_desired: np.ndarray, v_desired: np.ndarray, x: np.ndarray, v: np.ndarray,
-             tension: np.ndarray, tension_desired: np.ndarray) -> ControlOutput:
-        """One control tick for every cable (mm, mm/s, N); returns :attr:`output`."""
+             tension: np.ndarray, tension_desired: np.ndarray,
+             a_desired: np.ndarray | None = None) -> ControlOutput:
+        """One control tick for every cable (mm, mm/s, N); returns :attr:`output`.
+        ``a_desired`` (mm/s², the profile's acceleration), if given, is fed forward."""
         out = self.output
         filtered = self.tension_filter.update(tension)
         np.subtract(filtered, tension_desired, out=out.tension_error)
@@ -79,7 +87,8 @@ class ImpedanceController:
         else:
             out.x_command[:] = x_desired
             out.v_command[:] = v_desired
-        current = self.velocity_loop.update(out.x_command, out.v_command, x, v, filtered)
+        current = self.velocity_loop.update(out.x_command, out.v_command, x, v, filtered,
+                                            a_desired)
         out.current[:] = current
         quantize_current(current, out.current_counts, self._scratch)
         return out

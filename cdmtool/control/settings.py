@@ -5,6 +5,13 @@ stiffness k = EA/ℓ (the tension loop M_d s² + B_d s + (K_d − k) needs K_d >
 the compensation turns a cable of stiffness k into one of k/(1 − k/K_d), so K_d = k/(1 − 1/β)
 stiffens every cable β times. The defaults take β from the paper's result, 16.81 mm → 1.96 mm
 (β = 8.58), for the default arm's k = 13.62, 12.13, 10.93, 9.95 N/mm (modules 1–4).
+
+M_d and B_d were tuned on the simulated arm (closed loop, 100 g at the end of the straight
+arm): the admittance's own frequency √(K_d/M_d) ≈ 3.5 rad/s stays well below the arm's
+lowest link modes (a few Hz), where the cables' dynamic stiffness exceeds K_d and a lighter M_d
+(the first guess, 2e-3) made the loop oscillate; B_d = 8 settles the tension loop
+M_d s² + B_d s + (K_d − k) in ≈ 2 s without overshoot. The velocity loop's gains were tuned on
+the same plant with the drive's feed-forward (inertia, viscous, Coulomb and screw friction).
 """
 
 from __future__ import annotations
@@ -35,10 +42,11 @@ class ControlSettings:
     impedance: bool = param(True, "", "impedance compensation on (X_c = X_d + e, Eq. 34) or off "
                             "(plain profile tracking)")
     inertia: tuple[float, ...] = param(
-        (2.0e-3,) * N_CABLES, "N·s²/mm", "M_d of Eq. 29 per cable, cables 1–12 (not given by the "
-        "paper)", minimum=0.0, exclusive=True, length=N_CABLES)
+        (1.0,) * N_CABLES, "N·s²/mm", "M_d of Eq. 29 per cable, cables 1–12 (not given by the "
+        "paper; tuned on the simulated arm)", minimum=0.0, exclusive=True, length=N_CABLES)
     damping: tuple[float, ...] = param(
-        (0.2,) * N_CABLES, "N·s/mm", "B_d of Eq. 29 per cable (not given by the paper)",
+        (8.0,) * N_CABLES, "N·s/mm", "B_d of Eq. 29 per cable (not given by the paper; tuned on "
+        "the simulated arm)",
         minimum=0.0, exclusive=True, length=N_CABLES)
     stiffness: tuple[float, ...] = param(
         _stiffening_k_d(PAPER_STIFFENING), "N/mm", "K_d of Eq. 29 per cable; must exceed the "
@@ -48,9 +56,9 @@ class ControlSettings:
                                     "measured tensions before ΔF (0 = none)", minimum=0.0)
     position_gain: float = param(20.0, "1/s", "velocity loop: commanded velocity per mm of "
                                  "position error X_c − X", minimum=0.0)
-    velocity_gain: float = param(2.0, "A·s/mm", "velocity loop: proportional gain, current per "
+    velocity_gain: float = param(10.0, "A·s/mm", "velocity loop: proportional gain, current per "
                                  "mm/s of velocity error", minimum=0.0)
-    velocity_integral_gain: float = param(20.0, "A/mm", "velocity loop: integral gain (the "
+    velocity_integral_gain: float = param(200.0, "A/mm", "velocity loop: integral gain (the "
                                           "integral stops while the current saturates)",
                                           minimum=0.0)
     max_current: float = positive(10.0, "A", "largest current the loop commands (≤ the C610's "

@@ -39,16 +39,36 @@ class DriveFeedForward:
     lead: float
     torque_constant: float
     viscous: float
+    #: inertia at the gearbox output, rotor_inertia·gear² [kg·m²] (0: no acceleration term)
+    inertia: float = 0.0
+    #: Coulomb friction at the output [N·m] and the screw thread's μ·r_s [m] (friction μ·r_s·T)
+    coulomb: float = 0.0
+    screw_friction_arm: float = 0.0
+    #: below this commanded speed [mm/s] the friction term fades linearly to 0 (no chatter at rest)
+    friction_speed: float = 0.05
 
-    def current(self, velocity_mm_s: np.ndarray, tension_n: np.ndarray, out: np.ndarray
-                ) -> np.ndarray:
-        """Current [A] that turns the output at ``velocity_mm_s`` of cable against the viscous
-        friction and the lead screw's load s_c·T·l_s/(2π) (Eq. 35), into ``out``."""
-        # ω = s_c·v·2π/l_s (rad/s); τ = b·ω + s_c·T·l_s/(2π) (N·m)
+    def current(self, velocity_mm_s: np.ndarray, tension_n: np.ndarray, out: np.ndarray,
+                acceleration_mm_s2: np.ndarray | None = None,
+                scratch: np.ndarray | None = None) -> np.ndarray:
+        """Current [A] that turns the output at ``velocity_mm_s`` of cable (and accelerates it at
+        ``acceleration_mm_s2``) against the inertia, the viscous friction, the Coulomb and screw
+        friction τ_c + μ·r_s·T in the direction of motion, and the lead screw's load
+        s_c·T·l_s/(2π) (Eq. 35), into ``out``."""
+        # ω = s_c·v·2π/l_s (rad/s); τ = J·ω̇ + b·ω + s_c·T·l_s/(2π) + sgn(ω)·(τ_c + μ·r_s·T)
         w_per_v = 2.0 * math.pi / self.lead
         nm_per_n = self.lead * 1e-3 / (2.0 * math.pi)
-        np.multiply(velocity_mm_s, self.viscous * w_per_v / self.torque_constant, out=out)
-        out += tension_n * (nm_per_n / self.torque_constant)
+        kt = self.torque_constant
+        np.multiply(velocity_mm_s, self.viscous * w_per_v / kt, out=out)
+        if acceleration_mm_s2 is not None and self.inertia:
+            out += acceleration_mm_s2 * (self.inertia * w_per_v / kt)
+        if self.coulomb or self.screw_friction_arm:
+            tmp = np.empty_like(out) if scratch is None else scratch
+            # sgn(v) faded in over ±friction_speed, times (τ_c + μ·r_s·T)/K_t
+            np.multiply(velocity_mm_s, 1.0 / self.friction_speed, out=tmp)
+            np.clip(tmp, -1.0, 1.0, out=tmp)
+            tmp *= self.coulomb / kt + np.abs(tension_n) * (self.screw_friction_arm / kt)
+            out += tmp
+        out += tension_n * (nm_per_n / kt)
         out *= self.direction
         return out
 
@@ -87,6 +107,7 @@ class VelocityLoop:
         self._ff = np.zeros(n)
         self._grow = np.zeros(n, dtype=bool)
         self._magnitude = np.zeros(n)
+        self._scratch = np.zeros(n)
 
     def reset(self) -> None:
         self.current[:] = 0.0
@@ -94,15 +115,17 @@ class VelocityLoop:
         self.saturated[:] = False
 
     def update(self, x_command: np.ndarray, v_command: np.ndarray, x: np.ndarray,
-               v: np.ndarray, tension: np.ndarray) -> np.ndarray:
-        """One tick: the current [A] per cable (clamped to ±max_current), updated in place."""
+               v: np.ndarray, tension: np.ndarray, a_command: np.ndarray | None = None
+               ) -> np.ndarray:
+        """One tick: the current [A] per cable (clamped to ±max_current), updated in place;
+        ``a_command`` [mm/s²], if given, adds the feed-forward of the acceleration."""
         err, i = self._error, self.current
         # v_ref − v = v_c + k_x·(X_c − X) − v
         np.subtract(x_command, x, out=err)
         err *= self.k_x
         err += v_command
         err -= v
-        self.feed_forward.current(v_command, tension, self._ff)
+        self.feed_forward.current(v_command, tension, self._ff, a_command, self._scratch)
         # i before the integrator's new step, to decide whether it may grow
         np.multiply(err, self.k_p, out=i)
         i += self._ff
