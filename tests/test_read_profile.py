@@ -3,7 +3,6 @@ writer writes reads back as the same profile, and every bad file is refused with
 that names the column, cable or row."""
 
 import dataclasses
-import json
 import os
 from pathlib import Path
 
@@ -66,13 +65,13 @@ def test_what_the_writer_writes_reads_back_exactly(tmp_path_factory, columns, pa
     ("empty_value.csv", "cable01_acceleration_mm_s2 at row 3 must be a finite number"),
     ("text.csv", "column cable01_velocity_mm_s holds string, not numbers"),
     ("not_at_zero.csv", "time_s must start at 0 (got 0.001 s at row 1)"),
-    ("rate_500hz.csv", "sampled at 500 Hz (time_s steps by 0.002 s); the controller runs at "
-                       "1000 Hz"),
+    ("rate_500hz.csv", ("sampled at 500 Hz (time_s steps by 0.002 s); the controller runs "
+                        "at 1000 Hz")),
     ("not_uniform.csv", "time_s is not uniform at row 4 (got 0.0031 s, expected 0.003 s)"),
     ("too_fast.csv", "cable 01 at row 2 moves at 9 mm/s; the motor reaches 8.285 mm/s"),
     ("not_at_rest.csv", "cable 01 does not start at rest: cable01_velocity_mm_s is 1 at row 1"),
-    ("not_running_sum.csv", "cable01_position_mm at row 5 is not the running sum of the "
-                            "velocity (off by 0.0005 mm"),
+    ("not_running_sum.csv", ("cable01_position_mm at row 5 is not the running sum of the "
+                             "velocity (off by 0.0005 mm")),
 ])
 def test_a_bad_profile_is_refused_naming_what_is_wrong(name, words):
     with pytest.raises(InputError) as e:

@@ -6,7 +6,13 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from cdmtool.analysis.tracking import (
-    ACCELERATION, CONSTANT, DECELERATION, PHASES, REST, band_violations, motion_phases,
+    ACCELERATION,
+    CONSTANT,
+    DECELERATION,
+    PHASES,
+    REST,
+    band_violations,
+    motion_phases,
     velocity_error_bands,
 )
 from cdmtool.errors import InputError

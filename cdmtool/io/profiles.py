@@ -19,8 +19,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cdmtool.errors import FileError, InputError
-from cdmtool.io.files import AtomicGroup, atomic_group, check_file_target, check_output_path, \
-    write_json
+from cdmtool.io.files import (
+    AtomicGroup,
+    atomic_group,
+    check_file_target,
+    check_output_path,
+    write_json,
+)
 from cdmtool.planning.profile import Profile
 
 if TYPE_CHECKING:

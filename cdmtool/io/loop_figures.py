@@ -1,0 +1,93 @@
+"""The paper's Fig. 9 from a closed-loop run: the actual velocity and acceleration of the 12
+cables, and the velocity error of each module with the paper's bands (±0.03 mm/s while
+accelerating and decelerating, ±0.01 mm/s at constant velocity, Section 5.2) drawn where they
+apply. Cables are styled as in the planner's figures (:func:`cdmtool.io.figures.cable_style`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+
+from cdmtool.analysis.tracking import PAPER_BANDS_MM_S, PHASES
+from cdmtool.io.figures import LIMIT_STYLE, cable_style, check_figure_path
+from cdmtool.io.files import AtomicGroup, atomic_group
+
+CABLES_PER_MODULE = 3
+
+
+def phase_band(phases: np.ndarray) -> np.ndarray:
+    """The paper's band (mm/s) at each tick of a module (phases (n, cables)): the tighter
+    band of constant velocity while any of its cables cruises, else ±0.03 mm/s while any
+    moves, NaN (none drawn) while all rest."""
+    band = np.full(phases.shape[0], np.nan)
+    for name in ("acceleration", "deceleration", "constant"):  # the tightest last
+        band[(phases == PHASES.index(name)).any(axis=1)] = PAPER_BANDS_MM_S[name]
+    return band
+
+
+def draw_tracking(time: np.ndarray, v: np.ndarray, v_desired: np.ndarray, phases: np.ndarray,
+                  title: str = "") -> Figure:
+    """Velocity and acceleration (from the measured velocity, finite differences) of every
+    cable, and one velocity-error panel per module with its bands."""
+    n, n_cables = v.shape
+    n_modules = -(-n_cables // CABLES_PER_MODULE)
+    module_rows = [[f"m{m}" for m in range(k, min(k + 2, n_modules))] for k in range(0, n_modules, 2)]
+    module_rows = [row + row[-1:] * (2 - len(row)) for row in module_rows]
+    fig, axes = plt.subplot_mosaic([["v", "v"], ["a", "a"], *module_rows],
+                                   figsize=(11.0, 4.0 + 2.2 * (2 + len(module_rows))),
+                                   constrained_layout=True)
+    period = float(time[1] - time[0]) if n > 1 else 1.0
+    a = np.diff(v, axis=0, prepend=v[:1]) / period
+    for key, values, label in (("v", v, "velocity [mm/s]"), ("a", a, "acceleration [mm/s²]")):
+        ax = axes[key]
+        for c in range(n_cables):
+            ax.plot(time, values[:, c], label=f"cable {c + 1:02d}", **cable_style(c + 1))
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    axes["v"].set_title("actual velocity of the cables", loc="left", fontsize=10)
+    axes["a"].set_title("actual acceleration (finite differences of the measured velocity)",
+                        loc="left", fontsize=10)
+    error = v - v_desired
+    for m in range(n_modules):
+        ax = axes[f"m{m}"]
+        cables = range(m * CABLES_PER_MODULE, min((m + 1) * CABLES_PER_MODULE, n_cables))
+        for c in cables:
+            ax.plot(time, error[:, c], label=f"cable {c + 1:02d}", **cable_style(c + 1))
+        band = phase_band(phases[:, cables.start:cables.stop])
+        for sign in (1, -1):
+            ax.plot(time, sign * band, drawstyle="steps-post", **LIMIT_STYLE,
+                    label="paper's band" if sign > 0 else None)
+        peak = float(np.abs(error[:, cables.start:cables.stop]).max()) if n else 0.0
+        ax.set_title(f"module {m + 1}: velocity error [mm/s]", loc="left", fontsize=10)
+        ax.set_title(f"peak {peak:.3g} mm/s", loc="right", fontsize=8, color="0.3")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+        ax.set_xlabel("time [s]")
+    handles, labels = axes["v"].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside right center", fontsize=8, title="cables",
+               title_fontsize=9, handlelength=3)
+    fig.suptitle((f"{title}\n" if title else "") + "bands: ±0.03 mm/s accelerating and "
+                 "decelerating, ±0.01 mm/s at constant velocity (Section 5.2)", fontsize=10)
+    return fig
+
+
+def plot_tracking(path: str | Path, time: np.ndarray, v: np.ndarray, v_desired: np.ndarray,
+                  phases: np.ndarray, title: str = "", group: AtomicGroup | None = None
+                  ) -> Path:
+    """Draw :func:`draw_tracking` into ``path`` (format by suffix), atomically (on its own or
+    within ``group``)."""
+    path = check_figure_path(path)
+    fig = draw_tracking(np.asarray(time), np.asarray(v), np.asarray(v_desired),
+                        np.asarray(phases), title)
+    try:
+        with atomic_group() if group is None else contextlib.nullcontext(group) as g, \
+                g.open(path, "wb") as f:
+            fig.savefig(f, format=path.suffix.lstrip(".").lower(), dpi=110)
+    finally:
+        plt.close(fig)
+    return path

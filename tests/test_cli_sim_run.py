@@ -1,0 +1,256 @@
+"""`cdmtool sim run` end to end through click's CliRunner: the report and its JSON, the run
+log (read back by `cdmtool log info`), Fig. 9, and every bad input refused before the run
+with one line and its exit code, no log left behind."""
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cdmtool.cli import sim_run
+from cdmtool.cli.main import cli
+
+PROFILES = Path(__file__).parent / "files" / "profiles"
+SMALL = PROFILES / "small.csv"  # 3 cables, 0.2 s, planned by `plan move -d 0.05,-0.03,0.02`
+TINY = PROFILES / "tiny.csv"    # 1 cable, 6 samples, no sidecar
+POSE = ("--to-joints", 0, 1, 0, 0, 0, 0, 0, 0)
+
+
+def run(*args, **kw):
+    return CliRunner().invoke(cli, [str(a) for a in args], **kw)
+
+
+def run_json(*args):
+    r = run("sim", "run", *args, "--json")
+    assert r.exit_code == 0, r.output
+    return json.loads(r.stdout)
+
+
+def test_a_profile_runs_and_reports_every_cable_phase_and_the_log(tmp_path):
+    log = tmp_path / "run.mcap"
+    r = run("sim", "run", SMALL, "-o", log)
+    assert r.exit_code == 0, r.output
+    lines = r.stdout.splitlines()
+    assert lines[0].startswith("velocity error [mm/s] per phase")
+    assert [line.split()[0] for line in lines[2:14]] == [f"{c:02d}" for c in range(1, 13)]
+    assert "end-point error" in r.stdout and f"log: {log}" in r.stdout
+    assert "peak tension" in r.stdout
+    assert f"wrote {log}" in r.stderr
+    info = run("log", "info", log, "--json")
+    assert info.exit_code == 0, info.output
+    out = json.loads(info.stdout)
+    assert out["complete"] and out["channels"]["/cdmtool/tick"] > 200
+    assert out["metadata"]["desired_tension"] == "tare"
+    assert out["metadata"]["profile_path"] == str(SMALL)
+
+
+def test_the_json_has_the_documented_fields(tmp_path):
+    out = run_json(SMALL, "-o", tmp_path / "r.mcap")
+    assert {"cables", "modules", "end_point_error_mm", "log", "desired_tension_source",
+            "impedance", "load_g"} <= set(out)
+    assert [c["cable"] for c in out["cables"]] == list(range(1, 13))
+    for cable in out["cables"]:
+        assert {"acceleration", "constant", "deceleration", "peak_tension_n",
+                "peak_current_a"} <= set(cable)
+        for phase in ("acceleration", "constant", "deceleration"):
+            assert {"min_mm_s", "max_mm_s", "rms_mm_s", "samples"} <= set(cable[phase])
+        assert cable["peak_tension_n"] > 0
+    moving = out["cables"][0]
+    assert moving["acceleration"]["samples"] > 50 and moving["deceleration"]["samples"] > 50
+    assert moving["constant"]["samples"] == 0  # a short move has no cruise
+    assert out["cables"][5]["acceleration"]["samples"] == 0  # cable 06 is not in the profile
+    assert [m["cables"] for m in out["modules"]] == [[1, 2, 3], [4, 5, 6], [7, 8, 9],
+                                                     [10, 11, 12]]
+    assert out["modules"][0]["acceleration"]["samples"] == sum(
+        c["acceleration"]["samples"] for c in out["cables"][:3])
+    assert out["log"] == str(tmp_path / "r.mcap")
+    assert (out["desired_tension_source"], out["impedance"], out["load_g"]) == ("tare", True, 0.0)
+    assert out["stop_reason"] == "done"
+    assert 0 <= out["end_point_error_mm"] < 1.0
+
+
+def test_a_pose_is_planned_here_and_takes_the_models_tensions(tmp_path):
+    out = run_json(*POSE, "--from-joints", 0, 0.5, 0, 0, 0, 0, 0, 0, "-o", tmp_path / "p.mcap")
+    assert out["desired_tension_source"] == "model"
+    assert sum(c["acceleration"]["samples"] for c in out["cables"]) > 0
+    assert out["end_point_error_mm"] < 1.0
+    point = run_json("--to-point", 399.9, 0, 5, "-o", tmp_path / "q.mcap")
+    assert point["desired_tension_source"] == "model"
+
+
+def test_a_planned_profile_with_a_pose_starts_from_it(tmp_path):
+    """A profile written by `plan move --to-joints` carries its start pose in the sidecar:
+    F_d comes from the model, and --from-joints is accepted only where it agrees."""
+    profile = tmp_path / "bend.csv"
+    start = (0, 0.5, 0, 0, 0, 0, 0, 0)
+    r = run("plan", "move", *POSE, "--from-joints", *start, "-o", profile)
+    assert r.exit_code == 0, r.output
+    out = run_json(profile, "--from-joints", *start, "-o", tmp_path / "a.mcap")
+    assert out["desired_tension_source"] == "model"
+    r = run("sim", "run", profile, "--from-joints", *POSE[1:], "-o", tmp_path / "b.mcap")
+    assert r.exit_code == 3 and "differs from the start pose" in r.stderr
+    assert not (tmp_path / "b.mcap").exists()
+
+
+def test_impedance_desired_tension_seed_and_load_reach_the_run(tmp_path):
+    base = run_json(TINY, "-o", tmp_path / "a.mcap")
+    off = run_json(TINY, "--no-impedance", "-o", tmp_path / "b.mcap")
+    assert base["impedance"] is True and off["impedance"] is False
+    on = run_json(TINY, "--impedance", "-o", tmp_path / "b2.mcap")
+    assert on == {**base, "log": on["log"]}
+    assert json.loads(run("log", "info", tmp_path / "b.mcap", "--json").stdout)[
+        "metadata"]["impedance"] == "false"
+    constant = run_json(TINY, "--desired-tension", 20, "-o", tmp_path / "c.mcap")
+    assert constant["desired_tension_source"] == "constant"
+    logged = run_json(TINY, "--desired-tension", tmp_path / "a.mcap", "-o", tmp_path / "d.mcap")
+    assert logged["desired_tension_source"] == "log"
+    again = run_json(TINY, "-o", tmp_path / "e.mcap")
+    other = run_json(TINY, "--seed", 7, "-o", tmp_path / "f.mcap")
+    assert again["cables"] == base["cables"] and other["cables"] != base["cables"]
+    loaded = run_json(TINY, "--load-g", 100, "--desired-tension", "model",
+                      "-o", tmp_path / "g.mcap")
+    assert loaded["load_g"] == 100.0
+    assert loaded["cables"][0]["peak_tension_n"] != base["cables"][0]["peak_tension_n"]
+    tenth = run_json(TINY, "--gravity", 10, "-o", tmp_path / "h.mcap")
+    assert tenth["cables"] != base["cables"]
+
+
+def test_plot_draws_fig_9(tmp_path):
+    r = run("sim", "run", SMALL, "-o", tmp_path / "r.mcap", "--plot", tmp_path / "fig9.png")
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "fig9.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert f"wrote {tmp_path / 'fig9.png'}" in r.stderr
+
+
+def test_the_default_log_goes_to_logs_with_a_name_that_sorts_by_time(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    before = time.strftime("%Y%m%d-%H%M%S")
+    out = run_json(TINY)
+    after = time.strftime("%Y%m%d-%H%M%S")
+    path = Path(out["log"])
+    assert path.parent == Path("logs") and path.exists()
+    assert before <= path.name[:15] <= after and path.name.endswith("-sim.mcap")
+
+
+def test_a_name_taken_in_the_same_second_gets_the_next_one_and_still_sorts(tmp_path):
+    now = time.mktime((2026, 12, 14, 10, 15, 0, 0, 0, -1))
+    first = sim_run.default_log_path(now, tmp_path)
+    assert first.name == "20261214-101500-sim.mcap"
+    first.touch()
+    second = sim_run.default_log_path(now, tmp_path)
+    second.touch()
+    third = sim_run.default_log_path(now, tmp_path)
+    later = sim_run.default_log_path(now + 1, tmp_path)
+    names = [p.name for p in (first, second, third, later)]
+    assert names[1:3] == ["20261214-101500-sim_2.mcap", "20261214-101500-sim_3.mcap"]
+    assert sorted(names) == names
+
+
+def test_a_long_run_shows_a_progress_bar(tmp_path, monkeypatch):
+    monkeypatch.setattr(sim_run, "PROGRESS_AFTER_S", 0.0)
+    r = run("sim", "run", SMALL, "-o", tmp_path / "r.mcap", "--json")
+    assert r.exit_code == 0, r.output
+    assert "simulating" in r.stderr
+    json.loads(r.stdout)  # the bar stays off stdout
+
+
+def test_a_short_run_shows_none(tmp_path):
+    r = run("sim", "run", TINY, "-o", tmp_path / "r.mcap")
+    assert r.exit_code == 0 and "simulating" not in r.stderr
+
+
+def test_the_help_says_a_tare_with_the_load_on_hides_the_load():
+    r = run("sim", "run", "--help")
+    assert r.exit_code == 0
+    text = " ".join(r.stdout.split())
+    assert "a tare hides the load" in text and "hangs from the start" in text
+
+
+BAD = [
+    ((), 3, "give the move: a PROFILE file"),
+    ((SMALL, *POSE), 3, "give one of PROFILE, --to-joints, --to-point (got PROFILE and"),
+    ((*POSE, "--to-point", 380, 0, 60), 3, "(got --to-joints and --to-point)"),
+    ((SMALL, "--from-joints", 0, 1, 0, 0, 0, 0, 0, 0), 3,
+     "--from-joints does not apply to"),
+    ((TINY, "--load-g", -1), 3, "--load-g must be ≥ 0 g (got -1)"),
+    ((TINY, "--load-g", "nan"), 3, "--load-g must be finite"),
+    ((TINY, "--gravity", -9.81), 3, "--gravity must be ≥ 0"),
+    ((TINY, "--seed", -1), 3, "--seed must be ≥ 0 (got -1)"),
+    ((TINY, "--desired-tension", "lots"), 2, "'lots' is not model, tare, a tension in N"),
+    ((TINY, "--desired-tension", -2), 3, "--desired-tension must be ≥ 0 N (got -2)"),
+    ((TINY, "--desired-tension", "inf"), 3, "--desired-tension must be finite"),
+    ((TINY, "--desired-tension", "none.mcap"), 5, "none.mcap"),
+    ((PROFILES / "nothing.csv",), 5, "cannot read"),
+    ((PROFILES / "rate_500hz.csv",), 3, "sampled at 500 Hz"),
+    ((PROFILES / "too_fast.csv",), 3, "the motor reaches 8.285 mm/s"),
+    ((PROFILES / "thirteen_cables.csv",), 3, "the arm has 12 cables"),
+    ((TINY, "-o", "run.txt"), 3, "the run log must end in .mcap"),
+    ((TINY, "--plot", "fig.xyz"), 3, "the figure must end in"),
+    (("", ), 2, "the path is empty"),
+    ((*POSE[:-1],), 2, "--to-joints"),
+    ((TINY, "--seed", 1, "--seed", 2), 2, "--seed is given more than once"),
+]
+
+
+@pytest.mark.parametrize("args, code, words", BAD, ids=[b[2][:40] for b in BAD])
+def test_bad_input_is_one_line_and_its_exit_code_before_any_run(tmp_path, monkeypatch, args,
+                                                               code, words):
+    monkeypatch.chdir(tmp_path)
+    r = run("sim", "run", *args)
+    assert r.exit_code == code, r.output
+    assert words in r.stderr
+    errors = [line for line in r.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and "Traceback" not in r.stderr
+    assert not Path("logs").exists() and not list(Path().glob("*.mcap"))
+
+
+def test_an_existing_log_is_never_overwritten(tmp_path):
+    log = tmp_path / "run.mcap"
+    log.write_bytes(b"an earlier run")
+    r = run("sim", "run", TINY, "-o", log)
+    assert r.exit_code == 5 and f"run log {log} already exists" in r.stderr
+    assert log.read_bytes() == b"an earlier run"
+
+
+def test_the_desired_tension_log_may_not_be_the_log_this_run_writes(tmp_path):
+    log = tmp_path / "a.mcap"
+    assert run("sim", "run", TINY, "-o", log).exit_code == 0
+    r = run("sim", "run", TINY, "-o", tmp_path / "b.mcap", "--desired-tension", tmp_path / "b.mcap")
+    assert r.exit_code == 3 and "is the run log this run writes" in r.stderr
+    assert not (tmp_path / "b.mcap").exists()
+
+
+def test_a_figure_that_cannot_be_written_is_refused_before_the_run(tmp_path):
+    (tmp_path / "fig.png").mkdir()
+    r = run("sim", "run", TINY, "-o", tmp_path / "r.mcap", "--plot", tmp_path / "fig.png")
+    assert r.exit_code == 5 and "it is a folder" in r.stderr
+    assert not (tmp_path / "r.mcap").exists()
+
+
+def test_the_figure_bands_follow_the_phases():
+    from cdmtool.analysis.tracking import ACCELERATION, CONSTANT, DECELERATION, REST
+    from cdmtool.io.loop_figures import phase_band
+
+    phases = np.array([[REST, REST, REST], [ACCELERATION, REST, REST],
+                       [CONSTANT, ACCELERATION, REST], [DECELERATION, DECELERATION, REST]])
+    band = phase_band(phases)
+    assert np.isnan(band[0]) and band[1:].tolist() == [0.03, 0.01, 0.03]
+
+
+def test_the_figure_draws_synthetic_runs_of_any_cable_count(tmp_path):
+    from cdmtool.analysis.tracking import motion_phases
+    from cdmtool.io.loop_figures import plot_tracking
+    from cdmtool.planning.convolution import convolution_profile
+    from cdmtool.planning.limits import MoveLimits
+
+    for n in (1, 4, 12):
+        profile = convolution_profile(np.linspace(-2, 3, n), MoveLimits())
+        phases = motion_phases(profile.velocity, profile.acceleration, MoveLimits())
+        measured = profile.velocity + 0.004 * np.sin(np.arange(profile.n_samples))[:, None]
+        path = plot_tracking(tmp_path / f"f{n}.png", profile.time, measured, profile.velocity,
+                             phases)
+        assert path.stat().st_size > 10_000
+    assert not list(tmp_path.glob("*.part")) and not list(tmp_path.glob(".*"))
