@@ -251,11 +251,9 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
                 writer.end_point(t, end_point[k])
             command = loop.tick(t, readings.rotor_angle, readings.rotor_rpm, readings.tension,
                                 x_desired[k], v_desired[k], f_desired[k], a_desired[k])
-            over = readings.tension > arm.max_tension
-            if over.any():
-                c = int(np.argmax(over))
-                stop_reason = (f"fault: cable {c + 1:02d} tension {readings.tension[c]:.1f} N "
-                               f"above arm.max_tension {arm.max_tension:g} N")
+            fault = _fault(readings.tension, loop.x, arm)
+            if fault:
+                stop_reason = f"fault: {fault}"
                 event(t, "fault", stop_reason)
                 k += 1
                 break
@@ -291,6 +289,22 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
         move_end=move_end, desired_source=source,
         log_path=None if log_path is None else Path(log_path), events=tuple(events),
         a_desired=a_desired[:m], stop_reason=stop_reason)
+
+
+def _fault(tension: np.ndarray, x: np.ndarray, arm) -> str:
+    """Why the run must stop now (a tension above the drives' limit, a slider beyond its
+    travel), or ""."""
+    over = tension > arm.max_tension
+    if over.any():
+        c = int(np.argmax(over))
+        return (f"cable {c + 1:02d} tension {tension[c]:.1f} N above arm.max_tension "
+                f"{arm.max_tension:g} N")
+    beyond = np.abs(x) > arm.slider_travel
+    if beyond.any():
+        c = int(np.argmax(beyond))
+        return (f"cable {c + 1:02d} slider at {x[c]:.2f} mm, beyond arm.slider_travel "
+                f"±{arm.slider_travel:g} mm")
+    return ""
 
 
 def _stop(plant: SimulatedArm, loop: ClosedLoop, event, t: float, reason: str, writer) -> None:
