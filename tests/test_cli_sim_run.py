@@ -207,6 +207,21 @@ def test_bad_input_is_one_line_and_its_exit_code_before_any_run(tmp_path, monkey
     assert not Path("logs").exists() and not list(Path().glob("*.mcap"))
 
 
+@pytest.mark.parametrize("pose, words", [
+    ({"from_joints_deg": [1, 2]}, "pose.from_joints_deg must be 8 numbers (degrees)"),
+    ("straight", "pose.from_joints_deg must be 8 numbers"),
+    ({"from_joints_deg": [0] * 8, "to_joints_deg": [0] * 7 + [None]},
+     "pose.to_joints_deg must be 8 numbers"),
+])
+def test_a_sidecar_pose_that_is_not_a_pose_is_refused(tmp_path, pose, words):
+    profile = tmp_path / "p.csv"
+    profile.write_bytes(TINY.read_bytes())
+    (tmp_path / "p.json").write_text(json.dumps({"pose": pose}))
+    r = run("sim", "run", profile, "-o", tmp_path / "r.mcap")
+    assert r.exit_code == 3 and words in r.stderr and str(tmp_path / "p.json") in r.stderr
+    assert not (tmp_path / "r.mcap").exists()
+
+
 def test_an_existing_log_is_never_overwritten(tmp_path):
     log = tmp_path / "run.mcap"
     log.write_bytes(b"an earlier run")

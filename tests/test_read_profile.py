@@ -4,6 +4,7 @@ that names the column, cable or row."""
 
 import dataclasses
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -106,8 +107,9 @@ def test_a_single_row_is_not_a_profile(tmp_path):
 
 
 def test_a_missing_or_unreadable_file_is_a_file_error(tmp_path):
-    with pytest.raises(FileError, match="cannot read .*nothing.csv"):
+    with pytest.raises(FileError) as e:
         read_profile(tmp_path / "nothing.csv", ARM)
+    assert str(e.value) == f"cannot read {tmp_path / 'nothing.csv'}: No such file or directory"
     (tmp_path / "dir.csv").mkdir()
     with pytest.raises(FileError, match="it is a folder"):
         read_profile(tmp_path / "dir.csv", ARM)
@@ -126,6 +128,16 @@ def test_a_file_that_is_not_a_table_is_an_input_error(tmp_path):
     (tmp_path / "p.txt").write_text("x")
     with pytest.raises(InputError, match="must end in .csv or .parquet"):
         read_profile(tmp_path / "p.txt", ARM)
+
+
+@pytest.mark.parametrize("text, words", [
+    ("", "not a profile (Empty CSV file)"),
+    ("time_s,cable01_position_mm\n0,0\n1,2,3\n", "Expected 2 columns, got 3"),
+])
+def test_a_csv_that_does_not_parse_is_an_input_error(tmp_path, text, words):
+    (tmp_path / "p.csv").write_text(text)
+    with pytest.raises(InputError, match=re.escape(words)):
+        read_profile(tmp_path / "p.csv", ARM)
 
 
 def test_a_bad_sidecar_is_refused(tmp_path):

@@ -201,19 +201,20 @@ def _read_table(path: Path) -> dict[str, np.ndarray]:
     if path.is_dir():
         raise FileError(f"cannot read {shown}: it is a folder")
     try:
-        if path.suffix.lower() == ".parquet":
-            import pyarrow.parquet as pq
-
-            table = pq.read_table(path)
-        else:
-            import pyarrow.csv as pcsv
-
-            table = pcsv.read_csv(path)
+        f = open(path, "rb")  # noqa: SIM115 (closed below; its errors are the file's)
     except OSError as e:
-        if not path.exists() or isinstance(e, (PermissionError, IsADirectoryError)):
-            raise FileError(f"cannot read {shown}: {e.strerror or e}") from None
-        raise InputError(f"cannot read {shown}: not a profile ({_first_line(e)})") from None
-    except (pa.ArrowInvalid, pa.ArrowException) as e:
+        raise FileError(f"cannot read {shown}: {e.strerror or e}") from None
+    try:
+        with f:
+            if path.suffix.lower() == ".parquet":
+                import pyarrow.parquet as pq
+
+                table = pq.read_table(f)
+            else:
+                import pyarrow.csv as pcsv
+
+                table = pcsv.read_csv(f)
+    except (pa.ArrowException, OSError, ValueError) as e:
         raise InputError(f"cannot read {shown}: not a profile ({_first_line(e)})") from None
     columns = {}
     for name, values in zip(table.column_names, table.columns):
