@@ -6,6 +6,15 @@ the compensation turns a cable of stiffness k into one of k/(1 − k/K_d), so K_
 stiffens every cable β times. The defaults take β from the paper's result, 16.81 mm → 1.96 mm
 (β = 8.58), for the default arm's k = 13.62, 12.13, 10.93, 9.95 N/mm (modules 1–4).
 
+Calibration check (Section 5.3, 100 g at the end of the straight arm held by the static map,
+g = 9.81): the arm is not stiffened β times, as only its cables are — the links' weight and the
+pretension's softening (cdmtool.model.statics) are not. At rest the statics with every cable at
+k/(1 − k/K_d) (cdmtool.model.experiments.impedance_end_stiffness) give 16.92 mm → 1.854 mm, a
+9.1× stiffer arm, and the closed loop (``cdmtool sim stiffness``) 16.91 mm → 1.85 mm: 5.6 %
+below the paper's 1.96 mm, within its ± 15 %, so the defaults keep the paper's β. The β that
+gives 1.96 mm exactly is 8.115 (cdmtool.model.experiments.stiffening_for_deflection; the closed
+loop then gives 1.956 mm); recalibrate K_d that way after changing the arm.
+
 M_d and B_d were tuned on the simulated arm (closed loop, 100 g at the end of the straight
 arm): the admittance's own frequency √(K_d/M_d) ≈ 3.5 rad/s stays well below the arm's
 lowest link modes (a few Hz), where the cables' dynamic stiffness exceeds K_d and a lighter M_d
