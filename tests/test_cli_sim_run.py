@@ -269,3 +269,30 @@ def test_the_figure_draws_synthetic_runs_of_any_cable_count(tmp_path):
                              phases)
         assert path.stat().st_size > 10_000
     assert not list(tmp_path.glob("*.part")) and not list(tmp_path.glob(".*"))
+
+
+def test_a_run_stopped_by_a_fault_reports_keeps_its_log_and_exits_6(tmp_path, monkeypatch):
+    import dataclasses
+
+    from cdmtool.runtime import simulate
+
+    real = simulate.simulate_run
+
+    def faulted(*args, **kw):
+        run = real(*args, **kw)
+        reason = "fault: cable 01 tension 500.0 N above arm.max_tension 495 N"
+        return dataclasses.replace(run, stop_reason=reason,
+                                   events=run.events + ((0.9, "fault", reason),))
+
+    monkeypatch.setattr(simulate, "simulate_run", faulted)
+    log = tmp_path / "r.mcap"
+    r = run("sim", "run", TINY, "-o", log, "--json")
+    assert r.exit_code == 6, r.output
+    out = json.loads(r.stdout)
+    assert out["stop_reason"].startswith("fault: cable 01")
+    assert out["events"][-1]["kind"] == "fault"
+    assert r.stderr.splitlines()[-1] == (f"error: the run stopped early: {out['stop_reason']} "
+                                         f"(its log: {log})")
+    assert log.exists()
+    r = run("sim", "run", TINY, "-o", tmp_path / "s.mcap")
+    assert r.exit_code == 6 and "warning: at 0.900 s: fault: cable 01" in r.stderr
