@@ -99,6 +99,14 @@ def test_a_profile_that_does_not_end_at_rest_is_refused(tmp_path):
         read_profile(tmp_path / "p.csv", ARM)
 
 
+def test_a_column_given_twice_is_refused_not_read_as_its_last_copy(tmp_path):
+    lines = (PROFILES / "tiny.csv").read_text().splitlines()
+    rows = [lines[0] + ",cable01_velocity_mm_s"] + [line + ",7" for line in lines[1:]]
+    (tmp_path / "p.csv").write_text("\n".join(rows) + "\n")
+    with pytest.raises(InputError, match="column cable01_velocity_mm_s appears more than once"):
+        read_profile(tmp_path / "p.csv", ARM)
+
+
 def test_a_single_row_is_not_a_profile(tmp_path):
     lines = (PROFILES / "tiny.csv").read_text().splitlines()[:2]
     (tmp_path / "p.csv").write_text("\n".join(lines) + "\n")

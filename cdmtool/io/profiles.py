@@ -216,8 +216,12 @@ def _read_table(path: Path) -> dict[str, np.ndarray]:
                 table = pcsv.read_csv(f)
     except (pa.ArrowException, OSError, ValueError) as e:
         raise InputError(f"cannot read {shown}: not a profile ({_first_line(e)})") from None
+    names = table.column_names
+    twice = [name for i, name in enumerate(names) if name in names[:i]]
+    if twice:
+        raise InputError(f"{shown}: column {twice[0]} appears more than once")
     columns = {}
-    for name, values in zip(table.column_names, table.columns):
+    for name, values in zip(names, table.columns):
         if not (pa.types.is_floating(values.type) or pa.types.is_integer(values.type)
                 or pa.types.is_null(values.type)):
             raise InputError(f"{shown}: column {name} holds {values.type}, not numbers")
