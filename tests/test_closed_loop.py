@@ -21,7 +21,6 @@ from cdmtool.model.statics import static_equilibrium
 from cdmtool.planning.convolution import convolution_profile
 from cdmtool.planning.methods import MoveRequest, profile_by_method
 from cdmtool.runlog.reader import read_run_log
-from cdmtool.runtime import simulate as simulate_module
 from cdmtool.runtime.loop import ClosedLoop
 from cdmtool.runtime.plant import SimulatedArm
 from cdmtool.runtime.simulate import simulate_run
@@ -156,7 +155,7 @@ def unloaded_log(tmp_path_factory) -> tuple[Path, object]:
 
 
 def test_the_log_holds_the_metadata_and_attachments(unloaded_log):
-    path, profile, run = unloaded_log
+    path, _, run = unloaded_log
     log = read_run_log(path)
     assert log.complete
     meta = log.metadata

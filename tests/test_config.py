@@ -75,8 +75,8 @@ def test_control_and_sim_sections_are_shown_documented_and_read_back():
 
 
 @pytest.mark.parametrize("data,message", [
-    ({"control": {"stifness": [1.0] * 12}}, "unknown key 'control.stifness' (did you mean "
-                                             "'stiffness'?)"),
+    ({"control": {"stifness": [1.0] * 12}},
+     "unknown key 'control.stifness' (did you mean 'stiffness'?)"),
     ({"control": {"inertia": [0.0] * 12}}, "control.inertia[0] must be > 0"),
     ({"control": {"damping": [0.2] * 11}}, "control.damping must have 12 values"),
     ({"sim": {"delay_ticks": 1.5}}, "sim.delay_ticks must be an integer"),

@@ -161,13 +161,13 @@ def test_feed_forward_is_the_drive_model():
 
 # -- the controller of the 12 cables ------------------------------------------------------------
 
-from cdmtool.control.controller import ImpedanceController  # noqa: E402
+from cdmtool.control.controller import ImpedanceController
 from cdmtool.control.settings import (
     _DEFAULT_CABLE_STIFFNESS,
     PAPER_STIFFENING,
-    ControlSettings,  # noqa: E402
+    ControlSettings,
 )
-from cdmtool.model.parameters import ArmParameters  # noqa: E402
+from cdmtool.model.parameters import ArmParameters
 
 ARM = ArmParameters()
 

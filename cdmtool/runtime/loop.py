@@ -27,11 +27,13 @@ LOG_FIELDS = ("x_desired_mm", "v_desired_mm_s", "x_command_mm", "v_command_mm_s"
 
 
 class Recording:
-    """Every tick's values: ``values[channel]`` is an (n_ticks, n_cables) array."""
+    """Every tick's values: ``values[channel]`` is an (n_ticks, n_cables) view of one
+    (n_ticks, channels, n_cables) block, so that a tick is recorded with one copy."""
 
     def __init__(self, n_ticks: int, n_cables: int):
         self.time = np.zeros(n_ticks)
-        self.values = {name: np.zeros((n_ticks, n_cables)) for name in CHANNELS}
+        self.block = np.zeros((n_ticks, len(CHANNELS), n_cables))
+        self.values = {name: self.block[:, i, :] for i, name in enumerate(CHANNELS)}
         self.count = 0
 
 
@@ -57,7 +59,8 @@ class ClosedLoop:
         self.v = np.zeros(n)
         self.command = np.zeros(n, dtype=np.int16)
         self.recording = Recording(n_ticks, n)
-        self._row = {name: np.zeros(n) for name in CHANNELS}
+        self._block = np.zeros((len(CHANNELS), n))
+        self._row = {name: self._block[i] for i, name in enumerate(CHANNELS)}
         # the writer's view of a tick: the same arrays under the log's names (built once)
         self._log_row = dict(zip(LOG_FIELDS, (self._row[c] for c in CHANNELS)))
 
@@ -97,8 +100,7 @@ class ClosedLoop:
         k = rec.count
         if k < rec.time.shape[0]:
             rec.time[k] = time_s
-            for name, value in row.items():
-                rec.values[name][k] = value
+            rec.block[k] = self._block
             rec.count = k + 1
         if self.writer is not None:
             self.writer.tick(time_s, self._log_row, compute_us, late_us)

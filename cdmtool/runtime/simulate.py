@@ -19,6 +19,7 @@ import dataclasses
 import hashlib
 import subprocess
 import tempfile
+import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -27,7 +28,7 @@ import numpy as np
 import cdmtool
 from cdmtool.control.controller import ImpedanceController
 from cdmtool.control.desired import constant_tensions, log_tensions, model_tensions
-from cdmtool.errors import InputError
+from cdmtool.errors import ConfigError, InputError
 from cdmtool.io.config import Config, build, to_toml
 from cdmtool.model.parameters import N_CABLES
 from cdmtool.model.poses import holding_slider_positions
@@ -75,7 +76,7 @@ class SimRun:
 def _git_commit() -> str:
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(cdmtool.__file__).parent,
-                             capture_output=True, text=True, timeout=5)
+                             capture_output=True, text=True, timeout=5, check=False)
     except (OSError, subprocess.SubprocessError):
         return ""
     return out.stdout.strip() if out.returncode == 0 else ""
@@ -120,9 +121,8 @@ def _read_desired_log(path: Path, config: Config):
         raise InputError(f"desired-tension log {path} has {log.n_cables} cables, the arm "
                          f"{N_CABLES}")
     try:
-        import tomllib
         logged = build(Config, tomllib.loads(log.metadata.get("config", ""))).arm
-    except Exception:
+    except (tomllib.TOMLDecodeError, ConfigError):
         raise InputError(f"desired-tension log {path} does not say which arm it ran on "
                          "(no config in its metadata)") from None
     if logged != config.arm:
@@ -165,7 +165,7 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
 
     x0 = np.zeros(N_CABLES) if from_joints is None else \
         holding_slider_positions(arm, from_joints, gravity=gravity)
-    n_pre = n_post = int(round(settle_s * CONTROL_RATE_HZ))
+    n_pre = n_post = round(settle_s * CONTROL_RATE_HZ)
     x_desired = _padded(profile.position, n_pre, n_post) + x0
     v_desired = _padded(profile.velocity, n_pre, n_post)
     a_desired = _padded(profile.acceleration, n_pre, n_post)
@@ -257,13 +257,15 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
                 event(t, "fault", stop_reason)
                 k += 1
                 break
-            at_limit = np.abs(loop.controller.output.current) >= max_current
-            saturated = np.where(at_limit, saturated + 1, 0)
-            newly = (saturated >= SATURATION_TICKS) & ~warned
-            for c in np.flatnonzero(newly):
-                event(t, "warning", f"cable {c + 1:02d}: current at its {max_current:g} A limit "
-                                    f"for {SATURATION_TICKS} ticks")
-            warned |= newly
+            current = loop.controller.output.current
+            if saturated.any() or np.abs(current).max() >= max_current:
+                at_limit = np.abs(current) >= max_current
+                saturated = np.where(at_limit, saturated + 1, 0)
+                newly = (saturated >= SATURATION_TICKS) & ~warned
+                for c in np.flatnonzero(newly):
+                    event(t, "warning", f"cable {c + 1:02d}: current at its {max_current:g} A "
+                                        f"limit for {SATURATION_TICKS} ticks")
+                warned |= newly
             plant.step(command)
             if progress is not None and k % 1000 == 0:
                 progress(k, n)
@@ -294,14 +296,12 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
 def _fault(tension: np.ndarray, x: np.ndarray, arm) -> str:
     """Why the run must stop now (a tension above the drives' limit, a slider beyond its
     travel), or ""."""
-    over = tension > arm.max_tension
-    if over.any():
-        c = int(np.argmax(over))
+    if tension.max() > arm.max_tension:
+        c = int(np.argmax(tension))
         return (f"cable {c + 1:02d} tension {tension[c]:.1f} N above arm.max_tension "
                 f"{arm.max_tension:g} N")
-    beyond = np.abs(x) > arm.slider_travel
-    if beyond.any():
-        c = int(np.argmax(beyond))
+    if max(x.max(), -x.min()) > arm.slider_travel:
+        c = int(np.argmax(np.abs(x)))
         return (f"cable {c + 1:02d} slider at {x[c]:.2f} mm, beyond arm.slider_travel "
                 f"±{arm.slider_travel:g} mm")
     return ""

@@ -1,0 +1,68 @@
+"""Closed-loop simulation speed: ``simulate_run`` of a long 12-cable profile, real-time factor.
+
+    .venv/bin/python bench/bench_sim.py [--quick]
+
+One 12-cable move lasting ~60 s at 1 kHz (--quick: ~10 s), simulated with the impedance
+controller against the simulated arm (dynamics step, the hardware's readings, the tick), without
+and with a run log (the writer runs on its own thread). Prints the time per tick and the
+real-time factor, simulated seconds per wall second (goal ≥ 50×), side by side; and, for scale,
+the dynamics step and the controller tick alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from timing import median_time
+
+from cdmtool.control.controller import ImpedanceController
+from cdmtool.io.config import Config
+from cdmtool.model.dynamics import ArmDynamics
+from cdmtool.planning.convolution import convolution_profile
+from cdmtool.planning.limits import MoveLimits
+from cdmtool.runtime.simulate import simulate_run
+
+
+def long_profile(seconds: float):
+    """12 cables of one module pattern at a slow speed, so that the move lasts ``seconds``."""
+    d = np.array([2.0, -1.0, -1.0] * 4)
+    v = 2.0 / seconds  # D/v seconds, plus the ramps
+    limits = MoveLimits(v_max=v, a_max=20.0, j_max=200.0)
+    return convolution_profile(d, limits, 1000.0, "phase", None)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true")
+    args = parser.parse_args()
+    seconds = 10.0 if args.quick else 60.0
+    config = Config()
+    profile = long_profile(seconds)
+    simulate_run(long_profile(1.0), config)  # numba and the caches, once
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, log in (("without a log", None), ("with a run log", Path(tmp) / "run.mcap")):
+            start = time.perf_counter()
+            run = simulate_run(profile, config, log_path=log)
+            wall = time.perf_counter() - start
+            rows.append((label, len(run.time), wall))
+    print(f"simulate_run, 12 cables, {profile.n_samples / 1000:.1f} s profile + 2 × 0.5 s at rest")
+    print(f"   {'':16s} {'ticks':>7s} {'wall':>8s} {'per tick':>10s} {'real time':>10s}")
+    for label, n, wall in rows:
+        print(f"   {label:16s} {n:7d} {wall:7.2f}s {wall / n * 1e6:8.1f}us {n * 1e-3 / wall:9.1f}x"
+              "   (goal >= 50x)")
+    dyn = ArmDynamics(config.arm)
+    zeros = np.zeros(12)
+    step = median_time(lambda: [dyn.step(zeros) for _ in range(1000)], 5) / 1000
+    ctl = ImpedanceController(config.control, config.arm)
+    x = np.zeros(12)
+    tick = median_time(lambda: [ctl.tick(x, x, x, x, x, x) for _ in range(1000)], 5) / 1000
+    print(f"   for scale: dynamics step {step * 1e6:.1f} us, controller tick {tick * 1e6:.1f} us")
+
+
+if __name__ == "__main__":
+    main()
