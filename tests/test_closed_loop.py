@@ -316,3 +316,15 @@ def test_bad_input_is_refused_before_the_run():
         simulate_run(_move(1.0), CONFIG, desired_tension="loaded")
     with pytest.raises(InputError, match="desired tension must be ≥ 0 N"):
         simulate_run(_move(1.0), CONFIG, desired_tension=-5.0)
+
+
+def test_with_the_static_maps_f_d_the_unloaded_arm_compensates_during_a_move():
+    """What the README says: the dynamic tensions of a move differ from the static map's, so
+    F_d = model makes the unloaded arm compensate and leave the bands (F_d from a log does not)."""
+    demo = pose_move(ARM, np.radians([0, 12, 0, 0, 0, 10, 8, 0]))
+    profile = profile_by_method("convolution", MoveRequest(demo.displacements,
+                                                           CONFIG.planner.limits))
+    run = simulate_run(profile, CONFIG, from_joints=demo.from_joints, desired_tension="model")
+    moving = motion_phases(run.v_desired, run.a_desired) != REST
+    assert np.abs(run.v - run.v_desired)[moving].max() > ACCEL_BAND
+    assert np.abs(run.tension_error).max() > 1.0   # N, during the move
