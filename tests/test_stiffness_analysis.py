@@ -6,8 +6,7 @@ from hypothesis import given, settings, strategies as st
 
 from cdmtool.analysis.stiffness import (
     deflection,
-    end_point_speed,
-    stationary_from,
+    settled_from,
     stiffness_experiment,
     stiffness_n_per_m,
 )
@@ -47,17 +46,28 @@ def test_stiffness_times_deflection_is_the_force(force, moved):
 
 
 @settings(max_examples=50, deadline=None)
-@given(st.integers(50, 400), st.integers(150, 400), st.floats(1.0, 50.0), st.floats(0.1, 30.0))
-def test_the_stationary_state_starts_where_the_motion_ends(n_move, n_rest, lift, sag):
+@given(st.integers(50, 400), st.integers(250, 400), st.floats(1.0, 50.0), st.floats(0.1, 30.0))
+def test_the_stationary_state_starts_where_the_end_enters_its_final_band(n_move, n_rest, lift,
+                                                                         sag):
     t = np.arange(n_move + n_rest) * DT
     p = _move(n_move, n_rest, lift, sag)
-    start = stationary_from(t, p)
-    speed = end_point_speed(t, p)
-    assert start <= n_move + 20  # at rest a speed span after the end of the move at the latest
-    assert np.all(speed[start:] <= 0.1)
-    assert start == 0 or speed[start - 1] > 0.1  # and not a sample later
+    start = settled_from(t, p)
+    assert start <= n_move  # at rest from the end of the move on at the latest
+    assert np.all(np.abs(p[start:, 2] - p[-1, 2]) <= 0.1)
+    assert start == 0 or abs(p[start - 1, 2] - p[-1, 2]) > 0.1  # and not a sample later
     # the same path moved by a constant offset rests from the same sample
-    assert stationary_from(t, p + np.array([5.0, -3.0, 2.0])) == start
+    assert settled_from(t, p + np.array([5.0, -3.0, 2.0])) == start
+
+
+def test_a_small_ringing_about_the_final_pose_is_at_rest_and_its_mean_the_error():
+    # the loaded arm rings at a few Hz by a few hundredths of a mm after the move
+    t = np.arange(1500) * DT
+    reference = _move(500, 1000, 5.0)
+    loaded = _move(500, 1000, 5.0, 2.0)
+    loaded[500:, 2] += 0.04 * np.sin(2 * np.pi * 2.5 * t[500:])
+    result = stiffness_experiment(t, reference, loaded, 0.981)
+    assert result.stationary_from_s <= 0.5
+    assert result.final_error_mm == pytest.approx(2.0, abs=0.01)
 
 
 @settings(max_examples=50, deadline=None)
@@ -69,17 +79,7 @@ def test_the_final_error_is_the_sag_and_k_is_f_over_it(sag, lift):
     assert result.final_error_mm == pytest.approx(sag, rel=1e-9)
     assert np.allclose(result.error_mm, sag)
     assert result.stiffness_n_m == pytest.approx(981.0 / sag, rel=1e-9)
-    assert result.stationary_from_s <= 0.4 + 0.02  # the move ends at 0.4 s; one speed span
-
-
-def test_the_speed_spans_20_ms_so_one_sample_of_jitter_is_not_motion():
-    t = np.arange(400) * DT
-    p = _move(100, 300, 5.0)
-    p[250, 2] += 1e-3  # 1 µm for one sample: 1 mm/s sample to sample, 0.05 mm/s over 20 ms
-    assert stationary_from(t, p) <= 121
-    ramp = np.zeros((t.size, 3))
-    ramp[:, 0] = 3.0 * t  # 3 mm/s throughout
-    assert np.allclose(end_point_speed(t, ramp)[1:], 3.0)
+    assert result.stationary_from_s <= 0.4
 
 
 def test_deflection_is_reference_minus_loaded_and_antisymmetric():
@@ -93,7 +93,7 @@ def test_an_arm_still_moving_at_the_end_is_refused():
     t = np.arange(300) * DT
     p = _move(300, 0, 10.0)
     with pytest.raises(InputError, match="not at rest"):
-        stationary_from(t, p)
+        settled_from(t, p)
 
 
 def test_bad_trajectories_are_refused():
@@ -108,4 +108,4 @@ def test_bad_trajectories_are_refused():
     with pytest.raises(InputError, match="sample 5"):
         stiffness_experiment(t, p, bad, 1.0)
     with pytest.raises(InputError, match="increase"):
-        stationary_from(t[::-1], p)
+        settled_from(t[::-1], p)

@@ -5,10 +5,11 @@ end; both are sampled at the same times. The error is trajectory 1 minus the loa
 vertical component (the load hangs along −z, so a sagging end gives a positive error), over
 time and at the final stationary state, where the stiffness is K = F/ΔD (Eq. 38).
 
-The final stationary state of a trajectory begins at the first sample from which the end
-point's speed stays below a threshold until the end; it must last at least ``min_duration_s``.
-The speed is the distance moved over a span of ``span_s`` (default 20 ms) divided by it, so
-that sensor-level jitter of a sample or two does not count as motion. The error there is the mean over the samples
+The final stationary state of a trajectory begins at the first sample from which the end point
+stays within ``tolerance_mm`` (default 0.1 mm) of where it finally rests, its mean over the
+last ``window_s`` (default 0.2 s), until the end: the settling time of a step response. A band
+rather than a speed threshold, so that a small lightly damped ringing around the final pose
+(the loaded arm's link modes, a few hundredths of a mm at a few Hz) counts as at rest. The error there is the mean over the samples
 where both trajectories are stationary.
 
 Pure: arrays in, numbers out; no I/O.
@@ -23,12 +24,11 @@ import numpy as np
 from cdmtool.errors import InputError
 from cdmtool.params import check_finite, check_number
 
-#: default speed below which the end point counts as at rest (mm/s)
-STATIONARY_SPEED_MM_S = 0.1
-#: default shortest final stationary state (s)
-STATIONARY_DURATION_S = 0.1
-#: default span of the speed's finite difference (s)
-SPEED_SPAN_S = 0.02
+#: default band around the final rest position (mm)
+SETTLED_TOLERANCE_MM = 0.1
+#: default window at the end over which the rest position is averaged, and the shortest
+#: stationary state (s)
+SETTLED_WINDOW_S = 0.2
 #: the vertical axis of the base frame (+z up)
 VERTICAL = 2
 
@@ -52,37 +52,23 @@ def _times(time: object) -> np.ndarray:
     return t
 
 
-def end_point_speed(time: object, points: object, span_s: float = SPEED_SPAN_S) -> np.ndarray:
-    """Speed of the end point (mm/s), (n,): |p(i) − p(j)|/(t(i) − t(j)), j the latest sample at
-    least ``span_s`` before i (the first sample where there is none, j = 0; 0 at sample 0)."""
+def settled_from(time: object, points: object, tolerance_mm: float = SETTLED_TOLERANCE_MM,
+                 window_s: float = SETTLED_WINDOW_S) -> int:
+    """Index of the first sample of the final stationary state: from it to the end the end
+    point stays within ``tolerance_mm`` of its mean over the last ``window_s``.
+    :class:`InputError` if it does not stay there for ``window_s`` (it had not come to rest)."""
+    tol = check_number("settling tolerance", tolerance_mm, "mm", minimum=0.0, exclusive=True)
+    window = check_number("settling window", window_s, "s", minimum=0.0)
     t = _times(time)
     p = _trajectory(t, points, "end point")
-    span = check_number("speed span", span_s, "s", minimum=0.0)
-    j = np.searchsorted(t, t - span, side="right") - 1
-    j = np.clip(np.minimum(j, np.arange(t.size) - 1), 0, None)
-    speed = np.zeros(t.size)
-    speed[1:] = np.linalg.norm(p[1:] - p[j[1:]], axis=1) / (t[1:] - t[j[1:]])
-    return speed
-
-
-def stationary_from(time: object, points: object,
-                    speed_mm_s: float = STATIONARY_SPEED_MM_S,
-                    min_duration_s: float = STATIONARY_DURATION_S,
-                    span_s: float = SPEED_SPAN_S) -> int:
-    """Index of the first sample of the final stationary state: from it to the end the end
-    point's speed (:func:`end_point_speed`) stays ≤ ``speed_mm_s``. :class:`InputError` if
-    that state lasts less than ``min_duration_s`` (the arm had not come to rest)."""
-    threshold = check_number("stationary speed", speed_mm_s, "mm/s", minimum=0.0,
-                             exclusive=True)
-    duration = check_number("stationary duration", min_duration_s, "s", minimum=0.0)
-    t = _times(time)
-    moving = np.flatnonzero(end_point_speed(t, points, span_s) > threshold)
-    start = int(moving[-1]) + 1 if moving.size else 0  # the first sample after the motion
-    if start >= t.size or t[-1] - t[start] < duration:
-        rest = 0.0 if start >= t.size else t[-1] - t[start]
-        raise InputError(f"the end point is not at rest at the end: its speed stays below "
-                         f"{threshold:g} mm/s only for the last {rest:.3g} s, less than "
-                         f"{duration:g} s")
+    rest = p[t >= t[-1] - window].mean(axis=0)
+    outside = np.flatnonzero(np.linalg.norm(p - rest, axis=1) > tol)
+    start = int(outside[-1]) + 1 if outside.size else 0
+    if start >= t.size or t[-1] - t[start] < window:
+        held = 0.0 if start >= t.size else t[-1] - t[start]
+        raise InputError(f"the end point is not at rest at the end: it stays within {tol:g} mm "
+                         f"of its final position only for the last {held:.3g} s, less than "
+                         f"{window:g} s")
     return start
 
 
@@ -125,16 +111,15 @@ class StiffnessResult:
 
 
 def stiffness_experiment(time: object, reference: object, loaded: object, force_n: float,
-                         speed_mm_s: float = STATIONARY_SPEED_MM_S,
-                         min_duration_s: float = STATIONARY_DURATION_S,
-                         span_s: float = SPEED_SPAN_S) -> StiffnessResult:
+                         tolerance_mm: float = SETTLED_TOLERANCE_MM,
+                         window_s: float = SETTLED_WINDOW_S) -> StiffnessResult:
     """Error and stiffness of a loaded trajectory against the unloaded ``reference``
     (end points in mm, (n, 3), at the same ``time``), the load's force ``force_n`` (N)."""
     t = _times(time)
     ref = _trajectory(t, reference, "reference trajectory")
     load = _trajectory(t, loaded, "loaded trajectory")
-    start = max(stationary_from(t, ref, speed_mm_s, min_duration_s, span_s),
-                stationary_from(t, load, speed_mm_s, min_duration_s, span_s))
+    start = max(settled_from(t, ref, tolerance_mm, window_s),
+                settled_from(t, load, tolerance_mm, window_s))
     error = deflection(ref, load)
     final = float(np.mean(error[start:, VERTICAL]))
     return StiffnessResult(error[:, VERTICAL].copy(), error, start, float(t[start]), final,

@@ -6,7 +6,7 @@ module level (click, numpy): ``cdmtool plan`` must not load numba through the si
 
 from __future__ import annotations
 
-import math
+from pathlib import Path
 from typing import Any
 
 import click
@@ -136,3 +136,138 @@ def load_command(app, loads_g: tuple[float, ...], joints, gravity: float, as_jso
     for plain, _ in cases:
         for why in plain.violations:
             note(f"{plain.load_g:g} g: {why}")
+
+
+#: the paper's figures of Section 5.3 (100 g): errors (mm) and stiffness with F = 1 N (N/m)
+PAPER_ERRORS_MM = (16.81, 1.96)
+PAPER_STIFFNESS_N_M = (59.49, 510.20)
+#: the run logs and the figure the experiment writes into its folder
+STIFFNESS_FILES = ("1-unloaded.mcap", "2-loaded.mcap", "3-impedance.mcap", "fig11.png")
+
+
+def _stiffness_folder(output_dir: str | None) -> tuple:
+    """The folder (default logs/YYYYMMDD-HHMMSS-stiffness) and its four targets, checked
+    before any run: none may exist (a run log is never overwritten)."""
+    import time as clock
+
+    from cdmtool.errors import FileError
+    from cdmtool.io.files import check_output_dir
+
+    if output_dir is None:
+        stem = Path("logs") / clock.strftime("%Y%m%d-%H%M%S-stiffness", clock.localtime())
+        folder, k = stem, 2
+        while folder.exists():
+            folder, k = stem.with_name(f"{stem.name}_{k}"), k + 1
+    else:
+        folder = check_output_dir(output_dir, "-o/--output-dir folder")
+    targets = tuple(folder / name for name in STIFFNESS_FILES)
+    for target in targets:
+        if target.exists() or target.is_symlink():
+            raise FileError(f"{target} exists: the experiment never overwrites a run log or its "
+                            "figure (give another -o/--output-dir)")
+    return folder, targets
+
+
+def _stiffness_summary(result, logs, figure) -> dict[str, Any]:
+    k1_paper, k2_paper = result.paper_stiffness_n_m
+    return {
+        "load_g": result.load_g,
+        "gravity_m_s2": result.gravity,
+        "force_n": result.force_n,
+        "bend_deg": _vector(result.bend_deg),
+        "error_1_mm": result.error_1.final_error_mm,
+        "error_2_mm": result.error_2.final_error_mm,
+        "stiffness_1_n_m": result.error_1.stiffness_n_m,
+        "stiffness_2_n_m": result.error_2.stiffness_n_m,
+        "stiffness_1_paper_convention_n_m": k1_paper,
+        "stiffness_2_paper_convention_n_m": k2_paper,
+        "stationary_from_s": max(result.error_1.stationary_from_s,
+                                 result.error_2.stationary_from_s),
+        "duration_s": float(result.runs[0].time[-1]),
+        "paper": {"error_1_mm": PAPER_ERRORS_MM[0], "error_2_mm": PAPER_ERRORS_MM[1],
+                  "stiffness_1_n_m": PAPER_STIFFNESS_N_M[0],
+                  "stiffness_2_n_m": PAPER_STIFFNESS_N_M[1]},
+        "logs": [str(p) for p in logs],
+        "figure": str(figure),
+    }
+
+
+@click.command("stiffness", cls=OnceOnlyCommand)
+@click.option("--load-g", type=float, default=100.0, show_default=True, metavar="GRAMS",
+              help="Mass hung at the end point for runs 2 and 3 [g] (the paper: 100 g).")
+@click.option("--move", nargs=8, type=float, metavar="Q1 … Q8",
+              help="The pose the arm bends up to from straight and returns from, degrees "
+                   "(default 0 4 0 0 0 4 0 0: pitch joints 2 and 6 by 4°).")
+@click.option("-o", "--output-dir", type=click.Path(), metavar="DIR",
+              help="Folder for the three run logs and fig11.png (default "
+                   "logs/YYYYMMDD-HHMMSS-stiffness); existing files there are never "
+                   "overwritten.")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of the simulated sensors' noise (the same for the three runs).")
+@gravity_option
+@json_option
+@pass_app
+def stiffness_command(app, load_g: float, move, output_dir: str | None, seed: int,
+                      gravity: float, as_json: bool) -> None:
+    """The dynamic stiffness experiment of Section 5.3 (Fig. 11) on the simulated closed loop.
+
+    The arm bends upward from straight, holds 0.5 s and returns to straight, three times:
+    (1) unloaded, (2) with the load at the end, impedance control off, (3) with the load,
+    impedance control on. The load hangs from the start, before the move, as in the paper, so
+    runs 2 and 3 take their desired tensions from run 1's log (the unloaded arm's), never from a
+    tare with the load on, which would see no error. Error 1 = trajectory 1 − 2 and
+    error 2 = 1 − 3 (vertical) at the final stationary state (from the last sample where the end
+    point moves faster than 0.5 mm/s over 0.1 s, on both trajectories), and K = F/ΔD (Eq. 38)
+    with F = m·g; the paper took F = 1 N for 100 g (59.49 and 510.20 N/m for its 16.81 and
+    1.96 mm), shown beside it.
+
+    \b
+    Examples:
+      cdmtool sim stiffness
+      cdmtool sim stiffness --load-g 50 --move 0 3 0 0 0 0 0 0 -o out/stiffness --json
+    """
+    from cdmtool.cli.sim_run import _progress_bar
+    from cdmtool.io.experiment_figures import plot_stiffness
+    from cdmtool.io.files import atomic_group
+    from cdmtool.model.kinematics import check_joints
+    from cdmtool.params import check_integer, check_number
+    from cdmtool.runtime.stiffness_experiment import run_stiffness_experiment
+
+    check_number("--load-g", load_g, "g", minimum=0.0, exclusive=True)
+    check_number("--gravity", gravity, "m/s²", minimum=0.0, exclusive=True)
+    check_integer("--seed", seed, minimum=0)
+    bend = None if move is None else check_joints(radians(move), app.config.arm)
+    folder, targets = _stiffness_folder(output_dir)
+    progress, close = _progress_bar()
+    with atomic_group() as group:
+        logs = [Path(group.temporary(t)) for t in targets[:3]]
+        for log in logs:  # the run log writer creates its file itself (and refuses one)
+            log.unlink()
+        try:
+            result = run_stiffness_experiment(app.config, load_g, bend, gravity, seed,
+                                              tuple(logs), progress=progress)
+        finally:
+            close()
+        plot_stiffness(result, targets[3], group)
+    out = _stiffness_summary(result, targets[:3], targets[3])
+    if as_json:
+        emit_json(out)
+        return
+    k1p, k2p = result.paper_stiffness_n_m
+    click.echo(f"dynamic stiffness, {result.load_g:g} g at the end, F = m·g = "
+               f"{result.force_n:.3f} N; final stationary state from {out['stationary_from_s']:.2f} s")
+    rows = [
+        {"what": "error 1 (no impedance)", "mm": out["error_1_mm"],
+         "k": out["stiffness_1_n_m"], "kp": k1p, "paper_mm": PAPER_ERRORS_MM[0],
+         "paper_k": PAPER_STIFFNESS_N_M[0]},
+        {"what": "error 2 (impedance)", "mm": out["error_2_mm"],
+         "k": out["stiffness_2_n_m"], "kp": k2p, "paper_mm": PAPER_ERRORS_MM[1],
+         "paper_k": PAPER_STIFFNESS_N_M[1]},
+    ]
+    click.echo(format_table(rows, [("what", "", ""), ("mm", "ΔD [mm]", ".2f"),
+                                   ("k", "K=mg/ΔD [N/m]", ".2f"),
+                                   ("kp", "K=1N/ΔD [N/m]", ".2f"),
+                                   ("paper_mm", "paper ΔD [mm]", ".2f"),
+                                   ("paper_k", "paper K [N/m]", ".2f")]))
+    click.echo(f"logs: {', '.join(str(p) for p in targets[:3])}")
+    click.echo(f"figure: {targets[3]}")

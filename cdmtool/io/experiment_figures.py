@@ -1,0 +1,80 @@
+"""Figures of the paper's experiments: Fig. 11, the dynamic stiffness experiment (Section 5.3).
+
+(a) the end point's path in the vertical x–z plane for the three trajectories, (b) its height
+over time, with the move's start and end, (c) error 1 and error 2 over time, the final
+stationary state shaded and its errors stated.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from cdmtool.io.figures import check_figure_path  # noqa: E402
+from cdmtool.io.files import AtomicGroup, atomic_group  # noqa: E402
+
+#: the three trajectories of Fig. 11: label and colour
+TRAJECTORIES = (
+    ("trajectory 1: unloaded", "tab:blue"),
+    ("trajectory 2: loaded, no impedance control", "tab:red"),
+    ("trajectory 3: loaded, impedance control", "tab:green"),
+)
+
+
+def draw_stiffness(result) -> Figure:
+    """Fig. 11 of a :class:`~cdmtool.runtime.stiffness_experiment.StiffnessRuns`."""
+    fig, (ax_path, ax_time, ax_error) = plt.subplots(1, 3, figsize=(15.5, 4.8),
+                                                     constrained_layout=True)
+    first = result.runs[0]
+    t = first.time
+    for run, (label, colour) in zip(result.runs, TRAJECTORIES):
+        p = run.end_point
+        ax_path.plot(p[:, 0], p[:, 2], color=colour, label=label, linewidth=1.4)
+        ax_path.plot(p[-1, 0], p[-1, 2], "o", color=colour, markersize=4)
+        ax_time.plot(run.time, p[:, 2], color=colour, label=label, linewidth=1.4)
+    ax_path.set_xlabel("x [mm]")
+    ax_path.set_ylabel("z [mm]")
+    ax_path.set_title("(a) end point in the x–z plane", loc="left", fontsize=10)
+    ax_path.legend(fontsize=8)
+    for tick in (first.move_start, first.move_end):
+        ax_time.axvline(t[tick], color="0.5", linestyle=":", linewidth=0.9)
+    ax_time.set_xlabel("time [s]")
+    ax_time.set_ylabel("end point z [mm]")
+    ax_time.set_title("(b) trajectories (move between the dotted lines)", loc="left",
+                      fontsize=10)
+    for error, name, colour in ((result.error_1, "error 1", "tab:red"),
+                                (result.error_2, "error 2", "tab:green")):
+        ax_error.plot(t, error.error_mm, color=colour, linewidth=1.4,
+                      label=f"{name}: {error.final_error_mm:.2f} mm, "
+                            f"K = {error.stiffness_n_m:.1f} N/m")
+    start = max(result.error_1.stationary_from_s, result.error_2.stationary_from_s)
+    ax_error.axvspan(start, t[-1], color="0.9", label="final stationary state")
+    ax_error.set_xlabel("time [s]")
+    ax_error.set_ylabel("vertical error [mm]")
+    ax_error.set_title("(c) errors (trajectory 1 − loaded)", loc="left", fontsize=10)
+    ax_error.legend(fontsize=8)
+    for ax in (ax_path, ax_time, ax_error):
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(f"dynamic stiffness, {result.load_g:g} g at the end (F = m·g = "
+                 f"{result.force_n:.3f} N); the paper: 16.81 mm and 1.96 mm", fontsize=10)
+    return fig
+
+
+def plot_stiffness(result, path: str | Path, group: AtomicGroup | None = None) -> Path:
+    """Draw :func:`draw_stiffness` into ``path`` (format by suffix), on its own or in
+    ``group``."""
+    path = check_figure_path(path)
+    fig = draw_stiffness(result)
+    try:
+        with atomic_group() if group is None else contextlib.nullcontext(group) as g, \
+                g.open(path, "wb") as f:
+            fig.savefig(f, format=path.suffix.lstrip(".").lower(), dpi=120)
+    finally:
+        plt.close(fig)
+    return path
