@@ -34,7 +34,7 @@ JOBS   := cases asymmetric twelve_cables poses
 
 # Plans every example job of profiles/ on the built-in defaults: profiles, figures and a
 # summary under out/ (out/summary.txt is what the commands printed).
-demo: $(VENV)/.installed
+demo: $(VENV)/.installed $(VENV)/.kernels
 	rm -rf $(OUT) && mkdir -p $(OUT)/fig5
 	$(CDM) config show > $(OUT)/config.toml
 	for job in $(JOBS); do \
@@ -50,7 +50,9 @@ demo: $(VENV)/.installed
 		> $(OUT)/sim/statics_100g.json
 	$(CDM) plan move --to-joints 0 12 0 0 0 10 8 0 -o $(OUT)/sim/bend.csv \
 		--plot $(OUT)/sim/bend.png | tee -a $(OUT)/summary.txt
-	@echo "demo: results and figures in $(OUT)/ (summary: $(OUT)/summary.txt, Fig. 5: $(OUT)/fig5/fig5.png)"
+	$(CDM) sim load | tee -a $(OUT)/summary.txt
+	$(CDM) sim stiffness -o $(OUT)/stiffness | tee -a $(OUT)/summary.txt
+	@echo "demo: results and figures in $(OUT)/ (summary: $(OUT)/summary.txt, Fig. 5: $(OUT)/fig5/fig5.png, Fig. 11: $(OUT)/stiffness/fig11.png)"
 
 test: $(VENV)/.installed-test $(VENV)/.kernels
 	$(PY) -m pytest -q
