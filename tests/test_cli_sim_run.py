@@ -296,3 +296,46 @@ def test_a_run_stopped_by_a_fault_reports_keeps_its_log_and_exits_6(tmp_path, mo
     assert log.exists()
     r = run("sim", "run", TINY, "-o", tmp_path / "s.mcap")
     assert r.exit_code == 6 and "warning: at 0.900 s: fault: cable 01" in r.stderr
+
+
+def test_ctrl_c_ends_the_run_safely_and_keeps_its_log(tmp_path, monkeypatch):
+    """Interrupted mid-run: exit 130, and the log closed with a stop event that says why."""
+    def interrupting():
+        def progress(k, n):
+            if k >= 1000:
+                raise KeyboardInterrupt
+        return progress, lambda: None
+
+    monkeypatch.setattr(sim_run, "_progress_bar", interrupting)
+    log = tmp_path / "r.mcap"
+    r = run("sim", "run", "--to-joints", 0, 3, 0, 0, 0, 0, 0, 0, "-o", log)
+    assert r.exit_code == 130 and r.stderr.splitlines()[-1] == "error: interrupted"
+    info = json.loads(run("log", "info", log, "--json").stdout)
+    assert info["complete"]
+    stop = [e for e in info["events"] if e["kind"] == "stop"]
+    assert len(stop) == 1 and "KeyboardInterrupt" in stop[0]["reason"]
+
+
+def test_sigterm_ends_a_real_run_as_ctrl_c_does(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    log = tmp_path / "r.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "cdmtool", "sim", "run", "--to-joints", "0",
+                             "20", "0", "0", "0", "20", "0", "0", "-o", str(log)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    deadline = time.monotonic() + 60
+    while not log.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    if proc.returncode == 0:
+        pytest.skip("the run ended before the signal (a fast machine)")
+    assert proc.returncode == 130, err
+    assert err.splitlines()[-1] == "error: interrupted"
+    info = json.loads(run("log", "info", log, "--json").stdout)
+    assert info["complete"] and info["events"][-1]["kind"] == "stop"

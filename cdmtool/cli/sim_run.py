@@ -358,12 +358,15 @@ def run_command(app, profile_path: Path | None, to_joints, to_point, from_joints
 
 def _simulate(app, profile, profile_path, start, load_g, gravity, impedance, desired, seed,
               log_path):
+    """simulate_run with the progress bar; SIGTERM stops it as Ctrl-C does (the run ends
+    safely, its log is closed, exit 130)."""
     from cdmtool.cli.common import named_as_options
+    from cdmtool.io.files import sigterm_as_interrupt
     from cdmtool.runtime.simulate import simulate_run
 
     progress, close = _progress_bar()
     try:
-        with named_as_options(OPTION_NAMES):
+        with sigterm_as_interrupt(), named_as_options(OPTION_NAMES):
             return simulate_run(profile, app.config, load_g=load_g, gravity=gravity,
                                 impedance=impedance, desired_tension=desired,
                                 from_joints=start, seed=seed, log_path=log_path,
