@@ -55,12 +55,17 @@ class ClosedLoop:
         direction = np.asarray(motor.direction, dtype=float)
         self._mm_per_count = direction / motor.counts_per_mm              # Eq. 35
         self._mm_s_per_rpm = direction * motor.lead / (60.0 * motor.gear_ratio)  # Eq. 36
-        self.x = np.zeros(n)
-        self.v = np.zeros(n)
         self.command = np.zeros(n, dtype=np.int16)
         self.recording = Recording(n_ticks, n)
         self._block = np.zeros((len(CHANNELS), n))
         self._row = {name: self._block[i] for i, name in enumerate(CHANNELS)}
+        # the measured X, v and the controller's outputs are computed in place into the
+        # tick's row: recording a tick is one copy of the row
+        self.x, self.v = self._row["x"], self._row["v"]
+        out = controller.output
+        for name in ("x_command", "v_command", "tension_error", "compensation", "current"):
+            self._row[name][:] = getattr(out, name)
+            setattr(out, name, self._row[name])
         # the writer's view of a tick: the same arrays under the log's names (built once)
         self._log_row = dict(zip(LOG_FIELDS, (self._row[c] for c in CHANNELS)))
 
@@ -87,15 +92,8 @@ class ClosedLoop:
         row = self._row
         row["x_desired"][:] = x_desired
         row["v_desired"][:] = v_desired
-        row["x_command"][:] = out.x_command
-        row["v_command"][:] = out.v_command
-        row["x"][:] = self.x
-        row["v"][:] = self.v
         row["tension"][:] = tension
         row["tension_desired"][:] = tension_desired
-        row["tension_error"][:] = out.tension_error
-        row["compensation"][:] = out.compensation
-        row["current"][:] = out.current
         rec = self.recording
         k = rec.count
         if k < rec.time.shape[0]:
