@@ -125,7 +125,8 @@ def test_sim_load_prints_the_table_and_the_limit_load():
 
 
 @pytest.mark.parametrize("loads,code,message", [
-    ("100,-5", 3, "--loads-g must be ≥ 0 g (got -5)"),
+    ("100,-5", 3, "--loads-g must be > 0 g (got -5)"),
+    ("0", 3, "--loads-g must be > 0 g (got 0)"),
     ("nan", 3, "--loads-g"),
     ("1 2", 2, "is not a number"),
     ("100,,200", 2, "field 2"),
@@ -134,3 +135,13 @@ def test_bad_loads_are_refused_before_any_work(loads, code, message):
     r = run("sim", "load", "--loads-g", loads)
     assert r.exit_code == code and message in r.stderr
     assert r.stderr.strip().splitlines()[-1].startswith("error: ")
+
+
+def test_a_load_without_any_equilibrium_is_reported_as_not_held_not_an_abort():
+    r = run("sim", "load", "--loads-g", "100,1e30", "--json")
+    assert r.exit_code == 0, r.output
+    huge = json.loads(r.stdout)["loads"][1]
+    assert huge["holds"] is False and "no static equilibrium" in huge["violations"][0]
+    assert huge["force_n"] == pytest.approx(9.81e27)
+    r = run("sim", "load", "--loads-g", "1e30")
+    assert r.exit_code == 0 and "1e+30 g: no static equilibrium" in r.stderr

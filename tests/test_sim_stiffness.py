@@ -107,7 +107,7 @@ def test_existing_results_are_never_overwritten(tmp_path):
 def test_bad_input_is_refused_before_any_run(tmp_path, args, message):
     r = run("sim", "stiffness", *args, "-o", tmp_path / "x")
     assert r.exit_code == 3, r.output
-    assert message in r.stderr and r.stderr.startswith("error: ")
+    assert message in r.stderr and r.stderr.startswith("error: ")  # before any run
     assert not (tmp_path / "x").exists()
 
 
@@ -154,5 +154,16 @@ def test_a_failure_after_the_runs_leaves_no_file_behind(tmp_path, monkeypatch):
 
     monkeypatch.setattr(experiment_module, "stiffness_experiment", not_at_rest)
     r = run("sim", "stiffness", "--move", 0, 2, 0, 0, 0, 0, 0, 0, "-o", tmp_path / "f")
-    assert r.exit_code == 3 and "not at rest" in r.stderr
+    assert r.exit_code == 6 and "not at rest" in r.stderr
     assert not (tmp_path / "f").exists()  # no logs, no temporaries, not even the folder
+
+
+def test_a_load_the_arm_cannot_hold_still_is_exit_6_naming_the_run(tmp_path):
+    # 300 g buckles the model's arm without impedance control (see `sim load`): run 2 never
+    # comes to rest within its band
+    r = run("sim", "stiffness", "--load-g", 300, "-o", tmp_path / "b")
+    assert r.exit_code == 6, r.output
+    assert r.stderr.strip().splitlines()[-1].startswith("error: run 1 (unloaded) against run 2 "
+                                                         "(loaded, 300 g): ")
+    assert "the loaded trajectory is not at rest" in r.stderr
+    assert not (tmp_path / "b").exists()

@@ -53,20 +53,20 @@ def _times(time: object) -> np.ndarray:
 
 
 def settled_from(time: object, points: object, tolerance_mm: float = SETTLED_TOLERANCE_MM,
-                 window_s: float = SETTLED_WINDOW_S) -> int:
+                 window_s: float = SETTLED_WINDOW_S, what: str = "end point") -> int:
     """Index of the first sample of the final stationary state: from it to the end the end
     point stays within ``tolerance_mm`` of its mean over the last ``window_s``.
     :class:`InputError` if it does not stay there for ``window_s`` (it had not come to rest)."""
     tol = check_number("settling tolerance", tolerance_mm, "mm", minimum=0.0, exclusive=True)
     window = check_number("settling window", window_s, "s", minimum=0.0)
     t = _times(time)
-    p = _trajectory(t, points, "end point")
+    p = _trajectory(t, points, what)
     rest = p[t >= t[-1] - window].mean(axis=0)
     outside = np.flatnonzero(np.linalg.norm(p - rest, axis=1) > tol)
     start = int(outside[-1]) + 1 if outside.size else 0
     if start >= t.size or t[-1] - t[start] < window:
         held = 0.0 if start >= t.size else t[-1] - t[start]
-        raise InputError(f"the end point is not at rest at the end: it stays within {tol:g} mm "
+        raise InputError(f"the {what} is not at rest at the end: it stays within {tol:g} mm "
                          f"of its final position only for the last {held:.3g} s, less than "
                          f"{window:g} s")
     return start
@@ -118,8 +118,8 @@ def stiffness_experiment(time: object, reference: object, loaded: object, force_
     t = _times(time)
     ref = _trajectory(t, reference, "reference trajectory")
     load = _trajectory(t, loaded, "loaded trajectory")
-    start = max(settled_from(t, ref, tolerance_mm, window_s),
-                settled_from(t, load, tolerance_mm, window_s))
+    start = max(settled_from(t, ref, tolerance_mm, window_s, "reference trajectory"),
+                settled_from(t, load, tolerance_mm, window_s, "loaded trajectory"))
     error = deflection(ref, load)
     final = float(np.mean(error[start:, VERTICAL]))
     return StiffnessResult(error[:, VERTICAL].copy(), error, start, float(t[start]), final,

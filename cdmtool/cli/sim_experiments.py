@@ -36,6 +36,8 @@ def _held_pose(app, joints, gravity: float):
 
 
 def _case_summary(case) -> dict[str, Any]:
+    if isinstance(case, str):  # no equilibrium found
+        return {"holds": False, "violations": [case]}
     loaded = case.stiffness.loaded
     return {
         "deflection_mm": _vector(case.stiffness.deflection_mm),
@@ -93,26 +95,36 @@ def load_command(app, loads_g: tuple[float, ...], joints, gravity: float, as_jso
       cdmtool sim load
       cdmtool sim load --loads-g 50,150,250 --json
     """
+    from cdmtool.errors import ModelError
     from cdmtool.model.experiments import largest_load, load_case
-    from cdmtool.params import check_nonnegative
+    from cdmtool.model.statics import static_equilibrium
+    from cdmtool.params import check_number
 
     for g in loads_g:
-        check_nonnegative("--loads-g", g, "g")
+        check_number("--loads-g", g, "g", minimum=0.0, exclusive=True)
+    check_number("--gravity", gravity, "m/s²", minimum=0.0, exclusive=True)
     arm = app.config.arm
     kd = np.asarray(app.config.control.stiffness, dtype=float)
     q, x = _held_pose(app, joints, gravity)
-    cases = [(load_case(arm, x, g, gravity, q), load_case(arm, x, g, gravity, q, kd))
-             for g in loads_g]
+
+    def case(load: float, impedance):
+        try:
+            return load_case(arm, x, load, gravity, q, impedance)
+        except ModelError as e:  # the model finds no equilibrium: the arm does not hold it
+            return str(e)
+
+    cases = [(case(g, None), case(g, kd)) for g in loads_g]
     largest = largest_load(arm, x, gravity, q)
     largest_imp = largest_load(arm, x, gravity, q, kd)
     out = {
         "gravity_m_s2": gravity,
         "joints_deg": _vector(np.degrees(q)),
         "slider_positions_mm": _vector(x),
-        "unloaded_tensions_n": _vector(cases[0][0].stiffness.unloaded.tensions) if cases else None,
-        "loads": [{"load_g": plain.load_g, "force_n": float(-plain.stiffness.force_n[2]),
+        "unloaded_tensions_n": _vector(static_equilibrium(arm, x, 0.0, gravity,
+                                                          q_start=q).tensions),
+        "loads": [{"load_g": g, "force_n": g * 1e-3 * gravity,
                    **_case_summary(plain), "impedance": _case_summary(imp)}
-                  for plain, imp in cases],
+                  for g, (plain, imp) in zip(loads_g, cases)],
         "largest_load_g": largest,
         "largest_load_impedance_g": largest_imp,
         "paper_limit_load_g": PAPER_LIMIT_LOAD_G,
@@ -121,21 +133,25 @@ def load_command(app, loads_g: tuple[float, ...], joints, gravity: float, as_jso
         emit_json(out)
         return
     rows = []
-    for plain, imp in cases:
-        t = plain.stiffness.loaded.tensions
-        rows.append({"load_g": plain.load_g, "deflection": plain.stiffness.deflection_along_load_mm,
-                     "impedance": imp.stiffness.deflection_along_load_mm,
-                     "max_t": t.max(), "min_t": t.min(),
-                     "slack": ",".join(f"{c:02d}" for c in plain.stiffness.loaded.slack_cables),
-                     **plain.margins, "holds": "yes" if plain.holds else "no"})
+    for g, (plain, imp) in zip(loads_g, cases):
+        row: dict[str, Any] = {"load_g": g, "holds": "no"}
+        if not isinstance(imp, str):
+            row["impedance"] = imp.stiffness.deflection_along_load_mm
+        if not isinstance(plain, str):
+            t = plain.stiffness.loaded.tensions
+            row.update(deflection=plain.stiffness.deflection_along_load_mm, max_t=t.max(),
+                       min_t=t.min(), slack=",".join(f"{c:02d}" for c in
+                                                      plain.stiffness.loaded.slack_cables),
+                       holds="yes" if plain.holds else "no", **plain.margins)
+        rows.append(row)
     click.echo("load experiment (Fig. 10), margins to the limits without impedance control")
     click.echo(format_table(rows, LOAD_COLUMNS))
     click.echo(f"largest load held within the limits: {largest:g} g without impedance control, "
                f"{largest_imp:g} g with it (at rest); the paper's limit load: "
                f"{PAPER_LIMIT_LOAD_G:g} g")
-    for plain, _ in cases:
-        for why in plain.violations:
-            note(f"{plain.load_g:g} g: {why}")
+    for g, (plain, _) in zip(loads_g, cases):
+        for why in _case_summary(plain)["violations"]:
+            note(f"{g:g} g: {why}")
 
 
 #: the paper's figures of Section 5.3 (100 g): errors (mm) and stiffness with F = 1 N (N/m)

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from cdmtool.analysis.stiffness import StiffnessResult, stiffness_experiment
+from cdmtool.errors import InputError, ModelError
 from cdmtool.io.config import Config
 from cdmtool.io.jobs import move_request
 from cdmtool.model.kinematics import check_joints
@@ -121,7 +122,18 @@ def run_stiffness_experiment(config: Config, load_g: float = 100.0, bend: object
                            settle_s=settle_s, log_path=path,
                            progress=counted(per_run * (i + 1)))
               for i, (impedance, path) in enumerate(((False, paths[1]), (True, paths[2])))]
+    runs = (first, *loaded)
+    for i, (run, name) in enumerate(zip(runs, RUNS), start=1):
+        if run.stop_reason != "done":
+            raise ModelError(f"run {i} ({name}, {load if i > 1 else 0:g} g) stopped before "
+                             f"its end: {run.stop_reason}")
     force = load * 1e-3 * g
-    errors = [stiffness_experiment(first.time, first.end_point, run.end_point, force)
-              for run in loaded]
-    return StiffnessRuns(load, g, force, np.degrees(q), profile, (first, *loaded), *errors)
+    errors = []
+    for i, run in enumerate(loaded, start=2):
+        try:
+            errors.append(stiffness_experiment(first.time, first.end_point, run.end_point,
+                                               force))
+        except InputError as e:  # the arm did not come to rest: a result of the model
+            raise ModelError(f"run 1 ({RUNS[0]}) against run {i} ({RUNS[i - 1]}, {load:g} g): "
+                             f"{e}") from None
+    return StiffnessRuns(load, g, force, np.degrees(q), profile, runs, *errors)
