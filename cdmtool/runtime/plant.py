@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-import math
 
 import numpy as np
 
@@ -52,9 +51,6 @@ class SimulatedArm:
         self.arm, self.sim, self.period = arm, sim, float(period)
         self.dynamics = ArmDynamics(arm, period, load_g=load_g, gravity=gravity)
         self._rng = np.random.default_rng(seed)
-        self._gear_turns = arm.motor.gear_ratio / (2.0 * math.pi)  # rotor turns per output rad
-        self._rpm = arm.motor.gear_ratio * 60.0 / (2.0 * math.pi)  # rotor rpm per output rad/s
-        self._counts = arm.motor.encoder_counts
         self._pending: collections.deque[np.ndarray] = collections.deque()
         self._applied = np.zeros(N_CABLES)
         self._noise = np.zeros(N_CABLES)
@@ -84,13 +80,11 @@ class SimulatedArm:
     def measure(self) -> Readings:
         """The hardware's readings of the present state (see the module doc)."""
         s, r = self.state, self.readings
-        turns = np.mod(self._gear_turns * s.motor_angles, 1.0)
-        np.minimum(np.floor(turns * self._counts), self._counts - 1, out=turns)
-        r.rotor_angle[:] = turns
-        np.rint(s.motor_speeds * self._rpm, out=turns)
-        r.rotor_rpm[:] = turns
-        np.rint(self._applied * C610_COUNTS_PER_A, out=turns)
-        r.current_counts[:] = turns
+        r.rotor_angle[:] = s.rotor_angle_counts          # the model's Eq. 35 on the rotor side
+        np.rint(s.rotor_speed_rpm, out=self._noise)      # the C610 reports whole rpm
+        r.rotor_rpm[:] = self._noise
+        np.rint(self._applied * C610_COUNTS_PER_A, out=self._noise)
+        r.current_counts[:] = self._noise
         tension = r.tension
         if self.sim.tension_noise > 0:
             self._rng.standard_normal(out=self._noise)
