@@ -145,3 +145,14 @@ def test_a_load_without_any_equilibrium_is_reported_as_not_held_not_an_abort():
     assert huge["force_n"] == pytest.approx(9.81e27)
     r = run("sim", "load", "--loads-g", "1e30")
     assert r.exit_code == 0 and "1e+30 g: no static equilibrium" in r.stderr
+
+
+def test_plot_draws_fig_10_and_a_bad_figure_name_is_refused_before_any_work(tmp_path):
+    r = run("sim", "load", "--loads-g", "100,300", "--plot", tmp_path / "fig10.png", "--json")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["figure"] == str(tmp_path / "fig10.png")
+    assert (tmp_path / "fig10.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fig10.png"]  # no temporaries
+    r = run("sim", "load", "--plot", tmp_path / "fig10.txt")
+    assert r.exit_code == 3 and r.stderr.startswith("error: ") and "fig10.txt" in r.stderr
+    assert r.stdout == ""

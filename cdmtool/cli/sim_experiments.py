@@ -54,6 +54,26 @@ def _case_summary(case) -> dict[str, Any]:
     }
 
 
+def _arm_points(arm, q: np.ndarray) -> np.ndarray:
+    """The joint centres and the end point of the arm at pose q (mm), (9, 3)."""
+    from cdmtool.model.kinematics import forward_kinematics
+
+    return forward_kinematics(q, arm)[:, :3, 3]
+
+
+def _plot_load(arm, q: np.ndarray, loads_g, cases, path):
+    from cdmtool.io.experiment_figures import plot_load
+
+    panels = []
+    for g, (plain, imp) in zip(loads_g, cases):
+        shapes = {key: None if isinstance(case, str)
+                  else _arm_points(arm, case.stiffness.loaded.joints)
+                  for key, case in (("loaded", plain), ("impedance", imp))}
+        panels.append({"load_g": g, "holds": not isinstance(plain, str) and plain.holds,
+                       "unloaded": _arm_points(arm, q), **shapes})
+    return plot_load(panels, path)
+
+
 LOAD_COLUMNS = (
     ("load_g", "load [g]", "g"),
     ("deflection", "ΔD [mm]", ".3f"),
@@ -77,9 +97,13 @@ LOAD_COLUMNS = (
 @joints_option(help="Pose the arm holds, degrees (default straight, as in the paper); the "
                "sliders are set to hold it unloaded (the static map).")
 @gravity_option
+@click.option("--plot", type=click.Path(), metavar="FIG.png",
+              help="Draw Fig. 10: a side view of the arm under each load, unloaded and loaded "
+                   "without and with impedance control.")
 @json_option
 @pass_app
-def load_command(app, loads_g: tuple[float, ...], joints, gravity: float, as_json: bool) -> None:
+def load_command(app, loads_g: tuple[float, ...], joints, gravity: float, plot: str | None,
+                 as_json: bool) -> None:
     """The load experiment of Fig. 10 on the arm model (statics).
 
     Per load: the end point's deflection, the cable tensions, the slack cables and the margin
@@ -103,6 +127,10 @@ def load_command(app, loads_g: tuple[float, ...], joints, gravity: float, as_jso
     for g in loads_g:
         check_number("--loads-g", g, "g", minimum=0.0, exclusive=True)
     check_number("--gravity", gravity, "m/s²", minimum=0.0, exclusive=True)
+    if plot is not None:
+        from cdmtool.io.figures import check_figure_path
+
+        plot = check_figure_path(plot)
     arm = app.config.arm
     kd = np.asarray(app.config.control.stiffness, dtype=float)
     q, x = _held_pose(app, joints, gravity)
@@ -129,6 +157,8 @@ def load_command(app, loads_g: tuple[float, ...], joints, gravity: float, as_jso
         "largest_load_impedance_g": largest_imp,
         "paper_limit_load_g": PAPER_LIMIT_LOAD_G,
     }
+    if plot is not None:
+        out["figure"] = str(_plot_load(arm, q, loads_g, cases, plot))
     if as_json:
         emit_json(out)
         return
@@ -149,6 +179,8 @@ def load_command(app, loads_g: tuple[float, ...], joints, gravity: float, as_jso
     click.echo(f"largest load held within the limits: {largest:g} g without impedance control, "
                f"{largest_imp:g} g with it (at rest); the paper's limit load: "
                f"{PAPER_LIMIT_LOAD_G:g} g")
+    if plot is not None:
+        click.echo(f"figure: {plot}")
     for g, (plain, _) in zip(loads_g, cases):
         for why in _case_summary(plain)["violations"]:
             note(f"{g:g} g: {why}")

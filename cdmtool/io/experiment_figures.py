@@ -1,6 +1,8 @@
-"""Figures of the paper's experiments: Fig. 11, the dynamic stiffness experiment (Section 5.3).
+"""Figures of the paper's experiments: Fig. 10, the load experiment, and Fig. 11, the dynamic
+stiffness experiment (Section 5.3).
 
-(a) the end point's path in the vertical x–z plane for the three trajectories, (b) its height
+Fig. 10 (the paper's are photographs): per load a side view of the arm model, unloaded and
+loaded. Fig. 11: (a) the end point's path in the vertical x–z plane for the three trajectories, (b) its height
 over time, with the move's start and end, (c) error 1 and error 2 over time, the final
 stationary state shaded and its errors stated.
 """
@@ -74,6 +76,61 @@ def plot_stiffness(result, path: str | Path, group: AtomicGroup | None = None) -
     try:
         with atomic_group() if group is None else contextlib.nullcontext(group) as g, \
                 g.open(path, "wb") as f:
+            fig.savefig(f, format=path.suffix.lstrip(".").lower(), dpi=120)
+    finally:
+        plt.close(fig)
+    return path
+
+
+#: the arm's shapes in Fig. 10's panels: key, label, colour, line style
+SHAPES = (
+    ("unloaded", "unloaded", "0.55", "--"),
+    ("loaded", "loaded, no impedance control", "tab:red", "-"),
+    ("impedance", "loaded, impedance control (at rest)", "tab:green", "-"),
+)
+
+
+def draw_load(panels: list[dict]) -> Figure:
+    """Fig. 10 of the model: per load a side view (x–z) of the arm, its joint centres and end
+    point joined, unloaded and under the load without and with impedance control.
+
+    Each panel: ``load_g``, ``holds`` and, per :data:`SHAPES` key, the (n, 3) points of that
+    shape in mm (None where the model found no equilibrium)."""
+    n = max(len(panels), 1)
+    fig, axes = plt.subplots(1, n, figsize=(3.9 * n + 0.6, 4.2), squeeze=False,
+                             constrained_layout=True)
+    shapes = [panel[key] for panel in panels for key, *_ in SHAPES if panel.get(key) is not None]
+    low = min((float(p[:, 2].min()) for p in shapes), default=0.0) - 20.0
+    high = max((float(p[:, 2].max()) for p in shapes), default=0.0) + 20.0
+    left = min((float(p[:, 0].min()) for p in shapes), default=0.0) - 20.0
+    right = max((float(p[:, 0].max()) for p in shapes), default=0.0) + 20.0
+    for ax, panel, letter in zip(axes[0], panels, "abcdefghijklmnopqrstuvwxyz"):
+        for key, label, colour, style in SHAPES:
+            points = panel.get(key)
+            if points is None:
+                continue
+            ax.plot(points[:, 0], points[:, 2], style, color=colour, label=label,
+                    linewidth=1.6, marker="o", markersize=3)
+        verdict = "holds" if panel["holds"] else "does not hold"
+        ax.set_title(f"({letter}) {panel['load_g']:g} g: {verdict}", loc="left", fontsize=10)
+        ax.set_xlabel("x [mm]")
+        ax.set_xlim(left, right)
+        ax.set_ylim(low, high)
+        ax.set_aspect("equal", adjustable="box")  # the arm's true shape
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].set_ylabel("z [mm]")
+    axes[0, 0].legend(fontsize=8, loc="lower left")
+    fig.suptitle("load experiment (Fig. 10) on the arm model: side view of the arm under each "
+                 "load", fontsize=10)
+    return fig
+
+
+def plot_load(panels: list[dict], path: str | Path) -> Path:
+    """Draw :func:`draw_load` into ``path`` (format by suffix)."""
+    path = check_figure_path(path)
+    fig = draw_load(panels)
+    try:
+        with atomic_group() as g, g.open(path, "wb") as f:
             fig.savefig(f, format=path.suffix.lstrip(".").lower(), dpi=120)
     finally:
         plt.close(fig)
