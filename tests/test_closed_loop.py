@@ -10,6 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cdmtool.analysis.tracking import (
+    ACCELERATION,
+    CONSTANT,
+    DECELERATION,
+    REST,
+    band_violations,
+    motion_phases,
+    velocity_error_bands,
+)
 from cdmtool.control.controller import ImpedanceController
 from cdmtool.control.desired import log_tensions, model_tensions
 from cdmtool.control.settings import ControlSettings
@@ -33,29 +42,7 @@ ACCEL_BAND, CONSTANT_BAND = 0.03, 0.01
 #: 1 rpm of rotor speed in mm/s of cable (lead 1 mm, gear 36): the measurement's resolution
 MM_S_PER_RPM = 1.0 / 2160.0
 
-REST, ACCELERATION, CONSTANT, DECELERATION = 0, 1, 2, 3
-
-
-def motion_phases(v_desired: np.ndarray, a_desired: np.ndarray) -> np.ndarray:
-    """Per tick and cable: acceleration (desired acceleration ≠ 0 on the way up), constant
-    (acceleration 0, velocity ≠ 0), deceleration (the rest of the motion), rest."""
-    phase = np.full(v_desired.shape, REST)
-    moving = (v_desired != 0) | (a_desired != 0)
-    phase[moving] = DECELERATION
-    phase[moving & (a_desired == 0)] = CONSTANT
-    speeding_up = (a_desired != 0) & ((a_desired * v_desired > 0) | (v_desired == 0))
-    phase[moving & speeding_up] = ACCELERATION
-    return phase
-
-
-def test_phases_of_a_hand_made_velocity():
-    v = np.array([0, 0.1, 0.5, 1, 1, 0.5, 0.1, 0, -0.2, -0.2, 0])[:, None]
-    a = np.array([0, 1, 1, 0, 0, -1, -1, -1, 0, 0, 0])[:, None]
-    assert motion_phases(v, a)[:, 0].tolist() == [0, 1, 1, 2, 2, 3, 3, 1, 2, 2, 0]
-
-
-def _config(**sim) -> Config:
-    return dataclasses.replace(CONFIG, sim=dataclasses.replace(CONFIG.sim, **sim))
+LIMITS = CONFIG.planner.limits
 
 
 def _move(*displacements: float):
@@ -236,12 +223,13 @@ def test_every_example_move_tracks_within_the_papers_bands(method, request_, sta
     simulate_run(profile, CONFIG, impedance=False, from_joints=start, log_path=base, seed=7)
     run = simulate_run(profile, CONFIG, impedance=True, from_joints=start,
                        desired_tension=base, seed=1)
-    phase = motion_phases(run.v_desired, run.a_desired)
+    phase = motion_phases(run.v_desired, run.a_desired, LIMITS)
     error = np.abs(run.v - run.v_desired)
     assert error[phase == ACCELERATION].max() <= ACCEL_BAND
     assert error[phase == DECELERATION].max() <= ACCEL_BAND
     if (phase == CONSTANT).any():
         assert error[phase == CONSTANT].max() <= CONSTANT_BAND
+    assert band_violations(velocity_error_bands(run.time, run.v_desired, run.v, phase)) == []
     # the measurement is integer rpm: every measured velocity is a multiple of 1/2160 mm/s
     np.testing.assert_allclose(run.v / MM_S_PER_RPM, np.rint(run.v / MM_S_PER_RPM), atol=1e-6)
 
@@ -325,6 +313,6 @@ def test_with_the_static_maps_f_d_the_unloaded_arm_compensates_during_a_move():
     profile = profile_by_method("convolution", MoveRequest(demo.displacements,
                                                            CONFIG.planner.limits))
     run = simulate_run(profile, CONFIG, from_joints=demo.from_joints, desired_tension="model")
-    moving = motion_phases(run.v_desired, run.a_desired) != REST
+    moving = motion_phases(run.v_desired, run.a_desired, LIMITS) != REST
     assert np.abs(run.v - run.v_desired)[moving].max() > ACCEL_BAND
     assert np.abs(run.tension_error).max() > 1.0   # N, during the move
