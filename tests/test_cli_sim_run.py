@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from hypothesis import given, settings, strategies as st
 
 from cdmtool.cli import sim_run
 from cdmtool.cli.main import cli
@@ -339,3 +340,29 @@ def test_sigterm_ends_a_real_run_as_ctrl_c_does(tmp_path):
     assert err.splitlines()[-1] == "error: interrupted"
     info = json.loads(run("log", "info", log, "--json").stdout)
     assert info["complete"] and info["events"][-1]["kind"] == "stop"
+
+
+@settings(max_examples=40)
+@given(st.integers(1, 3000), st.integers(4, 400), st.integers(1, 3), st.integers(0, 2**32 - 1))
+def test_the_figure_envelope_keeps_every_extreme_of_every_span(n, max_points, k, seed):
+    """Long runs are drawn thinned (bench/bench_loop_figure.py measures the gain): each
+    span's min and max are kept, so an excursion out of a band is still drawn."""
+    from cdmtool.io.loop_figures import envelope
+
+    time_s = np.arange(n) / 1000.0
+    values = np.random.default_rng(seed).normal(size=(n, k))
+    t, drawn = envelope(time_s, values, max_points)
+    if n <= max_points:
+        assert t is time_s and drawn is values
+        return
+    assert drawn.shape == (t.size, k) and t.size <= max_points + 2
+    assert np.all(np.diff(t) >= 0) and t[0] == time_s[0] and t[-1] == time_s[-1]
+    assert np.array_equal(drawn[0], values[0]) and np.array_equal(drawn[-1], values[-1])
+    assert np.array_equal(drawn.max(axis=0), values.max(axis=0))
+    assert np.array_equal(drawn.min(axis=0), values.min(axis=0))
+    spans = np.linspace(0, n, max_points // 2 + 1).astype(int)
+    middle = drawn[1:-1]
+    for i in (0, len(spans) // 2, len(spans) - 2):
+        block = values[spans[i]:spans[i + 1]]
+        assert np.array_equal(middle[2 * i], block.min(axis=0))
+        assert np.array_equal(middle[2 * i + 1], block.max(axis=0))

@@ -20,6 +20,33 @@ from cdmtool.io.files import AtomicGroup, atomic_group
 CABLES_PER_MODULE = 3
 
 
+#: a line with more samples than this is drawn as the min and max of each of this many / 2
+#: spans (every extreme kept, so an excursion out of a band stays visible)
+MAX_POINTS = 4000
+
+
+def envelope(time: np.ndarray, values: np.ndarray, max_points: int | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """``time``, ``values`` (n,) or (n, k) thinned for drawing: past ``max_points`` samples
+    (default :data:`MAX_POINTS`), each of max_points/2 equal spans gives its min then its max
+    at its middle time; the first and last samples are kept."""
+    max_points = MAX_POINTS if max_points is None else max_points
+    n = time.shape[0]
+    if n <= max_points:
+        return time, values
+    spans = max_points // 2
+    edges = np.linspace(0, n, spans + 1).astype(int)
+    v = values.reshape(n, -1)
+    lo = np.minimum.reduceat(v, edges[:-1], axis=0)
+    hi = np.maximum.reduceat(v, edges[:-1], axis=0)
+    t = np.repeat(0.5 * (time[edges[:-1]] + time[edges[1:] - 1]), 2)
+    both = np.empty((2 * spans, v.shape[1]))
+    both[0::2], both[1::2] = lo, hi
+    t = np.concatenate([time[:1], t, time[-1:]])
+    both = np.vstack([v[:1], both, v[-1:]])
+    return t, both.reshape((t.size,) + values.shape[1:])
+
+
 def phase_band(phases: np.ndarray) -> np.ndarray:
     """The paper's band (mm/s) at each tick of a module (phases (n, cables)): the tighter
     band of constant velocity while any of its cables cruises, else ±0.03 mm/s while any
@@ -45,8 +72,9 @@ def draw_tracking(time: np.ndarray, v: np.ndarray, v_desired: np.ndarray, phases
     a = np.diff(v, axis=0, prepend=v[:1]) / period
     for key, values, label in (("v", v, "velocity [mm/s]"), ("a", a, "acceleration [mm/s²]")):
         ax = axes[key]
+        t_drawn, drawn = envelope(time, values)
         for c in range(n_cables):
-            ax.plot(time, values[:, c], label=f"cable {c + 1:02d}", **cable_style(c + 1))
+            ax.plot(t_drawn, drawn[:, c], label=f"cable {c + 1:02d}", **cable_style(c + 1))
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
     axes["v"].set_title("actual velocity of the cables", loc="left", fontsize=10)
@@ -56,11 +84,15 @@ def draw_tracking(time: np.ndarray, v: np.ndarray, v_desired: np.ndarray, phases
     for m in range(n_modules):
         ax = axes[f"m{m}"]
         cables = range(m * CABLES_PER_MODULE, min((m + 1) * CABLES_PER_MODULE, n_cables))
+        t_drawn, drawn = envelope(time, error[:, cables.start:cables.stop])
         for c in cables:
-            ax.plot(time, error[:, c], label=f"cable {c + 1:02d}", **cable_style(c + 1))
+            ax.plot(t_drawn, drawn[:, c - cables.start], label=f"cable {c + 1:02d}",
+                    **cable_style(c + 1))
         band = phase_band(phases[:, cables.start:cables.stop])
-        for sign in (1, -1):
-            ax.plot(time, sign * band, drawstyle="steps-post", **LIMIT_STYLE,
+        same = np.isclose(band[1:], band[:-1]) | (np.isnan(band[1:]) & np.isnan(band[:-1]))
+        steps = np.concatenate([[0], np.flatnonzero(~same) + 1, [n - 1]]) if n else []
+        for sign in (1, -1):  # a step line through the changes only
+            ax.plot(time[steps], sign * band[steps], drawstyle="steps-post", **LIMIT_STYLE,
                     label="paper's band" if sign > 0 else None)
         peak = float(np.abs(error[:, cables.start:cables.stop]).max()) if n else 0.0
         ax.set_title(f"module {m + 1}: velocity error [mm/s]", loc="left", fontsize=10)
