@@ -316,3 +316,12 @@ def test_with_the_static_maps_f_d_the_unloaded_arm_compensates_during_a_move():
     moving = motion_phases(run.v_desired, run.a_desired, LIMITS) != REST
     assert np.abs(run.v - run.v_desired)[moving].max() > ACCEL_BAND
     assert np.abs(run.tension_error).max() > 1.0   # N, during the move
+
+
+def test_a_profile_path_that_cannot_be_read_is_a_file_error_not_a_traceback(tmp_path):
+    from cdmtool.errors import FileError
+
+    with pytest.raises(FileError, match="cannot read profile"):
+        simulate_run(_move(1.0), CONFIG, log_path=tmp_path / "r.mcap",
+                     profile_path=tmp_path / "gone.csv")
+    assert not (tmp_path / "r.mcap").exists()   # refused before the log was opened

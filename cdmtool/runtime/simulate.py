@@ -28,7 +28,7 @@ import numpy as np
 import cdmtool
 from cdmtool.control.controller import ImpedanceController
 from cdmtool.control.desired import constant_tensions, log_tensions, model_tensions
-from cdmtool.errors import ConfigError, InputError
+from cdmtool.errors import ConfigError, FileError, InputError
 from cdmtool.io.config import Config, build, to_toml
 from cdmtool.model.parameters import N_CABLES
 from cdmtool.model.poses import holding_slider_positions
@@ -128,8 +128,12 @@ def _read_desired_log(path: Path, config: Config):
     if logged != config.arm:
         raise InputError(f"desired-tension log {path} is of another arm (its [arm] differs "
                          "from the config's)")
-    load = float(log.metadata.get("load_g", "nan"))
-    if not load == 0.0:
+    try:
+        load = float(log.metadata["load_g"])
+    except (KeyError, ValueError):
+        raise InputError(f"desired-tension log {path} does not say its load (no load_g in its "
+                         "metadata): F_d must be the tensions of an unloaded run") from None
+    if load != 0.0:
         raise InputError(f"desired-tension log {path} is of a loaded run ({load:g} g): F_d "
                          "must be the unloaded tensions")
     time = log.ticks["time_s"].to_numpy()
@@ -206,11 +210,18 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
     if log_path is not None:
         from cdmtool.runlog.writer import RunLogWriter
 
-        profile_bytes = Path(profile_path).read_bytes() if profile_path else _profile_csv(profile)
+        try:
+            profile_bytes = Path(profile_path).read_bytes() if profile_path else \
+                _profile_csv(profile)
+        except OSError as e:
+            raise FileError(f"cannot read profile {profile_path} to attach it to the run log: "
+                            f"{e.strerror or e}") from None
         metadata["profile_sha256"] = hashlib.sha256(profile_bytes).hexdigest()
         name = Path(profile_path).name if profile_path else "profile.csv"
+        media = "application/vnd.apache.parquet" if name.lower().endswith(".parquet") else \
+            "text/csv"
         writer = RunLogWriter(log_path, N_CABLES, metadata=metadata, attachments=(
-            (name, "text/csv", profile_bytes),
+            (name, media, profile_bytes),
             ("config.toml", "application/toml", metadata["config"].encode())))
         writer.open()
 
