@@ -113,7 +113,8 @@ def test_sim_load_json_reports_every_load_and_the_largest_beside_the_papers():
     assert [c["holds"] for c in out["loads"]] == [True, True, False, False]
     assert out["loads"][2]["slack_cables"] == [2, 4]
     assert out["paper_limit_load_g"] == 500
-    assert 200 < out["largest_load_g"] < 300 < 500 < out["largest_load_impedance_g"]
+    assert 200 < out["largest_load_g"] < 300
+    assert out["largest_load_impedance_g"] > out["paper_limit_load_g"]
 
 
 def test_sim_load_prints_the_table_and_the_limit_load():

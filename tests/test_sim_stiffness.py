@@ -43,6 +43,7 @@ def test_the_defaults_reproduce_the_papers_errors_within_15_percent(experiment):
     rows = _figures(stdout)
     error_1, k1, k1_paper = rows["error 1"][:3]
     error_2, k2, k2_paper = rows["error 2"][:3]
+    assert k2 == pytest.approx(981.0 / error_2, rel=2e-3)
     assert error_1 == pytest.approx(16.81, rel=0.15)
     assert error_2 == pytest.approx(1.96, rel=0.15)
     # Eq. 38 with F = m·g = 0.981 N, and with the paper's F = 1 N

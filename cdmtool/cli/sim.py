@@ -268,7 +268,7 @@ def statics(app: App, joints, sliders, load_g: float, gravity: float, as_json: b
         click.echo(f"warning: {warning}", err=True)
 
 
-from cdmtool.cli.sim_experiments import load_command, stiffness_command  # noqa: E402
+from cdmtool.cli.sim_experiments import load_command, stiffness_command
 
 sim_group.add_command(load_command)
 sim_group.add_command(stiffness_command)

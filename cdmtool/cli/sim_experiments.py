@@ -193,8 +193,8 @@ PAPER_STIFFNESS_N_M = (59.49, 510.20)
 STIFFNESS_FILES = ("1-unloaded.mcap", "2-loaded.mcap", "3-impedance.mcap", "fig11.png")
 
 
-def _stiffness_folder(output_dir: str | None) -> tuple:
-    """The folder (default logs/YYYYMMDD-HHMMSS-stiffness) and its four targets, checked
+def _stiffness_targets(output_dir: str | None) -> tuple[Path, ...]:
+    """The four files to write in the folder (default logs/YYYYMMDD-HHMMSS-stiffness), checked
     before any run: none may exist (a run log is never overwritten)."""
     import time as clock
 
@@ -213,7 +213,7 @@ def _stiffness_folder(output_dir: str | None) -> tuple:
         if target.exists() or target.is_symlink():
             raise FileError(f"{target} exists: the experiment never overwrites a run log or its "
                             "figure (give another -o/--output-dir)")
-    return folder, targets
+    return targets
 
 
 def _stiffness_summary(result, logs, figure) -> dict[str, Any]:
@@ -285,7 +285,7 @@ def stiffness_command(app, load_g: float, move, output_dir: str | None, seed: in
     check_number("--gravity", gravity, "m/s²", minimum=0.0, exclusive=True)
     check_integer("--seed", seed, minimum=0)
     bend = None if move is None else check_joints(radians(move), app.config.arm)
-    folder, targets = _stiffness_folder(output_dir)
+    targets = _stiffness_targets(output_dir)
     progress, close = _progress_bar()
     with atomic_group() as group:
         logs = [Path(group.temporary(t)) for t in targets[:3]]

@@ -15,11 +15,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+import matplotlib.pyplot as plt
+from matplotlib.figure import Figure
 
-from cdmtool.io.figures import check_figure_path  # noqa: E402
-from cdmtool.io.files import AtomicGroup, atomic_group  # noqa: E402
+from cdmtool.io.figures import check_figure_path
+from cdmtool.io.files import AtomicGroup, atomic_group
 
 #: the three trajectories of Fig. 11: label and colour
 TRAJECTORIES = (

@@ -51,7 +51,7 @@ def bend_and_return(config: Config, bend: object, hold_s: float = HOLD_S) -> Pro
     move = pose_move(arm, to_joints=q, from_joints=np.zeros_like(q))
     up = profile_by_method("convolution", move_request(config, move.displacements, {}))
     back = profile_by_method("convolution", move_request(config, -move.displacements, {}))
-    n_hold = int(round(hold * up.rate_hz))
+    n_hold = round(hold * up.rate_hz)
     top = up.position[-1]
 
     def joined(name: str, offset: np.ndarray) -> np.ndarray:
@@ -105,7 +105,7 @@ def run_stiffness_experiment(config: Config, load_g: float = 100.0, bend: object
     profile = bend_and_return(config, q, hold_s)
     straight = np.zeros(q.shape)
     paths = log_paths or (None, None, None)
-    total = 3 * (profile.n_samples + 2 * int(round(settle_s * profile.rate_hz)))
+    total = 3 * (profile.n_samples + 2 * round(settle_s * profile.rate_hz))
 
     def counted(offset: int):
         if progress is None:
