@@ -206,6 +206,11 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
         "move_start_s": repr(move_start * period), "move_end_s": repr(move_end * period),
         "simulated": "true",
     }
+    # everything the run needs is allocated before the log is opened: from then on every
+    # path ends in _stop, which closes it
+    loop = ClosedLoop(controller, arm, n)
+    end_point = np.zeros((n, 3))
+    events: list[tuple[float, str, str]] = []
     writer = None
     if log_path is not None:
         from cdmtool.runlog.writer import RunLogWriter
@@ -224,18 +229,13 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
             (name, media, profile_bytes),
             ("config.toml", "application/toml", metadata["config"].encode())))
         writer.open()
-
-    loop = ClosedLoop(controller, arm, n, writer)
-    end_point = np.zeros((n, 3))
-    events: list[tuple[float, str, str]] = []
+        loop.writer = writer
 
     def event(t: float, kind: str, reason: str) -> None:
         events.append((t, kind, reason))
         if writer is not None:
             writer.event(t, kind, reason)
 
-    event(0.0, "start", f"simulated run: {n} ticks at {CONTROL_RATE_HZ:g} Hz, load {load_g:g} g, "
-                        f"impedance {'on' if settings.impedance else 'off'}, F_d from {source}")
     max_current = min(settings.max_current, arm.motor.max_current)
     saturated = np.zeros(N_CABLES, dtype=np.int64)
     warned = np.zeros(N_CABLES, dtype=bool)
@@ -244,6 +244,9 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
     stop_reason = "done"
     k = 0
     try:
+        event(0.0, "start", f"simulated run: {n} ticks at {CONTROL_RATE_HZ:g} Hz, load "
+                            f"{load_g:g} g, impedance {'on' if settings.impedance else 'off'}, "
+                            f"F_d from {source}")
         readings = plant.measure()
         loop.start(readings.rotor_angle, readings.rotor_rpm, 0.0, x0)
         for k in range(n):
