@@ -366,3 +366,18 @@ def test_the_figure_envelope_keeps_every_extreme_of_every_span(n, max_points, k,
         block = values[spans[i]:spans[i + 1]]
         assert np.array_equal(middle[2 * i], block.min(axis=0))
         assert np.array_equal(middle[2 * i + 1], block.max(axis=0))
+
+
+def test_a_profile_beyond_the_slider_travel_is_refused_before_the_run(tmp_path):
+    """A file can hold what `plan move` refuses: 26 mm on cable 01 from the straight arm
+    leaves the ±25 mm travel (the run would stop on it as a fault, after seconds)."""
+    from cdmtool.io.profiles import write_profile
+    from cdmtool.planning.convolution import convolution_profile
+    from cdmtool.planning.limits import MoveLimits
+
+    path = tmp_path / "far.csv"
+    write_profile(convolution_profile([26.0], MoveLimits()), path, {})
+    r = run("sim", "run", path, "-o", tmp_path / "r.mcap")
+    assert r.exit_code == 3, r.output
+    assert f"{path}: desired slider position of cable 01" in r.stderr
+    assert "±25 mm" in r.stderr and not (tmp_path / "r.mcap").exists()

@@ -150,6 +150,19 @@ def _profile_move(app, profile_path: Path, from_joints):
     return profile, start, goal
 
 
+def _check_travel(app, profile, start, gravity: float, shown: Path) -> None:
+    """Every desired slider position of a profile file, from where the run starts (the sliders
+    that hold the start pose, or 0), within ±arm.slider_travel: refused before the run (the
+    run would stop on it as a fault)."""
+    from cdmtool.model.parameters import check_slider_travel
+    from cdmtool.model.poses import holding_slider_positions
+
+    arm = app.config.arm
+    x0 = np.zeros(profile.n_cables) if start is None else \
+        holding_slider_positions(arm, start, gravity=gravity)[:profile.n_cables]
+    check_slider_travel(x0 + profile.position, arm, f"{shown}: desired slider position")
+
+
 def _pose_profile(app, to_joints, to_point, from_joints, gravity: float):
     """The move between poses, planned in-process as `plan move` plans it (convolution, the
     config's limits and sync, at the control rate); its start and target poses (rad)."""
@@ -336,6 +349,7 @@ def run_command(app, profile_path: Path | None, to_joints, to_point, from_joints
     log_path, plot_path = _check_outputs(log, plot, desired)
     if profile_path is not None:
         profile, start, goal = _profile_move(app, profile_path, from_joints)
+        _check_travel(app, profile, start, gravity, profile_path)
     else:
         profile, start, goal = _pose_profile(app, to_joints, to_point, from_joints, gravity)
     run = _simulate(app, profile, profile_path, start, load_g, gravity, impedance, desired,
