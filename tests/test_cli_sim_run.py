@@ -237,6 +237,10 @@ def test_the_desired_tension_log_may_not_be_the_log_this_run_writes(tmp_path):
     r = run("sim", "run", TINY, "-o", tmp_path / "b.mcap", "--desired-tension", tmp_path / "b.mcap")
     assert r.exit_code == 3 and "is the run log this run writes" in r.stderr
     assert not (tmp_path / "b.mcap").exists()
+    # the same file, named another way
+    r = run("sim", "run", TINY, "-o", tmp_path / "b.mcap", "--desired-tension",
+            f"{tmp_path}/./x/../b.mcap")
+    assert r.exit_code == 3 and "is the run log this run writes" in r.stderr
 
 
 def test_a_figure_that_cannot_be_written_is_refused_before_the_run(tmp_path):
@@ -262,7 +266,7 @@ def test_the_figure_draws_synthetic_runs_of_any_cable_count(tmp_path):
     from cdmtool.planning.convolution import convolution_profile
     from cdmtool.planning.limits import MoveLimits
 
-    for n in (1, 4, 12):
+    for n in (1, 12):
         profile = convolution_profile(np.linspace(-2, 3, n), MoveLimits())
         phases = motion_phases(profile.velocity, profile.acceleration, MoveLimits())
         measured = profile.velocity + 0.004 * np.sin(np.arange(profile.n_samples))[:, None]

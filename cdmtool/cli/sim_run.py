@@ -72,8 +72,7 @@ def default_log_path(now: float | None = None, folder: Path = LOG_FOLDER) -> Pat
     return path
 
 
-def _check_targets(ctx: click.Context, profile_path: Path | None, to_joints, to_point,
-                   from_joints) -> None:
+def _check_targets(profile_path: Path | None, to_joints, to_point) -> None:
     """One move: a PROFILE file, --to-joints or --to-point."""
     from cdmtool.errors import InputError
 
@@ -106,7 +105,7 @@ def _check_outputs(log: str | None, plot: str | None, desired) -> tuple[Path, Pa
         from cdmtool.io.figures import check_figure_path
 
         plot_path = check_figure_path(plot)  # never a .mcap: it cannot be the log
-    if isinstance(desired, Path) and desired == log_path:
+    if isinstance(desired, Path) and desired.resolve() == log_path.resolve():
         raise InputError(f"--desired-tension {desired} is the run log this run writes")
     return log_path, plot_path
 
@@ -335,8 +334,7 @@ def run_command(app, profile_path: Path | None, to_joints, to_point, from_joints
     from cdmtool.cli.common import named_as_options
     from cdmtool.params import check_nonnegative
 
-    ctx = click.get_current_context()
-    _check_targets(ctx, profile_path, to_joints, to_point, from_joints)
+    _check_targets(profile_path, to_joints, to_point)
     with named_as_options(OPTION_NAMES):
         check_nonnegative("load", load_g, "g")
         check_nonnegative("gravity", gravity, "m/s²")
