@@ -385,3 +385,4 @@ def test_a_profile_beyond_the_slider_travel_is_refused_before_the_run(tmp_path):
     assert r.exit_code == 3, r.output
     assert f"{path}: desired slider position of cable 01" in r.stderr
     assert "±25 mm" in r.stderr and not (tmp_path / "r.mcap").exists()
+

@@ -45,9 +45,9 @@ velocities = st.lists(st.floats(-8.0, 8.0, allow_nan=False), min_size=1, max_siz
     lambda vs: [v + [0.0] * (max(map(len, vs)) - len(v)) for v in vs]), st.booleans())
 def test_what_the_writer_writes_reads_back_exactly(tmp_path_factory, columns, parquet):
     """Any profile at rest at both ends, up to 12 cables, CSV or Parquet: the same doubles."""
-    v = np.vstack([np.zeros(len(columns)), np.array(columns).T, np.zeros(len(columns))])
+    rest = np.zeros((1, len(columns)))
+    v = np.vstack([rest, np.array(columns).T, rest, rest, rest])  # at rest at both ends
     position, acceleration, jerk = derive(v, 1e-3)
-    acceleration[-1] = jerk[-1] = 0.0  # rest at the end (the planners' last sample)
     profile = Profile("convolution", 1e-3, position, v, acceleration, jerk, position[-1],
                       ("short",) * v.shape[1], sample_rate_hz=1000.0)
     path = tmp_path_factory.mktemp("p") / ("p.parquet" if parquet else "p.csv")
@@ -105,6 +105,31 @@ def test_a_column_given_twice_is_refused_not_read_as_its_last_copy(tmp_path):
     (tmp_path / "p.csv").write_text("\n".join(rows) + "\n")
     with pytest.raises(InputError, match="column cable01_velocity_mm_s appears more than once"):
         read_profile(tmp_path / "p.csv", ARM)
+
+
+def test_an_acceleration_that_is_not_the_velocitys_is_refused(tmp_path):
+    """The controller feeds the acceleration forward: a file whose acceleration column is
+    zero ran with no feed-forward, and every sample in motion was a 'constant' phase."""
+    lines = (PROFILES / "small.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    zeroed = [i for i, name in enumerate(header) if name.endswith("_acceleration_mm_s2")]
+    rows = [",".join("0" if i in zeroed else x for i, x in enumerate(line.split(",")))
+            for line in lines[1:]]
+    (tmp_path / "p.csv").write_text("\n".join([lines[0], *rows]) + "\n")
+    with pytest.raises(InputError, match=r"cable01_acceleration_mm_s2 at row 2 is not the "
+                                         r"velocity's difference \(got 0 mm/s², expected"):
+        read_profile(tmp_path / "p.csv", ARM)
+
+
+def test_an_acceleration_rounded_to_nine_digits_is_the_velocitys(tmp_path):
+    profile, _ = read_profile(PROFILES / "small.csv", ARM)
+    lines = (PROFILES / "small.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    rows = [",".join(f"{float(x):.9g}" if "acceleration" in header[i] else x
+                     for i, x in enumerate(line.split(","))) for line in lines[1:]]
+    (tmp_path / "p.csv").write_text("\n".join([lines[0], *rows]) + "\n")
+    rounded, _ = read_profile(tmp_path / "p.csv", ARM)
+    np.testing.assert_allclose(rounded.acceleration, profile.acceleration, rtol=1e-8)
 
 
 def test_a_single_row_is_not_a_profile(tmp_path):

@@ -392,10 +392,7 @@ def _report(app, run, goal, gravity: float, load_g: float, impedance: bool,
     from cdmtool.analysis.tracking import motion_phases, velocity_error_bands
 
     limits = app.config.planner.limits
-    a_desired = getattr(run, "a_desired", None)
-    if a_desired is None:
-        a_desired = np.diff(run.v_desired, axis=0, prepend=run.v_desired[:1]) * CONTROL_RATE_HZ
-    phases = motion_phases(run.v_desired, a_desired, limits)
+    phases = motion_phases(run.v_desired, run.a_desired, limits)
     bands = velocity_error_bands(run.time, run.v_desired, run.v, phases)
     summary = run_summary(run, bands, _target_end_point(app, run, goal, gravity), load_g,
                           impedance)

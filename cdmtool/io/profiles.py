@@ -283,6 +283,9 @@ def _read_sidecar(path: Path) -> dict[str, Any]:
 TIME_TOLERANCE = 1e-6
 #: how far at rest a profile must start and end: mm/s, mm/s², mm/s³
 REST_TOLERANCE = 1e-9
+#: how far the acceleration may be from the velocity's difference, relative to its peak (the
+#: controller feeds it forward: it must be the profile's)
+ACCELERATION_TOLERANCE = 1e-6
 
 
 def read_profile(path: str | Path, arm: Any, rate_hz: float = 1000.0
@@ -295,7 +298,9 @@ def read_profile(path: str | Path, arm: Any, rate_hz: float = 1000.0
     is not finite, times that do not start at 0 or are not spaced 1/``rate_hz`` (a file
     sampled at another rate says its rate), a speed above the motor's
     (:func:`motor_speed_limit`), a position that is not the running sum of the velocity
-    X(n) = T·Σ_{k≤n} v(k) (Eq. 19) to within one encoder count, a start or an end not at rest.
+    X(n) = T·Σ_{k≤n} v(k) (Eq. 19) to within one encoder count, an acceleration that is not
+    the velocity's difference (v(n) − v(n−1))/T to 1e-6 of its peak (the controller feeds it
+    forward), a start or an end not at rest. The jerk column is read, not used.
     A missing or unreadable file is a :class:`FileError`.
     """
     path = Path(path)
@@ -352,6 +357,13 @@ def read_profile(path: str | Path, arm: Any, rate_hz: float = 1000.0
         raise InputError(f"{shown}: {column(c + 1, 'position')} at row {i + 1} is not the "
                          f"running sum of the velocity (off by {drift[i, c]:.3g} mm; "
                          f"X(n) = T·Σ v(k), Eq. 19)")
+    derived = np.diff(velocity, axis=0, prepend=0.0) / period
+    off = np.abs(acceleration - derived) > ACCELERATION_TOLERANCE * max(1.0, np.abs(derived).max())
+    if off.any():
+        i, c = (int(k) for k in np.argwhere(off)[0])
+        raise InputError(f"{shown}: {column(c + 1, 'acceleration')} at row {i + 1} is not the "
+                         f"velocity's difference (got {acceleration[i, c]:g} mm/s², expected "
+                         f"{derived[i, c]:g}: a(n) = (v(n) − v(n−1))/T)")
     sidecar = _read_sidecar(path)
     cases = tuple(str(c.get("case", "file")) for c in sidecar.get("cables", ())
                   if isinstance(c, dict))
