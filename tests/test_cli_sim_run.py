@@ -386,3 +386,22 @@ def test_a_profile_beyond_the_slider_travel_is_refused_before_the_run(tmp_path):
     assert f"{path}: desired slider position of cable 01" in r.stderr
     assert "±25 mm" in r.stderr and not (tmp_path / "r.mcap").exists()
 
+
+
+def test_no_end_point_error_is_made_up_where_the_target_has_no_equilibrium(tmp_path,
+                                                                           monkeypatch):
+    import dataclasses
+
+    from cdmtool.model import statics
+
+    real = statics.static_equilibrium
+
+    def unsolved(*args, **kw):
+        return dataclasses.replace(real(*args, **kw), converged=False)
+
+    monkeypatch.setattr(statics, "static_equilibrium", unsolved)
+    out = run_json(TINY, "-o", tmp_path / "a.mcap")
+    assert out["end_point_error_mm"] is None and out["target_end_point_mm"] is None
+    r = run("sim", "run", TINY, "-o", tmp_path / "b.mcap")
+    assert r.exit_code == 0 and "no end-point error: the unloaded arm has no equilibrium" \
+        in r.stdout

@@ -201,32 +201,33 @@ def _progress_bar():
     return progress, close
 
 
-def _target_end_point(app, run, goal: np.ndarray | None, gravity: float) -> np.ndarray:
+def _target_end_point(app, run, goal: np.ndarray | None, gravity: float
+                      ) -> np.ndarray | None:
     """Where the end point should be after the move: the unloaded arm's equilibrium at the
     final desired slider positions, found from ``goal`` (rad: the move's target pose where it
-    is known, else straight)."""
+    is known, else straight); None if there is none (no error is then reported)."""
     from cdmtool.model.statics import static_equilibrium
 
     q0 = np.zeros(8) if goal is None else goal
-    return static_equilibrium(app.config.arm, run.x_desired[-1], 0.0, gravity, q_start=q0,
-                              strict=False).end_point
+    result = static_equilibrium(app.config.arm, run.x_desired[-1], 0.0, gravity, q_start=q0,
+                                strict=False)
+    return result.end_point if result.converged else None
 
 
-def run_summary(run, bands: dict[str, Any], target: np.ndarray, load_g: float,
+def run_summary(run, bands: dict[str, Any], target: np.ndarray | None, load_g: float,
                 impedance: bool) -> dict[str, Any]:
     """The `--json` object (README, `cdmtool sim run`)."""
     peak_t = np.abs(run.tension).max(axis=0)
     peak_i = np.abs(run.current).max(axis=0)
-    cables = [{**{k: v for k, v in c.items()},
-               "peak_tension_n": float(peak_t[i]), "peak_current_a": float(peak_i[i])}
+    cables = [{**c, "peak_tension_n": float(peak_t[i]), "peak_current_a": float(peak_i[i])}
               for i, c in enumerate(bands["cables"])]
     end = run.end_point[-1]
     return {
         "cables": cables,
         "modules": bands["modules"],
-        "end_point_error_mm": float(np.linalg.norm(end - target)),
+        "end_point_error_mm": None if target is None else float(np.linalg.norm(end - target)),
         "end_point_mm": end.tolist(),
-        "target_end_point_mm": target.tolist(),
+        "target_end_point_mm": None if target is None else target.tolist(),
         "peak_tension_n": float(peak_t.max()),
         "peak_current_a": float(peak_i.max()),
         "log": None if run.log_path is None else str(run.log_path),
@@ -234,7 +235,7 @@ def run_summary(run, bands: dict[str, Any], target: np.ndarray, load_g: float,
         "impedance": impedance,
         "load_g": load_g,
         "duration_s": float(run.time[-1]) if len(run.time) else 0.0,
-        "stop_reason": getattr(run, "stop_reason", "done"),
+        "stop_reason": run.stop_reason,
         "events": [{"time_s": t, "kind": k, "reason": r} for t, k, r in run.events
                    if k in ("fault", "warning", "tare")],
     }
@@ -264,9 +265,13 @@ def print_run(summary: dict[str, Any]) -> None:
                             [("module", "module", "d"), *BAND_COLUMNS]))
     click.echo("")
     end, target = summary["end_point_mm"], summary["target_end_point_mm"]
-    click.echo(f"end-point error {summary['end_point_error_mm']:.3f} mm (end "
-               + "(" + ", ".join(f"{x:.3f}" for x in end) + ") mm, target ("
-               + ", ".join(f"{x:.3f}" for x in target) + ") mm)")
+    point = "(" + ", ".join(f"{x:.3f}" for x in end) + ") mm"
+    if target is None:
+        click.echo(f"end point {point}; no end-point error: the unloaded arm has no "
+                   "equilibrium on the final desired sliders")
+    else:
+        click.echo(f"end-point error {summary['end_point_error_mm']:.3f} mm (end {point}, "
+                   "target (" + ", ".join(f"{x:.3f}" for x in target) + ") mm)")
     click.echo(f"peak tension {summary['peak_tension_n']:.2f} N, peak current "
                f"{summary['peak_current_a']:.3f} A; load {summary['load_g']:g} g, impedance "
                f"{'on' if summary['impedance'] else 'off'}, F_d from "
