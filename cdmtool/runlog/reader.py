@@ -9,7 +9,7 @@ cleanly. Per-cable fields of ``/cdmtool/tick`` become one column per cable,
 from __future__ import annotations
 
 import dataclasses
-import json
+import orjson
 from pathlib import Path
 from typing import Any
 
@@ -106,7 +106,7 @@ def read_run_log(path: str | Path) -> RunLog:
                     topic = channels.get(record.channel_id, "?")
                     counts[topic] = counts.get(topic, 0) + 1
                     if topic in (TICK_TOPIC, END_POINT_TOPIC, EVENTS_TOPIC):
-                        by_topic.setdefault(topic, []).append(json.loads(record.data))
+                        by_topic.setdefault(topic, []).append(orjson.loads(record.data))
                 elif isinstance(record, Metadata) and record.name == METADATA_NAME:
                     metadata = dict(record.metadata)
                 elif isinstance(record, Attachment):

@@ -10,7 +10,7 @@ was cut). The file is written in place, not through a temporary file, for that r
 
 from __future__ import annotations
 
-import json
+import orjson
 import queue
 import threading
 import time
@@ -215,11 +215,11 @@ class RunLogWriter:
                 message = dict(zip(_SCALAR_FIELDS, scalars[row]))
                 message.update(zip(_CABLE_FIELDS, cables[row]))
                 t = self._log_time(scalars[row][0])
-                self._mcap.add_message(channel, t, json.dumps(message).encode(), t,
+                self._mcap.add_message(channel, t, orjson.dumps(message), t,
                                        self.ticks_written)
                 self.ticks_written += 1
             self._free.put(item)
             return
         topic, time_s, message = item
         t = self._log_time(time_s)
-        self._mcap.add_message(self._channels[topic], t, json.dumps(message).encode(), t)
+        self._mcap.add_message(self._channels[topic], t, orjson.dumps(message), t)
