@@ -62,6 +62,8 @@ bench: $(VENV)/.installed $(VENV)/.kernels
 	$(PY) bench/bench_long_boxes.py
 	$(PY) bench/bench_model.py
 	$(PY) bench/bench_control.py
+	$(PY) bench/bench_sim.py
+	$(PY) bench/bench_loop_figure.py
 	$(PY) bench/bench_startup.py
 
 # profile writing beside pandas, and a 10,000-move batch (~4 min, 5 GB in a temporary folder)
