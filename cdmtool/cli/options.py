@@ -153,3 +153,18 @@ def json_option(f: Callable) -> Callable:
     return click.option("--json", "as_json", is_flag=True,
                         help="Print one JSON object on stdout instead of a table "
                              "(fields in the README).")(f)
+
+
+def one_target(candidates: tuple[tuple[str, object], ...], missing: str) -> str:
+    """The name of the one candidate (name, value) given — a move's -d, --to-joints,
+    --to-point or PROFILE — else :class:`InputError`: ``missing`` when none is, or naming
+    those given together."""
+    from cdmtool.errors import InputError
+
+    given = [name for name, value in candidates if value]
+    if len(given) > 1:
+        names = ", ".join(name for name, _ in candidates)
+        raise InputError(f"give one of {names} (got {' and '.join(given)})")
+    if not given:
+        raise InputError(missing)
+    return given[0]

@@ -30,6 +30,7 @@ from cdmtool.cli.options import (
     json_option,
     limit_options,
     map_option,
+    one_target,
     radians,
 )
 from cdmtool.planning.methods import METHODS
@@ -162,17 +163,12 @@ def _check_move_options(ctx: click.Context, cables: list[float], to_joints, to_p
                         mapping: str, method: str, compare: tuple[str, ...]) -> None:
     """One target (-d, --to-joints or --to-point), and no option given that does not apply to
     the move (the rules of a job file's move: cdmtool.io.jobs.check_applicable)."""
-    from cdmtool.errors import InputError
     from cdmtool.io.jobs import check_applicable
 
-    targets = [name for name, v in (("-d/--displacement", cables), ("--to-joints", to_joints),
-                                    ("--to-point", to_point)) if v]
-    if len(targets) > 1:
-        raise InputError(f"give one of -d/--displacement, --to-joints, --to-point "
-                         f"(got {' and '.join(targets)})")
-    if not targets:
-        raise InputError("give the cable displacements with -d/--displacement D[,D…] (mm), or "
-                         "a pose with --to-joints or --to-point")
+    one_target((("-d/--displacement", cables), ("--to-joints", to_joints),
+                ("--to-point", to_point)),
+               "give the cable displacements with -d/--displacement D[,D…] (mm), or a pose with "
+               "--to-joints or --to-point")
     typed = (click.core.ParameterSource.COMMANDLINE, click.core.ParameterSource.ENVIRONMENT)
     given = {JOB_KEYS[p] for p in JOB_KEYS if ctx.get_parameter_source(p) in typed}
     option = {JOB_KEYS[p.name]: "/".join(p.opts) for p in ctx.command.params
@@ -400,7 +396,7 @@ def _plan_batch(moves: list, out: Path, fmt: str, plot: bool, workers: int,
     """Plan and write every move into a staging folder of ``out``, then move the finished ones
     into ``out`` and write their summary (all of it, or on Ctrl-C / SIGTERM what is done);
     the moves done by index (summary, file names) and whether the batch was interrupted."""
-    from cdmtool.io.files import StagingDir, sigterm_as_interrupt, signals_held, write_text
+    from cdmtool.io.files import StagingDir, signals_held, sigterm_as_interrupt, write_text
 
     done: dict[int, tuple[dict[str, Any], list[str]]] = {}
     interrupted = False

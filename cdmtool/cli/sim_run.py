@@ -17,7 +17,14 @@ import click
 import numpy as np
 
 from cdmtool.cli.common import OnceOnlyCommand, emit_json, format_table, note, pass_app
-from cdmtool.cli.options import InputPath, gravity_option, joints_option, json_option, radians
+from cdmtool.cli.options import (
+    InputPath,
+    gravity_option,
+    joints_option,
+    json_option,
+    one_target,
+    radians,
+)
 
 #: the control rate (Hz) a run plays its profile at
 CONTROL_RATE_HZ = 1000.0
@@ -74,16 +81,9 @@ def default_log_path(now: float | None = None, folder: Path = LOG_FOLDER) -> Pat
 
 def _check_targets(profile_path: Path | None, to_joints, to_point) -> None:
     """One move: a PROFILE file, --to-joints or --to-point."""
-    from cdmtool.errors import InputError
-
-    targets = [name for name, v in (("PROFILE", profile_path), ("--to-joints", to_joints),
-                                    ("--to-point", to_point)) if v]
-    if len(targets) > 1:
-        raise InputError(f"give one of PROFILE, --to-joints, --to-point (got "
-                         f"{' and '.join(targets)})")
-    if not targets:
-        raise InputError("give the move: a PROFILE file (from `cdmtool plan move -o`), or a "
-                         "pose with --to-joints or --to-point")
+    one_target((("PROFILE", profile_path), ("--to-joints", to_joints), ("--to-point", to_point)),
+               "give the move: a PROFILE file (from `cdmtool plan move -o`), or a pose with "
+               "--to-joints or --to-point")
 
 
 def _check_outputs(log: str | None, plot: str | None, desired) -> tuple[Path, Path | None]:

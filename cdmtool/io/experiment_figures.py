@@ -9,7 +9,6 @@ stationary state shaded and its errors stated.
 
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
 
 import matplotlib
@@ -18,8 +17,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from matplotlib.figure import Figure
 
-from cdmtool.io.figures import check_figure_path
-from cdmtool.io.files import AtomicGroup, atomic_group
+from cdmtool.io.figures import check_figure_path, save_figure
+from cdmtool.io.files import AtomicGroup
 
 #: the three trajectories of Fig. 11: label and colour
 TRAJECTORIES = (
@@ -71,15 +70,7 @@ def draw_stiffness(result) -> Figure:
 def plot_stiffness(result, path: str | Path, group: AtomicGroup | None = None) -> Path:
     """Draw :func:`draw_stiffness` into ``path`` (format by suffix), on its own or in
     ``group``."""
-    path = check_figure_path(path)
-    fig = draw_stiffness(result)
-    try:
-        with atomic_group() if group is None else contextlib.nullcontext(group) as g, \
-                g.open(path, "wb") as f:
-            fig.savefig(f, format=path.suffix.lstrip(".").lower(), dpi=120)
-    finally:
-        plt.close(fig)
-    return path
+    return save_figure(draw_stiffness(result), check_figure_path(path), group)
 
 
 #: the arm's shapes in Fig. 10's panels: key, label, colour, line style
@@ -127,11 +118,4 @@ def draw_load(panels: list[dict]) -> Figure:
 
 def plot_load(panels: list[dict], path: str | Path) -> Path:
     """Draw :func:`draw_load` into ``path`` (format by suffix)."""
-    path = check_figure_path(path)
-    fig = draw_load(panels)
-    try:
-        with atomic_group() as g, g.open(path, "wb") as f:
-            fig.savefig(f, format=path.suffix.lstrip(".").lower(), dpi=120)
-    finally:
-        plt.close(fig)
-    return path
+    return save_figure(draw_load(panels), check_figure_path(path))

@@ -148,11 +148,16 @@ def plot_profiles(profiles: list[Profile], path: str | Path, limits: MoveLimits,
     """Draw :func:`draw_profiles` into ``path`` (format by suffix), on its own or within
     ``group`` (written with the profile it shows)."""
     path = check_figure_path(path)
-    fig = draw_profiles(profiles, limits, title, suppress_hz)
+    return save_figure(draw_profiles(profiles, limits, title, suppress_hz), path, group)
+
+
+def save_figure(fig, path: Path, group: AtomicGroup | None = None, dpi: int = 120) -> Path:
+    """Write ``fig`` to ``path`` (format by suffix) through a temporary file, on its own or
+    within ``group``, and close it."""
     try:
         with atomic_group() if group is None else contextlib.nullcontext(group) as g, \
                 g.open(path, "wb") as f:
-            fig.savefig(f, format=path.suffix.lstrip(".").lower(), dpi=120)
+            fig.savefig(f, format=path.suffix.lstrip(".").lower(), dpi=dpi)
     finally:
         plt.close(fig)
     return path

@@ -6,7 +6,6 @@ apply. Cables are styled as in the planner's figures (:func:`cdmtool.io.figures.
 
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -14,8 +13,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from cdmtool.analysis.tracking import PAPER_BANDS_MM_S, PHASES
-from cdmtool.io.figures import LIMIT_STYLE, cable_style, check_figure_path
-from cdmtool.io.files import AtomicGroup, atomic_group
+from cdmtool.io.figures import LIMIT_STYLE, cable_style, check_figure_path, save_figure
+from cdmtool.io.files import AtomicGroup
 
 CABLES_PER_MODULE = 3
 
@@ -116,10 +115,4 @@ def plot_tracking(path: str | Path, time: np.ndarray, v: np.ndarray, v_desired: 
     path = check_figure_path(path)
     fig = draw_tracking(np.asarray(time), np.asarray(v), np.asarray(v_desired),
                         np.asarray(phases), title)
-    try:
-        with atomic_group() if group is None else contextlib.nullcontext(group) as g, \
-                g.open(path, "wb") as f:
-            fig.savefig(f, format=path.suffix.lstrip(".").lower(), dpi=110)
-    finally:
-        plt.close(fig)
-    return path
+    return save_figure(fig, path, group, dpi=110)
