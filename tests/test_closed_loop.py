@@ -325,3 +325,45 @@ def test_a_profile_path_that_cannot_be_read_is_a_file_error_not_a_traceback(tmp_
         simulate_run(_move(1.0), CONFIG, log_path=tmp_path / "r.mcap",
                      profile_path=tmp_path / "gone.csv")
     assert not (tmp_path / "r.mcap").exists()   # refused before the log was opened
+
+
+@pytest.mark.parametrize("failure", ["exception", "fault"])
+def test_an_exception_or_a_fault_mid_run_also_ends_with_zero_current(tmp_path, monkeypatch,
+                                                                     failure):
+    """The other failure paths of the safe state (Ctrl-C is tested above): a bug raising inside
+    the tick, and a fault (a cable above arm.max_tension) stopping the run."""
+    plants = []
+    original = SimulatedArm.__init__
+
+    def keep(self, *a, **kw):
+        original(self, *a, **kw)
+        plants.append(self)
+
+    monkeypatch.setattr(SimulatedArm, "__init__", keep)
+    path = tmp_path / f"{failure}.mcap"
+    if failure == "exception":
+        ticks = {"n": 0}
+        tick = ImpedanceController.tick
+
+        def failing(self, *args):
+            ticks["n"] += 1
+            if ticks["n"] == 700:
+                raise RuntimeError("a bug in the tick")
+            return tick(self, *args)
+
+        monkeypatch.setattr(ImpedanceController, "tick", failing)
+        with pytest.raises(RuntimeError):
+            simulate_run(_move(3.0, -1.5, -1.5), CONFIG, log_path=path)
+    else:
+        low = dataclasses.replace(CONFIG, arm=dataclasses.replace(CONFIG.arm, max_tension=21.0))
+        run = simulate_run(_move(3.0, -1.5, -1.5), low, log_path=path)
+        assert run.stop_reason.startswith("fault")
+    plant = plants[-1]
+    assert not plant.last_sent.any() and not plant.applied_current.any()
+    assert all(not c.any() for c in plant._pending)
+    log = read_run_log(path)
+    assert log.complete
+    stop = log.events.iloc[-1]
+    assert stop["kind"] == "stop"
+    assert ("RuntimeError" in stop["reason"]) if failure == "exception" else \
+        stop["reason"].startswith("fault")
