@@ -56,7 +56,7 @@ def bench_log(ticks: int) -> None:
     print(f"2. run log, {ticks:,} ticks of 12 cables ({size / 1e6:.1f} MB)")
     print(f"   written             {ticks / total:8.0f} ticks/s (goal >= 5,000)")
     print(f"   handed over         {ticks / handed:8.0f} ticks/s, slowest hand-over "
-          f"{worst * 1e3:.2f} ms (the writer thread holds the GIL while it serializes)")
+          f"{worst * 1e3:.2f} ms")
 
 
 def main() -> None:

@@ -4,7 +4,7 @@
 
 One 12-cable move lasting ~60 s at 1 kHz (--quick: ~10 s), simulated with the impedance
 controller against the simulated arm (dynamics step, the hardware's readings, the tick), without
-and with a run log (the writer runs on its own thread). Prints the time per tick and the
+and with a run log (written by a process of its own). Prints the time per tick and the
 real-time factor, simulated seconds per wall second (goal ≥ 50×), side by side; and, for scale,
 the dynamics step and the controller tick alone.
 """

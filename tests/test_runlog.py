@@ -130,3 +130,31 @@ def test_not_mcap_or_cut_in_the_header_is_a_clear_error(tmp_path: Path, content,
 def test_a_missing_log_is_a_file_error(tmp_path: Path):
     with pytest.raises(FileError, match="cannot read run log"):
         read_run_log(tmp_path / "nope.mcap")
+
+
+def test_a_writer_process_that_dies_is_a_file_error_at_close_not_a_hang(tmp_path: Path):
+    log = RunLogWriter(tmp_path / "run.mcap").open()
+    for k in range(150):
+        log.tick(k * 1e-3, _values(k))
+    log._process.kill()
+    for k in range(150, 400):  # the loop goes on: ticks are queued, never waited for
+        log.tick(k * 1e-3, _values(k))
+    with pytest.raises(FileError, match="cannot write run log"):
+        log.close()
+
+
+def test_ctrl_c_to_the_process_group_does_not_cut_the_log(tmp_path: Path):
+    """A terminal's Ctrl-C reaches every process of its group: the writer ignores it, the
+    run decides when the log ends."""
+    log = RunLogWriter(tmp_path / "run.mcap").open()
+    for k in range(50):
+        log.tick(k * 1e-3, _values(k))
+    time.sleep(0.5)  # the writer is up and has installed its handlers
+    os.kill(log._process.pid, signal.SIGINT)
+    os.kill(log._process.pid, signal.SIGTERM)
+    for k in range(50, 120):
+        log.tick(k * 1e-3, _values(k))
+    log.event(0.12, "stop", "done")
+    log.close()
+    run = read_run_log(tmp_path / "run.mcap")
+    assert run.complete and len(run.ticks) == 120

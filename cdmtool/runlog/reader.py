@@ -9,11 +9,11 @@ cleanly. Per-cable fields of ``/cdmtool/tick`` become one column per cable,
 from __future__ import annotations
 
 import dataclasses
-import orjson
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 import pandas as pd
 
 from cdmtool.errors import FileError, InputError
