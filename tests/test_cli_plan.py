@@ -224,13 +224,17 @@ def test_bad_job_files(name, code, tmp_path):
     assert r.stderr.strip().splitlines()[-1].startswith("error: ")
 
 
-def test_many_moves_show_a_progress_bar(tmp_path):
+@pytest.mark.parametrize("terminal", [True, False])
+def test_many_moves_show_a_progress_bar_at_a_terminal_only(tmp_path, monkeypatch, terminal):
+    import cdmtool.cli.common as common
+
+    monkeypatch.setattr(common, "stderr_is_terminal", lambda: terminal)
     job = tmp_path / "many.toml"
     job.write_text("".join(f'[[move]]\nname = "m{i}"\ndisplacements = [{i + 1}.0]\n'
                            for i in range(12)))
     r = run("plan", "batch", job, "-o", tmp_path / "out")
     assert r.exit_code == 0, r.output
-    assert "planning 12 moves" in r.stderr
+    assert ("planning 12 moves" in r.stderr) == terminal
     assert len(list((tmp_path / "out").glob("m*.csv"))) == 12
 
 

@@ -150,12 +150,24 @@ def test_a_name_taken_in_the_same_second_gets_the_next_one_and_still_sorts(tmp_p
     assert sorted(names) == names
 
 
-def test_a_long_run_shows_a_progress_bar(tmp_path, monkeypatch):
+def test_a_long_run_shows_a_progress_bar_at_a_terminal(tmp_path, monkeypatch):
+    import cdmtool.cli.common as common
+
     monkeypatch.setattr(sim_run, "PROGRESS_AFTER_S", 0.0)
+    monkeypatch.setattr(common, "stderr_is_terminal", lambda: True)
     r = run("sim", "run", SMALL, "-o", tmp_path / "r.mcap", "--json")
     assert r.exit_code == 0, r.output
     assert "simulating" in r.stderr
     json.loads(r.stdout)  # the bar stays off stdout
+
+
+def test_no_bar_when_stderr_is_not_a_terminal(tmp_path, monkeypatch):
+    """In a script the bar would be a stray line before the output, or before an error's one
+    line."""
+    monkeypatch.setattr(sim_run, "PROGRESS_AFTER_S", 0.0)
+    r = run("sim", "run", SMALL, "-o", tmp_path / "r.mcap", "--json")
+    assert r.exit_code == 0, r.output
+    assert "simulating" not in r.stderr
 
 
 def test_a_short_run_shows_none(tmp_path):

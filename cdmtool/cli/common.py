@@ -94,3 +94,19 @@ def format_table(rows: Sequence[dict[str, Any]], columns: Sequence[tuple[str, st
 def note(message: str) -> None:
     """A progress or result message for the person at the shell (stderr, not the data)."""
     click.echo(message, err=True)
+
+
+def stderr_is_terminal() -> bool:
+    import sys
+
+    return sys.stderr.isatty()
+
+
+def progress_bar(length: int, label: str):
+    """A progress bar on stderr when it is a terminal, else None: in a script or a log file a
+    bar is only a stray line before the output (and before an error's one line)."""
+    import sys
+
+    if not stderr_is_terminal():
+        return None
+    return click.progressbar(length=length, label=label, file=sys.stderr, show_eta=True)

@@ -19,6 +19,7 @@ from cdmtool.cli.common import (
     named_as_options,
     note,
     pass_app,
+    progress_bar,
 )
 from cdmtool.cli.options import (
     FloatList,
@@ -403,8 +404,8 @@ def _plan_batch(moves: list, out: Path, fmt: str, plot: bool, workers: int,
     with sigterm_as_interrupt():
         staging = StagingDir(out)
         try:
-            bar = click.progressbar(length=len(moves), label=f"planning {len(moves)} moves",
-                                    file=sys.stderr) if len(moves) >= 10 else None
+            bar = progress_bar(len(moves), f"planning {len(moves)} moves") \
+                if len(moves) >= 10 else None
             with bar if bar is not None else contextlib.nullcontext(), \
                     contextlib.closing(_plan_moves(moves, staging.path, fmt, plot,
                                                    workers)) as results:

@@ -8,7 +8,6 @@ module level (click, numpy): ``cdmtool plan`` must not load numba through the si
 from __future__ import annotations
 
 import math
-import sys
 import time as clock
 from pathlib import Path
 from typing import Any
@@ -16,7 +15,14 @@ from typing import Any
 import click
 import numpy as np
 
-from cdmtool.cli.common import OnceOnlyCommand, emit_json, format_table, note, pass_app
+from cdmtool.cli.common import (
+    OnceOnlyCommand,
+    emit_json,
+    format_table,
+    note,
+    pass_app,
+    progress_bar,
+)
 from cdmtool.cli.options import (
     InputPath,
     gravity_option,
@@ -179,17 +185,20 @@ def _pose_profile(app, to_joints, to_point, from_joints, gravity: float):
 
 def _progress_bar():
     """A callback for simulate_run: after :data:`PROGRESS_AFTER_S` of wall time, a bar on
-    stderr (click's, shown only at a terminal); returns (callback, close)."""
+    stderr when it is a terminal (:func:`cdmtool.cli.common.progress_bar`); returns
+    (callback, close)."""
     started = clock.monotonic()
     state: dict[str, Any] = {"bar": None, "done": 0}
 
     def progress(k: int, n: int) -> None:
         bar = state["bar"]
         if bar is None:
-            if clock.monotonic() - started < PROGRESS_AFTER_S or k >= n:
+            if clock.monotonic() - started < PROGRESS_AFTER_S or k >= n or state["done"] < 0:
                 return
-            bar = state["bar"] = click.progressbar(length=n, label="simulating",
-                                                   file=sys.stderr, show_eta=True)
+            bar = state["bar"] = progress_bar(n, "simulating")
+            if bar is None:  # not a terminal: no bar at all
+                state["done"] = -1
+                return
             bar.__enter__()
         bar.update(k - state["done"])
         state["done"] = k
