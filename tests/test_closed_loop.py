@@ -236,16 +236,21 @@ def test_every_example_move_tracks_within_the_papers_bands(method, request_, sta
 
 # -- safety ------------------------------------------------------------------------------------
 
-def test_every_failure_ends_with_zero_current_a_stop_event_and_the_log_closed(tmp_path,
-                                                                              monkeypatch):
-    plants = []
+@pytest.fixture
+def plants(monkeypatch) -> list[SimulatedArm]:
+    """Every SimulatedArm a run makes, so that a test can read what it was sent last."""
+    made: list[SimulatedArm] = []
     original = SimulatedArm.__init__
 
     def keep(self, *a, **kw):
         original(self, *a, **kw)
-        plants.append(self)
+        made.append(self)
 
     monkeypatch.setattr(SimulatedArm, "__init__", keep)
+    return made
+
+
+def test_every_failure_ends_with_zero_current_a_stop_event_and_the_log_closed(tmp_path, plants):
 
     def interrupt(done, total):
         if done >= 1000:
@@ -329,17 +334,9 @@ def test_a_profile_path_that_cannot_be_read_is_a_file_error_not_a_traceback(tmp_
 
 @pytest.mark.parametrize("failure", ["exception", "fault"])
 def test_an_exception_or_a_fault_mid_run_also_ends_with_zero_current(tmp_path, monkeypatch,
-                                                                     failure):
+                                                                     plants, failure):
     """The other failure paths of the safe state (Ctrl-C is tested above): a bug raising inside
     the tick, and a fault (a cable above arm.max_tension) stopping the run."""
-    plants = []
-    original = SimulatedArm.__init__
-
-    def keep(self, *a, **kw):
-        original(self, *a, **kw)
-        plants.append(self)
-
-    monkeypatch.setattr(SimulatedArm, "__init__", keep)
     path = tmp_path / f"{failure}.mcap"
     if failure == "exception":
         ticks = {"n": 0}
