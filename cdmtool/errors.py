@@ -37,6 +37,20 @@ class ModelError(CdmError):
     exit_code = 6
 
 
+class BusError(CdmError):
+    """A CAN bus cannot be opened or fails (unknown interface, no such channel, send error,
+    bus-off, a port in use), or a motor does not answer."""
+
+    exit_code = 7
+
+
+class SafetyStop(CdmError):
+    """A run was stopped by a safety check (a fault, lost feedback, a limit, the watchdog,
+    a bus error during the run): zero current was sent to every motor."""
+
+    exit_code = 8
+
+
 #: Exit codes as documented in the README (kept here so the docs test can compare).
 EXIT_CODES: dict[int, str] = {
     0: "success",
@@ -46,5 +60,7 @@ EXIT_CODES: dict[int, str] = {
     ConfigError.exit_code: "configuration error: the --config file is unreadable, not TOML, or has an unknown or bad key",
     FileError.exit_code: "file error: an input cannot be read or an output cannot be written",
     ModelError.exit_code: "model error: the arm cannot reach the target or has no equilibrium",
+    BusError.exit_code: "CAN bus error: a bus cannot be opened (unknown interface, no such channel, port in use) or a motor does not answer",
+    SafetyStop.exit_code: "safety stop: a run was stopped by a fault, lost feedback, a limit or the watchdog; zero current was sent to every motor",
     130: "interrupted (Ctrl-C or SIGTERM); files already written are kept, none is half written",
 }
