@@ -16,29 +16,32 @@ is closed.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import subprocess
-import tempfile
-import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-import cdmtool
 from cdmtool.control.controller import ImpedanceController
-from cdmtool.control.desired import constant_tensions, log_tensions, model_tensions
-from cdmtool.errors import ConfigError, FileError, InputError
-from cdmtool.io.config import Config, build, to_toml
+from cdmtool.errors import InputError
+from cdmtool.io.config import Config
 from cdmtool.model.parameters import N_CABLES
 from cdmtool.model.poses import holding_slider_positions
 from cdmtool.params import check_integer, check_nonnegative, check_number
 from cdmtool.planning.profile import Profile
 from cdmtool.runtime.loop import ClosedLoop
 from cdmtool.runtime.plant import SimulatedArm
+from cdmtool.runtime.session import (
+    CONTROL_RATE_HZ,
+    Tare,
+    check_fault,
+    open_run_log,
+    resolve_desired_tension,
+    run_metadata,
+    safe_stop,
+)
 
-#: the control rate (Hz): the C610s report and take commands at 1 kHz
-CONTROL_RATE_HZ = 1000.0
+__all__ = ["CONTROL_RATE_HZ", "END_POINT_EVERY", "SATURATION_TICKS", "SimRun", "simulate_run"]
+
 #: ticks between two end points in the run log
 END_POINT_EVERY = 10
 #: consecutive ticks at the current limit before a warning (0.1 s)
@@ -73,24 +76,6 @@ class SimRun:
     stop_reason: str = "done"
 
 
-def _git_commit() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(cdmtool.__file__).parent,
-                             capture_output=True, text=True, timeout=5, check=False)
-    except (OSError, subprocess.SubprocessError):
-        return ""
-    return out.stdout.strip() if out.returncode == 0 else ""
-
-
-def _profile_csv(profile: Profile) -> bytes:
-    from cdmtool.io.profiles import profile_table, write_csv
-
-    with tempfile.TemporaryDirectory(prefix="cdmtool-") as d:
-        path = Path(d) / "profile.csv"
-        write_csv(profile_table(profile), str(path), threads=1)
-        return path.read_bytes()
-
-
 def _padded(values: np.ndarray, n_pre: int, n_post: int) -> np.ndarray:
     """A profile quantity (m, c) on the run's ticks, padded to 12 cables: held at its first
     row before the move and its last row after."""
@@ -111,37 +96,6 @@ def _check_inputs(profile: Profile, config: Config, load_g: float, settle_s: flo
         raise InputError(f"the profile has {profile.n_cables} cables, the arm {N_CABLES}")
     check_nonnegative("load", load_g, "g")
     check_number("settle time", settle_s, "s", minimum=0.0, maximum=3600.0)
-
-
-def _read_desired_log(path: Path, config: Config):
-    from cdmtool.runlog.reader import read_run_log, tick_column
-
-    log = read_run_log(path)
-    if log.n_cables != N_CABLES:
-        raise InputError(f"desired-tension log {path} has {log.n_cables} cables, the arm "
-                         f"{N_CABLES}")
-    try:
-        logged = build(Config, tomllib.loads(log.metadata.get("config", ""))).arm
-    except (tomllib.TOMLDecodeError, ConfigError):
-        raise InputError(f"desired-tension log {path} does not say which arm it ran on "
-                         "(no config in its metadata)") from None
-    if logged != config.arm:
-        raise InputError(f"desired-tension log {path} is of another arm (its [arm] differs "
-                         "from the config's)")
-    try:
-        load = float(log.metadata["load_g"])
-    except (KeyError, ValueError):
-        raise InputError(f"desired-tension log {path} does not say its load (no load_g in its "
-                         "metadata): F_d must be the tensions of an unloaded run") from None
-    if load != 0.0:
-        raise InputError(f"desired-tension log {path} is of a loaded run ({load:g} g): F_d "
-                         "must be the unloaded tensions")
-    time = log.ticks["time_s"].to_numpy()
-    # the unloaded run's tensions as its controller saw them: filtered, F_d + ΔF
-    tension = np.stack([log.ticks[tick_column(c + 1, "tension_desired_n")].to_numpy()
-                        + log.ticks[tick_column(c + 1, "tension_error_n")].to_numpy()
-                        for c in range(N_CABLES)], axis=1)
-    return time, tension, float(log.metadata.get("move_start_s", "0"))
 
 
 def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
@@ -177,59 +131,29 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
     time = np.arange(n) * period
     move_start, move_end = n_pre, n_pre + profile.n_samples - 1
 
-    if isinstance(desired_tension, str) and desired_tension == "auto":
-        desired_tension = "model" if from_joints is not None else "tare"
-    if isinstance(desired_tension, Path):
-        source = "log"
-        lt, lf, ls = _read_desired_log(desired_tension, config)
-        f_desired = log_tensions(lt, lf, ls, time, move_start * period, N_CABLES)
-    elif isinstance(desired_tension, str):
-        if desired_tension not in ("model", "tare"):
-            raise InputError(f"the desired tension must be model, tare, a number in N or a run "
-                             f"log (got {desired_tension!r})")
-        source = desired_tension
-        f_desired = model_tensions(arm, x_desired, gravity) if source == "model" else \
-            np.zeros((n, N_CABLES))
-    else:
-        source = "constant"
-        f_desired = constant_tensions(desired_tension, n, N_CABLES)
+    source, f_desired = resolve_desired_tension(desired_tension, config, x_desired, time,
+                                                move_start, period,
+                                                pose_known=from_joints is not None,
+                                                gravity=gravity)
 
     plant = SimulatedArm(arm, config.sim, period, load_g=load_g, gravity=gravity, seed=seed)
     plant.reset(x0)
-    metadata = {
-        "version": cdmtool.__version__, "git_commit": _git_commit(), "config": to_toml(config),
-        "profile_path": str(profile_path or ""), "load_g": repr(float(load_g)),
-        "gravity": repr(float(gravity)), "impedance": str(settings.impedance).lower(),
-        "inertia": repr(list(settings.inertia)), "damping": repr(list(settings.damping)),
-        "stiffness": repr(list(settings.stiffness)), "tick_period_s": repr(period),
-        "desired_tension": source, "seed": str(seed), "settle_s": repr(float(settle_s)),
-        "move_start_s": repr(move_start * period), "move_end_s": repr(move_end * period),
-        "simulated": "true",
-    }
+    metadata = run_metadata(config, profile_path=profile_path, load_g=load_g, gravity=gravity,
+                            source=source, seed=seed, settle_s=settle_s,
+                            move_start_s=move_start * period, move_end_s=move_end * period,
+                            simulated=True)
     # everything the run needs is allocated before the log is opened: from then on every
-    # path ends in _stop, which closes it
+    # path ends in safe_stop, which closes it
     loop = ClosedLoop(controller, arm, n)
     end_point = np.zeros((n, 3))
     events: list[tuple[float, str, str]] = []
     writer = None
     if log_path is not None:
-        from cdmtool.runlog.writer import RunLogWriter
-
-        try:
-            profile_bytes = Path(profile_path).read_bytes() if profile_path else \
-                _profile_csv(profile)
-        except OSError as e:
-            raise FileError(f"cannot read profile {profile_path} to attach it to the run log: "
-                            f"{e.strerror or e}") from None
-        metadata["profile_sha256"] = hashlib.sha256(profile_bytes).hexdigest()
-        name = Path(profile_path).name if profile_path else "profile.csv"
-        media = "application/vnd.apache.parquet" if name.lower().endswith(".parquet") else \
-            "text/csv"
-        writer = RunLogWriter(log_path, N_CABLES, metadata=metadata, attachments=(
-            (name, media, profile_bytes),
-            ("config.toml", "application/toml", metadata["config"].encode())))
-        writer.open()
+        writer = open_run_log(log_path, metadata, profile, profile_path)
         loop.writer = writer
+
+    def send_zero() -> None:
+        plant.send_zero(loop.zero_command())
 
     def event(t: float, kind: str, reason: str) -> None:
         events.append((t, kind, reason))
@@ -239,7 +163,7 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
     max_current = min(settings.max_current, arm.motor.max_current)
     saturated = np.zeros(N_CABLES, dtype=np.int64)
     warned = np.zeros(N_CABLES, dtype=bool)
-    tare_sum = np.zeros(N_CABLES)
+    tare = Tare(N_CABLES)
     last_tare = max(n_pre - 1, 0)
     stop_reason = "done"
     k = 0
@@ -255,8 +179,7 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
                 readings = plant.measure()
             end_point[k] = plant.state.end_point
             if source == "tare" and k <= last_tare:
-                tare_sum += readings.tension
-                f_desired[k] = tare_sum / (k + 1)
+                f_desired[k] = tare.add(readings.tension)
                 if k == last_tare:
                     f_desired[k + 1:] = f_desired[k]
                     event(t, "tare", f"F_d = mean of {k + 1} tension readings at rest: "
@@ -265,7 +188,7 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
                 writer.end_point(t, end_point[k])
             command = loop.tick(t, readings.rotor_angle, readings.rotor_rpm, readings.tension,
                                 x_desired[k], v_desired[k], f_desired[k], a_desired[k])
-            fault = _fault(readings.tension, loop.x, arm)
+            fault = check_fault(readings.tension, loop.x, arm)
             if fault:
                 stop_reason = f"fault: {fault}"
                 event(t, "fault", stop_reason)
@@ -288,9 +211,9 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
     except BaseException as e:
         stop_reason = f"error: {type(e).__name__}: {e}" if str(e) else \
             f"error: {type(e).__name__}"
-        _stop(plant, loop, event, k * period, stop_reason, writer)
+        safe_stop(send_zero, event, k * period, stop_reason, writer)
         raise
-    _stop(plant, loop, event, min(k, n - 1) * period, stop_reason, writer)
+    safe_stop(send_zero, event, min(k, n - 1) * period, stop_reason, writer)
     if progress is not None:
         progress(n, n)
     rec = loop.recording
@@ -305,29 +228,3 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
         move_end=move_end, desired_source=source,
         log_path=None if log_path is None else Path(log_path), events=tuple(events),
         a_desired=a_desired[:m], stop_reason=stop_reason)
-
-
-def _fault(tension: np.ndarray, x: np.ndarray, arm) -> str:
-    """Why the run must stop now (a tension above the drives' limit, a slider beyond its
-    travel), or ""."""
-    if tension.max() > arm.max_tension:
-        c = int(np.argmax(tension))
-        return (f"cable {c + 1:02d} tension {tension[c]:.1f} N above arm.max_tension "
-                f"{arm.max_tension:g} N")
-    if max(x.max(), -x.min()) > arm.slider_travel:
-        c = int(np.argmax(np.abs(x)))
-        return (f"cable {c + 1:02d} slider at {x[c]:.2f} mm, beyond arm.slider_travel "
-                f"±{arm.slider_travel:g} mm")
-    return ""
-
-
-def _stop(plant: SimulatedArm, loop: ClosedLoop, event, t: float, reason: str, writer) -> None:
-    """The safe end of every run: zero current to every motor, a stop event, the log closed."""
-    try:
-        try:
-            plant.send_zero(loop.zero_command())
-        finally:
-            event(t, "stop", reason)
-    finally:
-        if writer is not None:
-            writer.close()

@@ -1,0 +1,207 @@
+"""What every closed-loop run shares, simulated (``sim run``) or on the motors (``stream``).
+
+* :func:`resolve_desired_tension` — F_d of the impedance loop from its source ("auto", "model",
+  "tare", a constant in N or an unloaded run's log), checked before the run;
+* :class:`Tare` — the mean of the tension readings at rest before the move (F_d = "tare");
+* :func:`run_metadata` and :func:`open_run_log` — the run log's ``cdmtool`` metadata record and
+  its attachments (the profile with its SHA-256, the config);
+* :func:`check_fault` and :func:`safe_stop` — why a run must stop now, and its safe end: zero
+  current to every motor (the lead screws self-lock), a ``stop`` event, the log closed.
+
+No clock here and no loop: the callers tick.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import tempfile
+import tomllib
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+import cdmtool
+from cdmtool.control.desired import constant_tensions, log_tensions, model_tensions
+from cdmtool.errors import ConfigError, FileError, InputError
+from cdmtool.io.config import Config, build, to_toml
+from cdmtool.model.parameters import N_CABLES, ArmParameters
+from cdmtool.planning.profile import Profile
+
+#: the control rate (Hz): the C610s report and take commands at 1 kHz
+CONTROL_RATE_HZ = 1000.0
+
+
+class Tare:
+    """The mean of the tension readings at rest (N, per cable): ``add`` one tick's readings,
+    ``value`` the mean so far (F_d = "tare": the arm unloaded, or the tare hides the load)."""
+
+    def __init__(self, n_cables: int = N_CABLES):
+        self.total = np.zeros(n_cables)
+        self.count = 0
+
+    def add(self, tension: np.ndarray) -> np.ndarray:
+        """Add one tick's readings; returns the mean so far (a new array)."""
+        self.total += tension
+        self.count += 1
+        return self.value
+
+    @property
+    def value(self) -> np.ndarray:
+        """The mean of the readings added (zeros before the first)."""
+        return self.total / max(self.count, 1)
+
+
+def read_desired_log(path: Path, config: Config) -> tuple[np.ndarray, np.ndarray, float]:
+    """An unloaded run log's tick times (s), the tensions its controller saw (filtered,
+    F_d + ΔF; N, (m, 12)) and its move's start (s). Refuses a log of another arm, of a loaded
+    run, or one that does not say its load."""
+    from cdmtool.runlog.reader import read_run_log, tick_column
+
+    log = read_run_log(path)
+    if log.n_cables != N_CABLES:
+        raise InputError(f"desired-tension log {path} has {log.n_cables} cables, the arm "
+                         f"{N_CABLES}")
+    try:
+        logged = build(Config, tomllib.loads(log.metadata.get("config", ""))).arm
+    except (tomllib.TOMLDecodeError, ConfigError):
+        raise InputError(f"desired-tension log {path} does not say which arm it ran on "
+                         "(no config in its metadata)") from None
+    if logged != config.arm:
+        raise InputError(f"desired-tension log {path} is of another arm (its [arm] differs "
+                         "from the config's)")
+    try:
+        load = float(log.metadata["load_g"])
+    except (KeyError, ValueError):
+        raise InputError(f"desired-tension log {path} does not say its load (no load_g in its "
+                         "metadata): F_d must be the tensions of an unloaded run") from None
+    if load != 0.0:
+        raise InputError(f"desired-tension log {path} is of a loaded run ({load:g} g): F_d "
+                         "must be the unloaded tensions")
+    time = log.ticks["time_s"].to_numpy()
+    tension = np.stack([log.ticks[tick_column(c + 1, "tension_desired_n")].to_numpy()
+                        + log.ticks[tick_column(c + 1, "tension_error_n")].to_numpy()
+                        for c in range(N_CABLES)], axis=1)
+    return time, tension, float(log.metadata.get("move_start_s", "0"))
+
+
+def resolve_desired_tension(spec: str | float | Path, config: Config, x_desired: np.ndarray,
+                            time: np.ndarray, move_start_tick: int, period: float, *,
+                            pose_known: bool, gravity: float = 9.81
+                            ) -> tuple[str, np.ndarray]:
+    """F_d's source and its values per tick (N, (n, 12)) for desired sliders ``x_desired``
+    (mm, (n, 12)) at tick times ``time`` (s), the move starting at tick ``move_start_tick``.
+
+    ``spec``: "auto" ("model" when the start pose is known, else "tare"), "model" (the unloaded
+    static map along the move), "tare" (zeros here: the loop fills the rows before the move
+    with a :class:`Tare`'s mean and the rest with the last), a number (N, every cable) or the
+    Path of an unloaded run log (:func:`read_desired_log`). Raises :class:`InputError`.
+    """
+    n = x_desired.shape[0]
+    if isinstance(spec, str) and spec == "auto":
+        spec = "model" if pose_known else "tare"
+    if isinstance(spec, Path):
+        lt, lf, ls = read_desired_log(spec, config)
+        return "log", log_tensions(lt, lf, ls, time, move_start_tick * period, N_CABLES)
+    if isinstance(spec, str):
+        if spec not in ("model", "tare"):
+            raise InputError(f"the desired tension must be model, tare, a number in N or a run "
+                             f"log (got {spec!r})")
+        if spec == "model":
+            return spec, model_tensions(config.arm, x_desired, gravity)
+        return spec, np.zeros((n, N_CABLES))
+    return "constant", constant_tensions(spec, n, N_CABLES)
+
+
+def _git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(cdmtool.__file__).parent,
+                             capture_output=True, text=True, timeout=5, check=False)
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return out.stdout.strip() if out.returncode == 0 else ""
+
+
+def run_metadata(config: Config, *, profile_path: Path | None, load_g: float, gravity: float,
+                 source: str, seed: int, settle_s: float, move_start_s: float,
+                 move_end_s: float, simulated: bool, **extra: str) -> dict[str, str]:
+    """The run log's ``cdmtool`` metadata record: version, git commit, the effective config
+    (TOML), the profile's path, load, impedance and its per-cable M_d, B_d, K_d, the tick
+    period, F_d's source, ... (all strings; ``extra`` added as given)."""
+    settings = config.control
+    metadata = {
+        "version": cdmtool.__version__, "git_commit": _git_commit(), "config": to_toml(config),
+        "profile_path": str(profile_path or ""), "load_g": repr(float(load_g)),
+        "gravity": repr(float(gravity)), "impedance": str(settings.impedance).lower(),
+        "inertia": repr(list(settings.inertia)), "damping": repr(list(settings.damping)),
+        "stiffness": repr(list(settings.stiffness)), "tick_period_s": repr(1.0 / CONTROL_RATE_HZ),
+        "desired_tension": source, "seed": str(seed), "settle_s": repr(float(settle_s)),
+        "move_start_s": repr(move_start_s), "move_end_s": repr(move_end_s),
+        "simulated": str(bool(simulated)).lower(),
+    }
+    metadata.update(extra)
+    return metadata
+
+
+def _profile_csv(profile: Profile) -> bytes:
+    from cdmtool.io.profiles import profile_table, write_csv
+
+    with tempfile.TemporaryDirectory(prefix="cdmtool-") as d:
+        path = Path(d) / "profile.csv"
+        write_csv(profile_table(profile), str(path), threads=1)
+        return path.read_bytes()
+
+
+def open_run_log(log_path: Path, metadata: dict[str, str], profile: Profile,
+                 profile_path: Path | None):
+    """Open the run log (a :class:`~cdmtool.runlog.writer.RunLogWriter`, open) with
+    ``metadata`` plus the profile's SHA-256, the profile (its file as it is, or the profile as
+    CSV) and the config as attachments. A profile file that cannot be read is a
+    :class:`FileError`, raised before the log exists."""
+    from cdmtool.runlog.writer import RunLogWriter
+
+    try:
+        profile_bytes = Path(profile_path).read_bytes() if profile_path else \
+            _profile_csv(profile)
+    except OSError as e:
+        raise FileError(f"cannot read profile {profile_path} to attach it to the run log: "
+                        f"{e.strerror or e}") from None
+    metadata = dict(metadata, profile_sha256=hashlib.sha256(profile_bytes).hexdigest())
+    name = Path(profile_path).name if profile_path else "profile.csv"
+    media = "application/vnd.apache.parquet" if name.lower().endswith(".parquet") else \
+        "text/csv"
+    writer = RunLogWriter(log_path, N_CABLES, metadata=metadata, attachments=(
+        (name, media, profile_bytes),
+        ("config.toml", "application/toml", metadata["config"].encode())))
+    writer.open()
+    return writer
+
+
+def check_fault(tension: np.ndarray, x: np.ndarray, arm: ArmParameters) -> str:
+    """Why the run must stop now (a tension above the drives' limit, a slider beyond its
+    travel), or ""."""
+    if tension.max() > arm.max_tension:
+        c = int(np.argmax(tension))
+        return (f"cable {c + 1:02d} tension {tension[c]:.1f} N above arm.max_tension "
+                f"{arm.max_tension:g} N")
+    if max(x.max(), -x.min()) > arm.slider_travel:
+        c = int(np.argmax(np.abs(x)))
+        return (f"cable {c + 1:02d} slider at {x[c]:.2f} mm, beyond arm.slider_travel "
+                f"±{arm.slider_travel:g} mm")
+    return ""
+
+
+def safe_stop(send_zero: Callable[[], object], event: Callable[[float, str, str], object],
+              t: float, reason: str, writer) -> None:
+    """The safe end of every run: ``send_zero()`` (zero current to every motor), a ``stop``
+    event at ``t`` with ``reason``, and the log (``writer``, or None) closed — each even if the
+    one before it raised."""
+    try:
+        try:
+            send_zero()
+        finally:
+            event(t, "stop", reason)
+    finally:
+        if writer is not None:
+            writer.close()
