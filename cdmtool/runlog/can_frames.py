@@ -1,0 +1,297 @@
+"""Raw CAN frames as ROS 2 ``can_msgs/msg/Frame`` messages (CDR), one or many at a time.
+
+The run log's ``/can/tx`` and ``/can/rx`` channels hold every frame sent and received, in the
+message type ROS 2 and Foxglove users expect (ros-industrial ``ros_canopen`` / ``ros2_canopen``):
+``std_msgs/Header header``, ``uint32 id``, ``bool is_rtr``, ``bool is_extended``,
+``bool is_error``, ``uint8 dlc``, ``uint8[8] data``. The schema is ``ros2msg`` text with its
+dependencies appended as ROS 2 tools write them; messages are ``cdr``: an encapsulation header
+(``00 01 00 00``, little-endian XCDR1) and the fields, each aligned to its own size from the
+start of the body.
+
+``header.stamp`` is the frame's time (ns since the Unix epoch, as the MCAP log time);
+``header.frame_id`` is the **bus index** as a decimal string (``"0"``, ``"1"``, ``"2"``: the bus
+of the bus map). Bytes of ``data`` beyond ``dlc`` are zero.
+
+:func:`encode_frame` / :func:`decode_frame` handle one message; :func:`encode_frames` and
+:func:`decode_frames` handle many with numpy (the run log gets ~19,000 frames a second).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import struct
+from collections.abc import Sequence
+
+import numpy as np
+
+TX_TOPIC = "/can/tx"
+RX_TOPIC = "/can/rx"
+SCHEMA_NAME = "can_msgs/msg/Frame"
+SCHEMA_ENCODING = "ros2msg"
+MESSAGE_ENCODING = "cdr"
+
+#: the separator line between concatenated message definitions (80 ``=``, as rosbag2 writes)
+_SEPARATOR = "=" * 80
+#: the ``ros2msg`` schema of ``can_msgs/msg/Frame`` with std_msgs/Header and
+#: builtin_interfaces/Time appended
+SCHEMA_TEXT = f"""\
+std_msgs/Header header
+uint32 id
+bool is_rtr
+bool is_extended
+bool is_error
+uint8 dlc
+uint8[8] data
+{_SEPARATOR}
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+{_SEPARATOR}
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec
+"""
+SCHEMA = SCHEMA_TEXT.encode()
+
+#: XCDR1 encapsulation headers: little-endian (what we write) and big-endian
+_CDR_LE = b"\x00\x01\x00\x00"
+_CDR_BE = b"\x00\x00\x00\x00"
+MAX_ID = 0x1FFFFFFF
+MAX_STANDARD_ID = 0x7FF
+#: largest bus index whose frame_id (≤ 3 digits) keeps every message 36 bytes long
+MAX_BUS = 999
+#: length of one message of ours: header 4 + stamp 8 + frame_id length 4 + up to 4 bytes of
+#: string and padding + id 4 + 3 bools and dlc 4 + data 8
+MESSAGE_SIZE = 36
+
+#: the record of one of our messages, as numpy sees it (little-endian, no gaps)
+_RECORD = np.dtype([
+    ("encapsulation", "V4"), ("sec", "<i4"), ("nanosec", "<u4"), ("frame_id_length", "<u4"),
+    ("frame_id", "S4"), ("id", "<u4"), ("is_rtr", "u1"), ("is_extended", "u1"),
+    ("is_error", "u1"), ("dlc", "u1"), ("data", "u1", (8,)),
+])
+assert _RECORD.itemsize == MESSAGE_SIZE
+
+
+@dataclasses.dataclass(frozen=True)
+class Frame:
+    """One decoded ``can_msgs/msg/Frame``."""
+
+    stamp_ns: int
+    frame_id: str
+    id: int
+    is_rtr: bool
+    is_extended: bool
+    is_error: bool
+    dlc: int
+    #: the 8 bytes of ``data`` (those beyond ``dlc`` included)
+    data: bytes
+
+    @property
+    def payload(self) -> bytes:
+        """The first ``dlc`` bytes of data."""
+        return self.data[:min(self.dlc, 8)]
+
+
+@dataclasses.dataclass(frozen=True)
+class Frames:
+    """Many decoded frames, one array each (length n; ``data`` is (n, 8) uint8)."""
+
+    stamp_ns: np.ndarray
+    frame_id: np.ndarray
+    id: np.ndarray
+    is_rtr: np.ndarray
+    is_extended: np.ndarray
+    is_error: np.ndarray
+    dlc: np.ndarray
+    data: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.id)
+
+
+def _stamp(stamp_ns: int) -> tuple[int, int]:
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    if not -2**31 <= sec < 2**31:
+        raise ValueError(f"stamp {stamp_ns} ns is outside builtin_interfaces/Time")
+    return sec, nanosec
+
+
+def _frame_id(bus: int) -> bytes:
+    if not 0 <= int(bus) <= MAX_BUS:
+        raise ValueError(f"bus index {bus} is outside 0…{MAX_BUS}")
+    return str(int(bus)).encode()
+
+
+def _check_id(arbitration_id: int, is_extended: bool) -> None:
+    limit = MAX_ID if is_extended else MAX_STANDARD_ID
+    if not 0 <= arbitration_id <= limit:
+        kind = "an extended" if is_extended else "a standard"
+        raise ValueError(f"CAN id {arbitration_id:#x} does not fit {kind} frame "
+                         f"(0…{limit:#x})")
+
+
+def encode_frame(stamp_ns: int, bus: int, arbitration_id: int, data: bytes = b"", *,
+                 is_extended: bool | None = None, is_rtr: bool = False,
+                 is_error: bool = False, dlc: int | None = None) -> bytes:
+    """One frame as a CDR ``can_msgs/msg/Frame``; ``is_extended`` defaults to the id needing
+    29 bits, ``dlc`` to ``len(data)`` (at most 8 bytes: classic CAN)."""
+    data = bytes(data)
+    if len(data) > 8:
+        raise ValueError(f"a classic CAN frame holds at most 8 data bytes, not {len(data)}")
+    arbitration_id = int(arbitration_id)
+    if is_extended is None:
+        is_extended = arbitration_id > MAX_STANDARD_ID
+    _check_id(arbitration_id, is_extended)
+    dlc = len(data) if dlc is None else int(dlc)
+    if not 0 <= dlc <= 15:
+        raise ValueError(f"dlc {dlc} is outside 0…15")
+    sec, nanosec = _stamp(stamp_ns)
+    name = _frame_id(bus)
+    head = _CDR_LE + struct.pack("<iII", sec, nanosec, len(name) + 1) + name + b"\x00"
+    head += b"\x00" * (-(len(head) - 4) % 4)  # align the id to 4 from the body's start
+    return head + struct.pack("<I4B8s", arbitration_id, bool(is_rtr), bool(is_extended),
+                              bool(is_error), dlc, data)
+
+
+def _layout(message: bytes) -> tuple[str, int]:
+    """The byte order of a message and the length of its frame_id string (with its NUL)."""
+    if len(message) < 20:
+        raise ValueError(f"a can_msgs/msg/Frame message is at least 20 bytes, not "
+                         f"{len(message)}")
+    head = bytes(message[:4])
+    if head == _CDR_LE:
+        order = "<"
+    elif head == _CDR_BE:
+        order = ">"
+    else:
+        raise ValueError(f"not plain CDR (encapsulation {head.hex(' ')})")
+    (length,) = struct.unpack_from(order + "I", message, 12)
+    end = 16 + length + (-(12 + length) % 4) + 16  # string, its padding, id … data
+    if length < 1 or len(message) < end:
+        raise ValueError(f"cut can_msgs/msg/Frame message ({len(message)} bytes)")
+    return order, length
+
+
+def decode_frame(message: bytes) -> Frame:
+    """One CDR ``can_msgs/msg/Frame`` (either byte order, any frame_id)."""
+    order, length = _layout(message)
+    sec, nanosec = struct.unpack_from(order + "iI", message, 4)
+    name = bytes(message[16:16 + length]).rstrip(b"\x00").decode("utf-8", "replace")
+    start = 16 + length
+    start += -(start - 4) % 4
+    arbitration_id, rtr, ext, err, dlc = struct.unpack_from(order + "I4B", message, start)
+    data = bytes(message[start + 8:start + 16])
+    return Frame(sec * 1_000_000_000 + nanosec, name, arbitration_id, bool(rtr), bool(ext),
+                 bool(err), dlc, data)
+
+
+def encode_frames(stamp_ns: np.ndarray, bus: np.ndarray, arbitration_id: np.ndarray,
+                  dlc: np.ndarray, data: np.ndarray, *, is_extended: np.ndarray | bool = False,
+                  is_rtr: np.ndarray | bool = False,
+                  is_error: np.ndarray | bool = False) -> np.ndarray:
+    """Many frames as CDR messages: an (n, 36) uint8 array, one message a row
+    (``bytes(row)`` or a 36-byte slice of ``.tobytes()``). ``data`` is (n, 8) uint8; bytes
+    beyond each ``dlc`` are written as zero. Checks ids, buses and dlc like
+    :func:`encode_frame`."""
+    stamp_ns = np.asarray(stamp_ns, dtype=np.int64)
+    n = len(stamp_ns)
+    bus = np.broadcast_to(np.asarray(bus, dtype=np.int64), (n,))
+    ids = np.broadcast_to(np.asarray(arbitration_id, dtype=np.int64), (n,))
+    dlc = np.broadcast_to(np.asarray(dlc, dtype=np.int64), (n,))
+    ext = np.broadcast_to(np.asarray(is_extended, dtype=bool), (n,))
+    data = np.asarray(data, dtype=np.uint8).reshape(n, 8)
+    if n and (bus.min() < 0 or bus.max() > MAX_BUS):
+        raise ValueError(f"bus index outside 0…{MAX_BUS}")
+    limit = np.where(ext, MAX_ID, MAX_STANDARD_ID)
+    if n and ((ids < 0) | (ids > limit)).any():
+        bad = int(ids[(ids < 0) | (ids > limit)][0])
+        raise ValueError(f"CAN id {bad:#x} does not fit its frame (standard 0…0x7ff, "
+                         "extended 0…0x1fffffff)")
+    if n and (dlc.min() < 0 or dlc.max() > 15):
+        raise ValueError("dlc outside 0…15")
+    sec, nanosec = np.divmod(stamp_ns, 1_000_000_000)
+    if n and (sec.min() < -2**31 or sec.max() >= 2**31):
+        raise ValueError("stamp outside builtin_interfaces/Time")
+    out = np.zeros(n, dtype=_RECORD)
+    out["encapsulation"] = np.void(_CDR_LE)
+    out["sec"] = sec
+    out["nanosec"] = nanosec
+    digits = np.where(bus >= 100, 3, np.where(bus >= 10, 2, 1))
+    out["frame_id_length"] = digits + 1
+    out["frame_id"] = bus.astype("S3")  # numpy pads the S4 field with NULs
+    out["id"] = ids
+    out["is_rtr"] = np.broadcast_to(np.asarray(is_rtr, dtype=bool), (n,))
+    out["is_extended"] = ext
+    out["is_error"] = np.broadcast_to(np.asarray(is_error, dtype=bool), (n,))
+    out["dlc"] = dlc
+    keep = np.arange(8) < np.minimum(dlc, 8)[:, None]
+    out["data"] = np.where(keep, data, 0)
+    return out.view(np.uint8).reshape(n, MESSAGE_SIZE)
+
+
+def decode_frames(messages: Sequence[bytes]) -> Frames:
+    """Many CDR ``can_msgs/msg/Frame`` messages (ours or another tool's: any frame_id, either
+    byte order): messages of one length and byte order are decoded together with numpy."""
+    n = len(messages)
+    stamp = np.zeros(n, dtype=np.int64)
+    frame_id = np.empty(n, dtype=object)
+    ids = np.zeros(n, dtype=np.uint32)
+    flags = np.zeros((n, 4), dtype=np.uint8)
+    data = np.zeros((n, 8), dtype=np.uint8)
+    sizes = np.fromiter(map(len, messages), dtype=np.int64, count=n)
+    joined = np.frombuffer(b"".join(messages), dtype=np.uint8)
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]) if n else sizes
+    if n and sizes.min() < 20:
+        raise ValueError(f"a can_msgs/msg/Frame message is at least 20 bytes, not "
+                         f"{sizes.min()}")
+    for size in np.unique(sizes):
+        size = int(size)
+        in_size = np.flatnonzero(sizes == size)
+        block = joined[starts[in_size, None] + np.arange(size)]
+        heads = block[:, :4]
+        little = (heads == np.frombuffer(_CDR_LE, np.uint8)).all(axis=1)
+        big = (heads == np.frombuffer(_CDR_BE, np.uint8)).all(axis=1)
+        if not (little | big).all():
+            head = bytes(heads[~(little | big)][0])
+            raise ValueError(f"not plain CDR (encapsulation {head.hex(' ')})")
+        for order, rows in (("<", little), (">", big)):
+            if rows.any():
+                _decode_block(order, size, block[rows], in_size[rows], stamp, frame_id, ids,
+                              flags, data)
+    return Frames(stamp_ns=stamp, frame_id=frame_id, id=ids, is_rtr=flags[:, 0].astype(bool),
+                  is_extended=flags[:, 1].astype(bool), is_error=flags[:, 2].astype(bool),
+                  dlc=flags[:, 3].copy(), data=data)
+
+
+def _decode_block(order: str, size: int, block: np.ndarray, index: np.ndarray,
+                  stamp: np.ndarray, frame_id: np.ndarray, ids: np.ndarray, flags: np.ndarray,
+                  data: np.ndarray) -> None:
+    """Decode messages of one length and byte order (rows of ``block``) into the arrays at
+    ``index``: the id, flags and data are the last 16 bytes whatever the frame_id's length."""
+    def word(offset: int, kind: str) -> np.ndarray:
+        return block[:, offset:offset + 4].copy().view(order + kind)[:, 0].astype(np.int64)
+
+    lengths = word(12, "u4")
+    if ((16 + lengths + (-(12 + lengths) % 4) + 16) != size).any() or (lengths < 1).any():
+        raise ValueError(f"cut or inconsistent can_msgs/msg/Frame messages ({size} bytes)")
+    stamp[index] = word(4, "i4") * 1_000_000_000 + word(8, "u4")
+    ids[index] = word(size - 16, "u4")
+    flags[index] = block[:, size - 12:size - 8]
+    data[index] = block[:, size - 8:]
+    strings = np.ascontiguousarray(block[:, 16:size - 16]).view(f"S{size - 32}")[:, 0]
+    uniques, inverse = np.unique(strings, return_inverse=True)
+    names = np.array([u.split(b"\x00", 1)[0].decode("utf-8", "replace") for u in uniques],
+                     dtype=object)
+    frame_id[index] = names[inverse.reshape(-1)]
+
+
+def bus_of(frame_id: np.ndarray) -> np.ndarray:
+    """The bus index of each frame_id (our decimal strings); -1 where it is not one."""
+    out = np.full(len(frame_id), -1, dtype=np.int64)
+    uniques, inverse = np.unique(np.asarray(frame_id, dtype=str), return_inverse=True)
+    values = np.array([int(u) if u.isdecimal() and u.isascii() else -1 for u in uniques],
+                      dtype=np.int64)
+    if len(uniques):
+        out[:] = values[inverse.reshape(-1)]
+    return out
