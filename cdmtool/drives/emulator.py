@@ -1,0 +1,244 @@
+"""The emulated arm: 12 C610s and the tension sensors behind the real protocol, on python-can buses.
+
+:class:`EmulatedArm` puts a :class:`~cdmtool.runtime.plant.SimulatedArm` behind any python-can
+buses (``virtual`` ones in-process, the socketcand server's for other processes). One
+:meth:`~EmulatedArm.tick` is one 1 ms period of the hardware:
+
+1. every frame received on every bus is drained without blocking; command frames 0x200 (ESC
+   IDs 1–4) and 0x1FF (5–8) set the current of each (bus, ESC) slot that has a cable, the
+   latest frame winning; any other frame is counted as unknown and ignored;
+2. a motor that has heard no command for ``command_timeout_ticks`` ticks keeps its last current
+   (``"keep"``, what a C610 may do: the host's watchdog must cover it) or zeroes it
+   (``"zero"``) — per motor, as a C610 that stops hearing its frame;
+3. the plant advances one period with the 12 currents (counts, 10000 = 10 A);
+4. every motor's feedback frame (0x200 + ESC ID: rotor angle, rpm, current) and the tension
+   frames (on the bus of their first cable) are sent with what the plant measures after the
+   step.
+
+The plant's own ``delay_ticks`` adds to the buses' latency (a command that reaches the
+emulator in tick *n* was computed from the feedback of tick *n* − 1 or earlier).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+from collections.abc import Sequence
+
+import can
+import numpy as np
+
+from cdmtool.drives.c610 import (
+    COMMAND_ID_HIGH,
+    COMMAND_ID_LOW,
+    ESC_IDS,
+    FEEDBACK_BASE,
+    decode_command,
+    encode_feedback,
+)
+from cdmtool.drives.tension import (
+    CABLES_PER_FRAME,
+    encode_tensions,
+    n_tension_frames,
+    tension_frame_bus,
+    tension_frame_id,
+)
+from cdmtool.errors import InputError
+from cdmtool.io.config import COMMAND_LOSS_MODES
+from cdmtool.params import check_integer
+
+#: the emulated drives' period (s): feedback at 1 kHz per motor
+PERIOD_S = 1e-3
+#: a motor that has heard no command for this many ticks has lost its commands
+DEFAULT_COMMAND_TIMEOUT_TICKS = 3
+
+
+def default_cable_map(n_cables: int = 12) -> tuple[list[int], list[int]]:
+    """The default bus map: cable c on bus (c−1)//4 with ESC ID (c−1)%4+1 (0-based buses)."""
+    return [c // 4 for c in range(n_cables)], [c % 4 + 1 for c in range(n_cables)]
+
+
+@dataclasses.dataclass
+class EmulatorStats:
+    """What the emulated arm counted since it was made."""
+
+    ticks: int = 0
+    frames_sent: int = 0
+    frames_received: int = 0
+    #: received frames that are no command of a known slot layout (ignored)
+    frames_unknown: int = 0
+    #: command frames received
+    commands_received: int = 0
+    #: motor-ticks in which a motor had heard no command for the timeout
+    command_losses: int = 0
+    #: ticks of :meth:`EmulatedArm.run` that ended after their deadline
+    overruns: int = 0
+    #: deadlines :meth:`EmulatedArm.run` skipped to catch up (the plant ran that much slower)
+    skipped_ticks: int = 0
+    #: frames a bus refused to send (python-can errors)
+    send_errors: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dataclasses.asdict(self)
+
+
+def _check_map(cable_bus: Sequence[int], cable_esc_id: Sequence[int], n_buses: int,
+               n_cables: int) -> tuple[list[int], list[int]]:
+    buses = [check_integer(f"cable {c + 1:02d}'s bus", b, minimum=0)
+             for c, b in enumerate(cable_bus)]
+    escs = [check_integer(f"cable {c + 1:02d}'s ESC ID", e, minimum=1)
+            for c, e in enumerate(cable_esc_id)]
+    if len(buses) != n_cables or len(escs) != n_cables:
+        raise InputError(f"the bus map needs a bus and an ESC ID for each of the {n_cables} "
+                         f"cables (got {len(buses)} and {len(escs)})")
+    seen: dict[tuple[int, int], int] = {}
+    for c, (b, e) in enumerate(zip(buses, escs)):
+        if b >= n_buses:
+            raise InputError(f"cable {c + 1:02d} is on bus {b}, but {n_buses} buses are given")
+        if e not in ESC_IDS:
+            raise InputError(f"cable {c + 1:02d}'s ESC ID must be 1–8 (got {e})")
+        if (b, e) in seen:
+            raise InputError(f"cables {seen[(b, e)] + 1:02d} and {c + 1:02d} both have ESC ID "
+                             f"{e} on bus {b}")
+        seen[(b, e)] = c
+    return buses, escs
+
+
+class EmulatedArm:
+    """The C610s and tension sensors of the arm, on ``buses`` (one python-can bus per bus
+    index), driven by ``plant`` (a :class:`~cdmtool.runtime.plant.SimulatedArm`).
+
+    ``cable_bus`` and ``cable_esc_id`` give each cable's bus index and ESC ID 1–8 (default
+    :func:`default_cable_map`). ``on_command_loss``: ``"keep"`` (default, the unsafe case) or
+    ``"zero"``. Call :meth:`tick` in lock-step (tests) or :meth:`run` in a thread (real time).
+    ``plant.state`` is the model's truth, for the owner and tests, never sent on a bus.
+    """
+
+    def __init__(self, plant, buses: Sequence[can.BusABC],
+                 cable_bus: Sequence[int] | None = None,
+                 cable_esc_id: Sequence[int] | None = None, *,
+                 on_command_loss: str = "keep",
+                 command_timeout_ticks: int = DEFAULT_COMMAND_TIMEOUT_TICKS):
+        if on_command_loss not in COMMAND_LOSS_MODES:
+            raise InputError(f"on_command_loss must be one of {', '.join(COMMAND_LOSS_MODES)} "
+                             f"(got {on_command_loss!r})")
+        self.command_timeout_ticks = check_integer("command timeout", command_timeout_ticks,
+                                                   minimum=1)
+        self.plant = plant
+        self.buses = list(buses)
+        n = int(np.size(plant.measure().rotor_angle))
+        default_bus, default_esc = default_cable_map(n)
+        self.cable_bus, self.cable_esc_id = _check_map(
+            default_bus if cable_bus is None else cable_bus,
+            default_esc if cable_esc_id is None else cable_esc_id, len(self.buses), n)
+        self.on_command_loss = on_command_loss
+        self.n_cables = n
+        self.stats = EmulatorStats()
+        #: the current command of every motor (counts) and the tick it last heard one
+        self.command = np.zeros(n)
+        self._heard = np.full(n, -(1 << 40), dtype=np.int64)
+        self._zero = on_command_loss == "zero"
+        # per bus: command frame ID → the cable index (or -1) of each of its 4 slots
+        self._slots: list[dict[int, tuple[int, ...]]] = []
+        for b in range(len(self.buses)):
+            table = {}
+            for frame_id, first in ((COMMAND_ID_LOW, 1), (COMMAND_ID_HIGH, 5)):
+                table[frame_id] = tuple(self._cable_at(b, first + k) for k in range(4))
+            self._slots.append(table)
+        # the frames sent every tick, made once and refilled in place
+        self._feedback = [can.Message(arbitration_id=FEEDBACK_BASE + e, is_extended_id=False,
+                                      data=bytes(8), channel=b)
+                          for b, e in zip(self.cable_bus, self.cable_esc_id)]
+        n_frames = n_tension_frames(n)
+        self._tension = [can.Message(arbitration_id=tension_frame_id(k), is_extended_id=False,
+                                     data=bytes(8), channel=tension_frame_bus(k, self.cable_bus))
+                         for k in range(n_frames)]
+        self._tension_bus = [tension_frame_bus(k, self.cable_bus) for k in range(n_frames)]
+        flushes = [getattr(bus, "flush", None) for bus in self.buses]
+        self._flushes = [f for f in flushes if callable(f)]
+
+    def _cable_at(self, bus: int, esc_id: int) -> int:
+        for c, (b, e) in enumerate(zip(self.cable_bus, self.cable_esc_id)):
+            if b == bus and e == esc_id:
+                return c
+        return -1
+
+    @property
+    def state(self):
+        """The plant's truth (end point, joints, tensions…): for the owner and tests."""
+        return self.plant.state
+
+    def _receive(self, tick: int) -> None:
+        stats, command, heard = self.stats, self.command, self._heard
+        for bus, slots in zip(self.buses, self._slots):
+            while True:
+                msg = bus.recv(0)
+                if msg is None:
+                    break
+                stats.frames_received += 1
+                cables = None if msg.is_extended_id or msg.is_error_frame \
+                    or msg.is_remote_frame or msg.dlc != 8 else slots.get(msg.arbitration_id)
+                if cables is None:
+                    stats.frames_unknown += 1
+                    continue
+                stats.commands_received += 1
+                for c, value in zip(cables, decode_command(msg.data)):
+                    if c >= 0:
+                        command[c] = value
+                        heard[c] = tick
+
+    def _send(self, bus: can.BusABC, msg: can.Message) -> None:
+        try:
+            bus.send(msg)
+        except can.CanError:
+            self.stats.send_errors += 1
+        else:
+            self.stats.frames_sent += 1
+
+    def tick(self) -> None:
+        """One period of the hardware: commands in, the plant one step, feedback out."""
+        stats = self.stats
+        tick = stats.ticks
+        self._receive(tick)
+        stale = tick - self._heard >= self.command_timeout_ticks
+        lost = int(np.count_nonzero(stale))
+        if lost:
+            stats.command_losses += lost
+            if self._zero:
+                self.command[stale] = 0.0
+        self.plant.step(self.command)
+        r = self.plant.measure()
+        angle, rpm, current = r.rotor_angle.tolist(), r.rotor_rpm.tolist(), \
+            r.current_counts.tolist()
+        tensions = r.tension.tolist()
+        now = time.time()
+        buses = self.buses
+        for c, msg in enumerate(self._feedback):
+            msg.data[:] = encode_feedback(angle[c], rpm[c], current[c])
+            msg.timestamp = now
+            self._send(buses[self.cable_bus[c]], msg)
+        for k, msg in enumerate(self._tension):
+            msg.data[:] = encode_tensions(tensions[CABLES_PER_FRAME * k:CABLES_PER_FRAME * (k + 1)])
+            msg.timestamp = now
+            self._send(buses[self._tension_bus[k]], msg)
+        for flush in self._flushes:
+            flush()
+        stats.ticks = tick + 1
+
+    def run(self, stop: threading.Event, period: float = PERIOD_S) -> None:
+        """Tick every ``period`` on the monotonic clock until ``stop`` is set. It sleeps to the
+        next deadline and never accumulates lateness: a tick that ends past its deadline is an
+        overrun, and the deadlines already past are skipped (counted), not run in a burst."""
+        clock = time.monotonic
+        deadline = clock()
+        while not stop.is_set():
+            self.tick()
+            deadline += period
+            now = clock()
+            if now > deadline:
+                self.stats.overruns += 1
+                skipped = int((now - deadline) / period)
+                self.stats.skipped_ticks += skipped + 1
+                deadline += (skipped + 1) * period
+            time.sleep(max(0.0, deadline - clock()))

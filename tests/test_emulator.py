@@ -1,0 +1,239 @@
+"""The emulated arm in lock-step on python-can virtual buses: commands in, feedback and tensions
+out, what a C610 does when commands stop, frames it does not know."""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+import uuid
+
+import can
+import cantools
+import numpy as np
+import pytest
+
+from cdmtool.drives.c610 import dbc_path, decode_feedback, encode_command, is_feedback
+from cdmtool.drives.emulator import EmulatedArm, default_cable_map
+from cdmtool.drives.tension import decode_tensions, is_tension
+from cdmtool.errors import InputError
+from cdmtool.io.config import Config
+from cdmtool.runtime.plant import SimulatedArm
+
+TENSION_DB = cantools.database.load_file(str(dbc_path("tension.dbc")))
+
+
+@pytest.fixture
+def rig():
+    """An emulated arm on three fresh virtual buses and the host's end of each."""
+    made = []
+
+    def make(**kwargs):
+        config = Config()
+        sim = kwargs.pop("sim", config.sim)
+        plant = SimulatedArm(config.arm, sim, seed=1)
+        names = [f"emu-test-{uuid.uuid4().hex}" for _ in range(3)]
+        buses = [can.Bus(interface="virtual", channel=n) for n in names]
+        hosts = [can.Bus(interface="virtual", channel=n) for n in names]
+        made.extend(buses + hosts)
+        return EmulatedArm(plant, buses, **kwargs), hosts
+
+    yield make
+    for bus in made:
+        bus.shutdown()
+
+
+def drain(hosts):
+    """Every frame waiting on the host's buses: (bus index, message)."""
+    out = []
+    for b, bus in enumerate(hosts):
+        while (msg := bus.recv(0)) is not None:
+            out.append((b, msg))
+    return out
+
+
+def command(bus, frame_id, counts):
+    bus.send(can.Message(arbitration_id=frame_id, data=encode_command(counts),
+                         is_extended_id=False))
+
+
+def rpm_of(frames, bus, esc_id):
+    return [decode_feedback(m.arbitration_id, m.data).rpm for b, m in frames
+            if b == bus and m.arbitration_id == 0x200 + esc_id][-1]
+
+
+def test_a_command_of_2_a_to_esc_1_on_bus_0_spins_cable_1(rig):
+    arm, hosts = rig()
+    speeds = []
+    for _ in range(20):
+        command(hosts[0], 0x200, [2000, 0, 0, 0])
+        arm.tick()
+        speeds.append(rpm_of(drain(hosts), 0, 1))
+    assert speeds[-1] > speeds[0] and speeds[-1] > 100
+    assert arm.command[0] == 2000 and not arm.command[1:].any()
+    assert arm.plant.applied_current[0] == pytest.approx(2.0)
+
+
+def test_each_tick_sends_every_feedback_frame_and_the_three_tension_frames(rig):
+    arm, hosts = rig()
+    arm.tick()
+    frames = drain(hosts)
+    bus_of, esc_of = default_cable_map()
+    expected = {(b, 0x200 + e) for b, e in zip(bus_of, esc_of)} | {(0, 0x301), (1, 0x302),
+                                                                  (2, 0x303)}
+    assert sorted((b, m.arbitration_id) for b, m in frames) == sorted(expected)
+    assert all(m.dlc == 8 and not m.is_extended_id for _, m in frames)
+    assert arm.stats.frames_sent == 15 and arm.stats.ticks == 1
+
+
+def test_feedback_decodes_to_the_plants_readings_after_the_step(rig):
+    arm, hosts = rig()
+    for k in range(30):
+        command(hosts[0], 0x200, [3000, -2000, 1000, 0])
+        command(hosts[1], 0x200, [-1500, 500, 0, 2500])
+        arm.tick()
+        frames = drain(hosts)
+    r = arm.plant.readings  # the measurement the last tick sent
+    bus_of, esc_of = default_cable_map()
+    for c in range(12):
+        (msg,) = [m for b, m in frames if b == bus_of[c] and m.arbitration_id == 0x200 + esc_of[c]]
+        fb = decode_feedback(msg.arbitration_id, msg.data)
+        assert (fb.esc_id, fb.angle, fb.rpm, fb.current) == (
+            esc_of[c], r.rotor_angle[c], r.rotor_rpm[c], r.current_counts[c])
+    assert r.current_counts[:8].tolist() == [3000, -2000, 1000, 0, -1500, 500, 0, 2500]
+    assert arm.state.time == pytest.approx(30e-3)
+
+
+def test_tension_frames_decode_with_cantools_to_the_plants_tensions(rig):
+    sim = dataclasses.replace(Config().sim, tension_noise=0.0, tension_resolution=0.0)
+    arm, hosts = rig(sim=sim)
+    for _ in range(5):
+        command(hosts[2], 0x200, [1000, 1000, -1000, 0])
+        arm.tick()
+        frames = drain(hosts)
+    truth = arm.state.tensions
+    for b, msg in frames:
+        if not is_tension(msg.arbitration_id):
+            continue
+        k = msg.arbitration_id - 0x301
+        assert b == k  # on the bus of its first cable (default map)
+        decoded = TENSION_DB.decode_message(msg.arbitration_id, msg.data)
+        ours = decode_tensions(msg.data)
+        for i in range(4):
+            assert decoded[f"Cable{4 * k + i + 1:02d}_Tension"] == pytest.approx(ours[i])
+            assert ours[i] == pytest.approx(truth[4 * k + i], abs=0.005 + 1e-9)
+
+
+@pytest.mark.parametrize("mode", ["keep", "zero"])
+def test_when_commands_stop_a_motor_keeps_or_zeroes_its_current(rig, mode):
+    arm, hosts = rig(on_command_loss=mode, command_timeout_ticks=2)
+    for _ in range(3):
+        command(hosts[1], 0x1FF, [0, 0, 0, 0])  # no cable there: known, ignored
+        command(hosts[1], 0x200, [0, 4000, 0, 0])
+        arm.tick()
+    assert arm.plant.applied_current[5] == pytest.approx(4.0)
+    arm.tick()  # one silent tick: within the timeout, the command holds either way
+    assert arm.command[5] == 4000 and arm.stats.command_losses == (12 - 4) * 4  # bus 1 heard
+    for _ in range(5):
+        arm.tick()
+    held = 4000 if mode == "keep" else 0
+    assert arm.command[5] == held
+    assert arm.plant.applied_current[5] == pytest.approx(held / 1000)
+    assert arm.stats.frames_unknown == 0 and arm.stats.commands_received == 6
+
+
+def test_a_motor_that_loses_its_frame_stops_alone(rig):
+    arm, hosts = rig(on_command_loss="zero", command_timeout_ticks=1)
+    for _ in range(2):
+        command(hosts[0], 0x200, [1000] * 4)
+        command(hosts[1], 0x200, [1000] * 4)
+        arm.tick()
+    command(hosts[0], 0x200, [1000] * 4)  # bus 1 falls silent
+    arm.tick()
+    assert arm.command[:4].tolist() == [1000] * 4 and not arm.command[4:].any()
+
+
+def test_the_latest_command_in_a_tick_wins(rig):
+    arm, hosts = rig()
+    command(hosts[0], 0x200, [1000, 0, 0, 0])
+    command(hosts[0], 0x200, [-700, 0, 0, 0])
+    arm.tick()
+    assert arm.command[0] == -700
+
+
+def test_unknown_frames_are_counted_not_fatal(rig):
+    arm, hosts = rig()
+    hosts[0].send(can.Message(arbitration_id=0x123, data=b"\x01\x02", is_extended_id=False))
+    hosts[1].send(can.Message(arbitration_id=0x200, data=b"\x01\x02", is_extended_id=False))
+    hosts[2].send(can.Message(arbitration_id=0x200, data=bytes(8), is_extended_id=True))
+    hosts[0].send(can.Message(arbitration_id=0x201, data=bytes(8), is_extended_id=False))
+    command(hosts[2], 0x200, [0, 0, 1500, 0])
+    arm.tick()
+    s = arm.stats
+    assert (s.frames_received, s.frames_unknown, s.commands_received) == (5, 4, 1)
+    assert arm.command[10] == 1500 and arm.stats.ticks == 1
+
+
+def test_a_custom_map_puts_each_cable_on_its_bus_and_esc(rig):
+    cable_bus = [0] * 6 + [1] * 6
+    cable_esc = [1, 2, 3, 4, 5, 8, 1, 2, 3, 4, 5, 6]
+    arm, hosts = rig(cable_bus=cable_bus, cable_esc_id=cable_esc)
+    command(hosts[0], 0x1FF, [0, 0, 0, 2500])  # ESC 8 on bus 0 = cable 6
+    arm.tick()
+    frames = drain(hosts)
+    assert arm.command.tolist() == [0] * 5 + [2500] + [0] * 6
+    assert sorted(m.arbitration_id for b, m in frames if b == 0 and is_feedback(m.arbitration_id)) \
+        == [0x201, 0x202, 0x203, 0x204, 0x205, 0x208]
+    # tension frames on the bus of their first cable: cables 1, 5 → bus 0; cable 9 → bus 1
+    assert sorted((b, m.arbitration_id) for b, m in frames if is_tension(m.arbitration_id)) \
+        == [(0, 0x301), (0, 0x302), (1, 0x303)]
+    assert not [m for b, m in frames if b == 2]
+
+
+@pytest.mark.parametrize("cable_bus, cable_esc, match", [
+    ([0] * 12, list(range(1, 13)), "ESC ID must be 1–8"),
+    ([0] * 12, [1] * 12, "cables 01 and 02 both have ESC ID 1 on bus 0"),
+    ([3] + [0] * 11, list(range(1, 13)), "cable 01 is on bus 3"),
+    ([0] * 11, [1] * 11, "each of the 12 cables"),
+])
+def test_a_bad_bus_map_is_refused(rig, cable_bus, cable_esc, match):
+    with pytest.raises(InputError, match=match):
+        rig(cable_bus=cable_bus, cable_esc_id=cable_esc)
+
+
+def test_a_bad_loss_mode_or_timeout_is_refused(rig):
+    with pytest.raises(InputError, match="on_command_loss"):
+        rig(on_command_loss="hold")
+    with pytest.raises(InputError, match="timeout"):
+        rig(command_timeout_ticks=0)
+
+
+def test_run_ticks_until_stopped_and_counts_overruns_without_bursts(rig):
+    arm, _ = rig()
+    stop = threading.Event()
+    thread = threading.Thread(target=arm.run, args=(stop,))
+    thread.start()
+    while arm.stats.ticks < 20:
+        time.sleep(0.005)
+    stop.set()
+    thread.join(5)
+    assert not thread.is_alive()
+
+    slow, _ = rig()
+    step = slow.plant.step
+
+    def sleepy_step(counts):  # each tick takes 2.5 periods: every tick overruns
+        time.sleep(2.5e-3)
+        return step(counts)
+
+    slow.plant.step = sleepy_step
+    stop = threading.Event()
+    thread = threading.Thread(target=slow.run, args=(stop,))
+    thread.start()
+    while slow.stats.ticks < 10:
+        time.sleep(0.005)
+    stop.set()
+    thread.join(5)
+    s = slow.stats
+    assert s.overruns >= s.ticks - 1 and s.skipped_ticks >= 2 * s.overruns
+    assert np.isfinite(slow.state.end_point).all()
