@@ -66,9 +66,11 @@ def test_rest_is_exactly_where_the_velocity_is_zero(vs, accs):
     a = np.array(accs[:n])[:, None]
     phases = motion_phases(v, a, LIMITS)
     assert np.array_equal(phases[:, 0] == REST, np.abs(v[:, 0]) <= 1e-6 * LIMITS.v_max)
-    grows = (np.abs(v[:, 0]) > 1e-6 * LIMITS.v_max) & (a[:, 0] * v[:, 0] > 0) \
-        & (np.abs(a[:, 0]) > 1e-6 * LIMITS.a_max)
-    assert (phases[grows, 0] == ACCELERATION).all()
+    # a move (velocity leaving zero or changing sign) starts with its acceleration
+    moving = np.abs(v[:, 0]) > 1e-6 * LIMITS.v_max
+    sign = np.sign(v[:, 0]) * moving
+    starts = moving & (sign != np.concatenate([[0.0], sign[:-1]]))
+    assert (phases[starts, 0] == ACCELERATION).all()
 
 
 def test_a_profile_with_two_moves_gets_phases_for_each():

@@ -1,21 +1,25 @@
 """Velocity tracking per motion phase (the paper's Section 5.2, Fig. 9), on arrays.
 
-The phases of each cable come from its *desired* profile (issue 9's definition):
+The phases of each cable come from its *desired* profile (issue 9's definition, word for
+word):
 
 - ``acceleration``: from the first sample where the desired velocity leaves zero until the
   desired acceleration is zero after having been non-zero (the cruise starts), or, when the
-  profile has no cruise, until the peak velocity (the acceleration changes sign there);
+  profile has no cruise, until the peak velocity (the speed starts to fall);
 - ``constant``: while the desired acceleration is zero and the velocity is not (the cruise);
 - ``deceleration``: from there until the velocity is zero again;
 - ``rest``: otherwise.
 
-On every sample in motion this is: ``constant`` if a = 0, ``acceleration`` if a·v > 0 (the
-speed grows), ``deceleration`` if a·v < 0, so a profile with several moves gets phases per
-move. A cruise lasts at least two samples: the lone sample with a = 0 at the top of a move
-without one (the discrete peak of the paper's medium and short cases, v(n) = v(n−1)) is its
-peak velocity and ends the acceleration. "Zero" is within :data:`ZERO_TOLERANCE` of the limits: |v| ≤ 1e-6·v_max and
-|a| ≤ 1e-6·a_max (a sampled cruise of the planners has a below 1e-9 mm/s²; the first sample
-of a jerk-limited start already has a ≈ j_max·T, far above).
+So each move (from the velocity leaving zero until it is zero again, or changes sign) has
+one acceleration, at its start: a move that speeds up again after a cruise or after slowing
+down counts that as ``deceleration`` (it is after the acceleration and not at constant
+velocity), and a profile with several moves gets phases per move. A cruise lasts at least
+two samples: the lone sample with a = 0 at the top of a move without one (the discrete
+peak of the paper's medium and short cases, v(n) = v(n−1)) is its peak velocity and the
+last sample of the acceleration (later in a move, a lone a = 0 is deceleration). "Zero" is
+within :data:`ZERO_TOLERANCE` of the limits: |v| ≤ 1e-6·v_max and |a| ≤ 1e-6·a_max (a
+sampled cruise of the planners has a below 1e-9 mm/s²; the first sample of a jerk-limited
+start already has a ≈ j_max·T, far above).
 
 Errors are measured − desired velocity (mm/s). A module m holds cables 3m−2 … 3m.
 """
@@ -53,26 +57,32 @@ def _as_samples(name: str, values: Any, shape: tuple[int, ...] | None = None) ->
 def motion_phases(v_desired: Any, a_desired: Any, limits: Any) -> np.ndarray:
     """The motion phase of every sample of every cable, shape (n, cables), codes
     :data:`REST`, :data:`ACCELERATION`, :data:`CONSTANT`, :data:`DECELERATION` (names in
-    :data:`PHASES`); ``limits`` gives v_max and a_max (mm/s, mm/s²) for the tolerances."""
+    :data:`PHASES`; the rule in the module doc); ``limits`` gives v_max and a_max (mm/s,
+    mm/s²) for the tolerances."""
     v = _as_samples("the desired velocity", v_desired)
     a = _as_samples("the desired acceleration", a_desired, v.shape)
     moving = np.abs(v) > ZERO_TOLERANCE * limits.v_max
-    cruising = np.abs(a) <= ZERO_TOLERANCE * limits.a_max
-    speeding_up = a * v > 0
-    phases = np.full(v.shape, REST, dtype=np.int8)
-    phases[moving & ~cruising & speeding_up] = ACCELERATION
-    phases[moving & ~cruising & ~speeding_up] = DECELERATION
-    flat = moving & cruising
+    flat = moving & (np.abs(a) <= ZERO_TOLERANCE * limits.a_max)
     before = np.zeros_like(flat)
     before[1:] = flat[:-1]
     after = np.zeros_like(flat)
     after[:-1] = flat[1:]
-    phases[flat & (before | after)] = CONSTANT
-    # a lone sample with a = 0 is the peak of a move without a cruise: it ends the
-    # acceleration (or, after a deceleration, continues it)
-    lone = flat & ~before & ~after
-    previous = np.vstack([np.full((1, v.shape[1]), REST, dtype=np.int8), phases[:-1]])
-    phases[lone] = np.where(previous[lone] == DECELERATION, DECELERATION, ACCELERATION)
+    cruise = flat & (before | after)
+    # a move starts where the velocity leaves zero or changes sign
+    sign = np.sign(v) * moving
+    previous = np.vstack([np.zeros((1, v.shape[1])), sign[:-1]])
+    starts = moving & (sign != previous)
+    # its acceleration ends at the first cruise sample or where the speed falls (a·v < 0,
+    # after the peak), never on its first sample
+    ends = moving & ~starts & (cruise | (~flat & (a * v < 0)))
+    count = np.cumsum(ends, axis=0)
+    # the count of ends before each move's start, carried along the move (count never falls)
+    at_start = np.maximum.accumulate(np.where(starts, count - ends, -1), axis=0)
+    accelerating = moving & (count - np.maximum(at_start, 0) == 0)
+    phases = np.full(v.shape, REST, dtype=np.int8)
+    phases[moving] = DECELERATION
+    phases[moving & cruise] = CONSTANT
+    phases[accelerating] = ACCELERATION
     return phases
 
 

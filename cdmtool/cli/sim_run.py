@@ -18,7 +18,6 @@ import numpy as np
 from cdmtool.cli.common import (
     OnceOnlyCommand,
     emit_json,
-    format_table,
     note,
     pass_app,
     progress_bar,
@@ -43,10 +42,6 @@ PROGRESS_AFTER_S = 1.0
 OPTION_NAMES = {"load": "--load-g", "seed": "--seed", "gravity": "--gravity",
                 "desired tension": "--desired-tension", "from_joints": "--from-joints"}
 
-_PHASES = ("acceleration", "constant", "deceleration")
-_SHORT = {"acceleration": "acc", "constant": "const", "deceleration": "dec"}
-BAND_COLUMNS = [(f"{p}.{k}", f"{_SHORT[p]} {k}", fmt) for p in _PHASES
-                for k, fmt in (("min", "+.4f"), ("max", "+.4f"), ("rms", ".4f"))]
 
 
 class DesiredTension(click.ParamType):
@@ -250,28 +245,14 @@ def run_summary(run, bands: dict[str, Any], target: np.ndarray | None, load_g: f
     }
 
 
-def _rows(entries: list[dict[str, Any]], key: str) -> list[dict[str, Any]]:
-    rows = []
-    for e in entries:
-        row = {key: e[key], "peak_t": e.get("peak_tension_n"), "peak_i": e.get("peak_current_a")}
-        for p in _PHASES:
-            for k in ("min", "max", "rms"):
-                row[f"{p}.{k}"] = e[p][f"{k}_mm_s"]
-        rows.append(row)
-    return rows
-
-
 def print_run(summary: dict[str, Any]) -> None:
     from cdmtool.analysis.tracking import band_violations
 
-    click.echo("velocity error [mm/s] per phase (the paper's bands: ±0.03 accelerating and "
-               "decelerating, ±0.01 at constant velocity)")
-    click.echo(format_table(_rows(summary["cables"], "cable"),
-                            [("cable", "cable", "02d"), *BAND_COLUMNS,
-                             ("peak_t", "T peak [N]", ".2f"), ("peak_i", "I peak [A]", ".3f")]))
-    click.echo("")
-    click.echo(format_table(_rows(summary["modules"], "module"),
-                            [("module", "module", "d"), *BAND_COLUMNS]))
+    from cdmtool.cli.band_tables import BANDS_HEADING, band_tables
+
+    click.echo(BANDS_HEADING)
+    click.echo(band_tables(summary, (("peak_t", "peak_tension_n", "T peak [N]", ".2f"),
+                                     ("peak_i", "peak_current_a", "I peak [A]", ".3f"))))
     click.echo("")
     end, target = summary["end_point_mm"], summary["target_end_point_mm"]
     point = "(" + ", ".join(f"{x:.3f}" for x in end) + ") mm"
