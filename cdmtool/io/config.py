@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from cdmtool.control.settings import ControlSettings
+from cdmtool.drives.busmap import BusSettings
 from cdmtool.errors import ConfigError, FileError, InputError
 from cdmtool.model.parameters import ArmParameters
 from cdmtool.params import check_integer, check_params, iter_params, param, positive, spec_of
@@ -72,6 +73,7 @@ class Config:
     arm: ArmParameters = dataclasses.field(default_factory=ArmParameters)
     control: ControlSettings = dataclasses.field(default_factory=ControlSettings)
     sim: SimSettings = dataclasses.field(default_factory=SimSettings)
+    bus: BusSettings = dataclasses.field(default_factory=BusSettings)
 
 
 def _suggest(key: str, known: list[str]) -> str:
