@@ -1,0 +1,1021 @@
+"""Raw CAN logs: read every format python-can reads, decode the C610 and tension frames with
+the bus map, and write candump logs and MCAP files of ``can_msgs/msg/Frame``.
+
+- :func:`read_can_log` reads a log into :class:`CanFrames` (numpy arrays, one row per frame).
+  candump ``.log`` files (``candump -l``/``-L``, and python-can's ``.log`` with its ``R``/``T``
+  direction markers) go through a vectorized parser working on the file's bytes in chunks;
+  ``.asc``, ``.blf``, ``.csv`` and ``.trc`` through ``can.LogReader``; ``.mcap`` through the
+  ``/can/tx`` and ``/can/rx`` channels (:mod:`cdmtool.runlog.can_frames`).
+- Channel names map to bus indexes through ``channels`` (the bus map's names, in bus order). A
+  frame on a channel the map does not name is an error that names it and the known ones: a
+  wrong map would otherwise decode the right IDs on the wrong motors, or drop them. ASC, BLF
+  and TRC number their channels from 1 in the file: file channel k is bus k − 1. A format with
+  no channel (python-can's CSV) is bus 0 if the map has one bus, else bus −1 (unknown; such
+  frames decode to no cable, and :func:`motor_feedback`'s caller sees the motors missing).
+- CAN FD frames and error frames are skipped and counted (:attr:`CanFrames.skipped`): the C610
+  speaks classic CAN only.
+- :func:`motor_feedback`, :func:`motor_commands` and :func:`tensions` decode every frame of a
+  kind at once (big-endian numpy views of the data bytes, the layouts of
+  :mod:`cdmtool.drives.c610` and :mod:`cdmtool.drives.tension`), per cable;
+  :func:`missing_cables` says which cables have no frame at all.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from cdmtool.drives.c610 import COMMAND_ID_HIGH, COMMAND_ID_LOW, FEEDBACK_BASE, ESC_IDS
+from cdmtool.drives.tension import (
+    CABLES_PER_FRAME,
+    N_PER_COUNT,
+    TENSION_BASE,
+    n_tension_frames,
+    tension_frame_bus,
+)
+from cdmtool.errors import FileError, InputError
+
+#: the bus map's default channel names (bus 0, 1, 2)
+DEFAULT_CHANNELS = ("can0", "can1", "can2")
+#: suffixes read_can_log reads
+CAN_LOG_SUFFIXES = (".log", ".asc", ".blf", ".csv", ".trc", ".mcap")
+#: suffixes read through python-can's LogReader, and the number of their first channel
+_PYTHON_CAN_FIRST_CHANNEL = {".asc": 0, ".blf": 0, ".csv": 0, ".trc": 1}
+#: bytes of a candump log parsed at once
+CHUNK_BYTES = 8 << 20
+#: CAN_ERR_FLAG of a SocketCAN ID: an error frame
+_CAN_ERR_FLAG = 0x20000000
+#: direction codes
+RX, TX, UNKNOWN = 0, 1, -1
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class CanFrames:
+    """CAN frames as arrays, one row per frame, in the log's order.
+
+    ``time_s``: absolute time as the log has it (candump: seconds since the epoch); ``bus``:
+    index into the channels (−1 unknown); ``direction``: 0 received, 1 sent, −1 unknown
+    (candump logs say it only with python-can's ``R``/``T`` markers); ``data``: 8 bytes per
+    frame, zero beyond ``dlc``. ``skipped``: frames not kept, by kind (``fd``, ``error``).
+    """
+
+    time_s: np.ndarray
+    bus: np.ndarray
+    arbitration_id: np.ndarray
+    is_extended: np.ndarray
+    is_remote: np.ndarray
+    dlc: np.ndarray
+    data: np.ndarray
+    direction: np.ndarray
+    skipped: dict[str, int] = dataclasses.field(default_factory=dict)
+    #: False when the file ends before its end (an MCAP whose writer was killed)
+    complete: bool = True
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+    def take(self, index: np.ndarray) -> CanFrames:
+        """The frames at ``index`` (an index array or a boolean mask), same ``skipped``."""
+        return CanFrames(*(getattr(self, f)[index] for f in _ARRAY_FIELDS),
+                         skipped=dict(self.skipped), complete=self.complete)
+
+    def sorted_by_time(self) -> CanFrames:
+        """The frames in time order (stable: frames at the same time keep their order)."""
+        order = np.argsort(self.time_s, kind="stable")
+        return self.take(order)
+
+
+#: CanFrames' array fields and their dtypes (data is (n, 8))
+_DTYPES = {"time_s": np.float64, "bus": np.int16, "arbitration_id": np.uint32,
+           "is_extended": np.bool_, "is_remote": np.bool_, "dlc": np.uint8,
+           "data": np.uint8, "direction": np.int8}
+_ARRAY_FIELDS = tuple(_DTYPES)
+
+
+def empty_frames(n: int = 0) -> CanFrames:
+    """``n`` zeroed frames (bus and direction −1 would be a choice: they are 0)."""
+    return CanFrames(*(np.zeros((n, 8) if f == "data" else n, dtype=t)
+                       for f, t in _DTYPES.items()))
+
+
+def concat_frames(parts: Sequence[CanFrames]) -> CanFrames:
+    """One CanFrames of ``parts`` in order, the skipped counts added. Given a list, it is
+    emptied: each field is joined and its parts released in turn, so that the peak memory is
+    the result plus one field (a one-hour log is ~43 million frames, ~1.1 GB)."""
+    skipped: dict[str, int] = {}
+    for p in parts:
+        for k, v in p.skipped.items():
+            skipped[k] = skipped.get(k, 0) + v
+    if not parts:
+        return empty_frames()
+    complete = all(p.complete for p in parts)
+    pieces = {f: [getattr(p, f) for p in parts] for f in _ARRAY_FIELDS}
+    if isinstance(parts, list):
+        parts.clear()
+    columns = {}
+    for f in _ARRAY_FIELDS:
+        columns[f] = np.concatenate(pieces.pop(f))
+    return CanFrames(**columns, skipped=skipped, complete=complete)
+
+
+# --- reading -------------------------------------------------------------------------------
+
+def read_can_log(path: str | Path, channels: Sequence[str] = DEFAULT_CHANNELS,
+                 progress: Callable[[int], None] | None = None) -> CanFrames:
+    """Every classic CAN frame of a log, chosen by suffix (:data:`CAN_LOG_SUFFIXES`).
+
+    ``channels``: the bus map's channel names, bus 0 first. ``progress``: called with the
+    number of bytes read since its last call (the total is the file's size). InputError for
+    an unknown suffix, a malformed line (``path:line`` and the line), a channel the map does
+    not name, an empty log; FileError for a file that cannot be read.
+    """
+    path = Path(path)
+    channels = tuple(str(c) for c in channels)
+    if not channels or len(set(channels)) != len(channels):
+        raise InputError(f"the bus channels must be distinct names (got {', '.join(channels)})")
+    suffix = path.suffix.lower()
+    if suffix not in CAN_LOG_SUFFIXES:
+        raise InputError(f"cannot read {path}: a CAN log must end in one of "
+                         f"{', '.join(CAN_LOG_SUFFIXES)} (got {suffix or 'no suffix'})")
+    if path.is_dir():
+        raise FileError(f"cannot read {path}: it is a folder")
+    if suffix == ".log":
+        frames = _read_candump(path, channels, progress)
+    elif suffix == ".mcap":
+        frames = _read_mcap(path, channels, progress)
+    else:
+        frames = _read_python_can(path, channels, _PYTHON_CAN_FIRST_CHANNEL[suffix], progress)
+    if not len(frames):
+        skipped = ", ".join(f"{n:,} {_SKIPPED_NAMES[k]}" for k, n in frames.skipped.items() if n)
+        more = f" (skipped: {skipped})" if skipped else ""
+        raise InputError(f"{path} holds no classic CAN frames: the log is empty{more}")
+    return frames
+
+
+_SKIPPED_NAMES = {"fd": "CAN FD frames", "error": "error frames"}
+
+
+def _open(path: Path):
+    try:
+        return open(path, "rb")
+    except OSError as e:
+        raise FileError(f"cannot read {path}: {e.strerror or e}") from None
+
+
+def _read_candump(path: Path, channels: tuple[str, ...],
+                  progress: Callable[[int], None] | None) -> CanFrames:
+    parser = _CandumpParser(path, channels)
+    parts = []
+    with _open(path) as f:
+        tail = b""
+        while True:
+            try:
+                block = f.read(CHUNK_BYTES)
+            except OSError as e:
+                raise FileError(f"cannot read {path}: {e.strerror or e}") from None
+            if not block:
+                break
+            buf = tail + block
+            cut = buf.rfind(b"\n") + 1
+            tail = buf[cut:]
+            if cut:
+                parts.append(parser.parse(buf[:cut]))
+            if progress is not None:
+                progress(len(block))
+        if tail:
+            parts.append(parser.parse(tail, last=True))
+    return concat_frames(parts)
+
+
+_HEX_VALUE = np.full(256, 255, dtype=np.uint8)
+for _i, _c in enumerate(b"0123456789abcdef"):
+    _HEX_VALUE[_c] = _i
+for _i, _c in enumerate(b"ABCDEF"):
+    _HEX_VALUE[_c] = 10 + _i
+_DIGIT_VALUE = np.full(256, 255, dtype=np.uint8)
+_DIGIT_VALUE[ord("0"):ord("9") + 1] = np.arange(10, dtype=np.uint8)
+_POW10 = 10 ** np.arange(11, -1, -1, dtype=np.int64)     # 12 integer digits of seconds
+_POW16 = 16 ** np.arange(7, -1, -1, dtype=np.int64)      # 8 hex digits of an ID
+
+#: one candump line, for the lines the vectorized pass does not take (and its errors)
+_LINE = re.compile(r"\((\d+(?:\.\d*)?)\)\s+(\S+)\s+([0-9A-Fa-f]+)#(\S*)(?:\s+([RrTt]))?")
+
+
+def _first_and_count(positions: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """Per line [lo, hi): the first of the sorted ``positions`` inside it (or lo) and how
+    many fall inside."""
+    i = np.searchsorted(positions, lo)
+    count = np.searchsorted(positions, hi) - i
+    first = positions[np.minimum(i, len(positions) - 1)] if len(positions) else lo
+    return np.where(count > 0, first, lo), count
+
+
+class _Lines:
+    """The lines of one chunk and what the passes made of them; compressed to frames at the
+    end. ``state``: 0 not parsed yet, 1 a frame, 2 not one (blank, or skipped)."""
+
+    def __init__(self, n: int):
+        self.state = np.zeros(n, dtype=np.int8)
+        self.frames = empty_frames(n)
+        self.frames.direction[:] = UNKNOWN
+        self.skipped = {"fd": 0, "error": 0}
+
+    def put(self, rows: np.ndarray, time_s, bus, ident, extended, dlc, data, direction,
+            remote=False) -> None:
+        f = self.frames
+        f.time_s[rows] = time_s
+        f.bus[rows] = bus
+        f.arbitration_id[rows] = ident
+        f.is_extended[rows] = extended
+        f.is_remote[rows] = remote
+        f.dlc[rows] = dlc
+        f.data[rows] = data
+        f.direction[rows] = direction
+        self.state[rows] = 1
+
+    def result(self) -> CanFrames:
+        keep = self.state == 1
+        return dataclasses.replace(self.frames.take(keep), skipped=dict(self.skipped))
+
+
+#: bytes of padding around a chunk, so that the gathers never index outside it
+_PAD = 32
+#: a line length shared by at least this many lines of a chunk is parsed as a table
+_TEMPLATE_MIN_LINES = 32
+
+
+def _digits(columns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Decimal digit columns (n, w) → (int64 values, all-digits mask)."""
+    d = _DIGIT_VALUE[columns]
+    value = np.zeros(len(d), dtype=np.int64)
+    for j in range(d.shape[1]):
+        value = value * 10 + d[:, j]
+    return value, d.max(axis=1, initial=0) < 10
+
+
+def _hex(columns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hex digit columns (n, w) → (int64 values, all-hex mask)."""
+    h = _HEX_VALUE[columns]
+    value = np.zeros(len(h), dtype=np.int64)
+    for j in range(h.shape[1]):
+        value = (value << 4) | h[:, j]
+    return value, h.max(axis=1, initial=0) < 16
+
+
+def _hex_bytes(columns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """2k hex digit columns (n, 2k) → ((n, 8) data bytes, all-hex mask)."""
+    h = _HEX_VALUE[columns]
+    data = np.zeros((len(h), 8), dtype=np.uint8)
+    data[:, :h.shape[1] // 2] = (h[:, 0::2] << 4) | h[:, 1::2]
+    return data, h.max(axis=1, initial=0) < 16
+
+
+class _CandumpParser:
+    """Parses chunks of a candump log (each ending at a line end), counting lines across
+    chunks for the error messages. Three passes, each taking what the one before left:
+
+    1. lines of one length (nearly all of a log: one DLC, one ID width, seconds of one width)
+       as a table whose columns are the fields — the layout read from the first such line,
+       every byte of every line checked against it;
+    2. the other regular lines ``(S.UUUUUU) CHANNEL ID#DATA [R|T]`` at once, their fields
+       found by searching the delimiters;
+    3. the rest one by one (remote frames, CAN FD, odd spacing), which is also where a
+       malformed line is reported.
+    """
+
+    def __init__(self, path: Path, channels: tuple[str, ...]):
+        self.path = path
+        self.channels = channels
+        self.names = [c.encode() for c in channels]
+        self.line0 = 0  # lines before the current chunk
+
+    def parse(self, buf: bytes, last: bool = False) -> CanFrames:
+        a = np.zeros(len(buf) + 2 * _PAD, dtype=np.uint8)
+        a[_PAD:_PAD + len(buf)] = np.frombuffer(buf, np.uint8)
+        nl = np.flatnonzero(a == 10)
+        if last and (not len(nl) or nl[-1] != _PAD + len(buf) - 1):
+            nl = np.append(nl, _PAD + len(buf))  # the file ends inside its last line
+        starts = np.concatenate(([_PAD], nl[:-1] + 1))
+        ends = nl.copy()
+        ends -= (ends > starts) & (a[ends - 1] == 13)
+        lines = _Lines(len(starts))
+        lines.state[ends == starts] = 2
+        self._tables(a, starts, ends, lines)
+        rows = np.flatnonzero(lines.state == 0)
+        if len(rows):
+            self._searched(a, starts, ends, rows, lines)
+        for row in np.flatnonzero(lines.state == 0).tolist():
+            line = bytes(a[starts[row]:ends[row]])
+            self._parse_line(row, line, last and row == len(starts) - 1, lines)
+        self.line0 += len(starts)
+        return lines.result()
+
+    def _bus_of(self, channel_columns: np.ndarray, ok: np.ndarray, rows: np.ndarray
+                ) -> np.ndarray:
+        """Bus per row from the channel's columns (n, w); InputError for an ok row whose
+        channel the map does not name."""
+        bus = np.full(len(channel_columns), -1, dtype=np.int16)
+        width = channel_columns.shape[1]
+        for index, name in enumerate(self.names):
+            if len(name) == width:
+                match = (channel_columns == np.frombuffer(name, np.uint8)).all(axis=1)
+                bus[match] = index
+        unknown = ok & (bus < 0)
+        if unknown.any():
+            i = int(np.flatnonzero(unknown)[0])
+            self._unknown_channel(bytes(channel_columns[i]).decode("ascii", "replace"),
+                                  int(rows[i]))
+        return bus
+
+    def _tables(self, a: np.ndarray, starts, ends, lines: _Lines) -> None:
+        """Pass 1."""
+        lengths = ends - starts
+        values, counts = np.unique(lengths[lines.state == 0], return_counts=True)
+        for length in values[counts >= _TEMPLATE_MIN_LINES].tolist():
+            rows = np.flatnonzero((lengths == length) & (lines.state == 0))
+            layout = _layout(bytes(a[starts[rows[0]]:ends[rows[0]]]))
+            if layout is None:
+                continue
+            n = len(rows)
+            first = int(starts[rows[0]])
+            if rows[-1] - rows[0] == n - 1 and starts[rows[-1]] - first == (n - 1) * (length + 1):
+                m = a[first:first + n * (length + 1)].reshape(n, length + 1)  # a view
+            else:
+                m = a[starts[rows][:, None] + np.arange(length)]
+            close, sp2, hash_, sp3 = layout
+            ok = (m[:, 0] == ord("(")) & (m[:, close] == ord(")")) \
+                & (m[:, close + 1] == ord(" ")) & (m[:, sp2] == ord(" ")) \
+                & (m[:, hash_] == ord("#")) & (m[:, close - 7] == ord("."))
+            seconds, good = _digits(m[:, 1:close - 7])
+            ok &= good
+            micros, good = _digits(m[:, close - 6:close])
+            ok &= good
+            ident, good = _hex(m[:, sp2 + 1:hash_])
+            ok &= good
+            data_end = length if sp3 is None else sp3
+            data, good = _hex_bytes(m[:, hash_ + 1:data_end])
+            ok &= good
+            if sp3 is None:
+                direction = UNKNOWN
+            else:
+                mark = m[:, sp3 + 1] | 0x20
+                ok &= (m[:, sp3] == ord(" ")) & ((mark == ord("r")) | (mark == ord("t")))
+                direction = np.where(mark == ord("t"), TX, RX)
+            extended = hash_ - sp2 - 1 == 8
+            ok &= self._finish(rows, ok, seconds, micros, ident, extended, lines)
+            bus = self._bus_of(m[:, close + 2:sp2], ok, rows)
+            lines.put(rows[ok], (seconds + micros / 1e6)[ok], bus[ok], ident[ok], extended,
+                      (data_end - hash_ - 1) // 2, data[ok],
+                      direction if sp3 is None else direction[ok])
+
+    def _finish(self, rows, ok, seconds, micros, ident, extended, lines: _Lines) -> np.ndarray:
+        """Error frames among the ok rows counted and marked done; False where an ID is out
+        of range (left for pass 3 to report)."""
+        extended = np.broadcast_to(extended, ident.shape)
+        error = ok & extended & ((ident & _CAN_ERR_FLAG) != 0)
+        lines.skipped["error"] += int(error.sum())
+        lines.state[rows[error]] = 2
+        in_range = np.where(extended, ident <= 0x1FFFFFFF, ident <= 0x7FF)
+        return in_range & ~error
+
+    def _searched(self, a: np.ndarray, starts, ends, rows, lines: _Lines) -> None:
+        """Pass 2: the regular lines among ``rows``, their delimiters searched."""
+        starts, ends = starts[rows], ends[rows]
+        close, n_close = _first_and_count(np.flatnonzero(a == ord(")")), starts, ends)
+        hashes, n_hash = _first_and_count(np.flatnonzero(a == ord("#")), starts, ends)
+        space_pos = np.flatnonzero(a == ord(" "))
+        sp1, n_space = _first_and_count(space_pos, starts, ends)
+        sp2, _ = _first_and_count(space_pos, sp1 + 1, ends)
+        sp3, _ = _first_and_count(space_pos, sp2 + 1, ends)
+        has_dir = n_space == 3
+        data_end = np.where(has_dir, sp3, ends)
+        id_len = hashes - sp2 - 1
+        data_len = data_end - hashes - 1
+        int_len = close - 8 - starts
+        ok = ((ends - starts >= 14) & (n_close == 1) & (n_hash == 1)
+              & ((n_space == 2) | has_dir) & (a[starts] == ord("("))
+              & (sp1 == close + 1) & (sp2 > sp1 + 1) & ((id_len == 3) | (id_len == 8))
+              & (data_len >= 0) & (data_len <= 16) & (data_len % 2 == 0)
+              & (int_len >= 1) & (int_len <= 12) & (a[close - 7] == ord(".")))
+        mark = a[sp3 + 1] | 0x20
+        ok &= ~has_dir | ((ends == sp3 + 2) & ((mark == ord("r")) | (mark == ord("t"))))
+        direction = np.where(has_dir, np.where(mark == ord("t"), TX, RX), UNKNOWN)
+        # right-aligned fields: the unused leading columns are masked to '0'
+        k = np.arange(12)
+        cols = a[(close - 19)[:, None] + k]
+        seconds, good = _digits(np.where(k >= (12 - int_len)[:, None], cols, ord("0")))
+        ok &= good
+        micros, good = _digits(a[(close - 6)[:, None] + np.arange(6)])
+        ok &= good
+        k = np.arange(8)
+        cols = a[(hashes - 8)[:, None] + k]
+        ident, good = _hex(np.where(k >= (8 - id_len)[:, None], cols, ord("0")))
+        ok &= good
+        k = np.arange(16)
+        cols = a[(hashes + 1)[:, None] + k]
+        data, good = _hex_bytes(np.where(k < data_len[:, None], cols, ord("0")))
+        ok &= good
+        extended = id_len == 8
+        ok &= self._finish(rows, ok, seconds, micros, ident, extended, lines)
+        # channel → bus: compare each name's bytes where the channel has its length
+        bus = np.full(len(rows), -1, dtype=np.int16)
+        width = sp2 - sp1 - 1
+        for index, name in enumerate(self.names):
+            match = ok & (width == len(name))
+            for j, byte in enumerate(name):
+                match &= a[sp1 + 1 + j] == byte
+            bus[match] = index
+        unknown = ok & (bus < 0)
+        if unknown.any():
+            i = int(np.flatnonzero(unknown)[0])
+            self._unknown_channel(bytes(a[sp1[i] + 1:sp2[i]]).decode("ascii", "replace"),
+                                  int(rows[i]))
+        lines.put(rows[ok], (seconds + micros / 1e6)[ok], bus[ok], ident[ok], extended[ok],
+                  data_len[ok] // 2, data[ok], direction[ok])
+
+    def _unknown_channel(self, name: str, row: int):
+        raise InputError(
+            f"{self.path}:{self.line0 + row + 1}: frames on channel {name!r}, which the bus "
+            f"map does not name (its channels: {', '.join(self.channels)}); give the log's "
+            "channel names in bus order (--channels)")
+
+    def _malformed(self, row: int, line: bytes, last: bool, why: str = ""):
+        shown = line.decode("utf-8", "replace")
+        if len(shown) > 80:
+            shown = shown[:77] + "…"
+        cut = " (the file ends inside this line: cut short?)" if last else ""
+        raise InputError(f"{self.path}:{self.line0 + row + 1}: not a candump line"
+                         f"{': ' + why if why else ''}{cut}: {shown!r}")
+
+    def _parse_line(self, row: int, line: bytes, last: bool, lines: _Lines) -> None:
+        """Pass 3: one line; InputError naming it if it is not a candump line."""
+        try:
+            text = line.decode("ascii").strip()
+        except UnicodeDecodeError:
+            self._malformed(row, line, last, "not ASCII")
+        lines.state[row] = 2
+        if not text:
+            return
+        m = _LINE.fullmatch(text)
+        if m is None:
+            self._malformed(row, line, last)
+        stamp, channel, ident_hex, payload, marker = m.groups()
+        if len(ident_hex) not in (3, 8):
+            self._malformed(row, line, last, "an ID has 3 or 8 hex digits")
+        ident = int(ident_hex, 16)
+        extended = len(ident_hex) == 8
+        if extended and ident & _CAN_ERR_FLAG:
+            lines.skipped["error"] += 1
+            return
+        if ident > (0x1FFFFFFF if extended else 0x7FF):
+            self._malformed(row, line, last, f"ID {ident_hex} is out of range")
+        if payload.startswith("#"):
+            lines.skipped["fd"] += 1
+            return
+        remote = payload[:1] in ("R", "r")
+        if remote:
+            if payload[1:] not in ("", *"012345678"):
+                self._malformed(row, line, last, "a remote frame's DLC is one digit 0–8")
+            dlc, data = int(payload[1:] or 0), b""
+        else:
+            if len(payload) % 2 or len(payload) > 16 or not _HEX_TEXT.fullmatch(payload):
+                self._malformed(row, line, last, "the data are 0–8 bytes as hex digit pairs")
+            data = bytes.fromhex(payload)
+            dlc = len(data)
+        if channel not in self.channels:
+            self._unknown_channel(channel, row)
+        direction = UNKNOWN if marker is None else (TX if marker in "Tt" else RX)
+        row_data = np.zeros(8, dtype=np.uint8)
+        row_data[:len(data)] = np.frombuffer(data, np.uint8)
+        lines.put(np.array([row]), float(stamp), self.channels.index(channel), ident, extended,
+                  dlc, row_data, direction, remote)
+
+
+_HEX_TEXT = re.compile(r"[0-9A-Fa-f]*")
+
+
+def _layout(line: bytes) -> tuple[int, int, int, int | None] | None:
+    """Column positions (close, second space, '#', third space or None) of a regular line,
+    or None if ``line`` is not one (pass 1 then leaves its length to the other passes)."""
+    text = line.decode("latin-1")
+    m = _LINE.fullmatch(text)
+    if m is None or " " in text[:text.find(")")] or "\t" in text:
+        return None
+    close = text.find(")")
+    sp2 = text.find(" ", close + 2)
+    hash_ = text.find("#")
+    sp3 = text.find(" ", hash_)
+    payload = m.group(4)
+    if (text[close + 1] != " " or text[close + 2] == " " or close < 9 or text[close - 7] != "."
+            or len(m.group(3)) not in (3, 8) or len(payload) % 2 or len(payload) > 16
+            or not _HEX_TEXT.fullmatch(payload) or text[sp2 + 1] == " "
+            or (sp3 >= 0 and sp3 != len(text) - 2)):
+        return None
+    return close, sp2, hash_, (sp3 if sp3 >= 0 else None)
+
+
+def _channel_bus(channel, channels: tuple[str, ...], first: int, path: Path) -> int:
+    """The bus of a python-can Message's channel: a name of the map, a file channel number
+    (``first`` is the format's first number), or None (one bus: 0; else −1)."""
+    if channel is None:
+        return 0 if len(channels) == 1 else -1
+    if isinstance(channel, str) and channel in channels:
+        return channels.index(channel)
+    if isinstance(channel, int) or (isinstance(channel, str) and channel.isdigit()):
+        bus = int(channel) - first
+        if 0 <= bus < len(channels):
+            return bus
+        shown = int(channel) + (1 - first)  # as the file numbers it, from 1
+        raise InputError(f"{path}: frames on channel {shown}, but the bus map has "
+                         f"{len(channels)} bus{'es' if len(channels) > 1 else ''} "
+                         f"(channels 1–{len(channels)}: {', '.join(channels)})")
+    raise InputError(f"{path}: frames on channel {channel!r}, which the bus map does not name "
+                     f"(its channels: {', '.join(channels)}); give the log's channel names in "
+                     "bus order (--channels)")
+
+
+def _read_python_can(path: Path, channels: tuple[str, ...], first: int,
+                     progress: Callable[[int], None] | None) -> CanFrames:
+    import can
+
+    with _open(path) as f:  # a missing or unreadable file: our message, not python-can's
+        head = f.read(1)
+    rows = []
+    skipped = {"fd": 0, "error": 0}
+    bus_of: dict = {}
+    try:
+        reader = can.LogReader(path)
+        with reader:
+            for msg in reader:
+                if msg.is_error_frame:
+                    skipped["error"] += 1
+                    continue
+                if msg.is_fd:
+                    skipped["fd"] += 1
+                    continue
+                ch = msg.channel
+                bus = bus_of.get(ch)
+                if bus is None:
+                    bus = bus_of[ch] = _channel_bus(ch, channels, first, path)
+                rows.append((msg.timestamp, bus, msg.arbitration_id, msg.is_extended_id,
+                             msg.is_remote_frame, msg.dlc,
+                             bytes(msg.data[:8]).ljust(8, b"\0"),
+                             RX if msg.is_rx else TX))
+    except InputError:
+        raise
+    except Exception as e:  # python-can's parsers raise ValueError, struct.error, IndexError…
+        what = "is empty" if not head else f"is not a readable {path.suffix} log"
+        raise InputError(f"{path} {what} ({type(e).__name__}: {e})"
+                         if head else f"{path} {what}") from None
+    if progress is not None:
+        progress(path.stat().st_size)
+    n = len(rows)
+    frames = empty_frames(n)
+    if n:
+        cols = list(zip(*rows))
+        frames.time_s[:] = cols[0]
+        frames.bus[:] = cols[1]
+        frames.arbitration_id[:] = cols[2]
+        frames.is_extended[:] = cols[3]
+        frames.is_remote[:] = cols[4]
+        frames.dlc[:] = cols[5]
+        frames.data[:] = np.frombuffer(b"".join(cols[6]), np.uint8).reshape(n, 8)
+        frames.direction[:] = cols[7]
+    return dataclasses.replace(frames, skipped=skipped)
+
+
+def _frame_bus(frame_ids: np.ndarray, channels: tuple[str, ...], path: Path) -> np.ndarray:
+    """Bus indexes of ``header.frame_id`` values: our decimal bus indexes, or channel names
+    of the map (what another tool may write); InputError naming any other."""
+    from cdmtool.runlog.can_frames import bus_of
+
+    bus = bus_of(frame_ids)
+    names = np.asarray(frame_ids, dtype=str)
+    for index, name in enumerate(channels):
+        bus[(bus < 0) & (names == name)] = index
+    bad = (bus < 0) | (bus >= len(channels))
+    if bad.any():
+        name = str(names[bad][0])
+        raise InputError(f"{path}: frames with frame_id {name!r}, which is neither a bus of "
+                         f"the bus map (0–{len(channels) - 1}) nor one of its channels "
+                         f"({', '.join(channels)})")
+    return bus.astype(np.int16)
+
+
+#: MCAP metadata record of a file written by write_frames_mcap
+CAN_LOG_METADATA = "cdmtool.can_log"
+
+
+def _read_mcap(path: Path, channels: tuple[str, ...],
+               progress: Callable[[int], None] | None) -> CanFrames:
+    """The ``/can/tx`` and ``/can/rx`` frames of an MCAP file in time order (a file of
+    :func:`write_frames_mcap`: in the order of the log it was made from, so that a round trip
+    keeps it); a file cut short (its writer killed) reads up to its last complete chunk
+    (:attr:`CanFrames.complete` is False)."""
+    from mcap.records import Channel, Footer, Header, Message, Metadata
+    from mcap.stream_reader import StreamReader
+
+    from cdmtool.runlog.can_frames import RX_TOPIC, TX_TOPIC, decode_frames
+    from cdmtool.runlog.reader import MCAP_MAGIC
+
+    direction_of: dict[int, int] = {}
+    batch: list[bytes] = []
+    batch_dir: list[int] = []
+    parts: list[CanFrames] = []
+    inferred = header = complete = ours = False
+
+    def flush() -> None:
+        if not batch:
+            return
+        try:
+            decoded = decode_frames(batch)
+        except ValueError as e:
+            raise InputError(f"{path}: a CAN frame message cannot be decoded: {e}") from None
+        keep = ~decoded.is_error
+        part = empty_frames(int(keep.sum()))
+        sec, ns = np.divmod(decoded.stamp_ns[keep], 1_000_000_000)
+        part.time_s[:] = sec + ns / 1e9
+        part.bus[:] = _frame_bus(decoded.frame_id[keep], channels, path)
+        part.arbitration_id[:] = decoded.id[keep]
+        part.is_extended[:] = decoded.is_extended[keep]
+        part.is_remote[:] = decoded.is_rtr[keep]
+        part.dlc[:] = decoded.dlc[keep]
+        part.data[:] = decoded.data[keep]
+        part.direction[:] = np.asarray(batch_dir, dtype=np.int8)[keep]
+        part.skipped["error"] = int((~keep).sum())
+        parts.append(part)
+        batch.clear()
+        batch_dir.clear()
+
+    with _open(path) as stream:
+        magic = stream.read(len(MCAP_MAGIC))
+        if magic != MCAP_MAGIC:
+            raise InputError(f"{path} {'is empty' if not magic else 'is not an MCAP file'}")
+        stream.seek(0)
+        try:
+            for record in StreamReader(stream, record_size_limit=1 << 30).records:
+                if isinstance(record, Message):
+                    d = direction_of.get(record.channel_id)
+                    if d is not None:
+                        batch.append(record.data)
+                        batch_dir.append(d)
+                        if len(batch) >= 1 << 20:
+                            flush()
+                elif isinstance(record, Channel):
+                    if record.topic in (TX_TOPIC, RX_TOPIC):
+                        direction_of[record.id] = TX if record.topic == TX_TOPIC else RX
+                elif isinstance(record, Metadata) and record.name == CAN_LOG_METADATA:
+                    ours = True
+                    inferred = record.metadata.get("direction") == "inferred"
+                elif isinstance(record, Header):
+                    header = True
+                elif isinstance(record, Footer):
+                    complete = True
+        except InputError:
+            raise
+        except Exception:  # a cut record: mcap's, struct's, zstandard's errors share no base
+            pass
+    if not header:
+        raise InputError(f"{path} is cut inside its MCAP header")
+    flush()
+    if progress is not None:
+        progress(_fsize(path))
+    if not direction_of:
+        raise InputError(f"{path} holds no CAN frames: it has no {TX_TOPIC} or {RX_TOPIC} "
+                         "channel")
+    frames = concat_frames(parts)
+    if not ours:  # a run log writes its tx and rx frames in batches of their own
+        frames = frames.sorted_by_time()
+    if inferred:  # the log the file was made from did not say: neither do we
+        frames.direction[:] = UNKNOWN
+    return dataclasses.replace(frames, complete=complete)
+
+
+# --- decoding ------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MotorFeedback:
+    """The feedback frames of one cable's motor, in log order (:mod:`cdmtool.drives.c610`)."""
+
+    cable: int
+    time_s: np.ndarray
+    #: rotor angle within one rotor turn, 0…8191
+    angle: np.ndarray
+    #: rotor speed, rpm
+    rpm: np.ndarray
+    #: torque current, command counts (1000 per A)
+    current: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MotorCommands:
+    """The current commanded to one cable's motor (0x200 / 0x1FF frames), in log order."""
+
+    cable: int
+    time_s: np.ndarray
+    #: command counts, 1000 per A
+    current: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class CableTension:
+    """One cable's tension from the tension frames (:mod:`cdmtool.drives.tension`)."""
+
+    cable: int
+    time_s: np.ndarray
+    tension_n: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+
+def _check_map(cable_bus: Sequence[int], cable_esc_id: Sequence[int]) -> tuple[np.ndarray, ...]:
+    bus = np.asarray(cable_bus, dtype=np.int64)
+    esc = np.asarray(cable_esc_id, dtype=np.int64)
+    if bus.shape != esc.shape or bus.ndim != 1 or not len(bus):
+        raise InputError(f"the bus map needs one bus and one ESC ID per cable (got "
+                         f"{len(bus)} buses and {len(esc)} ESC IDs)")
+    if (bus < 0).any() or not np.isin(esc, list(ESC_IDS)).all():
+        raise InputError("the bus map's buses are indexes from 0 and its ESC IDs 1–8")
+    return bus, esc
+
+
+def _classic_8(frames: CanFrames) -> np.ndarray:
+    """Frames that can carry a C610 or tension layout: standard ID, data, 8 bytes."""
+    return ~frames.is_extended & ~frames.is_remote & (frames.dlc == 8) & (frames.bus >= 0)
+
+
+def _by_key(key: np.ndarray, n_keys: int) -> list[np.ndarray]:
+    """Row indexes per key value 0…n_keys−1 (rows with key −1 dropped), each in row order."""
+    rows = np.flatnonzero(key >= 0)
+    k = key[rows]
+    order = np.argsort(k, kind="stable")
+    bounds = np.searchsorted(k[order], np.arange(n_keys + 1))
+    sorted_rows = rows[order]
+    return [sorted_rows[bounds[i]:bounds[i + 1]] for i in range(n_keys)]
+
+
+def _cable_lookup(frames: CanFrames, mask: np.ndarray, bus: np.ndarray, slot: np.ndarray,
+                  frame_slot: np.ndarray) -> np.ndarray:
+    """Per frame the cable index 0… whose (bus, slot) it is, else −1."""
+    n_bus = int(max(bus.max(), frames.bus.max(initial=0))) + 1
+    table = np.full((n_bus, 16), -1, dtype=np.int64)
+    table[bus, slot] = np.arange(len(bus))
+    key = np.full(len(frames), -1, dtype=np.int64)
+    rows = np.flatnonzero(mask)
+    key[rows] = table[frames.bus[rows], frame_slot[rows]]
+    return key
+
+
+def motor_feedback(frames: CanFrames, cable_bus: Sequence[int],
+                   cable_esc_id: Sequence[int]) -> list[MotorFeedback]:
+    """Every C610 feedback frame (ID 0x200 + ESC ID) decoded, per cable 1…n of the bus map:
+    angle [0:1] unsigned, rpm [2:3] and current [4:5] signed, big-endian."""
+    bus, esc = _check_map(cable_bus, cable_esc_id)
+    ident = frames.arbitration_id.astype(np.int64)
+    mask = _classic_8(frames) & (ident > FEEDBACK_BASE) & (ident <= FEEDBACK_BASE + 8)
+    key = _cable_lookup(frames, mask, bus, esc, np.clip(ident - FEEDBACK_BASE, 0, 15))
+    words = frames.data.view(">u2")
+    out = []
+    for c, rows in enumerate(_by_key(key, len(bus))):
+        w = words[rows]
+        out.append(MotorFeedback(c + 1, frames.time_s[rows], w[:, 0].astype(np.uint16),
+                                 w[:, 1].astype(np.int16), w[:, 2].astype(np.int16)))
+    return out
+
+
+def motor_commands(frames: CanFrames, cable_bus: Sequence[int],
+                   cable_esc_id: Sequence[int]) -> list[MotorCommands]:
+    """Every C610 command frame (0x200: ESC IDs 1–4, 0x1FF: 5–8) decoded, per cable: the
+    signed big-endian current of its ESC's byte pair."""
+    bus, esc = _check_map(cable_bus, cable_esc_id)
+    ident = frames.arbitration_id
+    mask = _classic_8(frames) & ((ident == COMMAND_ID_LOW) | (ident == COMMAND_ID_HIGH))
+    # slot 0: frame 0x200, slot 1: frame 0x1FF
+    key = _cable_lookup(frames, mask, bus, (esc > 4).astype(np.int64),
+                        (ident == COMMAND_ID_HIGH).astype(np.int64))
+    words = frames.data.view(">i2")
+    out = []
+    for c, rows in enumerate(_by_key(key, len(bus))):
+        out.append(MotorCommands(c + 1, frames.time_s[rows],
+                                 words[rows, (esc[c] - 1) % 4].astype(np.int16)))
+    return out
+
+
+def tensions(frames: CanFrames, cable_bus: Sequence[int]) -> list[CableTension]:
+    """Every tension frame decoded, per cable: frame 0x301 + k on the bus of cable 4k + 1
+    carries cables 4k + 1 … 4k + 4, unsigned big-endian, 0.01 N per count."""
+    bus = np.asarray(cable_bus, dtype=np.int64)
+    n = len(bus)
+    n_frames = n_tension_frames(n)
+    frame_bus = np.array([tension_frame_bus(k, bus) for k in range(n_frames)])
+    ident = frames.arbitration_id.astype(np.int64)
+    mask = _classic_8(frames) & (ident >= TENSION_BASE) & (ident < TENSION_BASE + n_frames)
+    k = np.clip(ident - TENSION_BASE, 0, n_frames - 1)
+    key = np.where(mask & (frames.bus == frame_bus[k]), k, -1)
+    words = frames.data.view(">u2")
+    out = []
+    for k, rows in enumerate(_by_key(key, n_frames)):
+        for j in range(CABLES_PER_FRAME):
+            cable = CABLES_PER_FRAME * k + j + 1
+            if cable <= n:
+                out.append(CableTension(cable, frames.time_s[rows],
+                                        words[rows, j] * N_PER_COUNT))
+    return out
+
+
+def missing_cables(series: Sequence[MotorFeedback | MotorCommands | CableTension]
+                   ) -> list[int]:
+    """The cables with no frame at all in ``series`` (a decoding's result)."""
+    return [s.cable for s in series if not len(s)]
+
+
+# --- writing -------------------------------------------------------------------------------
+
+#: frames formatted at once by write_candump
+_WRITE_CHUNK = 1 << 20
+_HEX_CHARS = np.frombuffer(b"0123456789ABCDEF", np.uint8)
+_DIRECTION_MARK = {RX: b" R", TX: b" T", UNKNOWN: b""}
+
+
+def _check_writable(frames: CanFrames, channels: Sequence[str], what: str) -> None:
+    if not len(frames):
+        raise InputError(f"no CAN frames to write to the {what}")
+    bus = frames.bus
+    if bus.min() < 0:
+        raise InputError(f"{int((bus < 0).sum()):,} frames are on no known bus: the {what} "
+                         "needs the bus of every frame (give the log's channels)")
+    if bus.max() >= len(channels):
+        raise InputError(f"frames on bus {int(bus.max())}, but the bus map names only "
+                         f"{len(channels)} channels ({', '.join(channels)})")
+    if frames.time_s.min() < 0 or not np.isfinite(frames.time_s).all():
+        raise InputError(f"the {what} needs times of 0 s or more")
+
+
+def format_candump(frames: CanFrames, channels: Sequence[str] = DEFAULT_CHANNELS) -> bytes:
+    """The lines of a candump log (``candump -l`` format, upper-case hex, microseconds),
+    with python-can's `` R``/`` T`` marker where the direction is known. All at once with
+    numpy: the lines are grouped by their layout (digits of the seconds, channel, ID length,
+    data length, marker), each group filled column by column."""
+    n = len(frames)
+    names = [str(c).encode() for c in channels]
+    micros = np.round(frames.time_s * 1e6).astype(np.int64)
+    sec, usec = np.divmod(micros, 1_000_000)
+    sec_digits = np.maximum(1, np.searchsorted(10 ** np.arange(19, dtype=np.int64), sec,
+                                               side="right"))
+    dlc = np.minimum(frames.dlc, 8).astype(np.int64)
+    key = ((((sec_digits * 1024 + frames.bus) * 2 + frames.is_extended) * 2
+            + frames.is_remote) * 16 + frames.dlc) * 3 + (frames.direction + 1)
+    groups, inverse = np.unique(key, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    layouts = []
+    lengths = np.zeros(len(groups), dtype=np.int64)
+    for g, k in enumerate(groups.tolist()):
+        k, direction = divmod(k, 3)
+        k, code = divmod(k, 16)
+        k, remote = divmod(k, 2)
+        k, ext = divmod(k, 2)
+        digits, bus = divmod(k, 1024)
+        if remote:
+            payload = 1 + (code > 0)
+        else:
+            payload = 2 * min(code, 8)
+        mark = _DIRECTION_MARK[direction - 1]
+        head = 1 + digits + 1 + 6 + 2 + len(names[bus]) + 1
+        id_len = 8 if ext else 3
+        layouts.append((digits, names[bus], id_len, remote, code, payload, mark, head))
+        lengths[g] = head + id_len + 1 + payload + len(mark) + 1
+    line_len = lengths[inverse]
+    offsets = np.concatenate(([0], np.cumsum(line_len)[:-1]))
+    out = np.empty(int(line_len.sum()), dtype=np.uint8)
+    for g, (digits, name, id_len, remote, code, payload, mark, head) in enumerate(layouts):
+        rows = np.flatnonzero(inverse == g)
+        m = np.empty((len(rows), int(lengths[g])), dtype=np.uint8)
+        m[:, 0] = ord("(")
+        s = sec[rows]
+        for j in range(digits):
+            m[:, 1 + j] = 48 + (s // 10 ** (digits - 1 - j)) % 10
+        m[:, 1 + digits] = ord(".")
+        u = usec[rows]
+        for j in range(6):
+            m[:, 2 + digits + j] = 48 + (u // 10 ** (5 - j)) % 10
+        c = 8 + digits
+        m[:, c:c + 2] = np.frombuffer(b") ", np.uint8)
+        m[:, c + 2:c + 2 + len(name)] = np.frombuffer(name, np.uint8)
+        m[:, head - 1] = ord(" ")
+        ident = frames.arbitration_id[rows].astype(np.int64)
+        for j in range(id_len):
+            m[:, head + j] = _HEX_CHARS[(ident >> (4 * (id_len - 1 - j))) & 15]
+        p = head + id_len
+        m[:, p] = ord("#")
+        if remote:
+            m[:, p + 1] = ord("R")
+            if code:
+                m[:, p + 2] = 48 + code
+        elif payload:
+            d = frames.data[rows, :payload // 2]
+            m[:, p + 1:p + 1 + payload:2] = _HEX_CHARS[d >> 4]
+            m[:, p + 2:p + 2 + payload:2] = _HEX_CHARS[d & 15]
+        q = p + 1 + payload
+        if mark:
+            m[:, q:q + 2] = np.frombuffer(mark, np.uint8)
+        m[:, -1] = 10
+        out[offsets[rows][:, None] + np.arange(m.shape[1])] = m
+    del n
+    return out.tobytes()
+
+
+def write_candump(path: str | Path, frames: CanFrames,
+                  channels: Sequence[str] = DEFAULT_CHANNELS) -> Path:
+    """Write ``frames`` as a candump log (:func:`format_candump`), atomically: the file is
+    complete or not there. Bus b is written as ``channels[b]``."""
+    from cdmtool.io.files import atomic_output
+
+    channels = tuple(channels)
+    _check_writable(frames, channels, "candump log")
+    with atomic_output(path, "wb") as f:
+        for start in range(0, len(frames), _WRITE_CHUNK):
+            part = frames.take(slice(start, start + _WRITE_CHUNK))
+            f.write(format_candump(part, channels))
+    return Path(path)
+
+
+def _stamp_ns(time_s: np.ndarray) -> np.ndarray:
+    """Times in s as int64 ns: whole seconds apart from the fraction, so that no
+    nanosecond is lost to float64's 2^53 (1.7e18 ns does not fit it exactly)."""
+    sec = np.floor(time_s)
+    return sec.astype(np.int64) * 1_000_000_000 + np.round((time_s - sec) * 1e9).astype(np.int64)
+
+
+def infer_direction(frames: CanFrames) -> np.ndarray:
+    """Directions, with the unknown ones taken from the C610 protocol: the host sends the
+    command frames (0x200, 0x1FF), everything else is received."""
+    ident = frames.arbitration_id
+    command = ~frames.is_extended & ((ident == COMMAND_ID_LOW) | (ident == COMMAND_ID_HIGH))
+    return np.where(frames.direction == UNKNOWN, np.where(command, TX, RX),
+                    frames.direction).astype(np.int8)
+
+
+def write_frames_mcap(path: str | Path, frames: CanFrames,
+                      channels: Sequence[str] = DEFAULT_CHANNELS,
+                      metadata: dict[str, str] | None = None) -> Path:
+    """Write ``frames`` as an MCAP file of ``can_msgs/msg/Frame`` (ROS 2 profile): sent frames
+    on ``/can/tx``, received ones on ``/can/rx``, ``header.frame_id`` the bus index;
+    atomically. Frames of unknown direction go where the C610 protocol puts them
+    (:func:`infer_direction`), and the metadata record ``cdmtool.can_log`` says
+    ``direction = inferred`` so that reading the file gives them back as unknown. Its other
+    keys: ``channels`` (comma-separated) and ``metadata``'s."""
+    from mcap.writer import CompressionType, Writer
+
+    from cdmtool.io.files import atomic_output
+    from cdmtool.runlog.can_frames import (
+        MESSAGE_ENCODING,
+        MESSAGE_SIZE,
+        RX_TOPIC,
+        SCHEMA,
+        SCHEMA_ENCODING,
+        SCHEMA_NAME,
+        TX_TOPIC,
+        encode_frames,
+    )
+
+    channels = tuple(channels)
+    _check_writable(frames, channels, "MCAP file")
+    inferred = bool((frames.direction == UNKNOWN).any())
+    direction = infer_direction(frames)
+    record = {"channels": ",".join(channels),
+              "direction": "inferred" if inferred else "logged", **(metadata or {})}
+    with atomic_output(path, "wb") as f:
+        writer = Writer(f, compression=CompressionType.ZSTD)
+        writer.start(profile="ros2", library="cdmtool")
+        schema = writer.register_schema(SCHEMA_NAME, SCHEMA_ENCODING, SCHEMA)
+        topic_id = {TX: writer.register_channel(TX_TOPIC, MESSAGE_ENCODING, schema),
+                    RX: writer.register_channel(RX_TOPIC, MESSAGE_ENCODING, schema)}
+        writer.add_metadata(CAN_LOG_METADATA, {str(k): str(v) for k, v in record.items()})
+        for start in range(0, len(frames), _WRITE_CHUNK):
+            part = frames.take(slice(start, start + _WRITE_CHUNK))
+            stamps = _stamp_ns(part.time_s)
+            blob = encode_frames(stamps, part.bus, part.arbitration_id, part.dlc, part.data,
+                                 is_extended=part.is_extended, is_rtr=part.is_remote).tobytes()
+            ids = np.where(direction[start:start + _WRITE_CHUNK] == TX, topic_id[TX],
+                           topic_id[RX]).tolist()
+            add = writer.add_message
+            for i, (cid, stamp) in enumerate(zip(ids, stamps.tolist())):
+                add(cid, stamp, blob[i * MESSAGE_SIZE:(i + 1) * MESSAGE_SIZE], stamp)
+        writer.finish()
+    return Path(path)
+
+
+def _fsize(path: Path) -> int:
+    return os.stat(path).st_size
