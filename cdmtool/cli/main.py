@@ -23,6 +23,7 @@ from cdmtool.errors import CdmError
 
 #: subcommand name → "module:attribute"; imported only when used, so --help stays fast
 SUBCOMMANDS = {
+    "analyze": "cdmtool.cli.analyze:analyze_group",
     "config": "cdmtool.cli.config_cmd:config_group",
     "log": "cdmtool.cli.log:log_group",
     "plan": "cdmtool.cli.plan:plan_group",

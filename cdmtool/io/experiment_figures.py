@@ -30,40 +30,56 @@ TRAJECTORIES = (
 
 def draw_stiffness(result) -> Figure:
     """Fig. 11 of a :class:`~cdmtool.runtime.stiffness_experiment.StiffnessRuns`."""
+    first = result.runs[0]
+    trajectories = [(label, colour, run.time, run.end_point)
+                    for run, (label, colour) in zip(result.runs, TRAJECTORIES)]
+    errors = [(name, colour, first.time, error) for error, name, colour in
+              ((result.error_1, "error 1", "tab:red"), (result.error_2, "error 2", "tab:green"))]
+    return draw_trajectory_errors(
+        trajectories, errors,
+        f"dynamic stiffness, {result.load_g:g} g at the end (F = m·g = {result.force_n:.3f} N); "
+        "the paper: 16.81 mm and 1.96 mm",
+        (first.time[first.move_start], first.time[first.move_end]), "trajectory 1 − loaded")
+
+
+def draw_trajectory_errors(trajectories, errors, title: str, marks=(),
+                           error_label: str = "reference − loaded") -> Figure:
+    """Fig. 11's three panels for any trajectories: (a) the end point in the x–z plane,
+    (b) its height over time (dotted lines at the times ``marks``), (c) the vertical errors
+    with the final stationary state shaded. ``trajectories``: (label, colour, time (n,),
+    points (n, 3) mm); ``errors``: (label, colour, time, :class:`~cdmtool.analysis.stiffness.
+    StiffnessResult`)."""
     fig, (ax_path, ax_time, ax_error) = plt.subplots(1, 3, figsize=(15.5, 4.8),
                                                      constrained_layout=True)
-    first = result.runs[0]
-    t = first.time
-    for run, (label, colour) in zip(result.runs, TRAJECTORIES):
-        p = run.end_point
+    for label, colour, time, p in trajectories:
         ax_path.plot(p[:, 0], p[:, 2], color=colour, label=label, linewidth=1.4)
         ax_path.plot(p[-1, 0], p[-1, 2], "o", color=colour, markersize=4)
-        ax_time.plot(run.time, p[:, 2], color=colour, label=label, linewidth=1.4)
+        ax_time.plot(time, p[:, 2], color=colour, label=label, linewidth=1.4)
     ax_path.set_xlabel("x [mm]")
     ax_path.set_ylabel("z [mm]")
     ax_path.set_title("(a) end point in the x–z plane", loc="left", fontsize=10)
     ax_path.legend(fontsize=8)
-    for tick in (first.move_start, first.move_end):
-        ax_time.axvline(t[tick], color="0.5", linestyle=":", linewidth=0.9)
+    for tick in marks:
+        ax_time.axvline(tick, color="0.5", linestyle=":", linewidth=0.9)
     ax_time.set_xlabel("time [s]")
     ax_time.set_ylabel("end point z [mm]")
-    ax_time.set_title("(b) trajectories (move between the dotted lines)", loc="left",
-                      fontsize=10)
-    for error, name, colour in ((result.error_1, "error 1", "tab:red"),
-                                (result.error_2, "error 2", "tab:green")):
-        ax_error.plot(t, error.error_mm, color=colour, linewidth=1.4,
+    ax_time.set_title("(b) trajectories" + (" (move between the dotted lines)" if marks else ""),
+                      loc="left", fontsize=10)
+    for name, colour, time, error in errors:
+        ax_error.plot(time, error.error_mm, color=colour, linewidth=1.4,
                       label=f"{name}: {error.final_error_mm:.2f} mm, "
                             f"K = {error.stiffness_n_m:.1f} N/m")
-    start = max(result.error_1.stationary_from_s, result.error_2.stationary_from_s)
-    ax_error.axvspan(start, t[-1], color="0.9", label="final stationary state")
+    if errors:
+        start = max(error.stationary_from_s for *_, error in errors)
+        end = max(float(time[-1]) for _, _, time, _ in errors)
+        ax_error.axvspan(start, end, color="0.9", label="final stationary state")
     ax_error.set_xlabel("time [s]")
     ax_error.set_ylabel("vertical error [mm]")
-    ax_error.set_title("(c) errors (trajectory 1 − loaded)", loc="left", fontsize=10)
+    ax_error.set_title(f"(c) errors ({error_label})", loc="left", fontsize=10)
     ax_error.legend(fontsize=8)
     for ax in (ax_path, ax_time, ax_error):
         ax.grid(True, alpha=0.3)
-    fig.suptitle(f"dynamic stiffness, {result.load_g:g} g at the end (F = m·g = "
-                 f"{result.force_n:.3f} N); the paper: 16.81 mm and 1.96 mm", fontsize=10)
+    fig.suptitle(title, fontsize=10)
     return fig
 
 

@@ -1,0 +1,121 @@
+"""Velocity tracking of a run (the paper's Section 5.2, Fig. 9): the desired profile at the
+instants of the measurements, frames lost or late, and the error bands per phase — on arrays.
+
+The desired value at an instant t is the profile's sample in force then: sample n of a
+profile played from ``start_s`` holds over [start_s + n·T, start_s + (n+1)·T) (the
+controller sends sample n at its tick n·T); before the profile its first sample holds (rest),
+after it its last. The measured velocity of a cable from its rotor speed is Eq. 36 without
+the 2π, v = s_c·rpm·l_s/(60·gear ratio) mm/s (:func:`cdmtool.model.drive.
+rotor_rpm_to_slider_velocity`); from its unwrapped angle, the positions' differences over the
+frames' times (a check).
+
+**Frames lost or late.** Frames (or ticks) come every period T. A gap of 1.5 T or more
+between two of them lost round(gap/T) − 1 frames; a gap of 1.25 T up to 1.5 T is a late
+frame (more than a quarter period after its slot). A tick of a run log is late when its
+``late_us`` is at least a quarter period.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from cdmtool.analysis.tracking import (
+    MOVING_PHASES,
+    band_violations,
+    motion_phases,
+    velocity_error_bands,
+)
+from cdmtool.errors import InputError
+from cdmtool.params import check_number
+
+#: a gap of this many periods or more lost frames; from LATE_AFTER up to it, a late frame
+LOST_FROM = 1.5
+LATE_AFTER = 1.25
+#: a tick is late when it started this fraction of a period after its deadline, or more
+LATE_TICK_FRACTION = 0.25
+
+
+def frame_gaps(time_s: Any, period_s: float) -> tuple[int, int]:
+    """(lost, late) frames of one stream of frames at ``time_s`` (s, increasing) expected
+    every ``period_s`` (the rule in the module doc)."""
+    period = check_number("frame period", period_s, "s", minimum=0.0, exclusive=True)
+    t = np.asarray(time_s, dtype=float)
+    if t.size < 2:
+        return 0, 0
+    ratio = np.diff(t) / period
+    gaps = ratio[ratio >= LOST_FROM]
+    lost = int(np.sum(np.rint(gaps) - 1.0))
+    late = int(np.count_nonzero((ratio >= LATE_AFTER) & (ratio < LOST_FROM)))
+    return lost, late
+
+
+def desired_at(time_s: Any, start_s: float, period_s: float, values: Any) -> np.ndarray:
+    """The profile quantity ``values`` ((m,) or (m, cables), sample n at start_s + n·T) in
+    force at each instant of ``time_s``: the sample whose period holds it, the first sample
+    before the profile, the last after it (the module doc)."""
+    v = np.asarray(values, dtype=float)
+    if v.shape[0] == 0:
+        raise InputError("the profile has no samples")
+    t = np.asarray(time_s, dtype=float)
+    # a millionth of a period absorbs the rounding of tick times k·T
+    k = np.floor((t - start_s) / period_s + 1e-6).astype(np.int64)
+    return v[np.clip(k, 0, v.shape[0] - 1)]
+
+
+def velocity_from_positions(time_s: Any, position_mm: Any) -> np.ndarray:
+    """The velocity (mm/s) of positions (n,) or (n, k) sampled at ``time_s``: backward
+    differences, the first sample's the same as the second's (the unwrapped-angle check of
+    Eq. 36)."""
+    t = np.asarray(time_s, dtype=float)
+    x = np.asarray(position_mm, dtype=float)
+    if t.size < 2:
+        return np.zeros_like(x)
+    dt = np.diff(t).reshape((-1,) + (1,) * (x.ndim - 1))
+    v = np.diff(x, axis=0) / dt
+    return np.concatenate([v[:1], v])
+
+
+def tracking_summary(time_s: Any, v_desired: Any, a_desired: Any, v_measured: Any, limits: Any,
+                     lost: Any = None, late: Any = None, source: str = ""
+                     ) -> tuple[dict[str, Any], np.ndarray]:
+    """The velocity analysis of one run and the phases of its samples ((n, cables) codes):
+    per cable and per module the error bands of each phase
+    (:func:`~cdmtool.analysis.tracking.velocity_error_bands`), each cable's ``lost_frames``
+    and ``late_frames`` (``lost``, ``late``: one count per cable, default 0), their totals,
+    the ``source`` and the ``duration_s``."""
+    t = np.asarray(time_s, dtype=float)
+    if t.size == 0:
+        raise InputError("no samples to analyse")
+    phases = motion_phases(v_desired, a_desired, limits)
+    bands = velocity_error_bands(t, v_desired, v_measured, phases)
+    n = len(bands["cables"])
+    lost = np.zeros(n, dtype=int) if lost is None else np.asarray(lost, dtype=int)
+    late = np.zeros(n, dtype=int) if late is None else np.asarray(late, dtype=int)
+    if lost.shape != (n,) or late.shape != (n,):
+        raise InputError(f"give lost and late frames for each of the {n} cables")
+    cables = [{**c, "lost_frames": int(lost[i]), "late_frames": int(late[i])}
+              for i, c in enumerate(bands["cables"])]
+    return ({"cables": cables, "modules": bands["modules"], "lost_frames": int(lost.sum()),
+             "late_frames": int(late.sum()), "source": source,
+             "duration_s": float(t[-1] - t[0])}, phases)
+
+
+def threshold_bands(max_error_accel: float | None, max_error_constant: float | None
+                    ) -> dict[str, float]:
+    """The bands (mm/s) to gate on: ``max_error_accel`` for acceleration and deceleration,
+    ``max_error_constant`` at constant velocity; those not given are not checked."""
+    bands: dict[str, float] = {}
+    if max_error_accel is not None:
+        a = check_number("--max-error-accel", max_error_accel, "mm/s", minimum=0.0)
+        bands.update(acceleration=a, deceleration=a)
+    if max_error_constant is not None:
+        bands["constant"] = check_number("--max-error-constant", max_error_constant, "mm/s",
+                                         minimum=0.0)
+    return {p: bands[p] for p in MOVING_PHASES if p in bands}
+
+
+def exceeded(summary: dict[str, Any], bands: dict[str, float]) -> list[str]:
+    """The cable phases of a :func:`tracking_summary` outside ``bands``, one line each."""
+    return band_violations(summary, bands) if bands else []

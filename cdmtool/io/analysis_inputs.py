@@ -1,0 +1,241 @@
+"""What `cdmtool analyze` reads: the velocities of a run log, end-point trajectories of run
+logs or CSV files, as arrays for :mod:`cdmtool.analysis` (the adapters; the analysis is pure).
+
+A run log's ticks hold the desired and the measured velocity of every cable; the desired
+acceleration (for the phases) is that of the profile attached to the log, placed at the
+log's ``move_start_s`` (:func:`cdmtool.analysis.velocity.desired_at`) and checked against the
+ticks' desired velocity; a log without its profile takes the desired velocity's differences.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tempfile
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cdmtool.errors import ConfigError, FileError, InputError
+
+#: the columns of an end-point trajectory CSV (a camera or a motion tracker)
+TRAJECTORY_COLUMNS = ("time_s", "x_mm", "y_mm", "z_mm")
+#: attachment suffixes that are the run's profile
+PROFILE_SUFFIXES = (".csv", ".parquet")
+
+
+@dataclasses.dataclass(frozen=True)
+class VelocityInput:
+    """A run's velocities on the instants of its measurements (n,) and (n, cables)."""
+
+    path: Path
+    time: np.ndarray
+    v_desired: np.ndarray
+    a_desired: np.ndarray
+    v: np.ndarray
+    #: frames (ticks) lost and late, per cable
+    lost: np.ndarray
+    late: np.ndarray
+    #: "run log" or the raw log's format
+    source: str
+    #: the limits whose fractions are "zero" (the config the run used)
+    limits: Any
+    #: what the analysis should say about its input (a cut log, no profile attached…)
+    notes: tuple[str, ...] = ()
+    metadata: dict[str, str] = dataclasses.field(default_factory=dict)
+
+
+def logged_config(metadata: dict[str, str], fallback: Any) -> Any:
+    """The config a run log was made with (its metadata), else ``fallback``."""
+    from cdmtool.io.config import Config, build
+
+    try:
+        return build(Config, tomllib.loads(metadata["config"]))
+    except (KeyError, tomllib.TOMLDecodeError, ConfigError, InputError):
+        return fallback
+
+
+def _metadata_number(metadata: dict[str, str], key: str, default: float) -> float:
+    try:
+        value = float(metadata[key])
+    except (KeyError, ValueError):
+        return default
+    return value if math.isfinite(value) else default
+
+
+def _attached_profile(log, config) -> tuple[Any, str] | None:
+    """The profile attached to a run log and its name, or None if it has none."""
+    from cdmtool.io.profiles import read_profile
+
+    names = [n for n in log.attachments if Path(n).suffix.lower() in PROFILE_SUFFIXES]
+    if not names:
+        return None
+    name = names[0]
+    rate = 1.0 / _metadata_number(log.metadata, "tick_period_s", 1e-3)
+    with tempfile.TemporaryDirectory(prefix="cdmtool-") as folder:
+        path = Path(folder) / Path(name).name
+        path.write_bytes(log.attachments[name])
+        try:
+            profile, _ = read_profile(path, config.arm, rate)
+        except InputError as e:
+            raise InputError(f"{log.path}: its attached profile {name}: "
+                             f"{str(e).removeprefix(str(path) + ': ')}") from None
+    return profile, name
+
+
+def run_log_velocity(log, fallback_config) -> VelocityInput:
+    """The velocities of a :class:`~cdmtool.runlog.reader.RunLog` (see the module doc);
+    InputError for a log without ticks or whose profile is not the one its ticks follow."""
+    from cdmtool.analysis.velocity import LATE_TICK_FRACTION, desired_at, frame_gaps
+    from cdmtool.runlog.reader import tick_column
+
+    ticks = log.ticks
+    if len(ticks) == 0:
+        cut = "" if log.complete else " (the file is cut before its first complete chunk)"
+        raise InputError(f"{log.path} has no ticks (/cdmtool/tick){cut}: nothing to analyse")
+    n = log.n_cables
+    config = logged_config(log.metadata, fallback_config)
+    limits = config.planner.limits
+    period = _metadata_number(log.metadata, "tick_period_s", 1.0 / config.planner.rate_hz)
+    time = ticks["time_s"].to_numpy()
+    columns = {field: np.stack([ticks[tick_column(c + 1, field)].to_numpy()
+                                for c in range(n)], axis=1)
+               for field in ("v_desired_mm_s", "v_mm_s")}
+    v_desired, v = columns["v_desired_mm_s"], columns["v_mm_s"]
+    notes = []
+    if not log.complete:
+        notes.append(f"the log is cut (its run did not close it): analysed up to "
+                     f"{time[-1]:.3f} s")
+    attached = _attached_profile(log, config)
+    if attached is None:
+        notes.append("no profile is attached to the log: the desired acceleration is the "
+                     "difference of the desired velocity")
+        a_desired = np.diff(v_desired, axis=0, prepend=v_desired[:1]) / period
+    else:
+        profile, name = attached
+        if profile.n_cables > n:
+            raise InputError(f"{log.path}: its profile {name} has {profile.n_cables} cables, "
+                             f"the log {n}")
+        start = _metadata_number(log.metadata, "move_start_s", 0.0)
+        planned = np.zeros((time.size, n))
+        a_desired = np.zeros((time.size, n))
+        planned[:, :profile.n_cables] = desired_at(time, start, period, profile.velocity)
+        a_desired[:, :profile.n_cables] = desired_at(time, start, period,
+                                                     profile.acceleration)
+        worst = float(np.abs(planned - v_desired).max())
+        if worst > 1e-9 * limits.v_max:
+            raise InputError(f"{log.path}: its ticks do not follow its attached profile {name} "
+                             f"(desired velocities differ by up to {worst:.3g} mm/s)")
+    lost, _ = frame_gaps(time, period)
+    late = 0
+    if "late_us" in ticks:
+        late = int(np.count_nonzero(ticks["late_us"].to_numpy()
+                                    >= LATE_TICK_FRACTION * period * 1e6))
+    # a tick carries every cable: a lost or late tick is one for each
+    return VelocityInput(log.path, time, v_desired, a_desired, v, np.full(n, lost),
+                         np.full(n, late), "run log", limits, tuple(notes),
+                         dict(log.metadata))
+
+
+def read_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """An end-point trajectory: time (s, (n,)) and points (mm, (n, 3)) of a run log's
+    ``/cdmtool/end_point`` or of a CSV file with the columns time_s, x_mm, y_mm, z_mm.
+    FileError if it cannot be read, InputError if it holds no usable trajectory."""
+    from cdmtool.params import check_finite
+
+    path = Path(path)
+    if path.suffix.lower() == ".mcap":
+        from cdmtool.runlog.reader import read_run_log
+
+        frame = read_run_log(path).end_point
+        if len(frame) == 0:
+            raise InputError(f"{path} has no end point (/cdmtool/end_point): no trajectory")
+    elif path.suffix.lower() == ".csv":
+        frame = _trajectory_csv(path)
+    else:
+        raise InputError(f"cannot read {path}: a trajectory is a run log (.mcap) or a CSV file "
+                         f"with the columns {', '.join(TRAJECTORY_COLUMNS)}")
+    time = check_finite(frame["time_s"].to_numpy(dtype=float),
+                        lambda i: f"{path}: time_s at row {i[0] + 1}")
+    points = check_finite(frame[["x_mm", "y_mm", "z_mm"]].to_numpy(dtype=float),
+                          lambda i: f"{path}: {TRAJECTORY_COLUMNS[i[1] + 1]} at row {i[0] + 1}")
+    if time.size < 2:
+        raise InputError(f"{path}: a trajectory needs at least 2 samples (got {time.size})")
+    step = np.flatnonzero(np.diff(time) <= 0.0)
+    if step.size:
+        raise InputError(f"{path}: time_s must increase (row {step[0] + 2} is at "
+                         f"{time[step[0] + 1]:g} s, after {time[step[0]]:g} s)")
+    return time, points
+
+
+def _trajectory_csv(path: Path):
+    import pandas as pd
+
+    if path.is_dir():
+        raise FileError(f"cannot read {path}: it is a folder")
+    try:
+        frame = pd.read_csv(path)
+    except OSError as e:
+        raise FileError(f"cannot read {path}: {e.strerror or e}") from None
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError,
+            ValueError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise InputError(f"cannot read {path}: not a CSV table ({first})") from None
+    missing = [c for c in TRAJECTORY_COLUMNS if c not in frame.columns]
+    if missing:
+        raise InputError(f"{path}: missing column{'s' if len(missing) > 1 else ''} "
+                         f"{', '.join(missing)} (a trajectory has {', '.join(TRAJECTORY_COLUMNS)})")
+    for name in TRAJECTORY_COLUMNS:
+        if not pd.api.types.is_numeric_dtype(frame[name]):
+            raise InputError(f"{path}: column {name} holds text, not numbers")
+    return frame
+
+
+def force_of(mass_g: float | None, force_n: float | None, gravity: float) -> float:
+    """The load's force F (N): ``force_n``, or m·g from ``mass_g`` (grams); one of the two,
+    > 0 (Eq. 38 divides by ΔD, and a zero force gives no deflection to divide)."""
+    from cdmtool.params import check_number
+
+    if (mass_g is None) == (force_n is None):
+        raise InputError("give the load as --mass-g GRAMS or --force-n NEWTONS (one of them)")
+    if force_n is not None:
+        return check_number("--force-n", force_n, "N", minimum=0.0, exclusive=True)
+    m = check_number("--mass-g", mass_g, "g", minimum=0.0, exclusive=True)
+    return m * 1e-3 * check_number("--g", gravity, "m/s²", minimum=0.0, exclusive=True)
+
+
+#: the ROS 2 message of raw CAN frames in MCAP
+CAN_FRAME_SCHEMA = "can_msgs/msg/Frame"
+
+
+def mcap_is_raw_can(path: str | Path) -> bool:
+    """Whether an MCAP file holds raw CAN frames (can_msgs/msg/Frame) and is not a cdmtool run
+    log (no /cdmtool/ channel, no cdmtool metadata before its first message). A file that
+    cannot be read counts as a run log, whose reader says what is wrong with it."""
+    from mcap.records import Channel, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+
+    from cdmtool.runlog.schema import METADATA_NAME
+
+    raw = False
+    try:
+        with open(path, "rb") as stream:
+            for record in StreamReader(stream, record_size_limit=1 << 30).records:
+                if isinstance(record, Schema) and record.name == CAN_FRAME_SCHEMA:
+                    raw = True
+                elif (isinstance(record, Channel) and record.topic.startswith("/cdmtool/")) \
+                        or (isinstance(record, Metadata) and record.name == METADATA_NAME):
+                    return False
+                elif isinstance(record, Message):
+                    break
+    except Exception:  # noqa: BLE001 (a cut or corrupt file: mcap's, struct's, zstandard's errors share no base)
+        return False
+    return raw
+
+
+def raw_log_velocity(path: Path, config, profile: Path | None, offset: float | None,
+                     bus_channels: tuple[str, ...] | None) -> VelocityInput:
+    """The velocities of a raw CAN log and its desired ``profile``."""
+    raise InputError(f"{path}: raw CAN logs are not analysed yet (give a cdmtool run log)")
