@@ -194,7 +194,9 @@ def _fake_socketcand(server: socket.socket, channels: list[str]) -> None:
     def serve(conn: socket.socket) -> None:
         with conn:
             conn.sendall(b"< hi >")
-            channels.append(conn.recv(256).decode()[len("< open "):-2])
+            if not (opening := conn.recv(256)):
+                return                  # open_buses' probe: is anyone listening?
+            channels.append(opening.decode()[len("< open "):-2])
             conn.sendall(b"< ok >")
             assert conn.recv(256) == b"< rawmode >"
             conn.sendall(b"< ok >")
@@ -228,3 +230,20 @@ def test_socketcand_buses_open_without_hardware():
             assert bytes(echo.data) == bytes([1, 2, 3, 4, 0xFC, 0x18, 0, 0x10])
     finally:
         server.close()
+
+
+def test_no_socketcand_server_is_said_at_once():
+    """python-can's client would retry for 10 s, logging a warning each time."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(BusError, match=rf"^no socketcand server at 127.0.0.1:{port}: "
+                                       r"Connection refused$"):
+        open_buses(BusSettings(interface="socketcand"), host="127.0.0.1", port=port)
+
+
+def test_socketcand_turns_nagle_off_unless_told_otherwise():
+    s = BusSettings(interface="socketcand")
+    assert bus_configs(s, host="h", port=1)[0]["tcp_tune"] is True
+    assert bus_configs(s, host="h", port=1, tcp_tune=False)[0]["tcp_tune"] is False
+    assert "tcp_tune" not in bus_configs(_virtual())[0]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import socket
 from collections.abc import Iterator, Sequence
 from typing import Any
 
@@ -100,12 +101,25 @@ def bus_configs(settings: BusSettings, *, interface: str | None = None,
         except (can.CanError, ValueError, TypeError) as e:
             raise BusError(f"python-can's configuration for channel {channel!r}: "
                            f"{_one_line(e)}") from e
-        if name == "socketcand" and not (config.get("host") and config.get("port")):
-            raise BusError("the socketcand interface needs the server's host and port (host= "
-                           "and port= in python-can's config file or CAN_CONFIG, or given "
-                           "with the interface)")
+        if name == "socketcand":
+            if not (config.get("host") and config.get("port")):
+                raise BusError("the socketcand interface needs the server's host and port "
+                               "(host= and port= in python-can's config file or CAN_CONFIG, "
+                               "or given with the interface)")
+            # TCP_NODELAY: without it Nagle's algorithm holds back each 1 ms frame
+            config.setdefault("tcp_tune", True)
         configs.append(dict(config))
     return configs
+
+
+def _probe_socketcand(host: str, port: int, timeout: float = 2.0) -> None:
+    """:class:`BusError` at once if nothing listens at host:port (python-can's client retries
+    for 10 s at full CPU, logging a warning per attempt)."""
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout):
+            pass
+    except (OSError, ValueError) as e:
+        raise BusError(f"no socketcand server at {host}:{port}: {_one_line(e)}") from e
 
 
 def _one_line(e: BaseException) -> str:
@@ -126,6 +140,9 @@ def open_buses(settings: BusSettings, *, interface: str | None = None,
     """
     configs = bus_configs(settings, interface=interface, channels=channels, bitrate=bitrate,
                           **kwargs)
+    for address in sorted({(c["host"], c["port"]) for c in configs
+                           if c["interface"] == "socketcand"}):
+        _probe_socketcand(*address)
     buses: list[can.BusABC] = []
     try:
         for index, config in enumerate(configs):
