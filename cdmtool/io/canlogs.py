@@ -11,7 +11,9 @@ the bus map, and write candump logs and MCAP files of ``can_msgs/msg/Frame``.
   wrong map would otherwise decode the right IDs on the wrong motors, or drop them. ASC, BLF
   and TRC number their channels from 1 in the file: file channel k is bus k − 1. A format with
   no channel (python-can's CSV) is bus 0 if the map has one bus, else bus −1 (unknown; such
-  frames decode to no cable, and :func:`motor_feedback`'s caller sees the motors missing).
+  frames decode to no cable, and :func:`motor_feedback`'s caller sees the motors missing);
+  it has no direction either (−1). Times are as the file holds them: ASC's are relative to
+  its start, the others' seconds since the epoch.
 - CAN FD frames and error frames are skipped and counted (:attr:`CanFrames.skipped`): the C610
   speaks classic CAN only.
 - :func:`motor_feedback`, :func:`motor_commands` and :func:`tensions` decode every frame of a
@@ -548,6 +550,7 @@ def _read_python_can(path: Path, channels: tuple[str, ...], first: int,
     rows = []
     skipped = {"fd": 0, "error": 0}
     bus_of: dict = {}
+    no_direction = UNKNOWN if path.suffix.lower() == ".csv" else None  # CSV has no column
     try:
         reader = can.LogReader(path)
         with reader:
@@ -565,7 +568,8 @@ def _read_python_can(path: Path, channels: tuple[str, ...], first: int,
                 rows.append((msg.timestamp, bus, msg.arbitration_id, msg.is_extended_id,
                              msg.is_remote_frame, msg.dlc,
                              bytes(msg.data[:8]).ljust(8, b"\0"),
-                             RX if msg.is_rx else TX))
+                             no_direction if no_direction is not None
+                             else RX if msg.is_rx else TX))
     except InputError:
         raise
     except Exception as e:  # python-can's parsers raise ValueError, struct.error, IndexError…
@@ -802,12 +806,14 @@ def motor_commands(frames: CanFrames, cable_bus: Sequence[int],
     bus, esc = _check_map(cable_bus, cable_esc_id)
     ident = frames.arbitration_id
     mask = _classic_8(frames) & ((ident == COMMAND_ID_LOW) | (ident == COMMAND_ID_HIGH))
-    # slot 0: frame 0x200, slot 1: frame 0x1FF
-    key = _cable_lookup(frames, mask, bus, (esc > 4).astype(np.int64),
-                        (ident == COMMAND_ID_HIGH).astype(np.int64))
+    # one group per (bus, frame): 2·bus for 0x200, 2·bus + 1 for 0x1FF; four cables each
+    n_bus = int(max(bus.max(), frames.bus.max(initial=0))) + 1
+    key = np.where(mask, frames.bus.astype(np.int64) * 2 + (ident == COMMAND_ID_HIGH), -1)
+    groups = _by_key(key, 2 * n_bus)
     words = frames.data.view(">i2")
     out = []
-    for c, rows in enumerate(_by_key(key, len(bus))):
+    for c in range(len(bus)):
+        rows = groups[2 * bus[c] + (esc[c] > 4)]
         out.append(MotorCommands(c + 1, frames.time_s[rows],
                                  words[rows, (esc[c] - 1) % 4].astype(np.int16)))
     return out
