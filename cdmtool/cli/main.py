@@ -28,6 +28,7 @@ SUBCOMMANDS = {
     "log": "cdmtool.cli.log:log_group",
     "plan": "cdmtool.cli.plan:plan_group",
     "sim": "cdmtool.cli.sim:sim_group",
+    "stream": "cdmtool.cli.stream:stream_command",
 }
 
 EPILOG = """\b
@@ -36,7 +37,8 @@ Examples:
   cdmtool plan batch profiles/cases.toml -o out/cases
   cdmtool config show
 
-Exit codes: 0 ok, 2 usage, 3 invalid input, 4 config, 5 file, 6 model, 130 interrupted."""
+Exit codes: 0 ok, 2 usage, 3 invalid input, 4 config, 5 file, 6 model, 7 CAN bus,
+8 safety stop, 130 interrupted."""
 
 
 #: the group's own options, which go before the subcommand

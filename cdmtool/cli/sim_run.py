@@ -35,7 +35,7 @@ from cdmtool.cli.options import (
 CONTROL_RATE_HZ = 1000.0
 #: where run logs go by default, and the form of their names (local time, sorts by time)
 LOG_FOLDER = Path("logs")
-LOG_NAME = "%Y%m%d-%H%M%S-sim"
+LOG_NAME = "%Y%m%d-%H%M%S-{kind}"
 #: a run expected to take longer than this (s, wall clock) shows a progress bar on stderr
 PROGRESS_AFTER_S = 1.0
 
@@ -68,10 +68,12 @@ class DesiredTension(click.ParamType):
         return words + [CompletionItem(incomplete, type="file")]
 
 
-def default_log_path(now: float | None = None, folder: Path = LOG_FOLDER) -> Path:
-    """``logs/YYYYMMDD-HHMMSS-sim.mcap`` (local time); a name already taken in the same
-    second gets ``_2``, ``_3``… after ``sim`` (so the names still sort by time)."""
-    stem = clock.strftime(LOG_NAME, clock.localtime(now))
+def default_log_path(now: float | None = None, folder: Path = LOG_FOLDER,
+                     kind: str = "sim") -> Path:
+    """``logs/YYYYMMDD-HHMMSS-sim.mcap`` (local time; ``kind`` "stream" for runs on the
+    motors); a name already taken in the same second gets ``_2``, ``_3``… after the kind (so
+    the names still sort by time)."""
+    stem = clock.strftime(LOG_NAME.format(kind=kind), clock.localtime(now))
     path = folder / f"{stem}.mcap"
     k = 2
     while path.exists():
@@ -87,13 +89,14 @@ def _check_targets(profile_path: Path | None, to_joints, to_point) -> None:
                "--to-joints or --to-point")
 
 
-def _check_outputs(log: str | None, plot: str | None, desired) -> tuple[Path, Path | None]:
+def _check_outputs(log: str | None, plot: str | None, desired, kind: str = "sim"
+                   ) -> tuple[Path, Path | None]:
     """The run log's and the figure's paths, checked before the run (an existing log is
     never overwritten)."""
     from cdmtool.errors import FileError, InputError
     from cdmtool.io.files import check_output_path
 
-    log_path = default_log_path() if log is None else \
+    log_path = default_log_path(kind=kind) if log is None else \
         check_output_path(log, (".mcap",), "run log")
     if log_path.exists():
         raise FileError(f"run log {log_path} already exists; choose another name")

@@ -23,6 +23,7 @@ from cdmtool.drives.busmap import BusSettings
 from cdmtool.errors import ConfigError, FileError, InputError
 from cdmtool.model.parameters import ArmParameters
 from cdmtool.params import check_integer, check_params, iter_params, param, positive, spec_of
+from cdmtool.runtime.stream_settings import StreamSettings
 from cdmtool.planning.baselines import JacobianSettings
 from cdmtool.planning.limits import MoveLimits
 from cdmtool.planning.sync import SYNC_MODES
@@ -74,6 +75,7 @@ class Config:
     control: ControlSettings = dataclasses.field(default_factory=ControlSettings)
     sim: SimSettings = dataclasses.field(default_factory=SimSettings)
     bus: BusSettings = dataclasses.field(default_factory=BusSettings)
+    stream: StreamSettings = dataclasses.field(default_factory=StreamSettings)
 
 
 def _suggest(key: str, known: list[str]) -> str:

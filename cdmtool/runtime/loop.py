@@ -67,7 +67,7 @@ class ClosedLoop:
             self._row[name][:] = getattr(out, name)
             setattr(out, name, self._row[name])
         # the writer's view of a tick: the same arrays under the log's names (built once)
-        self._log_row = dict(zip(LOG_FIELDS, (self._row[c] for c in CHANNELS)))
+        self.log_row = dict(zip(LOG_FIELDS, (self._row[c] for c in CHANNELS)))
 
     def start(self, rotor_angle: np.ndarray, rotor_rpm: np.ndarray, time_s: float,
               slider_positions: np.ndarray) -> None:
@@ -81,9 +81,13 @@ class ClosedLoop:
     def tick(self, time_s: float, rotor_angle: np.ndarray, rotor_rpm: np.ndarray,
              tension: np.ndarray, x_desired: np.ndarray, v_desired: np.ndarray,
              tension_desired: np.ndarray, a_desired: np.ndarray | None = None,
-             compute_us: float = 0.0, late_us: float = 0.0) -> np.ndarray:
-        """One tick: the int16 current command per motor (C610 counts)."""
-        counts = self.unwrapper.update_all(rotor_angle, rotor_rpm, time_s)
+             compute_us: float = 0.0, late_us: float = 0.0,
+             frame_time: np.ndarray | None = None) -> np.ndarray:
+        """One tick: the int16 current command per motor (C610 counts). ``frame_time``: each
+        motor's feedback frame time (s, on the CAN bus: the unwrapper predicts a late frame
+        from its rpm and counts lost ones); default ``time_s`` for all."""
+        counts = self.unwrapper.update_all(rotor_angle, rotor_rpm,
+                                           time_s if frame_time is None else frame_time)
         np.multiply(counts, self._mm_per_count, out=self.x)
         np.multiply(rotor_rpm, self._mm_s_per_rpm, out=self.v)
         out = self.controller.tick(x_desired, v_desired, self.x, self.v, tension,
@@ -101,7 +105,7 @@ class ClosedLoop:
             rec.block[k] = self._block
             rec.count = k + 1
         if self.writer is not None:
-            self.writer.tick(time_s, self._log_row, compute_us, late_us)
+            self.writer.tick(time_s, self.log_row, compute_us, late_us)
         return self.command
 
     def zero_command(self) -> np.ndarray:

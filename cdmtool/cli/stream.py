@@ -1,0 +1,285 @@
+"""``cdmtool stream``: a planned move on the RM2006/C610 motors over CAN, at 1 kHz, with the
+impedance controller — or on the emulated arm (``--sim``), which needs no hardware."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import click
+
+from cdmtool.cli.common import (
+    OnceOnlyCommand,
+    emit_json,
+    note,
+    pass_app,
+    stderr_is_terminal,
+)
+from cdmtool.cli.options import InputPath, gravity_option, joints_option, json_option
+from cdmtool.cli.sim_run import DesiredTension
+
+OPTION_NAMES = {"load": "--load-g", "seed": "--seed", "gravity": "--gravity",
+                "desired tension": "--desired-tension", "from_joints": "--from-joints"}
+
+
+def _split_channels(value: tuple[str, ...]) -> list[str] | None:
+    """``--channel can0,can1 --channel can2`` → [can0, can1, can2]; blanks refused."""
+    from cdmtool.errors import InputError
+
+    if not value:
+        return None
+    channels = []
+    for item in value:
+        for part in item.split(","):
+            name = part.strip()
+            if not name:
+                raise InputError(f"--channel {item!r}: an empty channel name")
+            channels.append(name)
+    return channels
+
+
+def _check_options(sim: bool, load_g: float | None, seed: int | None, interface, channels,
+                   bitrate, host, port) -> None:
+    from cdmtool.errors import InputError
+
+    if not sim:
+        for name, value in (("--load-g", load_g), ("--seed", seed)):
+            if value is not None:
+                raise InputError(f"{name} applies only with --sim (it sets the emulated arm)")
+    else:
+        for name, value in (("--interface", interface), ("--channel", channels),
+                            ("--bitrate", bitrate), ("--host", host), ("--port", port)):
+            if value:
+                raise InputError(f"{name} does not apply with --sim (the emulated arm is on "
+                                 "buses of its own)")
+    if (host is not None or port is not None) and interface not in (None, "socketcand"):
+        raise InputError("--host and --port apply to the socketcand interface only")
+    if load_g is not None and (not math.isfinite(load_g) or load_g < 0):
+        raise InputError(f"--load-g must be a finite mass ≥ 0 g (got {load_g:g})")
+    if seed is not None and seed < 0:
+        raise InputError(f"--seed must be ≥ 0 (got {seed})")
+
+
+class _StatusLine:
+    """The live line on stderr (at a terminal only): time left, worst tracking error and the
+    largest tension, rewritten in place."""
+
+    def __init__(self) -> None:
+        self.shown = stderr_is_terminal()
+        self.used = False
+
+    def __call__(self, status: dict[str, Any]) -> None:
+        if not self.shown:
+            return
+        self.used = True
+        click.echo(f"\rstream: {status['time_left_s']:6.2f} s left   |v error| "
+                   f"{status['max_velocity_error_mm_s']:.4f} mm/s   T max "
+                   f"{status['max_tension_n']:7.2f} N ", nl=False, err=True)
+
+    def close(self) -> None:
+        if self.used:
+            click.echo("", err=True)
+
+
+def _summary(app, result, impedance: bool, sim: bool, load_g: float, buses: str) -> dict:
+    from cdmtool.analysis.tracking import motion_phases, velocity_error_bands
+
+    phases = motion_phases(result.v_desired, result.a_desired, app.config.planner.limits)
+    bands = velocity_error_bands(result.time, result.v_desired, result.v, phases)
+    out = result.summary(phases != 0)
+    out.update({"cables": bands["cables"], "modules": bands["modules"],
+                "impedance": impedance, "desired_tension_source": result.desired_source,
+                "sim": sim, "load_g": load_g if sim else None, "buses": buses,
+                "notes": list(result.notes),
+                "events": [{"time_s": t, "kind": k, "reason": r} for t, k, r in result.events
+                           if k in ("fault", "warning", "tare")]})
+    return out
+
+
+def print_summary(summary: dict) -> None:
+    from cdmtool.cli.band_tables import BANDS_HEADING, band_tables
+
+    ticks = summary["ticks"]
+    if ticks:
+        click.echo(BANDS_HEADING)
+        click.echo(band_tables(summary))
+        click.echo("")
+    misses = summary["deadline_misses"]
+    click.echo(f"{ticks} ticks on {summary['buses']}; {misses} deadline misses "
+               f"({100.0 * misses / max(ticks, 1):.2f} %); tick compute median "
+               f"{summary['compute_us_median']:.0f} µs, p99 {summary['compute_us_p99']:.0f} µs, "
+               f"worst {summary['compute_us_worst']:.0f} µs; wake-up lateness p99 "
+               f"{summary['late_us_p99']:.0f} µs")
+    click.echo(f"max velocity error {summary['max_velocity_error_mm_s']:.4f} mm/s, max tension "
+               f"{summary['max_tension_n']:.2f} N, lost frames {summary['lost_frames']}, "
+               f"unknown frames {summary['unknown_frames']}; impedance "
+               f"{'on' if summary['impedance'] else 'off'}, F_d from "
+               f"{summary['desired_tension_source']}"
+               + ("; DRY RUN: zero current was sent" if summary["dry_run"] else ""))
+    click.echo(f"log: {summary['log']}")
+
+
+@click.command("stream", cls=OnceOnlyCommand)
+@click.argument("profile_path", metavar="[PROFILE.csv]", type=InputPath(), required=False)
+@joints_option("--to-joints", help="Plan the move to this pose (degrees) as `plan move` does, "
+               "then stream it.")
+@click.option("--to-point", nargs=3, type=float, metavar="X Y Z",
+              help="Plan the move that puts the end point here (mm, base frame; by IK).")
+@joints_option("--from-joints", help="The pose the arm is in (degrees; default straight). "
+               "With a PROFILE only the pose its sidecar records.")
+@click.option("--impedance/--no-impedance", default=None,
+              help="Impedance control on or off (default: the config's control.impedance).")
+@click.option("--desired-tension", "desired", type=DesiredTension(), default="auto",
+              metavar="model|tare|N|RUN.mcap", show_default="model for a pose, else tare",
+              help="F_d: model (the unloaded arm's static tensions along the move; needs the "
+                   "pose), tare (the tensions at rest before the move, measured by the "
+                   "pre-flight: with a load already hanging, a tare hides it), a constant in N, "
+                   "or the tensions of an unloaded run log RUN.mcap.")
+@click.option("-o", "--log", "log", type=click.Path(), metavar="RUN.mcap",
+              help="The run log to write (default logs/YYYYMMDD-HHMMSS-stream.mcap); an "
+                   "existing file is never overwritten.")
+@click.option("--sim", is_flag=True,
+              help="Run on the emulated arm (12 emulated C610s and tension sensors on the real "
+                   "protocol, in this process): no hardware needed.")
+@click.option("--load-g", type=float, default=None, metavar="GRAMS",
+              help="With --sim: the mass hanging at the emulated arm's end point [g].")
+@click.option("--seed", type=int, default=None,
+              help="With --sim: seed of the emulated sensors' noise (default 0).")
+@gravity_option
+@click.option("--dry-run", is_flag=True,
+              help="Everything (pre-flight, tare, the loop, the log) but every command frame "
+                   "carries zero current.")
+@click.option("--interface", metavar="NAME",
+              help="python-can interface (socketcan, pcan, kvaser, gs_usb, slcan, socketcand, "
+                   "virtual, …; default bus.interface, else python-can's config / "
+                   "CAN_INTERFACE).")
+@click.option("--channel", "channels", multiple=True, metavar="CH[,CH…]",
+              help="python-can channel of each bus, bus 0 first (default bus.channels).")
+@click.option("--bitrate", type=int, default=None, metavar="BIT_S",
+              help="Bitrate of every bus (default bus.bitrate, 1 Mbit/s).")
+@click.option("--host", metavar="HOST", help="socketcand server (with --interface "
+              "socketcand; e.g. `cdmtool sim serve`'s 127.0.0.1).")
+@click.option("--port", type=int, default=None, metavar="PORT",
+              help="socketcand server's port (with --interface socketcand).")
+@click.option("--realtime/--no-realtime", default=True, show_default=True,
+              help="Raise the loop's scheduling priority (SCHED_FIFO) and pin it to a core "
+                   "where the OS allows it.")
+@json_option
+@pass_app
+def stream_command(app, profile_path: Path | None, to_joints, to_point, from_joints,
+                   impedance: bool | None, desired, log: str | None, sim: bool,
+                   load_g: float | None, seed: int | None, gravity: float, dry_run: bool,
+                   interface: str | None, channels: tuple[str, ...], bitrate: int | None,
+                   host: str | None, port: int | None, realtime: bool, as_json: bool) -> None:
+    """Stream a move to the 12 motors over CAN at 1 kHz with impedance control.
+
+    In this order: pre-flight (the profile within the limits, the bus load of the bus map,
+    all 12 motors answering on their ESC IDs, every tension in range), a tare at rest with
+    zero current, the 1 kHz loop (the controller of `sim run`, on a monotonic clock, with a
+    watchdog thread), and a summary. Every way a run can end — done, a fault, lost feedback,
+    a limit, a bus error, Ctrl-C, SIGTERM, the loop stalling — ends with zero current to
+    every motor (the lead screws self-lock), the reason in the log and on stderr; a stop
+    that is not the end of the move exits 8. The run log (MCAP) holds every tick and every
+    raw CAN frame (`cdmtool log info`).
+
+    \b
+    Examples:
+      cdmtool stream move.csv --sim
+      cdmtool stream move.csv --sim --load-g 100 --json -o loaded.mcap
+      cdmtool stream move.csv --interface socketcan --channel can0,can1,can2
+      cdmtool stream move.csv --interface socketcand --host 127.0.0.1 --port 29536
+      cdmtool stream --to-joints 0 12 0 0 0 10 8 0 --sim --dry-run
+    """
+    from cdmtool.cli.common import named_as_options
+    from cdmtool.cli.sim_run import (
+        _check_outputs,
+        _check_targets,
+        _check_travel,
+        _pose_profile,
+        _profile_move,
+    )
+    from cdmtool.drives.busmap import BusMap, bus_loads, check_bus_loads
+    from cdmtool.drives.buses import bus_description, with_overrides
+    from cdmtool.params import check_nonnegative
+
+    channel_list = _split_channels(channels)
+    _check_options(sim, load_g, seed, interface, channel_list, bitrate, host, port)
+    _check_targets(profile_path, to_joints, to_point)
+    with named_as_options(OPTION_NAMES):
+        check_nonnegative("gravity", gravity, "m/s²")
+        if isinstance(desired, float):
+            check_nonnegative("desired tension", desired, "N")
+    log_path, _ = _check_outputs(log, None, desired, kind="stream")
+    if profile_path is not None:
+        profile, start, _goal = _profile_move(app, profile_path, from_joints)
+        _check_travel(app, profile, start, gravity, profile_path)
+    else:
+        profile, start, _goal = _pose_profile(app, to_joints, to_point, from_joints, gravity)
+    settings = with_overrides(app.config.bus, interface=interface, channels=channel_list,
+                              bitrate=bitrate)
+    busmap = BusMap(settings)
+    for warning in check_bus_loads(bus_loads(busmap, settings)):
+        note(f"warning: {warning}")
+    kwargs = {k: v for k, v in (("host", host), ("port", port)) if v is not None}
+    impedance_on = app.config.control.impedance if impedance is None else impedance
+    where = "the emulated arm (in-process virtual buses)" if sim else \
+        bus_description(settings, interface=interface, **kwargs)
+    status = _StatusLine()
+    try:
+        result = _run(app, profile, profile_path, start, busmap, settings, sim, load_g or 0.0,
+                      seed or 0, gravity, impedance, impedance_on, desired, dry_run, log_path,
+                      interface, kwargs, realtime, status, where)
+    finally:
+        status.close()
+    summary = _summary(app, result, impedance_on, sim, load_g or 0.0, where)
+    if as_json:
+        emit_json(summary)
+    else:
+        print_summary(summary)
+    for text in result.notes:
+        note(f"note: {text}")
+    note(f"wrote {log_path}")
+
+
+def _run(app, profile, profile_path, start, busmap, settings, sim: bool, load_g: float,
+         seed: int, gravity: float, impedance, impedance_on: bool, desired, dry_run: bool,
+         log_path: Path,
+         interface, kwargs, realtime: bool, status, where: str):
+    """Open the buses (or start the emulated arm), stream, and shut everything down; a safety
+    stop prints its summary before it exits 8."""
+    from cdmtool.cli.common import named_as_options
+    from cdmtool.drives.buses import buses_open
+    from cdmtool.drives.link import ArmLink
+    from cdmtool.errors import SafetyStop
+    from cdmtool.io.files import sigterm_as_interrupt
+    from cdmtool.runtime.stream import stream_run
+
+    metadata = {"buses": where, "bus_map": repr([(busmap.bus_of(c), busmap.esc_of(c))
+                                                 for c in range(1, busmap.n_cables + 1)]),
+                "emulated": str(sim).lower(), "load_g": repr(float(load_g)) if sim else "",
+                "seed": str(seed)}
+    with sigterm_as_interrupt(), named_as_options(OPTION_NAMES):
+        if sim:
+            from cdmtool.runtime.emulated import emulated_arm
+
+            arm = emulated_arm(app.config, busmap, load_g=load_g, gravity=gravity, seed=seed,
+                               from_joints=start)
+        else:
+            arm = buses_open(settings, interface=interface, **kwargs)
+        with arm as opened:
+            buses = opened.buses if sim else opened
+            link = ArmLink(buses, busmap)
+            try:
+                return stream_run(profile, app.config, link, impedance=impedance,
+                                  desired_tension=desired, from_joints=start, gravity=gravity,
+                                  dry_run=dry_run, log_path=log_path,
+                                  profile_path=profile_path, realtime=realtime,
+                                  status=status, metadata=metadata,
+                                  settings=app.config.stream)
+            except SafetyStop as stop:
+                result = getattr(stop, "result", None)
+                status.close()
+                if result is not None:
+                    print_summary(_summary(app, result, impedance_on, sim, load_g, where))
+                raise

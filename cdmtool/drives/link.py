@@ -1,0 +1,204 @@
+"""The host's side of the arm on CAN: the 12 C610s and the tension sensors behind their buses.
+
+:class:`ArmLink` drains every bus without blocking (:meth:`~ArmLink.poll`), keeps each motor's
+latest feedback (rotor angle, rpm, torque current; the time the host received it and the
+frame's own timestamp) and each cable's latest tension, and sends one int16 current per motor
+in the command frames its bus needs (0x200 for ESC IDs 1–4, 0x1FF for 5–8; DESIGN §2). Every
+frame in and out can be handed to ``on_frame`` (the run log's ``/can/rx`` and ``/can/tx``).
+
+Sending is serialized by :attr:`~ArmLink.send_lock`, which the stream's watchdog takes too; no
+current is ever put on a periodic (kernel) send task: if the process hangs, nothing keeps
+sending the last current.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Sequence
+
+import can
+import numpy as np
+
+from cdmtool.drives import c610, tension
+from cdmtool.drives.busmap import BusMap
+from cdmtool.errors import BusError
+
+#: direction codes handed to ``on_frame`` (the run log's /can/rx and /can/tx)
+RX, TX = 0, 1
+
+
+class ArmLink:
+    """The motors and sensors of ``n`` cables on ``buses`` (see the module doc).
+
+    ``busmap``: where each cable's motor is (validated); ``buses``: one python-can bus per
+    bus index of the map; ``on_frame(direction, time_s, bus, arbitration_id, data)``: called
+    for every frame received and sent (``time_s``: the frame's timestamp, or the host's wall
+    time for a sent frame).
+    """
+
+    def __init__(self, buses: Sequence[can.BusABC], busmap: BusMap, *,
+                 on_frame: Callable[[int, float, int, int, bytes], None] | None = None,
+                 clock: Callable[[], float] = time.monotonic):
+        if len(buses) != busmap.n_buses:
+            raise ValueError(f"{len(buses)} buses for a map of {busmap.n_buses}")
+        self.buses = list(buses)
+        self.busmap = busmap
+        self.n = busmap.n_cables
+        self.on_frame = on_frame
+        self.clock = clock
+        self.send_lock = threading.Lock()
+        # (bus, ESC ID) → cable index, −1 where no cable is mapped
+        self._cable_at = busmap.table - 1
+        # (bus, tension frame k) → whether frame k is sent on that bus
+        self.n_tension_frames = tension.n_tension_frames(self.n)
+        self._tension_on = np.zeros((busmap.n_buses, self.n_tension_frames), dtype=bool)
+        for bus in range(busmap.n_buses):
+            for frame in busmap.tension_frames(bus):
+                self._tension_on[bus, frame.index] = True
+        # the command frames: (bus, arbitration ID, the cable index in each of the 4 slots)
+        self.command_frames: list[tuple[int, int, tuple[int, ...]]] = [
+            (bus, frame.arbitration_id, tuple(c - 1 for c in frame.cables))
+            for bus in range(busmap.n_buses) for frame in busmap.command_frames(bus)]
+        self._messages = [can.Message(arbitration_id=frame_id, is_extended_id=False,
+                                      data=bytes(8), dlc=8)
+                          for _, frame_id, _ in self.command_frames]
+        self._slot_counts = [0, 0, 0, 0]
+        self.angle = np.zeros(self.n, dtype=np.int64)
+        self.rpm = np.zeros(self.n, dtype=np.int64)
+        self.current = np.zeros(self.n, dtype=np.int64)
+        #: the frame's own timestamp (s, the sender's clock) and the host's clock at receipt
+        self.frame_time = np.full(self.n, np.nan)
+        self.received_at = np.full(self.n, np.nan)
+        self.tension = np.full(self.n, np.nan)
+        self.tension_received_at = np.full(self.n, np.nan)
+        self.feedback_frames = np.zeros(self.n, dtype=np.int64)
+        self.frames_in = 0
+        self.frames_out = 0
+        self.unknown_frames = 0
+        self.error_frames = 0
+
+    # -- receiving ---------------------------------------------------------------------------
+    def poll(self) -> int:
+        """Read every frame waiting on every bus, without blocking; returns how many."""
+        count = 0
+        for bus_index, bus in enumerate(self.buses):
+            while True:
+                try:
+                    msg = bus.recv(0.0)
+                except can.CanError as e:
+                    raise BusError(f"bus {bus_index} ({bus.channel_info}): receive failed: "
+                                   f"{e}") from None
+                if msg is None:
+                    break
+                count += 1
+                self._receive(bus_index, msg)
+        self.frames_in += count
+        return count
+
+    def _receive(self, bus: int, msg: can.Message) -> None:
+        now = self.clock()
+        data = msg.data
+        if self.on_frame is not None:
+            self.on_frame(RX, msg.timestamp, bus, msg.arbitration_id, bytes(data))
+        if msg.is_error_frame:
+            self.error_frames += 1
+            return
+        arbitration_id = msg.arbitration_id
+        if msg.is_extended_id or len(data) < 8:
+            self.unknown_frames += 1
+            return
+        if c610.is_feedback(arbitration_id):
+            c = self._cable_at[bus, arbitration_id - c610.FEEDBACK_BASE]
+            if c < 0:
+                self.unknown_frames += 1
+                return
+            _, angle, rpm, current = c610.decode_feedback(arbitration_id, data)
+            self.angle[c] = angle
+            self.rpm[c] = rpm
+            self.current[c] = current
+            self.frame_time[c] = msg.timestamp
+            self.received_at[c] = now
+            self.feedback_frames[c] += 1
+            return
+        k = arbitration_id - tension.TENSION_BASE
+        if 0 <= k < self.n_tension_frames and self._tension_on[bus, k]:
+            values = tension.decode_tensions(data)
+            first = tension.CABLES_PER_FRAME * k
+            last = min(first + tension.CABLES_PER_FRAME, self.n)
+            self.tension[first:last] = values[:last - first]
+            self.tension_received_at[first:last] = now
+            return
+        self.unknown_frames += 1
+
+    def feedback_age(self, now: float | None = None) -> np.ndarray:
+        """Seconds since each motor's last feedback frame (inf if none yet)."""
+        now = self.clock() if now is None else now
+        return np.where(np.isfinite(self.received_at), now - self.received_at, np.inf)
+
+    def tension_age(self, now: float | None = None) -> np.ndarray:
+        now = self.clock() if now is None else now
+        return np.where(np.isfinite(self.tension_received_at), now - self.tension_received_at,
+                        np.inf)
+
+    def describe(self, c: int) -> str:
+        """``cable 05 (bus 1 can1, ESC 1, feedback 0x201)`` for cable index c."""
+        bus, esc = self.busmap.bus_of(c + 1), self.busmap.esc_of(c + 1)
+        return (f"cable {c + 1:02d} (bus {bus} {self.busmap.channels[bus]}, ESC {esc}, "
+                f"feedback 0x{c610.FEEDBACK_BASE + esc:03X})")
+
+    def wait_for_feedback(self, timeout_s: float, poll_s: float = 1e-3) -> list[int]:
+        """Poll until every motor has sent feedback and every cable a tension, or the timeout;
+        returns the cables still silent (their feedback or their tension)."""
+        end = self.clock() + timeout_s
+        while True:
+            self.poll()
+            silent = [c for c in range(self.n)
+                      if not (np.isfinite(self.received_at[c])
+                              and np.isfinite(self.tension_received_at[c]))]
+            if not silent or self.clock() >= end:
+                return silent
+            time.sleep(poll_s)
+
+    # -- sending -----------------------------------------------------------------------------
+    def send_currents(self, counts: np.ndarray) -> None:
+        """One int16 current per motor (C610 counts, 10000 = 10 A), in the frames the map
+        needs. Raises BusError when a bus refuses a frame."""
+        slot_counts = self._slot_counts
+        with self.send_lock:
+            for (bus, frame_id, slots), msg in zip(self.command_frames, self._messages):
+                for i, c in enumerate(slots):
+                    slot_counts[i] = int(counts[c]) if c >= 0 else 0
+                msg.data = bytearray(c610.encode_command(slot_counts))
+                self._send(bus, msg)
+
+    def send_zero(self, lock_timeout: float = -1) -> None:
+        """Zero current to every motor (the screws self-lock: the safe state). Every frame is
+        tried even when one fails; the first failure is raised after. ``lock_timeout`` (s):
+        how long to wait for a send in progress on another thread (the watchdog's stop does
+        not wait long for a loop that hangs inside a send; it sends anyway)."""
+        zeros = bytearray(8)
+        locked = self.send_lock.acquire(timeout=lock_timeout)
+        failure: BusError | None = None
+        try:
+            for (bus, _, _), msg in zip(self.command_frames, self._messages):
+                msg.data = zeros
+                try:
+                    self._send(bus, msg)
+                except BusError as e:
+                    failure = failure or e
+        finally:
+            if locked:
+                self.send_lock.release()
+        if failure is not None:
+            raise failure
+
+    def _send(self, bus: int, msg: can.Message) -> None:
+        try:
+            self.buses[bus].send(msg, timeout=0.005)
+        except (can.CanError, OSError) as e:
+            raise BusError(f"bus {bus} ({self.buses[bus].channel_info}): send of "
+                           f"0x{msg.arbitration_id:03X} failed: {e}") from None
+        self.frames_out += 1
+        if self.on_frame is not None:
+            self.on_frame(TX, time.time(), bus, msg.arbitration_id, bytes(msg.data))

@@ -1,0 +1,375 @@
+"""A move on the motors over CAN: pre-flight, tare, the 1 kHz loop, the safe stop.
+
+:func:`stream_run` plays a profile through :class:`~cdmtool.runtime.loop.ClosedLoop` — the tick
+``sim run`` uses, the same controller — against whatever answers on the buses of an
+:class:`~cdmtool.drives.link.ArmLink`: the 12 RM2006/C610s, or the emulated arm.
+
+1. Pre-flight, before any current: every motor answers (feedback from its ESC ID on its bus)
+   and every cable's tension is within [``stream.slack_tension``, ``arm.max_tension``].
+2. Tare: ``stream.tare_s`` at rest with zero current (the screws self-lock), the tensions
+   averaged (F_d = tare) and the rotors' turn counts homed (X = 0 where the run starts).
+3. The loop, paced by a monotonic clock (:class:`~cdmtool.runtime.realtime.Pacer`): drain the
+   buses, the controller's tick, the current commands, the safety checks, the run log.
+4. However it ends — done, a fault, lost feedback, a limit, a send error, Ctrl-C or SIGTERM
+   (KeyboardInterrupt), an exception, the loop stalling (the watchdog, from its own thread) —
+   zero current goes to every motor (three times, a tick apart), a ``stop`` event gives the
+   reason, and the log is closed. A stop for any reason but "done" raises
+   :class:`~cdmtool.errors.SafetyStop` (or re-raises the exception) after that.
+
+``dry_run`` does all of it but sends zero current in every command frame (the commands the
+controller computed are still logged).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from cdmtool.control.controller import ImpedanceController
+from cdmtool.control.velocity import C610_COUNTS_PER_A
+from cdmtool.drives.link import ArmLink
+from cdmtool.errors import BusError, InputError, SafetyStop
+from cdmtool.io.config import Config
+from cdmtool.io.profiles import motor_speed_limit
+from cdmtool.model.parameters import N_CABLES
+from cdmtool.model.poses import holding_slider_positions
+from cdmtool.planning.profile import Profile
+from cdmtool.runtime.loop import ClosedLoop
+from cdmtool.runtime.realtime import Pacer, Watchdog, realtime_scheduling
+from cdmtool.runtime.session import (
+    Tare,
+    check_fault,
+    open_run_log,
+    resolve_desired_tension,
+    run_metadata,
+    safe_stop,
+)
+from cdmtool.runtime.simulate import CONTROL_RATE_HZ, _padded
+from cdmtool.runtime.stream_settings import StreamSettings
+
+#: zero-current frames sent by the safe stop, a tick apart
+ZERO_REPEATS = 3
+#: a tick that starts later than this after its deadline is a deadline miss (s)
+DEADLINE_MISS_S = 0.5e-3
+#: the live status line's period (s)
+STATUS_EVERY_S = 0.1
+
+
+@dataclasses.dataclass(frozen=True)
+class StreamResult:
+    """What a run did: its ticks' values (arrays (n,) or (n, 12), as :class:`SimRun`) and its
+    timing."""
+
+    time: np.ndarray
+    x_desired: np.ndarray
+    v_desired: np.ndarray
+    a_desired: np.ndarray
+    x: np.ndarray
+    v: np.ndarray
+    tension: np.ndarray
+    current: np.ndarray
+    compensation: np.ndarray
+    compute_us: np.ndarray
+    late_us: np.ndarray
+    move_start: int
+    move_end: int
+    desired_source: str
+    stop_reason: str
+    events: tuple[tuple[float, str, str], ...]
+    notes: tuple[str, ...]
+    lost_frames: int
+    unknown_frames: int
+    frames_in: int
+    frames_out: int
+    skipped_ticks: int
+    log_path: Path | None
+    dry_run: bool
+
+    @property
+    def ticks(self) -> int:
+        return len(self.time)
+
+    def summary(self, moving: np.ndarray | None = None) -> dict:
+        """The numbers ``cdmtool stream`` prints: ticks, deadline misses, worst and p99 tick
+        compute time, max velocity error (while the profile moves), max tension, lost frames."""
+        compute = self.compute_us
+        error = np.abs(self.v - self.v_desired)
+        if moving is None:
+            moving = np.zeros(self.ticks, dtype=bool)
+            moving[self.move_start:self.move_end + 1] = True
+            moving = moving[:, None] & np.ones((1, error.shape[1]), dtype=bool)
+        return {
+            "ticks": self.ticks,
+            "deadline_misses": int((self.late_us > DEADLINE_MISS_S * 1e6).sum()) +
+            self.skipped_ticks,
+            "skipped_ticks": self.skipped_ticks,
+            "compute_us_median": float(np.median(compute)) if compute.size else 0.0,
+            "compute_us_p99": float(np.percentile(compute, 99)) if compute.size else 0.0,
+            "compute_us_worst": float(compute.max()) if compute.size else 0.0,
+            "late_us_p99": float(np.percentile(self.late_us, 99)) if compute.size else 0.0,
+            "late_us_worst": float(self.late_us.max()) if compute.size else 0.0,
+            "max_velocity_error_mm_s": float(error[moving].max()) if moving.any() else 0.0,
+            "max_tension_n": float(np.nanmax(self.tension)) if self.tension.size else 0.0,
+            "lost_frames": self.lost_frames,
+            "unknown_frames": self.unknown_frames,
+            "frames_in": self.frames_in,
+            "frames_out": self.frames_out,
+            "stop_reason": self.stop_reason,
+            "dry_run": self.dry_run,
+            "log": None if self.log_path is None else str(self.log_path),
+        }
+
+
+def _limit_fault(link: ArmLink, loop: ClosedLoop, tension: np.ndarray, config: Config,
+                 settings: StreamSettings, speed_limit: float, now: float) -> str:
+    """Why the run must stop at this tick, or "": feedback lost, a tension above the maximum
+    or below the slack threshold, a slider beyond its travel or too fast, a reported current
+    beyond the C610's range."""
+    age = link.feedback_age(now)
+    if age.max() > settings.feedback_timeout_s:
+        c = int(np.argmax(age))
+        return (f"feedback lost from {link.describe(c)} for {age[c] * 1e3:.1f} ms (limit "
+                f"stream.feedback_timeout_s = {settings.feedback_timeout_s * 1e3:g} ms)")
+    age = link.tension_age(now)
+    if age.max() > settings.feedback_timeout_s:
+        c = int(np.argmax(age))
+        return (f"tension of cable {c + 1:02d} not received for {age[c] * 1e3:.1f} ms (limit "
+                f"{settings.feedback_timeout_s * 1e3:g} ms)")
+    fault = check_fault(tension, loop.x, config.arm)
+    if fault:
+        return fault
+    if tension.min() < settings.slack_tension:
+        c = int(np.argmin(tension))
+        return (f"cable {c + 1:02d} slack: tension {tension[c]:.2f} N below "
+                f"stream.slack_tension {settings.slack_tension:g} N")
+    reported = np.abs(link.current)
+    if reported.max() > settings.max_reported_current * C610_COUNTS_PER_A:
+        c = int(np.argmax(reported))
+        return (f"{link.describe(c)} reports {link.current[c] / C610_COUNTS_PER_A:+.2f} A, "
+                f"beyond stream.max_reported_current {settings.max_reported_current:g} A")
+    fastest = np.abs(loop.v)
+    if fastest.max() > speed_limit:
+        c = int(np.argmax(fastest))
+        return (f"cable {c + 1:02d} slider at {loop.v[c]:+.2f} mm/s, beyond "
+                f"{speed_limit:.2f} mm/s (stream.max_speed_factor × the motor's limit)")
+    return ""
+
+
+def stream_run(profile: Profile, config: Config, link: ArmLink, *,
+               impedance: bool | None = None, desired_tension: str | float | Path = "auto",
+               from_joints: np.ndarray | None = None, gravity: float = 9.81,
+               dry_run: bool = False, log_path: Path | None = None,
+               profile_path: Path | None = None, realtime: bool = True,
+               status: Callable[[dict], None] | None = None,
+               tick_hook: Callable[[int], None] | None = None,
+               metadata: dict[str, str] | None = None,
+               settings: StreamSettings | None = None) -> StreamResult:
+    """Play ``profile`` on the motors behind ``link`` (see the module doc).
+
+    ``from_joints``: the pose the arm starts in (rad), if known (F_d = model needs it);
+    ``status(dict)``: called every :data:`STATUS_EVERY_S` with time left, worst tracking error
+    and largest tension; ``tick_hook(k)``: called inside each tick (tests inject faults with
+    it); ``metadata``: added to the log's metadata record (the bus map, the interface…).
+    """
+    settings = StreamSettings() if settings is None else settings
+    rate = profile.rate_hz
+    if abs(rate - CONTROL_RATE_HZ) > 1e-9 * CONTROL_RATE_HZ:
+        raise InputError(f"the profile is sampled at {rate:g} Hz; the controller runs at "
+                         f"{CONTROL_RATE_HZ:g} Hz: plan it with --rate {CONTROL_RATE_HZ:g}")
+    if profile.n_cables > N_CABLES:
+        raise InputError(f"the profile has {profile.n_cables} cables, the arm {N_CABLES}")
+    control = config.control if impedance is None else \
+        dataclasses.replace(config.control, impedance=bool(impedance))
+    config = dataclasses.replace(config, control=control)
+    arm = config.arm
+    period = 1.0 / CONTROL_RATE_HZ
+    controller = ImpedanceController(control, arm, period)
+
+    # the sliders' absolute positions (for the static map) are the start pose's; the host's X
+    # is homed to 0 where the run starts, so the profile is played relative to it
+    x0 = np.zeros(N_CABLES) if from_joints is None else \
+        holding_slider_positions(arm, from_joints, gravity=gravity)
+    n_tare = max(1, round(settings.tare_s * CONTROL_RATE_HZ))
+    n_post = round(settings.settle_s * CONTROL_RATE_HZ)
+    x_relative = _padded(profile.position, 0, n_post)
+    v_desired = _padded(profile.velocity, 0, n_post)
+    a_desired = _padded(profile.acceleration, 0, n_post)
+    n = x_relative.shape[0]
+    times = np.arange(n) * period
+    move_start, move_end = 0, profile.n_samples - 1
+    source, f_desired = resolve_desired_tension(
+        desired_tension, config, x_relative + x0, times, move_start, period,
+        pose_known=from_joints is not None, gravity=gravity)
+    speed_limit = settings.max_speed_factor * motor_speed_limit(arm.motor)
+
+    # pre-flight: every motor and sensor answers, the tensions are in range; no current yet
+    silent = link.wait_for_feedback(settings.preflight_timeout_s)
+    if silent:
+        link.send_zero()
+        raise BusError("pre-flight: no answer from " + ", ".join(
+            link.describe(c) + ("" if np.isfinite(link.received_at[c]) else " [no feedback]")
+            + ("" if np.isfinite(link.tension_received_at[c]) else " [no tension]")
+            for c in silent[:4]) + (f" and {len(silent) - 4} more" if len(silent) > 4 else "")
+            + f" within {settings.preflight_timeout_s:g} s")
+    tension = link.tension.copy()
+    if tension.max() > arm.max_tension or tension.min() < settings.slack_tension:
+        link.send_zero()
+        c = int(np.argmax(np.maximum(tension - arm.max_tension,
+                                     settings.slack_tension - tension)))
+        raise SafetyStop(f"pre-flight: cable {c + 1:02d} tension {tension[c]:.2f} N outside "
+                         f"[stream.slack_tension {settings.slack_tension:g}, arm.max_tension "
+                         f"{arm.max_tension:g}] N; nothing was sent")
+
+    # one tick on a throwaway loop first: whatever is compiled or cached on a first call
+    # happens here, not inside the 1 kHz loop
+    zeros = np.zeros(N_CABLES)
+    ClosedLoop(ImpedanceController(control, arm, period), arm, 1).tick(
+        0.0, zeros.astype(np.int64), zeros.astype(np.int64), zeros, zeros, zeros, zeros, zeros,
+        frame_time=zeros)
+    loop = ClosedLoop(controller, arm, n)
+    compute_us = np.zeros(n)
+    late_us = np.zeros(n)
+    events: list[tuple[float, str, str]] = []
+    # the load and the seed are the emulated arm's (given in ``metadata``); on the motors the
+    # load is not known: "" (such a log is not an unloaded F_d source)
+    meta = run_metadata(config, profile_path=profile_path, load_g=0.0, gravity=gravity,
+                        source=source, seed=0, settle_s=settings.settle_s,
+                        move_start_s=0.0, move_end_s=move_end * period, simulated=False,
+                        dry_run=str(dry_run).lower(), tare_s=repr(n_tare * period))
+    meta["load_g"] = ""
+    meta.update(metadata or {})
+    writer = None if log_path is None else open_run_log(log_path, meta, profile, profile_path)
+
+    def event(t: float, kind: str, reason: str) -> None:
+        events.append((t, kind, reason))
+        if writer is not None:
+            writer.event(t, kind, reason)
+
+    watchdog = Watchdog(settings.watchdog_s + period, lambda reason: link.send_zero(), period)
+    pacer = Pacer(period)
+    stop_reason = "done"
+    k = 0
+    t = 0.0
+    notes: list[str] = []
+    error: BaseException | None = None
+    try:
+        with realtime_scheduling(realtime) as sched_notes:
+            notes.extend(sched_notes)
+            for note in sched_notes:
+                event(0.0, "warning", note)
+            event(0.0, "start", f"stream: {n} ticks at {CONTROL_RATE_HZ:g} Hz after a "
+                                f"{n_tare * period:g} s tare, impedance "
+                                f"{'on' if control.impedance else 'off'}, F_d from {source}"
+                                + (", DRY RUN (zero current)" if dry_run else ""))
+            tare = Tare()
+            link.poll()   # what queued up while the log opened: not the first tick's work
+            pacer.start()
+            watchdog.start()
+            for _ in range(n_tare):        # at rest, zero current: tare and homing
+                pacer.wait()
+                link.poll()
+                link.send_zero()
+                watchdog.feed()
+                value = tare.add(link.tension)
+            if source == "tare":
+                f_desired[:] = value
+                event(0.0, "tare", f"F_d = mean of {tare.count} tension readings at rest: "
+                      + ", ".join(f"{f:.2f}" for f in value) + " N")
+            loop.start(link.angle, link.rpm, link.frame_time.copy(), np.zeros(N_CABLES))
+            move_origin = pacer.deadline()
+            pacer.start_time = move_origin
+            pacer.tick = 0
+            next_status = 0.0
+            command = loop.command
+            for k in range(n):
+                late = pacer.wait()
+                woke = time.perf_counter()
+                if watchdog.fired:
+                    raise SafetyStop(watchdog.reason)
+                t = k * period
+                link.poll()
+                now = link.clock()
+                if tick_hook is not None:
+                    tick_hook(k)
+                # the unwrapper sees each motor's own frame time: a motor whose frame is late
+                # is predicted from its rpm, and lost frames are counted
+                loop.tick(t, link.angle, link.rpm, link.tension, x_relative[k], v_desired[k],
+                          f_desired[k], a_desired[k], frame_time=link.frame_time)
+                fault = _limit_fault(link, loop, link.tension, config, settings, speed_limit,
+                                     now)
+                if fault:
+                    stop_reason = f"fault: {fault}"
+                    event(t, "fault", stop_reason)
+                    k += 1
+                    break
+                if dry_run:
+                    link.send_zero()
+                else:
+                    link.send_currents(command)
+                compute_us[k] = (time.perf_counter() - woke) * 1e6
+                late_us[k] = late * 1e6
+                if writer is not None:
+                    writer.tick(t, loop.log_row, compute_us[k], late_us[k])
+                watchdog.feed()
+                if status is not None and t >= next_status:
+                    next_status = t + STATUS_EVERY_S
+                    status({"time_s": t, "time_left_s": (n - 1 - k) * period,
+                            "max_velocity_error_mm_s": float(np.abs(loop.v - v_desired[k]).max()),
+                            "max_tension_n": float(link.tension.max())})
+            else:
+                k = n
+    except BaseException as e:
+        error = e
+        if isinstance(e, SafetyStop):
+            stop_reason = str(e)
+        elif isinstance(e, BusError):
+            stop_reason = f"bus error: {e}"
+        else:
+            stop_reason = f"error: {type(e).__name__}: {e}" if str(e) else \
+                f"error: {type(e).__name__}"
+    finally:
+        stop_time = min(k, max(n - 1, 0)) * period
+        try:
+            safe_stop(lambda: _zero_all(link, watchdog), event, stop_time, stop_reason, writer)
+        finally:
+            watchdog.stop()
+    if error is not None and not isinstance(error, (SafetyStop, BusError)):
+        raise error
+    rec = loop.recording
+    m = rec.count
+    v = rec.values
+    result = StreamResult(
+        time=rec.time[:m].copy(), x_desired=v["x_desired"][:m], v_desired=v["v_desired"][:m],
+        a_desired=a_desired[:m], x=v["x"][:m], v=v["v"][:m], tension=v["tension"][:m],
+        current=v["current"][:m], compensation=v["compensation"][:m],
+        compute_us=compute_us[:m], late_us=late_us[:m], move_start=move_start,
+        move_end=move_end, desired_source=source, stop_reason=stop_reason,
+        events=tuple(events), notes=tuple(notes),
+        lost_frames=int(loop.unwrapper.lost_frames.sum()), unknown_frames=link.unknown_frames,
+        frames_in=link.frames_in, frames_out=link.frames_out, skipped_ticks=pacer.skipped,
+        log_path=None if log_path is None else Path(log_path), dry_run=dry_run)
+    if stop_reason != "done":
+        stop = SafetyStop(f"the run stopped: {stop_reason} (zero current sent to every motor"
+                          + (f"; its log: {log_path}" if log_path else "") + ")")
+        stop.result = result
+        raise stop
+    return result
+
+
+def _zero_all(link: ArmLink, watchdog: Watchdog) -> None:
+    """Zero current to every motor, :data:`ZERO_REPEATS` times a tick apart; every bus is tried
+    even if one fails (the first failure is raised after)."""
+    failure: BaseException | None = None
+    for i in range(ZERO_REPEATS):
+        if i:
+            time.sleep(1.0 / CONTROL_RATE_HZ)
+        try:
+            link.send_zero()
+        except BusError as e:
+            failure = failure or e
+    if failure is not None:
+        raise failure

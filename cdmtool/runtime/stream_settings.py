@@ -1,0 +1,39 @@
+"""``[stream]``: the safety limits and timing of a run on the motors (``cdmtool stream``)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from cdmtool.params import check_params, param, positive
+
+
+@dataclasses.dataclass(frozen=True)
+class StreamSettings:
+    """What stops a run (each ends with zero current to every motor) and how it is paced."""
+
+    feedback_timeout_s: float = positive(0.010, "s", "longest time without a feedback frame "
+                                         "from any motor before the run stops", maximum=1.0)
+    slack_tension: float = param(2.0, "N", "a measured tension below this is a slack cable: "
+                                 "the run stops", minimum=0.0)
+    max_speed_factor: float = positive(1.2, "", "the run stops when a slider moves faster "
+                                       "than this times the motor's speed limit (8.29 mm/s "
+                                       "with the defaults; below 1 for a cautious run)",
+                                       maximum=10.0)
+    max_reported_current: float = positive(10.5, "A", "the run stops when a C610 reports a "
+                                           "torque current above this (the C610 takes at most "
+                                           "10 A; the reading is logged, never controlled on)",
+                                           maximum=100.0)
+    watchdog_s: float = positive(0.020, "s", "the watchdog (a thread outside the loop) sends "
+                                 "zero current when no tick has finished for this long (a "
+                                 "stalled loop)", maximum=1.0)
+    tare_s: float = param(0.5, "s", "time at rest, zero current, before the move: the tare "
+                          "of F_d = tare, and the check that every motor and sensor answers",
+                          minimum=0.05, maximum=60.0)
+    preflight_timeout_s: float = positive(1.0, "s", "how long pre-flight waits for every "
+                                          "motor's feedback and every cable's tension",
+                                          maximum=60.0)
+    settle_s: float = param(0.5, "s", "time the loop keeps running after the move's last "
+                            "sample (holding the final position)", minimum=0.0, maximum=3600.0)
+
+    def __post_init__(self) -> None:
+        check_params(self, "stream.")

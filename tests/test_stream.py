@@ -1,0 +1,219 @@
+"""`cdmtool stream` against the emulated arm (in-process, python-can virtual buses): a run, the
+pre-flight, and every safety stop ending with zero current to every motor, a stop event with
+the reason, and a log that reads back."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import can
+import numpy as np
+import pytest
+
+from cdmtool.drives.busmap import BusMap
+from cdmtool.drives.link import ArmLink
+from cdmtool.errors import BusError, SafetyStop
+from cdmtool.io.config import Config
+from cdmtool.planning.convolution import convolution_profile
+from cdmtool.runlog.reader import read_run_log
+from cdmtool.runtime.emulated import emulated_arm
+from cdmtool.runtime.stream import stream_run
+from cdmtool.runtime.stream_settings import StreamSettings
+
+#: short runs; on a shared 2-core machine the emulator's thread can starve for 10 ms, so the
+#: tests that are not about lost feedback or a stall allow 50 ms
+QUICK = StreamSettings(tare_s=0.1, settle_s=0.1, preflight_timeout_s=2.0,
+                       feedback_timeout_s=0.05, watchdog_s=0.05)
+CONFIG = dataclasses.replace(Config(), stream=QUICK)
+BUSMAP = BusMap(CONFIG.bus)
+
+
+def _move(*d: float):
+    return convolution_profile(np.array(d), CONFIG.planner.limits, 1000.0, "phase", None)
+
+
+MOVE = _move(0.6, -0.3, -0.3, 0.6, -0.3, -0.3)
+
+
+def _stream(tmp_path, profile=MOVE, config=CONFIG, arm_kwargs=None, setup=None,
+            name="run.mcap", **kwargs):
+    """Stream ``profile`` on a fresh emulated arm; returns (result or the exception, the arm,
+    the log's path)."""
+    log = tmp_path / name
+    with emulated_arm(config, BUSMAP, **(arm_kwargs or {})) as arm:
+        link = ArmLink(arm.buses, BUSMAP)
+        if setup is not None:
+            setup(arm, link)
+        try:
+            outcome = stream_run(profile, config, link, log_path=log, realtime=False,
+                                 settings=config.stream, **kwargs)
+        except (SafetyStop, BusError, KeyboardInterrupt, RuntimeError) as e:
+            outcome = e
+        time.sleep(0.01)   # the emulator's next tick takes in the last frames
+        return outcome, arm, log
+
+
+def _assert_stopped_safely(arm, log, reason: str):
+    """Zero current reached every motor, the stop event says why, the log reads back."""
+    assert not arm.emulator.command.any(), arm.emulator.command
+    assert not arm.plant.applied_current.any()
+    run = read_run_log(log)
+    assert run.complete
+    stop = run.events.iloc[-1]
+    assert stop["kind"] == "stop"
+    assert reason in stop["reason"], stop["reason"]
+    return run
+
+
+def test_a_run_tracks_the_profile_logs_every_tick_and_ends_with_zero_current(tmp_path):
+    result, arm, log = _stream(tmp_path, arm_kwargs={"load_g": 100.0})
+    assert result.stop_reason == "done"
+    assert result.ticks == MOVE.n_samples + 100
+    moved = result.x[-1, :6]
+    np.testing.assert_allclose(moved, MOVE.position[-1], atol=0.05)   # mm, where it went
+    run = _assert_stopped_safely(arm, log, "done")
+    assert len(run.ticks) == result.ticks
+    assert run.metadata["simulated"] == "false" and run.metadata["desired_tension"] == "tare"
+    kinds = list(run.events["kind"])
+    assert kinds[0] in ("start", "warning") and "tare" in kinds
+    summary = result.summary()
+    assert summary["ticks"] == result.ticks and summary["max_tension_n"] > 10
+
+
+def test_a_dry_run_sends_only_zero_current(tmp_path):
+    sent = []
+
+    def spy(arm, link):
+        original = arm.emulator.tick
+
+        def tick():
+            original()
+            sent.append(arm.emulator.command.copy())
+        arm.emulator.tick = tick
+
+    result, arm, log = _stream(tmp_path, setup=spy, dry_run=True)
+    assert result.stop_reason == "done"
+    assert not np.any(sent)                                      # nothing but zero went out
+    assert np.abs(result.current).max() > 0.05                  # the controller still computed
+    assert read_run_log(log).metadata["dry_run"] == "true"
+
+
+def _drop_feedback(esc_id: int, bus: int, after_s: float):
+    """The emulator stops sending one motor's feedback ``after_s`` into the run."""
+    def setup(arm, link):
+        target = arm.emulator.buses[bus]
+        original = target.send
+        start = time.monotonic()
+
+        def send(msg, timeout=None):
+            if msg.arbitration_id == 0x200 + esc_id and time.monotonic() - start > after_s:
+                return None
+            return original(msg, timeout)
+        target.send = send
+    return setup
+
+
+def test_feedback_lost_from_one_motor_stops_the_run(tmp_path):
+    strict = dataclasses.replace(CONFIG, stream=dataclasses.replace(QUICK,
+                                                                    feedback_timeout_s=0.01))
+    stop, arm, log = _stream(tmp_path, config=strict, setup=_drop_feedback(2, 1, after_s=0.9))
+    assert isinstance(stop, SafetyStop)
+    assert "feedback lost from cable 06 (bus 1 can1, ESC 2" in str(stop)
+    run = _assert_stopped_safely(arm, log, "feedback lost")
+    assert (run.events["kind"] == "fault").any()
+
+
+def test_a_motor_that_never_answers_is_refused_by_the_pre_flight(tmp_path):
+    stop, arm, log = _stream(tmp_path, setup=_drop_feedback(3, 2, after_s=-1.0))
+    assert isinstance(stop, BusError)
+    assert "pre-flight: no answer from cable 11 (bus 2 can2, ESC 3, feedback 0x203)" in str(stop)
+    assert not log.exists()            # nothing started: no log, no current
+    assert not arm.emulator.command.any()
+
+
+@pytest.mark.parametrize("what,inject,reason", [
+    ("tension above the maximum", lambda link: link.tension.__setitem__(4, 600.0),
+     "cable 05 tension 600.0 N above arm.max_tension"),
+    ("a slack cable", lambda link: link.tension.__setitem__(7, 0.5),
+     "cable 08 slack: tension 0.50 N below stream.slack_tension"),
+    ("a reported current beyond the C610's", lambda link: link.current.__setitem__(2, 12000),
+     "reports +12.00 A, beyond stream.max_reported_current"),
+])
+def test_a_reading_out_of_its_limits_stops_the_run(tmp_path, what, inject, reason):
+    log = tmp_path / "run.mcap"
+    with emulated_arm(CONFIG, BUSMAP) as arm:
+        link = ArmLink(arm.buses, BUSMAP)
+
+        def hook(k):
+            if k == 300:
+                inject(link)
+
+        with pytest.raises(SafetyStop, match="the run stopped: fault") as caught:
+            stream_run(MOVE, CONFIG, link, log_path=log, realtime=False, settings=QUICK,
+                       tick_hook=hook)
+        time.sleep(0.01)
+    stop = caught.value
+    assert reason in str(stop), what
+    _assert_stopped_safely(arm, log, reason)
+    assert stop.result.ticks == 301    # stopped at the tick that saw it
+
+
+def test_a_slider_beyond_its_travel_and_a_slider_too_fast_stop_the_run(tmp_path):
+    small = dataclasses.replace(CONFIG, arm=dataclasses.replace(CONFIG.arm, slider_travel=0.3))
+    stop, arm, log = _stream(tmp_path, config=small)
+    assert isinstance(stop, SafetyStop) and "beyond arm.slider_travel ±0.3 mm" in str(stop)
+    _assert_stopped_safely(arm, log, "slider")
+    slow = dataclasses.replace(CONFIG, stream=dataclasses.replace(QUICK, max_speed_factor=0.1))
+    stop, arm, log = _stream(tmp_path, config=slow, name="fast.mcap")
+    assert isinstance(stop, SafetyStop) and "mm/s, beyond 0.83 mm/s" in str(stop)
+    _assert_stopped_safely(arm, log, "mm/s")
+
+
+def test_a_send_error_stops_the_run_and_zero_still_reaches_every_bus(tmp_path):
+    def setup(arm, link):
+        bus = link.buses[1]
+        original = bus.send
+        count = {"n": 0}
+
+        def send(msg, timeout=None):
+            count["n"] += 1
+            if count["n"] == 700:               # one frame refused mid-run (bus error)
+                raise can.CanOperationError("Transmit buffer full")
+            return original(msg, timeout)
+        bus.send = send
+
+    stop, arm, log = _stream(tmp_path, setup=setup)
+    assert isinstance(stop, SafetyStop) and "bus error" in str(stop)
+    assert "Transmit buffer full" in str(stop)
+    _assert_stopped_safely(arm, log, "bus error")
+
+
+@pytest.mark.parametrize("exception", [KeyboardInterrupt, RuntimeError])
+def test_ctrl_c_and_an_exception_in_the_loop_end_with_zero_current(tmp_path, exception):
+    def hook(k):
+        if k == 250:
+            raise exception("boom")
+
+    outcome, arm, log = _stream(tmp_path, tick_hook=hook)
+    assert isinstance(outcome, exception)
+    _assert_stopped_safely(arm, log, f"error: {exception.__name__}: boom")
+
+
+def test_a_stalled_loop_is_stopped_by_the_watchdog_from_its_own_thread(tmp_path):
+    seen = {}
+    holder = {}
+
+    def setup(arm, link):
+        holder["arm"] = arm
+
+    def hook(k):
+        if k == 300:
+            time.sleep(0.3)      # the loop hangs; the watchdog must zero the motors meanwhile
+            seen["during"] = holder["arm"].emulator.command.copy()
+
+    outcome, arm, log = _stream(tmp_path, setup=setup, tick_hook=hook)
+    assert isinstance(outcome, SafetyStop) and "watchdog: the loop did not finish a tick" in \
+        str(outcome)
+    assert not seen["during"].any()      # zeroed while the loop was still stalled
+    _assert_stopped_safely(arm, log, "watchdog")
