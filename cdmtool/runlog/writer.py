@@ -1,11 +1,17 @@
 """Writing a run log (MCAP) off the control loop: in a process of its own.
 
-The loop hands each tick to :meth:`RunLogWriter.tick`, which copies the values into a slot of a
-preallocated block and returns: no serialization, no disk. A sender thread passes full blocks
-through a pipe to the writer process, which turns them into JSON messages and writes them: the
-work runs on another core and never holds the loop's interpreter lock. The writer closes the
-MCAP chunk in progress at least every ``flush_interval`` seconds of wall time, so that a run
-killed with SIGKILL leaves everything up to that point readable
+The loop hands each tick to :meth:`RunLogWriter.tick`, and each raw CAN frame it sends or
+receives to :meth:`RunLogWriter.frame` (many at once: :meth:`RunLogWriter.frames`); both copy
+the values into a slot of a preallocated block and return: no serialization, no disk. A sender
+thread passes full blocks through a pipe to the writer process, which turns them into messages —
+ticks as JSON (a block at a time with orjson), frames as CDR ``can_msgs/msg/Frame`` on
+``/can/tx`` and ``/can/rx`` (:mod:`cdmtool.runlog.can_frames`) — and writes them: the work runs
+on another core and never holds the loop's interpreter lock. The writer builds the MCAP chunks
+itself from whole blocks (:class:`_McapFile`; the records are the MCAP format of the ``mcap``
+library, which writes every record but the messages, their index and the chunk's
+compression: zstd at level :data:`ZSTD_LEVEL`). It closes the
+chunk in progress at least every ``flush_interval`` seconds of wall time, so that a run killed
+with SIGKILL leaves everything up to that point readable
 (:func:`cdmtool.runlog.reader.read_run_log` reads such a file and says it was cut); if the run's
 process dies, the writer writes what it has received, leaves the file without its summary
 (cut, as the run was) and ends. It ignores Ctrl-C and SIGTERM (a terminal's Ctrl-C reaches the
@@ -18,18 +24,22 @@ from __future__ import annotations
 import os
 import queue
 import signal
+import struct
 import subprocess
 import sys
 import threading
 import time
+import zlib
 from collections.abc import Mapping
 from multiprocessing.connection import Connection
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 import orjson
 
 from cdmtool.errors import FileError
+from cdmtool.runlog import can_frames
 from cdmtool.runlog.schema import (
     END_POINT_FIELDS,
     END_POINT_SCHEMA,
@@ -50,6 +60,28 @@ _CABLE_FIELDS = tuple(TICK_CABLE_FIELDS)
 _SCALAR_FIELDS = tuple(TICK_SCALAR_FIELDS)
 #: ticks per block handed to the writer process
 BLOCK_TICKS = 100
+#: raw frames per block handed to the writer process (~50 ms of a 12-motor arm)
+BLOCK_FRAMES = 1000
+#: a chunk is closed when its records reach this size (and every flush_interval)
+CHUNK_SIZE = 1 << 20
+#: zstd level of the chunks: 1 compresses a tick 3× faster than the library's default 3, and
+#: JSON of floats as well (bench/bench_control.py prints both)
+ZSTD_LEVEL = 1
+#: the direction of a frame → its topic
+FRAME_TOPICS = {"tx": can_frames.TX_TOPIC, "rx": can_frames.RX_TOPIC}
+#: the largest bus index a frame may carry (one byte in the block)
+MAX_FRAME_BUS = 255
+#: channel metadata of /can/tx and /can/rx: the wall-clock time (ns since the Unix epoch) of
+#: the run's time 0, so that a reader gives frames the ticks' time_s
+TIME_ZERO_KEY = "time_zero_ns"
+
+#: one frame in a block: time (s since the run's start), id, bus, direction (0 tx, 1 rx), dlc,
+#: flags (1 extended, 2 remote, 4 error) and 8 data bytes
+_FRAME_ROW = np.dtype([("time_s", "<f8"), ("id", "<u4"), ("bus", "u1"), ("direction", "u1"),
+                       ("dlc", "u1"), ("flags", "u1"), ("data", "u1", (8,))])
+_FRAME_PACK = struct.Struct("<dIBBBB8s")
+assert _FRAME_PACK.size == _FRAME_ROW.itemsize
+_DIRECTIONS = {"tx": 0, "rx": 1}
 
 
 class _Block:
@@ -59,6 +91,30 @@ class _Block:
         self.cables = np.zeros((size, len(_CABLE_FIELDS), n_cables))
         self.scalars = np.zeros((size, len(_SCALAR_FIELDS)))
         self.count = 0
+
+
+class _FrameBlock:
+    """``size`` frames as :data:`_FRAME_ROW` records in one buffer (and a numpy view of it)."""
+
+    def __init__(self, size: int):
+        self.buffer = bytearray(size * _FRAME_ROW.itemsize)
+        self.rows = np.frombuffer(self.buffer, dtype=_FRAME_ROW)
+        self.count = 0
+
+
+def _frame_problem(direction: str, bus: int, arbitration_id: int, n_data: int,
+                   is_extended: bool, dlc: int | None) -> str:
+    """Why a frame cannot be logged."""
+    if direction not in _DIRECTIONS:
+        return f"frame direction must be 'tx' or 'rx', not {direction!r}"
+    if n_data > 8:
+        return f"a classic CAN frame holds at most 8 data bytes, not {n_data}"
+    if not 0 <= bus <= MAX_FRAME_BUS:
+        return f"bus index {bus} is outside 0…{MAX_FRAME_BUS}"
+    if dlc is not None and not 0 <= dlc <= 15:
+        return f"dlc {dlc} is outside 0…15"
+    limit = can_frames.MAX_ID if is_extended else can_frames.MAX_STANDARD_ID
+    return f"CAN id {arbitration_id:#x} does not fit its frame (0…{limit:#x})"
 
 
 class RunLogWriter:
@@ -80,9 +136,12 @@ class RunLogWriter:
         self.start_ns = time.time_ns() if start_ns is None else int(start_ns)
         self.flush_interval = float(flush_interval)
         self.ticks_written = 0
+        self.frames_written = 0
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._free: queue.SimpleQueue = queue.SimpleQueue()
+        self._free_frames: queue.SimpleQueue = queue.SimpleQueue()
         self._block: _Block | None = None
+        self._frames: _FrameBlock | None = None
         self._sender: threading.Thread | None = None
         self._process = None
         self._pipe = None
@@ -155,8 +214,78 @@ class RunLogWriter:
             self._queue.put(block)
             self._block = None
 
+    def frame(self, direction: str, time_s: float, bus: int, arbitration_id: int,
+              data: bytes, *, is_extended: bool = False, is_rtr: bool = False,
+              is_error: bool = False, dlc: int | None = None) -> None:
+        """Record one raw CAN frame sent (``direction`` ``"tx"``) or received (``"rx"``) on
+        bus ``bus`` (0…255) at ``time_s`` (s since the run's start, the ticks' clock):
+        ``/can/tx`` or ``/can/rx``, log time = the frame's time. ``dlc`` defaults to
+        ``len(data)``. Copies and returns (about a microsecond); ValueError for a frame CAN
+        cannot carry."""
+        d = _DIRECTIONS.get(direction)
+        n = len(data)
+        if (d is None or n > 8 or not 0 <= bus <= MAX_FRAME_BUS
+                or not 0 <= arbitration_id <= (can_frames.MAX_ID if is_extended
+                                               else can_frames.MAX_STANDARD_ID)
+                or (dlc is not None and not 0 <= dlc <= 15)):
+            raise ValueError(_frame_problem(direction, bus, arbitration_id, n, is_extended, dlc))
+        block = self._frames
+        if block is None:
+            block = self._take_frames()
+        row = block.count
+        _FRAME_PACK.pack_into(block.buffer, row * 24, time_s, arbitration_id, bus, d,
+                              n if dlc is None else dlc,
+                              is_extended | is_rtr << 1 | is_error << 2, data)
+        block.count = row + 1
+        if row + 1 == BLOCK_FRAMES:
+            self._queue.put(block)
+            self._frames = None
+
+    def frames(self, direction: str, time_s: np.ndarray, bus: np.ndarray | int,
+               arbitration_id: np.ndarray, data: np.ndarray, *, dlc: np.ndarray | int | None = None,
+               is_extended: np.ndarray | bool = False, is_rtr: np.ndarray | bool = False,
+               is_error: np.ndarray | bool = False) -> None:
+        """Record k frames of one direction at once: ``time_s``, ``arbitration_id`` (k,),
+        ``bus`` (k,) or one bus, ``data`` (k, ≤ 8) uint8; ``dlc`` defaults to data's width."""
+        time_s = np.asarray(time_s, dtype=float).reshape(-1)
+        k = len(time_s)
+        data = np.asarray(data, dtype=np.uint8).reshape(k, -1)
+        width = data.shape[1]
+        bus = np.broadcast_to(np.asarray(bus, dtype=np.int64), (k,))
+        ids = np.broadcast_to(np.asarray(arbitration_id, dtype=np.int64), (k,))
+        ext = np.broadcast_to(np.asarray(is_extended, dtype=bool), (k,))
+        dlc = np.broadcast_to(np.asarray(width if dlc is None else dlc, dtype=np.int64), (k,))
+        limit = np.where(ext, can_frames.MAX_ID, can_frames.MAX_STANDARD_ID)
+        bad = ((bus < 0) | (bus > MAX_FRAME_BUS) | (ids < 0) | (ids > limit) | (dlc < 0)
+               | (dlc > 15))
+        if direction not in _DIRECTIONS or width > 8 or bad.any():
+            i = int(np.argmax(bad)) if bad.any() else 0
+            raise ValueError(_frame_problem(direction, int(bus[i]) if k else 0,
+                                            int(ids[i]) if k else 0, width, bool(ext[i])
+                                            if k else False, int(dlc[i]) if k else None))
+        rows = np.zeros(k, dtype=_FRAME_ROW)
+        rows["time_s"] = time_s
+        rows["id"] = ids
+        rows["bus"] = bus
+        rows["direction"] = _DIRECTIONS[direction]
+        rows["dlc"] = dlc
+        rows["flags"] = (ext.astype(np.uint8)
+                         | np.asarray(is_rtr, dtype=np.uint8) << 1
+                         | np.asarray(is_error, dtype=np.uint8) << 2)
+        rows["data"][:, :width] = data
+        done = 0
+        while done < k:
+            block = self._frames if self._frames is not None else self._take_frames()
+            m = min(k - done, BLOCK_FRAMES - block.count)
+            block.rows[block.count:block.count + m] = rows[done:done + m]
+            block.count += m
+            done += m
+            if block.count == BLOCK_FRAMES:
+                self._queue.put(block)
+                self._frames = None
+
     def end_point(self, time_s: float, point_mm: np.ndarray) -> None:
-        self._flush_ticks()
+        self._flush_blocks()
         self._queue.put((END_POINT_TOPIC, time_s, {"time_s": float(time_s), **{
             k: float(v) for k, v in zip(END_POINT_FIELDS, point_mm)}}))
 
@@ -164,7 +293,7 @@ class RunLogWriter:
         """A start, tare, fault, warning or stop, with its reason."""
         if kind not in EVENT_KINDS:
             raise ValueError(f"unknown event kind {kind!r}")
-        self._flush_ticks()
+        self._flush_blocks()
         self._queue.put((EVENTS_TOPIC, time_s, {"time_s": float(time_s), "kind": kind,
                                                 "reason": str(reason)}))
 
@@ -172,7 +301,7 @@ class RunLogWriter:
         """Write what is queued, the summary and the footer; raises FileError if writing failed."""
         if self._sender is None:
             return
-        self._flush_ticks()
+        self._flush_blocks()
         self._queue.put(None)
         self._sender.join()
         self._sender = None
@@ -183,7 +312,7 @@ class RunLogWriter:
         self._process.wait()
         self._result.close()
         if isinstance(message, tuple):
-            self.ticks_written = message[1]
+            self.ticks_written, self.frames_written = message[1], message[2]
             return
         raise FileError(f"cannot write run log {self.path}: {message}")
 
@@ -196,11 +325,23 @@ class RunLogWriter:
         self._block = block
         return block
 
-    def _flush_ticks(self) -> None:
-        """Hand over a partly filled block, keeping the channels in time order."""
+    def _take_frames(self) -> _FrameBlock:
+        try:
+            block = self._free_frames.get_nowait()
+        except queue.Empty:
+            block = _FrameBlock(BLOCK_FRAMES)
+        block.count = 0
+        self._frames = block
+        return block
+
+    def _flush_blocks(self) -> None:
+        """Hand over partly filled blocks, keeping the channels in time order."""
         if self._block is not None and self._block.count:
             self._queue.put(self._block)
             self._block = None
+        if self._frames is not None and self._frames.count:
+            self._queue.put(self._frames)
+            self._frames = None
 
     # -- the sender thread -----------------------------------------------------------------
     def _send(self) -> None:
@@ -219,6 +360,10 @@ class RunLogWriter:
                     n = item.count
                     pipe.send(("ticks", n, item.cables[:n].tobytes(), item.scalars[:n].tobytes()))
                     self._free.put(item)
+                elif isinstance(item, _FrameBlock):
+                    pipe.send(("frames", item.count,
+                               bytes(item.buffer[:item.count * _FRAME_ROW.itemsize])))
+                    self._free_frames.put(item)
                 else:
                     pipe.send(item)
         except (OSError, EOFError) as e:  # the writer process is gone: its reason comes back
@@ -227,7 +372,340 @@ class RunLogWriter:
             pipe.close()
 
 
-# -- the writer process ------------------------------------------------------------------------
+# -- the writer process: messages of a block at a time ----------------------------------------
+
+#: the head of an MCAP Message record (opcode, record length, channel id, sequence, log time,
+#: publish time), followed by the message's data
+_MESSAGE_HEAD = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"),
+                          ("sequence", "<u4"), ("log_time", "<u8"), ("publish_time", "<u8")])
+_OPCODE_MESSAGE, _OPCODE_MESSAGE_INDEX = 0x05, 0x07
+_HEAD = _MESSAGE_HEAD.itemsize  # 31
+
+
+def _message_heads(channel: np.ndarray | int, sequence: np.ndarray, log_time: np.ndarray,
+                   data_size: np.ndarray | int) -> np.ndarray:
+    """Message record heads, (n,) of :data:`_MESSAGE_HEAD`, publish time = log time."""
+    heads = np.empty(len(log_time), dtype=_MESSAGE_HEAD)
+    heads["opcode"] = _OPCODE_MESSAGE
+    heads["length"] = _HEAD - 9 + np.asarray(data_size)
+    heads["channel"] = channel
+    heads["sequence"] = sequence
+    heads["log_time"] = log_time
+    heads["publish_time"] = log_time
+    return heads
+
+
+def _json_keys() -> tuple[list[bytes], bytes, int]:
+    """What every tick's JSON has between its values: ``{"time_s":`` … ``,"x_desired_mm":[`` …
+    ``]}``, as orjson writes the dict of the scalars then the per-cable arrays."""
+    keys = [(b"{" if i == 0 else b",") + orjson.dumps(name) + b":"
+            for i, name in enumerate(_SCALAR_FIELDS)]
+    keys += [(b"," if i == 0 else b"],") + orjson.dumps(name) + b":["
+             for i, name in enumerate(_CABLE_FIELDS)]
+    end = b"]}" if _CABLE_FIELDS else b"}"
+    return keys, end, sum(map(len, keys)) + len(end)
+
+
+_KEYS, _END, _KEYS_SIZE = _json_keys()
+#: pieces of one tick in :func:`tick_pieces`: its record head, then a key and a value per field
+TICK_PIECES = 2 + 2 * len(_KEYS)
+
+
+def _split_rows(values: np.ndarray) -> list[bytes]:
+    """The rows of a 2-D float array as orjson writes them, without their brackets."""
+    rows, width = values.shape
+    if width == 0:
+        return [b""] * rows
+    text = orjson.dumps(np.ascontiguousarray(values, dtype=np.float64),
+                        option=orjson.OPT_SERIALIZE_NUMPY)
+    return text[2:-2].split(b"],[")
+
+
+def tick_pieces(cables: np.ndarray, scalars: np.ndarray) -> tuple[list[bytes], np.ndarray]:
+    """The JSON messages of n ticks as pieces to join, :data:`TICK_PIECES` a tick starting
+    with an empty slot for its record head, and each message's size: the bytes
+    ``orjson.dumps`` makes of each tick's dict (scalars, then per-cable arrays), made with one
+    orjson call for the block (numpy floats are written as Python's)."""
+    n, n_fields, n_cables = cables.shape
+    arrays = _split_rows(cables.reshape(n * n_fields, n_cables))
+    columns = [c.split(b",") for c in _split_rows(scalars.T)] if n else []
+    pieces: list[bytes] = [b""] * (n * TICK_PIECES)
+    sizes = np.full(n, _KEYS_SIZE, dtype=np.int64)
+    for j, column in enumerate(columns):
+        pieces[1 + 2 * j::TICK_PIECES] = [_KEYS[j]] * n
+        pieces[2 + 2 * j::TICK_PIECES] = column
+        sizes += np.fromiter(map(len, column), dtype=np.int64, count=n)
+    first = 1 + 2 * len(_SCALAR_FIELDS)
+    for j in range(n_fields):
+        pieces[first + 2 * j::TICK_PIECES] = [_KEYS[len(_SCALAR_FIELDS) + j]] * n
+        pieces[first + 1 + 2 * j::TICK_PIECES] = arrays[j::n_fields]
+    if n_fields and n:
+        sizes += np.fromiter(map(len, arrays), dtype=np.int64,
+                             count=n * n_fields).reshape(n, n_fields).sum(axis=1)
+    pieces[TICK_PIECES - 1::TICK_PIECES] = [_END] * n
+    return pieces, sizes
+
+
+class _McapFile:
+    """A chunked, indexed MCAP file written from whole blocks of Message records.
+
+    What the ``mcap`` library's Writer writes, with its record classes for everything but the
+    blocks: header; schemas, channels, metadata and attachments in the data section; chunks
+    (zstd, with the CRC of their records) each followed by a Message Index per channel; and at
+    :meth:`finish` the summary (schemas, channels, statistics, chunk, attachment and metadata
+    indexes, summary offsets) and the footer with its CRC. Messages in a chunk need not be in
+    log-time order (MCAP allows it; readers sort by the indexes)."""
+
+    def __init__(self, stream: BinaryIO, level: int = ZSTD_LEVEL):
+        import zstandard
+
+        self.stream = stream
+        self.compressor = zstandard.ZstdCompressor(level=level)
+        self.schemas: list = []
+        self.channels: list = []
+        self.chunk_indexes: list = []
+        self.attachment_indexes: list = []
+        self.metadata_indexes: list = []
+        self.counts: dict[int, int] = {}
+        self.message_start: int | None = None
+        self.message_end = 0
+        self._parts: list[bytes] = []
+        self._size = 0
+        self._index: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
+        self._chunk_start: int | None = None
+        self._chunk_end = 0
+
+    def _write(self, record) -> tuple[int, int]:
+        """Write one record of the mcap library; its offset and length."""
+        from mcap.data_stream import RecordBuilder
+
+        builder = RecordBuilder()
+        record.write(builder)
+        data = builder.end()
+        offset = self.stream.tell()
+        self.stream.write(data)
+        return offset, len(data)
+
+    def start(self, profile: str, library: str) -> None:
+        from mcap.records import Header
+        from mcap.writer import MCAP0_MAGIC
+
+        self.stream.write(MCAP0_MAGIC)
+        self._write(Header(profile=profile, library=library))
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        from mcap.records import Schema
+
+        schema = Schema(id=len(self.schemas) + 1, data=data, encoding=encoding, name=name)
+        self.schemas.append(schema)
+        self._write(schema)
+        return schema.id
+
+    def register_channel(self, topic: str, encoding: str, schema_id: int,
+                         metadata: dict[str, str] | None = None) -> int:
+        from mcap.records import Channel
+
+        channel = Channel(id=len(self.channels), topic=topic, message_encoding=encoding,
+                          metadata=metadata or {}, schema_id=schema_id)
+        self.channels.append(channel)
+        self._write(channel)
+        return channel.id
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        from mcap.records import Metadata, MetadataIndex
+
+        offset, length = self._write(Metadata(name=name, metadata=data))
+        self.metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
+
+    def add_attachment(self, create_time: int, log_time: int, name: str, media_type: str,
+                       data: bytes) -> None:
+        from mcap.records import Attachment, AttachmentIndex
+
+        offset, length = self._write(Attachment(create_time=create_time, log_time=log_time,
+                                                name=name, media_type=media_type, data=data))
+        self.attachment_indexes.append(AttachmentIndex(
+            offset=offset, length=length, log_time=log_time, create_time=create_time,
+            data_size=len(data), name=name, media_type=media_type))
+
+    def add_records(self, records: bytes, channel: np.ndarray | int, log_time: np.ndarray,
+                    record_size: np.ndarray | int) -> None:
+        """Add Message records (``records``, one after the other) to the chunk in progress:
+        their channels, log times and sizes index them."""
+        n = len(log_time)
+        if not n:
+            return
+        sizes = np.broadcast_to(np.asarray(record_size, dtype=np.int64), (n,))
+        offsets = self._size + np.concatenate([[0], np.cumsum(sizes[:-1])])
+        for c in (np.unique(channel) if np.ndim(channel) else (channel,)):
+            mask = slice(None) if not np.ndim(channel) else np.asarray(channel) == c
+            times, where = log_time[mask], offsets[mask]
+            self._index.setdefault(int(c), []).append((times, where))
+            self.counts[int(c)] = self.counts.get(int(c), 0) + len(times)
+        low, high = int(log_time.min()), int(log_time.max())
+        self._chunk_start = low if self._chunk_start is None else min(self._chunk_start, low)
+        self._chunk_end = max(self._chunk_end, high)
+        self._parts.append(records)
+        self._size += len(records)
+        if self._size >= CHUNK_SIZE:
+            self.close_chunk()
+
+    def add_message(self, channel: int, log_time: int, data: bytes, sequence: int = 0) -> None:
+        head = _message_heads(channel, np.array([sequence]), np.array([log_time]), len(data))
+        self.add_records(head.tobytes() + data, channel, np.array([log_time], dtype=np.int64),
+                         _HEAD + len(data))
+
+    def close_chunk(self) -> None:
+        """Compress and write the chunk in progress and its message indexes."""
+        from mcap.records import Chunk, ChunkIndex
+
+        if not self._parts:
+            return
+        data = b"".join(self._parts)
+        compressed = self.compressor.compress(data)
+        offset, length = self._write(Chunk(
+            compression="zstd", data=compressed, message_start_time=self._chunk_start,
+            message_end_time=self._chunk_end, uncompressed_crc=zlib.crc32(data),
+            uncompressed_size=len(data)))
+        index_offsets: dict[int, int] = {}
+        index_start = self.stream.tell()
+        for c in sorted(self._index):
+            times = np.concatenate([t for t, _ in self._index[c]])
+            where = np.concatenate([w for _, w in self._index[c]])
+            entries = np.empty((len(times), 2), dtype="<u8")
+            entries[:, 0], entries[:, 1] = times, where
+            index_offsets[c] = self.stream.tell()
+            self.stream.write(struct.pack("<BQHI", _OPCODE_MESSAGE_INDEX, 6 + entries.nbytes, c,
+                                          entries.nbytes))
+            self.stream.write(entries.tobytes())
+        self.chunk_indexes.append(ChunkIndex(
+            message_start_time=self._chunk_start, message_end_time=self._chunk_end,
+            chunk_start_offset=offset, chunk_length=length,
+            message_index_offsets=index_offsets,
+            message_index_length=self.stream.tell() - index_start, compression="zstd",
+            compressed_size=len(compressed), uncompressed_size=len(data)))
+        self.message_start = self._chunk_start if self.message_start is None else min(
+            self.message_start, self._chunk_start)
+        self.message_end = max(self.message_end, self._chunk_end)
+        self._parts, self._size, self._index = [], 0, {}
+        self._chunk_start, self._chunk_end = None, 0
+
+    def flush(self) -> None:
+        """Close the chunk in progress and flush the file (a cut file reads up to here)."""
+        self.close_chunk()
+        self.stream.flush()
+
+    def finish(self) -> None:
+        """The last chunk, the summary and the footer."""
+        from mcap.data_stream import RecordBuilder
+        from mcap.opcode import Opcode
+        from mcap.records import DataEnd, Footer, Statistics, SummaryOffset
+        from mcap.writer import MCAP0_MAGIC
+
+        self.close_chunk()
+        self._write(DataEnd(data_section_crc=0))
+        summary_start = self.stream.tell()
+        builder = RecordBuilder()
+        offsets = []
+        groups = ((Opcode.SCHEMA, self.schemas), (Opcode.CHANNEL, self.channels),
+                  (Opcode.STATISTICS, [Statistics(
+                      attachment_count=len(self.attachment_indexes),
+                      channel_count=len(self.channels),
+                      channel_message_counts=dict(self.counts),
+                      chunk_count=len(self.chunk_indexes),
+                      message_count=sum(self.counts.values()),
+                      message_end_time=self.message_end,
+                      message_start_time=self.message_start or 0,
+                      metadata_count=len(self.metadata_indexes),
+                      schema_count=len(self.schemas))]),
+                  (Opcode.CHUNK_INDEX, self.chunk_indexes),
+                  (Opcode.ATTACHMENT_INDEX, self.attachment_indexes),
+                  (Opcode.METADATA_INDEX, self.metadata_indexes))
+        for opcode, records in groups:
+            start = builder.count
+            for record in records:
+                record.write(builder)
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + start,
+                                         group_length=builder.count - start))
+        offset_start = summary_start + builder.count
+        for offset in offsets:
+            offset.write(builder)
+        summary = builder.end()
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, offset_start),
+                         zlib.crc32(summary))
+        self.stream.write(summary)
+        self._write(Footer(summary_start=summary_start, summary_offset_start=offset_start,
+                           summary_crc=crc))
+        self.stream.write(MCAP0_MAGIC)
+        self.stream.flush()
+
+
+class _Channels:
+    """The writer process's channels and sequence numbers; the frames' channels are registered
+    when the first frames come."""
+
+    def __init__(self, mcap: _McapFile, n_cables: int, start_ns: int):
+        self.mcap = mcap
+        self.start_ns = start_ns
+        self.ids: dict[str, int] = {}
+        for topic, schema in ((TICK_TOPIC, tick_schema(n_cables)),
+                              (END_POINT_TOPIC, END_POINT_SCHEMA),
+                              (EVENTS_TOPIC, EVENT_SCHEMA)):
+            sid = mcap.register_schema(schema["title"], "jsonschema", schema_bytes(schema))
+            self.ids[topic] = mcap.register_channel(topic, "json", sid)
+        self.ticks = 0
+        #: frames written per direction (0 tx, 1 rx): their sequence numbers
+        self.frames = np.zeros(2, dtype=np.int64)
+
+    def frame_channels(self) -> tuple[int, int]:
+        if can_frames.TX_TOPIC not in self.ids:
+            sid = self.mcap.register_schema(can_frames.SCHEMA_NAME, can_frames.SCHEMA_ENCODING,
+                                            can_frames.SCHEMA)
+            meta = {TIME_ZERO_KEY: str(self.start_ns), "frame_id": "bus index"}
+            for topic in (can_frames.TX_TOPIC, can_frames.RX_TOPIC):
+                self.ids[topic] = self.mcap.register_channel(
+                    topic, can_frames.MESSAGE_ENCODING, sid, meta)
+        return self.ids[can_frames.TX_TOPIC], self.ids[can_frames.RX_TOPIC]
+
+
+def _log_times(start_ns: int, time_s: np.ndarray) -> np.ndarray:
+    """Log times (ns since the epoch) of times since the run's start, rounded to the ns."""
+    return start_ns + np.rint(np.asarray(time_s) * 1e9).astype(np.int64)
+
+
+def write_ticks(mcap: _McapFile, channels: _Channels, cables: np.ndarray,
+                scalars: np.ndarray) -> None:
+    """n ticks ((n, fields, cables) and (n, 3) values) as /cdmtool/tick messages."""
+    n = len(scalars)
+    pieces, sizes = tick_pieces(cables, scalars)
+    log_time = _log_times(channels.start_ns, scalars[:, 0])
+    heads = _message_heads(channels.ids[TICK_TOPIC], channels.ticks + np.arange(n), log_time,
+                           sizes).tobytes()
+    pieces[0::TICK_PIECES] = [heads[i:i + _HEAD] for i in range(0, n * _HEAD, _HEAD)]
+    mcap.add_records(b"".join(pieces), channels.ids[TICK_TOPIC], log_time, _HEAD + sizes)
+    channels.ticks += n
+
+
+def write_frames(mcap: _McapFile, channels: _Channels, rows: np.ndarray) -> None:
+    """Frames (:data:`_FRAME_ROW` rows) as /can/tx and /can/rx messages, log time = stamp."""
+    n = len(rows)
+    tx, rx = channels.frame_channels()
+    stamp = _log_times(channels.start_ns, rows["time_s"])
+    flags = rows["flags"]
+    payload = can_frames.encode_frames(stamp, rows["bus"], rows["id"], rows["dlc"],
+                                       rows["data"], is_extended=(flags & 1) > 0,
+                                       is_rtr=(flags & 2) > 0, is_error=(flags & 4) > 0)
+    rx_rows = rows["direction"] == 1
+    sequence = np.empty(n, dtype=np.int64)
+    for d, mask in enumerate((~rx_rows, rx_rows)):
+        k = int(mask.sum())
+        sequence[mask] = channels.frames[d] + np.arange(k)
+        channels.frames[d] += k
+    heads = _message_heads(np.where(rx_rows, rx, tx), sequence % 2**32, stamp,
+                           can_frames.MESSAGE_SIZE)
+    records = np.concatenate([heads.view(np.uint8).reshape(n, _HEAD), payload], axis=1)
+    mcap.add_records(records.tobytes(), np.where(rx_rows, rx, tx), stamp,
+                     _HEAD + can_frames.MESSAGE_SIZE)
+
 
 def _child() -> None:
     """Entry point of the writer process: its two pipes' descriptors are its arguments; the
@@ -246,26 +724,18 @@ def _child() -> None:
 def _serve(path: str, n_cables: int, metadata: dict[str, str],
            attachments: tuple[tuple[str, str, bytes], ...], start_ns: int,
            flush_interval: float, pipe, result) -> None:
-    """The writer process: MCAP out of what comes through ``pipe``; sends ``("ok", ticks)`` or
-    an error message through ``result`` at the end."""
-    from mcap.writer import CompressionType, Writer
-
-    ticks = 0
+    """The writer process: MCAP out of what comes through ``pipe``; sends
+    ``("ok", ticks, frames)`` or an error message through ``result`` at the end."""
+    channels = None
     try:
         with open(path, "r+b") as f:
-            mcap = Writer(f, compression=CompressionType.ZSTD)
+            mcap = _McapFile(f)
             mcap.start(profile=PROFILE, library="cdmtool")
-            channels = {}
-            for topic, schema in ((TICK_TOPIC, tick_schema(n_cables)),
-                                  (END_POINT_TOPIC, END_POINT_SCHEMA),
-                                  (EVENTS_TOPIC, EVENT_SCHEMA)):
-                sid = mcap.register_schema(schema["title"], "jsonschema", schema_bytes(schema))
-                channels[topic] = mcap.register_channel(topic, "json", sid)
+            channels = _Channels(mcap, n_cables, start_ns)
             mcap.add_metadata(METADATA_NAME, metadata)
             for name, media_type, data in attachments:
                 mcap.add_attachment(start_ns, start_ns, name, media_type, data)
             mcap.flush()
-            f.flush()
             last_flush = time.monotonic()
             finished = False
             while True:
@@ -277,11 +747,10 @@ def _serve(path: str, n_cables: int, metadata: dict[str, str],
                     finished = True
                     break
                 if item != ():
-                    ticks = _write(mcap, channels, item, start_ns, n_cables, ticks)
+                    _write(mcap, channels, item, n_cables)
                 now = time.monotonic()
                 if now - last_flush >= flush_interval:
                     mcap.flush()
-                    f.flush()
                     last_flush = now
             if finished:
                 mcap.finish()
@@ -290,28 +759,20 @@ def _serve(path: str, n_cables: int, metadata: dict[str, str],
     except Exception as e:  # reported to the run, which raises it as a FileError
         result.send(f"{getattr(e, 'strerror', None) or e}")
         return
-    result.send(("ok", ticks))
+    result.send(("ok", channels.ticks, int(channels.frames.sum())))
 
 
-def _write(mcap, channels: dict[str, int], item: tuple, start_ns: int, n_cables: int,
-           ticks: int) -> int:
-    """Write one item from the pipe; returns the ticks written so far."""
-    def log_time(time_s: float) -> int:
-        return start_ns + int(round(time_s * 1e9))
-
+def _write(mcap: _McapFile, channels: _Channels, item: tuple, n_cables: int) -> None:
+    """Write one item from the pipe: a block of ticks or frames, an end point or an event."""
     if item[0] == "ticks":
         _, n, cable_bytes, scalar_bytes = item
-        cables = np.frombuffer(cable_bytes).reshape(n, len(_CABLE_FIELDS), n_cables).tolist()
-        scalars = np.frombuffer(scalar_bytes).reshape(n, len(_SCALAR_FIELDS)).tolist()
-        channel = channels[TICK_TOPIC]
-        for row in range(n):
-            message = dict(zip(_SCALAR_FIELDS, scalars[row]))
-            message.update(zip(_CABLE_FIELDS, cables[row]))
-            t = log_time(scalars[row][0])
-            mcap.add_message(channel, t, orjson.dumps(message), t, ticks)
-            ticks += 1
-        return ticks
+        write_ticks(mcap, channels,
+                    np.frombuffer(cable_bytes).reshape(n, len(_CABLE_FIELDS), n_cables),
+                    np.frombuffer(scalar_bytes).reshape(n, len(_SCALAR_FIELDS)))
+        return
+    if item[0] == "frames":
+        write_frames(mcap, channels, np.frombuffer(item[2], dtype=_FRAME_ROW, count=item[1]))
+        return
     topic, time_s, message = item
-    t = log_time(time_s)
-    mcap.add_message(channels[topic], t, orjson.dumps(message), t)
-    return ticks
+    t = int(_log_times(channels.start_ns, np.array([time_s]))[0])
+    mcap.add_message(channels.ids[topic], t, orjson.dumps(message))
