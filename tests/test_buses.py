@@ -69,6 +69,8 @@ def test_the_command_line_overrides_the_config():
         with_overrides(s, channels=["x", "y"])
     with pytest.raises(InputError, match=r"--bitrate must be ≤ 1e\+06 bit/s"):
         with_overrides(s, bitrate=2_000_000)
+    with pytest.raises(TypeError, match="one per bus"):
+        with_overrides(s, channels="can0")
 
 
 def test_can_interface_is_honoured_when_the_config_names_none(monkeypatch):

@@ -31,6 +31,8 @@ def with_overrides(settings: BusSettings, *, interface: str | None = None,
                    bitrate: int | None = None) -> BusSettings:
     """``settings`` with the command line's values (None: keep the config's), validated again;
     a bad value is an :class:`InputError` naming the option (``--channel``…)."""
+    if isinstance(channels, str):
+        raise TypeError(f"channels must be a sequence of names, one per bus (got {channels!r})")
     changes: dict[str, Any] = {}
     if interface is not None:
         changes["interface"] = interface
