@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import tomllib
 
 import pytest
@@ -218,3 +219,24 @@ def test_load_grows_with_the_motors_on_a_bus(s, data):
     assert after[target].motors == before[target].motors + 1
     assert after[target].load_min > before[target].load_min
     assert after[target].load_max > before[target].load_max
+
+
+def test_a_config_file_with_a_bad_map_is_one_line_exit_4(tmp_path):
+    from click.testing import CliRunner
+
+    from cdmtool.cli.main import cli
+
+    path = tmp_path / "lab.toml"
+    path.write_text("[bus]\ncable_esc_id = [1, 2, 3, 4, 1, 2, 3, 4, 1, 2, 2, 4]\n")
+    result = CliRunner().invoke(cli, ["--config", str(path), "config", "show"])
+    assert result.exit_code == 4
+    assert result.output.strip().splitlines() == [
+        (f"error: config {path}: bus.cable_esc_id: cables 10, 11 both have ESC ID 2 on bus 2 "
+         "(can2); each ESC ID once per bus")]
+    path.write_text('[bus]\ninterface = "virtual"\nchannels = ["v0", "v1"]\n'
+                    "cable_bus = [0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1]\n"
+                    "cable_esc_id = [1, 2, 3, 4, 5, 6, 1, 2, 3, 4, 5, 6]\n")
+    result = CliRunner().invoke(cli, ["--config", str(path), "config", "show", "--json"])
+    assert result.exit_code == 0, result.output
+    bus = json.loads(result.stdout)["bus"]
+    assert bus["channels"] == ["v0", "v1"] and bus["cable_esc_id"][6] == 1
