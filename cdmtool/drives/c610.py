@@ -59,9 +59,18 @@ def command_id(esc_id: int) -> int:
     return COMMAND_ID_LOW if esc_id <= 4 else COMMAND_ID_HIGH
 
 
+_pack_command = _COMMAND.pack
+_unpack_feedback = _FEEDBACK.unpack_from
+
+
+def _clamp(c: int) -> int:
+    return MAX_COMMAND if c > MAX_COMMAND else -MAX_COMMAND if c < -MAX_COMMAND else int(c)
+
+
 def encode_command(counts: tuple[int, int, int, int] | list[int]) -> bytes:
     """8 data bytes of a command frame: four currents in counts, each clamped to ±10000."""
-    return _COMMAND.pack(*(max(-MAX_COMMAND, min(MAX_COMMAND, int(c))) for c in counts))
+    a, b, c, d = counts
+    return _pack_command(_clamp(a), _clamp(b), _clamp(c), _clamp(d))
 
 
 def decode_command(data: bytes) -> tuple[int, int, int, int]:
@@ -74,8 +83,13 @@ def is_feedback(arbitration_id: int) -> bool:
 
 def decode_feedback(arbitration_id: int, data: bytes) -> Feedback:
     """A feedback frame (ID 0x201…0x208, 8 bytes)."""
-    angle, rpm, current = _FEEDBACK.unpack(bytes(data[:8]))
+    angle, rpm, current = _unpack_feedback(data)
     return Feedback(arbitration_id - FEEDBACK_BASE, angle, rpm, current)
+
+
+def unpack_feedback(data: bytes) -> tuple[int, int, int]:
+    """(angle, rpm, current) of a feedback frame's 8 bytes: the loop's hot path."""
+    return _unpack_feedback(data)
 
 
 def encode_feedback(angle: int, rpm: int, current: int) -> bytes:

@@ -113,7 +113,7 @@ class ArmLink:
             if c < 0:
                 self.unknown_frames += 1
                 return
-            _, angle, rpm, current = c610.decode_feedback(arbitration_id, data)
+            angle, rpm, current = c610.unpack_feedback(data)
             self.angle[c] = angle
             self.rpm[c] = rpm
             self.current[c] = current
