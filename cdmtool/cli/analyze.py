@@ -54,9 +54,13 @@ def load_velocity(path: Path, config, profile: Path | None = None, offset: float
                   bus_channels: tuple[str, ...] | None = None):
     """The :class:`~cdmtool.io.analysis_inputs.VelocityInput` of a run log (MCAP written by
     cdmtool) or a raw CAN log (with its ``profile``)."""
-    from cdmtool.errors import InputError
+    from cdmtool.errors import FileError, InputError
     from cdmtool.io.analysis_inputs import run_log_velocity
 
+    if path.is_dir():
+        raise FileError(f"cannot read {path}: it is a folder")
+    if not path.exists():
+        raise FileError(f"cannot read {path}: no such file")
     if path.suffix.lower() == ".mcap" and _is_run_log(path):
         for name, value in (("--profile", profile), ("--offset", offset),
                             ("--bus-channel", bus_channels)):
