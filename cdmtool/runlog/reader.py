@@ -67,7 +67,7 @@ def _tick_frame(messages: list[dict[str, Any]]) -> pd.DataFrame:
                             for name in TICK_SCALAR_FIELDS}
     n = len(messages[0]["x_mm"]) if messages else 0
     for field in TICK_CABLE_FIELDS:
-        values = np.array([m[field] for m in messages], dtype=float).reshape(-1, n)
+        values = np.array([m[field] for m in messages], dtype=float).reshape(len(messages), n)
         for c in range(n):
             data[tick_column(c + 1, field)] = values[:, c]
     return pd.DataFrame(data)
