@@ -178,7 +178,7 @@ def test_a_send_error_stops_the_run_and_zero_still_reaches_every_bus(tmp_path):
 
         def send(msg, timeout=None):
             count["n"] += 1
-            if count["n"] == 700:               # one frame refused mid-run (bus error)
+            if count["n"] == 300:               # one frame refused mid-run (bus error)
                 raise can.CanOperationError("Transmit buffer full")
             return original(msg, timeout)
         bus.send = send

@@ -24,8 +24,8 @@ from cdmtool.drives import c610, tension
 from cdmtool.drives.busmap import BusMap
 from cdmtool.errors import BusError
 
-#: direction codes handed to ``on_frame`` (the run log's /can/rx and /can/tx)
-RX, TX = 0, 1
+#: direction names handed to ``on_frame`` (the run log's /can/rx and /can/tx)
+RX, TX = "rx", "tx"
 
 
 class ArmLink:
@@ -33,12 +33,12 @@ class ArmLink:
 
     ``busmap``: where each cable's motor is (validated); ``buses``: one python-can bus per
     bus index of the map; ``on_frame(direction, time_s, bus, arbitration_id, data)``: called
-    for every frame received and sent (``time_s``: the frame's timestamp, or the host's wall
-    time for a sent frame).
+    for every frame received and sent (``direction`` "rx" or "tx"; ``time_s``: the frame's
+    timestamp, or the host's wall time for a sent frame; seconds since the epoch).
     """
 
     def __init__(self, buses: Sequence[can.BusABC], busmap: BusMap, *,
-                 on_frame: Callable[[int, float, int, int, bytes], None] | None = None,
+                 on_frame: Callable[[str, float, int, int, bytes], None] | None = None,
                  clock: Callable[[], float] = time.monotonic):
         if len(buses) != busmap.n_buses:
             raise ValueError(f"{len(buses)} buses for a map of {busmap.n_buses}")

@@ -38,8 +38,9 @@ class Pacer:
         self.tick = 0
         self.skipped = 0
 
-    def start(self) -> float:
-        self.start_time = self.clock()
+    def start(self, at: float | None = None) -> float:
+        """The first deadline: ``at`` (on the clock) or now."""
+        self.start_time = self.clock() if at is None else float(at)
         self.tick = 0
         self.skipped = 0
         return self.start_time

@@ -39,12 +39,17 @@ class Tare:
 
     def __init__(self, n_cables: int = N_CABLES):
         self.total = np.zeros(n_cables)
-        self.count = 0
+        #: [the number of readings added] (an array: a compiled loop adds to it in place)
+        self.counts = np.zeros(1, dtype=np.int64)
+
+    @property
+    def count(self) -> int:
+        return int(self.counts[0])
 
     def add(self, tension: np.ndarray) -> np.ndarray:
         """Add one tick's readings; returns the mean so far (a new array)."""
         self.total += tension
-        self.count += 1
+        self.counts[0] += 1
         return self.value
 
     @property
@@ -154,10 +159,11 @@ def _profile_csv(profile: Profile) -> bytes:
 
 
 def open_run_log(log_path: Path, metadata: dict[str, str], profile: Profile,
-                 profile_path: Path | None):
+                 profile_path: Path | None, start_ns: int | None = None):
     """Open the run log (a :class:`~cdmtool.runlog.writer.RunLogWriter`, open) with
     ``metadata`` plus the profile's SHA-256, the profile (its file as it is, or the profile as
-    CSV) and the config as attachments. A profile file that cannot be read is a
+    CSV) and the config as attachments; ``start_ns``: the wall-clock time of the log's time 0
+    (default now). A profile file that cannot be read is a
     :class:`FileError`, raised before the log exists."""
     from cdmtool.runlog.writer import RunLogWriter
 
@@ -173,7 +179,7 @@ def open_run_log(log_path: Path, metadata: dict[str, str], profile: Profile,
         "text/csv"
     writer = RunLogWriter(log_path, N_CABLES, metadata=metadata, attachments=(
         (name, media, profile_bytes),
-        ("config.toml", "application/toml", metadata["config"].encode())))
+        ("config.toml", "application/toml", metadata["config"].encode())), start_ns=start_ns)
     writer.open()
     return writer
 

@@ -55,6 +55,8 @@ from cdmtool.runtime.stream_settings import StreamSettings
 ZERO_REPEATS = 3
 #: a tick that starts later than this after its deadline is a deadline miss (s)
 DEADLINE_MISS_S = 0.5e-3
+#: from the log's start to the tare's first tick (s): time to open the log and warm up
+START_LEAD_S = 0.3
 #: the live status line's period (s)
 STATUS_EVERY_S = 0.1
 
@@ -234,15 +236,29 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     compute_us = np.zeros(n)
     late_us = np.zeros(n)
     events: list[tuple[float, str, str]] = []
+    # One time axis for the log: 0 is the log's start (wall clock); the tare starts
+    # START_LEAD_S later (time to open the log and start its writer) and the move after it.
+    wall_minus_monotonic = time.time() - time.monotonic()
+    log_zero_ns = time.time_ns()
+    log_zero = log_zero_ns * 1e-9
+    tare_start = time.monotonic() + START_LEAD_S
+    move_start_s = tare_start + wall_minus_monotonic - log_zero + n_tare * period
     # the load and the seed are the emulated arm's (given in ``metadata``); on the motors the
     # load is not known: "" (such a log is not an unloaded F_d source)
     meta = run_metadata(config, profile_path=profile_path, load_g=0.0, gravity=gravity,
                         source=source, seed=0, settle_s=settings.settle_s,
-                        move_start_s=0.0, move_end_s=move_end * period, simulated=False,
+                        move_start_s=move_start_s,
+                        move_end_s=move_start_s + move_end * period, simulated=False,
                         dry_run=str(dry_run).lower(), tare_s=repr(n_tare * period))
     meta["load_g"] = ""
     meta.update(metadata or {})
-    writer = None if log_path is None else open_run_log(log_path, meta, profile, profile_path)
+    writer = None if log_path is None else \
+        open_run_log(log_path, meta, profile, profile_path, start_ns=log_zero_ns)
+    if writer is not None:   # frames are stamped with their own (wall-clock) timestamps
+        def log_frame(direction: str, stamp: float, bus: int, arbitration_id: int,
+                      data: bytes) -> None:
+            writer.frame(direction, stamp - log_zero, bus, arbitration_id, data)
+        link.on_frame = log_frame
 
     def event(t: float, kind: str, reason: str) -> None:
         events.append((t, kind, reason))
@@ -267,22 +283,21 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                                 + (", DRY RUN (zero current)" if dry_run else ""))
             tare = Tare()
             link.poll()   # what queued up while the log opened: not the first tick's work
-            pacer.start()
-            watchdog.start()
-            for _ in range(n_tare):        # at rest, zero current: tare and homing
+            pacer.start(at=tare_start)
+            for i in range(n_tare):        # at rest, zero current: tare and homing
                 pacer.wait()
+                if i == 0:                 # from the first deadline on
+                    watchdog.start()
                 link.poll()
                 link.send_zero()
                 watchdog.feed()
                 value = tare.add(link.tension)
+            t = pacer.deadline(pacer.tick - 1) + wall_minus_monotonic - log_zero
             if source == "tare":
                 f_desired[:] = value
-                event(0.0, "tare", f"F_d = mean of {tare.count} tension readings at rest: "
+                event(t, "tare", f"F_d = mean of {tare.count} tension readings at rest: "
                       + ", ".join(f"{f:.2f}" for f in value) + " N")
             loop.start(link.angle, link.rpm, link.frame_time.copy(), np.zeros(N_CABLES))
-            move_origin = pacer.deadline()
-            pacer.start_time = move_origin
-            pacer.tick = 0
             next_status = 0.0
             command = loop.command
             for k in range(n):
@@ -290,7 +305,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 woke = time.perf_counter()
                 if watchdog.fired:
                     raise SafetyStop(watchdog.reason)
-                t = k * period
+                t = pacer.deadline(pacer.tick - 1) + wall_minus_monotonic - log_zero
                 link.poll()
                 now = link.clock()
                 if tick_hook is not None:
@@ -315,9 +330,9 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 if writer is not None:
                     writer.tick(t, loop.log_row, compute_us[k], late_us[k])
                 watchdog.feed()
-                if status is not None and t >= next_status:
-                    next_status = t + STATUS_EVERY_S
-                    status({"time_s": t, "time_left_s": (n - 1 - k) * period,
+                if status is not None and k * period >= next_status:
+                    next_status = k * period + STATUS_EVERY_S
+                    status({"time_s": k * period, "time_left_s": (n - 1 - k) * period,
                             "max_velocity_error_mm_s": float(np.abs(loop.v - v_desired[k]).max()),
                             "max_tension_n": float(link.tension.max())})
             else:
@@ -332,7 +347,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             stop_reason = f"error: {type(e).__name__}: {e}" if str(e) else \
                 f"error: {type(e).__name__}"
     finally:
-        stop_time = min(k, max(n - 1, 0)) * period
+        stop_time = time.time() - log_zero
         try:
             safe_stop(lambda: _zero_all(link, watchdog), event, stop_time, stop_reason, writer)
         finally:
