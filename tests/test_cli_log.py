@@ -63,3 +63,99 @@ def test_a_file_that_is_not_a_run_log_is_one_error_line(tmp_path: Path):
     assert r.stderr.strip().splitlines()[-1].startswith("error: run log")
     r = run("log", "info", str(tmp_path / "missing.mcap"))
     assert r.exit_code == 5
+
+
+# --- raw CAN frames: log import, log export --candump ----------------------------------------
+
+CAN_FILES = Path(__file__).parent / "files" / "can"
+
+
+def _run_log_with_frames(path: Path) -> Path:
+    """An MCAP like a run log's CAN channels: the tx frames written as one batch, then the rx
+    frames (so the file is not in time order)."""
+    from mcap.writer import Writer
+
+    from cdmtool.io.canlogs import read_can_log
+    from cdmtool.runlog import can_frames as cf
+
+    frames = read_can_log(CAN_FILES / "run.log")
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        schema = w.register_schema(cf.SCHEMA_NAME, cf.SCHEMA_ENCODING, cf.SCHEMA)
+        ids = {1: w.register_channel(cf.TX_TOPIC, cf.MESSAGE_ENCODING, schema),
+               0: w.register_channel(cf.RX_TOPIC, cf.MESSAGE_ENCODING, schema)}
+        for direction in (1, 0):
+            for i in np.flatnonzero(frames.direction == direction):
+                stamp = round(float(frames.time_s[i]) * 1e6) * 1000
+                msg = cf.encode_frame(stamp, int(frames.bus[i]), int(frames.arbitration_id[i]),
+                                      bytes(frames.data[i, :frames.dlc[i]]),
+                                      is_extended=bool(frames.is_extended[i]))
+                w.add_message(ids[direction], stamp, msg, stamp)
+        w.finish()
+    return path
+
+
+def test_export_candump_writes_the_frames_in_time_order(tmp_path: Path):
+    mcap = _run_log_with_frames(tmp_path / "run.mcap")
+    out = tmp_path / "out" / "frames.log"
+    r = run("log", "export", str(mcap), "--candump", str(out))
+    assert r.exit_code == 0, r.output
+    assert out.read_bytes() == (CAN_FILES / "run.log").read_bytes()
+    assert "wrote" in r.stderr and "52 frames" in r.stderr
+
+
+def test_import_then_export_keeps_every_frame_and_timestamp(tmp_path: Path):
+    r = run("log", "import", str(CAN_FILES / "run.blf"), "-o", str(tmp_path / "b.mcap"),
+            "--json")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["frames"] == 52 and out["tx_frames"] == 9 and out["direction"] == "logged"
+    assert out["buses"] == {"can0": 18, "can1": 19, "can2": 15}
+    r = run("log", "export", str(tmp_path / "b.mcap"), "--candump", str(tmp_path / "b.log"))
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "b.log").read_bytes() == (CAN_FILES / "run.log").read_bytes()
+    text = run("log", "import", str(CAN_FILES / "run.log"), "-o", str(tmp_path / "c.mcap"))
+    assert "52 frames" in text.stdout and "can2       2      15" in text.stdout
+
+
+def test_import_with_other_channel_names(tmp_path: Path):
+    log = tmp_path / "v.log"
+    log.write_text((CAN_FILES / "run.log").read_text().replace(" can", " vcan"))
+    r = run("log", "import", str(log), "-o", str(tmp_path / "v.mcap"))
+    assert r.exit_code == 3
+    assert "channel 'vcan0', which the bus map does not name" in r.stderr
+    r = run("log", "import", str(log), "-o", str(tmp_path / "v.mcap"),
+            "--channels", "vcan0, vcan1,vcan2", "--json")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["buses"] == {"vcan0": 18, "vcan1": 19, "vcan2": 15}
+    r = run("log", "import", str(log), "-o", str(tmp_path / "v.mcap"), "--channels", "a,a")
+    assert r.exit_code == 2 and "names a channel twice" in r.stderr
+
+
+def test_log_bad_input_is_one_error_line(tmp_path: Path, log_path: Path):
+    cases = [
+        (("log", "export", str(log_path)), 3, "give -o DIR"),
+        (("log", "export", str(log_path), "--candump", str(tmp_path / "x.log")), 3,
+         "no /can/tx or /can/rx channel"),
+        (("log", "export", str(log_path), "--candump", str(tmp_path / "x.txt")), 3,
+         "must end in .log"),
+        (("log", "import", str(CAN_FILES / "malformed.log"), "-o", str(tmp_path / "m.mcap")),
+         3, "malformed.log:5: not a candump line"),
+        (("log", "import", str(CAN_FILES / "run.log"), "-o", str(tmp_path / "m.csv")), 3,
+         "must end in .mcap"),
+        (("log", "import", str(tmp_path / "missing.log"), "-o", str(tmp_path / "m.mcap")), 5,
+         "cannot read"),
+        (("log", "import", str(CAN_FILES / "make_fixtures.py"), "-o", str(tmp_path / "m.mcap")),
+         3, "must end in one of .log, .asc, .blf, .csv, .trc, .mcap"),
+    ]
+    for args, code, message in cases:
+        r = run(*args)
+        assert r.exit_code == code, (args, r.output)
+        last = r.stderr.strip().splitlines()[-1]
+        assert last.startswith("error: ") and message in last, (args, last)
+    assert not (tmp_path / "x.log").exists() and not (tmp_path / "m.mcap").exists()
+    # the tables are not written either when the frames cannot be
+    r = run("log", "export", str(log_path), "-o", str(tmp_path / "t"), "--candump",
+            str(tmp_path / "x.log"))
+    assert r.exit_code == 3 and not (tmp_path / "t" / "tick.csv").exists()

@@ -1,4 +1,5 @@
-"""``cdmtool log``: what a run log holds, and its channels as tables."""
+"""``cdmtool log``: what a run log holds, its channels as tables, and raw CAN frames moved
+between run logs, candump logs, python-can's formats and MCAP (``can_msgs/msg/Frame``)."""
 
 from __future__ import annotations
 
@@ -6,8 +7,16 @@ from pathlib import Path
 
 import click
 
-from cdmtool.cli.common import App, OnceOnlyGroup, emit_json, format_table, note, pass_app
-from cdmtool.cli.options import json_option
+from cdmtool.cli.common import (
+    App,
+    OnceOnlyGroup,
+    emit_json,
+    format_table,
+    note,
+    pass_app,
+    progress_bar,
+)
+from cdmtool.cli.options import InputPath, json_option, split_fields
 
 #: exported table per channel: file stem → RunLog attribute
 _TABLES = {"tick": "ticks", "end_point": "end_point", "events": "events"}
@@ -15,7 +24,8 @@ _TABLES = {"tick": "ticks", "end_point": "end_point", "events": "events"}
 
 @click.group("log", cls=OnceOnlyGroup)
 def log_group() -> None:
-    """Run logs (MCAP): inspect them and export their channels as tables."""
+    """Run logs (MCAP): inspect them, export their channels as tables and their CAN frames as
+    a candump log; import raw CAN logs as MCAP."""
 
 
 def _read(path: Path):
@@ -67,12 +77,18 @@ def info(app: App, log: Path, as_json: bool) -> None:
 @log_group.command("export")
 @click.argument("log", type=click.Path(dir_okay=False, path_type=Path), metavar="RUN.mcap")
 @click.option("-o", "--output-dir", type=click.Path(file_okay=False, path_type=Path),
-              required=True, metavar="DIR", help="Folder for the tables (created if missing).")
+              metavar="DIR", help="Folder for the tables (created if missing).")
 @click.option("--format", "fmt", type=click.Choice(("csv", "parquet")), default="csv",
               show_default=True, help="Table format.")
+@click.option("--candump", type=click.Path(dir_okay=False, path_type=Path), metavar="OUT.log",
+              help="Also (or only) write the log's CAN frames (/can/tx and /can/rx) as a "
+                   "candump log, in time order.")
 @pass_app
-def export(app: App, log: Path, output_dir: Path, fmt: str) -> None:
-    """Write each channel of a run log as a table: tick, end_point, events.
+def export(app: App, log: Path, output_dir: Path | None, fmt: str,
+           candump: Path | None) -> None:
+    """Write each channel of a run log as a table: tick, end_point, events; and with
+    --candump, its CAN frames as a candump log (bus b named as the config's
+    bus.channels[b]).
 
     Per-cable fields become one column per cable, e.g. cable03_tension_n.
 
@@ -80,19 +96,128 @@ def export(app: App, log: Path, output_dir: Path, fmt: str) -> None:
     Examples:
       cdmtool log export run.mcap -o out/run
       cdmtool log export run.mcap -o out/run --format parquet
+      cdmtool log export run.mcap --candump out/run.log
     """
-    from cdmtool.io.files import atomic_output
+    from cdmtool.errors import InputError
+    from cdmtool.io.files import atomic_output, check_output_dir, check_output_path
 
-    run = _read(log)
+    if output_dir is None and candump is None:
+        raise InputError("give -o DIR for the tables, --candump OUT.log for the CAN frames, "
+                         "or both")
+    if candump is not None:
+        check_output_path(candump, (".log",), "candump log")
+    if output_dir is not None:
+        check_output_dir(output_dir)
     written = []
-    for stem, attr in _TABLES.items():
-        frame = getattr(run, attr)
-        path = output_dir / f"{stem}.{fmt}"
-        with atomic_output(path, "w" if fmt == "csv" else "wb") as f:
-            if fmt == "csv":
-                frame.to_csv(f, index=False, float_format="%.15g", lineterminator="\n")
-            else:
-                frame.to_parquet(f, index=False)
-        written.append(path)
+    frames = None
+    if candump is not None:  # first: a log without frames writes nothing
+        channels = app.config.bus.channels
+        frames = _read_frames(log, channels)
+    if output_dir is not None:
+        run = _read(log)
+        for stem, attr in _TABLES.items():
+            frame = getattr(run, attr)
+            path = output_dir / f"{stem}.{fmt}"
+            with atomic_output(path, "w" if fmt == "csv" else "wb") as f:
+                if fmt == "csv":
+                    frame.to_csv(f, index=False, float_format="%.15g", lineterminator="\n")
+                else:
+                    frame.to_parquet(f, index=False)
+            written.append(path)
+    if candump is not None:
+        from cdmtool.io.canlogs import write_candump
+
+        write_candump(candump, frames, channels)
+        written.append(f"{candump} ({len(frames):,} frames)")
     for path in written:
         note(f"wrote {path}")
+
+
+def _read_frames(path: Path, channels):
+    """A CAN log's frames, with a progress bar at a terminal; says when the file was cut."""
+    import os
+
+    from cdmtool.io.canlogs import read_can_log
+
+    try:
+        size = os.path.getsize(path)
+    except OSError:
+        size = 0
+    bar = progress_bar(size, f"reading {path.name}") if size > 50_000_000 else None
+    if bar is None:
+        frames = read_can_log(path, channels)
+    else:
+        with bar:
+            frames = read_can_log(path, channels, progress=bar.update)
+    if not frames.complete:
+        note(f"{path} was cut short (its writer did not close it): read up to its last "
+             "complete chunk")
+    return frames
+
+
+class ChannelList(click.ParamType):
+    """Comma-separated channel names, bus 0 first, e.g. ``can0,can1,can2``."""
+
+    name = "NAME[,NAME…]"
+
+    def convert(self, value, param, ctx) -> tuple[str, ...]:
+        import re
+
+        if isinstance(value, tuple):
+            return value
+        try:
+            names = tuple(split_fields(str(value), re.compile(r"[^\s,]+"), "a channel name"))
+        except ValueError as e:
+            self.fail(f"{e} (give the channel names of the buses in order, e.g. "
+                      "can0,can1,can2)", param, ctx)
+        if len(set(names)) != len(names):
+            self.fail(f"{value!r} names a channel twice", param, ctx)
+        return names
+
+
+@log_group.command("import")
+@click.argument("source", type=InputPath(), metavar="IN.(log|asc|blf|csv|trc|mcap)")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path),
+              required=True, metavar="OUT.mcap", help="The MCAP file to write.")
+@click.option("--channels", type=ChannelList(), metavar="NAME[,NAME…]",
+              help="The log's channel names of bus 0, 1, … [default: the config's "
+                   "bus.channels].")
+@json_option
+@pass_app
+def import_(app: App, source: Path, output: Path, channels: tuple[str, ...] | None,
+            as_json: bool) -> None:
+    """Write the frames of a raw CAN log as MCAP: can_msgs/msg/Frame (ROS 2) on /can/tx and
+    /can/rx, header.frame_id the bus index — what a run log holds, for Foxglove, ROS and
+    `cdmtool log export --candump`.
+
+    Reads candump logs (.log), python-can's .asc, .blf, .csv and .trc, and MCAP. A log with no
+    direction (candump without R/T markers) is written by the C610 protocol — 0x200 and 0x1FF
+    on /can/tx, the rest on /can/rx — and reads back as it was. CAN FD and error frames are
+    skipped and counted.
+
+    \b
+    Examples:
+      cdmtool log import candump-2026-12-14.log -o run-frames.mcap
+      cdmtool log import bench.blf -o bench.mcap --channels can0,can1,can2
+    """
+    from cdmtool.io.canlogs import SKIPPED_NAMES, summary, write_frames_mcap
+    from cdmtool.io.files import check_output_path
+
+    check_output_path(output, (".mcap",), "MCAP file")
+    channels = channels or app.config.bus.channels
+    frames = _read_frames(source, channels)
+    write_frames_mcap(output, frames, channels, metadata={"source": source.name})
+    out = {"source": str(source), "output": str(output), **summary(frames, channels)}
+    if as_json:
+        emit_json(out)
+        return
+    skipped = ", ".join(f"{n:,} {SKIPPED_NAMES[kind]}" for kind, n in out["skipped"].items()
+                        if n)
+    how = ", directions by the C610 protocol" if out["direction"] == "inferred" else ""
+    click.echo(f"{output}: {out['frames']:,} frames from {source} ({out['tx_frames']:,} on "
+               f"/can/tx, {out['rx_frames']:,} on /can/rx{how})"
+               f"{'; skipped: ' + skipped if skipped else ''}")
+    rows = [{"channel": name, "bus": channels.index(name), "frames": n}
+            for name, n in out["buses"].items()]
+    click.echo(format_table(rows, [("channel", "channel", ""), ("bus", "bus", "d"),
+                                   ("frames", "frames", "d")]))

@@ -153,13 +153,14 @@ def read_can_log(path: str | Path, channels: Sequence[str] = DEFAULT_CHANNELS,
     else:
         frames = _read_python_can(path, channels, _PYTHON_CAN_FIRST_CHANNEL[suffix], progress)
     if not len(frames):
-        skipped = ", ".join(f"{n:,} {_SKIPPED_NAMES[k]}" for k, n in frames.skipped.items() if n)
+        skipped = ", ".join(f"{n:,} {SKIPPED_NAMES[k]}" for k, n in frames.skipped.items() if n)
         more = f" (skipped: {skipped})" if skipped else ""
         raise InputError(f"{path} holds no classic CAN frames: the log is empty{more}")
     return frames
 
 
-_SKIPPED_NAMES = {"fd": "CAN FD frames", "error": "error frames"}
+#: the kinds of CanFrames.skipped, as said to a user
+SKIPPED_NAMES = {"fd": "CAN FD frames", "error": "error frames"}
 
 
 def _open(path: Path):
@@ -277,6 +278,48 @@ def _hex_bytes(columns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return data, h.max(axis=1, initial=0) < 16
 
 
+_ASCII_ZEROS = np.uint64(0x3030303030303030)
+_HIGH_NIBBLES = np.uint64(0xF0F0F0F0F0F0F0F0)
+_SIXES = np.uint64(0x0606060606060606)
+
+
+def _decimal16(columns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Up to 16 decimal digit columns (n, w) → (int64 values, all-digits mask), 8 digits at a
+    time in a uint64: each byte checked to be '0'…'9', then pairs, quads and octets combined
+    by three multiplications (the first digit is the lowest byte)."""
+    n, w = columns.shape
+    block = np.full((n, 16), ord("0"), dtype=np.uint8)
+    block[:, 16 - w:] = columns
+    v = block.view("<u8")
+    ok = ((v & _HIGH_NIBBLES) == _ASCII_ZEROS) & (((v + _SIXES) & _HIGH_NIBBLES) == _ASCII_ZEROS)
+    v = v - _ASCII_ZEROS
+    v = (v * np.uint64(10) + (v >> np.uint64(8))) & np.uint64(0x00FF00FF00FF00FF)
+    v = (v * np.uint64(100) + (v >> np.uint64(16))) & np.uint64(0x0000FFFF0000FFFF)
+    v = (v * np.uint64(10000) + (v >> np.uint64(32))) & np.uint64(0x00000000FFFFFFFF)
+    return v[:, 0].astype(np.int64) * 100_000_000 + v[:, 1].astype(np.int64), ok.all(axis=1)
+
+
+def _fromhex(columns: np.ndarray) -> np.ndarray | None:
+    """Hex digit columns (n, 2k), every row whole → (n, k) bytes; None if one is not a hex
+    digit (``bytes.fromhex`` would skip a space: the length says so)."""
+    n, w = columns.shape
+    try:
+        raw = bytes.fromhex(np.ascontiguousarray(columns).tobytes().decode("ascii"))
+    except (ValueError, UnicodeDecodeError):
+        return None
+    if len(raw) * 2 != n * w:
+        return None
+    return np.frombuffer(raw, np.uint8).reshape(n, w // 2)
+
+
+def _name_keys(columns: np.ndarray) -> np.ndarray:
+    """Channel name columns (n, w ≤ 8) → one uint64 per row, to compare names at once."""
+    n, w = columns.shape
+    block = np.zeros((n, 8), dtype=np.uint8)
+    block[:, :w] = columns
+    return block.view("<u8")[:, 0]
+
+
 class _CandumpParser:
     """Parses chunks of a candump log (each ending at a line end), counting lines across
     chunks for the error messages. Three passes, each taking what the one before left:
@@ -323,10 +366,16 @@ class _CandumpParser:
         channel the map does not name."""
         bus = np.full(len(channel_columns), -1, dtype=np.int16)
         width = channel_columns.shape[1]
+        keys = _name_keys(channel_columns) if width <= 8 else None
         for index, name in enumerate(self.names):
-            if len(name) == width:
-                match = (channel_columns == np.frombuffer(name, np.uint8)).all(axis=1)
-                bus[match] = index
+            if len(name) != width:
+                continue
+            column = np.frombuffer(name, np.uint8)
+            if keys is not None:
+                match = keys == _name_keys(column[None, :])[0]
+            else:
+                match = (channel_columns == column).all(axis=1)
+            bus[match] = index
         unknown = ok & (bus < 0)
         if unknown.any():
             i = int(np.flatnonzero(unknown)[0])
@@ -350,32 +399,45 @@ class _CandumpParser:
             else:
                 m = a[starts[rows][:, None] + np.arange(length)]
             close, sp2, hash_, sp3 = layout
+            if close - 7 - 1 + 6 > 16:  # more than 10 digits of seconds
+                continue
             ok = (m[:, 0] == ord("(")) & (m[:, close] == ord(")")) \
                 & (m[:, close + 1] == ord(" ")) & (m[:, sp2] == ord(" ")) \
                 & (m[:, hash_] == ord("#")) & (m[:, close - 7] == ord("."))
-            seconds, good = _digits(m[:, 1:close - 7])
+            digits = np.concatenate((m[:, 1:close - 7], m[:, close - 6:close]), axis=1)
+            micros, good = _decimal16(digits)
             ok &= good
-            micros, good = _digits(m[:, close - 6:close])
-            ok &= good
-            ident, good = _hex(m[:, sp2 + 1:hash_])
-            ok &= good
+            id_len = hash_ - sp2 - 1
+            id_cols = m[:, sp2 + 1:hash_]
+            if id_len == 3:
+                id_cols = np.concatenate((np.full((n, 1), ord("0"), np.uint8), id_cols), axis=1)
             data_end = length if sp3 is None else sp3
-            data, good = _hex_bytes(m[:, hash_ + 1:data_end])
-            ok &= good
+            id_bytes = _fromhex(id_cols)
+            data_bytes = _fromhex(m[:, hash_ + 1:data_end])
+            if id_bytes is None or data_bytes is None:  # a bad digit somewhere: by field
+                ident, good = _hex(m[:, sp2 + 1:hash_])
+                ok &= good
+                data, good = _hex_bytes(m[:, hash_ + 1:data_end])
+                ok &= good
+            else:
+                ident = id_bytes.view(">u2" if id_len == 3 else ">u4")[:, 0].astype(np.int64)
+                data = np.zeros((n, 8), dtype=np.uint8)
+                data[:, :data_bytes.shape[1]] = data_bytes
             if sp3 is None:
                 direction = UNKNOWN
             else:
                 mark = m[:, sp3 + 1] | 0x20
                 ok &= (m[:, sp3] == ord(" ")) & ((mark == ord("r")) | (mark == ord("t")))
                 direction = np.where(mark == ord("t"), TX, RX)
-            extended = hash_ - sp2 - 1 == 8
-            ok &= self._finish(rows, ok, seconds, micros, ident, extended, lines)
+            extended = id_len == 8
+            ok &= self._finish(rows, ok, ident, extended, lines)
             bus = self._bus_of(m[:, close + 2:sp2], ok, rows)
-            lines.put(rows[ok], (seconds + micros / 1e6)[ok], bus[ok], ident[ok], extended,
+            seconds, micros = np.divmod(micros[ok], 1_000_000)
+            lines.put(rows[ok], seconds + micros / 1e6, bus[ok], ident[ok], extended,
                       (data_end - hash_ - 1) // 2, data[ok],
                       direction if sp3 is None else direction[ok])
 
-    def _finish(self, rows, ok, seconds, micros, ident, extended, lines: _Lines) -> np.ndarray:
+    def _finish(self, rows, ok, ident, extended, lines: _Lines) -> np.ndarray:
         """Error frames among the ok rows counted and marked done; False where an ID is out
         of range (left for pass 3 to report)."""
         extended = np.broadcast_to(extended, ident.shape)
@@ -423,7 +485,7 @@ class _CandumpParser:
         data, good = _hex_bytes(np.where(k < data_len[:, None], cols, ord("0")))
         ok &= good
         extended = id_len == 8
-        ok &= self._finish(rows, ok, seconds, micros, ident, extended, lines)
+        ok &= self._finish(rows, ok, ident, extended, lines)
         # channel → bus: compare each name's bytes where the channel has its length
         bus = np.full(len(rows), -1, dtype=np.int16)
         width = sp2 - sp1 - 1
@@ -860,8 +922,10 @@ def _check_writable(frames: CanFrames, channels: Sequence[str], what: str) -> No
         raise InputError(f"no CAN frames to write to the {what}")
     bus = frames.bus
     if bus.min() < 0:
-        raise InputError(f"{int((bus < 0).sum()):,} frames are on no known bus: the {what} "
-                         "needs the bus of every frame (give the log's channels)")
+        raise InputError(f"{int((bus < 0).sum()):,} frames are on no known bus (the log "
+                         f"does not name their channel): the {what} needs the bus of every "
+                         "frame; a log of one bus reads as that bus given one channel "
+                         "(--channels NAME)")
     if bus.max() >= len(channels):
         raise InputError(f"frames on bus {int(bus.max())}, but the bus map names only "
                          f"{len(channels)} channels ({', '.join(channels)})")
@@ -971,6 +1035,27 @@ def infer_direction(frames: CanFrames) -> np.ndarray:
     command = ~frames.is_extended & ((ident == COMMAND_ID_LOW) | (ident == COMMAND_ID_HIGH))
     return np.where(frames.direction == UNKNOWN, np.where(command, TX, RX),
                     frames.direction).astype(np.int8)
+
+
+def summary(frames: CanFrames, channels: Sequence[str] = DEFAULT_CHANNELS) -> dict:
+    """What a set of frames holds, as plain values: ``frames``, ``tx_frames`` and
+    ``rx_frames`` (as :func:`write_frames_mcap` files them), ``direction`` (``logged`` or
+    ``inferred``), ``buses`` (frames per channel name), ``skipped``, ``start_s``, ``end_s``,
+    ``complete``."""
+    tx = int((infer_direction(frames) == TX).sum())
+    buses, counts = np.unique(frames.bus, return_counts=True)
+    return {
+        "frames": len(frames),
+        "tx_frames": tx,
+        "rx_frames": len(frames) - tx,
+        "direction": "inferred" if (frames.direction == UNKNOWN).any() else "logged",
+        "buses": {(channels[b] if 0 <= b < len(channels) else "unknown"): int(n)
+                  for b, n in zip(buses.tolist(), counts.tolist())},
+        "skipped": {k: int(v) for k, v in frames.skipped.items()},
+        "start_s": float(frames.time_s.min()) if len(frames) else None,
+        "end_s": float(frames.time_s.max()) if len(frames) else None,
+        "complete": frames.complete,
+    }
 
 
 def write_frames_mcap(path: str | Path, frames: CanFrames,
