@@ -2,22 +2,35 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
+import orjson
 import pytest
+from hypothesis import given, strategies as st
 from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 
 from cdmtool.errors import FileError, InputError
+from cdmtool.runlog import writer as runlog_writer
+from cdmtool.runlog.can_frames import RX_TOPIC, SCHEMA_NAME, TX_TOPIC
 from cdmtool.runlog.reader import read_run_log, tick_column
-from cdmtool.runlog.schema import END_POINT_TOPIC, EVENTS_TOPIC, TICK_CABLE_FIELDS, TICK_TOPIC
-from cdmtool.runlog.writer import RunLogWriter
+from cdmtool.runlog.schema import (
+    END_POINT_TOPIC,
+    EVENTS_TOPIC,
+    TICK_CABLE_FIELDS,
+    TICK_SCALAR_FIELDS,
+    TICK_TOPIC,
+)
+from cdmtool.runlog.writer import BLOCK_FRAMES, TICK_PIECES, RunLogWriter, tick_pieces
 
 
 def _values(k: int, n: int = 12) -> dict[str, np.ndarray]:
@@ -81,6 +94,7 @@ values = {name: np.zeros(12) for name in TICK_CABLE_FIELDS}
 k = 0
 while True:
     log.tick(k * 1e-3, values)
+    log.frame("rx", k * 1e-3, 1, 0x201, b"\\x01\\x02")
     k += 1
     if k % 100 == 0:
         print(k, flush=True)
@@ -105,6 +119,8 @@ def test_a_log_killed_with_sigkill_reads_up_to_its_last_flush(tmp_path: Path):
     assert not run.complete
     assert len(run.ticks) >= 3000
     np.testing.assert_allclose(np.diff(run.ticks["time_s"]), 1e-3)
+    assert len(run.frames) >= 2000 and (run.frames.id == 0x201).all()
+    np.testing.assert_allclose(np.diff(run.frames.time_s), 1e-3)
 
 
 def test_an_existing_log_is_not_overwritten(tmp_path: Path):
@@ -158,3 +174,167 @@ def test_ctrl_c_to_the_process_group_does_not_cut_the_log(tmp_path: Path):
     log.close()
     run = read_run_log(tmp_path / "run.mcap")
     assert run.complete and len(run.ticks) == 120
+
+
+# -- raw CAN frames ------------------------------------------------------------------------------
+
+def _frames_log(path: Path, n: int) -> dict[str, np.ndarray]:
+    """A log with ticks and n frames a direction (frame() and, for a third, frames())."""
+    rng = np.random.default_rng(5)
+    sent = {"time_s": np.arange(2 * n) * 2.5e-4, "direction": np.tile(["tx", "rx"], n),
+            "bus": rng.integers(0, 3, 2 * n), "id": 0x200 + rng.integers(0, 9, 2 * n),
+            "dlc": rng.integers(0, 9, 2 * n)}
+    sent["data"] = rng.integers(0, 256, (2 * n, 8)).astype(np.uint8)
+    sent["data"][np.arange(8) >= sent["dlc"][:, None]] = 0
+    batch = slice(2 * n - 2 * n // 3, 2 * n)
+    with RunLogWriter(path, start_ns=1_700_000_000 * 10**9) as log:
+        log.event(0.0, "start", "test")
+        for i in range(batch.start):
+            if i % 4 == 0:
+                log.tick(sent["time_s"][i], _values(i))
+            log.frame(sent["direction"][i], sent["time_s"][i], int(sent["bus"][i]),
+                      int(sent["id"][i]), bytes(sent["data"][i, :sent["dlc"][i]]))
+        for d in ("tx", "rx"):
+            rows = np.flatnonzero(sent["direction"] == d)
+            rows = rows[rows >= batch.start]
+            log.frames(d, sent["time_s"][rows], sent["bus"][rows], sent["id"][rows],
+                       sent["data"][rows], dlc=sent["dlc"][rows])
+        log.event(sent["time_s"][-1], "stop", "done")
+    assert log.frames_written == 2 * n
+    return sent
+
+
+def test_frames_round_trip_with_their_direction_bus_and_time(tmp_path: Path):
+    path = tmp_path / "run.mcap"
+    n = BLOCK_FRAMES + 700  # frames in more than one block, and a block split by frames()
+    sent = _frames_log(path, n)
+    run = read_run_log(path)
+    assert run.counts[TX_TOPIC] == run.counts[RX_TOPIC] == n
+    assert run.counts[TICK_TOPIC] == len(run.ticks) > 0
+    got = run.frames
+    order = np.argsort(sent["time_s"], kind="stable")
+    np.testing.assert_allclose(got.time_s, sent["time_s"][order], rtol=0, atol=1e-9)
+    assert got.direction.tolist() == sent["direction"][order].tolist()
+    for name in ("bus", "id", "dlc", "data"):
+        np.testing.assert_array_equal(getattr(got, name), sent[name][order])
+    assert not got.is_extended.any() and not got.is_rtr.any()
+    np.testing.assert_array_equal(got.stamp_ns, 1_700_000_000 * 10**9
+                                  + np.rint(sent["time_s"][order] * 1e9).astype(np.int64))
+    table = got.to_frame()
+    assert list(table.columns[:5]) == ["time_s", "direction", "bus", "id", "dlc"]
+    assert len(table) == 2 * n
+
+
+def test_every_mcap_reader_opens_the_frames_as_ros2_messages(tmp_path: Path):
+    path = tmp_path / "run.mcap"
+    sent = _frames_log(path, 300)
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        topics = {c.topic: (c.message_encoding, summary.schemas[c.schema_id].name,
+                            summary.schemas[c.schema_id].encoding)
+                  for c in summary.channels.values()}
+        assert topics[TX_TOPIC] == topics[RX_TOPIC] == ("cdr", SCHEMA_NAME, "ros2msg")
+        stats = summary.statistics
+        assert stats.message_count == 600 + 2 + len(range(0, 400, 4))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            decoded = list(reader.iter_decoded_messages(topics=[TX_TOPIC, RX_TOPIC]))
+    assert len(decoded) == 600
+    times = [m.log_time for _, _, m, _ in decoded]
+    assert times == sorted(times)
+    order = np.argsort(sent["time_s"], kind="stable")
+    for k, (_, channel, message, frame) in enumerate(decoded):
+        i = order[k]
+        assert channel.topic == (TX_TOPIC if sent["direction"][i] == "tx" else RX_TOPIC)
+        stamp = frame.header.stamp.sec * 10**9 + frame.header.stamp.nanosec
+        assert stamp == message.log_time == 1_700_000_000 * 10**9 + round(
+            sent["time_s"][i] * 1e9)
+        assert frame.header.frame_id == str(sent["bus"][i]) and frame.id == sent["id"][i]
+        assert frame.dlc == sent["dlc"][i] and bytes(frame.data) == bytes(sent["data"][i])
+
+
+def test_a_run_without_frames_has_no_frame_channels(tmp_path: Path):
+    path = tmp_path / "run.mcap"
+    with RunLogWriter(path) as log:
+        log.tick(0.0, _values(0))
+    run = read_run_log(path)
+    assert run.frames is None and set(run.counts) == {TICK_TOPIC}
+
+
+@pytest.mark.parametrize("args, kwargs, message", [
+    (("up", 0.0, 0, 0x200, b""), {}, "direction must be 'tx' or 'rx'"),
+    (("tx", 0.0, 0, 0x200, bytes(9)), {}, "at most 8 data bytes"),
+    (("tx", 0.0, 256, 0x200, b""), {}, "bus index 256"),
+    (("tx", 0.0, 0, 0x800, b""), {}, "does not fit"),
+    (("tx", 0.0, 0, 0x20000000, b""), {"is_extended": True}, "does not fit"),
+    (("tx", 0.0, 0, 0x200, b""), {"dlc": 16}, "dlc 16"),
+])
+def test_a_frame_can_cannot_carry_is_refused_in_the_loop(tmp_path: Path, args, kwargs,
+                                                         message):
+    log = RunLogWriter(tmp_path / "run.mcap")  # not opened: refused before any copy
+    with pytest.raises(ValueError, match=message):
+        log.frame(*args, **kwargs)
+    direction, t, bus, ident, data = args
+    width = len(data)
+    with pytest.raises(ValueError, match=message):
+        log.frames(direction, [t], [bus], [ident], np.zeros((1, width), np.uint8), **kwargs)
+
+
+def test_extended_remote_and_error_frames_keep_their_flags(tmp_path: Path):
+    path = tmp_path / "run.mcap"
+    with RunLogWriter(path) as log:
+        log.frame("rx", 0.001, 2, 0x18FF50E5, b"\x01", is_extended=True)
+        log.frame("tx", 0.002, 0, 0x123, b"", is_rtr=True, dlc=8)
+        log.frame("rx", 0.003, 1, 0x20, b"\x00" * 8, is_error=True)
+    f = read_run_log(path).frames
+    assert f.is_extended.tolist() == [True, False, False]
+    assert f.is_rtr.tolist() == [False, True, False]
+    assert f.is_error.tolist() == [False, False, True]
+    assert f.dlc.tolist() == [1, 8, 8] and f.id[0] == 0x18FF50E5
+
+
+# -- the writer process's serialization -------------------------------------------------------
+
+finite_or_not = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@given(st.integers(1, 30), st.integers(1, 12), st.data())
+def test_tick_json_is_what_orjson_makes_of_each_ticks_dict(n, n_cables, data):
+    """The block-at-a-time JSON equals, byte for byte, a dict a tick through orjson.dumps
+    (the writer until now; readers and tests rely on it)."""
+    cables = np.array(data.draw(st.lists(finite_or_not, min_size=n * len(TICK_CABLE_FIELDS)
+                                         * n_cables, max_size=n * len(TICK_CABLE_FIELDS)
+                                         * n_cables))).reshape(n, len(TICK_CABLE_FIELDS),
+                                                               n_cables)
+    scalars = np.array(data.draw(st.lists(finite_or_not, min_size=3 * n, max_size=3 * n)))
+    scalars = scalars.reshape(n, 3)
+    pieces, sizes = tick_pieces(cables, scalars)
+    for k in range(n):
+        expected = dict(zip(TICK_SCALAR_FIELDS, scalars[k].tolist()))
+        expected.update(zip(TICK_CABLE_FIELDS, cables[k].tolist()))
+        message = b"".join(pieces[k * TICK_PIECES:(k + 1) * TICK_PIECES])
+        assert message == orjson.dumps(expected)
+        assert sizes[k] == len(message)
+
+
+class _FailingStream(io.BytesIO):
+    def __init__(self, after: int):
+        super().__init__()
+        self.after = after
+
+    def write(self, data) -> int:
+        if self.tell() + len(data) > self.after:
+            raise OSError(28, "No space left on device")
+        return super().write(data)
+
+
+def test_a_chunk_that_cannot_be_written_is_an_error_at_the_next_flush():
+    mcap = runlog_writer._McapFile(_FailingStream(after=4096))
+    mcap.start(profile="", library="test")
+    channels = runlog_writer._Channels(mcap, 12, 10**18)
+    cables = np.random.default_rng(0).normal(size=(100, len(TICK_CABLE_FIELDS), 12))
+    scalars = np.column_stack([np.arange(100) * 1e-3, np.zeros(100), np.zeros(100)])
+    runlog_writer.write_ticks(mcap, channels, cables, scalars)
+    with pytest.raises(OSError, match="No space left"):
+        mcap.flush()

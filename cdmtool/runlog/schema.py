@@ -9,6 +9,10 @@ Every run — simulated or on the arm — writes the same channels, so that ever
   tick's ``compute_us`` and ``late_us``;
 - ``/cdmtool/end_point``: the end point (``x_mm``, ``y_mm``, ``z_mm``) where it is known;
 - ``/cdmtool/events``: start, tare, fault, warning, stop — each with a reason;
+- ``/can/tx`` and ``/can/rx`` (runs on a CAN bus): every raw frame sent and received, as ROS 2
+  ``can_msgs/msg/Frame`` in CDR (:mod:`cdmtool.runlog.can_frames`; ``header.frame_id`` is the
+  bus index), log time = the frame's time; the channels' metadata ``time_zero_ns`` is the
+  wall-clock time of the run's time 0;
 - the metadata record ``cdmtool`` (version, config, profile and its SHA-256, …) and attachments
   (the profile and the config).
 """
@@ -21,6 +25,9 @@ TICK_TOPIC = "/cdmtool/tick"
 END_POINT_TOPIC = "/cdmtool/end_point"
 EVENTS_TOPIC = "/cdmtool/events"
 METADATA_NAME = "cdmtool"
+#: metadata key of the /can/tx and /can/rx channels: the wall-clock time (ns since the Unix
+#: epoch) of the run's time 0, so that frames get the ticks' time_s
+TIME_ZERO_KEY = "time_zero_ns"
 #: the MCAP profile field of our files (no ROS profile: plain JSON channels)
 PROFILE = ""
 

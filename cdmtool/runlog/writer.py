@@ -52,6 +52,7 @@ from cdmtool.runlog.schema import (
     TICK_CABLE_FIELDS,
     TICK_SCALAR_FIELDS,
     TICK_TOPIC,
+    TIME_ZERO_KEY,
     schema_bytes,
     tick_schema,
 )
@@ -71,9 +72,6 @@ ZSTD_LEVEL = 1
 FRAME_TOPICS = {"tx": can_frames.TX_TOPIC, "rx": can_frames.RX_TOPIC}
 #: the largest bus index a frame may carry (one byte in the block)
 MAX_FRAME_BUS = 255
-#: channel metadata of /can/tx and /can/rx: the wall-clock time (ns since the Unix epoch) of
-#: the run's time 0, so that a reader gives frames the ticks' time_s
-TIME_ZERO_KEY = "time_zero_ns"
 
 #: one frame in a block: time (s since the run's start), id, bus, direction (0 tx, 1 rx), dlc,
 #: flags (1 extended, 2 remote, 4 error) and 8 data bytes
@@ -474,11 +472,37 @@ class _McapFile:
         self._index: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
         self._chunk_start: int | None = None
         self._chunk_end = 0
+        # chunks are compressed and written by a thread of their own: zstd and the CRC release
+        # the interpreter lock, so that they overlap the next block's serialization
+        self._chunks: queue.Queue = queue.Queue(maxsize=2)
+        self._failure: BaseException | None = None
+        self._thread = threading.Thread(target=self._write_chunks, name="cdmtool-runlog-zstd",
+                                        daemon=True)
+        self._thread.start()
+
+    def _write_chunks(self) -> None:
+        while True:
+            job = self._chunks.get()
+            try:
+                if self._failure is None:
+                    self._write_chunk(*job)
+            except Exception as e:  # handed to the writer's thread at its next call
+                self._failure = e
+            finally:
+                self._chunks.task_done()
+
+    def _drain(self) -> None:
+        """Wait until every chunk handed over is written; raise what writing one raised."""
+        self._chunks.join()
+        if self._failure is not None:
+            raise self._failure
 
     def _write(self, record) -> tuple[int, int]:
-        """Write one record of the mcap library; its offset and length."""
+        """Write one record of the mcap library (after the chunks before it); its offset and
+        length."""
         from mcap.data_stream import RecordBuilder
 
+        self._drain()
         builder = RecordBuilder()
         record.write(builder)
         data = builder.end()
@@ -555,43 +579,54 @@ class _McapFile:
                          _HEAD + len(data))
 
     def close_chunk(self) -> None:
-        """Compress and write the chunk in progress and its message indexes."""
-        from mcap.records import Chunk, ChunkIndex
-
+        """Hand the chunk in progress to the thread that compresses and writes it."""
+        if self._failure is not None:
+            raise self._failure
         if not self._parts:
             return
-        data = b"".join(self._parts)
-        compressed = self.compressor.compress(data)
-        offset, length = self._write(Chunk(
-            compression="zstd", data=compressed, message_start_time=self._chunk_start,
-            message_end_time=self._chunk_end, uncompressed_crc=zlib.crc32(data),
-            uncompressed_size=len(data)))
-        index_offsets: dict[int, int] = {}
-        index_start = self.stream.tell()
+        index = {}
         for c in sorted(self._index):
-            times = np.concatenate([t for t, _ in self._index[c]])
-            where = np.concatenate([w for _, w in self._index[c]])
-            entries = np.empty((len(times), 2), dtype="<u8")
-            entries[:, 0], entries[:, 1] = times, where
-            index_offsets[c] = self.stream.tell()
-            self.stream.write(struct.pack("<BQHI", _OPCODE_MESSAGE_INDEX, 6 + entries.nbytes, c,
-                                          entries.nbytes))
-            self.stream.write(entries.tobytes())
-        self.chunk_indexes.append(ChunkIndex(
-            message_start_time=self._chunk_start, message_end_time=self._chunk_end,
-            chunk_start_offset=offset, chunk_length=length,
-            message_index_offsets=index_offsets,
-            message_index_length=self.stream.tell() - index_start, compression="zstd",
-            compressed_size=len(compressed), uncompressed_size=len(data)))
+            entries = np.empty((sum(len(t) for t, _ in self._index[c]), 2), dtype="<u8")
+            entries[:, 0] = np.concatenate([t for t, _ in self._index[c]])
+            entries[:, 1] = np.concatenate([w for _, w in self._index[c]])
+            index[c] = entries
+        self._chunks.put((b"".join(self._parts), index, self._chunk_start, self._chunk_end))
         self.message_start = self._chunk_start if self.message_start is None else min(
             self.message_start, self._chunk_start)
         self.message_end = max(self.message_end, self._chunk_end)
         self._parts, self._size, self._index = [], 0, {}
         self._chunk_start, self._chunk_end = None, 0
 
+    def _write_chunk(self, data: bytes, index: dict[int, np.ndarray], start: int,
+                     end: int) -> None:
+        """Compress and write one chunk and its message indexes (in the chunks' thread)."""
+        from mcap.data_stream import RecordBuilder
+        from mcap.records import Chunk, ChunkIndex
+
+        compressed = self.compressor.compress(data)
+        builder = RecordBuilder()
+        Chunk(compression="zstd", data=compressed, message_start_time=start,
+              message_end_time=end, uncompressed_crc=zlib.crc32(data),
+              uncompressed_size=len(data)).write(builder)
+        record = builder.end()
+        offset = self.stream.tell()
+        self.stream.write(record)
+        index_offsets: dict[int, int] = {}
+        for c, entries in index.items():
+            index_offsets[c] = self.stream.tell()
+            self.stream.write(struct.pack("<BQHI", _OPCODE_MESSAGE_INDEX, 6 + entries.nbytes, c,
+                                          entries.nbytes))
+            self.stream.write(entries.tobytes())
+        self.chunk_indexes.append(ChunkIndex(
+            message_start_time=start, message_end_time=end, chunk_start_offset=offset,
+            chunk_length=len(record), message_index_offsets=index_offsets,
+            message_index_length=self.stream.tell() - offset - len(record),
+            compression="zstd", compressed_size=len(compressed), uncompressed_size=len(data)))
+
     def flush(self) -> None:
         """Close the chunk in progress and flush the file (a cut file reads up to here)."""
         self.close_chunk()
+        self._drain()
         self.stream.flush()
 
     def finish(self) -> None:
@@ -602,7 +637,7 @@ class _McapFile:
         from mcap.writer import MCAP0_MAGIC
 
         self.close_chunk()
-        self._write(DataEnd(data_section_crc=0))
+        self._write(DataEnd(data_section_crc=0))  # after the last chunk
         summary_start = self.stream.tell()
         builder = RecordBuilder()
         offsets = []

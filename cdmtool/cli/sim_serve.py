@@ -1,0 +1,218 @@
+"""``cdmtool sim serve``: the emulated arm on a socketcand server, for other processes.
+
+Registered into the ``sim`` group at the end of :mod:`cdmtool.cli.sim`. Imports stay light at
+module level: the plant, python-can and the server load when the command runs.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import click
+
+from cdmtool.cli.common import OnceOnlyCommand, note, pass_app
+from cdmtool.cli.options import gravity_option, joints_option, radians
+
+DEFAULT_PORT = 29536  # cdmtool.drives.socketcand.DEFAULT_PORT (a test checks they agree)
+DEFAULT_COMMAND_TIMEOUT_MS = 3  # cdmtool.drives.emulator.DEFAULT_COMMAND_TIMEOUT_TICKS at 1 kHz
+OPTION_NAMES = {"load": "--load-g", "gravity": "--gravity"}
+#: SCHED_FIFO priority of the emulator's thread: below `cdmtool stream`'s loop (10), so that on
+#: one machine the host's loop wins
+EMULATOR_PRIORITY = 5
+SWITCH_INTERVAL_S = 5e-4
+
+
+def _cables(cable_bus: list[int], bus: int) -> str:
+    cables = [c + 1 for c, b in enumerate(cable_bus) if b == bus]
+    if cables == list(range(cables[0], cables[-1] + 1)):
+        return f"cables {cables[0]:02d}–{cables[-1]:02d}"
+    return "cables " + ", ".join(f"{c:02d}" for c in cables)
+
+
+def listening_lines(port: int, channels: tuple[str, ...], cable_bus: list[int]) -> list[str]:
+    """What `sim serve` says when it is ready: where it listens, the channels, how to connect."""
+    chans = ", ".join(f"{name} ({_cables(cable_bus, b)})" for b, name in enumerate(channels))
+    kwargs = f"--bus-kwargs host=127.0.0.1 port={port}"
+    return [
+        f"listening on 127.0.0.1:{port} (loopback only): socketcand channels {chans}",
+        (f"connect with python-can's socketcand interface, host=127.0.0.1 port={port} "
+         f"channel={'|'.join(channels)}, e.g."),
+        f"  cdmtool stream PROFILE.csv --interface socketcand --host 127.0.0.1 --port {port}",
+        f"  python -m can.logger -i socketcand -c {channels[0]} {kwargs}",
+        f"  python -m can.viewer -i socketcand -c {channels[0]} {kwargs}",
+        "Ctrl-C or SIGTERM stops it.",
+    ]
+
+
+def summary_lines(seconds: float, emulator: dict[str, int], server: dict[str, int]) -> list[str]:
+    """What `sim serve` prints when it stops: frame counts and overruns."""
+    e, s = emulator, server
+    return [
+        (f"served {seconds:.3f} s: {e['ticks']} ticks, {e['overruns']} overruns "
+         f"({e['skipped_ticks']} deadlines skipped)"),
+        (f"emulated arm: {e['frames_sent']} frames sent, {e['frames_received']} received "
+         f"({e['commands_received']} commands, {e['frames_unknown']} unknown), "
+         f"{e['command_losses']} motor-ticks without a command"),
+        (f"server: {s['clients_connected']} clients, {s['frames_to_clients']} frames to "
+         f"clients, {s['frames_from_clients']} from clients, {s['bad_commands']} bad commands, "
+         f"{s['refused_clients']} refused, {s['dropped_clients']} dropped for not reading"),
+    ]
+
+
+@click.command("serve", cls=OnceOnlyCommand)
+@click.option("--port", type=int, default=DEFAULT_PORT, show_default=True, metavar="PORT",
+              help="TCP port on 127.0.0.1 (0: any free port, printed when it listens).")
+@click.option("--load-g", type=float, default=0.0, show_default=True, metavar="GRAMS",
+              help="Mass hung at the end point from the start [g].")
+@gravity_option
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of the simulated tension sensors' noise.")
+@click.option("--on-command-loss", type=click.Choice(["keep", "zero"]), default=None,
+              help="What a C610 does when its commands stop: keep the last current (the "
+                   "unsafe case, so the host's watchdog is what is tested) or zero it "
+                   "(default: the config's sim.on_command_loss).")
+@click.option("--command-timeout-ms", type=int, default=DEFAULT_COMMAND_TIMEOUT_MS,
+              show_default=True, metavar="MS",
+              help="A motor that has heard no command for this long has lost its commands "
+                   "(with --on-command-loss zero it then zeroes its current).")
+@joints_option("--from-joints", help="The pose the arm starts from (degrees; default "
+               "straight): the sliders hold it unloaded, then the load hangs on them.")
+@pass_app
+def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
+                  on_command_loss: str | None, command_timeout_ms: int, from_joints) -> None:
+    """Serve the emulated arm on the real C610 protocol to other processes (socketcand).
+
+    12 emulated C610s (feedback 0x201… at 1 kHz per motor, current commands 0x200/0x1FF) and
+    the tension sensors (0x301–0x303), driven by the simulated arm of `sim run`, on one
+    socketcand channel per bus (can0, can1, can2: cable c on bus (c−1)//4, ESC ID (c−1)%4+1).
+    python-can's socketcand interface is the client: `cdmtool stream`, `python -m
+    can.logger`, `python -m can.viewer` connect to it as to hardware, several at once. It
+    listens on 127.0.0.1 only, runs until Ctrl-C or SIGTERM (exit 130) and then prints the
+    frame counts and overruns. The delay from a command to the motors is the buses' own
+    (sim.delay_ticks is not added). A port in use is exit 7.
+
+    \b
+    Examples:
+      cdmtool sim serve
+      cdmtool sim serve --port 29600 --load-g 100 --on-command-loss zero
+      cdmtool sim serve --from-joints 0 20 0 0 0 15 0 0 --seed 3
+    """
+    import dataclasses
+
+    from cdmtool.cli.common import named_as_options
+    from cdmtool.drives.emulator import EmulatedArm, default_cable_map
+    from cdmtool.drives.socketcand import DEFAULT_CHANNELS, SocketcandServer
+    from cdmtool.errors import InputError
+    from cdmtool.params import check_integer, check_nonnegative
+
+    with named_as_options(OPTION_NAMES):
+        check_nonnegative("load", load_g, "g")
+        check_nonnegative("gravity", gravity, "m/s²")
+    if not 0 <= port <= 65535:
+        raise InputError(f"--port must be 0–65535 (got {port})")
+    check_integer("--seed", seed, minimum=0)
+    check_integer("--command-timeout-ms", command_timeout_ms, minimum=1)
+    config = app.config
+    mode = on_command_loss or config.sim.on_command_loss
+    # the emulator applies what reaches it over the buses: their latency is the delay
+    sim = dataclasses.replace(config.sim, on_command_loss=mode, delay_ticks=0)
+    plant = _plant(config.arm, sim, load_g, gravity, seed, from_joints)
+
+    server = SocketcandServer(DEFAULT_CHANNELS, port)  # a port in use: exit 7, nothing started
+    try:
+        cable_bus, cable_esc = default_cable_map()
+        emulator = EmulatedArm(plant, server.buses, cable_bus, cable_esc, on_command_loss=mode,
+                               command_timeout_ticks=command_timeout_ms)
+        _serve(server, emulator, cable_bus, mode, load_g)
+    finally:
+        server.close()
+
+
+def _plant(arm, sim, load_g: float, gravity: float, seed: int, from_joints):
+    """The simulated arm at rest: straight with the sliders at 0, or holding ``from_joints``."""
+    from cdmtool.runtime.plant import SimulatedArm
+
+    plant = SimulatedArm(arm, sim, 1e-3, load_g=load_g, gravity=gravity, seed=seed)
+    if from_joints is not None:
+        from cdmtool.model.kinematics import check_joints
+        from cdmtool.model.poses import holding_slider_positions
+
+        q = check_joints(radians(from_joints), arm)
+        plant.reset(holding_slider_positions(arm, q, gravity=gravity))
+    return plant
+
+
+def _serve(server, emulator, cable_bus: list[int], mode: str, load_g: float) -> None:
+    """Run the emulator at 1 kHz and the server until Ctrl-C or SIGTERM, then print the counts
+    (and let the interrupt through: exit 130)."""
+    import gc
+    import sys
+
+    from cdmtool.io.files import sigterm_as_interrupt
+
+    stop = threading.Event()
+    failure: list[BaseException] = []
+    notes: list[str] = []
+    ready = threading.Event()
+
+    def run() -> None:
+        try:
+            notes.extend(_realtime_thread())
+            ready.set()
+            emulator.run(stop)
+        except Exception as e:  # noqa: BLE001 (the main thread re-raises it)
+            failure.append(e)
+
+    gc.collect()
+    gc.freeze()  # what exists now is never scanned again: shorter collections on the tick
+    # the server's thread hands the interpreter back within 0.5 ms (default 5 ms) when the
+    # emulator's tick is due
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    thread = threading.Thread(target=run, name="emulated-arm", daemon=True)
+    started = time.monotonic()
+    with sigterm_as_interrupt():
+        try:
+            server.start()
+            thread.start()
+            ready.wait(5)
+            note(f"sim serve: the emulated arm, 12 C610s at 1 kHz and the tension sensors; "
+                 f"load {load_g:g} g, on command loss {mode}")
+            for line in listening_lines(server.port, server.channels, cable_bus):
+                note(line)
+            for line in notes:
+                note(f"note: {line}")
+            while thread.is_alive():
+                thread.join(0.2)
+        finally:
+            stop.set()
+            if thread.is_alive():
+                thread.join(5)
+            server.close()
+            _print_summary(time.monotonic() - started, emulator, server)
+    if failure:
+        raise failure[0]
+
+
+def _realtime_thread() -> list[str]:
+    """The calling thread (the emulator's) to SCHED_FIFO :data:`EMULATOR_PRIORITY` where the OS
+    allows; what could not be done. On this 2-core machine it cut the deadlines skipped in 5 s
+    from ~200–300 to ~35."""
+    import os
+
+    if not hasattr(os, "sched_setscheduler"):
+        return ["this OS has no SCHED_FIFO: the emulated arm runs at normal priority"]
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(EMULATOR_PRIORITY))
+    except OSError as e:
+        return [(f"could not raise the emulated arm's priority to SCHED_FIFO "
+                 f"{EMULATOR_PRIORITY} ({e.strerror or e}); it runs at normal priority and "
+                 "may miss more deadlines")]
+    return []
+
+
+def _print_summary(seconds: float, emulator, server) -> None:
+    stats: Any = emulator.stats
+    for line in summary_lines(seconds, stats.as_dict(), server.stats.as_dict()):
+        click.echo(line)

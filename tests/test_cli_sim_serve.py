@@ -1,0 +1,130 @@
+"""`cdmtool sim serve` in a subprocess: python-can's socketcand client connects from this
+process, gets feedback and drives a motor; Ctrl-C and SIGTERM end it with its summary and exit
+130; a port in use is exit 7 before anything starts; bad values are refused with one line."""
+
+from __future__ import annotations
+
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import can
+import pytest
+from click.testing import CliRunner
+
+from cdmtool.cli import sim_serve
+from cdmtool.cli.main import cli
+from cdmtool.drives import emulator, socketcand
+from cdmtool.drives.c610 import decode_feedback, encode_command
+
+LISTENING = re.compile(r"listening on 127\.0\.0\.1:(\d+) \(loopback only\): socketcand "
+                       r"channels can0 \(cables 01–04\), can1 \(cables 05–08\), "
+                       r"can2 \(cables 09–12\)")
+
+
+def start(*args):
+    """`cdmtool sim serve --port 0 …` and the port it says it listens on."""
+    proc = subprocess.Popen([sys.executable, "-m", "cdmtool", "sim", "serve", "--port", "0",
+                             *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    lines = []
+    for line in proc.stderr:
+        lines.append(line)
+        if (m := LISTENING.search(line)) is not None:
+            return proc, int(m.group(1)), lines
+    proc.kill()
+    raise AssertionError("no listening line: " + "".join(lines) + proc.stderr.read())
+
+
+def stop(proc, sig):
+    """Signal it, wait, and what it printed since the listening line (read through the same
+    file objects: communicate() would skip what their buffers already hold)."""
+    proc.send_signal(sig)
+    proc.wait(timeout=20)
+    return proc.returncode, proc.stdout.read(), proc.stderr.read()
+
+
+def test_a_client_gets_feedback_drives_a_motor_and_ctrl_c_ends_it_with_its_counts():
+    proc, port, lines = start("--load-g", 100)
+    try:
+        bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="can0")
+        try:
+            current, end = None, time.monotonic() + 10
+            while current != 1500 and time.monotonic() < end:
+                bus.send(can.Message(arbitration_id=0x200, is_extended_id=False,
+                                     data=encode_command([1500, 0, 0, 0])))
+                msg = bus.recv(0.1)
+                if msg is not None and msg.arbitration_id == 0x201:
+                    current = decode_feedback(msg.arbitration_id, msg.data).current
+            assert current == 1500  # the C610 reports the current the plant applies
+        finally:
+            bus.shutdown()
+    finally:
+        code, out, err = stop(proc, signal.SIGINT)
+    text = "".join(lines) + err
+    assert "load 100 g, on command loss keep" in text
+    assert "cdmtool stream PROFILE.csv --interface socketcand --host 127.0.0.1 " \
+           f"--port {port}" in text
+    assert f"python -m can.logger -i socketcand -c can0 --bus-kwargs host=127.0.0.1 " \
+           f"port={port}" in text
+    assert code == 130, err
+    assert err.strip().splitlines()[-1] == "error: interrupted"
+    assert "Traceback" not in err
+    served = re.search(r"served [\d.]+ s: (\d+) ticks, (\d+) overruns", out)
+    assert served and int(served.group(1)) > 0, out
+    sent = re.search(r"emulated arm: (\d+) frames sent, (\d+) received \((\d+) commands", out)
+    assert sent and int(sent.group(1)) >= 15 * int(served.group(1)) - 15 \
+        and int(sent.group(3)) >= 1, out
+    assert re.search(r"server: 1 clients, \d+ frames to clients, [1-9]\d* from clients", out)
+
+
+def test_sigterm_ends_it_as_ctrl_c_does():
+    proc, _, _ = start("--on-command-loss", "zero", "--command-timeout-ms", 5)
+    time.sleep(0.2)
+    code, out, err = stop(proc, signal.SIGTERM)
+    assert code == 130 and err.strip().splitlines()[-1] == "error: interrupted"
+    assert out.startswith("served ") and "Traceback" not in err
+
+
+def test_a_port_in_use_is_exit_7_with_one_line():
+    holder = socket.socket()
+    holder.bind(("127.0.0.1", 0))
+    holder.listen(1)
+    port = holder.getsockname()[1]
+    try:
+        r = subprocess.run([sys.executable, "-m", "cdmtool", "sim", "serve", "--port", str(port)],
+                           check=False, capture_output=True, text=True, timeout=60)
+    finally:
+        holder.close()
+    assert r.returncode == 7
+    assert r.stderr.strip().splitlines() == [
+        (f"error: port {port} on 127.0.0.1 is in use (another `cdmtool sim serve` or a "
+         "socketcand daemon?): choose another port")]
+    assert r.stdout == ""
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--port", "70000"], "--port must be 0–65535 (got 70000)"),
+    (["--load-g", "-1"], "--load-g"),
+    (["--seed", "-2"], "--seed must be an integer ≥ 0"),
+    (["--command-timeout-ms", "0"], "--command-timeout-ms must be an integer ≥ 1"),
+    (["--from-joints", "0", "400", "0", "0", "0", "0", "0", "0"], "joint"),
+])
+def test_bad_values_are_refused_before_anything_starts(args, message):
+    r = CliRunner().invoke(cli, ["sim", "serve", *args])
+    assert r.exit_code == 3, r.output
+    assert message in r.stderr and r.stderr.count("\n") == 1
+
+
+def test_a_loss_mode_outside_keep_and_zero_is_a_usage_error():
+    r = CliRunner().invoke(cli, ["sim", "serve", "--on-command-loss", "hold"])
+    assert r.exit_code == 2
+
+
+def test_the_cli_defaults_agree_with_the_library():
+    assert sim_serve.DEFAULT_PORT == socketcand.DEFAULT_PORT == 29536
+    assert sim_serve.DEFAULT_COMMAND_TIMEOUT_MS == emulator.DEFAULT_COMMAND_TIMEOUT_TICKS
+    assert emulator.PERIOD_S == 1e-3
