@@ -217,21 +217,27 @@ def _example_moves():
 
 @pytest.mark.parametrize("method,request_,start", _example_moves())
 def test_every_example_move_tracks_within_the_papers_bands(method, request_, start, tmp_path):
-    """Unloaded, impedance on, F_d the tensions of an unloaded run (another seed's noise)."""
+    """Unloaded, F_d the tensions of an unloaded run (another seed's noise): impedance on, and
+    the unloaded run itself, impedance off (Section 5.2's experiment has none: it precedes
+    the impedance control of Section 5.3)."""
     profile = profile_by_method(method, request_)
     base = tmp_path / "unloaded.mcap"
-    simulate_run(profile, CONFIG, impedance=False, from_joints=start, log_path=base, seed=7)
+    off = simulate_run(profile, CONFIG, impedance=False, from_joints=start, log_path=base,
+                       seed=7)
     run = simulate_run(profile, CONFIG, impedance=True, from_joints=start,
                        desired_tension=base, seed=1)
-    phase = motion_phases(run.v_desired, run.a_desired, LIMITS)
-    error = np.abs(run.v - run.v_desired)
-    assert error[phase == ACCELERATION].max() <= ACCEL_BAND
-    assert error[phase == DECELERATION].max() <= ACCEL_BAND
-    if (phase == CONSTANT).any():
-        assert error[phase == CONSTANT].max() <= CONSTANT_BAND
-    assert band_violations(velocity_error_bands(run.time, run.v_desired, run.v, phase)) == []
-    # the measurement is integer rpm: every measured velocity is a multiple of 1/2160 mm/s
-    np.testing.assert_allclose(run.v / MM_S_PER_RPM, np.rint(run.v / MM_S_PER_RPM), atol=1e-6)
+    for each in (run, off):
+        phase = motion_phases(each.v_desired, each.a_desired, LIMITS)
+        error = np.abs(each.v - each.v_desired)
+        assert error[phase == ACCELERATION].max() <= ACCEL_BAND
+        assert error[phase == DECELERATION].max() <= ACCEL_BAND
+        if (phase == CONSTANT).any():
+            assert error[phase == CONSTANT].max() <= CONSTANT_BAND
+        assert band_violations(velocity_error_bands(each.time, each.v_desired, each.v,
+                                                    phase)) == []
+        # the measurement is integer rpm: every measured velocity is a multiple of 1/2160 mm/s
+        np.testing.assert_allclose(each.v / MM_S_PER_RPM, np.rint(each.v / MM_S_PER_RPM),
+                                   atol=1e-6)
 
 
 # -- safety ------------------------------------------------------------------------------------
@@ -339,16 +345,19 @@ def test_an_exception_or_a_fault_mid_run_also_ends_with_zero_current(tmp_path, m
     the tick, and a fault (a cable above arm.max_tension) stopping the run."""
     path = tmp_path / f"{failure}.mcap"
     if failure == "exception":
-        ticks = {"n": 0}
-        tick = ImpedanceController.tick
+        from cdmtool.runtime import simulate
+
+        calls = {"n": 0}
+        run = simulate._Chunks.run
 
         def failing(self, *args):
-            ticks["n"] += 1
-            if ticks["n"] == 700:
+            # the ticks run a chunk at a time in compiled code: the third chunk raises
+            calls["n"] += 1
+            if calls["n"] == 3:
                 raise RuntimeError("a bug in the tick")
-            return tick(self, *args)
+            return run(self, *args)
 
-        monkeypatch.setattr(ImpedanceController, "tick", failing)
+        monkeypatch.setattr(simulate._Chunks, "run", failing)
         with pytest.raises(RuntimeError):
             simulate_run(_move(3.0, -1.5, -1.5), CONFIG, log_path=path)
     else:

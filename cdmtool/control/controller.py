@@ -12,6 +12,7 @@ import dataclasses
 
 import numpy as np
 
+from cdmtool.control import kernels
 from cdmtool.control.impedance import (
     AdmittanceFilter,
     TensionFilter,
@@ -19,7 +20,8 @@ from cdmtool.control.impedance import (
     check_stability,
 )
 from cdmtool.control.settings import ControlSettings
-from cdmtool.control.velocity import DriveFeedForward, VelocityLoop, quantize_current
+from cdmtool.control.velocity import DriveFeedForward, VelocityLoop
+from cdmtool.model import engine
 from cdmtool.model.parameters import ArmParameters
 from cdmtool.params import check_positive
 
@@ -64,7 +66,22 @@ class ImpedanceController:
                              motor.screw_friction * motor.screw_radius * 1e-3))
         zeros = [np.zeros(n) for _ in range(5)]
         self.output = ControlOutput(*zeros, np.zeros(n, dtype=np.int16))
-        self._scratch = np.zeros(n)
+        self._feed, self._zeros = np.zeros(n), np.zeros(n)
+        self._kernel = engine.compiled_module(kernels).controller_tick
+        f, a, loop = self.tension_filter, self.admittance, self.velocity_loop
+        #: the kernel's parameter tuple (:data:`cdmtool.control.kernels.PARAMETERS`)
+        self.parameters = (bool(settings.impedance), f.alpha, *a.coefficients, *loop.gains,
+                           *loop.feed_forward_coefficients)
+        #: the kernel's state tuple (:data:`cdmtool.control.kernels.STATE`): the objects' own
+        #: arrays, updated in place
+        self.state = (f.value, f.last, f.started, *a.history, a.compensation,
+                      a.compensation_rate, loop.integral, loop.current, loop.saturated)
+
+    def outputs(self) -> tuple:
+        """The kernel's output arrays: :attr:`output`'s and a scratch array."""
+        out = self.output
+        return (out.x_command, out.v_command, out.tension_error, out.compensation, out.current,
+                out.current_counts, self._feed)
 
     def reset(self) -> None:
         self.admittance.reset()
@@ -75,20 +92,11 @@ class ImpedanceController:
              tension: np.ndarray, tension_desired: np.ndarray,
              a_desired: np.ndarray | None = None) -> ControlOutput:
         """One control tick for every cable (mm, mm/s, N); returns :attr:`output`.
-        ``a_desired`` (mm/s², the profile's acceleration), if given, is fed forward."""
-        out = self.output
-        filtered = self.tension_filter.update(tension)
-        np.subtract(filtered, tension_desired, out=out.tension_error)
-        if self.settings.impedance:
-            e, rate = self.admittance.update(out.tension_error)
-            out.compensation[:] = e
-            np.add(x_desired, e, out=out.x_command)
-            np.add(v_desired, rate, out=out.v_command)
-        else:
-            out.x_command[:] = x_desired
-            out.v_command[:] = v_desired
-        current = self.velocity_loop.update(out.x_command, out.v_command, x, v, filtered,
-                                            a_desired)
-        out.current[:] = current
-        quantize_current(current, out.current_counts, self._scratch)
-        return out
+        ``a_desired`` (mm/s², the profile's acceleration), if given, is fed forward
+        (:func:`cdmtool.control.kernels.controller_tick`)."""
+        use_a = a_desired is not None and bool(self.velocity_loop.feed_forward.inertia)
+        self._kernel(self.parameters, self.state, *(
+            np.ascontiguousarray(a, dtype=float) for a in (
+                x_desired, v_desired, x, v, tension, tension_desired,
+                self._zeros if a_desired is None else a_desired)), use_a, *self.outputs())
+        return self.output

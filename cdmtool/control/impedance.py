@@ -23,7 +23,8 @@ behaves quasi-statically as k/(1 − k/K_d): positive feedback on tension, which
 and the tension loop M_d s² + B_d s + (K_d − k) is stable only for K_d > k, B_d > 0, M_d > 0
 (:func:`check_stability`).
 
-Everything here is vectorized over the 12 cables and does no I/O; ``update`` allocates nothing.
+Everything here is vectorized over the 12 cables and does no I/O; ``update`` allocates nothing
+(the per-sample math is :mod:`cdmtool.control.kernels`, compiled).
 """
 
 from __future__ import annotations
@@ -32,7 +33,9 @@ import dataclasses
 
 import numpy as np
 
+from cdmtool.control import kernels
 from cdmtool.errors import InputError
+from cdmtool.model import engine
 from cdmtool.params import check_finite
 
 
@@ -94,81 +97,56 @@ def check_stability(inertia: object, damping: object, stiffness: object,
 
 
 class AdmittanceFilter:
-    """The outer tension loop of n cables: ΔF in, the compensation e and its rate ė out."""
+    """The outer tension loop of n cables: ΔF in, the compensation e and its rate ė out
+    (:func:`cdmtool.control.kernels.admittance`)."""
 
     def __init__(self, coefficients: AdmittanceCoefficients):
         self.c = coefficients
         n = coefficients.b0.size
         self.compensation = np.zeros(n)       # e(n), mm
         self.compensation_rate = np.zeros(n)  # ė(n), mm/s
-        self._f1, self._f2 = np.zeros(n), np.zeros(n)
-        self._e1, self._e2 = np.zeros(n), np.zeros(n)
-        self._r1, self._r2 = np.zeros(n), np.zeros(n)
-        self._tmp = np.zeros(n)
+        #: ΔF, e and ė at n−1 and n−2
+        self.history = tuple(np.zeros(n) for _ in range(6))
+        c = coefficients
+        self.coefficients = tuple(np.ascontiguousarray(a, dtype=float)
+                                  for a in (c.b0, c.b1, c.b2, c.a1, c.a2, c.d0))
+        self._kernel = engine.compiled_module(kernels).admittance
 
     def reset(self) -> None:
-        for a in (self.compensation, self.compensation_rate, self._f1, self._f2, self._e1,
-                  self._e2, self._r1, self._r2):
+        for a in (self.compensation, self.compensation_rate, *self.history):
             a[:] = 0.0
 
     def update(self, tension_error: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One sample: ΔF(n) (N, (n,)) → (e(n) mm, ė(n) mm/s), arrays updated in place."""
-        c, e, r, tmp = self.c, self.compensation, self.compensation_rate, self._tmp
-        # e(n) = b0·ΔF(n) + b1·ΔF(n−1) + b2·ΔF(n−2) − a1·e(n−1) − a2·e(n−2)
-        np.multiply(c.b0, tension_error, out=e)
-        np.multiply(c.b1, self._f1, out=tmp)
-        e += tmp
-        np.multiply(c.b2, self._f2, out=tmp)
-        e += tmp
-        np.multiply(c.a1, self._e1, out=tmp)
-        e -= tmp
-        np.multiply(c.a2, self._e2, out=tmp)
-        e -= tmp
-        # ė(n) = d0·(ΔF(n) − ΔF(n−2)) − a1·ė(n−1) − a2·ė(n−2)
-        np.subtract(tension_error, self._f2, out=r)
-        r *= c.d0
-        np.multiply(c.a1, self._r1, out=tmp)
-        r -= tmp
-        np.multiply(c.a2, self._r2, out=tmp)
-        r -= tmp
-        # shift the histories
-        self._f2[:] = self._f1
-        self._f1[:] = tension_error
-        self._e2[:] = self._e1
-        self._e1[:] = e
-        self._r2[:] = self._r1
-        self._r1[:] = r
-        return e, r
+        self._kernel(*self.coefficients, *self.history,
+                     np.ascontiguousarray(tension_error, dtype=float), self.compensation,
+                     self.compensation_rate)
+        return self.compensation, self.compensation_rate
 
 
 class TensionFilter:
     """First-order low-pass of the measured tensions before ΔF (time constant τ, s).
 
     Discretized with the bilinear transform too: y(n) = y(n−1) + α·(x(n) + x(n−1) − 2y(n−1))/2
-    with α = 2T/(2τ + T); τ = 0 passes the tensions through.
+    with α = 2T/(2τ + T); τ = 0 passes the tensions through
+    (:func:`cdmtool.control.kernels.tension_filter`).
     """
 
     def __init__(self, time_constant: float, period: float, n: int):
         self.alpha = 2.0 * period / (2.0 * time_constant + period)
         self.value = np.zeros(n)
-        self._last = np.zeros(n)
-        self._tmp = np.zeros(n)
-        self._started = False
+        self.last = np.zeros(n)
+        #: [0] until the first sample after a reset, which passes through
+        self.started = np.zeros(1, dtype=np.int64)
+        self._kernel = engine.compiled_module(kernels).tension_filter
 
     def reset(self, tension: np.ndarray | None = None) -> None:
-        self._started = tension is not None
+        self.started[0] = tension is not None
         if tension is not None:
             self.value[:] = tension
-            self._last[:] = tension
+            self.last[:] = tension
 
     def update(self, tension: np.ndarray) -> np.ndarray:
-        if not self._started:
-            self.reset(tension)
-            return self.value
-        np.add(tension, self._last, out=self._tmp)
-        self._tmp -= self.value
-        self._tmp -= self.value
-        self._tmp *= 0.5 * self.alpha
-        self.value += self._tmp
-        self._last[:] = tension
+        self._kernel(self.alpha, self.value, self.last, self.started,
+                     np.ascontiguousarray(tension, dtype=float))
         return self.value

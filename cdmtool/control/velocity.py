@@ -12,7 +12,8 @@ and to hold the measured tension on the lead screw. The integral stops while the
 saturated in the direction it would grow (conditional integration: anti-windup). The current is
 then quantized as the C610 takes it: a signed 16-bit value, 10000 = 10 A.
 
-Vectorized over the cables; no I/O, no clock; ``update`` allocates nothing.
+Vectorized over the cables; no I/O, no clock; ``update`` allocates nothing (the math is
+:mod:`cdmtool.control.kernels`, compiled).
 """
 
 from __future__ import annotations
@@ -21,6 +22,9 @@ import dataclasses
 import math
 
 import numpy as np
+
+from cdmtool.control import kernels
+from cdmtool.model import engine
 
 #: C610 command scale: counts per ampere (−10000…10000 = −10…10 A)
 C610_COUNTS_PER_A = 1000.0
@@ -47,48 +51,54 @@ class DriveFeedForward:
     #: below this commanded speed [mm/s] the friction term fades linearly to 0 (no chatter at rest)
     friction_speed: float = 0.05
 
+    @property
+    def coefficients(self) -> tuple:
+        """The kernel's coefficients (:func:`cdmtool.control.kernels.feed_forward`): direction,
+        viscous and inertia terms per mm/s and mm/s², friction on?, 1/friction speed, Coulomb
+        and screw friction, the screw's load, each in A."""
+        # ω = s_c·v·2π/l_s (rad/s); τ = J·ω̇ + b·ω + s_c·T·l_s/(2π) + sgn(ω)·(τ_c + μ·r_s·T)
+        w_per_v = 2.0 * math.pi / self.lead
+        nm_per_n = self.lead * 1e-3 / (2.0 * math.pi)
+        kt = self.torque_constant
+        return (np.asarray(self.direction, dtype=float), self.viscous * w_per_v / kt, self.inertia * w_per_v / kt,
+                bool(self.coulomb or self.screw_friction_arm), 1.0 / self.friction_speed,
+                self.coulomb / kt, self.screw_friction_arm / kt, nm_per_n / kt)
+
     def current(self, velocity_mm_s: np.ndarray, tension_n: np.ndarray, out: np.ndarray,
                 acceleration_mm_s2: np.ndarray | None = None,
                 scratch: np.ndarray | None = None) -> np.ndarray:
         """Current [A] that turns the output at ``velocity_mm_s`` of cable (and accelerates it at
         ``acceleration_mm_s2``) against the inertia, the viscous friction, the Coulomb and screw
         friction τ_c + μ·r_s·T in the direction of motion, and the lead screw's load
-        s_c·T·l_s/(2π) (Eq. 35), into ``out``."""
-        # ω = s_c·v·2π/l_s (rad/s); τ = J·ω̇ + b·ω + s_c·T·l_s/(2π) + sgn(ω)·(τ_c + μ·r_s·T)
-        w_per_v = 2.0 * math.pi / self.lead
-        nm_per_n = self.lead * 1e-3 / (2.0 * math.pi)
-        kt = self.torque_constant
-        np.multiply(velocity_mm_s, self.viscous * w_per_v / kt, out=out)
-        if acceleration_mm_s2 is not None and self.inertia:
-            out += acceleration_mm_s2 * (self.inertia * w_per_v / kt)
-        if self.coulomb or self.screw_friction_arm:
-            tmp = np.empty_like(out) if scratch is None else scratch
-            # sgn(v) faded in over ±friction_speed, times (τ_c + μ·r_s·T)/K_t
-            np.multiply(velocity_mm_s, 1.0 / self.friction_speed, out=tmp)
-            np.clip(tmp, -1.0, 1.0, out=tmp)
-            tmp *= self.coulomb / kt + np.abs(tension_n) * (self.screw_friction_arm / kt)
-            out += tmp
-        out += tension_n * (nm_per_n / kt)
-        out *= self.direction
+        s_c·T·l_s/(2π) (Eq. 35), into ``out``. (``scratch`` is no longer needed.)"""
+        v = np.ascontiguousarray(velocity_mm_s, dtype=float)
+        a = v if acceleration_mm_s2 is None else \
+            np.ascontiguousarray(acceleration_mm_s2, dtype=float)
+        direction = np.broadcast_to(np.asarray(self.direction, dtype=float), v.shape)
+        coefficients = (np.ascontiguousarray(direction),) + self.coefficients[1:]
+        _kernels().feed_forward(*coefficients, v, np.ascontiguousarray(tension_n, dtype=float),
+                                a, acceleration_mm_s2 is not None and bool(self.inertia), out)
         return out
+
+
+def _kernels():
+    return engine.compiled_module(kernels)
 
 
 def quantize_current(current_a: np.ndarray, out: np.ndarray | None = None,
                      scratch: np.ndarray | None = None) -> np.ndarray:
     """Currents [A] as the C610 takes them: int16 counts, 1000 per A, rounded to the nearest
-    count and clamped to ±10000 (into ``out``, an int16 array, if given; ``scratch``, a float
-    array of the same shape, avoids allocating)."""
-    counts = np.multiply(current_a, C610_COUNTS_PER_A, out=scratch)
-    np.rint(counts, out=counts)
-    np.clip(counts, -C610_MAX_COUNTS, C610_MAX_COUNTS, out=counts)
-    if out is None:
-        return counts.astype(np.int16)
-    np.copyto(out, counts, casting="unsafe")
-    return out
+    count and clamped to ±10000 (into ``out``, an int16 array, if given; ``scratch`` is no
+    longer needed)."""
+    current = np.ascontiguousarray(current_a, dtype=float)
+    counts = np.empty(current.shape, dtype=np.int16) if out is None else out
+    _kernels().quantize(current.reshape(-1), counts.reshape(-1))
+    return counts
 
 
 class VelocityLoop:
-    """PI velocity control with a position term and feed-forward, per cable (see module doc).
+    """PI velocity control with a position term and feed-forward, per cable (see module doc;
+    :func:`cdmtool.control.kernels.velocity_loop`).
 
     ``position_gain`` k_x [1/s], ``proportional`` k_p [A·s/mm], ``integral`` k_i [A/mm],
     ``max_current`` [A]; ``period`` T [s].
@@ -103,11 +113,15 @@ class VelocityLoop:
         self.current = np.zeros(n)
         self.integral = np.zeros(n)
         self.saturated = np.zeros(n, dtype=bool)
-        self._error = np.zeros(n)
         self._ff = np.zeros(n)
-        self._grow = np.zeros(n, dtype=bool)
-        self._magnitude = np.zeros(n)
-        self._scratch = np.zeros(n)
+        self._zeros = np.zeros(n)
+        #: the kernels' gains (k_x, k_p, k_i·T, max_current) and feed-forward coefficients
+        self.gains = (self.k_x, self.k_p, self.k_i * self.period, self.max_current)
+        self.feed_forward_coefficients = (np.ascontiguousarray(np.broadcast_to(
+            np.asarray(feed_forward.direction, dtype=float), (n,))),) + \
+            feed_forward.coefficients[1:]
+        k = _kernels()
+        self._feed_forward, self._loop = k.feed_forward, k.velocity_loop
 
     def reset(self) -> None:
         self.current[:] = 0.0
@@ -119,26 +133,13 @@ class VelocityLoop:
                ) -> np.ndarray:
         """One tick: the current [A] per cable (clamped to ±max_current), updated in place;
         ``a_command`` [mm/s²], if given, adds the feed-forward of the acceleration."""
-        err, i = self._error, self.current
-        # v_ref − v = v_c + k_x·(X_c − X) − v
-        np.subtract(x_command, x, out=err)
-        err *= self.k_x
-        err += v_command
-        err -= v
-        self.feed_forward.current(v_command, tension, self._ff, a_command, self._scratch)
-        # i before the integrator's new step, to decide whether it may grow
-        np.multiply(err, self.k_p, out=i)
-        i += self._ff
-        i += self.integral
-        # anti-windup: integrate unless the output is saturated and the error pushes it further
-        np.multiply(err, i, out=self._ff)
-        np.greater(self._ff, 0.0, out=self._grow)
-        np.abs(i, out=self._magnitude)
-        np.greater(self._magnitude, self.max_current, out=self.saturated)
-        self._grow &= self.saturated
-        np.multiply(err, self.k_i * self.period, out=self._ff)
-        np.copyto(self._ff, 0.0, where=self._grow)
-        self.integral += self._ff
-        i += self._ff
-        np.clip(i, -self.max_current, self.max_current, out=i)
-        return i
+        v_command = np.ascontiguousarray(v_command, dtype=float)
+        self._feed_forward(*self.feed_forward_coefficients, v_command,
+                           np.ascontiguousarray(tension, dtype=float),
+                           self._zeros if a_command is None else
+                           np.ascontiguousarray(a_command, dtype=float),
+                           a_command is not None and bool(self.feed_forward.inertia), self._ff)
+        self._loop(*self.gains, np.ascontiguousarray(x_command, dtype=float), v_command,
+                   np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(v, dtype=float),
+                   self._ff, self.integral, self.current, self.saturated)
+        return self.current

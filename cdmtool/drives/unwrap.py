@@ -13,9 +13,46 @@ Vectorized over motors; integer counts (int64) so that nothing drifts however lo
 
 from __future__ import annotations
 
+import math
+import sys
+
 import numpy as np
 
+from cdmtool.model import engine
+
 COUNTS_PER_TURN = 8192
+#: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
+KERNELS = ("unwrap_motor", "unwrap_all")
+
+
+def unwrap_motor(counts, last_time, last_rpm, lost, motor, angle, rpm, time_s, period):
+    """One feedback frame of one motor (kernel): the unwrapped count congruent to ``angle``
+    nearest to where the trapezoid of the two rpm since the last frame puts the rotor; the
+    first frame after a reset (``last_time`` NaN) is taken as it is. Updates the arrays."""
+    last = last_time[motor]
+    if not math.isfinite(last):
+        counts[motor] = angle
+    else:
+        dt = time_s - last
+        missed = np.int64(np.rint(dt / period)) - 1
+        if missed > 0:
+            lost[motor] += missed
+        # trapezoid of the two speeds: the rotor accelerates between the frames
+        predicted = counts[motor] + 0.5 * (last_rpm[motor] + rpm) / 60.0 * COUNTS_PER_TURN * dt
+        turns = np.int64(np.rint((predicted - angle) / COUNTS_PER_TURN))
+        counts[motor] = angle + COUNTS_PER_TURN * turns
+    last_time[motor] = time_s
+    last_rpm[motor] = rpm
+
+
+def unwrap_all(counts, last_time, last_rpm, lost, angle, rpm, time_s, period):
+    """A frame of every motor at once (kernel), each at its own time ``time_s[m]``."""
+    for m in range(counts.shape[0]):
+        unwrap_motor(counts, last_time, last_rpm, lost, m, angle[m], rpm[m], time_s[m], period)
+
+
+def _kernels():
+    return engine.compiled_module(sys.modules[__name__])
 
 
 class RotorUnwrapper:
@@ -31,6 +68,14 @@ class RotorUnwrapper:
         self.lost_frames = np.zeros(n, dtype=np.int64)
         self._time = np.full(n, np.nan)
         self._rpm = np.zeros(n)
+        self._times = np.zeros(n)
+        k = _kernels()
+        self._one, self._all = k.unwrap_motor, k.unwrap_all
+
+    @property
+    def state(self) -> tuple:
+        """The kernels' state: counts, each motor's last frame time and rpm, lost frames."""
+        return self.counts, self._time, self._rpm, self.lost_frames
 
     @property
     def started(self) -> np.ndarray:
@@ -47,36 +92,18 @@ class RotorUnwrapper:
 
     def update(self, motor: int, angle: int, rpm: int, time_s: float) -> int:
         """One feedback frame of one motor; returns its unwrapped count."""
-        last = self._time[motor]
-        if not np.isfinite(last):
-            self.counts[motor] = angle
-        else:
-            dt = time_s - last
-            missed = int(round(dt / self.period)) - 1
-            if missed > 0:
-                self.lost_frames[motor] += missed
-            # trapezoid of the two speeds: the rotor accelerates between the frames
-            advance = 0.5 * (self._rpm[motor] + rpm) / 60.0 * COUNTS_PER_TURN * dt
-            predicted = int(self.counts[motor]) + advance
-            turns = round((predicted - angle) / COUNTS_PER_TURN)
-            self.counts[motor] = angle + COUNTS_PER_TURN * turns
-        self._time[motor] = time_s
-        self._rpm[motor] = rpm
+        self._one(*self.state, int(motor), int(angle), float(rpm), float(time_s), self.period)
         return int(self.counts[motor])
 
     def update_all(self, angle: np.ndarray, rpm: np.ndarray, time_s: float | np.ndarray
                    ) -> np.ndarray:
-        """A frame of every motor at once (e.g. the emulated arm's tick); returns the counts."""
-        angle = np.asarray(angle, dtype=np.int64)
-        rpm = np.asarray(rpm, dtype=float)
-        t = np.broadcast_to(np.asarray(time_s, dtype=float), self._time.shape)
-        fresh = ~np.isfinite(self._time)
-        dt = np.where(fresh, 0.0, t - np.where(fresh, 0.0, self._time))
-        missed = np.rint(dt / self.period).astype(np.int64) - 1
-        self.lost_frames += np.where(fresh, 0, np.maximum(missed, 0))
-        predicted = self.counts + 0.5 * (self._rpm + rpm) / 60.0 * COUNTS_PER_TURN * dt
-        turns = np.rint((predicted - angle) / COUNTS_PER_TURN).astype(np.int64)
-        self.counts[:] = np.where(fresh, angle, angle + COUNTS_PER_TURN * turns)
-        self._time[:] = t
-        self._rpm[:] = rpm
+        """A frame of every motor at once (e.g. the emulated arm's tick); returns the counts.
+        ``time_s``: one time for all, or each motor's frame time."""
+        if np.ndim(time_s) == 0:
+            self._times[:] = time_s
+            times = self._times
+        else:
+            times = np.ascontiguousarray(time_s, dtype=float)
+        self._all(*self.state, np.ascontiguousarray(angle, dtype=np.int64),
+                  np.ascontiguousarray(rpm, dtype=float), times, self.period)
         return self.counts

@@ -188,10 +188,33 @@ class ArmDynamics:
                              f"than {MAX_SUBSTEPS}: the cables are too stiff for this model")
         return needed
 
+    @property
+    def drive_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Views of the live state (updated by every advance): the motors' output angles θ
+        (rad) and speeds ω (rad/s) and the cable tensions T (N), each (12,)."""
+        nq, nc = N_JOINTS, N_CABLES
+        return (self._state[2 * nq:2 * nq + nc], self._state[2 * nq + nc:], self._out[:nc])
+
+    @property
+    def kernel_args(self) -> tuple:
+        """What a caller that runs :func:`cdmtool.model.kernels.simulate` itself (a compiled
+        loop of many periods) passes: (state, params, loads, dt, substeps, out, saved state,
+        saved out) — the live arrays; save the state into the last two before each call and
+        report each call with :meth:`advanced`."""
+        return (self._state, self._arrays, self._loads, self.dt, self.substeps, self._out,
+                *self._saved)
+
     def _advance(self, currents: np.ndarray, record: np.ndarray) -> None:
         self._saved[0][:], self._saved[1][:] = self._state, self._out
         bad = self._kernels.simulate(self._state, currents, self._arrays, self._loads, self.dt,
                                      self.substeps, record, self._out)
+        self.advanced(bad, currents)
+
+    def advanced(self, bad: int, currents: np.ndarray) -> None:
+        """Account for one call of the simulate kernel over ``currents`` (A, (n, 12)) that
+        returned ``bad``: the time advances, or, for a failure, the state saved before the call
+        is restored and the error raised (:class:`InputError` for a current that is not
+        finite, :class:`ModelError` for a state that stopped being finite)."""
         if bad >= 0:  # nothing was advanced
             as_cable_values(currents[bad // N_CABLES], "motor current")  # raises, naming it
         if bad < -1:

@@ -15,8 +15,12 @@ non-finite kernel result (e.g. from extreme parameters) into a :class:`ModelErro
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import os
+import sys
 import types
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -26,6 +30,7 @@ from cdmtool.model import kernels as _source
 
 _compiled: types.SimpleNamespace | None = None
 _interpreted: types.SimpleNamespace | None = None
+_modules: dict[str, types.SimpleNamespace] = {}
 
 
 def _kernel_names() -> list[str]:
@@ -51,6 +56,86 @@ def compiled() -> types.SimpleNamespace:
             namespace[name] = numba.njit(cache=True, nogil=True)(clone)
         _compiled = types.SimpleNamespace(**{name: namespace[name] for name in names})
     return _compiled
+
+
+def _kernel_module_names(module: types.ModuleType) -> list[str]:
+    """The kernels of a module: those its ``KERNELS`` tuple names, else all its functions."""
+    names = getattr(module, "KERNELS", None)
+    if names is not None:
+        return list(names)
+    return [name for name, f in vars(module).items()
+            if isinstance(f, types.FunctionType) and f.__module__ == module.__name__]
+
+
+def _is_kernel_module(name: str) -> bool:
+    module = sys.modules.get(name)
+    return module is not None and (name == _source.__name__ or
+                                   (hasattr(module, "KERNELS") or name.endswith(".kernels")))
+
+
+def _source_files(module: types.ModuleType, seen: dict[str, types.ModuleType]) -> None:
+    """Every kernel module ``module``'s kernels call, transitively, into ``seen``."""
+    for f in vars(module).values():
+        if isinstance(f, types.FunctionType) and f.__module__ != module.__name__ and \
+                f.__module__ not in seen and _is_kernel_module(f.__module__):
+            seen[f.__module__] = sys.modules[f.__module__]
+            _source_files(sys.modules[f.__module__], seen)
+
+
+def _drop_stale_cache(module: types.ModuleType) -> None:
+    """numba keys a cached kernel on its own file only: one that calls the kernels of other
+    files keeps their old code when they change. So the files a module's kernels call are
+    stamped beside its cache, and its cache entries are dropped when a stamp differs."""
+    deps: dict[str, types.ModuleType] = {}
+    _source_files(module, deps)
+    if not deps:
+        return
+    path = Path(module.__file__)
+    cache = path.parent / "__pycache__"
+    stamp = "\n".join(f"{m.__name__} {os.stat(m.__file__).st_mtime_ns} "
+                      f"{os.stat(m.__file__).st_size}" for m in sorted(deps.values(),
+                                                                      key=lambda m: m.__name__))
+    stamp_file = cache / f"{path.stem}.kernel-deps"
+    try:
+        if stamp_file.read_text() == stamp:
+            return
+    except OSError:
+        pass
+    for entry in cache.glob(f"{path.stem}.*.nb[ic]"):
+        with contextlib.suppress(OSError):
+            entry.unlink()
+    with contextlib.suppress(OSError):
+        cache.mkdir(exist_ok=True)
+        stamp_file.write_text(stamp)
+
+
+def compiled_module(module: types.ModuleType) -> types.SimpleNamespace:
+    """The kernels of another module (``module.KERNELS``, or all the functions of a
+    ``kernels`` module) compiled by numba as :func:`compiled` compiles the arm model's: cached
+    next to the module, each kernel calling the compiled kernels of the modules it calls
+    (the model's, or another module's compiled here). Loads numba on first use."""
+    if module.__name__ == _source.__name__:
+        return compiled()
+    found = _modules.get(module.__name__)
+    if found is not None:
+        return found
+    import numba
+
+    _drop_stale_cache(module)
+    namespace: dict[str, Any] = dict(vars(module))
+    for key, f in vars(module).items():
+        if isinstance(f, types.FunctionType) and f.__module__ != module.__name__ and \
+                _is_kernel_module(f.__module__):
+            namespace[key] = getattr(compiled_module(sys.modules[f.__module__]), f.__name__)
+    names = _kernel_module_names(module)
+    for name in names:
+        f = getattr(module, name)
+        clone = types.FunctionType(f.__code__, namespace, name, f.__defaults__, f.__closure__)
+        clone.__qualname__, clone.__doc__ = f.__qualname__, f.__doc__
+        namespace[name] = numba.njit(cache=True, nogil=True)(clone)
+    found = types.SimpleNamespace(**{name: namespace[name] for name in names})
+    _modules[module.__name__] = found
+    return found
 
 
 def _quiet(f: Any) -> Any:

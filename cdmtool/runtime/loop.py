@@ -13,9 +13,17 @@ from __future__ import annotations
 import numpy as np
 
 from cdmtool.control.controller import ImpedanceController
-from cdmtool.drives.unwrap import COUNTS_PER_TURN, RotorUnwrapper
+from cdmtool.control.kernels import controller_tick
+from cdmtool.drives.unwrap import COUNTS_PER_TURN, RotorUnwrapper, unwrap_all
 from cdmtool.model.drive import slider_to_counts
+from cdmtool.model.kernels import simulate
 from cdmtool.model.parameters import ArmParameters
+from cdmtool.runtime.plant import deliver, read_hardware
+
+#: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
+KERNELS = ("run_ticks",)
+#: what :func:`run_ticks` stopped on: the chunk's end, a fault, the dynamics failing
+CHUNK_DONE, CHUNK_FAULT, CHUNK_MODEL_ERROR = 0, 1, 2
 
 #: the recorded per-cable channels, in the order of :class:`Recording`'s arrays
 CHANNELS = ("x_desired", "v_desired", "x_command", "v_command", "x", "v", "tension",
@@ -53,12 +61,12 @@ class ClosedLoop:
         self.unwrapper = RotorUnwrapper(n, controller.period)
         motor = arm.motor
         direction = np.asarray(motor.direction, dtype=float)
-        self._mm_per_count = direction / motor.counts_per_mm              # Eq. 35
-        self._mm_s_per_rpm = direction * motor.lead / (60.0 * motor.gear_ratio)  # Eq. 36
+        self.mm_per_count = direction / motor.counts_per_mm              # Eq. 35
+        self.mm_s_per_rpm = direction * motor.lead / (60.0 * motor.gear_ratio)  # Eq. 36
         self.command = np.zeros(n, dtype=np.int16)
         self.recording = Recording(n_ticks, n)
-        self._block = np.zeros((len(CHANNELS), n))
-        self._row = {name: self._block[i] for i, name in enumerate(CHANNELS)}
+        self.row_block = np.zeros((len(CHANNELS), n))
+        self._row = {name: self.row_block[i] for i, name in enumerate(CHANNELS)}
         # the measured X, v and the controller's outputs are computed in place into the
         # tick's row: recording a tick is one copy of the row
         self.x, self.v = self._row["x"], self._row["v"]
@@ -88,8 +96,8 @@ class ClosedLoop:
         from its rpm and counts lost ones); default ``time_s`` for all."""
         counts = self.unwrapper.update_all(rotor_angle, rotor_rpm,
                                            time_s if frame_time is None else frame_time)
-        np.multiply(counts, self._mm_per_count, out=self.x)
-        np.multiply(rotor_rpm, self._mm_s_per_rpm, out=self.v)
+        np.multiply(counts, self.mm_per_count, out=self.x)
+        np.multiply(rotor_rpm, self.mm_s_per_rpm, out=self.v)
         out = self.controller.tick(x_desired, v_desired, self.x, self.v, tension,
                                    tension_desired, a_desired)
         self.command[:] = out.current_counts
@@ -102,7 +110,7 @@ class ClosedLoop:
         k = rec.count
         if k < rec.time.shape[0]:
             rec.time[k] = time_s
-            rec.block[k] = self._block
+            rec.block[k] = self.row_block
             rec.count = k + 1
         if self.writer is not None:
             self.writer.tick(time_s, self.log_row, compute_us, late_us)
@@ -112,3 +120,110 @@ class ClosedLoop:
         """The safe command: zero current to every motor (the screws self-lock)."""
         self.command[:] = 0
         return self.command
+
+
+def run_ticks(k0, k1, period, noise, noise_first, plant, hardware, readings, dynamics, unwrap,
+              scale, controller, use_acceleration, desired, tare, limits, saturation, row,
+              command, scratch, recording, end_point):
+    """Ticks ``k0``…``k1 − 1`` of a simulated run in one call (kernel): per tick, exactly what
+    :class:`ClosedLoop` and :class:`~cdmtool.runtime.plant.SimulatedArm` do one call at a time
+    — the hardware's readings (``noise[k − noise_first]``; tick 0 uses the readings already
+    taken), the end point, the tare, the unwrap (Eqs. 35–36), the controller
+    (:func:`~cdmtool.control.kernels.controller_tick`), the recording, the fault check (of
+    :func:`cdmtool.runtime.session.check_fault`), the current-saturation count, the command
+    delay and one period of the dynamics.
+
+    Tuples (the objects' live arrays): ``plant`` (pending, applied, sent), ``hardware`` (the
+    constants of :func:`~cdmtool.runtime.plant.read_hardware`), ``readings`` (angle, rpm,
+    current counts, tension), ``dynamics`` (:attr:`~cdmtool.model.dynamics.ArmDynamics.
+    kernel_args`, a (1, 12) current row and a (1, 32) record row), ``unwrap`` (counts, last
+    time, last rpm, lost, period), ``scale`` (mm per count, mm/s per rpm), ``controller`` (its
+    parameter and state tuples), ``desired`` (X_d, v_d, a_d, F_d, each (n, 12)), ``tare``
+    (last tare tick or −1, sum, count (1,)), ``limits`` (max tension, slider travel),
+    ``saturation`` (current limit, ticks before a warning, count per cable, warned, warning
+    tick per cable or −1), ``scratch`` (feed-forward, times, rpm), ``recording`` (time (n,),
+    block (n, 11, 12)). Returns (next tick, CHUNK_DONE | CHUNK_FAULT | CHUNK_MODEL_ERROR, the
+    simulate kernel's code): a fault stops after its tick is recorded, a model error before
+    the period of its tick is advanced (the state saved before it in ``dynamics``).
+    """
+    pending, applied, sent = plant
+    noise_sd, resolution, gear, encoder_counts, rpm_per_rad_s = hardware
+    angle, rpm, current_counts, tension = readings
+    (state, params, loads, dt, substeps, out, saved_state, saved_out, currents,
+     record) = dynamics
+    counts, last_time, last_rpm, lost, unwrap_period = unwrap
+    mm_per_count, mm_s_per_rpm = scale
+    p, s = controller
+    x_desired, v_desired, a_desired, f_desired = desired
+    last_tare, tare_sum, tare_count = tare
+    max_tension, slider_travel = limits
+    max_current, warn_ticks, saturated, warned, warn_tick = saturation
+    feed, times, rpm_f = scratch
+    rec_time, rec_block = recording
+    nc = angle.shape[0]
+    nq = (state.shape[0] - 2 * nc) // 2
+    theta, omega = state[2 * nq:2 * nq + nc], state[2 * nq + nc:]
+    tensions = out[:nc]
+    n = x_desired.shape[0]
+    for k in range(k0, k1):
+        t = k * period
+        if k > 0:
+            read_hardware(theta, omega, tensions, applied, noise[k - noise_first], noise_sd,
+                          resolution, gear, encoder_counts, rpm_per_rad_s, angle, rpm,
+                          current_counts, tension)
+        for i in range(3):
+            end_point[k, i] = out[nc + i]
+        if k <= last_tare:
+            for c in range(nc):
+                tare_sum[c] += tension[c]
+            tare_count[0] += 1
+            for c in range(nc):
+                f_desired[k, c] = tare_sum[c] / tare_count[0]
+            if k == last_tare:
+                for j in range(k + 1, n):
+                    for c in range(nc):
+                        f_desired[j, c] = f_desired[k, c]
+        # the tick of ClosedLoop: unwrap, X and v (Eqs. 35–36), the controller
+        for c in range(nc):
+            times[c] = t
+            rpm_f[c] = rpm[c]
+        unwrap_all(counts, last_time, last_rpm, lost, angle, rpm_f, times, unwrap_period)
+        for c in range(nc):
+            row[4, c] = counts[c] * mm_per_count[c]
+            row[5, c] = rpm[c] * mm_s_per_rpm[c]
+        controller_tick(p, s, x_desired[k], v_desired[k], row[4], row[5], tension,
+                        f_desired[k], a_desired[k], use_acceleration, row[2], row[3], row[8],
+                        row[9], row[10], command, feed)
+        for c in range(nc):
+            row[0, c] = x_desired[k, c]
+            row[1, c] = v_desired[k, c]
+            row[6, c] = tension[c]
+            row[7, c] = f_desired[k, c]
+        rec_time[k] = t
+        rec_block[k] = row
+        fault = False
+        for c in range(nc):
+            if tension[c] > max_tension or abs(row[4, c]) > slider_travel:
+                fault = True
+        if fault:
+            return k + 1, CHUNK_FAULT, -1
+        for c in range(nc):
+            if abs(row[10, c]) >= max_current:
+                saturated[c] += 1
+            else:
+                saturated[c] = 0
+            if saturated[c] >= warn_ticks and not warned[c]:
+                warned[c] = True
+                warn_tick[c] = k
+        # the plant's step: the command delay, one period of the dynamics
+        for c in range(nc):
+            sent[c] = command[c]
+        deliver(pending, sent, applied)
+        for c in range(nc):
+            currents[0, c] = applied[c]
+        saved_state[:] = state
+        saved_out[:] = out
+        bad = simulate(state, currents, params, loads, dt, substeps, record, out)
+        if bad != -1:
+            return k, CHUNK_MODEL_ERROR, bad
+    return k1, CHUNK_DONE, -1

@@ -24,11 +24,13 @@ import numpy as np
 from cdmtool.control.controller import ImpedanceController
 from cdmtool.errors import InputError
 from cdmtool.io.config import Config
-from cdmtool.model.parameters import N_CABLES
+from cdmtool.model import engine
+from cdmtool.model.parameters import N_CABLES, N_JOINTS
 from cdmtool.model.poses import holding_slider_positions
 from cdmtool.params import check_integer, check_nonnegative, check_number
 from cdmtool.planning.profile import Profile
-from cdmtool.runtime.loop import ClosedLoop
+from cdmtool.runtime import loop as loop_module
+from cdmtool.runtime.loop import CHUNK_FAULT, CHUNK_MODEL_ERROR, ClosedLoop
 from cdmtool.runtime.plant import SimulatedArm
 from cdmtool.runtime.session import (
     CONTROL_RATE_HZ,
@@ -46,6 +48,8 @@ __all__ = ["CONTROL_RATE_HZ", "END_POINT_EVERY", "SATURATION_TICKS", "SimRun", "
 END_POINT_EVERY = 10
 #: consecutive ticks at the current limit before a warning (0.1 s)
 SATURATION_TICKS = 100
+#: ticks per call of the compiled loop (1 s of the run: faults stop at their own tick)
+CHUNK_TICKS = 1000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -161,10 +165,10 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
             writer.event(t, kind, reason)
 
     max_current = min(settings.max_current, arm.motor.max_current)
-    saturated = np.zeros(N_CABLES, dtype=np.int64)
-    warned = np.zeros(N_CABLES, dtype=bool)
     tare = Tare(N_CABLES)
-    last_tare = max(n_pre - 1, 0)
+    chunks = _Chunks(plant, loop, x_desired, v_desired, a_desired, f_desired,
+                     max(n_pre - 1, 0) if source == "tare" else -1, tare, max_current,
+                     end_point)
     stop_reason = "done"
     k = 0
     try:
@@ -173,45 +177,38 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
                             f"F_d from {source}")
         readings = plant.measure()
         loop.start(readings.rotor_angle, readings.rotor_rpm, 0.0, x0)
-        for k in range(n):
-            t = k * period
-            if k:
-                readings = plant.measure()
-            end_point[k] = plant.state.end_point
-            if source == "tare" and k <= last_tare:
-                f_desired[k] = tare.add(readings.tension)
-                if k == last_tare:
-                    f_desired[k + 1:] = f_desired[k]
-                    event(t, "tare", f"F_d = mean of {k + 1} tension readings at rest: "
-                          + ", ".join(f"{f:.2f}" for f in f_desired[k]) + " N")
-            if writer is not None and k % END_POINT_EVERY == 0:
-                writer.end_point(t, end_point[k])
-            command = loop.tick(t, readings.rotor_angle, readings.rotor_rpm, readings.tension,
-                                x_desired[k], v_desired[k], f_desired[k], a_desired[k])
-            fault = check_fault(readings.tension, loop.x, arm)
-            if fault:
-                stop_reason = f"fault: {fault}"
-                event(t, "fault", stop_reason)
+        while k < n:
+            # chunks end on the ticks progress is told of: 0, 1000, 2000, …
+            end = 1 if k == 0 else min(n, k + CHUNK_TICKS)
+            k_next, status, bad = chunks.run(k, end)
+            last = k_next if status == CHUNK_MODEL_ERROR else k_next - 1
+            ticks: list[tuple[int, str, str]] = []
+            if k <= chunks.last_tare <= last:
+                f = f_desired[chunks.last_tare]
+                ticks.append((chunks.last_tare, "tare", f"F_d = mean of {tare.count} tension "
+                              "readings at rest: " + ", ".join(f"{x:.2f}" for x in f) + " N"))
+            for c in np.flatnonzero((chunks.warn_tick >= k) & (chunks.warn_tick <= last)):
+                reason = (f"cable {c + 1:02d}: current at its {max_current:g} A limit for "
+                          f"{SATURATION_TICKS} ticks")
+                ticks.append((int(chunks.warn_tick[c]), "warning", reason))
+            if status == CHUNK_FAULT:
+                rec = loop.recording.values
+                stop_reason = "fault: " + check_fault(rec["tension"][last], rec["x"][last], arm)
+                ticks.append((last, "fault", stop_reason))
+            k = last
+            chunks.log(writer, event, end_point, ticks)
+            if status == CHUNK_MODEL_ERROR:
+                plant.dynamics.advanced(bad, chunks.currents)   # raises
+            if status == CHUNK_FAULT:
                 k += 1
                 break
-            current = loop.controller.output.current
-            if saturated.any() or np.abs(current).max() >= max_current:
-                at_limit = np.abs(current) >= max_current
-                saturated = np.where(at_limit, saturated + 1, 0)
-                newly = (saturated >= SATURATION_TICKS) & ~warned
-                for c in np.flatnonzero(newly):
-                    event(t, "warning", f"cable {c + 1:02d}: current at its {max_current:g} A "
-                                        f"limit for {SATURATION_TICKS} ticks")
-                warned |= newly
-            plant.step(command)
-            if progress is not None and k % 1000 == 0:
+            if progress is not None and k % CHUNK_TICKS == 0:
                 progress(k, n)
-        else:
-            k = n
+            k += 1
     except BaseException as e:
         stop_reason = f"error: {type(e).__name__}: {e}" if str(e) else \
             f"error: {type(e).__name__}"
-        safe_stop(send_zero, event, k * period, stop_reason, writer)
+        safe_stop(send_zero, event, min(k, n - 1) * period, stop_reason, writer)
         raise
     safe_stop(send_zero, event, min(k, n - 1) * period, stop_reason, writer)
     if progress is not None:
@@ -228,3 +225,97 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
         move_end=move_end, desired_source=source,
         log_path=None if log_path is None else Path(log_path), events=tuple(events),
         a_desired=a_desired[:m], stop_reason=stop_reason)
+
+
+class _Chunks:
+    """Runs of ticks through the compiled loop (:func:`cdmtool.runtime.loop.run_ticks`) on the
+    live arrays of ``plant`` and ``loop``, and the objects brought up to date after each, so
+    that they read as if every tick had gone through :meth:`ClosedLoop.tick` and
+    :meth:`SimulatedArm.step`. Noise is drawn here, from the plant's generator, in the order
+    the per-tick plant draws it."""
+
+    def __init__(self, plant: SimulatedArm, loop: ClosedLoop, x_desired: np.ndarray,
+                 v_desired: np.ndarray, a_desired: np.ndarray, f_desired: np.ndarray,
+                 last_tare: int, tare: Tare, max_current: float, end_point: np.ndarray):
+        self.plant, self.loop, self.last_tare = plant, loop, last_tare
+        self.kernel = engine.compiled_module(loop_module).run_ticks
+        n = N_CABLES
+        dyn = plant.dynamics
+        self.currents = np.zeros((1, n))
+        self.sent = np.zeros(n)
+        self.warn_tick = np.full(n, -1, dtype=np.int64)
+        self.noise = np.zeros((CHUNK_TICKS, n))
+        controller = loop.controller
+        arm = loop.arm
+        r = plant.readings
+        u = loop.unwrapper
+        self._fixed = (
+            (plant.pending, plant.applied_current, self.sent), plant.hardware,
+            (r.rotor_angle, r.rotor_rpm, r.current_counts, r.tension),
+            (*dyn.kernel_args, self.currents, np.zeros((1, N_JOINTS + 2 * n))),
+            (*u.state, u.period), (loop.mm_per_count, loop.mm_s_per_rpm),
+            (controller.parameters, controller.state),
+            bool(controller.velocity_loop.feed_forward.inertia),
+            tuple(np.ascontiguousarray(a) for a in (x_desired, v_desired, a_desired)) +
+            (f_desired,),
+            (last_tare, tare.total, tare.counts), (float(arm.max_tension),
+                                                   float(arm.slider_travel)),
+            (float(max_current), SATURATION_TICKS, np.zeros(n, dtype=np.int64),
+             np.zeros(n, dtype=bool), self.warn_tick),
+            loop.row_block, controller.output.current_counts,
+            (np.zeros(n), np.zeros(n), np.zeros(n)),
+            (loop.recording.time, loop.recording.block), end_point)
+        self._period = controller.period
+        self._k0 = 0
+
+    def run(self, k0: int, k1: int) -> tuple[int, int, int]:
+        """Ticks k0…k1 − 1 (see :func:`~cdmtool.runtime.loop.run_ticks`): (next tick, status,
+        the dynamics' code)."""
+        plant, loop = self.plant, self.loop
+        first = max(k0, 1)
+        noise = self.noise[:max(k1 - first, 0)]
+        if plant.sim.tension_noise > 0 and noise.shape[0]:
+            plant.rng.standard_normal(out=noise)
+        (pl, hw, rd, dyn, un, sc, ctl, use_a, desired, tare, limits, sat, row, command,
+         scratch, recording, end_point) = self._fixed
+        k, status, bad = self.kernel(k0, k1, self._period, noise, first, pl, hw, rd, dyn, un,
+                                     sc, ctl, use_a, desired, tare, limits, sat, row, command,
+                                     scratch, recording, end_point)
+        recorded = k + 1 if status == CHUNK_MODEL_ERROR else k
+        stepped = recorded - k0 - (status == CHUNK_FAULT)
+        loop.recording.count = recorded
+        if stepped > 0:
+            plant.last_sent = self.sent.copy()
+        for _ in range(stepped):
+            plant.dynamics.advanced(-1, self.currents)
+        plant.state = plant.dynamics.state
+        self._k0, self._k1 = k0, recorded
+        return k, status, bad
+
+    def log(self, writer, event, end_point: np.ndarray,
+            ticks: list[tuple[int, str, str]]) -> None:
+        """The last run's ticks to the log and its events in the order the per-tick loop
+        gives them: a tare before its tick, faults and warnings after."""
+        ticks = sorted(ticks, key=lambda item: item[0])
+        period = self._period
+        if writer is None:
+            for k, kind, reason in ticks:
+                event(k * period, kind, reason)
+            return
+        rec = self.loop.recording
+        row, log_row = self.loop.row_block, self.loop.log_row
+        saved = row.copy()
+        i = 0
+        for k in range(self._k0, self._k1):
+            t = k * period
+            while i < len(ticks) and ticks[i][0] == k and ticks[i][1] == "tare":
+                event(t, ticks[i][1], ticks[i][2])
+                i += 1
+            if k % END_POINT_EVERY == 0:
+                writer.end_point(t, end_point[k])
+            row[:] = rec.block[k]
+            writer.tick(rec.time[k], log_row)
+            while i < len(ticks) and ticks[i][0] == k:
+                event(t, ticks[i][1], ticks[i][2])
+                i += 1
+        row[:] = saved
