@@ -425,7 +425,8 @@ def report_stiffness(parts: list[dict[str, Any]]) -> tuple[dict[str, Any] | None
             entries.append({"loaded": p["path"], "error": str(e)})
             continue
         force = f if force is None else force
-        label = f"{Path(p['path']).name} (impedance {p['metadata'].get('impedance', '?')})"
+        impedance = {"true": "on", "false": "off"}.get(p["metadata"].get("impedance", ""), "?")
+        label = f"{Path(p['path']).name} (impedance {impedance})"
         results.append((label, t, r))
         figures_input.append((label, *p["trajectory"]))
         entries.append({"loaded": p["path"], "delta_d_mm": r.final_error_mm, "force_n": f,

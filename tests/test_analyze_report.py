@@ -1,0 +1,87 @@
+"""`cdmtool analyze report`: one self-contained HTML page and its JSON summary of several run
+logs built from known signals (velocity bands and stiffness known in advance), analysed in
+worker processes."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import pytest
+from test_analyze_logs import cable_errors, error_line, invoke, write_known_log
+
+from cdmtool.io.report import REPORT_HTML, REPORT_JSON
+
+
+@pytest.fixture(scope="module")
+def trio(tmp_path_factory):
+    """An unloaded run and two loaded ones of the same profile, 3 mm and 0.5 mm lower."""
+    folder = tmp_path_factory.mktemp("trio")
+    return (write_known_log(folder / "1-unloaded.mcap"),
+            write_known_log(folder / "2-loaded.mcap", load_g=100.0, sag_mm=3.0),
+            write_known_log(folder / "3-impedance.mcap", load_g=100.0, sag_mm=0.5))
+
+
+def test_a_report_of_three_logs_in_two_processes(trio, tmp_path):
+    folder = tmp_path / "report"
+    result = invoke("analyze", "report", *trio, "-o", folder, "-j", 2, "--json")
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert json.loads((folder / REPORT_JSON).read_text()) == summary
+    assert [entry["path"] for entry in summary["logs"]] == [str(p) for p in trio]
+    for entry in summary["logs"]:
+        assert entry["error"] is None
+        assert entry["velocity"]["cables"][0]["acceleration"]["max_mm_s"] == \
+            pytest.approx(cable_errors()[0])
+        assert "config" not in entry["metadata"] and entry["metadata"]["simulated"] == "true"
+    stiffness = summary["stiffness"]
+    assert stiffness["reference"] == str(trio[0])
+    force = 0.1 * 9.81
+    for entry, sag in zip(stiffness["loaded"], (3.0, 0.5)):
+        assert entry["delta_d_mm"] == pytest.approx(sag, abs=1e-9)
+        assert entry["force_n"] == pytest.approx(force)
+        assert entry["stiffness_n_m"] == pytest.approx(1000 * force / sag)
+    page = (folder / REPORT_HTML).read_text()
+    assert page.startswith("<!DOCTYPE html>") and "<title>cdmtool report</title>" in page
+    # self-contained: every image is a data URI, nothing is fetched
+    sources = re.findall(r'\b(?:src|href)="([^"]*)"', page)
+    assert sources and all(s.startswith("data:image/png;base64,") for s in sources)
+    assert not re.search(r"url\(|@import|<link|<script", page)
+    assert page.count("<img") == 3 + 1  # Fig. 9 of each log, and Fig. 11
+    assert "Stiffness (Fig. 11, Eq. 38)" in page and "3.000" in page
+
+
+def test_a_log_that_cannot_be_analysed_is_named_in_the_report(trio, tmp_path):
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(b"not an mcap file at all")
+    folder = tmp_path / "report"
+    result = invoke("analyze", "report", trio[0], broken, "-o", folder, "-j", 1)
+    assert result.exit_code == 0, result.output
+    assert f"warning: {broken} not analysed" in result.stderr
+    summary = json.loads((folder / REPORT_JSON).read_text())
+    assert summary["logs"][1]["error"].endswith("is not an MCAP file")
+    assert summary["stiffness"] is None  # no loaded run
+    assert "not analysed" in (folder / REPORT_HTML).read_text()
+
+
+def test_a_report_with_no_log_it_can_analyse_is_an_error(tmp_path):
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    result = invoke("analyze", "report", empty, "-o", tmp_path / "r")
+    assert result.exit_code == 3 and "is empty" in error_line(result)
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_log_given_twice_and_bad_jobs_are_refused(trio, tmp_path):
+    result = invoke("analyze", "report", trio[0], trio[0], "-o", tmp_path / "r")
+    assert result.exit_code == 3 and "given twice" in error_line(result)
+    result = invoke("analyze", "report", trio[0], "-o", tmp_path / "r", "-j", 0)
+    assert result.exit_code == 3 and "--jobs" in error_line(result)
+    result = invoke("analyze", "report", trio[0])
+    assert result.exit_code == 2
+
+
+def test_the_text_output_names_the_page(trio, tmp_path):
+    result = invoke("analyze", "report", trio[1], "-o", tmp_path / "r")
+    assert result.exit_code == 0, result.output
+    assert result.stdout.strip() == f"report of 1 log: {tmp_path / 'r' / REPORT_HTML}"
