@@ -350,3 +350,35 @@ def test_fixtures_are_what_the_script_makes(tmp_path):
     for fmt in FORMATS:
         a, b = read_can_log(copy / f"run.{fmt}"), read_can_log(FILES / f"run.{fmt}")
         assert np.array_equal(a.data, b.data) and np.allclose(a.time_s, b.time_s)
+
+
+@pytest.mark.parametrize("chunked", [True, False])
+def test_mcap_frames_among_other_messages_and_unchunked(tmp_path, chunked):
+    """A run log's chunks mix tick messages and frames: read record by record (the uniform
+    fast path does not apply), and files without chunks read too; out of time order in the
+    file, the frames come back in time order."""
+    from mcap.writer import Writer
+
+    from cdmtool.runlog import can_frames as cf
+
+    frames = read_can_log(FILES / "run.log")
+    path = tmp_path / "mixed.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f, use_chunking=chunked)
+        w.start()
+        schema = w.register_schema(cf.SCHEMA_NAME, cf.SCHEMA_ENCODING, cf.SCHEMA)
+        tx = w.register_channel(cf.TX_TOPIC, cf.MESSAGE_ENCODING, schema)
+        rx = w.register_channel(cf.RX_TOPIC, cf.MESSAGE_ENCODING, schema)
+        other = w.register_channel("/cdmtool/tick", "json", 0)
+        for i in reversed(range(len(frames))):
+            stamp = round(float(frames.time_s[i]) * 1e6) * 1000
+            w.add_message(other, stamp, b'{"time_s": %d}' % i, stamp)
+            msg = cf.encode_frame(stamp, int(frames.bus[i]), int(frames.arbitration_id[i]),
+                                  bytes(frames.data[i, :frames.dlc[i]]),
+                                  is_extended=bool(frames.is_extended[i]))
+            w.add_message(tx if frames.direction[i] == 1 else rx, stamp, msg, stamp)
+        w.finish()
+    back = read_can_log(path)
+    for f in ("bus", "arbitration_id", "dlc", "data", "direction"):
+        assert np.array_equal(getattr(back, f), getattr(frames, f)), f
+    assert back.time_s == pytest.approx(frames.time_s, abs=1e-6)

@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import re
+import struct
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -677,64 +678,141 @@ def _frame_bus(frame_ids: np.ndarray, channels: tuple[str, ...], path: Path) -> 
 CAN_LOG_METADATA = "cdmtool.can_log"
 
 
+_MESSAGE, _CHANNEL = 0x05, 0x04
+#: bytes of a Message record before its data: opcode, length, channel, sequence, two times
+_MESSAGE_HEAD = 1 + 8 + 2 + 4 + 8 + 8
+_UINT16 = struct.Struct("<H")
+_UINT32 = struct.Struct("<I")
+_UINT64 = struct.Struct("<Q")
+
+
+class _McapFrames:
+    """The CAN frame messages of an MCAP file, gathered in batches and decoded with
+    :func:`cdmtool.runlog.can_frames.decode_frames`."""
+
+    def __init__(self, path: Path, channels: tuple[str, ...]):
+        self.path = path
+        self.channels = channels
+        self.direction_of: dict[int, int] = {}  # channel id → TX or RX
+        self.batch: list[bytes] = []
+        self.batch_dir: list[int] = []
+        self.parts: list[CanFrames] = []
+
+    def channel(self, channel_id: int, topic: str) -> None:
+        from cdmtool.runlog.can_frames import RX_TOPIC, TX_TOPIC
+
+        if topic in (TX_TOPIC, RX_TOPIC):
+            self.direction_of[channel_id] = TX if topic == TX_TOPIC else RX
+
+    def add(self, data: bytes, direction: int) -> None:
+        self.batch.append(data)
+        self.batch_dir.append(direction)
+        if len(self.batch) >= 1 << 20:
+            self.flush()
+
+    def chunk(self, data: bytes) -> None:
+        """The records of one decompressed chunk. Where the rest of a chunk is Message
+        records of one length (a file of frames only), they are cut out at once."""
+        pos, end = 0, len(data)
+        tried = False
+        while pos + 9 <= end:
+            opcode = data[pos]
+            (length,) = _UINT64.unpack_from(data, pos + 1)
+            body = pos + 9
+            if opcode == _MESSAGE and length >= _MESSAGE_HEAD - 9:
+                size = 9 + length
+                if not tried and (end - pos) % size == 0 and (end - pos) // size > 1:
+                    tried = True
+                    if self._uniform(data, pos, size):
+                        return
+                (cid,) = _UINT16.unpack_from(data, body)
+                d = self.direction_of.get(cid)
+                if d is not None:
+                    self.add(data[pos + _MESSAGE_HEAD:body + length], d)
+            elif opcode == _CHANNEL and length >= 8:
+                (cid,) = _UINT16.unpack_from(data, body)
+                (n,) = _UINT32.unpack_from(data, body + 4)
+                self.channel(cid, data[body + 8:body + 8 + n].decode("utf-8", "replace"))
+            pos = body + length
+
+    def _uniform(self, data: bytes, pos: int, size: int) -> bool:
+        block = np.frombuffer(data, np.uint8, offset=pos).reshape(-1, size)
+        if not ((block[:, 0] == _MESSAGE).all() and (block[:, 1:9] == block[0, 1:9]).all()):
+            return False
+        cids = np.ascontiguousarray(block[:, 9:11]).view("<u2")[:, 0]
+        direction = np.full(len(block), -2, dtype=np.int8)
+        for cid, d in self.direction_of.items():
+            direction[cids == cid] = d
+        rows = np.flatnonzero(direction != -2)
+        if len(rows):
+            width = size - _MESSAGE_HEAD
+            raw = np.ascontiguousarray(block[rows, _MESSAGE_HEAD:]).tobytes()
+            self.flush()
+            self.batch = [raw[i:i + width] for i in range(0, len(raw), width)]
+            self.batch_dir = direction[rows].tolist()
+            self.flush()
+        return True
+
+    def flush(self) -> None:
+        from cdmtool.runlog.can_frames import decode_frames
+
+        if not self.batch:
+            return
+        try:
+            decoded = decode_frames(self.batch)
+        except ValueError as e:
+            raise InputError(f"{self.path}: a CAN frame message cannot be decoded: {e}") from None
+        keep = ~decoded.is_error
+        part = empty_frames(int(keep.sum()))
+        sec, ns = np.divmod(decoded.stamp_ns[keep], 1_000_000_000)
+        part.time_s[:] = sec + ns / 1e9
+        part.bus[:] = _frame_bus(decoded.frame_id[keep], self.channels, self.path)
+        part.arbitration_id[:] = decoded.id[keep]
+        part.is_extended[:] = decoded.is_extended[keep]
+        part.is_remote[:] = decoded.is_rtr[keep]
+        part.dlc[:] = decoded.dlc[keep]
+        part.data[:] = decoded.data[keep]
+        part.direction[:] = np.asarray(self.batch_dir, dtype=np.int8)[keep]
+        part.skipped["error"] = int((~keep).sum())
+        self.parts.append(part)
+        self.batch, self.batch_dir = [], []
+
+
 def _read_mcap(path: Path, channels: tuple[str, ...],
                progress: Callable[[int], None] | None) -> CanFrames:
     """The ``/can/tx`` and ``/can/rx`` frames of an MCAP file in time order (a file of
     :func:`write_frames_mcap`: in the order of the log it was made from, so that a round trip
     keeps it); a file cut short (its writer killed) reads up to its last complete chunk
     (:attr:`CanFrames.complete` is False)."""
-    from mcap.records import Channel, Footer, Header, Message, Metadata
-    from mcap.stream_reader import StreamReader
+    from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata
+    from mcap.stream_reader import StreamReader, get_chunk_data_stream
 
-    from cdmtool.runlog.can_frames import RX_TOPIC, TX_TOPIC, decode_frames
+    from cdmtool.runlog.can_frames import RX_TOPIC, TX_TOPIC
     from cdmtool.runlog.reader import MCAP_MAGIC
 
-    direction_of: dict[int, int] = {}
-    batch: list[bytes] = []
-    batch_dir: list[int] = []
-    parts: list[CanFrames] = []
+    sink = _McapFrames(path, channels)
     inferred = header = complete = ours = False
-
-    def flush() -> None:
-        if not batch:
-            return
-        try:
-            decoded = decode_frames(batch)
-        except ValueError as e:
-            raise InputError(f"{path}: a CAN frame message cannot be decoded: {e}") from None
-        keep = ~decoded.is_error
-        part = empty_frames(int(keep.sum()))
-        sec, ns = np.divmod(decoded.stamp_ns[keep], 1_000_000_000)
-        part.time_s[:] = sec + ns / 1e9
-        part.bus[:] = _frame_bus(decoded.frame_id[keep], channels, path)
-        part.arbitration_id[:] = decoded.id[keep]
-        part.is_extended[:] = decoded.is_extended[keep]
-        part.is_remote[:] = decoded.is_rtr[keep]
-        part.dlc[:] = decoded.dlc[keep]
-        part.data[:] = decoded.data[keep]
-        part.direction[:] = np.asarray(batch_dir, dtype=np.int8)[keep]
-        part.skipped["error"] = int((~keep).sum())
-        parts.append(part)
-        batch.clear()
-        batch_dir.clear()
-
     with _open(path) as stream:
         magic = stream.read(len(MCAP_MAGIC))
         if magic != MCAP_MAGIC:
             raise InputError(f"{path} {'is empty' if not magic else 'is not an MCAP file'}")
         stream.seek(0)
+        done = 0
         try:
-            for record in StreamReader(stream, record_size_limit=1 << 30).records:
-                if isinstance(record, Message):
-                    d = direction_of.get(record.channel_id)
+            reader = StreamReader(stream, emit_chunks=True, record_size_limit=1 << 30)
+            for record in reader.records:
+                if isinstance(record, Chunk):
+                    chunk_stream, _ = get_chunk_data_stream(record)
+                    sink.chunk(chunk_stream.read(record.uncompressed_size))
+                    if progress is not None:
+                        progress(stream.tell() - done)
+                        done = stream.tell()
+                elif isinstance(record, Message):
+                    d = sink.direction_of.get(record.channel_id)
                     if d is not None:
-                        batch.append(record.data)
-                        batch_dir.append(d)
-                        if len(batch) >= 1 << 20:
-                            flush()
+                        sink.add(bytes(record.data), d)
                 elif isinstance(record, Channel):
-                    if record.topic in (TX_TOPIC, RX_TOPIC):
-                        direction_of[record.id] = TX if record.topic == TX_TOPIC else RX
+                    sink.channel(record.id, record.topic)
                 elif isinstance(record, Metadata) and record.name == CAN_LOG_METADATA:
                     ours = True
                     inferred = record.metadata.get("direction") == "inferred"
@@ -748,13 +826,13 @@ def _read_mcap(path: Path, channels: tuple[str, ...],
             pass
     if not header:
         raise InputError(f"{path} is cut inside its MCAP header")
-    flush()
+    sink.flush()
     if progress is not None:
-        progress(_fsize(path))
-    if not direction_of:
+        progress(max(0, _fsize(path) - done))
+    if not sink.direction_of:
         raise InputError(f"{path} holds no CAN frames: it has no {TX_TOPIC} or {RX_TOPIC} "
                          "channel")
-    frames = concat_frames(parts)
+    frames = concat_frames(sink.parts)
     if not ours:  # a run log writes its tx and rx frames in batches of their own
         frames = frames.sorted_by_time()
     if inferred:  # the log the file was made from did not say: neither do we
