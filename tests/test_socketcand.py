@@ -235,3 +235,19 @@ def test_our_frames_and_python_cans_sends_agree_both_ways(extended, ident, data,
     sent = convert_can_message_to_ascii_message(
         can.Message(arbitration_id=ident, is_extended_id=extended, data=data))
     assert parse_send(sent[2:-2].split()) == (ident, extended, data)
+
+
+def test_a_failure_of_the_server_thread_is_kept_and_its_clients_are_let_go():
+    server = SocketcandServer(port=0)
+
+    def broken():
+        raise RuntimeError("a bug in the server")
+
+    server._distribute = broken
+    server.start()
+    try:
+        assert until(lambda: not server.running)
+        assert isinstance(server.error, RuntimeError)
+    finally:
+        server.close()
+    assert not server.running

@@ -183,7 +183,7 @@ def _serve(server, emulator, cable_bus: list[int], mode: str, load_g: float) -> 
                 note(line)
             for line in notes:
                 note(f"note: {line}")
-            while thread.is_alive():
+            while thread.is_alive() and server.running:
                 thread.join(0.2)
         finally:
             stop.set()
@@ -193,6 +193,8 @@ def _serve(server, emulator, cable_bus: list[int], mode: str, load_g: float) -> 
             _print_summary(time.monotonic() - started, emulator, server)
     if failure:
         raise failure[0]
+    if server.error is not None:
+        raise server.error
 
 
 def _realtime_thread() -> list[str]:

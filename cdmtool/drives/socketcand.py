@@ -205,6 +205,8 @@ class SocketcandServer:
         self._selector.register(self._wake_r, selectors.EVENT_READ, "wake")
         self._clients: dict[socket.socket, _Client] = {}
         self._thread: threading.Thread | None = None
+        #: the exception that ended the server thread, if one did (a bug)
+        self.error: BaseException | None = None
 
     @property
     def address(self) -> tuple[str, int]:
@@ -255,7 +257,21 @@ class SocketcandServer:
         except (BlockingIOError, OSError):
             pass  # already a byte waiting, or closing
 
+    @property
+    def running(self) -> bool:
+        """Whether the server thread is serving (False before :meth:`start`, after
+        :meth:`close`, or if it failed: see :attr:`error`)."""
+        return self._thread is not None and self._thread.is_alive()
+
     def _serve(self) -> None:
+        try:
+            self._serve_forever()
+        except Exception as e:  # noqa: BLE001 (kept for the owner: a bug, not the clients')
+            self.error = e
+            for client in list(self._clients.values()):
+                self._drop(client)
+
+    def _serve_forever(self) -> None:
         select = self._selector.select
         while not self._stopping:
             for key, mask in select(0.5):
@@ -298,14 +314,18 @@ class SocketcandServer:
             box = bus._outbox
             if not box:
                 continue
+            clients = [c for c in self._clients.values()
+                       if c.channel == i and c.state == "raw" and c.raw_from <= now]
+            if not clients:  # a bus nobody listens to: the frames are gone, as on CAN
+                box.clear()
+                continue
             lines = []
             while box:
                 lines.append(frame_text(*box.popleft()))
             blob = "".join(lines).encode("ascii")
-            for client in self._clients.values():
-                if client.channel == i and client.state == "raw" and client.raw_from <= now:
-                    client.outbuf += blob
-                    self.stats.frames_to_clients += len(lines)
+            for client in clients:
+                client.outbuf += blob
+            self.stats.frames_to_clients += len(lines) * len(clients)
 
     def _write_all(self) -> None:
         for client in list(self._clients.values()):
