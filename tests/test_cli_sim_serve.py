@@ -114,7 +114,8 @@ def test_a_port_in_use_is_exit_7_with_one_line():
     (["--from-joints", "0", "400", "0", "0", "0", "0", "0", "0"], "joint"),
 ])
 def test_bad_values_are_refused_before_anything_starts(args, message):
-    r = CliRunner().invoke(cli, ["sim", "serve", *args])
+    r = CliRunner().invoke(cli, ["sim", "serve", "--port", "0", *args] if "--port" not in args
+                           else ["sim", "serve", *args])
     assert r.exit_code == 3, r.output
     assert message in r.stderr and r.stderr.count("\n") == 1
 

@@ -105,6 +105,7 @@ def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
     from cdmtool.drives.emulator import EmulatedArm, default_cable_map
     from cdmtool.drives.socketcand import DEFAULT_CHANNELS, SocketcandServer
     from cdmtool.errors import InputError
+    from cdmtool.io.files import sigterm_as_interrupt
     from cdmtool.params import check_integer, check_nonnegative
 
     with named_as_options(OPTION_NAMES):
@@ -118,16 +119,16 @@ def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
     mode = on_command_loss or config.sim.on_command_loss
     # the emulator applies what reaches it over the buses: their latency is the delay
     sim = dataclasses.replace(config.sim, on_command_loss=mode, delay_ticks=0)
-    plant = _plant(config.arm, sim, load_g, gravity, seed, from_joints)
-
-    server = SocketcandServer(DEFAULT_CHANNELS, port)  # a port in use: exit 7, nothing started
-    try:
-        cable_bus, cable_esc = default_cable_map()
-        emulator = EmulatedArm(plant, server.buses, cable_bus, cable_esc, on_command_loss=mode,
-                               command_timeout_ticks=command_timeout_ms)
-        _serve(server, emulator, cable_bus, mode, load_g)
-    finally:
-        server.close()
+    with sigterm_as_interrupt():  # SIGTERM ends it as Ctrl-C does, from here on
+        server = SocketcandServer(DEFAULT_CHANNELS, port)  # in use: exit 7, nothing started
+        try:
+            plant = _plant(config.arm, sim, load_g, gravity, seed, from_joints)
+            cable_bus, cable_esc = default_cable_map()
+            emulator = EmulatedArm(plant, server.buses, cable_bus, cable_esc,
+                                   on_command_loss=mode, command_timeout_ticks=command_timeout_ms)
+            _serve(server, emulator, cable_bus, mode, load_g)
+        finally:
+            server.close()
 
 
 def _plant(arm, sim, load_g: float, gravity: float, seed: int, from_joints):
@@ -145,12 +146,10 @@ def _plant(arm, sim, load_g: float, gravity: float, seed: int, from_joints):
 
 
 def _serve(server, emulator, cable_bus: list[int], mode: str, load_g: float) -> None:
-    """Run the emulator at 1 kHz and the server until Ctrl-C or SIGTERM, then print the counts
-    (and let the interrupt through: exit 130)."""
+    """Run the emulator at 1 kHz and the server until interrupted, then print the counts (and
+    let the interrupt through: exit 130)."""
     import gc
     import sys
-
-    from cdmtool.io.files import sigterm_as_interrupt
 
     stop = threading.Event()
     failure: list[BaseException] = []
@@ -172,25 +171,24 @@ def _serve(server, emulator, cable_bus: list[int], mode: str, load_g: float) -> 
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     thread = threading.Thread(target=run, name="emulated-arm", daemon=True)
     started = time.monotonic()
-    with sigterm_as_interrupt():
-        try:
-            server.start()
-            thread.start()
-            ready.wait(5)
-            note(f"sim serve: the emulated arm, 12 C610s at 1 kHz and the tension sensors; "
-                 f"load {load_g:g} g, on command loss {mode}")
-            for line in listening_lines(server.port, server.channels, cable_bus):
-                note(line)
-            for line in notes:
-                note(f"note: {line}")
-            while thread.is_alive() and server.running:
-                thread.join(0.2)
-        finally:
-            stop.set()
-            if thread.is_alive():
-                thread.join(5)
-            server.close()
-            _print_summary(time.monotonic() - started, emulator, server)
+    try:
+        server.start()
+        thread.start()
+        ready.wait(5)
+        note(f"sim serve: the emulated arm, 12 C610s at 1 kHz and the tension sensors; "
+             f"load {load_g:g} g, on command loss {mode}")
+        for line in listening_lines(server.port, server.channels, cable_bus):
+            note(line)
+        for line in notes:
+            note(f"note: {line}")
+        while thread.is_alive() and server.running:
+            thread.join(0.2)
+    finally:
+        stop.set()
+        if thread.is_alive():
+            thread.join(5)
+        server.close()
+        _print_summary(time.monotonic() - started, emulator, server)
     if failure:
         raise failure[0]
     if server.error is not None:
