@@ -89,9 +89,12 @@ def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
     socketcand channel per bus (can0, can1, can2: cable c on bus (c−1)//4, ESC ID (c−1)%4+1).
     python-can's socketcand interface is the client: `cdmtool stream`, `python -m
     can.logger`, `python -m can.viewer` connect to it as to hardware, several at once. It
-    listens on 127.0.0.1 only, runs until Ctrl-C or SIGTERM (exit 130) and then prints the
-    frame counts and overruns. The delay from a command to the motors is the buses' own
-    (sim.delay_ticks is not added). A port in use is exit 7.
+    listens on 127.0.0.1 only, runs until Ctrl-C or SIGTERM and then prints the frame counts
+    and overruns. The delay from a command to the motors is the buses' own (sim.delay_ticks
+    is not added).
+
+    Exit codes: 130 on Ctrl-C or SIGTERM (its normal end), 3 for a bad value, 7 when the port
+    is in use (before anything starts).
 
     \b
     Examples:
