@@ -22,11 +22,15 @@ $(VENV)/.installed-test: pyproject.toml | $(VENV)/bin/python
 	$(PY) -m pip install --quiet -e '.[test]'
 	touch $@ $(VENV)/.installed
 
-# numba compiles the arm model's kernels for the dynamics (~6 s) into cdmtool/model/__pycache__,
-# keyed on kernels.py's time and size: compile them once here, after installing, not in the
-# first test or simulation of a fresh clone.
-$(VENV)/.kernels: cdmtool/model/kernels.py cdmtool/model/engine.py | $(VENV)/.installed
+# numba compiles the arm model's kernels for the dynamics (~6 s) and the closed loop's (the
+# controller, unwrapping, the plant's readings, the compiled chunk of ticks: ~9 s) into the
+# __pycache__ folders beside them, keyed on each file's time and size: compile them once here,
+# after installing, not in the first test or simulation of a fresh clone.
+KERNEL_SOURCES := cdmtool/model/kernels.py cdmtool/model/engine.py cdmtool/control/kernels.py \
+	cdmtool/drives/unwrap.py cdmtool/runtime/plant.py cdmtool/runtime/loop.py
+$(VENV)/.kernels: $(KERNEL_SOURCES) | $(VENV)/.installed
 	$(PY) -m cdmtool.model.engine
+	$(PY) -m cdmtool.runtime.simulate
 	touch $@
 
 CDM    := $(VENV)/bin/cdmtool

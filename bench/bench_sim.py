@@ -4,9 +4,11 @@
 
 One 12-cable move lasting ~60 s at 1 kHz (--quick: ~10 s), simulated with the impedance
 controller against the simulated arm (dynamics step, the hardware's readings, the tick), without
-and with a run log (written by a process of its own). Prints the time per tick and the
-real-time factor, simulated seconds per wall second (goal ≥ 50×), side by side; and, for scale,
-the dynamics step and the controller tick alone.
+and with a run log (written by a process of its own), the ticks running a second at a time in
+compiled code; beside it the same loop one tick at a time through the per-tick objects
+(ClosedLoop.tick and SimulatedArm, what `stream` calls each 1 ms; its first 10 s). Prints the
+time per tick and the real-time factor, simulated seconds per wall second (goal ≥ 50×), side by
+side; and, for scale, the dynamics step and the controller tick alone.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from cdmtool.io.config import Config
 from cdmtool.model.dynamics import ArmDynamics
 from cdmtool.planning.convolution import convolution_profile
 from cdmtool.planning.limits import MoveLimits
+from cdmtool.runtime.loop import ClosedLoop
+from cdmtool.runtime.plant import SimulatedArm
 from cdmtool.runtime.simulate import simulate_run
 
 
@@ -33,6 +37,28 @@ def long_profile(seconds: float):
     v = 2.0 / seconds  # D/v seconds, plus the ramps
     limits = MoveLimits(v_max=v, a_max=20.0, j_max=200.0)
     return convolution_profile(d, limits, 1000.0, "phase", None)
+
+
+def per_tick(profile, config, ticks: int) -> float:
+    """Wall time of ``ticks`` ticks of the loop through the per-tick objects (s)."""
+    arm = config.arm
+    loop = ClosedLoop(ImpedanceController(config.control, arm), arm, ticks)
+    plant = SimulatedArm(arm, config.sim)
+    r = plant.measure()
+    loop.start(r.rotor_angle, r.rotor_rpm, 0.0, np.zeros(12))
+    x, v, a = (np.zeros((ticks, 12)) for _ in range(3))
+    m = min(ticks, profile.n_samples)
+    x[:m, :profile.n_cables] = profile.position[:m]
+    v[:m, :profile.n_cables] = profile.velocity[:m]
+    a[:m, :profile.n_cables] = profile.acceleration[:m]
+    f = np.full(12, 20.0)
+    start = time.perf_counter()
+    for k in range(ticks):
+        if k:
+            r = plant.measure()
+        plant.step(loop.tick(k * 1e-3, r.rotor_angle, r.rotor_rpm, r.tension, x[k], v[k], f,
+                             a[k]))
+    return time.perf_counter() - start
 
 
 def main() -> None:
@@ -50,6 +76,8 @@ def main() -> None:
             run = simulate_run(profile, config, log_path=log)
             wall = time.perf_counter() - start
             rows.append((label, len(run.time), wall))
+    n = 10_000
+    rows.append(("per-tick objects", n, per_tick(profile, config, n)))
     print(f"simulate_run, 12 cables, {profile.n_samples / 1000:.1f} s profile + 2 × 0.5 s at rest")
     print(f"   {'':16s} {'ticks':>7s} {'wall':>8s} {'per tick':>10s} {'real time':>10s}")
     for label, n, wall in rows:

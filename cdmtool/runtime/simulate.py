@@ -294,8 +294,10 @@ class _Chunks:
 
     def log(self, writer, event, end_point: np.ndarray,
             ticks: list[tuple[int, str, str]]) -> None:
-        """The last run's ticks to the log and its events in the order the per-tick loop
-        gives them: a tare before its tick, faults and warnings after."""
+        """The last run's events, in the order the per-tick loop gives them (a tare before
+        its tick, faults and warnings after), and with a log its ticks between them and then
+        its end points (every :data:`END_POINT_EVERY` ticks: each message of another channel
+        hands the writer the ticks it holds, so they go after the chunk's ticks)."""
         ticks = sorted(ticks, key=lambda item: item[0])
         period = self._period
         if writer is None:
@@ -303,19 +305,50 @@ class _Chunks:
                 event(k * period, kind, reason)
             return
         rec = self.loop.recording
-        row, log_row = self.loop.row_block, self.loop.log_row
+        row, log_row, tick = self.loop.row_block, self.loop.log_row, writer.tick
         saved = row.copy()
-        i = 0
-        for k in range(self._k0, self._k1):
-            t = k * period
-            while i < len(ticks) and ticks[i][0] == k and ticks[i][1] == "tare":
-                event(t, ticks[i][1], ticks[i][2])
-                i += 1
-            if k % END_POINT_EVERY == 0:
-                writer.end_point(t, end_point[k])
-            row[:] = rec.block[k]
-            writer.tick(rec.time[k], log_row)
-            while i < len(ticks) and ticks[i][0] == k:
-                event(t, ticks[i][1], ticks[i][2])
-                i += 1
+        k = self._k0
+        for at, kind, reason in ticks + [(self._k1, "", "")]:
+            stop = at if kind == "tare" else at + 1
+            for j in range(k, min(stop, self._k1)):
+                row[:] = rec.block[j]
+                tick(rec.time[j], log_row)
+            k = max(k, min(stop, self._k1))
+            if kind:
+                event(at * period, kind, reason)
+        for j in range(-(-self._k0 // END_POINT_EVERY) * END_POINT_EVERY, self._k1,
+                       END_POINT_EVERY):
+            writer.end_point(j * period, end_point[j])
         row[:] = saved
+
+
+def warm_up() -> None:
+    """Compile every kernel of the closed loop with the types it runs with — the chunk loop of
+    :func:`simulate_run` and the per-tick objects (:class:`ClosedLoop`, the controller's parts,
+    the unwrapper, :class:`SimulatedArm`) — so that numba's on-disk cache is complete (``make``
+    runs this after installing, with :func:`cdmtool.model.engine.warm_up`)."""
+    from cdmtool.control.velocity import quantize_current
+    from cdmtool.planning.convolution import convolution_profile
+    from cdmtool.planning.limits import MoveLimits
+
+    config = Config()
+    profile = convolution_profile(np.full(1, 0.01), MoveLimits(), CONTROL_RATE_HZ, "phase",
+                                  None)
+    simulate_run(profile, config, load_g=10.0, settle_s=0.002)
+    arm = config.arm
+    controller = ImpedanceController(config.control, arm)
+    loop = ClosedLoop(controller, arm, 2)
+    plant = SimulatedArm(arm, config.sim)
+    r = plant.measure()
+    loop.start(r.rotor_angle, r.rotor_rpm, 0.0, np.zeros(N_CABLES))
+    zeros = np.zeros(N_CABLES)
+    plant.step(loop.tick(0.001, r.rotor_angle, r.rotor_rpm, r.tension, zeros, zeros, zeros,
+                         zeros, frame_time=np.full(N_CABLES, 0.001)))
+    loop.unwrapper.update(0, 0, 0, 0.002)
+    controller.admittance.update(zeros)
+    controller.velocity_loop.feed_forward.current(zeros, zeros, np.zeros(N_CABLES), zeros)
+    quantize_current(zeros)
+
+
+if __name__ == "__main__":
+    warm_up()
