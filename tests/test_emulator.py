@@ -237,3 +237,14 @@ def test_run_ticks_until_stopped_and_counts_overruns_without_bursts(rig):
     s = slow.stats
     assert s.overruns >= s.ticks - 1 and s.skipped_ticks >= 2 * s.overruns
     assert np.isfinite(slow.state.end_point).all()
+
+
+def test_the_emulator_draws_no_sensor_noise_of_its_own(rig):
+    """Made on a plant, it leaves the noise sequence alone: the same seed gives the same
+    tensions as the plant alone."""
+    arm, _ = rig()
+    config = Config()
+    alone = SimulatedArm(config.arm, config.sim, seed=1)
+    arm.tick()
+    alone.step(np.zeros(12))
+    assert arm.plant.readings.tension.tolist() == alone.measure().tension.tolist()

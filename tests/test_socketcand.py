@@ -231,7 +231,7 @@ def test_our_frames_and_python_cans_sends_agree_both_ways(extended, ident, data,
     ident = ident if extended else ident & 0x7FF
     msg = convert_ascii_message_to_can_message(frame_text(ident, extended, stamp, data))
     assert (msg.arbitration_id, msg.is_extended_id, bytes(msg.data)) == (ident, extended, data)
-    assert msg.timestamp == pytest.approx(stamp, abs=1e-6)
+    assert msg.timestamp == pytest.approx(stamp, abs=2e-6)  # µs, and a double near 4e9
     sent = convert_can_message_to_ascii_message(
         can.Message(arbitration_id=ident, is_extended_id=extended, data=data))
     assert parse_send(sent[2:-2].split()) == (ident, extended, data)

@@ -127,7 +127,7 @@ class EmulatedArm:
                                                    minimum=1)
         self.plant = plant
         self.buses = list(buses)
-        n = int(np.size(plant.measure().rotor_angle))
+        n = int(np.size(plant.readings.rotor_angle))  # not measure(): it draws sensor noise
         default_bus, default_esc = default_cable_map(n)
         self.cable_bus, self.cable_esc_id = _check_map(
             default_bus if cable_bus is None else cable_bus,
