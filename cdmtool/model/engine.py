@@ -11,6 +11,13 @@ warms the cache after installing, see :func:`warm_up`).
 ones; :func:`compiled` compiles (or loads from the on-disk cache) on first use. Both give the
 same numbers to rounding (tests/test_model_engine.py). :func:`check_finite_result` turns a
 non-finite kernel result (e.g. from extreme parameters) into a :class:`ModelError`.
+
+:func:`compiled_module` compiles the kernels of the layers above the same way (the
+controller's, :mod:`cdmtool.control.kernels`; the unwrapper's; the plant's readings; the
+simulation's chunk of ticks, :mod:`cdmtool.runtime.loop`), each calling the compiled kernels it
+imports. numba keys a cached kernel on its own file only, so a kernel that calls another file's
+would keep that file's old code: the files it calls are stamped beside its cache and a changed
+stamp drops the cache.
 """
 
 from __future__ import annotations

@@ -5,8 +5,12 @@
 (:class:`SimRun`); with ``log_path`` it writes the run log (MCAP: ticks, end points every
 :data:`END_POINT_EVERY` ticks, events, the ``cdmtool`` metadata record, the profile and the
 config as attachments). The plant is seen only through the hardware's readings
-(:mod:`cdmtool.runtime.plant`), and each tick goes through :class:`~cdmtool.runtime.loop.
-ClosedLoop`, the tick the motors on CAN use too.
+(:mod:`cdmtool.runtime.plant`). The ticks run :data:`CHUNK_TICKS` at a time in compiled code
+(:func:`cdmtool.runtime.loop.run_ticks`), on the live arrays of a :class:`~cdmtool.runtime.
+loop.ClosedLoop` (the tick the motors on CAN use, one call a tick) and a :class:`SimulatedArm`,
+through the same kernels as their per-tick methods: the same run to the last bit
+(tests/test_fast_loop.py). Between chunks, in Python: the events (tare, faults — a fault stops
+the run at its own tick —, current-saturation warnings), the log, progress and Ctrl-C.
 
 Safety: however the run ends — done, a fault, an exception, Ctrl-C — the last command is zero
 current to every motor (the screws self-lock), a ``stop`` event gives the reason, and the log
