@@ -382,3 +382,31 @@ def test_mcap_frames_among_other_messages_and_unchunked(tmp_path, chunked):
     for f in ("bus", "arbitration_id", "dlc", "data", "direction"):
         assert np.array_equal(getattr(back, f), getattr(frames, f)), f
     assert back.time_s == pytest.approx(frames.time_s, abs=1e-6)
+
+
+def test_decode_can_log_part_by_part_is_the_whole_decode(tmp_path, monkeypatch):
+    from cdmtool.io.canlogs import decode_can_log
+
+    rng = np.random.default_rng(11)
+    ids = [0x200, *range(0x201, 0x205), 0x301, 0x302, 0x303]
+    frames = random_frames(rng, 20_000, ids)
+    write_candump(tmp_path / "a.log", frames)
+    monkeypatch.setattr(canlogs, "CHUNK_BYTES", 50_000)  # ~20 parts
+    whole = read_can_log(tmp_path / "a.log")
+    decoded = decode_can_log(tmp_path / "a.log", CABLE_BUS, CABLE_ESC)
+    assert decoded.frames == len(frames) and decoded.complete
+    assert decoded.start_s == frames.time_s[0]
+    for got, want in zip(decoded.feedback, motor_feedback(whole, CABLE_BUS, CABLE_ESC)):
+        assert np.array_equal(got.time_s, want.time_s) and np.array_equal(got.rpm, want.rpm)
+        assert np.array_equal(got.angle, want.angle) and len(got) > 0
+    for got, want in zip(decoded.commands, motor_commands(whole, CABLE_BUS, CABLE_ESC)):
+        assert np.array_equal(got.current, want.current)
+    for got, want in zip(decoded.tensions, tensions(whole, CABLE_BUS)):
+        assert np.array_equal(got.tension_n, want.tension_n)
+    only = decode_can_log(FILES / "run.blf", CABLE_BUS, CABLE_ESC, kinds=("feedback",))
+    assert only.missing_motors == [SILENT] and only.commands == [] and only.tensions == []
+    with pytest.raises(InputError, match="the kinds are feedback, commands, tensions"):
+        decode_can_log(FILES / "run.log", CABLE_BUS, CABLE_ESC, kinds=("rpm",))
+    (tmp_path / "e.log").write_text("")
+    with pytest.raises(InputError, match="holds no classic CAN frames"):
+        decode_can_log(tmp_path / "e.log", CABLE_BUS, CABLE_ESC)

@@ -25,10 +25,11 @@ the bus map, and write candump logs and MCAP files of ``can_msgs/msg/Frame``.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import re
 import struct
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -128,15 +129,7 @@ def concat_frames(parts: Sequence[CanFrames]) -> CanFrames:
 
 # --- reading -------------------------------------------------------------------------------
 
-def read_can_log(path: str | Path, channels: Sequence[str] = DEFAULT_CHANNELS,
-                 progress: Callable[[int], None] | None = None) -> CanFrames:
-    """Every classic CAN frame of a log, chosen by suffix (:data:`CAN_LOG_SUFFIXES`).
-
-    ``channels``: the bus map's channel names, bus 0 first. ``progress``: called with the
-    number of bytes read since its last call (the total is the file's size). InputError for
-    an unknown suffix, a malformed line (``path:line`` and the line), a channel the map does
-    not name, an empty log; FileError for a file that cannot be read.
-    """
+def _source(path: str | Path, channels: Sequence[str]) -> tuple[Path, tuple[str, ...], str]:
     path = Path(path)
     channels = tuple(str(c) for c in channels)
     if not channels or len(set(channels)) != len(channels):
@@ -147,17 +140,67 @@ def read_can_log(path: str | Path, channels: Sequence[str] = DEFAULT_CHANNELS,
                          f"{', '.join(CAN_LOG_SUFFIXES)} (got {suffix or 'no suffix'})")
     if path.is_dir():
         raise FileError(f"cannot read {path}: it is a folder")
+    return path, channels, suffix
+
+
+def _empty(path: Path, skipped: dict[str, int]) -> InputError:
+    said = ", ".join(f"{n:,} {SKIPPED_NAMES[k]}" for k, n in skipped.items() if n)
+    more = f" (skipped: {said})" if said else ""
+    return InputError(f"{path} holds no classic CAN frames: the log is empty{more}")
+
+
+def _parts(path: Path, channels: tuple[str, ...], suffix: str,
+           progress: Callable[[int], None] | None) -> Iterator[tuple[CanFrames, float]]:
+    """(part, the file's frames per frame of the part as an estimate, or 0)."""
     if suffix == ".log":
-        frames = _read_candump(path, channels, progress)
+        yield from _candump_parts(path, channels, progress)
     elif suffix == ".mcap":
-        frames = _read_mcap(path, channels, progress)
+        yield _read_mcap(path, channels, progress), 0.0
     else:
-        frames = _read_python_can(path, channels, _PYTHON_CAN_FIRST_CHANNEL[suffix], progress)
+        for part in _python_can_parts(path, channels, _PYTHON_CAN_FIRST_CHANNEL[suffix],
+                                      progress):
+            yield part, 0.0
+
+
+def read_can_log(path: str | Path, channels: Sequence[str] = DEFAULT_CHANNELS,
+                 progress: Callable[[int], None] | None = None) -> CanFrames:
+    """Every classic CAN frame of a log, chosen by suffix (:data:`CAN_LOG_SUFFIXES`).
+
+    ``channels``: the bus map's channel names, bus 0 first. ``progress``: called with the
+    number of bytes read since its last call (the total is the file's size). InputError for
+    an unknown suffix, a malformed line (``path:line`` and the line), a channel the map does
+    not name, an empty log; FileError for a file that cannot be read. A candump log is read
+    into arrays allocated once (26 bytes a frame: a one-hour log of 65 M frames is 1.7 GB);
+    :func:`decode_can_log` keeps only the decoded values.
+    """
+    path, channels, suffix = _source(path, channels)
+    out = _Filling()
+    complete = True
+    for part, scale in _parts(path, channels, suffix, progress):
+        out.append(part, int(len(part) * scale) + 1024)
+        complete &= part.complete
+    frames = dataclasses.replace(out.result(), complete=complete)
     if not len(frames):
-        skipped = ", ".join(f"{n:,} {SKIPPED_NAMES[k]}" for k, n in frames.skipped.items() if n)
-        more = f" (skipped: {skipped})" if skipped else ""
-        raise InputError(f"{path} holds no classic CAN frames: the log is empty{more}")
+        raise _empty(path, frames.skipped)
     return frames
+
+
+def iter_can_log(path: str | Path, channels: Sequence[str] = DEFAULT_CHANNELS,
+                 progress: Callable[[int], None] | None = None) -> Iterator[CanFrames]:
+    """The frames of a log in parts, in log order (a candump log: one part per 8 MB read;
+    python-can's formats: 2¹⁸ frames; MCAP: one part, its frames put in time order), so that
+    a long log is decoded with the memory of one part. The errors of :func:`read_can_log`,
+    raised when the reading gets there (an empty log: after its last part)."""
+    path, channels, suffix = _source(path, channels)
+    n = 0
+    skipped: dict[str, int] = {}
+    for part, _ in _parts(path, channels, suffix, progress):
+        n += len(part)
+        for k, v in part.skipped.items():
+            skipped[k] = skipped.get(k, 0) + v
+        yield part
+    if not n:
+        raise _empty(path, skipped)
 
 
 #: the kinds of CanFrames.skipped, as said to a user
@@ -171,11 +214,45 @@ def _open(path: Path):
         raise FileError(f"cannot read {path}: {e.strerror or e}") from None
 
 
-def _read_candump(path: Path, channels: tuple[str, ...],
-                  progress: Callable[[int], None] | None) -> CanFrames:
+class _Filling:
+    """Frames appended chunk by chunk into arrays allocated once for the whole file, from an
+    estimate of its frames (the first chunk's frames per byte, 2 % over): no join at the
+    end, so the peak memory is the result's (grown by doubling if the estimate was short)."""
+
+    def __init__(self) -> None:
+        self.frames: CanFrames | None = None
+        self.n = 0
+        self.skipped: dict[str, int] = {}
+
+    def append(self, part: CanFrames, estimate: int) -> None:
+        for k, v in part.skipped.items():
+            self.skipped[k] = self.skipped.get(k, 0) + v
+        k = len(part)
+        if self.frames is None:
+            self.frames = empty_frames(max(estimate, k))
+        capacity = len(self.frames)
+        if self.n + k > capacity:
+            grown = empty_frames(max(2 * capacity, self.n + k))
+            for f in _ARRAY_FIELDS:
+                getattr(grown, f)[:self.n] = getattr(self.frames, f)[:self.n]
+            self.frames = grown
+        for f in _ARRAY_FIELDS:
+            getattr(self.frames, f)[self.n:self.n + k] = getattr(part, f)
+        self.n += k
+
+    def result(self) -> CanFrames:
+        if self.frames is None:
+            return dataclasses.replace(empty_frames(), skipped=self.skipped)
+        return CanFrames(*(getattr(self.frames, f)[:self.n] for f in _ARRAY_FIELDS),
+                         skipped=self.skipped)
+
+
+def _candump_parts(path: Path, channels: tuple[str, ...],
+                   progress: Callable[[int], None] | None) -> Iterator[tuple[CanFrames, float]]:
+    """The frames of each chunk of a candump log, and the file's size over the chunk's."""
     parser = _CandumpParser(path, channels)
-    parts = []
     with _open(path) as f:
+        size = os.fstat(f.fileno()).st_size
         tail = b""
         while True:
             try:
@@ -187,13 +264,12 @@ def _read_candump(path: Path, channels: tuple[str, ...],
             buf = tail + block
             cut = buf.rfind(b"\n") + 1
             tail = buf[cut:]
-            if cut:
-                parts.append(parser.parse(buf[:cut]))
             if progress is not None:
                 progress(len(block))
+            if cut:
+                yield parser.parse(buf[:cut]), 1.02 * size / cut
         if tail:
-            parts.append(parser.parse(tail, last=True))
-    return concat_frames(parts)
+            yield parser.parse(tail, last=True), 0.0
 
 
 _HEX_VALUE = np.full(256, 255, dtype=np.uint8)
@@ -604,13 +680,17 @@ def _channel_bus(channel, channels: tuple[str, ...], first: int, path: Path) -> 
                      "bus order (--channels)")
 
 
-def _read_python_can(path: Path, channels: tuple[str, ...], first: int,
-                     progress: Callable[[int], None] | None) -> CanFrames:
+#: frames per part of a log read through python-can
+_PYTHON_CAN_PART = 1 << 18
+
+
+def _python_can_parts(path: Path, channels: tuple[str, ...], first: int,
+                      progress: Callable[[int], None] | None) -> Iterator[CanFrames]:
     import can
 
     with _open(path) as f:  # a missing or unreadable file: our message, not python-can's
         head = f.read(1)
-    rows = []
+    rows: list[tuple] = []
     skipped = {"fd": 0, "error": 0}
     bus_of: dict = {}
     no_direction = UNKNOWN if path.suffix.lower() == ".csv" else None  # CSV has no column
@@ -633,6 +713,9 @@ def _read_python_can(path: Path, channels: tuple[str, ...], first: int,
                              bytes(msg.data[:8]).ljust(8, b"\0"),
                              no_direction if no_direction is not None
                              else RX if msg.is_rx else TX))
+                if len(rows) >= _PYTHON_CAN_PART:
+                    yield _rows_to_frames(rows, skipped)
+                    rows, skipped = [], {"fd": 0, "error": 0}
     except InputError:
         raise
     except Exception as e:  # python-can's parsers raise ValueError, struct.error, IndexError…
@@ -640,20 +723,21 @@ def _read_python_can(path: Path, channels: tuple[str, ...], first: int,
         raise InputError(f"{path} {what} ({type(e).__name__}: {e})"
                          if head else f"{path} {what}") from None
     if progress is not None:
-        progress(path.stat().st_size)
+        progress(_fsize(path))
+    yield _rows_to_frames(rows, skipped)
+
+
+def _rows_to_frames(rows: list[tuple], skipped: dict[str, int]) -> CanFrames:
     n = len(rows)
     frames = empty_frames(n)
     if n:
         cols = list(zip(*rows))
-        frames.time_s[:] = cols[0]
-        frames.bus[:] = cols[1]
-        frames.arbitration_id[:] = cols[2]
-        frames.is_extended[:] = cols[3]
-        frames.is_remote[:] = cols[4]
-        frames.dlc[:] = cols[5]
+        for f, column in zip(("time_s", "bus", "arbitration_id", "is_extended", "is_remote",
+                              "dlc"), cols):
+            getattr(frames, f)[:] = column
         frames.data[:] = np.frombuffer(b"".join(cols[6]), np.uint8).reshape(n, 8)
         frames.direction[:] = cols[7]
-    return dataclasses.replace(frames, skipped=skipped)
+    return dataclasses.replace(frames, skipped=dict(skipped))
 
 
 def _frame_bus(frame_ids: np.ndarray, channels: tuple[str, ...], path: Path) -> np.ndarray:
@@ -895,31 +979,19 @@ def _check_map(cable_bus: Sequence[int], cable_esc_id: Sequence[int]) -> tuple[n
     return bus, esc
 
 
-def _classic_8(frames: CanFrames) -> np.ndarray:
-    """Frames that can carry a C610 or tension layout: standard ID, data, 8 bytes."""
-    return ~frames.is_extended & ~frames.is_remote & (frames.dlc == 8) & (frames.bus >= 0)
+def _frame_keys(frames: CanFrames) -> np.ndarray:
+    """Per frame ``bus << 16 | ID`` (uint32) where it can carry a C610 or tension layout —
+    a standard ID with 8 data bytes on a known bus — else 0xFFFFFFFF: one compare then finds
+    a (bus, ID)'s frames, with 4 bytes a frame of scratch (a one-hour log is 43 M frames)."""
+    usable = ~frames.is_extended & ~frames.is_remote & (frames.dlc == 8) & (frames.bus >= 0)
+    keys = frames.bus.astype(np.uint32) << np.uint32(16)
+    keys |= frames.arbitration_id
+    keys[~usable] = 0xFFFFFFFF
+    return keys
 
 
-def _by_key(key: np.ndarray, n_keys: int) -> list[np.ndarray]:
-    """Row indexes per key value 0…n_keys−1 (rows with key −1 dropped), each in row order."""
-    rows = np.flatnonzero(key >= 0)
-    k = key[rows]
-    order = np.argsort(k, kind="stable")
-    bounds = np.searchsorted(k[order], np.arange(n_keys + 1))
-    sorted_rows = rows[order]
-    return [sorted_rows[bounds[i]:bounds[i + 1]] for i in range(n_keys)]
-
-
-def _cable_lookup(frames: CanFrames, mask: np.ndarray, bus: np.ndarray, slot: np.ndarray,
-                  frame_slot: np.ndarray) -> np.ndarray:
-    """Per frame the cable index 0… whose (bus, slot) it is, else −1."""
-    n_bus = int(max(bus.max(), frames.bus.max(initial=0))) + 1
-    table = np.full((n_bus, 16), -1, dtype=np.int64)
-    table[bus, slot] = np.arange(len(bus))
-    key = np.full(len(frames), -1, dtype=np.int64)
-    rows = np.flatnonzero(mask)
-    key[rows] = table[frames.bus[rows], frame_slot[rows]]
-    return key
+def _rows(keys: np.ndarray, bus: int, ident: int) -> np.ndarray:
+    return np.flatnonzero(keys == np.uint32((int(bus) << 16) | int(ident)))
 
 
 def motor_feedback(frames: CanFrames, cable_bus: Sequence[int],
@@ -927,12 +999,11 @@ def motor_feedback(frames: CanFrames, cable_bus: Sequence[int],
     """Every C610 feedback frame (ID 0x200 + ESC ID) decoded, per cable 1…n of the bus map:
     angle [0:1] unsigned, rpm [2:3] and current [4:5] signed, big-endian."""
     bus, esc = _check_map(cable_bus, cable_esc_id)
-    ident = frames.arbitration_id.astype(np.int64)
-    mask = _classic_8(frames) & (ident > FEEDBACK_BASE) & (ident <= FEEDBACK_BASE + 8)
-    key = _cable_lookup(frames, mask, bus, esc, np.clip(ident - FEEDBACK_BASE, 0, 15))
+    keys = _frame_keys(frames)
     words = frames.data.view(">u2")
     out = []
-    for c, rows in enumerate(_by_key(key, len(bus))):
+    for c in range(len(bus)):
+        rows = _rows(keys, bus[c], FEEDBACK_BASE + esc[c])
         w = words[rows]
         out.append(MotorFeedback(c + 1, frames.time_s[rows], w[:, 0].astype(np.uint16),
                                  w[:, 1].astype(np.int16), w[:, 2].astype(np.int16)))
@@ -944,16 +1015,15 @@ def motor_commands(frames: CanFrames, cable_bus: Sequence[int],
     """Every C610 command frame (0x200: ESC IDs 1–4, 0x1FF: 5–8) decoded, per cable: the
     signed big-endian current of its ESC's byte pair."""
     bus, esc = _check_map(cable_bus, cable_esc_id)
-    ident = frames.arbitration_id
-    mask = _classic_8(frames) & ((ident == COMMAND_ID_LOW) | (ident == COMMAND_ID_HIGH))
-    # one group per (bus, frame): 2·bus for 0x200, 2·bus + 1 for 0x1FF; four cables each
-    n_bus = int(max(bus.max(), frames.bus.max(initial=0))) + 1
-    key = np.where(mask, frames.bus.astype(np.int64) * 2 + (ident == COMMAND_ID_HIGH), -1)
-    groups = _by_key(key, 2 * n_bus)
+    keys = _frame_keys(frames)
     words = frames.data.view(">i2")
+    groups: dict[tuple[int, int], np.ndarray] = {}  # four cables share a (bus, frame)
     out = []
     for c in range(len(bus)):
-        rows = groups[2 * bus[c] + (esc[c] > 4)]
+        frame = COMMAND_ID_LOW if esc[c] <= 4 else COMMAND_ID_HIGH
+        rows = groups.get((bus[c], frame))
+        if rows is None:
+            rows = groups[bus[c], frame] = _rows(keys, bus[c], frame)
         out.append(MotorCommands(c + 1, frames.time_s[rows],
                                  words[rows, (esc[c] - 1) % 4].astype(np.int16)))
     return out
@@ -963,19 +1033,16 @@ def tensions(frames: CanFrames, cable_bus: Sequence[int]) -> list[CableTension]:
     """Every tension frame decoded, per cable: frame 0x301 + k on the bus of cable 4k + 1
     carries cables 4k + 1 … 4k + 4, unsigned big-endian, 0.01 N per count."""
     bus = np.asarray(cable_bus, dtype=np.int64)
-    n = len(bus)
-    n_frames = n_tension_frames(n)
-    frame_bus = np.array([tension_frame_bus(k, bus) for k in range(n_frames)])
-    ident = frames.arbitration_id.astype(np.int64)
-    mask = _classic_8(frames) & (ident >= TENSION_BASE) & (ident < TENSION_BASE + n_frames)
-    k = np.clip(ident - TENSION_BASE, 0, n_frames - 1)
-    key = np.where(mask & (frames.bus == frame_bus[k]), k, -1)
+    if bus.ndim != 1 or not len(bus) or (bus < 0).any():
+        raise InputError("the bus map needs one bus index (from 0) per cable")
+    keys = _frame_keys(frames)
     words = frames.data.view(">u2")
     out = []
-    for k, rows in enumerate(_by_key(key, n_frames)):
+    for k in range(n_tension_frames(len(bus))):
+        rows = _rows(keys, tension_frame_bus(k, bus), TENSION_BASE + k)
         for j in range(CABLES_PER_FRAME):
             cable = CABLES_PER_FRAME * k + j + 1
-            if cable <= n:
+            if cable <= len(bus):
                 out.append(CableTension(cable, frames.time_s[rows],
                                         words[rows, j] * N_PER_COUNT))
     return out
@@ -985,6 +1052,76 @@ def missing_cables(series: Sequence[MotorFeedback | MotorCommands | CableTension
                    ) -> list[int]:
     """The cables with no frame at all in ``series`` (a decoding's result)."""
     return [s.cable for s in series if not len(s)]
+
+
+#: what decode_can_log decodes
+DECODED_KINDS = ("feedback", "commands", "tensions")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class DecodedLog:
+    """A raw CAN log decoded with the bus map: per cable (index c − 1) its feedback, commands
+    and tensions (empty lists for kinds not asked for), and what was read."""
+
+    feedback: list[MotorFeedback]
+    commands: list[MotorCommands]
+    tensions: list[CableTension]
+    #: frames read (every classic frame, decoded or not)
+    frames: int
+    #: time of the log's first frame, s
+    start_s: float
+    skipped: dict[str, int]
+    complete: bool
+
+    @property
+    def missing_motors(self) -> list[int]:
+        """The cables whose motor sent no feedback frame at all."""
+        return missing_cables(self.feedback)
+
+
+def _joined(pieces: list, kind: type, fields: tuple[str, ...], cable: int):
+    return kind(cable, *(np.concatenate([getattr(p, f) for p in pieces]) for f in fields))
+
+
+def decode_can_log(path: str | Path, cable_bus: Sequence[int], cable_esc_id: Sequence[int],
+                   channels: Sequence[str] = DEFAULT_CHANNELS,
+                   progress: Callable[[int], None] | None = None,
+                   kinds: Sequence[str] = DECODED_KINDS) -> DecodedLog:
+    """Read a raw CAN log part by part (:func:`iter_can_log`) and keep only its decoded
+    ``kinds`` per cable: the memory is that of the values, not of the frames (a one-hour log
+    of 12 motors at 1 kHz: 43 M feedback frames, 0.6 GB of feedback). The errors of
+    :func:`read_can_log`."""
+    unknown = set(kinds) - set(DECODED_KINDS)
+    if unknown:
+        raise InputError(f"cannot decode {', '.join(sorted(unknown))}: the kinds are "
+                         f"{', '.join(DECODED_KINDS)}")
+    _check_map(cable_bus, cable_esc_id)
+    n_cables = len(cable_bus)
+    pieces = {k: [[] for _ in range(n_cables)] for k in DECODED_KINDS}
+    decoders = {"feedback": lambda f: motor_feedback(f, cable_bus, cable_esc_id),
+                "commands": lambda f: motor_commands(f, cable_bus, cable_esc_id),
+                "tensions": lambda f: tensions(f, cable_bus)}
+    n, start, complete = 0, math.inf, True
+    skipped: dict[str, int] = {}
+    for part in iter_can_log(path, channels, progress):
+        n += len(part)
+        if len(part):
+            start = min(start, float(part.time_s.min()))
+        complete &= part.complete
+        for k, v in part.skipped.items():
+            skipped[k] = skipped.get(k, 0) + v
+        for kind in kinds:
+            for c, series in enumerate(decoders[kind](part)):
+                pieces[kind][c].append(series)
+    fields = {"feedback": (MotorFeedback, ("time_s", "angle", "rpm", "current")),
+              "commands": (MotorCommands, ("time_s", "current")),
+              "tensions": (CableTension, ("time_s", "tension_n"))}
+    out = {}
+    for kind, (cls, names) in fields.items():
+        out[kind] = [_joined(p, cls, names, c + 1) for c, p in enumerate(pieces[kind])] \
+            if kind in kinds else []
+        pieces[kind] = []
+    return DecodedLog(**out, frames=n, start_s=start, skipped=skipped, complete=complete)
 
 
 # --- writing -------------------------------------------------------------------------------
