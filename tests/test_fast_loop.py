@@ -168,3 +168,65 @@ def test_the_noise_keeps_its_seed_drawn_a_chunk_at_a_time():
     block = np.zeros((1000, N_CABLES))
     b.standard_normal(out=block)
     np.testing.assert_array_equal(one, block)
+
+
+def test_a_model_error_inside_the_compiled_loop_ends_safely(tmp_path, monkeypatch):
+    """The dynamics stop being finite in the second chunk's first tick (a load of 1e300 g hung
+    between chunks): a ModelError, the ticks up to it logged, zero current, the log closed."""
+    from cdmtool.errors import ModelError
+    from cdmtool.runtime import simulate
+
+    made: list[SimulatedArm] = []
+    run = simulate._Chunks.run
+
+    def overload(self, k0, k1):
+        made.append(self.plant)
+        if k0 == 1:
+            self.plant.dynamics.set_load(1e300)
+        return run(self, k0, k1)
+
+    monkeypatch.setattr(simulate._Chunks, "run", overload)
+    path = tmp_path / "m.mcap"
+    with pytest.raises(ModelError, match="stopped being finite in period 1 of 1"):
+        simulate_run(_move(1.0), CONFIG, log_path=path)
+    plant = made[-1]
+    assert not plant.last_sent.any() and not plant.applied_current.any()
+    assert np.isfinite(plant.dynamics.kernel_args[0]).all()   # the state before it, kept
+    log = read_run_log(path)
+    assert log.complete and len(log.ticks) == 2
+    stop = log.events.iloc[-1]
+    assert stop["kind"] == "stop" and "ModelError" in stop["reason"]
+    assert stop["time_s"] == pytest.approx(PERIOD)
+
+
+def test_a_kernel_calling_another_files_kernels_is_recompiled_when_that_file_changes(
+        tmp_path):
+    """numba keys a cache on the kernel's own file: engine.compiled_module drops it when a
+    file whose kernels it calls changes (or a stale callee would run)."""
+    import subprocess
+    import sys
+    import textwrap
+
+    package = tmp_path / "fakepkg"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "kernels.py").write_text("def base(x):\n    return x + 1.0\n")
+    (package / "user.py").write_text(textwrap.dedent("""\
+        from fakepkg.kernels import base
+        KERNELS = ("twice",)
+
+        def twice(x):
+            return 2.0 * base(x)
+        """))
+    script = ("import sys; sys.path.insert(0, sys.argv[1]); import fakepkg.user as u; "
+              "from cdmtool.model import engine; print(engine.compiled_module(u).twice(1.0))")
+
+    def result() -> str:
+        out = subprocess.run([sys.executable, "-c", script, str(tmp_path)], check=True,
+                             capture_output=True, text=True)
+        return out.stdout.strip()
+
+    assert result() == "4.0"
+    assert result() == "4.0"   # from the cache
+    (package / "kernels.py").write_text("def base(x):\n    return x + 10.0\n")
+    assert result() == "22.0"

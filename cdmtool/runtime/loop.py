@@ -6,6 +6,12 @@ slider velocities v (Eq. 36); the desired X_d, v_d from the profile row and F_d 
 :meth:`ImpedanceController.tick`; the int16 current command. Each tick is recorded into
 preallocated arrays and handed to the run-log writer, if any. No clock inside: the caller
 gives the time.
+
+:func:`run_ticks` is the same tick and the simulated arm's step, many ticks in one call of
+compiled code (the simulation's chunks, :mod:`cdmtool.runtime.simulate`), through the same
+kernels (:mod:`cdmtool.control.kernels`, :func:`~cdmtool.drives.unwrap.unwrap_all`, the
+plant's :func:`~cdmtool.runtime.plant.read_hardware` and :func:`~cdmtool.runtime.plant.
+deliver`, the model's ``simulate``).
 """
 
 from __future__ import annotations
