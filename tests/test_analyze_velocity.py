@@ -247,9 +247,8 @@ def test_the_phases_of_a_planned_move_are_unchanged_by_the_definition():
                                                           REST])
 
 
-def test_a_raw_log_is_not_read_yet_without_its_reader(tmp_path):
+def test_a_raw_log_without_its_profile_is_refused(tmp_path):
     raw = tmp_path / "can.log"
     raw.write_text("(0.000000) can0 201#0000000000000000\n")
     result = invoke("analyze", "velocity", raw)
-    assert result.exit_code in (3, 5)
-    error_line(result)
+    assert result.exit_code == 3 and "--profile" in error_line(result)

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from cdmtool.analysis.tracking import (
+    CABLES_PER_MODULE,
     MOVING_PHASES,
     band_violations,
     motion_phases,
@@ -119,3 +120,56 @@ def threshold_bands(max_error_accel: float | None, max_error_constant: float | N
 def exceeded(summary: dict[str, Any], bands: dict[str, float]) -> list[str]:
     """The cable phases of a :func:`tracking_summary` outside ``bands``, one line each."""
     return band_violations(summary, bands) if bands else []
+
+
+def unwrap_counts(time_s: Any, angle: Any, rpm: Any, counts_per_turn: int = 8192
+                  ) -> np.ndarray:
+    """Multi-turn rotor counts (int64) of one motor's feedback frames, all at once: the rule
+    of :mod:`cdmtool.drives.unwrap` (each frame's count is the one congruent to its angle
+    nearest to the previous count plus the trapezoid of the two rpm over the time between)
+    in closed form — the turns between two frames depend on the previous count only through
+    its angle, so the counts are the first angle plus the sum of the steps."""
+    t = np.asarray(time_s, dtype=float)
+    a = np.asarray(angle, dtype=np.int64)
+    w = np.asarray(rpm, dtype=float)
+    if a.size == 0:
+        return a.copy()
+    step = np.diff(a)
+    travel = 0.5 * (w[1:] + w[:-1]) / 60.0 * counts_per_turn * np.diff(t)
+    step = step + counts_per_turn * np.rint((travel - step) / counts_per_turn).astype(np.int64)
+    return np.concatenate([a[:1], a[0] + np.cumsum(step)])
+
+
+def series_summary(series: list[tuple[Any, Any, Any, Any] | None], lost: Any, late: Any,
+                   source: str, duration_s: float) -> dict[str, Any]:
+    """:func:`tracking_summary`'s object for cables measured at instants of their own (a raw
+    log's feedback frames): ``series`` per cable (time, v_desired, v_measured, phases) of
+    equal-length (n_c,) arrays, or None for a cable with no frame (listed in
+    ``missing_cables``); a module's statistics pool its cables' samples."""
+    n = len(series)
+    empty = (np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int8))
+    columns = [empty if s is None else tuple(np.asarray(x) for x in s) for s in series]
+
+    def bands_of(parts):
+        t = np.concatenate([p[0] for p in parts])
+        cols = [np.concatenate([p[i] for p in parts])[:, None] for i in (1, 2, 3)]
+        if t.size == 0:  # no sample: every phase empty
+            t, cols = np.zeros(1), [np.zeros((1, 1))] * 3
+        return velocity_error_bands(t, *cols)["cables"][0]
+
+    lost = np.asarray(lost, dtype=int)
+    late = np.asarray(late, dtype=int)
+    cables = []
+    for c in range(n):
+        cables.append({**bands_of([columns[c]]), "cable": c + 1, "lost_frames": int(lost[c]),
+                       "late_frames": int(late[c])})
+    modules = []
+    for first in range(0, n, CABLES_PER_MODULE):
+        members = list(range(first, min(first + CABLES_PER_MODULE, n)))
+        entry = bands_of([columns[c] for c in members])
+        entry.pop("cable")
+        modules.append({"module": first // CABLES_PER_MODULE + 1,
+                        "cables": [c + 1 for c in members], **entry})
+    return {"cables": cables, "modules": modules, "lost_frames": int(lost.sum()),
+            "late_frames": int(late.sum()), "source": source, "duration_s": float(duration_s),
+            "missing_cables": [c + 1 for c in range(n) if series[c] is None]}

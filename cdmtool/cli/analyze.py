@@ -51,9 +51,9 @@ def _output_dir(output_dir: str | None, names: tuple[str, ...]) -> Path | None:
 # --- velocity -------------------------------------------------------------------------------
 
 def load_velocity(path: Path, config, profile: Path | None = None, offset: float | None = None,
-                  bus_channels: tuple[str, ...] | None = None):
+                  bus_channels: tuple[str, ...] | None = None, progress=None):
     """The :class:`~cdmtool.io.analysis_inputs.VelocityInput` of a run log (MCAP written by
-    cdmtool) or a raw CAN log (with its ``profile``)."""
+    cdmtool) or a raw CAN log (with its ``profile``; ``progress(bytes)`` as it is read)."""
     from cdmtool.errors import FileError, InputError
     from cdmtool.io.analysis_inputs import run_log_velocity
 
@@ -72,7 +72,40 @@ def load_velocity(path: Path, config, profile: Path | None = None, offset: float
         return run_log_velocity(read_run_log(path), config)
     from cdmtool.io.analysis_inputs import raw_log_velocity
 
-    return raw_log_velocity(path, config, profile, offset, bus_channels)
+    return raw_log_velocity(path, config, profile, offset, bus_channels, progress)
+
+
+def is_raw_log(path: Path) -> bool:
+    """Whether ``path`` is read as a raw CAN log (not a cdmtool run log)."""
+    return path.suffix.lower() != ".mcap" or not _is_run_log(path)
+
+
+#: a raw log at least this big shows a progress bar while it is read (at a terminal)
+PROGRESS_BYTES = 16 << 20
+
+
+class _ReadingBar:
+    """A progress bar over a file's bytes for ``read_can_log``'s ``progress`` callback, shown
+    at a terminal for files of :data:`PROGRESS_BYTES` or more."""
+
+    def __init__(self, path: Path, label: str = "reading"):
+        from cdmtool.cli.common import progress_bar
+
+        try:
+            size = path.stat().st_size
+        except OSError:
+            size = 0
+        self.bar = progress_bar(size, f"{label} {path.name}") if size >= PROGRESS_BYTES \
+            else None
+
+    def __enter__(self):
+        if self.bar is not None:
+            self.bar.__enter__()
+        return None if self.bar is None else self.bar.update
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.__exit__(*exc)
 
 
 def _is_run_log(path: Path) -> bool:
@@ -86,11 +119,18 @@ def _is_run_log(path: Path) -> bool:
 
 def velocity_analysis(data) -> tuple[dict[str, Any], Any]:
     """The summary (the `--json` object) and phases of a VelocityInput."""
-    from cdmtool.analysis.velocity import tracking_summary
+    from cdmtool.analysis.velocity import series_summary, tracking_summary
 
-    summary, phases = tracking_summary(data.time, data.v_desired, data.a_desired, data.v,
-                                       data.limits, data.lost, data.late,
-                                       f"{data.source}: {data.path}")
+    source = f"{data.source}: {data.path}"
+    if data.series is not None:
+        summary = series_summary(list(data.series), data.lost, data.late, source,
+                                 float(data.time[-1]) if data.time.size else 0.0)
+        phases = data.phases
+    else:
+        summary, phases = tracking_summary(data.time, data.v_desired, data.a_desired, data.v,
+                                           data.limits, data.lost, data.late, source)
+    for entry, extra in zip(summary["cables"], data.cable_extra):
+        entry.update(extra)
     summary["notes"] = list(data.notes)
     return summary, phases
 
@@ -198,11 +238,13 @@ def velocity_command(ctx: click.Context, app: App, log: Path, profile: Path | No
     bands = threshold_bands(max_error_accel, max_error_constant)
     folder = _output_dir(output_dir, VELOCITY_FILES)
     channels = None if bus_channels is None else _channel_list(bus_channels)
-    data = load_velocity(log, app.config, profile, offset, channels)
+    with _ReadingBar(log) as progress:
+        data = load_velocity(log, app.config, profile, offset, channels, progress)
     summary, phases = velocity_analysis(data)
     if bands:
         summary["thresholds_mm_s"] = bands
-        summary["exceeded"] = exceeded(summary, bands)
+        summary["exceeded"] = exceeded(summary, bands) + [
+            f"cable {c:02d}: no feedback" for c in summary.get("missing_cables", [])]
     if folder is not None:
         written = _write_velocity(folder, data, phases, summary)
     if as_json:
@@ -362,10 +404,11 @@ def stiffness_command(app: App, reference: Path, loaded: tuple[Path, ...], mass_
 
 # --- report ---------------------------------------------------------------------------------
 
-def analyse_for_report(path: str, config) -> dict[str, Any]:
+def analyse_for_report(path: str, config, raw_options: tuple = (None, None, None)
+                       ) -> dict[str, Any]:
     """One log's part of a report (run in a worker process): its metadata, its velocity
     analysis and Fig. 9 as PNG, its end-point trajectory; ``error`` instead of what could not
-    be read or analysed."""
+    be read or analysed. ``raw_options``: (profile, offset, bus channels) for raw CAN logs."""
     from cdmtool.errors import CdmError
     from cdmtool.io.report import figure_png
 
@@ -373,12 +416,13 @@ def analyse_for_report(path: str, config) -> dict[str, Any]:
                            "trajectory": None, "error": None}
     try:
         log = Path(path)
-        data = load_velocity(log, config)
+        raw = log.exists() and not log.is_dir() and is_raw_log(log)
+        data = load_velocity(log, config, *(raw_options if raw else ()))
         out["metadata"] = data.metadata
         summary, phases = velocity_analysis(data)
         out["velocity"] = summary
         out["figure"] = figure_png(velocity_figure(data, phases))
-        if log.suffix.lower() == ".mcap":
+        if not raw:
             from cdmtool.io.analysis_inputs import read_trajectory
 
             try:
@@ -504,7 +548,8 @@ def _report_summary(parts, stiffness) -> dict[str, Any]:
             "stiffness": stiffness}
 
 
-def _analyse_all(paths: list[str], config, jobs: int) -> list[dict[str, Any]]:
+def _analyse_all(paths: list[str], config, jobs: int, raw_options: tuple
+                 ) -> list[dict[str, Any]]:
     """:func:`analyse_for_report` of every log, in ``jobs`` worker processes; a progress bar
     over the logs at a terminal."""
     from cdmtool.cli.common import progress_bar
@@ -516,7 +561,7 @@ def _analyse_all(paths: list[str], config, jobs: int) -> list[dict[str, Any]]:
         if jobs <= 1 or len(paths) == 1:
             parts = []
             for p in paths:
-                parts.append(analyse_for_report(p, config))
+                parts.append(analyse_for_report(p, config, raw_options))
                 if bar is not None:
                     bar.update(1)
             return parts
@@ -526,7 +571,7 @@ def _analyse_all(paths: list[str], config, jobs: int) -> list[dict[str, Any]]:
         results: dict[int, dict[str, Any]] = {}
         with cf.ProcessPoolExecutor(max_workers=min(jobs, len(paths)),
                                     mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = {pool.submit(analyse_for_report, p, config): i
+            futures = {pool.submit(analyse_for_report, p, config, raw_options): i
                        for i, p in enumerate(paths)}
             try:
                 for future in cf.as_completed(futures):
@@ -548,15 +593,23 @@ def _analyse_all(paths: list[str], config, jobs: int) -> list[dict[str, Any]]:
               help="Folder for report.html and report.json.")
 @click.option("-j", "--jobs", type=int, metavar="N",
               help="Worker processes (default: every core).")
+@click.option("--profile", "profile", type=InputPath(), metavar="PROFILE.csv",
+              help="The desired profile of the raw CAN logs among LOG… (run logs hold theirs).")
+@click.option("--offset", type=float, metavar="SECONDS",
+              help="Raw CAN logs: the profile's time 0, in s from each log's first frame.")
+@click.option("--bus-channel", "bus_channels", metavar="NAME[,NAME…]",
+              help="Raw CAN logs: their channel names in the bus map's order.")
 @json_option
 @pass_app
 def report_command(app: App, logs: tuple[Path, ...], output_dir: str, jobs: int | None,
+                   profile: Path | None, offset: float | None, bus_channels: str | None,
                    as_json: bool) -> None:
     """One self-contained HTML page of run logs: velocity tracking (Fig. 9) of each, the
     stiffness (Fig. 11) of loaded runs against an unloaded one, the metadata.
 
-    The page embeds its figures and opens with no network; report.json beside it holds the
-    numbers. Several logs are analysed at once, one per core. The stiffness applies to logs
+    LOG… are run logs, or raw CAN logs with --profile. The page embeds its figures and opens
+    with no network; report.json beside it holds the numbers. Several logs are analysed at
+    once, one per core. The stiffness applies to logs
     of the same profile: each with a load (metadata load_g > 0) against the one without,
     F = m·g of its metadata (the three logs of `sim stiffness`).
 
@@ -575,7 +628,8 @@ def report_command(app: App, logs: tuple[Path, ...], output_dir: str, jobs: int 
     if len(set(paths)) != len(paths):
         twice = next(p for i, p in enumerate(paths) if p in paths[:i])
         raise InputError(f"{twice} is given twice")
-    parts = _analyse_all(paths, app.config, jobs)
+    channels = None if bus_channels is None else _channel_list(bus_channels)
+    parts = _analyse_all(paths, app.config, jobs, (profile, offset, channels))
     failed = [p for p in parts if p["error"] is not None]
     if len(failed) == len(parts):
         from cdmtool.errors import InputError

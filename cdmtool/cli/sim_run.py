@@ -250,7 +250,6 @@ def run_summary(run, bands: dict[str, Any], target: np.ndarray | None, load_g: f
 
 def print_run(summary: dict[str, Any]) -> None:
     from cdmtool.analysis.tracking import band_violations
-
     from cdmtool.cli.band_tables import BANDS_HEADING, band_tables
 
     click.echo(BANDS_HEADING)

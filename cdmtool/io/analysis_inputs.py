@@ -45,6 +45,13 @@ class VelocityInput:
     #: what the analysis should say about its input (a cut log, no profile attached…)
     notes: tuple[str, ...] = ()
     metadata: dict[str, str] = dataclasses.field(default_factory=dict)
+    #: a raw log's cables, each at its own frames' instants: (time, v_desired, v, phases) or
+    #: None for a cable without frames; ``time`` … ``v`` are then a 1-period grid for Fig. 9
+    series: tuple | None = None
+    #: the phases on ``time`` (raw logs: from the profile's own samples)
+    phases: np.ndarray | None = None
+    #: more fields per cable for the summary
+    cable_extra: tuple[dict[str, Any], ...] = ()
 
 
 def logged_config(metadata: dict[str, str], fallback: Any) -> Any:
@@ -235,7 +242,107 @@ def mcap_is_raw_can(path: str | Path) -> bool:
     return raw
 
 
-def raw_log_velocity(path: Path, config, profile: Path | None, offset: float | None,
-                     bus_channels: tuple[str, ...] | None) -> VelocityInput:
-    """The velocities of a raw CAN log and its desired ``profile``."""
-    raise InputError(f"{path}: raw CAN logs are not analysed yet (give a cdmtool run log)")
+def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: float | None,
+                     bus_channels: tuple[str, ...] | None,
+                     progress=None) -> VelocityInput:
+    """The velocities of a raw CAN log (every format :func:`cdmtool.io.canlogs.read_can_log`
+    reads) decoded with the config's bus map, against its desired ``profile_path``, whose
+    time 0 is the first command frame with a non-zero current, or ``offset`` s after the
+    log's first frame. Each cable at its feedback frames: v from the rpm (Eq. 36), checked
+    against the unwrapped angle's differences; the desired velocity and phase of the
+    profile's sample in force then (the phases from the profile's own samples)."""
+    from cdmtool.analysis.tracking import motion_phases
+    from cdmtool.analysis.velocity import (
+        desired_at,
+        frame_gaps,
+        unwrap_counts,
+        velocity_from_positions,
+    )
+    from cdmtool.io.canlogs import motor_commands, motor_feedback, read_can_log
+    from cdmtool.io.profiles import read_profile
+    from cdmtool.params import check_number
+
+    if profile_path is None:
+        raise InputError(f"{path} is a raw CAN log: give its desired profile with --profile "
+                         "PROFILE.csv")
+    bus = config.bus
+    channels = tuple(bus_channels) if bus_channels is not None else tuple(bus.channels)
+    if max(bus.cable_bus) >= len(channels):
+        raise InputError(f"--bus-channel: the bus map puts motors on {max(bus.cable_bus) + 1} "
+                         f"buses, but {len(channels)} channel{'s are' if len(channels) > 1 else ' is'}"
+                         f" named ({', '.join(channels)})")
+    n = len(bus.cable_bus)
+    profile, _ = read_profile(profile_path, config.arm, config.planner.rate_hz)
+    if profile.n_cables != n:
+        raise InputError(f"{profile_path} has {profile.n_cables} cables, but the bus map "
+                         f"(bus.cable_bus) has {n} motors: give the profile the log ran")
+    limits = config.planner.limits
+    period = 1.0 / profile.rate_hz
+    frames = read_can_log(path, channels, progress)
+    first, last = float(frames.time_s.min()), float(frames.time_s.max())
+    feedback = motor_feedback(frames, bus.cable_bus, bus.cable_esc_id)
+    if offset is not None:
+        check_number("--offset", offset, "s", minimum=0.0)
+        if first + offset > last:
+            raise InputError(f"--offset {offset:g} s is beyond the log, which lasts "
+                             f"{last - first:.6g} s")
+        start = first + offset
+    else:
+        commands = motor_commands(frames, bus.cable_bus, bus.cable_esc_id)
+        starts = [float(c.time_s[c.current != 0].min()) for c in commands
+                  if np.any(c.current != 0)]
+        if not starts:
+            raise InputError(f"{path} has no command frame with a non-zero current: say where "
+                             "the profile starts with --offset SECONDS (from the log's first "
+                             "frame)")
+        start = min(starts)
+    complete = frames.complete
+    del frames
+    phases_profile = motion_phases(profile.velocity, profile.acceleration, limits)
+    motor = config.arm.motor
+    direction = np.asarray(motor.direction, dtype=float)
+    series: list[tuple | None] = []
+    lost, late, extra = np.zeros(n, dtype=int), np.zeros(n, dtype=int), []
+    feedback_period = 1.0 / bus.feedback_rate_hz
+    for c, fb in enumerate(feedback):
+        if not len(fb):
+            series.append(None)
+            extra.append({"angle_check_rms_mm_s": None})
+            continue
+        order = np.argsort(fb.time_s, kind="stable")
+        t = fb.time_s[order]
+        rpm = fb.rpm[order].astype(float)
+        v = direction[c] * rpm * motor.lead / (60.0 * motor.gear_ratio)  # Eq. 36
+        counts = unwrap_counts(t, fb.angle[order], rpm, motor.encoder_counts)
+        v_angle = velocity_from_positions(t, direction[c] * counts / motor.counts_per_mm)
+        extra.append({"angle_check_rms_mm_s": float(np.sqrt(np.mean((v - v_angle) ** 2)))})
+        series.append((t - first, desired_at(t, start, period, profile.velocity[:, c]), v,
+                       desired_at(t, start, period, phases_profile[:, c])))
+        lost[c], late[c] = frame_gaps(t, feedback_period)
+    missing = [c + 1 for c, s in enumerate(series) if s is None]
+    if len(missing) == n:
+        raise InputError(f"{path} has no C610 feedback frame of any motor of the bus map "
+                         "(bus.cable_bus, bus.cable_esc_id, --bus-channel)")
+    notes = []
+    if missing:
+        notes.append(f"no feedback from cable{'s' if len(missing) > 1 else ''} "
+                     f"{', '.join(f'{c:02d}' for c in missing)}: not analysed")
+    if not complete:
+        notes.append("the log is cut (its writer did not close it): analysed up to its cut")
+    # Fig. 9 on a grid of the profile's period: in each period the last frame of each cable
+    # (its velocity, desired velocity and phase); NaN for a cable without frames
+    grid = np.arange(0.0, last - first + 0.5 * period, period)
+    v_grid = np.full((grid.size, n), np.nan)
+    vd_grid = np.full((grid.size, n), np.nan)
+    phase_grid = np.zeros((grid.size, n), dtype=np.int8)
+    for c, s in enumerate(series):
+        if s is not None:
+            k = np.clip(np.searchsorted(s[0], grid + period, side="left") - 1, 0, None)
+            v_grid[:, c], vd_grid[:, c], phase_grid[:, c] = s[2][k], s[1][k], s[3][k]
+    kind = {".log": "candump log", ".mcap": "MCAP of can_msgs/msg/Frame"}.get(
+        path.suffix.lower(), f"{path.suffix.lstrip('.')} log")
+    return VelocityInput(path, grid, vd_grid, desired_at(grid + first, start, period,
+                                                         profile.acceleration), v_grid,
+                         lost, late, kind, limits, tuple(notes),
+                         {"profile": str(profile_path), "profile_start_s": repr(start - first)},
+                         series=tuple(series), phases=phase_grid, cable_extra=tuple(extra))

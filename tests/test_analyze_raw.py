@@ -1,0 +1,243 @@
+"""`cdmtool analyze velocity` of raw CAN logs built from known signals, in every format
+python-can reads and MCAP of can_msgs/msg/Frame: C610 feedback at 1 kHz per motor whose rpm
+is the desired velocity plus a known error, command frames whose first non-zero current starts
+the profile; frames lost, a motor silent, bad profiles and offsets."""
+
+from __future__ import annotations
+
+import json
+
+import can
+import numpy as np
+import pytest
+from test_analyze_logs import error_line, invoke
+
+from cdmtool.analysis.tracking import PHASES, motion_phases
+from cdmtool.analysis.velocity import unwrap_counts
+from cdmtool.drives.unwrap import RotorUnwrapper
+from cdmtool.io.canlogs import CanFrames, write_candump, write_frames_mcap
+from cdmtool.io.profiles import profile_table, write_csv
+from cdmtool.planning.convolution import convolution_profile
+from cdmtool.planning.limits import MoveLimits
+
+T = 1e-3
+EPOCH = 1765700000.0
+PRE, POST = 200, 150
+#: one rotor rpm in mm/s of cable (lead 1 mm, gear 36)
+RPM_MM_S = 1.0 / (60.0 * 36.0)
+COUNTS_PER_MM = 8192 * 36
+DISPLACEMENTS = [0.8, -0.5, 0.3, 0.6, -0.7, 0.4, 0.0, 0.5, -0.3, 0.9, -0.2, 0.45]
+PHASE_NAMES = ("acceleration", "constant", "deceleration")
+
+
+def rpm_errors() -> np.ndarray:
+    """The known error of cable c in whole rpm: c − 6 (so the velocity error is a multiple of
+    the rpm's resolution, 1/2160 mm/s)."""
+    return np.arange(1, 13) - 6.0
+
+
+@pytest.fixture(scope="module")
+def profile():
+    return convolution_profile(DISPLACEMENTS, MoveLimits(), 1000.0, "none")
+
+
+@pytest.fixture(scope="module")
+def profile_path(profile, tmp_path_factory):
+    path = tmp_path_factory.mktemp("profile") / "move.csv"
+    write_csv(profile_table(profile), str(path), threads=1)
+    return path
+
+
+def raw_frames(profile, silent=(), drop=()) -> CanFrames:
+    """The frames of the run: per tick k a command frame 0x200 on each bus (current 300 from
+    the profile's first sample on, PRE ticks after the first frame), then each motor's
+    feedback 60 µs × cable later; feedback of the cables ``silent`` left out, and of cable 2
+    at the ticks ``drop``."""
+    n = PRE + profile.n_samples + POST
+    v = np.zeros((n, 12))
+    v[PRE:PRE + profile.n_samples] = profile.velocity
+    rpm = np.rint(v / RPM_MM_S) + rpm_errors()
+    x = np.cumsum(rpm * RPM_MM_S, axis=0) * T + 2.0  # start 2 mm out
+    angle = np.rint(x * COUNTS_PER_MM).astype(np.int64) % 8192
+    rows = []
+    for k in range(n):
+        t = EPOCH + k * T
+        for bus in range(3):
+            data = np.zeros(8, np.uint8)
+            if k >= PRE:
+                data[:] = np.frombuffer(np.full(4, 300, ">i2").tobytes(), np.uint8)
+            rows.append((t + bus * 1e-5, bus, 0x200, data, 1))
+        for c in range(12):
+            if c + 1 in silent or (c == 1 and k in drop):
+                continue
+            data = np.zeros(8, np.uint8)
+            data[:2] = np.frombuffer(np.array([angle[k, c]], ">u2").tobytes(), np.uint8)
+            data[2:4] = np.frombuffer(np.array([rpm[k, c]], ">i2").tobytes(), np.uint8)
+            rows.append((t + 6e-5 * (c + 1), c // 4, 0x200 + c % 4 + 1, data, 0))
+    m = len(rows)
+    return CanFrames(time_s=np.array([r[0] for r in rows]),
+                     bus=np.array([r[1] for r in rows], np.int16),
+                     arbitration_id=np.array([r[2] for r in rows], np.uint32),
+                     is_extended=np.zeros(m, bool), is_remote=np.zeros(m, bool),
+                     dlc=np.full(m, 8, np.uint8), data=np.stack([r[3] for r in rows]),
+                     direction=np.array([r[4] for r in rows], np.int8))
+
+
+def write_python_can(path, frames: CanFrames) -> None:
+    with can.Logger(str(path)) as writer:
+        for i in range(len(frames)):
+            writer.on_message_received(can.Message(
+                timestamp=float(frames.time_s[i]), arbitration_id=int(frames.arbitration_id[i]),
+                is_extended_id=False, channel=f"can{frames.bus[i]}",
+                is_rx=bool(frames.direction[i] == 0), data=bytes(frames.data[i])))
+
+
+@pytest.fixture(scope="module")
+def candump(profile, tmp_path_factory):
+    path = tmp_path_factory.mktemp("raw") / "run.log"
+    write_candump(path, raw_frames(profile))
+    return path
+
+
+def _json(result) -> dict:
+    assert result.exit_code == 0, result.output
+    return json.loads(result.stdout)
+
+
+def _check_known_bands(out, profile):
+    phases = motion_phases(profile.velocity, profile.acceleration, MoveLimits())
+    error = rpm_errors() * RPM_MM_S
+    for c, entry in enumerate(out["cables"]):
+        for p in PHASE_NAMES:
+            s = entry[p]
+            assert s["samples"] == np.count_nonzero(phases[:, c] == PHASES.index(p)), (c, p)
+            if s["samples"]:  # the desired velocity is quantized to the rpm: ±half a step
+                assert s["min_mm_s"] == pytest.approx(error[c], abs=0.51 * RPM_MM_S)
+                assert s["max_mm_s"] == pytest.approx(error[c], abs=0.51 * RPM_MM_S)
+        assert entry["lost_frames"] == 0 and entry["late_frames"] == 0
+        assert entry["angle_check_rms_mm_s"] < 0.02  # the angle's differences agree
+    assert out["missing_cables"] == []
+
+
+def test_a_candump_log_gives_the_known_bands(candump, profile, profile_path):
+    out = _json(invoke("analyze", "velocity", candump, "--profile", profile_path, "--json"))
+    _check_known_bands(out, profile)
+    assert out["source"] == f"candump log: {candump}"
+    assert out["cables"][0]["acceleration"]["start_s"] == pytest.approx(PRE * T + 6e-5, abs=2e-3)
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf", ".trc", ".mcap"])
+def test_every_format_gives_the_same_bands(suffix, candump, profile, profile_path, tmp_path):
+    frames = raw_frames(profile)
+    path = tmp_path / f"run{suffix}"
+    if suffix == ".mcap":
+        write_frames_mcap(path, frames)
+    else:
+        write_python_can(path, frames)
+    out = _json(invoke("analyze", "velocity", path, "--profile", profile_path, "--json"))
+    _check_known_bands(out, profile)
+    reference = _json(invoke("analyze", "velocity", candump, "--profile", profile_path, "--json"))
+    for ours, theirs in zip(out["cables"], reference["cables"]):
+        for p in PHASE_NAMES:
+            assert ours[p]["samples"] == theirs[p]["samples"]
+            assert ours[p]["rms_mm_s"] == pytest.approx(theirs[p]["rms_mm_s"], abs=1e-9)
+
+
+def test_the_offset_places_the_profile(candump, profile, profile_path):
+    out = _json(invoke("analyze", "velocity", candump, "--profile", profile_path, "--offset",
+                       PRE * T, "--json"))
+    _check_known_bands(out, profile)
+    late = _json(invoke("analyze", "velocity", candump, "--profile", profile_path, "--offset",
+                        PRE * T + 0.05, "--json"))
+    # shifted 50 ms, the errors are far outside the known ones
+    assert max(abs(c["acceleration"]["max_mm_s"] or 0) for c in late["cables"]) > 0.05
+    beyond = invoke("analyze", "velocity", candump, "--profile", profile_path, "--offset", 99)
+    assert beyond.exit_code == 3 and "beyond the log" in error_line(beyond)
+    negative = invoke("analyze", "velocity", candump, "--profile", profile_path, "--offset", -1)
+    assert negative.exit_code == 3 and "--offset" in error_line(negative)
+
+
+def test_lost_frames_and_a_silent_motor_are_reported(profile, profile_path, tmp_path):
+    path = tmp_path / "gaps.log"
+    write_candump(path, raw_frames(profile, silent=(12,), drop=(300, 301, 302, 500)))
+    out = _json(invoke("analyze", "velocity", path, "--profile", profile_path, "--json"))
+    assert out["cables"][1]["lost_frames"] == 4 and out["lost_frames"] == 4
+    assert out["missing_cables"] == [12]
+    assert out["cables"][11]["acceleration"]["samples"] == 0
+    assert any("no feedback from cable 12" in n for n in out["notes"])
+    gated = invoke("analyze", "velocity", path, "--profile", profile_path,
+                   "--max-error-accel", 1, "--json")
+    assert gated.exit_code == 1
+    assert "cable 12: no feedback" in json.loads(gated.stdout)["exceeded"]
+
+
+def test_a_raw_log_needs_its_profile_of_the_same_cables(candump, profile_path, tmp_path):
+    result = invoke("analyze", "velocity", candump)
+    assert result.exit_code == 3 and "--profile" in error_line(result)
+    three = tmp_path / "three.csv"
+    write_csv(profile_table(convolution_profile([1.0, 2.0, 3.0], MoveLimits())), str(three))
+    result = invoke("analyze", "velocity", candump, "--profile", three)
+    assert result.exit_code == 3 and "has 3 cables" in error_line(result)
+
+
+def test_no_command_frame_and_no_feedback_at_all_are_refused(profile, profile_path, tmp_path):
+    frames = raw_frames(profile)
+    feedback_only = frames.take(frames.arbitration_id != 0x200)
+    path = tmp_path / "nocommand.log"
+    write_candump(path, feedback_only)
+    result = invoke("analyze", "velocity", path, "--profile", profile_path)
+    assert result.exit_code == 3 and "--offset" in error_line(result)
+    commands_only = frames.take(frames.arbitration_id == 0x200)
+    path = tmp_path / "nofeedback.log"
+    write_candump(path, commands_only)
+    result = invoke("analyze", "velocity", path, "--profile", profile_path)
+    assert result.exit_code == 3 and "no C610 feedback" in error_line(result)
+
+
+def test_bad_raw_logs_and_channels_are_one_line(candump, profile_path, tmp_path):
+    empty = tmp_path / "empty.log"
+    empty.write_text("")
+    result = invoke("analyze", "velocity", empty, "--profile", profile_path)
+    assert result.exit_code == 3 and "empty" in error_line(result)
+    bad = tmp_path / "bad.log"
+    bad.write_text("(1765700000.000000) can0 201#00\nnot a line\n")
+    result = invoke("analyze", "velocity", bad, "--profile", profile_path)
+    assert result.exit_code == 3 and "not a candump line" in error_line(result)
+    result = invoke("analyze", "velocity", candump, "--profile", profile_path,
+                    "--bus-channel", "vcan0,vcan1,vcan2")
+    assert result.exit_code == 3 and "does not name" in error_line(result)
+    result = invoke("analyze", "velocity", candump, "--profile", profile_path,
+                    "--bus-channel", "can0")
+    assert result.exit_code == 3 and "3 buses" in error_line(result)
+    result = invoke("analyze", "velocity", candump, "--profile", profile_path,
+                    "--bus-channel", "can0,,can2")
+    assert result.exit_code == 3
+
+
+def test_unwrap_counts_is_the_rotor_unwrapper_at_once():
+    rng = np.random.default_rng(3)
+    rpm = np.cumsum(rng.normal(0, 400, 3000)).clip(-18000, 18000)
+    t = np.cumsum(np.where(rng.random(3000) < 0.05, 2e-3, 1e-3))  # some frames lost
+    counts = np.cumsum(rpm / 60 * 8192 * np.diff(t, prepend=0.0)).astype(np.int64) + 5000
+    angle = counts % 8192
+    unwrapper = RotorUnwrapper(1)
+    unwrapper.reset(np.array([angle[0]]), t[0], np.array([rpm[0]]))
+    expected = [angle[0]] + [unwrapper.update(0, int(a), int(r), float(s))
+                             for a, r, s in zip(angle[1:], rpm[1:], t[1:])]
+    assert unwrap_counts(t, angle, rpm).tolist() == expected
+
+
+def test_a_report_of_a_raw_log_and_a_run_log(candump, profile, profile_path, tmp_path):
+    from test_analyze_logs import write_known_log
+
+    run = write_known_log(tmp_path / "run.mcap")
+    folder = tmp_path / "report"
+    result = invoke("analyze", "report", candump, run, "--profile", profile_path, "-o", folder,
+                    "-j", 1)
+    assert result.exit_code == 0, result.output
+    summary = json.loads((folder / "report.json").read_text())
+    raw, logged = summary["logs"]
+    assert raw["error"] is None and logged["error"] is None
+    _check_known_bands(raw["velocity"], profile)
+    assert raw["metadata"]["profile"] == str(profile_path)
+    assert (folder / "report.html").read_text().count("<img") == 2
