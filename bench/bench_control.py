@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import io
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -87,9 +88,12 @@ def _now(cables: np.ndarray, scalars: np.ndarray, level: int) -> int:
     mcap = runlog_writer._McapFile(stream, level)
     mcap.start(profile="", library="bench")
     channels = runlog_writer._Channels(mcap, cables.shape[2], 10**18)
+    encoder = runlog_writer.TickEncoder(cables.shape[2])
     for start in range(0, len(scalars), BLOCK_TICKS):
-        runlog_writer.write_ticks(mcap, channels, cables[start:start + BLOCK_TICKS],
-                                  scalars[start:start + BLOCK_TICKS])
+        n = len(scalars[start:start + BLOCK_TICKS])
+        encoder.cables[:n] = cables[start:start + n]  # what the pipe's read does
+        encoder.scalars[:n] = scalars[start:start + n]
+        runlog_writer.write_ticks(mcap, channels, encoder, n)
     mcap.finish()
     return len(stream.getvalue())
 
@@ -120,6 +124,7 @@ def bench_log(ticks: int) -> None:
               for k in range(ticks)]
     with tempfile.TemporaryDirectory() as tmp:
         worst = 0.0
+        children = resource.getrusage(resource.RUSAGE_CHILDREN)
         start = time.perf_counter()
         with RunLogWriter(Path(tmp) / "run.mcap") as log:
             for k in range(ticks):
@@ -128,10 +133,13 @@ def bench_log(ticks: int) -> None:
                 worst = max(worst, time.perf_counter() - t)
             handed = time.perf_counter() - start
         total = time.perf_counter() - start
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
         size = (Path(tmp) / "run.mcap").stat().st_size
+    cpu = (after.ru_utime + after.ru_stime) - (children.ru_utime + children.ru_stime)
     print(f"3. run log, {ticks:,} ticks of 12 cables ({size / 1e6:.1f} MB, "
           f"{size / ticks:.0f} B a tick)")
     print(f"   written             {ticks / total:8.0f} ticks/s (goal >= 70,000)")
+    print(f"   writer process CPU  {cpu / ticks * 1e6:8.1f} us a tick (start-up included)")
     print(f"   handed over         {ticks / handed:8.0f} ticks/s, slowest hand-over "
           f"{worst * 1e3:.2f} ms")
 

@@ -30,7 +30,7 @@ from cdmtool.runlog.schema import (
     TICK_SCALAR_FIELDS,
     TICK_TOPIC,
 )
-from cdmtool.runlog.writer import BLOCK_FRAMES, TICK_PIECES, RunLogWriter, tick_pieces
+from cdmtool.runlog.writer import BLOCK_FRAMES, RunLogWriter, tick_messages
 
 
 def _values(k: int, n: int = 12) -> dict[str, np.ndarray]:
@@ -279,6 +279,10 @@ def test_a_frame_can_cannot_carry_is_refused_in_the_loop(tmp_path: Path, args, k
     width = len(data)
     with pytest.raises(ValueError, match=message):
         log.frames(direction, [t], [bus], [ident], np.zeros((1, width), np.uint8), **kwargs)
+    many = 40  # many frames go through numpy, not frame(): the same refusal
+    with pytest.raises(ValueError, match=message):
+        log.frames(direction, [t] * many, [0] * (many - 1) + [bus],
+                   [0x200] * (many - 1) + [ident], np.zeros((many, width), np.uint8), **kwargs)
 
 
 def test_extended_remote_and_error_frames_keep_their_flags(tmp_path: Path):
@@ -309,13 +313,12 @@ def test_tick_json_is_what_orjson_makes_of_each_ticks_dict(n, n_cables, data):
                                                                n_cables)
     scalars = np.array(data.draw(st.lists(finite_or_not, min_size=3 * n, max_size=3 * n)))
     scalars = scalars.reshape(n, 3)
-    pieces, sizes = tick_pieces(cables, scalars)
+    messages = tick_messages(cables, scalars)
+    assert len(messages) == n
     for k in range(n):
         expected = dict(zip(TICK_SCALAR_FIELDS, scalars[k].tolist()))
         expected.update(zip(TICK_CABLE_FIELDS, cables[k].tolist()))
-        message = b"".join(pieces[k * TICK_PIECES:(k + 1) * TICK_PIECES])
-        assert message == orjson.dumps(expected)
-        assert sizes[k] == len(message)
+        assert messages[k] == orjson.dumps(expected)
 
 
 class _FailingStream(io.BytesIO):
@@ -333,8 +336,9 @@ def test_a_chunk_that_cannot_be_written_is_an_error_at_the_next_flush():
     mcap = runlog_writer._McapFile(_FailingStream(after=4096))
     mcap.start(profile="", library="test")
     channels = runlog_writer._Channels(mcap, 12, 10**18)
-    cables = np.random.default_rng(0).normal(size=(100, len(TICK_CABLE_FIELDS), 12))
-    scalars = np.column_stack([np.arange(100) * 1e-3, np.zeros(100), np.zeros(100)])
-    runlog_writer.write_ticks(mcap, channels, cables, scalars)
+    encoder = runlog_writer.TickEncoder(12)
+    encoder.cables[:] = np.random.default_rng(0).normal(size=encoder.cables.shape)
+    encoder.scalars[:, 0] = np.arange(len(encoder.scalars)) * 1e-3
+    runlog_writer.write_ticks(mcap, channels, encoder, len(encoder.scalars))
     with pytest.raises(OSError, match="No space left"):
         mcap.flush()

@@ -21,7 +21,9 @@ through a temporary file, for that reason.
 
 from __future__ import annotations
 
+import fcntl
 import os
+import pickle
 import queue
 import signal
 import struct
@@ -68,6 +70,8 @@ CHUNK_SIZE = 1 << 20
 #: zstd level of the chunks: 1 compresses a tick 3× faster than the library's default 3, and
 #: JSON of floats as well (bench/bench_control.py prints both)
 ZSTD_LEVEL = 1
+#: frames() of at most this many frames copies them one by one
+_FEW_FRAMES = 32
 #: the direction of a frame → its topic
 FRAME_TOPICS = {"tx": can_frames.TX_TOPIC, "rx": can_frames.RX_TOPIC}
 #: the largest bus index a frame may carry (one byte in the block)
@@ -113,6 +117,12 @@ def _frame_problem(direction: str, bus: int, arbitration_id: int, n_data: int,
         return f"dlc {dlc} is outside 0…15"
     limit = can_frames.MAX_ID if is_extended else can_frames.MAX_STANDARD_ID
     return f"CAN id {arbitration_id:#x} does not fit its frame (0…{limit:#x})"
+
+
+def _per_frame(values, k: int) -> list:
+    """Per-frame values (k of them, or one for all) as k Python numbers."""
+    values = np.asarray(values)
+    return values.reshape(-1).tolist() if values.ndim else [values.item()] * k
 
 
 class RunLogWriter:
@@ -162,6 +172,10 @@ class RunLogWriter:
         # multiprocessing's spawn would), talking through two pipes
         to_child, from_parent = os.pipe()
         to_parent, from_child = os.pipe()
+        try:  # a larger pipe: the sender's write returns while the writer works
+            fcntl.fcntl(from_parent, fcntl.F_SETPIPE_SZ, _PIPE_SIZE)
+        except (AttributeError, OSError):  # not Linux, or above /proc/sys/fs/pipe-max-size
+            pass
         try:
             self._process = subprocess.Popen(
                 [sys.executable, "-c", "from cdmtool.runlog.writer import _child; _child()",
@@ -244,11 +258,22 @@ class RunLogWriter:
                is_extended: np.ndarray | bool = False, is_rtr: np.ndarray | bool = False,
                is_error: np.ndarray | bool = False) -> None:
         """Record k frames of one direction at once: ``time_s``, ``arbitration_id`` (k,),
-        ``bus`` (k,) or one bus, ``data`` (k, ≤ 8) uint8; ``dlc`` defaults to data's width."""
+        ``bus`` (k,) or one bus, ``data`` (k, ≤ 8) uint8; ``dlc`` defaults to data's width.
+        A few frames go one by one through :meth:`frame` (numpy's calls cost more), many
+        through numpy."""
         time_s = np.asarray(time_s, dtype=float).reshape(-1)
         k = len(time_s)
         data = np.asarray(data, dtype=np.uint8).reshape(k, -1)
         width = data.shape[1]
+        if k <= _FEW_FRAMES:
+            frame = self.frame
+            for t, b, a, payload, e, r, x, n in zip(
+                    time_s.tolist(), _per_frame(bus, k), _per_frame(arbitration_id, k),
+                    [bytes(row) for row in data], _per_frame(is_extended, k),
+                    _per_frame(is_rtr, k), _per_frame(is_error, k),
+                    _per_frame(width if dlc is None else dlc, k)):
+                frame(direction, t, b, a, payload, is_extended=e, is_rtr=r, is_error=x, dlc=n)
+            return
         bus = np.broadcast_to(np.asarray(bus, dtype=np.int64), (k,))
         ids = np.broadcast_to(np.asarray(arbitration_id, dtype=np.int64), (k,))
         ext = np.broadcast_to(np.asarray(is_extended, dtype=bool), (k,))
@@ -343,31 +368,103 @@ class RunLogWriter:
 
     # -- the sender thread -----------------------------------------------------------------
     def _send(self) -> None:
-        """Pass the queued blocks and messages to the writer process (blocking in the pipe's
-        write, which releases the interpreter lock), then tell it to finish."""
+        """Pass the queued blocks and messages to the writer process, then tell it to finish.
+
+        Everything queued goes in one ``writev`` (:func:`_send_batch`): a pipe write releases
+        the interpreter lock, and while the loop computes, taking it back waits for the loop's
+        switch interval (5 ms), so a write a block would cap the log at a block per 5 ms
+        (20,000 ticks/s); the blocks' memory is written as it is, never copied under the lock."""
         pipe = self._pipe
         try:
-            while True:
-                item = self._queue.get()
-                if item is None:
-                    pipe.send(None)
-                    return
-                if self._error is not None:
-                    continue
-                if isinstance(item, _Block):
-                    n = item.count
-                    pipe.send(("ticks", n, item.cables[:n].tobytes(), item.scalars[:n].tobytes()))
-                    self._free.put(item)
-                elif isinstance(item, _FrameBlock):
-                    pipe.send(("frames", item.count,
-                               bytes(item.buffer[:item.count * _FRAME_ROW.itemsize])))
-                    self._free_frames.put(item)
-                else:
-                    pipe.send(item)
+            done = False
+            while not done:
+                items = [self._queue.get()]
+                while len(items) < _BATCH_ITEMS:
+                    try:
+                        items.append(self._queue.get_nowait())
+                    except queue.Empty:
+                        break
+                if None in items:
+                    done = True
+                    items = items[:items.index(None)]
+                if self._error is None:
+                    _send_batch(pipe.fileno(), items)
+                for item in items:
+                    if isinstance(item, _Block):
+                        self._free.put(item)
+                    elif isinstance(item, _FrameBlock):
+                        self._free_frames.put(item)
+            _send_batch(pipe.fileno(), [None])
         except (OSError, EOFError) as e:  # the writer process is gone: its reason comes back
-            self._error = f"the writer process stopped ({e})"
+            self._error = self._error or f"the writer process stopped ({e})"
         finally:
             pipe.close()
+
+
+#: most items in one write to the writer process (each block is two or one buffers)
+_BATCH_ITEMS = 64
+#: bytes the pipe to the writer process holds (Linux's default 64 kB is less than a block)
+_PIPE_SIZE = 1 << 20
+
+
+def _send_batch(fd: int, items: list) -> None:
+    """Write queued items to the writer process: the length of a pickled head (8 bytes), the
+    head (a block is ``("ticks", n)`` or ``("frames", n)``, anything else itself), then the
+    blocks' values as raw bytes, in order."""
+    head, buffers = [], []
+    for item in items:
+        if isinstance(item, _Block):
+            n = item.count
+            head.append(("ticks", n))
+            buffers += [memoryview(item.cables[:n]).cast("B"),
+                        memoryview(item.scalars[:n]).cast("B")]
+        elif isinstance(item, _FrameBlock):
+            head.append(("frames", item.count))
+            buffers.append(memoryview(item.buffer)[:item.count * _FRAME_ROW.itemsize])
+        else:
+            head.append(item)
+    head_bytes = pickle.dumps(head, protocol=pickle.HIGHEST_PROTOCOL)
+    buffers = [struct.pack("<Q", len(head_bytes)) + head_bytes, *buffers]
+    while buffers:
+        written = os.writev(fd, buffers)
+        while buffers and written >= len(buffers[0]):
+            written -= len(buffers[0])
+            buffers.pop(0)
+        if buffers and written:
+            buffers[0] = memoryview(buffers[0])[written:]
+
+
+def _read_exactly(fd: int, size: int, into: np.ndarray | None = None) -> bytearray | None:
+    """``size`` bytes from the pipe (into the start of ``into``'s memory, if given);
+    EOFError when the run's process is gone."""
+    buffer = bytearray(size) if into is None else None
+    view = memoryview(buffer if into is None else into).cast("B")
+    got = 0
+    while got < size:
+        k = os.readv(fd, [view[got:size]])
+        if k == 0:
+            raise EOFError
+        got += k
+    return buffer
+
+
+def _receive_batch(fd: int, encoder: TickEncoder, mcap: _McapFile,
+                   channels: _Channels) -> list:
+    """Read one :func:`_send_batch`: ticks are read into ``encoder`` and written at once;
+    returns the other items, frames as ``("frames", n, rows)``."""
+    (size,) = struct.unpack("<Q", _read_exactly(fd, 8))
+    items = []
+    for item in pickle.loads(_read_exactly(fd, size)):
+        if isinstance(item, tuple) and item[0] == "ticks":
+            n = item[1]
+            _read_exactly(fd, encoder.cables[:n].nbytes, encoder.cables)
+            _read_exactly(fd, encoder.scalars[:n].nbytes, encoder.scalars)
+            write_ticks(mcap, channels, encoder, n)
+        elif isinstance(item, tuple) and item[0] == "frames":
+            items.append(("frames", item[1], _read_exactly(fd, item[1] * _FRAME_ROW.itemsize)))
+        else:
+            items.append(item)
+    return items
 
 
 # -- the writer process: messages of a block at a time ----------------------------------------
@@ -393,55 +490,34 @@ def _message_heads(channel: np.ndarray | int, sequence: np.ndarray, log_time: np
     return heads
 
 
-def _json_keys() -> tuple[list[bytes], bytes, int]:
-    """What every tick's JSON has between its values: ``{"time_s":`` … ``,"x_desired_mm":[`` …
-    ``]}``, as orjson writes the dict of the scalars then the per-cable arrays."""
-    keys = [(b"{" if i == 0 else b",") + orjson.dumps(name) + b":"
-            for i, name in enumerate(_SCALAR_FIELDS)]
-    keys += [(b"," if i == 0 else b"],") + orjson.dumps(name) + b":["
-             for i, name in enumerate(_CABLE_FIELDS)]
-    end = b"]}" if _CABLE_FIELDS else b"}"
-    return keys, end, sum(map(len, keys)) + len(end)
+class TickEncoder:
+    """The JSON of ticks a block at a time: one dict a tick, built once, whose per-cable
+    values are numpy views of :attr:`cables`, so that a block costs its scalars and one
+    ``orjson.dumps`` a tick — the bytes ``orjson.dumps`` makes of the tick's dict of floats
+    (scalars, then per-cable arrays; numpy floats are written as Python's)."""
+
+    def __init__(self, n_cables: int, size: int = BLOCK_TICKS):
+        self.cables = np.zeros((size, len(_CABLE_FIELDS), n_cables))
+        self.scalars = np.zeros((size, len(_SCALAR_FIELDS)))
+        self._dicts = [dict.fromkeys(_SCALAR_FIELDS, 0.0)
+                       | {name: self.cables[k, j] for j, name in enumerate(_CABLE_FIELDS)}
+                       for k in range(size)]
+
+    def messages(self, n: int) -> list[bytes]:
+        """The JSON of the first ``n`` ticks of :attr:`cables` and :attr:`scalars`."""
+        dicts = self._dicts[:n]
+        for message, row in zip(dicts, self.scalars[:n].tolist()):
+            message.update(zip(_SCALAR_FIELDS, row))
+        dumps, option = orjson.dumps, orjson.OPT_SERIALIZE_NUMPY
+        return [dumps(message, option=option) for message in dicts]
 
 
-_KEYS, _END, _KEYS_SIZE = _json_keys()
-#: pieces of one tick in :func:`tick_pieces`: its record head, then a key and a value per field
-TICK_PIECES = 2 + 2 * len(_KEYS)
-
-
-def _split_rows(values: np.ndarray) -> list[bytes]:
-    """The rows of a 2-D float array as orjson writes them, without their brackets."""
-    rows, width = values.shape
-    if width == 0:
-        return [b""] * rows
-    text = orjson.dumps(np.ascontiguousarray(values, dtype=np.float64),
-                        option=orjson.OPT_SERIALIZE_NUMPY)
-    return text[2:-2].split(b"],[")
-
-
-def tick_pieces(cables: np.ndarray, scalars: np.ndarray) -> tuple[list[bytes], np.ndarray]:
-    """The JSON messages of n ticks as pieces to join, :data:`TICK_PIECES` a tick starting
-    with an empty slot for its record head, and each message's size: the bytes
-    ``orjson.dumps`` makes of each tick's dict (scalars, then per-cable arrays), made with one
-    orjson call for the block (numpy floats are written as Python's)."""
-    n, n_fields, n_cables = cables.shape
-    arrays = _split_rows(cables.reshape(n * n_fields, n_cables))
-    columns = [c.split(b",") for c in _split_rows(scalars.T)] if n else []
-    pieces: list[bytes] = [b""] * (n * TICK_PIECES)
-    sizes = np.full(n, _KEYS_SIZE, dtype=np.int64)
-    for j, column in enumerate(columns):
-        pieces[1 + 2 * j::TICK_PIECES] = [_KEYS[j]] * n
-        pieces[2 + 2 * j::TICK_PIECES] = column
-        sizes += np.fromiter(map(len, column), dtype=np.int64, count=n)
-    first = 1 + 2 * len(_SCALAR_FIELDS)
-    for j in range(n_fields):
-        pieces[first + 2 * j::TICK_PIECES] = [_KEYS[len(_SCALAR_FIELDS) + j]] * n
-        pieces[first + 1 + 2 * j::TICK_PIECES] = arrays[j::n_fields]
-    if n_fields and n:
-        sizes += np.fromiter(map(len, arrays), dtype=np.int64,
-                             count=n * n_fields).reshape(n, n_fields).sum(axis=1)
-    pieces[TICK_PIECES - 1::TICK_PIECES] = [_END] * n
-    return pieces, sizes
+def tick_messages(cables: np.ndarray, scalars: np.ndarray) -> list[bytes]:
+    """The JSON of n ticks: (n, fields, cables) and (n, scalars) values."""
+    encoder = TickEncoder(cables.shape[2], len(scalars))
+    encoder.cables[:] = cables
+    encoder.scalars[:] = scalars
+    return encoder.messages(len(scalars))
 
 
 class _McapFile:
@@ -707,15 +783,16 @@ def _log_times(start_ns: int, time_s: np.ndarray) -> np.ndarray:
     return start_ns + np.rint(np.asarray(time_s) * 1e9).astype(np.int64)
 
 
-def write_ticks(mcap: _McapFile, channels: _Channels, cables: np.ndarray,
-                scalars: np.ndarray) -> None:
-    """n ticks ((n, fields, cables) and (n, 3) values) as /cdmtool/tick messages."""
-    n = len(scalars)
-    pieces, sizes = tick_pieces(cables, scalars)
-    log_time = _log_times(channels.start_ns, scalars[:, 0])
+def write_ticks(mcap: _McapFile, channels: _Channels, encoder: TickEncoder, n: int) -> None:
+    """The first n ticks of ``encoder``'s buffers as /cdmtool/tick messages."""
+    messages = encoder.messages(n)
+    sizes = np.fromiter(map(len, messages), dtype=np.int64, count=n)
+    log_time = _log_times(channels.start_ns, encoder.scalars[:n, 0])
     heads = _message_heads(channels.ids[TICK_TOPIC], channels.ticks + np.arange(n), log_time,
                            sizes).tobytes()
-    pieces[0::TICK_PIECES] = [heads[i:i + _HEAD] for i in range(0, n * _HEAD, _HEAD)]
+    pieces: list[bytes] = [b""] * (2 * n)
+    pieces[0::2] = [heads[i:i + _HEAD] for i in range(0, n * _HEAD, _HEAD)]
+    pieces[1::2] = messages
     mcap.add_records(b"".join(pieces), channels.ids[TICK_TOPIC], log_time, _HEAD + sizes)
     channels.ticks += n
 
@@ -762,11 +839,13 @@ def _serve(path: str, n_cables: int, metadata: dict[str, str],
     """The writer process: MCAP out of what comes through ``pipe``; sends
     ``("ok", ticks, frames)`` or an error message through ``result`` at the end."""
     channels = None
+    fd = pipe.fileno()
     try:
         with open(path, "r+b") as f:
             mcap = _McapFile(f)
             mcap.start(profile=PROFILE, library="cdmtool")
             channels = _Channels(mcap, n_cables, start_ns)
+            encoder = TickEncoder(n_cables)
             mcap.add_metadata(METADATA_NAME, metadata)
             for name, media_type, data in attachments:
                 mcap.add_attachment(start_ns, start_ns, name, media_type, data)
@@ -775,14 +854,17 @@ def _serve(path: str, n_cables: int, metadata: dict[str, str],
             finished = False
             while True:
                 try:
-                    item = pipe.recv() if pipe.poll(flush_interval) else ()
+                    items = _receive_batch(fd, encoder, mcap, channels) if pipe.poll(
+                        flush_interval) else []
                 except EOFError:  # the run's process died: keep what came, cut like the run
                     break
-                if item is None:
+                if None in items:
                     finished = True
+                for item in items:
+                    if item is not None:
+                        _write(mcap, channels, item)
+                if finished:
                     break
-                if item != ():
-                    _write(mcap, channels, item, n_cables)
                 now = time.monotonic()
                 if now - last_flush >= flush_interval:
                     mcap.flush()
@@ -797,14 +879,8 @@ def _serve(path: str, n_cables: int, metadata: dict[str, str],
     result.send(("ok", channels.ticks, int(channels.frames.sum())))
 
 
-def _write(mcap: _McapFile, channels: _Channels, item: tuple, n_cables: int) -> None:
-    """Write one item from the pipe: a block of ticks or frames, an end point or an event."""
-    if item[0] == "ticks":
-        _, n, cable_bytes, scalar_bytes = item
-        write_ticks(mcap, channels,
-                    np.frombuffer(cable_bytes).reshape(n, len(_CABLE_FIELDS), n_cables),
-                    np.frombuffer(scalar_bytes).reshape(n, len(_SCALAR_FIELDS)))
-        return
+def _write(mcap: _McapFile, channels: _Channels, item: tuple) -> None:
+    """Write one item from the pipe but ticks: a block of frames, an end point or an event."""
     if item[0] == "frames":
         write_frames(mcap, channels, np.frombuffer(item[2], dtype=_FRAME_ROW, count=item[1]))
         return
