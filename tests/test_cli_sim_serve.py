@@ -129,3 +129,15 @@ def test_the_cli_defaults_agree_with_the_library():
     assert sim_serve.DEFAULT_PORT == socketcand.DEFAULT_PORT == 29536
     assert sim_serve.DEFAULT_COMMAND_TIMEOUT_MS == emulator.DEFAULT_COMMAND_TIMEOUT_TICKS
     assert emulator.PERIOD_S == 1e-3
+
+
+def test_where_the_os_refuses_real_time_priority_it_says_so(monkeypatch):
+    import os
+
+    def refuse(*args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    (line,) = sim_serve._realtime_thread(0, 5, "emulated arm")
+    assert line.startswith("could not raise the emulated arm's priority to SCHED_FIFO 5 "
+                           "(Operation not permitted)")

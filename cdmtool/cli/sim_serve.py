@@ -18,9 +18,10 @@ from cdmtool.cli.options import gravity_option, joints_option, radians
 DEFAULT_PORT = 29536  # cdmtool.drives.socketcand.DEFAULT_PORT (a test checks they agree)
 DEFAULT_COMMAND_TIMEOUT_MS = 3  # cdmtool.drives.emulator.DEFAULT_COMMAND_TIMEOUT_TICKS at 1 kHz
 OPTION_NAMES = {"load": "--load-g", "gravity": "--gravity"}
-#: SCHED_FIFO priority of the emulator's thread: below `cdmtool stream`'s loop (10), so that on
-#: one machine the host's loop wins
+#: SCHED_FIFO priorities of the emulator's and the server's threads: below `cdmtool stream`'s
+#: loop (10), so that on one machine the host's loop wins
 EMULATOR_PRIORITY = 5
+SERVER_PRIORITY = 4
 SWITCH_INTERVAL_S = 5e-4
 
 
@@ -161,7 +162,7 @@ def _serve(server, emulator, cable_bus: list[int], mode: str, load_g: float) -> 
 
     def run() -> None:
         try:
-            notes.extend(_realtime_thread())
+            notes.extend(_realtime_thread(0, EMULATOR_PRIORITY, "emulated arm"))
             ready.set()
             emulator.run(stop)
         except Exception as e:  # noqa: BLE001 (the main thread re-raises it)
@@ -176,6 +177,7 @@ def _serve(server, emulator, cable_bus: list[int], mode: str, load_g: float) -> 
     started = time.monotonic()
     try:
         server.start()
+        notes.extend(_realtime_thread(server.thread_id, SERVER_PRIORITY, "socketcand server"))
         thread.start()
         ready.wait(5)
         note(f"sim serve: the emulated arm, 12 C610s at 1 kHz and the tension sensors; "
@@ -198,20 +200,22 @@ def _serve(server, emulator, cable_bus: list[int], mode: str, load_g: float) -> 
         raise server.error
 
 
-def _realtime_thread() -> list[str]:
-    """The calling thread (the emulator's) to SCHED_FIFO :data:`EMULATOR_PRIORITY` where the OS
-    allows; what could not be done. On this 2-core machine it cut the deadlines skipped in 5 s
-    from ~200–300 to ~35."""
+def _realtime_thread(thread_id: int, priority: int, name: str) -> list[str]:
+    """The thread ``thread_id`` (0: the calling one) to SCHED_FIFO ``priority`` where the OS
+    allows; what could not be done. The emulator's and the server's threads share the
+    interpreter lock, so both are raised (else the server, preempted while holding it, would
+    hold up the emulator's tick). On this 2-core machine, beside a client at 1 kHz, the deadlines
+    skipped in 10 s went from ~200–300 (normal priority) to ~100 (emulator only) to ~70."""
     import os
 
     if not hasattr(os, "sched_setscheduler"):
-        return ["this OS has no SCHED_FIFO: the emulated arm runs at normal priority"]
+        return [f"this OS has no SCHED_FIFO: the {name} runs at normal priority"]
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(EMULATOR_PRIORITY))
+        os.sched_setscheduler(thread_id, os.SCHED_FIFO, os.sched_param(priority))
     except OSError as e:
-        return [(f"could not raise the emulated arm's priority to SCHED_FIFO "
-                 f"{EMULATOR_PRIORITY} ({e.strerror or e}); it runs at normal priority and "
-                 "may miss more deadlines")]
+        return [(f"could not raise the {name}'s priority to SCHED_FIFO {priority} "
+                 f"({e.strerror or e}); it runs at normal priority and may miss more "
+                 "deadlines")]
     return []
 
 

@@ -263,6 +263,11 @@ class SocketcandServer:
         :meth:`close`, or if it failed: see :attr:`error`)."""
         return self._thread is not None and self._thread.is_alive()
 
+    @property
+    def thread_id(self) -> int:
+        """The OS's ID of the server thread (for its scheduling), 0 before :meth:`start`."""
+        return 0 if self._thread is None else self._thread.native_id or 0
+
     def _serve(self) -> None:
         try:
             self._serve_forever()
