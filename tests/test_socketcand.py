@@ -251,3 +251,20 @@ def test_a_failure_of_the_server_thread_is_kept_and_its_clients_are_let_go():
     finally:
         server.close()
     assert not server.running
+
+
+def test_a_side_that_does_not_read_keeps_only_the_newest_frames(monkeypatch):
+    from cdmtool.drives import socketcand
+
+    monkeypatch.setattr(socketcand, "MAX_QUEUED", 3)
+    server = SocketcandServer(["a"], port=0)  # not started: nothing drains its queue
+    try:
+        bus = server.buses[0]
+        for k in range(5):
+            bus.send(can.Message(arbitration_id=0x100 + k, data=b"", is_extended_id=False))
+            bus._deliver(can.Message(arbitration_id=0x200 + k, data=b"", is_extended_id=False))
+        assert [f[0] for f in bus._outbox] == [0x102, 0x103, 0x104]
+        assert [bus.recv(0).arbitration_id for _ in range(3)] == [0x202, 0x203, 0x204]
+        assert bus.recv(0) is None
+    finally:
+        server.close()

@@ -51,6 +51,9 @@ RAWMODE_GRACE_S = 0.05
 MAX_BACKLOG_BYTES = 8 << 20
 #: longest command a client may send (socketcand's own limit is about this)
 MAX_COMMAND_BYTES = 4096
+#: frames a channel keeps for a side that does not read them (the emulator not ticking, the
+#: server not started): ≈ 10 s of one busy bus
+MAX_QUEUED = 50_000
 _MAX_NAME = 16
 
 
@@ -103,8 +106,10 @@ class ChannelBus(can.BusABC):
 
     def __init__(self, server: SocketcandServer, name: str, **kwargs):
         self._server = server
-        self._inbox: collections.deque[can.Message] = collections.deque()
-        self._outbox: collections.deque[tuple[int, bool, float, bytes]] = collections.deque()
+        # bounded, as a CAN controller's buffers are: the oldest frames go first
+        self._inbox: collections.deque[can.Message] = collections.deque(maxlen=MAX_QUEUED)
+        self._outbox: collections.deque[tuple[int, bool, float, bytes]] = \
+            collections.deque(maxlen=MAX_QUEUED)
         self._arrived = threading.Condition()
         super().__init__(channel=name, **kwargs)
         self.channel = name
