@@ -60,9 +60,10 @@ class DriveFeedForward:
         w_per_v = 2.0 * math.pi / self.lead
         nm_per_n = self.lead * 1e-3 / (2.0 * math.pi)
         kt = self.torque_constant
-        return (np.asarray(self.direction, dtype=float), self.viscous * w_per_v / kt, self.inertia * w_per_v / kt,
-                bool(self.coulomb or self.screw_friction_arm), 1.0 / self.friction_speed,
-                self.coulomb / kt, self.screw_friction_arm / kt, nm_per_n / kt)
+        return (np.asarray(self.direction, dtype=float), self.viscous * w_per_v / kt,
+                self.inertia * w_per_v / kt, bool(self.coulomb or self.screw_friction_arm),
+                1.0 / self.friction_speed, self.coulomb / kt, self.screw_friction_arm / kt,
+                nm_per_n / kt)
 
     def current(self, velocity_mm_s: np.ndarray, tension_n: np.ndarray, out: np.ndarray,
                 acceleration_mm_s2: np.ndarray | None = None,
