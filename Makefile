@@ -7,7 +7,7 @@ OUT    := out
 SHELL  := /bin/bash
 .SHELLFLAGS := -o pipefail -ec
 
-.PHONY: demo test bench bench-io completions clean
+.PHONY: demo test chromium bench bench-io completions clean
 
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
@@ -58,7 +58,16 @@ demo: $(VENV)/.installed $(VENV)/.kernels
 	$(CDM) sim stiffness -o $(OUT)/stiffness | tee -a $(OUT)/summary.txt
 	@echo "demo: results and figures in $(OUT)/ (summary: $(OUT)/summary.txt, Fig. 5: $(OUT)/fig5/fig5.png, Fig. 11: $(OUT)/stiffness/fig11.png)"
 
-test: $(VENV)/.installed-test $(VENV)/.kernels
+# The report's browser test (tests/test_report_browser.py) opens its page in Debian's chromium,
+# installed here with apt-get when it is missing; never a downloaded browser. If it cannot be
+# installed (no root, no sudo, no network) the test is skipped, and make test goes on.
+SUDO   := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
+chromium:
+	@test -x /usr/bin/chromium || { echo "installing Debian's chromium (apt-get) for the report's browser test"; \
+		$(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq chromium \
+		|| echo "could not install chromium: the browser test will be skipped"; }
+
+test: $(VENV)/.installed-test $(VENV)/.kernels chromium
 	$(PY) -m pytest -q
 
 bench: $(VENV)/.installed $(VENV)/.kernels
