@@ -32,7 +32,7 @@ CABLE_ESC = tuple((c - 1) % 4 + 1 for c in range(1, 13))
 
 def build_frames(seconds: float, start: float = 1765700000.0):
     """Per millisecond: 12 feedback frames, a 0x200 command on each bus, 3 tension frames."""
-    ticks = int(round(seconds * 1000))
+    ticks = round(seconds * 1000)
     per_tick = 12 + 3 + 3
     frames = empty_frames(ticks * per_tick)
     rng = np.random.default_rng(7)

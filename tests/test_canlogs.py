@@ -33,10 +33,10 @@ CABLE_BUS = [(c - 1) // 4 for c in range(1, 13)]
 CABLE_ESC = [(c - 1) % 4 + 1 for c in range(1, 13)]
 FORMATS = ("log", "asc", "blf", "trc")
 
-import sys  # noqa: E402
+import sys
 
 sys.path.insert(0, str(FILES))
-from make_fixtures import SILENT, TICKS, expected  # noqa: E402
+from make_fixtures import SILENT, TICKS, expected
 
 
 def python_can(path: Path) -> list[can.Message]:

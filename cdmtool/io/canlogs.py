@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cdmtool.drives.c610 import COMMAND_ID_HIGH, COMMAND_ID_LOW, FEEDBACK_BASE, ESC_IDS
+from cdmtool.drives.c610 import COMMAND_ID_HIGH, COMMAND_ID_LOW, ESC_IDS, FEEDBACK_BASE
 from cdmtool.drives.tension import (
     CABLES_PER_FRAME,
     N_PER_COUNT,
@@ -214,37 +214,55 @@ def _open(path: Path):
         raise FileError(f"cannot read {path}: {e.strerror or e}") from None
 
 
-class _Filling:
-    """Frames appended chunk by chunk into arrays allocated once for the whole file, from an
-    estimate of its frames (the first chunk's frames per byte, 2 % over): no join at the
-    end, so the peak memory is the result's (grown by doubling if the estimate was short)."""
+class _Appender:
+    """Named arrays appended part by part into arrays allocated once, from an estimate of
+    the final length (grown by doubling if it was short): no join at the end, so the peak
+    memory is the result's, and no heap of freed parts left behind."""
 
     def __init__(self) -> None:
-        self.frames: CanFrames | None = None
+        self.arrays: dict[str, np.ndarray] | None = None
         self.n = 0
+
+    def append(self, columns: dict[str, np.ndarray], estimate: int) -> None:
+        k = len(next(iter(columns.values())))
+        if self.arrays is None:
+            self.arrays = {f: np.zeros((max(estimate, k), *v.shape[1:]), dtype=v.dtype)
+                           for f, v in columns.items()}
+        capacity = len(next(iter(self.arrays.values())))
+        if self.n + k > capacity:
+            size = max(2 * capacity, self.n + k)
+            for f, v in self.arrays.items():
+                grown = np.zeros((size, *v.shape[1:]), dtype=v.dtype)
+                grown[:self.n] = v[:self.n]
+                self.arrays[f] = grown
+        for f, v in columns.items():
+            self.arrays[f][self.n:self.n + k] = v
+        self.n += k
+
+    def result(self, empty: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The arrays (views of their first n rows); ``empty`` if nothing was appended."""
+        if self.arrays is None:
+            return empty
+        return {f: v[:self.n] for f, v in self.arrays.items()}
+
+
+class _Filling:
+    """CanFrames appended chunk by chunk (:class:`_Appender`); the estimate is the first
+    chunk's frames per byte times the file's size, 2 % over."""
+
+    def __init__(self) -> None:
+        self.columns = _Appender()
         self.skipped: dict[str, int] = {}
 
     def append(self, part: CanFrames, estimate: int) -> None:
         for k, v in part.skipped.items():
             self.skipped[k] = self.skipped.get(k, 0) + v
-        k = len(part)
-        if self.frames is None:
-            self.frames = empty_frames(max(estimate, k))
-        capacity = len(self.frames)
-        if self.n + k > capacity:
-            grown = empty_frames(max(2 * capacity, self.n + k))
-            for f in _ARRAY_FIELDS:
-                getattr(grown, f)[:self.n] = getattr(self.frames, f)[:self.n]
-            self.frames = grown
-        for f in _ARRAY_FIELDS:
-            getattr(self.frames, f)[self.n:self.n + k] = getattr(part, f)
-        self.n += k
+        self.columns.append({f: getattr(part, f) for f in _ARRAY_FIELDS}, estimate)
 
     def result(self) -> CanFrames:
-        if self.frames is None:
-            return dataclasses.replace(empty_frames(), skipped=self.skipped)
-        return CanFrames(*(getattr(self.frames, f)[:self.n] for f in _ARRAY_FIELDS),
-                         skipped=self.skipped)
+        empty = empty_frames()
+        arrays = self.columns.result({f: getattr(empty, f) for f in _ARRAY_FIELDS})
+        return CanFrames(**arrays, skipped=self.skipped)
 
 
 def _candump_parts(path: Path, channels: tuple[str, ...],
@@ -718,7 +736,7 @@ def _python_can_parts(path: Path, channels: tuple[str, ...], first: int,
                     rows, skipped = [], {"fd": 0, "error": 0}
     except InputError:
         raise
-    except Exception as e:  # python-can's parsers raise ValueError, struct.error, IndexError…
+    except Exception as e:  # noqa: BLE001 (python-can's parsers raise ValueError, struct.error, IndexError…)
         what = "is empty" if not head else f"is not a readable {path.suffix} log"
         raise InputError(f"{path} {what} ({type(e).__name__}: {e})"
                          if head else f"{path} {what}") from None
@@ -906,7 +924,7 @@ def _read_mcap(path: Path, channels: tuple[str, ...],
                     complete = True
         except InputError:
             raise
-        except Exception:  # a cut record: mcap's, struct's, zstandard's errors share no base
+        except Exception:  # noqa: BLE001, S110 (a cut record: mcap's, struct's, zstandard's errors share no base)
             pass
     if not header:
         raise InputError(f"{path} is cut inside its MCAP header")
@@ -1079,8 +1097,9 @@ class DecodedLog:
         return missing_cables(self.feedback)
 
 
-def _joined(pieces: list, kind: type, fields: tuple[str, ...], cable: int):
-    return kind(cable, *(np.concatenate([getattr(p, f) for p in pieces]) for f in fields))
+_SERIES = {"feedback": (MotorFeedback, ("time_s", "angle", "rpm", "current")),
+           "commands": (MotorCommands, ("time_s", "current")),
+           "tensions": (CableTension, ("time_s", "tension_n"))}
 
 
 def decode_can_log(path: str | Path, cable_bus: Sequence[int], cable_esc_id: Sequence[int],
@@ -1097,13 +1116,14 @@ def decode_can_log(path: str | Path, cable_bus: Sequence[int], cable_esc_id: Seq
                          f"{', '.join(DECODED_KINDS)}")
     _check_map(cable_bus, cable_esc_id)
     n_cables = len(cable_bus)
-    pieces = {k: [[] for _ in range(n_cables)] for k in DECODED_KINDS}
     decoders = {"feedback": lambda f: motor_feedback(f, cable_bus, cable_esc_id),
                 "commands": lambda f: motor_commands(f, cable_bus, cable_esc_id),
                 "tensions": lambda f: tensions(f, cable_bus)}
+    store = {k: [_Appender() for _ in range(n_cables)] for k in kinds}
+    path, channels, suffix = _source(path, channels)
     n, start, complete = 0, math.inf, True
     skipped: dict[str, int] = {}
-    for part in iter_can_log(path, channels, progress):
+    for part, scale in _parts(path, channels, suffix, progress):
         n += len(part)
         if len(part):
             start = min(start, float(part.time_s.min()))
@@ -1111,16 +1131,20 @@ def decode_can_log(path: str | Path, cable_bus: Sequence[int], cable_esc_id: Seq
         for k, v in part.skipped.items():
             skipped[k] = skipped.get(k, 0) + v
         for kind in kinds:
+            _, names = _SERIES[kind]
             for c, series in enumerate(decoders[kind](part)):
-                pieces[kind][c].append(series)
-    fields = {"feedback": (MotorFeedback, ("time_s", "angle", "rpm", "current")),
-              "commands": (MotorCommands, ("time_s", "current")),
-              "tensions": (CableTension, ("time_s", "tension_n"))}
-    out = {}
-    for kind, (cls, names) in fields.items():
-        out[kind] = [_joined(p, cls, names, c + 1) for c, p in enumerate(pieces[kind])] \
-            if kind in kinds else []
-        pieces[kind] = []
+                if len(series):
+                    store[kind][c].append({f: getattr(series, f) for f in names},
+                                          int(len(series) * scale) + 1024)
+    if not n:
+        raise _empty(path, skipped)
+    out: dict[str, list] = {k: [] for k in DECODED_KINDS}
+    for kind in kinds:
+        cls, names = _SERIES[kind]
+        empty = decoders[kind](empty_frames())
+        for c in range(n_cables):
+            none = {f: getattr(empty[c], f) for f in names}
+            out[kind].append(cls(c + 1, **store[kind][c].result(none)))
     return DecodedLog(**out, frames=n, start_s=start, skipped=skipped, complete=complete)
 
 
@@ -1153,13 +1177,11 @@ def format_candump(frames: CanFrames, channels: Sequence[str] = DEFAULT_CHANNELS
     with python-can's `` R``/`` T`` marker where the direction is known. All at once with
     numpy: the lines are grouped by their layout (digits of the seconds, channel, ID length,
     data length, marker), each group filled column by column."""
-    n = len(frames)
     names = [str(c).encode() for c in channels]
     micros = np.round(frames.time_s * 1e6).astype(np.int64)
     sec, usec = np.divmod(micros, 1_000_000)
     sec_digits = np.maximum(1, np.searchsorted(10 ** np.arange(19, dtype=np.int64), sec,
                                                side="right"))
-    dlc = np.minimum(frames.dlc, 8).astype(np.int64)
     key = ((((sec_digits * 1024 + frames.bus) * 2 + frames.is_extended) * 2
             + frames.is_remote) * 16 + frames.dlc) * 3 + (frames.direction + 1)
     groups, inverse = np.unique(key, return_inverse=True)
@@ -1217,7 +1239,6 @@ def format_candump(frames: CanFrames, channels: Sequence[str] = DEFAULT_CHANNELS
             m[:, q:q + 2] = np.frombuffer(mark, np.uint8)
         m[:, -1] = 10
         out[offsets[rows][:, None] + np.arange(m.shape[1])] = m
-    del n
     return out.tobytes()
 
 
