@@ -24,6 +24,7 @@ from cdmtool.runlog.can_frames import (
     TX_TOPIC,
     bus_of,
     decode_frame,
+    decode_frame_rows,
     decode_frames,
     encode_frame,
     encode_frames,
@@ -78,6 +79,10 @@ def test_many_frames_agree_with_one_at_a_time(fs):
     assert messages == [encode_frame(**f) for f in fs]
     back = decode_frames(messages)
     assert len(back) == n
+    rows_back = decode_frame_rows(rows)
+    for name in ("stamp_ns", "frame_id", "id", "is_extended", "is_rtr", "is_error", "dlc",
+                 "data"):
+        np.testing.assert_array_equal(getattr(rows_back, name), getattr(back, name))
     np.testing.assert_array_equal(back.stamp_ns, column["stamp_ns"])
     np.testing.assert_array_equal(bus_of(back.frame_id), column["bus"])
     np.testing.assert_array_equal(back.id, column["arbitration_id"])

@@ -342,3 +342,40 @@ def test_a_chunk_that_cannot_be_written_is_an_error_at_the_next_flush():
     runlog_writer.write_ticks(mcap, channels, encoder, len(encoder.scalars))
     with pytest.raises(OSError, match="No space left"):
         mcap.flush()
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_a_log_written_by_the_mcap_library_reads_the_same(tmp_path: Path, compression):
+    """Channels inside chunks, lz4 or no compression, messages out of time order: what other
+    writers do (the reader parses chunks itself)."""
+    from mcap.writer import CompressionType, Writer
+
+    from cdmtool.runlog.can_frames import (
+        MESSAGE_ENCODING,
+        SCHEMA,
+        SCHEMA_ENCODING,
+        encode_frame,
+    )
+
+    path = tmp_path / "other.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f, compression=CompressionType[compression.upper()], chunk_size=4096)
+        writer.start(profile="", library="test")
+        tick = writer.register_channel(TICK_TOPIC, "json",
+                                       writer.register_schema("t", "jsonschema", b"{}"))
+        sid = writer.register_schema(SCHEMA_NAME, SCHEMA_ENCODING, SCHEMA)
+        rx = writer.register_channel(RX_TOPIC, MESSAGE_ENCODING, sid)
+        for k in range(40):
+            message = {"time_s": k * 1e-3, "compute_us": 1.0, "late_us": 0.0,
+                       **{name: [float(k)] * 2 for name in TICK_CABLE_FIELDS}}
+            writer.add_message(tick, 10**18 + k * 10**6, orjson.dumps(message), 0)
+        for k in reversed(range(30)):
+            stamp = 10**18 + k * 10**6
+            writer.add_message(rx, stamp, encode_frame(stamp, k % 3, 0x201, bytes([k])), stamp)
+        writer.finish()
+    run = read_run_log(path)
+    assert run.complete and run.counts == {TICK_TOPIC: 40, RX_TOPIC: 30}
+    assert run.n_cables == 2 and run.ticks["time_s"].tolist() == [k * 1e-3 for k in range(40)]
+    np.testing.assert_allclose(run.frames.time_s, np.arange(30) * 1e-3)  # since the first
+    assert run.frames.data[:, 0].tolist() == list(range(30))
+    assert run.frames.bus.tolist() == [k % 3 for k in range(30)]

@@ -248,20 +248,49 @@ def decode_frames(messages: Sequence[bytes]) -> Frames:
     for size in np.unique(sizes):
         size = int(size)
         in_size = np.flatnonzero(sizes == size)
-        block = joined[starts[in_size, None] + np.arange(size)]
-        heads = block[:, :4]
-        little = (heads == np.frombuffer(_CDR_LE, np.uint8)).all(axis=1)
-        big = (heads == np.frombuffer(_CDR_BE, np.uint8)).all(axis=1)
-        if not (little | big).all():
-            head = bytes(heads[~(little | big)][0])
-            raise ValueError(f"not plain CDR (encapsulation {head.hex(' ')})")
-        for order, rows in (("<", little), (">", big)):
-            if rows.any():
-                _decode_block(order, size, block[rows], in_size[rows], stamp, frame_id, ids,
-                              flags, data)
+        _decode_rows(joined[starts[in_size, None] + np.arange(size)], in_size, stamp, frame_id,
+                     ids, flags, data)
     return Frames(stamp_ns=stamp, frame_id=frame_id, id=ids, is_rtr=flags[:, 0].astype(bool),
                   is_extended=flags[:, 1].astype(bool), is_error=flags[:, 2].astype(bool),
                   dlc=flags[:, 3].copy(), data=data)
+
+
+def decode_frame_rows(rows: np.ndarray) -> Frames:
+    """Many CDR ``can_msgs/msg/Frame`` messages of one length, as the rows of an (n, length)
+    uint8 array (e.g. gathered from a chunk): as :func:`decode_frames`, without the bytes."""
+    rows = np.asarray(rows, dtype=np.uint8)
+    n, size = rows.shape
+    if n and size < 20:
+        raise ValueError(f"a can_msgs/msg/Frame message is at least 20 bytes, not {size}")
+    stamp = np.zeros(n, dtype=np.int64)
+    frame_id = np.empty(n, dtype=object)
+    ids = np.zeros(n, dtype=np.uint32)
+    flags = np.zeros((n, 4), dtype=np.uint8)
+    data = np.zeros((n, 8), dtype=np.uint8)
+    if n:
+        _decode_rows(rows, np.arange(n), stamp, frame_id, ids, flags, data)
+    return Frames(stamp_ns=stamp, frame_id=frame_id, id=ids, is_rtr=flags[:, 0].astype(bool),
+                  is_extended=flags[:, 1].astype(bool), is_error=flags[:, 2].astype(bool),
+                  dlc=flags[:, 3].copy(), data=data)
+
+
+def _decode_rows(block: np.ndarray, index: np.ndarray, stamp: np.ndarray,
+                 frame_id: np.ndarray, ids: np.ndarray, flags: np.ndarray,
+                 data: np.ndarray) -> None:
+    """Decode messages of one length (rows of ``block``) into the arrays at ``index``."""
+    size = block.shape[1]
+    heads = block[:, :4]
+    little = (heads == np.frombuffer(_CDR_LE, np.uint8)).all(axis=1)
+    big = (heads == np.frombuffer(_CDR_BE, np.uint8)).all(axis=1)
+    if not (little | big).all():
+        head = bytes(heads[~(little | big)][0])
+        raise ValueError(f"not plain CDR (encapsulation {head.hex(' ')})")
+    for order, rows in (("<", little), (">", big)):
+        if rows.all():
+            _decode_block(order, size, block, index, stamp, frame_id, ids, flags, data)
+        elif rows.any():
+            _decode_block(order, size, block[rows], index[rows], stamp, frame_id, ids, flags,
+                          data)
 
 
 def _decode_block(order: str, size: int, block: np.ndarray, index: np.ndarray,

@@ -10,6 +10,9 @@ cleanly. Per-cable fields of ``/cdmtool/tick`` become one column per cable,
 from __future__ import annotations
 
 import dataclasses
+import io
+import os
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +21,14 @@ import orjson
 import pandas as pd
 
 from cdmtool.errors import FileError, InputError
-from cdmtool.runlog.can_frames import RX_TOPIC, TX_TOPIC, bus_of, decode_frames
+from cdmtool.runlog.can_frames import (
+    RX_TOPIC,
+    TX_TOPIC,
+    Frames,
+    bus_of,
+    decode_frame_rows,
+    decode_frames,
+)
 from cdmtool.runlog.schema import (
     END_POINT_TOPIC,
     EVENTS_TOPIC,
@@ -65,22 +75,127 @@ class LoggedFrames:
         return pd.DataFrame(columns)
 
 
-def _logged_frames(messages: list[bytes], directions: list[str],
+def _logged_frames(parts: list[tuple[Frames, np.ndarray]],
                    time_zero_ns: int | None) -> LoggedFrames:
-    try:
-        decoded = decode_frames(messages)
-    except ValueError as e:
-        raise InputError(f"a raw CAN frame of the run log cannot be decoded: {e}") from None
+    parts = parts or [(decode_frames([]), np.zeros(0, dtype="<U2"))]
+    decoded = Frames(*(np.concatenate([getattr(f, field.name) for f, _ in parts])
+                       for field in dataclasses.fields(Frames)))
+    directions = np.concatenate([d for _, d in parts])
     order = np.argsort(decoded.stamp_ns, kind="stable")
-    stamp = decoded.stamp_ns[order]
+    stamp = decoded.stamp_ns[order].astype(np.int64)
     zero = time_zero_ns if time_zero_ns is not None else (int(stamp[0]) if len(stamp) else 0)
     return LoggedFrames(
-        time_s=(stamp - zero) / 1e9, stamp_ns=stamp,
-        direction=np.asarray(directions, dtype="<U2").reshape(-1)[order],
+        time_s=(stamp - zero) / 1e9, stamp_ns=stamp, direction=directions[order],
         bus=bus_of(decoded.frame_id)[order], frame_id=decoded.frame_id[order],
         id=decoded.id[order], dlc=decoded.dlc[order], data=decoded.data[order],
-        is_extended=decoded.is_extended[order], is_rtr=decoded.is_rtr[order],
-        is_error=decoded.is_error[order])
+        is_extended=decoded.is_extended[order].astype(bool),
+        is_rtr=decoded.is_rtr[order].astype(bool), is_error=decoded.is_error[order].astype(bool))
+
+
+_RECORD_HEAD = struct.Struct("<BQ")
+_CHANNEL_ID = struct.Struct("<H")
+_OPCODE_HEADER, _OPCODE_FOOTER, _OPCODE_CHANNEL, _OPCODE_MESSAGE = 0x01, 0x02, 0x04, 0x05
+_OPCODE_CHUNK, _OPCODE_ATTACHMENT, _OPCODE_METADATA = 0x06, 0x09, 0x0C
+
+
+class _Collector:
+    """What the records of a run log hold, as they come: top-level records, and chunks parsed
+    here (a message is a few struct reads, its frames gathered with numpy a chunk at a time)."""
+
+    def __init__(self) -> None:
+        self.channels: dict[int, str] = {}
+        self.by_topic: dict[str, list[dict[str, Any]]] = {}
+        self.counts: dict[int, int] = {}
+        self.metadata: dict[str, str] = {}
+        self.attachments: dict[str, bytes] = {}
+        self.frame_topics: dict[int, str] = {}
+        self.frames: list[tuple[Frames, np.ndarray]] = []
+        self.time_zero_ns: int | None = None
+        self.header = self.complete = False
+
+    def topic_counts(self) -> dict[str, int]:
+        counts: dict[str, int] = {}
+        for channel_id, k in self.counts.items():
+            topic = self.channels.get(channel_id, "?")
+            counts[topic] = counts.get(topic, 0) + k
+        return counts
+
+    def channel(self, record) -> None:
+        self.channels[record.id] = record.topic
+        if record.topic in (TX_TOPIC, RX_TOPIC):
+            self.frame_topics[record.id] = "tx" if record.topic == TX_TOPIC else "rx"
+            if (zero := record.metadata.get(TIME_ZERO_KEY, "")).isdecimal():
+                self.time_zero_ns = int(zero)
+
+    def message(self, channel_id: int, data) -> None:
+        """A message outside the frame channels (those are gathered by :meth:`chunk`)."""
+        self.counts[channel_id] = self.counts.get(channel_id, 0) + 1
+        topic = self.channels.get(channel_id, "?")
+        if topic in (TICK_TOPIC, END_POINT_TOPIC, EVENTS_TOPIC):
+            self.by_topic.setdefault(topic, []).append(orjson.loads(data))
+
+    def add_frames(self, buffer: bytes, starts: list[int], sizes: list[int],
+                   directions: list[str]) -> None:
+        if not starts:
+            return
+        raw = np.frombuffer(buffer, dtype=np.uint8)
+        first = np.asarray(starts)
+        size = sizes[0]
+        try:
+            if all(k == size for k in sizes):
+                decoded = decode_frame_rows(raw[first[:, None] + np.arange(size)])
+            else:
+                decoded = decode_frames([buffer[a:a + k] for a, k in zip(starts, sizes)])
+        except ValueError as e:
+            raise InputError(f"a raw CAN frame of the run log cannot be decoded: {e}") from None
+        self.frames.append((decoded, np.asarray(directions, dtype="<U2")))
+
+    def chunk(self, chunk) -> None:
+        """The records of one chunk."""
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import Channel
+
+        if chunk.compression == "zstd":
+            import zstandard
+
+            data = zstandard.ZstdDecompressor().decompress(
+                chunk.data, max_output_size=chunk.uncompressed_size)
+        elif chunk.compression == "lz4":
+            import lz4.frame
+
+            data = lz4.frame.decompress(chunk.data)
+        elif chunk.compression == "":
+            data = bytes(chunk.data)
+        else:
+            raise InputError(f"a chunk compressed with {chunk.compression!r}, which cdmtool "
+                             "does not read")
+        view = memoryview(data)
+        frame_topics, counts = self.frame_topics, self.counts
+        starts: list[int] = []
+        sizes: list[int] = []
+        directions: list[str] = []
+        pos, end = 0, len(data)
+        while pos + 9 <= end:
+            opcode, length = _RECORD_HEAD.unpack_from(data, pos)
+            body = pos + 9
+            pos = body + length
+            if pos > end:
+                break  # a chunk's records never run past it; a broken one ends here
+            if opcode == _OPCODE_MESSAGE:
+                (channel_id,) = _CHANNEL_ID.unpack_from(data, body)
+                direction = frame_topics.get(channel_id)
+                if direction is None:
+                    self.message(channel_id, view[body + 22:pos])
+                else:
+                    counts[channel_id] = counts.get(channel_id, 0) + 1
+                    starts.append(body + 22)
+                    sizes.append(length - 22)
+                    directions.append(direction)
+            elif opcode == _OPCODE_CHANNEL:
+                self.add_frames(data, starts, sizes, directions)
+                starts, sizes, directions = [], [], []
+                self.channel(Channel.read(ReadDataStream(io.BytesIO(data[body:pos]))))
+        self.add_frames(data, starts, sizes, directions)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,73 +243,88 @@ def _tick_frame(messages: list[dict[str, Any]]) -> pd.DataFrame:
     return pd.DataFrame(data)
 
 
+#: records a reader of the data in order skips: indexes and the summary's own
+_SKIPPED = {0x07, 0x08, 0x0A, 0x0B, 0x0D, 0x0E}
+
+
+def _records(stream, size: int):
+    """(opcode, body) of the file's records in order, from after the magic, skipping indexes
+    (mcap's StreamReader parses each Message Index entry in Python: most of a read); ends at
+    the footer or where the file is cut."""
+    pos = len(MCAP_MAGIC)
+    while pos + 9 <= size:
+        stream.seek(pos)
+        opcode, length = _RECORD_HEAD.unpack(stream.read(9))
+        pos += 9 + length
+        if pos > size:
+            return  # cut inside this record
+        if opcode not in _SKIPPED:
+            yield opcode, stream.read(length)
+        if opcode == 0x02:  # the footer
+            return
+
+
 def read_run_log(path: str | Path) -> RunLog:
     """Read a run log; a cut file reads up to its last complete chunk."""
-    from mcap.records import Attachment, Channel, Footer, Header, Message, Metadata
-    from mcap.stream_reader import StreamReader
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Attachment, Channel, Chunk, Message, Metadata
 
     path = Path(path)
     try:
         stream = open(path, "rb")
     except OSError as e:
         raise FileError(f"cannot read run log {path}: {e.strerror or e}") from None
-    channels: dict[int, str] = {}
-    by_topic: dict[str, list[dict[str, Any]]] = {}
-    counts: dict[str, int] = {}
-    metadata: dict[str, str] = {}
-    attachments: dict[str, bytes] = {}
-    frame_topics: dict[int, str] = {}
-    frames: list[bytes] = []
-    directions: list[str] = []
-    time_zero_ns: int | None = None
-    header = complete = False
+    log = _Collector()
     with stream:
         magic = stream.read(len(MCAP_MAGIC))
         if magic != MCAP_MAGIC:
             what = "is empty" if not magic else "is not an MCAP file"
             raise InputError(f"run log {path} {what}")
-        stream.seek(0)
-        reader = StreamReader(stream, record_size_limit=1 << 30)
+        size = os.fstat(stream.fileno()).st_size
         try:
-            for record in reader.records:
-                if isinstance(record, Header):
-                    header = True
-                elif isinstance(record, Channel):
-                    channels[record.id] = record.topic
-                    if record.topic in (TX_TOPIC, RX_TOPIC):
-                        frame_topics[record.id] = "tx" if record.topic == TX_TOPIC else "rx"
-                        if (zero := record.metadata.get(TIME_ZERO_KEY, "")).isdecimal():
-                            time_zero_ns = int(zero)
-                elif isinstance(record, Message):
-                    topic = channels.get(record.channel_id, "?")
-                    counts[topic] = counts.get(topic, 0) + 1
-                    if record.channel_id in frame_topics:
-                        frames.append(record.data)
-                        directions.append(frame_topics[record.channel_id])
-                    elif topic in (TICK_TOPIC, END_POINT_TOPIC, EVENTS_TOPIC):
-                        by_topic.setdefault(topic, []).append(orjson.loads(record.data))
-                elif isinstance(record, Metadata) and record.name == METADATA_NAME:
-                    metadata = dict(record.metadata)
-                elif isinstance(record, Attachment):
-                    attachments[record.name] = bytes(record.data)
-                elif isinstance(record, Footer):
-                    complete = True
-        except Exception:  # a cut record: mcap's, struct's, zstandard's errors share no base
+            for opcode, body in _records(stream, size):
+                if opcode == _OPCODE_CHUNK:
+                    log.chunk(Chunk.read(ReadDataStream(io.BytesIO(body))))
+                elif opcode == _OPCODE_HEADER:
+                    log.header = True
+                elif opcode == _OPCODE_CHANNEL:
+                    log.channel(Channel.read(ReadDataStream(io.BytesIO(body))))
+                elif opcode == _OPCODE_MESSAGE:
+                    record = Message.read(ReadDataStream(io.BytesIO(body)), len(body))
+                    if record.channel_id in log.frame_topics:
+                        log.counts[record.channel_id] = log.counts.get(record.channel_id, 0) + 1
+                        log.add_frames(record.data, [0], [len(record.data)],
+                                       [log.frame_topics[record.channel_id]])
+                    else:
+                        log.message(record.channel_id, record.data)
+                elif opcode == _OPCODE_METADATA:
+                    record = Metadata.read(ReadDataStream(io.BytesIO(body)))
+                    if record.name == METADATA_NAME:
+                        log.metadata = dict(record.metadata)
+                elif opcode == _OPCODE_ATTACHMENT:
+                    record = Attachment.read(ReadDataStream(io.BytesIO(body)))
+                    log.attachments[record.name] = bytes(record.data)
+                elif opcode == _OPCODE_FOOTER:
+                    log.complete = True
+        except InputError:
+            raise
+        except Exception:  # a broken record: mcap's, struct's, zstandard's errors share no base
             pass
-    if not header:
+    if not log.header:
         raise InputError(f"run log {path} is cut inside its header")
-    if TICK_TOPIC not in channels.values() and not metadata:
+    if TICK_TOPIC not in log.channels.values() and not log.metadata:
         raise InputError(f"{path} is an MCAP file but not a cdmtool run log (no {TICK_TOPIC} "
                          "channel)")
+    by_topic = log.by_topic
     return RunLog(
         path=path,
-        metadata=metadata,
+        metadata=log.metadata,
         ticks=_tick_frame(by_topic.get(TICK_TOPIC, [])),
         end_point=pd.DataFrame(by_topic.get(END_POINT_TOPIC, []),
                                columns=["time_s", "x_mm", "y_mm", "z_mm"]),
         events=pd.DataFrame(by_topic.get(EVENTS_TOPIC, []), columns=["time_s", "kind", "reason"]),
-        attachments=attachments,
-        counts=counts,
-        complete=complete,
-        frames=_logged_frames(frames, directions, time_zero_ns) if frame_topics else None,
+        attachments=log.attachments,
+        counts=log.topic_counts(),
+        complete=log.complete,
+        frames=_logged_frames(log.frames, log.time_zero_ns) if log.frame_topics else None,
     )
