@@ -410,3 +410,33 @@ def test_decode_can_log_part_by_part_is_the_whole_decode(tmp_path, monkeypatch):
     (tmp_path / "e.log").write_text("")
     with pytest.raises(InputError, match="holds no classic CAN frames"):
         decode_can_log(tmp_path / "e.log", CABLE_BUS, CABLE_ESC)
+
+
+@pytest.mark.parametrize("fmt", ["log", "blf", "mcap"])
+def test_progress_adds_up_to_the_file_size(tmp_path, monkeypatch, fmt):
+    """Parts of every size: the candump chunks, python-can's batches (and the arrays they fill
+    grown past their first estimate), the MCAP chunks; progress reports every byte once."""
+    rng = np.random.default_rng(4)
+    frames = random_frames(rng, 5000)
+    path = tmp_path / f"a.{fmt}"
+    if fmt == "log":
+        write_candump(path, frames)
+        monkeypatch.setattr(canlogs, "CHUNK_BYTES", 10_000)
+    elif fmt == "mcap":
+        write_frames_mcap(path, frames)
+    else:
+        with can.Logger(path) as w:
+            for i in range(len(frames)):
+                w.on_message_received(can.Message(
+                    timestamp=float(frames.time_s[i]), arbitration_id=int(frames.arbitration_id[i]),
+                    is_extended_id=False, data=bytes(frames.data[i]),
+                    channel=int(frames.bus[i]), is_rx=False))
+        monkeypatch.setattr(canlogs, "_PYTHON_CAN_PART", 700)
+    done = []
+    read = read_can_log(path, progress=done.append)
+    assert sum(done) == path.stat().st_size and len(done) >= (1 if fmt == "blf" else 2)
+    assert np.array_equal(read.data, frames.data)
+    assert np.array_equal(read.bus, frames.bus)
+    assert read.time_s == pytest.approx(frames.time_s, abs=1e-6)
+    parts = list(canlogs.iter_can_log(path))
+    assert sum(len(p) for p in parts) == len(frames) and (len(parts) > 1) == (fmt != "mcap")

@@ -159,3 +159,33 @@ def test_log_bad_input_is_one_error_line(tmp_path: Path, log_path: Path):
     r = run("log", "export", str(log_path), "-o", str(tmp_path / "t"), "--candump",
             str(tmp_path / "x.log"))
     assert r.exit_code == 3 and not (tmp_path / "t" / "tick.csv").exists()
+
+
+def test_export_candump_of_a_run_log_is_its_frames(tmp_path: Path):
+    """A run log as a run writes it (ticks and frames in the same chunks, tx and rx from
+    their own blocks): every frame, in time order, at its header.stamp."""
+    from cdmtool.runlog.reader import read_run_log
+
+    path = tmp_path / "run.mcap"
+    values = {name: np.zeros(12) for name in TICK_CABLE_FIELDS}
+    rng = np.random.default_rng(2)
+    with RunLogWriter(path, start_ns=1_765_700_000_000_000_000) as log:
+        for k in range(300):
+            t = k * 1e-3
+            log.tick(t, values)
+            log.frames("tx", np.full(3, t), np.arange(3), np.full(3, 0x200),
+                       rng.integers(0, 256, (3, 8)))
+            log.frames("rx", t + 1e-4 * np.arange(1, 13), np.arange(12) // 4,
+                       0x201 + np.arange(12) % 4, rng.integers(0, 256, (12, 8)))
+    out = tmp_path / "frames.log"
+    r = run("log", "export", str(path), "--candump", str(out))
+    assert r.exit_code == 0, r.output
+    lines = out.read_text().splitlines()
+    logged = read_run_log(path).frames
+    assert len(lines) == len(logged) == 300 * 15
+    stamps = [int(line[1:11]) * 10**6 + int(line[12:18]) for line in lines]
+    assert stamps == sorted(stamps)
+    assert stamps == [round(s / 1000) for s in logged.stamp_ns.tolist()]
+    assert lines[0].endswith(" T") and lines[3].startswith("(1765700000.000100) can0 201#")
+    assert [line.split()[2].split("#")[1] for line in lines] == \
+        [bytes(d).hex().upper() for d in logged.data]
