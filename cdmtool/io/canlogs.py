@@ -19,7 +19,11 @@ the bus map, and write candump logs and MCAP files of ``can_msgs/msg/Frame``.
 - :func:`motor_feedback`, :func:`motor_commands` and :func:`tensions` decode every frame of a
   kind at once (big-endian numpy views of the data bytes, the layouts of
   :mod:`cdmtool.drives.c610` and :mod:`cdmtool.drives.tension`), per cable;
-  :func:`missing_cables` says which cables have no frame at all.
+  :func:`missing_cables` says which cables have no frame at all. :func:`decode_can_log`
+  does it part by part (:func:`iter_can_log`), keeping only the values: a one-hour log
+  decodes in a fraction of the memory its frames take.
+- :func:`write_candump` and :func:`write_frames_mcap` write frames back, atomically; a
+  candump log read and written again is the same bytes, through MCAP too.
 """
 
 from __future__ import annotations
@@ -113,8 +117,7 @@ def concat_frames(parts: Sequence[CanFrames]) -> CanFrames:
     the result plus one field (a one-hour log is ~43 million frames, ~1.1 GB)."""
     skipped: dict[str, int] = {}
     for p in parts:
-        for k, v in p.skipped.items():
-            skipped[k] = skipped.get(k, 0) + v
+        _add_skipped(skipped, p.skipped)
     if not parts:
         return empty_frames()
     complete = all(p.complete for p in parts)
@@ -141,6 +144,11 @@ def _source(path: str | Path, channels: Sequence[str]) -> tuple[Path, tuple[str,
     if path.is_dir():
         raise FileError(f"cannot read {path}: it is a folder")
     return path, channels, suffix
+
+
+def _add_skipped(total: dict[str, int], more: dict[str, int]) -> None:
+    for kind, n in more.items():
+        total[kind] = total.get(kind, 0) + n
 
 
 def _empty(path: Path, skipped: dict[str, int]) -> InputError:
@@ -174,12 +182,13 @@ def read_can_log(path: str | Path, channels: Sequence[str] = DEFAULT_CHANNELS,
     :func:`decode_can_log` keeps only the decoded values.
     """
     path, channels, suffix = _source(path, channels)
-    out = _Filling()
-    complete = True
-    for part, scale in _parts(path, channels, suffix, progress):
-        out.append(part, int(len(part) * scale) + 1024)
-        complete &= part.complete
-    frames = dataclasses.replace(out.result(), complete=complete)
+    if suffix == ".mcap":  # one part
+        frames = _read_mcap(path, channels, progress)
+    else:
+        out = _Filling()
+        for part, scale in _parts(path, channels, suffix, progress):
+            out.append(part, int(len(part) * scale) + 1024)
+        frames = out.result()
     if not len(frames):
         raise _empty(path, frames.skipped)
     return frames
@@ -196,8 +205,7 @@ def iter_can_log(path: str | Path, channels: Sequence[str] = DEFAULT_CHANNELS,
     skipped: dict[str, int] = {}
     for part, _ in _parts(path, channels, suffix, progress):
         n += len(part)
-        for k, v in part.skipped.items():
-            skipped[k] = skipped.get(k, 0) + v
+        _add_skipped(skipped, part.skipped)
         yield part
     if not n:
         raise _empty(path, skipped)
@@ -255,8 +263,7 @@ class _Filling:
         self.skipped: dict[str, int] = {}
 
     def append(self, part: CanFrames, estimate: int) -> None:
-        for k, v in part.skipped.items():
-            self.skipped[k] = self.skipped.get(k, 0) + v
+        _add_skipped(self.skipped, part.skipped)
         self.columns.append({f: getattr(part, f) for f in _ARRAY_FIELDS}, estimate)
 
     def result(self) -> CanFrames:
@@ -297,8 +304,6 @@ for _i, _c in enumerate(b"ABCDEF"):
     _HEX_VALUE[_c] = 10 + _i
 _DIGIT_VALUE = np.full(256, 255, dtype=np.uint8)
 _DIGIT_VALUE[ord("0"):ord("9") + 1] = np.arange(10, dtype=np.uint8)
-_POW10 = 10 ** np.arange(11, -1, -1, dtype=np.int64)     # 12 integer digits of seconds
-_POW16 = 16 ** np.arange(7, -1, -1, dtype=np.int64)      # 8 hex digits of an ID
 
 #: one candump line, for the lines the vectorized pass does not take (and its errors)
 _LINE = re.compile(r"\((\d+(?:\.\d*)?)\)\s+(\S+)\s+([0-9A-Fa-f]+)#(\S*)(?:\s+([RrTt]))?")
@@ -1128,8 +1133,7 @@ def decode_can_log(path: str | Path, cable_bus: Sequence[int], cable_esc_id: Seq
         if len(part):
             start = min(start, float(part.time_s.min()))
         complete &= part.complete
-        for k, v in part.skipped.items():
-            skipped[k] = skipped.get(k, 0) + v
+        _add_skipped(skipped, part.skipped)
         for kind in kinds:
             _, names = _SERIES[kind]
             for c, series in enumerate(decoders[kind](part)):
@@ -1151,7 +1155,7 @@ def decode_can_log(path: str | Path, cable_bus: Sequence[int], cable_esc_id: Seq
 # --- writing -------------------------------------------------------------------------------
 
 #: frames formatted at once by write_candump
-_WRITE_CHUNK = 1 << 20
+_WRITE_CHUNK = 1 << 18
 _HEX_CHARS = np.frombuffer(b"0123456789ABCDEF", np.uint8)
 _DIRECTION_MARK = {RX: b" R", TX: b" T", UNKNOWN: b""}
 
@@ -1194,20 +1198,20 @@ def format_candump(frames: CanFrames, channels: Sequence[str] = DEFAULT_CHANNELS
         k, remote = divmod(k, 2)
         k, ext = divmod(k, 2)
         digits, bus = divmod(k, 1024)
-        if remote:
-            payload = 1 + (code > 0)
-        else:
-            payload = 2 * min(code, 8)
+        code = min(code, 8)  # a DLC of 9–15 still means 8 bytes (candump writes no more)
+        payload = 1 + (code > 0) if remote else 2 * code
         mark = _DIRECTION_MARK[direction - 1]
         head = 1 + digits + 1 + 6 + 2 + len(names[bus]) + 1
         id_len = 8 if ext else 3
         layouts.append((digits, names[bus], id_len, remote, code, payload, mark, head))
         lengths[g] = head + id_len + 1 + payload + len(mark) + 1
     line_len = lengths[inverse]
-    offsets = np.concatenate(([0], np.cumsum(line_len)[:-1]))
-    out = np.empty(int(line_len.sum()), dtype=np.uint8)
+    # each line in a row of a table as wide as the longest, kept up to its length at the end
+    table = np.empty((len(frames), int(lengths.max(initial=1))), dtype=np.uint8)
+    order = np.argsort(inverse, kind="stable")
+    bounds = np.searchsorted(inverse[order], np.arange(len(groups) + 1))
     for g, (digits, name, id_len, remote, code, payload, mark, head) in enumerate(layouts):
-        rows = np.flatnonzero(inverse == g)
+        rows = order[bounds[g]:bounds[g + 1]]
         m = np.empty((len(rows), int(lengths[g])), dtype=np.uint8)
         m[:, 0] = ord("(")
         s = sec[rows]
@@ -1238,8 +1242,8 @@ def format_candump(frames: CanFrames, channels: Sequence[str] = DEFAULT_CHANNELS
         if mark:
             m[:, q:q + 2] = np.frombuffer(mark, np.uint8)
         m[:, -1] = 10
-        out[offsets[rows][:, None] + np.arange(m.shape[1])] = m
-    return out.tobytes()
+        table[rows, :m.shape[1]] = m
+    return table[np.arange(table.shape[1]) < line_len[:, None]].tobytes()
 
 
 def write_candump(path: str | Path, frames: CanFrames,
