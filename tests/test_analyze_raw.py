@@ -241,3 +241,23 @@ def test_a_report_of_a_raw_log_and_a_run_log(candump, profile, profile_path, tmp
     _check_known_bands(raw["velocity"], profile)
     assert raw["metadata"]["profile"] == str(profile_path)
     assert (folder / "report.html").read_text().count("<img") == 2
+
+
+def test_a_modules_pooled_bands_are_those_of_its_cables_samples_together():
+    from cdmtool.analysis.tracking import velocity_error_bands
+    from cdmtool.analysis.velocity import cable_bands, pooled_bands
+
+    rng = np.random.default_rng(5)
+    parts = []
+    for size in (400, 650, 0):
+        t = np.sort(rng.uniform(0, 1, size))
+        parts.append((t, rng.normal(0, 1, size), rng.normal(0, 1, size),
+                      rng.integers(0, 4, size).astype(np.int8)))
+    pooled = pooled_bands([cable_bands(*p) for p in parts])
+    together = velocity_error_bands(*(np.concatenate([p[i] for p in parts])[:, None]
+                                      if i else np.concatenate([p[0] for p in parts])
+                                      for i in range(4)))["cables"][0]
+    for name in PHASE_NAMES:
+        for key in ("min_mm_s", "max_mm_s", "samples", "start_s", "end_s"):
+            assert pooled[name][key] == together[name][key]
+        assert pooled[name]["rms_mm_s"] == pytest.approx(together[name]["rms_mm_s"], rel=1e-12)

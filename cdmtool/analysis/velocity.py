@@ -140,36 +140,61 @@ def unwrap_counts(time_s: Any, angle: Any, rpm: Any, counts_per_turn: int = 8192
     return np.concatenate([a[:1], a[0] + np.cumsum(step)])
 
 
-def series_summary(series: list[tuple[Any, Any, Any, Any] | None], lost: Any, late: Any,
-                   source: str, duration_s: float) -> dict[str, Any]:
-    """:func:`tracking_summary`'s object for cables measured at instants of their own (a raw
-    log's feedback frames): ``series`` per cable (time, v_desired, v_measured, phases) of
-    equal-length (n_c,) arrays, or None for a cable with no frame (listed in
-    ``missing_cables``); a module's statistics pool its cables' samples."""
-    n = len(series)
-    empty = (np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int8))
-    columns = [empty if s is None else tuple(np.asarray(x) for x in s) for s in series]
+def cable_bands(time_s: Any, v_desired: Any, v_measured: Any, phases: Any) -> dict[str, Any]:
+    """One cable measured at instants of its own (a raw log's feedback frames, (n,) arrays):
+    the statistics of each moving phase, as in
+    :func:`~cdmtool.analysis.tracking.velocity_error_bands`."""
+    t = np.asarray(time_s, dtype=float)
+    if t.size == 0:  # no sample: every phase empty
+        z = np.zeros((1, 1))
+        entry = velocity_error_bands(np.zeros(1), z, z, z)["cables"][0]
+    else:
+        entry = velocity_error_bands(t, np.asarray(v_desired, dtype=float)[:, None],
+                                     np.asarray(v_measured, dtype=float)[:, None],
+                                     np.asarray(phases)[:, None])["cables"][0]
+    entry.pop("cable")
+    return entry
 
-    def bands_of(parts):
-        t = np.concatenate([p[0] for p in parts])
-        cols = [np.concatenate([p[i] for p in parts])[:, None] for i in (1, 2, 3)]
-        if t.size == 0:  # no sample: every phase empty
-            t, cols = np.zeros(1), [np.zeros((1, 1))] * 3
-        return velocity_error_bands(t, *cols)["cables"][0]
 
+def pooled_bands(entries: list[dict[str, Any]]) -> dict[str, Any]:
+    """The statistics of each phase over the samples of several cables (``entries`` of
+    :func:`cable_bands`): min of the mins, max of the maxes, RMS from the mean squares
+    weighted by the samples — a module's, without keeping its samples."""
+    out: dict[str, Any] = {}
+    for phase in MOVING_PHASES:
+        parts = [e[phase] for e in entries if e[phase]["samples"]]
+        if not parts:
+            out[phase] = {"min_mm_s": None, "max_mm_s": None, "rms_mm_s": None, "samples": 0,
+                          "start_s": None, "end_s": None}
+            continue
+        n = sum(p["samples"] for p in parts)
+        square = sum(p["samples"] * p["rms_mm_s"] ** 2 for p in parts) / n
+        out[phase] = {"min_mm_s": min(p["min_mm_s"] for p in parts),
+                      "max_mm_s": max(p["max_mm_s"] for p in parts),
+                      "rms_mm_s": float(np.sqrt(square)), "samples": n,
+                      "start_s": min(p["start_s"] for p in parts),
+                      "end_s": max(p["end_s"] for p in parts)}
+    return out
+
+
+def series_summary(bands: list[dict[str, Any] | None], lost: Any, late: Any, source: str,
+                   duration_s: float) -> dict[str, Any]:
+    """:func:`tracking_summary`'s object for cables measured at instants of their own:
+    ``bands`` per cable (:func:`cable_bands`), None for a cable with no frame (listed in
+    ``missing_cables``); a module's statistics pool its cables' (:func:`pooled_bands`)."""
+    n = len(bands)
+    empty = cable_bands([], [], [], [])
+    entries = [empty if b is None else b for b in bands]
     lost = np.asarray(lost, dtype=int)
     late = np.asarray(late, dtype=int)
-    cables = []
-    for c in range(n):
-        cables.append({**bands_of([columns[c]]), "cable": c + 1, "lost_frames": int(lost[c]),
-                       "late_frames": int(late[c])})
+    cables = [{"cable": c + 1, **entries[c], "lost_frames": int(lost[c]),
+               "late_frames": int(late[c])} for c in range(n)]
     modules = []
     for first in range(0, n, CABLES_PER_MODULE):
         members = list(range(first, min(first + CABLES_PER_MODULE, n)))
-        entry = bands_of([columns[c] for c in members])
-        entry.pop("cable")
         modules.append({"module": first // CABLES_PER_MODULE + 1,
-                        "cables": [c + 1 for c in members], **entry})
+                        "cables": [c + 1 for c in members],
+                        **pooled_bands([entries[c] for c in members])})
     return {"cables": cables, "modules": modules, "lost_frames": int(lost.sum()),
             "late_frames": int(late.sum()), "source": source, "duration_s": float(duration_s),
-            "missing_cables": [c + 1 for c in range(n) if series[c] is None]}
+            "missing_cables": [c + 1 for c in range(n) if bands[c] is None]}

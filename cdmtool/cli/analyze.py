@@ -51,7 +51,8 @@ def _output_dir(output_dir: str | None, names: tuple[str, ...]) -> Path | None:
 # --- velocity -------------------------------------------------------------------------------
 
 def load_velocity(path: Path, config, profile: Path | None = None, offset: float | None = None,
-                  bus_channels: tuple[str, ...] | None = None, progress=None):
+                  bus_channels: tuple[str, ...] | None = None, progress=None,
+                  figure: bool = True):
     """The :class:`~cdmtool.io.analysis_inputs.VelocityInput` of a run log (MCAP written by
     cdmtool) or a raw CAN log (with its ``profile``; ``progress(bytes)`` as it is read)."""
     from cdmtool.errors import FileError, InputError
@@ -72,7 +73,7 @@ def load_velocity(path: Path, config, profile: Path | None = None, offset: float
         return run_log_velocity(read_run_log(path), config)
     from cdmtool.io.analysis_inputs import raw_log_velocity
 
-    return raw_log_velocity(path, config, profile, offset, bus_channels, progress)
+    return raw_log_velocity(path, config, profile, offset, bus_channels, progress, figure)
 
 
 def is_raw_log(path: Path) -> bool:
@@ -124,7 +125,7 @@ def velocity_analysis(data) -> tuple[dict[str, Any], Any]:
     source = f"{data.source}: {data.path}"
     if data.series is not None:
         summary = series_summary(list(data.series), data.lost, data.late, source,
-                                 float(data.time[-1]) if data.time.size else 0.0)
+                                 data.duration_s)
         phases = data.phases
     else:
         summary, phases = tracking_summary(data.time, data.v_desired, data.a_desired, data.v,
@@ -239,7 +240,8 @@ def velocity_command(ctx: click.Context, app: App, log: Path, profile: Path | No
     folder = _output_dir(output_dir, VELOCITY_FILES)
     channels = None if bus_channels is None else _channel_list(bus_channels)
     with _ReadingBar(log) as progress:
-        data = load_velocity(log, app.config, profile, offset, channels, progress)
+        data = load_velocity(log, app.config, profile, offset, channels, progress,
+                             figure=folder is not None)
     summary, phases = velocity_analysis(data)
     if bands:
         summary["thresholds_mm_s"] = bands

@@ -45,13 +45,17 @@ class VelocityInput:
     #: what the analysis should say about its input (a cut log, no profile attached…)
     notes: tuple[str, ...] = ()
     metadata: dict[str, str] = dataclasses.field(default_factory=dict)
-    #: a raw log's cables, each at its own frames' instants: (time, v_desired, v, phases) or
-    #: None for a cable without frames; ``time`` … ``v`` are then a 1-period grid for Fig. 9
+    #: a raw log's cables, each measured at its own frames' instants: the statistics of each
+    #: phase (:func:`cdmtool.analysis.velocity.cable_bands`), None for a cable without
+    #: frames; ``time`` … ``v`` are then a grid of the profile's period for Fig. 9 (empty
+    #: unless asked for)
     series: tuple | None = None
     #: the phases on ``time`` (raw logs: from the profile's own samples)
     phases: np.ndarray | None = None
     #: more fields per cable for the summary
     cable_extra: tuple[dict[str, Any], ...] = ()
+    #: the log's duration (s), when ``time`` does not say it
+    duration_s: float | None = None
 
 
 def logged_config(metadata: dict[str, str], fallback: Any) -> Any:
@@ -243,28 +247,32 @@ def mcap_is_raw_can(path: str | Path) -> bool:
 
 
 def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: float | None,
-                     bus_channels: tuple[str, ...] | None,
-                     progress=None) -> VelocityInput:
+                     bus_channels: tuple[str, ...] | None, progress=None,
+                     figure: bool = True) -> VelocityInput:
     """The velocities of a raw CAN log (every format :func:`cdmtool.io.canlogs.read_can_log`
-    reads) decoded with the config's bus map, against its desired ``profile_path``, whose
-    time 0 is the first command frame with a non-zero current, or ``offset`` s after the
-    log's first frame. Each cable at its feedback frames: v from the rpm (Eq. 36), checked
-    against the unwrapped angle's differences; the desired velocity and phase of the
-    profile's sample in force then (the phases from the profile's own samples)."""
+    reads, decoded part by part with the config's bus map) against its desired
+    ``profile_path``, whose time 0 is the first command frame with a non-zero current, or
+    ``offset`` s after the log's first frame. Each cable at its feedback frames: v from the
+    rpm (Eq. 36), checked against the unwrapped angle's differences; the desired velocity and
+    phase of the profile's sample in force then (the phases from the profile's own samples).
+    Only each cable's statistics are kept, and with ``figure`` the grid Fig. 9 is drawn on."""
     from cdmtool.analysis.tracking import motion_phases
     from cdmtool.analysis.velocity import (
+        cable_bands,
         desired_at,
         frame_gaps,
         unwrap_counts,
         velocity_from_positions,
     )
-    from cdmtool.io.canlogs import motor_commands, motor_feedback, read_can_log
+    from cdmtool.io.canlogs import decode_can_log
     from cdmtool.io.profiles import read_profile
     from cdmtool.params import check_number
 
     if profile_path is None:
         raise InputError(f"{path} is a raw CAN log: give its desired profile with --profile "
                          "PROFILE.csv")
+    if offset is not None:
+        check_number("--offset", offset, "s", minimum=0.0)
     bus = config.bus
     channels = tuple(bus_channels) if bus_channels is not None else tuple(bus.channels)
     if max(bus.cable_bus) >= len(channels):
@@ -278,71 +286,72 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
                          f"(bus.cable_bus) has {n} motors: give the profile the log ran")
     limits = config.planner.limits
     period = 1.0 / profile.rate_hz
-    frames = read_can_log(path, channels, progress)
-    first, last = float(frames.time_s.min()), float(frames.time_s.max())
-    feedback = motor_feedback(frames, bus.cable_bus, bus.cable_esc_id)
+    kinds = ("feedback",) if offset is not None else ("feedback", "commands")
+    decoded = decode_can_log(path, bus.cable_bus, bus.cable_esc_id, channels, progress, kinds)
+    feedback = decoded.feedback
+    first, complete = decoded.start_s, decoded.complete
+    missing = decoded.missing_motors
+    if len(missing) == n:
+        raise InputError(f"{path} has no C610 feedback frame of any motor of the bus map "
+                         "(bus.cable_bus, bus.cable_esc_id, --bus-channel)")
+    last = max(float(f.time_s.max()) for f in [*feedback, *decoded.commands] if len(f))
     if offset is not None:
-        check_number("--offset", offset, "s", minimum=0.0)
         if first + offset > last:
             raise InputError(f"--offset {offset:g} s is beyond the log, which lasts "
                              f"{last - first:.6g} s")
         start = first + offset
     else:
-        commands = motor_commands(frames, bus.cable_bus, bus.cable_esc_id)
-        starts = [float(c.time_s[c.current != 0].min()) for c in commands
+        starts = [float(c.time_s[c.current != 0].min()) for c in decoded.commands
                   if np.any(c.current != 0)]
         if not starts:
             raise InputError(f"{path} has no command frame with a non-zero current: say where "
                              "the profile starts with --offset SECONDS (from the log's first "
                              "frame)")
         start = min(starts)
-    complete = frames.complete
-    del frames
+    del decoded  # the commands; the feedback is released cable by cable below
     phases_profile = motion_phases(profile.velocity, profile.acceleration, limits)
     motor = config.arm.motor
     direction = np.asarray(motor.direction, dtype=float)
-    series: list[tuple | None] = []
+    grid = np.arange(0.0, last - first + 0.5 * period, period) if figure else np.zeros(0)
+    v_grid = np.full((grid.size, n), np.nan, dtype=np.float32)
+    vd_grid = np.full((grid.size, n), np.nan, dtype=np.float32)
+    phase_grid = np.zeros((grid.size, n), dtype=np.int8)
+    bands: list[dict | None] = []
     lost, late, extra = np.zeros(n, dtype=int), np.zeros(n, dtype=int), []
-    feedback_period = 1.0 / bus.feedback_rate_hz
-    for c, fb in enumerate(feedback):
+    for c in range(n):
+        fb, feedback[c] = feedback[c], None
         if not len(fb):
-            series.append(None)
+            bands.append(None)
             extra.append({"angle_check_rms_mm_s": None})
             continue
         order = np.argsort(fb.time_s, kind="stable")
         t = fb.time_s[order]
         rpm = fb.rpm[order].astype(float)
+        angle = fb.angle[order]
+        del fb, order
         v = direction[c] * rpm * motor.lead / (60.0 * motor.gear_ratio)  # Eq. 36
-        counts = unwrap_counts(t, fb.angle[order], rpm, motor.encoder_counts)
-        v_angle = velocity_from_positions(t, direction[c] * counts / motor.counts_per_mm)
+        v_angle = velocity_from_positions(
+            t, direction[c] * unwrap_counts(t, angle, rpm, motor.encoder_counts)
+            / motor.counts_per_mm)
         extra.append({"angle_check_rms_mm_s": float(np.sqrt(np.mean((v - v_angle) ** 2)))})
-        series.append((t - first, desired_at(t, start, period, profile.velocity[:, c]), v,
-                       desired_at(t, start, period, phases_profile[:, c])))
-        lost[c], late[c] = frame_gaps(t, feedback_period)
-    missing = [c + 1 for c, s in enumerate(series) if s is None]
-    if len(missing) == n:
-        raise InputError(f"{path} has no C610 feedback frame of any motor of the bus map "
-                         "(bus.cable_bus, bus.cable_esc_id, --bus-channel)")
+        del v_angle, rpm, angle
+        v_desired = desired_at(t, start, period, profile.velocity[:, c])
+        phases = desired_at(t, start, period, phases_profile[:, c])
+        bands.append(cable_bands(t - first, v_desired, v, phases))
+        lost[c], late[c] = frame_gaps(t, 1.0 / bus.feedback_rate_hz)
+        if grid.size:  # in each period of the grid the cable's last frame
+            k = np.clip(np.searchsorted(t - first, grid + period, side="left") - 1, 0, None)
+            v_grid[:, c], vd_grid[:, c], phase_grid[:, c] = v[k], v_desired[k], phases[k]
     notes = []
     if missing:
         notes.append(f"no feedback from cable{'s' if len(missing) > 1 else ''} "
                      f"{', '.join(f'{c:02d}' for c in missing)}: not analysed")
     if not complete:
         notes.append("the log is cut (its writer did not close it): analysed up to its cut")
-    # Fig. 9 on a grid of the profile's period: in each period the last frame of each cable
-    # (its velocity, desired velocity and phase); NaN for a cable without frames
-    grid = np.arange(0.0, last - first + 0.5 * period, period)
-    v_grid = np.full((grid.size, n), np.nan)
-    vd_grid = np.full((grid.size, n), np.nan)
-    phase_grid = np.zeros((grid.size, n), dtype=np.int8)
-    for c, s in enumerate(series):
-        if s is not None:
-            k = np.clip(np.searchsorted(s[0], grid + period, side="left") - 1, 0, None)
-            v_grid[:, c], vd_grid[:, c], phase_grid[:, c] = s[2][k], s[1][k], s[3][k]
     kind = {".log": "candump log", ".mcap": "MCAP of can_msgs/msg/Frame"}.get(
         path.suffix.lower(), f"{path.suffix.lstrip('.')} log")
-    return VelocityInput(path, grid, vd_grid, desired_at(grid + first, start, period,
-                                                         profile.acceleration), v_grid,
-                         lost, late, kind, limits, tuple(notes),
+    return VelocityInput(path, grid, vd_grid, np.zeros_like(vd_grid), v_grid, lost, late,
+                         kind, limits, tuple(notes),
                          {"profile": str(profile_path), "profile_start_s": repr(start - first)},
-                         series=tuple(series), phases=phase_grid, cable_extra=tuple(extra))
+                         series=tuple(bands), phases=phase_grid, cable_extra=tuple(extra),
+                         duration_s=last - first)
