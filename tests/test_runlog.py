@@ -379,3 +379,22 @@ def test_a_log_written_by_the_mcap_library_reads_the_same(tmp_path: Path, compre
     np.testing.assert_allclose(run.frames.time_s, np.arange(30) * 1e-3)  # since the first
     assert run.frames.data[:, 0].tolist() == list(range(30))
     assert run.frames.bus.tolist() == [k % 3 for k in range(30)]
+
+
+def test_ticks_at_once_read_back_as_one_at_a_time(tmp_path: Path):
+    one, many = tmp_path / "one.mcap", tmp_path / "many.mcap"
+    k = 250
+    cables = np.stack([np.stack([_values(i)[name] for name in TICK_CABLE_FIELDS])
+                       for i in range(k)])
+    times = np.arange(k) * 1e-3
+    with RunLogWriter(one, start_ns=10**18) as log:
+        for i in range(k):
+            log.tick(times[i], _values(i), compute_us=float(i), late_us=0.5)
+    with RunLogWriter(many, start_ns=10**18) as log:
+        log.tick(times[0], _values(0), compute_us=0.0, late_us=0.5)
+        log.ticks(times[1:], cables[1:], compute_us=np.arange(1.0, k), late_us=0.5)
+        with pytest.raises(ValueError, match="cables of shape"):
+            log.ticks(times[:2], cables[:2, :, :3])
+    a, b = read_run_log(one), read_run_log(many)
+    assert a.counts == b.counts == {TICK_TOPIC: k}
+    assert a.ticks.equals(b.ticks)

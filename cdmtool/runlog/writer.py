@@ -226,6 +226,34 @@ class RunLogWriter:
             self._queue.put(block)
             self._block = None
 
+    def ticks(self, time_s: np.ndarray, cables: np.ndarray, compute_us: np.ndarray | float = 0.0,
+              late_us: np.ndarray | float = 0.0) -> None:
+        """Record k ticks at once: ``cables`` (k, fields, n) with the per-cable fields in the
+        schema's order (``TICK_CABLE_FIELDS``), ``time_s`` (k,), ``compute_us`` and
+        ``late_us`` (k,) or one value for all. A few block copies instead of k calls of
+        :meth:`tick` (what a simulation that runs a second of ticks at a time wants)."""
+        time_s = np.asarray(time_s, dtype=float).reshape(-1)
+        k = len(time_s)
+        cables = np.asarray(cables, dtype=float)
+        if cables.shape != (k, len(_CABLE_FIELDS), self.n_cables):
+            raise ValueError(f"ticks: cables of shape {cables.shape}, not "
+                             f"({k}, {len(_CABLE_FIELDS)}, {self.n_cables})")
+        scalars = np.empty((k, len(_SCALAR_FIELDS)))
+        scalars[:, 0] = time_s
+        scalars[:, 1] = compute_us
+        scalars[:, 2] = late_us
+        done = 0
+        while done < k:
+            block = self._block if self._block is not None else self._take_block()
+            m = min(k - done, BLOCK_TICKS - block.count)
+            block.cables[block.count:block.count + m] = cables[done:done + m]
+            block.scalars[block.count:block.count + m] = scalars[done:done + m]
+            block.count += m
+            done += m
+            if block.count == BLOCK_TICKS:
+                self._queue.put(block)
+                self._block = None
+
     def frame(self, direction: str, time_s: float, bus: int, arbitration_id: int,
               data: bytes, *, is_extended: bool = False, is_rtr: bool = False,
               is_error: bool = False, dlc: int | None = None) -> None:
@@ -475,6 +503,8 @@ _MESSAGE_HEAD = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"
                           ("sequence", "<u4"), ("log_time", "<u8"), ("publish_time", "<u8")])
 _OPCODE_MESSAGE, _OPCODE_MESSAGE_INDEX = 0x05, 0x07
 _HEAD = _MESSAGE_HEAD.itemsize  # 31
+_MESSAGE_PACK = struct.Struct("<BQHIQQ")
+assert _MESSAGE_PACK.size == _HEAD
 
 
 def _message_heads(channel: np.ndarray | int, sequence: np.ndarray, log_time: np.ndarray,
@@ -545,7 +575,8 @@ class _McapFile:
         self.message_end = 0
         self._parts: list[bytes] = []
         self._size = 0
-        self._index: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
+        #: per channel: (log times, offsets) of blocks (arrays) and of single messages (ints)
+        self._index: dict[int, list[tuple[np.ndarray | int, np.ndarray | int]]] = {}
         self._chunk_start: int | None = None
         self._chunk_end = 0
         # chunks are compressed and written by a thread of their own: zstd and the CRC release
@@ -650,9 +681,18 @@ class _McapFile:
             self.close_chunk()
 
     def add_message(self, channel: int, log_time: int, data: bytes, sequence: int = 0) -> None:
-        head = _message_heads(channel, np.array([sequence]), np.array([log_time]), len(data))
-        self.add_records(head.tobytes() + data, channel, np.array([log_time], dtype=np.int64),
-                         _HEAD + len(data))
+        """One message (an end point, an event): no numpy, a few of them a tick."""
+        record = _MESSAGE_PACK.pack(_OPCODE_MESSAGE, _HEAD - 9 + len(data), channel, sequence,
+                                    log_time, log_time) + data
+        self._index.setdefault(channel, []).append((log_time, self._size))
+        self.counts[channel] = self.counts.get(channel, 0) + 1
+        self._chunk_start = log_time if self._chunk_start is None else min(self._chunk_start,
+                                                                           log_time)
+        self._chunk_end = max(self._chunk_end, log_time)
+        self._parts.append(record)
+        self._size += len(record)
+        if self._size >= CHUNK_SIZE:
+            self.close_chunk()
 
     def close_chunk(self) -> None:
         """Hand the chunk in progress to the thread that compresses and writes it."""
@@ -661,10 +701,11 @@ class _McapFile:
         if not self._parts:
             return
         index = {}
-        for c in sorted(self._index):
-            entries = np.empty((sum(len(t) for t, _ in self._index[c]), 2), dtype="<u8")
-            entries[:, 0] = np.concatenate([t for t, _ in self._index[c]])
-            entries[:, 1] = np.concatenate([w for _, w in self._index[c]])
+        for c in sorted(self._index):  # blocks' arrays, and single messages' numbers
+            parts = self._index[c]
+            entries = np.empty((sum(np.size(t) for t, _ in parts), 2), dtype="<u8")
+            entries[:, 0] = np.concatenate([np.atleast_1d(t) for t, _ in parts])
+            entries[:, 1] = np.concatenate([np.atleast_1d(w) for _, w in parts])
             index[c] = entries
         self._chunks.put((b"".join(self._parts), index, self._chunk_start, self._chunk_end))
         self.message_start = self._chunk_start if self.message_start is None else min(
@@ -885,5 +926,5 @@ def _write(mcap: _McapFile, channels: _Channels, item: tuple) -> None:
         write_frames(mcap, channels, np.frombuffer(item[2], dtype=_FRAME_ROW, count=item[1]))
         return
     topic, time_s, message = item
-    t = int(_log_times(channels.start_ns, np.array([time_s]))[0])
+    t = channels.start_ns + round(time_s * 1e9)  # as _log_times: to the ns, half to even
     mcap.add_message(channels.ids[topic], t, orjson.dumps(message))
