@@ -1,16 +1,18 @@
 """Decoding a candump log: python-can's reader + cantools vs read_can_log + motor_feedback.
 
 Builds a candump log of 12 motors on three buses (the default bus map) at 1 kHz feedback,
-with the two command frames and the three tension frames each millisecond, then decodes every
-feedback frame both ways in one run and prints frames/s and the ratio (goal ≥ 10×).
+with a command frame on each bus and the three tension frames each millisecond, then decodes
+every feedback frame both ways in one run (medians of ``--repeat`` runs each) and prints
+frames/s and the ratio (goal ≥ 10×).
 
-    .venv/bin/python bench/bench_canlog.py [--seconds 10] [--keep FILE.log]
+    .venv/bin/python bench/bench_canlog.py [--seconds 10] [--repeat 3] [--keep FILE.log]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import sys
 import tempfile
 import time
@@ -72,9 +74,20 @@ def ours(path: Path) -> int:
     return sum(len(f) for f in motor_feedback(frames, CABLE_BUS, CABLE_ESC))
 
 
+def median_time(run, repeat: int) -> tuple[float, int]:
+    """The median wall time of ``repeat`` calls of ``run``, and what it returned."""
+    times = []
+    for _ in range(max(1, repeat)):
+        t0 = time.perf_counter()
+        result = run()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), result
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="log length (default 10 s)")
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each decoder (median)")
     ap.add_argument("--keep", type=Path, help="write the log here and keep it")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
@@ -87,17 +100,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"log: {args.seconds:g} s, {len(frames):,} frames "
               f"({len(frames) - 6 * int(args.seconds * 1000):,} feedback), {size / 1e6:.1f} MB; "
               f"written in {t_write:.2f} s ({len(frames) / t_write:,.0f} frames/s)")
-        t0 = time.perf_counter()
-        n_ours = ours(path)
-        t_ours = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        n_ref = python_can_cantools(path)
-        t_ref = time.perf_counter() - t0
+        t_ours, n_ours = median_time(lambda: ours(path), args.repeat)
+        t_ref, n_ref = median_time(lambda: python_can_cantools(path), args.repeat)
         if n_ours != n_ref:
             print(f"MISMATCH: {n_ours} vs {n_ref} feedback frames", file=sys.stderr)
             return 1
         total = len(frames)
-        print(f"{'decoder':<34} {'time s':>8} {'frames/s':>12}")
+        print(f"{'decoder (median of ' + str(args.repeat) + ')':<34} {'time s':>8} "
+              f"{'frames/s':>12}")
         print(f"{'python-can LogReader + cantools':<34} {t_ref:8.2f} {total / t_ref:12,.0f}")
         print(f"{'read_can_log + motor_feedback':<34} {t_ours:8.2f} {total / t_ours:12,.0f}")
         print(f"ratio: {t_ref / t_ours:.1f}x (goal >= 10x)")
