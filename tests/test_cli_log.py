@@ -112,11 +112,13 @@ def test_import_then_export_keeps_every_frame_and_timestamp(tmp_path: Path):
     out = json.loads(r.stdout)
     assert out["frames"] == 52 and out["tx_frames"] == 9 and out["direction"] == "logged"
     assert out["buses"] == {"can0": 18, "can1": 19, "can2": 15}
+    assert out["missing_motors"] == [12]
     r = run("log", "export", str(tmp_path / "b.mcap"), "--candump", str(tmp_path / "b.log"))
     assert r.exit_code == 0, r.output
     assert (tmp_path / "b.log").read_bytes() == (CAN_FILES / "run.log").read_bytes()
     text = run("log", "import", str(CAN_FILES / "run.log"), "-o", str(tmp_path / "c.mcap"))
     assert "52 frames" in text.stdout and "can2       2      15" in text.stdout
+    assert "no C610 feedback from cable 12 (bus 2, ESC ID 4)" in text.stderr
 
 
 def test_import_with_other_channel_names(tmp_path: Path):

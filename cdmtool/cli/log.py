@@ -200,14 +200,23 @@ def import_(app: App, source: Path, output: Path, channels: tuple[str, ...] | No
       cdmtool log import candump-2026-12-14.log -o run-frames.mcap
       cdmtool log import bench.blf -o bench.mcap --channels can0,can1,can2
     """
-    from cdmtool.io.canlogs import SKIPPED_NAMES, summary, write_frames_mcap
+    from cdmtool.io.canlogs import (
+        SKIPPED_NAMES,
+        missing_cables,
+        motor_feedback,
+        summary,
+        write_frames_mcap,
+    )
     from cdmtool.io.files import check_output_path
 
     check_output_path(output, (".mcap",), "MCAP file")
     channels = channels or app.config.bus.channels
     frames = _read_frames(source, channels)
     write_frames_mcap(output, frames, channels, metadata={"source": source.name})
-    out = {"source": str(source), "output": str(output), **summary(frames, channels)}
+    bus = app.config.bus
+    out = {"source": str(source), "output": str(output), **summary(frames, channels),
+           "missing_motors": missing_cables(motor_feedback(frames, bus.cable_bus,
+                                                            bus.cable_esc_id))}
     if as_json:
         emit_json(out)
         return
@@ -221,3 +230,11 @@ def import_(app: App, source: Path, output: Path, channels: tuple[str, ...] | No
             for name, n in out["buses"].items()]
     click.echo(format_table(rows, [("channel", "channel", ""), ("bus", "bus", "d"),
                                    ("frames", "frames", "d")]))
+    missing = out["missing_motors"]
+    if len(missing) == len(bus.cable_bus):
+        note("no C610 feedback frame of any motor of the bus map (bus.cable_bus, "
+             "bus.cable_esc_id) in the log")
+    elif missing:
+        where = ", ".join(f"{c} (bus {bus.cable_bus[c - 1]}, ESC ID {bus.cable_esc_id[c - 1]})"
+                          for c in missing)
+        note(f"no C610 feedback from cable{'s' if len(missing) > 1 else ''} {where}")
