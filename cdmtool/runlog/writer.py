@@ -159,7 +159,8 @@ class RunLogWriter:
     # -- the loop's side -------------------------------------------------------------------
     def open(self) -> RunLogWriter:
         """Create the file (never over an existing one), start the writer process, which
-        writes the header, schemas, metadata and attachments, and the sender thread."""
+        writes the header, schemas and metadata, and the sender thread (the attachments go
+        first through it)."""
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             with open(self.path, "xb"):
@@ -189,8 +190,8 @@ class RunLogWriter:
         self._pipe = Connection(from_parent, readable=False)
         self._result = Connection(to_parent, writable=False)
         try:
-            self._pipe.send((str(self.path), self.n_cables, self.metadata, self.attachments,
-                             self.start_ns, self.flush_interval))
+            self._pipe.send((str(self.path), self.n_cables, self.metadata, self.start_ns,
+                             self.flush_interval))
         except OSError:  # the writer died before reading its settings
             self._process.kill()
             self._process.wait()
@@ -198,6 +199,10 @@ class RunLogWriter:
             self._result.close()
             raise FileError(f"cannot write run log {self.path}: its writer process did not "
                             "start") from None
+        # the attachments (a profile of megabytes) go first through the sender, so that the
+        # run does not wait for the writer process to start and read them
+        if self.attachments:
+            self._queue.put(("attachments", tuple(self.attachments)))
         self._sender = threading.Thread(target=self._send, name="cdmtool-runlog-send",
                                         daemon=True)
         self._sender.start()
@@ -874,8 +879,7 @@ def _child() -> None:
     _serve(*settings, pipe, result)
 
 
-def _serve(path: str, n_cables: int, metadata: dict[str, str],
-           attachments: tuple[tuple[str, str, bytes], ...], start_ns: int,
+def _serve(path: str, n_cables: int, metadata: dict[str, str], start_ns: int,
            flush_interval: float, pipe, result) -> None:
     """The writer process: MCAP out of what comes through ``pipe``; sends
     ``("ok", ticks, frames)`` or an error message through ``result`` at the end."""
@@ -888,8 +892,6 @@ def _serve(path: str, n_cables: int, metadata: dict[str, str],
             channels = _Channels(mcap, n_cables, start_ns)
             encoder = TickEncoder(n_cables)
             mcap.add_metadata(METADATA_NAME, metadata)
-            for name, media_type, data in attachments:
-                mcap.add_attachment(start_ns, start_ns, name, media_type, data)
             mcap.flush()
             last_flush = time.monotonic()
             finished = False
@@ -921,7 +923,12 @@ def _serve(path: str, n_cables: int, metadata: dict[str, str],
 
 
 def _write(mcap: _McapFile, channels: _Channels, item: tuple) -> None:
-    """Write one item from the pipe but ticks: a block of frames, an end point or an event."""
+    """Write one item from the pipe but ticks: the attachments, a block of frames, an end
+    point or an event."""
+    if item[0] == "attachments":
+        for name, media_type, data in item[1]:
+            mcap.add_attachment(channels.start_ns, channels.start_ns, name, media_type, data)
+        return
     if item[0] == "frames":
         write_frames(mcap, channels, np.frombuffer(item[2], dtype=_FRAME_ROW, count=item[1]))
         return
