@@ -109,10 +109,12 @@ def export(app: App, log: Path, output_dir: Path | None, fmt: str,
     if output_dir is not None:
         check_output_dir(output_dir)
     written = []
-    frames = None
-    if candump is not None:  # first: a log without frames writes nothing
+    if candump is not None:  # first: a log whose frames cannot be written writes nothing
+        from cdmtool.io.canlogs import check_writable
+
         channels = app.config.bus.channels
         frames = _read_frames(log, channels)
+        check_writable(frames, channels, "candump log")
     if output_dir is not None:
         run = _read(log)
         for stem, attr in _TABLES.items():

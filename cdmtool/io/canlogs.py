@@ -1160,7 +1160,9 @@ _HEX_CHARS = np.frombuffer(b"0123456789ABCDEF", np.uint8)
 _DIRECTION_MARK = {RX: b" R", TX: b" T", UNKNOWN: b""}
 
 
-def _check_writable(frames: CanFrames, channels: Sequence[str], what: str) -> None:
+def check_writable(frames: CanFrames, channels: Sequence[str], what: str) -> None:
+    """InputError unless every frame can be written with ``channels``: a known bus among
+    them, a time of 0 s or more; ``what`` names the output."""
     if not len(frames):
         raise InputError(f"no CAN frames to write to the {what}")
     bus = frames.bus
@@ -1253,7 +1255,7 @@ def write_candump(path: str | Path, frames: CanFrames,
     from cdmtool.io.files import atomic_output
 
     channels = tuple(channels)
-    _check_writable(frames, channels, "candump log")
+    check_writable(frames, channels, "candump log")
     with atomic_output(path, "wb") as f:
         for start in range(0, len(frames), _WRITE_CHUNK):
             part = frames.take(slice(start, start + _WRITE_CHUNK))
@@ -1322,7 +1324,7 @@ def write_frames_mcap(path: str | Path, frames: CanFrames,
     )
 
     channels = tuple(channels)
-    _check_writable(frames, channels, "MCAP file")
+    check_writable(frames, channels, "MCAP file")
     inferred = bool((frames.direction == UNKNOWN).any())
     direction = infer_direction(frames)
     record = {"channels": ",".join(channels),
