@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import orjson
+import zstandard
 from timing import median_time
 
 from cdmtool.control.controller import ImpedanceController
@@ -114,8 +115,18 @@ def bench_serialization(ticks: int, repeat: int) -> None:
         rows.append((label, median_time(run, repeat) / ticks))
     base = rows[0][1]
     for label, per_tick in rows:
-        print(f"   {label:46s} {per_tick * 1e6:6.1f} us/tick {1 / per_tick:9.0f} ticks/s "
+        print(f"   {label:52s} {per_tick * 1e6:6.1f} us/tick {1 / per_tick:9.0f} ticks/s "
               f"{base / per_tick:5.1f}x  {sizes[label] / ticks:6.0f} B/tick")
+    # where a tick's time goes now, each part alone in one thread
+    encoder = runlog_writer.TickEncoder(cables.shape[2])
+    encoder.cables[:] = cables[:BLOCK_TICKS]
+    encoder.scalars[:] = scalars[:BLOCK_TICKS]
+    json_s = median_time(lambda: encoder.messages(BLOCK_TICKS), repeat * 20) / BLOCK_TICKS
+    chunk = b"".join(runlog_writer.tick_messages(cables[:400], scalars[:400]))
+    zstd = zstandard.ZstdCompressor(level=runlog_writer.ZSTD_LEVEL)
+    zstd_s = median_time(lambda: zstd.compress(chunk), repeat * 5) / 400
+    print(f"   of which: JSON {json_s * 1e6:.1f} us a tick (one orjson call), zstd "
+          f"{runlog_writer.ZSTD_LEVEL} {zstd_s * 1e6:.1f} us a tick (a thread of its own)")
 
 
 def bench_log(ticks: int) -> None:
