@@ -398,3 +398,31 @@ def test_ticks_at_once_read_back_as_one_at_a_time(tmp_path: Path):
     a, b = read_run_log(one), read_run_log(many)
     assert a.counts == b.counts == {TICK_TOPIC: k}
     assert a.ticks.equals(b.ticks)
+
+
+def test_a_chunk_cut_before_its_indexes_reads_the_same_record_by_record(tmp_path: Path):
+    """The reader takes a chunk's messages from its Message Index records when they cover
+    it, else record by record: cut after the chunk or after its indexes, the same reads."""
+    path = tmp_path / "run.mcap"
+    _frames_log(path, 300)
+    with open(path, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    chunk = chunks[0]
+    after_chunk = chunk.chunk_start_offset + chunk.chunk_length
+    after_indexes = after_chunk + chunk.message_index_length
+    full = path.read_bytes()
+    runs = []
+    for name, cut in (("chunk.mcap", after_chunk), ("indexes.mcap", after_indexes)):
+        (tmp_path / name).write_bytes(full[:cut])
+        runs.append(read_run_log(tmp_path / name))
+    a, b = runs
+    assert not a.complete and not b.complete
+    assert a.counts == b.counts and sum(a.counts.values()) > 0
+    assert a.ticks.equals(b.ticks) and a.events.equals(b.events)
+    for name in ("time_s", "direction", "bus", "id", "dlc", "data"):
+        np.testing.assert_array_equal(getattr(a.frames, name), getattr(b.frames, name))
+    # an index that does not match its chunk is not trusted either
+    broken = bytearray(full[:after_indexes])
+    broken[after_indexes - 1] ^= 0xFF  # the last entry's offset
+    (tmp_path / "broken.mcap").write_bytes(bytes(broken))
+    assert read_run_log(tmp_path / "broken.mcap").counts == a.counts

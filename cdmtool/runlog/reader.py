@@ -134,27 +134,74 @@ class _Collector:
         if topic in (TICK_TOPIC, END_POINT_TOPIC, EVENTS_TOPIC):
             self.by_topic.setdefault(topic, []).append(orjson.loads(data))
 
-    def add_frames(self, buffer: bytes, starts: list[int], sizes: list[int],
-                   directions: list[str]) -> None:
-        if not starts:
+    def add_frames(self, buffer: bytes, starts, sizes, directions) -> None:
+        """Frame messages at ``starts`` (``sizes`` bytes) of ``buffer``."""
+        if not len(starts):
             return
         raw = np.frombuffer(buffer, dtype=np.uint8)
-        first = np.asarray(starts)
-        size = sizes[0]
+        first, sizes = np.asarray(starts), np.asarray(sizes)
+        size = int(sizes[0])
         try:
-            if all(k == size for k in sizes):
+            if (sizes == size).all():
                 decoded = decode_frame_rows(raw[first[:, None] + np.arange(size)])
             else:
-                decoded = decode_frames([buffer[a:a + k] for a, k in zip(starts, sizes)])
+                decoded = decode_frames([buffer[a:a + k] for a, k in zip(first.tolist(),
+                                                                          sizes.tolist())])
         except ValueError as e:
             raise InputError(f"a raw CAN frame of the run log cannot be decoded: {e}") from None
         self.frames.append((decoded, np.asarray(directions, dtype="<U2")))
 
-    def chunk(self, chunk) -> None:
-        """The records of one chunk."""
-        from mcap.data_stream import ReadDataStream
-        from mcap.records import Channel
+    def chunk(self, chunk, indexes: list[bytes]) -> None:
+        """The records of one chunk, through its Message Index records (``indexes``: their
+        bodies) when they account for every record of it, else record by record."""
+        data = self._decompress(chunk)
+        if not (indexes and self._indexed(data, indexes)):
+            self._scan(data)
 
+    def _indexed(self, data: bytes, indexes: list[bytes]) -> bool:
+        """Read a chunk whose records are all messages, every one in ``indexes``: the frames
+        gathered with numpy, the other messages one by one in file order. False (nothing
+        read) when the indexes do not cover the chunk exactly."""
+        channels, offsets = [], []
+        for body in indexes:
+            if len(body) < 6:
+                return False
+            (channel_id,) = _CHANNEL_ID.unpack_from(body, 0)
+            (size,) = struct.unpack_from("<I", body, 2)
+            if 6 + size > len(body) or size % 16:
+                return False
+            entries = np.frombuffer(body, dtype="<u8", offset=6, count=size // 8)
+            offsets.append(entries[1::2].astype(np.int64))
+            channels.append(np.full(size // 16, channel_id, dtype=np.int64))
+        offset = np.concatenate(offsets)
+        order = np.argsort(offset, kind="stable")
+        offset, channel = offset[order], np.concatenate(channels)[order]
+        raw = np.frombuffer(data, dtype=np.uint8)
+        if not len(offset) or offset[0] != 0 or offset[-1] + 31 > len(raw):
+            return False
+        head = raw[offset[:, None] + np.arange(11)]
+        length = head[:, 1:9].copy().view("<u8")[:, 0].astype(np.int64)
+        end = offset + 9 + length
+        if ((head[:, 0] != _OPCODE_MESSAGE).any() or end[-1] != len(raw)
+                or (offset[1:] != end[:-1]).any()
+                or (head[:, 9:11].copy().view("<u2")[:, 0] != channel).any()):
+            return False
+        is_frame = np.isin(channel, list(self.frame_topics))
+        view = memoryview(data)
+        for o, e, c in zip(offset[~is_frame].tolist(), end[~is_frame].tolist(),
+                           channel[~is_frame].tolist()):
+            self.message(c, view[o + 31:e])
+        if is_frame.any():
+            frame_channel = channel[is_frame]
+            for c, k in zip(*np.unique(frame_channel, return_counts=True)):
+                self.counts[int(c)] = self.counts.get(int(c), 0) + int(k)
+            rx = np.isin(frame_channel, [c for c, d in self.frame_topics.items() if d == "rx"])
+            self.add_frames(data, offset[is_frame] + 31, length[is_frame] - 22,
+                            np.where(rx, "rx", "tx"))
+        return True
+
+    @staticmethod
+    def _decompress(chunk) -> bytes:
         if chunk.compression == "zstd":
             import zstandard
 
@@ -169,6 +216,14 @@ class _Collector:
         else:
             raise InputError(f"a chunk compressed with {chunk.compression!r}, which cdmtool "
                              "does not read")
+        return data
+
+    def _scan(self, data: bytes) -> None:
+        """A chunk's records one by one (a chunk without complete indexes, or with other
+        records than messages: another writer's channels)."""
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import Channel
+
         view = memoryview(data)
         frame_topics, counts = self.frame_topics, self.counts
         starts: list[int] = []
@@ -243,14 +298,16 @@ def _tick_frame(messages: list[dict[str, Any]]) -> pd.DataFrame:
     return pd.DataFrame(data)
 
 
-#: records a reader of the data in order skips: indexes and the summary's own
-_SKIPPED = {0x07, 0x08, 0x0A, 0x0B, 0x0D, 0x0E}
+#: records a reader of the data in order skips: the summary's indexes and its own records
+_SKIPPED = {0x08, 0x0A, 0x0B, 0x0D, 0x0E}
+_OPCODE_MESSAGE_INDEX = 0x07
 
 
 def _records(stream, size: int):
-    """(opcode, body) of the file's records in order, from after the magic, skipping indexes
-    (mcap's StreamReader parses each Message Index entry in Python: most of a read); ends at
-    the footer or where the file is cut."""
+    """(opcode, body) of the file's records in order, from after the magic, skipping the
+    summary's indexes; ends at the footer or where the file is cut. (mcap's StreamReader
+    parses each Message Index entry in Python: most of a read; here a chunk's indexes are
+    read with numpy.)"""
     pos = len(MCAP_MAGIC)
     while pos + 9 <= size:
         stream.seek(pos)
@@ -281,10 +338,17 @@ def read_run_log(path: str | Path) -> RunLog:
             what = "is empty" if not magic else "is not an MCAP file"
             raise InputError(f"run log {path} {what}")
         size = os.fstat(stream.fileno()).st_size
+        pending: list = []  # the chunk before its message indexes: (chunk, index bodies)
         try:
             for opcode, body in _records(stream, size):
+                if opcode == _OPCODE_MESSAGE_INDEX:
+                    if pending:
+                        pending[0][1].append(body)
+                    continue
+                if pending:
+                    log.chunk(*pending.pop())
                 if opcode == _OPCODE_CHUNK:
-                    log.chunk(Chunk.read(ReadDataStream(io.BytesIO(body))))
+                    pending.append((Chunk.read(ReadDataStream(io.BytesIO(body))), []))
                 elif opcode == _OPCODE_HEADER:
                     log.header = True
                 elif opcode == _OPCODE_CHANNEL:
@@ -309,6 +373,13 @@ def read_run_log(path: str | Path) -> RunLog:
         except InputError:
             raise
         except Exception:  # a broken record: mcap's, struct's, zstandard's errors share no base
+            pass
+        try:  # a last chunk whose indexes were cut (or not written)
+            if pending:
+                log.chunk(*pending.pop())
+        except InputError:
+            raise
+        except Exception:  # broken: the file is read up to the chunk before
             pass
     if not log.header:
         raise InputError(f"run log {path} is cut inside its header")
