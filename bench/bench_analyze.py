@@ -1,8 +1,8 @@
 """`cdmtool analyze velocity` of a long raw CAN log: wall time and peak memory (issue 9's goal
 for a one-hour log of 12 motors at 1 kHz, about 43 million feedback frames: ≤ 60 s, ≤ 2 GB).
 
-Builds a candump log of the default bus map (12 C610s on can0–can2) — per millisecond the 12
-feedback frames and a 0x200 command frame on each bus — whose motors follow a 12-cable move
+Builds a candump log of the default bus map (12 C610s on can0–can2) — per millisecond a 0x200
+command frame on each bus and the 12 feedback frames — whose motors follow a 12-cable move
 (convolution planner) at the start of the log, then rest, with a known velocity error; runs
 `cdmtool analyze velocity LOG --profile P.csv --json` in a process of its own and prints its
 wall time, its peak resident memory and the frames per second.
@@ -72,16 +72,17 @@ def build_log(path: Path, minutes: float, profile) -> int:
             t = EPOCH + k * T
             frames.time_s[:] = (t[:, None] + np.arange(per_tick) * 6e-5).ravel()
             esc = np.arange(12) % 4 + 1
-            ids = np.concatenate([0x200 + esc, [0x200] * 3])
-            buses = np.concatenate([np.arange(12) // 4, [0, 1, 2]])
+            # the tick's command frames first, then the feedback of the sample they start
+            ids = np.concatenate([[0x200] * 3, 0x200 + esc])
+            buses = np.concatenate([[0, 1, 2], np.arange(12) // 4])
             frames.arbitration_id[:] = np.tile(ids, n)
             frames.bus[:] = np.tile(buses, n)
             frames.dlc[:] = 8
             data = frames.data.reshape(n, per_tick, 8)
-            data[:, :12, 0:2] = angle.astype(">u2").view(np.uint8).reshape(n, 12, 2)
-            data[:, :12, 2:4] = rpm.astype(">i2").view(np.uint8).reshape(n, 12, 2)
+            data[:, 3:, 0:2] = angle.astype(">u2").view(np.uint8).reshape(n, 12, 2)
+            data[:, 3:, 2:4] = rpm.astype(">i2").view(np.uint8).reshape(n, 12, 2)
             current = np.where(index >= 0, 300, 0).astype(">i2")
-            data[:, 12:, 0:2] = current.view(np.uint8).reshape(n, 1, 2)
+            data[:, :3, 0:2] = current.view(np.uint8).reshape(n, 1, 2)
             part = path.with_suffix(".part.log")
             write_candump(part, frames)
             out.write(part.read_bytes())

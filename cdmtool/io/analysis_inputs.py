@@ -350,7 +350,9 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
         notes.append("the log is cut (its writer did not close it): analysed up to its cut")
     kind = {".log": "candump log", ".mcap": "MCAP of can_msgs/msg/Frame"}.get(
         path.suffix.lower(), f"{path.suffix.lstrip('.')} log")
-    return VelocityInput(path, grid, vd_grid, np.zeros_like(vd_grid), v_grid, lost, late,
+    # (the desired acceleration is not used: the phases come with the grid)
+    return VelocityInput(path, grid, vd_grid, np.broadcast_to(np.float32(0.0), vd_grid.shape),
+                         v_grid, lost, late,
                          kind, limits, tuple(notes),
                          {"profile": str(profile_path), "profile_start_s": repr(start - first)},
                          series=tuple(bands), phases=phase_grid, cable_extra=tuple(extra),
