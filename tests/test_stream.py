@@ -69,7 +69,7 @@ def _assert_stopped_safely(arm, log, reason: str):
 def test_a_run_tracks_the_profile_logs_every_tick_and_ends_with_zero_current(tmp_path):
     result, arm, log = _stream(tmp_path, arm_kwargs={"load_g": 100.0})
     assert result.stop_reason == "done"
-    assert result.ticks == MOVE.n_samples + 100
+    assert result.ticks == 100 + MOVE.n_samples + 100   # hold, move, hold
     moved = result.x[-1, :6]
     np.testing.assert_allclose(moved, MOVE.position[-1], atol=0.05)   # mm, where it went
     run = _assert_stopped_safely(arm, log, "done")
@@ -111,6 +111,10 @@ def _drop_feedback(esc_id: int, bus: int, after_s: float):
                 return None
             return original(msg, timeout)
         target.send = send
+        time.sleep(0.005)              # frames the emulator sent before: not the test's
+        for host_bus in link.buses:
+            while host_bus.recv(0) is not None:
+                pass
     return setup
 
 

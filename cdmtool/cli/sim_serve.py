@@ -80,14 +80,20 @@ def summary_lines(seconds: float, emulator: dict[str, int], server: dict[str, in
                    "(with --on-command-loss zero it then zeroes its current).")
 @joints_option("--from-joints", help="The pose the arm starts from (degrees; default "
                "straight): the sliders hold it unloaded, then the load hangs on them.")
+@click.option("--until-stdin-closes", is_flag=True,
+              help="Also stop (as on SIGTERM) when standard input reaches its end: for a "
+                   "parent process that runs it (`stream --sim`), so that it never outlives "
+                   "that process.")
 @pass_app
 def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
-                  on_command_loss: str | None, command_timeout_ms: int, from_joints) -> None:
+                  on_command_loss: str | None, command_timeout_ms: int, from_joints,
+                  until_stdin_closes: bool) -> None:
     """Serve the emulated arm on the real C610 protocol to other processes (socketcand).
 
     12 emulated C610s (feedback 0x201… at 1 kHz per motor, current commands 0x200/0x1FF) and
     the tension sensors (0x301–0x303), driven by the simulated arm of `sim run`, on one
-    socketcand channel per bus (can0, can1, can2: cable c on bus (c−1)//4, ESC ID (c−1)%4+1).
+    socketcand channel per bus of the config's bus map (default can0, can1, can2: cable c
+    on bus (c−1)//4, ESC ID (c−1)%4+1).
     python-can's socketcand interface is the client: `cdmtool stream`, `python -m
     can.logger`, `python -m can.viewer` connect to it as to hardware, several at once. It
     listens on 127.0.0.1 only, runs until Ctrl-C or SIGTERM and then prints the frame counts
@@ -106,8 +112,9 @@ def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
     import dataclasses
 
     from cdmtool.cli.common import named_as_options
-    from cdmtool.drives.emulator import EmulatedArm, default_cable_map
-    from cdmtool.drives.socketcand import DEFAULT_CHANNELS, SocketcandServer
+    from cdmtool.drives.busmap import BusMap
+    from cdmtool.drives.emulator import EmulatedArm
+    from cdmtool.drives.socketcand import SocketcandServer
     from cdmtool.errors import InputError
     from cdmtool.io.files import sigterm_as_interrupt
     from cdmtool.params import check_integer, check_nonnegative
@@ -124,15 +131,37 @@ def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
     # the emulator applies what reaches it over the buses: their latency is the delay
     sim = dataclasses.replace(config.sim, on_command_loss=mode, delay_ticks=0)
     with sigterm_as_interrupt():  # SIGTERM ends it as Ctrl-C does, from here on
-        server = SocketcandServer(DEFAULT_CHANNELS, port)  # in use: exit 7, nothing started
+        if until_stdin_closes:
+            _stop_at_end_of_stdin()
+        busmap = BusMap(config.bus)
+        # in use: exit 7, nothing started
+        server = SocketcandServer(tuple(config.bus.channels), port)
         try:
             plant = _plant(config.arm, sim, load_g, gravity, seed, from_joints)
-            cable_bus, cable_esc = default_cable_map()
+            cable_bus = [busmap.bus_of(c) for c in range(1, busmap.n_cables + 1)]
+            cable_esc = [busmap.esc_of(c) for c in range(1, busmap.n_cables + 1)]
             emulator = EmulatedArm(plant, server.buses, cable_bus, cable_esc,
                                    on_command_loss=mode, command_timeout_ticks=command_timeout_ms)
             _serve(server, emulator, cable_bus, mode, load_g)
         finally:
             server.close()
+
+
+def _stop_at_end_of_stdin() -> None:
+    """A thread that reads standard input to its end, then sends this process SIGTERM."""
+    import os
+    import signal
+    import sys
+
+    def watch() -> None:
+        try:
+            while sys.stdin.buffer.read(4096):
+                pass
+        except (OSError, ValueError):
+            pass
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="stdin-watch", daemon=True).start()
 
 
 def _plant(arm, sim, load_g: float, gravity: float, seed: int, from_joints):

@@ -3,11 +3,13 @@ impedance controller — or on the emulated arm (``--sim``), which needs no hard
 
 from __future__ import annotations
 
+import contextlib
 import math
 from pathlib import Path
 from typing import Any
 
 import click
+import numpy as np
 
 from cdmtool.cli.common import (
     OnceOnlyCommand,
@@ -18,6 +20,9 @@ from cdmtool.cli.common import (
 )
 from cdmtool.cli.options import InputPath, gravity_option, joints_option, json_option
 from cdmtool.cli.sim_run import DesiredTension
+
+#: the interfaces that take a server's --host and --port: python-can's and cdmtool's client
+SOCKETCAND_INTERFACES = ("socketcand", "cdmtool_socketcand")
 
 OPTION_NAMES = {"load": "--load-g", "seed": "--seed", "gravity": "--gravity",
                 "desired tension": "--desired-tension", "from_joints": "--from-joints"}
@@ -53,8 +58,9 @@ def _check_options(sim: bool, load_g: float | None, seed: int | None, interface,
             if value:
                 raise InputError(f"{name} does not apply with --sim (the emulated arm is on "
                                  "buses of its own)")
-    if (host is not None or port is not None) and interface not in (None, "socketcand"):
-        raise InputError("--host and --port apply to the socketcand interface only")
+    if (host is not None or port is not None) and interface not in SOCKETCAND_INTERFACES:
+        raise InputError("--host and --port apply to a socketcand interface only (--interface "
+                         "socketcand or cdmtool_socketcand)")
     if load_g is not None and (not math.isfinite(load_g) or load_g < 0):
         raise InputError(f"--load-g must be a finite mass ≥ 0 g (got {load_g:g})")
     if seed is not None and seed < 0:
@@ -223,31 +229,36 @@ def stream_command(app, profile_path: Path | None, to_joints, to_point, from_joi
         note(f"warning: {warning}")
     kwargs = {k: v for k, v in (("host", host), ("port", port)) if v is not None}
     impedance_on = app.config.control.impedance if impedance is None else impedance
-    where = "the emulated arm (in-process virtual buses)" if sim else \
+    where = "the emulated arm (sim serve)" if sim else \
         bus_description(settings, interface=interface, **kwargs)
     status = _StatusLine()
+
+    def report(result, where: str) -> None:
+        """The summary, on stdout (a table or --json), whether the run ended or was stopped."""
+        status.close()
+        summary = _summary(app, result, impedance_on, sim, load_g or 0.0, where)
+        if as_json:
+            emit_json(summary)
+        else:
+            print_summary(summary)
+        for text in result.notes:
+            note(f"note: {text}")
+        if result.log_path is not None:
+            note(f"wrote {result.log_path}")
+
     try:
-        result = _run(app, profile, profile_path, start, busmap, settings, sim, load_g or 0.0,
-                      seed or 0, gravity, impedance, impedance_on, desired, dry_run, log_path,
-                      interface, kwargs, realtime, status, where)
+        _run(app, profile, profile_path, start, busmap, settings, sim, load_g or 0.0,
+             seed or 0, gravity, impedance, desired, dry_run, log_path, interface, kwargs,
+             realtime, status, where, report)
     finally:
         status.close()
-    summary = _summary(app, result, impedance_on, sim, load_g or 0.0, where)
-    if as_json:
-        emit_json(summary)
-    else:
-        print_summary(summary)
-    for text in result.notes:
-        note(f"note: {text}")
-    note(f"wrote {log_path}")
 
 
 def _run(app, profile, profile_path, start, busmap, settings, sim: bool, load_g: float,
-         seed: int, gravity: float, impedance, impedance_on: bool, desired, dry_run: bool,
-         log_path: Path,
-         interface, kwargs, realtime: bool, status, where: str):
-    """Open the buses (or start the emulated arm), stream, and shut everything down; a safety
-    stop prints its summary before it exits 8."""
+         seed: int, gravity: float, impedance, desired, dry_run: bool, log_path: Path,
+         interface, kwargs, realtime: bool, status, where: str, report) -> None:
+    """Start the emulated arm (``--sim``) or not, open the buses, stream, ``report`` the
+    result — also that of a safety stop, before it exits 8 — and shut everything down."""
     from cdmtool.cli.common import named_as_options
     from cdmtool.drives.buses import buses_open
     from cdmtool.drives.link import ArmLink
@@ -259,27 +270,31 @@ def _run(app, profile, profile_path, start, busmap, settings, sim: bool, load_g:
                                                  for c in range(1, busmap.n_cables + 1)]),
                 "emulated": str(sim).lower(), "load_g": repr(float(load_g)) if sim else "",
                 "seed": str(seed)}
-    with sigterm_as_interrupt(), named_as_options(OPTION_NAMES):
+    with sigterm_as_interrupt(), named_as_options(OPTION_NAMES), \
+            contextlib.ExitStack() as stack:
         if sim:
-            from cdmtool.runtime.emulated import emulated_arm
+            from cdmtool.runtime.emulated import served_arm
 
-            arm = emulated_arm(app.config, busmap, load_g=load_g, gravity=gravity, seed=seed,
-                               from_joints=start)
-        else:
-            arm = buses_open(settings, interface=interface, **kwargs)
-        with arm as opened:
-            buses = opened.buses if sim else opened
-            link = ArmLink(buses, busmap)
-            try:
-                return stream_run(profile, app.config, link, impedance=impedance,
-                                  desired_tension=desired, from_joints=start, gravity=gravity,
-                                  dry_run=dry_run, log_path=log_path,
-                                  profile_path=profile_path, realtime=realtime,
-                                  status=status, metadata=metadata,
-                                  settings=app.config.stream)
-            except SafetyStop as stop:
-                result = getattr(stop, "result", None)
-                status.close()
-                if result is not None:
-                    print_summary(_summary(app, result, impedance_on, sim, load_g, where))
-                raise
+            served = stack.enter_context(served_arm(
+                config_path=app.config_path, load_g=load_g, gravity=gravity, seed=seed,
+                from_joints_deg=None if start is None else np.degrees(start)))
+            # cdmtool's socketcand client: a tick's frames in one read (python-can's
+            # `socketcand` interface works too: --interface socketcand against `sim serve`)
+            interface, kwargs = "cdmtool_socketcand", {"host": served.host,
+                                                       "port": served.port}
+            metadata["buses"] = where = (f"the emulated arm (sim serve, socketcand on "
+                                         f"{served.host}:{served.port})")
+        buses = stack.enter_context(buses_open(settings, interface=interface, **kwargs))
+        link = ArmLink(buses, busmap)
+        try:
+            result = stream_run(profile, app.config, link, impedance=impedance,
+                                desired_tension=desired, from_joints=start, gravity=gravity,
+                                dry_run=dry_run, log_path=log_path, profile_path=profile_path,
+                                realtime=realtime, status=status, metadata=metadata,
+                                settings=app.config.stream)
+        except SafetyStop as stop:
+            result = getattr(stop, "result", None)
+            if result is not None:
+                report(result, where)
+            raise
+        report(result, where)

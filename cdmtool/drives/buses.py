@@ -145,6 +145,9 @@ def open_buses(settings: BusSettings, *, interface: str | None = None,
     for address in sorted({(c["host"], c["port"]) for c in configs
                            if c["interface"] == "socketcand"}):
         _probe_socketcand(*address)
+        # python-can's socketcand client logs a WARNING each time a read ends inside a frame
+        # (hundreds a run at 1 kHz); it is not an error: the rest comes with the next read
+        logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
     buses: list[can.BusABC] = []
     try:
         for index, config in enumerate(configs):

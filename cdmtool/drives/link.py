@@ -46,7 +46,14 @@ class ArmLink:
         self.busmap = busmap
         self.n = busmap.n_cables
         self.on_frame = on_frame
+        #: called with (cable index, angle, rpm, frame time) for a feedback frame that a newer
+        #: one of the same motor replaces within one poll: the stream unwraps it, so that
+        #: every frame is unwrapped, not only each tick's latest
+        self.on_feedback: Callable[[int, int, int, float], object] | None = None
+        self._fresh = [False] * self.n
+        self._now = 0.0
         self.clock = clock
+        self._drains = [getattr(bus, "drain", None) for bus in self.buses]
         self.send_lock = threading.Lock()
         # (bus, ESC ID) → cable index, −1 where no cable is mapped
         self._cable_at = busmap.table - 1
@@ -80,32 +87,44 @@ class ArmLink:
 
     # -- receiving ---------------------------------------------------------------------------
     def poll(self) -> int:
-        """Read every frame waiting on every bus, without blocking; returns how many."""
+        """Read every frame waiting on every bus, without blocking; returns how many. A bus
+        with a ``drain()`` (cdmtool's socketcand client) gives them all at once; any other
+        python-can bus is read with ``recv(0)`` until it has none."""
         count = 0
+        fresh = self._fresh
+        for c in range(self.n):
+            fresh[c] = False
+        self._now = self.clock()
         for bus_index, bus in enumerate(self.buses):
-            while True:
-                try:
+            drain = self._drains[bus_index]
+            try:
+                if drain is not None:
+                    for stamp, ident, extended, data in drain():
+                        self._receive(bus_index, stamp, ident, extended, False, data)
+                        count += 1
+                    continue
+                while True:
                     msg = bus.recv(0.0)
-                except can.CanError as e:
-                    raise BusError(f"bus {bus_index} ({bus.channel_info}): receive failed: "
-                                   f"{e}") from None
-                if msg is None:
-                    break
-                count += 1
-                self._receive(bus_index, msg)
+                    if msg is None:
+                        break
+                    count += 1
+                    self._receive(bus_index, msg.timestamp, msg.arbitration_id,
+                                  msg.is_extended_id, msg.is_error_frame, msg.data)
+            except can.CanError as e:
+                raise BusError(f"bus {bus_index} ({bus.channel_info}): receive failed: "
+                               f"{e}") from None
         self.frames_in += count
         return count
 
-    def _receive(self, bus: int, msg: can.Message) -> None:
-        now = self.clock()
-        data = msg.data
+    def _receive(self, bus: int, stamp: float, arbitration_id: int, extended: bool,
+                 error: bool, data) -> None:
+        now = self._now
         if self.on_frame is not None:
-            self.on_frame(RX, msg.timestamp, bus, msg.arbitration_id, bytes(data))
-        if msg.is_error_frame:
+            self.on_frame(RX, stamp, bus, arbitration_id, bytes(data))
+        if error:
             self.error_frames += 1
             return
-        arbitration_id = msg.arbitration_id
-        if msg.is_extended_id or len(data) < 8:
+        if extended or len(data) < 8:
             self.unknown_frames += 1
             return
         if c610.is_feedback(arbitration_id):
@@ -114,10 +133,16 @@ class ArmLink:
                 self.unknown_frames += 1
                 return
             angle, rpm, current = c610.unpack_feedback(data)
+            if self._fresh[c] and self.on_feedback is not None:
+                # a second frame of this motor before the tick: the one it replaces is
+                # unwrapped first (the tick unwraps the latest)
+                self.on_feedback(c, int(self.angle[c]), int(self.rpm[c]),
+                                 float(self.frame_time[c]))
+            self._fresh[c] = True
             self.angle[c] = angle
             self.rpm[c] = rpm
             self.current[c] = current
-            self.frame_time[c] = msg.timestamp
+            self.frame_time[c] = stamp
             self.received_at[c] = now
             self.feedback_frames[c] += 1
             return
@@ -165,10 +190,11 @@ class ArmLink:
         """One int16 current per motor (C610 counts, 10000 = 10 A), in the frames the map
         needs. Raises BusError when a bus refuses a frame."""
         slot_counts = self._slot_counts
+        values = counts.tolist()
         with self.send_lock:
             for (bus, frame_id, slots), msg in zip(self.command_frames, self._messages):
                 for i, c in enumerate(slots):
-                    slot_counts[i] = int(counts[c]) if c >= 0 else 0
+                    slot_counts[i] = values[c] if c >= 0 else 0
                 msg.data = bytearray(c610.encode_command(slot_counts))
                 self._send(bus, msg)
 

@@ -1,9 +1,13 @@
-"""The emulated arm in this process: :class:`~cdmtool.drives.emulator.EmulatedArm` on python-can
-``virtual`` buses, ticking in a thread of its own, with the host's end of every bus.
+"""The emulated arm for ``cdmtool stream``, two ways.
 
-``cdmtool stream --sim`` uses it (the built-in default that needs no hardware and nothing else
-running); the tests drive ``stream`` through it. The buses' channel names are unique to each
-call, so that two emulated arms in one process never share a bus.
+* :func:`served_arm`: ``cdmtool sim serve`` in a child process, reached over python-can's
+  socketcand interface exactly as another process or tool would — what ``stream --sim`` uses
+  (measured in bench/bench_stream.py: the loop then shares no interpreter lock with the
+  emulator, and the emulator runs at its own priority).
+* :func:`emulated_arm`: :class:`~cdmtool.drives.emulator.EmulatedArm` in this process on
+  python-can ``virtual`` buses, ticking in a thread, with the host's end of every bus: what the
+  safety tests drive ``stream_run`` through (their faults are injected into these buses). The
+  channel names are unique to each call, so that two arms in one process never share a bus.
 """
 
 from __future__ import annotations
@@ -12,8 +16,11 @@ import contextlib
 import dataclasses
 import itertools
 import os
+import re
+import subprocess
+import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 
 import can
 import numpy as np
@@ -21,6 +28,7 @@ import numpy as np
 from cdmtool.drives.busmap import BusMap
 from cdmtool.drives.buses import shutdown_buses
 from cdmtool.drives.emulator import EmulatedArm
+from cdmtool.errors import BusError
 from cdmtool.io.config import Config
 from cdmtool.model.poses import holding_slider_positions
 from cdmtool.runtime.plant import SimulatedArm
@@ -71,3 +79,81 @@ def emulated_arm(config: Config, busmap: BusMap, *, load_g: float = 0.0,
             thread.join(2.0)
         shutdown_buses(host_side)
         shutdown_buses(arm_side)
+
+
+#: how long ``served_arm`` waits for ``sim serve`` to listen (s)
+SERVE_START_TIMEOUT_S = 30.0
+
+
+@dataclasses.dataclass
+class ServedArm:
+    """``cdmtool sim serve`` running in a child process: where to connect."""
+
+    host: str
+    port: int
+    process: subprocess.Popen
+    lines: list[str]
+
+
+@contextlib.contextmanager
+def served_arm(*, config_path: str | None = None, load_g: float = 0.0, gravity: float = 9.81,
+               seed: int = 0, from_joints_deg: Sequence[float] | None = None,
+               timeout_s: float = SERVE_START_TIMEOUT_S) -> Iterator[ServedArm]:
+    """The emulated arm in a process of its own (``cdmtool sim serve`` on a free port of
+    127.0.0.1, the config's bus map): no interpreter lock shared with the caller's loop.
+
+    The child is in a session of its own, so that a terminal's Ctrl-C reaches only the caller
+    (whose safe stop must still reach the emulated motors); it stops when its standard input
+    closes — when the caller ends, however it ends — or on exit from this block."""
+    args = [sys.executable, "-c", "from cdmtool.cli.main import main; main()"]
+    if config_path:
+        args += ["--config", str(config_path)]
+    args += ["sim", "serve", "--port", "0", "--until-stdin-closes", "--load-g", repr(load_g),
+             "--gravity", repr(gravity), "--seed", str(seed)]
+    if from_joints_deg is not None:
+        args += ["--from-joints", *(repr(float(q)) for q in from_joints_deg)]
+    try:
+        process = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.PIPE, text=True, start_new_session=True)
+    except OSError as e:
+        raise BusError(f"cannot start the emulated arm (sim serve): {e.strerror or e}") from None
+    lines: list[str] = []
+    try:
+        port = _listening_port(process, lines, timeout_s)
+        yield ServedArm("127.0.0.1", port, process, lines)
+    finally:
+        with contextlib.suppress(OSError):
+            process.stdin.close()
+        try:
+            process.wait(5.0)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+        with contextlib.suppress(OSError):
+            process.stderr.close()
+
+
+def _listening_port(process: subprocess.Popen, lines: list[str], timeout_s: float) -> int:
+    """Read the child's stderr up to its ``listening on 127.0.0.1:PORT`` line."""
+    found: list[int] = []
+    done = threading.Event()
+
+    def read() -> None:
+        for line in process.stderr:
+            lines.append(line.rstrip("\n"))
+            match = _LISTENING.search(line)
+            if match and not found:
+                found.append(int(match[1]))
+                done.set()
+        done.set()
+
+    threading.Thread(target=read, name="sim-serve-stderr", daemon=True).start()
+    if not done.wait(timeout_s) or not found:
+        process.kill()
+        last = next((x for x in reversed(lines) if x.strip()), "no output")
+        raise BusError(f"the emulated arm (sim serve) did not start within {timeout_s:g} s: "
+                       f"{last}")
+    return found[0]
+
+
+_LISTENING = re.compile(r"listening on 127\.0\.0\.1:(\d+)")

@@ -130,7 +130,19 @@ def _limit_fault(link: ArmLink, loop: ClosedLoop, tension: np.ndarray, config: C
                  settings: StreamSettings, speed_limit: float, now: float) -> str:
     """Why the run must stop at this tick, or "": feedback lost, a tension above the maximum
     or below the slack threshold, a slider beyond its travel or too fast, a reported current
-    beyond the C610's range."""
+    beyond the C610's range. The common case — all within limits — costs a few reductions;
+    the messages are made only when one is not."""
+    timeout = settings.feedback_timeout_s
+    x, v, current = loop.x, loop.v, link.current
+    if (now - link.received_at.min() <= timeout
+            and now - link.tension_received_at.min() <= timeout
+            and tension.max() <= config.arm.max_tension
+            and tension.min() >= settings.slack_tension
+            and max(x.max(), -x.min()) <= config.arm.slider_travel
+            and max(v.max(), -v.min()) <= speed_limit
+            and max(current.max(), -current.min())
+            <= settings.max_reported_current * C610_COUNTS_PER_A):
+        return ""
     age = link.feedback_age(now)
     if age.max() > settings.feedback_timeout_s:
         c = int(np.argmax(age))
@@ -196,13 +208,15 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     x0 = np.zeros(N_CABLES) if from_joints is None else \
         holding_slider_positions(arm, from_joints, gravity=gravity)
     n_tare = max(1, round(settings.tare_s * CONTROL_RATE_HZ))
-    n_post = round(settings.settle_s * CONTROL_RATE_HZ)
-    x_relative = _padded(profile.position, 0, n_post)
-    v_desired = _padded(profile.velocity, 0, n_post)
-    a_desired = _padded(profile.acceleration, 0, n_post)
+    # as in `sim run`: the controller holds the start for settle_s (the impedance reaches its
+    # steady state under the load before the move, not during it), then the move, then holds
+    n_pre = n_post = round(settings.settle_s * CONTROL_RATE_HZ)
+    x_relative = _padded(profile.position, n_pre, n_post)
+    v_desired = _padded(profile.velocity, n_pre, n_post)
+    a_desired = _padded(profile.acceleration, n_pre, n_post)
     n = x_relative.shape[0]
     times = np.arange(n) * period
-    move_start, move_end = 0, profile.n_samples - 1
+    move_start, move_end = n_pre, n_pre + profile.n_samples - 1
     source, f_desired = resolve_desired_tension(
         desired_tension, config, x_relative + x0, times, move_start, period,
         pose_known=from_joints is not None, gravity=gravity)
@@ -242,13 +256,14 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     log_zero_ns = time.time_ns()
     log_zero = log_zero_ns * 1e-9
     tare_start = time.monotonic() + START_LEAD_S
-    move_start_s = tare_start + wall_minus_monotonic - log_zero + n_tare * period
+    move_start_s = tare_start + wall_minus_monotonic - log_zero + (n_tare + n_pre) * period
     # the load and the seed are the emulated arm's (given in ``metadata``); on the motors the
     # load is not known: "" (such a log is not an unloaded F_d source)
     meta = run_metadata(config, profile_path=profile_path, load_g=0.0, gravity=gravity,
                         source=source, seed=0, settle_s=settings.settle_s,
                         move_start_s=move_start_s,
-                        move_end_s=move_start_s + move_end * period, simulated=False,
+                        move_end_s=move_start_s + (move_end - move_start) * period,
+                        simulated=False,
                         dry_run=str(dry_run).lower(), tare_s=repr(n_tare * period))
     meta["load_g"] = ""
     meta.update(metadata or {})
@@ -298,6 +313,9 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 event(t, "tare", f"F_d = mean of {tare.count} tension readings at rest: "
                       + ", ".join(f"{f:.2f}" for f in value) + " N")
             loop.start(link.angle, link.rpm, link.frame_time.copy(), np.zeros(N_CABLES))
+            # every feedback frame is unwrapped as it arrives (two frames of a motor between
+            # ticks are not a lost one); the tick's own update then sees nothing new
+            link.on_feedback = loop.unwrapper.update
             next_status = 0.0
             command = loop.command
             for k in range(n):

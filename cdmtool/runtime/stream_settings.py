@@ -32,8 +32,9 @@ class StreamSettings:
     preflight_timeout_s: float = positive(1.0, "s", "how long pre-flight waits for every "
                                           "motor's feedback and every cable's tension",
                                           maximum=60.0)
-    settle_s: float = param(0.5, "s", "time the loop keeps running after the move's last "
-                            "sample (holding the final position)", minimum=0.0, maximum=3600.0)
+    settle_s: float = param(0.5, "s", "time the loop holds the start before the move (the "
+                            "impedance settles under the load, as in `sim run`) and the end "
+                            "after it", minimum=0.0, maximum=3600.0)
 
     def __post_init__(self) -> None:
         check_params(self, "stream.")
