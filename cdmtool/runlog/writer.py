@@ -1,17 +1,19 @@
 """Writing a run log (MCAP) off the control loop: in a process of its own.
 
-The loop hands each tick to :meth:`RunLogWriter.tick`, and each raw CAN frame it sends or
-receives to :meth:`RunLogWriter.frame` (many at once: :meth:`RunLogWriter.frames`); both copy
-the values into a slot of a preallocated block and return: no serialization, no disk. A sender
-thread passes full blocks through a pipe to the writer process, which turns them into messages —
-ticks as JSON (a block at a time with orjson), frames as CDR ``can_msgs/msg/Frame`` on
-``/can/tx`` and ``/can/rx`` (:mod:`cdmtool.runlog.can_frames`) — and writes them: the work runs
-on another core and never holds the loop's interpreter lock. The writer builds the MCAP chunks
-itself from whole blocks (:class:`_McapFile`; the records are the MCAP format of the ``mcap``
-library, which writes every record but the messages, their index and the chunk's
-compression: zstd at level :data:`ZSTD_LEVEL`). It closes the
-chunk in progress at least every ``flush_interval`` seconds of wall time, so that a run killed
-with SIGKILL leaves everything up to that point readable
+The loop hands each tick to :meth:`RunLogWriter.tick` (many at once: :meth:`RunLogWriter.ticks`),
+and each raw CAN frame it sends or receives to :meth:`RunLogWriter.frame` (many:
+:meth:`RunLogWriter.frames`); they copy the values into a slot of a preallocated block and
+return: no serialization, no disk. A sender thread passes the full blocks to the writer process,
+everything queued in one ``writev`` of the blocks' own memory; the writer process turns them
+into messages — ticks as JSON (one orjson call a tick over dicts built once,
+:class:`TickEncoder`), frames as CDR ``can_msgs/msg/Frame`` on ``/can/tx`` and ``/can/rx``
+(:mod:`cdmtool.runlog.can_frames`) — and writes them: the work runs on another core and never
+holds the loop's interpreter lock. It builds the MCAP chunks itself from whole blocks
+(:class:`_McapFile`: the records of the ``mcap`` library's format, written with its record
+classes but for the messages and their indexes, built with numpy), and a thread of its own
+compresses them (zstd at level :data:`ZSTD_LEVEL`) while the next blocks are serialized. It
+closes the chunk in progress at least every ``flush_interval`` seconds of wall time, so that a
+run killed with SIGKILL leaves everything up to that point readable
 (:func:`cdmtool.runlog.reader.read_run_log` reads such a file and says it was cut); if the run's
 process dies, the writer writes what it has received, leaves the file without its summary
 (cut, as the run was) and ends. It ignores Ctrl-C and SIGTERM (a terminal's Ctrl-C reaches the
@@ -67,13 +69,11 @@ BLOCK_TICKS = 100
 BLOCK_FRAMES = 1000
 #: a chunk is closed when its records reach this size (and every flush_interval)
 CHUNK_SIZE = 1 << 20
-#: zstd level of the chunks: 1 compresses a tick 3× faster than the library's default 3, and
-#: JSON of floats as well (bench/bench_control.py prints both)
+#: zstd level of the chunks: 1 compresses a tick in a third of the time of the library's
+#: default 3, and JSON of floats no worse (bench/bench_control.py prints both)
 ZSTD_LEVEL = 1
 #: frames() of at most this many frames copies them one by one
 _FEW_FRAMES = 32
-#: the direction of a frame → its topic
-FRAME_TOPICS = {"tx": can_frames.TX_TOPIC, "rx": can_frames.RX_TOPIC}
 #: the largest bus index a frame may carry (one byte in the block)
 MAX_FRAME_BUS = 255
 
