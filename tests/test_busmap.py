@@ -142,21 +142,22 @@ def test_loads_are_designs_table(n_motors, frames, low, high):
     assert load.load_min == pytest.approx(low) and load.load_max == pytest.approx(high)
 
 
-def test_the_default_map_with_tension_frames_is_67_to_81_percent():
+def test_the_default_map_with_tension_frames_at_500_hz_is_61_to_74_percent_unwarned():
     s = BusSettings()
     loads = bus_loads(BusMap(s), s)
     assert [(x.feedback_per_s, x.command_per_s, x.tension_per_s) for x in loads] == [
-        (4000, 1000, 1000)] * 3
-    assert loads[0].describe() == "bus 0 (can0): 4 motors, 6000 frames/s, 67–81 % of 1 Mbit/s"
+        (4000, 1000, 500)] * 3
+    assert loads[0].describe() == "bus 0 (can0): 4 motors, 5500 frames/s, 61–74 % of 1 Mbit/s"
+    assert check_bus_loads(loads) == []
 
 
 def test_check_warns_above_80_and_refuses_above_100_percent():
     assert check_bus_loads([_load(4, tension_rate_hz=0.0)]) == []
-    warnings = check_bus_loads([_load(4)])
+    warnings = check_bus_loads([_load(4, tension_rate_hz=1000.0)])
     assert warnings == [("bus 0 (can0): 4 motors, 6000 frames/s, 67–81 % of 1 Mbit/s: above "
                          "80 % in the worst case")]
     with pytest.raises(ConfigError) as err:
-        check_bus_loads([_load(4), _load(6, tension_rate_hz=0.0)])
+        check_bus_loads([_load(4, tension_rate_hz=1000.0), _load(6, tension_rate_hz=0.0)])
     assert str(err.value) == ("bus 0 (can0): 6 motors, 8000 frames/s, 89–108 % of 1 Mbit/s: "
                               "over 100 %: use three buses of four motors, or lower "
                               "bus.feedback_rate_hz")

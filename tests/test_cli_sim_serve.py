@@ -76,8 +76,9 @@ def test_a_client_gets_feedback_drives_a_motor_and_ctrl_c_ends_it_with_its_count
     served = re.search(r"served [\d.]+ s: (\d+) ticks, (\d+) overruns", out)
     assert served and int(served.group(1)) > 0, out
     sent = re.search(r"emulated arm: (\d+) frames sent, (\d+) received \((\d+) commands", out)
-    assert sent and int(sent.group(1)) >= 15 * int(served.group(1)) - 15 \
-        and int(sent.group(3)) >= 1, out
+    # 12 feedback frames a tick, and the 3 tension frames every other tick (500 Hz)
+    assert sent and int(sent.group(1)) >= 13 * int(served.group(1)) and \
+        int(sent.group(3)) >= 1, out
     assert re.search(r"server: 1 clients, \d+ frames to clients, [1-9]\d* from clients", out)
 
 

@@ -86,6 +86,18 @@ def test_each_tick_sends_every_feedback_frame_and_the_three_tension_frames(rig):
     assert arm.stats.frames_sent == 15 and arm.stats.ticks == 1
 
 
+def test_the_tension_frames_go_at_bus_tension_rate_hz(rig):
+    from cdmtool.drives.emulator import tension_every_ticks
+
+    assert [tension_every_ticks(r) for r in (1000.0, 500.0, 250.0, 0.0)] == [1, 2, 4, 0]
+    arm, hosts = rig(tension_every_ticks=tension_every_ticks(500.0))
+    counts = []
+    for _ in range(4):
+        arm.tick()
+        counts.append(sum(m.arbitration_id >= 0x301 for _, m in drain(hosts)))
+    assert counts == [3, 0, 3, 0]
+
+
 def test_feedback_decodes_to_the_plants_readings_after_the_step(rig):
     arm, hosts = rig()
     for k in range(30):

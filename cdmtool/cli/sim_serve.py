@@ -113,7 +113,7 @@ def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
 
     from cdmtool.cli.common import named_as_options
     from cdmtool.drives.busmap import BusMap
-    from cdmtool.drives.emulator import EmulatedArm
+    from cdmtool.drives.emulator import EmulatedArm, tension_every_ticks
     from cdmtool.drives.socketcand import SocketcandServer
     from cdmtool.errors import InputError
     from cdmtool.io.files import sigterm_as_interrupt
@@ -141,7 +141,9 @@ def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
             cable_bus = [busmap.bus_of(c) for c in range(1, busmap.n_cables + 1)]
             cable_esc = [busmap.esc_of(c) for c in range(1, busmap.n_cables + 1)]
             emulator = EmulatedArm(plant, server.buses, cable_bus, cable_esc,
-                                   on_command_loss=mode, command_timeout_ticks=command_timeout_ms)
+                                   on_command_loss=mode, command_timeout_ticks=command_timeout_ms,
+                                   tension_every_ticks=tension_every_ticks(
+                                       config.bus.tension_rate_hz))
             _serve(server, emulator, cable_bus, mode, load_g)
         finally:
             server.close()

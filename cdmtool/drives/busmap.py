@@ -80,9 +80,10 @@ class BusSettings:
                                        "default; set on the ESC, used here for the bus load)")
     command_rate_hz: float = positive(1000.0, "Hz", "command frames per second of each command "
                                       "ID a bus uses (0x200 for ESC IDs 1–4, 0x1FF for 5–8)")
-    tension_rate_hz: float = param(1000.0, "Hz", "frames per second of each tension-sensor "
+    tension_rate_hz: float = param(500.0, "Hz", "frames per second of each tension-sensor "
                                    "frame, each on the bus of its first cable (0 = the sensors "
-                                   "are not on these buses)", minimum=0.0)
+                                   "are not on these buses); 500 Hz keeps a default bus below "
+                                   "80 % in the worst case", minimum=0.0)
 
     def __post_init__(self) -> None:
         for name, value, spec in iter_params(self, "bus."):

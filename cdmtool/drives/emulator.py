@@ -11,9 +11,9 @@ buses (``virtual`` ones in-process, the socketcand server's for other processes)
    (``"keep"``, what a C610 may do: the host's watchdog must cover it) or zeroes it
    (``"zero"``) — per motor, as a C610 that stops hearing its frame;
 3. the plant advances one period with the 12 currents (counts, 10000 = 10 A);
-4. every motor's feedback frame (0x200 + ESC ID: rotor angle, rpm, current) and the tension
-   frames (on the bus of their first cable) are sent with what the plant measures after the
-   step.
+4. every motor's feedback frame (0x200 + ESC ID: rotor angle, rpm, current) and, every
+   ``tension_every_ticks`` ticks, the tension frames (on the bus of their first cable) are
+   sent with what the plant measures after the step.
 
 The plant's own ``delay_ticks`` adds to the buses' latency (a command that reaches the
 emulator in tick *n* was computed from the feedback of tick *n* − 1 or earlier).
@@ -52,6 +52,11 @@ from cdmtool.params import check_integer
 PERIOD_S = 1e-3
 #: a motor that has heard no command for this many ticks has lost its commands
 DEFAULT_COMMAND_TIMEOUT_TICKS = 3
+
+
+def tension_every_ticks(tension_rate_hz: float, period: float = PERIOD_S) -> int:
+    """The emulator's tension period in ticks for ``bus.tension_rate_hz`` (0 Hz: never)."""
+    return 0 if tension_rate_hz <= 0 else max(1, round(1.0 / (tension_rate_hz * period)))
 
 
 def default_cable_map(n_cables: int = 12) -> tuple[list[int], list[int]]:
@@ -119,12 +124,17 @@ class EmulatedArm:
                  cable_bus: Sequence[int] | None = None,
                  cable_esc_id: Sequence[int] | None = None, *,
                  on_command_loss: str = "keep",
-                 command_timeout_ticks: int = DEFAULT_COMMAND_TIMEOUT_TICKS):
+                 command_timeout_ticks: int = DEFAULT_COMMAND_TIMEOUT_TICKS,
+                 tension_every_ticks: int = 1):
         if on_command_loss not in COMMAND_LOSS_MODES:
             raise InputError(f"on_command_loss must be one of {', '.join(COMMAND_LOSS_MODES)} "
                              f"(got {on_command_loss!r})")
         self.command_timeout_ticks = check_integer("command timeout", command_timeout_ticks,
                                                    minimum=1)
+        #: the tension frames go out every this many ticks (0: never; 2 = 500 Hz, the
+        #: default bus.tension_rate_hz)
+        self.tension_every_ticks = check_integer("tension period", tension_every_ticks,
+                                                 minimum=0)
         self.plant = plant
         self.buses = list(buses)
         n = int(np.size(plant.readings.rotor_angle))  # not measure(): it draws sensor noise
@@ -218,7 +228,8 @@ class EmulatedArm:
             msg.data[:] = encode_feedback(angle[c], rpm[c], current[c])
             msg.timestamp = now
             self._send(buses[self.cable_bus[c]], msg)
-        for k, msg in enumerate(self._tension):
+        every = self.tension_every_ticks
+        for k, msg in enumerate(self._tension if every and tick % every == 0 else ()):
             msg.data[:] = encode_tensions(tensions[CABLES_PER_FRAME * k:CABLES_PER_FRAME * (k + 1)])
             msg.timestamp = now
             self._send(buses[self._tension_bus[k]], msg)

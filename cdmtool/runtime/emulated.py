@@ -27,7 +27,7 @@ import numpy as np
 
 from cdmtool.drives.busmap import BusMap
 from cdmtool.drives.buses import shutdown_buses
-from cdmtool.drives.emulator import EmulatedArm
+from cdmtool.drives.emulator import EmulatedArm, tension_every_ticks
 from cdmtool.errors import BusError
 from cdmtool.io.config import Config
 from cdmtool.model.poses import holding_slider_positions
@@ -68,7 +68,9 @@ def emulated_arm(config: Config, busmap: BusMap, *, load_g: float = 0.0,
         cable_bus = [busmap.bus_of(c) for c in range(1, busmap.n_cables + 1)]
         cable_esc = [busmap.esc_of(c) for c in range(1, busmap.n_cables + 1)]
         emulator = EmulatedArm(plant, arm_side, cable_bus, cable_esc,
-                               on_command_loss=on_command_loss or config.sim.on_command_loss)
+                               on_command_loss=on_command_loss or config.sim.on_command_loss,
+                               tension_every_ticks=tension_every_ticks(
+                                   config.bus.tension_rate_hz))
         thread = threading.Thread(target=emulator.run, args=(stop, period),
                                   name="cdmtool-emulated-arm", daemon=True)
         thread.start()
