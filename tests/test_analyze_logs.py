@@ -60,6 +60,7 @@ def write_known_log(path: Path, *, error: np.ndarray | None = None, drop=(), lat
     v_desired[PRE:PRE + profile.n_samples, :profile.n_cables] = profile.velocity
     x_desired = np.cumsum(v_desired, axis=0) * PERIOD
     v = v_desired + (cable_errors() if error is None else error)
+    x = np.cumsum(v, axis=0) * PERIOD  # measured positions that agree with v
     time = np.arange(n) * PERIOD
     metadata = {"config": to_toml(Config()), "tick_period_s": repr(PERIOD),
                 "move_start_s": repr(PRE * PERIOD), "load_g": repr(load_g), "gravity": "9.81",
@@ -79,6 +80,7 @@ def write_known_log(path: Path, *, error: np.ndarray | None = None, drop=(), lat
                 row["v_desired_mm_s"] = v_desired[k]
                 row["x_desired_mm"] = x_desired[k]
                 row["v_mm_s"] = v[k]
+                row["x_mm"] = x[k]
                 log.tick(time[k], row, late_us=400.0 if k in slow else 0.0)
             if k % 10 == 0:
                 log.end_point(time[k], points[k])

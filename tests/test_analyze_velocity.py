@@ -81,6 +81,8 @@ def test_the_bands_of_a_known_log_are_its_known_errors(known_log):
                 assert module[p]["max_mm_s"] == pytest.approx(max(members), abs=1e-12)
     assert out["lost_frames"] == 0 and out["late_frames"] == 0
     assert out["source"] == f"run log: {known_log}"
+    # the positions agree with the velocities: the check of Eq. 36 finds nothing
+    assert all(c["angle_check_rms_mm_s"] < 1e-9 for c in out["cables"])
 
 
 def test_lost_and_late_ticks_are_counted(tmp_path):

@@ -99,7 +99,12 @@ def _attached_profile(log, config) -> tuple[Any, str] | None:
 def run_log_velocity(log, fallback_config) -> VelocityInput:
     """The velocities of a :class:`~cdmtool.runlog.reader.RunLog` (see the module doc);
     InputError for a log without ticks or whose profile is not the one its ticks follow."""
-    from cdmtool.analysis.velocity import LATE_TICK_FRACTION, desired_at, frame_gaps
+    from cdmtool.analysis.velocity import (
+        LATE_TICK_FRACTION,
+        desired_at,
+        frame_gaps,
+        velocity_from_positions,
+    )
     from cdmtool.runlog.reader import tick_column
 
     ticks = log.ticks
@@ -113,8 +118,11 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
     time = ticks["time_s"].to_numpy()
     columns = {field: np.stack([ticks[tick_column(c + 1, field)].to_numpy()
                                 for c in range(n)], axis=1)
-               for field in ("v_desired_mm_s", "v_mm_s")}
+               for field in ("v_desired_mm_s", "v_mm_s", "x_mm")}
     v_desired, v = columns["v_desired_mm_s"], columns["v_mm_s"]
+    # the check of Eq. 36: the velocity of the positions the unwrapped angles gave (Eq. 35)
+    check = np.sqrt(np.mean((v - velocity_from_positions(time, columns.pop("x_mm"))) ** 2,
+                            axis=0))
     notes = []
     if not log.complete:
         notes.append(f"the log is cut (its run did not close it): analysed up to "
@@ -147,7 +155,8 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
     # a tick carries every cable: a lost or late tick is one for each
     return VelocityInput(log.path, time, v_desired, a_desired, v, np.full(n, lost),
                          np.full(n, late), "run log", limits, tuple(notes),
-                         dict(log.metadata))
+                         dict(log.metadata),
+                         cable_extra=tuple({"angle_check_rms_mm_s": float(x)} for x in check))
 
 
 def read_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
