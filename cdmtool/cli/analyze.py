@@ -192,7 +192,7 @@ def print_velocity(summary: dict[str, Any]) -> None:
                  f"{outside[0]}")
 
 
-@analyze_group.command("velocity")
+@analyze_group.command("velocity", short_help="Velocity error per phase of each cable and module (Fig. 9).")
 @click.argument("log", type=InputPath(), metavar="LOG")
 @click.option("--profile", "profile", type=InputPath(), metavar="PROFILE.csv",
               help="The desired profile of a raw CAN log (CSV or Parquet, as `plan move -o` "
@@ -334,7 +334,7 @@ def _errors_csv(results) -> str:
     return out.getvalue()
 
 
-@analyze_group.command("stiffness")
+@analyze_group.command("stiffness", short_help="Stiffness K = F/ΔD of loaded trajectories (Eq. 38, Fig. 11).")
 @click.option("--reference", type=InputPath(), required=True, metavar="REF",
               help="The unloaded trajectory: a run log (its /cdmtool/end_point) or a CSV file "
                    "time_s,x_mm,y_mm,z_mm.")
@@ -589,7 +589,7 @@ def _analyse_all(paths: list[str], config, jobs: int, raw_options: tuple
             bar.__exit__(None, None, None)
 
 
-@analyze_group.command("report")
+@analyze_group.command("report", short_help="One self-contained HTML report of many logs, and its JSON.")
 @click.argument("logs", type=InputPath(), nargs=-1, required=True, metavar="LOG…")
 @click.option("-o", "--output-dir", type=click.Path(), required=True, metavar="DIR",
               help="Folder for report.html and report.json.")
