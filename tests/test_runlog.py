@@ -426,3 +426,10 @@ def test_a_chunk_cut_before_its_indexes_reads_the_same_record_by_record(tmp_path
     broken[after_indexes - 1] ^= 0xFF  # the last entry's offset
     (tmp_path / "broken.mcap").write_bytes(bytes(broken))
     assert read_run_log(tmp_path / "broken.mcap").counts == a.counts
+
+
+def test_the_loops_recording_is_in_the_logs_field_order():
+    """simulate_run hands the recording's block to RunLogWriter.ticks as it is."""
+    from cdmtool.runtime.loop import LOG_FIELDS
+
+    assert LOG_FIELDS == tuple(TICK_CABLE_FIELDS)

@@ -309,21 +309,17 @@ class _Chunks:
                 event(k * period, kind, reason)
             return
         rec = self.loop.recording
-        row, log_row, tick = self.loop.row_block, self.loop.log_row, writer.tick
-        saved = row.copy()
         k = self._k0
         for at, kind, reason in ticks + [(self._k1, "", "")]:
-            stop = at if kind == "tare" else at + 1
-            for j in range(k, min(stop, self._k1)):
-                row[:] = rec.block[j]
-                tick(rec.time[j], log_row)
-            k = max(k, min(stop, self._k1))
+            stop = min(at if kind == "tare" else at + 1, self._k1)
+            if stop > k:  # the recording's channels are the log's fields, in its order
+                writer.ticks(rec.time[k:stop], rec.block[k:stop])
+            k = max(k, stop)
             if kind:
                 event(at * period, kind, reason)
         for j in range(-(-self._k0 // END_POINT_EVERY) * END_POINT_EVERY, self._k1,
                        END_POINT_EVERY):
             writer.end_point(j * period, end_point[j])
-        row[:] = saved
 
 
 def warm_up() -> None:
