@@ -8,7 +8,14 @@ import json
 import re
 
 import pytest
-from test_analyze_logs import cable_errors, error_line, invoke, write_known_log
+from test_analyze_logs import (
+    DISPLACEMENTS,
+    cable_errors,
+    error_line,
+    invoke,
+    known_profile,
+    write_known_log,
+)
 
 from cdmtool.io.report import REPORT_HTML, REPORT_JSON
 
@@ -34,8 +41,8 @@ def test_a_report_of_three_logs_in_two_processes(trio, tmp_path):
         assert entry["velocity"]["cables"][0]["acceleration"]["max_mm_s"] == \
             pytest.approx(cable_errors()[0])
         assert "config" not in entry["metadata"] and entry["metadata"]["simulated"] == "true"
-    stiffness = summary["stiffness"]
-    assert stiffness["reference"] == str(trio[0])
+    stiffness, = summary["stiffness"]
+    assert stiffness["reference"] == str(trio[0]) and summary["stiffness_unmatched"] == []
     force = 0.1 * 9.81
     for entry, sag in zip(stiffness["loaded"], (3.0, 0.5)):
         assert entry["delta_d_mm"] == pytest.approx(sag, abs=1e-9)
@@ -60,7 +67,7 @@ def test_a_log_that_cannot_be_analysed_is_named_in_the_report(trio, tmp_path):
     assert f"warning: {broken} not analysed" in result.stderr
     summary = json.loads((folder / REPORT_JSON).read_text())
     assert summary["logs"][1]["error"].endswith("is not an MCAP file")
-    assert summary["stiffness"] is None  # no loaded run
+    assert summary["stiffness"] == []  # no loaded run
     assert "not analysed" in (folder / REPORT_HTML).read_text()
 
 
@@ -85,3 +92,16 @@ def test_the_text_output_names_the_page(trio, tmp_path):
     result = invoke("analyze", "report", trio[1], "-o", tmp_path / "r")
     assert result.exit_code == 0, result.output
     assert result.stdout.strip() == f"report of 1 log: {tmp_path / 'r' / REPORT_HTML}"
+
+
+def test_a_loaded_log_without_an_unloaded_one_of_its_profile_is_named(trio, tmp_path):
+    other = write_known_log(tmp_path / "other.mcap", load_g=50.0, sag_mm=1.0,
+                            profile=known_profile([d * 0.5 for d in DISPLACEMENTS]))
+    folder = tmp_path / "report"
+    result = invoke("analyze", "report", trio[0], trio[1], other, "-o", folder, "-j", 1)
+    assert result.exit_code == 0, result.output
+    summary = json.loads((folder / REPORT_JSON).read_text())
+    assert [s["reference"] for s in summary["stiffness"]] == [str(trio[0])]
+    assert [e["loaded"] for e in summary["stiffness"][0]["loaded"]] == [str(trio[1])]
+    assert summary["stiffness_unmatched"] == [str(other)]
+    assert f"no stiffness for {other}" in (folder / REPORT_HTML).read_text()

@@ -63,7 +63,7 @@ def test_the_report_renders_offline_with_its_tables_and_images(report):
     assert all(complete and width > 0 and height > 0 for complete, width, height in images)
     stiffness, cables, modules = tables[0], tables[1], tables[2]
     assert stiffness[0][:4] == ["loaded", "ΔD [mm]", "F [N]", "K [N/m]"]
-    entry = summary["stiffness"]["loaded"][0]
+    entry = summary["stiffness"][0]["loaded"][0]
     assert stiffness[1][1] == f"{entry['delta_d_mm']:.3f}" == "3.000"
     assert stiffness[1][3] == f"{entry['stiffness_n_m']:.2f}"
     assert [row[0] for row in cables[1:]] == [f"{c:02d}" for c in range(1, 13)]

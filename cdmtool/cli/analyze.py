@@ -443,46 +443,53 @@ def _number(metadata: dict[str, str], key: str) -> float | None:
         return None
 
 
-def report_stiffness(parts: list[dict[str, Any]]) -> tuple[dict[str, Any] | None, bytes | None]:
-    """Stiffness between the logs of a report, where it applies: each loaded run
-    (metadata load_g > 0) against the unloaded run (load_g = 0) of the same profile
-    (profile_sha256), F = load_g·g of the loaded run's metadata."""
+def report_stiffness(parts: list[dict[str, Any]]
+                     ) -> tuple[list[tuple[dict[str, Any], bytes | None]], list[str]]:
+    """Stiffness between the logs of a report, where it applies: each loaded run (metadata
+    load_g > 0) against the unloaded run (load_g = 0) of the same profile (profile_sha256),
+    F = load_g·g of the loaded run's metadata. One (summary, Fig. 11 PNG) per unloaded run
+    that has loaded ones, and the loaded runs without an unloaded one of their profile."""
     from cdmtool.errors import CdmError
     from cdmtool.io.report import figure_png
 
     usable = [p for p in parts if p["trajectory"] is not None and p["error"] is None]
     refs = [p for p in usable if _number(p["metadata"], "load_g") == 0.0]
     loaded = [p for p in usable if (_number(p["metadata"], "load_g") or 0.0) > 0.0]
-    if not refs or not loaded:
-        return None, None
-    ref = refs[0]
-    same = [p for p in loaded if p["metadata"].get("profile_sha256")
-            == ref["metadata"].get("profile_sha256")]
-    if not same:
-        return None, None
-    entries, figures_input, results = [], [], []
-    force = None
-    for p in same:
-        f = _number(p["metadata"], "load_g") * 1e-3 * (_number(p["metadata"], "gravity") or 9.81)
-        try:
-            (_, t, r), = stiffness_results(ref["trajectory"], [(p["path"], *p["trajectory"])],
-                                              f, None)
-        except CdmError as e:
-            entries.append({"loaded": p["path"], "error": str(e)})
+    groups, matched = [], set()
+    for ref in refs:
+        sha = ref["metadata"].get("profile_sha256")
+        same = [p for p in loaded if sha and p["path"] not in matched
+                and p["metadata"].get("profile_sha256") == sha]
+        if not same:
             continue
-        force = f if force is None else force
-        impedance = {"true": "on", "false": "off"}.get(p["metadata"].get("impedance", ""), "?")
-        label = f"{Path(p['path']).name} (impedance {impedance})"
-        results.append((label, t, r))
-        figures_input.append((label, *p["trajectory"]))
-        entries.append({"loaded": p["path"], "delta_d_mm": r.final_error_mm, "force_n": f,
-                        "stiffness_n_m": r.stiffness_n_m, "stationary_from_s": r.stationary_from_s})
-    summary = {"reference": ref["path"], "stationary": STATIONARY_RULE, "loaded": entries}
-    png = None
-    if results:
-        png = figure_png(stiffness_figure((Path(ref["path"]).name, *ref["trajectory"]),
-                                          figures_input, results, force))
-    return summary, png
+        matched |= {p["path"] for p in same}
+        entries, figures_input, results = [], [], []
+        force = None
+        for p in same:
+            f = _number(p["metadata"], "load_g") * 1e-3 * \
+                (_number(p["metadata"], "gravity") or 9.81)
+            try:
+                (_, t, r), = stiffness_results(ref["trajectory"],
+                                               [(p["path"], *p["trajectory"])], f, None)
+            except CdmError as e:
+                entries.append({"loaded": p["path"], "error": str(e)})
+                continue
+            force = f if force is None else force
+            impedance = {"true": "on", "false": "off"}.get(p["metadata"].get("impedance", ""),
+                                                          "?")
+            label = f"{Path(p['path']).name} (impedance {impedance})"
+            results.append((label, t, r))
+            figures_input.append((label, *p["trajectory"]))
+            entries.append({"loaded": p["path"], "delta_d_mm": r.final_error_mm, "force_n": f,
+                            "stiffness_n_m": r.stiffness_n_m,
+                            "stationary_from_s": r.stationary_from_s})
+        summary = {"reference": ref["path"], "stationary": STATIONARY_RULE, "loaded": entries}
+        png = None
+        if results:
+            png = figure_png(stiffness_figure((Path(ref["path"]).name, *ref["trajectory"]),
+                                              figures_input, results, force))
+        groups.append((summary, png))
+    return groups, [p["path"] for p in loaded if p["path"] not in matched]
 
 
 def _velocity_html(part: dict[str, Any]) -> list[str]:
@@ -514,22 +521,27 @@ def _velocity_html(part: dict[str, Any]) -> list[str]:
     return out
 
 
-def report_document(parts: list[dict[str, Any]], stiffness: dict[str, Any] | None,
-                    stiffness_png: bytes | None) -> str:
+def report_document(parts: list[dict[str, Any]], stiffness, unmatched: list[str]) -> str:
+    """The page: the stiffness groups of :func:`report_stiffness`, then each log."""
     from cdmtool.io.report import heading, image, metadata_list, page, paragraph, table
 
     body = [paragraph(f"{len(parts)} log{'s' if len(parts) != 1 else ''}: "
                       + ", ".join(Path(p["path"]).name for p in parts))]
-    if stiffness is not None:
+    if stiffness or unmatched:
         body.append(heading("Stiffness (Fig. 11, Eq. 38)", 2, "stiffness"))
-        body.append(paragraph(f"reference: {stiffness['reference']}; {stiffness['stationary']}"))
-        if stiffness_png is not None:
-            body.append(image(stiffness_png, "Fig. 11: trajectories and errors"))
-        body.append(table(stiffness["loaded"],
+    for summary, png in stiffness:
+        body.append(paragraph(f"reference: {summary['reference']}; {summary['stationary']}"))
+        if png is not None:
+            body.append(image(png, "Fig. 11: trajectories and errors"))
+        body.append(table(summary["loaded"],
                           [("loaded", "loaded", ""), ("delta_d_mm", "ΔD [mm]", ".3f"),
                            ("force_n", "F [N]", ".4g"), ("stiffness_n_m", "K [N/m]", ".2f"),
                            ("stationary_from_s", "stationary from [s]", ".3f"),
                            ("error", "error", "")], "stiffness of each loaded run"))
+    for path in unmatched:
+        body.append(paragraph(f"no stiffness for {path}: no unloaded log of its profile "
+                              "(metadata load_g = 0, the same profile_sha256) in the report",
+                              "note"))
     for i, part in enumerate(parts, start=1):
         body.append(heading(f"{Path(part['path']).name}", 2, f"log{i}"))
         if part["error"] is not None:
@@ -543,11 +555,12 @@ def report_document(parts: list[dict[str, Any]], stiffness: dict[str, Any] | Non
     return page("cdmtool report", body)
 
 
-def _report_summary(parts, stiffness) -> dict[str, Any]:
+def _report_summary(parts, stiffness, unmatched: list[str]) -> dict[str, Any]:
     return {"logs": [{"path": p["path"], "error": p["error"], "velocity": p["velocity"],
                       "metadata": {k: v for k, v in p["metadata"].items() if k != "config"}}
                      for p in parts],
-            "stiffness": stiffness}
+            "stiffness": [summary for summary, _ in stiffness],
+            "stiffness_unmatched": unmatched}
 
 
 def _analyse_all(paths: list[str], config, jobs: int, raw_options: tuple
@@ -638,11 +651,12 @@ def report_command(app: App, logs: tuple[Path, ...], output_dir: str, jobs: int 
 
         first = failed[0]["error"]
         raise InputError(first if len(parts) == 1 else f"no log could be analysed: {first}")
-    stiffness, png = report_stiffness(parts)
-    html_path, json_path = write_report(folder, report_document(parts, stiffness, png),
-                                        _report_summary(parts, stiffness))
+    stiffness, unmatched = report_stiffness(parts)
+    summary = _report_summary(parts, stiffness, unmatched)
+    html_path, json_path = write_report(folder, report_document(parts, stiffness, unmatched),
+                                        summary)
     if as_json:
-        emit_json(_report_summary(parts, stiffness))
+        emit_json(summary)
     else:
         click.echo(f"report of {len(parts)} log{'s' if len(parts) != 1 else ''}: {html_path}")
     for p in failed:
