@@ -1,14 +1,17 @@
 """CAN: the C610 codec against cantools, and `cdmtool stream` against the emulated arm.
 
-    .venv/bin/python bench/bench_stream.py [--seconds 60] [--codec-only]
+    .venv/bin/python bench/bench_stream.py [--seconds 60] [--repeats 5] [--codec-only]
 
 1. Codec: the same 100,000 feedback frames decoded and 100,000 command frames encoded by
    ``cdmtool.drives.c610`` (struct) and by cantools on the shipped DBC; frames/s and the ratio
    (goal ≥ 10×).
 2. A run of ``--seconds`` at 1 kHz (default 60) against ``cdmtool sim serve`` in another
-   process, over python-can's socketcand interface: the tick compute time (median, p99; goal
-   p99 ≤ 250 µs), deadline misses (goal ≤ 0.1 %) and lost frames (goal 0), as the stream's
-   JSON summary reports them; and the same run on the in-process emulated arm (``--sim``).
+   process, with python-can's socketcand interface and with cdmtool_socketcand, then with
+   ``--sim``: the tick compute time (median, p99; goal p99 ≤ 250 µs), deadline misses (goal
+   ≤ 0.1 %) and lost frames (goal 0), as the stream's JSON summary reports them.
+3. Tracking: the demo's pose move with 100 g streamed to the emulated arm ``--repeats`` times
+   against ``sim run`` of it: the largest difference of a module's RMS velocity error, per
+   phase (the paper's bands: 0.03 and 0.01 mm/s).
 """
 
 from __future__ import annotations
@@ -66,53 +69,81 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _stream(args: list[str]) -> dict:
-    out = subprocess.run(CDM + ["stream", *args, "--json"], capture_output=True, text=True,
-                         cwd=ROOT, check=False)
+def _cdm(args: list[str]) -> dict:
+    out = subprocess.run(CDM + args, capture_output=True, text=True, cwd=ROOT, check=False)
     if out.returncode != 0:
-        raise SystemExit(f"stream failed ({out.returncode}): {out.stderr.strip()}")
-    return json.loads(out.stdout)
+        raise SystemExit(f"{' '.join(args[:3])} failed ({out.returncode}): "
+                         f"{out.stderr.strip().splitlines()[-1:]}")
+    return json.loads(out.stdout) if "--json" in args else {}
 
 
-def runs(seconds: float) -> None:
+def runs(seconds: float, repeats: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         d = 2.0 * seconds / 60.0
         profile = Path(tmp) / "move.csv"
-        subprocess.run(CDM + ["plan", "move", "-d", ",".join(f"{x:g}" for x in
-                                                          (d, -d / 2, -d / 2) * 4),
-                              "--vmax", f"{max(d / seconds, 0.01):g}", "-o", str(profile)],
-                       check=True, capture_output=True, cwd=ROOT)
+        _cdm(["plan", "move", "-d", ",".join(f"{x:g}" for x in (d, -d / 2, -d / 2) * 4),
+              "--vmax", f"{max(d / seconds, 0.01):g}", "-o", str(profile)])
         port = _free_port()
         server = subprocess.Popen(CDM + ["sim", "serve", "--port", str(port)], cwd=ROOT,
-                                  stderr=subprocess.PIPE, text=True)
+                                  stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+        results = []
         try:
-            time.sleep(2.0)
-            remote = _stream([str(profile), "--interface", "socketcand", "--host", "127.0.0.1",
-                              "--port", str(port), "-o", str(Path(tmp) / "remote.mcap")])
+            time.sleep(3.0)
+            for label, interface in (("python-can socketcand", "socketcand"),
+                                     ("cdmtool_socketcand", "cdmtool_socketcand")):
+                log = Path(tmp) / f"{interface}.mcap"
+                results.append((label, _cdm(["stream", str(profile), "--interface", interface,
+                                             "--host", "127.0.0.1", "--port", str(port),
+                                             "-o", str(log), "--json"])))
         finally:
-            server.send_signal(signal.SIGINT)
+            server.send_signal(signal.SIGTERM)
             server.wait(10)
-        local = _stream([str(profile), "--sim", "-o", str(Path(tmp) / "local.mcap")])
-    print(f"stream, 12 motors at 1 kHz, {seconds:g} s move (+ tare and settle), "
-          f"{os.cpu_count()} cores")
-    print(f"   {'':34s} {'ticks':>7s} {'median':>8s} {'p99':>8s} {'worst':>8s} "
-          f"{'misses':>8s} {'lost':>6s}")
-    for label, s in (("sim serve in another process", remote), ("in-process (--sim)", local)):
+        results.append(("--sim (its own sim serve)",
+                        _cdm(["stream", str(profile), "--sim", "-o",
+                              str(Path(tmp) / "sim.mcap"), "--json"])))
+        # tracking: the demo's pose move with 100 g, as the end-to-end test runs it
+        config = Path(tmp) / "lab.toml"
+        config.write_text("[bus]\ntension_rate_hz = 1000.0\n")
+        bend = Path(tmp) / "bend.csv"
+        _cdm(["plan", "move", "--to-joints", "0", "12", "0", "0", "0", "10", "8", "0", "-o",
+              str(bend)])
+        sim = _cdm(["--config", str(config), "sim", "run", str(bend), "--load-g", "100", "-o",
+                    str(Path(tmp) / "bend-sim.mcap"), "--json"])
+        diffs = []
+        for k in range(repeats):
+            ours = _cdm(["--config", str(config), "stream", str(bend), "--sim", "--load-g",
+                         "100", "-o", str(Path(tmp) / f"bend-{k}.mcap"), "--json"])
+            diffs.append({p: max(abs(a[p]["rms_mm_s"] - b[p]["rms_mm_s"])
+                                 for a, b in zip(ours["modules"], sim["modules"]))
+                          for p in ("acceleration", "constant", "deceleration")})
+    print(f"stream, 12 motors at 1 kHz, a {seconds:g} s move (+ tare and holds) against sim "
+          f"serve in another process, {os.cpu_count()} cores")
+    print(f"   {'client':28s} {'ticks':>7s} {'median':>8s} {'p99':>8s} {'worst':>8s} "
+          f"{'misses':>8s} {'lost':>7s}")
+    for label, s in results:
         misses = 100.0 * s["deadline_misses"] / max(s["ticks"], 1)
-        print(f"   {label:34s} {s['ticks']:7d} {s['compute_us_median']:6.0f}us "
+        lost = 100.0 * s["lost_frames"] / max(12 * s["ticks"], 1)
+        print(f"   {label:28s} {s['ticks']:7d} {s['compute_us_median']:6.0f}us "
               f"{s['compute_us_p99']:6.0f}us {s['compute_us_worst']:6.0f}us {misses:7.2f}% "
-              f"{s['lost_frames']:6d}")
+              f"{lost:6.2f}%")
     print("   goals: p99 <= 250 us, deadline misses <= 0.1 %, lost frames 0")
+    print(f"tracking of the demo's pose move with 100 g: stream --sim vs sim run, the largest "
+          f"difference of a module's RMS velocity error per phase, {repeats} runs")
+    for p in ("acceleration", "constant", "deceleration"):
+        values = sorted(d[p] for d in diffs)
+        print(f"   {p:14s} median {values[len(values) // 2]:.4f} mm/s, worst {values[-1]:.4f} "
+              f"mm/s   (the paper's band: {0.01 if p == 'constant' else 0.03} mm/s)")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--codec-only", action="store_true")
     args = parser.parse_args()
     codec()
     if not args.codec_only:
-        runs(args.seconds)
+        runs(args.seconds, args.repeats)
 
 
 if __name__ == "__main__":

@@ -231,23 +231,34 @@ def test_run_ticks_until_stopped_and_counts_overruns_without_bursts(rig):
     thread.join(5)
     assert not thread.is_alive()
 
-    slow, _ = rig()
+    # a hiccup: the first ticks take 20 ms each. The plant still runs every period (the arm's
+    # physics keeps to the wall clock); the frames of the missed periods are not sent, and
+    # they do not come in a burst after
+    slow, hosts = rig()
     step = slow.plant.step
+    steps = {"n": 0}
 
-    def sleepy_step(counts):  # each tick takes 2.5 periods: every tick overruns
-        time.sleep(2.5e-3)
+    def hiccup_step(counts):
+        steps["n"] += 1
+        if steps["n"] <= 3:
+            time.sleep(20e-3)
         return step(counts)
 
-    slow.plant.step = sleepy_step
+    slow.plant.step = hiccup_step
     stop = threading.Event()
     thread = threading.Thread(target=slow.run, args=(stop,))
+    started = time.monotonic()
     thread.start()
-    while slow.stats.ticks < 10:
-        time.sleep(0.005)
+    time.sleep(0.2)
     stop.set()
     thread.join(5)
+    elapsed_ticks = (time.monotonic() - started) / 1e-3
     s = slow.stats
-    assert s.overruns >= s.ticks - 1 and s.skipped_ticks >= 2 * s.overruns
+    assert s.overruns >= 1 and s.skipped_ticks >= 40
+    assert steps["n"] == s.ticks                        # one plant step per period…
+    assert s.ticks >= 0.8 * elapsed_ticks - 5           # …keeping to the wall clock
+    sent_ticks = s.frames_sent / 15                     # 12 feedback and 3 tension frames
+    assert sent_ticks <= s.ticks - s.skipped_ticks + 5  # no frames for the missed periods
     assert np.isfinite(slow.state.end_point).all()
 
 

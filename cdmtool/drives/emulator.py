@@ -50,6 +50,8 @@ from cdmtool.params import check_integer
 
 #: the emulated drives' period (s): feedback at 1 kHz per motor
 PERIOD_S = 1e-3
+#: the most periods a late tick makes up for in the plant (0.1 s)
+MAX_CATCH_UP = 100
 #: a motor that has heard no command for this many ticks has lost its commands
 DEFAULT_COMMAND_TIMEOUT_TICKS = 3
 
@@ -206,10 +208,15 @@ class EmulatedArm:
         else:
             self.stats.frames_sent += 1
 
-    def tick(self) -> None:
-        """One period of the hardware: commands in, the plant one step, feedback out."""
+    def tick(self, catch_up: int = 0) -> None:
+        """One period of the hardware: commands in, the plant one step, feedback out.
+        ``catch_up``: periods that passed before this one without a tick (the emulator was
+        late): the plant runs them too, with the commands it had — the arm's physics does not
+        pause — and their frames are not sent (as if lost on the bus)."""
         stats = self.stats
-        tick = stats.ticks
+        tick = stats.ticks + catch_up
+        for _ in range(catch_up):
+            self.plant.step(self.command)
         self._receive(tick)
         stale = tick - self._heard >= self.command_timeout_ticks
         lost = int(np.count_nonzero(stale))
@@ -240,16 +247,22 @@ class EmulatedArm:
     def run(self, stop: threading.Event, period: float = PERIOD_S) -> None:
         """Tick every ``period`` on the monotonic clock until ``stop`` is set. It sleeps to the
         next deadline and never accumulates lateness: a tick that ends past its deadline is an
-        overrun, and the deadlines already past are skipped (counted), not run in a burst."""
+        overrun, and the deadlines already past are not ticked in a burst of frames; the plant
+        still runs their periods at the next tick (``catch_up``, at most
+        :data:`MAX_CATCH_UP` of them), so that the arm's motion keeps to the wall clock and
+        the host sees only the frames lost (counted in ``stats.skipped_ticks``)."""
         clock = time.monotonic
         deadline = clock()
+        behind = 0
         while not stop.is_set():
-            self.tick()
+            self.tick(catch_up=behind)
+            behind = 0
             deadline += period
             now = clock()
             if now > deadline:
                 self.stats.overruns += 1
-                skipped = int((now - deadline) / period)
-                self.stats.skipped_ticks += skipped + 1
-                deadline += (skipped + 1) * period
+                skipped = int((now - deadline) / period) + 1
+                self.stats.skipped_ticks += skipped
+                deadline += skipped * period
+                behind = min(skipped, MAX_CATCH_UP)
             time.sleep(max(0.0, deadline - clock()))

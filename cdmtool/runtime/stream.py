@@ -366,10 +366,19 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 f"error: {type(e).__name__}"
     finally:
         stop_time = time.time() - log_zero
+        def stop_motors() -> None:
+            """Zero current to every motor, then the watchdog ends (it must not go on
+            sending, unlogged, while the log closes)."""
+            try:
+                _zero_all(link)
+            finally:
+                watchdog.stop()
+
         try:
-            safe_stop(lambda: _zero_all(link, watchdog), event, stop_time, stop_reason, writer)
+            safe_stop(stop_motors, event, stop_time, stop_reason, writer)
         finally:
             watchdog.stop()
+            link.on_frame = None
     if error is not None and not isinstance(error, (SafetyStop, BusError)):
         raise error
     rec = loop.recording
@@ -393,7 +402,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     return result
 
 
-def _zero_all(link: ArmLink, watchdog: Watchdog) -> None:
+def _zero_all(link: ArmLink) -> None:
     """Zero current to every motor, :data:`ZERO_REPEATS` times a tick apart; every bus is tried
     even if one fails (the first failure is raised after)."""
     failure: BaseException | None = None

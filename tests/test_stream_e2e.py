@@ -1,0 +1,148 @@
+"""End to end, as a lab runs it: `cdmtool sim serve` in one process, `cdmtool stream` in another
+over python-can's socketcand interface, impedance on, 100 g at the end point. The run log reads
+back, its raw frames decode with cantools and the shipped DBC to the positions and currents it
+logged, and the tracking matches `sim run` of the same profile (within the paper's bands on a
+quiet machine: bench/bench_stream.py)."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import cantools
+import numpy as np
+import pytest
+
+from cdmtool.drives.c610 import C610_DBC
+from cdmtool.runlog.reader import read_run_log, tick_column
+
+CDM = [sys.executable, "-c", "from cdmtool.cli.main import main; main()"]
+#: counts of the rotor per mm of cable: 8192 a rotor turn × 36:1, 1 mm lead (Eq. 35)
+COUNTS_PER_MM = 8192 * 36
+#: the paper's velocity-error band while accelerating and decelerating (Section 5.2), mm/s
+BAND_MM_S = 0.03
+#: the emulated tension sensors at 1 kHz, as `sim run`'s (the default 500 Hz halves the noise
+#: the tension filter sees, and the constant-velocity error with it); and, since the emulator
+#: on this VM now and then misses its deadlines for over 10 ms (the default
+#: stream.feedback_timeout_s, which tests/test_stream.py shows stopping a run), 50 ms here
+CONFIG_TOML = ("[bus]\ntension_rate_hz = 1000.0\n"
+               "[stream]\nfeedback_timeout_s = 0.05\nwatchdog_s = 0.05\n")
+
+
+def _cdm(*args: str, cwd: Path) -> dict:
+    out = subprocess.run(CDM + list(args), capture_output=True, text=True, cwd=cwd, timeout=120)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout) if "--json" in args else {}
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """The demo's pose move streamed to `sim serve --load-g 100`, and `sim run` of it."""
+    tmp = tmp_path_factory.mktemp("e2e")
+    config = tmp / "lab.toml"
+    config.write_text(CONFIG_TOML)
+    profile = tmp / "bend.csv"
+    _cdm("plan", "move", "--to-joints", "0", "12", "0", "0", "0", "10", "8", "0", "-o",
+         str(profile), cwd=tmp)
+    # the emulated arm holds the pose the move was planned from (straight), as the lab's does
+    server = subprocess.Popen(CDM + ["--config", str(config), "sim", "serve", "--port", "0",
+                                     "--load-g", "100",
+                                     "--from-joints", *["0"] * 8],
+                              cwd=tmp, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    port: list[int] = []
+    ready = threading.Event()
+
+    def read() -> None:
+        for line in server.stderr:
+            lines.append(line)
+            found = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
+            if found:
+                port.append(int(found[1]))
+                ready.set()
+        ready.set()
+
+    threading.Thread(target=read, daemon=True).start()
+    try:
+        assert ready.wait(60) and port, "".join(lines)
+        stream = _cdm("--config", str(config), "stream", str(profile), "--interface", "cdmtool_socketcand", "--host",
+                      "127.0.0.1", "--port", str(port[0]), "--impedance", "-o",
+                      str(tmp / "run.mcap"), "--json", cwd=tmp)
+    finally:
+        server.send_signal(signal.SIGTERM)
+        server.wait(20)
+    sim = _cdm("--config", str(config), "sim", "run", str(profile), "--load-g", "100", "-o", str(tmp / "sim.mcap"),
+               "--json", cwd=tmp)
+    return stream, sim, read_run_log(tmp / "run.mcap")
+
+
+def test_the_run_log_reads_back_with_its_ticks_events_and_raw_frames(run):
+    stream, _, log = run
+    assert stream["stop_reason"] == "done" and stream["impedance"]
+    assert log.complete and len(log.ticks) == stream["ticks"]
+    assert log.metadata["simulated"] == "false" and log.metadata["desired_tension"] == "model"
+    assert list(log.events["kind"])[-1] == "stop"
+    assert {"/can/tx", "/can/rx"} <= set(log.counts)
+    assert log.counts["/can/tx"] == stream["frames_out"]
+
+
+def test_the_commands_sent_decode_with_cantools_to_the_logged_currents(run):
+    _, _, log = run
+    db = cantools.database.load_file(str(C610_DBC))
+    frames = log.frames
+    tx = np.flatnonzero(frames.direction == "tx")
+    n_ticks = len(log.ticks)
+    n_tare = len(tx) // 3 - n_ticks - 3          # zero frames before, 3 zero stops after
+    first = 3 * n_tare
+    decoded = np.zeros((n_ticks, 12))
+    for i, row in enumerate(tx[first:first + 3 * n_ticks]):
+        assert frames.id[row] == 0x200
+        values = db.decode_message(0x200, bytes(frames.data[row]))
+        k, bus = divmod(i, 3)
+        assert frames.bus[row] == bus
+        decoded[k, 4 * bus:4 * bus + 4] = [values[f"ESC{e}_Current"] for e in range(1, 5)]
+    logged = np.stack([log.ticks[tick_column(c, "current_a")].to_numpy()
+                       for c in range(1, 13)], axis=1)
+    np.testing.assert_allclose(decoded, np.round(logged * 1000) / 1000, atol=1e-9)
+    # and the safe stop: the last frames to every bus carry zero current
+    assert not frames.data[tx[-3:]].any()
+
+
+def test_the_feedback_received_decodes_with_cantools_to_the_logged_positions(run):
+    _, _, log = run
+    db = cantools.database.load_file(str(C610_DBC))
+    frames = log.frames
+    for c in (1, 6, 12):
+        bus, esc = (c - 1) // 4, (c - 1) % 4 + 1
+        mine = np.flatnonzero((frames.direction == "rx") & (frames.bus == bus)
+                              & (frames.id == 0x200 + esc))
+        angles = {db.decode_message(0x200 + esc, bytes(frames.data[i]))["Rotor_Angle"]
+                  for i in mine}
+        x = log.ticks[tick_column(c, "x_mm")].to_numpy()
+        logged = set(np.mod(np.rint(x * COUNTS_PER_MM).astype(np.int64), 8192).tolist())
+        assert logged <= angles, f"cable {c}: {len(logged - angles)} logged angles not received"
+
+
+def test_its_tracking_matches_sim_run(run):
+    """Per module and phase, the RMS velocity error of the run on the emulated arm over
+    socketcand against that of `sim run` of the same profile: within the paper's ±0.03 mm/s
+    band on a quiet machine (bench/bench_stream.py measures it, README "Benchmarks"); here, on a
+    shared 2-core VM whose timer jitter makes ~1 % of the 1 ms deadlines late by up to 5 ms, a
+    bound that still fails when the loop, the codec or the emulator is wrong: at most twice
+    sim run's error plus the band (a broken unwrap, a swapped cable or a lost command is 10×)."""
+    stream, sim, _ = run
+    compared = 0
+    for ours, theirs in zip(stream["modules"], sim["modules"]):
+        for phase in ("acceleration", "constant", "deceleration"):
+            if theirs[phase]["samples"]:
+                assert ours[phase]["samples"] == theirs[phase]["samples"]
+                assert ours[phase]["rms_mm_s"] <= 2 * theirs[phase]["rms_mm_s"] + BAND_MM_S, \
+                    (ours["module"], phase, ours[phase], theirs[phase])
+                compared += 1
+    assert compared == 12
