@@ -7,7 +7,7 @@ OUT    := out
 SHELL  := /bin/bash
 .SHELLFLAGS := -o pipefail -ec
 
-.PHONY: demo test chromium bench bench-io completions clean
+.PHONY: demo test chromium bench bench-io completions examples clean
 
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
@@ -56,7 +56,13 @@ demo: $(VENV)/.installed $(VENV)/.kernels
 		--plot $(OUT)/sim/bend.png | tee -a $(OUT)/summary.txt
 	$(CDM) sim load | tee -a $(OUT)/summary.txt
 	$(CDM) sim stiffness -o $(OUT)/stiffness | tee -a $(OUT)/summary.txt
-	@echo "demo: results and figures in $(OUT)/ (summary: $(OUT)/summary.txt, Fig. 5: $(OUT)/fig5/fig5.png, Fig. 11: $(OUT)/stiffness/fig11.png)"
+	mkdir -p $(OUT)/stream
+	$(CDM) --config profiles/emulated.toml stream $(OUT)/sim/bend.csv --sim --load-g 100 \
+		-o $(OUT)/stream/bend-100g.mcap | tee -a $(OUT)/summary.txt
+	$(CDM) log export $(OUT)/stream/bend-100g.mcap --candump $(OUT)/stream/bend-100g.log
+	$(CDM) analyze report $(OUT)/stiffness/*.mcap $(OUT)/stream/bend-100g.mcap \
+		-o $(OUT)/report | tee -a $(OUT)/summary.txt
+	@echo "demo: results and figures in $(OUT)/ (summary: $(OUT)/summary.txt, Fig. 5: $(OUT)/fig5/fig5.png, Fig. 11: $(OUT)/stiffness/fig11.png, report: $(OUT)/report/report.html)"
 
 # The report's browser test (tests/test_report_browser.py) opens its page in Debian's chromium,
 # installed here with apt-get when it is missing; never a downloaded browser. If it cannot be
@@ -78,10 +84,22 @@ bench: $(VENV)/.installed $(VENV)/.kernels
 	$(PY) bench/bench_sim.py
 	$(PY) bench/bench_loop_figure.py
 	$(PY) bench/bench_startup.py
+	$(PY) bench/bench_stream.py
+	$(PY) bench/bench_canlog.py
 
 # profile writing beside pandas, and a 10,000-move batch (~4 min, 5 GB in a temporary folder)
 bench-io: $(VENV)/.installed
 	$(PY) bench/bench_io.py
+
+# The example logs shipped in logs/ (a run log and the candump log of the same run, and its
+# profile), remade: a short pose move streamed to the emulated arm with 100 g.
+EXAMPLE := logs/example
+examples: $(VENV)/.installed $(VENV)/.kernels
+	rm -f $(EXAMPLE)-stream.mcap $(EXAMPLE)-stream.log $(EXAMPLE)-profile.csv $(EXAMPLE)-profile.json
+	$(CDM) plan move --to-joints 0 6 0 0 0 5 4 0 -o $(EXAMPLE)-profile.csv
+	$(CDM) --config profiles/emulated.toml stream $(EXAMPLE)-profile.csv --sim --load-g 100 \
+		-o $(EXAMPLE)-stream.mcap
+	$(CDM) log export $(EXAMPLE)-stream.mcap --candump $(EXAMPLE)-stream.log
 
 completions: $(VENV)/.installed
 	$(PY) -m cdmtool.cli.completions completions

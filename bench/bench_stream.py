@@ -34,7 +34,9 @@ from timing import median_time
 from cdmtool.drives import c610
 
 ROOT = Path(__file__).resolve().parent.parent
-CDM = [sys.executable, "-m", "cdmtool.cli.main"]
+CDM = [sys.executable, "-c", "from cdmtool.cli.main import main; main()"]
+#: the emulated arm's config: its feedback timeout allows for the VM's timer jitter
+EMULATED = ["--config", str(ROOT / "profiles" / "emulated.toml")]
 
 
 def codec() -> None:
@@ -52,12 +54,15 @@ def codec() -> None:
     amps = [{f"ESC{k + 1}_Current": c[k] / 1000 for k in range(4)} for c in counts]
 
     ours_dec = median_time(lambda: [c610.unpack_feedback(f) for f in frames], 3)
+    block = np.frombuffer(b"".join(frames), dtype=np.uint8).reshape(n, 8)
+    ours_batch = median_time(lambda: c610.decode_feedback_array(block), 5)
     theirs_dec = median_time(lambda: [feedback[e].decode(f) for e, f in zip(esc, frames)], 1)
     ours_enc = median_time(lambda: [c610.encode_command(c) for c in counts], 3)
     theirs_enc = median_time(lambda: [command.encode(a) for a in amps], 1)
     print(f"C610 codec, {n:,} frames each (goal >= 10x)")
     print(f"   {'':24s} {'cdmtool':>14s} {'cantools':>14s} {'ratio':>7s}")
     for label, ours, theirs in (("decode feedback", ours_dec, theirs_dec),
+                                ("decode feedback, batch", ours_batch, theirs_dec),
                                 ("encode command", ours_enc, theirs_enc)):
         print(f"   {label:24s} {n / ours / 1e6:10.2f} M/s {n / theirs / 1e6:10.3f} M/s "
               f"{theirs / ours:6.1f}x")
@@ -84,7 +89,7 @@ def runs(seconds: float, repeats: int) -> None:
         _cdm(["plan", "move", "-d", ",".join(f"{x:g}" for x in (d, -d / 2, -d / 2) * 4),
               "--vmax", f"{max(d / seconds, 0.01):g}", "-o", str(profile)])
         port = _free_port()
-        server = subprocess.Popen(CDM + ["sim", "serve", "--port", str(port)], cwd=ROOT,
+        server = subprocess.Popen(CDM + EMULATED + ["sim", "serve", "--port", str(port)], cwd=ROOT,
                                   stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
         results = []
         try:
@@ -92,18 +97,20 @@ def runs(seconds: float, repeats: int) -> None:
             for label, interface in (("python-can socketcand", "socketcand"),
                                      ("cdmtool_socketcand", "cdmtool_socketcand")):
                 log = Path(tmp) / f"{interface}.mcap"
-                results.append((label, _cdm(["stream", str(profile), "--interface", interface,
+                results.append((label, _cdm(EMULATED + [
+                    "stream", str(profile), "--interface", interface,
                                              "--host", "127.0.0.1", "--port", str(port),
                                              "-o", str(log), "--json"])))
         finally:
             server.send_signal(signal.SIGTERM)
             server.wait(10)
         results.append(("--sim (its own sim serve)",
-                        _cdm(["stream", str(profile), "--sim", "-o",
+                        _cdm(EMULATED + ["stream", str(profile), "--sim", "-o",
                               str(Path(tmp) / "sim.mcap"), "--json"])))
         # tracking: the demo's pose move with 100 g, as the end-to-end test runs it
         config = Path(tmp) / "lab.toml"
-        config.write_text("[bus]\ntension_rate_hz = 1000.0\n")
+        config.write_text((ROOT / "profiles" / "emulated.toml").read_text()
+                          + "[bus]\ntension_rate_hz = 1000.0\n")
         bend = Path(tmp) / "bend.csv"
         _cdm(["plan", "move", "--to-joints", "0", "12", "0", "0", "0", "10", "8", "0", "-o",
               str(bend)])

@@ -54,3 +54,15 @@ def test_command_ids_cover_esc_1_to_8_and_nothing_else():
 
 def test_commands_are_clamped_to_10_amperes():
     assert c610.decode_command(c610.encode_command([12000, -16384, 5, 0])) == (10000, -10000, 5, 0)
+
+
+@given(st.lists(st.tuples(st.integers(0, 8191), st.integers(-32768, 32767),
+                          st.integers(-32768, 32767)), min_size=1, max_size=50))
+def test_the_batch_decoder_agrees_with_the_per_frame_one(values):
+    import numpy as np
+
+    frames = [c610.encode_feedback(*v) for v in values]
+    angle, rpm, current = c610.decode_feedback_array(
+        np.frombuffer(b"".join(frames), dtype=np.uint8).reshape(-1, 8))
+    assert list(zip(angle.tolist(), rpm.tolist(), current.tolist())) == \
+        [c610.unpack_feedback(f) for f in frames] == values

@@ -92,6 +92,16 @@ def unpack_feedback(data: bytes) -> tuple[int, int, int]:
     return _unpack_feedback(data)
 
 
+def decode_feedback_array(data) -> tuple:
+    """(angle uint16, rpm int16, current int16) arrays of n feedback frames' data bytes at
+    once, ``data`` (n, ≥ 6) uint8: the batch path, for logs (big-endian views, no loop)."""
+    import numpy as np
+
+    words = np.ascontiguousarray(np.asarray(data, dtype=np.uint8)[:, :6]).view(">u2")
+    return (words[:, 0].astype(np.uint16), words[:, 1].astype(np.int16),
+            words[:, 2].astype(np.int16))
+
+
 def encode_feedback(angle: int, rpm: int, current: int) -> bytes:
     """8 data bytes of a feedback frame (what the emulated C610 sends); bytes 6–7 are zero."""
     return _FEEDBACK.pack(int(angle) % 8192, _int16(rpm), _int16(current))

@@ -38,7 +38,13 @@ from pathlib import Path
 
 import numpy as np
 
-from cdmtool.drives.c610 import COMMAND_ID_HIGH, COMMAND_ID_LOW, ESC_IDS, FEEDBACK_BASE
+from cdmtool.drives.c610 import (
+    COMMAND_ID_HIGH,
+    COMMAND_ID_LOW,
+    ESC_IDS,
+    FEEDBACK_BASE,
+    decode_feedback_array,
+)
 from cdmtool.drives.tension import (
     CABLES_PER_FRAME,
     N_PER_COUNT,
@@ -1023,13 +1029,11 @@ def motor_feedback(frames: CanFrames, cable_bus: Sequence[int],
     angle [0:1] unsigned, rpm [2:3] and current [4:5] signed, big-endian."""
     bus, esc = _check_map(cable_bus, cable_esc_id)
     keys = _frame_keys(frames)
-    words = frames.data.view(">u2")
     out = []
     for c in range(len(bus)):
         rows = _rows(keys, bus[c], FEEDBACK_BASE + esc[c])
-        w = words[rows]
-        out.append(MotorFeedback(c + 1, frames.time_s[rows], w[:, 0].astype(np.uint16),
-                                 w[:, 1].astype(np.int16), w[:, 2].astype(np.int16)))
+        out.append(MotorFeedback(c + 1, frames.time_s[rows],
+                                 *decode_feedback_array(frames.data[rows])))
     return out
 
 
