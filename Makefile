@@ -57,7 +57,7 @@ demo: $(VENV)/.installed $(VENV)/.kernels
 	$(CDM) sim load | tee -a $(OUT)/summary.txt
 	$(CDM) sim stiffness -o $(OUT)/stiffness | tee -a $(OUT)/summary.txt
 	mkdir -p $(OUT)/stream
-	$(CDM) --config profiles/emulated.toml stream $(OUT)/sim/bend.csv --sim --load-g 100 \
+	$(CDM) --config configs/emulated-arm.toml stream $(OUT)/sim/bend.csv --sim --load-g 100 \
 		-o $(OUT)/stream/bend-100g.mcap | tee -a $(OUT)/summary.txt
 	$(CDM) log export $(OUT)/stream/bend-100g.mcap --candump $(OUT)/stream/bend-100g.log
 	$(CDM) analyze report $(OUT)/stiffness/*.mcap $(OUT)/stream/bend-100g.mcap \
@@ -97,7 +97,7 @@ EXAMPLE := logs/example
 examples: $(VENV)/.installed $(VENV)/.kernels
 	rm -f $(EXAMPLE)-stream.mcap $(EXAMPLE)-stream.log $(EXAMPLE)-profile.csv $(EXAMPLE)-profile.json
 	$(CDM) plan move --to-joints 0 6 0 0 0 5 4 0 -o $(EXAMPLE)-profile.csv
-	$(CDM) --config profiles/emulated.toml stream $(EXAMPLE)-profile.csv --sim --load-g 100 \
+	$(CDM) --config configs/emulated-arm.toml stream $(EXAMPLE)-profile.csv --sim --load-g 100 \
 		-o $(EXAMPLE)-stream.mcap
 	$(CDM) log export $(EXAMPLE)-stream.mcap --candump $(EXAMPLE)-stream.log
 

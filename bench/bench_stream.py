@@ -36,7 +36,7 @@ from cdmtool.drives import c610
 ROOT = Path(__file__).resolve().parent.parent
 CDM = [sys.executable, "-c", "from cdmtool.cli.main import main; main()"]
 #: the emulated arm's config: its feedback timeout allows for the VM's timer jitter
-EMULATED = ["--config", str(ROOT / "profiles" / "emulated.toml")]
+EMULATED = ["--config", str(ROOT / "configs" / "emulated-arm.toml")]
 
 
 def codec() -> None:
@@ -75,7 +75,11 @@ def _free_port() -> int:
 
 
 def _cdm(args: list[str]) -> dict:
+    """Run cdmtool; its JSON. A stream stopped by a safety check (exit 8) still printed its
+    summary: it is reported with its stop reason."""
     out = subprocess.run(CDM + args, capture_output=True, text=True, cwd=ROOT, check=False)
+    if out.returncode == 8 and out.stdout.strip():
+        return json.loads(out.stdout)
     if out.returncode != 0:
         raise SystemExit(f"{' '.join(args[:3])} failed ({out.returncode}): "
                          f"{out.stderr.strip().splitlines()[-1:]}")
@@ -84,10 +88,10 @@ def _cdm(args: list[str]) -> dict:
 
 def runs(seconds: float, repeats: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        d = 2.0 * seconds / 60.0
+        # the demo's pose move, slowed down to last ``seconds`` (its largest cable moves 5.4 mm)
         profile = Path(tmp) / "move.csv"
-        _cdm(["plan", "move", "-d", ",".join(f"{x:g}" for x in (d, -d / 2, -d / 2) * 4),
-              "--vmax", f"{max(d / seconds, 0.01):g}", "-o", str(profile)])
+        _cdm(["plan", "move", "--to-joints", "0", "12", "0", "0", "0", "10", "8", "0",
+              "--vmax", f"{5.4 / seconds:g}", "-o", str(profile)])
         port = _free_port()
         server = subprocess.Popen(CDM + EMULATED + ["sim", "serve", "--port", str(port)], cwd=ROOT,
                                   stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
@@ -109,7 +113,7 @@ def runs(seconds: float, repeats: int) -> None:
                               str(Path(tmp) / "sim.mcap"), "--json"])))
         # tracking: the demo's pose move with 100 g, as the end-to-end test runs it
         config = Path(tmp) / "lab.toml"
-        config.write_text((ROOT / "profiles" / "emulated.toml").read_text()
+        config.write_text((ROOT / "configs" / "emulated-arm.toml").read_text()
                           + "[bus]\ntension_rate_hz = 1000.0\n")
         bend = Path(tmp) / "bend.csv"
         _cdm(["plan", "move", "--to-joints", "0", "12", "0", "0", "0", "10", "8", "0", "-o",
@@ -120,6 +124,9 @@ def runs(seconds: float, repeats: int) -> None:
         for k in range(repeats):
             ours = _cdm(["--config", str(config), "stream", str(bend), "--sim", "--load-g",
                          "100", "-o", str(Path(tmp) / f"bend-{k}.mcap"), "--json"])
+            if ours["stop_reason"] != "done":
+                print(f"   (pose-move run {k + 1} stopped: {ours['stop_reason']})")
+                continue
             diffs.append({p: max(abs(a[p]["rms_mm_s"] - b[p]["rms_mm_s"])
                                  for a, b in zip(ours["modules"], sim["modules"]))
                           for p in ("acceleration", "constant", "deceleration")})
@@ -132,7 +139,8 @@ def runs(seconds: float, repeats: int) -> None:
         lost = 100.0 * s["lost_frames"] / max(12 * s["ticks"], 1)
         print(f"   {label:28s} {s['ticks']:7d} {s['compute_us_median']:6.0f}us "
               f"{s['compute_us_p99']:6.0f}us {s['compute_us_worst']:6.0f}us {misses:7.2f}% "
-              f"{lost:6.2f}%")
+              f"{lost:6.2f}%" + ("" if s["stop_reason"] == "done" else
+                                 f"   STOPPED: {s['stop_reason']}"))
     print("   goals: p99 <= 250 us, deadline misses <= 0.1 %, lost frames 0")
     print(f"tracking of the demo's pose move with 100 g: stream --sim vs sim run, the largest "
           f"difference of a module's RMS velocity error per phase, {repeats} runs")

@@ -195,8 +195,12 @@ def _fake_socketcand(server: socket.socket, channels: list[str]) -> None:
     comes back as a received frame."""
     def serve(conn: socket.socket) -> None:
         with conn:
-            conn.sendall(b"< hi >")
-            if not (opening := conn.recv(256)):
+            try:
+                conn.sendall(b"< hi >")
+                opening = conn.recv(256)
+            except OSError:             # open_buses' probe closed the connection at once
+                return
+            if not opening:
                 return                  # open_buses' probe: is anyone listening?
             channels.append(opening.decode()[len("< open "):-2])
             conn.sendall(b"< ok >")

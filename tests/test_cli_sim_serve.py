@@ -73,11 +73,13 @@ def test_a_client_gets_feedback_drives_a_motor_and_ctrl_c_ends_it_with_its_count
     assert code == 130, err
     assert err.strip().splitlines()[-1] == "error: interrupted"
     assert "Traceback" not in err
-    served = re.search(r"served [\d.]+ s: (\d+) ticks, (\d+) overruns", out)
+    served = re.search(r"served [\d.]+ s: (\d+) ticks, (\d+) overruns \((\d+) deadlines "
+                       r"skipped\)", out)
     assert served and int(served.group(1)) > 0, out
+    sent_ticks = int(served.group(1)) - int(served.group(3))   # a skipped one sends nothing
     sent = re.search(r"emulated arm: (\d+) frames sent, (\d+) received \((\d+) commands", out)
     # 12 feedback frames a tick, and the 3 tension frames every other tick (500 Hz)
-    assert sent and int(sent.group(1)) >= 13 * int(served.group(1)) and \
+    assert sent and int(sent.group(1)) >= 13 * sent_ticks and \
         int(sent.group(3)) >= 1, out
     assert re.search(r"server: 1 clients, \d+ frames to clients, [1-9]\d* from clients", out)
 

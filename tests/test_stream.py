@@ -87,8 +87,8 @@ def test_a_dry_run_sends_only_zero_current(tmp_path):
     def spy(arm, link):
         original = arm.emulator.tick
 
-        def tick():
-            original()
+        def tick(*args, **kwargs):
+            original(*args, **kwargs)
             sent.append(arm.emulator.command.copy())
         arm.emulator.tick = tick
 

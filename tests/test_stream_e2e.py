@@ -27,12 +27,12 @@ CDM = [sys.executable, "-c", "from cdmtool.cli.main import main; main()"]
 COUNTS_PER_MM = 8192 * 36
 #: the paper's velocity-error band while accelerating and decelerating (Section 5.2), mm/s
 BAND_MM_S = 0.03
-#: profiles/emulated.toml (the emulated arm on a shared VM misses its deadlines by several ms
+#: configs/emulated-arm.toml (the emulated arm on a shared VM misses its deadlines by several ms
 #: now and then: a 50 ms feedback timeout), with the emulated tension sensors at 1 kHz as
 #: `sim run`'s (the default 500 Hz halves the noise the tension filter sees, and the
 #: constant-velocity error with it)
-CONFIG_TOML = (Path(__file__).parent.parent / "profiles" / "emulated.toml").read_text() + \
-    "[bus]\ntension_rate_hz = 1000.0\n"
+EMULATED = Path(__file__).parent.parent / "configs" / "emulated-arm.toml"
+CONFIG_TOML = EMULATED.read_text() + "[bus]\ntension_rate_hz = 1000.0\n"
 
 
 def _cdm(*args: str, cwd: Path) -> dict:

@@ -277,27 +277,45 @@ def print_run(summary: dict[str, Any]) -> None:
             note(f"warning: at {e['time_s']:.3f} s: {e['reason']}")
 
 
+def move_options(verb: str, tare_help: str):
+    """The options of a closed-loop run's move, shared by `sim run` and `stream`: PROFILE or
+    --to-joints / --to-point, --from-joints, --impedance, --desired-tension (``verb``: what
+    the command then does with the move; ``tare_help``: what a tare is for it)."""
+    decorators = [
+        click.argument("profile_path", metavar="[PROFILE.csv]", type=InputPath(),
+                       required=False),
+        joints_option("--to-joints", help="Plan the move to this pose (degrees) as `plan "
+                      f"move` does, then {verb} it."),
+        click.option("--to-point", nargs=3, type=float, metavar="X Y Z",
+                     help="Plan the move that puts the end point here (mm, base frame; by "
+                          "IK)."),
+        joints_option("--from-joints", help="The pose the arm starts from (degrees; default "
+                      "straight). With a PROFILE only the pose its sidecar records."),
+        click.option("--impedance/--no-impedance", default=None,
+                     help="Impedance control on or off (default: the config's "
+                          "control.impedance)."),
+        click.option("--desired-tension", "desired", type=DesiredTension(), default="auto",
+                     metavar="model|tare|N|RUN.mcap",
+                     show_default="model for a pose, else tare",
+                     help="F_d: model (the unloaded arm's static tensions along the move), "
+                          f"tare ({tare_help}), a constant in N, or the tensions of an "
+                          "unloaded run log RUN.mcap."),
+    ]
+
+    def apply(f):
+        for decorator in reversed(decorators):
+            f = decorator(f)
+        return f
+    return apply
+
+
 @click.command("run", cls=OnceOnlyCommand)
-@click.argument("profile_path", metavar="[PROFILE.csv]", type=InputPath(), required=False)
-@joints_option("--to-joints", help="Plan the move to this pose (degrees) as `plan move` does, "
-               "then run it.")
-@click.option("--to-point", nargs=3, type=float, metavar="X Y Z",
-              help="Plan the move that puts the end point here (mm, base frame; by IK).")
-@joints_option("--from-joints", help="The pose the arm starts from (degrees; default "
-               "straight). With a PROFILE only the pose its sidecar records.")
+@move_options("run", "the tensions at rest before the move: taken with the load on, a tare "
+              "hides the load, so the paper's loaded experiment needs model or a log")
 @click.option("--load-g", type=float, default=0.0, show_default=True, metavar="GRAMS",
               help="Mass hung at the end point from the start, before the move [g] (the "
                    "paper's experiment: 100 g).")
 @gravity_option
-@click.option("--impedance/--no-impedance", default=None,
-              help="Impedance control on or off (default: the config's control.impedance).")
-@click.option("--desired-tension", "desired", type=DesiredTension(), default="auto",
-              metavar="model|tare|N|RUN.mcap",
-              show_default="model for a pose, else tare",
-              help="F_d: model (the unloaded arm's static tensions along the move), tare (the "
-                   "tensions at rest before the move: taken with the load on, a tare hides the "
-                   "load, so the paper's loaded experiment needs model or a log), a constant "
-                   "in N, or the tensions of an unloaded run log RUN.mcap.")
 @click.option("--seed", type=int, default=0, show_default=True,
               help="Seed of the simulated sensors' noise.")
 @click.option("-o", "--log", "log", type=click.Path(), metavar="RUN.mcap",

@@ -18,8 +18,8 @@ from cdmtool.cli.common import (
     pass_app,
     stderr_is_terminal,
 )
-from cdmtool.cli.options import InputPath, gravity_option, joints_option, json_option
-from cdmtool.cli.sim_run import DesiredTension
+from cdmtool.cli.options import gravity_option, json_option
+from cdmtool.cli.sim_run import move_options
 
 #: the interfaces that take a server's --host and --port: python-can's and cdmtool's client
 SOCKETCAND_INTERFACES = ("socketcand", "cdmtool_socketcand")
@@ -45,7 +45,7 @@ def _split_channels(value: tuple[str, ...]) -> list[str] | None:
 
 
 def _check_options(sim: bool, load_g: float | None, seed: int | None, interface, channels,
-                   bitrate, host, port) -> None:
+                   bitrate, host, port, effective_interface) -> None:
     from cdmtool.errors import InputError
 
     if not sim:
@@ -58,7 +58,8 @@ def _check_options(sim: bool, load_g: float | None, seed: int | None, interface,
             if value:
                 raise InputError(f"{name} does not apply with --sim (the emulated arm is on "
                                  "buses of its own)")
-    if (host is not None or port is not None) and interface not in SOCKETCAND_INTERFACES:
+    if (host is not None or port is not None) and not sim \
+            and effective_interface not in SOCKETCAND_INTERFACES:
         raise InputError("--host and --port apply to a socketcand interface only (--interface "
                          "socketcand or cdmtool_socketcand)")
     if load_g is not None and (not math.isfinite(load_g) or load_g < 0):
@@ -127,27 +128,15 @@ def print_summary(summary: dict) -> None:
 
 
 @click.command("stream", cls=OnceOnlyCommand)
-@click.argument("profile_path", metavar="[PROFILE.csv]", type=InputPath(), required=False)
-@joints_option("--to-joints", help="Plan the move to this pose (degrees) as `plan move` does, "
-               "then stream it.")
-@click.option("--to-point", nargs=3, type=float, metavar="X Y Z",
-              help="Plan the move that puts the end point here (mm, base frame; by IK).")
-@joints_option("--from-joints", help="The pose the arm is in (degrees; default straight). "
-               "With a PROFILE only the pose its sidecar records.")
-@click.option("--impedance/--no-impedance", default=None,
-              help="Impedance control on or off (default: the config's control.impedance).")
-@click.option("--desired-tension", "desired", type=DesiredTension(), default="auto",
-              metavar="model|tare|N|RUN.mcap", show_default="model for a pose, else tare",
-              help="F_d: model (the unloaded arm's static tensions along the move; needs the "
-                   "pose), tare (the tensions at rest before the move, measured by the "
-                   "pre-flight: with a load already hanging, a tare hides it), a constant in N, "
-                   "or the tensions of an unloaded run log RUN.mcap.")
+@move_options("stream", "the tensions at rest before the move, measured after the pre-flight: "
+              "with a load already hanging, a tare hides it")
 @click.option("-o", "--log", "log", type=click.Path(), metavar="RUN.mcap",
               help="The run log to write (default logs/YYYYMMDD-HHMMSS-stream.mcap); an "
                    "existing file is never overwritten.")
 @click.option("--sim", is_flag=True,
               help="Run on the emulated arm (12 emulated C610s and tension sensors on the real "
-                   "protocol, in this process): no hardware needed.")
+                   "protocol: `cdmtool sim serve` in a child process, over socketcand): no "
+                   "hardware needed.")
 @click.option("--load-g", type=float, default=None, metavar="GRAMS",
               help="With --sim: the mass hanging at the emulated arm's end point [g].")
 @click.option("--seed", type=int, default=None,
@@ -210,7 +199,8 @@ def stream_command(app, profile_path: Path | None, to_joints, to_point, from_joi
     from cdmtool.params import check_nonnegative
 
     channel_list = _split_channels(channels)
-    _check_options(sim, load_g, seed, interface, channel_list, bitrate, host, port)
+    _check_options(sim, load_g, seed, interface, channel_list, bitrate, host, port,
+                   interface or app.config.bus.interface or None)
     _check_targets(profile_path, to_joints, to_point)
     with named_as_options(OPTION_NAMES):
         check_nonnegative("gravity", gravity, "m/s²")

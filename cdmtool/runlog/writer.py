@@ -917,9 +917,18 @@ def _serve(path: str, n_cables: int, metadata: dict[str, str], start_ns: int,
             else:
                 mcap.flush()
     except Exception as e:  # reported to the run, which raises it as a FileError
-        result.send(f"{getattr(e, 'strerror', None) or e}")
+        _report(result, f"{getattr(e, 'strerror', None) or e}")
         return
-    result.send(("ok", channels.ticks, int(channels.frames.sum())))
+    _report(result, ("ok", channels.ticks, int(channels.frames.sum())))
+
+
+def _report(result, message) -> None:
+    """Send the run the outcome; a run that is gone (killed, or interrupted before it read
+    it) is not an error of the writer's: nothing is printed."""
+    try:
+        result.send(message)
+    except OSError:
+        pass
 
 
 def _write(mcap: _McapFile, channels: _Channels, item: tuple) -> None:

@@ -1,0 +1,101 @@
+"""`cdmtool stream` at the command line: options that do not apply, bad buses, a --sim run's
+summary, and SIGTERM half way (zero current, the log closed, exit 130, no child left)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from cdmtool.cli.main import cli
+from cdmtool.runlog.reader import read_run_log
+
+ROOT = Path(__file__).parent.parent
+EMULATED = str(ROOT / "configs" / "emulated-arm.toml")
+CDM = [sys.executable, "-c", "from cdmtool.cli.main import main; main()"]
+
+
+@pytest.fixture(scope="module")
+def profile(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("stream") / "move.csv"
+    result = CliRunner().invoke(cli, ["plan", "move", "-d", "0.4,-0.2,-0.2", "-o", str(path)])
+    assert result.exit_code == 0, result.output
+    return path
+
+
+@pytest.mark.parametrize("args,code,message", [
+    (["--load-g", "100"], 3, "--load-g applies only with --sim"),
+    (["--seed", "3"], 3, "--seed applies only with --sim"),
+    (["--sim", "--interface", "virtual"], 3, "--interface does not apply with --sim"),
+    (["--sim", "--channel", "can0"], 3, "--channel does not apply with --sim"),
+    (["--host", "127.0.0.1"], 3, "--host and --port apply to a socketcand interface only"),
+    (["--interface", "virtual", "--channel", "can0, ,can2"], 3, "an empty channel name"),
+    (["--interface", "virtual", "--channel", "a,a,b"], 3, "'a' is listed twice"),
+    (["--interface", "nope"], 7, "unknown CAN interface 'nope' (from --interface)"),
+    (["--interface", "socketcand", "--host", "127.0.0.1", "--port", "1"], 7,
+     "no socketcand server at 127.0.0.1:1"),
+    (["--sim", "--load-g", "-5"], 3, "--load-g must be a finite mass ≥ 0 g"),
+    (["--sim", "-o", "/"], 3, "needs a file name ending in .mcap"),
+])
+def test_bad_options_are_one_line_and_their_exit_code(profile, args, code, message):
+    result = CliRunner().invoke(cli, ["stream", str(profile), *args])
+    assert result.exit_code == code, result.output
+    assert message in result.output
+    assert "Traceback" not in result.output
+
+
+def test_a_bus_map_over_its_load_is_refused_before_a_bus_opens(profile, tmp_path):
+    config = tmp_path / "two.toml"
+    config.write_text('[bus]\nchannels = ["can0", "can1"]\n'
+                      "cable_bus = [0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1]\n"
+                      "cable_esc_id = [1, 2, 3, 4, 5, 6, 1, 2, 3, 4, 5, 6]\n")
+    result = CliRunner().invoke(cli, ["--config", str(config), "stream", str(profile),
+                                      "--interface", "nope"])
+    assert result.exit_code == 4, result.output
+    assert "over 100 %: use three buses of four motors" in result.output
+
+
+def test_a_sim_run_prints_its_summary_as_json(profile, tmp_path):
+    log = tmp_path / "run.mcap"
+    result = subprocess.run(CDM + ["--config", EMULATED, "stream", str(profile), "--sim",
+                                   "--load-g", "50", "-o", str(log), "--json"],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["stop_reason"] == "done" and summary["sim"] and summary["load_g"] == 50
+    assert summary["ticks"] > 500 and summary["frames_in"] > 12 * summary["ticks"]
+    assert {c["cable"] for c in summary["cables"]} == set(range(1, 13))
+    assert summary["log"] == str(log) and read_run_log(log).complete
+    assert f"wrote {log}" in result.stderr
+
+
+def test_sigterm_half_way_stops_safely_with_exit_130(profile, tmp_path):
+    log = tmp_path / "cut.mcap"
+    proc = subprocess.Popen(CDM + ["--config", EMULATED, "stream", str(profile), "--sim",
+                                   "-o", str(log)], stderr=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    end = time.monotonic() + 60
+    while not log.exists() and time.monotonic() < end:
+        time.sleep(0.05)
+    time.sleep(0.8)                                   # into the tare and the hold
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "error: interrupted"
+    run = read_run_log(log)
+    assert run.complete
+    stop = run.events.iloc[-1]
+    assert stop["kind"] == "stop" and stop["reason"] == "error: KeyboardInterrupt"
+    frames = run.frames
+    tx = frames.direction == "tx"
+    assert not frames.data[tx][-3:].any()             # the last commands: zero current
+    # the emulated arm it started is gone too
+    left = subprocess.run(["pgrep", "-f", "sim serve --port 0 --until-stdin-closes"],
+                          capture_output=True, text=True)
+    assert left.stdout.strip() == ""
