@@ -96,7 +96,7 @@ bench-io: $(VENV)/.installed
 EXAMPLE := logs/example
 examples: $(VENV)/.installed $(VENV)/.kernels
 	rm -f $(EXAMPLE)-stream.mcap $(EXAMPLE)-stream.log $(EXAMPLE)-profile.csv $(EXAMPLE)-profile.json
-	$(CDM) plan move --to-joints 0 6 0 0 0 5 4 0 -o $(EXAMPLE)-profile.csv
+	$(CDM) plan move --to-joints 0 4 0 0 0 3 0 0 -o $(EXAMPLE)-profile.csv
 	$(CDM) --config configs/emulated-arm.toml stream $(EXAMPLE)-profile.csv --sim --load-g 100 \
 		-o $(EXAMPLE)-stream.mcap
 	$(CDM) log export $(EXAMPLE)-stream.mcap --candump $(EXAMPLE)-stream.log

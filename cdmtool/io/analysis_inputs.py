@@ -138,10 +138,17 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
             raise InputError(f"{log.path}: its profile {name} has {profile.n_cables} cables, "
                              f"the log {n}")
         start = _metadata_number(log.metadata, "move_start_s", 0.0)
+        at = time
+        if str(log.metadata.get("move_start_tick", "")).strip().isdigit():
+            # the k-th tick after the move's first plays sample k, whatever its time (a run
+            # on the motors stamps each tick with its deadline, jitter and skips included)
+            first = int(log.metadata["move_start_tick"])
+            at = (np.arange(time.size) - first) * period
+            start = 0.0
         planned = np.zeros((time.size, n))
         a_desired = np.zeros((time.size, n))
-        planned[:, :profile.n_cables] = desired_at(time, start, period, profile.velocity)
-        a_desired[:, :profile.n_cables] = desired_at(time, start, period,
+        planned[:, :profile.n_cables] = desired_at(at, start, period, profile.velocity)
+        a_desired[:, :profile.n_cables] = desired_at(at, start, period,
                                                      profile.acceleration)
         worst = float(np.abs(planned - v_desired).max())
         if worst > 1e-9 * limits.v_max:

@@ -130,7 +130,8 @@ def _git_commit() -> str:
 
 def run_metadata(config: Config, *, profile_path: Path | None, load_g: float, gravity: float,
                  source: str, seed: int, settle_s: float, move_start_s: float,
-                 move_end_s: float, simulated: bool, **extra: str) -> dict[str, str]:
+                 move_end_s: float, simulated: bool, move_start_tick: int | None = None,
+                 **extra: str) -> dict[str, str]:
     """The run log's ``cdmtool`` metadata record: version, git commit, the effective config
     (TOML), the profile's path, load, impedance and its per-cable M_d, B_d, K_d, the tick
     period, F_d's source, ... (all strings; ``extra`` added as given)."""
@@ -143,6 +144,9 @@ def run_metadata(config: Config, *, profile_path: Path | None, load_g: float, gr
         "stiffness": repr(list(settings.stiffness)), "tick_period_s": repr(1.0 / CONTROL_RATE_HZ),
         "desired_tension": source, "seed": str(seed), "settle_s": repr(float(settle_s)),
         "move_start_s": repr(move_start_s), "move_end_s": repr(move_end_s),
+        # the logged tick that plays the profile's first sample: the k-th tick after it plays
+        # sample k (on the motors the ticks' times have the loop's jitter; the index does not)
+        "move_start_tick": "" if move_start_tick is None else str(int(move_start_tick)),
         "simulated": str(bool(simulated)).lower(),
     }
     metadata.update(extra)

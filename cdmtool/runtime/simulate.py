@@ -149,6 +149,7 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
     metadata = run_metadata(config, profile_path=profile_path, load_g=load_g, gravity=gravity,
                             source=source, seed=seed, settle_s=settle_s,
                             move_start_s=move_start * period, move_end_s=move_end * period,
+                            move_start_tick=move_start,
                             simulated=True)
     # everything the run needs is allocated before the log is opened: from then on every
     # path ends in safe_stop, which closes it

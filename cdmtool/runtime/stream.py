@@ -263,7 +263,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                         source=source, seed=0, settle_s=settings.settle_s,
                         move_start_s=move_start_s,
                         move_end_s=move_start_s + (move_end - move_start) * period,
-                        simulated=False,
+                        simulated=False, move_start_tick=move_start,
                         dry_run=str(dry_run).lower(), tare_s=repr(n_tare * period))
     meta["load_g"] = ""
     meta.update(metadata or {})
