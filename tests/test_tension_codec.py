@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cantools
 import pytest
 from hypothesis import given, strategies as st
@@ -34,3 +36,63 @@ def test_the_default_layout_puts_each_frame_on_its_first_cables_bus():
 def test_out_of_range_tensions_are_clamped_not_wrapped():
     assert tension.decode_tensions(tension.encode_tensions([-3.0, 700.0])) == pytest.approx(
         (0.0, 655.35, 0.0, 0.0))
+
+
+# -- a lab's own tension DBC (bus.tension_dbc) -------------------------------------------------
+
+LAB = Path(__file__).parent / "files" / "dbc"
+
+
+def test_a_labs_own_dbc_decodes_its_frames_into_the_links_tensions():
+    import can
+
+    from cdmtool.drives.busmap import BusMap, BusSettings
+    from cdmtool.drives.link import ArmLink
+
+    lab = tension.TensionDbc(LAB / "tension_lab.dbc")
+    db = cantools.database.load_file(str(LAB / "tension_lab.dbc"))
+    values = {f"Cable{c:02d}_Tension": 10.0 + c / 10 for c in range(5, 9)}
+    data = db.get_message_by_frame_id(0x311).encode(values)
+    decoded = lab.decode(0x311, data)
+    assert [c for c, _ in decoded] == [4, 5, 6, 7]
+    assert [f for _, f in decoded] == pytest.approx([10.5, 10.6, 10.7, 10.8])
+    assert lab.decode(0x302, data) is None          # the shipped layout's frame: not this one
+    link = ArmLink([can.Bus(interface="virtual", channel=f"t{i}") for i in range(3)],
+                   BusMap(BusSettings()), tension_dbc=lab)
+    try:
+        link._receive(1, 1.0, 0x311, False, False, data)
+        assert link.tension[4:8] == pytest.approx([10.5, 10.6, 10.7, 10.8])
+        link._receive(0, 1.0, 0x301, False, False, bytes(8))   # not in the lab's DBC
+        assert link.unknown_frames == 1
+    finally:
+        for bus in link.buses:
+            bus.shutdown()
+
+
+def test_a_dbc_that_does_not_parse_or_misses_a_cable_is_a_config_error():
+    from cdmtool.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"broken\.dbc does not parse as a DBC file"):
+        tension.TensionDbc(LAB / "broken.dbc")
+    with pytest.raises(ConfigError, match=r"no tension signal \(CableNN_Tension\) for "
+                                          r"cable\(s\) 07"):
+        tension.TensionDbc(LAB / "missing_cable.dbc")
+    with pytest.raises(ConfigError, match="cannot read"):
+        tension.TensionDbc(LAB / "nope.dbc")
+    assert tension.tension_dbc("") is None
+
+
+def test_stream_refuses_a_bad_tension_dbc_before_any_bus_is_opened(tmp_path):
+    from click.testing import CliRunner
+
+    from cdmtool.cli.main import cli
+
+    profile = tmp_path / "m.csv"
+    assert CliRunner().invoke(cli, ["plan", "move", "-d", "0.2", "-o", str(profile)]
+                              ).exit_code == 0
+    config = tmp_path / "lab.toml"
+    config.write_text(f'[bus]\ntension_dbc = "{LAB / "broken.dbc"}"\n')
+    result = CliRunner().invoke(cli, ["--config", str(config), "stream", str(profile),
+                                      "--interface", "nope"])
+    assert result.exit_code == 4, result.output
+    assert "does not parse as a DBC file" in result.output

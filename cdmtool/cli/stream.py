@@ -215,6 +215,9 @@ def stream_command(app, profile_path: Path | None, to_joints, to_point, from_joi
     settings = with_overrides(app.config.bus, interface=interface, channels=channel_list,
                               bitrate=bitrate)
     busmap = BusMap(settings)
+    from cdmtool.drives.tension import tension_dbc
+
+    sensors = tension_dbc(settings.tension_dbc, busmap.n_cables)  # parsed before any bus
     for warning in check_bus_loads(bus_loads(busmap, settings)):
         note(f"warning: {warning}")
     kwargs = {k: v for k, v in (("host", host), ("port", port)) if v is not None}
@@ -239,14 +242,14 @@ def stream_command(app, profile_path: Path | None, to_joints, to_point, from_joi
     try:
         _run(app, profile, profile_path, start, busmap, settings, sim, load_g or 0.0,
              seed or 0, gravity, impedance, desired, dry_run, log_path, interface, kwargs,
-             realtime, status, where, report)
+             realtime, status, where, report, sensors)
     finally:
         status.close()
 
 
 def _run(app, profile, profile_path, start, busmap, settings, sim: bool, load_g: float,
          seed: int, gravity: float, impedance, desired, dry_run: bool, log_path: Path,
-         interface, kwargs, realtime: bool, status, where: str, report) -> None:
+         interface, kwargs, realtime: bool, status, where: str, report, sensors=None) -> None:
     """Start the emulated arm (``--sim``) or not, open the buses, stream, ``report`` the
     result — also that of a safety stop, before it exits 8 — and shut everything down."""
     from cdmtool.cli.common import named_as_options
@@ -275,7 +278,7 @@ def _run(app, profile, profile_path, start, busmap, settings, sim: bool, load_g:
             metadata["buses"] = where = (f"the emulated arm (sim serve, socketcand on "
                                          f"{served.host}:{served.port})")
         buses = stack.enter_context(buses_open(settings, interface=interface, **kwargs))
-        link = ArmLink(buses, busmap)
+        link = ArmLink(buses, busmap, tension_dbc=sensors)
         try:
             result = stream_run(profile, app.config, link, impedance=impedance,
                                 desired_tension=desired, from_joints=start, gravity=gravity,

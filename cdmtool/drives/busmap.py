@@ -84,6 +84,9 @@ class BusSettings:
                                    "frame, each on the bus of its first cable (0 = the sensors "
                                    "are not on these buses); 500 Hz keeps a default bus below "
                                    "80 % in the worst case", minimum=0.0)
+    tension_dbc: str = param("", "", "DBC file of the tension sensors, with one signal "
+                             "CableNN_Tension (N) per cable (empty: the shipped dbc/tension.dbc, "
+                             "frame 0x301+k carrying cables 4k+1…4k+4 at 0.01 N)")
 
     def __post_init__(self) -> None:
         for name, value, spec in iter_params(self, "bus."):

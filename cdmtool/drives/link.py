@@ -32,20 +32,24 @@ class ArmLink:
     """The motors and sensors of ``n`` cables on ``buses`` (see the module doc).
 
     ``busmap``: where each cable's motor is (validated); ``buses``: one python-can bus per
-    bus index of the map; ``on_frame(direction, time_s, bus, arbitration_id, data)``: called
+    bus index of the map; ``tension_dbc``: a lab's own tension-sensor layout (default the
+    shipped one, decoded with the fast codec); ``on_frame(direction, time_s, bus, arbitration_id, data)``: called
     for every frame received and sent (``direction`` "rx" or "tx"; ``time_s``: the frame's
     timestamp, or the host's wall time for a sent frame; seconds since the epoch).
     """
 
     def __init__(self, buses: Sequence[can.BusABC], busmap: BusMap, *,
                  on_frame: Callable[[str, float, int, int, bytes], None] | None = None,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic,
+                 tension_dbc: tension.TensionDbc | None = None):
         if len(buses) != busmap.n_buses:
             raise ValueError(f"{len(buses)} buses for a map of {busmap.n_buses}")
         self.buses = list(buses)
         self.busmap = busmap
         self.n = busmap.n_cables
         self.on_frame = on_frame
+        #: a lab's own tension DBC (``bus.tension_dbc``), or None for the shipped layout
+        self.tension_dbc = tension_dbc
         #: called with (cable index, angle, rpm, frame time) for a feedback frame that a newer
         #: one of the same motor replaces within one poll: the stream unwraps it, so that
         #: every frame is unwrapped, not only each tick's latest
@@ -145,6 +149,15 @@ class ArmLink:
             self.frame_time[c] = stamp
             self.received_at[c] = now
             self.feedback_frames[c] += 1
+            return
+        if self.tension_dbc is not None:
+            carried = self.tension_dbc.decode(arbitration_id, data)
+            if carried is None:
+                self.unknown_frames += 1
+                return
+            for c, value in carried:
+                self.tension[c] = value
+                self.tension_received_at[c] = now
             return
         k = arbitration_id - tension.TENSION_BASE
         if 0 <= k < self.n_tension_frames and self._tension_on[bus, k]:

@@ -9,8 +9,10 @@ for the shipped one (a test checks it agrees with cantools on that file, both wa
 
 from __future__ import annotations
 
+import re
 import struct
 from collections.abc import Sequence
+from pathlib import Path
 
 #: arbitration ID of the first tension frame (cables 1–4)
 TENSION_BASE = 0x301
@@ -52,3 +54,66 @@ def encode_tensions(tensions_n: Sequence[float]) -> bytes:
 def decode_tensions(data: bytes) -> tuple[float, float, float, float]:
     """The 4 tensions (N) of a tension frame."""
     return tuple(c * N_PER_COUNT for c in _FRAME.unpack(bytes(data[:8])))
+
+
+_SIGNAL = re.compile(r"Cable(\d{2})_Tension")
+
+
+class TensionDbc:
+    """The tension sensors of a lab's own DBC file (``bus.tension_dbc``): each cable's tension
+    is the signal ``CableNN_Tension`` (N, with the DBC's scale and offset) of some frame.
+    :meth:`decode` gives (cable index, N) pairs of one frame, through cantools — slower than
+    the shipped layout's codec, which is what an empty ``bus.tension_dbc`` uses."""
+
+    def __init__(self, path: str | Path, n_cables: int = 12):
+        import cantools
+
+        from cdmtool.errors import ConfigError
+
+        self.path = Path(path)
+        try:
+            db = cantools.database.load_file(str(self.path))
+        except OSError as e:
+            raise ConfigError(f"bus.tension_dbc: cannot read {self.path}: "
+                              f"{e.strerror or e}") from None
+        except Exception as e:  # cantools raises its own parse errors, and others
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise ConfigError(f"bus.tension_dbc: {self.path} does not parse as a DBC file: "
+                              f"{first}") from None
+        self.frames: dict[int, tuple[object, tuple[tuple[int, str], ...]]] = {}
+        seen: dict[int, str] = {}
+        for message in db.messages:
+            signals = []
+            for signal in message.signals:
+                match = _SIGNAL.fullmatch(signal.name)
+                if match is None or not 1 <= int(match[1]) <= n_cables:
+                    continue
+                cable = int(match[1])
+                if cable in seen:
+                    raise ConfigError(f"bus.tension_dbc: {self.path}: cable {cable:02d}'s "
+                                      f"tension is in {seen[cable]} and in {message.name}")
+                seen[cable] = message.name
+                signals.append((cable - 1, signal.name))
+            if signals:
+                self.frames[message.frame_id] = (message, tuple(signals))
+        missing = [c for c in range(1, n_cables + 1) if c not in seen]
+        if missing:
+            raise ConfigError(f"bus.tension_dbc: {self.path} has no tension signal "
+                              f"(CableNN_Tension) for cable(s) "
+                              + ", ".join(f"{c:02d}" for c in missing))
+
+    def decode(self, arbitration_id: int, data: bytes) -> tuple[tuple[int, float], ...] | None:
+        """(cable index, tension N) of each cable a frame carries, or None if it is not one
+        of the DBC's tension frames."""
+        entry = self.frames.get(arbitration_id)
+        if entry is None:
+            return None
+        message, signals = entry
+        values = message.decode(bytes(data), decode_choices=False)
+        return tuple((c, float(values[name])) for c, name in signals)
+
+
+def tension_dbc(path: str, n_cables: int = 12) -> TensionDbc | None:
+    """The lab's tension DBC of ``bus.tension_dbc``, loaded and checked; None for the shipped
+    layout (the fast codec of this module)."""
+    return TensionDbc(path, n_cables) if str(path).strip() else None
