@@ -160,7 +160,10 @@ def cli(ctx: click.Context, config_path: str | None, debug: bool) -> None:
 
 
 def main() -> None:
+    from cdmtool.io.files import sigterm_as_interrupt
     from cdmtool.runtime.memory import keep_freed_memory
 
     keep_freed_memory()
-    cli.main(prog_name="cdmtool")
+    # SIGTERM is Ctrl-C in every command, from start to end: the same cleanup, exit 130
+    with sigterm_as_interrupt():
+        cli.main(prog_name="cdmtool")
