@@ -191,3 +191,23 @@ def test_export_candump_of_a_run_log_is_its_frames(tmp_path: Path):
     assert lines[0].endswith(" T") and lines[3].startswith("(1765700000.000100) can0 201#")
     assert [line.split()[2].split("#")[1] for line in lines] == \
         [bytes(d).hex().upper() for d in logged.data]
+
+
+def test_a_folder_where_a_file_goes_is_a_file_or_input_error_not_a_usage_error(tmp_path):
+    """As everywhere in cdmtool: a folder given as an input is exit 5, as an output exit 3
+    (the name must end in its suffix), never click's usage error 2."""
+    from click.testing import CliRunner
+
+    from cdmtool.cli.main import cli
+
+    example = Path(__file__).parent.parent / "logs"
+    runner = CliRunner()
+    for args, code in ((["log", "info", str(tmp_path)], 5),
+                       (["log", "export", str(tmp_path), "-o", str(tmp_path / "t")], 5),
+                       (["log", "export", str(example / "example-stream.mcap"), "--candump",
+                         str(tmp_path)], 3),
+                       (["log", "import", str(example / "example-stream.log"), "-o",
+                         str(tmp_path)], 3)):
+        result = runner.invoke(cli, args)
+        assert result.exit_code == code, (args, result.output)
+        assert result.output.startswith("error: ")

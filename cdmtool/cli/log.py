@@ -35,7 +35,7 @@ def _read(path: Path):
 
 
 @log_group.command("info")
-@click.argument("log", type=click.Path(dir_okay=False, path_type=Path), metavar="RUN.mcap")
+@click.argument("log", type=click.Path(path_type=Path), metavar="RUN.mcap")
 @json_option
 @pass_app
 def info(app: App, log: Path, as_json: bool) -> None:
@@ -75,12 +75,12 @@ def info(app: App, log: Path, as_json: bool) -> None:
 
 
 @log_group.command("export")
-@click.argument("log", type=click.Path(dir_okay=False, path_type=Path), metavar="RUN.mcap")
+@click.argument("log", type=click.Path(path_type=Path), metavar="RUN.mcap")
 @click.option("-o", "--output-dir", type=click.Path(file_okay=False, path_type=Path),
               metavar="DIR", help="Folder for the tables (created if missing).")
 @click.option("--format", "fmt", type=click.Choice(("csv", "parquet")), default="csv",
               show_default=True, help="Table format.")
-@click.option("--candump", type=click.Path(dir_okay=False, path_type=Path), metavar="OUT.log",
+@click.option("--candump", type=click.Path(path_type=Path), metavar="OUT.log",
               help="Also (or only) write the log's CAN frames (/can/tx and /can/rx) as a "
                    "candump log, in time order.")
 @pass_app
@@ -179,7 +179,7 @@ class ChannelList(click.ParamType):
 
 @log_group.command("import")
 @click.argument("source", type=InputPath(), metavar="IN.(log|asc|blf|csv|trc|mcap)")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path),
+@click.option("-o", "--output", type=click.Path(path_type=Path),
               required=True, metavar="OUT.mcap", help="The MCAP file to write.")
 @click.option("--channels", type=ChannelList(), metavar="NAME[,NAME…]",
               help="The log's channel names of bus 0, 1, … [default: the config's "
