@@ -87,9 +87,9 @@ def decode_feedback(arbitration_id: int, data: bytes) -> Feedback:
     return Feedback(arbitration_id - FEEDBACK_BASE, angle, rpm, current)
 
 
-def unpack_feedback(data: bytes) -> tuple[int, int, int]:
-    """(angle, rpm, current) of a feedback frame's 8 bytes: the loop's hot path."""
-    return _unpack_feedback(data)
+#: (angle, rpm, current) of a feedback frame's 8 bytes: the loop's hot path — the struct's own
+#: ``unpack_from``, with no Python call around it (a wrapper costs half as much again)
+unpack_feedback = _unpack_feedback
 
 
 def decode_feedback_array(data) -> tuple:
