@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -69,24 +70,44 @@ def _check_options(sim: bool, load_g: float | None, seed: int | None, interface,
 
 
 class _StatusLine:
-    """The live line on stderr (at a terminal only): time left, worst tracking error and the
-    largest tension, rewritten in place."""
+    """The live line on stderr (at a terminal only): time left, the worst tracking error and
+    the largest tension of the last 0.1 s. The loop only hands it the numbers; a thread of its
+    own writes the line, so that no terminal I/O happens in the tick."""
 
     def __init__(self) -> None:
         self.shown = stderr_is_terminal()
         self.used = False
+        self._latest: dict[str, Any] | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
 
     def __call__(self, status: dict[str, Any]) -> None:
         if not self.shown:
             return
-        self.used = True
-        click.echo(f"\rstream: {status['time_left_s']:6.2f} s left   |v error| "
-                   f"{status['max_velocity_error_mm_s']:.4f} mm/s   T max "
-                   f"{status['max_tension_n']:7.2f} N ", nl=False, err=True)
+        self._latest = status
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._show, name="cdmtool-status",
+                                            daemon=True)
+            self._thread.start()
+
+    def _show(self) -> None:
+        while not self._stop.wait(0.1):
+            status, self._latest = self._latest, None
+            if status is None:
+                continue
+            self.used = True
+            click.echo(f"\rstream: {status['time_left_s']:6.2f} s left   |v error| "
+                       f"{status['max_velocity_error_mm_s']:.4f} mm/s   T max "
+                       f"{status['max_tension_n']:7.2f} N ", nl=False, err=True)
 
     def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(1.0)
+            self._thread = None
         if self.used:
             click.echo("", err=True)
+            self.used = False
 
 
 def _summary(app, result, impedance: bool, sim: bool, load_g: float, buses: str) -> dict:

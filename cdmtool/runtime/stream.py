@@ -349,10 +349,15 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                     writer.tick(t, loop.log_row, compute_us[k], late_us[k])
                 watchdog.feed()
                 if status is not None and k * period >= next_status:
+                    # the worst since the last report; the caller prints it from a thread of
+                    # its own (no terminal I/O in the tick)
                     next_status = k * period + STATUS_EVERY_S
+                    since = slice(max(k - round(STATUS_EVERY_S / period), 0), k + 1)
+                    rec = loop.recording.values
                     status({"time_s": k * period, "time_left_s": (n - 1 - k) * period,
-                            "max_velocity_error_mm_s": float(np.abs(loop.v - v_desired[k]).max()),
-                            "max_tension_n": float(link.tension.max())})
+                            "max_velocity_error_mm_s": float(np.abs(
+                                rec["v"][since] - rec["v_desired"][since]).max()),
+                            "max_tension_n": float(rec["tension"][since].max())})
             else:
                 k = n
     except BaseException as e:
