@@ -21,10 +21,10 @@ from cdmtool.runtime.emulated import emulated_arm
 from cdmtool.runtime.stream import stream_run
 from cdmtool.runtime.stream_settings import StreamSettings
 
-#: short runs; on a shared 2-core machine the emulator's thread can starve for 10 ms, so the
-#: tests that are not about lost feedback or a stall allow 50 ms
+#: short runs; on a shared 2-core machine the emulator's thread (and now and then the whole
+#: process: 120 ms seen) can starve, so the tests that are not about lost feedback allow 0.2 s
 QUICK = StreamSettings(tare_s=0.1, settle_s=0.1, preflight_timeout_s=2.0,
-                       feedback_timeout_s=0.05, watchdog_s=0.05)
+                       feedback_timeout_s=0.2, watchdog_s=0.2)
 CONFIG = dataclasses.replace(Config(), stream=QUICK)
 BUSMAP = BusMap(CONFIG.bus)
 
@@ -118,10 +118,38 @@ def _drop_feedback(esc_id: int, bus: int, after_s: float):
     return setup
 
 
+def test_feedback_lost_for_more_than_10_ms_is_a_fault_by_default():
+    """The rule itself, on a link whose cable 06 last reported 9 ms and then 11 ms ago."""
+    from cdmtool.runtime.loop import ClosedLoop
+    from cdmtool.runtime.stream import _limit_fault
+    from cdmtool.control.controller import ImpedanceController
+
+    config = Config()
+    assert config.stream.feedback_timeout_s == 0.010
+    link = ArmLink([can.Bus(interface="virtual", channel=f"rule-{i}") for i in range(3)],
+                   BUSMAP)
+    try:
+        loop = ClosedLoop(ImpedanceController(config.control, config.arm), config.arm, 1)
+        link.tension[:] = 20.0
+        link.received_at[:] = link.tension_received_at[:] = 100.0
+        assert _limit_fault(link, loop, link.tension, config, config.stream, 10.0, 100.001) == ""
+        link.received_at[5] = 100.0 - 0.009
+        assert _limit_fault(link, loop, link.tension, config, config.stream, 10.0, 100.0) == ""
+        link.received_at[5] = 100.0 - 0.011
+        fault = _limit_fault(link, loop, link.tension, config, config.stream, 10.0, 100.0)
+        assert fault.startswith("feedback lost from cable 06 (bus 1 can1, ESC 2, feedback "
+                                "0x202) for 11.0 ms")
+    finally:
+        for bus in link.buses:
+            bus.shutdown()
+
+
 def test_feedback_lost_from_one_motor_stops_the_run(tmp_path):
+    """Against the emulated arm (a 0.1 s limit here: in one process with the emulator's
+    thread, a 10 ms gap of some frame also happens by chance on a shared machine)."""
     strict = dataclasses.replace(CONFIG, stream=dataclasses.replace(QUICK,
-                                                                    feedback_timeout_s=0.01))
-    stop, arm, log = _stream(tmp_path, config=strict, setup=_drop_feedback(2, 1, after_s=0.9))
+                                                                    feedback_timeout_s=0.1))
+    stop, arm, log = _stream(tmp_path, config=strict, setup=_drop_feedback(2, 1, after_s=0.6))
     assert isinstance(stop, SafetyStop)
     assert "feedback lost from cable 06 (bus 1 can1, ESC 2" in str(stop)
     run = _assert_stopped_safely(arm, log, "feedback lost")
@@ -213,7 +241,7 @@ def test_a_stalled_loop_is_stopped_by_the_watchdog_from_its_own_thread(tmp_path)
 
     def hook(k):
         if k == 300:
-            time.sleep(0.3)      # the loop hangs; the watchdog must zero the motors meanwhile
+            time.sleep(0.6)      # the loop hangs; the watchdog must zero the motors meanwhile
             seen["during"] = holder["arm"].emulator.command.copy()
 
     outcome, arm, log = _stream(tmp_path, setup=setup, tick_hook=hook)
