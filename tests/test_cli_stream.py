@@ -65,7 +65,7 @@ def test_a_sim_run_prints_its_summary_as_json(profile, tmp_path):
     log = tmp_path / "run.mcap"
     result = subprocess.run(CDM + ["--config", EMULATED, "stream", str(profile), "--sim",
                                    "--load-g", "50", "-o", str(log), "--json"],
-                            capture_output=True, text=True, timeout=120)
+                            capture_output=True, text=True, timeout=120, check=False)
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
     assert summary["stop_reason"] == "done" and summary["sim"] and summary["load_g"] == 50
@@ -85,7 +85,7 @@ def test_sigterm_half_way_stops_safely_with_exit_130(profile, tmp_path):
         time.sleep(0.05)
     time.sleep(0.8)                                   # into the tare and the hold
     proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert err.strip().splitlines()[-1] == "error: interrupted"
     run = read_run_log(log)
@@ -97,5 +97,5 @@ def test_sigterm_half_way_stops_safely_with_exit_130(profile, tmp_path):
     assert not frames.data[tx][-3:].any()             # the last commands: zero current
     # the emulated arm it started is gone too
     left = subprocess.run(["pgrep", "-f", "sim serve --port 0 --until-stdin-closes"],
-                          capture_output=True, text=True)
+                          capture_output=True, text=True, check=False)
     assert left.stdout.strip() == ""

@@ -92,7 +92,7 @@ def test_a_dry_run_sends_only_zero_current(tmp_path):
             sent.append(arm.emulator.command.copy())
         arm.emulator.tick = tick
 
-    result, arm, log = _stream(tmp_path, setup=spy, dry_run=True)
+    result, _, log = _stream(tmp_path, setup=spy, dry_run=True)
     assert result.stop_reason == "done"
     assert not np.any(sent)                                      # nothing but zero went out
     assert np.abs(result.current).max() > 0.05                  # the controller still computed
@@ -120,9 +120,9 @@ def _drop_feedback(esc_id: int, bus: int, after_s: float):
 
 def test_feedback_lost_for_more_than_10_ms_is_a_fault_by_default():
     """The rule itself, on a link whose cable 06 last reported 9 ms and then 11 ms ago."""
+    from cdmtool.control.controller import ImpedanceController
     from cdmtool.runtime.loop import ClosedLoop
     from cdmtool.runtime.stream import _limit_fault
-    from cdmtool.control.controller import ImpedanceController
 
     config = Config()
     assert config.stream.feedback_timeout_s == 0.010

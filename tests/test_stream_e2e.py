@@ -12,7 +12,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import cantools
@@ -34,7 +33,8 @@ CONFIG_TOML = EMULATED.read_text() + "[bus]\ntension_rate_hz = 1000.0\n"
 
 
 def _cdm(*args: str, cwd: Path) -> dict:
-    out = subprocess.run(CDM + list(args), capture_output=True, text=True, cwd=cwd, timeout=120)
+    out = subprocess.run(CDM + list(args), capture_output=True, text=True, cwd=cwd, timeout=120,
+                         check=False)
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout) if "--json" in args else {}
 

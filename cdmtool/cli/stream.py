@@ -215,8 +215,8 @@ def stream_command(app, profile_path: Path | None, to_joints, to_point, from_joi
         _pose_profile,
         _profile_move,
     )
-    from cdmtool.drives.busmap import BusMap, bus_loads, check_bus_loads
     from cdmtool.drives.buses import bus_description, with_overrides
+    from cdmtool.drives.busmap import BusMap, bus_loads, check_bus_loads
     from cdmtool.params import check_nonnegative
 
     channel_list = _split_channels(channels)

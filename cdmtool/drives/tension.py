@@ -76,7 +76,7 @@ class TensionDbc:
         except OSError as e:
             raise ConfigError(f"bus.tension_dbc: cannot read {self.path}: "
                               f"{e.strerror or e}") from None
-        except Exception as e:  # cantools raises its own parse errors, and others
+        except Exception as e:  # noqa: BLE001 (cantools raises parse errors of many kinds)
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise ConfigError(f"bus.tension_dbc: {self.path} does not parse as a DBC file: "
                               f"{first}") from None

@@ -25,8 +25,8 @@ from collections.abc import Iterator, Sequence
 import can
 import numpy as np
 
-from cdmtool.drives.busmap import BusMap
 from cdmtool.drives.buses import shutdown_buses
+from cdmtool.drives.busmap import BusMap
 from cdmtool.drives.emulator import EmulatedArm, tension_every_ticks
 from cdmtool.errors import BusError
 from cdmtool.io.config import Config

@@ -360,7 +360,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                             "max_tension_n": float(rec["tension"][since].max())})
             else:
                 k = n
-    except BaseException as e:
+    except BaseException as e:  # noqa: BLE001 (every way out ends in the safe stop below)
         error = e
         if isinstance(e, SafetyStop):
             stop_reason = str(e)
