@@ -71,9 +71,17 @@ def main() -> None:
     simulate_run(long_profile(1.0), config)  # numba and the caches, once
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for label, log in (("without a log", None), ("with a run log", Path(tmp) / "run.mcap")):
+        # `sim run PROFILE.csv`: the profile is a file, attached as it is; `sim run --to-joints`
+        # plans it in memory, and its CSV attachment is made for the log
+        from cdmtool.io.profiles import profile_table, write_csv
+
+        csv = Path(tmp) / "profile.csv"
+        write_csv(profile_table(profile), str(csv))
+        for label, log, path in (("without a log", None, None),
+                                 ("log, a file", Path(tmp) / "a.mcap", csv),
+                                 ("log, in memory", Path(tmp) / "b.mcap", None)):
             start = time.perf_counter()
-            run = simulate_run(profile, config, log_path=log)
+            run = simulate_run(profile, config, log_path=log, profile_path=path)
             wall = time.perf_counter() - start
             rows.append((label, len(run.time), wall))
     n = 10_000
