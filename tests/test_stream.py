@@ -249,3 +249,28 @@ def test_a_stalled_loop_is_stopped_by_the_watchdog_from_its_own_thread(tmp_path)
         str(outcome)
     assert not seen["during"].any()      # zeroed while the loop was still stalled
     _assert_stopped_safely(arm, log, "watchdog")
+
+
+def test_the_watchdog_keeps_a_failing_stop_for_the_loop_to_report():
+    from cdmtool.runtime.realtime import Watchdog
+
+    def stop(reason):
+        raise BusError("bus 0: send of 0x200 failed: bus-off")
+
+    dog = Watchdog(0.01, stop).start()
+    time.sleep(0.1)                                  # never fed: it fires, and keeps trying
+    dog.stop()
+    assert dog.fired and dog.reason.startswith("watchdog: the loop did not finish a tick")
+    assert isinstance(dog.error, BusError)
+
+
+def test_error_frames_are_counted_apart_from_unknown_ones():
+    link = ArmLink([can.Bus(interface="virtual", channel=f"err-{i}") for i in range(3)],
+                   BUSMAP)
+    try:
+        link._receive(0, 1.0, 0x20000080, True, True, bytes(8))
+        link._receive(0, 1.0, 0x7FF, False, False, bytes(8))
+        assert (link.error_frames, link.unknown_frames) == (1, 1)
+    finally:
+        for bus in link.buses:
+            bus.shutdown()

@@ -141,7 +141,8 @@ def print_summary(summary: dict) -> None:
                f"{summary['late_us_p99']:.0f} µs")
     click.echo(f"max velocity error {summary['max_velocity_error_mm_s']:.4f} mm/s, max tension "
                f"{summary['max_tension_n']:.2f} N, lost frames {summary['lost_frames']}, "
-               f"unknown frames {summary['unknown_frames']}; impedance "
+               f"unknown frames {summary['unknown_frames']}, error frames "
+               f"{summary['error_frames']}; impedance "
                f"{'on' if summary['impedance'] else 'off'}, F_d from "
                f"{summary['desired_tension_source']}"
                + ("; DRY RUN: zero current was sent" if summary["dry_run"] else ""))

@@ -83,7 +83,6 @@ class ArmLink:
         self.received_at = np.full(self.n, np.nan)
         self.tension = np.full(self.n, np.nan)
         self.tension_received_at = np.full(self.n, np.nan)
-        self.feedback_frames = np.zeros(self.n, dtype=np.int64)
         self.frames_in = 0
         self.frames_out = 0
         self.unknown_frames = 0
@@ -148,7 +147,6 @@ class ArmLink:
             self.current[c] = current
             self.frame_time[c] = stamp
             self.received_at[c] = now
-            self.feedback_frames[c] += 1
             return
         if self.tension_dbc is not None:
             carried = self.tension_dbc.decode(arbitration_id, data)

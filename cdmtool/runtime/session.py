@@ -58,6 +58,18 @@ class Tare:
         return self.total / max(self.count, 1)
 
 
+def on_ticks(values: np.ndarray, n_pre: int, n_post: int) -> np.ndarray:
+    """A profile quantity (m, c) on a run's ticks, padded to 12 cables: held at its first row
+    for the ``n_pre`` ticks before the move and at its last for the ``n_post`` after (a
+    simulated run and a run on the motors alike)."""
+    m, c = values.shape
+    out = np.zeros((n_pre + m + n_post, N_CABLES))
+    out[:n_pre, :c] = values[0]
+    out[n_pre:n_pre + m, :c] = values
+    out[n_pre + m:, :c] = values[-1]
+    return out
+
+
 def read_desired_log(path: Path, config: Config) -> tuple[np.ndarray, np.ndarray, float]:
     """An unloaded run log's tick times (s), the tensions its controller saw (filtered,
     F_d + ΔF; N, (m, 12)) and its move's start (s). Refuses a log of another arm, of a loaded

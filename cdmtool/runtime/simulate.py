@@ -40,6 +40,7 @@ from cdmtool.runtime.session import (
     CONTROL_RATE_HZ,
     Tare,
     check_fault,
+    on_ticks,
     open_run_log,
     resolve_desired_tension,
     run_metadata,
@@ -84,17 +85,6 @@ class SimRun:
     stop_reason: str = "done"
 
 
-def _padded(values: np.ndarray, n_pre: int, n_post: int) -> np.ndarray:
-    """A profile quantity (m, c) on the run's ticks, padded to 12 cables: held at its first
-    row before the move and its last row after."""
-    m, c = values.shape
-    out = np.zeros((n_pre + m + n_post, N_CABLES))
-    out[:n_pre, :c] = values[0]
-    out[n_pre:n_pre + m, :c] = values
-    out[n_pre + m:, :c] = values[-1]
-    return out
-
-
 def _check_inputs(profile: Profile, config: Config, load_g: float, settle_s: float) -> None:
     rate = profile.rate_hz
     if abs(rate - CONTROL_RATE_HZ) > 1e-9 * CONTROL_RATE_HZ:
@@ -132,9 +122,9 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
     x0 = np.zeros(N_CABLES) if from_joints is None else \
         holding_slider_positions(arm, from_joints, gravity=gravity)
     n_pre = n_post = round(settle_s * CONTROL_RATE_HZ)
-    x_desired = _padded(profile.position, n_pre, n_post) + x0
-    v_desired = _padded(profile.velocity, n_pre, n_post)
-    a_desired = _padded(profile.acceleration, n_pre, n_post)
+    x_desired = on_ticks(profile.position, n_pre, n_post) + x0
+    v_desired = on_ticks(profile.velocity, n_pre, n_post)
+    a_desired = on_ticks(profile.acceleration, n_pre, n_post)
     n = x_desired.shape[0]
     time = np.arange(n) * period
     move_start, move_end = n_pre, n_pre + profile.n_samples - 1

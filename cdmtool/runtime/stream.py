@@ -41,14 +41,15 @@ from cdmtool.planning.profile import Profile
 from cdmtool.runtime.loop import ClosedLoop
 from cdmtool.runtime.realtime import Pacer, Watchdog, realtime_scheduling
 from cdmtool.runtime.session import (
+    CONTROL_RATE_HZ,
     Tare,
     check_fault,
+    on_ticks,
     open_run_log,
     resolve_desired_tension,
     run_metadata,
     safe_stop,
 )
-from cdmtool.runtime.simulate import CONTROL_RATE_HZ, _padded
 from cdmtool.runtime.stream_settings import StreamSettings
 
 #: zero-current frames sent by the safe stop, a tick apart
@@ -85,6 +86,8 @@ class StreamResult:
     notes: tuple[str, ...]
     lost_frames: int
     unknown_frames: int
+    #: CAN error frames received (a bus in trouble: wiring, termination, bitrate)
+    error_frames: int
     frames_in: int
     frames_out: int
     skipped_ticks: int
@@ -118,6 +121,7 @@ class StreamResult:
             "max_tension_n": float(np.nanmax(self.tension)) if self.tension.size else 0.0,
             "lost_frames": self.lost_frames,
             "unknown_frames": self.unknown_frames,
+            "error_frames": self.error_frames,
             "frames_in": self.frames_in,
             "frames_out": self.frames_out,
             "stop_reason": self.stop_reason,
@@ -211,9 +215,9 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     # as in `sim run`: the controller holds the start for settle_s (the impedance reaches its
     # steady state under the load before the move, not during it), then the move, then holds
     n_pre = n_post = round(settings.settle_s * CONTROL_RATE_HZ)
-    x_relative = _padded(profile.position, n_pre, n_post)
-    v_desired = _padded(profile.velocity, n_pre, n_post)
-    a_desired = _padded(profile.acceleration, n_pre, n_post)
+    x_relative = on_ticks(profile.position, n_pre, n_post)
+    v_desired = on_ticks(profile.velocity, n_pre, n_post)
+    a_desired = on_ticks(profile.acceleration, n_pre, n_post)
     n = x_relative.shape[0]
     times = np.arange(n) * period
     move_start, move_end = n_pre, n_pre + profile.n_samples - 1
@@ -322,7 +326,9 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 late = pacer.wait()
                 woke = time.perf_counter()
                 if watchdog.fired:
-                    raise SafetyStop(watchdog.reason)
+                    raise SafetyStop(watchdog.reason + (
+                        f"; its zero-current send failed: {watchdog.error}"
+                        if watchdog.error is not None else ""))
                 t = pacer.deadline(pacer.tick - 1) + wall_minus_monotonic - log_zero
                 link.poll()
                 now = link.clock()
@@ -397,6 +403,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         move_end=move_end, desired_source=source, stop_reason=stop_reason,
         events=tuple(events), notes=tuple(notes),
         lost_frames=int(loop.unwrapper.lost_frames.sum()), unknown_frames=link.unknown_frames,
+        error_frames=link.error_frames,
         frames_in=link.frames_in, frames_out=link.frames_out, skipped_ticks=pacer.skipped,
         log_path=None if log_path is None else Path(log_path), dry_run=dry_run)
     if stop_reason != "done":
