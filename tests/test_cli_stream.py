@@ -99,3 +99,16 @@ def test_sigterm_half_way_stops_safely_with_exit_130(profile, tmp_path):
     left = subprocess.run(["pgrep", "-f", "sim serve --port 0 --until-stdin-closes"],
                           capture_output=True, text=True, check=False)
     assert left.stdout.strip() == ""
+
+
+def test_an_emulated_arm_that_cannot_start_says_why_at_once(profile, tmp_path):
+    """1e9 g makes the model too stiff to integrate: sim serve's own error, exit 7, no log —
+    not a wait for the start-up timeout (its stdin watcher once kept it from exiting)."""
+    log = tmp_path / "never.mcap"
+    result = subprocess.run(CDM + ["stream", str(profile), "--sim", "--load-g", "1e9", "-o",
+                                   str(log)], capture_output=True, text=True, timeout=25,
+                            check=False)
+    assert result.returncode == 7, result.stderr
+    assert "the emulated arm (sim serve) could not start: the arm's fastest mode" in \
+        result.stderr.strip().splitlines()[-1]
+    assert not log.exists()

@@ -315,6 +315,8 @@ def test_bad_input_is_refused_before_the_run():
         simulate_run(_move(1.0), CONFIG, desired_tension="loaded")
     with pytest.raises(InputError, match="desired tension must be ≥ 0 N"):
         simulate_run(_move(1.0), CONFIG, desired_tension=-5.0)
+    with pytest.raises(InputError, match="desired tension must be ≤ 495 N"):
+        simulate_run(_move(1.0), CONFIG, desired_tension=1e9)
 
 
 def test_with_the_static_maps_f_d_the_unloaded_arm_compensates_during_a_move():

@@ -153,13 +153,15 @@ def _stop_at_end_of_stdin() -> None:
     """A thread that reads standard input to its end, then sends this process SIGTERM."""
     import os
     import signal
-    import sys
 
     def watch() -> None:
+        # the raw descriptor, not sys.stdin: a daemon thread blocked inside the buffered
+        # reader holds its lock, and the interpreter then cannot exit (a fatal error at
+        # shutdown, after waiting for the parent to close the pipe)
         try:
-            while sys.stdin.buffer.read(4096):
+            while os.read(0, 4096):
                 pass
-        except (OSError, ValueError):
+        except OSError:
             pass
         os.kill(os.getpid(), signal.SIGTERM)
 

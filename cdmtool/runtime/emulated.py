@@ -152,7 +152,11 @@ def _listening_port(process: subprocess.Popen, lines: list[str], timeout_s: floa
     threading.Thread(target=read, name="sim-serve-stderr", daemon=True).start()
     if not done.wait(timeout_s) or not found:
         process.kill()
-        last = next((x for x in reversed(lines) if x.strip()), "no output")
+        last = next((x for x in reversed(lines) if x.startswith("error: ")), None) or \
+            next((x for x in reversed(lines) if x.strip()), "no output")
+        if process.wait() != -9:   # it ended by itself: its own error, not a timeout
+            raise BusError(f"the emulated arm (sim serve) could not start: "
+                           f"{last.removeprefix('error: ')}")
         raise BusError(f"the emulated arm (sim serve) did not start within {timeout_s:g} s: "
                        f"{last}")
     return found[0]

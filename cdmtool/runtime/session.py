@@ -128,6 +128,10 @@ def resolve_desired_tension(spec: str | float | Path, config: Config, x_desired:
         if spec == "model":
             return spec, model_tensions(config.arm, x_desired, gravity)
         return spec, np.zeros((n, N_CABLES))
+    # a desired tension the drives cannot hold would only drive the arm into a fault
+    from cdmtool.params import check_number
+
+    check_number("desired tension", spec, "N", minimum=0.0, maximum=config.arm.max_tension)
     return "constant", constant_tensions(spec, n, N_CABLES)
 
 
