@@ -232,8 +232,8 @@ def test_run_ticks_until_stopped_and_counts_overruns_without_bursts(rig):
     assert not thread.is_alive()
 
     # a hiccup: the first ticks take 20 ms each. The plant still runs every period (the arm's
-    # physics keeps to the wall clock); the frames of the missed periods are not sent, and
-    # they do not come in a burst after
+    # physics keeps to the wall clock), and every period's frames are sent, late: the host
+    # loses none (their stamps: the lock-step test below; a virtual bus stamps on arrival)
     slow, hosts = rig()
     step = slow.plant.step
     steps = {"n": 0}
@@ -257,9 +257,34 @@ def test_run_ticks_until_stopped_and_counts_overruns_without_bursts(rig):
     assert s.overruns >= 1 and s.skipped_ticks >= 40
     assert steps["n"] == s.ticks                        # one plant step per period…
     assert s.ticks >= 0.8 * elapsed_ticks - 5           # …keeping to the wall clock
-    sent_ticks = s.frames_sent / 15                     # 12 feedback and 3 tension frames
-    assert sent_ticks <= s.ticks - s.skipped_ticks + 5  # no frames for the missed periods
+    frames = drain(hosts)
+    stamps = np.array([m.timestamp for b, m in frames if b == 0 and m.arbitration_id == 0x201])
+    assert len(stamps) == s.ticks                       # every period's frame of the motor
+    tension_frames = sum(m.arbitration_id == 0x301 for _, m in frames)
+    assert tension_frames == pytest.approx(s.ticks, abs=2)   # tension_every_ticks = 1
     assert np.isfinite(slow.state.end_point).all()
+
+
+def test_a_late_tick_sends_the_frames_of_the_periods_it_missed_stamped_when_due(rig):
+    arm, hosts = rig()
+    sent = []
+    send = arm._send
+
+    def record(bus, msg):
+        sent.append((arm.buses.index(bus), msg.arbitration_id, msg.timestamp))
+        send(bus, msg)
+
+    arm._send = record
+    arm.tick(catch_up=3, period=1e-3, due=100.0)
+    assert arm.stats.ticks == 4
+    for bus, frame_id in ((0, 0x201), (2, 0x204), (0, 0x301), (2, 0x303)):
+        assert [t for b, i, t in sent if (b, i) == (bus, frame_id)] == \
+            pytest.approx([99.997, 99.998, 99.999, 100.0], abs=1e-9)
+    frames = drain(hosts)
+    assert sum(is_feedback(m.arbitration_id) for _, m in frames) == 4 * 12
+    rpm = [decode_feedback(m.arbitration_id, m.data).rpm for b, m in frames
+           if b == 0 and m.arbitration_id == 0x201]
+    assert len(rpm) == 4   # each period's own measurement
 
 
 def test_the_emulator_draws_no_sensor_noise_of_its_own(rig):

@@ -15,6 +15,10 @@ buses (``virtual`` ones in-process, the socketcand server's for other processes)
    ``tension_every_ticks`` ticks, the tension frames (on the bus of their first cable) are
    sent with what the plant measures after the step.
 
+A tick that comes late (the emulator's process waited for a core) first runs the periods it
+missed and sends their frames, stamped when they were due: the host receives every period's
+frames, some late, as from a USB adapter that buffers; none is lost.
+
 The plant's own ``delay_ticks`` adds to the buses' latency (a command that reaches the
 emulator in tick *n* was computed from the feedback of tick *n* − 1 or earlier).
 """
@@ -208,15 +212,21 @@ class EmulatedArm:
         else:
             self.stats.frames_sent += 1
 
-    def tick(self, catch_up: int = 0) -> None:
+    def tick(self, catch_up: int = 0, period: float = PERIOD_S, due: float | None = None
+             ) -> None:
         """One period of the hardware: commands in, the plant one step, feedback out.
         ``catch_up``: periods that passed before this one without a tick (the emulator was
         late): the plant runs them too, with the commands it had — the arm's physics does not
-        pause — and their frames are not sent (as if lost on the bus)."""
+        pause — and their frames are sent now, each with what the plant measured in its period
+        and stamped ``period`` apart, when it was due: a C610's own timer sent them, a slow
+        adapter delivers them late. The host sees them late, not lost. ``due``: the wall-clock
+        time this period was due (its frames' stamp; default now)."""
         stats = self.stats
         tick = stats.ticks + catch_up
-        for _ in range(catch_up):
+        now = time.time() if due is None else due
+        for i in range(catch_up):
             self.plant.step(self.command)
+            self._send_measured(tick - catch_up + i, now - (catch_up - i) * period)
         self._receive(tick)
         stale = tick - self._heard >= self.command_timeout_ticks
         lost = int(np.count_nonzero(stale))
@@ -225,37 +235,45 @@ class EmulatedArm:
             if self._zero:
                 self.command[stale] = 0.0
         self.plant.step(self.command)
-        r = self.plant.measure()
-        angle, rpm, current = r.rotor_angle.tolist(), r.rotor_rpm.tolist(), \
-            r.current_counts.tolist()
-        tensions = r.tension.tolist()
-        now = time.time()
-        buses = self.buses
-        for c, msg in enumerate(self._feedback):
-            msg.data[:] = encode_feedback(angle[c], rpm[c], current[c])
-            msg.timestamp = now
-            self._send(buses[self.cable_bus[c]], msg)
-        every = self.tension_every_ticks
-        for k, msg in enumerate(self._tension if every and tick % every == 0 else ()):
-            msg.data[:] = encode_tensions(tensions[CABLES_PER_FRAME * k:CABLES_PER_FRAME * (k + 1)])
-            msg.timestamp = now
-            self._send(buses[self._tension_bus[k]], msg)
+        self._send_measured(tick, now)
         for flush in self._flushes:
             flush()
         stats.ticks = tick + 1
 
+    def _send_measured(self, tick: int, stamp: float) -> None:
+        """What the plant measures now, as period ``tick``'s frames stamped ``stamp``: every
+        motor's feedback, and the tension frames when ``tick`` is one of theirs."""
+        r = self.plant.measure()
+        angle, rpm, current = r.rotor_angle.tolist(), r.rotor_rpm.tolist(), \
+            r.current_counts.tolist()
+        buses = self.buses
+        for c, msg in enumerate(self._feedback):
+            msg.data[:] = encode_feedback(angle[c], rpm[c], current[c])
+            msg.timestamp = stamp
+            self._send(buses[self.cable_bus[c]], msg)
+        every = self.tension_every_ticks
+        if every and tick % every == 0:
+            tensions = r.tension.tolist()
+            for k, msg in enumerate(self._tension):
+                msg.data[:] = encode_tensions(
+                    tensions[CABLES_PER_FRAME * k:CABLES_PER_FRAME * (k + 1)])
+                msg.timestamp = stamp
+                self._send(buses[self._tension_bus[k]], msg)
+
     def run(self, stop: threading.Event, period: float = PERIOD_S) -> None:
         """Tick every ``period`` on the monotonic clock until ``stop`` is set. It sleeps to the
         next deadline and never accumulates lateness: a tick that ends past its deadline is an
-        overrun, and the deadlines already past are not ticked in a burst of frames; the plant
-        still runs their periods at the next tick (``catch_up``, at most
-        :data:`MAX_CATCH_UP` of them), so that the arm's motion keeps to the wall clock and
-        the host sees only the frames lost (counted in ``stats.skipped_ticks``)."""
+        overrun, and the deadlines already past are not ticked one by one: the next tick runs
+        their periods in the plant and sends their frames (``catch_up``, at most
+        :data:`MAX_CATCH_UP` of them; counted in ``stats.skipped_ticks``), so that the arm's
+        motion keeps to the wall clock and the host receives every period's frames, late."""
         clock = time.monotonic
         deadline = clock()
+        wall_minus_clock = time.time() - deadline
         behind = 0
         while not stop.is_set():
-            self.tick(catch_up=behind)
+            # the frames are stamped when due, a period apart (a C610's timer), not when sent
+            self.tick(catch_up=behind, period=period, due=deadline + wall_minus_clock)
             behind = 0
             deadline += period
             now = clock()
