@@ -433,3 +433,44 @@ def test_the_loops_recording_is_in_the_logs_field_order():
     from cdmtool.runtime.loop import LOG_FIELDS
 
     assert LOG_FIELDS == tuple(TICK_CABLE_FIELDS)
+
+
+def test_a_pumped_log_never_blocks_the_loop_and_loses_nothing(tmp_path: Path):
+    """Without a sender thread (what ``stream`` uses) the loop pumps the log: a writer process
+    that does not read (stopped) fills the pipe, and pump() still returns at once, keeping the
+    rest; when the writer reads again, close() writes it all."""
+    path = tmp_path / "run.mcap"
+    log = RunLogWriter(path, metadata={"x": "1"}, sender_thread=False,
+                       attachments=(("profile.csv", "text/csv", b"a,b\n" * 1000),)).open()
+    log.pump(budget=None)
+    os.kill(log._process.pid, signal.SIGSTOP)
+    try:
+        slowest = 0.0
+        for k in range(6000):              # ~6 MB of ticks, more than the pipe holds
+            log.tick(k * 1e-3, _values(k))
+            log.frame("rx", k * 1e-3, k % 3, 0x201, bytes([k % 256] * 8))
+            started = time.perf_counter()
+            log.pump()
+            slowest = max(slowest, time.perf_counter() - started)
+        assert log._outbox                 # the pipe is full: the rest waits in the outbox
+        assert slowest < 0.5               # and pump() did not wait for the reader
+    finally:
+        os.kill(log._process.pid, signal.SIGCONT)
+    log.event(6.0, "stop", "done")
+    log.close()
+    run = read_run_log(path)
+    assert run.complete and len(run.ticks) == 6000 and run.counts[RX_TOPIC] == 6000
+    np.testing.assert_array_equal(run.ticks["time_s"], np.arange(6000) * 1e-3)
+    assert run.attachments == {"profile.csv": b"a,b\n" * 1000}
+    assert log.ticks_written == 6000 and log.frames_written == 6000
+
+
+def test_a_pumped_log_whose_writer_died_is_a_clear_error_at_close(tmp_path: Path):
+    log = RunLogWriter(tmp_path / "run.mcap", sender_thread=False).open()
+    log._process.kill()
+    log._process.wait()
+    for k in range(3000):
+        log.tick(k * 1e-3, _values(k))
+        log.pump()                          # no exception in the loop
+    with pytest.raises(FileError, match="cannot write run log"):
+        log.close()

@@ -92,6 +92,8 @@ class _Block:
     def __init__(self, size: int, n_cables: int):
         self.cables = np.zeros((size, len(_CABLE_FIELDS), n_cables))
         self.scalars = np.zeros((size, len(_SCALAR_FIELDS)))
+        self.cables.fill(0)    # faulted in now, not in the loop's tick
+        self.scalars.fill(0)
         self.count = 0
 
 
@@ -99,7 +101,7 @@ class _FrameBlock:
     """``size`` frames as :data:`_FRAME_ROW` records in one buffer (and a numpy view of it)."""
 
     def __init__(self, size: int):
-        self.buffer = bytearray(size * _FRAME_ROW.itemsize)
+        self.buffer = bytearray(size * _FRAME_ROW.itemsize)   # written: faulted in
         self.rows = np.frombuffer(self.buffer, dtype=_FRAME_ROW)
         self.count = 0
 
@@ -136,8 +138,13 @@ class RunLogWriter:
     def __init__(self, path: str | Path, n_cables: int = 12, *,
                  metadata: Mapping[str, str] | None = None,
                  attachments: tuple[tuple[str, str, bytes], ...] = (),
-                 start_ns: int | None = None, flush_interval: float = 0.5):
+                 start_ns: int | None = None, flush_interval: float = 0.5,
+                 sender_thread: bool = True):
         self.path = Path(path)
+        #: False: no sender thread; the loop calls :meth:`pump` in its spare time
+        self.sender_thread = bool(sender_thread)
+        self._outbox: list = []       # pump's buffers not yet written, and blocks to recycle
+        self._open = False            # without a sender thread: open, pump() may write
         self.n_cables = n_cables
         self.metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
         self.attachments = attachments
@@ -203,9 +210,16 @@ class RunLogWriter:
         # run does not wait for the writer process to start and read them
         if self.attachments:
             self._queue.put(("attachments", tuple(self.attachments)))
-        self._sender = threading.Thread(target=self._send, name="cdmtool-runlog-send",
-                                        daemon=True)
-        self._sender.start()
+        if self.sender_thread:
+            self._sender = threading.Thread(target=self._send, name="cdmtool-runlog-send",
+                                            daemon=True)
+            self._sender.start()
+        else:
+            os.set_blocking(self._pipe.fileno(), False)
+            self._open = True
+            for _ in range(_SPARE_BLOCKS):   # the loop's blocks, faulted in before it
+                self._free.put(_Block(BLOCK_TICKS, self.n_cables))
+                self._free_frames.put(_FrameBlock(BLOCK_FRAMES))
         return self
 
     def __enter__(self) -> RunLogWriter:
@@ -353,14 +367,70 @@ class RunLogWriter:
         self._queue.put((EVENTS_TOPIC, time_s, {"time_s": float(time_s), "kind": kind,
                                                 "reason": str(reason)}))
 
+    def pump(self, budget: int = 1 << 18) -> None:
+        """Without a sender thread: pass what is queued to the writer process, at most about
+        ``budget`` bytes, never blocking (what the pipe does not take now goes on the next
+        call). A loop calls it after its tick's work, instead of a thread that would take the
+        interpreter lock from it."""
+        if self.sender_thread or not self._open or self._error is not None:
+            return
+        items = []
+        while True:
+            try:
+                items.append(self._queue.get_nowait())
+            except queue.Empty:
+                break
+        if items:
+            self._outbox.append(_batch_buffers(items))
+            self._outbox.extend(("done", item) for item in items)
+        if not self._outbox:
+            return
+        try:
+            self._outbox, written = _write_some(self._pipe.fileno(), self._outbox, budget)
+        except OSError as e:   # the writer process is gone: its reason comes back at close
+            self._error = f"the writer process stopped ({e})"
+            self._outbox, written = [], []
+        for item in written:
+            self._recycle(item)
+
+    def _recycle(self, item) -> None:
+        if isinstance(item, _Block):
+            self._free.put(item)
+        elif isinstance(item, _FrameBlock):
+            self._free_frames.put(item)
+
     def close(self) -> None:
         """Write what is queued, the summary and the footer; raises FileError if writing failed."""
+        if self._open:
+            self._open = False
+            self._flush_blocks()
+            try:
+                os.set_blocking(self._pipe.fileno(), True)
+                while True:
+                    try:
+                        self._outbox.append(_batch_buffers([self._queue.get_nowait()]))
+                    except queue.Empty:
+                        break
+                if self._error is None:
+                    _write_some(self._pipe.fileno(), self._outbox, None)
+                    _send_batch(self._pipe.fileno(), [None])
+            except OSError as e:
+                self._error = self._error or f"the writer process stopped ({e})"
+            finally:
+                self._outbox = []
+                self._pipe.close()
+            self._finish()
+            return
         if self._sender is None:
             return
         self._flush_blocks()
         self._queue.put(None)
         self._sender.join()
         self._sender = None
+        self._finish()
+
+    def _finish(self) -> None:
+        """The writer process's outcome: its counts, or a FileError."""
         try:
             message = self._result.recv()
         except EOFError:
@@ -423,10 +493,7 @@ class RunLogWriter:
                 if self._error is None:
                     _send_batch(pipe.fileno(), items)
                 for item in items:
-                    if isinstance(item, _Block):
-                        self._free.put(item)
-                    elif isinstance(item, _FrameBlock):
-                        self._free_frames.put(item)
+                    self._recycle(item)
             _send_batch(pipe.fileno(), [None])
         except (OSError, EOFError) as e:  # the writer process is gone: its reason comes back
             self._error = self._error or f"the writer process stopped ({e})"
@@ -434,16 +501,18 @@ class RunLogWriter:
             pipe.close()
 
 
+#: blocks of each kind made at open for a loop that pumps (pump() recycles them)
+_SPARE_BLOCKS = 4
 #: most items in one write to the writer process (each block is two or one buffers)
 _BATCH_ITEMS = 64
 #: bytes the pipe to the writer process holds (Linux's default 64 kB is less than a block)
 _PIPE_SIZE = 1 << 20
 
 
-def _send_batch(fd: int, items: list) -> None:
-    """Write queued items to the writer process: the length of a pickled head (8 bytes), the
-    head (a block is ``("ticks", n)`` or ``("frames", n)``, anything else itself), then the
-    blocks' values as raw bytes, in order."""
+def _batch_buffers(items: list) -> list:
+    """The buffers of one write to the writer process: the length of a pickled head (8 bytes),
+    the head (a block is ``("ticks", n)`` or ``("frames", n)``, anything else itself), then the
+    blocks' values as raw bytes (their own memory, not copied), in order."""
     head, buffers = [], []
     for item in items:
         if isinstance(item, _Block):
@@ -457,14 +526,53 @@ def _send_batch(fd: int, items: list) -> None:
         else:
             head.append(item)
     head_bytes = pickle.dumps(head, protocol=pickle.HIGHEST_PROTOCOL)
-    buffers = [struct.pack("<Q", len(head_bytes)) + head_bytes, *buffers]
-    while buffers:
-        written = os.writev(fd, buffers)
-        while buffers and written >= len(buffers[0]):
-            written -= len(buffers[0])
-            buffers.pop(0)
-        if buffers and written:
-            buffers[0] = memoryview(buffers[0])[written:]
+    return [struct.pack("<Q", len(head_bytes)) + head_bytes, *buffers]
+
+
+def _write_some(fd: int, entries: list, budget: int | None) -> tuple[list, list]:
+    """Write ``entries`` (lists of buffers, and ``("done", item)`` markers) to ``fd`` until
+    about ``budget`` bytes are written (None: all), the descriptor would block (non-blocking),
+    or none are left; returns what is left and the items of the markers passed (all written
+    before them: theirs to recycle)."""
+    flat = []
+    for entry in entries:
+        if isinstance(entry, list):
+            flat.extend(entry)
+        else:
+            flat.append(entry)
+    done = []
+    written_total = 0
+    while flat:
+        if isinstance(flat[0], tuple):
+            done.append(flat.pop(0)[1])
+            continue
+        if budget is not None and written_total >= budget:
+            break
+        chunk = []
+        for entry in flat:
+            if isinstance(entry, tuple) or len(chunk) == _IOV_MAX:
+                break
+            chunk.append(entry)
+        try:
+            written = os.writev(fd, chunk)
+        except BlockingIOError:
+            break
+        written_total += written
+        while flat and not isinstance(flat[0], tuple) and written >= len(flat[0]):
+            written -= len(flat[0])
+            flat.pop(0)
+        if written:
+            flat[0] = memoryview(flat[0])[written:]
+    return flat, done
+
+
+#: buffers in one writev (Linux's IOV_MAX)
+_IOV_MAX = 1024
+
+
+def _send_batch(fd: int, items: list) -> None:
+    """Write queued items to the writer process (blocking): :func:`_batch_buffers`."""
+    _write_some(fd, _batch_buffers(items), None)
 
 
 def _read_exactly(fd: int, size: int, into: np.ndarray | None = None) -> bytearray | None:
