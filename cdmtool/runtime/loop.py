@@ -24,6 +24,7 @@ from cdmtool.drives.unwrap import COUNTS_PER_TURN, RotorUnwrapper, unwrap_all
 from cdmtool.model.drive import slider_to_counts
 from cdmtool.model.kernels import simulate
 from cdmtool.model.parameters import ArmParameters
+from cdmtool.runtime.memory import touched_zeros
 from cdmtool.runtime.plant import deliver, read_hardware
 
 #: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
@@ -42,11 +43,12 @@ LOG_FIELDS = ("x_desired_mm", "v_desired_mm_s", "x_command_mm", "v_command_mm_s"
 
 class Recording:
     """Every tick's values: ``values[channel]`` is an (n_ticks, n_cables) view of one
-    (n_ticks, channels, n_cables) block, so that a tick is recorded with one copy."""
+    (n_ticks, channels, n_cables) block, so that a tick is recorded with one copy. Its memory
+    is faulted in when made, not tick by tick."""
 
     def __init__(self, n_ticks: int, n_cables: int):
-        self.time = np.zeros(n_ticks)
-        self.block = np.zeros((n_ticks, len(CHANNELS), n_cables))
+        self.time = touched_zeros(n_ticks)
+        self.block = touched_zeros((n_ticks, len(CHANNELS), n_cables))
         self.values = {name: self.block[:, i, :] for i, name in enumerate(CHANNELS)}
         self.count = 0
 

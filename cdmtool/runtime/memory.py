@@ -6,6 +6,10 @@ On virtual machines a fault costs microseconds: planning 100,000 moves spent two
 time faulting. Real-time loops avoid page faults for the same reason (raise the mmap and trim
 thresholds, as the PREEMPT_RT guides advise). The CLI calls :func:`keep_freed_memory` once at
 start; library users may call it too. Elsewhere than glibc it does nothing.
+
+:func:`touched_zeros` is the other half: an array a real-time loop will fill, with every page
+faulted in before the loop (a recording of a 20 s run faulted in the loop stalled it for 4–7 ms
+about every 2 s on this machine).
 """
 
 from __future__ import annotations
@@ -13,6 +17,8 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import functools
+
+import numpy as np
 
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
@@ -34,3 +40,10 @@ def keep_freed_memory() -> bool:
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
     mallopt.restype = ctypes.c_int
     return bool(mallopt(_M_MMAP_THRESHOLD, _KEEP_BYTES) and mallopt(_M_TRIM_THRESHOLD, _KEEP_BYTES))
+
+
+def touched_zeros(shape, dtype=float) -> np.ndarray:
+    """``np.zeros(shape, dtype)`` with every page written now, not on first use in a loop."""
+    array = np.zeros(shape, dtype)
+    array.fill(0)
+    return array
