@@ -91,6 +91,9 @@ class _StatusLine:
             self._thread.start()
 
     def _show(self) -> None:
+        from cdmtool.runtime.realtime import leave_loop_core
+
+        leave_loop_core()   # started by the loop: off its core, at normal priority
         while not self._stop.wait(0.1):
             status, self._latest = self._latest, None
             if status is None:

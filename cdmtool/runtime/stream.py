@@ -39,7 +39,8 @@ from cdmtool.model.parameters import N_CABLES
 from cdmtool.model.poses import holding_slider_positions
 from cdmtool.planning.profile import Profile
 from cdmtool.runtime.loop import ClosedLoop
-from cdmtool.runtime.realtime import Pacer, Watchdog, realtime_scheduling
+from cdmtool.runtime.memory import touched_zeros
+from cdmtool.runtime.realtime import Pacer, Watchdog, realtime_scheduling, resolve_pacing
 from cdmtool.runtime.session import (
     CONTROL_RATE_HZ,
     Tare,
@@ -251,8 +252,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         0.0, zeros.astype(np.int64), zeros.astype(np.int64), zeros, zeros, zeros, zeros, zeros,
         frame_time=zeros)
     loop = ClosedLoop(controller, arm, n)
-    compute_us = np.zeros(n)
-    late_us = np.zeros(n)
+    compute_us = touched_zeros(n)
+    late_us = touched_zeros(n)
     events: list[tuple[float, str, str]] = []
     # One time axis for the log: 0 is the log's start (wall clock); the tare starts
     # START_LEAD_S later (time to open the log and start its writer) and the move after it.
@@ -271,8 +272,12 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                         dry_run=str(dry_run).lower(), tare_s=repr(n_tare * period))
     meta["load_g"] = ""
     meta.update(metadata or {})
+    # no sender thread: the loop passes the log to its writer process itself after each tick's
+    # work (:meth:`~RunLogWriter.pump`), so that no other thread takes the interpreter lock
+    # from it
     writer = None if log_path is None else \
-        open_run_log(log_path, meta, profile, profile_path, start_ns=log_zero_ns)
+        open_run_log(log_path, meta, profile, profile_path, start_ns=log_zero_ns,
+                     sender_thread=False)
     if writer is not None:   # frames are stamped with their own (wall-clock) timestamps
         def log_frame(direction: str, stamp: float, bus: int, arbitration_id: int,
                       data: bytes) -> None:
@@ -285,22 +290,27 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             writer.event(t, kind, reason)
 
     watchdog = Watchdog(settings.watchdog_s + period, lambda reason: link.send_zero(), period)
-    pacer = Pacer(period)
+    # a loop that is not real-time (tests, --no-realtime) sleeps: it has no core of its own
+    pacing = resolve_pacing(settings.pacing) if realtime else "sleep"
+    pacer = Pacer(period, pacing=pacing)
     stop_reason = "done"
     k = 0
     t = 0.0
     notes: list[str] = []
     error: BaseException | None = None
     try:
-        with realtime_scheduling(realtime) as sched_notes:
+        with realtime_scheduling(realtime, pacing=pacing) as sched_notes:
             notes.extend(sched_notes)
             for note in sched_notes:
                 event(0.0, "warning", note)
             event(0.0, "start", f"stream: {n} ticks at {CONTROL_RATE_HZ:g} Hz after a "
                                 f"{n_tare * period:g} s tare, impedance "
-                                f"{'on' if control.impedance else 'off'}, F_d from {source}"
+                                f"{'on' if control.impedance else 'off'}, F_d from {source}, "
+                                f"pacing {pacing}"
                                 + (", DRY RUN (zero current)" if dry_run else ""))
             tare = Tare()
+            if writer is not None:
+                writer.pump(budget=None)   # the attachments, before the first tick
             link.poll()   # what queued up while the log opened: not the first tick's work
             pacer.start(at=tare_start)
             for i in range(n_tare):        # at rest, zero current: tare and homing
@@ -311,6 +321,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 link.send_zero()
                 watchdog.feed()
                 value = tare.add(link.tension)
+                if writer is not None:
+                    writer.pump()
             t = pacer.deadline(pacer.tick - 1) + wall_minus_monotonic - log_zero
             if source == "tare":
                 f_desired[:] = value
@@ -353,6 +365,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 late_us[k] = late * 1e6
                 if writer is not None:
                     writer.tick(t, loop.log_row, compute_us[k], late_us[k])
+                    writer.pump()
                 watchdog.feed()
                 if status is not None and k * period >= next_status:
                     # the worst since the last report; the caller prints it from a thread of

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 from cdmtool.params import check_params, param, positive
+from cdmtool.runtime.realtime import PACINGS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,6 +36,11 @@ class StreamSettings:
     settle_s: float = param(0.5, "s", "time the loop holds the start before the move (the "
                             "impedance settles under the load, as in `sim run`) and the end "
                             "after it", minimum=0.0, maximum=3600.0)
+    pacing: str = param("auto", "", "how the loop waits for its next tick: spin (busy-wait on "
+                        "a core of its own: on time on a virtual machine, costs that core), "
+                        "sleep (SCHED_FIFO and a short spin: one core, or a real-time kernel), "
+                        "or auto (spin where the process may use two cores or more)",
+                        choices=PACINGS)
 
     def __post_init__(self) -> None:
         check_params(self, "stream.")

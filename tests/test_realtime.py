@@ -1,0 +1,135 @@
+"""Keeping the 1 kHz period: the pacer's two ways of waiting, the loop's core of its own, the
+watchdog that wakes only when the loop stalls."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from cdmtool.runtime import realtime
+from cdmtool.runtime.realtime import Pacer, Watchdog, realtime_scheduling, resolve_pacing
+
+LINUX_2_CORES = pytest.mark.skipif(
+    not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
+    reason="needs Linux and two cores")
+
+
+class FakeClock:
+    """A clock that advances by ``step`` each time it is read."""
+
+    def __init__(self, step: float):
+        self.now, self.step = 0.0, step
+
+    def __call__(self) -> float:
+        self.now += self.step
+        return self.now
+
+
+@pytest.mark.parametrize("pacing", ["spin", "sleep"])
+def test_the_pacer_never_wakes_before_a_deadline_and_skips_what_it_missed(pacing):
+    clock = FakeClock(1e-5)
+    pacer = Pacer(1e-3, clock=clock, pacing=pacing, spin_s=2e-3)  # "sleep" never sleeps here
+    pacer.start(at=0.01)
+    for k in range(5):
+        late = pacer.wait()
+        assert clock.now >= 0.01 + k * 1e-3 and 0 <= late < 2e-5
+    clock.now += 3.5e-3                       # a tick that took 3.5 ms: now 17.5 ms
+    late = pacer.wait()                       # deadlines 15 and 16 ms skipped, 17 ms late
+    assert pacer.skipped == 2 and pacer.tick == 8 and late == pytest.approx(0.5e-3, abs=3e-5)
+
+
+def test_the_pacer_spins_or_sleeps_and_nothing_else():
+    with pytest.raises(ValueError, match="spins or sleeps"):
+        Pacer(1e-3, pacing="auto")
+    with pytest.raises(ValueError, match="pacing must be one of"):
+        resolve_pacing("fast")
+    assert resolve_pacing("sleep") == "sleep"
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+    assert resolve_pacing("auto") == ("spin" if cores >= 2 else "sleep")
+
+
+@LINUX_2_CORES
+def test_the_loop_gets_a_core_of_its_own_and_everything_else_the_others():
+    """Inside: this thread alone on its core at nice -20 (spinning: not SCHED_FIFO, which
+    Linux throttles), the process's other threads and its children on the other cores, and a
+    helper thread started inside moves off by itself; after: all as before."""
+    before = os.sched_getaffinity(0)
+    stop = threading.Event()
+    helper = threading.Thread(target=stop.wait, daemon=True)
+    helper.start()
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        with realtime_scheduling(True, pacing="spin") as notes:
+            core = max(before)
+            if notes:   # an unprivileged user: nothing to check but that it said so
+                pytest.skip(f"not allowed here: {notes}")
+            assert os.sched_getaffinity(0) == {core}
+            assert os.getpriority(os.PRIO_PROCESS, 0) == -20
+            assert os.sched_getscheduler(0) == os.SCHED_OTHER
+            assert core not in os.sched_getaffinity(helper.native_id)
+            assert core not in os.sched_getaffinity(child.pid)
+            seen = {}
+
+            def started_inside():
+                realtime.leave_loop_core()
+                seen["cores"] = os.sched_getaffinity(0)
+                seen["nice"] = os.getpriority(os.PRIO_PROCESS, 0)
+
+            inside = threading.Thread(target=started_inside)
+            inside.start()
+            inside.join()
+            assert core not in seen["cores"] and seen["nice"] == 0
+        assert os.sched_getaffinity(0) == before
+        assert os.getpriority(os.PRIO_PROCESS, 0) == 0
+        assert os.sched_getaffinity(helper.native_id) == before
+        assert os.sched_getaffinity(child.pid) == before
+    finally:
+        stop.set()
+        child.kill()
+        child.wait()
+
+
+@pytest.mark.parametrize("kernel_timer", [True, False])
+def test_the_watchdog_fires_when_not_fed_and_keeps_calling_until_stopped(kernel_timer):
+    if kernel_timer and not realtime.kernel_timer_available():
+        pytest.skip("no kernel timer on this OS")
+    calls = []
+    dog = Watchdog(0.02, calls.append, period=1e-3, kernel_timer=kernel_timer).start()
+    assert dog.kernel_timer is kernel_timer
+    for _ in range(100):                       # fed every ms for 0.1 s: quiet
+        dog.feed()
+        time.sleep(1e-3)
+    assert not dog.fired and not calls
+    started = time.monotonic()
+    while not calls and time.monotonic() - started < 1.0:
+        time.sleep(1e-3)
+    detected = time.monotonic() - started
+    time.sleep(0.02)
+    dog.stop()
+    assert dog.fired and dog.reason.startswith("watchdog: the loop did not finish a tick")
+    assert 0.015 < detected < 0.2               # at its timeout, not before
+    assert len(calls) >= 5                      # then again every period until stopped
+    count = len(calls)
+    time.sleep(0.01)
+    assert len(calls) == count                  # stopped means stopped
+
+
+def test_a_fed_watchdog_on_a_kernel_timer_does_not_wake():
+    """What it is for: the loop's interpreter lock is never taken by a watchdog looking."""
+    if not realtime.kernel_timer_available():
+        pytest.skip("no kernel timer on this OS")
+    looks = []
+    dog = Watchdog(0.02, lambda reason: None, period=1e-3).start()
+    look = dog._look
+    dog._look = lambda: (looks.append(1), look())
+    for _ in range(300):
+        dog.feed()
+        time.sleep(1e-3)
+    dog.stop()
+    assert not dog.fired
+    assert len(looks) <= 2    # a polling watchdog would have looked ~600 times
