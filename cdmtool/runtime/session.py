@@ -179,11 +179,13 @@ def _profile_csv(profile: Profile) -> bytes:
 
 
 def open_run_log(log_path: Path, metadata: dict[str, str], profile: Profile,
-                 profile_path: Path | None, start_ns: int | None = None):
+                 profile_path: Path | None, start_ns: int | None = None,
+                 sender_thread: bool = True):
     """Open the run log (a :class:`~cdmtool.runlog.writer.RunLogWriter`, open) with
     ``metadata`` plus the profile's SHA-256, the profile (its file as it is, or the profile as
     CSV) and the config as attachments; ``start_ns``: the wall-clock time of the log's time 0
-    (default now). A profile file that cannot be read is a
+    (default now); ``sender_thread`` False: the caller pumps it. A profile file that cannot be
+    read is a
     :class:`FileError`, raised before the log exists."""
     from cdmtool.runlog.writer import RunLogWriter
 
@@ -199,7 +201,8 @@ def open_run_log(log_path: Path, metadata: dict[str, str], profile: Profile,
         "text/csv"
     writer = RunLogWriter(log_path, N_CABLES, metadata=metadata, attachments=(
         (name, media, profile_bytes),
-        ("config.toml", "application/toml", metadata["config"].encode())), start_ns=start_ns)
+        ("config.toml", "application/toml", metadata["config"].encode())), start_ns=start_ns,
+        sender_thread=sender_thread)
     writer.open()
     return writer
 
