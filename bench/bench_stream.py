@@ -3,8 +3,8 @@
     .venv/bin/python bench/bench_stream.py [--seconds 60] [--repeats 5] [--codec-only]
 
 1. Codec: the same 100,000 feedback frames decoded and 100,000 command frames encoded by
-   ``cdmtool.drives.c610`` (struct) and by cantools on the shipped DBC; frames/s and the ratio
-   (goal ≥ 10×).
+   ``cdmtool.drives.c610`` (struct) and by cantools on the shipped DBC, each the median of 3
+   passes; frames/s and the ratio (goal ≥ 10×).
 2. A run of ``--seconds`` at 1 kHz (default 60) against ``cdmtool sim serve`` in another
    process, with python-can's socketcand interface and with cdmtool_socketcand, then with
    ``--sim``: the tick compute time (median, p99; goal p99 ≤ 250 µs), deadline misses (goal
@@ -53,12 +53,13 @@ def codec() -> None:
     counts = rng.integers(-10000, 10000, (n, 4)).tolist()
     amps = [{f"ESC{k + 1}_Current": c[k] / 1000 for k in range(4)} for c in counts]
 
-    ours_dec = median_time(lambda: [c610.unpack_feedback(f) for f in frames], 3)
+    unpack = c610.unpack_feedback   # bound once, as the loop's link does
+    ours_dec = median_time(lambda: [unpack(f) for f in frames], 3)
     block = np.frombuffer(b"".join(frames), dtype=np.uint8).reshape(n, 8)
     ours_batch = median_time(lambda: c610.decode_feedback_array(block), 5)
-    theirs_dec = median_time(lambda: [feedback[e].decode(f) for e, f in zip(esc, frames)], 1)
+    theirs_dec = median_time(lambda: [feedback[e].decode(f) for e, f in zip(esc, frames)], 3)
     ours_enc = median_time(lambda: [c610.encode_command(c) for c in counts], 3)
-    theirs_enc = median_time(lambda: [command.encode(a) for a in amps], 1)
+    theirs_enc = median_time(lambda: [command.encode(a) for a in amps], 3)
     print(f"C610 codec, {n:,} frames each (goal >= 10x)")
     print(f"   {'':24s} {'cdmtool':>14s} {'cantools':>14s} {'ratio':>7s}")
     for label, ours, theirs in (("decode feedback", ours_dec, theirs_dec),

@@ -26,6 +26,7 @@ from cdmtool.errors import BusError
 
 #: direction names handed to ``on_frame`` (the run log's /can/rx and /can/tx)
 RX, TX = "rx", "tx"
+_unpack_feedback = c610.unpack_feedback
 
 
 class ArmLink:
@@ -127,7 +128,7 @@ class ArmLink:
         if error:
             self.error_frames += 1
             return
-        if extended or len(data) < 8:
+        if extended or len(data) != 8:
             self.unknown_frames += 1
             return
         if c610.is_feedback(arbitration_id):
@@ -135,7 +136,7 @@ class ArmLink:
             if c < 0:
                 self.unknown_frames += 1
                 return
-            angle, rpm, current = c610.unpack_feedback(data)
+            angle, rpm, current = _unpack_feedback(data)
             if self._fresh[c] and self.on_feedback is not None:
                 # a second frame of this motor before the tick: the one it replaces is
                 # unwrapped first (the tick unwraps the latest)
