@@ -114,7 +114,12 @@ def runs(seconds: float, repeats: int) -> None:
                               str(Path(tmp) / "sim.mcap"), "--json"])))
         # tracking: the demo's pose move with 100 g, as the end-to-end test runs it
         config = Path(tmp) / "lab.toml"
-        config.write_text((ROOT / "configs" / "emulated-arm.toml").read_text()
+        # as sim run: tension sensors at 1 kHz, and its 0.5 s holds (the config's 0.25 s would
+        # start the move before the impedance settled under the load: another run)
+        emulated = (ROOT / "configs" / "emulated-arm.toml").read_text()
+        if "\nsettle_s = 0.25\n" not in emulated:
+            raise SystemExit("configs/emulated-arm.toml's holds changed: update the bench")
+        config.write_text(emulated.replace("\nsettle_s = 0.25\n", "\nsettle_s = 0.5\n")
                           + "[bus]\ntension_rate_hz = 1000.0\n")
         bend = Path(tmp) / "bend.csv"
         _cdm(["plan", "move", "--to-joints", "0", "12", "0", "0", "0", "10", "8", "0", "-o",

@@ -25,11 +25,18 @@ CDM = [sys.executable, "-c", "from cdmtool.cli.main import main; main()"]
 #: counts of the rotor per mm of cable: 8192 a rotor turn × 36:1, 1 mm lead (Eq. 35)
 COUNTS_PER_MM = 8192 * 36
 #: configs/emulated-arm.toml (the emulated arm on a shared VM misses its deadlines by several ms
-#: now and then: a 50 ms feedback timeout), with the emulated tension sensors at 1 kHz as
-#: `sim run`'s (the default 500 Hz halves the noise the tension filter sees, and the
-#: constant-velocity error with it)
+#: now and then: a 50 ms feedback timeout), with what `sim run` does: the emulated tension
+#: sensors at 1 kHz (the default 500 Hz halves the noise the tension filter sees, and the
+#: constant-velocity error with it) and its 0.5 s holds before and after the move (the
+#: config's 0.25 s starts the move before the impedance has settled under the load: 0.2 mm/s
+#: more error while accelerating — a different run, not a worse stream)
 EMULATED = Path(__file__).parent.parent / "configs" / "emulated-arm.toml"
-CONFIG_TOML = EMULATED.read_text() + "[bus]\ntension_rate_hz = 1000.0\n"
+_HOLDS = "\nsettle_s = 0.25\n"
+assert _HOLDS in EMULATED.read_text(), "configs/emulated-arm.toml's holds changed"
+CONFIG_TOML = EMULATED.read_text().replace(_HOLDS, "\nsettle_s = 0.5\n") + \
+    "[bus]\ntension_rate_hz = 1000.0\n"
+#: the paper's velocity-error bands per phase (mm/s)
+BANDS = {"acceleration": 0.03, "constant": 0.01, "deceleration": 0.03}
 
 
 def _cdm(*args: str, cwd: Path) -> dict:
@@ -129,19 +136,16 @@ def test_the_feedback_received_decodes_with_cantools_to_the_logged_positions(run
 
 def test_its_tracking_matches_sim_run(run):
     """Per module and phase, the RMS velocity error of the run on the emulated arm over
-    socketcand against that of `sim run` of the same profile: within the paper's ±0.03 mm/s
-    band on a quiet machine (bench/bench_stream.py measures it, README "Benchmarks"); here, on a
-    shared 2-core VM whose timer jitter makes ~1 % of the 1 ms deadlines late by up to 5 ms, a
-    bound that still fails when the loop, the codec or the emulator is wrong: at most three
-    times sim run's error plus 0.05 mm/s (runs here reach 2.2×; a broken unwrap, a swapped
-    cable or a lost command is 10× and more)."""
+    socketcand matches that of `sim run` of the same profile within the paper's bands (±0.03
+    mm/s accelerating and decelerating, ±0.01 at constant velocity; measured here: within
+    0.002–0.008)."""
     stream, sim, _ = run
     compared = 0
     for ours, theirs in zip(stream["modules"], sim["modules"]):
-        for phase in ("acceleration", "constant", "deceleration"):
+        for phase, band in BANDS.items():
             if theirs[phase]["samples"]:
                 assert ours[phase]["samples"] == theirs[phase]["samples"]
-                assert ours[phase]["rms_mm_s"] <= 3 * theirs[phase]["rms_mm_s"] + 0.05, \
+                assert abs(ours[phase]["rms_mm_s"] - theirs[phase]["rms_mm_s"]) <= band, \
                     (ours["module"], phase, ours[phase], theirs[phase])
                 compared += 1
     assert compared == 12
