@@ -339,9 +339,15 @@ def test_sigterm_ends_a_real_run_as_ctrl_c_does(tmp_path):
     import subprocess
     import sys
 
+    # a slow move (~100 s of profile, seconds of simulation): the signal lands mid-run, not
+    # after it while the interpreter shuts down (Python's own handlers are gone by then)
+    profile = tmp_path / "slow.csv"
+    planned = run("plan", "move", "--to-joints", 0, 20, 0, 0, 0, 20, 0, 0, "--vmax", 0.05,
+                  "-o", profile)
+    assert planned.exit_code == 0, planned.output
     log = tmp_path / "r.mcap"
-    proc = subprocess.Popen([sys.executable, "-m", "cdmtool", "sim", "run", "--to-joints", "0",
-                             "20", "0", "0", "0", "20", "0", "0", "-o", str(log)],
+    proc = subprocess.Popen([sys.executable, "-m", "cdmtool", "sim", "run", str(profile),
+                             "-o", str(log)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     deadline = time.monotonic() + 60
