@@ -134,3 +134,31 @@ def test_a_staging_folder_publishes_or_leaves_no_trace(tmp_path):
     (nothing.path / "a.csv").write_text("a")
     nothing.discard()
     assert not (tmp_path / "other").exists()
+
+
+def test_signals_held_holds_a_sigterm_whichever_thread_receives_it():
+    """What the safe stop and the log's close rely on: SIGTERM (as Ctrl-C) inside the block is
+    delivered after it, even with other threads running (a mask would hold it for one only)."""
+    import os
+    import signal
+    import threading
+    import time
+
+    from cdmtool.io.files import sigterm_as_interrupt, signals_held
+
+    stop = threading.Event()
+    others = [threading.Thread(target=stop.wait) for _ in range(3)]
+    for t in others:
+        t.start()
+    finished = False
+    try:
+        with sigterm_as_interrupt(), pytest.raises(KeyboardInterrupt):
+            with signals_held():
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.05)         # a handler would have run by now
+                finished = True
+    finally:
+        stop.set()
+        for t in others:
+            t.join()
+    assert finished

@@ -135,16 +135,30 @@ def sigterm_as_interrupt() -> Iterator[None]:
 
 @contextlib.contextmanager
 def signals_held() -> Iterator[None]:
-    """Hold Ctrl-C and SIGTERM back within the block (delivered when it ends): for the few
-    renames that must all happen or none."""
+    """Hold Ctrl-C and SIGTERM back within the block and deliver them when it ends: for what
+    must finish once begun (renames that must all happen or none, the safe stop of a run and
+    its log's close). Python-level handlers that only note the signal, so that it is held
+    whichever of the process's threads the OS hands it to (a blocked signal mask holds it for
+    one thread only); a signal ignored stays ignored."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    caught: list[int] = []
+
+    def hold(signum, frame) -> None:
+        caught.append(signum)
+
+    previous = {}
+    for signum in _STOP_SIGNALS:
+        if signal.getsignal(signum) is not signal.SIG_IGN:
+            previous[signum] = signal.signal(signum, hold)
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+        if caught:
+            signal.raise_signal(caught[0])
 
 
 def make_folders(folder: Path) -> list[Path]:

@@ -225,12 +225,15 @@ def safe_stop(send_zero: Callable[[], object], event: Callable[[float, str, str]
               t: float, reason: str, writer) -> None:
     """The safe end of every run: ``send_zero()`` (zero current to every motor), a ``stop``
     event at ``t`` with ``reason``, and the log (``writer``, or None) closed — each even if the
-    one before it raised."""
-    try:
+    one before it raised, and none cut short by Ctrl-C or SIGTERM (held until they are done)."""
+    from cdmtool.io.files import signals_held
+
+    with signals_held():
         try:
-            send_zero()
+            try:
+                send_zero()
+            finally:
+                event(t, "stop", reason)
         finally:
-            event(t, "stop", reason)
-    finally:
-        if writer is not None:
-            writer.close()
+            if writer is not None:
+                writer.close()
