@@ -2,6 +2,8 @@
 
 * :func:`resolve_desired_tension` — F_d of the impedance loop from its source ("auto", "model",
   "tare", a constant in N or an unloaded run's log), checked before the run;
+* :func:`run_config` — the profile fit for the 1 kHz loop, and the config with ``--impedance``
+  applied;
 * :class:`Tare` — the mean of the tension readings at rest before the move (F_d = "tare");
 * :func:`run_metadata` and :func:`open_run_log` — the run log's ``cdmtool`` metadata record and
   its attachments (the profile with its SHA-256, the config);
@@ -13,6 +15,7 @@ No clock here and no loop: the callers tick.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import subprocess
 import tempfile
@@ -31,6 +34,22 @@ from cdmtool.planning.profile import Profile
 
 #: the control rate (Hz): the C610s report and take commands at 1 kHz
 CONTROL_RATE_HZ = 1000.0
+
+
+def run_config(profile: Profile, config: Config, impedance: bool | None) -> Config:
+    """Check that ``profile`` can be played by the loop (sampled at the control rate, at most
+    the arm's cables; InputError else) and return ``config`` with ``impedance`` (None: the
+    config's ``control.impedance``)."""
+    rate = profile.rate_hz
+    if abs(rate - CONTROL_RATE_HZ) > 1e-9 * CONTROL_RATE_HZ:
+        raise InputError(f"the profile is sampled at {rate:g} Hz; the controller runs at "
+                         f"{CONTROL_RATE_HZ:g} Hz: plan it with --rate {CONTROL_RATE_HZ:g}")
+    if profile.n_cables > N_CABLES:
+        raise InputError(f"the profile has {profile.n_cables} cables, the arm {N_CABLES}")
+    if impedance is None:
+        return config
+    return dataclasses.replace(config, control=dataclasses.replace(config.control,
+                                                                   impedance=bool(impedance)))
 
 
 class Tare:

@@ -26,7 +26,6 @@ from pathlib import Path
 import numpy as np
 
 from cdmtool.control.controller import ImpedanceController
-from cdmtool.errors import InputError
 from cdmtool.io.config import Config
 from cdmtool.model import engine
 from cdmtool.model.parameters import N_CABLES, N_JOINTS
@@ -43,6 +42,7 @@ from cdmtool.runtime.session import (
     on_ticks,
     open_run_log,
     resolve_desired_tension,
+    run_config,
     run_metadata,
     safe_stop,
 )
@@ -85,13 +85,7 @@ class SimRun:
     stop_reason: str = "done"
 
 
-def _check_inputs(profile: Profile, config: Config, load_g: float, settle_s: float) -> None:
-    rate = profile.rate_hz
-    if abs(rate - CONTROL_RATE_HZ) > 1e-9 * CONTROL_RATE_HZ:
-        raise InputError(f"the profile is sampled at {rate:g} Hz; the controller runs at "
-                         f"{CONTROL_RATE_HZ:g} Hz: plan it with --rate {CONTROL_RATE_HZ:g}")
-    if profile.n_cables > N_CABLES:
-        raise InputError(f"the profile has {profile.n_cables} cables, the arm {N_CABLES}")
+def _check_inputs(load_g: float, settle_s: float) -> None:
     check_nonnegative("load", load_g, "g")
     check_number("settle time", settle_s, "s", minimum=0.0, maximum=3600.0)
 
@@ -110,11 +104,10 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
     start pose (rad; the sliders hold it unloaded, the load then hangs on them); default
     straight with the sliders at 0. ``check_stability=False`` bypasses the K_d > k check.
     """
-    _check_inputs(profile, config, load_g, settle_s)
+    config = run_config(profile, config, impedance)
+    _check_inputs(load_g, settle_s)
     seed = check_integer("seed", seed, minimum=0)
-    settings = config.control if impedance is None else \
-        dataclasses.replace(config.control, impedance=bool(impedance))
-    config = dataclasses.replace(config, control=settings)
+    settings = config.control
     arm = config.arm
     period = 1.0 / CONTROL_RATE_HZ
     controller = ImpedanceController(settings, arm, period, check=check_stability)

@@ -32,7 +32,7 @@ import numpy as np
 from cdmtool.control.controller import ImpedanceController
 from cdmtool.control.velocity import C610_COUNTS_PER_A
 from cdmtool.drives.link import ArmLink
-from cdmtool.errors import BusError, InputError, SafetyStop
+from cdmtool.errors import BusError, SafetyStop
 from cdmtool.io.config import Config
 from cdmtool.io.profiles import motor_speed_limit
 from cdmtool.model.parameters import N_CABLES
@@ -48,6 +48,7 @@ from cdmtool.runtime.session import (
     on_ticks,
     open_run_log,
     resolve_desired_tension,
+    run_config,
     run_metadata,
     safe_stop,
 )
@@ -195,15 +196,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     it); ``metadata``: added to the log's metadata record (the bus map, the interface…).
     """
     settings = StreamSettings() if settings is None else settings
-    rate = profile.rate_hz
-    if abs(rate - CONTROL_RATE_HZ) > 1e-9 * CONTROL_RATE_HZ:
-        raise InputError(f"the profile is sampled at {rate:g} Hz; the controller runs at "
-                         f"{CONTROL_RATE_HZ:g} Hz: plan it with --rate {CONTROL_RATE_HZ:g}")
-    if profile.n_cables > N_CABLES:
-        raise InputError(f"the profile has {profile.n_cables} cables, the arm {N_CABLES}")
-    control = config.control if impedance is None else \
-        dataclasses.replace(config.control, impedance=bool(impedance))
-    config = dataclasses.replace(config, control=control)
+    config = run_config(profile, config, impedance)
+    control = config.control
     arm = config.arm
     period = 1.0 / CONTROL_RATE_HZ
     controller = ImpedanceController(control, arm, period)
