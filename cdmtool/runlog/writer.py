@@ -372,14 +372,9 @@ class RunLogWriter:
         ``budget`` bytes, never blocking (what the pipe does not take now goes on the next
         call). A loop calls it after its tick's work, instead of a thread that would take the
         interpreter lock from it."""
-        if self.sender_thread or not self._open or self._error is not None:
+        if not self._open or self._error is not None:
             return
-        items = []
-        while True:
-            try:
-                items.append(self._queue.get_nowait())
-            except queue.Empty:
-                break
+        items = self._take_queued()
         if items:
             self._outbox.append(_batch_buffers(items))
             self._outbox.extend(("done", item) for item in items)
@@ -392,6 +387,15 @@ class RunLogWriter:
             self._outbox, written = [], []
         for item in written:
             self._recycle(item)
+
+    def _take_queued(self, most: int | None = None) -> list:
+        """What is queued now (at most ``most`` items), without waiting; the queue has one
+        reader (the sender thread, or the loop that pumps)."""
+        items = []
+        q = self._queue
+        while not q.empty() and (most is None or len(items) < most):
+            items.append(q.get_nowait())
+        return items
 
     def _recycle(self, item) -> None:
         if isinstance(item, _Block):
@@ -406,11 +410,9 @@ class RunLogWriter:
             self._flush_blocks()
             try:
                 os.set_blocking(self._pipe.fileno(), True)
-                while True:
-                    try:
-                        self._outbox.append(_batch_buffers([self._queue.get_nowait()]))
-                    except queue.Empty:
-                        break
+                items = self._take_queued()
+                if items:
+                    self._outbox.append(_batch_buffers(items))
                 if self._error is None:
                     _write_some(self._pipe.fileno(), self._outbox, None)
                     _send_batch(self._pipe.fileno(), [None])
@@ -482,11 +484,7 @@ class RunLogWriter:
             done = False
             while not done:
                 items = [self._queue.get()]
-                while len(items) < _BATCH_ITEMS:
-                    try:
-                        items.append(self._queue.get_nowait())
-                    except queue.Empty:
-                        break
+                items += self._take_queued(_BATCH_ITEMS - 1)
                 if None in items:
                     done = True
                     items = items[:items.index(None)]
