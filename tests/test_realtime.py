@@ -133,3 +133,22 @@ def test_a_fed_watchdog_on_a_kernel_timer_does_not_wake():
     dog.stop()
     assert not dog.fired
     assert len(looks) <= 2    # a polling watchdog would have looked ~600 times
+
+
+@pytest.mark.parametrize("pacing", ["spin", "sleep"])
+def test_the_loop_says_what_the_os_would_not_allow(monkeypatch, pacing):
+    """An unprivileged user: no raised priority, no pinned core; the run goes on and its notes
+    say so (the stream prints them and logs them as warnings)."""
+    def refuse(*args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "setpriority", refuse)
+    monkeypatch.setattr(os, "sched_setscheduler", refuse, raising=False)
+    monkeypatch.setattr(os, "sched_setaffinity", refuse, raising=False)
+    with realtime_scheduling(True, pacing=pacing) as notes:
+        pass
+    text = " ".join(notes)
+    assert ("nice -20" if pacing == "spin" else "SCHED_FIFO") in text
+    assert "Operation not permitted" in text
+    if hasattr(os, "sched_getaffinity"):
+        assert "could not pin the loop to a core" in text
