@@ -275,6 +275,20 @@ def test_every_failure_ends_with_zero_current_a_stop_event_and_the_log_closed(tm
     assert 0.99 <= stop["time_s"] <= 1.01
 
 
+def test_ctrl_c_while_the_log_opens_ends_in_the_safe_stop(tmp_path, plants,
+                                                          ctrl_c_as_the_log_opens):
+    """A real SIGINT in the middle of opening the log: the log is closed with its stop event,
+    not left cut (what a SIGTERM just after `sim run` created its log did)."""
+    path = tmp_path / "r.mcap"
+    with pytest.raises(KeyboardInterrupt):
+        simulate_run(_move(3.0, -1.5, -1.5), CONFIG, log_path=path)
+    assert not plants[-1].last_sent.any()
+    log = read_run_log(path)
+    assert log.complete
+    assert log.events.iloc[-1]["kind"] == "stop"
+    assert log.events.iloc[-1]["reason"] == "error: KeyboardInterrupt"
+
+
 # -- stability ---------------------------------------------------------------------------------
 
 def test_an_unstable_k_d_is_refused_naming_the_cable_and_its_k():

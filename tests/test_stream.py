@@ -232,6 +232,14 @@ def test_ctrl_c_and_an_exception_in_the_loop_end_with_zero_current(tmp_path, exc
     _assert_stopped_safely(arm, log, f"error: {exception.__name__}: boom")
 
 
+def test_ctrl_c_while_the_log_opens_ends_in_the_safe_stop(tmp_path, ctrl_c_as_the_log_opens):
+    """A real SIGINT in the middle of opening the log (its writer process just started): the
+    run stops safely and the log is closed with its stop event, not left cut."""
+    outcome, arm, log = _stream(tmp_path)
+    assert isinstance(outcome, KeyboardInterrupt)
+    _assert_stopped_safely(arm, log, "error: KeyboardInterrupt")
+
+
 def test_a_stalled_loop_is_stopped_by_the_watchdog_from_its_own_thread(tmp_path):
     seen = {}
     holder = {}

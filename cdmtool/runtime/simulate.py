@@ -27,6 +27,7 @@ import numpy as np
 
 from cdmtool.control.controller import ImpedanceController
 from cdmtool.io.config import Config
+from cdmtool.io.files import signals_held
 from cdmtool.model import engine
 from cdmtool.model.parameters import N_CABLES, N_JOINTS
 from cdmtool.model.poses import holding_slider_positions
@@ -140,9 +141,6 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
     end_point = np.zeros((n, 3))
     events: list[tuple[float, str, str]] = []
     writer = None
-    if log_path is not None:
-        writer = open_run_log(log_path, metadata, profile, profile_path)
-        loop.writer = writer
 
     def send_zero() -> None:
         plant.send_zero(loop.zero_command())
@@ -160,6 +158,10 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
     stop_reason = "done"
     k = 0
     try:
+        if log_path is not None:   # with signals held: a Ctrl-C while it opens ends in safe_stop
+            with signals_held():
+                writer = open_run_log(log_path, metadata, profile, profile_path)
+            loop.writer = writer
         event(0.0, "start", f"simulated run: {n} ticks at {CONTROL_RATE_HZ:g} Hz, load "
                             f"{load_g:g} g, impedance {'on' if settings.impedance else 'off'}, "
                             f"F_d from {source}")

@@ -34,6 +34,7 @@ from cdmtool.control.velocity import C610_COUNTS_PER_A
 from cdmtool.drives.link import ArmLink
 from cdmtool.errors import BusError, SafetyStop
 from cdmtool.io.config import Config
+from cdmtool.io.files import signals_held
 from cdmtool.io.profiles import motor_speed_limit
 from cdmtool.model.parameters import N_CABLES
 from cdmtool.model.poses import holding_slider_positions
@@ -266,17 +267,11 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                         dry_run=str(dry_run).lower(), tare_s=repr(n_tare * period))
     meta["load_g"] = ""
     meta.update(metadata or {})
-    # no sender thread: the loop passes the log to its writer process itself after each tick's
-    # work (:meth:`~RunLogWriter.pump`), so that no other thread takes the interpreter lock
-    # from it
-    writer = None if log_path is None else \
-        open_run_log(log_path, meta, profile, profile_path, start_ns=log_zero_ns,
-                     sender_thread=False)
-    if writer is not None:   # frames are stamped with their own (wall-clock) timestamps
-        def log_frame(direction: str, stamp: float, bus: int, arbitration_id: int,
-                      data: bytes) -> None:
-            writer.frame(direction, stamp - log_zero, bus, arbitration_id, data)
-        link.on_frame = log_frame
+    writer = None
+
+    def log_frame(direction: str, stamp: float, bus: int, arbitration_id: int,
+                  data: bytes) -> None:   # frames are stamped with their own (wall) timestamps
+        writer.frame(direction, stamp - log_zero, bus, arbitration_id, data)
 
     def event(t: float, kind: str, reason: str) -> None:
         events.append((t, kind, reason))
@@ -293,6 +288,15 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     notes: list[str] = []
     error: BaseException | None = None
     try:
+        if log_path is not None:
+            # no sender thread: the loop passes the log to its writer process itself after
+            # each tick's work (:meth:`~RunLogWriter.pump`), so that no other thread takes the
+            # interpreter lock from it. Opened within the try and with signals held: a Ctrl-C
+            # while it opens ends in the safe stop, which closes it
+            with signals_held():
+                writer = open_run_log(log_path, meta, profile, profile_path,
+                                      start_ns=log_zero_ns, sender_thread=False)
+            link.on_frame = log_frame
         with realtime_scheduling(realtime, pacing=pacing) as sched_notes:
             notes.extend(sched_notes)
             for note in sched_notes:
