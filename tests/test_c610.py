@@ -66,3 +66,19 @@ def test_the_batch_decoder_agrees_with_the_per_frame_one(values):
         np.frombuffer(b"".join(frames), dtype=np.uint8).reshape(-1, 8))
     assert list(zip(angle.tolist(), rpm.tolist(), current.tolist())) == \
         [c610.unpack_feedback(f) for f in frames] == values
+
+
+@given(st.integers(1, 8), st.integers(0, 8191), st.integers(-32768, 32767),
+       st.integers(-32768, 32767), st.binary(min_size=2, max_size=2))
+def test_the_compiled_receive_decodes_feedback_as_cantools_does(esc, angle, rpm, current, tail):
+    """The kernel that ArmLink's compiled pass decodes feedback with, compiled, on the bytes
+    of a frame as the link holds them (uint8)."""
+    import numpy as np
+
+    from cdmtool.model import engine
+
+    feedback_fields = engine.compiled_module(c610).feedback_fields
+    frame = c610.encode_feedback(angle, rpm, current)[:6] + tail
+    theirs = DB.get_message_by_frame_id(0x200 + esc).decode(frame)
+    assert feedback_fields(np.frombuffer(frame, dtype=np.uint8)) == (
+        theirs["Rotor_Angle"], theirs["Rotor_Speed"], round(theirs["Torque_Current"] * 1000))

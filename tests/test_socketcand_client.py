@@ -4,11 +4,13 @@ and the errors a user sees."""
 
 from __future__ import annotations
 
+import re
 import socket
 import time
 
 import can
 import pytest
+from hypothesis import given, strategies as st
 
 from cdmtool.drives.c610 import encode_command, encode_feedback
 from cdmtool.drives.socketcand import SocketcandServer
@@ -103,3 +105,106 @@ def test_a_server_that_goes_away_is_a_can_error_not_a_hang(server):
                 time.sleep(0.01)
     finally:
         bus.shutdown()
+
+
+# -- the parser: what the regular expression it replaced found, in any cut of the text --------
+
+_OLD_FRAME = re.compile(
+    rb"< frame ([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8}) (\d+)\.(\d{6}) ([0-9A-Fa-f]*) >")
+
+_frames = st.tuples(
+    st.booleans(), st.integers(0, 0x1FFFFFFF), st.integers(0, 2**31), st.integers(0, 999_999),
+    st.binary(max_size=8), st.booleans()).map(
+    lambda f: ("frame", (f"< frame {f[1]:08X}" if f[0] else f"< frame {f[1] & 0x7FF:03X}")
+               + f" {f[2]}.{f[3]:06d} {f[4].hex().upper() if f[5] else f[4].hex()} >"))
+_others = st.sampled_from(["< ok >", "< hi >", "< error 17 >", "< echo >"]).map(
+    lambda t: ("other", t))
+_malformed = st.sampled_from([
+    "< frame 12 1.000000 00 >", "< frame 1234 1.000000 00 >", "< frame 201 1.00000 00 >",
+    "< frame 201 1.000000 0 >", "< frame 201 1.000000 001122334455667788 >",
+    "< frame 201 .000000 00 >", "< frame 201 1.000000 00>", "< frame 201 1.000000 zz >",
+    "< frame 3FFFFFFF 1.000000 00 >"]).map(lambda t: ("malformed", t))
+
+
+@given(st.lists(st.one_of(_frames, _others, _malformed), max_size=40),
+       st.lists(st.sampled_from(["", " ", "\n", "xx "]), min_size=41, max_size=41),
+       st.lists(st.integers(1, 2000), max_size=12), st.integers(1, 8))
+def test_the_compiled_parser_finds_every_frame_in_any_cut_of_the_text(elements, gaps, cuts,
+                                                                      capacity):
+    import numpy as np
+
+    from cdmtool.drives import socketcand_client
+    from cdmtool.drives.frames import EXTENDED, RX, frame_rows
+
+    text = "".join(g + t for g, (_, t) in zip(gaps, elements)).encode()
+    expected = [(int(s) + int(u) * 1e-6, int(i, 16), len(i) == 8, bytes.fromhex(d.decode()))
+                for i, s, u, d in _OLD_FRAME.findall(text)
+                # what CAN carries only (the old parser took 9 bytes, and raised on odd hex)
+                if int(i, 16) <= (0x1FFFFFFF if len(i) == 8 else 0x7FF)
+                and len(d) % 2 == 0 and len(d) <= 16]
+    parse = socketcand_client._kernels().parse_frames
+    buffer = np.zeros(len(text) + 1, dtype=np.uint8)
+    rows = frame_rows(capacity)
+    filled = malformed = 0
+    got = []
+    edges = sorted({min(c, len(text)) for c in cuts} | {0, len(text)})
+    for a, b in zip(edges, edges[1:]):     # the text as it arrives, read by read
+        buffer[filled:filled + b - a] = np.frombuffer(text[a:b], dtype=np.uint8)
+        filled += b - a
+        while True:
+            end, filled, bad = parse(buffer, filled, rows, 0, 2, RX)
+            malformed += bad
+            got += [(float(r["time_s"]), int(r["id"]), bool(r["flags"] & EXTENDED),
+                     bytes(r["data"][:r["dlc"]])) for r in rows[:end]]
+            assert (rows[:end]["bus"] == 2).all() and (rows[:end]["direction"] == RX).all()
+            if end < capacity:
+                break
+    assert got == expected
+    assert malformed == sum(kind == "malformed" for kind, _ in elements)
+    assert filled == 0          # every element complete: nothing left over
+
+
+def test_frames_cut_anywhere_by_the_network_arrive_whole_and_malformed_ones_are_counted():
+    """A raw socketcand peer that sends the frames' text one byte at a time, with an element
+    that is no frame and one that is malformed: drain_rows gives each frame once, whole."""
+    import threading
+
+    from cdmtool.drives.frames import frame_rows
+
+    listener = socket.create_server(("127.0.0.1", 0))
+    text = (b"< frame 201 1765700000.000001 0102030405060708 >< ok >"
+            b"< frame 201 x >< frame 1ABCDEF0 1765700000.500000 FF >")
+
+    def peer():
+        conn, _ = listener.accept()
+        with conn:
+            conn.sendall(b"< hi >")
+            conn.recv(100)
+            conn.sendall(b"< ok >")
+            conn.recv(100)
+            conn.sendall(b"< ok >")
+            for b in text:
+                conn.sendall(bytes([b]))
+                time.sleep(0.0005)
+            time.sleep(0.5)
+
+    thread = threading.Thread(target=peer, daemon=True)
+    thread.start()
+    bus = SocketcandClientBus("can0", "127.0.0.1", listener.getsockname()[1])
+    try:
+        rows, got, malformed = frame_rows(4), [], 0
+        end_time = time.monotonic() + 5
+        while len(got) < 2 and time.monotonic() < end_time:
+            end, bad = bus.drain_rows(rows, 0, 1)
+            malformed += bad
+            got += [(int(r["id"]), int(r["dlc"]), bytes(r["data"]), int(r["bus"]))
+                    for r in rows[:end]]
+            time.sleep(0.001)
+        assert got == [(0x201, 8, bytes(range(1, 9)), 1),
+                       (0x1ABCDEF0, 1, b"\xff" + bytes(7), 1)]
+        assert malformed == 1 and bus.malformed_frames == 1
+        assert rows[0]["time_s"] == 1765700000 + 500000 * 1e-6   # the last frame's stamp
+    finally:
+        bus.shutdown()
+        listener.close()
+        thread.join(2)

@@ -26,6 +26,23 @@ def test_tension_frames_agree_with_cantools_both_ways(k, counts):
     assert [round(f / tension.N_PER_COUNT) for f in tension.decode_tensions(ours)] == counts
 
 
+
+@given(st.integers(0, 2), st.lists(st.integers(0, 0xFFFF), min_size=4, max_size=4))
+def test_the_compiled_receive_decodes_tensions_as_the_codec_and_cantools_do(k, counts):
+    """The kernel ArmLink's compiled pass decodes tensions with, compiled, on uint8 bytes:
+    the per-frame codec's values to the bit, cantools' to the count."""
+    import numpy as np
+
+    from cdmtool.model import engine
+
+    tension_field = engine.compiled_module(tension).tension_field
+    data = tension.encode_tensions([c * tension.N_PER_COUNT for c in counts])
+    ours = [tension_field(np.frombuffer(data, dtype=np.uint8), slot) for slot in range(4)]
+    assert ours == list(tension.decode_tensions(data))
+    decoded = DB.get_message_by_frame_id(tension.tension_frame_id(k)).decode(data)
+    assert [round(decoded[f"Cable{4 * k + i + 1:02d}_Tension"] / tension.N_PER_COUNT)
+            for i in range(4)] == counts
+
 def test_the_default_layout_puts_each_frame_on_its_first_cables_bus():
     cable_bus = [(c - 1) // 4 for c in range(1, 13)]
     assert [tension.tension_frame_bus(k, cable_bus) for k in range(3)] == [0, 1, 2]

@@ -19,6 +19,8 @@ from importlib import resources
 from pathlib import Path
 from typing import NamedTuple
 
+import numpy as np
+
 #: command frame IDs: ESC IDs 1–4 and 5–8
 COMMAND_ID_LOW = 0x200
 COMMAND_ID_HIGH = 0x1FF
@@ -29,6 +31,8 @@ MAX_COMMAND = 10000
 COUNTS_PER_AMPERE = 1000
 
 _COMMAND = struct.Struct(">4h")
+#: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
+KERNELS = ("feedback_fields",)
 _FEEDBACK = struct.Struct(">Hhh2x")
 
 
@@ -89,6 +93,16 @@ def decode_feedback(arbitration_id: int, data: bytes) -> Feedback:
     return Feedback(arbitration_id - FEEDBACK_BASE, angle, rpm, current)
 
 
+def feedback_fields(data) -> tuple[int, int, int]:
+    """(angle, rpm, current) of a feedback frame's data bytes (kernel: what
+    :class:`~cdmtool.drives.link.ArmLink`'s compiled receive decodes with; any indexable of
+    byte values in Python)."""
+    angle = np.int64(data[0]) << 8 | np.int64(data[1])   # signed: numba's int(uint8) is not
+    rpm = np.int64(data[2]) << 8 | np.int64(data[3])
+    current = np.int64(data[4]) << 8 | np.int64(data[5])
+    return angle, rpm - (rpm >> 15 << 16), current - (current >> 15 << 16)
+
+
 #: (angle, rpm, current) of a feedback frame's 8 bytes (exactly 8: a C610's frames are): the
 #: loop's hot path — the struct's own ``unpack``, with no Python call around it (a wrapper
 #: costs half as much again)
@@ -98,8 +112,6 @@ unpack_feedback = _unpack_feedback_8
 def decode_feedback_array(data) -> tuple:
     """(angle uint16, rpm int16, current int16) arrays of n feedback frames' data bytes at
     once, ``data`` (n, ≥ 6) uint8: the batch path, for logs (big-endian views, no loop)."""
-    import numpy as np
-
     words = np.ascontiguousarray(np.asarray(data, dtype=np.uint8)[:, :6]).view(">u2")
     return (words[:, 0].astype(np.uint16), words[:, 1].astype(np.int16),
             words[:, 2].astype(np.int16))

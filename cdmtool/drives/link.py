@@ -4,7 +4,12 @@
 latest feedback (rotor angle, rpm, torque current; the time the host received it and the
 frame's own timestamp) and each cable's latest tension, and sends one int16 current per motor
 in the command frames its bus needs (0x200 for ESC IDs 1–4, 0x1FF for 5–8; DESIGN §2). Every
-frame in and out can be handed to ``on_frame`` (the run log's ``/can/rx`` and ``/can/tx``).
+frame in and out can be handed to ``on_frames`` (the run log's ``/can/rx`` and ``/can/tx``).
+
+A poll's frames are rows of one preallocated array (:data:`~cdmtool.drives.frames.FRAME_ROW`),
+decoded and filed by one compiled kernel (:func:`receive_frames`): a bus with ``drain_rows``
+(cdmtool's socketcand client) parses straight into them; any other python-can bus is read
+with ``recv(0)``, one row per message.
 
 Sending is serialized by :attr:`~ArmLink.send_lock`, which the stream's watchdog takes too; no
 current is ever put on a periodic (kernel) send task: if the process hangs, nothing keeps
@@ -13,6 +18,7 @@ sending the last current.
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -22,11 +28,82 @@ import numpy as np
 
 from cdmtool.drives import c610, tension
 from cdmtool.drives.busmap import BusMap
+from cdmtool.drives.c610 import FEEDBACK_BASE, feedback_fields
+from cdmtool.drives.frames import ERROR, EXTENDED, REMOTE, RX, TX, frame_rows
+from cdmtool.drives.tension import CABLES_PER_FRAME, TENSION_BASE, tension_field
+from cdmtool.drives.unwrap import RotorUnwrapper, unwrap_motor
 from cdmtool.errors import BusError
+from cdmtool.model import engine
 
-#: direction names handed to ``on_frame`` (the run log's /can/rx and /can/tx)
-RX, TX = "rx", "tx"
-_unpack_feedback = c610.unpack_feedback
+#: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
+KERNELS = ("receive_frames",)
+#: rows of one poll's batch: a bus with more waiting is read again after these are filed
+POLL_ROWS = 1024
+#: (no padding, …, 8 bytes of it) for a message's data of 8, 7, … bytes
+_PADDING = [(0,) * k for k in range(9)]
+_MAX_ID = {False: 0x7FF, True: 0x1FFFFFFF}
+
+
+def receive_frames(rows, n, cable_at, tension_on, decode_tension, angle, rpm, current,
+                   frame_time, received_at, fresh, tension_n, tension_received_at,
+                   unwrap, counts, last_time, last_rpm, lost, period, now, others):
+    """File ``rows[:n]`` (kernel): each feedback frame's angle, rpm and current (of the cable
+    ``cable_at[bus, ESC ID]``) with its own time and the host's ``now``; each tension frame of
+    the shipped layout (``decode_tension``) where ``tension_on[bus, frame]``. A motor's frame
+    that a newer one replaces within the batch is unwrapped first (``unwrap``: with the
+    :class:`~cdmtool.drives.unwrap.RotorUnwrapper` state given), so that every frame is
+    unwrapped. Frames that are neither, with ``decode_tension`` off, are listed in ``others``
+    for the caller. Returns (unknown frames, error frames, frames listed in ``others``)."""
+    unknown = 0
+    errors = 0
+    n_others = 0
+    n_frames = tension_on.shape[1]
+    n_cables = angle.shape[0]
+    for r in range(n):
+        row = rows[r]
+        flags = row["flags"]
+        if flags & ERROR:
+            errors += 1
+            continue
+        if flags & (EXTENDED | REMOTE) or row["dlc"] != 8:
+            unknown += 1
+            continue
+        ident = np.int64(row["id"])
+        bus = np.int64(row["bus"])
+        esc = ident - FEEDBACK_BASE
+        if 1 <= esc <= 8:
+            c = cable_at[bus, esc]
+            if c < 0:
+                unknown += 1
+                continue
+            if fresh[c] and unwrap:
+                unwrap_motor(counts, last_time, last_rpm, lost, c, angle[c], rpm[c],
+                             frame_time[c], period)
+            a, v, i = feedback_fields(row["data"])
+            fresh[c] = True
+            angle[c] = a
+            rpm[c] = v
+            current[c] = i
+            frame_time[c] = row["time_s"]
+            received_at[c] = now
+            continue
+        if not decode_tension:
+            others[n_others] = r
+            n_others += 1
+            continue
+        k = ident - TENSION_BASE
+        if 0 <= k < n_frames and tension_on[bus, k]:
+            first = CABLES_PER_FRAME * k
+            for slot in range(min(CABLES_PER_FRAME, n_cables - first)):
+                tension_n[first + slot] = tension_field(row["data"], slot)
+                tension_received_at[first + slot] = now
+            continue
+        unknown += 1
+    return unknown, errors, n_others
+
+
+def _kernels():
+    return engine.compiled_module(sys.modules[__name__])
 
 
 class ArmLink:
@@ -34,13 +111,14 @@ class ArmLink:
 
     ``busmap``: where each cable's motor is (validated); ``buses``: one python-can bus per
     bus index of the map; ``tension_dbc``: a lab's own tension-sensor layout (default the
-    shipped one, decoded with the fast codec); ``on_frame(direction, time_s, bus, arbitration_id, data)``: called
-    for every frame received and sent (``direction`` "rx" or "tx"; ``time_s``: the frame's
-    timestamp, or the host's wall time for a sent frame; seconds since the epoch).
+    shipped one, decoded with the compiled codec); ``on_frames(rows)``: called with the
+    frames of each bus's read and of each send as :data:`~cdmtool.drives.frames.FRAME_ROW`
+    rows (``direction`` RX or TX; ``time_s``: the frame's timestamp, or the host's wall time
+    for a sent frame; seconds since the epoch), a view valid during the call only.
     """
 
     def __init__(self, buses: Sequence[can.BusABC], busmap: BusMap, *,
-                 on_frame: Callable[[str, float, int, int, bytes], None] | None = None,
+                 on_frames: Callable[[np.ndarray], None] | None = None,
                  clock: Callable[[], float] = time.monotonic,
                  tension_dbc: tension.TensionDbc | None = None):
         if len(buses) != busmap.n_buses:
@@ -48,17 +126,20 @@ class ArmLink:
         self.buses = list(buses)
         self.busmap = busmap
         self.n = busmap.n_cables
-        self.on_frame = on_frame
+        self.on_frames = on_frames
         #: a lab's own tension DBC (``bus.tension_dbc``), or None for the shipped layout
         self.tension_dbc = tension_dbc
-        #: called with (cable index, angle, rpm, frame time) for a feedback frame that a newer
-        #: one of the same motor replaces within one poll: the stream unwraps it, so that
-        #: every frame is unwrapped, not only each tick's latest
-        self.on_feedback: Callable[[int, int, int, float], object] | None = None
-        self._fresh = [False] * self.n
-        self._now = 0.0
+        #: a feedback frame that a newer one of the same motor replaces within one poll is
+        #: unwrapped by this (the stream's), so that every frame is unwrapped, not only each
+        #: tick's latest; None: not unwrapped
+        self.unwrapper: RotorUnwrapper | None = None
+        self._no_unwrapper = RotorUnwrapper(self.n)
+        self._fresh = np.zeros(self.n, dtype=np.bool_)
         self.clock = clock
-        self._drains = [getattr(bus, "drain", None) for bus in self.buses]
+        self._drain_rows = [getattr(bus, "drain_rows", None) for bus in self.buses]
+        self._rows = frame_rows(POLL_ROWS)
+        self._others = np.zeros(POLL_ROWS, dtype=np.int64)
+        self._receive_frames = _kernels().receive_frames
         self.send_lock = threading.Lock()
         # (bus, ESC ID) → cable index, −1 where no cable is mapped
         self._cable_at = busmap.table - 1
@@ -75,6 +156,7 @@ class ArmLink:
         self._messages = [can.Message(arbitration_id=frame_id, is_extended_id=False,
                                       data=bytes(8), dlc=8)
                           for _, frame_id, _ in self.command_frames]
+        self._sent = frame_rows(len(self.command_frames))   # as rows, for on_frames
         self._slot_counts = [0, 0, 0, 0]
         self.angle = np.zeros(self.n, dtype=np.int64)
         self.rpm = np.zeros(self.n, dtype=np.int64)
@@ -91,82 +173,96 @@ class ArmLink:
 
     # -- receiving ---------------------------------------------------------------------------
     def poll(self) -> int:
-        """Read every frame waiting on every bus, without blocking; returns how many. A bus
-        with a ``drain()`` (cdmtool's socketcand client) gives them all at once; any other
-        python-can bus is read with ``recv(0)`` until it has none."""
+        """Read every frame waiting on every bus, without blocking, and file them (see the
+        module doc): the buses' frames in one batch of rows, filed when it is full and at the
+        end. Returns how many."""
+        self._fresh[:] = False
+        now = self.clock()
+        end = 0
         count = 0
-        fresh = self._fresh
-        for c in range(self.n):
-            fresh[c] = False
-        self._now = self.clock()
         for bus_index, bus in enumerate(self.buses):
-            drain = self._drains[bus_index]
+            drain_rows = self._drain_rows[bus_index]
             try:
-                if drain is not None:
-                    for stamp, ident, extended, data in drain():
-                        self._receive(bus_index, stamp, ident, extended, False, data)
-                        count += 1
-                    continue
                 while True:
-                    msg = bus.recv(0.0)
-                    if msg is None:
+                    if drain_rows is not None:
+                        end, malformed = drain_rows(self._rows, end, bus_index)
+                        self.unknown_frames += malformed
+                    else:
+                        end = self._read_messages(bus, bus_index, end)
+                    if end < POLL_ROWS:
                         break
-                    count += 1
-                    self._receive(bus_index, msg.timestamp, msg.arbitration_id,
-                                  msg.is_extended_id, msg.is_error_frame, msg.data)
+                    self._file(end, now)
+                    count += end
+                    end = 0
             except can.CanError as e:
                 raise BusError(f"bus {bus_index} ({bus.channel_info}): receive failed: "
                                f"{e}") from None
+        self._file(end, now)
+        count += end
         self.frames_in += count
         return count
 
+    def _read_messages(self, bus: can.BusABC, bus_index: int, end: int) -> int:
+        """The messages waiting on a python-can bus (``recv(0)``) as rows from ``end`` on, up
+        to a full batch; returns the rows filled up to. Frames no row can carry (CAN FD's of
+        over 8 bytes, an ID out of range) are counted unknown here."""
+        while end < POLL_ROWS:
+            msg = bus.recv(0.0)
+            if msg is None:
+                break
+            if self._to_row(end, bus_index, msg.timestamp, msg.arbitration_id,
+                            msg.is_extended_id, msg.is_error_frame, msg.is_remote_frame,
+                            msg.data):
+                end += 1
+        return end
+
+    def _to_row(self, r: int, bus: int, stamp: float, arbitration_id: int, extended: bool,
+                error: bool, remote: bool, data) -> bool:
+        n = len(data)
+        if error:   # SocketCAN's error class bits are the low 29 (python-can may keep its flag)
+            arbitration_id &= _MAX_ID[True]
+        if n > 8 or not 0 <= arbitration_id <= _MAX_ID[bool(extended)]:
+            self.unknown_frames += 1
+            return False
+        self._rows[r] = (stamp, arbitration_id, bus, RX, n,
+                         EXTENDED * bool(extended) | REMOTE * bool(remote) | ERROR * bool(error),
+                         tuple(data) + _PADDING[8 - n])
+        return True
+
     def _receive(self, bus: int, stamp: float, arbitration_id: int, extended: bool,
                  error: bool, data) -> None:
-        now = self._now
-        if self.on_frame is not None:
-            self.on_frame(RX, stamp, bus, arbitration_id, bytes(data))
-        if error:
-            self.error_frames += 1
+        """One received frame (the way tests inject one), filed as :meth:`poll` files a
+        batch."""
+        if self._to_row(0, bus, stamp, arbitration_id, extended, error, False, data):
+            self._file(1, self.clock())
+
+    def _file(self, end: int, now: float) -> None:
+        """Log and file ``self._rows[:end]`` (:func:`receive_frames`); frames of a lab's own
+        tension layout are decoded here."""
+        if not end:
             return
-        if extended or len(data) != 8:
-            self.unknown_frames += 1
-            return
-        if c610.is_feedback(arbitration_id):
-            c = self._cable_at[bus, arbitration_id - c610.FEEDBACK_BASE]
-            if c < 0:
-                self.unknown_frames += 1
-                return
-            angle, rpm, current = _unpack_feedback(data)
-            if self._fresh[c] and self.on_feedback is not None:
-                # a second frame of this motor before the tick: the one it replaces is
-                # unwrapped first (the tick unwraps the latest)
-                self.on_feedback(c, int(self.angle[c]), int(self.rpm[c]),
-                                 float(self.frame_time[c]))
-            self._fresh[c] = True
-            self.angle[c] = angle
-            self.rpm[c] = rpm
-            self.current[c] = current
-            self.frame_time[c] = stamp
-            self.received_at[c] = now
-            return
-        if self.tension_dbc is not None:
-            carried = self.tension_dbc.decode(arbitration_id, data)
+        rows = self._rows
+        if self.on_frames is not None:
+            self.on_frames(rows[:end])
+        unwrapper = self.unwrapper or self._no_unwrapper
+        counts, last_time, last_rpm, lost = unwrapper.state
+        lab = self.tension_dbc
+        unknown, errors, n_others = self._receive_frames(
+            rows, end, self._cable_at, self._tension_on, lab is None, self.angle, self.rpm,
+            self.current, self.frame_time, self.received_at, self._fresh, self.tension,
+            self.tension_received_at, self.unwrapper is not None, counts, last_time, last_rpm,
+            lost, unwrapper.period, now, self._others)
+        self.unknown_frames += unknown
+        self.error_frames += errors
+        for r in self._others[:n_others].tolist():
+            row = rows[r]
+            carried = lab.decode(int(row["id"]), bytes(row["data"]))
             if carried is None:
                 self.unknown_frames += 1
-                return
+                continue
             for c, value in carried:
                 self.tension[c] = value
                 self.tension_received_at[c] = now
-            return
-        k = arbitration_id - tension.TENSION_BASE
-        if 0 <= k < self.n_tension_frames and self._tension_on[bus, k]:
-            values = tension.decode_tensions(data)
-            first = tension.CABLES_PER_FRAME * k
-            last = min(first + tension.CABLES_PER_FRAME, self.n)
-            self.tension[first:last] = values[:last - first]
-            self.tension_received_at[first:last] = now
-            return
-        self.unknown_frames += 1
 
     def feedback_age(self, now: float | None = None) -> np.ndarray:
         """Seconds since each motor's last feedback frame (inf if none yet)."""
@@ -203,12 +299,17 @@ class ArmLink:
         needs. Raises BusError when a bus refuses a frame."""
         slot_counts = self._slot_counts
         values = counts.tolist()
+        sent = 0
         with self.send_lock:
-            for (bus, frame_id, slots), msg in zip(self.command_frames, self._messages):
-                for i, c in enumerate(slots):
-                    slot_counts[i] = values[c] if c >= 0 else 0
-                msg.data = bytearray(c610.encode_command(slot_counts))
-                self._send(bus, msg)
+            try:
+                for (bus, _, slots), msg in zip(self.command_frames, self._messages):
+                    for i, c in enumerate(slots):
+                        slot_counts[i] = values[c] if c >= 0 else 0
+                    msg.data = bytearray(c610.encode_command(slot_counts))
+                    self._send(sent, bus, msg)
+                    sent += 1
+            finally:
+                self._log_sent(sent)
 
     def send_zero(self, lock_timeout: float = -1) -> None:
         """Zero current to every motor (the screws self-lock: the safe state). Every frame is
@@ -218,25 +319,36 @@ class ArmLink:
         zeros = bytearray(8)
         locked = self.send_lock.acquire(timeout=lock_timeout)
         failure: BusError | None = None
+        sent = 0
         try:
             for (bus, _, _), msg in zip(self.command_frames, self._messages):
                 msg.data = zeros
                 try:
-                    self._send(bus, msg)
+                    self._send(sent, bus, msg)
+                    sent += 1
                 except BusError as e:
                     failure = failure or e
         finally:
-            if locked:
-                self.send_lock.release()
+            try:
+                self._log_sent(sent)
+            finally:
+                if locked:
+                    self.send_lock.release()
         if failure is not None:
             raise failure
 
-    def _send(self, bus: int, msg: can.Message) -> None:
+    def _send(self, k: int, bus: int, msg: can.Message) -> None:
+        """Send ``msg`` on ``bus``, kept as row ``k`` of the frames sent (for ``on_frames``)."""
         try:
             self.buses[bus].send(msg, timeout=0.005)
         except (can.CanError, OSError) as e:
             raise BusError(f"bus {bus} ({self.buses[bus].channel_info}): send of "
                            f"0x{msg.arbitration_id:03X} failed: {e}") from None
         self.frames_out += 1
-        if self.on_frame is not None:
-            self.on_frame(TX, time.time(), bus, msg.arbitration_id, bytes(msg.data))
+        if self.on_frames is not None:
+            self._sent[k] = (time.time(), msg.arbitration_id, bus, TX, 8, 0, tuple(msg.data))
+
+    def _log_sent(self, sent: int) -> None:
+        """Hand the ``sent`` frames just sent to ``on_frames``, in one call."""
+        if sent and self.on_frames is not None:
+            self.on_frames(self._sent[:sent])

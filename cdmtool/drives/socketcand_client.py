@@ -5,10 +5,12 @@ doc/protocol.md; the server is :mod:`cdmtool.drives.socketcand`): ``< hi >``, ``
 ``< rawmode >``, frames in as ``< frame ID SECS.USECS DATA >`` and out as ``< send ID DLC B0 …
 >``. The difference is the cost per frame. python-can's client parses one frame per ``recv()``
 call, with a ``select()`` each time its buffer is empty — about 15 µs a frame measured here, so
-the 15 frames of a 1 ms tick on three buses cost ~250 µs. :meth:`SocketcandClientBus.drain`
-reads everything waiting with one non-blocking ``recv`` and parses all complete frames with
-one regular expression: a few µs a frame. :class:`~cdmtool.drives.link.ArmLink` uses
-``drain()`` where a bus has it and ``recv(0)`` otherwise, so any python-can bus still works.
+the 15 frames of a 1 ms tick on three buses cost ~250 µs. :meth:`SocketcandClientBus.drain_rows`
+reads everything waiting into a buffer of its own with one non-blocking ``recv_into`` and
+parses all complete frames into rows of an array (:data:`~cdmtool.drives.frames.FRAME_ROW`)
+with one compiled kernel: no Python object per frame. :class:`~cdmtool.drives.link.ArmLink`
+uses ``drain_rows()`` where a bus has it and ``recv(0)`` otherwise, so any python-can bus
+still works.
 
 Registered with python-can (entry point ``can.interface``), so that ``--interface
 cdmtool_socketcand`` or python-can's own config select it like any interface; ``stream --sim``
@@ -17,18 +19,132 @@ uses it to reach its ``sim serve`` child.
 
 from __future__ import annotations
 
-import re
 import socket
+import sys
 import time
 from typing import Any
 
 import can
+import numpy as np
 
-#: one frame in raw mode: ID, timestamp, data
-_FRAME = re.compile(rb"< frame ([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8}) (\d+)\.(\d{6}) ([0-9A-Fa-f]*) >")
+from cdmtool.drives.frames import EXTENDED, RX, frame_rows
+from cdmtool.model import engine
+
 #: how long the handshake may take (s)
 HANDSHAKE_TIMEOUT_S = 5.0
+#: the receive buffer (bytes): ~1,300 frames of text
 _READ = 1 << 16
+#: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
+KERNELS = ("_hex_digit", "_parse_frame", "parse_frames")
+_LT, _GT, _SPACE, _DOT = ord("<"), ord(">"), ord(" "), ord(".")
+_FRAME_WORD = np.frombuffer(b" frame ", dtype=np.uint8)
+#: the largest standard and extended arbitration IDs
+_MAX_STANDARD_ID, _MAX_EXTENDED_ID = 0x7FF, 0x1FFFFFFF
+#: more digits of seconds than this is not a timestamp
+_MAX_SECONDS_DIGITS = 15
+
+
+def _hex_digit(c) -> int:
+    """The value of one ASCII hex digit, or −1 (kernel)."""
+    if 48 <= c <= 57:
+        return c - 48
+    if 65 <= c <= 70:
+        return c - 55
+    if 97 <= c <= 102:
+        return c - 87
+    return -1
+
+
+def _parse_frame(text, i, j, rows, k) -> int:
+    """The element ``text[i…j]`` (``<`` … ``>``) into ``rows[k]`` (kernel): 1 if it is a
+    frame, ``< frame ID SECS.USECS DATA >`` (ID 3 or 8 hex digits, USECS 6 digits, DATA an even
+    number of hex digits, at most 16); 0 if it is no frame (``< ok >``, ``< error … >``); −1
+    if it is a frame element that is malformed."""
+    p = i + 1
+    for q in range(_FRAME_WORD.shape[0]):
+        if p + q >= j or text[p + q] != _FRAME_WORD[q]:
+            return 0
+    p += _FRAME_WORD.shape[0]
+    ident = 0
+    start = p
+    while p < j and _hex_digit(text[p]) >= 0:
+        ident = ident * 16 + _hex_digit(text[p])
+        p += 1
+    digits = p - start
+    if not (digits == 3 and ident <= _MAX_STANDARD_ID
+            or digits == 8 and ident <= _MAX_EXTENDED_ID) or text[p] != _SPACE:
+        return -1
+    p += 1
+    seconds = 0
+    start = p
+    while p < j and 48 <= text[p] <= 57:
+        seconds = seconds * 10 + (text[p] - 48)
+        p += 1
+    if p == start or p - start > _MAX_SECONDS_DIGITS or text[p] != _DOT:
+        return -1
+    p += 1
+    micros = 0
+    start = p
+    while p < j and 48 <= text[p] <= 57:
+        micros = micros * 10 + (text[p] - 48)
+        p += 1
+    if p - start != 6 or text[p] != _SPACE:
+        return -1
+    p += 1
+    start = p
+    while p < j and _hex_digit(text[p]) >= 0:
+        p += 1
+    n_hex = p - start
+    if n_hex % 2 or n_hex > 16 or p != j - 1 or text[p] != _SPACE:
+        return -1
+    row = rows[k]
+    row["time_s"] = seconds + micros * 1e-6
+    row["id"] = ident
+    row["dlc"] = n_hex // 2
+    row["flags"] = EXTENDED if digits == 8 else 0
+    for b in range(8):
+        row["data"][b] = 0
+    for b in range(n_hex // 2):
+        row["data"][b] = _hex_digit(text[start + 2 * b]) * 16 + _hex_digit(text[start + 2 * b + 1])
+    return 1
+
+
+def parse_frames(text, size, rows, start, bus, direction):
+    """The complete frames of ``text[:size]`` (raw-mode socketcand) into ``rows[start:]``, with
+    ``bus`` and ``direction`` (kernel). Text between elements and elements that are no frame
+    are skipped; it stops when ``rows`` is full, and moves what it has not parsed (an element
+    not complete yet) to the start of ``text``. Returns (the rows filled up to, the bytes left
+    at the start of ``text``, the malformed frame elements)."""
+    k = start
+    i = 0
+    malformed = 0
+    while k < rows.shape[0]:
+        while i < size and text[i] != _LT:
+            i += 1
+        j = i + 1
+        while j < size and text[j] != _GT:
+            if text[j] == _LT:      # what came before was no complete element
+                i = j
+            j += 1
+        if j >= size:
+            break
+        got = _parse_frame(text, i, j, rows, k)
+        if got > 0:
+            rows[k]["bus"] = bus
+            rows[k]["direction"] = direction
+            k += 1
+        elif got < 0:
+            malformed += 1
+        i = j + 1
+    i = min(i, size)
+    rest = size - i
+    for q in range(rest):
+        text[q] = text[i + q]
+    return k, rest, malformed
+
+
+def _kernels():
+    return engine.compiled_module(sys.modules[__name__])
 
 
 class SocketcandClientBus(can.BusABC):
@@ -45,8 +161,15 @@ class SocketcandClientBus(can.BusABC):
             raise can.CanInitializationError(
                 f"cannot connect to socketcand at {host}:{port}: {e.strerror or e}") from e
         self._socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._buffer = b""
+        self._buffer = b""          # the handshake's
         self._pending: list[tuple[float, int, bool, bytes]] = []
+        self._text = np.zeros(_READ, dtype=np.uint8)    # the frames' text, read into
+        self._text_view = memoryview(self._text)
+        self._filled = 0
+        self._rows = frame_rows(256)                     # drain()'s
+        self._parse = _kernels().parse_frames
+        #: frame elements that did not parse, since the bus opened
+        self.malformed_frames = 0
         try:
             self._expect(b"< hi >")
             self._socket.sendall(f"< open {self.channel} >".encode("ascii"))
@@ -59,6 +182,9 @@ class SocketcandClientBus(can.BusABC):
                 raise
             raise can.CanInitializationError(f"socketcand handshake failed: {e}") from e
         self._socket.setblocking(False)
+        leftover = self._buffer[:_READ]         # what came right after the handshake
+        self._text[:len(leftover)] = np.frombuffer(leftover, dtype=np.uint8)
+        self._filled = len(leftover)
         super().__init__(channel=self.channel, can_filters=can_filters, **kwargs)
 
     def _expect(self, reply: bytes) -> None:
@@ -79,30 +205,44 @@ class SocketcandClientBus(can.BusABC):
                 f"{got.decode(errors='replace')}")
 
     # -- the fast path -----------------------------------------------------------------------
+    def drain_rows(self, rows: np.ndarray, start: int = 0, bus: int = 0) -> tuple[int, int]:
+        """Every complete frame waiting, without blocking, into ``rows[start:]``
+        (:data:`~cdmtool.drives.frames.FRAME_ROW`, ``bus`` their bus index): returns (the rows
+        filled up to, the frame elements that did not parse). Stops when ``rows`` is full:
+        call it again for the rest."""
+        text, view, parse = self._text, self._text_view, self._parse
+        k = start
+        malformed = 0
+        while True:
+            free = _READ - self._filled
+            try:
+                got = self._socket.recv_into(view[self._filled:])
+            except BlockingIOError:
+                got = -1
+            except OSError as e:
+                raise can.CanOperationError(f"socketcand receive on {self.channel}: {e}") from e
+            if got == 0:
+                raise can.CanOperationError(f"socketcand closed {self.channel}")
+            k, self._filled, bad = parse(text, self._filled + max(got, 0), rows, k, bus, RX)
+            malformed += bad
+            if self._filled == _READ:           # a buffer's worth with no element's end
+                self._filled = 0
+                malformed += 1
+            if k == len(rows) or got < free:    # full, or nothing more waiting
+                self.malformed_frames += malformed
+                return k, malformed
+
     def drain(self) -> list[tuple[float, int, bool, bytes]]:
         """Every complete frame waiting, without blocking: (timestamp, ID, extended, data)."""
         frames = self._pending
         self._pending = []
-        try:
-            while True:
-                chunk = self._socket.recv(_READ)
-                if not chunk:
-                    raise can.CanOperationError(f"socketcand closed {self.channel}")
-                self._buffer += chunk
-                if len(chunk) < _READ:
-                    break
-        except BlockingIOError:
-            pass
-        except OSError as e:
-            raise can.CanOperationError(f"socketcand receive on {self.channel}: {e}") from e
-        buffer = self._buffer
-        cut = buffer.rfind(b">") + 1
-        if cut:
-            for ident, secs, usecs, data in _FRAME.findall(buffer, 0, cut):
-                frames.append((int(secs) + int(usecs) * 1e-6, int(ident, 16), len(ident) == 8,
-                               bytes.fromhex(data.decode("ascii"))))
-            self._buffer = buffer[cut:]
-        return frames
+        rows = self._rows
+        while True:
+            end, _ = self.drain_rows(rows)
+            frames += [(float(r["time_s"]), int(r["id"]), bool(r["flags"] & EXTENDED),
+                        bytes(r["data"][:r["dlc"]])) for r in rows[:end]]
+            if end < len(rows):
+                return frames
 
     # -- python-can's BusABC -----------------------------------------------------------------
     def _recv_internal(self, timeout: float | None):
@@ -120,12 +260,11 @@ class SocketcandClientBus(can.BusABC):
                            data=data, dlc=len(data), is_rx=True, channel=self.channel), False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        ident = f"{msg.arbitration_id:08X}" if msg.is_extended_id else \
-            f"{msg.arbitration_id:03X}"
-        data = bytes(msg.data[:msg.dlc])
-        text = f"< send {ident} {len(data)} {' '.join(f'{b:02X}' for b in data)} >"
+        data = msg.data[:msg.dlc]
+        text = (b"< send %08X %d %s >" if msg.is_extended_id else b"< send %03X %d %s >") % (
+            msg.arbitration_id, len(data), data.hex(" ").upper().encode("ascii"))
         try:
-            self._socket.sendall(text.encode("ascii"))
+            self._socket.sendall(text)
         except BlockingIOError as e:
             raise can.CanOperationError(f"socketcand send on {self.channel}: the socket's "
                                         "buffer is full") from e

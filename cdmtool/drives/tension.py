@@ -14,6 +14,8 @@ import struct
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
 #: arbitration ID of the first tension frame (cables 1–4)
 TENSION_BASE = 0x301
 CABLES_PER_FRAME = 4
@@ -22,6 +24,8 @@ N_PER_COUNT = 0.01
 MAX_COUNTS = 0xFFFF
 
 _FRAME = struct.Struct(">4H")
+#: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
+KERNELS = ("tension_field",)
 
 
 def n_tension_frames(n_cables: int) -> int:
@@ -54,6 +58,12 @@ def encode_tensions(tensions_n: Sequence[float]) -> bytes:
 def decode_tensions(data: bytes) -> tuple[float, float, float, float]:
     """The 4 tensions (N) of a tension frame."""
     return tuple(c * N_PER_COUNT for c in _FRAME.unpack(bytes(data[:8])))
+
+
+def tension_field(data, slot: int) -> float:
+    """The tension (N) in ``slot`` 0…3 of a tension frame's data bytes (kernel: what
+    :class:`~cdmtool.drives.link.ArmLink`'s compiled receive decodes with)."""
+    return (np.int64(data[2 * slot]) << 8 | np.int64(data[2 * slot + 1])) * N_PER_COUNT
 
 
 _SIGNAL = re.compile(r"Cable(\d{2})_Tension")

@@ -42,6 +42,7 @@ from typing import BinaryIO
 import numpy as np
 import orjson
 
+from cdmtool.drives.frames import FRAME_ROW
 from cdmtool.errors import FileError
 from cdmtool.runlog import can_frames
 from cdmtool.runlog.schema import (
@@ -78,9 +79,8 @@ _FEW_FRAMES = 32
 MAX_FRAME_BUS = 255
 
 #: one frame in a block: time (s since the run's start), id, bus, direction (0 tx, 1 rx), dlc,
-#: flags (1 extended, 2 remote, 4 error) and 8 data bytes
-_FRAME_ROW = np.dtype([("time_s", "<f8"), ("id", "<u4"), ("bus", "u1"), ("direction", "u1"),
-                       ("dlc", "u1"), ("flags", "u1"), ("data", "u1", (8,))])
+#: flags (1 extended, 2 remote, 4 error) and 8 data bytes: the rows the host's link receives
+_FRAME_ROW = FRAME_ROW
 _FRAME_PACK = struct.Struct("<dIBBBB8s")
 assert _FRAME_PACK.size == _FRAME_ROW.itemsize
 _DIRECTIONS = {"tx": 0, "rx": 1}
@@ -103,6 +103,8 @@ class _FrameBlock:
     def __init__(self, size: int):
         self.buffer = bytearray(size * _FRAME_ROW.itemsize)   # written: faulted in
         self.rows = np.frombuffer(self.buffer, dtype=_FRAME_ROW)
+        self.bytes = memoryview(self.buffer)
+        self.times = self.rows["time_s"]
         self.count = 0
 
 
@@ -343,11 +345,24 @@ class RunLogWriter:
                          | np.asarray(is_rtr, dtype=np.uint8) << 1
                          | np.asarray(is_error, dtype=np.uint8) << 2)
         rows["data"][:, :width] = data
+        self.frame_rows(rows)
+
+    def frame_rows(self, rows: np.ndarray, since: float = 0.0) -> None:
+        """Record frames given as :data:`~cdmtool.drives.frames.FRAME_ROW` rows as they are
+        (what :class:`~cdmtool.drives.link.ArmLink` hands its ``on_frames``), their
+        ``time_s`` less ``since`` (s since the run's start). The rows are trusted: made by
+        the link or :meth:`frames`, which check what CAN can carry."""
+        k = len(rows)
+        size = _FRAME_ROW.itemsize
+        raw = rows.view(np.uint8)    # copied as bytes: a third of numpy's record copy
         done = 0
         while done < k:
             block = self._frames if self._frames is not None else self._take_frames()
-            m = min(k - done, BLOCK_FRAMES - block.count)
-            block.rows[block.count:block.count + m] = rows[done:done + m]
+            row = block.count
+            m = min(k - done, BLOCK_FRAMES - row)
+            block.bytes[row * size:(row + m) * size] = raw[done * size:(done + m) * size]
+            if since:
+                block.times[row:row + m] -= since
             block.count += m
             done += m
             if block.count == BLOCK_FRAMES:

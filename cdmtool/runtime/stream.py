@@ -23,6 +23,7 @@ controller computed are still logged).
 from __future__ import annotations
 
 import dataclasses
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -36,6 +37,7 @@ from cdmtool.errors import BusError, SafetyStop
 from cdmtool.io.config import Config
 from cdmtool.io.files import signals_held
 from cdmtool.io.profiles import motor_speed_limit
+from cdmtool.model import engine
 from cdmtool.model.parameters import N_CABLES
 from cdmtool.model.poses import holding_slider_positions
 from cdmtool.planning.profile import Profile
@@ -133,22 +135,35 @@ class StreamResult:
         }
 
 
+def within_limits(received_at, tension_received_at, tension, x, v, current, now, timeout,
+                  max_tension, slack_tension, travel, speed_limit, max_current) -> bool:
+    """Whether every cable is within the stream's limits at ``now`` (kernel): feedback and
+    tension received within ``timeout``, slack_tension ≤ tension ≤ max_tension, |x| ≤ travel,
+    |v| ≤ speed_limit, |current| ≤ max_current. A NaN (never received) is not within."""
+    for c in range(tension.shape[0]):
+        if not (now - received_at[c] <= timeout and now - tension_received_at[c] <= timeout
+                and slack_tension <= tension[c] <= max_tension and abs(x[c]) <= travel
+                and abs(v[c]) <= speed_limit and abs(current[c]) <= max_current):
+            return False
+    return True
+
+
+#: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
+KERNELS = ("within_limits",)
+
+
 def _limit_fault(link: ArmLink, loop: ClosedLoop, tension: np.ndarray, config: Config,
-                 settings: StreamSettings, speed_limit: float, now: float) -> str:
+                 settings: StreamSettings, speed_limit: float, now: float,
+                 within=within_limits) -> str:
     """Why the run must stop at this tick, or "": feedback lost, a tension above the maximum
     or below the slack threshold, a slider beyond its travel or too fast, a reported current
-    beyond the C610's range. The common case — all within limits — costs a few reductions;
-    the messages are made only when one is not."""
-    timeout = settings.feedback_timeout_s
-    x, v, current = loop.x, loop.v, link.current
-    if (now - link.received_at.min() <= timeout
-            and now - link.tension_received_at.min() <= timeout
-            and tension.max() <= config.arm.max_tension
-            and tension.min() >= settings.slack_tension
-            and max(x.max(), -x.min()) <= config.arm.slider_travel
-            and max(v.max(), -v.min()) <= speed_limit
-            and max(current.max(), -current.min())
-            <= settings.max_reported_current * C610_COUNTS_PER_A):
+    beyond the C610's range. The common case — all within limits — is one compiled pass
+    (``within``: :func:`within_limits`, compiled); the messages are made only when one is
+    not."""
+    if within(link.received_at, link.tension_received_at, tension, loop.x, loop.v,
+              link.current, now, settings.feedback_timeout_s, config.arm.max_tension,
+              settings.slack_tension, config.arm.slider_travel, speed_limit,
+              settings.max_reported_current * C610_COUNTS_PER_A):
         return ""
     age = link.feedback_age(now)
     if age.max() > settings.feedback_timeout_s:
@@ -221,6 +236,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         desired_tension, config, x_relative + x0, times, move_start, period,
         pose_known=from_joints is not None, gravity=gravity)
     speed_limit = settings.max_speed_factor * motor_speed_limit(arm.motor)
+    within = engine.compiled_module(sys.modules[__name__]).within_limits
 
     # pre-flight: every motor and sensor answers, the tensions are in range; no current yet
     silent = link.wait_for_feedback(settings.preflight_timeout_s)
@@ -269,9 +285,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     meta.update(metadata or {})
     writer = None
 
-    def log_frame(direction: str, stamp: float, bus: int, arbitration_id: int,
-                  data: bytes) -> None:   # frames are stamped with their own (wall) timestamps
-        writer.frame(direction, stamp - log_zero, bus, arbitration_id, data)
+    def log_frames(rows: np.ndarray) -> None:   # stamped with their own (wall) timestamps
+        writer.frame_rows(rows, log_zero)
 
     def event(t: float, kind: str, reason: str) -> None:
         events.append((t, kind, reason))
@@ -296,7 +311,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             with signals_held():
                 writer = open_run_log(log_path, meta, profile, profile_path,
                                       start_ns=log_zero_ns, sender_thread=False)
-            link.on_frame = log_frame
+            link.on_frames = log_frames
         with realtime_scheduling(realtime, pacing=pacing) as sched_notes:
             notes.extend(sched_notes)
             for note in sched_notes:
@@ -329,7 +344,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             loop.start(link.angle, link.rpm, link.frame_time.copy(), np.zeros(N_CABLES))
             # every feedback frame is unwrapped as it arrives (two frames of a motor between
             # ticks are not a lost one); the tick's own update then sees nothing new
-            link.on_feedback = loop.unwrapper.update
+            link.unwrapper = loop.unwrapper
             next_status = 0.0
             command = loop.command
             for k in range(n):
@@ -349,7 +364,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 loop.tick(t, link.angle, link.rpm, link.tension, x_relative[k], v_desired[k],
                           f_desired[k], a_desired[k], frame_time=link.frame_time)
                 fault = _limit_fault(link, loop, link.tension, config, settings, speed_limit,
-                                     now)
+                                     now, within)
                 if fault:
                     stop_reason = f"fault: {fault}"
                     event(t, "fault", stop_reason)
@@ -400,7 +415,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             safe_stop(stop_motors, event, stop_time, stop_reason, writer)
         finally:
             watchdog.stop()
-            link.on_frame = None
+            link.on_frames = None
+            link.unwrapper = None
     if error is not None and not isinstance(error, (SafetyStop, BusError)):
         raise error
     rec = loop.recording
