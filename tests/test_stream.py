@@ -282,3 +282,65 @@ def test_error_frames_are_counted_apart_from_unknown_ones():
     finally:
         for bus in link.buses:
             bus.shutdown()
+
+
+def _peer_buses(tag: str):
+    """The link's three virtual buses and, on the same channels, the arm's side."""
+    host = [can.Bus(interface="virtual", channel=f"{tag}-{i}") for i in range(3)]
+    arm = [can.Bus(interface="virtual", channel=f"{tag}-{i}") for i in range(3)]
+    return host, arm
+
+
+@pytest.mark.parametrize("unwrapped", [True, False])
+def test_every_feedback_frame_of_a_poll_is_unwrapped_not_only_the_latest(unwrapped):
+    """Three frames of a motor at full speed arrive in one poll (a late tick): with the
+    stream's unwrapper on the link, the two a newer one replaces are unwrapped as they are
+    filed, so none counts as lost; without it, the tick would count two."""
+    from cdmtool.drives.c610 import encode_feedback
+    from cdmtool.drives.unwrap import RotorUnwrapper
+
+    host, arm = _peer_buses(f"unwrap-{unwrapped}")
+    link = ArmLink(host, BUSMAP)
+    unwrapper = RotorUnwrapper(12)
+    unwrapper.reset(np.zeros(12), 0.0, rpm=np.full(12, 18000.0))
+    link.unwrapper = unwrapper if unwrapped else None
+    try:
+        step = 18000 / 60 * 8192 * 1e-3          # counts per 1 ms frame at 18,000 rpm
+        link.poll()                              # a poll begins; its frames (with the times
+        for k in (1, 2, 3):                      # they were sent: virtual buses restamp)
+            link._receive(0, k * 1e-3, 0x201, False, False,
+                          encode_feedback(round(k * step) % 8192, 18000, 0))
+        unwrapper.update(0, int(link.angle[0]), int(link.rpm[0]), float(link.frame_time[0]))
+        assert unwrapper.counts[0] == round(3 * step)
+        assert unwrapper.lost_frames[0] == (0 if unwrapped else 2)
+    finally:
+        for bus in host + arm:
+            bus.shutdown()
+
+
+def test_a_poll_files_and_logs_every_frame_however_many_are_waiting():
+    """More frames than one batch of rows (a stall of a second on three buses) and frames no
+    row can carry (CAN FD's 12 bytes): every frame is filed and logged in order, the FD one
+    counted unknown, nothing raised."""
+    from cdmtool.drives.c610 import encode_feedback
+    from cdmtool.drives.link import POLL_ROWS
+
+    host, arm = _peer_buses("many")
+    logged = []
+    link = ArmLink(host, BUSMAP, on_frames=lambda rows: logged.append(rows.copy()))
+    try:
+        n = POLL_ROWS + 500
+        for k in range(n):
+            arm[1].send(can.Message(arbitration_id=0x202, is_extended_id=False,
+                                    data=encode_feedback(k % 8192, 0, 0)))
+        arm[2].send(can.Message(arbitration_id=0x123, is_fd=True, data=bytes(12)))
+        assert link.poll() == n
+        rows = np.concatenate(logged)
+        assert len(rows) == n and (rows["bus"] == 1).all() and (rows["direction"] == 1).all()
+        angles = rows["data"][:, 0].astype(int) << 8 | rows["data"][:, 1]
+        assert (angles == np.arange(n) % 8192).all()         # each once, in order
+        assert link.angle[5] == (n - 1) % 8192               # cable 6: bus 1, ESC 2
+        assert link.unknown_frames == 1 and link.frames_in == n
+    finally:
+        for bus in host + arm:
+            bus.shutdown()
