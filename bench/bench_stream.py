@@ -3,8 +3,10 @@
     .venv/bin/python bench/bench_stream.py [--seconds 60] [--repeats 5] [--codec-only]
 
 1. Codec: the same 100,000 feedback frames decoded and 100,000 command frames encoded by
-   ``cdmtool.drives.c610`` (struct) and by cantools on the shipped DBC, each the median of 3
-   passes; frames/s and the ratio (goal ≥ 10×).
+   cdmtool and by cantools on the shipped DBC, each the median of 3–5 passes; frames/s and
+   the ratio (goal ≥ 10×). Decoding three ways: the loop's own path (``ArmLink.receive_rows``:
+   a tick's frames as rows, decoded and filed in one compiled pass), one frame at a time in
+   Python (``c610.unpack_feedback``, struct), and a log's frames at once (numpy).
 2. A run of ``--seconds`` at 1 kHz (default 60) against ``cdmtool sim serve`` in another
    process, with python-can's socketcand interface and with cdmtool_socketcand, then with
    ``--sim``: the tick compute time (median, p99; goal p99 ≤ 250 µs), deadline misses (goal
@@ -27,14 +29,21 @@ import tempfile
 import time
 from pathlib import Path
 
+import can
 import cantools
 import numpy as np
 from timing import median_time
 
 from cdmtool.drives import c610
+from cdmtool.drives.busmap import BusMap
+from cdmtool.drives.frames import RX, frame_rows
+from cdmtool.drives.link import ArmLink
+from cdmtool.io.config import Config
 
 ROOT = Path(__file__).resolve().parent.parent
 CDM = [sys.executable, "-c", "from cdmtool.cli.main import main; main()"]
+#: feedback frames of a tick on the default map: one from each of the 12 motors
+TICK_FRAMES = 12
 #: the emulated arm's config: its feedback timeout allows for the VM's timer jitter
 EMULATED = ["--config", str(ROOT / "configs" / "emulated-arm.toml")]
 
@@ -53,19 +62,35 @@ def codec() -> None:
     counts = rng.integers(-10000, 10000, (n, 4)).tolist()
     amps = [{f"ESC{k + 1}_Current": c[k] / 1000 for k in range(4)} for c in counts]
 
-    unpack = c610.unpack_feedback   # bound once, as the loop's link does
+    unpack = c610.unpack_feedback   # bound once
     ours_dec = median_time(lambda: [unpack(f) for f in frames], 3)
     block = np.frombuffer(b"".join(frames), dtype=np.uint8).reshape(n, 8)
     ours_batch = median_time(lambda: c610.decode_feedback_array(block), 5)
+    # the loop's own path: ArmLink files a tick's frames (rows) in one compiled pass, which
+    # decodes each and stores its cable's angle, rpm, current and times
+    link = ArmLink([can.Bus(interface="virtual", channel=f"bench-{b}") for b in range(3)],
+                   BusMap(Config().bus))
+    rows = frame_rows(n)
+    rows["id"], rows["dlc"], rows["direction"] = 0x200 + np.array(esc), 8, RX
+    rows["bus"] = rng.integers(0, 3, n)
+    rows["data"] = block
+    receive = link.receive_rows
+    ticks = [rows[k:k + TICK_FRAMES] for k in range(0, n, TICK_FRAMES)]
+    receive(ticks[0], TICK_FRAMES, 0.0)       # compiled before it is timed
+    ours_loop = median_time(lambda: [receive(t, len(t), 0.0) for t in ticks], 5)
+    for bus in link.buses:
+        bus.shutdown()
     theirs_dec = median_time(lambda: [feedback[e].decode(f) for e, f in zip(esc, frames)], 3)
     ours_enc = median_time(lambda: [c610.encode_command(c) for c in counts], 3)
     theirs_enc = median_time(lambda: [command.encode(a) for a in amps], 3)
     print(f"C610 codec, {n:,} frames each (goal >= 10x)")
-    print(f"   {'':24s} {'cdmtool':>14s} {'cantools':>14s} {'ratio':>7s}")
-    for label, ours, theirs in (("decode feedback", ours_dec, theirs_dec),
-                                ("decode feedback, batch", ours_batch, theirs_dec),
-                                ("encode command", ours_enc, theirs_enc)):
-        print(f"   {label:24s} {n / ours / 1e6:10.2f} M/s {n / theirs / 1e6:10.3f} M/s "
+    print(f"   {'':34s} {'cdmtool':>14s} {'cantools':>14s} {'ratio':>7s}")
+    for label, ours, theirs in (
+            (f"decode feedback, the loop's pass ({TICK_FRAMES}/call)", ours_loop, theirs_dec),
+            ("decode feedback, per frame (struct)", ours_dec, theirs_dec),
+            ("decode feedback, a log's (numpy)", ours_batch, theirs_dec),
+            ("encode command", ours_enc, theirs_enc)):
+        print(f"   {label:34s} {n / ours / 1e6:10.2f} M/s {n / theirs / 1e6:10.3f} M/s "
               f"{theirs / ours:6.1f}x")
 
 

@@ -44,16 +44,22 @@ _PADDING = [(0,) * k for k in range(9)]
 _MAX_ID = {False: 0x7FF, True: 0x1FFFFFFF}
 
 
-def receive_frames(rows, n, cable_at, tension_on, decode_tension, angle, rpm, current,
-                   frame_time, received_at, fresh, tension_n, tension_received_at,
-                   unwrap, counts, last_time, last_rpm, lost, period, now, others):
-    """File ``rows[:n]`` (kernel): each feedback frame's angle, rpm and current (of the cable
-    ``cable_at[bus, ESC ID]``) with its own time and the host's ``now``; each tension frame of
-    the shipped layout (``decode_tension``) where ``tension_on[bus, frame]``. A motor's frame
-    that a newer one replaces within the batch is unwrapped first (``unwrap``: with the
-    :class:`~cdmtool.drives.unwrap.RotorUnwrapper` state given), so that every frame is
-    unwrapped. Frames that are neither, with ``decode_tension`` off, are listed in ``others``
-    for the caller. Returns (unknown frames, error frames, frames listed in ``others``)."""
+def receive_frames(rows, n, cable_at, tension_on, decode_tension, feedback, times, unwrap,
+                   unwrap_ints, unwrap_floats, period, now, others):
+    """File ``rows[:n]`` (kernel): each feedback frame's angle, rpm and current
+    (``feedback`` rows 0–2) of the cable ``cable_at[bus, ESC ID]``, with its own time and
+    the host's ``now`` (``times`` rows 0, 1); each tension frame of the shipped layout
+    (``decode_tension``) where ``tension_on[bus, frame]``, with ``now`` (``times`` rows 2, 3).
+    A motor's frame that a newer one replaces since the poll began (``feedback`` row 3 set) is
+    unwrapped first (``unwrap``: with a :class:`~cdmtool.drives.unwrap.RotorUnwrapper`'s
+    ``ints`` and ``floats``), so that every frame is unwrapped. Frames that are neither, with
+    ``decode_tension`` off, are listed in ``others`` for the caller. Returns (unknown frames,
+    error frames, frames listed in ``others``). Few arguments: each costs its call ~60 ns."""
+    angle, rpm, current, fresh = feedback[0], feedback[1], feedback[2], feedback[3]
+    frame_time, received_at = times[0], times[1]
+    tension_n, tension_received_at = times[2], times[3]
+    counts, lost = unwrap_ints[0], unwrap_ints[1]
+    last_time, last_rpm = unwrap_floats[0], unwrap_floats[1]
     unknown = 0
     errors = 0
     n_others = 0
@@ -80,7 +86,7 @@ def receive_frames(rows, n, cable_at, tension_on, decode_tension, angle, rpm, cu
                 unwrap_motor(counts, last_time, last_rpm, lost, c, angle[c], rpm[c],
                              frame_time[c], period)
             a, v, i = feedback_fields(row["data"])
-            fresh[c] = True
+            fresh[c] = 1
             angle[c] = a
             rpm[c] = v
             current[c] = i
@@ -134,7 +140,6 @@ class ArmLink:
         #: tick's latest; None: not unwrapped
         self.unwrapper: RotorUnwrapper | None = None
         self._no_unwrapper = RotorUnwrapper(self.n)
-        self._fresh = np.zeros(self.n, dtype=np.bool_)
         self.clock = clock
         self._drain_rows = [getattr(bus, "drain_rows", None) for bus in self.buses]
         self._rows = frame_rows(POLL_ROWS)
@@ -158,14 +163,14 @@ class ArmLink:
                           for _, frame_id, _ in self.command_frames]
         self._sent = frame_rows(len(self.command_frames))   # as rows, for on_frames
         self._slot_counts = [0, 0, 0, 0]
-        self.angle = np.zeros(self.n, dtype=np.int64)
-        self.rpm = np.zeros(self.n, dtype=np.int64)
-        self.current = np.zeros(self.n, dtype=np.int64)
+        # each motor's latest angle, rpm, current and whether it came since the poll began;
+        # the times and tensions: rows of two arrays, which the compiled receive takes whole
+        self._feedback = np.zeros((4, self.n), dtype=np.int64)
+        self._times = np.full((4, self.n), np.nan)
+        self.angle, self.rpm, self.current, self._fresh = self._feedback
         #: the frame's own timestamp (s, the sender's clock) and the host's clock at receipt
-        self.frame_time = np.full(self.n, np.nan)
-        self.received_at = np.full(self.n, np.nan)
-        self.tension = np.full(self.n, np.nan)
-        self.tension_received_at = np.full(self.n, np.nan)
+        self.frame_time, self.received_at = self._times[0], self._times[1]
+        self.tension, self.tension_received_at = self._times[2], self._times[3]
         self.frames_in = 0
         self.frames_out = 0
         self.unknown_frames = 0
@@ -176,7 +181,7 @@ class ArmLink:
         """Read every frame waiting on every bus, without blocking, and file them (see the
         module doc): the buses' frames in one batch of rows, filed when it is full and at the
         end. Returns how many."""
-        self._fresh[:] = False
+        self._fresh[:] = 0
         now = self.clock()
         end = 0
         count = 0
@@ -191,13 +196,13 @@ class ArmLink:
                         end = self._read_messages(bus, bus_index, end)
                     if end < POLL_ROWS:
                         break
-                    self._file(end, now)
+                    self.receive_rows(self._rows, end, now)
                     count += end
                     end = 0
             except can.CanError as e:
                 raise BusError(f"bus {bus_index} ({bus.channel_info}): receive failed: "
                                f"{e}") from None
-        self._file(end, now)
+        self.receive_rows(self._rows, end, now)
         count += end
         self.frames_in += count
         return count
@@ -234,26 +239,29 @@ class ArmLink:
         """One received frame (the way tests inject one), filed as :meth:`poll` files a
         batch."""
         if self._to_row(0, bus, stamp, arbitration_id, extended, error, False, data):
-            self._file(1, self.clock())
+            self.receive_rows(self._rows, 1, self.clock())
 
-    def _file(self, end: int, now: float) -> None:
-        """Log and file ``self._rows[:end]`` (:func:`receive_frames`); frames of a lab's own
-        tension layout are decoded here."""
+    def receive_rows(self, rows: np.ndarray, end: int, now: float) -> None:
+        """Log and file ``rows[:end]`` (:func:`receive_frames`), received at ``now``; frames
+        of a lab's own tension layout are decoded here."""
         if not end:
             return
-        rows = self._rows
         if self.on_frames is not None:
             self.on_frames(rows[:end])
         unwrapper = self.unwrapper or self._no_unwrapper
-        counts, last_time, last_rpm, lost = unwrapper.state
         lab = self.tension_dbc
         unknown, errors, n_others = self._receive_frames(
-            rows, end, self._cable_at, self._tension_on, lab is None, self.angle, self.rpm,
-            self.current, self.frame_time, self.received_at, self._fresh, self.tension,
-            self.tension_received_at, self.unwrapper is not None, counts, last_time, last_rpm,
-            lost, unwrapper.period, now, self._others)
+            rows, end, self._cable_at, self._tension_on, lab is None, self._feedback,
+            self._times, self.unwrapper is not None, unwrapper.ints, unwrapper.floats,
+            unwrapper.period, now, self._others)
         self.unknown_frames += unknown
         self.error_frames += errors
+        if n_others:
+            self._receive_lab_tensions(rows, n_others, now)
+
+    def _receive_lab_tensions(self, rows: np.ndarray, n_others: int, now: float) -> None:
+        """The frames the compiled pass listed in ``_others``: a lab's own tension layout."""
+        lab = self.tension_dbc
         for r in self._others[:n_others].tolist():
             row = rows[r]
             carried = lab.decode(int(row["id"]), bytes(row["data"]))

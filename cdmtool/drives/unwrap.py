@@ -64,10 +64,13 @@ class RotorUnwrapper:
 
     def __init__(self, n: int, period: float = 1e-3):
         self.period = float(period)
-        self.counts = np.zeros(n, dtype=np.int64)
-        self.lost_frames = np.zeros(n, dtype=np.int64)
-        self._time = np.full(n, np.nan)
-        self._rpm = np.zeros(n)
+        # the state in two arrays (counts, lost frames; last frame time, last rpm), so that a
+        # kernel that unwraps too (ArmLink's receive) takes two arguments, not four
+        self.ints = np.zeros((2, n), dtype=np.int64)
+        self.floats = np.zeros((2, n))
+        self.counts, self.lost_frames = self.ints
+        self._time, self._rpm = self.floats
+        self._time[:] = np.nan
         self._times = np.zeros(n)
         k = _kernels()
         self._one, self._all = k.unwrap_motor, k.unwrap_all
