@@ -175,6 +175,7 @@ class ArmLink:
         self.frames_out = 0
         self.unknown_frames = 0
         self.error_frames = 0
+        self.receive_rows(self._rows, 0, 0.0)   # compiled (or loaded) now, not in the loop
 
     # -- receiving ---------------------------------------------------------------------------
     def poll(self) -> int:
@@ -244,9 +245,7 @@ class ArmLink:
     def receive_rows(self, rows: np.ndarray, end: int, now: float) -> None:
         """Log and file ``rows[:end]`` (:func:`receive_frames`), received at ``now``; frames
         of a lab's own tension layout are decoded here."""
-        if not end:
-            return
-        if self.on_frames is not None:
+        if end and self.on_frames is not None:
             self.on_frames(rows[:end])
         unwrapper = self.unwrapper or self._no_unwrapper
         lab = self.tension_dbc

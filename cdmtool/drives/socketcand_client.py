@@ -168,6 +168,7 @@ class SocketcandClientBus(can.BusABC):
         self._filled = 0
         self._rows = frame_rows(256)                     # drain()'s
         self._parse = _kernels().parse_frames
+        self._parse(self._text, 0, self._rows, 0, 0, RX)   # compiled (or loaded) now
         #: frame elements that did not parse, since the bus opened
         self.malformed_frames = 0
         try:
@@ -225,7 +226,7 @@ class SocketcandClientBus(can.BusABC):
                 raise can.CanOperationError(f"socketcand closed {self.channel}")
             k, self._filled, bad = parse(text, self._filled + max(got, 0), rows, k, bus, RX)
             malformed += bad
-            if self._filled == _READ:           # a buffer's worth with no element's end
+            if self._filled == _READ and k < len(rows):   # a buffer's worth, no element end
                 self._filled = 0
                 malformed += 1
             if k == len(rows) or got < free:    # full, or nothing more waiting

@@ -256,12 +256,13 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                          f"[stream.slack_tension {settings.slack_tension:g}, arm.max_tension "
                          f"{arm.max_tension:g}] N; nothing was sent")
 
-    # one tick on a throwaway loop first: whatever is compiled or cached on a first call
-    # happens here, not inside the 1 kHz loop
+    # one tick on a throwaway loop first, and the limit checks: whatever is compiled or cached
+    # on a first call happens here, not inside the 1 kHz loop
     zeros = np.zeros(N_CABLES)
-    ClosedLoop(ImpedanceController(control, arm, period), arm, 1).tick(
-        0.0, zeros.astype(np.int64), zeros.astype(np.int64), zeros, zeros, zeros, zeros, zeros,
-        frame_time=zeros)
+    throwaway = ClosedLoop(ImpedanceController(control, arm, period), arm, 1)
+    throwaway.tick(0.0, zeros.astype(np.int64), zeros.astype(np.int64), zeros, zeros, zeros,
+                   zeros, zeros, frame_time=zeros)
+    _limit_fault(link, throwaway, link.tension, config, settings, speed_limit, 0.0, within)
     loop = ClosedLoop(controller, arm, n)
     compute_us = touched_zeros(n)
     late_us = touched_zeros(n)
@@ -454,3 +455,32 @@ def _zero_all(link: ArmLink) -> None:
             failure = failure or e
     if failure is not None:
         raise failure
+
+
+def warm_up() -> None:
+    """Compile the kernels only the stream runs — the compiled receive and the socketcand
+    parser (both at construction), the limit checks — so that numba's on-disk cache is
+    complete (``make`` runs this after installing)."""
+    import can
+
+    from cdmtool.drives import socketcand_client
+    from cdmtool.drives.busmap import BusMap
+    from cdmtool.drives.frames import RX, frame_rows
+
+    config = Config()
+    buses = [can.Bus(interface="virtual", channel=f"cdmtool-warm-up-{b}")
+             for b in range(BusMap(config.bus).n_buses)]
+    try:
+        link = ArmLink(buses, BusMap(config.bus))
+        loop = ClosedLoop(ImpedanceController(config.control, config.arm), config.arm, 1)
+        _limit_fault(link, loop, link.tension, config, config.stream, 1.0, 0.0,
+                     engine.compiled_module(sys.modules[__name__]).within_limits)
+    finally:
+        for bus in buses:
+            bus.shutdown()
+    socketcand_client._kernels().parse_frames(np.zeros(1, dtype=np.uint8), 0, frame_rows(1), 0,
+                                              0, RX)
+
+
+if __name__ == "__main__":
+    warm_up()
