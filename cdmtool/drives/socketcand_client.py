@@ -35,7 +35,7 @@ HANDSHAKE_TIMEOUT_S = 5.0
 #: the receive buffer (bytes): ~1,300 frames of text
 _READ = 1 << 16
 #: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
-KERNELS = ("_hex_digit", "_parse_frame", "parse_frames")
+KERNELS = ("_hex_digit", "_decimal", "_parse_frame", "parse_frames")
 _LT, _GT, _SPACE, _DOT = ord("<"), ord(">"), ord(" "), ord(".")
 _FRAME_WORD = np.frombuffer(b" frame ", dtype=np.uint8)
 #: the largest standard and extended arbitration IDs
@@ -53,6 +53,16 @@ def _hex_digit(c) -> int:
     if 97 <= c <= 102:
         return c - 87
     return -1
+
+
+def _decimal(text, p, j) -> tuple[int, int]:
+    """The number the decimal digits from ``text[p]`` on (before ``j``) write, and where they
+    end (kernel)."""
+    value = 0
+    while p < j and 48 <= text[p] <= 57:
+        value = value * 10 + (text[p] - 48)
+        p += 1
+    return value, p
 
 
 def _parse_frame(text, i, j, rows, k) -> int:
@@ -75,19 +85,12 @@ def _parse_frame(text, i, j, rows, k) -> int:
             or digits == 8 and ident <= _MAX_EXTENDED_ID) or text[p] != _SPACE:
         return -1
     p += 1
-    seconds = 0
     start = p
-    while p < j and 48 <= text[p] <= 57:
-        seconds = seconds * 10 + (text[p] - 48)
-        p += 1
+    seconds, p = _decimal(text, p, j)
     if p == start or p - start > _MAX_SECONDS_DIGITS or text[p] != _DOT:
         return -1
-    p += 1
-    micros = 0
-    start = p
-    while p < j and 48 <= text[p] <= 57:
-        micros = micros * 10 + (text[p] - 48)
-        p += 1
+    start = p + 1
+    micros, p = _decimal(text, start, j)
     if p - start != 6 or text[p] != _SPACE:
         return -1
     p += 1
