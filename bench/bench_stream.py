@@ -76,8 +76,8 @@ def codec() -> None:
     rows["data"] = block
     receive = link.receive_rows
     ticks = [rows[k:k + TICK_FRAMES] for k in range(0, n, TICK_FRAMES)]
-    receive(ticks[0], TICK_FRAMES, 0.0)       # compiled before it is timed
-    ours_loop = median_time(lambda: [receive(t, len(t), 0.0) for t in ticks], 5)
+    receive(ticks[0], TICK_FRAMES)            # compiled before it is timed
+    ours_loop = median_time(lambda: [receive(t, len(t)) for t in ticks], 5)
     for bus in link.buses:
         bus.shutdown()
     theirs_dec = median_time(lambda: [feedback[e].decode(f) for e, f in zip(esc, frames)], 3)

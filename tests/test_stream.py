@@ -344,3 +344,30 @@ def test_a_poll_files_and_logs_every_frame_however_many_are_waiting():
     finally:
         for bus in host + arm:
             bus.shutdown()
+
+
+def test_frames_are_stamped_when_their_bus_was_read_not_when_the_poll_began():
+    """A poll the OS holds up half way (here: a clock that jumps 100 ms per reading) still
+    stamps the frames it read after the hold-up as fresh, bus by bus: their age is the time
+    since they were read, so a late poll is not taken for lost feedback."""
+    from cdmtool.drives.c610 import encode_feedback
+    from cdmtool.drives.tension import encode_tensions
+
+    readings = iter(np.arange(1, 100) * 0.1)
+    host, arm = _peer_buses("read-at")
+    link = ArmLink(host, BUSMAP, clock=lambda: float(next(readings)))
+    try:
+        arm[0].send(can.Message(arbitration_id=0x201, is_extended_id=False,
+                                data=encode_feedback(1, 0, 0)))
+        arm[2].send(can.Message(arbitration_id=0x203, is_extended_id=False,
+                                data=encode_feedback(2, 0, 0)))
+        arm[2].send(can.Message(arbitration_id=0x303, is_extended_id=False,
+                                data=encode_tensions([5.0] * 4)))
+        link.poll()                        # bus 0 read at 0.1 s, bus 1 at 0.2, bus 2 at 0.3
+        assert link.received_at[0] == pytest.approx(0.1)    # cable 1: bus 0
+        assert link.received_at[10] == pytest.approx(0.3)   # cable 11: bus 2, ESC 3
+        assert link.tension_received_at[8:] == pytest.approx([0.3] * 4)
+        assert np.isnan(link.received_at[4])                # cable 5 sent nothing
+    finally:
+        for bus in host + arm:
+            bus.shutdown()

@@ -45,11 +45,12 @@ _MAX_ID = {False: 0x7FF, True: 0x1FFFFFFF}
 
 
 def receive_frames(rows, n, cable_at, tension_on, decode_tension, feedback, times, unwrap,
-                   unwrap_ints, unwrap_floats, period, now, others):
+                   unwrap_ints, unwrap_floats, period, read_at, others):
     """File ``rows[:n]`` (kernel): each feedback frame's angle, rpm and current
     (``feedback`` rows 0–2) of the cable ``cable_at[bus, ESC ID]``, with its own time and
-    the host's ``now`` (``times`` rows 0, 1); each tension frame of the shipped layout
-    (``decode_tension``) where ``tension_on[bus, frame]``, with ``now`` (``times`` rows 2, 3).
+    the host's clock when its bus was read, ``read_at[bus]`` (``times`` rows 0, 1); each
+    tension frame of the shipped layout (``decode_tension``) where ``tension_on[bus, frame]``,
+    with ``read_at[bus]`` (``times`` rows 2, 3).
     A motor's frame that a newer one replaces since the poll began (``feedback`` row 3 set) is
     unwrapped first (``unwrap``: with a :class:`~cdmtool.drives.unwrap.RotorUnwrapper`'s
     ``ints`` and ``floats``), so that every frame is unwrapped. Frames that are neither, with
@@ -91,7 +92,7 @@ def receive_frames(rows, n, cable_at, tension_on, decode_tension, feedback, time
             rpm[c] = v
             current[c] = i
             frame_time[c] = row["time_s"]
-            received_at[c] = now
+            received_at[c] = read_at[bus]
             continue
         if not decode_tension:
             others[n_others] = r
@@ -102,7 +103,7 @@ def receive_frames(rows, n, cable_at, tension_on, decode_tension, feedback, time
             first = CABLES_PER_FRAME * k
             for slot in range(min(CABLES_PER_FRAME, n_cables - first)):
                 tension_n[first + slot] = tension_field(row["data"], slot)
-                tension_received_at[first + slot] = now
+                tension_received_at[first + slot] = read_at[bus]
             continue
         unknown += 1
     return unknown, errors, n_others
@@ -175,15 +176,19 @@ class ArmLink:
         self.frames_out = 0
         self.unknown_frames = 0
         self.error_frames = 0
+        # the host's clock when each bus was last read: what a frame read then is stamped with
+        self._read_at = np.zeros(busmap.n_buses)
         self.receive_rows(self._rows, 0, 0.0)   # compiled (or loaded) now, not in the loop
 
     # -- receiving ---------------------------------------------------------------------------
     def poll(self) -> int:
         """Read every frame waiting on every bus, without blocking, and file them (see the
         module doc): the buses' frames in one batch of rows, filed when it is full and at the
-        end. Returns how many."""
+        end, each stamped with the host's clock when its bus was read (not when the poll
+        began: a poll the OS holds up half way has still read fresh frames after it). Returns
+        how many."""
         self._fresh[:] = 0
-        now = self.clock()
+        read_at, clock = self._read_at, self.clock
         end = 0
         count = 0
         for bus_index, bus in enumerate(self.buses):
@@ -195,15 +200,16 @@ class ArmLink:
                         self.unknown_frames += malformed
                     else:
                         end = self._read_messages(bus, bus_index, end)
+                    read_at[bus_index] = clock()
                     if end < POLL_ROWS:
                         break
-                    self.receive_rows(self._rows, end, now)
+                    self.receive_rows(self._rows, end)
                     count += end
                     end = 0
             except can.CanError as e:
                 raise BusError(f"bus {bus_index} ({bus.channel_info}): receive failed: "
                                f"{e}") from None
-        self.receive_rows(self._rows, end, now)
+        self.receive_rows(self._rows, end)
         count += end
         self.frames_in += count
         return count
@@ -242,9 +248,12 @@ class ArmLink:
         if self._to_row(0, bus, stamp, arbitration_id, extended, error, False, data):
             self.receive_rows(self._rows, 1, self.clock())
 
-    def receive_rows(self, rows: np.ndarray, end: int, now: float) -> None:
-        """Log and file ``rows[:end]`` (:func:`receive_frames`), received at ``now``; frames
-        of a lab's own tension layout are decoded here."""
+    def receive_rows(self, rows: np.ndarray, end: int, now: float | None = None) -> None:
+        """Log and file ``rows[:end]`` (:func:`receive_frames`), received at ``now`` (default:
+        when :meth:`poll` last read each row's bus); frames of a lab's own tension layout are
+        decoded here."""
+        if now is not None:
+            self._read_at[:] = now
         if end and self.on_frames is not None:
             self.on_frames(rows[:end])
         unwrapper = self.unwrapper or self._no_unwrapper
@@ -252,13 +261,13 @@ class ArmLink:
         unknown, errors, n_others = self._receive_frames(
             rows, end, self._cable_at, self._tension_on, lab is None, self._feedback,
             self._times, self.unwrapper is not None, unwrapper.ints, unwrapper.floats,
-            unwrapper.period, now, self._others)
+            unwrapper.period, self._read_at, self._others)
         self.unknown_frames += unknown
         self.error_frames += errors
         if n_others:
-            self._receive_lab_tensions(rows, n_others, now)
+            self._receive_lab_tensions(rows, n_others)
 
-    def _receive_lab_tensions(self, rows: np.ndarray, n_others: int, now: float) -> None:
+    def _receive_lab_tensions(self, rows: np.ndarray, n_others: int) -> None:
         """The frames the compiled pass listed in ``_others``: a lab's own tension layout."""
         lab = self.tension_dbc
         for r in self._others[:n_others].tolist():
@@ -269,7 +278,7 @@ class ArmLink:
                 continue
             for c, value in carried:
                 self.tension[c] = value
-                self.tension_received_at[c] = now
+                self.tension_received_at[c] = self._read_at[row["bus"]]
 
     def feedback_age(self, now: float | None = None) -> np.ndarray:
         """Seconds since each motor's last feedback frame (inf if none yet)."""
