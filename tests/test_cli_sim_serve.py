@@ -144,3 +144,26 @@ def test_where_the_os_refuses_real_time_priority_it_says_so(monkeypatch):
     (line,) = sim_serve._realtime_thread(0, 5, "emulated arm")
     assert line.startswith("could not raise the emulated arm's priority to SCHED_FIFO 5 "
                            "(Operation not permitted)")
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "sched_getaffinity")
+                    or len(__import__("os").sched_getaffinity(0)) < 2,
+                    reason="needs two cores the process may use")
+def test_started_apart_it_keeps_off_the_core_a_streams_loop_takes():
+    """Its real-time threads would preempt a stream's loop on the core it spins on: every
+    thread of a `sim serve` started apart runs on the other cores, and it says so."""
+    import os
+
+    cores = os.sched_getaffinity(0)
+    loop_core = max(cores)
+    proc, _, lines = start()
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{proc.pid}/task")]
+        assert len(tids) >= 3                   # the main thread, the server, the emulator
+        for tid in tids:
+            assert os.sched_getaffinity(tid) == cores - {loop_core}, tid
+    finally:
+        code, _, err = stop(proc, signal.SIGTERM)
+    assert f"note: sim serve keeps off core {loop_core}, which a stream's loop on this " \
+           "machine takes" in "".join(lines) + err
+    assert code == 130

@@ -201,6 +201,11 @@ def _serve(server, emulator, cable_bus: list[int], mode: str, load_g: float) -> 
         except Exception as e:  # noqa: BLE001 (the main thread re-raises it)
             failure.append(e)
 
+    from cdmtool.runtime.realtime import keep_off_loop_core
+
+    kept_off = keep_off_loop_core()   # before its threads start: they inherit it
+    if kept_off:
+        notes.append(f"sim serve {kept_off}")
     gc.collect()
     gc.freeze()  # what exists now is never scanned again: shorter collections on the tick
     # the server's thread hands the interpreter back within 0.5 ms (default 5 ms) when the

@@ -109,6 +109,30 @@ class Pacer:
 _helper_cores: set[int] | None = None
 
 
+def loop_core(cores: set[int]) -> int:
+    """The core the stream's loop takes by default among ``cores``: the highest."""
+    return max(cores)
+
+
+def keep_off_loop_core() -> str:
+    """Move this process's threads, and those it starts from now on, off the core a stream's
+    loop on this machine takes (:func:`loop_core`), where they may use another; returns what
+    was done, or "" (one core, or an OS that cannot pin threads). For ``sim serve`` started
+    apart: its real-time threads would otherwise preempt the loop on its own core."""
+    if not hasattr(os, "sched_setaffinity"):
+        return ""
+    try:
+        cores = os.sched_getaffinity(0)
+        if len(cores) < 2:
+            return ""
+        kept_off = loop_core(cores)
+        os.sched_setaffinity(0, cores - {kept_off})
+    except OSError:
+        return ""
+    _move_off(cores - {kept_off})   # the threads already running (numpy's, …)
+    return f"keeps off core {kept_off}, which a stream's loop on this machine takes"
+
+
 def leave_loop_core(normal_priority: bool = True) -> None:
     """Called first in a helper thread started during the loop (it inherits the loop's core and
     priority): move to the other cores, and (``normal_priority``) back to normal priority."""
@@ -190,7 +214,7 @@ def realtime_scheduling(enabled: bool = True, priority: int = 10, core: int | No
         if hasattr(os, "sched_setaffinity"):
             try:
                 cores = os.sched_getaffinity(0)
-                chosen = max(cores) if core is None else core
+                chosen = loop_core(cores) if core is None else core
                 os.sched_setaffinity(0, {chosen})
                 restore.append(lambda: os.sched_setaffinity(0, cores))
                 others = set(cores) - {chosen}
