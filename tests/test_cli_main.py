@@ -34,6 +34,25 @@ def test_python_dash_m_runs_the_same_cli():
     assert cdmtool.__version__ in out.stdout
 
 
+
+def test_python_dash_m_exits_130_on_ctrl_c_even_one_inside_generated_code(tmp_path):
+    """A Ctrl-C that lands while Python runs generated code (exec of a string: a lazy import's
+    dataclasses, numba) is still exit 130 under `python -m cdmtool`: CPython would otherwise
+    end the process by SIGINT after main() exited 130 (7 % of the SIGTERMs sent in the first
+    two seconds of `sim run`)."""
+    import os
+
+    (tmp_path / "sitecustomize.py").write_text(
+        "import cdmtool.cli.common as common\n"
+        "def interrupted(self, *args, **kwargs):\n"
+        "    exec('raise KeyboardInterrupt')\n"
+        "common.App.__init__ = interrupted\n")
+    out = subprocess.run([sys.executable, "-m", "cdmtool", "config", "show"],
+                         capture_output=True, text=True,
+                         env={**os.environ, "PYTHONPATH": str(tmp_path)})
+    assert out.stderr.splitlines()[-1] == "error: interrupted"
+    assert out.returncode == 130
+
 def test_config_show_prints_documented_toml_that_loads_back():
     r = run("config", "show")
     assert r.exit_code == 0
