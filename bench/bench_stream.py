@@ -11,6 +11,9 @@
    process, with python-can's socketcand interface and with cdmtool_socketcand, then with
    ``--sim``: the tick compute time (median, p99; goal p99 ≤ 250 µs), deadline misses (goal
    ≤ 0.1 %) and lost frames (goal 0), as the stream's JSON summary reports them.
+2a. This machine's floor: a loop that only reads the clock for ``--seconds`` on the core the
+   stream's loop takes, at its priority: how often the machine alone holds it up more than a
+   deadline miss.
 3. Tracking: the demo's pose move with 100 g streamed to the emulated arm ``--repeats`` times
    against ``sim run`` of it: the largest difference of a module's RMS velocity error, per
    phase (the paper's bands: 0.03 and 0.01 mm/s).
@@ -181,6 +184,31 @@ def runs(seconds: float, repeats: int) -> None:
               f"mm/s   (the paper's band: {0.01 if p == 'constant' else 0.03} mm/s)")
 
 
+def machine_floor(seconds: float) -> None:
+    """What this machine alone does to a loop on a core of its own: a loop that only reads the
+    clock, pinned and prioritized as the stream's loop is (nothing else running), counting
+    the times it is held up more than a deadline miss (0.5 ms)."""
+    from cdmtool.runtime.realtime import realtime_scheduling
+    from cdmtool.runtime.stream import DEADLINE_MISS_S
+
+    held = 0
+    worst = 0.0
+    with realtime_scheduling(True, pacing="spin") as notes:
+        start = last = time.perf_counter()
+        while last - start < seconds:
+            now = time.perf_counter()
+            gap = now - last
+            last = now
+            if gap > DEADLINE_MISS_S:
+                held += 1
+                worst = max(worst, gap)
+    print(f"this machine's floor: a loop that only reads the clock on the stream loop's core, "
+          f"{seconds:g} s" + (f" ({'; '.join(notes)})" if notes else ""))
+    share = 100 * held / (seconds * 1e3)
+    print(f"   held up > {DEADLINE_MISS_S * 1e3:g} ms {held} times: {share:.3f} % of its "
+          f"milliseconds; the longest {worst * 1e3:.2f} ms")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seconds", type=float, default=60.0)
@@ -189,6 +217,7 @@ def main() -> None:
     args = parser.parse_args()
     codec()
     if not args.codec_only:
+        machine_floor(args.seconds)
         runs(args.seconds, args.repeats)
 
 
