@@ -113,3 +113,29 @@ def test_stream_refuses_a_bad_tension_dbc_before_any_bus_is_opened(tmp_path):
                                       "--interface", "nope"])
     assert result.exit_code == 4, result.output
     assert "does not parse as a DBC file" in result.output
+
+
+def test_a_labs_tension_frame_of_any_length_or_an_extended_id_reaches_its_dbc(tmp_path):
+    """A lab's layout need not be 8 bytes on a standard ID: a 4-byte frame on an extended ID
+    decodes through its DBC; one too short for its signals is counted unknown, not raised."""
+    import can
+
+    from cdmtool.drives.busmap import BusMap, BusSettings
+    from cdmtool.drives.link import ArmLink
+
+    dbc = tmp_path / "short.dbc"
+    dbc.write_text('VERSION ""\n\nBU_: AMP\n\n'
+                   'BO_ 2147484433 Amp_0: 4 AMP\n'
+                   ' SG_ Cable01_Tension : 7|16@0+ (0.01,0) [0|655.35] "N" Vector__XXX\n'
+                   ' SG_ Cable02_Tension : 23|16@0+ (0.01,0) [0|655.35] "N" Vector__XXX\n')
+    lab = tension.TensionDbc(dbc, n_cables=2)
+    link = ArmLink([can.Bus(interface="virtual", channel=f"short{i}") for i in range(3)],
+                   BusMap(BusSettings()), tension_dbc=lab)
+    try:
+        link._receive(0, 1.0, 0x311, True, False, bytes([0x03, 0xE8, 0x07, 0xD0]))
+        assert link.tension[:2] == pytest.approx([10.0, 20.0])
+        link._receive(0, 1.0, 0x311, True, False, bytes([0x03]))       # too short
+        assert link.unknown_frames == 1 and link.tension[:2] == pytest.approx([10.0, 20.0])
+    finally:
+        for bus in link.buses:
+            bus.shutdown()

@@ -53,8 +53,10 @@ def receive_frames(rows, n, cable_at, tension_on, decode_tension, feedback, time
     with ``read_at[bus]`` (``times`` rows 2, 3).
     A motor's frame that a newer one replaces since the poll began (``feedback`` row 3 set) is
     unwrapped first (``unwrap``: with a :class:`~cdmtool.drives.unwrap.RotorUnwrapper`'s
-    ``ints`` and ``floats``), so that every frame is unwrapped. Frames that are neither, with
-    ``decode_tension`` off, are listed in ``others`` for the caller. Returns (unknown frames,
+    ``ints`` and ``floats``), so that every frame is unwrapped. Frames that are neither (any
+    length, standard or extended ID), with ``decode_tension`` off, are listed in ``others``
+    for the caller (a lab's own tension layout; ``others`` as long as ``rows``). Rows of a bus
+    ``cable_at`` has no row for, and remote frames, are unknown. Returns (unknown frames,
     error frames, frames listed in ``others``). Few arguments: each costs its call ~60 ns."""
     angle, rpm, current, fresh = feedback[0], feedback[1], feedback[2], feedback[3]
     frame_time, received_at = times[0], times[1]
@@ -72,11 +74,18 @@ def receive_frames(rows, n, cable_at, tension_on, decode_tension, feedback, time
         if flags & ERROR:
             errors += 1
             continue
-        if flags & (EXTENDED | REMOTE) or row["dlc"] != 8:
+        bus = np.int64(row["bus"])
+        if flags & REMOTE or bus >= cable_at.shape[0]:
             unknown += 1
             continue
+        if flags & EXTENDED or row["dlc"] != 8:   # no C610's, no shipped sensor's; a lab's?
+            if decode_tension:
+                unknown += 1
+            else:
+                others[n_others] = r
+                n_others += 1
+            continue
         ident = np.int64(row["id"])
-        bus = np.int64(row["bus"])
         esc = ident - FEEDBACK_BASE
         if 1 <= esc <= 8:
             c = cable_at[bus, esc]
@@ -256,6 +265,14 @@ class ArmLink:
             self._read_at[:] = now
         if end and self.on_frames is not None:
             self.on_frames(rows[:end])
+        if end <= POLL_ROWS:
+            self._file(rows, end)
+            return
+        for start in range(0, end, POLL_ROWS):   # at most a batch at a time (``_others``)
+            self._file(rows[start:], min(POLL_ROWS, end - start))
+
+    def _file(self, rows: np.ndarray, end: int) -> None:
+        """:func:`receive_frames` of ``rows[:end]``, at most :data:`POLL_ROWS`."""
         unwrapper = self.unwrapper or self._no_unwrapper
         lab = self.tension_dbc
         unknown, errors, n_others = self._receive_frames(
@@ -272,7 +289,7 @@ class ArmLink:
         lab = self.tension_dbc
         for r in self._others[:n_others].tolist():
             row = rows[r]
-            carried = lab.decode(int(row["id"]), bytes(row["data"]))
+            carried = lab.decode(int(row["id"]), bytes(row["data"][:row["dlc"]]))
             if carried is None:
                 self.unknown_frames += 1
                 continue

@@ -114,12 +114,17 @@ class TensionDbc:
 
     def decode(self, arbitration_id: int, data: bytes) -> tuple[tuple[int, float], ...] | None:
         """(cable index, tension N) of each cable a frame carries, or None if it is not one
-        of the DBC's tension frames."""
+        of the DBC's tension frames or does not decode as one (too short for its signals)."""
+        from cantools.database import DecodeError
+
         entry = self.frames.get(arbitration_id)
         if entry is None:
             return None
         message, signals = entry
-        values = message.decode(bytes(data), decode_choices=False)
+        try:
+            values = message.decode(bytes(data), decode_choices=False)
+        except DecodeError:
+            return None
         return tuple((c, float(values[name])) for c, name in signals)
 
 
