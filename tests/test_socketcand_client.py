@@ -208,3 +208,33 @@ def test_frames_cut_anywhere_by_the_network_arrive_whole_and_malformed_ones_are_
         bus.shutdown()
         listener.close()
         thread.join(2)
+
+
+def test_a_full_buffer_of_frames_waiting_is_read_on_not_taken_for_a_closed_connection(server):
+    """More text waiting than the client's buffer holds, drained into rows that fill first:
+    every frame arrives, call after call, and a full buffer is not read as end of stream."""
+    from cdmtool.drives.frames import frame_rows
+
+    bus = _connect(server)
+    try:
+        arm_side = server.buses[0]
+        n = 3000                         # ~150 KB of text: more than the 64 KiB buffer
+        for k in range(n):
+            arm_side.send(can.Message(arbitration_id=0x201, is_extended_id=False,
+                                      data=encode_feedback(k % 8192, 0, 0),
+                                      timestamp=1765700000.0 + k * 1e-3))
+        arm_side.flush()
+        time.sleep(0.5)
+        rows, angles = frame_rows(1), []   # one row a call: the buffer stays full of text
+        end, _ = bus.drain_rows(rows)
+        angles += [int(r["data"][0]) << 8 | int(r["data"][1]) for r in rows[:end]]
+        for _ in range(2):   # rows already full: the buffer fills up to its last byte, and
+            assert bus.drain_rows(rows, 1) == (1, 0)   # then has no room to read into
+        end_time = time.monotonic() + 10
+        while len(angles) < n and time.monotonic() < end_time:
+            end, bad = bus.drain_rows(rows)
+            assert bad == 0
+            angles += [int(r["data"][0]) << 8 | int(r["data"][1]) for r in rows[:end]]
+        assert angles == [k % 8192 for k in range(n)]
+    finally:
+        bus.shutdown()

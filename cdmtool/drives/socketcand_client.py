@@ -219,14 +219,17 @@ class SocketcandClientBus(can.BusABC):
         malformed = 0
         while True:
             free = _READ - self._filled
-            try:
-                got = self._socket.recv_into(view[self._filled:])
-            except BlockingIOError:
-                got = -1
-            except OSError as e:
-                raise can.CanOperationError(f"socketcand receive on {self.channel}: {e}") from e
-            if got == 0:
-                raise can.CanOperationError(f"socketcand closed {self.channel}")
+            got = -1        # nothing read (no room left: rows filled before the text parsed)
+            if free:
+                try:
+                    got = self._socket.recv_into(view[self._filled:])
+                except BlockingIOError:
+                    got = -1
+                except OSError as e:
+                    raise can.CanOperationError(
+                        f"socketcand receive on {self.channel}: {e}") from e
+                if got == 0:
+                    raise can.CanOperationError(f"socketcand closed {self.channel}")
             k, self._filled, bad = parse(text, self._filled + max(got, 0), rows, k, bus, RX)
             malformed += bad
             if self._filled == _READ and k < len(rows):   # a buffer's worth, no element end
