@@ -187,7 +187,7 @@ class ArmLink:
         self.error_frames = 0
         # the host's clock when each bus was last read: what a frame read then is stamped with
         self._read_at = np.zeros(busmap.n_buses)
-        self.receive_rows(self._rows, 0, 0.0)   # compiled (or loaded) now, not in the loop
+        self._file(self._rows, 0)   # compiled (or loaded) now, not in the loop
 
     # -- receiving ---------------------------------------------------------------------------
     def poll(self) -> int:
@@ -261,9 +261,11 @@ class ArmLink:
         """Log and file ``rows[:end]`` (:func:`receive_frames`), received at ``now`` (default:
         when :meth:`poll` last read each row's bus); frames of a lab's own tension layout are
         decoded here."""
+        if not end:                  # a poll that found nothing: no call into the kernel
+            return
         if now is not None:
             self._read_at[:] = now
-        if end and self.on_frames is not None:
+        if self.on_frames is not None:
             self.on_frames(rows[:end])
         if end <= POLL_ROWS:
             self._file(rows, end)
