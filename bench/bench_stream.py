@@ -11,6 +11,8 @@
    process, with python-can's socketcand interface and with cdmtool_socketcand, then with
    ``--sim``: the tick compute time (median, p99; goal p99 ≤ 250 µs), deadline misses (goal
    ≤ 0.1 %) and lost frames (goal 0), as the stream's JSON summary reports them.
+2b. Where a tick's compute goes: ``stream`` in this process against its own ``sim serve``, each
+   phase of the tick timed (``--phases-only`` for this alone).
 2a. This machine's floor: a loop that only reads the clock for ``--seconds`` on the core the
    stream's loop takes, at its priority: how often the machine alone holds it up more than a
    deadline miss.
@@ -209,14 +211,73 @@ def machine_floor(seconds: float) -> None:
           f"milliseconds; the longest {worst * 1e3:.2f} ms")
 
 
+def phases(seconds: float) -> None:
+    """Where a tick's compute goes: ``stream`` run in this process against its own ``sim
+    serve`` child (as ``--sim``), each phase of the tick timed by a wrapper (its own call in
+    each phase's figure)."""
+    import collections
+
+    from cdmtool.drives.buses import buses_open
+    from cdmtool.io.config import load_config
+    from cdmtool.io.profiles import read_profile
+    from cdmtool.runlog.writer import RunLogWriter
+    from cdmtool.runtime import loop as loop_module, stream
+    from cdmtool.runtime.emulated import served_arm
+
+    timings: dict[str, list[int]] = collections.defaultdict(list)
+
+    def timed(owner, name: str, label: str) -> None:
+        f = getattr(owner, name)
+
+        def call(*args, **kwargs):
+            start = time.perf_counter_ns()
+            result = f(*args, **kwargs)
+            timings[label].append(time.perf_counter_ns() - start)
+            return result
+        setattr(owner, name, call)
+
+    for owner, name, label in (
+            (ArmLink, "poll", "poll (read, parse, decode, file, log the frames)"),
+            (loop_module.ClosedLoop, "tick", "the tick's objects (controller, unwrapping)"),
+            (stream, "_limit_fault", "limit checks"),
+            (ArmLink, "send_currents", "send the 3 command frames (and log them)"),
+            (RunLogWriter, "tick", "log the tick"),
+            (RunLogWriter, "frame_rows", "log frames (a call; 2 a tick)")):
+        timed(owner, name, label)
+    config_path = ROOT / "configs" / "emulated-arm.toml"
+    config = load_config(config_path)
+    with tempfile.TemporaryDirectory() as tmp:
+        move = Path(tmp) / "move.csv"    # the demo's pose move, lasting ``seconds``
+        _cdm(["plan", "move", "--to-joints", "0", "12", "0", "0", "0", "10", "8", "0",
+              "--vmax", f"{5.4 / seconds:g}", "-o", str(move)])
+        profile, _ = read_profile(move, config.arm)
+        with served_arm(config_path=str(config_path)) as served, \
+                buses_open(config.bus, interface="cdmtool_socketcand", host=served.host,
+                           port=served.port) as buses:
+            result = stream.stream_run(profile, config, ArmLink(buses, BusMap(config.bus)),
+                                       log_path=Path(tmp) / "run.mcap", settings=config.stream)
+    ticks = len(result.compute_us)
+    print(f"a tick's phases, stream --sim in one process, a {seconds:g} s move: compute median "
+          f"{np.median(result.compute_us):.0f} us, p99 {np.percentile(result.compute_us, 99):.0f} "
+          f"us ({ticks} ticks)")
+    for label, values in timings.items():
+        v = np.array(values[-ticks:]) / 1e3
+        print(f"   {label:52s} median {np.median(v):6.1f} us   p99 {np.percentile(v, 99):6.1f} us")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--codec-only", action="store_true")
+    parser.add_argument("--phases-only", action="store_true")
     args = parser.parse_args()
+    if args.phases_only:
+        phases(args.seconds)
+        return
     codec()
     if not args.codec_only:
+        phases(args.seconds)
         machine_floor(args.seconds)
         runs(args.seconds, args.repeats)
 
