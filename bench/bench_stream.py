@@ -169,15 +169,17 @@ def runs(seconds: float, repeats: int) -> None:
     print(f"stream, 12 motors at 1 kHz, a {seconds:g} s move (+ tare and holds) against sim "
           f"serve in another process, {os.cpu_count()} cores")
     print(f"   {'client':28s} {'ticks':>7s} {'median':>8s} {'p99':>8s} {'worst':>8s} "
-          f"{'misses':>8s} {'lost':>7s}")
+          f"{'misses':>8s} {'held':>7s} {'lost':>7s}")
     for label, s in results:
         misses = 100.0 * s["deadline_misses"] / max(s["ticks"], 1)
+        held = 100.0 * s["held_misses"] / max(s["ticks"], 1)
         lost = 100.0 * s["lost_frames"] / max(12 * s["ticks"], 1)
         print(f"   {label:28s} {s['ticks']:7d} {s['compute_us_median']:6.0f}us "
               f"{s['compute_us_p99']:6.0f}us {s['compute_us_worst']:6.0f}us {misses:7.2f}% "
-              f"{lost:6.2f}%" + ("" if s["stop_reason"] == "done" else
+              f"{held:6.2f}% {lost:6.2f}%" + ("" if s["stop_reason"] == "done" else
                                  f"   STOPPED: {s['stop_reason']}"))
-    print("   goals: p99 <= 250 us, deadline misses <= 0.1 %, lost frames 0")
+    print("   goals: p99 <= 250 us, deadline misses <= 0.1 %, lost frames 0; held: the misses "
+          "whose wait began on time (the OS or the machine held the loop)")
     print(f"tracking of the demo's pose move with 100 g: stream --sim vs sim run, the largest "
           f"difference of a module's RMS velocity error per phase, {repeats} runs")
     for p in ("acceleration", "constant", "deceleration"):

@@ -9,10 +9,18 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
+from hypothesis import given, strategies as st
 
 from cdmtool.runtime import realtime
-from cdmtool.runtime.realtime import Pacer, Watchdog, realtime_scheduling, resolve_pacing
+from cdmtool.runtime.realtime import (
+    Pacer,
+    Watchdog,
+    realtime_scheduling,
+    resolve_pacing,
+    tick_phase,
+)
 
 LINUX_2_CORES = pytest.mark.skipif(
     not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
@@ -41,6 +49,68 @@ def test_the_pacer_never_wakes_before_a_deadline_and_skips_what_it_missed(pacing
     clock.now += 3.5e-3                       # a tick that took 3.5 ms: now 17.5 ms
     late = pacer.wait()                       # deadlines 15 and 16 ms skipped, 17 ms late
     assert pacer.skipped == 2 and pacer.tick == 8 and late == pytest.approx(0.5e-3, abs=3e-5)
+    assert not pacer.waited_on_time           # late by the tick's own work
+
+
+class HeldClock(FakeClock):
+    """A clock the OS holds for ``hold`` seconds at its ``at``-th reading."""
+
+    def __init__(self, step: float, at: int, hold: float):
+        super().__init__(step)
+        self.reads, self.at, self.hold = 0, at, hold
+
+    def __call__(self) -> float:
+        self.reads += 1
+        if self.reads == self.at:
+            self.now += self.hold
+        return super().__call__()
+
+
+@pytest.mark.parametrize("pacing", ["spin", "sleep"])
+def test_the_pacer_tells_a_wake_up_the_os_held_from_a_tick_that_overran(pacing):
+    """A wait that began before its deadline and woke late all the same: the OS or the
+    machine held the loop (a held deadline miss); one that began after it: the tick before
+    overran."""
+    clock = HeldClock(1e-5, at=5, hold=0.8e-3)   # held while spinning toward the 1st deadline
+    pacer = Pacer(1e-3, clock=clock, pacing=pacing, spin_s=2e-3)
+    pacer.start(at=1e-4)
+    late = pacer.wait()
+    assert pacer.waited_on_time and late > 0.5e-3
+    late = pacer.wait()                            # the next one, on time
+    assert pacer.waited_on_time and late < 2e-5
+    clock.now += 1.6e-3                            # a tick of 1.6 ms: past the next deadline
+    late = pacer.wait()
+    assert not pacer.waited_on_time and late > 0.5e-3
+
+
+PERIOD = 1e-3
+BIN = PERIOD / realtime.PHASE_BINS
+
+
+@given(st.floats(0.0, 1.0), st.floats(0.05, 0.6), st.integers(0, 2**32 - 1),
+       st.floats(0.0, 5e3))
+def test_the_ticks_go_just_after_the_window_the_feedback_arrives_in(start, width, seed, t0):
+    """Frames arriving at one phase of each period (a window of any width up to 60 % of it,
+    anywhere, a few strays elsewhere): the ticks go after the window, within two bins of
+    its end (one of guard, one of binning), never inside it."""
+    rng = np.random.default_rng(seed)
+    periods = t0 + PERIOD * np.arange(200)
+    arrivals = periods + PERIOD * ((start + width * rng.random(200)) % 1.0)
+    strays = t0 + PERIOD * 200 * rng.random(2)         # 1 % anywhere
+    phase = tick_phase(np.concatenate([arrivals, strays]).tolist(), PERIOD)
+    assert phase is not None and 0 <= phase < PERIOD
+    after_window = (phase / PERIOD - (t0 / PERIOD + start + width)) % 1.0
+    assert after_window <= 2 * BIN / PERIOD + 1e-9
+
+
+def test_feedback_at_every_phase_or_none_moves_no_tick():
+    """Free-running drives, frames at every phase: no common phase; no frames: none."""
+    rng = np.random.default_rng(1)
+    assert tick_phase((PERIOD * 500 * rng.random(500)).tolist(), PERIOD) is None
+    assert tick_phase([], PERIOD) is None
+    # four windows a quarter period apart leave no quiet stretch long enough to choose from
+    four = [k * PERIOD + p for k in range(100) for p in (0.01e-3, 0.26e-3, 0.51e-3, 0.76e-3)]
+    assert tick_phase(four, PERIOD) is None
 
 
 def test_the_pacer_spins_or_sleeps_and_nothing_else():

@@ -79,6 +79,49 @@ def test_a_run_tracks_the_profile_logs_every_tick_and_ends_with_zero_current(tmp
     assert kinds[0] in ("start", "warning") and "tare" in kinds
     summary = result.summary()
     assert summary["ticks"] == result.ticks and summary["max_tension_n"] > 10
+    # deadline misses: a wake-up over 0.5 ms late, and of them those after a wait begun on
+    # time (the OS held the loop), apart from the skipped ticks
+    late_us = np.zeros(result.ticks)
+    late_us[[3, 5, 8]] = [600.0, 2000.0, 700.0]
+    on_time = np.ones(result.ticks, dtype=bool)
+    on_time[5] = False
+    summary = dataclasses.replace(result, late_us=late_us, waited_on_time=on_time,
+                                  skipped_ticks=1).summary()
+    assert (summary["deadline_misses"], summary["held_misses"]) == (4, 2)
+
+
+def test_the_ticks_go_just_after_the_feedback_arrives(tmp_path, monkeypatch):
+    """Feedback that arrives 0.30–0.50 ms into each period: the first deadline (and so every
+    one) is put 0.55 ms into it, after the window, and the start event says so; with
+    ``stream.phase_probe_s = 0`` nothing is watched and nothing moved."""
+    from cdmtool.runtime.realtime import Pacer
+
+    arrivals = [k * 1e-3 + 0.3e-3 + 0.2e-3 * (k % 7) / 7 for k in range(200)]
+    watched, starts = [], []
+    monkeypatch.setattr(ArmLink, "feedback_arrivals",
+                        lambda self, seconds: watched.append(seconds) or
+                        (arrivals if seconds else []))
+    original = Pacer.start
+    monkeypatch.setattr(Pacer, "start", lambda self, at=None: starts.append(at) or
+                        original(self, at))
+    result, _, log = _stream(tmp_path)
+    assert result.stop_reason == "done" and watched == [QUICK.phase_probe_s]
+    assert (starts[-1] % 1e-3) == pytest.approx(0.55e-3, abs=1e-9)
+    assert any("ticks 0.55 ms into the period, just after the feedback arrives" in r
+               for r in read_run_log(log).events["reason"])
+    unwatched = dataclasses.replace(CONFIG, stream=dataclasses.replace(QUICK, phase_probe_s=0))
+    result, _, log = _stream(tmp_path, config=unwatched, name="unwatched.mcap")
+    assert result.stop_reason == "done" and watched[-1] == 0
+    assert any("phase_probe_s = 0" in r for r in read_run_log(log).events["reason"])
+
+
+def test_the_link_watches_the_feedback_arrive_on_its_own_clock():
+    with emulated_arm(CONFIG, BUSMAP) as arm:
+        link = ArmLink(arm.buses, BUSMAP)
+        start = link.clock()
+        found = link.feedback_arrivals(0.05)
+        end = link.clock()
+    assert 10 <= len(found) and found == sorted(found) and start <= found[0] <= found[-1] <= end
 
 
 def test_a_dry_run_sends_only_zero_current(tmp_path):

@@ -137,8 +137,10 @@ def print_summary(summary: dict) -> None:
         click.echo(band_tables(summary))
         click.echo("")
     misses = summary["deadline_misses"]
+    held = (f"; {summary['held_misses']} of them woken late while waiting on time: the OS "
+            "or the machine held the loop" if misses else "")
     click.echo(f"{ticks} ticks on {summary['buses']}; {misses} deadline misses "
-               f"({100.0 * misses / max(ticks, 1):.2f} %); tick compute median "
+               f"({100.0 * misses / max(ticks, 1):.2f} %{held}); tick compute median "
                f"{summary['compute_us_median']:.0f} µs, p99 {summary['compute_us_p99']:.0f} µs, "
                f"worst {summary['compute_us_worst']:.0f} µs; wake-up lateness p99 "
                f"{summary['late_us_p99']:.0f} µs")

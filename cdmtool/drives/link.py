@@ -328,6 +328,19 @@ class ArmLink:
                 return silent
             time.sleep(poll_s)
 
+    def feedback_arrivals(self, seconds: float) -> list[float]:
+        """Poll every bus for ``seconds`` as often as it can (giving the interpreter to other
+        threads between polls); the clock times of the polls that found frames: when the
+        feedback arrives (:func:`~cdmtool.runtime.realtime.tick_phase`)."""
+        clock = self.clock
+        end = clock() + seconds
+        found: list[float] = []
+        while clock() < end:
+            if self.poll():
+                found.append(self._read_at.max())
+            time.sleep(0)
+        return found
+
     # -- sending -----------------------------------------------------------------------------
     def send_currents(self, counts: np.ndarray) -> None:
         """One int16 current per motor (C610 counts, 10000 = 10 A), in the frames the map

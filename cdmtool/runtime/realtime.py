@@ -2,7 +2,9 @@
 
 * :class:`Pacer` wakes the loop at each deadline of a monotonic clock and never sleeps past
   it; when a tick ran late it does not try to catch up (the next deadline is the next one still
-  ahead). It waits one of two ways (``pacing``):
+  ahead). It says whether each wait began before its deadline (:attr:`Pacer.waited_on_time`):
+  a wake-up that is late all the same was held up by the OS or the machine, not by the loop's
+  work. It waits one of two ways (``pacing``):
 
   - ``"spin"``: it busy-waits on a core of its own. On a virtual machine a thread that sleeps
     is woken 0.25–5 ms late about 1–2 % of the time (the virtual CPU halts and waits for the
@@ -37,7 +39,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 
 #: the last part of a wait spent spinning instead of sleeping, pacing "sleep" (s): Linux's
 #: sleep overshoots by ~50–100 µs
@@ -72,6 +74,9 @@ class Pacer:
         self.start_time = 0.0
         self.tick = 0
         self.skipped = 0
+        #: whether the last :meth:`wait` began before its deadline (the tick before it was done
+        #: in time: any lateness of its wake-up is the OS's or the machine's)
+        self.waited_on_time = True
 
     def start(self, at: float | None = None) -> float:
         """The first deadline: ``at`` (on the clock) or now."""
@@ -95,6 +100,7 @@ class Pacer:
             self.skipped += missed
             self.tick += missed
             deadline = self.deadline()
+        self.waited_on_time = now < deadline
         if self.pacing == "sleep" and deadline - now > self.spin_s:
             time.sleep(deadline - now - self.spin_s)
         while True:
@@ -103,6 +109,47 @@ class Pacer:
                 break
         self.tick += 1
         return now - deadline
+
+
+#: :func:`tick_phase`: a 1/20 of the period holding fewer than this share of the arrivals is
+#: quiet; a quiet stretch shorter than MIN_QUIET of the period is no common phase
+PHASE_BINS = 20
+BUSY_SHARE = 0.02
+MIN_QUIET = 0.3
+
+
+def tick_phase(arrivals: Sequence[float], period: float) -> float | None:
+    """Where in the period (s, in [0, period)) to put the loop's deadlines so that each tick
+    reads the feedback that just arrived: the start of the longest quiet stretch after the
+    window in which ``arrivals`` (clock times at which frames were found) fall, plus one
+    bin's guard. None when there is no such window (motors on free-running timers, whose
+    frames arrive at every phase) or no arrival at all: then the phase does not matter.
+
+    A tick that reads its feedback while the frames are arriving sees them fresh in one tick
+    and a period old in the next, at random: its feedback's age, and the tracking with it,
+    then varies from run to run with the phase at which the run happened to start."""
+    n = len(arrivals)
+    if not n:
+        return None
+    width = period / PHASE_BINS
+    counts = [0] * PHASE_BINS
+    for t in arrivals:
+        counts[int((t % period) / width) % PHASE_BINS] += 1
+    busy = [c >= max(1.0, BUSY_SHARE * n) for c in counts]
+    if all(busy) or not any(busy):
+        return None
+    best_start, best_length = 0, 0
+    for start in range(PHASE_BINS):   # a quiet stretch begins after a busy bin
+        if busy[start] or not busy[start - 1]:
+            continue
+        length = 0
+        while length < PHASE_BINS and not busy[(start + length) % PHASE_BINS]:
+            length += 1
+        if length > best_length:
+            best_start, best_length = start, length
+    if best_length < MIN_QUIET * PHASE_BINS:
+        return None
+    return ((best_start + 1) % PHASE_BINS) * width
 
 
 #: while :func:`realtime_scheduling` is active: the cores the loop's helpers run on

@@ -5,7 +5,10 @@
 :class:`~cdmtool.drives.link.ArmLink`: the 12 RM2006/C610s, or the emulated arm.
 
 1. Pre-flight, before any current: every motor answers (feedback from its ESC ID on its bus)
-   and every cable's tension is within [``stream.slack_tension``, ``arm.max_tension``].
+   and every cable's tension is within [``stream.slack_tension``, ``arm.max_tension``]. The
+   feedback's arrivals are watched for ``stream.phase_probe_s``: where they fall in one
+   window of the period, the ticks are put just after it
+   (:func:`~cdmtool.runtime.realtime.tick_phase`).
 2. Tare: ``stream.tare_s`` at rest with zero current (the screws self-lock), the tensions
    averaged (F_d = tare) and the rotors' turn counts homed (X = 0 where the run starts).
 3. The loop, paced by a monotonic clock (:class:`~cdmtool.runtime.realtime.Pacer`): drain the
@@ -43,7 +46,13 @@ from cdmtool.model.poses import holding_slider_positions
 from cdmtool.planning.profile import Profile
 from cdmtool.runtime.loop import ClosedLoop
 from cdmtool.runtime.memory import touched_zeros
-from cdmtool.runtime.realtime import Pacer, Watchdog, realtime_scheduling, resolve_pacing
+from cdmtool.runtime.realtime import (
+    Pacer,
+    Watchdog,
+    realtime_scheduling,
+    resolve_pacing,
+    tick_phase,
+)
 from cdmtool.runtime.session import (
     CONTROL_RATE_HZ,
     Tare,
@@ -83,6 +92,8 @@ class StreamResult:
     compensation: np.ndarray
     compute_us: np.ndarray
     late_us: np.ndarray
+    #: whether each tick's wait began before its deadline (its lateness, if any, was the OS's)
+    waited_on_time: np.ndarray
     move_start: int
     move_end: int
     desired_source: str
@@ -104,18 +115,21 @@ class StreamResult:
         return len(self.time)
 
     def summary(self, moving: np.ndarray | None = None) -> dict:
-        """The numbers ``cdmtool stream`` prints: ticks, deadline misses, worst and p99 tick
-        compute time, max velocity error (while the profile moves), max tension, lost frames."""
+        """The numbers ``cdmtool stream`` prints: ticks, deadline misses (and of them the
+        ``held_misses``: ticks the loop waited for on time and the OS or the machine woke it
+        late), worst and p99 tick compute time, max velocity error (while the profile moves),
+        max tension, lost frames."""
         compute = self.compute_us
         error = np.abs(self.v - self.v_desired)
+        missed = self.late_us > DEADLINE_MISS_S * 1e6
         if moving is None:
             moving = np.zeros(self.ticks, dtype=bool)
             moving[self.move_start:self.move_end + 1] = True
             moving = moving[:, None] & np.ones((1, error.shape[1]), dtype=bool)
         return {
             "ticks": self.ticks,
-            "deadline_misses": int((self.late_us > DEADLINE_MISS_S * 1e6).sum()) +
-            self.skipped_ticks,
+            "deadline_misses": int(missed.sum()) + self.skipped_ticks,
+            "held_misses": int((missed & self.waited_on_time).sum()),
             "skipped_ticks": self.skipped_ticks,
             "compute_us_median": float(np.median(compute)) if compute.size else 0.0,
             "compute_us_p99": float(np.percentile(compute, 99)) if compute.size else 0.0,
@@ -256,6 +270,14 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                          f"[stream.slack_tension {settings.slack_tension:g}, arm.max_tension "
                          f"{arm.max_tension:g}] N; nothing was sent")
 
+    # the ticks' phase: just after the feedback arrives, where it arrives at a common phase
+    # (the emulated arm's one timer; C610s on free-running timers have none)
+    phase = tick_phase(link.feedback_arrivals(settings.phase_probe_s), period)
+    phase_note = (f"ticks {phase * 1e3:.2f} ms into the period, just after the feedback "
+                  "arrives" if phase is not None else
+                  "the feedback arrives at no common phase" if settings.phase_probe_s else
+                  "the ticks' phase not chosen (stream.phase_probe_s = 0)")
+
     # one tick on a throwaway loop first, and the limit checks: whatever is compiled or cached
     # on a first call happens here, not inside the 1 kHz loop
     zeros = np.zeros(N_CABLES)
@@ -266,6 +288,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     loop = ClosedLoop(controller, arm, n)
     compute_us = touched_zeros(n)
     late_us = touched_zeros(n)
+    waited_on_time = np.ones(n, dtype=bool)
     events: list[tuple[float, str, str]] = []
     # One time axis for the log: 0 is the log's start (wall clock); the tare starts
     # START_LEAD_S later (time to open the log and start its writer) and the move after it.
@@ -273,6 +296,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     log_zero_ns = time.time_ns()
     log_zero = log_zero_ns * 1e-9
     tare_start = time.monotonic() + START_LEAD_S
+    if phase is not None:
+        tare_start += (phase - tare_start) % period
     move_start_s = tare_start + wall_minus_monotonic - log_zero + (n_tare + n_pre) * period
     # the load and the seed are the emulated arm's (given in ``metadata``); on the motors the
     # load is not known: "" (such a log is not an unloaded F_d source)
@@ -320,7 +345,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             event(0.0, "start", f"stream: {n} ticks at {CONTROL_RATE_HZ:g} Hz after a "
                                 f"{n_tare * period:g} s tare, impedance "
                                 f"{'on' if control.impedance else 'off'}, F_d from {source}, "
-                                f"pacing {pacing}"
+                                f"pacing {pacing}, {phase_note}"
                                 + (", DRY RUN (zero current)" if dry_run else ""))
             tare = Tare()
             if writer is not None:
@@ -351,6 +376,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             for k in range(n):
                 late = pacer.wait()
                 woke = time.perf_counter()
+                waited_on_time[k] = pacer.waited_on_time
                 if watchdog.fired:
                     raise SafetyStop(watchdog.reason + (
                         f"; its zero-current send failed: {watchdog.error}"
@@ -427,7 +453,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         time=rec.time[:m].copy(), x_desired=v["x_desired"][:m], v_desired=v["v_desired"][:m],
         a_desired=a_desired[:m], x=v["x"][:m], v=v["v"][:m], tension=v["tension"][:m],
         current=v["current"][:m], compensation=v["compensation"][:m],
-        compute_us=compute_us[:m], late_us=late_us[:m], move_start=move_start,
+        compute_us=compute_us[:m], late_us=late_us[:m], waited_on_time=waited_on_time[:m],
+        move_start=move_start,
         move_end=move_end, desired_source=source, stop_reason=stop_reason,
         events=tuple(events), notes=tuple(notes),
         lost_frames=int(loop.unwrapper.lost_frames.sum()), unknown_frames=link.unknown_frames,

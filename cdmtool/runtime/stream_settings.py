@@ -36,6 +36,10 @@ class StreamSettings:
     settle_s: float = param(0.5, "s", "time the loop holds the start before the move (the "
                             "impedance settles under the load, as in `sim run`) and the end "
                             "after it", minimum=0.0, maximum=3600.0)
+    phase_probe_s: float = param(0.2, "s", "how long pre-flight watches the feedback "
+                                 "arrive, to put the ticks just after it where it arrives at "
+                                 "a common phase of the period (0: not watched)",
+                                 minimum=0.0, maximum=10.0)
     pacing: str = param("auto", "", "how the loop waits for its next tick: spin (busy-wait on "
                         "a core of its own: on time on a virtual machine, costs that core), "
                         "sleep (SCHED_FIFO and a short spin: one core, or a real-time kernel), "
