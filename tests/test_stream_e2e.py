@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import threading
+import warnings
 from pathlib import Path
 
 import cantools
@@ -46,15 +47,19 @@ def _cdm(*args: str, cwd: Path) -> dict:
     return json.loads(out.stdout) if "--json" in args else {}
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    """The demo's pose move streamed to `sim serve --load-g 100`, and `sim run` of it."""
-    tmp = tmp_path_factory.mktemp("e2e")
-    config = tmp / "lab.toml"
-    config.write_text(CONFIG_TOML)
-    profile = tmp / "bend.csv"
-    _cdm("plan", "move", "--to-joints", "0", "12", "0", "0", "0", "10", "8", "0", "-o",
-         str(profile), cwd=tmp)
+#: A run the machine held up, to be run again (at most ATTEMPTS runs): more than HELD_UP of its
+#: deadline misses came after a wait begun on time (the OS or the machine held the loop, not
+#: its work: ``held_misses``). This VM now and then holds a core for ~0.6 ms every 4 ms for
+#: ~0.2 s (a bare C loop reading the clock on an idle core sees it too); a stream caught in it
+#: (34 held misses) tracked its deceleration 0.24 mm/s worse than `sim run`, which no machine
+#: holds. A quiet run has 0–2.
+HELD_UP = 10
+ATTEMPTS = 3
+
+
+def _served_stream(tmp: Path, config: Path, profile: Path, log: Path) -> dict:
+    """`cdmtool stream` of ``profile`` against a `sim serve --load-g 100` of its own: the
+    stream's JSON summary."""
     # the emulated arm holds the pose the move was planned from (straight), as the lab's does
     server = subprocess.Popen(CDM + ["--config", str(config), "sim", "serve", "--port", "0",
                                      "--load-g", "100",
@@ -76,15 +81,36 @@ def run(tmp_path_factory):
     threading.Thread(target=read, daemon=True).start()
     try:
         assert ready.wait(60) and port, "".join(lines)
-        stream = _cdm("--config", str(config), "stream", str(profile), "--interface", "cdmtool_socketcand", "--host",
-                      "127.0.0.1", "--port", str(port[0]), "--impedance", "-o",
-                      str(tmp / "run.mcap"), "--json", cwd=tmp)
+        stream = _cdm("--config", str(config), "stream", str(profile), "--interface",
+                      "cdmtool_socketcand", "--host", "127.0.0.1", "--port", str(port[0]),
+                      "--impedance", "-o", str(log), "--json", cwd=tmp)
     finally:
         server.send_signal(signal.SIGTERM)
         server.wait(20)
-    sim = _cdm("--config", str(config), "sim", "run", str(profile), "--load-g", "100", "-o", str(tmp / "sim.mcap"),
-               "--json", cwd=tmp)
-    return stream, sim, read_run_log(tmp / "run.mcap")
+    return stream
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """The demo's pose move streamed to `sim serve --load-g 100` (again if the machine held
+    the run up), and `sim run` of it."""
+    tmp = tmp_path_factory.mktemp("e2e")
+    config = tmp / "lab.toml"
+    config.write_text(CONFIG_TOML)
+    profile = tmp / "bend.csv"
+    _cdm("plan", "move", "--to-joints", "0", "12", "0", "0", "0", "10", "8", "0", "-o",
+         str(profile), cwd=tmp)
+    for attempt in range(1, ATTEMPTS + 1):
+        log = tmp / f"run-{attempt}.mcap"
+        stream = _served_stream(tmp, config, profile, log)
+        if stream["held_misses"] <= HELD_UP:
+            break
+        warnings.warn(f"stream end to end, run {attempt} of at most {ATTEMPTS}: the machine "
+                      f"held it up ({stream['held_misses']} deadline misses after a wait on "
+                      f"time; at most {HELD_UP})", stacklevel=1)
+    sim = _cdm("--config", str(config), "sim", "run", str(profile), "--load-g", "100", "-o",
+               str(tmp / "sim.mcap"), "--json", cwd=tmp)
+    return stream, sim, read_run_log(log)
 
 
 def test_the_run_log_reads_back_with_its_ticks_events_and_raw_frames(run):
