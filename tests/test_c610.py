@@ -82,3 +82,26 @@ def test_the_compiled_receive_decodes_feedback_as_cantools_does(esc, angle, rpm,
     theirs = DB.get_message_by_frame_id(0x200 + esc).decode(frame)
     assert feedback_fields(np.frombuffer(frame, dtype=np.uint8)) == (
         theirs["Rotor_Angle"], theirs["Rotor_Speed"], round(theirs["Torque_Current"] * 1000))
+
+
+@given(st.lists(st.integers(-32768, 32767), min_size=12, max_size=12),
+       st.lists(st.lists(st.integers(-1, 11), min_size=4, max_size=4), min_size=1, max_size=6),
+       st.floats(0, 4e9, allow_nan=False))
+def test_the_compiled_send_encodes_commands_as_cantools_does(counts, slots, stamp):
+    """The kernel ArmLink's send makes every command frame's payload with, compiled, on the
+    loop's int16 currents: each slot's current (a slot of −1 carries 0) clamped to ±10 A,
+    as cantools encodes it on the shipped DBC; the rows stamped."""
+    import numpy as np
+
+    from cdmtool.drives.frames import frame_rows
+    from cdmtool.model import engine
+
+    rows = frame_rows(len(slots))
+    engine.compiled_module(c610).command_payloads(np.array(counts, dtype=np.int16),
+                                                  np.array(slots, dtype=np.int64), rows, stamp)
+    message = DB.get_message_by_frame_id(0x200)
+    for k, frame in enumerate(slots):
+        amperes = [0.0 if c < 0 else max(-10000, min(10000, counts[c])) / 1000 for c in frame]
+        assert bytes(rows[k]["data"]) == message.encode(
+            {f"ESC{e + 1}_Current": amperes[e] for e in range(4)})
+    assert (rows["time_s"] == stamp).all()

@@ -82,6 +82,60 @@ def test_sent_frames_reach_the_server_and_recv_works_as_python_can_expects(serve
         bus.shutdown()
 
 
+def test_a_ticks_command_frames_go_out_in_one_write_and_reach_the_server(server):
+    """``send_rows``: the frames of a bus as rows, their text made in one compiled pass and
+    written in one call; the server receives each, in order; more than 8 take more writes."""
+    from cdmtool.drives.frames import TX, frame_rows
+
+    bus = _connect(server, "can2")
+    rows = frame_rows(10)
+    for k in range(10):
+        rows[k] = (0.0, 0x200 - k % 2, 2, TX, 8, 0, tuple(encode_command([k, -k, 1000, 0])))
+    writes = []
+    original = bus._write
+    bus._write = lambda text: writes.append(len(text)) or original(text)
+    try:
+        bus.send_rows(rows)
+        got = [server.buses[2].recv(2.0) for _ in range(10)]
+        assert [(m.arbitration_id, bytes(m.data)) for m in got] == \
+            [(0x200 - k % 2, encode_command([k, -k, 1000, 0])) for k in range(10)]
+        assert len(writes) == 2
+        with pytest.raises(can.CanOperationError, match="at most 8 data bytes"):
+            bus.send(can.Message(arbitration_id=0x200, data=bytes(12), is_fd=True,
+                                 is_extended_id=False))
+    finally:
+        bus.shutdown()
+
+
+@given(st.lists(st.tuples(st.booleans(), st.integers(0, 0x1FFFFFFF), st.binary(max_size=8)),
+                min_size=1, max_size=8))
+def test_the_compiled_send_writes_what_socketcand_reads(frames):
+    """The text the compiled pass makes for any frames is each frame's ``< send ID DLC B0 …
+    >`` (ID 3 upper-case hex digits, 8 when extended; data bytes 2 each), which the server's
+    parser reads back to the same frame."""
+    import numpy as np
+
+    from cdmtool.drives import socketcand_client
+    from cdmtool.drives.frames import EXTENDED, TX, frame_rows
+    from cdmtool.drives.socketcand import parse_send
+
+    rows = frame_rows(len(frames))
+    for k, (extended, ident, data) in enumerate(frames):
+        ident = ident if extended else ident & 0x7FF
+        rows[k] = (0.0, ident, 0, TX, len(data), EXTENDED if extended else 0,
+                   tuple(data) + (0,) * (8 - len(data)))
+    out = np.zeros(socketcand_client._MAX_SEND * len(frames), dtype=np.uint8)
+    n = socketcand_client._kernels().send_text(rows, len(frames), out)
+    expected = b"".join(
+        (b"< send %08X %d %s >" if extended else b"< send %03X %d %s >") % (
+            ident if extended else ident & 0x7FF, len(data), data.hex(" ").upper().encode())
+        for extended, ident, data in frames)
+    assert out[:n].tobytes() == expected
+    for element, (extended, ident, data) in zip(re.findall(rb"<([^>]*)>", expected), frames):
+        assert parse_send(element.decode().split()) == (
+            ident if extended else ident & 0x7FF, extended, data)
+
+
 def test_no_server_and_an_unknown_channel_are_errors_at_once(server):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

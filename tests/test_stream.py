@@ -414,3 +414,36 @@ def test_frames_are_stamped_when_their_bus_was_read_not_when_the_poll_began():
     finally:
         for bus in host + arm:
             bus.shutdown()
+
+
+def test_a_bus_that_refuses_a_send_and_what_the_log_is_handed():
+    """The currents go out as each bus's command frame (cantools' bytes); a bus that refuses
+    its frame: ``send_currents`` stops there (the next bus is not sent to), ``send_zero`` still
+    tries every bus; either way the log is handed only the frames that went out, and the first
+    failure is raised naming the bus and the frame."""
+    from cdmtool.drives.c610 import decode_command
+
+    host, arm = _peer_buses("refuse")
+    logged = []
+    link = ArmLink(host, BUSMAP, on_frames=lambda rows: logged.append(rows.copy()))
+    try:
+        link.send_currents(np.arange(12, dtype=np.int16) * 100 - 600)
+        got = [arm[b].recv(1.0) for b in range(3)]
+        assert [decode_command(m.data) for m in got] == \
+            [(-600, -500, -400, -300), (-200, -100, 0, 100), (200, 300, 400, 500)]
+        assert len(logged[-1]) == 3 and link.frames_out == 3
+
+        def refuse(msg, timeout=None):
+            raise can.CanOperationError("bus-off")
+        host[1].send = refuse
+        with pytest.raises(BusError, match=r"bus 1 .*send of 0x200 failed: bus-off"):
+            link.send_currents(np.full(12, 50, dtype=np.int16))
+        assert list(logged[-1]["bus"]) == [0] and link.frames_out == 4
+        assert arm[2].recv(0.1) is None                   # not sent to after the failure
+        with pytest.raises(BusError, match="bus-off"):
+            link.send_zero()
+        assert list(logged[-1]["bus"]) == [0, 2] and not logged[-1]["data"].any()
+        assert decode_command(arm[2].recv(1.0).data) == (0, 0, 0, 0) and link.frames_out == 6
+    finally:
+        for bus in host + arm:
+            bus.shutdown()

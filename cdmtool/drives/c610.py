@@ -32,7 +32,7 @@ COUNTS_PER_AMPERE = 1000
 
 _COMMAND = struct.Struct(">4h")
 #: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
-KERNELS = ("feedback_fields",)
+KERNELS = ("feedback_fields", "command_payloads")
 _FEEDBACK = struct.Struct(">Hhh2x")
 
 
@@ -77,6 +77,22 @@ def encode_command(counts: tuple[int, int, int, int] | list[int]) -> bytes:
     """8 data bytes of a command frame: four currents in counts, each clamped to ±10000."""
     a, b, c, d = counts
     return _pack_command(_clamp(a), _clamp(b), _clamp(c), _clamp(d))
+
+
+def command_payloads(counts, slots, rows, stamp) -> None:
+    """Each command frame's 8 data bytes into ``rows[k]["data"]`` (kernel, the 1 kHz loop's
+    :func:`encode_command`): the currents ``counts[slots[k, i]]`` of its four slots (a slot
+    of −1 carries none: 0), each clamped to ±:data:`MAX_COMMAND`, big-endian int16; every
+    row's ``time_s`` = ``stamp``."""
+    for k in range(slots.shape[0]):
+        data = rows[k]["data"]
+        for i in range(4):
+            c = slots[k, i]
+            v = np.int64(0) if c < 0 else np.int64(counts[c])
+            v = min(max(v, -MAX_COMMAND), MAX_COMMAND) & 0xFFFF
+            data[2 * i] = v >> 8
+            data[2 * i + 1] = v & 0xFF
+        rows[k]["time_s"] = stamp
 
 
 def decode_command(data: bytes) -> tuple[int, int, int, int]:

@@ -171,8 +171,21 @@ class ArmLink:
         self._messages = [can.Message(arbitration_id=frame_id, is_extended_id=False,
                                       data=bytes(8), dlc=8)
                           for _, frame_id, _ in self.command_frames]
-        self._sent = frame_rows(len(self.command_frames))   # as rows, for on_frames
-        self._slot_counts = [0, 0, 0, 0]
+        # the command frames as rows (their payloads filled by one compiled pass; what
+        # on_frames is handed), each bus's a run of them: (bus, first row, end)
+        self._sent = frame_rows(len(self.command_frames))
+        for k, (bus, frame_id, _) in enumerate(self.command_frames):
+            self._sent[k] = (0.0, frame_id, bus, TX, 8, 0, (0,) * 8)
+        self._slots = np.array([slots for _, _, slots in self.command_frames],
+                               dtype=np.int64).reshape(-1, 4)
+        self._bus_rows = [(bus, min(k for k, f in enumerate(self.command_frames) if f[0] == bus),
+                           max(k for k, f in enumerate(self.command_frames) if f[0] == bus) + 1)
+                          for bus in sorted({f[0] for f in self.command_frames})]
+        self._send_rows = [getattr(bus, "send_rows", None) for bus in self.buses]
+        self._send_failure: BusError | None = None
+        self._command_payloads = engine.compiled_module(c610).command_payloads
+        self._no_current = np.zeros(self.n, dtype=np.int64)
+        self._command_payloads(self._no_current, self._slots, self._sent, 0.0)   # compiled now
         # each motor's latest angle, rpm, current and whether it came since the poll began;
         # the times and tensions: rows of two arrays, which the compiled receive takes whole
         self._feedback = np.zeros((4, self.n), dtype=np.int64)
@@ -344,59 +357,66 @@ class ArmLink:
     # -- sending -----------------------------------------------------------------------------
     def send_currents(self, counts: np.ndarray) -> None:
         """One int16 current per motor (C610 counts, 10000 = 10 A), in the frames the map
-        needs. Raises BusError when a bus refuses a frame."""
-        slot_counts = self._slot_counts
-        values = counts.tolist()
-        sent = 0
+        needs (their payloads made by one compiled pass). Raises BusError when a bus refuses
+        a frame (the buses after it are not sent to)."""
         with self.send_lock:
-            try:
-                for (bus, _, slots), msg in zip(self.command_frames, self._messages):
-                    for i, c in enumerate(slots):
-                        slot_counts[i] = values[c] if c >= 0 else 0
-                    msg.data = bytearray(c610.encode_command(slot_counts))
-                    self._send(sent, bus, msg)
-                    sent += 1
-            finally:
-                self._log_sent(sent)
+            self._command_payloads(counts, self._slots, self._sent, time.time())
+            self._send_frames(every_bus=False)
 
     def send_zero(self, lock_timeout: float = -1) -> None:
-        """Zero current to every motor (the screws self-lock: the safe state). Every frame is
+        """Zero current to every motor (the screws self-lock: the safe state). Every bus is
         tried even when one fails; the first failure is raised after. ``lock_timeout`` (s):
         how long to wait for a send in progress on another thread (the watchdog's stop does
         not wait long for a loop that hangs inside a send; it sends anyway)."""
-        zeros = bytearray(8)
         locked = self.send_lock.acquire(timeout=lock_timeout)
-        failure: BusError | None = None
-        sent = 0
         try:
-            for (bus, _, _), msg in zip(self.command_frames, self._messages):
-                msg.data = zeros
-                try:
-                    self._send(sent, bus, msg)
-                    sent += 1
-                except BusError as e:
-                    failure = failure or e
+            self._command_payloads(self._no_current, self._slots, self._sent, time.time())
+            self._send_frames(every_bus=True)
         finally:
-            try:
-                self._log_sent(sent)
-            finally:
-                if locked:
-                    self.send_lock.release()
+            if locked:
+                self.send_lock.release()
+
+    def _send_frames(self, every_bus: bool) -> None:
+        """Send the command rows, each bus's in one call where it has ``send_rows``
+        (cdmtool's socketcand client), else one python-can message a frame; hand what went
+        out to ``on_frames``. After a bus fails the next are tried (``every_bus``) or not;
+        the first failure is raised after."""
+        failure: BusError | None = None
+        unsent: list[int] = []       # rows that did not go out (a fault's path only)
+        for bus, first, end in self._bus_rows:
+            if failure is not None and not every_bus:
+                unsent.extend(range(first, end))
+                continue
+            went_out = self._send_bus(bus, first, end)
+            if went_out < end:
+                failure = failure or self._send_failure
+                unsent.extend(range(went_out, end))
+        self.frames_out += len(self._sent) - len(unsent)
+        if self.on_frames is not None:
+            if not unsent:
+                self.on_frames(self._sent)
+            elif len(unsent) < len(self._sent):   # it may allocate: a fault's path
+                self.on_frames(np.delete(self._sent, unsent))
         if failure is not None:
             raise failure
 
-    def _send(self, k: int, bus: int, msg: can.Message) -> None:
-        """Send ``msg`` on ``bus``, kept as row ``k`` of the frames sent (for ``on_frames``)."""
+    def _send_bus(self, bus: int, first: int, end: int) -> int:
+        """The command rows ``first:end`` (bus ``bus``'s) onto their bus; returns the row
+        before which they went out (``end``: all), keeping the failure in ``_send_failure``."""
+        target = self.buses[bus]
+        send_rows = self._send_rows[bus]
+        k = first
         try:
-            self.buses[bus].send(msg, timeout=0.005)
+            if send_rows is not None:
+                send_rows(self._sent[first:end])
+                return end
+            for k in range(first, end):
+                msg = self._messages[k]
+                msg.data = bytearray(self._sent[k]["data"].tobytes())
+                target.send(msg, timeout=0.005)
+            return end
         except (can.CanError, OSError) as e:
-            raise BusError(f"bus {bus} ({self.buses[bus].channel_info}): send of "
-                           f"0x{msg.arbitration_id:03X} failed: {e}") from None
-        self.frames_out += 1
-        if self.on_frames is not None:
-            self._sent[k] = (time.time(), msg.arbitration_id, bus, TX, 8, 0, tuple(msg.data))
-
-    def _log_sent(self, sent: int) -> None:
-        """Hand the ``sent`` frames just sent to ``on_frames``, in one call."""
-        if sent and self.on_frames is not None:
-            self.on_frames(self._sent[:sent])
+            ids = ", ".join(f"0x{int(i):03X}" for i in self._sent["id"][k:end])
+            self._send_failure = BusError(f"bus {bus} ({target.channel_info}): send of {ids} "
+                                          f"failed: {e}")
+            return k

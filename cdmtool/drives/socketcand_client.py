@@ -35,9 +35,16 @@ HANDSHAKE_TIMEOUT_S = 5.0
 #: the receive buffer (bytes): ~1,300 frames of text
 _READ = 1 << 16
 #: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
-KERNELS = ("_hex_digit", "_decimal", "_parse_frame", "parse_frames")
+KERNELS = ("_hex_digit", "_decimal", "_parse_frame", "parse_frames", "_put", "_put_hex",
+           "send_text")
 _LT, _GT, _SPACE, _DOT = ord("<"), ord(">"), ord(" "), ord(".")
 _FRAME_WORD = np.frombuffer(b" frame ", dtype=np.uint8)
+_SEND_WORD = np.frombuffer(b"< send ", dtype=np.uint8)
+_HEX_DIGITS = np.frombuffer(b"0123456789ABCDEF", dtype=np.uint8)
+#: the longest ``< send … >`` element: an extended ID and 8 bytes
+_MAX_SEND = len(b"< send 12345678 8 11 22 33 44 55 66 77 88 >")
+#: frames whose text :meth:`SocketcandClientBus.send_rows` writes in one call
+_SENDS_AT_ONCE = 8
 #: the largest standard and extended arbitration IDs
 _MAX_STANDARD_ID, _MAX_EXTENDED_ID = 0x7FF, 0x1FFFFFFF
 #: more digits of seconds than this is not a timestamp
@@ -146,6 +153,48 @@ def parse_frames(text, size, rows, start, bus, direction):
     return k, rest, malformed
 
 
+def _put(out, p, word) -> int:
+    """``word`` (bytes) into ``out`` at ``p``; returns where it ends (kernel)."""
+    for q in range(word.shape[0]):
+        out[p + q] = word[q]
+    return p + word.shape[0]
+
+
+def _put_hex(out, p, value, digits) -> int:
+    """``value`` as ``digits`` upper-case hex digits into ``out`` at ``p`` (kernel)."""
+    for q in range(digits):
+        out[p + digits - 1 - q] = _HEX_DIGITS[(value >> (4 * q)) & 0xF]
+    return p + digits
+
+
+def send_text(rows, n, out) -> int:
+    """The socketcand ``< send ID DLC B0 … >`` elements of ``rows[:n]`` into ``out`` (kernel:
+    ID 3 upper-case hex digits, 8 when extended; each data byte 2, space-separated); returns
+    their length (``out`` holds at least ``n`` × :data:`_MAX_SEND` bytes)."""
+    p = 0
+    for k in range(n):
+        row = rows[k]
+        p = _put(out, p, _SEND_WORD)
+        if row["flags"] & EXTENDED:
+            p = _put_hex(out, p, np.int64(row["id"]) & _MAX_EXTENDED_ID, 8)
+        else:
+            p = _put_hex(out, p, np.int64(row["id"]) & _MAX_STANDARD_ID, 3)
+        out[p] = _SPACE
+        dlc = min(np.int64(row["dlc"]), 8)
+        out[p + 1] = 48 + dlc
+        out[p + 2] = _SPACE
+        p += 3
+        for b in range(dlc):
+            if b:
+                out[p] = _SPACE
+                p += 1
+            p = _put_hex(out, p, np.int64(row["data"][b]), 2)
+        out[p] = _SPACE
+        out[p + 1] = _GT
+        p += 2
+    return p
+
+
 def _kernels():
     return engine.compiled_module(sys.modules[__name__])
 
@@ -172,6 +221,11 @@ class SocketcandClientBus(can.BusABC):
         self._rows = frame_rows(256)                     # drain()'s
         self._parse = _kernels().parse_frames
         self._parse(self._text, 0, self._rows, 0, 0, RX)   # compiled (or loaded) now
+        self._send_text = _kernels().send_text
+        self._sends = np.zeros(_MAX_SEND * _SENDS_AT_ONCE, dtype=np.uint8)   # send_rows' text
+        self._sends_view = memoryview(self._sends)
+        self._one = frame_rows(1)                                # send()'s frame, as a row
+        self._send_text(self._one, 0, self._sends)              # compiled (or loaded) now
         #: frame elements that did not parse, since the bus opened
         self.malformed_frames = 0
         try:
@@ -266,10 +320,25 @@ class SocketcandClientBus(can.BusABC):
         return can.Message(timestamp=stamp, arbitration_id=ident, is_extended_id=extended,
                            data=data, dlc=len(data), is_rx=True, channel=self.channel), False
 
+    def send_rows(self, rows: np.ndarray) -> None:
+        """Send every frame of ``rows`` (:data:`~cdmtool.drives.frames.FRAME_ROW`), their text
+        made by one compiled pass and written in one call per 8 frames: the 1 kHz loop's
+        command frames."""
+        for start in range(0, len(rows), _SENDS_AT_ONCE):
+            batch = rows[start:start + _SENDS_AT_ONCE]
+            self._write(self._sends_view[:self._send_text(batch, len(batch), self._sends)])
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         data = msg.data[:msg.dlc]
-        text = (b"< send %08X %d %s >" if msg.is_extended_id else b"< send %03X %d %s >") % (
-            msg.arbitration_id, len(data), data.hex(" ").upper().encode("ascii"))
+        if len(data) > 8:
+            raise can.CanOperationError(f"socketcand send on {self.channel}: a CAN 2.0 frame "
+                                        f"carries at most 8 data bytes (got {len(data)})")
+        self._one[0] = (0.0, msg.arbitration_id, 0, 0, len(data),
+                        EXTENDED if msg.is_extended_id else 0,
+                        tuple(data) + (0,) * (8 - len(data)))
+        self.send_rows(self._one)
+
+    def _write(self, text) -> None:
         try:
             self._socket.sendall(text)
         except BlockingIOError as e:

@@ -485,8 +485,8 @@ def _zero_all(link: ArmLink) -> None:
 
 
 def warm_up() -> None:
-    """Compile the kernels only the stream runs — the compiled receive and the socketcand
-    parser (both at construction), the limit checks — so that numba's on-disk cache is
+    """Compile the kernels only the stream runs — the compiled receive and send, the
+    socketcand parser and formatter, the limit checks — so that numba's on-disk cache is
     complete (``make`` runs this after installing)."""
     import can
 
@@ -505,8 +505,9 @@ def warm_up() -> None:
     finally:
         for bus in buses:
             bus.shutdown()
-    socketcand_client._kernels().parse_frames(np.zeros(1, dtype=np.uint8), 0, frame_rows(1), 0,
-                                              0, RX)
+    kernels = socketcand_client._kernels()
+    kernels.parse_frames(np.zeros(1, dtype=np.uint8), 0, frame_rows(1), 0, 0, RX)
+    kernels.send_text(frame_rows(1), 0, np.zeros(1, dtype=np.uint8))
 
 
 if __name__ == "__main__":
