@@ -18,7 +18,8 @@
    deadline miss.
 3. Tracking: the demo's pose move with 100 g streamed to the emulated arm ``--repeats`` times
    against ``sim run`` of it: the largest difference of a module's RMS velocity error, per
-   phase (the paper's bands: 0.03 and 0.01 mm/s).
+   phase (the paper's bands: 0.03 and 0.01 mm/s); with the ticks put just after the feedback
+   (the default) and at whatever phase a run starts at (``stream.phase_probe_s = 0``).
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ from cdmtool.drives.busmap import BusMap
 from cdmtool.drives.frames import RX, frame_rows
 from cdmtool.drives.link import ArmLink
 from cdmtool.io.config import Config
+from cdmtool.model import engine
 
 ROOT = Path(__file__).resolve().parent.parent
 CDM = [sys.executable, "-c", "from cdmtool.cli.main import main; main()"]
@@ -88,14 +90,25 @@ def codec() -> None:
     theirs_dec = median_time(lambda: [feedback[e].decode(f) for e, f in zip(esc, frames)], 3)
     ours_enc = median_time(lambda: [c610.encode_command(c) for c in counts], 3)
     theirs_enc = median_time(lambda: [command.encode(a) for a in amps], 3)
+    # the loop's own path: a tick's 3 command frames' payloads (12 currents) in one compiled
+    # pass into the rows it sends and logs
+    payloads = engine.compiled_module(c610).command_payloads
+    slots = np.arange(12, dtype=np.int64).reshape(3, 4)
+    sent = frame_rows(3)
+    tick_counts = [np.array(counts[k:k + 3], dtype=np.int16).ravel()
+                   for k in range(0, n, 3)]
+    payloads(tick_counts[0], slots, sent, 0.0)    # compiled before it is timed
+    ours_enc_loop = median_time(lambda: [payloads(c, slots, sent, 0.0) for c in tick_counts],
+                                5)
     print(f"C610 codec, {n:,} frames each (goal >= 10x)")
-    print(f"   {'':34s} {'cdmtool':>14s} {'cantools':>14s} {'ratio':>7s}")
+    print(f"   {'':42s} {'cdmtool':>14s} {'cantools':>14s} {'ratio':>7s}")
     for label, ours, theirs in (
             (f"decode feedback, the loop's pass ({TICK_FRAMES}/call)", ours_loop, theirs_dec),
             ("decode feedback, per frame (struct)", ours_dec, theirs_dec),
             ("decode feedback, a log's (numpy)", ours_batch, theirs_dec),
-            ("encode command", ours_enc, theirs_enc)):
-        print(f"   {label:34s} {n / ours / 1e6:10.2f} M/s {n / theirs / 1e6:10.3f} M/s "
+            ("encode commands, the loop's pass (3/call)", ours_enc_loop, theirs_enc),
+            ("encode command, per frame (struct)", ours_enc, theirs_enc)):
+        print(f"   {label:42s} {n / ours / 1e6:10.2f} M/s {n / theirs / 1e6:10.3f} M/s "
               f"{theirs / ours:6.1f}x")
 
 
@@ -149,23 +162,29 @@ def runs(seconds: float, repeats: int) -> None:
         emulated = (ROOT / "configs" / "emulated-arm.toml").read_text()
         if "\nsettle_s = 0.25\n" not in emulated:
             raise SystemExit("configs/emulated-arm.toml's holds changed: update the bench")
-        config.write_text(emulated.replace("\nsettle_s = 0.25\n", "\nsettle_s = 0.5\n")
-                          + "[bus]\ntension_rate_hz = 1000.0\n")
+        as_sim_run = emulated.replace("\nsettle_s = 0.25\n", "\nsettle_s = 0.5\n")
+        config.write_text(as_sim_run + "[bus]\ntension_rate_hz = 1000.0\n")
+        # the same with the ticks at whatever phase a run starts at (the phase not chosen)
+        any_phase = Path(tmp) / "any-phase.toml"
+        any_phase.write_text(as_sim_run.replace("\nsettle_s = 0.5\n",
+                                                "\nsettle_s = 0.5\nphase_probe_s = 0.0\n")
+                             + "[bus]\ntension_rate_hz = 1000.0\n")
         bend = Path(tmp) / "bend.csv"
         _cdm(["plan", "move", "--to-joints", "0", "12", "0", "0", "0", "10", "8", "0", "-o",
               str(bend)])
         sim = _cdm(["--config", str(config), "sim", "run", str(bend), "--load-g", "100", "-o",
                     str(Path(tmp) / "bend-sim.mcap"), "--json"])
-        diffs = []
+        diffs: dict[str, list[dict[str, float]]] = {"after": [], "any": []}
         for k in range(repeats):
-            ours = _cdm(["--config", str(config), "stream", str(bend), "--sim", "--load-g",
-                         "100", "-o", str(Path(tmp) / f"bend-{k}.mcap"), "--json"])
-            if ours["stop_reason"] != "done":
-                print(f"   (pose-move run {k + 1} stopped: {ours['stop_reason']})")
-                continue
-            diffs.append({p: max(abs(a[p]["rms_mm_s"] - b[p]["rms_mm_s"])
-                                 for a, b in zip(ours["modules"], sim["modules"]))
-                          for p in ("acceleration", "constant", "deceleration")})
+            for way, path in (("after", config), ("any", any_phase)):
+                ours = _cdm(["--config", str(path), "stream", str(bend), "--sim", "--load-g",
+                             "100", "-o", str(Path(tmp) / f"bend-{way}-{k}.mcap"), "--json"])
+                if ours["stop_reason"] != "done":
+                    print(f"   (pose-move run {k + 1} stopped: {ours['stop_reason']})")
+                    continue
+                diffs[way].append({p: max(abs(a[p]["rms_mm_s"] - b[p]["rms_mm_s"])
+                                          for a, b in zip(ours["modules"], sim["modules"]))
+                                   for p in ("acceleration", "constant", "deceleration")})
     print(f"stream, 12 motors at 1 kHz, a {seconds:g} s move (+ tare and holds) against sim "
           f"serve in another process, {os.cpu_count()} cores")
     print(f"   {'client':28s} {'ticks':>7s} {'median':>8s} {'p99':>8s} {'worst':>8s} "
@@ -181,11 +200,15 @@ def runs(seconds: float, repeats: int) -> None:
     print("   goals: p99 <= 250 us, deadline misses <= 0.1 %, lost frames 0; held: the misses "
           "whose wait began on time (the OS or the machine held the loop)")
     print(f"tracking of the demo's pose move with 100 g: stream --sim vs sim run, the largest "
-          f"difference of a module's RMS velocity error per phase, {repeats} runs")
-    for p in ("acceleration", "constant", "deceleration"):
-        values = sorted(d[p] for d in diffs)
-        print(f"   {p:14s} median {values[len(values) // 2]:.4f} mm/s, worst {values[-1]:.4f} "
-              f"mm/s   (the paper's band: {0.01 if p == 'constant' else 0.03} mm/s)")
+          f"difference of a module's RMS velocity error per phase, {repeats} runs each way")
+    for way, label in (("after", "ticks just after the feedback (default)"),
+                       ("any", "ticks at any phase (stream.phase_probe_s = 0)")):
+        print(f"   {label}")
+        for p in ("acceleration", "constant", "deceleration"):
+            values = sorted(d[p] for d in diffs[way]) or [float("nan")]
+            print(f"      {p:14s} median {values[len(values) // 2]:.4f} mm/s, worst "
+                  f"{values[-1]:.4f} mm/s   (the paper's band: "
+                  f"{0.01 if p == 'constant' else 0.03} mm/s)")
 
 
 def machine_floor(seconds: float) -> None:
