@@ -163,8 +163,8 @@ def test_the_feedback_received_decodes_with_cantools_to_the_logged_positions(run
 def test_its_tracking_matches_sim_run(run):
     """Per module and phase, the RMS velocity error of the run on the emulated arm over
     socketcand matches that of `sim run` of the same profile within the paper's bands (±0.03
-    mm/s accelerating and decelerating, ±0.01 at constant velocity; measured here: within
-    0.002–0.008)."""
+    mm/s accelerating and decelerating, ±0.01 at constant velocity; bench/bench_stream.py
+    measures how closely)."""
     stream, sim, _ = run
     compared = 0
     for ours, theirs in zip(stream["modules"], sim["modules"]):
