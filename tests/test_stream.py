@@ -124,6 +124,20 @@ def test_the_link_watches_the_feedback_arrive_on_its_own_clock():
     assert 10 <= len(found) and found == sorted(found) and start <= found[0] <= found[-1] <= end
 
 
+def test_ctrl_c_during_the_pre_flight_sends_zero_current_to_every_bus(tmp_path):
+    """Ctrl-C while the pre-flight watches the feedback arrive: nothing but zero current was
+    ever sent, and a zero command reaches every motor before the interrupt goes on."""
+    def setup(arm, link):
+        def interrupted(seconds):
+            raise KeyboardInterrupt
+        link.feedback_arrivals = interrupted
+
+    outcome, arm, log = _stream(tmp_path, setup=setup)
+    assert isinstance(outcome, KeyboardInterrupt) and not log.exists()
+    assert arm.emulator.stats.commands_received == 3          # one frame to each bus
+    assert not arm.emulator.command.any()
+
+
 def test_a_dry_run_sends_only_zero_current(tmp_path):
     sent = []
 

@@ -25,6 +25,7 @@ controller computed are still logged).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import sys
 import time
@@ -209,6 +210,28 @@ def _limit_fault(link: ArmLink, loop: ClosedLoop, tension: np.ndarray, config: C
     return ""
 
 
+def _preflight(link: ArmLink, arm, settings: StreamSettings, period: float) -> float | None:
+    """Every motor and sensor answers and every tension is within [slack_tension,
+    max_tension] (else BusError, SafetyStop); then the ticks' phase: just after the feedback
+    arrives, where it arrives at a common phase (the emulated arm's one timer; C610s on
+    free-running timers have none: None)."""
+    silent = link.wait_for_feedback(settings.preflight_timeout_s)
+    if silent:
+        raise BusError("pre-flight: no answer from " + ", ".join(
+            link.describe(c) + ("" if np.isfinite(link.received_at[c]) else " [no feedback]")
+            + ("" if np.isfinite(link.tension_received_at[c]) else " [no tension]")
+            for c in silent[:4]) + (f" and {len(silent) - 4} more" if len(silent) > 4 else "")
+            + f" within {settings.preflight_timeout_s:g} s")
+    tension = link.tension.copy()
+    if tension.max() > arm.max_tension or tension.min() < settings.slack_tension:
+        c = int(np.argmax(np.maximum(tension - arm.max_tension,
+                                     settings.slack_tension - tension)))
+        raise SafetyStop(f"pre-flight: cable {c + 1:02d} tension {tension[c]:.2f} N outside "
+                         f"[stream.slack_tension {settings.slack_tension:g}, arm.max_tension "
+                         f"{arm.max_tension:g}] N; nothing was sent")
+    return tick_phase(link.feedback_arrivals(settings.phase_probe_s), period)
+
+
 def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                impedance: bool | None = None, desired_tension: str | float | Path = "auto",
                from_joints: np.ndarray | None = None, gravity: float = 9.81,
@@ -252,27 +275,14 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     speed_limit = settings.max_speed_factor * motor_speed_limit(arm.motor)
     within = engine.compiled_module(sys.modules[__name__]).within_limits
 
-    # pre-flight: every motor and sensor answers, the tensions are in range; no current yet
-    silent = link.wait_for_feedback(settings.preflight_timeout_s)
-    if silent:
-        link.send_zero()
-        raise BusError("pre-flight: no answer from " + ", ".join(
-            link.describe(c) + ("" if np.isfinite(link.received_at[c]) else " [no feedback]")
-            + ("" if np.isfinite(link.tension_received_at[c]) else " [no tension]")
-            for c in silent[:4]) + (f" and {len(silent) - 4} more" if len(silent) > 4 else "")
-            + f" within {settings.preflight_timeout_s:g} s")
-    tension = link.tension.copy()
-    if tension.max() > arm.max_tension or tension.min() < settings.slack_tension:
-        link.send_zero()
-        c = int(np.argmax(np.maximum(tension - arm.max_tension,
-                                     settings.slack_tension - tension)))
-        raise SafetyStop(f"pre-flight: cable {c + 1:02d} tension {tension[c]:.2f} N outside "
-                         f"[stream.slack_tension {settings.slack_tension:g}, arm.max_tension "
-                         f"{arm.max_tension:g}] N; nothing was sent")
-
-    # the ticks' phase: just after the feedback arrives, where it arrives at a common phase
-    # (the emulated arm's one timer; C610s on free-running timers have none)
-    phase = tick_phase(link.feedback_arrivals(settings.phase_probe_s), period)
+    # pre-flight (no current yet); if it fails — a silent motor, a tension out of range, Ctrl-C
+    # while it waits — zero current goes to every motor all the same
+    try:
+        phase = _preflight(link, arm, settings, period)
+    except BaseException:
+        with contextlib.suppress(BusError):
+            link.send_zero()
+        raise
     phase_note = (f"ticks {phase * 1e3:.2f} ms into the period, just after the feedback "
                   "arrives" if phase is not None else
                   "the feedback arrives at no common phase" if settings.phase_probe_s else
