@@ -37,6 +37,9 @@ from cdmtool.model import engine
 
 #: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
 KERNELS = ("receive_frames",)
+#: :func:`receive_frames`' ``modes``: decode the shipped tension layout; unwrap the frames a
+#: newer one replaces
+DECODE_TENSION, UNWRAP = 1, 2
 #: rows of one poll's batch: a bus with more waiting is read again after these are filed
 POLL_ROWS = 1024
 #: (no padding, …, 8 bytes of it) for a message's data of 8, 7, … bytes
@@ -44,23 +47,28 @@ _PADDING = [(0,) * k for k in range(9)]
 _MAX_ID = {False: 0x7FF, True: 0x1FFFFFFF}
 
 
-def receive_frames(rows, n, cable_at, tension_on, decode_tension, feedback, times, unwrap,
-                   unwrap_ints, unwrap_floats, period, read_at, others):
+def receive_frames(rows, n, routes, modes, feedback, times, unwrap_ints, unwrap_floats, period,
+                   others):
     """File ``rows[:n]`` (kernel): each feedback frame's angle, rpm and current
-    (``feedback`` rows 0–2) of the cable ``cable_at[bus, ESC ID]``, with its own time and
-    the host's clock when its bus was read, ``read_at[bus]`` (``times`` rows 0, 1); each
-    tension frame of the shipped layout (``decode_tension``) where ``tension_on[bus, frame]``,
-    with ``read_at[bus]`` (``times`` rows 2, 3).
+    (``feedback`` rows 0–2) of the cable ``cable_at[bus, ESC ID]`` (``routes[:, :9]``), with
+    its own time and the host's clock when its bus was read, ``read_at[bus]`` (``times``
+    rows 0, 1; ``read_at``: row 4); each tension frame of the shipped layout (``modes`` &
+    :data:`DECODE_TENSION`) where ``tension_on[bus, frame]`` (``routes[:, 9:]``), with
+    ``read_at[bus]`` (``times`` rows 2, 3).
     A motor's frame that a newer one replaces since the poll began (``feedback`` row 3 set) is
-    unwrapped first (``unwrap``: with a :class:`~cdmtool.drives.unwrap.RotorUnwrapper`'s
+    unwrapped first (``modes`` & :data:`UNWRAP`: with a :class:`~cdmtool.drives.unwrap.RotorUnwrapper`'s
     ``ints`` and ``floats``), so that every frame is unwrapped. Frames that are neither (any
-    length, standard or extended ID), with ``decode_tension`` off, are listed in ``others``
+    length, standard or extended ID), without :data:`DECODE_TENSION`, are listed in ``others``
     for the caller (a lab's own tension layout; ``others`` as long as ``rows``). Rows of a bus
     ``cable_at`` has no row for, and remote frames, are unknown. Returns (unknown frames,
-    error frames, frames listed in ``others``). Few arguments: each costs its call ~60 ns."""
+    error frames, frames listed in ``others``). Few arguments: each costs its call 30–60 ns
+    (a tick's 12 frames take ~50 ns to file)."""
     angle, rpm, current, fresh = feedback[0], feedback[1], feedback[2], feedback[3]
     frame_time, received_at = times[0], times[1]
     tension_n, tension_received_at = times[2], times[3]
+    read_at = times[4]
+    cable_at, tension_on = routes[:, :9], routes[:, 9:]
+    decode_tension, unwrap = modes & DECODE_TENSION, modes & UNWRAP
     counts, lost = unwrap_ints[0], unwrap_ints[1]
     last_time, last_rpm = unwrap_floats[0], unwrap_floats[1]
     unknown = 0
@@ -156,14 +164,15 @@ class ArmLink:
         self._others = np.zeros(POLL_ROWS, dtype=np.int64)
         self._receive_frames = _kernels().receive_frames
         self.send_lock = threading.Lock()
-        # (bus, ESC ID) → cable index, −1 where no cable is mapped
-        self._cable_at = busmap.table - 1
-        # (bus, tension frame k) → whether frame k is sent on that bus
         self.n_tension_frames = tension.n_tension_frames(self.n)
-        self._tension_on = np.zeros((busmap.n_buses, self.n_tension_frames), dtype=bool)
+        # where each frame goes, as the compiled receive takes it: (bus, ESC ID) → the cable
+        # index, −1 where no cable is mapped (columns 0–8); (bus, tension frame k) → 1 where
+        # frame k is sent on that bus (columns 9…)
+        self._routes = np.zeros((busmap.n_buses, 9 + self.n_tension_frames), dtype=np.int64)
+        self._routes[:, :9] = busmap.table - 1
         for bus in range(busmap.n_buses):
             for frame in busmap.tension_frames(bus):
-                self._tension_on[bus, frame.index] = True
+                self._routes[bus, 9 + frame.index] = 1
         # the command frames: (bus, arbitration ID, the cable index in each of the 4 slots)
         self.command_frames: list[tuple[int, int, tuple[int, ...]]] = [
             (bus, frame.arbitration_id, tuple(c - 1 for c in frame.cables))
@@ -189,17 +198,19 @@ class ArmLink:
         # each motor's latest angle, rpm, current and whether it came since the poll began;
         # the times and tensions: rows of two arrays, which the compiled receive takes whole
         self._feedback = np.zeros((4, self.n), dtype=np.int64)
-        self._times = np.full((4, self.n), np.nan)
+        self._times = np.full((5, max(self.n, busmap.n_buses)), np.nan)
         self.angle, self.rpm, self.current, self._fresh = self._feedback
         #: the frame's own timestamp (s, the sender's clock) and the host's clock at receipt
-        self.frame_time, self.received_at = self._times[0], self._times[1]
-        self.tension, self.tension_received_at = self._times[2], self._times[3]
+        n = self.n
+        self.frame_time, self.received_at = self._times[0, :n], self._times[1, :n]
+        self.tension, self.tension_received_at = self._times[2, :n], self._times[3, :n]
         self.frames_in = 0
         self.frames_out = 0
         self.unknown_frames = 0
         self.error_frames = 0
         # the host's clock when each bus was last read: what a frame read then is stamped with
-        self._read_at = np.zeros(busmap.n_buses)
+        self._read_at = self._times[4, :busmap.n_buses]
+        self._read_at[:] = 0.0
         self._file(self._rows, 0)   # compiled (or loaded) now, not in the loop
 
     # -- receiving ---------------------------------------------------------------------------
@@ -291,9 +302,9 @@ class ArmLink:
         unwrapper = self.unwrapper or self._no_unwrapper
         lab = self.tension_dbc
         unknown, errors, n_others = self._receive_frames(
-            rows, end, self._cable_at, self._tension_on, lab is None, self._feedback,
-            self._times, self.unwrapper is not None, unwrapper.ints, unwrapper.floats,
-            unwrapper.period, self._read_at, self._others)
+            rows, end, self._routes, (DECODE_TENSION if lab is None else 0) |
+            (UNWRAP if self.unwrapper is not None else 0), self._feedback, self._times,
+            unwrapper.ints, unwrapper.floats, unwrapper.period, self._others)
         self.unknown_frames += unknown
         self.error_frames += errors
         if n_others:
