@@ -44,6 +44,7 @@ from cdmtool.drives import c610
 from cdmtool.drives.busmap import BusMap
 from cdmtool.drives.frames import RX, frame_rows
 from cdmtool.drives.link import ArmLink
+from cdmtool.errors import SafetyStop
 from cdmtool.io.config import Config
 from cdmtool.model import engine
 
@@ -279,12 +280,20 @@ def phases(seconds: float) -> None:
         with served_arm(config_path=str(config_path)) as served, \
                 buses_open(config.bus, interface="cdmtool_socketcand", host=served.host,
                            port=served.port) as buses:
-            result = stream.stream_run(profile, config, ArmLink(buses, BusMap(config.bus)),
-                                       log_path=Path(tmp) / "run.mcap", settings=config.stream)
+            try:
+                result = stream.stream_run(profile, config,
+                                           ArmLink(buses, BusMap(config.bus)),
+                                           log_path=Path(tmp) / "run.mcap",
+                                           settings=config.stream)
+            except SafetyStop as e:   # the ticks up to the stop still tell where time went
+                if getattr(e, "result", None) is None:
+                    raise
+                result = e.result
     ticks = len(result.compute_us)
     print(f"a tick's phases, stream --sim in one process, a {seconds:g} s move: compute median "
           f"{np.median(result.compute_us):.0f} us, p99 {np.percentile(result.compute_us, 99):.0f} "
-          f"us ({ticks} ticks)")
+          f"us ({ticks} ticks)" + ("" if result.stop_reason == "done" else
+                                   f"   STOPPED: {result.stop_reason}"))
     for label, values in timings.items():
         v = np.array(values[-ticks:]) / 1e3
         print(f"   {label:52s} median {np.median(v):6.1f} us   p99 {np.percentile(v, 99):6.1f} us")

@@ -26,7 +26,7 @@ CDM = [sys.executable, "-c", "from cdmtool.cli.main import main; main()"]
 #: counts of the rotor per mm of cable: 8192 a rotor turn × 36:1, 1 mm lead (Eq. 35)
 COUNTS_PER_MM = 8192 * 36
 #: configs/emulated-arm.toml (the emulated arm on a shared VM misses its deadlines by several ms
-#: now and then: a 50 ms feedback timeout), with what `sim run` does: the emulated tension
+#: now and then: a 0.2 s feedback timeout), with what `sim run` does: the emulated tension
 #: sensors at 1 kHz (the default 500 Hz halves the noise the tension filter sees, and the
 #: constant-velocity error with it) and its 0.5 s holds before and after the move (the
 #: config's 0.25 s starts the move before the impedance has settled under the load: 0.2 mm/s
