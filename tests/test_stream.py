@@ -461,3 +461,23 @@ def test_a_bus_that_refuses_a_send_and_what_the_log_is_handed():
     finally:
         for bus in host + arm:
             bus.shutdown()
+
+
+def test_the_send_is_compiled_for_the_loops_currents_before_the_loop():
+    """The loop's currents are int16 (``ClosedLoop.command``): the compiled send has them
+    once the link exists, so the loop's first tick compiles (or loads) nothing."""
+    from cdmtool.control.controller import ImpedanceController
+    from cdmtool.runtime.loop import ClosedLoop
+
+    host, arm = _peer_buses("first-tick")
+    try:
+        link = ArmLink(host, BUSMAP)
+        kernel = link._command_payloads
+        before = list(kernel.signatures)
+        loop = ClosedLoop(ImpedanceController(CONFIG.control, CONFIG.arm), CONFIG.arm, 1)
+        link.send_currents(loop.command)
+        link.send_zero()
+        assert list(kernel.signatures) == before
+    finally:
+        for bus in host + arm:
+            bus.shutdown()

@@ -56,10 +56,11 @@ def receive_frames(rows, n, routes, modes, feedback, times, unwrap_ints, unwrap_
     :data:`DECODE_TENSION`) where ``tension_on[bus, frame]`` (``routes[:, 9:]``), with
     ``read_at[bus]`` (``times`` rows 2, 3).
     A motor's frame that a newer one replaces since the poll began (``feedback`` row 3 set) is
-    unwrapped first (``modes`` & :data:`UNWRAP`: with a :class:`~cdmtool.drives.unwrap.RotorUnwrapper`'s
-    ``ints`` and ``floats``), so that every frame is unwrapped. Frames that are neither (any
-    length, standard or extended ID), without :data:`DECODE_TENSION`, are listed in ``others``
-    for the caller (a lab's own tension layout; ``others`` as long as ``rows``). Rows of a bus
+    unwrapped first (``modes`` & :data:`UNWRAP`: with a
+    :class:`~cdmtool.drives.unwrap.RotorUnwrapper`'s ``ints`` and ``floats``), so that every
+    frame is unwrapped. Frames that are neither (any length, standard or extended ID), without
+    :data:`DECODE_TENSION`, are listed in ``others`` for the caller (a lab's own tension
+    layout; ``others`` as long as ``rows``). Rows of a bus
     ``cable_at`` has no row for, and remote frames, are unknown. Returns (unknown frames,
     error frames, frames listed in ``others``). Few arguments: each costs its call 30–60 ns
     (a tick's 12 frames take ~50 ns to file)."""
@@ -187,14 +188,19 @@ class ArmLink:
             self._sent[k] = (0.0, frame_id, bus, TX, 8, 0, (0,) * 8)
         self._slots = np.array([slots for _, _, slots in self.command_frames],
                                dtype=np.int64).reshape(-1, 4)
-        self._bus_rows = [(bus, min(k for k, f in enumerate(self.command_frames) if f[0] == bus),
-                           max(k for k, f in enumerate(self.command_frames) if f[0] == bus) + 1)
-                          for bus in sorted({f[0] for f in self.command_frames})]
+        self._bus_rows: list[tuple[int, int, int]] = []
+        for k, (bus, _, _) in enumerate(self.command_frames):   # in bus order
+            if self._bus_rows and self._bus_rows[-1][0] == bus:
+                self._bus_rows[-1] = (bus, self._bus_rows[-1][1], k + 1)
+            else:
+                self._bus_rows.append((bus, k, k + 1))
         self._send_rows = [getattr(bus, "send_rows", None) for bus in self.buses]
         self._send_failure: BusError | None = None
         self._command_payloads = engine.compiled_module(c610).command_payloads
-        self._no_current = np.zeros(self.n, dtype=np.int64)
-        self._command_payloads(self._no_current, self._slots, self._sent, 0.0)   # compiled now
+        # the loop's own currents are int16 (ClosedLoop.command): compiled (or loaded) for
+        # them now, not on the loop's first tick
+        self._no_current = np.zeros(self.n, dtype=np.int16)
+        self._command_payloads(self._no_current, self._slots, self._sent, 0.0)
         # each motor's latest angle, rpm, current and whether it came since the poll began;
         # the times and tensions: rows of two arrays, which the compiled receive takes whole
         self._feedback = np.zeros((4, self.n), dtype=np.int64)
