@@ -189,6 +189,28 @@ def test_the_watchdog_fires_when_not_fed_and_keeps_calling_until_stopped(kernel_
     assert len(calls) == count                  # stopped means stopped
 
 
+@pytest.mark.parametrize("kernel_timer", [True, False])
+def test_a_watchdog_started_unarmed_watches_from_its_first_feed(kernel_timer):
+    """Started before the loop's first deadline (its thread and timer take milliseconds to
+    start: not the first tick's work), it does not fire however long the first tick is to
+    come; from the first feed on it does."""
+    if kernel_timer and not realtime.kernel_timer_available():
+        pytest.skip("no kernel timer on this OS")
+    calls = []
+    dog = Watchdog(0.02, calls.append, period=1e-3, kernel_timer=kernel_timer).start(
+        armed=False)
+    try:
+        time.sleep(0.1)                         # five timeouts before the first tick
+        assert not dog.fired and not calls
+        dog.feed()
+        started = time.monotonic()
+        while not calls and time.monotonic() - started < 1.0:
+            time.sleep(1e-3)
+        assert dog.fired and 0.015 < time.monotonic() - started < 0.2
+    finally:
+        dog.stop()
+
+
 def test_a_fed_watchdog_on_a_kernel_timer_does_not_wake():
     """What it is for: the loop's interpreter lock is never taken by a watchdog looking."""
     if not realtime.kernel_timer_available():

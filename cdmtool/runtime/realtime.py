@@ -395,17 +395,23 @@ class Watchdog:
         self._timer: _KernelTimer | None = None
         self._ready = threading.Event()
         self._last = clock()
+        self._armed = True
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="cdmtool-watchdog", daemon=True)
 
-    def start(self) -> Watchdog:
+    def start(self, armed: bool = True) -> Watchdog:
+        """Start its thread (and its kernel timer); ``armed`` False: it watches from the first
+        :meth:`feed` on (a thread and a timer take milliseconds to start: before the loop's
+        first deadline, not in its first tick)."""
         self._last = self.clock()
+        self._armed = armed
         self._thread.start()
         self._ready.wait(1.0)
         return self
 
     def feed(self) -> None:
         self._last = self.clock()
+        self._armed = True
         timer = self._timer
         if timer is not None:
             timer.arm(self.timeout)
@@ -427,7 +433,8 @@ class Watchdog:
             except (OSError, AttributeError, ValueError):   # no such timer here: look instead
                 self.kernel_timer = False
             else:
-                timer.arm(self.timeout)
+                if self._armed:
+                    timer.arm(self.timeout)
                 self._timer = timer
         self._ready.set()
         try:
@@ -444,6 +451,8 @@ class Watchdog:
                 self._timer.delete()
 
     def _look(self) -> None:
+        if not self._armed:
+            return
         stalled = self.clock() - self._last
         if stalled <= self.timeout and not self.fired:
             if self._timer is not None:   # fed just as it fired: wait out the rest

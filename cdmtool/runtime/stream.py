@@ -361,11 +361,12 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             if writer is not None:
                 writer.pump(budget=None)   # the attachments, before the first tick
             link.poll()   # what queued up while the log opened: not the first tick's work
+            watchdog.start(armed=False)    # its thread and timer: not the first tick's work
             pacer.start(at=tare_start)
             for i in range(n_tare):        # at rest, zero current: tare and homing
                 pacer.wait()
-                if i == 0:                 # from the first deadline on
-                    watchdog.start()
+                if i == 0:                 # watching from the first deadline on
+                    watchdog.feed()
                 link.poll()
                 link.send_zero()
                 watchdog.feed()
