@@ -112,3 +112,27 @@ def test_an_emulated_arm_that_cannot_start_says_why_at_once(profile, tmp_path):
     assert "the emulated arm (sim serve) could not start: the arm's fastest mode" in \
         result.stderr.strip().splitlines()[-1]
     assert not log.exists()
+
+
+def test_the_live_line_runs_on_a_thread_started_before_the_loop(monkeypatch, capsys):
+    """At a terminal the status line's thread exists as soon as the line does (a thread
+    started in the loop's first tick would take the loop's core for a while): the loop only
+    hands it numbers, and it shows the latest within a tenth of a second. Not at a terminal:
+    no thread, nothing shown."""
+    from cdmtool.cli import stream as stream_cli
+
+    monkeypatch.setattr(stream_cli, "stderr_is_terminal", lambda: True)
+    line = stream_cli._StatusLine()
+    try:
+        assert line._thread is not None and line._thread.is_alive()
+        line({"time_left_s": 1.5, "max_velocity_error_mm_s": 0.0123, "max_tension_n": 33.2})
+        time.sleep(0.3)
+    finally:
+        line.close()
+    err = capsys.readouterr().err
+    assert "1.50 s left" in err and "0.0123 mm/s" in err and "33.20 N" in err
+    monkeypatch.setattr(stream_cli, "stderr_is_terminal", lambda: False)
+    quiet = stream_cli._StatusLine()
+    quiet({"time_left_s": 1.0, "max_velocity_error_mm_s": 0.0, "max_tension_n": 1.0})
+    quiet.close()
+    assert quiet._thread is None and capsys.readouterr().err == ""

@@ -72,7 +72,8 @@ def _check_options(sim: bool, load_g: float | None, seed: int | None, interface,
 class _StatusLine:
     """The live line on stderr (at a terminal only): time left, the worst tracking error and
     the largest tension of the last 0.1 s. The loop only hands it the numbers; a thread of its
-    own writes the line, so that no terminal I/O happens in the tick."""
+    own, started here before the loop (starting a thread takes the loop's core for a while),
+    writes the line, so that no terminal I/O happens in the tick."""
 
     def __init__(self) -> None:
         self.shown = stderr_is_terminal()
@@ -80,20 +81,16 @@ class _StatusLine:
         self._latest: dict[str, Any] | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-
-    def __call__(self, status: dict[str, Any]) -> None:
-        if not self.shown:
-            return
-        self._latest = status
-        if self._thread is None:
+        if self.shown:
             self._thread = threading.Thread(target=self._show, name="cdmtool-status",
                                             daemon=True)
             self._thread.start()
 
-    def _show(self) -> None:
-        from cdmtool.runtime.realtime import leave_loop_core
+    def __call__(self, status: dict[str, Any]) -> None:
+        if self.shown:
+            self._latest = status
 
-        leave_loop_core()   # started by the loop: off its core, at normal priority
+    def _show(self) -> None:
         while not self._stop.wait(0.1):
             status, self._latest = self._latest, None
             if status is None:
