@@ -103,6 +103,9 @@ def test_a_ticks_command_frames_go_out_in_one_write_and_reach_the_server(server)
         with pytest.raises(can.CanOperationError, match="at most 8 data bytes"):
             bus.send(can.Message(arbitration_id=0x200, data=bytes(12), is_fd=True,
                                  is_extended_id=False))
+        with pytest.raises(can.CanOperationError, match="ID 0x800 does not fit a standard"):
+            bus.send(can.Message(arbitration_id=0x800, data=bytes(8), is_extended_id=False))
+        assert server.buses[2].recv(0.1) is None          # nothing half sent
     finally:
         bus.shutdown()
 

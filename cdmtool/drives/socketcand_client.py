@@ -333,6 +333,12 @@ class SocketcandClientBus(can.BusABC):
         if len(data) > 8:
             raise can.CanOperationError(f"socketcand send on {self.channel}: a CAN 2.0 frame "
                                         f"carries at most 8 data bytes (got {len(data)})")
+        largest = _MAX_EXTENDED_ID if msg.is_extended_id else _MAX_STANDARD_ID
+        if not 0 <= msg.arbitration_id <= largest:
+            raise can.CanOperationError(
+                f"socketcand send on {self.channel}: ID 0x{msg.arbitration_id:X} does not fit "
+                f"a{'n extended' if msg.is_extended_id else ' standard'} frame (at most "
+                f"0x{largest:X})")
         self._one[0] = (0.0, msg.arbitration_id, 0, 0, len(data),
                         EXTENDED if msg.is_extended_id else 0,
                         tuple(data) + (0,) * (8 - len(data)))
