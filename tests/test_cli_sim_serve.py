@@ -74,7 +74,7 @@ def test_a_client_gets_feedback_drives_a_motor_and_ctrl_c_ends_it_with_its_count
     assert err.strip().splitlines()[-1] == "error: interrupted"
     assert "Traceback" not in err
     served = re.search(r"served [\d.]+ s: (\d+) ticks, (\d+) overruns \((\d+) deadlines "
-                       r"skipped\)", out)
+                       r"skipped; its worst tick [\d.]+ ms late\)", out)
     assert served and int(served.group(1)) > 0, out
     sent_ticks = int(served.group(1)) - int(served.group(3))   # a skipped one sends nothing
     sent = re.search(r"emulated arm: (\d+) frames sent, (\d+) received \((\d+) commands", out)

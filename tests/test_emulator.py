@@ -255,6 +255,7 @@ def test_run_ticks_until_stopped_and_counts_overruns_without_bursts(rig):
     elapsed_ticks = (time.monotonic() - started) / 1e-3
     s = slow.stats
     assert s.overruns >= 1 and s.skipped_ticks >= 40
+    assert 18 <= s.worst_late_ms < 200                  # the 20 ms hiccup, as late as it was
     assert steps["n"] == s.ticks                        # one plant step per period…
     assert s.ticks >= 0.8 * elapsed_ticks - 5           # …keeping to the wall clock
     frames = drain(hosts)

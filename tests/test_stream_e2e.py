@@ -47,19 +47,26 @@ def _cdm(*args: str, cwd: Path) -> dict:
     return json.loads(out.stdout) if "--json" in args else {}
 
 
-#: A run the machine held up, to be run again (at most ATTEMPTS runs): more than HELD_UP of its
-#: deadline misses came after a wait begun on time (the OS or the machine held the loop, not
-#: its work: ``held_misses``). This VM now and then holds a core for ~0.6 ms every 4 ms for
-#: ~0.2 s (a bare C loop reading the clock on an idle core sees it too); a stream caught in it
-#: (34 held misses) tracked its deceleration 0.24 mm/s worse than `sim run`, which no machine
-#: holds. A quiet run has 0–2.
+#: A run the machine held up, to be run again (at most ATTEMPTS runs):
+#: - more than HELD_UP of its deadline misses came after a wait begun on time (the OS or the
+#:   machine held the loop, not its work: ``held_misses``). This VM now and then holds a core
+#:   for ~0.6 ms every 4 ms for ~0.2 s (a bare C loop reading the clock on an idle core sees it
+#:   too); a stream caught in it (34 held misses) tracked its deceleration 0.24 mm/s worse than
+#:   `sim run`, which no machine holds. A quiet run has 0–3;
+#: - the emulated arm's worst tick ended more than EMULATOR_HELD_MS late (its frames held that
+#:   long, then sent at once; 5–9 ms in a quiet run, 28–133 ms seen);
+#: - it stopped on lost feedback or the watchdog: the emulated arm or the stream held past the
+#:   emulated config's 0.2 s. Any other stop fails at once.
 HELD_UP = 10
+EMULATOR_HELD_MS = 20.0
 ATTEMPTS = 3
+HELD_STOPS = ("fault: feedback lost", "fault: tension of cable", "watchdog:")
 
 
-def _served_stream(tmp: Path, config: Path, profile: Path, log: Path) -> dict:
+def _served_stream(tmp: Path, config: Path, profile: Path, log: Path) -> tuple[dict, float]:
     """`cdmtool stream` of ``profile`` against a `sim serve --load-g 100` of its own: the
-    stream's JSON summary."""
+    stream's JSON summary (a stopped run's too: exit 8) and the emulated arm's worst tick (ms
+    late, from its closing lines)."""
     # the emulated arm holds the pose the move was planned from (straight), as the lab's does
     server = subprocess.Popen(CDM + ["--config", str(config), "sim", "serve", "--port", "0",
                                      "--load-g", "100",
@@ -81,13 +88,18 @@ def _served_stream(tmp: Path, config: Path, profile: Path, log: Path) -> dict:
     threading.Thread(target=read, daemon=True).start()
     try:
         assert ready.wait(60) and port, "".join(lines)
-        stream = _cdm("--config", str(config), "stream", str(profile), "--interface",
-                      "cdmtool_socketcand", "--host", "127.0.0.1", "--port", str(port[0]),
-                      "--impedance", "-o", str(log), "--json", cwd=tmp)
+        out = subprocess.run(
+            CDM + ["--config", str(config), "stream", str(profile), "--interface",
+                   "cdmtool_socketcand", "--host", "127.0.0.1", "--port", str(port[0]),
+                   "--impedance", "-o", str(log), "--json"],
+            capture_output=True, text=True, cwd=tmp, timeout=120, check=False)
     finally:
         server.send_signal(signal.SIGTERM)
         server.wait(20)
-    return stream
+    assert out.returncode in (0, 8) and out.stdout.strip(), out.stderr
+    served = re.search(r"its worst tick ([\d.]+) ms late", server.stdout.read())
+    assert served, "".join(lines)
+    return json.loads(out.stdout), float(served[1])
 
 
 @pytest.fixture(scope="module")
@@ -102,12 +114,16 @@ def run(tmp_path_factory):
          str(profile), cwd=tmp)
     for attempt in range(1, ATTEMPTS + 1):
         log = tmp / f"run-{attempt}.mcap"
-        stream = _served_stream(tmp, config, profile, log)
-        if stream["held_misses"] <= HELD_UP:
+        stream, emulator_late_ms = _served_stream(tmp, config, profile, log)
+        held = stream["stop_reason"].startswith(HELD_STOPS) or \
+            stream["held_misses"] > HELD_UP or emulator_late_ms > EMULATOR_HELD_MS
+        if not held:
             break
         warnings.warn(f"stream end to end, run {attempt} of at most {ATTEMPTS}: the machine "
                       f"held it up ({stream['held_misses']} deadline misses after a wait on "
-                      f"time; at most {HELD_UP})", stacklevel=1)
+                      f"time, at most {HELD_UP}; the emulated arm's worst tick "
+                      f"{emulator_late_ms:.1f} ms late, at most {EMULATOR_HELD_MS:g}; stop: "
+                      f"{stream['stop_reason']})", stacklevel=1)
     sim = _cdm("--config", str(config), "sim", "run", str(profile), "--load-g", "100", "-o",
                str(tmp / "sim.mcap"), "--json", cwd=tmp)
     return stream, sim, read_run_log(log)

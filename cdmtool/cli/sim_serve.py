@@ -52,7 +52,8 @@ def summary_lines(seconds: float, emulator: dict[str, int], server: dict[str, in
     e, s = emulator, server
     return [
         (f"served {seconds:.3f} s: {e['ticks']} ticks, {e['overruns']} overruns "
-         f"({e['skipped_ticks']} deadlines skipped)"),
+         f"({e['skipped_ticks']} deadlines skipped; its worst tick "
+         f"{e['worst_late_ms']:.1f} ms late)"),
         (f"emulated arm: {e['frames_sent']} frames sent, {e['frames_received']} received "
          f"({e['commands_received']} commands, {e['frames_unknown']} unknown), "
          f"{e['command_losses']} motor-ticks without a command"),

@@ -87,6 +87,9 @@ class EmulatorStats:
     overruns: int = 0
     #: deadlines :meth:`EmulatedArm.run` skipped to catch up (the plant ran that much slower)
     skipped_ticks: int = 0
+    #: the most a tick of :meth:`EmulatedArm.run` ended after its deadline (ms): the longest
+    #: the arm's frames were held (a host sees none in that time, then all at once)
+    worst_late_ms: float = 0.0
     #: frames a bus refused to send (python-can errors)
     send_errors: int = 0
 
@@ -279,6 +282,8 @@ class EmulatedArm:
             now = clock()
             if now > deadline:
                 self.stats.overruns += 1
+                self.stats.worst_late_ms = max(self.stats.worst_late_ms,
+                                               (now - deadline) * 1e3)
                 skipped = int((now - deadline) / period) + 1
                 self.stats.skipped_ticks += skipped
                 deadline += skipped * period
