@@ -20,6 +20,10 @@ FRAME_ROW = np.dtype([("time_s", "<f8"), ("id", "<u4"), ("bus", "u1"), ("directi
 TX, RX = 0, 1
 #: ``flags`` bits
 EXTENDED, REMOTE, ERROR = 1, 2, 4
+#: the largest standard (11-bit) and extended (29-bit) arbitration IDs
+MAX_STANDARD_ID, MAX_EXTENDED_ID = 0x7FF, 0x1FFFFFFF
+#: (no padding, …, 8 bytes of it) for data of 8, 7, … bytes
+_PADDING = [(0,) * k for k in range(9)]
 
 
 def frame_rows(n: int) -> np.ndarray:
@@ -27,3 +31,24 @@ def frame_rows(n: int) -> np.ndarray:
     rows = np.zeros(n, dtype=FRAME_ROW)
     rows.fill(0)
     return rows
+
+
+def put_message(rows: np.ndarray, r: int, bus: int, direction: int, stamp: float,
+                arbitration_id: int, extended: bool, remote: bool, error: bool, data) -> str:
+    """A frame given as python-can's message fields into ``rows[r]``; "" when done, else why
+    a CAN 2.0 frame cannot carry it (and the row is left as it was): more than 8 data bytes,
+    an ID beyond its frame's. An error frame's ID is its error class, the low 29 bits
+    (python-can may keep SocketCAN's error flag in it)."""
+    n = len(data)
+    if n > 8:
+        return f"a CAN 2.0 frame carries at most 8 data bytes (got {n})"
+    if error:
+        arbitration_id &= MAX_EXTENDED_ID
+    largest = MAX_EXTENDED_ID if extended else MAX_STANDARD_ID
+    if not 0 <= arbitration_id <= largest:
+        return (f"ID 0x{arbitration_id:X} does not fit a{'n extended' if extended else ' standard'}"
+                f" frame (at most 0x{largest:X})")
+    rows[r] = (stamp, arbitration_id, bus, direction, n,
+               EXTENDED * bool(extended) | REMOTE * bool(remote) | ERROR * bool(error),
+               tuple(data) + _PADDING[8 - n])
+    return ""

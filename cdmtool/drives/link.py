@@ -29,7 +29,7 @@ import numpy as np
 from cdmtool.drives import c610, tension
 from cdmtool.drives.busmap import BusMap
 from cdmtool.drives.c610 import FEEDBACK_BASE, feedback_fields
-from cdmtool.drives.frames import ERROR, EXTENDED, REMOTE, RX, TX, frame_rows
+from cdmtool.drives.frames import ERROR, EXTENDED, REMOTE, RX, TX, frame_rows, put_message
 from cdmtool.drives.tension import CABLES_PER_FRAME, TENSION_BASE, tension_field
 from cdmtool.drives.unwrap import RotorUnwrapper, unwrap_motor
 from cdmtool.errors import BusError
@@ -42,9 +42,6 @@ KERNELS = ("receive_frames",)
 DECODE_TENSION, UNWRAP = 1, 2
 #: rows of one poll's batch: a bus with more waiting is read again after these are filed
 POLL_ROWS = 1024
-#: (no padding, …, 8 bytes of it) for a message's data of 8, 7, … bytes
-_PADDING = [(0,) * k for k in range(9)]
-_MAX_ID = {False: 0x7FF, True: 0x1FFFFFFF}
 
 
 def receive_frames(rows, n, routes, modes, feedback, times, unwrap_ints, unwrap_floats, period,
@@ -195,7 +192,6 @@ class ArmLink:
             else:
                 self._bus_rows.append((bus, k, k + 1))
         self._send_rows = [getattr(bus, "send_rows", None) for bus in self.buses]
-        self._send_failure: BusError | None = None
         self._command_payloads = engine.compiled_module(c610).command_payloads
         # the loop's own currents are int16 (ClosedLoop.command): compiled (or loaded) for
         # them now, not on the loop's first tick
@@ -269,15 +265,11 @@ class ArmLink:
 
     def _to_row(self, r: int, bus: int, stamp: float, arbitration_id: int, extended: bool,
                 error: bool, remote: bool, data) -> bool:
-        n = len(data)
-        if error:   # SocketCAN's error class bits are the low 29 (python-can may keep its flag)
-            arbitration_id &= _MAX_ID[True]
-        if n > 8 or not 0 <= arbitration_id <= _MAX_ID[bool(extended)]:
+        """A received message into row ``r``; one no row can carry is counted unknown."""
+        if put_message(self._rows, r, bus, RX, stamp, arbitration_id, extended, remote, error,
+                       data):
             self.unknown_frames += 1
             return False
-        self._rows[r] = (stamp, arbitration_id, bus, RX, n,
-                         EXTENDED * bool(extended) | REMOTE * bool(remote) | ERROR * bool(error),
-                         tuple(data) + _PADDING[8 - n])
         return True
 
     def _receive(self, bus: int, stamp: float, arbitration_id: int, extended: bool,
@@ -404,9 +396,9 @@ class ArmLink:
             if failure is not None and not every_bus:
                 unsent.extend(range(first, end))
                 continue
-            went_out = self._send_bus(bus, first, end)
-            if went_out < end:
-                failure = failure or self._send_failure
+            went_out, error = self._send_bus(bus, first, end)
+            if error is not None:
+                failure = failure or error
                 unsent.extend(range(went_out, end))
         self.frames_out += len(self._sent) - len(unsent)
         if self.on_frames is not None:
@@ -417,23 +409,21 @@ class ArmLink:
         if failure is not None:
             raise failure
 
-    def _send_bus(self, bus: int, first: int, end: int) -> int:
+    def _send_bus(self, bus: int, first: int, end: int) -> tuple[int, BusError | None]:
         """The command rows ``first:end`` (bus ``bus``'s) onto their bus; returns the row
-        before which they went out (``end``: all), keeping the failure in ``_send_failure``."""
+        before which they went out (``end``: all) and the failure, if one."""
         target = self.buses[bus]
         send_rows = self._send_rows[bus]
         k = first
         try:
             if send_rows is not None:
                 send_rows(self._sent[first:end])
-                return end
+                return end, None
             for k in range(first, end):
                 msg = self._messages[k]
                 msg.data = bytearray(self._sent[k]["data"].tobytes())
                 target.send(msg, timeout=0.005)
-            return end
+            return end, None
         except (can.CanError, OSError) as e:
             ids = ", ".join(f"0x{int(i):03X}" for i in self._sent["id"][k:end])
-            self._send_failure = BusError(f"bus {bus} ({target.channel_info}): send of {ids} "
-                                          f"failed: {e}")
-            return k
+            return k, BusError(f"bus {bus} ({target.channel_info}): send of {ids} failed: {e}")

@@ -27,7 +27,15 @@ from typing import Any
 import can
 import numpy as np
 
-from cdmtool.drives.frames import EXTENDED, RX, frame_rows
+from cdmtool.drives.frames import (
+    EXTENDED,
+    MAX_EXTENDED_ID,
+    MAX_STANDARD_ID,
+    RX,
+    TX,
+    frame_rows,
+    put_message,
+)
 from cdmtool.model import engine
 
 #: how long the handshake may take (s)
@@ -45,8 +53,6 @@ _HEX_DIGITS = np.frombuffer(b"0123456789ABCDEF", dtype=np.uint8)
 _MAX_SEND = len(b"< send 12345678 8 11 22 33 44 55 66 77 88 >")
 #: frames whose text :meth:`SocketcandClientBus.send_rows` writes in one call
 _SENDS_AT_ONCE = 8
-#: the largest standard and extended arbitration IDs
-_MAX_STANDARD_ID, _MAX_EXTENDED_ID = 0x7FF, 0x1FFFFFFF
 #: more digits of seconds than this is not a timestamp
 _MAX_SECONDS_DIGITS = 15
 
@@ -88,8 +94,8 @@ def _parse_frame(text, i, j, rows, k) -> int:
         ident = ident * 16 + _hex_digit(text[p])
         p += 1
     digits = p - start
-    if not (digits == 3 and ident <= _MAX_STANDARD_ID
-            or digits == 8 and ident <= _MAX_EXTENDED_ID) or text[p] != _SPACE:
+    if not (digits == 3 and ident <= MAX_STANDARD_ID
+            or digits == 8 and ident <= MAX_EXTENDED_ID) or text[p] != _SPACE:
         return -1
     p += 1
     start = p
@@ -176,9 +182,9 @@ def send_text(rows, n, out) -> int:
         row = rows[k]
         p = _put(out, p, _SEND_WORD)
         if row["flags"] & EXTENDED:
-            p = _put_hex(out, p, np.int64(row["id"]) & _MAX_EXTENDED_ID, 8)
+            p = _put_hex(out, p, np.int64(row["id"]) & MAX_EXTENDED_ID, 8)
         else:
-            p = _put_hex(out, p, np.int64(row["id"]) & _MAX_STANDARD_ID, 3)
+            p = _put_hex(out, p, np.int64(row["id"]) & MAX_STANDARD_ID, 3)
         out[p] = _SPACE
         dlc = min(np.int64(row["dlc"]), 8)
         out[p + 1] = 48 + dlc
@@ -329,19 +335,10 @@ class SocketcandClientBus(can.BusABC):
             self._write(self._sends_view[:self._send_text(batch, len(batch), self._sends)])
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        data = msg.data[:msg.dlc]
-        if len(data) > 8:
-            raise can.CanOperationError(f"socketcand send on {self.channel}: a CAN 2.0 frame "
-                                        f"carries at most 8 data bytes (got {len(data)})")
-        largest = _MAX_EXTENDED_ID if msg.is_extended_id else _MAX_STANDARD_ID
-        if not 0 <= msg.arbitration_id <= largest:
-            raise can.CanOperationError(
-                f"socketcand send on {self.channel}: ID 0x{msg.arbitration_id:X} does not fit "
-                f"a{'n extended' if msg.is_extended_id else ' standard'} frame (at most "
-                f"0x{largest:X})")
-        self._one[0] = (0.0, msg.arbitration_id, 0, 0, len(data),
-                        EXTENDED if msg.is_extended_id else 0,
-                        tuple(data) + (0,) * (8 - len(data)))
+        problem = put_message(self._one, 0, 0, TX, 0.0, msg.arbitration_id, msg.is_extended_id,
+                              False, False, msg.data[:msg.dlc])
+        if problem:
+            raise can.CanOperationError(f"socketcand send on {self.channel}: {problem}")
         self.send_rows(self._one)
 
     def _write(self, text) -> None:

@@ -24,6 +24,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from cdmtool.drives.frames import MAX_EXTENDED_ID, MAX_STANDARD_ID
+
 TX_TOPIC = "/can/tx"
 RX_TOPIC = "/can/rx"
 SCHEMA_NAME = "can_msgs/msg/Frame"
@@ -56,8 +58,7 @@ SCHEMA = SCHEMA_TEXT.encode()
 #: XCDR1 encapsulation headers: little-endian (what we write) and big-endian
 _CDR_LE = b"\x00\x01\x00\x00"
 _CDR_BE = b"\x00\x00\x00\x00"
-MAX_ID = 0x1FFFFFFF
-MAX_STANDARD_ID = 0x7FF
+MAX_ID = MAX_EXTENDED_ID
 #: largest bus index whose frame_id (≤ 3 digits) keeps every message 36 bytes long
 MAX_BUS = 999
 #: length of one message of ours: header 4 + stamp 8 + frame_id length 4 + up to 4 bytes of

@@ -42,7 +42,7 @@ from typing import BinaryIO
 import numpy as np
 import orjson
 
-from cdmtool.drives.frames import FRAME_ROW
+from cdmtool.drives.frames import FRAME_ROW, RX, TX
 from cdmtool.errors import FileError
 from cdmtool.runlog import can_frames
 from cdmtool.runlog.schema import (
@@ -78,12 +78,11 @@ _FEW_FRAMES = 32
 #: the largest bus index a frame may carry (one byte in the block)
 MAX_FRAME_BUS = 255
 
-#: one frame in a block: time (s since the run's start), id, bus, direction (0 tx, 1 rx), dlc,
-#: flags (1 extended, 2 remote, 4 error) and 8 data bytes: the rows the host's link receives
-_FRAME_ROW = FRAME_ROW
+#: one frame in a block (a FRAME_ROW): time (s since the run's start), id, bus, direction (0 tx,
+#: 1 rx), dlc, flags (1 extended, 2 remote, 4 error) and 8 data bytes
 _FRAME_PACK = struct.Struct("<dIBBBB8s")
-assert _FRAME_PACK.size == _FRAME_ROW.itemsize
-_DIRECTIONS = {"tx": 0, "rx": 1}
+assert _FRAME_PACK.size == FRAME_ROW.itemsize
+_DIRECTIONS = {"tx": TX, "rx": RX}
 
 
 class _Block:
@@ -98,11 +97,11 @@ class _Block:
 
 
 class _FrameBlock:
-    """``size`` frames as :data:`_FRAME_ROW` records in one buffer (and a numpy view of it)."""
+    """``size`` frames as :data:`FRAME_ROW` records in one buffer (and a numpy view of it)."""
 
     def __init__(self, size: int):
-        self.buffer = bytearray(size * _FRAME_ROW.itemsize)   # written: faulted in
-        self.rows = np.frombuffer(self.buffer, dtype=_FRAME_ROW)
+        self.buffer = bytearray(size * FRAME_ROW.itemsize)   # written: faulted in
+        self.rows = np.frombuffer(self.buffer, dtype=FRAME_ROW)
         self.bytes = memoryview(self.buffer)
         self.times = self.rows["time_s"]
         self.count = 0
@@ -335,7 +334,7 @@ class RunLogWriter:
             raise ValueError(_frame_problem(direction, int(bus[i]) if k else 0,
                                             int(ids[i]) if k else 0, width, bool(ext[i])
                                             if k else False, int(dlc[i]) if k else None))
-        rows = np.zeros(k, dtype=_FRAME_ROW)
+        rows = np.zeros(k, dtype=FRAME_ROW)
         rows["time_s"] = time_s
         rows["id"] = ids
         rows["bus"] = bus
@@ -353,7 +352,7 @@ class RunLogWriter:
         ``time_s`` less ``since`` (s since the run's start). The rows are trusted: made by
         the link or :meth:`frames`, which check what CAN can carry."""
         k = len(rows)
-        size = _FRAME_ROW.itemsize
+        size = FRAME_ROW.itemsize
         raw = rows.view(np.uint8)    # copied as bytes: a third of numpy's record copy
         done = 0
         while done < k:
@@ -535,7 +534,7 @@ def _batch_buffers(items: list) -> list:
                         memoryview(item.scalars[:n]).cast("B")]
         elif isinstance(item, _FrameBlock):
             head.append(("frames", item.count))
-            buffers.append(memoryview(item.buffer)[:item.count * _FRAME_ROW.itemsize])
+            buffers.append(memoryview(item.buffer)[:item.count * FRAME_ROW.itemsize])
         else:
             head.append(item)
     head_bytes = pickle.dumps(head, protocol=pickle.HIGHEST_PROTOCOL)
@@ -615,7 +614,7 @@ def _receive_batch(fd: int, encoder: TickEncoder, mcap: _McapFile,
             _read_exactly(fd, encoder.scalars[:n].nbytes, encoder.scalars)
             write_ticks(mcap, channels, encoder, n)
         elif isinstance(item, tuple) and item[0] == "frames":
-            items.append(("frames", item[1], _read_exactly(fd, item[1] * _FRAME_ROW.itemsize)))
+            items.append(("frames", item[1], _read_exactly(fd, item[1] * FRAME_ROW.itemsize)))
         else:
             items.append(item)
     return items
@@ -965,7 +964,7 @@ def write_ticks(mcap: _McapFile, channels: _Channels, encoder: TickEncoder, n: i
 
 
 def write_frames(mcap: _McapFile, channels: _Channels, rows: np.ndarray) -> None:
-    """Frames (:data:`_FRAME_ROW` rows) as /can/tx and /can/rx messages, log time = stamp."""
+    """Frames (:data:`FRAME_ROW` rows) as /can/tx and /can/rx messages, log time = stamp."""
     n = len(rows)
     tx, rx = channels.frame_channels()
     stamp = _log_times(channels.start_ns, rows["time_s"])
@@ -1060,7 +1059,7 @@ def _write(mcap: _McapFile, channels: _Channels, item: tuple) -> None:
             mcap.add_attachment(channels.start_ns, channels.start_ns, name, media_type, data)
         return
     if item[0] == "frames":
-        write_frames(mcap, channels, np.frombuffer(item[2], dtype=_FRAME_ROW, count=item[1]))
+        write_frames(mcap, channels, np.frombuffer(item[2], dtype=FRAME_ROW, count=item[1]))
         return
     topic, time_s, message = item
     t = channels.start_ns + round(time_s * 1e9)  # as _log_times: to the ns, half to even
