@@ -15,7 +15,8 @@ from test_analyze_logs import error_line, invoke
 from cdmtool.analysis.tracking import PHASES, motion_phases
 from cdmtool.analysis.velocity import unwrap_counts
 from cdmtool.drives.unwrap import RotorUnwrapper
-from cdmtool.io.canlogs import CanFrames, write_candump, write_frames_mcap
+from cdmtool.io.canlogs import write_candump, write_frames_mcap
+from cdmtool.io.frames import RX, CanFrames
 from cdmtool.io.profiles import profile_table, write_csv
 from cdmtool.planning.convolution import convolution_profile
 from cdmtool.planning.limits import MoveLimits
@@ -89,7 +90,7 @@ def write_python_can(path, frames: CanFrames) -> None:
             writer.on_message_received(can.Message(
                 timestamp=float(frames.time_s[i]), arbitration_id=int(frames.arbitration_id[i]),
                 is_extended_id=False, channel=f"can{frames.bus[i]}",
-                is_rx=bool(frames.direction[i] == 0), data=bytes(frames.data[i])))
+                is_rx=bool(frames.direction[i] == RX), data=bytes(frames.data[i])))
 
 
 @pytest.fixture(scope="module")

@@ -15,6 +15,7 @@ from hypothesis import given, settings, strategies as st
 from cdmtool.drives.c610 import C610_DBC, dbc_path
 from cdmtool.errors import FileError, InputError
 from cdmtool.io import canlogs
+from cdmtool.io.frames import RX, TX, UNKNOWN
 from cdmtool.io.canlogs import (
     CanFrames,
     empty_frames,
@@ -61,7 +62,7 @@ def test_every_format_reads_the_frames_python_can_reads(fmt):
         assert (read_can_log(path, channels=("can0",)).bus == 0).all()
     else:
         assert frames.bus[:3].tolist() == [0, 1, 2]
-        assert frames.direction.tolist() == [0 if m.is_rx else 1 for m in ref]
+        assert frames.direction.tolist() == [RX if m.is_rx else TX for m in ref]
 
 
 @pytest.mark.parametrize("fmt", FORMATS)
@@ -212,7 +213,7 @@ def test_candump_variants_python_can_and_can_utils_write(tmp_path):
     assert frames.is_remote.tolist() == [True, False, True, False]
     assert frames.dlc.tolist() == [0, 1, 3, 4]
     assert frames.is_extended.tolist() == [False, True, False, False]
-    assert frames.direction.tolist() == [-1, 1, -1, -1]
+    assert frames.direction.tolist() == [UNKNOWN, TX, UNKNOWN, UNKNOWN]
     assert bytes(frames.data[3, :4]) == bytes.fromhex("deadbeef")
     assert frames.bus.tolist() == [0, 1, 2, 2]
 
@@ -376,7 +377,7 @@ def test_mcap_frames_among_other_messages_and_unchunked(tmp_path, chunked):
             msg = cf.encode_frame(stamp, int(frames.bus[i]), int(frames.arbitration_id[i]),
                                   bytes(frames.data[i, :frames.dlc[i]]),
                                   is_extended=bool(frames.is_extended[i]))
-            w.add_message(tx if frames.direction[i] == 1 else rx, stamp, msg, stamp)
+            w.add_message(tx if frames.direction[i] == TX else rx, stamp, msg, stamp)
         w.finish()
     back = read_can_log(path)
     for f in ("bus", "arbitration_id", "dlc", "data", "direction"):

@@ -11,6 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 from cdmtool.cli.main import cli
+from cdmtool.io.frames import RX, TX
 from cdmtool.runlog.schema import TICK_CABLE_FIELDS
 from cdmtool.runlog.writer import RunLogWriter
 
@@ -83,9 +84,9 @@ def _run_log_with_frames(path: Path) -> Path:
         w = Writer(f)
         w.start()
         schema = w.register_schema(cf.SCHEMA_NAME, cf.SCHEMA_ENCODING, cf.SCHEMA)
-        ids = {1: w.register_channel(cf.TX_TOPIC, cf.MESSAGE_ENCODING, schema),
-               0: w.register_channel(cf.RX_TOPIC, cf.MESSAGE_ENCODING, schema)}
-        for direction in (1, 0):
+        ids = {TX: w.register_channel(cf.TX_TOPIC, cf.MESSAGE_ENCODING, schema),
+               RX: w.register_channel(cf.RX_TOPIC, cf.MESSAGE_ENCODING, schema)}
+        for direction in (TX, RX):
             for i in np.flatnonzero(frames.direction == direction):
                 stamp = round(float(frames.time_s[i]) * 1e6) * 1000
                 msg = cf.encode_frame(stamp, int(frames.bus[i]), int(frames.arbitration_id[i]),

@@ -14,6 +14,7 @@ import pytest
 from click.testing import CliRunner
 
 from cdmtool.cli.main import cli
+from cdmtool.io.frames import TX
 from cdmtool.runlog.reader import read_run_log
 
 ROOT = Path(__file__).parent.parent
@@ -93,7 +94,7 @@ def test_sigterm_half_way_stops_safely_with_exit_130(profile, tmp_path):
     stop = run.events.iloc[-1]
     assert stop["kind"] == "stop" and stop["reason"] == "error: KeyboardInterrupt"
     frames = run.frames
-    tx = frames.direction == "tx"
+    tx = frames.direction == TX
     assert not frames.data[tx][-3:].any()             # the last commands: zero current
     # the emulated arm it started is gone too
     left = subprocess.run(["pgrep", "-f", "sim serve --port 0 --until-stdin-closes"],

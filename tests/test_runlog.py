@@ -20,6 +20,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from cdmtool.errors import FileError, InputError
+from cdmtool.io.frames import DIRECTION_OF_NAME
 from cdmtool.runlog import writer as runlog_writer
 from cdmtool.runlog.can_frames import RX_TOPIC, SCHEMA_NAME, TX_TOPIC
 from cdmtool.runlog.reader import read_run_log, tick_column
@@ -214,7 +215,7 @@ def test_frames_round_trip_with_their_direction_bus_and_time(tmp_path: Path):
     got = run.frames
     order = np.argsort(sent["time_s"], kind="stable")
     np.testing.assert_allclose(got.time_s, sent["time_s"][order], rtol=0, atol=1e-9)
-    assert got.direction.tolist() == sent["direction"][order].tolist()
+    assert got.direction.tolist() == [DIRECTION_OF_NAME[d] for d in sent["direction"][order]]
     for name in ("bus", "id", "dlc", "data"):
         np.testing.assert_array_equal(getattr(got, name), sent[name][order])
     assert not got.is_extended.any() and not got.is_rtr.any()

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from cdmtool.drives.c610 import C610_DBC
+from cdmtool.io.frames import RX, TX
 from cdmtool.runlog.reader import read_run_log, tick_column
 
 CDM = [sys.executable, "-c", "from cdmtool.cli.main import main; main()"]
@@ -143,7 +144,7 @@ def test_the_commands_sent_decode_with_cantools_to_the_logged_currents(run):
     _, _, log = run
     db = cantools.database.load_file(str(C610_DBC))
     frames = log.frames
-    tx = np.flatnonzero(frames.direction == "tx")
+    tx = np.flatnonzero(frames.direction == TX)
     n_ticks = len(log.ticks)
     n_tare = len(tx) // 3 - n_ticks - 3          # zero frames before, 3 zero stops after
     first = 3 * n_tare
@@ -167,7 +168,7 @@ def test_the_feedback_received_decodes_with_cantools_to_the_logged_positions(run
     frames = log.frames
     for c in (1, 6, 12):
         bus, esc = (c - 1) // 4, (c - 1) % 4 + 1
-        mine = np.flatnonzero((frames.direction == "rx") & (frames.bus == bus)
+        mine = np.flatnonzero((frames.direction == RX) & (frames.bus == bus)
                               & (frames.id == 0x200 + esc))
         angles = {db.decode_message(0x200 + esc, bytes(frames.data[i]))["Rotor_Angle"]
                   for i in mine}

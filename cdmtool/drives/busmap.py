@@ -23,6 +23,7 @@ from cdmtool.drives.tension import (
     tension_frame_id,
 )
 from cdmtool.errors import ConfigError
+from cdmtool.io.frames import frame_problem
 from cdmtool.model.parameters import N_CABLES
 from cdmtool.params import check_integer, check_value, iter_params, param, positive
 
@@ -257,8 +258,8 @@ def frame_bits(data_bytes: int = 8) -> tuple[int, int]:
     ⌊(34 + 8n − 1)/4⌋ = 24 more bits: 135. At 1 Mbit/s an 8-byte frame takes 111–135 µs.
     """
     n = check_integer("data_bytes", data_bytes, minimum=0)
-    if n > 8:
-        raise ValueError(f"a classic CAN frame carries at most 8 data bytes (got {n})")
+    if problem := frame_problem(0, False, n):
+        raise ValueError(problem)
     stuffed = 34 + 8 * n
     fixed = stuffed + 1 + 1 + 1 + 7 + 3
     return fixed, fixed + (stuffed - 1) // 4

@@ -1,7 +1,7 @@
 """Raw CAN logs: read every format python-can reads, decode the C610 and tension frames with
 the bus map, and write candump logs and MCAP files of ``can_msgs/msg/Frame``.
 
-- :func:`read_can_log` reads a log into :class:`CanFrames` (numpy arrays, one row per frame).
+- :func:`read_can_log` reads a log into :class:`~cdmtool.io.frames.CanFrames` (the frame table).
   candump ``.log`` files (``candump -l``/``-L``, and python-can's ``.log`` with its ``R``/``T``
   direction markers) go through a vectorized parser working on the file's bytes in chunks;
   ``.asc``, ``.blf``, ``.csv`` and ``.trc`` through ``can.LogReader``; ``.mcap`` through the
@@ -53,6 +53,16 @@ from cdmtool.drives.tension import (
     tension_frame_bus,
 )
 from cdmtool.errors import FileError, InputError
+from cdmtool.io.frames import (
+    FRAME_FIELDS,
+    RX,
+    TX,
+    UNKNOWN,
+    CanFrames,
+    add_skipped,
+    concat_frames,
+    empty_frames,
+)
 
 #: the bus map's default channel names (bus 0, 1, 2)
 DEFAULT_CHANNELS = ("can0", "can1", "can2")
@@ -64,76 +74,6 @@ _PYTHON_CAN_FIRST_CHANNEL = {".asc": 0, ".blf": 0, ".csv": 0, ".trc": 1}
 CHUNK_BYTES = 8 << 20
 #: CAN_ERR_FLAG of a SocketCAN ID: an error frame
 _CAN_ERR_FLAG = 0x20000000
-#: direction codes
-RX, TX, UNKNOWN = 0, 1, -1
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class CanFrames:
-    """CAN frames as arrays, one row per frame, in the log's order.
-
-    ``time_s``: absolute time as the log has it (candump: seconds since the epoch); ``bus``:
-    index into the channels (−1 unknown); ``direction``: 0 received, 1 sent, −1 unknown
-    (candump logs say it only with python-can's ``R``/``T`` markers); ``data``: 8 bytes per
-    frame, zero beyond ``dlc``. ``skipped``: frames not kept, by kind (``fd``, ``error``).
-    """
-
-    time_s: np.ndarray
-    bus: np.ndarray
-    arbitration_id: np.ndarray
-    is_extended: np.ndarray
-    is_remote: np.ndarray
-    dlc: np.ndarray
-    data: np.ndarray
-    direction: np.ndarray
-    skipped: dict[str, int] = dataclasses.field(default_factory=dict)
-    #: False when the file ends before its end (an MCAP whose writer was killed)
-    complete: bool = True
-
-    def __len__(self) -> int:
-        return len(self.time_s)
-
-    def take(self, index: np.ndarray) -> CanFrames:
-        """The frames at ``index`` (an index array or a boolean mask), same ``skipped``."""
-        return CanFrames(*(getattr(self, f)[index] for f in _ARRAY_FIELDS),
-                         skipped=dict(self.skipped), complete=self.complete)
-
-    def sorted_by_time(self) -> CanFrames:
-        """The frames in time order (stable: frames at the same time keep their order)."""
-        order = np.argsort(self.time_s, kind="stable")
-        return self.take(order)
-
-
-#: CanFrames' array fields and their dtypes (data is (n, 8))
-_DTYPES = {"time_s": np.float64, "bus": np.int16, "arbitration_id": np.uint32,
-           "is_extended": np.bool_, "is_remote": np.bool_, "dlc": np.uint8,
-           "data": np.uint8, "direction": np.int8}
-_ARRAY_FIELDS = tuple(_DTYPES)
-
-
-def empty_frames(n: int = 0) -> CanFrames:
-    """``n`` zeroed frames (bus and direction −1 would be a choice: they are 0)."""
-    return CanFrames(*(np.zeros((n, 8) if f == "data" else n, dtype=t)
-                       for f, t in _DTYPES.items()))
-
-
-def concat_frames(parts: Sequence[CanFrames]) -> CanFrames:
-    """One CanFrames of ``parts`` in order, the skipped counts added. Given a list, it is
-    emptied: each field is joined and its parts released in turn, so that the peak memory is
-    the result plus one field (a one-hour log is ~43 million frames, ~1.1 GB)."""
-    skipped: dict[str, int] = {}
-    for p in parts:
-        _add_skipped(skipped, p.skipped)
-    if not parts:
-        return empty_frames()
-    complete = all(p.complete for p in parts)
-    pieces = {f: [getattr(p, f) for p in parts] for f in _ARRAY_FIELDS}
-    if isinstance(parts, list):
-        parts.clear()
-    columns = {}
-    for f in _ARRAY_FIELDS:
-        columns[f] = np.concatenate(pieces.pop(f))
-    return CanFrames(**columns, skipped=skipped, complete=complete)
 
 
 # --- reading -------------------------------------------------------------------------------
@@ -150,11 +90,6 @@ def _source(path: str | Path, channels: Sequence[str]) -> tuple[Path, tuple[str,
     if path.is_dir():
         raise FileError(f"cannot read {path}: it is a folder")
     return path, channels, suffix
-
-
-def _add_skipped(total: dict[str, int], more: dict[str, int]) -> None:
-    for kind, n in more.items():
-        total[kind] = total.get(kind, 0) + n
 
 
 def _empty(path: Path, skipped: dict[str, int]) -> InputError:
@@ -211,7 +146,7 @@ def iter_can_log(path: str | Path, channels: Sequence[str] = DEFAULT_CHANNELS,
     skipped: dict[str, int] = {}
     for part, _ in _parts(path, channels, suffix, progress):
         n += len(part)
-        _add_skipped(skipped, part.skipped)
+        add_skipped(skipped, part.skipped)
         yield part
     if not n:
         raise _empty(path, skipped)
@@ -269,12 +204,12 @@ class _Filling:
         self.skipped: dict[str, int] = {}
 
     def append(self, part: CanFrames, estimate: int) -> None:
-        _add_skipped(self.skipped, part.skipped)
-        self.columns.append({f: getattr(part, f) for f in _ARRAY_FIELDS}, estimate)
+        add_skipped(self.skipped, part.skipped)
+        self.columns.append({f: getattr(part, f) for f in FRAME_FIELDS}, estimate)
 
     def result(self) -> CanFrames:
         empty = empty_frames()
-        arrays = self.columns.result({f: getattr(empty, f) for f in _ARRAY_FIELDS})
+        arrays = self.columns.result({f: getattr(empty, f) for f in FRAME_FIELDS})
         return CanFrames(**arrays, skipped=self.skipped)
 
 
@@ -1137,7 +1072,7 @@ def decode_can_log(path: str | Path, cable_bus: Sequence[int], cable_esc_id: Seq
         if len(part):
             start = min(start, float(part.time_s.min()))
         complete &= part.complete
-        _add_skipped(skipped, part.skipped)
+        add_skipped(skipped, part.skipped)
         for kind in kinds:
             _, names = _SERIES[kind]
             for c, series in enumerate(decoders[kind](part)):

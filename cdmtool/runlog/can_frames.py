@@ -24,7 +24,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from cdmtool.drives.frames import MAX_EXTENDED_ID, MAX_STANDARD_ID
+from cdmtool.io.frames import MAX_STANDARD_ID, bad_frames, first_problem, frame_problem
 
 TX_TOPIC = "/can/tx"
 RX_TOPIC = "/can/rx"
@@ -58,7 +58,6 @@ SCHEMA = SCHEMA_TEXT.encode()
 #: XCDR1 encapsulation headers: little-endian (what we write) and big-endian
 _CDR_LE = b"\x00\x01\x00\x00"
 _CDR_BE = b"\x00\x00\x00\x00"
-MAX_ID = MAX_EXTENDED_ID
 #: largest bus index whose frame_id (≤ 3 digits) keeps every message 36 bytes long
 MAX_BUS = 999
 #: length of one message of ours: header 4 + stamp 8 + frame_id length 4 + up to 4 bytes of
@@ -124,29 +123,18 @@ def _frame_id(bus: int) -> bytes:
     return str(int(bus)).encode()
 
 
-def _check_id(arbitration_id: int, is_extended: bool) -> None:
-    limit = MAX_ID if is_extended else MAX_STANDARD_ID
-    if not 0 <= arbitration_id <= limit:
-        kind = "an extended" if is_extended else "a standard"
-        raise ValueError(f"CAN id {arbitration_id:#x} does not fit {kind} frame "
-                         f"(0…{limit:#x})")
-
-
 def encode_frame(stamp_ns: int, bus: int, arbitration_id: int, data: bytes = b"", *,
                  is_extended: bool | None = None, is_rtr: bool = False,
                  is_error: bool = False, dlc: int | None = None) -> bytes:
     """One frame as a CDR ``can_msgs/msg/Frame``; ``is_extended`` defaults to the id needing
     29 bits, ``dlc`` to ``len(data)`` (at most 8 bytes: classic CAN)."""
     data = bytes(data)
-    if len(data) > 8:
-        raise ValueError(f"a classic CAN frame holds at most 8 data bytes, not {len(data)}")
     arbitration_id = int(arbitration_id)
     if is_extended is None:
         is_extended = arbitration_id > MAX_STANDARD_ID
-    _check_id(arbitration_id, is_extended)
     dlc = len(data) if dlc is None else int(dlc)
-    if not 0 <= dlc <= 15:
-        raise ValueError(f"dlc {dlc} is outside 0…15")
+    if problem := frame_problem(arbitration_id, is_extended, len(data), dlc):
+        raise ValueError(problem)
     sec, nanosec = _stamp(stamp_ns)
     name = _frame_id(bus)
     head = _CDR_LE + struct.pack("<iII", sec, nanosec, len(name) + 1) + name + b"\x00"
@@ -204,13 +192,9 @@ def encode_frames(stamp_ns: np.ndarray, bus: np.ndarray, arbitration_id: np.ndar
     data = np.asarray(data, dtype=np.uint8).reshape(n, 8)
     if n and (bus.min() < 0 or bus.max() > MAX_BUS):
         raise ValueError(f"bus index outside 0…{MAX_BUS}")
-    limit = np.where(ext, MAX_ID, MAX_STANDARD_ID)
-    if n and ((ids < 0) | (ids > limit)).any():
-        bad = int(ids[(ids < 0) | (ids > limit)][0])
-        raise ValueError(f"CAN id {bad:#x} does not fit its frame (standard 0…0x7ff, "
-                         "extended 0…0x1fffffff)")
-    if n and (dlc.min() < 0 or dlc.max() > 15):
-        raise ValueError("dlc outside 0…15")
+    bad = bad_frames(ids, ext, dlc)
+    if bad.any():
+        raise ValueError(first_problem(bad, ids, ext, dlc))
     sec, nanosec = np.divmod(stamp_ns, 1_000_000_000)
     if n and (sec.min() < -2**31 or sec.max() >= 2**31):
         raise ValueError("stamp outside builtin_interfaces/Time")

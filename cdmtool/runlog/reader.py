@@ -4,7 +4,8 @@ The records are read in order, not through the summary at the end, so a log whos
 killed reads up to its last complete chunk; :attr:`RunLog.complete` says whether the file closed
 cleanly. Per-cable fields of ``/cdmtool/tick`` become one column per cable,
 ``cableNN_<field>`` (e.g. ``cable03_tension_n``), as in profile files. The raw CAN frames of
-``/can/tx`` and ``/can/rx`` become :class:`LoggedFrames` (numpy arrays, in time order).
+``/can/tx`` and ``/can/rx`` become :class:`~cdmtool.io.frames.LoggedFrames` (the frame table,
+in time order).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import orjson
 import pandas as pd
 
 from cdmtool.errors import FileError, InputError
+from cdmtool.io.frames import RX, TX, LoggedFrames
 from cdmtool.runlog.can_frames import (
     RX_TOPIC,
     TX_TOPIC,
@@ -43,41 +45,9 @@ from cdmtool.runlog.schema import (
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
-@dataclasses.dataclass(frozen=True)
-class LoggedFrames:
-    """The raw CAN frames of a run log, sent and received, in time order (arrays of n)."""
-
-    #: s since the run's time 0 (the ticks' clock; a log without it: since its first frame)
-    time_s: np.ndarray
-    #: header.stamp: ns since the Unix epoch
-    stamp_ns: np.ndarray
-    #: "tx" (sent by the host, /can/tx) or "rx" (received, /can/rx)
-    direction: np.ndarray
-    #: the bus index (header.frame_id; -1 where frame_id is not a number)
-    bus: np.ndarray
-    frame_id: np.ndarray
-    id: np.ndarray
-    dlc: np.ndarray
-    #: (n, 8) uint8: the data bytes, zero beyond dlc
-    data: np.ndarray
-    is_extended: np.ndarray
-    is_rtr: np.ndarray
-    is_error: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.time_s)
-
-    def to_frame(self) -> pd.DataFrame:
-        """One row a frame: time_s, direction, bus, id, dlc, the flags, data0 … data7."""
-        columns = {name: getattr(self, name) for name in (
-            "time_s", "direction", "bus", "id", "dlc", "is_extended", "is_rtr", "is_error")}
-        columns.update({f"data{i}": self.data[:, i] for i in range(8)})
-        return pd.DataFrame(columns)
-
-
 def _logged_frames(parts: list[tuple[Frames, np.ndarray]],
                    time_zero_ns: int | None) -> LoggedFrames:
-    parts = parts or [(decode_frames([]), np.zeros(0, dtype="<U2"))]
+    parts = parts or [(decode_frames([]), np.zeros(0, dtype=np.int8))]
     decoded = Frames(*(np.concatenate([getattr(f, field.name) for f, _ in parts])
                        for field in dataclasses.fields(Frames)))
     directions = np.concatenate([d for _, d in parts])
@@ -87,9 +57,10 @@ def _logged_frames(parts: list[tuple[Frames, np.ndarray]],
     return LoggedFrames(
         time_s=(stamp - zero) / 1e9, stamp_ns=stamp, direction=directions[order],
         bus=bus_of(decoded.frame_id)[order], frame_id=decoded.frame_id[order],
-        id=decoded.id[order], dlc=decoded.dlc[order], data=decoded.data[order],
+        arbitration_id=decoded.id[order], dlc=decoded.dlc[order], data=decoded.data[order],
         is_extended=decoded.is_extended[order].astype(bool),
-        is_rtr=decoded.is_rtr[order].astype(bool), is_error=decoded.is_error[order].astype(bool))
+        is_remote=decoded.is_rtr[order].astype(bool),
+        is_error=decoded.is_error[order].astype(bool))
 
 
 _RECORD_HEAD = struct.Struct("<BQ")
@@ -123,7 +94,7 @@ class _Collector:
     def channel(self, record) -> None:
         self.channels[record.id] = record.topic
         if record.topic in (TX_TOPIC, RX_TOPIC):
-            self.frame_topics[record.id] = "tx" if record.topic == TX_TOPIC else "rx"
+            self.frame_topics[record.id] = TX if record.topic == TX_TOPIC else RX
             if (zero := record.metadata.get(TIME_ZERO_KEY, "")).isdecimal():
                 self.time_zero_ns = int(zero)
 
@@ -149,7 +120,7 @@ class _Collector:
                                                                           sizes.tolist())])
         except ValueError as e:
             raise InputError(f"a raw CAN frame of the run log cannot be decoded: {e}") from None
-        self.frames.append((decoded, np.asarray(directions, dtype="<U2")))
+        self.frames.append((decoded, np.asarray(directions, dtype=np.int8)))
 
     def chunk(self, chunk, indexes: list[bytes]) -> None:
         """The records of one chunk, through its Message Index records (``indexes``: their
@@ -195,9 +166,9 @@ class _Collector:
             frame_channel = channel[is_frame]
             for c, k in zip(*np.unique(frame_channel, return_counts=True)):
                 self.counts[int(c)] = self.counts.get(int(c), 0) + int(k)
-            rx = np.isin(frame_channel, [c for c, d in self.frame_topics.items() if d == "rx"])
+            rx = np.isin(frame_channel, [c for c, d in self.frame_topics.items() if d == RX])
             self.add_frames(data, offset[is_frame] + 31, length[is_frame] - 22,
-                            np.where(rx, "rx", "tx"))
+                            np.where(rx, RX, TX))
         return True
 
     @staticmethod
@@ -228,7 +199,7 @@ class _Collector:
         frame_topics, counts = self.frame_topics, self.counts
         starts: list[int] = []
         sizes: list[int] = []
-        directions: list[str] = []
+        directions: list[int] = []
         pos, end = 0, len(data)
         while pos + 9 <= end:
             opcode, length = _RECORD_HEAD.unpack_from(data, pos)

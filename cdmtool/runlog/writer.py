@@ -42,7 +42,19 @@ from typing import BinaryIO
 import numpy as np
 import orjson
 
-from cdmtool.drives.frames import FRAME_ROW, RX, TX
+from cdmtool.io.frames import (
+    DIRECTION_OF_NAME,
+    ERROR,
+    EXTENDED,
+    FRAME_ROW,
+    MAX_DLC,
+    MAX_EXTENDED_ID,
+    MAX_STANDARD_ID,
+    REMOTE,
+    RX,
+    bad_frames,
+    frame_problem,
+)
 from cdmtool.errors import FileError
 from cdmtool.runlog import can_frames
 from cdmtool.runlog.schema import (
@@ -78,11 +90,10 @@ _FEW_FRAMES = 32
 #: the largest bus index a frame may carry (one byte in the block)
 MAX_FRAME_BUS = 255
 
-#: one frame in a block (a FRAME_ROW): time (s since the run's start), id, bus, direction (0 tx,
-#: 1 rx), dlc, flags (1 extended, 2 remote, 4 error) and 8 data bytes
+#: one frame in a block (a FRAME_ROW): time (s since the run's start), id, bus, direction (TX,
+#: RX), dlc, flags (1 extended, 2 remote, 4 error) and 8 data bytes
 _FRAME_PACK = struct.Struct("<dIBBBB8s")
 assert _FRAME_PACK.size == FRAME_ROW.itemsize
-_DIRECTIONS = {"tx": TX, "rx": RX}
 
 
 class _Block:
@@ -110,16 +121,11 @@ class _FrameBlock:
 def _frame_problem(direction: str, bus: int, arbitration_id: int, n_data: int,
                    is_extended: bool, dlc: int | None) -> str:
     """Why a frame cannot be logged."""
-    if direction not in _DIRECTIONS:
+    if direction not in DIRECTION_OF_NAME:
         return f"frame direction must be 'tx' or 'rx', not {direction!r}"
-    if n_data > 8:
-        return f"a classic CAN frame holds at most 8 data bytes, not {n_data}"
-    if not 0 <= bus <= MAX_FRAME_BUS:
+    if n_data <= 8 and not 0 <= bus <= MAX_FRAME_BUS:
         return f"bus index {bus} is outside 0…{MAX_FRAME_BUS}"
-    if dlc is not None and not 0 <= dlc <= 15:
-        return f"dlc {dlc} is outside 0…15"
-    limit = can_frames.MAX_ID if is_extended else can_frames.MAX_STANDARD_ID
-    return f"CAN id {arbitration_id:#x} does not fit its frame (0…{limit:#x})"
+    return frame_problem(arbitration_id, is_extended, n_data, dlc)
 
 
 def _per_frame(values, k: int) -> list:
@@ -282,12 +288,12 @@ class RunLogWriter:
         ``/can/tx`` or ``/can/rx``, log time = the frame's time. ``dlc`` defaults to
         ``len(data)``. Copies and returns (about a microsecond); ValueError for a frame CAN
         cannot carry."""
-        d = _DIRECTIONS.get(direction)
+        d = DIRECTION_OF_NAME.get(direction)
         n = len(data)
         if (d is None or n > 8 or not 0 <= bus <= MAX_FRAME_BUS
-                or not 0 <= arbitration_id <= (can_frames.MAX_ID if is_extended
-                                               else can_frames.MAX_STANDARD_ID)
-                or (dlc is not None and not 0 <= dlc <= 15)):
+                or not 0 <= arbitration_id <= (MAX_EXTENDED_ID if is_extended
+                                               else MAX_STANDARD_ID)
+                or (dlc is not None and not 0 <= dlc <= MAX_DLC)):
             raise ValueError(_frame_problem(direction, bus, arbitration_id, n, is_extended, dlc))
         block = self._frames
         if block is None:
@@ -326,10 +332,8 @@ class RunLogWriter:
         ids = np.broadcast_to(np.asarray(arbitration_id, dtype=np.int64), (k,))
         ext = np.broadcast_to(np.asarray(is_extended, dtype=bool), (k,))
         dlc = np.broadcast_to(np.asarray(width if dlc is None else dlc, dtype=np.int64), (k,))
-        limit = np.where(ext, can_frames.MAX_ID, can_frames.MAX_STANDARD_ID)
-        bad = ((bus < 0) | (bus > MAX_FRAME_BUS) | (ids < 0) | (ids > limit) | (dlc < 0)
-               | (dlc > 15))
-        if direction not in _DIRECTIONS or width > 8 or bad.any():
+        bad = (bus < 0) | (bus > MAX_FRAME_BUS) | bad_frames(ids, ext, dlc)
+        if direction not in DIRECTION_OF_NAME or width > 8 or bad.any():
             i = int(np.argmax(bad)) if bad.any() else 0
             raise ValueError(_frame_problem(direction, int(bus[i]) if k else 0,
                                             int(ids[i]) if k else 0, width, bool(ext[i])
@@ -338,7 +342,7 @@ class RunLogWriter:
         rows["time_s"] = time_s
         rows["id"] = ids
         rows["bus"] = bus
-        rows["direction"] = _DIRECTIONS[direction]
+        rows["direction"] = DIRECTION_OF_NAME[direction]
         rows["dlc"] = dlc
         rows["flags"] = (ext.astype(np.uint8)
                          | np.asarray(is_rtr, dtype=np.uint8) << 1
@@ -347,7 +351,7 @@ class RunLogWriter:
         self.frame_rows(rows)
 
     def frame_rows(self, rows: np.ndarray, since: float = 0.0) -> None:
-        """Record frames given as :data:`~cdmtool.drives.frames.FRAME_ROW` rows as they are
+        """Record frames given as :data:`~cdmtool.io.frames.FRAME_ROW` rows as they are
         (what :class:`~cdmtool.drives.link.ArmLink` hands its ``on_frames``), their
         ``time_s`` less ``since`` (s since the run's start). The rows are trusted: made by
         the link or :meth:`frames`, which check what CAN can carry."""
@@ -930,7 +934,7 @@ class _Channels:
             sid = mcap.register_schema(schema["title"], "jsonschema", schema_bytes(schema))
             self.ids[topic] = mcap.register_channel(topic, "json", sid)
         self.ticks = 0
-        #: frames written per direction (0 tx, 1 rx): their sequence numbers
+        #: frames written per direction (TX, RX): their sequence numbers
         self.frames = np.zeros(2, dtype=np.int64)
 
     def frame_channels(self) -> tuple[int, int]:
@@ -970,9 +974,10 @@ def write_frames(mcap: _McapFile, channels: _Channels, rows: np.ndarray) -> None
     stamp = _log_times(channels.start_ns, rows["time_s"])
     flags = rows["flags"]
     payload = can_frames.encode_frames(stamp, rows["bus"], rows["id"], rows["dlc"],
-                                       rows["data"], is_extended=(flags & 1) > 0,
-                                       is_rtr=(flags & 2) > 0, is_error=(flags & 4) > 0)
-    rx_rows = rows["direction"] == 1
+                                       rows["data"], is_extended=(flags & EXTENDED) > 0,
+                                       is_rtr=(flags & REMOTE) > 0,
+                                       is_error=(flags & ERROR) > 0)
+    rx_rows = rows["direction"] == RX
     sequence = np.empty(n, dtype=np.int64)
     for d, mask in enumerate((~rx_rows, rx_rows)):
         k = int(mask.sum())

@@ -503,7 +503,7 @@ def warm_up() -> None:
 
     from cdmtool.drives import socketcand_client
     from cdmtool.drives.busmap import BusMap
-    from cdmtool.drives.frames import RX, frame_rows
+    from cdmtool.io.frames import RX, frame_rows
 
     config = Config()
     buses = [can.Bus(interface="virtual", channel=f"cdmtool-warm-up-{b}")
