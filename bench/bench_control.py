@@ -32,6 +32,7 @@ from timing import median_time
 
 from cdmtool.control.controller import ImpedanceController
 from cdmtool.control.settings import ControlSettings
+from cdmtool.io import mcap_records
 from cdmtool.model.parameters import ArmParameters
 from cdmtool.runlog import writer as runlog_writer
 from cdmtool.runlog.schema import TICK_CABLE_FIELDS, TICK_SCALAR_FIELDS
@@ -86,7 +87,7 @@ def _before(cables: np.ndarray, scalars: np.ndarray) -> int:
 
 def _now(cables: np.ndarray, scalars: np.ndarray, level: int) -> int:
     stream = io.BytesIO()
-    mcap = runlog_writer._McapFile(stream, level)
+    mcap = mcap_records.McapFile(stream, level)
     mcap.start(profile="", library="bench")
     channels = runlog_writer._Channels(mcap, cables.shape[2], 10**18)
     encoder = runlog_writer.TickEncoder(cables.shape[2])
@@ -109,7 +110,7 @@ def bench_serialization(ticks: int, repeat: int) -> None:
                         lambda: _before(cables, scalars)),
                        ("now: a block at a time, zstd 3", lambda: _now(cables, scalars, 3)),
                        ("now: a block at a time, zstd 1 (the default)",
-                        lambda: _now(cables, scalars, runlog_writer.ZSTD_LEVEL)),
+                        lambda: _now(cables, scalars, mcap_records.ZSTD_LEVEL)),
                        ("now: a block at a time, zstd -1", lambda: _now(cables, scalars, -1))):
         sizes[label] = run()
         rows.append((label, median_time(run, repeat) / ticks))
@@ -123,10 +124,10 @@ def bench_serialization(ticks: int, repeat: int) -> None:
     encoder.scalars[:] = scalars[:BLOCK_TICKS]
     json_s = median_time(lambda: encoder.messages(BLOCK_TICKS), repeat * 20) / BLOCK_TICKS
     chunk = b"".join(runlog_writer.tick_messages(cables[:400], scalars[:400]))
-    zstd = zstandard.ZstdCompressor(level=runlog_writer.ZSTD_LEVEL)
+    zstd = zstandard.ZstdCompressor(level=mcap_records.ZSTD_LEVEL)
     zstd_s = median_time(lambda: zstd.compress(chunk), repeat * 5) / 400
     print(f"   of which: JSON {json_s * 1e6:.1f} us a tick (one orjson call), zstd "
-          f"{runlog_writer.ZSTD_LEVEL} {zstd_s * 1e6:.1f} us a tick (a thread of its own)")
+          f"{mcap_records.ZSTD_LEVEL} {zstd_s * 1e6:.1f} us a tick (a thread of its own)")
 
 
 def bench_log(ticks: int) -> None:

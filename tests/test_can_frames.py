@@ -13,7 +13,7 @@ from mcap.writer import Writer
 from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
 
-from cdmtool.runlog.can_frames import (
+from cdmtool.io.can_msgs import (
     MAX_BUS,
     MESSAGE_ENCODING,
     MESSAGE_SIZE,

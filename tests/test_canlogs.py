@@ -360,7 +360,7 @@ def test_mcap_frames_among_other_messages_and_unchunked(tmp_path, chunked):
     file, the frames come back in time order."""
     from mcap.writer import Writer
 
-    from cdmtool.runlog import can_frames as cf
+    from cdmtool.io import can_msgs as cf
 
     frames = read_can_log(FILES / "run.log")
     path = tmp_path / "mixed.mcap"

@@ -77,7 +77,7 @@ def _run_log_with_frames(path: Path) -> Path:
     from mcap.writer import Writer
 
     from cdmtool.io.canlogs import read_can_log
-    from cdmtool.runlog import can_frames as cf
+    from cdmtool.io import can_msgs as cf
 
     frames = read_can_log(CAN_FILES / "run.log")
     with open(path, "wb") as f:

@@ -21,8 +21,9 @@ from mcap_ros2.decoder import DecoderFactory
 
 from cdmtool.errors import FileError, InputError
 from cdmtool.io.frames import DIRECTION_OF_NAME
+from cdmtool.io import mcap_records
 from cdmtool.runlog import writer as runlog_writer
-from cdmtool.runlog.can_frames import RX_TOPIC, SCHEMA_NAME, TX_TOPIC
+from cdmtool.io.can_msgs import RX_TOPIC, SCHEMA_NAME, TX_TOPIC
 from cdmtool.runlog.reader import read_run_log, tick_column
 from cdmtool.runlog.schema import (
     END_POINT_TOPIC,
@@ -334,7 +335,7 @@ class _FailingStream(io.BytesIO):
 
 
 def test_a_chunk_that_cannot_be_written_is_an_error_at_the_next_flush():
-    mcap = runlog_writer._McapFile(_FailingStream(after=4096))
+    mcap = mcap_records.McapFile(_FailingStream(after=4096))
     mcap.start(profile="", library="test")
     channels = runlog_writer._Channels(mcap, 12, 10**18)
     encoder = runlog_writer.TickEncoder(12)
@@ -351,7 +352,7 @@ def test_a_log_written_by_the_mcap_library_reads_the_same(tmp_path: Path, compre
     writers do (the reader parses chunks itself)."""
     from mcap.writer import CompressionType, Writer
 
-    from cdmtool.runlog.can_frames import (
+    from cdmtool.io.can_msgs import (
         MESSAGE_ENCODING,
         SCHEMA,
         SCHEMA_ENCODING,

@@ -5,7 +5,7 @@ the bus map, and write candump logs and MCAP files of ``can_msgs/msg/Frame``.
   candump ``.log`` files (``candump -l``/``-L``, and python-can's ``.log`` with its ``R``/``T``
   direction markers) go through a vectorized parser working on the file's bytes in chunks;
   ``.asc``, ``.blf``, ``.csv`` and ``.trc`` through ``can.LogReader``; ``.mcap`` through the
-  ``/can/tx`` and ``/can/rx`` channels (:mod:`cdmtool.runlog.can_frames`).
+  ``/can/tx`` and ``/can/rx`` channels (:mod:`cdmtool.io.can_msgs`).
 - Channel names map to bus indexes through ``channels`` (the bus map's names, in bus order). A
   frame on a channel the map does not name is an error that names it and the known ones: a
   wrong map would otherwise decode the right IDs on the wrong motors, or drop them. ASC, BLF
@@ -62,6 +62,14 @@ from cdmtool.io.frames import (
     add_skipped,
     concat_frames,
     empty_frames,
+)
+from cdmtool.io.mcap_records import (
+    CHANNEL,
+    CHANNEL_ID,
+    MAGIC,
+    MESSAGE,
+    MESSAGE_HEAD_SIZE,
+    RECORD_HEAD,
 )
 
 #: the bus map's default channel names (bus 0, 1, 2)
@@ -707,7 +715,7 @@ def _rows_to_frames(rows: list[tuple], skipped: dict[str, int]) -> CanFrames:
 def _frame_bus(frame_ids: np.ndarray, channels: tuple[str, ...], path: Path) -> np.ndarray:
     """Bus indexes of ``header.frame_id`` values: our decimal bus indexes, or channel names
     of the map (what another tool may write); InputError naming any other."""
-    from cdmtool.runlog.can_frames import bus_of
+    from cdmtool.io.can_msgs import bus_of
 
     bus = bus_of(frame_ids)
     names = np.asarray(frame_ids, dtype=str)
@@ -726,17 +734,13 @@ def _frame_bus(frame_ids: np.ndarray, channels: tuple[str, ...], path: Path) -> 
 CAN_LOG_METADATA = "cdmtool.can_log"
 
 
-_MESSAGE, _CHANNEL = 0x05, 0x04
-#: bytes of a Message record before its data: opcode, length, channel, sequence, two times
-_MESSAGE_HEAD = 1 + 8 + 2 + 4 + 8 + 8
-_UINT16 = struct.Struct("<H")
-_UINT32 = struct.Struct("<I")
-_UINT64 = struct.Struct("<Q")
+#: a Channel record's topic length, after its id and schema id
+_TOPIC_LENGTH = struct.Struct("<I")
 
 
 class _McapFrames:
     """The CAN frame messages of an MCAP file, gathered in batches and decoded with
-    :func:`cdmtool.runlog.can_frames.decode_frames`."""
+    :func:`cdmtool.io.can_msgs.decode_frames`."""
 
     def __init__(self, path: Path, channels: tuple[str, ...]):
         self.path = path
@@ -747,7 +751,7 @@ class _McapFrames:
         self.parts: list[CanFrames] = []
 
     def channel(self, channel_id: int, topic: str) -> None:
-        from cdmtool.runlog.can_frames import RX_TOPIC, TX_TOPIC
+        from cdmtool.io.can_msgs import RX_TOPIC, TX_TOPIC
 
         if topic in (TX_TOPIC, RX_TOPIC):
             self.direction_of[channel_id] = TX if topic == TX_TOPIC else RX
@@ -764,28 +768,27 @@ class _McapFrames:
         pos, end = 0, len(data)
         tried = False
         while pos + 9 <= end:
-            opcode = data[pos]
-            (length,) = _UINT64.unpack_from(data, pos + 1)
+            opcode, length = RECORD_HEAD.unpack_from(data, pos)
             body = pos + 9
-            if opcode == _MESSAGE and length >= _MESSAGE_HEAD - 9:
+            if opcode == MESSAGE and length >= MESSAGE_HEAD_SIZE - 9:
                 size = 9 + length
                 if not tried and (end - pos) % size == 0 and (end - pos) // size > 1:
                     tried = True
                     if self._uniform(data, pos, size):
                         return
-                (cid,) = _UINT16.unpack_from(data, body)
+                (cid,) = CHANNEL_ID.unpack_from(data, body)
                 d = self.direction_of.get(cid)
                 if d is not None:
-                    self.add(data[pos + _MESSAGE_HEAD:body + length], d)
-            elif opcode == _CHANNEL and length >= 8:
-                (cid,) = _UINT16.unpack_from(data, body)
-                (n,) = _UINT32.unpack_from(data, body + 4)
+                    self.add(data[pos + MESSAGE_HEAD_SIZE:body + length], d)
+            elif opcode == CHANNEL and length >= 8:
+                (cid,) = CHANNEL_ID.unpack_from(data, body)
+                (n,) = _TOPIC_LENGTH.unpack_from(data, body + 4)
                 self.channel(cid, data[body + 8:body + 8 + n].decode("utf-8", "replace"))
             pos = body + length
 
     def _uniform(self, data: bytes, pos: int, size: int) -> bool:
         block = np.frombuffer(data, np.uint8, offset=pos).reshape(-1, size)
-        if not ((block[:, 0] == _MESSAGE).all() and (block[:, 1:9] == block[0, 1:9]).all()):
+        if not ((block[:, 0] == MESSAGE).all() and (block[:, 1:9] == block[0, 1:9]).all()):
             return False
         cids = np.ascontiguousarray(block[:, 9:11]).view("<u2")[:, 0]
         direction = np.full(len(block), -2, dtype=np.int8)
@@ -793,8 +796,8 @@ class _McapFrames:
             direction[cids == cid] = d
         rows = np.flatnonzero(direction != -2)
         if len(rows):
-            width = size - _MESSAGE_HEAD
-            raw = np.ascontiguousarray(block[rows, _MESSAGE_HEAD:]).tobytes()
+            width = size - MESSAGE_HEAD_SIZE
+            raw = np.ascontiguousarray(block[rows, MESSAGE_HEAD_SIZE:]).tobytes()
             self.flush()
             self.batch = [raw[i:i + width] for i in range(0, len(raw), width)]
             self.batch_dir = direction[rows].tolist()
@@ -802,7 +805,7 @@ class _McapFrames:
         return True
 
     def flush(self) -> None:
-        from cdmtool.runlog.can_frames import decode_frames
+        from cdmtool.io.can_msgs import decode_frames
 
         if not self.batch:
             return
@@ -835,14 +838,13 @@ def _read_mcap(path: Path, channels: tuple[str, ...],
     from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata
     from mcap.stream_reader import StreamReader, get_chunk_data_stream
 
-    from cdmtool.runlog.can_frames import RX_TOPIC, TX_TOPIC
-    from cdmtool.runlog.reader import MCAP_MAGIC
+    from cdmtool.io.can_msgs import RX_TOPIC, TX_TOPIC
 
     sink = _McapFrames(path, channels)
     inferred = header = complete = ours = False
     with _open(path) as stream:
-        magic = stream.read(len(MCAP_MAGIC))
-        if magic != MCAP_MAGIC:
+        magic = stream.read(len(MAGIC))
+        if magic != MAGIC:
             raise InputError(f"{path} {'is empty' if not magic else 'is not an MCAP file'}")
         stream.seek(0)
         done = 0
@@ -1251,7 +1253,7 @@ def write_frames_mcap(path: str | Path, frames: CanFrames,
     from mcap.writer import CompressionType, Writer
 
     from cdmtool.io.files import atomic_output
-    from cdmtool.runlog.can_frames import (
+    from cdmtool.io.can_msgs import (
         MESSAGE_ENCODING,
         MESSAGE_SIZE,
         RX_TOPIC,

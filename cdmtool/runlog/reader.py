@@ -23,7 +23,22 @@ import pandas as pd
 
 from cdmtool.errors import FileError, InputError
 from cdmtool.io.frames import RX, TX, LoggedFrames
-from cdmtool.runlog.can_frames import (
+from cdmtool.io.mcap_records import (
+    ATTACHMENT,
+    CHANNEL,
+    CHANNEL_ID,
+    CHUNK,
+    FOOTER,
+    HEADER,
+    MAGIC,
+    MESSAGE,
+    MESSAGE_INDEX,
+    METADATA,
+    RECORD_HEAD,
+    decompress,
+    records,
+)
+from cdmtool.io.can_msgs import (
     RX_TOPIC,
     TX_TOPIC,
     Frames,
@@ -41,8 +56,6 @@ from cdmtool.runlog.schema import (
     TIME_ZERO_KEY,
 )
 
-#: the 8 bytes every MCAP file starts (and ends) with, from the MCAP specification
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 def _logged_frames(parts: list[tuple[Frames, np.ndarray]],
@@ -63,10 +76,6 @@ def _logged_frames(parts: list[tuple[Frames, np.ndarray]],
         is_error=decoded.is_error[order].astype(bool))
 
 
-_RECORD_HEAD = struct.Struct("<BQ")
-_CHANNEL_ID = struct.Struct("<H")
-_OPCODE_HEADER, _OPCODE_FOOTER, _OPCODE_CHANNEL, _OPCODE_MESSAGE = 0x01, 0x02, 0x04, 0x05
-_OPCODE_CHUNK, _OPCODE_ATTACHMENT, _OPCODE_METADATA = 0x06, 0x09, 0x0C
 
 
 class _Collector:
@@ -125,7 +134,7 @@ class _Collector:
     def chunk(self, chunk, indexes: list[bytes]) -> None:
         """The records of one chunk, through its Message Index records (``indexes``: their
         bodies) when they account for every record of it, else record by record."""
-        data = self._decompress(chunk)
+        data = decompress(chunk)
         if not (indexes and self._indexed(data, indexes)):
             self._scan(data)
 
@@ -137,7 +146,7 @@ class _Collector:
         for body in indexes:
             if len(body) < 6:
                 return False
-            (channel_id,) = _CHANNEL_ID.unpack_from(body, 0)
+            (channel_id,) = CHANNEL_ID.unpack_from(body, 0)
             (size,) = struct.unpack_from("<I", body, 2)
             if 6 + size > len(body) or size % 16:
                 return False
@@ -153,7 +162,7 @@ class _Collector:
         head = raw[offset[:, None] + np.arange(11)]
         length = head[:, 1:9].copy().view("<u8")[:, 0].astype(np.int64)
         end = offset + 9 + length
-        if ((head[:, 0] != _OPCODE_MESSAGE).any() or end[-1] != len(raw)
+        if ((head[:, 0] != MESSAGE).any() or end[-1] != len(raw)
                 or (offset[1:] != end[:-1]).any()
                 or (head[:, 9:11].copy().view("<u2")[:, 0] != channel).any()):
             return False
@@ -171,24 +180,6 @@ class _Collector:
                             np.where(rx, RX, TX))
         return True
 
-    @staticmethod
-    def _decompress(chunk) -> bytes:
-        if chunk.compression == "zstd":
-            import zstandard
-
-            data = zstandard.ZstdDecompressor().decompress(
-                chunk.data, max_output_size=chunk.uncompressed_size)
-        elif chunk.compression == "lz4":
-            import lz4.frame
-
-            data = lz4.frame.decompress(chunk.data)
-        elif chunk.compression == "":
-            data = bytes(chunk.data)
-        else:
-            raise InputError(f"a chunk compressed with {chunk.compression!r}, which cdmtool "
-                             "does not read")
-        return data
-
     def _scan(self, data: bytes) -> None:
         """A chunk's records one by one (a chunk without complete indexes, or with other
         records than messages: another writer's channels)."""
@@ -202,13 +193,13 @@ class _Collector:
         directions: list[int] = []
         pos, end = 0, len(data)
         while pos + 9 <= end:
-            opcode, length = _RECORD_HEAD.unpack_from(data, pos)
+            opcode, length = RECORD_HEAD.unpack_from(data, pos)
             body = pos + 9
             pos = body + length
             if pos > end:
                 break  # a chunk's records never run past it; a broken one ends here
-            if opcode == _OPCODE_MESSAGE:
-                (channel_id,) = _CHANNEL_ID.unpack_from(data, body)
+            if opcode == MESSAGE:
+                (channel_id,) = CHANNEL_ID.unpack_from(data, body)
                 direction = frame_topics.get(channel_id)
                 if direction is None:
                     self.message(channel_id, view[body + 22:pos])
@@ -217,7 +208,7 @@ class _Collector:
                     starts.append(body + 22)
                     sizes.append(length - 22)
                     directions.append(direction)
-            elif opcode == _OPCODE_CHANNEL:
+            elif opcode == CHANNEL:
                 self.add_frames(data, starts, sizes, directions)
                 starts, sizes, directions = [], [], []
                 self.channel(Channel.read(ReadDataStream(io.BytesIO(data[body:pos]))))
@@ -269,29 +260,6 @@ def _tick_frame(messages: list[dict[str, Any]]) -> pd.DataFrame:
     return pd.DataFrame(data)
 
 
-#: records a reader of the data in order skips: the summary's indexes and its own records
-_SKIPPED = {0x08, 0x0A, 0x0B, 0x0D, 0x0E}
-_OPCODE_MESSAGE_INDEX = 0x07
-
-
-def _records(stream, size: int):
-    """(opcode, body) of the file's records in order, from after the magic, skipping the
-    summary's indexes; ends at the footer or where the file is cut. (mcap's StreamReader
-    parses each Message Index entry in Python: most of a read; here a chunk's indexes are
-    read with numpy.)"""
-    pos = len(MCAP_MAGIC)
-    while pos + 9 <= size:
-        stream.seek(pos)
-        opcode, length = _RECORD_HEAD.unpack(stream.read(9))
-        pos += 9 + length
-        if pos > size:
-            return  # cut inside this record
-        if opcode not in _SKIPPED:
-            yield opcode, stream.read(length)
-        if opcode == 0x02:  # the footer
-            return
-
-
 def read_run_log(path: str | Path) -> RunLog:
     """Read a run log; a cut file reads up to its last complete chunk."""
     from mcap.data_stream import ReadDataStream
@@ -304,27 +272,27 @@ def read_run_log(path: str | Path) -> RunLog:
         raise FileError(f"cannot read run log {path}: {e.strerror or e}") from None
     log = _Collector()
     with stream:
-        magic = stream.read(len(MCAP_MAGIC))
-        if magic != MCAP_MAGIC:
+        magic = stream.read(len(MAGIC))
+        if magic != MAGIC:
             what = "is empty" if not magic else "is not an MCAP file"
             raise InputError(f"run log {path} {what}")
         size = os.fstat(stream.fileno()).st_size
         pending: list = []  # the chunk before its message indexes: (chunk, index bodies)
         try:
-            for opcode, body in _records(stream, size):
-                if opcode == _OPCODE_MESSAGE_INDEX:
+            for opcode, body in records(stream, size):
+                if opcode == MESSAGE_INDEX:
                     if pending:
                         pending[0][1].append(body)
                     continue
                 if pending:
                     log.chunk(*pending.pop())
-                if opcode == _OPCODE_CHUNK:
+                if opcode == CHUNK:
                     pending.append((Chunk.read(ReadDataStream(io.BytesIO(body))), []))
-                elif opcode == _OPCODE_HEADER:
+                elif opcode == HEADER:
                     log.header = True
-                elif opcode == _OPCODE_CHANNEL:
+                elif opcode == CHANNEL:
                     log.channel(Channel.read(ReadDataStream(io.BytesIO(body))))
-                elif opcode == _OPCODE_MESSAGE:
+                elif opcode == MESSAGE:
                     record = Message.read(ReadDataStream(io.BytesIO(body)), len(body))
                     if record.channel_id in log.frame_topics:
                         log.counts[record.channel_id] = log.counts.get(record.channel_id, 0) + 1
@@ -332,14 +300,14 @@ def read_run_log(path: str | Path) -> RunLog:
                                        [log.frame_topics[record.channel_id]])
                     else:
                         log.message(record.channel_id, record.data)
-                elif opcode == _OPCODE_METADATA:
+                elif opcode == METADATA:
                     record = Metadata.read(ReadDataStream(io.BytesIO(body)))
                     if record.name == METADATA_NAME:
                         log.metadata = dict(record.metadata)
-                elif opcode == _OPCODE_ATTACHMENT:
+                elif opcode == ATTACHMENT:
                     record = Attachment.read(ReadDataStream(io.BytesIO(body)))
                     log.attachments[record.name] = bytes(record.data)
-                elif opcode == _OPCODE_FOOTER:
+                elif opcode == FOOTER:
                     log.complete = True
         except InputError:
             raise

@@ -7,12 +7,12 @@ return: no serialization, no disk. A sender thread passes the full blocks to the
 everything queued in one ``writev`` of the blocks' own memory; the writer process turns them
 into messages — ticks as JSON (one orjson call a tick over dicts built once,
 :class:`TickEncoder`), frames as CDR ``can_msgs/msg/Frame`` on ``/can/tx`` and ``/can/rx``
-(:mod:`cdmtool.runlog.can_frames`) — and writes them: the work runs on another core and never
+(:mod:`cdmtool.io.can_msgs`) — and writes them: the work runs on another core and never
 holds the loop's interpreter lock. It builds the MCAP chunks itself from whole blocks
-(:class:`_McapFile`: the records of the ``mcap`` library's format, written with its record
-classes but for the messages and their indexes, built with numpy), and a thread of its own
-compresses them (zstd at level :data:`ZSTD_LEVEL`) while the next blocks are serialized. It
-closes the chunk in progress at least every ``flush_interval`` seconds of wall time, so that a
+(:class:`~cdmtool.io.mcap_records.McapFile`: the records of the ``mcap`` library's format,
+written with its record classes but for the messages and their indexes, built with numpy), and
+a thread of its own compresses them (zstd at level
+:data:`~cdmtool.io.mcap_records.ZSTD_LEVEL`) while the next blocks are serialized. It closes the chunk in progress at least every ``flush_interval`` seconds of wall time, so that a
 run killed with SIGKILL leaves everything up to that point readable
 (:func:`cdmtool.runlog.reader.read_run_log` reads such a file and says it was cut); if the run's
 process dies, the writer writes what it has received, leaves the file without its summary
@@ -33,11 +33,9 @@ import subprocess
 import sys
 import threading
 import time
-import zlib
 from collections.abc import Mapping
 from multiprocessing.connection import Connection
 from pathlib import Path
-from typing import BinaryIO
 
 import numpy as np
 import orjson
@@ -56,7 +54,9 @@ from cdmtool.io.frames import (
     frame_problem,
 )
 from cdmtool.errors import FileError
-from cdmtool.runlog import can_frames
+from cdmtool.io import can_msgs
+from cdmtool.io.mcap_records import MESSAGE_HEAD_SIZE as _HEAD
+from cdmtool.io.mcap_records import McapFile, message_heads
 from cdmtool.runlog.schema import (
     END_POINT_FIELDS,
     END_POINT_SCHEMA,
@@ -80,11 +80,6 @@ _SCALAR_FIELDS = tuple(TICK_SCALAR_FIELDS)
 BLOCK_TICKS = 100
 #: raw frames per block handed to the writer process (~50 ms of a 12-motor arm)
 BLOCK_FRAMES = 1000
-#: a chunk is closed when its records reach this size (and every flush_interval)
-CHUNK_SIZE = 1 << 20
-#: zstd level of the chunks: 1 compresses a tick in a third of the time of the library's
-#: default 3, and JSON of floats no worse (bench/bench_control.py prints both)
-ZSTD_LEVEL = 1
 #: frames() of at most this many frames copies them one by one
 _FEW_FRAMES = 32
 #: the largest bus index a frame may carry (one byte in the block)
@@ -605,7 +600,7 @@ def _read_exactly(fd: int, size: int, into: np.ndarray | None = None) -> bytearr
     return buffer
 
 
-def _receive_batch(fd: int, encoder: TickEncoder, mcap: _McapFile,
+def _receive_batch(fd: int, encoder: TickEncoder, mcap: McapFile,
                    channels: _Channels) -> list:
     """Read one :func:`_send_batch`: ticks are read into ``encoder`` and written at once;
     returns the other items, frames as ``("frames", n, rows)``."""
@@ -625,29 +620,6 @@ def _receive_batch(fd: int, encoder: TickEncoder, mcap: _McapFile,
 
 
 # -- the writer process: messages of a block at a time ----------------------------------------
-
-#: the head of an MCAP Message record (opcode, record length, channel id, sequence, log time,
-#: publish time), followed by the message's data
-_MESSAGE_HEAD = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"),
-                          ("sequence", "<u4"), ("log_time", "<u8"), ("publish_time", "<u8")])
-_OPCODE_MESSAGE, _OPCODE_MESSAGE_INDEX = 0x05, 0x07
-_HEAD = _MESSAGE_HEAD.itemsize  # 31
-_MESSAGE_PACK = struct.Struct("<BQHIQQ")
-assert _MESSAGE_PACK.size == _HEAD
-
-
-def _message_heads(channel: np.ndarray | int, sequence: np.ndarray, log_time: np.ndarray,
-                   data_size: np.ndarray | int) -> np.ndarray:
-    """Message record heads, (n,) of :data:`_MESSAGE_HEAD`, publish time = log time."""
-    heads = np.empty(len(log_time), dtype=_MESSAGE_HEAD)
-    heads["opcode"] = _OPCODE_MESSAGE
-    heads["length"] = _HEAD - 9 + np.asarray(data_size)
-    heads["channel"] = channel
-    heads["sequence"] = sequence
-    heads["log_time"] = log_time
-    heads["publish_time"] = log_time
-    return heads
-
 
 class TickEncoder:
     """The JSON of ticks a block at a time: one dict a tick, built once, whose per-cable
@@ -679,252 +651,11 @@ def tick_messages(cables: np.ndarray, scalars: np.ndarray) -> list[bytes]:
     return encoder.messages(len(scalars))
 
 
-class _McapFile:
-    """A chunked, indexed MCAP file written from whole blocks of Message records.
-
-    What the ``mcap`` library's Writer writes, with its record classes for everything but the
-    blocks: header; schemas, channels, metadata and attachments in the data section; chunks
-    (zstd, with the CRC of their records) each followed by a Message Index per channel; and at
-    :meth:`finish` the summary (schemas, channels, statistics, chunk, attachment and metadata
-    indexes, summary offsets) and the footer with its CRC. Messages in a chunk need not be in
-    log-time order (MCAP allows it; readers sort by the indexes)."""
-
-    def __init__(self, stream: BinaryIO, level: int = ZSTD_LEVEL):
-        import zstandard
-
-        self.stream = stream
-        self.compressor = zstandard.ZstdCompressor(level=level)
-        self.schemas: list = []
-        self.channels: list = []
-        self.chunk_indexes: list = []
-        self.attachment_indexes: list = []
-        self.metadata_indexes: list = []
-        self.counts: dict[int, int] = {}
-        self.message_start: int | None = None
-        self.message_end = 0
-        self._parts: list[bytes] = []
-        self._size = 0
-        #: per channel: (log times, offsets) of blocks (arrays) and of single messages (ints)
-        self._index: dict[int, list[tuple[np.ndarray | int, np.ndarray | int]]] = {}
-        self._chunk_start: int | None = None
-        self._chunk_end = 0
-        # chunks are compressed and written by a thread of their own: zstd and the CRC release
-        # the interpreter lock, so that they overlap the next block's serialization
-        self._chunks: queue.Queue = queue.Queue(maxsize=2)
-        self._failure: BaseException | None = None
-        self._thread = threading.Thread(target=self._write_chunks, name="cdmtool-runlog-zstd",
-                                        daemon=True)
-        self._thread.start()
-
-    def _write_chunks(self) -> None:
-        while True:
-            job = self._chunks.get()
-            try:
-                if self._failure is None:
-                    self._write_chunk(*job)
-            except Exception as e:  # handed to the writer's thread at its next call
-                self._failure = e
-            finally:
-                self._chunks.task_done()
-
-    def _drain(self) -> None:
-        """Wait until every chunk handed over is written; raise what writing one raised."""
-        self._chunks.join()
-        if self._failure is not None:
-            raise self._failure
-
-    def _write(self, record) -> tuple[int, int]:
-        """Write one record of the mcap library (after the chunks before it); its offset and
-        length."""
-        from mcap.data_stream import RecordBuilder
-
-        self._drain()
-        builder = RecordBuilder()
-        record.write(builder)
-        data = builder.end()
-        offset = self.stream.tell()
-        self.stream.write(data)
-        return offset, len(data)
-
-    def start(self, profile: str, library: str) -> None:
-        from mcap.records import Header
-        from mcap.writer import MCAP0_MAGIC
-
-        self.stream.write(MCAP0_MAGIC)
-        self._write(Header(profile=profile, library=library))
-
-    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
-        from mcap.records import Schema
-
-        schema = Schema(id=len(self.schemas) + 1, data=data, encoding=encoding, name=name)
-        self.schemas.append(schema)
-        self._write(schema)
-        return schema.id
-
-    def register_channel(self, topic: str, encoding: str, schema_id: int,
-                         metadata: dict[str, str] | None = None) -> int:
-        from mcap.records import Channel
-
-        channel = Channel(id=len(self.channels), topic=topic, message_encoding=encoding,
-                          metadata=metadata or {}, schema_id=schema_id)
-        self.channels.append(channel)
-        self._write(channel)
-        return channel.id
-
-    def add_metadata(self, name: str, data: dict[str, str]) -> None:
-        from mcap.records import Metadata, MetadataIndex
-
-        offset, length = self._write(Metadata(name=name, metadata=data))
-        self.metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
-
-    def add_attachment(self, create_time: int, log_time: int, name: str, media_type: str,
-                       data: bytes) -> None:
-        from mcap.records import Attachment, AttachmentIndex
-
-        offset, length = self._write(Attachment(create_time=create_time, log_time=log_time,
-                                                name=name, media_type=media_type, data=data))
-        self.attachment_indexes.append(AttachmentIndex(
-            offset=offset, length=length, log_time=log_time, create_time=create_time,
-            data_size=len(data), name=name, media_type=media_type))
-
-    def add_records(self, records: bytes, channel: np.ndarray | int, log_time: np.ndarray,
-                    record_size: np.ndarray | int) -> None:
-        """Add Message records (``records``, one after the other) to the chunk in progress:
-        their channels, log times and sizes index them."""
-        n = len(log_time)
-        if not n:
-            return
-        sizes = np.broadcast_to(np.asarray(record_size, dtype=np.int64), (n,))
-        offsets = self._size + np.concatenate([[0], np.cumsum(sizes[:-1])])
-        for c in (np.unique(channel) if np.ndim(channel) else (channel,)):
-            mask = slice(None) if not np.ndim(channel) else np.asarray(channel) == c
-            times, where = log_time[mask], offsets[mask]
-            self._index.setdefault(int(c), []).append((times, where))
-            self.counts[int(c)] = self.counts.get(int(c), 0) + len(times)
-        low, high = int(log_time.min()), int(log_time.max())
-        self._chunk_start = low if self._chunk_start is None else min(self._chunk_start, low)
-        self._chunk_end = max(self._chunk_end, high)
-        self._parts.append(records)
-        self._size += len(records)
-        if self._size >= CHUNK_SIZE:
-            self.close_chunk()
-
-    def add_message(self, channel: int, log_time: int, data: bytes, sequence: int = 0) -> None:
-        """One message (an end point, an event): no numpy, a few of them a tick."""
-        record = _MESSAGE_PACK.pack(_OPCODE_MESSAGE, _HEAD - 9 + len(data), channel, sequence,
-                                    log_time, log_time) + data
-        self._index.setdefault(channel, []).append((log_time, self._size))
-        self.counts[channel] = self.counts.get(channel, 0) + 1
-        self._chunk_start = log_time if self._chunk_start is None else min(self._chunk_start,
-                                                                           log_time)
-        self._chunk_end = max(self._chunk_end, log_time)
-        self._parts.append(record)
-        self._size += len(record)
-        if self._size >= CHUNK_SIZE:
-            self.close_chunk()
-
-    def close_chunk(self) -> None:
-        """Hand the chunk in progress to the thread that compresses and writes it."""
-        if self._failure is not None:
-            raise self._failure
-        if not self._parts:
-            return
-        index = {}
-        for c in sorted(self._index):  # blocks' arrays, and single messages' numbers
-            parts = self._index[c]
-            entries = np.empty((sum(np.size(t) for t, _ in parts), 2), dtype="<u8")
-            entries[:, 0] = np.concatenate([np.atleast_1d(t) for t, _ in parts])
-            entries[:, 1] = np.concatenate([np.atleast_1d(w) for _, w in parts])
-            index[c] = entries
-        self._chunks.put((b"".join(self._parts), index, self._chunk_start, self._chunk_end))
-        self.message_start = self._chunk_start if self.message_start is None else min(
-            self.message_start, self._chunk_start)
-        self.message_end = max(self.message_end, self._chunk_end)
-        self._parts, self._size, self._index = [], 0, {}
-        self._chunk_start, self._chunk_end = None, 0
-
-    def _write_chunk(self, data: bytes, index: dict[int, np.ndarray], start: int,
-                     end: int) -> None:
-        """Compress and write one chunk and its message indexes (in the chunks' thread)."""
-        from mcap.data_stream import RecordBuilder
-        from mcap.records import Chunk, ChunkIndex
-
-        compressed = self.compressor.compress(data)
-        builder = RecordBuilder()
-        Chunk(compression="zstd", data=compressed, message_start_time=start,
-              message_end_time=end, uncompressed_crc=zlib.crc32(data),
-              uncompressed_size=len(data)).write(builder)
-        record = builder.end()
-        offset = self.stream.tell()
-        self.stream.write(record)
-        index_offsets: dict[int, int] = {}
-        for c, entries in index.items():
-            index_offsets[c] = self.stream.tell()
-            self.stream.write(struct.pack("<BQHI", _OPCODE_MESSAGE_INDEX, 6 + entries.nbytes, c,
-                                          entries.nbytes))
-            self.stream.write(entries.tobytes())
-        self.chunk_indexes.append(ChunkIndex(
-            message_start_time=start, message_end_time=end, chunk_start_offset=offset,
-            chunk_length=len(record), message_index_offsets=index_offsets,
-            message_index_length=self.stream.tell() - offset - len(record),
-            compression="zstd", compressed_size=len(compressed), uncompressed_size=len(data)))
-
-    def flush(self) -> None:
-        """Close the chunk in progress and flush the file (a cut file reads up to here)."""
-        self.close_chunk()
-        self._drain()
-        self.stream.flush()
-
-    def finish(self) -> None:
-        """The last chunk, the summary and the footer."""
-        from mcap.data_stream import RecordBuilder
-        from mcap.opcode import Opcode
-        from mcap.records import DataEnd, Footer, Statistics, SummaryOffset
-        from mcap.writer import MCAP0_MAGIC
-
-        self.close_chunk()
-        self._write(DataEnd(data_section_crc=0))  # after the last chunk
-        summary_start = self.stream.tell()
-        builder = RecordBuilder()
-        offsets = []
-        groups = ((Opcode.SCHEMA, self.schemas), (Opcode.CHANNEL, self.channels),
-                  (Opcode.STATISTICS, [Statistics(
-                      attachment_count=len(self.attachment_indexes),
-                      channel_count=len(self.channels),
-                      channel_message_counts=dict(self.counts),
-                      chunk_count=len(self.chunk_indexes),
-                      message_count=sum(self.counts.values()),
-                      message_end_time=self.message_end,
-                      message_start_time=self.message_start or 0,
-                      metadata_count=len(self.metadata_indexes),
-                      schema_count=len(self.schemas))]),
-                  (Opcode.CHUNK_INDEX, self.chunk_indexes),
-                  (Opcode.ATTACHMENT_INDEX, self.attachment_indexes),
-                  (Opcode.METADATA_INDEX, self.metadata_indexes))
-        for opcode, records in groups:
-            start = builder.count
-            for record in records:
-                record.write(builder)
-            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + start,
-                                         group_length=builder.count - start))
-        offset_start = summary_start + builder.count
-        for offset in offsets:
-            offset.write(builder)
-        summary = builder.end()
-        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, offset_start),
-                         zlib.crc32(summary))
-        self.stream.write(summary)
-        self._write(Footer(summary_start=summary_start, summary_offset_start=offset_start,
-                           summary_crc=crc))
-        self.stream.write(MCAP0_MAGIC)
-        self.stream.flush()
-
-
 class _Channels:
     """The writer process's channels and sequence numbers; the frames' channels are registered
     when the first frames come."""
 
-    def __init__(self, mcap: _McapFile, n_cables: int, start_ns: int):
+    def __init__(self, mcap: McapFile, n_cables: int, start_ns: int):
         self.mcap = mcap
         self.start_ns = start_ns
         self.ids: dict[str, int] = {}
@@ -938,14 +669,14 @@ class _Channels:
         self.frames = np.zeros(2, dtype=np.int64)
 
     def frame_channels(self) -> tuple[int, int]:
-        if can_frames.TX_TOPIC not in self.ids:
-            sid = self.mcap.register_schema(can_frames.SCHEMA_NAME, can_frames.SCHEMA_ENCODING,
-                                            can_frames.SCHEMA)
+        if can_msgs.TX_TOPIC not in self.ids:
+            sid = self.mcap.register_schema(can_msgs.SCHEMA_NAME, can_msgs.SCHEMA_ENCODING,
+                                            can_msgs.SCHEMA)
             meta = {TIME_ZERO_KEY: str(self.start_ns), "frame_id": "bus index"}
-            for topic in (can_frames.TX_TOPIC, can_frames.RX_TOPIC):
+            for topic in (can_msgs.TX_TOPIC, can_msgs.RX_TOPIC):
                 self.ids[topic] = self.mcap.register_channel(
-                    topic, can_frames.MESSAGE_ENCODING, sid, meta)
-        return self.ids[can_frames.TX_TOPIC], self.ids[can_frames.RX_TOPIC]
+                    topic, can_msgs.MESSAGE_ENCODING, sid, meta)
+        return self.ids[can_msgs.TX_TOPIC], self.ids[can_msgs.RX_TOPIC]
 
 
 def _log_times(start_ns: int, time_s: np.ndarray) -> np.ndarray:
@@ -953,12 +684,12 @@ def _log_times(start_ns: int, time_s: np.ndarray) -> np.ndarray:
     return start_ns + np.rint(np.asarray(time_s) * 1e9).astype(np.int64)
 
 
-def write_ticks(mcap: _McapFile, channels: _Channels, encoder: TickEncoder, n: int) -> None:
+def write_ticks(mcap: McapFile, channels: _Channels, encoder: TickEncoder, n: int) -> None:
     """The first n ticks of ``encoder``'s buffers as /cdmtool/tick messages."""
     messages = encoder.messages(n)
     sizes = np.fromiter(map(len, messages), dtype=np.int64, count=n)
     log_time = _log_times(channels.start_ns, encoder.scalars[:n, 0])
-    heads = _message_heads(channels.ids[TICK_TOPIC], channels.ticks + np.arange(n), log_time,
+    heads = message_heads(channels.ids[TICK_TOPIC], channels.ticks + np.arange(n), log_time,
                            sizes).tobytes()
     pieces: list[bytes] = [b""] * (2 * n)
     pieces[0::2] = [heads[i:i + _HEAD] for i in range(0, n * _HEAD, _HEAD)]
@@ -967,13 +698,13 @@ def write_ticks(mcap: _McapFile, channels: _Channels, encoder: TickEncoder, n: i
     channels.ticks += n
 
 
-def write_frames(mcap: _McapFile, channels: _Channels, rows: np.ndarray) -> None:
+def write_frames(mcap: McapFile, channels: _Channels, rows: np.ndarray) -> None:
     """Frames (:data:`FRAME_ROW` rows) as /can/tx and /can/rx messages, log time = stamp."""
     n = len(rows)
     tx, rx = channels.frame_channels()
     stamp = _log_times(channels.start_ns, rows["time_s"])
     flags = rows["flags"]
-    payload = can_frames.encode_frames(stamp, rows["bus"], rows["id"], rows["dlc"],
+    payload = can_msgs.encode_frames(stamp, rows["bus"], rows["id"], rows["dlc"],
                                        rows["data"], is_extended=(flags & EXTENDED) > 0,
                                        is_rtr=(flags & REMOTE) > 0,
                                        is_error=(flags & ERROR) > 0)
@@ -983,11 +714,11 @@ def write_frames(mcap: _McapFile, channels: _Channels, rows: np.ndarray) -> None
         k = int(mask.sum())
         sequence[mask] = channels.frames[d] + np.arange(k)
         channels.frames[d] += k
-    heads = _message_heads(np.where(rx_rows, rx, tx), sequence % 2**32, stamp,
-                           can_frames.MESSAGE_SIZE)
+    heads = message_heads(np.where(rx_rows, rx, tx), sequence % 2**32, stamp,
+                           can_msgs.MESSAGE_SIZE)
     records = np.concatenate([heads.view(np.uint8).reshape(n, _HEAD), payload], axis=1)
     mcap.add_records(records.tobytes(), np.where(rx_rows, rx, tx), stamp,
-                     _HEAD + can_frames.MESSAGE_SIZE)
+                     _HEAD + can_msgs.MESSAGE_SIZE)
 
 
 def _child() -> None:
@@ -1012,7 +743,7 @@ def _serve(path: str, n_cables: int, metadata: dict[str, str], start_ns: int,
     fd = pipe.fileno()
     try:
         with open(path, "r+b") as f:
-            mcap = _McapFile(f)
+            mcap = McapFile(f)
             mcap.start(profile=PROFILE, library="cdmtool")
             channels = _Channels(mcap, n_cables, start_ns)
             encoder = TickEncoder(n_cables)
@@ -1056,7 +787,7 @@ def _report(result, message) -> None:
         pass
 
 
-def _write(mcap: _McapFile, channels: _Channels, item: tuple) -> None:
+def _write(mcap: McapFile, channels: _Channels, item: tuple) -> None:
     """Write one item from the pipe but ticks: the attachments, a block of frames, an end
     point or an event."""
     if item[0] == "attachments":

@@ -1,0 +1,343 @@
+"""MCAP's records as cdmtool reads and writes them: the one place for the format's constants
+and primitives (the MCAP specification, https://mcap.dev/spec), used by the run log's reader
+and writer (:mod:`cdmtool.runlog`) and the raw-log reader and writer (:mod:`cdmtool.io.canlogs`).
+
+- :data:`MAGIC` and the opcodes (``mcap``'s :class:`~mcap.opcode.Opcode`, as plain ints);
+- :data:`RECORD_HEAD` (opcode, length), :data:`MESSAGE_HEAD` (the 31 bytes before a message's
+  data) and :func:`message_heads` to build many at once;
+- :func:`records`: a file's records in order, up to its footer or where it is cut;
+  :func:`decompress`: a chunk's records;
+- :class:`McapFile`: a chunked, indexed MCAP file written from whole blocks of Message records.
+"""
+
+from __future__ import annotations
+
+import queue
+import struct
+import threading
+import zlib
+from typing import BinaryIO
+
+import numpy as np
+from mcap.opcode import Opcode
+
+from cdmtool.errors import InputError
+
+#: the 8 bytes every MCAP file starts (and ends) with, from the MCAP specification
+MAGIC = b"\x89MCAP0\r\n"
+HEADER, FOOTER, SCHEMA, CHANNEL = (int(Opcode.HEADER), int(Opcode.FOOTER), int(Opcode.SCHEMA),
+                                   int(Opcode.CHANNEL))
+MESSAGE, CHUNK, MESSAGE_INDEX, CHUNK_INDEX = (int(Opcode.MESSAGE), int(Opcode.CHUNK),
+                                              int(Opcode.MESSAGE_INDEX), int(Opcode.CHUNK_INDEX))
+ATTACHMENT, ATTACHMENT_INDEX, STATISTICS = (int(Opcode.ATTACHMENT), int(Opcode.ATTACHMENT_INDEX),
+                                            int(Opcode.STATISTICS))
+METADATA, METADATA_INDEX, SUMMARY_OFFSET = (int(Opcode.METADATA), int(Opcode.METADATA_INDEX),
+                                            int(Opcode.SUMMARY_OFFSET))
+#: every record: opcode, length of its body
+RECORD_HEAD = struct.Struct("<BQ")
+#: a Message record's body starts with its channel id
+CHANNEL_ID = struct.Struct("<H")
+#: a chunk is closed when its records reach this size (and every flush_interval)
+CHUNK_SIZE = 1 << 20
+#: zstd level of the chunks: 1 compresses a tick in a third of the time of the library's
+#: default 3, and JSON of floats no worse (bench/bench_control.py prints both)
+ZSTD_LEVEL = 1
+
+#: the head of an MCAP Message record (opcode, record length, channel id, sequence, log time,
+#: publish time), followed by the message's data
+MESSAGE_HEAD = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"),
+                          ("sequence", "<u4"), ("log_time", "<u8"), ("publish_time", "<u8")])
+MESSAGE_HEAD_SIZE = MESSAGE_HEAD.itemsize  # 31
+MESSAGE_PACK = struct.Struct("<BQHIQQ")
+assert MESSAGE_PACK.size == MESSAGE_HEAD_SIZE
+
+
+def message_heads(channel: np.ndarray | int, sequence: np.ndarray, log_time: np.ndarray,
+                   data_size: np.ndarray | int) -> np.ndarray:
+    """Message record heads, (n,) of :data:`MESSAGE_HEAD`, publish time = log time."""
+    heads = np.empty(len(log_time), dtype=MESSAGE_HEAD)
+    heads["opcode"] = MESSAGE
+    heads["length"] = MESSAGE_HEAD_SIZE - 9 + np.asarray(data_size)
+    heads["channel"] = channel
+    heads["sequence"] = sequence
+    heads["log_time"] = log_time
+    heads["publish_time"] = log_time
+    return heads
+
+
+#: records a reader of the data in order skips: the summary's indexes and its own records
+_SKIPPED = {CHUNK_INDEX, ATTACHMENT_INDEX, STATISTICS, METADATA_INDEX, SUMMARY_OFFSET}
+
+
+def records(stream, size: int):
+    """(opcode, body) of the file's records in order, from after the magic, skipping the
+    summary's indexes; ends at the footer or where the file is cut. (mcap's StreamReader
+    parses each Message Index entry in Python: most of a read; here a chunk's indexes are
+    read with numpy.)"""
+    pos = len(MAGIC)
+    while pos + 9 <= size:
+        stream.seek(pos)
+        opcode, length = RECORD_HEAD.unpack(stream.read(9))
+        pos += 9 + length
+        if pos > size:
+            return  # cut inside this record
+        if opcode not in _SKIPPED:
+            yield opcode, stream.read(length)
+        if opcode == FOOTER:
+            return
+
+
+def decompress(chunk) -> bytes:
+    """The records of a Chunk (mcap's record), decompressed."""
+    if chunk.compression == "zstd":
+        import zstandard
+
+        data = zstandard.ZstdDecompressor().decompress(
+            chunk.data, max_output_size=chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.decompress(chunk.data)
+    elif chunk.compression == "":
+        data = bytes(chunk.data)
+    else:
+        raise InputError(f"a chunk compressed with {chunk.compression!r}, which cdmtool "
+                         "does not read")
+    return data
+
+
+class McapFile:
+    """A chunked, indexed MCAP file written from whole blocks of Message records.
+
+    What the ``mcap`` library's Writer writes, with its record classes for everything but the
+    blocks: header; schemas, channels, metadata and attachments in the data section; chunks
+    (zstd, with the CRC of their records) each followed by a Message Index per channel; and at
+    :meth:`finish` the summary (schemas, channels, statistics, chunk, attachment and metadata
+    indexes, summary offsets) and the footer with its CRC. Messages in a chunk need not be in
+    log-time order (MCAP allows it; readers sort by the indexes)."""
+
+    def __init__(self, stream: BinaryIO, level: int = ZSTD_LEVEL):
+        import zstandard
+
+        self.stream = stream
+        self.compressor = zstandard.ZstdCompressor(level=level)
+        self.schemas: list = []
+        self.channels: list = []
+        self.chunk_indexes: list = []
+        self.attachment_indexes: list = []
+        self.metadata_indexes: list = []
+        self.counts: dict[int, int] = {}
+        self.message_start: int | None = None
+        self.message_end = 0
+        self._parts: list[bytes] = []
+        self._size = 0
+        #: per channel: (log times, offsets) of blocks (arrays) and of single messages (ints)
+        self._index: dict[int, list[tuple[np.ndarray | int, np.ndarray | int]]] = {}
+        self._chunk_start: int | None = None
+        self._chunk_end = 0
+        # chunks are compressed and written by a thread of their own: zstd and the CRC release
+        # the interpreter lock, so that they overlap the next block's serialization
+        self._chunks: queue.Queue = queue.Queue(maxsize=2)
+        self._failure: BaseException | None = None
+        self._thread = threading.Thread(target=self._write_chunks, name="cdmtool-runlog-zstd",
+                                        daemon=True)
+        self._thread.start()
+
+    def _write_chunks(self) -> None:
+        while True:
+            job = self._chunks.get()
+            try:
+                if self._failure is None:
+                    self._write_chunk(*job)
+            except Exception as e:  # handed to the writer's thread at its next call
+                self._failure = e
+            finally:
+                self._chunks.task_done()
+
+    def _drain(self) -> None:
+        """Wait until every chunk handed over is written; raise what writing one raised."""
+        self._chunks.join()
+        if self._failure is not None:
+            raise self._failure
+
+    def _write(self, record) -> tuple[int, int]:
+        """Write one record of the mcap library (after the chunks before it); its offset and
+        length."""
+        from mcap.data_stream import RecordBuilder
+
+        self._drain()
+        builder = RecordBuilder()
+        record.write(builder)
+        data = builder.end()
+        offset = self.stream.tell()
+        self.stream.write(data)
+        return offset, len(data)
+
+    def start(self, profile: str, library: str) -> None:
+        from mcap.records import Header
+        self.stream.write(MAGIC)
+        self._write(Header(profile=profile, library=library))
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        from mcap.records import Schema
+
+        schema = Schema(id=len(self.schemas) + 1, data=data, encoding=encoding, name=name)
+        self.schemas.append(schema)
+        self._write(schema)
+        return schema.id
+
+    def register_channel(self, topic: str, encoding: str, schema_id: int,
+                         metadata: dict[str, str] | None = None) -> int:
+        from mcap.records import Channel
+
+        channel = Channel(id=len(self.channels), topic=topic, message_encoding=encoding,
+                          metadata=metadata or {}, schema_id=schema_id)
+        self.channels.append(channel)
+        self._write(channel)
+        return channel.id
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        from mcap.records import Metadata, MetadataIndex
+
+        offset, length = self._write(Metadata(name=name, metadata=data))
+        self.metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
+
+    def add_attachment(self, create_time: int, log_time: int, name: str, media_type: str,
+                       data: bytes) -> None:
+        from mcap.records import Attachment, AttachmentIndex
+
+        offset, length = self._write(Attachment(create_time=create_time, log_time=log_time,
+                                                name=name, media_type=media_type, data=data))
+        self.attachment_indexes.append(AttachmentIndex(
+            offset=offset, length=length, log_time=log_time, create_time=create_time,
+            data_size=len(data), name=name, media_type=media_type))
+
+    def add_records(self, records: bytes, channel: np.ndarray | int, log_time: np.ndarray,
+                    record_size: np.ndarray | int) -> None:
+        """Add Message records (``records``, one after the other) to the chunk in progress:
+        their channels, log times and sizes index them."""
+        n = len(log_time)
+        if not n:
+            return
+        sizes = np.broadcast_to(np.asarray(record_size, dtype=np.int64), (n,))
+        offsets = self._size + np.concatenate([[0], np.cumsum(sizes[:-1])])
+        for c in (np.unique(channel) if np.ndim(channel) else (channel,)):
+            mask = slice(None) if not np.ndim(channel) else np.asarray(channel) == c
+            times, where = log_time[mask], offsets[mask]
+            self._index.setdefault(int(c), []).append((times, where))
+            self.counts[int(c)] = self.counts.get(int(c), 0) + len(times)
+        low, high = int(log_time.min()), int(log_time.max())
+        self._chunk_start = low if self._chunk_start is None else min(self._chunk_start, low)
+        self._chunk_end = max(self._chunk_end, high)
+        self._parts.append(records)
+        self._size += len(records)
+        if self._size >= CHUNK_SIZE:
+            self.close_chunk()
+
+    def add_message(self, channel: int, log_time: int, data: bytes, sequence: int = 0) -> None:
+        """One message (an end point, an event): no numpy, a few of them a tick."""
+        record = MESSAGE_PACK.pack(MESSAGE, MESSAGE_HEAD_SIZE - 9 + len(data), channel, sequence,
+                                    log_time, log_time) + data
+        self._index.setdefault(channel, []).append((log_time, self._size))
+        self.counts[channel] = self.counts.get(channel, 0) + 1
+        self._chunk_start = log_time if self._chunk_start is None else min(self._chunk_start,
+                                                                           log_time)
+        self._chunk_end = max(self._chunk_end, log_time)
+        self._parts.append(record)
+        self._size += len(record)
+        if self._size >= CHUNK_SIZE:
+            self.close_chunk()
+
+    def close_chunk(self) -> None:
+        """Hand the chunk in progress to the thread that compresses and writes it."""
+        if self._failure is not None:
+            raise self._failure
+        if not self._parts:
+            return
+        index = {}
+        for c in sorted(self._index):  # blocks' arrays, and single messages' numbers
+            parts = self._index[c]
+            entries = np.empty((sum(np.size(t) for t, _ in parts), 2), dtype="<u8")
+            entries[:, 0] = np.concatenate([np.atleast_1d(t) for t, _ in parts])
+            entries[:, 1] = np.concatenate([np.atleast_1d(w) for _, w in parts])
+            index[c] = entries
+        self._chunks.put((b"".join(self._parts), index, self._chunk_start, self._chunk_end))
+        self.message_start = self._chunk_start if self.message_start is None else min(
+            self.message_start, self._chunk_start)
+        self.message_end = max(self.message_end, self._chunk_end)
+        self._parts, self._size, self._index = [], 0, {}
+        self._chunk_start, self._chunk_end = None, 0
+
+    def _write_chunk(self, data: bytes, index: dict[int, np.ndarray], start: int,
+                     end: int) -> None:
+        """Compress and write one chunk and its message indexes (in the chunks' thread)."""
+        from mcap.data_stream import RecordBuilder
+        from mcap.records import Chunk, ChunkIndex
+
+        compressed = self.compressor.compress(data)
+        builder = RecordBuilder()
+        Chunk(compression="zstd", data=compressed, message_start_time=start,
+              message_end_time=end, uncompressed_crc=zlib.crc32(data),
+              uncompressed_size=len(data)).write(builder)
+        record = builder.end()
+        offset = self.stream.tell()
+        self.stream.write(record)
+        index_offsets: dict[int, int] = {}
+        for c, entries in index.items():
+            index_offsets[c] = self.stream.tell()
+            self.stream.write(struct.pack("<BQHI", MESSAGE_INDEX, 6 + entries.nbytes, c,
+                                          entries.nbytes))
+            self.stream.write(entries.tobytes())
+        self.chunk_indexes.append(ChunkIndex(
+            message_start_time=start, message_end_time=end, chunk_start_offset=offset,
+            chunk_length=len(record), message_index_offsets=index_offsets,
+            message_index_length=self.stream.tell() - offset - len(record),
+            compression="zstd", compressed_size=len(compressed), uncompressed_size=len(data)))
+
+    def flush(self) -> None:
+        """Close the chunk in progress and flush the file (a cut file reads up to here)."""
+        self.close_chunk()
+        self._drain()
+        self.stream.flush()
+
+    def finish(self) -> None:
+        """The last chunk, the summary and the footer."""
+        from mcap.data_stream import RecordBuilder
+        from mcap.records import DataEnd, Footer, Statistics, SummaryOffset
+
+        self.close_chunk()
+        self._write(DataEnd(data_section_crc=0))  # after the last chunk
+        summary_start = self.stream.tell()
+        builder = RecordBuilder()
+        offsets = []
+        groups = ((Opcode.SCHEMA, self.schemas), (Opcode.CHANNEL, self.channels),
+                  (Opcode.STATISTICS, [Statistics(
+                      attachment_count=len(self.attachment_indexes),
+                      channel_count=len(self.channels),
+                      channel_message_counts=dict(self.counts),
+                      chunk_count=len(self.chunk_indexes),
+                      message_count=sum(self.counts.values()),
+                      message_end_time=self.message_end,
+                      message_start_time=self.message_start or 0,
+                      metadata_count=len(self.metadata_indexes),
+                      schema_count=len(self.schemas))]),
+                  (Opcode.CHUNK_INDEX, self.chunk_indexes),
+                  (Opcode.ATTACHMENT_INDEX, self.attachment_indexes),
+                  (Opcode.METADATA_INDEX, self.metadata_indexes))
+        for opcode, records in groups:
+            start = builder.count
+            for record in records:
+                record.write(builder)
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + start,
+                                         group_length=builder.count - start))
+        offset_start = summary_start + builder.count
+        for offset in offsets:
+            offset.write(builder)
+        summary = builder.end()
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, offset_start),
+                         zlib.crc32(summary))
+        self.stream.write(summary)
+        self._write(Footer(summary_start=summary_start, summary_offset_start=offset_start,
+                           summary_crc=crc))
+        self.stream.write(MAGIC)
+        self.stream.flush()
