@@ -32,7 +32,6 @@ import dataclasses
 import math
 import os
 import re
-import struct
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
@@ -63,14 +62,7 @@ from cdmtool.io.frames import (
     concat_frames,
     empty_frames,
 )
-from cdmtool.io.mcap_records import (
-    CHANNEL,
-    CHANNEL_ID,
-    MAGIC,
-    MESSAGE,
-    MESSAGE_HEAD_SIZE,
-    RECORD_HEAD,
-)
+from cdmtool.io.mcap_records import MAGIC, CanChannelReader, read_records
 
 #: the bus map's default channel names (bus 0, 1, 2)
 DEFAULT_CHANNELS = ("can0", "can1", "can2")
@@ -734,99 +726,38 @@ def _frame_bus(frame_ids: np.ndarray, channels: tuple[str, ...], path: Path) -> 
 CAN_LOG_METADATA = "cdmtool.can_log"
 
 
-#: a Channel record's topic length, after its id and schema id
-_TOPIC_LENGTH = struct.Struct("<I")
-
-
-class _McapFrames:
-    """The CAN frame messages of an MCAP file, gathered in batches and decoded with
-    :func:`cdmtool.io.can_msgs.decode_frames`."""
+class _McapFrames(CanChannelReader):
+    """The ``/can/*`` frames of an MCAP file (:class:`~cdmtool.io.mcap_records.CanChannelReader`)
+    as CanFrames a chunk at a time (error frames skipped and counted, the bus of each frame_id
+    in the bus map), and whether :func:`write_frames_mcap` wrote the file, with directions it
+    inferred."""
 
     def __init__(self, path: Path, channels: tuple[str, ...]):
+        super().__init__(f"{path}: a CAN frame message cannot be decoded")
         self.path = path
-        self.channels = channels
-        self.direction_of: dict[int, int] = {}  # channel id → TX or RX
-        self.batch: list[bytes] = []
-        self.batch_dir: list[int] = []
+        self.bus_channels = channels
         self.parts: list[CanFrames] = []
+        self.ours = self.inferred = False
 
-    def channel(self, channel_id: int, topic: str) -> None:
-        from cdmtool.io.can_msgs import RX_TOPIC, TX_TOPIC
+    def metadata_record(self, record) -> None:
+        if record.name == CAN_LOG_METADATA:
+            self.ours = True
+            self.inferred = record.metadata.get("direction") == "inferred"
 
-        if topic in (TX_TOPIC, RX_TOPIC):
-            self.direction_of[channel_id] = TX if topic == TX_TOPIC else RX
-
-    def add(self, data: bytes, direction: int) -> None:
-        self.batch.append(data)
-        self.batch_dir.append(direction)
-        if len(self.batch) >= 1 << 20:
-            self.flush()
-
-    def chunk(self, data: bytes) -> None:
-        """The records of one decompressed chunk. Where the rest of a chunk is Message
-        records of one length (a file of frames only), they are cut out at once."""
-        pos, end = 0, len(data)
-        tried = False
-        while pos + 9 <= end:
-            opcode, length = RECORD_HEAD.unpack_from(data, pos)
-            body = pos + 9
-            if opcode == MESSAGE and length >= MESSAGE_HEAD_SIZE - 9:
-                size = 9 + length
-                if not tried and (end - pos) % size == 0 and (end - pos) // size > 1:
-                    tried = True
-                    if self._uniform(data, pos, size):
-                        return
-                (cid,) = CHANNEL_ID.unpack_from(data, body)
-                d = self.direction_of.get(cid)
-                if d is not None:
-                    self.add(data[pos + MESSAGE_HEAD_SIZE:body + length], d)
-            elif opcode == CHANNEL and length >= 8:
-                (cid,) = CHANNEL_ID.unpack_from(data, body)
-                (n,) = _TOPIC_LENGTH.unpack_from(data, body + 4)
-                self.channel(cid, data[body + 8:body + 8 + n].decode("utf-8", "replace"))
-            pos = body + length
-
-    def _uniform(self, data: bytes, pos: int, size: int) -> bool:
-        block = np.frombuffer(data, np.uint8, offset=pos).reshape(-1, size)
-        if not ((block[:, 0] == MESSAGE).all() and (block[:, 1:9] == block[0, 1:9]).all()):
-            return False
-        cids = np.ascontiguousarray(block[:, 9:11]).view("<u2")[:, 0]
-        direction = np.full(len(block), -2, dtype=np.int8)
-        for cid, d in self.direction_of.items():
-            direction[cids == cid] = d
-        rows = np.flatnonzero(direction != -2)
-        if len(rows):
-            width = size - MESSAGE_HEAD_SIZE
-            raw = np.ascontiguousarray(block[rows, MESSAGE_HEAD_SIZE:]).tobytes()
-            self.flush()
-            self.batch = [raw[i:i + width] for i in range(0, len(raw), width)]
-            self.batch_dir = direction[rows].tolist()
-            self.flush()
-        return True
-
-    def flush(self) -> None:
-        from cdmtool.io.can_msgs import decode_frames
-
-        if not self.batch:
-            return
-        try:
-            decoded = decode_frames(self.batch)
-        except ValueError as e:
-            raise InputError(f"{self.path}: a CAN frame message cannot be decoded: {e}") from None
+    def keep(self, decoded, directions: np.ndarray) -> None:
         keep = ~decoded.is_error
         part = empty_frames(int(keep.sum()))
         sec, ns = np.divmod(decoded.stamp_ns[keep], 1_000_000_000)
         part.time_s[:] = sec + ns / 1e9
-        part.bus[:] = _frame_bus(decoded.frame_id[keep], self.channels, self.path)
+        part.bus[:] = _frame_bus(decoded.frame_id[keep], self.bus_channels, self.path)
         part.arbitration_id[:] = decoded.id[keep]
         part.is_extended[:] = decoded.is_extended[keep]
         part.is_remote[:] = decoded.is_rtr[keep]
         part.dlc[:] = decoded.dlc[keep]
         part.data[:] = decoded.data[keep]
-        part.direction[:] = np.asarray(self.batch_dir, dtype=np.int8)[keep]
+        part.direction[:] = directions[keep]
         part.skipped["error"] = int((~keep).sum())
         self.parts.append(part)
-        self.batch, self.batch_dir = [], []
 
 
 def _read_mcap(path: Path, channels: tuple[str, ...],
@@ -834,60 +765,29 @@ def _read_mcap(path: Path, channels: tuple[str, ...],
     """The ``/can/tx`` and ``/can/rx`` frames of an MCAP file in time order (a file of
     :func:`write_frames_mcap`: in the order of the log it was made from, so that a round trip
     keeps it); a file cut short (its writer killed) reads up to its last complete chunk
-    (:attr:`CanFrames.complete` is False)."""
-    from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata
-    from mcap.stream_reader import StreamReader, get_chunk_data_stream
-
+    (:attr:`CanFrames.complete` is False). Error frames are skipped and counted."""
     from cdmtool.io.can_msgs import RX_TOPIC, TX_TOPIC
 
     sink = _McapFrames(path, channels)
-    inferred = header = complete = ours = False
     with _open(path) as stream:
         magic = stream.read(len(MAGIC))
         if magic != MAGIC:
             raise InputError(f"{path} {'is empty' if not magic else 'is not an MCAP file'}")
-        stream.seek(0)
-        done = 0
-        try:
-            reader = StreamReader(stream, emit_chunks=True, record_size_limit=1 << 30)
-            for record in reader.records:
-                if isinstance(record, Chunk):
-                    chunk_stream, _ = get_chunk_data_stream(record)
-                    sink.chunk(chunk_stream.read(record.uncompressed_size))
-                    if progress is not None:
-                        progress(stream.tell() - done)
-                        done = stream.tell()
-                elif isinstance(record, Message):
-                    d = sink.direction_of.get(record.channel_id)
-                    if d is not None:
-                        sink.add(bytes(record.data), d)
-                elif isinstance(record, Channel):
-                    sink.channel(record.id, record.topic)
-                elif isinstance(record, Metadata) and record.name == CAN_LOG_METADATA:
-                    ours = True
-                    inferred = record.metadata.get("direction") == "inferred"
-                elif isinstance(record, Header):
-                    header = True
-                elif isinstance(record, Footer):
-                    complete = True
-        except InputError:
-            raise
-        except Exception:  # noqa: BLE001, S110 (a cut record: mcap's, struct's, zstandard's errors share no base)
-            pass
-    if not header:
+        size = os.fstat(stream.fileno()).st_size
+        done = read_records(stream, size, sink, progress)
+    if not sink.header:
         raise InputError(f"{path} is cut inside its MCAP header")
-    sink.flush()
     if progress is not None:
-        progress(max(0, _fsize(path) - done))
-    if not sink.direction_of:
+        progress(max(0, size - done))
+    if not sink.frame_topics:
         raise InputError(f"{path} holds no CAN frames: it has no {TX_TOPIC} or {RX_TOPIC} "
                          "channel")
     frames = concat_frames(sink.parts)
-    if not ours:  # a run log writes its tx and rx frames in batches of their own
+    if not sink.ours:  # a run log writes its tx and rx frames in batches of their own
         frames = frames.sorted_by_time()
-    if inferred:  # the log the file was made from did not say: neither do we
+    if sink.inferred:  # the log the file was made from did not say: neither do we
         frames.direction[:] = UNKNOWN
-    return dataclasses.replace(frames, complete=complete)
+    return dataclasses.replace(frames, complete=sink.complete)
 
 
 # --- decoding ------------------------------------------------------------------------------

@@ -7,21 +7,28 @@ and writer (:mod:`cdmtool.runlog`) and the raw-log reader and writer (:mod:`cdmt
   data) and :func:`message_heads` to build many at once;
 - :func:`records`: a file's records in order, up to its footer or where it is cut;
   :func:`decompress`: a chunk's records;
-- :class:`McapFile`: a chunked, indexed MCAP file written from whole blocks of Message records.
+- :class:`McapFile`: a chunked, indexed MCAP file written from whole blocks of Message records;
+- :func:`read_records` and :class:`CanChannelReader`: the one reader of the ``/can/tx`` and
+  ``/can/rx`` channels, which the run log's reader extends with its other channels.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import io
 import queue
 import struct
 import threading
 import zlib
+from collections.abc import Callable
 from typing import BinaryIO
 
 import numpy as np
 from mcap.opcode import Opcode
 
 from cdmtool.errors import InputError
+from cdmtool.io.can_msgs import RX_TOPIC, TX_TOPIC, Frames, decode_frame_rows, decode_frames
+from cdmtool.io.frames import RX, TX
 
 #: the 8 bytes every MCAP file starts (and ends) with, from the MCAP specification
 MAGIC = b"\x89MCAP0\r\n"
@@ -341,3 +348,215 @@ class McapFile:
                            summary_crc=crc))
         self.stream.write(MAGIC)
         self.stream.flush()
+
+
+class CanChannelReader:
+    """The ``/can/tx`` and ``/can/rx`` messages of an MCAP file as :func:`read_records` hands
+    its records over: top-level records, and chunks parsed here (a message is a few struct
+    reads, its frames gathered with numpy a chunk at a time), in file order
+    (:meth:`frame_table`). Every message is counted per channel; a subclass keeps the other
+    messages (:meth:`message`), the metadata and the attachments it wants.
+    ``decode_error`` begins the InputError of a frame message that cannot be decoded."""
+
+    def __init__(self, decode_error: str) -> None:
+        self.decode_error = decode_error
+        self.channels: dict[int, str] = {}
+        self.counts: dict[int, int] = {}
+        #: channel id → TX or RX, for the frame channels
+        self.frame_topics: dict[int, int] = {}
+        self.frames: list[tuple[Frames, np.ndarray]] = []
+        self.header = self.complete = False
+
+    def topic_counts(self) -> dict[str, int]:
+        counts: dict[str, int] = {}
+        for channel_id, k in self.counts.items():
+            topic = self.channels.get(channel_id, "?")
+            counts[topic] = counts.get(topic, 0) + k
+        return counts
+
+    def channel(self, record) -> None:
+        self.channels[record.id] = record.topic
+        if record.topic in (TX_TOPIC, RX_TOPIC):
+            self.frame_topics[record.id] = TX if record.topic == TX_TOPIC else RX
+
+    def message(self, channel_id: int, data) -> None:
+        """A message outside the frame channels (those are gathered by :meth:`add_frames`)."""
+        self.counts[channel_id] = self.counts.get(channel_id, 0) + 1
+
+    def metadata_record(self, record) -> None:
+        """A Metadata record (mcap's)."""
+
+    def attachment(self, record) -> None:
+        """An Attachment record (mcap's)."""
+
+    def keep(self, decoded: Frames, directions: np.ndarray) -> None:
+        """Keep the frames of one chunk (or one message), decoded, and their directions."""
+        self.frames.append((decoded, directions))
+
+    def frame_table(self) -> tuple[Frames, np.ndarray]:
+        """Every frame message read, decoded, in file order, and its direction (TX or RX)."""
+        parts = self.frames or [(decode_frames([]), np.zeros(0, dtype=np.int8))]
+        decoded = Frames(*(np.concatenate([getattr(f, field.name) for f, _ in parts])
+                           for field in dataclasses.fields(Frames)))
+        return decoded, np.concatenate([d for _, d in parts])
+
+    def add_frames(self, buffer: bytes, starts, sizes, directions) -> None:
+        """Frame messages at ``starts`` (``sizes`` bytes) of ``buffer``."""
+        if not len(starts):
+            return
+        raw = np.frombuffer(buffer, dtype=np.uint8)
+        first, sizes = np.asarray(starts), np.asarray(sizes)
+        size = int(sizes[0])
+        try:
+            if (sizes == size).all():
+                decoded = decode_frame_rows(raw[first[:, None] + np.arange(size)])
+            else:
+                decoded = decode_frames([buffer[a:a + k] for a, k in zip(first.tolist(),
+                                                                          sizes.tolist())])
+        except ValueError as e:
+            raise InputError(f"{self.decode_error}: {e}") from None
+        self.keep(decoded, np.asarray(directions, dtype=np.int8))
+
+    def chunk(self, chunk, indexes: list[bytes]) -> None:
+        """The records of one chunk, through its Message Index records (``indexes``: their
+        bodies) when they account for every record of it, else record by record."""
+        data = decompress(chunk)
+        if not (indexes and self._indexed(data, indexes)):
+            self._scan(data)
+
+    def _indexed(self, data: bytes, indexes: list[bytes]) -> bool:
+        """Read a chunk whose records are all messages, every one in ``indexes``: the frames
+        gathered with numpy, the other messages one by one in file order. False (nothing
+        read) when the indexes do not cover the chunk exactly."""
+        channels, offsets = [], []
+        for body in indexes:
+            if len(body) < 6:
+                return False
+            (channel_id,) = CHANNEL_ID.unpack_from(body, 0)
+            (size,) = struct.unpack_from("<I", body, 2)
+            if 6 + size > len(body) or size % 16:
+                return False
+            entries = np.frombuffer(body, dtype="<u8", offset=6, count=size // 8)
+            offsets.append(entries[1::2].astype(np.int64))
+            channels.append(np.full(size // 16, channel_id, dtype=np.int64))
+        offset = np.concatenate(offsets)
+        order = np.argsort(offset, kind="stable")
+        offset, channel = offset[order], np.concatenate(channels)[order]
+        raw = np.frombuffer(data, dtype=np.uint8)
+        if not len(offset) or offset[0] != 0 or offset[-1] + 31 > len(raw):
+            return False
+        head = raw[offset[:, None] + np.arange(11)]
+        length = head[:, 1:9].copy().view("<u8")[:, 0].astype(np.int64)
+        end = offset + 9 + length
+        if ((head[:, 0] != MESSAGE).any() or end[-1] != len(raw)
+                or (offset[1:] != end[:-1]).any()
+                or (head[:, 9:11].copy().view("<u2")[:, 0] != channel).any()):
+            return False
+        is_frame = np.isin(channel, list(self.frame_topics))
+        view = memoryview(data)
+        for o, e, c in zip(offset[~is_frame].tolist(), end[~is_frame].tolist(),
+                           channel[~is_frame].tolist()):
+            self.message(c, view[o + 31:e])
+        if is_frame.any():
+            frame_channel = channel[is_frame]
+            for c, k in zip(*np.unique(frame_channel, return_counts=True)):
+                self.counts[int(c)] = self.counts.get(int(c), 0) + int(k)
+            rx = np.isin(frame_channel, [c for c, d in self.frame_topics.items() if d == RX])
+            self.add_frames(data, offset[is_frame] + 31, length[is_frame] - 22,
+                            np.where(rx, RX, TX))
+        return True
+
+    def _scan(self, data: bytes) -> None:
+        """A chunk's records one by one (a chunk without complete indexes, or with other
+        records than messages: another writer's channels)."""
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import Channel
+
+        view = memoryview(data)
+        frame_topics, counts = self.frame_topics, self.counts
+        starts: list[int] = []
+        sizes: list[int] = []
+        directions: list[int] = []
+        pos, end = 0, len(data)
+        while pos + 9 <= end:
+            opcode, length = RECORD_HEAD.unpack_from(data, pos)
+            body = pos + 9
+            pos = body + length
+            if pos > end:
+                break  # a chunk's records never run past it; a broken one ends here
+            if opcode == MESSAGE:
+                (channel_id,) = CHANNEL_ID.unpack_from(data, body)
+                direction = frame_topics.get(channel_id)
+                if direction is None:
+                    self.message(channel_id, view[body + 22:pos])
+                else:
+                    counts[channel_id] = counts.get(channel_id, 0) + 1
+                    starts.append(body + 22)
+                    sizes.append(length - 22)
+                    directions.append(direction)
+            elif opcode == CHANNEL:
+                self.add_frames(data, starts, sizes, directions)
+                starts, sizes, directions = [], [], []
+                self.channel(Channel.read(ReadDataStream(io.BytesIO(data[body:pos]))))
+        self.add_frames(data, starts, sizes, directions)
+
+
+def read_records(stream, size: int, sink: CanChannelReader,
+                 progress: Callable[[int], None] | None = None) -> int:
+    """Hand the records of an MCAP file (``stream``, after its magic; ``size`` bytes) to
+    ``sink`` in order, up to the footer or where the file is cut or broken; a chunk with its
+    Message Index records. ``progress``: called with the bytes read since its last call after
+    each chunk; returns the bytes it was told (the rest of the file is the caller's to tell)."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Attachment, Channel, Chunk, Message, Metadata
+
+    done = 0
+
+    def chunk(pending: list) -> None:
+        nonlocal done
+        sink.chunk(*pending.pop())
+        if progress is not None:
+            progress(stream.tell() - done)
+            done = stream.tell()
+
+    pending: list = []  # the chunk before its message indexes: (chunk, index bodies)
+    try:
+        for opcode, body in records(stream, size):
+            if opcode == MESSAGE_INDEX:
+                if pending:
+                    pending[0][1].append(body)
+                continue
+            if pending:
+                chunk(pending)
+            if opcode == CHUNK:
+                pending.append((Chunk.read(ReadDataStream(io.BytesIO(body))), []))
+            elif opcode == HEADER:
+                sink.header = True
+            elif opcode == CHANNEL:
+                sink.channel(Channel.read(ReadDataStream(io.BytesIO(body))))
+            elif opcode == MESSAGE:
+                record = Message.read(ReadDataStream(io.BytesIO(body)), len(body))
+                if record.channel_id in sink.frame_topics:
+                    sink.counts[record.channel_id] = sink.counts.get(record.channel_id, 0) + 1
+                    sink.add_frames(record.data, [0], [len(record.data)],
+                                    [sink.frame_topics[record.channel_id]])
+                else:
+                    sink.message(record.channel_id, record.data)
+            elif opcode == METADATA:
+                sink.metadata_record(Metadata.read(ReadDataStream(io.BytesIO(body))))
+            elif opcode == ATTACHMENT:
+                sink.attachment(Attachment.read(ReadDataStream(io.BytesIO(body))))
+            elif opcode == FOOTER:
+                sink.complete = True
+    except InputError:
+        raise
+    except Exception:  # a broken record: mcap's, struct's, zstandard's errors share no base
+        pass
+    try:  # a last chunk whose indexes were cut (or not written)
+        if pending:
+            chunk(pending)
+    except InputError:
+        raise
+    except Exception:  # broken: the file is read up to the chunk before
+        pass
+    return done

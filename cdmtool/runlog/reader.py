@@ -11,9 +11,7 @@ in time order).
 from __future__ import annotations
 
 import dataclasses
-import io
 import os
-import struct
 from pathlib import Path
 from typing import Any
 
@@ -22,30 +20,9 @@ import orjson
 import pandas as pd
 
 from cdmtool.errors import FileError, InputError
-from cdmtool.io.frames import RX, TX, LoggedFrames
-from cdmtool.io.mcap_records import (
-    ATTACHMENT,
-    CHANNEL,
-    CHANNEL_ID,
-    CHUNK,
-    FOOTER,
-    HEADER,
-    MAGIC,
-    MESSAGE,
-    MESSAGE_INDEX,
-    METADATA,
-    RECORD_HEAD,
-    decompress,
-    records,
-)
-from cdmtool.io.can_msgs import (
-    RX_TOPIC,
-    TX_TOPIC,
-    Frames,
-    bus_of,
-    decode_frame_rows,
-    decode_frames,
-)
+from cdmtool.io.can_msgs import Frames, bus_of
+from cdmtool.io.frames import LoggedFrames
+from cdmtool.io.mcap_records import MAGIC, CanChannelReader, read_records
 from cdmtool.runlog.schema import (
     END_POINT_TOPIC,
     EVENTS_TOPIC,
@@ -57,13 +34,8 @@ from cdmtool.runlog.schema import (
 )
 
 
-
-def _logged_frames(parts: list[tuple[Frames, np.ndarray]],
+def _logged_frames(decoded: Frames, directions: np.ndarray,
                    time_zero_ns: int | None) -> LoggedFrames:
-    parts = parts or [(decode_frames([]), np.zeros(0, dtype=np.int8))]
-    decoded = Frames(*(np.concatenate([getattr(f, field.name) for f, _ in parts])
-                       for field in dataclasses.fields(Frames)))
-    directions = np.concatenate([d for _, d in parts])
     order = np.argsort(decoded.stamp_ns, kind="stable")
     stamp = decoded.stamp_ns[order].astype(np.int64)
     zero = time_zero_ns if time_zero_ns is not None else (int(stamp[0]) if len(stamp) else 0)
@@ -76,143 +48,37 @@ def _logged_frames(parts: list[tuple[Frames, np.ndarray]],
         is_error=decoded.is_error[order].astype(bool))
 
 
-
-
-class _Collector:
-    """What the records of a run log hold, as they come: top-level records, and chunks parsed
-    here (a message is a few struct reads, its frames gathered with numpy a chunk at a time)."""
+class _Collector(CanChannelReader):
+    """What the records of a run log hold, as they come (:func:`read_records`): the frames
+    gathered by :class:`~cdmtool.io.mcap_records.CanChannelReader`, the ticks, end point,
+    events, metadata and attachments here."""
 
     def __init__(self) -> None:
-        self.channels: dict[int, str] = {}
+        super().__init__("a raw CAN frame of the run log cannot be decoded")
         self.by_topic: dict[str, list[dict[str, Any]]] = {}
-        self.counts: dict[int, int] = {}
         self.metadata: dict[str, str] = {}
         self.attachments: dict[str, bytes] = {}
-        self.frame_topics: dict[int, str] = {}
-        self.frames: list[tuple[Frames, np.ndarray]] = []
         self.time_zero_ns: int | None = None
-        self.header = self.complete = False
-
-    def topic_counts(self) -> dict[str, int]:
-        counts: dict[str, int] = {}
-        for channel_id, k in self.counts.items():
-            topic = self.channels.get(channel_id, "?")
-            counts[topic] = counts.get(topic, 0) + k
-        return counts
 
     def channel(self, record) -> None:
-        self.channels[record.id] = record.topic
-        if record.topic in (TX_TOPIC, RX_TOPIC):
-            self.frame_topics[record.id] = TX if record.topic == TX_TOPIC else RX
+        super().channel(record)
+        if record.id in self.frame_topics:
             if (zero := record.metadata.get(TIME_ZERO_KEY, "")).isdecimal():
                 self.time_zero_ns = int(zero)
 
     def message(self, channel_id: int, data) -> None:
         """A message outside the frame channels (those are gathered by :meth:`chunk`)."""
-        self.counts[channel_id] = self.counts.get(channel_id, 0) + 1
+        super().message(channel_id, data)
         topic = self.channels.get(channel_id, "?")
         if topic in (TICK_TOPIC, END_POINT_TOPIC, EVENTS_TOPIC):
             self.by_topic.setdefault(topic, []).append(orjson.loads(data))
 
-    def add_frames(self, buffer: bytes, starts, sizes, directions) -> None:
-        """Frame messages at ``starts`` (``sizes`` bytes) of ``buffer``."""
-        if not len(starts):
-            return
-        raw = np.frombuffer(buffer, dtype=np.uint8)
-        first, sizes = np.asarray(starts), np.asarray(sizes)
-        size = int(sizes[0])
-        try:
-            if (sizes == size).all():
-                decoded = decode_frame_rows(raw[first[:, None] + np.arange(size)])
-            else:
-                decoded = decode_frames([buffer[a:a + k] for a, k in zip(first.tolist(),
-                                                                          sizes.tolist())])
-        except ValueError as e:
-            raise InputError(f"a raw CAN frame of the run log cannot be decoded: {e}") from None
-        self.frames.append((decoded, np.asarray(directions, dtype=np.int8)))
+    def metadata_record(self, record) -> None:
+        if record.name == METADATA_NAME:
+            self.metadata = dict(record.metadata)
 
-    def chunk(self, chunk, indexes: list[bytes]) -> None:
-        """The records of one chunk, through its Message Index records (``indexes``: their
-        bodies) when they account for every record of it, else record by record."""
-        data = decompress(chunk)
-        if not (indexes and self._indexed(data, indexes)):
-            self._scan(data)
-
-    def _indexed(self, data: bytes, indexes: list[bytes]) -> bool:
-        """Read a chunk whose records are all messages, every one in ``indexes``: the frames
-        gathered with numpy, the other messages one by one in file order. False (nothing
-        read) when the indexes do not cover the chunk exactly."""
-        channels, offsets = [], []
-        for body in indexes:
-            if len(body) < 6:
-                return False
-            (channel_id,) = CHANNEL_ID.unpack_from(body, 0)
-            (size,) = struct.unpack_from("<I", body, 2)
-            if 6 + size > len(body) or size % 16:
-                return False
-            entries = np.frombuffer(body, dtype="<u8", offset=6, count=size // 8)
-            offsets.append(entries[1::2].astype(np.int64))
-            channels.append(np.full(size // 16, channel_id, dtype=np.int64))
-        offset = np.concatenate(offsets)
-        order = np.argsort(offset, kind="stable")
-        offset, channel = offset[order], np.concatenate(channels)[order]
-        raw = np.frombuffer(data, dtype=np.uint8)
-        if not len(offset) or offset[0] != 0 or offset[-1] + 31 > len(raw):
-            return False
-        head = raw[offset[:, None] + np.arange(11)]
-        length = head[:, 1:9].copy().view("<u8")[:, 0].astype(np.int64)
-        end = offset + 9 + length
-        if ((head[:, 0] != MESSAGE).any() or end[-1] != len(raw)
-                or (offset[1:] != end[:-1]).any()
-                or (head[:, 9:11].copy().view("<u2")[:, 0] != channel).any()):
-            return False
-        is_frame = np.isin(channel, list(self.frame_topics))
-        view = memoryview(data)
-        for o, e, c in zip(offset[~is_frame].tolist(), end[~is_frame].tolist(),
-                           channel[~is_frame].tolist()):
-            self.message(c, view[o + 31:e])
-        if is_frame.any():
-            frame_channel = channel[is_frame]
-            for c, k in zip(*np.unique(frame_channel, return_counts=True)):
-                self.counts[int(c)] = self.counts.get(int(c), 0) + int(k)
-            rx = np.isin(frame_channel, [c for c, d in self.frame_topics.items() if d == RX])
-            self.add_frames(data, offset[is_frame] + 31, length[is_frame] - 22,
-                            np.where(rx, RX, TX))
-        return True
-
-    def _scan(self, data: bytes) -> None:
-        """A chunk's records one by one (a chunk without complete indexes, or with other
-        records than messages: another writer's channels)."""
-        from mcap.data_stream import ReadDataStream
-        from mcap.records import Channel
-
-        view = memoryview(data)
-        frame_topics, counts = self.frame_topics, self.counts
-        starts: list[int] = []
-        sizes: list[int] = []
-        directions: list[int] = []
-        pos, end = 0, len(data)
-        while pos + 9 <= end:
-            opcode, length = RECORD_HEAD.unpack_from(data, pos)
-            body = pos + 9
-            pos = body + length
-            if pos > end:
-                break  # a chunk's records never run past it; a broken one ends here
-            if opcode == MESSAGE:
-                (channel_id,) = CHANNEL_ID.unpack_from(data, body)
-                direction = frame_topics.get(channel_id)
-                if direction is None:
-                    self.message(channel_id, view[body + 22:pos])
-                else:
-                    counts[channel_id] = counts.get(channel_id, 0) + 1
-                    starts.append(body + 22)
-                    sizes.append(length - 22)
-                    directions.append(direction)
-            elif opcode == CHANNEL:
-                self.add_frames(data, starts, sizes, directions)
-                starts, sizes, directions = [], [], []
-                self.channel(Channel.read(ReadDataStream(io.BytesIO(data[body:pos]))))
-        self.add_frames(data, starts, sizes, directions)
+    def attachment(self, record) -> None:
+        self.attachments[record.name] = bytes(record.data)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -262,9 +128,6 @@ def _tick_frame(messages: list[dict[str, Any]]) -> pd.DataFrame:
 
 def read_run_log(path: str | Path) -> RunLog:
     """Read a run log; a cut file reads up to its last complete chunk."""
-    from mcap.data_stream import ReadDataStream
-    from mcap.records import Attachment, Channel, Chunk, Message, Metadata
-
     path = Path(path)
     try:
         stream = open(path, "rb")
@@ -276,50 +139,7 @@ def read_run_log(path: str | Path) -> RunLog:
         if magic != MAGIC:
             what = "is empty" if not magic else "is not an MCAP file"
             raise InputError(f"run log {path} {what}")
-        size = os.fstat(stream.fileno()).st_size
-        pending: list = []  # the chunk before its message indexes: (chunk, index bodies)
-        try:
-            for opcode, body in records(stream, size):
-                if opcode == MESSAGE_INDEX:
-                    if pending:
-                        pending[0][1].append(body)
-                    continue
-                if pending:
-                    log.chunk(*pending.pop())
-                if opcode == CHUNK:
-                    pending.append((Chunk.read(ReadDataStream(io.BytesIO(body))), []))
-                elif opcode == HEADER:
-                    log.header = True
-                elif opcode == CHANNEL:
-                    log.channel(Channel.read(ReadDataStream(io.BytesIO(body))))
-                elif opcode == MESSAGE:
-                    record = Message.read(ReadDataStream(io.BytesIO(body)), len(body))
-                    if record.channel_id in log.frame_topics:
-                        log.counts[record.channel_id] = log.counts.get(record.channel_id, 0) + 1
-                        log.add_frames(record.data, [0], [len(record.data)],
-                                       [log.frame_topics[record.channel_id]])
-                    else:
-                        log.message(record.channel_id, record.data)
-                elif opcode == METADATA:
-                    record = Metadata.read(ReadDataStream(io.BytesIO(body)))
-                    if record.name == METADATA_NAME:
-                        log.metadata = dict(record.metadata)
-                elif opcode == ATTACHMENT:
-                    record = Attachment.read(ReadDataStream(io.BytesIO(body)))
-                    log.attachments[record.name] = bytes(record.data)
-                elif opcode == FOOTER:
-                    log.complete = True
-        except InputError:
-            raise
-        except Exception:  # a broken record: mcap's, struct's, zstandard's errors share no base
-            pass
-        try:  # a last chunk whose indexes were cut (or not written)
-            if pending:
-                log.chunk(*pending.pop())
-        except InputError:
-            raise
-        except Exception:  # broken: the file is read up to the chunk before
-            pass
+        read_records(stream, os.fstat(stream.fileno()).st_size, log)
     if not log.header:
         raise InputError(f"run log {path} is cut inside its header")
     if TICK_TOPIC not in log.channels.values() and not log.metadata:
@@ -336,5 +156,5 @@ def read_run_log(path: str | Path) -> RunLog:
         attachments=log.attachments,
         counts=log.topic_counts(),
         complete=log.complete,
-        frames=_logged_frames(log.frames, log.time_zero_ns) if log.frame_topics else None,
+        frames=_logged_frames(*log.frame_table(), log.time_zero_ns) if log.frame_topics else None,
     )
