@@ -14,7 +14,7 @@ from hypothesis import given, settings, strategies as st
 
 from cdmtool.drives.c610 import C610_DBC, dbc_path
 from cdmtool.errors import FileError, InputError
-from cdmtool.io import canlogs
+from cdmtool.io import candump, canlogs
 from cdmtool.io.frames import RX, TX, UNKNOWN
 from cdmtool.io.canlogs import (
     CanFrames,
@@ -188,11 +188,11 @@ def test_the_passes_agree_on_one_log(tmp_path, monkeypatch):
     path = tmp_path / "a.log"
     path.write_bytes(text)
     fast = read_can_log(path)
-    monkeypatch.setattr(canlogs, "_TEMPLATE_MIN_LINES", 10**9)  # no tables
+    monkeypatch.setattr(candump, "_TEMPLATE_MIN_LINES", 10**9)  # no tables
     searched = read_can_log(path)
-    monkeypatch.setattr(canlogs._CandumpParser, "_searched", lambda *a: None)
+    monkeypatch.setattr(candump._CandumpParser, "_searched", lambda *a: None)
     slow = read_can_log(path)
-    monkeypatch.setattr(canlogs, "CHUNK_BYTES", 1000)  # lines cut across chunks
+    monkeypatch.setattr(candump, "CHUNK_BYTES", 1000)  # lines cut across chunks
     chunked = read_can_log(path)
     for f in ("time_s", "bus", "arbitration_id", "dlc", "data", "direction"):
         for other in (searched, slow, chunked):
@@ -392,7 +392,7 @@ def test_decode_can_log_part_by_part_is_the_whole_decode(tmp_path, monkeypatch):
     ids = [0x200, *range(0x201, 0x205), 0x301, 0x302, 0x303]
     frames = random_frames(rng, 20_000, ids)
     write_candump(tmp_path / "a.log", frames)
-    monkeypatch.setattr(canlogs, "CHUNK_BYTES", 50_000)  # ~20 parts
+    monkeypatch.setattr(candump, "CHUNK_BYTES", 50_000)  # ~20 parts
     whole = read_can_log(tmp_path / "a.log")
     decoded = decode_can_log(tmp_path / "a.log", CABLE_BUS, CABLE_ESC)
     assert decoded.frames == len(frames) and decoded.complete
@@ -422,7 +422,7 @@ def test_progress_adds_up_to_the_file_size(tmp_path, monkeypatch, fmt):
     path = tmp_path / f"a.{fmt}"
     if fmt == "log":
         write_candump(path, frames)
-        monkeypatch.setattr(canlogs, "CHUNK_BYTES", 10_000)
+        monkeypatch.setattr(candump, "CHUNK_BYTES", 10_000)
     elif fmt == "mcap":
         write_frames_mcap(path, frames)
     else:
