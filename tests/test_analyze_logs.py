@@ -48,11 +48,13 @@ def known_profile(displacements=DISPLACEMENTS):
 
 def write_known_log(path: Path, *, error: np.ndarray | None = None, drop=(), late=(),
                     load_g: float = 0.0, sag_mm: float = 0.0, attach: bool = True,
-                    ticks: bool = True, profile=None, end_point=None) -> Path:
+                    ticks: bool = True, profile=None, end_point=None,
+                    end_points: bool = True) -> Path:
     """A run log of the known profile played from tick PRE, measured velocity = desired +
     ``error`` (per cable, default :func:`cable_errors`); ticks ``drop`` left out, ticks
     ``late`` 0.4 ms late; end points every 10 ticks rising 30 mm during the move and sagging
-    ``sag_mm`` (the load's), or ``end_point(t) -> (n, 3)``."""
+    ``sag_mm`` (the load's), or ``end_point(t) -> (n, 3)``; none with ``end_points`` False
+    (a run on the arm, where nothing measures the end point)."""
     profile = known_profile() if profile is None else profile
     csv = profile_csv(profile)
     n = PRE + profile.n_samples + POST
@@ -82,7 +84,7 @@ def write_known_log(path: Path, *, error: np.ndarray | None = None, drop=(), lat
                 row["v_mm_s"] = v[k]
                 row["x_mm"] = x[k]
                 log.tick(time[k], row, late_us=400.0 if k in slow else 0.0)
-            if k % 10 == 0:
+            if end_points and k % 10 == 0:
                 log.end_point(time[k], points[k])
     return path
 

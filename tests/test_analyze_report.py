@@ -105,3 +105,16 @@ def test_a_loaded_log_without_an_unloaded_one_of_its_profile_is_named(trio, tmp_
     assert [e["loaded"] for e in summary["stiffness"][0]["loaded"]] == [str(trio[1])]
     assert summary["stiffness_unmatched"] == [str(other)]
     assert f"no stiffness for {other}" in (folder / REPORT_HTML).read_text()
+
+
+def test_a_loaded_log_without_an_end_point_is_named_too(trio, tmp_path):
+    """A loaded run on the arm (stream) measures no end point: it has no stiffness, and the
+    report says so, as it does of a loaded simulated run with no unloaded one."""
+    arm_run = write_known_log(tmp_path / "stream.mcap", load_g=100.0, end_points=False)
+    folder = tmp_path / "report"
+    result = invoke("analyze", "report", trio[0], trio[1], arm_run, "-o", folder, "-j", 1)
+    assert result.exit_code == 0, result.output
+    summary = json.loads((folder / REPORT_JSON).read_text())
+    assert summary["stiffness_unmatched"] == [str(arm_run)]
+    page = (folder / REPORT_HTML).read_text()
+    assert f"no stiffness for {arm_run}: it holds no end-point trajectory" in page

@@ -114,7 +114,9 @@ def test_a_zero_force_or_mass_and_a_load_given_twice_or_not_at_all_are_refused(t
     for extra, word in ((("--force-n", 0), "--force-n"), (("--mass-g", 0), "--mass-g"),
                         (("--mass-g", 100, "--g", 0), "--g"),
                         (("--mass-g", 1, "--force-n", 1), "one of them"), ((), "one of them"),
-                        (("--force-n", "inf"), "--force-n")):
+                        (("--force-n", "inf"), "--force-n"),
+                        # --g is of --mass-g: with --force-n it does not apply, never ignored
+                        (("--force-n", 1, "--g", 10), "--g applies to --mass-g only")):
         result = invoke(*base, *extra)
         assert result.exit_code == 3, (extra, result.output)
         assert word in error_line(result)

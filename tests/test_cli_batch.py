@@ -121,9 +121,21 @@ def test_a_batch_into_an_existing_folder_that_fails_leaves_it_as_it_was(tmp_path
     out.mkdir()
     (out / "m00.csv").write_text("old")
     job = write_job(tmp_path / "job.toml", [5.0, 25.0], {1: {"v_max": 1e-6}})
-    assert run("plan", "batch", job, "-o", out, "-j", "2").exit_code == 3
+    assert run("plan", "batch", job, "-o", out, "-j", "2", "--force").exit_code == 3
     assert [p.name for p in out.iterdir()] == ["m00.csv"]
     assert (out / "m00.csv").read_text() == "old"
+
+
+def test_a_batch_replaces_nothing_without_force(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "m01.json").write_text("old")
+    job = write_job(tmp_path / "job.toml", [5.0, 2.0])
+    r = run("plan", "batch", job, "-o", out)
+    assert r.exit_code == 5 and "m01.json already exists; give --force" in last_error(r)
+    assert [p.name for p in out.iterdir()] == ["m01.json"]   # nothing planned or written
+    assert run("plan", "batch", job, "-o", out, "--force").exit_code == 0
+    assert (out / "m01.json").read_text() != "old" and (out / "m00.csv").exists()
 
 
 def test_many_moves_print_their_tables_too(tmp_path):

@@ -56,6 +56,20 @@ def test_export_writes_every_channel_as_a_table(log_path: Path, tmp_path: Path):
     assert pd.read_csv(out / "end_point.csv")["z_mm"].tolist() == [-1.0]
 
 
+def test_export_of_a_log_with_no_end_point_writes_no_empty_table(tmp_path: Path):
+    """A run on the arm (stream) measures no end point: no header-only end_point.csv."""
+    path = tmp_path / "stream.mcap"
+    values = {name: np.zeros(12) for name in TICK_CABLE_FIELDS}
+    with RunLogWriter(path, metadata={}) as log:
+        for k in range(5):
+            log.tick(k * 1e-3, values)
+    out = tmp_path / "tables"
+    r = run("log", "export", str(path), "-o", str(out))
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in out.iterdir()) == ["events.csv", "tick.csv"]
+    assert "no end_point.csv: the log has no end-point samples" in r.stderr
+
+
 def test_a_file_that_is_not_a_run_log_is_one_error_line(tmp_path: Path):
     bad = tmp_path / "bad.mcap"
     bad.write_text("nope")

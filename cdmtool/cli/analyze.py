@@ -16,7 +16,7 @@ from typing import Any
 import click
 
 from cdmtool.cli.common import App, OnceOnlyGroup, emit_json, format_table, note, pass_app
-from cdmtool.cli.options import InputPath, json_option
+from cdmtool.cli.options import InputPath, force_option, json_option
 
 #: the files `analyze velocity -o DIR` writes
 VELOCITY_FILES = ("fig9.png", "velocity_cables.csv", "velocity_modules.csv", "velocity.json")
@@ -33,11 +33,13 @@ def analyze_group() -> None:
     """Analyse recorded runs: velocity tracking (Fig. 9), stiffness (Fig. 11), reports."""
 
 
-def _output_dir(output_dir: str | None, names: tuple[str, ...]) -> Path | None:
-    """The -o folder, checked before any work: a folder files can be written into."""
+def _output_dir(output_dir: str | None, names: tuple[str, ...], overwrite: bool
+                ) -> Path | None:
+    """The -o folder, checked before any work: a folder files can be written into, where none
+    of ``names`` exists yet unless ``overwrite`` (--force)."""
     if output_dir is None:
         return None
-    from cdmtool.io.files import check_output_dir
+    from cdmtool.io.files import check_output_dir, refuse_existing
 
     folder = check_output_dir(output_dir, "-o/--output-dir folder")
     for name in names:
@@ -45,6 +47,7 @@ def _output_dir(output_dir: str | None, names: tuple[str, ...]) -> Path | None:
             from cdmtool.errors import FileError
 
             raise FileError(f"cannot write {folder / name}: it is a folder")
+    refuse_existing([folder / name for name in names], overwrite)
     return folder
 
 
@@ -212,13 +215,14 @@ def print_velocity(summary: dict[str, Any]) -> None:
 @click.option("--max-error-constant", type=float, metavar="MM_S",
               help="Exit 1 if a cable's velocity error leaves ±MM_S at constant velocity "
                    "(the paper: 0.01).")
+@force_option
 @json_option
 @pass_app
 @click.pass_context
 def velocity_command(ctx: click.Context, app: App, log: Path, profile: Path | None,
                      offset: float | None, bus_channels: str | None, output_dir: str | None,
                      max_error_accel: float | None, max_error_constant: float | None,
-                     as_json: bool) -> None:
+                     overwrite: bool, as_json: bool) -> None:
     """How well each cable tracked its profile: the velocity error per phase (Fig. 9).
 
     LOG is a run log (MCAP, from `sim run` or `stream`) or a raw CAN log (candump .log,
@@ -237,7 +241,7 @@ def velocity_command(ctx: click.Context, app: App, log: Path, profile: Path | No
     from cdmtool.analysis.velocity import exceeded, threshold_bands
 
     bands = threshold_bands(max_error_accel, max_error_constant)
-    folder = _output_dir(output_dir, VELOCITY_FILES)
+    folder = _output_dir(output_dir, VELOCITY_FILES, overwrite)
     channels = None if bus_channels is None else _channel_list(bus_channels)
     with _ReadingBar(log) as progress:
         data = load_velocity(log, app.config, profile, offset, channels, progress,
@@ -341,8 +345,9 @@ def _errors_csv(results) -> str:
 @click.option("--loaded", type=InputPath(), multiple=True, required=True, metavar="LOADED",
               help="A loaded trajectory (same forms); repeat for several.")
 @click.option("--mass-g", type=float, metavar="GRAMS", help="The load's mass [g]: F = m·g.")
-@click.option("--g", "gravity", type=float, default=9.81, show_default=True, metavar="M_S2",
-              help="g for --mass-g [m/s²] (the paper's figures take F = 1 N for 100 g: 10).")
+@click.option("--g", "gravity", type=float, metavar="M_S2",
+              help="g for --mass-g [m/s²; default 9.81] (the paper's figures take F = 1 N for "
+                   "100 g: 10); with --force-n it does not apply, and is refused.")
 @click.option("--force-n", type=float, metavar="NEWTONS", help="The load's force F [N].")
 @click.option("--at", type=float, metavar="SECONDS",
               help="Take ΔD from this time on (s, the reference's clock) instead of the "
@@ -350,11 +355,12 @@ def _errors_csv(results) -> str:
 @click.option("-o", "--output-dir", type=click.Path(), metavar="DIR",
               help="Also write fig11.png (Fig. 11), stiffness_errors.csv and stiffness.json "
                    "into DIR.")
+@force_option
 @json_option
 @pass_app
 def stiffness_command(app: App, reference: Path, loaded: tuple[Path, ...], mass_g: float | None,
-                      gravity: float, force_n: float | None, at: float | None,
-                      output_dir: str | None, as_json: bool) -> None:
+                      gravity: float | None, force_n: float | None, at: float | None,
+                      output_dir: str | None, overwrite: bool, as_json: bool) -> None:
     """Stiffness K = F/ΔD (Eq. 38) of loaded trajectories against an unloaded one (Fig. 11).
 
     The error is reference − loaded, over time; ΔD its vertical component (positive when the
@@ -375,7 +381,7 @@ def stiffness_command(app: App, reference: Path, loaded: tuple[Path, ...], mass_
         from cdmtool.params import check_number
 
         check_number("--at", at, "s")
-    folder = _output_dir(output_dir, STIFFNESS_FILES)
+    folder = _output_dir(output_dir, STIFFNESS_FILES, overwrite)
     ref = (str(reference), *read_trajectory(reference))
     trajectories = [(str(p), *read_trajectory(p)) for p in loaded]
     results = stiffness_results(ref[1:], trajectories, force, at)
@@ -452,9 +458,12 @@ def report_stiffness(parts: list[dict[str, Any]]
     from cdmtool.errors import CdmError
     from cdmtool.io.report import figure_png
 
-    usable = [p for p in parts if p["trajectory"] is not None and p["error"] is None]
+    analysed = [p for p in parts if p["error"] is None]
+    usable = [p for p in analysed if p["trajectory"] is not None]
     refs = [p for p in usable if _number(p["metadata"], "load_g") == 0.0]
     loaded = [p for p in usable if (_number(p["metadata"], "load_g") or 0.0) > 0.0]
+    # a loaded run without an end-point trajectory (a run on the arm) has no stiffness either
+    loaded_all = [p for p in analysed if (_number(p["metadata"], "load_g") or 0.0) > 0.0]
     groups, matched = [], set()
     for ref in refs:
         sha = ref["metadata"].get("profile_sha256")
@@ -489,7 +498,7 @@ def report_stiffness(parts: list[dict[str, Any]]
             png = figure_png(stiffness_figure((Path(ref["path"]).name, *ref["trajectory"]),
                                               figures_input, results, force))
         groups.append((summary, png))
-    return groups, [p["path"] for p in loaded if p["path"] not in matched]
+    return groups, [p["path"] for p in loaded_all if p["path"] not in matched]
 
 
 def _velocity_html(part: dict[str, Any]) -> list[str]:
@@ -538,10 +547,12 @@ def report_document(parts: list[dict[str, Any]], stiffness, unmatched: list[str]
                            ("force_n", "F [N]", ".4g"), ("stiffness_n_m", "K [N/m]", ".2f"),
                            ("stationary_from_s", "stationary from [s]", ".3f"),
                            ("error", "error", "")], "stiffness of each loaded run"))
+    without_trajectory = {p["path"] for p in parts if p["trajectory"] is None}
     for path in unmatched:
-        body.append(paragraph(f"no stiffness for {path}: no unloaded log of its profile "
-                              "(metadata load_g = 0, the same profile_sha256) in the report",
-                              "note"))
+        why = "it holds no end-point trajectory (on the arm nothing measures the end point)" \
+            if path in without_trajectory else "no unloaded log of its profile (metadata " \
+            "load_g = 0, the same profile_sha256) in the report"
+        body.append(paragraph(f"no stiffness for {path}: {why}", "note"))
     for i, part in enumerate(parts, start=1):
         body.append(heading(f"{Path(part['path']).name}", 2, f"log{i}"))
         if part["error"] is not None:
@@ -614,11 +625,12 @@ def _analyse_all(paths: list[str], config, jobs: int, raw_options: tuple
               help="Raw CAN logs: the profile's time 0, in s from each log's first frame.")
 @click.option("--bus-channel", "bus_channels", metavar="NAME[,NAME…]",
               help="Raw CAN logs: their channel names in the bus map's order.")
+@force_option
 @json_option
 @pass_app
 def report_command(app: App, logs: tuple[Path, ...], output_dir: str, jobs: int | None,
                    profile: Path | None, offset: float | None, bus_channels: str | None,
-                   as_json: bool) -> None:
+                   overwrite: bool, as_json: bool) -> None:
     """One self-contained HTML page of run logs: velocity tracking (Fig. 9) of each, the
     stiffness (Fig. 11) of loaded runs against an unloaded one, the metadata.
 
@@ -638,7 +650,7 @@ def report_command(app: App, logs: tuple[Path, ...], output_dir: str, jobs: int 
     from cdmtool.params import check_integer
 
     jobs = (os.cpu_count() or 1) if jobs is None else check_integer("--jobs", jobs, minimum=1)
-    folder = _output_dir(output_dir, ("report.html", "report.json"))
+    folder = _output_dir(output_dir, ("report.html", "report.json"), overwrite)
     paths = [str(p) for p in logs]
     if len(set(paths)) != len(paths):
         twice = next(p for i, p in enumerate(paths) if p in paths[:i])

@@ -16,7 +16,7 @@ from cdmtool.cli.common import (
     pass_app,
     progress_bar,
 )
-from cdmtool.cli.options import InputPath, json_option, split_fields
+from cdmtool.cli.options import InputPath, force_option, json_option, split_fields
 
 #: exported table per channel: file stem → RunLog attribute
 _TABLES = {"tick": "ticks", "end_point": "end_point", "events": "events"}
@@ -83,9 +83,10 @@ def info(app: App, log: Path, as_json: bool) -> None:
 @click.option("--candump", type=click.Path(path_type=Path), metavar="OUT.log",
               help="Also (or only) write the log's CAN frames (/can/tx and /can/rx) as a "
                    "candump log, in time order.")
+@force_option
 @pass_app
 def export(app: App, log: Path, output_dir: Path | None, fmt: str,
-           candump: Path | None) -> None:
+           candump: Path | None, overwrite: bool) -> None:
     """Write each channel of a run log as a table: tick, end_point, events; and with
     --candump, its CAN frames as a candump log (bus b named as the config's
     bus.channels[b]).
@@ -99,15 +100,24 @@ def export(app: App, log: Path, output_dir: Path | None, fmt: str,
       cdmtool log export run.mcap --candump out/run.log
     """
     from cdmtool.errors import InputError
-    from cdmtool.io.files import atomic_output, check_output_dir, check_output_path
+    from cdmtool.io.files import (
+        atomic_output,
+        check_output_dir,
+        check_output_path,
+        refuse_existing,
+    )
 
     if output_dir is None and candump is None:
         raise InputError("give -o DIR for the tables, --candump OUT.log for the CAN frames, "
                          "or both")
+    targets = []
     if candump is not None:
         check_output_path(candump, (".log",), "candump log")
+        targets.append(candump)
     if output_dir is not None:
         check_output_dir(output_dir)
+        targets += [output_dir / f"{stem}.{fmt}" for stem in _TABLES]
+    refuse_existing(targets, overwrite)
     written = []
     if candump is not None:  # first: a log whose frames cannot be written writes nothing
         from cdmtool.io.canlogs import check_writable
@@ -119,6 +129,10 @@ def export(app: App, log: Path, output_dir: Path | None, fmt: str,
         run = _read(log)
         for stem, attr in _TABLES.items():
             frame = getattr(run, attr)
+            if stem == "end_point" and frame.empty:  # a run on the arm: nothing measures it
+                note(f"no {stem}.{fmt}: the log has no end-point samples (only a simulated "
+                     "run knows where the end point was)")
+                continue
             path = output_dir / f"{stem}.{fmt}"
             with atomic_output(path, "w" if fmt == "csv" else "wb") as f:
                 if fmt == "csv":
@@ -184,10 +198,11 @@ class ChannelList(click.ParamType):
 @click.option("--channels", type=ChannelList(), metavar="NAME[,NAME…]",
               help="The log's channel names of bus 0, 1, … [default: the config's "
                    "bus.channels].")
+@force_option
 @json_option
 @pass_app
 def import_(app: App, source: Path, output: Path, channels: tuple[str, ...] | None,
-            as_json: bool) -> None:
+            overwrite: bool, as_json: bool) -> None:
     """Write the frames of a raw CAN log as MCAP: can_msgs/msg/Frame (ROS 2) on /can/tx and
     /can/rx, header.frame_id the bus index — what a run log holds, for Foxglove, ROS and
     `cdmtool log export --candump`.
@@ -209,9 +224,10 @@ def import_(app: App, source: Path, output: Path, channels: tuple[str, ...] | No
         summary,
         write_frames_mcap,
     )
-    from cdmtool.io.files import check_output_path
+    from cdmtool.io.files import check_output_path, refuse_existing
 
     check_output_path(output, (".mcap",), "MCAP file")
+    refuse_existing([output], overwrite)
     channels = channels or app.config.bus.channels
     frames = _read_frames(source, channels)
     write_frames_mcap(output, frames, channels, metadata={"source": source.name})

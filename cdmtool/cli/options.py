@@ -149,6 +149,14 @@ class InputPath(click.ParamType):
         return [CompletionItem(incomplete, type="file")]
 
 
+def force_option(f: Callable) -> Callable:
+    """``--force``: replace output files that already exist (without it they are an error,
+    exit 5, and nothing is written)."""
+    return click.option("--force", "overwrite", is_flag=True,
+                        help="Replace output files that already exist (default: an existing "
+                             "file is an error, exit 5, and nothing is written).")(f)
+
+
 def json_option(f: Callable) -> Callable:
     return click.option("--json", "as_json", is_flag=True,
                         help="Print one JSON object on stdout instead of a table "

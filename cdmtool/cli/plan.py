@@ -26,6 +26,7 @@ from cdmtool.cli.options import (
     InputPath,
     NameList,
     OnceOnlyCommand,
+    force_option,
     gravity_option,
     joints_option,
     json_option,
@@ -52,7 +53,7 @@ JOB_KEYS = {
     "gravity": "gravity",
 }
 #: `plan move` parameters about its outputs, not the move (`plan batch` has its own)
-OUTPUT_PARAMS = ("output", "plot", "as_json")
+OUTPUT_PARAMS = ("output", "plot", "overwrite", "as_json")
 
 CABLE_COLUMNS = (
     ("cable", "cable", "02d"),
@@ -178,9 +179,13 @@ def _check_move_options(ctx: click.Context, cables: list[float], to_joints, to_p
                      name=option.__getitem__)
 
 
-def _check_outputs(output: Path | None, plot: Path | None) -> None:
+def _check_outputs(output: Path | None, plot: Path | None, overwrite: bool) -> None:
     """Refuse bad output names and places before planning (cdmtool.io.files.
-    check_output_path), so that no work is done for files that cannot be written."""
+    check_output_path), and files already there unless ``overwrite``, so that no work is done for
+    files that cannot or must not be written."""
+    from cdmtool.io.files import refuse_existing
+
+    targets = []
     if output is not None:
         from cdmtool.io.profiles import check_profile_path, sidecar_path
 
@@ -189,10 +194,13 @@ def _check_outputs(output: Path | None, plot: Path | None) -> None:
             from cdmtool.errors import InputError
 
             raise InputError(f"--plot {plot} would overwrite the profile or its sidecar")
+        targets += [Path(output), sidecar_path(output)]
     if plot is not None:
         from cdmtool.io.figures import check_figure_path
 
         check_figure_path(plot)
+        targets.append(Path(plot))
+    refuse_existing(targets, overwrite)
 
 
 @click.group("plan", cls=OnceOnlyGroup)
@@ -223,12 +231,13 @@ def plan_group() -> None:
               help="Plan the 12 cables to put the end point here (mm, base frame; by IK).")
 @map_option
 @gravity_option
+@force_option
 @json_option
 @pass_app
 def move(app: App, displacements: tuple[tuple[float, ...], ...], vmax, amax, jmax, ka, kj,
          rate, sync, suppress_hz, method: str, compare: tuple[tuple[str, ...], ...],
          output: str | None, plot: str | None, to_joints, from_joints, to_point, mapping: str,
-         gravity: float, as_json: bool) -> None:
+         gravity: float, overwrite: bool, as_json: bool) -> None:
     """Plan one move of one or more cables.
 
     Give the cable displacements (-d), or a pose (--to-joints) or an end point (--to-point):
@@ -254,7 +263,7 @@ def move(app: App, displacements: tuple[tuple[float, ...], ...], vmax, amax, jma
     pose = _pose_move(app, cables, to_joints, from_joints, to_point, mapping, gravity)
     if pose is not None:
         cables = pose.displacements.tolist()
-    _check_outputs(output, plot)  # on the paths as typed: '' and 'dir/' are not Path('.'), 'dir'
+    _check_outputs(output, plot, overwrite)  # on the paths as typed: '' and 'dir/' are not Path('.'), 'dir'
     output, plot = (None if p is None else Path(p) for p in (output, plot))
     request = build_request(app, cables, vmax, amax, jmax, ka, kj, rate, sync, suppress_hz)
     with named_as_options(OPTION_NAMES):
@@ -438,10 +447,11 @@ def _plan_batch(moves: list, out: Path, fmt: str, plot: bool, workers: int,
 @click.option("-j", "--jobs", "workers", type=click.IntRange(min=1), metavar="N",
               help="Plan and write in N processes (default: one per core).")
 @click.option("--plot", is_flag=True, help="Also draw a figure per move (DIR/<move>.png).")
+@force_option
 @json_option
 @pass_app
 def batch(app: App, job: Path, output_dir: str | None, fmt: str, workers: int | None,
-          plot: bool, as_json: bool) -> None:
+          plot: bool, overwrite: bool, as_json: bool) -> None:
     """Plan every move of a job file: one profile per move and a summary CSV.
 
     The job file is TOML: optional [defaults], then one [[move]] table per move with a name,
@@ -458,7 +468,7 @@ def batch(app: App, job: Path, output_dir: str | None, fmt: str, workers: int | 
     """
     import os
 
-    from cdmtool.io.files import check_output_dir, refuse_folders
+    from cdmtool.io.files import check_output_dir, refuse_existing, refuse_folders
     from cdmtool.io.jobs import load_job
 
     moves = load_job(job, app.config)
@@ -466,7 +476,9 @@ def batch(app: App, job: Path, output_dir: str | None, fmt: str, workers: int | 
                            "output folder (-o/--output-dir)")
     suffixes = (f".{fmt}", ".json") + ((".png",) if plot else ())
     summary_path = out / "summary.csv"
-    refuse_folders([out / f"{m.name}{s}" for m in moves for s in suffixes] + [summary_path])
+    targets = [out / f"{m.name}{s}" for m in moves for s in suffixes] + [summary_path]
+    refuse_folders(targets)
+    refuse_existing(targets, overwrite)
     workers = min(workers or os.cpu_count() or 1, len(moves))
     done, interrupted = _plan_batch(moves, out, fmt, plot, workers, summary_path)
     order = sorted(done)
@@ -484,4 +496,4 @@ def batch(app: App, job: Path, output_dir: str | None, fmt: str, workers: int | 
         note(f"interrupted after {len(order)} of {len(moves)} moves: "
              + (f"wrote those and {summary_path}" if order else "wrote nothing"))
         raise KeyboardInterrupt
-    note(f"wrote {len(moves)} profiles and {summary_path}")
+    note(f"wrote {len(moves)} profile{'s' if len(moves) != 1 else ''} and {summary_path}")

@@ -220,17 +220,23 @@ def _trajectory_csv(path: Path):
     return frame
 
 
-def force_of(mass_g: float | None, force_n: float | None, gravity: float) -> float:
-    """The load's force F (N): ``force_n``, or m·g from ``mass_g`` (grams); one of the two,
-    > 0 (Eq. 38 divides by ΔD, and a zero force gives no deflection to divide)."""
+def force_of(mass_g: float | None, force_n: float | None, gravity: float | None) -> float:
+    """The load's force F (N): ``force_n``, or m·g from ``mass_g`` (grams; ``gravity`` in
+    m/s², default 9.81); one of the two, > 0 (Eq. 38 divides by ΔD, and a zero force gives no
+    deflection to divide). A ``gravity`` with ``force_n`` does not apply: refused, not
+    ignored."""
+    from cdmtool.model.parameters import GRAVITY_M_S2
     from cdmtool.params import check_number
 
     if (mass_g is None) == (force_n is None):
         raise InputError("give the load as --mass-g GRAMS or --force-n NEWTONS (one of them)")
     if force_n is not None:
+        if gravity is not None:
+            raise InputError("--g applies to --mass-g only: --force-n is the force itself")
         return check_number("--force-n", force_n, "N", minimum=0.0, exclusive=True)
     m = check_number("--mass-g", mass_g, "g", minimum=0.0, exclusive=True)
-    return m * 1e-3 * check_number("--g", gravity, "m/s²", minimum=0.0, exclusive=True)
+    g = GRAVITY_M_S2 if gravity is None else gravity
+    return m * 1e-3 * check_number("--g", g, "m/s²", minimum=0.0, exclusive=True)
 
 
 #: the ROS 2 message of raw CAN frames in MCAP

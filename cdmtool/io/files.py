@@ -19,7 +19,7 @@ import shutil
 import signal
 import tempfile
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -94,6 +94,20 @@ def check_file_target(path: Path) -> None:
     if path.is_dir():
         raise FileError(f"cannot write {path}: it is a folder")
     check_can_create_in(path.parent, path)
+
+
+def refuse_existing(paths: Iterable[str | Path], force: bool = False) -> None:
+    """FileError (exit 5) naming the first of ``paths`` that already exists, unless ``force``.
+
+    No command replaces a file silently: a run log, a capture or a report is the record of a
+    run. Checked before any work is done, as the other output checks are."""
+    if force:
+        return
+    for path in paths:
+        path = Path(path)
+        if path.exists() or path.is_symlink():
+            raise FileError(f"{path} already exists; give --force to replace it, or choose "
+                            "another name")
 
 
 def check_output_dir(path: str | Path, what: str = "output folder") -> Path:
