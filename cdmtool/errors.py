@@ -54,7 +54,9 @@ class SafetyStop(CdmError):
 #: Exit codes as documented in the README (kept here so the docs test can compare).
 EXIT_CODES: dict[int, str] = {
     0: "success",
-    1: "internal error (a bug: please report it with the output of --debug)",
+    1: "a band of `analyze velocity --max-error-accel/--max-error-constant` exceeded, or a "
+       "motor without feedback; otherwise an internal error (a bug: please report it with the "
+       "output of --debug)",
     2: "usage error: unknown option, missing argument, wrong type on the command line",
     InputError.exit_code: "invalid input: a value or a job file is out of range, not finite or malformed",
     ConfigError.exit_code: "configuration error: the --config file is unreadable, not TOML, or has an unknown or bad key",
@@ -63,4 +65,12 @@ EXIT_CODES: dict[int, str] = {
     BusError.exit_code: "CAN bus error: a bus cannot be opened (unknown interface, no such channel, port in use) or a motor does not answer",
     SafetyStop.exit_code: "safety stop: a run was stopped by a fault, lost feedback, a limit or the watchdog; zero current was sent to every motor",
     130: "interrupted (Ctrl-C or SIGTERM); files already written are kept, none is half written",
+}
+
+#: The same codes in a word or two each, for ``cdmtool --help``.
+EXIT_CODE_WORDS: dict[int, str] = {
+    0: "ok", 1: "a band of analyze --max-error-… exceeded (or a bug)", 2: "usage",
+    InputError.exit_code: "invalid input", ConfigError.exit_code: "config",
+    FileError.exit_code: "file", ModelError.exit_code: "model", BusError.exit_code: "CAN bus",
+    SafetyStop.exit_code: "safety stop", 130: "interrupted",
 }

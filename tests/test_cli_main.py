@@ -163,3 +163,26 @@ def test_a_global_option_given_twice_is_refused():
     r = run("--config", FILES / "lab.toml", "--config", FILES / "missing.toml", "config", "show")
     assert r.exit_code == 2
     assert r.stderr.strip().splitlines()[-1] == "error: --config is given more than once (give it once)"
+
+
+def test_help_lists_every_exit_code():
+    from cdmtool.errors import EXIT_CODES
+
+    text = " ".join(run("--help").output.split())
+    listed = text.split("Exit codes: ", 1)[1]
+    for code in EXIT_CODES:
+        assert f" {code} " in f" {listed}", f"--help does not list exit code {code}"
+    assert "1 a band of analyze --max-error-… exceeded (or a bug)" in listed
+
+
+@pytest.mark.parametrize("args", [
+    ("sim", "fk", "--joints", "1", "2", "3"),
+    ("stream", "--to-joints", "1"),
+    ("analyze", "stiffness", "--at"),
+])
+def test_an_option_short_of_its_values_shows_the_usage_line(args):
+    r = run(*args)
+    assert r.exit_code == 2
+    lines = r.stderr.splitlines()
+    assert lines[0].startswith("Usage: ") and f" {args[0]} " in lines[0]
+    assert lines[-1].startswith("error: ")

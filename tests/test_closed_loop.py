@@ -177,6 +177,16 @@ def test_a_log_of_another_arm_or_a_loaded_log_is_refused_as_f_d(unloaded_log, tm
         simulate_run(profile, CONFIG, desired_tension=loaded, settle_s=0.3)
 
 
+def test_a_log_of_another_profile_is_refused_as_f_d(unloaded_log):
+    """Its tensions are another move's: the same arm and no load are not enough."""
+    path, profile, _ = unloaded_log
+    with pytest.raises(InputError, match="is of another profile"):
+        simulate_run(_move(0.5, -0.25, -0.25), CONFIG, desired_tension=path, settle_s=0.3)
+    # the profile it was run with is taken (planned anew: the same bytes, the same SHA-256)
+    run = simulate_run(_move(1.0, -0.5, -0.5), CONFIG, desired_tension=path, settle_s=0.3)
+    assert run.desired_source == "log"
+
+
 def _rest_run(load_g: float, **kw):
     """The straight arm at rest for 4 s (a move of nothing), the load on from the start."""
     return simulate_run(_move(0.0), CONFIG, load_g=load_g, settle_s=2.0, **kw)

@@ -83,6 +83,12 @@ def test_control_and_sim_sections_are_shown_documented_and_read_back():
     ({"sim": {"tension_noise": -1.0}}, "sim.tension_noise must be ≥ 0 N"),
     ({"sim": {"on_command_loss": "hold"}}, "sim.on_command_loss must be one of keep, zero"),
     ({"sim": {"noise": 1.0}}, "unknown key 'sim.noise'"),
+    # values that cannot be right: a drive's tension above the motor's 495 N radial load, a
+    # slack threshold no cable could stay above
+    ({"arm": {"max_tension": 1e9}}, "arm.max_tension must be ≤ 495 N (got 1e+09)"),
+    ({"stream": {"slack_tension": 300.0}, "arm": {"max_tension": 200.0}},
+     "stream.slack_tension 300 N must be below arm.max_tension 200 N"),
+    ({"stream": {"deadline_miss_warn_rate": 2.0}}, "stream.deadline_miss_warn_rate must be ≤ 1"),
 ])
 def test_bad_control_and_sim_keys_name_the_key(data, message):
     with pytest.raises(ConfigError) as err:

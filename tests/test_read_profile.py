@@ -65,6 +65,9 @@ def test_what_the_writer_writes_reads_back_exactly(tmp_path_factory, columns, pa
     ("nan.csv", "cable01_velocity_mm_s at row 3 must be a finite number (got nan)"),
     ("empty_value.csv", "cable01_acceleration_mm_s2 at row 3 must be a finite number"),
     ("text.csv", "column cable01_velocity_mm_s holds string, not numbers"),
+    # the header is shown cut, not all its columns
+    ("semicolons.csv", "not comma-separated (its header is one column, "
+                       "time_s;cable01_position_mm;cable01_veloc…, with ';' in it)"),
     ("not_at_zero.csv", "time_s must start at 0 (got 0.001 s at row 1)"),
     ("rate_500hz.csv", ("sampled at 500 Hz (time_s steps by 0.002 s); the controller runs "
                         "at 1000 Hz")),

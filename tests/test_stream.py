@@ -88,6 +88,12 @@ def test_a_run_tracks_the_profile_logs_every_tick_and_ends_with_zero_current(tmp
     summary = dataclasses.replace(result, late_us=late_us, waited_on_time=on_time,
                                   skipped_ticks=1).summary()
     assert (summary["deadline_misses"], summary["held_misses"]) == (4, 2)
+    # the share is of the deadlines: the ticks that ran and the one skipped
+    assert summary["deadlines"] == result.ticks + 1
+    assert summary["deadline_miss_rate"] == pytest.approx(4 / (result.ticks + 1))
+    # never above 100 %: a loop that skipped most of its deadlines
+    summary = dataclasses.replace(result, skipped_ticks=4 * result.ticks).summary()
+    assert 0.79 < summary["deadline_miss_rate"] <= 1.0
 
 
 def test_the_ticks_go_just_after_the_feedback_arrives(tmp_path, monkeypatch):

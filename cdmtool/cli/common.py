@@ -36,17 +36,24 @@ class OnceOnly:
     ``multiple`` (``-d``, ``--compare``) are merged instead, and repeated flags are harmless."""
 
     def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
-        _, _, order = self.make_parser(ctx).parse_args(args=list(args))
-        seen: set[str | None] = set()
-        for param in order:
-            if not isinstance(param, click.Option) or param.multiple or param.count \
-                    or param.is_flag:
-                continue
-            if param.name in seen:
-                raise click.UsageError(f"{'/'.join(param.opts)} is given more than once "
-                                       "(give it once)", ctx=ctx)
-            seen.add(param.name)
-        return super().parse_args(ctx, args)
+        try:
+            _, _, order = self.make_parser(ctx).parse_args(args=list(args))
+            seen: set[str | None] = set()
+            for param in order:
+                if not isinstance(param, click.Option) or param.multiple or param.count \
+                        or param.is_flag:
+                    continue
+                if param.name in seen:
+                    raise click.UsageError(f"{'/'.join(param.opts)} is given more than once "
+                                           "(give it once)", ctx=ctx)
+                seen.add(param.name)
+            return super().parse_args(ctx, args)
+        except click.UsageError as e:
+            # click's parser raises some errors (an option short of its nargs values) with no
+            # context, and the CLI prints the usage line only of an error that has one
+            if e.ctx is None:
+                e.ctx = ctx
+            raise
 
 
 class OnceOnlyCommand(OnceOnly, click.Command):

@@ -19,7 +19,7 @@ import click
 
 from cdmtool import __version__
 from cdmtool.cli.common import App, OnceOnly
-from cdmtool.errors import CdmError
+from cdmtool.errors import EXIT_CODE_WORDS, CdmError
 
 #: subcommand name → "module:attribute"; imported only when used, so --help stays fast
 SUBCOMMANDS = {
@@ -37,8 +37,7 @@ Examples:
   cdmtool plan batch profiles/cases.toml -o out/cases
   cdmtool config show
 
-Exit codes: 0 ok, 2 usage, 3 invalid input, 4 config, 5 file, 6 model, 7 CAN bus,
-8 safety stop, 130 interrupted."""
+Exit codes: """ + ", ".join(f"{code} {words}" for code, words in EXIT_CODE_WORDS.items()) + "."
 
 
 #: the group's own options, which go before the subcommand

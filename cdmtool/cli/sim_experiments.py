@@ -229,6 +229,10 @@ def _stiffness_summary(result, logs, figure) -> dict[str, Any]:
         "stiffness_2_n_m": result.error_2.stiffness_n_m,
         "stiffness_1_paper_convention_n_m": k1_paper,
         "stiffness_2_paper_convention_n_m": k2_paper,
+        # each error from its own run's final stationary state, as `analyze stiffness` of
+        # the same logs reports it; and the later of the two
+        "stationary_from_1_s": result.error_1.stationary_from_s,
+        "stationary_from_2_s": result.error_2.stationary_from_s,
         "stationary_from_s": max(result.error_1.stationary_from_s,
                                  result.error_2.stationary_from_s),
         "duration_s": float(result.runs[0].time[-1]),
@@ -303,16 +307,17 @@ def stiffness_command(app, load_g: float, move, output_dir: str | None, seed: in
         return
     k1p, k2p = result.paper_stiffness_n_m
     click.echo(f"dynamic stiffness, {result.load_g:g} g at the end, F = m·g = "
-               f"{result.force_n:.3f} N; final stationary state from {out['stationary_from_s']:.2f} s")
+               f"{result.force_n:.3f} N; ΔD from each run's final stationary state on")
     rows = [
         {"what": "error 1 (no impedance)", "mm": out["error_1_mm"],
          "k": out["stiffness_1_n_m"], "kp": k1p, "paper_mm": PAPER_ERRORS_MM[0],
-         "paper_k": PAPER_STIFFNESS_N_M[0]},
+         "paper_k": PAPER_STIFFNESS_N_M[0], "from": out["stationary_from_1_s"]},
         {"what": "error 2 (impedance)", "mm": out["error_2_mm"],
          "k": out["stiffness_2_n_m"], "kp": k2p, "paper_mm": PAPER_ERRORS_MM[1],
-         "paper_k": PAPER_STIFFNESS_N_M[1]},
+         "paper_k": PAPER_STIFFNESS_N_M[1], "from": out["stationary_from_2_s"]},
     ]
-    click.echo(format_table(rows, [("what", "", ""), ("mm", "ΔD [mm]", ".2f"),
+    click.echo(format_table(rows, [("what", "", ""), ("from", "stationary from [s]", ".3f"),
+                                   ("mm", "ΔD [mm]", ".2f"),
                                    ("k", "K=mg/ΔD [N/m]", ".2f"),
                                    ("kp", "K=1N/ΔD [N/m]", ".2f"),
                                    ("paper_mm", "paper ΔD [mm]", ".2f"),

@@ -136,8 +136,9 @@ def print_summary(summary: dict) -> None:
     misses = summary["deadline_misses"]
     held = (f"; {summary['held_misses']} of them woken late while waiting on time: the OS "
             "or the machine held the loop" if misses else "")
-    click.echo(f"{ticks} ticks on {summary['buses']}; {misses} deadline misses "
-               f"({100.0 * misses / max(ticks, 1):.2f} %{held}); tick compute median "
+    click.echo(f"{ticks} ticks on {summary['buses']}; {misses} deadline misses of "
+               f"{summary['deadlines']} ({100.0 * summary['deadline_miss_rate']:.2f} %{held}); "
+               "tick compute median "
                f"{summary['compute_us_median']:.0f} µs, p99 {summary['compute_us_p99']:.0f} µs, "
                f"worst {summary['compute_us_worst']:.0f} µs; wake-up lateness p99 "
                f"{summary['late_us_p99']:.0f} µs")
@@ -260,6 +261,12 @@ def stream_command(app, profile_path: Path | None, to_joints, to_point, from_joi
             print_summary(summary)
         for text in result.notes:
             note(f"note: {text}")
+        limit = app.config.stream.deadline_miss_warn_rate
+        if summary["deadline_miss_rate"] > limit:
+            note(f"warning: {summary['deadline_misses']} of {summary['deadlines']} deadlines "
+                 f"missed ({100.0 * summary['deadline_miss_rate']:.2f} %), more than "
+                 f"stream.deadline_miss_warn_rate {100.0 * limit:g} %: the loop was late "
+                 "often; check the machine's load (the held misses say how many were the OS's)")
         if result.log_path is not None:
             note(f"wrote {result.log_path}")
 

@@ -77,6 +77,13 @@ class Config:
     bus: BusSettings = dataclasses.field(default_factory=BusSettings)
     stream: StreamSettings = dataclasses.field(default_factory=StreamSettings)
 
+    def __post_init__(self) -> None:
+        # the limits of one section against another's: a run whose slack threshold is above
+        # the tension it may reach could never run, and would say so only at its first tick
+        if self.stream.slack_tension >= self.arm.max_tension:
+            raise ConfigError(f"stream.slack_tension {self.stream.slack_tension:g} N must be "
+                              f"below arm.max_tension {self.arm.max_tension:g} N")
+
 
 def _suggest(key: str, known: list[str]) -> str:
     close = difflib.get_close_matches(key, known, n=1)

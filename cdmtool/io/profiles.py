@@ -217,6 +217,11 @@ def _read_table(path: Path) -> dict[str, np.ndarray]:
     except (pa.ArrowException, OSError, ValueError) as e:
         raise InputError(f"cannot read {shown}: not a profile ({_first_line(e)})") from None
     names = table.column_names
+    if len(names) == 1 and (sep := next((c for c in ";\t| " if c in names[0]), None)):
+        shown_sep = {"\t": "tabs", " ": "spaces"}.get(sep, f"'{sep}'")
+        raise InputError(f"{shown}: not comma-separated (its header is one column, "
+                         f"{_clipped(names[0])}, with {shown_sep} in it): a profile's columns "
+                         "are separated by commas")
     twice = [name for i, name in enumerate(names) if name in names[:i]]
     if twice:
         raise InputError(f"{shown}: column {twice[0]} appears more than once")
@@ -224,10 +229,16 @@ def _read_table(path: Path) -> dict[str, np.ndarray]:
     for name, values in zip(names, table.columns):
         if not (pa.types.is_floating(values.type) or pa.types.is_integer(values.type)
                 or pa.types.is_null(values.type)):
-            raise InputError(f"{shown}: column {name} holds {values.type}, not numbers")
+            raise InputError(f"{shown}: column {_clipped(name)} holds {values.type}, not "
+                             "numbers")
         columns[name] = values.to_numpy(zero_copy_only=False).astype(np.float64, copy=False) \
             if not pa.types.is_null(values.type) else np.full(len(values), np.nan)
     return columns
+
+
+def _clipped(name: str, most: int = 40) -> str:
+    """A column's name as an error shows it: cut after ``most`` characters."""
+    return name if len(name) <= most else name[:most] + "…"
 
 
 def _first_line(e: Exception) -> str:
@@ -244,7 +255,8 @@ def _profile_cables(shown: str, names: list[str], max_cables: int) -> int:
         match = _CABLE_COLUMN.fullmatch(name)
         known = match is not None and int(match[1]) > 0 and match[2] in _SUFFIXES
         if name != "time_s" and not known:
-            raise InputError(f"{shown}: unknown column {name} (the columns are time_s and "
+            raise InputError(f"{shown}: unknown column {_clipped(name)} (the columns are "
+                             f"time_s and "
                              f"cableNN_position_mm, _velocity_mm_s, _acceleration_mm_s2, "
                              f"_jerk_mm_s3)")
         if known:

@@ -27,6 +27,12 @@ import numpy as np
 from cdmtool.errors import InputError
 from cdmtool.params import check_finite, check_params, param, positive
 
+#: standard gravity [m/s²]: the default g of every load (the paper's 100 g weighs 0.981 N)
+GRAVITY_M_S2 = 9.81
+
+#: the RM2006's largest radial load (N, paper Section 2.1): no cable may be allowed more
+MOTOR_RADIAL_LOAD_N = 495.0
+
 N_MODULES = 4
 
 
@@ -186,9 +192,11 @@ class ArmParameters:
                                     "the pretension; moves and slider positions beyond it are "
                                     "refused (ASSUMED until the lead screws' travel is measured; "
                                     "the example jobs stay within 20 mm)")
-    max_tension: float = positive(495.0, "N", "largest tension a drive can hold (the motor's "
-                                  "maximum radial load, paper Section 2.1): holding sliders keep "
-                                  "the cables below it, an equilibrium above it is warned about")
+    max_tension: float = positive(MOTOR_RADIAL_LOAD_N, "N", "largest tension a drive can hold "
+                                  "(at most the motor's maximum radial load, 495 N, paper "
+                                  "Section 2.1): holding sliders keep the cables below it, an "
+                                  "equilibrium above it is warned about, a run stops above it",
+                                  maximum=MOTOR_RADIAL_LOAD_N)
     motor: MotorParameters = MotorParameters()
 
     def __post_init__(self) -> None:

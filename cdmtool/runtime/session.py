@@ -89,13 +89,21 @@ def on_ticks(values: np.ndarray, n_pre: int, n_post: int) -> np.ndarray:
     return out
 
 
-def read_desired_log(path: Path, config: Config) -> tuple[np.ndarray, np.ndarray, float]:
+def read_desired_log(path: Path, config: Config, profile_sha256: str | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, float]:
     """An unloaded run log's tick times (s), the tensions its controller saw (filtered,
     F_d + ΔF; N, (m, 12)) and its move's start (s). Refuses a log of another arm, of a loaded
-    run, or one that does not say its load."""
+    run, one that does not say its load, and, given the SHA-256 of this run's profile, a log
+    of another profile (its tensions belong to another move)."""
     from cdmtool.runlog.reader import read_run_log, tick_column
 
     log = read_run_log(path)
+    logged_sha = log.metadata.get("profile_sha256", "")
+    if profile_sha256 is not None and logged_sha != profile_sha256:
+        which = f"profile_sha256 {logged_sha[:12]}…" if logged_sha else "no profile_sha256"
+        raise InputError(f"desired-tension log {path} is of another profile ({which}, this "
+                         f"run's {profile_sha256[:12]}…): F_d must be the tensions of an "
+                         "unloaded run of the same move")
     if log.n_cables != N_CABLES:
         raise InputError(f"desired-tension log {path} has {log.n_cables} cables, the arm "
                          f"{N_CABLES}")
@@ -124,7 +132,8 @@ def read_desired_log(path: Path, config: Config) -> tuple[np.ndarray, np.ndarray
 
 def resolve_desired_tension(spec: str | float | Path, config: Config, x_desired: np.ndarray,
                             time: np.ndarray, move_start_tick: int, period: float, *,
-                            pose_known: bool, gravity: float = 9.81
+                            pose_known: bool, gravity: float = 9.81,
+                            profile: Profile | None = None, profile_path: Path | None = None
                             ) -> tuple[str, np.ndarray]:
     """F_d's source and its values per tick (N, (n, 12)) for desired sliders ``x_desired``
     (mm, (n, 12)) at tick times ``time`` (s), the move starting at tick ``move_start_tick``.
@@ -132,13 +141,16 @@ def resolve_desired_tension(spec: str | float | Path, config: Config, x_desired:
     ``spec``: "auto" ("model" when the start pose is known, else "tare"), "model" (the unloaded
     static map along the move), "tare" (zeros here: the loop fills the rows before the move
     with a :class:`Tare`'s mean and the rest with the last), a number (N, every cable) or the
-    Path of an unloaded run log (:func:`read_desired_log`). Raises :class:`InputError`.
+    Path of an unloaded run log (:func:`read_desired_log`; of the same ``profile``, read from
+    ``profile_path`` if given, when one is). Raises :class:`InputError`.
     """
     n = x_desired.shape[0]
     if isinstance(spec, str) and spec == "auto":
         spec = "model" if pose_known else "tare"
     if isinstance(spec, Path):
-        lt, lf, ls = read_desired_log(spec, config)
+        sha = None if profile is None else \
+            hashlib.sha256(profile_bytes(profile, profile_path)).hexdigest()
+        lt, lf, ls = read_desired_log(spec, config, sha)
         return "log", log_tensions(lt, lf, ls, time, move_start_tick * period, N_CABLES)
     if isinstance(spec, str):
         if spec not in ("model", "tare"):
@@ -197,6 +209,17 @@ def _profile_csv(profile: Profile) -> bytes:
         return path.read_bytes()
 
 
+def profile_bytes(profile: Profile, profile_path: Path | None) -> bytes:
+    """The bytes a run log attaches as its profile, and hashes as ``profile_sha256``: the
+    profile's file as it is, or the profile as CSV. :class:`FileError` if the file cannot be
+    read."""
+    try:
+        return Path(profile_path).read_bytes() if profile_path else _profile_csv(profile)
+    except OSError as e:
+        raise FileError(f"cannot read profile {profile_path} to attach it to the run log: "
+                        f"{e.strerror or e}") from None
+
+
 def open_run_log(log_path: Path, metadata: dict[str, str], profile: Profile,
                  profile_path: Path | None, start_ns: int | None = None,
                  sender_thread: bool = True):
@@ -208,18 +231,13 @@ def open_run_log(log_path: Path, metadata: dict[str, str], profile: Profile,
     :class:`FileError`, raised before the log exists."""
     from cdmtool.runlog.writer import RunLogWriter
 
-    try:
-        profile_bytes = Path(profile_path).read_bytes() if profile_path else \
-            _profile_csv(profile)
-    except OSError as e:
-        raise FileError(f"cannot read profile {profile_path} to attach it to the run log: "
-                        f"{e.strerror or e}") from None
-    metadata = dict(metadata, profile_sha256=hashlib.sha256(profile_bytes).hexdigest())
+    attached = profile_bytes(profile, profile_path)
+    metadata = dict(metadata, profile_sha256=hashlib.sha256(attached).hexdigest())
     name = Path(profile_path).name if profile_path else "profile.csv"
     media = "application/vnd.apache.parquet" if name.lower().endswith(".parquet") else \
         "text/csv"
     writer = RunLogWriter(log_path, N_CABLES, metadata=metadata, attachments=(
-        (name, media, profile_bytes),
+        (name, media, attached),
         ("config.toml", "application/toml", metadata["config"].encode())), start_ns=start_ns,
         sender_thread=sender_thread)
     writer.open()

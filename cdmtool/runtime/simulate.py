@@ -126,7 +126,8 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
     source, f_desired = resolve_desired_tension(desired_tension, config, x_desired, time,
                                                 move_start, period,
                                                 pose_known=from_joints is not None,
-                                                gravity=gravity)
+                                                gravity=gravity, profile=profile,
+                                                profile_path=profile_path)
 
     plant = SimulatedArm(arm, config.sim, period, load_g=load_g, gravity=gravity, seed=seed)
     plant.reset(x0)

@@ -127,9 +127,13 @@ class StreamResult:
             moving = np.zeros(self.ticks, dtype=bool)
             moving[self.move_start:self.move_end + 1] = True
             moving = moving[:, None] & np.ones((1, error.shape[1]), dtype=bool)
+        misses = int(missed.sum()) + self.skipped_ticks
+        deadlines = self.ticks + self.skipped_ticks  # a skipped tick's deadline passed too
         return {
             "ticks": self.ticks,
-            "deadline_misses": int(missed.sum()) + self.skipped_ticks,
+            "deadlines": deadlines,
+            "deadline_misses": misses,
+            "deadline_miss_rate": misses / deadlines if deadlines else 0.0,
             "held_misses": int((missed & self.waited_on_time).sum()),
             "skipped_ticks": self.skipped_ticks,
             "compute_us_median": float(np.median(compute)) if compute.size else 0.0,
@@ -271,7 +275,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     move_start, move_end = n_pre, n_pre + profile.n_samples - 1
     source, f_desired = resolve_desired_tension(
         desired_tension, config, x_relative + x0, times, move_start, period,
-        pose_known=from_joints is not None, gravity=gravity)
+        pose_known=from_joints is not None, gravity=gravity, profile=profile,
+        profile_path=profile_path)
     speed_limit = settings.max_speed_factor * motor_speed_limit(arm.motor)
     within = engine.compiled_module(sys.modules[__name__]).within_limits
 

@@ -40,6 +40,11 @@ class StreamSettings:
                                  "arrive, to put the ticks just after it where it arrives at "
                                  "a common phase of the period (0: not watched)",
                                  minimum=0.0, maximum=10.0)
+    deadline_miss_warn_rate: float = param(0.001, "", "a run that misses more than this "
+                                           "fraction of its deadlines (0.001: 0.1 %) ends with "
+                                           "a warning; the run itself is not stopped (the "
+                                           "watchdog and the feedback timeout do that)",
+                                           minimum=0.0, maximum=1.0)
     pacing: str = param("auto", "", "how the loop waits for its next tick: spin (busy-wait on "
                         "a core of its own: on time on a virtual machine, costs that core), "
                         "sleep (SCHED_FIFO and a short spin: one core, or a real-time kernel), "
