@@ -172,3 +172,17 @@ def test_a_load_the_arm_cannot_hold_still_is_exit_6_naming_the_run(tmp_path):
                                                          "(loaded, 300 g): ")
     assert "the loaded trajectory is not at rest" in r.stderr
     assert not (tmp_path / "b").exists()
+
+
+def test_analyze_stiffness_of_its_logs_gives_its_numbers(experiment):
+    """The same ΔD, K and stationary times, from the end points as the logs hold them."""
+    folder, stdout = experiment
+    rows = _figures(stdout)
+    r = run("analyze", "stiffness", "--reference", folder / FILES[0], "--loaded",
+            folder / FILES[1], "--loaded", folder / FILES[2], "--mass-g", 100, "--json")
+    assert r.exit_code == 0, r.output
+    loaded = json.loads(r.stdout)["loaded"]
+    for entry, name in zip(loaded, ("error 1", "error 2")):
+        assert round(entry["delta_d_mm"], 2) == rows[name][0]
+        assert round(entry["stiffness_n_m"], 2) == rows[name][1]
+        assert round(entry["stationary_from_s"], 3) == rows[name][-1]

@@ -316,11 +316,11 @@ def stiffness_command(app, load_g: float, move, output_dir: str | None, seed: in
          "k": out["stiffness_2_n_m"], "kp": k2p, "paper_mm": PAPER_ERRORS_MM[1],
          "paper_k": PAPER_STIFFNESS_N_M[1], "from": out["stationary_from_2_s"]},
     ]
-    click.echo(format_table(rows, [("what", "", ""), ("from", "stationary from [s]", ".3f"),
-                                   ("mm", "ΔD [mm]", ".2f"),
+    click.echo(format_table(rows, [("what", "", ""), ("mm", "ΔD [mm]", ".2f"),
                                    ("k", "K=mg/ΔD [N/m]", ".2f"),
                                    ("kp", "K=1N/ΔD [N/m]", ".2f"),
                                    ("paper_mm", "paper ΔD [mm]", ".2f"),
-                                   ("paper_k", "paper K [N/m]", ".2f")]))
+                                   ("paper_k", "paper K [N/m]", ".2f"),
+                                   ("from", "stationary from [s]", ".3f")]))
     click.echo(f"logs: {', '.join(str(p) for p in targets[:3])}")
     click.echo(f"figure: {targets[3]}")

@@ -33,7 +33,7 @@ def draw_stiffness(result) -> Figure:
     first = result.runs[0]
     trajectories = [(label, colour, run.time, run.end_point)
                     for run, (label, colour) in zip(result.runs, TRAJECTORIES)]
-    errors = [(name, colour, first.time, error) for error, name, colour in
+    errors = [(name, colour, result.error_time, error) for error, name, colour in
               ((result.error_1, "error 1", "tab:red"), (result.error_2, "error 2", "tab:green"))]
     return draw_trajectory_errors(
         trajectories, errors,

@@ -29,7 +29,7 @@ from cdmtool.model.poses import pose_move
 from cdmtool.params import check_nonnegative, check_number
 from cdmtool.planning.methods import profile_by_method
 from cdmtool.planning.profile import Profile
-from cdmtool.runtime.simulate import SimRun, simulate_run
+from cdmtool.runtime.simulate import END_POINT_EVERY, SimRun, simulate_run
 
 #: the default pose the arm bends up to (degrees): the two pitch joints 2 and 6 by 4°
 BEND_DEG = (0.0, 4.0, 0.0, 0.0, 0.0, 4.0, 0.0, 0.0)
@@ -80,9 +80,14 @@ class StiffnessRuns:
     profile: Profile
     #: unloaded, loaded, loaded with impedance control
     runs: tuple[SimRun, SimRun, SimRun]
-    #: trajectory 1 − trajectory 2 and trajectory 1 − trajectory 3
+    #: trajectory 1 − trajectory 2 and trajectory 1 − trajectory 3, at :attr:`error_time`
     error_1: StiffnessResult
     error_2: StiffnessResult
+
+    @property
+    def error_time(self) -> np.ndarray:
+        """The times of the errors (s): the end points as the run logs hold them."""
+        return self.runs[0].time[::END_POINT_EVERY]
 
     @property
     def paper_stiffness_n_m(self) -> tuple[float, float]:
@@ -129,10 +134,13 @@ def run_stiffness_experiment(config: Config, load_g: float = 100.0, bend: object
                              f"its end: {run.stop_reason}")
     force = load * 1e-3 * g
     errors = []
+    # on the end points as the logs hold them (every END_POINT_EVERY ticks), so that
+    # `analyze stiffness` of the three logs gives these very numbers
+    logged = slice(None, None, END_POINT_EVERY)   # StiffnessRuns.error_time
     for i, run in enumerate(loaded, start=2):
         try:
-            errors.append(stiffness_experiment(first.time, first.end_point, run.end_point,
-                                               force))
+            errors.append(stiffness_experiment(first.time[logged], first.end_point[logged],
+                                               run.end_point[logged], force))
         except InputError as e:  # the arm did not come to rest: a result of the model
             raise ModelError(f"run 1 ({RUNS[0]}) against run {i} ({RUNS[i - 1]}, {load:g} g): "
                              f"{e}") from None
