@@ -40,6 +40,16 @@ def _frame(arbitration_id: int = 0x200, data: bytes = bytes(range(8))) -> can.Me
     return can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
 
 
+def is_closed(bus: can.BusABC) -> bool:
+    """Whether python-can has shut the bus down: it then refuses to receive (its public
+    behaviour; the flag behind it is private)."""
+    try:
+        bus.recv(timeout=0)
+    except can.CanOperationError:
+        return True
+    return False
+
+
 def test_virtual_buses_carry_frames_between_two_openers_of_the_same_channels():
     s = _virtual()
     with buses_open(s) as host, buses_open(s) as arm:
@@ -51,7 +61,7 @@ def test_virtual_buses_carry_frames_between_two_openers_of_the_same_channels():
         assert arm[0].recv(timeout=0) is None and arm[2].recv(timeout=0) is None
         arm[2].send(_frame(0x203))
         assert host[2].recv(timeout=1.0).arbitration_id == 0x203
-    assert all(b._is_shutdown for b in host + arm)
+    assert all(is_closed(b) for b in host + arm)
 
 
 def test_the_command_line_overrides_the_config():
@@ -158,7 +168,7 @@ def test_every_open_bus_is_shut_down_when_the_second_fails(monkeypatch):
     with pytest.raises(BusError, match=r"cannot open CAN bus 1 \(virtual channel '.*-1'\): "
                                        r"device busy"):
         open_buses(s)
-    assert len(made) == 1 and made[0]._is_shutdown
+    assert len(made) == 1 and is_closed(made[0])
 
 
 class _FailingShutdown:
@@ -173,7 +183,7 @@ def test_every_bus_is_shut_down_even_if_one_shutdown_fails(monkeypatch):
     buses = open_buses(s)
     failures = shutdown_buses([buses[0], _FailingShutdown(), buses[2]])
     assert failures == ["cannot shut down CAN bus 1 (stuck): adapter unplugged"]
-    assert buses[0]._is_shutdown and buses[2]._is_shutdown
+    assert is_closed(buses[0]) and is_closed(buses[2])
     buses[1].shutdown()
 
     opened = []
@@ -182,12 +192,12 @@ def test_every_bus_is_shut_down_even_if_one_shutdown_fails(monkeypatch):
                                                        _FailingShutdown()]) or opened)
     with pytest.raises(BusError, match=r"cannot shut down CAN bus 1 \(stuck\)"), buses_open(s):
         pass
-    assert opened[0]._is_shutdown
+    assert is_closed(opened[0])
     # an exception in the body is what propagates, the buses shut down all the same
     opened.clear()
     with pytest.raises(KeyError), buses_open(s):
         raise KeyError("body")
-    assert opened[0]._is_shutdown
+    assert is_closed(opened[0])
 
 
 def _fake_socketcand(server: socket.socket, channels: list[str]) -> None:

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, strategies as st
 from mcap.reader import make_reader
 from mcap.writer import Writer
-from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
+from mcap_ros2.writer import Writer as Ros2Writer
 
 from cdmtool.io.can_msgs import (
     MAX_BUS,
@@ -97,12 +97,26 @@ def test_bytes_beyond_the_dlc_are_written_as_zero():
     assert decode_frame(bytes(rows[0])).data == b"\xab\xab" + bytes(6)
 
 
+def ros2_encoded(message: dict) -> bytes:
+    """``message`` as mcap_ros2's own writer encodes it from our schema text (its public
+    Writer, the message record's bytes read back with mcap's reader)."""
+    import io
+
+    buffer = io.BytesIO()
+    writer = Ros2Writer(buffer)
+    schema = writer.register_msgdef(SCHEMA_NAME, SCHEMA.decode())
+    writer.write_message(TX_TOPIC, schema, message, log_time=0)
+    writer.finish()
+    buffer.seek(0)
+    (_, _, record), = make_reader(buffer).iter_messages()
+    return bytes(record.data)
+
+
 @given(frames())
 def test_mcap_ros2_encodes_the_same_bytes_and_decodes_ours(f):
     """An independent CDR implementation, from our schema text: same bytes both ways."""
-    encode = serialize_dynamic(SCHEMA_NAME, SCHEMA.decode())[SCHEMA_NAME]
     sec, nanosec = divmod(f["stamp_ns"], 10**9)
-    theirs = encode({"header": {"stamp": {"sec": sec, "nanosec": nanosec},
+    theirs = ros2_encoded({"header": {"stamp": {"sec": sec, "nanosec": nanosec},
                                 "frame_id": str(f["bus"])},
                      "id": f["arbitration_id"], "is_rtr": f["is_rtr"],
                      "is_extended": f["is_extended"], "is_error": f["is_error"],
@@ -111,11 +125,10 @@ def test_mcap_ros2_encodes_the_same_bytes_and_decodes_ours(f):
 
 
 def test_other_tools_frames_decode_whatever_their_frame_id_and_byte_order():
-    encode = serialize_dynamic(SCHEMA_NAME, SCHEMA.decode())[SCHEMA_NAME]
     message = {"header": {"stamp": {"sec": 5, "nanosec": 7}, "frame_id": "can0"},
                "id": 0x18FF50E5, "is_rtr": False, "is_extended": True, "is_error": False,
                "dlc": 3, "data": [1, 2, 3, 0, 0, 0, 0, 0]}
-    theirs = bytes(encode(message))
+    theirs = ros2_encoded(message)
     # the same message big-endian, built by hand: XCDR1 BE header, fields in network order
     big = (b"\x00\x00\x00\x00" + (5).to_bytes(4, "big") + (7).to_bytes(4, "big")
            + (5).to_bytes(4, "big") + b"can0\x00" + bytes(3)
