@@ -111,6 +111,7 @@ class ChannelBus(can.BusABC):
         self._outbox: collections.deque[tuple[int, bool, float, bytes]] = \
             collections.deque(maxlen=MAX_QUEUED)
         self._arrived = threading.Condition()
+        self._closed = False
         super().__init__(channel=name, **kwargs)
         self.channel = name
         self.channel_info = f"socketcand server channel {name} on {LOOPBACK}:{server.port}"
@@ -137,8 +138,15 @@ class ChannelBus(can.BusABC):
         if timeout == 0:
             return None, False
         with self._arrived:
-            self._arrived.wait_for(lambda: inbox or self._is_shutdown, timeout)
+            self._arrived.wait_for(lambda: inbox or self._closed, timeout)
         return (inbox.popleft() if inbox else None), False
+
+    def shutdown(self) -> None:
+        """Close the channel: a ``recv`` waiting on it returns at once."""
+        with self._arrived:
+            self._closed = True
+            self._arrived.notify_all()
+        super().shutdown()
 
 
 class _Client:
