@@ -77,7 +77,9 @@ chromium:
 		$(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq chromium \
 		|| echo "could not install chromium: the browser test will be skipped"; }
 
+# The layering contracts of pyproject.toml ([tool.importlinter]) first, then the suite.
 test: $(VENV)/.installed-test $(VENV)/.kernels chromium
+	$(VENV)/bin/lint-imports
 	$(PY) -m pytest -q
 
 bench: $(VENV)/.installed $(VENV)/.kernels
