@@ -24,17 +24,19 @@ $(VENV)/.installed-test: pyproject.toml | $(VENV)/bin/python
 
 # numba compiles the arm model's kernels for the dynamics (~6 s), the closed loop's (the
 # controller, unwrapping, the plant's readings, the compiled chunk of ticks: ~9 s) and the
-# stream's (the compiled receive, the socketcand parser, the limit checks) into the
+# stream's (the compiled receive, the socketcand parser, the limit checks) and the planner's
+# batch pass (cdmtool/planning/kernels.py) into the
 # __pycache__ folders beside them, keyed on each file's time and size: compile them once here,
 # after installing, not in the first test or simulation of a fresh clone.
 KERNEL_SOURCES := cdmtool/model/kernels.py cdmtool/model/engine.py cdmtool/control/kernels.py \
 	cdmtool/drives/unwrap.py cdmtool/runtime/plant.py cdmtool/runtime/loop.py \
 	cdmtool/drives/link.py cdmtool/drives/socketcand_client.py cdmtool/drives/c610.py \
-	cdmtool/drives/tension.py cdmtool/runtime/stream.py
+	cdmtool/drives/tension.py cdmtool/runtime/stream.py cdmtool/planning/kernels.py
 $(VENV)/.kernels: $(KERNEL_SOURCES) | $(VENV)/.installed
 	$(PY) -m cdmtool.model.engine
 	$(PY) -m cdmtool.runtime.simulate
 	$(PY) -m cdmtool.runtime.stream
+	$(PY) -m cdmtool.planning.continuous
 	touch $@
 
 CDM    := $(VENV)/bin/cdmtool

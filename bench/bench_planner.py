@@ -2,8 +2,9 @@
 
     .venv/bin/python bench/bench_planner.py [--quick] [--only N]
 
-1. planning 100,000 single-cable moves: one vectorized batch vs ruckig's calculate per move
-   (goal: ≥ 20× faster per move);
+1. planning 100,000 single-cable moves, the input checks included: one batch (one compiled pass
+   over the moves) vs ruckig's calculate per move (goal: ≥ 100× faster per move); the
+   process's one-time load of the compiled pass is shown apart;
 2. a 12-cable, 60 s profile at 1 kHz: the offline generator vs stepping ruckig's update and
    keeping its samples, the same output (goal: ≥ 10× faster); the bare stepping loop, which
    keeps nothing, is shown too;
@@ -21,6 +22,7 @@ page faults dominate on a virtual machine.
 from __future__ import annotations
 
 import argparse
+import time
 
 import numpy as np
 import ruckig
@@ -117,6 +119,9 @@ def bench_batch(repeat: int) -> None:
     rng = np.random.default_rng(2022)
     n = 100_000
     d = 10 ** rng.uniform(-2, 2, n) * rng.choice([-1.0, 1.0], n)
+    start = time.perf_counter()
+    time_optimal_plans(d[:1], LIMITS, compiled=True)
+    load = time.perf_counter() - start
     default = median_time(lambda: time_optimal_plans(d, LIMITS), 10 * repeat)
     kept = keep_freed_memory()
     ours = median_time(lambda: time_optimal_plans(d, LIMITS), 10 * repeat)
@@ -126,8 +131,9 @@ def bench_batch(repeat: int) -> None:
     print(f"   convolution batch      {ours * 1e3:9.2f} ms  {ours / n * 1e9:8.1f} ns/move"
           + ("" if kept else "  (allocator settings not available)"))
     print(f"   ruckig calculate each  {theirs * 1e3:9.2f} ms  {theirs / n * 1e9:8.1f} ns/move")
-    print(f"   ratio                  {theirs / ours:9.1f}x   (goal >= 20x)")
+    print(f"   ratio                  {theirs / ours:9.1f}x   (goal >= 100x)")
     print(f"   default allocator      {default * 1e3:9.2f} ms  ratio {theirs / default:.1f}x")
+    print(f"   loading the compiled pass, once a process  {load * 1e3:.0f} ms")
 
 
 def twelve_cables(reach: float) -> np.ndarray:

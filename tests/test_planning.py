@@ -10,7 +10,12 @@ from strategies import displacement, limits, limits_and_rate
 
 from cdmtool.errors import InputError
 from cdmtool.planning.baselines import ruckig_trajectory
-from cdmtool.planning.continuous import CASES, ramp_displacement, time_optimal_plans
+from cdmtool.planning.continuous import (
+    CASES,
+    COMPILED_FROM_MOVES,
+    ramp_displacement,
+    time_optimal_plans,
+)
 from cdmtool.planning.convolution import convolution_profile, plan_convolution
 from cdmtool.planning.discrete import (
     MAX_PROFILE_BYTES,
@@ -61,6 +66,32 @@ def test_vectorized_plans_match_one_by_one():
     batch = time_optimal_plans(d, lim)
     single = np.array([time_optimal_plans([x], lim).duration[0] for x in d[::37]])
     assert np.allclose(batch.duration[::37], single, rtol=0, atol=1e-12)
+
+
+@given(limits(), st.lists(displacement(1e4), min_size=1, max_size=40))
+@settings(max_examples=300, deadline=None)
+def test_compiled_and_interpreted_passes_plan_the_same(lim, ds):
+    """The batch pass is one piece of code: compiled (large batches) or interpreted (a few
+    moves) it gives the same plans, bit for bit, in every case and with asymmetric limits."""
+    ds += [5e-320, -1e-300, 1e9]  # subnormal, tiny and huge moves too
+    interpreted = time_optimal_plans(ds, lim, compiled=False)
+    compiled = time_optimal_plans(ds, lim, compiled=True)
+    for field in ("velocity", "rectangle", "case", "duration"):
+        assert np.array_equal(getattr(interpreted, field), getattr(compiled, field)), field
+    for field in ("accel_I", "jerk_I", "accel_II", "jerk_II"):
+        assert np.array_equal(getattr(interpreted.boxes, field), getattr(compiled.boxes, field))
+
+
+def test_a_large_batch_gives_ruckigs_durations_and_names_a_bad_move():
+    rng = np.random.default_rng(7)
+    d = 10 ** rng.uniform(-3, 3, COMPILED_FROM_MOVES) * rng.choice([-1.0, 1.0], COMPILED_FROM_MOVES)
+    plans = time_optimal_plans(d, MoveLimits())
+    sample = rng.choice(d.size, 300, replace=False)
+    expected = [ruckig_duration(d[i], MoveLimits()) for i in sample]
+    assert np.abs(plans.duration[sample] - expected).max() <= 1e-12
+    d[12_344] = np.nan
+    with pytest.raises(InputError, match="displacement of cable 12345 must be finite"):
+        time_optimal_plans(d, MoveLimits())
 
 
 def _symmetric_cruises(distance, a, j, v_max):

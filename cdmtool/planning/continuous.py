@@ -12,7 +12,9 @@ shorter cases lower the velocity and then the acceleration until that holds. The
 time-optimal: for K_a = K_j = 1 (and for K_j = 1 with the deceleration limit given to ruckig) the
 duration equals ruckig's.
 
-Everything here is vectorized over moves: arrays of shape (n,) in, arrays of shape (n,) out.
+Everything here works on many moves at once: arrays of shape (n,) in, arrays of shape (n,) out.
+The time-optimal plans are made in one pass over the moves (:mod:`cdmtool.planning.kernels`),
+compiled for a large batch; the other plans by numpy over the whole batch.
 """
 
 from __future__ import annotations
@@ -22,7 +24,14 @@ import dataclasses
 import numpy as np
 
 from cdmtool.errors import InputError
-from cdmtool.planning.limits import MoveLimits, as_displacements
+from cdmtool.planning import kernels
+from cdmtool.planning.kernels import case_index, ramp_boxes
+from cdmtool.planning.limits import (
+    MoveLimits,
+    as_displacements,
+    check_displacements,
+    displacement_array,
+)
 
 #: The paper's four displacement cases (Section 3.2), plus "rest" for D = 0.
 CASES = ("ultra-long", "long", "medium", "short", "rest")
@@ -110,21 +119,6 @@ class ContinuousPlan:
         return self._over(b.accel_I * b.jerk_I), self._over(b.accel_II * b.jerk_II)
 
 
-def ramp_boxes(v: np.ndarray, a: float, j: float) -> tuple[np.ndarray, np.ndarray]:
-    """Time-optimal box lengths (t_a, t_j) of a ramp from rest to velocity v (Eqs. 6, 9, 25).
-
-    If v ≥ a²/j the ramp reaches a: t_a = v/a, t_j = a/j. Otherwise the acceleration is lowered
-    to √(v·j) and both boxes are √(v/j) long (no constant-acceleration phase).
-    """
-    v = np.asarray(v, dtype=float)
-    t_tri = np.multiply(v, 1.0 / j, out=np.empty_like(v))
-    np.sqrt(t_tri, out=t_tri)
-    # v/a < √(v/j) exactly when v < a²/j, so max and min pick the right branch
-    t_a = np.multiply(v, 1.0 / a, out=np.empty_like(v))
-    np.maximum(t_a, t_tri, out=t_a)
-    return t_a, np.minimum(t_tri, a / j, out=t_tri)
-
-
 def _ramp_time(v: np.ndarray, a: float, j: float) -> tuple[np.ndarray, np.ndarray]:
     """Ramp length T(v) = t_a + t_j and its derivative dT/dv = 1/min(a, √(v·j)).
 
@@ -175,49 +169,6 @@ def _newton(fun, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, iterations: int 
     return x
 
 
-def peak_velocity(distance: np.ndarray, limits: MoveLimits) -> np.ndarray:
-    """The largest velocity v ≤ v_max whose ramps fit in ``distance`` (Eqs. 21–26).
-
-    Solves v·(T_I(v) + T_II(v))/2 = D. The left side is convex and increasing, and lies
-    between its both-triangular and both-trapezoidal forms, whose closed-form roots bracket v.
-    """
-    d = np.asarray(distance, dtype=float)
-    a1, j1, a2, j2 = limits.a_max, limits.j_max, limits.a_dec, limits.j_dec
-    # (in place where it can: a fresh large array costs page faults on every call)
-    # both ramps without constant acceleration: v^(3/2)·(1/√j1 + 1/√j2) = D (Eq. 26's form)
-    v_tri = np.multiply(d, 1.0 / (1.0 / np.sqrt(j1) + 1.0 / np.sqrt(j2)))
-    np.cbrt(v_tri, out=v_tri)
-    v_tri *= v_tri
-    # both ramps reaching their acceleration: c2·v² + c1·v = D, v = 2D/(c1 + √(c1² + 4·c2·D))
-    c2 = 0.5 * (1.0 / a1 + 1.0 / a2)
-    c1 = 0.5 * (a1 / j1 + a2 / j2)
-    v_trap = np.multiply(d, 4.0 * c2)
-    v_trap += c1 * c1
-    np.sqrt(v_trap, out=v_trap)
-    v_trap += c1
-    np.divide(d, v_trap, out=v_trap)
-    v_trap *= 2.0
-    v_lo, v_hi = sorted((a1 * a1 / j1, a2 * a2 / j2))
-    # between the breakpoints (asymmetric sides) one ramp reaches its acceleration, one not
-    mixed = (v_tri > v_lo) & (v_trap < v_hi) if v_lo < v_hi else None
-    if mixed is not None and mixed.any():
-        dm, lo, hi = d[mixed], v_trap[mixed], v_tri[mixed]
-
-        def excess(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            total, slope = _ramps(x, limits)
-            return 0.5 * x * total - dm, 0.5 * (total + x * slope)
-
-        v_mixed = _newton(excess, hi, lo, hi)
-    else:
-        mixed = None
-    # v_trap ≤ v ≤ v_tri: v_tri is exact below v_lo, v_trap above v_hi
-    np.maximum(v_trap, v_lo, out=v_trap)
-    v = np.minimum(v_tri, v_trap, out=v_tri)
-    if mixed is not None:
-        v[mixed] = v_mixed
-    return np.minimum(v, limits.v_max, out=v)
-
-
 def classify(displacement: np.ndarray, limits: MoveLimits) -> np.ndarray:
     """The paper's case of each move (Section 3.2) as indices into :data:`CASES`.
 
@@ -226,17 +177,17 @@ def classify(displacement: np.ndarray, limits: MoveLimits) -> np.ndarray:
     displacements to and from v_max and D_a the displacement at which the acceleration side's
     constant-acceleration phase vanishes (v_a = a_max²/j_max, Eqs. 21–22).
     """
-    d = np.abs(displacement)
+    return case_index(np.abs(displacement), *case_thresholds(limits)).astype(np.int8)
+
+
+def case_thresholds(limits: MoveLimits) -> tuple[float, float, float]:
+    """The displacements that part the cases (:func:`classify`): 2·max(D_I, D_II),
+    D_I + D_II and D_a."""
     v_m = limits.v_max
-    d_I = 0.5 * v_m * _ramp_time(np.array(v_m), limits.a_max, limits.j_max)[0]
-    d_II = 0.5 * v_m * _ramp_time(np.array(v_m), limits.a_dec, limits.j_dec)[0]
+    d_I = 0.5 * v_m * float(_ramp_time(np.array(v_m), limits.a_max, limits.j_max)[0])
+    d_II = 0.5 * v_m * float(_ramp_time(np.array(v_m), limits.a_dec, limits.j_dec)[0])
     v_a = min(limits.a_max ** 2 / limits.j_max, v_m)
-    d_a = ramp_displacement(np.array(v_a), limits)
-    # ULTRA_LONG … REST are 0 … 4: count the thresholds at or above D
-    case = (d <= 2.0 * max(d_I, d_II)).view(np.int8) + (d <= d_I + d_II).view(np.int8)
-    case += (d <= d_a).view(np.int8)
-    case += (d == 0).view(np.int8)
-    return case
+    return 2.0 * max(d_I, d_II), d_I + d_II, float(ramp_displacement(np.array(v_a), limits))
 
 
 def case_names(displacement: np.ndarray, limits: MoveLimits) -> tuple[str, ...]:
@@ -267,12 +218,46 @@ def _plan(d: np.ndarray, v: np.ndarray, boxes: Boxes, limits: MoveLimits,
     return ContinuousPlan(d, v, rect, boxes, classify(dist, limits))
 
 
-def time_optimal_plans(displacement: object, limits: MoveLimits) -> ContinuousPlan:
-    """Time-optimal convolution plans of rest-to-rest moves (Eqs. 11–27), vectorized."""
-    d = as_displacements(displacement)
-    dist = np.abs(d)
-    v = peak_velocity(dist, limits)
-    return _plan(d, v, _boxes_for_velocity(v, limits), limits, dist)
+#: a batch of at least this many moves is planned by the compiled kernel: loading numba and
+#: its cached kernel costs about what the interpreter takes for this many moves (~10 µs each)
+COMPILED_FROM_MOVES = 50_000
+
+
+def time_optimal_plans(displacement: object, limits: MoveLimits,
+                       compiled: bool | None = None) -> ContinuousPlan:
+    """Time-optimal convolution plans of rest-to-rest moves (Eqs. 11–27), one pass over the
+    moves (:func:`cdmtool.planning.kernels.time_optimal_moves`).
+
+    ``compiled``: run the pass compiled by numba, or interpreted; by default compiled for
+    batches of :data:`COMPILED_FROM_MOVES` moves or more. Both give the same plans.
+    """
+    d = np.ascontiguousarray(displacement_array(displacement))
+    n = d.size
+    if compiled is None:
+        compiled = n >= COMPILED_FROM_MOVES
+    if compiled:
+        from cdmtool.model import engine
+
+        kernel = engine.compiled_module(kernels).time_optimal_moves
+    else:
+        kernel = kernels.time_optimal_moves
+    a1, j1, a2, j2 = limits.a_max, limits.j_max, limits.a_dec, limits.j_dec
+    v_lo, v_hi = sorted((a1 * a1 / j1, a2 * a2 / j2))
+    # the closed forms: both ramps triangular, v^(3/2)·(1/√j1 + 1/√j2) = D (Eq. 26's form),
+    # and both reaching their acceleration, c2·v² + c1·v = D
+    c_tri = float((1.0 / np.sqrt(j1) + 1.0 / np.sqrt(j2)) ** (-2.0 / 3.0))
+    c2 = 0.5 * (1.0 / a1 + 1.0 / a2)
+    c1 = 0.5 * (a1 / j1 + a2 / j2)
+    d_lo, d_hi, d_vmax = (float(ramp_displacement(np.array(v), limits))
+                          for v in (v_lo, v_hi, limits.v_max))
+    v, rect, ta1, tj1 = (np.empty(n) for _ in range(4))
+    ta2, tj2 = (ta1, tj1) if limits.symmetric else (np.empty(n), np.empty(n))
+    case = np.empty(n, np.int8)
+    bad = kernel(d, limits.v_max, a1, j1, a2, j2, d_lo, d_hi, d_vmax, c_tri, c1, c2,
+                 np.array(case_thresholds(limits)), v, rect, ta1, tj1, ta2, tj2, case)
+    if bad >= 0:
+        check_displacements(d)
+    return ContinuousPlan(d, v, rect, Boxes(ta1, tj1, ta2, tj2, np.zeros(n)), case)
 
 
 def plans_lasting(displacement: object, duration: float, limits: MoveLimits,
@@ -340,3 +325,8 @@ def stretched(plan: ContinuousPlan, duration: float) -> ContinuousPlan:
     area = np.where(moving, rect + 0.5 * (b.fall - b.rise), 1.0)
     v = np.where(moving, np.abs(d) / area, 0.0)
     return ContinuousPlan(d, v, rect, b, plan.case)
+
+
+if __name__ == "__main__":
+    # compile the batch pass into numba's on-disk cache (make runs this after installing)
+    time_optimal_plans(np.zeros(1), MoveLimits(), compiled=True)

@@ -51,10 +51,23 @@ class MoveLimits:
         return self.k_a == 1.0 and self.k_j == 1.0
 
 
-def as_displacements(displacement: object) -> np.ndarray:
-    """Displacements as a finite float array of shape (n,), or :class:`InputError`."""
+def displacement_array(displacement: object) -> np.ndarray:
+    """Displacements as a float array of shape (n,), n ≥ 1, or :class:`InputError`; not yet
+    checked to be finite (see :func:`check_displacements`)."""
     d = np.atleast_1d(np.asarray(displacement, dtype=float))
     if d.ndim != 1 or d.size == 0:
         raise InputError("give at least one displacement")
-    check_finite(d, lambda i: f"displacement of cable {i[0] + 1:02d}")
+    return d
+
+
+def check_displacements(d: np.ndarray) -> np.ndarray:
+    """``d`` if every displacement is finite, else :class:`InputError` naming the first cable
+    that is not."""
+    return check_finite(d, lambda i: f"displacement of cable {i[0] + 1:02d}")
+
+
+def as_displacements(displacement: object) -> np.ndarray:
+    """Displacements as a finite float array of shape (n,), or :class:`InputError`."""
+    d = displacement_array(displacement)
+    check_displacements(d)
     return d

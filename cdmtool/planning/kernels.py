@@ -1,0 +1,141 @@
+"""The time-optimal plan of each move in one pass over the moves (Eqs. 15–27).
+
+Written once as plain Python over scalars, like the arm model's kernels: run by the
+interpreter for a few moves (no start-up cost) and compiled by numba for a large batch
+(:func:`cdmtool.model.engine.compiled_module`; :func:`cdmtool.planning.continuous.time_optimal_plans`
+chooses by the batch's size). One pass reads each displacement once and writes its plan, where
+a vectorized numpy version made some 30 passes over the whole batch, and computes only the
+formula of the move's own case: a short move's cube root (Eq. 26), a medium move's quadratic
+root, nothing for a move that reaches v_max.
+
+The cube root is not libm's ``cbrt`` (~30 ns a call on this machine, and not vectorized by
+numpy without AVX-512): x^(-1/3) from the exponent bits to ~3 %, four Newton steps without
+division (y ← y·(4 − x·y³)/3, the error squared each step), then x^(1/3) = x·y².
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
+KERNELS = ("ramp_boxes", "case_index", "cube_root", "mixed_peak_velocity", "time_optimal_moves")
+
+_ABS_BITS = np.uint64(0x7FFFFFFFFFFFFFFF)
+#: bits of x^(-1/3) ≈ this − bits(x)/3 (the exponent divided by 3, the mantissa to ~3 %)
+_INVERSE_CUBE_ROOT_BITS = np.uint64(0x553EF0FF289DD796)
+_THREE = np.uint64(3)
+_SMALLEST_NORMAL = 2.2250738585072014e-308
+_LARGEST = 1.7976931348623157e308
+
+
+def ramp_boxes(v, a, j):
+    """Time-optimal box lengths (t_a, t_j) of a ramp from rest to velocity v (Eqs. 6, 9, 25),
+    for a scalar or an array v.
+
+    If v ≥ a²/j the ramp reaches a: t_a = v/a, t_j = a/j. Otherwise the acceleration is lowered
+    to √(v·j) and both boxes are √(v/j) long (no constant-acceleration phase); v/a < √(v/j)
+    exactly when v < a²/j, so max and min pick the right branch.
+    """
+    t_tri = np.sqrt(v * (1.0 / j))
+    return np.maximum(v * (1.0 / a), t_tri), np.minimum(t_tri, a / j)
+
+
+def case_index(dist, ultra_long, long, short):
+    """The paper's case (Section 3.2) of a move of |D| = ``dist`` as an index into
+    ``continuous.CASES`` (0 ultra-long … 4 rest): the number of thresholds at or above D, the
+    thresholds being 2·max(D_I, D_II), D_I + D_II, D_a and 0."""
+    return (dist <= ultra_long) * 1 + (dist <= long) * 1 + (dist <= short) * 1 + (dist == 0) * 1
+
+
+def cube_root(x, y):
+    """x^(1/3) of a normal x > 0 from y ≈ x^(-1/3) to a few per cent: four Newton steps on
+    y^(-3) = x, which square the relative error and need no division, then x·y²."""
+    for _ in range(4):
+        y = y * (4.0 - x * y * y * y) * (1.0 / 3.0)
+    return x * y * y
+
+
+def mixed_peak_velocity(dist, lo, hi, a1, j1, a2, j2):
+    """v in [lo, hi] with v·(T_I(v) + T_II(v))/2 = dist, where one ramp reaches its
+    acceleration and the other does not (asymmetric limits only): safeguarded Newton steps on
+    the increasing left side (bisection when a step leaves the bracket)."""
+    x = hi
+    for _ in range(60):
+        ta1, tj1 = ramp_boxes(x, a1, j1)
+        ta2, tj2 = ramp_boxes(x, a2, j2)
+        total = ta1 + tj1 + ta2 + tj2
+        root = np.sqrt(max(x, 1e-300))
+        slope = 1.0 / min(a1, root * np.sqrt(j1)) + 1.0 / min(a2, root * np.sqrt(j2))
+        excess = 0.5 * x * total - dist
+        if excess > 0:
+            hi = x
+        else:
+            lo = x
+        nxt = x - excess / (0.5 * (total + x * slope))
+        if not (lo < nxt < hi):
+            nxt = 0.5 * (lo + hi)
+        if abs(nxt - x) <= 1e-15 * max(abs(x), 1e-300):
+            return nxt
+        x = nxt
+    return x
+
+
+def time_optimal_moves(d, v_max, a1, j1, a2, j2, d_lo, d_hi, d_vmax, c_tri, c1, c2, thresholds,
+                       velocity, rectangle, accel_I, jerk_I, accel_II, jerk_II, case):
+    """Time-optimal plans of the rest-to-rest moves ``d`` (Eqs. 11–27), into the out arrays.
+
+    The peak velocity v solves v·(T_I(v) + T_II(v))/2 = |D|: v_max from ``d_vmax`` up; above
+    ``d_hi`` both ramps reach their accelerations (c2·v² + c1·v = |D|); below ``d_lo`` neither
+    does (v = c_tri·|D|^(2/3), Eq. 26's form); between, one ramp does (asymmetric limits,
+    :func:`mixed_peak_velocity`). The boxes are each side's :func:`ramp_boxes` and the rectangle
+    t0 = |D|/v + (T_I − T_II)/2, at least T_I. ``accel_II`` may be ``accel_I`` (and ``jerk_II``
+    ``jerk_I``) for symmetric limits. Returns the index of the first non-finite displacement,
+    or −1.
+    """
+    n = d.size
+    guess = rectangle.view(np.uint64)  # x^(-1/3) guesses, overwritten by the rectangles
+    bits = d.view(np.uint64)
+    for i in range(n):
+        guess[i] = _INVERSE_CUBE_ROOT_BITS - (bits[i] & _ABS_BITS) // _THREE
+    symmetric = a1 == a2 and j1 == j2
+    ultra_long, long, short = thresholds[0], thresholds[1], thresholds[2]
+    top_a1, top_j1 = ramp_boxes(v_max, a1, j1)  # the boxes of every move that reaches v_max
+    top_a2, top_j2 = ramp_boxes(v_max, a2, j2)
+    bad = -1
+    for i in range(n):
+        dist = abs(d[i])
+        if not dist <= _LARGEST:  # NaN or ±inf
+            if bad < 0:
+                bad = i
+            dist = 0.0
+        if dist >= d_vmax:
+            v, ta1, tj1, ta2, tj2 = v_max, top_a1, top_j1, top_a2, top_j2
+        else:
+            if dist > d_hi:
+                v = 2.0 * dist / (c1 + np.sqrt(c1 * c1 + 4.0 * c2 * dist))
+            elif dist > d_lo:  # between the closed forms, which bracket v
+                v_trap = 2.0 * dist / (c1 + np.sqrt(c1 * c1 + 4.0 * c2 * dist))
+                root = cube_root(dist, rectangle[i])
+                v = mixed_peak_velocity(dist, v_trap, c_tri * root * root, a1, j1, a2, j2)
+            elif dist >= _SMALLEST_NORMAL:
+                root = cube_root(dist, rectangle[i])
+                v = c_tri * root * root
+            elif dist > 0.0:
+                v = c_tri * dist ** (2.0 / 3.0)
+            else:
+                v = 0.0
+            v = min(v, v_max)
+            ta1, tj1 = ramp_boxes(v, a1, j1)
+            ta2, tj2 = (ta1, tj1) if symmetric else ramp_boxes(v, a2, j2)
+        rect = dist / max(v, 1e-300)  # D = 0 plans v = 0 and no rectangle
+        if not symmetric:
+            rect -= 0.5 * ((ta2 + tj2) - (ta1 + tj1))
+        # only rounding can push the rectangle below t_aI + t_jI
+        rectangle[i] = max(rect - ta1, tj1) + ta1
+        velocity[i] = v
+        accel_I[i] = ta1
+        jerk_I[i] = tj1
+        accel_II[i] = ta2
+        jerk_II[i] = tj2
+        case[i] = case_index(dist, ultra_long, long, short)
+    return bad
