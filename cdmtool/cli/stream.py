@@ -219,8 +219,6 @@ def stream_command(app, profile_path: Path | None, to_joints, to_point, from_joi
         _pose_profile,
         _profile_move,
     )
-    from cdmtool.drives.buses import bus_description, with_overrides
-    from cdmtool.drives.busmap import BusMap, bus_loads, check_bus_loads
     from cdmtool.params import check_nonnegative
 
     channel_list = _split_channels(channels)
@@ -232,11 +230,33 @@ def stream_command(app, profile_path: Path | None, to_joints, to_point, from_joi
         if isinstance(desired, float):
             check_nonnegative("desired tension", desired, "N")
     log_path, _ = _check_outputs(log, None, desired, kind="stream")
-    if profile_path is not None:
-        profile, start, _goal = _profile_move(app, profile_path, from_joints)
-        _check_travel(app, profile, start, gravity, profile_path)
-    else:
-        profile, start, _goal = _pose_profile(app, to_joints, to_point, from_joints, gravity)
+    with contextlib.ExitStack() as stack:
+        if profile_path is not None:
+            profile, start, _goal = _profile_move(app, profile_path, from_joints)
+        else:
+            profile, start, _goal = _pose_profile(app, to_joints, to_point, from_joints, gravity)
+        starting = None
+        if sim:  # its start-up (a second or so) overlaps the checks and the set-up below
+            from cdmtool.runtime.emulated import starting_arm
+
+            starting = stack.enter_context(starting_arm(
+                config_path=app.config_path, load_g=load_g or 0.0, gravity=gravity,
+                seed=seed or 0, from_joints_deg=None if start is None else np.degrees(start)))
+        if profile_path is not None:
+            _check_travel(app, profile, start, gravity, profile_path)
+        _stream(app, profile, profile_path, start, starting, sim, load_g, seed, gravity,
+                impedance, desired, dry_run, log_path, interface, channel_list, bitrate, host,
+                port, realtime, as_json)
+
+
+def _stream(app, profile, profile_path, start, starting, sim: bool, load_g, seed, gravity,
+            impedance, desired, dry_run: bool, log_path, interface, channel_list, bitrate,
+            host, port, realtime: bool, as_json: bool) -> None:
+    """The buses, the status line and the run (``starting``: the emulated arm's child, started
+    already with --sim)."""
+    from cdmtool.drives.buses import bus_description, with_overrides
+    from cdmtool.drives.busmap import BusMap, bus_loads, check_bus_loads
+
     settings = with_overrides(app.config.bus, interface=interface, channels=channel_list,
                               bitrate=bitrate)
     busmap = BusMap(settings)
@@ -271,24 +291,26 @@ def stream_command(app, profile_path: Path | None, to_joints, to_point, from_joi
             note(f"wrote {result.log_path}")
 
     try:
-        _run(app, profile, profile_path, start, busmap, settings, sim, load_g or 0.0,
+        _run(app, profile, profile_path, starting, busmap, settings, sim, load_g or 0.0,
              seed or 0, gravity, impedance, desired, dry_run, log_path, interface, kwargs,
-             realtime, status, where, report, sensors)
+             realtime, status, where, report, sensors, start)
     finally:
         status.close()
 
 
-def _run(app, profile, profile_path, start, busmap, settings, sim: bool, load_g: float,
+def _run(app, profile, profile_path, starting, busmap, settings, sim: bool, load_g: float,
          seed: int, gravity: float, impedance, desired, dry_run: bool, log_path: Path,
-         interface, kwargs, realtime: bool, status, where: str, report, sensors=None) -> None:
-    """Start the emulated arm (``--sim``) or not, open the buses, stream, ``report`` the
-    result — also that of a safety stop, before it exits 8 — and shut everything down."""
+         interface, kwargs, realtime: bool, status, where: str, report, sensors=None,
+         start=None) -> None:
+    """Wait for the emulated arm (``--sim``: ``starting``) or not, open the buses, stream,
+    ``report`` the result — also that of a safety stop, before it exits 8 — and shut
+    everything down."""
     from cdmtool.cli.common import named_as_options
     from cdmtool.drives.buses import buses_open
     from cdmtool.drives.link import ArmLink
     from cdmtool.errors import SafetyStop
-    from cdmtool.io.files import sigterm_as_interrupt
-    from cdmtool.runtime.stream import stream_run
+    from cdmtool.io.files import signals_held, sigterm_as_interrupt
+    from cdmtool.runtime.stream import load_kernels, stream_run
 
     metadata = {"buses": where, "bus_map": repr([(busmap.bus_of(c), busmap.esc_of(c))
                                                  for c in range(1, busmap.n_cables + 1)]),
@@ -296,12 +318,11 @@ def _run(app, profile, profile_path, start, busmap, settings, sim: bool, load_g:
                 "seed": str(seed)}
     with sigterm_as_interrupt(), named_as_options(OPTION_NAMES), \
             contextlib.ExitStack() as stack:
-        if sim:
-            from cdmtool.runtime.emulated import served_arm
-
-            served = stack.enter_context(served_arm(
-                config_path=app.config_path, load_g=load_g, gravity=gravity, seed=seed,
-                from_joints_deg=None if start is None else np.degrees(start)))
+        with signals_held():   # numba's cache loading calls back through ctypes
+            # with --sim, while the emulated arm starts (one that cannot start is said at once)
+            load_kernels(given_up=starting.ended if starting is not None else lambda: False)
+        if starting is not None:
+            served = starting.listening()
             # cdmtool's socketcand client: a tick's frames in one read (python-can's
             # `socketcand` interface works too: --interface socketcand against `sim serve`)
             interface, kwargs = "cdmtool_socketcand", {"host": served.host,

@@ -27,7 +27,6 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy.linalg import eigh
 
 from cdmtool.errors import InputError, ModelError
 from cdmtool.model import engine
@@ -179,6 +178,10 @@ class ArmDynamics:
         self._kernels.mass_matrix(q, self._arrays, self._loads[-1], mass)
         engine.check_finite_result("joint stiffness or mass matrix", hess, mass)
         # ω² = eigenvalues of M⁻¹·K, with M in kg·mm² and K in N·mm/rad = 1000 kg·mm²/s²
+        # (scipy.linalg imported here: a process that only imports the plant, as the stream
+        # does, need not pay for it)
+        from scipy.linalg import eigh
+
         omega_sq = eigh(1000.0 * hess, mass, eigvals_only=True)
         omega_max = math.sqrt(max(float(omega_sq[-1]), 0.0))
         needed = max(1, math.ceil(omega_max * self.dt / 0.5))

@@ -1,6 +1,7 @@
 """The emulated arm for ``cdmtool stream``, two ways.
 
-* :func:`served_arm`: ``cdmtool sim serve`` in a child process, reached over python-can's
+* :func:`served_arm` (:func:`starting_arm` to prepare while it starts): ``cdmtool sim serve``
+  in a child process, reached over python-can's
   socketcand interface exactly as another process or tool would — what ``stream --sim`` uses
   (measured in bench/bench_stream.py: the loop then shares no interpreter lock with the
   emulator, and the emulator runs at its own priority).
@@ -20,18 +21,21 @@ import re
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator, Sequence
 
-import can
-import numpy as np
+from typing import TYPE_CHECKING
 
-from cdmtool.drives.buses import shutdown_buses
-from cdmtool.drives.busmap import BusMap
-from cdmtool.drives.emulator import EmulatedArm, tension_every_ticks
 from cdmtool.errors import BusError
-from cdmtool.io.config import Config
-from cdmtool.model.poses import holding_slider_positions
-from cdmtool.runtime.plant import SimulatedArm
+
+if TYPE_CHECKING:  # imported where they are used: the child starts before python-can loads
+    import can
+    import numpy as np
+
+    from cdmtool.drives.busmap import BusMap
+    from cdmtool.drives.emulator import EmulatedArm
+    from cdmtool.io.config import Config
+    from cdmtool.runtime.plant import SimulatedArm
 
 _COUNTER = itertools.count()
 
@@ -53,6 +57,13 @@ def emulated_arm(config: Config, busmap: BusMap, *, load_g: float = 0.0,
                  ) -> Iterator[EmulatedBuses]:
     """The emulated arm ticking in real time in a thread; yields the host's buses. On exit the
     emulator stops and every bus is shut down."""
+    import can
+
+    from cdmtool.drives.buses import shutdown_buses
+    from cdmtool.drives.emulator import EmulatedArm, tension_every_ticks
+    from cdmtool.model.poses import holding_slider_positions
+    from cdmtool.runtime.plant import SimulatedArm
+
     plant = SimulatedArm(config.arm, config.sim, period, load_g=load_g, gravity=gravity,
                          seed=seed)
     plant.reset(None if from_joints is None else
@@ -97,12 +108,57 @@ class ServedArm:
     lines: list[str]
 
 
+class StartingArm:
+    """``cdmtool sim serve`` started in a child process and not yet waited for: the caller
+    does its own preparation meanwhile (the child's start-up, about a second, overlaps it),
+    then :meth:`listening` waits for the child's port."""
+
+    def __init__(self, process: subprocess.Popen, timeout_s: float):
+        self.process = process
+        self.lines: list[str] = []
+        self._found: list[int] = []
+        self._done = threading.Event()
+        self._timeout_s = timeout_s
+        self._started = time.monotonic()
+        threading.Thread(target=self._read, name="sim-serve-stderr", daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.process.stderr:
+            self.lines.append(line.rstrip("\n"))
+            match = _LISTENING.search(line)
+            if match and not self._found:
+                self._found.append(int(match[1]))
+                self._done.set()
+        self._done.set()
+
+    def ended(self) -> bool:
+        """The child has ended (it could not start)."""
+        return self.process.poll() is not None
+
+    def listening(self) -> ServedArm:
+        """Wait (within the timeout, counted from the child's start) for the child's
+        ``listening on 127.0.0.1:PORT`` line; BusError if it ends or does not listen."""
+        left = self._timeout_s - (time.monotonic() - self._started)
+        if not self._done.wait(max(left, 0.0)) or not self._found:
+            self.process.kill()
+            lines = self.lines
+            last = next((x for x in reversed(lines) if x.startswith("error: ")), None) or \
+                next((x for x in reversed(lines) if x.strip()), "no output")
+            if self.process.wait() != -9:   # it ended by itself: its own error, not a timeout
+                raise BusError(f"the emulated arm (sim serve) could not start: "
+                               f"{last.removeprefix('error: ')}")
+            raise BusError(f"the emulated arm (sim serve) did not start within "
+                           f"{self._timeout_s:g} s: {last}")
+        return ServedArm("127.0.0.1", self._found[0], self.process, self.lines)
+
+
 @contextlib.contextmanager
-def served_arm(*, config_path: str | None = None, load_g: float = 0.0, gravity: float = 9.81,
-               seed: int = 0, from_joints_deg: Sequence[float] | None = None,
-               timeout_s: float = SERVE_START_TIMEOUT_S) -> Iterator[ServedArm]:
+def starting_arm(*, config_path: str | None = None, load_g: float = 0.0, gravity: float = 9.81,
+                 seed: int = 0, from_joints_deg: Sequence[float] | None = None,
+                 timeout_s: float = SERVE_START_TIMEOUT_S) -> Iterator[StartingArm]:
     """The emulated arm in a process of its own (``cdmtool sim serve`` on a free port of
     127.0.0.1, the config's bus map): no interpreter lock shared with the caller's loop.
+    Yields as soon as the child is started (see :class:`StartingArm`).
 
     The child is in a session of its own, so that a terminal's Ctrl-C reaches only the caller
     (whose safe stop must still reach the emulated motors); it stops when its standard input
@@ -119,10 +175,8 @@ def served_arm(*, config_path: str | None = None, load_g: float = 0.0, gravity: 
                                    stderr=subprocess.PIPE, text=True, start_new_session=True)
     except OSError as e:
         raise BusError(f"cannot start the emulated arm (sim serve): {e.strerror or e}") from None
-    lines: list[str] = []
     try:
-        port = _listening_port(process, lines, timeout_s)
-        yield ServedArm("127.0.0.1", port, process, lines)
+        yield StartingArm(process, timeout_s)
     finally:
         with contextlib.suppress(OSError):
             process.stdin.close()
@@ -135,31 +189,11 @@ def served_arm(*, config_path: str | None = None, load_g: float = 0.0, gravity: 
             process.stderr.close()
 
 
-def _listening_port(process: subprocess.Popen, lines: list[str], timeout_s: float) -> int:
-    """Read the child's stderr up to its ``listening on 127.0.0.1:PORT`` line."""
-    found: list[int] = []
-    done = threading.Event()
-
-    def read() -> None:
-        for line in process.stderr:
-            lines.append(line.rstrip("\n"))
-            match = _LISTENING.search(line)
-            if match and not found:
-                found.append(int(match[1]))
-                done.set()
-        done.set()
-
-    threading.Thread(target=read, name="sim-serve-stderr", daemon=True).start()
-    if not done.wait(timeout_s) or not found:
-        process.kill()
-        last = next((x for x in reversed(lines) if x.startswith("error: ")), None) or \
-            next((x for x in reversed(lines) if x.strip()), "no output")
-        if process.wait() != -9:   # it ended by itself: its own error, not a timeout
-            raise BusError(f"the emulated arm (sim serve) could not start: "
-                           f"{last.removeprefix('error: ')}")
-        raise BusError(f"the emulated arm (sim serve) did not start within {timeout_s:g} s: "
-                       f"{last}")
-    return found[0]
+@contextlib.contextmanager
+def served_arm(**kw) -> Iterator[ServedArm]:
+    """:func:`starting_arm` (same arguments), waited for: yields once the child listens."""
+    with starting_arm(**kw) as starting:
+        yield starting.listening()
 
 
 _LISTENING = re.compile(r"listening on 127\.0\.0\.1:(\d+)")

@@ -500,6 +500,17 @@ def _zero_all(link: ArmLink) -> None:
         raise failure
 
 
+def load_kernels(given_up: Callable[[], bool] = lambda: False) -> None:
+    """Load numba and every compiled kernel a run calls, from the on-disk cache (about a
+    second a process): the arm model's (the unloaded static map of F_d = model solves its
+    equilibria compiled, not interpreted) and the stream's own (:func:`warm_up`).
+    ``stream --sim`` calls it while the emulated arm's child starts; ``given_up()`` true
+    between the steps (the child ended) leaves the rest to the run."""
+    engine.compiled()
+    if not given_up():
+        warm_up()
+
+
 def warm_up() -> None:
     """Compile the kernels only the stream runs — the compiled receive and send, the
     socketcand parser and formatter, the limit checks — so that numba's on-disk cache is
