@@ -63,8 +63,9 @@ def wall_times(argv: list[str], runs: int) -> list[float]:
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "emulated-arm.toml"
 PHASES = [
     ("imports of `stream`", [sys.executable, "-c",
-                             "import cdmtool.cli.main, cdmtool.cli.stream, cdmtool.runtime.stream,"
-                             " cdmtool.runtime.emulated, cdmtool.drives.buses, cdmtool.drives.link"]),
+                             "import cdmtool.cli.main, cdmtool.cli.stream, cdmtool.runtime.stream, "
+                             "cdmtool.runtime.emulated, cdmtool.drives.buses, "
+                             "cdmtool.drives.link"]),
     ("numba + the stream's compiled kernels", [sys.executable, "-c",
                                                "from cdmtool.runtime.stream import warm_up\n"
                                                "warm_up()"]),

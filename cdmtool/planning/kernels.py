@@ -2,8 +2,8 @@
 
 Written once as plain Python over scalars, like the arm model's kernels: run by the
 interpreter for a few moves (no start-up cost) and compiled by numba for a large batch
-(:func:`cdmtool.model.engine.compiled_module`; :func:`cdmtool.planning.continuous.time_optimal_plans`
-chooses by the batch's size). One pass reads each displacement once and writes its plan, where
+(:func:`cdmtool.model.engine.compiled_module`;
+:func:`cdmtool.planning.continuous.time_optimal_plans` chooses by the batch's size). One pass reads each displacement once and writes its plan, where
 a vectorized numpy version made some 30 passes over the whole batch, and computes only the
 formula of the move's own case: a short move's cube root (Eq. 26), a medium move's quadratic
 root, nothing for a move that reaches v_max.
