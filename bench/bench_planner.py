@@ -8,7 +8,7 @@
 2. a 12-cable, 60 s profile at 1 kHz: the offline generator vs stepping ruckig's update and
    keeping its samples, the same output (goal: ≥ 10× faster); the bare stepping loop, which
    keeps nothing, is shown too;
-3. the online generator's cost per tick for 12 cables (goal: ≤ 20 µs);
+3. the online generator's cost per tick for 12 cables (goal: ≤ 10 µs), compiled and interpreted;
 4. the baselines on a 12-cable, 167 s profile (167 k samples): ruckig sampled from its phases
    all at once vs its at_time per sample and its own update stepping, and the Jacobian
    method in closed form vs its sample-by-sample recursion, beside the convolution planner.
@@ -161,17 +161,20 @@ def bench_online(repeat: int) -> None:
     """3. online generator per tick"""
     d12 = twelve_cables(357.0)
     move = plan_convolution(d12, LIMITS, 1000.0, "none")
-    gen = OnlineProfileGenerator(move.sampled)
     ticks = min(20_000, move.sampled.n_samples - 1)
+    per_tick = {}
+    for compiled in (True, False):
+        gen = OnlineProfileGenerator(move.sampled, compiled=compiled)
 
-    def run_ticks() -> None:
-        gen.reset()
-        for _ in range(ticks):
-            gen.step()
+        def run_ticks() -> None:
+            gen.reset()
+            for _ in range(ticks):
+                gen.step()
 
-    per_tick = median_time(run_ticks, repeat) / ticks
+        per_tick[compiled] = median_time(run_ticks, repeat) / ticks
     print(f"3. online generator, 12 cables (each its own boxes), {ticks:,} ticks")
-    print(f"   per tick               {per_tick * 1e6:9.2f} us   (goal <= 20 us)")
+    print(f"   per tick               {per_tick[True] * 1e6:9.2f} us   (goal <= 10 us)")
+    print(f"   interpreted            {per_tick[False] * 1e6:9.2f} us   (the same code, no numba)")
 
 
 def bench_baselines(repeat: int) -> None:

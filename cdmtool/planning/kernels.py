@@ -1,4 +1,5 @@
-"""The time-optimal plan of each move in one pass over the moves (Eqs. 15–27).
+"""The planner's compiled code: the time-optimal plan of each move in one pass over the moves
+(Eqs. 15–27), and the online generator's sample (Eqs. 10, 19).
 
 Written once as plain Python over scalars, like the arm model's kernels: run by the
 interpreter for a few moves (no start-up cost) and compiled by numba for a large batch
@@ -18,7 +19,8 @@ from __future__ import annotations
 import numpy as np
 
 #: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
-KERNELS = ("ramp_boxes", "case_index", "cube_root", "mixed_peak_velocity", "time_optimal_moves")
+KERNELS = ("ramp_boxes", "case_index", "cube_root", "mixed_peak_velocity", "time_optimal_moves",
+           "online_sample")
 
 _ABS_BITS = np.uint64(0x7FFFFFFFFFFFFFFF)
 #: bits of x^(-1/3) ≈ this − bits(x)/3 (the exponent divided by 3, the mantissa to ~3 %)
@@ -139,3 +141,31 @@ def time_optimal_moves(d, v_max, a1, j1, a2, j2, d_lo, d_hi, d_vmax, c_tri, c1, 
         jerk_II[i] = tj2
         case[i] = case_index(dist, ultra_long, long, short)
     return bad
+
+
+def online_sample(k, table, edges, height, start, period, unit, out):
+    """Sample k of a sampled plan, one cable after another, for the online generator
+    (:class:`cdmtool.planning.online.OnlineProfileGenerator`; Eqs. 10, 19).
+
+    The unit velocity is C_I[k] − C_II[k − m0], read from the edges' cumulative kernels in
+    ``table`` (``edges``: per cable the rising edge's offset and last index, the falling
+    edge's, and the rectangle m0); ``unit`` carries the unit velocity, acceleration and travel
+    of sample k − 1 and is advanced to k; ``out`` gets position (from ``start``), velocity,
+    acceleration and jerk: the offline generator's operations in its order (differences over
+    the period, the running sum times the period, then × height and + 0.0, never −0.0), so
+    the samples are the offline ones bit for bit.
+    """
+    for c in range(height.size):
+        rise = edges[0, c] + min(k, edges[1, c])
+        fall = edges[2, c] + min(max(k - edges[4, c], 0), edges[3, c])
+        u = table[rise] - table[fall]
+        ua = (u - unit[0, c]) / period
+        uj = (ua - unit[1, c]) / period
+        unit[0, c] = u
+        unit[1, c] = ua
+        unit[2, c] += u
+        h = height[c]
+        out[0, c] = unit[2, c] * period * h + start[c]
+        out[1, c] = u * h + 0.0
+        out[2, c] = ua * h + 0.0
+        out[3, c] = uj * h + 0.0

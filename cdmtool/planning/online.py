@@ -13,7 +13,9 @@ import numpy as np
 
 from cdmtool.errors import InputError
 from cdmtool.params import check_finite
-from cdmtool.planning.discrete import SampledPlan, edge_cdf, edge_groups, scale_unit
+from cdmtool.model import engine
+from cdmtool.planning import kernels
+from cdmtool.planning.discrete import SampledPlan, edge_cdf, edge_groups
 
 #: what the generator is doing
 FOLLOWING, STOPPING, HOLDING = "following", "stopping", "holding"
@@ -69,10 +71,11 @@ class OnlineProfileGenerator:
     operations, in the same order, as the offline generator: the four columns are the offline
     samples bit for bit (plus ``start``).
 
-    ``step()`` returns the same four arrays every tick, filled in place.
+    ``step()`` returns the same four arrays every tick, filled in place, by one compiled call
+    (``compiled=False``: the same code interpreted, with no numba to load).
     """
 
-    def __init__(self, plan: SampledPlan, start: object = None):
+    def __init__(self, plan: SampledPlan, start: object = None, compiled: bool = True):
         n = plan.n_cables
         self.plan = plan
         self.period = plan.period
@@ -96,21 +99,14 @@ class OnlineProfileGenerator:
                 at[cables], last[cables] = offsets[edge]
             m0[cables] = rect
         self._table = np.concatenate(tables)
-        self._rise_at, self._rise_last = rise_at, rise_last
-        self._fall_at, self._fall_last = fall_at, fall_last
-        self._m0 = m0
-        # preallocated state and outputs
-        self._i_rise, self._i_fall = np.zeros(n, np.int64), np.zeros(n, np.int64)
-        self._fall_part = np.zeros(n)
-        self._unit_v = [np.zeros(n), np.zeros(n)]   # current, previous
-        self._unit_a = [np.zeros(n), np.zeros(n)]
-        self._unit_j = np.zeros(n)
-        self._unit_travel = np.zeros(n)
+        # per cable: rising edge's offset and last index, falling edge's, rectangle
+        self._edges = np.stack([rise_at, rise_last, fall_at, fall_last, m0])
+        # preallocated state (unit velocity, unit acceleration, unit travel) and outputs
+        self._unit = np.zeros((3, n))
         self._start = np.zeros(n)
-        self.position = np.zeros(n)
-        self.velocity = np.zeros(n)
-        self.acceleration = np.zeros(n)
-        self.jerk = np.zeros(n)
+        self._out = np.zeros((4, n))
+        self.position, self.velocity, self.acceleration, self.jerk = self._out
+        self._sample = (engine.compiled_module(kernels) if compiled else kernels).online_sample
         self._stop: np.ndarray | None = None
         self.reset(start)
 
@@ -126,9 +122,8 @@ class OnlineProfileGenerator:
         self.index = 0
         self.mode = FOLLOWING
         self._start[:] = 0.0 if start is None else start
-        for buf in (*self._unit_v, *self._unit_a, self._unit_j, self._unit_travel,
-                    self.velocity, self.acceleration, self.jerk):
-            buf[:] = 0.0
+        self._unit[:] = 0.0
+        self._out[1:] = 0.0
         self.position[:] = self._start
         self._stop = None
 
@@ -202,31 +197,6 @@ class OnlineProfileGenerator:
         return self.position, self.velocity, self.acceleration, self.jerk
 
     def _follow(self, k: int) -> None:
-        """Sample k of the plan, in place: the offline generator's operations on the unit
-        shape (:func:`~cdmtool.planning.discrete.unit_velocity`, then ``derive``), then ×height."""
-        period = self.period
-        np.minimum(k, self._rise_last, out=self._i_rise)
-        self._i_rise += self._rise_at
-        np.subtract(k, self._m0, out=self._i_fall)
-        np.maximum(self._i_fall, 0, out=self._i_fall)
-        np.minimum(self._i_fall, self._fall_last, out=self._i_fall)
-        self._i_fall += self._fall_at
-        self._unit_v.reverse()
-        self._unit_a.reverse()
-        u, u_prev = self._unit_v
-        ua, ua_prev = self._unit_a
-        self._table.take(self._i_rise, out=u)
-        self._table.take(self._i_fall, out=self._fall_part)
-        u -= self._fall_part
-        np.subtract(u, u_prev, out=ua)
-        ua /= period
-        np.subtract(ua, ua_prev, out=self._unit_j)
-        self._unit_j /= period
-        self._unit_travel += u
-        # position: the offline (Σu·t_s)·h + 0.0, with the start in place of the 0.0
-        np.multiply(self._unit_travel, period, out=self.position)
-        self.position *= self._height
-        self.position += self._start
-        scale_unit(u, self._height, out=self.velocity)
-        scale_unit(ua, self._height, out=self.acceleration)
-        scale_unit(self._unit_j, self._height, out=self.jerk)
+        """Sample k of the plan, in place (:func:`cdmtool.planning.kernels.online_sample`)."""
+        self._sample(k, self._table, self._edges, self._height, self._start, self.period,
+                     self._unit, self._out)
