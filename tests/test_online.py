@@ -27,11 +27,12 @@ def run(gen, ticks=None):
 
 @given(limits_and_rate(), st.lists(displacement(30.0), min_size=1, max_size=12),
        st.sampled_from(["phase", "time", "none"]),
-       st.one_of(st.none(), st.floats(0.5, 20.0)))
-@settings(max_examples=150)
+       st.one_of(st.none(), st.floats(0.5, 20.0)), st.booleans())
+@settings(max_examples=150, deadline=None)
 def test_online_generator_gives_the_offline_samples_to_the_last_bit(lim_rate, ds, sync,
-                                                                     suppress):
-    """The README's "to the last bit": positions differed by 1.4e-13 mm, jerks by 1.4e-9."""
+                                                                     suppress, compiled):
+    """The README's "to the last bit": positions differed by 1.4e-13 mm, jerks by 1.4e-9.
+    Compiled (the default) or interpreted, the tick is the same code."""
     lim, rate = lim_rate
     suppress = suppress if suppress and suppress < rate / 2 else None
     try:
@@ -39,7 +40,7 @@ def test_online_generator_gives_the_offline_samples_to_the_last_bit(lim_rate, ds
     except Exception as e:  # a notch the boxes cannot place (tests/test_shaping.py)
         assert suppress is not None and "cannot be placed" in str(e)
         return
-    gen = OnlineProfileGenerator(move.sampled)
+    gen = OnlineProfileGenerator(move.sampled, compiled=compiled)
     online = run(gen)
     for ours, offline in zip(online, offline_samples(move.sampled)):
         assert np.array_equal(ours.view(np.int64), offline.view(np.int64))  # every bit
