@@ -231,7 +231,8 @@ def time_optimal_plans(displacement: object, limits: MoveLimits,
     ``compiled``: run the pass compiled by numba, or interpreted; by default compiled for
     batches of :data:`COMPILED_FROM_MOVES` moves or more. Both give the same plans.
     """
-    d = np.ascontiguousarray(displacement_array(displacement))
+    # contiguous and writeable: the one signature compiled into numba's cache
+    d = np.require(displacement_array(displacement), requirements=("C", "W"))
     n = d.size
     if compiled is None:
         compiled = n >= COMPILED_FROM_MOVES
