@@ -26,6 +26,8 @@ import sys
 import time
 from pathlib import Path
 
+from cdmtool.errors import SafetyStop
+
 BIN = Path(sys.executable).parent
 CDMTOOL = str(BIN / "cdmtool") if (BIN / "cdmtool").exists() else None
 
@@ -72,6 +74,11 @@ PHASES = [
 ]
 
 
+#: a run that a busy machine made stop (lost feedback, the watchdog) still started: its first
+#: tick counts
+STOPPED = SafetyStop.exit_code
+
+
 def first_tick_s(log: Path, launched_ns: int) -> float:
     """Seconds from ``launched_ns`` (wall clock) to the first tick the run log stamps."""
     from mcap.reader import make_reader
@@ -101,7 +108,7 @@ def stream_first_ticks(prefix: list[str], runs: int) -> dict[str, list[float]]:
             done = subprocess.run(prefix + config + ["stream", str(move), "--sim", "-o",
                                                      str(log)],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-            if done.returncode != 0:
+            if done.returncode not in (0, STOPPED):
                 raise SystemExit(f"stream --sim failed: {done.stderr.strip()}")
             if i:
                 out["sim"].append(first_tick_s(log, launched))
@@ -126,7 +133,7 @@ def stream_first_ticks(prefix: list[str], runs: int) -> dict[str, list[float]]:
                     "stream", str(move), "--interface", "cdmtool_socketcand", "--host",
                     "127.0.0.1", "--port", port, "-o", str(log)],
                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-                if done.returncode != 0:
+                if done.returncode not in (0, STOPPED):
                     raise SystemExit(f"stream failed: {done.stderr.strip()}")
                 if i:
                     out["hardware path"].append(first_tick_s(log, launched))
