@@ -13,7 +13,8 @@ from hypothesis import given, settings, strategies as st
 
 from cdmtool.errors import FileError, InputError
 from cdmtool.io.config import Config
-from cdmtool.io.profiles import motor_speed_limit, read_profile, write_profile
+from cdmtool.io.profiles import read_profile, write_profile
+from cdmtool.model.parameters import motor_speed_limit
 from cdmtool.planning.discrete import derive
 from cdmtool.planning.profile import Profile
 

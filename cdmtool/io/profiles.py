@@ -10,7 +10,6 @@ large values), so a profile round-trips exactly; the header is plain, without qu
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import re
 from pathlib import Path
@@ -19,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cdmtool.errors import FileError, InputError
+from cdmtool.model.parameters import motor_speed_limit
 from cdmtool.io.files import (
     AtomicGroup,
     atomic_group,
@@ -178,16 +178,6 @@ def profile_metadata(profile: Profile, limits: Any, summary: dict[str, Any] | No
 _CABLE_COLUMN = re.compile(r"cable(\d{2})_(\w+)")
 #: what follows ``cableNN_`` in a column's name
 _SUFFIXES = tuple(f"{quantity}_{unit}" for quantity, unit in QUANTITIES)
-
-
-def motor_speed_limit(motor: Any) -> float:
-    """The fastest the slider can move (mm/s): the motor's no-load output speed at the C610's
-    largest current, where the torque k_t·I_max is all spent on friction,
-    ω = (k_t·I_max − τ_Coulomb)/b (rad/s at the output), X' = ω/2π·l_s (Eq. 36).
-    With the M2006 defaults: 497 rpm, 8.29 mm/s (its datasheet: 500 rpm no-load)."""
-    omega = (motor.torque_constant * motor.max_current - motor.coulomb_friction) \
-        / motor.viscous_friction if motor.viscous_friction > 0 else math.inf
-    return omega / (2.0 * math.pi) * motor.lead
 
 
 def _read_table(path: Path) -> dict[str, np.ndarray]:

@@ -255,6 +255,16 @@ class ArmParameters:
         return tuple(self.arrays)
 
 
+def motor_speed_limit(motor: MotorParameters) -> float:
+    """The fastest the slider can move (mm/s): the motor's no-load output speed at the C610's
+    largest current, where the torque k_t·I_max is all spent on friction,
+    ω = (k_t·I_max − τ_Coulomb)/b (rad/s at the output), X' = ω/2π·l_s (Eq. 36).
+    With the M2006 defaults: 497 rpm, 8.29 mm/s (its datasheet: 500 rpm no-load)."""
+    omega = (motor.torque_constant * motor.max_current - motor.coulomb_friction) \
+        / motor.viscous_friction if motor.viscous_friction > 0 else math.inf
+    return omega / (2.0 * math.pi) * motor.lead
+
+
 def check_slider_travel(x: object, arm: ArmParameters, what: str = "slider position") -> np.ndarray:
     """``x`` (mm) as a float array if every slider stays within ±``arm.slider_travel`` of X = 0,
     else :class:`InputError` naming the first cable beyond it, its value and the travel.

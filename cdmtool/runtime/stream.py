@@ -40,9 +40,8 @@ from cdmtool.drives.link import ArmLink
 from cdmtool.errors import BusError, SafetyStop
 from cdmtool.io.config import Config
 from cdmtool.io.files import signals_held
-from cdmtool.io.profiles import motor_speed_limit
 from cdmtool.model import engine
-from cdmtool.model.parameters import N_CABLES
+from cdmtool.model.parameters import N_CABLES, motor_speed_limit
 from cdmtool.model.poses import holding_slider_positions
 from cdmtool.planning.profile import Profile
 from cdmtool.runtime.loop import ClosedLoop
