@@ -550,3 +550,33 @@ def test_an_output_that_is_a_folder_is_our_error_not_clicks(tmp_path, args, code
     r = run("plan", "move", "-d", "1", *[a.format(tmp=tmp_path) for a in args])
     assert r.exit_code == code, r.output
     assert message in r.stderr.strip().splitlines()[-1]
+
+
+def test_a_move_faster_than_the_motor_is_refused_at_plan_time_from_the_one_speed_limit(tmp_path):
+    """`plan move -d 20 --vmax 9` used to write a profile that `sim run` and `stream` refuse
+    (8.30 mm/s against the motor's 8.285): the planner now checks the same limit
+    (model.parameters.motor_speed_limit) and writes nothing; a short move whose peak stays
+    below the motor's speed plans with the same --vmax."""
+    from cdmtool.io.config import Config
+    from cdmtool.io.profiles import read_profile
+    from cdmtool.model.parameters import motor_speed_limit
+
+    limit = motor_speed_limit(Config().arm.motor)
+    out = tmp_path / "fast.csv"
+    r = run("plan", "move", "-d", "20", "--vmax", "9", "-o", out)
+    assert r.exit_code == 3, r.output
+    assert r.stderr.startswith("error: cable 01 would move at ")
+    assert f"beyond the motor's {limit:.4g} mm/s" in r.stderr and "--vmax" in r.stderr
+    assert "Traceback" not in r.output and not out.exists()
+    # the same limit in a job file's move, named
+    job = tmp_path / "job.toml"
+    job.write_text('[[move]]\nname = "fast"\ndisplacements = [20.0]\nv_max = 9.0\n')
+    r = run("plan", "batch", job, "-o", tmp_path / "batch")
+    assert r.exit_code == 3 and "move 'fast'" in r.stderr and "beyond the motor's" in r.stderr
+    # just below the motor's speed: written, and `sim run`'s reader takes it
+    ok = tmp_path / "ok.csv"
+    r = run("plan", "move", "-d", "20", "--vmax", f"{limit - 0.01:.3f}", "-o", ok)
+    assert r.exit_code == 0, r.output
+    read_profile(ok, Config().arm)
+    r = run("plan", "move", "-d", "0.5", "--vmax", "9")   # too short to reach 8.29 mm/s
+    assert r.exit_code == 0, r.output

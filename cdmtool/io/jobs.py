@@ -36,7 +36,7 @@ import numpy as np
 from cdmtool.errors import CdmError, InputError
 from cdmtool.io.config import Config, build, read_toml, renamed
 from cdmtool.io.profiles import PROFILE_SUFFIXES
-from cdmtool.model.parameters import check_slider_travel
+from cdmtool.model.parameters import check_slider_travel, motor_speed_limit
 from cdmtool.params import check_number
 from cdmtool.planning.limits import MoveLimits
 from cdmtool.planning.methods import METHODS, MoveRequest, check_methods
@@ -110,13 +110,15 @@ def move_request(config: Config, displacements: Any, limits: dict[str, Any],
                  rate_hz: Any = None, sync: Any = None, suppress_hz: Any = None) -> MoveRequest:
     """The request of one move (``plan move`` and every job-file move): the limits and options
     it does not give from the config; at most the arm's 12 cables, each within the slider
-    travel of X = 0 (``arm.slider_travel``), where the move is taken to start."""
+    travel of X = 0 (``arm.slider_travel``), where the move is taken to start, and its profile
+    no faster than the motor (:func:`~cdmtool.model.parameters.motor_speed_limit`)."""
     settings = config.planner
     check_slider_travel(displacements, config.arm, "displacement")
     return MoveRequest(displacements, build(MoveLimits, limits, error=InputError,
                                             base=settings.limits),
                        settings.rate_hz if rate_hz is None else rate_hz,
-                       settings.sync if sync is None else sync, suppress_hz, settings.jacobian)
+                       settings.sync if sync is None else sync, suppress_hz, settings.jacobian,
+                       motor_speed_limit(config.arm.motor))
 
 
 def _pose(where: str, entry: dict[str, Any], config: Config) -> PoseMove:

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Iterator, Mapping
 
 import numpy as np
@@ -34,6 +35,10 @@ class MoveRequest:
     sync: str = "phase"
     suppress_hz: float | None = None
     jacobian: JacobianSettings = dataclasses.field(default_factory=JacobianSettings)
+    #: the drive's fastest slider speed (mm/s: the motor's, :func:`cdmtool.model.parameters.
+    #: motor_speed_limit`); a profile faster than it is refused at plan time, as `sim run`
+    #: and `stream` would refuse it
+    drive_speed_limit: float = math.inf
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "displacements", as_displacements(self.displacements))
@@ -49,8 +54,29 @@ def check_methods(method: str, compare: tuple[str, ...] = ()) -> None:
             raise InputError(f"unknown method {name!r} (choose from {', '.join(METHODS)})")
 
 
+def check_drive_speed(profile: Profile, speed_limit: float) -> None:
+    """Every sample of ``profile`` within the drive's fastest slider speed (mm/s), else an
+    :class:`InputError` naming the cable, its peak and the limit (the profile file would be
+    refused by `sim run` and `stream`)."""
+    peaks = np.abs(profile.velocity).max(axis=0) if profile.n_samples else np.zeros(0)
+    over = np.flatnonzero(peaks > speed_limit)
+    if over.size:
+        c = int(over[np.argmax(peaks[over])])
+        raise InputError(f"cable {c + 1:02d} would move at {peaks[c]:.4g} mm/s, beyond the "
+                         f"motor's {speed_limit:.4g} mm/s (its no-load speed, from arm.motor): "
+                         f"lower v_max (--vmax) to at most "
+                         f"{math.floor(speed_limit * 1000) / 1000:g} mm/s")
+
+
 def profile_by_method(method: str, request: MoveRequest) -> Profile:
-    """The profile of ``request`` by ``method`` (convolution, ruckig or jacobian)."""
+    """The profile of ``request`` by ``method`` (convolution, ruckig or jacobian), checked
+    against the drive's speed (:func:`check_drive_speed`)."""
+    profile = _plan(method, request)
+    check_drive_speed(profile, request.drive_speed_limit)
+    return profile
+
+
+def _plan(method: str, request: MoveRequest) -> Profile:
     check_methods(method)
     if method == "convolution":
         return convolution_profile(request.displacements, request.limits, request.rate_hz,
