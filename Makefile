@@ -31,7 +31,8 @@ $(VENV)/.installed-test: pyproject.toml | $(VENV)/bin/python
 KERNEL_SOURCES := cdmtool/model/kernels.py cdmtool/model/engine.py cdmtool/control/kernels.py \
 	cdmtool/drives/unwrap.py cdmtool/runtime/plant.py cdmtool/runtime/loop.py \
 	cdmtool/drives/link.py cdmtool/drives/socketcand_client.py cdmtool/drives/c610.py \
-	cdmtool/drives/tension.py cdmtool/runtime/stream.py cdmtool/planning/kernels.py
+	cdmtool/drives/tension.py cdmtool/runtime/stream.py cdmtool/planning/kernels.py \
+	cdmtool/runtime/faults.py
 $(VENV)/.kernels: $(KERNEL_SOURCES) | $(VENV)/.installed
 	$(PY) -m cdmtool.model.engine
 	$(PY) -m cdmtool.runtime.simulate

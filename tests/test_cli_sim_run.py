@@ -288,31 +288,52 @@ def test_the_figure_draws_synthetic_runs_of_any_cable_count(tmp_path):
     assert not list(tmp_path.glob("*.part")) and not list(tmp_path.glob(".*"))
 
 
-def test_a_run_stopped_by_a_fault_reports_keeps_its_log_and_exits_6(tmp_path, monkeypatch):
-    import dataclasses
+@pytest.mark.parametrize("args, reason", [
+    (("--desired-tension", "490"), "slack: tension"),
+    (("--load-g", "5000"), "slack: tension"),
+], ids=["desired-490", "load-5000"])
+def test_sim_run_fails_as_the_arm_would_with_streams_reason_and_exit_8(tmp_path, args, reason):
+    """`sim run --desired-tension 490` ended "done", exit 0, every tension near 0, and
+    `--load-g 5000` with a 544 mm end-point error: now the checks `stream` makes
+    (cdmtool.runtime.faults: a slack cable here) stop them, with zero current, the fault in
+    the log and the summary, and exit 8 as `stream` exits."""
+    from cdmtool.runlog.reader import read_run_log
 
-    from cdmtool.runtime import simulate
-
-    real = simulate.simulate_run
-
-    def faulted(*args, **kw):
-        run = real(*args, **kw)
-        reason = "fault: cable 01 tension 500.0 N above arm.max_tension 495 N"
-        return dataclasses.replace(run, stop_reason=reason,
-                                   events=run.events + ((0.9, "fault", reason),))
-
-    monkeypatch.setattr(simulate, "simulate_run", faulted)
     log = tmp_path / "r.mcap"
-    r = run("sim", "run", TINY, "-o", log, "--json")
-    assert r.exit_code == 6, r.output
+    r = run("sim", "run", "--to-joints", "0", "12", "0", "0", "0", "10", "8", "0", *args,
+            "-o", log, "--json")
+    assert r.exit_code == 8, r.output
     out = json.loads(r.stdout)
-    assert out["stop_reason"].startswith("fault: cable 01")
+    assert out["stop_reason"].startswith("fault: cable ") and reason in out["stop_reason"]
+    assert "below stream.slack_tension 2 N" in out["stop_reason"]
     assert out["events"][-1]["kind"] == "fault"
-    assert r.stderr.splitlines()[-1] == (f"error: the run stopped early: {out['stop_reason']} "
-                                         f"(its log: {log})")
-    assert log.exists()
-    r = run("sim", "run", TINY, "-o", tmp_path / "s.mcap")
-    assert r.exit_code == 6 and "warning: at 0.900 s: fault: cable 01" in r.stderr
+    assert r.stderr.splitlines()[-1] == (f"error: the run stopped: {out['stop_reason']} (zero "
+                                         f"current sent to every motor; its log: {log})")
+    logged = read_run_log(log)
+    assert logged.complete and logged.events.iloc[-1]["kind"] == "stop"
+    assert logged.events.iloc[-1]["reason"] == out["stop_reason"]
+    assert "Traceback" not in r.output
+
+
+def test_sim_runs_fault_is_the_stream_s_own_check():
+    """The message of a simulated fault comes from the function `stream` names its faults
+    with, on the same limits: the same reason for the same readings."""
+    from cdmtool.io.config import Config
+    from cdmtool.runtime.faults import RunLimits, limit_fault
+
+    limits = RunLimits.of(Config())
+    tension, x, v, current = np.full(12, 20.0), np.zeros(12), np.zeros(12), np.zeros(12)
+    assert limit_fault(limits, tension, x, v, current) == ""
+    tension[4] = 1.5
+    assert limit_fault(limits, tension, x, v, current) == (
+        "cable 05 slack: tension 1.50 N below stream.slack_tension 2 N")
+    tension[4] = 20.0
+    joints = np.zeros(8)
+    joints[1] = np.radians(-95.0)
+    assert limit_fault(limits, tension, x, v, current, joints=joints).startswith(
+        "joint 2 at -95.0°, beyond arm.joint_limits_deg")
+    v[2] = 11.0
+    assert "cable 03 slider at +11.00 mm/s" in limit_fault(limits, tension, x, v, current)
 
 
 def test_ctrl_c_ends_the_run_safely_and_keeps_its_log(tmp_path, monkeypatch):

@@ -234,8 +234,15 @@ def test_every_example_move_tracks_within_the_papers_bands(method, request_, sta
     base = tmp_path / "unloaded.mcap"
     off = simulate_run(profile, CONFIG, impedance=False, from_joints=start, log_path=base,
                        seed=7)
+    if request_.displacements.size < 6 and np.abs(request_.displacements).max() > 3.0:
+        # a long pull of module 1's cables alone bends the arm until cable 05 goes slack:
+        # `stream` stops such a move, and so does `sim run` now (issue 16 §4)
+        assert off.stop_reason.startswith("fault: cable 05 slack"), off.stop_reason
+        return
+    assert off.stop_reason == "done", off.stop_reason
     run = simulate_run(profile, CONFIG, impedance=True, from_joints=start,
                        desired_tension=base, seed=1)
+    assert run.stop_reason == "done", run.stop_reason
     for each in (run, off):
         phase = motion_phases(each.v_desired, each.a_desired, LIMITS)
         error = np.abs(each.v - each.v_desired)
@@ -316,15 +323,17 @@ def test_with_the_check_bypassed_the_arm_diverges():
     k = ARM.arrays.cable_stiffness
     unstable = dataclasses.replace(CONFIG, control=dataclasses.replace(
         CONFIG.control, stiffness=tuple(0.5 * k), damping=(1.0,) * 12))
+    # the tensions grow on some cables and fall on others until one goes slack: the run
+    # stops there (stream's check, issue 16 §4), before any slider leaves its travel
     run = simulate_run(_move(0.0), unstable, load_g=100, settle_s=5.0, check_stability=False,
                        desired_tension="model")
     stable = _rest_run(100.0, desired_tension="model")
     assert np.abs(stable.compensation[-1]).max() < 2.0     # the stable loop settles
-    assert "beyond arm.slider_travel" in run.stop_reason and run.stop_reason.startswith("fault")
+    assert run.stop_reason.startswith("fault: cable ") and "slack" in run.stop_reason
     assert [k for _, k, _ in run.events][-2:] == ["fault", "stop"]
     assert len(run.time) < 10_000                          # stopped before the end
-    assert np.abs(run.compensation[-1]).max() > 10 * np.abs(stable.compensation[-1]).max()
-    assert run.tension[-1].max() > 4 * stable.tension[-1].max()
+    assert np.abs(run.compensation[-1]).max() > 3 * np.abs(stable.compensation[-1]).max()
+    assert stable.tension.min() > 2 * CONFIG.stream.slack_tension     # the stable one holds
 
 
 # -- bad input, refused before the run -------------------------------------------------------------

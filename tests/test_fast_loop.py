@@ -21,7 +21,8 @@ from cdmtool.planning.methods import MoveRequest, profile_by_method
 from cdmtool.runlog.reader import read_run_log
 from cdmtool.runtime.loop import ClosedLoop
 from cdmtool.runtime.plant import SimulatedArm
-from cdmtool.runtime.session import CONTROL_RATE_HZ, Tare, check_fault, resolve_desired_tension
+from cdmtool.runtime.faults import RunLimits, limit_fault
+from cdmtool.runtime.session import CONTROL_RATE_HZ, Tare, resolve_desired_tension
 from cdmtool.runtime.simulate import SATURATION_TICKS, simulate_run
 
 CONFIG = Config()
@@ -72,7 +73,8 @@ def per_tick_run(profile, config, *, load_g=0.0, seed=0, settle_s=0.5, from_join
                 events.append((t, "tare"))
         command = loop.tick(t, readings.rotor_angle, readings.rotor_rpm, readings.tension,
                             x_d[k], v_d[k], f_d[k], a_d[k])
-        fault = check_fault(readings.tension, loop.x, arm)
+        fault = limit_fault(RunLimits.of(config), readings.tension, loop.x, loop.v,
+                            readings.current_counts, joints=plant.state.joints)
         if fault:
             events.append((t, "fault"))
             break

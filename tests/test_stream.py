@@ -185,6 +185,7 @@ def test_feedback_lost_for_more_than_10_ms_is_a_fault_by_default():
     """The rule itself, on a link whose cable 06 last reported 9 ms and then 11 ms ago."""
     from cdmtool.control.controller import ImpedanceController
     from cdmtool.runtime.loop import ClosedLoop
+    from cdmtool.runtime.faults import RunLimits
     from cdmtool.runtime.stream import _limit_fault
 
     config = Config()
@@ -195,11 +196,11 @@ def test_feedback_lost_for_more_than_10_ms_is_a_fault_by_default():
         loop = ClosedLoop(ImpedanceController(config.control, config.arm), config.arm, 1)
         link.tension[:] = 20.0
         link.received_at[:] = link.tension_received_at[:] = 100.0
-        assert _limit_fault(link, loop, link.tension, config, config.stream, 10.0, 100.001) == ""
+        assert _limit_fault(link, loop, RunLimits.of(config), 100.001) == ""
         link.received_at[5] = 100.0 - 0.009
-        assert _limit_fault(link, loop, link.tension, config, config.stream, 10.0, 100.0) == ""
+        assert _limit_fault(link, loop, RunLimits.of(config), 100.0) == ""
         link.received_at[5] = 100.0 - 0.011
-        fault = _limit_fault(link, loop, link.tension, config, config.stream, 10.0, 100.0)
+        fault = _limit_fault(link, loop, RunLimits.of(config), 100.0)
         assert fault.startswith("feedback lost from cable 06 (bus 1 can1, ESC 2, feedback "
                                 "0x202) for 11.0 ms")
     finally:

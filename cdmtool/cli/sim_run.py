@@ -377,10 +377,11 @@ def run_command(app, profile_path: Path | None, to_joints, to_point, from_joints
     if plot_path is not None:
         note(f"wrote {plot_path}")
     if summary["stop_reason"] != "done":
-        from cdmtool.errors import ModelError
+        from cdmtool.errors import SafetyStop
 
-        raise ModelError(f"the run stopped early: {summary['stop_reason']} (its log: "
-                         f"{log_path})")
+        # the checks and the reason of `stream` (cdmtool.runtime.faults): the same exit 8
+        raise SafetyStop(f"the run stopped: {summary['stop_reason']} (zero current sent to "
+                         f"every motor; its log: {log_path})")
 
 
 def _simulate(app, profile, profile_path, start, load_g, gravity, impedance, desired, seed,

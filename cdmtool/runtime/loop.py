@@ -24,6 +24,7 @@ from cdmtool.drives.unwrap import COUNTS_PER_TURN, RotorUnwrapper, unwrap_all
 from cdmtool.model.drive import slider_to_counts
 from cdmtool.model.kernels import simulate
 from cdmtool.model.parameters import ArmParameters
+from cdmtool.runtime.faults import within_limits
 from cdmtool.runtime.memory import touched_zeros
 from cdmtool.runtime.plant import deliver, read_hardware
 
@@ -138,7 +139,8 @@ def run_ticks(k0, k1, period, noise, noise_first, plant, hardware, readings, dyn
     — the hardware's readings (``noise[k − noise_first]``; tick 0 uses the readings already
     taken), the end point, the tare, the unwrap (Eqs. 35–36), the controller
     (:func:`~cdmtool.control.kernels.controller_tick`), the recording, the fault check (of
-    :func:`cdmtool.runtime.session.check_fault`), the current-saturation count, the command
+    :func:`cdmtool.runtime.faults.within_limits`, the check ``stream`` makes: tensions,
+    slack, travel, speed, reported current, and the plant's joints), the current-saturation count, the command
     delay and one period of the dynamics.
 
     Tuples (the objects' live arrays): ``plant`` (pending, applied, sent), ``hardware`` (the
@@ -147,7 +149,8 @@ def run_ticks(k0, k1, period, noise, noise_first, plant, hardware, readings, dyn
     kernel_args`, a (1, 12) current row and a (1, 32) record row), ``unwrap`` (counts, last
     time, last rpm, lost, period), ``scale`` (mm per count, mm/s per rpm), ``controller`` (its
     parameter and state tuples), ``desired`` (X_d, v_d, a_d, F_d, each (n, 12)), ``tare``
-    (last tare tick or −1, sum, count (1,)), ``limits`` (max tension, slider travel),
+    (last tare tick or −1, sum, count (1,)), ``limits`` (:attr:`~cdmtool.runtime.faults.RunLimits.bounds`, the joint limits (rad),
+    zeros (12,): the feedback's times, always fresh here),
     ``saturation`` (current limit, ticks before a warning, count per cable, warned, warning
     tick per cable or −1), ``scratch`` (feed-forward, times, rpm), ``recording`` (time (n,),
     block (n, 11, 12)). Returns (next tick, CHUNK_DONE | CHUNK_FAULT | CHUNK_MODEL_ERROR, the
@@ -164,7 +167,7 @@ def run_ticks(k0, k1, period, noise, noise_first, plant, hardware, readings, dyn
     p, s = controller
     x_desired, v_desired, a_desired, f_desired = desired
     last_tare, tare_sum, tare_count = tare
-    max_tension, slider_travel = limits
+    bounds, joint_limits, fresh = limits
     max_current, warn_ticks, saturated, warned, warn_tick = saturation
     feed, times, rpm_f = scratch
     rec_time, rec_block = recording
@@ -209,11 +212,8 @@ def run_ticks(k0, k1, period, noise, noise_first, plant, hardware, readings, dyn
             row[7, c] = f_desired[k, c]
         rec_time[k] = t
         rec_block[k] = row
-        fault = False
-        for c in range(nc):
-            if tension[c] > max_tension or abs(row[4, c]) > slider_travel:
-                fault = True
-        if fault:
+        if not within_limits(fresh, fresh, tension, row[4], row[5], current_counts, 0.0,
+                             bounds, state[:nq], joint_limits):
             return k + 1, CHUNK_FAULT, -1
         for c in range(nc):
             if abs(row[10, c]) >= max_current:

@@ -7,8 +7,9 @@
 * :class:`Tare` — the mean of the tension readings at rest before the move (F_d = "tare");
 * :func:`run_metadata` and :func:`open_run_log` — the run log's ``cdmtool`` metadata record and
   its attachments (the profile with its SHA-256, the config);
-* :func:`check_fault` and :func:`safe_stop` — why a run must stop now, and its safe end: zero
-  current to every motor (the lead screws self-lock), a ``stop`` event, the log closed.
+* :func:`safe_stop` — a run's safe end: zero current to every motor (the lead screws
+  self-lock), a ``stop`` event, the log closed (why a run must stop: :mod:`cdmtool.runtime.
+  faults`).
 
 No clock here and no loop: the callers tick.
 """
@@ -29,7 +30,7 @@ import cdmtool
 from cdmtool.control.desired import constant_tensions, log_tensions, model_tensions
 from cdmtool.errors import ConfigError, FileError, InputError
 from cdmtool.io.config import Config, build, to_toml
-from cdmtool.model.parameters import N_CABLES, ArmParameters
+from cdmtool.model.parameters import N_CABLES
 from cdmtool.planning.profile import Profile
 
 #: the control rate (Hz): the C610s report and take commands at 1 kHz
@@ -242,20 +243,6 @@ def open_run_log(log_path: Path, metadata: dict[str, str], profile: Profile,
         sender_thread=sender_thread)
     writer.open()
     return writer
-
-
-def check_fault(tension: np.ndarray, x: np.ndarray, arm: ArmParameters) -> str:
-    """Why the run must stop now (a tension above the drives' limit, a slider beyond its
-    travel), or ""."""
-    if tension.max() > arm.max_tension:
-        c = int(np.argmax(tension))
-        return (f"cable {c + 1:02d} tension {tension[c]:.1f} N above arm.max_tension "
-                f"{arm.max_tension:g} N")
-    if max(x.max(), -x.min()) > arm.slider_travel:
-        c = int(np.argmax(np.abs(x)))
-        return (f"cable {c + 1:02d} slider at {x[c]:.2f} mm, beyond arm.slider_travel "
-                f"±{arm.slider_travel:g} mm")
-    return ""
 
 
 def safe_stop(send_zero: Callable[[], object], event: Callable[[float, str, str], object],

@@ -34,12 +34,12 @@ from cdmtool.model.poses import holding_slider_positions
 from cdmtool.params import check_integer, check_nonnegative, check_number
 from cdmtool.planning.profile import Profile
 from cdmtool.runtime import loop as loop_module
+from cdmtool.runtime.faults import RunLimits, limit_fault
 from cdmtool.runtime.loop import CHUNK_FAULT, CHUNK_MODEL_ERROR, ClosedLoop
 from cdmtool.runtime.plant import SimulatedArm
 from cdmtool.runtime.session import (
     CONTROL_RATE_HZ,
     Tare,
-    check_fault,
     on_ticks,
     open_run_log,
     resolve_desired_tension,
@@ -153,9 +153,11 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
 
     max_current = min(settings.max_current, arm.motor.max_current)
     tare = Tare(N_CABLES)
+    # the limits `stream` stops on (arm.* and [stream]), checked by the same kernel
+    limits = RunLimits.of(config)
     chunks = _Chunks(plant, loop, x_desired, v_desired, a_desired, f_desired,
                      max(n_pre - 1, 0) if source == "tare" else -1, tare, max_current,
-                     end_point)
+                     end_point, limits)
     stop_reason = "done"
     k = 0
     try:
@@ -184,7 +186,9 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
                 ticks.append((int(chunks.warn_tick[c]), "warning", reason))
             if status == CHUNK_FAULT:
                 rec = loop.recording.values
-                stop_reason = "fault: " + check_fault(rec["tension"][last], rec["x"][last], arm)
+                stop_reason = "fault: " + limit_fault(
+                    limits, rec["tension"][last], rec["x"][last], rec["v"][last],
+                    plant.readings.current_counts, joints=plant.dynamics.state.joints)
                 ticks.append((last, "fault", stop_reason))
             k = last
             chunks.log(writer, event, end_point, ticks)
@@ -227,7 +231,8 @@ class _Chunks:
 
     def __init__(self, plant: SimulatedArm, loop: ClosedLoop, x_desired: np.ndarray,
                  v_desired: np.ndarray, a_desired: np.ndarray, f_desired: np.ndarray,
-                 last_tare: int, tare: Tare, max_current: float, end_point: np.ndarray):
+                 last_tare: int, tare: Tare, max_current: float, end_point: np.ndarray,
+                 limits: RunLimits):
         self.plant, self.loop, self.last_tare = plant, loop, last_tare
         self.kernel = engine.compiled_module(loop_module).run_ticks
         n = N_CABLES
@@ -237,7 +242,6 @@ class _Chunks:
         self.warn_tick = np.full(n, -1, dtype=np.int64)
         self.noise = np.zeros((CHUNK_TICKS, n))
         controller = loop.controller
-        arm = loop.arm
         r = plant.readings
         u = loop.unwrapper
         self._fixed = (
@@ -249,8 +253,8 @@ class _Chunks:
             bool(controller.velocity_loop.feed_forward.inertia),
             tuple(np.ascontiguousarray(a) for a in (x_desired, v_desired, a_desired)) +
             (f_desired,),
-            (last_tare, tare.total, tare.counts), (float(arm.max_tension),
-                                                   float(arm.slider_travel)),
+            (last_tare, tare.total, tare.counts), (limits.bounds, limits.joint_limits,
+                                                   np.zeros(n)),
             (float(max_current), SATURATION_TICKS, np.zeros(n, dtype=np.int64),
              np.zeros(n, dtype=bool), self.warn_tick),
             loop.row_block, controller.output.current_counts,

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -35,15 +34,16 @@ from pathlib import Path
 import numpy as np
 
 from cdmtool.control.controller import ImpedanceController
-from cdmtool.control.velocity import C610_COUNTS_PER_A
 from cdmtool.drives.link import ArmLink
 from cdmtool.errors import BusError, SafetyStop
 from cdmtool.io.config import Config
 from cdmtool.io.files import signals_held
 from cdmtool.model import engine
-from cdmtool.model.parameters import N_CABLES, motor_speed_limit
+from cdmtool.model.parameters import N_CABLES
 from cdmtool.model.poses import holding_slider_positions
 from cdmtool.planning.profile import Profile
+from cdmtool.runtime import faults
+from cdmtool.runtime.faults import RunLimits, limit_fault, within_limits
 from cdmtool.runtime.loop import ClosedLoop
 from cdmtool.runtime.memory import touched_zeros
 from cdmtool.runtime.realtime import (
@@ -56,7 +56,6 @@ from cdmtool.runtime.realtime import (
 from cdmtool.runtime.session import (
     CONTROL_RATE_HZ,
     Tare,
-    check_fault,
     on_ticks,
     open_run_log,
     resolve_desired_tension,
@@ -153,64 +152,17 @@ class StreamResult:
         }
 
 
-def within_limits(received_at, tension_received_at, tension, x, v, current, now, timeout,
-                  max_tension, slack_tension, travel, speed_limit, max_current) -> bool:
-    """Whether every cable is within the stream's limits at ``now`` (kernel): feedback and
-    tension received within ``timeout``, slack_tension ≤ tension ≤ max_tension, |x| ≤ travel,
-    |v| ≤ speed_limit, |current| ≤ max_current. A NaN (never received) is not within."""
-    for c in range(tension.shape[0]):
-        if not (now - received_at[c] <= timeout and now - tension_received_at[c] <= timeout
-                and slack_tension <= tension[c] <= max_tension and abs(x[c]) <= travel
-                and abs(v[c]) <= speed_limit and abs(current[c]) <= max_current):
-            return False
-    return True
-
-
-#: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
-KERNELS = ("within_limits",)
-
-
-def _limit_fault(link: ArmLink, loop: ClosedLoop, tension: np.ndarray, config: Config,
-                 settings: StreamSettings, speed_limit: float, now: float,
+def _limit_fault(link: ArmLink, loop: ClosedLoop, limits: RunLimits, now: float,
                  within=within_limits) -> str:
-    """Why the run must stop at this tick, or "": feedback lost, a tension above the maximum
-    or below the slack threshold, a slider beyond its travel or too fast, a reported current
-    beyond the C610's range. The common case — all within limits — is one compiled pass
-    (``within``: :func:`within_limits`, compiled); the messages are made only when one is
-    not."""
-    if within(link.received_at, link.tension_received_at, tension, loop.x, loop.v,
-              link.current, now, settings.feedback_timeout_s, config.arm.max_tension,
-              settings.slack_tension, config.arm.slider_travel, speed_limit,
-              settings.max_reported_current * C610_COUNTS_PER_A):
-        return ""
-    age = link.feedback_age(now)
-    if age.max() > settings.feedback_timeout_s:
-        c = int(np.argmax(age))
-        return (f"feedback lost from {link.describe(c)} for {age[c] * 1e3:.1f} ms (limit "
-                f"stream.feedback_timeout_s = {settings.feedback_timeout_s * 1e3:g} ms)")
-    age = link.tension_age(now)
-    if age.max() > settings.feedback_timeout_s:
-        c = int(np.argmax(age))
-        return (f"tension of cable {c + 1:02d} not received for {age[c] * 1e3:.1f} ms (limit "
-                f"{settings.feedback_timeout_s * 1e3:g} ms)")
-    fault = check_fault(tension, loop.x, config.arm)
-    if fault:
-        return fault
-    if tension.min() < settings.slack_tension:
-        c = int(np.argmin(tension))
-        return (f"cable {c + 1:02d} slack: tension {tension[c]:.2f} N below "
-                f"stream.slack_tension {settings.slack_tension:g} N")
-    reported = np.abs(link.current)
-    if reported.max() > settings.max_reported_current * C610_COUNTS_PER_A:
-        c = int(np.argmax(reported))
-        return (f"{link.describe(c)} reports {link.current[c] / C610_COUNTS_PER_A:+.2f} A, "
-                f"beyond stream.max_reported_current {settings.max_reported_current:g} A")
-    fastest = np.abs(loop.v)
-    if fastest.max() > speed_limit:
-        c = int(np.argmax(fastest))
-        return (f"cable {c + 1:02d} slider at {loop.v[c]:+.2f} mm/s, beyond "
-                f"{speed_limit:.2f} mm/s (stream.max_speed_factor × the motor's limit)")
-    return ""
+    """Why the run must stop at this tick, or "": the checks ``sim run`` makes too
+    (:func:`~cdmtool.runtime.faults.limit_fault` on the link's latest readings: feedback
+    lost, a tension out of range, a slider beyond its travel or too fast, a reported current
+    beyond the C610's range). ``within``: :func:`~cdmtool.runtime.faults.within_limits`,
+    compiled."""
+    return limit_fault(limits, link.tension, loop.x, loop.v, link.current,
+                       received_at=link.received_at,
+                       tension_received_at=link.tension_received_at, now=now,
+                       describe=link.describe, within=within)
 
 
 def _preflight(link: ArmLink, arm, settings: StreamSettings, period: float) -> float | None:
@@ -276,8 +228,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         desired_tension, config, x_relative + x0, times, move_start, period,
         pose_known=from_joints is not None, gravity=gravity, profile=profile,
         profile_path=profile_path)
-    speed_limit = settings.max_speed_factor * motor_speed_limit(arm.motor)
-    within = engine.compiled_module(sys.modules[__name__]).within_limits
+    limits = RunLimits.of(config, settings)
+    within = engine.compiled_module(faults).within_limits
 
     # pre-flight (no current yet); if it fails — a silent motor, a tension out of range, Ctrl-C
     # while it waits — zero current goes to every motor all the same
@@ -298,7 +250,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     throwaway = ClosedLoop(ImpedanceController(control, arm, period), arm, 1)
     throwaway.tick(0.0, zeros.astype(np.int64), zeros.astype(np.int64), zeros, zeros, zeros,
                    zeros, zeros, frame_time=zeros)
-    _limit_fault(link, throwaway, link.tension, config, settings, speed_limit, 0.0, within)
+    _limit_fault(link, throwaway, limits, 0.0, within)
     loop = ClosedLoop(controller, arm, n)
     compute_us = touched_zeros(n)
     late_us = touched_zeros(n)
@@ -405,8 +357,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 # is predicted from its rpm, and lost frames are counted
                 loop.tick(t, link.angle, link.rpm, link.tension, x_relative[k], v_desired[k],
                           f_desired[k], a_desired[k], frame_time=link.frame_time)
-                fault = _limit_fault(link, loop, link.tension, config, settings, speed_limit,
-                                     now, within)
+                fault = _limit_fault(link, loop, limits, now, within)
                 if fault:
                     stop_reason = f"fault: {fault}"
                     event(t, "fault", stop_reason)
@@ -526,8 +477,8 @@ def warm_up() -> None:
     try:
         link = ArmLink(buses, BusMap(config.bus))
         loop = ClosedLoop(ImpedanceController(config.control, config.arm), config.arm, 1)
-        _limit_fault(link, loop, link.tension, config, config.stream, 1.0, 0.0,
-                     engine.compiled_module(sys.modules[__name__]).within_limits)
+        _limit_fault(link, loop, RunLimits.of(config), 0.0,
+                     engine.compiled_module(faults).within_limits)
     finally:
         for bus in buses:
             bus.shutdown()
