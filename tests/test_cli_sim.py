@@ -201,3 +201,16 @@ def test_a_sim_option_given_twice_is_refused_not_the_last_kept(args):
     r = run("sim", *args)
     assert r.exit_code == 2
     assert "is given more than once" in r.stderr.strip().splitlines()[-1]
+
+
+def test_statics_refuses_a_load_the_model_cannot_hold_with_exit_3():
+    """`sim statics --load-g 1e6` printed K with exit 0 after warning that the cable model does
+    not hold at the pose the load bends the arm to: such a load is an input error now (exit 3,
+    one line, no K), and a load it holds still gives K."""
+    r = CliRunner().invoke(cli, ["sim", "statics", "--load-g", "1e6"])
+    assert r.exit_code == 3, r.output
+    assert r.stderr.startswith("error: --load-g 1e+06 g is more than the arm can hold in the "
+                               "model: ")
+    assert "the cable model does not hold there" in r.stderr and "stiffness K" not in r.stdout
+    ok = CliRunner().invoke(cli, ["sim", "statics", "--load-g", "100"])
+    assert ok.exit_code == 0 and "stiffness K = F/ΔD" in ok.stdout

@@ -78,6 +78,9 @@ class StaticResult:
     outside_limits: tuple[int, ...]
     #: what the caller should know: joints outside their limits, an unstable equilibrium
     warnings: tuple[str, ...]
+    #: whether the cable model holds here: no universal joint bent past where its cable holes
+    #: meet (``arm.holes_meet_bend``)
+    cable_model_holds: bool = True
 
     @property
     def slack_cables(self) -> tuple[int, ...]:
@@ -246,8 +249,10 @@ def _result(arm: ArmParameters, q: np.ndarray, v: Potential, energy: float, hess
     if over.size:
         warnings.append(f"cable {over[0] + 1:02d} carries {tensions[over[0]]:.4g} N, more than "
                         f"the drive's {arm.max_tension:g} N")
+    holds = True
     for u, bend in enumerate(universal_joint_bends(q)):
         if bend >= arm.holes_meet_bend:
+            holds = False
             warnings.append(f"universal joint {u + 1} bends {math.degrees(bend):.3g}°, past the "
                             f"{math.degrees(arm.holes_meet_bend):.3g}° where its cable holes meet: "
                             f"the cable model does not hold there")
@@ -256,7 +261,7 @@ def _result(arm: ArmParameters, q: np.ndarray, v: Potential, energy: float, hess
         warnings.append(f"the equilibrium is not stable: the joint stiffness has an eigenvalue of "
                         f"{lowest:.3g} N·mm/rad²")
     return StaticResult(q.copy(), point, tensions, tensions <= 0.0, converged, residual,
-                        iterations, hess, float(energy), outside, tuple(warnings))
+                        iterations, hess, float(energy), outside, tuple(warnings), holds)
 
 
 def _end_point_and_jacobian(q: np.ndarray, arm: ArmParameters) -> tuple[np.ndarray, np.ndarray]:
