@@ -164,13 +164,13 @@ def test_a_failure_after_the_runs_leaves_no_file_behind(tmp_path, monkeypatch):
 
 
 def test_a_load_the_arm_cannot_hold_still_is_exit_6_naming_the_run(tmp_path):
-    # 300 g buckles the model's arm without impedance control (see `sim load`): run 2 never
-    # comes to rest within its band
+    # 300 g buckles the model's arm without impedance control (see `sim load`): a cable of
+    # run 2 goes slack, which stops it as it would stop `stream` (issue 16 §4)
     r = run("sim", "stiffness", "--load-g", 300, "-o", tmp_path / "b")
     assert r.exit_code == 6, r.output
-    assert r.stderr.strip().splitlines()[-1].startswith("error: run 1 (unloaded) against run 2 "
-                                                         "(loaded, 300 g): ")
-    assert "the loaded trajectory is not at rest" in r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: run 2 (loaded, 300 g) stopped before its end: fault: cable ")
+    assert "slack: tension" in last
     assert not (tmp_path / "b").exists()
 
 
