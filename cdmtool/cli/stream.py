@@ -336,7 +336,8 @@ def _run(app, profile, profile_path, starting, busmap, settings, sim: bool, load
                                 desired_tension=desired, from_joints=start, gravity=gravity,
                                 dry_run=dry_run, log_path=log_path, profile_path=profile_path,
                                 realtime=realtime, status=status, metadata=metadata,
-                                settings=app.config.stream)
+                                settings=app.config.stream,
+                                known_load_g=load_g if sim else None)
         except SafetyStop as stop:
             result = getattr(stop, "result", None)
             if result is not None:

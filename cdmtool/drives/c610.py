@@ -26,6 +26,12 @@ COMMAND_ID_LOW = 0x200
 COMMAND_ID_HIGH = 0x1FF
 #: feedback frame of ESC ID k is FEEDBACK_BASE + k
 FEEDBACK_BASE = 0x200
+#: another controller's frames that share these buses (DESIGN §2): a GM6020 takes voltage
+#: commands on 0x1FF (its IDs 1–4, colliding with C610 IDs 5–8) and 0x2FF (IDs 5–7), and
+#: reports on 0x204 + its ID (0x205–0x20B: 0x205–0x208 collide with C610 IDs 5–8)
+GM6020_COMMAND_ID_HIGH = 0x2FF
+#: feedback IDs only a GM6020 sends (its IDs 5–7): no C610 has them
+GM6020_ONLY_FEEDBACK = (0x209, 0x20A, 0x20B)
 ESC_IDS = range(1, 9)
 MAX_COMMAND = 10000
 COUNTS_PER_AMPERE = 1000

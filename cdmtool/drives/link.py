@@ -18,6 +18,7 @@ sending the last current.
 
 from __future__ import annotations
 
+import collections
 import sys
 import threading
 import time
@@ -28,7 +29,14 @@ import numpy as np
 
 from cdmtool.drives import c610, tension
 from cdmtool.drives.busmap import BusMap
-from cdmtool.drives.c610 import FEEDBACK_BASE, feedback_fields
+from cdmtool.drives.c610 import (
+    COMMAND_ID_HIGH,
+    COMMAND_ID_LOW,
+    FEEDBACK_BASE,
+    GM6020_COMMAND_ID_HIGH,
+    GM6020_ONLY_FEEDBACK,
+    feedback_fields,
+)
 from cdmtool.io.frames import ERROR, EXTENDED, REMOTE, RX, TX, frame_rows, put_message
 from cdmtool.drives.tension import CABLES_PER_FRAME, TENSION_BASE, tension_field
 from cdmtool.drives.unwrap import RotorUnwrapper, unwrap_motor
@@ -42,6 +50,10 @@ KERNELS = ("receive_frames",)
 DECODE_TENSION, UNWRAP = 1, 2
 #: rows of one poll's batch: a bus with more waiting is read again after these are filed
 POLL_ROWS = 1024
+#: command frames this host sent that an echo may still come back for (a bus that echoes
+#: sent frames: python-can's ``receive_own_messages``, a socketcand ``< echo >``): ≈ 85 ms of
+#: three buses' frames at 1 kHz
+ECHO_RING = 256
 
 
 def receive_frames(rows, n, routes, modes, feedback, times, unwrap_ints, unwrap_floats, period,
@@ -57,7 +69,9 @@ def receive_frames(rows, n, routes, modes, feedback, times, unwrap_ints, unwrap_
     :class:`~cdmtool.drives.unwrap.RotorUnwrapper`'s ``ints`` and ``floats``), so that every
     frame is unwrapped. Frames that are neither (any length, standard or extended ID), without
     :data:`DECODE_TENSION`, are listed in ``others`` for the caller (a lab's own tension
-    layout; ``others`` as long as ``rows``). Rows of a bus
+    layout; ``others`` as long as ``rows``); so are, always, the command frames (0x200, 0x1FF,
+    the GM6020's 0x2FF: this host's own, echoed, or another host's) and the feedback only a
+    GM6020 sends (0x209–0x20B), for :meth:`ArmLink.receive_rows` to tell apart. Rows of a bus
     ``cable_at`` has no row for, and remote frames, are unknown. Returns (unknown frames,
     error frames, frames listed in ``others``). Few arguments: each costs its call 30–60 ns
     (a tick's 12 frames take ~50 ns to file)."""
@@ -84,6 +98,14 @@ def receive_frames(rows, n, routes, modes, feedback, times, unwrap_ints, unwrap_
         if flags & REMOTE or bus >= cable_at.shape[0]:
             unknown += 1
             continue
+        ident = np.int64(row["id"])
+        if not flags & EXTENDED and (ident == COMMAND_ID_LOW or ident == COMMAND_ID_HIGH
+                                     or ident == GM6020_COMMAND_ID_HIGH
+                                     or GM6020_ONLY_FEEDBACK[0] <= ident
+                                     <= GM6020_ONLY_FEEDBACK[-1]):
+            others[n_others] = r     # a command (ours echoed, or another host's), a GM6020
+            n_others += 1
+            continue
         if flags & EXTENDED or row["dlc"] != 8:   # no C610's, no shipped sensor's; a lab's?
             if decode_tension:
                 unknown += 1
@@ -91,7 +113,6 @@ def receive_frames(rows, n, routes, modes, feedback, times, unwrap_ints, unwrap_
                 others[n_others] = r
                 n_others += 1
             continue
-        ident = np.int64(row["id"])
         esc = ident - FEEDBACK_BASE
         if 1 <= esc <= 8:
             c = cable_at[bus, esc]
@@ -175,6 +196,23 @@ class ArmLink:
         self.command_frames: list[tuple[int, int, tuple[int, ...]]] = [
             (bus, frame.arbitration_id, tuple(c - 1 for c in frame.cables))
             for bus in range(busmap.n_buses) for frame in busmap.command_frames(bus)]
+        # another host on the bus (DESIGN §2): what this host sent, to tell its own command
+        # frames coming back (a bus that echoes) from another host's: each sent frame is
+        # matched by at most one echo, within the last ECHO_RING frames sent
+        self._echo_ring: list[tuple[int, int, bytes] | None] = [None] * ECHO_RING
+        self._echo_pending: dict[tuple[int, int, bytes], collections.deque] = {}
+        self._echo_next = 0
+        self._our_commands = {(bus, frame_id): slots
+                              for bus, frame_id, slots in self.command_frames}
+        #: this host's own command frames that came back (echoes)
+        self.echoed_frames = 0
+        #: command frames no send of this host accounts for, per (bus, arbitration ID)
+        self.foreign_seen: dict[tuple[int, int], int] = {}
+        #: the buses on which a GM6020's own frames were seen (0x2FF, feedback 0x209–0x20B)
+        self.gm6020_buses: set[int] = set()
+        #: why another host's frame is a fault ("" until a foreign command frame addresses an
+        #: ESC of this link's map): the first such frame, described
+        self.foreign_command = ""
         self._messages = [can.Message(arbitration_id=frame_id, is_extended_id=False,
                                       data=bytes(8), dlc=8)
                           for _, frame_id, _ in self.command_frames]
@@ -306,20 +344,110 @@ class ArmLink:
         self.unknown_frames += unknown
         self.error_frames += errors
         if n_others:
-            self._receive_lab_tensions(rows, n_others)
+            self._receive_others(rows, n_others)
 
-    def _receive_lab_tensions(self, rows: np.ndarray, n_others: int) -> None:
-        """The frames the compiled pass listed in ``_others``: a lab's own tension layout."""
+    def _receive_others(self, rows: np.ndarray, n_others: int) -> None:
+        """The frames the compiled pass listed in ``_others``: command frames (this host's
+        echoed, or another host's: :meth:`_command_frame`), a GM6020's own feedback, a lab's
+        own tension layout."""
         lab = self.tension_dbc
         for r in self._others[:n_others].tolist():
             row = rows[r]
-            carried = lab.decode(int(row["id"]), bytes(row["data"][:row["dlc"]]))
+            ident = int(row["id"])
+            if not row["flags"] & EXTENDED:
+                if ident in (COMMAND_ID_LOW, COMMAND_ID_HIGH, GM6020_COMMAND_ID_HIGH):
+                    self._command_frame(row)
+                    continue
+                if ident in GM6020_ONLY_FEEDBACK:
+                    self.gm6020_buses.add(int(row["bus"]))
+                    self.unknown_frames += 1
+                    continue
+            if lab is None:
+                self.unknown_frames += 1
+                continue
+            carried = lab.decode(ident, bytes(row["data"][:row["dlc"]]))
             if carried is None:
                 self.unknown_frames += 1
                 continue
             for c, value in carried:
                 self.tension[c] = value
                 self.tension_received_at[c] = self._read_at[row["bus"]]
+
+    # -- another host on the bus ---------------------------------------------------------------
+    def _command_frame(self, row) -> None:
+        """A received command frame: the echo of one this host sent (same bus, ID and payload,
+        among the last :data:`ECHO_RING` sent and not matched yet), or another host's."""
+        bus, ident = int(row["bus"]), int(row["id"])
+        key = (bus, ident, row["data"][:row["dlc"]].tobytes())
+        waiting = self._echo_pending.get(key)
+        if waiting:
+            waiting.popleft()
+            if not waiting:
+                self._echo_pending.pop(key, None)
+            self.echoed_frames += 1
+            return
+        self.foreign_seen[(bus, ident)] = self.foreign_seen.get((bus, ident), 0) + 1
+        if ident == GM6020_COMMAND_ID_HIGH:
+            self.gm6020_buses.add(bus)
+        slots = self._our_commands.get((bus, ident))
+        if slots is not None and not self.foreign_command:
+            self.foreign_command = (
+                f"another host commands this run's ESCs: {self._frame_name(bus, ident)}, to "
+                + ", ".join(f"cable {c + 1:02d}" for c in slots if c >= 0)
+                + f", a frame this run did not send; {self.controller_hint(bus, ident)}")
+
+    def _remember_sent(self, unsent: list[int]) -> None:
+        """The command rows that went out, for :meth:`_command_frame` to know their echoes."""
+        ring, pending = self._echo_ring, self._echo_pending
+        sent = self._sent
+        for k in range(len(sent)):
+            if unsent and k in unsent:
+                continue
+            j = self._echo_next
+            self._echo_next = (j + 1) % ECHO_RING
+            old = ring[j]
+            if old is not None:       # the oldest sent: its echo, if any, came long ago
+                waiting = pending.get(old)
+                if waiting and waiting[0] == j:
+                    waiting.popleft()
+                    if not waiting:
+                        del pending[old]
+            row = sent[k]
+            key = (int(row["bus"]), int(row["id"]), row["data"].tobytes())
+            ring[j] = key
+            waiting = pending.get(key)
+            if waiting is None:
+                pending[key] = collections.deque((j,))
+            else:
+                waiting.append(j)
+
+    def _frame_name(self, bus: int, ident: int) -> str:
+        return f"0x{ident:03X} on bus {bus} ({self.busmap.channels[bus]})"
+
+    def controller_hint(self, bus: int, ident: int) -> str:
+        """What kind of controller sends ``ident`` on ``bus``, as far as its frames tell."""
+        if bus in self.gm6020_buses:
+            return (f"a GM6020 is on bus {bus} (its 0x2FF commands or its feedback 0x209–0x20B "
+                    "were seen): GM6020 IDs 1–4 take their voltage on 0x1FF and report on "
+                    "0x205–0x208, the IDs of C610s 5–8 (DESIGN §2)")
+        if ident == COMMAND_ID_HIGH:
+            return ("0x1FF carries C610 ESC IDs 5–8 and GM6020 IDs 1–4: another host "
+                    "controlling C610s, or a GM6020's controller")
+        if ident == GM6020_COMMAND_ID_HIGH:
+            return "0x2FF is a GM6020's command (its IDs 5–7): a GM6020's controller"
+        return ("0x200 carries C610/C620 ESC IDs 1–4: another controller of these ESCs (a "
+                "second `cdmtool stream` on the same bus?)")
+
+    def foreign_report(self) -> str:
+        """Every foreign command frame seen, named (ID, bus, count, what sends it), or ""."""
+        if not self.foreign_seen:
+            return ""
+        parts = [f"{self._frame_name(bus, ident)} ×{count}"
+                 for (bus, ident), count in sorted(self.foreign_seen.items())]
+        hints = dict.fromkeys(self.controller_hint(bus, ident)
+                              for bus, ident in sorted(self.foreign_seen))
+        return ("another host sends command frames on the bus (frames this host did not "
+                "send): " + ", ".join(parts) + "; " + "; ".join(hints))
 
     def feedback_age(self, now: float | None = None) -> np.ndarray:
         """Seconds since each motor's last feedback frame (inf if none yet)."""
@@ -401,6 +529,7 @@ class ArmLink:
                 failure = failure or error
                 unsent.extend(range(went_out, end))
         self.frames_out += len(self._sent) - len(unsent)
+        self._remember_sent(unsent)
         if self.on_frames is not None:
             if not unsent:
                 self.on_frames(self._sent)

@@ -108,6 +108,10 @@ class StreamResult:
     skipped_ticks: int
     log_path: Path | None
     dry_run: bool
+    #: command frames on the buses that this host did not send (another host's)
+    foreign_frames: int = 0
+    #: this host's own command frames that the buses echoed back
+    echoed_frames: int = 0
 
     @property
     def ticks(self) -> int:
@@ -146,6 +150,8 @@ class StreamResult:
             "error_frames": self.error_frames,
             "frames_in": self.frames_in,
             "frames_out": self.frames_out,
+            "foreign_frames": self.foreign_frames,
+            "echoed_frames": self.echoed_frames,
             "stop_reason": self.stop_reason,
             "dry_run": self.dry_run,
             "log": None if self.log_path is None else str(self.log_path),
@@ -154,22 +160,29 @@ class StreamResult:
 
 def _limit_fault(link: ArmLink, loop: ClosedLoop, limits: RunLimits, now: float,
                  within=within_limits) -> str:
-    """Why the run must stop at this tick, or "": the checks ``sim run`` makes too
+    """Why the run must stop at this tick, or "": another host commanding the run's ESCs
+    (:attr:`ArmLink.foreign_command`), then the checks ``sim run`` makes too
     (:func:`~cdmtool.runtime.faults.limit_fault` on the link's latest readings: feedback
     lost, a tension out of range, a slider beyond its travel or too fast, a reported current
     beyond the C610's range). ``within``: :func:`~cdmtool.runtime.faults.within_limits`,
     compiled."""
+    if link.foreign_command:
+        return link.foreign_command
     return limit_fault(limits, link.tension, loop.x, loop.v, link.current,
                        received_at=link.received_at,
                        tension_received_at=link.tension_received_at, now=now,
                        describe=link.describe, within=within)
 
 
-def _preflight(link: ArmLink, arm, settings: StreamSettings, period: float) -> float | None:
+def _preflight(link: ArmLink, arm, settings: StreamSettings, period: float,
+               expected: np.ndarray | None = None, start: str = "") -> float | None:
     """Every motor and sensor answers and every tension is within [slack_tension,
     max_tension] (else BusError, SafetyStop); then the ticks' phase: just after the feedback
     arrives, where it arrives at a common phase (the emulated arm's one timer; C610s on
-    free-running timers have none: None)."""
+    free-running timers have none: None); and no other host sends command frames on the
+    buses (:func:`_check_no_other_host`). ``expected``: the tensions at the profile's
+    start (:func:`_check_start`; None: not checked)."""
+    started = link.clock()
     silent = link.wait_for_feedback(settings.preflight_timeout_s)
     if silent:
         raise BusError("pre-flight: no answer from " + ", ".join(
@@ -184,7 +197,53 @@ def _preflight(link: ArmLink, arm, settings: StreamSettings, period: float) -> f
         raise SafetyStop(f"pre-flight: cable {c + 1:02d} tension {tension[c]:.2f} N outside "
                          f"[stream.slack_tension {settings.slack_tension:g}, arm.max_tension "
                          f"{arm.max_tension:g}] N; nothing was sent")
-    return tick_phase(link.feedback_arrivals(settings.phase_probe_s), period)
+    if expected is not None:
+        _check_start(link, expected, settings, start)
+    phase = tick_phase(link.feedback_arrivals(settings.phase_probe_s), period)
+    _check_no_other_host(link, settings.listen_s - (link.clock() - started))
+    return phase
+
+
+def start_tensions(arm, x0: np.ndarray, from_joints: np.ndarray | None, gravity: float,
+                   load_g: float) -> np.ndarray:
+    """The tensions (N) the arm holds at rest where the profile starts: the static
+    equilibrium of the start's slider positions ``x0`` (the start pose's, or 0: straight)
+    with the load known to hang (0 on the motors, where it is not known)."""
+    from cdmtool.model.statics import static_equilibrium
+
+    return static_equilibrium(arm, x0, load_g, gravity, q_start=from_joints,
+                              strict=False).tensions
+
+
+def _check_start(link: ArmLink, expected: np.ndarray, settings: StreamSettings,
+                 start: str) -> None:
+    """The arm where the profile starts: every tension at rest within
+    ``stream.start_tolerance`` of ``expected`` (else SafetyStop, printing each cable's
+    offset)."""
+    offset = link.tension - expected
+    if np.abs(offset).max() <= settings.start_tolerance:
+        return
+    raise SafetyStop(
+        f"pre-flight: the arm is not where the profile starts ({start}): the tensions at rest "
+        f"differ from the model's there by more than stream.start_tolerance "
+        f"{settings.start_tolerance:g} N; measured − expected per cable: "
+        + ", ".join(f"{c + 1:02d} {d:+.2f} N" for c, d in enumerate(offset))
+        + " (a run that ended at a pose leaves the arm there: move it back, or plan from "
+        "there; nothing was sent)")
+
+
+def _check_no_other_host(link: ArmLink, more_s: float) -> None:
+    """Listen ``more_s`` longer (if > 0): any command frame this host did not send (it has
+    sent none yet) is another host's, and refuses the run (SafetyStop, naming each ID, bus and
+    what kind of controller sends it)."""
+    end = link.clock() + max(more_s, 0.0)
+    while link.clock() < end and not link.foreign_seen:
+        link.poll()
+        time.sleep(1e-3)
+    link.poll()
+    report = link.foreign_report()
+    if report:
+        raise SafetyStop(f"pre-flight: {report}; nothing was sent")
 
 
 def stream_run(profile: Profile, config: Config, link: ArmLink, *,
@@ -195,13 +254,16 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                status: Callable[[dict], None] | None = None,
                tick_hook: Callable[[int], None] | None = None,
                metadata: dict[str, str] | None = None,
-               settings: StreamSettings | None = None) -> StreamResult:
+               settings: StreamSettings | None = None,
+               known_load_g: float | None = None) -> StreamResult:
     """Play ``profile`` on the motors behind ``link`` (see the module doc).
 
     ``from_joints``: the pose the arm starts in (rad), if known (F_d = model needs it);
     ``status(dict)``: called every :data:`STATUS_EVERY_S` with time left, worst tracking error
     and largest tension; ``tick_hook(k)``: called inside each tick (tests inject faults with
-    it); ``metadata``: added to the log's metadata record (the bus map, the interface…).
+    it); ``metadata``: added to the log's metadata record (the bus map, the interface…);
+    ``known_load_g``: the load known to hang at the end point (the emulated arm's), which the
+    pre-flight's start check expects (None: unknown, the arm expected unloaded).
     """
     settings = StreamSettings() if settings is None else settings
     config = run_config(profile, config, impedance)
@@ -233,8 +295,11 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
 
     # pre-flight (no current yet); if it fails — a silent motor, a tension out of range, Ctrl-C
     # while it waits — zero current goes to every motor all the same
+    expected = start_tensions(arm, x0, from_joints, gravity, known_load_g or 0.0)
+    start_name = "straight, sliders at 0" if from_joints is None else \
+        "joints " + " ".join(f"{q:g}" for q in np.round(np.degrees(from_joints), 3)) + " deg"
     try:
-        phase = _preflight(link, arm, settings, period)
+        phase = _preflight(link, arm, settings, period, expected, start_name)
     except BaseException:
         with contextlib.suppress(BusError):
             link.send_zero()
@@ -412,6 +477,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             link.unwrapper = None
     if error is not None and not isinstance(error, (SafetyStop, BusError)):
         raise error
+    if link.foreign_seen and not link.foreign_command:   # to IDs this run does not use
+        notes.append(link.foreign_report())
     rec = loop.recording
     m = rec.count
     v = rec.values
@@ -426,7 +493,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         lost_frames=int(loop.unwrapper.lost_frames.sum()), unknown_frames=link.unknown_frames,
         error_frames=link.error_frames,
         frames_in=link.frames_in, frames_out=link.frames_out, skipped_ticks=pacer.skipped,
-        log_path=None if log_path is None else Path(log_path), dry_run=dry_run)
+        log_path=None if log_path is None else Path(log_path), dry_run=dry_run,
+        foreign_frames=sum(link.foreign_seen.values()), echoed_frames=link.echoed_frames)
     if stop_reason != "done":
         stop = SafetyStop(f"the run stopped: {stop_reason} (zero current sent to every motor"
                           + (f"; its log: {log_path}" if log_path else "") + ")")

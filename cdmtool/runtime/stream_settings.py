@@ -45,6 +45,15 @@ class StreamSettings:
                                            "a warning; the run itself is not stopped (the "
                                            "watchdog and the feedback timeout do that)",
                                            minimum=0.0, maximum=1.0)
+    start_tolerance: float = param(10.0, "N", "pre-flight refuses the run when a cable's "
+                                   "tension at rest differs by more than this from the model's "
+                                   "at the profile's start (the arm is not where the profile "
+                                   "starts: the C610s report no absolute slider position); "
+                                   "a 100 g load the host is not told of shifts them by up "
+                                   "to 7 N", minimum=0.0)
+    listen_s: float = param(0.1, "s", "pre-flight listens at least this long, before any "
+                            "current, for command frames (0x200, 0x1FF) that another host "
+                            "sends: any such frame refuses the run", minimum=0.0, maximum=10.0)
     pacing: str = param("auto", "", "how the loop waits for its next tick: spin (busy-wait on "
                         "a core of its own: on time on a virtual machine, costs that core), "
                         "sleep (SCHED_FIFO and a short spin: one core, or a real-time kernel), "
