@@ -11,6 +11,7 @@ import time
 from typing import Any
 
 import click
+import numpy as np
 
 from cdmtool.cli.common import OnceOnlyCommand, note, pass_app
 from cdmtool.cli.options import gravity_option, joints_option, radians
@@ -81,6 +82,10 @@ def summary_lines(seconds: float, emulator: dict[str, int], server: dict[str, in
                    "(with --on-command-loss zero it then zeroes its current).")
 @joints_option("--from-joints", help="The pose the arm starts from (degrees; default "
                "straight): the sliders hold it unloaded, then the load hangs on them.")
+@click.option("--reset-on-connect", is_flag=True,
+              help="A client that connects while no other is finds the arm reset: at rest in "
+                   "its start pose (straight, or --from-joints), every current zero, as if "
+                   "just powered (default: as the last client left it).")
 @click.option("--until-stdin-closes", is_flag=True,
               help="Also stop (as on SIGTERM) when standard input reaches its end: for a "
                    "parent process that runs it (`stream --sim`), so that it never outlives "
@@ -88,7 +93,7 @@ def summary_lines(seconds: float, emulator: dict[str, int], server: dict[str, in
 @pass_app
 def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
                   on_command_loss: str | None, command_timeout_ms: int, from_joints,
-                  until_stdin_closes: bool) -> None:
+                  reset_on_connect: bool, until_stdin_closes: bool) -> None:
     """Serve the emulated arm on the real C610 protocol to other processes (socketcand).
 
     12 emulated C610s (feedback 0x201… at 1 kHz per motor, current commands 0x200/0x1FF) and
@@ -98,7 +103,9 @@ def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
     python-can's socketcand interface is the client: `cdmtool stream`, `python -m
     can.logger`, `python -m can.viewer` connect to it as to hardware, several at once. It
     listens on 127.0.0.1 only, runs until Ctrl-C or SIGTERM and then prints the frame counts
-    and overruns. The delay from a command to the motors is the buses' own (sim.delay_ticks
+    and overruns. When a client connects it says the arm's state (joints, motor speeds and
+    currents); with --reset-on-connect the arm is first reset to its start. When commands
+    stop with the motors' currents kept (--on-command-loss keep), it says so. The delay from a command to the motors is the buses' own (sim.delay_ticks
     is not added).
 
     Exit codes: 130 on Ctrl-C or SIGTERM (its normal end), 3 for a bad value, 7 when the port
@@ -109,6 +116,7 @@ def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
       cdmtool sim serve
       cdmtool sim serve --port 29600 --load-g 100 --on-command-loss zero
       cdmtool sim serve --from-joints 0 20 0 0 0 15 0 0 --seed 3
+      cdmtool sim serve --reset-on-connect
     """
     import dataclasses
 
@@ -138,14 +146,19 @@ def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
         # in use: exit 7, nothing started
         server = SocketcandServer(tuple(config.bus.channels), port)
         try:
-            plant = _plant(config.arm, sim, load_g, gravity, seed, from_joints)
+            plant, start = _plant(config.arm, sim, load_g, gravity, seed, from_joints)
             cable_bus = [busmap.bus_of(c) for c in range(1, busmap.n_cables + 1)]
             cable_esc = [busmap.esc_of(c) for c in range(1, busmap.n_cables + 1)]
             emulator = EmulatedArm(plant, server.buses, cable_bus, cable_esc,
                                    on_command_loss=mode, command_timeout_ticks=command_timeout_ms,
                                    tension_every_ticks=tension_every_ticks(
                                        config.bus.tension_rate_hz))
-            _serve(server, emulator, cable_bus, mode, load_g)
+            if reset_on_connect:
+                def reset(connected: int) -> None:   # the first of a client's buses
+                    if connected == 1:
+                        emulator.request_reset(start)
+                server.on_connect = reset
+            _serve(server, emulator, cable_bus, mode, load_g, reset_on_connect)
         finally:
             server.close()
 
@@ -170,20 +183,48 @@ def _stop_at_end_of_stdin() -> None:
 
 
 def _plant(arm, sim, load_g: float, gravity: float, seed: int, from_joints):
-    """The simulated arm at rest: straight with the sliders at 0, or holding ``from_joints``."""
+    """The simulated arm at rest: straight with the sliders at 0, or holding ``from_joints``;
+    and those slider positions (None: 0), the start a reset returns to."""
     from cdmtool.runtime.plant import SimulatedArm
 
     plant = SimulatedArm(arm, sim, 1e-3, load_g=load_g, gravity=gravity, seed=seed)
+    start = None
     if from_joints is not None:
         from cdmtool.model.kinematics import check_joints
         from cdmtool.model.poses import holding_slider_positions
 
         q = check_joints(radians(from_joints), arm)
-        plant.reset(holding_slider_positions(arm, q, gravity=gravity))
-    return plant
+        start = holding_slider_positions(arm, q, gravity=gravity)
+        plant.reset(start)
+    return plant, start
 
 
-def _serve(server, emulator, cable_bus: list[int], mode: str, load_g: float) -> None:
+def state_line(emulator, reset: bool) -> str:
+    """What `sim serve` says when a client connects: the arm's state now (the plant's truth,
+    read from the emulator's thread's latest step)."""
+    state = emulator.plant.state
+    rpm = np.abs(emulator.plant.readings.rotor_rpm) / emulator.plant.arm.motor.gear_ratio
+    amps = np.abs(emulator.command) / 1000.0
+    moving = "moving" if rpm.max() >= 1.0 else "at rest"
+    return (f"a client connected{' (the arm reset to its start)' if reset else ''}: the arm "
+            f"{moving}, joints (" + " ".join(f"{np.degrees(q):.1f}" for q in state.joints)
+            + f") deg, motors up to {rpm.max():.0f} rpm at the output, commanded currents up "
+            f"to {amps.max():.2f} A")
+
+
+def loss_line(emulator) -> str:
+    """What `sim serve` says when commands stop reaching motors that keep a current
+    (``--on-command-loss keep``; with ``zero`` they carry none after the timeout)."""
+    rpm = np.abs(emulator.plant.readings.rotor_rpm) / emulator.plant.arm.motor.gear_ratio
+    amps = np.abs(emulator.command) / 1000.0
+    return (f"commands lost (no command for the --command-timeout-ms) and the motors KEEP "
+            f"their last currents (--on-command-loss keep): up to {amps.max():.2f} A, "
+            f"{rpm.max():.0f} rpm at the output; the arm moves until a host commands it "
+            "(restart with --on-command-loss zero, or --reset-on-connect for the next client)")
+
+
+def _serve(server, emulator, cable_bus: list[int], mode: str, load_g: float,
+           reset_on_connect: bool = False) -> None:
     """Run the emulator at 1 kHz and the server until interrupted, then print the counts (and
     let the interrupt through: exit 130)."""
     import gc
@@ -225,8 +266,18 @@ def _serve(server, emulator, cable_bus: list[int], mode: str, load_g: float) -> 
             note(line)
         for line in notes:
             note(f"note: {line}")
+        connected = 0
+        losing = False
         while thread.is_alive() and server.running:
             thread.join(0.2)
+            if server.stats.clients_connected > connected:
+                connected = server.stats.clients_connected
+                note(state_line(emulator, reset_on_connect and emulator.resets > 0))
+            # commands lost while some motor carries a current: said once per loss
+            keeping = emulator.keeping_lost_current
+            if keeping and not losing:
+                note(f"note: {loss_line(emulator)}")
+            losing = keeping
     finally:
         stop.set()
         if thread.is_alive():

@@ -176,6 +176,25 @@ class EmulatedArm:
         self._tension_bus = [tension_frame_bus(k, self.cable_bus) for k in range(n_frames)]
         flushes = [getattr(bus, "flush", None) for bus in self.buses]
         self._flushes = [f for f in flushes if callable(f)]
+        #: whether some motor kept a current in the last tick with no command heard for the
+        #: timeout (``"keep"``: the arm moves with no host commanding it)
+        self.keeping_lost_current = False
+        self._reset_to: list = []      # a reset asked for by another thread (request_reset)
+        #: resets done (:meth:`request_reset`)
+        self.resets = 0
+
+    def request_reset(self, slider_positions=None) -> None:
+        """Reset the arm at the start of the next tick (from any thread): at rest in the
+        equilibrium of ``slider_positions`` (mm, default 0), every command zero and not heard
+        (as a C610 just powered)."""
+        self._reset_to.append(slider_positions)
+
+    def _reset(self) -> None:
+        self.plant.reset(self._reset_to.pop())
+        self._reset_to.clear()
+        self.command[:] = 0.0
+        self._heard[:] = -(1 << 40)
+        self.resets += 1
 
     def _cable_at(self, bus: int, esc_id: int) -> int:
         for c, (b, e) in enumerate(zip(self.cable_bus, self.cable_esc_id)):
@@ -225,6 +244,8 @@ class EmulatedArm:
         adapter delivers them late. The host sees them late, not lost. ``due``: the wall-clock
         time this period was due (its frames' stamp; default now)."""
         stats = self.stats
+        if self._reset_to:
+            self._reset()
         tick = stats.ticks + catch_up
         now = time.time() if due is None else due
         for i in range(catch_up):
@@ -237,6 +258,7 @@ class EmulatedArm:
             stats.command_losses += lost
             if self._zero:
                 self.command[stale] = 0.0
+        self.keeping_lost_current = bool(lost) and bool(np.any(self.command[stale]))
         self.plant.step(self.command)
         self._send_measured(tick, now)
         for flush in self._flushes:

@@ -31,7 +31,7 @@ import selectors
 import socket
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Self
 
 import can
@@ -206,6 +206,9 @@ class SocketcandServer:
         self._listener = listener
         self.port: int = listener.getsockname()[1]
         self.stats = ServerStats()
+        #: called on the server's thread with the number of clients connected, as each
+        #: connects (``sim serve``'s reset of the arm for a new client)
+        self.on_connect: Callable[[int], None] | None = None
         self._index = {name: i for i, name in enumerate(self.channels)}
         self.buses = [ChannelBus(self, name) for name in self.channels]
         self._wake_r, self._wake_w = socket.socketpair()
@@ -323,6 +326,8 @@ class SocketcandServer:
             self._clients[sock] = client
             self._selector.register(sock, selectors.EVENT_READ, client)
             self.stats.clients_connected += 1
+            if self.on_connect is not None:
+                self.on_connect(len(self._clients))
             client.outbuf += b"< hi >"
 
     def _distribute(self) -> None:

@@ -155,14 +155,16 @@ class StartingArm:
 @contextlib.contextmanager
 def starting_arm(*, config_path: str | None = None, load_g: float = 0.0, gravity: float = 9.81,
                  seed: int = 0, from_joints_deg: Sequence[float] | None = None,
-                 timeout_s: float = SERVE_START_TIMEOUT_S) -> Iterator[StartingArm]:
+                 timeout_s: float = SERVE_START_TIMEOUT_S, reset_on_connect: bool = False
+                 ) -> Iterator[StartingArm]:
     """The emulated arm in a process of its own (``cdmtool sim serve`` on a free port of
     127.0.0.1, the config's bus map): no interpreter lock shared with the caller's loop.
     Yields as soon as the child is started (see :class:`StartingArm`).
 
     The child is in a session of its own, so that a terminal's Ctrl-C reaches only the caller
     (whose safe stop must still reach the emulated motors); it stops when its standard input
-    closes — when the caller ends, however it ends — or on exit from this block."""
+    closes — when the caller ends, however it ends — or on exit from this block.
+    ``reset_on_connect``: ``sim serve --reset-on-connect``."""
     args = [sys.executable, "-c", "from cdmtool.cli.main import main; main()"]
     if config_path:
         args += ["--config", str(config_path)]
@@ -170,6 +172,8 @@ def starting_arm(*, config_path: str | None = None, load_g: float = 0.0, gravity
              "--gravity", repr(gravity), "--seed", str(seed)]
     if from_joints_deg is not None:
         args += ["--from-joints", *(repr(float(q)) for q in from_joints_deg)]
+    if reset_on_connect:
+        args.append("--reset-on-connect")
     try:
         process = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
                                    stderr=subprocess.PIPE, text=True, start_new_session=True)
