@@ -381,11 +381,15 @@ class ArmLink:
         key = (bus, ident, row["data"][:row["dlc"]].tobytes())
         waiting = self._echo_pending.get(key)
         if waiting:
-            waiting.popleft()
-            if not waiting:
-                self._echo_pending.pop(key, None)
-            self.echoed_frames += 1
-            return
+            try:
+                waiting.popleft()
+            except IndexError:   # the watchdog's send evicted it from the ring just now
+                waiting = None
+            else:
+                if not waiting:
+                    self._echo_pending.pop(key, None)
+                self.echoed_frames += 1
+                return
         self.foreign_seen[(bus, ident)] = self.foreign_seen.get((bus, ident), 0) + 1
         if ident == GM6020_COMMAND_ID_HIGH:
             self.gm6020_buses.add(bus)
@@ -411,7 +415,7 @@ class ArmLink:
                 if waiting and waiting[0] == j:
                     waiting.popleft()
                     if not waiting:
-                        del pending[old]
+                        pending.pop(old, None)
             row = sent[k]
             key = (int(row["bus"]), int(row["id"]), row["data"].tobytes())
             ring[j] = key
