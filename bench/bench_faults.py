@@ -338,6 +338,12 @@ def _sigkill_run(rng: np.random.Generator, config, move_csv: Path, folder: Path,
         stop.set()
         thread.join(2.0)
         server.close()
+    # the log's writer is a process of its own, which outlives the stream: it finishes the
+    # file when its pipe closes; give it a few seconds on a busy machine
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and not (log.exists() and log.stat().st_size):
+        time.sleep(0.05)
+    time.sleep(0.2)
     return Outcome("sigkill", "mid-move", outcome_stop, max(ticks, 0.0),
                    log.exists() and _log_ok(log, outcome_stop, killed=True),
                    motor_periods=max(ticks, 0.0))
