@@ -51,7 +51,7 @@ class SafetyStop(CdmError):
     exit_code = 8
 
 
-#: Exit codes as documented in the README (kept here so the docs test can compare).
+#: Exit codes as documented in docs/exit-codes.md (kept here so the docs test can compare).
 EXIT_CODES: dict[int, str] = {
     0: "success",
     1: "a band of `analyze velocity --max-error-accel/--max-error-constant` exceeded, or a "

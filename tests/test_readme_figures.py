@@ -1,4 +1,4 @@
-"""Every model figure README.md and docs/arm-model.md quote, from the command they quote.
+"""Every model figure docs/commands.md and docs/arm-model.md quote, from the command they quote.
 
 Each case is the command exactly as the text gives it, and the figures the text says it
 prints; the test checks both that the text still says so and that the command prints it.
@@ -17,7 +17,7 @@ from cdmtool.cli.main import cli
 from cdmtool.model.parameters import ArmParameters
 
 ROOT = Path(__file__).resolve().parents[1]
-README = (ROOT / "README.md").read_text()
+COMMANDS = (ROOT / "docs" / "commands.md").read_text()
 DOCS = (ROOT / "docs" / "arm-model.md").read_text()
 ZEROS = " ".join(["0"] * 12)
 
@@ -40,8 +40,8 @@ def flat(text: str) -> str:
     (f"cdmtool sim statics --sliders {ZEROS} --load-g 100 --gravity 10", "17.130", "58.38"),
     ("cdmtool sim statics --load-g 100 --gravity 10", "17.250", "57.97"),
 ])
-def test_readme_statics_figures(command, deflection, stiffness):
-    text = flat(README)
+def test_commands_doc_statics_figures(command, deflection, stiffness):
+    text = flat(COMMANDS)
     base = command.replace(" --gravity 10", "")
     assert base in text and f"{deflection} mm" in text and f"{stiffness} N/m" in text
     out = run(command)
@@ -49,9 +49,9 @@ def test_readme_statics_figures(command, deflection, stiffness):
     assert f"K = F/ΔD = {stiffness} N/m" in out
 
 
-def test_readme_quotes_the_paper_experiment_command():
+def test_commands_doc_quotes_the_paper_experiment_command():
     assert f"cdmtool sim statics --sliders {ZEROS} --load-g 100   # the paper's experiment" \
-        in README
+        in COMMANDS
 
 
 def test_docs_calibration_point():
@@ -82,7 +82,7 @@ def test_docs_cable_lengths_and_stiffness_by_module():
     assert np.round(a.cable_stiffness[::3], 1).tolist() == [13.6, 12.1, 10.9, 9.9]
 
 
-# figures of the model that docs/arm-model.md (and README.md) quote from its functions
+# figures of the model that docs/arm-model.md (and docs/commands.md) quote from its functions
 
 def _docs_has(*phrases):
     text = flat(DOCS)
@@ -109,11 +109,11 @@ def test_docs_geometry_figures_at_the_calibration_point():
 
 
 def test_kinematic_sliders_let_a_bent_arm_bend_further():
-    """README and docs §4: 18–103 % (median 50 %) for 40 random poses within half the limits."""
+    """docs/commands.md and docs/arm-model.md §4: 18–103 % (median 50 %) for 40 random poses within half the limits."""
     from cdmtool.model import statics
     from cdmtool.model.cables import slider_positions
 
-    assert "settles further bent, by 18–103 % of its bend" in flat(README)
+    assert "settles further bent, by 18–103 % of its bend" in flat(COMMANDS)
     _docs_has("|q_rest − q|/|q| is 18–103 % (median 50 %) for 40 random poses within half the "
               "limits (seed 0), without gravity")
     arm = ArmParameters()
@@ -170,17 +170,17 @@ def test_docs_dynamics_figures():
     sim.run(np.zeros((3000, 12)))
     assert np.linalg.norm(sim.state.end_point - final) < 1e-3
     assert "a 400 N cable moves less than 1 µm in 10 s, while 10 A still pull one in up to " \
-        "≈ 3100 N" in flat(README)  # the 400 N: test_zero_current_holds_a_400N_cable_for_10_s
+        "≈ 3100 N" in flat(COMMANDS)  # the 400 N: test_zero_current_holds_a_400N_cable_for_10_s
     m = arm.motor
     pull = (m.torque_constant * m.max_current - m.coulomb_friction) / (
         m.screw_friction * m.screw_radius * 1e-3 + m.lead * 1e-3 / (2 * math.pi))
     assert round(pull, -2) == 3100 and m.torque_constant * m.max_current == pytest.approx(1.8)
 
 
-def test_readme_travel_and_smallest_load():
+def test_commands_doc_travel_and_smallest_load():
     from cdmtool.model.poses import holding_slider_positions
 
-    text = flat(README)
+    text = flat(COMMANDS)
     assert "all eight joints at 35° would need 37 mm" in text
     assert "about 1 µN (0.1 mg) on the straight arm" in text
     arm = ArmParameters()

@@ -12,7 +12,9 @@ from cdmtool.io.config import Config
 from cdmtool.runlog.reader import read_run_log
 from cdmtool.runtime.stiffness_experiment import BEND_DEG, bend_and_return
 
-README = (Path(__file__).parent.parent / "README.md").read_text(encoding="utf-8")
+ROOT = Path(__file__).parent.parent
+README = (ROOT / "README.md").read_text(encoding="utf-8")
+COMMANDS = (ROOT / "docs" / "commands.md").read_text(encoding="utf-8")
 FILES = ("1-unloaded.mcap", "2-loaded.mcap", "3-impedance.mcap", "fig11.png")
 
 
@@ -53,12 +55,12 @@ def test_the_defaults_reproduce_the_papers_errors_within_15_percent(experiment):
     assert "F = m·g = 0.981 N" in stdout
 
 
-def test_the_readme_quotes_what_the_command_prints(experiment):
+def test_the_docs_quote_what_the_command_prints(experiment):
     _, stdout = experiment
-    section = README.split("### `cdmtool sim stiffness`", 1)[1].split("\n### ", 1)[0]
+    section = COMMANDS.split("## `cdmtool sim stiffness`", 1)[1].split("\n## ", 1)[0]
     for line in stdout.splitlines():
         if line.startswith("error "):
-            assert line in section, f"the README does not quote {line!r}"
+            assert line in section, f"docs/commands.md does not quote {line!r}"
     # and the summary at the top of the README
     rows = _figures(stdout)
     intro = f"{rows['error 1'][0]:.2f} mm without impedance,\n  {rows['error 2'][0]:.2f} mm with it"

@@ -1,7 +1,7 @@
 """The ``cdmtool`` command: one click group, subcommands loaded on demand, errors in one place.
 
 Every error a user can cause ends with one line ``error: …`` on stderr and the exit code of
-its class (cdmtool.errors.EXIT_CODES, listed in the README); ``--debug`` shows the traceback.
+its class (cdmtool.errors.EXIT_CODES, listed in docs/exit-codes.md); ``--debug`` shows the traceback.
 """
 
 from __future__ import annotations

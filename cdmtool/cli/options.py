@@ -160,7 +160,7 @@ def force_option(f: Callable) -> Callable:
 def json_option(f: Callable) -> Callable:
     return click.option("--json", "as_json", is_flag=True,
                         help="Print one JSON object on stdout instead of a table "
-                             "(fields in the README).")(f)
+                             "(fields in docs/commands.md).")(f)
 
 
 def one_target(candidates: tuple[tuple[str, object], ...], missing: str) -> str:

@@ -455,10 +455,10 @@ def batch(app: App, job: Path, output_dir: str | None, fmt: str, workers: int | 
     """Plan every move of a job file: one profile per move and a summary CSV.
 
     The job file is TOML: optional [defaults], then one [[move]] table per move with a name,
-    its displacements (mm) and optional limits and options (see profiles/*.toml and the
-    README). The whole job is checked, then planned and written into a hidden folder of DIR;
-    the files appear in DIR only when every move is done, summary.csv last. Ctrl-C (or
-    SIGTERM) keeps the moves already done, with a summary of them.
+    its displacements (mm) and optional limits and options (see profiles/*.toml and
+    docs/log-formats.md). The whole job is checked, then planned and written into a hidden
+    folder of DIR; the files appear in DIR only when every move is done, summary.csv last.
+    Ctrl-C (or SIGTERM) keeps the moves already done, with a summary of them.
 
     \b
     Examples:

@@ -223,7 +223,7 @@ def _target_end_point(app, run, goal: np.ndarray | None, gravity: float
 
 def run_summary(run, bands: dict[str, Any], target: np.ndarray | None, load_g: float,
                 impedance: bool) -> dict[str, Any]:
-    """The `--json` object (README, `cdmtool sim run`)."""
+    """The `--json` object (docs/commands.md, `cdmtool sim run`)."""
     peak_t = np.abs(run.tension).max(axis=0)
     peak_i = np.abs(run.current).max(axis=0)
     cables = [{**c, "peak_tension_n": float(peak_t[i]), "peak_current_a": float(peak_i[i])}

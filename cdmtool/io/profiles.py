@@ -292,7 +292,7 @@ ACCELERATION_TOLERANCE = 1e-6
 
 def read_profile(path: str | Path, arm: Any, rate_hz: float = 1000.0
                  ) -> tuple[Profile, dict[str, Any]]:
-    """A profile file (CSV or Parquet, the columns README "## Files" lists) and its sidecar
+    """A profile file (CSV or Parquet, the columns docs/log-formats.md lists) and its sidecar
     (``{}`` when there is none), checked for the controller before any run.
 
     Refused with an :class:`InputError` naming the column, cable or row (rows count from 1

@@ -150,7 +150,7 @@ def ruckig_samples(trajectory: ruckig.Trajectory, target: np.ndarray, period: fl
 def ruckig_profile(displacement: object, limits: MoveLimits, rate_hz: float = 1000.0,
                    sync: str = "phase") -> Profile:
     """ruckig's time-optimal profile (Discrete duration) sampled at ``rate_hz`` with the
-    convolution planner's column semantics (README, "Sampled profiles"): its exact position at
+    convolution planner's column semantics (docs/planner.md, "Sampled profiles"): its exact position at
     each sample instant, the mean velocity over each sample, and backward differences."""
     d = as_displacements(displacement)
     period = sampling_period(rate_hz)

@@ -66,7 +66,7 @@ class Profile:
         return last / self.rate_hz
 
     def summary(self) -> dict[str, Any]:
-        """The machine-readable summary printed by ``--json`` (README, "JSON output")."""
+        """The machine-readable summary printed by ``--json`` (docs/commands.md, "JSON output")."""
         durations = self.cable_durations()
         peak_v = np.abs(self.velocity).max(axis=0)
         peak_a = np.abs(self.acceleration).max(axis=0)
