@@ -185,4 +185,6 @@ def stream_section(prefix: list[str], runs: int) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from timing import record_results
+
+    record_results(main)

@@ -317,4 +317,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from timing import record_results
+
+    record_results(main)
