@@ -61,10 +61,11 @@ def test_the_docs_quote_what_the_command_prints(experiment):
     for line in stdout.splitlines():
         if line.startswith("error "):
             assert line in section, f"docs/commands.md does not quote {line!r}"
-    # and the summary at the top of the README
+    # and the summary at the top of the README (its line breaks as spaces)
     rows = _figures(stdout)
-    intro = f"{rows['error 1'][0]:.2f} mm without impedance,\n  {rows['error 2'][0]:.2f} mm with it"
-    assert intro in README, f"the README's introduction does not say {intro!r}"
+    intro = f"{rows['error 1'][0]:.2f} mm without impedance, {rows['error 2'][0]:.2f} mm with it"
+    for name, text in (("README", README), ("docs/commands.md", COMMANDS)):
+        assert intro in " ".join(text.split()), f"{name}'s introduction does not say {intro!r}"
 
 
 def test_the_three_logs_and_the_figure_are_written_and_the_load_runs_use_run_1s_tensions(
