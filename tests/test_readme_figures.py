@@ -109,7 +109,8 @@ def test_docs_geometry_figures_at_the_calibration_point():
 
 
 def test_kinematic_sliders_let_a_bent_arm_bend_further():
-    """docs/commands.md and docs/arm-model.md §4: 18–103 % (median 50 %) for 40 random poses within half the limits."""
+    """docs/commands.md and docs/arm-model.md §4: 18–103 % (median 50 %) for 40 random poses
+    within half the limits."""
     from cdmtool.model import statics
     from cdmtool.model.cables import slider_positions
 
