@@ -171,10 +171,15 @@ def _run(example: Example) -> tuple[int, str]:
     return code, out + err
 
 
+OUTPUT_OPTIONS = {"-o", "--output", "--output-dir", "--log", "--plot", "--candump", ">"}
+
+
 def _prepare(example: Example, folder: Path) -> None:
+    """Make the input files the example names that are not there yet (never its outputs)."""
     given = _given(folder)
-    for word in shlex.split(example.command):
-        if word in given and not (folder / word).exists():
+    words = shlex.split(example.command)
+    for before, word in zip(["cdmtool", *words], words):
+        if word in given and before not in OUTPUT_OPTIONS and not (folder / word).exists():
             (folder / word).parent.mkdir(parents=True, exist_ok=True)
             given[word](folder / word)
 
