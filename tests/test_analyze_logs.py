@@ -49,9 +49,11 @@ def known_profile(displacements=DISPLACEMENTS):
 def write_known_log(path: Path, *, error: np.ndarray | None = None, drop=(), late=(),
                     load_g: float = 0.0, sag_mm: float = 0.0, attach: bool = True,
                     ticks: bool = True, profile=None, end_point=None,
-                    end_points: bool = True) -> Path:
-    """A run log of the known profile played from tick PRE, measured velocity = desired +
-    ``error`` (per cable, default :func:`cable_errors`); ticks ``drop`` left out, ticks
+                    end_points: bool = True, rate: np.ndarray | None = None) -> Path:
+    """A run log of the known profile played from tick PRE, commanded velocity v_c = desired
+    + ``rate`` (ė, (ticks, cables), default 0; the compensation e its running sum), measured
+    velocity = v_c + ``error`` (per cable, default :func:`cable_errors`); ticks ``drop`` left
+    out, ticks
     ``late`` 0.4 ms late; end points every 10 ticks rising 30 mm during the move and sagging
     ``sag_mm`` (the load's), or ``end_point(t) -> (n, 3)``; none with ``end_points`` False
     (a run on the arm, where nothing measures the end point)."""
@@ -61,7 +63,10 @@ def write_known_log(path: Path, *, error: np.ndarray | None = None, drop=(), lat
     v_desired = np.zeros((n, N_CABLES))
     v_desired[PRE:PRE + profile.n_samples, :profile.n_cables] = profile.velocity
     x_desired = np.cumsum(v_desired, axis=0) * PERIOD
-    v = v_desired + (cable_errors() if error is None else error)
+    rate = np.zeros((n, N_CABLES)) if rate is None else rate
+    v_command = v_desired + rate
+    compensation = np.cumsum(rate, axis=0) * PERIOD
+    v = v_command + (cable_errors() if error is None else error)
     x = np.cumsum(v, axis=0) * PERIOD  # measured positions that agree with v
     time = np.arange(n) * PERIOD
     metadata = {"config": to_toml(Config()), "tick_period_s": repr(PERIOD),
@@ -82,6 +87,9 @@ def write_known_log(path: Path, *, error: np.ndarray | None = None, drop=(), lat
                 row["v_desired_mm_s"] = v_desired[k]
                 row["x_desired_mm"] = x_desired[k]
                 row["v_mm_s"] = v[k]
+                row["v_command_mm_s"] = v_command[k]
+                row["x_command_mm"] = x_desired[k] + compensation[k]
+                row["compensation_mm"] = compensation[k]
                 row["x_mm"] = x[k]
                 log.tick(time[k], row, late_us=400.0 if k in slow else 0.0)
             if end_points and k % 10 == 0:

@@ -152,10 +152,12 @@ def test_the_offset_places_the_profile(candump, profile, profile_path):
                         PRE * T + 0.05, "--json"))
     # shifted 50 ms, the errors are far outside the known ones
     assert max(abs(c["acceleration"]["max_mm_s"] or 0) for c in late["cables"]) > 0.05
+    assert late["alignment"]["method"] == "--offset" and late["alignment"]["fit"] > \
+        out["alignment"]["fit"]
     beyond = invoke("analyze", "velocity", candump, "--profile", profile_path, "--offset", 99)
     assert beyond.exit_code == 3 and "beyond the log" in error_line(beyond)
-    negative = invoke("analyze", "velocity", candump, "--profile", profile_path, "--offset", -1)
-    assert negative.exit_code == 3 and "--offset" in error_line(negative)
+    before = invoke("analyze", "velocity", candump, "--profile", profile_path, "--offset", -99)
+    assert before.exit_code == 3 and "before the log's first frame" in error_line(before)
 
 
 def test_lost_frames_and_a_silent_motor_are_reported(profile, profile_path, tmp_path):
@@ -181,13 +183,15 @@ def test_a_raw_log_needs_its_profile_of_the_same_cables(candump, profile_path, t
     assert result.exit_code == 3 and "has 3 cables" in error_line(result)
 
 
-def test_no_command_frame_and_no_feedback_at_all_are_refused(profile, profile_path, tmp_path):
+def test_a_log_without_commands_is_aligned_by_its_feedback_one_without_feedback_refused(
+        profile, profile_path, tmp_path):
     frames = raw_frames(profile)
     feedback_only = frames.take(frames.arbitration_id != 0x200)
     path = tmp_path / "nocommand.log"
     write_candump(path, feedback_only)
-    result = invoke("analyze", "velocity", path, "--profile", profile_path)
-    assert result.exit_code == 3 and "--offset" in error_line(result)
+    out = _json(invoke("analyze", "velocity", path, "--profile", profile_path, "--json"))
+    _check_known_bands(out, profile)
+    assert out["alignment"]["method"] == "best fit"
     commands_only = frames.take(frames.arbitration_id == 0x200)
     path = tmp_path / "nofeedback.log"
     write_candump(path, commands_only)

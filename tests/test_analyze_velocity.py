@@ -114,7 +114,7 @@ def test_the_table_prints_every_cable_and_module(known_log):
     result = invoke("analyze", "velocity", known_log)
     assert result.exit_code == 0, result.output
     lines = result.stdout.splitlines()
-    assert lines[0].startswith("velocity error [mm/s] per phase")
+    assert lines[0].startswith("tracking error v − v_c [mm/s] per phase")
     assert [line.split()[0] for line in lines[2:14]] == [f"{c:02d}" for c in range(1, 13)]
     assert "frames lost 0, late 0" in result.stdout
 
@@ -127,7 +127,7 @@ def test_output_dir_holds_the_figure_the_tables_and_the_json(known_log, tmp_path
     assert (folder / "fig9.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rows = list(csv.DictReader((folder / "velocity_cables.csv").read_text().splitlines()))
     assert [int(r["cable"]) for r in rows] == list(range(1, 13))
-    assert float(rows[0]["acceleration_max_mm_s"]) == out["cables"][0]["acceleration"]["max_mm_s"]
+    assert float(rows[0]["tracking_acceleration_max_mm_s"]) == out["cables"][0]["acceleration"]["max_mm_s"]
     modules = list(csv.DictReader((folder / "velocity_modules.csv").read_text().splitlines()))
     assert modules[3]["cables"] == "10 11 12"
 

@@ -35,7 +35,7 @@ def test_a_profile_runs_and_reports_every_cable_phase_and_the_log(tmp_path):
     r = run("sim", "run", SMALL, "-o", log)
     assert r.exit_code == 0, r.output
     lines = r.stdout.splitlines()
-    assert lines[0].startswith("velocity error [mm/s] per phase")
+    assert lines[0].startswith("tracking error v − v_c [mm/s] per phase")
     assert [line.split()[0] for line in lines[2:14]] == [f"{c:02d}" for c in range(1, 13)]
     assert "end-point error" in r.stdout and f"log: {log}" in r.stdout
     assert "peak tension" in r.stdout

@@ -69,7 +69,9 @@ def _assert_stopped_safely(arm, log, reason: str):
 def test_a_run_tracks_the_profile_logs_every_tick_and_ends_with_zero_current(tmp_path):
     result, arm, log = _stream(tmp_path, arm_kwargs={"load_g": 100.0})
     assert result.stop_reason == "done"
-    assert result.ticks == 100 + MOVE.n_samples + 100   # hold, move, hold
+    # hold, move, hold, on the clock: a tick the loaded machine skipped skips its sample
+    total = 100 + MOVE.n_samples + 100
+    assert result.ticks == total - len(set(range(total)) - set(result.sample.tolist()))
     moved = result.x[-1, :6]
     np.testing.assert_allclose(moved, MOVE.position[-1], atol=0.05)   # mm, where it went
     run = _assert_stopped_safely(arm, log, "done")
@@ -488,3 +490,29 @@ def test_the_send_is_compiled_for_the_loops_currents_before_the_loop():
     finally:
         for bus in host + arm:
             bus.shutdown()
+
+
+def test_the_profile_is_on_the_clock_skipped_ticks_skip_their_samples(tmp_path):
+    """A tick that runs late enough for the pacer to skip the next ones plays the sample of
+    its deadline: every tick's desired velocity is the sample of its time, as a real-time
+    trajectory's, and the run log's analysis finds them there."""
+    from cdmtool.io.analysis_inputs import run_log_velocity
+    from cdmtool.runtime.session import on_ticks
+
+    def stall(i):
+        if i == 150:
+            time.sleep(0.02)     # some ticks skipped, however many
+
+    result, arm, log = _stream(tmp_path, tick_hook=stall)
+    assert result.stop_reason == "done" and result.skipped_ticks > 0
+    played = result.sample
+    assert np.all(np.diff(played) >= 1) and played.size < played[-1] + 1
+    # each tick's time is its sample's deadline on the move's clock
+    np.testing.assert_allclose(result.time - result.time[0],
+                               (played - played[0]) * 1e-3, atol=1e-6)
+    np.testing.assert_array_equal(result.v_desired, on_ticks(MOVE.velocity, 100, 100)[played])
+    # the ticks' v_c is what the controller told the drives, and the log holds it
+    run = read_run_log(log)
+    data = run_log_velocity(run, CONFIG)
+    np.testing.assert_array_equal(data.v_command, result.v_command)
+    np.testing.assert_array_equal(data.v_desired, result.v_desired)

@@ -27,16 +27,12 @@ CDM = [sys.executable, "-c", "from cdmtool.cli.main import main; main()"]
 #: counts of the rotor per mm of cable: 8192 a rotor turn × 36:1, 1 mm lead (Eq. 35)
 COUNTS_PER_MM = 8192 * 36
 #: configs/emulated-arm.toml (the emulated arm on a shared VM misses its deadlines by several ms
-#: now and then: a 0.2 s feedback timeout), with what `sim run` does: the emulated tension
-#: sensors at 1 kHz (the default 500 Hz halves the noise the tension filter sees, and the
-#: constant-velocity error with it) and its 0.5 s holds before and after the move (the
-#: config's 0.25 s starts the move before the impedance has settled under the load: 0.2 mm/s
-#: more error while accelerating — a different run, not a worse stream)
+#: now and then: a 0.2 s feedback timeout; the 0.5 s holds before and after the move that `sim
+#: run` has), with what `sim run` does: the emulated tension sensors at 1 kHz (the default
+#: 500 Hz halves the noise the tension filter sees, and the constant-velocity error with it)
 EMULATED = Path(__file__).parent.parent / "configs" / "emulated-arm.toml"
-_HOLDS = "\nsettle_s = 0.25\n"
-assert _HOLDS in EMULATED.read_text(), "configs/emulated-arm.toml's holds changed"
-CONFIG_TOML = EMULATED.read_text().replace(_HOLDS, "\nsettle_s = 0.5\n") + \
-    "[bus]\ntension_rate_hz = 1000.0\n"
+assert "settle_s" not in EMULATED.read_text(), "configs/emulated-arm.toml's holds changed"
+CONFIG_TOML = EMULATED.read_text() + "[bus]\ntension_rate_hz = 1000.0\n"
 #: the paper's velocity-error bands per phase (mm/s)
 BANDS = {"acceleration": 0.03, "constant": 0.01, "deceleration": 0.03}
 

@@ -21,7 +21,11 @@ within :data:`ZERO_TOLERANCE` of the limits: |v| ≤ 1e-6·v_max and |a| ≤ 1e-
 sampled cruise of the planners has a below 1e-9 mm/s²; the first sample of a jerk-limited
 start already has a ≈ j_max·T, far above).
 
-Errors are measured − desired velocity (mm/s). A module m holds cables 3m−2 … 3m.
+Two velocity errors, never one number for both (:func:`error_bands`): the **tracking error**
+v − v_c, how the drive followed the velocity it was told (v_c = v_d + ė, Eq. 37; the paper's
+Section 5.2 bands, measured without impedance), and the **deviation from the plan** v − v_d =
+(v − v_c) + ė, with the compensation ė and e that impedance added. With impedance off they
+are the same. Errors are in mm/s. A module m holds cables 3m−2 … 3m.
 """
 
 from __future__ import annotations
@@ -44,6 +48,17 @@ PAPER_BANDS_MM_S = {"acceleration": 0.03, "constant": 0.01, "deceleration": 0.03
 ZERO_TOLERANCE = 1e-6
 
 CABLES_PER_MODULE = 3
+
+#: the two velocity errors (module doc): their keys in a summary and what each one is
+TRACKING_ERROR, DEVIATION = "tracking_error", "deviation_from_plan"
+ERROR_MEANINGS = {
+    TRACKING_ERROR: "tracking error v − v_c: how the drive followed the velocity it was told "
+                    "(v_c = v_d + ė, Eq. 37); the paper's bands (Section 5.2) judge this one",
+    DEVIATION: "deviation from the plan v − v_d = (v − v_c) + ė: the tracking error plus the "
+               "compensation ė that impedance added",
+}
+#: short names of the errors, for headings and options
+ERROR_NAMES = {TRACKING_ERROR: "tracking error v − v_c", DEVIATION: "deviation from the plan v − v_d"}
 
 
 def _as_samples(name: str, values: Any, shape: tuple[int, ...] | None = None) -> np.ndarray:
@@ -129,16 +144,88 @@ def velocity_error_bands(time: Any, v_desired: Any, v_measured: Any, phases: Any
     return {"cables": cables, "modules": modules}
 
 
+def _compensation_stats(rate: np.ndarray, compensation: np.ndarray | None, where: np.ndarray
+                        ) -> dict[str, Any]:
+    """The largest |ė| (mm/s) and |e| (mm) of a phase; None for an empty phase or no e."""
+    if not where.any():
+        return {"rate_max_abs_mm_s": None, "max_abs_mm": None}
+    return {"rate_max_abs_mm_s": float(np.abs(rate[where]).max()),
+            "max_abs_mm": None if compensation is None else
+            float(np.abs(compensation[where]).max())}
+
+
+def error_bands(time: Any, v_desired: Any, v_command: Any, v_measured: Any, phases: Any,
+                compensation: Any = None, judged: str = TRACKING_ERROR) -> dict[str, Any]:
+    """Both velocity errors of a run per phase (the module doc), per cable and per module:
+    under :data:`TRACKING_ERROR` the bands of v − v_c, under :data:`DEVIATION` those of
+    v − v_d (each as :func:`velocity_error_bands`), per cable under ``compensation`` the
+    largest |ė| = |v_c − v_d| (mm/s) and |e| (``compensation``, mm; None if not given) of
+    each phase. The phase keys themselves hold the ``judged`` error (what
+    :func:`band_violations` checks). ``v_command`` None (a raw CAN log holds currents, not
+    v_c): only the deviation, which is then judged; ``judged_error`` names it."""
+    if judged not in ERROR_MEANINGS:
+        raise InputError(f"the judged error is one of {', '.join(ERROR_MEANINGS)} "
+                         f"(got {judged!r})")
+    deviation = velocity_error_bands(time, v_desired, v_measured, phases)
+    if v_command is None:
+        tracking, judged = None, DEVIATION
+    else:
+        tracking = velocity_error_bands(time, v_command, v_measured, phases)
+        v_d = _as_samples("the desired velocity", v_desired)
+        rate = _as_samples("the commanded velocity", v_command, v_d.shape) - v_d
+        e = None if compensation is None else \
+            _as_samples("the compensation", compensation, v_d.shape)
+        codes = np.asarray(phases).astype(int)
+    both = {TRACKING_ERROR: tracking, DEVIATION: deviation}
+    out: dict[str, Any] = {"judged_error": judged,
+                           "errors": {k: ERROR_MEANINGS[k] for k, v in both.items()
+                                      if v is not None}}
+    for kind in ("cables", "modules"):
+        entries = []
+        for i, entry in enumerate(deviation[kind]):
+            row = dict(both[judged][kind][i])
+            row[TRACKING_ERROR] = None if tracking is None else \
+                {p: tracking[kind][i][p] for p in MOVING_PHASES}
+            row[DEVIATION] = {p: entry[p] for p in MOVING_PHASES}
+            if kind == "cables":
+                row["compensation"] = None if tracking is None else {
+                    p: _compensation_stats(rate[:, i], None if e is None else e[:, i],
+                                           codes[:, i] == PHASES.index(p))
+                    for p in MOVING_PHASES}
+            entries.append(row)
+        out[kind] = entries
+    return out
+
+
+def largest_errors(v_desired: Any, v_command: Any, v_measured: Any, moving: Any
+                   ) -> dict[str, float]:
+    """The largest |v − v_c| (``max_tracking_error_mm_s``) and |v − v_d|
+    (``max_deviation_mm_s``) where ``moving`` ((n, cables) booleans), 0 where nothing moves:
+    the two numbers a run prints beside its bands."""
+    v_d = _as_samples("the desired velocity", v_desired)
+    v = _as_samples("the measured velocity", v_measured, v_d.shape)
+    v_c = _as_samples("the commanded velocity", v_command, v_d.shape)
+    where = np.broadcast_to(np.asarray(moving, dtype=bool), v_d.shape)
+    if not where.any():
+        return {"max_tracking_error_mm_s": 0.0, "max_deviation_mm_s": 0.0}
+    return {"max_tracking_error_mm_s": float(np.abs(v - v_c)[where].max()),
+            "max_deviation_mm_s": float(np.abs(v - v_d)[where].max())}
+
+
 def band_violations(bands: dict[str, list[dict[str, Any]]],
                     limits_mm_s: dict[str, float] = PAPER_BANDS_MM_S) -> list[str]:
     """Where the errors of :func:`velocity_error_bands` leave the bands (default the paper's):
-    one line per cable and phase, e.g. ``cable 04 constant: 0.012 mm/s outside ±0.01 mm/s``."""
+    one line per cable and phase, e.g. ``cable 04 constant: 0.012 mm/s outside ±0.01 mm/s``
+    (``cable 04 constant: tracking error v − v_c 0.012 mm/s …`` when the bands name their
+    ``judged_error``, as those of :func:`error_bands` do)."""
     out = []
+    name = ERROR_NAMES.get(bands.get("judged_error", ""), "")
+    name = f"{name} " if name else ""
     for cable in bands["cables"]:
         for phase, band in limits_mm_s.items():
             s = cable[phase]
             if s["samples"] and max(-s["min_mm_s"], s["max_mm_s"]) > band:
                 worst = s["max_mm_s"] if s["max_mm_s"] >= -s["min_mm_s"] else s["min_mm_s"]
-                out.append(f"cable {cable['cable']:02d} {phase}: {worst:.3g} mm/s outside "
+                out.append(f"cable {cable['cable']:02d} {phase}: {name}{worst:.3g} mm/s outside "
                            f"±{band:g} mm/s")
     return out

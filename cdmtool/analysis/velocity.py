@@ -23,8 +23,12 @@ import numpy as np
 
 from cdmtool.analysis.tracking import (
     CABLES_PER_MODULE,
+    DEVIATION,
+    ERROR_MEANINGS,
     MOVING_PHASES,
+    TRACKING_ERROR,
     band_violations,
+    error_bands,
     motion_phases,
     velocity_error_bands,
 )
@@ -79,18 +83,20 @@ def velocity_from_positions(time_s: Any, position_mm: Any) -> np.ndarray:
 
 
 def tracking_summary(time_s: Any, v_desired: Any, a_desired: Any, v_measured: Any, limits: Any,
-                     lost: Any = None, late: Any = None, source: str = ""
-                     ) -> tuple[dict[str, Any], np.ndarray]:
+                     lost: Any = None, late: Any = None, source: str = "",
+                     v_command: Any = None, compensation: Any = None,
+                     judged: str = TRACKING_ERROR) -> tuple[dict[str, Any], np.ndarray]:
     """The velocity analysis of one run and the phases of its samples ((n, cables) codes):
-    per cable and per module the error bands of each phase
-    (:func:`~cdmtool.analysis.tracking.velocity_error_bands`), each cable's ``lost_frames``
-    and ``late_frames`` (``lost``, ``late``: one count per cable, default 0), their totals,
-    the ``source`` and the ``duration_s``."""
+    per cable and per module the bands of each phase of the tracking error v − v_c and of
+    the deviation from the plan v − v_d, the ``judged`` one at the phase keys
+    (:func:`~cdmtool.analysis.tracking.error_bands`; ``v_command`` None: the deviation
+    only), each cable's ``lost_frames`` and ``late_frames`` (``lost``, ``late``: one count
+    per cable, default 0), their totals, the ``source`` and the ``duration_s``."""
     t = np.asarray(time_s, dtype=float)
     if t.size == 0:
         raise InputError("no samples to analyse")
     phases = motion_phases(v_desired, a_desired, limits)
-    bands = velocity_error_bands(t, v_desired, v_measured, phases)
+    bands = error_bands(t, v_desired, v_command, v_measured, phases, compensation, judged)
     n = len(bands["cables"])
     lost = np.zeros(n, dtype=int) if lost is None else np.asarray(lost, dtype=int)
     late = np.zeros(n, dtype=int) if late is None else np.asarray(late, dtype=int)
@@ -98,7 +104,8 @@ def tracking_summary(time_s: Any, v_desired: Any, a_desired: Any, v_measured: An
         raise InputError(f"give lost and late frames for each of the {n} cables")
     cables = [{**c, "lost_frames": int(lost[i]), "late_frames": int(late[i])}
               for i, c in enumerate(bands["cables"])]
-    return ({"cables": cables, "modules": bands["modules"], "lost_frames": int(lost.sum()),
+    return ({"judged_error": bands["judged_error"], "errors": bands["errors"],
+             "cables": cables, "modules": bands["modules"], "lost_frames": int(lost.sum()),
              "late_frames": int(late.sum()), "source": source,
              "duration_s": float(t[-1] - t[0])}, phases)
 
@@ -181,20 +188,25 @@ def series_summary(bands: list[dict[str, Any] | None], lost: Any, late: Any, sou
                    duration_s: float) -> dict[str, Any]:
     """:func:`tracking_summary`'s object for cables measured at instants of their own:
     ``bands`` per cable (:func:`cable_bands`), None for a cable with no frame (listed in
-    ``missing_cables``); a module's statistics pool its cables' (:func:`pooled_bands`)."""
+    ``missing_cables``); a module's statistics pool its cables' (:func:`pooled_bands`).
+    A raw log holds currents, not v_c: the bands are of the deviation from the plan
+    v − v_d, which is what is judged (no tracking error)."""
     n = len(bands)
     empty = cable_bands([], [], [], [])
     entries = [empty if b is None else b for b in bands]
     lost = np.asarray(lost, dtype=int)
     late = np.asarray(late, dtype=int)
-    cables = [{"cable": c + 1, **entries[c], "lost_frames": int(lost[c]),
-               "late_frames": int(late[c])} for c in range(n)]
+    cables = [{"cable": c + 1, **entries[c], TRACKING_ERROR: None,
+               DEVIATION: dict(entries[c]), "compensation": None,
+               "lost_frames": int(lost[c]), "late_frames": int(late[c])} for c in range(n)]
     modules = []
     for first in range(0, n, CABLES_PER_MODULE):
         members = list(range(first, min(first + CABLES_PER_MODULE, n)))
+        pooled = pooled_bands([entries[c] for c in members])
         modules.append({"module": first // CABLES_PER_MODULE + 1,
-                        "cables": [c + 1 for c in members],
-                        **pooled_bands([entries[c] for c in members])})
-    return {"cables": cables, "modules": modules, "lost_frames": int(lost.sum()),
+                        "cables": [c + 1 for c in members], **pooled,
+                        TRACKING_ERROR: None, DEVIATION: dict(pooled)})
+    return {"judged_error": DEVIATION, "errors": {DEVIATION: ERROR_MEANINGS[DEVIATION]},
+            "cables": cables, "modules": modules, "lost_frames": int(lost.sum()),
             "late_frames": int(late.sum()), "source": source, "duration_s": float(duration_s),
             "missing_cables": [c + 1 for c in range(n) if bands[c] is None]}

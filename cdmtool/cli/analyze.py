@@ -121,42 +121,88 @@ def _is_run_log(path: Path) -> bool:
     return not mcap_is_raw_can(path)
 
 
-def velocity_analysis(data) -> tuple[dict[str, Any], Any]:
-    """The summary (the `--json` object) and phases of a VelocityInput."""
+def velocity_analysis(data, judged: str | None = None) -> tuple[dict[str, Any], Any]:
+    """The summary (the `--json` object) and phases of a VelocityInput; ``judged``: the
+    error the phase keys hold and the bands judge (default the tracking error where the
+    input has v_c, else the deviation from the plan)."""
+    from cdmtool.analysis.tracking import DEVIATION, TRACKING_ERROR
     from cdmtool.analysis.velocity import series_summary, tracking_summary
+    from cdmtool.errors import InputError
 
     source = f"{data.source}: {data.path}"
+    if judged == TRACKING_ERROR and data.v_command is None:
+        raise InputError(f"--judge tracking: {data.path} holds no commanded velocity v_c "
+                         f"({data.source}: currents, not v_c); its run log has it")
     if data.series is not None:
         summary = series_summary(list(data.series), data.lost, data.late, source,
                                  data.duration_s)
         phases = data.phases
     else:
-        summary, phases = tracking_summary(data.time, data.v_desired, data.a_desired, data.v,
-                                           data.limits, data.lost, data.late, source)
+        summary, phases = tracking_summary(
+            data.time, data.v_desired, data.a_desired, data.v, data.limits, data.lost,
+            data.late, source, data.v_command, data.compensation,
+            TRACKING_ERROR if judged is None and data.v_command is not None
+            else judged or DEVIATION)
     for entry, extra in zip(summary["cables"], data.cable_extra):
         entry.update(extra)
+    if data.alignment is not None:
+        summary["alignment"] = data.alignment
     summary["notes"] = list(data.notes)
     return summary, phases
 
 
-def velocity_figure(data, phases, title: str = ""):
+def _judged_reference(data, summary: dict[str, Any]):
+    """The velocity the judged error is measured against: v_c or v_d."""
+    from cdmtool.analysis.tracking import TRACKING_ERROR
+
+    return data.v_command if summary["judged_error"] == TRACKING_ERROR else data.v_desired
+
+
+def velocity_figure(data, phases, summary: dict[str, Any], title: str = ""):
     from cdmtool.io.loop_figures import draw_tracking
 
-    return draw_tracking(data.time - data.time[0], data.v, data.v_desired, phases,
-                         title or f"{data.path.name}: velocity tracking")
+    return draw_tracking(data.time - data.time[0], data.v, _judged_reference(data, summary),
+                         phases, title or f"{data.path.name}: velocity tracking",
+                         summary["judged_error"])
 
 
-def _phase_csv(entries: list[dict[str, Any]], key: str, extra: tuple[str, ...]) -> str:
+#: the CSVs' column prefixes of the two errors (cdmtool.analysis.tracking's keys)
+ERROR_PREFIXES = (("tracking_error", "tracking"), ("deviation_from_plan", "deviation"))
+#: the CSVs' columns of the compensation (per phase)
+COMPENSATION_FIELDS = (("rate_max_abs_mm_s", "compensation_rate_{}_max_abs_mm_s"),
+                       ("max_abs_mm", "compensation_{}_max_abs_mm"))
+
+
+def _phase_csv(entries: list[dict[str, Any]], key: str, extra: tuple[str, ...],
+               judged: str) -> str:
+    """One row per cable or module: ``judged`` (the error the bands judge), then per phase
+    the statistics of the tracking error v − v_c (``tracking_…``, empty for a raw log) and
+    of the deviation from the plan v − v_d (``deviation_…``), and for cables the largest
+    |ė| and |e| of the compensation."""
     from cdmtool.analysis.tracking import MOVING_PHASES
 
+    def cell(x):
+        return "" if x is None else repr(x) if isinstance(x, float) else x
+
+    cables = key == "cable"
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
-    writer.writerow([key, *extra, *(f"{p}_{f}" for p in MOVING_PHASES for f in PHASE_FIELDS)])
+    header = [key, *extra, "judged_error"]
+    header += [f"{prefix}_{p}_{f}" for _, prefix in ERROR_PREFIXES for p in MOVING_PHASES
+               for f in PHASE_FIELDS]
+    if cables:
+        header += [name.format(p) for _, name in COMPENSATION_FIELDS for p in MOVING_PHASES]
+    writer.writerow(header)
     for e in entries:
         values = [e[key], *(" ".join(map(str, e[x])) if isinstance(e[x], list) else e[x]
-                            for x in extra)]
-        values += ["" if e[p][f] is None else repr(e[p][f]) if isinstance(e[p][f], float)
-                   else e[p][f] for p in MOVING_PHASES for f in PHASE_FIELDS]
+                            for x in extra), judged]
+        for kind, _ in ERROR_PREFIXES:
+            values += [cell(None if e[kind] is None else e[kind][p][f])
+                       for p in MOVING_PHASES for f in PHASE_FIELDS]
+        if cables:
+            comp = e.get("compensation")
+            values += [cell(None if comp is None else comp[p][field])
+                       for field, _ in COMPENSATION_FIELDS for p in MOVING_PHASES]
         writer.writerow(values)
     return out.getvalue()
 
@@ -167,25 +213,39 @@ def _write_velocity(folder: Path, data, phases, summary: dict[str, Any]) -> list
 
     targets = [folder / name for name in VELOCITY_FILES]
     with atomic_group() as group:
-        plot_tracking(targets[0], data.time - data.time[0], data.v, data.v_desired, phases,
-                      f"{data.path.name}: velocity tracking", group)
+        plot_tracking(targets[0], data.time - data.time[0], data.v,
+                      _judged_reference(data, summary), phases,
+                      f"{data.path.name}: velocity tracking", group, summary["judged_error"])
+        judged = summary["judged_error"]
         write_text(targets[1], _phase_csv(summary["cables"], "cable",
-                                          ("lost_frames", "late_frames")), group)
-        write_text(targets[2], _phase_csv(summary["modules"], "module", ("cables",)), group)
+                                          ("lost_frames", "late_frames"), judged), group)
+        write_text(targets[2], _phase_csv(summary["modules"], "module", ("cables",), judged),
+                   group)
         write_json(targets[3], summary, group)
     return targets
 
 
 def print_velocity(summary: dict[str, Any]) -> None:
     from cdmtool.analysis.tracking import band_violations
-    from cdmtool.cli.band_tables import BANDS_HEADING, band_tables
+    from cdmtool.cli.band_tables import band_tables, bands_heading, other_error_table
 
-    click.echo(BANDS_HEADING)
+    click.echo(bands_heading(summary))
     click.echo(band_tables(summary, (("lost", "lost_frames", "lost", "d"),
                                      ("late", "late_frames", "late", "d"))))
     click.echo("")
+    other = other_error_table(summary)
+    if other:
+        click.echo(other)
+        click.echo("")
     click.echo(f"{summary['duration_s']:.3f} s; frames lost {summary['lost_frames']}, late "
                f"{summary['late_frames']}; source: {summary['source']}")
+    if "alignment" in summary:
+        a = summary["alignment"]
+        fit = "-" if a["fit"] is None else f"{a['fit']:.3f}"
+        click.echo(f"profile's time 0 at {a['offset_s']:+.4f} s from the log's first frame "
+                   f"({a['method']}); fit: RMS {a['rms_mm_s']:.4f} mm/s against the "
+                   f"profile's {a['moving_rms_mm_s']:.4f} mm/s over {a['moving_frames']} "
+                   f"frames (ratio {fit}{', POOR' if a['poor'] else ''})")
     for line in summary.get("notes", []):
         note(f"note: {line}")
     if "exceeded" not in summary:
@@ -201,8 +261,9 @@ def print_velocity(summary: dict[str, Any]) -> None:
               help="The desired profile of a raw CAN log (CSV or Parquet, as `plan move -o` "
                    "writes it); a run log holds its own.")
 @click.option("--offset", type=float, metavar="SECONDS",
-              help="Raw CAN log: the profile's time 0, in s from the log's first frame "
-                   "(default: the first command frame with a non-zero current).")
+              help="Raw CAN log: the profile's time 0, in s from the log's first frame, "
+                   "negative if before it (default: the offset that best fits the measured "
+                   "velocities to the profile).")
 @click.option("--bus-channel", "bus_channels", metavar="NAME[,NAME…]",
               help="Raw CAN log: the channel names of the buses in the log, in the bus map's "
                    "order (default the config's bus.channels).")
@@ -210,11 +271,15 @@ def print_velocity(summary: dict[str, Any]) -> None:
               help="Also write fig9.png (Fig. 9), velocity_cables.csv, velocity_modules.csv "
                    "and velocity.json into DIR.")
 @click.option("--max-error-accel", type=float, metavar="MM_S",
-              help="Exit 1 if a cable's velocity error leaves ±MM_S while accelerating or "
-                   "decelerating (the paper: 0.03).")
+              help="Exit 1 if a cable's judged error (see --judge) leaves ±MM_S while "
+                   "accelerating or decelerating (the paper: 0.03).")
 @click.option("--max-error-constant", type=float, metavar="MM_S",
-              help="Exit 1 if a cable's velocity error leaves ±MM_S at constant velocity "
-                   "(the paper: 0.01).")
+              help="Exit 1 if a cable's judged error (see --judge) leaves ±MM_S at constant "
+                   "velocity (the paper: 0.01).")
+@click.option("--judge", type=click.Choice(["tracking", "deviation"]), default=None,
+              help="The error the bands and --max-error-* judge: tracking (v − v_c, what the "
+                   "drive did with what it was told; the default for a run log) or deviation "
+                   "(v − v_d, from the plan; the only one a raw CAN log holds).")
 @force_option
 @json_option
 @pass_app
@@ -222,15 +287,16 @@ def print_velocity(summary: dict[str, Any]) -> None:
 def velocity_command(ctx: click.Context, app: App, log: Path, profile: Path | None,
                      offset: float | None, bus_channels: str | None, output_dir: str | None,
                      max_error_accel: float | None, max_error_constant: float | None,
-                     overwrite: bool, as_json: bool) -> None:
+                     judge: str | None, overwrite: bool, as_json: bool) -> None:
     """How well each cable tracked its profile: the velocity error per phase (Fig. 9).
 
     LOG is a run log (MCAP, from `sim run` or `stream`) or a raw CAN log (candump .log,
     .asc, .blf, .csv, .trc, or MCAP of can_msgs/msg/Frame) with its --profile. Per cable and
     per module (cables 3m−2 … 3m): min, max and RMS of measured − desired velocity and the
-    samples in each phase (acceleration, constant, deceleration), and the frames lost or
-    late. With --max-error-accel or --max-error-constant the exit code is 1 when a band is
-    exceeded.
+    samples in each phase (acceleration, constant, deceleration) of the tracking error
+    v − v_c and of the deviation from the plan v − v_d (a raw log: v − v_d only), and the
+    frames lost or late. With --max-error-accel or --max-error-constant the exit code is 1
+    when a band of the judged error (--judge) is exceeded.
 
     \b
     Examples:
@@ -246,7 +312,10 @@ def velocity_command(ctx: click.Context, app: App, log: Path, profile: Path | No
     with _ReadingBar(log) as progress:
         data = load_velocity(log, app.config, profile, offset, channels, progress,
                              figure=folder is not None)
-    summary, phases = velocity_analysis(data)
+    from cdmtool.analysis.tracking import DEVIATION, TRACKING_ERROR
+
+    summary, phases = velocity_analysis(
+        data, {"tracking": TRACKING_ERROR, "deviation": DEVIATION, None: None}[judge])
     if bands:
         summary["thresholds_mm_s"] = bands
         summary["exceeded"] = exceeded(summary, bands) + [
@@ -429,7 +498,7 @@ def analyse_for_report(path: str, config, raw_options: tuple = (None, None, None
         out["metadata"] = data.metadata
         summary, phases = velocity_analysis(data)
         out["velocity"] = summary
-        out["figure"] = figure_png(velocity_figure(data, phases))
+        out["figure"] = figure_png(velocity_figure(data, phases, summary))
         if not raw:
             from cdmtool.io.analysis_inputs import read_trajectory
 
@@ -506,9 +575,13 @@ def _velocity_html(part: dict[str, Any]) -> list[str]:
     from cdmtool.cli.band_tables import BAND_COLUMNS, band_rows
     from cdmtool.io.report import image, paragraph, table
 
+    from cdmtool.analysis.tracking import ERROR_NAMES
+
     s = part["velocity"]
+    judged = ERROR_NAMES[s["judged_error"]]
     out = [paragraph(f"{s['duration_s']:.3f} s; frames lost {s['lost_frames']}, late "
                      f"{s['late_frames']}; source: {s['source']}")]
+    out += [paragraph(meaning) for meaning in s.get("errors", {}).values()]
     out += [paragraph(f"note: {n}", "note") for n in s.get("notes", [])]
     out.append(image(part["figure"], f"Fig. 9 of {Path(part['path']).name}"))
     from cdmtool.analysis.tracking import PAPER_BANDS_MM_S
@@ -521,12 +594,17 @@ def _velocity_html(part: dict[str, Any]) -> list[str]:
                                                        "late": "late_frames"}),
                      [("cable", "cable", "02d"), *BAND_COLUMNS, ("lost", "lost", "d"),
                       ("late", "late", "d")],
-                     "velocity error [mm/s] per cable (shaded: outside the paper's bands, "
+                     f"{judged} [mm/s] per cable (shaded: outside the paper's bands, "
                      "±0.03 accelerating and decelerating, ±0.01 at constant velocity)",
                      [outside(c) for c in s["cables"]]))
     out.append(table(band_rows(s["modules"], "module"), [("module", "module", "d"),
                                                          *BAND_COLUMNS],
-                     "velocity error [mm/s] per module", [outside(m) for m in s["modules"]]))
+                     f"{judged} [mm/s] per module", [outside(m) for m in s["modules"]]))
+    other = [k for k, v in s.get("errors", {}).items() if k != s["judged_error"]]
+    for key in other:   # the error not judged, beside it
+        view = [{"cable": c["cable"], **c[key]} for c in s["cables"]]
+        out.append(table(band_rows(view, "cable"), [("cable", "cable", "02d"), *BAND_COLUMNS],
+                         f"{ERROR_NAMES[key]} [mm/s] per cable (not judged)"))
     return out
 
 
@@ -622,7 +700,8 @@ def _analyse_all(paths: list[str], config, jobs: int, raw_options: tuple
 @click.option("--profile", "profile", type=InputPath(), metavar="PROFILE.csv",
               help="The desired profile of the raw CAN logs among LOG… (run logs hold theirs).")
 @click.option("--offset", type=float, metavar="SECONDS",
-              help="Raw CAN logs: the profile's time 0, in s from each log's first frame.")
+              help="Raw CAN logs: the profile's time 0, in s from each log's first frame "
+                   "(default: each log's best fit).")
 @click.option("--bus-channel", "bus_channels", metavar="NAME[,NAME…]",
               help="Raw CAN logs: their channel names in the bus map's order.")
 @force_option

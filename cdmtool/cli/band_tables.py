@@ -6,16 +6,60 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from cdmtool.analysis.tracking import MOVING_PHASES
+from cdmtool.analysis.tracking import (
+    DEVIATION,
+    ERROR_NAMES,
+    MOVING_PHASES,
+    TRACKING_ERROR,
+)
 from cdmtool.cli.common import format_table
 
 _SHORT = {"acceleration": "acc", "constant": "const", "deceleration": "dec"}
 #: the band columns: key ``phase.stat``, header, number format
 BAND_COLUMNS = [(f"{p}.{k}", f"{_SHORT[p]} {k}", fmt) for p in MOVING_PHASES
                 for k, fmt in (("min", "+.4f"), ("max", "+.4f"), ("rms", ".4f"))]
-#: the line above the tables
-BANDS_HEADING = ("velocity error [mm/s] per phase (the paper's bands: ±0.03 accelerating and "
-                 "decelerating, ±0.01 at constant velocity)")
+#: the paper's bands, as the headings say them
+PAPER_BANDS_TEXT = "±0.03 accelerating and decelerating, ±0.01 at constant velocity"
+
+
+def bands_heading(summary: dict[str, Any]) -> str:
+    """The line above the tables: which error they hold (the summary's ``judged_error``)."""
+    judged = summary.get("judged_error", TRACKING_ERROR)
+    return (f"{ERROR_NAMES[judged]} [mm/s] per phase, judged against the paper's bands "
+            f"({PAPER_BANDS_TEXT})")
+
+
+def other_error_table(summary: dict[str, Any]) -> str:
+    """Per cable the error that is not judged — its largest |value| per phase — and the
+    compensation impedance added (largest |ė|, |e| over the moving phases), with a heading
+    line; "" when the summary has no other error and no compensation."""
+    judged = summary.get("judged_error", TRACKING_ERROR)
+    other = DEVIATION if judged == TRACKING_ERROR else TRACKING_ERROR
+    cables = summary["cables"]
+    has_other = any(c.get(other) for c in cables)
+    has_compensation = any(c.get("compensation") for c in cables)
+    if not has_other:
+        return ""
+    rows, columns = [], [("cable", "cable", "02d")]
+    columns += [(p, f"{_SHORT[p]} max|·|", ".4f") for p in MOVING_PHASES]
+    if has_compensation:
+        columns += [("rate", "max |ė| [mm/s]", ".4f"), ("e", "max |e| [mm]", ".4f")]
+    for c in cables:
+        row: dict[str, Any] = {"cable": c["cable"]}
+        for p in MOVING_PHASES:
+            s = c[other][p]
+            row[p] = None if not s["samples"] else max(-s["min_mm_s"], s["max_mm_s"])
+        comp = c.get("compensation") or {}
+        rates = [v["rate_max_abs_mm_s"] for v in comp.values()
+                 if v["rate_max_abs_mm_s"] is not None]
+        es = [v["max_abs_mm"] for v in comp.values() if v["max_abs_mm"] is not None]
+        row["rate"] = max(rates) if rates else None
+        row["e"] = max(es) if es else None
+        rows.append(row)
+    heading = f"{ERROR_NAMES[other]} [mm/s], its largest |value| per phase"
+    if has_compensation:
+        heading += ", and the compensation impedance added (ė = v_c − v_d, e)"
+    return f"{heading}\n{format_table(rows, columns)}"
 
 
 def band_rows(entries: Sequence[dict[str, Any]], key: str,

@@ -230,6 +230,10 @@ def run_summary(run, bands: dict[str, Any], target: np.ndarray | None, load_g: f
               for i, c in enumerate(bands["cables"])]
     end = run.end_point[-1]
     return {
+        "judged_error": bands["judged_error"],
+        "errors": bands["errors"],
+        "max_tracking_error_mm_s": bands["max_tracking_error_mm_s"],
+        "max_deviation_mm_s": bands["max_deviation_mm_s"],
         "cables": cables,
         "modules": bands["modules"],
         "end_point_error_mm": None if target is None else float(np.linalg.norm(end - target)),
@@ -250,12 +254,19 @@ def run_summary(run, bands: dict[str, Any], target: np.ndarray | None, load_g: f
 
 def print_run(summary: dict[str, Any]) -> None:
     from cdmtool.analysis.tracking import band_violations
-    from cdmtool.cli.band_tables import BANDS_HEADING, band_tables
+    from cdmtool.cli.band_tables import band_tables, bands_heading, other_error_table
 
-    click.echo(BANDS_HEADING)
+    click.echo(bands_heading(summary))
     click.echo(band_tables(summary, (("peak_t", "peak_tension_n", "T peak [N]", ".2f"),
                                      ("peak_i", "peak_current_a", "I peak [A]", ".3f"))))
     click.echo("")
+    other = other_error_table(summary)
+    if other:
+        click.echo(other)
+        click.echo("")
+    click.echo(f"while moving: max tracking error |v − v_c| "
+               f"{summary['max_tracking_error_mm_s']:.4f} mm/s, max deviation from the plan "
+               f"|v − v_d| {summary['max_deviation_mm_s']:.4f} mm/s")
     end, target = summary["end_point_mm"], summary["target_end_point_mm"]
     point = "(" + ", ".join(f"{x:.3f}" for x in end) + ") mm"
     if target is None:
@@ -405,17 +416,19 @@ def _simulate(app, profile, profile_path, start, load_g, gravity, impedance, des
 
 def _report(app, run, goal, gravity: float, load_g: float, impedance: bool,
             plot_path: Path | None):
-    from cdmtool.analysis.tracking import motion_phases, velocity_error_bands
+    from cdmtool.analysis.tracking import error_bands, largest_errors, motion_phases
 
     limits = app.config.planner.limits
     phases = motion_phases(run.v_desired, run.a_desired, limits)
-    bands = velocity_error_bands(run.time, run.v_desired, run.v, phases)
+    bands = error_bands(run.time, run.v_desired, run.v_command, run.v, phases,
+                        run.compensation)
+    bands.update(largest_errors(run.v_desired, run.v_command, run.v, phases != 0))
     summary = run_summary(run, bands, _target_end_point(app, run, goal, gravity), load_g,
                           impedance)
     if plot_path is not None:
         from cdmtool.io.loop_figures import plot_tracking
 
-        plot_tracking(plot_path, run.time, run.v, run.v_desired, phases,
+        plot_tracking(plot_path, run.time, run.v, run.v_command, phases,
                       f"sim run: load {load_g:g} g, impedance {'on' if impedance else 'off'}")
     return summary
 

@@ -96,7 +96,7 @@ class _StatusLine:
             if status is None:
                 continue
             self.used = True
-            click.echo(f"\rstream: {status['time_left_s']:6.2f} s left   |v error| "
+            click.echo(f"\rstream: {status['time_left_s']:6.2f} s left   |v − v_c| "
                        f"{status['max_velocity_error_mm_s']:.4f} mm/s   T max "
                        f"{status['max_tension_n']:7.2f} N ", nl=False, err=True)
 
@@ -111,12 +111,14 @@ class _StatusLine:
 
 
 def _summary(app, result, impedance: bool, sim: bool, load_g: float, buses: str) -> dict:
-    from cdmtool.analysis.tracking import motion_phases, velocity_error_bands
+    from cdmtool.analysis.tracking import error_bands, motion_phases
 
     phases = motion_phases(result.v_desired, result.a_desired, app.config.planner.limits)
-    bands = velocity_error_bands(result.time, result.v_desired, result.v, phases)
+    bands = error_bands(result.time, result.v_desired, result.v_command, result.v, phases,
+                        result.compensation)
     out = result.summary(phases != 0)
-    out.update({"cables": bands["cables"], "modules": bands["modules"],
+    out.update({"judged_error": bands["judged_error"], "errors": bands["errors"],
+                "cables": bands["cables"], "modules": bands["modules"],
                 "impedance": impedance, "desired_tension_source": result.desired_source,
                 "sim": sim, "load_g": load_g if sim else None, "buses": buses,
                 "notes": list(result.notes),
@@ -126,13 +128,17 @@ def _summary(app, result, impedance: bool, sim: bool, load_g: float, buses: str)
 
 
 def print_summary(summary: dict) -> None:
-    from cdmtool.cli.band_tables import BANDS_HEADING, band_tables
+    from cdmtool.cli.band_tables import band_tables, bands_heading, other_error_table
 
     ticks = summary["ticks"]
     if ticks:
-        click.echo(BANDS_HEADING)
+        click.echo(bands_heading(summary))
         click.echo(band_tables(summary))
         click.echo("")
+        other = other_error_table(summary)
+        if other:
+            click.echo(other)
+            click.echo("")
     misses = summary["deadline_misses"]
     held = (f"; {summary['held_misses']} of them woken late while waiting on time: the OS "
             "or the machine held the loop" if misses else "")
@@ -142,7 +148,9 @@ def print_summary(summary: dict) -> None:
                f"{summary['compute_us_median']:.0f} µs, p99 {summary['compute_us_p99']:.0f} µs, "
                f"worst {summary['compute_us_worst']:.0f} µs; wake-up lateness p99 "
                f"{summary['late_us_p99']:.0f} µs")
-    click.echo(f"max velocity error {summary['max_velocity_error_mm_s']:.4f} mm/s, max tension "
+    click.echo(f"while moving: max tracking error |v − v_c| "
+               f"{summary['max_tracking_error_mm_s']:.4f} mm/s, max deviation from the plan "
+               f"|v − v_d| {summary['max_deviation_mm_s']:.4f} mm/s; max tension "
                f"{summary['max_tension_n']:.2f} N, lost frames {summary['lost_frames']}, "
                f"unknown frames {summary['unknown_frames']}, error frames "
                f"{summary['error_frames']}; impedance "

@@ -56,6 +56,13 @@ class VelocityInput:
     cable_extra: tuple[dict[str, Any], ...] = ()
     #: the log's duration (s), when ``time`` does not say it
     duration_s: float | None = None
+    #: the commanded velocity v_c = v_d + ė (Eq. 37) and the compensation e (mm) on
+    #: ``time`` (a run log's ticks); None for a raw CAN log, which holds currents, not v_c
+    v_command: np.ndarray | None = None
+    compensation: np.ndarray | None = None
+    #: a raw log: where its profile starts and how well it fits there
+    #: (:meth:`cdmtool.analysis.alignment.Alignment.summary`)
+    alignment: dict[str, Any] | None = None
 
 
 def logged_config(metadata: dict[str, str], fallback: Any) -> Any:
@@ -118,7 +125,9 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
     time = ticks["time_s"].to_numpy()
     columns = {field: np.stack([ticks[tick_column(c + 1, field)].to_numpy()
                                 for c in range(n)], axis=1)
-               for field in ("v_desired_mm_s", "v_mm_s", "x_mm")}
+               for field in ("v_desired_mm_s", "v_mm_s", "x_mm", "v_command_mm_s",
+                             "compensation_mm")
+               if tick_column(1, field) in ticks}
     v_desired, v = columns["v_desired_mm_s"], columns["v_mm_s"]
     # the check of Eq. 36: the velocity of the positions the unwrapped angles gave (Eq. 35)
     check = np.sqrt(np.mean((v - velocity_from_positions(time, columns.pop("x_mm"))) ** 2,
@@ -137,20 +146,33 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
         if profile.n_cables > n:
             raise InputError(f"{log.path}: its profile {name} has {profile.n_cables} cables, "
                              f"the log {n}")
-        start = _metadata_number(log.metadata, "move_start_s", 0.0)
-        at = time
+        # the profile is on the clock: the tick at time t plays the sample in force then
+        # (sample n over [nT, (n+1)T) from move_start_s), skipped ticks or not
+        clocks = [(time, _metadata_number(log.metadata, "move_start_s", 0.0))]
         if str(log.metadata.get("move_start_tick", "")).strip().isdigit():
-            # the k-th tick after the move's first plays sample k, whatever its time (a run
-            # on the motors stamps each tick with its deadline, jitter and skips included)
+            # logs of streams before the profile was on the clock: the k-th tick after the
+            # move's first played sample k, whatever its time
             first = int(log.metadata["move_start_tick"])
-            at = (np.arange(time.size) - first) * period
-            start = 0.0
-        planned = np.zeros((time.size, n))
-        a_desired = np.zeros((time.size, n))
-        planned[:, :profile.n_cables] = desired_at(at, start, period, profile.velocity)
-        a_desired[:, :profile.n_cables] = desired_at(at, start, period,
-                                                     profile.acceleration)
-        worst = float(np.abs(planned - v_desired).max())
+            clocks.append(((np.arange(time.size) - first) * period, 0.0))
+        for attempt in range(len(clocks) + 1):
+            if attempt == len(clocks):
+                # a stream whose tare began late (its log slow to open) started the move
+                # later than move_start_s: the start that fits the ticks' own v_d
+                from cdmtool.analysis.alignment import best_offset
+
+                found = best_offset([time - time[0]] * profile.n_cables,
+                                    [v_desired[:, c] for c in range(profile.n_cables)],
+                                    profile.velocity, period).offset_s
+                clocks.append((time, time[0] + found))
+            at, start = clocks[attempt]
+            planned = np.zeros((time.size, n))
+            a_desired = np.zeros((time.size, n))
+            planned[:, :profile.n_cables] = desired_at(at, start, period, profile.velocity)
+            a_desired[:, :profile.n_cables] = desired_at(at, start, period,
+                                                         profile.acceleration)
+            worst = float(np.abs(planned - v_desired).max())
+            if worst <= 1e-9 * limits.v_max:
+                break
         if worst > 1e-9 * limits.v_max:
             raise InputError(f"{log.path}: its ticks do not follow its attached profile {name} "
                              f"(desired velocities differ by up to {worst:.3g} mm/s)")
@@ -159,11 +181,16 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
     if "late_us" in ticks:
         late = int(np.count_nonzero(ticks["late_us"].to_numpy()
                                     >= LATE_TICK_FRACTION * period * 1e6))
+    v_command = columns.get("v_command_mm_s")
+    if v_command is None:
+        notes.append("the log's ticks have no commanded velocity v_c: the errors are the "
+                     "deviation from the plan v − v_d only")
     # a tick carries every cable: a lost or late tick is one for each
     return VelocityInput(log.path, time, v_desired, a_desired, v, np.full(n, lost),
                          np.full(n, late), "run log", limits, tuple(notes),
                          dict(log.metadata),
-                         cable_extra=tuple({"angle_check_rms_mm_s": float(x)} for x in check))
+                         cable_extra=tuple({"angle_check_rms_mm_s": float(x)} for x in check),
+                         v_command=v_command, compensation=columns.get("compensation_mm"))
 
 
 def read_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -239,6 +266,9 @@ def force_of(mass_g: float | None, force_n: float | None, gravity: float | None)
     return m * 1e-3 * check_number("--g", g, "m/s²", minimum=0.0, exclusive=True)
 
 
+#: a raw log moves where a measured velocity exceeds this fraction of v_max
+LOG_MOVES = 0.01
+
 #: the ROS 2 message of raw CAN frames in MCAP
 CAN_FRAME_SCHEMA = "can_msgs/msg/Frame"
 
@@ -273,11 +303,14 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
                      figure: bool = True) -> VelocityInput:
     """The velocities of a raw CAN log (every format :func:`cdmtool.io.canlogs.read_can_log`
     reads, decoded part by part with the config's bus map) against its desired
-    ``profile_path``, whose time 0 is the first command frame with a non-zero current, or
-    ``offset`` s after the log's first frame. Each cable at its feedback frames: v from the
+    ``profile_path``, whose time 0 is ``offset`` s after the log's first frame (negative:
+    before it), by default the offset that best fits the measured velocities to the
+    profile (:func:`cdmtool.analysis.alignment.best_offset`; InputError if that fit is
+    poor). Each cable at its feedback frames: v from the
     rpm (Eq. 36), checked against the unwrapped angle's differences; the desired velocity and
     phase of the profile's sample in force then (the phases from the profile's own samples).
     Only each cable's statistics are kept, and with ``figure`` the grid Fig. 9 is drawn on."""
+    from cdmtool.analysis.alignment import POOR_FIT, best_offset, fit_quality
     from cdmtool.analysis.tracking import motion_phases
     from cdmtool.analysis.velocity import (
         cable_bands,
@@ -294,7 +327,7 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
         raise InputError(f"{path} is a raw CAN log: give its desired profile with --profile "
                          "PROFILE.csv")
     if offset is not None:
-        check_number("--offset", offset, "s", minimum=0.0)
+        check_number("--offset", offset, "s")
     bus = config.bus
     channels = tuple(bus_channels) if bus_channels is not None else tuple(bus.channels)
     if max(bus.cable_bus) >= len(channels):
@@ -308,32 +341,62 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
                          f"(bus.cable_bus) has {n} motors: give the profile the log ran")
     limits = config.planner.limits
     period = 1.0 / profile.rate_hz
-    kinds = ("feedback",) if offset is not None else ("feedback", "commands")
-    decoded = decode_can_log(path, bus.cable_bus, bus.cable_esc_id, channels, progress, kinds)
+    decoded = decode_can_log(path, bus.cable_bus, bus.cable_esc_id, channels, progress,
+                             ("feedback",))
     feedback = decoded.feedback
     first, complete = decoded.start_s, decoded.complete
     missing = decoded.missing_motors
     if len(missing) == n:
         raise InputError(f"{path} has no C610 feedback frame of any motor of the bus map "
                          "(bus.cable_bus, bus.cable_esc_id, --bus-channel)")
-    last = max(float(f.time_s.max()) for f in [*feedback, *decoded.commands] if len(f))
-    if offset is not None:
-        if first + offset > last:
-            raise InputError(f"--offset {offset:g} s is beyond the log, which lasts "
-                             f"{last - first:.6g} s")
-        start = first + offset
-    else:
-        starts = [float(c.time_s[c.current != 0].min()) for c in decoded.commands
-                  if np.any(c.current != 0)]
-        if not starts:
-            raise InputError(f"{path} has no command frame with a non-zero current: say where "
-                             "the profile starts with --offset SECONDS (from the log's first "
-                             "frame)")
-        start = min(starts)
-    del decoded  # the commands; the feedback is released cable by cable below
-    phases_profile = motion_phases(profile.velocity, profile.acceleration, limits)
+    last = max(float(f.time_s.max()) for f in feedback if len(f))
+    del decoded
     motor = config.arm.motor
     direction = np.asarray(motor.direction, dtype=float)
+    # each cable's frames in time order, its velocity from the rpm (Eq. 36)
+    frames = []
+    for c in range(n):
+        fb, feedback[c] = feedback[c], None
+        if not len(fb):
+            frames.append(None)
+            continue
+        order = np.argsort(fb.time_s, kind="stable")
+        rpm = fb.rpm[order].astype(float)
+        frames.append((fb.time_s[order] - first, rpm, fb.angle[order],
+                       direction[c] * rpm * motor.lead / (60.0 * motor.gear_ratio)))
+        del fb, order, rpm
+    times = [np.zeros(0) if f is None else f[0] for f in frames]
+    speeds = [np.zeros(0) if f is None else f[3] for f in frames]
+    duration = profile.n_samples * period
+    if offset is not None:
+        if offset > last - first:
+            raise InputError(f"--offset {offset:g} s is beyond the log, which lasts "
+                             f"{last - first:.6g} s")
+        if offset + duration < 0.0:
+            raise InputError(f"--offset {offset:g} s puts the whole profile "
+                             f"({duration:.6g} s) before the log's first frame")
+        alignment = fit_quality(times, speeds, profile.velocity, period, offset)
+    else:
+        alignment = best_offset(times, speeds, profile.velocity, period)
+        if not alignment.moving_frames:
+            moves = any(s.size and float(np.abs(s).max()) > LOG_MOVES * limits.v_max
+                        for s in speeds)
+            raise InputError(
+                f"{path}: {profile_path} fits the log poorly: " + (
+                    "wherever it is placed, it fits the log's motion worse than no move at "
+                    "all (not the log of this profile?)" if moves else
+                    "no part of its move is in the log (its frames are at rest)")
+                + "; --offset SECONDS (from the log's first frame) analyses it anyway")
+        if alignment.poor:
+            raise InputError(
+                f"{path}: {profile_path} fits the log poorly at its best (offset "
+                f"{alignment.offset_s:.4f} s: RMS {alignment.rms_mm_s:.3g} mm/s against the "
+                f"profile's {alignment.moving_rms_mm_s:.3g} mm/s, fit {alignment.fit:.2f}, poor "
+                f"from {POOR_FIT:g}): not the log of this profile? --offset SECONDS "
+                "analyses it anyway")
+    del times, speeds
+    start = alignment.offset_s
+    phases_profile = motion_phases(profile.velocity, profile.acceleration, limits)
     grid = np.arange(0.0, last - first + 0.5 * period, period) if figure else np.zeros(0)
     v_grid = np.full((grid.size, n), np.nan, dtype=np.float32)
     vd_grid = np.full((grid.size, n), np.nan, dtype=np.float32)
@@ -341,17 +404,11 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
     bands: list[dict | None] = []
     lost, late, extra = np.zeros(n, dtype=int), np.zeros(n, dtype=int), []
     for c in range(n):
-        fb, feedback[c] = feedback[c], None
-        if not len(fb):
+        if frames[c] is None:
             bands.append(None)
             extra.append({"angle_check_rms_mm_s": None})
             continue
-        order = np.argsort(fb.time_s, kind="stable")
-        t = fb.time_s[order]
-        rpm = fb.rpm[order].astype(float)
-        angle = fb.angle[order]
-        del fb, order
-        v = direction[c] * rpm * motor.lead / (60.0 * motor.gear_ratio)  # Eq. 36
+        (t, rpm, angle, v), frames[c] = frames[c], None
         v_angle = velocity_from_positions(
             t, direction[c] * unwrap_counts(t, angle, rpm, motor.encoder_counts)
             / motor.counts_per_mm)
@@ -359,12 +416,21 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
         del v_angle, rpm, angle
         v_desired = desired_at(t, start, period, profile.velocity[:, c])
         phases = desired_at(t, start, period, phases_profile[:, c])
-        bands.append(cable_bands(t - first, v_desired, v, phases))
+        bands.append(cable_bands(t, v_desired, v, phases))
         lost[c], late[c] = frame_gaps(t, 1.0 / bus.feedback_rate_hz)
         if grid.size:  # in each period of the grid the cable's last frame
-            k = np.clip(np.searchsorted(t - first, grid + period, side="left") - 1, 0, None)
+            k = np.clip(np.searchsorted(t, grid + period, side="left") - 1, 0, None)
             v_grid[:, c], vd_grid[:, c], phase_grid[:, c] = v[k], v_desired[k], phases[k]
     notes = []
+    if alignment.poor:
+        notes.append(f"the profile fits the log poorly at --offset {offset:g} s (RMS "
+                     f"{alignment.rms_mm_s:.3g} mm/s against the profile's "
+                     f"{alignment.moving_rms_mm_s:.3g} mm/s): these numbers may not be of "
+                     "this move")
+    notes += ["a raw CAN log holds currents, not the commanded velocity v_c: its errors are the "
+             "deviation from the plan v − v_d (the tracking error v − v_c plus the compensation "
+             "ė impedance added); the run log (MCAP) of the same run gives the tracking error "
+             "too"]
     if missing:
         notes.append(f"no feedback from cable{'s' if len(missing) > 1 else ''} "
                      f"{', '.join(f'{c:02d}' for c in missing)}: not analysed")
@@ -376,6 +442,6 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
     return VelocityInput(path, grid, vd_grid, np.broadcast_to(np.float32(0.0), vd_grid.shape),
                          v_grid, lost, late,
                          kind, limits, tuple(notes),
-                         {"profile": str(profile_path), "profile_start_s": repr(start - first)},
+                         {"profile": str(profile_path), "profile_start_s": repr(start)},
                          series=tuple(bands), phases=phase_grid, cable_extra=tuple(extra),
-                         duration_s=last - first)
+                         duration_s=last - first, alignment=alignment.summary())

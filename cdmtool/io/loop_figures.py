@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from cdmtool.analysis.tracking import PAPER_BANDS_MM_S, PHASES
+from cdmtool.analysis.tracking import ERROR_NAMES, PAPER_BANDS_MM_S, PHASES, TRACKING_ERROR
 from cdmtool.io.figures import LIMIT_STYLE, cable_style, check_figure_path, save_figure
 from cdmtool.io.files import AtomicGroup
 
@@ -56,10 +56,12 @@ def phase_band(phases: np.ndarray) -> np.ndarray:
     return band
 
 
-def draw_tracking(time: np.ndarray, v: np.ndarray, v_desired: np.ndarray, phases: np.ndarray,
-                  title: str = "") -> Figure:
+def draw_tracking(time: np.ndarray, v: np.ndarray, v_reference: np.ndarray, phases: np.ndarray,
+                  title: str = "", judged: str = TRACKING_ERROR) -> Figure:
     """Velocity and acceleration (from the measured velocity, finite differences) of every
-    cable, and one velocity-error panel per module with its bands."""
+    cable, and one panel per module of the ``judged`` error (v − ``v_reference``: the
+    tracking error against v_c, or the deviation from the plan against v_d; the panels say
+    which) with its bands."""
     n, n_cables = v.shape
     n_modules = -(-n_cables // CABLES_PER_MODULE)
     module_rows = [[f"m{m}" for m in range(k, min(k + 2, n_modules))] for k in range(0, n_modules, 2)]
@@ -79,7 +81,8 @@ def draw_tracking(time: np.ndarray, v: np.ndarray, v_desired: np.ndarray, phases
     axes["v"].set_title("actual velocity of the cables", loc="left", fontsize=10)
     axes["a"].set_title("actual acceleration (finite differences of the measured velocity)",
                         loc="left", fontsize=10)
-    error = v - v_desired
+    error = v - v_reference
+    name = ERROR_NAMES[judged]
     for m in range(n_modules):
         ax = axes[f"m{m}"]
         cables = range(m * CABLES_PER_MODULE, min((m + 1) * CABLES_PER_MODULE, n_cables))
@@ -94,7 +97,7 @@ def draw_tracking(time: np.ndarray, v: np.ndarray, v_desired: np.ndarray, phases
             ax.plot(time[steps], sign * band[steps], drawstyle="steps-post", **LIMIT_STYLE,
                     label="paper's band" if sign > 0 else None)
         peak = float(np.abs(error[:, cables.start:cables.stop]).max()) if n else 0.0
-        ax.set_title(f"module {m + 1}: velocity error [mm/s]", loc="left", fontsize=10)
+        ax.set_title(f"module {m + 1}: {name} [mm/s]", loc="left", fontsize=10)
         ax.set_title(f"peak {peak:.3g} mm/s", loc="right", fontsize=8, color="0.3")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7, loc="upper right")
@@ -107,12 +110,12 @@ def draw_tracking(time: np.ndarray, v: np.ndarray, v_desired: np.ndarray, phases
     return fig
 
 
-def plot_tracking(path: str | Path, time: np.ndarray, v: np.ndarray, v_desired: np.ndarray,
-                  phases: np.ndarray, title: str = "", group: AtomicGroup | None = None
-                  ) -> Path:
+def plot_tracking(path: str | Path, time: np.ndarray, v: np.ndarray, v_reference: np.ndarray,
+                  phases: np.ndarray, title: str = "", group: AtomicGroup | None = None,
+                  judged: str = TRACKING_ERROR) -> Path:
     """Draw :func:`draw_tracking` into ``path`` (format by suffix), atomically (on its own or
     within ``group``)."""
     path = check_figure_path(path)
-    fig = draw_tracking(np.asarray(time), np.asarray(v), np.asarray(v_desired),
-                        np.asarray(phases), title)
+    fig = draw_tracking(np.asarray(time), np.asarray(v), np.asarray(v_reference),
+                        np.asarray(phases), title, judged)
     return save_figure(fig, path, group, dpi=110)

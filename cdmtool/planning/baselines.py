@@ -7,9 +7,11 @@
   start and the acceleration spikes.
 
 Their samples mean what the convolution planner's do (:mod:`cdmtool.planning.discrete`):
-sample 0 at rest at t = 0, sample i the mean velocity over ((i−1)·t_s, i·t_s] and the position
-at i·t_s (the running sum of the velocities), acceleration and jerk backward differences, and
-samples at rest at the end until all three are zero.
+sample 0 at rest at t = 0, sample i the mean velocity of the method's motion over
+((i−1)·t_s, i·t_s] and its position at i·t_s (the running sum of the velocities), acceleration
+and jerk backward differences, and samples at rest at the end until all three are zero. As
+every profile's, sample i then holds over [i·t_s, (i+1)·t_s) (:class:`~cdmtool.planning.
+profile.Profile`): played, the method's motion runs one period later.
 """
 
 from __future__ import annotations

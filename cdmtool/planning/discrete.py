@@ -6,8 +6,10 @@ of the samples, so the velocity samples sum to D exactly. Each m must be an inte
 rounded up and the height is lowered until every limit holds, checked on the samples themselves
 (acceleration and jerk as first and second differences of the velocity samples).
 
-Sample 0 is the state at rest at t = 0; sample i holds the velocity over ((i−1)·t_s, i·t_s], so
-position[i] = t_s·Σ_{k≤i} velocity[k] and acceleration and jerk are backward differences. The
+Sample 0 is the state at rest at t = 0; sample i holds the velocity over [i·t_s, (i+1)·t_s)
+(the one meaning of a sample, :class:`~cdmtool.planning.profile.Profile`), position[i] =
+t_s·Σ_{k≤i} velocity[k] is where that period ends, and acceleration and jerk are backward
+differences. The
 motion ends at the sample where the acceleration returns to zero; one more sample, entirely at
 rest, closes the profile.
 """

@@ -84,6 +84,8 @@ class StreamResult:
     x_desired: np.ndarray
     v_desired: np.ndarray
     a_desired: np.ndarray
+    #: the commanded velocity v_c = v_d + ė (Eq. 37): what the drives were told
+    v_command: np.ndarray
     x: np.ndarray
     v: np.ndarray
     tension: np.ndarray
@@ -93,6 +95,9 @@ class StreamResult:
     late_us: np.ndarray
     #: whether each tick's wait began before its deadline (its lateness, if any, was the OS's)
     waited_on_time: np.ndarray
+    #: the samples of the hold-move-hold each tick played (on the clock: a skipped tick's
+    #: sample is not played), and the move's first and last of them
+    sample: np.ndarray
     move_start: int
     move_end: int
     desired_source: str
@@ -121,14 +126,17 @@ class StreamResult:
         """The numbers ``cdmtool stream`` prints: ticks, deadline misses (and of them the
         ``held_misses``: ticks the loop waited for on time and the OS or the machine woke it
         late), worst and p99 tick compute time, max velocity error (while the profile moves),
-        max tension, lost frames."""
+        max tension, lost frames; the largest tracking error |v − v_c| and deviation from the
+        plan |v − v_d| while moving (``max_velocity_error_mm_s`` is the tracking error)."""
+        from cdmtool.analysis.tracking import largest_errors
+
         compute = self.compute_us
-        error = np.abs(self.v - self.v_desired)
         missed = self.late_us > DEADLINE_MISS_S * 1e6
         if moving is None:
             moving = np.zeros(self.ticks, dtype=bool)
-            moving[self.move_start:self.move_end + 1] = True
-            moving = moving[:, None] & np.ones((1, error.shape[1]), dtype=bool)
+            moving[(self.sample >= self.move_start) & (self.sample <= self.move_end)] = True
+            moving = moving[:, None] & np.ones((1, self.v.shape[1]), dtype=bool)
+        errors = largest_errors(self.v_desired, self.v_command, self.v, moving)
         misses = int(missed.sum()) + self.skipped_ticks
         deadlines = self.ticks + self.skipped_ticks  # a skipped tick's deadline passed too
         return {
@@ -143,7 +151,8 @@ class StreamResult:
             "compute_us_worst": float(compute.max()) if compute.size else 0.0,
             "late_us_p99": float(np.percentile(self.late_us, 99)) if compute.size else 0.0,
             "late_us_worst": float(self.late_us.max()) if compute.size else 0.0,
-            "max_velocity_error_mm_s": float(error[moving].max()) if moving.any() else 0.0,
+            "max_velocity_error_mm_s": errors["max_tracking_error_mm_s"],
+            **errors,
             "max_tension_n": float(np.nanmax(self.tension)) if self.tension.size else 0.0,
             "lost_frames": self.lost_frames,
             "unknown_frames": self.unknown_frames,
@@ -280,7 +289,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     # as in `sim run`: the controller holds the start for settle_s (the impedance reaches its
     # steady state under the load before the move, not during it), then the move, then holds
     n_pre = n_post = round(settings.settle_s * CONTROL_RATE_HZ)
-    x_relative = on_ticks(profile.position, n_pre, n_post)
+    x_relative = on_ticks(profile.start_position, n_pre, n_post)   # X_d at each tick nT
     v_desired = on_ticks(profile.velocity, n_pre, n_post)
     a_desired = on_ticks(profile.acceleration, n_pre, n_post)
     n = x_relative.shape[0]
@@ -320,6 +329,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     compute_us = touched_zeros(n)
     late_us = touched_zeros(n)
     waited_on_time = np.ones(n, dtype=bool)
+    played = np.zeros(n, dtype=np.int64)
     events: list[tuple[float, str, str]] = []
     # One time axis for the log: 0 is the log's start (wall clock); the tare starts
     # START_LEAD_S later (time to open the log and start its writer) and the move after it.
@@ -405,10 +415,20 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             link.unwrapper = loop.unwrapper
             next_status = 0.0
             command = loop.command
-            for k in range(n):
+            # the hold-move-hold is on the clock from here: the pacer's tick j after the
+            # tare's plays sample j (deadline + j·T), so a skipped tick skips its sample and
+            # the ones after it keep their time (a tare that began late, its log slow to open,
+            # delays the whole of it)
+            first_tick = pacer.tick
+            i = 0                          # the ticks run (fewer than n after skipped ones)
+            while pacer.tick - first_tick < n:
                 late = pacer.wait()
                 woke = time.perf_counter()
-                waited_on_time[k] = pacer.waited_on_time
+                k = pacer.tick - 1 - first_tick    # the sample on the clock
+                if k >= n:                     # the last deadlines were skipped
+                    break
+                waited_on_time[i] = pacer.waited_on_time
+                played[i] = k
                 if watchdog.fired:
                     raise SafetyStop(watchdog.reason + (
                         f"; its zero-current send failed: {watchdog.error}"
@@ -417,7 +437,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 link.poll()
                 now = link.clock()
                 if tick_hook is not None:
-                    tick_hook(k)
+                    tick_hook(i)
                 # the unwrapper sees each motor's own frame time: a motor whose frame is late
                 # is predicted from its rpm, and lost frames are counted
                 loop.tick(t, link.angle, link.rpm, link.tension, x_relative[k], v_desired[k],
@@ -426,30 +446,28 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 if fault:
                     stop_reason = f"fault: {fault}"
                     event(t, "fault", stop_reason)
-                    k += 1
                     break
                 if dry_run:
                     link.send_zero()
                 else:
                     link.send_currents(command)
-                compute_us[k] = (time.perf_counter() - woke) * 1e6
-                late_us[k] = late * 1e6
+                compute_us[i] = (time.perf_counter() - woke) * 1e6
+                late_us[i] = late * 1e6
+                i += 1
                 if writer is not None:
-                    writer.tick(t, loop.log_row, compute_us[k], late_us[k])
+                    writer.tick(t, loop.log_row, compute_us[i - 1], late_us[i - 1])
                     writer.pump()
                 watchdog.feed()
                 if status is not None and k * period >= next_status:
                     # the worst since the last report; the caller prints it from a thread of
                     # its own (no terminal I/O in the tick)
                     next_status = k * period + STATUS_EVERY_S
-                    since = slice(max(k - round(STATUS_EVERY_S / period), 0), k + 1)
+                    since = slice(max(i - round(STATUS_EVERY_S / period), 0), i)
                     rec = loop.recording.values
                     status({"time_s": k * period, "time_left_s": (n - 1 - k) * period,
                             "max_velocity_error_mm_s": float(np.abs(
-                                rec["v"][since] - rec["v_desired"][since]).max()),
+                                rec["v"][since] - rec["v_command"][since]).max()),
                             "max_tension_n": float(rec["tension"][since].max())})
-            else:
-                k = n
     except BaseException as e:  # noqa: BLE001 (every way out ends in the safe stop below)
         error = e
         if isinstance(e, SafetyStop):
@@ -484,10 +502,10 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     v = rec.values
     result = StreamResult(
         time=rec.time[:m].copy(), x_desired=v["x_desired"][:m], v_desired=v["v_desired"][:m],
-        a_desired=a_desired[:m], x=v["x"][:m], v=v["v"][:m], tension=v["tension"][:m],
+        a_desired=a_desired[played[:m]], v_command=v["v_command"][:m], x=v["x"][:m], v=v["v"][:m], tension=v["tension"][:m],
         current=v["current"][:m], compensation=v["compensation"][:m],
         compute_us=compute_us[:m], late_us=late_us[:m], waited_on_time=waited_on_time[:m],
-        move_start=move_start,
+        sample=played[:m].copy(), move_start=move_start,
         move_end=move_end, desired_source=source, stop_reason=stop_reason,
         events=tuple(events), notes=tuple(notes),
         lost_frames=int(loop.unwrapper.lost_frames.sum()), unknown_frames=link.unknown_frames,
