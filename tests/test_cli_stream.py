@@ -152,7 +152,11 @@ def test_the_summary_tells_the_misses_the_machine_held_apart(capsys, misses, hel
                    "deadlines": 10, "deadline_miss_rate": misses / 10,
                    "held_misses": held, "compute_us_median": 80.0, "compute_us_p99": 120.0,
                    "compute_us_worst": 900.0, "late_us_p99": 10.0,
-                   "max_velocity_error_mm_s": 0.1, "max_tension_n": 30.0, "lost_frames": 0,
+                   "max_velocity_error_mm_s": 0.1, "max_tracking_error_mm_s": 0.1,
+                   "max_deviation_mm_s": 0.2, "max_tension_n": 30.0, "lost_frames": 0,
                    "unknown_frames": 0, "error_frames": 0, "impedance": True,
                    "desired_tension_source": "model", "dry_run": False, "log": "run.mcap"})
-    assert says in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert says in out
+    assert ("while moving: max tracking error |v − v_c| 0.1000 mm/s, max deviation from the "
+            "plan |v − v_d| 0.2000 mm/s") in out
