@@ -79,9 +79,10 @@ def test_a_motor_that_follows_the_meaning_is_reported_with_zero_error(tmp_path_f
     assert worst == pytest.approx(profile.acceleration.max() * PERIOD, rel=1e-6)
 
 
-def test_the_controller_is_told_the_position_at_the_start_of_each_sample(tmp_path):
-    """`sim run` ticks the move's sample n at nT with X_d = its position at nT (where sample
-    n − 1 ended) and v_d = its velocity: the run log's desired columns are those."""
+def test_the_controller_is_told_each_sample_at_its_tick(tmp_path):
+    """`sim run` ticks the move's sample n at nT with v_d = its velocity and X_d = its
+    position, where its period ends (the position to reach by the next tick): the run log's
+    desired columns are those, from the move's start."""
     from cdmtool.planning.convolution import convolution_profile
     from cdmtool.runlog.reader import read_run_log, tick_column
 
@@ -96,13 +97,14 @@ def test_the_controller_is_told_the_position_at_the_start_of_each_sample(tmp_pat
                                   "phase", None)
     time = run.ticks["time_s"].to_numpy()
     k = np.flatnonzero(np.isclose(time, start))[0]
+    segment = slice(k, k + profile.n_samples)
+    np.testing.assert_allclose(time[segment] - start, profile.time, atol=1e-9)
     for c in range(3):
         x_d = run.ticks[tick_column(c + 1, "x_desired_mm")].to_numpy()
         v_d = run.ticks[tick_column(c + 1, "v_desired_mm_s")].to_numpy()
-        segment = slice(k, k + profile.n_samples)
         np.testing.assert_allclose(v_d[segment], profile.velocity[:, c], atol=1e-12)
-        np.testing.assert_allclose(x_d[segment] - x_d[0], profile.start_position[:, c],
+        np.testing.assert_allclose(x_d[segment] - x_d[0], profile.position[:, c], atol=1e-9)
+        # the position where sample n's period ends is the running sum through sample n
+        np.testing.assert_allclose(profile.position[:, c],
+                                   np.cumsum(profile.velocity[:, c]) * profile.period,
                                    atol=1e-9)
-        # the position at the start of sample n is where sample n − 1 ended
-        np.testing.assert_allclose(profile.start_position[1:, c], profile.position[:-1, c],
-                                   atol=1e-12)

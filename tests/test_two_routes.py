@@ -34,23 +34,34 @@ PROFILE = convolution_profile([0.8, -0.5, 0.3, 0.6, -0.7, 0.4, 0.0, 0.5, -0.3, 0
 AHEAD = 5e-5 + 2e-5 * np.arange(12)
 
 
-def _run(error_rpm, first_tick, skipped=(), lost=(), duplicated=(), swapped=()):
+def _run(error_rpm, first_tick, skipped=(), lost=(), duplicated=(), swapped=(), tare=0,
+         lag=0):
     """One synthesized stream on the clock: tick k (at k·T from the run's start) plays sample
     k of hold–profile–hold; each motor's feedback for tick k arrives AHEAD[c] before it with
     rpm = the played sample's + ``error_rpm[c]``, and a command frame follows the tick. The
     capture (raw log) and the run log's ticks begin at ``first_tick``. A ``skipped`` tick
     runs no tick and sends no command (the motors' frames still come, on the clock); a
     ``lost`` (cable, tick) frame is not in the raw log; ``duplicated`` ticks' frames are in it
-    twice and ``swapped`` ticks' frames out of time order. Returns (run log ticks, frames)."""
+    twice and ``swapped`` ticks' frames out of time order. ``tare`` ticks of zero current
+    come before tick 0 (a stream's tare), and the motors follow ``lag`` ticks late.
+    Returns (run log ticks, frames)."""
     n = PRE + PROFILE.n_samples + POST
     v_d = np.zeros((n, 12))
     v_d[PRE:PRE + PROFILE.n_samples] = PROFILE.velocity
-    rpm = np.rint(v_d / RPM_MM_S) + np.asarray(error_rpm)
+    followed = np.vstack([np.zeros((lag, 12)), v_d[:n - lag]])
+    rpm = np.rint(followed / RPM_MM_S) + np.asarray(error_rpm)
     v = rpm * RPM_MM_S
     x = np.cumsum(v, axis=0) * T + 2.0
     angle = np.rint(x * COUNTS_PER_MM).astype(np.int64) % 8192
     skipped, lost = set(skipped), set(lost)
     rows = []
+    for k in range(-tare, 0):
+        for c in range(12):
+            data = np.zeros(8, np.uint8)
+            data[:2] = np.frombuffer(np.array([angle[0, c]], ">u2").tobytes(), np.uint8)
+            rows.append((k * T - AHEAD[c], c // 4, 0x200 + c % 4 + 1, data, 0))
+        for bus in range(3):
+            rows.append((k * T + 1e-4 + bus * 1e-5, bus, 0x200, np.zeros(8, np.uint8), 1))
     for k in range(first_tick, n):
         t = k * T
         block = []
@@ -222,3 +233,31 @@ def test_best_offset_finds_a_shift_of_whole_and_part_samples():
         found = best_offset(times, speeds, profile, T)
         assert found.rms_mm_s == 0.0 and found.fit == 0.0
         assert abs(found.offset_s - shift) < T
+
+
+def test_a_streams_capture_is_aligned_on_its_clock_by_its_commands(tmp_path):
+    """The motors follow their command some ms late: the velocities' best fit puts the
+    profile that much later, but a capture of a stream holds its clock in its commands (the
+    tare's zero currents, the hold, the move): aligned by them, the raw log gives the run
+    log's bands exactly (the drives' lag in them, as the run log has it)."""
+    error = [2, -1, 0, 3, -2, 1, 0, 2, -3, 1, 0, -1]
+    ticks, frames = _run(error, 0, tare=200, lag=4)
+    raw = write_candump(tmp_path / "run.log", frames)
+    run_log = _write_run_log(tmp_path / "run.mcap", ticks)
+    (tmp_path / "p.csv").write_bytes(profile_csv(PROFILE))
+    config = tmp_path / "stream.toml"
+    config.write_text(f"[stream]\ntare_s = {200 * T}\nsettle_s = {PRE * T}\n")
+    result = invoke("--config", config, "analyze", "velocity", raw, "--profile",
+                    tmp_path / "p.csv", "--json")
+    assert result.exit_code == 0, result.output
+    found = json.loads(result.stdout)
+    assert found["alignment"]["method"] == "stream timeline"
+    # the first frame is cable 12's of the tare's first tick; time 0 a period before the
+    # deadline of the move's first tick, as the commands tell it (0.1 ms after it)
+    assert found["alignment"]["offset_s"] == pytest.approx(
+        (200 + PRE - 1) * T + AHEAD.max() + 1e-4, abs=1e-6)
+    run = _out(run_log)
+    assert _bands_agree(found, run, tolerance=1e-12) > 0
+    # with another config's holds the commands do not tell the clock: the velocities' fit
+    other = _out(raw, "--profile", tmp_path / "p.csv")
+    assert other["alignment"]["method"] == "best fit"

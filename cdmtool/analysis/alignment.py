@@ -160,3 +160,47 @@ def best_offset(times: Sequence[np.ndarray], velocities: Sequence[np.ndarray],
                    if (last - first) % 2 == 0 else
                    0.5 * (candidates[(first + last) // 2] + candidates[(first + last) // 2 + 1]))
     return fit_quality(times, velocities, p, period, offset, "best fit")
+
+
+#: the timeline of the commands is believed when it puts the profile within this of the best
+#: fit of the velocities (s): the drives' lag behind their command is a few ms
+TIMELINE_AGREES_S = 0.05
+
+
+def command_ticks(times: Sequence[np.ndarray], period: float) -> np.ndarray:
+    """The ticks of the command frames of every bus (times in s, any order): frames within
+    half a period of the tick's first are one tick (one frame per bus and tick)."""
+    t = np.sort(np.concatenate([np.asarray(x, dtype=float) for x in times])) if len(times) \
+        else np.zeros(0)
+    if not t.size:
+        return t
+    starts = np.concatenate([[True], np.diff(t) > 0.5 * period])
+    # a run of frames closer than half a period each is one tick only if it spans less than
+    # half a period: split long runs at half a period after their first
+    ticks = []
+    first = t[0]
+    for value, new in zip(t, starts):
+        if new or value - first > 0.5 * period:
+            ticks.append(value)
+            first = value
+    return np.asarray(ticks)
+
+
+def timeline_offset(ticks: np.ndarray, period: float, tare_ticks: int, hold_ticks: int
+                    ) -> float | None:
+    """Where a cdmtool stream's profile starts, from the times of its command ticks
+    (:func:`command_ticks`, from the log's first frame): the stream's first command is the
+    tare's (zero current, ``tare_ticks`` of them, counted), then its loop plays the hold
+    before the move (``hold_ticks``) and the move on the clock, each tick's command sent
+    after its deadline. The offset pairs each feedback frame with the sample of the tick
+    that reads it: time 0 one period before the deadline of the move's first tick (a frame
+    in (deadline k − 1, deadline k] is read by tick k). None if the log has no loop ticks."""
+    if ticks.size <= tare_ticks:
+        return None
+    loop = ticks[tare_ticks:]
+    steps = np.rint((loop - loop[0]) / period)
+    # the grid of the deadlines: from the median phase of the commands (the first may be
+    # late), then each command is after its deadline
+    steps = np.rint((loop - loop[0] - np.median(loop - loop[0] - steps * period)) / period)
+    deadline0 = float(np.min(loop - steps * period))
+    return deadline0 + (hold_ticks - 1) * period

@@ -225,6 +225,15 @@ def _write_velocity(folder: Path, data, phases, summary: dict[str, Any]) -> list
     return targets
 
 
+def alignment_text(a: dict[str, Any]) -> str:
+    """A raw log's alignment (its summary's ``alignment``) in one line."""
+    fit = "-" if a["fit"] is None else f"{a['fit']:.3f}"
+    return (f"profile's time 0 at {a['offset_s']:+.4f} s from the log's first frame "
+            f"({a['method']}); fit: RMS {a['rms_mm_s']:.4f} mm/s against the profile's "
+            f"{a['moving_rms_mm_s']:.4f} mm/s over {a['moving_frames']} frames (ratio {fit}"
+            f"{', POOR' if a['poor'] else ''})")
+
+
 def print_velocity(summary: dict[str, Any]) -> None:
     from cdmtool.analysis.tracking import band_violations
     from cdmtool.cli.band_tables import band_tables, bands_heading, other_error_table
@@ -240,12 +249,7 @@ def print_velocity(summary: dict[str, Any]) -> None:
     click.echo(f"{summary['duration_s']:.3f} s; frames lost {summary['lost_frames']}, late "
                f"{summary['late_frames']}; source: {summary['source']}")
     if "alignment" in summary:
-        a = summary["alignment"]
-        fit = "-" if a["fit"] is None else f"{a['fit']:.3f}"
-        click.echo(f"profile's time 0 at {a['offset_s']:+.4f} s from the log's first frame "
-                   f"({a['method']}); fit: RMS {a['rms_mm_s']:.4f} mm/s against the "
-                   f"profile's {a['moving_rms_mm_s']:.4f} mm/s over {a['moving_frames']} "
-                   f"frames (ratio {fit}{', POOR' if a['poor'] else ''})")
+        click.echo(alignment_text(summary["alignment"]))
     for line in summary.get("notes", []):
         note(f"note: {line}")
     if "exceeded" not in summary:
@@ -581,6 +585,9 @@ def _velocity_html(part: dict[str, Any]) -> list[str]:
     judged = ERROR_NAMES[s["judged_error"]]
     out = [paragraph(f"{s['duration_s']:.3f} s; frames lost {s['lost_frames']}, late "
                      f"{s['late_frames']}; source: {s['source']}")]
+    if "alignment" in s:
+        out.append(paragraph(alignment_text(s["alignment"]),
+                             "note" if s["alignment"]["poor"] else ""))
     out += [paragraph(meaning) for meaning in s.get("errors", {}).values()]
     out += [paragraph(f"note: {n}", "note") for n in s.get("notes", [])]
     out.append(image(part["figure"], f"Fig. 9 of {Path(part['path']).name}"))

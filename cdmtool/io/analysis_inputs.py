@@ -310,7 +310,14 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
     rpm (Eq. 36), checked against the unwrapped angle's differences; the desired velocity and
     phase of the profile's sample in force then (the phases from the profile's own samples).
     Only each cable's statistics are kept, and with ``figure`` the grid Fig. 9 is drawn on."""
-    from cdmtool.analysis.alignment import POOR_FIT, best_offset, fit_quality
+    from cdmtool.analysis.alignment import (
+        POOR_FIT,
+        TIMELINE_AGREES_S,
+        best_offset,
+        command_ticks,
+        fit_quality,
+        timeline_offset,
+    )
     from cdmtool.analysis.tracking import motion_phases
     from cdmtool.analysis.velocity import (
         cable_bands,
@@ -341,8 +348,8 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
                          f"(bus.cable_bus) has {n} motors: give the profile the log ran")
     limits = config.planner.limits
     period = 1.0 / profile.rate_hz
-    decoded = decode_can_log(path, bus.cable_bus, bus.cable_esc_id, channels, progress,
-                             ("feedback",))
+    kinds = ("feedback",) if offset is not None else ("feedback", "commands")
+    decoded = decode_can_log(path, bus.cable_bus, bus.cable_esc_id, channels, progress, kinds)
     feedback = decoded.feedback
     first, complete = decoded.start_s, decoded.complete
     missing = decoded.missing_motors
@@ -350,10 +357,16 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
         raise InputError(f"{path} has no C610 feedback frame of any motor of the bus map "
                          "(bus.cable_bus, bus.cable_esc_id, --bus-channel)")
     last = max(float(f.time_s.max()) for f in feedback if len(f))
+    # the command ticks (one cable per bus: a frame carries its bus's four)
+    per_bus = {b: c for c, b in reversed(list(enumerate(bus.cable_bus)))}
+    ticks = command_ticks([decoded.commands[c].time_s - first for c in per_bus.values()],
+                          period) if "commands" in kinds else np.zeros(0)
     del decoded
     motor = config.arm.motor
     direction = np.asarray(motor.direction, dtype=float)
-    # each cable's frames in time order, its velocity from the rpm (Eq. 36)
+    # each cable's frames in time order, its velocity from the rpm (Eq. 36; in float32 for
+    # the alignment, which uses no more precision, and again in float64 for the bands)
+    mm_s_per_rpm = direction * motor.lead / (60.0 * motor.gear_ratio)
     frames = []
     for c in range(n):
         fb, feedback[c] = feedback[c], None
@@ -361,9 +374,9 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
             frames.append(None)
             continue
         order = np.argsort(fb.time_s, kind="stable")
-        rpm = fb.rpm[order].astype(float)
+        rpm = fb.rpm[order]
         frames.append((fb.time_s[order] - first, rpm, fb.angle[order],
-                       direction[c] * rpm * motor.lead / (60.0 * motor.gear_ratio)))
+                       (rpm * np.float32(mm_s_per_rpm[c])).astype(np.float32)))
         del fb, order, rpm
     times = [np.zeros(0) if f is None else f[0] for f in frames]
     speeds = [np.zeros(0) if f is None else f[3] for f in frames]
@@ -378,6 +391,14 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
         alignment = fit_quality(times, speeds, profile.velocity, period, offset)
     else:
         alignment = best_offset(times, speeds, profile.velocity, period)
+        # a capture of a cdmtool stream carries its clock: its commands (tare, hold, move);
+        # the velocities' best fit has the drives' lag in it
+        settings = config.stream
+        clock = timeline_offset(ticks, period, max(1, round(settings.tare_s / period)),
+                                round(settings.settle_s / period))
+        if clock is not None and abs(clock - alignment.offset_s) <= TIMELINE_AGREES_S:
+            alignment = fit_quality(times, speeds, profile.velocity, period, clock,
+                                    "stream timeline")
         if not alignment.moving_frames:
             moves = any(s.size and float(np.abs(s).max()) > LOG_MOVES * limits.v_max
                         for s in speeds)
@@ -408,7 +429,9 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
             bands.append(None)
             extra.append({"angle_check_rms_mm_s": None})
             continue
-        (t, rpm, angle, v), frames[c] = frames[c], None
+        (t, rpm, angle, _), frames[c] = frames[c], None
+        rpm = rpm.astype(float)
+        v = mm_s_per_rpm[c] * rpm  # Eq. 36
         v_angle = velocity_from_positions(
             t, direction[c] * unwrap_counts(t, angle, rpm, motor.encoder_counts)
             / motor.counts_per_mm)

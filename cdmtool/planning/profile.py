@@ -16,9 +16,9 @@ class Profile:
     Sample 0 is at t = 0 and at rest; the samples are spaced by ``period``; the last sample is
     at rest too (zero velocity, acceleration and jerk). Sample n holds over [nT, (n+1)T) from
     the move's start: its ``velocity`` is the velocity over that period, its ``position``
-    where the period ends (the running sum of the velocities, T·Σ_{k≤n} v_k; the position at
-    nT is :attr:`start_position`), its ``acceleration`` and ``jerk`` the steps at nT (backward
-    differences).
+    where the period ends (the running sum of the velocities, T·Σ_{k≤n} v_k: a controller
+    told it at its tick nT is told where to be by the next tick), its ``acceleration`` and
+    ``jerk`` the steps at nT (backward differences).
     """
 
     method: str
@@ -39,12 +39,6 @@ class Profile:
     #: the sample rate as asked (Hz); times are sample counts over it, so that they print as
     #: given (1884 samples at 1 kHz: 1.884 s). Default: 1/period.
     sample_rate_hz: float | None = None
-
-    @property
-    def start_position(self) -> np.ndarray:
-        """The position at the start of each sample, nT: ``position`` − T·``velocity`` (what
-        a controller is told at its tick nT, with the velocity of the sample)."""
-        return self.position - self.period * self.velocity
 
     @property
     def n_samples(self) -> int:

@@ -116,7 +116,7 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
     x0 = np.zeros(N_CABLES) if from_joints is None else \
         holding_slider_positions(arm, from_joints, gravity=gravity)
     n_pre = n_post = round(settle_s * CONTROL_RATE_HZ)
-    x_desired = on_ticks(profile.start_position, n_pre, n_post) + x0   # X_d at each tick nT
+    x_desired = on_ticks(profile.position, n_pre, n_post) + x0
     v_desired = on_ticks(profile.velocity, n_pre, n_post)
     a_desired = on_ticks(profile.acceleration, n_pre, n_post)
     n = x_desired.shape[0]

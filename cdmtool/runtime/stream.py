@@ -289,7 +289,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     # as in `sim run`: the controller holds the start for settle_s (the impedance reaches its
     # steady state under the load before the move, not during it), then the move, then holds
     n_pre = n_post = round(settings.settle_s * CONTROL_RATE_HZ)
-    x_relative = on_ticks(profile.start_position, n_pre, n_post)   # X_d at each tick nT
+    x_relative = on_ticks(profile.position, n_pre, n_post)
     v_desired = on_ticks(profile.velocity, n_pre, n_post)
     a_desired = on_ticks(profile.acceleration, n_pre, n_post)
     n = x_relative.shape[0]
