@@ -258,6 +258,11 @@ def test_a_streams_capture_is_aligned_on_its_clock_by_its_commands(tmp_path):
         (200 + PRE - 1) * T + AHEAD.max() + 1e-4, abs=1e-6)
     run = _out(run_log)
     assert _bands_agree(found, run, tolerance=1e-12) > 0
+    # a config whose tare is longer than the run's: the tare is the log's leading zero ticks
+    config.write_text(f"[stream]\ntare_s = 0.5\nsettle_s = {PRE * T}\n")
+    again = json.loads(invoke("--config", config, "analyze", "velocity", raw, "--profile",
+                              tmp_path / "p.csv", "--json").stdout)
+    assert again["alignment"] == found["alignment"]
     # with another config's holds the commands do not tell the clock: the velocities' fit
     other = _out(raw, "--profile", tmp_path / "p.csv")
     assert other["alignment"]["method"] == "best fit"

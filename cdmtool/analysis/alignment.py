@@ -167,34 +167,34 @@ def best_offset(times: Sequence[np.ndarray], velocities: Sequence[np.ndarray],
 TIMELINE_AGREES_S = 0.05
 
 
-def command_ticks(times: Sequence[np.ndarray], period: float) -> np.ndarray:
-    """The ticks of the command frames of every bus (times in s, any order): frames within
-    half a period of the tick's first are one tick (one frame per bus and tick)."""
-    t = np.sort(np.concatenate([np.asarray(x, dtype=float) for x in times])) if len(times) \
-        else np.zeros(0)
-    if not t.size:
-        return t
-    starts = np.concatenate([[True], np.diff(t) > 0.5 * period])
-    # a run of frames closer than half a period each is one tick only if it spans less than
-    # half a period: split long runs at half a period after their first
-    ticks = []
-    first = t[0]
-    for value, new in zip(t, starts):
-        if new or value - first > 0.5 * period:
-            ticks.append(value)
-            first = value
-    return np.asarray(ticks)
+def command_ticks(times: Sequence[np.ndarray], currents: Sequence[np.ndarray], period: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The ticks of the command frames of every motor (times in s, any order, and their
+    currents): frames less than half a period apart are one tick's. Returns each
+    tick's time (its first frame's) and whether all its currents are zero."""
+    if not len(times) or not sum(np.asarray(t).size for t in times):
+        return np.zeros(0), np.zeros(0, dtype=bool)
+    t = np.concatenate([np.asarray(x, dtype=float) for x in times])
+    i = np.concatenate([np.asarray(x) for x in currents]) != 0
+    order = np.argsort(t, kind="stable")
+    t, i = t[order], i[order]
+    # a tick's frames come within microseconds, the ticks a period apart
+    starts = np.flatnonzero(np.concatenate([[True], np.diff(t) > 0.5 * period]))
+    return t[starts], ~np.logical_or.reduceat(i, starts)
 
 
-def timeline_offset(ticks: np.ndarray, period: float, tare_ticks: int, hold_ticks: int
-                    ) -> float | None:
-    """Where a cdmtool stream's profile starts, from the times of its command ticks
-    (:func:`command_ticks`, from the log's first frame): the stream's first command is the
-    tare's (zero current, ``tare_ticks`` of them, counted), then its loop plays the hold
-    before the move (``hold_ticks``) and the move on the clock, each tick's command sent
-    after its deadline. The offset pairs each feedback frame with the sample of the tick
-    that reads it: time 0 one period before the deadline of the move's first tick (a frame
-    in (deadline k − 1, deadline k] is read by tick k). None if the log has no loop ticks."""
+def timeline_offset(ticks: np.ndarray, zero: np.ndarray, period: float, tare_ticks: int,
+                    hold_ticks: int) -> float | None:
+    """Where a cdmtool stream's profile starts, from its command ticks (:func:`command_ticks`:
+    times from the log's first frame, all-zero or not): the stream's first commands are the
+    tare's (zero current, ``tare_ticks`` of them, counted; fewer if the log's leading zero
+    ticks are fewer: the run's tare was shorter), then its loop plays the hold before the move
+    (``hold_ticks``) and the move on the clock, each tick's command sent after its deadline.
+    The offset pairs each feedback frame with the sample of the tick that reads it: time 0
+    one period before the deadline of the move's first tick (a frame in (deadline k − 1,
+    deadline k] is read by tick k). None if the log has no loop ticks."""
+    leading = int(np.argmin(zero)) if not zero.all() else zero.size
+    tare_ticks = min(tare_ticks, leading)
     if ticks.size <= tare_ticks:
         return None
     loop = ticks[tare_ticks:]

@@ -357,10 +357,22 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
         raise InputError(f"{path} has no C610 feedback frame of any motor of the bus map "
                          "(bus.cable_bus, bus.cable_esc_id, --bus-channel)")
     last = max(float(f.time_s.max()) for f in feedback if len(f))
-    # the command ticks (one cable per bus: a frame carries its bus's four)
-    per_bus = {b: c for c, b in reversed(list(enumerate(bus.cable_bus)))}
-    ticks = command_ticks([decoded.commands[c].time_s - first for c in per_bus.values()],
-                          period) if "commands" in kinds else np.zeros(0)
+    # the command ticks, and which of them send zero current to every motor
+    # (the cables of a bus share its frames: one time per frame, any of its currents)
+    by_bus: dict[int, list[int]] = {}
+    for c, b in enumerate(bus.cable_bus):
+        by_bus.setdefault(b, []).append(c)
+    times_cmd, currents_cmd = [], []
+    for members in by_bus.values():
+        parts = [decoded.commands[c] for c in members] if "commands" in kinds else []
+        if parts and all(len(p) == len(parts[0]) for p in parts):
+            times_cmd.append(parts[0].time_s - first)
+            currents_cmd.append(np.any([p.current != 0 for p in parts], axis=0))
+        else:
+            times_cmd += [p.time_s - first for p in parts]
+            currents_cmd += [p.current for p in parts]
+    ticks, zero = command_ticks(times_cmd, currents_cmd, period)
+    del times_cmd, currents_cmd
     del decoded
     motor = config.arm.motor
     direction = np.asarray(motor.direction, dtype=float)
@@ -394,7 +406,7 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
         # a capture of a cdmtool stream carries its clock: its commands (tare, hold, move);
         # the velocities' best fit has the drives' lag in it
         settings = config.stream
-        clock = timeline_offset(ticks, period, max(1, round(settings.tare_s / period)),
+        clock = timeline_offset(ticks, zero, period, max(1, round(settings.tare_s / period)),
                                 round(settings.settle_s / period))
         if clock is not None and abs(clock - alignment.offset_s) <= TIMELINE_AGREES_S:
             alignment = fit_quality(times, speeds, profile.velocity, period, clock,
