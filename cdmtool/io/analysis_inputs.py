@@ -298,15 +298,37 @@ def mcap_is_raw_can(path: str | Path) -> bool:
     return raw
 
 
+def _command_ticks(decoded, cable_bus, first: float, period: float):
+    """The command ticks of a decoded raw log (s from its first frame) and which of them send
+    zero current to every motor (:func:`cdmtool.analysis.alignment.command_ticks`); the
+    cables of a bus share its frames: one time per frame, any of its currents."""
+    from cdmtool.analysis.alignment import command_ticks
+
+    by_bus: dict[int, list[int]] = {}
+    for c, b in enumerate(cable_bus):
+        by_bus.setdefault(b, []).append(c)
+    times, nonzero = [], []
+    for members in by_bus.values():
+        parts = [decoded.commands[c] for c in members]
+        if all(len(p) == len(parts[0]) for p in parts):
+            times.append(parts[0].time_s - first)
+            nonzero.append(np.any([p.current != 0 for p in parts], axis=0))
+        else:
+            times += [p.time_s - first for p in parts]
+            nonzero += [p.current != 0 for p in parts]
+    return command_ticks(times, nonzero, period)
+
+
 def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: float | None,
                      bus_channels: tuple[str, ...] | None, progress=None,
                      figure: bool = True) -> VelocityInput:
     """The velocities of a raw CAN log (every format :func:`cdmtool.io.canlogs.read_can_log`
     reads, decoded part by part with the config's bus map) against its desired
     ``profile_path``, whose time 0 is ``offset`` s after the log's first frame (negative:
-    before it), by default the offset that best fits the measured velocities to the
-    profile (:func:`cdmtool.analysis.alignment.best_offset`; InputError if that fit is
-    poor). Each cable at its feedback frames: v from the
+    before it), by default the clock of a cdmtool stream's commands
+    (:func:`cdmtool.analysis.alignment.timeline_offset`) where it agrees with the offset that
+    best fits the measured velocities to the profile (:func:`~cdmtool.analysis.alignment.
+    best_offset`), else that best fit; InputError if the fit is poor (docs/analysis.md). Each cable at its feedback frames: v from the
     rpm (Eq. 36), checked against the unwrapped angle's differences; the desired velocity and
     phase of the profile's sample in force then (the phases from the profile's own samples).
     Only each cable's statistics are kept, and with ``figure`` the grid Fig. 9 is drawn on."""
@@ -314,7 +336,6 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
         POOR_FIT,
         TIMELINE_AGREES_S,
         best_offset,
-        command_ticks,
         fit_quality,
         timeline_offset,
     )
@@ -357,22 +378,8 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
         raise InputError(f"{path} has no C610 feedback frame of any motor of the bus map "
                          "(bus.cable_bus, bus.cable_esc_id, --bus-channel)")
     last = max(float(f.time_s.max()) for f in feedback if len(f))
-    # the command ticks, and which of them send zero current to every motor
-    # (the cables of a bus share its frames: one time per frame, any of its currents)
-    by_bus: dict[int, list[int]] = {}
-    for c, b in enumerate(bus.cable_bus):
-        by_bus.setdefault(b, []).append(c)
-    times_cmd, currents_cmd = [], []
-    for members in by_bus.values():
-        parts = [decoded.commands[c] for c in members] if "commands" in kinds else []
-        if parts and all(len(p) == len(parts[0]) for p in parts):
-            times_cmd.append(parts[0].time_s - first)
-            currents_cmd.append(np.any([p.current != 0 for p in parts], axis=0))
-        else:
-            times_cmd += [p.time_s - first for p in parts]
-            currents_cmd += [p.current for p in parts]
-    ticks, zero = command_ticks(times_cmd, currents_cmd, period)
-    del times_cmd, currents_cmd
+    ticks, zero = _command_ticks(decoded, bus.cable_bus, first, period) \
+        if "commands" in kinds else (np.zeros(0), np.zeros(0, dtype=bool))
     del decoded
     motor = config.arm.motor
     direction = np.asarray(motor.direction, dtype=float)
