@@ -31,7 +31,8 @@ COUNTS_PER_MM = 8192 * 36
 #: run` has), with what `sim run` does: the emulated tension sensors at 1 kHz (the default
 #: 500 Hz halves the noise the tension filter sees, and the constant-velocity error with it)
 EMULATED = Path(__file__).parent.parent / "configs" / "emulated-arm.toml"
-assert "settle_s" not in EMULATED.read_text(), "configs/emulated-arm.toml's holds changed"
+assert not re.search(r"^settle_s\s*=", EMULATED.read_text(), flags=re.M), \
+    "configs/emulated-arm.toml's holds changed"
 CONFIG_TOML = EMULATED.read_text() + "[bus]\ntension_rate_hz = 1000.0\n"
 #: the paper's velocity-error bands per phase (mm/s)
 BANDS = {"acceleration": 0.03, "constant": 0.01, "deceleration": 0.03}
