@@ -290,7 +290,7 @@ def test_a_send_error_stops_the_run_and_zero_still_reaches_every_bus(tmp_path):
 @pytest.mark.parametrize("exception", [KeyboardInterrupt, RuntimeError])
 def test_ctrl_c_and_an_exception_in_the_loop_end_with_zero_current(tmp_path, exception):
     def hook(k):
-        if k == 250:
+        if k >= 250:             # (on the clock, a sample whose tick was skipped is not seen)
             raise exception("boom")
 
     outcome, arm, log = _stream(tmp_path, tick_hook=hook)
@@ -314,7 +314,7 @@ def test_a_stalled_loop_is_stopped_by_the_watchdog_from_its_own_thread(tmp_path)
         holder["arm"] = arm
 
     def hook(k):
-        if k == 300:
+        if k >= 300 and "during" not in seen:
             time.sleep(0.6)      # the loop hangs; the watchdog must zero the motors meanwhile
             seen["during"] = holder["arm"].emulator.command.copy()
 

@@ -269,10 +269,11 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
 
     ``from_joints``: the pose the arm starts in (rad), if known (F_d = model needs it);
     ``status(dict)``: called every :data:`STATUS_EVERY_S` with time left, worst tracking error
-    and largest tension; ``tick_hook(k)``: called inside each tick (tests inject faults with
-    it); ``metadata``: added to the log's metadata record (the bus map, the interface…);
-    ``known_load_g``: the load known to hang at the end point (the emulated arm's), which the
-    pre-flight's start check expects (None: unknown, the arm expected unloaded).
+    and largest tension; ``tick_hook(k)``: called inside each tick with its sample k (on the
+    clock: a skipped tick's k is not seen; tests inject faults with it); ``metadata``: added
+    to the log's metadata record (the bus map, the interface…); ``known_load_g``: the load
+    known to hang at the end point (the emulated arm's), which the pre-flight's start check
+    expects (None: unknown, the arm expected unloaded).
     """
     settings = StreamSettings() if settings is None else settings
     config = run_config(profile, config, impedance)
@@ -437,7 +438,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 link.poll()
                 now = link.clock()
                 if tick_hook is not None:
-                    tick_hook(i)
+                    tick_hook(k)
                 # the unwrapper sees each motor's own frame time: a motor whose frame is late
                 # is predicted from its rpm, and lost frames are counted
                 loop.tick(t, link.angle, link.rpm, link.tension, x_relative[k], v_desired[k],
