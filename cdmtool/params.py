@@ -34,6 +34,8 @@ class ParamSpec:
     choices: tuple[str, ...] | None = None
     #: a tuple parameter's required length (``None``: any length ≥ 1)
     length: int | None = None
+    #: a tuple parameter may also be empty (``[]``: "not given, derived from other keys")
+    empty: bool = False
 
 
 def param(
@@ -46,9 +48,10 @@ def param(
     maximum: float | None = None,
     choices: tuple[str, ...] | None = None,
     length: int | None = None,
+    empty: bool = False,
 ) -> Any:
     """A dataclass field with its unit, meaning and valid range attached."""
-    spec = ParamSpec(unit, doc, minimum, exclusive, maximum, choices, length)
+    spec = ParamSpec(unit, doc, minimum, exclusive, maximum, choices, length, empty)
     return dataclasses.field(default=default, metadata={_META: spec})
 
 
@@ -98,6 +101,8 @@ def check_value(name: str, value: Any, spec: ParamSpec | None) -> None:
             raise InputError(f"{name} must be one of {', '.join(spec.choices)} (got {value!r})")
         return
     if isinstance(value, tuple):
+        if not value and spec.empty:
+            return
         if spec.length is not None and len(value) != spec.length:
             raise InputError(f"{name} must have {spec.length} values (got {len(value)})")
         if not value:

@@ -21,6 +21,7 @@ from cdmtool.analysis.tracking import (
 )
 from cdmtool.control.controller import ImpedanceController
 from cdmtool.control.desired import log_tensions, model_tensions
+from cdmtool.control.design import impedance_design
 from cdmtool.control.settings import ControlSettings
 from cdmtool.errors import InputError
 from cdmtool.io.config import Config, SimSettings, build
@@ -310,7 +311,7 @@ def test_ctrl_c_while_the_log_opens_ends_in_the_safe_stop(tmp_path, plants,
 
 def test_an_unstable_k_d_is_refused_naming_the_cable_and_its_k():
     unstable = dataclasses.replace(CONFIG, control=dataclasses.replace(
-        CONFIG.control, stiffness=(13.0,) + CONFIG.control.stiffness[1:]))
+        CONFIG.control, stiffness=(13.0,) + tuple(impedance_design(CONFIG.control, CONFIG.arm).stiffness[1:])))
     with pytest.raises(InputError, match=r"cable 01: K_d = 13 N/mm must exceed .* 13\.62"):
         simulate_run(_move(0.0), unstable, load_g=100)
 

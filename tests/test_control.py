@@ -162,8 +162,8 @@ def test_feed_forward_is_the_drive_model():
 # -- the controller of the 12 cables ------------------------------------------------------------
 
 from cdmtool.control.controller import ImpedanceController
+from cdmtool.control.design import impedance_design
 from cdmtool.control.settings import (
-    _DEFAULT_CABLE_STIFFNESS,
     PAPER_STIFFENING,
     ControlSettings,
 )
@@ -174,8 +174,8 @@ ARM = ArmParameters()
 
 def test_default_k_d_stiffens_each_default_cable_by_the_papers_factor():
     k = ARM.arrays.cable_stiffness
-    np.testing.assert_allclose(np.repeat(_DEFAULT_CABLE_STIFFNESS, 3), k, rtol=1e-5)
-    k_d = np.array(ControlSettings().stiffness)
+    np.testing.assert_allclose(np.repeat((13.6212, 12.1276, 10.9292, 9.9464), 3), k, rtol=1e-5)
+    k_d = impedance_design(ControlSettings(), ARM).stiffness
     # quasi-static stiffening of a position-controlled cable: 1/(1 − k/K_d)
     np.testing.assert_allclose(1.0 / (1.0 - k / k_d), PAPER_STIFFENING, rtol=1e-3)
 
@@ -187,7 +187,7 @@ def test_controller_offsets_the_command_by_the_settled_compensation():
     tension = desired + np.linspace(-1.0, 1.0, 12)
     for _ in range(20000):  # B_d/K_d ≈ 0.5 s: 20 s settles to 1e-6
         out = ctl.tick(zeros, zeros, zeros, zeros, tension, desired)
-    np.testing.assert_allclose(out.x_command, (tension - desired) / ctl.settings.stiffness,
+    np.testing.assert_allclose(out.x_command, (tension - desired) / ctl.design.stiffness,
                                rtol=1e-6)
     np.testing.assert_allclose(out.tension_error, tension - desired)
     assert out.current_counts.dtype == np.int16

@@ -8,6 +8,7 @@ from click.testing import CliRunner
 from hypothesis import given, settings, strategies as st
 
 from cdmtool.cli.main import cli
+from cdmtool.control.design import impedance_design
 from cdmtool.control.settings import ControlSettings
 from cdmtool.errors import InputError
 from cdmtool.model.experiments import (
@@ -26,7 +27,7 @@ ARM = ArmParameters()
 K = ARM.arrays.cable_stiffness
 STRAIGHT = np.zeros(8)
 HELD = holding_slider_positions(ARM, STRAIGHT)
-K_D = np.asarray(ControlSettings().stiffness)
+K_D = impedance_design(ControlSettings(), ARM).stiffness
 
 
 def run(*args, **kw):

@@ -134,6 +134,7 @@ def test_the_move_bends_up_holds_and_returns_exactly_to_straight():
 def test_the_closed_loop_settles_where_the_quasi_static_calibration_says(experiment):
     # settings.py's calibration: at rest e = ΔF/K_d makes each cable k/(1 − k/K_d); the
     # statics of that arm predict the closed loop's error 2 (and the plain statics error 1)
+    from cdmtool.control.design import impedance_design
     from cdmtool.control.settings import ControlSettings
     from cdmtool.model.experiments import impedance_end_stiffness, stiffening_for_deflection
     from cdmtool.model.poses import holding_slider_positions
@@ -142,7 +143,7 @@ def test_the_closed_loop_settles_where_the_quasi_static_calibration_says(experim
     arm, straight = Config().arm, np.zeros(8)
     held = holding_slider_positions(arm, straight)
     plain = end_stiffness(arm, held, 100.0, q_start=straight).deflection_along_load_mm
-    at_rest = impedance_end_stiffness(arm, held, ControlSettings().stiffness, 100.0,
+    at_rest = impedance_end_stiffness(arm, held, impedance_design(ControlSettings(), arm).stiffness, 100.0,
                                       q_start=straight).stiffness.deflection_along_load_mm
     rows = _figures(experiment[1])
     assert rows["error 1"][0] == pytest.approx(plain, rel=0.01)

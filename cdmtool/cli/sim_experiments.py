@@ -119,6 +119,7 @@ def load_command(app, loads_g: tuple[float, ...], joints, gravity: float, plot: 
       cdmtool sim load
       cdmtool sim load --loads-g 50,150,250 --json
     """
+    from cdmtool.control.design import impedance_design
     from cdmtool.errors import ModelError
     from cdmtool.model.experiments import largest_load, load_case
     from cdmtool.model.statics import static_equilibrium
@@ -132,7 +133,7 @@ def load_command(app, loads_g: tuple[float, ...], joints, gravity: float, plot: 
 
         plot = check_figure_path(plot)
     arm = app.config.arm
-    kd = np.asarray(app.config.control.stiffness, dtype=float)
+    kd = impedance_design(app.config.control, arm).stiffness
     q, x = _held_pose(app, joints, gravity)
 
     def case(load: float, impedance):
@@ -279,6 +280,7 @@ def stiffness_command(app, load_g: float, move, output_dir: str | None, seed: in
       cdmtool sim stiffness --load-g 50 --move 0 3 0 0 0 0 0 0 -o out/stiffness --json
     """
     from cdmtool.cli.sim_run import _progress_bar
+    from cdmtool.control.design import impedance_design
     from cdmtool.io.experiment_figures import plot_stiffness
     from cdmtool.io.files import atomic_group
     from cdmtool.model.kinematics import check_joints
@@ -289,6 +291,8 @@ def stiffness_command(app, load_g: float, move, output_dir: str | None, seed: in
     check_number("--gravity", gravity, "m/s²", minimum=0.0, exclusive=True)
     check_integer("--seed", seed, minimum=0)
     bend = None if move is None else check_joints(radians(move), app.config.arm)
+    design = impedance_design(app.config.control, app.config.arm)
+    design.check()  # run 3's impedance, before runs 1 and 2
     targets = _stiffness_targets(output_dir)
     progress, close = _progress_bar()
     with atomic_group() as group:
@@ -302,6 +306,7 @@ def stiffness_command(app, load_g: float, move, output_dir: str | None, seed: in
             close()
         plot_stiffness(result, targets[3], group)
     out = _stiffness_summary(result, targets[:3], targets[3])
+    out["impedance"] = design.summary()
     if as_json:
         emit_json(out)
         return
@@ -322,5 +327,6 @@ def stiffness_command(app, load_g: float, move, output_dir: str | None, seed: in
                                    ("paper_mm", "paper ΔD [mm]", ".2f"),
                                    ("paper_k", "paper K [N/m]", ".2f"),
                                    ("from", "stationary from [s]", ".3f")]))
+    click.echo(f"impedance (run 3): {design.describe()}")
     click.echo(f"logs: {', '.join(str(p) for p in targets[:3])}")
     click.echo(f"figure: {targets[3]}")

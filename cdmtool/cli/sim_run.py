@@ -288,6 +288,20 @@ def print_run(summary: dict[str, Any]) -> None:
             note(f"warning: at {e['time_s']:.3f} s: {e['reason']}")
 
 
+def impedance_preflight(app, impedance: bool | None):
+    """M_d, B_d, K_d for the arm in use (:func:`~cdmtool.control.design.impedance_design`):
+    with impedance on, checked (an unstable loop or a margin below control.min_margin is
+    exit 3, before any run) and shown on stderr — β, the margin K_d/k − 1, the poles."""
+    from cdmtool.control.design import impedance_design
+
+    on = app.config.control.impedance if impedance is None else impedance
+    design = impedance_design(app.config.control, app.config.arm)
+    if on:
+        design.check()
+        note(f"impedance: {design.describe()}")
+    return design
+
+
 def move_options(verb: str, tare_help: str):
     """The options of a closed-loop run's move, shared by `sim run` and `stream`: PROFILE or
     --to-joints / --to-point, --from-joints, --impedance, --desired-tension (``verb``: what
@@ -376,10 +390,12 @@ def run_command(app, profile_path: Path | None, to_joints, to_point, from_joints
         _check_travel(app, profile, start, gravity, profile_path)
     else:
         profile, start, goal = _pose_profile(app, to_joints, to_point, from_joints, gravity)
+    design = impedance_preflight(app, impedance)
     run = _simulate(app, profile, profile_path, start, load_g, gravity, impedance, desired,
                     seed, log_path)
     impedance = app.config.control.impedance if impedance is None else impedance
     summary = _report(app, run, goal, gravity, load_g, impedance, plot_path)
+    summary["impedance_design"] = design.summary() if impedance else None
     if as_json:
         emit_json(summary)
     else:

@@ -226,6 +226,7 @@ def stream_command(app, profile_path: Path | None, to_joints, to_point, from_joi
         _check_travel,
         _pose_profile,
         _profile_move,
+        impedance_preflight,
     )
     from cdmtool.params import check_nonnegative
 
@@ -243,6 +244,7 @@ def stream_command(app, profile_path: Path | None, to_joints, to_point, from_joi
             profile, start, _goal = _profile_move(app, profile_path, from_joints)
         else:
             profile, start, _goal = _pose_profile(app, to_joints, to_point, from_joints, gravity)
+        impedance_preflight(app, impedance)  # before the emulated arm or any bus
         starting = None
         if sim:  # its start-up (a second or so) overlaps the checks and the set-up below
             from cdmtool.runtime.emulated import starting_arm

@@ -13,12 +13,8 @@ import dataclasses
 import numpy as np
 
 from cdmtool.control import kernels
-from cdmtool.control.impedance import (
-    AdmittanceFilter,
-    TensionFilter,
-    admittance_coefficients,
-    check_stability,
-)
+from cdmtool.control.design import impedance_design
+from cdmtool.control.impedance import AdmittanceFilter, TensionFilter, admittance_coefficients
 from cdmtool.control.settings import ControlSettings
 from cdmtool.control.velocity import DriveFeedForward, VelocityLoop
 from cdmtool.model import engine
@@ -44,16 +40,19 @@ class ImpedanceController:
 
     def __init__(self, settings: ControlSettings, arm: ArmParameters, period: float = 1e-3, *,
                  check: bool = True):
-        """``check=False`` bypasses :func:`check_stability` (only to show that the check is
-        real: the loop then diverges)."""
+        """M_d, B_d, K_d come from the arm in use (:func:`~cdmtool.control.design.
+        impedance_design`); with impedance on they must pass its check (a stable tension loop,
+        the margin). ``check=False`` bypasses it (only to show that the check is real: the
+        loop then diverges)."""
         self.settings = settings
         self.period = check_positive("control period", period, "s")
         n = len(arm.motor.direction)
+        #: M_d, B_d, K_d per cable and where they came from
+        self.design = design = impedance_design(settings, arm)
         if settings.impedance and check:
-            check_stability(settings.inertia, settings.damping, settings.stiffness,
-                            arm.arrays.cable_stiffness)
+            design.check()
         self.admittance = AdmittanceFilter(admittance_coefficients(
-            settings.inertia, settings.damping, settings.stiffness, self.period))
+            design.inertia, design.damping, design.stiffness, self.period))
         self.tension_filter = TensionFilter(settings.tension_filter_s, self.period, n)
         motor = arm.motor
         self.velocity_loop = VelocityLoop(

@@ -1,47 +1,44 @@
 """The controller's parameters (the ``[control]`` section of the config).
 
-The paper gives no values for M_d, B_d, K_d. K_d is set per cable a little above the cable's
-stiffness k = EA/ℓ (the tension loop M_d s² + B_d s + (K_d − k) needs K_d > k): quasi-statically
-the compensation turns a cable of stiffness k into one of k/(1 − k/K_d), so K_d = k/(1 − 1/β)
-stiffens every cable β times. The defaults take β from the paper's result, 16.81 mm → 1.96 mm
-(β = 8.58), for the default arm's k = 13.62, 12.13, 10.93, 9.95 N/mm (modules 1–4).
+The paper gives no values for M_d, B_d, K_d. They are derived from the arm in use
+(:mod:`cdmtool.control.design`), so that they follow the model — the default arm or a
+calibrated overlay — and never go stale:
 
-Calibration check (Section 5.3, 100 g at the end of the straight arm held by the static map,
-g = 9.81): the arm is not stiffened β times, as only its cables are — the links' weight and the
-pretension's softening (cdmtool.model.statics) are not. At rest the statics with every cable at
-k/(1 − k/K_d) (cdmtool.model.experiments.impedance_end_stiffness) give 16.92 mm → 1.854 mm, a
-9.1× stiffer arm, and the closed loop (``cdmtool sim stiffness``) 16.91 mm → 1.85 mm: 5.6 %
-below the paper's 1.96 mm, within its ± 15 %, so the defaults keep the paper's β. The β that
-gives 1.96 mm exactly is 8.115 (cdmtool.model.experiments.stiffening_for_deflection; the closed
-loop then gives 1.956 mm); recalibrate K_d that way after changing the arm.
-
-M_d and B_d were tuned on the simulated arm (closed loop, 100 g at the end of the straight
-arm): the admittance's own frequency √(K_d/M_d) ≈ 3.5 rad/s stays well below the arm's
-lowest link modes (a few Hz), where the cables' dynamic stiffness exceeds K_d and a lighter M_d
-(the first guess, 2e-3) made the loop oscillate; B_d = 8 settles the tension loop
-M_d s² + B_d s + (K_d − k) in ≈ 2 s without overshoot. The velocity loop's gains were tuned on
-the same plant with the drive's feed-forward (inertia, viscous, Coulomb and screw friction).
+- K_d = k·β/(β − 1) per cable, k = EA/ℓ the model's cable stiffness and β = ``stiffening``:
+  quasi-statically the compensation turns a cable of stiffness k into one of k/(1 − k/K_d) =
+  β·k. The stability margin K_d/k − 1 = 1/(β − 1) is refused below ``min_margin``, at
+  k·(1 + u) when the arm gives k an uncertainty u. The default β = 8.58 is set from the
+  paper's ratio 16.81/1.96 mm (a calibration to the paper, not a prediction); at rest the
+  statics of the model's arm with every cable β times stiffer give 1.854 mm under 100 g, the
+  closed loop 1.85 mm (``cdmtool sim stiffness``): the arm stiffens 9.1×, not β×, as the
+  links' weight and the pretension's softening are not stiffened.
+- M_d and B_d (:mod:`cdmtool.control.design`) from ``settling_time_s``, the 2 % settling time
+  4/σ of the tension loop with the arm held, M_d s² + B_d s + (K_d − k) (the slowest the loop
+  can be: σ is its slow root's decay rate), and ``damping_ratio``, the damping ratio with the
+  arm free, B_d/(2√(K_d·M_d)) (the least damped it can be). The defaults, 20 s and ζ = 1, give
+  M_d = 1.02–1.39 N·s²/mm and B_d = 6.8–9.3 N·s/mm (modules 4–1), the held loop's roots −0.2
+  and −6.46 1/s and the admittance's own frequency √(K_d/M_d) = 3.3 rad/s on every cable, well
+  below the arm's lowest link modes (a few Hz). The margin makes the held loop slow:
+  K_d − k = k·margin. Checked on the simulated closed loop (``cdmtool sim stiffness``, which
+  settles far sooner, the arm giving way: 16.92 and 1.86 mm against the statics' 16.92 and
+  1.854 mm); 15 s gave 16.93 and 1.84 mm, while faster designs rang without end there: 10 s
+  with ζ = 1 (M_d = 0.25–0.35), or 3 s with ζ = 1 placed on the held loop instead (M_d ≈ 1,
+  B_d ≈ 2.7: a damping ratio of 0.34 with the arm free). The former M_d = 1, B_d = 8 (said to
+  settle in ≈ 2 s) settle the held loop in 17–24 s (roots −0.17…−0.23 1/s).
+``stiffness``, ``inertia`` and ``damping`` may still be given per cable (explicit values win).
+The velocity loop's gains were tuned on the simulated arm with the drive's feed-forward
+(inertia, viscous, Coulomb and screw friction).
 """
 
 from __future__ import annotations
 
 import dataclasses
 
-from cdmtool.model.parameters import CABLES_PER_MODULE, N_CABLES, N_MODULES
+from cdmtool.model.parameters import N_CABLES
 from cdmtool.params import check_params, param, positive
 
 #: the stiffening the paper measured: 16.81 mm without impedance control, 1.96 mm with it
 PAPER_STIFFENING = 16.81 / 1.96
-#: the default arm's cable stiffness EA/ℓ per module (N/mm), ℓ = 812, 912, 1012, 1112 mm
-_DEFAULT_CABLE_STIFFNESS = (13.6212, 12.1276, 10.9292, 9.9464)
-
-
-def _per_cable(values_per_module: tuple[float, ...]) -> tuple[float, ...]:
-    return tuple(v for v in values_per_module[:N_MODULES] for _ in range(CABLES_PER_MODULE))
-
-
-def _stiffening_k_d(beta: float) -> tuple[float, ...]:
-    return _per_cable(tuple(round(k / (1.0 - 1.0 / beta), 4) for k in _DEFAULT_CABLE_STIFFNESS))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,17 +47,35 @@ class ControlSettings:
 
     impedance: bool = param(True, "", "impedance compensation on (X_c = X_d + e, Eq. 34) or off "
                             "(plain profile tracking)")
-    inertia: tuple[float, ...] = param(
-        (1.0,) * N_CABLES, "N·s²/mm", "M_d of Eq. 29 per cable, cables 1–12 (not given by the "
-        "paper; tuned on the simulated arm)", minimum=0.0, exclusive=True, length=N_CABLES)
-    damping: tuple[float, ...] = param(
-        (8.0,) * N_CABLES, "N·s/mm", "B_d of Eq. 29 per cable (not given by the paper; tuned on "
-        "the simulated arm)",
-        minimum=0.0, exclusive=True, length=N_CABLES)
+    stiffening: float = param(
+        round(PAPER_STIFFENING, 2), "", "β: how many times stiffer the impedance makes each "
+        "cable at rest; K_d = k·β/(β − 1) from each cable's k = EA/ℓ of the model in use "
+        "(calibrated to the paper's ratio 16.81/1.96 mm)", minimum=1.0, exclusive=True)
+    min_margin: float = param(
+        0.05, "", "smallest stability margin K_d/k − 1 accepted, at k·(1 + u) with u = "
+        "arm.cable_rigidity_rel_uncertainty (5 %: a cable's free length, hence k, changes by "
+        "up to 3.2 % within the slider travel, which the model's k = EA/ℓ(0) does not see)",
+        minimum=0.0, maximum=10.0)
     stiffness: tuple[float, ...] = param(
-        _stiffening_k_d(PAPER_STIFFENING), "N/mm", "K_d of Eq. 29 per cable; must exceed the "
-        "cable's stiffness EA/ℓ. Default k/(1 − 1/8.58): stiffens each cable 8.58×, the paper's "
-        "16.81 → 1.96 mm", minimum=0.0, exclusive=True, length=N_CABLES)
+        (), "N/mm", "explicit K_d of Eq. 29 per cable, cables 1–12, instead of k·β/(β − 1) "
+        "(empty: from control.stiffening); must exceed the cable's k = EA/ℓ by "
+        "control.min_margin", minimum=0.0, exclusive=True, length=N_CABLES, empty=True)
+    settling_time_s: float = positive(
+        20.0, "s", "2 % settling time 4/σ of the tension loop with the arm held, "
+        "M_d s² + B_d s + (K_d − k), σ its slow root's decay rate (the slowest the loop can "
+        "be): sets M_d and B_d with control.damping_ratio")
+    damping_ratio: float = positive(
+        1.0, "", "damping ratio ζ = B_d/(2√(K_d·M_d)) of the tension loop with the arm free, "
+        "M_d s² + B_d s + K_d (the least damped the loop can be; 1: critically damped)",
+        maximum=100.0)
+    inertia: tuple[float, ...] = param(
+        (), "N·s²/mm", "explicit M_d of Eq. 29 per cable, cables 1–12 (empty: from "
+        "control.settling_time_s and control.damping_ratio; give control.damping with it)",
+        minimum=0.0, exclusive=True, length=N_CABLES, empty=True)
+    damping: tuple[float, ...] = param(
+        (), "N·s/mm", "explicit B_d of Eq. 29 per cable, cables 1–12 (empty: from "
+        "control.settling_time_s and control.damping_ratio; give control.inertia with it)",
+        minimum=0.0, exclusive=True, length=N_CABLES, empty=True)
     tension_filter_s: float = param(0.005, "s", "time constant of the first-order filter of the "
                                     "measured tensions before ΔF (0 = none)", minimum=0.0)
     position_gain: float = param(20.0, "1/s", "velocity loop: commanded velocity per mm of "

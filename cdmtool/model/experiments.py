@@ -43,8 +43,8 @@ def compensated_cable_stiffness(cable_stiffness: object, impedance_stiffness: ob
 
 
 def impedance_for_stiffening(cable_stiffness: object, stiffening: float) -> np.ndarray:
-    """K_d = k/(1 − 1/β) (N/mm): the impedance stiffness that makes each cable β times stiffer
-    at rest, the inverse of :func:`compensated_cable_stiffness` (β > 1)."""
+    """K_d = k·β/(β − 1) = k/(1 − 1/β) (N/mm): the impedance stiffness that makes each cable
+    β times stiffer at rest, the inverse of :func:`compensated_cable_stiffness` (β > 1)."""
     beta = check_number("stiffening", stiffening, "", minimum=1.0, exclusive=True)
     return np.asarray(cable_stiffness, dtype=float) / (1.0 - 1.0 / beta)
 
@@ -62,6 +62,21 @@ def _with_cable_stiffness(arm: ArmParameters, stiffness: np.ndarray) -> ArmParam
     stiffer.__dict__["arrays"] = arrays  # the cached properties of the frozen dataclass
     stiffer.__dict__["kernel_arrays"] = tuple(arrays)
     return stiffer
+
+
+def arm_with_tensions(arm: ArmParameters, q: object, tensions: object,
+                      cable_stiffness: object | None = None) -> tuple[ArmParameters, np.ndarray]:
+    """The arm with cables of stiffness ``cable_stiffness`` (N/mm, default EA/ℓ) and the slider
+    positions X (mm) that put ``tensions`` (N, all > 0) on them at pose q:
+    X = (T − T_pre)/k − (l(q) − l(0)). With the compensation's k' = k/(1 − k/K_d) this is the
+    arm at rest under impedance control with F_d = ``tensions`` at q."""
+    stiff = arm.arrays.cable_stiffness if cable_stiffness is None else \
+        np.asarray(cable_stiffness, dtype=float)
+    lengths = cable_lengths_and_jacobian(q, arm)[0]
+    sliders = ((np.asarray(tensions, dtype=float) - arm.pretension) / stiff
+               - (lengths - straight_cable_lengths(arm)))
+    same = cable_stiffness is None or np.array_equal(stiff, arm.arrays.cable_stiffness)
+    return (arm if same else _with_cable_stiffness(arm, stiff)), sliders
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,11 +108,8 @@ def impedance_end_stiffness(arm: ArmParameters, slider_positions: object,
                          "desired tension is 0 and the compensation at rest is not defined")
     k = arm.arrays.cable_stiffness
     stiff = compensated_cable_stiffness(k, impedance_stiffness)
-    lengths = cable_lengths_and_jacobian(unloaded.joints, arm)[0]
-    sliders = ((unloaded.tensions - arm.pretension) / stiff
-               - (lengths - straight_cable_lengths(arm)))
-    result = end_stiffness(_with_cable_stiffness(arm, stiff), sliders, load_g, gravity,
-                           q_start=unloaded.joints)
+    compensated, sliders = arm_with_tensions(arm, unloaded.joints, unloaded.tensions, stiff)
+    result = end_stiffness(compensated, sliders, load_g, gravity, q_start=unloaded.joints)
     compensation = (result.loaded.tensions - unloaded.tensions) / np.broadcast_to(
         np.asarray(impedance_stiffness, dtype=float), k.shape)
     return ImpedanceDeflection(result, compensation,
@@ -233,6 +245,6 @@ def largest_load(arm: ArmParameters, slider_positions: object, gravity: float = 
     return lo * step
 
 
-__all__ = ["LIMITS", "ImpedanceDeflection", "LoadCase",
+__all__ = ["LIMITS", "ImpedanceDeflection", "LoadCase", "arm_with_tensions",
            "compensated_cable_stiffness", "impedance_end_stiffness", "impedance_for_stiffening",
            "largest_load", "load_case", "pull_in_current", "stiffening_for_deflection"]

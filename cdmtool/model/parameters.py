@@ -185,6 +185,11 @@ class ArmParameters:
         "stiffness EA/ℓ. Calibrated with the other defaults so that 100 g at the end of the "
         "straight arm (sliders at 0, g = 9.81 m/s²) deflects it 16.81 mm (Section 5.3); "
         "recalibrate after changing the arm (cdmtool.model.statics.calibrate_cable_rigidity)")
+    cable_rigidity_rel_uncertainty: tuple[float, ...] = param(
+        (0.0,) * N_CABLES, "", "relative uncertainty u of each cable's stiffness k = EA/ℓ, "
+        "cables 1–12 (e.g. the half-width of a calibration's confidence interval over its value;"
+        " 0: k taken as exact): the impedance's stability margin must hold at k·(1 + u) "
+        "(control.min_margin)", minimum=0.0, maximum=1.0, length=N_CABLES)
     pretension: float = param(20.0, "N", "tension of every cable with the sliders at X = 0 and the "
                               "arm straight (assumed)", minimum=0.0)
     slider_travel: float = positive(25.0, "mm", "each slider moves within ±slider_travel of "

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 import cdmtool
+from cdmtool.control.design import impedance_design
 from cdmtool.control.desired import constant_tensions, log_tensions, model_tensions
 from cdmtool.errors import ConfigError, FileError, InputError
 from cdmtool.io.config import Config, build, to_toml
@@ -176,20 +177,39 @@ def _git_commit() -> str:
     return out.stdout.strip() if out.returncode == 0 else ""
 
 
+def impedance_metadata(design) -> dict[str, str]:
+    """The impedance's record in a run log's metadata: M_d, B_d, K_d and k per cable, β (empty
+    for an explicit K_d), the margin K_d/k − 1 per cable, at k·(1 + u) and its minimum, and
+    the tension loop's slowest root per cable (1/s)."""
+    def cables(a) -> str:
+        return repr([float(x) for x in a])
+
+    return {
+        "inertia": cables(design.inertia), "damping": cables(design.damping),
+        "stiffness": cables(design.stiffness), "cable_stiffness": cables(design.cable_stiffness),
+        "stiffening": "" if design.stiffening is None else repr(design.stiffening),
+        "margin": cables(design.margin),
+        "margin_at_uncertainty": cables(design.margin_at_uncertainty),
+        "min_margin": repr(design.min_margin),
+        "slowest_pole": cables(design.poles[:, 0].real),
+    }
+
+
 def run_metadata(config: Config, *, profile_path: Path | None, load_g: float, gravity: float,
                  source: str, seed: int, settle_s: float, move_start_s: float,
                  move_end_s: float, simulated: bool, move_start_tick: int | None = None,
                  **extra: str) -> dict[str, str]:
     """The run log's ``cdmtool`` metadata record: version, git commit, the effective config
-    (TOML), the profile's path, load, impedance and its per-cable M_d, B_d, K_d, the tick
-    period, F_d's source, ... (all strings; ``extra`` added as given)."""
+    (TOML), the profile's path, load, impedance and its per-cable M_d, B_d, K_d with β and the
+    margin (:func:`impedance_metadata`), the tick period, F_d's source, ... (all strings;
+    ``extra`` added as given)."""
     settings = config.control
     metadata = {
         "version": cdmtool.__version__, "git_commit": _git_commit(), "config": to_toml(config),
         "profile_path": str(profile_path or ""), "load_g": repr(float(load_g)),
         "gravity": repr(float(gravity)), "impedance": str(settings.impedance).lower(),
-        "inertia": repr(list(settings.inertia)), "damping": repr(list(settings.damping)),
-        "stiffness": repr(list(settings.stiffness)), "tick_period_s": repr(1.0 / CONTROL_RATE_HZ),
+        **impedance_metadata(impedance_design(settings, config.arm)),
+        "tick_period_s": repr(1.0 / CONTROL_RATE_HZ),
         "desired_tension": source, "seed": str(seed), "settle_s": repr(float(settle_s)),
         "move_start_s": repr(move_start_s), "move_end_s": repr(move_end_s),
         # the logged tick that plays the profile's first sample: the k-th tick after it plays

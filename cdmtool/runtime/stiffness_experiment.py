@@ -35,7 +35,9 @@ from cdmtool.runtime.simulate import END_POINT_EVERY, SimRun, simulate_run
 BEND_DEG = (0.0, 4.0, 0.0, 0.0, 0.0, 4.0, 0.0, 0.0)
 #: how long the arm holds the bent pose before it returns (s)
 HOLD_S = 0.5
-#: rest before the move and after it (s): the impedance loop settles in about 2 s
+#: rest before the move and after it (s). The final stationary state is found in the end
+#: point's motion (:mod:`cdmtool.analysis.stiffness`), not assumed from the tension loop's
+#: settling time (control.settling_time_s is that of a held arm, the slowest case)
 SETTLE_S = 3.0
 #: the three runs, in order
 RUNS = ("unloaded", "loaded", "impedance")
