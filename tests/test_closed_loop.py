@@ -323,7 +323,7 @@ def test_with_the_check_bypassed_the_arm_diverges():
     below k diverges only slowly: the check is on the safe side.)"""
     k = ARM.arrays.cable_stiffness
     unstable = dataclasses.replace(CONFIG, control=dataclasses.replace(
-        CONFIG.control, stiffness=tuple(0.5 * k), damping=(1.0,) * 12))
+        CONFIG.control, stiffness=tuple(0.5 * k), inertia=(1.0,) * 12, damping=(1.0,) * 12))
     # the tensions grow on some cables and fall on others until one goes slack: the run
     # stops there (stream's check, issue 16 §4), before any slider leaves its travel
     run = simulate_run(_move(0.0), unstable, load_g=100, settle_s=5.0, check_stability=False,

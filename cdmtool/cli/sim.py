@@ -287,4 +287,6 @@ from cdmtool.cli.sim_experiments import load_command, stiffness_command
 sim_group.add_command(load_command)
 sim_group.add_command(stiffness_command)
 from cdmtool.cli.sim_run import run_command; sim_group.add_command(run_command)  # noqa: I001
+from cdmtool.cli.sim_stiffness_map import stiffness_map_command  # noqa: E402, I001
+sim_group.add_command(stiffness_map_command)
 from cdmtool.cli.sim_serve import serve_command; sim_group.add_command(serve_command)  # noqa: I001
