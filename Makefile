@@ -63,6 +63,7 @@ demo: $(VENV)/.installed $(VENV)/.kernels
 		--plot $(OUT)/sim/bend.png | tee -a $(OUT)/summary.txt
 	$(CDM) sim load | tee -a $(OUT)/summary.txt
 	$(CDM) sim stiffness -o $(OUT)/stiffness | tee -a $(OUT)/summary.txt
+	$(CDM) sim stiffness-map -o $(OUT)/stiffness-map | tee -a $(OUT)/summary.txt
 	mkdir -p $(OUT)/stream
 	$(CDM) --config configs/emulated-arm.toml stream $(OUT)/sim/bend.csv --sim --load-g 100 \
 		-o $(OUT)/stream/bend-100g.mcap | tee -a $(OUT)/summary.txt
