@@ -341,7 +341,7 @@ def internal_tension_for_stiffness(arm: ArmParameters, q: object, target_n_per_m
         internal / arm.arrays.cable_stiffness)
 
 
-__all__ = ["STABILITY_FLOOR", "InternalTension", "StiffnessPoint", "cable_stiffness_under_impedance",
-           "held_tensions", "internal_tension_for_stiffness",
+__all__ = ["STABILITY_FLOOR", "InternalTension", "StiffnessPoint",
+           "cable_stiffness_under_impedance", "held_tensions", "internal_tension_for_stiffness",
            "joint_stiffness", "stiffness_at", "stiffness_map", "tension_null_space",
            "unit_direction"]
