@@ -28,7 +28,6 @@ Pure: no I/O, no clock.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 
