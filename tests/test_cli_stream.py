@@ -74,6 +74,23 @@ def test_a_sim_run_prints_its_summary_as_json(profile, tmp_path):
     assert {c["cable"] for c in summary["cables"]} == set(range(1, 13))
     assert summary["log"] == str(log) and read_run_log(log).complete
     assert f"wrote {log}" in result.stderr
+    # the pre-flight shows the impedance's margin, and the log records it
+    assert "impedance: K_d = k·β/(β − 1), β = 8.58; margin K_d/k − 1 = 13.2 %" in result.stderr
+    meta = read_run_log(log).metadata
+    assert meta["stiffening"] == "8.58" and json.loads(meta["margin"]) == pytest.approx(
+        [1 / 7.58] * 12)
+
+
+def test_a_margin_below_the_minimum_is_refused_before_a_bus_opens(profile, tmp_path):
+    config = tmp_path / "stiff.toml"
+    config.write_text("[control]\nstiffening = 40.0\n", encoding="utf-8")
+    log = tmp_path / "run.mcap"
+    result = CliRunner().invoke(cli, ["--config", str(config), "stream", str(profile), "--sim",
+                                      "-o", str(log)])
+    assert result.exit_code == 3, result.output
+    assert result.stderr.startswith("error: cable ") and "control.min_margin = 5 %" in \
+        result.stderr and "lower control.stiffening to at most 21" in result.stderr
+    assert not log.exists()
 
 
 def test_sigterm_half_way_stops_safely_with_exit_130(profile, tmp_path):
