@@ -46,7 +46,8 @@ def test_an_explicit_k_d_wins_and_is_checked_like_a_derived_one():
     np.testing.assert_allclose(design.margin, 0.5)
     low = impedance_design(ControlSettings(stiffness=tuple(1.02 * K)), ARM)
     with pytest.raises(InputError, match=r"cable 01: .* margin K_d/k − 1 is 2 % .* below "
-                                         r"control.min_margin = 5 %"):
+                                         r"control.min_margin = 5 %: raise its "
+                                         r"control.stiffness to at least 14.3 N/mm"):
         low.check()
     impedance_design(ControlSettings(stiffness=tuple(1.02 * K), min_margin=0.01), ARM).check()
 

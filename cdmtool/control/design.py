@@ -146,11 +146,14 @@ class ImpedanceDesign:
             f"k = {self.cable_stiffness[c]:.4g} N/mm"
         # the largest β that passes: β/(β − 1) ≥ (1 + min_margin)(1 + u)
         ratio = (1.0 + self.min_margin) * (1.0 + u)
+        fix = (f"lower control.stiffening to at most {ratio / (ratio - 1.0):.3g}"
+               if self.stiffening is not None else
+               f"raise its control.stiffness to at least "
+               f"{ratio * self.cable_stiffness[c]:.4g} N/mm")
         raise InputError(
             f"cable {c + 1:02d}: the impedance's stability margin K_d/k − 1 is "
             f"{100 * worst[c]:.3g} % at {at} (K_d = {self.stiffness[c]:.4g} N/mm), below "
-            f"control.min_margin = {100 * self.min_margin:g} %: lower control.stiffening to at "
-            f"most {ratio / (ratio - 1.0):.3g}, or calibrate k")
+            f"control.min_margin = {100 * self.min_margin:g} %: {fix}, or calibrate k")
 
     def describe(self) -> str:
         """One line for the person at the shell: β or explicit K_d, the margin, the poles."""
