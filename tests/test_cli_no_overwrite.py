@@ -46,6 +46,12 @@ CASES = {
     "analyze stiffness -o": (lambda t: [*_stiffness_args(t), "-o", t], "fig11.png"),
     "analyze report -o": (lambda t: ["analyze", "report", STREAM_LOG, "-j", "1", "-o", t],
                           "report.html"),
+    "sim stiffness-map -o": (lambda t: ["sim", "stiffness-map", "--pose", *[0] * 8,
+                                        "--pretensions-n", 20, "--stiffening", 1, "-o", t],
+                             "stiffness-map.png"),
+    "sim stiffness-map --profile": (lambda t: ["sim", "stiffness-map", "--stiffening", 1,
+                                               "--target-n-m", 55, "--profile", t / "s.csv"],
+                                    "s.json"),
 }
 
 

@@ -14,7 +14,14 @@ import click
 import numpy as np
 
 from cdmtool.cli.common import OnceOnlyCommand, emit_json, format_table, note, pass_app
-from cdmtool.cli.options import JOINTS, FloatList, gravity_option, json_option, radians
+from cdmtool.cli.options import (
+    JOINTS,
+    FloatList,
+    force_option,
+    gravity_option,
+    json_option,
+    radians,
+)
 
 #: the default poses: straight, and the pitch joints 2 and 6 bent up together
 DEFAULT_POSES_DEG = tuple((0.0, b, 0.0, 0.0, 0.0, b, 0.0, 0.0) for b in (0.0, 5.0, 10.0, 15.0))
@@ -82,12 +89,13 @@ def _check_common(direction, gravity: float):
 @click.option("-o", "--output-dir", type=click.Path(), metavar="DIR",
               help="Without --target-n-m: write stiffness-map.json and stiffness-map.png "
                    "(the figure) into DIR.")
+@force_option
 @gravity_option
 @json_option
 @pass_app
 def stiffness_map_command(app, poses, pretensions_n, stiffening, direction, target_n_m,
-                          min_tension: float, profile_path, output_dir, gravity: float,
-                          as_json: bool) -> None:
+                          min_tension: float, profile_path, output_dir, overwrite: bool,
+                          gravity: float, as_json: bool) -> None:
     """The end point's stiffness over poses, pretensions and impedance β, and its inverse.
 
     The map: per pose (held unloaded by the static map), pretension and β, the Cartesian
@@ -112,13 +120,14 @@ def stiffness_map_command(app, poses, pretensions_n, stiffening, direction, targ
     if target_n_m is None:
         if profile_path is not None:
             raise click.UsageError("--profile applies only with --target-n-m")
-        _map(app, poses, pretensions_n, stiffening, d, output_dir, gravity, as_json)
+        _map(app, poses, pretensions_n, stiffening, d, output_dir, gravity, as_json,
+             overwrite)
     else:
         if output_dir is not None or pretensions_n is not None:
             raise click.UsageError("-o/--output-dir and --pretensions-n apply to the map, not "
                                    "with --target-n-m (the pose keeps arm.pretension)")
         _inverse(app, poses, stiffening, d, target_n_m, min_tension, profile_path, gravity,
-                 as_json)
+                 as_json, overwrite)
 
 
 def _poses(app, poses) -> np.ndarray:
@@ -128,7 +137,8 @@ def _poses(app, poses) -> np.ndarray:
     return np.array([check_joints(radians(q), app.config.arm) for q in given])
 
 
-def _map(app, poses, pretensions_n, stiffening, d, output_dir, gravity, as_json) -> None:
+def _map(app, poses, pretensions_n, stiffening, d, output_dir, gravity, as_json,
+         overwrite: bool) -> None:
     from cdmtool.model.stiffness_map import stiffness_map
     from cdmtool.params import check_number
 
@@ -142,10 +152,11 @@ def _map(app, poses, pretensions_n, stiffening, d, output_dir, gravity, as_json)
         check_number("--stiffening", b, "", minimum=1.0)
     targets = None
     if output_dir is not None:
-        from cdmtool.io.files import check_output_dir
+        from cdmtool.io.files import check_output_dir, refuse_existing
 
         folder = check_output_dir(output_dir, "-o/--output-dir folder")
         targets = tuple(folder / name for name in MAP_FILES)
+        refuse_existing(targets, overwrite)
     points = stiffness_map(arm, q, pretensions, betas, d, gravity)
     out = {
         "direction": _vector(d), "gravity_m_s2": gravity,
@@ -197,7 +208,7 @@ def _map(app, poses, pretensions_n, stiffening, d, output_dir, gravity, as_json)
 
 
 def _inverse(app, poses, stiffening, d, target_n_m, min_tension, profile_path, gravity,
-             as_json) -> None:
+             as_json, overwrite: bool) -> None:
     from cdmtool.model.stiffness_map import internal_tension_for_stiffness
     from cdmtool.params import check_number
 
@@ -214,9 +225,11 @@ def _inverse(app, poses, stiffening, d, target_n_m, min_tension, profile_path, g
     check_number("--min-tension", min_tension, "N", minimum=0.0, exclusive=True)
     path = None
     if profile_path is not None:
-        from cdmtool.io.profiles import check_profile_path
+        from cdmtool.io.files import refuse_existing
+        from cdmtool.io.profiles import check_profile_path, sidecar_path
 
         path = check_profile_path(profile_path)
+        refuse_existing((path, sidecar_path(path)), overwrite)
     found = internal_tension_for_stiffness(arm, q, target / 1e3, d, beta, gravity, min_tension)
     out = {
         "joints_deg": _vector(np.degrees(q)), "direction": _vector(d), "stiffening": beta,
