@@ -114,7 +114,7 @@ def stiffness_map_command(app, poses, pretensions_n, stiffening, direction, targ
     Examples:
       cdmtool sim stiffness-map -o out/stiffness-map
       cdmtool sim stiffness-map --pose 0 10 0 0 0 10 0 0 --pretensions-n 10,20 --json
-      cdmtool sim stiffness-map --pose 0 10 0 0 0 10 0 0 --target-n-m 40 --profile set.csv
+      cdmtool sim stiffness-map --stiffening 1 --target-n-m 55 --profile set.csv
     """
     d = _check_common(direction, gravity)
     if target_n_m is None:
