@@ -13,10 +13,12 @@ settings.register_profile("cdmtool", deadline=None, derandomize=True,
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "cdmtool"))
 
 
-@pytest.fixture
-def ctrl_c_as_the_log_opens(monkeypatch):
+@pytest.fixture(params=["noted", "raised"])
+def ctrl_c_as_the_log_opens(request, monkeypatch):
     """A real SIGINT (Ctrl-C) just after the run log's file and its writer process exist, while
-    the run is still opening it."""
+    the run is still opening it: noted by cdmtool's handlers (its process), or raised by
+    Python's own (cdmtool as a library). The stop reason the log must end with."""
+    from cdmtool import interrupts
     from cdmtool.runlog.writer import RunLogWriter
 
     original = RunLogWriter.open
@@ -27,3 +29,13 @@ def ctrl_c_as_the_log_opens(monkeypatch):
         return opened
 
     monkeypatch.setattr(RunLogWriter, "open", open_then_interrupted)
+    if request.param == "raised":
+        yield "error: KeyboardInterrupt"
+        return
+    with interrupts.noting():
+        yield "interrupted by SIGINT"
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "sweep: the stop-signal sweep across real runs "
+                                       "(tests/test_signal_sweep.py, about 1.5 min)")

@@ -35,23 +35,33 @@ def test_python_dash_m_runs_the_same_cli():
 
 
 
-def test_python_dash_m_exits_130_on_ctrl_c_even_one_inside_generated_code(tmp_path):
+def test_a_ctrl_c_inside_generated_code_is_noted_and_acted_on_at_the_next_safe_point(tmp_path):
     """A Ctrl-C that lands while Python runs generated code (exec of a string: a lazy import's
-    dataclasses, numba) is still exit 130 under `python -m cdmtool`: CPython would otherwise
-    end the process by SIGINT after main() exited 130 (7 % of the SIGTERMs sent in the first
-    two seconds of `sim run`)."""
+    dataclasses, numba's cache loading through ctypes) raises nothing there: the handler only
+    notes it. `plan move -o` acts on it before it writes (exit 130, the signal named, no file,
+    never death by SIGINT under `python -m`); `config show`, which has no safe point, had
+    finished: its own result, and a note."""
     import os
 
     (tmp_path / "sitecustomize.py").write_text(
         "import cdmtool.cli.common as common\n"
+        "original = common.App.__init__\n"
         "def interrupted(self, *args, **kwargs):\n"
-        "    exec('raise KeyboardInterrupt')\n"
+        "    exec('import os, signal; os.kill(os.getpid(), signal.SIGINT); x = 1')\n"
+        "    original(self, *args, **kwargs)\n"
         "common.App.__init__ = interrupted\n")
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    target = tmp_path / "p.csv"
+    out = subprocess.run([sys.executable, "-m", "cdmtool", "plan", "move", "-d", "1", "-o",
+                          str(target)], capture_output=True, text=True, env=env)
+    assert out.stderr.splitlines()[-1] == "error: interrupted by SIGINT", out.stderr
+    assert out.returncode == 130 and "Traceback" not in out.stderr
+    assert not target.exists() and not list(tmp_path.glob(".p.csv*"))
     out = subprocess.run([sys.executable, "-m", "cdmtool", "config", "show"],
-                         capture_output=True, text=True,
-                         env={**os.environ, "PYTHONPATH": str(tmp_path)})
-    assert out.stderr.splitlines()[-1] == "error: interrupted"
-    assert out.returncode == 130
+                         capture_output=True, text=True, env=env)
+    assert out.returncode == 0 and "[arm]" in out.stdout
+    assert out.stderr.splitlines()[-1].startswith("note: SIGINT came as the command ended")
+
 
 def test_config_show_prints_documented_toml_that_loads_back():
     r = run("config", "show")

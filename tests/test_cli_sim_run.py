@@ -355,13 +355,14 @@ def test_ctrl_c_ends_the_run_safely_and_keeps_its_log(tmp_path, monkeypatch):
 
 
 def test_sigterm_ends_a_real_run_as_ctrl_c_does(tmp_path):
+    """SIGTERM mid-run (once its log exists, through numba's cache loading and the chunks):
+    noted, acted on between chunks — exit 130 naming it, the summary so far, the log closed."""
     import os
     import signal
     import subprocess
     import sys
 
-    # a slow move (~100 s of profile, seconds of simulation): the signal lands mid-run, not
-    # after it while the interpreter shuts down (Python's own handlers are gone by then)
+    # a slow move (~100 s of profile, seconds of simulation): the signal lands mid-run
     profile = tmp_path / "slow.csv"
     planned = run("plan", "move", "--to-joints", 0, 20, 0, 0, 0, 20, 0, 0, "--vmax", 0.05,
                   "-o", profile)
@@ -373,16 +374,16 @@ def test_sigterm_ends_a_real_run_as_ctrl_c_does(tmp_path):
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     deadline = time.monotonic() + 60
     while not log.exists() and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.02)
-    time.sleep(0.2)
+        time.sleep(0.005)
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
-    if proc.returncode == 0:
-        pytest.skip("the run ended before the signal (a fast machine)")
+    out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
-    assert err.splitlines()[-1] == "error: interrupted"
+    assert err.splitlines()[-1] == "error: interrupted by SIGTERM"
+    assert "Traceback" not in err and "Exception ignored" not in err
     info = json.loads(run("log", "info", log, "--json").stdout)
     assert info["complete"] and info["events"][-1]["kind"] == "stop"
+    assert info["events"][-1]["reason"] == "interrupted by SIGTERM"
+    assert out.strip() or "before its first tick" in err   # the summary so far
 
 
 @settings(max_examples=40)

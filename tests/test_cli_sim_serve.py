@@ -25,16 +25,20 @@ LISTENING = re.compile(r"listening on 127\.0\.0\.1:(\d+) \(loopback only\): sock
                        r"can2 \(cables 09–12\)")
 
 
-def start(*args):
-    """`cdmtool sim serve --port 0 …` and the port it says it listens on."""
+def start(*args, until: str = ""):
+    """`cdmtool sim serve --port 0 …` and the port it says it listens on (its lines read up to
+    one that holds ``until`` too, if given)."""
     proc = subprocess.Popen([sys.executable, "-m", "cdmtool", "sim", "serve", "--port", "0",
                              *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     lines = []
+    port = None
     for line in proc.stderr:
         lines.append(line)
         if (m := LISTENING.search(line)) is not None:
-            return proc, int(m.group(1)), lines
+            port = int(m.group(1))
+        if port is not None and until in line:
+            return proc, port, lines
     proc.kill()
     raise AssertionError("no listening line: " + "".join(lines) + proc.stderr.read())
 
@@ -71,7 +75,7 @@ def test_a_client_gets_feedback_drives_a_motor_and_ctrl_c_ends_it_with_its_count
     assert f"python -m can.logger -i socketcand -c can0 --bus-kwargs host=127.0.0.1 " \
            f"port={port}" in text
     assert code == 130, err
-    assert err.strip().splitlines()[-1] == "error: interrupted"
+    assert err.strip().splitlines()[-1] == "error: interrupted by SIGINT"
     assert "Traceback" not in err
     served = re.search(r"served [\d.]+ s: (\d+) ticks, (\d+) overruns \((\d+) deadlines "
                        r"skipped; its worst tick [\d.]+ ms late\)", out)
@@ -86,9 +90,8 @@ def test_a_client_gets_feedback_drives_a_motor_and_ctrl_c_ends_it_with_its_count
 
 def test_sigterm_ends_it_as_ctrl_c_does():
     proc, _, _ = start("--on-command-loss", "zero", "--command-timeout-ms", 5)
-    time.sleep(0.2)
     code, out, err = stop(proc, signal.SIGTERM)
-    assert code == 130 and err.strip().splitlines()[-1] == "error: interrupted"
+    assert code == 130 and err.strip().splitlines()[-1] == "error: interrupted by SIGTERM"
     assert out.startswith("served ") and "Traceback" not in err
 
 
@@ -156,7 +159,10 @@ def test_started_apart_it_keeps_off_the_core_a_streams_loop_takes():
 
     cores = os.sched_getaffinity(0)
     loop_core = max(cores)
-    proc, _, lines = start()
+    note = f"note: sim serve keeps off core {loop_core}, which a stream's loop on this machine "
+    # its notes come after the listening line: read up to this one before the signal (a SIGTERM
+    # at once used to land before it was printed)
+    proc, _, lines = start(until=note)
     try:
         tids = [int(t) for t in os.listdir(f"/proc/{proc.pid}/task")]
         assert len(tids) >= 3                   # the main thread, the server, the emulator
@@ -164,6 +170,5 @@ def test_started_apart_it_keeps_off_the_core_a_streams_loop_takes():
             assert os.sched_getaffinity(tid) == cores - {loop_core}, tid
     finally:
         code, _, err = stop(proc, signal.SIGTERM)
-    assert f"note: sim serve keeps off core {loop_core}, which a stream's loop on this " \
-           "machine takes" in "".join(lines) + err
+    assert note + "takes" in "".join(lines) + err
     assert code == 130

@@ -94,22 +94,31 @@ def test_a_margin_below_the_minimum_is_refused_before_a_bus_opens(profile, tmp_p
 
 
 def test_sigterm_half_way_stops_safely_with_exit_130(profile, tmp_path):
+    """SIGTERM once the run has ticked (its log holds ticks): the partial summary, exit 130,
+    the stop event naming the signal, zero current last, and no child left."""
     log = tmp_path / "cut.mcap"
     proc = subprocess.Popen(CDM + ["--config", EMULATED, "stream", str(profile), "--sim",
                                    "-o", str(log)], stderr=subprocess.PIPE,
                             stdout=subprocess.PIPE, text=True)
     end = time.monotonic() + 60
     while not log.exists() and time.monotonic() < end:
+        time.sleep(0.01)
+    while proc.poll() is None and time.monotonic() < end:   # into the tare and the hold
+        try:
+            if read_run_log(log).events["kind"].eq("start").any():
+                break
+        except Exception:  # noqa: BLE001 (a log being written: not readable yet)
+            pass
         time.sleep(0.05)
-    time.sleep(0.8)                                   # into the tare and the hold
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
+    out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
-    assert err.strip().splitlines()[-1] == "error: interrupted"
+    assert err.strip().splitlines()[-1] == "error: interrupted by SIGTERM"
+    assert "stream: interrupted by SIGTERM after" in err and "ticks on" in out
     run = read_run_log(log)
     assert run.complete
     stop = run.events.iloc[-1]
-    assert stop["kind"] == "stop" and stop["reason"] == "error: KeyboardInterrupt"
+    assert stop["kind"] == "stop" and stop["reason"] == "interrupted by SIGTERM"
     frames = run.frames
     tx = frames.direction == TX
     assert not frames.data[tx][-3:].any()             # the last commands: zero current

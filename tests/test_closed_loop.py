@@ -304,7 +304,7 @@ def test_ctrl_c_while_the_log_opens_ends_in_the_safe_stop(tmp_path, plants,
     log = read_run_log(path)
     assert log.complete
     assert log.events.iloc[-1]["kind"] == "stop"
-    assert log.events.iloc[-1]["reason"] == "error: KeyboardInterrupt"
+    assert log.events.iloc[-1]["reason"] == ctrl_c_as_the_log_opens
 
 
 # -- stability ---------------------------------------------------------------------------------

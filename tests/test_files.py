@@ -1,6 +1,7 @@
 """Safe writing (cdmtool.io.files): output paths checked before any work, groups of files
 written all or none, SIGTERM cleaned up like Ctrl-C."""
 
+import contextlib
 import os
 import re
 import signal
@@ -8,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from cdmtool import interrupts
 from cdmtool.errors import FileError, InputError
 from cdmtool.io.files import (
     StagingDir,
@@ -114,13 +116,27 @@ def test_a_folder_in_the_way_of_one_file_keeps_the_others_old(tmp_path):
     assert leftovers(tmp_path) == []
 
 
-def test_sigterm_while_writing_removes_the_temporaries(tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_stop_signal_while_writing_removes_the_temporaries_and_names_itself(tmp_path,
+                                                                               signum):
+    """The handler only notes it; the group acts on the note before its renames."""
     target = tmp_path / "p.csv"
-    with pytest.raises(KeyboardInterrupt), atomic_group() as group:
+    target.write_text("old")
+    with interrupts.noting(), pytest.raises(interrupts.Interrupted) as stopped, \
+            atomic_group() as group:
         write_text(target, "half", group)
-        os.kill(os.getpid(), signal.SIGTERM)
-    assert list(tmp_path.iterdir()) == []
+        os.kill(os.getpid(), signum)
+        write_text(tmp_path / "q.csv", "half", group)   # not cut: noted, not raised
+    assert str(stopped.value) == f"interrupted by {signal.Signals(signum).name}"
+    assert [p.name for p in tmp_path.iterdir()] == ["p.csv"] and target.read_text() == "old"
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # restored
+
+
+def test_a_stop_signal_noted_before_a_write_stops_it_before_any_file(tmp_path):
+    with interrupts.noting(), pytest.raises(interrupts.Interrupted):
+        signal.raise_signal(signal.SIGTERM)
+        write_text(tmp_path / "p.csv", "x")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_a_staging_folder_publishes_or_leaves_no_trace(tmp_path):
@@ -136,15 +152,12 @@ def test_a_staging_folder_publishes_or_leaves_no_trace(tmp_path):
     assert not (tmp_path / "other").exists()
 
 
-def test_signals_held_holds_a_sigterm_whichever_thread_receives_it():
-    """What the safe stop and the log's close rely on: SIGTERM (as Ctrl-C) inside the block is
-    delivered after it, even with other threads running (a mask would hold it for one only)."""
-    import os
-    import signal
+@pytest.mark.parametrize("noting", [True, False], ids=["cdmtool's handlers", "Python's own"])
+def test_held_holds_a_stop_signal_whichever_thread_receives_it(noting):
+    """What the safe stop and the log's close rely on: Ctrl-C inside the block is acted on
+    after it, even with other threads running (a mask would hold it for one only) — with the
+    note-only handlers of cdmtool's process, and with Python's own (cdmtool as a library)."""
     import threading
-    import time
-
-    from cdmtool.io.files import sigterm_as_interrupt, signals_held
 
     stop = threading.Event()
     others = [threading.Thread(target=stop.wait) for _ in range(3)]
@@ -152,11 +165,15 @@ def test_signals_held_holds_a_sigterm_whichever_thread_receives_it():
         t.start()
     finished = False
     try:
-        with sigterm_as_interrupt(), pytest.raises(KeyboardInterrupt):
-            with signals_held():
-                os.kill(os.getpid(), signal.SIGTERM)
-                time.sleep(0.05)         # a handler would have run by now
+        with interrupts.noting() if noting else contextlib.nullcontext(), \
+                pytest.raises(KeyboardInterrupt):
+            with interrupts.held():
+                os.kill(os.getpid(), signal.SIGINT)
+                for _ in range(1000):    # bytecodes, between which a handler would run
+                    interrupts.check()
+                    os.sched_yield()
                 finished = True
+            interrupts.check()
     finally:
         stop.set()
         for t in others:

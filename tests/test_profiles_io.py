@@ -87,5 +87,5 @@ def test_sigterm_during_a_big_write_leaves_no_part_file(tmp_path):
     os.kill(process.pid, signal.SIGTERM)
     stderr = process.communicate(timeout=60)[1]
     assert process.returncode == 130, stderr
-    assert stderr.strip().splitlines()[-1] == "error: interrupted"
+    assert stderr.strip().splitlines()[-1] == "error: interrupted by SIGTERM"
     assert list(tmp_path.iterdir()) == []

@@ -5,12 +5,15 @@ the reason, and a log that reads back."""
 from __future__ import annotations
 
 import dataclasses
+import os
+import signal
 import time
 
 import can
 import numpy as np
 import pytest
 
+from cdmtool import interrupts
 from cdmtool.drives.busmap import BusMap
 from cdmtool.drives.link import ArmLink
 from cdmtool.errors import BusError, SafetyStop
@@ -298,12 +301,30 @@ def test_ctrl_c_and_an_exception_in_the_loop_end_with_zero_current(tmp_path, exc
     _assert_stopped_safely(arm, log, f"error: {exception.__name__}: boom")
 
 
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_stop_signal_in_the_loop_is_acted_on_at_the_next_tick(tmp_path, signum):
+    """The handler only notes the signal (it lands wherever the main thread is: in compiled
+    code too); the next tick acts on it: zero current, the stop event names the signal, and
+    the run so far comes with the exception (the CLI prints its summary)."""
+    def hook(k):
+        if k == 250:
+            os.kill(os.getpid(), signum)
+
+    with interrupts.noting():
+        outcome, arm, log = _stream(tmp_path, tick_hook=hook)
+    name = signal.Signals(signum).name
+    assert isinstance(outcome, interrupts.Interrupted) and outcome.signal_name == name
+    run = _assert_stopped_safely(arm, log, f"interrupted by {name}")
+    assert outcome.result.stop_reason == f"interrupted by {name}"
+    assert outcome.result.ticks == 251 == len(run.ticks)   # the tick it came in finished
+
+
 def test_ctrl_c_while_the_log_opens_ends_in_the_safe_stop(tmp_path, ctrl_c_as_the_log_opens):
     """A real SIGINT in the middle of opening the log (its writer process just started): the
     run stops safely and the log is closed with its stop event, not left cut."""
     outcome, arm, log = _stream(tmp_path)
     assert isinstance(outcome, KeyboardInterrupt)
-    _assert_stopped_safely(arm, log, "error: KeyboardInterrupt")
+    _assert_stopped_safely(arm, log, ctrl_c_as_the_log_opens)
 
 
 def test_a_stalled_loop_is_stopped_by_the_watchdog_from_its_own_thread(tmp_path):

@@ -7,6 +7,7 @@ Reading is in :mod:`cdmtool.io.analysis_inputs`, the analysis in :mod:`cdmtool.a
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import os
@@ -679,18 +680,32 @@ def _analyse_all(paths: list[str], config, jobs: int, raw_options: tuple
         import concurrent.futures as cf
         import multiprocessing
 
+        from cdmtool import interrupts
+
         results: dict[int, dict[str, Any]] = {}
+        # the workers start with Ctrl-C and SIGTERM blocked, then ignore them: a terminal's
+        # Ctrl-C reaches the whole process group, and the stop is this process's to make
         with cf.ProcessPoolExecutor(max_workers=min(jobs, len(paths)),
-                                    mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = {pool.submit(analyse_for_report, p, config, raw_options): i
-                       for i, p in enumerate(paths)}
+                                    mp_context=multiprocessing.get_context("spawn"),
+                                    initializer=interrupts.unblock_ignored) as pool:
+            with interrupts.blocked_for_children():
+                futures = {pool.submit(analyse_for_report, p, config, raw_options): i
+                           for i, p in enumerate(paths)}
             try:
-                for future in cf.as_completed(futures):
-                    results[futures[future]] = future.result()
-                    if bar is not None:
-                        bar.update(1)
+                pending = set(futures)
+                while pending:
+                    interrupts.check()   # the safe point of a stop signal
+                    done, pending = cf.wait(pending, timeout=0.05,
+                                            return_when=cf.FIRST_COMPLETED)
+                    for future in done:
+                        results[futures[future]] = future.result()
+                        if bar is not None:
+                            bar.update(1)
             except BaseException:
                 pool.shutdown(wait=False, cancel_futures=True)
+                for process in list((getattr(pool, "_processes", None) or {}).values()):
+                    with contextlib.suppress(Exception):
+                        process.kill()   # they only compute: nothing of theirs is lost
                 raise
         return [results[i] for i in range(len(paths))]
     finally:

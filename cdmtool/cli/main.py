@@ -17,9 +17,10 @@ from typing import Any
 
 import click
 
-from cdmtool import __version__
+from cdmtool import __version__, interrupts
 from cdmtool.cli.common import App, OnceOnly
 from cdmtool.errors import EXIT_CODE_WORDS, CdmError
+from cdmtool.interrupts import Interrupted
 
 #: subcommand name → "module:attribute"; imported only when used, so --help stays fast
 SUBCOMMANDS = {
@@ -108,8 +109,11 @@ class CdmGroup(OnceOnly, click.Group):
                   e.exit_code)
         except click.ClickException as e:
             _fail(e.format_message(), e.exit_code)
-        except (KeyboardInterrupt, click.exceptions.Abort):
-            _fail("interrupted", 130)
+        except (KeyboardInterrupt, click.exceptions.Abort) as e:
+            # a stop signal acted on at a safe point names itself ("interrupted by SIGTERM");
+            # click turns a KeyboardInterrupt into Abort, the interrupt its cause
+            cause = e if isinstance(e, Interrupted) else e.__cause__
+            _fail(str(cause) if isinstance(cause, Interrupted) else "interrupted", 130)
         except _ClosedPipe:
             # stdout closed early (e.g. `| head`): not an error; later writes go nowhere
             devnull = os.open(os.devnull, os.O_WRONLY)
@@ -159,10 +163,21 @@ def cli(ctx: click.Context, config_path: str | None, debug: bool) -> None:
 
 
 def main() -> None:
-    from cdmtool.io.files import sigterm_as_interrupt
+    """The ``cdmtool`` process: Ctrl-C and SIGTERM are noted from here to its end, never
+    raised (:mod:`cdmtool.interrupts`); each command acts on them at its safe points and ends
+    with exit 130, or with its own result if it had finished."""
+    interrupts.install()
     from cdmtool.runtime.memory import keep_freed_memory
 
     keep_freed_memory()
-    # SIGTERM is Ctrl-C in every command, from start to end: the same cleanup, exit 130
-    with sigterm_as_interrupt():
+    try:
         cli.main(prog_name="cdmtool")
+    except SystemExit as e:
+        if interrupts.noted() and e.code != 130:
+            click.echo(f"note: {interrupts.noted()} came as the command ended; it had "
+                       "finished (its exit code stands)", err=True)
+        raise
+    finally:
+        # the result is set: a signal from here on has nothing left to stop (and Python's
+        # finalization would make it the process's death)
+        interrupts.ignore_from_now()

@@ -332,14 +332,16 @@ def _end_worker(signum, frame) -> None:
 
 def _init_worker() -> None:
     """Workers leave Ctrl-C to the main process, end at once on its SIGTERM (not through the
-    KeyboardInterrupt the main process turned SIGTERM into before forking them), and keep
+    note-only handlers they inherit from it: they have no safe point of their own), and keep
     freed memory."""
     import signal
 
+    from cdmtool import interrupts
     from cdmtool.runtime.memory import keep_freed_memory
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _end_worker)
+    interrupts.NOTE.clear()   # one the main process noted before the fork is its to act on
     keep_freed_memory()
 
 
@@ -358,13 +360,16 @@ def _plan_moves(moves: list, folder: Path, fmt: str, plot: bool, workers: int):
     """Plan and write every move into ``folder``, yielding (index, summary, files) as each is
     done (in any order): in this process, or in ``workers`` processes (forked) that get
     the moves in chunks. Closing the generator early stops the workers."""
+    from cdmtool import interrupts
+
     indexed = list(enumerate(moves))
     if workers <= 1:
         for index, entry in indexed:
+            interrupts.check()   # between moves: the safe point of a stop signal
             yield (index, *_plan_and_write(entry, folder, fmt, plot))
         return
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
     # fork: the workers start at once with everything loaded (forkserver costs 1.3 s here);
@@ -376,15 +381,18 @@ def _plan_moves(moves: list, folder: Path, fmt: str, plot: bool, workers: int):
     executor = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker)
     finished = False
     try:
-        futures = [executor.submit(_plan_chunk, chunk, str(folder), fmt, plot)
-                   for chunk in chunks]
-        for future in as_completed(futures):
-            try:
-                results = future.result()
-            except BrokenProcessPool:  # a worker was killed: as if interrupted
-                note("a worker process was killed")
-                raise KeyboardInterrupt from None
-            yield from results
+        pending = {executor.submit(_plan_chunk, chunk, str(folder), fmt, plot)
+                   for chunk in chunks}
+        while pending:
+            interrupts.check()   # between chunks of moves: the safe point of a stop signal
+            done, pending = wait(pending, timeout=0.05, return_when=FIRST_COMPLETED)
+            for future in done:
+                try:
+                    results = future.result()
+                except BrokenProcessPool:  # a worker was killed: as if interrupted
+                    note("a worker process was killed")
+                    raise KeyboardInterrupt from None
+                yield from results
         finished = True
     finally:
         if not finished:
@@ -406,34 +414,34 @@ def _plan_batch(moves: list, out: Path, fmt: str, plot: bool, workers: int,
     """Plan and write every move into a staging folder of ``out``, then move the finished ones
     into ``out`` and write their summary (all of it, or on Ctrl-C / SIGTERM what is done);
     the moves done by index (summary, file names) and whether the batch was interrupted."""
-    from cdmtool.io.files import StagingDir, signals_held, sigterm_as_interrupt, write_text
+    from cdmtool import interrupts
+    from cdmtool.io.files import StagingDir, write_text
 
     done: dict[int, tuple[dict[str, Any], list[str]]] = {}
     interrupted = False
-    with sigterm_as_interrupt():
-        staging = StagingDir(out)
-        try:
-            bar = progress_bar(len(moves), f"planning {len(moves)} moves") \
-                if len(moves) >= 10 else None
-            with bar if bar is not None else contextlib.nullcontext(), \
-                    contextlib.closing(_plan_moves(moves, staging.path, fmt, plot,
-                                                   workers)) as results:
-                try:
-                    for index, summary, files in results:
-                        done[index] = (summary, files)
-                        if bar is not None:
-                            bar.update(1)
-                except KeyboardInterrupt:
-                    interrupted = True
-            order = sorted(done)
-            if order:
-                with signals_held():
-                    staging.publish([name for i in order for name in done[i][1]])
-                    rows = [row for i in order
-                            for row in _summary_rows(moves[i].name, done[i][0])]
-                    write_text(summary_path, _summary_table(rows))
-        finally:
-            staging.discard()
+    staging = StagingDir(out)
+    try:
+        bar = progress_bar(len(moves), f"planning {len(moves)} moves") \
+            if len(moves) >= 10 else None
+        with bar if bar is not None else contextlib.nullcontext(), \
+                contextlib.closing(_plan_moves(moves, staging.path, fmt, plot,
+                                               workers)) as results:
+            try:
+                for index, summary, files in results:
+                    done[index] = (summary, files)
+                    if bar is not None:
+                        bar.update(1)
+            except KeyboardInterrupt:
+                interrupted = True
+        order = sorted(done)
+        if order:   # what is done, even after a stop signal: published whole
+            with interrupts.held():
+                staging.publish([name for i in order for name in done[i][1]])
+                rows = [row for i in order
+                        for row in _summary_rows(moves[i].name, done[i][0])]
+                write_text(summary_path, _summary_table(rows))
+    finally:
+        staging.discard()
     return done, interrupted
 
 
@@ -495,5 +503,8 @@ def batch(app: App, job: Path, output_dir: str | None, fmt: str, workers: int | 
     if interrupted:
         note(f"interrupted after {len(order)} of {len(moves)} moves: "
              + (f"wrote those and {summary_path}" if order else "wrote nothing"))
+        from cdmtool import interrupts
+
+        interrupts.check()   # names the signal, if one stopped it
         raise KeyboardInterrupt
     note(f"wrote {len(moves)} profile{'s' if len(moves) != 1 else ''} and {summary_path}")

@@ -391,17 +391,27 @@ def run_command(app, profile_path: Path | None, to_joints, to_point, from_joints
     else:
         profile, start, goal = _pose_profile(app, to_joints, to_point, from_joints, gravity)
     design = impedance_preflight(app, impedance)
-    run = _simulate(app, profile, profile_path, start, load_g, gravity, impedance, desired,
-                    seed, log_path)
     impedance = app.config.control.impedance if impedance is None else impedance
-    summary = _report(app, run, goal, gravity, load_g, impedance, plot_path)
-    summary["impedance_design"] = design.summary() if impedance else None
-    if as_json:
-        emit_json(summary)
-    else:
-        print_run(summary)
+    from cdmtool.interrupts import Interrupted
+
+    try:
+        run = _simulate(app, profile, profile_path, start, load_g, gravity, impedance, desired,
+                        seed, log_path)
+    except Interrupted as stop:   # what it did until the signal, then exit 130
+        run = getattr(stop, "result", None)
+        if run is None or not len(run.time):
+            note(f"sim run: {stop} before its first tick; nothing was simulated"
+                 + (f" (its log: {log_path})" if run is not None and log_path.exists() else ""))
+        else:
+            _print_summary(_report(app, run, goal, gravity, load_g, impedance, design), as_json)
+            note(f"sim run: {stop} at {run.time[-1]:.3f} s of the run (the summary above is "
+                 f"of the ticks until then); zero current sent; wrote {log_path}")
+        raise
+    summary = _report(app, run, goal, gravity, load_g, impedance, design)
+    _print_summary(summary, as_json)
     note(f"wrote {log_path}")
-    if plot_path is not None:
+    if plot_path is not None:   # after the summary: a stop signal here leaves it printed
+        _plot(run, plot_path, app, load_g, impedance)
         note(f"wrote {plot_path}")
     if summary["stop_reason"] != "done":
         from cdmtool.errors import SafetyStop
@@ -411,17 +421,24 @@ def run_command(app, profile_path: Path | None, to_joints, to_point, from_joints
                          f"every motor; its log: {log_path})")
 
 
+def _print_summary(summary: dict[str, Any], as_json: bool) -> None:
+    if as_json:
+        emit_json(summary)
+    else:
+        print_run(summary)
+
+
 def _simulate(app, profile, profile_path, start, load_g, gravity, impedance, desired, seed,
               log_path):
-    """simulate_run with the progress bar; SIGTERM stops it as Ctrl-C does (the run ends
-    safely, its log is closed, exit 130)."""
+    """simulate_run with the progress bar; Ctrl-C or SIGTERM stops it at the next chunk (the
+    run ends safely, its log is closed, :class:`~cdmtool.interrupts.Interrupted` with the
+    run so far)."""
     from cdmtool.cli.common import named_as_options
-    from cdmtool.io.files import sigterm_as_interrupt
     from cdmtool.runtime.simulate import simulate_run
 
     progress, close = _progress_bar()
     try:
-        with sigterm_as_interrupt(), named_as_options(OPTION_NAMES):
+        with named_as_options(OPTION_NAMES):
             return simulate_run(profile, app.config, load_g=load_g, gravity=gravity,
                                 impedance=impedance, desired_tension=desired,
                                 from_joints=start, seed=seed, log_path=log_path,
@@ -430,8 +447,7 @@ def _simulate(app, profile, profile_path, start, load_g, gravity, impedance, des
         close()
 
 
-def _report(app, run, goal, gravity: float, load_g: float, impedance: bool,
-            plot_path: Path | None):
+def _report(app, run, goal, gravity: float, load_g: float, impedance: bool, design):
     from cdmtool.analysis.tracking import error_bands, largest_errors, motion_phases
 
     limits = app.config.planner.limits
@@ -441,10 +457,15 @@ def _report(app, run, goal, gravity: float, load_g: float, impedance: bool,
     bands.update(largest_errors(run.v_desired, run.v_command, run.v, phases != 0))
     summary = run_summary(run, bands, _target_end_point(app, run, goal, gravity), load_g,
                           impedance)
-    if plot_path is not None:
-        from cdmtool.io.loop_figures import plot_tracking
-
-        plot_tracking(plot_path, run.time, run.v, run.v_command, phases,
-                      f"sim run: load {load_g:g} g, impedance {'on' if impedance else 'off'}")
+    summary["impedance_design"] = design.summary() if impedance else None
     return summary
+
+
+def _plot(run, plot_path: Path, app, load_g: float, impedance: bool) -> None:
+    from cdmtool.analysis.tracking import motion_phases
+    from cdmtool.io.loop_figures import plot_tracking
+
+    phases = motion_phases(run.v_desired, run.a_desired, app.config.planner.limits)
+    plot_tracking(plot_path, run.time, run.v, run.v_command, phases,
+                  f"sim run: load {load_g:g} g, impedance {'on' if impedance else 'off'}")
 

@@ -125,7 +125,6 @@ def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
     from cdmtool.drives.emulator import EmulatedArm, tension_every_ticks
     from cdmtool.drives.socketcand import SocketcandServer
     from cdmtool.errors import InputError
-    from cdmtool.io.files import sigterm_as_interrupt
     from cdmtool.params import check_integer, check_nonnegative
 
     with named_as_options(OPTION_NAMES):
@@ -139,34 +138,36 @@ def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
     mode = on_command_loss or config.sim.on_command_loss
     # the emulator applies what reaches it over the buses: their latency is the delay
     sim = dataclasses.replace(config.sim, on_command_loss=mode, delay_ticks=0)
-    with sigterm_as_interrupt():  # SIGTERM ends it as Ctrl-C does, from here on
-        if until_stdin_closes:
-            _stop_at_end_of_stdin()
-        busmap = BusMap(config.bus)
-        # in use: exit 7, nothing started
-        server = SocketcandServer(tuple(config.bus.channels), port)
-        try:
-            plant, start = _plant(config.arm, sim, load_g, gravity, seed, from_joints)
-            cable_bus = [busmap.bus_of(c) for c in range(1, busmap.n_cables + 1)]
-            cable_esc = [busmap.esc_of(c) for c in range(1, busmap.n_cables + 1)]
-            emulator = EmulatedArm(plant, server.buses, cable_bus, cable_esc,
-                                   on_command_loss=mode, command_timeout_ticks=command_timeout_ms,
-                                   tension_every_ticks=tension_every_ticks(
-                                       config.bus.tension_rate_hz))
-            if reset_on_connect:
-                def reset(connected: int) -> None:   # the first of a client's buses
-                    if connected == 1:
-                        emulator.request_reset(start)
-                server.on_connect = reset
-            _serve(server, emulator, cable_bus, mode, load_g, reset_on_connect)
-        finally:
-            server.close()
+    if until_stdin_closes:
+        _stop_at_end_of_stdin()
+    busmap = BusMap(config.bus)
+    # in use: exit 7, nothing started
+    server = SocketcandServer(tuple(config.bus.channels), port)
+    try:
+        plant, start = _plant(config.arm, sim, load_g, gravity, seed, from_joints)
+        cable_bus = [busmap.bus_of(c) for c in range(1, busmap.n_cables + 1)]
+        cable_esc = [busmap.esc_of(c) for c in range(1, busmap.n_cables + 1)]
+        emulator = EmulatedArm(plant, server.buses, cable_bus, cable_esc,
+                               on_command_loss=mode, command_timeout_ticks=command_timeout_ms,
+                               tension_every_ticks=tension_every_ticks(
+                                   config.bus.tension_rate_hz))
+        if reset_on_connect:
+            def reset(connected: int) -> None:   # the first of a client's buses
+                if connected == 1:
+                    emulator.request_reset(start)
+            server.on_connect = reset
+        _serve(server, emulator, cable_bus, mode, load_g, reset_on_connect)
+    finally:
+        server.close()
 
 
 def _stop_at_end_of_stdin() -> None:
-    """A thread that reads standard input to its end, then sends this process SIGTERM."""
+    """A thread that reads standard input to its end, then notes SIGTERM, as if it had come
+    (the main thread acts on it: :mod:`cdmtool.interrupts`)."""
     import os
     import signal
+
+    from cdmtool import interrupts
 
     def watch() -> None:
         # the raw descriptor, not sys.stdin: a daemon thread blocked inside the buffered
@@ -177,7 +178,7 @@ def _stop_at_end_of_stdin() -> None:
                 pass
         except OSError:
             pass
-        os.kill(os.getpid(), signal.SIGTERM)
+        interrupts.NOTE.note(signal.SIGTERM)
 
     threading.Thread(target=watch, name="stdin-watch", daemon=True).start()
 
@@ -230,6 +231,8 @@ def _serve(server, emulator, cable_bus: list[int], mode: str, load_g: float,
     import gc
     import sys
 
+    from cdmtool import interrupts
+
     stop = threading.Event()
     failure: list[BaseException] = []
     notes: list[str] = []
@@ -269,7 +272,7 @@ def _serve(server, emulator, cable_bus: list[int], mode: str, load_g: float,
         connected = 0
         losing = False
         while thread.is_alive() and server.running:
-            thread.join(0.2)
+            interrupts.wait(0.2)   # Ctrl-C, SIGTERM, or the end of stdin: its normal end
             if server.stats.clients_connected > connected:
                 connected = server.stats.clients_connected
                 note(state_line(emulator, reset_on_connect and emulator.resets > 0))

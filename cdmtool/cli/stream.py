@@ -315,20 +315,20 @@ def _run(app, profile, profile_path, starting, busmap, settings, sim: bool, load
     """Wait for the emulated arm (``--sim``: ``starting``) or not, open the buses, stream,
     ``report`` the result — also that of a safety stop, before it exits 8 — and shut
     everything down."""
+    from cdmtool import interrupts
     from cdmtool.cli.common import named_as_options
     from cdmtool.drives.buses import buses_open
     from cdmtool.drives.link import ArmLink
     from cdmtool.errors import SafetyStop
-    from cdmtool.io.files import signals_held, sigterm_as_interrupt
+    from cdmtool.interrupts import Interrupted
     from cdmtool.runtime.stream import load_kernels, stream_run
 
     metadata = {"buses": where, "bus_map": repr([(busmap.bus_of(c), busmap.esc_of(c))
                                                  for c in range(1, busmap.n_cables + 1)]),
                 "emulated": str(sim).lower(), "load_g": repr(float(load_g)) if sim else "",
                 "seed": str(seed)}
-    with sigterm_as_interrupt(), named_as_options(OPTION_NAMES), \
-            contextlib.ExitStack() as stack:
-        with signals_held():   # numba's cache loading calls back through ctypes
+    with named_as_options(OPTION_NAMES), contextlib.ExitStack() as stack:
+        with interrupts.held():   # numba's cache loading calls back through ctypes
             # with --sim, while the emulated arm starts (one that cannot start is said at once)
             load_kernels(given_up=starting.ended if starting is not None else lambda: False)
         if starting is not None:
@@ -348,9 +348,14 @@ def _run(app, profile, profile_path, starting, busmap, settings, sim: bool, load
                                 realtime=realtime, status=status, metadata=metadata,
                                 settings=app.config.stream,
                                 known_load_g=load_g if sim else None)
-        except SafetyStop as stop:
+        except (SafetyStop, Interrupted) as stop:
             result = getattr(stop, "result", None)
             if result is not None:
                 report(result, where)
+            if isinstance(stop, Interrupted):
+                note(f"stream: {stop}" + (
+                    f" after {result.ticks} ticks" if result is not None else
+                    " in the pre-flight") + "; zero current sent to every motor"
+                    + (f"; its log: {log_path}" if result is not None and log_path else ""))
             raise
         report(result, where)

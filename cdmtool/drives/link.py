@@ -27,6 +27,7 @@ from collections.abc import Callable, Sequence
 import can
 import numpy as np
 
+from cdmtool import interrupts
 from cdmtool.drives import c610, tension
 from cdmtool.drives.busmap import BusMap
 from cdmtool.drives.c610 import (
@@ -471,9 +472,11 @@ class ArmLink:
 
     def wait_for_feedback(self, timeout_s: float, poll_s: float = 1e-3) -> list[int]:
         """Poll until every motor has sent feedback and every cable a tension, or the timeout;
-        returns the cables still silent (their feedback or their tension)."""
+        returns the cables still silent (their feedback or their tension). A stop signal noted
+        meanwhile ends the wait (:class:`~cdmtool.interrupts.Interrupted`)."""
         end = self.clock() + timeout_s
         while True:
+            interrupts.check()
             self.poll()
             silent = [c for c in range(self.n)
                       if not (np.isfinite(self.received_at[c])
@@ -485,11 +488,15 @@ class ArmLink:
     def feedback_arrivals(self, seconds: float) -> list[float]:
         """Poll every bus for ``seconds`` as often as it can (giving the interpreter to other
         threads between polls); the clock times of the polls that found frames: when the
-        feedback arrives (:func:`~cdmtool.runtime.realtime.tick_phase`)."""
+        feedback arrives (:func:`~cdmtool.runtime.realtime.tick_phase`); a stop signal noted
+        meanwhile ends it (:class:`~cdmtool.interrupts.Interrupted`)."""
         clock = self.clock
         end = clock() + seconds
         found: list[float] = []
+        note = interrupts.NOTE
         while clock() < end:
+            if note.signal_name:
+                interrupts.check()
             if self.poll():
                 found.append(self._read_at.max())
             time.sleep(0)

@@ -6,7 +6,9 @@
 - :func:`atomic_group` writes several files as one: every file goes to a temporary
   ``.NAME.XXXX.part`` beside its target first, and only when all are complete are they renamed
   into place (with Ctrl-C and SIGTERM held back for the renames). A failure, Ctrl-C or SIGTERM
-  leaves the old files or the new ones, never a mix, and no temporary behind.
+  leaves the old files or the new ones, never a mix, and no temporary behind: a stop signal
+  noted before the group starts or while it writes is acted on before the renames
+  (:func:`cdmtool.interrupts.check`), one noted during them after.
 """
 
 from __future__ import annotations
@@ -16,23 +18,18 @@ import json
 import math
 import os
 import shutil
-import signal
 import tempfile
-import threading
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 
+from cdmtool import interrupts
 from cdmtool.errors import FileError, InputError
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
-
-#: the signals that end a run early: both become KeyboardInterrupt while files are written
-_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
 
 def _reason(e: OSError) -> str:
     return e.strerror or str(e)
@@ -127,54 +124,6 @@ def _discard(tmp: str | Path) -> None:
         os.unlink(tmp)
 
 
-def _raise_interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
-
-
-@contextlib.contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """Within the block, SIGTERM raises KeyboardInterrupt like Ctrl-C does, so the same
-    cleanup runs (temporaries removed) and the CLI exits with 130. Main thread only, and only
-    where SIGTERM has its default action: a handler the program set stays."""
-    if threading.current_thread() is not threading.main_thread() \
-            or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
-        yield
-        return
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-@contextlib.contextmanager
-def signals_held() -> Iterator[None]:
-    """Hold Ctrl-C and SIGTERM back within the block and deliver them when it ends: for what
-    must finish once begun (renames that must all happen or none, the safe stop of a run and
-    its log's close). Python-level handlers that only note the signal, so that it is held
-    whichever of the process's threads the OS hands it to (a blocked signal mask holds it for
-    one thread only); a signal ignored stays ignored."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught: list[int] = []
-
-    def hold(signum, frame) -> None:
-        caught.append(signum)
-
-    previous = {}
-    for signum in _STOP_SIGNALS:
-        if signal.getsignal(signum) is not signal.SIG_IGN:
-            previous[signum] = signal.signal(signum, hold)
-    try:
-        yield
-    finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
-        if caught:
-            signal.raise_signal(caught[0])
-
-
 def make_folders(folder: Path) -> list[Path]:
     """Create ``folder`` and its missing parents; the folders created, deepest first."""
     created = []
@@ -203,7 +152,7 @@ def refuse_folders(targets: Sequence[Path]) -> None:
 
 def replace_all(moves: Sequence[tuple[str | Path, Path]]) -> None:
     """Rename each (source, target) pair, all of them with Ctrl-C and SIGTERM held back."""
-    with signals_held():
+    with interrupts.held():
         refuse_folders([target for _, target in moves])  # the one way a rename fails
         try:
             for source, target in moves:
@@ -261,21 +210,23 @@ class AtomicGroup:
 
 @contextlib.contextmanager
 def atomic_group() -> Iterator[AtomicGroup]:
-    """Write several files as one (see :class:`AtomicGroup`); SIGTERM is turned into
-    KeyboardInterrupt meanwhile so that its temporaries are removed too."""
+    """Write several files as one (see :class:`AtomicGroup`); a stop signal noted before it
+    starts or while it writes ends it before the renames (:class:`~cdmtool.interrupts.
+    Interrupted`), its temporaries removed."""
+    interrupts.check()
     group = AtomicGroup()
-    with sigterm_as_interrupt():
-        try:
-            yield group
-            group.commit()
-        except OSError as e:
-            group.discard()
-            if isinstance(e, FileError):
-                raise
-            raise FileError(f"cannot write: {_reason(e)}") from None
-        except BaseException:
-            group.discard()
+    try:
+        yield group
+        interrupts.check()
+        group.commit()
+    except OSError as e:
+        group.discard()
+        if isinstance(e, FileError):
             raise
+        raise FileError(f"cannot write: {_reason(e)}") from None
+    except BaseException:
+        group.discard()
+        raise
 
 
 @contextlib.contextmanager

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from cdmtool import interrupts
 from cdmtool.errors import FileError, InputError
 from cdmtool.model.parameters import motor_speed_limit
 from cdmtool.io.files import (
@@ -41,8 +42,8 @@ QUANTITIES = (
 #: the profile formats, by suffix (compared case-insensitively)
 PROFILE_SUFFIXES = (".csv", ".parquet")
 
-#: rows per batch given to the CSV writer: bounds the memory of the text, and lets Ctrl-C and
-#: SIGTERM through between batches
+#: rows per batch given to the CSV writer: bounds the memory of the text; between two batches
+#: a stop signal's note is acted on (:func:`cdmtool.interrupts.check`)
 _ROWS_PER_BATCH = 1 << 16
 
 
@@ -116,6 +117,7 @@ def write_csv(table: pa.Table, path: str, threads: int | None = None) -> None:
         f.write((",".join(table.column_names) + "\n").encode())
         if threads <= 1:
             for batch in batches:
+                interrupts.check()
                 f.write(_csv_text(batch, options))
             return
         from concurrent.futures import ThreadPoolExecutor
@@ -123,6 +125,7 @@ def write_csv(table: pa.Table, path: str, threads: int | None = None) -> None:
         pool = ThreadPoolExecutor(threads)
         try:
             for text in pool.map(_csv_text, batches, [options] * len(batches)):
+                interrupts.check()
                 f.write(text)
         finally:
             pool.shutdown(wait=True, cancel_futures=True)  # Ctrl-C: no batch more

@@ -17,7 +17,9 @@ run killed with SIGKILL leaves everything up to that point readable
 (:func:`cdmtool.runlog.reader.read_run_log` reads such a file and says it was cut); if the run's
 process dies, the writer writes what it has received, leaves the file without its summary
 (cut, as the run was) and ends. It ignores Ctrl-C and SIGTERM (a terminal's Ctrl-C reaches the
-whole process group): the run decides when the log ends. The file is written in place, not
+whole process group): the run decides when the log ends. It starts with both blocked, so that
+none can kill it before it ignores them (a Ctrl-C just after the log file appears used to: a
+traceback from its imports, a 0-byte log, "Broken pipe"). The file is written in place, not
 through a temporary file, for that reason.
 """
 
@@ -27,7 +29,6 @@ import fcntl
 import os
 import pickle
 import queue
-import signal
 import struct
 import subprocess
 import sys
@@ -40,6 +41,7 @@ from pathlib import Path
 import numpy as np
 import orjson
 
+from cdmtool import interrupts
 from cdmtool.io.frames import (
     DIRECTION_OF_NAME,
     ERROR,
@@ -187,9 +189,10 @@ class RunLogWriter:
         except (AttributeError, OSError):  # not Linux, or above /proc/sys/fs/pipe-max-size
             pass
         try:
-            self._process = subprocess.Popen(
-                [sys.executable, "-c", "from cdmtool.runlog.writer import _child; _child()",
-                 str(to_child), str(from_child)], pass_fds=(to_child, from_child))
+            with interrupts.blocked_for_children():   # until _child ignores them
+                self._process = subprocess.Popen(
+                    [sys.executable, "-c", "from cdmtool.runlog.writer import _child; _child()",
+                     str(to_child), str(from_child)], pass_fds=(to_child, from_child))
         except OSError as e:
             for fd in (to_child, from_parent, to_parent, from_child):
                 os.close(fd)
@@ -726,8 +729,7 @@ def _child() -> None:
     first message holds what :func:`_serve` needs."""
     pipe = Connection(int(sys.argv[1]), writable=False)
     result = Connection(int(sys.argv[2]), readable=False)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    interrupts.unblock_ignored()   # blocked since its start (RunLogWriter.open)
     try:
         settings = pipe.recv()
     except EOFError:

@@ -26,6 +26,7 @@ from collections.abc import Iterator, Sequence
 
 from typing import TYPE_CHECKING
 
+from cdmtool import interrupts
 from cdmtool.errors import BusError
 
 if TYPE_CHECKING:  # imported where they are used: the child starts before python-can loads
@@ -138,8 +139,14 @@ class StartingArm:
     def listening(self) -> ServedArm:
         """Wait (within the timeout, counted from the child's start) for the child's
         ``listening on 127.0.0.1:PORT`` line; BusError if it ends or does not listen."""
-        left = self._timeout_s - (time.monotonic() - self._started)
-        if not self._done.wait(max(left, 0.0)) or not self._found:
+        end = self._started + self._timeout_s
+        try:
+            while not self._done.is_set() and time.monotonic() < end:
+                interrupts.wait(0.05)   # a stop signal meanwhile ends the wait
+        except interrupts.Interrupted:
+            self.process.kill()   # not serving yet: nothing of its own to end, no start-up
+            raise
+        if not self._done.is_set() or not self._found:
             self.process.kill()
             lines = self.lines
             last = next((x for x in reversed(lines) if x.startswith("error: ")), None) or \

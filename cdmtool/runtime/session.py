@@ -9,7 +9,8 @@
   its attachments (the profile with its SHA-256, the config);
 * :func:`safe_stop` — a run's safe end: zero current to every motor (the lead screws
   self-lock), a ``stop`` event, the log closed (why a run must stop: :mod:`cdmtool.runtime.
-  faults`).
+  faults`); :func:`stop_reason` — the reason of a run ended by an exception (a stop signal
+  names itself).
 
 No clock here and no loop: the callers tick.
 """
@@ -29,7 +30,8 @@ import numpy as np
 import cdmtool
 from cdmtool.control.design import impedance_design
 from cdmtool.control.desired import constant_tensions, log_tensions, model_tensions
-from cdmtool.errors import ConfigError, FileError, InputError
+from cdmtool import interrupts
+from cdmtool.errors import BusError, ConfigError, FileError, InputError, SafetyStop
 from cdmtool.io.config import Config, build, to_toml
 from cdmtool.model.parameters import N_CABLES
 from cdmtool.planning.profile import Profile
@@ -270,9 +272,7 @@ def safe_stop(send_zero: Callable[[], object], event: Callable[[float, str, str]
     """The safe end of every run: ``send_zero()`` (zero current to every motor), a ``stop``
     event at ``t`` with ``reason``, and the log (``writer``, or None) closed — each even if the
     one before it raised, and none cut short by Ctrl-C or SIGTERM (held until they are done)."""
-    from cdmtool.io.files import signals_held
-
-    with signals_held():
+    with interrupts.held():
         try:
             try:
                 send_zero()
@@ -281,3 +281,15 @@ def safe_stop(send_zero: Callable[[], object], event: Callable[[float, str, str]
         finally:
             if writer is not None:
                 writer.close()
+
+
+def stop_reason(error: BaseException) -> str:
+    """The ``stop`` event's reason of a run ended by ``error``: "interrupted by SIGTERM" (a
+    stop signal acted on at a safe point), a safety stop's own reason, "bus error: …", else
+    "error: TYPE: message"."""
+    if isinstance(error, (interrupts.Interrupted, SafetyStop)):
+        return str(error)
+    if isinstance(error, BusError):
+        return f"bus error: {error}"
+    return f"error: {type(error).__name__}: {error}" if str(error) else \
+        f"error: {type(error).__name__}"

@@ -10,11 +10,12 @@ config as attachments). The plant is seen only through the hardware's readings
 loop.ClosedLoop` (the tick the motors on CAN use, one call a tick) and a :class:`SimulatedArm`,
 through the same kernels as their per-tick methods: the same run to the last bit
 (tests/test_fast_loop.py). Between chunks, in Python: the events (tare, faults — a fault stops
-the run at its own tick —, current-saturation warnings), the log, progress and Ctrl-C.
+the run at its own tick —, current-saturation warnings), the log, progress and a stop signal's note (:mod:`cdmtool.interrupts`).
 
-Safety: however the run ends — done, a fault, an exception, Ctrl-C — the last command is zero
-current to every motor (the screws self-lock), a ``stop`` event gives the reason, and the log
-is closed.
+Safety: however the run ends — done, a fault, an exception, Ctrl-C or SIGTERM — the last
+command is zero current to every motor (the screws self-lock), a ``stop`` event gives the
+reason ("interrupted by SIGTERM"), and the log is closed; a run interrupted raises
+:class:`~cdmtool.interrupts.Interrupted` with its ``result`` so far.
 """
 
 from __future__ import annotations
@@ -25,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
+from cdmtool import interrupts
 from cdmtool.control.controller import ImpedanceController
 from cdmtool.io.config import Config
-from cdmtool.io.files import signals_held
 from cdmtool.model import engine
 from cdmtool.model.parameters import N_CABLES, N_JOINTS
 from cdmtool.model.poses import holding_slider_positions
@@ -46,6 +47,7 @@ from cdmtool.runtime.session import (
     run_config,
     run_metadata,
     safe_stop,
+    stop_reason as reason_of,
 )
 
 __all__ = ["CONTROL_RATE_HZ", "END_POINT_EVERY", "SATURATION_TICKS", "SimRun", "simulate_run"]
@@ -160,9 +162,26 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
                      end_point, limits)
     stop_reason = "done"
     k = 0
+
+    def result() -> SimRun:
+        rec = loop.recording
+        m = rec.count
+        v = rec.values
+        return SimRun(
+            time=rec.time[:m].copy(), x_desired=v["x_desired"][:m],
+            v_desired=v["v_desired"][:m], x_command=v["x_command"][:m],
+            v_command=v["v_command"][:m], x=v["x"][:m], v=v["v"][:m],
+            tension=v["tension"][:m], tension_desired=v["tension_desired"][:m],
+            tension_error=v["tension_error"][:m], compensation=v["compensation"][:m],
+            current=v["current"][:m], end_point=end_point[:m], move_start=move_start,
+            move_end=move_end, desired_source=source,
+            log_path=None if log_path is None else Path(log_path), events=tuple(events),
+            a_desired=a_desired[:m], stop_reason=stop_reason)
+
     try:
-        if log_path is not None:   # with signals held: a Ctrl-C while it opens ends in safe_stop
-            with signals_held():
+        interrupts.check()   # a stop signal noted before the run: no log, zero current
+        if log_path is not None:   # held: a stop signal while it opens ends in safe_stop
+            with interrupts.held():
                 writer = open_run_log(log_path, metadata, profile, profile_path)
             loop.writer = writer
         event(0.0, "start", f"simulated run: {n} ticks at {CONTROL_RATE_HZ:g} Hz, load "
@@ -200,26 +219,18 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
             if progress is not None and k % CHUNK_TICKS == 0:
                 progress(k, n)
             k += 1
+            if k < n:   # between chunks: the safe point of a stop signal
+                interrupts.check()
     except BaseException as e:
-        stop_reason = f"error: {type(e).__name__}: {e}" if str(e) else \
-            f"error: {type(e).__name__}"
+        stop_reason = reason_of(e)
         safe_stop(send_zero, event, min(k, n - 1) * period, stop_reason, writer)
+        if isinstance(e, interrupts.Interrupted):
+            e.result = result()   # the caller prints what the run did until then
         raise
     safe_stop(send_zero, event, min(k, n - 1) * period, stop_reason, writer)
     if progress is not None:
         progress(n, n)
-    rec = loop.recording
-    m = rec.count
-    v = rec.values
-    return SimRun(
-        time=rec.time[:m].copy(), x_desired=v["x_desired"][:m], v_desired=v["v_desired"][:m],
-        x_command=v["x_command"][:m], v_command=v["v_command"][:m], x=v["x"][:m], v=v["v"][:m],
-        tension=v["tension"][:m], tension_desired=v["tension_desired"][:m],
-        tension_error=v["tension_error"][:m], compensation=v["compensation"][:m],
-        current=v["current"][:m], end_point=end_point[:m], move_start=move_start,
-        move_end=move_end, desired_source=source,
-        log_path=None if log_path is None else Path(log_path), events=tuple(events),
-        a_desired=a_desired[:m], stop_reason=stop_reason)
+    return result()
 
 
 class _Chunks:

@@ -14,10 +14,12 @@
 3. The loop, paced by a monotonic clock (:class:`~cdmtool.runtime.realtime.Pacer`): drain the
    buses, the controller's tick, the current commands, the safety checks, the run log.
 4. However it ends — done, a fault, lost feedback, a limit, a send error, Ctrl-C or SIGTERM
-   (KeyboardInterrupt), an exception, the loop stalling (the watchdog, from its own thread) —
-   zero current goes to every motor (three times, a tick apart), a ``stop`` event gives the
-   reason, and the log is closed. A stop for any reason but "done" raises
-   :class:`~cdmtool.errors.SafetyStop` (or re-raises the exception) after that.
+   (noted by the handler, acted on at the next tick or pre-flight step:
+   :mod:`cdmtool.interrupts`), an exception, the loop stalling (the watchdog, from its own
+   thread) — zero current goes to every motor (three times, a tick apart), a ``stop`` event
+   gives the reason ("interrupted by SIGTERM"), and the log is closed. A stop for any reason
+   but "done" raises :class:`~cdmtool.errors.SafetyStop` (or re-raises the exception, an
+   :class:`~cdmtool.interrupts.Interrupted` with the run's ``result`` so far) after that.
 
 ``dry_run`` does all of it but sends zero current in every command frame (the commands the
 controller computed are still logged).
@@ -33,11 +35,11 @@ from pathlib import Path
 
 import numpy as np
 
+from cdmtool import interrupts
 from cdmtool.control.controller import ImpedanceController
 from cdmtool.drives.link import ArmLink
 from cdmtool.errors import BusError, SafetyStop
 from cdmtool.io.config import Config
-from cdmtool.io.files import signals_held
 from cdmtool.model import engine
 from cdmtool.model.parameters import N_CABLES
 from cdmtool.model.poses import holding_slider_positions
@@ -62,6 +64,7 @@ from cdmtool.runtime.session import (
     run_config,
     run_metadata,
     safe_stop,
+    stop_reason as reason_of,
 )
 from cdmtool.runtime.stream_settings import StreamSettings
 
@@ -191,6 +194,7 @@ def _preflight(link: ArmLink, arm, settings: StreamSettings, period: float,
     free-running timers have none: None); and no other host sends command frames on the
     buses (:func:`_check_no_other_host`). ``expected``: the tensions at the profile's
     start (:func:`_check_start`; None: not checked)."""
+    interrupts.check()
     started = link.clock()
     silent = link.wait_for_feedback(settings.preflight_timeout_s)
     if silent:
@@ -208,6 +212,7 @@ def _preflight(link: ArmLink, arm, settings: StreamSettings, period: float,
                          f"{arm.max_tension:g}] N; nothing was sent")
     if expected is not None:
         _check_start(link, expected, settings, start)
+    interrupts.check()
     phase = tick_phase(link.feedback_arrivals(settings.phase_probe_s), period)
     _check_no_other_host(link, settings.listen_s - (link.clock() - started))
     return phase
@@ -247,6 +252,7 @@ def _check_no_other_host(link: ArmLink, more_s: float) -> None:
     what kind of controller sends it)."""
     end = link.clock() + max(more_s, 0.0)
     while link.clock() < end and not link.foreign_seen:
+        interrupts.check()
         link.poll()
         time.sleep(1e-3)
     link.poll()
@@ -370,13 +376,16 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     t = 0.0
     notes: list[str] = []
     error: BaseException | None = None
+    note = interrupts.NOTE   # a stop signal's note: looked at on every tick
     try:
+        interrupts.check()   # one noted since the pre-flight: zero current, no log
         if log_path is not None:
             # no sender thread: the loop passes the log to its writer process itself after
             # each tick's work (:meth:`~RunLogWriter.pump`), so that no other thread takes the
-            # interpreter lock from it. Opened within the try and with signals held: a Ctrl-C
-            # while it opens ends in the safe stop, which closes it
-            with signals_held():
+            # interpreter lock from it. Opened within the try and with signals held: a stop
+            # signal while it opens is acted on at the tare's first tick, whose safe stop
+            # closes it
+            with interrupts.held():
                 writer = open_run_log(log_path, meta, profile, profile_path,
                                       start_ns=log_zero_ns, sender_thread=False)
             link.on_frames = log_frames
@@ -399,6 +408,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 pacer.wait()
                 if i == 0:                 # watching from the first deadline on
                     watchdog.feed()
+                if note.signal_name:
+                    raise interrupts.Interrupted(note.signal_name)
                 link.poll()
                 link.send_zero()
                 watchdog.feed()
@@ -434,6 +445,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                     raise SafetyStop(watchdog.reason + (
                         f"; its zero-current send failed: {watchdog.error}"
                         if watchdog.error is not None else ""))
+                if note.signal_name:
+                    raise interrupts.Interrupted(note.signal_name)
                 t = pacer.deadline(pacer.tick - 1) + wall_minus_monotonic - log_zero
                 link.poll()
                 now = link.clock()
@@ -471,13 +484,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                             "max_tension_n": float(rec["tension"][since].max())})
     except BaseException as e:  # noqa: BLE001 (every way out ends in the safe stop below)
         error = e
-        if isinstance(e, SafetyStop):
-            stop_reason = str(e)
-        elif isinstance(e, BusError):
-            stop_reason = f"bus error: {e}"
-        else:
-            stop_reason = f"error: {type(e).__name__}: {e}" if str(e) else \
-                f"error: {type(e).__name__}"
+        stop_reason = reason_of(e)
     finally:
         stop_time = time.time() - log_zero
         def stop_motors() -> None:
@@ -494,7 +501,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             watchdog.stop()
             link.on_frames = None
             link.unwrapper = None
-    if error is not None and not isinstance(error, (SafetyStop, BusError)):
+    if error is not None and not isinstance(error, (SafetyStop, BusError,
+                                                    interrupts.Interrupted)):
         raise error
     if link.foreign_seen and not link.foreign_command:   # to IDs this run does not use
         notes.append(link.foreign_report())
@@ -514,6 +522,9 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         frames_in=link.frames_in, frames_out=link.frames_out, skipped_ticks=pacer.skipped,
         log_path=None if log_path is None else Path(log_path), dry_run=dry_run,
         foreign_frames=sum(link.foreign_seen.values()), echoed_frames=link.echoed_frames)
+    if isinstance(error, interrupts.Interrupted):
+        error.result = result   # the caller prints what the run did until then
+        raise error
     if stop_reason != "done":
         stop = SafetyStop(f"the run stopped: {stop_reason} (zero current sent to every motor"
                           + (f"; its log: {log_path}" if log_path else "") + ")")
