@@ -104,6 +104,13 @@ while True:
 """
 
 
+def _ticks_on_disk(path: Path) -> int:
+    try:
+        return len(read_run_log(path).ticks)
+    except Exception:  # noqa: BLE001 (a file being written: no whole chunk yet)
+        return 0
+
+
 def test_a_log_killed_with_sigkill_reads_up_to_its_last_flush(tmp_path: Path):
     path = tmp_path / "killed.mcap"
     proc = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(path)],
@@ -113,7 +120,9 @@ def test_a_log_killed_with_sigkill_reads_up_to_its_last_flush(tmp_path: Path):
         deadline = time.monotonic() + 60
         while written < 3000 and time.monotonic() < deadline:
             written = int(proc.stdout.readline())
-        time.sleep(0.6)  # at least two flush intervals after those ticks
+        # until a flush has put those ticks on disk (the file as a reader sees it then)
+        while time.monotonic() < deadline and _ticks_on_disk(path) < 3000:
+            time.sleep(0.05)
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.wait()
@@ -163,11 +172,13 @@ def test_a_writer_process_that_dies_is_a_file_error_at_close_not_a_hang(tmp_path
 
 def test_ctrl_c_to_the_process_group_does_not_cut_the_log(tmp_path: Path):
     """A terminal's Ctrl-C reaches every process of its group: the writer ignores it, the
-    run decides when the log ends."""
+    run decides when the log ends — also at once, while the writer's interpreter still starts
+    (it starts with both signals blocked: no 0-byte log, no "Broken pipe")."""
     log = RunLogWriter(tmp_path / "run.mcap").open()
+    os.kill(log._process.pid, signal.SIGINT)
+    os.kill(log._process.pid, signal.SIGTERM)
     for k in range(50):
         log.tick(k * 1e-3, _values(k))
-    time.sleep(0.5)  # the writer is up and has installed its handlers
     os.kill(log._process.pid, signal.SIGINT)
     os.kill(log._process.pid, signal.SIGTERM)
     for k in range(50, 120):

@@ -36,6 +36,12 @@ assert not re.search(r"^settle_s\s*=", EMULATED.read_text(), flags=re.M), \
 CONFIG_TOML = EMULATED.read_text() + "[bus]\ntension_rate_hz = 1000.0\n"
 #: the paper's velocity-error bands per phase (mm/s)
 BANDS = {"acceleration": 0.03, "constant": 0.01, "deceleration": 0.03}
+#: bench/bench_stream.py's worst difference of a module's RMS velocity error between `stream
+#: --sim` and `sim run`, over its phases and runs (README: 0.006, 0.003 and 0.009 mm/s)
+BENCH_WORST_MM_S = 0.009
+#: how far the stream's tracking may be from `sim run`'s, per phase: about twice the bench's
+#: worst, or the paper's band where that is tighter (constant velocity)
+TOLERANCE = {phase: min(band, 2 * BENCH_WORST_MM_S) for phase, band in BANDS.items()}
 
 
 def _cdm(*args: str, cwd: Path) -> dict:
@@ -45,7 +51,8 @@ def _cdm(*args: str, cwd: Path) -> dict:
     return json.loads(out.stdout) if "--json" in args else {}
 
 
-#: A run the machine held up, to be run again (at most ATTEMPTS runs):
+#: A run the machine held up, to be run again (at most ATTEMPTS runs), on measured evidence
+#: only — the run's own numbers, never its stop reason alone:
 #: - more than HELD_UP of its deadline misses came after a wait begun on time (the OS or the
 #:   machine held the loop, not its work: ``held_misses``). This VM now and then holds a core
 #:   for ~0.6 ms every 4 ms for ~0.2 s (a bare C loop reading the clock on an idle core sees it
@@ -53,12 +60,29 @@ def _cdm(*args: str, cwd: Path) -> dict:
 #:   `sim run`, which no machine holds. A quiet run has 0–3;
 #: - the emulated arm's worst tick ended more than EMULATOR_HELD_MS late (its frames held that
 #:   long, then sent at once; 5–9 ms in a quiet run, 28–133 ms seen);
-#: - it stopped on lost feedback or the watchdog: the emulated arm or the stream held past the
-#:   emulated config's 0.2 s. Any other stop fails at once.
+#: - a tick of the loop started more than LOOP_HELD_MS after its deadline (``late_us_worst``;
+#:   the loop's own work is ~0.1 ms a tick: that long is the machine's).
+#: A stop on lost feedback or on the watchdog is retried only with such evidence beside it (a
+#: held emulator or loop is what makes one); without it, it fails like any other stop.
 HELD_UP = 10
 EMULATOR_HELD_MS = 20.0
+LOOP_HELD_MS = 20.0
 ATTEMPTS = 3
-HELD_STOPS = ("fault: feedback lost", "fault: tension of cable", "watchdog:")
+
+
+def held_evidence(stream: dict, emulator_late_ms: float) -> list[str]:
+    """What the run measured that says the machine held it up ([] if nothing did)."""
+    evidence = []
+    if stream["held_misses"] > HELD_UP:
+        evidence.append(f"{stream['held_misses']} deadline misses after a wait begun on time "
+                        f"(more than {HELD_UP})")
+    if emulator_late_ms > EMULATOR_HELD_MS:
+        evidence.append(f"the emulated arm's worst tick {emulator_late_ms:.1f} ms late (more "
+                        f"than {EMULATOR_HELD_MS:g})")
+    if stream["late_us_worst"] > LOOP_HELD_MS * 1e3:
+        evidence.append(f"a tick started {stream['late_us_worst'] / 1e3:.1f} ms late (more "
+                        f"than {LOOP_HELD_MS:g})")
+    return evidence
 
 
 def _served_stream(tmp: Path, config: Path, profile: Path, log: Path) -> tuple[dict, float]:
@@ -113,14 +137,11 @@ def run(tmp_path_factory):
     for attempt in range(1, ATTEMPTS + 1):
         log = tmp / f"run-{attempt}.mcap"
         stream, emulator_late_ms = _served_stream(tmp, config, profile, log)
-        held = stream["stop_reason"].startswith(HELD_STOPS) or \
-            stream["held_misses"] > HELD_UP or emulator_late_ms > EMULATOR_HELD_MS
-        if not held:
+        evidence = held_evidence(stream, emulator_late_ms)
+        if not evidence or attempt == ATTEMPTS:
             break
-        warnings.warn(f"stream end to end, run {attempt} of at most {ATTEMPTS}: the machine "
-                      f"held it up ({stream['held_misses']} deadline misses after a wait on "
-                      f"time, at most {HELD_UP}; the emulated arm's worst tick "
-                      f"{emulator_late_ms:.1f} ms late, at most {EMULATOR_HELD_MS:g}; stop: "
+        warnings.warn(f"stream end to end, run {attempt} of at most {ATTEMPTS} run again: the "
+                      f"machine held it up ({'; '.join(evidence)}; its stop: "
                       f"{stream['stop_reason']})", stacklevel=1)
     sim = _cdm("--config", str(config), "sim", "run", str(profile), "--load-g", "100", "-o",
                str(tmp / "sim.mcap"), "--json", cwd=tmp)
@@ -176,16 +197,16 @@ def test_the_feedback_received_decodes_with_cantools_to_the_logged_positions(run
 
 def test_its_tracking_matches_sim_run(run):
     """Per module and phase, the RMS velocity error of the run on the emulated arm over
-    socketcand matches that of `sim run` of the same profile within the paper's bands (±0.03
-    mm/s accelerating and decelerating, ±0.01 at constant velocity; bench/bench_stream.py
-    measures how closely)."""
+    socketcand matches that of `sim run` of the same profile within about twice the worst
+    difference bench/bench_stream.py measures (0.018 mm/s accelerating and decelerating; the
+    paper's 0.01 at constant velocity, which is tighter)."""
     stream, sim, _ = run
     compared = 0
     for ours, theirs in zip(stream["modules"], sim["modules"]):
-        for phase, band in BANDS.items():
+        for phase, tolerance in TOLERANCE.items():
             if theirs[phase]["samples"]:
                 assert ours[phase]["samples"] == theirs[phase]["samples"]
-                assert abs(ours[phase]["rms_mm_s"] - theirs[phase]["rms_mm_s"]) <= band, \
+                assert abs(ours[phase]["rms_mm_s"] - theirs[phase]["rms_mm_s"]) <= tolerance, \
                     (ours["module"], phase, ours[phase], theirs[phase])
                 compared += 1
     assert compared == 12
