@@ -93,6 +93,22 @@ def test_a_margin_below_the_minimum_is_refused_before_a_bus_opens(profile, tmp_p
     assert not log.exists()
 
 
+def test_sim_runs_with_the_emulated_arm_limits_under_what_the_config_sets(profile, tmp_path):
+    """With --sim the feedback timeout and the watchdog are the emulated arm's (0.2 s) unless
+    the config sets them: the log's config says what the run used."""
+    import tomllib
+
+    config = tmp_path / "lab.toml"
+    config.write_text("[stream]\nwatchdog_s = 0.15\n")
+    log = tmp_path / "dry.mcap"
+    result = subprocess.run(CDM + ["--config", str(config), "stream", str(profile), "--sim",
+                                   "--dry-run", "-o", str(log)],
+                            capture_output=True, text=True, timeout=120, check=False)
+    used = tomllib.loads(read_run_log(log).metadata["config"])["stream"]
+    assert (used["feedback_timeout_s"], used["watchdog_s"]) == (0.2, 0.15), result.stderr
+    assert result.returncode in (0, 8), result.stderr   # 8: a stop of a busy machine's
+
+
 def test_sigterm_half_way_stops_safely_with_exit_130(profile, tmp_path):
     """SIGTERM once the run has ticked (its log holds ticks): the partial summary, exit 130,
     the stop event naming the signal, zero current last, and no child left."""
@@ -153,7 +169,9 @@ def test_the_live_line_runs_on_a_thread_started_before_the_loop(monkeypatch, cap
     try:
         assert line._thread is not None and line._thread.is_alive()
         line({"time_left_s": 1.5, "max_velocity_error_mm_s": 0.0123, "max_tension_n": 33.2})
-        time.sleep(0.3)
+        end = time.monotonic() + 30
+        while not line.used and time.monotonic() < end:   # its thread has shown it
+            time.sleep(0.01)
     finally:
         line.close()
     err = capsys.readouterr().err

@@ -53,8 +53,18 @@ def _stream(tmp_path, profile=MOVE, config=CONFIG, arm_kwargs=None, setup=None,
                                  settings=config.stream, **kwargs)
         except (SafetyStop, BusError, KeyboardInterrupt, RuntimeError) as e:
             outcome = e
-        time.sleep(0.01)   # the emulator's next tick takes in the last frames
+        _emulator_ticks(arm, 2)   # its next ticks take in the last frames
         return outcome, arm, log
+
+
+def _emulator_ticks(arm, n: int, timeout: float = 30.0) -> None:
+    """Wait until the emulated arm has ticked ``n`` more times (an event, not a sleep's
+    length: a busy machine can hold its thread for tens of ms)."""
+    stats = arm.emulator.stats
+    until, end = stats.ticks + n, time.monotonic() + timeout
+    while stats.ticks < until and time.monotonic() < end:
+        time.sleep(1e-3)
+    assert stats.ticks >= until, "the emulated arm stopped ticking"
 
 
 def _assert_stopped_safely(arm, log, reason: str):
@@ -179,7 +189,7 @@ def _drop_feedback(esc_id: int, bus: int, after_s: float):
                 return None
             return original(msg, timeout)
         target.send = send
-        time.sleep(0.005)              # frames the emulator sent before: not the test's
+        _emulator_ticks(arm, 2)        # frames the emulator sent before: not the test's
         for host_bus in link.buses:
             while host_bus.recv(0) is not None:
                 pass
@@ -221,6 +231,9 @@ def test_feedback_lost_from_one_motor_stops_the_run(tmp_path):
     stop, arm, log = _stream(tmp_path, config=strict, setup=_drop_feedback(2, 1, after_s=0.6))
     assert isinstance(stop, SafetyStop)
     assert "feedback lost from cable 06 (bus 1 can1, ESC 2" in str(stop)
+    # the cause and the setting to change
+    assert "the ESC stopped answering or its frames were lost on the bus" in str(stop)
+    assert "raise stream.feedback_timeout_s: 0.2 s with --sim" in str(stop)
     run = _assert_stopped_safely(arm, log, "feedback lost")
     assert (run.events["kind"] == "fault").any()
 
@@ -253,7 +266,7 @@ def test_a_reading_out_of_its_limits_stops_the_run(tmp_path, what, inject, reaso
         with pytest.raises(SafetyStop, match="the run stopped: fault") as caught:
             stream_run(MOVE, CONFIG, link, log_path=log, realtime=False, settings=QUICK,
                        tick_hook=hook)
-        time.sleep(0.01)
+        _emulator_ticks(arm, 2)
     stop = caught.value
     assert reason in str(stop), what
     _assert_stopped_safely(arm, log, reason)
@@ -306,8 +319,11 @@ def test_a_stop_signal_in_the_loop_is_acted_on_at_the_next_tick(tmp_path, signum
     """The handler only notes the signal (it lands wherever the main thread is: in compiled
     code too); the next tick acts on it: zero current, the stop event names the signal, and
     the run so far comes with the exception (the CLI prints its summary)."""
+    fired = []
+
     def hook(k):
-        if k == 250:
+        if k >= 250 and not fired:   # (on the clock, a sample whose tick was skipped is not seen)
+            fired.append(k)
             os.kill(os.getpid(), signum)
 
     with interrupts.noting():
@@ -316,7 +332,8 @@ def test_a_stop_signal_in_the_loop_is_acted_on_at_the_next_tick(tmp_path, signum
     assert isinstance(outcome, interrupts.Interrupted) and outcome.signal_name == name
     run = _assert_stopped_safely(arm, log, f"interrupted by {name}")
     assert outcome.result.stop_reason == f"interrupted by {name}"
-    assert outcome.result.ticks == 251 == len(run.ticks)   # the tick it came in finished
+    # the tick it came in finished, and was the last
+    assert outcome.result.ticks == len(run.ticks) and outcome.result.sample[-1] == fired[0]
 
 
 def test_ctrl_c_while_the_log_opens_ends_in_the_safe_stop(tmp_path, ctrl_c_as_the_log_opens):
@@ -335,13 +352,19 @@ def test_a_stalled_loop_is_stopped_by_the_watchdog_from_its_own_thread(tmp_path)
         holder["arm"] = arm
 
     def hook(k):
-        if k >= 300 and "during" not in seen:
-            time.sleep(0.6)      # the loop hangs; the watchdog must zero the motors meanwhile
-            seen["during"] = holder["arm"].emulator.command.copy()
+        if k >= 300 and "during" not in seen:   # the loop hangs until the motors are zeroed:
+            # only the watchdog can zero them
+            emulator = holder["arm"].emulator
+            end = time.monotonic() + 30
+            while emulator.command.any() and time.monotonic() < end:
+                time.sleep(1e-3)
+            seen["during"] = emulator.command.copy()
 
     outcome, arm, log = _stream(tmp_path, setup=setup, tick_hook=hook)
     assert isinstance(outcome, SafetyStop) and "watchdog: the loop did not finish a tick" in \
         str(outcome)
+    assert "the loop was held that long" in str(outcome)   # the cause, and the setting
+    assert f"stream.watchdog_s = {CONFIG.stream.watchdog_s * 1e3:g} ms" in str(outcome)
     assert not seen["during"].any()      # zeroed while the loop was still stalled
     _assert_stopped_safely(arm, log, "watchdog")
 
@@ -353,7 +376,9 @@ def test_the_watchdog_keeps_a_failing_stop_for_the_loop_to_report():
         raise BusError("bus 0: send of 0x200 failed: bus-off")
 
     dog = Watchdog(0.01, stop).start()
-    time.sleep(0.1)                                  # never fed: it fires, and keeps trying
+    end = time.monotonic() + 30
+    while dog.error is None and time.monotonic() < end:   # never fed: it fires
+        time.sleep(1e-3)
     dog.stop()
     assert dog.fired and dog.reason.startswith("watchdog: the loop did not finish a tick")
     assert isinstance(dog.error, BusError)
@@ -537,3 +562,22 @@ def test_the_profile_is_on_the_clock_skipped_ticks_skip_their_samples(tmp_path):
     data = run_log_velocity(run, CONFIG)
     np.testing.assert_array_equal(data.v_command, result.v_command)
     np.testing.assert_array_equal(data.v_desired, result.v_desired)
+
+
+def test_sim_takes_the_emulated_arm_limits_and_the_motors_keep_theirs():
+    """`stream --sim` runs with configs/emulated-arm.toml's feedback timeout and watchdog (the
+    emulated arm shares the machine); the defaults, for the motors, are unchanged."""
+    import tomllib
+    from pathlib import Path
+
+    from cdmtool.runtime.stream_settings import EMULATED_ARM_LIMITS, with_emulated_arm_limits
+
+    shipped = tomllib.loads((Path(__file__).parent.parent / "configs" /
+                             "emulated-arm.toml").read_text())["stream"]
+    assert {k: shipped[k] for k in EMULATED_ARM_LIMITS} == EMULATED_ARM_LIMITS
+    motors = StreamSettings()
+    assert (motors.feedback_timeout_s, motors.watchdog_s) == (0.010, 0.020)
+    emulated = with_emulated_arm_limits(motors)
+    assert (emulated.feedback_timeout_s, emulated.watchdog_s) == (0.2, 0.2)
+    assert dataclasses.replace(emulated, **{k: getattr(motors, k)
+                                            for k in EMULATED_ARM_LIMITS}) == motors

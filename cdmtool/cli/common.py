@@ -26,6 +26,13 @@ class App:
             self._config = load_config(self.config_path)
         return self._config
 
+    def use_base(self, base) -> None:
+        """From now on the config is the --config file applied on ``base`` instead of the
+        built-in defaults (``stream --sim``: the emulated arm's limits)."""
+        from cdmtool.io.config import load_config
+
+        self._config = load_config(self.config_path, base=base)
+
 
 pass_app = click.make_pass_decorator(App, ensure=True)
 

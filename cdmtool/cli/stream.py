@@ -169,7 +169,9 @@ def print_summary(summary: dict) -> None:
 @click.option("--sim", is_flag=True,
               help="Run on the emulated arm (12 emulated C610s and tension sensors on the real "
                    "protocol: `cdmtool sim serve` in a child process, over socketcand): no "
-                   "hardware needed.")
+                   "hardware needed. Its limits stream.feedback_timeout_s and "
+                   "stream.watchdog_s are 0.2 s unless the config sets them (the emulated arm "
+                   "shares the machine; the defaults for the motors are unchanged).")
 @click.option("--load-g", type=float, default=None, metavar="GRAMS",
               help="With --sim: the mass hanging at the emulated arm's end point [g].")
 @click.option("--seed", type=int, default=None,
@@ -230,6 +232,14 @@ def stream_command(app, profile_path: Path | None, to_joints, to_point, from_joi
     )
     from cdmtool.params import check_nonnegative
 
+    if sim:   # the emulated arm's limits, under whatever the config file sets
+        import dataclasses
+
+        from cdmtool.io.config import Config
+        from cdmtool.runtime.stream_settings import with_emulated_arm_limits
+
+        base = Config()
+        app.use_base(dataclasses.replace(base, stream=with_emulated_arm_limits(base.stream)))
     channel_list = _split_channels(channels)
     _check_options(sim, load_g, seed, interface, channel_list, bitrate, host, port,
                    interface or app.config.bus.interface or None)

@@ -142,13 +142,13 @@ def build(cls: type, data: dict[str, Any], prefix: str = "", error: type[Excepti
         raise error(message if message.startswith(prefix) else prefix + message) from None
 
 
-def load_config(path: str | Path | None) -> Config:
-    """The built-in defaults, updated by the TOML file at ``path`` (if any)."""
+def load_config(path: str | Path | None, base: Config | None = None) -> Config:
+    """The built-in defaults (or ``base``), updated by the TOML file at ``path`` (if any)."""
     if path is None:
-        return Config()
+        return Config() if base is None else base
     data = read_toml(path, "config", unreadable=ConfigError, malformed=ConfigError)
     try:
-        return build(Config, data)
+        return build(Config, data, base=base)
     except ConfigError as e:
         raise ConfigError(f"config {path}: {e}") from None
 

@@ -66,6 +66,11 @@ class RunLimits:
                          self.slider_travel, self.speed_limit, self.max_current_counts])
 
 
+#: what a feedback timeout means, and the setting to change, in the stop reason
+FEEDBACK_CAUSE = ("the ESC stopped answering or its frames were lost on the bus — or, where "
+                  "the machine is shared, this process or the emulated arm was held that long "
+                  "(then raise stream.feedback_timeout_s: 0.2 s with --sim)")
+
 def within_limits(received_at, tension_received_at, tension, x, v, current, now, bounds,
                   joints, joint_limits) -> bool:
     """Whether every cable is within ``bounds`` (:attr:`RunLimits.bounds`) at ``now`` (kernel):
@@ -117,12 +122,13 @@ def limit_fault(limits: RunLimits, tension: np.ndarray, x: np.ndarray, v: np.nda
     if age.max() > timeout:
         c = int(np.argmax(age))
         return (f"feedback lost from {describe(c)} for {age[c] * 1e3:.1f} ms (limit "
-                f"stream.feedback_timeout_s = {timeout * 1e3:g} ms)")
+                f"stream.feedback_timeout_s = {timeout * 1e3:g} ms): " + FEEDBACK_CAUSE)
     age = np.where(np.isfinite(tension_received_at), now - tension_received_at, np.inf)
     if age.max() > timeout:
         c = int(np.argmax(age))
         return (f"tension of cable {c + 1:02d} not received for {age[c] * 1e3:.1f} ms (limit "
-                f"{timeout * 1e3:g} ms)")
+                f"stream.feedback_timeout_s = {timeout * 1e3:g} ms): "
+                + FEEDBACK_CAUSE.replace("the ESC", "the sensor"))
     if tension.max() > limits.max_tension:
         c = int(np.argmax(tension))
         return (f"cable {c + 1:02d} tension {tension[c]:.1f} N above arm.max_tension "

@@ -170,6 +170,12 @@ class StreamResult:
         }
 
 
+#: what a watchdog stop means, and the setting to change, in the stop reason
+_WATCHDOG_CAUSE = ("the loop was held that long (another process took its core: a shared "
+                   "machine) or it hung; the timeout is stream.watchdog_s = {:g} ms and a tick "
+                   "(raise it where the machine is shared: 0.2 s with --sim)")
+
+
 def _limit_fault(link: ArmLink, loop: ClosedLoop, limits: RunLimits, now: float,
                  within=within_limits) -> str:
     """Why the run must stop at this tick, or "": another host commanding the run's ESCs
@@ -442,7 +448,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 waited_on_time[i] = pacer.waited_on_time
                 played[i] = k
                 if watchdog.fired:
-                    raise SafetyStop(watchdog.reason + (
+                    raise SafetyStop(f"{watchdog.reason}: "
+                                     + _WATCHDOG_CAUSE.format(settings.watchdog_s * 1e3) + (
                         f"; its zero-current send failed: {watchdog.error}"
                         if watchdog.error is not None else ""))
                 if note.signal_name:

@@ -62,3 +62,18 @@ class StreamSettings:
 
     def __post_init__(self) -> None:
         check_params(self, "stream.")
+
+
+#: the limits a run on the emulated arm (``stream --sim``) takes where the config does not set
+#: them (configs/emulated-arm.toml holds the same values). The emulated arm is a Python process
+#: on a shared machine: on a 2-core VM it is now and then held 50–130 ms, which the hardware's
+#: 10 ms feedback timeout sees, rightly, as lost feedback; the stream's own process is held
+#: 65–135 ms now and then, which the 20 ms watchdog sees as a stalled loop. C610s on a real bus
+#: do not pause: the defaults above, for the motors, are unchanged.
+EMULATED_ARM_LIMITS = {"feedback_timeout_s": 0.2, "watchdog_s": 0.2}
+
+
+def with_emulated_arm_limits(settings: StreamSettings) -> StreamSettings:
+    """``settings`` with :data:`EMULATED_ARM_LIMITS` (the base a ``--sim`` run's config is
+    applied on)."""
+    return dataclasses.replace(settings, **EMULATED_ARM_LIMITS)
