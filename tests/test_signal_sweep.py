@@ -46,12 +46,19 @@ PARALLEL = 3
 RUN_TIMEOUT_S = 90.0
 
 
-@pytest.fixture(scope="module")
-def move(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("sweep") / "move.csv"
-    result = CliRunner().invoke(cli, ["plan", "move", "-d", "0.4,-0.2,-0.2", "-o", str(path)])
+def _plan(folder: Path, *args: str) -> Path:
+    path = folder / "move.csv"
+    result = CliRunner().invoke(cli, ["plan", "move", *args, "-o", str(path)])
     assert result.exit_code == 0, result.output
     return path
+
+
+@pytest.fixture(scope="module")
+def moves(tmp_path_factory) -> dict[str, Path]:
+    """The stream's move (about 0.5 s, in real time) and sim run's (about 4 s of simulated
+    time: its 1 s chunks, where it acts on a signal, end inside the move)."""
+    return {"stream": _plan(tmp_path_factory.mktemp("stream"), "-d", "0.4,-0.2,-0.2"),
+            "sim run": _plan(tmp_path_factory.mktemp("sim"), "-d", "2,-1,-1", "--vmax", "0.5")}
 
 
 def _catches_stop_signals(pid: int) -> bool:
@@ -104,18 +111,19 @@ class _Lines:
         return "".join(self.lines)
 
 
-#: (name of the moment, what it waits for, the extra random delay's range in s)
+#: (name of the moment, what it waits for, the extra random delay's range in s); the log grows
+#: when the writer flushes (every 0.5 s) what the run sent it: the tare's frames on
 STREAM_MOMENTS = (
     ("start-up", "handlers", (0.0, 0.3)),              # imports, the profile, the bus map
     ("pre-flight", "emulator", (0.0, 2.0)),            # the emulated arm starts; pre-flight
     ("log opening", "log", (0.0, 0.03)),               # the writer process starts
-    ("tare and move", "log", (0.03, 1.6)),             # tare, hold, move, hold
+    ("tare and move", "log grows", (0.0, 1.2)),        # tare, hold, move, hold
     ("close", "stdout", (0.0, 0.01)),                  # the summary is being printed
 )
 SIM_MOMENTS = (
     ("start-up", "handlers", (0.0, 0.6)),              # imports, planning, the kernels
     ("log opening", "log", (0.0, 0.03)),
-    ("run", "log", (0.03, 0.6)),
+    ("run", "log", (0.03, 1.0)),
     ("close", "stdout", (0.0, 0.01)),
 )
 
@@ -142,6 +150,10 @@ def _run_once(command: str, move: Path, folder: Path, signum: int, moment: tuple
                                          for c in _children(proc.pid)), proc)
         elif anchor == "log":
             came = _wait_for(log.exists, proc)
+        elif anchor == "log grows":   # its first flush, then one with the run's frames
+            came = _wait_for(lambda: log.exists() and log.stat().st_size > 0, proc)
+            first = log.stat().st_size if came else 0
+            came = came and _wait_for(lambda: log.stat().st_size > first, proc)
         else:
             came = _wait_for(out.first.is_set, proc)
         time.sleep(rng.uniform(low, high))
@@ -163,19 +175,18 @@ def _run_once(command: str, move: Path, folder: Path, signum: int, moment: tuple
 
 
 def _phase(run) -> str:
-    """Where in the run its stop event lies."""
-    stop = float(run.events.iloc[-1]["time_s"])
-    start = float(run.metadata.get("move_start_s") or 0.0)
-    end = float(run.metadata.get("move_end_s") or 0.0)
-    if run.metadata.get("simulated") == "false":
-        tare = start - float(run.metadata["tare_s"]) - float(run.metadata["settle_s"])
-        if stop < tare:
-            return "log opening"
-        if stop < start:
-            return "tare and hold"
-    elif stop < start:
-        return "hold"
-    return "move" if stop <= end else "hold after"
+    """Where in the run it stopped, by the ticks it logged (a busy machine can take seconds
+    to start the log's writer: the log's clock says little)."""
+    ticks = len(run.ticks)
+    start = int(run.metadata["move_start_tick"])
+    moving = round((float(run.metadata["move_end_s"]) - float(run.metadata["move_start_s"]))
+                   * 1000) + 1
+    if ticks == 0:
+        return "log opening or tare" if run.metadata.get("simulated") == "false" else \
+            "log opening"
+    if ticks <= start:
+        return "hold before"
+    return "move" if ticks <= start + moving else "hold after"
 
 
 def _check(result: dict) -> str:
@@ -214,7 +225,8 @@ def _check(result: dict) -> str:
 
 
 @pytest.mark.parametrize("command", ["stream", "sim run"])
-def test_a_stop_signal_at_any_moment_ends_cleanly(command, move, tmp_path):
+def test_a_stop_signal_at_any_moment_ends_cleanly(command, moves, tmp_path):
+    move = moves[command]
     moments = STREAM_MOMENTS if command == "stream" else SIM_MOMENTS
     jobs = [(signum, moments[i % len(moments)], 1000 * signum + i)
             for signum in (signal.SIGINT, signal.SIGTERM) for i in range(MOMENTS)]
@@ -232,5 +244,5 @@ def test_a_stop_signal_at_any_moment_ends_cleanly(command, move, tmp_path):
           f"{max(r['ended_in_s'] for r in results):.2f} s")
     # the sweep reached the phases it aims at, not only one of them
     assert "before the log" in landed and "close" in landed, phases
-    assert landed & {"move", "tare and hold", "hold", "hold after"}, phases
+    assert landed & {"move", "hold before", "hold after"}, phases
     assert codes[130] >= len(results) // 2, codes
