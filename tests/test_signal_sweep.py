@@ -55,10 +55,11 @@ def _plan(folder: Path, *args: str) -> Path:
 
 @pytest.fixture(scope="module")
 def moves(tmp_path_factory) -> dict[str, Path]:
-    """The stream's move (about 0.5 s, in real time) and sim run's (about 4 s of simulated
-    time: its 1 s chunks, where it acts on a signal, end inside the move)."""
+    """The stream's move (about 0.5 s, in real time) and sim run's (100 s of simulated time, a
+    second or two of wall time: its log grows while it runs, and its 1 s chunks, where it acts
+    on a signal, end inside the move)."""
     return {"stream": _plan(tmp_path_factory.mktemp("stream"), "-d", "0.4,-0.2,-0.2"),
-            "sim run": _plan(tmp_path_factory.mktemp("sim"), "-d", "2,-1,-1", "--vmax", "0.5")}
+            "sim run": _plan(tmp_path_factory.mktemp("sim"), "-d", "2,-1,-1", "--vmax", "0.02")}
 
 
 def _catches_stop_signals(pid: int) -> bool:
@@ -123,7 +124,7 @@ STREAM_MOMENTS = (
 SIM_MOMENTS = (
     ("start-up", "handlers", (0.0, 0.6)),              # imports, planning, the kernels
     ("log opening", "log", (0.0, 0.03)),
-    ("run", "log", (0.03, 1.0)),
+    ("run", "log grows", (0.0, 1.0)),                 # its ticks reach the log: the move
     ("close", "stdout", (0.0, 0.01)),
 )
 

@@ -366,6 +366,7 @@ def _run(app, profile, profile_path, starting, busmap, settings, sim: bool, load
                 note(f"stream: {stop}" + (
                     f" after {result.ticks} ticks" if result is not None else
                     " in the pre-flight") + "; zero current sent to every motor"
-                    + (f"; its log: {log_path}" if result is not None and log_path else ""))
+                    + (f"; its log: {result.log_path}" if result is not None
+                       and result.log_path is not None else ""))
             raise
         report(result, where)

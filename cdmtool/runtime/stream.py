@@ -527,7 +527,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         lost_frames=int(loop.unwrapper.lost_frames.sum()), unknown_frames=link.unknown_frames,
         error_frames=link.error_frames,
         frames_in=link.frames_in, frames_out=link.frames_out, skipped_ticks=pacer.skipped,
-        log_path=None if log_path is None else Path(log_path), dry_run=dry_run,
+        log_path=None if writer is None else Path(log_path), dry_run=dry_run,
         foreign_frames=sum(link.foreign_seen.values()), echoed_frames=link.echoed_frames)
     if isinstance(error, interrupts.Interrupted):
         error.result = result   # the caller prints what the run did until then
