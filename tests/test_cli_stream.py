@@ -4,6 +4,7 @@ summary, and SIGTERM half way (zero current, the log closed, exit 130, no child 
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -110,24 +111,43 @@ def test_sim_runs_with_the_emulated_arm_limits_under_what_the_config_sets(profil
 
 
 def test_sigterm_half_way_stops_safely_with_exit_130(profile, tmp_path):
-    """SIGTERM once the run has ticked (its log holds ticks): the partial summary, exit 130,
-    the stop event naming the signal, zero current last, and no child left."""
+    """SIGTERM once the move runs — seen on its live line at a terminal (stderr on a pty):
+    the partial summary, exit 130, the stop event naming the signal, zero current last, and
+    no child left. (Not the log's growth: on a busy machine its writer process can start only
+    after the run.)"""
+    import pty
+    import threading
+
     log = tmp_path / "cut.mcap"
+    master, slave = pty.openpty()
     proc = subprocess.Popen(CDM + ["--config", EMULATED, "stream", str(profile), "--sim",
-                                   "-o", str(log)], stderr=subprocess.PIPE,
-                            stdout=subprocess.PIPE, text=True)
-    end = time.monotonic() + 60
-    while not log.exists() and time.monotonic() < end:
-        time.sleep(0.01)
-    while proc.poll() is None and time.monotonic() < end:   # into the tare and the hold
-        try:
-            if read_run_log(log).events["kind"].eq("start").any():
+                                   "-o", str(log)], stderr=slave, stdout=subprocess.PIPE,
+                            text=True)
+    os.close(slave)
+    seen: list[bytes] = []
+    moving = threading.Event()
+
+    def read() -> None:
+        while True:
+            try:
+                chunk = os.read(master, 4096)
+            except OSError:   # the other end closed
                 break
-        except Exception:  # noqa: BLE001 (a log being written: not readable yet)
-            pass
-        time.sleep(0.05)
+            if not chunk:
+                break
+            seen.append(chunk)
+            if b" s left" in b"".join(seen[-2:]):
+                moving.set()
+        moving.set()
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    assert moving.wait(120)
     proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=60)
+    out, _ = proc.communicate(timeout=60)
+    reader.join(10)
+    os.close(master)
+    err = b"".join(seen).decode(errors="replace").replace("\r\n", "\n")
     assert proc.returncode == 130, err
     assert err.strip().splitlines()[-1] == "error: interrupted by SIGTERM"
     assert "stream: interrupted by SIGTERM after" in err and "ticks on" in out
@@ -136,7 +156,7 @@ def test_sigterm_half_way_stops_safely_with_exit_130(profile, tmp_path):
     stop = run.events.iloc[-1]
     assert stop["kind"] == "stop" and stop["reason"] == "interrupted by SIGTERM"
     frames = run.frames
-    tx = frames.direction == TX
+    tx = frames.direction == "tx"
     assert not frames.data[tx][-3:].any()             # the last commands: zero current
     # the emulated arm it started is gone too
     left = subprocess.run(["pgrep", "-f", "sim serve --port 0 --until-stdin-closes"],
@@ -146,10 +166,13 @@ def test_sigterm_half_way_stops_safely_with_exit_130(profile, tmp_path):
 
 def test_an_emulated_arm_that_cannot_start_says_why_at_once(profile, tmp_path):
     """1e9 g makes the model too stiff to integrate: sim serve's own error, exit 7, no log —
-    not a wait for the start-up timeout (its stdin watcher once kept it from exiting)."""
+    not a wait for the start-up timeout (its stdin watcher once kept it from exiting; that
+    wait ends in "did not start within 30 s", which the message below is not: no timeout of
+    this test's own, which a busy machine's slow start-up would hit, needs to tell them
+    apart)."""
     log = tmp_path / "never.mcap"
     result = subprocess.run(CDM + ["stream", str(profile), "--sim", "--load-g", "1e9", "-o",
-                                   str(log)], capture_output=True, text=True, timeout=25,
+                                   str(log)], capture_output=True, text=True, timeout=300,
                             check=False)
     assert result.returncode == 7, result.stderr
     assert "the emulated arm (sim serve) could not start: the arm's fastest mode" in \
