@@ -238,8 +238,10 @@ def test_a_fed_watchdog_on_a_kernel_timer_does_not_wake():
     _fed_every_ms(dog, 300, gaps)
     dog.stop()
     held = sum(gap > 0.015 for gap in gaps)   # feeds the machine held back near the timeout
-    assert held or not dog.fired
-    assert len(looks) <= 2 + held   # a polling watchdog would have looked ~600 times
+    if dog.fired:   # one held back past the timeout: rightly fired, then it looks every period
+        assert held
+    else:           # a polling watchdog would have looked ~600 times
+        assert len(looks) <= 2 + held
 
 
 @pytest.mark.parametrize("pacing", ["spin", "sleep"])
