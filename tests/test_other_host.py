@@ -118,8 +118,13 @@ def test_a_foreign_command_in_the_loop_is_a_fault_with_zero_current(tmp_path, ec
         other = can.Bus(interface="virtual", channel=_channel(arm, 2))
         link = ArmLink(buses, BUSMAP)
 
+        sent = []
+
         def hook(k: int) -> None:
-            if k == 150:
+            # k is the sample a tick plays: on the clock, a sample whose tick was skipped is
+            # not seen, so the frame goes at the first tick at or after sample 150
+            if k >= 150 and not sent:
+                sent.append(k)
                 other.send(can.Message(arbitration_id=0x200, is_extended_id=False,
                                        data=encode_command((0, 500, 0, 0))))
         try:
@@ -134,8 +139,12 @@ def test_a_foreign_command_in_the_loop_is_a_fault_with_zero_current(tmp_path, ec
     assert ("another host commands this run's ESCs: 0x200 on bus 2 (can2), to cable 09, cable "
             "10, cable 11, cable 12, a frame this run did not send") in str(outcome)
     result = outcome.result
-    assert 150 <= result.ticks <= 153 and result.foreign_frames == 1
-    assert (result.echoed_frames > 3 * 150) if echo else (result.echoed_frames == 0)
+    # stopped within 3 samples of the frame (the tick it arrived in or the next ones)
+    assert sent[0] <= result.sample[-1] <= sent[0] + 3 and result.foreign_frames == 1
+    if echo:
+        assert result.echoed_frames >= 3 * (result.ticks - 3)
+    else:
+        assert result.echoed_frames == 0
     run = read_run_log(tmp_path / "run.mcap")
     assert run.complete and "another host commands" in run.events.iloc[-1]["reason"]
 

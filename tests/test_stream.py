@@ -259,8 +259,11 @@ def test_a_reading_out_of_its_limits_stops_the_run(tmp_path, what, inject, reaso
     with emulated_arm(CONFIG, BUSMAP) as arm:
         link = ArmLink(arm.buses, BUSMAP)
 
-        def hook(k):
-            if k == 300:
+        fired = []
+
+        def hook(k):   # k: the sample the tick plays (on the clock, a skipped one is not seen)
+            if k >= 300 and not fired:
+                fired.append(k)
                 inject(link)
 
         with pytest.raises(SafetyStop, match="the run stopped: fault") as caught:
@@ -270,7 +273,7 @@ def test_a_reading_out_of_its_limits_stops_the_run(tmp_path, what, inject, reaso
     stop = caught.value
     assert reason in str(stop), what
     _assert_stopped_safely(arm, log, reason)
-    assert stop.result.ticks == 301    # stopped at the tick that saw it
+    assert stop.result.sample[-1] == fired[0]    # stopped at the tick that saw it
 
 
 def test_a_slider_beyond_its_travel_and_a_slider_too_fast_stop_the_run(tmp_path):
