@@ -14,20 +14,11 @@ from hypothesis import given, settings, strategies as st
 
 from cdmtool.drives.c610 import C610_DBC, dbc_path
 from cdmtool.errors import FileError, InputError
-from cdmtool.io import candump, canlogs
-from cdmtool.io.frames import RX, TX, UNKNOWN
-from cdmtool.io.canlogs import (
-    CanFrames,
-    empty_frames,
-    format_candump,
-    missing_cables,
-    motor_commands,
-    motor_feedback,
-    read_can_log,
-    tensions,
-    write_candump,
-    write_frames_mcap,
-)
+from cdmtool.io import candump, canlogs, python_can_logs
+from cdmtool.io.can_decode import missing_cables, motor_commands, motor_feedback, tensions
+from cdmtool.io.can_writers import format_candump, write_candump, write_frames_mcap
+from cdmtool.io.canlogs import read_can_log
+from cdmtool.io.frames import RX, TX, UNKNOWN, CanFrames, empty_frames
 
 FILES = Path(__file__).parent / "files" / "can"
 CABLE_BUS = [(c - 1) // 4 for c in range(1, 13)]
@@ -386,7 +377,7 @@ def test_mcap_frames_among_other_messages_and_unchunked(tmp_path, chunked):
 
 
 def test_decode_can_log_part_by_part_is_the_whole_decode(tmp_path, monkeypatch):
-    from cdmtool.io.canlogs import decode_can_log
+    from cdmtool.io.can_decode import decode_can_log
 
     rng = np.random.default_rng(11)
     ids = [0x200, *range(0x201, 0x205), 0x301, 0x302, 0x303]
@@ -432,7 +423,7 @@ def test_progress_adds_up_to_the_file_size(tmp_path, monkeypatch, fmt):
                     timestamp=float(frames.time_s[i]), arbitration_id=int(frames.arbitration_id[i]),
                     is_extended_id=False, data=bytes(frames.data[i]),
                     channel=int(frames.bus[i]), is_rx=False))
-        monkeypatch.setattr(canlogs, "_PYTHON_CAN_PART", 700)
+        monkeypatch.setattr(python_can_logs, "_PYTHON_CAN_PART", 700)
     done = []
     read = read_can_log(path, progress=done.append)
     assert sum(done) == path.stat().st_size and len(done) >= (1 if fmt == "blf" else 2)

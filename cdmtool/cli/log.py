@@ -120,7 +120,7 @@ def export(app: App, log: Path, output_dir: Path | None, fmt: str,
     refuse_existing(targets, overwrite)
     written = []
     if candump is not None:  # first: a log whose frames cannot be written writes nothing
-        from cdmtool.io.canlogs import check_writable
+        from cdmtool.io.can_writers import check_writable
 
         channels = app.config.bus.channels
         frames = _read_frames(log, channels)
@@ -141,7 +141,7 @@ def export(app: App, log: Path, output_dir: Path | None, fmt: str,
                     frame.to_parquet(f, index=False)
             written.append(path)
     if candump is not None:
-        from cdmtool.io.canlogs import write_candump
+        from cdmtool.io.can_writers import write_candump
 
         write_candump(candump, frames, channels)
         written.append(f"{candump} ({len(frames):,} frames)")
@@ -217,13 +217,9 @@ def import_(app: App, source: Path, output: Path, channels: tuple[str, ...] | No
       cdmtool log import candump-2026-12-14.log -o run-frames.mcap
       cdmtool log import bench.blf -o bench.mcap --channels can0,can1,can2
     """
-    from cdmtool.io.canlogs import (
-        SKIPPED_NAMES,
-        missing_cables,
-        motor_feedback,
-        summary,
-        write_frames_mcap,
-    )
+    from cdmtool.io.can_decode import missing_cables, motor_feedback
+    from cdmtool.io.can_writers import summary, write_frames_mcap
+    from cdmtool.io.canlogs import SKIPPED_NAMES
     from cdmtool.io.files import check_output_path, refuse_existing
 
     check_output_path(output, (".mcap",), "MCAP file")

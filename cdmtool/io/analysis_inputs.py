@@ -347,7 +347,7 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
         unwrap_counts,
         velocity_from_positions,
     )
-    from cdmtool.io.canlogs import decode_can_log
+    from cdmtool.io.can_decode import decode_can_log
     from cdmtool.io.profiles import read_profile
     from cdmtool.params import check_number
 

@@ -1,6 +1,7 @@
 """MCAP's records as cdmtool reads and writes them: the one place for the format's constants
 and primitives (the MCAP specification, https://mcap.dev/spec), used by the run log's reader
-and writer (:mod:`cdmtool.runlog`) and the raw-log reader and writer (:mod:`cdmtool.io.canlogs`).
+and writer (:mod:`cdmtool.runlog`) and the raw-log reader and writer (:mod:`cdmtool.io.mcap_frames`,
+:mod:`cdmtool.io.can_writers`).
 
 - :data:`MAGIC` and the opcodes (``mcap``'s :class:`~mcap.opcode.Opcode`, as plain ints);
 - :data:`RECORD_HEAD` (opcode, length), :data:`MESSAGE_HEAD` (the 31 bytes before a message's

@@ -1,0 +1,105 @@
+"""The formats python-can reads (``.asc``, ``.blf``, ``.csv``, ``.trc``), through
+``can.LogReader``, as :class:`~cdmtool.io.frames.CanFrames` in parts.
+
+ASC, BLF and TRC number their channels from 1 in the file: file channel k is bus k − 1. A
+format with no channel (python-can's CSV) is bus 0 if the map has one bus, else bus −1
+(unknown); it has no direction either (−1). CAN FD frames and error frames are skipped and
+counted.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+
+from cdmtool.errors import InputError
+from cdmtool.io.candump import open_log as _open
+from cdmtool.io.frames import RX, TX, UNKNOWN, CanFrames, empty_frames
+
+#: suffixes read through python-can's LogReader, and the number of their first channel
+PYTHON_CAN_FIRST_CHANNEL = {".asc": 0, ".blf": 0, ".csv": 0, ".trc": 1}
+
+
+def _channel_bus(channel, channels: tuple[str, ...], first: int, path: Path) -> int:
+    """The bus of a python-can Message's channel: a name of the map, a file channel number
+    (``first`` is the format's first number), or None (one bus: 0; else −1)."""
+    if channel is None:
+        return 0 if len(channels) == 1 else -1
+    if isinstance(channel, str) and channel in channels:
+        return channels.index(channel)
+    if isinstance(channel, int) or (isinstance(channel, str) and channel.isdigit()):
+        bus = int(channel) - first
+        if 0 <= bus < len(channels):
+            return bus
+        shown = int(channel) + (1 - first)  # as the file numbers it, from 1
+        raise InputError(f"{path}: frames on channel {shown}, but the bus map has "
+                         f"{len(channels)} bus{'es' if len(channels) > 1 else ''} "
+                         f"(channels 1–{len(channels)}: {', '.join(channels)})")
+    raise InputError(f"{path}: frames on channel {channel!r}, which the bus map does not name "
+                     f"(its channels: {', '.join(channels)}); give the log's channel names in "
+                     "bus order (--channels)")
+
+
+#: frames per part of a log read through python-can
+_PYTHON_CAN_PART = 1 << 18
+
+
+def python_can_parts(path: Path, channels: tuple[str, ...], first: int,
+                      progress: Callable[[int], None] | None) -> Iterator[CanFrames]:
+    import can
+
+    with _open(path) as f:  # a missing or unreadable file: our message, not python-can's
+        head = f.read(1)
+    rows: list[tuple] = []
+    skipped = {"fd": 0, "error": 0}
+    bus_of: dict = {}
+    no_direction = UNKNOWN if path.suffix.lower() == ".csv" else None  # CSV has no column
+    try:
+        reader = can.LogReader(path)
+        with reader:
+            for msg in reader:
+                if msg.is_error_frame:
+                    skipped["error"] += 1
+                    continue
+                if msg.is_fd:
+                    skipped["fd"] += 1
+                    continue
+                ch = msg.channel
+                bus = bus_of.get(ch)
+                if bus is None:
+                    bus = bus_of[ch] = _channel_bus(ch, channels, first, path)
+                rows.append((msg.timestamp, bus, msg.arbitration_id, msg.is_extended_id,
+                             msg.is_remote_frame, msg.dlc,
+                             bytes(msg.data[:8]).ljust(8, b"\0"),
+                             no_direction if no_direction is not None
+                             else RX if msg.is_rx else TX))
+                if len(rows) >= _PYTHON_CAN_PART:
+                    yield _rows_to_frames(rows, skipped)
+                    rows, skipped = [], {"fd": 0, "error": 0}
+    except InputError:
+        raise
+    except Exception as e:  # noqa: BLE001 (python-can's parsers raise ValueError, struct.error, IndexError…)
+        what = "is empty" if not head else f"is not a readable {path.suffix} log"
+        raise InputError(f"{path} {what} ({type(e).__name__}: {e})"
+                         if head else f"{path} {what}") from None
+    if progress is not None:
+        progress(os.stat(path).st_size)
+    yield _rows_to_frames(rows, skipped)
+
+
+def _rows_to_frames(rows: list[tuple], skipped: dict[str, int]) -> CanFrames:
+    n = len(rows)
+    frames = empty_frames(n)
+    if n:
+        cols = list(zip(*rows))
+        for f, column in zip(("time_s", "bus", "arbitration_id", "is_extended", "is_remote",
+                              "dlc"), cols):
+            getattr(frames, f)[:] = column
+        frames.data[:] = np.frombuffer(b"".join(cols[6]), np.uint8).reshape(n, 8)
+        frames.direction[:] = cols[7]
+    return dataclasses.replace(frames, skipped=dict(skipped))
+
