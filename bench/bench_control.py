@@ -34,9 +34,10 @@ from cdmtool.control.controller import ImpedanceController
 from cdmtool.control.settings import ControlSettings
 from cdmtool.io import mcap_records
 from cdmtool.model.parameters import ArmParameters
-from cdmtool.runlog import writer as runlog_writer
+from cdmtool.runlog import messages as runlog_messages
 from cdmtool.runlog.schema import TICK_CABLE_FIELDS, TICK_SCALAR_FIELDS
-from cdmtool.runlog.writer import BLOCK_TICKS, RunLogWriter
+from cdmtool.runlog.blocks import BLOCK_TICKS
+from cdmtool.runlog.writer import RunLogWriter
 
 
 def bench_controller(ticks: int, repeat: int) -> None:
@@ -89,13 +90,13 @@ def _now(cables: np.ndarray, scalars: np.ndarray, level: int) -> int:
     stream = io.BytesIO()
     mcap = mcap_records.McapFile(stream, level)
     mcap.start(profile="", library="bench")
-    channels = runlog_writer._Channels(mcap, cables.shape[2], 10**18)
-    encoder = runlog_writer.TickEncoder(cables.shape[2])
+    channels = runlog_messages.RunLogChannels(mcap, cables.shape[2], 10**18)
+    encoder = runlog_messages.TickEncoder(cables.shape[2])
     for start in range(0, len(scalars), BLOCK_TICKS):
         n = len(scalars[start:start + BLOCK_TICKS])
         encoder.cables[:n] = cables[start:start + n]  # what the pipe's read does
         encoder.scalars[:n] = scalars[start:start + n]
-        runlog_writer.write_ticks(mcap, channels, encoder, n)
+        runlog_messages.write_ticks(mcap, channels, encoder, n)
     mcap.finish()
     return len(stream.getvalue())
 
@@ -119,11 +120,11 @@ def bench_serialization(ticks: int, repeat: int) -> None:
         print(f"   {label:52s} {per_tick * 1e6:6.1f} us/tick {1 / per_tick:9.0f} ticks/s "
               f"{base / per_tick:5.1f}x  {sizes[label] / ticks:6.0f} B/tick")
     # where a tick's time goes now, each part alone in one thread
-    encoder = runlog_writer.TickEncoder(cables.shape[2])
+    encoder = runlog_messages.TickEncoder(cables.shape[2])
     encoder.cables[:] = cables[:BLOCK_TICKS]
     encoder.scalars[:] = scalars[:BLOCK_TICKS]
     json_s = median_time(lambda: encoder.messages(BLOCK_TICKS), repeat * 20) / BLOCK_TICKS
-    chunk = b"".join(runlog_writer.tick_messages(cables[:400], scalars[:400]))
+    chunk = b"".join(runlog_messages.tick_messages(cables[:400], scalars[:400]))
     zstd = zstandard.ZstdCompressor(level=mcap_records.ZSTD_LEVEL)
     zstd_s = median_time(lambda: zstd.compress(chunk), repeat * 5) / 400
     print(f"   of which: JSON {json_s * 1e6:.1f} us a tick (one orjson call), zstd "

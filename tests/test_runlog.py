@@ -22,7 +22,7 @@ from mcap_ros2.decoder import DecoderFactory
 from cdmtool.errors import FileError, InputError
 from cdmtool.io.frames import DIRECTION_OF_NAME
 from cdmtool.io import mcap_records
-from cdmtool.runlog import writer as runlog_writer
+from cdmtool.runlog import messages as runlog_messages
 from cdmtool.io.can_msgs import RX_TOPIC, SCHEMA_NAME, TX_TOPIC
 from cdmtool.runlog.reader import read_run_log, tick_column
 from cdmtool.runlog.schema import (
@@ -32,7 +32,9 @@ from cdmtool.runlog.schema import (
     TICK_SCALAR_FIELDS,
     TICK_TOPIC,
 )
-from cdmtool.runlog.writer import BLOCK_FRAMES, RunLogWriter, tick_messages
+from cdmtool.runlog.blocks import BLOCK_FRAMES
+from cdmtool.runlog.messages import tick_messages
+from cdmtool.runlog.writer import RunLogWriter
 
 
 def _values(k: int, n: int = 12) -> dict[str, np.ndarray]:
@@ -348,11 +350,11 @@ class _FailingStream(io.BytesIO):
 def test_a_chunk_that_cannot_be_written_is_an_error_at_the_next_flush():
     mcap = mcap_records.McapFile(_FailingStream(after=4096))
     mcap.start(profile="", library="test")
-    channels = runlog_writer._Channels(mcap, 12, 10**18)
-    encoder = runlog_writer.TickEncoder(12)
+    channels = runlog_messages.RunLogChannels(mcap, 12, 10**18)
+    encoder = runlog_messages.TickEncoder(12)
     encoder.cables[:] = np.random.default_rng(0).normal(size=encoder.cables.shape)
     encoder.scalars[:, 0] = np.arange(len(encoder.scalars)) * 1e-3
-    runlog_writer.write_ticks(mcap, channels, encoder, len(encoder.scalars))
+    runlog_messages.write_ticks(mcap, channels, encoder, len(encoder.scalars))
     with pytest.raises(OSError, match="No space left"):
         mcap.flush()
 

@@ -1,0 +1,120 @@
+"""The run log's writer process (started by :class:`cdmtool.runlog.writer.RunLogWriter`): MCAP
+out of the blocks and items that come through its pipe; it ignores Ctrl-C and SIGTERM (the run
+decides when the log ends) and, if the run's process dies, keeps what came, cut like the run."""
+
+from __future__ import annotations
+
+import pickle
+import struct
+import sys
+import time
+from multiprocessing.connection import Connection
+
+import numpy as np
+import orjson
+
+from cdmtool import interrupts
+from cdmtool.io.frames import FRAME_ROW
+from cdmtool.io.mcap_records import McapFile
+from cdmtool.runlog.blocks import read_exactly
+from cdmtool.runlog.messages import RunLogChannels, TickEncoder, write_frames, write_ticks
+from cdmtool.runlog.schema import METADATA_NAME, PROFILE
+
+
+def receive_batch(fd: int, encoder: TickEncoder, mcap: McapFile,
+                   channels: RunLogChannels) -> list:
+    """Read one :func:`send_batch`: ticks are read into ``encoder`` and written at once;
+    returns the other items, frames as ``("frames", n, rows)``."""
+    (size,) = struct.unpack("<Q", read_exactly(fd, 8))
+    items = []
+    for item in pickle.loads(read_exactly(fd, size)):
+        if isinstance(item, tuple) and item[0] == "ticks":
+            n = item[1]
+            read_exactly(fd, encoder.cables[:n].nbytes, encoder.cables)
+            read_exactly(fd, encoder.scalars[:n].nbytes, encoder.scalars)
+            write_ticks(mcap, channels, encoder, n)
+        elif isinstance(item, tuple) and item[0] == "frames":
+            items.append(("frames", item[1], read_exactly(fd, item[1] * FRAME_ROW.itemsize)))
+        else:
+            items.append(item)
+    return items
+
+
+def child() -> None:
+    """Entry point of the writer process: its two pipes' descriptors are its arguments; the
+    first message holds what :func:`_serve` needs."""
+    pipe = Connection(int(sys.argv[1]), writable=False)
+    result = Connection(int(sys.argv[2]), readable=False)
+    interrupts.unblock_ignored()   # blocked since its start (RunLogWriter.open)
+    try:
+        settings = pipe.recv()
+    except EOFError:
+        return
+    serve(*settings, pipe, result)
+
+
+def serve(path: str, n_cables: int, metadata: dict[str, str], start_ns: int,
+           flush_interval: float, pipe, result) -> None:
+    """The writer process: MCAP out of what comes through ``pipe``; sends
+    ``("ok", ticks, frames)`` or an error message through ``result`` at the end."""
+    channels = None
+    fd = pipe.fileno()
+    try:
+        with open(path, "r+b") as f:
+            mcap = McapFile(f)
+            mcap.start(profile=PROFILE, library="cdmtool")
+            channels = RunLogChannels(mcap, n_cables, start_ns)
+            encoder = TickEncoder(n_cables)
+            mcap.add_metadata(METADATA_NAME, metadata)
+            mcap.flush()
+            last_flush = time.monotonic()
+            finished = False
+            while True:
+                try:
+                    items = receive_batch(fd, encoder, mcap, channels) if pipe.poll(
+                        flush_interval) else []
+                except EOFError:  # the run's process died: keep what came, cut like the run
+                    break
+                if None in items:
+                    finished = True
+                for item in items:
+                    if item is not None:
+                        write_item(mcap, channels, item)
+                if finished:
+                    break
+                now = time.monotonic()
+                if now - last_flush >= flush_interval:
+                    mcap.flush()
+                    last_flush = now
+            if finished:
+                mcap.finish()
+            else:
+                mcap.flush()
+    except Exception as e:  # reported to the run, which raises it as a FileError
+        report(result, f"{getattr(e, 'strerror', None) or e}")
+        return
+    report(result, ("ok", channels.ticks, int(channels.frames.sum())))
+
+
+def report(result, message) -> None:
+    """Send the run the outcome; a run that is gone (killed, or interrupted before it read
+    it) is not an error of the writer's: nothing is printed."""
+    try:
+        result.send(message)
+    except OSError:
+        pass
+
+
+def write_item(mcap: McapFile, channels: RunLogChannels, item: tuple) -> None:
+    """Write one item from the pipe but ticks: the attachments, a block of frames, an end
+    point or an event."""
+    if item[0] == "attachments":
+        for name, media_type, data in item[1]:
+            mcap.add_attachment(channels.start_ns, channels.start_ns, name, media_type, data)
+        return
+    if item[0] == "frames":
+        write_frames(mcap, channels, np.frombuffer(item[2], dtype=FRAME_ROW, count=item[1]))
+        return
+    topic, time_s, message = item
+    t = channels.start_ns + round(time_s * 1e9)  # as log_times: to the ns, half to even
+    mcap.add_message(channels.ids[topic], t, orjson.dumps(message))
