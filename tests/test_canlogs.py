@@ -36,7 +36,8 @@ def python_can(path: Path) -> list[can.Message]:
         return list(reader)
 
 
-@pytest.mark.parametrize("fmt", FORMATS + ("csv",))
+@pytest.mark.parametrize("fmt", FORMATS + ("csv", "db") + tuple(f"{f}.gz" for f in FORMATS)
+                         + ("csv.gz",))
 def test_every_format_reads_the_frames_python_can_reads(fmt):
     path = FILES / f"run.{fmt}"
     frames = read_can_log(path)
@@ -48,7 +49,7 @@ def test_every_format_reads_the_frames_python_can_reads(fmt):
         assert frames.is_extended[i] == m.is_extended_id and frames.dlc[i] == m.dlc
         assert bytes(frames.data[i, :m.dlc]) == bytes(m.data)
         assert not frames.data[i, m.dlc:].any()
-    if fmt == "csv":  # no channel and no direction in python-can's CSV
+    if fmt.split(".")[0] in ("csv", "db"):  # no channel and no direction in CSV and SQLite
         assert (frames.bus == -1).all() and (frames.direction == -1).all()
         assert (read_can_log(path, channels=("can0",)).bus == 0).all()
     else:
@@ -339,7 +340,7 @@ def test_fixtures_are_what_the_script_makes(tmp_path):
     finally:
         make_fixtures.HERE = old
     assert (copy / "run.log").read_bytes() == (FILES / "run.log").read_bytes()
-    for fmt in FORMATS:
+    for fmt in FORMATS + ("db",) + tuple(f"{f}.gz" for f in FORMATS):
         a, b = read_can_log(copy / f"run.{fmt}"), read_can_log(FILES / f"run.{fmt}")
         assert np.array_equal(a.data, b.data) and np.allclose(a.time_s, b.time_s)
 

@@ -192,7 +192,7 @@ class ChannelList(click.ParamType):
 
 
 @log_group.command("import")
-@click.argument("source", type=InputPath(), metavar="IN.(log|asc|blf|csv|trc|mcap)")
+@click.argument("source", type=InputPath(), metavar="IN.(log|asc|blf|csv|trc|db|mf4|mcap)[.gz]")
 @click.option("-o", "--output", type=click.Path(path_type=Path),
               required=True, metavar="OUT.mcap", help="The MCAP file to write.")
 @click.option("--channels", type=ChannelList(), metavar="NAME[,NAME…]",
@@ -207,7 +207,8 @@ def import_(app: App, source: Path, output: Path, channels: tuple[str, ...] | No
     /can/rx, header.frame_id the bus index — what a run log holds, for Foxglove, ROS and
     `cdmtool log export --candump`.
 
-    Reads candump logs (.log), python-can's .asc, .blf, .csv and .trc, and MCAP. A log with no
+    Reads candump logs (.log), python-can's .asc, .blf, .csv, .trc, .db and .mf4
+    (MF4 needs asammdf), these gzip-compressed (.asc.gz …, not .db), and MCAP. A log with no
     direction (candump without R/T markers) is written by the C610 protocol — 0x200 and 0x1FF
     on /can/tx, the rest on /can/rx — and reads back as it was. CAN FD and error frames are
     skipped and counted.

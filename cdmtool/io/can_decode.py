@@ -216,10 +216,10 @@ def decode_can_log(path: str | Path, cable_bus: Sequence[int], cable_esc_id: Seq
                 "commands": lambda f: motor_commands(f, cable_bus, cable_esc_id),
                 "tensions": lambda f: tensions(f, cable_bus)}
     store = {k: [Appender() for _ in range(n_cables)] for k in kinds}
-    path, channels, suffix = log_source(path, channels)
+    path, channels, fmt = log_source(path, channels)
     n, start, complete = 0, math.inf, True
     skipped: dict[str, int] = {}
-    for part, scale in can_log_parts(path, channels, suffix, progress):
+    for part, scale in can_log_parts(path, channels, fmt, progress):
         n += len(part)
         if len(part):
             start = min(start, float(part.time_s.min()))

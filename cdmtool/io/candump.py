@@ -7,8 +7,10 @@ direction markers), parsed by a vectorized parser working on the file's bytes in
 from __future__ import annotations
 
 import dataclasses
+import gzip
 import os
 import re
+import zlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -32,26 +34,34 @@ def open_log(path: Path):
 
 
 def candump_parts(path: Path, channels: tuple[str, ...],
-                   progress: Callable[[int], None] | None) -> Iterator[tuple[CanFrames, float]]:
-    """The frames of each chunk of a candump log, and the file's size over the chunk's."""
+                  progress: Callable[[int], None] | None) -> Iterator[tuple[CanFrames, float]]:
+    """The frames of each chunk of a candump log (``.gz``: decompressed as it is read), and
+    the file's size over the bytes of the file the chunk took."""
     parser = _CandumpParser(path, channels)
-    with open_log(path) as f:
-        size = os.fstat(f.fileno()).st_size
+    compressed = path.suffix.lower() == ".gz"
+    with open_log(path) as raw:
+        size = os.fstat(raw.fileno()).st_size
+        f = gzip.GzipFile(fileobj=raw) if compressed else raw
         tail = b""
+        done = 0
         while True:
             try:
                 block = f.read(CHUNK_BYTES)
-            except OSError as e:
+            except OSError as e:  # gzip.BadGzipFile is one
                 raise FileError(f"cannot read {path}: {e.strerror or e}") from None
+            except (EOFError, zlib.error) as e:
+                raise InputError(f"{path} is a cut or corrupt gzip file ({e})") from None
             if not block:
                 break
             buf = tail + block
             cut = buf.rfind(b"\n") + 1
             tail = buf[cut:]
+            taken = raw.tell() if compressed else cut
             if progress is not None:
-                progress(len(block))
+                progress(raw.tell() - done if compressed else len(block))
+                done = raw.tell()
             if cut:
-                yield parser.parse(buf[:cut]), 1.02 * size / cut
+                yield parser.parse(buf[:cut]), 1.02 * size / max(taken, 1)
         if tail:
             yield parser.parse(tail, last=True), 0.0
 

@@ -1,15 +1,17 @@
 """Raw CAN logs: read every format python-can reads into the frame table.
 
-- :func:`read_can_log` reads a log into :class:`~cdmtool.io.frames.CanFrames` (the frame table).
+- :func:`read_can_log` reads a log into :class:`~cdmtool.io.frames.CanFrames` (the frame table),
+  through the format its suffix is registered with (:data:`LOG_FORMATS`, :func:`log_format`).
   candump ``.log`` files (``candump -l``/``-L``, and python-can's ``.log`` with its ``R``/``T``
-  direction markers) go through the vectorized parser of :mod:`cdmtool.io.candump`;
-  ``.asc``, ``.blf``, ``.csv`` and ``.trc`` through ``can.LogReader``; ``.mcap`` through the
-  ``/can/tx`` and ``/can/rx`` channels (:mod:`cdmtool.io.can_msgs`).
+  direction markers, also ``.log.gz``) go through the vectorized parser of
+  :mod:`cdmtool.io.candump`; ``.asc``, ``.blf``, ``.csv``, ``.trc``, ``.db`` and ``.mf4``
+  (and their ``.gz`` where python-can reads them) through ``can.LogReader``; ``.mcap`` through
+  the ``/can/tx`` and ``/can/rx`` channels (:mod:`cdmtool.io.can_msgs`).
 - Channel names map to bus indexes through ``channels`` (the bus map's names, in bus order). A
   frame on a channel the map does not name is an error that names it and the known ones: a
   wrong map would otherwise decode the right IDs on the wrong motors, or drop them. ASC, BLF
   and TRC number their channels from 1 in the file: file channel k is bus k − 1. A format with
-  no channel (python-can's CSV) is bus 0 if the map has one bus, else bus −1 (unknown; such
+  no channel (python-can's CSV and SQLite) is bus 0 if the map has one bus, else bus −1 (unknown; such
   frames decode to no cable, and :func:`motor_feedback`'s caller sees the motors missing);
   it has no direction either (−1). Times are as the file holds them: ASC's are relative to
   its start, the others' seconds since the epoch.
@@ -21,6 +23,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
@@ -30,28 +33,119 @@ from cdmtool.errors import FileError, InputError
 from cdmtool.io.candump import candump_parts as _candump_parts
 from cdmtool.io.frames import FRAME_FIELDS, CanFrames, add_skipped, empty_frames
 from cdmtool.io.mcap_frames import read_mcap_frames
-from cdmtool.io.python_can_logs import PYTHON_CAN_FIRST_CHANNEL, python_can_parts
+from cdmtool.io.python_can_logs import python_can_parts
 
 #: the bus map's default channel names (bus 0, 1, 2)
 DEFAULT_CHANNELS = ("can0", "can1", "can2")
-#: suffixes read_can_log reads
-CAN_LOG_SUFFIXES = (".log", ".asc", ".blf", ".csv", ".trc", ".mcap")
+
+#: (a part of a log's frames, the file's frames per frame of the part as an estimate, or 0)
+Parts = Iterator[tuple[CanFrames, float]]
+
+
+@dataclasses.dataclass(frozen=True)
+class LogFormat:
+    """A raw-log format, by the suffix of its files (as python-can's ``can.io`` chooses its
+    readers and writers): what it is, its reader (``parts(path, channels, progress)``) and its
+    writer where cdmtool has one (``write(path, frames, channels)``)."""
+
+    suffix: str
+    name: str
+    parts: Callable[[Path, tuple[str, ...], Callable[[int], None] | None], Parts]
+    write: Callable[[Path, CanFrames, tuple[str, ...]], Path] | None = None
+    #: read in one part (all at once, in time order)
+    whole: bool = False
+
+
+#: the registered formats, by suffix (lower case, ``.asc.gz`` for a compressed one)
+LOG_FORMATS: dict[str, LogFormat] = {}
+
+
+def register_log_format(fmt: LogFormat) -> LogFormat:
+    """Add (or replace) the format of a suffix."""
+    LOG_FORMATS[fmt.suffix.lower()] = fmt
+    return fmt
+
+
+def log_format(path: str | Path) -> LogFormat | None:
+    """The format of a file by its suffix, the longest registered one first (``x.asc.gz``:
+    ``.asc.gz``); None if no format is registered for it."""
+    suffixes = [s.lower() for s in Path(path).suffixes]
+    for k in range(len(suffixes), 0, -1):
+        fmt = LOG_FORMATS.get("".join(suffixes[-k:]))
+        if fmt is not None:
+            return fmt
+    return None
+
+
+def can_log_suffixes() -> tuple[str, ...]:
+    """The suffixes read_can_log reads."""
+    return tuple(LOG_FORMATS)
+
+
+def _candump(path: Path, channels: tuple[str, ...], progress) -> Parts:
+    yield from _candump_parts(path, channels, progress)
+
+
+def _mcap(path: Path, channels: tuple[str, ...], progress) -> Parts:
+    yield read_mcap_frames(path, channels, progress), 0.0
+
+
+def _python_can(first: int, has_channel: bool = True, has_direction: bool = True):
+    """A reader through ``can.LogReader``: ``first`` the number of the file's first channel."""
+    def parts(path: Path, channels: tuple[str, ...], progress) -> Parts:
+        for part in python_can_parts(path, channels, first, progress, has_channel=has_channel,
+                                     has_direction=has_direction):
+            yield part, 0.0
+    return parts
+
+
+def _write_candump(path: Path, frames: CanFrames, channels: tuple[str, ...]) -> Path:
+    from cdmtool.io.can_writers import write_candump
+
+    return write_candump(path, frames, channels)
+
+
+def _write_mcap(path: Path, frames: CanFrames, channels: tuple[str, ...]) -> Path:
+    from cdmtool.io.can_writers import write_frames_mcap
+
+    return write_frames_mcap(path, frames, channels)
+
+
+for _fmt in (
+        LogFormat(".log", "candump log", _candump, _write_candump),
+        LogFormat(".asc", "Vector ASC log", _python_can(0)),
+        LogFormat(".blf", "Vector BLF log", _python_can(0)),
+        LogFormat(".csv", "python-can CSV log", _python_can(0, False, False)),
+        LogFormat(".trc", "PEAK TRC log", _python_can(1)),
+        LogFormat(".db", "python-can SQLite log", _python_can(0, False, False)),
+        LogFormat(".mf4", "ASAM MDF 4 log", _python_can(0)),
+        LogFormat(".mcap", "MCAP of can_msgs/msg/Frame", _mcap, _write_mcap, whole=True),
+        # gzip-compressed: python-can reads its text formats, BLF and MF4 so (not SQLite)
+        LogFormat(".log.gz", "gzip-compressed candump log", _candump),
+        LogFormat(".asc.gz", "gzip-compressed Vector ASC log", _python_can(0)),
+        LogFormat(".blf.gz", "gzip-compressed Vector BLF log", _python_can(0)),
+        LogFormat(".csv.gz", "gzip-compressed python-can CSV log", _python_can(0, False, False)),
+        LogFormat(".trc.gz", "gzip-compressed PEAK TRC log", _python_can(1)),
+        LogFormat(".mf4.gz", "gzip-compressed ASAM MDF 4 log", _python_can(0))):
+    register_log_format(_fmt)
 
 
 # --- reading -------------------------------------------------------------------------------
 
-def log_source(path: str | Path, channels: Sequence[str]) -> tuple[Path, tuple[str, ...], str]:
+def log_source(path: str | Path, channels: Sequence[str]) -> tuple[Path, tuple[str, ...],
+                                                                  LogFormat]:
     path = Path(path)
     channels = tuple(str(c) for c in channels)
     if not channels or len(set(channels)) != len(channels):
         raise InputError(f"the bus channels must be distinct names (got {', '.join(channels)})")
-    suffix = path.suffix.lower()
-    if suffix not in CAN_LOG_SUFFIXES:
+    fmt = log_format(path)
+    if fmt is None:
+        suffix = "".join(path.suffixes[-2:]) if path.suffix.lower() == ".gz" else path.suffix
         raise InputError(f"cannot read {path}: a CAN log must end in one of "
-                         f"{', '.join(CAN_LOG_SUFFIXES)} (got {suffix or 'no suffix'})")
+                         f"{', '.join(can_log_suffixes())} (got {suffix or 'no suffix'})")
     if path.is_dir():
         raise FileError(f"cannot read {path}: it is a folder")
-    return path, channels, suffix
+    return path, channels, fmt
 
 
 def empty_log_error(path: Path, skipped: dict[str, int]) -> InputError:
@@ -60,22 +154,15 @@ def empty_log_error(path: Path, skipped: dict[str, int]) -> InputError:
     return InputError(f"{path} holds no classic CAN frames: the log is empty{more}")
 
 
-def can_log_parts(path: Path, channels: tuple[str, ...], suffix: str,
-           progress: Callable[[int], None] | None) -> Iterator[tuple[CanFrames, float]]:
+def can_log_parts(path: Path, channels: tuple[str, ...], fmt: LogFormat,
+                  progress: Callable[[int], None] | None) -> Parts:
     """(part, the file's frames per frame of the part as an estimate, or 0)."""
-    if suffix == ".log":
-        yield from _candump_parts(path, channels, progress)
-    elif suffix == ".mcap":
-        yield read_mcap_frames(path, channels, progress), 0.0
-    else:
-        for part in python_can_parts(path, channels, PYTHON_CAN_FIRST_CHANNEL[suffix],
-                                      progress):
-            yield part, 0.0
+    yield from fmt.parts(path, channels, progress)
 
 
 def read_can_log(path: str | Path, channels: Sequence[str] = DEFAULT_CHANNELS,
                  progress: Callable[[int], None] | None = None) -> CanFrames:
-    """Every classic CAN frame of a log, chosen by suffix (:data:`CAN_LOG_SUFFIXES`).
+    """Every classic CAN frame of a log, chosen by suffix (:data:`LOG_FORMATS`).
 
     ``channels``: the bus map's channel names, bus 0 first. ``progress``: called with the
     number of bytes read since its last call (the total is the file's size). InputError for
@@ -84,12 +171,12 @@ def read_can_log(path: str | Path, channels: Sequence[str] = DEFAULT_CHANNELS,
     into arrays allocated once (26 bytes a frame: a one-hour log of 65 M frames is 1.7 GB);
     :func:`cdmtool.io.can_decode.decode_can_log` keeps only the decoded values.
     """
-    path, channels, suffix = log_source(path, channels)
-    if suffix == ".mcap":  # one part
-        frames = read_mcap_frames(path, channels, progress)
+    path, channels, fmt = log_source(path, channels)
+    if fmt.whole:  # one part
+        frames = next(iter(can_log_parts(path, channels, fmt, progress)))[0]
     else:
         out = _Filling()
-        for part, scale in can_log_parts(path, channels, suffix, progress):
+        for part, scale in can_log_parts(path, channels, fmt, progress):
             out.append(part, int(len(part) * scale) + 1024)
         frames = out.result()
     if not len(frames):
@@ -103,10 +190,10 @@ def iter_can_log(path: str | Path, channels: Sequence[str] = DEFAULT_CHANNELS,
     python-can's formats: 2¹⁸ frames; MCAP: one part, its frames put in time order), so that
     a long log is decoded with the memory of one part. The errors of :func:`read_can_log`,
     raised when the reading gets there (an empty log: after its last part)."""
-    path, channels, suffix = log_source(path, channels)
+    path, channels, fmt = log_source(path, channels)
     n = 0
     skipped: dict[str, int] = {}
-    for part, _ in can_log_parts(path, channels, suffix, progress):
+    for part, _ in can_log_parts(path, channels, fmt, progress):
         n += len(part)
         add_skipped(skipped, part.skipped)
         yield part

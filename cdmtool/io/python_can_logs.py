@@ -1,10 +1,11 @@
-"""The formats python-can reads (``.asc``, ``.blf``, ``.csv``, ``.trc``), through
-``can.LogReader``, as :class:`~cdmtool.io.frames.CanFrames` in parts.
+"""The formats python-can reads (``.asc``, ``.blf``, ``.csv``, ``.trc``, ``.db``, ``.mf4`` and
+their ``.gz``), through ``can.LogReader``, as :class:`~cdmtool.io.frames.CanFrames` in parts.
 
 ASC, BLF and TRC number their channels from 1 in the file: file channel k is bus k − 1. A
-format with no channel (python-can's CSV) is bus 0 if the map has one bus, else bus −1
-(unknown); it has no direction either (−1). CAN FD frames and error frames are skipped and
-counted.
+format with no channel (python-can's CSV and SQLite) is bus 0 if the map has one bus, else
+bus −1 (unknown); it has no direction either (−1). CAN FD frames and error frames are skipped
+and counted. MF4 needs the optional ``asammdf`` package: without it, an error says to install
+it.
 """
 
 from __future__ import annotations
@@ -19,10 +20,6 @@ import numpy as np
 from cdmtool.errors import InputError
 from cdmtool.io.candump import open_log as _open
 from cdmtool.io.frames import RX, TX, UNKNOWN, CanFrames, empty_frames
-
-#: suffixes read through python-can's LogReader, and the number of their first channel
-PYTHON_CAN_FIRST_CHANNEL = {".asc": 0, ".blf": 0, ".csv": 0, ".trc": 1}
-
 
 def _channel_bus(channel, channels: tuple[str, ...], first: int, path: Path) -> int:
     """The bus of a python-can Message's channel: a name of the map, a file channel number
@@ -48,8 +45,22 @@ def _channel_bus(channel, channels: tuple[str, ...], first: int, path: Path) -> 
 _PYTHON_CAN_PART = 1 << 18
 
 
+def _check_optional(path: Path) -> None:
+    """InputError for a format whose reader needs a package that is not installed."""
+    if ".mf4" in [s.lower() for s in path.suffixes]:
+        from can.io import mf4
+
+        if mf4.asammdf is None:
+            raise InputError(f"cannot read {path}: MF4 logs are unavailable: install asammdf "
+                             "(pip install asammdf)")
+
+
 def python_can_parts(path: Path, channels: tuple[str, ...], first: int,
-                      progress: Callable[[int], None] | None) -> Iterator[CanFrames]:
+                     progress: Callable[[int], None] | None, has_channel: bool = True,
+                     has_direction: bool = True) -> Iterator[CanFrames]:
+    """The frames of a log python-can reads, :data:`_PYTHON_CAN_PART` at a time: ``first``
+    the number of the format's first channel; ``has_channel``/``has_direction`` False for a
+    format without them (every frame on the one bus or unknown; direction unknown)."""
     import can
 
     with _open(path) as f:  # a missing or unreadable file: our message, not python-can's
@@ -57,7 +68,8 @@ def python_can_parts(path: Path, channels: tuple[str, ...], first: int,
     rows: list[tuple] = []
     skipped = {"fd": 0, "error": 0}
     bus_of: dict = {}
-    no_direction = UNKNOWN if path.suffix.lower() == ".csv" else None  # CSV has no column
+    no_direction = None if has_direction else UNKNOWN
+    _check_optional(path)
     try:
         reader = can.LogReader(path)
         with reader:
@@ -68,7 +80,7 @@ def python_can_parts(path: Path, channels: tuple[str, ...], first: int,
                 if msg.is_fd:
                     skipped["fd"] += 1
                     continue
-                ch = msg.channel
+                ch = msg.channel if has_channel else None
                 bus = bus_of.get(ch)
                 if bus is None:
                     bus = bus_of[ch] = _channel_bus(ch, channels, first, path)

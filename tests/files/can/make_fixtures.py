@@ -1,7 +1,9 @@
 """Make the CAN log fixtures of this folder with python-can's own writers (run from the repo
 root: ``.venv/bin/python tests/files/can/make_fixtures.py``).
 
-``run.<suffix>`` for .log, .asc, .blf, .csv, .trc hold the same frames: 3 ms of the default
+``run.<suffix>`` for .log, .asc, .blf, .csv, .trc, .db (python-can's SQLite) hold the same
+frames, and ``run.<suffix>.gz`` the text formats and BLF gzip-compressed (with no time stamp in
+the gzip header, so that the bytes are reproducible): 3 ms of the default
 bus map (12 C610s on can0–can2, ESC IDs 1–4 on each) — per millisecond a command frame 0x200
 on each bus, the 12 feedback frames and the 3 tension frames — with values known from
 :func:`expected` (the tests compare against it). Cable 12's motor is silent (no feedback):
@@ -10,6 +12,7 @@ the "motor missing from the log" case. ``malformed.log`` is written by hand.
 
 from __future__ import annotations
 
+import gzip
 from pathlib import Path
 
 import can
@@ -21,6 +24,8 @@ HERE = Path(__file__).parent
 START = 1765700000.0
 TICKS = 3
 SILENT = 12
+#: the formats also written gzip-compressed
+GZIPPED = (".log", ".asc", ".blf", ".csv", ".trc")
 
 
 def expected(tick: int, cable: int) -> dict:
@@ -62,11 +67,16 @@ def messages() -> list[can.Message]:
 
 def main() -> None:
     msgs = messages()
-    for suffix in (".log", ".asc", ".blf", ".csv", ".trc"):
+    for suffix in (".log", ".asc", ".blf", ".csv", ".trc", ".db"):
         path = HERE / f"run{suffix}"
+        path.unlink(missing_ok=True)  # python-can's SQLite writer appends to a table
         with can.Logger(path) as writer:
             for m in msgs:
                 writer.on_message_received(m)
+        print(f"wrote {path}")
+    for suffix in GZIPPED:
+        path = HERE / f"run{suffix}.gz"
+        path.write_bytes(gzip.compress((HERE / f"run{suffix}").read_bytes(), mtime=0))
         print(f"wrote {path}")
 
 
