@@ -164,7 +164,7 @@ def test_log_bad_input_is_one_error_line(tmp_path: Path, log_path: Path):
         (("log", "import", str(tmp_path / "missing.log"), "-o", str(tmp_path / "m.mcap")), 5,
          "cannot read"),
         (("log", "import", str(CAN_FILES / "make_fixtures.py"), "-o", str(tmp_path / "m.mcap")),
-         3, "must end in one of .log, .asc, .blf, .csv, .trc, .mcap"),
+         3, "must end in one of .log, .asc, .blf, .csv, .trc, .db, .mf4, .mcap"),
     ]
     for args, code, message in cases:
         r = run(*args)
