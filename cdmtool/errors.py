@@ -19,6 +19,14 @@ class InputError(CdmError, ValueError):
     exit_code = 3
 
 
+class UnknownChannel(InputError):
+    """A raw log's frames on a channel the bus map does not name; the command that reads it
+    adds the option that names the channels (``--channels``, ``--bus-channel``)."""
+
+    def with_option(self, option: str) -> UnknownChannel:
+        return UnknownChannel(f"{self} ({option})")
+
+
 class ConfigError(CdmError):
     """The configuration file cannot be read, is not TOML, or holds an unknown or bad key."""
 

@@ -144,7 +144,7 @@ def test_a_log_cut_inside_its_header_is_refused(known_log, tmp_path):
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(known_log.read_bytes()[:12])
     result = invoke("analyze", "velocity", cut)
-    assert result.exit_code == 3 and "cut inside its header" in error_line(result)
+    assert result.exit_code == 3 and "truncated inside its header" in error_line(result)
 
 
 def test_a_log_cut_before_its_ticks_says_it_has_none(known_log, tmp_path):

@@ -230,10 +230,17 @@ def test_each_kind_of_bad_line(tmp_path, line, why):
         read_can_log(path)
 
 
-def test_a_cut_last_line_says_so(tmp_path):
+def test_a_log_cut_mid_line_reads_up_to_the_cut(tmp_path):
+    """A candump log whose writer was killed mid-line: every whole line, and complete False
+    (analyze says it is cut); a bad line with its newline is still an error."""
+    whole = read_can_log(FILES / "run.log")
     path = tmp_path / "cut.log"
     path.write_bytes((FILES / "run.log").read_bytes()[:-20])
-    with pytest.raises(InputError, match=r"cut\.log:52: .*ends inside this line"):
+    cut = read_can_log(path)
+    assert not cut.complete and len(cut) == len(whole) - 1
+    assert np.array_equal(cut.data, whole.data[:-1])
+    path.write_bytes((FILES / "run.log").read_bytes()[:-20] + b"\n")
+    with pytest.raises(InputError, match=r"cut\.log:52: not a candump line"):
         read_can_log(path)
 
 
@@ -281,7 +288,7 @@ def test_a_cut_mcap_reads_up_to_its_last_chunk(tmp_path):
     assert np.array_equal(cut.data, frames.data[:len(cut)])
     assert read_can_log(tmp_path / "a.mcap").complete
     (tmp_path / "head.mcap").write_bytes(data[:12])
-    with pytest.raises(InputError, match="cut inside its MCAP header"):
+    with pytest.raises(InputError, match="truncated inside its MCAP header"):
         read_can_log(tmp_path / "head.mcap")
 
 

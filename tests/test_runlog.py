@@ -147,7 +147,7 @@ def test_an_existing_log_is_not_overwritten(tmp_path: Path):
 @pytest.mark.parametrize("content, message", [
     (b"", "is empty"),
     (b"hello, this is not mcap at all", "is not an MCAP file"),
-    (b"\x89MCAP0\r\n\x01\x20", "is cut inside its header"),
+    (b"\x89MCAP0\r\n\x01\x20", "is truncated inside its header"),
 ])
 def test_not_mcap_or_cut_in_the_header_is_a_clear_error(tmp_path: Path, content, message):
     path = tmp_path / "bad.mcap"

@@ -59,7 +59,7 @@ def load_velocity(path: Path, config, profile: Path | None = None, offset: float
                   figure: bool = True):
     """The :class:`~cdmtool.io.analysis_inputs.VelocityInput` of a run log (MCAP written by
     cdmtool) or a raw CAN log (with its ``profile``; ``progress(bytes)`` as it is read)."""
-    from cdmtool.errors import FileError, InputError
+    from cdmtool.errors import FileError, InputError, UnknownChannel
     from cdmtool.io.analysis_inputs import run_log_velocity
 
     if path.is_dir():
@@ -77,7 +77,10 @@ def load_velocity(path: Path, config, profile: Path | None = None, offset: float
         return run_log_velocity(read_run_log(path), config)
     from cdmtool.io.analysis_inputs import raw_log_velocity
 
-    return raw_log_velocity(path, config, profile, offset, bus_channels, progress, figure)
+    try:
+        return raw_log_velocity(path, config, profile, offset, bus_channels, progress, figure)
+    except UnknownChannel as e:
+        raise e.with_option("--bus-channel") from None
 
 
 def is_raw_log(path: Path) -> bool:

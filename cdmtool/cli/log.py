@@ -34,19 +34,65 @@ def _read(path: Path):
     return read_run_log(path)
 
 
+def _frames_only(path: Path) -> bool:
+    """Whether ``path`` is an MCAP of raw CAN frames without ticks (what `log import` writes,
+    or another tool's can_msgs/msg/Frame recording), not a run log."""
+    from cdmtool.io.analysis_inputs import mcap_is_raw_can
+
+    return path.suffix.lower() == ".mcap" and path.is_file() and mcap_is_raw_can(path)
+
+
+def _frames_info(app: App, log: Path, as_json: bool) -> None:
+    """`log info` of a frames-only MCAP: its frames per channel and bus, and its span."""
+    from cdmtool.io.can_writers import summary
+
+    channels = app.config.bus.channels
+    frames = _read_frames(log, channels)
+    held = summary(frames, channels)
+    out = {
+        "path": str(log),
+        "complete": frames.complete,
+        "duration_s": held["end_s"] - held["start_s"],
+        "cables": None,
+        "channels": {"/can/tx": held["tx_frames"], "/can/rx": held["rx_frames"]},
+        "events": [],
+        "metadata": {},
+        "attachments": [],
+        "frames": held["frames"],
+        "buses": held["buses"],
+        "direction": held["direction"],
+        "skipped": held["skipped"],
+    }
+    if as_json:
+        emit_json(out)
+        return
+    state = "closed cleanly" if frames.complete else "CUT: its writer did not close it (read " \
+        "up to its last complete chunk)"
+    click.echo(f"{log}: raw CAN frames only (no ticks: a log import or another tool's "
+               f"recording), {out['duration_s']:.3f} s, {held['frames']:,} frames, {state}")
+    rows = [{"channel": topic, "messages": count} for topic, count in out["channels"].items()]
+    click.echo(format_table(rows, [("channel", "channel", ""), ("messages", "messages", "d")]))
+    for bus, count in held["buses"].items():
+        click.echo(f"bus {bus}: {count:,} frames")
+
+
 @log_group.command("info")
 @click.argument("log", type=click.Path(path_type=Path), metavar="RUN.mcap")
 @json_option
 @pass_app
 def info(app: App, log: Path, as_json: bool) -> None:
     """What a run log holds: channels and message counts, duration, metadata, and whether it
-    closed cleanly (a log whose run was killed reads up to its last second).
+    closed cleanly (a log whose run was killed reads up to its last second). Of an MCAP of
+    raw CAN frames only (what log import writes): its frames per channel and bus.
 
     \b
     Examples:
       cdmtool log info logs/20261214-101500-sim.mcap
       cdmtool log info run.mcap --json
     """
+    if _frames_only(log):
+        _frames_info(app, log, as_json)
+        return
     run = _read(log)
     out = {
         "path": str(run.path),
@@ -115,6 +161,10 @@ def export(app: App, log: Path, output_dir: Path | None, fmt: str,
         check_output_path(candump, (".log",), "candump log")
         targets.append(candump)
     if output_dir is not None:
+        if _frames_only(log):
+            raise InputError(f"{log} holds raw CAN frames only (what log import writes): it "
+                             "has no tick, end_point or events tables; export its frames with "
+                             "--candump OUT.log")
         check_output_dir(output_dir)
         targets += [output_dir / f"{stem}.{fmt}" for stem in _TABLES]
     refuse_existing(targets, overwrite)
@@ -149,10 +199,11 @@ def export(app: App, log: Path, output_dir: Path | None, fmt: str,
         note(f"wrote {path}")
 
 
-def _read_frames(path: Path, channels):
+def _read_frames(path: Path, channels, option: str = "bus.channels in the config"):
     """A CAN log's frames, with a progress bar at a terminal; says when the file was cut."""
     import os
 
+    from cdmtool.errors import UnknownChannel
     from cdmtool.io.canlogs import read_can_log
 
     try:
@@ -160,14 +211,16 @@ def _read_frames(path: Path, channels):
     except OSError:
         size = 0
     bar = progress_bar(size, f"reading {path.name}") if size > 50_000_000 else None
-    if bar is None:
-        frames = read_can_log(path, channels)
-    else:
-        with bar:
-            frames = read_can_log(path, channels, progress=bar.update)
+    try:
+        if bar is None:
+            frames = read_can_log(path, channels)
+        else:
+            with bar:
+                frames = read_can_log(path, channels, progress=bar.update)
+    except UnknownChannel as e:
+        raise e.with_option(option) from None
     if not frames.complete:
-        note(f"{path} was cut short (its writer did not close it): read up to its last "
-             "complete chunk")
+        note(f"{path} was cut short (its writer did not close it): read up to the cut")
     return frames
 
 
@@ -226,7 +279,7 @@ def import_(app: App, source: Path, output: Path, channels: tuple[str, ...] | No
     check_output_path(output, (".mcap",), "MCAP file")
     refuse_existing([output], overwrite)
     channels = channels or app.config.bus.channels
-    frames = _read_frames(source, channels)
+    frames = _read_frames(source, channels, "--channels")
     write_frames_mcap(output, frames, channels, metadata={"source": source.name})
     bus = app.config.bus
     out = {"source": str(source), "output": str(output), **summary(frames, channels),

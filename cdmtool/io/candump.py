@@ -16,8 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from cdmtool.errors import FileError, InputError
+from cdmtool.errors import FileError, InputError, UnknownChannel
 from cdmtool.io.frames import RX, TX, UNKNOWN, CanFrames, empty_frames
+
+class _CutLine(Exception):
+    """The file ends inside a line that is not a candump line (without its newline): cut."""
+
 
 #: bytes of a candump log parsed at once
 CHUNK_BYTES = 8 << 20
@@ -62,8 +66,11 @@ def candump_parts(path: Path, channels: tuple[str, ...],
                 done = raw.tell()
             if cut:
                 yield parser.parse(buf[:cut]), 1.02 * size / max(taken, 1)
-        if tail:
-            yield parser.parse(tail, last=True), 0.0
+        if tail:  # no newline at the end: the file may end inside its last line
+            try:
+                yield parser.parse(tail, last=True), 0.0
+            except _CutLine:  # read up to the cut, and say the log is cut
+                yield dataclasses.replace(empty_frames(), complete=False), 0.0
 
 
 _HEX_VALUE = np.full(256, 255, dtype=np.uint8)
@@ -372,18 +379,19 @@ class _CandumpParser:
                   data_len[ok] // 2, data[ok], direction[ok])
 
     def _unknown_channel(self, name: str, row: int):
-        raise InputError(
+        raise UnknownChannel(
             f"{self.path}:{self.line0 + row + 1}: frames on channel {name!r}, which the bus "
             f"map does not name (its channels: {', '.join(self.channels)}); give the log's "
-            "channel names in bus order (--channels)")
+            "channel names in bus order")
 
     def _malformed(self, row: int, line: bytes, last: bool, why: str = ""):
+        if last:  # a line the file ends inside, without its newline: cut there
+            raise _CutLine
         shown = line.decode("utf-8", "replace")
         if len(shown) > 80:
             shown = shown[:77] + "…"
-        cut = " (the file ends inside this line: cut short?)" if last else ""
         raise InputError(f"{self.path}:{self.line0 + row + 1}: not a candump line"
-                         f"{': ' + why if why else ''}{cut}: {shown!r}")
+                         f"{': ' + why if why else ''}: {shown!r}")
 
     def _parse_line(self, row: int, line: bytes, last: bool, lines: _Lines) -> None:
         """Pass 3: one line; InputError naming it if it is not a candump line."""

@@ -244,13 +244,15 @@ class _Filling:
     def __init__(self) -> None:
         self.columns = Appender()
         self.skipped: dict[str, int] = {}
+        self.complete = True
 
     def append(self, part: CanFrames, estimate: int) -> None:
         add_skipped(self.skipped, part.skipped)
+        self.complete &= part.complete
         self.columns.append({f: getattr(part, f) for f in FRAME_FIELDS}, estimate)
 
     def result(self) -> CanFrames:
         empty = empty_frames()
         arrays = self.columns.result({f: getattr(empty, f) for f in FRAME_FIELDS})
-        return CanFrames(**arrays, skipped=self.skipped)
+        return CanFrames(**arrays, skipped=self.skipped, complete=self.complete)
 

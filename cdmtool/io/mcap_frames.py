@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cdmtool.errors import InputError
+from cdmtool.errors import InputError, UnknownChannel
 from cdmtool.io.candump import open_log as _open
 from cdmtool.io.frames import UNKNOWN, CanFrames, concat_frames, empty_frames
-from cdmtool.io.mcap_records import MAGIC, CanChannelReader, read_records
+from cdmtool.io.mcap_records import MAGIC, CanChannelReader, check_not_corrupt, read_records
 
 
 def _frame_bus(frame_ids: np.ndarray, channels: tuple[str, ...], path: Path) -> np.ndarray:
@@ -30,9 +30,10 @@ def _frame_bus(frame_ids: np.ndarray, channels: tuple[str, ...], path: Path) -> 
     bad = (bus < 0) | (bus >= len(channels))
     if bad.any():
         name = str(names[bad][0])
-        raise InputError(f"{path}: frames with frame_id {name!r}, which is neither a bus of "
-                         f"the bus map (0–{len(channels) - 1}) nor one of its channels "
-                         f"({', '.join(channels)})")
+        raise UnknownChannel(f"{path}: frames with frame_id {name!r}, which is neither a bus "
+                             f"of the bus map (0–{len(channels) - 1}) nor one of its channels "
+                             f"({', '.join(channels)}); give the log's channel names in bus "
+                             "order")
     return bus.astype(np.int16)
 
 
@@ -89,8 +90,10 @@ def read_mcap_frames(path: Path, channels: tuple[str, ...],
             raise InputError(f"{path} {'is empty' if not magic else 'is not an MCAP file'}")
         size = os.fstat(stream.fileno()).st_size
         done = read_records(stream, size, sink, progress)
+        check_not_corrupt(stream, size, sink, str(path))
     if not sink.header:
-        raise InputError(f"{path} is cut inside its MCAP header")
+        raise InputError(f"{path} is truncated inside its MCAP header (it ends at byte "
+                         f"{size:,})")
     if progress is not None:
         progress(max(0, size - done))
     if not sink.frame_topics:

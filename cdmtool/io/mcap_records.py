@@ -25,6 +25,7 @@ from collections.abc import Callable
 from typing import BinaryIO
 
 import numpy as np
+from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 
 from cdmtool.errors import InputError
@@ -77,40 +78,72 @@ def message_heads(channel: np.ndarray | int, sequence: np.ndarray, log_time: np.
 _SKIPPED = {CHUNK_INDEX, ATTACHMENT_INDEX, STATISTICS, METADATA_INDEX, SUMMARY_OFFSET}
 
 
+class BrokenRecord(Exception):
+    """A record that the MCAP format cannot hold: what is wrong with it (the reader says where)."""
+
+
+#: what parsing a broken record raises: mcap's record classes (struct, utf-8, their own),
+#: zstandard's; a bug of ours (a TypeError, …) is none of these and is not caught
+FORMAT_ERRORS: tuple[type[BaseException], ...] = (BrokenRecord, struct.error,
+                                                    UnicodeDecodeError, McapError)
+
+
 def records(stream, size: int):
-    """(opcode, body) of the file's records in order, from after the magic, skipping the
-    summary's indexes; ends at the footer or where the file is cut. (mcap's StreamReader
+    """(offset, opcode, body) of the file's records in order, from after the magic, skipping
+    the summary's indexes; ends at the footer or where the file is cut. (mcap's StreamReader
     parses each Message Index entry in Python: most of a read; here a chunk's indexes are
     read with numpy.)"""
     pos = len(MAGIC)
     while pos + 9 <= size:
         stream.seek(pos)
+        offset = pos
         opcode, length = RECORD_HEAD.unpack(stream.read(9))
         pos += 9 + length
         if pos > size:
-            return  # cut inside this record
+            return  # cut inside this record (or a broken length: see ends_closed)
         if opcode not in _SKIPPED:
-            yield opcode, stream.read(length)
+            yield offset, opcode, stream.read(length)
         if opcode == FOOTER:
             return
 
 
+def ends_closed(stream, size: int) -> bool:
+    """Whether the file ends with MCAP's closing magic: a writer that finished it (a file cut
+    by a killed writer does not), so that records broken before the footer are corruption."""
+    if size < 2 * len(MAGIC):
+        return False
+    stream.seek(size - len(MAGIC))
+    return stream.read(len(MAGIC)) == MAGIC
+
+
 def decompress(chunk) -> bytes:
-    """The records of a Chunk (mcap's record), decompressed."""
+    """The records of a Chunk (mcap's record), decompressed and checked against its CRC
+    (when it has one); BrokenRecord if they cannot be."""
     if chunk.compression == "zstd":
         import zstandard
 
-        data = zstandard.ZstdDecompressor().decompress(
-            chunk.data, max_output_size=chunk.uncompressed_size)
+        try:
+            data = zstandard.ZstdDecompressor().decompress(
+                chunk.data, max_output_size=chunk.uncompressed_size)
+        except zstandard.ZstdError as e:
+            raise BrokenRecord(f"its zstd data cannot be decompressed: {e}") from None
     elif chunk.compression == "lz4":
         import lz4.frame
 
-        data = lz4.frame.decompress(chunk.data)
+        try:
+            data = lz4.frame.decompress(chunk.data)
+        except RuntimeError as e:  # lz4.frame's error for bad data
+            raise BrokenRecord(f"its lz4 data cannot be decompressed: {e}") from None
     elif chunk.compression == "":
         data = bytes(chunk.data)
     else:
         raise InputError(f"a chunk compressed with {chunk.compression!r}, which cdmtool "
                          "does not read")
+    if len(data) != chunk.uncompressed_size:
+        raise BrokenRecord(f"it decompresses to {len(data):,} bytes, not the "
+                           f"{chunk.uncompressed_size:,} it says")
+    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise BrokenRecord("its records do not match its CRC")
     return data
 
 
@@ -367,6 +400,10 @@ class CanChannelReader:
         self.frame_topics: dict[int, int] = {}
         self.frames: list[tuple[Frames, np.ndarray]] = []
         self.header = self.complete = False
+        #: where read_records stopped short of the footer (a record's offset), and why (None:
+        #: the file's bytes ran out)
+        self.stopped_at: int | None = None
+        self.broken: str | None = None
 
     def topic_counts(self) -> dict[str, int]:
         counts: dict[str, int] = {}
@@ -505,59 +542,95 @@ class CanChannelReader:
 def read_records(stream, size: int, sink: CanChannelReader,
                  progress: Callable[[int], None] | None = None) -> int:
     """Hand the records of an MCAP file (``stream``, after its magic; ``size`` bytes) to
-    ``sink`` in order, up to the footer or where the file is cut or broken; a chunk with its
-    Message Index records. ``progress``: called with the bytes read since its last call after
-    each chunk; returns the bytes it was told (the rest of the file is the caller's to tell)."""
+    ``sink`` in order, up to the footer or where the file is cut or broken (a record the
+    format cannot hold: :data:`FORMAT_ERRORS`; any other exception is raised); a chunk with
+    its Message Index records. Where the reading stopped short of the footer is
+    ``sink.stopped_at`` (the record's offset) and why ``sink.broken`` (None: the bytes ran
+    out); :func:`check_not_corrupt` tells a cut file from a corrupt one. ``progress``: called
+    with the bytes read since its last call after each chunk; returns the bytes it was told
+    (the rest of the file is the caller's to tell)."""
     from mcap.data_stream import ReadDataStream
     from mcap.records import Attachment, Channel, Chunk, Message, Metadata
 
     done = 0
+    where = len(MAGIC)
 
     def chunk(pending: list) -> None:
         nonlocal done
-        sink.chunk(*pending.pop())
+        offset, record, indexes = pending.pop()
+        try:
+            sink.chunk(record, indexes)
+        except FORMAT_ERRORS as e:
+            raise _Stop(offset, f"the chunk at byte {offset:,}: {_why(e)}") from None
         if progress is not None:
             progress(stream.tell() - done)
             done = stream.tell()
 
-    pending: list = []  # the chunk before its message indexes: (chunk, index bodies)
+    pending: list = []  # the chunk before its message indexes: (offset, chunk, index bodies)
     try:
-        for opcode, body in records(stream, size):
+        for offset, opcode, body in records(stream, size):
+            where = offset
             if opcode == MESSAGE_INDEX:
                 if pending:
-                    pending[0][1].append(body)
+                    pending[0][2].append(body)
                 continue
             if pending:
                 chunk(pending)
-            if opcode == CHUNK:
-                pending.append((Chunk.read(ReadDataStream(io.BytesIO(body))), []))
-            elif opcode == HEADER:
-                sink.header = True
-            elif opcode == CHANNEL:
-                sink.channel(Channel.read(ReadDataStream(io.BytesIO(body))))
-            elif opcode == MESSAGE:
-                record = Message.read(ReadDataStream(io.BytesIO(body)), len(body))
-                if record.channel_id in sink.frame_topics:
-                    sink.counts[record.channel_id] = sink.counts.get(record.channel_id, 0) + 1
-                    sink.add_frames(record.data, [0], [len(record.data)],
-                                    [sink.frame_topics[record.channel_id]])
-                else:
-                    sink.message(record.channel_id, record.data)
-            elif opcode == METADATA:
-                sink.metadata_record(Metadata.read(ReadDataStream(io.BytesIO(body))))
-            elif opcode == ATTACHMENT:
-                sink.attachment(Attachment.read(ReadDataStream(io.BytesIO(body))))
-            elif opcode == FOOTER:
-                sink.complete = True
-    except InputError:
-        raise
-    except Exception:  # a broken record: mcap's, struct's, zstandard's errors share no base
-        pass
-    try:  # a last chunk whose indexes were cut (or not written)
-        if pending:
+            try:
+                _record(sink, opcode, body, offset, pending, ReadDataStream, Chunk, Channel,
+                        Message, Metadata, Attachment)
+            except FORMAT_ERRORS as e:
+                raise _Stop(offset, f"the record at byte {offset:,}: {_why(e)}") from None
+        if pending:  # a last chunk whose indexes were cut (or not written)
             chunk(pending)
-    except InputError:
-        raise
-    except Exception:  # broken: the file is read up to the chunk before
-        pass
+        if not sink.complete:
+            sink.stopped_at = where
+    except _Stop as stop:
+        sink.stopped_at, sink.broken = stop.args
     return done
+
+
+class _Stop(Exception):
+    """Where and why read_records stopped at a broken record."""
+
+
+def _why(e: BaseException) -> str:
+    return str(e) if isinstance(e, BrokenRecord) else f"{type(e).__name__}: {e}"
+
+
+def _record(sink, opcode: int, body: bytes, offset: int, pending: list, ReadDataStream, Chunk,
+            Channel, Message, Metadata, Attachment) -> None:
+    """One top-level record handed to ``sink`` (a chunk kept in ``pending`` for its
+    indexes)."""
+    if opcode == CHUNK:
+        pending.append((offset, Chunk.read(ReadDataStream(io.BytesIO(body))), []))
+    elif opcode == HEADER:
+        sink.header = True
+    elif opcode == CHANNEL:
+        sink.channel(Channel.read(ReadDataStream(io.BytesIO(body))))
+    elif opcode == MESSAGE:
+        record = Message.read(ReadDataStream(io.BytesIO(body)), len(body))
+        if record.channel_id in sink.frame_topics:
+            sink.counts[record.channel_id] = sink.counts.get(record.channel_id, 0) + 1
+            sink.add_frames(record.data, [0], [len(record.data)],
+                            [sink.frame_topics[record.channel_id]])
+        else:
+            sink.message(record.channel_id, record.data)
+    elif opcode == METADATA:
+        sink.metadata_record(Metadata.read(ReadDataStream(io.BytesIO(body))))
+    elif opcode == ATTACHMENT:
+        sink.attachment(Attachment.read(ReadDataStream(io.BytesIO(body))))
+    elif opcode == FOOTER:
+        sink.complete = True
+
+
+def check_not_corrupt(stream, size: int, sink: CanChannelReader, what: str) -> None:
+    """InputError if :func:`read_records` stopped before the footer of a file that its writer
+    closed (:func:`ends_closed`): not cut, but corrupt, where it says; ``what`` names the file
+    (``run log x.mcap``)."""
+    if sink.complete or sink.stopped_at is None or not ends_closed(stream, size):
+        return
+    why = sink.broken or (f"the record at byte {sink.stopped_at:,} runs past the end of the "
+                          "file")
+    raise InputError(f"{what} is corrupt: {why} (of {size:,} bytes; the file was closed by "
+                     "its writer, so this is not a cut log)")

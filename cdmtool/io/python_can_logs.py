@@ -10,14 +10,20 @@ it.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
+import sqlite3
+import struct
+import zlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
 
-from cdmtool.errors import InputError
+from can.io.blf import BLFParseError
+
+from cdmtool.errors import FileError, InputError, UnknownChannel
 from cdmtool.io.candump import open_log as _open
 from cdmtool.io.frames import RX, TX, UNKNOWN, CanFrames, empty_frames
 
@@ -36,9 +42,9 @@ def _channel_bus(channel, channels: tuple[str, ...], first: int, path: Path) -> 
         raise InputError(f"{path}: frames on channel {shown}, but the bus map has "
                          f"{len(channels)} bus{'es' if len(channels) > 1 else ''} "
                          f"(channels 1–{len(channels)}: {', '.join(channels)})")
-    raise InputError(f"{path}: frames on channel {channel!r}, which the bus map does not name "
+    raise UnknownChannel(f"{path}: frames on channel {channel!r}, which the bus map does not name "
                      f"(its channels: {', '.join(channels)}); give the log's channel names in "
-                     "bus order (--channels)")
+                     "bus order")
 
 
 #: frames per part of a log read through python-can
@@ -61,8 +67,6 @@ def python_can_parts(path: Path, channels: tuple[str, ...], first: int,
     """The frames of a log python-can reads, :data:`_PYTHON_CAN_PART` at a time: ``first``
     the number of the format's first channel; ``has_channel``/``has_direction`` False for a
     format without them (every frame on the one bus or unknown; direction unknown)."""
-    import can
-
     with _open(path) as f:  # a missing or unreadable file: our message, not python-can's
         head = f.read(1)
     rows: list[tuple] = []
@@ -70,37 +74,78 @@ def python_can_parts(path: Path, channels: tuple[str, ...], first: int,
     bus_of: dict = {}
     no_direction = None if has_direction else UNKNOWN
     _check_optional(path)
-    try:
-        reader = can.LogReader(path)
-        with reader:
-            for msg in reader:
-                if msg.is_error_frame:
-                    skipped["error"] += 1
-                    continue
-                if msg.is_fd:
-                    skipped["fd"] += 1
-                    continue
-                ch = msg.channel if has_channel else None
-                bus = bus_of.get(ch)
-                if bus is None:
-                    bus = bus_of[ch] = _channel_bus(ch, channels, first, path)
-                rows.append((msg.timestamp, bus, msg.arbitration_id, msg.is_extended_id,
-                             msg.is_remote_frame, msg.dlc,
-                             bytes(msg.data[:8]).ljust(8, b"\0"),
-                             no_direction if no_direction is not None
-                             else RX if msg.is_rx else TX))
-                if len(rows) >= _PYTHON_CAN_PART:
-                    yield _rows_to_frames(rows, skipped)
-                    rows, skipped = [], {"fd": 0, "error": 0}
-    except InputError:
-        raise
-    except Exception as e:  # noqa: BLE001 (python-can's parsers raise ValueError, struct.error, IndexError…)
-        what = "is empty" if not head else f"is not a readable {path.suffix} log"
-        raise InputError(f"{path} {what} ({type(e).__name__}: {e})"
-                         if head else f"{path} {what}") from None
+    with _opened(path, head) as reader:
+        for msg in _messages(reader, path, head):
+            if msg.is_error_frame:
+                skipped["error"] += 1
+                continue
+            if msg.is_fd:
+                skipped["fd"] += 1
+                continue
+            ch = msg.channel if has_channel else None
+            bus = bus_of.get(ch)
+            if bus is None:
+                bus = bus_of[ch] = _channel_bus(ch, channels, first, path)
+            rows.append((msg.timestamp, bus, msg.arbitration_id, msg.is_extended_id,
+                         msg.is_remote_frame, msg.dlc,
+                         bytes(msg.data[:8]).ljust(8, b"\0"),
+                         no_direction if no_direction is not None
+                         else RX if msg.is_rx else TX))
+            if len(rows) >= _PYTHON_CAN_PART:
+                yield _rows_to_frames(rows, skipped)
+                rows, skipped = [], {"fd": 0, "error": 0}
     if progress is not None:
         progress(os.stat(path).st_size)
     yield _rows_to_frames(rows, skipped)
+
+
+#: what python-can's readers raise for a file they cannot parse (its parsers: int() and
+#: struct of a bad field, a short record, a broken gzip or SQLite file, BLF's own error); any
+#: other exception is a bug and is raised
+_FORMAT_ERRORS = (ValueError, struct.error, IndexError, KeyError, EOFError, zlib.error,
+                  sqlite3.DatabaseError, BLFParseError)
+
+
+def _unreadable(path: Path, head: bytes, e: BaseException) -> InputError:
+    if not head:
+        return InputError(f"{path} is empty")
+    suffix = "".join(path.suffixes[-2:]) if path.suffix.lower() == ".gz" else path.suffix
+    return InputError(f"{path} is not a readable {suffix} log ({type(e).__name__}: {e})")
+
+
+@contextlib.contextmanager
+def _opened(path: Path, head: bytes):
+    """``can.LogReader`` of the file, its errors as ours (python-can opens the file here)."""
+    import can
+
+    try:
+        reader = can.LogReader(path)
+    except OSError as e:
+        raise FileError(f"cannot read {path}: {e.strerror or e}") from None
+    except _FORMAT_ERRORS as e:
+        raise _unreadable(path, head, e) from None
+    with reader:
+        yield reader
+
+
+def _messages(reader, path: Path, head: bytes):
+    """The reader's messages; a file it cannot parse is an InputError, one it cannot read a
+    FileError (a gzip file's bad header is an OSError: said as unreadable too)."""
+    import gzip
+
+    messages = iter(reader)
+    while True:
+        try:
+            msg = next(messages)
+        except StopIteration:
+            return
+        except gzip.BadGzipFile as e:
+            raise _unreadable(path, head, e) from None
+        except OSError as e:
+            raise FileError(f"cannot read {path}: {e.strerror or e}") from None
+        except _FORMAT_ERRORS as e:
+            raise _unreadable(path, head, e) from None
+        yield msg
 
 
 def _rows_to_frames(rows: list[tuple], skipped: dict[str, int]) -> CanFrames:

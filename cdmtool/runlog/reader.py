@@ -22,7 +22,13 @@ import pandas as pd
 from cdmtool.errors import FileError, InputError
 from cdmtool.io.can_msgs import Frames, bus_of
 from cdmtool.io.frames import LoggedFrames
-from cdmtool.io.mcap_records import MAGIC, CanChannelReader, read_records
+from cdmtool.io.mcap_records import (
+    MAGIC,
+    BrokenRecord,
+    CanChannelReader,
+    check_not_corrupt,
+    read_records,
+)
 from cdmtool.runlog.schema import (
     END_POINT_TOPIC,
     EVENTS_TOPIC,
@@ -71,7 +77,11 @@ class _Collector(CanChannelReader):
         super().message(channel_id, data)
         topic = self.channels.get(channel_id, "?")
         if topic in (TICK_TOPIC, END_POINT_TOPIC, EVENTS_TOPIC):
-            self.by_topic.setdefault(topic, []).append(orjson.loads(data))
+            try:
+                message = orjson.loads(data)
+            except orjson.JSONDecodeError as e:
+                raise BrokenRecord(f"a {topic} message is not JSON ({e})") from None
+            self.by_topic.setdefault(topic, []).append(message)
 
     def metadata_record(self, record) -> None:
         if record.name == METADATA_NAME:
@@ -139,10 +149,17 @@ def read_run_log(path: str | Path) -> RunLog:
         if magic != MAGIC:
             what = "is empty" if not magic else "is not an MCAP file"
             raise InputError(f"run log {path} {what}")
-        read_records(stream, os.fstat(stream.fileno()).st_size, log)
+        size = os.fstat(stream.fileno()).st_size
+        read_records(stream, size, log)
+        check_not_corrupt(stream, size, log, f"run log {path}")
     if not log.header:
-        raise InputError(f"run log {path} is cut inside its header")
+        raise InputError(f"run log {path} is truncated inside its header (it ends at byte "
+                         f"{size:,})")
     if TICK_TOPIC not in log.channels.values() and not log.metadata:
+        if not log.complete:  # cut before its channels and metadata: what it is, unknown
+            raise InputError(f"run log {path} is truncated: it ends at byte {size:,}, "
+                             f"before its {TICK_TOPIC} channel and its metadata (the "
+                             "writer was killed as it started?)")
         raise InputError(f"{path} is an MCAP file but not a cdmtool run log (no {TICK_TOPIC} "
                          "channel)")
     by_topic = log.by_topic
