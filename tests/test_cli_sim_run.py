@@ -445,3 +445,16 @@ def test_no_end_point_error_is_made_up_where_the_target_has_no_equilibrium(tmp_p
     r = run("sim", "run", TINY, "-o", tmp_path / "b.mcap")
     assert r.exit_code == 0 and "no end-point error: the unloaded arm has no equilibrium" \
         in r.stdout
+
+
+def test_the_json_events_are_the_logs_events(tmp_path):
+    """`sim run --json` lists every event its log holds, start and stop too (issue 15 §4)."""
+    log = tmp_path / "r.mcap"
+    r = run("sim", "run", TINY, "-o", log, "--json")
+    assert r.exit_code == 0, r.output
+    events = json.loads(r.stdout)["events"]
+    info = json.loads(run("log", "info", log, "--json").stdout)
+    assert [e["kind"] for e in events][0] == "start" and events[-1]["kind"] == "stop"
+    assert [(e["kind"], e["reason"]) for e in events] == [
+        (e["kind"], e["reason"]) for e in info["events"]]
+    assert np.allclose([e["time_s"] for e in events], [e["time_s"] for e in info["events"]])

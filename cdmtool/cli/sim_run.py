@@ -247,8 +247,7 @@ def run_summary(run, bands: dict[str, Any], target: np.ndarray | None, load_g: f
         "load_g": load_g,
         "duration_s": float(run.time[-1]) if len(run.time) else 0.0,
         "stop_reason": run.stop_reason,
-        "events": [{"time_s": t, "kind": k, "reason": r} for t, k, r in run.events
-                   if k in ("fault", "warning", "tare")],
+        "events": [{"time_s": t, "kind": k, "reason": r} for t, k, r in run.events],
     }
 
 

@@ -122,8 +122,7 @@ def _summary(app, result, impedance: bool, sim: bool, load_g: float, buses: str)
                 "impedance": impedance, "desired_tension_source": result.desired_source,
                 "sim": sim, "load_g": load_g if sim else None, "buses": buses,
                 "notes": list(result.notes),
-                "events": [{"time_s": t, "kind": k, "reason": r} for t, k, r in result.events
-                           if k in ("fault", "warning", "tare")]})
+                "events": [{"time_s": t, "kind": k, "reason": r} for t, k, r in result.events]})
     return out
 
 
