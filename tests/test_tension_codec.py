@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import cantools
+import numpy as np
 import pytest
 from hypothesis import given, strategies as st
 
@@ -139,3 +140,34 @@ def test_a_labs_tension_frame_of_any_length_or_an_extended_id_reaches_its_dbc(tm
     finally:
         for bus in link.buses:
             bus.shutdown()
+
+
+def test_a_labs_own_dbc_is_honoured_offline_as_live(tmp_path):
+    """decode_can_log of a raw log with bus.tension_dbc decodes the lab's tension frames as
+    ArmLink does; without it, the shipped 0x301 layout finds none of them (issue 15 §5)."""
+    from cdmtool.io.can_decode import decode_can_log, tensions
+    from cdmtool.io.can_writers import write_candump
+    from cdmtool.io.frames import empty_frames
+
+    lab = tension.TensionDbc(LAB / "tension_lab.dbc")
+    db = cantools.database.load_file(str(LAB / "tension_lab.dbc"))
+    frames = empty_frames(6)
+    for i, (t, ident) in enumerate([(0.001, 0x310), (0.001, 0x311), (0.001, 0x312),
+                                    (0.002, 0x310), (0.002, 0x311), (0.002, 0x312)]):
+        message = db.get_message_by_frame_id(ident)
+        values = {s.name: 1.0 + int(s.name[5:7]) + 10 * t for s in message.signals}
+        frames.time_s[i], frames.arbitration_id[i], frames.dlc[i] = 100 + t, ident, 8
+        frames.bus[i] = ident - 0x310
+        frames.data[i] = np.frombuffer(message.encode(values), np.uint8)
+    bus = [(c - 1) // 4 for c in range(1, 13)]
+    got = tensions(frames, bus, lab)
+    for series in got:
+        assert series.time_s.tolist() == pytest.approx([100.001, 100.002])
+        assert series.tension_n.tolist() == pytest.approx(
+            [1.0 + series.cable + 0.01, 1.0 + series.cable + 0.02], abs=0.06)
+    assert not any(len(s) for s in tensions(frames, bus))
+    path = write_candump(tmp_path / "lab.log", frames)
+    decoded = decode_can_log(path, bus, [(c - 1) % 4 + 1 for c in range(1, 13)],
+                             kinds=("tensions",), tension_dbc=lab)
+    assert [s.tension_n.tolist() for s in decoded.tensions] == [s.tension_n.tolist()
+                                                                 for s in got]

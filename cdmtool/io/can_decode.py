@@ -30,6 +30,7 @@ from cdmtool.drives.tension import (
     N_PER_COUNT,
     TENSION_BASE,
     n_tension_frames,
+    TensionDbc,
     tension_frame_bus,
 )
 from cdmtool.errors import InputError
@@ -143,12 +144,17 @@ def motor_commands(frames: CanFrames, cable_bus: Sequence[int],
     return out
 
 
-def tensions(frames: CanFrames, cable_bus: Sequence[int]) -> list[CableTension]:
+def tensions(frames: CanFrames, cable_bus: Sequence[int],
+             tension_dbc: TensionDbc | None = None) -> list[CableTension]:
     """Every tension frame decoded, per cable: frame 0x301 + k on the bus of cable 4k + 1
-    carries cables 4k + 1 … 4k + 4, unsigned big-endian, 0.01 N per count."""
+    carries cables 4k + 1 … 4k + 4, unsigned big-endian, 0.01 N per count — or, with a lab's
+    own ``tension_dbc`` (``bus.tension_dbc``), its frames' ``CableNN_Tension`` signals on any
+    bus, as the live link decodes them (:class:`~cdmtool.drives.tension.TensionDbc`)."""
     bus = np.asarray(cable_bus, dtype=np.int64)
     if bus.ndim != 1 or not len(bus) or (bus < 0).any():
         raise InputError("the bus map needs one bus index (from 0) per cable")
+    if tension_dbc is not None:
+        return _lab_tensions(frames, len(bus), tension_dbc)
     keys = _frame_keys(frames)
     words = frames.data.view(">u2")
     out = []
@@ -159,6 +165,27 @@ def tensions(frames: CanFrames, cable_bus: Sequence[int]) -> list[CableTension]:
             if cable <= len(bus):
                 out.append(CableTension(cable, frames.time_s[rows],
                                         words[rows, j] * N_PER_COUNT))
+    return out
+
+
+def _lab_tensions(frames: CanFrames, n_cables: int, lab: TensionDbc) -> list[CableTension]:
+    """The tensions of a lab's DBC: each of its frames decoded (through cantools) where it
+    carries its signals; a frame too short for them is not a tension."""
+    usable = ~frames.is_extended & ~frames.is_remote
+    times: list[list[float]] = [[] for _ in range(n_cables)]
+    values: list[list[float]] = [[] for _ in range(n_cables)]
+    for ident in lab.frames:
+        for r in np.flatnonzero(usable & (frames.arbitration_id == ident)).tolist():
+            carried = lab.decode(ident, bytes(frames.data[r, :frames.dlc[r]]))
+            for c, value in carried or ():
+                if c < n_cables:
+                    times[c].append(float(frames.time_s[r]))
+                    values[c].append(value)
+    out = []
+    for c in range(n_cables):
+        order = np.argsort(np.asarray(times[c]), kind="stable")
+        out.append(CableTension(c + 1, np.asarray(times[c], dtype=float)[order],
+                                np.asarray(values[c], dtype=float)[order]))
     return out
 
 
@@ -201,10 +228,12 @@ _SERIES = {"feedback": (MotorFeedback, ("time_s", "angle", "rpm", "current")),
 def decode_can_log(path: str | Path, cable_bus: Sequence[int], cable_esc_id: Sequence[int],
                    channels: Sequence[str] = DEFAULT_CHANNELS,
                    progress: Callable[[int], None] | None = None,
-                   kinds: Sequence[str] = DECODED_KINDS) -> DecodedLog:
+                   kinds: Sequence[str] = DECODED_KINDS,
+                   tension_dbc: TensionDbc | None = None) -> DecodedLog:
     """Read a raw CAN log part by part (:func:`iter_can_log`) and keep only its decoded
     ``kinds`` per cable: the memory is that of the values, not of the frames (a one-hour log
-    of 12 motors at 1 kHz: 43 M feedback frames, 0.6 GB of feedback). The errors of
+    of 12 motors at 1 kHz: 43 M feedback frames, 0.6 GB of feedback). ``tension_dbc``: the
+    lab's tension layout (``bus.tension_dbc``), as :func:`tensions`. The errors of
     :func:`read_can_log`."""
     unknown = set(kinds) - set(DECODED_KINDS)
     if unknown:
@@ -214,7 +243,7 @@ def decode_can_log(path: str | Path, cable_bus: Sequence[int], cable_esc_id: Seq
     n_cables = len(cable_bus)
     decoders = {"feedback": lambda f: motor_feedback(f, cable_bus, cable_esc_id),
                 "commands": lambda f: motor_commands(f, cable_bus, cable_esc_id),
-                "tensions": lambda f: tensions(f, cable_bus)}
+                "tensions": lambda f: tensions(f, cable_bus, tension_dbc)}
     store = {k: [Appender() for _ in range(n_cables)] for k in kinds}
     path, channels, fmt = log_source(path, channels)
     n, start, complete = 0, math.inf, True
