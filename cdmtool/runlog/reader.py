@@ -62,6 +62,8 @@ class _Collector(CanChannelReader):
     def __init__(self) -> None:
         super().__init__("a raw CAN frame of the run log cannot be decoded")
         self.by_topic: dict[str, list[dict[str, Any]]] = {}
+        #: the ticks, as columns a batch at a time (not a dict per tick: a one-hour log)
+        self.ticks = _TickTable()
         self.metadata: dict[str, str] = {}
         self.attachments: dict[str, bytes] = {}
         self.time_zero_ns: int | None = None
@@ -76,7 +78,9 @@ class _Collector(CanChannelReader):
         """A message outside the frame channels (those are gathered by :meth:`chunk`)."""
         super().message(channel_id, data)
         topic = self.channels.get(channel_id, "?")
-        if topic in (TICK_TOPIC, END_POINT_TOPIC, EVENTS_TOPIC):
+        if topic == TICK_TOPIC:
+            self.ticks.add(bytes(data))
+        elif topic in (END_POINT_TOPIC, EVENTS_TOPIC):
             try:
                 message = orjson.loads(data)
             except orjson.JSONDecodeError as e:
@@ -125,15 +129,66 @@ def tick_column(cable: int, field: str) -> str:
     return f"cable{cable:02d}_{field}"
 
 
-def _tick_frame(messages: list[dict[str, Any]]) -> pd.DataFrame:
-    data: dict[str, Any] = {name: np.array([m[name] for m in messages], dtype=float)
-                            for name in TICK_SCALAR_FIELDS}
-    n = len(messages[0]["x_mm"]) if messages else 0
-    for field in TICK_CABLE_FIELDS:
-        values = np.array([m[field] for m in messages], dtype=float).reshape(len(messages), n)
-        for c in range(n):
-            data[tick_column(c + 1, field)] = values[:, c]
-    return pd.DataFrame(data)
+class _TickTable:
+    """The ticks as one (n, columns) float64 table, filled :data:`BATCH` messages at a time
+    (parsed with orjson, their dicts dropped once copied: not a dict per tick of the whole
+    log) and grown by doubling; the columns are the scalars, then per field its cables
+    (``cableNN_<field>``); a ``null`` (NaN or ±inf) is NaN."""
+
+    BATCH = 4096
+
+    def __init__(self) -> None:
+        self.batch: list[bytes] = []
+        self.table: np.ndarray | None = None
+        self.n = 0
+        self.n_cables = 0
+
+    def add(self, message: bytes) -> None:
+        self.batch.append(message)
+        if len(self.batch) >= self.BATCH:
+            self._flush()
+
+    def _flush(self) -> None:
+        batch, self.batch = self.batch, []
+        if not batch:
+            return
+        if self.table is None:
+            first = self._parsed(batch[0])
+            self.n_cables = len(first["x_mm"])
+            self.table = np.empty((max(len(batch), 1024), len(TICK_SCALAR_FIELDS)
+                                   + len(TICK_CABLE_FIELDS) * self.n_cables))
+        k = len(batch)
+        if self.n + k > len(self.table):
+            grown = np.empty((max(2 * len(self.table), self.n + k), self.table.shape[1]))
+            grown[:self.n] = self.table[:self.n]
+            self.table = grown
+        rows = self.table[self.n:self.n + k]
+        self._one_by_one(batch, rows)
+        self.n += k
+
+    def _one_by_one(self, batch: list[bytes], rows: np.ndarray) -> None:
+        messages = [self._parsed(m) for m in batch]
+        k, n, scalars = len(batch), self.n_cables, len(TICK_SCALAR_FIELDS)
+        rows[:, :scalars] = [[m[name] for name in TICK_SCALAR_FIELDS] for m in messages]
+        for j, field in enumerate(TICK_CABLE_FIELDS):
+            values = np.array([m[field] for m in messages], dtype=float).reshape(k, n)
+            rows[:, scalars + j * n:scalars + (j + 1) * n] = values
+
+    @staticmethod
+    def _parsed(message: bytes) -> dict[str, Any]:
+        try:
+            return orjson.loads(message)
+        except orjson.JSONDecodeError as e:
+            raise BrokenRecord(f"a {TICK_TOPIC} message is not JSON ({e})") from None
+
+    def frame(self) -> pd.DataFrame:
+        """The ticks as a DataFrame over the table (no copy)."""
+        self._flush()
+        columns = list(TICK_SCALAR_FIELDS) + [tick_column(c + 1, field)
+                                               for field in TICK_CABLE_FIELDS
+                                               for c in range(self.n_cables)]
+        table = self.table[:self.n] if self.table is not None else np.empty((0, len(columns)))
+        return pd.DataFrame(table, columns=columns, copy=False)
 
 
 def read_run_log(path: str | Path) -> RunLog:
@@ -166,7 +221,7 @@ def read_run_log(path: str | Path) -> RunLog:
     return RunLog(
         path=path,
         metadata=log.metadata,
-        ticks=_tick_frame(by_topic.get(TICK_TOPIC, [])),
+        ticks=log.ticks.frame(),
         end_point=pd.DataFrame(by_topic.get(END_POINT_TOPIC, []),
                                columns=["time_s", "x_mm", "y_mm", "z_mm"]),
         events=pd.DataFrame(by_topic.get(EVENTS_TOPIC, []), columns=["time_s", "kind", "reason"]),
