@@ -306,7 +306,7 @@ def test_sim_run_fails_as_the_arm_would_with_streams_reason_and_exit_8(tmp_path,
     out = json.loads(r.stdout)
     assert out["stop_reason"].startswith("fault: cable ") and reason in out["stop_reason"]
     assert "below stream.slack_tension 2 N" in out["stop_reason"]
-    assert out["events"][-1]["kind"] == "fault"
+    assert [e["kind"] for e in out["events"]][-2:] == ["fault", "stop"]  # as the log holds them
     assert r.stderr.splitlines()[-1] == (f"error: the run stopped: {out['stop_reason']} (zero "
                                          f"current sent to every motor; its log: {log})")
     logged = read_run_log(log)
