@@ -21,7 +21,7 @@ from typing import Any
 from cdmtool.control.settings import ControlSettings
 from cdmtool.drives.busmap import BusSettings
 from cdmtool.errors import ConfigError, FileError, InputError
-from cdmtool.model.parameters import ArmParameters
+from cdmtool.model.parameters import N_CABLES, ArmParameters
 from cdmtool.params import check_integer, check_params, iter_params, param, positive, spec_of
 from cdmtool.runtime.stream_settings import StreamSettings
 from cdmtool.planning.baselines import JacobianSettings
@@ -55,6 +55,10 @@ class SimSettings:
                                  "(Gaussian, seeded)", minimum=0.0)
     tension_resolution: float = param(0.01, "N", "resolution the tension sensors report in "
                                       "(0 = exact)", minimum=0.0)
+    tension_offset: tuple[float, ...] = param(
+        (0.0,) * N_CABLES, "N", "what each emulated tension sensor reads beyond the cable's "
+        "tension (its zero's offset), cables 1–12; `cdmtool analyze calibrate` identifies it "
+        "from run logs", minimum=-100.0, maximum=100.0, length=N_CABLES)
     delay_ticks: int = param(1, "", "control ticks from a measurement to the command computed "
                              "from it reaching the motors", minimum=0, maximum=100)
     on_command_loss: str = param("keep", "", "what an emulated C610 does when commands stop: "

@@ -190,6 +190,11 @@ class ArmParameters:
         "cables 1–12 (e.g. the half-width of a calibration's confidence interval over its value;"
         " 0: k taken as exact): the impedance's stability margin must hold at k·(1 + u) "
         "(control.min_margin)", minimum=0.0, maximum=1.0, length=N_CABLES)
+    cable_rigidity_scale: tuple[float, ...] = param(
+        (1.0,) * N_CABLES, "", "per-cable factor on cable_rigidity, cables 1–12: cable c has EA = "
+        "cable_rigidity·cable_rigidity_scale[c] (1 = the lumped EA; `cdmtool analyze calibrate` "
+        "writes it when a run's logs tell the cables apart)", minimum=0.0, exclusive=True,
+        maximum=100.0, length=N_CABLES)
     pretension: float = param(20.0, "N", "tension of every cable with the sliders at X = 0 and the "
                               "arm straight (assumed)", minimum=0.0)
     slider_travel: float = positive(25.0, "mm", "each slider moves within ±slider_travel of "
@@ -358,7 +363,7 @@ def _pack(arm: ArmParameters) -> ArmArrays:
         hole_proximal=np.ascontiguousarray(hole_proximal),
         hole_distal=np.ascontiguousarray(hole_distal),
         cable_module=module, cable_fixed=fixed, cable_straight=straight,
-        cable_stiffness=arm.cable_rigidity / straight, pretension=float(arm.pretension),
+        cable_stiffness=arm.cable_rigidity * np.asarray(arm.cable_rigidity_scale) / straight, pretension=float(arm.pretension),
         com=com, link_mass=np.asarray(arm.link_masses, dtype=float),
         link_inertia=np.asarray(arm.link_inertia, dtype=float),
         joint_damping=np.asarray(arm.joint_damping, dtype=float),

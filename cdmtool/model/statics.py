@@ -207,7 +207,8 @@ def torque_noise(arm: ArmParameters) -> float:
     """Rounding noise (N·mm) of the joint torques: each tension T = T_pre + k·(l(q) − l(0) + X)
     loses k·l(0)·ε = EA·ε to the difference of lengths, and acts on a lever of about the hole
     radius; 100·ε·12·EA·r (3.5e-8 N·mm with the defaults, more for very stiff cables)."""
-    return 100.0 * np.finfo(float).eps * N_CABLES * arm.cable_rigidity * arm.hole_radius
+    return (100.0 * np.finfo(float).eps * N_CABLES * arm.cable_rigidity
+            * max(arm.cable_rigidity_scale) * arm.hole_radius)
 
 
 def _minimize(arm: ArmParameters, v: Potential, q: np.ndarray, strict: bool, tolerance: float,

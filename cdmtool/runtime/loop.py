@@ -158,7 +158,7 @@ def run_ticks(k0, k1, period, noise, noise_first, plant, hardware, readings, dyn
     the period of its tick is advanced (the state saved before it in ``dynamics``).
     """
     pending, applied, sent = plant
-    noise_sd, resolution, gear, encoder_counts, rpm_per_rad_s = hardware
+    noise_sd, resolution, offset, gear, encoder_counts, rpm_per_rad_s = hardware
     angle, rpm, current_counts, tension = readings
     (state, params, loads, dt, substeps, out, saved_state, saved_out, currents,
      record) = dynamics
@@ -180,7 +180,7 @@ def run_ticks(k0, k1, period, noise, noise_first, plant, hardware, readings, dyn
         t = k * period
         if k > 0:
             read_hardware(theta, omega, tensions, applied, noise[k - noise_first], noise_sd,
-                          resolution, gear, encoder_counts, rpm_per_rad_s, angle, rpm,
+                          resolution, offset, gear, encoder_counts, rpm_per_rad_s, angle, rpm,
                           current_counts, tension)
         for i in range(3):
             end_point[k, i] = out[nc + i]

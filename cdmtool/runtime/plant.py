@@ -4,7 +4,8 @@ The controller never sees the model's state, only what the C610s and the tension
 
 * the rotor angle within one rotor turn, 0…8191 (int), and the rotor speed in rpm (int, rounded);
 * the torque current the C610 reports (int counts, 1000 per A, on the command's scale);
-* the cable tensions with the sensor's Gaussian noise (seeded) and its resolution;
+* the cable tensions with the sensors' offsets, their Gaussian noise (seeded) and their
+  resolution;
 
 and it commands int16 current counts (10000 = 10 A), which reach the motors ``delay_ticks``
 control periods after the measurement they were computed from (default one tick: the frame
@@ -41,18 +42,20 @@ class Readings:
     tension: np.ndarray        # N, with noise and resolution
 
 
-def read_hardware(theta, omega, tensions, applied, noise, noise_sd, resolution, gear,
+def read_hardware(theta, omega, tensions, applied, noise, noise_sd, resolution, offset, gear,
                   encoder_counts, rpm_per_rad_s, angle, rpm, current_counts, tension):
     """The hardware's readings of the model's state (kernel): the rotor angle within a turn
     (Eq. 35 on the rotor side), whole rpm, the reported current (1000 counts per A) and the
-    tensions with ``noise`` (standard normal, one per cable) × ``noise_sd`` and the sensor's
-    ``resolution`` (0: none)."""
+    tensions with the sensors' ``offset`` (N, one per cable), ``noise`` (standard normal, one
+    per cable) × ``noise_sd`` and the sensor's ``resolution`` (0: none)."""
     for c in range(theta.shape[0]):
         turns = np.mod(gear * theta[c] / (2.0 * math.pi), 1.0)
         angle[c] = min(np.int64(math.floor(turns * encoder_counts)), encoder_counts - 1)
         rpm[c] = np.int64(np.rint(omega[c] * rpm_per_rad_s))
         current_counts[c] = np.int64(np.rint(applied[c] * C610_COUNTS_PER_A))
-        t = noise[c] * noise_sd + tensions[c] if noise_sd > 0 else tensions[c]
+        t = tensions[c] + offset[c]
+        if noise_sd > 0:
+            t += noise[c] * noise_sd
         if resolution > 0:
             t = np.rint(t / resolution) * resolution
         tension[c] = t
@@ -99,9 +102,11 @@ class SimulatedArm:
                                  np.zeros(N_CABLES, dtype=np.int64),
                                  np.zeros(N_CABLES, dtype=np.int64), np.zeros(N_CABLES))
         m = arm.motor
-        #: :func:`read_hardware`'s constants: noise, resolution, gear, counts, rpm per rad/s
+        #: :func:`read_hardware`'s constants: noise, resolution, the sensors' offsets, gear,
+        #: counts, rpm per rad/s
         self.hardware = (float(sim.tension_noise), float(sim.tension_resolution),
-                         float(m.gear_ratio), int(m.encoder_counts),
+                         np.asarray(sim.tension_offset, dtype=float), float(m.gear_ratio),
+                         int(m.encoder_counts),
                          m.gear_ratio * 60.0 / (2.0 * math.pi))
         k = _kernels()
         self._read, self._deliver = k.read_hardware, k.deliver
