@@ -99,13 +99,15 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
                  from_joints: np.ndarray | None = None, seed: int = 0, settle_s: float = 0.5,
                  log_path: Path | None = None, profile_path: Path | None = None,
                  progress: Callable[[int, int], None] | None = None,
-                 check_stability: bool = True) -> SimRun:
+                 check_stability: bool = True, plant_config: Config | None = None) -> SimRun:
     """Run the impedance controller against the simulated arm (see the module doc).
 
     ``desired_tension``: "auto" (model when the start pose is known, else tare), "model",
     "tare", a number (N, every cable) or the Path of an unloaded run log. ``from_joints``: the
     start pose (rad; the sliders hold it unloaded, the load then hangs on them); default
     straight with the sliders at 0. ``check_stability=False`` bypasses the K_d > k check.
+    ``plant_config``: the arm the plant simulates, its ``[arm]`` and ``[sim]`` (default
+    ``config``'s): a hidden "real" arm the host's config does not know, as a calibration meets.
     """
     config = run_config(profile, config, impedance)
     _check_inputs(load_g, settle_s)
@@ -131,7 +133,8 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
                                                 gravity=gravity, profile=profile,
                                                 profile_path=profile_path)
 
-    plant = SimulatedArm(arm, config.sim, period, load_g=load_g, gravity=gravity, seed=seed)
+    truth = config if plant_config is None else plant_config
+    plant = SimulatedArm(truth.arm, truth.sim, period, load_g=load_g, gravity=gravity, seed=seed)
     plant.reset(x0)
     metadata = run_metadata(config, profile_path=profile_path, load_g=load_g, gravity=gravity,
                             source=source, seed=seed, settle_s=settle_s,
