@@ -157,6 +157,22 @@ def force_option(f: Callable) -> Callable:
                              "file is an error, exit 5, and nothing is written).")(f)
 
 
+def plant_config_option(f: Callable) -> Callable:
+    return click.option("--plant-config", type=InputPath(), metavar="TRUTH.toml",
+                        help="The arm the simulated plant is (its [arm] and [sim] sections), "
+                             "unknown to the host, which runs with --config: a hidden \"real\" "
+                             "arm to calibrate against (docs/calibration.md).")(f)
+
+
+def plant_config(path: Path | None):
+    """The config of --plant-config (None: the plant is the host's own config)."""
+    if path is None:
+        return None
+    from cdmtool.io.config import load_config
+
+    return load_config(path)
+
+
 def json_option(f: Callable) -> Callable:
     return click.option("--json", "as_json", is_flag=True,
                         help="Print one JSON object on stdout instead of a table "

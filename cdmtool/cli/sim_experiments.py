@@ -13,7 +13,15 @@ import click
 import numpy as np
 
 from cdmtool.cli.common import OnceOnlyCommand, emit_json, format_table, note, pass_app
-from cdmtool.cli.options import FloatList, gravity_option, joints_option, json_option, radians
+from cdmtool.cli import options
+from cdmtool.cli.options import (
+    FloatList,
+    gravity_option,
+    joints_option,
+    json_option,
+    plant_config_option,
+    radians,
+)
 
 #: the paper's load experiment (Fig. 10) and its limit load
 PAPER_LOADS_G = (100.0, 200.0, 300.0, 500.0)
@@ -258,10 +266,11 @@ def _stiffness_summary(result, logs, figure) -> dict[str, Any]:
 @click.option("--seed", type=int, default=0, show_default=True,
               help="Seed of the simulated sensors' noise (the same for the three runs).")
 @gravity_option
+@plant_config_option
 @json_option
 @pass_app
 def stiffness_command(app, load_g: float, move, output_dir: str | None, seed: int,
-                      gravity: float, as_json: bool) -> None:
+                      gravity: float, plant_config: Path | None, as_json: bool) -> None:
     """The dynamic stiffness experiment of Section 5.3 (Fig. 11) on the simulated closed loop.
 
     The arm bends upward from straight, holds 0.5 s and returns to straight, three times:
@@ -293,6 +302,7 @@ def stiffness_command(app, load_g: float, move, output_dir: str | None, seed: in
     bend = None if move is None else check_joints(radians(move), app.config.arm)
     design = impedance_design(app.config.control, app.config.arm)
     design.check()  # run 3's impedance, before runs 1 and 2
+    plant = options.plant_config(plant_config)
     targets = _stiffness_targets(output_dir)
     progress, close = _progress_bar()
     with atomic_group() as group:
@@ -301,7 +311,8 @@ def stiffness_command(app, load_g: float, move, output_dir: str | None, seed: in
             log.unlink()
         try:
             result = run_stiffness_experiment(app.config, load_g, bend, gravity, seed,
-                                              tuple(logs), progress=progress)
+                                              tuple(logs), progress=progress,
+                                              plant_config=plant)
         finally:
             close()
         plot_stiffness(result, targets[3], group)

@@ -22,12 +22,14 @@ from cdmtool.cli.common import (
     pass_app,
     progress_bar,
 )
+from cdmtool.cli import options
 from cdmtool.cli.options import (
     InputPath,
     gravity_option,
     joints_option,
     json_option,
     one_target,
+    plant_config_option,
     radians,
 )
 
@@ -348,11 +350,12 @@ def move_options(verb: str, tare_help: str):
 @click.option("--plot", type=click.Path(), metavar="FIG.png",
               help="Draw the paper's Fig. 9: velocity and acceleration of the 12 cables and "
                    "each module's velocity error with the paper's bands.")
+@plant_config_option
 @json_option
 @pass_app
 def run_command(app, profile_path: Path | None, to_joints, to_point, from_joints, load_g: float,
                 gravity: float, impedance: bool | None, desired, seed: int, log: str | None,
-                plot: str | None, as_json: bool) -> None:
+                plot: str | None, plant_config: Path | None, as_json: bool) -> None:
     """Run a move in closed loop on the simulated arm and report how it tracked.
 
     The impedance controller (Eqs. 28–37) drives the model of the arm at 1 kHz in simulated
@@ -384,6 +387,7 @@ def run_command(app, profile_path: Path | None, to_joints, to_point, from_joints
 
             raise InputError(f"--seed must be ≥ 0 (got {seed})")
     log_path, plot_path = _check_outputs(log, plot, desired)
+    plant = options.plant_config(plant_config)
     if profile_path is not None:
         profile, start, goal = _profile_move(app, profile_path, from_joints)
         _check_travel(app, profile, start, gravity, profile_path)
@@ -395,7 +399,7 @@ def run_command(app, profile_path: Path | None, to_joints, to_point, from_joints
 
     try:
         run = _simulate(app, profile, profile_path, start, load_g, gravity, impedance, desired,
-                        seed, log_path)
+                        seed, log_path, plant)
     except Interrupted as stop:   # what it did until the signal, then exit 130
         run = getattr(stop, "result", None)
         if run is None or not len(run.time):
@@ -428,10 +432,10 @@ def _print_summary(summary: dict[str, Any], as_json: bool) -> None:
 
 
 def _simulate(app, profile, profile_path, start, load_g, gravity, impedance, desired, seed,
-              log_path):
-    """simulate_run with the progress bar; Ctrl-C or SIGTERM stops it at the next chunk (the
-    run ends safely, its log is closed, :class:`~cdmtool.interrupts.Interrupted` with the
-    run so far)."""
+              log_path, plant=None):
+    """simulate_run with the progress bar (``plant``: a hidden arm's config for the plant);
+    Ctrl-C or SIGTERM stops it at the next chunk (the run ends safely, its log is closed,
+    :class:`~cdmtool.interrupts.Interrupted` with the run so far)."""
     from cdmtool.cli.common import named_as_options
     from cdmtool.runtime.simulate import simulate_run
 
@@ -441,7 +445,8 @@ def _simulate(app, profile, profile_path, start, load_g, gravity, impedance, des
             return simulate_run(profile, app.config, load_g=load_g, gravity=gravity,
                                 impedance=impedance, desired_tension=desired,
                                 from_joints=start, seed=seed, log_path=log_path,
-                                profile_path=profile_path, progress=progress)
+                                profile_path=profile_path, progress=progress,
+                                plant_config=plant)
     finally:
         close()
 

@@ -102,10 +102,11 @@ def run_stiffness_experiment(config: Config, load_g: float = 100.0, bend: object
                              gravity: float = 9.81, seed: int = 0,
                              log_paths: tuple[Path, Path, Path] | None = None,
                              settle_s: float = SETTLE_S, hold_s: float = HOLD_S,
-                             progress: Callable[[int, int], None] | None = None
-                             ) -> StiffnessRuns:
+                             progress: Callable[[int, int], None] | None = None,
+                             plant_config: Config | None = None) -> StiffnessRuns:
     """Runs (1), (2), (3) on the simulated arm from the straight pose; their logs in
-    ``log_paths`` if given. ``progress(done, total)`` counts the ticks of all three runs."""
+    ``log_paths`` if given. ``progress(done, total)`` counts the ticks of all three runs.
+    ``plant_config``: the arm the plant is, if not ``config``'s (a hidden truth)."""
     load = check_number("load", load_g, "g", minimum=0.0, exclusive=True)
     g = check_number("gravity", gravity, "m/s²", minimum=0.0, exclusive=True)
     q = np.radians(BEND_DEG) if bend is None else np.asarray(bend, dtype=float)
@@ -122,12 +123,12 @@ def run_stiffness_experiment(config: Config, load_g: float = 100.0, bend: object
     per_run = total // 3
     first = simulate_run(profile, config, load_g=0.0, gravity=g, from_joints=straight,
                          desired_tension="model", seed=seed, settle_s=settle_s,
-                         log_path=paths[0], progress=counted(0))
+                         log_path=paths[0], progress=counted(0), plant_config=plant_config)
     desired: str | Path = "model" if paths[0] is None else Path(paths[0])
     loaded = [simulate_run(profile, config, load_g=load, gravity=g, impedance=impedance,
                            from_joints=straight, desired_tension=desired, seed=seed,
                            settle_s=settle_s, log_path=path,
-                           progress=counted(per_run * (i + 1)))
+                           progress=counted(per_run * (i + 1)), plant_config=plant_config)
               for i, (impedance, path) in enumerate(((False, paths[1]), (True, paths[2])))]
     runs = (first, *loaded)
     for i, (run, name) in enumerate(zip(runs, RUNS), start=1):
