@@ -37,5 +37,7 @@ def ctrl_c_as_the_log_opens(request, monkeypatch):
 
 
 def pytest_configure(config):
+    # slow tests run in the suite like the others (``-m "not slow"`` leaves them out)
+    config.addinivalue_line("markers", "slow: takes more than 30 s (runs in the suite)")
     config.addinivalue_line("markers", "sweep: the stop-signal sweep across real runs "
                                        "(tests/test_signal_sweep.py, about 1.5 min)")

@@ -779,3 +779,8 @@ def report_command(app: App, logs: tuple[Path, ...], output_dir: str, jobs: int 
         note(f"warning: {p['path']} not analysed: {p['error']}")
     note(f"wrote {html_path}")
     note(f"wrote {json_path}")
+
+
+from cdmtool.cli.calibrate import calibrate_command  # noqa: E402  (its options in its module)
+
+analyze_group.add_command(calibrate_command)
