@@ -42,7 +42,8 @@ LOG_NAME = "%Y%m%d-%H%M%S-{kind}"
 PROGRESS_AFTER_S = 1.0
 
 OPTION_NAMES = {"load": "--load-g", "seed": "--seed", "gravity": "--gravity",
-                "desired tension": "--desired-tension", "from_joints": "--from-joints"}
+                "desired tension": "--desired-tension", "from_joints": "--from-joints",
+                "settle time": "--settle-s"}
 
 
 
@@ -350,12 +351,15 @@ def move_options(verb: str, tare_help: str):
 @click.option("--plot", type=click.Path(), metavar="FIG.png",
               help="Draw the paper's Fig. 9: velocity and acceleration of the 12 cables and "
                    "each module's velocity error with the paper's bands.")
+@click.option("--settle-s", type=float, default=0.5, show_default=True, metavar="SECONDS",
+              help="Rest before the move and after it [s] (a calibration run's rests: 2).")
 @plant_config_option
 @json_option
 @pass_app
 def run_command(app, profile_path: Path | None, to_joints, to_point, from_joints, load_g: float,
                 gravity: float, impedance: bool | None, desired, seed: int, log: str | None,
-                plot: str | None, plant_config: Path | None, as_json: bool) -> None:
+                plot: str | None, settle_s: float, plant_config: Path | None,
+                as_json: bool) -> None:
     """Run a move in closed loop on the simulated arm and report how it tracked.
 
     The impedance controller (Eqs. 28–37) drives the model of the arm at 1 kHz in simulated
@@ -399,7 +403,7 @@ def run_command(app, profile_path: Path | None, to_joints, to_point, from_joints
 
     try:
         run = _simulate(app, profile, profile_path, start, load_g, gravity, impedance, desired,
-                        seed, log_path, plant)
+                        seed, log_path, plant, settle_s)
     except Interrupted as stop:   # what it did until the signal, then exit 130
         run = getattr(stop, "result", None)
         if run is None or not len(run.time):
@@ -432,10 +436,11 @@ def _print_summary(summary: dict[str, Any], as_json: bool) -> None:
 
 
 def _simulate(app, profile, profile_path, start, load_g, gravity, impedance, desired, seed,
-              log_path, plant=None):
-    """simulate_run with the progress bar (``plant``: a hidden arm's config for the plant);
-    Ctrl-C or SIGTERM stops it at the next chunk (the run ends safely, its log is closed,
-    :class:`~cdmtool.interrupts.Interrupted` with the run so far)."""
+              log_path, plant=None, settle_s=0.5):
+    """simulate_run with the progress bar (``plant``: a hidden arm's config for the plant;
+    ``settle_s``: the rests before and after the move); Ctrl-C or SIGTERM stops it at the next
+    chunk (the run ends safely, its log is closed, :class:`~cdmtool.interrupts.Interrupted`
+    with the run so far)."""
     from cdmtool.cli.common import named_as_options
     from cdmtool.runtime.simulate import simulate_run
 
@@ -446,7 +451,7 @@ def _simulate(app, profile, profile_path, start, load_g, gravity, impedance, des
                                 impedance=impedance, desired_tension=desired,
                                 from_joints=start, seed=seed, log_path=log_path,
                                 profile_path=profile_path, progress=progress,
-                                plant_config=plant)
+                                plant_config=plant, settle_s=settle_s)
     finally:
         close()
 
