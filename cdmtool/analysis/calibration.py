@@ -147,8 +147,9 @@ class DriveFit:
     delay_residuals: tuple[float, ...]
     estimates: tuple[Estimate, ...]
     rms_nm: float
-    #: per sliding tick of the first run with any: time, cable, measured and model ω⁺ (rad/s)
-    trace: tuple[np.ndarray, int, np.ndarray, np.ndarray]
+    #: per sliding tick of the first run with any: time, cable, measured ω⁺ and the
+    #: calibrated and the prior friction's one-tick prediction of it (rad/s)
+    trace: tuple[np.ndarray, int, np.ndarray, np.ndarray, np.ndarray]
     n_ticks: int
 
 
@@ -297,17 +298,21 @@ def fit_statics(arm: ArmParameters, runs: list[RunSignals], gravity: float = 9.8
     n_runs = len(runs)
     # the simplest grouping whose members the next finer one finds consistent: per module
     # first (one EA for the arm if its modules agree, else per cable if its cables differ)
+    # — and only a grouping whose every EA the rests identify
     module = _fit_grouping(arm, rests, n_runs, "module", gravity, offsets0)
     chi2, bound = _consistency(module, "arm")
     tests = [("module", chi2, bound)]
-    if chi2 <= bound:
+    if chi2 <= bound or not _all_ea_identified(module):
         chosen = _fit_grouping(arm, rests, n_runs, "arm", gravity, offsets0, module)
     else:
         cable = _fit_grouping(arm, rests, n_runs, "cable", gravity, offsets0, module)
         chi2, bound = _consistency(cable, "module")
         tests.append(("cable", chi2, bound))
-        chosen = module if chi2 <= bound else cable
+        chosen = module if chi2 <= bound or not _all_ea_identified(cable) else cable
     model, estimates, p, rms, _ = chosen
+    if not any(e.identified for e in estimates):
+        raise ModelError("the runs' rests identify none of EA, the sensors' offsets and the "
+                         "loads")
     log_factor, offsets, loads = model.split(p)
     prior = _Statics(arm, rests, len(runs), "arm", gravity)
     p_prior = np.concatenate([np.zeros(1), offsets0, loads / 100.0])
@@ -316,6 +321,10 @@ def fit_statics(arm: ArmParameters, runs: list[RunSignals], gravity: float = 9.8
                       model.tensions(p).reshape(len(rests), N_CABLES),
                       prior.tensions(p_prior).reshape(len(rests), N_CABLES), rms,
                       tuple(tests))
+
+
+def _all_ea_identified(fit) -> bool:
+    return all(e.identified for e in fit[1] if e.key.startswith("EA"))
 
 
 def _consistency(fit, coarse: str) -> tuple[float, float]:
@@ -366,29 +375,26 @@ def _fit_grouping(arm, rests, n_runs, grouping, gravity, offsets0, start=None):
                             np.full(n_runs, IDENTIFIABLE["load"] / 100.0)])
     # the noise of the rests' means: the floor of the residual
     floor = float(np.sqrt(np.mean([r.tension_se ** 2 for r in rests])))
-    free = np.ones(n, dtype=bool)
     prior = np.concatenate([np.zeros(model.n_ea), offsets0, np.zeros(n_runs)])
-    for _ in range(3):
-        p, jac, res = _fit(model, p0, free, lower, upper)
+    is_ea = np.arange(n) < model.n_ea
+    p, jac, res = _fit(model, p0, np.ones(n, dtype=bool), lower, upper)
+    cov, rms, unexcited = _covariance(jac * limit, res, floor)
+    half = Z95 * np.sqrt(np.maximum(np.diag(cov), 0.0)) * limit
+    loose = unexcited | ~(half <= limit)
+    if (loose & is_ea).any():
+        # an EA the rests cannot tell goes back to its prior, and the rest is fitted once more
+        # (the offsets and the loads always are: fixed at a wrong value they would bias
+        # every other value)
+        free = ~(loose & is_ea)
+        p, jac, res = _fit(model, np.where(free, p, prior), free, lower, upper)
         cov, rms, unexcited = _covariance(jac * limit[free], res, floor)
         half = np.full(n, np.inf)
         half[free] = Z95 * np.sqrt(np.maximum(np.diag(cov), 0.0)) * limit[free]
-        loose = free & ~(half <= limit)
-        loose[free] |= unexcited
-        if not loose.any():
-            break
-        # what the rests cannot tell goes back to its prior; the rest is fitted again
-        free &= ~loose
-        p0 = np.where(loose, prior, p)
-        half[loose] = np.inf
-        if not free.any():
-            raise ModelError("the runs' rests identify none of EA, the sensors' offsets and the "
-                             "loads")
-    else:
-        p, jac, res = _fit(model, p0, free, lower, upper)
-        cov, rms, _ = _covariance(jac * limit[free], res, floor)
-        half = np.full(n, np.inf)
-        half[free] = Z95 * np.sqrt(np.maximum(np.diag(cov), 0.0)) * limit[free]
+        loose = ~free
+        loose[free] |= unexcited | ~(half[free] <= limit[free])
+    free = ~loose
+    half[loose] = np.inf
+    p = np.where(loose & ~is_ea & (np.arange(n) < model.n_ea + N_CABLES), prior, p)
     sigma = half / Z95
     estimates = []
     ea0 = model.ea0
@@ -493,10 +499,11 @@ def fit_drive(arm: ArmParameters, runs: list[RunSignals],
     lhs0, cols0, _, n_idx, c_idx, w1 = first
     cable = int(np.bincount(c_idx).argmax())
     pick = c_idx == cable
-    model_lhs = cols0[pick] @ factors
     run = runs[first[2]]
-    model_w1 = w1[pick] + (model_lhs - lhs0[pick]) * np.diff(run.time)[n_idx[pick]] / inertia
-    trace = (run.time[n_idx[pick] + 1], cable, w1[pick], model_w1)
+    h = np.diff(run.time)[n_idx[pick]]
+    model_w1, prior_w1 = (w1[pick] + (cols0[pick] @ f - lhs0[pick]) * h / inertia
+                          for f in (factors, np.ones(3)))
+    trace = (run.time[n_idx[pick] + 1], cable, w1[pick], model_w1, prior_w1)
     return DriveFit(best, tuple(rms), tuple(estimates), rms[best], trace, int(lhs.size))
 
 

@@ -125,13 +125,15 @@ def calibration_figure(calibration: Calibration):
     ax = axes[1]
     d = calibration.drive
     if d is not None:
-        t, cable, measured_w, model_w = d.trace
-        ax.plot(t, measured_w, ".", ms=2, color="0.3", label="measured")
-        ax.plot(t, model_w, ".", ms=2, color="tab:blue",
-                label=f"model, delay {d.delay_ticks} ticks (RMS {d.rms_nm:.3g} N·m)")
+        t, cable, measured_w, model_w, prior_w = d.trace
+        ax.plot(t, prior_w - measured_w, ".", ms=2, color="tab:red",
+                label="prior friction")
+        ax.plot(t, model_w - measured_w, ".", ms=2, color="tab:blue",
+                label=f"calibrated, delay {d.delay_ticks} ticks (RMS {d.rms_nm:.3g} N·m)")
+        ax.axhline(0.0, color="0.6", lw=1)
         ax.legend()
-        ax.set_title(f"drive of cable {cable + 1:02d}: speed one tick on")
-    ax.set(xlabel="time [s]", ylabel="motor output speed [rad/s]")
+        ax.set_title(f"drive of cable {cable + 1:02d}: model − measured speed, one tick on")
+    ax.set(xlabel="time [s]", ylabel="motor output speed error [rad/s]")
     fig.tight_layout()
     return fig
 
