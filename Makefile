@@ -64,13 +64,16 @@ demo: $(VENV)/.installed $(VENV)/.kernels
 	$(CDM) sim load | tee -a $(OUT)/summary.txt
 	$(CDM) sim stiffness -o $(OUT)/stiffness | tee -a $(OUT)/summary.txt
 	$(CDM) sim stiffness-map -o $(OUT)/stiffness-map | tee -a $(OUT)/summary.txt
+	mkdir -p $(OUT)/calibration
+	$(CDM) analyze calibrate $(OUT)/stiffness/*.mcap -o $(OUT)/calibration/calibrated.toml \
+		--plot $(OUT)/calibration/calibration.png | tee -a $(OUT)/summary.txt
 	mkdir -p $(OUT)/stream
 	$(CDM) --config configs/emulated-arm.toml stream $(OUT)/sim/bend.csv --sim --load-g 100 \
 		-o $(OUT)/stream/bend-100g.mcap | tee -a $(OUT)/summary.txt
 	$(CDM) log export $(OUT)/stream/bend-100g.mcap --candump $(OUT)/stream/bend-100g.log
 	$(CDM) analyze report $(OUT)/stiffness/*.mcap $(OUT)/stream/bend-100g.mcap \
 		-o $(OUT)/report | tee -a $(OUT)/summary.txt
-	@echo "demo: results and figures in $(OUT)/ (summary: $(OUT)/summary.txt, Fig. 5: $(OUT)/fig5/fig5.png, Fig. 11: $(OUT)/stiffness/fig11.png, report: $(OUT)/report/report.html)"
+	@echo "demo: results and figures in $(OUT)/ (summary: $(OUT)/summary.txt, Fig. 5: $(OUT)/fig5/fig5.png, Fig. 11: $(OUT)/stiffness/fig11.png, calibration: $(OUT)/calibration/calibrated.toml, report: $(OUT)/report/report.html)"
 
 # The report's browser test (tests/test_report_browser.py) opens its page in Debian's chromium,
 # installed here with apt-get when it is missing; never a downloaded browser. If it cannot be

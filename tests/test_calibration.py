@@ -175,6 +175,13 @@ def test_one_stiffer_module_is_told_apart_from_the_others(tmp_path):
     np.testing.assert_allclose(statics.rigidity / DEFAULT_EA, scale, rtol=0.03)
 
 
+def test_the_calibration_move_takes_under_a_second():
+    """docs/calibration.md: the pull-in, as `plan move -d 1.5,…` plans it, is under 1 s."""
+    profile = pull_in(Config())
+    assert profile.n_samples / profile.rate_hz < 1.0
+    np.testing.assert_allclose(profile.position[-1], PULL_MM)
+
+
 def test_rests_are_the_stretches_with_every_slider_still():
     t = np.arange(1000) * 1e-3
     v = np.zeros((1000, 12))
