@@ -21,9 +21,11 @@ assumed. Two fits, each :func:`scipy.optimize.least_squares` on the model:
   them.
 
 Every value comes with a 95 % interval from the fit's Jacobian, (JᵀJ)⁻¹·s², and its fit's
-residual. A parameter whose interval is wider than :data:`IDENTIFIABLE` says (the runs did not
-excite it) is reported as unidentifiable and left at its prior; the fit is then repeated
-without it.
+residual. A parameter whose interval is wider than :data:`IDENTIFIABLE` says, or that lies in
+a direction the data do not move (the runs did not excite it), is reported as unidentifiable
+and left at its prior: an EA is then fixed there and the statics fitted again without it;
+the sensors' offsets and the loads are always fitted (fixed at a wrong value they would bias
+the rest), and an offset not identified is not written.
 
 Pure: arrays in, dataclasses out; no I/O.
 """
