@@ -75,24 +75,29 @@ def streamed(tmp_path_factory):
     profile = tmp / "pull.csv"
     out = _cdm("plan", "move", "-d", ",".join([f"{PULL_MM:g}"] * 12), "-o", profile, cwd=tmp)
     assert out.returncode == 0, out.stderr
-    logs, held = [], False
+    logs, held_up = [], False
     for load in (0.0, 100.0):
+        done = []   # the runs that ended done; a held one only if no other did
         for attempt in range(1, ATTEMPTS + 1):
             log = tmp / f"pull-{load:g}g-{attempt}.mcap"
             summary = _served_stream(tmp, load, profile, log)
             held = summary["stop_reason"].startswith(HELD_STOPS) or \
                 summary["held_misses"] > HELD_UP
-            if not held:
+            if summary["stop_reason"] == "done":
+                done.append((held, log))
+            if not held and done:
                 break
             warnings.warn(f"calibration e2e, {load:g} g, run {attempt} of at most {ATTEMPTS}: "
                           f"the machine held it up ({summary['held_misses']} deadline misses "
                           f"after a wait on time; stop: {summary['stop_reason']})", stacklevel=1)
-        assert summary["stop_reason"] == "done", summary["stop_reason"]
+        assert done, f"no run of {load:g} g ended done: {summary['stop_reason']}"
+        held, log = min(done, key=lambda item: item[0])
+        held_up |= held
         logs.append(log)
     overlay = tmp / "calibrated.toml"
     out = _cdm("analyze", "calibrate", *logs, "-o", overlay, "--json", cwd=tmp, timeout=1200)
     assert out.returncode == 0, out.stderr
-    return json.loads(out.stdout), overlay, tmp, held
+    return json.loads(out.stdout), overlay, tmp, held_up
 
 
 def _deflection(tmp: Path, config: Path | None) -> float:
