@@ -200,6 +200,7 @@ def test_rests_are_the_stretches_with_every_slider_still():
     (["analyze", "calibrate", "{log}", "{log}"], 3, "given twice"),
     (["analyze", "calibrate", "{log}", "--gravity", "0"], 3, "gravity"),
     (["analyze", "calibrate", "{text}"], 3, "not an MCAP file"),
+    (["analyze", "calibrate", "{log}", "-o", "{text_toml}"], 5, "already exists"),
 ])
 def test_bad_input_is_one_line_and_an_exit_code(tmp_path, monkeypatch, args, code, message):
     monkeypatch.chdir(tmp_path)
@@ -207,7 +208,10 @@ def test_bad_input_is_one_line_and_an_exit_code(tmp_path, monkeypatch, args, cod
     text.write_text("not a log")
     log = tmp_path / "log.mcap"
     log.write_bytes(b"")
-    r = run(*[a.format(log=log, text=text) for a in args])
+    kept = tmp_path / "kept.toml"
+    kept.write_text("# a lab's file\n")
+    r = run(*[a.format(log=log, text=text, text_toml=kept) for a in args])
+    assert kept.read_text() == "# a lab's file\n"
     assert r.exit_code == code, r.output
     assert message in r.output and "Traceback" not in r.output
     assert not (tmp_path / "out.json").exists()

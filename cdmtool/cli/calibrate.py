@@ -11,7 +11,7 @@ from pathlib import Path
 import click
 
 from cdmtool.cli.common import App, emit_json, format_table, note, pass_app
-from cdmtool.cli.options import InputPath, gravity_option, json_option
+from cdmtool.cli.options import InputPath, force_option, gravity_option, json_option
 
 
 @click.command("calibrate", short_help="Identify EA, friction, delay and sensor offsets from "
@@ -22,10 +22,11 @@ from cdmtool.cli.options import InputPath, gravity_option, json_option
 @click.option("--plot", type=click.Path(), metavar="FIG.png",
               help="Write the figure of measured against model (PNG, SVG or PDF).")
 @gravity_option
+@force_option
 @json_option
 @pass_app
 def calibrate_command(app: App, logs: tuple[Path, ...], output: str | None, plot: str | None,
-                      gravity: float, as_json: bool) -> None:
+                      gravity: float, overwrite: bool, as_json: bool) -> None:
     """Identify the arm from the measured signals of run logs of `stream` or `sim run`.
 
     Only what was measured is used — slider positions and speeds, tensions, the currents sent
@@ -40,7 +41,7 @@ def calibrate_command(app: App, logs: tuple[Path, ...], output: str | None, plot
     calibrated values. docs/calibration.md designs the calibration run.
 
     Exit codes: 3 when the logs identify nothing (no rest and no sliding), 5 for an unreadable
-    log or output.
+    log or output, or an output that exists (without --force).
 
     \b
     Examples:
@@ -55,7 +56,7 @@ def calibrate_command(app: App, logs: tuple[Path, ...], output: str | None, plot
         overlay_text,
         read_run_signals,
     )
-    from cdmtool.io.files import check_output_path
+    from cdmtool.io.files import check_output_path, refuse_existing
     from cdmtool.params import check_number
 
     check_number("--gravity", gravity, "m/s²", minimum=0.0, exclusive=True)
@@ -66,6 +67,7 @@ def calibrate_command(app: App, logs: tuple[Path, ...], output: str | None, plot
     target = None if output is None else check_output_path(output, (".toml",), "-o/--output")
     figure = None if plot is None else check_output_path(plot, (".png", ".svg", ".pdf"),
                                                          "--plot figure")
+    refuse_existing([p for p in (target, figure) if p is not None], overwrite)
     prior = app.config
     runs = [read_run_signals(Path(p)) for p in paths]
     calibration = calibrate(prior.arm, runs, gravity, prior.sim.tension_offset)
