@@ -66,8 +66,13 @@ def table(tmp_path_factory):
     configs = {"default": [], "calibrated": ["--config", overlay], "measured": ["--config", truth]}
 
     def statics(flag: list, load: float, *pose) -> float:
-        return _config(flag, "sim", "statics", "--load-g", load, *pose)[
-            "deflection_along_load_mm"]
+        """The deflection, or NaN where `sim statics` refuses: the arm does not hold it."""
+        r = CliRunner().invoke(cli, [str(a) for a in [*flag, "sim", "statics", "--load-g", load,
+                                                      *pose, "--json"]])
+        if r.exit_code == 3 and "more than the arm can hold" in r.output:
+            return float("nan")
+        assert r.exit_code == 0, r.output
+        return json.loads(r.stdout)["deflection_along_load_mm"]
 
     rows = []
     for load in (100, 200, 300):
@@ -106,8 +111,9 @@ def markdown(rows) -> str:
              "| calibrated − measured |", "|---|---|---|---|---|---|"]
     for what, command, v in rows:
         miss = 100.0 * (v["calibrated"] - v["measured"]) / v["measured"]
-        lines.append(f"| {what} | `{command}` | {v['default']:.2f} | {v['calibrated']:.2f} | "
-                     f"{v['measured']:.2f} | {miss:+.1f} % |")
+        shown = {k: "not held" if x != x else f"{x:.2f}" for k, x in v.items()}
+        lines.append(f"| {what} | `{command}` | {shown['default']} | {shown['calibrated']} | "
+                     f"{shown['measured']} | {miss:+.1f} % |")
     return "\n".join(lines)
 
 
