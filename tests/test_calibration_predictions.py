@@ -92,17 +92,10 @@ def table(tmp_path_factory):
     rows.append(("largest load held, straight, no impedance [g]", "sim load",
                  {n: cdm("--config", impedance[n], "sim", "load")["largest_load_g"]
                   for n in configs}))
-    stiff = {
-        "default": cdm("--config", impedance["default"], "sim", "stiffness", "-o",
-                       tmp / "s-default"),
-        "calibrated": cdm("--config", impedance["calibrated"], "sim", "stiffness", "-o",
-                          tmp / "s-calibrated"),
-        "measured": cdm("--config", impedance["calibrated"], "sim", "stiffness",
-                        "--plant-config", truth, "-o", tmp / "s-measured")}
-    rows.append(("error 1, stiffness experiment, no impedance [mm]", "sim stiffness",
-                 {n: s["error_1_mm"] for n, s in stiff.items()}))
-    rows.append(("error 2, stiffness experiment, impedance [mm]", "sim stiffness",
-                 {n: s["error_2_mm"] for n, s in stiff.items()}))
+    # (the stiffness experiment's impedance run is not predicted here: the hidden arm's
+    # friction ×2 leaves its drives 4.07 mm/s, below the experiment's move, which the planner
+    # then refuses; planned slower, its loaded run is not at rest by the end. See
+    # docs/calibration.md.)
     return rows
 
 
@@ -120,7 +113,7 @@ def markdown(rows) -> str:
 @pytest.mark.slow
 def test_the_calibration_predicts_what_it_was_not_fitted_to(table):
     for what, _, v in table:
-        tolerance = 0.05 if "load held" in what or "error 2" in what else 0.03
+        tolerance = 0.05 if "load held" in what else 0.03
         assert abs(v["calibrated"] - v["measured"]) <= tolerance * abs(v["measured"]), what
     straight = table[0][2]
     assert abs(straight["default"] - straight["measured"]) > 0.15 * straight["measured"]
