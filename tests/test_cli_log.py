@@ -226,3 +226,15 @@ def test_a_folder_where_a_file_goes_is_a_file_or_input_error_not_a_usage_error(t
         result = runner.invoke(cli, args)
         assert result.exit_code == code, (args, result.output)
         assert result.output.startswith("error: ")
+
+
+def test_a_profile_given_to_log_import_is_named_as_what_it_is(tmp_path: Path):
+    """A cdmtool profile is a CSV file but not python-can's CSV log: one line says so, with no
+    parser exception in it, and nothing is written."""
+    profile = Path(__file__).parent / "files" / "profiles" / "small.csv"
+    r = run("log", "import", str(profile), "-o", str(tmp_path / "x.mcap"))
+    assert r.exit_code == 3
+    line = r.stderr.strip().splitlines()[-1]
+    assert "is not a python-can CSV log: its header is 'time_s,cable01_position_mm," in line
+    assert "(a cdmtool profile: play it with sim run or stream)" in line
+    assert "ValueError" not in line and not (tmp_path / "x.mcap").exists()

@@ -106,11 +106,37 @@ _FORMAT_ERRORS = (ValueError, struct.error, IndexError, KeyError, EOFError, zlib
                   sqlite3.DatabaseError, BLFParseError)
 
 
+#: the header line of python-can's CSV format
+_CSV_HEADER = b"timestamp,arbitration_id,extended,remote,error,dlc,data"
+
+
+def _first_line(path: Path, most: int = 4096) -> bytes:
+    """The file's first line (of its content, for a .gz), at most ``most`` bytes; b"" if it
+    cannot be read."""
+    import gzip
+
+    try:
+        with (gzip.open(path, "rb") if path.suffix.lower() == ".gz" else open(path, "rb")) as f:
+            return f.readline(most).rstrip(b"\r\n")
+    except (OSError, EOFError, zlib.error):
+        return b""
+
+
 def _unreadable(path: Path, head: bytes, e: BaseException) -> InputError:
+    """The one-line error of a file python-can could not parse: what the file is not, and
+    what it looks like instead; never the parser's own exception."""
     if not head:
         return InputError(f"{path} is empty")
     suffix = "".join(path.suffixes[-2:]) if path.suffix.lower() == ".gz" else path.suffix
-    return InputError(f"{path} is not a readable {suffix} log ({type(e).__name__}: {e})")
+    first = _first_line(path)
+    if suffix.lower() in (".csv", ".csv.gz") and not first.startswith(_CSV_HEADER):
+        shown = first[:40].decode("utf-8", "replace") + ("…" if len(first) > 40 else "")
+        what = " (a cdmtool profile: play it with sim run or stream)" \
+            if first.startswith(b"time_s,") else ""
+        return InputError(f"{path} is not a python-can CSV log: its header is {shown!r}, "
+                          f"not {_CSV_HEADER.decode()!r}{what}")
+    reason = str(e).strip().splitlines()[0] if str(e).strip() else "it does not parse"
+    return InputError(f"{path} is not a readable {suffix} log: {reason}")
 
 
 @contextlib.contextmanager
