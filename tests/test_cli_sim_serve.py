@@ -75,7 +75,8 @@ def test_a_client_gets_feedback_drives_a_motor_and_ctrl_c_ends_it_with_its_count
     assert f"python -m can.logger -i socketcand -c can0 --bus-kwargs host=127.0.0.1 " \
            f"port={port}" in text
     assert code == 130, err
-    assert err.strip().splitlines()[-1] == "error: interrupted by SIGINT"
+    # its normal end: exit 130, and no "error:"
+    assert err.strip().splitlines()[-1] == "sim serve: stopped by SIGINT" and "error" not in err
     assert "Traceback" not in err
     served = re.search(r"served [\d.]+ s: (\d+) ticks, (\d+) overruns \((\d+) deadlines "
                        r"skipped; its worst tick [\d.]+ ms late\)", out)
@@ -91,7 +92,7 @@ def test_a_client_gets_feedback_drives_a_motor_and_ctrl_c_ends_it_with_its_count
 def test_sigterm_ends_it_as_ctrl_c_does():
     proc, _, _ = start("--on-command-loss", "zero", "--command-timeout-ms", 5)
     code, out, err = stop(proc, signal.SIGTERM)
-    assert code == 130 and err.strip().splitlines()[-1] == "error: interrupted by SIGTERM"
+    assert code == 130 and err.strip().splitlines()[-1] == "sim serve: stopped by SIGTERM"
     assert out.startswith("served ") and "Traceback" not in err
 
 

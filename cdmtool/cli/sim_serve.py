@@ -13,6 +13,7 @@ from typing import Any
 import click
 import numpy as np
 
+from cdmtool import interrupts
 from cdmtool.cli.common import OnceOnlyCommand, note, pass_app
 from cdmtool.cli.options import gravity_option, joints_option, radians
 
@@ -160,7 +161,12 @@ def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
                 if connected == 1:
                     emulator.request_reset(start)
             server.on_connect = reset
-        _serve(server, emulator, cable_bus, mode, load_g, reset_on_connect)
+        try:
+            _serve(server, emulator, cable_bus, mode, load_g, reset_on_connect)
+        except interrupts.Interrupted as stop:
+            # Ctrl-C or SIGTERM is how the emulated arm is stopped: exit 130, and no "error:"
+            stop.normal_end = f"sim serve: stopped by {stop.signal_name}"
+            raise
     finally:
         server.close()
 
