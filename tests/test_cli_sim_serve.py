@@ -173,3 +173,15 @@ def test_started_apart_it_keeps_off_the_core_a_streams_loop_takes():
         code, _, err = stop(proc, signal.SIGTERM)
     assert note + "takes" in "".join(lines) + err
     assert code == 130
+
+
+def test_a_load_the_arm_cannot_hold_is_refused_naming_the_load():
+    """Not "the cables are too stiff" from the dynamics: the statics say the load is too much
+    (exit 3), before anything is served."""
+    from cdmtool.cli.main import cli
+
+    r = CliRunner().invoke(cli, ["sim", "serve", "--port", "0", "--load-g", "1e9"])
+    assert r.exit_code == 3
+    assert r.stderr.strip().splitlines()[-1].startswith(
+        "error: --load-g 1e+09 g is more than the arm can hold in the model: ")
+    assert "nothing is served" in r.stderr and "too stiff" not in r.stderr

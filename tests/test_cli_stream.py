@@ -165,7 +165,7 @@ def test_sigterm_half_way_stops_safely_with_exit_130(profile, tmp_path):
 
 
 def test_an_emulated_arm_that_cannot_start_says_why_at_once(profile, tmp_path):
-    """1e9 g makes the model too stiff to integrate: sim serve's own error, exit 7, no log —
+    """1e9 g is a load the arm cannot hold: sim serve's own error, exit 7, no log —
     not a wait for the start-up timeout (its stdin watcher once kept it from exiting; that
     wait ends in "did not start within 30 s", which the message below is not: no timeout of
     this test's own, which a busy machine's slow start-up would hit, needs to tell them
@@ -175,8 +175,8 @@ def test_an_emulated_arm_that_cannot_start_says_why_at_once(profile, tmp_path):
                                    str(log)], capture_output=True, text=True, timeout=300,
                             check=False)
     assert result.returncode == 7, result.stderr
-    assert "the emulated arm (sim serve) could not start: the arm's fastest mode" in \
-        result.stderr.strip().splitlines()[-1]
+    assert "the emulated arm (sim serve) could not start: --load-g 1e+09 g is more than the " \
+        "arm can hold in the model" in result.stderr.strip().splitlines()[-1]
     assert not log.exists()
 
 

@@ -205,19 +205,6 @@ def _statics_summary(result, arm) -> dict[str, Any]:
     }
 
 
-def _check_held(loaded, arm, load_g: float) -> None:
-    """A load the model cannot hold is an input error (exit 3), not a stiffness: a universal
-    joint bent past where the cable model holds, or a cable above what the drive holds."""
-    from cdmtool.errors import InputError
-
-    over = np.flatnonzero(loaded.tensions > arm.max_tension)
-    if loaded.cable_model_holds and not over.size:
-        return
-    why = [w for w in loaded.warnings if "does not hold" in w or "more than the drive" in w]
-    raise InputError(f"--load-g {load_g:g} g is more than the arm can hold in the model: "
-                     + "; ".join(why) + " (no stiffness is computed there)")
-
-
 @sim_group.command("statics")
 @joints_option(help="Pose in degrees (default straight): the sliders are set to hold it "
                "unloaded, then the load is hung at the end.")
@@ -247,7 +234,7 @@ def statics(app: App, joints, sliders, load_g: float, gravity: float, as_json: b
     from cdmtool.model.kinematics import check_joints
     from cdmtool.model.parameters import check_slider_travel
     from cdmtool.model.poses import holding_slider_positions
-    from cdmtool.model.statics import end_stiffness
+    from cdmtool.model.statics import check_load_held, end_stiffness
 
     arm = app.config.arm
     if joints is not None and sliders is not None:
@@ -258,7 +245,7 @@ def statics(app: App, joints, sliders, load_g: float, gravity: float, as_json: b
         start = check_joints(radians(joints) if joints else np.zeros(8), arm)
         x = holding_slider_positions(arm, start, gravity=gravity)
     result = end_stiffness(arm, x, load_g, gravity, q_start=start)
-    _check_held(result.loaded, arm, load_g)
+    check_load_held(result.loaded, arm, load_g, "no stiffness is computed there")
     out = {"load_g": load_g, "gravity_m_s2": gravity, "slider_positions_mm": _vector(x),
            **_statics_summary(result, arm)}
     if as_json:

@@ -198,14 +198,22 @@ def _plant(arm, sim, load_g: float, gravity: float, seed: int, from_joints):
     and those slider positions (None: 0), the start a reset returns to."""
     from cdmtool.runtime.plant import SimulatedArm
 
-    plant = SimulatedArm(arm, sim, 1e-3, load_g=load_g, gravity=gravity, seed=seed)
-    start = None
+    from cdmtool.model.parameters import N_CABLES
+    from cdmtool.model.statics import check_load_held, static_equilibrium
+
+    start, q = None, None
     if from_joints is not None:
         from cdmtool.model.kinematics import check_joints
         from cdmtool.model.poses import holding_slider_positions
 
         q = check_joints(radians(from_joints), arm)
         start = holding_slider_positions(arm, q, gravity=gravity)
+    if load_g > 0.0:   # a load the arm cannot hold is the user's input, not a model failure
+        x = np.zeros(N_CABLES) if start is None else start
+        check_load_held(static_equilibrium(arm, x, load_g, gravity, q_start=q, strict=False),
+                        arm, load_g, "nothing is served")
+    plant = SimulatedArm(arm, sim, 1e-3, load_g=load_g, gravity=gravity, seed=seed)
+    if start is not None:
         plant.reset(start)
     return plant, start
 

@@ -435,3 +435,19 @@ def calibrate_cable_rigidity(arm: ArmParameters, deflection_mm: float = 16.81,
 
     return dataclasses.replace(arm, cable_rigidity=round(math.exp(
         brentq(miss, lo, hi, xtol=1e-10, rtol=1e-12)), 1))
+
+
+def check_load_held(loaded: StaticResult, arm: ArmParameters, load_g: float,
+                    consequence: str = "") -> None:
+    """:class:`InputError` (exit 3) if ``loaded``, the equilibrium with ``load_g`` grams at the
+    end, is one the model cannot hold: a universal joint bent past where the cable model holds,
+    a cable above what the drive holds, or no equilibrium found. ``consequence``: what is
+    therefore not done, added to the message."""
+    over = np.flatnonzero(loaded.tensions > arm.max_tension)
+    if loaded.converged and loaded.cable_model_holds and not over.size:
+        return
+    why = [w for w in loaded.warnings if "does not hold" in w or "more than the drive" in w]
+    if not loaded.converged:
+        why.append("the statics find no equilibrium")
+    raise InputError(f"--load-g {load_g:g} g is more than the arm can hold in the model: "
+                     + "; ".join(why) + (f" ({consequence})" if consequence else ""))
