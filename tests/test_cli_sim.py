@@ -86,12 +86,14 @@ def test_statics_holds_a_bent_pose_then_loads_it():
 
 
 def test_a_heavy_load_reports_slack_cables():
-    r = run("sim", "statics", "--load-g", "400", "--json")
+    """290 g, just below the largest load the straight arm holds (291 g; 400 g folds it, exit
+    3), slackens a cable on the top of the arm."""
+    r = run("sim", "statics", "--load-g", "290", "--json")
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout)
-    assert out["slack_cables"], "400 g slackens cables on the top of the arm"
+    assert out["slack_cables"], "290 g slackens cables on the top of the arm"
     assert any("slack" in w for w in out["warnings"])
-    table = run("sim", "statics", "--load-g", "400")
+    table = run("sim", "statics", "--load-g", "290")
     assert "slack" in table.stdout and "warning: cable" in table.stderr
 
 
