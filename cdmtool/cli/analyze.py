@@ -7,10 +7,10 @@ Reading is in :mod:`cdmtool.io.analysis_inputs`, the analysis in :mod:`cdmtool.a
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import os
+import signal
 from pathlib import Path
 from typing import Any
 
@@ -688,9 +688,11 @@ def _analyse_all(paths: list[str], config, jobs: int, raw_options: tuple
         results: dict[int, dict[str, Any]] = {}
         # the workers start with Ctrl-C and SIGTERM blocked, then ignore them: a terminal's
         # Ctrl-C reaches the whole process group, and the stop is this process's to make
-        with cf.ProcessPoolExecutor(max_workers=min(jobs, len(paths)),
-                                    mp_context=multiprocessing.get_context("spawn"),
-                                    initializer=interrupts.unblock_ignored) as pool:
+        from cdmtool.cli.common import WorkerPool
+
+        workers = WorkerPool(min(jobs, len(paths)), multiprocessing.get_context("spawn"),
+                             interrupts.unblock_ignored)
+        with workers.executor as pool:
             with interrupts.blocked_for_children():
                 futures = {pool.submit(analyse_for_report, p, config, raw_options): i
                            for i, p in enumerate(paths)}
@@ -706,9 +708,7 @@ def _analyse_all(paths: list[str], config, jobs: int, raw_options: tuple
                             bar.update(1)
             except BaseException:
                 pool.shutdown(wait=False, cancel_futures=True)
-                for process in list((getattr(pool, "_processes", None) or {}).values()):
-                    with contextlib.suppress(Exception):
-                        process.kill()   # they only compute: nothing of theirs is lost
+                workers.stop(signal.SIGKILL)   # they only compute: nothing of theirs is lost
                 raise
         return [results[i] for i in range(len(paths))]
     finally:

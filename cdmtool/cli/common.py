@@ -124,3 +124,42 @@ def progress_bar(length: int, label: str):
     if not stderr_is_terminal():
         return None
     return click.progressbar(length=length, label=label, file=sys.stderr, show_eta=True)
+
+
+def _start_worker(pids, initializer) -> None:
+    """A pool worker's start: its process ID into a free slot of ``pids``, then
+    ``initializer`` (module level, so that a spawned worker can import it)."""
+    import os
+
+    with pids.get_lock():
+        free = next((i for i in range(len(pids)) if pids[i] == 0), None)
+        if free is not None:
+            pids[free] = os.getpid()
+    if initializer is not None:
+        initializer()
+
+
+class WorkerPool:
+    """A ProcessPoolExecutor (``executor``) whose workers can be stopped at once: each writes
+    its process ID into a shared array as it starts (the executor has no public way to stop
+    them before Python 3.14's ``terminate_workers``)."""
+
+    def __init__(self, workers: int, context, initializer=None) -> None:
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.pids = context.Array("i", workers)
+        self.executor = ProcessPoolExecutor(workers, mp_context=context,
+                                            initializer=_start_worker,
+                                            initargs=(self.pids, initializer))
+
+    def stop(self, signum: int | None = None) -> None:
+        """Send ``signum`` (default SIGTERM) to every worker that started."""
+        import contextlib
+        import os
+        import signal
+
+        with self.pids.get_lock():
+            running = [pid for pid in self.pids if pid]
+        for pid in running:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGTERM if signum is None else signum)

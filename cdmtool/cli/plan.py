@@ -345,17 +345,6 @@ def _init_worker() -> None:
     keep_freed_memory()
 
 
-def _stop_workers(executor) -> None:
-    """Stop the worker processes now (SIGTERM: they end at once, see _init_worker)."""
-    stop = getattr(executor, "terminate_workers", None)  # Python ≥ 3.14
-    if stop is not None:
-        stop()
-        return
-    for process in list((getattr(executor, "_processes", None) or {}).values()):
-        with contextlib.suppress(Exception):
-            process.terminate()
-
-
 def _plan_moves(moves: list, folder: Path, fmt: str, plot: bool, workers: int):
     """Plan and write every move into ``folder``, yielding (index, summary, files) as each is
     done (in any order): in this process, or in ``workers`` processes (forked) that get
@@ -369,7 +358,7 @@ def _plan_moves(moves: list, folder: Path, fmt: str, plot: bool, workers: int):
             yield (index, *_plan_and_write(entry, folder, fmt, plot))
         return
     import multiprocessing
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures import FIRST_COMPLETED, wait
     from concurrent.futures.process import BrokenProcessPool
 
     # fork: the workers start at once with everything loaded (forkserver costs 1.3 s here);
@@ -378,7 +367,10 @@ def _plan_moves(moves: list, folder: Path, fmt: str, plot: bool, workers: int):
     context = multiprocessing.get_context("fork" if sys.platform == "linux" else None)
     size = max(1, min(64, len(indexed) // (workers * 16)))
     chunks = [indexed[i:i + size] for i in range(0, len(indexed), size)]
-    executor = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker)
+    from cdmtool.cli.common import WorkerPool
+
+    pool = WorkerPool(workers, context, _init_worker)
+    executor = pool.executor
     finished = False
     try:
         pending = {executor.submit(_plan_chunk, chunk, str(folder), fmt, plot)
@@ -395,8 +387,8 @@ def _plan_moves(moves: list, folder: Path, fmt: str, plot: bool, workers: int):
                 yield from results
         finished = True
     finally:
-        if not finished:
-            _stop_workers(executor)
+        if not finished:   # stop the workers now (SIGTERM: they end at once, _init_worker)
+            pool.stop()
         executor.shutdown(wait=True, cancel_futures=True)
 
 
