@@ -33,7 +33,10 @@ from click.testing import CliRunner
 from cdmtool.cli.main import cli
 
 ROOT = Path(__file__).resolve().parents[1]
-FILES = [ROOT / "README.md"] + sorted((ROOT / "docs").glob("*.md"))
+#: docs/calibration.md's examples stand on a lab's own files (lab.toml, its calibration
+#: run's profiles and logs) that no fixture makes yet: not run (issue 17, left to do)
+FILES = [ROOT / "README.md"] + sorted(p for p in (ROOT / "docs").glob("*.md")
+                                      if p.name != "calibration.md")
 CDMTOOL = [str(Path(sys.executable).parent / "cdmtool")]
 
 #: examples that are not run, and why (the command as the text gives it, without its comment)
@@ -114,8 +117,12 @@ def _given(folder: Path) -> dict[str, Callable[[Path], None]]:
             shutil.copy(folder / f"exported-{log}" / "end_point.csv", target)
         return make
 
-    def unloaded(target: Path) -> None:
-        _run_cli(["sim", "run", "move.csv", "--no-impedance", "-o", target.name])
+    def calibration_run(load_g: str):
+        def make(target: Path) -> None:   # docs/calibration.md's run: the bend, 2 s rests
+            _run_cli(["sim", "run", "--to-joints", "0", "4", "0", "0", "0", "4", "0", "0",
+                      "--settle-s", "2", "--load-g", load_g, "--no-impedance",
+                      "-o", target.name])
+        return make
 
     logs = ROOT / "logs"
     return {
@@ -126,7 +133,8 @@ def _given(folder: Path) -> dict[str, Callable[[Path], None]]:
         "bench.blf": copy(ROOT / "tests" / "files" / "can" / "run.blf"),
         "many.toml": copy(ROOT / "profiles" / "cases.toml"),
         "jobs.toml": copy(ROOT / "profiles" / "cases.toml"),
-        "unloaded.mcap": unloaded,
+        "unloaded.mcap": calibration_run("0"),
+        "loaded.mcap": calibration_run("100"),
         "st/1-unloaded.mcap": stiffness,
         "st/2-loaded.mcap": stiffness,
         "st/3-impedance.mcap": stiffness,

@@ -155,7 +155,7 @@ def test_every_parameter_documents_unit_and_meaning():
         assert spec is not None, name
         assert len(spec.doc) > 20, name
         dimensionless = ("arm.motor.gear_ratio", "arm.motor.direction", "arm.motor.screw_friction",
-                         "arm.cable_rigidity_rel_uncertainty")
+                         "arm.cable_rigidity_rel_uncertainty", "arm.cable_rigidity_scale")
         if isinstance(value, (int, float, tuple)) and name not in dimensionless:
             assert spec.unit, name
     assert ARM.motor.counts_per_mm == 294_912
