@@ -8,19 +8,15 @@ overlay that predicts the truth's `sim statics --load-g 100` deflection within 3
 from __future__ import annotations
 
 import json
-import re
-import signal
 import subprocess
-import sys
-import threading
 import warnings
 from pathlib import Path
 
 import pytest
 
+from served import CDM, served
 from test_calibration import OFFSETS, PULL_MM, TRUTH, toml_of
 
-CDM = [sys.executable, "-c", "from cdmtool.cli.main import main; main()"]
 #: the host: the built-in defaults with impedance off, and configs/emulated-arm.toml's
 #: timeouts (the emulated arm on a shared VM now and then misses its deadlines by tens of ms);
 #: 2 s holds before and after the move (docs/calibration.md)
@@ -38,31 +34,10 @@ def _cdm(*args, cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
 
 def _served_stream(tmp: Path, load_g: float, profile: Path, log: Path) -> dict:
     """`stream` of ``profile`` to a `sim serve` of the truth with ``load_g`` of its own."""
-    server = subprocess.Popen(CDM + ["--config", str(tmp / "truth.toml"), "sim", "serve",
-                                     "--port", "0", "--load-g", str(load_g)],
-                              cwd=tmp, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-    lines: list[str] = []
-    port: list[int] = []
-    ready = threading.Event()
-
-    def read() -> None:
-        for line in server.stderr:
-            lines.append(line)
-            found = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
-            if found:
-                port.append(int(found[1]))
-                ready.set()
-        ready.set()
-
-    threading.Thread(target=read, daemon=True).start()
-    try:
-        assert ready.wait(120) and port, "".join(lines)
+    with served(tmp / "truth.toml", "--load-g", str(load_g), cwd=tmp, timeout=120) as server:
         out = _cdm("--config", tmp / "host.toml", "stream", profile, "--interface",
-                   "cdmtool_socketcand", "--host", "127.0.0.1", "--port", port[0], "-o", log,
-                   "--json", cwd=tmp)
-    finally:
-        server.send_signal(signal.SIGTERM)
-        server.wait(30)
+                   "cdmtool_socketcand", "--host", "127.0.0.1", "--port", server.port, "-o",
+                   log, "--json", cwd=tmp)
     assert out.returncode in (0, 8) and out.stdout.strip(), out.stderr
     return json.loads(out.stdout)
 

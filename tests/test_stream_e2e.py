@@ -8,10 +8,7 @@ from __future__ import annotations
 
 import json
 import re
-import signal
 import subprocess
-import sys
-import threading
 import warnings
 from pathlib import Path
 
@@ -23,7 +20,7 @@ from cdmtool.drives.c610 import C610_DBC
 from cdmtool.io.frames import RX, TX
 from cdmtool.runlog.reader import read_run_log, tick_column
 
-CDM = [sys.executable, "-c", "from cdmtool.cli.main import main; main()"]
+from served import CDM, served
 #: counts of the rotor per mm of cable: 8192 a rotor turn × 36:1, 1 mm lead (Eq. 35)
 COUNTS_PER_MM = 8192 * 36
 #: configs/emulated-arm.toml (the emulated arm on a shared VM misses its deadlines by several ms
@@ -90,38 +87,17 @@ def _served_stream(tmp: Path, config: Path, profile: Path, log: Path) -> tuple[d
     stream's JSON summary (a stopped run's too: exit 8) and the emulated arm's worst tick (ms
     late, from its closing lines)."""
     # the emulated arm holds the pose the move was planned from (straight), as the lab's does
-    server = subprocess.Popen(CDM + ["--config", str(config), "sim", "serve", "--port", "0",
-                                     "--load-g", "100",
-                                     "--from-joints", *["0"] * 8],
-                              cwd=tmp, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-    lines: list[str] = []
-    port: list[int] = []
-    ready = threading.Event()
-
-    def read() -> None:
-        for line in server.stderr:
-            lines.append(line)
-            found = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
-            if found:
-                port.append(int(found[1]))
-                ready.set()
-        ready.set()
-
-    threading.Thread(target=read, daemon=True).start()
-    try:
-        assert ready.wait(60) and port, "".join(lines)
+    with served(config, "--load-g", "100", "--from-joints", *["0"] * 8, cwd=tmp,
+                stop_timeout=20) as server:
         out = subprocess.run(
             CDM + ["--config", str(config), "stream", str(profile), "--interface",
-                   "cdmtool_socketcand", "--host", "127.0.0.1", "--port", str(port[0]),
+                   "cdmtool_socketcand", "--host", "127.0.0.1", "--port", str(server.port),
                    "--impedance", "-o", str(log), "--json"],
             capture_output=True, text=True, cwd=tmp, timeout=120, check=False)
-    finally:
-        server.send_signal(signal.SIGTERM)
-        server.wait(20)
     assert out.returncode in (0, 8) and out.stdout.strip(), out.stderr
-    served = re.search(r"its worst tick ([\d.]+) ms late", server.stdout.read())
-    assert served, "".join(lines)
-    return json.loads(out.stdout), float(served[1])
+    worst = re.search(r"its worst tick ([\d.]+) ms late", server.out)
+    assert worst, "".join(server.lines)
+    return json.loads(out.stdout), float(worst[1])
 
 
 @pytest.fixture(scope="module")
