@@ -111,6 +111,25 @@ def test_a_run_tracks_the_profile_logs_every_tick_and_ends_with_zero_current(tmp
     assert 0.79 < summary["deadline_miss_rate"] <= 1.0
 
 
+def test_a_run_the_os_denies_real_time_scheduling_goes_on_with_a_warning(tmp_path, monkeypatch):
+    """No SCHED_FIFO, nice or core of its own (a user without the rights, a container): the
+    run is the same, with the reason in its log as a warning (the notes' loop once shadowed
+    the stop signal's note, and the first tare tick raised AttributeError)."""
+    import contextlib
+
+    import cdmtool.runtime.stream as stream_module
+
+    @contextlib.contextmanager
+    def denied(realtime, pacing="auto"):
+        yield ["SCHED_FIFO not permitted (test)"]
+
+    monkeypatch.setattr(stream_module, "realtime_scheduling", denied)
+    result, arm, log = _stream(tmp_path)
+    assert not isinstance(result, BaseException), result
+    assert result.stop_reason == "done"
+    run = _assert_stopped_safely(arm, log, "done")
+    assert "SCHED_FIFO not permitted (test)" in set(run.events["reason"])
+
 def test_the_ticks_go_just_after_the_feedback_arrives(tmp_path, monkeypatch):
     """Feedback that arrives 0.30–0.50 ms into each period: the first deadline (and so every
     one) is put 0.55 ms into it, after the window, and the start event says so; with

@@ -382,7 +382,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     t = 0.0
     notes: list[str] = []
     error: BaseException | None = None
-    note = interrupts.NOTE   # a stop signal's note: looked at on every tick
+    stop_note = interrupts.NOTE   # a stop signal's note: looked at on every tick
     try:
         interrupts.check()   # one noted since the pre-flight: zero current, no log
         if log_path is not None:
@@ -397,8 +397,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             link.on_frames = log_frames
         with realtime_scheduling(realtime, pacing=pacing) as sched_notes:
             notes.extend(sched_notes)
-            for note in sched_notes:
-                event(0.0, "warning", note)
+            for text in sched_notes:
+                event(0.0, "warning", text)
             event(0.0, "start", f"stream: {n} ticks at {CONTROL_RATE_HZ:g} Hz after a "
                                 f"{n_tare * period:g} s tare, impedance "
                                 f"{'on' if control.impedance else 'off'}, F_d from {source}, "
@@ -414,8 +414,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 pacer.wait()
                 if i == 0:                 # watching from the first deadline on
                     watchdog.feed()
-                if note.signal_name:
-                    raise interrupts.Interrupted(note.signal_name)
+                if stop_note.signal_name:
+                    raise interrupts.Interrupted(stop_note.signal_name)
                 link.poll()
                 link.send_zero()
                 watchdog.feed()
@@ -452,8 +452,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                                      + _WATCHDOG_CAUSE.format(settings.watchdog_s * 1e3) + (
                         f"; its zero-current send failed: {watchdog.error}"
                         if watchdog.error is not None else ""))
-                if note.signal_name:
-                    raise interrupts.Interrupted(note.signal_name)
+                if stop_note.signal_name:
+                    raise interrupts.Interrupted(stop_note.signal_name)
                 t = pacer.deadline(pacer.tick - 1) + wall_minus_monotonic - log_zero
                 link.poll()
                 now = link.clock()
