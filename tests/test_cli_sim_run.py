@@ -334,6 +334,14 @@ def test_sim_runs_fault_is_the_stream_s_own_check():
         "joint 2 at -95.0°, beyond arm.joint_limits_deg")
     v[2] = 11.0
     assert "cable 03 slider at +11.00 mm/s" in limit_fault(limits, tension, x, v, current)
+    # a reading that is not a number passes no comparison: a fault that names it, never ""
+    v[2] = 0.0
+    for values, index, words in ((v, 3, "cable 04: its slider speed is not a number"),
+                                 (x, 2, "cable 03: its slider position is not a number"),
+                                 (current, 7, "cable 08: its reported current is not a number")):
+        values[index] = np.nan
+        assert limit_fault(limits, tension, x, v, current).startswith(words)
+        values[index] = 0.0
 
 
 def test_ctrl_c_ends_the_run_safely_and_keeps_its_log(tmp_path, monkeypatch):

@@ -157,4 +157,16 @@ def limit_fault(limits: RunLimits, tension: np.ndarray, x: np.ndarray, v: np.nda
         if not beyond[j] <= 0.0:
             return (f"joint {j + 1} at {math.degrees(joints[j]):+.1f}°, beyond "
                     f"arm.joint_limits_deg ±{math.degrees(limits.joint_limits[j]):g}°")
-    return ""
+    # the compiled check said "not within" and no limit above says why: a reading that is not
+    # a number (every comparison with NaN is false), never a run that goes on
+    readings = np.concatenate([tension, x, v, current, joints]).astype(float)
+    finite = np.isfinite(readings)
+    if finite.all():
+        return ""
+    bad = int(np.flatnonzero(~finite)[0])
+    names = ("tension", "slider position", "slider speed", "reported current", "joint angle")
+    sizes = np.cumsum([tension.size, x.size, v.size, current.size, joints.size])
+    kind = int(np.searchsorted(sizes, bad, side="right"))
+    index = bad - (int(sizes[kind - 1]) if kind else 0)
+    what = f"joint {index + 1}" if kind == 4 else f"cable {index + 1:02d}"
+    return f"{what}: its {names[kind]} is not a number ({readings[bad]})"
