@@ -232,3 +232,34 @@ def test_the_overlay_keeps_the_prior_configs_own_settings(tmp_path):
     assert config.arm.link_length == 90.0 and config.stream.settle_s == 2.0
     assert dataclasses.replace(config, arm=prior.arm, stream=prior.stream) == \
         dataclasses.replace(Config(), arm=prior.arm, stream=prior.stream)
+
+
+def test_the_delays_prior_is_the_configs_not_the_fit(calibrated):
+    """The table's prior of sim.delay_ticks is the host's own (the defaults' 1 tick), not the
+    delay the fit found; the value is the fit's where the runs tell it, else that prior."""
+    summary, *_ = calibrated
+    delay = _parameter(summary, "sim.delay_ticks")
+    assert delay["prior"] == Config().sim.delay_ticks == 1
+    assert delay["value"] == (2 if delay["identified"] else 1)
+
+
+def test_a_stop_signal_ends_the_fit_at_its_next_equilibrium(calibrated, monkeypatch):
+    """The fits take a minute on long logs: a Ctrl-C or SIGTERM is acted on inside them (the
+    checkpoint between equilibria), exit 130, and neither the overlay nor its figure is
+    written (they are written as one)."""
+    from cdmtool import interrupts
+
+    _, _, _, tmp = calibrated
+    logs = sorted(tmp.glob("*.mcap"))
+    calls = []
+
+    def stop_soon():
+        calls.append(1)
+        if len(calls) > 3:
+            raise interrupts.Interrupted("SIGINT")
+
+    monkeypatch.setattr(interrupts, "check", stop_soon)
+    out, figure = tmp / "stopped.toml", tmp / "stopped.png"
+    r = run("analyze", "calibrate", *logs, "-o", out, "--plot", figure)
+    assert r.exit_code == 130 and "interrupted by SIGINT" in r.output, r.output
+    assert len(calls) == 4 and not out.exists() and not figure.exists()

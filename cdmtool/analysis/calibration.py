@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -211,8 +212,11 @@ def _covariance(jac: np.ndarray, residual: np.ndarray, floor: float = 0.0
     jtj = jac.T @ jac
     ridge = 1e-12 * max(float(np.trace(jtj)), 1e-300)
     cov = np.linalg.inv(jtj + ridge * np.eye(p)) * s2
-    _, sv, vt = np.linalg.svd(jac, full_matrices=True)
-    sv = np.concatenate([sv, np.zeros(p - sv.size)])
+    # the right singular vectors only (p × p: fewer rows than parameters are padded with
+    # zeros, each a direction nothing excites); the left ones would be m × m, 29 GiB for the
+    # 62,715 sliding ticks of one `sim stiffness`
+    _, sv, vt = np.linalg.svd(np.vstack([jac, np.zeros((max(p - m, 0), p))]),
+                              full_matrices=False)
     flat = vt[sv < 1e-8 * max(float(sv[0]) if sv.size else 0.0, 1e-300)]
     unexcited = np.any(np.abs(flat) > 1e-3, axis=0) if flat.size else np.zeros(p, dtype=bool)
     return cov, math.sqrt(s2), unexcited
@@ -222,8 +226,9 @@ class _Statics:
     """The rests' tensions as a function of [log EA factors | offsets (N) | loads (100 g)]."""
 
     def __init__(self, arm: ArmParameters, rests: list[Rest], n_runs: int, grouping: str,
-                 gravity: float):
+                 gravity: float, checkpoint: Callable[[], None] = lambda: None):
         self.arm, self.rests, self.gravity = arm, rests, gravity
+        self.checkpoint = checkpoint
         self.grouping, self.groups = grouping, _ea_groups(grouping)
         self.n_ea = int(self.groups.max()) + 1
         self.n_runs = n_runs
@@ -246,6 +251,7 @@ class _Statics:
         arm = self.arm_of(log_factor)
         out = []
         for i, rest in enumerate(self.rests):
+            self.checkpoint()   # a fit evaluates this hundreds of times
             eq = static_equilibrium(arm, rest.x, max(float(loads[rest.run]), 0.0), self.gravity,
                                     q_start=self.q[i], strict=False)
             if eq.converged:
@@ -290,8 +296,10 @@ def _fit(model: _Statics, p0: np.ndarray, free: np.ndarray, lower: np.ndarray,
 
 
 def fit_statics(arm: ArmParameters, runs: list[RunSignals], gravity: float = 9.81,
-                prior_offsets: np.ndarray | None = None) -> StaticsFit:
-    """EA, the sensors' offsets and the runs' loads from the tensions at rest (module doc)."""
+                prior_offsets: np.ndarray | None = None,
+                checkpoint: Callable[[], None] = lambda: None) -> StaticsFit:
+    """EA, the sensors' offsets and the runs' loads from the tensions at rest (module doc);
+    ``checkpoint()`` is called between equilibria (the caller's safe point for a stop)."""
     rests = find_rests(runs)
     if not rests:
         raise InputError("the runs have no rest (every slider still for "
@@ -301,13 +309,14 @@ def fit_statics(arm: ArmParameters, runs: list[RunSignals], gravity: float = 9.8
     # the simplest grouping whose members the next finer one finds consistent: per module
     # first (one EA for the arm if its modules agree, else per cable if its cables differ)
     # — and only a grouping whose every EA the rests identify
-    module = _fit_grouping(arm, rests, n_runs, "module", gravity, offsets0)
+    module = _fit_grouping(arm, rests, n_runs, "module", gravity, offsets0, None, checkpoint)
     chi2, bound = _consistency(module, "arm")
     tests = [("module", chi2, bound)]
     if chi2 <= bound or not _all_ea_identified(module):
-        chosen = _fit_grouping(arm, rests, n_runs, "arm", gravity, offsets0, module)
+        chosen = _fit_grouping(arm, rests, n_runs, "arm", gravity, offsets0, module, checkpoint)
     else:
-        cable = _fit_grouping(arm, rests, n_runs, "cable", gravity, offsets0, module)
+        cable = _fit_grouping(arm, rests, n_runs, "cable", gravity, offsets0, module,
+                              checkpoint)
         chi2, bound = _consistency(cable, "module")
         tests.append(("cable", chi2, bound))
         chosen = module if chi2 <= bound or not _all_ea_identified(cable) else cable
@@ -356,10 +365,11 @@ def _consistency(fit, coarse: str) -> tuple[float, float]:
     return total, float(chi2.ppf(0.99, dof))
 
 
-def _fit_grouping(arm, rests, n_runs, grouping, gravity, offsets0, start=None):
+def _fit_grouping(arm, rests, n_runs, grouping, gravity, offsets0, start=None,
+                  checkpoint: Callable[[], None] = lambda: None):
     """One grouping's fit (from another's result ``start``, if given): (model, estimates,
     p, RMS, standard deviations)."""
-    model = _Statics(arm, rests, n_runs, grouping, gravity)
+    model = _Statics(arm, rests, n_runs, grouping, gravity, checkpoint)
     n = model.n_ea + N_CABLES + n_runs
     p0 = np.concatenate([np.zeros(model.n_ea), offsets0, np.full(n_runs, 0.5)])
     if start is not None:
@@ -431,9 +441,11 @@ def _sliding_ticks(run: RunSignals, arm: ArmParameters):
     return omega, sliding, h
 
 
-def fit_drive(arm: ArmParameters, runs: list[RunSignals],
-              max_delay: int = MAX_DELAY_TICKS) -> DriveFit:
-    """The drives' friction and the command's delay from the sliding ticks (module doc)."""
+def fit_drive(arm: ArmParameters, runs: list[RunSignals], max_delay: int = MAX_DELAY_TICKS,
+              prior_delay: int = 1, checkpoint: Callable[[], None] = lambda: None) -> DriveFit:
+    """The drives' friction and the command's delay from the sliding ticks (module doc);
+    ``prior_delay``: the config's ``sim.delay_ticks``, kept where the runs do not tell the
+    delay; ``checkpoint()`` between the delays tried."""
     from scipy.optimize import least_squares
 
     m = arm.motor
@@ -465,6 +477,7 @@ def fit_drive(arm: ArmParameters, runs: list[RunSignals],
                          f"{SLIDING_SPEED_MM_S:g} mm/s): nothing to calibrate the drives on")
     fits = []
     for d, parts in enumerate(rows):
+        checkpoint()
         if not parts:
             fits.append(None)
             continue
@@ -493,8 +506,9 @@ def fit_drive(arm: ArmParameters, runs: list[RunSignals],
                                   "N·m"))
     ordered = sorted(r for r in rms if math.isfinite(r))
     delay_ok = len(ordered) > 1 and ordered[1] > 1.02 * ordered[0]
-    estimates.append(Estimate("sim.delay_ticks", "ticks", float(best),
-                              float(best), 0.5 if delay_ok else math.inf, delay_ok, s, "N·m"))
+    estimates.append(Estimate("sim.delay_ticks", "ticks",
+                              float(best if delay_ok else prior_delay), float(prior_delay),
+                              0.5 if delay_ok else math.inf, delay_ok, s, "N·m"))
     # the trace for the figure: the first run's most travelled cable, measured against model
     parts = rows[best]
     first = parts[0]
@@ -510,18 +524,21 @@ def fit_drive(arm: ArmParameters, runs: list[RunSignals],
 
 
 def calibrate(arm: ArmParameters, runs: list[RunSignals], gravity: float = 9.81,
-              prior_offsets: np.ndarray | None = None) -> Calibration:
-    """Both fits on the runs; a fit the runs give nothing to is noted, not invented."""
+              prior_offsets: np.ndarray | None = None, prior_delay: int = 1,
+              checkpoint: Callable[[], None] = lambda: None) -> Calibration:
+    """Both fits on the runs; a fit the runs give nothing to is noted, not invented.
+    ``prior_delay``: the config's ``sim.delay_ticks``; ``checkpoint()``: called often, the
+    caller's safe point for a stop signal (the fits take a minute on long logs)."""
     if not runs:
         raise InputError("give at least one run to calibrate on")
     notes = []
     statics = drive = None
     try:
-        statics = fit_statics(arm, runs, gravity, prior_offsets)
+        statics = fit_statics(arm, runs, gravity, prior_offsets, checkpoint)
     except (InputError, ModelError) as e:
         notes.append(f"statics not calibrated: {e}")
     try:
-        drive = fit_drive(arm, runs)
+        drive = fit_drive(arm, runs, prior_delay=prior_delay, checkpoint=checkpoint)
     except InputError as e:
         notes.append(f"drives not calibrated: {e}")
     if statics is None and drive is None:

@@ -64,27 +64,32 @@ def calibrate_command(app: App, logs: tuple[Path, ...], output: str | None, plot
     if len(set(paths)) != len(paths):
         twice = next(p for i, p in enumerate(paths) if p in paths[:i])
         raise InputError(f"{twice} is given twice")
+    from cdmtool import interrupts
+    from cdmtool.io.figures import check_figure_path
+
     target = None if output is None else check_output_path(output, (".toml",), "-o/--output")
-    figure = None if plot is None else check_output_path(plot, (".png", ".svg", ".pdf"),
-                                                         "--plot figure")
+    figure = None if plot is None else check_figure_path(plot)
     refuse_existing([p for p in (target, figure) if p is not None], overwrite)
     prior = app.config
-    runs = [read_run_signals(Path(p)) for p in paths]
-    calibration = calibrate(prior.arm, runs, gravity, prior.sim.tension_offset)
+    runs = []
+    for p in paths:
+        interrupts.check()   # between logs: each is seconds to read
+        runs.append(read_run_signals(Path(p)))
+    calibration = calibrate(prior.arm, runs, gravity, prior.sim.tension_offset,
+                            prior.sim.delay_ticks, checkpoint=interrupts.check)
     calibrated = calibrated_config(prior, calibration)
     rows = estimate_rows(calibration)
-    written = []
-    if target is not None:
-        from cdmtool.io.files import write_text
-
-        write_text(target, overlay_text(prior, calibrated, calibration, paths))
-        written.append(target)
-    if figure is not None:
+    written = [p for p in (target, figure) if p is not None]
+    if written:   # the overlay and its figure as one: both or neither
         from cdmtool.io.calibration_files import calibration_figure
         from cdmtool.io.figures import save_figure
+        from cdmtool.io.files import atomic_group, write_text
 
-        save_figure(calibration_figure(calibration), figure)
-        written.append(figure)
+        with atomic_group() as group:
+            if target is not None:
+                write_text(target, overlay_text(prior, calibrated, calibration, paths), group)
+            if figure is not None:
+                save_figure(calibration_figure(calibration), figure, group)
     if as_json:
         s, d = calibration.statics, calibration.drive
         emit_json({

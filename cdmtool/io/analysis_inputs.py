@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from cdmtool import interrupts
 from cdmtool.errors import ConfigError, FileError, InputError
 
 #: the columns of an end-point trajectory CSV (a camera or a motion tracker)
@@ -388,6 +389,7 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
     mm_s_per_rpm = direction * motor.lead / (60.0 * motor.gear_ratio)
     frames = []
     for c in range(n):
+        interrupts.check()   # each cable's work is seconds on a long log
         fb, feedback[c] = feedback[c], None
         if not len(fb):
             frames.append(None)
@@ -444,6 +446,7 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
     bands: list[dict | None] = []
     lost, late, extra = np.zeros(n, dtype=int), np.zeros(n, dtype=int), []
     for c in range(n):
+        interrupts.check()
         if frames[c] is None:
             bands.append(None)
             extra.append({"angle_check_rms_mm_s": None})

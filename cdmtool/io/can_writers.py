@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cdmtool import interrupts
 from cdmtool.drives.c610 import COMMAND_ID_HIGH, COMMAND_ID_LOW
 from cdmtool.errors import InputError
 from cdmtool.io.canlogs import DEFAULT_CHANNELS
@@ -120,6 +121,7 @@ def write_candump(path: str | Path, frames: CanFrames,
     check_writable(frames, channels, "candump log")
     with atomic_output(path, "wb") as f:
         for start in range(0, len(frames), _WRITE_CHUNK):
+            interrupts.check()   # between chunks: the temporary file is then discarded
             part = frames.take(slice(start, start + _WRITE_CHUNK))
             f.write(format_candump(part, channels))
     return Path(path)
@@ -199,6 +201,7 @@ def write_frames_mcap(path: str | Path, frames: CanFrames,
                     RX: writer.register_channel(RX_TOPIC, MESSAGE_ENCODING, schema)}
         writer.add_metadata(CAN_LOG_METADATA, {str(k): str(v) for k, v in record.items()})
         for start in range(0, len(frames), _WRITE_CHUNK):
+            interrupts.check()   # between chunks: the temporary file is then discarded
             part = frames.take(slice(start, start + _WRITE_CHUNK))
             stamps = _stamp_ns(part.time_s)
             blob = encode_frames(stamps, part.bus, part.arbitration_id, part.dlc, part.data,

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cdmtool import interrupts
 from cdmtool.errors import FileError, InputError
 from cdmtool.io.candump import candump_parts as _candump_parts
 from cdmtool.io.frames import FRAME_FIELDS, CanFrames, add_skipped, empty_frames
@@ -156,8 +157,11 @@ def empty_log_error(path: Path, skipped: dict[str, int]) -> InputError:
 
 def can_log_parts(path: Path, channels: tuple[str, ...], fmt: LogFormat,
                   progress: Callable[[int], None] | None) -> Parts:
-    """(part, the file's frames per frame of the part as an estimate, or 0)."""
-    yield from fmt.parts(path, channels, progress)
+    """(part, the file's frames per frame of the part as an estimate, or 0); a stop signal
+    is acted on between parts (a long log is read for minutes)."""
+    for part in fmt.parts(path, channels, progress):
+        interrupts.check()
+        yield part
 
 
 def read_can_log(path: str | Path, channels: Sequence[str] = DEFAULT_CHANNELS,

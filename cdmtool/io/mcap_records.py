@@ -28,6 +28,7 @@ import numpy as np
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 
+from cdmtool import interrupts
 from cdmtool.errors import InputError
 from cdmtool.io.can_msgs import RX_TOPIC, TX_TOPIC, Frames, decode_frame_rows, decode_frames
 from cdmtool.io.frames import RX, TX
@@ -576,6 +577,7 @@ def read_records(stream, size: int, sink: CanChannelReader,
                 continue
             if pending:
                 chunk(pending)
+                interrupts.check()   # between chunks: a stop signal's safe point
             try:
                 _record(sink, opcode, body, offset, pending, ReadDataStream, Chunk, Channel,
                         Message, Metadata, Attachment)
