@@ -132,7 +132,8 @@ def test_out_of_reach_is_exit_3_with_the_reachable_range(tmp_path):
 
 
 @pytest.mark.parametrize("args,code,message", [
-    (("--profile", "x.csv"), 2, "--profile applies only with --target-n-m"),
+    (("--profile", "x.csv"), 2, "--profile and --min-tension apply only with --target-n-m"),
+    (("--min-tension", 50), 2, "--profile and --min-tension apply only with --target-n-m"),
     (("--target-n-m", 40, "--pretensions-n", 10), 2, "apply to the map"),
     (("--target-n-m", 40, "--stiffening", "1,2"), 2, "one --stiffening value"),
     (("--direction", 0, 0, 0), 3, "the direction must not be zero"),
@@ -189,3 +190,14 @@ def test_the_profile_moves_the_sliders_at_rest_and_the_closed_loop_keeps_the_arm
     start = sim.end_point[0]
     assert np.abs(sim.end_point - start).max() < 0.05  # mm: the arm does not move
     np.testing.assert_allclose(sim.tension[-1], out["tensions_n"], atol=1.0)
+
+
+def test_a_config_with_k_d_per_cable_is_not_mapped_as_another_beta(tmp_path):
+    """control.stiffness gives K_d per cable: the map, which takes one β, says so instead of
+    showing the stiffness of control.stiffening's controller; --stiffening maps it."""
+    config = tmp_path / "kd.toml"
+    config.write_text("[control]\nstiffness = [" + ", ".join(["30.0"] * 12) + "]\n")
+    r = run("--config", config, "sim", "stiffness-map", "--json")
+    assert r.exit_code == 3 and "control.stiffness gives K_d per cable" in r.output, r.output
+    assert run("--config", config, "sim", "stiffness-map", "--stiffening", 2, "--json"
+               ).exit_code == 0

@@ -118,8 +118,9 @@ def stiffness_map_command(app, poses, pretensions_n, stiffening, direction, targ
     """
     d = _check_common(direction, gravity)
     if target_n_m is None:
-        if profile_path is not None:
-            raise click.UsageError("--profile applies only with --target-n-m")
+        given = click.get_current_context().get_parameter_source("min_tension")
+        if profile_path is not None or given is click.core.ParameterSource.COMMANDLINE:
+            raise click.UsageError("--profile and --min-tension apply only with --target-n-m")
         _map(app, poses, pretensions_n, stiffening, d, output_dir, gravity, as_json,
              overwrite)
     else:
@@ -137,6 +138,21 @@ def _poses(app, poses) -> np.ndarray:
     return np.array([check_joints(radians(q), app.config.arm) for q in given])
 
 
+def _config_stiffening(control, arm) -> float:
+    """The config's β, refused (InputError) where the config gives K_d per cable instead
+    (``control.stiffness``): the map takes one β, and would silently show another
+    controller's stiffness."""
+    if control.stiffness:
+        from cdmtool.control.design import impedance_design
+        from cdmtool.errors import InputError
+
+        beta = impedance_design(control, arm).cable_stiffening
+        raise InputError(f"control.stiffness gives K_d per cable (stiffening each cable "
+                         f"{beta.min():.3g}–{beta.max():.3g} times), and the map takes one "
+                         "β: give it with --stiffening")
+    return control.stiffening
+
+
 def _map(app, poses, pretensions_n, stiffening, d, output_dir, gravity, as_json,
          overwrite: bool) -> None:
     from cdmtool.model.stiffness_map import stiffness_map
@@ -147,7 +163,7 @@ def _map(app, poses, pretensions_n, stiffening, d, output_dir, gravity, as_json,
     pretensions = pretensions_n or DEFAULT_PRETENSIONS_N
     for t in pretensions:
         check_number("--pretensions-n", t, "N", minimum=0.0)
-    betas = stiffening or (1.0, app.config.control.stiffening)
+    betas = stiffening or (1.0, _config_stiffening(app.config.control, arm))
     for b in betas:
         check_number("--stiffening", b, "", minimum=1.0)
     targets = None
@@ -219,7 +235,8 @@ def _inverse(app, poses, stiffening, d, target_n_m, min_tension, profile_path, g
     q = _poses(app, poses or ((0.0,) * 8,))[0]
     if stiffening is not None and len(stiffening) != 1:
         raise click.UsageError("--target-n-m takes one --stiffening value")
-    beta = stiffening[0] if stiffening else (control.stiffening if control.impedance else 1.0)
+    beta = stiffening[0] if stiffening else \
+        (_config_stiffening(control, arm) if control.impedance else 1.0)
     check_number("--stiffening", beta, "", minimum=1.0)
     target = check_number("--target-n-m", target_n_m, "N/m", minimum=0.0, exclusive=True)
     check_number("--min-tension", min_tension, "N", minimum=0.0, exclusive=True)

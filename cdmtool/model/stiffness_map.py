@@ -32,7 +32,7 @@ import numpy as np
 
 from cdmtool.errors import InputError, ModelError
 from cdmtool.model.cables import cable_lengths_and_jacobian
-from cdmtool.model.experiments import arm_with_tensions, impedance_for_stiffening
+from cdmtool.model.experiments import arm_with_tensions
 from cdmtool.model.parameters import N_CABLES, N_JOINTS, ArmParameters
 from cdmtool.model.poses import holding_slider_positions
 from cdmtool.model.statics import Potential, end_jacobian
@@ -60,11 +60,7 @@ def cable_stiffness_under_impedance(arm: ArmParameters, stiffening: float) -> np
     """Each cable's stiffness at rest (N/mm): k = EA/ℓ without impedance (β = 1), β·k with it
     (K_d = k·β/(β − 1))."""
     beta = check_number("stiffening", stiffening, "", minimum=1.0)
-    k = arm.arrays.cable_stiffness
-    if beta == 1.0:
-        return k.copy()
-    kd = impedance_for_stiffening(k, beta)
-    return k / (1.0 - k / kd)
+    return beta * arm.arrays.cable_stiffness
 
 
 def joint_stiffness(arm: ArmParameters, q: np.ndarray, tensions: np.ndarray,
