@@ -43,11 +43,6 @@ def _output_dir(output_dir: str | None, names: tuple[str, ...], overwrite: bool
     from cdmtool.io.files import check_output_dir, refuse_existing
 
     folder = check_output_dir(output_dir, "-o/--output-dir folder")
-    for name in names:
-        if (folder / name).is_dir():
-            from cdmtool.errors import FileError
-
-            raise FileError(f"cannot write {folder / name}: it is a folder")
     refuse_existing([folder / name for name in names], overwrite)
     return folder
 

@@ -468,7 +468,7 @@ def batch(app: App, job: Path, output_dir: str | None, fmt: str, workers: int | 
     """
     import os
 
-    from cdmtool.io.files import check_output_dir, refuse_existing, refuse_folders
+    from cdmtool.io.files import check_output_dir, refuse_existing
     from cdmtool.io.jobs import load_job
 
     moves = load_job(job, app.config)
@@ -477,7 +477,6 @@ def batch(app: App, job: Path, output_dir: str | None, fmt: str, workers: int | 
     suffixes = (f".{fmt}", ".json") + ((".png",) if plot else ())
     summary_path = out / "summary.csv"
     targets = [out / f"{m.name}{s}" for m in moves for s in suffixes] + [summary_path]
-    refuse_folders(targets)
     refuse_existing(targets, overwrite)
     workers = min(workers or os.cpu_count() or 1, len(moves))
     done, interrupted = _plan_batch(moves, out, fmt, plot, workers, summary_path)

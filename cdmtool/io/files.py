@@ -94,14 +94,16 @@ def check_file_target(path: Path) -> None:
 
 
 def refuse_existing(paths: Iterable[str | Path], force: bool = False) -> None:
-    """FileError (exit 5) naming the first of ``paths`` that already exists, unless ``force``.
+    """FileError (exit 5) naming the first of ``paths`` that is a folder (no file can replace
+    it), or that already exists unless ``force``.
 
     No command replaces a file silently: a run log, a capture or a report is the record of a
     run. Checked before any work is done, as the other output checks are."""
+    paths = [Path(p) for p in paths]
+    refuse_folders(paths)
     if force:
         return
     for path in paths:
-        path = Path(path)
         if path.exists() or path.is_symlink():
             raise FileError(f"{path} already exists; give --force to replace it, or choose "
                             "another name")
