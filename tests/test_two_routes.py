@@ -267,3 +267,27 @@ def test_a_streams_capture_is_aligned_on_its_clock_by_its_commands(tmp_path):
     # with another config's holds the commands do not tell the clock: the velocities' fit
     other = _out(raw, "--profile", tmp_path / "p.csv")
     assert other["alignment"]["method"] == "best fit"
+
+
+def test_a_clock_that_cannot_be_counted_is_not_believed(tmp_path):
+    """The commands' clock is counted from the tare and the config's hold: a capture begun
+    after the tare (no leading zero ticks), or analysed with a settle that was not the
+    run's, would put the profile tens of ms off, where the bands are wrong by up to 0.8 mm/s
+    with exit 0. Then the velocities' best fit places it."""
+    error = [2, -1, 0, 3, -2, 1, 0, 2, -3, 1, 0, -1]
+    (tmp_path / "p.csv").write_bytes(profile_csv(PROFILE))
+    config = tmp_path / "stream.toml"
+    # begun after the tare, 20 ticks into the hold
+    _, frames = _run(error, 20)
+    late = write_candump(tmp_path / "late.log", frames)
+    config.write_text(f"[stream]\ntare_s = {200 * T}\nsettle_s = {PRE * T}\n")
+    found = json.loads(invoke("--config", config, "analyze", "velocity", late, "--profile",
+                              tmp_path / "p.csv", "--json").stdout)
+    assert found["alignment"]["method"] == "best fit"
+    # a tare, but the analysis's settle 30 ms longer than the run's
+    _, frames = _run(error, 0, tare=200, lag=2)
+    raw = write_candump(tmp_path / "run.log", frames)
+    config.write_text(f"[stream]\ntare_s = {200 * T}\nsettle_s = {PRE * T + 0.03}\n")
+    found = json.loads(invoke("--config", config, "analyze", "velocity", raw, "--profile",
+                              tmp_path / "p.csv", "--json").stdout)
+    assert found["alignment"]["method"] == "best fit"

@@ -163,8 +163,9 @@ def best_offset(times: Sequence[np.ndarray], velocities: Sequence[np.ndarray],
 
 
 #: the timeline of the commands is believed when it puts the profile within this of the best
-#: fit of the velocities (s): the drives' lag behind their command is a few ms
-TIMELINE_AGREES_S = 0.05
+#: fit of the velocities (s): the drives' lag behind their command is a few ms, and a
+#: timeline counted on a wrong settle (the analysis config's, not the run's) is tens of ms off
+TIMELINE_AGREES_S = 0.015
 
 
 def command_ticks(times: Sequence[np.ndarray], currents: Sequence[np.ndarray], period: float
@@ -192,8 +193,11 @@ def timeline_offset(ticks: np.ndarray, zero: np.ndarray, period: float, tare_tic
     (``hold_ticks``) and the move on the clock, each tick's command sent after its deadline.
     The offset pairs each feedback frame with the sample of the tick that reads it: time 0
     one period before the deadline of the move's first tick (a frame in (deadline k − 1,
-    deadline k] is read by tick k). None if the log has no loop ticks."""
+    deadline k] is read by tick k). None if the log has no loop ticks, or no tare ticks at
+    its start (a capture begun after the tare: the hold's ticks cannot be counted from it)."""
     leading = int(np.argmin(zero)) if not zero.all() else zero.size
+    if leading == 0:
+        return None
     tare_ticks = min(tare_ticks, leading)
     if ticks.size <= tare_ticks:
         return None
