@@ -162,3 +162,24 @@ def test_analyze_of_a_candump_cut_mid_line_reads_up_to_the_cut(tmp_path):
     result = invoke("analyze", "velocity", cut, "--profile", logs / "example-profile.csv")
     assert result.exit_code in (0, 1), result.output  # 1: a band exceeded, not an error
     assert "error:" not in result.output and "cut" in result.output
+
+
+@pytest.mark.parametrize("ident, extended, words", [
+    ("FFF", False, "ID 0xFFF does not fit a standard frame (at most 0x7FF)"),
+    ("3FFFFFFFx", True, "ID 0x3FFFFFFF does not fit an extended frame"),
+    ("1FFFFFFFFFx", True, "ID 0x1FFFFFFFFF does not fit an extended frame"),
+])
+def test_a_frame_classic_can_cannot_carry_is_one_error_line_in_every_format(
+        tmp_path, ident, extended, words):
+    """A python-can format's frame with an ID beyond its frame's: exit 3 naming it, as the
+    candump parser does (it ended in OverflowError or ValueError tracebacks), and
+    nothing written."""
+    source = (Path(__file__).parent / "files" / "can" / "run.asc").read_text().splitlines()
+    line = next(i for i, s in enumerate(source) if " 201 " in s)
+    source[line] = source[line].replace(" 201 ", f" {ident} ", 1)
+    asc = tmp_path / "bad.asc"
+    asc.write_text("\n".join(source) + "\n")
+    result = invoke("log", "import", asc, "-o", tmp_path / "bad.mcap")
+    assert result.exit_code == 3, result.output
+    assert words in error_line(result) and "Traceback" not in result.output
+    assert not (tmp_path / "bad.mcap").exists()

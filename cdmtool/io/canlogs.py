@@ -32,7 +32,14 @@ import numpy as np
 from cdmtool import interrupts
 from cdmtool.errors import FileError, InputError
 from cdmtool.io.candump import candump_parts as _candump_parts
-from cdmtool.io.frames import FRAME_FIELDS, CanFrames, add_skipped, empty_frames
+from cdmtool.io.frames import (
+    FRAME_FIELDS,
+    CanFrames,
+    add_skipped,
+    bad_frames,
+    empty_frames,
+    first_problem,
+)
 from cdmtool.io.mcap_frames import read_mcap_frames
 from cdmtool.io.python_can_logs import python_can_parts
 
@@ -161,6 +168,11 @@ def can_log_parts(path: Path, channels: tuple[str, ...], fmt: LogFormat,
     is acted on between parts (a long log is read for minutes)."""
     for part in fmt.parts(path, channels, progress):
         interrupts.check()
+        frames = part[0]
+        bad = bad_frames(frames.arbitration_id, frames.is_extended, frames.dlc)
+        if bad.any():   # every format's frames, as the candump parser checks its own
+            raise InputError(f"{path}: a frame classic CAN cannot carry: " + first_problem(
+                bad, frames.arbitration_id, frames.is_extended, frames.dlc))
         yield part
 
 

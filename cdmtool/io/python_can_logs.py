@@ -25,7 +25,15 @@ from can.io.blf import BLFParseError
 
 from cdmtool.errors import FileError, InputError, UnknownChannel
 from cdmtool.io.candump import open_log as _open
-from cdmtool.io.frames import RX, TX, UNKNOWN, CanFrames, empty_frames
+from cdmtool.io.frames import (
+    RX,
+    TX,
+    UNKNOWN,
+    CanFrames,
+    bad_frames,
+    empty_frames,
+    frame_problem,
+)
 
 def _channel_bus(channel, channels: tuple[str, ...], first: int, path: Path) -> int:
     """The bus of a python-can Message's channel: a name of the map, a file channel number
@@ -92,11 +100,11 @@ def python_can_parts(path: Path, channels: tuple[str, ...], first: int,
                          no_direction if no_direction is not None
                          else RX if msg.is_rx else TX))
             if len(rows) >= _PYTHON_CAN_PART:
-                yield _rows_to_frames(rows, skipped)
+                yield _rows_to_frames(rows, skipped, path)
                 rows, skipped = [], {"fd": 0, "error": 0}
     if progress is not None:
         progress(os.stat(path).st_size)
-    yield _rows_to_frames(rows, skipped)
+    yield _rows_to_frames(rows, skipped, path)
 
 
 #: what python-can's readers raise for a file they cannot parse (its parsers: int() and
@@ -174,11 +182,20 @@ def _messages(reader, path: Path, head: bytes):
         yield msg
 
 
-def _rows_to_frames(rows: list[tuple], skipped: dict[str, int]) -> CanFrames:
+def _rows_to_frames(rows: list[tuple], skipped: dict[str, int], path: Path) -> CanFrames:
+    """The frame table of python-can's messages; InputError naming the first frame classic
+    CAN cannot carry (its ID would not even fit the table)."""
     n = len(rows)
     frames = empty_frames(n)
     if n:
         cols = list(zip(*rows))
+        ids = np.array([min(i, 1 << 62) for i in cols[2]], dtype=np.int64)
+        bad = bad_frames(ids, np.asarray(cols[3], dtype=bool), np.asarray(cols[5]))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise InputError(f"{path}: a frame classic CAN cannot carry: "
+                             + frame_problem(int(cols[2][i]), bool(cols[3][i]), 0,
+                                             int(cols[5][i])))
         for f, column in zip(("time_s", "bus", "arbitration_id", "is_extended", "is_remote",
                               "dlc"), cols):
             getattr(frames, f)[:] = column
