@@ -183,3 +183,27 @@ def test_a_frame_classic_can_cannot_carry_is_one_error_line_in_every_format(
     assert result.exit_code == 3, result.output
     assert words in error_line(result) and "Traceback" not in result.output
     assert not (tmp_path / "bad.mcap").exists()
+
+
+@pytest.mark.parametrize("args", [
+    ("analyze", "velocity", "logs/example-stream.log", "--profile", "logs/example-profile.csv"),
+    ("analyze", "velocity", "logs/example-stream.mcap"),
+    ("log", "import", "logs/example-stream.log", "-o", "{tmp}/x.mcap"),
+    ("log", "export", "logs/example-stream.mcap", "--candump", "{tmp}/x.log"),
+])
+def test_reading_and_writing_a_log_reach_a_stop_signals_safe_point(tmp_path, monkeypatch,
+                                                                   args):
+    """A stop signal is acted on while a log is read or written (the handlers only note it):
+    the command ends with 130 naming it, and writes nothing."""
+    from cdmtool import interrupts
+
+    def stop():
+        raise interrupts.Interrupted("SIGTERM")
+
+    monkeypatch.setattr(interrupts, "check", stop)
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(root)
+    result = invoke(*[a.format(tmp=tmp_path) for a in args])
+    assert result.exit_code == 130, result.output
+    assert "interrupted by SIGTERM" in result.output
+    assert list(tmp_path.iterdir()) == []
