@@ -1,3 +1,3 @@
-from cdmtool.cli.main import main
+from cdmtool.cli import entry
 
-main()
+entry()

@@ -35,6 +35,30 @@ def test_python_dash_m_runs_the_same_cli():
 
 
 
+@pytest.mark.parametrize("how", [["-m", "cdmtool"], ["-c", "from cdmtool.cli import entry; entry()"]])
+def test_a_ctrl_c_while_the_cli_imports_is_exit_130_before_any_command(tmp_path, how):
+    """The handlers are in from the process's first statement: a SIGINT while the CLI's
+    modules import (here: as cdmtool.cli.main starts importing) is noted, and the process
+    ends with 130 before the command begins — no traceback, never death by the signal."""
+    import os
+
+    (tmp_path / "sitecustomize.py").write_text(
+        "import importlib.abc, os, signal, sys\n"
+        "class Interrupt(importlib.abc.MetaPathFinder):\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name == 'cdmtool.cli.main':\n"
+        "            sys.meta_path.remove(self)\n"
+        "            os.kill(os.getpid(), signal.SIGINT)\n"
+        "        return None\n"
+        "sys.meta_path.insert(0, Interrupt())\n")
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    target = tmp_path / "p.csv"
+    out = subprocess.run([sys.executable, *how, "plan", "move", "-d", "1", "-o", str(target)],
+                         capture_output=True, text=True, env=env)
+    assert out.returncode == 130, out.stderr
+    assert out.stderr.strip().splitlines()[-1] == "error: interrupted by SIGINT"
+    assert "Traceback" not in out.stderr and not target.exists()
+
 def test_a_ctrl_c_inside_generated_code_is_noted_and_acted_on_at_the_next_safe_point(tmp_path):
     """A Ctrl-C that lands while Python runs generated code (exec of a string: a lazy import's
     dataclasses, numba's cache loading through ctypes) raises nothing there: the handler only
@@ -60,7 +84,7 @@ def test_a_ctrl_c_inside_generated_code_is_noted_and_acted_on_at_the_next_safe_p
     out = subprocess.run([sys.executable, "-m", "cdmtool", "config", "show"],
                          capture_output=True, text=True, env=env)
     assert out.returncode == 0 and "[arm]" in out.stdout
-    assert out.stderr.splitlines()[-1].startswith("note: SIGINT came as the command ended")
+    assert out.stderr.splitlines()[-1].startswith("note: SIGINT came after the command's last safe point")
 
 
 def test_config_show_prints_documented_toml_that_loads_back():

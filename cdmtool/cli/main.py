@@ -178,8 +178,8 @@ def main() -> None:
         cli.main(prog_name="cdmtool")
     except SystemExit as e:
         if interrupts.noted() and e.code != 130:
-            click.echo(f"note: {interrupts.noted()} came as the command ended; it had "
-                       "finished (its exit code stands)", err=True)
+            click.echo(f"note: {interrupts.noted()} came after the command's last safe "
+                       "point; it finished (its exit code stands)", err=True)
         raise
     finally:
         # the result is set: a signal from here on has nothing left to stop (and Python's
