@@ -113,10 +113,6 @@ class CdmGroup(OnceOnly, click.Group):
             # a stop signal acted on at a safe point names itself ("interrupted by SIGTERM");
             # click turns a KeyboardInterrupt into Abort, the interrupt its cause
             cause = e if isinstance(e, Interrupted) else e.__cause__
-            ended = getattr(cause, "normal_end", "")
-            if ended:   # a command that runs until stopped (sim serve): its normal end
-                click.echo(ended, err=True)
-                sys.exit(130)
             _fail(str(cause) if isinstance(cause, Interrupted) else "interrupted", 130)
         except _ClosedPipe:
             # stdout closed early (e.g. `| head`): not an error; later writes go nowhere

@@ -165,8 +165,8 @@ def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
             _serve(server, emulator, cable_bus, mode, load_g, reset_on_connect)
         except interrupts.Interrupted as stop:
             # Ctrl-C or SIGTERM is how the emulated arm is stopped: exit 130, and no "error:"
-            stop.normal_end = f"sim serve: stopped by {stop.signal_name}"
-            raise
+            note(f"sim serve: stopped by {stop.signal_name}")
+            raise click.exceptions.Exit(130) from None
     finally:
         server.close()
 
