@@ -23,6 +23,8 @@ from cdmtool.runlog.reader import read_run_log, tick_column
 from served import CDM, served
 #: counts of the rotor per mm of cable: 8192 a rotor turn × 36:1, 1 mm lead (Eq. 35)
 COUNTS_PER_MM = 8192 * 36
+#: a module's cables (its bands count the samples of all three)
+CABLES_PER_MODULE = 3
 #: configs/emulated-arm.toml (the emulated arm on a shared VM misses its deadlines by several ms
 #: now and then: a 0.2 s feedback timeout; the 0.5 s holds before and after the move that `sim
 #: run` has), with what `sim run` does: the emulated tension sensors at 1 kHz (the default
@@ -181,7 +183,10 @@ def test_its_tracking_matches_sim_run(run):
     for ours, theirs in zip(stream["modules"], sim["modules"]):
         for phase, tolerance in TOLERANCE.items():
             if theirs[phase]["samples"]:
-                assert ours[phase]["samples"] == theirs[phase]["samples"]
+                # on the clock a skipped tick's sample is not seen: at most one a cable each
+                skipped = CABLES_PER_MODULE * stream["skipped_ticks"]
+                assert theirs[phase]["samples"] - skipped <= ours[phase]["samples"] \
+                    <= theirs[phase]["samples"], (ours["module"], phase, stream["skipped_ticks"])
                 assert abs(ours[phase]["rms_mm_s"] - theirs[phase]["rms_mm_s"]) <= tolerance, \
                     (ours["module"], phase, ours[phase], theirs[phase])
                 compared += 1
