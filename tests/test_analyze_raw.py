@@ -6,6 +6,7 @@ the profile; frames lost, a motor silent, bad profiles and offsets."""
 from __future__ import annotations
 
 import json
+import warnings
 
 import can
 import numpy as np
@@ -172,6 +173,49 @@ def test_lost_frames_and_a_silent_motor_are_reported(profile, profile_path, tmp_
                    "--max-error-accel", 1, "--json")
     assert gated.exit_code == 1
     assert "cable 12: no feedback" in json.loads(gated.stdout)["exceeded"]
+
+
+def _with_repeated(frames: CanFrames, rows, shift_s=0.0) -> CanFrames:
+    """``frames`` with the frames at ``rows`` in the log a second time, ``shift_s`` later."""
+    rows = np.asarray(rows)
+    again = lambda a: np.concatenate([a, a[rows]])  # noqa: E731
+    return CanFrames(time_s=np.concatenate([frames.time_s, frames.time_s[rows] + shift_s]),
+                     bus=again(frames.bus), arbitration_id=again(frames.arbitration_id),
+                     is_extended=again(frames.is_extended), is_remote=again(frames.is_remote),
+                     dlc=again(frames.dlc), data=again(frames.data),
+                     direction=again(frames.direction))
+
+
+def test_a_frame_logged_twice_is_counted_once_and_said(profile, profile_path, candump,
+                                                       tmp_path):
+    """Issue 15 §5: a duplicated frame gave a RuntimeWarning, angle_check_rms_mm_s null and
+    one extra sample."""
+    frames = raw_frames(profile)
+    cable_2 = np.flatnonzero((frames.arbitration_id == 0x202) & (frames.bus == 0))
+    path = tmp_path / "twice.log"
+    write_candump(path, _with_repeated(frames, cable_2[[400, 800]], 1e-6))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = _json(invoke("analyze", "velocity", path, "--profile", profile_path, "--json"))
+    _check_known_bands(out, profile)      # the same samples and bands as without them
+    assert [c["duplicate_frames"] for c in out["cables"]] == [0, 2] + [0] * 10
+    assert any("2 feedback frames logged twice (cable 02): each counted once" in n
+               for n in out["notes"])
+    clean = _json(invoke("analyze", "velocity", candump, "--profile", profile_path, "--json"))
+    assert clean["cables"][1]["angle_check_rms_mm_s"] == out["cables"][1]["angle_check_rms_mm_s"]
+
+
+def test_two_different_frames_of_a_motor_at_one_instant_are_refused(profile, profile_path,
+                                                                     tmp_path):
+    frames = raw_frames(profile)
+    cable_5 = np.flatnonzero((frames.arbitration_id == 0x201) & (frames.bus == 1))
+    later = _with_repeated(frames, cable_5[[700]])
+    later.data[-1, 3] ^= 0x01                     # its rpm differs by one
+    path = tmp_path / "clash.log"
+    write_candump(path, later)
+    result = invoke("analyze", "velocity", path, "--profile", profile_path)
+    assert result.exit_code == 3
+    assert "two different frames of cable 05's motor at the same instant" in error_line(result)
 
 
 def test_a_raw_log_needs_its_profile_of_the_same_cables(candump, profile_path, tmp_path):

@@ -9,6 +9,11 @@ the 2π, v = s_c·rpm·l_s/(60·gear ratio) mm/s (:func:`cdmtool.model.drive.
 rotor_rpm_to_slider_velocity`); from its unwrapped angle, the positions' differences over the
 frames' times (a check).
 
+**Duplicated frames.** A motor's frame with the same bytes as the one before it (in time
+order) and less than a quarter period after it is the same frame logged twice (a C610 sends
+one a period): it is dropped before anything is counted, and counted itself. Two different
+frames of one motor at one instant cannot both be right: the log is refused.
+
 **Frames lost or late.** Frames (or ticks) come every period T. A gap of 1.5 T or more
 between two of them lost round(gap/T) − 1 frames; a gap of 1.25 T up to 1.5 T is a late
 frame (more than a quarter period after its slot). A tick of a run log is late when its
@@ -40,6 +45,34 @@ LOST_FROM = 1.5
 LATE_AFTER = 1.25
 #: a tick is late when it started this fraction of a period after its deadline, or more
 LATE_TICK_FRACTION = 0.25
+
+
+#: a motor's frame repeating the one before it less than this fraction of a period after it
+#: is a duplicate (the module doc)
+DUPLICATE_WITHIN = 0.25
+
+
+def duplicated_frames(time_s: Any, period_s: float, *fields: Any, what: str = "one motor"
+                      ) -> np.ndarray:
+    """The mask of the duplicated frames of one motor's frames at ``time_s`` (s, in time
+    order) expected every ``period_s``, their decoded ``fields`` (arrays of the same length)
+    equal to those of the frame before; InputError naming ``what`` for two different frames
+    at one instant (the module doc)."""
+    t = np.asarray(time_s, dtype=float)
+    mask = np.zeros(t.size, dtype=bool)
+    if t.size < 2:
+        return mask
+    dt = np.diff(t)
+    same = np.ones(dt.size, dtype=bool)
+    for values in fields:
+        v = np.asarray(values)
+        same &= v[1:] == v[:-1]
+    mask[1:] = same & (dt < DUPLICATE_WITHIN * period_s)
+    clash = np.flatnonzero((dt <= 0.0) & ~same)
+    if clash.size:
+        raise InputError(f"two different frames of {what} at the same instant "
+                         f"({t[clash[0] + 1]:.6f} s) and {clash.size - 1} more such")
+    return mask
 
 
 def frame_gaps(time_s: Any, period_s: float) -> tuple[int, int]:

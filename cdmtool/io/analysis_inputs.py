@@ -344,6 +344,7 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
     from cdmtool.analysis.velocity import (
         cable_bands,
         desired_at,
+        duplicated_frames,
         frame_gaps,
         unwrap_counts,
         velocity_from_positions,
@@ -387,7 +388,8 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
     # each cable's frames in time order, its velocity from the rpm (Eq. 36; in float32 for
     # the alignment, which uses no more precision, and again in float64 for the bands)
     mm_s_per_rpm = direction * motor.lead / (60.0 * motor.gear_ratio)
-    frames = []
+    frames, duplicates = [], np.zeros(n, dtype=int)
+    feedback_period = 1.0 / bus.feedback_rate_hz
     for c in range(n):
         interrupts.check()   # each cable's work is seconds on a long log
         fb, feedback[c] = feedback[c], None
@@ -395,10 +397,15 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
             frames.append(None)
             continue
         order = np.argsort(fb.time_s, kind="stable")
-        rpm = fb.rpm[order]
-        frames.append((fb.time_s[order] - first, rpm, fb.angle[order],
+        t, rpm, angle = fb.time_s[order], fb.rpm[order], fb.angle[order]
+        twice = duplicated_frames(t, feedback_period, rpm, angle, fb.current[order],
+                                  what=f"cable {c + 1:02d}'s motor")
+        duplicates[c] = int(twice.sum())
+        if duplicates[c]:
+            t, rpm, angle = t[~twice], rpm[~twice], angle[~twice]
+        frames.append((t - first, rpm, angle,
                        (rpm * np.float32(mm_s_per_rpm[c])).astype(np.float32)))
-        del fb, order, rpm
+        del fb, order, t, rpm, angle, twice
     times = [np.zeros(0) if f is None else f[0] for f in frames]
     speeds = [np.zeros(0) if f is None else f[3] for f in frames]
     duration = profile.n_samples * period
@@ -449,7 +456,7 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
         interrupts.check()
         if frames[c] is None:
             bands.append(None)
-            extra.append({"angle_check_rms_mm_s": None})
+            extra.append({"angle_check_rms_mm_s": None, "duplicate_frames": 0})
             continue
         (t, rpm, angle, _), frames[c] = frames[c], None
         rpm = rpm.astype(float)
@@ -457,12 +464,13 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
         v_angle = velocity_from_positions(
             t, direction[c] * unwrap_counts(t, angle, rpm, motor.encoder_counts)
             / motor.counts_per_mm)
-        extra.append({"angle_check_rms_mm_s": float(np.sqrt(np.mean((v - v_angle) ** 2)))})
+        extra.append({"angle_check_rms_mm_s": float(np.sqrt(np.mean((v - v_angle) ** 2))),
+                      "duplicate_frames": int(duplicates[c])})
         del v_angle, rpm, angle
         v_desired = desired_at(t, start, period, profile.velocity[:, c])
         phases = desired_at(t, start, period, phases_profile[:, c])
         bands.append(cable_bands(t, v_desired, v, phases))
-        lost[c], late[c] = frame_gaps(t, 1.0 / bus.feedback_rate_hz)
+        lost[c], late[c] = frame_gaps(t, feedback_period)
         if grid.size:  # in each period of the grid the cable's last frame
             k = np.clip(np.searchsorted(t, grid + period, side="left") - 1, 0, None)
             v_grid[:, c], vd_grid[:, c], phase_grid[:, c] = v[k], v_desired[k], phases[k]
@@ -479,6 +487,11 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
     if missing:
         notes.append(f"no feedback from cable{'s' if len(missing) > 1 else ''} "
                      f"{', '.join(f'{c:02d}' for c in missing)}: not analysed")
+    if duplicates.any():
+        twice = np.flatnonzero(duplicates)
+        notes.append(f"{int(duplicates.sum())} feedback frame{'s' if duplicates.sum() > 1 else ''}"
+                     f" logged twice (cable{'s' if twice.size > 1 else ''} "
+                     f"{', '.join(f'{c + 1:02d}' for c in twice)}): each counted once")
     if not complete:
         notes.append("the log is cut (its writer did not close it): analysed up to its cut")
     kind = {".log": "candump log", ".mcap": "MCAP of can_msgs/msg/Frame"}.get(
