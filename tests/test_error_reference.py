@@ -137,6 +137,21 @@ def test_a_run_log_with_impedance_is_judged_by_its_tracking_error(impedance_log)
     assert lines and all("deviation from the plan v − v_d" in line for line in lines)
 
 
+def test_the_json_says_the_phases_outside_the_paper_s_bands_as_the_text_does(impedance_log):
+    """Issue 15 §5: `--json` lacked the "outside the paper's bands" note the text printed."""
+    out = _json(invoke("analyze", "velocity", impedance_log, "--json"))
+    outside = band_violations(out)
+    assert outside       # the known log's ±0.013 mm/s leaves the paper's ±0.01
+    said = [n for n in out["notes"] if "outside the paper's bands" in n]
+    assert len(said) == 1 and said[0].startswith(f"{len(outside)} cable phase")
+    assert said[0].endswith(f"outside the paper's bands, e.g. {outside[0]}")
+    text = invoke("analyze", "velocity", impedance_log)
+    assert f"note: {said[0]}" in text.stderr.splitlines()
+    gated = _json(invoke("analyze", "velocity", impedance_log, "--max-error-accel", 1,
+                         "--max-error-constant", 1, "--json"))
+    assert not any("paper's bands" in n for n in gated["notes"])   # judged by the given ones
+
+
 def test_the_text_csvs_and_figure_say_which_error_is_which(impedance_log, tmp_path):
     result = invoke("analyze", "velocity", impedance_log, "-o", tmp_path / "out")
     assert result.exit_code == 0, result.output

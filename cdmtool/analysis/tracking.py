@@ -212,6 +212,14 @@ def largest_errors(v_desired: Any, v_command: Any, v_measured: Any, moving: Any
             "max_deviation_mm_s": float(np.abs(v - v_d)[where].max())}
 
 
+def paper_bands_note(bands: dict[str, list[dict[str, Any]]]) -> str | None:
+    """The note of a run whose errors leave the paper's bands (:func:`band_violations`), e.g.
+    ``2 cable phases outside the paper's bands, e.g. cable 04 constant: …``; None inside them."""
+    outside = band_violations(bands)
+    return (f"{len(outside)} cable phase{'s' if len(outside) > 1 else ''} outside the paper's "
+            f"bands, e.g. {outside[0]}") if outside else None
+
+
 def band_violations(bands: dict[str, list[dict[str, Any]]],
                     limits_mm_s: dict[str, float] = PAPER_BANDS_MM_S) -> list[str]:
     """Where the errors of :func:`velocity_error_bands` leave the bands (default the paper's):

@@ -234,7 +234,6 @@ def alignment_text(a: dict[str, Any]) -> str:
 
 
 def print_velocity(summary: dict[str, Any]) -> None:
-    from cdmtool.analysis.tracking import band_violations
     from cdmtool.cli.band_tables import band_tables, bands_heading, other_error_table
 
     click.echo(bands_heading(summary))
@@ -251,11 +250,6 @@ def print_velocity(summary: dict[str, Any]) -> None:
         click.echo(alignment_text(summary["alignment"]))
     for line in summary.get("notes", []):
         note(f"note: {line}")
-    if "exceeded" not in summary:
-        outside = band_violations(summary)
-        if outside:
-            note(f"note: {len(outside)} cable phases outside the paper's bands, e.g. "
-                 f"{outside[0]}")
 
 
 @analyze_group.command("velocity", short_help="Velocity error per phase of each cable and module (Fig. 9).")
@@ -315,7 +309,7 @@ def velocity_command(ctx: click.Context, app: App, log: Path, profile: Path | No
     with _ReadingBar(log) as progress:
         data = load_velocity(log, app.config, profile, offset, channels, progress,
                              figure=folder is not None)
-    from cdmtool.analysis.tracking import DEVIATION, TRACKING_ERROR
+    from cdmtool.analysis.tracking import DEVIATION, TRACKING_ERROR, paper_bands_note
 
     summary, phases = velocity_analysis(
         data, {"tracking": TRACKING_ERROR, "deviation": DEVIATION, None: None}[judge])
@@ -323,6 +317,8 @@ def velocity_command(ctx: click.Context, app: App, log: Path, profile: Path | No
         summary["thresholds_mm_s"] = bands
         summary["exceeded"] = exceeded(summary, bands) + [
             f"cable {c:02d}: no feedback" for c in summary.get("missing_cables", [])]
+    else:   # the text and the JSON say it alike
+        summary["notes"] += filter(None, [paper_bands_note(summary)])
     if folder is not None:
         written = _write_velocity(folder, data, phases, summary)
     if as_json:

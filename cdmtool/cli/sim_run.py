@@ -227,6 +227,8 @@ def _target_end_point(app, run, goal: np.ndarray | None, gravity: float
 def run_summary(run, bands: dict[str, Any], target: np.ndarray | None, load_g: float,
                 impedance: bool) -> dict[str, Any]:
     """The `--json` object (docs/commands.md, `cdmtool sim run`)."""
+    from cdmtool.analysis.tracking import paper_bands_note
+
     peak_t = np.abs(run.tension).max(axis=0)
     peak_i = np.abs(run.current).max(axis=0)
     cables = [{**c, "peak_tension_n": float(peak_t[i]), "peak_current_a": float(peak_i[i])}
@@ -251,11 +253,11 @@ def run_summary(run, bands: dict[str, Any], target: np.ndarray | None, load_g: f
         "duration_s": float(run.time[-1]) if len(run.time) else 0.0,
         "stop_reason": run.stop_reason,
         "events": [{"time_s": t, "kind": k, "reason": r} for t, k, r in run.events],
+        "notes": list(filter(None, [paper_bands_note(bands)])),
     }
 
 
 def print_run(summary: dict[str, Any]) -> None:
-    from cdmtool.analysis.tracking import band_violations
     from cdmtool.cli.band_tables import band_tables, bands_heading, other_error_table
 
     click.echo(bands_heading(summary))
@@ -282,9 +284,8 @@ def print_run(summary: dict[str, Any]) -> None:
                f"{'on' if summary['impedance'] else 'off'}, F_d from "
                f"{summary['desired_tension_source']}")
     click.echo(f"log: {summary['log']}")
-    outside = band_violations(summary)
-    if outside:
-        note(f"note: {len(outside)} cable phases outside the paper's bands, e.g. {outside[0]}")
+    for line in summary["notes"]:
+        note(f"note: {line}")
     for e in summary["events"]:
         if e["kind"] in ("fault", "warning"):
             note(f"warning: at {e['time_s']:.3f} s: {e['reason']}")
