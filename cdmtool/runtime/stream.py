@@ -308,81 +308,83 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     n = x_relative.shape[0]
     times = np.arange(n) * period
     move_start, move_end = n_pre, n_pre + profile.n_samples - 1
-    source, f_desired = resolve_desired_tension(
-        desired_tension, config, x_relative + x0, times, move_start, period,
-        pose_known=from_joints is not None, gravity=gravity, profile=profile,
-        profile_path=profile_path)
-    limits = RunLimits.of(config, settings)
-    within = engine.compiled_module(faults).within_limits
-
-    # pre-flight (no current yet); if it fails — a silent motor, a tension out of range, Ctrl-C
-    # while it waits — zero current goes to every motor all the same
-    expected = start_tensions(arm, x0, from_joints, gravity, known_load_g or 0.0)
-    start_name = "straight, sliders at 0" if from_joints is None else \
-        "joints " + " ".join(f"{q:g}" for q in np.round(np.degrees(from_joints), 3)) + " deg"
+    # before the loop (no current yet): if anything fails — F_d's log unreadable, a silent
+    # motor, a tension out of range, Ctrl-C while it waits — zero current goes to every
+    # motor all the same
     try:
+        source, f_desired = resolve_desired_tension(
+            desired_tension, config, x_relative + x0, times, move_start, period,
+            pose_known=from_joints is not None, gravity=gravity, profile=profile,
+            profile_path=profile_path)
+        limits = RunLimits.of(config, settings)
+        within = engine.compiled_module(faults).within_limits
+
+        # the pre-flight: the motors heard, the start pose's tensions
+        expected = start_tensions(arm, x0, from_joints, gravity, known_load_g or 0.0)
+        start_name = "straight, sliders at 0" if from_joints is None else \
+            "joints " + " ".join(f"{q:g}" for q in np.round(np.degrees(from_joints), 3)) + " deg"
         phase = _preflight(link, arm, settings, period, expected, start_name)
+        phase_note = (f"ticks {phase * 1e3:.2f} ms into the period, just after the feedback "
+                      "arrives" if phase is not None else
+                      "the feedback arrives at no common phase" if settings.phase_probe_s else
+                      "the ticks' phase not chosen (stream.phase_probe_s = 0)")
+
+        # one tick on a throwaway loop first, and the limit checks: whatever is compiled or cached
+        # on a first call happens here, not inside the 1 kHz loop
+        zeros = np.zeros(N_CABLES)
+        throwaway = ClosedLoop(ImpedanceController(control, arm, period), arm, 1)
+        throwaway.tick(0.0, zeros.astype(np.int64), zeros.astype(np.int64), zeros, zeros, zeros,
+                       zeros, zeros, frame_time=zeros)
+        _limit_fault(link, throwaway, limits, 0.0, within)
+        loop = ClosedLoop(controller, arm, n)
+        compute_us = touched_zeros(n)
+        late_us = touched_zeros(n)
+        waited_on_time = np.ones(n, dtype=bool)
+        played = np.zeros(n, dtype=np.int64)
+        events: list[tuple[float, str, str]] = []
+        # One time axis for the log: 0 is the log's start (wall clock); the tare starts
+        # START_LEAD_S later (time to open the log and start its writer) and the move after it.
+        wall_minus_monotonic = time.time() - time.monotonic()
+        log_zero_ns = time.time_ns()
+        log_zero = log_zero_ns * 1e-9
+        tare_start = time.monotonic() + START_LEAD_S
+        if phase is not None:
+            tare_start += (phase - tare_start) % period
+        move_start_s = tare_start + wall_minus_monotonic - log_zero + (n_tare + n_pre) * period
+        # the load and the seed are the emulated arm's (given in ``metadata``); on the motors the
+        # load is not known: "" (such a log is not an unloaded F_d source)
+        meta = run_metadata(config, profile_path=profile_path, load_g=0.0, gravity=gravity,
+                            source=source, seed=0, settle_s=settings.settle_s,
+                            move_start_s=move_start_s,
+                            move_end_s=move_start_s + (move_end - move_start) * period,
+                            simulated=False, move_start_tick=move_start,
+                            dry_run=str(dry_run).lower(), tare_s=repr(n_tare * period))
+        meta["load_g"] = ""
+        meta.update(metadata or {})
+        writer = None
+
+        def log_frames(rows: np.ndarray) -> None:   # stamped with their own (wall) timestamps
+            writer.frame_rows(rows, log_zero)
+
+        def event(t: float, kind: str, reason: str) -> None:
+            events.append((t, kind, reason))
+            if writer is not None:
+                writer.event(t, kind, reason)
+
+        watchdog = Watchdog(settings.watchdog_s + period, lambda reason: link.send_zero(), period)
+        # a loop that is not real-time (tests, --no-realtime) sleeps: it has no core of its own
+        pacing = resolve_pacing(settings.pacing) if realtime else "sleep"
+        pacer = Pacer(period, pacing=pacing)
+        stop_reason = "done"
+        k = 0
+        t = 0.0
+        notes: list[str] = []
+        error: BaseException | None = None
+        stop_note = interrupts.NOTE   # a stop signal's note: looked at on every tick
     except BaseException:
         with contextlib.suppress(BusError):
             link.send_zero()
         raise
-    phase_note = (f"ticks {phase * 1e3:.2f} ms into the period, just after the feedback "
-                  "arrives" if phase is not None else
-                  "the feedback arrives at no common phase" if settings.phase_probe_s else
-                  "the ticks' phase not chosen (stream.phase_probe_s = 0)")
-
-    # one tick on a throwaway loop first, and the limit checks: whatever is compiled or cached
-    # on a first call happens here, not inside the 1 kHz loop
-    zeros = np.zeros(N_CABLES)
-    throwaway = ClosedLoop(ImpedanceController(control, arm, period), arm, 1)
-    throwaway.tick(0.0, zeros.astype(np.int64), zeros.astype(np.int64), zeros, zeros, zeros,
-                   zeros, zeros, frame_time=zeros)
-    _limit_fault(link, throwaway, limits, 0.0, within)
-    loop = ClosedLoop(controller, arm, n)
-    compute_us = touched_zeros(n)
-    late_us = touched_zeros(n)
-    waited_on_time = np.ones(n, dtype=bool)
-    played = np.zeros(n, dtype=np.int64)
-    events: list[tuple[float, str, str]] = []
-    # One time axis for the log: 0 is the log's start (wall clock); the tare starts
-    # START_LEAD_S later (time to open the log and start its writer) and the move after it.
-    wall_minus_monotonic = time.time() - time.monotonic()
-    log_zero_ns = time.time_ns()
-    log_zero = log_zero_ns * 1e-9
-    tare_start = time.monotonic() + START_LEAD_S
-    if phase is not None:
-        tare_start += (phase - tare_start) % period
-    move_start_s = tare_start + wall_minus_monotonic - log_zero + (n_tare + n_pre) * period
-    # the load and the seed are the emulated arm's (given in ``metadata``); on the motors the
-    # load is not known: "" (such a log is not an unloaded F_d source)
-    meta = run_metadata(config, profile_path=profile_path, load_g=0.0, gravity=gravity,
-                        source=source, seed=0, settle_s=settings.settle_s,
-                        move_start_s=move_start_s,
-                        move_end_s=move_start_s + (move_end - move_start) * period,
-                        simulated=False, move_start_tick=move_start,
-                        dry_run=str(dry_run).lower(), tare_s=repr(n_tare * period))
-    meta["load_g"] = ""
-    meta.update(metadata or {})
-    writer = None
-
-    def log_frames(rows: np.ndarray) -> None:   # stamped with their own (wall) timestamps
-        writer.frame_rows(rows, log_zero)
-
-    def event(t: float, kind: str, reason: str) -> None:
-        events.append((t, kind, reason))
-        if writer is not None:
-            writer.event(t, kind, reason)
-
-    watchdog = Watchdog(settings.watchdog_s + period, lambda reason: link.send_zero(), period)
-    # a loop that is not real-time (tests, --no-realtime) sleeps: it has no core of its own
-    pacing = resolve_pacing(settings.pacing) if realtime else "sleep"
-    pacer = Pacer(period, pacing=pacing)
-    stop_reason = "done"
-    k = 0
-    t = 0.0
-    notes: list[str] = []
-    error: BaseException | None = None
-    stop_note = interrupts.NOTE   # a stop signal's note: looked at on every tick
     try:
         interrupts.check()   # one noted since the pre-flight: zero current, no log
         if log_path is not None:
@@ -518,7 +520,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     v = rec.values
     result = StreamResult(
         time=rec.time[:m].copy(), x_desired=v["x_desired"][:m], v_desired=v["v_desired"][:m],
-        a_desired=a_desired[played[:m]], v_command=v["v_command"][:m], x=v["x"][:m], v=v["v"][:m], tension=v["tension"][:m],
+        a_desired=a_desired[played[:m]], v_command=v["v_command"][:m], x=v["x"][:m],
+        v=v["v"][:m], tension=v["tension"][:m],
         current=v["current"][:m], compensation=v["compensation"][:m],
         compute_us=compute_us[:m], late_us=late_us[:m], waited_on_time=waited_on_time[:m],
         sample=played[:m].copy(), move_start=move_start,
