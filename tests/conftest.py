@@ -17,7 +17,9 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "cdmtool"))
 def ctrl_c_as_the_log_opens(request, monkeypatch):
     """A real SIGINT (Ctrl-C) just after the run log's file and its writer process exist, while
     the run is still opening it: noted by cdmtool's handlers (its process), or raised by
-    Python's own (cdmtool as a library). The stop reason the log must end with."""
+    Python's own (cdmtool as a library). The stop reason the log must end with. A noted one
+    stays noted (the process is stopping): a test that reads the log after the run clears it
+    (``interrupts.NOTE.clear()``), or the reading's first safe point stops too."""
     from cdmtool import interrupts
     from cdmtool.runlog.writer import RunLogWriter
 

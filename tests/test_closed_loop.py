@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cdmtool import interrupts
 from cdmtool.analysis.tracking import (
     ACCELERATION,
     CONSTANT,
@@ -301,6 +302,7 @@ def test_ctrl_c_while_the_log_opens_ends_in_the_safe_stop(tmp_path, plants,
     with pytest.raises(KeyboardInterrupt):
         simulate_run(_move(3.0, -1.5, -1.5), CONFIG, log_path=path)
     assert not plants[-1].last_sent.any()
+    interrupts.NOTE.clear()   # the run acted on it; reading its log is a safe point too
     log = read_run_log(path)
     assert log.complete
     assert log.events.iloc[-1]["kind"] == "stop"
