@@ -101,9 +101,10 @@ def test_the_served_truths_friction_and_delay_are_found(streamed):
     summary, _, _, held = streamed
     values = {p["parameter"]: p for p in summary["parameters"]}
     delay = values["sim.delay_ticks"]
-    if held or not delay["identified"] or delay["value"] != 2:
+    if held:   # measured: more than HELD_UP deadline misses after a wait begun on time
         warnings.warn(f"calibration e2e: the stream was held up; delay {delay}, friction "
                       f"{values['arm.motor.viscous_friction']}", stacklevel=1)
         pytest.skip("the machine held the stream up: its ticks do not time the drives")
+    assert delay["identified"] and delay["value"] == 2, delay
     assert values["arm.motor.viscous_friction"]["value"] == pytest.approx(0.068, rel=0.2)
     assert values["arm.motor.coulomb_friction"]["value"] == pytest.approx(0.06, rel=0.2)
