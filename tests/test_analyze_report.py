@@ -118,3 +118,15 @@ def test_a_loaded_log_without_an_end_point_is_named_too(trio, tmp_path):
     assert summary["stiffness_unmatched"] == [str(arm_run)]
     page = (folder / REPORT_HTML).read_text()
     assert f"no stiffness for {arm_run}: it holds no end-point trajectory" in page
+
+
+@pytest.mark.parametrize("option", [("--profile", "p.csv"), ("--offset", "0.1"),
+                                    ("--bus-channel", "can0")])
+def test_raw_log_options_with_only_run_logs_are_refused(trio, tmp_path, option):
+    """--profile, --offset and --bus-channel apply to raw CAN logs: with run logs alone they
+    would be silently unused."""
+    result = invoke("analyze", "report", *trio, "-o", tmp_path / "r", *option)
+    assert result.exit_code == 3
+    assert error_line(result) == (f"error: {option[0]} applies to raw CAN logs, and LOG… are all run "
+                                  "logs (each holds its own profile and timing)")
+    assert not (tmp_path / "r").exists()

@@ -71,3 +71,27 @@ def test_an_existing_output_is_refused_and_kept_unless_forced(case, tmp_path):
     r = run(*command, "--force")
     assert r.exit_code in (0, 1), r.output    # 1: analyze's own verdict on the bands, if any
     assert target.read_bytes() != OLD.encode()
+
+
+#: the commands whose outputs are optional, without any of them
+NO_OUTPUT = {
+    "plan move": ["plan", "move", "-d", "1"],
+    "analyze velocity": ["analyze", "velocity", STREAM_LOG],
+    "analyze calibrate": ["analyze", "calibrate", STREAM_LOG],
+    "sim stiffness-map": ["sim", "stiffness-map", "--pose", *[0] * 8, "--pretensions-n", 20,
+                          "--stiffening", 1],
+    "sim stiffness-map --target-n-m": ["sim", "stiffness-map", "--stiffening", 1,
+                                       "--target-n-m", 55],
+}
+
+
+@pytest.mark.parametrize("case", list(NO_OUTPUT))
+def test_force_without_an_output_is_refused(case, tmp_path, monkeypatch):
+    """--force with nothing to write does not apply: exit 3, before any work."""
+    monkeypatch.chdir(tmp_path)
+    r = run(*NO_OUTPUT[case], "--force")
+    assert r.exit_code == 3, r.output
+    assert r.stderr.strip().splitlines()[-1] == (
+        "error: --force applies only with an output to replace (the options that write "
+        "files: -o, --plot…); none is given")
+    assert list(tmp_path.iterdir()) == []

@@ -38,9 +38,11 @@ def _output_dir(output_dir: str | None, names: tuple[str, ...], overwrite: bool
                 ) -> Path | None:
     """The -o folder, checked before any work: a folder files can be written into, where none
     of ``names`` exists yet unless ``overwrite`` (--force)."""
-    if output_dir is None:
-        return None
     from cdmtool.io.files import check_output_dir, refuse_existing
+
+    if output_dir is None:
+        refuse_existing((), overwrite)
+        return None
 
     folder = check_output_dir(output_dir, "-o/--output-dir folder")
     refuse_existing([folder / name for name in names], overwrite)
@@ -109,6 +111,14 @@ class _ReadingBar:
     def __exit__(self, *exc):
         if self.bar is not None:
             self.bar.__exit__(*exc)
+
+
+def _is_raw_log(path: Path) -> bool:
+    """Whether ``path`` is a raw CAN log (a folder or a missing file is not: its own error
+    says what it is)."""
+    if not path.is_file():
+        return False
+    return path.suffix.lower() != ".mcap" or not _is_run_log(path)
 
 
 def _is_run_log(path: Path) -> bool:
@@ -751,6 +761,11 @@ def report_command(app: App, logs: tuple[Path, ...], output_dir: str, jobs: int 
         twice = next(p for i, p in enumerate(paths) if p in paths[:i])
         raise InputError(f"{twice} is given twice")
     channels = None if bus_channels is None else _channel_list(bus_channels)
+    raw_options = [name for name, value in (("--profile", profile), ("--offset", offset),
+                                            ("--bus-channel", bus_channels)) if value is not None]
+    if raw_options and not any(_is_raw_log(Path(p)) for p in paths):
+        raise InputError(f"{raw_options[0]} applies to raw CAN logs, and LOG… are all run logs "
+                         "(each holds its own profile and timing)")
     parts = _analyse_all(paths, app.config, jobs, (profile, offset, channels))
     failed = [p for p in parts if p["error"] is not None]
     if len(failed) == len(parts):

@@ -166,13 +166,13 @@ def _map(app, poses, pretensions_n, stiffening, d, output_dir, gravity, as_json,
     betas = stiffening or (1.0, _config_stiffening(app.config.control, arm))
     for b in betas:
         check_number("--stiffening", b, "", minimum=1.0)
+    from cdmtool.io.files import check_output_dir, refuse_existing
+
     targets = None
     if output_dir is not None:
-        from cdmtool.io.files import check_output_dir, refuse_existing
-
         folder = check_output_dir(output_dir, "-o/--output-dir folder")
         targets = tuple(folder / name for name in MAP_FILES)
-        refuse_existing(targets, overwrite)
+    refuse_existing(targets or (), overwrite)
     points = stiffness_map(arm, q, pretensions, betas, d, gravity)
     out = {
         "direction": _vector(d), "gravity_m_s2": gravity,
@@ -240,13 +240,14 @@ def _inverse(app, poses, stiffening, d, target_n_m, min_tension, profile_path, g
     check_number("--stiffening", beta, "", minimum=1.0)
     target = check_number("--target-n-m", target_n_m, "N/m", minimum=0.0, exclusive=True)
     check_number("--min-tension", min_tension, "N", minimum=0.0, exclusive=True)
+    from cdmtool.io.files import refuse_existing
+
     path = None
     if profile_path is not None:
-        from cdmtool.io.files import refuse_existing
         from cdmtool.io.profiles import check_profile_path, sidecar_path
 
         path = check_profile_path(profile_path)
-        refuse_existing((path, sidecar_path(path)), overwrite)
+    refuse_existing(() if path is None else (path, sidecar_path(path)), overwrite)
     found = internal_tension_for_stiffness(arm, q, target / 1e3, d, beta, gravity, min_tension)
     out = {
         "joints_deg": _vector(np.degrees(q)), "direction": _vector(d), "stiffening": beta,

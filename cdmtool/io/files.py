@@ -95,11 +95,15 @@ def check_file_target(path: Path) -> None:
 
 def refuse_existing(paths: Iterable[str | Path], force: bool = False) -> None:
     """FileError (exit 5) naming the first of ``paths`` that is a folder (no file can replace
-    it), or that already exists unless ``force``.
+    it), or that already exists unless ``force``; InputError for ``force`` with no paths (an
+    option that does not apply: nothing is written).
 
     No command replaces a file silently: a run log, a capture or a report is the record of a
     run. Checked before any work is done, as the other output checks are."""
     paths = [Path(p) for p in paths]
+    if force and not paths:
+        raise InputError("--force applies only with an output to replace (the options that "
+                         "write files: -o, --plot…); none is given")
     refuse_folders(paths)
     if force:
         return
