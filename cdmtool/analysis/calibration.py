@@ -40,7 +40,7 @@ import numpy as np
 
 from cdmtool.errors import InputError, ModelError
 from cdmtool.model.drive import slider_to_motor_angle
-from cdmtool.model.parameters import CABLES_PER_MODULE, N_CABLES, ArmParameters
+from cdmtool.model.parameters import CABLES_PER_MODULE, GRAVITY_M_S2, N_CABLES, ArmParameters
 from cdmtool.model.statics import static_equilibrium
 from cdmtool.params import check_finite
 
@@ -295,7 +295,7 @@ def _fit(model: _Statics, p0: np.ndarray, free: np.ndarray, lower: np.ndarray,
     return p, result.jac, result.fun
 
 
-def fit_statics(arm: ArmParameters, runs: list[RunSignals], gravity: float = 9.81,
+def fit_statics(arm: ArmParameters, runs: list[RunSignals], gravity: float = GRAVITY_M_S2,
                 prior_offsets: np.ndarray | None = None,
                 checkpoint: Callable[[], None] = lambda: None) -> StaticsFit:
     """EA, the sensors' offsets and the runs' loads from the tensions at rest (module doc);
@@ -523,7 +523,7 @@ def fit_drive(arm: ArmParameters, runs: list[RunSignals], max_delay: int = MAX_D
     return DriveFit(best, tuple(rms), tuple(estimates), rms[best], trace, int(lhs.size))
 
 
-def calibrate(arm: ArmParameters, runs: list[RunSignals], gravity: float = 9.81,
+def calibrate(arm: ArmParameters, runs: list[RunSignals], gravity: float = GRAVITY_M_S2,
               prior_offsets: np.ndarray | None = None, prior_delay: int = 1,
               checkpoint: Callable[[], None] = lambda: None) -> Calibration:
     """Both fits on the runs; a fit the runs give nothing to is noted, not invented.

@@ -535,6 +535,7 @@ def report_stiffness(parts: list[dict[str, Any]]
     that has loaded ones, and the loaded runs without an unloaded one of their profile."""
     from cdmtool.errors import CdmError
     from cdmtool.io.report import figure_png
+    from cdmtool.model.parameters import GRAVITY_M_S2
 
     analysed = [p for p in parts if p["error"] is None]
     usable = [p for p in analysed if p["trajectory"] is not None]
@@ -554,7 +555,7 @@ def report_stiffness(parts: list[dict[str, Any]]
         force = None
         for p in same:
             f = _number(p["metadata"], "load_g") * 1e-3 * \
-                (_number(p["metadata"], "gravity") or 9.81)
+                (_number(p["metadata"], "gravity") or GRAVITY_M_S2)
             try:
                 (_, t, r), = stiffness_results(ref["trajectory"],
                                                [(p["path"], *p["trajectory"])], f, None)
@@ -580,11 +581,9 @@ def report_stiffness(parts: list[dict[str, Any]]
 
 
 def _velocity_html(part: dict[str, Any]) -> list[str]:
-    from cdmtool.analysis.tracking import MOVING_PHASES
+    from cdmtool.analysis.tracking import ERROR_NAMES, MOVING_PHASES
     from cdmtool.cli.band_tables import BAND_COLUMNS, band_rows
     from cdmtool.io.report import image, paragraph, table
-
-    from cdmtool.analysis.tracking import ERROR_NAMES
 
     s = part["velocity"]
     judged = ERROR_NAMES[s["judged_error"]]

@@ -11,6 +11,7 @@ import click
 import numpy as np
 
 from cdmtool.cli.common import OnceOnlyCommand  # noqa: F401  (re-exported for the commands)
+from cdmtool.model.parameters import GRAVITY_M_S2
 from cdmtool.planning.sync import SYNC_MODES
 
 JOINTS = "Q1 … Q8"
@@ -22,7 +23,7 @@ def joints_option(name: str = "--joints", help: str = "The 8 joint angles in deg
 
 
 def gravity_option(f: Callable) -> Callable:
-    return click.option("--gravity", type=float, default=9.81, show_default=True,
+    return click.option("--gravity", type=float, default=GRAVITY_M_S2, show_default=True,
                         metavar="M_S2",
                         help="Gravitational acceleration [m/s²] along −z. The paper's stiffness "
                              "figures take F = 1 N for 100 g, i.e. --gravity 10.")(f)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from cdmtool.errors import InputError
-from cdmtool.model.parameters import ArmParameters
+from cdmtool.model.parameters import GRAVITY_M_S2, ArmParameters
 from cdmtool.model.statics import static_equilibrium
 from cdmtool.params import check_finite, check_integer, check_number
 
@@ -33,7 +33,7 @@ def constant_tensions(value: float, n_ticks: int, n_cables: int) -> np.ndarray:
     return np.full((n_ticks, n_cables), f)
 
 
-def model_tensions(arm: ArmParameters, slider_positions: np.ndarray, gravity: float = 9.81,
+def model_tensions(arm: ArmParameters, slider_positions: np.ndarray, gravity: float = GRAVITY_M_S2,
                    points: int = MODEL_POINTS) -> np.ndarray:
     """The unloaded arm's equilibrium tensions (N) along slider positions X (mm, (n, 12)).
 

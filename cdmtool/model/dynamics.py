@@ -38,7 +38,13 @@ from cdmtool.model.drive import (
     slider_to_motor_angle,
 )
 from cdmtool.model.kinematics import as_joints
-from cdmtool.model.parameters import N_CABLES, N_JOINTS, ArmParameters, check_slider_travel
+from cdmtool.model.parameters import (
+    GRAVITY_M_S2,
+    N_CABLES,
+    N_JOINTS,
+    ArmParameters,
+    check_slider_travel,
+)
 from cdmtool.model.statics import end_force, static_equilibrium
 from cdmtool.params import check_integer, check_nonnegative, check_number
 
@@ -111,7 +117,7 @@ class ArmDynamics:
     """
 
     def __init__(self, arm: ArmParameters, dt: float = 0.001, substeps: int | None = None,
-                 load_g: float = 0.0, gravity: float = 9.81, end_force_n: object = None):
+                 load_g: float = 0.0, gravity: float = GRAVITY_M_S2, end_force_n: object = None):
         check_number("dt", dt, "s", minimum=0.0, exclusive=True, maximum=MAX_PERIOD)
         if substeps is not None:
             check_number("substeps", check_integer("substeps", substeps, minimum=1),

@@ -24,7 +24,7 @@ import numpy as np
 from cdmtool.errors import InputError, ModelError
 from cdmtool.model import engine
 from cdmtool.model.cables import cable_lengths_and_jacobian, straight_cable_lengths
-from cdmtool.model.parameters import ArmParameters
+from cdmtool.model.parameters import GRAVITY_M_S2, ArmParameters
 from cdmtool.model.statics import EndStiffness, end_stiffness, static_equilibrium
 from cdmtool.params import check_finite, check_nonnegative, check_number
 
@@ -93,7 +93,7 @@ class ImpedanceDeflection:
 
 def impedance_end_stiffness(arm: ArmParameters, slider_positions: object,
                             impedance_stiffness: object, load_g: float = 100.0,
-                            gravity: float = 9.81, q_start: object = None) -> ImpedanceDeflection:
+                            gravity: float = GRAVITY_M_S2, q_start: object = None) -> ImpedanceDeflection:
     """Deflection and stiffness of the end under a load with impedance control at rest.
 
     F_d is the unloaded arm's tension at the sliders X (the desired tension of the paper's
@@ -118,7 +118,7 @@ def impedance_end_stiffness(arm: ArmParameters, slider_positions: object,
 
 def stiffening_for_deflection(arm: ArmParameters, slider_positions: object,
                               deflection_mm: float = 1.96, load_g: float = 100.0,
-                              gravity: float = 9.81, q_start: object = None) -> float:
+                              gravity: float = GRAVITY_M_S2, q_start: object = None) -> float:
     """The stiffening β (K_d = k/(1 − 1/β) on every cable) under which ``load_g`` deflects the
     end by ``deflection_mm`` at rest (Section 5.3: 1.96 mm under 100 g with impedance control).
 
@@ -179,7 +179,7 @@ class LoadCase:
 
 
 def load_case(arm: ArmParameters, slider_positions: object, load_g: float,
-              gravity: float = 9.81, q_start: object = None,
+              gravity: float = GRAVITY_M_S2, q_start: object = None,
               impedance_stiffness: object = None) -> LoadCase:
     """The arm at sliders X (held at q_start) under ``load_g`` grams at its end, without
     impedance control (``impedance_stiffness`` None) or with it at rest (K_d per cable)."""
@@ -213,7 +213,7 @@ def load_case(arm: ArmParameters, slider_positions: object, load_g: float,
     return LoadCase(load, result, sliders, margins, tuple(violations))
 
 
-def largest_load(arm: ArmParameters, slider_positions: object, gravity: float = 9.81,
+def largest_load(arm: ArmParameters, slider_positions: object, gravity: float = GRAVITY_M_S2,
                  q_start: object = None, impedance_stiffness: object = None,
                  resolution_g: float = 1.0, ceiling_g: float = 100_000.0) -> float:
     """The largest load (g, a multiple of ``resolution_g``) the arm holds within its

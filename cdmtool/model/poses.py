@@ -15,6 +15,7 @@ from cdmtool.model.cables import cable_lengths_and_jacobian, slider_positions
 from cdmtool.model.ik import IKResult, as_point, inverse_kinematics
 from cdmtool.model.kinematics import as_joints
 from cdmtool.model.parameters import (
+    GRAVITY_M_S2,
     N_CABLES,
     N_JOINTS,
     SLIDER_MAPS,
@@ -26,7 +27,7 @@ from cdmtool.params import check_nonnegative
 
 
 def holding_slider_positions(arm: ArmParameters, q: object, load_g: float = 0.0,
-                             gravity: float = 9.81, end_force_n: object = None, *,
+                             gravity: float = GRAVITY_M_S2, end_force_n: object = None, *,
                              min_tension: float = 2.0) -> np.ndarray:
     """Slider positions X (mm, (12,)) whose equilibrium is pose q (rad) under the given loads.
 
@@ -77,7 +78,7 @@ def holding_slider_positions(arm: ArmParameters, q: object, load_g: float = 0.0,
 
 
 def slider_travel(arm: ArmParameters, q_to: object, q_from: object = None,
-                  mapping: str = "static", gravity: float = 9.81) -> np.ndarray:
+                  mapping: str = "static", gravity: float = GRAVITY_M_S2) -> np.ndarray:
     """Slider displacements (mm, (12,)) that take the arm from pose q_from (default straight)
     to q_to (rad), positive pulls a cable in. ``static`` holds each pose in equilibrium under
     the arm's weight (:func:`holding_slider_positions`); ``kinematic`` keeps every cable at the
@@ -88,7 +89,7 @@ def slider_travel(arm: ArmParameters, q_to: object, q_from: object = None,
 
 
 def pose_slider_positions(arm: ArmParameters, q: object, mapping: str = "static",
-                          gravity: float = 9.81) -> np.ndarray:
+                          gravity: float = GRAVITY_M_S2) -> np.ndarray:
     """Slider positions X (mm, (12,)) of pose q (rad) by ``mapping`` (see :func:`slider_travel`)."""
     if mapping not in SLIDER_MAPS:
         raise InputError(f"the slider map must be one of {', '.join(SLIDER_MAPS)} "
@@ -123,7 +124,7 @@ class PoseMove:
 
 def pose_move(arm: ArmParameters, to_joints: object = None, to_point: object = None,
               from_joints: object = None, mapping: str = "static",
-              gravity: float = 9.81) -> PoseMove:
+              gravity: float = GRAVITY_M_S2) -> PoseMove:
     """The slider displacements that take the arm from ``from_joints`` (rad, default straight)
     to ``to_joints``, or to the pose that puts the end point on ``to_point`` (mm, by inverse
     kinematics from the start pose); see :func:`slider_travel` for ``mapping``."""

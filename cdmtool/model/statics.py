@@ -36,6 +36,7 @@ from cdmtool.model.cables import as_cable_values
 from cdmtool.model.ik import as_point
 from cdmtool.model.kinematics import as_joints
 from cdmtool.model.parameters import (
+    GRAVITY_M_S2,
     N_CABLES,
     N_JOINTS,
     ArmParameters,
@@ -92,7 +93,7 @@ class StaticResult:
         return not self.outside_limits
 
 
-def end_force(load_g: float = 0.0, gravity: float = 9.81, end_force_n: object = None) -> np.ndarray:
+def end_force(load_g: float = 0.0, gravity: float = GRAVITY_M_S2, end_force_n: object = None) -> np.ndarray:
     """Force on the end point (N), (3,): the weight of ``load_g`` grams plus ``end_force_n``."""
     load = check_nonnegative("load", load_g, "g")
     g = check_nonnegative("gravity", gravity, "m/s²")
@@ -131,7 +132,7 @@ class Potential:
 
 
 def potential_energy(arm: ArmParameters, q: object, slider_positions: object,
-                     load_g: float = 0.0, gravity: float = 9.81,
+                     load_g: float = 0.0, gravity: float = GRAVITY_M_S2,
                      end_force_n: object = None) -> tuple[float, np.ndarray]:
     """Total potential energy V (N·mm) at pose q and its gradient ∂V/∂q (N·mm/rad), (8,):
     the cables' elastic energy, the links' and the load's weight, minus the end force's work."""
@@ -180,7 +181,7 @@ def _leave_saddle(v: Potential, q: np.ndarray, energy: float,
 
 
 def static_equilibrium(arm: ArmParameters, slider_positions: object, load_g: float = 0.0,
-                       gravity: float = 9.81, end_force_n: object = None,
+                       gravity: float = GRAVITY_M_S2, end_force_n: object = None,
                        q_start: object = None, *, strict: bool = True,
                        tolerance: float = 1e-6, max_iterations: int = 100) -> StaticResult:
     """The arm's rest pose for slider positions X (mm, (12,)), under gravity (m/s², along −z)
@@ -333,7 +334,7 @@ class EndStiffness:
 
 
 def end_stiffness(arm: ArmParameters, slider_positions: object, load_g: float = 100.0,
-                  gravity: float = 9.81, end_force_n: object = None,
+                  gravity: float = GRAVITY_M_S2, end_force_n: object = None,
                   q_start: object = None) -> EndStiffness:
     """Deflection and stiffness of the end under a load at fixed slider positions (Eq. 38).
 
@@ -382,7 +383,7 @@ def _deflection_resolution(result: StaticResult, arm: ArmParameters,
 
 
 def calibrate_cable_rigidity(arm: ArmParameters, deflection_mm: float = 16.81,
-                             load_g: float = 100.0, gravity: float = 9.81) -> ArmParameters:
+                             load_g: float = 100.0, gravity: float = GRAVITY_M_S2) -> ArmParameters:
     """The arm with ``cable_rigidity`` (EA) set so that ``load_g`` at the end of the straight arm
     (sliders at 0) deflects it by ``deflection_mm`` (Section 5.3: 100 g → 16.81 mm).
 

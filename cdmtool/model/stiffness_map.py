@@ -33,7 +33,7 @@ import numpy as np
 from cdmtool.errors import InputError, ModelError
 from cdmtool.model.cables import cable_lengths_and_jacobian
 from cdmtool.model.experiments import arm_with_tensions
-from cdmtool.model.parameters import N_CABLES, N_JOINTS, ArmParameters
+from cdmtool.model.parameters import GRAVITY_M_S2, N_CABLES, N_JOINTS, ArmParameters
 from cdmtool.model.poses import holding_slider_positions
 from cdmtool.model.statics import Potential, end_jacobian
 from cdmtool.params import check_finite, check_number
@@ -121,7 +121,7 @@ class StiffnessPoint:
 
 
 def stiffness_at(arm: ArmParameters, q: object, tensions: object, stiffening: float = 1.0,
-                 direction: object = (0.0, 0.0, -1.0), gravity: float = 9.81
+                 direction: object = (0.0, 0.0, -1.0), gravity: float = GRAVITY_M_S2
                  ) -> StiffnessPoint:
     """The end point's stiffness at pose q (rad) with ``tensions`` (N, every cable > 0) on
     its cables, impedance stiffening β (1: off)."""
@@ -154,7 +154,7 @@ def held_tensions(arm: ArmParameters, q: np.ndarray, gravity: float) -> tuple[np
 
 
 def stiffness_map(arm: ArmParameters, poses: object, pretensions: object, stiffenings: object,
-                  direction: object = (0.0, 0.0, -1.0), gravity: float = 9.81
+                  direction: object = (0.0, 0.0, -1.0), gravity: float = GRAVITY_M_S2
                   ) -> list[StiffnessPoint | str]:
     """The end point's stiffness over poses (rad, (n, 8)) × pretensions (N: ``arm.pretension``,
     each pose then held by the static map) × stiffenings β, in that nesting order; a point
@@ -298,7 +298,7 @@ class _TensionProblem:
 
 def internal_tension_for_stiffness(arm: ArmParameters, q: object, target_n_per_mm: float,
                                    direction: object = (0.0, 0.0, -1.0),
-                                   stiffening: float = 1.0, gravity: float = 9.81,
+                                   stiffening: float = 1.0, gravity: float = GRAVITY_M_S2,
                                    min_tension: float = 2.0) -> InternalTension:
     """The internal tension (in the null space of the cable Jacobian's transpose) that makes
     the end point's stiffness along ``direction`` equal ``target_n_per_mm`` at pose q (rad),

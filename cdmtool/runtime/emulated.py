@@ -23,11 +23,11 @@ import sys
 import threading
 import time
 from collections.abc import Iterator, Sequence
-
 from typing import TYPE_CHECKING
 
 from cdmtool import interrupts
 from cdmtool.errors import BusError
+from cdmtool.model.parameters import GRAVITY_M_S2
 
 if TYPE_CHECKING:  # imported where they are used: the child starts before python-can loads
     import can
@@ -53,7 +53,7 @@ class EmulatedBuses:
 
 @contextlib.contextmanager
 def emulated_arm(config: Config, busmap: BusMap, *, load_g: float = 0.0,
-                 gravity: float = 9.81, seed: int = 0, from_joints: np.ndarray | None = None,
+                 gravity: float = GRAVITY_M_S2, seed: int = 0, from_joints: np.ndarray | None = None,
                  on_command_loss: str | None = None, period: float = 1e-3
                  ) -> Iterator[EmulatedBuses]:
     """The emulated arm ticking in real time in a thread; yields the host's buses. On exit the
@@ -160,7 +160,7 @@ class StartingArm:
 
 
 @contextlib.contextmanager
-def starting_arm(*, config_path: str | None = None, load_g: float = 0.0, gravity: float = 9.81,
+def starting_arm(*, config_path: str | None = None, load_g: float = 0.0, gravity: float = GRAVITY_M_S2,
                  seed: int = 0, from_joints_deg: Sequence[float] | None = None,
                  timeout_s: float = SERVE_START_TIMEOUT_S, reset_on_connect: bool = False
                  ) -> Iterator[StartingArm]:

@@ -26,7 +26,7 @@ from cdmtool.control.velocity import C610_COUNTS_PER_A
 from cdmtool.io.config import COMMAND_LOSS_MODES, SimSettings
 from cdmtool.model import engine
 from cdmtool.model.dynamics import ArmDynamics, DynamicsState
-from cdmtool.model.parameters import N_CABLES, ArmParameters
+from cdmtool.model.parameters import GRAVITY_M_S2, N_CABLES, ArmParameters
 
 #: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
 KERNELS = ("read_hardware", "deliver")
@@ -88,7 +88,7 @@ class SimulatedArm:
     """
 
     def __init__(self, arm: ArmParameters, sim: SimSettings, period: float = 1e-3, *,
-                 load_g: float = 0.0, gravity: float = 9.81, seed: int = 0):
+                 load_g: float = 0.0, gravity: float = GRAVITY_M_S2, seed: int = 0):
         if sim.on_command_loss not in COMMAND_LOSS_MODES:  # SimSettings checks it too
             raise ValueError(sim.on_command_loss)
         self.arm, self.sim, self.period = arm, sim, float(period)

@@ -28,12 +28,12 @@ from pathlib import Path
 import numpy as np
 
 import cdmtool
+from cdmtool import interrupts
 from cdmtool.control.design import impedance_design
 from cdmtool.control.desired import constant_tensions, log_tensions, model_tensions
-from cdmtool import interrupts
 from cdmtool.errors import BusError, ConfigError, FileError, InputError, SafetyStop
 from cdmtool.io.config import Config, build, to_toml
-from cdmtool.model.parameters import N_CABLES
+from cdmtool.model.parameters import GRAVITY_M_S2, N_CABLES
 from cdmtool.planning.profile import Profile
 
 #: the control rate (Hz): the C610s report and take commands at 1 kHz
@@ -136,7 +136,7 @@ def read_desired_log(path: Path, config: Config, profile_sha256: str | None = No
 
 def resolve_desired_tension(spec: str | float | Path, config: Config, x_desired: np.ndarray,
                             time: np.ndarray, move_start_tick: int, period: float, *,
-                            pose_known: bool, gravity: float = 9.81,
+                            pose_known: bool, gravity: float = GRAVITY_M_S2,
                             profile: Profile | None = None, profile_path: Path | None = None
                             ) -> tuple[str, np.ndarray]:
     """F_d's source and its values per tick (N, (n, 12)) for desired sliders ``x_desired``

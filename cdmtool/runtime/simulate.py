@@ -30,7 +30,7 @@ from cdmtool import interrupts
 from cdmtool.control.controller import ImpedanceController
 from cdmtool.io.config import Config
 from cdmtool.model import engine
-from cdmtool.model.parameters import N_CABLES, N_JOINTS
+from cdmtool.model.parameters import GRAVITY_M_S2, N_CABLES, N_JOINTS
 from cdmtool.model.poses import holding_slider_positions
 from cdmtool.params import check_integer, check_nonnegative, check_number
 from cdmtool.planning.profile import Profile
@@ -94,7 +94,7 @@ def _check_inputs(load_g: float, settle_s: float) -> None:
 
 
 def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
-                 gravity: float = 9.81, impedance: bool | None = None,
+                 gravity: float = GRAVITY_M_S2, impedance: bool | None = None,
                  desired_tension: str | float | Path = "auto",
                  from_joints: np.ndarray | None = None, seed: int = 0, settle_s: float = 0.5,
                  log_path: Path | None = None, profile_path: Path | None = None,

@@ -25,6 +25,7 @@ from cdmtool.errors import InputError, ModelError
 from cdmtool.io.config import Config
 from cdmtool.io.jobs import move_request
 from cdmtool.model.kinematics import check_joints
+from cdmtool.model.parameters import GRAVITY_M_S2
 from cdmtool.model.poses import pose_move
 from cdmtool.params import check_nonnegative, check_number
 from cdmtool.planning.methods import profile_by_method
@@ -99,7 +100,7 @@ class StiffnessRuns:
 
 
 def run_stiffness_experiment(config: Config, load_g: float = 100.0, bend: object = None,
-                             gravity: float = 9.81, seed: int = 0,
+                             gravity: float = GRAVITY_M_S2, seed: int = 0,
                              log_paths: tuple[Path, Path, Path] | None = None,
                              settle_s: float = SETTLE_S, hold_s: float = HOLD_S,
                              progress: Callable[[int, int], None] | None = None,

@@ -41,7 +41,7 @@ from cdmtool.drives.link import ArmLink
 from cdmtool.errors import BusError, SafetyStop
 from cdmtool.io.config import Config
 from cdmtool.model import engine
-from cdmtool.model.parameters import N_CABLES
+from cdmtool.model.parameters import GRAVITY_M_S2, N_CABLES
 from cdmtool.model.poses import holding_slider_positions
 from cdmtool.planning.profile import Profile
 from cdmtool.runtime import faults
@@ -269,7 +269,7 @@ def _check_no_other_host(link: ArmLink, more_s: float) -> None:
 
 def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                impedance: bool | None = None, desired_tension: str | float | Path = "auto",
-               from_joints: np.ndarray | None = None, gravity: float = 9.81,
+               from_joints: np.ndarray | None = None, gravity: float = GRAVITY_M_S2,
                dry_run: bool = False, log_path: Path | None = None,
                profile_path: Path | None = None, realtime: bool = True,
                status: Callable[[dict], None] | None = None,
