@@ -20,6 +20,7 @@ from cdmtool.model.stiffness_map import (
     held_tensions,
     internal_tension_for_stiffness,
     stiffness_at,
+    stiffness_map,
     tension_null_space,
 )
 
@@ -201,3 +202,17 @@ def test_a_config_with_k_d_per_cable_is_not_mapped_as_another_beta(tmp_path):
     assert r.exit_code == 3 and "control.stiffness gives K_d per cable" in r.output, r.output
     assert run("--config", config, "sim", "stiffness-map", "--stiffening", 2, "--json"
                ).exit_code == 0
+
+
+def test_the_map_stops_at_its_checkpoints():
+    """stiffness_map calls its checkpoint before each pose and pretension (`sim
+    stiffness-map` passes the stop signal's safe point)."""
+    calls = []
+
+    def checkpoint():
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        stiffness_map(ARM, np.zeros((2, 8)), [20.0, 30.0], [1.0], checkpoint=checkpoint)
+    assert len(calls) == 3

@@ -236,6 +236,22 @@ def test_best_offset_finds_a_shift_of_whole_and_part_samples():
         assert abs(found.offset_s - shift) < T
 
 
+def test_the_search_for_the_offset_stops_at_its_checkpoints():
+    """best_offset calls its checkpoint between cables and offsets tried (`analyze` passes
+    the stop signal's safe point): a stop there ends the search."""
+    times = [np.arange(0.0, 1.5, T)] * 12
+    speeds = [np.zeros(times[0].size)] * 12
+    calls = []
+
+    def checkpoint():
+        calls.append(1)
+        if len(calls) == 20:       # after the 12 cables, among the offsets tried
+            raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        best_offset(times, speeds, PROFILE.velocity, T, checkpoint)
+    assert len(calls) == 20
+
+
 def test_a_streams_capture_is_aligned_on_its_clock_by_its_commands(tmp_path):
     """The motors follow their command some ms late: the velocities' best fit puts the
     profile that much later, but a capture of a stream holds its clock in its commands (the

@@ -24,7 +24,7 @@ gives about 1 or more). :data:`POOR_FIT` and above is poor.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -110,10 +110,12 @@ def _exact_cost(times, velocities, profile_velocity, period, offset) -> float:
 
 
 def best_offset(times: Sequence[np.ndarray], velocities: Sequence[np.ndarray],
-                profile_velocity: np.ndarray, period: float) -> Alignment:
+                profile_velocity: np.ndarray, period: float,
+                checkpoint: Callable[[], None] = lambda: None) -> Alignment:
     """The offset of the profile's time 0 from time 0 of ``times`` (per cable, s, ≥ 0) that
     best fits ``velocities`` (per cable, mm/s) to ``profile_velocity`` ((m, cables), sample
-    period ``period``), and its fit (the module doc). InputError if no cable has a frame."""
+    period ``period``), and its fit (the module doc). InputError if no cable has a frame.
+    ``checkpoint()`` is called between cables and offsets tried (the caller's safe point)."""
     from scipy.signal import fftconvolve
 
     p = np.asarray(profile_velocity, dtype=float)
@@ -130,6 +132,7 @@ def best_offset(times: Sequence[np.ndarray], velocities: Sequence[np.ndarray],
     coarse = np.vstack([p, np.repeat(p[-1:], pad, axis=0)]).reshape(-1, factor, n).mean(axis=1)
     cost = np.zeros(bins + coarse.shape[0] - 1)
     for c in used:
+        checkpoint()
         k = np.minimum((times[c] / step).astype(np.int64), bins - 1)
         weight = np.bincount(k, minlength=bins).astype(float)
         total = np.bincount(k, weights=velocities[c], minlength=bins)
@@ -145,7 +148,10 @@ def best_offset(times: Sequence[np.ndarray], velocities: Sequence[np.ndarray],
     fine_t, fine_v = _strided(times, velocities, MAX_FRAMES_FINE)
     candidates = coarse_offset + np.arange(-2 * factor * FINE_STEPS,
                                            2 * factor * FINE_STEPS + 1) * (period / FINE_STEPS)
-    costs = np.array([_exact_cost(fine_t, fine_v, p, period, s) for s in candidates])
+    costs = np.empty(candidates.size)
+    for i, s in enumerate(candidates):
+        checkpoint()
+        costs[i] = _exact_cost(fine_t, fine_v, p, period, s)
     best = costs <= costs.min() * (1 + 1e-9) + 1e-18
     # the middle of the longest run of steps at the minimum
     runs, start = [], None

@@ -674,8 +674,11 @@ def _analyse_all(paths: list[str], config, jobs: int, raw_options: tuple
         bar.__enter__()
     try:
         if jobs <= 1 or len(paths) == 1:
+            from cdmtool import interrupts
+
             parts = []
             for p in paths:
+                interrupts.check()   # between logs: a stop signal's safe point
                 parts.append(analyse_for_report(p, config, raw_options))
                 if bar is not None:
                     bar.update(1)

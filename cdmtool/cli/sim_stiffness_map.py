@@ -13,6 +13,7 @@ from typing import Any
 import click
 import numpy as np
 
+from cdmtool import interrupts
 from cdmtool.cli.common import OnceOnlyCommand, emit_json, format_table, note, pass_app
 from cdmtool.cli.options import (
     JOINTS,
@@ -173,7 +174,7 @@ def _map(app, poses, pretensions_n, stiffening, d, output_dir, gravity, as_json,
         folder = check_output_dir(output_dir, "-o/--output-dir folder")
         targets = tuple(folder / name for name in MAP_FILES)
     refuse_existing(targets or (), overwrite)
-    points = stiffness_map(arm, q, pretensions, betas, d, gravity)
+    points = stiffness_map(arm, q, pretensions, betas, d, gravity, checkpoint=interrupts.check)
     out = {
         "direction": _vector(d), "gravity_m_s2": gravity,
         "poses_deg": [_vector(np.degrees(p)) for p in q],

@@ -418,7 +418,7 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
                              f"({duration:.6g} s) before the log's first frame")
         alignment = fit_quality(times, speeds, profile.velocity, period, offset)
     else:
-        alignment = best_offset(times, speeds, profile.velocity, period)
+        alignment = best_offset(times, speeds, profile.velocity, period, interrupts.check)
         # a capture of a cdmtool stream carries its clock: its commands (tare, hold, move);
         # the velocities' best fit has the drives' lag in it
         settings = config.stream

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -154,14 +155,17 @@ def held_tensions(arm: ArmParameters, q: np.ndarray, gravity: float) -> tuple[np
 
 
 def stiffness_map(arm: ArmParameters, poses: object, pretensions: object, stiffenings: object,
-                  direction: object = (0.0, 0.0, -1.0), gravity: float = GRAVITY_M_S2
+                  direction: object = (0.0, 0.0, -1.0), gravity: float = GRAVITY_M_S2,
+                  checkpoint: Callable[[], None] = lambda: None
                   ) -> list[StiffnessPoint | str]:
     """The end point's stiffness over poses (rad, (n, 8)) × pretensions (N: ``arm.pretension``,
     each pose then held by the static map) × stiffenings β, in that nesting order; a point
-    the arm cannot hold (no tensions within the limits, or buckled) is the reason why."""
+    the arm cannot hold (no tensions within the limits, or buckled) is the reason why.
+    ``checkpoint()`` is called before each pose and pretension (the caller's safe point)."""
     out: list[StiffnessPoint | str] = []
     for q in np.atleast_2d(np.asarray(poses, dtype=float)):
         for pre in np.atleast_1d(np.asarray(pretensions, dtype=float)):
+            checkpoint()
             check_number("pretension", float(pre), "N", minimum=0.0)
             try:
                 tensioned = dataclasses.replace(arm, pretension=float(pre))
