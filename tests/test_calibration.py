@@ -119,6 +119,11 @@ def test_the_overlay_is_a_config_that_holds_what_was_identified(calibrated):
     assert config.arm.motor.screw_friction == pytest.approx(0.3, rel=0.05)
     assert config.sim.delay_ticks == 2
     np.testing.assert_allclose(config.sim.tension_offset, OFFSETS, atol=0.1)
+    # how well EA is known: its 95 % interval, which the impedance's margin must hold across
+    ea = _parameter(summary, "EA of every cable")
+    u = (ea["ci95_high"] - ea["value"]) / ea["value"]
+    assert 0.0 < u < 0.1
+    np.testing.assert_allclose(config.arm.cable_rigidity_rel_uncertainty, [u] * 12, rtol=1e-4)
     # only what differs from the defaults is written
     data = tomllib.loads(overlay.read_text())
     assert set(data) == {"arm", "sim"} and "link_length" not in data["arm"]

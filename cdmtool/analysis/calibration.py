@@ -546,6 +546,19 @@ def calibrate(arm: ArmParameters, runs: list[RunSignals], gravity: float = GRAVI
     return Calibration(statics, drive, tuple(notes))
 
 
+def _rigidity_uncertainty(arm: ArmParameters, statics: StaticsFit) -> tuple[float, ...]:
+    """Each cable's relative uncertainty u of k = EA/ℓ after the fit (``arm.
+    cable_rigidity_rel_uncertainty``): its EA's 95 % half-width over its value, exp(h) − 1
+    for the fit's half-width h of log EA (the upper side), to 6 significant digits, capped at
+    1; a cable whose EA the runs do not identify keeps the prior's."""
+    ea = [e for e in statics.estimates if e.key.startswith("EA")]
+    u = list(arm.cable_rigidity_rel_uncertainty)
+    for c, g in enumerate(_ea_groups(statics.grouping)):
+        if ea[g].identified:
+            u[c] = min(1.0, float(f"{ea[g].half_width / ea[g].value:.6g}"))
+    return tuple(u)
+
+
 def calibrated_arm(arm: ArmParameters, calibration: Calibration) -> ArmParameters:
     """``arm`` with the identified values of ``calibration`` (the rest at their priors)."""
     changes: dict = {}
@@ -559,6 +572,7 @@ def calibrated_arm(arm: ArmParameters, calibration: Calibration) -> ArmParameter
             scale = np.round(ea / base, 6)
             changes["cable_rigidity"] = round(base, 3) if np.all(scale == 1.0) else base
             changes["cable_rigidity_scale"] = tuple(float(x) for x in scale)
+            changes["cable_rigidity_rel_uncertainty"] = _rigidity_uncertainty(arm, s)
     if calibration.drive is not None:
         for e in calibration.drive.estimates:
             if e.identified and e.key.startswith("arm.motor."):
