@@ -222,6 +222,8 @@ class ArmLink:
         self._sent = frame_rows(len(self.command_frames))
         for k, (bus, frame_id, _) in enumerate(self.command_frames):
             self._sent[k] = (0.0, frame_id, bus, TX, 8, 0, (0,) * 8)
+        #: each command row's (bus, id), which never change: the start of its echo's key
+        self._sent_heads = [(int(bus), int(frame_id)) for bus, frame_id, _ in self.command_frames]
         self._slots = np.array([slots for _, _, slots in self.command_frames],
                                dtype=np.int64).reshape(-1, 4)
         self._bus_rows: list[tuple[int, int, int]] = []
@@ -404,8 +406,8 @@ class ArmLink:
     def _remember_sent(self, unsent: list[int]) -> None:
         """The command rows that went out, for :meth:`_command_frame` to know their echoes."""
         ring, pending = self._echo_ring, self._echo_pending
-        sent = self._sent
-        for k in range(len(sent)):
+        payloads = self._sent["data"]
+        for k, head in enumerate(self._sent_heads):
             if unsent and k in unsent:
                 continue
             j = self._echo_next
@@ -417,8 +419,7 @@ class ArmLink:
                     waiting.popleft()
                     if not waiting:
                         pending.pop(old, None)
-            row = sent[k]
-            key = (int(row["bus"]), int(row["id"]), row["data"].tobytes())
+            key = (*head, payloads[k].tobytes())
             ring[j] = key
             waiting = pending.get(key)
             if waiting is None:
