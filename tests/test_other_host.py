@@ -13,6 +13,8 @@ import can
 import numpy as np
 import pytest
 
+from test_stream import wait_emulator_ticks
+
 from cdmtool.drives.busmap import BusMap
 from cdmtool.drives.c610 import encode_command
 from cdmtool.drives.link import ArmLink
@@ -53,6 +55,11 @@ class OtherHost:
 
     def __enter__(self):
         self.thread.start()
+        # until its first frames are on the bus (an event, not a sleep's length)
+        end = time.monotonic() + 30
+        while not self.sent and time.monotonic() < end:
+            time.sleep(1e-3)
+        assert self.sent, "the other host sent nothing"
         return self
 
     def __exit__(self, *exc):
@@ -78,7 +85,6 @@ def test_the_pre_flight_refuses_a_bus_another_host_commands_and_names_id_and_bus
     first's 0x200 frames, refuses (exit 8) before any current, and names the ID and the bus."""
     with emulated_arm(CONFIG, BUSMAP) as arm:
         with OtherHost(_channel(arm, 1), [(0x200, (300, -300, 0, 0))]):
-            time.sleep(0.01)
             outcome = _run(ArmLink(arm.buses, BUSMAP), tmp_path)
     assert isinstance(outcome, SafetyStop) and outcome.exit_code == 8
     message = str(outcome)
@@ -93,7 +99,6 @@ def test_a_gm6020_controller_on_the_bus_is_told_apart(tmp_path):
     why it collides with C610 IDs 5–8 (DESIGN §2)."""
     with emulated_arm(CONFIG, BUSMAP) as arm:
         with OtherHost(_channel(arm, 2), [(0x1FF, (1000, 0, 0, 0)), (0x2FF, (0, 0, 0, 0))]):
-            time.sleep(0.01)
             outcome = _run(ArmLink(arm.buses, BUSMAP), tmp_path)
     assert isinstance(outcome, SafetyStop)
     message = str(outcome)
@@ -102,7 +107,6 @@ def test_a_gm6020_controller_on_the_bus_is_told_apart(tmp_path):
     # 0x1FF alone cannot tell the two apart, and says so
     with emulated_arm(CONFIG, BUSMAP) as arm:
         with OtherHost(_channel(arm, 0), [(0x1FF, (0, 0, 0, 0))]):
-            time.sleep(0.01)
             outcome = _run(ArmLink(arm.buses, BUSMAP), tmp_path, name="b.mcap")
     assert "0x1FF carries C610 ESC IDs 5–8 and GM6020 IDs 1–4" in str(outcome)
 
@@ -129,7 +133,7 @@ def test_a_foreign_command_in_the_loop_is_a_fault_with_zero_current(tmp_path, ec
                                        data=encode_command((0, 500, 0, 0))))
         try:
             outcome = _run(link, tmp_path, tick_hook=hook)
-            time.sleep(0.01)
+            wait_emulator_ticks(arm, 2)   # its next ticks take in the last frames
             assert not arm.emulator.command.any() and not arm.plant.applied_current.any()
         finally:
             other.shutdown()
@@ -139,8 +143,11 @@ def test_a_foreign_command_in_the_loop_is_a_fault_with_zero_current(tmp_path, ec
     assert ("another host commands this run's ESCs: 0x200 on bus 2 (can2), to cable 09, cable "
             "10, cable 11, cable 12, a frame this run did not send") in str(outcome)
     result = outcome.result
-    # stopped within 3 samples of the frame (the tick it arrived in or the next ones)
-    assert sent[0] <= result.sample[-1] <= sent[0] + 3 and result.foreign_frames == 1
+    # stopped within 3 ticks of the frame (the tick it arrived in or the next ones; ticks
+    # run, not samples: on the clock a skipped deadline skips its sample too, and beside the
+    # emulated arm's thread the loop skips some on an idle machine)
+    played = result.sample.tolist()
+    assert 0 <= len(played) - 1 - played.index(sent[0]) <= 3 and result.foreign_frames == 1
     if echo:
         assert result.echoed_frames >= 3 * (result.ticks - 3)
     else:

@@ -8,7 +8,6 @@ import dataclasses
 import os
 import signal
 import time
-import warnings
 
 import can
 import numpy as np
@@ -54,11 +53,11 @@ def _stream(tmp_path, profile=MOVE, config=CONFIG, arm_kwargs=None, setup=None,
                                  settings=config.stream, **kwargs)
         except (SafetyStop, BusError, KeyboardInterrupt, RuntimeError) as e:
             outcome = e
-        _emulator_ticks(arm, 2)   # its next ticks take in the last frames
+        wait_emulator_ticks(arm, 2)   # its next ticks take in the last frames
         return outcome, arm, log
 
 
-def _emulator_ticks(arm, n: int, timeout: float = 30.0) -> None:
+def wait_emulator_ticks(arm, n: int, timeout: float = 30.0) -> None:
     """Wait until the emulated arm has ticked ``n`` more times (an event, not a sleep's
     length: a busy machine can hold its thread for tens of ms)."""
     stats = arm.emulator.stats
@@ -80,40 +79,20 @@ def _assert_stopped_safely(arm, log, reason: str):
     return run
 
 
-#: a run the machine held up, to be run again (at most ATTEMPTS runs) before its end point is
-#: judged, on measured evidence only: more than this share of its deadlines skipped. A quiet
-#: run skips none; with `make test` beside it on two cores, 200–700 of its 1,400 ticks were
-#: skipped (the loop sleeps: no core of its own) and with the velocity loop open in position
-#: (impedance off) its sliders ended 0.01–0.3 mm short
-HELD_SKIPPED_SHARE = 0.02
-ATTEMPTS = 5
-
-
-def _unheld_stream(tmp_path, **kwargs):
-    """:func:`_stream`, again (logged) while the machine held the run up (HELD_SKIPPED_SHARE):
-    (outcome, arm, log, whether the last run was held up too)."""
-    for attempt in range(1, ATTEMPTS + 1):
-        outcome, arm, log = _stream(tmp_path, name=f"run-{attempt}.mcap", **kwargs)
-        summary = outcome.summary() if hasattr(outcome, "summary") else None
-        held = summary is not None and \
-            summary["skipped_ticks"] > HELD_SKIPPED_SHARE * summary["deadlines"]
-        if held:
-            warnings.warn(f"stream run {attempt} of at most {ATTEMPTS}: the machine held it up "
-                          f"({summary['skipped_ticks']} of {summary['deadlines']} deadlines "
-                          "skipped)", stacklevel=2)
-        if not held or attempt == ATTEMPTS:
-            return outcome, arm, log, held
-    raise AssertionError("unreachable")
-
-
 def test_a_run_tracks_the_profile_logs_every_tick_and_ends_with_zero_current(tmp_path):
-    result, arm, log, held = _unheld_stream(tmp_path, arm_kwargs={"load_g": 100.0})
+    result, arm, log = _stream(tmp_path, arm_kwargs={"load_g": 100.0})
     assert result.stop_reason == "done"
     # hold, move, hold, on the clock: a tick the loaded machine skipped skips its sample
     total = 100 + MOVE.n_samples + 100
     assert result.ticks == total - len(set(range(total)) - set(result.sample.tolist()))
-    if not held:   # where it went (a run the machine held every time: said above, not judged)
-        np.testing.assert_allclose(result.x[-1, :6], MOVE.position[-1], atol=0.05)   # mm
+    # where it went, within 0.05 mm and, for each tick skipped in the move (the drives kept
+    # the command before it a period longer; the velocity loop does not close on position
+    # with impedance off), up to the fastest cable's travel in a period, |v|max·T. In-process
+    # beside the emulated arm's thread the loop skips 7-37 % of its deadlines on an idle
+    # machine, more under load; 0.02-0.09 mm off seen, the bound 0.14-0.27 mm then
+    skipped = set(range(100, 100 + MOVE.n_samples)) - set(result.sample.tolist())
+    bound = 0.05 + len(skipped) * float(np.abs(MOVE.velocity).max()) * 1e-3
+    np.testing.assert_allclose(result.x[-1, :6], MOVE.position[-1], atol=bound)   # mm
     run = _assert_stopped_safely(arm, log, "done")
     assert len(run.ticks) == result.ticks
     assert run.metadata["simulated"] == "false" and run.metadata["desired_tension"] == "tare"
@@ -252,7 +231,7 @@ def _drop_feedback(esc_id: int, bus: int, after_s: float):
                 return None
             return original(msg, timeout)
         target.send = send
-        _emulator_ticks(arm, 2)        # frames the emulator sent before: not the test's
+        wait_emulator_ticks(arm, 2)        # frames the emulator sent before: not the test's
         for host_bus in link.buses:
             while host_bus.recv(0) is not None:
                 pass
@@ -332,7 +311,7 @@ def test_a_reading_out_of_its_limits_stops_the_run(tmp_path, what, inject, reaso
         with pytest.raises(SafetyStop, match="the run stopped: fault") as caught:
             stream_run(MOVE, CONFIG, link, log_path=log, realtime=False, settings=QUICK,
                        tick_hook=hook)
-        _emulator_ticks(arm, 2)
+        wait_emulator_ticks(arm, 2)
     stop = caught.value
     assert reason in str(stop), what
     _assert_stopped_safely(arm, log, reason)

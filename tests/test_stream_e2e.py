@@ -20,7 +20,7 @@ from cdmtool.drives.c610 import C610_DBC
 from cdmtool.io.frames import RX, TX
 from cdmtool.runlog.reader import read_run_log, tick_column
 
-from served import CDM, served
+from served import CDM, held_evidence, served
 #: counts of the rotor per mm of cable: 8192 a rotor turn × 36:1, 1 mm lead (Eq. 35)
 COUNTS_PER_MM = 8192 * 36
 #: a module's cables (its bands count the samples of all three)
@@ -50,38 +50,7 @@ def _cdm(*args: str, cwd: Path) -> dict:
     return json.loads(out.stdout) if "--json" in args else {}
 
 
-#: A run the machine held up, to be run again (at most ATTEMPTS runs), on measured evidence
-#: only — the run's own numbers, never its stop reason alone:
-#: - more than HELD_UP of its deadline misses came after a wait begun on time (the OS or the
-#:   machine held the loop, not its work: ``held_misses``). This VM now and then holds a core
-#:   for ~0.6 ms every 4 ms for ~0.2 s (a bare C loop reading the clock on an idle core sees it
-#:   too); a stream caught in it (34 held misses) tracked its deceleration 0.24 mm/s worse than
-#:   `sim run`, which no machine holds. A quiet run has 0–3;
-#: - the emulated arm's worst tick ended more than EMULATOR_HELD_MS late (its frames held that
-#:   long, then sent at once; 5–9 ms in a quiet run, 28–133 ms seen);
-#: - a tick of the loop started more than LOOP_HELD_MS after its deadline (``late_us_worst``;
-#:   the loop's own work is ~0.1 ms a tick: that long is the machine's).
-#: A stop on lost feedback or on the watchdog is retried only with such evidence beside it (a
-#: held emulator or loop is what makes one); without it, it fails like any other stop.
-HELD_UP = 10
-EMULATOR_HELD_MS = 20.0
-LOOP_HELD_MS = 20.0
 ATTEMPTS = 3
-
-
-def held_evidence(stream: dict, emulator_late_ms: float) -> list[str]:
-    """What the run measured that says the machine held it up ([] if nothing did)."""
-    evidence = []
-    if stream["held_misses"] > HELD_UP:
-        evidence.append(f"{stream['held_misses']} deadline misses after a wait begun on time "
-                        f"(more than {HELD_UP})")
-    if emulator_late_ms > EMULATOR_HELD_MS:
-        evidence.append(f"the emulated arm's worst tick {emulator_late_ms:.1f} ms late (more "
-                        f"than {EMULATOR_HELD_MS:g})")
-    if stream["late_us_worst"] > LOOP_HELD_MS * 1e3:
-        evidence.append(f"a tick started {stream['late_us_worst'] / 1e3:.1f} ms late (more "
-                        f"than {LOOP_HELD_MS:g})")
-    return evidence
 
 
 def _served_stream(tmp: Path, config: Path, profile: Path, log: Path) -> tuple[dict, float]:
@@ -97,9 +66,7 @@ def _served_stream(tmp: Path, config: Path, profile: Path, log: Path) -> tuple[d
                    "--impedance", "-o", str(log), "--json"],
             capture_output=True, text=True, cwd=tmp, timeout=120, check=False)
     assert out.returncode in (0, 8) and out.stdout.strip(), out.stderr
-    worst = re.search(r"its worst tick ([\d.]+) ms late", server.out)
-    assert worst, "".join(server.lines)
-    return json.loads(out.stdout), float(worst[1])
+    return json.loads(out.stdout), server.worst_tick_late_ms()
 
 
 @pytest.fixture(scope="module")
@@ -173,6 +140,12 @@ def test_the_feedback_received_decodes_with_cantools_to_the_logged_positions(run
         assert logged <= angles, f"cable {c}: {len(logged - angles)} logged angles not received"
 
 
+def _timing(stream: dict) -> dict:
+    """The run's timing, for a failure to show (what held_evidence judged)."""
+    return {k: stream[k] for k in ("held_misses", "deadline_misses", "skipped_ticks",
+                                   "late_us_worst", "compute_us_worst")}
+
+
 def test_its_tracking_matches_sim_run(run):
     """Per module and phase, the RMS velocity error of the run on the emulated arm over
     socketcand matches that of `sim run` of the same profile within about twice the worst
@@ -188,6 +161,6 @@ def test_its_tracking_matches_sim_run(run):
                 assert theirs[phase]["samples"] - skipped <= ours[phase]["samples"] \
                     <= theirs[phase]["samples"], (ours["module"], phase, stream["skipped_ticks"])
                 assert abs(ours[phase]["rms_mm_s"] - theirs[phase]["rms_mm_s"]) <= tolerance, \
-                    (ours["module"], phase, ours[phase], theirs[phase])
+                    (ours["module"], phase, ours[phase], theirs[phase], _timing(stream))
                 compared += 1
     assert compared == 12
