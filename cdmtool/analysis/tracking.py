@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from cdmtool.errors import InputError
+from cdmtool.model.parameters import CABLES_PER_MODULE
 
 REST, ACCELERATION, CONSTANT, DECELERATION = 0, 1, 2, 3
 #: phase code → name
@@ -47,7 +48,6 @@ PAPER_BANDS_MM_S = {"acceleration": 0.03, "constant": 0.01, "deceleration": 0.03
 #: "zero" velocity and acceleration, as a fraction of v_max and a_max
 ZERO_TOLERANCE = 1e-6
 
-CABLES_PER_MODULE = 3
 
 #: the two velocity errors (module doc): their keys in a summary and what each one is
 TRACKING_ERROR, DEVIATION = "tracking_error", "deviation_from_plan"

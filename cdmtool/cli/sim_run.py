@@ -34,7 +34,6 @@ from cdmtool.cli.options import (
 )
 
 #: the control rate (Hz) a run plays its profile at
-CONTROL_RATE_HZ = 1000.0
 #: where run logs go by default, and the form of their names (local time, sorts by time)
 LOG_FOLDER = Path("logs")
 LOG_NAME = "%Y%m%d-%H%M%S-{kind}"
@@ -141,6 +140,7 @@ def _profile_move(app, profile_path: Path, from_joints):
     with it."""
     from cdmtool.errors import InputError
     from cdmtool.io.profiles import read_profile
+    from cdmtool.runtime.session import CONTROL_RATE_HZ
 
     profile, sidecar = read_profile(profile_path, app.config.arm, CONTROL_RATE_HZ)
     start = _sidecar_joints(sidecar, "from_joints_deg", profile_path)
@@ -175,6 +175,7 @@ def _pose_profile(app, to_joints, to_point, from_joints, gravity: float):
     from cdmtool.cli.common import named_as_options
     from cdmtool.cli.plan import OPTION_NAMES as PLAN_OPTIONS, _pose_move, build_request
     from cdmtool.planning.methods import profile_by_method
+    from cdmtool.runtime.session import CONTROL_RATE_HZ
 
     pose = _pose_move(app, [], to_joints, from_joints, to_point, "static", gravity)
     request = build_request(app, pose.displacements.tolist(), None, None, None, None, None,

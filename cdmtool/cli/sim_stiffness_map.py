@@ -286,10 +286,10 @@ def _write_profile(app, found, path: Path) -> tuple[Path, Path]:
     stay in the null space, so the arm stays still), from and to the pose."""
     from cdmtool.cli.common import named_as_options
     from cdmtool.cli.plan import OPTION_NAMES as PLAN_OPTIONS
-    from cdmtool.cli.sim_run import CONTROL_RATE_HZ
     from cdmtool.io.jobs import move_request
     from cdmtool.io.profiles import profile_metadata, write_profile
     from cdmtool.planning.methods import profile_by_method
+    from cdmtool.runtime.session import CONTROL_RATE_HZ
 
     request = move_request(app.config, found.slider_moves, {}, rate_hz=CONTROL_RATE_HZ,
                            sync="phase")

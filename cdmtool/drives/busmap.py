@@ -27,6 +27,9 @@ from cdmtool.io.frames import frame_problem
 from cdmtool.model.parameters import N_CABLES
 from cdmtool.params import check_integer, check_value, iter_params, param, positive
 
+#: the channel of each bus, bus 0 first, where none is named (the prototype's SocketCAN names)
+DEFAULT_CHANNELS = ("can0", "can1", "can2")
+
 #: motors per bus in the default map
 DEFAULT_MOTORS_PER_BUS = 4
 #: a worst-case load above this fraction of the bitrate is warned about
@@ -68,7 +71,7 @@ class BusSettings:
     interface: str = param("", "", "python-can interface (socketcan, pcan, kvaser, gs_usb, slcan, "
                            "socketcand, virtual, …); empty: python-can's own config (its config "
                            "file, CAN_INTERFACE)")
-    channels: tuple[str, ...] = param(("can0", "can1", "can2"), "", "python-can channel of each "
+    channels: tuple[str, ...] = param(DEFAULT_CHANNELS, "", "python-can channel of each "
                                       "bus, bus 0 first (one per bus)")
     bitrate: int = param(1_000_000, "bit/s", "bitrate of every bus (the C610 runs at 1 Mbit/s)",
                          minimum=1, maximum=1_000_000)

@@ -34,7 +34,6 @@ GM6020_COMMAND_ID_HIGH = 0x2FF
 GM6020_ONLY_FEEDBACK = (0x209, 0x20A, 0x20B)
 ESC_IDS = range(1, 9)
 MAX_COMMAND = 10000
-COUNTS_PER_AMPERE = 1000
 
 _COMMAND = struct.Struct(">4h")
 #: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)

@@ -36,13 +36,13 @@ from typing import Self
 
 import can
 
+from cdmtool.drives.busmap import DEFAULT_CHANNELS
 from cdmtool.errors import BusError, InputError
 
 #: the port socketcand listens on by default
 DEFAULT_PORT = 29536
 #: the only address served: the emulator is never reachable from another machine
 LOOPBACK = "127.0.0.1"
-DEFAULT_CHANNELS = ("can0", "can1", "can2")
 #: after ``< ok >`` to ``< rawmode >``, frames start this much later (s): python-can's client
 #: reads the ``< ok >`` with one recv() and wants it alone, not followed by frames
 RAWMODE_GRACE_S = 0.05

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from cdmtool import interrupts
+from cdmtool.drives.busmap import DEFAULT_CHANNELS
 from cdmtool.errors import FileError, InputError
 from cdmtool.io.candump import candump_parts as _candump_parts
 from cdmtool.io.frames import (
@@ -44,7 +45,6 @@ from cdmtool.io.mcap_frames import read_mcap_frames
 from cdmtool.io.python_can_logs import python_can_parts
 
 #: the bus map's default channel names (bus 0, 1, 2)
-DEFAULT_CHANNELS = ("can0", "can1", "can2")
 
 #: (a part of a log's frames, the file's frames per frame of the part as an estimate, or 0)
 Parts = Iterator[tuple[CanFrames, float]]

@@ -23,6 +23,7 @@ from matplotlib.colors import to_rgb  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from cdmtool.io.files import AtomicGroup, atomic_group, check_output_path  # noqa: E402
+from cdmtool.model.parameters import CABLES_PER_MODULE  # noqa: E402
 from cdmtool.planning.limits import MoveLimits  # noqa: E402
 from cdmtool.planning.profile import Profile  # noqa: E402
 
@@ -51,7 +52,6 @@ _WIDER_PER_MODULE = 0.8
 _MODULES = 4
 LIMIT_STYLE = {"color": "0.35", "linestyle": "--", "linewidth": 0.9}
 
-CABLES_PER_MODULE = 3
 
 
 def cable_style(cable: int) -> dict[str, Any]:

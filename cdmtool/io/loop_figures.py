@@ -15,9 +15,7 @@ from matplotlib.figure import Figure
 from cdmtool.analysis.tracking import ERROR_NAMES, PAPER_BANDS_MM_S, PHASES, TRACKING_ERROR
 from cdmtool.io.figures import LIMIT_STYLE, cable_style, check_figure_path, save_figure
 from cdmtool.io.files import AtomicGroup
-
-CABLES_PER_MODULE = 3
-
+from cdmtool.model.parameters import CABLES_PER_MODULE
 
 #: a line with more samples than this is drawn as the min and max of each of this many / 2
 #: spans (every extreme kept, so an excursion out of a band stays visible)
