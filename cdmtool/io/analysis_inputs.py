@@ -351,6 +351,7 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
     )
     from cdmtool.io.can_decode import decode_can_log
     from cdmtool.io.profiles import read_profile
+    from cdmtool.model.drive import slider_mm_s_per_rpm
     from cdmtool.params import check_number
 
     if profile_path is None:
@@ -387,7 +388,7 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
     direction = np.asarray(motor.direction, dtype=float)
     # each cable's frames in time order, its velocity from the rpm (Eq. 36; in float32 for
     # the alignment, which uses no more precision, and again in float64 for the bands)
-    mm_s_per_rpm = direction * motor.lead / (60.0 * motor.gear_ratio)
+    mm_s_per_rpm = slider_mm_s_per_rpm(motor)
     frames, duplicates = [], np.zeros(n, dtype=int)
     feedback_period = 1.0 / bus.feedback_rate_hz
     for c in range(n):

@@ -15,7 +15,7 @@ from cdmtool.model.cables import (
     joints_from_slider_positions,
     slider_positions,
 )
-from cdmtool.model.parameters import ArmParameters
+from cdmtool.model.parameters import ArmParameters, MotorParameters
 
 
 def slider_to_motor_angle(slider_mm: object, arm: ArmParameters) -> np.ndarray:
@@ -45,12 +45,15 @@ def counts_to_slider(counts: object, arm: ArmParameters) -> np.ndarray:
     return np.asarray(arm.motor.direction) * n / arm.motor.counts_per_mm
 
 
+def slider_mm_s_per_rpm(motor: MotorParameters) -> np.ndarray:
+    """Each cable's slider velocity (mm/s) per rpm of its rotor as the C610 reports it (Eq. 36
+    on the rotor side: v = s_c·rpm/(60·gear)·l_s), (cables,)."""
+    return np.asarray(motor.direction, dtype=float) * motor.lead / (60.0 * motor.gear_ratio)
+
+
 def rotor_rpm_to_slider_velocity(rpm: object, arm: ArmParameters) -> np.ndarray:
-    """Slider velocity (mm/s) of rotor speeds in rpm as the C610 reports them (Eq. 36 on the
-    rotor side: v = s_c·rpm/(60·gear)·l_s)."""
-    w = as_cable_values(rpm, "rotor speed")
-    m = arm.motor
-    return np.asarray(m.direction) * w * m.lead / (60.0 * m.gear_ratio)
+    """Slider velocity (mm/s) of rotor speeds in rpm (Eq. 36, :func:`slider_mm_s_per_rpm`)."""
+    return as_cable_values(rpm, "rotor speed") * slider_mm_s_per_rpm(arm.motor)
 
 
 def slider_velocity_to_rotor_rpm(velocity_mm_s: object, arm: ArmParameters) -> np.ndarray:

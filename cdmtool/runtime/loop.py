@@ -21,7 +21,7 @@ import numpy as np
 from cdmtool.control.controller import ImpedanceController
 from cdmtool.control.kernels import controller_tick
 from cdmtool.drives.unwrap import COUNTS_PER_TURN, RotorUnwrapper, unwrap_all
-from cdmtool.model.drive import slider_to_counts
+from cdmtool.model.drive import slider_mm_s_per_rpm, slider_to_counts
 from cdmtool.model.kernels import simulate
 from cdmtool.model.parameters import ArmParameters
 from cdmtool.runtime.faults import within_limits
@@ -71,7 +71,7 @@ class ClosedLoop:
         motor = arm.motor
         direction = np.asarray(motor.direction, dtype=float)
         self.mm_per_count = direction / motor.counts_per_mm              # Eq. 35
-        self.mm_s_per_rpm = direction * motor.lead / (60.0 * motor.gear_ratio)  # Eq. 36
+        self.mm_s_per_rpm = slider_mm_s_per_rpm(motor)                   # Eq. 36
         self.command = np.zeros(n, dtype=np.int16)
         self.recording = Recording(n_ticks, n)
         self.row_block = np.zeros((len(CHANNELS), n))
