@@ -438,5 +438,6 @@ def test_progress_adds_up_to_the_file_size(tmp_path, monkeypatch, fmt):
     assert np.array_equal(read.data, frames.data)
     assert np.array_equal(read.bus, frames.bus)
     assert read.time_s == pytest.approx(frames.time_s, abs=1e-6)
-    parts = list(canlogs.iter_can_log(path))
+    source = canlogs.log_source(path, canlogs.DEFAULT_CHANNELS)
+    parts = [part for part, _ in canlogs.can_log_parts(*source, None)]
     assert sum(len(p) for p in parts) == len(frames) and (len(parts) > 1) == (fmt != "mcap")

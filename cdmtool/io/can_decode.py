@@ -5,7 +5,7 @@ per cable.
 kind at once (big-endian numpy views of the data bytes, the layouts of
 :mod:`cdmtool.drives.c610` and :mod:`cdmtool.drives.tension`), per cable;
 :func:`missing_cables` says which cables have no frame at all. :func:`decode_can_log`
-does it part by part (:func:`cdmtool.io.canlogs.iter_can_log`), keeping only the values: a
+does it part by part (:func:`cdmtool.io.canlogs.can_log_parts`), keeping only the values: a
 one-hour log decodes in a fraction of the memory its frames take.
 """
 
@@ -230,10 +230,10 @@ def decode_can_log(path: str | Path, cable_bus: Sequence[int], cable_esc_id: Seq
                    progress: Callable[[int], None] | None = None,
                    kinds: Sequence[str] = DECODED_KINDS,
                    tension_dbc: TensionDbc | None = None) -> DecodedLog:
-    """Read a raw CAN log part by part (:func:`iter_can_log`) and keep only its decoded
-    ``kinds`` per cable: the memory is that of the values, not of the frames (a one-hour log
-    of 12 motors at 1 kHz: 43 M feedback frames, 0.6 GB of feedback). ``tension_dbc``: the
-    lab's tension layout (``bus.tension_dbc``), as :func:`tensions`. The errors of
+    """Read a raw CAN log part by part (:func:`~cdmtool.io.canlogs.can_log_parts`) and keep
+    only its decoded ``kinds`` per cable: the memory is that of the values, not of the frames
+    (a one-hour log of 12 motors at 1 kHz: 43 M feedback frames, 0.6 GB of feedback).
+    ``tension_dbc``: the lab's tension layout (``bus.tension_dbc``), as :func:`tensions`. The errors of
     :func:`read_can_log`."""
     unknown = set(kinds) - set(DECODED_KINDS)
     if unknown:

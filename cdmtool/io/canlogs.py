@@ -200,23 +200,6 @@ def read_can_log(path: str | Path, channels: Sequence[str] = DEFAULT_CHANNELS,
     return frames
 
 
-def iter_can_log(path: str | Path, channels: Sequence[str] = DEFAULT_CHANNELS,
-                 progress: Callable[[int], None] | None = None) -> Iterator[CanFrames]:
-    """The frames of a log in parts, in log order (a candump log: one part per 8 MB read;
-    python-can's formats: 2¹⁸ frames; MCAP: one part, its frames put in time order), so that
-    a long log is decoded with the memory of one part. The errors of :func:`read_can_log`,
-    raised when the reading gets there (an empty log: after its last part)."""
-    path, channels, fmt = log_source(path, channels)
-    n = 0
-    skipped: dict[str, int] = {}
-    for part, _ in can_log_parts(path, channels, fmt, progress):
-        n += len(part)
-        add_skipped(skipped, part.skipped)
-        yield part
-    if not n:
-        raise empty_log_error(path, skipped)
-
-
 #: the kinds of CanFrames.skipped, as said to a user
 SKIPPED_NAMES = {"fd": "CAN FD frames", "error": "error frames"}
 
