@@ -8,10 +8,13 @@ import dataclasses
 import os
 import signal
 import time
+import warnings
 
 import can
 import numpy as np
 import pytest
+
+from served import EMULATOR_HELD_MS
 
 from cdmtool import interrupts
 from cdmtool.drives.busmap import BusMap
@@ -58,13 +61,18 @@ def _stream(tmp_path, profile=MOVE, config=CONFIG, arm_kwargs=None, setup=None,
 
 
 def wait_emulator_ticks(arm, n: int, timeout: float = 30.0) -> None:
-    """Wait until the emulated arm has ticked ``n`` more times (an event, not a sleep's
-    length: a busy machine can hold its thread for tens of ms)."""
+    """Wait until the emulated arm has ended ``n`` more ticks, one after another (an event,
+    not a sleep's length: a busy machine can hold its thread for tens of ms): with n ≥ 2 at
+    least one of them began after the call, and read what was sent before it. (Its tick
+    count is not enough: a late tick catching up adds its skipped periods to it at once, and
+    may have begun before the call.)"""
     stats = arm.emulator.stats
-    until, end = stats.ticks + n, time.monotonic() + timeout
-    while stats.ticks < until and time.monotonic() < end:
-        time.sleep(1e-3)
-    assert stats.ticks >= until, "the emulated arm stopped ticking"
+    end = time.monotonic() + timeout
+    for _ in range(n):
+        until = stats.ticks + 1
+        while stats.ticks < until and time.monotonic() < end:
+            time.sleep(1e-4)
+        assert stats.ticks >= until, "the emulated arm stopped ticking"
 
 
 def _assert_stopped_safely(arm, log, reason: str):
@@ -79,8 +87,30 @@ def _assert_stopped_safely(arm, log, reason: str):
     return run
 
 
+#: a run the machine held up so that the emulated arm's frames came late enough to stop it
+#: (feedback lost, the watchdog) is run again, at most ATTEMPTS runs, on measured evidence:
+#: its emulated arm's worst tick ended more than served.EMULATOR_HELD_MS late
+ATTEMPTS = 3
+HELD_STOPS = ("fault: feedback lost", "watchdog:")
+
+
+def _run_not_held(tmp_path, **kwargs):
+    """:func:`_stream`, again (logged) while a stop of HELD_STOPS came with the evidence."""
+    for attempt in range(1, ATTEMPTS + 1):
+        outcome, arm, log = _stream(tmp_path, name=f"run-{attempt}.mcap", **kwargs)
+        late_ms = arm.emulator.stats.worst_late_ms
+        held = isinstance(outcome, SafetyStop) and late_ms > EMULATOR_HELD_MS \
+            and any(stop in str(outcome) for stop in HELD_STOPS)
+        if not held or attempt == ATTEMPTS:
+            return outcome, arm, log
+        warnings.warn(f"stream run {attempt} of at most {ATTEMPTS} run again: {outcome} (the "
+                      f"emulated arm's worst tick {late_ms:.1f} ms late)", stacklevel=2)
+    raise AssertionError("unreachable")
+
+
 def test_a_run_tracks_the_profile_logs_every_tick_and_ends_with_zero_current(tmp_path):
-    result, arm, log = _stream(tmp_path, arm_kwargs={"load_g": 100.0})
+    result, arm, log = _run_not_held(tmp_path, arm_kwargs={"load_g": 100.0})
+    assert not isinstance(result, Exception), result
     assert result.stop_reason == "done"
     # hold, move, hold, on the clock: a tick the loaded machine skipped skips its sample
     total = 100 + MOVE.n_samples + 100
