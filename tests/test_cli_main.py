@@ -40,24 +40,29 @@ def test_a_ctrl_c_while_the_cli_imports_is_exit_130_before_any_command(tmp_path,
     """The handlers are in from the process's first statement: a SIGINT while the CLI's
     modules import (here: as cdmtool.cli.main starts importing) is noted, and the process
     ends with 130 before the command begins — no traceback, never death by the signal."""
-    import os
-
-    (tmp_path / "sitecustomize.py").write_text(
-        "import importlib.abc, os, signal, sys\n"
-        "class Interrupt(importlib.abc.MetaPathFinder):\n"
-        "    def find_spec(self, name, path=None, target=None):\n"
-        "        if name == 'cdmtool.cli.main':\n"
-        "            sys.meta_path.remove(self)\n"
-        "            os.kill(os.getpid(), signal.SIGINT)\n"
-        "        return None\n"
-        "sys.meta_path.insert(0, Interrupt())\n")
-    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
     target = tmp_path / "p.csv"
-    out = subprocess.run([sys.executable, *how, "plan", "move", "-d", "1", "-o", str(target)],
-                         capture_output=True, text=True, env=env)
+    out = _with_site(tmp_path, "import importlib.abc, os, signal, sys\n"
+                     "class Interrupt(importlib.abc.MetaPathFinder):\n"
+                     "    def find_spec(self, name, path=None, target=None):\n"
+                     "        if name == 'cdmtool.cli.main':\n"
+                     "            sys.meta_path.remove(self)\n"
+                     "            os.kill(os.getpid(), signal.SIGINT)\n"
+                     "        return None\n"
+                     "sys.meta_path.insert(0, Interrupt())\n",
+                     *how, "plan", "move", "-d", "1", "-o", str(target))
     assert out.returncode == 130, out.stderr
     assert out.stderr.strip().splitlines()[-1] == "error: interrupted by SIGINT"
     assert "Traceback" not in out.stderr and not target.exists()
+
+
+def _with_site(tmp_path, sitecustomize: str, *args: str) -> subprocess.CompletedProcess:
+    """``python ARGS…`` with ``sitecustomize`` run first (in the tests' folder)."""
+    import os
+
+    (tmp_path / "sitecustomize.py").write_text(sitecustomize)
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True, env=env)
+
 
 def test_a_ctrl_c_inside_generated_code_is_noted_and_acted_on_at_the_next_safe_point(tmp_path):
     """A Ctrl-C that lands while Python runs generated code (exec of a string: a lazy import's
@@ -65,26 +70,22 @@ def test_a_ctrl_c_inside_generated_code_is_noted_and_acted_on_at_the_next_safe_p
     notes it. `plan move -o` acts on it before it writes (exit 130, the signal named, no file,
     never death by SIGINT under `python -m`); `config show`, which has no safe point, had
     finished: its own result, and a note."""
-    import os
-
-    (tmp_path / "sitecustomize.py").write_text(
-        "import cdmtool.cli.common as common\n"
-        "original = common.App.__init__\n"
-        "def interrupted(self, *args, **kwargs):\n"
-        "    exec('import os, signal; os.kill(os.getpid(), signal.SIGINT); x = 1')\n"
-        "    original(self, *args, **kwargs)\n"
-        "common.App.__init__ = interrupted\n")
-    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    site = ("import cdmtool.cli.common as common\n"
+            "original = common.App.__init__\n"
+            "def interrupted(self, *args, **kwargs):\n"
+            "    exec('import os, signal; os.kill(os.getpid(), signal.SIGINT); x = 1')\n"
+            "    original(self, *args, **kwargs)\n"
+            "common.App.__init__ = interrupted\n")
     target = tmp_path / "p.csv"
-    out = subprocess.run([sys.executable, "-m", "cdmtool", "plan", "move", "-d", "1", "-o",
-                          str(target)], capture_output=True, text=True, env=env)
+    out = _with_site(tmp_path, site, "-m", "cdmtool", "plan", "move", "-d", "1", "-o",
+                     str(target))
     assert out.stderr.splitlines()[-1] == "error: interrupted by SIGINT", out.stderr
     assert out.returncode == 130 and "Traceback" not in out.stderr
     assert not target.exists() and not list(tmp_path.glob(".p.csv*"))
-    out = subprocess.run([sys.executable, "-m", "cdmtool", "config", "show"],
-                         capture_output=True, text=True, env=env)
+    out = _with_site(tmp_path, site, "-m", "cdmtool", "config", "show")
     assert out.returncode == 0 and "[arm]" in out.stdout
-    assert out.stderr.splitlines()[-1].startswith("note: SIGINT came after the command's last safe point")
+    assert out.stderr.splitlines()[-1].startswith(
+        "note: SIGINT came after the command's last safe point")
 
 
 def test_config_show_prints_documented_toml_that_loads_back():
