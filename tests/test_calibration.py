@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import tomllib
 from pathlib import Path
 
@@ -20,9 +19,8 @@ from click.testing import CliRunner
 
 from cdmtool.analysis.calibration import RunSignals, calibrate, find_rests
 from cdmtool.cli.main import cli
-from cdmtool.io.config import Config, build, load_config
+from cdmtool.io.config import Config, build, load_config, mapping_toml
 from cdmtool.planning.convolution import convolution_profile
-from cdmtool.planning.limits import MoveLimits
 from cdmtool.runtime.simulate import simulate_run
 
 DEFAULT_EA = Config().arm.cable_rigidity
@@ -39,18 +37,9 @@ HOST = {"control": {"impedance": False}, "stream": {"settle_s": 2.0}}
 PULL_MM = 1.5
 
 
-def toml_of(values: dict, table: str = "") -> str:
+def toml_of(values: dict) -> str:
     """A nested mapping as TOML (what the tests write as config files)."""
-    lines, nested = [], []
-    for key, value in values.items():
-        if isinstance(value, dict):
-            nested.append((key, value))
-        else:
-            lines.append(f"{key} = {json.dumps(value)}")
-    text = (f"[{table}]\n" if table and lines else "") + "".join(line + "\n" for line in lines)
-    for key, value in nested:
-        text += "\n" + toml_of(value, f"{table}.{key}" if table else key)
-    return text
+    return mapping_toml(values) + "\n"
 
 
 def run(*args, **kw):

@@ -13,7 +13,7 @@ import numpy as np
 
 from cdmtool.analysis.calibration import Calibration, RunSignals
 from cdmtool.errors import FileError, InputError
-from cdmtool.io.config import Config, _toml_value, to_dict
+from cdmtool.io.config import Config, mapping_toml, to_dict
 from cdmtool.model.parameters import N_CABLES
 
 #: the tick fields calibration reads: what was measured, and the current that was sent
@@ -53,21 +53,6 @@ def overlay_values(prior: Config, calibrated: Config) -> dict[str, Any]:
     return _changed(to_dict(calibrated), to_dict(Config())) or {}
 
 
-def _tables(values: dict[str, Any], table: str = "") -> list[str]:
-    lines, nested = [], []
-    for key, value in values.items():
-        if isinstance(value, dict):
-            nested.append((key, value))
-        else:
-            lines.append(f"{key} = {_toml_value(tuple(value) if isinstance(value, list) else value)}")
-    parts = []
-    if lines:
-        parts.append("\n".join(([f"[{table}]"] if table else []) + lines))
-    for key, value in nested:
-        parts.extend(_tables(value, f"{table}.{key}" if table else key))
-    return parts
-
-
 def _fmt(x: float) -> str:
     return "∞" if not math.isfinite(x) else f"{x:.6g}"
 
@@ -99,8 +84,7 @@ def overlay_text(prior: Config, calibrated: Config, calibration: Calibration,
         head.append("# Not identified by these logs (left at the prior): " + ", ".join(loose))
     for n in calibration.notes:
         head.append(f"# {n}")
-    body = _tables(overlay_values(prior, calibrated))
-    return "\n".join(head) + "\n\n" + "\n\n".join(body) + "\n"
+    return "\n".join(head) + "\n\n" + mapping_toml(overlay_values(prior, calibrated)) + "\n"
 
 
 def calibration_figure(calibration: Calibration):

@@ -201,6 +201,21 @@ def _toml_value(value: Any) -> str:
     raise TypeError(f"cannot write {value!r} as TOML")
 
 
+def mapping_toml(values: dict[str, Any], table: str = "") -> str:
+    """A nested mapping (tables as dicts; lists and tuples as arrays) as TOML, each table
+    after its own keys."""
+    lines, nested = [], []
+    for key, value in values.items():
+        if isinstance(value, dict):
+            nested.append((key, value))
+        else:
+            array = tuple(value) if isinstance(value, list) else value
+            lines.append(f"{key} = {_toml_value(array)}")
+    parts = ["\n".join(([f"[{table}]"] if table else []) + lines)] if lines else []
+    parts += [mapping_toml(value, f"{table}.{key}" if table else key) for key, value in nested]
+    return "\n\n".join(p for p in parts if p)
+
+
 def to_toml(obj: Any, table: str = "") -> str:
     """A parameter dataclass as documented TOML (a comment with unit and meaning per key)."""
     lines: list[str] = []
