@@ -44,11 +44,20 @@ from cdmtool.io.canlogs import (
 from cdmtool.io.frames import CanFrames, add_skipped, empty_frames
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class MotorFeedback:
-    """The feedback frames of one cable's motor, in log order (:mod:`cdmtool.drives.c610`)."""
+class CableSeries:
+    """One cable's values decoded from a kind of frame, at the frames' times, in log order."""
 
     cable: int
     time_s: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MotorFeedback(CableSeries):
+    """The feedback frames of one cable's motor (:mod:`cdmtool.drives.c610`)."""
+
     #: rotor angle within one rotor turn, 0…8191
     angle: np.ndarray
     #: rotor speed, rpm
@@ -56,33 +65,20 @@ class MotorFeedback:
     #: torque current, command counts (1000 per A)
     current: np.ndarray
 
-    def __len__(self) -> int:
-        return len(self.time_s)
-
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class MotorCommands:
-    """The current commanded to one cable's motor (0x200 / 0x1FF frames), in log order."""
+class MotorCommands(CableSeries):
+    """The current commanded to one cable's motor (0x200 / 0x1FF frames)."""
 
-    cable: int
-    time_s: np.ndarray
     #: command counts, 1000 per A
     current: np.ndarray
 
-    def __len__(self) -> int:
-        return len(self.time_s)
-
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class CableTension:
+class CableTension(CableSeries):
     """One cable's tension from the tension frames (:mod:`cdmtool.drives.tension`)."""
 
-    cable: int
-    time_s: np.ndarray
     tension_n: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.time_s)
 
 
 def _check_map(cable_bus: Sequence[int], cable_esc_id: Sequence[int]) -> tuple[np.ndarray, ...]:
