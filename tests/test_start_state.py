@@ -9,6 +9,7 @@ import time
 
 import can
 import numpy as np
+from test_stream import wait_emulator_ticks
 
 from cdmtool.drives.busmap import BusMap
 from cdmtool.drives.c610 import encode_command
@@ -43,7 +44,7 @@ def test_an_arm_left_at_a_pose_is_refused_by_the_pre_flight_with_each_cables_off
     printing every cable's offset from the model's tensions at the profile's start."""
     with emulated_arm(CONFIG, BUSMAP, from_joints=POSE) as arm:
         outcome = _stream(arm)            # a profile from the straight arm
-        time.sleep(0.01)
+        wait_emulator_ticks(arm, 2)       # it has read whatever was sent
         assert not arm.emulator.command.any()
     assert isinstance(outcome, SafetyStop) and outcome.exit_code == 8
     message = str(outcome)
