@@ -88,10 +88,11 @@ def _assert_stopped_safely(arm, log, reason: str):
 
 
 #: a run the machine held up so that the emulated arm's frames came late enough to stop it
-#: (feedback lost, the watchdog) is run again, at most ATTEMPTS runs, on measured evidence:
-#: its emulated arm's worst tick ended more than served.EMULATOR_HELD_MS late
+#: (feedback lost, the watchdog, or a cable gone slack while the loop could not act: seen at
+#: 1.96 N under make test on two busy cores) is run again, at most ATTEMPTS runs, on measured
+#: evidence: its emulated arm's worst tick ended more than served.EMULATOR_HELD_MS late
 ATTEMPTS = 3
-HELD_STOPS = ("fault: feedback lost", "watchdog:")
+HELD_STOPS = ("fault: feedback lost", "watchdog:", "slack: tension")
 
 
 def _run_not_held(tmp_path, **kwargs):
