@@ -5,6 +5,8 @@ that names the column, cable or row."""
 import dataclasses
 import os
 import re
+import signal
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +15,7 @@ from hypothesis import given, settings, strategies as st
 
 from cdmtool.errors import FileError, InputError
 from cdmtool.io.config import Config
-from cdmtool.io.profiles import read_profile, write_profile
+from cdmtool.io.profiles import _read_table, read_profile, write_profile
 from cdmtool.model.parameters import motor_speed_limit
 from cdmtool.planning.discrete import derive
 from cdmtool.planning.profile import Profile
@@ -193,3 +195,38 @@ def test_another_controller_rate_reads_its_own_files():
     with pytest.raises(InputError, match="sampled at 500 Hz") as e:
         read_profile(PROFILES / "rate_500hz.csv", ARM)
     assert "running sum" not in str(e.value)  # the rate is named first, not its symptoms
+
+
+def test_a_stop_signal_while_a_csv_is_read_is_noted_not_turned_into_a_bad_file(tmp_path):
+    """A Ctrl-C that lands inside the CSV reader (a compiled read) is left to cdmtool's handler,
+    which notes it: the file reads in full and the command acts on the signal at its next safe
+    point. The file is a FIFO, so the signal comes while the reader provably waits for the rest
+    of it: the first chunk is bigger than the pipe holds, so its write returns only once the
+    reader has taken in part of it."""
+    from cdmtool import interrupts
+    from cdmtool.io.profiles import profile_frame
+
+    profile, _ = read_profile(PROFILES / "small.csv", ARM)
+    text = profile_frame(profile).to_csv(index=False).encode()
+    text = text + b"\n".join(text.splitlines()[1:] * 400) + b"\n"   # rows well over 64 KiB
+    fifo = tmp_path / "move.csv"
+    os.mkfifo(fifo)
+    half = len(text) // 2
+    assert half > 2 * 65536
+
+    def writer():
+        with open(fifo, "wb") as pipe:
+            pipe.write(text[:half])
+            pipe.flush()
+            os.kill(os.getpid(), signal.SIGINT)
+            pipe.write(text[half:])
+
+    with interrupts.noting() as note:
+        thread = threading.Thread(target=writer)
+        thread.start()
+        try:
+            columns = _read_table(fifo)
+        finally:
+            thread.join()
+        assert note.signal_name == "SIGINT"
+    assert len(next(iter(columns.values()))) == len(text.splitlines()) - 1

@@ -206,6 +206,11 @@ def _read_table(path: Path) -> dict[str, np.ndarray]:
             else:
                 import pyarrow.csv as pcsv
 
+                # pyarrow's CSV reader would swap in its own SIGINT handler for the read and
+                # cancel it (ArrowCancelled, "received signal 2"): the file would read as "not
+                # a profile". Left to ours, the signal is noted and acted on at the next safe
+                # point, as everywhere else (cdmtool.interrupts).
+                pa.enable_signal_handlers(False)
                 table = pcsv.read_csv(f)
     except (pa.ArrowException, OSError, ValueError) as e:
         raise InputError(f"cannot read {shown}: not a profile ({_first_line(e)})") from None
