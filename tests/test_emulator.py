@@ -257,7 +257,10 @@ def test_run_ticks_until_stopped_and_counts_overruns_without_bursts(rig):
     assert s.overruns >= 1 and s.skipped_ticks >= 40
     assert 18 <= s.worst_late_ms < 200                  # the 20 ms hiccup, as late as it was
     assert steps["n"] == s.ticks                        # one plant step per period…
-    assert s.ticks >= 0.8 * elapsed_ticks - 5           # …keeping to the wall clock
+    # …keeping to the wall clock, but for the catch-up still due when the stop came: at most
+    # the worst lateness (a loaded machine held the thread 63 ms just before one stop); with
+    # no catch-up at all the plant would be behind by every skipped deadline
+    assert s.ticks >= 0.8 * elapsed_ticks - 5 - s.worst_late_ms / 1.0
     frames = drain(hosts)
     stamps = np.array([m.timestamp for b, m in frames if b == 0 and m.arbitration_id == 0x201])
     assert len(stamps) == s.ticks                       # every period's frame of the motor
