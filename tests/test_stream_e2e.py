@@ -82,7 +82,9 @@ def run(tmp_path_factory):
     for attempt in range(1, ATTEMPTS + 1):
         log = tmp / f"run-{attempt}.mcap"
         stream, emulator_late_ms = _served_stream(tmp, config, profile, log)
-        evidence = held_evidence(stream, emulator_late_ms)
+        skipped = _skipped_in_move(read_run_log(log, ()))
+        evidence = held_evidence(stream, emulator_late_ms) + (
+            [f"{skipped} deadlines skipped during the move"] if skipped else [])
         if not evidence or attempt == ATTEMPTS:
             break
         warnings.warn(f"stream end to end, run {attempt} of at most {ATTEMPTS} run again: the "
@@ -90,11 +92,22 @@ def run(tmp_path_factory):
                       f"{stream['stop_reason']})", stacklevel=1)
     sim = _cdm("--config", str(config), "sim", "run", str(profile), "--load-g", "100", "-o",
                str(tmp / "sim.mcap"), "--json", cwd=tmp)
-    return stream, sim, read_run_log(log)
+    return stream, sim, read_run_log(log), evidence
+
+
+def _skipped_in_move(log) -> int:
+    """The deadlines the stream skipped between the move's start and end (the gaps of its
+    ticks' times): a skipped tick holds every drive's command for a period, a disturbance
+    that `sim run` never has (measured: ~0.1 mm/s for several samples at constant velocity,
+    which alone takes a module's RMS error past the paper's 0.01)."""
+    t = log.ticks["time_s"].to_numpy()
+    start, end = float(log.metadata["move_start_s"]), float(log.metadata["move_end_s"])
+    gaps = np.rint(np.diff(t) / 1e-3).astype(int) - 1
+    return int(gaps[(t[1:] > start) & (t[:-1] < end)].clip(0).sum())
 
 
 def test_the_run_log_reads_back_with_its_ticks_events_and_raw_frames(run):
-    stream, _, log = run
+    stream, _, log, _ = run
     assert stream["stop_reason"] == "done" and stream["impedance"]
     assert log.complete and len(log.ticks) == stream["ticks"]
     assert log.metadata["simulated"] == "false" and log.metadata["desired_tension"] == "model"
@@ -104,7 +117,7 @@ def test_the_run_log_reads_back_with_its_ticks_events_and_raw_frames(run):
 
 
 def test_the_commands_sent_decode_with_cantools_to_the_logged_currents(run):
-    _, _, log = run
+    _, _, log, _ = run
     db = cantools.database.load_file(str(C610_DBC))
     frames = log.frames
     tx = np.flatnonzero(frames.direction == TX)
@@ -126,7 +139,7 @@ def test_the_commands_sent_decode_with_cantools_to_the_logged_currents(run):
 
 
 def test_the_feedback_received_decodes_with_cantools_to_the_logged_positions(run):
-    _, _, log = run
+    _, _, log, _ = run
     db = cantools.database.load_file(str(C610_DBC))
     frames = log.frames
     for c in (1, 6, 12):
@@ -150,8 +163,11 @@ def test_its_tracking_matches_sim_run(run):
     """Per module and phase, the RMS velocity error of the run on the emulated arm over
     socketcand matches that of `sim run` of the same profile within about twice the worst
     difference bench/bench_stream.py measures (0.018 mm/s accelerating and decelerating; the
-    paper's 0.01 at constant velocity, which is tighter)."""
-    stream, sim, _ = run
+    paper's 0.01 at constant velocity, which is tighter). Not on a run the machine held up
+    in all its attempts (skipped deadlines during the move, measured): it is another run."""
+    stream, sim, _, evidence = run
+    if evidence:
+        pytest.skip(f"every attempt was held up by the machine ({'; '.join(evidence)})")
     compared = 0
     for ours, theirs in zip(stream["modules"], sim["modules"]):
         for phase, tolerance in TOLERANCE.items():
