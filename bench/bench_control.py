@@ -123,11 +123,11 @@ def bench_serialization(ticks: int, repeat: int) -> None:
     encoder = runlog_messages.TickEncoder(cables.shape[2])
     encoder.cables[:] = cables[:BLOCK_TICKS]
     encoder.scalars[:] = scalars[:BLOCK_TICKS]
-    json_s = median_time(lambda: encoder.messages(BLOCK_TICKS), repeat * 20) / BLOCK_TICKS
+    encode_s = median_time(lambda: encoder.messages(BLOCK_TICKS), repeat * 20) / BLOCK_TICKS
     chunk = b"".join(runlog_messages.tick_messages(cables[:400], scalars[:400]))
     zstd = zstandard.ZstdCompressor(level=mcap_records.ZSTD_LEVEL)
     zstd_s = median_time(lambda: zstd.compress(chunk), repeat * 5) / 400
-    print(f"   of which: JSON {json_s * 1e6:.1f} us a tick (one orjson call), zstd "
+    print(f"   of which: CDR {encode_s * 1e6:.2f} us a tick (one copy a block), zstd "
           f"{mcap_records.ZSTD_LEVEL} {zstd_s * 1e6:.1f} us a tick (a thread of its own)")
 
 

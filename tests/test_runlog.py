@@ -69,24 +69,30 @@ def test_round_trip_of_every_channel(tmp_path: Path):
 
 
 def test_any_mcap_reader_opens_it_with_its_schemas(tmp_path: Path):
+    """Another reader (mcap with mcap_ros2's decoder, as Foxglove) decodes the ticks from the
+    log's own schema, every field by its name."""
     path = tmp_path / "run.mcap"
     with RunLogWriter(path, n_cables=3, start_ns=10**18) as log:
         for k in range(5):
-            log.tick(k * 1e-3, _values(k, 3))
+            log.tick(k * 1e-3, _values(k, 3), compute_us=12.5, late_us=k)
     with open(path, "rb") as f:
-        reader = make_reader(f)
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()
         assert summary is not None
-        schemas = {s.name: (s.encoding, json.loads(s.data)) for s in summary.schemas.values()}
+        schemas = {s.name: s.encoding for s in summary.schemas.values()}
         topics = {c.topic: c.message_encoding for c in summary.channels.values()}
-        messages = list(reader.iter_messages(topics=[TICK_TOPIC]))
-    assert topics == {TICK_TOPIC: "json", END_POINT_TOPIC: "json", EVENTS_TOPIC: "json"}
-    encoding, tick = schemas["cdmtool tick"]
-    assert encoding == "jsonschema" and tick["properties"]["tension_n"]["maxItems"] == 3
-    assert len(messages) == 5
-    _, _, first = messages[0]
-    assert first.log_time == 10**18
-    assert json.loads(first.data)["x_mm"] == [400.0, 401.0, 402.0]
+        decoded = [(m, d) for _, _, m, d in reader.iter_decoded_messages(topics=[TICK_TOPIC])]
+        end_point_schema = next(json.loads(s.data) for s in summary.schemas.values()
+                                if s.name == "cdmtool end point")
+    assert topics == {TICK_TOPIC: "cdr", END_POINT_TOPIC: "json", EVENTS_TOPIC: "json"}
+    assert schemas["cdmtool/msg/Tick"] == "ros2msg"
+    assert end_point_schema["required"] == ["time_s", "x_mm", "y_mm", "z_mm"]
+    assert len(decoded) == 5
+    first, tick = decoded[1]
+    assert decoded[0][0].log_time == 10**18 and first.log_time == 10**18 + 10**6
+    assert (tick.time_s, tick.compute_us, tick.late_us) == (1e-3, 12.5, 1.0)
+    for name, values in _values(1, 3).items():
+        assert list(getattr(tick, name)) == values.tolist()
 
 
 _KILLED_WRITER = """
@@ -319,9 +325,14 @@ finite_or_not = st.floats(allow_nan=True, allow_infinity=True, width=64)
 
 
 @given(st.integers(1, 30), st.integers(1, 12), st.data())
-def test_tick_json_is_what_orjson_makes_of_each_ticks_dict(n, n_cables, data):
-    """The block-at-a-time JSON equals, byte for byte, a dict a tick through orjson.dumps
-    (the writer until now; readers and tests rely on it)."""
+def test_tick_cdr_is_what_mcap_ros2_decodes_bit_for_bit(n, n_cables, data):
+    """The block-at-a-time CDR of ticks decodes, with mcap_ros2 and the schema the log
+    carries, to exactly the values (NaN and ±inf too) in the schema's field order."""
+    from mcap.records import Schema
+    from mcap_ros2.decoder import DecoderFactory
+
+    from cdmtool.runlog.schema import tick_msg_definition
+
     cables = np.array(data.draw(st.lists(finite_or_not, min_size=n * len(TICK_CABLE_FIELDS)
                                          * n_cables, max_size=n * len(TICK_CABLE_FIELDS)
                                          * n_cables))).reshape(n, len(TICK_CABLE_FIELDS),
@@ -329,11 +340,63 @@ def test_tick_json_is_what_orjson_makes_of_each_ticks_dict(n, n_cables, data):
     scalars = np.array(data.draw(st.lists(finite_or_not, min_size=3 * n, max_size=3 * n)))
     scalars = scalars.reshape(n, 3)
     messages = tick_messages(cables, scalars)
+    schema = Schema(id=1, name="cdmtool/msg/Tick", encoding="ros2msg",
+                    data=tick_msg_definition(n_cables).encode())
+    decode = DecoderFactory().decoder_for("cdr", schema)
     assert len(messages) == n
     for k in range(n):
-        expected = dict(zip(TICK_SCALAR_FIELDS, scalars[k].tolist()))
-        expected.update(zip(TICK_CABLE_FIELDS, cables[k].tolist()))
-        assert messages[k] == orjson.dumps(expected)
+        tick = decode(messages[k])
+        got = [getattr(tick, name) for name in TICK_SCALAR_FIELDS]
+        got += [v for name in TICK_CABLE_FIELDS for v in getattr(tick, name)]
+        want = np.concatenate([scalars[k], cables[k].reshape(-1)])
+        np.testing.assert_array_equal(np.array(got), want)
+        assert np.signbit(got).tolist() == np.signbit(want).tolist()
+
+
+def test_only_the_fields_asked_for_are_read_and_they_are_the_same(tmp_path: Path):
+    path = tmp_path / "run.mcap"
+    with RunLogWriter(path, n_cables=4) as log:
+        for k in range(300):
+            log.tick(k * 1e-3, _values(k, 4), compute_us=float(k))
+    whole = read_run_log(path)
+    some = read_run_log(path, ("v_mm_s", "x_mm"))
+    none = read_run_log(path, ())
+    assert some.n_cables == none.n_cables == whole.n_cables == 4
+    assert list(none.ticks.columns) == list(TICK_SCALAR_FIELDS)
+    assert some.ticks.equals(whole.ticks[list(some.ticks.columns)])
+    np.testing.assert_array_equal(some.cable_values("x_mm"),
+                                  whole.ticks[[tick_column(c, "x_mm") for c in range(1, 5)]])
+    assert none.duration_s == whole.duration_s == 0.299
+    with pytest.raises(KeyError):
+        some.cable_values("tension_n")
+    with pytest.raises(ValueError, match="no tick field 'x'"):
+        read_run_log(path, ("x",))
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda m: m[:-8], "message of 284 bytes, not 292 .a tick of 3 cables"),
+    (lambda m: b"\x00\x07\x00\x00" + m[4:], "not CDR .its encapsulation header is 00 07 00 00"),
+])
+def test_a_tick_message_that_is_not_one_makes_the_log_corrupt(tmp_path: Path, damage,
+                                                               message):
+    """A tick of the wrong length or encapsulation is a broken record (the log is corrupt
+    there), never a shifted table."""
+    from mcap.writer import Writer
+
+    from cdmtool.runlog.schema import tick_msg_definition
+
+    path = tmp_path / "other.mcap"
+    good = tick_messages(np.zeros((3, len(TICK_CABLE_FIELDS), 3)), np.zeros((3, 3)))
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start(profile="", library="test")
+        tick = writer.register_channel(TICK_TOPIC, "cdr", writer.register_schema(
+            "cdmtool/msg/Tick", "ros2msg", tick_msg_definition(3).encode()))
+        for k, m in enumerate([good[0], good[1], damage(good[2])]):
+            writer.add_message(tick, 10**18 + k * 10**6, m, 0)
+        writer.finish()
+    with pytest.raises(InputError, match=f"corrupt: .*{message}"):
+        read_run_log(path)
 
 
 class _FailingStream(io.BytesIO):
@@ -362,7 +425,8 @@ def test_a_chunk_that_cannot_be_written_is_an_error_at_the_next_flush():
 @pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
 def test_a_log_written_by_the_mcap_library_reads_the_same(tmp_path: Path, compression):
     """Channels inside chunks, lz4 or no compression, messages out of time order: what other
-    writers do (the reader parses chunks itself)."""
+    writers do (the reader parses chunks itself). Its ticks are JSON, as cdmtool wrote them
+    before they were CDR: such logs still read."""
     from mcap.writer import CompressionType, Writer
 
     from cdmtool.io.can_msgs import (
@@ -394,6 +458,29 @@ def test_a_log_written_by_the_mcap_library_reads_the_same(tmp_path: Path, compre
     np.testing.assert_allclose(run.frames.time_s, np.arange(30) * 1e-3)  # since the first
     assert run.frames.data[:, 0].tolist() == list(range(30))
     assert run.frames.bus.tolist() == [k % 3 for k in range(30)]
+
+
+def test_ticks_written_by_mcap_ros2_from_the_logs_schema_read_the_same(tmp_path: Path):
+    """CDR ticks that another writer (mcap_ros2, from a dict a tick) made from our schema."""
+    from mcap_ros2.writer import Writer as Ros2Writer
+
+    from cdmtool.runlog.schema import tick_msg_definition
+
+    path = tmp_path / "ros2.mcap"
+    with open(path, "wb") as f:
+        writer = Ros2Writer(f)
+        schema = writer.register_msgdef("cdmtool/msg/Tick", tick_msg_definition(3))
+        for k in range(20):
+            message = {"time_s": k * 1e-3, "compute_us": 2.0, "late_us": 0.5,
+                       **{name: v.tolist() for name, v in _values(k, 3).items()}}
+            writer.write_message(TICK_TOPIC, schema, message, log_time=10**18 + k * 10**6)
+        writer.finish()
+    run = read_run_log(path)
+    assert run.complete and run.counts == {TICK_TOPIC: 20} and run.n_cables == 3
+    assert run.ticks["time_s"].tolist() == [k * 1e-3 for k in range(20)]
+    for name in TICK_CABLE_FIELDS:
+        np.testing.assert_array_equal(run.cable_values(name),
+                                      [_values(k, 3)[name] for k in range(20)])
 
 
 def test_ticks_at_once_read_back_as_one_at_a_time(tmp_path: Path):

@@ -55,9 +55,10 @@ uint32 nanosec
 """
 SCHEMA = SCHEMA_TEXT.encode()
 
-#: XCDR1 encapsulation headers: little-endian (what we write) and big-endian
-_CDR_LE = b"\x00\x01\x00\x00"
-_CDR_BE = b"\x00\x00\x00\x00"
+#: XCDR1 encapsulation headers: little-endian (what we write) and big-endian (every CDR
+#: message of the run log begins with one)
+CDR_LE = b"\x00\x01\x00\x00"
+CDR_BE = b"\x00\x00\x00\x00"
 #: largest bus index whose frame_id (≤ 3 digits) keeps every message 36 bytes long
 MAX_BUS = 999
 #: length of one message of ours: header 4 + stamp 8 + frame_id length 4 + up to 4 bytes of
@@ -137,7 +138,7 @@ def encode_frame(stamp_ns: int, bus: int, arbitration_id: int, data: bytes = b""
         raise ValueError(problem)
     sec, nanosec = _stamp(stamp_ns)
     name = _frame_id(bus)
-    head = _CDR_LE + struct.pack("<iII", sec, nanosec, len(name) + 1) + name + b"\x00"
+    head = CDR_LE + struct.pack("<iII", sec, nanosec, len(name) + 1) + name + b"\x00"
     head += b"\x00" * (-(len(head) - 4) % 4)  # align the id to 4 from the body's start
     return head + struct.pack("<I4B8s", arbitration_id, bool(is_rtr), bool(is_extended),
                               bool(is_error), dlc, data)
@@ -149,9 +150,9 @@ def _layout(message: bytes) -> tuple[str, int]:
         raise ValueError(f"a can_msgs/msg/Frame message is at least 20 bytes, not "
                          f"{len(message)}")
     head = bytes(message[:4])
-    if head == _CDR_LE:
+    if head == CDR_LE:
         order = "<"
-    elif head == _CDR_BE:
+    elif head == CDR_BE:
         order = ">"
     else:
         raise ValueError(f"not plain CDR (encapsulation {head.hex(' ')})")
@@ -199,7 +200,7 @@ def encode_frames(stamp_ns: np.ndarray, bus: np.ndarray, arbitration_id: np.ndar
     if n and (sec.min() < -2**31 or sec.max() >= 2**31):
         raise ValueError("stamp outside builtin_interfaces/Time")
     out = np.zeros(n, dtype=_RECORD)
-    out["encapsulation"] = np.void(_CDR_LE)
+    out["encapsulation"] = np.void(CDR_LE)
     out["sec"] = sec
     out["nanosec"] = nanosec
     digits = np.where(bus >= 100, 3, np.where(bus >= 10, 2, 1))
@@ -265,8 +266,8 @@ def _decode_rows(block: np.ndarray, index: np.ndarray, stamp: np.ndarray,
     """Decode messages of one length (rows of ``block``) into the arrays at ``index``."""
     size = block.shape[1]
     heads = block[:, :4]
-    little = (heads == np.frombuffer(_CDR_LE, np.uint8)).all(axis=1)
-    big = (heads == np.frombuffer(_CDR_BE, np.uint8)).all(axis=1)
+    little = (heads == np.frombuffer(CDR_LE, np.uint8)).all(axis=1)
+    big = (heads == np.frombuffer(CDR_BE, np.uint8)).all(axis=1)
     if not (little | big).all():
         head = bytes(heads[~(little | big)][0])
         raise ValueError(f"not plain CDR (encapsulation {head.hex(' ')})")

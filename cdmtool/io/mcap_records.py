@@ -50,7 +50,7 @@ CHANNEL_ID = struct.Struct("<H")
 #: a chunk is closed when its records reach this size (and every flush_interval)
 CHUNK_SIZE = 1 << 20
 #: zstd level of the chunks: 1 compresses a tick in a third of the time of the library's
-#: default 3, and JSON of floats no worse (bench/bench_control.py prints both)
+#: default 3, and no worse (bench/bench_control.py prints both)
 ZSTD_LEVEL = 1
 
 #: the head of an MCAP Message record (opcode, record length, channel id, sequence, log time,
@@ -400,6 +400,10 @@ class CanChannelReader:
         #: channel id → TX or RX, for the frame channels
         self.frame_topics: dict[int, int] = {}
         self.frames: list[tuple[Frames, np.ndarray]] = []
+        #: channel id → a handler of many of its messages at once, ``(buffer, starts, ends)``
+        #: (the byte ranges of each message's data in ``buffer``), instead of :meth:`message`
+        #: one by one: what a one-hour log's 3.6 M ticks need
+        self.bulk: dict[int, Callable[[bytes, list[int], list[int]], None]] = {}
         self.header = self.complete = False
         #: where read_records stopped short of the footer (a record's offset), and why (None:
         #: the file's bytes ran out)
@@ -492,10 +496,17 @@ class CanChannelReader:
                 or (head[:, 9:11].copy().view("<u2")[:, 0] != channel).any()):
             return False
         is_frame = np.isin(channel, list(self.frame_topics))
+        is_bulk = np.isin(channel, list(self.bulk))
+        one_by_one = ~is_frame & ~is_bulk
         view = memoryview(data)
-        for o, e, c in zip(offset[~is_frame].tolist(), end[~is_frame].tolist(),
-                           channel[~is_frame].tolist()):
+        for o, e, c in zip(offset[one_by_one].tolist(), end[one_by_one].tolist(),
+                           channel[one_by_one].tolist()):
             self.message(c, view[o + 31:e])
+        for c, handle in self.bulk.items():
+            mine = channel == c
+            if k := int(np.count_nonzero(mine)):
+                self.counts[c] = self.counts.get(c, 0) + k
+                handle(data, (offset[mine] + 31).tolist(), end[mine].tolist())
         if is_frame.any():
             frame_channel = channel[is_frame]
             for c, k in zip(*np.unique(frame_channel, return_counts=True)):

@@ -1,12 +1,11 @@
-"""The writer process's messages, a block at a time: ticks as JSON (one orjson call a tick
-over dicts built once, :class:`TickEncoder`), frames as CDR ``can_msgs/msg/Frame`` on
-``/can/tx`` and ``/can/rx`` (:mod:`cdmtool.io.can_msgs`), as Message records of an
-:class:`~cdmtool.io.mcap_records.McapFile` built with numpy."""
+"""The writer process's messages, a block at a time, as Message records of an
+:class:`~cdmtool.io.mcap_records.McapFile` built with numpy: ticks as CDR
+``cdmtool/msg/Tick`` (:class:`TickEncoder`), frames as CDR ``can_msgs/msg/Frame`` on
+``/can/tx`` and ``/can/rx`` (:mod:`cdmtool.io.can_msgs`)."""
 
 from __future__ import annotations
 
 import numpy as np
-import orjson
 
 from cdmtool.io import can_msgs
 from cdmtool.io.frames import ERROR, EXTENDED, REMOTE, RX
@@ -18,41 +17,44 @@ from cdmtool.runlog.schema import (
     END_POINT_TOPIC,
     EVENT_SCHEMA,
     EVENTS_TOPIC,
+    TICK_MESSAGE_ENCODING,
+    TICK_SCHEMA_ENCODING,
+    TICK_SCHEMA_NAME,
     TICK_TOPIC,
     TIME_ZERO_KEY,
     schema_bytes,
-    tick_schema,
+    tick_message,
+    tick_msg_definition,
 )
 
 
 class TickEncoder:
-    """The JSON of ticks a block at a time: one dict a tick, built once, whose per-cable
-    values are numpy views of :attr:`cables`, so that a block costs its scalars and one
-    ``orjson.dumps`` a tick — the bytes ``orjson.dumps`` makes of the tick's dict of floats
-    (scalars, then per-cable arrays; numpy floats are written as Python's)."""
+    """The CDR of ticks a block at a time: the values are read into :attr:`cables` (ticks,
+    fields, cables) and :attr:`scalars` (ticks, fields); a tick's message is the encapsulation
+    header and its float64s, the scalars then per field its cables (:func:`tick_message`)."""
 
     def __init__(self, n_cables: int, size: int = BLOCK_TICKS):
         self.cables = np.zeros((size, len(CABLE_FIELDS), n_cables))
         self.scalars = np.zeros((size, len(SCALAR_FIELDS)))
-        self._dicts = [dict.fromkeys(SCALAR_FIELDS, 0.0)
-                       | {name: self.cables[k, j] for j, name in enumerate(CABLE_FIELDS)}
-                       for k in range(size)]
+        self._messages = np.zeros(size, dtype=tick_message(n_cables))
+        self._messages["encapsulation"] = np.void(can_msgs.CDR_LE)
 
-    def messages(self, n: int) -> list[bytes]:
-        """The JSON of the first ``n`` ticks of :attr:`cables` and :attr:`scalars`."""
-        dicts = self._dicts[:n]
-        for message, row in zip(dicts, self.scalars[:n].tolist()):
-            message.update(zip(SCALAR_FIELDS, row))
-        dumps, option = orjson.dumps, orjson.OPT_SERIALIZE_NUMPY
-        return [dumps(message, option=option) for message in dicts]
+    def messages(self, n: int) -> np.ndarray:
+        """The messages of the first ``n`` ticks: (n, bytes a message) uint8."""
+        messages = self._messages[:n]
+        values = messages["values"]
+        scalars = len(SCALAR_FIELDS)
+        values[:, :scalars] = self.scalars[:n]
+        values[:, scalars:] = self.cables[:n].reshape(n, -1)
+        return messages.view(np.uint8).reshape(n, -1)
 
 
 def tick_messages(cables: np.ndarray, scalars: np.ndarray) -> list[bytes]:
-    """The JSON of n ticks: (n, fields, cables) and (n, scalars) values."""
+    """The CDR messages of n ticks: (n, fields, cables) and (n, scalars) values."""
     encoder = TickEncoder(cables.shape[2], len(scalars))
     encoder.cables[:] = cables
     encoder.scalars[:] = scalars
-    return encoder.messages(len(scalars))
+    return [row.tobytes() for row in encoder.messages(len(scalars))]
 
 
 class RunLogChannels:
@@ -62,9 +64,11 @@ class RunLogChannels:
     def __init__(self, mcap: McapFile, n_cables: int, start_ns: int):
         self.mcap = mcap
         self.start_ns = start_ns
-        self.ids: dict[str, int] = {}
-        for topic, schema in ((TICK_TOPIC, tick_schema(n_cables)),
-                              (END_POINT_TOPIC, END_POINT_SCHEMA),
+        tick = mcap.register_schema(TICK_SCHEMA_NAME, TICK_SCHEMA_ENCODING,
+                                    tick_msg_definition(n_cables).encode())
+        self.ids: dict[str, int] = {
+            TICK_TOPIC: mcap.register_channel(TICK_TOPIC, TICK_MESSAGE_ENCODING, tick)}
+        for topic, schema in ((END_POINT_TOPIC, END_POINT_SCHEMA),
                               (EVENTS_TOPIC, EVENT_SCHEMA)):
             sid = mcap.register_schema(schema["title"], "jsonschema", schema_bytes(schema))
             self.ids[topic] = mcap.register_channel(topic, "json", sid)
@@ -90,16 +94,20 @@ def log_times(start_ns: int, time_s: np.ndarray) -> np.ndarray:
 
 def write_ticks(mcap: McapFile, channels: RunLogChannels, encoder: TickEncoder, n: int) -> None:
     """The first n ticks of ``encoder``'s buffers as /cdmtool/tick messages."""
-    messages = encoder.messages(n)
-    sizes = np.fromiter(map(len, messages), dtype=np.int64, count=n)
-    log_time = log_times(channels.start_ns, encoder.scalars[:n, 0])
-    heads = message_heads(channels.ids[TICK_TOPIC], channels.ticks + np.arange(n), log_time,
-                           sizes).tobytes()
-    pieces: list[bytes] = [b""] * (2 * n)
-    pieces[0::2] = [heads[i:i + _HEAD] for i in range(0, n * _HEAD, _HEAD)]
-    pieces[1::2] = messages
-    mcap.add_records(b"".join(pieces), channels.ids[TICK_TOPIC], log_time, _HEAD + sizes)
+    channel = channels.ids[TICK_TOPIC]
+    _add_messages(mcap, channel, channels.ticks + np.arange(n),
+                  log_times(channels.start_ns, encoder.scalars[:n, 0]), encoder.messages(n))
     channels.ticks += n
+
+
+def _add_messages(mcap: McapFile, channel: np.ndarray | int, sequence: np.ndarray,
+                  log_time: np.ndarray, payload: np.ndarray) -> None:
+    """Messages of one size, ``payload`` (n, bytes) uint8, as Message records (sequence
+    numbers modulo 2³², publish time = log time)."""
+    n, size = payload.shape
+    heads = message_heads(channel, sequence % 2**32, log_time, size)
+    records = np.concatenate([heads.view(np.uint8).reshape(n, _HEAD), payload], axis=1)
+    mcap.add_records(records.tobytes(), channel, log_time, _HEAD + size)
 
 
 def write_frames(mcap: McapFile, channels: RunLogChannels, rows: np.ndarray) -> None:
@@ -118,9 +126,5 @@ def write_frames(mcap: McapFile, channels: RunLogChannels, rows: np.ndarray) -> 
         k = int(mask.sum())
         sequence[mask] = channels.frames[d] + np.arange(k)
         channels.frames[d] += k
-    heads = message_heads(np.where(rx_rows, rx, tx), sequence % 2**32, stamp,
-                           can_msgs.MESSAGE_SIZE)
-    records = np.concatenate([heads.view(np.uint8).reshape(n, _HEAD), payload], axis=1)
-    mcap.add_records(records.tobytes(), np.where(rx_rows, rx, tx), stamp,
-                     _HEAD + can_msgs.MESSAGE_SIZE)
+    _add_messages(mcap, np.where(rx_rows, rx, tx), sequence, stamp, payload)
 

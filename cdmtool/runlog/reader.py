@@ -20,7 +20,7 @@ import orjson
 import pandas as pd
 
 from cdmtool.errors import FileError, InputError
-from cdmtool.io.can_msgs import Frames, bus_of
+from cdmtool.io.can_msgs import CDR_BE, CDR_LE, Frames, bus_of
 from cdmtool.io.frames import LoggedFrames
 from cdmtool.io.mcap_records import (
     MAGIC,
@@ -34,9 +34,12 @@ from cdmtool.runlog.schema import (
     EVENTS_TOPIC,
     METADATA_NAME,
     TICK_CABLE_FIELDS,
+    TICK_MESSAGE_ENCODING,
     TICK_SCALAR_FIELDS,
     TICK_TOPIC,
     TIME_ZERO_KEY,
+    tick_message,
+    tick_values,
 )
 
 
@@ -59,20 +62,37 @@ class _Collector(CanChannelReader):
     gathered by :class:`~cdmtool.io.mcap_records.CanChannelReader`, the ticks, end point,
     events, metadata and attachments here."""
 
-    def __init__(self) -> None:
+    def __init__(self, fields: tuple[str, ...] | None = None) -> None:
         super().__init__("a raw CAN frame of the run log cannot be decoded")
         self.by_topic: dict[str, list[dict[str, Any]]] = {}
         #: the ticks, as columns a batch at a time (not a dict per tick: a one-hour log)
-        self.ticks = _TickTable()
+        self.ticks = _TickTable(fields)
         self.metadata: dict[str, str] = {}
         self.attachments: dict[str, bytes] = {}
         self.time_zero_ns: int | None = None
+        self.in_chunk = False
 
     def channel(self, record) -> None:
         super().channel(record)
+        if record.topic == TICK_TOPIC:
+            if record.message_encoding not in (TICK_MESSAGE_ENCODING, "json"):
+                raise BrokenRecord(f"its {TICK_TOPIC} channel's messages are "
+                                   f"{record.message_encoding!r}, not CDR or JSON")
+            self.ticks.encoding = record.message_encoding
+            self.bulk[record.id] = self.ticks.add_many
         if record.id in self.frame_topics:
             if (zero := record.metadata.get(TIME_ZERO_KEY, "")).isdecimal():
                 self.time_zero_ns = int(zero)
+
+    def chunk(self, chunk, indexes: list[bytes]) -> None:
+        """A chunk's records; its ticks are put in the table before the next chunk, so that a
+        tick that is not one is found in its chunk (the log is corrupt or cut there)."""
+        self.in_chunk = True
+        try:
+            super().chunk(chunk, indexes)
+            self.ticks.flush()
+        finally:
+            self.in_chunk = False
 
     def message(self, channel_id: int, data) -> None:
         """A message outside the frame channels (those are gathered by :meth:`chunk`)."""
@@ -80,6 +100,8 @@ class _Collector(CanChannelReader):
         topic = self.channels.get(channel_id, "?")
         if topic == TICK_TOPIC:
             self.ticks.add(bytes(data))
+            if not self.in_chunk:   # a message outside any chunk: its record's own error
+                self.ticks.flush()
         elif topic in (END_POINT_TOPIC, EVENTS_TOPIC):
             try:
                 message = orjson.loads(data)
@@ -114,10 +136,20 @@ class RunLog:
     complete: bool
     #: the raw CAN frames of /can/tx and /can/rx (none for a simulated run)
     frames: LoggedFrames | None = None
+    #: cables of a tick (also when no per-cable field was read)
+    n_cables: int = 0
 
-    @property
-    def n_cables(self) -> int:
-        return sum(1 for c in self.ticks.columns if c.endswith("_x_mm"))
+
+    def cable_values(self, field: str) -> np.ndarray:
+        """A per-cable field of the ticks as a (ticks, cables) array: a view of the table
+        when it is one (no copy of a one-hour log's column block). KeyError if the field was
+        not read."""
+        columns = [self.ticks.columns.get_loc(tick_column(c + 1, field))
+                   for c in range(self.n_cables)]
+        table = self.ticks.to_numpy()
+        if columns == list(range(columns[0], columns[0] + len(columns))):
+            return table[:, columns[0]:columns[-1] + 1]
+        return table[:, columns]
 
     @property
     def duration_s(self) -> float:
@@ -130,14 +162,23 @@ def tick_column(cable: int, field: str) -> str:
 
 
 class _TickTable:
-    """The ticks as one (n, columns) float64 table, filled :data:`BATCH` messages at a time
-    (parsed with orjson, their dicts dropped once copied: not a dict per tick of the whole
-    log) and grown by doubling; the columns are the scalars, then per field its cables
-    (``cableNN_<field>``); a ``null`` (NaN or ±inf) is NaN."""
+    """The ticks as one (n, columns) float64 table: the scalars, then per kept field its
+    cables (``cableNN_<field>``), filled :data:`BATCH` messages at a time and grown in place
+    (``ndarray.resize``: a realloc, which moves the pages of a large table instead of copying
+    them). CDR messages (:func:`~cdmtool.runlog.schema.tick_message`, what cdmtool writes) are
+    a batch's one ``np.frombuffer``; JSON messages (logs written before) are parsed with orjson
+    one by one, their dicts dropped once copied, a ``null`` (NaN or ±inf) read as NaN.
+    ``fields``: the per-cable fields kept (None: all of them)."""
 
     BATCH = 4096
 
-    def __init__(self) -> None:
+    def __init__(self, fields: tuple[str, ...] | None = None) -> None:
+        self.fields = tuple(TICK_CABLE_FIELDS) if fields is None else fields
+        unknown = [f for f in self.fields if f not in TICK_CABLE_FIELDS]
+        if unknown:
+            raise ValueError(f"no tick field {unknown[0]!r}")
+        #: the tick channel's message encoding ("cdr" or "json")
+        self.encoding = TICK_MESSAGE_ENCODING
         self.batch: list[bytes] = []
         self.table: np.ndarray | None = None
         self.n = 0
@@ -146,31 +187,76 @@ class _TickTable:
     def add(self, message: bytes) -> None:
         self.batch.append(message)
         if len(self.batch) >= self.BATCH:
-            self._flush()
+            self.flush()
 
-    def _flush(self) -> None:
+    def add_many(self, buffer: bytes, starts: list[int], ends: list[int]) -> None:
+        """The messages at ``buffer[start:end]`` (views of it, kept until the flush)."""
+        view = memoryview(buffer)
+        self.batch.extend([view[a:b] for a, b in zip(starts, ends)])
+        if len(self.batch) >= self.BATCH:
+            self.flush()
+
+    def flush(self) -> None:
         batch, self.batch = self.batch, []
         if not batch:
             return
+        values = self._cdr(batch) if self.encoding == TICK_MESSAGE_ENCODING else None
         if self.table is None:
-            first = self._parsed(batch[0])
-            self.n_cables = len(first["x_mm"])
-            self.table = np.empty((max(len(batch), 1024), len(TICK_SCALAR_FIELDS)
-                                   + len(TICK_CABLE_FIELDS) * self.n_cables))
+            self.n_cables = (values.shape[1] - len(TICK_SCALAR_FIELDS)) // len(
+                TICK_CABLE_FIELDS) if values is not None else len(self._parsed(batch[0])["x_mm"])
+            columns = len(TICK_SCALAR_FIELDS) + len(self.fields) * self.n_cables
+            self.table = np.empty((max(len(batch), 1024), columns))
         k = len(batch)
         if self.n + k > len(self.table):
-            grown = np.empty((max(2 * len(self.table), self.n + k), self.table.shape[1]))
-            grown[:self.n] = self.table[:self.n]
-            self.table = grown
+            self.table.resize((max(2 * len(self.table), self.n + k), self.table.shape[1]),
+                              refcheck=False)
         rows = self.table[self.n:self.n + k]
-        self._one_by_one(batch, rows)
+        if values is None:
+            self._one_by_one(batch, rows)
+        else:
+            self._kept(values, rows)
         self.n += k
+
+    def _cdr(self, batch: list[bytes]) -> np.ndarray:
+        """The float64s of CDR messages, (k, values), in the file's byte order."""
+        size = 4 + 8 * tick_values(self.n_cables) if self.n_cables else len(batch[0])
+        joined = b"".join(batch)
+        n_cables, rest = divmod((size - 4) // 8 - len(TICK_SCALAR_FIELDS),
+                                len(TICK_CABLE_FIELDS))
+        if (size - 4) % 8 or rest or n_cables < 1:
+            raise BrokenRecord(f"a {TICK_TOPIC} message of {size} bytes is not a tick (4 + 8 × "
+                               f"({len(TICK_SCALAR_FIELDS)} + {len(TICK_CABLE_FIELDS)} × "
+                               "cables) bytes)")
+        if len(joined) != size * len(batch):
+            odd = next(len(m) for m in batch if len(m) != size)
+            raise BrokenRecord(f"a {TICK_TOPIC} message of {odd} bytes, not {size} (a tick of "
+                               f"{n_cables} cables)")
+        head = bytes(batch[0][:4])
+        order = {CDR_LE: "<", CDR_BE: ">"}.get(head)
+        messages = np.frombuffer(joined, dtype=tick_message(n_cables, order or "<"))
+        if order is None or (messages["encapsulation"] != np.void(head)).any():
+            bad = head if order is None else next(bytes(m[:4]) for m in batch
+                                                  if bytes(m[:4]) != head)
+            raise BrokenRecord(f"a {TICK_TOPIC} message is not CDR (its encapsulation header "
+                               f"is {bad.hex(' ')})")
+        return messages["values"]
+
+    def _kept(self, values: np.ndarray, rows: np.ndarray) -> None:
+        """The kept columns of CDR ``values`` into ``rows``."""
+        n, scalars = self.n_cables, len(TICK_SCALAR_FIELDS)
+        if len(self.fields) == len(TICK_CABLE_FIELDS):
+            rows[:] = values
+            return
+        rows[:, :scalars] = values[:, :scalars]
+        for j, field in enumerate(self.fields):
+            at = scalars + _FIELD_INDEX[field] * n
+            rows[:, scalars + j * n:scalars + (j + 1) * n] = values[:, at:at + n]
 
     def _one_by_one(self, batch: list[bytes], rows: np.ndarray) -> None:
         messages = [self._parsed(m) for m in batch]
         k, n, scalars = len(batch), self.n_cables, len(TICK_SCALAR_FIELDS)
         rows[:, :scalars] = [[m[name] for name in TICK_SCALAR_FIELDS] for m in messages]
-        for j, field in enumerate(TICK_CABLE_FIELDS):
+        for j, field in enumerate(self.fields):
             values = np.array([m[field] for m in messages], dtype=float).reshape(k, n)
             rows[:, scalars + j * n:scalars + (j + 1) * n] = values
 
@@ -182,23 +268,32 @@ class _TickTable:
             raise BrokenRecord(f"a {TICK_TOPIC} message is not JSON ({e})") from None
 
     def frame(self) -> pd.DataFrame:
-        """The ticks as a DataFrame over the table (no copy)."""
-        self._flush()
+        """The ticks as a DataFrame over the table (no copy; the table trimmed to its ticks)."""
+        self.flush()
         columns = list(TICK_SCALAR_FIELDS) + [tick_column(c + 1, field)
-                                               for field in TICK_CABLE_FIELDS
+                                               for field in self.fields
                                                for c in range(self.n_cables)]
-        table = self.table[:self.n] if self.table is not None else np.empty((0, len(columns)))
-        return pd.DataFrame(table, columns=columns, copy=False)
+        if self.table is None:
+            return pd.DataFrame(np.empty((0, len(columns))), columns=columns)
+        if len(self.table) != self.n:   # no view of the table is held yet
+            self.table.resize((self.n, self.table.shape[1]), refcheck=False)
+        return pd.DataFrame(self.table, columns=columns, copy=False)
 
 
-def read_run_log(path: str | Path) -> RunLog:
-    """Read a run log; a cut file reads up to its last complete chunk."""
+#: a per-cable field → its place among the fields of a tick
+_FIELD_INDEX = {field: j for j, field in enumerate(TICK_CABLE_FIELDS)}
+
+
+def read_run_log(path: str | Path, fields: tuple[str, ...] | None = None) -> RunLog:
+    """Read a run log; a cut file reads up to its last complete chunk. ``fields``: the
+    per-cable tick fields to keep (None: all; the scalars always), what a one-hour log's
+    analysis needs of its 3.6 M ticks."""
     path = Path(path)
     try:
         stream = open(path, "rb")
     except OSError as e:
         raise FileError(f"cannot read run log {path}: {e.strerror or e}") from None
-    log = _Collector()
+    log = _Collector(fields)
     with stream:
         magic = stream.read(len(MAGIC))
         if magic != MAGIC:
@@ -218,10 +313,11 @@ def read_run_log(path: str | Path) -> RunLog:
         raise InputError(f"{path} is an MCAP file but not a cdmtool run log (no {TICK_TOPIC} "
                          "channel)")
     by_topic = log.by_topic
+    ticks = log.ticks.frame()
     return RunLog(
         path=path,
         metadata=log.metadata,
-        ticks=log.ticks.frame(),
+        ticks=ticks,
         end_point=pd.DataFrame(by_topic.get(END_POINT_TOPIC, []),
                                columns=["time_s", "x_mm", "y_mm", "z_mm"]),
         events=pd.DataFrame(by_topic.get(EVENTS_TOPIC, []), columns=["time_s", "kind", "reason"]),
@@ -229,4 +325,5 @@ def read_run_log(path: str | Path) -> RunLog:
         counts=log.topic_counts(),
         complete=log.complete,
         frames=_logged_frames(*log.frame_table(), log.time_zero_ns) if log.frame_topics else None,
+        n_cables=log.ticks.n_cables,
     )

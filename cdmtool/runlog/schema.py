@@ -1,4 +1,4 @@
-"""The run log's channels: one MCAP file per run, JSON messages with a jsonschema per channel.
+"""The run log's channels: one MCAP file per run.
 
 Every run — simulated or on the arm — writes the same channels, so that every later command
 (analysis, export) reads one format, and Foxglove plots every field as it is:
@@ -6,9 +6,14 @@ Every run — simulated or on the arm — writes the same channels, so that ever
 - ``/cdmtool/tick``: one message per control tick, ``time_s`` and per cable (arrays of 12) the
   desired, commanded and measured slider position and velocity, the tension, the desired tension,
   the tension error ΔF after the filter, the compensation e (Eq. 34) and the current; and the
-  tick's ``compute_us`` and ``late_us``;
-- ``/cdmtool/end_point``: the end point (``x_mm``, ``y_mm``, ``z_mm``) where it is known;
-- ``/cdmtool/events``: start, tare, fault, warning, stop — each with a reason;
+  tick's ``compute_us`` and ``late_us``. A ROS 2 message (schema ``ros2msg``
+  :data:`TICK_SCHEMA_NAME`, :func:`tick_msg_definition`; messages ``cdr``): every field a
+  float64, the scalars then per field its cables (``float64[12]``), so a message is the
+  encapsulation header and one row of float64s — a one-hour log (3.6 M ticks) reads in about
+  half a minute, where its JSON took four (bench/bench_runlog.py). Logs written before hold JSON ticks (the
+  same fields by name); the reader reads both;
+- ``/cdmtool/end_point`` (JSON): the end point (``x_mm``, ``y_mm``, ``z_mm``) where it is known;
+- ``/cdmtool/events`` (JSON): start, tare, fault, warning, stop — each with a reason;
 - ``/can/tx`` and ``/can/rx`` (runs on a CAN bus): every raw frame sent and received, as ROS 2
   ``can_msgs/msg/Frame`` in CDR (:mod:`cdmtool.io.can_msgs`; ``header.frame_id`` is the
   bus index), log time = the frame's time; the channels' metadata ``time_zero_ns`` is the
@@ -21,6 +26,8 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 TICK_TOPIC = "/cdmtool/tick"
 END_POINT_TOPIC = "/cdmtool/end_point"
 EVENTS_TOPIC = "/cdmtool/events"
@@ -28,7 +35,7 @@ METADATA_NAME = "cdmtool"
 #: metadata key of the /can/tx and /can/rx channels: the wall-clock time (ns since the Unix
 #: epoch) of the run's time 0, so that frames get the ticks' time_s
 TIME_ZERO_KEY = "time_zero_ns"
-#: the MCAP profile field of our files (no ROS profile: plain JSON channels)
+#: the MCAP profile field of our files (not "ros2": the events and end point are JSON)
 PROFILE = ""
 
 #: per-cable fields of a tick (arrays of 12) → (unit, meaning)
@@ -55,18 +62,39 @@ END_POINT_FIELDS = ("x_mm", "y_mm", "z_mm")
 EVENT_KINDS = ("start", "tare", "fault", "warning", "stop")
 
 
+#: the ROS 2 message of /cdmtool/tick (a package-less name would not parse in ROS tools)
+TICK_SCHEMA_NAME = "cdmtool/msg/Tick"
+TICK_SCHEMA_ENCODING = "ros2msg"
+TICK_MESSAGE_ENCODING = "cdr"
+
+
+def tick_msg_definition(n_cables: int) -> str:
+    """The ``ros2msg`` text of /cdmtool/tick for ``n_cables`` cables: every field float64, the
+    scalars, then per field its cables as ``float64[n]``; each with its meaning and unit."""
+    lines = [f"# one control tick of cdmtool, {n_cables} cables (cdmtool.runlog.schema)"]
+    lines += [f"float64 {name}  # {doc} [{unit}]"
+              for name, (unit, doc) in TICK_SCALAR_FIELDS.items()]
+    lines += [f"float64[{n_cables}] {name}  # {doc}, cables 1-{n_cables} [{unit}]"
+              for name, (unit, doc) in TICK_CABLE_FIELDS.items()]
+    return "\n".join(lines) + "\n"
+
+
+def tick_values(n_cables: int) -> int:
+    """How many float64s a tick message holds (after its 4-byte encapsulation header)."""
+    return len(TICK_SCALAR_FIELDS) + len(TICK_CABLE_FIELDS) * n_cables
+
+
+def tick_message(n_cables: int, byteorder: str = "<") -> np.dtype:
+    """One CDR /cdmtool/tick message as numpy sees it: ``encapsulation`` (4 bytes), then
+    ``values``, its float64s in :func:`tick_msg_definition`'s order (``byteorder`` "<": what
+    we write; ">": a big-endian writer's); no padding (8-byte fields from offset 0 of the
+    body)."""
+    return np.dtype([("encapsulation", "V4"),
+                     ("values", f"{byteorder}f8", (tick_values(n_cables),))])
+
+
 def _number(unit: str, doc: str) -> dict:
     return {"type": "number", "description": f"{doc} [{unit}]"}
-
-
-def tick_schema(n_cables: int) -> dict:
-    """The jsonschema of ``/cdmtool/tick`` for ``n_cables`` cables."""
-    props = {name: _number(*spec) for name, spec in TICK_SCALAR_FIELDS.items()}
-    for name, (unit, doc) in TICK_CABLE_FIELDS.items():
-        props[name] = {"type": "array", "items": {"type": "number"}, "minItems": n_cables,
-                       "maxItems": n_cables, "description": f"{doc}, cables 1–{n_cables} [{unit}]"}
-    return {"title": "cdmtool tick", "type": "object", "properties": props,
-            "required": list(props)}
 
 
 END_POINT_SCHEMA = {
