@@ -1,10 +1,12 @@
-"""Reading a long run log: read_run_log's time and peak memory (goal for one hour: ≤ 60 s,
-≤ 2 GB, as the raw log's).
+"""A long run log: reading it, and `analyze velocity` of it (goal for one hour of 12 cables at
+1 kHz, 3.6 M ticks: ≤ 60 s, ≤ 2 GB, as the raw log's).
 
 Writes a run log of ``--minutes`` of 12-cable ticks at 1 kHz (random values, through
-RunLogWriter.ticks, no frames), then reads it in a process of its own and prints the wall time,
-the peak resident memory and the ticks per second, with the one-hour figure extrapolated
-linearly when the log is shorter.
+RunLogWriter.ticks, no frames, no profile attached), then, each in an interpreter of its own,
+measures the wall time and peak resident memory of: ``read_run_log`` of every field,
+``read_run_log`` of the fields `analyze velocity` reads, and the whole
+`cdmtool analyze velocity LOG --json` process. A log shorter than an hour gets its one-hour
+figures extrapolated linearly, and says so.
 
     .venv/bin/python bench/bench_runlog.py [--minutes 60] [--keep FILE.mcap]
 """
@@ -12,6 +14,7 @@ linearly when the log is shorter.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -21,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench_analyze import MEASURE
 from cdmtool.runlog.schema import TICK_CABLE_FIELDS
 from cdmtool.runlog.writer import RunLogWriter
 
@@ -30,8 +34,9 @@ _BLOCK = 10_000
 _READ = """
 import resource, sys, time
 t0 = time.perf_counter()
+from cdmtool.io.analysis_inputs import RUN_LOG_VELOCITY_FIELDS
 from cdmtool.runlog.reader import read_run_log
-run = read_run_log(sys.argv[1])
+run = read_run_log(sys.argv[1], None if sys.argv[2] == "all" else RUN_LOG_VELOCITY_FIELDS)
 t = time.perf_counter() - t0
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 print(len(run.ticks), t, peak)
@@ -49,6 +54,10 @@ def write_log(path: Path, ticks: int) -> None:
         log.event(ticks * 1e-3, "stop", "done")
 
 
+def _hour(minutes: float, seconds: float) -> str:
+    return "" if minutes >= 60 else f" (one hour, extrapolated: {seconds * 60 / minutes:.0f} s)"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=60.0, help="log length (default 60)")
@@ -62,22 +71,33 @@ def main(argv: list[str] | None = None) -> int:
         print(f"log: {args.minutes:g} min, {ticks:,} ticks, "
               f"{os.path.getsize(path) / 1e6:,.0f} MB, written in "
               f"{time.perf_counter() - t0:.1f} s")
-        done = subprocess.run([sys.executable, "-c", _READ, str(path)], capture_output=True,
-                              text=True, check=True)
-        n, seconds, peak = done.stdout.split()
-        n, seconds, peak = int(n), float(seconds), int(peak)
-        if n != ticks:
-            print(f"MISMATCH: read {n:,} of {ticks:,} ticks", file=sys.stderr)
+        for which, label in (("all", "every field"),
+                             ("velocity", "the fields analyze velocity reads")):
+            done = subprocess.run([sys.executable, "-c", _READ, str(path), which],
+                                  capture_output=True, text=True, check=True)
+            n, seconds, peak = done.stdout.split()
+            n, seconds, peak = int(n), float(seconds), int(peak)
+            if n != ticks:
+                print(f"MISMATCH: read {n:,} of {ticks:,} ticks", file=sys.stderr)
+                return 1
+            print(f"read_run_log, {label}: {seconds:.1f} s ({n / seconds:,.0f} ticks/s), peak "
+                  f"{peak / 1e9:.2f} GB (the whole process){_hour(args.minutes, seconds)}")
+        command = [str(Path(sys.executable).parent / "cdmtool"), "analyze", "velocity",
+                   str(path), "--json"]
+        done = subprocess.run([sys.executable, "-c", MEASURE, *command], capture_output=True,
+                              text=True, check=False)
+        if done.returncode != 0:
+            print(done.stderr.strip(), file=sys.stderr)
             return 1
-        print(f"read_run_log: {seconds:.1f} s ({n / seconds:,.0f} ticks/s), peak "
-              f"{peak / 1e9:.2f} GB (the whole process)")
-        if args.minutes < 60:
-            scale = 60 / args.minutes
-            print(f"one hour, extrapolated: {seconds * scale:.0f} s, ticks table "
-                  f"{n * scale * (3 + 12 * len(TICK_CABLE_FIELDS)) * 8 / 1e9:.1f} GB "
-                  "(goal ≤ 60 s, ≤ 2 GB)")
+        result = json.loads(done.stdout.splitlines()[-1])
+        wall, peak = result["wall_s"], result["peak_rss_bytes"]
+        print(f"analyze velocity --json, the whole process: {wall:.1f} s, peak RSS "
+              f"{peak / 1e9:.2f} GB{_hour(args.minutes, wall)} (goal for an hour ≤ 60 s, "
+              "≤ 2 GB)")
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from timing import record_results
+
+    sys.exit(record_results(main))

@@ -57,7 +57,7 @@ def load_velocity(path: Path, config, profile: Path | None = None, offset: float
     """The :class:`~cdmtool.io.analysis_inputs.VelocityInput` of a run log (MCAP written by
     cdmtool) or a raw CAN log (with its ``profile``; ``progress(bytes)`` as it is read)."""
     from cdmtool.errors import FileError, InputError, UnknownChannel
-    from cdmtool.io.analysis_inputs import run_log_velocity
+    from cdmtool.io.analysis_inputs import RUN_LOG_VELOCITY_FIELDS, run_log_velocity
 
     if path.is_dir():
         raise FileError(f"cannot read {path}: it is a folder")
@@ -71,7 +71,7 @@ def load_velocity(path: Path, config, profile: Path | None = None, offset: float
                                  "desired and the measured velocity")
         from cdmtool.runlog.reader import read_run_log
 
-        return run_log_velocity(read_run_log(path), config)
+        return run_log_velocity(read_run_log(path, RUN_LOG_VELOCITY_FIELDS), config)
     from cdmtool.io.analysis_inputs import raw_log_velocity
 
     try:

@@ -28,10 +28,10 @@ def log_group() -> None:
     a candump log; import raw CAN logs as MCAP."""
 
 
-def _read(path: Path):
+def _read(path: Path, fields: tuple[str, ...] | None = None):
     from cdmtool.runlog.reader import read_run_log
 
-    return read_run_log(path)
+    return read_run_log(path, fields)
 
 
 def _frames_only(path: Path) -> bool:
@@ -93,7 +93,7 @@ def info(app: App, log: Path, as_json: bool) -> None:
     if _frames_only(log):
         _frames_info(app, log, as_json)
         return
-    run = _read(log)
+    run = _read(log, fields=())   # the ticks' time, not their values
     out = {
         "path": str(run.path),
         "complete": run.complete,

@@ -104,6 +104,11 @@ def _attached_profile(log, config) -> tuple[Any, str] | None:
     return profile, name
 
 
+#: the per-cable tick fields :func:`run_log_velocity` reads (``read_run_log(fields=…)``)
+RUN_LOG_VELOCITY_FIELDS = ("v_desired_mm_s", "v_mm_s", "x_mm", "v_command_mm_s",
+                           "compensation_mm")
+
+
 def run_log_velocity(log, fallback_config) -> VelocityInput:
     """The velocities of a :class:`~cdmtool.runlog.reader.RunLog` (see the module doc);
     InputError for a log without ticks or whose profile is not the one its ticks follow."""
@@ -124,15 +129,14 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
     limits = config.planner.limits
     period = _metadata_number(log.metadata, "tick_period_s", 1.0 / config.planner.rate_hz)
     time = ticks["time_s"].to_numpy()
-    columns = {field: np.stack([ticks[tick_column(c + 1, field)].to_numpy()
-                                for c in range(n)], axis=1)
-               for field in ("v_desired_mm_s", "v_mm_s", "x_mm", "v_command_mm_s",
-                             "compensation_mm")
+    columns = {field: log.cable_values(field) for field in RUN_LOG_VELOCITY_FIELDS
                if tick_column(1, field) in ticks}
     v_desired, v = columns["v_desired_mm_s"], columns["v_mm_s"]
-    # the check of Eq. 36: the velocity of the positions the unwrapped angles gave (Eq. 35)
-    check = np.sqrt(np.mean((v - velocity_from_positions(time, columns.pop("x_mm"))) ** 2,
-                            axis=0))
+    # the check of Eq. 36: the velocity of the positions the unwrapped angles gave (Eq. 35);
+    # a cable at a time (a one-hour log's (ticks, cables) temporaries would be GBs)
+    x = columns.pop("x_mm")
+    check = [float(np.sqrt(np.mean((v[:, c] - velocity_from_positions(time, x[:, c])) ** 2)))
+             for c in range(n)]
     notes = []
     if not log.complete:
         notes.append(f"the log is cut (its run did not close it): analysed up to "

@@ -22,20 +22,18 @@ MEASURED_FIELDS = {"x": "x_mm", "v": "v_mm_s", "tension": "tension_n", "current"
 
 def read_run_signals(path: Path) -> RunSignals:
     """The measured signals of a run log (its ticks; never its metadata)."""
-    from cdmtool.runlog.reader import read_run_log, tick_column
+    from cdmtool.runlog.reader import read_run_log
 
     if path.is_dir():
         raise FileError(f"cannot read {path}: it is a folder")
     if not path.exists():
         raise FileError(f"cannot read {path}: no such file")
-    log = read_run_log(path)
+    log = read_run_log(path, tuple(MEASURED_FIELDS.values()))
     ticks = log.ticks
     if log.n_cables != N_CABLES:
         raise InputError(f"run log {path} has {'no ticks' if not len(ticks) else f'{log.n_cables} cables'}"
                          f": calibration needs the ticks of all {N_CABLES} cables")
-    arrays = {name: np.column_stack([ticks[tick_column(c, field)].to_numpy(float)
-                                     for c in range(1, N_CABLES + 1)])
-              for name, field in MEASURED_FIELDS.items()}
+    arrays = {name: log.cable_values(field) for name, field in MEASURED_FIELDS.items()}
     return RunSignals(str(path), ticks["time_s"].to_numpy(float), **arrays)
 
 

@@ -99,9 +99,9 @@ def read_desired_log(path: Path, config: Config, profile_sha256: str | None = No
     F_d + ΔF; N, (m, 12)) and its move's start (s). Refuses a log of another arm, of a loaded
     run, one that does not say its load, and, given the SHA-256 of this run's profile, a log
     of another profile (its tensions belong to another move)."""
-    from cdmtool.runlog.reader import read_run_log, tick_column
+    from cdmtool.runlog.reader import read_run_log
 
-    log = read_run_log(path)
+    log = read_run_log(path, ("tension_desired_n", "tension_error_n"))
     logged_sha = log.metadata.get("profile_sha256", "")
     if profile_sha256 is not None and logged_sha != profile_sha256:
         which = f"profile_sha256 {logged_sha[:12]}…" if logged_sha else "no profile_sha256"
@@ -128,9 +128,7 @@ def read_desired_log(path: Path, config: Config, profile_sha256: str | None = No
         raise InputError(f"desired-tension log {path} is of a loaded run ({load:g} g): F_d "
                          "must be the unloaded tensions")
     time = log.ticks["time_s"].to_numpy()
-    tension = np.stack([log.ticks[tick_column(c + 1, "tension_desired_n")].to_numpy()
-                        + log.ticks[tick_column(c + 1, "tension_error_n")].to_numpy()
-                        for c in range(N_CABLES)], axis=1)
+    tension = log.cable_values("tension_desired_n") + log.cable_values("tension_error_n")
     return time, tension, float(log.metadata.get("move_start_s", "0"))
 
 
