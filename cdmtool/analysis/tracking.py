@@ -73,9 +73,18 @@ def motion_phases(v_desired: Any, a_desired: Any, limits: Any) -> np.ndarray:
     """The motion phase of every sample of every cable, shape (n, cables), codes
     :data:`REST`, :data:`ACCELERATION`, :data:`CONSTANT`, :data:`DECELERATION` (names in
     :data:`PHASES`; the rule in the module doc); ``limits`` gives v_max and a_max (mm/s,
-    mm/s²) for the tolerances."""
+    mm/s²) for the tolerances. A cable at a time: a one-hour log's temporaries stay those of
+    one cable."""
     v = _as_samples("the desired velocity", v_desired)
     a = _as_samples("the desired acceleration", a_desired, v.shape)
+    phases = np.empty(v.shape, dtype=np.int8)
+    for c in range(v.shape[1]):
+        phases[:, c] = _cable_phases(v[:, c], a[:, c], limits)
+    return phases
+
+
+def _cable_phases(v: np.ndarray, a: np.ndarray, limits: Any) -> np.ndarray:
+    """:func:`motion_phases` of one cable's (n,) desired velocity and acceleration."""
     moving = np.abs(v) > ZERO_TOLERANCE * limits.v_max
     flat = moving & (np.abs(a) <= ZERO_TOLERANCE * limits.a_max)
     before = np.zeros_like(flat)
@@ -85,14 +94,14 @@ def motion_phases(v_desired: Any, a_desired: Any, limits: Any) -> np.ndarray:
     cruise = flat & (before | after)
     # a move starts where the velocity leaves zero or changes sign
     sign = np.sign(v) * moving
-    previous = np.vstack([np.zeros((1, v.shape[1])), sign[:-1]])
+    previous = np.concatenate([[0.0], sign[:-1]])
     starts = moving & (sign != previous)
     # its acceleration ends at the first cruise sample or where the speed falls (a·v < 0,
     # after the peak), never on its first sample
     ends = moving & ~starts & (cruise | (~flat & (a * v < 0)))
-    count = np.cumsum(ends, axis=0)
+    count = np.cumsum(ends)
     # the count of ends before each move's start, carried along the move (count never falls)
-    at_start = np.maximum.accumulate(np.where(starts, count - ends, -1), axis=0)
+    at_start = np.maximum.accumulate(np.where(starts, count - ends, -1))
     accelerating = moving & (count - np.maximum(at_start, 0) == 0)
     phases = np.full(v.shape, REST, dtype=np.int8)
     phases[moving] = DECELERATION
@@ -126,21 +135,21 @@ def velocity_error_bands(time: Any, v_desired: Any, v_measured: Any, phases: Any
     if t.shape != (v_d.shape[0],):
         raise InputError(f"the time must have {v_d.shape[0]} samples (got shape {t.shape})")
     v_m = _as_samples("the measured velocity", v_measured, v_d.shape)
-    codes = _as_samples("the phases", phases, v_d.shape).astype(int)
-    error = v_m - v_d
-    by_phase = {name: codes == PHASES.index(name) for name in MOVING_PHASES}
+    codes = _as_samples("the phases", phases, v_d.shape)
     n_cables = v_d.shape[1]
-    cables = [{"cable": c + 1,
-               **{name: _stats(error[:, c:c + 1], t, mask[:, c:c + 1])
-                  for name, mask in by_phase.items()}}
-              for c in range(n_cables)]
-    modules = []
+    cables, modules = [], []
+    # a module at a time: a one-hour log's temporaries stay those of three cables
     for first in range(0, n_cables, CABLES_PER_MODULE):
         block = slice(first, min(first + CABLES_PER_MODULE, n_cables))
+        error = v_m[:, block] - v_d[:, block]
+        by_phase = {name: codes[:, block] == PHASES.index(name) for name in MOVING_PHASES}
+        cables += [{"cable": c + 1,
+                    **{name: _stats(error[:, i:i + 1], t, mask[:, i:i + 1])
+                       for name, mask in by_phase.items()}}
+                   for i, c in enumerate(range(block.start, block.stop))]
         modules.append({"module": first // CABLES_PER_MODULE + 1,
                         "cables": list(range(block.start + 1, block.stop + 1)),
-                        **{name: _stats(error[:, block], t, mask[:, block])
-                           for name, mask in by_phase.items()}})
+                        **{name: _stats(error, t, mask) for name, mask in by_phase.items()}})
     return {"cables": cables, "modules": modules}
 
 
@@ -172,10 +181,10 @@ def error_bands(time: Any, v_desired: Any, v_command: Any, v_measured: Any, phas
     else:
         tracking = velocity_error_bands(time, v_command, v_measured, phases)
         v_d = _as_samples("the desired velocity", v_desired)
-        rate = _as_samples("the commanded velocity", v_command, v_d.shape) - v_d
+        v_c = _as_samples("the commanded velocity", v_command, v_d.shape)
         e = None if compensation is None else \
             _as_samples("the compensation", compensation, v_d.shape)
-        codes = np.asarray(phases).astype(int)
+        codes = np.asarray(phases)
     both = {TRACKING_ERROR: tracking, DEVIATION: deviation}
     out: dict[str, Any] = {"judged_error": judged,
                            "errors": {k: ERROR_MEANINGS[k] for k, v in both.items()
@@ -187,11 +196,14 @@ def error_bands(time: Any, v_desired: Any, v_command: Any, v_measured: Any, phas
             row[TRACKING_ERROR] = None if tracking is None else \
                 {p: tracking[kind][i][p] for p in MOVING_PHASES}
             row[DEVIATION] = {p: entry[p] for p in MOVING_PHASES}
-            if kind == "cables":
-                row["compensation"] = None if tracking is None else {
-                    p: _compensation_stats(rate[:, i], None if e is None else e[:, i],
+            if kind == "cables" and tracking is not None:
+                rate = v_c[:, i] - v_d[:, i]   # ė = v_c − v_d, a cable at a time
+                row["compensation"] = {
+                    p: _compensation_stats(rate, None if e is None else e[:, i],
                                            codes[:, i] == PHASES.index(p))
                     for p in MOVING_PHASES}
+            elif kind == "cables":
+                row["compensation"] = None
             entries.append(row)
         out[kind] = entries
     return out
@@ -206,10 +218,13 @@ def largest_errors(v_desired: Any, v_command: Any, v_measured: Any, moving: Any
     v = _as_samples("the measured velocity", v_measured, v_d.shape)
     v_c = _as_samples("the commanded velocity", v_command, v_d.shape)
     where = np.broadcast_to(np.asarray(moving, dtype=bool), v_d.shape)
-    if not where.any():
+    # a cable at a time (a one-hour log's temporaries); a NaN anywhere stays NaN
+    largest = [(np.abs(v[mine, c] - v_c[mine, c]).max(), np.abs(v[mine, c] - v_d[mine, c]).max())
+               for c in range(v_d.shape[1]) if (mine := where[:, c]).any()]
+    if not largest:
         return {"max_tracking_error_mm_s": 0.0, "max_deviation_mm_s": 0.0}
-    return {"max_tracking_error_mm_s": float(np.abs(v - v_c)[where].max()),
-            "max_deviation_mm_s": float(np.abs(v - v_d)[where].max())}
+    tracking, deviation = np.max(largest, axis=0)
+    return {"max_tracking_error_mm_s": float(tracking), "max_deviation_mm_s": float(deviation)}
 
 
 def paper_bands_note(bands: dict[str, list[dict[str, Any]]]) -> str | None:

@@ -145,7 +145,8 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
     if attached is None:
         notes.append("no profile is attached to the log: the desired acceleration is the "
                      "difference of the desired velocity")
-        a_desired = np.diff(v_desired, axis=0, prepend=v_desired[:1]) / period
+        a_desired = np.diff(v_desired, axis=0, prepend=v_desired[:1])
+        a_desired /= period
     else:
         profile, name = attached
         if profile.n_cables > n:
@@ -170,17 +171,17 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
                                     profile.velocity, period).offset_s
                 clocks.append((time, time[0] + found))
             at, start = clocks[attempt]
-            planned = np.zeros((time.size, n))
-            a_desired = np.zeros((time.size, n))
-            planned[:, :profile.n_cables] = desired_at(at, start, period, profile.velocity)
-            a_desired[:, :profile.n_cables] = desired_at(at, start, period,
-                                                         profile.acceleration)
-            worst = float(np.abs(planned - v_desired).max())
+            # a cable at a time (a one-hour log's (ticks, cables) temporaries would be GBs)
+            worst = float(np.max([np.abs((desired_at(at, start, period, profile.velocity[:, c])
+                                          if c < profile.n_cables else 0.0)
+                                         - v_desired[:, c]).max() for c in range(n)]))
             if worst <= 1e-9 * limits.v_max:
                 break
         if worst > 1e-9 * limits.v_max:
             raise InputError(f"{log.path}: its ticks do not follow its attached profile {name} "
                              f"(desired velocities differ by up to {worst:.3g} mm/s)")
+        a_desired = np.zeros((time.size, n))
+        a_desired[:, :profile.n_cables] = desired_at(at, start, period, profile.acceleration)
     lost, _ = frame_gaps(time, period)
     late = 0
     if "late_us" in ticks:
