@@ -21,6 +21,7 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -42,6 +43,8 @@ CDM = [sys.executable, "-c", "from cdmtool.cli.main import main; main()"]
 MOMENTS = 12
 #: runs at once (threads here, each waiting on its own process)
 PARALLEL = 3
+#: runs aimed at the run's middle once more, at most, when none of the sweep landed there
+EXTRA_MIDDLE_RUNS = 6
 #: how long any one run may take before the test calls it hung (s)
 RUN_TIMEOUT_S = 90.0
 
@@ -235,6 +238,20 @@ def test_a_stop_signal_at_any_moment_ends_cleanly(command, moves, tmp_path):
         results = list(pool.map(lambda job: _run_once(command, move, tmp_path, *job), jobs))
     phases = Counter()
     for result in results:
+        phases[(result["moment"], _check(result))] += 1
+    # a busy machine can stretch the time from the anchor to the move past the random delay:
+    # then the runs aimed at the run's middle all landed after it (measured: their phases).
+    # Aim more runs there, each checked as the others, until one lands in it (logged)
+    middle = moments[-2]
+    for extra in range(EXTRA_MIDDLE_RUNS):
+        if {phase for _, phase in phases} & {"move", "hold before", "hold after"}:
+            break
+        warnings.warn(f"signal sweep of {command}: no stop landed in the move or its holds "
+                      f"({dict(phases)}); run {extra + 1} of at most {EXTRA_MIDDLE_RUNS} more "
+                      f"aimed at {middle[0]}", stacklevel=1)
+        result = _run_once(command, move, tmp_path, (signal.SIGINT, signal.SIGTERM)[extra % 2],
+                           middle, 50_000 + extra)
+        results.append(result)
         phases[(result["moment"], _check(result))] += 1
     print(f"\n{command}: (moment aimed at, phase the stop landed in): runs")
     for key, count in sorted(phases.items()):
