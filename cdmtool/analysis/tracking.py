@@ -163,6 +163,13 @@ def _compensation_stats(rate: np.ndarray, compensation: np.ndarray | None, where
             float(np.abs(compensation[where]).max())}
 
 
+def _cable_compensation(rate: np.ndarray, compensation: np.ndarray | None,
+                        codes: np.ndarray) -> dict[str, Any]:
+    """One cable's :func:`_compensation_stats` per moving phase (ė = v_c − v_d as ``rate``)."""
+    return {p: _compensation_stats(rate, compensation, codes == PHASES.index(p))
+            for p in MOVING_PHASES}
+
+
 def error_bands(time: Any, v_desired: Any, v_command: Any, v_measured: Any, phases: Any,
                 compensation: Any = None, judged: str = TRACKING_ERROR) -> dict[str, Any]:
     """Both velocity errors of a run per phase (the module doc), per cable and per module:
@@ -196,14 +203,9 @@ def error_bands(time: Any, v_desired: Any, v_command: Any, v_measured: Any, phas
             row[TRACKING_ERROR] = None if tracking is None else \
                 {p: tracking[kind][i][p] for p in MOVING_PHASES}
             row[DEVIATION] = {p: entry[p] for p in MOVING_PHASES}
-            if kind == "cables" and tracking is not None:
-                rate = v_c[:, i] - v_d[:, i]   # ė = v_c − v_d, a cable at a time
-                row["compensation"] = {
-                    p: _compensation_stats(rate, None if e is None else e[:, i],
-                                           codes[:, i] == PHASES.index(p))
-                    for p in MOVING_PHASES}
-            elif kind == "cables":
-                row["compensation"] = None
+            if kind == "cables":
+                row["compensation"] = None if tracking is None else _cable_compensation(
+                    v_c[:, i] - v_d[:, i], None if e is None else e[:, i], codes[:, i])
             entries.append(row)
         out[kind] = entries
     return out
@@ -219,8 +221,8 @@ def largest_errors(v_desired: Any, v_command: Any, v_measured: Any, moving: Any
     v_c = _as_samples("the commanded velocity", v_command, v_d.shape)
     where = np.broadcast_to(np.asarray(moving, dtype=bool), v_d.shape)
     # a cable at a time (a one-hour log's temporaries); a NaN anywhere stays NaN
-    largest = [(np.abs(v[mine, c] - v_c[mine, c]).max(), np.abs(v[mine, c] - v_d[mine, c]).max())
-               for c in range(v_d.shape[1]) if (mine := where[:, c]).any()]
+    largest = [(np.abs(v[m, c] - v_c[m, c]).max(), np.abs(v[m, c] - v_d[m, c]).max())
+               for c in range(v_d.shape[1]) if (m := where[:, c]).any()]
     if not largest:
         return {"max_tracking_error_mm_s": 0.0, "max_deviation_mm_s": 0.0}
     tracking, deviation = np.max(largest, axis=0)

@@ -171,10 +171,12 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
                                     profile.velocity, period).offset_s
                 clocks.append((time, time[0] + found))
             at, start = clocks[attempt]
-            # a cable at a time (a one-hour log's (ticks, cables) temporaries would be GBs)
-            worst = float(np.max([np.abs((desired_at(at, start, period, profile.velocity[:, c])
-                                          if c < profile.n_cables else 0.0)
-                                         - v_desired[:, c]).max() for c in range(n)]))
+            # a cable at a time (a one-hour log's (ticks, cables) temporaries would be GBs);
+            # a cable the profile lacks is planned at rest
+            off = [np.abs(desired_at(at, start, period, profile.velocity[:, c])
+                          - v_desired[:, c]).max() for c in range(profile.n_cables)]
+            off += [np.abs(v_desired[:, c]).max() for c in range(profile.n_cables, n)]
+            worst = float(np.max(off))
             if worst <= 1e-9 * limits.v_max:
                 break
         if worst > 1e-9 * limits.v_max:

@@ -139,7 +139,6 @@ class RunLog:
     #: cables of a tick (also when no per-cable field was read)
     n_cables: int = 0
 
-
     def cable_values(self, field: str) -> np.ndarray:
         """A per-cable field of the ticks as a (ticks, cables) array: a view of the table
         when it is one (no copy of a one-hour log's column block). KeyError if the field was
@@ -147,7 +146,7 @@ class RunLog:
         columns = [self.ticks.columns.get_loc(tick_column(c + 1, field))
                    for c in range(self.n_cables)]
         table = self.ticks.to_numpy()
-        if columns == list(range(columns[0], columns[0] + len(columns))):
+        if columns and columns == list(range(columns[0], columns[0] + len(columns))):
             return table[:, columns[0]:columns[-1] + 1]
         return table[:, columns]
 
@@ -202,8 +201,8 @@ class _TickTable:
             return
         values = self._cdr(batch) if self.encoding == TICK_MESSAGE_ENCODING else None
         if self.table is None:
-            self.n_cables = (values.shape[1] - len(TICK_SCALAR_FIELDS)) // len(
-                TICK_CABLE_FIELDS) if values is not None else len(self._parsed(batch[0])["x_mm"])
+            if values is None:
+                self.n_cables = len(self._parsed(batch[0])["x_mm"])
             columns = len(TICK_SCALAR_FIELDS) + len(self.fields) * self.n_cables
             self.table = np.empty((max(len(batch), 1024), columns))
         k = len(batch)
@@ -218,7 +217,8 @@ class _TickTable:
         self.n += k
 
     def _cdr(self, batch: list[bytes]) -> np.ndarray:
-        """The float64s of CDR messages, (k, values), in the file's byte order."""
+        """The float64s of CDR messages, (k, values), in the file's byte order; the first
+        batch sets :attr:`n_cables` (from the messages' length)."""
         size = 4 + 8 * tick_values(self.n_cables) if self.n_cables else len(batch[0])
         joined = b"".join(batch)
         n_cables, rest = divmod((size - 4) // 8 - len(TICK_SCALAR_FIELDS),
@@ -239,6 +239,7 @@ class _TickTable:
                                                   if bytes(m[:4]) != head)
             raise BrokenRecord(f"a {TICK_TOPIC} message is not CDR (its encapsulation header "
                                f"is {bad.hex(' ')})")
+        self.n_cables = n_cables
         return messages["values"]
 
     def _kept(self, values: np.ndarray, rows: np.ndarray) -> None:

@@ -9,9 +9,9 @@ Every run — simulated or on the arm — writes the same channels, so that ever
   tick's ``compute_us`` and ``late_us``. A ROS 2 message (schema ``ros2msg``
   :data:`TICK_SCHEMA_NAME`, :func:`tick_msg_definition`; messages ``cdr``): every field a
   float64, the scalars then per field its cables (``float64[12]``), so a message is the
-  encapsulation header and one row of float64s — a one-hour log (3.6 M ticks) reads in about
-  half a minute, where its JSON took four (bench/bench_runlog.py). Logs written before hold JSON ticks (the
-  same fields by name); the reader reads both;
+  encapsulation header and one row of float64s, what a one-hour log's 3.6 M ticks need to be
+  read within a minute (bench/bench_runlog.py). Logs written before hold JSON ticks (the same
+  fields by name); the reader reads both;
 - ``/cdmtool/end_point`` (JSON): the end point (``x_mm``, ``y_mm``, ``z_mm``) where it is known;
 - ``/cdmtool/events`` (JSON): start, tare, fault, warning, stop — each with a reason;
 - ``/can/tx`` and ``/can/rx`` (runs on a CAN bus): every raw frame sent and received, as ROS 2

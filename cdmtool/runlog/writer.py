@@ -6,8 +6,8 @@ and each raw CAN frame it sends or receives to :meth:`RunLogWriter.frame` (many:
 return: no serialization, no disk. A sender thread passes the full blocks to the writer process,
 everything queued in one ``writev`` of the blocks' own memory; the writer process turns them
 into messages — ticks as CDR ``cdmtool/msg/Tick`` (a block's values copied into its messages
-at once, :class:`~cdmtool.runlog.messages.TickEncoder`), frames as CDR ``can_msgs/msg/Frame`` on ``/can/tx`` and ``/can/rx``
-(:mod:`cdmtool.io.can_msgs`) — and writes them: the work runs on another core and never
+at once, :class:`~cdmtool.runlog.messages.TickEncoder`), frames as CDR ``can_msgs/msg/Frame``
+on ``/can/tx`` and ``/can/rx`` (:mod:`cdmtool.io.can_msgs`) — and writes them: the work runs on another core and never
 holds the loop's interpreter lock. It builds the MCAP chunks itself from whole blocks
 (:class:`~cdmtool.io.mcap_records.McapFile`: the records of the ``mcap`` library's format,
 written with its record classes but for the messages and their indexes, built with numpy), and
