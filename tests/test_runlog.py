@@ -373,6 +373,31 @@ def test_only_the_fields_asked_for_are_read_and_they_are_the_same(tmp_path: Path
         read_run_log(path, ("x",))
 
 
+def test_big_endian_cdr_ticks_read_the_same(tmp_path: Path):
+    """CDR of a big-endian writer (encapsulation 00 00 00 00): the same values."""
+    from mcap.writer import Writer
+
+    from cdmtool.io.can_msgs import CDR_BE
+    from cdmtool.runlog.schema import tick_message, tick_msg_definition
+
+    values = np.arange(4 * 36, dtype=float).reshape(4, 36) / 7
+    messages = np.zeros(4, dtype=tick_message(3, ">"))
+    messages["encapsulation"] = np.void(CDR_BE)
+    messages["values"] = values
+    path = tmp_path / "big.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start(profile="", library="test")
+        tick = writer.register_channel(TICK_TOPIC, "cdr", writer.register_schema(
+            "cdmtool/msg/Tick", "ros2msg", tick_msg_definition(3).encode()))
+        for k, m in enumerate(messages):
+            writer.add_message(tick, 10**18 + k * 10**6, m.tobytes(), 0)
+        writer.finish()
+    run = read_run_log(path)
+    assert run.n_cables == 3
+    np.testing.assert_array_equal(run.ticks.to_numpy(), values)
+
+
 @pytest.mark.parametrize("damage, message", [
     (lambda m: m[:-8], "message of 284 bytes, not 292 .a tick of 3 cables"),
     (lambda m: b"\x00\x07\x00\x00" + m[4:], "not CDR .its encapsulation header is 00 07 00 00"),
@@ -455,6 +480,9 @@ def test_a_log_written_by_the_mcap_library_reads_the_same(tmp_path: Path, compre
     run = read_run_log(path)
     assert run.complete and run.counts == {TICK_TOPIC: 40, RX_TOPIC: 30}
     assert run.n_cables == 2 and run.ticks["time_s"].tolist() == [k * 1e-3 for k in range(40)]
+    some = read_run_log(path, ("v_mm_s",))   # JSON ticks, only the fields asked for
+    assert some.ticks.equals(run.ticks[list(some.ticks.columns)]) and some.n_cables == 2
+    assert list(some.ticks.columns)[3:] == ["cable01_v_mm_s", "cable02_v_mm_s"]
     np.testing.assert_allclose(run.frames.time_s, np.arange(30) * 1e-3)  # since the first
     assert run.frames.data[:, 0].tolist() == list(range(30))
     assert run.frames.bus.tolist() == [k % 3 for k in range(30)]
