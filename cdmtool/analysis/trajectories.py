@@ -10,6 +10,8 @@ onto them (the same samples when both come from the same tick clock, as the logs
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from cdmtool.analysis.stiffness import (
@@ -57,3 +59,33 @@ def stiffness_between(time: object, reference: object, loaded: object, force_n: 
     final = float(np.mean(error[start:, VERTICAL]))
     return StiffnessResult(error[:, VERTICAL].copy(), error, start, float(t[start]), final,
                            float(force_n), stiffness_n_per_m(force_n, final))
+
+
+def stiffness_results(reference: tuple[Any, Any], loaded: list[tuple[str, Any, Any]],
+                      force_n: float, at: float | None) -> list[tuple[str, Any, Any]]:
+    """(name, time, StiffnessResult) of each loaded trajectory (name, time, points) against
+    ``reference`` (time, points)."""
+    out = []
+    for name, time, points in loaded:
+        t, ref, moved = common_samples(*reference, time, points, f"loaded trajectory {name}")
+        try:
+            out.append((name, t, stiffness_between(t, ref, moved, force_n, at)))
+        except InputError as e:
+            raise InputError(f"loaded trajectory {name}: {e}") from None
+    return out
+
+
+STATIONARY_RULE = ("the final stationary state starts at the first sample after which both "
+                   "end points stay within 0.1 mm of their mean over the last 0.2 s")
+
+
+def stiffness_summary(reference: str, results, force_n: float, at: float | None
+                      ) -> dict[str, Any]:
+    return {
+        "reference": reference,
+        "force_n": force_n,
+        "stationary": (f"from --at {at:g} s" if at is not None else STATIONARY_RULE),
+        "loaded": [{"loaded": name, "delta_d_mm": r.final_error_mm, "force_n": r.force_n,
+                    "stiffness_n_m": r.stiffness_n_m, "stationary_from_s": r.stationary_from_s}
+                   for name, _, r in results],
+    }

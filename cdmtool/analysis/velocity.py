@@ -243,3 +243,34 @@ def series_summary(bands: list[dict[str, Any] | None], lost: Any, late: Any, sou
             "cables": cables, "modules": modules, "lost_frames": int(lost.sum()),
             "late_frames": int(late.sum()), "source": source, "duration_s": float(duration_s),
             "missing_cables": [c + 1 for c in range(n) if bands[c] is None]}
+
+
+def velocity_analysis(data, judged: str | None = None) -> tuple[dict[str, Any], Any]:
+    """The summary (the `--json` object) and phases of a VelocityInput; ``judged``: the
+    error the phase keys hold and the bands judge (default the tracking error where the
+    input has v_c, else the deviation from the plan)."""
+    source = f"{data.source}: {data.path}"
+    if judged == TRACKING_ERROR and data.v_command is None:
+        raise InputError(f"--judge tracking: {data.path} holds no commanded velocity v_c "
+                         f"({data.source}: currents, not v_c); its run log has it")
+    if data.series is not None:
+        summary = series_summary(list(data.series), data.lost, data.late, source,
+                                 data.duration_s)
+        phases = data.phases
+    else:
+        summary, phases = tracking_summary(
+            data.time, data.v_desired, data.a_desired, data.v, data.limits, data.lost,
+            data.late, source, data.v_command, data.compensation,
+            TRACKING_ERROR if judged is None and data.v_command is not None
+            else judged or DEVIATION)
+    for entry, extra in zip(summary["cables"], data.cable_extra):
+        entry.update(extra)
+    if data.alignment is not None:
+        summary["alignment"] = data.alignment
+    summary["notes"] = list(data.notes)
+    return summary, phases
+
+
+def judged_reference(data, summary: dict[str, Any]):
+    """The velocity the judged error is measured against: v_c or v_d."""
+    return data.v_command if summary["judged_error"] == TRACKING_ERROR else data.v_desired

@@ -2,7 +2,9 @@
 recorded runs, and HTML reports of them (issue 9).
 
 Reading is in :mod:`cdmtool.io.analysis_inputs`, the analysis in :mod:`cdmtool.analysis`
-(pure), the page in :mod:`cdmtool.io.report`; this module parses, calls and prints.
+(pure), the figures in :mod:`cdmtool.io.loop_figures` and :mod:`cdmtool.io.experiment_figures`,
+the report's parts and page in :mod:`cdmtool.io.report_assembly`; this module parses, calls
+and prints.
 """
 
 from __future__ import annotations
@@ -24,9 +26,6 @@ VELOCITY_FILES = ("fig9.png", "velocity_cables.csv", "velocity_modules.csv", "ve
 #: the files `analyze stiffness -o DIR` writes
 STIFFNESS_FILES = ("fig11.png", "stiffness_errors.csv", "stiffness.json")
 PHASE_FIELDS = ("min_mm_s", "max_mm_s", "rms_mm_s", "samples")
-#: colours of loaded trajectories in Fig. 11 (the reference is blue)
-LOADED_COLOURS = ("tab:red", "tab:green", "tab:orange", "tab:purple", "tab:brown", "tab:pink",
-                  "tab:olive", "tab:cyan")
 
 
 @click.group("analyze", cls=OnceOnlyGroup)
@@ -51,38 +50,8 @@ def _output_dir(output_dir: str | None, names: tuple[str, ...], overwrite: bool
 
 # --- velocity -------------------------------------------------------------------------------
 
-def load_velocity(path: Path, config, profile: Path | None = None, offset: float | None = None,
-                  bus_channels: tuple[str, ...] | None = None, progress=None,
-                  figure: bool = True):
-    """The :class:`~cdmtool.io.analysis_inputs.VelocityInput` of a run log (MCAP written by
-    cdmtool) or a raw CAN log (with its ``profile``; ``progress(bytes)`` as it is read)."""
-    from cdmtool.errors import FileError, InputError, UnknownChannel
-    from cdmtool.io.analysis_inputs import RUN_LOG_VELOCITY_FIELDS, run_log_velocity
-
-    if path.is_dir():
-        raise FileError(f"cannot read {path}: it is a folder")
-    if not path.exists():
-        raise FileError(f"cannot read {path}: no such file")
-    if path.suffix.lower() == ".mcap" and _is_run_log(path):
-        for name, value in (("--profile", profile), ("--offset", offset),
-                            ("--bus-channel", bus_channels)):
-            if value is not None:
-                raise InputError(f"{name} does not apply to run log {path}: its ticks hold the "
-                                 "desired and the measured velocity")
-        from cdmtool.runlog.reader import read_run_log
-
-        return run_log_velocity(read_run_log(path, RUN_LOG_VELOCITY_FIELDS), config)
-    from cdmtool.io.analysis_inputs import raw_log_velocity
-
-    try:
-        return raw_log_velocity(path, config, profile, offset, bus_channels, progress, figure)
-    except UnknownChannel as e:
-        raise e.with_option("--bus-channel") from None
 
 
-def is_raw_log(path: Path) -> bool:
-    """Whether ``path`` is read as a raw CAN log (not a cdmtool run log)."""
-    return path.suffix.lower() != ".mcap" or not _is_run_log(path)
 
 
 #: a raw log at least this big shows a progress bar while it is read (at a terminal)
@@ -113,66 +82,14 @@ class _ReadingBar:
             self.bar.__exit__(*exc)
 
 
-def _is_raw_log(path: Path) -> bool:
-    """Whether ``path`` is a raw CAN log (a folder or a missing file is not: its own error
-    says what it is)."""
-    if not path.is_file():
-        return False
-    return path.suffix.lower() != ".mcap" or not _is_run_log(path)
 
 
-def _is_run_log(path: Path) -> bool:
-    """Whether an MCAP file is a cdmtool run log (its first records name /cdmtool/ topics or
-    the cdmtool metadata), not a raw CAN recording; unreadable files count as run logs, so
-    that the run-log reader reports what is wrong with them."""
-    from cdmtool.io.analysis_inputs import mcap_is_raw_can
-
-    return not mcap_is_raw_can(path)
 
 
-def velocity_analysis(data, judged: str | None = None) -> tuple[dict[str, Any], Any]:
-    """The summary (the `--json` object) and phases of a VelocityInput; ``judged``: the
-    error the phase keys hold and the bands judge (default the tracking error where the
-    input has v_c, else the deviation from the plan)."""
-    from cdmtool.analysis.tracking import DEVIATION, TRACKING_ERROR
-    from cdmtool.analysis.velocity import series_summary, tracking_summary
-    from cdmtool.errors import InputError
-
-    source = f"{data.source}: {data.path}"
-    if judged == TRACKING_ERROR and data.v_command is None:
-        raise InputError(f"--judge tracking: {data.path} holds no commanded velocity v_c "
-                         f"({data.source}: currents, not v_c); its run log has it")
-    if data.series is not None:
-        summary = series_summary(list(data.series), data.lost, data.late, source,
-                                 data.duration_s)
-        phases = data.phases
-    else:
-        summary, phases = tracking_summary(
-            data.time, data.v_desired, data.a_desired, data.v, data.limits, data.lost,
-            data.late, source, data.v_command, data.compensation,
-            TRACKING_ERROR if judged is None and data.v_command is not None
-            else judged or DEVIATION)
-    for entry, extra in zip(summary["cables"], data.cable_extra):
-        entry.update(extra)
-    if data.alignment is not None:
-        summary["alignment"] = data.alignment
-    summary["notes"] = list(data.notes)
-    return summary, phases
 
 
-def _judged_reference(data, summary: dict[str, Any]):
-    """The velocity the judged error is measured against: v_c or v_d."""
-    from cdmtool.analysis.tracking import TRACKING_ERROR
-
-    return data.v_command if summary["judged_error"] == TRACKING_ERROR else data.v_desired
 
 
-def velocity_figure(data, phases, summary: dict[str, Any], title: str = ""):
-    from cdmtool.io.loop_figures import draw_tracking
-
-    return draw_tracking(data.time - data.time[0], data.v, _judged_reference(data, summary),
-                         phases, title or f"{data.path.name}: velocity tracking",
-                         summary["judged_error"])
 
 
 #: the CSVs' column prefixes of the two errors (cdmtool.analysis.tracking's keys)
@@ -217,13 +134,14 @@ def _phase_csv(entries: list[dict[str, Any]], key: str, extra: tuple[str, ...],
 
 
 def _write_velocity(folder: Path, data, phases, summary: dict[str, Any]) -> list[Path]:
+    from cdmtool.analysis.velocity import judged_reference
     from cdmtool.io.files import atomic_group, write_json, write_text
     from cdmtool.io.loop_figures import plot_tracking
 
     targets = [folder / name for name in VELOCITY_FILES]
     with atomic_group() as group:
         plot_tracking(targets[0], data.time - data.time[0], data.v,
-                      _judged_reference(data, summary), phases,
+                      judged_reference(data, summary), phases,
                       f"{data.path.name}: velocity tracking", group, summary["judged_error"])
         judged = summary["judged_error"]
         write_text(targets[1], _phase_csv(summary["cables"], "cable",
@@ -234,17 +152,11 @@ def _write_velocity(folder: Path, data, phases, summary: dict[str, Any]) -> list
     return targets
 
 
-def alignment_text(a: dict[str, Any]) -> str:
-    """A raw log's alignment (its summary's ``alignment``) in one line."""
-    fit = "-" if a["fit"] is None else f"{a['fit']:.3f}"
-    return (f"profile's time 0 at {a['offset_s']:+.4f} s from the log's first frame "
-            f"({a['method']}); fit: RMS {a['rms_mm_s']:.4f} mm/s against the profile's "
-            f"{a['moving_rms_mm_s']:.4f} mm/s over {a['moving_frames']} frames (ratio {fit}"
-            f"{', POOR' if a['poor'] else ''})")
 
 
 def print_velocity(summary: dict[str, Any]) -> None:
     from cdmtool.cli.band_tables import band_tables, bands_heading, other_error_table
+    from cdmtool.io.report_assembly import alignment_text
 
     click.echo(bands_heading(summary))
     click.echo(band_tables(summary, (("lost", "lost_frames", "lost", "d"),
@@ -311,7 +223,8 @@ def velocity_command(ctx: click.Context, app: App, log: Path, profile: Path | No
       cdmtool analyze velocity run.mcap --max-error-accel 0.03 --max-error-constant 0.01
       cdmtool analyze velocity can.log --profile move.csv -o out/velocity --json
     """
-    from cdmtool.analysis.velocity import exceeded, threshold_bands
+    from cdmtool.analysis.velocity import exceeded, threshold_bands, velocity_analysis
+    from cdmtool.io.analysis_inputs import load_velocity
 
     bands = threshold_bands(max_error_accel, max_error_constant)
     folder = _output_dir(output_dir, VELOCITY_FILES, overwrite)
@@ -359,51 +272,12 @@ def _channel_list(text: str) -> tuple[str, ...]:
 
 # --- stiffness ------------------------------------------------------------------------------
 
-def stiffness_results(reference: tuple[Any, Any], loaded: list[tuple[str, Any, Any]],
-                      force_n: float, at: float | None) -> list[tuple[str, Any, Any]]:
-    """(name, time, StiffnessResult) of each loaded trajectory (name, time, points) against
-    ``reference`` (time, points)."""
-    from cdmtool.analysis.trajectories import common_samples, stiffness_between
-    from cdmtool.errors import InputError
-
-    out = []
-    for name, time, points in loaded:
-        t, ref, moved = common_samples(*reference, time, points, f"loaded trajectory {name}")
-        try:
-            out.append((name, t, stiffness_between(t, ref, moved, force_n, at)))
-        except InputError as e:
-            raise InputError(f"loaded trajectory {name}: {e}") from None
-    return out
 
 
-STATIONARY_RULE = ("the final stationary state starts at the first sample after which both "
-                   "end points stay within 0.1 mm of their mean over the last 0.2 s")
 
 
-def stiffness_summary(reference: str, results, force_n: float, at: float | None
-                      ) -> dict[str, Any]:
-    return {
-        "reference": reference,
-        "force_n": force_n,
-        "stationary": (f"from --at {at:g} s" if at is not None else STATIONARY_RULE),
-        "loaded": [{"loaded": name, "delta_d_mm": r.final_error_mm, "force_n": r.force_n,
-                    "stiffness_n_m": r.stiffness_n_m, "stationary_from_s": r.stationary_from_s}
-                   for name, _, r in results],
-    }
 
 
-def stiffness_figure(reference: tuple[str, Any, Any], loaded, results, force_n: float):
-    from cdmtool.io.experiment_figures import draw_trajectory_errors
-
-    name, time, points = reference
-    trajectories = [(f"reference: {name}", "tab:blue", time, points)]
-    errors = []
-    for i, ((label, t, p), (_, tr, r)) in enumerate(zip(loaded, results)):
-        colour = LOADED_COLOURS[i % len(LOADED_COLOURS)]
-        trajectories.append((f"loaded: {label}", colour, t, p))
-        errors.append((label, colour, tr, r))
-    return draw_trajectory_errors(trajectories, errors,
-                                  f"stiffness K = F/ΔD (Eq. 38), F = {force_n:.4g} N")
 
 
 def _errors_csv(results) -> str:
@@ -452,7 +326,9 @@ def stiffness_command(app: App, reference: Path, loaded: tuple[Path, ...], mass_
       cdmtool analyze stiffness --reference 1-unloaded.mcap --loaded 2-loaded.mcap --mass-g 100
       cdmtool analyze stiffness --reference ref.csv --loaded a.csv --loaded b.csv --force-n 1 --json
     """
+    from cdmtool.analysis.trajectories import stiffness_results, stiffness_summary
     from cdmtool.io.analysis_inputs import force_of, read_trajectory
+    from cdmtool.io.experiment_figures import stiffness_figure
 
     force = force_of(mass_g, force_n, gravity)
     if at is not None:
@@ -490,177 +366,16 @@ def stiffness_command(app: App, reference: Path, loaded: tuple[Path, ...], mass_
 
 # --- report ---------------------------------------------------------------------------------
 
-def analyse_for_report(path: str, config, raw_options: tuple = (None, None, None)
-                       ) -> dict[str, Any]:
-    """One log's part of a report (run in a worker process): its metadata, its velocity
-    analysis and Fig. 9 as PNG, its end-point trajectory; ``error`` instead of what could not
-    be read or analysed. ``raw_options``: (profile, offset, bus channels) for raw CAN logs."""
-    from cdmtool.errors import CdmError
-    from cdmtool.io.report import figure_png
-
-    out: dict[str, Any] = {"path": path, "metadata": {}, "velocity": None, "figure": None,
-                           "trajectory": None, "error": None}
-    try:
-        log = Path(path)
-        raw = log.exists() and not log.is_dir() and is_raw_log(log)
-        data = load_velocity(log, config, *(raw_options if raw else ()))
-        out["metadata"] = data.metadata
-        summary, phases = velocity_analysis(data)
-        out["velocity"] = summary
-        out["figure"] = figure_png(velocity_figure(data, phases, summary))
-        if not raw:
-            from cdmtool.io.analysis_inputs import read_trajectory
-
-            try:
-                out["trajectory"] = read_trajectory(log)
-            except CdmError:
-                pass  # no end point: no stiffness for this log
-    except CdmError as e:
-        out["error"] = str(e)
-    return out
 
 
-def _number(metadata: dict[str, str], key: str) -> float | None:
-    try:
-        return float(metadata[key])
-    except (KeyError, ValueError):
-        return None
 
 
-def report_stiffness(parts: list[dict[str, Any]]
-                     ) -> tuple[list[tuple[dict[str, Any], bytes | None]], list[str]]:
-    """Stiffness between the logs of a report, where it applies: each loaded run (metadata
-    load_g > 0) against the unloaded run (load_g = 0) of the same profile (profile_sha256),
-    F = load_g·g of the loaded run's metadata. One (summary, Fig. 11 PNG) per unloaded run
-    that has loaded ones, and the loaded runs without an unloaded one of their profile."""
-    from cdmtool.errors import CdmError
-    from cdmtool.io.report import figure_png
-    from cdmtool.model.parameters import GRAVITY_M_S2
-
-    analysed = [p for p in parts if p["error"] is None]
-    usable = [p for p in analysed if p["trajectory"] is not None]
-    refs = [p for p in usable if _number(p["metadata"], "load_g") == 0.0]
-    loaded = [p for p in usable if (_number(p["metadata"], "load_g") or 0.0) > 0.0]
-    # a loaded run without an end-point trajectory (a run on the arm) has no stiffness either
-    loaded_all = [p for p in analysed if (_number(p["metadata"], "load_g") or 0.0) > 0.0]
-    groups, matched = [], set()
-    for ref in refs:
-        sha = ref["metadata"].get("profile_sha256")
-        same = [p for p in loaded if sha and p["path"] not in matched
-                and p["metadata"].get("profile_sha256") == sha]
-        if not same:
-            continue
-        matched |= {p["path"] for p in same}
-        entries, figures_input, results = [], [], []
-        force = None
-        for p in same:
-            f = _number(p["metadata"], "load_g") * 1e-3 * \
-                (_number(p["metadata"], "gravity") or GRAVITY_M_S2)
-            try:
-                (_, t, r), = stiffness_results(ref["trajectory"],
-                                               [(p["path"], *p["trajectory"])], f, None)
-            except CdmError as e:
-                entries.append({"loaded": p["path"], "error": str(e)})
-                continue
-            force = f if force is None else force
-            impedance = {"true": "on", "false": "off"}.get(p["metadata"].get("impedance", ""),
-                                                          "?")
-            label = f"{Path(p['path']).name} (impedance {impedance})"
-            results.append((label, t, r))
-            figures_input.append((label, *p["trajectory"]))
-            entries.append({"loaded": p["path"], "delta_d_mm": r.final_error_mm, "force_n": f,
-                            "stiffness_n_m": r.stiffness_n_m,
-                            "stationary_from_s": r.stationary_from_s})
-        summary = {"reference": ref["path"], "stationary": STATIONARY_RULE, "loaded": entries}
-        png = None
-        if results:
-            png = figure_png(stiffness_figure((Path(ref["path"]).name, *ref["trajectory"]),
-                                              figures_input, results, force))
-        groups.append((summary, png))
-    return groups, [p["path"] for p in loaded_all if p["path"] not in matched]
 
 
-def _velocity_html(part: dict[str, Any]) -> list[str]:
-    from cdmtool.analysis.tracking import ERROR_NAMES, MOVING_PHASES
-    from cdmtool.cli.band_tables import BAND_COLUMNS, band_rows
-    from cdmtool.io.report import image, paragraph, table
-
-    s = part["velocity"]
-    judged = ERROR_NAMES[s["judged_error"]]
-    out = [paragraph(f"{s['duration_s']:.3f} s; frames lost {s['lost_frames']}, late "
-                     f"{s['late_frames']}; source: {s['source']}")]
-    if "alignment" in s:
-        out.append(paragraph(alignment_text(s["alignment"]),
-                             "note" if s["alignment"]["poor"] else ""))
-    out += [paragraph(meaning) for meaning in s.get("errors", {}).values()]
-    out += [paragraph(f"note: {n}", "note") for n in s.get("notes", [])]
-    out.append(image(part["figure"], f"Fig. 9 of {Path(part['path']).name}"))
-    from cdmtool.analysis.tracking import PAPER_BANDS_MM_S
-
-    def outside(entry):
-        return any(entry[p]["samples"] and max(-entry[p]["min_mm_s"], entry[p]["max_mm_s"])
-                   > PAPER_BANDS_MM_S[p] for p in MOVING_PHASES)
-
-    out.append(table(band_rows(s["cables"], "cable", {"lost": "lost_frames",
-                                                       "late": "late_frames"}),
-                     [("cable", "cable", "02d"), *BAND_COLUMNS, ("lost", "lost", "d"),
-                      ("late", "late", "d")],
-                     f"{judged} [mm/s] per cable (shaded: outside the paper's bands, "
-                     "±0.03 accelerating and decelerating, ±0.01 at constant velocity)",
-                     [outside(c) for c in s["cables"]]))
-    out.append(table(band_rows(s["modules"], "module"), [("module", "module", "d"),
-                                                         *BAND_COLUMNS],
-                     f"{judged} [mm/s] per module", [outside(m) for m in s["modules"]]))
-    other = [k for k, v in s.get("errors", {}).items() if k != s["judged_error"]]
-    for key in other:   # the error not judged, beside it
-        view = [{"cable": c["cable"], **c[key]} for c in s["cables"]]
-        out.append(table(band_rows(view, "cable"), [("cable", "cable", "02d"), *BAND_COLUMNS],
-                         f"{ERROR_NAMES[key]} [mm/s] per cable (not judged)"))
-    return out
 
 
-def report_document(parts: list[dict[str, Any]], stiffness, unmatched: list[str]) -> str:
-    """The page: the stiffness groups of :func:`report_stiffness`, then each log."""
-    from cdmtool.io.report import heading, image, metadata_list, page, paragraph, table
-
-    body = [paragraph(f"{len(parts)} log{'s' if len(parts) != 1 else ''}: "
-                      + ", ".join(Path(p["path"]).name for p in parts))]
-    if stiffness or unmatched:
-        body.append(heading("Stiffness (Fig. 11, Eq. 38)", 2, "stiffness"))
-    for summary, png in stiffness:
-        body.append(paragraph(f"reference: {summary['reference']}; {summary['stationary']}"))
-        if png is not None:
-            body.append(image(png, "Fig. 11: trajectories and errors"))
-        body.append(table(summary["loaded"],
-                          [("loaded", "loaded", ""), ("delta_d_mm", "ΔD [mm]", ".3f"),
-                           ("force_n", "F [N]", ".4g"), ("stiffness_n_m", "K [N/m]", ".2f"),
-                           ("stationary_from_s", "stationary from [s]", ".3f"),
-                           ("error", "error", "")], "stiffness of each loaded run"))
-    without_trajectory = {p["path"] for p in parts if p["trajectory"] is None}
-    for path in unmatched:
-        why = "it holds no end-point trajectory (on the arm nothing measures the end point)" \
-            if path in without_trajectory else "no unloaded log of its profile (metadata " \
-            "load_g = 0, the same profile_sha256) in the report"
-        body.append(paragraph(f"no stiffness for {path}: {why}", "note"))
-    for i, part in enumerate(parts, start=1):
-        body.append(heading(f"{Path(part['path']).name}", 2, f"log{i}"))
-        if part["error"] is not None:
-            body.append(paragraph(f"not analysed: {part['error']}", "error"))
-            continue
-        body.append(heading("Velocity tracking (Fig. 9)", 3))
-        body += _velocity_html(part)
-        if part["metadata"]:
-            body.append(heading("Metadata", 3))
-            body.append(metadata_list(part["metadata"]))
-    return page("cdmtool report", body)
 
 
-def _report_summary(parts, stiffness, unmatched: list[str]) -> dict[str, Any]:
-    return {"logs": [{"path": p["path"], "error": p["error"], "velocity": p["velocity"],
-                      "metadata": {k: v for k, v in p["metadata"].items() if k != "config"}}
-                     for p in parts],
-            "stiffness": [summary for summary, _ in stiffness],
-            "stiffness_unmatched": unmatched}
 
 
 def _analyse_all(paths: list[str], config, jobs: int, raw_options: tuple
@@ -668,6 +383,7 @@ def _analyse_all(paths: list[str], config, jobs: int, raw_options: tuple
     """:func:`analyse_for_report` of every log, in ``jobs`` worker processes; a progress bar
     over the logs at a terminal."""
     from cdmtool.cli.common import progress_bar
+    from cdmtool.io.report_assembly import analyse_for_report
 
     bar = progress_bar(len(paths), "analysing") if len(paths) > 1 else None
     if bar is not None:
@@ -753,7 +469,9 @@ def report_command(app: App, logs: tuple[Path, ...], output_dir: str, jobs: int 
       cdmtool analyze report logs/stiffness/*.mcap -o out/stiffness-report --json
     """
     from cdmtool.errors import InputError
+    from cdmtool.io.analysis_inputs import is_raw_log_file
     from cdmtool.io.report import write_report
+    from cdmtool.io.report_assembly import report_document, report_stiffness, report_summary
     from cdmtool.params import check_integer
 
     jobs = (os.cpu_count() or 1) if jobs is None else check_integer("--jobs", jobs, minimum=1)
@@ -765,7 +483,7 @@ def report_command(app: App, logs: tuple[Path, ...], output_dir: str, jobs: int 
     channels = None if bus_channels is None else _channel_list(bus_channels)
     raw_options = [name for name, value in (("--profile", profile), ("--offset", offset),
                                             ("--bus-channel", bus_channels)) if value is not None]
-    if raw_options and not any(_is_raw_log(Path(p)) for p in paths):
+    if raw_options and not any(is_raw_log_file(Path(p)) for p in paths):
         raise InputError(f"{raw_options[0]} applies to raw CAN logs, and LOG… are all run logs "
                          "(each holds its own profile and timing)")
     parts = _analyse_all(paths, app.config, jobs, (profile, offset, channels))
@@ -776,7 +494,7 @@ def report_command(app: App, logs: tuple[Path, ...], output_dir: str, jobs: int 
         first = failed[0]["error"]
         raise InputError(first if len(parts) == 1 else f"no log could be analysed: {first}")
     stiffness, unmatched = report_stiffness(parts)
-    summary = _report_summary(parts, stiffness, unmatched)
+    summary = report_summary(parts, stiffness, unmatched)
     html_path, json_path = write_report(folder, report_document(parts, stiffness, unmatched),
                                         summary)
     if as_json:

@@ -13,11 +13,8 @@ from cdmtool.analysis.tracking import (
     TRACKING_ERROR,
 )
 from cdmtool.cli.common import format_table
+from cdmtool.io.report import BAND_COLUMNS, PHASE_SHORT, band_rows
 
-_SHORT = {"acceleration": "acc", "constant": "const", "deceleration": "dec"}
-#: the band columns: key ``phase.stat``, header, number format
-BAND_COLUMNS = [(f"{p}.{k}", f"{_SHORT[p]} {k}", fmt) for p in MOVING_PHASES
-                for k, fmt in (("min", "+.4f"), ("max", "+.4f"), ("rms", ".4f"))]
 #: the paper's bands, as the headings say them
 PAPER_BANDS_TEXT = "±0.03 accelerating and decelerating, ±0.01 at constant velocity"
 
@@ -41,7 +38,7 @@ def other_error_table(summary: dict[str, Any]) -> str:
     if not has_other:
         return ""
     rows, columns = [], [("cable", "cable", "02d")]
-    columns += [(p, f"{_SHORT[p]} max|·|", ".4f") for p in MOVING_PHASES]
+    columns += [(p, f"{PHASE_SHORT[p]} max|·|", ".4f") for p in MOVING_PHASES]
     if has_compensation:
         columns += [("rate", "max |ė| [mm/s]", ".4f"), ("e", "max |e| [mm]", ".4f")]
     for c in cables:
@@ -60,20 +57,6 @@ def other_error_table(summary: dict[str, Any]) -> str:
     if has_compensation:
         heading += ", and the compensation impedance added (ė = v_c − v_d, e)"
     return f"{heading}\n{format_table(rows, columns)}"
-
-
-def band_rows(entries: Sequence[dict[str, Any]], key: str,
-              extra: dict[str, str] | None = None) -> list[dict[str, Any]]:
-    """One table row per cable or module (``key``): its ``key``, the phases' min, max and RMS
-    and the ``extra`` fields (row key → entry key)."""
-    rows = []
-    for e in entries:
-        row = {key: e[key], **{k: e.get(field) for k, field in (extra or {}).items()}}
-        for p in MOVING_PHASES:
-            for k in ("min", "max", "rms"):
-                row[f"{p}.{k}"] = e[p][f"{k}_mm_s"]
-        rows.append(row)
-    return rows
 
 
 def band_tables(summary: dict[str, Any], cable_extra: Sequence[tuple[str, str, str, str]] = ()

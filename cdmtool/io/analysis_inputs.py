@@ -511,3 +511,47 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
                          {"profile": str(profile_path), "profile_start_s": repr(start)},
                          series=tuple(bands), phases=phase_grid, cable_extra=tuple(extra),
                          duration_s=last - first, alignment=alignment.summary())
+
+
+def load_velocity(path: Path, config, profile: Path | None = None, offset: float | None = None,
+                  bus_channels: tuple[str, ...] | None = None, progress=None,
+                  figure: bool = True):
+    """The :class:`VelocityInput` of a run log (MCAP written by
+    cdmtool) or a raw CAN log (with its ``profile``; ``progress(bytes)`` as it is read)."""
+    from cdmtool.errors import UnknownChannel
+
+    if path.is_dir():
+        raise FileError(f"cannot read {path}: it is a folder")
+    if not path.exists():
+        raise FileError(f"cannot read {path}: no such file")
+    if path.suffix.lower() == ".mcap" and is_run_log(path):
+        for name, value in (("--profile", profile), ("--offset", offset),
+                            ("--bus-channel", bus_channels)):
+            if value is not None:
+                raise InputError(f"{name} does not apply to run log {path}: its ticks hold the "
+                                 "desired and the measured velocity")
+        from cdmtool.runlog.reader import read_run_log
+
+        return run_log_velocity(read_run_log(path, RUN_LOG_VELOCITY_FIELDS), config)
+    try:
+        return raw_log_velocity(path, config, profile, offset, bus_channels, progress, figure)
+    except UnknownChannel as e:
+        raise e.with_option("--bus-channel") from None
+
+
+def is_raw_log(path: Path) -> bool:
+    """Whether ``path`` is read as a raw CAN log (not a cdmtool run log)."""
+    return path.suffix.lower() != ".mcap" or not is_run_log(path)
+
+
+def is_raw_log_file(path: Path) -> bool:
+    """Whether ``path`` is a raw CAN log (a folder or a missing file is not: its own error
+    says what it is)."""
+    return path.is_file() and is_raw_log(path)
+
+
+def is_run_log(path: Path) -> bool:
+    """Whether an MCAP file is a cdmtool run log (its first records name /cdmtool/ topics or
+    the cdmtool metadata), not a raw CAN recording; unreadable files count as run logs, so
+    that the run-log reader reports what is wrong with them."""
+    return not mcap_is_raw_can(path)

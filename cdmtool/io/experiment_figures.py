@@ -10,6 +10,7 @@ stationary state shaded and its errors stated.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -135,3 +136,20 @@ def draw_load(panels: list[dict]) -> Figure:
 def plot_load(panels: list[dict], path: str | Path) -> Path:
     """Draw :func:`draw_load` into ``path`` (format by suffix)."""
     return save_figure(draw_load(panels), check_figure_path(path))
+
+
+#: colours of loaded trajectories in Fig. 11 (the reference is blue)
+LOADED_COLOURS = ("tab:red", "tab:green", "tab:orange", "tab:purple", "tab:brown", "tab:pink",
+                  "tab:olive", "tab:cyan")
+
+
+def stiffness_figure(reference: tuple[str, Any, Any], loaded, results, force_n: float):
+    name, time, points = reference
+    trajectories = [(f"reference: {name}", "tab:blue", time, points)]
+    errors = []
+    for i, ((label, t, p), (_, tr, r)) in enumerate(zip(loaded, results)):
+        colour = LOADED_COLOURS[i % len(LOADED_COLOURS)]
+        trajectories.append((f"loaded: {label}", colour, t, p))
+        errors.append((label, colour, tr, r))
+    return draw_trajectory_errors(trajectories, errors,
+                                  f"stiffness K = F/ΔD (Eq. 38), F = {force_n:.4g} N")

@@ -7,6 +7,7 @@ apply. Cables are styled as in the planner's figures (:func:`cdmtool.io.figures.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -117,3 +118,11 @@ def plot_tracking(path: str | Path, time: np.ndarray, v: np.ndarray, v_reference
     fig = draw_tracking(np.asarray(time), np.asarray(v), np.asarray(v_reference),
                         np.asarray(phases), title, judged)
     return save_figure(fig, path, group, dpi=110)
+
+
+def velocity_figure(data, phases, summary: dict[str, Any], title: str = ""):
+    from cdmtool.analysis.velocity import judged_reference
+
+    return draw_tracking(data.time - data.time[0], data.v, judged_reference(data, summary),
+                         phases, title or f"{data.path.name}: velocity tracking",
+                         summary["judged_error"])

@@ -14,6 +14,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from cdmtool.analysis.tracking import MOVING_PHASES
+
 #: the files `analyze report` writes into its folder
 REPORT_HTML = "report.html"
 REPORT_JSON = "report.json"
@@ -118,3 +120,26 @@ def write_report(folder: Path, document: str, summary: dict[str, Any]) -> tuple[
         write_text(targets[0], document, group)
         write_json(targets[1], summary, group)
     return targets
+
+
+# --- the band tables (Section 5.2) as rows, for the page and the text (cli.band_tables) ---
+
+#: a phase's short name in a column header
+PHASE_SHORT = {"acceleration": "acc", "constant": "const", "deceleration": "dec"}
+#: the band columns: key ``phase.stat``, header, number format
+BAND_COLUMNS = [(f"{p}.{k}", f"{PHASE_SHORT[p]} {k}", fmt) for p in MOVING_PHASES
+                for k, fmt in (("min", "+.4f"), ("max", "+.4f"), ("rms", ".4f"))]
+
+
+def band_rows(entries: Sequence[dict[str, Any]], key: str,
+              extra: dict[str, str] | None = None) -> list[dict[str, Any]]:
+    """One table row per cable or module (``key``): its ``key``, the phases' min, max and RMS
+    and the ``extra`` fields (row key → entry key)."""
+    rows = []
+    for e in entries:
+        row = {key: e[key], **{k: e.get(field) for k, field in (extra or {}).items()}}
+        for p in MOVING_PHASES:
+            for k in ("min", "max", "rms"):
+                row[f"{p}.{k}"] = e[p][f"{k}_mm_s"]
+        rows.append(row)
+    return rows
