@@ -130,3 +130,43 @@ def test_raw_log_options_with_only_run_logs_are_refused(trio, tmp_path, option):
     assert error_line(result) == (f"error: {option[0]} applies to raw CAN logs, and LOG… are all run "
                                   "logs (each holds its own profile and timing)")
     assert not (tmp_path / "r").exists()
+
+
+def test_each_run_log_is_read_once_for_its_velocities_and_its_end_point(trio, monkeypatch):
+    """A report's part of a run log reads the file once (a one-hour log takes ~30 s to read),
+    with the velocity fields only, and still has the end-point trajectory for the stiffness."""
+    import numpy as np
+
+    import cdmtool.runlog.reader as reader
+    from cdmtool.io.analysis_inputs import RUN_LOG_VELOCITY_FIELDS
+    from cdmtool.io.config import load_config
+    from cdmtool.io.report_assembly import analyse_for_report
+
+    calls = []
+    real = reader.read_run_log
+
+    def counted(path, fields=None):
+        calls.append((str(path), fields))
+        return real(path, fields)
+
+    monkeypatch.setattr(reader, "read_run_log", counted)
+    part = analyse_for_report(str(trio[1]), load_config(None))
+    assert part["error"] is None and calls == [(str(trio[1]), RUN_LOG_VELOCITY_FIELDS)]
+    time, points = part["trajectory"]
+    assert time.size >= 2 and points.shape == (time.size, 3) and np.isfinite(points).all()
+
+
+def test_the_report_workers_do_not_import_the_cli(trio):
+    """The workers of `analyze report` run io.report_assembly, not the CLI module."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from cdmtool.io.config import load_config; "
+            "from cdmtool.io.report_assembly import analyse_for_report; "
+            f"part = analyse_for_report({str(trio[0])!r}, load_config(None)); "
+            "assert part['error'] is None, part['error']; "
+            "print(sorted(m for m in sys.modules if m.startswith('cdmtool.cli')))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"

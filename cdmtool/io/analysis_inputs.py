@@ -205,20 +205,29 @@ def read_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """An end-point trajectory: time (s, (n,)) and points (mm, (n, 3)) of a run log's
     ``/cdmtool/end_point`` or of a CSV file with the columns time_s, x_mm, y_mm, z_mm.
     FileError if it cannot be read, InputError if it holds no usable trajectory."""
-    from cdmtool.params import check_finite
-
     path = Path(path)
     if path.suffix.lower() == ".mcap":
         from cdmtool.runlog.reader import read_run_log
 
-        frame = read_run_log(path).end_point
-        if len(frame) == 0:
-            raise InputError(f"{path} has no end point (/cdmtool/end_point): no trajectory")
-    elif path.suffix.lower() == ".csv":
-        frame = _trajectory_csv(path)
-    else:
-        raise InputError(f"cannot read {path}: a trajectory is a run log (.mcap) or a CSV file "
-                         f"with the columns {', '.join(TRAJECTORY_COLUMNS)}")
+        return run_log_trajectory(read_run_log(path, fields=()))   # no tick field: the end point
+    if path.suffix.lower() == ".csv":
+        return _trajectory_of(_trajectory_csv(path), path)
+    raise InputError(f"cannot read {path}: a trajectory is a run log (.mcap) or a CSV file "
+                     f"with the columns {', '.join(TRAJECTORY_COLUMNS)}")
+
+
+def run_log_trajectory(log) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`read_trajectory` of a run log already read (its ``end_point``)."""
+    if len(log.end_point) == 0:
+        raise InputError(f"{log.path} has no end point (/cdmtool/end_point): no trajectory")
+    return _trajectory_of(log.end_point, log.path)
+
+
+def _trajectory_of(frame, path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Time and points of a trajectory's table (columns :data:`TRAJECTORY_COLUMNS`), checked:
+    finite, at least 2 samples, time increasing."""
+    from cdmtool.params import check_finite
+
     time = check_finite(frame["time_s"].to_numpy(dtype=float),
                         lambda i: f"{path}: time_s at row {i[0] + 1}")
     points = check_finite(frame[["x_mm", "y_mm", "z_mm"]].to_numpy(dtype=float),
@@ -520,23 +529,34 @@ def load_velocity(path: Path, config, profile: Path | None = None, offset: float
     cdmtool) or a raw CAN log (with its ``profile``; ``progress(bytes)`` as it is read)."""
     from cdmtool.errors import UnknownChannel
 
-    if path.is_dir():
-        raise FileError(f"cannot read {path}: it is a folder")
-    if not path.exists():
-        raise FileError(f"cannot read {path}: no such file")
-    if path.suffix.lower() == ".mcap" and is_run_log(path):
+    if not is_raw_log(_readable(path)):
         for name, value in (("--profile", profile), ("--offset", offset),
                             ("--bus-channel", bus_channels)):
             if value is not None:
                 raise InputError(f"{name} does not apply to run log {path}: its ticks hold the "
                                  "desired and the measured velocity")
-        from cdmtool.runlog.reader import read_run_log
-
-        return run_log_velocity(read_run_log(path, RUN_LOG_VELOCITY_FIELDS), config)
+        return run_log_velocity(read_velocity_run_log(path), config)
     try:
         return raw_log_velocity(path, config, profile, offset, bus_channels, progress, figure)
     except UnknownChannel as e:
         raise e.with_option("--bus-channel") from None
+
+
+def _readable(path: Path) -> Path:
+    """``path``, or FileError if it is a folder or missing."""
+    if path.is_dir():
+        raise FileError(f"cannot read {path}: it is a folder")
+    if not path.exists():
+        raise FileError(f"cannot read {path}: no such file")
+    return path
+
+
+def read_velocity_run_log(path: Path):
+    """A run log with the tick fields of :data:`RUN_LOG_VELOCITY_FIELDS` (and its end point,
+    which :func:`run_log_trajectory` takes)."""
+    from cdmtool.runlog.reader import read_run_log
+
+    return read_run_log(_readable(path), RUN_LOG_VELOCITY_FIELDS)
 
 
 def is_raw_log(path: Path) -> bool:

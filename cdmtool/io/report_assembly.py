@@ -11,7 +11,13 @@ from typing import Any
 
 from cdmtool.analysis.trajectories import STATIONARY_RULE, stiffness_results
 from cdmtool.analysis.velocity import velocity_analysis
-from cdmtool.io.analysis_inputs import is_raw_log, load_velocity
+from cdmtool.io.analysis_inputs import (
+    is_raw_log_file,
+    load_velocity,
+    read_velocity_run_log,
+    run_log_trajectory,
+    run_log_velocity,
+)
 
 
 def alignment_text(a: dict[str, Any]) -> str:
@@ -36,17 +42,19 @@ def analyse_for_report(path: str, config, raw_options: tuple = (None, None, None
                            "trajectory": None, "error": None}
     try:
         log = Path(path)
-        raw = log.exists() and not log.is_dir() and is_raw_log(log)
-        data = load_velocity(log, config, *(raw_options if raw else ()))
+        run = None
+        if is_raw_log_file(log):
+            data = load_velocity(log, config, *raw_options)
+        else:   # read once: the velocities and the end point
+            run = read_velocity_run_log(log)
+            data = run_log_velocity(run, config)
         out["metadata"] = data.metadata
         summary, phases = velocity_analysis(data)
         out["velocity"] = summary
         out["figure"] = figure_png(velocity_figure(data, phases, summary))
-        if not raw:
-            from cdmtool.io.analysis_inputs import read_trajectory
-
+        if run is not None:
             try:
-                out["trajectory"] = read_trajectory(log)
+                out["trajectory"] = run_log_trajectory(run)
             except CdmError:
                 pass  # no end point: no stiffness for this log
     except CdmError as e:
