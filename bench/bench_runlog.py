@@ -4,7 +4,7 @@
 Writes a run log of ``--minutes`` of 12-cable ticks at 1 kHz (random values, through
 RunLogWriter.ticks, no frames, no profile attached), then, each in an interpreter of its own,
 measures the wall time and peak resident memory of: ``read_run_log`` of every field,
-``read_run_log`` of the fields `analyze velocity` reads, and the whole
+what `analyze velocity` reads of it (``read_velocity_run_log``), and the whole
 `cdmtool analyze velocity LOG --json` process. A log shorter than an hour gets its one-hour
 figures extrapolated linearly, and says so.
 
@@ -32,14 +32,14 @@ from cdmtool.runlog.writer import RunLogWriter
 _BLOCK = 10_000
 
 _READ = """
-import resource, sys, time
+import sys, time
 t0 = time.perf_counter()
-from cdmtool.io.analysis_inputs import RUN_LOG_VELOCITY_FIELDS
+from pathlib import Path
+from cdmtool.io.analysis_inputs import read_velocity_run_log
 from cdmtool.runlog.reader import read_run_log
-run = read_run_log(sys.argv[1], None if sys.argv[2] == "all" else RUN_LOG_VELOCITY_FIELDS)
-t = time.perf_counter() - t0
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(len(run.ticks), t, peak)
+path = Path(sys.argv[1])
+run = read_run_log(path) if sys.argv[2] == "all" else read_velocity_run_log(path)
+print(len(run.ticks), time.perf_counter() - t0)
 """
 
 
@@ -72,11 +72,15 @@ def main(argv: list[str] | None = None) -> int:
               f"{os.path.getsize(path) / 1e6:,.0f} MB, written in "
               f"{time.perf_counter() - t0:.1f} s")
         for which, label in (("all", "every field"),
-                             ("velocity", "the fields analyze velocity reads")):
-            done = subprocess.run([sys.executable, "-c", _READ, str(path), which],
-                                  capture_output=True, text=True, check=True)
-            n, seconds, peak = done.stdout.split()
-            n, seconds, peak = int(n), float(seconds), int(peak)
+                             ("velocity", "what analyze velocity reads")):
+            # started from MEASURE's small interpreter: a child's peak RSS starts at its
+            # parent's at the fork, and this process has just written the log
+            done = subprocess.run([sys.executable, "-c", MEASURE, sys.executable, "-c", _READ,
+                                   str(path), which], capture_output=True, text=True,
+                                  check=True)
+            result = json.loads(done.stdout.splitlines()[-1])
+            n, seconds = result["stdout"].split()
+            n, seconds, peak = int(n), float(seconds), result["peak_rss_bytes"]
             if n != ticks:
                 print(f"MISMATCH: read {n:,} of {ticks:,} ticks", file=sys.stderr)
                 return 1

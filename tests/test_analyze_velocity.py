@@ -254,3 +254,23 @@ def test_a_raw_log_without_its_profile_is_refused(tmp_path):
     raw.write_text("(0.000000) can0 201#0000000000000000\n")
     result = invoke("analyze", "velocity", raw)
     assert result.exit_code == 3 and "--profile" in error_line(result)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(1, 40), st.lists(st.integers(0, 12), max_size=6), st.integers(0, 2**32 - 1))
+def test_the_angle_check_reduced_batch_by_batch_is_that_of_the_whole_run(n, cuts, seed):
+    """The check of Eq. 36 against Eq. 35 that a run log's reading reduces (its positions
+    not kept) is the RMS of v − the velocity of the positions over the whole run, however
+    the ticks come in batches (one tick alone: its position velocity is 0)."""
+    from cdmtool.analysis.velocity import PositionVelocityCheck, velocity_from_positions
+
+    rng = np.random.default_rng(seed)
+    time = np.cumsum(rng.uniform(0.5e-3, 2e-3, n))
+    x, v = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    whole = np.sqrt(np.mean((v - velocity_from_positions(time, x)) ** 2, axis=0))
+    check = PositionVelocityCheck()
+    assert check.rms_mm_s().size == 0
+    edges = [0, *sorted(min(c, n) for c in cuts), n]
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        check.add(time[lo:hi], x[lo:hi], v[lo:hi])
+    np.testing.assert_allclose(check.rms_mm_s(), whole, rtol=1e-12)

@@ -604,3 +604,90 @@ def test_a_pumped_log_whose_writer_died_is_a_clear_error_at_close(tmp_path: Path
         log.pump()                          # no exception in the loop
     with pytest.raises(FileError, match="cannot write run log"):
         log.close()
+
+
+class _Gathered:
+    """A reduction that keeps every batch it is given."""
+
+    def __init__(self, *fields: str) -> None:
+        self.fields = fields
+        self.batches: list[tuple[np.ndarray, ...]] = []
+
+    def add(self, time_s, *values) -> None:
+        self.batches.append((np.array(time_s), *(np.array(v) for v in values)))
+
+    def joined(self) -> list[np.ndarray]:
+        return [np.concatenate(parts) for parts in zip(*self.batches)]
+
+
+def test_a_reduction_is_given_every_tick_the_table_holds_in_its_order(tmp_path: Path):
+    """What an analysis reduces as the log is read (fields kept or not) is the ticks of the
+    table, in its order, in several batches; of a cut log, those up to the cut."""
+    path = tmp_path / "run.mcap"
+    with RunLogWriter(path) as log:
+        for k in range(5000):   # several chunks, more ticks than a batch
+            log.tick(k * 1e-3, _values(k), compute_us=float(k))
+    whole = read_run_log(path)
+    gathered = _Gathered("x_mm", "v_mm_s")
+    run = read_run_log(path, ("v_mm_s",), (gathered,))
+    assert run.reductions == (gathered,) and len(gathered.batches) > 1
+    time, x, v = gathered.joined()
+    np.testing.assert_array_equal(time, whole.ticks["time_s"])
+    np.testing.assert_array_equal(x, whole.cable_values("x_mm"))
+    np.testing.assert_array_equal(v, run.cable_values("v_mm_s"))
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:path.stat().st_size // 2])
+    gathered = _Gathered("tension_n")
+    run = read_run_log(cut, (), (gathered,))
+    assert not run.complete and 0 < len(run.ticks) < 5000
+    time, tension = gathered.joined()
+    np.testing.assert_array_equal(time, run.ticks["time_s"])
+    np.testing.assert_array_equal(tension, whole.cable_values("tension_n")[:len(time)])
+    with pytest.raises(ValueError, match="no tick field 'x'"):
+        read_run_log(path, (), (_Gathered("x"),))
+
+
+def test_a_reduction_of_json_ticks_is_given_the_same(tmp_path: Path):
+    """Logs written before the ticks were CDR: the reduction parses its fields too."""
+    from mcap.writer import Writer
+
+    path = tmp_path / "json.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f, chunk_size=4096)
+        writer.start(profile="", library="test")
+        tick = writer.register_channel(TICK_TOPIC, "json",
+                                       writer.register_schema("t", "jsonschema", b"{}"))
+        for k in range(50):
+            message = {"time_s": k * 1e-3, "compute_us": 1.0, "late_us": 0.0,
+                       **{name: v.tolist() for name, v in _values(k, 2).items()}}
+            writer.add_message(tick, 10**18 + k * 10**6, orjson.dumps(message), 0)
+        writer.finish()
+    gathered = _Gathered("x_mm")
+    run = read_run_log(path, ("v_mm_s",), (gathered,))
+    time, x = gathered.joined()
+    np.testing.assert_array_equal(time, run.ticks["time_s"])
+    np.testing.assert_array_equal(x, [_values(k, 2)["x_mm"] for k in range(50)])
+
+
+def test_a_closed_logs_summary_states_its_ticks_and_a_wrong_count_is_only_a_hint(
+        tmp_path: Path, monkeypatch):
+    """The table of a closed log is sized by its summary's tick count (a one-hour log's
+    is allocated once); a count that is wrong, or none (a cut log), reads the same."""
+    import cdmtool.runlog.reader as reader
+
+    path = tmp_path / "run.mcap"
+    with RunLogWriter(path, n_cables=3) as log:
+        log.event(0.0, "start", "test")
+        for k in range(3000):
+            log.tick(k * 1e-3, _values(k, 3))
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        assert mcap_records.summary_counts(f, size) == {TICK_TOPIC: 3000, EVENTS_TOPIC: 1}
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:-100])
+    with open(cut, "rb") as f:
+        assert mcap_records.summary_counts(f, size - 100) == {}
+    truth = read_run_log(path)
+    for stated in (10, 3000, 2999, 10**6, 10**15):
+        monkeypatch.setattr(reader, "summary_counts", lambda *a, n=stated: {TICK_TOPIC: n})
+        assert read_run_log(path).ticks.equals(truth.ticks), stated

@@ -153,3 +153,40 @@ def test_arrays_of_the_wrong_shape_are_refused():
         velocity_error_bands(np.arange(4), v, v, np.zeros((5, 2)))
     with pytest.raises(InputError, match="measured velocity must have shape"):
         velocity_error_bands(np.arange(5), v, np.zeros((4, 2)), np.zeros((5, 2)))
+
+
+def _float_phases(v: np.ndarray, a: np.ndarray, limits) -> np.ndarray:
+    """The rule of one cable's phases as first written, in float64 and int64 (the oracle of
+    the int8/int32 form that keeps a one-hour log's temporaries small)."""
+    from cdmtool.analysis.tracking import ZERO_TOLERANCE
+
+    moving = np.abs(v) > ZERO_TOLERANCE * limits.v_max
+    flat = moving & (np.abs(a) <= ZERO_TOLERANCE * limits.a_max)
+    before, after = np.zeros_like(flat), np.zeros_like(flat)
+    before[1:], after[:-1] = flat[:-1], flat[1:]
+    cruise = flat & (before | after)
+    sign = np.sign(v) * moving
+    starts = moving & (sign != np.concatenate([[0.0], sign[:-1]]))
+    ends = moving & ~starts & (cruise | (~flat & (a * v < 0)))
+    count = np.cumsum(ends)
+    at_start = np.maximum.accumulate(np.where(starts, count - ends, -1))
+    phases = np.full(v.shape, REST, dtype=np.int8)
+    phases[moving] = DECELERATION
+    phases[moving & cruise] = CONSTANT
+    phases[moving & (count - np.maximum(at_start, 0) == 0)] = ACCELERATION
+    return phases
+
+
+step_value = st.sampled_from([0.0, 1e-9, 2.0, -2.0, 5.0, -0.5, float("nan")])
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(step_value, step_value), min_size=1, max_size=60))
+def test_the_phases_are_those_of_the_rule_and_take_the_acceleration_a_cable_at_a_time(pairs):
+    v = np.array([[p[0], -p[0]] for p in pairs])
+    a = np.array([[p[1], p[1]] for p in pairs])
+    expected = np.column_stack([_float_phases(v[:, c], a[:, c], LIMITS) for c in range(2)])
+    np.testing.assert_array_equal(motion_phases(v, a, LIMITS), expected)
+    np.testing.assert_array_equal(motion_phases(v, lambda c: a[:, c], LIMITS), expected)
+    with pytest.raises(InputError, match="acceleration of cable 1 must have shape"):
+        motion_phases(v, lambda c: a[:-1, c] if len(a) > 1 else a[:, c][:, None], LIMITS)

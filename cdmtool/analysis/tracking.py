@@ -61,8 +61,11 @@ ERROR_MEANINGS = {
 ERROR_NAMES = {TRACKING_ERROR: "tracking error v − v_c", DEVIATION: "deviation from the plan v − v_d"}
 
 
-def _as_samples(name: str, values: Any, shape: tuple[int, ...] | None = None) -> np.ndarray:
-    a = np.asarray(values, dtype=float)
+def _as_samples(name: str, values: Any, shape: tuple[int, ...] | None = None,
+                dtype: Any = float) -> np.ndarray:
+    """``values`` as a (samples, cables) array (of ``dtype``; None: as they are, e.g. the
+    int8 phase codes, not copied to floats), InputError naming ``name`` if not."""
+    a = np.asarray(values, dtype=dtype)
     if a.ndim != 2 or (shape is not None and a.shape != shape):
         want = "(samples, cables)" if shape is None else f"{shape}"
         raise InputError(f"{name} must have shape {want} (got {a.shape})")
@@ -73,13 +76,24 @@ def motion_phases(v_desired: Any, a_desired: Any, limits: Any) -> np.ndarray:
     """The motion phase of every sample of every cable, shape (n, cables), codes
     :data:`REST`, :data:`ACCELERATION`, :data:`CONSTANT`, :data:`DECELERATION` (names in
     :data:`PHASES`; the rule in the module doc); ``limits`` gives v_max and a_max (mm/s,
-    mm/s²) for the tolerances. A cable at a time: a one-hour log's temporaries stay those of
-    one cable."""
+    mm/s²) for the tolerances. ``a_desired``: (n, cables), or a function of the cable's
+    index giving its (n,) column (a one-hour log need not hold every cable's at once). A
+    cable at a time: a one-hour log's temporaries stay those of one cable."""
     v = _as_samples("the desired velocity", v_desired)
-    a = _as_samples("the desired acceleration", a_desired, v.shape)
+    if callable(a_desired):
+        column = a_desired
+    else:
+        a = _as_samples("the desired acceleration", a_desired, v.shape)
+
+        def column(c: int) -> np.ndarray:
+            return a[:, c]
     phases = np.empty(v.shape, dtype=np.int8)
     for c in range(v.shape[1]):
-        phases[:, c] = _cable_phases(v[:, c], a[:, c], limits)
+        a_c = np.asarray(column(c), dtype=float)
+        if a_c.shape != (v.shape[0],):
+            raise InputError(f"the desired acceleration of cable {c + 1} must have shape "
+                             f"({v.shape[0]},) (got {a_c.shape})")
+        phases[:, c] = _cable_phases(v[:, c], a_c, limits)
     return phases
 
 
@@ -92,16 +106,19 @@ def _cable_phases(v: np.ndarray, a: np.ndarray, limits: Any) -> np.ndarray:
     after = np.zeros_like(flat)
     after[:-1] = flat[1:]
     cruise = flat & (before | after)
-    # a move starts where the velocity leaves zero or changes sign
-    sign = np.sign(v) * moving
-    previous = np.concatenate([[0.0], sign[:-1]])
+    # a move starts where the velocity leaves zero or changes sign (int8 and int32 below:
+    # a one-hour log's cable is 3.6 M samples, and its temporaries add up)
+    sign = (v > 0).view(np.int8) - (v < 0).view(np.int8)
+    sign[~moving] = 0
+    previous = np.zeros_like(sign)
+    previous[1:] = sign[:-1]
     starts = moving & (sign != previous)
     # its acceleration ends at the first cruise sample or where the speed falls (a·v < 0,
     # after the peak), never on its first sample
     ends = moving & ~starts & (cruise | (~flat & (a * v < 0)))
-    count = np.cumsum(ends)
+    count = np.cumsum(ends, dtype=np.int32)
     # the count of ends before each move's start, carried along the move (count never falls)
-    at_start = np.maximum.accumulate(np.where(starts, count - ends, -1))
+    at_start = np.maximum.accumulate(np.where(starts, count - ends, np.int32(-1)))
     accelerating = moving & (count - np.maximum(at_start, 0) == 0)
     phases = np.full(v.shape, REST, dtype=np.int8)
     phases[moving] = DECELERATION
@@ -112,15 +129,18 @@ def _cable_phases(v: np.ndarray, a: np.ndarray, limits: Any) -> np.ndarray:
 
 def _stats(error: np.ndarray, time: np.ndarray, where: np.ndarray) -> dict[str, Any]:
     """min, max, RMS (mm/s), count, first and last time (s) of ``error`` where ``where``;
-    None for an empty phase."""
-    e = error[where]
+    None for an empty phase. ``where`` is (n, k) for ``error`` (n, k); the phase's times are
+    those of the samples where any of the k is in it. No temporaries beyond the selection (a
+    one-hour log's module has 10.8 M samples)."""
+    e = error[where]   # a copy: squared in place below
     if e.size == 0:
         return {"min_mm_s": None, "max_mm_s": None, "rms_mm_s": None, "samples": 0,
                 "start_s": None, "end_s": None}
-    t = np.broadcast_to(time[:, None], where.shape)[where]
-    return {"min_mm_s": float(e.min()), "max_mm_s": float(e.max()),
-            "rms_mm_s": float(np.sqrt(np.mean(e * e))), "samples": int(e.size),
-            "start_s": float(t.min()), "end_s": float(t.max())}
+    low, high = float(e.min()), float(e.max())
+    np.multiply(e, e, out=e)
+    t = time[where.any(axis=1)]
+    return {"min_mm_s": low, "max_mm_s": high, "rms_mm_s": float(np.sqrt(np.mean(e))),
+            "samples": int(e.size), "start_s": float(t.min()), "end_s": float(t.max())}
 
 
 def velocity_error_bands(time: Any, v_desired: Any, v_measured: Any, phases: Any
@@ -135,7 +155,7 @@ def velocity_error_bands(time: Any, v_desired: Any, v_measured: Any, phases: Any
     if t.shape != (v_d.shape[0],):
         raise InputError(f"the time must have {v_d.shape[0]} samples (got shape {t.shape})")
     v_m = _as_samples("the measured velocity", v_measured, v_d.shape)
-    codes = _as_samples("the phases", phases, v_d.shape)
+    codes = _as_samples("the phases", phases, v_d.shape, dtype=None)
     n_cables = v_d.shape[1]
     cables, modules = [], []
     # a module at a time: a one-hour log's temporaries stay those of three cables

@@ -96,10 +96,16 @@ def desired_at(time_s: Any, start_s: float, period_s: float, values: Any) -> np.
     v = np.asarray(values, dtype=float)
     if v.shape[0] == 0:
         raise InputError("the profile has no samples")
+    return v[sample_in_force(time_s, start_s, period_s, v.shape[0])]
+
+
+def sample_in_force(time_s: Any, start_s: float, period_s: float, samples: int) -> np.ndarray:
+    """The index of the sample of :func:`desired_at` at each instant of ``time_s``, for a
+    profile of ``samples`` samples (≥ 1)."""
     t = np.asarray(time_s, dtype=float)
     # a millionth of a period absorbs the rounding of tick times k·T
     k = np.floor((t - start_s) / period_s + 1e-6).astype(np.int64)
-    return v[np.clip(k, 0, v.shape[0] - 1)]
+    return np.clip(k, 0, samples - 1)
 
 
 def velocity_from_positions(time_s: Any, position_mm: Any) -> np.ndarray:
@@ -113,6 +119,63 @@ def velocity_from_positions(time_s: Any, position_mm: Any) -> np.ndarray:
     dt = np.diff(t).reshape((-1,) + (1,) * (x.ndim - 1))
     v = np.diff(x, axis=0) / dt
     return np.concatenate([v[:1], v])
+
+
+class PositionVelocityCheck:
+    """The check of Eq. 36 against Eq. 35: per cable, the RMS (mm/s) of the measured
+    velocity v minus the velocity of the measured positions x
+    (:func:`velocity_from_positions`), over ticks given a batch at a time, in time order
+    (:meth:`add`): what a one-hour run log's analysis reduces as it reads, instead of
+    keeping its 3.6 M × 12 positions."""
+
+    #: the per-cable tick fields :meth:`add` takes, in its order
+    fields = ("x_mm", "v_mm_s")
+
+    def __init__(self) -> None:
+        self._squares: np.ndarray | None = None
+        self._count = 0
+        #: the time and positions of the last tick added
+        self._last: tuple[float, np.ndarray] | None = None
+        #: the first tick's v, until the second's position velocity (which is its) is known
+        self._first_v: np.ndarray | None = None
+
+    def add(self, time_s: Any, x_mm: Any, v_mm_s: Any) -> None:
+        """The next ticks: times (k,), positions and velocities (k, cables)."""
+        t = np.asarray(time_s, dtype=float)
+        x, v = np.asarray(x_mm, dtype=float), np.asarray(v_mm_s, dtype=float)
+        if t.size == 0:
+            return
+        if self._last is None:
+            self._first_v = v[0].copy()
+            self._last = (float(t[0]), x[0].copy())
+            t, x, v = t[1:], x[1:], v[1:]
+            if t.size == 0:
+                return
+        t_before, x_before = self._last
+        dt = np.diff(t, prepend=t_before)[:, None]
+        v_positions = np.diff(x, axis=0, prepend=x_before[None]) / dt
+        if self._first_v is not None:
+            self._accumulate(self._first_v[None] - v_positions[:1])
+            self._first_v = None
+        self._accumulate(v - v_positions)
+        self._last = (float(t[-1]), x[-1].copy())
+
+    def _accumulate(self, difference: np.ndarray) -> None:
+        squares = np.sum(difference * difference, axis=0)
+        self._squares = squares if self._squares is None else self._squares + squares
+        self._count += difference.shape[0]
+
+    def rms_mm_s(self) -> np.ndarray:
+        """Per cable, the RMS of the ticks added so far; empty before any tick. One tick
+        alone has no position velocity: it is taken as 0 (as :func:`velocity_from_positions`
+        does)."""
+        if self._first_v is not None:
+            squares, count = self._first_v ** 2, 1
+        elif self._squares is None:
+            return np.zeros(0)
+        else:
+            squares, count = self._squares, self._count
+        return np.sqrt(squares / count)
 
 
 def tracking_summary(time_s: Any, v_desired: Any, a_desired: Any, v_measured: Any, limits: Any,

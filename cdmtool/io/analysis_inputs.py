@@ -34,7 +34,9 @@ class VelocityInput:
     path: Path
     time: np.ndarray
     v_desired: np.ndarray
-    a_desired: np.ndarray
+    #: (n, cables), or a function of a cable's index giving its (n,) column (a run log's:
+    #: :func:`cdmtool.analysis.tracking.motion_phases` takes either)
+    a_desired: Any
     v: np.ndarray
     #: frames (ticks) lost and late, per cable
     lost: np.ndarray
@@ -104,9 +106,9 @@ def _attached_profile(log, config) -> tuple[Any, str] | None:
     return profile, name
 
 
-#: the per-cable tick fields :func:`run_log_velocity` reads (``read_run_log(fields=…)``)
-RUN_LOG_VELOCITY_FIELDS = ("v_desired_mm_s", "v_mm_s", "x_mm", "v_command_mm_s",
-                           "compensation_mm")
+#: the per-cable tick fields :func:`run_log_velocity` keeps (``read_run_log(fields=…)``); the
+#: positions x_mm it only reduces, as they are read (:func:`read_velocity_run_log`)
+RUN_LOG_VELOCITY_FIELDS = ("v_desired_mm_s", "v_mm_s", "v_command_mm_s", "compensation_mm")
 
 
 def run_log_velocity(log, fallback_config) -> VelocityInput:
@@ -114,9 +116,10 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
     InputError for a log without ticks or whose profile is not the one its ticks follow."""
     from cdmtool.analysis.velocity import (
         LATE_TICK_FRACTION,
+        PositionVelocityCheck,
         desired_at,
         frame_gaps,
-        velocity_from_positions,
+        sample_in_force,
     )
     from cdmtool.runlog.reader import tick_column
 
@@ -132,11 +135,12 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
     columns = {field: log.cable_values(field) for field in RUN_LOG_VELOCITY_FIELDS
                if tick_column(1, field) in ticks}
     v_desired, v = columns["v_desired_mm_s"], columns["v_mm_s"]
-    # the check of Eq. 36: the velocity of the positions the unwrapped angles gave (Eq. 35);
-    # a cable at a time (a one-hour log's (ticks, cables) temporaries would be GBs)
-    x = columns.pop("x_mm")
-    check = [float(np.sqrt(np.mean((v[:, c] - velocity_from_positions(time, x[:, c])) ** 2)))
-             for c in range(n)]
+    # the check of Eq. 36: the velocity of the positions the unwrapped angles gave (Eq. 35),
+    # reduced as the log was read, or here of the positions it kept
+    check = next((r for r in log.reductions if isinstance(r, PositionVelocityCheck)), None)
+    if check is None:
+        check = PositionVelocityCheck()
+        check.add(time, log.cable_values("x_mm"), v)
     notes = []
     if not log.complete:
         notes.append(f"the log is cut (its run did not close it): analysed up to "
@@ -145,8 +149,8 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
     if attached is None:
         notes.append("no profile is attached to the log: the desired acceleration is the "
                      "difference of the desired velocity")
-        a_desired = np.diff(v_desired, axis=0, prepend=v_desired[:1])
-        a_desired /= period
+        def a_desired(c: int) -> np.ndarray:   # a cable at a time (see motion_phases)
+            return np.diff(v_desired[:, c], prepend=v_desired[0, c]) / period
     else:
         profile, name = attached
         if profile.n_cables > n:
@@ -182,8 +186,11 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
         if worst > 1e-9 * limits.v_max:
             raise InputError(f"{log.path}: its ticks do not follow its attached profile {name} "
                              f"(desired velocities differ by up to {worst:.3g} mm/s)")
-        a_desired = np.zeros((time.size, n))
-        a_desired[:, :profile.n_cables] = desired_at(at, start, period, profile.acceleration)
+        sample = sample_in_force(at, start, period, len(profile.acceleration))
+
+        def a_desired(c: int) -> np.ndarray:   # a cable at a time; at rest past the profile's
+            return profile.acceleration[sample, c] if c < profile.n_cables \
+                else np.zeros(time.size)
     lost, _ = frame_gaps(time, period)
     late = 0
     if "late_us" in ticks:
@@ -197,7 +204,8 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
     return VelocityInput(log.path, time, v_desired, a_desired, v, np.full(n, lost),
                          np.full(n, late), "run log", limits, tuple(notes),
                          dict(log.metadata),
-                         cable_extra=tuple({"angle_check_rms_mm_s": float(x)} for x in check),
+                         cable_extra=tuple({"angle_check_rms_mm_s": float(x)}
+                                           for x in check.rms_mm_s()),
                          v_command=v_command, compensation=columns.get("compensation_mm"))
 
 
@@ -552,11 +560,13 @@ def _readable(path: Path) -> Path:
 
 
 def read_velocity_run_log(path: Path):
-    """A run log with the tick fields of :data:`RUN_LOG_VELOCITY_FIELDS` (and its end point,
-    which :func:`run_log_trajectory` takes)."""
+    """A run log with the tick fields of :data:`RUN_LOG_VELOCITY_FIELDS`, its positions'
+    check reduced as they are read (not kept: a one-hour log's are 350 MB), and its end
+    point (which :func:`run_log_trajectory` takes)."""
+    from cdmtool.analysis.velocity import PositionVelocityCheck
     from cdmtool.runlog.reader import read_run_log
 
-    return read_run_log(_readable(path), RUN_LOG_VELOCITY_FIELDS)
+    return read_run_log(_readable(path), RUN_LOG_VELOCITY_FIELDS, (PositionVelocityCheck(),))
 
 
 def is_raw_log(path: Path) -> bool:

@@ -117,6 +117,45 @@ def ends_closed(stream, size: int) -> bool:
     return stream.read(len(MAGIC)) == MAGIC
 
 
+def summary_counts(stream, size: int) -> dict[str, int]:
+    """Messages per topic as a closed file's summary states them (its Statistics record, its
+    channels named by the summary's Channel records): what a reader may size its tables by
+    before reading. Empty for a file without a footer or whose summary holds no statistics,
+    or cannot be read (a hint only: the records themselves are what is read)."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Channel, Footer, Statistics
+
+    footer_at = size - len(MAGIC) - 9 - 20
+    if not ends_closed(stream, size) or footer_at < len(MAGIC):
+        return {}
+    try:
+        stream.seek(footer_at)
+        opcode, length = RECORD_HEAD.unpack(stream.read(9))
+        if opcode != FOOTER or length != 20:
+            return {}
+        footer = Footer.read(ReadDataStream(io.BytesIO(stream.read(20))))
+        start, end = footer.summary_start, footer.summary_offset_start or footer_at
+        if not len(MAGIC) <= start <= end <= footer_at:
+            return {}
+        stream.seek(start)
+        summary = stream.read(end - start)
+        topics: dict[int, str] = {}
+        counts: dict[int, int] = {}
+        pos = 0
+        while pos + 9 <= len(summary):
+            opcode, length = RECORD_HEAD.unpack_from(summary, pos)
+            body = summary[pos + 9:pos + 9 + length]
+            pos += 9 + length
+            if opcode == CHANNEL:
+                channel = Channel.read(ReadDataStream(io.BytesIO(body)))
+                topics[channel.id] = channel.topic
+            elif opcode == STATISTICS:
+                counts = Statistics.read(ReadDataStream(io.BytesIO(body))).channel_message_counts
+    except (*FORMAT_ERRORS, OSError, ValueError):
+        return {}
+    return {topics[i]: n for i, n in counts.items() if i in topics}
+
+
 def decompress(chunk) -> bytes:
     """The records of a Chunk (mcap's record), decompressed and checked against its CRC
     (when it has one); BrokenRecord if they cannot be."""

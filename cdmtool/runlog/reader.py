@@ -28,6 +28,7 @@ from cdmtool.io.mcap_records import (
     CanChannelReader,
     check_not_corrupt,
     read_records,
+    summary_counts,
 )
 from cdmtool.runlog.schema import (
     END_POINT_TOPIC,
@@ -62,11 +63,11 @@ class _Collector(CanChannelReader):
     gathered by :class:`~cdmtool.io.mcap_records.CanChannelReader`, the ticks, end point,
     events, metadata and attachments here."""
 
-    def __init__(self, fields: tuple[str, ...] | None = None) -> None:
+    def __init__(self, fields: tuple[str, ...] | None = None, reductions: tuple = ()) -> None:
         super().__init__("a raw CAN frame of the run log cannot be decoded")
         self.by_topic: dict[str, list[dict[str, Any]]] = {}
         #: the ticks, as columns a batch at a time (not a dict per tick: a one-hour log)
-        self.ticks = _TickTable(fields)
+        self.ticks = _TickTable(fields, reductions)
         self.metadata: dict[str, str] = {}
         self.attachments: dict[str, bytes] = {}
         self.time_zero_ns: int | None = None
@@ -138,6 +139,8 @@ class RunLog:
     frames: LoggedFrames | None = None
     #: cables of a tick (also when no per-cable field was read)
     n_cables: int = 0
+    #: the ``reductions`` :func:`read_run_log` gave the ticks to, done
+    reductions: tuple = ()
 
     def cable_values(self, field: str) -> np.ndarray:
         """A per-cable field of the ticks as a (ticks, cables) array: a view of the table
@@ -167,13 +170,17 @@ class _TickTable:
     them). CDR messages (:func:`~cdmtool.runlog.schema.tick_message`, what cdmtool writes) are
     a batch's one ``np.frombuffer``; JSON messages (logs written before) are parsed with orjson
     one by one, their dicts dropped once copied, a ``null`` (NaN or ±inf) read as NaN.
-    ``fields``: the per-cable fields kept (None: all of them)."""
+    ``fields``: the per-cable fields kept (None: all of them). ``reductions``: each given
+    every batch added to the table, in order, as ``add(time_s, *its fields)``: (k,) and
+    (k, cables) arrays (:func:`read_run_log`)."""
 
     BATCH = 4096
 
-    def __init__(self, fields: tuple[str, ...] | None = None) -> None:
+    def __init__(self, fields: tuple[str, ...] | None = None, reductions: tuple = ()) -> None:
         self.fields = tuple(TICK_CABLE_FIELDS) if fields is None else fields
-        unknown = [f for f in self.fields if f not in TICK_CABLE_FIELDS]
+        self.reductions = tuple(reductions)
+        unknown = [f for f in (*self.fields, *(f for r in self.reductions for f in r.fields))
+                   if f not in TICK_CABLE_FIELDS]
         if unknown:
             raise ValueError(f"no tick field {unknown[0]!r}")
         #: the tick channel's message encoding ("cdr" or "json")
@@ -182,6 +189,10 @@ class _TickTable:
         self.table: np.ndarray | None = None
         self.n = 0
         self.n_cables = 0
+        #: the ticks the file's summary states (0: unknown): the table's first size, so that
+        #: a closed one-hour log's is allocated once, not grown (``resize`` zero-fills what
+        #: it adds: a doubling would touch twice the table's memory)
+        self.expected = 0
 
     def add(self, message: bytes) -> None:
         self.batch.append(message)
@@ -204,17 +215,29 @@ class _TickTable:
             if values is None:
                 self.n_cables = len(self._parsed(batch[0])["x_mm"])
             columns = len(TICK_SCALAR_FIELDS) + len(self.fields) * self.n_cables
-            self.table = np.empty((max(len(batch), 1024), columns))
+            try:
+                self.table = np.empty((max(len(batch), 1024, self.expected), columns))
+            except MemoryError:   # a summary stating more ticks than memory holds: grow
+                self.table = np.empty((max(len(batch), 1024), columns))
         k = len(batch)
         if self.n + k > len(self.table):
             self.table.resize((max(2 * len(self.table), self.n + k), self.table.shape[1]),
                               refcheck=False)
         rows = self.table[self.n:self.n + k]
         if values is None:
-            self._one_by_one(batch, rows)
+            messages = self._one_by_one(batch, rows)
         else:
             self._kept(values, rows)
         self.n += k
+        n, scalars = self.n_cables, len(TICK_SCALAR_FIELDS)
+        for reduction in self.reductions:
+            if values is None:
+                columns = [np.array([m[f] for m in messages], dtype=float).reshape(k, n)
+                           for f in reduction.fields]
+            else:
+                columns = [values[:, scalars + _FIELD_INDEX[f] * n:
+                                  scalars + (_FIELD_INDEX[f] + 1) * n] for f in reduction.fields]
+            reduction.add(rows[:, 0], *columns)   # rows[:, 0]: time_s, the first scalar
 
     def _cdr(self, batch: list[bytes]) -> np.ndarray:
         """The float64s of CDR messages, (k, values), in the file's byte order; the first
@@ -253,13 +276,15 @@ class _TickTable:
             at = scalars + _FIELD_INDEX[field] * n
             rows[:, scalars + j * n:scalars + (j + 1) * n] = values[:, at:at + n]
 
-    def _one_by_one(self, batch: list[bytes], rows: np.ndarray) -> None:
+    def _one_by_one(self, batch: list[bytes], rows: np.ndarray) -> list[dict[str, Any]]:
+        """The kept columns of JSON messages into ``rows``; the messages, parsed."""
         messages = [self._parsed(m) for m in batch]
         k, n, scalars = len(batch), self.n_cables, len(TICK_SCALAR_FIELDS)
         rows[:, :scalars] = [[m[name] for name in TICK_SCALAR_FIELDS] for m in messages]
         for j, field in enumerate(self.fields):
             values = np.array([m[field] for m in messages], dtype=float).reshape(k, n)
             rows[:, scalars + j * n:scalars + (j + 1) * n] = values
+        return messages
 
     @staticmethod
     def _parsed(message: bytes) -> dict[str, Any]:
@@ -285,22 +310,32 @@ class _TickTable:
 _FIELD_INDEX = {field: j for j, field in enumerate(TICK_CABLE_FIELDS)}
 
 
-def read_run_log(path: str | Path, fields: tuple[str, ...] | None = None) -> RunLog:
+def read_run_log(path: str | Path, fields: tuple[str, ...] | None = None,
+                 reductions: tuple = ()) -> RunLog:
     """Read a run log; a cut file reads up to its last complete chunk. ``fields``: the
     per-cable tick fields to keep (None: all; the scalars always), what a one-hour log's
-    analysis needs of its 3.6 M ticks."""
+    analysis needs of its 3.6 M ticks. ``reductions``: objects with ``fields`` (per-cable
+    tick fields, kept or not) and ``add(time_s, *values)``, given the ticks a batch at a
+    time as they are read, in the table's order (what an analysis reduces instead of keeping;
+    e.g. :class:`cdmtool.analysis.velocity.PositionVelocityCheck`); they are the RunLog's
+    ``reductions``."""
     path = Path(path)
     try:
         stream = open(path, "rb")
     except OSError as e:
         raise FileError(f"cannot read run log {path}: {e.strerror or e}") from None
-    log = _Collector(fields)
+    log = _Collector(fields, reductions)
     with stream:
         magic = stream.read(len(MAGIC))
         if magic != MAGIC:
             what = "is empty" if not magic else "is not an MCAP file"
             raise InputError(f"run log {path} {what}")
         size = os.fstat(stream.fileno()).st_size
+        expected = summary_counts(stream, size).get(TICK_TOPIC, 0)
+        # a hint, believed only as far as the file could hold it: each message has 16 bytes
+        # of its chunk's Message Index, whatever the compression
+        log.ticks.expected = expected if expected <= size // 16 else 0
+        stream.seek(len(MAGIC))
         read_records(stream, size, log)
         check_not_corrupt(stream, size, log, f"run log {path}")
     if not log.header:
@@ -327,4 +362,5 @@ def read_run_log(path: str | Path, fields: tuple[str, ...] | None = None) -> Run
         complete=log.complete,
         frames=_logged_frames(*log.frame_table(), log.time_zero_ns) if log.frame_topics else None,
         n_cables=log.ticks.n_cables,
+        reductions=tuple(reductions),
     )
