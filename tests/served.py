@@ -73,8 +73,9 @@ def held_evidence(stream: dict, emulator_late_ms: float) -> list[str]:
     if emulator_late_ms > EMULATOR_HELD_MS:
         evidence.append(f"the emulated arm's worst tick {emulator_late_ms:.1f} ms late (more "
                         f"than {EMULATOR_HELD_MS:g})")
-    if stream["skipped_ticks"] > HELD_UP:
-        evidence.append(f"{stream['skipped_ticks']} deadlines skipped (more than {HELD_UP})")
+    skipped = stream["skipped_ticks"] + stream.get("tare_skipped_ticks", 0)
+    if skipped > HELD_UP:
+        evidence.append(f"{skipped} deadlines skipped, the tare's too (more than {HELD_UP})")
     if stream["late_us_worst"] > LOOP_HELD_MS * 1e3:
         evidence.append(f"a tick started {stream['late_us_worst'] / 1e3:.1f} ms late (more "
                         f"than {LOOP_HELD_MS:g})")

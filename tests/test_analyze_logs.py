@@ -54,7 +54,7 @@ def write_known_log(path: Path, *, error: np.ndarray | None = None, drop=(), lat
     + ``rate`` (ė, (ticks, cables), default 0; the compensation e its running sum), measured
     velocity = v_c + ``error`` (per cable, default :func:`cable_errors`); ticks ``drop`` left
     out, ticks
-    ``late`` 0.4 ms late; end points every 10 ticks rising 30 mm during the move and sagging
+    ``late`` 0.6 ms late (late: over half a period); end points every 10 ticks rising 30 mm during the move and sagging
     ``sag_mm`` (the load's), or ``end_point(t) -> (n, 3)``; none with ``end_points`` False
     (a run on the arm, where nothing measures the end point)."""
     profile = known_profile() if profile is None else profile
@@ -91,7 +91,7 @@ def write_known_log(path: Path, *, error: np.ndarray | None = None, drop=(), lat
                 row["x_command_mm"] = x_desired[k] + compensation[k]
                 row["compensation_mm"] = compensation[k]
                 row["x_mm"] = x[k]
-                log.tick(time[k], row, late_us=400.0 if k in slow else 0.0)
+                log.tick(time[k], row, late_us=600.0 if k in slow else 0.0)
             if end_points and k % 10 == 0:
                 log.end_point(time[k], points[k])
     return path

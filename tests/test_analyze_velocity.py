@@ -79,18 +79,36 @@ def test_the_bands_of_a_known_log_are_its_known_errors(known_log):
             if members:
                 assert module[p]["min_mm_s"] == pytest.approx(min(members), abs=1e-12)
                 assert module[p]["max_mm_s"] == pytest.approx(max(members), abs=1e-12)
-    assert out["lost_frames"] == 0 and out["late_frames"] == 0
+    # a simulated run's log: no CAN frames to count, and its ticks all on time
+    assert out["lost_frames"] is None and out["late_frames"] is None
+    assert all(c["lost_frames"] is None for c in out["cables"])
+    assert (out["skipped_ticks"], out["late_ticks"]) == (0, 0) and out["ticks"] > 1000
     assert out["source"] == f"run log: {known_log}"
     # the positions agree with the velocities: the check of Eq. 36 finds nothing
     assert all(c["angle_check_rms_mm_s"] < 1e-9 for c in out["cables"])
 
 
-def test_lost_and_late_ticks_are_counted(tmp_path):
+def test_skipped_and_late_ticks_are_counted(tmp_path):
+    """A run log's gaps between ticks are skipped ticks (not lost frames: those are of the
+    CAN frames, which a simulated run has none of); a tick started over half a period late
+    is late, one 0.5 ms late or less is not (docs/analysis.md's counts)."""
     path = write_known_log(tmp_path / "gaps.mcap", drop=[50, 51, 52, 900], late=[10, 20, 30])
     out = _json(invoke("analyze", "velocity", path, "--json"))
-    # a tick carries a frame of every cable: the totals count 12 per tick
-    assert out["lost_frames"] == 4 * N_CABLES and out["late_frames"] == 3 * N_CABLES
-    assert all(c["lost_frames"] == 4 and c["late_frames"] == 3 for c in out["cables"])
+    assert (out["skipped_ticks"], out["late_ticks"]) == (4, 3)
+    whole = _json(invoke("analyze", "velocity", write_known_log(tmp_path / "whole.mcap"),
+                         "--json"))
+    assert out["ticks"] == whole["ticks"] - 4 and out["lost_frames"] is None
+    text = invoke("analyze", "velocity", path).stdout
+    assert f"{out['ticks']:,} ticks over " in text and ": 4 skipped, 3 late; no CAN frames" in text
+
+
+def test_a_late_tick_is_one_over_half_a_period_late():
+    from cdmtool.analysis.velocity import is_late_tick, late_ticks, skipped_ticks
+
+    assert is_late_tick([0.0, 499.9, 500.0, 500.1, 3000.0], 1e-3).tolist() == \
+        [False, False, False, True, True]
+    assert late_ticks([600.0, 1200.0], 2e-3) == 1   # half of a 2 ms period is 1 ms
+    assert skipped_ticks([0.0, 1e-3, 4e-3, 5e-3, 6.4e-3], 1e-3) == 2   # 3 T: 2; 1.4 T: none
 
 
 def test_thresholds_give_exit_1_when_a_band_is_exceeded(known_log):
@@ -116,7 +134,7 @@ def test_the_table_prints_every_cable_and_module(known_log):
     lines = result.stdout.splitlines()
     assert lines[0].startswith("tracking error v − v_c [mm/s] per phase")
     assert [line.split()[0] for line in lines[2:14]] == [f"{c:02d}" for c in range(1, 13)]
-    assert "frames lost 0, late 0" in result.stdout
+    assert "ticks over 3.101 s: 0 skipped, 0 late; no CAN frames" in result.stdout
 
 
 def test_output_dir_holds_the_figure_the_tables_and_the_json(known_log, tmp_path):
@@ -157,7 +175,7 @@ def test_analyze_velocity_of_a_sim_run_log_agrees_with_sim_run_json(tmp_path):
     for theirs, ours in zip(sim["modules"], out["modules"]):
         for p in PHASE_NAMES:
             assert ours[p] == theirs[p]
-    assert out["lost_frames"] == 0
+    assert out["lost_frames"] is None and out["skipped_ticks"] == 0
     assert out["duration_s"] == pytest.approx(sim["duration_s"])
 
 

@@ -44,6 +44,10 @@ def test_info_says_what_the_log_holds(log_path: Path):
     assert out["metadata"]["impedance"] == "on" and out["attachments"] == ["profile.csv"]
     text = run("log", "info", str(log_path))
     assert "closed cleanly" in text.stdout and "config: a = 1 …" in text.stdout
+    # the durations say what they span: the run's, and its ticks' (analyze's duration_s)
+    assert (out["ticks"], out["first_tick_s"], out["ticks_span_s"]) == (20, 0.0, 0.019)
+    assert ("run.mcap: 0.019 s from the run's start to its last tick (20 ticks over 0.019 s "
+            "from 0.000 s), 12 cables, closed cleanly") in text.stdout
 
 
 def test_export_writes_every_channel_as_a_table(log_path: Path, tmp_path: Path):

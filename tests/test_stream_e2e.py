@@ -114,6 +114,32 @@ def test_the_run_log_reads_back_with_its_ticks_events_and_raw_frames(run):
     assert list(log.events["kind"])[-1] == "stop"
     assert {"/can/tx", "/can/rx"} <= set(log.counts)
     assert log.counts["/can/tx"] == stream["frames_out"]
+    # every frame received is logged, the pre-flight's too (issue 15 §4)
+    assert log.counts["/can/rx"] == stream["frames_in"]
+
+
+def test_the_counts_of_the_stream_and_of_both_routes_of_its_log_agree(run, tmp_path):
+    """One definition of a skipped and a late tick, a lost and a late frame (docs/
+    analysis.md): the stream's ticks are its run log's, and its run log and the candump log
+    exported from it count the same frames."""
+    stream, _, log, _ = run
+    config = Path(log.path).parent / "lab.toml"
+    profile = Path(log.path).parent / "bend.csv"
+    mcap = _cdm("--config", str(config), "analyze", "velocity", str(log.path), "--json",
+                cwd=tmp_path)
+    assert (mcap["ticks"], mcap["skipped_ticks"], mcap["late_ticks"]) == \
+        (stream["ticks"], stream["skipped_ticks"], stream["late_ticks"])
+    assert stream["deadline_misses"] == stream["late_ticks"] + stream["skipped_ticks"]
+    candump = tmp_path / "run.log"
+    _cdm("--config", str(config), "log", "export", str(log.path), "--candump", str(candump),
+         cwd=tmp_path)
+    raw = _cdm("--config", str(config), "analyze", "velocity", str(candump), "--profile",
+               str(profile), "--json", cwd=tmp_path)
+    assert raw["ticks"] is None and raw["skipped_ticks"] is None
+    assert [(c["lost_frames"], c["late_frames"]) for c in raw["cables"]] == \
+        [(c["lost_frames"], c["late_frames"]) for c in mcap["cables"]]
+    # the loop's lost frames are among the log's (which has the pre-flight's too)
+    assert stream["lost_frames"] <= mcap["lost_frames"]
 
 
 def test_the_commands_sent_decode_with_cantools_to_the_logged_currents(run):

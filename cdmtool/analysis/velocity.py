@@ -14,10 +14,20 @@ order) and less than a quarter period after it is the same frame logged twice (a
 one a period): it is dropped before anything is counted, and counted itself. Two different
 frames of one motor at one instant cannot both be right: the log is refused.
 
-**Frames lost or late.** Frames (or ticks) come every period T. A gap of 1.5 T or more
-between two of them lost round(gap/T) − 1 frames; a gap of 1.25 T up to 1.5 T is a late
-frame (more than a quarter period after its slot). A tick of a run log is late when its
-``late_us`` is at least a quarter period.
+**The counts** (one definition, used by `stream`, `sim run` and `analyze` alike):
+
+- *A lost frame*: a motor's feedback frames come every period T; a gap of 1.5 T or more
+  between two of them lost round(gap/T) − 1 frames (:func:`frame_gaps`).
+- *A late frame*: a gap of 1.25 T up to 1.5 T (more than a quarter period after its slot).
+- *A skipped tick*: the loop's ticks are on a clock of period T; a deadline from the run's
+  first to its last tick at which no tick ran (the loop was held past it) is skipped: before
+  the first tick, round((first tick − first deadline)/T); between two ticks, a gap of 1.5 T
+  or more skipped round(gap/T) − 1 (:func:`skipped_ticks`, the rule of lost frames).
+- *A late tick*: one that started more than half a period after its deadline (``late_us``;
+  :func:`late_ticks`). A stream's *deadline misses* are its late and skipped ticks.
+
+A run's ticks are counted from its loop's first tick to its last (a stream's tare is before
+them); a log's frames, all those it holds (a stream logs them from its pre-flight on).
 """
 
 from __future__ import annotations
@@ -43,8 +53,8 @@ from cdmtool.params import check_number
 #: a gap of this many periods or more lost frames; from LATE_AFTER up to it, a late frame
 LOST_FROM = 1.5
 LATE_AFTER = 1.25
-#: a tick is late when it started this fraction of a period after its deadline, or more
-LATE_TICK_FRACTION = 0.25
+#: a tick is late when it started more than this fraction of a period after its deadline
+LATE_TICK_FRACTION = 0.5
 
 
 #: a motor's frame repeating the one before it less than this fraction of a period after it
@@ -87,6 +97,44 @@ def frame_gaps(time_s: Any, period_s: float) -> tuple[int, int]:
     lost = int(np.sum(np.rint(gaps) - 1.0))
     late = int(np.count_nonzero((ratio >= LATE_AFTER) & (ratio < LOST_FROM)))
     return lost, late
+
+
+def skipped_ticks(time_s: Any, period_s: float, first_deadline_s: float | None = None) -> int:
+    """The deadlines skipped from the run's first deadline ``first_deadline_s`` (None: its
+    first tick's) to its last tick, of ticks at ``time_s`` (s, increasing) on a clock of
+    ``period_s``: those before the first tick, and between ticks by the rule of lost frames
+    (the module doc)."""
+    t = np.asarray(time_s, dtype=float)
+    if t.size == 0:
+        return 0
+    leading = 0 if first_deadline_s is None else \
+        max(0, int(np.rint((t[0] - first_deadline_s) / period_s)))
+    return leading + frame_gaps(t, period_s)[0]
+
+
+def is_late_tick(late_us: Any, period_s: float) -> np.ndarray:
+    """Which ticks, started ``late_us`` (µs) after their deadlines, are late (the module
+    doc)."""
+    return np.asarray(late_us, dtype=float) > LATE_TICK_FRACTION * period_s * 1e6
+
+
+def late_ticks(late_us: Any, period_s: float) -> int:
+    """How many of the ticks are late (:func:`is_late_tick`)."""
+    return int(np.count_nonzero(is_late_tick(late_us, period_s)))
+
+
+def motor_frames(time_s: Any, period_s: float, *fields: Any, what: str = "one motor"
+                 ) -> tuple[np.ndarray, int, int, int]:
+    """One motor's frames at ``time_s`` with their decoded ``fields``: the indices of its
+    frames in time order with the duplicates dropped (:func:`duplicated_frames`), and its
+    duplicated, lost and late frames (:func:`frame_gaps`)."""
+    t = np.asarray(time_s, dtype=float)
+    order = np.argsort(t, kind="stable")
+    twice = duplicated_frames(t[order], period_s, *(np.asarray(f)[order] for f in fields),
+                              what=what)
+    keep = order[~twice]
+    lost, late = frame_gaps(t[keep], period_s)
+    return keep, int(np.count_nonzero(twice)), lost, late
 
 
 def desired_at(time_s: Any, start_s: float, period_s: float, values: Any) -> np.ndarray:
@@ -187,23 +235,32 @@ def tracking_summary(time_s: Any, v_desired: Any, a_desired: Any, v_measured: An
     the deviation from the plan v − v_d, the ``judged`` one at the phase keys
     (:func:`~cdmtool.analysis.tracking.error_bands`; ``v_command`` None: the deviation
     only), each cable's ``lost_frames`` and ``late_frames`` (``lost``, ``late``: one count
-    per cable, default 0), their totals, the ``source`` and the ``duration_s``."""
+    per cable; None where not known, as a run with no CAN frames), their totals, the ``source`` and the ``duration_s``."""
     t = np.asarray(time_s, dtype=float)
     if t.size == 0:
         raise InputError("no samples to analyse")
     phases = motion_phases(v_desired, a_desired, limits)
     bands = error_bands(t, v_desired, v_command, v_measured, phases, compensation, judged)
     n = len(bands["cables"])
-    lost = np.zeros(n, dtype=int) if lost is None else np.asarray(lost, dtype=int)
-    late = np.zeros(n, dtype=int) if late is None else np.asarray(late, dtype=int)
-    if lost.shape != (n,) or late.shape != (n,):
-        raise InputError(f"give lost and late frames for each of the {n} cables")
-    cables = [{**c, "lost_frames": int(lost[i]), "late_frames": int(late[i])}
+    lost, late = _frame_counts(lost, n), _frame_counts(late, n)
+    cables = [{**c, "lost_frames": None if lost is None else int(lost[i]),
+               "late_frames": None if late is None else int(late[i])}
               for i, c in enumerate(bands["cables"])]
     return ({"judged_error": bands["judged_error"], "errors": bands["errors"],
-             "cables": cables, "modules": bands["modules"], "lost_frames": int(lost.sum()),
-             "late_frames": int(late.sum()), "source": source,
+             "cables": cables, "modules": bands["modules"],
+             "lost_frames": None if lost is None else int(lost.sum()),
+             "late_frames": None if late is None else int(late.sum()), "source": source,
              "duration_s": float(t[-1] - t[0])}, phases)
+
+
+def _frame_counts(counts: Any, n: int) -> np.ndarray | None:
+    """One count per cable, as ints; None (not known: a run with no CAN frames) stays."""
+    if counts is None:
+        return None
+    out = np.asarray(counts, dtype=int)
+    if out.shape != (n,):
+        raise InputError(f"give lost and late frames for each of the {n} cables")
+    return out
 
 
 def threshold_bands(max_error_accel: float | None, max_error_constant: float | None
@@ -328,6 +385,9 @@ def velocity_analysis(data, judged: str | None = None) -> tuple[dict[str, Any], 
             else judged or DEVIATION)
     for entry, extra in zip(summary["cables"], data.cable_extra):
         entry.update(extra)
+    # the loop's ticks (a run log's; None for a raw CAN log, which has no ticks)
+    summary["ticks"] = data.ticks
+    summary["skipped_ticks"], summary["late_ticks"] = data.skipped_ticks, data.late_ticks
     if data.alignment is not None:
         summary["alignment"] = data.alignment
     summary["notes"] = list(data.notes)

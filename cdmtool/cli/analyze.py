@@ -156,18 +156,19 @@ def _write_velocity(folder: Path, data, phases, summary: dict[str, Any]) -> list
 
 def print_velocity(summary: dict[str, Any]) -> None:
     from cdmtool.cli.band_tables import band_tables, bands_heading, other_error_table
-    from cdmtool.io.report_assembly import alignment_text
+    from cdmtool.io.report_assembly import alignment_text, counts_text
 
     click.echo(bands_heading(summary))
+    # each cable's feedback frames lost and late, where the log has CAN frames to count
+    frames = summary["lost_frames"] is not None
     click.echo(band_tables(summary, (("lost", "lost_frames", "lost", "d"),
-                                     ("late", "late_frames", "late", "d"))))
+                                     ("late", "late_frames", "late", "d")) if frames else ()))
     click.echo("")
     other = other_error_table(summary)
     if other:
         click.echo(other)
         click.echo("")
-    click.echo(f"{summary['duration_s']:.3f} s; frames lost {summary['lost_frames']}, late "
-               f"{summary['late_frames']}; source: {summary['source']}")
+    click.echo(counts_text(summary))
     if "alignment" in summary:
         click.echo(alignment_text(summary["alignment"]))
     for line in summary.get("notes", []):

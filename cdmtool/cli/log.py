@@ -94,10 +94,16 @@ def info(app: App, log: Path, as_json: bool) -> None:
         _frames_info(app, log, as_json)
         return
     run = _read(log, fields=())   # the ticks' time, not their values
+    time = run.ticks["time_s"].to_numpy()
     out = {
         "path": str(run.path),
         "complete": run.complete,
+        # from the run's time 0 (the log's start) to its last tick; the ticks' own span is
+        # what `analyze velocity` calls its duration_s
         "duration_s": run.duration_s,
+        "ticks": int(time.size),
+        "first_tick_s": float(time[0]) if time.size else None,
+        "ticks_span_s": float(time[-1] - time[0]) if time.size else 0.0,
         "cables": run.n_cables,
         "channels": run.counts,
         "events": run.events.to_dict(orient="records"),
@@ -109,7 +115,10 @@ def info(app: App, log: Path, as_json: bool) -> None:
         return
     state = "closed cleanly" if run.complete else "CUT: the run did not close it (read up to " \
         "its last complete chunk)"
-    click.echo(f"{run.path}: {run.duration_s:.3f} s, {run.n_cables} cables, {state}")
+    ticks = (f"{out['ticks']:,} ticks over {out['ticks_span_s']:.3f} s from "
+             f"{out['first_tick_s']:.3f} s" if time.size else "no ticks")
+    click.echo(f"{run.path}: {run.duration_s:.3f} s from the run's start to its last tick "
+               f"({ticks}), {run.n_cables} cables, {state}")
     rows = [{"channel": topic, "messages": count} for topic, count in sorted(run.counts.items())]
     click.echo(format_table(rows, [("channel", "channel", ""), ("messages", "messages", "d")]))
     for key, value in sorted(run.metadata.items()):

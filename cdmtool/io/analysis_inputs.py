@@ -66,6 +66,11 @@ class VelocityInput:
     #: a raw log: where its profile starts and how well it fits there
     #: (:meth:`cdmtool.analysis.alignment.Alignment.summary`)
     alignment: dict[str, Any] | None = None
+    #: a run log's ticks, and of them the skipped and the late
+    #: (:mod:`cdmtool.analysis.velocity`'s counts); None for a raw CAN log
+    ticks: int | None = None
+    skipped_ticks: int | None = None
+    late_ticks: int | None = None
 
 
 def logged_config(metadata: dict[str, str], fallback: Any) -> Any:
@@ -115,11 +120,11 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
     """The velocities of a :class:`~cdmtool.runlog.reader.RunLog` (see the module doc);
     InputError for a log without ticks or whose profile is not the one its ticks follow."""
     from cdmtool.analysis.velocity import (
-        LATE_TICK_FRACTION,
         PositionVelocityCheck,
         desired_at,
-        frame_gaps,
+        late_ticks,
         sample_in_force,
+        skipped_ticks,
     )
     from cdmtool.runlog.reader import tick_column
 
@@ -151,6 +156,7 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
                      "difference of the desired velocity")
         def a_desired(c: int) -> np.ndarray:   # a cable at a time (see motion_phases)
             return np.diff(v_desired[:, c], prepend=v_desired[0, c]) / period
+        first_deadline = None   # the run's clock is not known without its profile
     else:
         profile, name = attached
         if profile.n_cables > n:
@@ -187,26 +193,49 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
             raise InputError(f"{log.path}: its ticks do not follow its attached profile {name} "
                              f"(desired velocities differ by up to {worst:.3g} mm/s)")
         sample = sample_in_force(at, start, period, len(profile.acceleration))
+        # the run's first deadline: its hold before the move, settle_s before the move's
+        # start on the clock the ticks follow
+        settle = _metadata_number(log.metadata, "settle_s", math.nan)
+        first_deadline = start - round(settle / period) * period \
+            if at is time and math.isfinite(settle) else None
 
         def a_desired(c: int) -> np.ndarray:   # a cable at a time; at rest past the profile's
             return profile.acceleration[sample, c] if c < profile.n_cables \
                 else np.zeros(time.size)
-    lost, _ = frame_gaps(time, period)
-    late = 0
-    if "late_us" in ticks:
-        late = int(np.count_nonzero(ticks["late_us"].to_numpy()
-                                    >= LATE_TICK_FRACTION * period * 1e6))
+    late = late_ticks(ticks["late_us"].to_numpy(), period) if "late_us" in ticks else 0
+    lost_frames = late_frames = None
+    if log.frames is not None:   # a run on CAN: its feedback frames, counted as a raw log's
+        lost_frames, late_frames, _ = _feedback_counts(log.frames, config, n)
+    else:
+        notes.append("the log holds no CAN frames (a simulated run): no frame is lost or "
+                     "late, and none is counted")
     v_command = columns.get("v_command_mm_s")
     if v_command is None:
         notes.append("the log's ticks have no commanded velocity v_c: the errors are the "
                      "deviation from the plan v − v_d only")
-    # a tick carries every cable: a lost or late tick is one for each
-    return VelocityInput(log.path, time, v_desired, a_desired, v, np.full(n, lost),
-                         np.full(n, late), "run log", limits, tuple(notes),
-                         dict(log.metadata),
+    return VelocityInput(log.path, time, v_desired, a_desired, v, lost_frames, late_frames,
+                         "run log", limits, tuple(notes), dict(log.metadata),
                          cable_extra=tuple({"angle_check_rms_mm_s": float(x)}
                                            for x in check.rms_mm_s()),
-                         v_command=v_command, compensation=columns.get("compensation_mm"))
+                         v_command=v_command, compensation=columns.get("compensation_mm"),
+                         ticks=int(time.size),
+                         skipped_ticks=skipped_ticks(time, period, first_deadline),
+                         late_ticks=late)
+
+
+def _feedback_counts(frames, config, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Lost, late and duplicated feedback frames per cable of a run log's raw frames, by
+    the rule a raw log's are counted with (:func:`cdmtool.analysis.velocity.motor_frames`)."""
+    from cdmtool.analysis.velocity import motor_frames
+    from cdmtool.io.can_decode import motor_feedback
+
+    bus = config.bus
+    counts = np.zeros((3, n), dtype=int)
+    for c, fb in enumerate(motor_feedback(frames, bus.cable_bus[:n], bus.cable_esc_id[:n])):
+        _, counts[2, c], counts[0, c], counts[1, c] = motor_frames(
+            fb.time_s, 1.0 / bus.feedback_rate_hz, fb.rpm, fb.angle, fb.current,
+            what=f"cable {c + 1:02d}'s motor")
+    return counts[0], counts[1], counts[2]
 
 
 def read_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -368,8 +397,7 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
     from cdmtool.analysis.velocity import (
         cable_bands,
         desired_at,
-        duplicated_frames,
-        frame_gaps,
+        motor_frames,
         unwrap_counts,
         velocity_from_positions,
     )
@@ -414,6 +442,7 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
     # the alignment, which uses no more precision, and again in float64 for the bands)
     mm_s_per_rpm = slider_mm_s_per_rpm(motor)
     frames, duplicates = [], np.zeros(n, dtype=int)
+    lost, late = np.zeros(n, dtype=int), np.zeros(n, dtype=int)
     feedback_period = 1.0 / bus.feedback_rate_hz
     for c in range(n):
         interrupts.check()   # each cable's work is seconds on a long log
@@ -421,16 +450,13 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
         if not len(fb):
             frames.append(None)
             continue
-        order = np.argsort(fb.time_s, kind="stable")
-        t, rpm, angle = fb.time_s[order], fb.rpm[order], fb.angle[order]
-        twice = duplicated_frames(t, feedback_period, rpm, angle, fb.current[order],
-                                  what=f"cable {c + 1:02d}'s motor")
-        duplicates[c] = int(twice.sum())
-        if duplicates[c]:
-            t, rpm, angle = t[~twice], rpm[~twice], angle[~twice]
+        keep, duplicates[c], lost[c], late[c] = motor_frames(
+            fb.time_s, feedback_period, fb.rpm, fb.angle, fb.current,
+            what=f"cable {c + 1:02d}'s motor")
+        t, rpm, angle = fb.time_s[keep], fb.rpm[keep], fb.angle[keep]
         frames.append((t - first, rpm, angle,
                        (rpm * np.float32(mm_s_per_rpm[c])).astype(np.float32)))
-        del fb, order, t, rpm, angle, twice
+        del fb, keep, t, rpm, angle
     times = [np.zeros(0) if f is None else f[0] for f in frames]
     speeds = [np.zeros(0) if f is None else f[3] for f in frames]
     duration = profile.n_samples * period
@@ -476,7 +502,7 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
     vd_grid = np.full((grid.size, n), np.nan, dtype=np.float32)
     phase_grid = np.zeros((grid.size, n), dtype=np.int8)
     bands: list[dict | None] = []
-    lost, late, extra = np.zeros(n, dtype=int), np.zeros(n, dtype=int), []
+    extra = []
     for c in range(n):
         interrupts.check()
         if frames[c] is None:
@@ -495,7 +521,6 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
         v_desired = desired_at(t, start, period, profile.velocity[:, c])
         phases = desired_at(t, start, period, phases_profile[:, c])
         bands.append(cable_bands(t, v_desired, v, phases))
-        lost[c], late[c] = frame_gaps(t, feedback_period)
         if grid.size:  # in each period of the grid the cable's last frame
             k = np.clip(np.searchsorted(t, grid + period, side="left") - 1, 0, None)
             v_grid[:, c], vd_grid[:, c], phase_grid[:, c] = v[k], v_desired[k], phases[k]

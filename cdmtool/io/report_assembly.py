@@ -20,6 +20,19 @@ from cdmtool.io.analysis_inputs import (
 )
 
 
+def counts_text(s: dict[str, Any]) -> str:
+    """A velocity summary's span and counts in one line (the definitions:
+    :mod:`cdmtool.analysis.velocity`)."""
+    if s.get("ticks") is not None:
+        span = (f"{s['ticks']:,} ticks over {s['duration_s']:.3f} s: {s['skipped_ticks']} "
+                f"skipped, {s['late_ticks']} late")
+    else:
+        span = f"{s['duration_s']:.3f} s of frames"
+    frames = ("no CAN frames" if s["lost_frames"] is None else
+              f"feedback frames lost {s['lost_frames']}, late {s['late_frames']}")
+    return f"{span}; {frames}; source: {s['source']}"
+
+
 def alignment_text(a: dict[str, Any]) -> str:
     """A raw log's alignment (its summary's ``alignment``) in one line."""
     fit = "-" if a["fit"] is None else f"{a['fit']:.3f}"
@@ -129,8 +142,7 @@ def _velocity_html(part: dict[str, Any]) -> list[str]:
 
     s = part["velocity"]
     judged = ERROR_NAMES[s["judged_error"]]
-    out = [paragraph(f"{s['duration_s']:.3f} s; frames lost {s['lost_frames']}, late "
-                     f"{s['late_frames']}; source: {s['source']}")]
+    out = [paragraph(counts_text(s))]
     if "alignment" in s:
         out.append(paragraph(alignment_text(s["alignment"]),
                              "note" if s["alignment"]["poor"] else ""))
@@ -143,10 +155,11 @@ def _velocity_html(part: dict[str, Any]) -> list[str]:
         return any(entry[p]["samples"] and max(-entry[p]["min_mm_s"], entry[p]["max_mm_s"])
                    > PAPER_BANDS_MM_S[p] for p in MOVING_PHASES)
 
+    counted = [("lost", "lost", "d"), ("late", "late", "d")] \
+        if s["lost_frames"] is not None else []   # a log with CAN frames to count
     out.append(table(band_rows(s["cables"], "cable", {"lost": "lost_frames",
                                                        "late": "late_frames"}),
-                     [("cable", "cable", "02d"), *BAND_COLUMNS, ("lost", "lost", "d"),
-                      ("late", "late", "d")],
+                     [("cable", "cable", "02d"), *BAND_COLUMNS, *counted],
                      f"{judged} [mm/s] per cable (shaded: outside the paper's bands, "
                      "±0.03 accelerating and decelerating, ±0.01 at constant velocity)",
                      [outside(c) for c in s["cables"]]))

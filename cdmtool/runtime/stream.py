@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from cdmtool import interrupts
+from cdmtool.analysis.velocity import LATE_TICK_FRACTION
 from cdmtool.control.controller import ImpedanceController
 from cdmtool.drives.link import ArmLink
 from cdmtool.errors import BusError, SafetyStop
@@ -70,8 +71,9 @@ from cdmtool.runtime.stream_settings import StreamSettings
 
 #: zero-current frames sent by the safe stop, a tick apart
 ZERO_REPEATS = 3
-#: a tick that starts later than this after its deadline is a deadline miss (s)
-DEADLINE_MISS_S = 0.5e-3
+#: a tick that starts later than this after its deadline is late: a deadline miss (s; the
+#: definition is :func:`cdmtool.analysis.velocity.is_late_tick`'s)
+DEADLINE_MISS_S = LATE_TICK_FRACTION / CONTROL_RATE_HZ
 #: from the log's start to the tare's first tick (s): time to open the log and warm up
 START_LEAD_S = 0.3
 #: the live status line's period (s)
@@ -120,6 +122,8 @@ class StreamResult:
     foreign_frames: int = 0
     #: this host's own command frames that the buses echoed back
     echoed_frames: int = 0
+    #: deadlines the tare's pacing skipped (before the run's first tick: not its ticks)
+    tare_skipped_ticks: int = 0
 
     @property
     def ticks(self) -> int:
@@ -132,9 +136,10 @@ class StreamResult:
         max tension, lost frames; the largest tracking error |v − v_c| and deviation from the
         plan |v − v_d| while moving (``max_velocity_error_mm_s`` is the tracking error)."""
         from cdmtool.analysis.tracking import largest_errors
+        from cdmtool.analysis.velocity import is_late_tick
 
         compute = self.compute_us
-        missed = self.late_us > DEADLINE_MISS_S * 1e6
+        missed = is_late_tick(self.late_us, 1.0 / CONTROL_RATE_HZ)
         if moving is None:
             moving = np.zeros(self.ticks, dtype=bool)
             moving[(self.sample >= self.move_start) & (self.sample <= self.move_end)] = True
@@ -148,7 +153,9 @@ class StreamResult:
             "deadline_misses": misses,
             "deadline_miss_rate": misses / deadlines if deadlines else 0.0,
             "held_misses": int((missed & self.waited_on_time).sum()),
+            "late_ticks": int(missed.sum()),
             "skipped_ticks": self.skipped_ticks,
+            "tare_skipped_ticks": self.tare_skipped_ticks,
             "compute_us_median": float(np.median(compute)) if compute.size else 0.0,
             "compute_us_p99": float(np.percentile(compute, 99)) if compute.size else 0.0,
             "compute_us_worst": float(compute.max()) if compute.size else 0.0,
@@ -311,6 +318,10 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     # before the loop (no current yet): if anything fails — F_d's log unreadable, a silent
     # motor, a tension out of range, Ctrl-C while it waits — zero current goes to every
     # motor all the same
+    # every frame from the pre-flight on is logged: kept here until the log is open
+    before_log: list[np.ndarray] = []
+    if log_path is not None:
+        link.on_frames = lambda rows: before_log.append(rows.copy())
     try:
         source, f_desired = resolve_desired_tension(
             desired_tension, config, x_relative + x0, times, move_start, period,
@@ -378,6 +389,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         stop_reason = "done"
         k = 0
         t = 0.0
+        tare_skipped = None   # the pacer's skipped deadlines when the loop starts
         notes: list[str] = []
         error: BaseException | None = None
         stop_note = interrupts.NOTE   # a stop signal's note: looked at on every tick
@@ -396,7 +408,10 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             with interrupts.held():
                 writer = open_run_log(log_path, meta, profile, profile_path,
                                       start_ns=log_zero_ns, sender_thread=False)
-            link.on_frames = log_frames
+                for rows in before_log:   # the pre-flight's, before the log's time 0
+                    log_frames(rows)
+                before_log.clear()
+                link.on_frames = log_frames
         with realtime_scheduling(realtime, pacing=pacing) as sched_notes:
             notes.extend(sched_notes)
             for text in sched_notes:
@@ -440,6 +455,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             # the ones after it keep their time (a tare that began late, its log slow to open,
             # delays the whole of it)
             first_tick = pacer.tick
+            tare_skipped = pacer.skipped
             i = 0                          # the ticks run (fewer than n after skipped ones)
             while pacer.tick - first_tick < n:
                 late = pacer.wait()
@@ -529,9 +545,13 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         events=tuple(events), notes=tuple(notes),
         lost_frames=int(loop.unwrapper.lost_frames.sum()), unknown_frames=link.unknown_frames,
         error_frames=link.error_frames,
-        frames_in=link.frames_in, frames_out=link.frames_out, skipped_ticks=pacer.skipped,
+        frames_in=link.frames_in, frames_out=link.frames_out,
+        # the deadlines from the first to the last tick that no tick ran at (the counts of
+        # cdmtool.analysis.velocity): those a tick's sample skipped
+        skipped_ticks=int(played[m - 1]) + 1 - m if m else 0,
         log_path=None if writer is None else Path(log_path), dry_run=dry_run,
-        foreign_frames=sum(link.foreign_seen.values()), echoed_frames=link.echoed_frames)
+        foreign_frames=sum(link.foreign_seen.values()), echoed_frames=link.echoed_frames,
+        tare_skipped_ticks=pacer.skipped if tare_skipped is None else tare_skipped)
     if isinstance(error, interrupts.Interrupted):
         error.result = result   # the caller prints what the run did until then
         raise error
