@@ -307,3 +307,30 @@ def test_a_clock_that_cannot_be_counted_is_not_believed(tmp_path):
     found = json.loads(invoke("--config", config, "analyze", "velocity", raw, "--profile",
                               tmp_path / "p.csv", "--json").stdout)
     assert found["alignment"]["method"] == "best fit"
+
+
+def test_the_shipped_example_logs_give_the_same_numbers_by_both_routes():
+    """logs/'s example (a stream to the emulated arm, `make examples`): its run log and the
+    candump log of its frames give the same deviation bands within 0.002 mm/s (issue 15 §2)
+    and the same frame counts (§4), the raw log placed on the stream's own timeline."""
+    logs = Path(__file__).parent.parent / "logs"
+    config = Path(__file__).parent.parent / "configs" / "emulated-arm.toml"
+    run = json.loads(invoke("--config", config, "analyze", "velocity",
+                            logs / "example-stream.mcap", "--judge", "deviation",
+                            "--json").stdout)
+    raw = json.loads(invoke("--config", config, "analyze", "velocity",
+                            logs / "example-stream.log", "--profile",
+                            logs / "example-profile.csv", "--json").stdout)
+    assert raw["alignment"]["method"] == "stream timeline" and not raw["alignment"]["poor"]
+    compared = 0
+    for ours, theirs in zip(raw["cables"], run["cables"]):
+        assert (ours["lost_frames"], ours["late_frames"]) == \
+            (theirs["lost_frames"], theirs["late_frames"])
+        for phase in MOVING_PHASES:
+            assert (ours[phase]["samples"] > 0) == (theirs[phase]["samples"] > 0)
+            if not theirs[phase]["samples"]:
+                continue   # no such phase (a short move has no constant velocity)
+            for key in ("min_mm_s", "max_mm_s", "rms_mm_s"):
+                assert ours[phase][key] == pytest.approx(theirs[phase][key], abs=0.002)
+                compared += 1
+    assert compared >= 12 * 2 * 3   # a short move: accelerating and decelerating only
