@@ -11,6 +11,7 @@ import warnings
 import can
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 from test_analyze_logs import error_line, invoke
 
 from cdmtool.analysis.tracking import PHASES, motion_phases
@@ -310,3 +311,52 @@ def test_a_modules_pooled_bands_are_those_of_its_cables_samples_together():
         for key in ("min_mm_s", "max_mm_s", "samples", "start_s", "end_s"):
             assert pooled[name][key] == together[name][key]
         assert pooled[name]["rms_mm_s"] == pytest.approx(together[name]["rms_mm_s"], rel=1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.lists(st.integers(1, 599), max_size=5))
+def test_feedback_counts_batch_by_batch_are_those_of_all_the_frames(seed, cuts):
+    """The lost, late and duplicated feedback frames a run log's reading counts a batch at a
+    time (its frames not kept) are those of all of them at once, wherever the batches
+    split; a frame older than the batch before's last is counted as out of order."""
+    from cdmtool.io.analysis_inputs import FeedbackFrameCounts
+    from cdmtool.io.canlogs import CanFrames
+    from cdmtool.io.config import Config
+
+    rng = np.random.default_rng(seed)
+    ticks = 600
+    # 12 motors a tick, some frames lost, some late, some logged twice
+    keep = rng.random((ticks, 12)) > 0.03
+    jitter = np.where(rng.random((ticks, 12)) < 0.02, 0.35e-3, 0.0)
+    time = (np.arange(ticks)[:, None] * 1e-3 + jitter + 1e-5 * np.arange(12))[keep]
+    motor = np.broadcast_to(np.arange(12), (ticks, 12))[keep]
+    data = rng.integers(0, 256, size=(time.size, 8), dtype=np.uint8)
+    twice = rng.random(time.size) < 0.01
+    time = np.concatenate([time, time[twice] + 1e-6])
+    motor = np.concatenate([motor, motor[twice]])
+    data = np.concatenate([data, data[twice]])
+    order = np.argsort(time, kind="stable")
+    time, motor, data = time[order], motor[order], data[order]
+    frames = CanFrames(time_s=time, bus=(motor // 4).astype(np.int16),
+                       arbitration_id=(0x201 + motor % 4).astype(np.uint32),
+                       dlc=np.full(time.size, 8, dtype=np.uint8), data=data,
+                       is_extended=np.zeros(time.size, bool), is_remote=np.zeros(time.size, bool),
+                       direction=np.full(time.size, 1, dtype=np.int8))
+    whole = FeedbackFrameCounts(Config())
+    whole.add_frames(frames)
+    lost, late, duplicates, out_of_order = whole.counts()
+    assert duplicates.sum() == twice.sum() and lost.sum() > 0 and out_of_order == 0
+    edges = [0, *sorted(c * time.size // 600 for c in cuts), time.size]
+    for gathered in (1, FeedbackFrameCounts.BATCH_FRAMES):   # counted batch by batch, or not
+        batched = FeedbackFrameCounts(Config())
+        batched.BATCH_FRAMES = gathered
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            batched.add_frames(frames.take(np.arange(lo, hi)))
+        for name, ours, theirs in zip(("lost", "late", "duplicates", "out of order"),
+                                      batched.counts(), whole.counts()):
+            np.testing.assert_array_equal(ours, theirs, name)
+    late_first = FeedbackFrameCounts(Config())
+    late_first.BATCH_FRAMES = 1
+    late_first.add_frames(frames.take(np.arange(time.size // 2, time.size)))
+    late_first.add_frames(frames.take(np.arange(0, time.size // 2)))
+    assert late_first.counts()[3] > 0

@@ -145,9 +145,9 @@ def test_each_run_log_is_read_once_for_its_velocities_and_its_end_point(trio, mo
     calls = []
     real = reader.read_run_log
 
-    def counted(path, fields=None, reductions=()):
+    def counted(path, fields=None, reductions=(), frames=True):
         calls.append((str(path), fields))
-        return real(path, fields, reductions)
+        return real(path, fields, reductions, frames)
 
     monkeypatch.setattr(reader, "read_run_log", counted)
     part = analyse_for_report(str(trio[1]), load_config(None))

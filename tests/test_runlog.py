@@ -691,3 +691,32 @@ def test_a_closed_logs_summary_states_its_ticks_and_a_wrong_count_is_only_a_hint
     for stated in (10, 3000, 2999, 10**6, 10**15):
         monkeypatch.setattr(reader, "summary_counts", lambda *a, n=stated: {TICK_TOPIC: n})
         assert read_run_log(path).ticks.equals(truth.ticks), stated
+
+
+class _FramesGathered:
+    """A frame reduction that keeps every batch it is given."""
+
+    def __init__(self) -> None:
+        self.batches = []
+
+    def add_frames(self, frames, metadata) -> None:
+        self.batches.append((frames.time_s.copy(), frames.data.copy(), dict(metadata)))
+
+
+def test_a_frame_reduction_is_given_every_frame_and_frames_false_keeps_none(tmp_path: Path):
+    """A stream's one-hour log holds 47 M frames: what analyze reduces of them it is given a
+    batch at a time, and the frames need not be kept."""
+    path = tmp_path / "run.mcap"
+    n = 30_000   # several chunks of frames
+    _frames_log(path, n)
+    whole = read_run_log(path)
+    gathered = _FramesGathered()
+    run = read_run_log(path, (), (gathered,), frames=False)
+    assert run.frames is None and run.counts == whole.counts and run.reductions == (gathered,)
+    assert len(gathered.batches) > 1
+    time = np.concatenate([b[0] for b in gathered.batches])
+    data = np.concatenate([b[1] for b in gathered.batches])
+    order = np.argsort(time, kind="stable")
+    np.testing.assert_allclose(time[order], whole.frames.time_s, rtol=0, atol=1e-9)
+    assert sorted(map(bytes, data)) == sorted(map(bytes, whole.frames.data))
+    assert all(b[2] == whole.metadata for b in gathered.batches)   # read before the frames

@@ -20,6 +20,7 @@ import numpy as np
 
 from cdmtool import interrupts
 from cdmtool.errors import ConfigError, FileError, InputError
+from cdmtool.io.frames import RX
 
 #: the columns of an end-point trajectory CSV (a camera or a motion tracker)
 TRAJECTORY_COLUMNS = ("time_s", "x_mm", "y_mm", "z_mm")
@@ -204,8 +205,16 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
                 else np.zeros(time.size)
     late = late_ticks(ticks["late_us"].to_numpy(), period) if "late_us" in ticks else 0
     lost_frames = late_frames = None
-    if log.frames is not None:   # a run on CAN: its feedback frames, counted as a raw log's
-        lost_frames, late_frames, _ = _feedback_counts(log.frames, config, n)
+    counted = next((r for r in log.reductions if isinstance(r, FeedbackFrameCounts)), None)
+    if counted is None and log.frames is not None:   # the frames were kept: count them here
+        counted = FeedbackFrameCounts(config)
+        counted.add_frames(log.frames)
+    if counted is not None and counted.frames:   # a run on CAN: counted as a raw log's
+        lost, late_counted, _, out_of_order = counted.counts()
+        lost_frames, late_frames = lost[:n], late_counted[:n]
+        if out_of_order:
+            notes.append(f"{out_of_order} feedback frames are logged out of time order "
+                         "across the log's chunks: their gaps are counted as they come")
     else:
         notes.append("the log holds no CAN frames (a simulated run): no frame is lost or "
                      "late, and none is counted")
@@ -223,19 +232,79 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
                          late_ticks=late)
 
 
-def _feedback_counts(frames, config, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Lost, late and duplicated feedback frames per cable of a run log's raw frames, by
-    the rule a raw log's are counted with (:func:`cdmtool.analysis.velocity.motor_frames`)."""
-    from cdmtool.analysis.velocity import motor_frames
-    from cdmtool.io.can_decode import motor_feedback
+class FeedbackFrameCounts:
+    """Per cable, its motor's feedback frames lost, late and duplicated, by the rule a raw
+    log's are counted with (:func:`cdmtool.analysis.velocity.motor_frames`), counted a batch
+    of a run log's frames at a time as it is read (:meth:`add_frames`): a stream's one-hour
+    log holds 47 M frames, which are then not kept. The bus map and the feedback rate are the
+    log's own config (its metadata, which cdmtool writes before any frame), else
+    ``fallback_config``'s. Each motor's last frame is carried to the next batch, so that the
+    counts are those of all its frames in time order; a frame older than the batch before's
+    last is counted in :attr:`out_of_order` (its gap then is taken as it comes). Batches are
+    gathered up to :data:`BATCH_FRAMES` before they are counted (fewer, larger numpy calls);
+    :meth:`counts` counts what is left."""
 
-    bus = config.bus
-    counts = np.zeros((3, n), dtype=int)
-    for c, fb in enumerate(motor_feedback(frames, bus.cable_bus[:n], bus.cable_esc_id[:n])):
-        _, counts[2, c], counts[0, c], counts[1, c] = motor_frames(
-            fb.time_s, 1.0 / bus.feedback_rate_hz, fb.rpm, fb.angle, fb.current,
-            what=f"cable {c + 1:02d}'s motor")
-    return counts[0], counts[1], counts[2]
+    #: frames gathered before they are counted
+    BATCH_FRAMES = 1 << 18
+    #: the frames it counts: the received (feedback) ones (``read_run_log`` decodes no other)
+    frame_directions = (RX,)
+
+    def __init__(self, fallback_config) -> None:
+        self.fallback = fallback_config
+        self.config = None
+        self._lost = self._late = self._duplicates = np.zeros(0, dtype=int)
+        self._out_of_order = 0
+        self.frames = 0
+        self._last: list[tuple | None] = []
+        self._pending: list = []
+        self._pending_frames = 0
+
+    def add_frames(self, frames, metadata: dict[str, str] | None = None) -> None:
+        """A batch of frames (a :class:`~cdmtool.io.frames.CanFrames`, both directions, in
+        any order within it)."""
+        if self.config is None:
+            self.config = logged_config(metadata or {}, self.fallback)
+            n = len(self.config.bus.cable_bus)
+            self._lost, self._late, self._duplicates = (np.zeros(n, dtype=int)
+                                                        for _ in range(3))
+            self._last = [None] * n
+        self.frames += len(frames.time_s)
+        self._pending.append(frames)
+        self._pending_frames += len(frames.time_s)
+        if self._pending_frames >= self.BATCH_FRAMES:
+            self._count()
+
+    def counts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """Lost, late and duplicated feedback frames per cable of the bus map, and how many
+        frames came out of time order."""
+        self._count()
+        return self._lost, self._late, self._duplicates, self._out_of_order
+
+    def _count(self) -> None:
+        from cdmtool.analysis.velocity import motor_frames
+        from cdmtool.io.can_decode import motor_feedback
+        from cdmtool.io.frames import concat_frames
+
+        if not self._pending:
+            return
+        frames = concat_frames(self._pending) if len(self._pending) > 1 else self._pending[0]
+        self._pending, self._pending_frames = [], 0
+        bus = self.config.bus
+        for c, fb in enumerate(motor_feedback(frames, bus.cable_bus, bus.cable_esc_id)):
+            if not len(fb):
+                continue
+            fields = (fb.time_s, fb.rpm, fb.angle, fb.current)
+            last = self._last[c]
+            if last is not None:   # the gap from the last frame before, and a duplicate of it
+                self._out_of_order += int(np.count_nonzero(fb.time_s < last[0]))
+                fields = tuple(np.concatenate([[a], b]) for a, b in zip(last, fields))
+            keep, twice, lost, late = motor_frames(fields[0], 1.0 / bus.feedback_rate_hz,
+                                                   *fields[1:],
+                                                   what=f"cable {c + 1:02d}'s motor")
+            self._duplicates[c] += twice
+            self._lost[c] += lost
+            self._late[c] += late
+            self._last[c] = tuple(f[keep[-1]] for f in fields)
 
 
 def read_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -568,7 +637,7 @@ def load_velocity(path: Path, config, profile: Path | None = None, offset: float
             if value is not None:
                 raise InputError(f"{name} does not apply to run log {path}: its ticks hold the "
                                  "desired and the measured velocity")
-        return run_log_velocity(read_velocity_run_log(path), config)
+        return run_log_velocity(read_velocity_run_log(path, config), config)
     try:
         return raw_log_velocity(path, config, profile, offset, bus_channels, progress, figure)
     except UnknownChannel as e:
@@ -584,14 +653,16 @@ def _readable(path: Path) -> Path:
     return path
 
 
-def read_velocity_run_log(path: Path):
-    """A run log with the tick fields of :data:`RUN_LOG_VELOCITY_FIELDS`, its positions'
-    check reduced as they are read (not kept: a one-hour log's are 350 MB), and its end
-    point (which :func:`run_log_trajectory` takes)."""
+def read_velocity_run_log(path: Path, config):
+    """A run log with the tick fields of :data:`RUN_LOG_VELOCITY_FIELDS` and its end point
+    (which :func:`run_log_trajectory` takes); its positions' check and its feedback frames'
+    counts reduced as they are read, neither kept (a one-hour log's positions are 350 MB, a
+    stream's frames 47 M). ``config``: the fallback of the log's own (:func:`logged_config`)."""
     from cdmtool.analysis.velocity import PositionVelocityCheck
     from cdmtool.runlog.reader import read_run_log
 
-    return read_run_log(_readable(path), RUN_LOG_VELOCITY_FIELDS, (PositionVelocityCheck(),))
+    return read_run_log(_readable(path), RUN_LOG_VELOCITY_FIELDS,
+                        (PositionVelocityCheck(), FeedbackFrameCounts(config)), frames=False)
 
 
 def is_raw_log(path: Path) -> bool:

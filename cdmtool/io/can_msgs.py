@@ -106,6 +106,8 @@ class Frames:
     is_error: np.ndarray
     dlc: np.ndarray
     data: np.ndarray
+    #: the bus index of each frame_id (:func:`bus_of`, found once per distinct frame_id)
+    bus: np.ndarray
 
     def __len__(self) -> int:
         return len(self.id)
@@ -225,6 +227,7 @@ def decode_frames(messages: Sequence[bytes]) -> Frames:
     ids = np.zeros(n, dtype=np.uint32)
     flags = np.zeros((n, 4), dtype=np.uint8)
     data = np.zeros((n, 8), dtype=np.uint8)
+    bus = np.full(n, -1, dtype=np.int64)
     sizes = np.fromiter(map(len, messages), dtype=np.int64, count=n)
     joined = np.frombuffer(b"".join(messages), dtype=np.uint8)
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]) if n else sizes
@@ -235,10 +238,10 @@ def decode_frames(messages: Sequence[bytes]) -> Frames:
         size = int(size)
         in_size = np.flatnonzero(sizes == size)
         _decode_rows(joined[starts[in_size, None] + np.arange(size)], in_size, stamp, frame_id,
-                     ids, flags, data)
+                     ids, flags, data, bus)
     return Frames(stamp_ns=stamp, frame_id=frame_id, id=ids, is_rtr=flags[:, 0].astype(bool),
                   is_extended=flags[:, 1].astype(bool), is_error=flags[:, 2].astype(bool),
-                  dlc=flags[:, 3].copy(), data=data)
+                  dlc=flags[:, 3].copy(), data=data, bus=bus)
 
 
 def decode_frame_rows(rows: np.ndarray) -> Frames:
@@ -253,16 +256,17 @@ def decode_frame_rows(rows: np.ndarray) -> Frames:
     ids = np.zeros(n, dtype=np.uint32)
     flags = np.zeros((n, 4), dtype=np.uint8)
     data = np.zeros((n, 8), dtype=np.uint8)
+    bus = np.full(n, -1, dtype=np.int64)
     if n:
-        _decode_rows(rows, np.arange(n), stamp, frame_id, ids, flags, data)
+        _decode_rows(rows, np.arange(n), stamp, frame_id, ids, flags, data, bus)
     return Frames(stamp_ns=stamp, frame_id=frame_id, id=ids, is_rtr=flags[:, 0].astype(bool),
                   is_extended=flags[:, 1].astype(bool), is_error=flags[:, 2].astype(bool),
-                  dlc=flags[:, 3].copy(), data=data)
+                  dlc=flags[:, 3].copy(), data=data, bus=bus)
 
 
 def _decode_rows(block: np.ndarray, index: np.ndarray, stamp: np.ndarray,
                  frame_id: np.ndarray, ids: np.ndarray, flags: np.ndarray,
-                 data: np.ndarray) -> None:
+                 data: np.ndarray, bus: np.ndarray) -> None:
     """Decode messages of one length (rows of ``block``) into the arrays at ``index``."""
     size = block.shape[1]
     heads = block[:, :4]
@@ -273,15 +277,15 @@ def _decode_rows(block: np.ndarray, index: np.ndarray, stamp: np.ndarray,
         raise ValueError(f"not plain CDR (encapsulation {head.hex(' ')})")
     for order, rows in (("<", little), (">", big)):
         if rows.all():
-            _decode_block(order, size, block, index, stamp, frame_id, ids, flags, data)
+            _decode_block(order, size, block, index, stamp, frame_id, ids, flags, data, bus)
         elif rows.any():
             _decode_block(order, size, block[rows], index[rows], stamp, frame_id, ids, flags,
-                          data)
+                          data, bus)
 
 
 def _decode_block(order: str, size: int, block: np.ndarray, index: np.ndarray,
                   stamp: np.ndarray, frame_id: np.ndarray, ids: np.ndarray, flags: np.ndarray,
-                  data: np.ndarray) -> None:
+                  data: np.ndarray, bus: np.ndarray) -> None:
     """Decode messages of one length and byte order (rows of ``block``) into the arrays at
     ``index``: the id, flags and data are the last 16 bytes whatever the frame_id's length."""
     def word(offset: int, kind: str) -> np.ndarray:
@@ -294,11 +298,20 @@ def _decode_block(order: str, size: int, block: np.ndarray, index: np.ndarray,
     ids[index] = word(size - 16, "u4")
     flags[index] = block[:, size - 12:size - 8]
     data[index] = block[:, size - 8:]
-    strings = np.ascontiguousarray(block[:, 16:size - 16]).view(f"S{size - 32}")[:, 0]
-    uniques, inverse = np.unique(strings, return_inverse=True)
+    raw = np.ascontiguousarray(block[:, 16:size - 16])
+    strings = raw.view(f"S{size - 32}")[:, 0]
+    if raw.shape[1] <= 8:   # the distinct frame_ids found as integers: a sort of numbers
+        keys = np.zeros((len(raw), 8), dtype=np.uint8)
+        keys[:, :raw.shape[1]] = raw
+        _, first, inverse = np.unique(keys.view(np.uint64)[:, 0], return_index=True,
+                                      return_inverse=True)
+        uniques = strings[first]
+    else:
+        uniques, inverse = np.unique(strings, return_inverse=True)
     names = np.array([u.split(b"\x00", 1)[0].decode("utf-8", "replace") for u in uniques],
                      dtype=object)
     frame_id[index] = names[inverse.reshape(-1)]
+    bus[index] = bus_of(names)[inverse.reshape(-1)]   # once per distinct frame_id
 
 
 def bus_of(frame_id: np.ndarray) -> np.ndarray:

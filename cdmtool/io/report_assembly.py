@@ -59,7 +59,7 @@ def analyse_for_report(path: str, config, raw_options: tuple = (None, None, None
         if is_raw_log_file(log):
             data = load_velocity(log, config, *raw_options)
         else:   # read once: the velocities and the end point
-            run = read_velocity_run_log(log)
+            run = read_velocity_run_log(log, config)
             data = run_log_velocity(run, config)
         out["metadata"] = data.metadata
         summary, phases = velocity_analysis(data)

@@ -20,8 +20,8 @@ import orjson
 import pandas as pd
 
 from cdmtool.errors import FileError, InputError
-from cdmtool.io.can_msgs import CDR_BE, CDR_LE, Frames, bus_of
-from cdmtool.io.frames import LoggedFrames
+from cdmtool.io.can_msgs import CDR_BE, CDR_LE, Frames
+from cdmtool.io.frames import RX, TX, CanFrames, LoggedFrames
 from cdmtool.io.mcap_records import (
     MAGIC,
     BrokenRecord,
@@ -51,7 +51,7 @@ def _logged_frames(decoded: Frames, directions: np.ndarray,
     zero = time_zero_ns if time_zero_ns is not None else (int(stamp[0]) if len(stamp) else 0)
     return LoggedFrames(
         time_s=(stamp - zero) / 1e9, stamp_ns=stamp, direction=directions[order],
-        bus=bus_of(decoded.frame_id)[order], frame_id=decoded.frame_id[order],
+        bus=decoded.bus[order], frame_id=decoded.frame_id[order],
         arbitration_id=decoded.id[order], dlc=decoded.dlc[order], data=decoded.data[order],
         is_extended=decoded.is_extended[order].astype(bool),
         is_remote=decoded.is_rtr[order].astype(bool),
@@ -63,8 +63,18 @@ class _Collector(CanChannelReader):
     gathered by :class:`~cdmtool.io.mcap_records.CanChannelReader`, the ticks, end point,
     events, metadata and attachments here."""
 
-    def __init__(self, fields: tuple[str, ...] | None = None, reductions: tuple = ()) -> None:
+    def __init__(self, fields: tuple[str, ...] | None = None, reductions: tuple = (),
+                 keep_frames: bool = True) -> None:
         super().__init__("a raw CAN frame of the run log cannot be decoded")
+        #: the reductions of frames (``add_frames``), given each batch as it is decoded
+        self.frame_reductions = [r for r in reductions if hasattr(r, "add_frames")]
+        reductions = tuple(r for r in reductions if not hasattr(r, "add_frames"))
+        self.keep_frames = keep_frames
+        #: the directions of the frames decoded when they are not kept: those the frame
+        #: reductions take (``frame_directions``, default both)
+        self.decoded_directions = sorted({d for r in self.frame_reductions
+                                          for d in getattr(r, "frame_directions", (TX, RX))})
+        self._batch_zero_ns: int | None = None
         self.by_topic: dict[str, list[dict[str, Any]]] = {}
         #: the ticks, as columns a batch at a time (not a dict per tick: a one-hour log)
         self.ticks = _TickTable(fields, reductions)
@@ -84,6 +94,35 @@ class _Collector(CanChannelReader):
         if record.id in self.frame_topics:
             if (zero := record.metadata.get(TIME_ZERO_KEY, "")).isdecimal():
                 self.time_zero_ns = int(zero)
+
+    def add_frames(self, buffer: bytes, starts, sizes, directions) -> None:
+        """As :meth:`CanChannelReader.add_frames`; frames not kept are decoded only in the
+        directions the frame reductions take (a stream's feedback: 12 of its 15 a tick)."""
+        if not self.keep_frames:
+            wanted = np.isin(np.asarray(directions), self.decoded_directions)
+            if not wanted.all():
+                starts, sizes = np.asarray(starts)[wanted], np.asarray(sizes)[wanted]
+                directions = np.asarray(directions)[wanted]
+        super().add_frames(buffer, starts, sizes, directions)
+
+    def keep(self, decoded, directions) -> None:
+        """A batch of decoded frames: to the frame reductions (on the run's time axis), and
+        kept unless not asked to."""
+        if self.frame_reductions and len(decoded.stamp_ns):
+            zero = self.time_zero_ns
+            if zero is None:   # a log without it: since the first frame, for every batch
+                if self._batch_zero_ns is None:
+                    self._batch_zero_ns = int(decoded.stamp_ns.min())
+                zero = self._batch_zero_ns
+            # as they come (a reduction sorts what it needs), not sorted as a RunLog's are
+            batch = CanFrames(time_s=(decoded.stamp_ns - zero) / 1e9, bus=decoded.bus,
+                              arbitration_id=decoded.id, is_extended=decoded.is_extended,
+                              is_remote=decoded.is_rtr, dlc=decoded.dlc, data=decoded.data,
+                              direction=directions)
+            for reduction in self.frame_reductions:
+                reduction.add_frames(batch, self.metadata)
+        if self.keep_frames:
+            super().keep(decoded, directions)
 
     def chunk(self, chunk, indexes: list[bytes]) -> None:
         """A chunk's records; its ticks are put in the table before the next chunk, so that a
@@ -311,20 +350,23 @@ _FIELD_INDEX = {field: j for j, field in enumerate(TICK_CABLE_FIELDS)}
 
 
 def read_run_log(path: str | Path, fields: tuple[str, ...] | None = None,
-                 reductions: tuple = ()) -> RunLog:
+                 reductions: tuple = (), frames: bool = True) -> RunLog:
     """Read a run log; a cut file reads up to its last complete chunk. ``fields``: the
     per-cable tick fields to keep (None: all; the scalars always), what a one-hour log's
     analysis needs of its 3.6 M ticks. ``reductions``: objects with ``fields`` (per-cable
     tick fields, kept or not) and ``add(time_s, *values)``, given the ticks a batch at a
     time as they are read, in the table's order (what an analysis reduces instead of keeping;
     e.g. :class:`cdmtool.analysis.velocity.PositionVelocityCheck`); they are the RunLog's
-    ``reductions``."""
+    ``reductions``. A reduction with ``add_frames(frames, metadata)`` is given the raw frames
+    instead, a decoded batch at a time (a :class:`~cdmtool.io.frames.CanFrames` in file
+    order, ``time_s`` on the run's axis; ``metadata``: the log's, as far as read). ``frames`` False: the
+    frames are not kept (RunLog's ``frames`` None; ``counts`` still has their topics)."""
     path = Path(path)
     try:
         stream = open(path, "rb")
     except OSError as e:
         raise FileError(f"cannot read run log {path}: {e.strerror or e}") from None
-    log = _Collector(fields, reductions)
+    log = _Collector(fields, reductions, frames)
     with stream:
         magic = stream.read(len(MAGIC))
         if magic != MAGIC:
@@ -360,7 +402,8 @@ def read_run_log(path: str | Path, fields: tuple[str, ...] | None = None,
         attachments=log.attachments,
         counts=log.topic_counts(),
         complete=log.complete,
-        frames=_logged_frames(*log.frame_table(), log.time_zero_ns) if log.frame_topics else None,
+        frames=_logged_frames(*log.frame_table(), log.time_zero_ns)
+        if log.frame_topics and frames else None,
         n_cables=log.ticks.n_cables,
         reductions=tuple(reductions),
     )
