@@ -720,3 +720,16 @@ def test_a_frame_reduction_is_given_every_frame_and_frames_false_keeps_none(tmp_
     np.testing.assert_allclose(time[order], whole.frames.time_s, rtol=0, atol=1e-9)
     assert sorted(map(bytes, data)) == sorted(map(bytes, whole.frames.data))
     assert all(b[2] == whole.metadata for b in gathered.batches)   # read before the frames
+
+
+@given(st.integers(1, 40), st.lists(st.integers(0, 400), max_size=60),
+       st.integers(0, 2**32 - 1))
+def test_message_rows_are_the_bytes_at_their_starts(size, starts, seed):
+    """The frame messages of a chunk are taken as rows of a sliding-window view: the same
+    bytes as gathered one by one."""
+    raw = np.random.default_rng(seed).integers(0, 256, 440, dtype=np.uint8)
+    starts = np.array(starts, dtype=np.int64)
+    rows = mcap_records._rows_at(raw, starts, size)
+    assert rows.shape == (len(starts), size)
+    for row, start in zip(rows, starts):
+        assert bytes(row) == bytes(raw[start:start + size])

@@ -424,6 +424,12 @@ class McapFile:
         self.stream.flush()
 
 
+def _rows_at(raw: np.ndarray, starts: np.ndarray, size: int) -> np.ndarray:
+    """The (n, size) bytes of ``raw`` at ``starts``: rows taken from a sliding-window view
+    (one index a row, not an (n, size) index array)."""
+    return np.lib.stride_tricks.sliding_window_view(raw, size)[np.asarray(starts)]
+
+
 class CanChannelReader:
     """The ``/can/tx`` and ``/can/rx`` messages of an MCAP file as :func:`read_records` hands
     its records over: top-level records, and chunks parsed here (a message is a few struct
@@ -491,7 +497,7 @@ class CanChannelReader:
         size = int(sizes[0])
         try:
             if (sizes == size).all():
-                decoded = decode_frame_rows(raw[first[:, None] + np.arange(size)])
+                decoded = decode_frame_rows(_rows_at(raw, first, size))
             else:
                 decoded = decode_frames([buffer[a:a + k] for a, k in zip(first.tolist(),
                                                                           sizes.tolist())])
