@@ -89,7 +89,7 @@ def test_a_bug_in_a_chunks_reading_raises(run_log, tmp_path, monkeypatch):
     taken for a cut file."""
     frames_mcap = write_frames_mcap(tmp_path / "f.mcap", read_can_log(CAN_FILES / "run.log"))
 
-    def broken(self, chunk, indexes):
+    def broken(self, chunk, indexes, decompressed=None):
         raise TypeError("injected")
 
     monkeypatch.setattr(mcap_records.CanChannelReader, "chunk", broken)

@@ -505,10 +505,11 @@ class CanChannelReader:
             raise InputError(f"{self.decode_error}: {e}") from None
         self.keep(decoded, np.asarray(directions, dtype=np.int8))
 
-    def chunk(self, chunk, indexes: list[bytes]) -> None:
+    def chunk(self, chunk, indexes: list[bytes], decompressed=None) -> None:
         """The records of one chunk, through its Message Index records (``indexes``: their
-        bodies) when they account for every record of it, else record by record."""
-        data = decompress(chunk)
+        bodies) when they account for every record of it, else record by record;
+        ``decompressed``: a future of its :func:`decompress` (made on another thread)."""
+        data = decompress(chunk) if decompressed is None else decompressed.result()
         if not (indexes and self._indexed(data, indexes)):
             self._scan(data)
 
@@ -606,6 +607,8 @@ def read_records(stream, size: int, sink: CanChannelReader,
     out); :func:`check_not_corrupt` tells a cut file from a corrupt one. ``progress``: called
     with the bytes read since its last call after each chunk; returns the bytes it was told
     (the rest of the file is the caller's to tell)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from mcap.data_stream import ReadDataStream
     from mcap.records import Attachment, Channel, Chunk, Message, Metadata
 
@@ -613,38 +616,58 @@ def read_records(stream, size: int, sink: CanChannelReader,
     where = len(MAGIC)
 
     def chunk(pending: list) -> None:
+        """The oldest pending chunk to the sink."""
         nonlocal done
-        offset, record, indexes = pending.pop()
+        offset, record, indexes, decompressed = pending.pop(0)
         try:
-            sink.chunk(record, indexes)
+            sink.chunk(record, indexes, decompressed)
         except FORMAT_ERRORS as e:
             raise _Stop(offset, f"the chunk at byte {offset:,}: {_why(e)}") from None
         if progress is not None:
             progress(stream.tell() - done)
             done = stream.tell()
 
-    pending: list = []  # the chunk before its message indexes: (offset, chunk, index bodies)
-    try:
-        for offset, opcode, body in records(stream, size):
-            where = offset
-            if opcode == MESSAGE_INDEX:
-                if pending:
-                    pending[0][2].append(body)
-                continue
-            if pending:
+    def record(offset: int, opcode: int, body: bytes) -> None:
+        try:
+            _record(sink, opcode, body, offset, pending, ReadDataStream, Chunk, Channel,
+                    Message, Metadata, Attachment, unpack)
+        except FORMAT_ERRORS as e:
+            raise _Stop(offset, f"the record at byte {offset:,}: {_why(e)}") from None
+
+    # the chunks before their message indexes: (offset, chunk, index bodies, its decompress
+    # on the other thread); a chunk's next one decompresses while it is read (the zstd of a
+    # stream's one-hour log is a sixth of its reading)
+    pending: list = []
+    with ThreadPoolExecutor(1, thread_name_prefix="cdmtool-decompress") as unpack:
+        try:
+            for offset, opcode, body in records(stream, size):
+                where = offset
+                if opcode == MESSAGE_INDEX:
+                    if pending:
+                        pending[-1][2].append(body)
+                    continue
+                if opcode == CHUNK and pending:
+                    try:
+                        record(offset, opcode, body)   # the next chunk, started
+                    except _Stop:
+                        chunk(pending)   # the one before comes first (its own error too)
+                        raise
+                    chunk(pending)
+                    interrupts.check()   # between chunks: a stop signal's safe point
+                    continue
+                while pending:
+                    chunk(pending)
+                    interrupts.check()
+                record(offset, opcode, body)
+            while pending:  # the last chunk (its indexes maybe cut, or not written)
                 chunk(pending)
-                interrupts.check()   # between chunks: a stop signal's safe point
-            try:
-                _record(sink, opcode, body, offset, pending, ReadDataStream, Chunk, Channel,
-                        Message, Metadata, Attachment)
-            except FORMAT_ERRORS as e:
-                raise _Stop(offset, f"the record at byte {offset:,}: {_why(e)}") from None
-        if pending:  # a last chunk whose indexes were cut (or not written)
-            chunk(pending)
-        if not sink.complete:
-            sink.stopped_at = where
-    except _Stop as stop:
-        sink.stopped_at, sink.broken = stop.args
+            if not sink.complete:
+                sink.stopped_at = where
+        except _Stop as stop:
+            sink.stopped_at, sink.broken = stop.args
+        finally:
+            for *_, decompressed in pending:   # not read: not decompressed either
+                decompressed.cancel()
     return done
 
 
@@ -657,11 +680,12 @@ def _why(e: BaseException) -> str:
 
 
 def _record(sink, opcode: int, body: bytes, offset: int, pending: list, ReadDataStream, Chunk,
-            Channel, Message, Metadata, Attachment) -> None:
+            Channel, Message, Metadata, Attachment, unpack) -> None:
     """One top-level record handed to ``sink`` (a chunk kept in ``pending`` for its
-    indexes)."""
+    indexes, its decompression submitted to ``unpack``)."""
     if opcode == CHUNK:
-        pending.append((offset, Chunk.read(ReadDataStream(io.BytesIO(body))), []))
+        parsed = Chunk.read(ReadDataStream(io.BytesIO(body)))
+        pending.append((offset, parsed, [], unpack.submit(decompress, parsed)))
     elif opcode == HEADER:
         sink.header = True
     elif opcode == CHANNEL:

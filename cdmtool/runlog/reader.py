@@ -124,12 +124,12 @@ class _Collector(CanChannelReader):
         if self.keep_frames:
             super().keep(decoded, directions)
 
-    def chunk(self, chunk, indexes: list[bytes]) -> None:
+    def chunk(self, chunk, indexes: list[bytes], decompressed=None) -> None:
         """A chunk's records; its ticks are put in the table before the next chunk, so that a
         tick that is not one is found in its chunk (the log is corrupt or cut there)."""
         self.in_chunk = True
         try:
-            super().chunk(chunk, indexes)
+            super().chunk(chunk, indexes, decompressed)
             self.ticks.flush()
         finally:
             self.in_chunk = False
