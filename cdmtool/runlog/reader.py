@@ -359,8 +359,9 @@ def read_run_log(path: str | Path, fields: tuple[str, ...] | None = None,
     e.g. :class:`cdmtool.analysis.velocity.PositionVelocityCheck`); they are the RunLog's
     ``reductions``. A reduction with ``add_frames(frames, metadata)`` is given the raw frames
     instead, a decoded batch at a time (a :class:`~cdmtool.io.frames.CanFrames` in file
-    order, ``time_s`` on the run's axis; ``metadata``: the log's, as far as read). ``frames`` False: the
-    frames are not kept (RunLog's ``frames`` None; ``counts`` still has their topics)."""
+    order, ``time_s`` on the run's axis; ``metadata``: the log's, as far as read).
+    ``frames`` False: the frames are not kept (RunLog's ``frames`` None; ``counts`` still has
+    their topics)."""
     path = Path(path)
     try:
         stream = open(path, "rb")
