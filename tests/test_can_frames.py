@@ -85,6 +85,11 @@ def test_many_frames_agree_with_one_at_a_time(fs):
         np.testing.assert_array_equal(getattr(rows_back, name), getattr(back, name))
     np.testing.assert_array_equal(back.stamp_ns, column["stamp_ns"])
     np.testing.assert_array_equal(bus_of(back.frame_id), column["bus"])
+    np.testing.assert_array_equal(back.bus, column["bus"])
+    counted = decode_frame_rows(rows, frame_ids=False)   # frames counted, not kept
+    assert counted.frame_id is None
+    np.testing.assert_array_equal(counted.bus, column["bus"])
+    np.testing.assert_array_equal(counted.stamp_ns, column["stamp_ns"])
     np.testing.assert_array_equal(back.id, column["arbitration_id"])
     np.testing.assert_array_equal(back.is_extended, column["is_extended"])
     np.testing.assert_array_equal(back.is_rtr, column["is_rtr"])
@@ -143,6 +148,22 @@ def test_other_tools_frames_decode_whatever_their_frame_id_and_byte_order():
     assert many.id.tolist() == [0x18FF50E5, 0x201, 0x18FF50E5]
     assert bus_of(many.frame_id).tolist() == [-1, 1, -1]
     assert many.is_extended.tolist() == [True, False, True]
+
+
+@given(st.lists(st.sampled_from(["0", "1", "12", "can0", "can1", "vcan0", "left_arm_bus",
+                                  "left_arm_bas", "right_arm_bus", "é", *"2345678"]),
+                min_size=1, max_size=60))
+def test_frame_ids_of_any_length_and_number_decode_as_one_at_a_time(names):
+    """Many distinct frame_ids in one block (more than a compare each is worth: the sort),
+    and ids longer than 8 bytes."""
+    messages = [ros2_encoded({"header": {"stamp": {"sec": i, "nanosec": 0}, "frame_id": name},
+                              "id": 0x201, "is_rtr": False, "is_extended": False,
+                              "is_error": False, "dlc": 8, "data": [i % 256] * 8})
+                for i, name in enumerate(names)]
+    many = decode_frames(messages)
+    one = [decode_frame(m).frame_id for m in messages]
+    assert many.frame_id.tolist() == one
+    np.testing.assert_array_equal(many.bus, bus_of(np.array(one, dtype=object)))
 
 
 @pytest.mark.parametrize("kwargs, message", [

@@ -99,7 +99,8 @@ class Frames:
     """Many decoded frames, one array each (length n; ``data`` is (n, 8) uint8)."""
 
     stamp_ns: np.ndarray
-    frame_id: np.ndarray
+    #: header.frame_id, objects (str); None where only the bus was asked for
+    frame_id: np.ndarray | None
     id: np.ndarray
     is_rtr: np.ndarray
     is_extended: np.ndarray
@@ -222,12 +223,7 @@ def decode_frames(messages: Sequence[bytes]) -> Frames:
     """Many CDR ``can_msgs/msg/Frame`` messages (ours or another tool's: any frame_id, either
     byte order): messages of one length and byte order are decoded together with numpy."""
     n = len(messages)
-    stamp = np.zeros(n, dtype=np.int64)
-    frame_id = np.empty(n, dtype=object)
-    ids = np.zeros(n, dtype=np.uint32)
-    flags = np.zeros((n, 4), dtype=np.uint8)
-    data = np.zeros((n, 8), dtype=np.uint8)
-    bus = np.full(n, -1, dtype=np.int64)
+    out = _FrameArrays(n, frame_ids=True)
     sizes = np.fromiter(map(len, messages), dtype=np.int64, count=n)
     joined = np.frombuffer(b"".join(messages), dtype=np.uint8)
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]) if n else sizes
@@ -237,81 +233,117 @@ def decode_frames(messages: Sequence[bytes]) -> Frames:
     for size in np.unique(sizes):
         size = int(size)
         in_size = np.flatnonzero(sizes == size)
-        _decode_rows(joined[starts[in_size, None] + np.arange(size)], in_size, stamp, frame_id,
-                     ids, flags, data, bus)
-    return Frames(stamp_ns=stamp, frame_id=frame_id, id=ids, is_rtr=flags[:, 0].astype(bool),
-                  is_extended=flags[:, 1].astype(bool), is_error=flags[:, 2].astype(bool),
-                  dlc=flags[:, 3].copy(), data=data, bus=bus)
+        out.decode_rows(joined[starts[in_size, None] + np.arange(size)], in_size)
+    return out.frames()
 
 
-def decode_frame_rows(rows: np.ndarray) -> Frames:
+def decode_frame_rows(rows: np.ndarray, frame_ids: bool = True) -> Frames:
     """Many CDR ``can_msgs/msg/Frame`` messages of one length, as the rows of an (n, length)
-    uint8 array (e.g. gathered from a chunk): as :func:`decode_frames`, without the bytes."""
+    uint8 array (e.g. gathered from a chunk): as :func:`decode_frames`, without the bytes.
+    ``frame_ids=False`` leaves :attr:`Frames.frame_id` None (only its bus is found): a one-hour
+    log's 43 M frames counted, not kept."""
     rows = np.asarray(rows, dtype=np.uint8)
     n, size = rows.shape
     if n and size < 20:
         raise ValueError(f"a can_msgs/msg/Frame message is at least 20 bytes, not {size}")
-    stamp = np.zeros(n, dtype=np.int64)
-    frame_id = np.empty(n, dtype=object)
-    ids = np.zeros(n, dtype=np.uint32)
-    flags = np.zeros((n, 4), dtype=np.uint8)
-    data = np.zeros((n, 8), dtype=np.uint8)
-    bus = np.full(n, -1, dtype=np.int64)
+    out = _FrameArrays(n, frame_ids)
     if n:
-        _decode_rows(rows, np.arange(n), stamp, frame_id, ids, flags, data, bus)
-    return Frames(stamp_ns=stamp, frame_id=frame_id, id=ids, is_rtr=flags[:, 0].astype(bool),
-                  is_extended=flags[:, 1].astype(bool), is_error=flags[:, 2].astype(bool),
-                  dlc=flags[:, 3].copy(), data=data, bus=bus)
+        out.decode_rows(rows, np.arange(n))
+    return out.frames()
 
 
-def _decode_rows(block: np.ndarray, index: np.ndarray, stamp: np.ndarray,
-                 frame_id: np.ndarray, ids: np.ndarray, flags: np.ndarray,
-                 data: np.ndarray, bus: np.ndarray) -> None:
-    """Decode messages of one length (rows of ``block``) into the arrays at ``index``."""
-    size = block.shape[1]
-    heads = block[:, :4]
-    little = (heads == np.frombuffer(CDR_LE, np.uint8)).all(axis=1)
-    big = (heads == np.frombuffer(CDR_BE, np.uint8)).all(axis=1)
-    if not (little | big).all():
-        head = bytes(heads[~(little | big)][0])
-        raise ValueError(f"not plain CDR (encapsulation {head.hex(' ')})")
-    for order, rows in (("<", little), (">", big)):
-        if rows.all():
-            _decode_block(order, size, block, index, stamp, frame_id, ids, flags, data, bus)
-        elif rows.any():
-            _decode_block(order, size, block[rows], index[rows], stamp, frame_id, ids, flags,
-                          data, bus)
+class _FrameArrays:
+    """The arrays of n decoded frames, filled a block of one length and byte order at a time
+    (:meth:`decode_rows`)."""
+
+    def __init__(self, n: int, frame_ids: bool) -> None:
+        self.stamp = np.zeros(n, dtype=np.int64)
+        self.frame_id = np.empty(n, dtype=object) if frame_ids else None
+        self.ids = np.zeros(n, dtype=np.uint32)
+        self.flags = np.zeros((n, 4), dtype=np.uint8)
+        self.data = np.zeros((n, 8), dtype=np.uint8)
+        self.bus = np.full(n, -1, dtype=np.int64)
+
+    def frames(self) -> Frames:
+        flags = self.flags
+        return Frames(stamp_ns=self.stamp, frame_id=self.frame_id, id=self.ids,
+                      is_rtr=flags[:, 0].astype(bool), is_extended=flags[:, 1].astype(bool),
+                      is_error=flags[:, 2].astype(bool), dlc=flags[:, 3].copy(),
+                      data=self.data, bus=self.bus)
+
+    def decode_rows(self, block: np.ndarray, index: np.ndarray) -> None:
+        """Messages of one length (rows of ``block``) into the arrays at ``index``."""
+        block = np.ascontiguousarray(block)
+        heads = block[:, :4].copy().view("<u4")[:, 0]
+        little = heads == _CDR_LE_WORD
+        big = heads == _CDR_BE_WORD
+        if not (little | big).all():
+            head = bytes(block[~(little | big)][0, :4])
+            raise ValueError(f"not plain CDR (encapsulation {head.hex(' ')})")
+        for order, rows in (("<", little), (">", big)):
+            if rows.all():
+                self._decode_block(order, block, index)
+            elif rows.any():
+                self._decode_block(order, block[rows], index[rows])
+
+    def _decode_block(self, order: str, block: np.ndarray, index: np.ndarray) -> None:
+        """Messages of one length and byte order (rows of ``block``) into the arrays at
+        ``index``: the id, flags and data are the last 16 bytes whatever the frame_id's
+        length. A message's length is a multiple of 4 (CDR pads the frame_id), so its
+        words are a view of the block."""
+        size = block.shape[1]
+        if size % 4:
+            raise ValueError(f"cut or inconsistent can_msgs/msg/Frame messages ({size} bytes)")
+        words = block.view(order + "u4")   # (n, size / 4), no copy
+        lengths = words[:, 3].astype(np.int64)
+        if ((16 + lengths + (-(12 + lengths) % 4) + 16) != size).any() or (lengths < 1).any():
+            raise ValueError(f"cut or inconsistent can_msgs/msg/Frame messages ({size} bytes)")
+        self.stamp[index] = (words[:, 1].view(order + "i4").astype(np.int64) * 1_000_000_000
+                             + words[:, 2])
+        self.ids[index] = words[:, (size - 16) // 4]
+        self.flags[index] = block[:, size - 12:size - 8]
+        self.data[index] = block[:, size - 8:]
+        first, inverse = _distinct_rows(block[:, 16:size - 16])
+        strings = block[first, 16:size - 16]
+        names = np.array([bytes(u).split(b"\x00", 1)[0].decode("utf-8", "replace")
+                          for u in strings], dtype=object)
+        if self.frame_id is not None:
+            self.frame_id[index] = names[inverse]
+        self.bus[index] = bus_of(names)[inverse]   # once per distinct frame_id
 
 
-def _decode_block(order: str, size: int, block: np.ndarray, index: np.ndarray,
-                  stamp: np.ndarray, frame_id: np.ndarray, ids: np.ndarray, flags: np.ndarray,
-                  data: np.ndarray, bus: np.ndarray) -> None:
-    """Decode messages of one length and byte order (rows of ``block``) into the arrays at
-    ``index``: the id, flags and data are the last 16 bytes whatever the frame_id's length."""
-    def word(offset: int, kind: str) -> np.ndarray:
-        return block[:, offset:offset + 4].copy().view(order + kind)[:, 0].astype(np.int64)
+#: the encapsulation headers as one little-endian word each
+_CDR_LE_WORD = np.frombuffer(CDR_LE, "<u4")[0]
+_CDR_BE_WORD = np.frombuffer(CDR_BE, "<u4")[0]
+#: distinct frame_ids found by one compare each, before a sort is the cheaper way
+_FEW_DISTINCT = 8
 
-    lengths = word(12, "u4")
-    if ((16 + lengths + (-(12 + lengths) % 4) + 16) != size).any() or (lengths < 1).any():
-        raise ValueError(f"cut or inconsistent can_msgs/msg/Frame messages ({size} bytes)")
-    stamp[index] = word(4, "i4") * 1_000_000_000 + word(8, "u4")
-    ids[index] = word(size - 16, "u4")
-    flags[index] = block[:, size - 12:size - 8]
-    data[index] = block[:, size - 8:]
-    raw = np.ascontiguousarray(block[:, 16:size - 16])
-    strings = raw.view(f"S{size - 32}")[:, 0]
-    if raw.shape[1] <= 8:   # the distinct frame_ids found as integers: a sort of numbers
-        keys = np.zeros((len(raw), 8), dtype=np.uint8)
-        keys[:, :raw.shape[1]] = raw
-        _, first, inverse = np.unique(keys.view(np.uint64)[:, 0], return_index=True,
-                                      return_inverse=True)
-        uniques = strings[first]
+
+def _distinct_rows(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The first row of each distinct row of the (n, k) uint8 ``raw`` (k a multiple of 4),
+    and each row's index into them. A run log's frame_ids are its few bus indexes: a compare
+    per distinct one, in the order they first appear, instead of a sort of n keys."""
+    n, k = raw.shape
+    if k == 4:
+        keys = raw.view("<u4")[:, 0]
+    elif k == 8:
+        keys = raw.view("<u8")[:, 0]
     else:
-        uniques, inverse = np.unique(strings, return_inverse=True)
-    names = np.array([u.split(b"\x00", 1)[0].decode("utf-8", "replace") for u in uniques],
-                     dtype=object)
-    frame_id[index] = names[inverse.reshape(-1)]
-    bus[index] = bus_of(names)[inverse.reshape(-1)]   # once per distinct frame_id
+        keys = np.ascontiguousarray(raw).view(f"S{k}")[:, 0]
+    inverse = np.full(n, -1, dtype=np.intp)
+    first: list[int] = []
+    todo = 0
+    while n and len(first) < _FEW_DISTINCT:
+        inverse[keys == keys[todo]] = len(first)
+        first.append(todo)
+        free = inverse < 0
+        todo = int(free.argmax())
+        if not free[todo]:
+            return np.array(first, dtype=np.intp), inverse
+    if not n:
+        return np.zeros(0, dtype=np.intp), inverse
+    _, first_of, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    return first_of, inverse.reshape(-1)
 
 
 def bus_of(frame_id: np.ndarray) -> np.ndarray:

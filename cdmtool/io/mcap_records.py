@@ -430,6 +430,20 @@ def _rows_at(raw: np.ndarray, starts: np.ndarray, size: int) -> np.ndarray:
     return np.lib.stride_tricks.sliding_window_view(raw, size)[np.asarray(starts)]
 
 
+def _le_at(rows: np.ndarray, offset: int, kind: str) -> np.ndarray:
+    """The ``kind`` word (a little-endian numpy type) at byte ``offset`` of each row."""
+    size = np.dtype(kind).itemsize
+    return np.ascontiguousarray(rows[:, offset:offset + size]).view(kind)[:, 0]
+
+
+def _member(channel: np.ndarray, ids) -> np.ndarray:
+    """Whether each of ``channel`` (MCAP channel ids, uint16) is one of ``ids``: a lookup
+    table, not a sort (``np.isin``)."""
+    table = np.zeros(1 << 16, dtype=bool)
+    table[list(ids)] = True
+    return table[channel]
+
+
 class CanChannelReader:
     """The ``/can/tx`` and ``/can/rx`` messages of an MCAP file as :func:`read_records` hands
     its records over: top-level records, and chunks parsed here (a message is a few struct
@@ -449,6 +463,9 @@ class CanChannelReader:
         #: (the byte ranges of each message's data in ``buffer``), instead of :meth:`message`
         #: one by one: what a one-hour log's 3.6 M ticks need
         self.bulk: dict[int, Callable[[bytes, list[int], list[int]], None]] = {}
+        #: decode each frame's ``header.frame_id`` (False: only its bus, as frames counted and
+        #: not kept need)
+        self.frame_ids = True
         self.header = self.complete = False
         #: where read_records stopped short of the footer (a record's offset), and why (None:
         #: the file's bytes ran out)
@@ -497,7 +514,7 @@ class CanChannelReader:
         size = int(sizes[0])
         try:
             if (sizes == size).all():
-                decoded = decode_frame_rows(_rows_at(raw, first, size))
+                decoded = decode_frame_rows(_rows_at(raw, first, size), self.frame_ids)
             else:
                 decoded = decode_frames([buffer[a:a + k] for a, k in zip(first.tolist(),
                                                                           sizes.tolist())])
@@ -534,15 +551,15 @@ class CanChannelReader:
         raw = np.frombuffer(data, dtype=np.uint8)
         if not len(offset) or offset[0] != 0 or offset[-1] + 31 > len(raw):
             return False
-        head = raw[offset[:, None] + np.arange(11)]
-        length = head[:, 1:9].copy().view("<u8")[:, 0].astype(np.int64)
+        head = _rows_at(raw, offset, 11)   # opcode, length (u8), channel id (u2)
+        length = _le_at(head, 1, "<u8").astype(np.int64)
         end = offset + 9 + length
         if ((head[:, 0] != MESSAGE).any() or end[-1] != len(raw)
                 or (offset[1:] != end[:-1]).any()
-                or (head[:, 9:11].copy().view("<u2")[:, 0] != channel).any()):
+                or (_le_at(head, 9, "<u2") != channel).any()):
             return False
-        is_frame = np.isin(channel, list(self.frame_topics))
-        is_bulk = np.isin(channel, list(self.bulk))
+        is_frame = _member(channel, self.frame_topics)
+        is_bulk = _member(channel, self.bulk)
         one_by_one = ~is_frame & ~is_bulk
         view = memoryview(data)
         for o, e, c in zip(offset[one_by_one].tolist(), end[one_by_one].tolist(),
@@ -557,7 +574,7 @@ class CanChannelReader:
             frame_channel = channel[is_frame]
             for c, k in zip(*np.unique(frame_channel, return_counts=True)):
                 self.counts[int(c)] = self.counts.get(int(c), 0) + int(k)
-            rx = np.isin(frame_channel, [c for c, d in self.frame_topics.items() if d == RX])
+            rx = _member(frame_channel, [c for c, d in self.frame_topics.items() if d == RX])
             self.add_frames(data, offset[is_frame] + 31, length[is_frame] - 22,
                             np.where(rx, RX, TX))
         return True

@@ -69,7 +69,7 @@ class _Collector(CanChannelReader):
         #: the reductions of frames (``add_frames``), given each batch as it is decoded
         self.frame_reductions = [r for r in reductions if hasattr(r, "add_frames")]
         reductions = tuple(r for r in reductions if not hasattr(r, "add_frames"))
-        self.keep_frames = keep_frames
+        self.keep_frames = self.frame_ids = keep_frames
         #: the directions of the frames decoded when they are not kept: those the frame
         #: reductions take (``frame_directions``, default both)
         self.decoded_directions = sorted({d for r in self.frame_reductions
