@@ -199,7 +199,8 @@ def test_ctrl_c_to_the_process_group_does_not_cut_the_log(tmp_path: Path):
 
 # -- raw CAN frames ------------------------------------------------------------------------------
 
-def _frames_log(path: Path, n: int) -> dict[str, np.ndarray]:
+def _frames_log(path: Path, n: int, metadata: dict[str, str] | None = None
+                ) -> dict[str, np.ndarray]:
     """A log with ticks and n frames a direction (frame() and, for a third, frames())."""
     rng = np.random.default_rng(5)
     sent = {"time_s": np.arange(2 * n) * 2.5e-4, "direction": np.tile(["tx", "rx"], n),
@@ -208,7 +209,7 @@ def _frames_log(path: Path, n: int) -> dict[str, np.ndarray]:
     sent["data"] = rng.integers(0, 256, (2 * n, 8)).astype(np.uint8)
     sent["data"][np.arange(8) >= sent["dlc"][:, None]] = 0
     batch = slice(2 * n - 2 * n // 3, 2 * n)
-    with RunLogWriter(path, start_ns=1_700_000_000 * 10**9) as log:
+    with RunLogWriter(path, start_ns=1_700_000_000 * 10**9, metadata=metadata) as log:
         log.event(0.0, "start", "test")
         for i in range(batch.start):
             if i % 4 == 0:
@@ -708,7 +709,7 @@ def test_a_frame_reduction_is_given_every_frame_and_frames_false_keeps_none(tmp_
     batch at a time, and the frames need not be kept."""
     path = tmp_path / "run.mcap"
     n = 30_000   # several chunks of frames
-    _frames_log(path, n)
+    _frames_log(path, n, metadata={"bus_map": "[(0, 1)]", "profile_sha256": "ab12"})
     whole = read_run_log(path)
     gathered = _FramesGathered()
     run = read_run_log(path, (), (gathered,), frames=False)
@@ -719,7 +720,9 @@ def test_a_frame_reduction_is_given_every_frame_and_frames_false_keeps_none(tmp_
     order = np.argsort(time, kind="stable")
     np.testing.assert_allclose(time[order], whole.frames.time_s, rtol=0, atol=1e-9)
     assert sorted(map(bytes, data)) == sorted(map(bytes, whole.frames.data))
-    assert all(b[2] == whole.metadata for b in gathered.batches)   # read before the frames
+    # the log's metadata, read before the frames: every batch is given it whole
+    assert whole.metadata["profile_sha256"] == "ab12"
+    assert all(b[2] == whole.metadata for b in gathered.batches)
 
 
 @given(st.integers(1, 40), st.lists(st.integers(0, 400), max_size=60),

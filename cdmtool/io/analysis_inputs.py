@@ -20,6 +20,7 @@ import numpy as np
 
 from cdmtool import interrupts
 from cdmtool.errors import ConfigError, FileError, InputError
+from cdmtool.io.can_msgs import RX_TOPIC, TX_TOPIC
 from cdmtool.io.frames import RX
 
 #: the columns of an end-point trajectory CSV (a camera or a motion tracker)
@@ -209,7 +210,8 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
     if counted is None and log.frames is not None:   # the frames were kept: count them here
         counted = FeedbackFrameCounts(config)
         counted.add_frames(log.frames)
-    if counted is not None and counted.frames:   # a run on CAN: counted as a raw log's
+    on_can = any(log.counts.get(topic, 0) for topic in (TX_TOPIC, RX_TOPIC))
+    if counted is not None and on_can:   # a run on CAN: its frames counted as a raw log's
         lost, late_counted, _, out_of_order = counted.counts()
         lost_frames, late_frames = lost[:n], late_counted[:n]
         if out_of_order:
@@ -254,7 +256,6 @@ class FeedbackFrameCounts:
         self.config = None
         self._lost = self._late = self._duplicates = np.zeros(0, dtype=int)
         self._out_of_order = 0
-        self.frames = 0
         self._last: list[tuple | None] = []
         self._pending: list = []
         self._pending_frames = 0
@@ -268,7 +269,6 @@ class FeedbackFrameCounts:
             self._lost, self._late, self._duplicates = (np.zeros(n, dtype=int)
                                                         for _ in range(3))
             self._last = [None] * n
-        self.frames += len(frames.time_s)
         self._pending.append(frames)
         self._pending_frames += len(frames.time_s)
         if self._pending_frames >= self.BATCH_FRAMES:
