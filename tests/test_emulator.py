@@ -154,6 +154,28 @@ def test_when_commands_stop_a_motor_keeps_or_zeroes_its_current(rig, mode):
     assert arm.stats.frames_unknown == 0 and arm.stats.commands_received == 6
 
 
+@pytest.mark.parametrize("mode", ["keep", "zero"])
+def test_a_late_tick_times_commands_out_in_the_period_they_time_out(rig, mode):
+    """A C610's timer does not wait for the emulator's thread: after a host that fell silent,
+    a tick that catches up 6 periods zeroes the current in the period of the timeout, not in
+    the one the thread woke in."""
+    arm, hosts = rig(on_command_loss=mode, command_timeout_ticks=2)
+    command(hosts[1], 0x200, [0, 4000, 0, 0])
+    arm.tick()                       # period 0: heard
+    steps = []
+    step = arm.plant.step
+    arm.plant.step = lambda current: (steps.append(current[5]), step(current))
+    arm.tick(catch_up=5)             # periods 1…5 missed, 6 now: nothing heard
+    assert arm.stats.ticks == 7
+    if mode == "zero":
+        assert steps == [4000, 0, 0, 0, 0, 0] and arm.lost_at[5] == 2
+        assert arm.zero_since == 2   # every motor at zero since
+        assert arm.lost_at[[0, 1, 2, 3]].tolist() == [-1] * 4   # they carried no current
+    else:
+        assert steps == [4000] * 6 and arm.lost_at[5] == -1 and arm.keeping_lost_current
+        assert arm.zero_since == -1
+
+
 def test_a_motor_that_loses_its_frame_stops_alone(rig):
     arm, hosts = rig(on_command_loss="zero", command_timeout_ticks=1)
     for _ in range(2):

@@ -17,7 +17,10 @@ buses (``virtual`` ones in-process, the socketcand server's for other processes)
 
 A tick that comes late (the emulator's process waited for a core) first runs the periods it
 missed and sends their frames, stamped when they were due: the host receives every period's
-frames, some late, as from a USB adapter that buffers; none is lost.
+frames, some late, as from a USB adapter that buffers; none is lost. The command timeout of
+step 2 runs through those periods too (a C610's own timer does not wait for the emulator's
+thread): a motor zeroed by it is zeroed in the period it timed out, recorded in
+:attr:`EmulatedArm.lost_at`.
 
 The plant's own ``delay_ticks`` adds to the buses' latency (a command that reaches the
 emulator in tick *n* was computed from the feedback of tick *n* − 1 or earlier).
@@ -158,6 +161,13 @@ class EmulatedArm:
         self.command = np.zeros(n)
         self._heard = np.full(n, -(1 << 40), dtype=np.int64)
         self._zero = on_command_loss == "zero"
+        #: per motor, the period (its tick count) in which the command timeout last zeroed a
+        #: current it carried (``"zero"``; -1: never): what a fault campaign measures after
+        #: the host died
+        self.lost_at = np.full(n, -1, dtype=np.int64)
+        #: the first period (tick count) since which every motor's current is zero (-1: some
+        #: motor carries one now)
+        self.zero_since = 0
         # per bus: command frame ID → the cable index (or -1) of each of its 4 slots
         self._slots: list[dict[int, tuple[int, ...]]] = []
         for b in range(len(self.buses)):
@@ -194,6 +204,8 @@ class EmulatedArm:
         self._reset_to.clear()
         self.command[:] = 0.0
         self._heard[:] = -(1 << 40)
+        self.lost_at[:] = -1
+        self.zero_since = self.stats.ticks
         self.resets += 1
 
     def _cable_at(self, bus: int, esc_id: int) -> int:
@@ -249,21 +261,31 @@ class EmulatedArm:
         tick = stats.ticks + catch_up
         now = time.time() if due is None else due
         for i in range(catch_up):
+            self._time_out(tick - catch_up + i)
             self.plant.step(self.command)
             self._send_measured(tick - catch_up + i, now - (catch_up - i) * period)
         self._receive(tick)
-        stale = tick - self._heard >= self.command_timeout_ticks
-        lost = int(np.count_nonzero(stale))
-        if lost:
-            stats.command_losses += lost
-            if self._zero:
-                self.command[stale] = 0.0
-        self.keeping_lost_current = bool(lost) and bool(np.any(self.command[stale]))
+        self._time_out(tick)
         self.plant.step(self.command)
         self._send_measured(tick, now)
         for flush in self._flushes:
             flush()
         stats.ticks = tick + 1
+
+    def _time_out(self, tick: int) -> None:
+        """Step 2 of period ``tick``: the motors that heard no command for the timeout."""
+        stale = tick - self._heard >= self.command_timeout_ticks
+        lost = int(np.count_nonzero(stale))
+        if lost:
+            self.stats.command_losses += lost
+            if self._zero:
+                self.lost_at[stale & (self.command != 0.0)] = tick
+                self.command[stale] = 0.0
+        self.keeping_lost_current = bool(lost) and bool(np.any(self.command[stale]))
+        if self.command.any():
+            self.zero_since = -1
+        elif self.zero_since < 0:
+            self.zero_since = tick
 
     def _send_measured(self, tick: int, stamp: float) -> None:
         """What the plant measures now, as period ``tick``'s frames stamped ``stamp``: every
