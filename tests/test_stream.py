@@ -5,6 +5,7 @@ the reason, and a log that reads back."""
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import signal
 import time
@@ -24,7 +25,7 @@ from cdmtool.io.config import Config
 from cdmtool.planning.convolution import convolution_profile
 from cdmtool.runlog.reader import read_run_log
 from cdmtool.runtime.emulated import emulated_arm
-from cdmtool.runtime.stream import stream_run
+from cdmtool.runtime.stream import ZERO_REPEATS, stream_run
 from cdmtool.runtime.stream_settings import StreamSettings
 
 #: short runs; on a shared 2-core machine the emulator's thread (and now and then the whole
@@ -240,7 +241,8 @@ def test_ctrl_c_during_the_pre_flight_sends_zero_current_to_every_bus(tmp_path):
 
     outcome, arm, log = _stream(tmp_path, setup=setup)
     assert isinstance(outcome, KeyboardInterrupt) and not log.exists()
-    assert arm.emulator.stats.commands_received == 3          # one frame to each bus
+    # the safe stop's zero frames to each bus, and nothing else
+    assert arm.emulator.stats.commands_received == 3 * ZERO_REPEATS
     assert not arm.emulator.command.any()
 
 
@@ -257,7 +259,7 @@ def test_a_stop_before_the_pre_flight_sends_zero_current_to_every_bus(tmp_path, 
     monkeypatch.setattr(streaming, "resolve_desired_tension", stopped)
     outcome, arm, log = _stream(tmp_path)
     assert isinstance(outcome, exception) and not log.exists()
-    assert arm.emulator.stats.commands_received == 3          # one zero frame to each bus
+    assert arm.emulator.stats.commands_received == 3 * ZERO_REPEATS   # the zero frames
     assert not arm.emulator.command.any()
 
 
@@ -301,8 +303,8 @@ def _drop_feedback(esc_id: int, bus: int, after_s: float):
 def test_feedback_lost_for_more_than_10_ms_is_a_fault_by_default():
     """The rule itself, on a link whose cable 06 last reported 9 ms and then 11 ms ago."""
     from cdmtool.control.controller import ImpedanceController
-    from cdmtool.runtime.loop import ClosedLoop
     from cdmtool.runtime.faults import RunLimits
+    from cdmtool.runtime.loop import ClosedLoop
     from cdmtool.runtime.stream import _limit_fault
 
     config = Config()
@@ -406,6 +408,46 @@ def test_a_send_error_stops_the_run_and_zero_still_reaches_every_bus(tmp_path):
     assert isinstance(stop, SafetyStop) and "bus error" in str(stop)
     assert "Transmit buffer full" in str(stop)
     _assert_stopped_safely(arm, log, "bus error")
+
+
+def _refusing(bus_index: int, first: int, refusals: float):
+    """A setup: bus ``bus_index`` refuses its sends from the ``first``-th on, ``refusals`` of
+    them (counted, not timed: the safe stop's tries are a tick apart)."""
+    def setup(arm, link):
+        bus = link.buses[bus_index]
+        original = bus.send
+        count = {"n": 0}
+
+        def send(msg, timeout=None):
+            count["n"] += 1
+            if first <= count["n"] < first + refusals:
+                raise can.CanOperationError("bench: bus error")
+            return original(msg, timeout)
+        bus.send = send
+    return setup
+
+
+def test_a_bus_that_refuses_the_zero_for_a_while_gets_it_when_it_recovers(tmp_path):
+    """The arm's default: a motor keeps its current when commands stop. Bus 1 refuses 40
+    sends from mid-run, the run's stop included: the safe stop goes on sending the zero a
+    tick apart until that bus takes it, and says so."""
+    stop, arm, log = _stream(tmp_path, setup=_refusing(1, 300, 40))
+    assert arm.emulator.on_command_loss == "keep"
+    assert isinstance(stop, SafetyStop) and "bus error" in str(stop)
+    run = _assert_stopped_safely(arm, log, "bus error")   # the kept currents: zeroed
+    assert "then went out on every bus" in stop.result.notes[-1]
+    warnings = run.events[run.events["kind"] == "warning"]["reason"].tolist()
+    assert any("the safe stop's zero was refused" in w for w in warnings)
+
+
+def test_a_bus_that_never_takes_the_zero_is_reported_as_such(tmp_path):
+    stop, arm, log = _stream(tmp_path, setup=_refusing(2, 300, math.inf))
+    assert isinstance(stop, BusError)
+    assert "the zero was refused for 0.5 s" in str(stop)
+    assert "C610s' own command timeout" in str(stop)
+    assert not arm.emulator.command[:8].any()   # the other buses took it
+    run = read_run_log(log)
+    assert run.complete and run.events.iloc[-1]["kind"] == "stop"
 
 
 @pytest.mark.parametrize("exception", [KeyboardInterrupt, RuntimeError])

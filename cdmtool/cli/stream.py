@@ -365,9 +365,11 @@ def _run(app, profile, profile_path, starting, busmap, settings, sim: bool, load
             if result is not None:
                 report(result, where)
             if isinstance(stop, Interrupted):
+                refused = getattr(stop, "zero_refused", None)
                 note(f"stream: {stop}" + (
                     f" after {result.ticks} ticks" if result is not None else
-                    " in the pre-flight") + "; zero current sent to every motor"
+                    " in the pre-flight") + ("; zero current sent to every motor"
+                                             if refused is None else f"; {refused}")
                     + (f"; its log: {result.log_path}" if result is not None
                        and result.log_path is not None else ""))
             raise

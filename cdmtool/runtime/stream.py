@@ -27,7 +27,6 @@ controller computed are still logged).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import time
 from collections.abc import Callable
@@ -71,6 +70,8 @@ from cdmtool.runtime.stream_settings import StreamSettings
 
 #: zero-current frames sent by the safe stop, a tick apart
 ZERO_REPEATS = 3
+#: how long the safe stop goes on sending zero, a tick apart, to a bus that refuses it (s)
+ZERO_RETRY_S = 0.5
 #: a tick that starts later than this after its deadline is late: a deadline miss (s; the
 #: definition is :func:`cdmtool.analysis.velocity.is_late_tick`'s)
 DEADLINE_MISS_S = LATE_TICK_FRACTION / CONTROL_RATE_HZ
@@ -393,9 +394,11 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         notes: list[str] = []
         error: BaseException | None = None
         stop_note = interrupts.NOTE   # a stop signal's note: looked at on every tick
-    except BaseException:
-        with contextlib.suppress(BusError):
-            link.send_zero()
+    except BaseException as error:
+        try:
+            _zero_all(link)
+        except BusError as refused:   # the error that stopped the run is the one raised
+            error.zero_refused = str(refused)
         raise
     try:
         interrupts.check()   # one noted since the pre-flight: zero current, no log
@@ -516,7 +519,9 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             """Zero current to every motor, then the watchdog ends (it must not go on
             sending, unlogged, while the log closes)."""
             try:
-                _zero_all(link)
+                if note := _zero_all(link):
+                    notes.append(note)
+                    event(stop_time, "warning", note)
             finally:
                 watchdog.stop()
 
@@ -563,19 +568,34 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     return result
 
 
-def _zero_all(link: ArmLink) -> None:
+def _zero_all(link: ArmLink, retry_s: float = ZERO_RETRY_S) -> str | None:
     """Zero current to every motor, :data:`ZERO_REPEATS` times a tick apart; every bus is tried
-    even if one fails (the first failure is raised after)."""
-    failure: BaseException | None = None
-    for i in range(ZERO_REPEATS):
-        if i:
-            time.sleep(1.0 / CONTROL_RATE_HZ)
+    even if one fails. While a bus refuses it, the zero is sent again every tick for up to
+    ``retry_s``: a C610's behaviour when its commands stop is not documented (DESIGN §2), so a
+    bus that recovers gets the zero. Then a note of the refusals (None if there was none); if
+    the zero never went out on every bus, the first failure is raised, saying so."""
+    failure: BusError | None = None
+    tries = refusals = 0
+    deadline = time.monotonic() + retry_s
+    while True:
         try:
             link.send_zero()
+            refused = False
         except BusError as e:
             failure = failure or e
-    if failure is not None:
-        raise failure
+            refused = True
+            refusals += 1
+        tries += 1
+        if tries >= ZERO_REPEATS and (not refused or time.monotonic() >= deadline):
+            break
+        time.sleep(1.0 / CONTROL_RATE_HZ)
+    if failure is None:
+        return None
+    if refused:
+        raise BusError(f"{failure}; the zero was refused for {retry_s:g} s ({tries} tries): "
+                       "that bus's motors stop only by their C610s' own command timeout")
+    return (f"the safe stop's zero was refused {refusals} of {tries} times ({failure}), then "
+            "went out on every bus")
 
 
 def load_kernels(given_up: Callable[[], bool] = lambda: False) -> None:
