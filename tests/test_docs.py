@@ -59,3 +59,30 @@ def test_every_config_key_is_in_the_readme():
 
     for name, _, _ in iter_params(Config()):
         assert f"`{name}`" in DOCS, f"config key {name} is not in the README or docs/"
+
+
+@pytest.mark.parametrize("page", ["README.md"] + [f"docs/{p.name}" for p in
+                                                  sorted((ROOT / "docs").glob("*.md"))])
+def test_every_link_to_a_file_of_the_project_leads_to_one(page):
+    """A newcomer follows the README's and the docs' links: none leads nowhere."""
+    text = (ROOT / page).read_text(encoding="utf-8")
+    folder = (ROOT / page).parent
+    broken = [target for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", text)
+              if "://" not in target and not target.startswith("mailto:")
+              and not (folder / target).exists()]
+    assert not broken, f"{page} links to what is not there: {broken}"
+
+
+def test_the_fault_campaign_figures_quoted_are_those_its_bench_wrote():
+    """The README and docs/safety.md quote bench/RESULTS-faults.md, which
+    bench/bench_faults.py writes itself."""
+    results = (ROOT / "bench" / "RESULTS-faults.md").read_text(encoding="utf-8")
+    met, runs, readable, logs = re.search(
+        r"runs within 3 ticks \(SIGKILL: \d+ periods\): (\d+) of (\d+); logs readable with "
+        r"the reason: (\d+) of (\d+)\.", results).groups()
+    readme = " ".join(README.split())
+    assert f"{met} of {runs} runs reached zero current within the goal and {readable} of " \
+           f"{logs} logs read back" in readme
+    safety = " ".join((ROOT / "docs" / "safety.md").read_text(encoding="utf-8").split())
+    assert f"{met} of {runs} runs met their goal and {readable} of {logs} logs read back" in \
+        safety
