@@ -1,6 +1,7 @@
 """CAN: the C610 codec against cantools, and `cdmtool stream` against the emulated arm.
 
-    .venv/bin/python bench/bench_stream.py [--seconds 60] [--repeats 5] [--codec-only]
+    .venv/bin/python bench/bench_stream.py [--seconds 60] [--repeats 5]
+        [--codec-only | --phases-only | --tracking-only]
 
 1. Codec: the same 100,000 feedback frames decoded and 100,000 command frames encoded by
    cdmtool and by cantools on the shipped DBC, each the median of 3–5 passes; frames/s and
@@ -16,10 +17,11 @@
 2a. This machine's floor: a loop that only reads the clock for ``--seconds`` on the core the
    stream's loop takes, at its priority: how often the machine alone holds it up more than a
    deadline miss.
-3. Tracking: the demo's pose move with 100 g streamed to the emulated arm ``--repeats`` times
-   against ``sim run`` of it: the largest difference of a module's RMS velocity error, per
-   phase (the paper's bands: 0.03 and 0.01 mm/s); with the ticks put just after the feedback
-   (the default) and at whatever phase a run starts at (``stream.phase_probe_s = 0``).
+3. Tracking: the demo's pose move with 100 g and impedance on, as the end-to-end test streams
+   it, to the emulated arm ``--repeats`` times against ``sim run`` of it: the largest
+   difference of a module's RMS velocity error, per phase (the paper's bands: 0.03 and
+   0.01 mm/s); with the ticks put just after the feedback (the default) and at whatever phase
+   a run starts at (``stream.phase_probe_s = 0``).
 """
 
 from __future__ import annotations
@@ -156,36 +158,6 @@ def runs(seconds: float, repeats: int) -> None:
         results.append(("--sim (its own sim serve)",
                         _cdm(EMULATED + ["stream", str(profile), "--sim", "-o",
                               str(Path(tmp) / "sim.mcap"), "--json"])))
-        # tracking: the demo's pose move with 100 g, as the end-to-end test runs it
-        config = Path(tmp) / "lab.toml"
-        # as sim run: tension sensors at 1 kHz, and its 0.5 s holds (the config's 0.25 s would
-        # start the move before the impedance settled under the load: another run)
-        emulated = (ROOT / "configs" / "emulated-arm.toml").read_text()
-        if "\nsettle_s = 0.25\n" not in emulated:
-            raise SystemExit("configs/emulated-arm.toml's holds changed: update the bench")
-        as_sim_run = emulated.replace("\nsettle_s = 0.25\n", "\nsettle_s = 0.5\n")
-        config.write_text(as_sim_run + "[bus]\ntension_rate_hz = 1000.0\n")
-        # the same with the ticks at whatever phase a run starts at (the phase not chosen)
-        any_phase = Path(tmp) / "any-phase.toml"
-        any_phase.write_text(as_sim_run.replace("\nsettle_s = 0.5\n",
-                                                "\nsettle_s = 0.5\nphase_probe_s = 0.0\n")
-                             + "[bus]\ntension_rate_hz = 1000.0\n")
-        bend = Path(tmp) / "bend.csv"
-        _cdm(["plan", "move", "--to-joints", "0", "12", "0", "0", "0", "10", "8", "0", "-o",
-              str(bend)])
-        sim = _cdm(["--config", str(config), "sim", "run", str(bend), "--load-g", "100", "-o",
-                    str(Path(tmp) / "bend-sim.mcap"), "--json"])
-        diffs: dict[str, list[dict[str, float]]] = {"after": [], "any": []}
-        for k in range(repeats):
-            for way, path in (("after", config), ("any", any_phase)):
-                ours = _cdm(["--config", str(path), "stream", str(bend), "--sim", "--load-g",
-                             "100", "-o", str(Path(tmp) / f"bend-{way}-{k}.mcap"), "--json"])
-                if ours["stop_reason"] != "done":
-                    print(f"   (pose-move run {k + 1} stopped: {ours['stop_reason']})")
-                    continue
-                diffs[way].append({p: max(abs(a[p]["rms_mm_s"] - b[p]["rms_mm_s"])
-                                          for a, b in zip(ours["modules"], sim["modules"]))
-                                   for p in ("acceleration", "constant", "deceleration")})
     print(f"stream, 12 motors at 1 kHz, a {seconds:g} s move (+ tare and holds) against sim "
           f"serve in another process, {os.cpu_count()} cores")
     print(f"   {'client':28s} {'ticks':>7s} {'median':>8s} {'p99':>8s} {'worst':>8s} "
@@ -200,11 +172,48 @@ def runs(seconds: float, repeats: int) -> None:
                                  f"   STOPPED: {s['stop_reason']}"))
     print("   goals: p99 <= 250 us, deadline misses <= 0.1 %, lost frames 0; held: the misses "
           "whose wait began on time (the OS or the machine held the loop)")
-    print(f"tracking of the demo's pose move with 100 g: stream --sim vs sim run, the largest "
-          f"difference of a module's RMS velocity error per phase, {repeats} runs each way")
+
+
+def tracking(repeats: int) -> None:
+    """The demo's pose move with 100 g and impedance on, as tests/test_stream_e2e.py runs it
+    (configs/emulated-arm.toml, the emulated tension sensors at 1 kHz), streamed to the
+    emulated arm ``repeats`` times against `sim run` of it: the largest difference of a
+    module's RMS velocity error per phase; with the ticks just after the feedback (the
+    default) and at whatever phase a run starts at (``stream.phase_probe_s = 0``)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        emulated = (ROOT / "configs" / "emulated-arm.toml").read_text()
+        config = Path(tmp) / "lab.toml"
+        config.write_text(emulated + "[bus]\ntension_rate_hz = 1000.0\n")
+        any_phase = Path(tmp) / "any-phase.toml"
+        if "\n[stream]\n" not in emulated or "phase_probe_s" in emulated:
+            raise SystemExit("configs/emulated-arm.toml's [stream] changed: update the bench")
+        any_phase.write_text(emulated.replace("\n[stream]\n", "\n[stream]\nphase_probe_s = 0.0\n")
+                             + "[bus]\ntension_rate_hz = 1000.0\n")
+        bend = Path(tmp) / "bend.csv"
+        _cdm(["plan", "move", "--to-joints", "0", "12", "0", "0", "0", "10", "8", "0", "-o",
+              str(bend)])
+        sim = _cdm(["--config", str(config), "sim", "run", str(bend), "--load-g", "100", "-o",
+                    str(Path(tmp) / "bend-sim.mcap"), "--json"])
+        diffs: dict[str, list[dict[str, float]]] = {"after": [], "any": []}
+        skipped: dict[str, list[int]] = {"after": [], "any": []}
+        for k in range(repeats):
+            for way, path in (("after", config), ("any", any_phase)):
+                ours = _cdm(["--config", str(path), "stream", str(bend), "--sim", "--load-g",
+                             "100", "--impedance", "-o", str(Path(tmp) / f"bend-{way}-{k}.mcap"),
+                             "--json"])
+                if ours["stop_reason"] != "done":
+                    print(f"   (pose-move run {k + 1} stopped: {ours['stop_reason']})")
+                    continue
+                skipped[way].append(ours["skipped_ticks"])
+                diffs[way].append({p: max(abs(a[p]["rms_mm_s"] - b[p]["rms_mm_s"])
+                                          for a, b in zip(ours["modules"], sim["modules"]))
+                                   for p in ("acceleration", "constant", "deceleration")})
+    print(f"tracking of the demo's pose move with 100 g, impedance on: stream --sim vs sim run, "
+          f"the largest difference of a module's RMS velocity error per phase, {repeats} runs "
+          "each way")
     for way, label in (("after", "ticks just after the feedback (default)"),
                        ("any", "ticks at any phase (stream.phase_probe_s = 0)")):
-        print(f"   {label}")
+        print(f"   {label}; skipped ticks per run: {skipped[way]}")
         for p in ("acceleration", "constant", "deceleration"):
             values = sorted(d[p] for d in diffs[way]) or [float("nan")]
             print(f"      {p:14s} median {values[len(values) // 2]:.4f} mm/s, worst "
@@ -305,15 +314,20 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--codec-only", action="store_true")
     parser.add_argument("--phases-only", action="store_true")
+    parser.add_argument("--tracking-only", action="store_true")
     args = parser.parse_args()
     if args.phases_only:
         phases(args.seconds)
+        return
+    if args.tracking_only:
+        tracking(args.repeats)
         return
     codec()
     if not args.codec_only:
         phases(args.seconds)
         machine_floor(args.seconds)
         runs(args.seconds, args.repeats)
+        tracking(args.repeats)
 
 
 if __name__ == "__main__":

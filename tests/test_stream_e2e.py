@@ -36,7 +36,9 @@ CONFIG_TOML = EMULATED.read_text() + "[bus]\ntension_rate_hz = 1000.0\n"
 #: the paper's velocity-error bands per phase (mm/s)
 BANDS = {"acceleration": 0.03, "constant": 0.01, "deceleration": 0.03}
 #: bench/bench_stream.py's worst difference of a module's RMS velocity error between `stream
-#: --sim` and `sim run`, over its phases and runs (README: 0.006, 0.003 and 0.009 mm/s)
+#: --sim` and `sim run` of this run, over its phases and runs (`--tracking-only --repeats 8`,
+#: bench/RESULTS.md: 0.0068, 0.0042 and 0.0089 mm/s accelerating, at constant velocity and
+#: decelerating)
 BENCH_WORST_MM_S = 0.009
 #: how far the stream's tracking may be from `sim run`'s, per phase: about twice the bench's
 #: worst, or the paper's band where that is tighter (constant velocity)
