@@ -190,3 +190,20 @@ def test_analyze_stiffness_of_its_logs_gives_its_numbers(experiment):
         assert round(entry["delta_d_mm"], 2) == rows[name][0]
         assert round(entry["stiffness_n_m"], 2) == rows[name][1]
         assert round(entry["stationary_from_s"], 3) == rows[name][-1]
+
+
+def test_its_rests_are_settle_s_long_and_a_rest_that_cannot_be_is_refused(experiment, tmp_path):
+    """--settle-s: the rests before and after the move (an arm that comes to rest later);
+    the default run's are 3 s."""
+    folder, _ = experiment
+    default = read_run_log(folder / "1-unloaded.mcap", ())
+    r = run("sim", "stiffness", "--settle-s", 4, "-o", tmp_path / "long", "--json")
+    assert r.exit_code == 0, r.output
+    longer = json.loads(r.stdout)
+    default_s = float(default.metadata["move_end_s"]) - float(default.metadata["move_start_s"])
+    assert float(default.metadata["move_start_s"]) == pytest.approx(3.0, abs=2e-3)
+    assert longer["duration_s"] == pytest.approx(default_s + 2 * 4.0, abs=2e-3)
+    for bad in ("0", "-1", "nan", "601"):
+        r = run("sim", "stiffness", "--settle-s", bad, "-o", tmp_path / f"bad{bad}")
+        assert r.exit_code == 3 and "--settle-s" in r.output, (bad, r.output)
+        assert not (tmp_path / f"bad{bad}").exists()

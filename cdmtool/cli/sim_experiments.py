@@ -265,12 +265,16 @@ def _stiffness_summary(result, logs, figure) -> dict[str, Any]:
                    "overwritten.")
 @click.option("--seed", type=int, default=0, show_default=True,
               help="Seed of the simulated sensors' noise (the same for the three runs).")
+@click.option("--settle-s", type=float, metavar="SECONDS",
+              help="The rests before and after the move [s] (default 3): longer for an arm "
+                   "whose loaded runs come to rest later (a slower impedance, more friction).")
 @gravity_option
 @plant_config_option
 @json_option
 @pass_app
 def stiffness_command(app, load_g: float, move, output_dir: str | None, seed: int,
-                      gravity: float, plant_config: Path | None, as_json: bool) -> None:
+                      settle_s: float | None, gravity: float, plant_config: Path | None,
+                      as_json: bool) -> None:
     """The dynamic stiffness experiment of Section 5.3 (Fig. 11) on the simulated closed loop.
 
     The arm bends upward from straight, holds 0.5 s and returns to straight, three times:
@@ -294,11 +298,13 @@ def stiffness_command(app, load_g: float, move, output_dir: str | None, seed: in
     from cdmtool.io.files import atomic_group
     from cdmtool.model.kinematics import check_joints
     from cdmtool.params import check_integer, check_number
-    from cdmtool.runtime.stiffness_experiment import run_stiffness_experiment
+    from cdmtool.runtime.stiffness_experiment import SETTLE_S, run_stiffness_experiment
 
     check_number("--load-g", load_g, "g", minimum=0.0, exclusive=True)
     check_number("--gravity", gravity, "m/s²", minimum=0.0, exclusive=True)
     check_integer("--seed", seed, minimum=0)
+    settle_s = SETTLE_S if settle_s is None else \
+        check_number("--settle-s", settle_s, "s", minimum=0.0, exclusive=True, maximum=600.0)
     bend = None if move is None else check_joints(radians(move), app.config.arm)
     design = impedance_design(app.config.control, app.config.arm)
     design.check()  # run 3's impedance, before runs 1 and 2
@@ -311,8 +317,8 @@ def stiffness_command(app, load_g: float, move, output_dir: str | None, seed: in
             log.unlink()
         try:
             result = run_stiffness_experiment(app.config, load_g, bend, gravity, seed,
-                                              tuple(logs), progress=progress,
-                                              plant_config=plant)
+                                              tuple(logs), settle_s=settle_s,
+                                              progress=progress, plant_config=plant)
         finally:
             close()
         plot_stiffness(result, targets[3], group)
