@@ -1,7 +1,7 @@
 """Predictions, not fits (issue 17 §3): calibrate on one experiment — the unloaded and 100 g pair
 of `sim run`, impedance off — on an emulated arm with a hidden config (tests/test_calibration.py's
 TRUTH), then predict what it was not fitted to: 200 g and 300 g, a bent pose, the load
-experiment's limit and the impedance run. The table of predicted against "measured" (the
+experiment's limit and the stiffness experiment's two runs, the impedance run included. The table of predicted against "measured" (the
 hidden arm's own) in docs/calibration.md is the one this test makes, from the commands it
 quotes; ``CDMTOOL_WRITE_DOCS=1`` writes it there, otherwise the test checks it is there."""
 
@@ -28,6 +28,11 @@ BEGIN, END = "<!-- predictions: tests/test_calibration_predictions.py -->", "<!-
 BEND = ["0", "4", "0", "0", "0", "4", "0", "0"]
 #: the bent pose predicted (the demo's bend)
 POSE = ["0", "12", "0", "0", "0", "10", "8", "0"]
+#: the stiffness experiment's move, planned within the hidden arm's drives: its friction ×2
+#: leaves them 4.07 mm/s (motor_speed_limit), below the default v_max of 6 mm/s [mm/s]
+STIFFNESS_V_MAX = 3.5
+#: its rests: that arm's loaded runs come to rest later than the experiment's 3 s allow [s]
+STIFFNESS_SETTLE_S = 6
 
 
 def cdm(*args) -> dict:
@@ -92,10 +97,24 @@ def table(tmp_path_factory):
     rows.append(("largest load held, straight, no impedance [g]", "sim load",
                  {n: cdm("--config", impedance[n], "sim", "load")["largest_load_g"]
                   for n in configs}))
-    # (the stiffness experiment's impedance run is not predicted here: the hidden arm's
-    # friction ×2 leaves its drives 4.07 mm/s, below the experiment's move, which the planner
-    # then refuses; planned slower, its loaded run is not at rest by the end. See
-    # docs/calibration.md.)
+    # the stiffness experiment (Fig. 11), its impedance run included: the host's controller
+    # with K_d from its own model's k (control.stiffening), on its own model (default,
+    # calibrated) and on the hidden arm
+    stiffness = {}
+    for name, base, plant in (("default", None, None), ("calibrated", overlay, None),
+                              ("measured", overlay, truth)):
+        config = tmp / f"{name}-stiffness.toml"
+        config.write_text(("" if base is None else base.read_text()) + "\n" + toml_of(
+            {"planner": {"limits": {"v_max": STIFFNESS_V_MAX}}}))
+        stiffness[name] = cdm("--config", config, "sim", "stiffness", "--settle-s",
+                              STIFFNESS_SETTLE_S, "-o", tmp / f"{name}-fig11",
+                              *(["--plant-config", plant] if plant else []))
+    command = (f"sim stiffness --settle-s {STIFFNESS_SETTLE_S} "
+               f"(planner.limits.v_max = {STIFFNESS_V_MAX:g})")
+    rows.append(("stiffness experiment, error 1 (100 g, no impedance) [mm]", command,
+                 {n: s["error_1_mm"] for n, s in stiffness.items()}))
+    rows.append(("stiffness experiment, error 2 (100 g, impedance) [mm]", command,
+                 {n: s["error_2_mm"] for n, s in stiffness.items()}))
     return rows
 
 
@@ -117,6 +136,8 @@ def test_the_calibration_predicts_what_it_was_not_fitted_to(table):
         assert abs(v["calibrated"] - v["measured"]) <= tolerance * abs(v["measured"]), what
     straight = table[0][2]
     assert abs(straight["default"] - straight["measured"]) > 0.15 * straight["measured"]
+    impedance = table[-1][2]   # the impedance run: the default's K_d and EA are off too
+    assert abs(impedance["default"] - impedance["measured"]) > 0.1 * impedance["measured"]
 
 
 @pytest.mark.slow
