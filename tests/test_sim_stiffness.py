@@ -207,3 +207,16 @@ def test_its_rests_are_settle_s_long_and_a_rest_that_cannot_be_is_refused(experi
         r = run("sim", "stiffness", "--settle-s", bad, "-o", tmp_path / f"bad{bad}")
         assert r.exit_code == 3 and "--settle-s" in r.output, (bad, r.output)
         assert not (tmp_path / f"bad{bad}").exists()
+
+
+def test_a_move_the_drives_cannot_play_is_refused_with_the_setting_to_lower(tmp_path):
+    """Drives with twice the friction (4.07 mm/s at most) and the experiment's move at the
+    default v_max: `sim stiffness` has no --vmax, so the error names the config's setting."""
+    from test_calibration import TRUTH, toml_of
+
+    config = tmp_path / "slow-drives.toml"
+    config.write_text(toml_of({"arm": {"motor": TRUTH["arm"]["motor"]}}))
+    r = run("--config", config, "sim", "stiffness", "-o", tmp_path / "out")
+    assert r.exit_code == 3, r.output
+    assert "beyond the motor's 4.072 mm/s" in r.stderr and "planner.limits.v_max" in r.stderr
+    assert not (tmp_path / "out").exists()

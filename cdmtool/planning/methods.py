@@ -64,7 +64,8 @@ def check_drive_speed(profile: Profile, speed_limit: float) -> None:
         c = int(over[np.argmax(peaks[over])])
         raise InputError(f"cable {c + 1:02d} would move at {peaks[c]:.4g} mm/s, beyond the "
                          f"motor's {speed_limit:.4g} mm/s (its no-load speed, from arm.motor): "
-                         f"lower v_max (--vmax) to at most "
+                         f"lower v_max (--vmax, or planner.limits.v_max in the config) to "
+                         f"at most "
                          f"{math.floor(speed_limit * 1000) / 1000:g} mm/s")
 
 
