@@ -32,7 +32,7 @@ from timing import median_time
 
 from cdmtool.control.controller import ImpedanceController
 from cdmtool.control.settings import ControlSettings
-from cdmtool.io import mcap_records
+from cdmtool.formats import mcap_records
 from cdmtool.model.parameters import ArmParameters
 from cdmtool.runlog import messages as runlog_messages
 from cdmtool.runlog.schema import TICK_CABLE_FIELDS, TICK_SCALAR_FIELDS

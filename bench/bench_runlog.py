@@ -51,7 +51,7 @@ def stream_frames(time_s: np.ndarray, rng) -> np.ndarray:
     """A stream's CAN frames at ticks ``time_s``, as the link hands them to the log: each
     tick 12 C610 feedback frames (0x201…0x204 on 3 buses, their angle and rpm changing) and
     3 command frames (0x200 a bus)."""
-    from cdmtool.io.frames import FRAME_ROW, RX, TX
+    from cdmtool.formats.frames import FRAME_ROW, RX, TX
 
     k = time_s.size
     rows = np.zeros((k, 15), dtype=FRAME_ROW)

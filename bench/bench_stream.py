@@ -44,7 +44,7 @@ from timing import median_time
 
 from cdmtool.drives import c610
 from cdmtool.drives.busmap import BusMap
-from cdmtool.io.frames import RX, frame_rows
+from cdmtool.formats.frames import RX, frame_rows
 from cdmtool.drives.link import ArmLink
 from cdmtool.errors import SafetyStop
 from cdmtool.io.config import Config

@@ -18,7 +18,7 @@ from cdmtool.analysis.tracking import PHASES, motion_phases
 from cdmtool.analysis.velocity import unwrap_counts
 from cdmtool.drives.unwrap import RotorUnwrapper
 from cdmtool.io.can_writers import write_candump, write_frames_mcap
-from cdmtool.io.frames import RX, CanFrames
+from cdmtool.formats.frames import RX, CanFrames
 from cdmtool.io.profiles import profile_table, write_csv
 from cdmtool.planning.convolution import convolution_profile
 from cdmtool.planning.limits import MoveLimits

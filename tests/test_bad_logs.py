@@ -14,7 +14,7 @@ import pytest
 from test_analyze_logs import error_line, invoke
 
 from cdmtool.errors import InputError
-from cdmtool.io import mcap_records
+from cdmtool.formats import mcap_records
 from cdmtool.io.can_writers import write_frames_mcap
 from cdmtool.io.canlogs import read_can_log
 from cdmtool.runlog.reader import read_run_log

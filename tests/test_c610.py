@@ -93,7 +93,7 @@ def test_the_compiled_send_encodes_commands_as_cantools_does(counts, slots, stam
     as cantools encodes it on the shipped DBC; the rows stamped."""
     import numpy as np
 
-    from cdmtool.io.frames import frame_rows
+    from cdmtool.formats.frames import frame_rows
     from cdmtool.model import engine
 
     rows = frame_rows(len(slots))

@@ -13,7 +13,7 @@ from mcap.writer import Writer
 from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.writer import Writer as Ros2Writer
 
-from cdmtool.io.can_msgs import (
+from cdmtool.formats.can_msgs import (
     MAX_BUS,
     MESSAGE_ENCODING,
     MESSAGE_SIZE,

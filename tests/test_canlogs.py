@@ -18,7 +18,7 @@ from cdmtool.io import candump, canlogs, python_can_logs
 from cdmtool.io.can_decode import missing_cables, motor_commands, motor_feedback, tensions
 from cdmtool.io.can_writers import format_candump, write_candump, write_frames_mcap
 from cdmtool.io.canlogs import read_can_log
-from cdmtool.io.frames import RX, TX, UNKNOWN, CanFrames, empty_frames
+from cdmtool.formats.frames import RX, TX, UNKNOWN, CanFrames, empty_frames
 
 FILES = Path(__file__).parent / "files" / "can"
 CABLE_BUS = [(c - 1) // 4 for c in range(1, 13)]
@@ -359,7 +359,7 @@ def test_mcap_frames_among_other_messages_and_unchunked(tmp_path, chunked):
     file, the frames come back in time order."""
     from mcap.writer import Writer
 
-    from cdmtool.io import can_msgs as cf
+    from cdmtool.formats import can_msgs as cf
 
     frames = read_can_log(FILES / "run.log")
     path = tmp_path / "mixed.mcap"

@@ -11,7 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 from cdmtool.cli.main import cli
-from cdmtool.io.frames import RX, TX
+from cdmtool.formats.frames import RX, TX
 from cdmtool.runlog.schema import TICK_CABLE_FIELDS
 from cdmtool.runlog.writer import RunLogWriter
 
@@ -95,7 +95,7 @@ def _run_log_with_frames(path: Path) -> Path:
     from mcap.writer import Writer
 
     from cdmtool.io.canlogs import read_can_log
-    from cdmtool.io import can_msgs as cf
+    from cdmtool.formats import can_msgs as cf
 
     frames = read_can_log(CAN_FILES / "run.log")
     with open(path, "wb") as f:

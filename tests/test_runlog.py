@@ -20,10 +20,10 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from cdmtool.errors import FileError, InputError
-from cdmtool.io.frames import DIRECTION_OF_NAME
-from cdmtool.io import mcap_records
+from cdmtool.formats.frames import DIRECTION_OF_NAME
+from cdmtool.formats import mcap_records
 from cdmtool.runlog import messages as runlog_messages
-from cdmtool.io.can_msgs import RX_TOPIC, SCHEMA_NAME, TX_TOPIC
+from cdmtool.formats.can_msgs import RX_TOPIC, SCHEMA_NAME, TX_TOPIC
 from cdmtool.runlog.reader import read_run_log, tick_column
 from cdmtool.runlog.schema import (
     END_POINT_TOPIC,
@@ -378,7 +378,7 @@ def test_big_endian_cdr_ticks_read_the_same(tmp_path: Path):
     """CDR of a big-endian writer (encapsulation 00 00 00 00): the same values."""
     from mcap.writer import Writer
 
-    from cdmtool.io.can_msgs import CDR_BE
+    from cdmtool.formats.can_msgs import CDR_BE
     from cdmtool.runlog.schema import tick_message, tick_msg_definition
 
     values = np.arange(4 * 36, dtype=float).reshape(4, 36) / 7
@@ -455,7 +455,7 @@ def test_a_log_written_by_the_mcap_library_reads_the_same(tmp_path: Path, compre
     before they were CDR: such logs still read."""
     from mcap.writer import CompressionType, Writer
 
-    from cdmtool.io.can_msgs import (
+    from cdmtool.formats.can_msgs import (
         MESSAGE_ENCODING,
         SCHEMA,
         SCHEMA_ENCODING,

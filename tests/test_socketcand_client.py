@@ -85,7 +85,7 @@ def test_sent_frames_reach_the_server_and_recv_works_as_python_can_expects(serve
 def test_a_ticks_command_frames_go_out_in_one_write_and_reach_the_server(server):
     """``send_rows``: the frames of a bus as rows, their text made in one compiled pass and
     written in one call; the server receives each, in order; more than 8 take more writes."""
-    from cdmtool.io.frames import TX, frame_rows
+    from cdmtool.formats.frames import TX, frame_rows
 
     bus = _connect(server, "can2")
     rows = frame_rows(10)
@@ -119,7 +119,7 @@ def test_the_compiled_send_writes_what_socketcand_reads(frames):
     import numpy as np
 
     from cdmtool.drives import socketcand_client
-    from cdmtool.io.frames import EXTENDED, TX, frame_rows
+    from cdmtool.formats.frames import EXTENDED, TX, frame_rows
     from cdmtool.drives.socketcand import parse_send
 
     rows = frame_rows(len(frames))
@@ -191,7 +191,7 @@ def test_the_compiled_parser_finds_every_frame_in_any_cut_of_the_text(elements, 
     import numpy as np
 
     from cdmtool.drives import socketcand_client
-    from cdmtool.io.frames import EXTENDED, RX, frame_rows
+    from cdmtool.formats.frames import EXTENDED, RX, frame_rows
 
     text = "".join(g + t for g, (_, t) in zip(gaps, elements)).encode()
     expected = [(int(s) + int(u) * 1e-6, int(i, 16), len(i) == 8, bytes.fromhex(d.decode()))
@@ -226,7 +226,7 @@ def test_frames_cut_anywhere_by_the_network_arrive_whole_and_malformed_ones_are_
     that is no frame and one that is malformed: drain_rows gives each frame once, whole."""
     import threading
 
-    from cdmtool.io.frames import frame_rows
+    from cdmtool.formats.frames import frame_rows
 
     listener = socket.create_server(("127.0.0.1", 0))
     text = (b"< frame 201 1765700000.000001 0102030405060708 >< ok >"
@@ -270,7 +270,7 @@ def test_frames_cut_anywhere_by_the_network_arrive_whole_and_malformed_ones_are_
 def test_a_full_buffer_of_frames_waiting_is_read_on_not_taken_for_a_closed_connection(server):
     """More text waiting than the client's buffer holds, drained into rows that fill first:
     every frame arrives, call after call, and a full buffer is not read as end of stream."""
-    from cdmtool.io.frames import frame_rows
+    from cdmtool.formats.frames import frame_rows
 
     bus = _connect(server)
     try:

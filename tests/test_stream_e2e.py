@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from cdmtool.drives.c610 import C610_DBC
-from cdmtool.io.frames import RX, TX
+from cdmtool.formats.frames import RX, TX
 from cdmtool.runlog.reader import read_run_log, tick_column
 
 from served import CDM, held_evidence, served

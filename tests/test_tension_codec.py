@@ -147,7 +147,7 @@ def test_a_labs_own_dbc_is_honoured_offline_as_live(tmp_path):
     ArmLink does; without it, the shipped 0x301 layout finds none of them (issue 15 §5)."""
     from cdmtool.io.can_decode import decode_can_log, tensions
     from cdmtool.io.can_writers import write_candump
-    from cdmtool.io.frames import empty_frames
+    from cdmtool.formats.frames import empty_frames
 
     lab = tension.TensionDbc(LAB / "tension_lab.dbc")
     db = cantools.database.load_file(str(LAB / "tension_lab.dbc"))

@@ -23,7 +23,7 @@ from cdmtool.drives.tension import (
     tension_frame_id,
 )
 from cdmtool.errors import ConfigError
-from cdmtool.io.frames import frame_problem
+from cdmtool.formats.frames import frame_problem
 from cdmtool.model.parameters import N_CABLES
 from cdmtool.params import check_integer, check_value, iter_params, param, positive
 

@@ -6,7 +6,7 @@ frame's own timestamp) and each cable's latest tension, and sends one int16 curr
 in the command frames its bus needs (0x200 for ESC IDs 1–4, 0x1FF for 5–8; DESIGN §2). Every
 frame in and out can be handed to ``on_frames`` (the run log's ``/can/rx`` and ``/can/tx``).
 
-A poll's frames are rows of one preallocated array (:data:`~cdmtool.io.frames.FRAME_ROW`),
+A poll's frames are rows of one preallocated array (:data:`~cdmtool.formats.frames.FRAME_ROW`),
 decoded and filed by one compiled kernel (:func:`receive_frames`): a bus with ``drain_rows``
 (cdmtool's socketcand client) parses straight into them; any other python-can bus is read
 with ``recv(0)``, one row per message.
@@ -38,7 +38,7 @@ from cdmtool.drives.c610 import (
     GM6020_ONLY_FEEDBACK,
     feedback_fields,
 )
-from cdmtool.io.frames import ERROR, EXTENDED, REMOTE, RX, TX, frame_rows, put_message
+from cdmtool.formats.frames import ERROR, EXTENDED, REMOTE, RX, TX, frame_rows, put_message
 from cdmtool.drives.tension import CABLES_PER_FRAME, TENSION_BASE, tension_field
 from cdmtool.drives.unwrap import RotorUnwrapper, unwrap_motor
 from cdmtool.errors import BusError
@@ -156,7 +156,7 @@ class ArmLink:
     ``busmap``: where each cable's motor is (validated); ``buses``: one python-can bus per
     bus index of the map; ``tension_dbc``: a lab's own tension-sensor layout (default the
     shipped one, decoded with the compiled codec); ``on_frames(rows)``: called with the
-    frames of each bus's read and of each send as :data:`~cdmtool.io.frames.FRAME_ROW`
+    frames of each bus's read and of each send as :data:`~cdmtool.formats.frames.FRAME_ROW`
     rows (``direction`` RX or TX; ``time_s``: the frame's timestamp, or the host's wall time
     for a sent frame; seconds since the epoch), a view valid during the call only.
     """

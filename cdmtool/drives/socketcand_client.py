@@ -7,7 +7,7 @@ doc/protocol.md; the server is :mod:`cdmtool.drives.socketcand`): ``< hi >``, ``
 call, with a ``select()`` each time its buffer is empty — about 15 µs a frame measured here, so
 the 15 frames of a 1 ms tick on three buses cost ~250 µs. :meth:`SocketcandClientBus.drain_rows`
 reads everything waiting into a buffer of its own with one non-blocking ``recv_into`` and
-parses all complete frames into rows of an array (:data:`~cdmtool.io.frames.FRAME_ROW`)
+parses all complete frames into rows of an array (:data:`~cdmtool.formats.frames.FRAME_ROW`)
 with one compiled kernel: no Python object per frame. :class:`~cdmtool.drives.link.ArmLink`
 uses ``drain_rows()`` where a bus has it and ``recv(0)`` otherwise, so any python-can bus
 still works.
@@ -27,7 +27,7 @@ from typing import Any
 import can
 import numpy as np
 
-from cdmtool.io.frames import (
+from cdmtool.formats.frames import (
     EXTENDED,
     MAX_EXTENDED_ID,
     MAX_STANDARD_ID,
@@ -271,7 +271,7 @@ class SocketcandClientBus(can.BusABC):
     # -- the fast path -----------------------------------------------------------------------
     def drain_rows(self, rows: np.ndarray, start: int = 0, bus: int = 0) -> tuple[int, int]:
         """Every complete frame waiting, without blocking, into ``rows[start:]``
-        (:data:`~cdmtool.io.frames.FRAME_ROW`, ``bus`` their bus index): returns (the rows
+        (:data:`~cdmtool.formats.frames.FRAME_ROW`, ``bus`` their bus index): returns (the rows
         filled up to, the frame elements that did not parse). Stops when ``rows`` is full:
         call it again for the rest."""
         text, view, parse = self._text, self._text_view, self._parse
@@ -327,7 +327,7 @@ class SocketcandClientBus(can.BusABC):
                            data=data, dlc=len(data), is_rx=True, channel=self.channel), False
 
     def send_rows(self, rows: np.ndarray) -> None:
-        """Send every frame of ``rows`` (:data:`~cdmtool.io.frames.FRAME_ROW`), their text
+        """Send every frame of ``rows`` (:data:`~cdmtool.formats.frames.FRAME_ROW`), their text
         made by one compiled pass and written in one call per 8 frames: the 1 kHz loop's
         command frames."""
         for start in range(0, len(rows), _SENDS_AT_ONCE):

@@ -20,8 +20,8 @@ import numpy as np
 
 from cdmtool import interrupts
 from cdmtool.errors import ConfigError, FileError, InputError
-from cdmtool.io.can_msgs import RX_TOPIC, TX_TOPIC
-from cdmtool.io.frames import RX
+from cdmtool.formats.can_msgs import RX_TOPIC, TX_TOPIC
+from cdmtool.formats.frames import RX
 
 #: the columns of an end-point trajectory CSV (a camera or a motion tracker)
 TRAJECTORY_COLUMNS = ("time_s", "x_mm", "y_mm", "z_mm")
@@ -261,7 +261,7 @@ class FeedbackFrameCounts:
         self._pending_frames = 0
 
     def add_frames(self, frames, metadata: dict[str, str] | None = None) -> None:
-        """A batch of frames (a :class:`~cdmtool.io.frames.CanFrames`, both directions, in
+        """A batch of frames (a :class:`~cdmtool.formats.frames.CanFrames`, both directions, in
         any order within it)."""
         if self.config is None:
             self.config = logged_config(metadata or {}, self.fallback)
@@ -283,7 +283,7 @@ class FeedbackFrameCounts:
     def _count(self) -> None:
         from cdmtool.analysis.velocity import motor_frames
         from cdmtool.io.can_decode import motor_feedback
-        from cdmtool.io.frames import concat_frames
+        from cdmtool.formats.frames import concat_frames
 
         if not self._pending:
             return

@@ -41,7 +41,7 @@ from cdmtool.io.canlogs import (
     empty_log_error,
     log_source,
 )
-from cdmtool.io.frames import CanFrames, add_skipped, empty_frames
+from cdmtool.formats.frames import CanFrames, add_skipped, empty_frames
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class CableSeries:

@@ -14,7 +14,7 @@ from cdmtool import interrupts
 from cdmtool.drives.c610 import COMMAND_ID_HIGH, COMMAND_ID_LOW
 from cdmtool.errors import InputError
 from cdmtool.io.canlogs import DEFAULT_CHANNELS
-from cdmtool.io.frames import RX, TX, UNKNOWN, CanFrames
+from cdmtool.formats.frames import RX, TX, UNKNOWN, CanFrames
 from cdmtool.io.mcap_frames import CAN_LOG_METADATA
 
 #: frames formatted at once by write_candump
@@ -176,7 +176,7 @@ def write_frames_mcap(path: str | Path, frames: CanFrames,
     from mcap.writer import CompressionType, Writer
 
     from cdmtool.io.files import atomic_output
-    from cdmtool.io.can_msgs import (
+    from cdmtool.formats.can_msgs import (
         MESSAGE_ENCODING,
         MESSAGE_SIZE,
         RX_TOPIC,

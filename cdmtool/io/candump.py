@@ -1,6 +1,6 @@
 """candump logs (``candump -l``/``-L``, and python-can's ``.log`` with its ``R``/``T``
 direction markers), parsed by a vectorized parser working on the file's bytes in chunks of
-:data:`CHUNK_BYTES` into :class:`~cdmtool.io.frames.CanFrames`
+:data:`CHUNK_BYTES` into :class:`~cdmtool.formats.frames.CanFrames`
 (:class:`_CandumpParser` says how).
 """
 
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from cdmtool.errors import FileError, InputError, UnknownChannel
-from cdmtool.io.frames import RX, TX, UNKNOWN, CanFrames, empty_frames
+from cdmtool.formats.frames import RX, TX, UNKNOWN, CanFrames, empty_frames
 
 class _CutLine(Exception):
     """The file ends inside a line that is not a candump line (without its newline): cut."""

@@ -1,12 +1,12 @@
 """Raw CAN logs: read every format python-can reads into the frame table.
 
-- :func:`read_can_log` reads a log into :class:`~cdmtool.io.frames.CanFrames` (the frame table),
+- :func:`read_can_log` reads a log into :class:`~cdmtool.formats.frames.CanFrames` (the frame table),
   through the format its suffix is registered with (:data:`LOG_FORMATS`, :func:`log_format`).
   candump ``.log`` files (``candump -l``/``-L``, and python-can's ``.log`` with its ``R``/``T``
   direction markers, also ``.log.gz``) go through the vectorized parser of
   :mod:`cdmtool.io.candump`; ``.asc``, ``.blf``, ``.csv``, ``.trc``, ``.db`` and ``.mf4``
   (and their ``.gz`` where python-can reads them) through ``can.LogReader``; ``.mcap`` through
-  the ``/can/tx`` and ``/can/rx`` channels (:mod:`cdmtool.io.can_msgs`).
+  the ``/can/tx`` and ``/can/rx`` channels (:mod:`cdmtool.formats.can_msgs`).
 - Channel names map to bus indexes through ``channels`` (the bus map's names, in bus order). A
   frame on a channel the map does not name is an error that names it and the known ones: a
   wrong map would otherwise decode the right IDs on the wrong motors, or drop them. ASC, BLF
@@ -33,7 +33,7 @@ from cdmtool import interrupts
 from cdmtool.drives.busmap import DEFAULT_CHANNELS
 from cdmtool.errors import FileError, InputError
 from cdmtool.io.candump import candump_parts as _candump_parts
-from cdmtool.io.frames import (
+from cdmtool.formats.frames import (
     FRAME_FIELDS,
     CanFrames,
     add_skipped,

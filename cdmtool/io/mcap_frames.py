@@ -1,7 +1,7 @@
 """The ``/can/tx`` and ``/can/rx`` frames of an MCAP file (a run log, a file of
 :func:`cdmtool.io.can_writers.write_frames_mcap`, another tool's ``can_msgs/msg/Frame``
-recording) as :class:`~cdmtool.io.frames.CanFrames`, through the one reader of those channels
-(:mod:`cdmtool.io.mcap_records`)."""
+recording) as :class:`~cdmtool.formats.frames.CanFrames`, through the one reader of those channels
+(:mod:`cdmtool.formats.mcap_records`)."""
 
 from __future__ import annotations
 
@@ -14,14 +14,14 @@ import numpy as np
 
 from cdmtool.errors import InputError, UnknownChannel
 from cdmtool.io.candump import open_log as _open
-from cdmtool.io.frames import UNKNOWN, CanFrames, concat_frames, empty_frames
-from cdmtool.io.mcap_records import MAGIC, CanChannelReader, check_not_corrupt, read_records
+from cdmtool.formats.frames import UNKNOWN, CanFrames, concat_frames, empty_frames
+from cdmtool.formats.mcap_records import MAGIC, CanChannelReader, check_not_corrupt, read_records
 
 
 def _frame_bus(frame_ids: np.ndarray, channels: tuple[str, ...], path: Path) -> np.ndarray:
     """Bus indexes of ``header.frame_id`` values: our decimal bus indexes, or channel names
     of the map (what another tool may write); InputError naming any other."""
-    from cdmtool.io.can_msgs import bus_of
+    from cdmtool.formats.can_msgs import bus_of
 
     bus = bus_of(frame_ids)
     names = np.asarray(frame_ids, dtype=str)
@@ -42,7 +42,7 @@ CAN_LOG_METADATA = "cdmtool.can_log"
 
 
 class _McapFrames(CanChannelReader):
-    """The ``/can/*`` frames of an MCAP file (:class:`~cdmtool.io.mcap_records.CanChannelReader`)
+    """The ``/can/*`` frames of an MCAP file (:class:`~cdmtool.formats.mcap_records.CanChannelReader`)
     as CanFrames a chunk at a time (error frames skipped and counted, the bus of each frame_id
     in the bus map), and whether :func:`write_frames_mcap` wrote the file, with directions it
     inferred."""
@@ -81,7 +81,7 @@ def read_mcap_frames(path: Path, channels: tuple[str, ...],
     :func:`write_frames_mcap`: in the order of the log it was made from, so that a round trip
     keeps it); a file cut short (its writer killed) reads up to its last complete chunk
     (:attr:`CanFrames.complete` is False). Error frames are skipped and counted."""
-    from cdmtool.io.can_msgs import RX_TOPIC, TX_TOPIC
+    from cdmtool.formats.can_msgs import RX_TOPIC, TX_TOPIC
 
     sink = _McapFrames(path, channels)
     with _open(path) as stream:

@@ -1,5 +1,5 @@
 """The formats python-can reads (``.asc``, ``.blf``, ``.csv``, ``.trc``, ``.db``, ``.mf4`` and
-their ``.gz``), through ``can.LogReader``, as :class:`~cdmtool.io.frames.CanFrames` in parts.
+their ``.gz``), through ``can.LogReader``, as :class:`~cdmtool.formats.frames.CanFrames` in parts.
 
 ASC, BLF and TRC number their channels from 1 in the file: file channel k is bus k − 1. A
 format with no channel (python-can's CSV and SQLite) is bus 0 if the map has one bus, else
@@ -25,7 +25,7 @@ from can.io.blf import BLFParseError
 
 from cdmtool.errors import FileError, InputError, UnknownChannel
 from cdmtool.io.candump import open_log as _open
-from cdmtool.io.frames import (
+from cdmtool.formats.frames import (
     RX,
     TX,
     UNKNOWN,

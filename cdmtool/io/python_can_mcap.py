@@ -22,7 +22,7 @@ import numpy as np
 from can.io.generic import BinaryIOMessageReader, BinaryIOMessageWriter
 
 from cdmtool.errors import InputError
-from cdmtool.io.mcap_records import MAGIC, CanChannelReader, read_records
+from cdmtool.formats.mcap_records import MAGIC, CanChannelReader, read_records
 
 
 class McapReader(BinaryIOMessageReader):
@@ -67,8 +67,8 @@ class McapWriter(BinaryIOMessageWriter):
     def __init__(self, file: Any, **kwargs: Any) -> None:
         from mcap.writer import CompressionType, Writer
 
-        from cdmtool.io import can_msgs
-        from cdmtool.io.frames import RX, TX
+        from cdmtool.formats import can_msgs
+        from cdmtool.formats.frames import RX, TX
 
         super().__init__(file, mode="wb")
         self._writer = Writer(self.file, compression=CompressionType.ZSTD)
@@ -86,7 +86,7 @@ class McapWriter(BinaryIOMessageWriter):
         self._finished = False
 
     def on_message_received(self, msg: can.Message) -> None:
-        from cdmtool.io.can_msgs import encode_frame
+        from cdmtool.formats.can_msgs import encode_frame
 
         if msg.is_fd:
             self._skipped_fd += 1

@@ -11,7 +11,7 @@ import struct
 
 import numpy as np
 
-from cdmtool.io.frames import FRAME_ROW
+from cdmtool.formats.frames import FRAME_ROW
 from cdmtool.runlog.schema import TICK_CABLE_FIELDS, TICK_SCALAR_FIELDS
 
 CABLE_FIELDS = tuple(TICK_CABLE_FIELDS)

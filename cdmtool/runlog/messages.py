@@ -1,16 +1,16 @@
 """The writer process's messages, a block at a time, as Message records of an
-:class:`~cdmtool.io.mcap_records.McapFile` built with numpy: ticks as CDR
+:class:`~cdmtool.formats.mcap_records.McapFile` built with numpy: ticks as CDR
 ``cdmtool/msg/Tick`` (:class:`TickEncoder`), frames as CDR ``can_msgs/msg/Frame`` on
-``/can/tx`` and ``/can/rx`` (:mod:`cdmtool.io.can_msgs`)."""
+``/can/tx`` and ``/can/rx`` (:mod:`cdmtool.formats.can_msgs`)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from cdmtool.io import can_msgs
-from cdmtool.io.frames import ERROR, EXTENDED, REMOTE, RX
-from cdmtool.io.mcap_records import MESSAGE_HEAD_SIZE as _HEAD
-from cdmtool.io.mcap_records import McapFile, message_heads
+from cdmtool.formats import can_msgs
+from cdmtool.formats.frames import ERROR, EXTENDED, REMOTE, RX
+from cdmtool.formats.mcap_records import MESSAGE_HEAD_SIZE as _HEAD
+from cdmtool.formats.mcap_records import McapFile, message_heads
 from cdmtool.runlog.blocks import BLOCK_TICKS, CABLE_FIELDS, SCALAR_FIELDS
 from cdmtool.runlog.schema import (
     END_POINT_SCHEMA,

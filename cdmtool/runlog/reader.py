@@ -4,7 +4,7 @@ The records are read in order, not through the summary at the end, so a log whos
 killed reads up to its last complete chunk; :attr:`RunLog.complete` says whether the file closed
 cleanly. Per-cable fields of ``/cdmtool/tick`` become one column per cable,
 ``cableNN_<field>`` (e.g. ``cable03_tension_n``), as in profile files. The raw CAN frames of
-``/can/tx`` and ``/can/rx`` become :class:`~cdmtool.io.frames.LoggedFrames` (the frame table,
+``/can/tx`` and ``/can/rx`` become :class:`~cdmtool.formats.frames.LoggedFrames` (the frame table,
 in time order).
 """
 
@@ -20,9 +20,9 @@ import orjson
 import pandas as pd
 
 from cdmtool.errors import FileError, InputError
-from cdmtool.io.can_msgs import CDR_BE, CDR_LE, Frames
-from cdmtool.io.frames import RX, TX, CanFrames, LoggedFrames
-from cdmtool.io.mcap_records import (
+from cdmtool.formats.can_msgs import CDR_BE, CDR_LE, Frames
+from cdmtool.formats.frames import RX, TX, CanFrames, LoggedFrames
+from cdmtool.formats.mcap_records import (
     MAGIC,
     BrokenRecord,
     CanChannelReader,
@@ -60,7 +60,7 @@ def _logged_frames(decoded: Frames, directions: np.ndarray,
 
 class _Collector(CanChannelReader):
     """What the records of a run log hold, as they come (:func:`read_records`): the frames
-    gathered by :class:`~cdmtool.io.mcap_records.CanChannelReader`, the ticks, end point,
+    gathered by :class:`~cdmtool.formats.mcap_records.CanChannelReader`, the ticks, end point,
     events, metadata and attachments here."""
 
     def __init__(self, fields: tuple[str, ...] | None = None, reductions: tuple = (),
@@ -358,7 +358,7 @@ def read_run_log(path: str | Path, fields: tuple[str, ...] | None = None,
     time as they are read, in the table's order (what an analysis reduces instead of keeping;
     e.g. :class:`cdmtool.analysis.velocity.PositionVelocityCheck`); they are the RunLog's
     ``reductions``. A reduction with ``add_frames(frames, metadata)`` is given the raw frames
-    instead, a decoded batch at a time (a :class:`~cdmtool.io.frames.CanFrames` in file
+    instead, a decoded batch at a time (a :class:`~cdmtool.formats.frames.CanFrames` in file
     order, ``time_s`` on the run's axis; ``metadata``: the log's, as far as read).
     ``frames`` False: the frames are not kept (RunLog's ``frames`` None; ``counts`` still has
     their topics)."""

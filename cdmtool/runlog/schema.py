@@ -15,7 +15,7 @@ Every run — simulated or on the arm — writes the same channels, so that ever
 - ``/cdmtool/end_point`` (JSON): the end point (``x_mm``, ``y_mm``, ``z_mm``) where it is known;
 - ``/cdmtool/events`` (JSON): start, tare, fault, warning, stop — each with a reason;
 - ``/can/tx`` and ``/can/rx`` (runs on a CAN bus): every raw frame sent and received, as ROS 2
-  ``can_msgs/msg/Frame`` in CDR (:mod:`cdmtool.io.can_msgs`; ``header.frame_id`` is the
+  ``can_msgs/msg/Frame`` in CDR (:mod:`cdmtool.formats.can_msgs`; ``header.frame_id`` is the
   bus index), log time = the frame's time; the channels' metadata ``time_zero_ns`` is the
   wall-clock time of the run's time 0;
 - the metadata record ``cdmtool`` (version, config, profile and its SHA-256, …) and attachments

@@ -7,12 +7,12 @@ return: no serialization, no disk. A sender thread passes the full blocks to the
 everything queued in one ``writev`` of the blocks' own memory; the writer process turns them
 into messages — ticks as CDR ``cdmtool/msg/Tick`` (a block's values copied into its messages
 at once, :class:`~cdmtool.runlog.messages.TickEncoder`), frames as CDR ``can_msgs/msg/Frame``
-on ``/can/tx`` and ``/can/rx`` (:mod:`cdmtool.io.can_msgs`) — and writes them: the work runs on another core and never
+on ``/can/tx`` and ``/can/rx`` (:mod:`cdmtool.formats.can_msgs`) — and writes them: the work runs on another core and never
 holds the loop's interpreter lock. It builds the MCAP chunks itself from whole blocks
-(:class:`~cdmtool.io.mcap_records.McapFile`: the records of the ``mcap`` library's format,
+(:class:`~cdmtool.formats.mcap_records.McapFile`: the records of the ``mcap`` library's format,
 written with its record classes but for the messages and their indexes, built with numpy), and
 a thread of its own compresses them (zstd at level
-:data:`~cdmtool.io.mcap_records.ZSTD_LEVEL`) while the next blocks are serialized. It closes the chunk in progress at least every ``flush_interval`` seconds of wall time, so that a
+:data:`~cdmtool.formats.mcap_records.ZSTD_LEVEL`) while the next blocks are serialized. It closes the chunk in progress at least every ``flush_interval`` seconds of wall time, so that a
 run killed with SIGKILL leaves everything up to that point readable
 (:func:`cdmtool.runlog.reader.read_run_log` reads such a file and says it was cut); if the run's
 process dies, the writer writes what it has received, leaves the file without its summary
@@ -44,7 +44,7 @@ import numpy as np
 
 from cdmtool import interrupts
 from cdmtool.errors import FileError
-from cdmtool.io.frames import (
+from cdmtool.formats.frames import (
     DIRECTION_OF_NAME,
     FRAME_ROW,
     MAX_DLC,
@@ -318,7 +318,7 @@ class RunLogWriter:
         self.frame_rows(rows)
 
     def frame_rows(self, rows: np.ndarray, since: float = 0.0) -> None:
-        """Record frames given as :data:`~cdmtool.io.frames.FRAME_ROW` rows as they are
+        """Record frames given as :data:`~cdmtool.formats.frames.FRAME_ROW` rows as they are
         (what :class:`~cdmtool.drives.link.ArmLink` hands its ``on_frames``), their
         ``time_s`` less ``since`` (s since the run's start). The rows are trusted: made by
         the link or :meth:`frames`, which check what CAN can carry."""

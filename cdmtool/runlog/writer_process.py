@@ -14,8 +14,8 @@ import numpy as np
 import orjson
 
 from cdmtool import interrupts
-from cdmtool.io.frames import FRAME_ROW
-from cdmtool.io.mcap_records import McapFile
+from cdmtool.formats.frames import FRAME_ROW
+from cdmtool.formats.mcap_records import McapFile
 from cdmtool.runlog.blocks import read_exactly
 from cdmtool.runlog.messages import RunLogChannels, TickEncoder, write_frames, write_ticks
 from cdmtool.runlog.schema import METADATA_NAME, PROFILE

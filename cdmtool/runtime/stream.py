@@ -617,7 +617,7 @@ def warm_up() -> None:
 
     from cdmtool.drives import socketcand_client
     from cdmtool.drives.busmap import BusMap
-    from cdmtool.io.frames import RX, frame_rows
+    from cdmtool.formats.frames import RX, frame_rows
 
     config = Config()
     buses = [can.Bus(interface="virtual", channel=f"cdmtool-warm-up-{b}")

@@ -30,8 +30,8 @@ from mcap.opcode import Opcode
 
 from cdmtool import interrupts
 from cdmtool.errors import InputError
-from cdmtool.io.can_msgs import RX_TOPIC, TX_TOPIC, Frames, decode_frame_rows, decode_frames
-from cdmtool.io.frames import RX, TX
+from cdmtool.formats.can_msgs import RX_TOPIC, TX_TOPIC, Frames, decode_frame_rows, decode_frames
+from cdmtool.formats.frames import RX, TX
 
 #: the 8 bytes every MCAP file starts (and ends) with, from the MCAP specification
 MAGIC = b"\x89MCAP0\r\n"

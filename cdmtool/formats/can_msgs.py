@@ -24,7 +24,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from cdmtool.io.frames import MAX_STANDARD_ID, bad_frames, first_problem, frame_problem
+from cdmtool.formats.frames import MAX_STANDARD_ID, bad_frames, first_problem, frame_problem
 
 TX_TOPIC = "/can/tx"
 RX_TOPIC = "/can/rx"
