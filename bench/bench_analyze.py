@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cdmtool.io.can_writers import write_candump
 from cdmtool.formats.frames import empty_frames
+from cdmtool.io.can_writers import write_candump
 from cdmtool.io.profiles import profile_table, write_csv
 from cdmtool.planning.convolution import convolution_profile
 from cdmtool.planning.limits import MoveLimits

@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from cdmtool.formats.frames import empty_frames
 from cdmtool.io.can_decode import motor_feedback
 from cdmtool.io.can_writers import write_candump
 from cdmtool.io.canlogs import DEFAULT_CHANNELS, read_can_log
-from cdmtool.formats.frames import empty_frames
 
 CABLE_BUS = tuple((c - 1) // 4 for c in range(1, 13))
 CABLE_ESC = tuple((c - 1) % 4 + 1 for c in range(1, 13))

@@ -59,13 +59,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from cdmtool.config import load_config  # noqa: E402
 from cdmtool.drives.busmap import BusMap  # noqa: E402
 from cdmtool.drives.c610 import FEEDBACK_BASE  # noqa: E402
 from cdmtool.drives.emulator import DEFAULT_COMMAND_TIMEOUT_TICKS  # noqa: E402
 from cdmtool.drives.link import ArmLink  # noqa: E402
 from cdmtool.drives.tension import TENSION_BASE, encode_tensions  # noqa: E402
 from cdmtool.errors import BusError, SafetyStop  # noqa: E402
-from cdmtool.io.config import load_config  # noqa: E402
 from cdmtool.planning.convolution import convolution_profile  # noqa: E402
 from cdmtool.runlog.reader import read_run_log  # noqa: E402
 from cdmtool.runtime.emulated import emulated_arm  # noqa: E402

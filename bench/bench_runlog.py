@@ -38,7 +38,7 @@ import sys, time
 t0 = time.perf_counter()
 from pathlib import Path
 from cdmtool.io.analysis_inputs import read_velocity_run_log
-from cdmtool.io.config import load_config
+from cdmtool.config import load_config
 from cdmtool.runlog.reader import read_run_log
 path = Path(sys.argv[1])
 run = read_run_log(path) if sys.argv[2] == "all" else \

@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 from timing import median_time
 
+from cdmtool.config import Config
 from cdmtool.control.controller import ImpedanceController
-from cdmtool.io.config import Config
 from cdmtool.model.dynamics import ArmDynamics
 from cdmtool.planning.convolution import convolution_profile
 from cdmtool.planning.limits import MoveLimits

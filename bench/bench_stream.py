@@ -47,7 +47,7 @@ from cdmtool.drives.busmap import BusMap
 from cdmtool.formats.frames import RX, frame_rows
 from cdmtool.drives.link import ArmLink
 from cdmtool.errors import SafetyStop
-from cdmtool.io.config import Config
+from cdmtool.config import Config
 from cdmtool.model import engine
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -253,7 +253,7 @@ def phases(seconds: float) -> None:
     import collections
 
     from cdmtool.drives.buses import buses_open
-    from cdmtool.io.config import load_config
+    from cdmtool.config import load_config
     from cdmtool.io.profiles import read_profile
     from cdmtool.runlog.writer import RunLogWriter
     from cdmtool.runtime import loop as loop_module, stream

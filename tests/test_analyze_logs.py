@@ -15,7 +15,7 @@ import pytest
 from click.testing import CliRunner
 
 from cdmtool.cli.main import cli
-from cdmtool.io.config import Config, to_toml
+from cdmtool.config import Config, to_toml
 from cdmtool.planning.convolution import convolution_profile
 from cdmtool.planning.limits import MoveLimits
 from cdmtool.runlog.schema import TICK_CABLE_FIELDS

@@ -17,8 +17,8 @@ from test_analyze_logs import error_line, invoke
 from cdmtool.analysis.tracking import PHASES, motion_phases
 from cdmtool.analysis.velocity import unwrap_counts
 from cdmtool.drives.unwrap import RotorUnwrapper
-from cdmtool.io.can_writers import write_candump, write_frames_mcap
 from cdmtool.formats.frames import RX, CanFrames
+from cdmtool.io.can_writers import write_candump, write_frames_mcap
 from cdmtool.io.profiles import profile_table, write_csv
 from cdmtool.planning.convolution import convolution_profile
 from cdmtool.planning.limits import MoveLimits
@@ -319,9 +319,9 @@ def test_feedback_counts_batch_by_batch_are_those_of_all_the_frames(seed, cuts):
     """The lost, late and duplicated feedback frames a run log's reading counts a batch at a
     time (its frames not kept) are those of all of them at once, wherever the batches
     split; a frame older than the batch before's last is counted as out of order."""
+    from cdmtool.config import Config
     from cdmtool.io.analysis_inputs import FeedbackFrameCounts
     from cdmtool.io.canlogs import CanFrames
-    from cdmtool.io.config import Config
 
     rng = np.random.default_rng(seed)
     ticks = 600

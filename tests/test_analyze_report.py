@@ -138,8 +138,8 @@ def test_each_run_log_is_read_once_for_its_velocities_and_its_end_point(trio, mo
     import numpy as np
 
     import cdmtool.runlog.reader as reader
+    from cdmtool.config import load_config
     from cdmtool.io.analysis_inputs import RUN_LOG_VELOCITY_FIELDS
-    from cdmtool.io.config import load_config
     from cdmtool.io.report_assembly import analyse_for_report
 
     calls = []
@@ -161,7 +161,7 @@ def test_the_report_workers_do_not_import_the_cli(trio):
     import subprocess
     import sys
 
-    code = ("import sys; from cdmtool.io.config import load_config; "
+    code = ("import sys; from cdmtool.config import load_config; "
             "from cdmtool.io.report_assembly import analyse_for_report; "
             f"part = analyse_for_report({str(trio[0])!r}, load_config(None)); "
             "assert part['error'] is None, part['error']; "

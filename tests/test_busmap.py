@@ -9,6 +9,7 @@ import tomllib
 import pytest
 from hypothesis import given, settings as hsettings, strategies as st
 
+from cdmtool.config import Config, build, to_toml
 from cdmtool.drives.busmap import (
     BusLoad,
     BusMap,
@@ -19,7 +20,6 @@ from cdmtool.drives.busmap import (
 )
 from cdmtool.drives.c610 import COMMAND_ID_HIGH, COMMAND_ID_LOW
 from cdmtool.errors import ConfigError
-from cdmtool.io.config import Config, build, to_toml
 
 
 def _map(buses: list[list[int]], **kw) -> BusSettings:

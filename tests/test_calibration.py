@@ -19,7 +19,7 @@ from click.testing import CliRunner
 
 from cdmtool.analysis.calibration import RunSignals, calibrate, find_rests
 from cdmtool.cli.main import cli
-from cdmtool.io.config import Config, build, load_config, mapping_toml
+from cdmtool.config import Config, build, load_config, mapping_toml
 from cdmtool.planning.convolution import convolution_profile
 from cdmtool.runtime.simulate import simulate_run
 

@@ -18,7 +18,7 @@ from click.testing import CliRunner
 
 from cdmtool.cli.main import cli
 from cdmtool.control.settings import PAPER_STIFFENING
-from cdmtool.io.config import load_config
+from cdmtool.config import load_config
 from cdmtool.model.experiments import impedance_for_stiffening
 from test_calibration import TRUTH, toml_of
 

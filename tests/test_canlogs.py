@@ -14,11 +14,11 @@ from hypothesis import given, settings, strategies as st
 
 from cdmtool.drives.c610 import C610_DBC, dbc_path
 from cdmtool.errors import FileError, InputError
+from cdmtool.formats.frames import RX, TX, UNKNOWN, CanFrames, empty_frames
 from cdmtool.io import candump, canlogs, python_can_logs
 from cdmtool.io.can_decode import missing_cables, motor_commands, motor_feedback, tensions
 from cdmtool.io.can_writers import format_candump, write_candump, write_frames_mcap
 from cdmtool.io.canlogs import read_can_log
-from cdmtool.formats.frames import RX, TX, UNKNOWN, CanFrames, empty_frames
 
 FILES = Path(__file__).parent / "files" / "can"
 CABLE_BUS = [(c - 1) // 4 for c in range(1, 13)]

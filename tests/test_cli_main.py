@@ -11,7 +11,7 @@ from click.testing import CliRunner
 
 import cdmtool
 from cdmtool.cli.main import cli
-from cdmtool.io.config import Config, build
+from cdmtool.config import Config, build
 
 FILES = Path(__file__).parent / "files" / "config"
 

@@ -557,7 +557,7 @@ def test_a_move_faster_than_the_motor_is_refused_at_plan_time_from_the_one_speed
     (8.30 mm/s against the motor's 8.285): the planner now checks the same limit
     (model.parameters.motor_speed_limit) and writes nothing; a short move whose peak stays
     below the motor's speed plans with the same --vmax."""
-    from cdmtool.io.config import Config
+    from cdmtool.config import Config
     from cdmtool.io.profiles import read_profile
     from cdmtool.model.parameters import motor_speed_limit
 

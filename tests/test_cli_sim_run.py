@@ -318,7 +318,7 @@ def test_sim_run_fails_as_the_arm_would_with_streams_reason_and_exit_8(tmp_path,
 def test_sim_runs_fault_is_the_stream_s_own_check():
     """The message of a simulated fault comes from the function `stream` names its faults
     with, on the same limits: the same reason for the same readings."""
-    from cdmtool.io.config import Config
+    from cdmtool.config import Config
     from cdmtool.runtime.faults import RunLimits, limit_fault
 
     limits = RunLimits.of(Config())

@@ -25,7 +25,7 @@ from cdmtool.control.desired import log_tensions, model_tensions
 from cdmtool.control.design import impedance_design
 from cdmtool.control.settings import ControlSettings
 from cdmtool.errors import InputError
-from cdmtool.io.config import Config, SimSettings, build
+from cdmtool.config import Config, SimSettings, build
 from cdmtool.io.jobs import load_job
 from cdmtool.model.poses import pose_move
 from cdmtool.model.statics import static_equilibrium

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
+from cdmtool.config import Config, build, load_config, to_dict, to_toml
 from cdmtool.errors import ConfigError
-from cdmtool.io.config import Config, build, load_config, to_dict, to_toml
 from cdmtool.planning.limits import MoveLimits
 
 FILES = Path(__file__).parent / "files" / "config"

@@ -54,7 +54,7 @@ def test_the_exit_codes_table_matches_the_code():
 
 
 def test_every_config_key_is_in_the_readme():
-    from cdmtool.io.config import Config
+    from cdmtool.config import Config
     from cdmtool.params import iter_params
 
     for name, _, _ in iter_params(Config()):

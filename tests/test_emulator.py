@@ -13,11 +13,11 @@ import cantools
 import numpy as np
 import pytest
 
+from cdmtool.config import Config
 from cdmtool.drives.c610 import dbc_path, decode_feedback, encode_command, is_feedback
 from cdmtool.drives.emulator import EmulatedArm, default_cable_map
 from cdmtool.drives.tension import decode_tensions, is_tension
 from cdmtool.errors import InputError
-from cdmtool.io.config import Config
 from cdmtool.runtime.plant import SimulatedArm
 
 TENSION_DB = cantools.database.load_file(str(dbc_path("tension.dbc")))

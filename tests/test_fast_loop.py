@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from cdmtool.control.controller import ImpedanceController
-from cdmtool.io.config import Config
+from cdmtool.config import Config
 from cdmtool.model.parameters import N_CABLES
 from cdmtool.model.poses import holding_slider_positions, pose_move
 from cdmtool.planning.convolution import convolution_profile

@@ -5,8 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cdmtool.config import Config
 from cdmtool.errors import FileError, InputError
-from cdmtool.io.config import Config
 from cdmtool.io.jobs import load_job
 
 FILES = Path(__file__).parent / "files" / "jobs"

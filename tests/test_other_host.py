@@ -19,12 +19,12 @@ from cdmtool.drives.busmap import BusMap
 from cdmtool.drives.c610 import encode_command
 from cdmtool.drives.link import ArmLink
 from cdmtool.errors import SafetyStop
-from cdmtool.io.config import Config
+from cdmtool.config import Config
 from cdmtool.planning.convolution import convolution_profile
 from cdmtool.runlog.reader import read_run_log
 from cdmtool.runtime.emulated import emulated_arm
 from cdmtool.runtime.stream import stream_run
-from cdmtool.runtime.stream_settings import StreamSettings
+from cdmtool.config.stream import StreamSettings
 
 QUICK = StreamSettings(tare_s=0.1, settle_s=0.1, preflight_timeout_s=2.0,
                        feedback_timeout_s=0.2, watchdog_s=0.2)

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from cdmtool.config import Config
 from cdmtool.errors import FileError, InputError
-from cdmtool.io.config import Config
 from cdmtool.io.profiles import _read_table, read_profile, write_profile
 from cdmtool.model.parameters import motor_speed_limit
 from cdmtool.planning.discrete import derive

@@ -14,7 +14,7 @@ from test_analyze_logs import N_CABLES, PERIOD, invoke, known_profile
 
 from cdmtool.analysis.tracking import MOVING_PHASES
 from cdmtool.analysis.velocity import desired_at
-from cdmtool.io.config import Config, to_toml
+from cdmtool.config import Config, to_toml
 from cdmtool.runlog.schema import TICK_CABLE_FIELDS
 from cdmtool.runlog.writer import RunLogWriter
 

@@ -8,7 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 from cdmtool.cli.main import cli
-from cdmtool.io.config import Config
+from cdmtool.config import Config
 from cdmtool.runlog.reader import read_run_log
 from cdmtool.runtime.stiffness_experiment import BEND_DEG, bend_and_return
 

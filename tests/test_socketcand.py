@@ -16,6 +16,7 @@ from can.interfaces.socketcand.socketcand import (
 )
 from hypothesis import given, strategies as st
 
+from cdmtool.config import Config
 from cdmtool.drives.c610 import decode_feedback, encode_command
 from cdmtool.drives.emulator import EmulatedArm
 from cdmtool.drives.socketcand import (
@@ -25,7 +26,6 @@ from cdmtool.drives.socketcand import (
     parse_send,
 )
 from cdmtool.errors import BusError, InputError
-from cdmtool.io.config import Config
 from cdmtool.runtime.plant import SimulatedArm
 
 FRAMES_PER_TICK = {0: 5, 1: 5, 2: 5}  # 4 feedback frames and one tension frame per bus

@@ -11,15 +11,15 @@ import can
 import numpy as np
 from test_stream import wait_emulator_ticks
 
+from cdmtool.config import Config
+from cdmtool.config.stream import StreamSettings
 from cdmtool.drives.busmap import BusMap
 from cdmtool.drives.c610 import encode_command
 from cdmtool.drives.link import ArmLink
 from cdmtool.errors import SafetyStop
-from cdmtool.io.config import Config
 from cdmtool.planning.convolution import convolution_profile
 from cdmtool.runtime.emulated import emulated_arm, served_arm
 from cdmtool.runtime.stream import stream_run
-from cdmtool.runtime.stream_settings import StreamSettings
 
 QUICK = StreamSettings(tare_s=0.1, settle_s=0.1, preflight_timeout_s=2.0,
                        feedback_timeout_s=0.2, watchdog_s=0.2)

@@ -9,8 +9,8 @@ import pytest
 from click.testing import CliRunner
 
 from cdmtool.cli.main import cli
+from cdmtool.config import Config
 from cdmtool.errors import InputError
-from cdmtool.io.config import Config
 from cdmtool.model.cables import cable_lengths_and_jacobian
 from cdmtool.model.experiments import arm_with_tensions
 from cdmtool.model.parameters import ArmParameters

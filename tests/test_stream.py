@@ -21,12 +21,12 @@ from cdmtool import interrupts
 from cdmtool.drives.busmap import BusMap
 from cdmtool.drives.link import ArmLink
 from cdmtool.errors import BusError, SafetyStop
-from cdmtool.io.config import Config
+from cdmtool.config import Config
 from cdmtool.planning.convolution import convolution_profile
 from cdmtool.runlog.reader import read_run_log
 from cdmtool.runtime.emulated import emulated_arm
 from cdmtool.runtime.stream import ZERO_REPEATS, stream_run
-from cdmtool.runtime.stream_settings import StreamSettings
+from cdmtool.config.stream import StreamSettings
 
 #: short runs; on a shared 2-core machine the emulator's thread (and now and then the whole
 #: process: 120 ms seen) can starve, so the tests that are not about lost feedback allow 0.2 s
@@ -718,7 +718,7 @@ def test_sim_takes_the_emulated_arm_limits_and_the_motors_keep_theirs():
     import tomllib
     from pathlib import Path
 
-    from cdmtool.runtime.stream_settings import EMULATED_ARM_LIMITS, with_emulated_arm_limits
+    from cdmtool.config.stream import EMULATED_ARM_LIMITS, with_emulated_arm_limits
 
     shipped = tomllib.loads((Path(__file__).parent.parent / "configs" /
                              "emulated-arm.toml").read_text())["stream"]

@@ -145,9 +145,9 @@ def test_a_labs_tension_frame_of_any_length_or_an_extended_id_reaches_its_dbc(tm
 def test_a_labs_own_dbc_is_honoured_offline_as_live(tmp_path):
     """decode_can_log of a raw log with bus.tension_dbc decodes the lab's tension frames as
     ArmLink does; without it, the shipped 0x301 layout finds none of them (issue 15 §5)."""
+    from cdmtool.formats.frames import empty_frames
     from cdmtool.io.can_decode import decode_can_log, tensions
     from cdmtool.io.can_writers import write_candump
-    from cdmtool.formats.frames import empty_frames
 
     lab = tension.TensionDbc(LAB / "tension_lab.dbc")
     db = cantools.database.load_file(str(LAB / "tension_lab.dbc"))

@@ -18,9 +18,9 @@ from test_analyze_raw import COUNTS_PER_MM, RPM_MM_S
 
 from cdmtool.analysis.alignment import POOR_FIT, best_offset
 from cdmtool.analysis.tracking import MOVING_PHASES
+from cdmtool.config import Config, to_toml
 from cdmtool.io.can_writers import write_candump
 from cdmtool.io.canlogs import CanFrames
-from cdmtool.io.config import Config, to_toml
 from cdmtool.planning.convolution import convolution_profile
 from cdmtool.planning.limits import MoveLimits
 from cdmtool.runlog.schema import TICK_CABLE_FIELDS

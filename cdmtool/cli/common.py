@@ -21,7 +21,7 @@ class App:
     @property
     def config(self):
         if self._config is None:
-            from cdmtool.io.config import load_config
+            from cdmtool.config import load_config
 
             self._config = load_config(self.config_path)
         return self._config
@@ -29,7 +29,7 @@ class App:
     def use_base(self, base) -> None:
         """From now on the config is the --config file applied on ``base`` instead of the
         built-in defaults (``stream --sim``: the emulated arm's limits)."""
-        from cdmtool.io.config import load_config
+        from cdmtool.config import load_config
 
         self._config = load_config(self.config_path, base=base)
 
@@ -76,7 +76,7 @@ class OnceOnlyGroup(OnceOnly, click.Group):
 
 def named_as_options(names: dict[str, str]):
     """Re-raise InputErrors whose message starts with a parameter name under its option name."""
-    from cdmtool.io.config import renamed
+    from cdmtool.config import renamed
 
     return renamed(names)
 

@@ -27,7 +27,7 @@ def show(app: App, as_json: bool) -> None:
       cdmtool config show > lab.toml
       cdmtool --config lab.toml config show --json
     """
-    from cdmtool.io.config import to_dict, to_toml
+    from cdmtool.config import to_dict, to_toml
 
     config = app.config
     if as_json:

@@ -93,7 +93,7 @@ class CdmGroup(OnceOnly, click.Group):
             rv = super().main(args=args, prog_name=prog_name or "cdmtool",
                               complete_var=complete_var, standalone_mode=False, **extra)
         except CdmError as e:
-            from cdmtool.io.config import full_config_keys
+            from cdmtool.config import full_config_keys
 
             _fail(full_config_keys(str(e)), e.exit_code)
         except click.exceptions.NoArgsIsHelpError as e:

@@ -169,7 +169,7 @@ def plant_config(path: Path | None):
     """The config of --plant-config (None: the plant is the host's own config)."""
     if path is None:
         return None
-    from cdmtool.io.config import load_config
+    from cdmtool.config import load_config
 
     return load_config(path)
 

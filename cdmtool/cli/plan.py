@@ -87,7 +87,7 @@ def move_summary(main, others) -> dict[str, Any]:
     """The main profile's summary; with a comparison (planning.methods.Comparison), one entry
     per compared method in the order asked: its summary, or ``{method, error}`` if it failed
     (the message as the CLI prints errors, config keys in full)."""
-    from cdmtool.io.config import full_config_keys
+    from cdmtool.config import full_config_keys
 
     summary = main.summary()
     outcomes = getattr(others, "outcomes", others)

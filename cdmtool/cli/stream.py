@@ -237,8 +237,8 @@ def stream_command(app, profile_path: Path | None, to_joints, to_point, from_joi
     if sim:   # the emulated arm's limits, under whatever the config file sets
         import dataclasses
 
-        from cdmtool.io.config import Config
-        from cdmtool.runtime.stream_settings import with_emulated_arm_limits
+        from cdmtool.config import Config
+        from cdmtool.config.stream import with_emulated_arm_limits
 
         base = Config()
         app.use_base(dataclasses.replace(base, stream=with_emulated_arm_limits(base.stream)))

@@ -34,6 +34,9 @@ GM6020_COMMAND_ID_HIGH = 0x2FF
 GM6020_ONLY_FEEDBACK = (0x209, 0x20A, 0x20B)
 ESC_IDS = range(1, 9)
 MAX_COMMAND = 10000
+#: what a C610 does when the host's commands stop (not documented, DESIGN §2): keeps its last
+#: current or zeroes it (the emulated arm's ``on_command_loss``, ``sim.on_command_loss``)
+COMMAND_LOSS_MODES = ("keep", "zero")
 
 _COMMAND = struct.Struct(">4h")
 #: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)

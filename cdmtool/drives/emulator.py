@@ -39,6 +39,7 @@ import numpy as np
 from cdmtool.drives.c610 import (
     COMMAND_ID_HIGH,
     COMMAND_ID_LOW,
+    COMMAND_LOSS_MODES,
     ESC_IDS,
     FEEDBACK_BASE,
     decode_command,
@@ -52,7 +53,6 @@ from cdmtool.drives.tension import (
     tension_frame_id,
 )
 from cdmtool.errors import InputError
-from cdmtool.io.config import COMMAND_LOSS_MODES
 from cdmtool.params import check_integer
 
 #: the emulated drives' period (s): feedback at 1 kHz per motor

@@ -77,7 +77,7 @@ class VelocityInput:
 
 def logged_config(metadata: dict[str, str], fallback: Any) -> Any:
     """The config a run log was made with (its metadata), else ``fallback``."""
-    from cdmtool.io.config import Config, build
+    from cdmtool.config import Config, build
 
     try:
         return build(Config, tomllib.loads(metadata["config"]))
@@ -282,8 +282,8 @@ class FeedbackFrameCounts:
 
     def _count(self) -> None:
         from cdmtool.analysis.velocity import motor_frames
-        from cdmtool.io.can_decode import motor_feedback
         from cdmtool.formats.frames import concat_frames
+        from cdmtool.io.can_decode import motor_feedback
 
         if not self._pending:
             return

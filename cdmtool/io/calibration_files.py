@@ -12,8 +12,8 @@ from typing import Any
 import numpy as np
 
 from cdmtool.analysis.calibration import Calibration, RunSignals
+from cdmtool.config import Config, mapping_toml, to_dict
 from cdmtool.errors import FileError, InputError
-from cdmtool.io.config import Config, mapping_toml, to_dict
 from cdmtool.model.parameters import N_CABLES
 
 #: the tick fields calibration reads: what was measured, and the current that was sent

@@ -32,7 +32,6 @@ import numpy as np
 from cdmtool import interrupts
 from cdmtool.drives.busmap import DEFAULT_CHANNELS
 from cdmtool.errors import FileError, InputError
-from cdmtool.io.candump import candump_parts as _candump_parts
 from cdmtool.formats.frames import (
     FRAME_FIELDS,
     CanFrames,
@@ -41,6 +40,7 @@ from cdmtool.formats.frames import (
     empty_frames,
     first_problem,
 )
+from cdmtool.io.candump import candump_parts as _candump_parts
 from cdmtool.io.mcap_frames import read_mcap_frames
 from cdmtool.io.python_can_logs import python_can_parts
 

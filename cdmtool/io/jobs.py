@@ -33,8 +33,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from cdmtool.config import Config, build, read_toml, renamed
 from cdmtool.errors import CdmError, InputError
-from cdmtool.io.config import Config, build, read_toml, renamed
 from cdmtool.io.profiles import PROFILE_SUFFIXES
 from cdmtool.model.parameters import check_slider_travel, motor_speed_limit
 from cdmtool.params import check_number

@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from cdmtool.errors import InputError, UnknownChannel
-from cdmtool.io.candump import open_log as _open
 from cdmtool.formats.frames import UNKNOWN, CanFrames, concat_frames, empty_frames
 from cdmtool.formats.mcap_records import MAGIC, CanChannelReader, check_not_corrupt, read_records
+from cdmtool.io.candump import open_log as _open
 
 
 def _frame_bus(frame_ids: np.ndarray, channels: tuple[str, ...], path: Path) -> np.ndarray:

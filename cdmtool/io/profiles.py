@@ -164,7 +164,7 @@ def profile_metadata(profile: Profile, limits: Any, summary: dict[str, Any] | No
     (``summary``: already made, with the move's ``pose`` when it came from one; a comparison
     is not part of it)."""
     from cdmtool import __version__
-    from cdmtool.io.config import to_dict
+    from cdmtool.config import to_dict
 
     summary = {k: v for k, v in (profile.summary() if summary is None else summary).items()
                if k not in ("method", "comparison")}

@@ -33,9 +33,9 @@ if TYPE_CHECKING:  # imported where they are used: the child starts before pytho
     import can
     import numpy as np
 
+    from cdmtool.config import Config
     from cdmtool.drives.busmap import BusMap
     from cdmtool.drives.emulator import EmulatedArm
-    from cdmtool.io.config import Config
     from cdmtool.runtime.plant import SimulatedArm
 
 _COUNTER = itertools.count()

@@ -22,8 +22,8 @@ import sys
 
 import numpy as np
 
+from cdmtool.config import COMMAND_LOSS_MODES, SimSettings
 from cdmtool.control.velocity import C610_COUNTS_PER_A
-from cdmtool.io.config import COMMAND_LOSS_MODES, SimSettings
 from cdmtool.model import engine
 from cdmtool.model.dynamics import ArmDynamics, DynamicsState
 from cdmtool.model.parameters import GRAVITY_M_S2, N_CABLES, ArmParameters

@@ -41,10 +41,11 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 
+from cdmtool.config.stream import PACINGS
+
 #: the last part of a wait spent spinning instead of sleeping, pacing "sleep" (s): Linux's
 #: sleep overshoots by ~50–100 µs
 SPIN_S = 150e-6
-PACINGS = ("auto", "spin", "sleep")
 
 
 def resolve_pacing(pacing: str) -> str:

@@ -29,10 +29,10 @@ import numpy as np
 
 import cdmtool
 from cdmtool import interrupts
+from cdmtool.config import Config, build, to_toml
 from cdmtool.control.design import impedance_design
 from cdmtool.control.desired import constant_tensions, log_tensions, model_tensions
 from cdmtool.errors import BusError, ConfigError, FileError, InputError, SafetyStop
-from cdmtool.io.config import Config, build, to_toml
 from cdmtool.model.parameters import GRAVITY_M_S2, N_CABLES
 from cdmtool.planning.profile import Profile
 

@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from cdmtool import interrupts
+from cdmtool.config import Config
 from cdmtool.control.controller import ImpedanceController
-from cdmtool.io.config import Config
 from cdmtool.model import engine
 from cdmtool.model.parameters import GRAVITY_M_S2, N_CABLES, N_JOINTS
 from cdmtool.model.poses import holding_slider_positions

@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from cdmtool.analysis.stiffness import StiffnessResult, stiffness_experiment
+from cdmtool.config import Config
 from cdmtool.errors import InputError, ModelError
-from cdmtool.io.config import Config
 from cdmtool.io.jobs import move_request
 from cdmtool.model.kinematics import check_joints
 from cdmtool.model.parameters import GRAVITY_M_S2

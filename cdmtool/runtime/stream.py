@@ -36,10 +36,11 @@ import numpy as np
 
 from cdmtool import interrupts
 from cdmtool.analysis.velocity import LATE_TICK_FRACTION
+from cdmtool.config import Config
+from cdmtool.config.stream import StreamSettings
 from cdmtool.control.controller import ImpedanceController
 from cdmtool.drives.link import ArmLink
 from cdmtool.errors import BusError, SafetyStop
-from cdmtool.io.config import Config
 from cdmtool.model import engine
 from cdmtool.model.parameters import GRAVITY_M_S2, N_CABLES
 from cdmtool.model.poses import holding_slider_positions
@@ -66,7 +67,6 @@ from cdmtool.runtime.session import (
     safe_stop,
     stop_reason as reason_of,
 )
-from cdmtool.runtime.stream_settings import StreamSettings
 
 #: zero-current frames sent by the safe stop, a tick apart
 ZERO_REPEATS = 3

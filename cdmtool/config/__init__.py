@@ -20,10 +20,11 @@ from typing import Any
 
 from cdmtool.control.settings import ControlSettings
 from cdmtool.drives.busmap import BusSettings
+from cdmtool.drives.c610 import COMMAND_LOSS_MODES
 from cdmtool.errors import ConfigError, FileError, InputError
 from cdmtool.model.parameters import N_CABLES, ArmParameters
 from cdmtool.params import check_integer, check_params, iter_params, param, positive, spec_of
-from cdmtool.runtime.stream_settings import StreamSettings
+from cdmtool.config.stream import StreamSettings
 from cdmtool.planning.baselines import JacobianSettings
 from cdmtool.planning.limits import MoveLimits
 from cdmtool.planning.sync import SYNC_MODES
@@ -42,9 +43,6 @@ class PlannerSettings:
     def __post_init__(self) -> None:
         check_params(self)
 
-
-#: what an emulated C610 does when the host's commands stop
-COMMAND_LOSS_MODES = ("keep", "zero")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -5,7 +5,9 @@ from __future__ import annotations
 import dataclasses
 
 from cdmtool.params import check_params, param, positive
-from cdmtool.runtime.realtime import PACINGS
+
+#: how the loop waits for its next deadline (:func:`cdmtool.runtime.realtime.resolve_pacing`)
+PACINGS = ("auto", "spin", "sleep")
 
 
 @dataclasses.dataclass(frozen=True)
