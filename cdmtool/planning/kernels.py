@@ -19,8 +19,8 @@ from __future__ import annotations
 import numpy as np
 
 #: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
-KERNELS = ("ramp_boxes", "case_index", "cube_root", "mixed_peak_velocity", "time_optimal_moves",
-           "online_sample")
+KERNELS = ("ramp_boxes", "case_index", "cube_root", "cube_roots", "mixed_peak_velocity",
+           "time_optimal_moves", "online_sample")
 
 _ABS_BITS = np.uint64(0x7FFFFFFFFFFFFFFF)
 #: bits of x^(-1/3) ≈ this − bits(x)/3 (the exponent divided by 3, the mantissa to ~3 %)
@@ -93,16 +93,18 @@ def time_optimal_moves(d, v_max, a1, j1, a2, j2, d_lo, d_hi, d_vmax, c_tri, c1, 
     t0 = |D|/v + (T_I − T_II)/2, at least T_I. ``accel_II`` may be ``accel_I`` (and ``jerk_II``
     ``jerk_I``) for symmetric limits. Returns the index of the first non-finite displacement,
     or −1.
+
+    In passes, so that the costly part runs without a branch: the first sorts the moves by
+    their formula (v_max and the quadratic root there and then; the moves that need a cube
+    root listed); the cube roots of those, one contiguous loop (:func:`cube_roots`); the
+    mixed moves' Newton steps; then every move's boxes and rectangle. The operations on each
+    move are the one-pass version's, in its order: the same plans, bit for bit.
     """
     n = d.size
-    guess = rectangle.view(np.uint64)  # x^(-1/3) guesses, overwritten by the rectangles
-    bits = d.view(np.uint64)
-    for i in range(n):
-        guess[i] = _INVERSE_CUBE_ROOT_BITS - (bits[i] & _ABS_BITS) // _THREE
     symmetric = a1 == a2 and j1 == j2
     ultra_long, long, short = thresholds[0], thresholds[1], thresholds[2]
-    top_a1, top_j1 = ramp_boxes(v_max, a1, j1)  # the boxes of every move that reaches v_max
-    top_a2, top_j2 = ramp_boxes(v_max, a2, j2)
+    rooted = np.empty(n, np.int64)   # the moves that need |D|^(1/3), and how many
+    n_rooted = 0
     bad = -1
     for i in range(n):
         dist = abs(d[i])
@@ -110,25 +112,33 @@ def time_optimal_moves(d, v_max, a1, j1, a2, j2, d_lo, d_hi, d_vmax, c_tri, c1, 
             if bad < 0:
                 bad = i
             dist = 0.0
+        rectangle[i] = dist
         if dist >= d_vmax:
-            v, ta1, tj1, ta2, tj2 = v_max, top_a1, top_j1, top_a2, top_j2
+            velocity[i] = v_max
+        elif dist > d_hi:
+            velocity[i] = 2.0 * dist / (c1 + np.sqrt(c1 * c1 + 4.0 * c2 * dist))
+        elif dist >= _SMALLEST_NORMAL:   # between the closed forms (mixed), or short
+            rooted[n_rooted] = i
+            n_rooted += 1
+        elif dist > 0.0:
+            velocity[i] = c_tri * dist ** (2.0 / 3.0)
         else:
-            if dist > d_hi:
-                v = 2.0 * dist / (c1 + np.sqrt(c1 * c1 + 4.0 * c2 * dist))
-            elif dist > d_lo:  # between the closed forms, which bracket v
-                v_trap = 2.0 * dist / (c1 + np.sqrt(c1 * c1 + 4.0 * c2 * dist))
-                root = cube_root(dist, rectangle[i])
-                v = mixed_peak_velocity(dist, v_trap, c_tri * root * root, a1, j1, a2, j2)
-            elif dist >= _SMALLEST_NORMAL:
-                root = cube_root(dist, rectangle[i])
-                v = c_tri * root * root
-            elif dist > 0.0:
-                v = c_tri * dist ** (2.0 / 3.0)
-            else:
-                v = 0.0
-            v = min(v, v_max)
-            ta1, tj1 = ramp_boxes(v, a1, j1)
-            ta2, tj2 = (ta1, tj1) if symmetric else ramp_boxes(v, a2, j2)
+            velocity[i] = 0.0
+    roots = cube_roots(rectangle, rooted[:n_rooted])
+    for m in range(n_rooted):
+        i = rooted[m]
+        dist = rectangle[i]
+        if dist > d_lo:  # mixed: the closed forms bracket v
+            v_trap = 2.0 * dist / (c1 + np.sqrt(c1 * c1 + 4.0 * c2 * dist))
+            velocity[i] = mixed_peak_velocity(dist, v_trap, c_tri * roots[m] * roots[m],
+                                              a1, j1, a2, j2)
+        else:
+            velocity[i] = c_tri * roots[m] * roots[m]
+    for i in range(n):
+        dist = rectangle[i]
+        v = min(velocity[i], v_max)
+        ta1, tj1 = ramp_boxes(v, a1, j1)
+        ta2, tj2 = (ta1, tj1) if symmetric else ramp_boxes(v, a2, j2)
         rect = dist / max(v, 1e-300)  # D = 0 plans v = 0 and no rectangle
         if not symmetric:
             rect -= 0.5 * ((ta2 + tj2) - (ta1 + tj1))
@@ -141,6 +151,22 @@ def time_optimal_moves(d, v_max, a1, j1, a2, j2, d_lo, d_hi, d_vmax, c_tri, c1, 
         jerk_II[i] = tj2
         case[i] = case_index(dist, ultra_long, long, short)
     return bad
+
+
+def cube_roots(x, at):
+    """x[at]^(1/3) of normal x > 0 (:func:`cube_root` from the exponent-bits guess), in
+    contiguous loops without a branch (numba makes them vector code)."""
+    k = at.size
+    xs = np.empty(k)
+    for m in range(k):
+        xs[m] = x[at[m]]
+    ys = np.empty(k)
+    x_bits, y_bits = xs.view(np.uint64), ys.view(np.uint64)
+    for m in range(k):
+        y_bits[m] = _INVERSE_CUBE_ROOT_BITS - (x_bits[m] & _ABS_BITS) // _THREE
+    for m in range(k):
+        ys[m] = cube_root(xs[m], ys[m])
+    return ys
 
 
 def online_sample(k, table, edges, height, start, period, unit, out):
