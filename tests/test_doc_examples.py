@@ -33,10 +33,7 @@ from click.testing import CliRunner
 from cdmtool.cli.main import cli
 
 ROOT = Path(__file__).resolve().parents[1]
-#: docs/calibration.md's examples stand on a lab's own files (lab.toml, its calibration
-#: run's profiles and logs) that no fixture makes yet: not run (issue 17, left to do)
-FILES = [ROOT / "README.md"] + sorted(p for p in (ROOT / "docs").glob("*.md")
-                                      if p.name != "calibration.md")
+FILES = [ROOT / "README.md"] + sorted((ROOT / "docs").glob("*.md"))
 CDMTOOL = [str(Path(sys.executable).parent / "cdmtool")]
 
 #: examples that are not run, and why (the command as the text gives it, without its comment)
@@ -50,6 +47,14 @@ NOT_RUN = {
         "serves until Ctrl-C, on a fixed port (tests/test_cli_sim_serve.py)",
     "cdmtool sim serve --from-joints 0 20 0 0 0 15 0 0 --seed 3":
         "serves until Ctrl-C, on a fixed port (tests/test_cli_sim_serve.py)",
+    # docs/calibration.md's calibration run on the lab's arm, a load hung by hand between its
+    # runs: the logs its calibrate example reads are made by `sim run` of the same profile
+    # with lab.toml (_given)
+    "cdmtool --config lab.toml stream pull.csv -o pull-0g.mcap":
+        "drives the lab's arm (lab.toml's buses); pull-0g.mcap is made by `sim run`",
+    "cdmtool --config lab.toml stream release.csv": "drives the lab's arm (lab.toml's buses)",
+    "cdmtool --config lab.toml stream pull.csv -o pull-100g.mcap":
+        "drives the lab's arm with 100 g hung by hand; pull-100g.mcap is made by `sim run`",
 }
 
 
@@ -124,6 +129,15 @@ def _given(folder: Path) -> dict[str, Callable[[Path], None]]:
                       "-o", target.name])
         return make
 
+    def lab_config(target: Path) -> None:   # what docs/calibration.md says lab.toml holds
+        target.write_text("[control]\nimpedance = false\n\n[stream]\nsettle_s = 2.0\n")
+
+    def pull_in(load_g: str):
+        def make(target: Path) -> None:   # the lab's stream of pull.csv, simulated
+            _run_cli(["--config", "lab.toml", "sim", "run", "pull.csv", "--settle-s", "2",
+                      "--load-g", load_g, "-o", target.name])
+        return make
+
     logs = ROOT / "logs"
     return {
         "move.csv": copy(logs / "example-profile.csv", ".json"),
@@ -135,6 +149,10 @@ def _given(folder: Path) -> dict[str, Callable[[Path], None]]:
         "jobs.toml": copy(ROOT / "profiles" / "cases.toml"),
         "unloaded.mcap": calibration_run("0"),
         "loaded.mcap": calibration_run("100"),
+        "lab.toml": lab_config,
+        "pull-0g.mcap": pull_in("0"),
+        "pull-100g.mcap": pull_in("100"),
+        "out/stiffness/*.mcap": lambda _: _run_cli(["sim", "stiffness", "-o", "out/stiffness"]),
         "st/1-unloaded.mcap": stiffness,
         "st/2-loaded.mcap": stiffness,
         "st/3-impedance.mcap": stiffness,
