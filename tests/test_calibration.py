@@ -31,8 +31,8 @@ TRUTH = {"arm": {"cable_rigidity": DEFAULT_EA * 1.25,
                  "motor": {"viscous_friction": 0.068, "coulomb_friction": 0.06,
                            "screw_friction": 0.3}},
          "sim": {"delay_ticks": 2, "tension_offset": OFFSETS}}
-#: the host: the defaults, impedance off (a lab's first run on a new arm), 2 s holds
-HOST = {"control": {"impedance": False}, "stream": {"settle_s": 2.0}}
+#: the host: the defaults, impedance off (a lab's first run on a new arm), 3 s holds
+HOST = {"control": {"impedance": False}, "stream": {"settle_s": 3.0}}
 #: the calibration move: every slider pulls in 1.5 mm (docs/calibration.md)
 PULL_MM = 1.5
 
@@ -50,7 +50,7 @@ def pull_in(config: Config):
     return convolution_profile(np.full(12, PULL_MM), config.planner.limits, 1000.0, "phase", None)
 
 
-def simulated_logs(folder: Path, truth: dict, loads=(0.0, 100.0), settle_s: float = 2.0):
+def simulated_logs(folder: Path, truth: dict, loads=(0.0, 100.0), settle_s: float = 3.0):
     """The calibration run on the hidden truth, one log per load: the host's controller (the
     defaults, impedance off) against the truth's plant."""
     host, plant = build(Config, HOST), build(Config, truth)
@@ -185,6 +185,49 @@ def test_rests_are_the_stretches_with_every_slider_still():
     rests = find_rests([RunSignals("r", t, x, v, tension, np.zeros((1000, 12)))])
     assert [(r.start_s, r.end_s) for r in rests] == [(0.0, 0.299), (0.5, 0.999)]
     assert rests[1].x[4] == pytest.approx(0.2)
+
+
+def test_a_rest_whose_tensions_still_settle_is_averaged_over_its_settled_tail_or_left_out():
+    """The links settle for about a second after the sliders stop: averaged from the rest's
+    middle, a tension still rising biased the fit by 0.05 N, ten times the interval it
+    claimed. The tail is averaged where it no longer drifts; a rest that drifts to its end is
+    left out and reported."""
+    rng = np.random.default_rng(3)
+    t = np.arange(3000) * 1e-3
+    v = np.zeros((3000, 12))
+    x = np.zeros((3000, 12))
+    settling = 20.0 + 2.0 * (1.0 - np.exp(-t / 0.3))        # settles within the 3 s
+    tension = settling[:, None] + rng.normal(0, 0.05, (3000, 12))
+    (rest,) = find_rests([RunSignals("r", t, x, v, tension, np.zeros((3000, 12)))])
+    assert rest.tension.mean() == pytest.approx(22.0, abs=0.005)   # from the middle: 21.99x
+    drifting = 20.0 + 0.5 * t[:, None] + rng.normal(0, 0.05, (3000, 12))   # never settles
+    unsettled = []
+    assert find_rests([RunSignals("r", t, x, v, drifting, np.zeros((3000, 12)))],
+                      unsettled=unsettled) == []
+    (r, start, end, drift), = unsettled
+    assert (r, start, end) == (0, 0.0, 2.999) and drift == pytest.approx(0.375, rel=0.05)
+
+
+@pytest.mark.slow
+def test_the_intervals_hold_the_truth_as_95_percent_intervals_do(tmp_path):
+    """On the default arm (the truth is the prior), from the calibration run with 3 s rests:
+    a 95 % interval misses about 1 in 20, so nearly every one of the 15 (EA, 12 offsets, 2
+    loads) holds the truth, and a miss is a near one. (Averaged from the rests' middles, 13
+    of the 15 missed, by up to 0.05 N.)"""
+    logs = simulated_logs(tmp_path, {})
+    r = run("analyze", "calibrate", *logs, "-o", tmp_path / "cal.toml", "--json")
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout)
+    truth = {"EA of every cable": DEFAULT_EA, "load of run 1": 0.0, "load of run 2": 100.0,
+             **{f"sim.tension_offset[{c}]": 0.0 for c in range(12)}}
+    held = 0
+    for key, value in truth.items():
+        p = _parameter(summary, key)
+        assert p["identified"], key
+        half = (p["ci95_high"] - p["ci95_low"]) / 2
+        held += p["ci95_low"] <= value <= p["ci95_high"]
+        assert abs(p["value"] - value) <= 2 * half, (key, p)
+    assert held >= 12, held
 
 
 @pytest.mark.parametrize("args, code, message", [

@@ -19,9 +19,9 @@ from test_calibration import OFFSETS, PULL_MM, TRUTH, toml_of
 
 #: the host: the built-in defaults with impedance off, and configs/emulated-arm.toml's
 #: timeouts (the emulated arm on a shared VM now and then misses its deadlines by tens of ms);
-#: 2 s holds before and after the move (docs/calibration.md)
+#: 3 s holds before and after the move (docs/calibration.md)
 HOST = {"control": {"impedance": False},
-        "stream": {"feedback_timeout_s": 0.2, "watchdog_s": 0.2, "settle_s": 2.0}}
+        "stream": {"feedback_timeout_s": 0.2, "watchdog_s": 0.2, "settle_s": 3.0}}
 #: a run the machine held up (served.held_evidence) is run again, at most ATTEMPTS runs
 ATTEMPTS = 3
 

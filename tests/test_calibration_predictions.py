@@ -54,7 +54,7 @@ def table(tmp_path_factory):
     logs = [tmp / "unloaded.mcap", tmp / "loaded.mcap"]
     for load, log in zip((0, 100), logs):
         cdm("--config", host, "sim", "run", "--to-joints", *BEND, "--load-g", load,
-            "--settle-s", 2, "--plant-config", truth, "-o", log)
+            "--settle-s", 3, "--plant-config", truth, "-o", log)
     overlay = tmp / "calibrated.toml"
     cdm("analyze", "calibrate", *logs, "-o", overlay)
     # impedance with K_d = k·β/(β − 1) of the host's own k (β the default's): the default's

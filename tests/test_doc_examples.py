@@ -123,18 +123,18 @@ def _given(folder: Path) -> dict[str, Callable[[Path], None]]:
         return make
 
     def calibration_run(load_g: str):
-        def make(target: Path) -> None:   # docs/calibration.md's run: the bend, 2 s rests
+        def make(target: Path) -> None:   # docs/calibration.md's run: the bend, 3 s rests
             _run_cli(["sim", "run", "--to-joints", "0", "4", "0", "0", "0", "4", "0", "0",
-                      "--settle-s", "2", "--load-g", load_g, "--no-impedance",
+                      "--settle-s", "3", "--load-g", load_g, "--no-impedance",
                       "-o", target.name])
         return make
 
     def lab_config(target: Path) -> None:   # what docs/calibration.md says lab.toml holds
-        target.write_text("[control]\nimpedance = false\n\n[stream]\nsettle_s = 2.0\n")
+        target.write_text("[control]\nimpedance = false\n\n[stream]\nsettle_s = 3.0\n")
 
     def pull_in(load_g: str):
         def make(target: Path) -> None:   # the lab's stream of pull.csv, simulated
-            _run_cli(["--config", "lab.toml", "sim", "run", "pull.csv", "--settle-s", "2",
+            _run_cli(["--config", "lab.toml", "sim", "run", "pull.csv", "--settle-s", "3",
                       "--load-g", load_g, "-o", target.name])
         return make
 

@@ -46,8 +46,11 @@ from cdmtool.params import check_finite
 
 #: a slider at rest moves slower than this (mm/s)
 REST_SPEED_MM_S = 0.01
-#: the shortest rest the statics use (s); only its second half counts (the links settle)
+#: the shortest rest the statics use (s); only its settled tail counts (the links settle)
 MIN_REST_S = 0.2
+#: a rest's averaged tail is settled when no tension's mean differs between the tail's two
+#: halves by more than this many of that difference's standard errors
+SETTLED_SIGMAS = 3.0
 #: a slider slides (for the drives' fit) faster than this (mm/s), at both ends of the tick
 SLIDING_SPEED_MM_S = 0.05
 #: the delays tried (ticks)
@@ -93,7 +96,7 @@ class RunSignals:
 
 @dataclasses.dataclass(frozen=True)
 class Rest:
-    """A stretch of one run with every slider still: its settled second half, averaged."""
+    """A stretch of one run with every slider still: its settled tail, averaged."""
 
     run: int
     start_s: float
@@ -141,6 +144,9 @@ class StaticsFit:
     rms_n: float
     #: the consistency test that chose the grouping: (grouping, χ², its 99 % bound) tried
     grouping_tests: tuple[tuple[str, float, float], ...]
+    #: the still stretches left out because their tensions had not settled: (run, start s,
+    #: end s, the largest drift of a tension's mean over the last half of the stretch, N)
+    unsettled: tuple[tuple[int, float, float, float], ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,9 +176,13 @@ class Calibration:
 
 
 def find_rests(runs: list[RunSignals], rest_speed: float = REST_SPEED_MM_S,
-               min_rest_s: float = MIN_REST_S) -> list[Rest]:
+               min_rest_s: float = MIN_REST_S,
+               unsettled: list[tuple[int, float, float, float]] | None = None) -> list[Rest]:
     """The stretches of each run where every slider is still for ``min_rest_s`` or longer,
-    each averaged over its second half (the links settle in the first)."""
+    each averaged over its settled tail (:func:`settled_tail`: the links settle after the
+    sliders stop, for about a second on the prototype). A stretch whose tensions are still
+    drifting at its end is left out, and added to ``unsettled`` if given: averaged, it would
+    bias the fit far beyond the interval the fit claims."""
     rests = []
     for r, run in enumerate(runs):
         still = np.all(np.abs(run.v) < rest_speed, axis=1)
@@ -181,15 +191,40 @@ def find_rests(runs: list[RunSignals], rest_speed: float = REST_SPEED_MM_S,
             if run.time[b - 1] - run.time[a] < min_rest_s:
                 continue
             half = a + (b - a) // 2
-            x = run.x[half:b]
-            if np.ptp(x, axis=0).max() > 0.01:   # crept: not at rest
+            if np.ptp(run.x[half:b], axis=0).max() > 0.01:   # crept: not at rest
                 continue
-            t = run.tension[half:b]
-            n = b - half
-            se = t.std(axis=0, ddof=1) / math.sqrt(n)
-            rests.append(Rest(r, float(run.time[a]), float(run.time[b - 1]), x.mean(axis=0),
-                              t.mean(axis=0), se))
+            start, drift = settled_tail(run.tension, half, b)
+            if start is None:
+                if unsettled is not None:
+                    unsettled.append((r, float(run.time[a]), float(run.time[b - 1]), drift))
+                continue
+            t = run.tension[start:b]
+            se = t.std(axis=0, ddof=1) / math.sqrt(b - start)
+            rests.append(Rest(r, float(run.time[a]), float(run.time[b - 1]),
+                              run.x[start:b].mean(axis=0), t.mean(axis=0), se))
     return rests
+
+
+def settled_tail(tension: np.ndarray, start: int, end: int, shortest: int = 50
+                 ) -> tuple[int | None, float]:
+    """Where the settled tail of the rest ``tension[start:end]`` begins: the window from
+    ``start`` to the end, halved from its front while the means of its two halves differ by
+    more than :data:`SETTLED_SIGMAS` standard errors for some cable, down to ``shortest``
+    samples (None: not settled). Also the largest difference of the two halves' means of the
+    window from ``start`` (N), what an unsettled rest is reported with."""
+    drift = None
+    while end - start >= shortest:
+        mid = start + (end - start) // 2
+        first, second = tension[start:mid], tension[mid:end]
+        gap = np.abs(second.mean(axis=0) - first.mean(axis=0))
+        if drift is None:
+            drift = float(gap.max())
+        se = np.sqrt(first.var(axis=0, ddof=1) / len(first)
+                     + second.var(axis=0, ddof=1) / len(second))
+        if np.all(gap <= SETTLED_SIGMAS * np.maximum(se, 1e-12)):
+            return start, drift
+        start = mid
+    return None, 0.0 if drift is None else drift
 
 
 def _ea_groups(grouping: str) -> np.ndarray:
@@ -300,10 +335,14 @@ def fit_statics(arm: ArmParameters, runs: list[RunSignals], gravity: float = GRA
                 checkpoint: Callable[[], None] = lambda: None) -> StaticsFit:
     """EA, the sensors' offsets and the runs' loads from the tensions at rest (module doc);
     ``checkpoint()`` is called between equilibria (the caller's safe point for a stop)."""
-    rests = find_rests(runs)
+    unsettled: list[tuple[int, float, float, float]] = []
+    rests = find_rests(runs, unsettled=unsettled)
     if not rests:
         raise InputError("the runs have no rest (every slider still for "
-                         f"{MIN_REST_S:g} s or longer): nothing to calibrate the statics on")
+                         f"{MIN_REST_S:g} s or longer, its tensions settled)"
+                         + (f"; {len(unsettled)} still stretches had not settled: "
+                            + unsettled_text(unsettled) if unsettled else "")
+                         + ": nothing to calibrate the statics on")
     offsets0 = np.zeros(N_CABLES) if prior_offsets is None else np.asarray(prior_offsets, float)
     n_runs = len(runs)
     # the simplest grouping whose members the next finer one finds consistent: per module
@@ -331,7 +370,14 @@ def fit_statics(arm: ArmParameters, runs: list[RunSignals], gravity: float = GRA
                       tuple(estimates), tuple(rests),
                       model.tensions(p).reshape(len(rests), N_CABLES),
                       prior.tensions(p_prior).reshape(len(rests), N_CABLES), rms,
-                      tuple(tests))
+                      tuple(tests), tuple(unsettled))
+
+
+def unsettled_text(unsettled) -> str:
+    """The still stretches left out, as a user reads them."""
+    return "; ".join(f"run {r + 1} at {a:.2f}–{b:.2f} s (a tension's mean drifted "
+                     f"{drift:.3f} N over its last half)" for r, a, b, drift in unsettled) + \
+        " — give the runs longer rests (stream.settle_s; sim run --settle-s)"
 
 
 def _all_ea_identified(fit) -> bool:
@@ -535,6 +581,9 @@ def calibrate(arm: ArmParameters, runs: list[RunSignals], gravity: float = GRAVI
     statics = drive = None
     try:
         statics = fit_statics(arm, runs, gravity, prior_offsets, checkpoint)
+        if statics.unsettled:
+            notes.append(f"{len(statics.unsettled)} rests left out, their tensions not settled: "
+                         + unsettled_text(statics.unsettled))
     except (InputError, ModelError) as e:
         notes.append(f"statics not calibrated: {e}")
     try:

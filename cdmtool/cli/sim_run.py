@@ -354,7 +354,7 @@ def move_options(verb: str, tare_help: str):
               help="Draw the paper's Fig. 9: velocity and acceleration of the 12 cables and "
                    "each module's velocity error with the paper's bands.")
 @click.option("--settle-s", type=float, default=0.5, show_default=True, metavar="SECONDS",
-              help="Rest before the move and after it [s] (a calibration run's rests: 2).")
+              help="Rest before the move and after it [s] (a calibration run's rests: 3).")
 @plant_config_option
 @json_option
 @pass_app
