@@ -377,7 +377,7 @@ def unsettled_text(unsettled) -> str:
     """The still stretches left out, as a user reads them."""
     return "; ".join(f"run {r + 1} at {a:.2f}–{b:.2f} s (a tension's mean drifted "
                      f"{drift:.3f} N over its last half)" for r, a, b, drift in unsettled) + \
-        " — give the runs longer rests (stream.settle_s; sim run --settle-s)"
+        " — give the runs longer rests (stream.settle_s; sim run and sim stiffness --settle-s)"
 
 
 def _all_ea_identified(fit) -> bool:
@@ -582,8 +582,9 @@ def calibrate(arm: ArmParameters, runs: list[RunSignals], gravity: float = GRAVI
     try:
         statics = fit_statics(arm, runs, gravity, prior_offsets, checkpoint)
         if statics.unsettled:
-            notes.append(f"{len(statics.unsettled)} rests left out, their tensions not settled: "
-                         + unsettled_text(statics.unsettled))
+            k = len(statics.unsettled)
+            left = "1 rest left out, its" if k == 1 else f"{k} rests left out, their"
+            notes.append(f"{left} tensions not settled: " + unsettled_text(statics.unsettled))
     except (InputError, ModelError) as e:
         notes.append(f"statics not calibrated: {e}")
     try:
