@@ -247,10 +247,10 @@ def _in_process_run(kind: str, rng: np.random.Generator, config, profile, busmap
                 injector.fire()
         # the stop's decision: the first zero command after the last current command (the
         # loop's safe stop, or the watchdog's own)
-        sends: list[tuple[str, float, float]] = []
+        sends: list[tuple[str, float]] = []   # (which send, its wall-clock time)
         for name in ("send_currents", "send_zero"):
             def spy(*args, _name=name, _f=getattr(link, name), **kwargs):
-                sends.append((_name, time.monotonic(), time.time()))
+                sends.append((_name, time.time()))
                 return _f(*args, **kwargs)
             setattr(link, name, spy)
         stop = "done"
@@ -261,7 +261,7 @@ def _in_process_run(kind: str, rng: np.random.Generator, config, profile, busmap
             stop = str(e)
         except BaseException as e:  # noqa: BLE001 (a bench: every outcome is counted)
             stop = f"{type(e).__name__}: {e}"
-        ended, wall_ended = time.monotonic(), time.time()
+        wall_ended = time.time()
         time.sleep(0.02)
         injector.close()
         frames = []
@@ -269,10 +269,10 @@ def _in_process_run(kind: str, rng: np.random.Generator, config, profile, busmap
             while (msg := listener.recv(0)) is not None:
                 frames.append((b, msg))
             listener.shutdown()
-    last_current = max((i for i, (name, _, _) in enumerate(sends) if name == "send_currents"),
+    last_current = max((i for i, (name, _) in enumerate(sends) if name == "send_currents"),
                        default=-1)
-    stops = [(t, w) for name, t, w in sends[last_current + 1:] if name == "send_zero"]
-    _, wall_detected = stops[0] if stops else (ended, wall_ended)
+    stops = [w for name, w in sends[last_current + 1:] if name == "send_zero"]
+    wall_detected = stops[0] if stops else wall_ended
     if injector.started is None:
         injector.detail = "not fired: the run stopped first"
     # the host's zero: a zero command frame on every bus after the stopping tick began

@@ -1,13 +1,13 @@
-"""The planner's compiled code: the time-optimal plan of each move in one pass over the moves
-(Eqs. 15–27), and the online generator's sample (Eqs. 10, 19).
+"""The planner's compiled code: the time-optimal plan of each move in a few passes over the
+moves (Eqs. 15–27), and the online generator's sample (Eqs. 10, 19).
 
 Written once as plain Python over scalars, like the arm model's kernels: run by the
 interpreter for a few moves (no start-up cost) and compiled by numba for a large batch
 (:func:`cdmtool.model.engine.compiled_module`;
-:func:`cdmtool.planning.continuous.time_optimal_plans` chooses by the batch's size). One pass reads each displacement once and writes its plan, where
-a vectorized numpy version made some 30 passes over the whole batch, and computes only the
-formula of the move's own case: a short move's cube root (Eq. 26), a medium move's quadratic
-root, nothing for a move that reaches v_max.
+:func:`cdmtool.planning.continuous.time_optimal_plans` chooses by the batch's size). Three
+passes (:func:`time_optimal_moves`), where a vectorized numpy version made some 30, each
+computing only the formula of the move's own case: a short move's cube root (Eq. 26), a
+medium move's quadratic root, nothing for a move that reaches v_max.
 
 The cube root is not libm's ``cbrt`` (~30 ns a call on this machine, and not vectorized by
 numpy without AVX-512): x^(-1/3) from the exponent bits to ~3 %, four Newton steps without
@@ -155,7 +155,7 @@ def time_optimal_moves(d, v_max, a1, j1, a2, j2, d_lo, d_hi, d_vmax, c_tri, c1, 
 
 def cube_roots(x, at):
     """x[at]^(1/3) of normal x > 0 (:func:`cube_root` from the exponent-bits guess), in
-    contiguous loops without a branch (numba makes them vector code)."""
+    contiguous loops without a branch, which the compiler may turn into vector code."""
     k = at.size
     xs = np.empty(k)
     for m in range(k):
