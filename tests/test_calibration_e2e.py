@@ -101,12 +101,12 @@ def test_the_served_truths_friction_and_delay_are_found(streamed):
     machine that held the stream up nothing is asserted, only warned about.
 
     The delay: the truth's `sim.delay_ticks` is 2, and over socketcand the fit of the host's
-    logs finds 1 (residual 0.0290 against 0.0299 N·m for 2, on a quiet machine) or, where the
-    two lie within 2 % of each other, says it cannot tell and keeps the prior; the same fit
-    in-process (tests/test_calibration.py) finds 2. What the host sees includes the phase of
-    its ticks to the drives' frames (it ticks just after the feedback arrives), so the e2e
-    asserts a delay it identifies within a tick below the truth; which of the two `sim`
-    should take to predict the lab's arm is not settled (issue 17)."""
+    logs finds 2, as in process (tests/test_calibration.py): three runs on a quiet machine,
+    residual 0.0167 N·m for 2 against 0.0188 for 3 and 0.0198 for 1 in one of them. A host
+    whose command reaches the drives after their next period began adds a tick (`sim
+    serve`'s help), so 3 is what such a host's loop had. (`sim serve` once took a tick off
+    the truth's delay, and the fit found 1.) Where the delays fit within 2 % of each other
+    the fit says it cannot tell and keeps the prior."""
     summary, _, _, held = streamed
     values = {p["parameter"]: p for p in summary["parameters"]}
     delay = values["sim.delay_ticks"]
@@ -115,7 +115,7 @@ def test_the_served_truths_friction_and_delay_are_found(streamed):
                       f"{values['arm.motor.viscous_friction']}", stacklevel=1)
         pytest.skip("the machine held the stream up: its ticks do not time the drives")
     if delay["identified"]:
-        assert delay["value"] in (1, 2), delay
+        assert delay["value"] in (2, 3), delay
     else:   # the fit says it cannot tell: the prior kept, and no interval claimed
         assert delay["value"] == delay["prior"] and delay["ci95_high"] is None, delay
     assert values["arm.motor.viscous_friction"]["value"] == pytest.approx(0.068, rel=0.2)

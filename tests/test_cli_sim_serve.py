@@ -185,3 +185,24 @@ def test_a_load_the_arm_cannot_hold_is_refused_naming_the_load():
     assert r.stderr.strip().splitlines()[-1].startswith(
         "error: --load-g 1e+09 g is more than the arm can hold in the model: ")
     assert "nothing is served" in r.stderr and "too stiff" not in r.stderr
+
+
+def test_the_served_arm_has_the_configs_delay(monkeypatch, tmp_path):
+    """`sim serve` gives the plant the config's sim.delay_ticks as they are: the buses add no
+    period (tests/test_emulator.py), so the served arm is the one `sim run` steps."""
+    plants = []
+
+    class Built(Exception):
+        pass
+
+    def capture(plant, *args, **kwargs):
+        plants.append(plant)
+        raise Built
+
+    monkeypatch.setattr(emulator, "EmulatedArm", capture)
+    slow = tmp_path / "slow.toml"
+    slow.write_text("[sim]\ndelay_ticks = 3\n")
+    r = CliRunner().invoke(cli, ["--config", str(slow), "sim", "serve", "--port", "0"])
+    assert isinstance(r.exception, Built), r.output
+    (plant,) = plants
+    assert plant.sim.delay_ticks == 3 and plant.pending.shape == (3, 12)

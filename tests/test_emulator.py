@@ -98,6 +98,33 @@ def test_the_tension_frames_go_at_bus_tension_rate_hz(rig):
     assert counts == [3, 0, 3, 0]
 
 
+
+def first_period_with_current(currents):
+    return next(k for k, i in enumerate(currents) if i != 0)
+
+
+@pytest.mark.parametrize("delay", [0, 1, 2])
+def test_a_command_acts_after_sim_delay_ticks_as_in_sim_run(rig, delay):
+    """The buses add no period: a command received before a period acts ``delay_ticks``
+    periods later, the period in which `sim run`'s plant, stepped with it, applies it (over
+    socketcand, `sim serve` once took a tick off the config's delay: the served arm was
+    faster than the one it said it was)."""
+    sim = dataclasses.replace(Config().sim, delay_ticks=delay)
+    arm, hosts = rig(sim=sim)
+    reference = SimulatedArm(Config().arm, sim, seed=1)
+    served, stepped = [], []
+    for k in range(6):
+        counts = [2000, 0, 0, 0] if k >= 1 else [0, 0, 0, 0]
+        command(hosts[0], 0x200, counts)
+        arm.tick()
+        frames = drain(hosts)
+        served.append([decode_feedback(m.arbitration_id, m.data).current for b, m in frames
+                       if b == 0 and m.arbitration_id == 0x201][-1])
+        reference.step(np.array(counts + [0] * 8, dtype=float))
+        stepped.append(reference.applied_current[0])
+    assert first_period_with_current(served) == first_period_with_current(stepped) == 1 + delay
+
+
 def test_feedback_decodes_to_the_plants_readings_after_the_step(rig):
     arm, hosts = rig()
     for k in range(30):

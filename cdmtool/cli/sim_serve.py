@@ -106,9 +106,9 @@ def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
     listens on 127.0.0.1 only, runs until Ctrl-C or SIGTERM and then prints the frame counts
     and overruns. When a client connects it says the arm's state (joints, motor speeds and
     currents); with --reset-on-connect the arm is first reset to its start. When commands
-    stop with the motors' currents kept (--on-command-loss keep), it says so. The delay from a
-    command to the motors is the buses' own, about one tick; a sim.delay_ticks above 1 adds
-    its ticks beyond that one.
+    stop with the motors' currents kept (--on-command-loss keep), it says so. A command that
+    arrives before the next period begins acts sim.delay_ticks periods later, as in `sim
+    run`; one that arrives after it waits one period more (a host late with its command).
 
     Exit codes: 130 on Ctrl-C or SIGTERM (its normal end), 3 for a bad value, 7 when the port
     is in use (before anything starts).
@@ -138,11 +138,10 @@ def serve_command(app, port: int, load_g: float, gravity: float, seed: int,
     check_integer("--command-timeout-ms", command_timeout_ms, minimum=1)
     config = app.config
     mode = on_command_loss or config.sim.on_command_loss
-    # the emulator applies what reaches it over the buses: their latency is the first tick of
-    # delay (a command computed from one tick's feedback reaches the next tick), the config's
-    # sim.delay_ticks beyond one are added (an arm whose drives are slower than that)
-    sim = dataclasses.replace(config.sim, on_command_loss=mode,
-                              delay_ticks=max(config.sim.delay_ticks - 1, 0))
+    # the buses add no period: a command computed from one period's feedback and received
+    # before the next period's drain acts in it, as `sim run` steps (delay 0), then the
+    # config's sim.delay_ticks; a host late with it adds one (measured: issue 17)
+    sim = dataclasses.replace(config.sim, on_command_loss=mode)
     if until_stdin_closes:
         _stop_at_end_of_stdin()
     busmap = BusMap(config.bus)

@@ -22,8 +22,10 @@ step 2 runs through those periods too (a C610's own timer does not wait for the 
 thread): a motor zeroed by it is zeroed in the period it timed out, recorded in
 :attr:`EmulatedArm.lost_at`.
 
-The plant's own ``delay_ticks`` adds to the buses' latency (a command that reaches the
-emulator in tick *n* was computed from the feedback of tick *n* − 1 or earlier).
+The buses themselves add no period: a command computed from the feedback of period *n* and
+received before period *n* + 1's step 1 is applied from period *n* + 1 + ``delay_ticks`` (the
+plant's own), exactly as ``sim run`` steps its plant; a command received after that step 1
+(a host late with it) waits one period more.
 """
 
 from __future__ import annotations
