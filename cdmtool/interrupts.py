@@ -35,26 +35,30 @@ class Interrupted(KeyboardInterrupt):
 
 
 class StopNote:
-    """Which stop signal came first (``signal_name``, "" while none did), and an event set
-    with it: one attribute to look at on a 1 kHz tick, an event for a wait to wake on;
-    ``holds``: how many :func:`held` blocks are open (no safe point acts within one)."""
+    """Which stop signal came first (``signal_name``, "" while none did), how many came
+    (``count``: a stream's soft stop gives way to a second one), and an event set with it: one
+    attribute to look at on a 1 kHz tick, an event for a wait to wake on; ``holds``: how many
+    :func:`held` blocks are open (no safe point acts within one)."""
 
-    __slots__ = ("signal_name", "event", "holds")
+    __slots__ = ("signal_name", "count", "event", "holds")
 
     def __init__(self) -> None:
         self.signal_name = ""
+        self.count = 0
         self.event = threading.Event()
         self.holds = 0
 
     def note(self, signum: int, frame: object = None) -> None:
-        """The handler: note the first signal's name, set the event; nothing else (no raise,
-        no I/O, no lock)."""
+        """The handler: note the first signal's name, count it, set the event; nothing else
+        (no raise, no I/O, no lock)."""
         if not self.signal_name:
             self.signal_name = signal.Signals(signum).name
+        self.count += 1
         self.event.set()
 
     def clear(self) -> None:
         self.signal_name = ""
+        self.count = 0
         self.event.clear()
 
 

@@ -461,18 +461,26 @@ def test_ctrl_c_and_an_exception_in_the_loop_end_with_zero_current(tmp_path, exc
     _assert_stopped_safely(arm, log, f"error: {exception.__name__}: boom")
 
 
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-def test_a_stop_signal_in_the_loop_is_acted_on_at_the_next_tick(tmp_path, signum):
-    """The handler only notes the signal (it lands wherever the main thread is: in compiled
-    code too); the next tick acts on it: zero current, the stop event names the signal, and
-    the run so far comes with the exception (the CLI prints its summary)."""
-    fired = []
+def _signal_at(*ticks: int, signum: int = signal.SIGINT):
+    """A tick hook that sends ``signum`` to this process at the first tick at or after each of
+    ``ticks`` (on the clock, a sample whose tick was skipped is not seen); the ticks it
+    fired at."""
+    fired: list[int] = []
 
     def hook(k):
-        if k >= 250 and not fired:   # (on the clock, a sample whose tick was skipped is not seen)
+        if len(fired) < len(ticks) and k >= ticks[len(fired)]:
             fired.append(k)
             os.kill(os.getpid(), signum)
+    return hook, fired
 
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_stop_signal_at_rest_is_acted_on_at_the_next_tick(tmp_path, signum):
+    """The handler only notes the signal (it lands wherever the main thread is: in compiled
+    code too); the next tick acts on it. In the hold before the move (the cables at rest,
+    nothing to decelerate): zero current at once, the stop event names the signal, and the
+    run so far comes with the exception (the CLI prints its summary)."""
+    hook, fired = _signal_at(50, signum=signum)   # the hold before the move: 100 ticks
     with interrupts.noting():
         outcome, arm, log = _stream(tmp_path, tick_hook=hook)
     name = signal.Signals(signum).name
@@ -481,6 +489,57 @@ def test_a_stop_signal_in_the_loop_is_acted_on_at_the_next_tick(tmp_path, signum
     assert outcome.result.stop_reason == f"interrupted by {name}"
     # the tick it came in finished, and was the last
     assert outcome.result.ticks == len(run.ticks) and outcome.result.sample[-1] == fired[0]
+    assert "stopping" not in set(run.events["kind"])
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_stop_signal_during_the_move_decelerates_every_cable_then_zero_current(tmp_path,
+                                                                                 signum):
+    """The soft stop: from the next tick, every cable's desired velocity comes to rest within
+    the planner's deceleration and jerk (the online generator's stop, Eq. 10), the loop and
+    all its checks running; the motors follow it down, then zero current."""
+    hook, fired = _signal_at(250, signum=signum)   # the move: ticks 100–1000
+    with interrupts.noting():
+        outcome, arm, log = _stream(tmp_path, tick_hook=hook)
+    name = signal.Signals(signum).name
+    assert isinstance(outcome, interrupts.Interrupted) and outcome.signal_name == name
+    run = _assert_stopped_safely(arm, log, f"interrupted by {name}")
+    r = outcome.result
+    assert r.stop_reason == f"interrupted by {name}" and r.ticks == len(run.ticks)
+    (stopping,) = run.events[run.events["kind"] == "stopping"].itertuples()
+    assert stopping.reason.startswith(f"{name}: every cable decelerates within")
+    limits = CONFIG.planner.limits
+    a_stop, j_stop = min(limits.a_max, limits.a_dec), min(limits.j_max, limits.j_dec)
+    stop = r.sample > fired[0]
+    samples, v = r.sample[stop], r.v_desired[stop]
+    assert samples[-1] - samples[0] >= 20 and not v[-1].any()      # it took time, to rest
+    moving = np.abs(r.v_desired[~stop][-1]) > 0.1
+    assert moving.sum() == 6                                         # every moving cable
+    # within the limits, on consecutive samples (a skipped tick skips its sample)
+    whole = np.diff(samples) == 1
+    a = np.diff(v, axis=0)[whole] * 1e3
+    j = np.diff(r.a_desired[stop], axis=0)[whole] * 1e3
+    a_then = np.abs(r.a_desired[~stop][-1])
+    assert whole.sum() > 20
+    assert np.all(np.abs(a) <= np.maximum(a_stop, a_then) * (1 + 1e-9) + 1e-9)
+    assert np.abs(j).max() <= j_stop * (1 + 1e-6)
+    # the motors followed it: the sliders of the cables it takes furthest (0.5 mm) end nearer
+    # to where it ends than to where it began (the in-process emulated arm shares this
+    # interpreter: its tracking is noisy, up to 0.1 mm)
+    went = r.x_desired[-1] - r.x_desired[~stop][-1]
+    far = np.abs(went) > 0.3
+    assert far.sum() == 2
+    assert np.all(np.abs(r.x[-1] - r.x_desired[-1])[far] < 0.5 * np.abs(went)[far])
+
+
+def test_a_second_stop_signal_cuts_the_current_at_once(tmp_path):
+    hook, fired = _signal_at(250, 260)
+    with interrupts.noting():
+        outcome, arm, log = _stream(tmp_path, tick_hook=hook)
+    assert isinstance(outcome, interrupts.Interrupted)
+    _assert_stopped_safely(arm, log, "interrupted by SIGINT")
+    assert len(fired) == 2 and outcome.result.sample[-1] == fired[1]
+    assert np.abs(outcome.result.v_desired[-1]).max() > 0.1   # still moving: the hard stop
 
 
 def test_ctrl_c_while_the_log_opens_ends_in_the_safe_stop(tmp_path, ctrl_c_as_the_log_opens):

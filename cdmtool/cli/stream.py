@@ -212,7 +212,9 @@ def stream_command(app, profile_path: Path | None, to_joints, to_point, from_joi
     watchdog thread), and a summary. Every way a run can end — done, a fault, lost feedback,
     a limit, a bus error, Ctrl-C, SIGTERM, the loop stalling — ends with zero current to
     every motor (the lead screws self-lock), the reason in the log and on stderr; a stop
-    that is not the end of the move exits 8. The run log (MCAP) holds every tick and every
+    that is not the end of the move exits 8. Ctrl-C or SIGTERM while the cables move first
+    brings every cable to rest within the planner's deceleration and jerk (about 0.3 s;
+    a second one cuts the current at once), then exits 130. The run log (MCAP) holds every tick and every
     raw CAN frame (`cdmtool log info`).
 
     \b

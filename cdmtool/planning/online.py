@@ -61,6 +61,34 @@ def stop_duration(v0: np.ndarray, a0: np.ndarray, a_stop: float, j_stop: float) 
     return float(np.max(_stop_phases(v0, a0, a_stop, j_stop)[6], initial=0.0))
 
 
+
+def stop_limits(limits) -> tuple[float, float]:
+    """The acceleration and jerk of a stop within a move's limits (a
+    :class:`~cdmtool.planning.limits.MoveLimits`): min(a_max, a_max/K_a), min(j_max, j_max/K_j),
+    the gentler of acceleration's and deceleration's (Eqs. 3–10)."""
+    return min(limits.a_max, limits.a_dec), min(limits.j_max, limits.j_dec)
+
+
+def stop_samples(position: np.ndarray, v0: np.ndarray, a0: np.ndarray, a_stop: float,
+                 j_stop: float, period: float) -> np.ndarray | None:
+    """The fastest jerk-limited stop from (position, v0, a0) per cable, sampled every
+    ``period``: (4, ticks, n) of position, velocity, acceleration, jerk at 1…ticks periods
+    after it starts, the last three ticks at rest (:func:`stop_velocity`); None when the
+    cables are at rest already. The velocity is the stop's own at each tick, so that its
+    differences respect a_stop and j_stop; the position is its running sum."""
+    v0 = np.asarray(v0, dtype=float)
+    a0 = np.asarray(a0, dtype=float)
+    if not (v0.any() or a0.any()):
+        return None
+    ticks = math.ceil(stop_duration(v0, a0, a_stop, j_stop) / period) + 3
+    times = np.arange(1, ticks + 1) * period
+    v = stop_velocity(v0, a0, a_stop, j_stop, times)
+    a = np.diff(v, axis=0, prepend=v0[None, :]) / period
+    j = np.diff(a, axis=0, prepend=a0[None, :]) / period
+    p = np.asarray(position, dtype=float) + np.cumsum(v, axis=0) * period
+    return np.stack([p, v, a, j])
+
+
 class OnlineProfileGenerator:
     """Online generator: one sample per call, O(1) work per cable (Eqs. 10 and 19).
 
@@ -81,9 +109,7 @@ class OnlineProfileGenerator:
         self.period = plan.period
         self._n = n
         self._height = np.where(plan.displacement != 0, plan.height, 0.0)
-        limits = plan.limits
-        self._a_stop = min(limits.a_max, limits.a_dec)
-        self._j_stop = min(limits.j_max, limits.j_dec)
+        self._a_stop, self._j_stop = stop_limits(plan.limits)
         # one table per distinct edge, all in one flat array; per cable: offset and last index
         tables, offsets, first = [], {}, 0
         rise_at, rise_last = np.zeros(n, np.int64), np.zeros(n, np.int64)
@@ -157,18 +183,13 @@ class OnlineProfileGenerator:
         """
         if self.mode == HOLDING:
             return
-        v0, a0 = self.velocity.copy(), self.acceleration.copy()
-        if not (v0.any() or a0.any()):
+        stop = stop_samples(self.position, self.velocity, self.acceleration, self._a_stop,
+                            self._j_stop, self.period)
+        if stop is None:
             self._hold_after_rest()
             return
-        ticks = math.ceil(stop_duration(v0, a0, self._a_stop, self._j_stop) / self.period) + 3
-        times = np.arange(1, ticks + 1) * self.period
-        v = stop_velocity(v0, a0, self._a_stop, self._j_stop, times)
-        a = np.diff(v, axis=0, prepend=v0[None, :]) / self.period
-        j = np.diff(a, axis=0, prepend=a0[None, :]) / self.period
-        p = self.position + np.cumsum(v, axis=0) * self.period
         # (4, ticks, n): the state at each tick after the abort
-        self._stop = np.stack([p, v, a, j])
+        self._stop = stop
         self._stop_index = -1
         self.mode = STOPPING
 

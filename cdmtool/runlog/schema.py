@@ -13,7 +13,8 @@ Every run — simulated or on the arm — writes the same channels, so that ever
   read within a minute (bench/bench_runlog.py). Logs written before hold JSON ticks (the same
   fields by name); the reader reads both;
 - ``/cdmtool/end_point`` (JSON): the end point (``x_mm``, ``y_mm``, ``z_mm``) where it is known;
-- ``/cdmtool/events`` (JSON): start, tare, fault, warning, stop — each with a reason;
+- ``/cdmtool/events`` (JSON): start, tare, fault, warning, stopping (a soft stop begins),
+  stop — each with a reason;
 - ``/can/tx`` and ``/can/rx`` (runs on a CAN bus): every raw frame sent and received, as ROS 2
   ``can_msgs/msg/Frame`` in CDR (:mod:`cdmtool.formats.can_msgs`; ``header.frame_id`` is the
   bus index), log time = the frame's time; the channels' metadata ``time_zero_ns`` is the
@@ -59,7 +60,7 @@ TICK_SCALAR_FIELDS: dict[str, tuple[str, str]] = {
     "late_us": ("µs", "how late the tick started against its deadline"),
 }
 END_POINT_FIELDS = ("x_mm", "y_mm", "z_mm")
-EVENT_KINDS = ("start", "tare", "fault", "warning", "stop")
+EVENT_KINDS = ("start", "tare", "fault", "warning", "stopping", "stop")
 
 
 #: the ROS 2 message of /cdmtool/tick (a package-less name would not parse in ROS tools)

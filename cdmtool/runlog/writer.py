@@ -345,7 +345,8 @@ class RunLogWriter:
             k: float(v) for k, v in zip(END_POINT_FIELDS, point_mm)}}))
 
     def event(self, time_s: float, kind: str, reason: str) -> None:
-        """A start, tare, fault, warning or stop, with its reason."""
+        """A start, tare, fault, warning, stopping (a soft stop begins) or stop, with its
+        reason."""
         if kind not in EVENT_KINDS:
             raise ValueError(f"unknown event kind {kind!r}")
         self._flush_blocks()

@@ -17,7 +17,12 @@
    (noted by the handler, acted on at the next tick or pre-flight step:
    :mod:`cdmtool.interrupts`), an exception, the loop stalling (the watchdog, from its own
    thread) — zero current goes to every motor (three times, a tick apart), a ``stop`` event
-   gives the reason ("interrupted by SIGTERM"), and the log is closed. A stop for any reason
+   gives the reason ("interrupted by SIGTERM"), and the log is closed. A stop signal while
+   the cables move is a soft stop first: from the next tick the loop plays the fastest
+   jerk-limited stop from the commanded state (:func:`~cdmtool.planning.online.stop_samples`,
+   within the planner's deceleration and jerk) and :data:`SOFT_STOP_SETTLE_S` at rest, every
+   check running (a ``stopping`` event), then the zero; a second signal, or a fault, cuts the
+   current at once. A stop for any reason
    but "done" raises :class:`~cdmtool.errors.SafetyStop` (or re-raises the exception, an
    :class:`~cdmtool.interrupts.Interrupted` with the run's ``result`` so far) after that.
 
@@ -44,6 +49,7 @@ from cdmtool.errors import BusError, SafetyStop
 from cdmtool.model import engine
 from cdmtool.model.parameters import GRAVITY_M_S2, N_CABLES
 from cdmtool.model.poses import holding_slider_positions
+from cdmtool.planning.online import stop_duration, stop_limits, stop_samples
 from cdmtool.planning.profile import Profile
 from cdmtool.runtime import faults
 from cdmtool.runtime.faults import RunLimits, limit_fault, within_limits
@@ -77,6 +83,9 @@ ZERO_RETRY_S = 0.5
 DEADLINE_MISS_S = LATE_TICK_FRACTION / CONTROL_RATE_HZ
 #: from the log's start to the tare's first tick (s): time to open the log and warm up
 START_LEAD_S = 0.3
+#: how long a soft stop holds the cables at rest, the loop running, before the zero current
+#: (s): the motors' velocity loop catching up with the stop
+SOFT_STOP_SETTLE_S = 0.05
 #: the live status line's period (s)
 STATUS_EVERY_S = 0.1
 
@@ -315,6 +324,13 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     a_desired = on_ticks(profile.acceleration, n_pre, n_post)
     n = x_relative.shape[0]
     times = np.arange(n) * period
+    # a stop signal during the move decelerates every cable within the planner's limits
+    # first (the soft stop): room after the last sample for the longest stop from any of them
+    a_stop, j_stop = stop_limits(config.planner.limits)
+    settle_ticks = round(SOFT_STOP_SETTLE_S * CONTROL_RATE_HZ)
+    n_room = n + soft_stop_ticks(v_desired, a_desired, a_stop, j_stop, period) + settle_ticks
+    x_relative, v_desired, a_desired = (held_to(q, n_room)
+                                        for q in (x_relative, v_desired, a_desired))
     move_start, move_end = n_pre, n_pre + profile.n_samples - 1
     # before the loop (no current yet): if anything fails — F_d's log unreadable, a silent
     # motor, a tension out of range, Ctrl-C while it waits — zero current goes to every
@@ -325,9 +341,10 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         link.on_frames = lambda rows: before_log.append(rows.copy())
     try:
         source, f_desired = resolve_desired_tension(
-            desired_tension, config, x_relative + x0, times, move_start, period,
+            desired_tension, config, x_relative[:n] + x0, times, move_start, period,
             pose_known=from_joints is not None, gravity=gravity, profile=profile,
             profile_path=profile_path)
+        f_desired = held_to(f_desired, n_room)
         limits = RunLimits.of(config, settings)
         within = engine.compiled_module(faults).within_limits
 
@@ -348,11 +365,11 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         throwaway.tick(0.0, zeros.astype(np.int64), zeros.astype(np.int64), zeros, zeros, zeros,
                        zeros, zeros, frame_time=zeros)
         _limit_fault(link, throwaway, limits, 0.0, within)
-        loop = ClosedLoop(controller, arm, n)
-        compute_us = touched_zeros(n)
-        late_us = touched_zeros(n)
-        waited_on_time = np.ones(n, dtype=bool)
-        played = np.zeros(n, dtype=np.int64)
+        loop = ClosedLoop(controller, arm, n_room)
+        compute_us = touched_zeros(n_room)
+        late_us = touched_zeros(n_room)
+        waited_on_time = np.ones(n_room, dtype=bool)
+        played = np.zeros(n_room, dtype=np.int64)
         events: list[tuple[float, str, str]] = []
         # One time axis for the log: 0 is the log's start (wall clock); the tare starts
         # START_LEAD_S later (time to open the log and start its writer) and the move after it.
@@ -460,11 +477,14 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             first_tick = pacer.tick
             tare_skipped = pacer.skipped
             i = 0                          # the ticks run (fewer than n after skipped ones)
-            while pacer.tick - first_tick < n:
+            end = n                        # a soft stop's last sample + 1, once it starts
+            signals = stop_note.count      # the stop signals seen (a second one: no soft stop)
+            soft = None                    # the soft stop's signal, once it starts
+            while pacer.tick - first_tick < end:
                 late = pacer.wait()
                 woke = time.perf_counter()
                 k = pacer.tick - 1 - first_tick    # the sample on the clock
-                if k >= n:                     # the last deadlines were skipped
+                if k >= end:                   # the last deadlines were skipped
                     break
                 waited_on_time[i] = pacer.waited_on_time
                 played[i] = k
@@ -473,9 +493,19 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                                      + _WATCHDOG_CAUSE.format(settings.watchdog_s * 1e3) + (
                         f"; its zero-current send failed: {watchdog.error}"
                         if watchdog.error is not None else ""))
-                if stop_note.signal_name:
-                    raise interrupts.Interrupted(stop_note.signal_name)
                 t = pacer.deadline(pacer.tick - 1) + wall_minus_monotonic - log_zero
+                if stop_note.count != signals:
+                    stop = None if soft or k == 0 else stop_samples(
+                        x_relative[k - 1], v_desired[k - 1], a_desired[k - 1], a_stop, j_stop,
+                        period)
+                    if stop is None:   # at rest, or a second signal: zero current at once
+                        raise interrupts.Interrupted(stop_note.signal_name)
+                    end = k + _play_soft_stop(stop, settle_ticks, k, x_relative, v_desired,
+                                              a_desired, f_desired)
+                    signals, soft = stop_note.count, stop_note.signal_name
+                    event(t, "stopping", f"{soft}: every cable decelerates within "
+                          f"{a_stop:g} mm/s² and {j_stop:g} mm/s³ ({(end - k) * period:.3f} s), "
+                          "then zero current; a second signal cuts it at once")
                 link.poll()
                 now = link.clock()
                 if tick_hook is not None:
@@ -506,10 +536,12 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                     next_status = k * period + STATUS_EVERY_S
                     since = slice(max(i - round(STATUS_EVERY_S / period), 0), i)
                     rec = loop.recording.values
-                    status({"time_s": k * period, "time_left_s": (n - 1 - k) * period,
+                    status({"time_s": k * period, "time_left_s": (end - 1 - k) * period,
                             "max_velocity_error_mm_s": float(np.abs(
                                 rec["v"][since] - rec["v_command"][since]).max()),
                             "max_tension_n": float(rec["tension"][since].max())})
+            if soft:   # the soft stop is over: the cables at rest, the current goes
+                raise interrupts.Interrupted(soft)
     except BaseException as e:  # noqa: BLE001 (every way out ends in the safe stop below)
         error = e
         stop_reason = reason_of(e)
@@ -566,6 +598,38 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         stop.result = result
         raise stop
     return result
+
+
+def held_to(values: np.ndarray, rows: int) -> np.ndarray:
+    """``values`` (ticks, cables) extended to ``rows`` by holding its last row."""
+    out = np.empty((rows,) + values.shape[1:])
+    out[:len(values)] = values
+    out[len(values):] = values[-1]
+    return out
+
+
+def soft_stop_ticks(v_desired: np.ndarray, a_desired: np.ndarray, a_stop: float,
+                    j_stop: float, period: float) -> int:
+    """The ticks of the longest soft stop from any sample (:func:`stop_samples`'s length)."""
+    longest = stop_duration(v_desired.reshape(-1), a_desired.reshape(-1), a_stop, j_stop)
+    return int(np.ceil(longest / period)) + 3
+
+
+def _play_soft_stop(stop: np.ndarray, settle: int, k: int, x_relative: np.ndarray,
+                    v_desired: np.ndarray, a_desired: np.ndarray, f_desired: np.ndarray) -> int:
+    """The soft stop's samples (:func:`stop_samples`, (4, ticks, cables)), then ``settle``
+    ticks at rest where it ends, played from sample k on in place of the profile's; F_d held
+    at sample k − 1's. Returns their ticks."""
+    m = min(stop.shape[1], len(x_relative) - k)
+    x_relative[k:k + m] = stop[0, :m]
+    v_desired[k:k + m] = stop[1, :m]
+    a_desired[k:k + m] = stop[2, :m]
+    end = min(k + m + settle, len(x_relative))
+    x_relative[k + m:end] = stop[0, m - 1]
+    v_desired[k + m:end] = 0.0
+    a_desired[k + m:end] = 0.0
+    f_desired[k:end] = f_desired[k - 1]
+    return end - k
 
 
 def _zero_all(link: ArmLink, retry_s: float = ZERO_RETRY_S) -> str | None:
