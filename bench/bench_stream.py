@@ -213,12 +213,16 @@ def tracking(repeats: int) -> None:
           "each way")
     for way, label in (("after", "ticks just after the feedback (default)"),
                        ("any", "ticks at any phase (stream.phase_probe_s = 0)")):
-        print(f"   {label}; skipped ticks per run: {skipped[way]}")
+        clean = [d for d, s in zip(diffs[way], skipped[way]) if s == 0]
+        print(f"   {label}; skipped ticks per run: {skipped[way]}; worst of all runs, and of "
+              f"the {len(clean)} with none skipped (the runs the e2e test judges: a skipped "
+              "tick holds every drive's command a period)")
         for p in ("acceleration", "constant", "deceleration"):
             values = sorted(d[p] for d in diffs[way]) or [float("nan")]
+            unheld = max((d[p] for d in clean), default=float("nan"))
             print(f"      {p:14s} median {values[len(values) // 2]:.4f} mm/s, worst "
-                  f"{values[-1]:.4f} mm/s   (the paper's band: "
-                  f"{0.01 if p == 'constant' else 0.03} mm/s)")
+                  f"{values[-1]:.4f} mm/s, worst with none skipped {unheld:.4f} mm/s   (the "
+                  f"paper's band: {0.01 if p == 'constant' else 0.03} mm/s)")
 
 
 def machine_floor(seconds: float) -> None:

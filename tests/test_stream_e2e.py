@@ -36,9 +36,11 @@ CONFIG_TOML = EMULATED.read_text() + "[bus]\ntension_rate_hz = 1000.0\n"
 #: the paper's velocity-error bands per phase (mm/s)
 BANDS = {"acceleration": 0.03, "constant": 0.01, "deceleration": 0.03}
 #: bench/bench_stream.py's worst difference of a module's RMS velocity error between `stream
-#: --sim` and `sim run` of this run, over its phases and runs (`--tracking-only --repeats 8`,
-#: bench/RESULTS.md: 0.0068, 0.0042 and 0.0089 mm/s accelerating, at constant velocity and
-#: decelerating)
+#: --sim` and `sim run` of this run, over its phases and the runs with no tick skipped (the
+#: ones judged here; `--tracking-only --repeats 8`, bench/RESULTS.md: 0.0011, 0.0002 and
+#: 0.0002 mm/s accelerating, at constant velocity and decelerating; 0.0063 at constant
+#: velocity with the ticks at any phase; an earlier run's worst of all its runs, skipped
+#: ticks and all: 0.0068, 0.0042 and 0.0089)
 BENCH_WORST_MM_S = 0.009
 #: how far the stream's tracking may be from `sim run`'s, per phase: about twice the bench's
 #: worst, or the paper's band where that is tighter (constant velocity)
