@@ -58,3 +58,42 @@ def test_warm_up_compiles_every_kernel_the_model_calls():
     for name in ("dh_frames_batch", "cables_batch", "end_point_jacobian", "potential",
                  "potential_hessian", "mass_matrix", "simulate"):
         assert getattr(JIT, name).signatures, name
+
+
+def test_the_mode_is_explicit_not_what_the_process_loaded_before():
+    """numba loaded (this module compiled the kernels) does not make ``kernels()`` compiled:
+    the mode does, set for a block and then back; a mode that is neither is refused."""
+    assert engine.mode() == "interpreted" and engine.kernels() is PY
+    with engine.using("compiled"):
+        assert engine.mode() == "compiled" and engine.kernels() is JIT
+        with engine.using("interpreted"):
+            assert engine.kernels() is PY
+        assert engine.kernels() is JIT
+    assert engine.mode() == "interpreted" and engine.kernels() is PY
+    with pytest.raises(ValueError, match="engine mode must be one of interpreted, compiled"):
+        engine.use("numba")
+
+
+def test_the_runs_solve_their_equilibria_compiled(monkeypatch):
+    """What steps the dynamics or solves dozens of equilibria runs in the compiled mode (one
+    pose, one equilibrium: interpreted): the kernels the model's statics are given inside
+    a `sim run`'s start and a stream, and in the calibration of EA."""
+    from cdmtool.model import statics
+    from cdmtool.model.parameters import ArmParameters
+    from cdmtool.runtime import simulate, stream
+
+    seen = []
+    real = statics.static_equilibrium
+
+    def spy(*args, **kwargs):
+        seen.append(engine.kernels() is JIT)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(statics, "static_equilibrium", spy)
+    statics.calibrate_cable_rigidity(ArmParameters())
+    assert seen and all(seen)
+    seen.clear()
+    statics.static_equilibrium(ArmParameters(), np.zeros(12), 100.0)
+    assert seen == [False]
+    assert all(getattr(f, "__wrapped__", None) for f in (
+        simulate.simulate_run, stream.stream_run, statics.calibrate_cable_rigidity))

@@ -150,6 +150,7 @@ class ArmDynamics:
         self._loads[-4:-1] = force
         self._loads[-1] = self._load[0] * 1e-3
 
+    @engine.compiled_mode
     def reset(self, q: object = None, slider_positions: object = None) -> DynamicsState:
         """Rest at joints q (rad) with the sliders at X (mm, default 0).
 

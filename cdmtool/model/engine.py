@@ -7,9 +7,13 @@ which the 1 kHz dynamics (≤ 20 µs a step) and long batches need, but loading 
 cache costs ~0.7 s a process (and compiling, on a fresh checkout, several seconds: ``make``
 warms the cache after installing, see :func:`warm_up`).
 
-:func:`kernels` answers the compiled kernels once this process has them, else the interpreted
-ones; :func:`compiled` compiles (or loads from the on-disk cache) on first use. Both give the
-same numbers to rounding (tests/test_model_engine.py). :func:`check_finite_result` turns a
+:func:`kernels` answers the implementation of the process's mode, which is explicit:
+``"interpreted"`` unless set, ``"compiled"`` within :func:`using` (or after :func:`use`) —
+never whatever the process happened to load before. The work that steps the dynamics or
+solves dozens of equilibria runs in :func:`compiled_mode` (``sim run``, ``stream``, the
+calibrations and experiments); a single pose or equilibrium stays interpreted.
+:func:`compiled` compiles (or loads from the on-disk cache) on first use. Both give the same
+numbers to rounding (tests/test_model_engine.py). :func:`check_finite_result` turns a
 non-finite kernel result (e.g. from extreme parameters) into a :class:`ModelError`.
 
 :func:`compiled_module` compiles the kernels of the layers above the same way (the
@@ -27,6 +31,7 @@ import functools
 import os
 import sys
 import types
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +42,9 @@ from cdmtool.model import kernels as _source
 
 _compiled: types.SimpleNamespace | None = None
 _interpreted: types.SimpleNamespace | None = None
+#: what :func:`kernels` answers: the interpreted or the compiled kernels
+MODES = ("interpreted", "compiled")
+_mode = "interpreted"
 _modules: dict[str, types.SimpleNamespace] = {}
 
 
@@ -164,9 +172,44 @@ def interpreted() -> types.SimpleNamespace:
     return _interpreted
 
 
+def mode() -> str:
+    """The process's mode: which kernels :func:`kernels` answers (one of :data:`MODES`)."""
+    return _mode
+
+
+def use(new_mode: str) -> None:
+    """Set the process's mode (:data:`MODES`; "compiled" loads numba now)."""
+    global _mode
+    if new_mode not in MODES:
+        raise ValueError(f"engine mode must be one of {', '.join(MODES)}, not {new_mode!r}")
+    if new_mode == "compiled":
+        compiled()
+    _mode = new_mode
+
+
+@contextlib.contextmanager
+def using(new_mode: str) -> Iterator[None]:
+    """The process's mode set to ``new_mode`` for the block, then back to what it was."""
+    before = _mode
+    use(new_mode)
+    try:
+        yield
+    finally:
+        use(before)
+
+
+def compiled_mode(f: Callable[..., Any]) -> Callable[..., Any]:
+    """``f`` run in the compiled mode (:func:`using`): work worth loading numba for."""
+    @functools.wraps(f)
+    def call(*args: Any, **kwargs: Any) -> Any:
+        with using("compiled"):
+            return f(*args, **kwargs)
+    return call
+
+
 def kernels() -> Any:
-    """The compiled kernels if this process has loaded them, else the interpreted ones."""
-    return interpreted() if _compiled is None else _compiled
+    """The kernels of the process's mode (:func:`mode`): interpreted, or compiled."""
+    return compiled() if _mode == "compiled" else interpreted()
 
 
 def check_finite_result(what: str, *arrays: Any) -> None:

@@ -116,6 +116,7 @@ def impedance_end_stiffness(arm: ArmParameters, slider_positions: object,
                                np.asarray(slider_positions, dtype=float) + compensation)
 
 
+@engine.compiled_mode
 def stiffening_for_deflection(arm: ArmParameters, slider_positions: object,
                               deflection_mm: float = 1.96, load_g: float = 100.0,
                               gravity: float = GRAVITY_M_S2, q_start: object = None) -> float:
@@ -126,7 +127,6 @@ def stiffening_for_deflection(arm: ArmParameters, slider_positions: object,
     """
     target = check_number("deflection", deflection_mm, "mm", minimum=0.0, exclusive=True)
     k = arm.arrays.cable_stiffness
-    engine.compiled()  # a few dozen equilibria: worth loading numba for
 
     def miss(log_excess: float) -> float:
         beta = 1.0 + math.exp(log_excess)
@@ -213,6 +213,7 @@ def load_case(arm: ArmParameters, slider_positions: object, load_g: float,
     return LoadCase(load, result, sliders, margins, tuple(violations))
 
 
+@engine.compiled_mode
 def largest_load(arm: ArmParameters, slider_positions: object, gravity: float = GRAVITY_M_S2,
                  q_start: object = None, impedance_stiffness: object = None,
                  resolution_g: float = 1.0, ceiling_g: float = 100_000.0) -> float:
@@ -222,7 +223,6 @@ def largest_load(arm: ArmParameters, slider_positions: object, gravity: float = 
     that a load the arm cannot hold is not followed by a larger one it can. A load whose
     equilibrium the model cannot find counts as not held; ``ceiling_g`` if all are held."""
     step = check_number("resolution", resolution_g, "g", minimum=0.0, exclusive=True)
-    engine.compiled()  # a few dozen equilibria: worth loading numba for
 
     def holds(load: float) -> bool:
         try:

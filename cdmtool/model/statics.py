@@ -382,6 +382,7 @@ def _deflection_resolution(result: StaticResult, arm: ArmParameters,
                  * tolerance * math.sqrt(N_JOINTS))
 
 
+@engine.compiled_mode
 def calibrate_cable_rigidity(arm: ArmParameters, deflection_mm: float = 16.81,
                              load_g: float = 100.0, gravity: float = GRAVITY_M_S2) -> ArmParameters:
     """The arm with ``cable_rigidity`` (EA) set so that ``load_g`` at the end of the straight arm
@@ -393,7 +394,6 @@ def calibrate_cable_rigidity(arm: ArmParameters, deflection_mm: float = 16.81,
     """
     target = check_nonnegative("deflection", deflection_mm, "mm")
     zero = np.zeros(N_CABLES)
-    engine.compiled()  # dozens of equilibria: worth loading numba for
 
     def miss(log_ea: float) -> float:
         trial = dataclasses.replace(arm, cable_rigidity=math.exp(log_ea))

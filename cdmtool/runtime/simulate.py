@@ -93,6 +93,7 @@ def _check_inputs(load_g: float, settle_s: float) -> None:
     check_number("settle time", settle_s, "s", minimum=0.0, maximum=3600.0)
 
 
+@engine.compiled_mode
 def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
                  gravity: float = GRAVITY_M_S2, impedance: bool | None = None,
                  desired_tension: str | float | Path = "auto",

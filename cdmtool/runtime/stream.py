@@ -284,6 +284,7 @@ def _check_no_other_host(link: ArmLink, more_s: float) -> None:
         raise SafetyStop(f"pre-flight: {report}; nothing was sent")
 
 
+@engine.compiled_mode
 def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                impedance: bool | None = None, desired_tension: str | float | Path = "auto",
                from_joints: np.ndarray | None = None, gravity: float = GRAVITY_M_S2,
