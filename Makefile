@@ -28,7 +28,7 @@ $(VENV)/.installed-test: pyproject.toml | $(VENV)/bin/python
 # batch pass (cdmtool/planning/kernels.py) into the
 # __pycache__ folders beside them, keyed on each file's time and size: compile them once here,
 # after installing, not in the first test or simulation of a fresh clone.
-KERNEL_SOURCES := cdmtool/model/kernels.py cdmtool/model/engine.py cdmtool/control/kernels.py \
+KERNEL_SOURCES := cdmtool/model/kernels.py cdmtool/model/engine.py cdmtool/jit.py cdmtool/control/kernels.py \
 	cdmtool/drives/unwrap.py cdmtool/runtime/plant.py cdmtool/runtime/loop.py \
 	cdmtool/drives/link.py cdmtool/drives/socketcand_client.py cdmtool/drives/c610.py \
 	cdmtool/drives/tension.py cdmtool/runtime/stream.py cdmtool/planning/kernels.py \

@@ -48,7 +48,7 @@ from cdmtool.formats.frames import RX, frame_rows
 from cdmtool.drives.link import ArmLink
 from cdmtool.errors import SafetyStop
 from cdmtool.config import Config
-from cdmtool.model import engine
+from cdmtool import jit
 
 ROOT = Path(__file__).resolve().parent.parent
 CDM = [sys.executable, "-c", "from cdmtool.cli.main import main; main()"]
@@ -95,7 +95,7 @@ def codec() -> None:
     theirs_enc = median_time(lambda: [command.encode(a) for a in amps], 3)
     # the loop's own path: a tick's 3 command frames' payloads (12 currents) in one compiled
     # pass into the rows it sends and logs
-    payloads = engine.compiled_module(c610).command_payloads
+    payloads = jit.compiled_module(c610).command_payloads
     slots = np.arange(12, dtype=np.int64).reshape(3, 4)
     sent = frame_rows(3)
     tick_counts = [np.array(counts[k:k + 3], dtype=np.int16).ravel()

@@ -75,9 +75,9 @@ def test_the_compiled_receive_decodes_feedback_as_cantools_does(esc, angle, rpm,
     of a frame as the link holds them (uint8)."""
     import numpy as np
 
-    from cdmtool.model import engine
+    from cdmtool import jit
 
-    feedback_fields = engine.compiled_module(c610).feedback_fields
+    feedback_fields = jit.compiled_module(c610).feedback_fields
     frame = c610.encode_feedback(angle, rpm, current)[:6] + tail
     theirs = DB.get_message_by_frame_id(0x200 + esc).decode(frame)
     assert feedback_fields(np.frombuffer(frame, dtype=np.uint8)) == (
@@ -94,10 +94,10 @@ def test_the_compiled_send_encodes_commands_as_cantools_does(counts, slots, stam
     import numpy as np
 
     from cdmtool.formats.frames import frame_rows
-    from cdmtool.model import engine
+    from cdmtool import jit
 
     rows = frame_rows(len(slots))
-    engine.compiled_module(c610).command_payloads(np.array(counts, dtype=np.int16),
+    jit.compiled_module(c610).command_payloads(np.array(counts, dtype=np.int16),
                                                   np.array(slots, dtype=np.int64), rows, stamp)
     message = DB.get_message_by_frame_id(0x200)
     for k, frame in enumerate(slots):

@@ -203,7 +203,7 @@ def test_a_model_error_inside_the_compiled_loop_ends_safely(tmp_path, monkeypatc
 
 def test_a_kernel_calling_another_files_kernels_is_recompiled_when_that_file_changes(
         tmp_path):
-    """numba keys a cache on the kernel's own file: engine.compiled_module drops it when a
+    """numba keys a cache on the kernel's own file: jit.compiled_module drops it when a
     file whose kernels it calls changes (or a stale callee would run)."""
     import subprocess
     import sys
@@ -221,7 +221,7 @@ def test_a_kernel_calling_another_files_kernels_is_recompiled_when_that_file_cha
             return 2.0 * base(x)
         """))
     script = ("import sys; sys.path.insert(0, sys.argv[1]); import fakepkg.user as u; "
-              "from cdmtool.model import engine; print(engine.compiled_module(u).twice(1.0))")
+              "from cdmtool import jit; print(jit.compiled_module(u).twice(1.0))")
 
     def result() -> str:
         out = subprocess.run([sys.executable, "-c", script, str(tmp_path)], check=True,

@@ -9,6 +9,7 @@ from hypothesis import given, settings, strategies as st
 from strategies import ARM, joint_poses
 
 from cdmtool.errors import ModelError
+from cdmtool import jit
 from cdmtool.model import engine
 
 PY, JIT = engine.interpreted(), engine.compiled()
@@ -63,15 +64,15 @@ def test_warm_up_compiles_every_kernel_the_model_calls():
 def test_the_mode_is_explicit_not_what_the_process_loaded_before():
     """numba loaded (this module compiled the kernels) does not make ``kernels()`` compiled:
     the mode does, set for a block and then back; a mode that is neither is refused."""
-    assert engine.mode() == "interpreted" and engine.kernels() is PY
-    with engine.using("compiled"):
-        assert engine.mode() == "compiled" and engine.kernels() is JIT
-        with engine.using("interpreted"):
+    assert jit.mode() == "interpreted" and engine.kernels() is PY
+    with jit.using("compiled"):
+        assert jit.mode() == "compiled" and engine.kernels() is JIT
+        with jit.using("interpreted"):
             assert engine.kernels() is PY
         assert engine.kernels() is JIT
-    assert engine.mode() == "interpreted" and engine.kernels() is PY
+    assert jit.mode() == "interpreted" and engine.kernels() is PY
     with pytest.raises(ValueError, match="engine mode must be one of interpreted, compiled"):
-        engine.use("numba")
+        jit.use("numba")
 
 
 def test_the_runs_solve_their_equilibria_compiled(monkeypatch):

@@ -34,9 +34,9 @@ def test_the_compiled_receive_decodes_tensions_as_the_codec_and_cantools_do(k, c
     the per-frame codec's values to the bit, cantools' to the count."""
     import numpy as np
 
-    from cdmtool.model import engine
+    from cdmtool import jit
 
-    tension_field = engine.compiled_module(tension).tension_field
+    tension_field = jit.compiled_module(tension).tension_field
     data = tension.encode_tensions([c * tension.N_PER_COUNT for c in counts])
     ours = [tension_field(np.frombuffer(data, dtype=np.uint8), slot) for slot in range(4)]
     assert ours == list(tension.decode_tensions(data))

@@ -17,7 +17,7 @@ from cdmtool.control.design import impedance_design
 from cdmtool.control.impedance import AdmittanceFilter, TensionFilter, admittance_coefficients
 from cdmtool.control.settings import ControlSettings
 from cdmtool.control.velocity import DriveFeedForward, VelocityLoop
-from cdmtool.model import engine
+from cdmtool import jit
 from cdmtool.model.parameters import ArmParameters
 from cdmtool.params import check_positive
 
@@ -66,7 +66,7 @@ class ImpedanceController:
         zeros = [np.zeros(n) for _ in range(5)]
         self.output = ControlOutput(*zeros, np.zeros(n, dtype=np.int16))
         self._feed, self._zeros = np.zeros(n), np.zeros(n)
-        self._kernel = engine.compiled_module(kernels).controller_tick
+        self._kernel = jit.compiled_module(kernels).controller_tick
         f, a, loop = self.tension_filter, self.admittance, self.velocity_loop
         #: the kernel's parameter tuple (:data:`cdmtool.control.kernels.PARAMETERS`)
         self.parameters = (bool(settings.impedance), f.alpha, *a.coefficients, *loop.gains,

@@ -35,7 +35,7 @@ import numpy as np
 
 from cdmtool.control import kernels
 from cdmtool.errors import InputError
-from cdmtool.model import engine
+from cdmtool import jit
 from cdmtool.params import check_finite
 
 
@@ -110,7 +110,7 @@ class AdmittanceFilter:
         c = coefficients
         self.coefficients = tuple(np.ascontiguousarray(a, dtype=float)
                                   for a in (c.b0, c.b1, c.b2, c.a1, c.a2, c.d0))
-        self._kernel = engine.compiled_module(kernels).admittance
+        self._kernel = jit.compiled_module(kernels).admittance
 
     def reset(self) -> None:
         for a in (self.compensation, self.compensation_rate, *self.history):
@@ -138,7 +138,7 @@ class TensionFilter:
         self.last = np.zeros(n)
         #: [0] until the first sample after a reset, which passes through
         self.started = np.zeros(1, dtype=np.int64)
-        self._kernel = engine.compiled_module(kernels).tension_filter
+        self._kernel = jit.compiled_module(kernels).tension_filter
 
     def reset(self, tension: np.ndarray | None = None) -> None:
         self.started[0] = tension is not None

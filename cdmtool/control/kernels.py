@@ -6,7 +6,7 @@ control.velocity.VelocityLoop`, :func:`~cdmtool.control.velocity.quantize_curren
 :class:`~cdmtool.control.controller.ImpedanceController` compute through these kernels, and so
 does the simulation's compiled chunk of ticks (:mod:`cdmtool.runtime.loop`): the tick that
 drives the motors over CAN and the one that drives the simulated arm cannot disagree. Plain
-Python over scalars and arrays, in the subset numba compiles (:mod:`cdmtool.model.engine`
+Python over scalars and arrays, in the subset numba compiles (:func:`cdmtool.jit.compiled_module`
 compiles them, cached); they write into arrays the caller allocates, allocate nothing and do
 not validate input. Each loop runs over the cables, with the operations in the order of the
 equations' vectorized form (so the numbers are those of numpy on the same formulas).

@@ -24,7 +24,7 @@ import math
 import numpy as np
 
 from cdmtool.control import kernels
-from cdmtool.model import engine
+from cdmtool import jit
 
 #: C610 command scale: counts per ampere (−10000…10000 = −10…10 A)
 C610_COUNTS_PER_A = 1000.0
@@ -83,7 +83,7 @@ class DriveFeedForward:
 
 
 def _kernels():
-    return engine.compiled_module(kernels)
+    return jit.compiled_module(kernels)
 
 
 def quantize_current(current_a: np.ndarray, out: np.ndarray | None = None,

@@ -39,7 +39,7 @@ MAX_COMMAND = 10000
 COMMAND_LOSS_MODES = ("keep", "zero")
 
 _COMMAND = struct.Struct(">4h")
-#: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
+#: the kernels of this module (compiled by :func:`cdmtool.jit.compiled_module`)
 KERNELS = ("feedback_fields", "command_payloads")
 _FEEDBACK = struct.Struct(">Hhh2x")
 

@@ -42,9 +42,9 @@ from cdmtool.formats.frames import ERROR, EXTENDED, REMOTE, RX, TX, frame_rows, 
 from cdmtool.drives.tension import CABLES_PER_FRAME, TENSION_BASE, tension_field
 from cdmtool.drives.unwrap import RotorUnwrapper, unwrap_motor
 from cdmtool.errors import BusError
-from cdmtool.model import engine
+from cdmtool import jit
 
-#: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
+#: the kernels of this module (compiled by :func:`cdmtool.jit.compiled_module`)
 KERNELS = ("receive_frames",)
 #: :func:`receive_frames`' ``modes``: decode the shipped tension layout; unwrap the frames a
 #: newer one replaces
@@ -147,7 +147,7 @@ def receive_frames(rows, n, routes, modes, feedback, times, unwrap_ints, unwrap_
 
 
 def _kernels():
-    return engine.compiled_module(sys.modules[__name__])
+    return jit.compiled_module(sys.modules[__name__])
 
 
 class ArmLink:
@@ -233,7 +233,7 @@ class ArmLink:
             else:
                 self._bus_rows.append((bus, k, k + 1))
         self._send_rows = [getattr(bus, "send_rows", None) for bus in self.buses]
-        self._command_payloads = engine.compiled_module(c610).command_payloads
+        self._command_payloads = jit.compiled_module(c610).command_payloads
         # the loop's own currents are int16 (ClosedLoop.command): compiled (or loaded) for
         # them now, not on the loop's first tick
         self._no_current = np.zeros(self.n, dtype=np.int16)

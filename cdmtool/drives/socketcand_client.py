@@ -36,13 +36,13 @@ from cdmtool.formats.frames import (
     frame_rows,
     put_message,
 )
-from cdmtool.model import engine
+from cdmtool import jit
 
 #: how long the handshake may take (s)
 HANDSHAKE_TIMEOUT_S = 5.0
 #: the receive buffer (bytes): ~1,300 frames of text
 _READ = 1 << 16
-#: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
+#: the kernels of this module (compiled by :func:`cdmtool.jit.compiled_module`)
 KERNELS = ("_hex_digit", "_decimal", "_parse_frame", "parse_frames", "_put", "_put_hex",
            "send_text")
 _LT, _GT, _SPACE, _DOT = ord("<"), ord(">"), ord(" "), ord(".")
@@ -202,7 +202,7 @@ def send_text(rows, n, out) -> int:
 
 
 def _kernels():
-    return engine.compiled_module(sys.modules[__name__])
+    return jit.compiled_module(sys.modules[__name__])
 
 
 class SocketcandClientBus(can.BusABC):

@@ -24,7 +24,7 @@ N_PER_COUNT = 0.01
 MAX_COUNTS = 0xFFFF
 
 _FRAME = struct.Struct(">4H")
-#: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
+#: the kernels of this module (compiled by :func:`cdmtool.jit.compiled_module`)
 KERNELS = ("tension_field",)
 
 

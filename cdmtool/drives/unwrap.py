@@ -18,10 +18,10 @@ import sys
 
 import numpy as np
 
-from cdmtool.model import engine
+from cdmtool import jit
 
 COUNTS_PER_TURN = 8192
-#: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
+#: the kernels of this module (compiled by :func:`cdmtool.jit.compiled_module`)
 KERNELS = ("unwrap_motor", "unwrap_all")
 
 
@@ -52,7 +52,7 @@ def unwrap_all(counts, last_time, last_rpm, lost, angle, rpm, time_s, period):
 
 
 def _kernels():
-    return engine.compiled_module(sys.modules[__name__])
+    return jit.compiled_module(sys.modules[__name__])
 
 
 class RotorUnwrapper:

@@ -29,6 +29,7 @@ import math
 import numpy as np
 
 from cdmtool.errors import InputError, ModelError
+from cdmtool import jit
 from cdmtool.model import engine
 from cdmtool.model.cables import as_cable_values
 from cdmtool.model.drive import (
@@ -150,7 +151,7 @@ class ArmDynamics:
         self._loads[-4:-1] = force
         self._loads[-1] = self._load[0] * 1e-3
 
-    @engine.compiled_mode
+    @jit.compiled_mode
     def reset(self, q: object = None, slider_positions: object = None) -> DynamicsState:
         """Rest at joints q (rad) with the sliders at X (mm, default 0).
 

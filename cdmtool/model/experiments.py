@@ -22,7 +22,7 @@ import math
 import numpy as np
 
 from cdmtool.errors import InputError, ModelError
-from cdmtool.model import engine
+from cdmtool import jit
 from cdmtool.model.cables import cable_lengths_and_jacobian, straight_cable_lengths
 from cdmtool.model.parameters import GRAVITY_M_S2, ArmParameters
 from cdmtool.model.statics import EndStiffness, end_stiffness, static_equilibrium
@@ -116,7 +116,7 @@ def impedance_end_stiffness(arm: ArmParameters, slider_positions: object,
                                np.asarray(slider_positions, dtype=float) + compensation)
 
 
-@engine.compiled_mode
+@jit.compiled_mode
 def stiffening_for_deflection(arm: ArmParameters, slider_positions: object,
                               deflection_mm: float = 1.96, load_g: float = 100.0,
                               gravity: float = GRAVITY_M_S2, q_start: object = None) -> float:
@@ -213,7 +213,7 @@ def load_case(arm: ArmParameters, slider_positions: object, load_g: float,
     return LoadCase(load, result, sliders, margins, tuple(violations))
 
 
-@engine.compiled_mode
+@jit.compiled_mode
 def largest_load(arm: ArmParameters, slider_positions: object, gravity: float = GRAVITY_M_S2,
                  q_start: object = None, impedance_stiffness: object = None,
                  resolution_g: float = 1.0, ceiling_g: float = 100_000.0) -> float:

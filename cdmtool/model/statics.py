@@ -31,6 +31,7 @@ import math
 import numpy as np
 
 from cdmtool.errors import InputError, ModelError
+from cdmtool import jit
 from cdmtool.model import engine
 from cdmtool.model.cables import as_cable_values
 from cdmtool.model.ik import as_point
@@ -382,7 +383,7 @@ def _deflection_resolution(result: StaticResult, arm: ArmParameters,
                  * tolerance * math.sqrt(N_JOINTS))
 
 
-@engine.compiled_mode
+@jit.compiled_mode
 def calibrate_cable_rigidity(arm: ArmParameters, deflection_mm: float = 16.81,
                              load_g: float = 100.0, gravity: float = GRAVITY_M_S2) -> ArmParameters:
     """The arm with ``cable_rigidity`` (EA) set so that ``load_g`` at the end of the straight arm

@@ -237,9 +237,9 @@ def time_optimal_plans(displacement: object, limits: MoveLimits,
     if compiled is None:
         compiled = n >= COMPILED_FROM_MOVES
     if compiled:
-        from cdmtool.model import engine
+        from cdmtool import jit
 
-        kernel = engine.compiled_module(kernels).time_optimal_moves
+        kernel = jit.compiled_module(kernels).time_optimal_moves
     else:
         kernel = kernels.time_optimal_moves
     a1, j1, a2, j2 = limits.a_max, limits.j_max, limits.a_dec, limits.j_dec

@@ -3,7 +3,7 @@ moves (Eqs. 15–27), and the online generator's sample (Eqs. 10, 19).
 
 Written once as plain Python over scalars, like the arm model's kernels: run by the
 interpreter for a few moves (no start-up cost) and compiled by numba for a large batch
-(:func:`cdmtool.model.engine.compiled_module`;
+(:func:`cdmtool.jit.compiled_module`;
 :func:`cdmtool.planning.continuous.time_optimal_plans` chooses by the batch's size). Three
 passes (:func:`time_optimal_moves`), where a vectorized numpy version made some 30, each
 computing only the formula of the move's own case: a short move's cube root (Eq. 26), a
@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-#: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
+#: the kernels of this module (compiled by :func:`cdmtool.jit.compiled_module`)
 KERNELS = ("ramp_boxes", "case_index", "cube_root", "cube_roots", "mixed_peak_velocity",
            "time_optimal_moves", "online_sample")
 

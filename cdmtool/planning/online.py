@@ -13,7 +13,7 @@ import numpy as np
 
 from cdmtool.errors import InputError
 from cdmtool.params import check_finite
-from cdmtool.model import engine
+from cdmtool import jit
 from cdmtool.planning import kernels
 from cdmtool.planning.discrete import SampledPlan, edge_cdf, edge_groups
 
@@ -132,7 +132,7 @@ class OnlineProfileGenerator:
         self._start = np.zeros(n)
         self._out = np.zeros((4, n))
         self.position, self.velocity, self.acceleration, self.jerk = self._out
-        self._sample = (engine.compiled_module(kernels) if compiled else kernels).online_sample
+        self._sample = (jit.compiled_module(kernels) if compiled else kernels).online_sample
         self._stop: np.ndarray | None = None
         self.reset(start)
 

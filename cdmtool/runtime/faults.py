@@ -29,7 +29,7 @@ import numpy as np
 from cdmtool.control.velocity import C610_COUNTS_PER_A
 from cdmtool.model.parameters import motor_speed_limit
 
-#: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
+#: the kernels of this module (compiled by :func:`cdmtool.jit.compiled_module`)
 KERNELS = ("within_limits",)
 #: the order of :attr:`RunLimits.bounds`
 TIMEOUT, MAX_TENSION, SLACK_TENSION, TRAVEL, SPEED, MAX_CURRENT = range(6)

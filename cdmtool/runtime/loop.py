@@ -28,7 +28,7 @@ from cdmtool.runtime.faults import within_limits
 from cdmtool.runtime.memory import touched_zeros
 from cdmtool.runtime.plant import deliver, read_hardware
 
-#: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
+#: the kernels of this module (compiled by :func:`cdmtool.jit.compiled_module`)
 KERNELS = ("run_ticks",)
 #: what :func:`run_ticks` stopped on: the chunk's end, a fault, the dynamics failing
 CHUNK_DONE, CHUNK_FAULT, CHUNK_MODEL_ERROR = 0, 1, 2

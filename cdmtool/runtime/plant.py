@@ -24,11 +24,11 @@ import numpy as np
 
 from cdmtool.config import COMMAND_LOSS_MODES, SimSettings
 from cdmtool.control.velocity import C610_COUNTS_PER_A
-from cdmtool.model import engine
+from cdmtool import jit
 from cdmtool.model.dynamics import ArmDynamics, DynamicsState
 from cdmtool.model.parameters import GRAVITY_M_S2, N_CABLES, ArmParameters
 
-#: the kernels of this module (compiled by :func:`cdmtool.model.engine.compiled_module`)
+#: the kernels of this module (compiled by :func:`cdmtool.jit.compiled_module`)
 KERNELS = ("read_hardware", "deliver")
 
 
@@ -76,7 +76,7 @@ def deliver(pending, sent, applied):
 
 
 def _kernels():
-    return engine.compiled_module(sys.modules[__name__])
+    return jit.compiled_module(sys.modules[__name__])
 
 
 class SimulatedArm:

@@ -29,7 +29,7 @@ import numpy as np
 from cdmtool import interrupts
 from cdmtool.config import Config
 from cdmtool.control.controller import ImpedanceController
-from cdmtool.model import engine
+from cdmtool import jit
 from cdmtool.model.parameters import GRAVITY_M_S2, N_CABLES, N_JOINTS
 from cdmtool.model.poses import holding_slider_positions
 from cdmtool.params import check_integer, check_nonnegative, check_number
@@ -93,7 +93,7 @@ def _check_inputs(load_g: float, settle_s: float) -> None:
     check_number("settle time", settle_s, "s", minimum=0.0, maximum=3600.0)
 
 
-@engine.compiled_mode
+@jit.compiled_mode
 def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
                  gravity: float = GRAVITY_M_S2, impedance: bool | None = None,
                  desired_tension: str | float | Path = "auto",
@@ -249,7 +249,7 @@ class _Chunks:
                  last_tare: int, tare: Tare, max_current: float, end_point: np.ndarray,
                  limits: RunLimits):
         self.plant, self.loop, self.last_tare = plant, loop, last_tare
-        self.kernel = engine.compiled_module(loop_module).run_ticks
+        self.kernel = jit.compiled_module(loop_module).run_ticks
         n = N_CABLES
         dyn = plant.dynamics
         self.currents = np.zeros((1, n))

@@ -24,7 +24,7 @@ from cdmtool.analysis.stiffness import StiffnessResult, stiffness_experiment
 from cdmtool.config import Config
 from cdmtool.errors import InputError, ModelError
 from cdmtool.io.jobs import move_request
-from cdmtool.model import engine
+from cdmtool import jit
 from cdmtool.model.kinematics import check_joints
 from cdmtool.model.parameters import GRAVITY_M_S2
 from cdmtool.model.poses import pose_move
@@ -100,7 +100,7 @@ class StiffnessRuns:
         return self.error_1.stiffness_n_m * scale, self.error_2.stiffness_n_m * scale
 
 
-@engine.compiled_mode
+@jit.compiled_mode
 def run_stiffness_experiment(config: Config, load_g: float = 100.0, bend: object = None,
                              gravity: float = GRAVITY_M_S2, seed: int = 0,
                              log_paths: tuple[Path, Path, Path] | None = None,

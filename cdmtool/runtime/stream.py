@@ -46,6 +46,7 @@ from cdmtool.config.stream import StreamSettings
 from cdmtool.control.controller import ImpedanceController
 from cdmtool.drives.link import ArmLink
 from cdmtool.errors import BusError, SafetyStop
+from cdmtool import jit
 from cdmtool.model import engine
 from cdmtool.model.parameters import GRAVITY_M_S2, N_CABLES
 from cdmtool.model.poses import holding_slider_positions
@@ -284,7 +285,7 @@ def _check_no_other_host(link: ArmLink, more_s: float) -> None:
         raise SafetyStop(f"pre-flight: {report}; nothing was sent")
 
 
-@engine.compiled_mode
+@jit.compiled_mode
 def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                impedance: bool | None = None, desired_tension: str | float | Path = "auto",
                from_joints: np.ndarray | None = None, gravity: float = GRAVITY_M_S2,
@@ -347,7 +348,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             profile_path=profile_path)
         f_desired = held_to(f_desired, n_room)
         limits = RunLimits.of(config, settings)
-        within = engine.compiled_module(faults).within_limits
+        within = jit.compiled_module(faults).within_limits
 
         # the pre-flight: the motors heard, the start pose's tensions
         expected = start_tensions(arm, x0, from_joints, gravity, known_load_g or 0.0)
@@ -691,7 +692,7 @@ def warm_up() -> None:
         link = ArmLink(buses, BusMap(config.bus))
         loop = ClosedLoop(ImpedanceController(config.control, config.arm), config.arm, 1)
         _limit_fault(link, loop, RunLimits.of(config), 0.0,
-                     engine.compiled_module(faults).within_limits)
+                     jit.compiled_module(faults).within_limits)
     finally:
         for bus in buses:
             bus.shutdown()
