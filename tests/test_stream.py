@@ -535,6 +535,30 @@ def test_a_stop_signal_during_the_move_decelerates_every_cable_then_zero_current
     assert np.abs(r.current[stop][:, far]).min(axis=0).max() > 0.0   # never cut on the way
 
 
+
+def test_a_stop_signal_after_the_tares_last_check_is_acted_on_at_the_first_tick(
+        tmp_path, monkeypatch):
+    """A signal noted after the tare's last look at the note (its last reading) and before the
+    loop: the loop's first tick acts on it — at rest, zero current at once, not a run that
+    goes on as if none had come."""
+    from cdmtool.runtime import session, stream
+
+    ticks = round(QUICK.tare_s * 1000)
+
+    class LateTare(session.Tare):
+        def add(self, tension):
+            value = super().add(tension)
+            if self.count == ticks:
+                os.kill(os.getpid(), signal.SIGINT)
+            return value
+
+    monkeypatch.setattr(stream, "Tare", LateTare)
+    with interrupts.noting():
+        outcome, arm, log = _stream(tmp_path)
+    assert isinstance(outcome, interrupts.Interrupted), outcome
+    _assert_stopped_safely(arm, log, "interrupted by SIGINT")
+    assert outcome.result.ticks <= 1
+
 def test_a_second_stop_signal_cuts_the_current_at_once(tmp_path):
     hook, fired = _signal_at(250, 260)
     with interrupts.noting():

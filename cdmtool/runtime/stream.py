@@ -480,7 +480,9 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             tare_skipped = pacer.skipped
             i = 0                          # the ticks run (fewer than n after skipped ones)
             end = n                        # a soft stop's last sample + 1, once it starts
-            signals = stop_note.count      # the stop signals seen (a second one: no soft stop)
+            # the stop signals acted on: none yet (one noted since the tare's last tick is
+            # acted on at the first tick; a second one cuts a soft stop short)
+            signals = 0
             soft = None                    # the soft stop's signal, once it starts
             while pacer.tick - first_tick < end:
                 late = pacer.wait()
