@@ -155,6 +155,9 @@ def test_sigterm_half_way_stops_safely_with_exit_130(profile, tmp_path):
     assert run.complete
     stop = run.events.iloc[-1]
     assert stop["kind"] == "stop" and stop["reason"] == "interrupted by SIGTERM"
+    # mid-move it is a soft stop, and the line says so (in a hold: a stop at once)
+    soft = "stopping" in set(run.events["kind"])
+    assert ("; every cable brought to rest first, in " in err) == soft, err
     frames = run.frames
     tx = frames.direction == "tx"
     assert not frames.data[tx][-3:].any()             # the last commands: zero current

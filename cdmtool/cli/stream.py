@@ -213,7 +213,7 @@ def stream_command(app, profile_path: Path | None, to_joints, to_point, from_joi
     a limit, a bus error, Ctrl-C, SIGTERM, the loop stalling — ends with zero current to
     every motor (the lead screws self-lock), the reason in the log and on stderr; a stop
     that is not the end of the move exits 8. Ctrl-C or SIGTERM while the cables move first
-    brings every cable to rest within the planner's deceleration and jerk (about 0.3 s;
+    brings every cable to rest within the planner's deceleration and jerk (0.3–0.5 s from the demo's move;
     a second one cuts the current at once), then exits 130. The run log (MCAP) holds every tick and every
     raw CAN frame (`cdmtool log info`).
 
@@ -368,9 +368,15 @@ def _run(app, profile, profile_path, starting, busmap, settings, sim: bool, load
                 report(result, where)
             if isinstance(stop, Interrupted):
                 refused = getattr(stop, "zero_refused", None)
+                times = {kind: t for t, kind, _ in (result.events if result is not None
+                                                     else ())}
                 note(f"stream: {stop}" + (
                     f" after {result.ticks} ticks" if result is not None else
-                    " in the pre-flight") + ("; zero current sent to every motor"
+                    " in the pre-flight") + (
+                    f"; every cable brought to rest first, in "
+                    f"{times['stop'] - times['stopping']:.2f} s (the soft stop)"
+                    if {"stopping", "stop"} <= times.keys() else "")
+                    + ("; zero current sent to every motor"
                                              if refused is None else f"; {refused}")
                     + (f"; its log: {result.log_path}" if result is not None
                        and result.log_path is not None else ""))
