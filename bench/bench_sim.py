@@ -89,8 +89,10 @@ def main() -> None:
     print(f"simulate_run, 12 cables, {profile.n_samples / 1000:.1f} s profile + 2 × 0.5 s at rest")
     print(f"   {'':16s} {'ticks':>7s} {'wall':>8s} {'per tick':>10s} {'real time':>10s}")
     for label, n, wall in rows:
+        # `sim run PROFILE.csv -o LOG`, the lab's run: issue 18's goal; the others: >= 50x
+        goal = 100 if label == "log, a file" else 50
         print(f"   {label:16s} {n:7d} {wall:7.2f}s {wall / n * 1e6:8.1f}us {n * 1e-3 / wall:9.1f}x"
-              "   (goal >= 50x)")
+              f"   (goal >= {goal}x)")
     dyn = ArmDynamics(config.arm)
     zeros = np.zeros(12)
     step = median_time(lambda: [dyn.step(zeros) for _ in range(1000)], 5) / 1000
