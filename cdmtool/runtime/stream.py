@@ -321,18 +321,19 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     # as in `sim run`: the controller holds the start for settle_s (the impedance reaches its
     # steady state under the load before the move, not during it), then the move, then holds
     n_pre = n_post = round(settings.settle_s * CONTROL_RATE_HZ)
-    x_relative = on_ticks(profile.position, n_pre, n_post)
-    v_desired = on_ticks(profile.velocity, n_pre, n_post)
-    a_desired = on_ticks(profile.acceleration, n_pre, n_post)
-    n = x_relative.shape[0]
+    n = n_pre + profile.n_samples + n_post
     times = np.arange(n) * period
     # a stop signal during the move decelerates every cable within the planner's limits
-    # first (the soft stop): room after the last sample for the longest stop from any of them
+    # first (the soft stop): room after the run's last tick for the longest stop from any
+    # sample, the profile held at its last sample there like the ticks after the move
     a_stop, j_stop = stop_limits(config.planner.limits)
     settle_ticks = round(SOFT_STOP_SETTLE_S * CONTROL_RATE_HZ)
-    n_room = n + soft_stop_ticks(v_desired, a_desired, a_stop, j_stop, period) + settle_ticks
-    x_relative, v_desired, a_desired = (held_to(q, n_room)
-                                        for q in (x_relative, v_desired, a_desired))
+    room = soft_stop_ticks(profile.velocity, profile.acceleration, a_stop, j_stop,
+                           period) + settle_ticks
+    n_room = n + room
+    x_relative = on_ticks(profile.position, n_pre, n_post + room)
+    v_desired = on_ticks(profile.velocity, n_pre, n_post + room)
+    a_desired = on_ticks(profile.acceleration, n_pre, n_post + room)
     move_start, move_end = n_pre, n_pre + profile.n_samples - 1
     # before the loop (no current yet): if anything fails — F_d's log unreadable, a silent
     # motor, a tension out of range, Ctrl-C while it waits — zero current goes to every
