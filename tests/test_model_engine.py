@@ -96,5 +96,36 @@ def test_the_runs_solve_their_equilibria_compiled(monkeypatch):
     seen.clear()
     statics.static_equilibrium(ArmParameters(), np.zeros(12), 100.0)
     assert seen == [False]
-    assert all(getattr(f, "__wrapped__", None) for f in (
-        simulate.simulate_run, stream.stream_run, statics.calibrate_cable_rigidity))
+
+
+class _Seen(Exception):
+    """Raised by a spy once it has seen the mode: the run needs go no further."""
+
+
+@pytest.mark.parametrize("module_name", ["simulate", "stream"])
+def test_a_run_lays_out_its_ticks_in_the_compiled_mode(monkeypatch, module_name):
+    """Inside `simulate_run` and `stream_run` (not only once their loop starts) the kernels
+    are the compiled ones: a spy on the first thing each does with the profile sees the mode,
+    and outside the run it is interpreted again."""
+    from cdmtool.config import Config
+    from cdmtool.planning.convolution import convolution_profile
+    from cdmtool.runtime import simulate, stream
+
+    module = {"simulate": simulate, "stream": stream}[module_name]
+    seen = []
+
+    def spy(*args, **kwargs):
+        seen.append((jit.mode(), engine.kernels() is JIT))
+        raise _Seen
+
+    monkeypatch.setattr(module, "on_ticks", spy)
+    config = Config()
+    profile = convolution_profile(np.full(12, 1.0), config.planner.limits, 1000.0, "phase",
+                                  None)
+    with pytest.raises(_Seen):
+        if module is simulate:
+            simulate.simulate_run(profile, config, settle_s=0.01)
+        else:   # it fails before the link is used: none is needed
+            stream.stream_run(profile, config, link=None)
+    assert seen == [("compiled", True)]
+    assert jit.mode() == "interpreted" and engine.kernels() is PY
