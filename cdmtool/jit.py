@@ -91,7 +91,9 @@ def compiled_module(module: types.ModuleType) -> types.SimpleNamespace:
     module) compiled by numba, once a process: cached next to the module, each kernel
     re-bound to a namespace in which its callees of other kernel modules are their compiled
     versions, so that nopython code calls nopython code (the code objects, and so numba's
-    cache entries, are the source's own). Loads numba on first use."""
+    cache entries, are the source's own). numba's error model is the module's
+    ``ERROR_MODEL`` ("numpy": no check of the divisors), else "python". Loads numba on first
+    use."""
     found = _compiled.get(module.__name__)
     if found is not None:
         return found
@@ -104,11 +106,13 @@ def compiled_module(module: types.ModuleType) -> types.SimpleNamespace:
                 _is_kernel_module(f.__module__):
             namespace[key] = getattr(compiled_module(sys.modules[f.__module__]), f.__name__)
     names = _kernel_module_names(module)
+    # numba's error model: "python" (a zero divisor raises) unless the module says "numpy"
+    error_model = getattr(module, "ERROR_MODEL", "python")
     for name in names:
         f = getattr(module, name)
         clone = types.FunctionType(f.__code__, namespace, name, f.__defaults__, f.__closure__)
         clone.__qualname__, clone.__doc__ = f.__qualname__, f.__doc__
-        namespace[name] = numba.njit(cache=True, nogil=True)(clone)
+        namespace[name] = numba.njit(cache=True, nogil=True, error_model=error_model)(clone)
     found = types.SimpleNamespace(**{name: namespace[name] for name in names})
     _compiled[module.__name__] = found
     return found
