@@ -23,6 +23,7 @@ import dataclasses
 
 import numpy as np
 
+from cdmtool import jit
 from cdmtool.errors import InputError
 from cdmtool.planning import kernels
 from cdmtool.planning.kernels import case_index, ramp_boxes
@@ -219,8 +220,9 @@ def _plan(d: np.ndarray, v: np.ndarray, boxes: Boxes, limits: MoveLimits,
 
 
 #: a batch of at least this many moves is planned by the compiled kernel: loading numba and
-#: its cached kernel costs about what the interpreter takes for this many moves (~10 µs each)
-COMPILED_FROM_MOVES = 50_000
+#: its cached kernel (~0.5 s) costs about what the interpreter takes for this many moves
+#: (~20 µs each: the passes compute every closed form of every move)
+COMPILED_FROM_MOVES = 25_000
 
 
 def time_optimal_plans(displacement: object, limits: MoveLimits,
@@ -236,12 +238,10 @@ def time_optimal_plans(displacement: object, limits: MoveLimits,
     n = d.size
     if compiled is None:
         compiled = n >= COMPILED_FROM_MOVES
-    if compiled:
-        from cdmtool import jit
-
-        kernel = jit.compiled_module(kernels).time_optimal_moves
-    else:
-        kernel = kernels.time_optimal_moves
+    # every closed form of every move is computed (the passes have no branch): a huge move's
+    # overflow in a form it does not use is no warning (jit.interpreted_module)
+    kernel = (jit.compiled_module(kernels) if compiled
+              else jit.interpreted_module(kernels)).time_optimal_moves
     a1, j1, a2, j2 = limits.a_max, limits.j_max, limits.a_dec, limits.j_dec
     v_lo, v_hi = sorted((a1 * a1 / j1, a2 * a2 / j2))
     # the closed forms: both ramps triangular, v^(3/2)·(1/√j1 + 1/√j2) = D (Eq. 26's form),

@@ -19,8 +19,12 @@ from __future__ import annotations
 import numpy as np
 
 #: the kernels of this module (compiled by :func:`cdmtool.jit.compiled_module`)
-KERNELS = ("ramp_boxes", "case_index", "cube_root", "cube_roots", "mixed_peak_velocity",
-           "time_optimal_moves", "online_sample")
+KERNELS = ("ramp_boxes", "case_index", "cube_root", "mixed_peak_velocity", "time_optimal_moves",
+           "online_sample")
+#: compiled with numpy's error model (:func:`cdmtool.jit.compiled_module`): no kernel here
+#: divides by a value that can be zero, and Python's check of every divisor would keep the
+#: passes of :func:`time_optimal_moves` from becoming vector code (3–4× slower)
+ERROR_MODEL = "numpy"
 
 _ABS_BITS = np.uint64(0x7FFFFFFFFFFFFFFF)
 #: bits of x^(-1/3) ≈ this − bits(x)/3 (the exponent divided by 3, the mantissa to ~3 %)
@@ -94,79 +98,75 @@ def time_optimal_moves(d, v_max, a1, j1, a2, j2, d_lo, d_hi, d_vmax, c_tri, c1, 
     ``jerk_I``) for symmetric limits. Returns the index of the first non-finite displacement,
     or −1.
 
-    In passes, so that the costly part runs without a branch: the first sorts the moves by
-    their formula (v_max and the quadratic root there and then; the moves that need a cube
-    root listed); the cube roots of those, one contiguous loop (:func:`cube_roots`); the
-    mixed moves' Newton steps; then every move's boxes and rectangle. The operations on each
-    move are the one-pass version's, in its order: the same plans, bit for bit.
+    In passes without a branch, which the compiler turns into vector code: |D| (and a count
+    of the moves no closed form covers); the cube root's first guess from |D|'s bits; every
+    closed form of every move, the move's own kept; the few others (mixed, subnormal) one by
+    one; then the boxes and the rectangle, in a loop of its own for symmetric limits (a store
+    through ``accel_II``, the same array as ``accel_I``, would keep it scalar). The operations
+    on each move are the one-pass version's, in its order: the same plans, bit for bit.
     """
     n = d.size
-    symmetric = a1 == a2 and j1 == j2
     ultra_long, long, short = thresholds[0], thresholds[1], thresholds[2]
-    rooted = np.empty(n, np.int64)   # the moves that need |D|^(1/3), and how many
-    n_rooted = 0
-    bad = -1
+    n_bad = 0
+    n_apart = 0   # the moves of neither closed form: mixed, or |D| subnormal
     for i in range(n):
         dist = abs(d[i])
-        if not dist <= _LARGEST:  # NaN or ±inf
-            if bad < 0:
-                bad = i
-            dist = 0.0
+        finite = dist <= _LARGEST   # not NaN or ±inf
+        n_bad += not finite
+        dist = dist if finite else 0.0
         rectangle[i] = dist
-        if dist >= d_vmax:
-            velocity[i] = v_max
-        elif dist > d_hi:
-            velocity[i] = 2.0 * dist / (c1 + np.sqrt(c1 * c1 + 4.0 * c2 * dist))
-        elif dist >= _SMALLEST_NORMAL:   # between the closed forms (mixed), or short
-            rooted[n_rooted] = i
-            n_rooted += 1
-        elif dist > 0.0:
-            velocity[i] = c_tri * dist ** (2.0 / 3.0)
-        else:
-            velocity[i] = 0.0
-    roots = cube_roots(rectangle, rooted[:n_rooted])
-    for m in range(n_rooted):
-        i = rooted[m]
-        dist = rectangle[i]
-        if dist > d_lo:  # mixed: the closed forms bracket v
-            v_trap = 2.0 * dist / (c1 + np.sqrt(c1 * c1 + 4.0 * c2 * dist))
-            velocity[i] = mixed_peak_velocity(dist, v_trap, c_tri * roots[m] * roots[m],
-                                              a1, j1, a2, j2)
-        else:
-            velocity[i] = c_tri * roots[m] * roots[m]
+        n_apart += (dist > 0.0) * (dist < _SMALLEST_NORMAL) + (dist > d_lo) * (dist <= d_hi)
+    # the guess of |D|^(-1/3), in velocity's bits (cube_root's y)
+    dist_bits, guess = rectangle.view(np.uint64), velocity.view(np.uint64)
+    for i in range(n):
+        guess[i] = _INVERSE_CUBE_ROOT_BITS - (dist_bits[i] & _ABS_BITS) // _THREE
     for i in range(n):
         dist = rectangle[i]
-        v = min(velocity[i], v_max)
-        ta1, tj1 = ramp_boxes(v, a1, j1)
-        ta2, tj2 = (ta1, tj1) if symmetric else ramp_boxes(v, a2, j2)
-        rect = dist / max(v, 1e-300)  # D = 0 plans v = 0 and no rectangle
-        if not symmetric:
-            rect -= 0.5 * ((ta2 + tj2) - (ta1 + tj1))
-        # only rounding can push the rectangle below t_aI + t_jI
-        rectangle[i] = max(rect - ta1, tj1) + ta1
-        velocity[i] = v
-        accel_I[i] = ta1
-        jerk_I[i] = tj1
-        accel_II[i] = ta2
-        jerk_II[i] = tj2
-        case[i] = case_index(dist, ultra_long, long, short)
-    return bad
-
-
-def cube_roots(x, at):
-    """x[at]^(1/3) of normal x > 0 (:func:`cube_root` from the exponent-bits guess), in
-    contiguous loops without a branch, which the compiler may turn into vector code."""
-    k = at.size
-    xs = np.empty(k)
-    for m in range(k):
-        xs[m] = x[at[m]]
-    ys = np.empty(k)
-    x_bits, y_bits = xs.view(np.uint64), ys.view(np.uint64)
-    for m in range(k):
-        y_bits[m] = _INVERSE_CUBE_ROOT_BITS - (x_bits[m] & _ABS_BITS) // _THREE
-    for m in range(k):
-        ys[m] = cube_root(xs[m], ys[m])
-    return ys
+        root = cube_root(dist, velocity[i])
+        v_trap = 2.0 * dist / (c1 + np.sqrt(c1 * c1 + 4.0 * c2 * dist))
+        velocity[i] = v_max if dist >= d_vmax else (
+            v_trap if dist > d_hi else c_tri * root * root)
+    if n_apart:
+        for i in range(n):
+            dist = rectangle[i]
+            if dist >= d_vmax or dist > d_hi or dist == 0.0:
+                continue
+            if dist < _SMALLEST_NORMAL:   # no cube root's guess from the bits
+                velocity[i] = c_tri * dist ** (2.0 / 3.0)
+            elif dist > d_lo:  # mixed: the closed forms bracket v
+                v_trap = 2.0 * dist / (c1 + np.sqrt(c1 * c1 + 4.0 * c2 * dist))
+                velocity[i] = mixed_peak_velocity(dist, v_trap, velocity[i], a1, j1, a2, j2)
+    if a1 == a2 and j1 == j2:
+        for i in range(n):
+            dist = rectangle[i]
+            v = min(velocity[i], v_max)
+            ta1, tj1 = ramp_boxes(v, a1, j1)
+            rect = dist / max(v, 1e-300)  # D = 0 plans v = 0 and no rectangle
+            # only rounding can push the rectangle below t_aI + t_jI
+            rectangle[i] = max(rect - ta1, tj1) + ta1
+            velocity[i] = v
+            accel_I[i] = ta1
+            jerk_I[i] = tj1
+            case[i] = case_index(dist, ultra_long, long, short)
+    else:
+        for i in range(n):
+            dist = rectangle[i]
+            v = min(velocity[i], v_max)
+            ta1, tj1 = ramp_boxes(v, a1, j1)
+            ta2, tj2 = ramp_boxes(v, a2, j2)
+            rect = dist / max(v, 1e-300) - 0.5 * ((ta2 + tj2) - (ta1 + tj1))
+            rectangle[i] = max(rect - ta1, tj1) + ta1
+            velocity[i] = v
+            accel_I[i] = ta1
+            jerk_I[i] = tj1
+            accel_II[i] = ta2
+            jerk_II[i] = tj2
+            case[i] = case_index(dist, ultra_long, long, short)
+    if n_bad:
+        for i in range(n):
+            if not abs(d[i]) <= _LARGEST:
+                return i
+    return -1
 
 
 def online_sample(k, table, edges, height, start, period, unit, out):
