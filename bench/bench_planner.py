@@ -8,7 +8,8 @@
 2. a 12-cable, 60 s profile at 1 kHz: the offline generator vs stepping ruckig's update and
    keeping its samples, the same output (goal: ≥ 10× faster); the bare stepping loop, which
    keeps nothing, is shown too;
-3. the online generator's cost per tick for 12 cables (goal: ≤ 10 µs), compiled and interpreted;
+3. the soft stop's cost, computed from a sample of a 12-cable move in the one tick the stop
+   signal is seen (within the tick's 1 ms with the loop's own work);
 4. the baselines on a 12-cable, 167 s profile (167 k samples): ruckig sampled from its phases
    all at once vs its at_time per sample and its own update stepping, and the Jacobian
    method in closed form vs its sample-by-sample recursion, beside the convolution planner.
@@ -36,8 +37,9 @@ from cdmtool.planning.baselines import (
 )
 from cdmtool.planning.continuous import time_optimal_plans
 from cdmtool.planning.convolution import convolution_profile, plan_convolution
+from cdmtool.planning.discrete import offline_samples
 from cdmtool.planning.limits import MoveLimits
-from cdmtool.planning.online import OnlineProfileGenerator
+from cdmtool.planning.online import stop_limits, stop_samples
 from cdmtool.runtime.memory import keep_freed_memory
 
 LIMITS = MoveLimits()  # the prototype's: 6 mm/s, 20 mm/s², 200 mm/s³
@@ -157,24 +159,21 @@ def bench_profile(repeat: int) -> None:
           "(stepping only, samples thrown away)")
 
 
-def bench_online(repeat: int) -> None:
-    """3. online generator per tick"""
+def bench_soft_stop(repeat: int) -> None:
+    """3. the soft stop, computed in the tick a stop signal is seen"""
     d12 = twelve_cables(357.0)
     move = plan_convolution(d12, LIMITS, 1000.0, "none")
-    ticks = min(20_000, move.sampled.n_samples - 1)
-    per_tick = {}
-    for compiled in (True, False):
-        gen = OnlineProfileGenerator(move.sampled, compiled=compiled)
-
-        def run_ticks() -> None:
-            gen.reset()
-            for _ in range(ticks):
-                gen.step()
-
-        per_tick[compiled] = median_time(run_ticks, repeat) / ticks
-    print(f"3. online generator, 12 cables (each its own boxes), {ticks:,} ticks")
-    print(f"   per tick               {per_tick[True] * 1e6:9.2f} us   (goal <= 10 us)")
-    print(f"   interpreted            {per_tick[False] * 1e6:9.2f} us   (the same code, no numba)")
+    p, v, a, _ = offline_samples(move.sampled)
+    a_stop, j_stop = stop_limits(LIMITS)
+    print("3. the soft stop from a sample of a 12-cable move (each its own boxes), computed "
+          "once in the tick the signal is seen")
+    for label, k in (("accelerating", 100), ("at constant velocity", len(v) // 2),
+                     ("decelerating", len(v) - 150)):
+        took = median_time(lambda: stop_samples(p[k], v[k], a[k], a_stop, j_stop, 1e-3),
+                           10 * repeat)
+        ticks = stop_samples(p[k], v[k], a[k], a_stop, j_stop, 1e-3).shape[1]
+        print(f"   {label:22} {took * 1e6:7.0f} us   ({ticks} ticks of stop; the tick's budget "
+              "1000 us)")
 
 
 def bench_baselines(repeat: int) -> None:
@@ -200,7 +199,7 @@ def bench_baselines(repeat: int) -> None:
           f"{jacobian_before * 1e3:7.1f} ms  {jacobian_before / jacobian_after:5.1f}x faster")
 
 
-SECTIONS = (bench_batch, bench_profile, bench_online, bench_baselines)
+SECTIONS = (bench_batch, bench_profile, bench_soft_stop, bench_baselines)
 
 
 def main() -> None:

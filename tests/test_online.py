@@ -1,107 +1,34 @@
-"""The online generator of the 1 kHz loop: the offline samples bit for bit, any start
-position, hold, a jerk-limited abort from any state, and no allocation per tick."""
-
-import tracemalloc
+"""The planner's online part, the stream's soft stop: the fastest jerk-limited stop from any
+state the cables are in, within the planner's limits, at rest at its end (Eq. 10 from a
+moving state)."""
 
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 from strategies import displacement, limits_and_rate
 
-from cdmtool.errors import InputError
 from cdmtool.planning.convolution import plan_convolution
 from cdmtool.planning.discrete import offline_samples
 from cdmtool.planning.limits import MoveLimits
-from cdmtool.planning.online import HOLDING, OnlineProfileGenerator
+from cdmtool.planning.online import stop_duration, stop_limits, stop_samples
+from cdmtool.runtime.stream import soft_stop_ticks
 
 TOL = 1e-9
 
 
-def run(gen, ticks=None):
-    """Every state from the current one until done (or ``ticks`` more), copied."""
-    rows = [tuple(x.copy() for x in (gen.position, gen.velocity, gen.acceleration, gen.jerk))]
-    while (not gen.done) if ticks is None else len(rows) <= ticks:
-        rows.append(tuple(x.copy() for x in gen.step()))
-    return [np.array([r[k] for r in rows]) for k in range(4)]
-
-
-@given(limits_and_rate(), st.lists(displacement(30.0), min_size=1, max_size=12),
-       st.sampled_from(["phase", "time", "none"]),
-       st.one_of(st.none(), st.floats(0.5, 20.0)), st.booleans())
-@settings(max_examples=150, deadline=None)
-def test_online_generator_gives_the_offline_samples_to_the_last_bit(lim_rate, ds, sync,
-                                                                     suppress, compiled):
-    """The README's "to the last bit": positions differed by 1.4e-13 mm, jerks by 1.4e-9.
-    Compiled (the default) or interpreted, the tick is the same code."""
-    lim, rate = lim_rate
-    suppress = suppress if suppress and suppress < rate / 2 else None
-    try:
-        move = plan_convolution(ds, lim, rate, sync, suppress)
-    except Exception as e:  # a notch the boxes cannot place (tests/test_shaping.py)
-        assert suppress is not None and "cannot be placed" in str(e)
-        return
-    gen = OnlineProfileGenerator(move.sampled, compiled=compiled)
-    online = run(gen)
-    for ours, offline in zip(online, offline_samples(move.sampled)):
-        assert np.array_equal(ours.view(np.int64), offline.view(np.int64))  # every bit
-        assert not np.signbit(ours[ours == 0]).any()  # no −0.0 ("-0" in a CSV)
-    gen.reset()
-    assert gen.index == 0 and not gen.velocity.any() and not gen.position.any()
-
-
-def test_the_start_offset_shifts_the_positions_only():
-    move = plan_convolution([10.0, -5.0, 0.0], MoveLimits(), 1000.0, "time")
-    start = np.array([100.0, -2.5, 7.0])
-    p, v, a, j = run(OnlineProfileGenerator(move.sampled, start=start))
-    offline = offline_samples(move.sampled)
-    assert np.array_equal(p, start + offline[0])
-    assert all(np.array_equal(x, y) for x, y in zip((v, a, j), offline[1:]))
-
-
-def test_no_allocation_per_tick():
-    rng = np.random.default_rng(3)
-    move = plan_convolution(rng.uniform(-60, 60, 12), MoveLimits(), 1000.0, "none")
-    gen = OnlineProfileGenerator(move.sampled)
-    first = gen.step()
-    for _ in range(100):
-        assert all(x is y for x, y in zip(gen.step(), first))
-    tracemalloc.start()
-    try:
-        for _ in range(200):
-            gen.step()
-        before = tracemalloc.get_traced_memory()[0]
-        for _ in range(5000):
-            gen.step()
-        after = tracemalloc.get_traced_memory()[0]
-    finally:
-        tracemalloc.stop()
-    assert after - before < 1024
-
-
-def test_hold_at_rest_keeps_the_position_and_refuses_a_moving_arm():
-    move = plan_convolution([2.0], MoveLimits(), 1000.0)
-    gen = OnlineProfileGenerator(move.sampled, start=[5.0])
-    gen.hold()  # at rest at the start: stays there
-    for _ in range(10):
-        p, v, a, j = gen.step()
-    assert p.tolist() == [5.0] and not (v.any() or a.any() or j.any())
-    gen.reset(start=[5.0])
-    for _ in range(300):
-        gen.step()
-    with pytest.raises(ValueError, match="abort"):
-        gen.hold()
-    run(gen)
-    gen.hold()
-    end = gen.position.copy()
-    for _ in range(10):
-        gen.step()
-    assert np.array_equal(gen.position, end) and gen.position[0] == pytest.approx(7.0)
+def stop_rows(lim, rate, p0, v0, a0):
+    """The stop from (p0, v0, a0), with the state it starts from as row 0."""
+    stop = stop_samples(p0, v0, a0, *stop_limits(lim), 1.0 / rate)
+    assert stop is not None
+    start = (p0, v0, a0, np.zeros_like(v0))
+    return [np.vstack([x0[None, :], x]) for x0, x in zip(start, stop)]
 
 
 def assert_stop_respects(lim, rate, p, v, a, j, a0):
-    """From row 0 (the state at the abort): the limits of the stop, rest at the end, no jump
-    of position (each step is v·t_s)."""
-    a_stop, j_stop = min(lim.a_max, lim.a_dec), min(lim.j_max, lim.j_dec)
+    """From row 0 (the state at the stop signal): the limits of the stop, rest at the end, no
+    jump of position (each step is v·t_s)."""
+    a_stop, j_stop = stop_limits(lim)
+    assert (a_stop, j_stop) == (min(lim.a_max, lim.a_dec), min(lim.j_max, lim.j_dec))
     # differences of velocity samples carry their rounding (~1e-16·|v|) times rate, rate²
     noise = 1e-13 * max(np.abs(v).max(), 1.0)
     assert np.all(np.abs(a[1:]) <= np.maximum(a_stop, np.abs(a0)) * (1 + TOL) + noise * rate)
@@ -113,44 +40,49 @@ def assert_stop_respects(lim, rate, p, v, a, j, a0):
 
 @given(limits_and_rate(), st.integers(1, 4), st.data())
 @settings(max_examples=150)
-def test_abort_from_any_state_within_the_limits(lim_rate, n, data):
+def test_a_stop_from_any_state_is_within_the_limits(lim_rate, n, data):
     """A jerk-limited stop from any (v, a) with |v| ≤ v_max, |a| ≤ max(a_max, a_max/K_a):
-    acceleration within min(a_max, a_max/K_a) (or |a| at the abort, if higher), jerk within
-    min(j_max, j_max/K_j), ends at rest and holds."""
+    acceleration within min(a_max, a_max/K_a) (or |a| at the signal, if higher), jerk within
+    min(j_max, j_max/K_j), at rest at its end, as long as stop_duration says."""
     lim, rate = lim_rate
     a_lim = max(lim.a_max, lim.a_dec)
     state = st.tuples(st.floats(-lim.v_max, lim.v_max), st.floats(-a_lim, a_lim))
     states = data.draw(st.lists(state, min_size=n, max_size=n))
     v0, a0 = (np.array(x) for x in zip(*states))
-    move = plan_convolution(np.ones(n), lim, rate, "none")
-    gen = OnlineProfileGenerator(move.sampled, start=np.arange(n, dtype=float))
-    gen.velocity[:], gen.acceleration[:] = v0, a0  # put the cables in that state
-    gen.abort()
-    p, v, a, j = run(gen)
-    assert gen.mode == HOLDING
+    if not (v0.any() or a0.any()):
+        assert stop_samples(np.zeros(n), v0, a0, *stop_limits(lim), 1.0 / rate) is None
+        return
+    p, v, a, j = stop_rows(lim, rate, np.arange(n, dtype=float), v0, a0)
     assert_stop_respects(lim, rate, p, v, a, j, a0)
+    assert len(v) - 1 == np.ceil(stop_duration(v0, a0, *stop_limits(lim)) * rate) + 3
 
 
 @given(limits_and_rate(), st.lists(displacement(30.0), min_size=1, max_size=6),
        st.sampled_from(["phase", "time", "none"]), st.floats(0.0, 1.0))
-@settings(max_examples=100)
-def test_abort_during_a_planned_move(lim_rate, ds, sync, when):
+@settings(max_examples=100, deadline=None)
+def test_a_stop_during_a_planned_move_fits_the_room_the_stream_keeps(lim_rate, ds, sync, when):
+    """From any sample of a move (the stream's commanded state when the signal comes): within
+    the limits, and no longer than the room the stream allocates before the loop."""
     lim, rate = lim_rate
     move = plan_convolution(ds, lim, rate, sync)
-    gen = OnlineProfileGenerator(move.sampled)
-    run(gen, ticks=int(when * (move.sampled.n_samples - 1)))
-    a0 = gen.acceleration.copy()
-    gen.abort()
-    p, v, a, j = run(gen)
-    assert_stop_respects(lim, rate, p, v, a, j, a0)
-    end = gen.position.copy()
-    for _ in range(3):
-        gen.step()
-    assert np.array_equal(gen.position, end) and gen.done
+    p, v, a, _ = offline_samples(move.sampled)
+    k = int(when * (len(v) - 1))
+    room = soft_stop_ticks(v, a, *stop_limits(lim), 1.0 / rate)
+    if not (v[k].any() or a[k].any()):
+        return
+    rows = stop_rows(lim, rate, p[k], v[k], a[k])
+    assert_stop_respects(lim, rate, *rows, a[k])
+    assert len(rows[0]) - 1 <= room
 
 
-@pytest.mark.parametrize("start", [[float("nan"), 0.0], [1.0, 2.0, 3.0], float("inf")])
-def test_a_bad_start_position_is_an_input_error(start):
-    move = plan_convolution([1.0, 2.0], MoveLimits(), 1000.0)
-    with pytest.raises(InputError, match="start position"):
-        OnlineProfileGenerator(move.sampled, start=start)
+def test_cables_at_rest_need_no_stop():
+    assert stop_samples(np.ones(3), np.zeros(3), np.zeros(3), 20.0, 200.0, 1e-3) is None
+    assert stop_duration(np.zeros(3), np.zeros(3), 20.0, 200.0) == 0.0
+
+
+def test_the_stop_of_the_prototypes_top_speed_lasts_what_the_limits_give():
+    """From v_max at zero acceleration with a = 20 mm/s², j = 200 mm/s³: the acceleration
+    reaches −a (v_max > a²/j), so the stop lasts v/a + a/j = 0.3 + 0.1 s."""
+    lim = MoveLimits()
+    assert stop_duration(np.array([lim.v_max]), np.zeros(1), *stop_limits(lim)) == \
+        pytest.approx(0.4, rel=1e-12)

@@ -508,7 +508,7 @@ def test_a_stop_signal_at_rest_is_acted_on_at_the_next_tick(tmp_path, signum):
 def test_a_stop_signal_during_the_move_decelerates_every_cable_then_zero_current(tmp_path,
                                                                                  signum):
     """The soft stop: from the next tick, every cable's desired velocity comes to rest within
-    the planner's deceleration and jerk (the online generator's stop, Eq. 10), the loop and
+    the planner's deceleration and jerk (the planner's online stop, Eq. 10), the loop and
     all its checks running; the motors follow it down, then zero current."""
     name = signal.Signals(signum).name
     for attempt in range(1, ATTEMPTS + 1):

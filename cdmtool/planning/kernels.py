@@ -1,13 +1,14 @@
 """The planner's compiled code: the time-optimal plan of each move in a few passes over the
-moves (Eqs. 15–27), and the online generator's sample (Eqs. 10, 19).
+moves (Eqs. 15–27).
 
 Written once as plain Python over scalars, like the arm model's kernels: run by the
 interpreter for a few moves (no start-up cost) and compiled by numba for a large batch
 (:func:`cdmtool.jit.compiled_module`;
-:func:`cdmtool.planning.continuous.time_optimal_plans` chooses by the batch's size). Three
-passes (:func:`time_optimal_moves`), where a vectorized numpy version made some 30, each
-computing only the formula of the move's own case: a short move's cube root (Eq. 26), a
-medium move's quadratic root, nothing for a move that reaches v_max.
+:func:`cdmtool.planning.continuous.time_optimal_plans` chooses by the batch's size). A few
+passes without a branch (:func:`time_optimal_moves`), where a vectorized numpy version made
+some 30: each computes every closed form of every move (a short move's cube root, Eq. 26; a
+medium move's quadratic root; v_max) and keeps the move's own, which the compiler turns into
+vector code; the few moves of neither form are done one by one after.
 
 The cube root is not libm's ``cbrt`` (~30 ns a call on this machine, and not vectorized by
 numpy without AVX-512): x^(-1/3) from the exponent bits to ~3 %, four Newton steps without
@@ -19,8 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 #: the kernels of this module (compiled by :func:`cdmtool.jit.compiled_module`)
-KERNELS = ("ramp_boxes", "case_index", "cube_root", "mixed_peak_velocity", "time_optimal_moves",
-           "online_sample")
+KERNELS = ("ramp_boxes", "case_index", "cube_root", "mixed_peak_velocity", "time_optimal_moves")
 #: compiled with numpy's error model (:func:`cdmtool.jit.compiled_module`): no kernel here
 #: divides by a value that can be zero, and Python's check of every divisor would keep the
 #: passes of :func:`time_optimal_moves` from becoming vector code (3–4× slower)
@@ -167,31 +167,3 @@ def time_optimal_moves(d, v_max, a1, j1, a2, j2, d_lo, d_hi, d_vmax, c_tri, c1, 
             if not abs(d[i]) <= _LARGEST:
                 return i
     return -1
-
-
-def online_sample(k, table, edges, height, start, period, unit, out):
-    """Sample k of a sampled plan, one cable after another, for the online generator
-    (:class:`cdmtool.planning.online.OnlineProfileGenerator`; Eqs. 10, 19).
-
-    The unit velocity is C_I[k] − C_II[k − m0], read from the edges' cumulative kernels in
-    ``table`` (``edges``: per cable the rising edge's offset and last index, the falling
-    edge's, and the rectangle m0); ``unit`` carries the unit velocity, acceleration and travel
-    of sample k − 1 and is advanced to k; ``out`` gets position (from ``start``), velocity,
-    acceleration and jerk: the offline generator's operations in its order (differences over
-    the period, the running sum times the period, then × height and + 0.0, never −0.0), so
-    the samples are the offline ones bit for bit.
-    """
-    for c in range(height.size):
-        rise = edges[0, c] + min(k, edges[1, c])
-        fall = edges[2, c] + min(max(k - edges[4, c], 0), edges[3, c])
-        u = table[rise] - table[fall]
-        ua = (u - unit[0, c]) / period
-        uj = (ua - unit[1, c]) / period
-        unit[0, c] = u
-        unit[1, c] = ua
-        unit[2, c] += u
-        h = height[c]
-        out[0, c] = unit[2, c] * period * h + start[c]
-        out[1, c] = u * h + 0.0
-        out[2, c] = ua * h + 0.0
-        out[3, c] = uj * h + 0.0
