@@ -455,16 +455,6 @@ class ArmLink:
         return ("another host sends command frames on the bus (frames this host did not "
                 "send): " + ", ".join(parts) + "; " + "; ".join(hints))
 
-    def feedback_age(self, now: float | None = None) -> np.ndarray:
-        """Seconds since each motor's last feedback frame (inf if none yet)."""
-        now = self.clock() if now is None else now
-        return np.where(np.isfinite(self.received_at), now - self.received_at, np.inf)
-
-    def tension_age(self, now: float | None = None) -> np.ndarray:
-        now = self.clock() if now is None else now
-        return np.where(np.isfinite(self.tension_received_at), now - self.tension_received_at,
-                        np.inf)
-
     def describe(self, c: int) -> str:
         """``cable 05 (bus 1 can1, ESC 1, feedback 0x201)`` for cable index c."""
         bus, esc = self.busmap.bus_of(c + 1), self.busmap.esc_of(c + 1)
