@@ -225,6 +225,23 @@ def _plan(d: np.ndarray, v: np.ndarray, boxes: Boxes, limits: MoveLimits,
 COMPILED_FROM_MOVES = 25_000
 
 
+def pass_constants(limits: MoveLimits) -> kernels.PassConstants:
+    """The constants of the limits that the planner's pass takes
+    (:func:`cdmtool.planning.kernels.time_optimal_moves`)."""
+    a1, j1, a2, j2 = limits.a_max, limits.j_max, limits.a_dec, limits.j_dec
+    v_lo, v_hi = sorted((a1 * a1 / j1, a2 * a2 / j2))
+    # the closed forms: both ramps triangular, v^(3/2)·(1/√j1 + 1/√j2) = D (Eq. 26's form),
+    # and both reaching their acceleration, c2·v² + c1·v = D
+    c_tri = float((1.0 / np.sqrt(j1) + 1.0 / np.sqrt(j2)) ** (-2.0 / 3.0))
+    c2 = 0.5 * (1.0 / a1 + 1.0 / a2)
+    c1 = 0.5 * (a1 / j1 + a2 / j2)
+    d_lo, d_hi, d_vmax = (float(ramp_displacement(np.array(v), limits))
+                          for v in (v_lo, v_hi, limits.v_max))
+    return kernels.PassConstants(float(limits.v_max), float(a1), float(j1), float(a2),
+                                 float(j2), d_lo, d_hi, d_vmax, c_tri, float(c1), float(c2),
+                                 *case_thresholds(limits))
+
+
 def time_optimal_plans(displacement: object, limits: MoveLimits,
                        compiled: bool | None = None) -> ContinuousPlan:
     """Time-optimal convolution plans of rest-to-rest moves (Eqs. 11–27), one pass over the
@@ -242,20 +259,10 @@ def time_optimal_plans(displacement: object, limits: MoveLimits,
     # overflow in a form it does not use is no warning (jit.interpreted_module)
     kernel = (jit.compiled_module(kernels) if compiled
               else jit.interpreted_module(kernels)).time_optimal_moves
-    a1, j1, a2, j2 = limits.a_max, limits.j_max, limits.a_dec, limits.j_dec
-    v_lo, v_hi = sorted((a1 * a1 / j1, a2 * a2 / j2))
-    # the closed forms: both ramps triangular, v^(3/2)·(1/√j1 + 1/√j2) = D (Eq. 26's form),
-    # and both reaching their acceleration, c2·v² + c1·v = D
-    c_tri = float((1.0 / np.sqrt(j1) + 1.0 / np.sqrt(j2)) ** (-2.0 / 3.0))
-    c2 = 0.5 * (1.0 / a1 + 1.0 / a2)
-    c1 = 0.5 * (a1 / j1 + a2 / j2)
-    d_lo, d_hi, d_vmax = (float(ramp_displacement(np.array(v), limits))
-                          for v in (v_lo, v_hi, limits.v_max))
     v, rect, ta1, tj1 = (np.empty(n) for _ in range(4))
     ta2, tj2 = (ta1, tj1) if limits.symmetric else (np.empty(n), np.empty(n))
     case = np.empty(n, np.int8)
-    bad = kernel(d, limits.v_max, a1, j1, a2, j2, d_lo, d_hi, d_vmax, c_tri, c1, c2,
-                 np.array(case_thresholds(limits)), v, rect, ta1, tj1, ta2, tj2, case)
+    bad = kernel(d, pass_constants(limits), kernels.PlanArrays(v, rect, ta1, tj1, ta2, tj2, case))
     if bad >= 0:
         check_displacements(d)
     return ContinuousPlan(d, v, rect, Boxes(ta1, tj1, ta2, tj2, np.zeros(n)), case)

@@ -17,6 +17,8 @@ division (y ← y·(4 − x·y³)/3, the error squared each step), then x^(1/3) 
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 #: the kernels of this module (compiled by :func:`cdmtool.jit.compiled_module`)
@@ -86,27 +88,62 @@ def mixed_peak_velocity(dist, lo, hi, a1, j1, a2, j2):
     return x
 
 
-def time_optimal_moves(d, v_max, a1, j1, a2, j2, d_lo, d_hi, d_vmax, c_tri, c1, c2, thresholds,
-                       velocity, rectangle, accel_I, jerk_I, accel_II, jerk_II, case):
-    """Time-optimal plans of the rest-to-rest moves ``d`` (Eqs. 11–27), into the out arrays.
+class PassConstants(NamedTuple):
+    """What :func:`time_optimal_moves` needs of the limits (mm, s;
+    :func:`cdmtool.planning.continuous.pass_constants` computes them)."""
+
+    v_max: float
+    a1: float            # a_max, j_max: the acceleration side's limits
+    j1: float
+    a2: float            # a_max/K_a, j_max/K_j: the deceleration side's
+    j2: float
+    d_lo: float          # below: neither ramp reaches its acceleration
+    d_hi: float          # above: both do
+    d_vmax: float        # from here up: v = v_max
+    c_tri: float         # v = c_tri·|D|^(2/3) where neither ramp does (Eq. 26's form)
+    c1: float            # c2·v² + c1·v = |D| where both do
+    c2: float
+    ultra_long: float    # the cases' thresholds (continuous.case_thresholds)
+    long: float
+    short: float
+
+
+class PlanArrays(NamedTuple):
+    """The out arrays of :func:`time_optimal_moves`, one element per move (``case``: int8)."""
+
+    velocity: np.ndarray
+    rectangle: np.ndarray
+    accel_I: np.ndarray
+    jerk_I: np.ndarray
+    accel_II: np.ndarray   # may be accel_I (and jerk_II jerk_I) for symmetric limits
+    jerk_II: np.ndarray
+    case: np.ndarray
+
+
+def time_optimal_moves(d, k, out):
+    """Time-optimal plans of the rest-to-rest moves ``d`` (Eqs. 11–27), into ``out`` (a
+    :class:`PlanArrays`), with the limits' constants ``k`` (a :class:`PassConstants`).
 
     The peak velocity v solves v·(T_I(v) + T_II(v))/2 = |D|: v_max from ``d_vmax`` up; above
     ``d_hi`` both ramps reach their accelerations (c2·v² + c1·v = |D|); below ``d_lo`` neither
     does (v = c_tri·|D|^(2/3), Eq. 26's form); between, one ramp does (asymmetric limits,
     :func:`mixed_peak_velocity`). The boxes are each side's :func:`ramp_boxes` and the rectangle
-    t0 = |D|/v + (T_I − T_II)/2, at least T_I. ``accel_II`` may be ``accel_I`` (and ``jerk_II``
-    ``jerk_I``) for symmetric limits. Returns the index of the first non-finite displacement,
-    or −1.
+    t0 = |D|/v + (T_I − T_II)/2, at least T_I. Returns the index of the first non-finite
+    displacement, or −1.
 
     In passes without a branch, which the compiler turns into vector code: |D| (and a count
     of the moves no closed form covers); the cube root's first guess from |D|'s bits; every
     closed form of every move, the move's own kept; the few others (mixed, subnormal) one by
     one; then the boxes and the rectangle, in a loop of its own for symmetric limits (a store
-    through ``accel_II``, the same array as ``accel_I``, would keep it scalar). The operations
+    through ``out.accel_II``, the same array as ``out.accel_I``, would keep it scalar). The operations
     on each move are the one-pass version's, in its order: the same plans, bit for bit.
     """
     n = d.size
-    ultra_long, long, short = thresholds[0], thresholds[1], thresholds[2]
+    v_max, a1, j1, a2, j2 = k.v_max, k.a1, k.j1, k.a2, k.j2
+    d_lo, d_hi, d_vmax, c_tri, c1, c2 = k.d_lo, k.d_hi, k.d_vmax, k.c_tri, k.c1, k.c2
+    ultra_long, long, short = k.ultra_long, k.long, k.short
+    velocity, rectangle, case = out.velocity, out.rectangle, out.case
+    accel_I, jerk_I, accel_II, jerk_II = out.accel_I, out.jerk_I, out.accel_II, out.jerk_II
     n_bad = 0
     n_apart = 0   # the moves of neither closed form: mixed, or |D| subnormal
     for i in range(n):
