@@ -16,6 +16,8 @@ deliver`, the model's ``simulate``).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from cdmtool.control.controller import ImpedanceController
@@ -131,46 +133,62 @@ class ClosedLoop:
         return self.command
 
 
-def run_ticks(k0, k1, period, noise, noise_first, plant, hardware, readings, dynamics, unwrap,
-              scale, controller, use_acceleration, desired, tare, limits, saturation, row,
-              command, scratch, recording, end_point):
+class ChunkArrays(NamedTuple):
+    """What :func:`run_ticks` works on: the objects' live arrays (updated in place) and the
+    run's constants, in groups; each group a plain tuple (its fields below, in order)."""
+
+    period: float          # s
+    plant: tuple           # pending, applied, sent currents (the command delay)
+    hardware: tuple        # the constants of runtime.plant.read_hardware
+    readings: tuple        # rotor angle, rpm, current counts, tension
+    dynamics: tuple        # ArmDynamics.kernel_args, a (1, 12) current row, a (1, 32) record
+    unwrap: tuple          # counts, last time, last rpm, lost, period
+    scale: tuple           # mm per count, mm/s per rpm (Eqs. 35–36)
+    controller: tuple      # its parameter and state tuples (control.kernels.PARAMETERS, STATE)
+    use_acceleration: bool
+    desired: tuple         # X_d, v_d, a_d, F_d, each (n, 12)
+    tare: tuple            # last tare tick or −1, sum, count (1,)
+    limits: tuple          # RunLimits.bounds, the joint limits (rad), zeros (12,) (fresh)
+    saturation: tuple      # current limit, ticks before a warning, count, warned, warning tick
+    row: np.ndarray        # the tick's row (channels, 12)
+    command: np.ndarray    # int16 per motor
+    scratch: tuple         # feed-forward, times, rpm
+    recording: tuple       # time (n,), block (n, 11, 12)
+    end_point: np.ndarray  # (n, 3) mm
+
+
+def run_ticks(k0, k1, noise, noise_first, a):
     """Ticks ``k0``…``k1 − 1`` of a simulated run in one call (kernel): per tick, exactly what
     :class:`ClosedLoop` and :class:`~cdmtool.runtime.plant.SimulatedArm` do one call at a time
     — the hardware's readings (``noise[k − noise_first]``; tick 0 uses the readings already
     taken), the end point, the tare, the unwrap (Eqs. 35–36), the controller
     (:func:`~cdmtool.control.kernels.controller_tick`), the recording, the fault check (of
     :func:`cdmtool.runtime.faults.within_limits`, the check ``stream`` makes: tensions,
-    slack, travel, speed, reported current, and the plant's joints), the current-saturation count, the command
-    delay and one period of the dynamics.
+    slack, travel, speed, reported current, and the plant's joints), the current-saturation
+    count, the command delay and one period of the dynamics.
 
-    Tuples (the objects' live arrays): ``plant`` (pending, applied, sent), ``hardware`` (the
-    constants of :func:`~cdmtool.runtime.plant.read_hardware`), ``readings`` (angle, rpm,
-    current counts, tension), ``dynamics`` (:attr:`~cdmtool.model.dynamics.ArmDynamics.
-    kernel_args`, a (1, 12) current row and a (1, 32) record row), ``unwrap`` (counts, last
-    time, last rpm, lost, period), ``scale`` (mm per count, mm/s per rpm), ``controller`` (its
-    parameter and state tuples), ``desired`` (X_d, v_d, a_d, F_d, each (n, 12)), ``tare``
-    (last tare tick or −1, sum, count (1,)), ``limits`` (:attr:`~cdmtool.runtime.faults.RunLimits.bounds`, the joint limits (rad),
-    zeros (12,): the feedback's times, always fresh here),
-    ``saturation`` (current limit, ticks before a warning, count per cable, warned, warning
-    tick per cable or −1), ``scratch`` (feed-forward, times, rpm), ``recording`` (time (n,),
-    block (n, 11, 12)). Returns (next tick, CHUNK_DONE | CHUNK_FAULT | CHUNK_MODEL_ERROR, the
-    simulate kernel's code): a fault stops after its tick is recorded, a model error before
-    the period of its tick is advanced (the state saved before it in ``dynamics``).
+    ``a``: a :class:`ChunkArrays`. Returns (next tick, CHUNK_DONE | CHUNK_FAULT |
+    CHUNK_MODEL_ERROR, the simulate kernel's code): a fault stops after its tick is recorded,
+    a model error before the period of its tick is advanced (the state saved before it in
+    ``a.dynamics``).
     """
-    pending, applied, sent = plant
-    noise_sd, resolution, offset, gear, encoder_counts, rpm_per_rad_s = hardware
-    angle, rpm, current_counts, tension = readings
+    period = a.period
+    pending, applied, sent = a.plant
+    noise_sd, resolution, offset, gear, encoder_counts, rpm_per_rad_s = a.hardware
+    angle, rpm, current_counts, tension = a.readings
     (state, params, loads, dt, substeps, out, saved_state, saved_out, currents,
-     record) = dynamics
-    counts, last_time, last_rpm, lost, unwrap_period = unwrap
-    mm_per_count, mm_s_per_rpm = scale
-    p, s = controller
-    x_desired, v_desired, a_desired, f_desired = desired
-    last_tare, tare_sum, tare_count = tare
-    bounds, joint_limits, fresh = limits
-    max_current, warn_ticks, saturated, warned, warn_tick = saturation
-    feed, times, rpm_f = scratch
-    rec_time, rec_block = recording
+     record) = a.dynamics
+    counts, last_time, last_rpm, lost, unwrap_period = a.unwrap
+    mm_per_count, mm_s_per_rpm = a.scale
+    p, s = a.controller
+    use_acceleration = a.use_acceleration
+    x_desired, v_desired, a_desired, f_desired = a.desired
+    last_tare, tare_sum, tare_count = a.tare
+    bounds, joint_limits, fresh = a.limits
+    max_current, warn_ticks, saturated, warned, warn_tick = a.saturation
+    row, command, end_point = a.row, a.command, a.end_point
+    feed, times, rpm_f = a.scratch
+    rec_time, rec_block = a.recording
     nc = angle.shape[0]
     nq = (state.shape[0] - 2 * nc) // 2
     theta, omega = state[2 * nq:2 * nq + nc], state[2 * nq + nc:]

@@ -36,7 +36,7 @@ from cdmtool.params import check_integer, check_nonnegative, check_number
 from cdmtool.planning.profile import Profile
 from cdmtool.runtime import loop as loop_module
 from cdmtool.runtime.faults import RunLimits, limit_fault
-from cdmtool.runtime.loop import CHUNK_FAULT, CHUNK_MODEL_ERROR, ClosedLoop
+from cdmtool.runtime.loop import CHUNK_FAULT, CHUNK_MODEL_ERROR, ChunkArrays, ClosedLoop
 from cdmtool.runtime.plant import SimulatedArm
 from cdmtool.runtime.session import (
     CONTROL_RATE_HZ,
@@ -259,22 +259,25 @@ class _Chunks:
         controller = loop.controller
         r = plant.readings
         u = loop.unwrapper
-        self._fixed = (
-            (plant.pending, plant.applied_current, self.sent), plant.hardware,
-            (r.rotor_angle, r.rotor_rpm, r.current_counts, r.tension),
-            (*dyn.kernel_args, self.currents, np.zeros((1, N_JOINTS + 2 * n))),
-            (*u.state, u.period), (loop.mm_per_count, loop.mm_s_per_rpm),
-            (controller.parameters, controller.state),
-            bool(controller.velocity_loop.feed_forward.inertia),
-            tuple(np.ascontiguousarray(a) for a in (x_desired, v_desired, a_desired)) +
-            (f_desired,),
-            (last_tare, tare.total, tare.counts), (limits.bounds, limits.joint_limits,
-                                                   np.zeros(n)),
-            (float(max_current), SATURATION_TICKS, np.zeros(n, dtype=np.int64),
-             np.zeros(n, dtype=bool), self.warn_tick),
-            loop.row_block, controller.output.current_counts,
-            (np.zeros(n), np.zeros(n), np.zeros(n)),
-            (loop.recording.time, loop.recording.block), end_point)
+        self._arrays = ChunkArrays(
+            period=controller.period,
+            plant=(plant.pending, plant.applied_current, self.sent),
+            hardware=plant.hardware,
+            readings=(r.rotor_angle, r.rotor_rpm, r.current_counts, r.tension),
+            dynamics=(*dyn.kernel_args, self.currents, np.zeros((1, N_JOINTS + 2 * n))),
+            unwrap=(*u.state, u.period),
+            scale=(loop.mm_per_count, loop.mm_s_per_rpm),
+            controller=(controller.parameters, controller.state),
+            use_acceleration=bool(controller.velocity_loop.feed_forward.inertia),
+            desired=tuple(np.ascontiguousarray(a) for a in (x_desired, v_desired, a_desired))
+            + (f_desired,),
+            tare=(last_tare, tare.total, tare.counts),
+            limits=(limits.bounds, limits.joint_limits, np.zeros(n)),
+            saturation=(float(max_current), SATURATION_TICKS, np.zeros(n, dtype=np.int64),
+                        np.zeros(n, dtype=bool), self.warn_tick),
+            row=loop.row_block, command=controller.output.current_counts,
+            scratch=(np.zeros(n), np.zeros(n), np.zeros(n)),
+            recording=(loop.recording.time, loop.recording.block), end_point=end_point)
         self._period = controller.period
         self._k0 = 0
 
@@ -286,11 +289,7 @@ class _Chunks:
         noise = self.noise[:max(k1 - first, 0)]
         if plant.sim.tension_noise > 0 and noise.shape[0]:
             plant.rng.standard_normal(out=noise)
-        (pl, hw, rd, dyn, un, sc, ctl, use_a, desired, tare, limits, sat, row, command,
-         scratch, recording, end_point) = self._fixed
-        k, status, bad = self.kernel(k0, k1, self._period, noise, first, pl, hw, rd, dyn, un,
-                                     sc, ctl, use_a, desired, tare, limits, sat, row, command,
-                                     scratch, recording, end_point)
+        k, status, bad = self.kernel(k0, k1, noise, first, self._arrays)
         recorded = k + 1 if status == CHUNK_MODEL_ERROR else k
         stepped = recorded - k0 - (status == CHUNK_FAULT)
         loop.recording.count = recorded
