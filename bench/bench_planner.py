@@ -29,6 +29,7 @@ import numpy as np
 import ruckig
 from timing import median_time
 
+from cdmtool import jit
 from cdmtool.planning.baselines import (
     JacobianSettings,
     jacobian_profile,
@@ -39,7 +40,7 @@ from cdmtool.planning.continuous import time_optimal_plans
 from cdmtool.planning.convolution import convolution_profile, plan_convolution
 from cdmtool.planning.discrete import offline_samples
 from cdmtool.planning.limits import MoveLimits
-from cdmtool.planning.online import stop_limits, stop_samples
+from cdmtool.planning.online import load_stop_kernels, stop_limits, stop_samples
 from cdmtool.runtime.memory import keep_freed_memory
 
 LIMITS = MoveLimits()  # the prototype's: 6 mm/s, 20 mm/s², 200 mm/s³
@@ -166,14 +167,16 @@ def bench_soft_stop(repeat: int) -> None:
     p, v, a, _ = offline_samples(move.sampled)
     a_stop, j_stop = stop_limits(LIMITS)
     print("3. the soft stop from a sample of a 12-cable move (each its own boxes), computed "
-          "once in the tick the signal is seen")
-    for label, k in (("accelerating", 100), ("at constant velocity", len(v) // 2),
-                     ("decelerating", len(v) - 150)):
-        took = median_time(lambda: stop_samples(p[k], v[k], a[k], a_stop, j_stop, 1e-3),
-                           10 * repeat)
-        ticks = stop_samples(p[k], v[k], a[k], a_stop, j_stop, 1e-3).shape[1]
-        print(f"   {label:22} {took * 1e6:7.0f} us   ({ticks} ticks of stop; the tick's budget "
-              "1000 us)")
+          "once in the tick the signal is seen, compiled as in the stream")
+    with jit.using("compiled"):
+        load_stop_kernels()
+        for label, k in (("accelerating", 100), ("at constant velocity", len(v) // 2),
+                         ("decelerating", len(v) - 150)):
+            took = median_time(lambda: stop_samples(p[k], v[k], a[k], a_stop, j_stop, 1e-3),
+                               100 * repeat)
+            ticks = stop_samples(p[k], v[k], a[k], a_stop, j_stop, 1e-3).shape[1]
+            print(f"   {label:22} {took * 1e6:7.1f} us   ({ticks} ticks of stop; the tick's "
+                  "budget 1000 us)")
 
 
 def bench_baselines(repeat: int) -> None:

@@ -86,3 +86,26 @@ def test_the_stop_of_the_prototypes_top_speed_lasts_what_the_limits_give():
     lim = MoveLimits()
     assert stop_duration(np.array([lim.v_max]), np.zeros(1), *stop_limits(lim)) == \
         pytest.approx(0.4, rel=1e-12)
+
+
+@given(limits_and_rate(), st.lists(displacement(30.0), min_size=1, max_size=12),
+       st.floats(0.0, 1.0))
+@settings(max_examples=30, deadline=None)
+def test_the_stream_computes_the_same_stop_compiled(lim_rate, ds, when):
+    """The stream runs the stop compiled (its mode), the tests mostly interpreted: the same
+    samples and the same duration either way."""
+    from cdmtool import jit
+
+    lim, rate = lim_rate
+    p, v, a, _ = offline_samples(plan_convolution(ds, lim, rate, "none").sampled)
+    k = int(when * (len(v) - 1))
+    args = (p[k], v[k], a[k], *stop_limits(lim), 1.0 / rate)
+    interpreted = stop_samples(*args)
+    longest = stop_duration(v, a, *stop_limits(lim))
+    with jit.using("compiled"):
+        compiled = stop_samples(*args)
+        assert stop_duration(v, a, *stop_limits(lim)) == pytest.approx(longest, rel=1e-12)
+    if interpreted is None:
+        assert compiled is None
+        return
+    np.testing.assert_allclose(compiled, interpreted, rtol=1e-12, atol=1e-9)

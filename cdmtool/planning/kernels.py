@@ -1,5 +1,6 @@
 """The planner's compiled code: the time-optimal plan of each move in a few passes over the
-moves (Eqs. 15–27).
+moves (Eqs. 15–27), and the fastest jerk-limited stop from a moving state (the stream's soft
+stop, :mod:`cdmtool.planning.online`).
 
 Written once as plain Python over scalars, like the arm model's kernels: run by the
 interpreter for a few moves (no start-up cost) and compiled by numba for a large batch
@@ -17,12 +18,14 @@ division (y ← y·(4 − x·y³)/3, the error squared each step), then x^(1/3) 
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
 
 #: the kernels of this module (compiled by :func:`cdmtool.jit.compiled_module`)
-KERNELS = ("ramp_boxes", "case_index", "cube_root", "mixed_peak_velocity", "time_optimal_moves")
+KERNELS = ("ramp_boxes", "case_index", "cube_root", "mixed_peak_velocity", "time_optimal_moves",
+           "stop_phases", "stop_velocity_at", "longest_stop", "stop_samples_into")
 #: compiled with numpy's error model (:func:`cdmtool.jit.compiled_module`): no kernel here
 #: divides by a value that can be zero, and Python's check of every divisor would keep the
 #: passes of :func:`time_optimal_moves` from becoming vector code (3–4× slower)
@@ -204,3 +207,65 @@ def time_optimal_moves(d, k, out):
             if not abs(d[i]) <= _LARGEST:
                 return i
     return -1
+
+
+def stop_phases(v0, a0, a_stop, j_stop):
+    """One cable's fastest jerk-limited stop from velocity v0 and acceleration a0 to rest:
+    (direction, v0 and a0 in that direction, the peak deceleration p, the ends of its three
+    phases, the velocity at the first's end).
+
+    With the jerk at ±j and the acceleration brought to a peak p against the motion: a ramp
+    from a0 to −p, a hold at −p, a ramp back to 0 (a third-order profile, as Eqs. 3–9 but from a
+    moving state). Without a hold, v0 + (a0² − p²)/(2j) − p²/(2j) = 0 gives p = √(j·v0 + a0²/2);
+    p is capped at a_stop, or at |a0| if the cable already decelerates harder. The direction is
+    that of the velocity left once the acceleration is ramped to zero, v0 + a0·|a0|/(2j): a cable
+    decelerating too hard to stop in time reverses, and comes back to rest.
+    """
+    flip = -1.0 if v0 + a0 * abs(a0) / (2.0 * j_stop) < 0.0 else 1.0
+    v, a = v0 * flip, a0 * flip
+    peak = min(math.sqrt(max(j_stop * v + 0.5 * a * a, 0.0)), max(a_stop, -a))
+    t1 = (a + peak) / j_stop
+    v1 = v + (a * a - peak * peak) / (2.0 * j_stop)
+    t3 = peak / j_stop
+    t2 = max(v1 - 0.5 * peak * t3, 0.0) / peak if peak > 0.0 else 0.0
+    return flip, v, a, peak, t1, t1 + t2, t1 + t2 + t3, v1
+
+
+def stop_velocity_at(t, flip, v, a, peak, t1, t2, end, v1, j_stop):
+    """The velocity of a stop (:func:`stop_phases`' values) at time t after it starts."""
+    if t >= end:
+        return 0.0
+    if t < t1:
+        return flip * (v + a * t - 0.5 * j_stop * t * t)
+    if t < t2:
+        return flip * (v1 - peak * (t - t1))
+    left = end - t
+    return flip * (0.5 * j_stop * left * left)
+
+
+def longest_stop(v0, a0, a_stop, j_stop):
+    """The time of the longest of the stops from each (v0[i], a0[i]) (:func:`stop_phases`)."""
+    longest = 0.0
+    for i in range(v0.size):
+        longest = max(longest, stop_phases(v0[i], a0[i], a_stop, j_stop)[6])
+    return longest
+
+
+def stop_samples_into(position, v0, a0, a_stop, j_stop, period, out):
+    """Each cable's stop from (position, v0, a0) sampled every ``period`` into ``out`` (4,
+    ticks, cables): position, velocity, acceleration, jerk at 1…ticks periods after it starts.
+    The velocity is the stop's own at each tick, so that its differences (the acceleration,
+    the jerk) respect a_stop and j_stop; the position is its running sum."""
+    ticks = out.shape[1]
+    for c in range(v0.size):
+        flip, v, a, peak, t1, t2, end, v1 = stop_phases(v0[c], a0[c], a_stop, j_stop)
+        x, v_last, a_last = position[c], v0[c], a0[c]
+        for k in range(ticks):
+            vk = stop_velocity_at((k + 1) * period, flip, v, a, peak, t1, t2, end, v1, j_stop)
+            ak = (vk - v_last) / period
+            x += vk * period
+            out[0, k, c] = x
+            out[1, k, c] = vk
+            out[2, k, c] = ak
+            out[3, k, c] = (ak - a_last) / period
+            v_last, a_last = vk, ak

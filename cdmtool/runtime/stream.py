@@ -50,7 +50,12 @@ from cdmtool import jit
 from cdmtool.model import engine
 from cdmtool.model.parameters import GRAVITY_M_S2, N_CABLES
 from cdmtool.model.poses import holding_slider_positions
-from cdmtool.planning.online import stop_duration, stop_limits, stop_samples
+from cdmtool.planning.online import (
+    load_stop_kernels,
+    stop_duration,
+    stop_limits,
+    stop_samples,
+)
 from cdmtool.planning.profile import Profile
 from cdmtool.runtime import faults
 from cdmtool.runtime.faults import RunLimits, limit_fault, within_limits
@@ -330,6 +335,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     settle_ticks = round(SOFT_STOP_SETTLE_S * CONTROL_RATE_HZ)
     room = soft_stop_ticks(profile.velocity, profile.acceleration, a_stop, j_stop,
                            period) + settle_ticks
+    load_stop_kernels()   # compiled: the tick a signal is seen computes its stop in µs
     n_room = n + room
     x_relative = on_ticks(profile.position, n_pre, n_post + room)
     v_desired = on_ticks(profile.velocity, n_pre, n_post + room)
@@ -680,7 +686,7 @@ def load_kernels(given_up: Callable[[], bool] = lambda: False) -> None:
 
 def warm_up() -> None:
     """Compile the kernels only the stream runs — the compiled receive and send, the
-    socketcand parser and formatter, the limit checks — so that numba's on-disk cache is
+    socketcand parser and formatter, the limit checks, the soft stop — so that numba's on-disk cache is
     complete (``make`` runs this after installing)."""
     import can
 
@@ -702,6 +708,8 @@ def warm_up() -> None:
     kernels = socketcand_client._kernels()
     kernels.parse_frames(np.zeros(1, dtype=np.uint8), 0, frame_rows(1), 0, 0, RX)
     kernels.send_text(frame_rows(1), 0, np.zeros(1, dtype=np.uint8))
+    with jit.using("compiled"):
+        load_stop_kernels()
 
 
 if __name__ == "__main__":
