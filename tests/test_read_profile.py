@@ -230,3 +230,46 @@ def test_a_stop_signal_while_a_csv_is_read_is_noted_not_turned_into_a_bad_file(t
             thread.join()
         assert note.signal_name == "SIGINT"
     assert len(next(iter(columns.values()))) == len(text.splitlines()) - 1
+
+
+_NUMBER_TYPES = ["float64", "float32", "float16", "int8", "int16", "int32", "int64", "uint8",
+                 "uint16", "uint32", "uint64"]
+
+
+@given(st.sampled_from(_NUMBER_TYPES), st.lists(st.lists(
+    st.one_of(st.none(), st.integers(0, 100)), max_size=40), max_size=4), st.data())
+@settings(max_examples=200)
+def test_a_column_reads_as_pyarrows_own_conversion(type_name, chunks, data):
+    """The columns are read from pyarrow's buffers, not its to_numpy (which imports pandas):
+    the same floats, null → NaN, for every number type, chunked and sliced."""
+    import pyarrow as pa
+
+    from cdmtool.io.profiles import _float_values
+
+    arrow_type = getattr(pa, type_name)()
+    parts = []
+    for values in chunks:
+        array = pa.array(values, type=pa.int64()).cast(arrow_type)
+        parts.append(array.slice(data.draw(st.integers(0, len(values)))))
+    column = pa.chunked_array(parts, type=arrow_type)
+    expected = column.to_numpy(zero_copy_only=False).astype(np.float64)
+    assert np.array_equal(_float_values(column), expected, equal_nan=True)
+    nulls = pa.chunked_array([pa.nulls(len(v)) for v in chunks], type=pa.null())
+    assert np.isnan(_float_values(nulls)).all() and len(_float_values(nulls)) == len(nulls)
+
+
+def test_reading_a_profile_loads_no_pandas(tmp_path):
+    """pandas costs a command that plays a profile half a second of its start (stream's first
+    tick among them): reading one, CSV or Parquet, does not import it."""
+    import subprocess
+    import sys
+
+    profile, sidecar = read_profile(PROFILES / "small.csv", ARM)
+    parquet, _ = write_profile(profile, tmp_path / "small.parquet", sidecar)
+    code = ("import sys\nfrom cdmtool.config import Config\n"
+            "from cdmtool.io.profiles import read_profile\n"
+            f"for path in ({str(PROFILES / 'small.csv')!r}, {str(parquet)!r}):\n"
+            "    read_profile(path, Config().arm)\n"
+            "assert 'pandas' not in sys.modules, 'pandas was imported'\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr

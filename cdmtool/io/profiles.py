@@ -202,7 +202,7 @@ def _read_table(path: Path) -> dict[str, np.ndarray]:
             if path.suffix.lower() == ".parquet":
                 import pyarrow.parquet as pq
 
-                table = pq.read_table(f)
+                table = pq.ParquetFile(f).read()   # read_table's dataset imports pandas
             else:
                 import pyarrow.csv as pcsv
 
@@ -229,9 +229,36 @@ def _read_table(path: Path) -> dict[str, np.ndarray]:
                 or pa.types.is_null(values.type)):
             raise InputError(f"{shown}: column {_clipped(name)} holds {values.type}, not "
                              "numbers")
-        columns[name] = values.to_numpy(zero_copy_only=False).astype(np.float64, copy=False) \
-            if not pa.types.is_null(values.type) else np.full(len(values), np.nan)
+        columns[name] = _float_values(values)
     return columns
+
+
+def _float_values(values: pa.ChunkedArray) -> np.ndarray:
+    """A column of numbers (integer, floating or all null) as float64, null → NaN: read from
+    the chunks' buffers (pyarrow's ``to_numpy`` imports pandas, half a second of a command's
+    start-up)."""
+    import pyarrow as pa
+
+    n = len(values)
+    if pa.types.is_null(values.type):
+        return np.full(n, np.nan)
+    kind = "f" if pa.types.is_floating(values.type) else \
+        "i" if pa.types.is_signed_integer(values.type) else "u"
+    dtype = np.dtype(f"<{kind}{values.type.bit_width // 8}")
+    out = np.empty(n)
+    at = 0
+    for chunk in values.chunks:
+        m, first = len(chunk), chunk.offset
+        if m == 0:
+            continue
+        validity, data = chunk.buffers()[:2]
+        part = out[at:at + m]
+        part[:] = np.frombuffer(data, dtype=dtype, count=first + m)[first:]
+        if chunk.null_count:
+            bits = np.unpackbits(np.frombuffer(validity, dtype=np.uint8), bitorder="little")
+            part[bits[first:first + m] == 0] = np.nan
+        at += m
+    return out
 
 
 def _clipped(name: str, most: int = 40) -> str:
