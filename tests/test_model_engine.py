@@ -76,12 +76,11 @@ def test_the_mode_is_explicit_not_what_the_process_loaded_before():
 
 
 def test_the_runs_solve_their_equilibria_compiled(monkeypatch):
-    """What steps the dynamics or solves dozens of equilibria runs in the compiled mode (one
-    pose, one equilibrium: interpreted): the kernels the model's statics are given inside
-    a `sim run`'s start and a stream, and in the calibration of EA."""
+    """What solves dozens of equilibria runs in the compiled mode (one pose, one equilibrium:
+    interpreted): the kernels the model's statics are given in the calibration of EA (the
+    runs themselves: the test below)."""
     from cdmtool.model import statics
     from cdmtool.model.parameters import ArmParameters
-    from cdmtool.runtime import simulate, stream
 
     seen = []
     real = statics.static_equilibrium

@@ -138,8 +138,9 @@ def time_optimal_moves(d, k, out):
     of the moves no closed form covers); the cube root's first guess from |D|'s bits; every
     closed form of every move, the move's own kept; the few others (mixed, subnormal) one by
     one; then the boxes and the rectangle, in a loop of its own for symmetric limits (a store
-    through ``out.accel_II``, the same array as ``out.accel_I``, would keep it scalar). The operations
-    on each move are the one-pass version's, in its order: the same plans, bit for bit.
+    through ``out.accel_II``, the same array as ``out.accel_I``, would keep it scalar). The
+    operations on each move are the one-pass version's, in its order: the same plans, bit for
+    bit.
     """
     n = d.size
     v_max, a1, j1, a2, j2 = k.v_max, k.a1, k.j1, k.a2, k.j2

@@ -686,8 +686,8 @@ def load_kernels(given_up: Callable[[], bool] = lambda: False) -> None:
 
 def warm_up() -> None:
     """Compile the kernels only the stream runs — the compiled receive and send, the
-    socketcand parser and formatter, the limit checks, the soft stop — so that numba's on-disk cache is
-    complete (``make`` runs this after installing)."""
+    socketcand parser and formatter, the limit checks, the soft stop — so that numba's on-disk
+    cache is complete (``make`` runs this after installing)."""
     import can
 
     from cdmtool.drives import socketcand_client
