@@ -140,6 +140,12 @@ def interpreted_module(module: types.ModuleType) -> types.SimpleNamespace:
     return found
 
 
+def of_mode(module: types.ModuleType) -> types.SimpleNamespace:
+    """The kernels of ``module`` in the process's mode (:func:`mode`): compiled, or
+    interpreted."""
+    return compiled_module(module) if _mode == "compiled" else interpreted_module(module)
+
+
 def mode() -> str:
     """The process's mode: which kernels :func:`kernels` answers (one of :data:`MODES`)."""
     return _mode

@@ -10,8 +10,7 @@ from strategies import displacement, limits_and_rate
 from cdmtool.planning.convolution import plan_convolution
 from cdmtool.planning.discrete import offline_samples
 from cdmtool.planning.limits import MoveLimits
-from cdmtool.planning.online import stop_duration, stop_limits, stop_samples
-from cdmtool.runtime.stream import soft_stop_ticks
+from cdmtool.planning.online import stop_duration, stop_limits, stop_samples, stop_ticks
 
 TOL = 1e-9
 
@@ -67,7 +66,7 @@ def test_a_stop_during_a_planned_move_fits_the_room_the_stream_keeps(lim_rate, d
     move = plan_convolution(ds, lim, rate, sync)
     p, v, a, _ = offline_samples(move.sampled)
     k = int(when * (len(v) - 1))
-    room = soft_stop_ticks(v, a, *stop_limits(lim), 1.0 / rate)
+    room = stop_ticks(v, a, *stop_limits(lim), 1.0 / rate)
     if not (v[k].any() or a[k].any()):
         return
     rows = stop_rows(lim, rate, p[k], v[k], a[k])

@@ -40,7 +40,7 @@ def interpreted() -> types.SimpleNamespace:
 def kernels() -> Any:
     """The kernels of the process's mode (:func:`cdmtool.jit.mode`): interpreted, or
     compiled."""
-    return compiled() if jit.mode() == "compiled" else interpreted()
+    return jit.of_mode(_source)
 
 
 def check_finite_result(what: str, *arrays: Any) -> None:

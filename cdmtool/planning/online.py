@@ -4,7 +4,7 @@ move (its soft stop, :mod:`cdmtool.runtime.stream`).
 
 The stream plays precomputed samples; only the stop depends on the moment, so only it is
 computed in the loop: once, in the tick the signal is seen (:func:`stop_samples`), into room
-the stream allocated before its first tick (:func:`stop_duration` of every sample). The
+the stream allocated before its first tick (:func:`stop_ticks` of every sample). The
 formulas are :func:`cdmtool.planning.kernels.stop_phases`', run compiled in the compiled
 mode (:mod:`cdmtool.jit`: the stream's), else interpreted.
 """
@@ -19,17 +19,19 @@ from cdmtool import jit
 from cdmtool.planning import kernels
 
 
-def _kernels():
-    return (jit.compiled_module(kernels) if jit.mode() == "compiled"
-            else jit.interpreted_module(kernels))
-
-
 def stop_duration(v0: np.ndarray, a0: np.ndarray, a_stop: float, j_stop: float) -> float:
     """Time of the longest of the stops from each (v0, a0), arrays of any shape
     (:func:`cdmtool.planning.kernels.stop_phases`)."""
     v0 = np.ascontiguousarray(v0, dtype=float).reshape(-1)
     a0 = np.ascontiguousarray(a0, dtype=float).reshape(-1)
-    return float(_kernels().longest_stop(v0, a0, float(a_stop), float(j_stop)))
+    return float(jit.of_mode(kernels).longest_stop(v0, a0, float(a_stop), float(j_stop)))
+
+
+def stop_ticks(v0: np.ndarray, a0: np.ndarray, a_stop: float, j_stop: float,
+               period: float) -> int:
+    """The ticks of the longest of the stops from each (v0, a0) as :func:`stop_samples`
+    samples it: its duration, then three ticks at rest."""
+    return math.ceil(stop_duration(v0, a0, a_stop, j_stop) / period) + 3
 
 
 def stop_limits(limits) -> tuple[float, float]:
@@ -49,11 +51,9 @@ def stop_samples(position: np.ndarray, v0: np.ndarray, a0: np.ndarray, a_stop: f
     position, v0, a0 = (np.ascontiguousarray(x, dtype=float) for x in (position, v0, a0))
     if not (v0.any() or a0.any()):
         return None
-    run = _kernels()
-    a_stop, j_stop, period = float(a_stop), float(j_stop), float(period)
-    ticks = math.ceil(run.longest_stop(v0, a0, a_stop, j_stop) / period) + 3
-    out = np.empty((4, ticks, v0.size))
-    run.stop_samples_into(position, v0, a0, a_stop, j_stop, period, out)
+    out = np.empty((4, stop_ticks(v0, a0, a_stop, j_stop, period), v0.size))
+    jit.of_mode(kernels).stop_samples_into(position, v0, a0, float(a_stop), float(j_stop),
+                                           float(period), out)
     return out
 
 

@@ -278,7 +278,6 @@ class _Chunks:
             row=loop.row_block, command=controller.output.current_counts,
             scratch=(np.zeros(n), np.zeros(n), np.zeros(n)),
             recording=(loop.recording.time, loop.recording.block), end_point=end_point)
-        self._period = controller.period
         self._k0 = 0
 
     def run(self, k0: int, k1: int) -> tuple[int, int, int]:
@@ -308,7 +307,7 @@ class _Chunks:
         its end points (every :data:`END_POINT_EVERY` ticks: each message of another channel
         hands the writer the ticks it holds, so they go after the chunk's ticks)."""
         ticks = sorted(ticks, key=lambda item: item[0])
-        period = self._period
+        period = self._arrays.period
         if writer is None:
             for k, kind, reason in ticks:
                 event(k * period, kind, reason)

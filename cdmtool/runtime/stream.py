@@ -50,12 +50,7 @@ from cdmtool import jit
 from cdmtool.model import engine
 from cdmtool.model.parameters import GRAVITY_M_S2, N_CABLES
 from cdmtool.model.poses import holding_slider_positions
-from cdmtool.planning.online import (
-    load_stop_kernels,
-    stop_duration,
-    stop_limits,
-    stop_samples,
-)
+from cdmtool.planning.online import load_stop_kernels, stop_limits, stop_samples, stop_ticks
 from cdmtool.planning.profile import Profile
 from cdmtool.runtime import faults
 from cdmtool.runtime.faults import RunLimits, limit_fault, within_limits
@@ -333,8 +328,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     # sample, the profile held at its last sample there like the ticks after the move
     a_stop, j_stop = stop_limits(config.planner.limits)
     settle_ticks = round(SOFT_STOP_SETTLE_S * CONTROL_RATE_HZ)
-    room = soft_stop_ticks(profile.velocity, profile.acceleration, a_stop, j_stop,
-                           period) + settle_ticks
+    room = stop_ticks(profile.velocity, profile.acceleration, a_stop, j_stop,
+                      period) + settle_ticks
     load_stop_kernels()   # compiled: the tick a signal is seen computes its stop in µs
     n_room = n + room
     x_relative = on_ticks(profile.position, n_pre, n_post + room)
@@ -353,7 +348,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             desired_tension, config, x_relative[:n] + x0, times, move_start, period,
             pose_known=from_joints is not None, gravity=gravity, profile=profile,
             profile_path=profile_path)
-        f_desired = held_to(f_desired, n_room)
+        f_desired = on_ticks(f_desired, 0, room)
         limits = RunLimits.of(config, settings)
         within = jit.compiled_module(faults).within_limits
 
@@ -609,21 +604,6 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         stop.result = result
         raise stop
     return result
-
-
-def held_to(values: np.ndarray, rows: int) -> np.ndarray:
-    """``values`` (ticks, cables) extended to ``rows`` by holding its last row."""
-    out = np.empty((rows,) + values.shape[1:])
-    out[:len(values)] = values
-    out[len(values):] = values[-1]
-    return out
-
-
-def soft_stop_ticks(v_desired: np.ndarray, a_desired: np.ndarray, a_stop: float,
-                    j_stop: float, period: float) -> int:
-    """The ticks of the longest soft stop from any sample (:func:`stop_samples`'s length)."""
-    longest = stop_duration(v_desired.reshape(-1), a_desired.reshape(-1), a_stop, j_stop)
-    return int(np.ceil(longest / period)) + 3
 
 
 def _play_soft_stop(stop: np.ndarray, settle: int, k: int, x_relative: np.ndarray,
