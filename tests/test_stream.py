@@ -134,12 +134,17 @@ def _move_skipped(result) -> set[int]:
 HELD_MOVE_SHARE = 0.35
 
 
+def _held_share(what: str, skipped: int, ticks: int) -> str:
+    """The machine's hold of ``what`` ("" if none): over HELD_MOVE_SHARE of its ticks
+    skipped."""
+    return (f"{skipped} of the {what}'s {ticks} ticks skipped"
+            if ticks and skipped > HELD_MOVE_SHARE * ticks else "")
+
+
 def _held_move(result) -> str:
-    skipped = len(_move_skipped(result))
     played = min(MOVE.n_samples, max(int(result.sample[-1]) + 1 - 100, 0)) \
         if result.ticks else 0
-    return (f"{skipped} of the move's {played} ticks skipped"
-            if played and skipped > HELD_MOVE_SHARE * played else "")
+    return _held_share("move", len(_move_skipped(result)), played)
 
 
 def test_a_run_tracks_the_profile_logs_every_tick_and_ends_with_zero_current(tmp_path):
@@ -564,10 +569,7 @@ def _held_stop(result, signal_tick: int) -> str:
     while this process loads its kernels, in every run.)"""
     samples = result.sample[result.sample > signal_tick]
     span = int(samples[-1] - samples[0]) + 1 if len(samples) else 0
-    skipped = span - len(samples)
-    return (f"{skipped} of the stop's {span} ticks skipped"
-            if span and skipped > HELD_MOVE_SHARE * span else "")
-
+    return _held_share("stop", span - len(samples), span)
 
 
 def test_a_stop_signal_after_the_tares_last_check_is_acted_on_at_the_first_tick(
