@@ -1,6 +1,8 @@
 """The run log's writer process (started by :class:`cdmtool.runlog.writer.RunLogWriter`): MCAP
 out of the blocks and items that come through its pipe; it ignores Ctrl-C and SIGTERM (the run
-decides when the log ends) and, if the run's process dies, keeps what came, cut like the run."""
+decides when the log ends) and, if the run's process dies, keeps what came, cut like the run.
+:class:`LogFile` is the file it writes, the one piece of code that turns blocks and items into
+the log's records."""
 
 from __future__ import annotations
 
@@ -21,10 +23,10 @@ from cdmtool.runlog.messages import RunLogChannels, TickEncoder, write_frames, w
 from cdmtool.runlog.schema import METADATA_NAME, PROFILE
 
 
-def receive_batch(fd: int, encoder: TickEncoder, mcap: McapFile,
-                   channels: RunLogChannels) -> list:
-    """Read one :func:`send_batch`: ticks are read into ``encoder`` and written at once;
+def receive_batch(fd: int, log: LogFile) -> list:
+    """Read one :func:`send_batch`: ticks are read into ``log``'s encoder and written at once;
     returns the other items, frames as ``("frames", n, rows)``."""
+    encoder = log.encoder
     (size,) = struct.unpack("<Q", read_exactly(fd, 8))
     items = []
     for item in pickle.loads(read_exactly(fd, size)):
@@ -32,7 +34,7 @@ def receive_batch(fd: int, encoder: TickEncoder, mcap: McapFile,
             n = item[1]
             read_exactly(fd, encoder.cables[:n].nbytes, encoder.cables)
             read_exactly(fd, encoder.scalars[:n].nbytes, encoder.scalars)
-            write_ticks(mcap, channels, encoder, n)
+            log.write_ticks(n)
         elif isinstance(item, tuple) and item[0] == "frames":
             items.append(("frames", item[1], read_exactly(fd, item[1] * FRAME_ROW.itemsize)))
         else:
@@ -53,47 +55,79 @@ def child() -> None:
     serve(*settings, pipe, result)
 
 
+class LogFile:
+    """The MCAP of one run log as it is written: the header, the channels and the metadata
+    record at once (flushed, so that a run cut at once leaves a readable file), then ticks,
+    frames, end points, events and attachments as they come; :meth:`finish` writes the
+    summary, :meth:`flush` closes the chunk in progress (a cut file reads up to there).
+    ``ticks`` and ``frames`` count what was written."""
+
+    def __init__(self, f, n_cables: int, metadata: dict[str, str], start_ns: int):
+        self.mcap = McapFile(f)
+        self.mcap.start(profile=PROFILE, library="cdmtool")
+        self.channels = RunLogChannels(self.mcap, n_cables, start_ns)
+        self.encoder = TickEncoder(n_cables)
+        self.mcap.add_metadata(METADATA_NAME, metadata)
+        self.mcap.flush()
+
+    @property
+    def ticks(self) -> int:
+        return self.channels.ticks
+
+    @property
+    def frames(self) -> int:
+        return int(self.channels.frames.sum())
+
+    def write_ticks(self, n: int) -> None:
+        """The first ``n`` ticks of :attr:`encoder`'s buffers."""
+        write_ticks(self.mcap, self.channels, self.encoder, n)
+
+    def write_item(self, item: tuple) -> None:
+        """Anything but ticks (:func:`write_item`)."""
+        write_item(self.mcap, self.channels, item)
+
+    def flush(self) -> None:
+        self.mcap.flush()
+
+    def finish(self) -> None:
+        self.mcap.finish()
+
+
 def serve(path: str, n_cables: int, metadata: dict[str, str], start_ns: int,
            flush_interval: float, pipe, result) -> None:
     """The writer process: MCAP out of what comes through ``pipe``; sends
     ``("ok", ticks, frames)`` or an error message through ``result`` at the end."""
-    channels = None
+    log = None
     fd = pipe.fileno()
     try:
         with open(path, "r+b") as f:
-            mcap = McapFile(f)
-            mcap.start(profile=PROFILE, library="cdmtool")
-            channels = RunLogChannels(mcap, n_cables, start_ns)
-            encoder = TickEncoder(n_cables)
-            mcap.add_metadata(METADATA_NAME, metadata)
-            mcap.flush()
+            log = LogFile(f, n_cables, metadata, start_ns)
             last_flush = time.monotonic()
             finished = False
             while True:
                 try:
-                    items = receive_batch(fd, encoder, mcap, channels) if pipe.poll(
-                        flush_interval) else []
+                    items = receive_batch(fd, log) if pipe.poll(flush_interval) else []
                 except EOFError:  # the run's process died: keep what came, cut like the run
                     break
                 if None in items:
                     finished = True
                 for item in items:
                     if item is not None:
-                        write_item(mcap, channels, item)
+                        log.write_item(item)
                 if finished:
                     break
                 now = time.monotonic()
                 if now - last_flush >= flush_interval:
-                    mcap.flush()
+                    log.flush()
                     last_flush = now
             if finished:
-                mcap.finish()
+                log.finish()
             else:
-                mcap.flush()
+                log.flush()
     except Exception as e:  # reported to the run, which raises it as a FileError
         report(result, f"{getattr(e, 'strerror', None) or e}")
         return
-    report(result, ("ok", channels.ticks, int(channels.frames.sum())))
+    report(result, ("ok", log.ticks, log.frames))
 
 
 def report(result, message) -> None:
