@@ -79,7 +79,7 @@ def test_step_run_and_the_interpreted_kernel_agree():
     state, out = start.copy(), np.zeros(2 * 12 + 3)
     interpreted = np.empty((50, 8 + 24))
     assert kernels.simulate(state, currents, ARM.kernel_arrays, b._loads, 0.001, b.substeps,
-                            interpreted, out) == -1
+                            interpreted, out, kernels.simulate_work(8, 12)) == -1
     np.testing.assert_allclose(interpreted[:, :8], record.joints, rtol=0, atol=1e-12)
     np.testing.assert_allclose(interpreted[:, 8:20], record.slider_positions, rtol=0, atol=1e-12)
     np.testing.assert_allclose(interpreted[:, 20:], record.tensions, rtol=1e-12, atol=1e-9)
@@ -237,3 +237,44 @@ def test_cables_too_stiff_to_integrate_are_a_model_error_not_a_hang():
     import dataclasses
     with pytest.raises(ModelError, match="needs 12626 sub-steps per period of 1 s"):
         ArmDynamics(dataclasses.replace(ARM, cable_rigidity=800 * ARM.cable_rigidity), dt=1.0)
+
+
+def _advanced_afresh(sim: ArmDynamics, currents: np.ndarray) -> np.ndarray:
+    """The record of ``currents`` from ``sim``'s state, by the compiled kernel with new work
+    arrays (so nothing kept from an earlier call), on copies."""
+    from cdmtool.model import engine
+
+    state, out = sim._state.copy(), sim._out.copy()
+    record = np.empty((len(currents), 8 + 24))
+    assert engine.compiled().simulate(state, currents, ARM.kernel_arrays, sim._loads.copy(),
+                                      sim.dt, sim.substeps, record, out,
+                                      kernels.simulate_work(8, 12)) == -1
+    return record
+
+
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_the_potential_kept_between_calls_is_the_one_of_the_state_it_steps_from(substeps):
+    """Each call takes its first step's potential from the last call's end: after plain steps,
+    a new load, a failed call (state restored), a reset and a state moved from outside, the
+    next periods are bit for bit those of a kernel that keeps nothing."""
+    rng = np.random.default_rng(5)
+    sim = ArmDynamics(ARM, substeps=substeps)
+    currents = rng.uniform(-3.0, 3.0, (4, 12))
+
+    def same_as_afresh():
+        expected = _advanced_afresh(sim, currents)
+        np.testing.assert_array_equal(sim.run(currents).joints, expected[:, :8])
+        np.testing.assert_array_equal(sim.state.tensions, expected[-1, 20:])
+
+    same_as_afresh()                  # the potential kept from the call before
+    sim.set_load(200.0)               # the weights and end force the key holds
+    same_as_afresh()
+    sim.set_load(1e300)               # a call that fails, its state restored
+    with pytest.raises(ModelError):
+        sim.run(np.zeros((3, 12)))
+    sim.set_load(0.0)
+    same_as_afresh()
+    sim.reset(np.full(8, 0.02))
+    same_as_afresh()
+    sim._state[:8] += 1e-3            # moved by someone else: the key's q differs
+    same_as_afresh()

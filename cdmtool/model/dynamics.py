@@ -38,6 +38,7 @@ from cdmtool.model.drive import (
     motor_speed_to_rotor_rpm,
     slider_to_motor_angle,
 )
+from cdmtool.model.kernels import simulate_work
 from cdmtool.model.kinematics import as_joints
 from cdmtool.model.parameters import (
     GRAVITY_M_S2,
@@ -138,6 +139,7 @@ class ArmDynamics:
         # the state and readings before an advance, restored if it fails
         self._saved = (self._state.copy(), self._out.copy())
         self._one = (np.zeros((1, N_CABLES)), np.empty((1, N_JOINTS + 2 * N_CABLES)))
+        self._work = simulate_work(N_JOINTS, N_CABLES)
         self._time = 0.0
         self.set_load(load_g, end_force_n)
         self.reset()
@@ -209,16 +211,16 @@ class ArmDynamics:
     @property
     def kernel_args(self) -> tuple:
         """What a caller that runs :func:`cdmtool.model.kernels.simulate` itself (a compiled
-        loop of many periods) passes: (state, params, loads, dt, substeps, out, saved state,
-        saved out) — the live arrays; save the state into the last two before each call and
-        report each call with :meth:`advanced`."""
+        loop of many periods) passes: (state, params, loads, dt, substeps, out, work, saved
+        state, saved out) — the live arrays; save the state into the last two before each call
+        and report each call with :meth:`advanced`."""
         return (self._state, self._arrays, self._loads, self.dt, self.substeps, self._out,
-                *self._saved)
+                self._work, *self._saved)
 
     def _advance(self, currents: np.ndarray, record: np.ndarray) -> None:
         self._saved[0][:], self._saved[1][:] = self._state, self._out
         bad = self._kernels.simulate(self._state, currents, self._arrays, self._loads, self.dt,
-                                     self.substeps, record, self._out)
+                                     self.substeps, record, self._out, self._work)
         self.advanced(bad, currents)
 
     def advanced(self, bad: int, currents: np.ndarray) -> None:

@@ -264,7 +264,40 @@ def mass_matrix(q, params, end_mass, mass):
     _mass_matrix(rot, pos, arr, end_mass, mass)
 
 
-def simulate(state, currents, params, load, dt, substeps, record, out):
+def simulate_work(nq, nc):
+    """The arrays :func:`simulate` works in, kept by its caller between calls: frames,
+    cable lengths and Jacobian, gradient, right-hand side, mass matrix, sliders, and the
+    potential of the state the last period ended in (its tensions, and the point it was
+    computed at: a flag, q, X, the link weights and the end force)."""
+    return (np.empty((nq + 1, 3, 3)), np.empty((nq + 1, 3)), np.empty(nc), np.empty((nc, nq)),
+            np.empty(nq), np.empty(nq), np.empty((nq, nq)), np.empty(nc), np.empty(nc),
+            np.zeros(1 + nq + nc + 7))
+
+
+def _potential_kept(key, q, slider, weight, force):
+    """Whether the work arrays hold the potential at (q, X, weights, end force)."""
+    if key[0] != 1.0:
+        return False
+    i = 1
+    for values in (q, slider, weight, force):
+        for j in range(values.shape[0]):
+            if key[i] != values[j]:
+                return False
+            i += 1
+    return True
+
+
+def _keep_potential(key, q, slider, weight, force):
+    """Mark the work arrays' potential as the one at (q, X, weights, end force)."""
+    key[0] = 1.0
+    i = 1
+    for values in (q, slider, weight, force):
+        for j in range(values.shape[0]):
+            key[i] = values[j]
+            i += 1
+
+
+def simulate(state, currents, params, load, dt, substeps, record, out, work):
     """Advance the arm and its motors by len(currents) control periods of dt seconds.
 
     state (updated in place) = [q (8) rad | q̇ (8) rad/s | θ (12) motor output angles, rad |
@@ -282,6 +315,10 @@ def simulate(state, currents, params, load, dt, substeps, record, out):
 
     Writes [q | X | T] after each period into the rows of ``record`` (n, 8 + 12 + 12) and
     [T (12) | end point (3) | last clamped currents (12)] of the final state into ``out``.
+    ``work``: :func:`simulate_work`'s arrays, kept between calls with the same ``params``:
+    the potential computed at the state a period ends in (for its tensions) is the one its
+    next period's first step needs, so that step takes it from there, in this call or the
+    next (the same numbers: the same inputs).
     Returns −1; or, without touching anything, the flat index of the first current that is
     not finite; or −2 − n if the state stopped being finite in period n (the caller restores it).
     """
@@ -295,19 +332,21 @@ def simulate(state, currents, params, load, dt, substeps, record, out):
     theta, omega = state[2 * nq:2 * nq + nc], state[2 * nq + nc:]
     weight, force, end_mass = load[:-4], load[-4:-1], load[-1]
     tension, point, applied = out[:nc], out[nc:nc + 3], out[nc + 3:]
-    rot, pos = np.empty((nq + 1, 3, 3)), np.empty((nq + 1, 3))
-    lengths, jac = np.empty(nc), np.empty((nc, nq))
-    grad, rhs, mass = np.empty(nq), np.empty(nq), np.empty((nq, nq))
-    slider = np.empty(nc)
+    rot, pos, lengths, jac, grad, rhs, mass, slider, kept_tension, key = work
     h = dt / substeps
     to_mm = arr.lead / (2.0 * math.pi)
     to_nm = arr.lead * 1e-3 / (2.0 * math.pi)
     inertia, viscous = arr.output_inertia, arr.viscous_friction
     for n in range(currents.shape[0]):
-        for _ in range(substeps):
+        for step in range(substeps):
             for c in range(nc):
                 slider[c] = arr.direction[c] * theta[c] * to_mm
-            _potential(q, slider, arr, weight, force, rot, pos, lengths, jac, tension, grad)
+            if step == 0 and _potential_kept(key, q, slider, weight, force):
+                for c in range(nc):
+                    tension[c] = kept_tension[c]
+            else:
+                key[0] = 0.0
+                _potential(q, slider, arr, weight, force, rot, pos, lengths, jac, tension, grad)
             _mass_matrix(rot, pos, arr, end_mass, mass)
             for i in range(nq):
                 s = 0.0
@@ -332,6 +371,7 @@ def simulate(state, currents, params, load, dt, substeps, record, out):
                 theta[c] += h * omega[c]
         for c in range(nc):
             slider[c] = arr.direction[c] * theta[c] * to_mm
+        key[0] = 0.0
         check = _potential(q, slider, arr, weight, force, rot, pos, lengths, jac, tension, grad)
         for i in range(nq):
             check += qd[i]
@@ -339,6 +379,9 @@ def simulate(state, currents, params, load, dt, substeps, record, out):
             check += omega[c]
         if not math.isfinite(check):
             return -2 - n
+        _keep_potential(key, q, slider, weight, force)
+        for c in range(nc):
+            kept_tension[c] = tension[c]
         for i in range(nq):
             record[n, i] = q[i]
         for c in range(nc):
@@ -347,6 +390,7 @@ def simulate(state, currents, params, load, dt, substeps, record, out):
     if currents.shape[0] == 0:
         for c in range(nc):
             slider[c] = arr.direction[c] * theta[c] * to_mm
+        key[0] = 0.0
         _potential(q, slider, arr, weight, force, rot, pos, lengths, jac, tension, grad)
     for i in range(3):
         point[i] = pos[nq, i]

@@ -176,7 +176,7 @@ def run_ticks(k0, k1, noise, noise_first, a):
     pending, applied, sent = a.plant
     noise_sd, resolution, offset, gear, encoder_counts, rpm_per_rad_s = a.hardware
     angle, rpm, current_counts, tension = a.readings
-    (state, params, loads, dt, substeps, out, saved_state, saved_out, currents,
+    (state, params, loads, dt, substeps, out, work, saved_state, saved_out, currents,
      record) = a.dynamics
     counts, last_time, last_rpm, lost, unwrap_period = a.unwrap
     mm_per_count, mm_s_per_rpm = a.scale
@@ -249,7 +249,7 @@ def run_ticks(k0, k1, noise, noise_first, a):
             currents[0, c] = applied[c]
         saved_state[:] = state
         saved_out[:] = out
-        bad = simulate(state, currents, params, loads, dt, substeps, record, out)
+        bad = simulate(state, currents, params, loads, dt, substeps, record, out, work)
         if bad != -1:
             return k, CHUNK_MODEL_ERROR, bad
     return k1, CHUNK_DONE, -1
