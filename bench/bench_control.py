@@ -6,7 +6,7 @@
    loop, C610 quantization; goal ≤ 50 µs);
 2. the writer process's work for a tick, in this process on the same ticks, before (a dict,
    ``orjson.dumps`` and mcap's ``Writer.add_message`` a tick, zstd level 3) and now (a block
-   at a time: :func:`cdmtool.runlog.writer.write_ticks`, zstd level 1), with the file sizes;
+   at a time: :func:`cdmtool.runlog.messages.write_ticks`, zstd level 1), with the file sizes;
 3. sustained run-log writing through :class:`~cdmtool.runlog.writer.RunLogWriter`: ticks
    written per second (goal ≥ 70,000), and the slowest hand-over;
 4. raw CAN frames beside 1,000 ticks/s: 20 frames a tick through ``frame()`` (goal ≥ 20,000
@@ -96,7 +96,8 @@ def _now(cables: np.ndarray, scalars: np.ndarray, level: int) -> int:
         n = len(scalars[start:start + BLOCK_TICKS])
         encoder.cables[:n] = cables[start:start + n]  # what the pipe's read does
         encoder.scalars[:n] = scalars[start:start + n]
-        runlog_messages.write_ticks(mcap, channels, encoder, n)
+        runlog_messages.write_ticks(mcap, channels, encoder, encoder.cables[:n],
+                                    encoder.scalars[:n])
     mcap.finish()
     return len(stream.getvalue())
 

@@ -41,11 +41,16 @@ def _values(k: int, n: int = 12) -> dict[str, np.ndarray]:
     return {name: np.arange(n) + 100.0 * i + 0.001 * k for i, name in enumerate(TICK_CABLE_FIELDS)}
 
 
-def test_round_trip_of_every_channel(tmp_path: Path):
+#: the two writers: a process of its own (stream), a thread of the run's process (simulation)
+WRITERS = pytest.mark.parametrize("in_process", [False, True], ids=["process", "thread"])
+
+
+@WRITERS
+def test_round_trip_of_every_channel(tmp_path: Path, in_process):
     path = tmp_path / "run.mcap"
     meta = {"cdmtool_version": "0.1.0", "impedance": "on"}
     with RunLogWriter(path, metadata=meta, attachments=(("profile.csv", "text/csv", b"a,b\n"),),
-                      start_ns=1_700_000_000_000_000_000) as log:
+                      start_ns=1_700_000_000_000_000_000, in_process=in_process) as log:
         log.event(0.0, "start", "sim run")
         for k in range(250):
             log.tick(k * 1e-3, _values(k), compute_us=12.5, late_us=0.25)
@@ -66,13 +71,48 @@ def test_round_trip_of_every_channel(tmp_path: Path):
     assert run.end_point["z_mm"].tolist() == [0.0, -1.0, -2.0]
     assert run.events[["kind", "reason"]].values.tolist() == [["start", "sim run"],
                                                               ["stop", "profile done"]]
+    assert log.ticks_written == 250
 
 
-def test_any_mcap_reader_opens_it_with_its_schemas(tmp_path: Path):
+@WRITERS
+@pytest.mark.parametrize("kept", [False, True])
+def test_ticks_and_end_points_given_many_at_once_read_as_given(tmp_path: Path, in_process,
+                                                               kept):
+    """What a simulation hands over a second at a time: ticks (kept: the writer thread reads
+    them where they are) between single ticks, and end points, in time order."""
+    path = tmp_path / "run.mcap"
+    rng = np.random.default_rng(2)
+    cables = rng.normal(size=(2500, len(TICK_CABLE_FIELDS), 12))
+    times = np.arange(2500) * 1e-3
+    points = rng.normal(size=(2500, 3))
+    with RunLogWriter(path, start_ns=10**18, in_process=in_process) as log:
+        log.tick(0.0, {name: cables[0, i] for i, name in enumerate(TICK_CABLE_FIELDS)})
+        for k in range(1, 2500, 1200):
+            log.ticks(times[k:k + 1200], cables[k:k + 1200], compute_us=3.0, kept=kept)
+            log.end_points(times[k:k + 1200:10], points[k:k + 1200:10])
+        log.end_points(times[:0], points[:0])
+    run = read_run_log(path)
+    np.testing.assert_array_equal(run.ticks["time_s"], times)
+    for i, name in enumerate(TICK_CABLE_FIELDS):
+        np.testing.assert_array_equal(run.ticks[tick_column(3, name)], cables[:, i, 2])
+    assert run.ticks["compute_us"].tolist() == [0.0] + [3.0] * 2499
+    np.testing.assert_array_equal(run.end_point["time_s"], times[1:2500:10])
+    np.testing.assert_array_equal(run.end_point[["x_mm", "y_mm", "z_mm"]], points[1:2500:10])
+    assert log.ticks_written == 2500
+
+
+def test_end_points_of_another_shape_are_refused(tmp_path: Path):
+    log = RunLogWriter(tmp_path / "run.mcap")  # not opened: refused before any copy
+    with pytest.raises(ValueError, match=r"end points of shape \(2, 2\), not \(2, 3\)"):
+        log.end_points(np.zeros(2), np.zeros((2, 2)))
+
+
+@WRITERS
+def test_any_mcap_reader_opens_it_with_its_schemas(tmp_path: Path, in_process):
     """Another reader (mcap with mcap_ros2's decoder, as Foxglove) decodes the ticks from the
     log's own schema, every field by its name."""
     path = tmp_path / "run.mcap"
-    with RunLogWriter(path, n_cables=3, start_ns=10**18) as log:
+    with RunLogWriter(path, n_cables=3, start_ns=10**18, in_process=in_process) as log:
         for k in range(5):
             log.tick(k * 1e-3, _values(k, 3), compute_us=12.5, late_us=k)
     with open(path, "rb") as f:
@@ -99,7 +139,7 @@ _KILLED_WRITER = """
 import sys, time, numpy as np
 from cdmtool.runlog.writer import RunLogWriter
 from cdmtool.runlog.schema import TICK_CABLE_FIELDS
-log = RunLogWriter(sys.argv[1], flush_interval=0.2).open()
+log = RunLogWriter(sys.argv[1], flush_interval=0.2, in_process=sys.argv[2] == "1").open()
 values = {name: np.zeros(12) for name in TICK_CABLE_FIELDS}
 k = 0
 while True:
@@ -119,9 +159,10 @@ def _ticks_on_disk(path: Path) -> int:
         return 0
 
 
-def test_a_log_killed_with_sigkill_reads_up_to_its_last_flush(tmp_path: Path):
+@WRITERS
+def test_a_log_killed_with_sigkill_reads_up_to_its_last_flush(tmp_path: Path, in_process):
     path = tmp_path / "killed.mcap"
-    proc = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(path)],
+    proc = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(path), str(int(in_process))],
                             stdout=subprocess.PIPE, text=True)
     try:
         written = 0
@@ -142,11 +183,12 @@ def test_a_log_killed_with_sigkill_reads_up_to_its_last_flush(tmp_path: Path):
     np.testing.assert_allclose(np.diff(run.frames.time_s), 1e-3)
 
 
-def test_an_existing_log_is_not_overwritten(tmp_path: Path):
+@WRITERS
+def test_an_existing_log_is_not_overwritten(tmp_path: Path, in_process):
     path = tmp_path / "run.mcap"
     path.write_bytes(b"keep")
     with pytest.raises(FileError, match="already exists"):
-        RunLogWriter(path).open()
+        RunLogWriter(path, in_process=in_process).open()
     assert path.read_bytes() == b"keep"
 
 
@@ -178,6 +220,24 @@ def test_a_writer_process_that_dies_is_a_file_error_at_close_not_a_hang(tmp_path
         log.close()
 
 
+def test_a_writer_thread_that_fails_is_a_file_error_at_close_not_a_hang(tmp_path: Path,
+                                                                       monkeypatch):
+    """A disk that fills under the in-process writer: the loop goes on queueing (the thread
+    keeps taking what comes, so nothing waits and nothing piles up), close raises."""
+    from cdmtool.runlog import writer_process
+
+    def full(self, cables, scalars):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(writer_process.LogFile, "write_ticks", full)
+    log = RunLogWriter(tmp_path / "run.mcap", in_process=True).open()
+    for k in range(1000):
+        log.tick(k * 1e-3, _values(k))
+    with pytest.raises(FileError, match="cannot write run log .*No space left on device"):
+        log.close()
+    assert log._queue.empty()
+
+
 def test_ctrl_c_to_the_process_group_does_not_cut_the_log(tmp_path: Path):
     """A terminal's Ctrl-C reaches every process of its group: the writer ignores it, the
     run decides when the log ends — also at once, while the writer's interpreter still starts
@@ -199,8 +259,8 @@ def test_ctrl_c_to_the_process_group_does_not_cut_the_log(tmp_path: Path):
 
 # -- raw CAN frames ------------------------------------------------------------------------------
 
-def _frames_log(path: Path, n: int, metadata: dict[str, str] | None = None
-                ) -> dict[str, np.ndarray]:
+def _frames_log(path: Path, n: int, metadata: dict[str, str] | None = None,
+                in_process: bool = False) -> dict[str, np.ndarray]:
     """A log with ticks and n frames a direction (frame() and, for a third, frames())."""
     rng = np.random.default_rng(5)
     sent = {"time_s": np.arange(2 * n) * 2.5e-4, "direction": np.tile(["tx", "rx"], n),
@@ -209,7 +269,8 @@ def _frames_log(path: Path, n: int, metadata: dict[str, str] | None = None
     sent["data"] = rng.integers(0, 256, (2 * n, 8)).astype(np.uint8)
     sent["data"][np.arange(8) >= sent["dlc"][:, None]] = 0
     batch = slice(2 * n - 2 * n // 3, 2 * n)
-    with RunLogWriter(path, start_ns=1_700_000_000 * 10**9, metadata=metadata) as log:
+    with RunLogWriter(path, start_ns=1_700_000_000 * 10**9, metadata=metadata,
+                      in_process=in_process) as log:
         log.event(0.0, "start", "test")
         for i in range(batch.start):
             if i % 4 == 0:
@@ -226,10 +287,11 @@ def _frames_log(path: Path, n: int, metadata: dict[str, str] | None = None
     return sent
 
 
-def test_frames_round_trip_with_their_direction_bus_and_time(tmp_path: Path):
+@WRITERS
+def test_frames_round_trip_with_their_direction_bus_and_time(tmp_path: Path, in_process):
     path = tmp_path / "run.mcap"
     n = BLOCK_FRAMES + 700  # frames in more than one block, and a block split by frames()
-    sent = _frames_log(path, n)
+    sent = _frames_log(path, n, in_process=in_process)
     run = read_run_log(path)
     assert run.counts[TX_TOPIC] == run.counts[RX_TOPIC] == n
     assert run.counts[TICK_TOPIC] == len(run.ticks) > 0
@@ -443,7 +505,7 @@ def test_a_chunk_that_cannot_be_written_is_an_error_at_the_next_flush():
     encoder = runlog_messages.TickEncoder(12)
     encoder.cables[:] = np.random.default_rng(0).normal(size=encoder.cables.shape)
     encoder.scalars[:, 0] = np.arange(len(encoder.scalars)) * 1e-3
-    runlog_messages.write_ticks(mcap, channels, encoder, len(encoder.scalars))
+    runlog_messages.write_ticks(mcap, channels, encoder, encoder.cables, encoder.scalars)
     with pytest.raises(OSError, match="No space left"):
         mcap.flush()
 

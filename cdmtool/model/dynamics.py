@@ -213,7 +213,7 @@ class ArmDynamics:
         """What a caller that runs :func:`cdmtool.model.kernels.simulate` itself (a compiled
         loop of many periods) passes: (state, params, loads, dt, substeps, out, work, saved
         state, saved out) — the live arrays; save the state into the last two before each call
-        and report each call with :meth:`advanced`."""
+        and report each call with :meth:`advanced` (many that succeeded: :meth:`advanced_by`)."""
         return (self._state, self._arrays, self._loads, self.dt, self.substeps, self._out,
                 self._work, *self._saved)
 
@@ -237,6 +237,15 @@ class ArmDynamics:
                              f"beyond what the model can integrate (the state before the call is "
                              f"kept)")
         self._time += currents.shape[0] * self.dt
+
+    def advanced_by(self, periods: int) -> None:
+        """Account for ``periods`` one-period calls of the simulate kernel that succeeded (a
+        caller's compiled loop, :attr:`kernel_args`): the time advances as that many
+        :meth:`step` calls advance it, to the bit."""
+        t, dt = self._time, self.dt
+        for _ in range(periods):
+            t += dt
+        self._time = t
 
     def step(self, currents_a: object) -> DynamicsState:
         """Apply motor currents (A, (12,)) for one period ``dt`` and read the new state."""

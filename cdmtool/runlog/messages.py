@@ -40,12 +40,17 @@ class TickEncoder:
         self._messages["encapsulation"] = np.void(can_msgs.CDR_LE)
 
     def messages(self, n: int) -> np.ndarray:
-        """The messages of the first ``n`` ticks: (n, bytes a message) uint8."""
+        """The messages of the first ``n`` ticks of its buffers: (n, bytes a message) uint8."""
+        return self.encode(self.cables[:n], self.scalars[:n])
+
+    def encode(self, cables: np.ndarray, scalars: np.ndarray) -> np.ndarray:
+        """The messages of n ≤ ``size`` ticks given as (n, fields, cables) and (n, scalars)
+        values: (n, bytes a message) uint8, valid until the next call."""
+        n = len(scalars)
         messages = self._messages[:n]
         values = messages["values"]
-        scalars = len(SCALAR_FIELDS)
-        values[:, :scalars] = self.scalars[:n]
-        values[:, scalars:] = self.cables[:n].reshape(n, -1)
+        values[:, :len(SCALAR_FIELDS)] = scalars
+        values[:, len(SCALAR_FIELDS):] = cables.reshape(n, -1)
         return messages.view(np.uint8).reshape(n, -1)
 
 
@@ -92,12 +97,19 @@ def log_times(start_ns: int, time_s: np.ndarray) -> np.ndarray:
     return start_ns + np.rint(np.asarray(time_s) * 1e9).astype(np.int64)
 
 
-def write_ticks(mcap: McapFile, channels: RunLogChannels, encoder: TickEncoder, n: int) -> None:
-    """The first n ticks of ``encoder``'s buffers as /cdmtool/tick messages."""
+def write_ticks(mcap: McapFile, channels: RunLogChannels, encoder: TickEncoder,
+                cables: np.ndarray, scalars: np.ndarray) -> None:
+    """Ticks given as (n, fields, cables) and (n, scalars) values (``encoder``'s buffers, or
+    any) as /cdmtool/tick messages, ``encoder``'s size at a time."""
     channel = channels.ids[TICK_TOPIC]
-    _add_messages(mcap, channel, channels.ticks + np.arange(n),
-                  log_times(channels.start_ns, encoder.scalars[:n, 0]), encoder.messages(n))
-    channels.ticks += n
+    size = len(encoder.scalars)
+    for i in range(0, len(scalars), size):
+        part = scalars[i:i + size]
+        n = len(part)
+        _add_messages(mcap, channel, channels.ticks + np.arange(n),
+                      log_times(channels.start_ns, part[:, 0]),
+                      encoder.encode(cables[i:i + size], part))
+        channels.ticks += n
 
 
 def _add_messages(mcap: McapFile, channel: np.ndarray | int, sequence: np.ndarray,

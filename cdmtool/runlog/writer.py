@@ -22,6 +22,10 @@ none can kill it before it ignores them (a Ctrl-C just after the log file appear
 traceback from its imports, a 0-byte log, "Broken pipe"). The file is written in place, not
 through a temporary file, for that reason.
 
+A simulation, not bound to real time, opens it ``in_process``: a thread of its own process
+writes the same records (:class:`~cdmtool.runlog.writer_process.LogFile`) while the compiled
+chunks run without the interpreter lock, and ticks handed over ``kept`` are read where they are.
+
 The blocks and their transport are :mod:`cdmtool.runlog.blocks`', the messages
 :mod:`cdmtool.runlog.messages`', the writer process :mod:`cdmtool.runlog.writer_process`'.
 """
@@ -67,7 +71,6 @@ from cdmtool.runlog.blocks import (
 )
 from cdmtool.runlog.schema import (
     END_POINT_FIELDS,
-    END_POINT_TOPIC,
     EVENT_KINDS,
     EVENTS_TOPIC,
 )
@@ -105,16 +108,25 @@ class RunLogWriter:
     ``metadata``: the ``cdmtool`` metadata record (string values); ``attachments``:
     (name, media type, bytes) — the profile and the config; ``start_ns``: the wall-clock time of
     the run's time 0 (default now), so that message log times are real times.
+
+    ``in_process``: the records are written by a thread of this process instead (what a
+    simulation that is not bound to real time wants: no process to start, no pipe, and its
+    compiled chunks release the interpreter lock to the thread). The file is the same; what
+    differs is a crash: a process killed with SIGKILL leaves the log up to its last flush
+    (``flush_interval`` of wall time), not up to its last block.
     """
 
     def __init__(self, path: str | Path, n_cables: int = 12, *,
                  metadata: Mapping[str, str] | None = None,
                  attachments: tuple[tuple[str, str, bytes], ...] = (),
                  start_ns: int | None = None, flush_interval: float = 0.5,
-                 sender_thread: bool = True):
+                 sender_thread: bool = True, in_process: bool = False):
         self.path = Path(path)
         #: False: no sender thread; the loop calls :meth:`pump` in its spare time
         self.sender_thread = bool(sender_thread)
+        #: True: the log is written by a thread of this process, not by a writer process
+        self.in_process = bool(in_process)
+        self._writer: threading.Thread | None = None
         self._outbox: list = []       # pump's buffers not yet written, and blocks to recycle
         self._open = False            # without a sender thread: open, pump() may write
         self.n_cables = n_cables
@@ -148,6 +160,13 @@ class RunLogWriter:
             raise FileError(f"run log {self.path} already exists; choose another name") from None
         except OSError as e:
             raise FileError(f"cannot write run log {self.path}: {e.strerror or e}") from None
+        if self.in_process:
+            if self.attachments:
+                self._queue.put(("attachments", tuple(self.attachments)))
+            self._writer = threading.Thread(target=self._write_here, name="cdmtool-runlog-write",
+                                            daemon=True)
+            self._writer.start()
+            return self
         # a fresh interpreter that imports only the writer process's modules (not the
         # caller's __main__, as multiprocessing's spawn would), talking through two pipes
         to_child, from_parent = os.pipe()
@@ -220,11 +239,13 @@ class RunLogWriter:
             self._block = None
 
     def ticks(self, time_s: np.ndarray, cables: np.ndarray, compute_us: np.ndarray | float = 0.0,
-              late_us: np.ndarray | float = 0.0) -> None:
+              late_us: np.ndarray | float = 0.0, *, kept: bool = False) -> None:
         """Record k ticks at once: ``cables`` (k, fields, n) with the per-cable fields in the
         schema's order (``TICK_CABLE_FIELDS``), ``time_s`` (k,), ``compute_us`` and
         ``late_us`` (k,) or one value for all. A few block copies instead of k calls of
-        :meth:`tick` (what a simulation that runs a second of ticks at a time wants)."""
+        :meth:`tick` (what a simulation that runs a second of ticks at a time wants).
+        ``kept``: the caller leaves ``cables`` as they are until the log is closed, so that a
+        writer in this process (``in_process``) reads them where they are, not copied."""
         time_s = np.asarray(time_s, dtype=float).reshape(-1)
         k = len(time_s)
         cables = np.asarray(cables, dtype=float)
@@ -235,6 +256,11 @@ class RunLogWriter:
         scalars[:, 0] = time_s
         scalars[:, 1] = compute_us
         scalars[:, 2] = late_us
+        if kept and self.in_process:
+            if k:
+                self._flush_blocks()
+                self._queue.put(("tick_rows", scalars, cables))
+            return
         done = 0
         while done < k:
             block = self._block if self._block is not None else self._take_block()
@@ -340,9 +366,21 @@ class RunLogWriter:
                 self._frames = None
 
     def end_point(self, time_s: float, point_mm: np.ndarray) -> None:
-        self._flush_blocks()
-        self._queue.put((END_POINT_TOPIC, time_s, {"time_s": float(time_s), **{
-            k: float(v) for k, v in zip(END_POINT_FIELDS, point_mm)}}))
+        """The end point (mm, base frame) at ``time_s``."""
+        self.end_points(np.array([time_s]), np.reshape(point_mm, (1, -1)))
+
+    def end_points(self, time_s: np.ndarray, points_mm: np.ndarray) -> None:
+        """k end points at once: ``time_s`` (k,), ``points_mm`` (k, 3) — one item for the
+        writer, which makes their messages (what a simulation that logs a second of ticks at a
+        time wants)."""
+        time_s = np.array(time_s, dtype=float).reshape(-1)
+        points_mm = np.array(points_mm, dtype=float)
+        if points_mm.shape != (len(time_s), len(END_POINT_FIELDS)):
+            raise ValueError(f"end points of shape {points_mm.shape}, not ({len(time_s)}, "
+                             f"{len(END_POINT_FIELDS)})")
+        if len(time_s):
+            self._flush_blocks()
+            self._queue.put(("end_points", time_s, points_mm))
 
     def event(self, time_s: float, kind: str, reason: str) -> None:
         """A start, tare, fault, warning, stopping (a soft stop begins) or stop, with its
@@ -391,6 +429,14 @@ class RunLogWriter:
 
     def close(self) -> None:
         """Write what is queued, the summary and the footer; raises FileError if writing failed."""
+        if self._writer is not None:
+            self._flush_blocks()
+            self._queue.put(None)
+            self._writer.join()
+            self._writer = None
+            if self._error is not None:
+                raise FileError(f"cannot write run log {self.path}: {self._error}")
+            return
         if self._open:
             self._open = False
             self._flush_blocks()
@@ -485,6 +531,53 @@ class RunLogWriter:
             pipe.close()
 
 
+    # -- the writer thread (in_process) --------------------------------------------------
+    def _write_here(self) -> None:
+        """Write the queued blocks and messages into the file, as the writer process does,
+        closing the chunk in progress every ``flush_interval`` s, until told to finish (None).
+        After a failure it goes on taking what is queued, so that the loop neither waits nor
+        fills the memory; :meth:`close` raises the failure."""
+        from cdmtool.runlog.writer_process import LogFile
+
+        log = None
+        try:
+            with open(self.path, "r+b") as f:
+                log = LogFile(f, self.n_cables, self.metadata, self.start_ns,
+                              ticks_at_once=_THREAD_TICKS)
+                last_flush = time.monotonic()
+                while True:
+                    wait = self.flush_interval - (time.monotonic() - last_flush)
+                    try:
+                        item = self._queue.get(timeout=max(wait, 0.0))
+                    except queue.Empty:
+                        item = ()
+                    if item is None:
+                        log.finish()
+                        break
+                    if isinstance(item, Block):
+                        log.write_ticks(item.cables[:item.count], item.scalars[:item.count])
+                        self._recycle(item)
+                    elif isinstance(item, FrameBlock):
+                        log.write_item(("frames", item.count,
+                                        item.bytes[:item.count * FRAME_ROW.itemsize]))
+                        self._recycle(item)
+                    elif item and item[0] == "tick_rows":   # ticks(kept=True): not copied
+                        log.write_ticks(item[2], item[1])
+                    elif item:
+                        log.write_item(item)
+                    if time.monotonic() - last_flush >= self.flush_interval:
+                        log.flush()
+                        last_flush = time.monotonic()
+        except Exception as e:  # raised by close, as the writer process's failure is
+            self._error = f"{getattr(e, 'strerror', None) or e}"
+            while self._queue.get() is not None:
+                pass
+            return
+        self.ticks_written, self.frames_written = log.ticks, log.frames
+
+
+#: ticks the writer thread (in_process) encodes at once: about one chunk (CHUNK_SIZE)
+_THREAD_TICKS = 1000
 #: blocks of each kind made at open for a loop that pumps (pump() recycles them)
 _SPARE_BLOCKS = 4
 #: most items in one write to the writer process (each block is two or one buffers)

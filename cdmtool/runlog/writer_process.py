@@ -18,9 +18,9 @@ import orjson
 from cdmtool import interrupts
 from cdmtool.formats.frames import FRAME_ROW
 from cdmtool.formats.mcap_records import McapFile
-from cdmtool.runlog.blocks import read_exactly
+from cdmtool.runlog.blocks import BLOCK_TICKS, read_exactly
 from cdmtool.runlog.messages import RunLogChannels, TickEncoder, write_frames, write_ticks
-from cdmtool.runlog.schema import METADATA_NAME, PROFILE
+from cdmtool.runlog.schema import END_POINT_FIELDS, END_POINT_TOPIC, METADATA_NAME, PROFILE
 
 
 def receive_batch(fd: int, log: LogFile) -> list:
@@ -34,7 +34,7 @@ def receive_batch(fd: int, log: LogFile) -> list:
             n = item[1]
             read_exactly(fd, encoder.cables[:n].nbytes, encoder.cables)
             read_exactly(fd, encoder.scalars[:n].nbytes, encoder.scalars)
-            log.write_ticks(n)
+            log.write_ticks(encoder.cables[:n], encoder.scalars[:n])
         elif isinstance(item, tuple) and item[0] == "frames":
             items.append(("frames", item[1], read_exactly(fd, item[1] * FRAME_ROW.itemsize)))
         else:
@@ -62,11 +62,12 @@ class LogFile:
     summary, :meth:`flush` closes the chunk in progress (a cut file reads up to there).
     ``ticks`` and ``frames`` count what was written."""
 
-    def __init__(self, f, n_cables: int, metadata: dict[str, str], start_ns: int):
+    def __init__(self, f, n_cables: int, metadata: dict[str, str], start_ns: int,
+                 ticks_at_once: int = BLOCK_TICKS):
         self.mcap = McapFile(f)
         self.mcap.start(profile=PROFILE, library="cdmtool")
         self.channels = RunLogChannels(self.mcap, n_cables, start_ns)
-        self.encoder = TickEncoder(n_cables)
+        self.encoder = TickEncoder(n_cables, ticks_at_once)
         self.mcap.add_metadata(METADATA_NAME, metadata)
         self.mcap.flush()
 
@@ -78,9 +79,10 @@ class LogFile:
     def frames(self) -> int:
         return int(self.channels.frames.sum())
 
-    def write_ticks(self, n: int) -> None:
-        """The first ``n`` ticks of :attr:`encoder`'s buffers."""
-        write_ticks(self.mcap, self.channels, self.encoder, n)
+    def write_ticks(self, cables: np.ndarray, scalars: np.ndarray) -> None:
+        """Ticks as (n, fields, cables) and (n, scalars) values (:attr:`encoder`'s buffers,
+        or any)."""
+        write_ticks(self.mcap, self.channels, self.encoder, cables, scalars)
 
     def write_item(self, item: tuple) -> None:
         """Anything but ticks (:func:`write_item`)."""
@@ -140,14 +142,20 @@ def report(result, message) -> None:
 
 
 def write_item(mcap: McapFile, channels: RunLogChannels, item: tuple) -> None:
-    """Write one item from the pipe but ticks: the attachments, a block of frames, an end
-    point or an event."""
+    """Write one item from the pipe but ticks: the attachments, a block of frames, end points
+    or an event."""
     if item[0] == "attachments":
         for name, media_type, data in item[1]:
             mcap.add_attachment(channels.start_ns, channels.start_ns, name, media_type, data)
         return
     if item[0] == "frames":
         write_frames(mcap, channels, np.frombuffer(item[2], dtype=FRAME_ROW, count=item[1]))
+        return
+    if item[0] == "end_points":
+        channel = channels.ids[END_POINT_TOPIC]
+        for t, point in zip(item[1].tolist(), item[2].tolist()):
+            mcap.add_message(channel, channels.start_ns + round(t * 1e9), orjson.dumps(
+                {"time_s": t, **dict(zip(END_POINT_FIELDS, point))}))
         return
     topic, time_s, message = item
     t = channels.start_ns + round(time_s * 1e9)  # as log_times: to the ns, half to even

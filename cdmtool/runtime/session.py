@@ -243,12 +243,12 @@ def profile_bytes(profile: Profile, profile_path: Path | None) -> bytes:
 
 def open_run_log(log_path: Path, metadata: dict[str, str], profile: Profile,
                  profile_path: Path | None, start_ns: int | None = None,
-                 sender_thread: bool = True):
+                 sender_thread: bool = True, in_process: bool = False):
     """Open the run log (a :class:`~cdmtool.runlog.writer.RunLogWriter`, open) with
     ``metadata`` plus the profile's SHA-256, the profile (its file as it is, or the profile as
     CSV) and the config as attachments; ``start_ns``: the wall-clock time of the log's time 0
-    (default now); ``sender_thread`` False: the caller pumps it. A profile file that cannot be
-    read is a
+    (default now); ``sender_thread`` False: the caller pumps it; ``in_process``: written by a
+    thread of this process, not a writer process. A profile file that cannot be read is a
     :class:`FileError`, raised before the log exists."""
     from cdmtool.runlog.writer import RunLogWriter
 
@@ -260,7 +260,7 @@ def open_run_log(log_path: Path, metadata: dict[str, str], profile: Profile,
     writer = RunLogWriter(log_path, N_CABLES, metadata=metadata, attachments=(
         (name, media, attached),
         ("config.toml", "application/toml", metadata["config"].encode())), start_ns=start_ns,
-        sender_thread=sender_thread)
+        sender_thread=sender_thread, in_process=in_process)
     writer.open()
     return writer
 

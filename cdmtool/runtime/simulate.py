@@ -186,7 +186,8 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
         interrupts.check()   # a stop signal noted before the run: no log, zero current
         if log_path is not None:   # held: a stop signal while it opens ends in safe_stop
             with interrupts.held():
-                writer = open_run_log(log_path, metadata, profile, profile_path)
+                writer = open_run_log(log_path, metadata, profile, profile_path,
+                                      in_process=True)
             loop.writer = writer
         event(0.0, "start", f"simulated run: {n} ticks at {CONTROL_RATE_HZ:g} Hz, load "
                             f"{load_g:g} g, impedance {'on' if settings.impedance else 'off'}, "
@@ -294,8 +295,7 @@ class _Chunks:
         loop.recording.count = recorded
         if stepped > 0:
             plant.last_sent = self.sent.copy()
-        for _ in range(stepped):
-            plant.dynamics.advanced(-1, self.currents)
+        plant.dynamics.advanced_by(stepped)
         plant.state = plant.dynamics.state
         self._k0, self._k1 = k0, recorded
         return k, status, bad
@@ -317,13 +317,13 @@ class _Chunks:
         for at, kind, reason in ticks + [(self._k1, "", "")]:
             stop = min(at if kind == "tare" else at + 1, self._k1)
             if stop > k:  # the recording's channels are the log's fields, in its order
-                writer.ticks(rec.time[k:stop], rec.block[k:stop])
+                writer.ticks(rec.time[k:stop], rec.block[k:stop], kept=True)
             k = max(k, stop)
             if kind:
                 event(at * period, kind, reason)
-        for j in range(-(-self._k0 // END_POINT_EVERY) * END_POINT_EVERY, self._k1,
-                       END_POINT_EVERY):
-            writer.end_point(j * period, end_point[j])
+        logged = np.arange(-(-self._k0 // END_POINT_EVERY) * END_POINT_EVERY, self._k1,
+                           END_POINT_EVERY)
+        writer.end_points(logged * period, end_point[logged])
 
 
 def warm_up() -> None:
