@@ -1,11 +1,11 @@
 """Closed-loop simulation speed: ``simulate_run`` of a long 12-cable profile, real-time factor.
 
-    .venv/bin/python bench/bench_sim.py [--quick]
+    .venv/bin/python bench/bench_sim.py [--quick] [--repeat N]
 
 One 12-cable move lasting ~60 s at 1 kHz (--quick: ~10 s), simulated with the impedance
 controller against the simulated arm (dynamics step, the hardware's readings, the tick), without
-and with a run log (written by a process of its own), the ticks running a second at a time in
-compiled code; beside it the same loop one tick at a time through the per-tick objects
+and with a run log (written by a thread of the same process while the compiled ticks run
+without the interpreter lock), the ticks running a second at a time in compiled code; beside it the same loop one tick at a time through the per-tick objects
 (ClosedLoop.tick and SimulatedArm, what `stream` calls each 1 ms; its first 10 s). Prints the
 time per tick and the real-time factor, simulated seconds per wall second (goal ≥ 50×), side by
 side; and, for scale, the dynamics step and the controller tick alone.
@@ -14,6 +14,7 @@ side; and, for scale, the dynamics step and the controller tick alone.
 from __future__ import annotations
 
 import argparse
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -64,6 +65,7 @@ def per_tick(profile, config, ticks: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--repeat", type=int, default=5, help="runs of each, their median")
     args = parser.parse_args()
     seconds = 10.0 if args.quick else 60.0
     config = Config()
@@ -78,15 +80,19 @@ def main() -> None:
         csv = Path(tmp) / "profile.csv"
         write_csv(profile_table(profile), str(csv))
         for label, log, path in (("without a log", None, None),
-                                 ("log, a file", Path(tmp) / "a.mcap", csv),
-                                 ("log, in memory", Path(tmp) / "b.mcap", None)):
-            start = time.perf_counter()
-            run = simulate_run(profile, config, log_path=log, profile_path=path)
-            wall = time.perf_counter() - start
-            rows.append((label, len(run.time), wall))
+                                 ("log, a file", "a", csv),
+                                 ("log, in memory", "b", None)):
+            walls = []
+            for i in range(args.repeat):
+                start = time.perf_counter()
+                run = simulate_run(profile, config, log_path=log and Path(tmp) / f"{log}{i}.mcap",
+                                   profile_path=path)
+                walls.append(time.perf_counter() - start)
+            rows.append((label, len(run.time), statistics.median(walls)))
     n = 10_000
     rows.append(("per-tick objects", n, per_tick(profile, config, n)))
-    print(f"simulate_run, 12 cables, {profile.n_samples / 1000:.1f} s profile + 2 × 0.5 s at rest")
+    print(f"simulate_run, 12 cables, {profile.n_samples / 1000:.1f} s profile + 2 × 0.5 s at rest"
+          f" (in-process wall time, median of {args.repeat} runs)")
     print(f"   {'':16s} {'ticks':>7s} {'wall':>8s} {'per tick':>10s} {'real time':>10s}")
     for label, n, wall in rows:
         # `sim run PROFILE.csv -o LOG`, the lab's run: issue 18's goal; the others: >= 50x
