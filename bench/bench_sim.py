@@ -95,10 +95,12 @@ def main() -> None:
           f" (in-process wall time, median of {args.repeat} runs)")
     print(f"   {'':16s} {'ticks':>7s} {'wall':>8s} {'per tick':>10s} {'real time':>10s}")
     for label, n, wall in rows:
-        # `sim run PROFILE.csv -o LOG`, the lab's run: issue 18's goal; the others: >= 50x
-        goal = 100 if label == "log, a file" else 50
+        # `sim run PROFILE.csv -o LOG`, the lab's run: issue 18's goal; `sim run` otherwise:
+        # >= 50x; the per-tick objects (what `stream` calls once a tick) are there for scale
+        goal = {"log, a file": "   (goal >= 100x)", "per-tick objects": "   (no goal: for scale)"
+                }.get(label, "   (goal >= 50x)")
         print(f"   {label:16s} {n:7d} {wall:7.2f}s {wall / n * 1e6:8.1f}us {n * 1e-3 / wall:9.1f}x"
-              f"   (goal >= {goal}x)")
+              + goal)
     dyn = ArmDynamics(config.arm)
     zeros = np.zeros(12)
     step = median_time(lambda: [dyn.step(zeros) for _ in range(1000)], 5) / 1000
