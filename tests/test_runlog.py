@@ -238,6 +238,20 @@ def test_a_writer_thread_that_fails_is_a_file_error_at_close_not_a_hang(tmp_path
     assert log._queue.empty()
 
 
+def test_a_writer_thread_that_fails_at_the_summary_is_a_file_error_not_a_hang(tmp_path: Path,
+                                                                             monkeypatch):
+    from cdmtool.runlog import writer_process
+
+    def full(self):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(writer_process.LogFile, "finish", full)
+    log = RunLogWriter(tmp_path / "run.mcap", in_process=True).open()
+    log.tick(0.0, _values(0))
+    with pytest.raises(FileError, match="No space left on device"):
+        log.close()
+
+
 def test_ctrl_c_to_the_process_group_does_not_cut_the_log(tmp_path: Path):
     """A terminal's Ctrl-C reaches every process of its group: the writer ignores it, the
     run decides when the log ends — also at once, while the writer's interpreter still starts

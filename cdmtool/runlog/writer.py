@@ -540,6 +540,7 @@ class RunLogWriter:
         from cdmtool.runlog.writer_process import LogFile
 
         log = None
+        finishing = False
         try:
             with open(self.path, "r+b") as f:
                 log = LogFile(f, self.n_cables, self.metadata, self.start_ns,
@@ -552,6 +553,7 @@ class RunLogWriter:
                     except queue.Empty:
                         item = ()
                     if item is None:
+                        finishing = True
                         log.finish()
                         break
                     if isinstance(item, Block):
@@ -570,7 +572,7 @@ class RunLogWriter:
                         last_flush = time.monotonic()
         except Exception as e:  # raised by close, as the writer process's failure is
             self._error = f"{getattr(e, 'strerror', None) or e}"
-            while self._queue.get() is not None:
+            while not finishing and self._queue.get() is not None:
                 pass
             return
         self.ticks_written, self.frames_written = log.ticks, log.frames
