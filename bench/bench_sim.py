@@ -5,10 +5,12 @@
 One 12-cable move lasting ~60 s at 1 kHz (--quick: ~10 s), simulated with the impedance
 controller against the simulated arm (dynamics step, the hardware's readings, the tick), without
 and with a run log (written by a thread of the same process while the compiled ticks run
-without the interpreter lock), the ticks running a second at a time in compiled code; beside it the same loop one tick at a time through the per-tick objects
-(ClosedLoop.tick and SimulatedArm, what `stream` calls each 1 ms; its first 10 s). Prints the
-time per tick and the real-time factor, simulated seconds per wall second (goal ≥ 50×), side by
-side; and, for scale, the dynamics step and the controller tick alone.
+without the interpreter lock), the ticks running a second at a time in compiled code, each the
+median of ``--repeat`` runs; beside it, for scale, the same loop one tick at a time through the
+per-tick objects (ClosedLoop.tick and SimulatedArm, what `stream` calls each 1 ms; its first
+10 s). Prints the time per tick and the real-time factor, simulated seconds per wall second
+(goals: ≥ 50×, and ≥ 100× with the log of a profile file), side by side; and, for scale, the
+dynamics step and the controller tick alone.
 """
 
 from __future__ import annotations
