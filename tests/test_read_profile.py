@@ -273,3 +273,25 @@ def test_reading_a_profile_loads_no_pandas(tmp_path):
             "assert 'pandas' not in sys.modules, 'pandas was imported'\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="counts threads in /proc")
+def test_reading_a_profile_starts_no_thread(tmp_path):
+    """pyarrow's thread pools, once a read has used them through a Python file, aborted 1–2 %
+    of the processes at their exit (SIGABRT, "terminate called without an active exception")
+    after all was done: a profile, CSV or Parquet, is read on the caller's thread alone."""
+    import subprocess
+    import sys
+
+    profile, sidecar = read_profile(PROFILES / "small.csv", ARM)
+    parquet, _ = write_profile(profile, tmp_path / "small.parquet", sidecar)
+    code = ("import os\nimport pyarrow.csv, pyarrow.parquet\nfrom cdmtool.config import Config\n"
+            "from cdmtool.io.profiles import read_profile\n"
+            "arm = Config().arm\n"
+            "threads = lambda: len(os.listdir('/proc/self/task'))\n"
+            "before = threads()\n"
+            f"for path in ({str(PROFILES / 'small.csv')!r}, {str(parquet)!r}):\n"
+            "    read_profile(path, arm)\n"
+            "    assert threads() == before, (path, before, threads())\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr

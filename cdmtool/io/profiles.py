@@ -197,12 +197,18 @@ def _read_table(path: Path) -> dict[str, np.ndarray]:
         f = open(path, "rb")  # noqa: SIM115 (closed below; its errors are the file's)
     except OSError as e:
         raise FileError(f"cannot read {shown}: {e.strerror or e}") from None
+    # read on this thread, starting none of pyarrow's: after a read through a Python file by
+    # its thread pools, their teardown at the interpreter's exit aborted the process now and
+    # then (SIGABRT, "terminate called without an active exception": 1-2 % of runs) when all
+    # was done (apache/arrow#50482, #34314). So no threads for the columns (use_threads), and
+    # a Parquet file read from its bytes, not by pyarrow's I/O thread
     try:
         with f:
             if path.suffix.lower() == ".parquet":
                 import pyarrow.parquet as pq
 
-                table = pq.ParquetFile(f).read()   # read_table's dataset imports pandas
+                # not read_table: its dataset imports pandas
+                table = pq.ParquetFile(pa.BufferReader(f.read())).read(use_threads=False)
             else:
                 import pyarrow.csv as pcsv
 
@@ -211,7 +217,7 @@ def _read_table(path: Path) -> dict[str, np.ndarray]:
                 # a profile". Left to ours, the signal is noted and acted on at the next safe
                 # point, as everywhere else (cdmtool.interrupts).
                 pa.enable_signal_handlers(False)
-                table = pcsv.read_csv(f)
+                table = pcsv.read_csv(f, read_options=pcsv.ReadOptions(use_threads=False))
     except (pa.ArrowException, OSError, ValueError) as e:
         raise InputError(f"cannot read {shown}: not a profile ({_first_line(e)})") from None
     names = table.column_names
