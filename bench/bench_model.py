@@ -23,6 +23,7 @@ import time
 
 import numpy as np
 
+from cdmtool import jit
 from cdmtool.model import engine
 from cdmtool.model.cables import cable_lengths_and_jacobian
 from cdmtool.model.dynamics import ArmDynamics
@@ -63,10 +64,13 @@ def main() -> None:
             sim.step(np.zeros(12))
             print(f"numba kernels loaded or compiled in {time.perf_counter() - t:.2f} s")
         few = 1 if backend == "interpreted" else 10
-        lj = per_call(lambda q: cable_lengths_and_jacobian(q, ARM), [(q,) for q in poses] * few,
-                      repeat if backend == "compiled" else 3)
-        solve = per_call(lambda x: static_equilibrium(ARM, x, load_g=100.0),
-                         holding[: 5 if backend == "interpreted" else None], max(3, repeat // 3))
+        # the process's mode says which kernels the model's single-shot functions run
+        with jit.using(backend):
+            lj = per_call(lambda q: cable_lengths_and_jacobian(q, ARM),
+                          [(q,) for q in poses] * few, repeat if backend == "compiled" else 3)
+            solve = per_call(lambda x: static_equilibrium(ARM, x, load_g=100.0),
+                             holding[: 5 if backend == "interpreted" else None],
+                             max(3, repeat // 3))
         figures[backend] = lj, solve
     (lj_py, solve_py), (lj, solve) = figures["interpreted"], figures["compiled"]
     print(f"lengths + Jacobian of 12 cables: {lj * 1e6:7.1f} µs per call compiled, "
