@@ -179,6 +179,15 @@ def test_a_csv_that_does_not_parse_is_an_input_error(tmp_path, text, words):
         read_profile(tmp_path / "p.csv", ARM)
 
 
+def test_a_binary_file_named_csv_is_a_short_printable_error(tmp_path):
+    """Its bytes are not echoed to the terminal: what does not print shows as "?"."""
+    (tmp_path / "p.csv").write_bytes(b"a,b\n" + bytes(range(256)) * 8)
+    with pytest.raises(InputError, match="cannot read .*p.csv: not a profile") as e:
+        read_profile(tmp_path / "p.csv", ARM)
+    message = str(e.value)
+    assert message.isprintable() and "\ufffd" not in message and len(message) < 200
+
+
 def test_a_bad_sidecar_is_refused(tmp_path):
     (tmp_path / "p.csv").write_bytes((PROFILES / "tiny.csv").read_bytes())
     (tmp_path / "p.json").write_text("{not json")

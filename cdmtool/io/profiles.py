@@ -267,13 +267,17 @@ def _float_values(values: pa.ChunkedArray) -> np.ndarray:
     return out
 
 
-def _clipped(name: str, most: int = 40) -> str:
-    """A column's name as an error shows it: cut after ``most`` characters."""
-    return name if len(name) <= most else name[:most] + "…"
+def _clipped(text: str, most: int = 40) -> str:
+    """Text from the file (a column's name, the reader's message) as an error shows it: what
+    does not print, and bytes that are not UTF-8, as "?" (a binary file's bytes reach the
+    terminal otherwise), cut after ``most`` characters."""
+    text = "".join(c if c.isprintable() and c != "\ufffd" else "?" for c in text)
+    return text if len(text) <= most else text[:most] + "…"
 
 
 def _first_line(e: Exception) -> str:
-    return str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    return _clipped(str(e).strip().splitlines()[0], 100) if str(e).strip() else \
+        type(e).__name__
 
 
 def _profile_cables(shown: str, names: list[str], max_cables: int) -> int:
