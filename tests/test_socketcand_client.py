@@ -254,13 +254,13 @@ def test_frames_cut_anywhere_by_the_network_arrive_whole_and_malformed_ones_are_
         while len(got) < 2 and time.monotonic() < end_time:
             end, bad = bus.drain_rows(rows, 0, 1)
             malformed += bad
-            got += [(int(r["id"]), int(r["dlc"]), bytes(r["data"]), int(r["bus"]))
-                    for r in rows[:end]]
+            got += [(int(r["id"]), int(r["dlc"]), bytes(r["data"]), int(r["bus"]),
+                     float(r["time_s"])) for r in rows[:end]]
             time.sleep(0.001)
-        assert got == [(0x201, 8, bytes(range(1, 9)), 1),
-                       (0x1ABCDEF0, 1, b"\xff" + bytes(7), 1)]
+        # each frame with its own stamp (a busy machine may give both in one drain)
+        assert got == [(0x201, 8, bytes(range(1, 9)), 1, 1765700000 + 1 * 1e-6),
+                       (0x1ABCDEF0, 1, b"\xff" + bytes(7), 1, 1765700000 + 500000 * 1e-6)]
         assert malformed == 1 and bus.malformed_frames == 1
-        assert rows[0]["time_s"] == 1765700000 + 500000 * 1e-6   # the last frame's stamp
     finally:
         bus.shutdown()
         listener.close()

@@ -497,9 +497,20 @@ def test_a_stop_signal_at_rest_is_acted_on_at_the_next_tick(tmp_path, signum):
     code too); the next tick acts on it. In the hold before the move (the cables at rest,
     nothing to decelerate): zero current at once, the stop event names the signal, and the
     run so far comes with the exception (the CLI prints its summary)."""
-    hook, fired = _signal_at(50, signum=signum)   # the hold before the move: 100 ticks
-    with interrupts.noting():
-        outcome, arm, log = _stream(tmp_path, tick_hook=hook)
+    for attempt in range(1, ATTEMPTS + 1):
+        hook, fired = _signal_at(50, signum=signum)   # the hold before the move: 100 ticks
+        with interrupts.noting():
+            outcome, arm, log = _stream(tmp_path, tick_hook=hook, name=f"run-{attempt}.mcap")
+        # a machine that held the loop past the hold's ticks puts the signal in the move (a
+        # soft stop, seen under make test on two busy cores: the first tick after 50 was 134)
+        held = f"the first tick from sample 50 on was {fired[0]}, in the move" \
+            if fired and fired[0] >= 100 else ""
+        if not held:
+            break
+        warnings.warn(f"stop-at-rest run {attempt} of at most {ATTEMPTS} run again: {held}",
+                      stacklevel=1)
+    else:
+        pytest.skip(f"every attempt was held up by the machine ({held})")
     name = signal.Signals(signum).name
     assert isinstance(outcome, interrupts.Interrupted) and outcome.signal_name == name
     run = _assert_stopped_safely(arm, log, f"interrupted by {name}")
