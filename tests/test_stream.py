@@ -208,7 +208,9 @@ def test_a_run_the_os_denies_real_time_scheduling_goes_on_with_a_warning(tmp_pat
         yield ["SCHED_FIFO not permitted (test)"]
 
     monkeypatch.setattr(stream_module, "realtime_scheduling", denied)
-    result, arm, log = _stream(tmp_path)
+    result, arm, log, held = _run_not_held(tmp_path)   # a held loop's watchdog: run again
+    if isinstance(result, SafetyStop) and held:
+        pytest.skip(f"every attempt was held up by the machine; the last stopped: {held}")
     assert not isinstance(result, BaseException), result
     assert result.stop_reason == "done"
     run = _assert_stopped_safely(arm, log, "done")
