@@ -267,21 +267,29 @@ def test_a_column_reads_as_pyarrows_own_conversion(type_name, chunks, data):
     assert np.isnan(_float_values(nulls)).all() and len(_float_values(nulls)) == len(nulls)
 
 
-def test_reading_a_profile_loads_no_pandas(tmp_path):
-    """pandas costs a command that plays a profile half a second of its start (stream's first
-    tick among them): reading one, CSV or Parquet, does not import it."""
+def _read_both_in_a_process(tmp_path, setup: str, check: str, after: str = "") -> None:
+    """A fresh Python that runs ``setup``, reads a CSV and a Parquet profile, running
+    ``check`` after each read and ``after`` at the end (lines of code); it must exit 0."""
     import subprocess
     import sys
 
     profile, sidecar = read_profile(PROFILES / "small.csv", ARM)
     parquet, _ = write_profile(profile, tmp_path / "small.parquet", sidecar)
-    code = ("import sys\nfrom cdmtool.config import Config\n"
+    code = (setup + "from cdmtool.config import Config\n"
             "from cdmtool.io.profiles import read_profile\n"
+            "arm = Config().arm\n"
             f"for path in ({str(PROFILES / 'small.csv')!r}, {str(parquet)!r}):\n"
-            "    read_profile(path, Config().arm)\n"
-            "assert 'pandas' not in sys.modules, 'pandas was imported'\n")
+            "    read_profile(path, arm)\n"
+            f"    {check}\n" + after)
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
+
+
+def test_reading_a_profile_loads_no_pandas(tmp_path):
+    """pandas costs a command that plays a profile half a second of its start (stream's first
+    tick among them): reading one, CSV or Parquet, does not import it."""
+    _read_both_in_a_process(tmp_path, "import sys\n", "pass",
+                            "assert 'pandas' not in sys.modules, 'pandas was imported'\n")
 
 
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="counts threads in /proc")
@@ -289,18 +297,7 @@ def test_reading_a_profile_starts_no_thread(tmp_path):
     """pyarrow's thread pools, once a read has used them through a Python file, aborted 1–2 %
     of the processes at their exit (SIGABRT, "terminate called without an active exception")
     after all was done: a profile, CSV or Parquet, is read on the caller's thread alone."""
-    import subprocess
-    import sys
-
-    profile, sidecar = read_profile(PROFILES / "small.csv", ARM)
-    parquet, _ = write_profile(profile, tmp_path / "small.parquet", sidecar)
-    code = ("import os\nimport pyarrow.csv, pyarrow.parquet\nfrom cdmtool.config import Config\n"
-            "from cdmtool.io.profiles import read_profile\n"
-            "arm = Config().arm\n"
-            "threads = lambda: len(os.listdir('/proc/self/task'))\n"
-            "before = threads()\n"
-            f"for path in ({str(PROFILES / 'small.csv')!r}, {str(parquet)!r}):\n"
-            "    read_profile(path, arm)\n"
-            "    assert threads() == before, (path, before, threads())\n")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
+    _read_both_in_a_process(
+        tmp_path, "import os\nimport pyarrow.csv, pyarrow.parquet\n"
+        "threads = lambda: len(os.listdir('/proc/self/task'))\nbefore = threads()\n",
+        "assert threads() == before, (path, before, threads())")

@@ -493,26 +493,34 @@ def _signal_at(*ticks: int, signum: int = signal.SIGINT):
     return hook, fired
 
 
+def _signalled_run(tmp_path, what: str, ticks: tuple[int, ...], signum, held_by):
+    """A run signalled at ``ticks`` (:func:`_signal_at`), again (logged) while
+    ``held_by(fired)`` says (a str) how the machine held it, skipped with that evidence after
+    ATTEMPTS; (outcome, arm, log, fired)."""
+    for attempt in range(1, ATTEMPTS + 1):
+        hook, fired = _signal_at(*ticks, signum=signum)
+        with interrupts.noting():
+            outcome, arm, log = _stream(tmp_path, tick_hook=hook, name=f"run-{attempt}.mcap")
+        held = held_by(fired)
+        if not held:
+            return outcome, arm, log, fired
+        warnings.warn(f"{what} run {attempt} of at most {ATTEMPTS} run again: {held}",
+                      stacklevel=2)
+    pytest.skip(f"every attempt was held up by the machine ({held})")
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_a_stop_signal_at_rest_is_acted_on_at_the_next_tick(tmp_path, signum):
     """The handler only notes the signal (it lands wherever the main thread is: in compiled
     code too); the next tick acts on it. In the hold before the move (the cables at rest,
     nothing to decelerate): zero current at once, the stop event names the signal, and the
     run so far comes with the exception (the CLI prints its summary)."""
-    for attempt in range(1, ATTEMPTS + 1):
-        hook, fired = _signal_at(50, signum=signum)   # the hold before the move: 100 ticks
-        with interrupts.noting():
-            outcome, arm, log = _stream(tmp_path, tick_hook=hook, name=f"run-{attempt}.mcap")
-        # a machine that held the loop past the hold's ticks puts the signal in the move (a
-        # soft stop, seen under make test on two busy cores: the first tick after 50 was 134)
-        held = f"the first tick from sample 50 on was {fired[0]}, in the move" \
-            if fired and fired[0] >= 100 else ""
-        if not held:
-            break
-        warnings.warn(f"stop-at-rest run {attempt} of at most {ATTEMPTS} run again: {held}",
-                      stacklevel=1)
-    else:
-        pytest.skip(f"every attempt was held up by the machine ({held})")
+    # a machine that held the loop past the hold's ticks puts the signal in the move (a soft
+    # stop, seen under make test on two busy cores: the first tick after 50 was 134)
+    outcome, arm, log, fired = _signalled_run(
+        tmp_path, "stop-at-rest", (50,), signum,
+        lambda fired: f"the first tick from sample 50 on was {fired[0]}, in the move"
+        if fired and fired[0] >= 100 else "")
     name = signal.Signals(signum).name
     assert isinstance(outcome, interrupts.Interrupted) and outcome.signal_name == name
     run = _assert_stopped_safely(arm, log, f"interrupted by {name}")
@@ -610,20 +618,12 @@ def test_a_stop_signal_after_the_tares_last_check_is_acted_on_at_the_first_tick(
 
 
 def test_a_second_stop_signal_cuts_the_current_at_once(tmp_path):
-    for attempt in range(1, ATTEMPTS + 1):
-        hook, fired = _signal_at(250, 260)
-        with interrupts.noting():
-            outcome, arm, log = _stream(tmp_path, tick_hook=hook, name=f"run-{attempt}.mcap")
-        # a loop held past the first signal's soft stop (0.16 s) ends it before a tick from
-        # sample 260 on: no second signal to cut it
-        held = "" if len(fired) == 2 else \
-            f"the soft stop from sample {fired[0]} ended before a tick from sample 260 on"
-        if not held:
-            break
-        warnings.warn(f"second-signal run {attempt} of at most {ATTEMPTS} run again: {held}",
-                      stacklevel=1)
-    else:
-        pytest.skip(f"every attempt was held up by the machine ({held})")
+    # a loop held past the first signal's soft stop (0.16 s) ends it before a tick from sample
+    # 260 on: no second signal to cut it
+    outcome, arm, log, fired = _signalled_run(
+        tmp_path, "second-signal", (250, 260), signal.SIGINT,
+        lambda fired: "" if len(fired) == 2 else
+        f"the soft stop from sample {fired[0]} ended before a tick from sample 260 on")
     assert isinstance(outcome, interrupts.Interrupted)
     _assert_stopped_safely(arm, log, "interrupted by SIGINT")
     assert len(fired) == 2 and outcome.result.sample[-1] == fired[1]
