@@ -261,3 +261,46 @@ def test_the_loop_says_what_the_os_would_not_allow(monkeypatch, pacing):
     assert "Operation not permitted" in text
     if hasattr(os, "sched_getaffinity"):
         assert "could not pin the loop to a core" in text
+
+
+def test_no_garbage_collection_scans_the_loop_and_everything_comes_back_after():
+    """Inside the loop's scheduling nothing collects (a collection would stall a tick for as
+    long as it scans) and what existed before is frozen; no full collection is made on the way
+    in (it scans every object: 80 ms once numba is loaded, inside the lead before the tare).
+    On exit the collector, its frozen objects and the switch interval are as they were."""
+    import gc
+
+    class Cycle:
+        def __init__(self):
+            self.me = self
+
+    was_enabled, switch = gc.isenabled(), sys.getswitchinterval()
+    gc.enable()
+    try:
+        gc.collect()
+        garbage = Cycle()          # unreachable, but only a collection would find it
+        del garbage
+        where = ["before"]
+        collected = []             # (where, generation) of each collection started
+        gc.callbacks.append(lambda phase, info: phase == "start" and collected.append(
+            (where[0], info["generation"])))
+        try:
+            where[0] = "entering"
+            with realtime_scheduling(False):
+                where[0] = "inside"
+                assert not gc.isenabled()
+                assert gc.get_freeze_count() > 0
+                assert sys.getswitchinterval() == pytest.approx(0.0005)
+                for _ in range(100_000):   # what would start a collection of generation 0
+                    Cycle()
+                where[0] = "after"
+        finally:
+            gc.callbacks.pop()
+        assert [c for c in collected if c[0] == "inside"] == []
+        assert ("entering", 2) not in collected     # no full collection on the way in
+        assert gc.isenabled() and gc.get_freeze_count() == 0
+        assert sys.getswitchinterval() == switch
+    finally:
+        gc.unfreeze()
+        (gc.enable if was_enabled else gc.disable)()
+        gc.collect()

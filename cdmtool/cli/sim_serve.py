@@ -268,8 +268,9 @@ def _serve(server, emulator, cable_bus: list[int], mode: str, load_g: float,
     kept_off = keep_off_loop_core()   # before its threads start: they inherit it
     if kept_off:
         notes.append(f"sim serve {kept_off}")
-    gc.collect()
-    gc.freeze()  # what exists now is never scanned again: shorter collections on the tick
+    # what exists now is never scanned again: shorter collections on the tick. No full
+    # collection first: it would scan every object (70 ms with numba loaded) before listening
+    gc.freeze()
     # the server's thread hands the interpreter back within 0.5 ms (default 5 ms) when the
     # emulator's tick is due
     sys.setswitchinterval(SWITCH_INTERVAL_S)

@@ -230,9 +230,9 @@ def realtime_scheduling(enabled: bool = True, priority: int = 10, core: int | No
     """Raise the calling thread's priority (SCHED_FIFO ``priority`` for ``pacing`` "sleep",
     nice −20 for "spin"), pin it to ``core`` (default the highest) and move the process's other
     threads and its children to the other cores, where allowed; yields the list of what could
-    not be done (for the run's notes); everything is restored on exit. Garbage collection is
-    collected, frozen and disabled inside, and the interpreter switches threads every 0.5 ms
-    (so that the watchdog thread runs promptly)."""
+    not be done (for the run's notes); everything is restored on exit. Inside, what exists is
+    frozen (never scanned again), garbage collection is off, and the interpreter switches
+    threads every 0.5 ms (so that the watchdog thread runs promptly)."""
     global _helper_cores
     notes: list[str] = []
     restore: list[Callable[[], None]] = []
@@ -278,7 +278,9 @@ def realtime_scheduling(enabled: bool = True, priority: int = 10, core: int | No
             notes.append("this OS cannot pin a thread to a core")
     switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)
-    gc.collect()
+    # what exists now is never scanned again, and nothing is collected in the loop; no full
+    # collection first: it scans every object (120,000 once numba is loaded: 80 ms, inside
+    # the lead before the tare), and what garbage it would find waits for the unfreeze below
     gc.freeze()
     was_enabled = gc.isenabled()
     gc.disable()
