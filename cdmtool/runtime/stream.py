@@ -82,8 +82,10 @@ ZERO_RETRY_S = 0.5
 #: a tick that starts later than this after its deadline is late: a deadline miss (s; the
 #: definition is :func:`cdmtool.analysis.velocity.is_late_tick`'s)
 DEADLINE_MISS_S = LATE_TICK_FRACTION / CONTROL_RATE_HZ
-#: from the log's start to the tare's first tick (s): time to open the log and warm up
-START_LEAD_S = 0.3
+#: from the log's start to the tare's first tick (s): time to open the log, start its writer
+#: and set up the loop's scheduling (15-35 ms measured on 2 cores; a set-up held longer starts
+#: the tare late, its first deadlines counted as the tare's skipped ticks)
+START_LEAD_S = 0.1
 #: how long a soft stop holds the cables at rest, the loop running, before the zero current
 #: (s): the motors' velocity loop catching up with the stop
 SOFT_STOP_SETTLE_S = 0.05
