@@ -15,7 +15,6 @@ about every 2 s on this machine).
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import functools
 
 import numpy as np
@@ -29,12 +28,10 @@ _KEEP_BYTES = 256 * 1024 * 1024
 @functools.cache
 def keep_freed_memory() -> bool:
     """Raise glibc's mmap and trim thresholds; True if the allocator took the settings."""
-    name = ctypes.util.find_library("c")
-    if name is None:
-        return False
+    # the process's own symbols (libc's among them): ctypes.util.find_library would run
+    # ldconfig in a subprocess, 5-7 ms of every command's start-up
     try:
-        libc = ctypes.CDLL(name)
-        mallopt = libc.mallopt
+        mallopt = ctypes.CDLL(None).mallopt
     except (OSError, AttributeError):
         return False
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
