@@ -244,6 +244,25 @@ def test_a_fed_watchdog_on_a_kernel_timer_does_not_wake():
         assert len(looks) <= 2 + held
 
 
+def test_the_watchdog_starts_without_a_subprocess(monkeypatch):
+    """Its start is inside the lead before the tare: no subprocess (ctypes.util.find_library
+    runs ldconfig in one, most of what the start cost)."""
+    if not realtime.kernel_timer_available():
+        pytest.skip("no kernel timer on this OS")
+
+    started = []
+
+    def refuse(*args, **kwargs):   # (it may be called on the watchdog's thread)
+        started.append(args)
+        raise OSError("no subprocess here")
+
+    monkeypatch.setattr(subprocess.Popen, "__init__", refuse)
+    monkeypatch.setattr(os, "popen", refuse)
+    dog = Watchdog(0.02, lambda reason: None, period=1e-3).start(armed=False)
+    dog.stop()
+    assert started == [] and dog.kernel_timer and not dog.fired
+
+
 @pytest.mark.parametrize("pacing", ["spin", "sleep"])
 def test_the_loop_says_what_the_os_would_not_allow(monkeypatch, pacing):
     """An unprivileged user: no raised priority, no pinned core; the run goes on and its notes

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import ctypes.util
 import gc
 import os
 import signal
@@ -335,13 +334,15 @@ class _KernelTimer:
     _SIGEV_THREAD_ID = 4
 
     def __init__(self, thread_id: int, signo: int):
-        # PyDLL: the calls keep the interpreter lock (a release and re-take is what we avoid)
-        libc = ctypes.PyDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        # PyDLL: the calls keep the interpreter lock (a release and re-take is what we avoid);
+        # the process's own symbols, libc's among them (ctypes.util.find_library would run
+        # ldconfig in a subprocess: most of the watchdog's 5 ms start, inside the lead)
+        libc = ctypes.PyDLL(None, use_errno=True)
         try:
             self._create, self._settime, self._delete = \
                 libc.timer_create, libc.timer_settime, libc.timer_delete
         except AttributeError:   # glibc < 2.34 keeps them in librt
-            librt = ctypes.PyDLL(ctypes.util.find_library("rt") or "librt.so.1", use_errno=True)
+            librt = ctypes.PyDLL("librt.so.1", use_errno=True)
             self._create, self._settime, self._delete = \
                 librt.timer_create, librt.timer_settime, librt.timer_delete
         self._create.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p]
