@@ -876,3 +876,41 @@ def test_sim_takes_the_emulated_arm_limits_and_the_motors_keep_theirs():
     assert (emulated.feedback_timeout_s, emulated.watchdog_s) == (0.2, 0.2)
     assert dataclasses.replace(emulated, **{k: getattr(motors, k)
                                             for k in EMULATED_ARM_LIMITS}) == motors
+
+
+def test_nothing_slow_is_left_for_the_lead_before_the_tare(tmp_path, monkeypatch):
+    """The lead between the log's time 0 and the tare (START_LEAD_S) is for opening the log:
+    the profile's attachment (a long profile planned in memory takes a good part of a second
+    to format as CSV) and the git commit (a subprocess) are made before the clock is fixed,
+    not between fixing it and the tare's first deadline."""
+    import subprocess
+
+    import cdmtool.runtime.session as session
+    import cdmtool.runtime.stream as stream_module
+
+    where = ["before"]
+    made: list[tuple[str, str]] = []
+    metadata = stream_module.run_metadata   # the first thing made once the clock is fixed
+    start = stream_module.Pacer.start
+    profile_bytes, run = session.profile_bytes, subprocess.run
+
+    def run_metadata(*args, **kwargs):
+        where[0] = "lead"
+        return metadata(*args, **kwargs)
+
+    def pacer_start(self, *args, **kwargs):
+        where[0] = "after"
+        return start(self, *args, **kwargs)
+
+    monkeypatch.setattr(stream_module, "run_metadata", run_metadata)
+    monkeypatch.setattr(stream_module.Pacer, "start", pacer_start)
+    monkeypatch.setattr(session, "profile_bytes",
+                        lambda *a: made.append(("profile", where[0])) or profile_bytes(*a))
+    monkeypatch.setattr(subprocess, "run",
+                        lambda *a, **k: made.append(("subprocess", where[0])) or run(*a, **k))
+    session.git_commit.cache_clear()
+    result, arm, log = _stream(tmp_path)
+    assert not isinstance(result, Exception), result
+    assert ("profile", "before") in made and ("subprocess", "before") in made
+    assert [m for m in made if m[1] == "lead"] == []
+    assert read_run_log(log).metadata["git_commit"] == session.git_commit()

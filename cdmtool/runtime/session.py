@@ -18,6 +18,7 @@ No clock here and no loop: the callers tick.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import subprocess
 import tempfile
@@ -150,8 +151,7 @@ def resolve_desired_tension(spec: str | float | Path, config: Config, x_desired:
     if isinstance(spec, str) and spec == "auto":
         spec = "model" if pose_known else "tare"
     if isinstance(spec, Path):
-        sha = None if profile is None else \
-            hashlib.sha256(profile_bytes(profile, profile_path)).hexdigest()
+        sha = None if profile is None else ProfileAttachment.of(profile, profile_path).sha256
         lt, lf, ls = read_desired_log(spec, config, sha)
         return "log", log_tensions(lt, lf, ls, time, move_start_tick * period, N_CABLES)
     if isinstance(spec, str):
@@ -168,7 +168,10 @@ def resolve_desired_tension(spec: str | float | Path, config: Config, x_desired:
     return "constant", constant_tensions(spec, n, N_CABLES)
 
 
-def _git_commit() -> str:
+@functools.cache
+def git_commit() -> str:
+    """The commit cdmtool's source is at ("" outside a git checkout): a ``git`` subprocess,
+    once a process (a stream asks before its lead, where a subprocess would take its time)."""
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(cdmtool.__file__).parent,
                              capture_output=True, text=True, timeout=5, check=False)
@@ -205,7 +208,7 @@ def run_metadata(config: Config, *, profile_path: Path | None, load_g: float, gr
     ``extra`` added as given)."""
     settings = config.control
     metadata = {
-        "version": cdmtool.__version__, "git_commit": _git_commit(), "config": to_toml(config),
+        "version": cdmtool.__version__, "git_commit": git_commit(), "config": to_toml(config),
         "profile_path": str(profile_path or ""), "load_g": repr(float(load_g)),
         "gravity": repr(float(gravity)), "impedance": str(settings.impedance).lower(),
         **impedance_metadata(impedance_design(settings, config.arm)),
@@ -241,24 +244,40 @@ def profile_bytes(profile: Profile, profile_path: Path | None) -> bytes:
                         f"{e.strerror or e}") from None
 
 
-def open_run_log(log_path: Path, metadata: dict[str, str], profile: Profile,
-                 profile_path: Path | None, start_ns: int | None = None,
-                 sender_thread: bool = True, in_process: bool = False):
+@dataclasses.dataclass(frozen=True)
+class ProfileAttachment:
+    """The profile as a run log attaches it: file name, media type, bytes and their SHA-256."""
+
+    name: str
+    media_type: str
+    data: bytes
+    sha256: str
+
+    @classmethod
+    def of(cls, profile: Profile, profile_path: Path | None) -> ProfileAttachment:
+        """The profile's file as it is, or the profile as CSV (:func:`profile_bytes`; made
+        before a run's clock starts: a long profile planned in memory takes a good part of a
+        second to format). :class:`FileError` if the file cannot be read."""
+        data = profile_bytes(profile, profile_path)
+        name = Path(profile_path).name if profile_path else "profile.csv"
+        media = "application/vnd.apache.parquet" if name.lower().endswith(".parquet") else \
+            "text/csv"
+        return cls(name, media, data, hashlib.sha256(data).hexdigest())
+
+
+def open_run_log(log_path: Path, metadata: dict[str, str], profile: ProfileAttachment,
+                 start_ns: int | None = None, sender_thread: bool = True,
+                 in_process: bool = False):
     """Open the run log (a :class:`~cdmtool.runlog.writer.RunLogWriter`, open) with
-    ``metadata`` plus the profile's SHA-256, the profile (its file as it is, or the profile as
-    CSV) and the config as attachments; ``start_ns``: the wall-clock time of the log's time 0
-    (default now); ``sender_thread`` False: the caller pumps it; ``in_process``: written by a
-    thread of this process, not a writer process. A profile file that cannot be read is a
-    :class:`FileError`, raised before the log exists."""
+    ``metadata`` plus the profile's SHA-256, the profile and the config as attachments;
+    ``start_ns``: the wall-clock time of the log's time 0 (default now); ``sender_thread``
+    False: the caller pumps it; ``in_process``: written by a thread of this process, not a
+    writer process."""
     from cdmtool.runlog.writer import RunLogWriter
 
-    attached = profile_bytes(profile, profile_path)
-    metadata = dict(metadata, profile_sha256=hashlib.sha256(attached).hexdigest())
-    name = Path(profile_path).name if profile_path else "profile.csv"
-    media = "application/vnd.apache.parquet" if name.lower().endswith(".parquet") else \
-        "text/csv"
+    metadata = dict(metadata, profile_sha256=profile.sha256)
     writer = RunLogWriter(log_path, N_CABLES, metadata=metadata, attachments=(
-        (name, media, attached),
+        (profile.name, profile.media_type, profile.data),
         ("config.toml", "application/toml", metadata["config"].encode())), start_ns=start_ns,
         sender_thread=sender_thread, in_process=in_process)
     writer.open()

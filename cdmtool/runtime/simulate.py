@@ -40,6 +40,7 @@ from cdmtool.runtime.loop import CHUNK_FAULT, CHUNK_MODEL_ERROR, ChunkArrays, Cl
 from cdmtool.runtime.plant import SimulatedArm
 from cdmtool.runtime.session import (
     CONTROL_RATE_HZ,
+    ProfileAttachment,
     Tare,
     on_ticks,
     open_run_log,
@@ -186,7 +187,8 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
         interrupts.check()   # a stop signal noted before the run: no log, zero current
         if log_path is not None:   # held: a stop signal while it opens ends in safe_stop
             with interrupts.held():
-                writer = open_run_log(log_path, metadata, profile, profile_path,
+                writer = open_run_log(log_path, metadata,
+                                      ProfileAttachment.of(profile, profile_path),
                                       in_process=True)
             loop.writer = writer
         event(0.0, "start", f"simulated run: {n} ticks at {CONTROL_RATE_HZ:g} Hz, load "

@@ -65,7 +65,9 @@ from cdmtool.runtime.realtime import (
 )
 from cdmtool.runtime.session import (
     CONTROL_RATE_HZ,
+    ProfileAttachment,
     Tare,
+    git_commit,
     on_ticks,
     open_run_log,
     resolve_desired_tension,
@@ -353,6 +355,12 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         f_desired = on_ticks(f_desired, 0, room)
         limits = RunLimits.of(config, settings)
         within = jit.compiled_module(faults).within_limits
+        # what the log needs that takes time, made before the run's clock starts (the lead
+        # before the tare is for opening the log): the profile's bytes and their hash (a long
+        # profile planned in memory takes a good part of a second to format), the git commit
+        # (a subprocess)
+        attachment = None if log_path is None else ProfileAttachment.of(profile, profile_path)
+        git_commit()
 
         # the pre-flight: the motors heard, the start pose's tensions
         expected = start_tensions(arm, x0, from_joints, gravity, known_load_g or 0.0)
@@ -432,8 +440,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             # signal while it opens is acted on at the tare's first tick, whose safe stop
             # closes it
             with interrupts.held():
-                writer = open_run_log(log_path, meta, profile, profile_path,
-                                      start_ns=log_zero_ns, sender_thread=False)
+                writer = open_run_log(log_path, meta, attachment, start_ns=log_zero_ns,
+                                      sender_thread=False)
                 for rows in before_log:   # the pre-flight's, before the log's time 0
                     log_frames(rows)
                 before_log.clear()
