@@ -8,12 +8,13 @@ cache). The goals are the issue's: ``sim fk --json`` ≤ 0.5 s, ``sim statics --
 ``plan move -d 10 --json`` ≤ 0.3 s. The next line times what the 1 kHz dynamics pay once per
 process: importing numba and loading the compiled kernels from the on-disk cache.
 
-Then ``stream``'s first tick (the first tick of the tare, as its run log stamps it) after the
-command's launch, medians of ``--stream-runs`` runs of a short move: ``stream --sim``
+Then ``stream``'s first tick (the tare's first deadline, on the loop's clock as its run log's
+metadata places it) after the command's launch, medians of ``--stream-runs`` runs of a short move: ``stream --sim``
 (goal ≤ 1.5 s) and the hardware path, against a ``sim serve`` already listening as motors on a
-bus already are (goal ≤ 0.8 s); with the phases they are made of, each timed on its own:
-importing what ``stream`` imports, loading numba and the stream's compiled kernels, the
-``sim serve`` child until it listens.
+bus already are (goal ≤ 0.8 s); with the phases each run's log stamps (launch to the first
+feedback frame, the pre-flight to the log's time 0, the lead to the first tick) and those
+timed on their own: the ``sim serve`` child until it listens, importing what ``stream``
+imports, loading numba and the stream's compiled kernels.
 """
 
 from __future__ import annotations
@@ -79,23 +80,46 @@ PHASES = [
 STOPPED = SafetyStop.exit_code
 
 
-def first_tick_s(log: Path, launched_ns: int) -> float:
-    """Seconds from ``launched_ns`` (wall clock) to the first tick the run log stamps."""
+def stream_phases(log: Path, launched_ns: int) -> dict[str, float]:
+    """From a run log: seconds from ``launched_ns`` (wall clock) to the stream's first tick —
+    the tare's first deadline, on the loop's clock from the log's metadata (``move_start_s``
+    less ``tare_s`` and ``settle_s``; the tare's ticks are not logged as ticks) — and the
+    phases on the way, each from the log's own stamps: launch to the first feedback frame (the
+    interpreter, imports, numba and the kernels; with ``--sim`` the emulated arm's start), the
+    pre-flight (that frame to the log's time 0, its ``start`` event: every motor heard, the
+    start check, the 0.2 s phase probe), the lead (time 0 to the tare's first deadline); and,
+    for a check, the first tick logged (the settle's first, ``tare_s`` after the first)."""
     from mcap.reader import make_reader
 
-    from cdmtool.runlog.schema import TICK_TOPIC
+    from cdmtool.runlog.schema import EVENTS_TOPIC, TICK_TOPIC
 
+    first: dict[str, int] = {}
     with open(log, "rb") as f:
-        for _, _, message in make_reader(f).iter_messages(topics=[TICK_TOPIC]):
-            return (message.log_time - launched_ns) * 1e-9
-    raise SystemExit(f"{log}: no tick")
+        reader = make_reader(f)
+        meta = next(m.metadata for m in reader.iter_metadata() if m.name == "cdmtool")
+        for _, channel, message in reader.iter_messages(log_time_order=True):
+            kind = "frame" if channel.topic.startswith("/can/") else channel.topic
+            first.setdefault(kind, message.log_time)
+            if TICK_TOPIC in first:
+                break
+    if TICK_TOPIC not in first:
+        raise SystemExit(f"{log}: no tick")
+    zero = first[EVENTS_TOPIC]    # the start event, at the log's time 0
+    tare_s = (float(meta["move_start_s"]) - float(meta["tare_s"]) - float(meta["settle_s"]))
+    tare = zero + round(tare_s * 1e9)
+    return {"first tick": (tare - launched_ns) * 1e-9,
+            "launch to the first feedback frame": (first["frame"] - launched_ns) * 1e-9,
+            "pre-flight (to the log's time 0)": (zero - first["frame"]) * 1e-9,
+            "lead (time 0 to the tare's first deadline)": tare_s,
+            "the first tick logged (after the tare)": (first[TICK_TOPIC] - launched_ns) * 1e-9}
 
 
-def stream_first_ticks(prefix: list[str], runs: int) -> dict[str, list[float]]:
-    """First tick after launch of ``stream --sim`` and of ``stream`` on a listening server."""
+def stream_first_ticks(prefix: list[str], runs: int) -> dict[str, list]:
+    """First tick after launch of ``stream --sim`` and of ``stream`` on a listening server,
+    with their phases (:func:`stream_phases`); ``sim serve`` from launch to listening."""
     import tempfile
 
-    out: dict[str, list[float]] = {"sim": [], "hardware path": [], "sim serve listening": []}
+    out: dict[str, list] = {"sim": [], "hardware path": [], "sim serve listening": []}
     with tempfile.TemporaryDirectory() as tmp:
         move = Path(tmp) / "move.csv"
         subprocess.run(prefix + ["plan", "move", "--to-joints", "0", "2", *["0"] * 6, "-o",
@@ -111,7 +135,7 @@ def stream_first_ticks(prefix: list[str], runs: int) -> dict[str, list[float]]:
             if done.returncode not in (0, STOPPED):
                 raise SystemExit(f"stream --sim failed: {done.stderr.strip()}")
             if i:
-                out["sim"].append(first_tick_s(log, launched))
+                out["sim"].append(stream_phases(log, launched))
             started = time.perf_counter()
             server = subprocess.Popen(prefix + config + ["sim", "serve", "--port", "0",
                                                          "--until-stdin-closes"],
@@ -136,7 +160,7 @@ def stream_first_ticks(prefix: list[str], runs: int) -> dict[str, list[float]]:
                 if done.returncode not in (0, STOPPED):
                     raise SystemExit(f"stream failed: {done.stderr.strip()}")
                 if i:
-                    out["hardware path"].append(first_tick_s(log, launched))
+                    out["hardware path"].append(stream_phases(log, launched))
             finally:
                 server.stdin.close()
                 server.wait(10)
@@ -164,21 +188,18 @@ def main() -> None:
     if args.stream_only:
         return stream_section(prefix, args.stream_runs)
     for label, argv, goal in COMMANDS:
-        t = wall_times(prefix + argv, runs)
-        verdict = "" if goal is None else f"≤ {goal:.1f} s  " + (
-            "met" if statistics.median(t) <= goal else "NOT met")
-        print(f"cdmtool {label:42s} {statistics.median(t):7.3f}s {min(t):6.3f}s {max(t):6.3f}s"
-              f"   {verdict}")
-    t = wall_times(DYNAMICS, runs)
-    print(f"{'ArmDynamics(...).step (numba + cached kernels)':50s} {statistics.median(t):7.3f}s "
-          f"{min(t):6.3f}s {max(t):6.3f}s")
+        line(f"cdmtool {label}", wall_times(prefix + argv, runs), goal)
+    line("ArmDynamics(...).step (numba + cached kernels)", wall_times(DYNAMICS, runs))
     stream_section(prefix, args.stream_runs)
 
 
 def stream_section(prefix: list[str], runs: int) -> None:
     first = stream_first_ticks(prefix, runs)
-    line("stream --sim: first tick after launch", first["sim"], 1.5)
-    line("stream (hardware path): first tick after launch", first["hardware path"], 0.8)
+    for name, label, goal in (("sim", "stream --sim", 1.5),
+                              ("hardware path", "stream (hardware path)", 0.8)):
+        line(f"{label}: first tick after launch", [r["first tick"] for r in first[name]], goal)
+        for phase in list(first[name][0])[1:]:
+            line(f"  {phase}", [r[phase] for r in first[name]])
     line("  phase: sim serve child, launch to listening", first["sim serve listening"])
     for label, argv in PHASES:
         line(f"  phase: {label} (whole process)", wall_times(argv, runs))
