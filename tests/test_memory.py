@@ -29,12 +29,18 @@ def test_glibc_takes_the_thresholds_without_a_subprocess():
     assert done.stdout.strip() == "True"
 
 
-def test_an_allocator_without_mallopt_is_left_as_it_is(monkeypatch):
-    class NoMallopt:
-        def __init__(self, name):
-            pass
+class _NoMallopt:
+    def __init__(self, name):
+        pass
 
-    monkeypatch.setattr(ctypes, "CDLL", NoMallopt)
+
+def _no_process_symbols(name):   # Windows: CDLL(None) is refused
+    raise TypeError("expected str, bytes or os.PathLike object, not NoneType")
+
+
+@pytest.mark.parametrize("cdll", [_NoMallopt, _no_process_symbols])
+def test_an_allocator_without_mallopt_is_left_as_it_is(monkeypatch, cdll):
+    monkeypatch.setattr(ctypes, "CDLL", cdll)
     assert memory.keep_freed_memory.__wrapped__() is False
 
 

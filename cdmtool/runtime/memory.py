@@ -32,7 +32,7 @@ def keep_freed_memory() -> bool:
     # ldconfig in a subprocess, 5-7 ms of every command's start-up
     try:
         mallopt = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError):
+    except (OSError, AttributeError, TypeError):   # TypeError: Windows has no CDLL(None)
         return False
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
     mallopt.restype = ctypes.c_int
