@@ -104,13 +104,13 @@ def stream_phases(log: Path, launched_ns: int) -> dict[str, float]:
                 break
     if TICK_TOPIC not in first:
         raise SystemExit(f"{log}: no tick")
-    zero = first[EVENTS_TOPIC]    # the start event, at the log's time 0
-    tare_s = (float(meta["move_start_s"]) - float(meta["tare_s"]) - float(meta["settle_s"]))
-    tare = zero + round(tare_s * 1e9)
+    zero = first[EVENTS_TOPIC]    # the start event (and any warning before it), at time 0
+    lead_s = float(meta["move_start_s"]) - float(meta["tare_s"]) - float(meta["settle_s"])
+    tare = zero + round(lead_s * 1e9)
     return {"first tick": (tare - launched_ns) * 1e-9,
             "launch to the first feedback frame": (first["frame"] - launched_ns) * 1e-9,
             "pre-flight (to the log's time 0)": (zero - first["frame"]) * 1e-9,
-            "lead (time 0 to the tare's first deadline)": tare_s,
+            "lead (time 0 to the tare's first deadline)": lead_s,
             "the first tick logged (after the tare)": (first[TICK_TOPIC] - launched_ns) * 1e-9}
 
 
