@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 import signal
 import time
 import warnings
@@ -556,7 +557,9 @@ def test_a_stop_signal_during_the_move_decelerates_every_cable_then_zero_current
     a_stop, j_stop = min(limits.a_max, limits.a_dec), min(limits.j_max, limits.j_dec)
     stop = r.sample > fired[0]
     samples, v = r.sample[stop], r.v_desired[stop]
-    assert samples[-1] - samples[0] >= 20 and not v[-1].any()      # it took time, to rest
+    assert samples[-1] - samples[0] >= 20                           # it took time
+    if not held:   # to rest (a loop held past the stop's last ticks ends short of them)
+        assert _stop_end_skipped(r, fired[0]) == 0 and not v[-1].any()
     moving = np.abs(r.v_desired[~stop][-1]) > 0.1
     assert moving.sum() == 6                                         # every moving cable
     # within the limits, on consecutive samples (a skipped tick skips its sample)
@@ -584,12 +587,26 @@ def test_a_stop_signal_during_the_move_decelerates_every_cable_then_zero_current
     assert np.all(moved * np.sign(went[far]) > 0.25 * np.abs(went[far]))
 
 
+def _stop_end_skipped(result, signal_tick: int) -> int:
+    """How many of a soft stop's last deadlines no tick ran at: the loop, held past them,
+    ended at its next wake-up (its "stopping" event gives the stop's planned ticks, from the
+    first tick after the signal's)."""
+    samples = result.sample[result.sample > signal_tick]
+    (planned,) = [round(float(re.search(r"\(([\d.]+) s\)", reason).group(1)) * 1e3)
+                  for _, kind, reason in result.events if kind == "stopping"]
+    return int(samples[0]) + planned - 1 - int(samples[-1]) if len(samples) else planned
+
+
 def _held_stop(result, signal_tick: int) -> str:
     """How the machine held a soft stop up ("" if it did not): over HELD_MOVE_SHARE of its
-    ticks skipped. (Not the emulated arm's worst tick: it is 140-230 ms late at its start,
-    while this process loads its kernels, in every run.)"""
+    ticks skipped, or its last ones (measured: a CI run's loop held past the last 50-odd,
+    its last tick 0.02 mm/s short of rest). (Not the emulated arm's worst tick: it is
+    140-230 ms late at its start, while this process loads its kernels, in every run.)"""
     samples = result.sample[result.sample > signal_tick]
     span = int(samples[-1] - samples[0]) + 1 if len(samples) else 0
+    end_skipped = _stop_end_skipped(result, signal_tick)
+    if end_skipped > 0:
+        return f"the stop's last {end_skipped} ticks skipped"
     return _held_share("stop", span - len(samples), span)
 
 
