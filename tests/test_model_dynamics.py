@@ -4,11 +4,13 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 from strategies import ARM
 
 from cdmtool.errors import InputError, ModelError
 from cdmtool.model import drive, kernels, poses, statics
-from cdmtool.model.dynamics import ArmDynamics
+from cdmtool.model import engine
+from cdmtool.model.dynamics import ArmDynamics, largest_generalized_eigenvalue
 from cdmtool.model.kinematics import end_point
 
 ZERO = np.zeros(12)
@@ -167,6 +169,40 @@ def test_automatic_substeps_follow_the_cable_stiffness():
     sim.reset(q=np.zeros(8))
     record = sim.run(np.zeros((300, 12)))
     assert np.all(np.isfinite(record.joints)) and np.max(np.abs(record.joints)) < 0.5
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(1e-6, 1e6), st.floats(1e-3, 1e3))
+def test_the_fastest_mode_is_scipys_generalized_eigenvalue(seed, k_scale, m_scale):
+    # the sub-steps rest on the largest ω² of K·v = ω²·M·v: numpy's Cholesky reduction gives
+    # scipy.linalg.eigh's (LAPACK sygv's) eigenvalue, for stiffnesses of either sign
+    from scipy.linalg import eigh
+
+    rng = np.random.default_rng(seed)
+    a, b = rng.normal(size=(2, 8, 8))
+    stiffness = k_scale * (a + a.T)
+    mass = m_scale * (b @ b.T + 0.1 * np.eye(8))
+    values = eigh(stiffness, mass, eigvals_only=True)
+    assert largest_generalized_eigenvalue(stiffness, mass) == pytest.approx(
+        values[-1], rel=1e-9, abs=1e-12 * np.abs(values).max())
+
+
+@pytest.mark.parametrize("stiff", [1, 100])
+def test_the_arms_fastest_mode_is_scipys_at_its_poses(stiff):
+    import dataclasses
+
+    from scipy.linalg import eigh
+
+    arm = dataclasses.replace(ARM, cable_rigidity=stiff * ARM.cable_rigidity)
+    k = engine.compiled()
+    weight, force = np.asarray(arm.link_masses) * 9.81, np.array([0.3, -0.2, -0.981])
+    for q in np.radians([[0] * 8, [0, 12, 0, 0, 0, 10, 8, 0], [20, -15, 10, 5, -10, 20, 0, 5]]):
+        tension, grad, hess, mass = np.empty(12), np.empty(8), np.empty((8, 8)), np.empty((8, 8))
+        k.potential_hessian(q, np.zeros(12), arm.kernel_arrays, weight, force, 1e-6, tension,
+                            grad, hess)
+        k.mass_matrix(q, arm.kernel_arrays, 0.1, mass)
+        assert largest_generalized_eigenvalue(1000.0 * hess, mass) == pytest.approx(
+            eigh(1000.0 * hess, mass, eigvals_only=True)[-1], rel=1e-9)
 
 
 @pytest.mark.parametrize("call, message", [

@@ -109,6 +109,17 @@ class DynamicsRecord:
     tensions: np.ndarray
 
 
+def largest_generalized_eigenvalue(stiffness: np.ndarray, mass: np.ndarray) -> float:
+    """The largest λ of K·v = λ·M·v (K symmetric, M symmetric positive definite): the
+    largest eigenvalue of L⁻¹·K·L⁻ᵀ with M = L·Lᵀ (Cholesky), as LAPACK's ``sygv`` finds it —
+    numpy's own LAPACK, not scipy.linalg, whose import (0.15 s) would delay every process
+    that starts the plant, the emulated arm's first of all. Raises numpy's LinAlgError
+    when M is not positive definite."""
+    inverse = np.linalg.inv(np.linalg.cholesky(mass))
+    reduced = inverse @ stiffness @ inverse.T
+    return float(np.linalg.eigvalsh(0.5 * (reduced + reduced.T))[-1])
+
+
 class ArmDynamics:
     """The arm and its 12 motors, advanced one control period at a time.
 
@@ -188,12 +199,7 @@ class ArmDynamics:
         self._kernels.mass_matrix(q, self._arrays, self._loads[-1], mass)
         engine.check_finite_result("joint stiffness or mass matrix", hess, mass)
         # ω² = eigenvalues of M⁻¹·K, with M in kg·mm² and K in N·mm/rad = 1000 kg·mm²/s²
-        # (scipy.linalg imported here: a process that only imports the plant, as the stream
-        # does, need not pay for it)
-        from scipy.linalg import eigh
-
-        omega_sq = eigh(1000.0 * hess, mass, eigvals_only=True)
-        omega_max = math.sqrt(max(float(omega_sq[-1]), 0.0))
+        omega_max = math.sqrt(max(largest_generalized_eigenvalue(1000.0 * hess, mass), 0.0))
         needed = max(1, math.ceil(omega_max * self.dt / 0.5))
         if needed > MAX_SUBSTEPS:
             raise ModelError(f"the arm's fastest mode ({omega_max / (2 * math.pi):.3g} Hz) needs "
