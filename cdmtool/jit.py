@@ -86,6 +86,34 @@ def _drop_stale_cache(module: types.ModuleType) -> None:
         stamp_file.write_text(stamp)
 
 
+#: what numba's first compile imports only to learn whether ``np.correlate`` may call BLAS
+_BLAS_PROBE = "scipy.linalg.cython_blas"
+
+
+@functools.cache
+def _numba() -> types.ModuleType:
+    """numba, loaded once a process, its NumPy implementations without scipy.linalg.
+
+    numba's first compile (or cache load) imports its NumPy implementations, and one of them
+    imports scipy.linalg (0.1–0.15 s, a sixth of numba's start-up) to learn whether the inner
+    products of ``np.correlate`` and ``np.convolve`` may call BLAS. No kernel of cdmtool calls
+    BLAS: that module is imported while the import of scipy's BLAS fails (a ``None`` in
+    :data:`sys.modules`, the import system's documented way), so those two use numba's own
+    loop. Every other BLAS user (``np.dot`` of matrices, ``np.linalg``) imports it itself when
+    compiled, and the block is gone by then. When scipy.linalg is loaded already, nothing is
+    held back."""
+    import numba
+
+    if _BLAS_PROBE not in sys.modules:
+        sys.modules[_BLAS_PROBE] = None   # type: ignore[assignment]
+        try:
+            from numba.np import arraymath  # noqa: F401
+        finally:
+            if sys.modules.get(_BLAS_PROBE, 0) is None:
+                del sys.modules[_BLAS_PROBE]
+    return numba
+
+
 def compiled_module(module: types.ModuleType) -> types.SimpleNamespace:
     """The kernels of ``module`` (``module.KERNELS``, or all the functions of a ``kernels``
     module) compiled by numba, once a process: cached next to the module, each kernel
@@ -97,7 +125,7 @@ def compiled_module(module: types.ModuleType) -> types.SimpleNamespace:
     found = _compiled.get(module.__name__)
     if found is not None:
         return found
-    import numba
+    numba = _numba()
 
     _drop_stale_cache(module)
     namespace: dict[str, Any] = dict(vars(module))

@@ -47,6 +47,39 @@ def test_the_single_shot_commands_load_no_numba():
     assert done.returncode == 0, done.stderr
 
 
+def test_the_kernels_load_without_scipy_linalg_and_blas_still_works_after():
+    # numba's first load imports scipy.linalg (0.1 s) only to learn whether np.correlate may
+    # call BLAS: a stream's kernels and the plant (the emulated arm's: its sub-steps from the
+    # fastest mode) load without it, and whatever needs it later still gets it
+    code = ("import sys, numpy as np\n"
+            "from cdmtool.model import engine\n"
+            "from cdmtool.runtime import stream\n"
+            "stream.load_kernels(); engine.warm_up()\n"
+            "assert 'scipy.linalg' not in sys.modules, 'scipy.linalg was loaded'\n"
+            "assert 'scipy.linalg.cython_blas' not in sys.modules, 'the block was left'\n"
+            "import numba, scipy.linalg\n"
+            "a = np.arange(9.0).reshape(3, 3)\n"
+            "dot = numba.njit(lambda a, b: np.dot(a, b))\n"
+            "correlate = numba.njit(lambda a, b: np.correlate(a, b, 'full'))\n"
+            "assert np.allclose(dot(a, a), a @ a)\n"
+            "assert np.allclose(correlate(a[0], a[1]), np.correlate(a[0], a[1], 'full'))\n"
+            "assert np.allclose(scipy.linalg.solve(a + np.eye(3), a[0]),\n"
+            "                   np.linalg.solve(a + np.eye(3), a[0]))\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=False)
+    assert done.returncode == 0, done.stderr
+
+
+def test_scipy_linalg_loaded_first_is_left_alone():
+    code = ("import sys, scipy.linalg.cython_blas as blas\n"
+            "from cdmtool.model import engine\n"
+            "engine.warm_up()\n"
+            "assert sys.modules['scipy.linalg.cython_blas'] is blas\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=False)
+    assert done.returncode == 0, done.stderr
+
+
 def test_a_non_finite_kernel_result_is_a_model_error():
     with pytest.raises(ModelError, match="non-finite cable tension"):
         engine.check_finite_result("cable tension", np.array([1.0, np.nan]))
