@@ -209,18 +209,21 @@ def test_the_live_line_runs_on_a_thread_started_before_the_loop(monkeypatch, cap
     assert quiet._thread is None and capsys.readouterr().err == ""
 
 
-@pytest.mark.parametrize("misses,held,says", [
-    (5, 2, "5 deadline misses of 10 (5 late, 0 skipped: 50.00 %; 2 of them woken late while "
-           "waiting on time: the OS or the machine held the loop); tick compute median 80 µs"),
-    (0, 0, "0 deadline misses of 10 (0 late, 0 skipped: 0.00 %); tick compute median 80 µs"),
+@pytest.mark.parametrize("misses,held,unplayed,says", [
+    (5, 2, 0, "5 deadline misses of 10 (5 late, 0 skipped: 50.00 %; 2 of them woken late while "
+              "waiting on time: the OS or the machine held the loop); tick compute median 80 µs"),
+    (0, 0, 0, "0 deadline misses of 10 (0 late, 0 skipped: 0.00 %); tick compute median 80 µs"),
+    (0, 0, 7, "0 deadline misses of 10 (0 late, 0 skipped: 0.00 %; and the run's last 7 held "
+              "past, unplayed); tick compute median 80 µs"),
 ])
-def test_the_summary_tells_the_misses_the_machine_held_apart(capsys, misses, held, says):
+def test_the_summary_tells_the_misses_the_machine_held_apart(capsys, misses, held, unplayed,
+                                                              says):
     """(No ticks ran: no band tables; the share is of the deadlines, here 10 skipped.)"""
     from cdmtool.cli.stream import print_summary
 
     print_summary({"ticks": 0, "buses": "3 virtual buses", "deadline_misses": misses,
                    "deadlines": 10, "deadline_miss_rate": misses / 10, "late_ticks": misses,
-                   "skipped_ticks": 0,
+                   "skipped_ticks": 0, "unplayed_end_ticks": unplayed,
                    "held_misses": held, "compute_us_median": 80.0, "compute_us_p99": 120.0,
                    "compute_us_worst": 900.0, "late_us_p99": 10.0,
                    "max_velocity_error_mm_s": 0.1, "max_tracking_error_mm_s": 0.1,

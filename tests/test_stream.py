@@ -544,6 +544,9 @@ def test_a_stop_signal_during_the_move_decelerates_every_cable_then_zero_current
             outcome, arm, log = _stream(tmp_path, tick_hook=hook, name=f"run-{attempt}.mcap")
         assert isinstance(outcome, interrupts.Interrupted) and outcome.signal_name == name
         run = _assert_stopped_safely(arm, log, f"interrupted by {name}")
+        # the run says how many of the stop's last ticks it did not play (held past them)
+        assert outcome.result.unplayed_end_ticks == max(_stop_end_skipped(outcome.result,
+                                                                          fired[0]), 0)
         held = _held_stop(outcome.result, fired[0])
         if not held or attempt == ATTEMPTS:
             break
@@ -585,6 +588,61 @@ def test_a_stop_signal_during_the_move_decelerates_every_cable_then_zero_current
         return
     moved = (r.x[-1] - r.x[~stop][-1])[far]
     assert np.all(moved * np.sign(went[far]) > 0.25 * np.abs(went[far]))
+
+
+def test_a_loop_held_past_the_runs_last_deadlines_says_which_it_did_not_play(tmp_path):
+    """A loop held (here: a tick that takes 20 ms) past the run's last deadlines ends at its
+    next wake-up, zero current: the samples it did not play are counted (not as skipped
+    ticks, which lie between the first and the last tick run), said in the log and the
+    notes and the summary."""
+    stall_from = MOVE.n_samples + 2 * round(QUICK.settle_s * 1000) - 6
+    stalled: list[int] = []
+
+    def stall(k):
+        if k >= stall_from and not stalled:
+            stalled.append(k)
+            time.sleep(0.02)   # at least 20 periods: the run's last 5 deadlines go by
+    outcome, arm, log = _stream(tmp_path, tick_hook=stall)
+    assert not isinstance(outcome, BaseException), outcome
+    run = _assert_stopped_safely(arm, log, "done")
+    n = MOVE.n_samples + 2 * round(QUICK.settle_s * 1000)
+    unplayed = n - 1 - stalled[0]
+    assert unplayed >= 5 and outcome.unplayed_end_ticks == unplayed
+    assert outcome.sample[-1] == stalled[0]
+    warning = run.events[run.events["kind"] == "warning"]
+    expected = (f"held past the run's last {unplayed} deadlines (samples {n - unplayed}–{n - 1}, "
+                "unplayed)")
+    assert expected in warning["reason"].iloc[0]
+    assert any(expected in note for note in outcome.notes)
+    summary = outcome.summary()
+    assert summary["unplayed_end_ticks"] == unplayed
+    # not in the deadlines between the first and the last tick (analyze counts those)
+    assert summary["skipped_ticks"] == int(outcome.sample[-1]) + 1 - outcome.ticks
+
+
+@pytest.mark.parametrize("unplayed, said", [
+    (0, "; every cable brought to rest first, in 0.35 s (the soft stop)"),
+    (44, "; every cable decelerated for 0.35 s (the soft stop), its last 44 ticks unplayed: "
+         "the loop was held past them"),
+])
+def test_the_soft_stop_note_says_whether_the_loop_brought_every_cable_to_rest(unplayed, said):
+    from types import SimpleNamespace
+
+    from cdmtool.cli.stream import _soft_stop_note
+
+    result = SimpleNamespace(unplayed_end_ticks=unplayed)
+    assert _soft_stop_note(result, {"stopping": 1.25, "stop": 1.6}) == said
+
+
+def test_a_soft_stop_held_past_its_end_says_what_its_last_tick_commanded():
+    from cdmtool.runtime.stream import _held_past_end
+
+    text = _held_past_end(44, 611, "SIGINT", np.array([0.0, -0.021, 0.004]))
+    assert text == ("the loop was held past the run's last 44 deadlines (samples 567–610, "
+                    "unplayed): it ended at its next wake-up; the soft stop's last tick played "
+                    "commanded up to 0.021 mm/s, and the zero current stopped the rest")
+    assert _held_past_end(1, 10, None, np.zeros(3)).startswith(
+        "the loop was held past the run's last 1 deadline (samples 9–9, unplayed)")
 
 
 def _stop_end_skipped(result, signal_tick: int) -> int:

@@ -110,6 +110,16 @@ class _StatusLine:
             self.used = False
 
 
+def _soft_stop_note(result, times: dict[str, float]) -> str:
+    """How a soft stop ended: every cable brought to rest by the loop, or its last ticks
+    unplayed (the loop held past their deadlines: the zero current stopped the rest)."""
+    took = times["stop"] - times["stopping"]
+    if not result.unplayed_end_ticks:
+        return f"; every cable brought to rest first, in {took:.2f} s (the soft stop)"
+    return (f"; every cable decelerated for {took:.2f} s (the soft stop), its last "
+            f"{result.unplayed_end_ticks} ticks unplayed: the loop was held past them")
+
+
 def _summary(app, result, impedance: bool, sim: bool, load_g: float, buses: str) -> dict:
     from cdmtool.analysis.tracking import error_bands, motion_phases
 
@@ -144,7 +154,9 @@ def print_summary(summary: dict) -> None:
     click.echo(f"{ticks} ticks on {summary['buses']}; {misses} deadline misses of "
                f"{summary['deadlines']} ({summary['late_ticks']} late, "
                f"{summary['skipped_ticks']} skipped: "
-               f"{100.0 * summary['deadline_miss_rate']:.2f} %{held}); "
+               f"{100.0 * summary['deadline_miss_rate']:.2f} %{held}"
+               + (f"; and the run's last {summary['unplayed_end_ticks']} held past, unplayed"
+                  if summary.get("unplayed_end_ticks") else "") + "); "
                "tick compute median "
                f"{summary['compute_us_median']:.0f} µs, p99 {summary['compute_us_p99']:.0f} µs, "
                f"worst {summary['compute_us_worst']:.0f} µs; wake-up lateness p99 "
@@ -373,9 +385,8 @@ def _run(app, profile, profile_path, starting, busmap, settings, sim: bool, load
                 note(f"stream: {stop}" + (
                     f" after {result.ticks} ticks" if result is not None else
                     " in the pre-flight") + (
-                    f"; every cable brought to rest first, in "
-                    f"{times['stop'] - times['stopping']:.2f} s (the soft stop)"
-                    if {"stopping", "stop"} <= times.keys() else "")
+                    _soft_stop_note(result, times) if {"stopping", "stop"} <= times.keys()
+                    else "")
                     + ("; zero current sent to every motor"
                                              if refused is None else f"; {refused}")
                     + (f"; its log: {result.log_path}" if result is not None

@@ -139,6 +139,10 @@ class StreamResult:
     echoed_frames: int = 0
     #: deadlines the tare's pacing skipped (before the run's first tick: not its ticks)
     tare_skipped_ticks: int = 0
+    #: the run's last samples no tick played: the loop was held past their deadlines and the
+    #: run ended at its next wake-up (not in ``skipped_ticks``, which counts the deadlines
+    #: between the first and the last tick, as ``analyze`` counts them from the log)
+    unplayed_end_ticks: int = 0
 
     @property
     def ticks(self) -> int:
@@ -171,6 +175,7 @@ class StreamResult:
             "late_ticks": int(missed.sum()),
             "skipped_ticks": self.skipped_ticks,
             "tare_skipped_ticks": self.tare_skipped_ticks,
+            "unplayed_end_ticks": self.unplayed_end_ticks,
             "compute_us_median": float(np.median(compute)) if compute.size else 0.0,
             "compute_us_p99": float(np.percentile(compute, 99)) if compute.size else 0.0,
             "compute_us_worst": float(compute.max()) if compute.size else 0.0,
@@ -422,6 +427,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         k = 0
         t = 0.0
         tare_skipped = None   # the pacer's skipped deadlines when the loop starts
+        unplayed = 0          # the run's last samples, held past (_held_past_end)
         notes: list[str] = []
         error: BaseException | None = None
         stop_note = interrupts.NOTE   # a stop signal's note: looked at on every tick
@@ -501,6 +507,11 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 woke = time.perf_counter()
                 k = pacer.tick - 1 - first_tick    # the sample on the clock
                 if k >= end:                   # the last deadlines were skipped
+                    unplayed = end - (int(played[i - 1]) + 1 if i else 0)
+                    event(pacer.deadline(first_tick + end - 1) + wall_minus_monotonic
+                          - log_zero, "warning", _held_past_end(
+                              unplayed, end, soft, v_desired[played[i - 1]] if i else None))
+                    notes.append(events[-1][2])
                     break
                 waited_on_time[i] = pacer.waited_on_time
                 played[i] = k
@@ -604,7 +615,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         skipped_ticks=int(played[m - 1]) + 1 - m if m else 0,
         log_path=None if writer is None else Path(log_path), dry_run=dry_run,
         foreign_frames=sum(link.foreign_seen.values()), echoed_frames=link.echoed_frames,
-        tare_skipped_ticks=pacer.skipped if tare_skipped is None else tare_skipped)
+        tare_skipped_ticks=pacer.skipped if tare_skipped is None else tare_skipped,
+        unplayed_end_ticks=unplayed)
     if isinstance(error, interrupts.Interrupted):
         error.result = result   # the caller prints what the run did until then
         raise error
@@ -614,6 +626,22 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         stop.result = result
         raise stop
     return result
+
+
+def _held_past_end(unplayed: int, end: int, soft: str | None,
+                   v_last: np.ndarray | None) -> str:
+    """What a run held past its last ``unplayed`` deadlines (of ``end`` samples) says: it
+    ended at the loop's next wake-up, those samples unplayed; after a soft stop
+    (``soft``: its signal), the largest velocity its last tick played commanded (``v_last``,
+    mm/s) — the cables were not all brought to rest by the loop, the zero current and the
+    self-locking screws stopped them."""
+    text = (f"the loop was held past the run's last {unplayed} deadline"
+            f"{'' if unplayed == 1 else 's'} (samples {end - unplayed}–{end - 1}, unplayed): it "
+            "ended at its next wake-up")
+    if soft and v_last is not None:
+        text += (f"; the soft stop's last tick played commanded up to "
+                 f"{float(np.abs(v_last).max()):.3g} mm/s, and the zero current stopped the rest")
+    return text
 
 
 def _play_soft_stop(stop: np.ndarray, settle: int, k: int, x_relative: np.ndarray,
