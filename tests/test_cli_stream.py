@@ -234,3 +234,87 @@ def test_the_summary_tells_the_misses_the_machine_held_apart(capsys, misses, hel
     assert says in out
     assert ("while moving: max tracking error |v − v_c| 0.1000 mm/s, max deviation from the "
             "plan |v − v_d| 0.2000 mm/s") in out
+
+
+@pytest.fixture(scope="module")
+def posed_profile(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("posed") / "posed.csv"
+    result = CliRunner().invoke(cli, ["plan", "move", "--to-joints", "0", "3", *["0"] * 6,
+                                      "--from-joints", "0", "1", "0", "0", "0", "2", "0", "0",
+                                      "-o", str(path)])
+    assert result.exit_code == 0, result.output
+    return path
+
+
+@pytest.mark.parametrize("move, child_pose", [
+    ("profile", None),
+    ("posed", [0, 1, 0, 0, 0, 2, 0, 0]),
+    (["--to-joints", "0", "3", *["0"] * 6], [0] * 8),
+    (["--to-joints", "0", "3", *["0"] * 6, "--from-joints", "0", "0", "4", *["0"] * 5],
+     [0, 0, 4, 0, 0, 0, 0, 0]),
+])
+def test_the_emulated_arm_starts_before_the_move_is_read_in_the_pose_the_run_starts_from(
+        monkeypatch, profile, posed_profile, move, child_pose):
+    """With --sim the child starts first (its start-up overlaps reading or planning the move),
+    given the start pose from the profile's sidecar or the options: the pose the run then
+    starts from (the pre-flight's expected tensions, the static map)."""
+    import contextlib
+
+    import numpy as np
+
+    from cdmtool.cli import sim_run, stream as stream_cli
+    from cdmtool.runtime import emulated
+
+    said: list[tuple[str, object]] = []
+
+    @contextlib.contextmanager
+    def starting_arm(**kwargs):
+        said.append(("child", kwargs["from_joints_deg"]))
+        yield None
+
+    def recorded(name, f):
+        def call(*args, **kwargs):
+            out = f(*args, **kwargs)
+            said.append((name, out[1]))
+            return out
+        return call
+
+    monkeypatch.setattr(emulated, "starting_arm", starting_arm)
+    monkeypatch.setattr(sim_run, "_profile_move", recorded("move", sim_run._profile_move))
+    monkeypatch.setattr(sim_run, "_pose_profile", recorded("move", sim_run._pose_profile))
+    monkeypatch.setattr(stream_cli, "_stream", lambda app, profile, path, start, *rest:
+                        said.append(("run", start)))
+    paths = {"profile": [str(profile)], "posed": [str(posed_profile)]}
+    args = paths[move] if isinstance(move, str) else move
+    result = CliRunner().invoke(cli, ["stream", *args, "--sim"])
+    assert result.exit_code == 0, result.output
+    assert [name for name, _ in said] == ["child", "move", "run"]
+    (_, child), (_, moved), (_, run) = said
+    if child_pose is None:
+        assert child is None and moved is None and run is None
+    else:
+        np.testing.assert_allclose(child, child_pose, atol=1e-12)
+        np.testing.assert_allclose(np.degrees(run), child, atol=1e-12)
+
+
+def test_a_bad_move_kills_the_emulated_arm_that_is_starting_at_once(tmp_path):
+    """A failure before the child listens (a bad profile, read after it started) kills it: it
+    has nothing of its own to end, and the user does not wait out its start-up."""
+    from cdmtool.runtime.emulated import starting_arm
+
+    with pytest.raises(RuntimeError, match="a bad move"), starting_arm() as starting:
+        process = starting.process
+        raise RuntimeError("a bad move")
+    assert process.returncode == -signal.SIGKILL
+
+
+def test_a_bad_profile_with_sim_is_its_one_line_error_and_no_log(tmp_path):
+    """Read after the emulated arm started: its error all the same, exit 3, nothing written."""
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time_s\n0\n", encoding="utf-8")
+    done = subprocess.run(CDM + ["stream", str(bad), "--sim", "-o", str(tmp_path / "r.mcap")],
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 3, done.stderr
+    assert done.stderr.strip().splitlines()[-1] == \
+        f"error: {bad}: no cable columns (cable01_position_mm, …)"
+    assert not (tmp_path / "r.mcap").exists()

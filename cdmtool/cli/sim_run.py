@@ -134,17 +134,24 @@ def _sidecar_joints(sidecar: dict[str, Any], key: str, shown: Path) -> np.ndarra
     return radians(tuple(q))
 
 
-def _profile_move(app, profile_path: Path, from_joints):
+def _profile_move(app, profile_path: Path, from_joints, sidecar: dict[str, Any] | None = None):
     """The profile of a file, the start pose and the target pose (rad, or None: straight with
-    the sliders at 0): the sidecar's when it records them; --from-joints only where it agrees
-    with it."""
-    from cdmtool.errors import InputError
+    the sliders at 0): the sidecar's when it records them (``sidecar``: read already, by
+    :func:`_profile_start`'s caller); --from-joints only where it agrees with it."""
     from cdmtool.io.profiles import read_profile
     from cdmtool.runtime.session import CONTROL_RATE_HZ
 
-    profile, sidecar = read_profile(profile_path, app.config.arm, CONTROL_RATE_HZ)
+    profile, sidecar = read_profile(profile_path, app.config.arm, CONTROL_RATE_HZ, sidecar)
+    start = _profile_start(profile_path, from_joints, sidecar)
+    return profile, start, _sidecar_joints(sidecar, "to_joints_deg", profile_path)
+
+
+def _profile_start(profile_path: Path, from_joints, sidecar: dict[str, Any]):
+    """The pose a profile file starts from (rad, or None: straight with the sliders at 0), as
+    its sidecar records it; --from-joints only where it agrees with it."""
+    from cdmtool.errors import InputError
+
     start = _sidecar_joints(sidecar, "from_joints_deg", profile_path)
-    goal = _sidecar_joints(sidecar, "to_joints_deg", profile_path)
     if from_joints is not None:
         if start is None:
             raise InputError(f"--from-joints does not apply to {profile_path}: its sidecar "
@@ -153,7 +160,7 @@ def _profile_move(app, profile_path: Path, from_joints):
             raise InputError(f"--from-joints differs from the start pose {profile_path} was "
                              f"planned from ({' '.join(f'{math.degrees(q):g}' for q in start)} "
                              "deg): leave it out")
-    return profile, start, goal
+    return start
 
 
 def _check_travel(app, profile, start, gravity: float, shown: Path) -> None:

@@ -309,7 +309,9 @@ def _profile_cables(shown: str, names: list[str], max_cables: int) -> int:
     return n
 
 
-def _read_sidecar(path: Path) -> dict[str, Any]:
+def read_sidecar(path: str | Path) -> dict[str, Any]:
+    """The JSON sidecar of the profile at ``path`` (``{}`` when there is none): FileError when
+    it cannot be read, InputError when it is not a JSON object."""
     import json
 
     sidecar = sidecar_path(path)
@@ -335,10 +337,11 @@ REST_TOLERANCE = 1e-9
 ACCELERATION_TOLERANCE = 1e-6
 
 
-def read_profile(path: str | Path, arm: Any, rate_hz: float = 1000.0
-                 ) -> tuple[Profile, dict[str, Any]]:
+def read_profile(path: str | Path, arm: Any, rate_hz: float = 1000.0,
+                 sidecar: dict[str, Any] | None = None) -> tuple[Profile, dict[str, Any]]:
     """A profile file (CSV or Parquet, the columns docs/log-formats.md lists) and its sidecar
-    (``{}`` when there is none), checked for the controller before any run.
+    (``{}`` when there is none; ``sidecar``: the one :func:`read_sidecar` read already),
+    checked for the controller before any run.
 
     Refused with an :class:`InputError` naming the column, cable or row (rows count from 1
     after the header): a missing or unknown column, more cables than the arm has, a value that
@@ -411,7 +414,7 @@ def read_profile(path: str | Path, arm: Any, rate_hz: float = 1000.0
         raise InputError(f"{shown}: {column(c + 1, 'acceleration')} at row {i + 1} is not the "
                          f"velocity's difference (got {acceleration[i, c]:g} mm/s², expected "
                          f"{derived[i, c]:g}: a(n) = (v(n) − v(n−1))/T)")
-    sidecar = _read_sidecar(path)
+    sidecar = read_sidecar(path) if sidecar is None else sidecar
     cases = tuple(str(c.get("case", "file")) for c in sidecar.get("cables", ())
                   if isinstance(c, dict))
     if len(cases) != n_cables:

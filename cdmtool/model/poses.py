@@ -122,6 +122,12 @@ class PoseMove:
         }
 
 
+def start_pose(arm: ArmParameters, from_joints: object = None) -> np.ndarray:
+    """The pose a pose move starts from (rad): ``from_joints`` within the joint limits, or
+    straight."""
+    return np.zeros(N_JOINTS) if from_joints is None else as_joints(from_joints, arm)
+
+
 def pose_move(arm: ArmParameters, to_joints: object = None, to_point: object = None,
               from_joints: object = None, mapping: str = "static",
               gravity: float = GRAVITY_M_S2) -> PoseMove:
@@ -130,7 +136,7 @@ def pose_move(arm: ArmParameters, to_joints: object = None, to_point: object = N
     kinematics from the start pose); see :func:`slider_travel` for ``mapping``."""
     if (to_joints is None) == (to_point is None):
         raise InputError("give the pose to reach as joint angles or as an end point (one of them)")
-    start = np.zeros(N_JOINTS) if from_joints is None else as_joints(from_joints, arm)
+    start = start_pose(arm, from_joints)
     target = None if to_point is None else as_point(to_point)
     ik = None if target is None else inverse_kinematics(target, arm, start)
     goal = as_joints(to_joints, arm) if ik is None else ik.joints

@@ -121,6 +121,8 @@ class StartingArm:
         self._done = threading.Event()
         self._timeout_s = timeout_s
         self._started = time.monotonic()
+        #: :meth:`listening` found it listening
+        self.served = False
         threading.Thread(target=self._read, name="sim-serve-stderr", daemon=True).start()
 
     def _read(self) -> None:
@@ -156,6 +158,7 @@ class StartingArm:
                                f"{last.removeprefix('error: ')}")
             raise BusError(f"the emulated arm (sim serve) did not start within "
                            f"{self._timeout_s:g} s: {last}")
+        self.served = True
         return ServedArm("127.0.0.1", self._found[0], self.process, self.lines)
 
 
@@ -186,8 +189,13 @@ def starting_arm(*, config_path: str | None = None, load_g: float = 0.0, gravity
                                    stderr=subprocess.PIPE, text=True, start_new_session=True)
     except OSError as e:
         raise BusError(f"cannot start the emulated arm (sim serve): {e.strerror or e}") from None
+    starting = StartingArm(process, timeout_s)
     try:
-        yield StartingArm(process, timeout_s)
+        yield starting
+    except BaseException:
+        if not starting.served:   # not serving yet (a bad move, Ctrl-C while it starts):
+            process.kill()        # nothing of its own to end; don't wait out its start-up
+        raise
     finally:
         with contextlib.suppress(OSError):
             process.stdin.close()
