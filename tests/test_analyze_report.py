@@ -17,6 +17,7 @@ from test_analyze_logs import (
     write_known_log,
 )
 
+from fresh import run_fresh
 from cdmtool.io.report import REPORT_HTML, REPORT_JSON
 
 
@@ -158,15 +159,11 @@ def test_each_run_log_is_read_once_for_its_velocities_and_its_end_point(trio, mo
 
 def test_the_report_workers_do_not_import_the_cli(trio):
     """The workers of `analyze report` run io.report_assembly, not the CLI module."""
-    import subprocess
-    import sys
 
     code = ("import sys; from cdmtool.config import load_config; "
             "from cdmtool.io.report_assembly import analyse_for_report; "
             f"part = analyse_for_report({str(trio[0])!r}, load_config(None)); "
             "assert part['error'] is None, part['error']; "
             "print(sorted(m for m in sys.modules if m.startswith('cdmtool.cli')))")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=300)
-    assert done.returncode == 0, done.stderr
-    assert done.stdout.strip() == "[]"
+    out = run_fresh(code)
+    assert out.strip() == "[]"

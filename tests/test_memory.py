@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import ctypes
 import platform
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
+from fresh import run_fresh
 from cdmtool.runtime import memory
 
 
@@ -23,10 +22,8 @@ def test_glibc_takes_the_thresholds_without_a_subprocess():
             "subprocess.Popen.__init__ = refuse\n"
             "from cdmtool.runtime.memory import keep_freed_memory\n"
             "print(keep_freed_memory())\n")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          check=False)
-    assert done.returncode == 0, done.stderr
-    assert done.stdout.strip() == "True"
+    out = run_fresh(code)
+    assert out.strip() == "True"
 
 
 class _NoMallopt:

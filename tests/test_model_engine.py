@@ -1,13 +1,12 @@
 """The kernels' two back-ends: the interpreter and numba run the same source to the same numbers."""
 
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 from strategies import ARM, joint_poses
 
+from fresh import run_fresh
 from cdmtool.errors import ModelError
 from cdmtool import jit
 from cdmtool.model import engine
@@ -43,8 +42,7 @@ def test_the_single_shot_commands_load_no_numba():
             "    try: cli.main(args, standalone_mode=False)\n"
             "    except SystemExit: pass\n"
             "assert 'numba' not in sys.modules, 'numba was loaded'\n")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
+    run_fresh(code)
 
 
 def test_the_kernels_load_without_scipy_linalg_and_blas_still_works_after():
@@ -65,9 +63,7 @@ def test_the_kernels_load_without_scipy_linalg_and_blas_still_works_after():
             "assert np.allclose(correlate(a[0], a[1]), np.correlate(a[0], a[1], 'full'))\n"
             "assert np.allclose(scipy.linalg.solve(a + np.eye(3), a[0]),\n"
             "                   np.linalg.solve(a + np.eye(3), a[0]))\n")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          check=False)
-    assert done.returncode == 0, done.stderr
+    run_fresh(code)
 
 
 def test_scipy_linalg_loaded_first_is_left_alone():
@@ -75,9 +71,7 @@ def test_scipy_linalg_loaded_first_is_left_alone():
             "from cdmtool.model import engine\n"
             "engine.warm_up()\n"
             "assert sys.modules['scipy.linalg.cython_blas'] is blas\n")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          check=False)
-    assert done.returncode == 0, done.stderr
+    run_fresh(code)
 
 
 def test_a_non_finite_kernel_result_is_a_model_error():

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from fresh import run_fresh
 from cdmtool.config import Config
 from cdmtool.errors import FileError, InputError
 from cdmtool.io.profiles import _read_table, read_profile, write_profile
@@ -270,8 +271,6 @@ def test_a_column_reads_as_pyarrows_own_conversion(type_name, chunks, data):
 def _read_both_in_a_process(tmp_path, setup: str, check: str, after: str = "") -> None:
     """A fresh Python that runs ``setup``, reads a CSV and a Parquet profile, running
     ``check`` after each read and ``after`` at the end (lines of code); it must exit 0."""
-    import subprocess
-    import sys
 
     profile, sidecar = read_profile(PROFILES / "small.csv", ARM)
     parquet, _ = write_profile(profile, tmp_path / "small.parquet", sidecar)
@@ -281,8 +280,7 @@ def _read_both_in_a_process(tmp_path, setup: str, check: str, after: str = "") -
             f"for path in ({str(PROFILES / 'small.csv')!r}, {str(parquet)!r}):\n"
             "    read_profile(path, arm)\n"
             f"    {check}\n" + after)
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
+    run_fresh(code)
 
 
 def test_reading_a_profile_loads_no_pandas(tmp_path):
