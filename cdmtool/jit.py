@@ -101,7 +101,8 @@ def _numba() -> types.ModuleType:
     :data:`sys.modules`, the import system's documented way), so those two use numba's own
     loop. Every other BLAS user (``np.dot`` of matrices, ``np.linalg``) imports it itself when
     compiled, and the block is gone by then. When scipy.linalg is loaded already, nothing is
-    held back."""
+    held back. (The block is process-wide while that module is imported: another thread's
+    import of scipy.linalg then would fail. No thread of cdmtool's imports scipy.)"""
     import numba
 
     if _BLAS_PROBE not in sys.modules:
