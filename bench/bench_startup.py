@@ -27,6 +27,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from cdmtool.errors import SafetyStop
 
 BIN = Path(sys.executable).parent
@@ -80,14 +82,28 @@ PHASES = [
 STOPPED = SafetyStop.exit_code
 
 
+def every_source_heard_ns(log: Path) -> int:
+    """When (ns since the epoch) every CAN ID the pre-flight received on each bus had been
+    heard once: the motors' feedback and the tension sensors (the pre-flight's first step)."""
+    from cdmtool.formats.frames import RX
+    from cdmtool.runlog.reader import read_run_log
+
+    frames = read_run_log(log).frames
+    before = (frames.direction == RX) & (frames.time_s < 0.0)
+    sources = frames.bus[before].astype(np.int64) * 0x800 + frames.arbitration_id[before]
+    _, first = np.unique(sources, return_index=True)
+    return int(frames.stamp_ns[before][first].max())
+
+
 def stream_phases(log: Path, launched_ns: int) -> dict[str, float]:
     """From a run log: seconds from ``launched_ns`` (wall clock) to the stream's first tick —
     the tare's first deadline, on the loop's clock from the log's metadata (``move_start_s``
     less ``tare_s`` and ``settle_s``; the tare's ticks are not logged as ticks) — and the
     phases on the way, each from the log's own stamps: launch to the first feedback frame (the
     interpreter, imports, numba and the kernels; with ``--sim`` the emulated arm's start), the
-    pre-flight (that frame to the log's time 0, its ``start`` event: every motor heard, the
-    start check, the 0.2 s phase probe), the lead (time 0 to the tare's first deadline); and,
+    pre-flight (that frame to the log's time 0, its ``start`` event: every motor and sensor
+    heard, :func:`every_source_heard_ns`, then the start check and the 0.2 s phase probe), the
+    lead (time 0 to the tare's first deadline); and,
     for a check, the first tick logged (the settle's first, ``tare_s`` after the first)."""
     from mcap.reader import make_reader
 
@@ -107,9 +123,12 @@ def stream_phases(log: Path, launched_ns: int) -> dict[str, float]:
     zero = first[EVENTS_TOPIC]    # the start event (and any warning before it), at time 0
     lead_s = float(meta["move_start_s"]) - float(meta["tare_s"]) - float(meta["settle_s"])
     tare = zero + round(lead_s * 1e9)
+    heard = every_source_heard_ns(log)
     return {"first tick": (tare - launched_ns) * 1e-9,
             "launch to the first feedback frame": (first["frame"] - launched_ns) * 1e-9,
             "pre-flight (to the log's time 0)": (zero - first["frame"]) * 1e-9,
+            "  of it, every motor and sensor heard": (heard - first["frame"]) * 1e-9,
+            "  of it, the start check and the phase probe": (zero - heard) * 1e-9,
             "lead (time 0 to the tare's first deadline)": lead_s,
             "the first tick logged (after the tare)": (first[TICK_TOPIC] - launched_ns) * 1e-9}
 
