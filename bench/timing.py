@@ -45,6 +45,23 @@ def median_time(fn: Callable[[], object], repeat: int) -> float:
     return statistics.median(times)
 
 
+def _revision() -> str:
+    """", commit ABC1234" of the checkout the figures come from, "-dirty" when a file other
+    than the results files (which an earlier bench run of the same sitting writes) differs
+    from it; "" outside a git checkout."""
+    def git(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(["git", "-C", str(RESULTS.parent), *args], capture_output=True,
+                              text=True, check=False)
+
+    commit = git("rev-parse", "--short", "HEAD")
+    if commit.returncode != 0:
+        return ""
+    changed = git("status", "--porcelain", "--untracked-files=no", "--", ":(top)",
+                  ":(top,exclude)bench/RESULTS*.md")
+    dirty = "-dirty" if changed.returncode != 0 or changed.stdout.strip() else ""
+    return f", commit {commit.stdout.strip()}{dirty}"
+
+
 def machine_facts() -> str:
     """One line on what ran the benchmark: CPU, cores, memory, load, Python, commit."""
     cpu = platform.processor() or platform.machine()
@@ -59,9 +76,7 @@ def machine_facts() -> str:
         memory = f", {kb / 2**20:.1f} GiB"
     load = ", load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()) \
         if hasattr(os, "getloadavg") else ""
-    commit = subprocess.run(["git", "-C", str(RESULTS.parent), "describe", "--always",
-                             "--dirty"], capture_output=True, text=True, check=False)
-    revision = f", commit {commit.stdout.strip()}" if commit.returncode == 0 else ""
+    revision = _revision()
     return (f"{platform.system()} {platform.machine()}, {cpu}, {os.cpu_count()} cores"
             f"{memory}{load}; Python {platform.python_version()}{revision}")
 
