@@ -65,3 +65,25 @@ def test_record_results_writes_what_main_printed_and_nothing_when_it_fails(tmp_p
     with pytest.raises(RuntimeError):
         timing.record_results(raising)
     assert "half a table" not in (tmp_path / "RESULTS.md").read_text()
+
+
+def test_the_commit_is_dirty_only_when_code_differs_not_the_results(tmp_path, monkeypatch):
+    import subprocess
+
+    def git(*args):
+        subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
+
+    (tmp_path / "bench").mkdir()
+    results = tmp_path / "bench" / "RESULTS.md"
+    results.write_text("figures\n")
+    (tmp_path / "code.py").write_text("x = 1\n")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "one")
+    monkeypatch.setattr(timing, "RESULTS", results)
+    clean = timing._revision()
+    assert clean.startswith(", commit ") and not clean.endswith("-dirty")
+    results.write_text("figures of an earlier bench of this sitting\n")
+    assert timing._revision() == clean
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert timing._revision() == clean + "-dirty"
