@@ -289,6 +289,8 @@ def test_run_ticks_until_stopped_and_counts_overruns_without_bursts(rig):
 
     def hiccup_step(counts):
         steps["n"] += 1
+        steps["last"] = time.monotonic()
+        steps.setdefault("first", steps["last"])
         if steps["n"] <= 3:
             time.sleep(20e-3)
         return step(counts)
@@ -296,20 +298,22 @@ def test_run_ticks_until_stopped_and_counts_overruns_without_bursts(rig):
     slow.plant.step = hiccup_step
     stop = threading.Event()
     thread = threading.Thread(target=slow.run, args=(stop,))
-    started = time.monotonic()
     thread.start()
     time.sleep(0.2)
     stop.set()
     thread.join(5)
-    elapsed_ticks = (time.monotonic() - started) / 1e-3
+    # from its first plant step to its last: a thread held from its last sleep until the stop,
+    # or the join, runs no tick, and no lateness says so (a CI run with two busy loops: 105
+    # periods behind at the join, its worst lateness 44 ms)
+    elapsed_ticks = (steps["last"] - steps["first"]) / 1e-3
     s = slow.stats
     assert s.overruns >= 1 and s.skipped_ticks >= 40
     assert 18 <= s.worst_late_ms < 200                  # the 20 ms hiccup, as late as it was
     assert steps["n"] == s.ticks                        # one plant step per period…
-    # …keeping to the wall clock, but for the catch-up still due when the stop came: at most
-    # the worst lateness (a loaded machine held the thread 63 ms just before one stop); with
-    # no catch-up at all the plant would be behind by every skipped deadline
-    assert s.ticks >= 0.8 * elapsed_ticks - 5 - s.worst_late_ms / 1.0
+    # …keeping to the wall clock, but for its last tick's lateness (the catch-up still due):
+    # at most the worst lateness (a loaded machine held the thread 63 ms just before one
+    # stop); with no catch-up at all the plant would be behind by every skipped deadline (60)
+    assert s.ticks >= elapsed_ticks - s.worst_late_ms / 1.0 - 2
     frames = drain(hosts)
     stamps = np.array([m.timestamp for b, m in frames if b == 0 and m.arbitration_id == 0x201])
     assert len(stamps) == s.ticks                       # every period's frame of the motor
