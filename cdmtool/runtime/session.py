@@ -136,7 +136,7 @@ def read_desired_log(path: Path, config: Config, profile_sha256: str | None = No
 def resolve_desired_tension(spec: str | float | Path, config: Config, x_desired: np.ndarray,
                             time: np.ndarray, move_start_tick: int, period: float, *,
                             pose_known: bool, gravity: float = GRAVITY_M_S2,
-                            profile: Profile | None = None, profile_path: Path | None = None
+                            attachment: Callable[[], ProfileAttachment] | None = None
                             ) -> tuple[str, np.ndarray]:
     """F_d's source and its values per tick (N, (n, 12)) for desired sliders ``x_desired``
     (mm, (n, 12)) at tick times ``time`` (s), the move starting at tick ``move_start_tick``.
@@ -144,14 +144,15 @@ def resolve_desired_tension(spec: str | float | Path, config: Config, x_desired:
     ``spec``: "auto" ("model" when the start pose is known, else "tare"), "model" (the unloaded
     static map along the move), "tare" (zeros here: the loop fills the rows before the move
     with a :class:`Tare`'s mean and the rest with the last), a number (N, every cable) or the
-    Path of an unloaded run log (:func:`read_desired_log`; of the same ``profile``, read from
-    ``profile_path`` if given, when one is). Raises :class:`InputError`.
+    Path of an unloaded run log (:func:`read_desired_log`; of the same profile, when
+    ``attachment()`` gives the run's, the one its own log attaches: made once for both).
+    Raises :class:`InputError`.
     """
     n = x_desired.shape[0]
     if isinstance(spec, str) and spec == "auto":
         spec = "model" if pose_known else "tare"
     if isinstance(spec, Path):
-        sha = None if profile is None else ProfileAttachment.of(profile, profile_path).sha256
+        sha = None if attachment is None else attachment().sha256
         lt, lf, ls = read_desired_log(spec, config, sha)
         return "log", log_tensions(lt, lf, ls, time, move_start_tick * period, N_CABLES)
     if isinstance(spec, str):
@@ -252,6 +253,12 @@ class ProfileAttachment:
     media_type: str
     data: bytes
     sha256: str
+
+    @staticmethod
+    def once(profile: Profile, profile_path: Path | None) -> Callable[[], ProfileAttachment]:
+        """:meth:`of`, made on the first call only: for a run whose log and F_d log (its
+        profile's SHA-256) both need it, or neither."""
+        return functools.cache(lambda: ProfileAttachment.of(profile, profile_path))
 
     @classmethod
     def of(cls, profile: Profile, profile_path: Path | None) -> ProfileAttachment:

@@ -129,11 +129,11 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
     time = np.arange(n) * period
     move_start, move_end = n_pre, n_pre + profile.n_samples - 1
 
+    attachment = ProfileAttachment.once(profile, profile_path)
     source, f_desired = resolve_desired_tension(desired_tension, config, x_desired, time,
                                                 move_start, period,
                                                 pose_known=from_joints is not None,
-                                                gravity=gravity, profile=profile,
-                                                profile_path=profile_path)
+                                                gravity=gravity, attachment=attachment)
 
     truth = config if plant_config is None else plant_config
     plant = SimulatedArm(truth.arm, truth.sim, period, load_g=load_g, gravity=gravity, seed=seed)
@@ -187,9 +187,7 @@ def simulate_run(profile: Profile, config: Config, *, load_g: float = 0.0,
         interrupts.check()   # a stop signal noted before the run: no log, zero current
         if log_path is not None:   # held: a stop signal while it opens ends in safe_stop
             with interrupts.held():
-                writer = open_run_log(log_path, metadata,
-                                      ProfileAttachment.of(profile, profile_path),
-                                      in_process=True)
+                writer = open_run_log(log_path, metadata, attachment(), in_process=True)
             loop.writer = writer
         event(0.0, "start", f"simulated run: {n} ticks at {CONTROL_RATE_HZ:g} Hz, load "
                             f"{load_g:g} g, impedance {'on' if settings.impedance else 'off'}, "

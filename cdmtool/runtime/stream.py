@@ -353,10 +353,10 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     if log_path is not None:
         link.on_frames = lambda rows: before_log.append(rows.copy())
     try:
+        profile_attachment = ProfileAttachment.once(profile, profile_path)
         source, f_desired = resolve_desired_tension(
             desired_tension, config, x_relative[:n] + x0, times, move_start, period,
-            pose_known=from_joints is not None, gravity=gravity, profile=profile,
-            profile_path=profile_path)
+            pose_known=from_joints is not None, gravity=gravity, attachment=profile_attachment)
         f_desired = on_ticks(f_desired, 0, room)
         limits = RunLimits.of(config, settings)
         within = jit.compiled_module(faults).within_limits
@@ -364,7 +364,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         # before the tare is for opening the log): the profile's bytes and their hash (a long
         # profile planned in memory takes a good part of a second to format), the git commit
         # (a subprocess)
-        attachment = None if log_path is None else ProfileAttachment.of(profile, profile_path)
+        attachment = None if log_path is None else profile_attachment()
         git_commit()
 
         # the pre-flight: the motors heard, the start pose's tensions
@@ -508,10 +508,11 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 k = pacer.tick - 1 - first_tick    # the sample on the clock
                 if k >= end:                   # the last deadlines were skipped
                     unplayed = end - (int(played[i - 1]) + 1 if i else 0)
+                    held_note = _held_past_end(unplayed, end, soft,
+                                               v_desired[played[i - 1]] if i else None)
                     event(pacer.deadline(first_tick + end - 1) + wall_minus_monotonic
-                          - log_zero, "warning", _held_past_end(
-                              unplayed, end, soft, v_desired[played[i - 1]] if i else None))
-                    notes.append(events[-1][2])
+                          - log_zero, "warning", held_note)
+                    notes.append(held_note)
                     break
                 waited_on_time[i] = pacer.waited_on_time
                 played[i] = k
