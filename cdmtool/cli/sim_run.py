@@ -134,23 +134,32 @@ def _sidecar_joints(sidecar: dict[str, Any], key: str, shown: Path) -> np.ndarra
     return radians(tuple(q))
 
 
-def _profile_move(app, profile_path: Path, from_joints, sidecar: dict[str, Any] | None = None):
+def _profile_move(app, profile_path: Path, from_joints, known=None):
     """The profile of a file, the start pose and the target pose (rad, or None: straight with
-    the sliders at 0): the sidecar's when it records them (``sidecar``: read already, by
-    :func:`_profile_start`'s caller); --from-joints only where it agrees with it."""
+    the sliders at 0): the sidecar's when it records them; --from-joints only where it agrees
+    with it. ``known``: (start, sidecar) from :func:`_move_start`, if the caller asked first."""
     from cdmtool.io.profiles import read_profile
     from cdmtool.runtime.session import CONTROL_RATE_HZ
 
+    start, sidecar = _move_start(app, profile_path, from_joints) if known is None else known
     profile, sidecar = read_profile(profile_path, app.config.arm, CONTROL_RATE_HZ, sidecar)
-    start = _profile_start(profile_path, from_joints, sidecar)
     return profile, start, _sidecar_joints(sidecar, "to_joints_deg", profile_path)
 
 
-def _profile_start(profile_path: Path, from_joints, sidecar: dict[str, Any]):
-    """The pose a profile file starts from (rad, or None: straight with the sliders at 0), as
-    its sidecar records it; --from-joints only where it agrees with it."""
+def _move_start(app, profile_path: Path | None, from_joints):
+    """The pose a move starts from (rad), known before its profile is read or planned, and the
+    profile's sidecar it came from (None for a pose move): a profile file's, as its sidecar
+    records it (None: straight with the sliders at 0; --from-joints only where it agrees with
+    it); a pose move's, --from-joints or straight (:func:`~cdmtool.model.poses.start_pose`)."""
     from cdmtool.errors import InputError
 
+    if profile_path is None:
+        from cdmtool.model.poses import start_pose
+
+        return start_pose(app.config.arm, radians(from_joints)), None
+    from cdmtool.io.profiles import read_sidecar
+
+    sidecar = read_sidecar(profile_path)
     start = _sidecar_joints(sidecar, "from_joints_deg", profile_path)
     if from_joints is not None:
         if start is None:
@@ -160,7 +169,7 @@ def _profile_start(profile_path: Path, from_joints, sidecar: dict[str, Any]):
             raise InputError(f"--from-joints differs from the start pose {profile_path} was "
                              f"planned from ({' '.join(f'{math.degrees(q):g}' for q in start)} "
                              "deg): leave it out")
-    return start
+    return start, sidecar
 
 
 def _check_travel(app, profile, start, gravity: float, shown: Path) -> None:

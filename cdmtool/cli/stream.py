@@ -19,7 +19,7 @@ from cdmtool.cli.common import (
     pass_app,
     stderr_is_terminal,
 )
-from cdmtool.cli.options import gravity_option, json_option, radians
+from cdmtool.cli.options import gravity_option, json_option
 from cdmtool.cli.sim_run import move_options
 
 #: the interfaces that take a server's --host and --port: python-can's and cdmtool's client
@@ -243,8 +243,8 @@ def stream_command(app, profile_path: Path | None, to_joints, to_point, from_joi
         _check_targets,
         _check_travel,
         _pose_profile,
+        _move_start,
         _profile_move,
-        _profile_start,
         impedance_preflight,
     )
     from cdmtool.params import check_nonnegative
@@ -268,30 +268,22 @@ def stream_command(app, profile_path: Path | None, to_joints, to_point, from_joi
     log_path, _ = _check_outputs(log, None, desired, kind="stream")
     impedance_preflight(app, impedance)  # before the emulated arm or any bus
     with contextlib.ExitStack() as stack:
-        starting, sidecar = None, None
+        starting, known = None, None
         if sim:  # first: its start-up (0.5–0.8 s) overlaps reading or planning the move, the
             # checks and this process's kernel loading; it needs only the start pose (a
             # failure before it listens kills it: it has nothing of its own to end)
             from cdmtool.runtime.emulated import starting_arm
 
-            if profile_path is not None:
-                from cdmtool.io.profiles import read_sidecar
-
-                sidecar = read_sidecar(profile_path)
-                start = _profile_start(profile_path, from_joints, sidecar)
-            else:
-                from cdmtool.model.poses import start_pose
-
-                start = start_pose(app.config.arm, radians(from_joints))
+            known = _move_start(app, profile_path, from_joints)
             starting = stack.enter_context(starting_arm(
                 config_path=app.config_path, load_g=load_g or 0.0, gravity=gravity,
-                seed=seed or 0, from_joints_deg=None if start is None else np.degrees(start)))
+                seed=seed or 0,
+                from_joints_deg=None if known[0] is None else np.degrees(known[0])))
         if profile_path is not None:
-            profile, start, _goal = _profile_move(app, profile_path, from_joints, sidecar)
+            profile, start, _goal = _profile_move(app, profile_path, from_joints, known)
+            _check_travel(app, profile, start, gravity, profile_path)
         else:
             profile, start, _goal = _pose_profile(app, to_joints, to_point, from_joints, gravity)
-        if profile_path is not None:
-            _check_travel(app, profile, start, gravity, profile_path)
         _stream(app, profile, profile_path, start, starting, sim, load_g, seed, gravity,
                 impedance, desired, dry_run, log_path, interface, channel_list, bitrate, host,
                 port, realtime, as_json)
