@@ -9,12 +9,13 @@ cache). The goals are the issue's: ``sim fk --json`` ≤ 0.5 s, ``sim statics --
 process: importing numba and loading the compiled kernels from the on-disk cache.
 
 Then ``stream``'s first tick (the tare's first deadline, on the loop's clock as its run log's
-metadata places it) after the command's launch, medians of ``--stream-runs`` runs of a short move: ``stream --sim``
-(goal ≤ 1.5 s) and the hardware path, against a ``sim serve`` already listening as motors on a
-bus already are (goal ≤ 0.8 s); with the phases each run's log stamps (launch to the first
-feedback frame, the pre-flight to the log's time 0, the lead to the first tick) and those
-timed on their own: the ``sim serve`` child until it listens, importing what ``stream``
-imports, loading numba and the stream's compiled kernels.
+metadata places it) after the command's launch, medians of ``--stream-runs`` runs of a short
+move: ``stream --sim`` (goal ≤ 1.5 s) and the hardware path, against a ``sim serve`` already
+listening as motors on a bus already are (goal ≤ 0.8 s); with the phases each run's log
+stamps (launch to the first feedback frame, the pre-flight to the log's time 0 and the phase
+probe in it, the lead to the first tick) and those timed on their own: the ``sim serve``
+child until it listens, importing what ``stream`` imports, loading numba and the stream's
+compiled kernels.
 """
 
 from __future__ import annotations
@@ -82,55 +83,40 @@ PHASES = [
 STOPPED = SafetyStop.exit_code
 
 
-def every_source_heard_ns(log: Path) -> int:
-    """When (ns since the epoch) every CAN ID the pre-flight received on each bus had been
-    heard once: the motors' feedback and the tension sensors (the pre-flight's first step)."""
-    from cdmtool.formats.frames import RX
-    from cdmtool.runlog.reader import read_run_log
-
-    frames = read_run_log(log).frames
-    before = (frames.direction == RX) & (frames.time_s < 0.0)
-    sources = frames.bus[before].astype(np.int64) * 0x800 + frames.arbitration_id[before]
-    _, first = np.unique(sources, return_index=True)
-    return int(frames.stamp_ns[before][first].max())
-
-
 def stream_phases(log: Path, launched_ns: int) -> dict[str, float]:
     """From a run log: seconds from ``launched_ns`` (wall clock) to the stream's first tick —
     the tare's first deadline, on the loop's clock from the log's metadata (``move_start_s``
     less ``tare_s`` and ``settle_s``; the tare's ticks are not logged as ticks) — and the
     phases on the way, each from the log's own stamps: launch to the first feedback frame (the
     interpreter, imports, numba and the kernels; with ``--sim`` the emulated arm's start), the
-    pre-flight (that frame to the log's time 0, its ``start`` event: every motor and sensor
-    heard, :func:`every_source_heard_ns`, then the start check and the 0.2 s phase probe), the
-    lead (time 0 to the tare's first deadline); and,
-    for a check, the first tick logged (the settle's first, ``tare_s`` after the first)."""
-    from mcap.reader import make_reader
+    pre-flight (that frame to the log's time 0, its ``start`` event), split where every CAN ID
+    it received on each bus (the motors' feedback, the tension sensors) had been heard once,
+    before the start check and the 0.2 s phase probe; the lead (time 0 to the tare's first
+    deadline); and, for a check, the first tick logged (the settle's first, ``tare_s`` after
+    the first)."""
+    from cdmtool.formats.frames import RX
+    from cdmtool.runlog.reader import read_run_log
 
-    from cdmtool.runlog.schema import EVENTS_TOPIC, TICK_TOPIC
-
-    first: dict[str, int] = {}
-    with open(log, "rb") as f:
-        reader = make_reader(f)
-        meta = next(m.metadata for m in reader.iter_metadata() if m.name == "cdmtool")
-        for _, channel, message in reader.iter_messages(log_time_order=True):
-            kind = "frame" if channel.topic.startswith("/can/") else channel.topic
-            first.setdefault(kind, message.log_time)
-            if TICK_TOPIC in first:
-                break
-    if TICK_TOPIC not in first:
+    run = read_run_log(log)
+    frames, meta = run.frames, run.metadata
+    if run.ticks.empty or not len(frames.stamp_ns):
         raise SystemExit(f"{log}: no tick")
-    zero = first[EVENTS_TOPIC]    # the start event (and any warning before it), at time 0
+    first_frame = int(frames.stamp_ns[0])
+    zero = first_frame - round(float(frames.time_s[0]) * 1e9)   # the log's time 0, in ns
+    before = (frames.direction == RX) & (frames.time_s < 0.0)
+    sources = frames.bus[before].astype(np.int64) * 0x800 + frames.arbitration_id[before]
+    _, first_of_each = np.unique(sources, return_index=True)
+    heard = int(frames.stamp_ns[before][first_of_each].max())
     lead_s = float(meta["move_start_s"]) - float(meta["tare_s"]) - float(meta["settle_s"])
     tare = zero + round(lead_s * 1e9)
-    heard = every_source_heard_ns(log)
+    first_logged = zero + round(float(run.ticks["time_s"].iloc[0]) * 1e9)
     return {"first tick": (tare - launched_ns) * 1e-9,
-            "launch to the first feedback frame": (first["frame"] - launched_ns) * 1e-9,
-            "pre-flight (to the log's time 0)": (zero - first["frame"]) * 1e-9,
-            "  of it, every motor and sensor heard": (heard - first["frame"]) * 1e-9,
+            "launch to the first feedback frame": (first_frame - launched_ns) * 1e-9,
+            "pre-flight (to the log's time 0)": (zero - first_frame) * 1e-9,
+            "  of it, every motor and sensor heard": (heard - first_frame) * 1e-9,
             "  of it, the start check and the phase probe": (zero - heard) * 1e-9,
             "lead (time 0 to the tare's first deadline)": lead_s,
-            "the first tick logged (after the tare)": (first[TICK_TOPIC] - launched_ns) * 1e-9}
+            "the first tick logged (after the tare)": (first_logged - launched_ns) * 1e-9}
 
 
 def stream_first_ticks(prefix: list[str], runs: int) -> dict[str, list]:
