@@ -604,25 +604,20 @@ def test_a_loop_held_past_the_runs_last_deadlines_says_which_it_did_not_play(tmp
     stalled: list[int] = []
 
     def stall(k):
-        if k >= stall_from and not stalled:
+        if k < stall_from:     # (a run again stalls afresh)
+            stalled.clear()
+        elif not stalled:
             stalled.append(k)
             time.sleep(0.02)   # at least 20 periods: the run's last 5 deadlines go by
-    for attempt in range(1, ATTEMPTS + 1):
-        stalled.clear()
-        outcome, arm, log = _stream(tmp_path, tick_hook=stall, name=f"held-{attempt}.mcap")
-        late_ms = arm.emulator.stats.worst_late_ms
-        evidence = ""
-        if isinstance(outcome, SafetyStop) and any(stop in str(outcome) for stop in HELD_STOPS) \
-                and late_ms > EMULATOR_HELD_MS:
-            evidence = f"{outcome} (the emulated arm's worst tick {late_ms:.1f} ms late)"
-        elif not isinstance(outcome, BaseException) and (not stalled or stalled[0] >= n - 1):
-            evidence = (f"the machine held the loop from sample {stall_from} to the run's last "
-                        f"({outcome.sample[-1]}) before the stall")
-        if not evidence:
-            break
-        warnings.warn(f"held-end run {attempt} of at most {ATTEMPTS} run again: {evidence}",
-                      stacklevel=1)
-    else:
+
+    def held_before_the_stall(result) -> str:
+        if stalled and stalled[0] < n - 1:
+            return ""
+        return (f"the machine held the loop from sample {stall_from} to the run's last "
+                f"({result.sample[-1] if result.ticks else 'none'}) before the stall")
+    outcome, arm, log, evidence = _run_not_held(tmp_path, held_before_the_stall,
+                                                tick_hook=stall)
+    if evidence:
         pytest.skip(f"every attempt was held up by the machine ({evidence})")
     assert not isinstance(outcome, BaseException), outcome
     run = _assert_stopped_safely(arm, log, "done")
