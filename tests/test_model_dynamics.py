@@ -11,6 +11,7 @@ from cdmtool.errors import InputError, ModelError
 from cdmtool.model import drive, kernels, poses, statics
 from cdmtool.model import engine
 from cdmtool.model.dynamics import ArmDynamics, largest_generalized_eigenvalue
+from cdmtool.model.parameters import GRAVITY_M_S2
 from cdmtool.model.kinematics import end_point
 
 ZERO = np.zeros(12)
@@ -195,7 +196,8 @@ def test_the_arms_fastest_mode_is_scipys_at_its_poses(stiff):
 
     arm = dataclasses.replace(ARM, cable_rigidity=stiff * ARM.cable_rigidity)
     k = engine.compiled()
-    weight, force = np.asarray(arm.link_masses) * 9.81, np.array([0.3, -0.2, -0.981])
+    weight = np.asarray(arm.link_masses) * GRAVITY_M_S2
+    force = np.array([0.3, -0.2, -0.981])
     for q in np.radians([[0] * 8, [0, 12, 0, 0, 0, 10, 8, 0], [20, -15, 10, 5, -10, 20, 0, 5]]):
         tension, grad, hess, mass = np.empty(12), np.empty(8), np.empty((8, 8)), np.empty((8, 8))
         k.potential_hessian(q, np.zeros(12), arm.kernel_arrays, weight, force, 1e-6, tension,
