@@ -33,7 +33,8 @@ def rig():
         sim = kwargs.pop("sim", config.sim)
         plant = SimulatedArm(config.arm, sim, seed=1)
         names = [f"emu-test-{uuid.uuid4().hex}" for _ in range(3)]
-        buses = [can.Bus(interface="virtual", channel=n) for n in names]
+        buses = [can.Bus(interface="virtual", channel=n, preserve_timestamps=True)
+                 for n in names]   # as emulated_arm makes them: the frames' stamps kept
         hosts = [can.Bus(interface="virtual", channel=n) for n in names]
         made.extend(buses + hosts)
         return EmulatedArm(plant, buses, **kwargs), hosts
@@ -339,9 +340,35 @@ def test_a_late_tick_sends_the_frames_of_the_periods_it_missed_stamped_when_due(
             pytest.approx([99.997, 99.998, 99.999, 100.0], abs=1e-9)
     frames = drain(hosts)
     assert sum(is_feedback(m.arbitration_id) for _, m in frames) == 4 * 12
+    assert [m.timestamp for b, m in frames if (b, m.arbitration_id) == (0, 0x201)] == \
+        pytest.approx([99.997, 99.998, 99.999, 100.0], abs=1e-9)   # as the host sees them
     rpm = [decode_feedback(m.arbitration_id, m.data).rpm for b, m in frames
            if b == 0 and m.arbitration_id == 0x201]
     assert len(rpm) == 4   # each period's own measurement
+
+
+def test_the_in_process_arm_reaches_the_host_with_its_frames_stamped_when_due():
+    """`emulated_arm`'s host end receives every feedback frame with the stamp it was sent
+    with, on its thread's period grid (a whole number of periods apart, however late the
+    thread ran and its catch-up frames went): a virtual bus restamping on send would give
+    the unwrapper a gap and then frames no time apart (test_unwrap's burst)."""
+    from cdmtool.drives.busmap import BusMap
+    from cdmtool.runtime.emulated import emulated_arm
+
+    config = Config()
+    stamps = []
+    with emulated_arm(config, BusMap(config.bus)) as arm:
+        host = arm.buses[0]
+        while len(stamps) < 300 and arm.thread.is_alive():
+            msg = host.recv(5.0)
+            assert msg is not None, "the emulated arm sent nothing for 5 s"
+            if msg.arbitration_id == 0x201:
+                stamps.append(msg.timestamp)
+        sent = arm.emulator.stats.ticks
+    assert len(stamps) == 300 and sent >= 300
+    periods = np.diff(stamps) / 1e-3
+    assert (np.abs(periods - np.rint(periods)) < 1e-3).all(), periods
+    assert (np.rint(periods) >= 1).all()
 
 
 def test_the_emulator_draws_no_sensor_noise_of_its_own(rig):

@@ -71,7 +71,12 @@ def emulated_arm(config: Config, busmap: BusMap, *, load_g: float = 0.0,
                 holding_slider_positions(config.arm, from_joints, gravity=gravity))
     tag = f"cdmtool-{os.getpid()}-{next(_COUNTER)}"
     channels = [f"{tag}-{name}" for name in busmap.channels]
-    arm_side = [can.Bus(channel=c, interface="virtual") for c in channels]
+    # the arm's end keeps the stamps its frames carry (when due, a C610's timer): a virtual
+    # bus otherwise restamps a frame when it is sent, and a late tick's catch-up frames,
+    # sent at once, would reach the host a gap and then no time apart, which the unwrapper
+    # reads as the rotor turning for the whole gap at the speed each frame reports
+    arm_side = [can.Bus(channel=c, interface="virtual", preserve_timestamps=True)
+                for c in channels]
     host_side: list[can.BusABC] = []
     stop = threading.Event()
     thread = None
