@@ -221,19 +221,25 @@ def test_the_summary_tells_the_misses_the_machine_held_apart(capsys, misses, hel
     """(No ticks ran: no band tables; the share is of the deadlines, here 10 skipped.)"""
     from cdmtool.cli.stream import print_summary
 
-    print_summary({"ticks": 0, "buses": "3 virtual buses", "deadline_misses": misses,
-                   "deadlines": 10, "deadline_miss_rate": misses / 10, "late_ticks": misses,
-                   "skipped_ticks": 0, "unplayed_end_ticks": unplayed,
-                   "held_misses": held, "compute_us_median": 80.0, "compute_us_p99": 120.0,
-                   "compute_us_worst": 900.0, "late_us_p99": 10.0,
-                   "max_velocity_error_mm_s": 0.1, "max_tracking_error_mm_s": 0.1,
-                   "max_deviation_mm_s": 0.2, "max_tension_n": 30.0, "lost_frames": 0,
-                   "unknown_frames": 0, "error_frames": 0, "impedance": True,
-                   "desired_tension_source": "model", "dry_run": False, "log": "run.mcap"})
+    summary = {"ticks": 0, "buses": "3 virtual buses", "deadline_misses": misses,
+               "deadlines": 10, "deadline_miss_rate": misses / 10, "late_ticks": misses,
+               "skipped_ticks": 0, "unplayed_end_ticks": unplayed,
+               "held_misses": held, "compute_us_median": 80.0, "compute_us_p99": 120.0,
+               "compute_us_worst": 900.0, "late_us_p99": 10.0,
+               "max_velocity_error_mm_s": 0.1, "max_tracking_error_mm_s": 0.1,
+               "max_deviation_mm_s": 0.2, "max_tension_n": 30.0, "lost_frames": 0,
+               "unknown_frames": 0, "error_frames": 0, "impedance": True,
+               "desired_tension_source": "model", "dry_run": False, "log": "run.mcap"}
+    print_summary(summary)
     out = capsys.readouterr().out
     assert says in out
     assert ("while moving: max tracking error |v − v_c| 0.1000 mm/s, max deviation from the "
             "plan |v − v_d| 0.2000 mm/s") in out
+    # crowded frames are said only when there are some (a summary without the field too)
+    assert "feedback frames lost in the loop 0, unknown frames 0" in out
+    print_summary({**summary, "crowded_frames": 3})
+    assert ("feedback frames lost in the loop 0, crowded 3 (see the note), unknown frames 0"
+            in capsys.readouterr().out)
 
 
 @pytest.fixture(scope="module")

@@ -179,6 +179,10 @@ def test_a_run_tracks_the_profile_logs_every_tick_and_ends_with_zero_current(tmp
     assert kinds[0] in ("start", "warning") and "tare" in kinds
     summary = result.summary()
     assert summary["ticks"] == result.ticks and summary["max_tension_n"] > 10
+    # the emulated arm's frames keep the stamps they were sent with, however late its
+    # thread ran: none crowded, and no note of it
+    assert summary["crowded_frames"] == 0
+    assert not any("quarter period" in n for n in result.notes)
     # deadline misses: a wake-up over 0.5 ms late, and of them those after a wait begun on
     # time (the OS held the loop), apart from the skipped ticks
     late_us = np.zeros(result.ticks)
@@ -818,6 +822,48 @@ def test_every_feedback_frame_of_a_poll_is_unwrapped_not_only_the_latest(unwrapp
     finally:
         for bus in host + arm:
             bus.shutdown()
+
+
+def test_a_run_whose_feedback_comes_crowded_says_its_positions_may_be_turns_off(tmp_path):
+    """Two frames of cable 01 of other values 10 µs apart (an interface that stamps frames
+    when it reads them delivers a held host's queue so): the run counts them crowded and
+    says in a note, the summary and the log that its unwrapped positions may be whole turns
+    off (docs/can-bus.md, "Frame timestamps")."""
+    from cdmtool.drives.c610 import encode_feedback
+
+    rig: dict = {}
+    injectors: list = []
+
+    def setup(arm, link):
+        rig["link"], rig["sent"] = link, False
+        injectors.append(can.Bus(interface="virtual", channel=arm.buses[0].channel_id,
+                                 preserve_timestamps=True))
+
+    def hook(k: int) -> None:
+        if k >= 50 and not rig["sent"]:   # at rest, before the move (sample 100)
+            rig["sent"] = True
+            link, now = rig["link"], time.time()
+            angle, rpm = int(link.angle[0]), int(link.rpm[0])
+            for dt, a in ((0.0, angle), (1e-5, (angle + 1) % 8192)):
+                injectors[-1].send(can.Message(timestamp=now + dt, arbitration_id=0x201,
+                                               is_extended_id=False,
+                                               data=encode_feedback(a, rpm, 0)))
+
+    try:
+        outcome, arm, log, evidence = _run_not_held(tmp_path, setup=setup, tick_hook=hook)
+    finally:
+        for bus in injectors:
+            bus.shutdown()
+    if evidence:
+        pytest.skip(f"the machine held every run: {evidence}")
+    assert not isinstance(outcome, Exception), outcome
+    assert outcome.crowded_frames >= 1 and outcome.summary()["crowded_frames"] >= 1
+    note = next(n for n in outcome.notes if "less than a quarter period" in n)
+    assert "(cable 01 (bus 0 can0, ESC 1, feedback 0x201): " in note
+    assert "whole rotor turns off" in note and "Frame timestamps" in note
+    run = read_run_log(log)
+    assert (run.events["reason"] == note).any()
+    assert run.events.iloc[-1]["kind"] == "stop"
 
 
 def test_a_poll_files_and_logs_every_frame_however_many_are_waiting():

@@ -144,6 +144,7 @@ def test_the_counts_of_the_stream_and_of_both_routes_of_its_log_agree(run, tmp_p
         [(c["lost_frames"], c["late_frames"]) for c in mcap["cables"]]
     # the loop's lost frames are among the log's (which has the pre-flight's too)
     assert stream["lost_frames"] <= mcap["lost_frames"]
+    assert stream["crowded_frames"] == 0   # sim serve's frames stamped when due
 
 
 def test_the_commands_sent_decode_with_cantools_to_the_logged_currents(run):

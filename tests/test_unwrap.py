@@ -83,3 +83,45 @@ def test_all_motors_at_once_agree_with_one_at_a_time():
         np.testing.assert_array_equal(got, one)
         np.testing.assert_array_equal(got, counts[k])
     np.testing.assert_array_equal(a.lost_frames, b.lost_frames)
+
+
+def test_frames_delivered_late_in_a_burst_unwrap_by_the_stamps_they_were_sent_with():
+    """A held sender (a late tick, a slow adapter) delivers 30 ms of frames at once. Stamped
+    when due, a period apart, they unwrap to the rotor's counts; stamped on arrival, the
+    first of them would span the whole gap at its speed: the stamps, not the arrival, carry
+    the time (so a bus must keep the sender's stamps: :func:`~cdmtool.runtime.emulated.
+    emulated_arm`). The unwrapper says so: the frames no time apart are crowded."""
+    counts = np.floor(123_456 + np.arange(100) * 0.2 * COUNTS_PER_TURN).astype(np.int64)
+    rpm = np.full(100, 12000)   # 0.2 rev per 1 ms frame
+    due = np.arange(100) * PERIOD
+    # frames 0…59 arrive on time, 60…89 together at 90 ms, 90…99 on time again
+    arrival = np.where((due >= 0.060) & (due < 0.090), 0.090, due)
+    for stamps, exact in ((due, True), (arrival, False)):
+        u = RotorUnwrapper(1, PERIOD)
+        u.reset(counts[:1] % COUNTS_PER_TURN, 0.0, rpm[:1], turns=counts[:1] // COUNTS_PER_TURN)
+        got = [u.update(0, int(c % COUNTS_PER_TURN), int(r), float(t))
+               for c, r, t in zip(counts[1:], rpm[1:], stamps[1:])]
+        if exact:
+            assert got == counts[1:].tolist()
+            assert u.lost_frames[0] == 0 and u.crowded_frames[0] == 0
+        else:   # frame 60 taken 31 periods on, not 1: 6 turns ahead from there
+            assert got[:59] == counts[1:60].tolist()
+            assert round((got[-1] - counts[-1]) / COUNTS_PER_TURN) == 6
+            # 30 counted lost before frame 60, and frames 61…90 no time apart
+            assert u.lost_frames[0] == 30 and u.crowded_frames[0] == 30
+
+
+def test_a_frame_repeated_at_once_is_not_crowded_nor_one_of_other_values_a_period_on():
+    """The same values again at once (a frame echoed or logged twice) and frames a period
+    apart count nothing; other values 0.2 ms after the last one are crowded."""
+    u = RotorUnwrapper(1, PERIOD)
+    u.reset(np.array([100]), 0.0, np.array([600.0]))
+    step = round(600 / 60 * COUNTS_PER_TURN * PERIOD)      # 82 counts a period
+    u.update(0, 100 + step, 600, PERIOD)
+    u.update(0, 100 + step, 600, PERIOD)                   # the same frame twice
+    u.update(0, 100 + 2 * step, 600, 2 * PERIOD)
+    assert u.crowded_frames[0] == 0 and u.lost_frames[0] == 0
+    u.update(0, 100 + 2 * step + 16, 600, 2.2 * PERIOD)   # other values, 0.2 ms on
+    assert u.crowded_frames[0] == 1
+    u.reset(np.array([0]), 0.0)
+    assert u.crowded_frames[0] == 0 and u.lost_frames[0] == 0

@@ -166,6 +166,8 @@ def print_summary(summary: dict) -> None:
                f"|v − v_d| {summary['max_deviation_mm_s']:.4f} mm/s; max tension "
                f"{summary['max_tension_n']:.2f} N, feedback frames lost in the loop "
                f"{summary['lost_frames']}, "
+               + (f"crowded {summary['crowded_frames']} (see the note), "
+                  if summary.get("crowded_frames") else "") +
                f"unknown frames {summary['unknown_frames']}, error frames "
                f"{summary['error_frames']}; impedance "
                f"{'on' if summary['impedance'] else 'off'}, F_d from "

@@ -82,7 +82,7 @@ def receive_frames(rows, n, routes, modes, feedback, times, unwrap_ints, unwrap_
     read_at = times[4]
     cable_at, tension_on = routes[:, :9], routes[:, 9:]
     decode_tension, unwrap = modes & DECODE_TENSION, modes & UNWRAP
-    counts, lost = unwrap_ints[0], unwrap_ints[1]
+    counts, frames = unwrap_ints[0], unwrap_ints[1:]
     last_time, last_rpm = unwrap_floats[0], unwrap_floats[1]
     unknown = 0
     errors = 0
@@ -121,7 +121,7 @@ def receive_frames(rows, n, routes, modes, feedback, times, unwrap_ints, unwrap_
                 unknown += 1
                 continue
             if fresh[c] and unwrap:
-                unwrap_motor(counts, last_time, last_rpm, lost, c, angle[c], rpm[c],
+                unwrap_motor(counts, last_time, last_rpm, frames, c, angle[c], rpm[c],
                              frame_time[c], period)
             a, v, i = feedback_fields(row["data"])
             fresh[c] = 1

@@ -8,6 +8,12 @@ the unwrapped count is the one congruent to the reported angle modulo 8192 that 
 ``previous + rpm/60·8192·Δt``. That holds while the speed's error over Δt is below half a turn,
 i.e. for many lost frames at any speed the C610 reaches. 8192 counts per rotor turn (not 8191).
 
+It takes the frames' times to be when they were on the bus (a C610 sends one a period). A
+frame of other values less than a quarter period after its motor's previous one cannot be:
+its time is when the host read it (docs/can-bus.md, "Frame timestamps"), and after a hold
+the first such frame is taken to have turned for the whole gap. Such *crowded* frames are
+counted, so that a run says its unwrapped positions may have slipped.
+
 Vectorized over motors; integer counts (int64) so that nothing drifts however long the run.
 """
 
@@ -19,16 +25,22 @@ import sys
 import numpy as np
 
 from cdmtool import jit
+from cdmtool.analysis.velocity import DUPLICATE_WITHIN
 
 COUNTS_PER_TURN = 8192
 #: the kernels of this module (compiled by :func:`cdmtool.jit.compiled_module`)
 KERNELS = ("unwrap_motor", "unwrap_all")
+#: a motor's frame of other values less than this fraction of a period after its previous
+#: one is crowded (the module doc): the fraction within which a frame of the same values is
+#: the same frame twice (a C610 sends one a period)
+CROWDED_WITHIN = DUPLICATE_WITHIN
 
 
-def unwrap_motor(counts, last_time, last_rpm, lost, motor, angle, rpm, time_s, period):
+def unwrap_motor(counts, last_time, last_rpm, frames, motor, angle, rpm, time_s, period):
     """One feedback frame of one motor (kernel): the unwrapped count congruent to ``angle``
     nearest to where the trapezoid of the two rpm since the last frame puts the rotor; the
-    first frame after a reset (``last_time`` NaN) is taken as it is. Updates the arrays."""
+    first frame after a reset (``last_time`` NaN) is taken as it is. Updates the arrays;
+    ``frames``: the lost (row 0) and crowded (row 1) frames counted (the module doc)."""
     last = last_time[motor]
     if not math.isfinite(last):
         counts[motor] = angle
@@ -36,7 +48,10 @@ def unwrap_motor(counts, last_time, last_rpm, lost, motor, angle, rpm, time_s, p
         dt = time_s - last
         missed = np.int64(np.rint(dt / period)) - 1
         if missed > 0:
-            lost[motor] += missed
+            frames[0, motor] += missed
+        elif dt < CROWDED_WITHIN * period and (
+                angle != counts[motor] % COUNTS_PER_TURN or rpm != last_rpm[motor]):
+            frames[1, motor] += 1
         # trapezoid of the two speeds: the rotor accelerates between the frames
         predicted = counts[motor] + 0.5 * (last_rpm[motor] + rpm) / 60.0 * COUNTS_PER_TURN * dt
         turns = np.int64(np.rint((predicted - angle) / COUNTS_PER_TURN))
@@ -45,10 +60,11 @@ def unwrap_motor(counts, last_time, last_rpm, lost, motor, angle, rpm, time_s, p
     last_rpm[motor] = rpm
 
 
-def unwrap_all(counts, last_time, last_rpm, lost, angle, rpm, time_s, period):
+def unwrap_all(counts, last_time, last_rpm, frames, angle, rpm, time_s, period):
     """A frame of every motor at once (kernel), each at its own time ``time_s[m]``."""
     for m in range(counts.shape[0]):
-        unwrap_motor(counts, last_time, last_rpm, lost, m, angle[m], rpm[m], time_s[m], period)
+        unwrap_motor(counts, last_time, last_rpm, frames, m, angle[m], rpm[m], time_s[m],
+                     period)
 
 
 def _kernels():
@@ -59,16 +75,18 @@ class RotorUnwrapper:
     """Unwrapped rotor counts of n motors from successive feedback frames.
 
     ``period`` is the nominal feedback period (s); frames arriving later than 1.5 periods after
-    the previous one count the missing frames in ``lost_frames``.
+    the previous one count the missing frames in ``lost_frames``; frames of other values
+    less than a quarter period after it, in ``crowded_frames`` (the module doc).
     """
 
     def __init__(self, n: int, period: float = 1e-3):
         self.period = float(period)
-        # the state in two arrays (counts, lost frames; last frame time, last rpm), so that a
-        # kernel that unwraps too (ArmLink's receive) takes two arguments, not four
-        self.ints = np.zeros((2, n), dtype=np.int64)
+        # the state in two arrays (counts, lost and crowded frames; last frame time, last
+        # rpm), so that a kernel that unwraps too (ArmLink's receive) takes two arguments
+        self.ints = np.zeros((3, n), dtype=np.int64)
         self.floats = np.zeros((2, n))
-        self.counts, self.lost_frames = self.ints
+        self.counts, self.lost_frames, self.crowded_frames = self.ints
+        self.frame_counts = self.ints[1:]
         self._time, self._rpm = self.floats
         self._time[:] = np.nan
         self._times = np.zeros(n)
@@ -77,8 +95,9 @@ class RotorUnwrapper:
 
     @property
     def state(self) -> tuple:
-        """The kernels' state: counts, each motor's last frame time and rpm, lost frames."""
-        return self.counts, self._time, self._rpm, self.lost_frames
+        """The kernels' state: counts, each motor's last frame time and rpm, the lost and
+        crowded frames."""
+        return self.counts, self._time, self._rpm, self.frame_counts
 
     @property
     def started(self) -> np.ndarray:
@@ -91,7 +110,7 @@ class RotorUnwrapper:
         self.counts[:] = angle + COUNTS_PER_TURN * (0 if turns is None else np.asarray(turns))
         self._time[:] = time_s
         self._rpm[:] = 0.0 if rpm is None else rpm
-        self.lost_frames[:] = 0
+        self.frame_counts[:] = 0
 
     def update(self, motor: int, angle: int, rpm: int, time_s: float) -> int:
         """One feedback frame of one motor; returns its unwrapped count."""

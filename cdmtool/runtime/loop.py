@@ -142,7 +142,7 @@ class ChunkArrays(NamedTuple):
     hardware: tuple        # the constants of runtime.plant.read_hardware
     readings: tuple        # rotor angle, rpm, current counts, tension
     dynamics: tuple        # ArmDynamics.kernel_args, a (1, 12) current row, a (1, 32) record
-    unwrap: tuple          # counts, last time, last rpm, lost, period
+    unwrap: tuple          # counts, last time, last rpm, lost and crowded frames, period
     scale: tuple           # mm per count, mm/s per rpm (Eqs. 35–36)
     controller: tuple      # its parameter and state tuples (control.kernels.PARAMETERS, STATE)
     use_acceleration: bool
@@ -178,7 +178,7 @@ def run_ticks(k0, k1, noise, noise_first, a):
     angle, rpm, current_counts, tension = a.readings
     (state, params, loads, dt, substeps, out, work, saved_state, saved_out, currents,
      record) = a.dynamics
-    counts, last_time, last_rpm, lost, unwrap_period = a.unwrap
+    counts, last_time, last_rpm, frame_counts, unwrap_period = a.unwrap
     mm_per_count, mm_s_per_rpm = a.scale
     p, s = a.controller
     use_acceleration = a.use_acceleration
@@ -216,7 +216,8 @@ def run_ticks(k0, k1, noise, noise_first, a):
         for c in range(nc):
             times[c] = t
             rpm_f[c] = rpm[c]
-        unwrap_all(counts, last_time, last_rpm, lost, angle, rpm_f, times, unwrap_period)
+        unwrap_all(counts, last_time, last_rpm, frame_counts, angle, rpm_f, times,
+                   unwrap_period)
         for c in range(nc):
             row[4, c] = counts[c] * mm_per_count[c]
             row[5, c] = rpm[c] * mm_s_per_rpm[c]

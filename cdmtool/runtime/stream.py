@@ -143,6 +143,9 @@ class StreamResult:
     #: run ended at its next wake-up (not in ``skipped_ticks``, which counts the deadlines
     #: between the first and the last tick, as ``analyze`` counts them from the log)
     unplayed_end_ticks: int = 0
+    #: feedback frames of other values less than a quarter period after their motor's
+    #: previous one: stamped when read, not when on the bus (:mod:`cdmtool.drives.unwrap`)
+    crowded_frames: int = 0
 
     @property
     def ticks(self) -> int:
@@ -185,6 +188,7 @@ class StreamResult:
             **errors,
             "max_tension_n": float(np.nanmax(self.tension)) if self.tension.size else 0.0,
             "lost_frames": self.lost_frames,
+            "crowded_frames": self.crowded_frames,
             "unknown_frames": self.unknown_frames,
             "error_frames": self.error_frames,
             "frames_in": self.frames_in,
@@ -582,6 +586,9 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 if note := _zero_all(link):
                     notes.append(note)
                     event(stop_time, "warning", note)
+                if note := _crowded_note(loop.unwrapper.crowded_frames, link.describe):
+                    notes.append(note)
+                    event(stop_time, "warning", note)
             finally:
                 watchdog.stop()
 
@@ -617,7 +624,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         log_path=None if writer is None else Path(log_path), dry_run=dry_run,
         foreign_frames=sum(link.foreign_seen.values()), echoed_frames=link.echoed_frames,
         tare_skipped_ticks=pacer.skipped if tare_skipped is None else tare_skipped,
-        unplayed_end_ticks=unplayed)
+        unplayed_end_ticks=unplayed, crowded_frames=int(loop.unwrapper.crowded_frames.sum()))
     if isinstance(error, interrupts.Interrupted):
         error.result = result   # the caller prints what the run did until then
         raise error
@@ -627,6 +634,23 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         stop.result = result
         raise stop
     return result
+
+
+def _crowded_note(crowded: np.ndarray, describe: Callable[[int], str]) -> str:
+    """What a run whose motors' feedback came ``crowded`` (frames per cable) says ("" if
+    none): its interface stamps frames when it reads them, so its unwrapped positions after a
+    hold may be whole turns off (:mod:`cdmtool.drives.unwrap`)."""
+    cables = np.flatnonzero(crowded)
+    if not cables.size:
+        return ""
+    return (f"{int(crowded.sum())} feedback frames came less than a quarter period after their "
+            "motor's previous one, with other values ("
+            + ", ".join(f"{describe(int(c))}: {int(crowded[c])}" for c in cables[:4])
+            + (f" and {cables.size - 4} more motors" if cables.size > 4 else "")
+            + "): the interface stamps frames when it reads them, not when they were on the "
+            "bus, and after a hold the unwrapped positions may be whole rotor turns off; use "
+            "an interface with hardware or kernel timestamps (docs/can-bus.md, \"Frame "
+            "timestamps\")")
 
 
 def _held_past_end(unplayed: int, end: int, soft: str | None,
