@@ -176,6 +176,29 @@ def test_lost_frames_and_a_silent_motor_are_reported(profile, profile_path, tmp_
     assert "cable 12: no feedback" in json.loads(gated.stdout)["exceeded"]
 
 
+def test_frames_stamped_when_read_are_said_with_what_they_cost(profile, profile_path, tmp_path):
+    """Cable 02's frames of 30 ms restamped as one read at the end of them (an interface that
+    stamps frames when the host reads them, after a hold): the gap before them counts 30
+    lost, and the analysis says that the 30 came crowded, that those lost came late and that
+    the positions may be turns off."""
+    frames = raw_frames(profile)
+    cable_2 = np.flatnonzero((frames.arbitration_id == 0x202) & (frames.bus == 0))
+    held = cable_2[300:330]
+    frames.time_s[held] = frames.time_s[cable_2[330]] - 1e-6 * np.arange(30)[::-1] - 1e-5
+    path = tmp_path / "read-stamped.log"
+    write_candump(path, frames)
+    out = _json(invoke("analyze", "velocity", path, "--profile", profile_path, "--json"))
+    assert out["cables"][1]["lost_frames"] == 30
+    note = next(n for n in out["notes"] if "less than a quarter period" in n)
+    assert note.startswith("30 feedback frames came less than a quarter period after their "
+                           "motor's previous one, with other values (cable 02: 30)")
+    assert "frames counted lost before them came late" in note and "Frame timestamps" in note
+    clean = tmp_path / "clean.log"
+    write_candump(clean, raw_frames(profile))
+    out = _json(invoke("analyze", "velocity", clean, "--profile", profile_path, "--json"))
+    assert not any("quarter period" in n for n in out["notes"])
+
+
 def _with_repeated(frames: CanFrames, rows, shift_s=0.0) -> CanFrames:
     """``frames`` with the frames at ``rows`` in the log a second time, ``shift_s`` later."""
     rows = np.asarray(rows)
@@ -316,9 +339,9 @@ def test_a_modules_pooled_bands_are_those_of_its_cables_samples_together():
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.lists(st.integers(1, 599), max_size=5))
 def test_feedback_counts_batch_by_batch_are_those_of_all_the_frames(seed, cuts):
-    """The lost, late and duplicated feedback frames a run log's reading counts a batch at a
-    time (its frames not kept) are those of all of them at once, wherever the batches
-    split; a frame older than the batch before's last is counted as out of order."""
+    """The lost, late, duplicated and crowded feedback frames a run log's reading counts a
+    batch at a time (its frames not kept) are those of all of them at once, wherever the
+    batches split; a frame older than the batch before's last is counted as out of order."""
     from cdmtool.config import Config
     from cdmtool.io.analysis_inputs import FeedbackFrameCounts
     from cdmtool.io.canlogs import CanFrames
@@ -332,9 +355,11 @@ def test_feedback_counts_batch_by_batch_are_those_of_all_the_frames(seed, cuts):
     motor = np.broadcast_to(np.arange(12), (ticks, 12))[keep]
     data = rng.integers(0, 256, size=(time.size, 8), dtype=np.uint8)
     twice = rng.random(time.size) < 0.01
-    time = np.concatenate([time, time[twice] + 1e-6])
-    motor = np.concatenate([motor, motor[twice]])
-    data = np.concatenate([data, data[twice]])
+    # and some crowded: other values 0.1 ms after a frame (stamped when read)
+    near = rng.random(time.size) < 0.01
+    time = np.concatenate([time, time[twice] + 1e-6, time[near] + 1e-4])
+    motor = np.concatenate([motor, motor[twice], motor[near]])
+    data = np.concatenate([data, data[twice], data[near] ^ 1])
     order = np.argsort(time, kind="stable")
     time, motor, data = time[order], motor[order], data[order]
     frames = CanFrames(time_s=time, bus=(motor // 4).astype(np.int16),
@@ -346,6 +371,7 @@ def test_feedback_counts_batch_by_batch_are_those_of_all_the_frames(seed, cuts):
     whole.add_frames(frames)
     lost, late, duplicates, out_of_order = whole.counts()
     assert duplicates.sum() == twice.sum() and lost.sum() > 0 and out_of_order == 0
+    assert whole.crowded.sum() == near.sum()
     edges = [0, *sorted(c * time.size // 600 for c in cuts), time.size]
     for gathered in (1, FeedbackFrameCounts.BATCH_FRAMES):   # counted batch by batch, or not
         batched = FeedbackFrameCounts(Config())
@@ -355,6 +381,7 @@ def test_feedback_counts_batch_by_batch_are_those_of_all_the_frames(seed, cuts):
         for name, ours, theirs in zip(("lost", "late", "duplicates", "out of order"),
                                       batched.counts(), whole.counts()):
             np.testing.assert_array_equal(ours, theirs, name)
+        np.testing.assert_array_equal(batched.crowded, whole.crowded, "crowded")
     late_first = FeedbackFrameCounts(Config())
     late_first.BATCH_FRAMES = 1
     late_first.add_frames(frames.take(np.arange(time.size // 2, time.size)))

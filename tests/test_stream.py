@@ -864,6 +864,14 @@ def test_a_run_whose_feedback_comes_crowded_says_its_positions_may_be_turns_off(
     run = read_run_log(log)
     assert (run.events["reason"] == note).any()
     assert run.events.iloc[-1]["kind"] == "stop"
+    # its log's analysis counts them from the logged frames by the same rule, and says so:
+    # in time order, where the loop took them as they came (the emulated arm's next frame,
+    # stamped when due, came after them with an earlier stamp: crowded to the loop too)
+    from cdmtool.io.analysis_inputs import load_velocity
+
+    said = next(n for n in load_velocity(log, CONFIG).notes if "quarter period" in n)
+    counted = int(said.split()[0])
+    assert 1 <= counted <= outcome.crowded_frames and "(cable 01: " in said
 
 
 def test_a_poll_files_and_logs_every_frame_however_many_are_waiting():

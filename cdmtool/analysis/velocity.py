@@ -19,6 +19,11 @@ frames of one motor at one instant cannot both be right: the log is refused.
 - *A lost frame*: a motor's feedback frames come every period T; a gap of 1.5 T or more
   between two of them lost round(gap/T) − 1 frames (:func:`frame_gaps`).
 - *A late frame*: a gap of 1.25 T up to 1.5 T (more than a quarter period after its slot).
+- *A crowded frame*: one that is not a duplicate, less than a quarter period after its
+  motor's frame before it. A C610 cannot send it then: it was stamped when the host read it
+  (docs/can-bus.md, "Frame timestamps"), and the gap before such a burst counts frames lost
+  that were late (:func:`crowded_frames_note`). The stream's unwrapper counts them too
+  (:mod:`cdmtool.drives.unwrap`, judging "the same frame" by its angle and rpm).
 - *A skipped tick*: the loop's ticks are on a clock of period T; a deadline from the run's
   first to its last tick at which no tick ran (the loop was held past it) is skipped: before
   the first tick, round((first tick − first deadline)/T); between two ticks, a gap of 1.5 T
@@ -32,6 +37,7 @@ them); a log's frames, all those it holds (a stream logs them from its pre-fligh
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -124,17 +130,37 @@ def late_ticks(late_us: Any, period_s: float) -> int:
 
 
 def motor_frames(time_s: Any, period_s: float, *fields: Any, what: str = "one motor"
-                 ) -> tuple[np.ndarray, int, int, int]:
+                 ) -> tuple[np.ndarray, int, int, int, int]:
     """One motor's frames at ``time_s`` with their decoded ``fields``: the indices of its
     frames in time order with the duplicates dropped (:func:`duplicated_frames`), and its
-    duplicated, lost and late frames (:func:`frame_gaps`)."""
+    duplicated, lost and late frames (:func:`frame_gaps`) and crowded ones (the module
+    doc)."""
     t = np.asarray(time_s, dtype=float)
     order = np.argsort(t, kind="stable")
     twice = duplicated_frames(t[order], period_s, *(np.asarray(f)[order] for f in fields),
                               what=what)
     keep = order[~twice]
     lost, late = frame_gaps(t[keep], period_s)
-    return keep, int(np.count_nonzero(twice)), lost, late
+    crowded = int(np.count_nonzero(np.diff(t[keep]) < DUPLICATE_WITHIN * period_s))
+    return keep, int(np.count_nonzero(twice)), lost, late, crowded
+
+
+def crowded_frames_note(crowded: Any, name: Callable[[int], str]) -> str:
+    """What the crowded frames (per cable; ``name(c)`` of cable index c) mean, "" if none
+    (the module doc)."""
+    crowded = np.asarray(crowded)
+    cables = np.flatnonzero(crowded)
+    if not cables.size:
+        return ""
+    total = int(crowded.sum())
+    return (f"{total} feedback frame{'s' if total > 1 else ''} came less than a quarter period "
+            "after their motor's previous one, with other values ("
+            + ", ".join(f"{name(int(c))}: {int(crowded[c])}" for c in cables[:4])
+            + (f" and {cables.size - 4} more motors" if cables.size > 4 else "")
+            + "): they were stamped when the host read them, not when they were on the bus "
+            "(a C610 sends one a period), so after a hold the unwrapped positions may be whole "
+            "rotor turns off, and frames counted lost before them came late; use an interface "
+            "with hardware or kernel timestamps (docs/can-bus.md, \"Frame timestamps\")")
 
 
 def desired_at(time_s: Any, start_s: float, period_s: float, values: Any) -> np.ndarray:

@@ -123,6 +123,7 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
     InputError for a log without ticks or whose profile is not the one its ticks follow."""
     from cdmtool.analysis.velocity import (
         PositionVelocityCheck,
+        crowded_frames_note,
         desired_at,
         late_ticks,
         sample_in_force,
@@ -214,6 +215,8 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
     if counted is not None and on_can:   # a run on CAN: its frames counted as a raw log's
         lost, late_counted, _, out_of_order = counted.counts()
         lost_frames, late_frames = lost[:n], late_counted[:n]
+        if note := crowded_frames_note(counted.crowded, _cable_name):
+            notes.append(note)
         if out_of_order:
             notes.append(f"{out_of_order} feedback frames are logged out of time order "
                          "across the log's chunks: their gaps are counted as they come")
@@ -232,6 +235,10 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
                          ticks=int(time.size),
                          skipped_ticks=skipped_ticks(time, period, first_deadline),
                          late_ticks=late)
+
+
+def _cable_name(c: int) -> str:
+    return f"cable {c + 1:02d}"
 
 
 class FeedbackFrameCounts:
@@ -255,6 +262,8 @@ class FeedbackFrameCounts:
         self.fallback = fallback_config
         self.config = None
         self._lost = self._late = self._duplicates = np.zeros(0, dtype=int)
+        #: per cable, its motor's crowded frames (:mod:`cdmtool.analysis.velocity`)
+        self.crowded = np.zeros(0, dtype=int)
         self._out_of_order = 0
         self._last: list[tuple | None] = []
         self._pending: list = []
@@ -266,8 +275,8 @@ class FeedbackFrameCounts:
         if self.config is None:
             self.config = logged_config(metadata or {}, self.fallback)
             n = len(self.config.bus.cable_bus)
-            self._lost, self._late, self._duplicates = (np.zeros(n, dtype=int)
-                                                        for _ in range(3))
+            self._lost, self._late, self._duplicates, self.crowded = (
+                np.zeros(n, dtype=int) for _ in range(4))
             self._last = [None] * n
         self._pending.append(frames)
         self._pending_frames += len(frames.time_s)
@@ -298,12 +307,13 @@ class FeedbackFrameCounts:
             if last is not None:   # the gap from the last frame before, and a duplicate of it
                 self._out_of_order += int(np.count_nonzero(fb.time_s < last[0]))
                 fields = tuple(np.concatenate([[a], b]) for a, b in zip(last, fields))
-            keep, twice, lost, late = motor_frames(fields[0], 1.0 / bus.feedback_rate_hz,
-                                                   *fields[1:],
-                                                   what=f"cable {c + 1:02d}'s motor")
+            keep, twice, lost, late, crowded = motor_frames(
+                fields[0], 1.0 / bus.feedback_rate_hz, *fields[1:],
+                what=f"cable {c + 1:02d}'s motor")
             self._duplicates[c] += twice
             self._lost[c] += lost
             self._late[c] += late
+            self.crowded[c] += crowded
             self._last[c] = tuple(f[keep[-1]] for f in fields)
 
 
@@ -465,6 +475,7 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
     from cdmtool.analysis.tracking import motion_phases
     from cdmtool.analysis.velocity import (
         cable_bands,
+        crowded_frames_note,
         desired_at,
         motor_frames,
         unwrap_counts,
@@ -511,7 +522,7 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
     # the alignment, which uses no more precision, and again in float64 for the bands)
     mm_s_per_rpm = slider_mm_s_per_rpm(motor)
     frames, duplicates = [], np.zeros(n, dtype=int)
-    lost, late = np.zeros(n, dtype=int), np.zeros(n, dtype=int)
+    lost, late, crowded = (np.zeros(n, dtype=int) for _ in range(3))
     feedback_period = 1.0 / bus.feedback_rate_hz
     for c in range(n):
         interrupts.check()   # each cable's work is seconds on a long log
@@ -519,7 +530,7 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
         if not len(fb):
             frames.append(None)
             continue
-        keep, duplicates[c], lost[c], late[c] = motor_frames(
+        keep, duplicates[c], lost[c], late[c], crowded[c] = motor_frames(
             fb.time_s, feedback_period, fb.rpm, fb.angle, fb.current,
             what=f"cable {c + 1:02d}'s motor")
         t, rpm, angle = fb.time_s[keep], fb.rpm[keep], fb.angle[keep]
@@ -611,6 +622,8 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
         notes.append(f"{int(duplicates.sum())} feedback frame{'s' if duplicates.sum() > 1 else ''}"
                      f" logged twice (cable{'s' if twice.size > 1 else ''} "
                      f"{', '.join(f'{c + 1:02d}' for c in twice)}): each counted once")
+    if note := crowded_frames_note(crowded, _cable_name):
+        notes.append(note)
     if not complete:
         notes.append("the log is cut (its writer did not close it): analysed up to its cut")
     kind = {".log": "candump log", ".mcap": "MCAP of can_msgs/msg/Frame"}.get(

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from cdmtool import interrupts
-from cdmtool.analysis.velocity import LATE_TICK_FRACTION
+from cdmtool.analysis.velocity import LATE_TICK_FRACTION, crowded_frames_note
 from cdmtool.config import Config
 from cdmtool.config.stream import StreamSettings
 from cdmtool.control.controller import ImpedanceController
@@ -586,7 +586,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 if note := _zero_all(link):
                     notes.append(note)
                     event(stop_time, "warning", note)
-                if note := _crowded_note(loop.unwrapper.crowded_frames, link.describe):
+                if note := crowded_frames_note(loop.unwrapper.crowded_frames, link.describe):
                     notes.append(note)
                     event(stop_time, "warning", note)
             finally:
@@ -634,23 +634,6 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         stop.result = result
         raise stop
     return result
-
-
-def _crowded_note(crowded: np.ndarray, describe: Callable[[int], str]) -> str:
-    """What a run whose motors' feedback came ``crowded`` (frames per cable) says ("" if
-    none): its interface stamps frames when it reads them, so its unwrapped positions after a
-    hold may be whole turns off (:mod:`cdmtool.drives.unwrap`)."""
-    cables = np.flatnonzero(crowded)
-    if not cables.size:
-        return ""
-    return (f"{int(crowded.sum())} feedback frames came less than a quarter period after their "
-            "motor's previous one, with other values ("
-            + ", ".join(f"{describe(int(c))}: {int(crowded[c])}" for c in cables[:4])
-            + (f" and {cables.size - 4} more motors" if cables.size > 4 else "")
-            + "): the interface stamps frames when it reads them, not when they were on the "
-            "bus, and after a hold the unwrapped positions may be whole rotor turns off; use "
-            "an interface with hardware or kernel timestamps (docs/can-bus.md, \"Frame "
-            "timestamps\")")
 
 
 def _held_past_end(unplayed: int, end: int, soft: str | None,
