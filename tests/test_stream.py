@@ -142,10 +142,31 @@ def _held_share(what: str, skipped: int, ticks: int) -> str:
             if ticks and skipped > HELD_MOVE_SHARE * ticks else "")
 
 
+def _stale_move_ticks(result) -> int:
+    """The most ticks in a row of the move whose loop read no new feedback: every cable's x
+    as the tick before while one moves at 0.1 mm/s or more (29 encoder counts a period, so
+    that any fresh frame changes its x)."""
+    moving = (result.sample >= result.move_start) & (result.sample <= result.move_end) & \
+        (np.abs(result.v_desired).max(axis=1) >= 0.1)
+    same = moving[1:] & moving[:-1] & (result.x[1:] == result.x[:-1]).all(axis=1)
+    longest = run = 0
+    for s in same:
+        run = run + 1 if s else 0
+        longest = max(longest, run)
+    return longest
+
+
 def _held_move(result) -> str:
+    """The machine's hold of the move ("" if none): too many of its ticks skipped, or the
+    emulated arm's thread held more than EMULATOR_HELD_MS while the loop ticked on (seen
+    under make test on two busy cores: 52 ticks on stale feedback, the velocity loop wound
+    up to −10 A, the cables 0.36 mm short at the end)."""
     played = min(MOVE.n_samples, max(int(result.sample[-1]) + 1 - 100, 0)) \
         if result.ticks else 0
-    return _held_share("move", len(_move_skipped(result)), played)
+    stale = _stale_move_ticks(result) if result.ticks else 0
+    return _held_share("move", len(_move_skipped(result)), played) or (
+        f"no new feedback for {stale} ticks in a row of the move (the emulated arm's thread "
+        f"held more than {EMULATOR_HELD_MS:g} ms)" if stale > EMULATOR_HELD_MS else "")
 
 
 def test_a_run_tracks_the_profile_logs_every_tick_and_ends_with_zero_current(tmp_path):
