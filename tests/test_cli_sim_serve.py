@@ -206,3 +206,15 @@ def test_the_served_arm_has_the_configs_delay(monkeypatch, tmp_path):
     assert isinstance(r.exception, Built), r.output
     (plant,) = plants
     assert plant.sim.delay_ticks == 3 and plant.pending.shape == (3, 12)
+
+
+def test_its_summary_says_the_periods_its_plant_did_not_live_only_when_there_are_some():
+    stats = emulator.EmulatorStats(ticks=900, overruns=2, skipped_ticks=130, worst_late_ms=131.0)
+    server = socketcand.ServerStats().as_dict()
+    quiet = sim_serve.summary_lines(1.0, stats.as_dict(), server)[0]
+    assert quiet == ("served 1.000 s: 900 ticks, 2 overruns (130 deadlines skipped; its worst "
+                     "tick 131.0 ms late)")
+    stats.unlived_periods = 30
+    held = sim_serve.summary_lines(1.0, stats.as_dict(), server)[0]
+    assert held.endswith("its worst tick 131.0 ms late; 30 periods past the catch-up not "
+                         "lived by the plant, its frames' clock behind the wall clock by them)")

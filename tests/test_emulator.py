@@ -4,6 +4,7 @@ out, what a C610 does when commands stop, frames it does not know."""
 from __future__ import annotations
 
 import dataclasses
+import math
 import threading
 import time
 import uuid
@@ -283,7 +284,7 @@ def test_run_ticks_until_stopped_and_counts_overruns_without_bursts(rig):
 
     # a hiccup: the first ticks take 20 ms each. The plant still runs every period (the arm's
     # physics keeps to the wall clock), and every period's frames are sent, late: the host
-    # loses none (their stamps: the lock-step test below; a virtual bus stamps on arrival)
+    # loses none (their stamps: the lock-step test below)
     slow, hosts = rig()
     step = slow.plant.step
     steps = {"n": 0}
@@ -321,6 +322,59 @@ def test_run_ticks_until_stopped_and_counts_overruns_without_bursts(rig):
     tension_frames = sum(m.arbitration_id == 0x301 for _, m in frames)
     assert tension_frames == pytest.approx(s.ticks, abs=2)   # tension_every_ticks = 1
     assert np.isfinite(slow.state.end_point).all()
+
+
+def test_a_hold_beyond_the_catch_up_leaves_no_gap_the_plant_did_not_live(rig):
+    """The thread held 150 ms (more than MAX_CATCH_UP periods) while cable 1 spins: the
+    plant makes up 100 periods, not the rest, and its frames' clock falls behind by the rest,
+    so the host's frames stay a period apart and unwrap to the plant's own rotor count (a
+    gap would be unwrapped as 50 ms more at the reported speed: about 4 turns at 5000 rpm)."""
+    from cdmtool.drives.emulator import MAX_CATCH_UP
+    from cdmtool.drives.unwrap import COUNTS_PER_TURN, RotorUnwrapper
+
+    arm, hosts = rig()
+    command(hosts[0], 0x200, [3000, 0, 0, 0])   # kept: on command loss, keep
+    step = arm.plant.step
+    steps = {"n": 0}
+    gear, counts_per_turn = arm.plant.hardware[3], arm.plant.hardware[4]
+    rotor_counts = []                 # the plant's own, after each step (its frame's)
+
+    def held_step(counts):
+        steps["n"] += 1
+        if steps["n"] == 60:          # once spinning
+            time.sleep(0.15)
+        state = step(counts)
+        theta = arm.plant.dynamics.drive_state[0][0]
+        rotor_counts.append(math.floor(gear * theta / (2 * math.pi) * counts_per_turn))
+        return state
+
+    arm.plant.step = held_step
+    stop = threading.Event()
+    thread = threading.Thread(target=arm.run, args=(stop,))
+    thread.start()
+    try:
+        end = time.monotonic() + 30
+        while steps["n"] < 300 and time.monotonic() < end:
+            time.sleep(0.005)
+    finally:
+        stop.set()
+        thread.join(5)
+    s = arm.stats
+    assert s.unlived_periods >= 150 - 1 - MAX_CATCH_UP   # the sleep lasted at least 150 ms
+    frames = [m for b, m in drain(hosts) if b == 0 and m.arbitration_id == 0x201]
+    assert len(frames) == s.ticks == steps["n"]
+    stamps = np.array([m.timestamp for m in frames])
+    np.testing.assert_allclose(np.diff(stamps), 1e-3, atol=1e-6)
+    feedback = [decode_feedback(m.arbitration_id, m.data) for m in frames]
+    assert max(abs(f.rpm) for f in feedback) > 3000
+    u = RotorUnwrapper(1)
+    u.reset(np.array([feedback[0].angle]), stamps[0], np.array([feedback[0].rpm]))
+    for f, t in zip(feedback[1:], stamps[1:]):
+        u.update(0, f.angle, f.rpm, float(t))
+    assert u.lost_frames[0] == 0 and u.crowded_frames[0] == 0
+    # the unwrapped count moved as the plant's rotor did, to the count
+    assert abs((u.counts[0] - feedback[0].angle) - (rotor_counts[-1] - rotor_counts[0])) <= 1
+    assert abs(rotor_counts[-1] - rotor_counts[0]) > 20 * COUNTS_PER_TURN
 
 
 def test_a_late_tick_sends_the_frames_of_the_periods_it_missed_stamped_when_due(rig):
@@ -364,8 +418,7 @@ def test_the_in_process_arm_reaches_the_host_with_its_frames_stamped_when_due():
             assert msg is not None, "the emulated arm sent nothing for 5 s"
             if msg.arbitration_id == 0x201:
                 stamps.append(msg.timestamp)
-        sent = arm.emulator.stats.ticks
-    assert len(stamps) == 300 and sent >= 300
+    assert len(stamps) == 300
     periods = np.diff(stamps) / 1e-3
     assert (np.abs(periods - np.rint(periods)) < 1e-3).all(), periods
     assert (np.rint(periods) >= 1).all()

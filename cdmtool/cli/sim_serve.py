@@ -55,7 +55,10 @@ def summary_lines(seconds: float, emulator: dict[str, int], server: dict[str, in
     return [
         (f"served {seconds:.3f} s: {e['ticks']} ticks, {e['overruns']} overruns "
          f"({e['skipped_ticks']} deadlines skipped; its worst tick "
-         f"{e['worst_late_ms']:.1f} ms late)"),
+         f"{e['worst_late_ms']:.1f} ms late"
+         + (f"; {e['unlived_periods']} periods past the catch-up not lived by the plant, its "
+            "frames' clock behind the wall clock by them" if e.get("unlived_periods")
+            else "") + ")"),
         (f"emulated arm: {e['frames_sent']} frames sent, {e['frames_received']} received "
          f"({e['commands_received']} commands, {e['frames_unknown']} unknown), "
          f"{e['command_losses']} motor-ticks without a command"),

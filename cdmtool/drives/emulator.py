@@ -95,6 +95,9 @@ class EmulatorStats:
     #: the most a tick of :meth:`EmulatedArm.run` ended after its deadline (ms): the longest
     #: the arm's frames were held (a host sees none in that time, then all at once)
     worst_late_ms: float = 0.0
+    #: skipped deadlines beyond :data:`MAX_CATCH_UP` that a late tick did not make up: the
+    #: plant did not live those periods, and its frames' clock is behind the wall clock by them
+    unlived_periods: int = 0
     #: frames a bus refused to send (python-can errors)
     send_errors: int = 0
 
@@ -315,7 +318,11 @@ class EmulatedArm:
         overrun, and the deadlines already past are not ticked one by one: the next tick runs
         their periods in the plant and sends their frames (``catch_up``, at most
         :data:`MAX_CATCH_UP` of them; counted in ``stats.skipped_ticks``), so that the arm's
-        motion keeps to the wall clock and the host receives every period's frames, late."""
+        motion keeps to the wall clock and the host receives every period's frames, late.
+        Periods beyond that the plant does not live (``stats.unlived_periods``): its frames'
+        clock falls behind by them, so that their stamps stay a period apart and say no more
+        time than the plant moved in (a gap would be unwrapped as motion at the reported
+        speed)."""
         clock = time.monotonic
         deadline = clock()
         wall_minus_clock = time.time() - deadline
@@ -334,4 +341,6 @@ class EmulatedArm:
                 self.stats.skipped_ticks += skipped
                 deadline += skipped * period
                 behind = min(skipped, MAX_CATCH_UP)
+                self.stats.unlived_periods += skipped - behind
+                wall_minus_clock -= (skipped - behind) * period
             time.sleep(max(0.0, deadline - clock()))
