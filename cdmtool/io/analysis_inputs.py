@@ -242,8 +242,8 @@ def _cable_name(c: int) -> str:
 
 
 class FeedbackFrameCounts:
-    """Per cable, its motor's feedback frames lost, late and duplicated, by the rule a raw
-    log's are counted with (:func:`cdmtool.analysis.velocity.motor_frames`), counted a batch
+    """Per cable, its motor's feedback frames lost, late, duplicated and crowded, by the rule
+    a raw log's are counted with (:func:`cdmtool.analysis.velocity.motor_frames`), counted a batch
     of a run log's frames at a time as it is read (:meth:`add_frames`): a stream's one-hour
     log holds 47 M frames, which are then not kept. The bus map and the feedback rate are the
     log's own config (its metadata, which cdmtool writes before any frame), else
@@ -261,9 +261,7 @@ class FeedbackFrameCounts:
     def __init__(self, fallback_config) -> None:
         self.fallback = fallback_config
         self.config = None
-        self._lost = self._late = self._duplicates = np.zeros(0, dtype=int)
-        #: per cable, its motor's crowded frames (:mod:`cdmtool.analysis.velocity`)
-        self.crowded = np.zeros(0, dtype=int)
+        self._lost = self._late = self._duplicates = self._crowded = np.zeros(0, dtype=int)
         self._out_of_order = 0
         self._last: list[tuple | None] = []
         self._pending: list = []
@@ -275,7 +273,7 @@ class FeedbackFrameCounts:
         if self.config is None:
             self.config = logged_config(metadata or {}, self.fallback)
             n = len(self.config.bus.cable_bus)
-            self._lost, self._late, self._duplicates, self.crowded = (
+            self._lost, self._late, self._duplicates, self._crowded = (
                 np.zeros(n, dtype=int) for _ in range(4))
             self._last = [None] * n
         self._pending.append(frames)
@@ -288,6 +286,12 @@ class FeedbackFrameCounts:
         frames came out of time order."""
         self._count()
         return self._lost, self._late, self._duplicates, self._out_of_order
+
+    @property
+    def crowded(self) -> np.ndarray:
+        """Per cable, its motor's crowded frames (:mod:`cdmtool.analysis.velocity`)."""
+        self._count()
+        return self._crowded
 
     def _count(self) -> None:
         from cdmtool.analysis.velocity import motor_frames
@@ -313,7 +317,7 @@ class FeedbackFrameCounts:
             self._duplicates[c] += twice
             self._lost[c] += lost
             self._late[c] += late
-            self.crowded[c] += crowded
+            self._crowded[c] += crowded
             self._last[c] = tuple(f[keep[-1]] for f in fields)
 
 
