@@ -377,7 +377,23 @@ def test_feedback_lost_from_one_motor_stops_the_run(tmp_path):
     thread, a 10 ms gap of some frame also happens by chance on a shared machine)."""
     strict = dataclasses.replace(CONFIG, stream=dataclasses.replace(QUICK,
                                                                     feedback_timeout_s=0.1))
-    stop, arm, log = _stream(tmp_path, config=strict, setup=_drop_feedback(2, 1, after_s=0.6))
+    for attempt in range(1, ATTEMPTS + 1):
+        stop, arm, log = _stream(tmp_path, config=strict, name=f"run-{attempt}.mcap",
+                                 setup=_drop_feedback(2, 1, after_s=0.6))
+        # the machine held the emulated arm's thread past the limit (seen under make test on
+        # two busy cores: every motor's feedback lost 100.5 ms, cable 01 named first): its
+        # worst tick ended within two periods of the limit or later, measured
+        late_ms = arm.emulator.stats.worst_late_ms
+        held = isinstance(stop, SafetyStop) and "feedback lost from cable 06" not in str(stop) \
+            and "feedback lost from" in str(stop) and late_ms >= 100.0 - 2.0
+        if not held:
+            break
+        if attempt == ATTEMPTS:
+            _assert_stopped_safely(arm, log, "feedback lost")   # still a safe stop
+            pytest.skip(f"every attempt was held: the emulated arm's worst tick {late_ms:.1f} "
+                        f"ms late ({stop})")
+        warnings.warn(f"feedback-lost run {attempt} of at most {ATTEMPTS} run again: the "
+                      f"emulated arm's worst tick {late_ms:.1f} ms late ({stop})", stacklevel=1)
     assert isinstance(stop, SafetyStop)
     assert "feedback lost from cable 06 (bus 1 can1, ESC 2" in str(stop)
     # the cause and the setting to change
