@@ -423,6 +423,10 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
             if writer is not None:
                 writer.event(t, kind, reason)
 
+        def warn(t: float, text: str) -> None:   # a note of the result, a warning event too
+            notes.append(text)
+            event(t, "warning", text)
+
         watchdog = Watchdog(settings.watchdog_s + period, lambda reason: link.send_zero(), period)
         # a loop that is not real-time (tests, --no-realtime) sleeps: it has no core of its own
         pacing = resolve_pacing(settings.pacing) if realtime else "sleep"
@@ -457,9 +461,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 before_log.clear()
                 link.on_frames = log_frames
         with realtime_scheduling(realtime, pacing=pacing) as sched_notes:
-            notes.extend(sched_notes)
             for text in sched_notes:
-                event(0.0, "warning", text)
+                warn(0.0, text)
             event(0.0, "start", f"stream: {n} ticks at {CONTROL_RATE_HZ:g} Hz after a "
                                 f"{n_tare * period:g} s tare, impedance "
                                 f"{'on' if control.impedance else 'off'}, F_d from {source}, "
@@ -512,11 +515,9 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 k = pacer.tick - 1 - first_tick    # the sample on the clock
                 if k >= end:                   # the last deadlines were skipped
                     unplayed = end - (int(played[i - 1]) + 1 if i else 0)
-                    held_note = _held_past_end(unplayed, end, soft,
-                                               v_desired[played[i - 1]] if i else None)
-                    event(pacer.deadline(first_tick + end - 1) + wall_minus_monotonic
-                          - log_zero, "warning", held_note)
-                    notes.append(held_note)
+                    warn(pacer.deadline(first_tick + end - 1) + wall_minus_monotonic - log_zero,
+                         _held_past_end(unplayed, end, soft,
+                                        v_desired[played[i - 1]] if i else None))
                     break
                 waited_on_time[i] = pacer.waited_on_time
                 played[i] = k
@@ -580,15 +581,14 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
     finally:
         stop_time = time.time() - log_zero
         def stop_motors() -> None:
-            """Zero current to every motor, then the watchdog ends (it must not go on
-            sending, unlogged, while the log closes)."""
+            """Zero current to every motor, then what the run's feedback frames' stamps say
+            (crowded frames, counted up to the zero), then the watchdog ends (it must not go
+            on sending, unlogged, while the log closes)."""
             try:
                 if note := _zero_all(link):
-                    notes.append(note)
-                    event(stop_time, "warning", note)
+                    warn(stop_time, note)
                 if note := crowded_frames_note(loop.unwrapper.crowded_frames, link.describe):
-                    notes.append(note)
-                    event(stop_time, "warning", note)
+                    warn(stop_time, note)
             finally:
                 watchdog.stop()
 
