@@ -145,9 +145,10 @@ def motor_frames(time_s: Any, period_s: float, *fields: Any, what: str = "one mo
     return keep, int(np.count_nonzero(twice)), lost, late, crowded
 
 
-def crowded_frames_note(crowded: Any, name: Callable[[int], str]) -> str:
-    """What the crowded frames (per cable; ``name(c)`` of cable index c) mean, "" if none
-    (the module doc)."""
+def crowded_frames_note(crowded: Any, name: Callable[[int], str] | None = None) -> str:
+    """What the crowded frames (per cable; ``name(c)`` of cable index c, default "cable 01")
+    mean, "" if none (the module doc)."""
+    name = name or (lambda c: f"cable {c + 1:02d}")
     crowded = np.asarray(crowded)
     cables = np.flatnonzero(crowded)
     if not cables.size:

@@ -9,7 +9,8 @@ the unwrapped count is the one congruent to the reported angle modulo 8192 that 
 i.e. for many lost frames at any speed the C610 reaches. 8192 counts per rotor turn (not 8191).
 
 It takes the frames' times to be when they were on the bus (a C610 sends one a period). A
-frame of other values less than a quarter period after its motor's previous one cannot be:
+frame of other values less than a quarter period (``analysis.velocity.DUPLICATE_WITHIN``, the
+window of a frame logged twice) after its motor's previous one cannot be:
 its time is when the host read it (docs/can-bus.md, "Frame timestamps"), and after a hold
 the first such frame is taken to have turned for the whole gap. Such *crowded* frames are
 counted, so that a run says its unwrapped positions may have slipped.
@@ -30,10 +31,6 @@ from cdmtool.analysis.velocity import DUPLICATE_WITHIN
 COUNTS_PER_TURN = 8192
 #: the kernels of this module (compiled by :func:`cdmtool.jit.compiled_module`)
 KERNELS = ("unwrap_motor", "unwrap_all")
-#: a motor's frame of other values less than this fraction of a period after its previous
-#: one is crowded (the module doc): the fraction within which a frame of the same values is
-#: the same frame twice (a C610 sends one a period)
-CROWDED_WITHIN = DUPLICATE_WITHIN
 
 
 def unwrap_motor(counts, last_time, last_rpm, frames, motor, angle, rpm, time_s, period):
@@ -49,7 +46,7 @@ def unwrap_motor(counts, last_time, last_rpm, frames, motor, angle, rpm, time_s,
         missed = np.int64(np.rint(dt / period)) - 1
         if missed > 0:
             frames[0, motor] += missed
-        elif dt < CROWDED_WITHIN * period and (
+        elif dt < DUPLICATE_WITHIN * period and (   # crowded (the module doc)
                 angle != counts[motor] % COUNTS_PER_TURN or rpm != last_rpm[motor]):
             frames[1, motor] += 1
         # trapezoid of the two speeds: the rotor accelerates between the frames

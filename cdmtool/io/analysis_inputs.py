@@ -215,7 +215,7 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
     if counted is not None and on_can:   # a run on CAN: its frames counted as a raw log's
         lost, late_counted, _, out_of_order = counted.counts()
         lost_frames, late_frames = lost[:n], late_counted[:n]
-        if note := crowded_frames_note(counted.crowded, _cable_name):
+        if note := crowded_frames_note(counted.crowded):
             notes.append(note)
         if out_of_order:
             notes.append(f"{out_of_order} feedback frames are logged out of time order "
@@ -235,10 +235,6 @@ def run_log_velocity(log, fallback_config) -> VelocityInput:
                          ticks=int(time.size),
                          skipped_ticks=skipped_ticks(time, period, first_deadline),
                          late_ticks=late)
-
-
-def _cable_name(c: int) -> str:
-    return f"cable {c + 1:02d}"
 
 
 class FeedbackFrameCounts:
@@ -626,7 +622,7 @@ def raw_log_velocity(path: Path, config, profile_path: Path | None, offset: floa
         notes.append(f"{int(duplicates.sum())} feedback frame{'s' if duplicates.sum() > 1 else ''}"
                      f" logged twice (cable{'s' if twice.size > 1 else ''} "
                      f"{', '.join(f'{c + 1:02d}' for c in twice)}): each counted once")
-    if note := crowded_frames_note(crowded, _cable_name):
+    if note := crowded_frames_note(crowded):
         notes.append(note)
     if not complete:
         notes.append("the log is cut (its writer did not close it): analysed up to its cut")
