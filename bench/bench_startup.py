@@ -104,7 +104,8 @@ def stream_phases(log: Path, launched_ns: int) -> dict[str, float]:
     first_frame = int(frames.stamp_ns[0])
     zero = first_frame - round(float(frames.time_s[0]) * 1e9)   # the log's time 0, in ns
     before = (frames.direction == RX) & (frames.time_s < 0.0)
-    sources = frames.bus[before].astype(np.int64) * 0x800 + frames.arbitration_id[before]
+    # one key per (bus, ID), extended 29-bit IDs too
+    sources = (frames.bus[before].astype(np.int64) << 29) + frames.arbitration_id[before]
     _, first_of_each = np.unique(sources, return_index=True)
     heard = int(frames.stamp_ns[before][first_of_each].max())
     lead_s = float(meta["move_start_s"]) - float(meta["tare_s"]) - float(meta["settle_s"])
