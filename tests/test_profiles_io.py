@@ -79,7 +79,10 @@ def test_sigterm_during_a_big_write_leaves_no_part_file(tmp_path):
     deadline = time.monotonic() + 120
     part = None
     while time.monotonic() < deadline and process.poll() is None:
-        part = next((p for p in tmp_path.iterdir() if p.name.endswith(".part")), None)
+        # the profile's own part file (.p.csv.XXXX.part), not the writability probe's, which
+        # comes and goes at once (seen: gone between the listing and its stat)
+        part = next((p for p in tmp_path.iterdir()
+                     if p.name.startswith(f".{out.name}.") and p.name.endswith(".part")), None)
         if part is not None and part.stat().st_size > 1_000_000:
             break
         time.sleep(0.01)
