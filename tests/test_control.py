@@ -151,6 +151,31 @@ def test_velocity_loop_clamps_and_does_not_wind_up():
     assert abs(i[0]) < 10.0
 
 
+@settings(max_examples=100, deadline=None)
+@given(ticks=st.lists(st.tuples(st.floats(-5, 5), st.floats(-20, 20), st.floats(-5, 5),
+                                st.floats(-20, 20), st.floats(0, 60), st.booleans()),
+                      min_size=1, max_size=40))
+def test_a_tick_without_new_feedback_holds_the_feedback_part_and_leaves_no_trace(ticks):
+    """A tick whose X and v are not new readings (``measured`` False) commands the
+    feed-forward of its own command plus the feedback part k_p·e_v + ∫ of the last measured
+    tick, and leaves the loop's state as if it had not happened: the loop then goes on exactly
+    as one that saw only the measured ticks (a stale reading is not an error to integrate
+    again: frames held up for 10 ms wound the current up to its 10 A limit)."""
+    ff = DriveFeedForward(np.ones(1), 1.0, 0.18, 0.034)
+    loop, measured_only = (VelocityLoop(1, T, 20.0, 10.0, 200.0, 10.0, ff) for _ in range(2))
+    for x_c, v_c, x, v, tension, measured in ticks:
+        args = [np.array([a]) for a in (x_c, v_c, x, v, tension)]
+        held = loop.feedback.copy()
+        i = loop.update(*args, measured=np.array([measured]))[0]
+        if measured:
+            assert i == measured_only.update(*args)[0]
+        else:
+            feed = ff.current(args[1], args[4], np.zeros(1))[0]
+            assert i == min(max(feed + held[0], -10.0), 10.0)
+        assert loop.integral[0] == measured_only.integral[0]
+        assert loop.feedback[0] == measured_only.feedback[0]
+
+
 def test_feed_forward_is_the_drive_model():
     ff = DriveFeedForward(np.array([1.0, -1.0]), 1.0, 0.18, 0.034)
     out = ff.current(np.array([6.0, 6.0]), np.array([20.0, 20.0]), np.zeros(2))

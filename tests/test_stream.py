@@ -159,8 +159,8 @@ def _stale_move_ticks(result) -> int:
 def _held_move(result) -> str:
     """The machine's hold of the move ("" if none): too many of its ticks skipped, or the
     emulated arm's thread held more than EMULATOR_HELD_MS while the loop ticked on (seen
-    under make test on two busy cores: 52 ticks on stale feedback, the velocity loop wound
-    up to −10 A, the cables 0.36 mm short at the end)."""
+    under make test on two busy cores: 52 ticks on stale feedback, the cables 0.36 mm short
+    at the end, when the velocity loop still wound up on stale readings: −10 A)."""
     played = min(MOVE.n_samples, max(int(result.sample[-1]) + 1 - 100, 0)) \
         if result.ticks else 0
     stale = _stale_move_ticks(result) if result.ticks else 0
@@ -219,6 +219,40 @@ def test_a_run_tracks_the_profile_logs_every_tick_and_ends_with_zero_current(tmp
     # never above 100 %: a loop that skipped most of its deadlines
     summary = dataclasses.replace(result, skipped_ticks=4 * result.ticks).summary()
     assert 0.79 < summary["deadline_miss_rate"] <= 1.0
+
+
+def test_feedback_held_up_within_the_timeout_does_not_wind_the_current_up(tmp_path):
+    """40 ms of the move in which no frame is read (held up, within the 0.2 s feedback
+    timeout here; 10 ms on the motors): every velocity loop holds its feedback part on the
+    stale X and v, so the current stays near the move's own (at most 3.6 A measured) and the
+    cables are where the profile is as soon as the frames come. Acting on the stale readings
+    tick after tick wound every moving cable up to the 10 A limit and left it 0.09 mm off
+    for 40 ms after."""
+    ticks = {"k": -1}
+
+    def setup(arm, link):
+        read = link.poll
+
+        def poll():
+            if 250 <= ticks["k"] < 290:   # the frames wait on the bus, stamped when sent
+                link._fresh[:] = 0
+                return 0
+            return read()
+        link.poll = poll
+
+    def hook(k):
+        ticks["k"] = k
+
+    result, arm, log, held = _run_not_held(tmp_path, setup=setup, tick_hook=hook)
+    assert not isinstance(result, Exception), result
+    assert result.stop_reason == "done"
+    ticks = read_run_log(log).ticks
+    current = np.abs(ticks.filter(like="_current_a").to_numpy())
+    assert current.max() < 6.0, current.max()
+    off = ticks.filter(like="_x_command_mm").to_numpy() - ticks.filter(like="_x_mm").to_numpy()
+    after = (result.sample >= 300) & (result.sample < 340)
+    assert after.sum() > 20
+    assert np.abs(off[after]).max() < 0.03
 
 
 def test_a_run_the_os_denies_real_time_scheduling_goes_on_with_a_warning(tmp_path, monkeypatch):

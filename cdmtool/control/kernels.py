@@ -25,7 +25,7 @@ PARAMETERS = ("impedance", "filter_alpha", "b0", "b1", "b2", "a1", "a2", "d0", "
               "inv_friction_speed", "c_coulomb", "c_screw", "c_load")
 #: the fields of a controller's state tuple, in order (arrays)
 STATE = ("filter_value", "filter_last", "filter_started", "f1", "f2", "e1", "e2", "r1", "r2",
-         "compensation", "compensation_rate", "integral", "current", "saturated")
+         "compensation", "compensation_rate", "integral", "feedback", "current", "saturated")
 
 
 def tension_filter(alpha, value, last, started, tension):
@@ -75,19 +75,30 @@ def feed_forward(direction, c_viscous, c_inertia, friction, inv_friction_speed, 
         out[c] = i * direction[c]
 
 
-def velocity_loop(k_x, k_p, k_i_t, max_current, x_command, v_command, x, v, feed, integral,
-                  current, saturated):
+def velocity_loop(k_x, k_p, k_i_t, max_current, x_command, v_command, x, v, measured, feed,
+                  integral, feedback, current, saturated):
     """PI velocity control with a position term, given the feed-forward ``feed`` (A):
     i = i_ff + k_p·e_v + ∫k_i·e_v, e_v = v_c + k_x·(X_c − X) − v, clamped to ±max_current; the
-    integral stops while the output is saturated and the error pushes it further."""
+    integral stops while the output is saturated and the error pushes it further.
+
+    ``measured[c]``: X and v of cable c are a new reading (its motor's feedback frame came
+    since the last tick). Where they are not, the feedback part k_p·e_v + ∫ is held at its
+    last measured value (``feedback``) and only i_ff follows the command: a stale X or v is
+    not an error to act on again, and integrating it would wind the current up for as long
+    as the frames stay away."""
     for c in range(x.shape[0]):
-        err = (x_command[c] - x[c]) * k_x + v_command[c] - v[c]
-        i = err * k_p + feed[c] + integral[c]
-        sat = abs(i) > max_current
+        if measured[c]:
+            err = (x_command[c] - x[c]) * k_x + v_command[c] - v[c]
+            i = err * k_p + feed[c] + integral[c]
+            sat = abs(i) > max_current
+            step = 0.0 if (sat and err * i > 0.0) else err * k_i_t
+            integral[c] += step
+            i += step
+            feedback[c] = err * k_p + integral[c]
+        else:
+            i = feed[c] + feedback[c]
+            sat = abs(i) > max_current
         saturated[c] = sat
-        step = 0.0 if (sat and err * i > 0.0) else err * k_i_t
-        integral[c] += step
-        i += step
         current[c] = min(max(i, -max_current), max_current)
 
 
@@ -97,16 +108,16 @@ def quantize(current, counts):
         counts[c] = min(max(np.rint(current[c] * 1000.0), -10000.0), 10000.0)
 
 
-def controller_tick(p, s, x_desired, v_desired, x, v, tension, tension_desired, a_desired,
-                    use_acceleration, x_command, v_command, tension_error, compensation,
-                    current, counts, feed):
+def controller_tick(p, s, x_desired, v_desired, x, v, measured, tension, tension_desired,
+                    a_desired, use_acceleration, x_command, v_command, tension_error,
+                    compensation, current, counts, feed):
     """One tick of the impedance controller for every cable (see
     :meth:`~cdmtool.control.controller.ImpedanceController.tick`): filter, ΔF, the admittance
     (Eqs. 31–34, 37) when impedance is on, the velocity loop, the int16 command. ``p`` and
     ``s`` are the tuples of :data:`PARAMETERS` and :data:`STATE`; ``feed`` is scratch."""
     (impedance, alpha, b0, b1, b2, a1, a2, d0, k_x, k_p, k_i_t, max_current, direction,
      c_viscous, c_inertia, friction, inv_fs, c_coulomb, c_screw, c_load) = p
-    (value, last, started, f1, f2, e1, e2, r1, r2, e, r, integral, loop_current,
+    (value, last, started, f1, f2, e1, e2, r1, r2, e, r, integral, feedback, loop_current,
      saturated) = s
     tension_filter(alpha, value, last, started, tension)
     n = x.shape[0]
@@ -124,8 +135,8 @@ def controller_tick(p, s, x_desired, v_desired, x, v, tension, tension_desired, 
             v_command[c] = v_desired[c]
     feed_forward(direction, c_viscous, c_inertia, friction, inv_fs, c_coulomb, c_screw,
                  c_load, v_command, value, a_desired, use_acceleration, feed)
-    velocity_loop(k_x, k_p, k_i_t, max_current, x_command, v_command, x, v, feed, integral,
-                  loop_current, saturated)
+    velocity_loop(k_x, k_p, k_i_t, max_current, x_command, v_command, x, v, measured, feed,
+                  integral, feedback, loop_current, saturated)
     for c in range(n):
         current[c] = loop_current[c]
     quantize(loop_current, counts)

@@ -83,7 +83,8 @@ class ControlSettings:
     velocity_gain: float = param(10.0, "A·s/mm", "velocity loop: proportional gain, current per "
                                  "mm/s of velocity error", minimum=0.0)
     velocity_integral_gain: float = param(200.0, "A/mm", "velocity loop: integral gain (the "
-                                          "integral stops while the current saturates)",
+                                          "integral stops while the current saturates, and "
+                                          "on a tick without new feedback)",
                                           minimum=0.0)
     max_current: float = positive(10.0, "A", "largest current the loop commands (≤ the C610's "
                                   "10 A)", maximum=10.0)

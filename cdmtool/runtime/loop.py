@@ -75,6 +75,9 @@ class ClosedLoop:
         self.mm_per_count = direction / motor.counts_per_mm              # Eq. 35
         self.mm_s_per_rpm = slider_mm_s_per_rpm(motor)                   # Eq. 36
         self.command = np.zeros(n, dtype=np.int16)
+        #: each motor's feedback frame time at the last tick, and whether the tick's is new
+        self._frame_time = np.full(n, np.nan)
+        self.measured = np.ones(n, dtype=np.bool_)
         self.recording = Recording(n_ticks, n)
         self.row_block = np.zeros((len(CHANNELS), n))
         self._row = {name: self.row_block[i] for i, name in enumerate(CHANNELS)}
@@ -95,6 +98,7 @@ class ClosedLoop:
         expected = slider_to_counts(slider_positions, self.arm)
         turns = np.rint((expected - np.asarray(rotor_angle)) / COUNTS_PER_TURN).astype(np.int64)
         self.unwrapper.reset(rotor_angle, time_s, rotor_rpm, turns)
+        self._frame_time[:] = time_s
         self.controller.reset()
 
     def tick(self, time_s: float, rotor_angle: np.ndarray, rotor_rpm: np.ndarray,
@@ -104,13 +108,20 @@ class ClosedLoop:
              frame_time: np.ndarray | None = None) -> np.ndarray:
         """One tick: the int16 current command per motor (C610 counts). ``frame_time``: each
         motor's feedback frame time (s, on the CAN bus: the unwrapper predicts a late frame
-        from its rpm and counts lost ones); default ``time_s`` for all."""
-        counts = self.unwrapper.update_all(rotor_angle, rotor_rpm,
-                                           time_s if frame_time is None else frame_time)
+        from its rpm and counts lost ones; a motor whose frame time is the last tick's was not
+        measured again, and its velocity loop holds its feedback part: :attr:`measured`);
+        default ``time_s`` for all (every motor measured)."""
+        if frame_time is None:
+            self.measured[:] = True
+            frame_time = time_s
+        else:   # a first frame (NaN before) is new too
+            np.not_equal(frame_time, self._frame_time, out=self.measured)
+        self._frame_time[:] = frame_time
+        counts = self.unwrapper.update_all(rotor_angle, rotor_rpm, frame_time)
         np.multiply(counts, self.mm_per_count, out=self.x)
         np.multiply(rotor_rpm, self.mm_s_per_rpm, out=self.v)
         out = self.controller.tick(x_desired, v_desired, self.x, self.v, tension,
-                                   tension_desired, a_desired)
+                                   tension_desired, a_desired, self.measured)
         self.command[:] = out.current_counts
         row = self._row
         row["x_desired"][:] = x_desired
@@ -152,7 +163,7 @@ class ChunkArrays(NamedTuple):
     saturation: tuple      # current limit, ticks before a warning, count, warned, warning tick
     row: np.ndarray        # the tick's row (channels, 12)
     command: np.ndarray    # int16 per motor
-    scratch: tuple         # feed-forward, times, rpm
+    scratch: tuple         # feed-forward, times, rpm, measured (all True: the plant's readings)
     recording: tuple       # time (n,), block (n, 11, 12)
     end_point: np.ndarray  # (n, 3) mm
 
@@ -187,7 +198,7 @@ def run_ticks(k0, k1, noise, noise_first, a):
     bounds, joint_limits, fresh = a.limits
     max_current, warn_ticks, saturated, warned, warn_tick = a.saturation
     row, command, end_point = a.row, a.command, a.end_point
-    feed, times, rpm_f = a.scratch
+    feed, times, rpm_f, measured = a.scratch
     rec_time, rec_block = a.recording
     nc = angle.shape[0]
     nq = (state.shape[0] - 2 * nc) // 2
@@ -221,7 +232,7 @@ def run_ticks(k0, k1, noise, noise_first, a):
         for c in range(nc):
             row[4, c] = counts[c] * mm_per_count[c]
             row[5, c] = rpm[c] * mm_s_per_rpm[c]
-        controller_tick(p, s, x_desired[k], v_desired[k], row[4], row[5], tension,
+        controller_tick(p, s, x_desired[k], v_desired[k], row[4], row[5], measured, tension,
                         f_desired[k], a_desired[k], use_acceleration, row[2], row[3], row[8],
                         row[9], row[10], command, feed)
         for c in range(nc):
