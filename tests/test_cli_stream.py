@@ -15,7 +15,6 @@ import pytest
 from click.testing import CliRunner
 
 from cdmtool.cli.main import cli
-from cdmtool.formats.frames import TX
 from cdmtool.runlog.reader import read_run_log
 
 ROOT = Path(__file__).parent.parent

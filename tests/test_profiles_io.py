@@ -10,7 +10,6 @@ import time
 
 import numpy as np
 import pandas as pd
-import pytest
 from hypothesis import given, strategies as st
 from hypothesis.extra.numpy import arrays
 
