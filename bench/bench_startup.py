@@ -21,7 +21,6 @@ compiled kernels.
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import subprocess
 import sys
@@ -30,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+import timing  # noqa: F401 (first: the commands it starts run with their bytecode cached)
 from cdmtool.errors import SafetyStop
 
 BIN = Path(sys.executable).parent
@@ -56,8 +56,7 @@ def wall_times(argv: list[str], runs: int) -> list[float]:
     times = []
     for i in range(runs + 1):
         t = time.perf_counter()
-        done = subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                              env=dict(os.environ, PYTHONDONTWRITEBYTECODE="0"))
+        done = subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         elapsed = time.perf_counter() - t
         if done.returncode != 0:
             raise SystemExit(f"{' '.join(argv)} failed: {done.stderr.decode().strip()}")

@@ -24,6 +24,11 @@ from pathlib import Path
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
 
+# every command a bench starts runs as an installed tool does, its modules' bytecode cached: in
+# a shell with PYTHONDONTWRITEBYTECODE set, a module no earlier run cached (the run log's
+# writer, imported only by a run with a log) would be compiled again at every start (10-15 ms)
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+
 PREAMBLE = """\
 # Benchmark results
 
