@@ -9,6 +9,7 @@ import math
 import os
 import re
 import signal
+import sys
 import time
 import warnings
 
@@ -1106,8 +1107,9 @@ def test_sim_takes_the_emulated_arm_limits_and_the_motors_keep_theirs():
 def test_nothing_slow_is_left_for_the_lead_before_the_tare(tmp_path, monkeypatch):
     """The lead between the log's time 0 and the tare (START_LEAD_S) is for opening the log:
     the profile's attachment (a long profile planned in memory takes a good part of a second
-    to format as CSV) and the git commit (a subprocess) are made before the clock is fixed,
-    not between fixing it and the tare's first deadline."""
+    to format as CSV), the git commit (a subprocess) and the imports of the log's writer
+    (multiprocessing with it) are made before the clock is fixed, not between fixing it and
+    the tare's first deadline: no module is imported there."""
     import subprocess
 
     import cdmtool.runtime.session as session
@@ -1119,12 +1121,16 @@ def test_nothing_slow_is_left_for_the_lead_before_the_tare(tmp_path, monkeypatch
     start = stream_module.Pacer.start
     profile_bytes, run = session.profile_bytes, subprocess.run
 
+    modules = {}
+
     def run_metadata(*args, **kwargs):
         where[0] = "lead"
+        modules["lead"] = set(sys.modules)
         return metadata(*args, **kwargs)
 
     def pacer_start(self, *args, **kwargs):
         where[0] = "after"
+        modules["after"] = set(sys.modules)
         return start(self, *args, **kwargs)
 
     monkeypatch.setattr(stream_module, "run_metadata", run_metadata)
@@ -1138,4 +1144,5 @@ def test_nothing_slow_is_left_for_the_lead_before_the_tare(tmp_path, monkeypatch
     assert not isinstance(result, Exception), result
     assert ("profile", "before") in made and ("subprocess", "before") in made
     assert [m for m in made if m[1] == "lead"] == []
+    assert modules["after"] - modules["lead"] == set()
     assert read_run_log(log).metadata["git_commit"] == session.git_commit()

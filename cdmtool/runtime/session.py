@@ -272,6 +272,15 @@ class ProfileAttachment:
         return cls(name, media, data, hashlib.sha256(data).hexdigest())
 
 
+def run_log_writer():
+    """:class:`~cdmtool.runlog.writer.RunLogWriter`, imported on first use (the commands that
+    write no log do not import it, nor multiprocessing with it); ``stream`` calls this before
+    its clock is fixed, so that no import is left for the lead before its tare."""
+    from cdmtool.runlog.writer import RunLogWriter
+
+    return RunLogWriter
+
+
 def open_run_log(log_path: Path, metadata: dict[str, str], profile: ProfileAttachment,
                  start_ns: int | None = None, sender_thread: bool = True,
                  in_process: bool = False):
@@ -280,9 +289,8 @@ def open_run_log(log_path: Path, metadata: dict[str, str], profile: ProfileAttac
     ``start_ns``: the wall-clock time of the log's time 0 (default now); ``sender_thread``
     False: the caller pumps it; ``in_process``: written by a thread of this process, not a
     writer process."""
-    from cdmtool.runlog.writer import RunLogWriter
-
     metadata = dict(metadata, profile_sha256=profile.sha256)
+    RunLogWriter = run_log_writer()
     writer = RunLogWriter(log_path, N_CABLES, metadata=metadata, attachments=(
         (profile.name, profile.media_type, profile.data),
         ("config.toml", "application/toml", metadata["config"].encode())), start_ns=start_ns,

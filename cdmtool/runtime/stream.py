@@ -72,6 +72,7 @@ from cdmtool.runtime.session import (
     open_run_log,
     resolve_desired_tension,
     run_config,
+    run_log_writer,
     run_metadata,
     safe_stop,
     stop_reason as reason_of,
@@ -85,9 +86,10 @@ ZERO_RETRY_S = 0.5
 #: definition is :func:`cdmtool.analysis.velocity.is_late_tick`'s)
 DEADLINE_MISS_S = LATE_TICK_FRACTION / CONTROL_RATE_HZ
 #: from the log's start to the tare's first tick (s): time to open the log, start its writer
-#: and set up the loop's scheduling (15-35 ms measured on 2 cores; a set-up held longer starts
-#: the tare late, its first deadlines counted as the tare's skipped ticks)
-START_LEAD_S = 0.1
+#: and set up the loop's scheduling, nothing imported or formatted there (5-8 ms measured on 2
+#: cores, 9-17 ms beside two busy loops; a set-up held longer starts the tare late, its first
+#: deadlines counted as the tare's skipped ticks)
+START_LEAD_S = 0.04
 #: how long a soft stop holds the cables at rest, the loop running, before the zero current
 #: (s): the motors' velocity loop catching up with the stop
 SOFT_STOP_SETTLE_S = 0.05
@@ -367,9 +369,11 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         # what the log needs that takes time, made before the run's clock starts (the lead
         # before the tare is for opening the log): the profile's bytes and their hash (a long
         # profile planned in memory takes a good part of a second to format), the git commit
-        # (a subprocess)
+        # (a subprocess), the writer's modules (multiprocessing with them: 3-5 ms)
         attachment = None if log_path is None else profile_attachment()
         git_commit()
+        if log_path is not None:
+            run_log_writer()
 
         # the pre-flight: the motors heard, the start pose's tensions
         expected = start_tensions(arm, x0, from_joints, gravity, known_load_g or 0.0)
