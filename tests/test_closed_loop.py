@@ -116,23 +116,21 @@ def test_the_tick_turns_counts_and_rpm_into_x_and_v_with_the_direction_sign():
     assert rec.count == 1 and rec.values["x"][0, 11] == pytest.approx(loop.x[11])
 
 
-def test_a_motor_whose_frame_is_the_last_ticks_is_not_measured_again():
-    """The stream's ticks see each motor's latest feedback frame: one whose frame time did not
-    change since the last tick was not measured again, and its velocity loop holds its
-    feedback part (only the feed-forward follows the command) instead of acting on the same
-    stale X again; the frame time of a new frame makes it measured."""
+def test_a_motor_not_measured_since_the_last_tick_holds_its_feedback_part():
+    """A motor whose feedback frame did not come since the tick before (the link's ``fresh``
+    0) was not measured again: its velocity loop holds its feedback part (only the
+    feed-forward follows the command) instead of acting on the same stale X again."""
     ctl = ImpedanceController(ControlSettings(impedance=False), ARM)
     loop = ClosedLoop(ctl, ARM, 10)
     zeros, tension = np.zeros(12), np.full(12, 20.0)
-    frame_time = np.full(12, 0.001)
-    loop.start(zeros, zeros, frame_time.copy(), zeros)
-    frame_time += 0.001
-    loop.tick(0.001, zeros, zeros, tension, zeros, zeros, tension, frame_time=frame_time)
+    loop.start(zeros, zeros, 0.0, zeros)
+    loop.tick(0.001, zeros, zeros, tension, zeros, zeros, tension)
     assert loop.measured.all()
     before = loop.recording.values["current"][0].copy()
-    frame_time[1:] += 0.001                     # cable 1's motor sent no frame since
+    fresh = np.ones(12, dtype=np.int64)
+    fresh[0] = 0                                # cable 1's motor sent no frame since
     x_desired = np.full(12, 0.05)               # the command moves on: 0.05 mm ahead
-    loop.tick(0.002, zeros, zeros, tension, x_desired, zeros, tension, frame_time=frame_time)
+    loop.tick(0.002, zeros, zeros, tension, x_desired, zeros, tension, measured=fresh)
     assert loop.measured.tolist() == [False] + [True] * 11
     current = loop.recording.values["current"][1]
     assert current[0] == pytest.approx(before[0], abs=1e-12)   # at rest: the feed-forward is

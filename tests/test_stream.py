@@ -236,7 +236,7 @@ def test_feedback_held_up_within_the_timeout_does_not_wind_the_current_up(tmp_pa
 
         def poll():
             if 250 <= ticks["k"] < 290:   # the frames wait on the bus, stamped when sent
-                link._fresh[:] = 0
+                link.fresh[:] = 0
                 return 0
             return read()
         link.poll = poll

@@ -238,11 +238,12 @@ class ArmLink:
         # them now, not on the loop's first tick
         self._no_current = np.zeros(self.n, dtype=np.int16)
         self._command_payloads(self._no_current, self._slots, self._sent, 0.0)
-        # each motor's latest angle, rpm, current and whether it came since the poll began;
+        # each motor's latest angle, rpm, current and whether it came since the poll began
+        # (``fresh``, 1 or 0: the loop polls once a tick, so whether the tick measured it);
         # the times and tensions: rows of two arrays, which the compiled receive takes whole
         self._feedback = np.zeros((4, self.n), dtype=np.int64)
         self._times = np.full((5, max(self.n, busmap.n_buses)), np.nan)
-        self.angle, self.rpm, self.current, self._fresh = self._feedback
+        self.angle, self.rpm, self.current, self.fresh = self._feedback
         #: the frame's own timestamp (s, the sender's clock) and the host's clock at receipt
         n = self.n
         self.frame_time, self.received_at = self._times[0, :n], self._times[1, :n]
@@ -263,7 +264,7 @@ class ArmLink:
         end, each stamped with the host's clock when its bus was read (not when the poll
         began: a poll the OS holds up half way has still read fresh frames after it). Returns
         how many."""
-        self._fresh[:] = 0
+        self.fresh[:] = 0
         read_at, clock = self._read_at, self.clock
         end = 0
         count = 0

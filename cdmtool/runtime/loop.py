@@ -75,8 +75,7 @@ class ClosedLoop:
         self.mm_per_count = direction / motor.counts_per_mm              # Eq. 35
         self.mm_s_per_rpm = slider_mm_s_per_rpm(motor)                   # Eq. 36
         self.command = np.zeros(n, dtype=np.int16)
-        #: each motor's feedback frame time at the last tick, and whether the tick's is new
-        self._frame_time = np.full(n, np.nan)
+        #: whether the tick measured each motor (a new feedback frame since the tick before)
         self.measured = np.ones(n, dtype=np.bool_)
         self.recording = Recording(n_ticks, n)
         self.row_block = np.zeros((len(CHANNELS), n))
@@ -98,26 +97,26 @@ class ClosedLoop:
         expected = slider_to_counts(slider_positions, self.arm)
         turns = np.rint((expected - np.asarray(rotor_angle)) / COUNTS_PER_TURN).astype(np.int64)
         self.unwrapper.reset(rotor_angle, time_s, rotor_rpm, turns)
-        self._frame_time[:] = time_s
         self.controller.reset()
 
     def tick(self, time_s: float, rotor_angle: np.ndarray, rotor_rpm: np.ndarray,
              tension: np.ndarray, x_desired: np.ndarray, v_desired: np.ndarray,
              tension_desired: np.ndarray, a_desired: np.ndarray | None = None,
              compute_us: float = 0.0, late_us: float = 0.0,
-             frame_time: np.ndarray | None = None) -> np.ndarray:
+             frame_time: np.ndarray | None = None,
+             measured: np.ndarray | None = None) -> np.ndarray:
         """One tick: the int16 current command per motor (C610 counts). ``frame_time``: each
         motor's feedback frame time (s, on the CAN bus: the unwrapper predicts a late frame
-        from its rpm and counts lost ones; a motor whose frame time is the last tick's was not
-        measured again, and its velocity loop holds its feedback part: :attr:`measured`);
-        default ``time_s`` for all (every motor measured)."""
-        if frame_time is None:
+        from its rpm and counts lost ones), default ``time_s`` for all; ``measured``: whether
+        each motor's feedback frame came since the tick before (nonzero; the link's
+        ``fresh``), default all: one not measured is its last frame again, and its velocity
+        loop holds its feedback part (:attr:`measured`)."""
+        if measured is None:
             self.measured[:] = True
-            frame_time = time_s
-        else:   # a first frame (NaN before) is new too
-            np.not_equal(frame_time, self._frame_time, out=self.measured)
-        self._frame_time[:] = frame_time
-        counts = self.unwrapper.update_all(rotor_angle, rotor_rpm, frame_time)
+        else:
+            np.not_equal(measured, 0, out=self.measured)
+        counts = self.unwrapper.update_all(rotor_angle, rotor_rpm,
+                                           time_s if frame_time is None else frame_time)
         np.multiply(counts, self.mm_per_count, out=self.x)
         np.multiply(rotor_rpm, self.mm_s_per_rpm, out=self.v)
         out = self.controller.tick(x_desired, v_desired, self.x, self.v, tension,

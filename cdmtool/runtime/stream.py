@@ -548,9 +548,11 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
                 if tick_hook is not None:
                     tick_hook(k)
                 # the unwrapper sees each motor's own frame time: a motor whose frame is late
-                # is predicted from its rpm, and lost frames are counted
+                # is predicted from its rpm, and lost frames are counted; one whose frame did
+                # not come since the last tick's poll is not measured again
                 loop.tick(t, link.angle, link.rpm, link.tension, x_relative[k], v_desired[k],
-                          f_desired[k], a_desired[k], frame_time=link.frame_time)
+                          f_desired[k], a_desired[k], frame_time=link.frame_time,
+                          measured=link.fresh)
                 fault = _limit_fault(link, loop, limits, now, within)
                 if fault:
                     stop_reason = f"fault: {fault}"
