@@ -239,6 +239,10 @@ def test_the_summary_tells_the_misses_the_machine_held_apart(capsys, misses, hel
     print_summary({**summary, "crowded_frames": 3})
     assert ("feedback frames lost in the loop 0, crowded 3 (see the note), unknown frames 0"
             in capsys.readouterr().out)
+    # so are the loop's motor-ticks on a frame it had already (its velocity loop held)
+    print_summary({**summary, "stale_feedback": 37})
+    assert ("feedback frames lost in the loop 0, motor-ticks without a new frame 37, unknown "
+            "frames 0" in capsys.readouterr().out)
 
 
 @pytest.fixture(scope="module")

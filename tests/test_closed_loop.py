@@ -138,6 +138,51 @@ def test_a_motor_not_measured_since_the_last_tick_holds_its_feedback_part():
     assert ctl.velocity_loop.integral[0] == 0.0
 
 
+@pytest.mark.parametrize("told", [True, False])
+def test_readings_held_up_mid_move_wind_the_current_up_only_when_taken_as_new(told):
+    """The plant stepped tick by tick through the move; for 40 ticks of it the loop gets the
+    readings it had (frames held up on the way) while the plant moves on the currents it is
+    sent. Told they are not new (``measured``, the stream's link ``fresh``), every velocity
+    loop holds its feedback part: the current stays near the move's own and the cables are on
+    the command as soon as readings come again. Taken as new, the loop acts on the same stale
+    X and v tick after tick: the current winds up to its limit and the cables overshoot."""
+    move = _move(*[0.6, -0.3, -0.3] * 4)
+    n_pre, n = 50, 50 + move.n_samples + 50
+    held_up = range(n_pre + 150, n_pre + 190)
+    controller = ImpedanceController(CONFIG.control, ARM)
+    loop = ClosedLoop(controller, ARM, n)
+    plant = SimulatedArm(ARM, dataclasses.replace(CONFIG.sim, tension_noise=0.0))
+    r = plant.measure()
+    loop.start(r.rotor_angle, r.rotor_rpm, 0.0, np.zeros(12))
+    f_desired = r.tension.copy()
+    x_d = np.vstack([np.zeros((n_pre, 12)), move.position, np.tile(move.position[-1], (50, 1))])
+    v_d = np.vstack([np.zeros((n_pre, 12)), move.velocity, np.zeros((50, 12))])
+    a_d = np.vstack([np.zeros((n_pre, 12)), move.acceleration, np.zeros((50, 12))])
+    not_new = np.zeros(12, dtype=np.int64)
+    held = None
+    for k in range(n):
+        t = (k + 1) * 1e-3
+        r = plant.measure()
+        if k in held_up:
+            angle, rpm, tension, frame_time = held
+        else:
+            held = (r.rotor_angle.copy(), r.rotor_rpm.copy(), r.tension.copy(), np.full(12, t))
+            angle, rpm, tension, frame_time = held
+        plant.step(loop.tick(t, angle, rpm, tension, x_d[k], v_d[k], f_desired, a_d[k],
+                             frame_time=frame_time,
+                             measured=not_new if (told and k in held_up) else None))
+    rec = loop.recording.values
+    current = np.abs(rec["current"])
+    after = slice(held_up.stop + 10, held_up.stop + 50)
+    off = np.abs(rec["x_command"][after] - rec["x"][after]).max()
+    if told:
+        assert current.max() < 0.6 * CONFIG.control.max_current, current.max()
+        assert off < 0.01, off
+    else:
+        assert current[held_up].max() == CONFIG.control.max_current
+        assert off > 0.03, off
+
+
 # -- F_d ---------------------------------------------------------------------------------------
 
 def test_the_model_source_is_the_unloaded_static_tensions_along_the_move():

@@ -223,37 +223,40 @@ def test_a_run_tracks_the_profile_logs_every_tick_and_ends_with_zero_current(tmp
 
 
 def test_feedback_held_up_within_the_timeout_does_not_wind_the_current_up(tmp_path):
-    """40 ms of the move in which no frame is read (held up, within the 0.2 s feedback
-    timeout here; 10 ms on the motors): every velocity loop holds its feedback part on the
-    stale X and v, so the current stays near the move's own (at most 3.6 A measured) and the
-    cables are where the profile is as soon as the frames come. Acting on the stale readings
-    tick after tick wound every moving cable up to the 10 A limit and left it 0.09 mm off
-    for 40 ms after."""
-    ticks = {"k": -1}
+    """40 ticks of the move whose poll reads nothing (the frames held up, within the 0.2 s
+    feedback timeout here; 10 ms on the motors): the stream tells every velocity loop that
+    its motor was not measured (the link's ``fresh``), so each holds its feedback part and
+    the current moves only with the feed-forward of the command (under 1.5 A in 40 ms);
+    acting on the same stale X and v tick after tick ramped every moving cable to the 10 A
+    limit. (What the held loop then does to the positions is judged on the plant stepped
+    tick by tick in test_closed_loop, whatever the machine's load.)"""
+    hold_next = {"poll": False}
+    held_up = range(250, 290)
 
     def setup(arm, link):
         read = link.poll
 
         def poll():
-            if 250 <= ticks["k"] < 290:   # the frames wait on the bus, stamped when sent
+            if hold_next["poll"]:   # the frames wait on the bus, stamped when sent
                 link.fresh[:] = 0
                 return 0
             return read()
         link.poll = poll
 
-    def hook(k):
-        ticks["k"] = k
+    def hook(k):   # called after the tick's poll: it holds up the next tick's
+        hold_next["poll"] = k + 1 in held_up
 
-    result, arm, log, held = _run_not_held(tmp_path, setup=setup, tick_hook=hook)
+    result, arm, log, _ = _run_not_held(tmp_path, setup=setup, tick_hook=hook)
     assert not isinstance(result, Exception), result
     assert result.stop_reason == "done"
-    ticks = read_run_log(log).ticks
-    current = np.abs(ticks.filter(like="_current_a").to_numpy())
-    assert current.max() < 6.0, current.max()
-    off = ticks.filter(like="_x_command_mm").to_numpy() - ticks.filter(like="_x_mm").to_numpy()
-    after = (result.sample >= 300) & (result.sample < 340)
-    assert after.sum() > 20
-    assert np.abs(off[after]).max() < 0.03
+    # every motor of the held-up ticks was not measured, and the result says so
+    held = np.flatnonzero(np.isin(result.sample, held_up) & np.isin(result.sample - 1,
+                                                                   result.sample))
+    assert len(held) > 20
+    assert result.summary()["stale_feedback"] >= len(held) * 12
+    current = read_run_log(log).ticks.filter(like="_current_a").to_numpy()
+    last_measured = current[held[0] - 1]
+    assert np.abs(current[held] - last_measured).max() < 1.5
 
 
 def test_a_run_the_os_denies_real_time_scheduling_goes_on_with_a_warning(tmp_path, monkeypatch):

@@ -167,7 +167,9 @@ def print_summary(summary: dict) -> None:
                f"{summary['max_tension_n']:.2f} N, feedback frames lost in the loop "
                f"{summary['lost_frames']}, "
                + (f"crowded {summary['crowded_frames']} (see the note), "
-                  if summary.get("crowded_frames") else "") +
+                  if summary.get("crowded_frames") else "")
+               + (f"motor-ticks without a new frame {summary['stale_feedback']}, "
+                  if summary.get("stale_feedback") else "") +
                f"unknown frames {summary['unknown_frames']}, error frames "
                f"{summary['error_frames']}; impedance "
                f"{'on' if summary['impedance'] else 'off'}, F_d from "

@@ -75,8 +75,10 @@ class ClosedLoop:
         self.mm_per_count = direction / motor.counts_per_mm              # Eq. 35
         self.mm_s_per_rpm = slider_mm_s_per_rpm(motor)                   # Eq. 36
         self.command = np.zeros(n, dtype=np.int16)
-        #: whether the tick measured each motor (a new feedback frame since the tick before)
+        #: whether the tick measured each motor (a new feedback frame since the tick before),
+        #: and the ticks that did, per motor
         self.measured = np.ones(n, dtype=np.bool_)
+        self.measured_ticks = np.zeros(n, dtype=np.int64)
         self.recording = Recording(n_ticks, n)
         self.row_block = np.zeros((len(CHANNELS), n))
         self._row = {name: self.row_block[i] for i, name in enumerate(CHANNELS)}
@@ -115,6 +117,7 @@ class ClosedLoop:
             self.measured[:] = True
         else:
             np.not_equal(measured, 0, out=self.measured)
+        np.add(self.measured_ticks, self.measured, out=self.measured_ticks)
         counts = self.unwrapper.update_all(rotor_angle, rotor_rpm,
                                            time_s if frame_time is None else frame_time)
         np.multiply(counts, self.mm_per_count, out=self.x)

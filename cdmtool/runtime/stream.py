@@ -148,6 +148,10 @@ class StreamResult:
     #: feedback frames of other values less than a quarter period after their motor's
     #: previous one: stamped when read, not when on the bus (:mod:`cdmtool.drives.unwrap`)
     crowded_frames: int = 0
+    #: motor-ticks of the loop whose motor sent no new feedback frame since the tick before
+    #: (its velocity loop held its feedback part: :func:`~cdmtool.control.kernels.
+    #: velocity_loop`)
+    stale_feedback: int = 0
 
     @property
     def ticks(self) -> int:
@@ -191,6 +195,7 @@ class StreamResult:
             "max_tension_n": float(np.nanmax(self.tension)) if self.tension.size else 0.0,
             "lost_frames": self.lost_frames,
             "crowded_frames": self.crowded_frames,
+            "stale_feedback": self.stale_feedback,
             "unknown_frames": self.unknown_frames,
             "error_frames": self.error_frames,
             "frames_in": self.frames_in,
@@ -630,7 +635,8 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         log_path=None if writer is None else Path(log_path), dry_run=dry_run,
         foreign_frames=sum(link.foreign_seen.values()), echoed_frames=link.echoed_frames,
         tare_skipped_ticks=pacer.skipped if tare_skipped is None else tare_skipped,
-        unplayed_end_ticks=unplayed, crowded_frames=int(loop.unwrapper.crowded_frames.sum()))
+        unplayed_end_ticks=unplayed, crowded_frames=int(loop.unwrapper.crowded_frames.sum()),
+        stale_feedback=m * N_CABLES - int(loop.measured_ticks.sum()))
     if isinstance(error, interrupts.Interrupted):
         error.result = result   # the caller prints what the run did until then
         raise error
