@@ -174,6 +174,7 @@ def test_a_tick_without_new_feedback_holds_the_feedback_part_and_leaves_no_trace
             assert i == min(max(feed + held[0], -10.0), 10.0)
         assert loop.integral[0] == measured_only.integral[0]
         assert loop.feedback[0] == measured_only.feedback[0]
+    assert loop.unmeasured[0] == sum(not measured for *_, measured in ticks)   # counted
 
 
 def test_feed_forward_is_the_drive_model():

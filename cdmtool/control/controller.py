@@ -66,7 +66,6 @@ class ImpedanceController:
         zeros = [np.zeros(n) for _ in range(5)]
         self.output = ControlOutput(*zeros, np.zeros(n, dtype=np.int16))
         self._feed, self._zeros = np.zeros(n), np.zeros(n)
-        self._all_measured = np.ones(n, dtype=np.bool_)
         self._kernel = jit.compiled_module(kernels).controller_tick
         f, a, loop = self.tension_filter, self.admittance, self.velocity_loop
         #: the kernel's parameter tuple (:data:`cdmtool.control.kernels.PARAMETERS`)
@@ -75,8 +74,8 @@ class ImpedanceController:
         #: the kernel's state tuple (:data:`cdmtool.control.kernels.STATE`): the objects' own
         #: arrays, updated in place
         self.state = (f.value, f.last, f.started, *a.history, a.compensation,
-                      a.compensation_rate, loop.integral, loop.feedback, loop.current,
-                      loop.saturated)
+                      a.compensation_rate, loop.integral, loop.feedback, loop.unmeasured,
+                      loop.current, loop.saturated)
 
     def outputs(self) -> tuple:
         """The kernel's output arrays: :attr:`output`'s and a scratch array."""
@@ -95,15 +94,15 @@ class ImpedanceController:
              measured: np.ndarray | None = None) -> ControlOutput:
         """One control tick for every cable (mm, mm/s, N); returns :attr:`output`.
         ``a_desired`` (mm/s², the profile's acceleration), if given, is fed forward;
-        ``measured`` (bool per cable, default all): X and v are new readings, where not the
-        velocity loop's feedback part is held (:func:`cdmtool.control.kernels.
+        ``measured`` (per cable, nonzero: default all): X and v are new readings, where not
+        the velocity loop's feedback part is held (:func:`cdmtool.control.kernels.
         velocity_loop`)."""
         use_a = a_desired is not None and bool(self.velocity_loop.feed_forward.inertia)
         x_desired, v_desired, x, v = (np.ascontiguousarray(a, dtype=float)
                                       for a in (x_desired, v_desired, x, v))
         self._kernel(self.parameters, self.state, x_desired, v_desired, x, v,
-                     self._all_measured if measured is None else
-                     np.ascontiguousarray(measured, dtype=np.bool_), *(
+                     self.velocity_loop.all_measured if measured is None else
+                     np.ascontiguousarray(measured, dtype=np.int64), *(
                          np.ascontiguousarray(a, dtype=float) for a in (
                              tension, tension_desired,
                              self._zeros if a_desired is None else a_desired)),

@@ -25,7 +25,8 @@ PARAMETERS = ("impedance", "filter_alpha", "b0", "b1", "b2", "a1", "a2", "d0", "
               "inv_friction_speed", "c_coulomb", "c_screw", "c_load")
 #: the fields of a controller's state tuple, in order (arrays)
 STATE = ("filter_value", "filter_last", "filter_started", "f1", "f2", "e1", "e2", "r1", "r2",
-         "compensation", "compensation_rate", "integral", "feedback", "current", "saturated")
+         "compensation", "compensation_rate", "integral", "feedback", "unmeasured", "current",
+         "saturated")
 
 
 def tension_filter(alpha, value, last, started, tension):
@@ -76,16 +77,16 @@ def feed_forward(direction, c_viscous, c_inertia, friction, inv_friction_speed, 
 
 
 def velocity_loop(k_x, k_p, k_i_t, max_current, x_command, v_command, x, v, measured, feed,
-                  integral, feedback, current, saturated):
+                  integral, feedback, unmeasured, current, saturated):
     """PI velocity control with a position term, given the feed-forward ``feed`` (A):
     i = i_ff + k_p·e_v + ∫k_i·e_v, e_v = v_c + k_x·(X_c − X) − v, clamped to ±max_current; the
     integral stops while the output is saturated and the error pushes it further.
 
-    ``measured[c]``: X and v of cable c are a new reading (its motor's feedback frame came
-    since the last tick). Where they are not, the feedback part k_p·e_v + ∫ is held at its
-    last measured value (``feedback``) and only i_ff follows the command: a stale X or v is
-    not an error to act on again, and integrating it would wind the current up for as long
-    as the frames stay away."""
+    ``measured[c]`` (nonzero): X and v of cable c are a new reading (its motor's feedback
+    frame came since the last tick). Where they are not, the feedback part k_p·e_v + ∫ is
+    held at its last measured value (``feedback``), only i_ff follows the command, and the
+    tick is counted in ``unmeasured[c]``: a stale X or v is not an error to act on again, and
+    integrating it would wind the current up for as long as the frames stay away."""
     for c in range(x.shape[0]):
         if measured[c]:
             err = (x_command[c] - x[c]) * k_x + v_command[c] - v[c]
@@ -98,6 +99,7 @@ def velocity_loop(k_x, k_p, k_i_t, max_current, x_command, v_command, x, v, meas
         else:
             i = feed[c] + feedback[c]
             sat = abs(i) > max_current
+            unmeasured[c] += 1
         saturated[c] = sat
         current[c] = min(max(i, -max_current), max_current)
 
@@ -117,8 +119,8 @@ def controller_tick(p, s, x_desired, v_desired, x, v, measured, tension, tension
     ``s`` are the tuples of :data:`PARAMETERS` and :data:`STATE`; ``feed`` is scratch."""
     (impedance, alpha, b0, b1, b2, a1, a2, d0, k_x, k_p, k_i_t, max_current, direction,
      c_viscous, c_inertia, friction, inv_fs, c_coulomb, c_screw, c_load) = p
-    (value, last, started, f1, f2, e1, e2, r1, r2, e, r, integral, feedback, loop_current,
-     saturated) = s
+    (value, last, started, f1, f2, e1, e2, r1, r2, e, r, integral, feedback, unmeasured,
+     loop_current, saturated) = s
     tension_filter(alpha, value, last, started, tension)
     n = x.shape[0]
     for c in range(n):
@@ -136,7 +138,7 @@ def controller_tick(p, s, x_desired, v_desired, x, v, measured, tension, tension
     feed_forward(direction, c_viscous, c_inertia, friction, inv_fs, c_coulomb, c_screw,
                  c_load, v_command, value, a_desired, use_acceleration, feed)
     velocity_loop(k_x, k_p, k_i_t, max_current, x_command, v_command, x, v, measured, feed,
-                  integral, feedback, loop_current, saturated)
+                  integral, feedback, unmeasured, loop_current, saturated)
     for c in range(n):
         current[c] = loop_current[c]
     quantize(loop_current, counts)

@@ -116,10 +116,14 @@ class VelocityLoop:
         #: the feedback part k_p·e_v + ∫ of the last tick each cable was measured (held
         #: while its readings are not new)
         self.feedback = np.zeros(n)
+        #: the ticks each cable was not measured at since the reset
+        self.unmeasured = np.zeros(n, dtype=np.int64)
         self.saturated = np.zeros(n, dtype=bool)
         self._ff = np.zeros(n)
         self._zeros = np.zeros(n)
-        self._measured = np.ones(n, dtype=np.bool_)
+        #: ``measured`` when every reading is new (the kernels take the flags as int64, as
+        #: the link files them: one compiled version, no conversion in the loop)
+        self.all_measured = np.ones(n, dtype=np.int64)
         #: the kernels' gains (k_x, k_p, k_i·T, max_current) and feed-forward coefficients
         self.gains = (self.k_x, self.k_p, self.k_i * self.period, self.max_current)
         self.feed_forward_coefficients = (np.ascontiguousarray(np.broadcast_to(
@@ -132,6 +136,7 @@ class VelocityLoop:
         self.current[:] = 0.0
         self.integral[:] = 0.0
         self.feedback[:] = 0.0
+        self.unmeasured[:] = 0
         self.saturated[:] = False
 
     def update(self, x_command: np.ndarray, v_command: np.ndarray, x: np.ndarray,
@@ -139,8 +144,8 @@ class VelocityLoop:
                measured: np.ndarray | None = None) -> np.ndarray:
         """One tick: the current [A] per cable (clamped to ±max_current), updated in place;
         ``a_command`` [mm/s²], if given, adds the feed-forward of the acceleration;
-        ``measured`` (bool per cable, default all): X and v are new readings (where not, the
-        feedback part is held)."""
+        ``measured`` (per cable, nonzero: default all): X and v are new readings (where not,
+        the feedback part is held)."""
         v_command = np.ascontiguousarray(v_command, dtype=float)
         self._feed_forward(*self.feed_forward_coefficients, v_command,
                            np.ascontiguousarray(tension, dtype=float),
@@ -149,7 +154,8 @@ class VelocityLoop:
                            a_command is not None and bool(self.feed_forward.inertia), self._ff)
         self._loop(*self.gains, np.ascontiguousarray(x_command, dtype=float), v_command,
                    np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(v, dtype=float),
-                   self._measured if measured is None else
-                   np.ascontiguousarray(measured, dtype=np.bool_),
-                   self._ff, self.integral, self.feedback, self.current, self.saturated)
+                   self.all_measured if measured is None else
+                   np.ascontiguousarray(measured, dtype=np.int64),
+                   self._ff, self.integral, self.feedback, self.unmeasured, self.current,
+                   self.saturated)
         return self.current

@@ -75,10 +75,9 @@ class ClosedLoop:
         self.mm_per_count = direction / motor.counts_per_mm              # Eq. 35
         self.mm_s_per_rpm = slider_mm_s_per_rpm(motor)                   # Eq. 36
         self.command = np.zeros(n, dtype=np.int16)
-        #: whether the tick measured each motor (a new feedback frame since the tick before),
-        #: and the ticks that did, per motor
-        self.measured = np.ones(n, dtype=np.bool_)
-        self.measured_ticks = np.zeros(n, dtype=np.int64)
+        #: whether the last tick measured each motor (nonzero: a new feedback frame since the
+        #: tick before; the controller's velocity loop counts the ticks that did not)
+        self.measured = self._all_measured = controller.velocity_loop.all_measured
         self.recording = Recording(n_ticks, n)
         self.row_block = np.zeros((len(CHANNELS), n))
         self._row = {name: self.row_block[i] for i, name in enumerate(CHANNELS)}
@@ -113,11 +112,7 @@ class ClosedLoop:
         each motor's feedback frame came since the tick before (nonzero; the link's
         ``fresh``), default all: one not measured is its last frame again, and its velocity
         loop holds its feedback part (:attr:`measured`)."""
-        if measured is None:
-            self.measured[:] = True
-        else:
-            np.not_equal(measured, 0, out=self.measured)
-        np.add(self.measured_ticks, self.measured, out=self.measured_ticks)
+        self.measured = self._all_measured if measured is None else measured
         counts = self.unwrapper.update_all(rotor_angle, rotor_rpm,
                                            time_s if frame_time is None else frame_time)
         np.multiply(counts, self.mm_per_count, out=self.x)
@@ -165,7 +160,7 @@ class ChunkArrays(NamedTuple):
     saturation: tuple      # current limit, ticks before a warning, count, warned, warning tick
     row: np.ndarray        # the tick's row (channels, 12)
     command: np.ndarray    # int16 per motor
-    scratch: tuple         # feed-forward, times, rpm, measured (all True: the plant's readings)
+    scratch: tuple         # feed-forward, times, rpm, measured (all 1: the plant's readings)
     recording: tuple       # time (n,), block (n, 11, 12)
     end_point: np.ndarray  # (n, 3) mm
 

@@ -277,7 +277,8 @@ class _Chunks:
             saturation=(float(max_current), SATURATION_TICKS, np.zeros(n, dtype=np.int64),
                         np.zeros(n, dtype=bool), self.warn_tick),
             row=loop.row_block, command=controller.output.current_counts,
-            scratch=(np.zeros(n), np.zeros(n), np.zeros(n), np.ones(n, dtype=np.bool_)),
+            scratch=(np.zeros(n), np.zeros(n), np.zeros(n),
+                     controller.velocity_loop.all_measured),
             recording=(loop.recording.time, loop.recording.block), end_point=end_point)
         self._k0 = 0
 

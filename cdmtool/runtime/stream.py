@@ -636,7 +636,7 @@ def stream_run(profile: Profile, config: Config, link: ArmLink, *,
         foreign_frames=sum(link.foreign_seen.values()), echoed_frames=link.echoed_frames,
         tare_skipped_ticks=pacer.skipped if tare_skipped is None else tare_skipped,
         unplayed_end_ticks=unplayed, crowded_frames=int(loop.unwrapper.crowded_frames.sum()),
-        stale_feedback=m * N_CABLES - int(loop.measured_ticks.sum()))
+        stale_feedback=int(controller.velocity_loop.unmeasured.sum()))
     if isinstance(error, interrupts.Interrupted):
         error.result = result   # the caller prints what the run did until then
         raise error
