@@ -159,15 +159,12 @@ def test_readings_held_up_mid_move_wind_the_current_up_only_when_taken_as_new(to
     v_d = np.vstack([np.zeros((n_pre, 12)), move.velocity, np.zeros((50, 12))])
     a_d = np.vstack([np.zeros((n_pre, 12)), move.acceleration, np.zeros((50, 12))])
     not_new = np.zeros(12, dtype=np.int64)
-    held = None
     for k in range(n):
         t = (k + 1) * 1e-3
         r = plant.measure()
-        if k in held_up:
-            angle, rpm, tension, frame_time = held
-        else:
+        if k not in held_up:   # held up: the readings the loop had
             held = (r.rotor_angle.copy(), r.rotor_rpm.copy(), r.tension.copy(), np.full(12, t))
-            angle, rpm, tension, frame_time = held
+        angle, rpm, tension, frame_time = held
         plant.step(loop.tick(t, angle, rpm, tension, x_d[k], v_d[k], f_desired, a_d[k],
                              frame_time=frame_time,
                              measured=not_new if (told and k in held_up) else None))
