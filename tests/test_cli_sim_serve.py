@@ -78,8 +78,11 @@ def test_a_client_gets_feedback_drives_a_motor_and_ctrl_c_ends_it_with_its_count
     # its normal end: exit 130, and no "error:"
     assert err.strip().splitlines()[-1] == "sim serve: stopped by SIGINT" and "error" not in err
     assert "Traceback" not in err
+    # (a hold past the catch-up adds the periods the plant did not live: seen under make test
+    # on two busy cores, "…; 8 periods past the catch-up not lived by the plant, …)")
     served = re.search(r"served [\d.]+ s: (\d+) ticks, (\d+) overruns \((\d+) deadlines "
-                       r"skipped; its worst tick [\d.]+ ms late\)", out)
+                       r"skipped; its worst tick [\d.]+ ms late(?:; \d+ periods past the "
+                       r"catch-up not lived by the plant[^)]*)?\)", out)
     assert served and int(served.group(1)) > 0, out
     sent_ticks = int(served.group(1)) - int(served.group(3))   # a skipped one sends nothing
     sent = re.search(r"emulated arm: (\d+) frames sent, (\d+) received \((\d+) commands", out)
